@@ -1,0 +1,95 @@
+"""Numerical primitives shared by the filter, the criteria and the metrics.
+
+Every function works on stacks of matrices: the leading axes are batch axes
+(Monte Carlo runs first), the last two are the matrix. Each formula lives here
+once; the rest of the package calls these.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def symmetrize(a: np.ndarray) -> np.ndarray:
+    """(A + A^T) / 2 over the last two axes; a (..., n, n)."""
+    return 0.5 * (a + np.swapaxes(a, -1, -2))
+
+
+def psd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve S X = B for symmetric positive definite S without forming S^-1.
+
+    s (..., n, n), b (..., n, k) -> x (..., n, k). For n = 1 it is a division.
+    """
+    if s.shape[-1] == 1:
+        return b / s
+    return np.linalg.solve(s, b)
+
+
+def joseph_update(p: np.ndarray, k: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Joseph-form covariance update, symmetrized.
+
+    P+ = (I - K H) P (I - K H)^T + K R K^T, valid for any gain K.
+    p (..., n, n), k (..., n, m), h (..., m, n), r (..., m, m) -> (..., n, n).
+    """
+    n = p.shape[-1]
+    a = np.eye(n) - k @ h
+    return symmetrize(a @ p @ np.swapaxes(a, -1, -2) + k @ r @ np.swapaxes(k, -1, -2))
+
+
+def posterior_covariance(p: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Covariance after a linear(ized) update with the optimal gain.
+
+    P+ = P - P H^T (H P H^T + R)^-1 H P = (P^-1 + H^T R^-1 H)^-1, symmetrized.
+    p (..., n, n), h (..., m, n), r (..., m, m) -> (..., n, n).
+    """
+    hp = h @ p
+    s = hp @ np.swapaxes(h, -1, -2) + r
+    return symmetrize(p - np.swapaxes(hp, -1, -2) @ psd_solve(s, hp))
+
+
+def det2(a: np.ndarray) -> np.ndarray:
+    """Determinant of 2x2 matrices; a (..., 2, 2) -> (...)."""
+    return a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+
+
+def inv2(a: np.ndarray) -> np.ndarray:
+    """Inverse of 2x2 matrices in closed form; a (..., 2, 2) -> (..., 2, 2)."""
+    out = np.empty_like(a)
+    d = det2(a)
+    out[..., 0, 0] = a[..., 1, 1] / d
+    out[..., 1, 1] = a[..., 0, 0] / d
+    out[..., 0, 1] = -a[..., 0, 1] / d
+    out[..., 1, 0] = -a[..., 1, 0] / d
+    return out
+
+
+def trace(a: np.ndarray) -> np.ndarray:
+    """Trace over the last two axes; a (..., n, n) -> (...)."""
+    return np.trace(a, axis1=-2, axis2=-1)
+
+
+def eig2_max(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest eigenvalue and its unit eigenvector of symmetric 2x2 matrices.
+
+    a (..., 2, 2) -> lam (...), v (..., 2). With a = [[p, q], [q, r]]:
+    lam = (p + r)/2 + sqrt(((p - r)/2)^2 + q^2); the eigenvector is the
+    better conditioned of (lam - r, q) and (q, lam - p). Where the two
+    eigenvalues coincide every direction is an eigenvector; (1, 0) is returned.
+    """
+    p, q, r = a[..., 0, 0], a[..., 0, 1], a[..., 1, 1]
+    half = 0.5 * (p - r)
+    rad = np.hypot(half, q)
+    lam = 0.5 * (p + r) + rad
+    # For p >= r use (lam - r, q): its first entry is >= rad, so no cancellation.
+    v1 = np.stack([lam - r, q], axis=-1)
+    v2 = np.stack([q, lam - p], axis=-1)
+    v = np.where((half >= 0)[..., None], v1, v2)
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    degenerate = norm[..., 0] == 0
+    v = np.where(degenerate[..., None], np.array([1.0, 0.0]), v / np.where(norm == 0, 1.0, norm))
+    return lam, v
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap angles [rad] to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi

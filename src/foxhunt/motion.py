@@ -1,0 +1,213 @@
+"""UAV motion and geometric constraints (SPEC section 4).
+
+Headings are radians here, counter-clockwise from +x (east); the scenario and
+the output files use degrees. Shapes: M runs, N UAVs; positions (M, N, 2) [m],
+headings (M, N) [rad].
+
+Feasibility of a waypoint. A UAV flies at constant speed and cannot stop, so a
+waypoint is only safe if the UAV can stay clear from there on: it is feasible
+when at least one of its two tightest turn circles (radius v / omega_max, left
+or right of the heading) keeps clear of the standoff circle around the current
+estimate and of every no-fly circle, and stays inside the area. The UAV can
+then loiter on that circle for ever, so it is never led into a corner. The
+pairwise separations are checked on the waypoints themselves. Every constraint
+has a margin in metres (>= 0 where it holds); a step where no heading on the
+turn arc has all margins >= 0 takes the heading with the largest smallest
+margin and is flagged infeasible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .linalg import wrap_angle
+
+ARC_GRID = 121  # headings tried across a turn arc when the desired one is infeasible
+BISECTIONS = 40  # refinements of the boundary of the feasible set [rad resolution ~ arc / 2^40]
+
+
+@dataclass(frozen=True)
+class Fleet:
+    """Per-UAV kinematics: speed (N,) [m/s], max_turn_rate (N,) [rad/s], altitude (N,) [m]."""
+
+    speed: np.ndarray
+    max_turn_rate: np.ndarray
+    altitude: np.ndarray
+    dt: float
+
+    @property
+    def n(self) -> int:
+        return len(self.speed)
+
+    @property
+    def step_length(self) -> np.ndarray:
+        """v T (N,) [m]."""
+        return self.speed * self.dt
+
+    @property
+    def max_turn(self) -> np.ndarray:
+        """omega_max T (N,) [rad], the half-width of the turn arc per step."""
+        return self.max_turn_rate * self.dt
+
+    @property
+    def turn_radius(self) -> np.ndarray:
+        """v / omega_max (N,) [m]."""
+        return self.speed / self.max_turn_rate
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Geometric constraints; None (or empty) switches one off."""
+
+    standoff: float | None = None  # [m] from the current estimate
+    min_separation: float | None = None  # [m]
+    max_separation: float | None = None  # [m]
+    no_fly_centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (Z, 2) [m]
+    no_fly_radii: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (Z,) [m]
+    area: np.ndarray | None = None  # [[xmin, ymin], [xmax, ymax]] [m]
+
+    @property
+    def has_zones(self) -> bool:
+        return bool(self.standoff) or len(self.no_fly_radii) > 0 or self.area is not None
+
+    @property
+    def has_pairs(self) -> bool:
+        return self.min_separation is not None or self.max_separation is not None
+
+
+def advance(s: np.ndarray, heading: np.ndarray, step_length: np.ndarray) -> np.ndarray:
+    """s_k = s_{k-1} + v T [cos psi_k, sin psi_k]; s (..., 2), heading (...), step_length broadcast to heading."""
+    return s + step_length[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+
+
+def clamp_heading(desired: np.ndarray, current: np.ndarray, max_turn: np.ndarray) -> np.ndarray:
+    """The heading on the arc |psi - current| <= max_turn closest to `desired` (wrapped) [rad]."""
+    delta = np.clip(wrap_angle(desired - current), -max_turn, max_turn)
+    return wrap_angle(current + delta)
+
+
+def zone_margin(
+    pos: np.ndarray, heading: np.ndarray, radius: np.ndarray | float, estimate: np.ndarray, cons: Constraints
+) -> np.ndarray:
+    """Smallest clearance [m] of the better of the two turn circles at (pos, heading).
+
+    pos (..., 2), heading (...), radius (turn radius, broadcast to heading),
+    estimate (..., 2) the current emitter estimate (for the standoff). -> (...);
+    +inf when there is no zone, no-fly circle or area.
+    """
+    if not cons.has_zones:
+        return np.full(np.shape(heading), np.inf)
+    radius = np.broadcast_to(radius, np.shape(heading))
+    normal = np.stack([-np.sin(heading), np.cos(heading)], axis=-1)
+    best = np.full(np.shape(heading), -np.inf)
+    for side in (1.0, -1.0):
+        c = pos + side * radius[..., None] * normal
+        m = np.full(np.shape(heading), np.inf)
+        if cons.standoff:
+            m = np.minimum(m, np.linalg.norm(c - estimate, axis=-1) - (cons.standoff + radius))
+        if len(cons.no_fly_radii):
+            d = np.linalg.norm(c[..., None, :] - cons.no_fly_centers, axis=-1)
+            m = np.minimum(m, np.min(d - cons.no_fly_radii, axis=-1) - radius)
+        if cons.area is not None:
+            lo, hi = cons.area
+            inside = np.minimum(np.min(c - lo, axis=-1), np.min(hi - c, axis=-1)) - radius
+            m = np.minimum(m, inside)
+        best = np.maximum(best, m)
+    return best
+
+
+def pair_margin(pos: np.ndarray, others: np.ndarray, cons: Constraints) -> np.ndarray:
+    """Smallest separation margin [m] of positions pos (..., 2) to others (..., J, 2); -> (...)."""
+    if not cons.has_pairs or others.shape[-2] == 0:
+        return np.full(pos.shape[:-1], np.inf)
+    d = np.linalg.norm(pos[..., None, :] - others, axis=-1)
+    m = np.full(d.shape, np.inf)
+    if cons.min_separation is not None:
+        m = np.minimum(m, d - cons.min_separation)
+    if cons.max_separation is not None:
+        m = np.minimum(m, cons.max_separation - d)
+    return np.min(m, axis=-1)
+
+
+def waypoint_margin(
+    s_i: np.ndarray,
+    heading: np.ndarray,
+    i: int,
+    others: np.ndarray,
+    estimate: np.ndarray,
+    fleet: Fleet,
+    cons: Constraints,
+) -> np.ndarray:
+    """Smallest margin [m] of UAV i's waypoint after flying `heading` from s_i.
+
+    s_i (M, 2), heading (M, G) candidate headings, others (M, J, 2) the other
+    UAVs' next waypoints, estimate (M, 2). -> (M, G).
+    """
+    pos = advance(s_i[:, None, :], heading, np.asarray(fleet.step_length[i]))
+    zm = zone_margin(pos, heading, fleet.turn_radius[i], estimate[:, None, :], cons)
+    pm = pair_margin(pos, others[:, None, :, :], cons)
+    return np.minimum(zm, pm)
+
+
+def steer(
+    desired: np.ndarray,
+    heading: np.ndarray,
+    s: np.ndarray,
+    estimate: np.ndarray,
+    fleet: Fleet,
+    cons: Constraints,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Turn desired headings into flyable, feasible ones.
+
+    Each UAV's desired heading is clamped to its turn arc; if that waypoint
+    violates a constraint it moves to the nearest feasible heading on the arc
+    (grid of ARC_GRID headings, then bisection on the boundary); if none is
+    feasible, to the heading with the largest smallest margin. UAVs are taken
+    in order; separations are checked against the waypoints already chosen
+    for UAVs before i and the clamped desired waypoints of those after i.
+
+    desired, heading (M, N) [rad]; s (M, N, 2) [m]; estimate (M, 2) [m].
+    Returns headings (M, N) [rad] and infeasible (M,) bool.
+    """
+    n = fleet.n
+    out = clamp_heading(desired, heading, fleet.max_turn)
+    infeasible = np.zeros(len(heading), dtype=bool)
+    if not (cons.has_zones or cons.has_pairs):
+        return out, infeasible
+    for i in range(n):
+        others_idx = [j for j in range(n) if j != i]
+        others = advance(s[:, others_idx], out[:, others_idx], fleet.step_length[others_idx])
+        m0 = waypoint_margin(s[:, i], out[:, i : i + 1], i, others, estimate, fleet, cons)[:, 0]
+        bad = np.flatnonzero(~(m0 >= 0.0))
+        if bad.size == 0:
+            continue
+        out[bad, i], infeasible_i = _nearest_feasible(
+            out[bad, i], heading[bad, i], s[bad, i], i, others[bad], estimate[bad], fleet, cons
+        )
+        infeasible[bad] |= infeasible_i
+    return out, infeasible
+
+
+def _nearest_feasible(target, current, s_i, i, others, estimate, fleet, cons):
+    """Nearest feasible heading to `target` (B,) on UAV i's arc around `current` (B,)."""
+    max_turn = fleet.max_turn[i]
+    offsets = np.linspace(-max_turn, max_turn, ARC_GRID)
+    grid = current[:, None] + offsets  # unwrapped, (B, G)
+    margins = waypoint_margin(s_i, grid, i, others, estimate, fleet, cons)
+    feasible = margins >= 0.0
+    any_ok = feasible.any(axis=1)
+    tgt = current + wrap_angle(target - current)  # unwrapped into the arc
+    dist = np.where(feasible, np.abs(grid - tgt[:, None]), np.inf)
+    j = np.argmin(dist, axis=1)
+    rows = np.arange(len(current))
+    lo = grid[rows, j]  # feasible end
+    hi = tgt.copy()  # infeasible end
+    for _ in range(BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        ok = waypoint_margin(s_i, mid[:, None], i, others, estimate, fleet, cons)[:, 0] >= 0.0
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    least_bad = grid[rows, np.argmax(margins, axis=1)]
+    return wrap_angle(np.where(any_ok, lo, least_bad)), ~any_ok

@@ -1,0 +1,236 @@
+"""Scenario files (SPEC section 6): TOML, validated with pydantic.
+
+`load_scenario(source)` takes a path or the name of a built-in scenario and
+returns a validated `Scenario`, or raises `ScenarioError` with one line that
+names the file and the key (or line) at fault.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .criteria import CRITERIA
+from .measurement import SPEED_OF_LIGHT
+from .planners import PLANNERS
+
+
+class ScenarioError(ValueError):
+    """Bad scenario input; the message is one line naming the file and key."""
+
+
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Mat2 = Annotated[list[Vec2], Field(min_length=2, max_length=2)]
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class Emitter(_Model):
+    position: Vec2  # m, the truth
+    altitude: float = 0.0  # m
+
+
+class Prior(_Model):
+    mean: Vec2  # m
+    std: PosFloat | None = None  # m, covariance std^2 I
+    covariance: Mat2 | None = None  # m^2
+
+    @model_validator(mode="after")
+    def _one_of(self) -> "Prior":
+        if (self.std is None) == (self.covariance is None):
+            raise ValueError("give exactly one of 'std' and 'covariance'")
+        if self.covariance is not None:
+            c = np.array(self.covariance)
+            if c[0, 1] != c[1, 0]:
+                raise ValueError("covariance: must be symmetric")
+            if not (c[0, 0] > 0 and np.linalg.det(c) > 0):
+                raise ValueError("covariance: must be positive definite")
+        return self
+
+    def matrix(self) -> np.ndarray:
+        if self.covariance is not None:
+            return np.array(self.covariance, dtype=float)
+        return self.std**2 * np.eye(2)
+
+
+class Measurement(_Model):
+    sigma_toa: PosFloat  # s
+
+
+class Uav(_Model):
+    position: Vec2  # m
+    altitude: float = 0.0  # m
+    heading: float = 90.0  # deg, counter-clockwise from east
+    speed: PosFloat = 40.0  # m/s
+    max_turn_rate: Annotated[float, Field(gt=0, le=360)] = 6.0  # deg/s
+
+
+class NoFly(_Model):
+    center: Vec2  # m
+    radius: PosFloat  # m
+
+
+class ConstraintsCfg(_Model):
+    standoff: NonNegFloat | None = None  # m
+    min_separation: NonNegFloat | None = None  # m
+    max_separation: PosFloat | None = None  # m
+    no_fly: list[NoFly] = []
+    area: Mat2 | None = None  # [[xmin, ymin], [xmax, ymax]] m
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "ConstraintsCfg":
+        if self.min_separation is not None and self.max_separation is not None:
+            if self.max_separation <= self.min_separation:
+                raise ValueError("max_separation: must exceed min_separation")
+        if self.area is not None:
+            (x0, y0), (x1, y1) = self.area
+            if not (x0 < x1 and y0 < y1):
+                raise ValueError("area: must be [[xmin, ymin], [xmax, ymax]] with xmin < xmax, ymin < ymax")
+        return self
+
+
+class PlannerCfg(_Model):
+    method: str = "gradient"
+    criterion: str = "D"
+
+    @field_validator("method")
+    @classmethod
+    def _known_method(cls, v: str) -> str:
+        if v not in PLANNERS:
+            raise ValueError(f"unknown planner {v!r}; choose from {', '.join(PLANNERS)}")
+        return v
+
+    @field_validator("criterion")
+    @classmethod
+    def _known_criterion(cls, v: str) -> str:
+        if v not in CRITERIA:
+            raise ValueError(f"unknown criterion {v!r}; choose from {', '.join(CRITERIA)}")
+        return v
+
+
+class EstimatorCfg(_Model):
+    method: Literal["ekf"] = "ekf"
+    process_noise: NonNegFloat = 0.0  # m^2 per step: Q = process_noise * I
+
+
+class Scenario(_Model):
+    name: str = "unnamed"
+    duration: PosFloat  # s
+    dt: PosFloat  # s
+    seed: Annotated[int, Field(ge=0)] = 0
+    propagation_speed: PosFloat = SPEED_OF_LIGHT  # m/s
+    emitter: Emitter
+    prior: Prior
+    measurement: Measurement
+    uav: Annotated[list[Uav], Field(min_length=2)]
+    constraints: ConstraintsCfg = ConstraintsCfg()
+    planner: PlannerCfg = PlannerCfg()
+    estimator: EstimatorCfg = EstimatorCfg()
+
+    @model_validator(mode="after")
+    def _whole_steps(self) -> "Scenario":
+        k = self.duration / self.dt
+        if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
+            raise ValueError("duration: must be a whole positive multiple of dt")
+        return self
+
+    @property
+    def steps(self) -> int:
+        """K, the number of measurement steps."""
+        return int(round(self.duration / self.dt))
+
+    def with_overrides(self, **sections: dict[str, Any]) -> "Scenario":
+        """A copy with some keys replaced, validated again; e.g. planner={"method": "orbit"}."""
+        data = self.model_dump()
+        for key, value in sections.items():
+            if isinstance(value, dict):
+                data[key] = {**data[key], **value}
+            else:
+                data[key] = value
+        return validate_scenario(data, self.name)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scenario, with defaults filled in (JSON-ready)."""
+        return self.model_dump(mode="json")
+
+
+BUILTIN = ("default",)
+
+
+def _format_loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part + 1}]"  # 1-based, like "UAV 1"
+        elif part in ("list[float]", "list[constrained-list]") or "[" in str(part):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _format_error(err: dict) -> str:
+    loc = _format_loc(err["loc"])
+    msg = err["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, ") :]
+        # Cross-field checks put the key first: "covariance: must be ..."
+        head, sep, rest = msg.partition(": ")
+        if sep and " " not in head:
+            loc = f"{loc}.{head}" if loc else head
+            msg = rest
+    if err["type"] in ("too_short", "too_long") and "List" in err["msg"]:
+        msg = f"wrong length ({err['msg'][0].lower()}{err['msg'][1:]})"
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    if err["type"] == "missing":
+        msg = "missing required key"
+    got = err.get("input")
+    if err["type"] not in ("missing", "extra_forbidden") and not isinstance(got, (dict, list)):
+        msg += f" (got {got!r})"
+    return f"{loc}: {msg}" if loc else msg
+
+
+def validate_scenario(data: dict[str, Any], origin: str = "scenario") -> Scenario:
+    """Validate a parsed TOML document; raises ScenarioError naming the first bad key."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(f"{origin}: {_format_error(exc.errors()[0])}") from None
+
+
+def parse_scenario(text: str, origin: str = "scenario") -> Scenario:
+    """Parse and validate TOML text; `origin` names it in errors."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{origin}: TOML syntax error: {exc}") from None
+    return validate_scenario(data, origin)
+
+
+def load_scenario(source: str | Path) -> Scenario:
+    """A scenario from a TOML file path, or a built-in one by name (e.g. "default")."""
+    path = Path(source)
+    if path.is_file():
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{path}: cannot read: {exc}") from None
+        return parse_scenario(text, str(path))
+    if str(source) in BUILTIN:
+        text = resources.files("foxhunt").joinpath(f"scenarios/{source}.toml").read_text(encoding="utf-8")
+        return parse_scenario(text, f"built-in scenario {source!r}")
+    if path.exists():
+        raise ScenarioError(f"{path}: not a file")
+    raise ScenarioError(
+        f"{source}: no such scenario file, and no built-in scenario of that name (built-in: {', '.join(BUILTIN)})"
+    )

@@ -1,0 +1,229 @@
+"""Closed loop and Monte Carlo (SPEC section 5).
+
+One step k = 1..K, batched over M runs:
+  P^- = P_{k-1} + Q;  the planner picks psi_k from (p_hat_{k-1}, P^-, s_{k-1}, psi_{k-1});
+  s_k = s_{k-1} + v T [cos psi_k, sin psi_k];  z_k is measured at s_k from the truth;
+  the EKF updates to (p_hat_k, P_k);  J_k = J_{k-1} + H(p, s_k)^T R^-1 H(p, s_k).
+
+Random numbers: run m draws its TOA noise from its own stream,
+  rng_m = numpy.random.default_rng(numpy.random.SeedSequence(seed, spawn_key=(m,)))
+  n = sigma_toa * rng_m.standard_normal((K, N))     # n[k-1, i-1] is n_k^i [s]
+(the m-th child of SeedSequence(seed).spawn), so run m has the same numbers alone,
+in any batch or on any worker, and every planner sees the same noise (common
+random numbers).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import criteria, estimators, measurement, metrics, motion, planners
+from .linalg import inv2
+from .scenario import Scenario
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A scenario resolved into arrays (SI units, radians)."""
+
+    steps: int  # K
+    dt: float  # s
+    c: float  # m/s
+    seed: int
+    truth: np.ndarray  # (2,) m
+    emitter_altitude: float  # m
+    prior_mean: np.ndarray  # (2,) m
+    prior_cov: np.ndarray  # (2, 2) m^2
+    process_noise: float  # m^2 per step
+    sigma_toa: float  # s
+    noise_cov: np.ndarray  # R (N-1, N-1) m^2
+    positions0: np.ndarray  # (N, 2) m
+    headings0: np.ndarray  # (N,) rad
+    fleet: motion.Fleet
+    constraints: motion.Constraints
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> "Problem":
+        cons = sc.constraints
+        n = len(sc.uav)
+        return cls(
+            steps=sc.steps,
+            dt=sc.dt,
+            c=sc.propagation_speed,
+            seed=sc.seed,
+            truth=np.array(sc.emitter.position, dtype=float),
+            emitter_altitude=sc.emitter.altitude,
+            prior_mean=np.array(sc.prior.mean, dtype=float),
+            prior_cov=sc.prior.matrix(),
+            process_noise=sc.estimator.process_noise,
+            sigma_toa=sc.measurement.sigma_toa,
+            noise_cov=measurement.noise_covariance(n, sc.measurement.sigma_toa, sc.propagation_speed),
+            positions0=np.array([u.position for u in sc.uav], dtype=float),
+            headings0=np.deg2rad([u.heading for u in sc.uav]),
+            fleet=motion.Fleet(
+                speed=np.array([u.speed for u in sc.uav], dtype=float),
+                max_turn_rate=np.deg2rad([u.max_turn_rate for u in sc.uav]),
+                altitude=np.array([u.altitude for u in sc.uav], dtype=float),
+                dt=sc.dt,
+            ),
+            constraints=motion.Constraints(
+                standoff=cons.standoff,
+                min_separation=cons.min_separation,
+                max_separation=cons.max_separation,
+                no_fly_centers=np.array([z.center for z in cons.no_fly], dtype=float).reshape(-1, 2),
+                no_fly_radii=np.array([z.radius for z in cons.no_fly], dtype=float),
+                area=None if cons.area is None else np.array(cons.area, dtype=float),
+            ),
+        )
+
+    @property
+    def n_uav(self) -> int:
+        return self.fleet.n
+
+    @property
+    def times(self) -> np.ndarray:
+        """t_k = k T for k = 0..K [s]."""
+        return np.arange(self.steps + 1) * self.dt
+
+
+def run_stream(seed: int, run_index: int) -> np.random.Generator:
+    """The random stream of run m (see module doc)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run_index,)))
+
+
+def toa_noise(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+    """TOA noise of the given runs, (M, K, N) [s]."""
+    shape = (problem.steps, problem.n_uav)
+    return np.stack([problem.sigma_toa * run_stream(problem.seed, int(m)).standard_normal(shape) for m in run_indices])
+
+
+@dataclass
+class Trajectories:
+    """Everything per run and step k = 0..K (row 0: the start and the prior)."""
+
+    positions: np.ndarray  # (M, K+1, N, 2) m
+    headings: np.ndarray  # (M, K+1, N) rad
+    z: np.ndarray  # (M, K+1, N-1) m, NaN at k = 0
+    est: np.ndarray  # (M, K+1, 2) m
+    cov: np.ndarray  # (M, K+1, 2, 2) m^2
+    criterion: np.ndarray  # (M, K+1), NaN at k = 0
+    bound: np.ndarray  # (M, K+1) m, sqrt(trace J_k^-1)
+    nis: np.ndarray  # (M, K+1) normalized innovation squared, NaN at k = 0
+    infeasible: np.ndarray  # (M, K+1) bool
+
+
+@dataclass
+class SimResult:
+    planner: str
+    criterion: str
+    run_indices: np.ndarray  # (M,)
+    sums: metrics.MetricSums
+    plan_seconds: float  # wall time in the planner and steering, all steps
+    run_seconds: float  # wall time of the whole closed loop
+    trajectories: Trajectories | None = field(default=None, repr=False)
+
+    @property
+    def runs(self) -> int:
+        return len(self.run_indices)
+
+
+def simulate(
+    problem: Problem,
+    planner: str,
+    criterion: str,
+    run_indices: np.ndarray | list[int],
+    keep_trajectories: bool = True,
+    progress: Callable[[int], None] | None = None,
+) -> SimResult:
+    """Run the closed loop for the given runs at once (batched over runs)."""
+    t_start = time.perf_counter()
+    run_indices = np.asarray(run_indices, dtype=int)
+    plan = planners.get_planner(planner)
+    criteria.get_criterion(criterion)
+    m, n, kk = len(run_indices), problem.n_uav, problem.steps
+    fleet, cons = problem.fleet, problem.constraints
+    alt, z_e, r, c = fleet.altitude, problem.emitter_altitude, problem.noise_cov, problem.c
+    r_inv = np.linalg.inv(r)
+
+    noise = toa_noise(problem, run_indices)
+    truth = np.broadcast_to(problem.truth, (m, 2))
+    est = np.broadcast_to(problem.prior_mean, (m, 2)).copy()
+    cov = np.broadcast_to(problem.prior_cov, (m, 2, 2)).copy()
+    s = np.broadcast_to(problem.positions0, (m, n, 2)).copy()
+    psi = np.broadcast_to(problem.headings0, (m, n)).copy()
+    info = np.broadcast_to(inv2(problem.prior_cov), (m, 2, 2)).copy()
+    ctx = planners.PlanContext(
+        fleet=fleet,
+        constraints=cons,
+        criterion=criterion,
+        noise_cov=r,
+        emitter_altitude=z_e,
+        prior_mean=np.broadcast_to(problem.prior_mean, (m, 2)),
+        initial_headings=psi.copy(),
+    )
+
+    sums = metrics.MetricSums.zeros(kk)
+    sums.runs = m
+    sums.add(0, est, cov, truth, info)
+    tr = None
+    if keep_trajectories:
+        tr = Trajectories(
+            positions=np.empty((m, kk + 1, n, 2)),
+            headings=np.empty((m, kk + 1, n)),
+            z=np.full((m, kk + 1, n - 1), np.nan),
+            est=np.empty((m, kk + 1, 2)),
+            cov=np.empty((m, kk + 1, 2, 2)),
+            criterion=np.full((m, kk + 1), np.nan),
+            bound=np.empty((m, kk + 1)),
+            nis=np.full((m, kk + 1), np.nan),
+            infeasible=np.zeros((m, kk + 1), dtype=bool),
+        )
+        _record(tr, 0, s, psi, est, cov, info)
+
+    plan_seconds = 0.0
+    for k in range(1, kk + 1):
+        cov_prior = estimators.ekf_predict(cov, problem.process_noise)
+        t0 = time.perf_counter()
+        desired = plan.fn(planners.PlanState(k, est, cov_prior, s, psi), ctx)
+        psi, infeasible = motion.steer(desired, psi, s, est, fleet, cons)
+        s = motion.advance(s, psi, fleet.step_length)
+        plan_seconds += time.perf_counter() - t0
+        crit = criteria.criterion_value(criterion, cov_prior, est, s, alt, z_e, r)
+
+        z = measurement.measure(measurement.slant_ranges(truth, s, alt, z_e), noise[:, k - 1], c)
+        upd = estimators.ekf_update(est, cov_prior, z, s, alt, z_e, r)
+        est, cov = upd.mean, upd.cov
+        info = metrics.information_step(info, measurement.jacobian(truth, s, alt, z_e), r_inv)
+
+        sums.add(k, est, cov, truth, info)
+        sums.infeasible += int(infeasible.sum())
+        if tr is not None:
+            _record(tr, k, s, psi, est, cov, info)
+            tr.z[:, k] = z
+            tr.criterion[:, k] = crit
+            tr.nis[:, k] = estimators.normalized_innovation_squared(upd.innovation, upd.innovation_cov)
+            tr.infeasible[:, k] = infeasible
+        if progress is not None:
+            progress(1)
+
+    return SimResult(
+        planner=planner,
+        criterion=criterion,
+        run_indices=run_indices,
+        sums=sums,
+        plan_seconds=plan_seconds,
+        run_seconds=time.perf_counter() - t_start,
+        trajectories=tr,
+    )
+
+
+def _record(tr: Trajectories, k: int, s, psi, est, cov, info) -> None:
+    tr.positions[:, k] = s
+    tr.headings[:, k] = psi
+    tr.est[:, k] = est
+    tr.cov[:, k] = cov
+    tr.bound[:, k] = np.sqrt(metrics.bound_trace(info))
