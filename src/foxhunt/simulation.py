@@ -227,3 +227,53 @@ def _record(tr: Trajectories, k: int, s, psi, est, cov, info) -> None:
     tr.est[:, k] = est
     tr.cov[:, k] = cov
     tr.bound[:, k] = np.sqrt(metrics.bound_trace(info))
+
+
+def configurations(planner_names: list[str], criterion_names: list[str]) -> list[tuple[str, str]]:
+    """Planner x criterion pairs; a planner that ignores the criterion runs once (with the first)."""
+    out: list[tuple[str, str]] = []
+    for p in planner_names:
+        for c in criterion_names if planners.get_planner(p).uses_criterion else criterion_names[:1]:
+            if (p, c) not in out:
+                out.append((p, c))
+    return out
+
+
+def label(planner: str, criterion: str) -> str:
+    """'gradient-D', or just 'orbit' for a planner that ignores the criterion."""
+    return f"{planner}-{criterion}" if planners.get_planner(planner).uses_criterion else planner
+
+
+def montecarlo(
+    problem: Problem,
+    configs: list[tuple[str, str]],
+    runs: int,
+    keep_trajectories: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> list[SimResult]:
+    """Runs 0..runs-1 of every (planner, criterion) on common random numbers."""
+    return [
+        simulate(problem, p, c, np.arange(runs), keep_trajectories=keep_trajectories, progress=progress)
+        for p, c in configs
+    ]
+
+
+def summarize(result: SimResult, problem: Problem, threshold: float = 50.0) -> dict:
+    """Headline figures of a Monte Carlo result (final values are at k = K)."""
+    tab = result.sums.table(problem.dt)
+    run_steps = result.runs * problem.steps
+    return {
+        "label": label(result.planner, result.criterion),
+        "planner": result.planner,
+        "criterion": result.criterion,
+        "runs": result.runs,
+        "final_rmse": float(tab["rmse"][-1]),
+        "final_bound": float(tab["bound"][-1]),
+        "final_anees": float(tab["anees"][-1]),
+        "final_mean_sqrt_trace_p": float(tab["mean_sqrt_trace_p"][-1]),
+        f"first_time_rmse_below_{threshold:g}m": metrics.first_time_below(tab["rmse"], tab["t"], threshold),
+        "plan_us_per_run_step": 1e6 * result.plan_seconds / run_steps,
+        "plan_ms_per_step": 1e3 * result.plan_seconds / problem.steps,
+        "run_seconds": result.run_seconds,
+        "infeasible_run_steps": result.sums.infeasible,
+    }

@@ -1,0 +1,147 @@
+"""Figures. The only module that imports matplotlib; functions take arrays and an axis.
+
+Figures are built with matplotlib's object-oriented API (no pyplot, no GUI
+backend) and saved atomically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Ellipse, Rectangle
+
+from .io import atomic_write
+from .motion import Constraints
+
+CHI2_95_2DOF = 5.991464547107979  # scipy.stats.chi2.ppf(0.95, 2)
+
+
+def error_ellipse(ax: Axes, mean: np.ndarray, cov: np.ndarray, **kw) -> Ellipse:
+    """Draw the 95 % ellipse of N(mean (2,), cov (2, 2)) [m]."""
+    w, v = np.linalg.eigh(cov)
+    angle = np.degrees(np.arctan2(v[1, 1], v[0, 1]))
+    width, height = 2.0 * np.sqrt(CHI2_95_2DOF * np.maximum(w[::-1], 0.0))
+    e = Ellipse(mean, width, height, angle=angle, fill=False, **kw)
+    ax.add_patch(e)
+    return e
+
+
+def plot_trajectories(
+    ax: Axes,
+    positions: np.ndarray,
+    est: np.ndarray,
+    cov: np.ndarray,
+    truth: np.ndarray,
+    constraints: Constraints | None = None,
+    ellipses: int = 6,
+    title: str | None = None,
+) -> None:
+    """UAV tracks positions (K+1, N, 2), the estimate est (K+1, 2) with 95 % ellipses
+    from cov (K+1, 2, 2) at `ellipses` steps, the truth (2,) [m]."""
+    n = positions.shape[1]
+    for i in range(n):
+        line = ax.plot(positions[:, i, 0], positions[:, i, 1], lw=1.2, label=f"UAV {i + 1}")[0]
+        ax.plot(*positions[0, i], "o", color=line.get_color(), ms=4)
+        ax.plot(*positions[-1, i], ">", color=line.get_color(), ms=5)
+    ax.plot(est[:, 0], est[:, 1], ".-", color="0.5", ms=2, lw=0.6, label="estimate")
+    ks = np.unique(np.geomspace(1, len(est) - 1, ellipses).astype(int)) if len(est) > 1 else [0]
+    for j, k in enumerate([0, *ks]):
+        error_ellipse(ax, est[k], cov[k], color="C3", lw=0.8, alpha=0.3 + 0.7 * j / max(len(ks), 1),
+                      label="95 % ellipse" if j == 0 else None)
+    ax.plot(*truth, "*", color="k", ms=12, label="emitter")
+    if constraints is not None:
+        for c, r in zip(constraints.no_fly_centers, constraints.no_fly_radii):
+            ax.add_patch(Circle(c, r, color="C1", alpha=0.25, label="no-fly"))
+        if constraints.standoff:
+            ax.add_patch(Circle(est[-1], constraints.standoff, fill=False, ls="--", color="0.3", lw=0.8,
+                                label="standoff"))
+        if constraints.area is not None:
+            (x0, y0), (x1, y1) = constraints.area
+            ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, color="0.3", lw=0.8))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def plot_error_vs_bound(
+    ax: Axes, t: np.ndarray, error: np.ndarray, bound: np.ndarray, sqrt_trace_p: np.ndarray, error_label: str = "error"
+) -> None:
+    """Estimation error, sqrt(trace P) and the bound over time (log scale) [m]."""
+    ax.semilogy(t, error, label=error_label)
+    ax.semilogy(t, sqrt_trace_p, "--", label="sqrt(trace P)")
+    ax.semilogy(t, bound, "k:", label="bound")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def plot_rmse_vs_bound(ax: Axes, t: np.ndarray, rmse: Mapping[str, np.ndarray], bound: Mapping[str, np.ndarray]) -> None:
+    """RMSE (solid) and bound (dotted, same colour) of every configuration, log scale [m]."""
+    for j, label in enumerate(rmse):
+        ax.semilogy(t, rmse[label], color=f"C{j}", label=label)
+        ax.semilogy(t, bound[label], ":", color=f"C{j}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("RMSE (solid), bound (dotted) [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def plot_anees(ax: Axes, t: np.ndarray, anees: Mapping[str, np.ndarray], interval: tuple[float, float]) -> None:
+    """ANEES of every configuration with the 95 % interval of a consistent filter."""
+    for j, label in enumerate(anees):
+        ax.semilogy(t, anees[label], color=f"C{j}", label=label)
+    ax.axhspan(*interval, color="0.8", alpha=0.6, label="95 % interval")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("ANEES")
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def run_figures(t, positions, est, cov, truth, bound, constraints, title) -> tuple[Figure, Figure]:
+    """One run: (trajectories with the estimate and its ellipses, error against the bound)."""
+    fig_tr = Figure(figsize=(6.4, 5.6), layout="constrained")
+    ax = fig_tr.subplots()
+    plot_trajectories(ax, positions, est, cov, truth, constraints, title=title)
+    ax.legend(fontsize=7, loc="best")
+    fig_err = Figure(figsize=(6.4, 4.2), layout="constrained")
+    ax = fig_err.subplots()
+    err = np.linalg.norm(est - truth, axis=-1)
+    plot_error_vs_bound(ax, t, err, bound, np.sqrt(cov[:, 0, 0] + cov[:, 1, 1]))
+    ax.set_title(f"{title}: error against the bound", fontsize=9)
+    return fig_tr, fig_err
+
+
+def comparison_figure(t, rmse, bound, anees, interval, title) -> Figure:
+    """Monte Carlo: RMSE against the bound for every configuration, and ANEES."""
+    fig = Figure(figsize=(11, 4.5), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    plot_rmse_vs_bound(ax1, t, rmse, bound)
+    ax1.set_title(title, fontsize=9)
+    plot_anees(ax2, t, anees, interval)
+    ax2.set_title("ANEES (1 = consistent)", fontsize=9)
+    return fig
+
+
+def trajectories_figure(panels: Mapping[str, tuple], truth, constraints) -> Figure:
+    """Small multiples: one run of every configuration; panels label -> (positions, est, cov)."""
+    n = len(panels)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig = Figure(figsize=(4.2 * cols, 4.0 * rows), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    for ax, (label, (pos, est, cov)) in zip(axes, panels.items()):
+        plot_trajectories(ax, pos, est, cov, truth, constraints, title=label)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=7, loc="best")
+    return fig
+
+
+def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
+    return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi), binary=True)
