@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .criteria import CRITERIA
 from .measurement import SPEED_OF_LIGHT
@@ -24,8 +24,20 @@ class ScenarioError(ValueError):
     """Bad scenario input; the message is one line naming the file and key."""
 
 
-Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
-Mat2 = Annotated[list[Vec2], Field(min_length=2, max_length=2)]
+def _two_items(v: Any) -> Any:
+    if not isinstance(v, list) or len(v) != 2:
+        raise ValueError(f"must be two numbers [x, y], got {v!r}")
+    return v
+
+
+def _two_rows(v: Any) -> Any:
+    if not isinstance(v, list) or len(v) != 2:
+        raise ValueError(f"must be two rows [[.., ..], [.., ..]], got {v!r}")
+    return v
+
+
+Vec2 = Annotated[list[float], BeforeValidator(_two_items)]
+Mat2 = Annotated[list[Vec2], BeforeValidator(_two_rows)]
 PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
 
@@ -131,10 +143,17 @@ class Scenario(_Model):
     emitter: Emitter
     prior: Prior
     measurement: Measurement
-    uav: Annotated[list[Uav], Field(min_length=2)]
+    uav: list[Uav]
     constraints: ConstraintsCfg = ConstraintsCfg()
     planner: PlannerCfg = PlannerCfg()
     estimator: EstimatorCfg = EstimatorCfg()
+
+    @field_validator("uav", mode="before")
+    @classmethod
+    def _two_uavs(cls, v: Any) -> Any:
+        if isinstance(v, list) and len(v) < 2:
+            raise ValueError(f"need at least 2 [[uav]] tables, got {len(v)}")
+        return v
 
     @model_validator(mode="after")
     def _whole_steps(self) -> "Scenario":
@@ -180,22 +199,25 @@ def _format_loc(loc: tuple) -> str:
 
 def _format_error(err: dict) -> str:
     loc = _format_loc(err["loc"])
-    msg = err["msg"]
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, ") :]
-        # Cross-field checks put the key first: "covariance: must be ..."
+    msg, kind, ctx = err["msg"], err["type"], err.get("ctx") or {}
+    show_input = True
+    if kind == "value_error":
+        msg = msg.removeprefix("Value error, ")
+        show_input = False
+        # Cross-field checks name their key first: "covariance: must be ..."
         head, sep, rest = msg.partition(": ")
         if sep and " " not in head:
             loc = f"{loc}.{head}" if loc else head
             msg = rest
-    if err["type"] in ("too_short", "too_long") and "List" in err["msg"]:
-        msg = f"wrong length ({err['msg'][0].lower()}{err['msg'][1:]})"
-    if err["type"] == "extra_forbidden":
-        msg = "unknown key"
-    if err["type"] == "missing":
-        msg = "missing required key"
+    elif kind in ("too_short", "too_long"):
+        bound = f"at least {ctx['min_length']}" if kind == "too_short" else f"at most {ctx['max_length']}"
+        msg, show_input = f"must have {bound} items, got {ctx['actual_length']}", False
+    elif kind == "extra_forbidden":
+        msg, show_input = "unknown key", False
+    elif kind == "missing":
+        msg, show_input = "missing required key", False
     got = err.get("input")
-    if err["type"] not in ("missing", "extra_forbidden") and not isinstance(got, (dict, list)):
+    if show_input and not isinstance(got, (dict, list)):
         msg += f" (got {got!r})"
     return f"{loc}: {msg}" if loc else msg
 
