@@ -92,4 +92,6 @@ def eig2_max(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Wrap angles [rad] to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+    w = (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+    # Just below -pi the modulo rounds up to 2 pi, which would give +pi.
+    return np.where(w >= np.pi, w - 2.0 * np.pi, w)
