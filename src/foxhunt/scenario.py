@@ -7,6 +7,9 @@ names the file and the key (or line) at fault.
 
 from __future__ import annotations
 
+import json
+import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -18,6 +21,9 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from .criteria import CRITERIA
 from .measurement import SPEED_OF_LIGHT
 from .planners import PLANNERS
+
+
+MAX_STEPS = 10_000_000  # a larger K is a typo, not a study
 
 
 class ScenarioError(ValueError):
@@ -158,6 +164,8 @@ class Scenario(_Model):
     @model_validator(mode="after")
     def _whole_steps(self) -> "Scenario":
         k = self.duration / self.dt
+        if not math.isfinite(k) or k > MAX_STEPS:
+            raise ValueError(f"duration: more than {MAX_STEPS} steps of dt")
         if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
             raise ValueError("duration: must be a whole positive multiple of dt")
         return self
@@ -171,10 +179,8 @@ class Scenario(_Model):
         """A copy with some keys replaced, validated again; e.g. planner={"method": "orbit"}."""
         data = self.model_dump()
         for key, value in sections.items():
-            if isinstance(value, dict):
-                data[key] = {**data[key], **value}
-            else:
-                data[key] = value
+            base = data.get(key)
+            data[key] = {**base, **value} if isinstance(value, dict) and isinstance(base, dict) else value
         return validate_scenario(data, self.name)
 
     def to_dict(self) -> dict[str, Any]:
@@ -186,14 +192,14 @@ BUILTIN = ("default",)
 
 
 def _format_loc(loc: tuple) -> str:
+    """('uav', 1, 'speed') -> 'uav[2].speed' (1-based, like "UAV 1"); odd keys quoted."""
     out = ""
     for part in loc:
         if isinstance(part, int):
-            out += f"[{part + 1}]"  # 1-based, like "UAV 1"
-        elif part in ("list[float]", "list[constrained-list]") or "[" in str(part):
-            continue
+            out += f"[{part + 1}]"
         else:
-            out += ("." if out else "") + str(part)
+            key = part if re.fullmatch(r"[A-Za-z0-9_-]+", part) else json.dumps(part)
+            out += ("." if out else "") + key
     return out
 
 
