@@ -6,14 +6,19 @@ headings (M, N) [rad].
 
 Feasibility of a waypoint. A UAV flies at constant speed and cannot stop, so a
 waypoint is only safe if the UAV can stay clear from there on: it is feasible
-when at least one of its two tightest turn circles (radius v / omega_max, left
-or right of the heading) keeps clear of the standoff circle around the current
-estimate and of every no-fly circle, and stays inside the area. The UAV can
-then loiter on that circle for ever, so it is never led into a corner. The
+when at least one of its two tightest turn circles (left or right) keeps clear
+of the standoff circle around the current estimate and of every no-fly circle,
+and stays inside the area. The UAV can then loiter on that circle for ever, so
+it is never led into a corner. Because the motion is discrete (turn by
+Delta = omega_max T, then fly v T), turning at the full rate visits the
+vertices of a regular polygon; the circle through them, of radius
+v T / (2 sin(Delta / 2)) (-> v / omega_max as T -> 0), centred at
+pos + rho n(psi +- Delta / 2), maps onto itself step after step, so a feasible
+waypoint always has a feasible successor for fixed zones and area. The
 pairwise separations are checked on the waypoints themselves. Every constraint
-has a margin in metres (>= 0 where it holds); a step where no heading on the
-turn arc has all margins >= 0 takes the heading with the largest smallest
-margin and is flagged infeasible.
+has a margin in metres (>= -FEASIBILITY_TOL where it holds); a step where no
+heading on the turn arc is feasible takes the heading of the ARC_GRID grid
+with the largest smallest margin and is flagged infeasible.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from .linalg import wrap_angle
 
 ARC_GRID = 121  # headings tried across a turn arc when the desired one is infeasible
 BISECTIONS = 40  # refinements of the boundary of the feasible set [rad resolution ~ arc / 2^40]
+FEASIBILITY_TOL = 1e-6  # [m] margins >= -tol count as feasible (rounding along the loiter polygon)
 
 
 @dataclass(frozen=True)
@@ -89,20 +95,28 @@ def clamp_heading(desired: np.ndarray, current: np.ndarray, max_turn: np.ndarray
 
 
 def zone_margin(
-    pos: np.ndarray, heading: np.ndarray, radius: np.ndarray | float, estimate: np.ndarray, cons: Constraints
+    pos: np.ndarray,
+    heading: np.ndarray,
+    radius: np.ndarray | float,
+    estimate: np.ndarray,
+    cons: Constraints,
+    half_turn: np.ndarray | float = 0.0,
 ) -> np.ndarray:
     """Smallest clearance [m] of the better of the two turn circles at (pos, heading).
 
-    pos (..., 2), heading (...), radius (turn radius, broadcast to heading),
-    estimate (..., 2) the current emitter estimate (for the standoff). -> (...);
-    +inf when there is no zone, no-fly circle or area.
+    pos (..., 2), heading (...), radius (of the turn circle, broadcast to heading),
+    estimate (..., 2) the current emitter estimate (for the standoff). The circle
+    on side +-1 (left/right) is centred at pos +- radius n(heading +- half_turn),
+    n(a) = [-sin a, cos a]; half_turn = 0 is the continuous-time turn circle.
+    -> (...); +inf when there is no zone, no-fly circle or area.
     """
     if not cons.has_zones:
         return np.full(np.shape(heading), np.inf)
     radius = np.broadcast_to(radius, np.shape(heading))
-    normal = np.stack([-np.sin(heading), np.cos(heading)], axis=-1)
     best = np.full(np.shape(heading), -np.inf)
     for side in (1.0, -1.0):
+        a = heading + side * half_turn
+        normal = np.stack([-np.sin(a), np.cos(a)], axis=-1)
         c = pos + side * radius[..., None] * normal
         m = np.full(np.shape(heading), np.inf)
         if cons.standoff:
@@ -146,7 +160,9 @@ def waypoint_margin(
     UAVs' next waypoints, estimate (M, 2). -> (M, G).
     """
     pos = advance(s_i[:, None, :], heading, np.asarray(fleet.step_length[i]))
-    zm = zone_margin(pos, heading, fleet.turn_radius[i], estimate[:, None, :], cons)
+    half = 0.5 * min(fleet.max_turn[i], np.pi)
+    loiter_radius = fleet.step_length[i] / (2.0 * np.sin(half))  # circumradius of the loiter polygon
+    zm = zone_margin(pos, heading, loiter_radius, estimate[:, None, :], cons, half)
     pm = pair_margin(pos, others[:, None, :, :], cons)
     return np.minimum(zm, pm)
 
@@ -180,7 +196,7 @@ def steer(
         others_idx = [j for j in range(n) if j != i]
         others = advance(s[:, others_idx], out[:, others_idx], fleet.step_length[others_idx])
         m0 = waypoint_margin(s[:, i], out[:, i : i + 1], i, others, estimate, fleet, cons)[:, 0]
-        bad = np.flatnonzero(~(m0 >= 0.0))
+        bad = np.flatnonzero(~(m0 >= -FEASIBILITY_TOL))
         if bad.size == 0:
             continue
         out[bad, i], infeasible_i = _nearest_feasible(
@@ -196,7 +212,7 @@ def _nearest_feasible(target, current, s_i, i, others, estimate, fleet, cons):
     offsets = np.linspace(-max_turn, max_turn, ARC_GRID)
     grid = current[:, None] + offsets  # unwrapped, (B, G)
     margins = waypoint_margin(s_i, grid, i, others, estimate, fleet, cons)
-    feasible = margins >= 0.0
+    feasible = margins >= -FEASIBILITY_TOL
     any_ok = feasible.any(axis=1)
     tgt = current + wrap_angle(target - current)  # unwrapped into the arc
     dist = np.where(feasible, np.abs(grid - tgt[:, None]), np.inf)
