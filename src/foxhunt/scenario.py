@@ -18,9 +18,9 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .criteria import CRITERIA
+from .criteria import get_criterion
 from .measurement import SPEED_OF_LIGHT
-from .planners import PLANNERS
+from .planners import get_planner
 
 
 MAX_STEPS = 10_000_000  # a larger K is a typo, not a study
@@ -123,15 +123,13 @@ class PlannerCfg(_Model):
     @field_validator("method")
     @classmethod
     def _known_method(cls, v: str) -> str:
-        if v not in PLANNERS:
-            raise ValueError(f"unknown planner {v!r}; choose from {', '.join(PLANNERS)}")
+        get_planner(v)  # raises ValueError naming the choices
         return v
 
     @field_validator("criterion")
     @classmethod
     def _known_criterion(cls, v: str) -> str:
-        if v not in CRITERIA:
-            raise ValueError(f"unknown criterion {v!r}; choose from {', '.join(CRITERIA)}")
+        get_criterion(v)
         return v
 
 
