@@ -311,7 +311,14 @@ def check_steer_against_brute_force(f, cons, desired, heading, s, est):
                 assert m_out[b] >= margins[r, j] - lipschitz[i] * step_pkg[i] / 2 - 1e-9, (b, i)
                 assert m_out[b] <= margins[r, j] + lipschitz[i] * step_bf[i]
                 assert abs(got[r] - offsets[j]) <= step_pkg[i] + step_bf[i], (b, i)
-    np.testing.assert_array_equal(flagged, none_any)
+    # The flag describes the final waypoints of all UAVs together.
+    final_bad = np.zeros(len(s), dtype=bool)
+    for i in range(f.n):
+        others = np.delete(chosen, i, axis=1)
+        final_bad |= motion.waypoint_margin(s[:, i], out[:, i : i + 1], i, others, est, f, cons)[:, 0] < -motion.FEASIBILITY_TOL
+    np.testing.assert_array_equal(flagged, final_bad)
+    if not cons.has_pairs:  # without separations each UAV is alone: flagged iff its arc has nothing feasible
+        np.testing.assert_array_equal(flagged, none_any)
     return counts
 
 
@@ -352,10 +359,7 @@ def test_steer_nearest_feasible_and_least_bad_against_brute_force():
     assert min(counts.values()) >= 10, counts  # every branch was exercised
 
 
-def test_steer_with_separations_against_brute_force():
-    # Three UAVs on a line, UAV 2 near min_separation from UAV 1 and near max_separation from
-    # UAV 3, a standoff circle nearby: UAV i is steered against the chosen waypoints of the UAVs
-    # before it. Runs are picked from a larger random set so that all outcomes occur.
+def separation_cases():
     rng = np.random.default_rng(6)
     big = 1500
     f = fleet(3)
@@ -368,6 +372,16 @@ def test_steer_with_separations_against_brute_force():
     heading = rng.uniform(-np.pi, np.pi, (big, 3))
     desired = heading + rng.uniform(-0.3, 0.3, (big, 3))
     est = s1 + rng.uniform(1000.0, 1500.0, (big, 1)) * unit(rng.uniform(-np.pi, np.pi, big))
+    return f, cons, desired, heading, s, est
+
+
+def test_steer_with_separations_against_brute_force(monkeypatch):
+    # Three UAVs on a line, UAV 2 near min_separation from UAV 1 and near max_separation from
+    # UAV 3, a standoff circle nearby: in the first sweep UAV i is steered against the chosen
+    # waypoints of the UAVs before it. Runs are picked from a larger random set so that all
+    # outcomes occur. One sweep only here, so the brute force can follow it UAV by UAV.
+    monkeypatch.setattr(motion, "SWEEPS", 1)
+    f, cons, desired, heading, s, est = separation_cases()
     out, flagged = motion.steer(desired, heading, s, est, f, cons)
     moved = np.any(out != motion.clamp_heading(desired, heading, f.max_turn), axis=1) & ~flagged
     picked = np.concatenate([np.flatnonzero(moved)[:40], np.flatnonzero(flagged)[:30], np.flatnonzero(~moved & ~flagged)[:30]])
@@ -379,6 +393,26 @@ def test_steer_with_separations_against_brute_force():
     ok = ~flagged
     for a, b in [(0, 1), (0, 2), (1, 2)]:
         sep = np.linalg.norm(nxt[ok, a] - nxt[ok, b], axis=-1)
+        assert np.all(sep >= 300.0 - 1e-6) and np.all(sep <= 1200.0 + 1e-6)
+
+
+def test_further_sweeps_keep_separations_one_uav_cannot_keep_alone(monkeypatch):
+    # A separation that UAV 1 cannot restore within its arc is restored by UAV 2 in the next
+    # sweep: the default sweeps flag strictly fewer runs than a single sweep, never flag a run
+    # whose final waypoints are all feasible, and keep every separation where unflagged.
+    f, cons, desired, heading, s, est = separation_cases()
+    out, flagged = motion.steer(desired, heading, s, est, f, cons)
+    monkeypatch.setattr(motion, "SWEEPS", 1)
+    _, flagged_one = motion.steer(desired, heading, s, est, f, cons)
+    assert flagged.sum() < flagged_one.sum()
+    nxt = motion.advance(s, out, f.step_length)
+    final_bad = np.zeros(len(s), dtype=bool)
+    for i in range(3):
+        m = motion.waypoint_margin(s[:, i], out[:, i : i + 1], i, np.delete(nxt, i, axis=1), est, f, cons)[:, 0]
+        final_bad |= m < -motion.FEASIBILITY_TOL
+    np.testing.assert_array_equal(flagged, final_bad)
+    for a, b in [(0, 1), (0, 2), (1, 2)]:
+        sep = np.linalg.norm(nxt[~flagged, a] - nxt[~flagged, b], axis=-1)
         assert np.all(sep >= 300.0 - 1e-6) and np.all(sep <= 1200.0 + 1e-6)
 
 

@@ -77,8 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in scenario name")
     r.add_argument("--out", type=Path, default=Path("foxhunt-run"), metavar="DIR", help="output folder (default: %(default)s)")
-    r.add_argument("--planner", choices=planners, metavar="M", help=f"planner, overrides [planner] method ({', '.join(planners)})")
-    r.add_argument("--criterion", choices=crits, metavar="C", help=f"criterion, overrides [planner] criterion ({', '.join(crits)})")
+    r.add_argument("--planner", choices=planners, metavar="PLANNER", help=f"planner, overrides [planner] method ({', '.join(planners)})")
+    r.add_argument("--criterion", choices=crits, metavar="CRITERION", help=f"criterion, overrides [planner] criterion ({', '.join(crits)})")
     r.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
     r.add_argument("--run-index", type=_non_negative_int, default=0, metavar="m",
                    help="which run's random stream to use; equals run m of `montecarlo` (default: 0)")
@@ -93,8 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in scenario name")
     m.add_argument("--runs", type=_positive_int, required=True, metavar="M", help="number of runs")
     m.add_argument("--out", type=Path, default=Path("foxhunt-montecarlo"), metavar="DIR", help="output folder (default: %(default)s)")
-    m.add_argument("--planner", nargs="+", choices=planners, metavar="M", help=f"planners (default: the scenario's); {', '.join(planners)}")
-    m.add_argument("--criterion", nargs="+", choices=crits, metavar="C", help=f"criteria (default: the scenario's); {', '.join(crits)}")
+    m.add_argument("--planner", nargs="+", choices=planners, metavar="PLANNER", help=f"planners (default: the scenario's); {', '.join(planners)}")
+    m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
     m.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p

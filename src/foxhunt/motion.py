@@ -30,6 +30,7 @@ import numpy as np
 from .linalg import wrap_angle
 
 ARC_GRID = 121  # headings tried across a turn arc when the desired one is infeasible
+SWEEPS = 3  # passes over the UAVs, so a separation one UAV cannot keep alone is kept by the next
 BISECTIONS = 40  # refinements of the boundary of the feasible set [rad resolution ~ arc / 2^40]
 FEASIBILITY_TOL = 1e-6  # [m] margins >= -tol count as feasible (rounding along the loiter polygon)
 
@@ -183,26 +184,42 @@ def steer(
     feasible, to the heading with the largest smallest margin. UAVs are taken
     in order; separations are checked against the waypoints already chosen
     for UAVs before i and the clamped desired waypoints of those after i.
+    With separation constraints, further sweeps (up to SWEEPS in all) move
+    every UAV whose waypoint is still infeasible against the others' current
+    choices, again towards its clamped desired heading. A run's step is
+    flagged infeasible if any UAV's final waypoint violates a constraint.
 
     desired, heading (M, N) [rad]; s (M, N, 2) [m]; estimate (M, 2) [m].
     Returns headings (M, N) [rad] and infeasible (M,) bool.
     """
     n = fleet.n
-    out = clamp_heading(desired, heading, fleet.max_turn)
-    infeasible = np.zeros(len(heading), dtype=bool)
+    target = clamp_heading(desired, heading, fleet.max_turn)
+    out = target.copy()
     if not (cons.has_zones or cons.has_pairs):
-        return out, infeasible
-    for i in range(n):
+        return out, np.zeros(len(heading), dtype=bool)
+
+    def margin_of(i: int, rows=slice(None)) -> np.ndarray:
         others_idx = [j for j in range(n) if j != i]
-        others = advance(s[:, others_idx], out[:, others_idx], fleet.step_length[others_idx])
-        m0 = waypoint_margin(s[:, i], out[:, i : i + 1], i, others, estimate, fleet, cons)[:, 0]
-        bad = np.flatnonzero(~(m0 >= -FEASIBILITY_TOL))
-        if bad.size == 0:
-            continue
-        out[bad, i], infeasible_i = _nearest_feasible(
-            out[bad, i], heading[bad, i], s[bad, i], i, others[bad], estimate[bad], fleet, cons
-        )
-        infeasible[bad] |= infeasible_i
+        others = advance(s[rows][:, others_idx], out[rows][:, others_idx], fleet.step_length[others_idx])
+        return waypoint_margin(s[rows, i], out[rows, i : i + 1], i, others, estimate[rows], fleet, cons)[:, 0], others
+
+    for _ in range(SWEEPS if cons.has_pairs and n > 1 else 1):
+        moved = False
+        for i in range(n):
+            m0, others = margin_of(i)
+            bad = np.flatnonzero(~(m0 >= -FEASIBILITY_TOL))
+            if bad.size == 0:
+                continue
+            moved = True
+            out[bad, i], _ = _nearest_feasible(
+                target[bad, i], heading[bad, i], s[bad, i], i, others[bad], estimate[bad], fleet, cons
+            )
+        if not moved:
+            break
+    # The flag describes the waypoints finally chosen, all UAVs together.
+    infeasible = np.zeros(len(heading), dtype=bool)
+    for i in range(n):
+        infeasible |= ~(margin_of(i)[0] >= -FEASIBILITY_TOL)
     return out, infeasible
 
 
