@@ -160,7 +160,7 @@ def test_every_column_of_trajectory_csv_is_reproduced(tmp_path, crit, capsys):
             assert f(row, f"z{j}") == pytest.approx(want_z, rel=0, abs=1e-9)
         # EKF update with FilterPy on the file's z
         z = np.array([[f(row, f"z{j}")] for j in range(2, n + 1)])
-        ekf.update(z, lambda x: jac((x[0, 0], x[1, 0]), s), lambda x: hx(x, s))
+        ekf.update(z, lambda x, s: jac((x[0, 0], x[1, 0]), s), hx, args=(s,), hx_args=(s,))
         got = [f(row, c) for c in ("est_x", "est_y", "cov_xx", "cov_xy", "cov_yy")]
         want = [ekf.x[0, 0], ekf.x[1, 0], ekf.P[0, 0], 0.5 * (ekf.P[0, 1] + ekf.P[1, 0]), ekf.P[1, 1]]
         np.testing.assert_allclose(got, want, rtol=1e-9)

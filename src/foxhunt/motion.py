@@ -214,8 +214,8 @@ def steer(
             out[bad, i], _ = _nearest_feasible(
                 target[bad, i], heading[bad, i], s[bad, i], i, others[bad], estimate[bad], fleet, cons
             )
-        if not moved:
-            break
+        if not moved:  # every waypoint was just checked against the final others
+            return out, np.zeros(len(heading), dtype=bool)
     # The flag describes the waypoints finally chosen, all UAVs together.
     infeasible = np.zeros(len(heading), dtype=bool)
     for i in range(n):
