@@ -169,7 +169,7 @@ def test_run_summary_has_the_resolved_scenario_and_final_numbers(run_default, sc
     assert sc["estimator"]["process_noise"] == 0.0
     assert sc["planner"] == {"method": "gradient", "criterion": "D"}
     assert summary["seed"] == 0
-    assert summary["foxhunt_version"] == foxhunt.__version__
+    assert summary["version"] == foxhunt.__version__
     last = dict(zip(header, rows[-1]))
     err = math.hypot(float(last["est_x"]) - float(last["true_x"]), float(last["est_y"]) - float(last["true_y"]))
     assert summary["final_error"] == pytest.approx(err, rel=1e-12)
@@ -177,7 +177,7 @@ def test_run_summary_has_the_resolved_scenario_and_final_numbers(run_default, sc
         math.sqrt(float(last["cov_xx"]) + float(last["cov_yy"])), rel=1e-12
     )
     assert summary["final_bound"] == float(last["bound"])
-    assert summary["run_time_s"] > 0 and math.isfinite(summary["run_time_s"])
+    assert summary["run_time"] > 0 and math.isfinite(summary["run_time"])
 
 
 def test_run_writes_png_plots(run_default):

@@ -147,7 +147,7 @@ def cmd_run(args) -> int:
     io.write_csv(out / "trajectory.csv", io.trajectory_columns(problem.n_uav), rows)
     final_error = float(np.linalg.norm(tr.est[0, -1] - problem.truth))
     summary = {
-        "foxhunt_version": __version__,
+        "version": __version__,
         "scenario": sc.to_dict(),
         "seed": sc.seed,
         "run_index": args.run_index,
@@ -158,7 +158,7 @@ def cmd_run(args) -> int:
         "final_sqrt_trace_p": float(np.sqrt(np.trace(tr.cov[0, -1]))),
         "final_bound": float(tr.bound[0, -1]),
         "infeasible_steps": int(tr.infeasible[0].sum()),
-        "run_time_s": res.run_seconds,
+        "run_time": res.run_seconds,
     }
     title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"
     fig_tr, fig_err = plots.run_figures(
@@ -203,13 +203,13 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> 
         panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
     plots.save_figure(plots.trajectories_figure(panels, problem.truth, problem.constraints), out / "trajectories.png")
     io.write_json(out / "summary.json", {
-        "foxhunt_version": __version__,
+        "version": __version__,
         "scenario": sc.to_dict(),
         "seed": sc.seed,
         "runs": runs,
         "anees_95_interval": list(interval),
         "configs": rows,
-        "run_time_s": time.perf_counter() - t_start,
+        "run_time": time.perf_counter() - t_start,
     })
     print(format_table(rows))
     print(f"{len(rows)} configurations x {runs} runs -> {out}/")

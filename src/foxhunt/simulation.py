@@ -274,6 +274,6 @@ def summarize(result: SimResult, problem: Problem, threshold: float = 50.0) -> d
         f"first_time_rmse_below_{threshold:g}m": metrics.first_time_below(tab["rmse"], tab["t"], threshold),
         "plan_us_per_run_step": 1e6 * result.plan_seconds / run_steps,
         "plan_ms_per_step": 1e3 * result.plan_seconds / problem.steps,
-        "run_seconds": result.run_seconds,
+        "run_time": result.run_seconds,
         "infeasible_run_steps": result.sums.infeasible,
     }
