@@ -39,9 +39,11 @@ def plot_trajectories(
     constraints: Constraints | None = None,
     ellipses: int = 6,
     title: str | None = None,
+    zoom: bool = True,
 ) -> None:
     """UAV tracks positions (K+1, N, 2), the estimate est (K+1, 2) with 95 % ellipses
-    from cov (K+1, 2, 2) at `ellipses` steps, the truth (2,) [m]."""
+    from cov (K+1, 2, 2) at `ellipses` steps, the truth (2,) [m]; with `zoom`, an inset
+    around the final estimate (ellipses at K/2, 3K/4 and K) when they are too small to see."""
     n = positions.shape[1]
     for i in range(n):
         line = ax.plot(positions[:, i, 0], positions[:, i, 1], lw=1.2, label=f"UAV {i + 1}")[0]
@@ -67,6 +69,29 @@ def plot_trajectories(
     ax.set_ylabel("north [m]")
     if title:
         ax.set_title(title, fontsize=9)
+    if zoom and len(est) > 2:
+        _zoom_on_the_estimate(ax, est, cov, truth)
+
+
+def _zoom_on_the_estimate(ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> None:
+    """An inset around the final estimate, where the late ellipses would be too small to see."""
+    half = 3.0 * np.sqrt(CHI2_95_2DOF * np.linalg.eigvalsh(cov[-1])[-1]) + np.linalg.norm(est[-1] - truth)
+    xlim, ylim = ax.get_xlim(), ax.get_ylim()
+    if half > 0.02 * max(xlim[1] - xlim[0], ylim[1] - ylim[0]):
+        return  # the ellipses are visible as they are
+    ins = ax.inset_axes([0.66, 0.66, 0.32, 0.32])
+    rel = est - truth  # the inset is in metres from the emitter, so its ticks stay short
+    k = len(est) - 1
+    for j, kk in enumerate(sorted({k // 2, (3 * k) // 4, k})):
+        error_ellipse(ins, rel[kk], cov[kk], color="C3", lw=0.8, alpha=0.4 + 0.3 * j)
+    ins.plot(rel[:, 0], rel[:, 1], ".-", color="0.5", ms=2, lw=0.6)
+    ins.plot(0.0, 0.0, "*", color="k", ms=9)
+    ins.set_xlim(rel[-1, 0] - half, rel[-1, 0] + half)
+    ins.set_ylim(rel[-1, 1] - half, rel[-1, 1] + half)
+    ins.set_aspect("equal")
+    ins.locator_params(nbins=3)
+    ins.tick_params(labelsize=6)
+    ins.set_title("from the emitter [m]", fontsize=7)
 
 
 def plot_error_vs_bound(
