@@ -118,10 +118,11 @@ def format_table(rows: list[dict], threshold: float = RMSE_THRESHOLD) -> str:
     return "\n".join(lines)
 
 
-def _progress_bar(total: int, enabled: bool):
+def _progress_bar(total: int, enabled: bool, desc: str):
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="step", disable=None if enabled else True, file=sys.stderr, dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit="step", disable=None if enabled else True, file=sys.stderr,
+                dynamic_ncols=True)
 
 
 def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None) -> Scenario:
@@ -177,7 +178,7 @@ def cmd_run(args) -> int:
 def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> list[dict]:
     t_start = time.perf_counter()
     problem = Problem.from_scenario(sc)
-    bar = _progress_bar(len(configs) * problem.steps, progress)
+    bar = _progress_bar(len(configs) * problem.steps, progress, f"{len(configs)} configs x {runs} runs")
     try:
         results = montecarlo(problem, configs, runs, progress=bar.update)
     finally:
