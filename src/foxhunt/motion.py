@@ -60,8 +60,18 @@ class Fleet:
 
     @property
     def turn_radius(self) -> np.ndarray:
-        """v / omega_max (N,) [m]."""
+        """v / omega_max (N,) [m], the continuous-time turn radius."""
         return self.speed / self.max_turn_rate
+
+    @property
+    def loiter_half_turn(self) -> np.ndarray:
+        """Delta / 2 = min(omega_max T, pi) / 2 (N,) [rad] (see the module doc)."""
+        return 0.5 * np.minimum(self.max_turn, np.pi)
+
+    @property
+    def loiter_radius(self) -> np.ndarray:
+        """v T / (2 sin(Delta / 2)) (N,) [m], circumradius of the full-rate turn polygon."""
+        return self.step_length / (2.0 * np.sin(self.loiter_half_turn))
 
 
 @dataclass(frozen=True)
@@ -161,9 +171,7 @@ def waypoint_margin(
     UAVs' next waypoints, estimate (M, 2). -> (M, G).
     """
     pos = advance(s_i[:, None, :], heading, np.asarray(fleet.step_length[i]))
-    half = 0.5 * min(fleet.max_turn[i], np.pi)
-    loiter_radius = fleet.step_length[i] / (2.0 * np.sin(half))  # circumradius of the loiter polygon
-    zm = zone_margin(pos, heading, loiter_radius, estimate[:, None, :], cons, half)
+    zm = zone_margin(pos, heading, fleet.loiter_radius[i], estimate[:, None, :], cons, fleet.loiter_half_turn[i])
     pm = pair_margin(pos, others[:, None, :, :], cons)
     return np.minimum(zm, pm)
 
@@ -198,10 +206,11 @@ def steer(
     if not (cons.has_zones or cons.has_pairs):
         return out, np.zeros(len(heading), dtype=bool)
 
-    def margin_of(i: int, rows=slice(None)) -> np.ndarray:
+    def margin_of(i: int) -> tuple[np.ndarray, np.ndarray]:
+        """UAV i's margin (M,) against the others' current choices, and their waypoints (M, N-1, 2)."""
         others_idx = [j for j in range(n) if j != i]
-        others = advance(s[rows][:, others_idx], out[rows][:, others_idx], fleet.step_length[others_idx])
-        return waypoint_margin(s[rows, i], out[rows, i : i + 1], i, others, estimate[rows], fleet, cons)[:, 0], others
+        others = advance(s[:, others_idx], out[:, others_idx], fleet.step_length[others_idx])
+        return waypoint_margin(s[:, i], out[:, i : i + 1], i, others, estimate, fleet, cons)[:, 0], others
 
     for _ in range(SWEEPS if cons.has_pairs and n > 1 else 1):
         moved = False
