@@ -30,20 +30,19 @@ class ScenarioError(ValueError):
     """Bad scenario input; the message is one line naming the file and key."""
 
 
-def _two_items(v: Any) -> Any:
-    if not isinstance(v, list) or len(v) != 2:
-        raise ValueError(f"must be two numbers [x, y], got {v!r}")
-    return v
+def _exactly_two(what: str):
+    """A before-validator: a list of exactly two `what`, with a message saying so."""
+
+    def check(v: Any) -> Any:
+        if not isinstance(v, list) or len(v) != 2:
+            raise ValueError(f"must be {what}, got {v!r}")
+        return v
+
+    return BeforeValidator(check)
 
 
-def _two_rows(v: Any) -> Any:
-    if not isinstance(v, list) or len(v) != 2:
-        raise ValueError(f"must be two rows [[.., ..], [.., ..]], got {v!r}")
-    return v
-
-
-Vec2 = Annotated[list[float], BeforeValidator(_two_items)]
-Mat2 = Annotated[list[Vec2], BeforeValidator(_two_rows)]
+Vec2 = Annotated[list[float], _exactly_two("two numbers [x, y]")]
+Mat2 = Annotated[list[Vec2], _exactly_two("two rows [[.., ..], [.., ..]]")]
 PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
 
