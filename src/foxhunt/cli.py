@@ -106,7 +106,7 @@ def _fmt(x, spec: str) -> str:
 
 def format_table(rows: list[dict], threshold: float = RMSE_THRESHOLD) -> str:
     """The comparison table (Markdown) of `summarize` rows."""
-    key = f"first_time_rmse_below_{threshold:g}m"
+    key = metrics.first_time_key(threshold)
     head = ["config", "final RMSE [m]", "final bound [m]", "RMSE/bound", "final ANEES",
             f"first t RMSE<{threshold:g} m [s]", "plan [µs/run-step]", "plan [ms/step]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---:" if i else ":---" for i in range(len(head))) + "|"]

@@ -51,9 +51,9 @@ class MetricSums:
     infeasible: int = 0  # run-steps flagged infeasible
 
     @classmethod
-    def zeros(cls, steps: int) -> "MetricSums":
+    def zeros(cls, steps: int, runs: int = 0) -> "MetricSums":
         z = np.zeros(steps + 1)
-        return cls(0, z.copy(), z.copy(), z.copy(), z.copy())
+        return cls(runs, z.copy(), z.copy(), z.copy(), z.copy())
 
     def add(self, k: int, est, cov, truth, info) -> None:
         """Add runs' step-k values; est (M, 2), cov (M, 2, 2), truth (M, 2), info (M, 2, 2)."""
@@ -92,6 +92,11 @@ def anees_interval(runs: int, dim: int = 2, level: float = 0.95) -> tuple[float,
     dof = dim * runs
     a = (1.0 - level) / 2.0
     return float(stats.chi2.ppf(a, dof) / dof), float(stats.chi2.ppf(1.0 - a, dof) / dof)
+
+
+def first_time_key(threshold: float) -> str:
+    """The summary key of first_time_below for the RMSE, e.g. 'first_time_rmse_below_50m'."""
+    return f"first_time_rmse_below_{threshold:g}m"
 
 
 def first_time_below(values: np.ndarray, t: np.ndarray, threshold: float) -> float | None:

@@ -166,8 +166,7 @@ def simulate(
         initial_headings=psi.copy(),
     )
 
-    sums = metrics.MetricSums.zeros(kk)
-    sums.runs = m
+    sums = metrics.MetricSums.zeros(kk, runs=m)
     sums.add(0, est, cov, truth, info)
     tr = None
     if keep_trajectories:
@@ -271,7 +270,7 @@ def summarize(result: SimResult, problem: Problem, threshold: float = 50.0) -> d
         "final_bound": float(tab["bound"][-1]),
         "final_anees": float(tab["anees"][-1]),
         "final_mean_sqrt_trace_p": float(tab["mean_sqrt_trace_p"][-1]),
-        f"first_time_rmse_below_{threshold:g}m": metrics.first_time_below(tab["rmse"], tab["t"], threshold),
+        metrics.first_time_key(threshold): metrics.first_time_below(tab["rmse"], tab["t"], threshold),
         "plan_us_per_run_step": 1e6 * result.plan_seconds / run_steps,
         "plan_ms_per_step": 1e3 * result.plan_seconds / problem.steps,
         "run_time": result.run_seconds,
