@@ -95,12 +95,24 @@ def criterion_gradient(
     Returns value (M,) and grad (M, N, 2) [criterion units per m] (see module doc).
     """
     u, rng = measurement.unit_vectors(p_hat, s, z_uav, z_e)
-    h = u[..., :1, :] - u[..., 1:, :]
+    h = measurement.jacobian_from_units(u)
     p_post = posterior_covariance(p_prior, h, r)
     value, dj = get_criterion(name)(p_post)
-    w = p_post @ dj @ p_post
-    b = psd_solve(np.broadcast_to(r, h.shape[:-2] + r.shape), h @ w)  # R^-1 H W, (M, N-1, 2)
-    c = np.concatenate([np.sum(b, axis=-2, keepdims=True), -b], axis=-2)  # (M, N, 2)
-    g = (np.eye(2) - u[..., :, None] * u[..., None, :]) / rng[..., None, None]  # G^i (M, N, 2, 2)
-    grad = 2.0 * (g @ c[..., None])[..., 0]
-    return value, grad
+    # W = P+ (dJ/dP+) P+ entry by entry (both symmetric 2x2)
+    a, b, d = p_post[..., 0, 0], p_post[..., 0, 1], p_post[..., 1, 1]
+    d00, d01, d11 = dj[..., 0, 0], dj[..., 0, 1], dj[..., 1, 1]
+    pd00, pd01 = a * d00 + b * d01, a * d01 + b * d11  # rows of P+ dJ
+    pd10, pd11 = b * d00 + d * d01, b * d01 + d * d11
+    w00, w01, w11 = pd00 * a + pd01 * b, pd00 * b + pd01 * d, pd10 * b + pd11 * d
+    hx, hy = h[..., 0], h[..., 1]  # (M, N-1)
+    hw = np.stack([hx * w00[..., None] + hy * w01[..., None], hx * w01[..., None] + hy * w11[..., None]], axis=-1)
+    if r.shape[-1] == 1:
+        bw = hw / r[..., 0, 0]  # R^-1 H W, (M, 1, 2)
+    else:
+        bw = psd_solve(np.broadcast_to(r, hw.shape[:-2] + r.shape), hw)
+    c = np.concatenate([np.sum(bw, axis=-2, keepdims=True), -bw], axis=-2)  # (M, N, 2)
+    # G^i c^i = (c^i - u^i (u^i . c^i)) / r^i
+    ux, uy, cx, cy = u[..., 0], u[..., 1], c[..., 0], c[..., 1]
+    uc = ux * cx + uy * cy
+    grad = np.stack([(cx - ux * uc) / rng, (cy - uy * uc) / rng], axis=-1)
+    return value, 2.0 * grad

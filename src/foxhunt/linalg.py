@@ -25,15 +25,59 @@ def psd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.solve(s, b)
 
 
+def sym2(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    """The symmetric 2x2 matrices [[xx, xy], [xy, yy]] from their entries (...) -> (..., 2, 2)."""
+    xx, xy, yy = np.broadcast_arrays(xx, xy, yy)
+    out = np.empty(xx.shape + (2, 2))
+    out[..., 0, 0] = xx
+    out[..., 0, 1] = xy
+    out[..., 1, 0] = xy
+    out[..., 1, 1] = yy
+    return out
+
+
+def _is_rank1_2x2(p: np.ndarray, h: np.ndarray) -> bool:
+    """A 2-D state and a single measurement: the closed forms below apply."""
+    return p.shape[-2:] == (2, 2) and h.shape[-2:] == (1, 2)
+
+
 def joseph_update(p: np.ndarray, k: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Joseph-form covariance update, symmetrized.
 
     P+ = (I - K H) P (I - K H)^T + K R K^T, valid for any gain K.
     p (..., n, n), k (..., n, m), h (..., m, n), r (..., m, m) -> (..., n, n).
+    For n = 2, m = 1 (two UAVs) it is evaluated entry by entry in closed form
+    (the same products, without general matmul), else with matmul.
     """
+    if _is_rank1_2x2(p, h):
+        return _joseph_update_2x1(p, k, h, r)
+    return _joseph_update_matmul(p, k, h, r)
+
+
+def _joseph_update_matmul(p, k, h, r):
     n = p.shape[-1]
     a = np.eye(n) - k @ h
     return symmetrize(a @ p @ np.swapaxes(a, -1, -2) + k @ r @ np.swapaxes(k, -1, -2))
+
+
+def _joseph_update_2x1(p, k, h, r):
+    """joseph_update for P (..., 2, 2), K (..., 2, 1), H (..., 1, 2), R (..., 1, 1).
+
+    A = I - K H = [[1 - k0 h0, -k0 h1], [-k1 h0, 1 - k1 h1]];  P+ = A P A^T + r K K^T,
+    with the off-diagonal the mean of (A P A^T)_01 and (A P A^T)_10 (symmetrized).
+    """
+    a, b, d = p[..., 0, 0], p[..., 0, 1], p[..., 1, 1]
+    k0, k1 = k[..., 0, 0], k[..., 1, 0]
+    h0, h1 = h[..., 0, 0], h[..., 0, 1]
+    rr = r[..., 0, 0]
+    a00, a01, a10, a11 = 1.0 - k0 * h0, -k0 * h1, -k1 * h0, 1.0 - k1 * h1
+    ap00, ap01 = a00 * a + a01 * b, a00 * b + a01 * d  # rows of A P
+    ap10, ap11 = a10 * a + a11 * b, a10 * b + a11 * d
+    rk0, rk1 = rr * k0, rr * k1
+    xx = ap00 * a00 + ap01 * a01 + rk0 * k0
+    xy = 0.5 * ((ap00 * a10 + ap01 * a11) + (ap10 * a00 + ap11 * a01)) + rk0 * k1
+    yy = ap10 * a10 + ap11 * a11 + rk1 * k1
+    return sym2(xx, xy, yy)
 
 
 def posterior_covariance(p: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -41,10 +85,27 @@ def posterior_covariance(p: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndar
 
     P+ = P - P H^T (H P H^T + R)^-1 H P = (P^-1 + H^T R^-1 H)^-1, symmetrized.
     p (..., n, n), h (..., m, n), r (..., m, m) -> (..., n, n).
+    For n = 2, m = 1: with g = P h^T and the scalar S = h g + r,
+    P+ = P - g g^T / S entry by entry; else with matmul and psd_solve.
     """
+    if _is_rank1_2x2(p, h):
+        return _posterior_covariance_2x1(p, h, r)
+    return _posterior_covariance_matmul(p, h, r)
+
+
+def _posterior_covariance_matmul(p, h, r):
     hp = h @ p
     s = hp @ np.swapaxes(h, -1, -2) + r
     return symmetrize(p - np.swapaxes(hp, -1, -2) @ psd_solve(s, hp))
+
+
+def _posterior_covariance_2x1(p, h, r):
+    a, b, d = p[..., 0, 0], p[..., 0, 1], p[..., 1, 1]
+    h0, h1 = h[..., 0, 0], h[..., 0, 1]
+    g0, g1 = a * h0 + b * h1, b * h0 + d * h1  # P h^T
+    s = h0 * g0 + h1 * g1 + r[..., 0, 0]
+    q0, q1 = g0 / s, g1 / s
+    return sym2(a - g0 * q0, b - 0.5 * (g0 * q1 + g1 * q0), d - g1 * q1)
 
 
 def det2(a: np.ndarray) -> np.ndarray:
@@ -63,8 +124,25 @@ def inv2(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def trace_inv2(a: np.ndarray) -> np.ndarray:
+    """trace(A^-1) = (a00 + a11) / det A of 2x2 matrices; a (..., 2, 2) -> (...)."""
+    return (a[..., 0, 0] + a[..., 1, 1]) / det2(a)
+
+
+def quad_inv2(a: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """e^T A^-1 e for symmetric 2x2 A without forming A^-1; a (..., 2, 2), e (..., 2) -> (...).
+
+    With A = [[p, q], [q, r]]: (r e0^2 - 2 q e0 e1 + p e1^2) / det A.
+    """
+    e0, e1 = e[..., 0], e[..., 1]
+    num = a[..., 1, 1] * e0 * e0 - 2.0 * a[..., 0, 1] * e0 * e1 + a[..., 0, 0] * e1 * e1
+    return num / det2(a)
+
+
 def trace(a: np.ndarray) -> np.ndarray:
     """Trace over the last two axes; a (..., n, n) -> (...)."""
+    if a.shape[-2:] == (2, 2):  # np.trace is slow on stacks of small matrices
+        return a[..., 0, 0] + a[..., 1, 1]
     return np.trace(a, axis1=-2, axis2=-1)
 
 

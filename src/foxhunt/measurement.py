@@ -17,9 +17,16 @@ def slant_ranges(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0
 
     Altitudes enter exactly; z^i = z_e is the plain 2-D model.
     """
-    d = p[..., None, :] - s
-    dz = np.asarray(z_uav, dtype=float) - z_e
-    return np.sqrt(np.sum(d * d, axis=-1) + dz * dz)
+    return _norm3(p[..., None, :] - s, np.asarray(z_uav, dtype=float) - z_e)
+
+
+def _norm3(d: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    """sqrt(dx^2 + dy^2 + dz^2); d (..., 2), dz broadcast to d[..., 0].
+
+    Entry by entry, not np.sum over the last axis (a reduction over length 2 is slow).
+    """
+    dx, dy = d[..., 0], d[..., 1]
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 def range_differences(r: np.ndarray) -> np.ndarray:
@@ -38,13 +45,18 @@ def unit_vectors(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0
     Returns u (M, N, 2) [1] and the slant ranges r (M, N) [m].
     """
     d = p[..., None, :] - s
-    r = slant_ranges(p, s, z_uav, z_e)
+    r = _norm3(d, np.asarray(z_uav, dtype=float) - z_e)
     return d / r[..., None], r
 
 
 def jacobian(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0.0) -> np.ndarray:
     """Jacobian of h with respect to p: row j is u^1 - u^j; -> H (M, N-1, 2) [1]."""
     u, _ = unit_vectors(p, s, z_uav, z_e)
+    return jacobian_from_units(u)
+
+
+def jacobian_from_units(u: np.ndarray) -> np.ndarray:
+    """H from the unit vectors u (M, N, 2) of `unit_vectors`: row j is u^1 - u^j; -> (M, N-1, 2)."""
     return u[..., :1, :] - u[..., 1:, :]
 
 

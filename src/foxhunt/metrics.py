@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from .linalg import inv2, psd_solve, trace
+from .linalg import quad_inv2, trace, trace_inv2
 
 COLUMNS = ("k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p")
 
@@ -20,23 +20,33 @@ COLUMNS = ("k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p")
 def squared_error(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """|p_hat - p|^2; est, truth (M, 2) [m] -> (M,) [m^2]."""
     e = est - truth
-    return np.sum(e * e, axis=-1)
+    ex, ey = e[..., 0], e[..., 1]
+    return ex * ex + ey * ey
 
 
 def nees(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """(p_hat - p)^T P^-1 (p_hat - p); est (M, 2), cov (M, 2, 2), truth (M, 2) -> (M,) [1]."""
-    e = (est - truth)[..., None]
-    return np.sum(e * psd_solve(cov, e), axis=(-2, -1))
+    return quad_inv2(cov, est - truth)
 
 
 def information_step(info: np.ndarray, h: np.ndarray, r_inv: np.ndarray) -> np.ndarray:
     """J_k = J_{k-1} + H^T R^-1 H; info (M, 2, 2) [1/m^2], h (M, N-1, 2) at the truth, r_inv (N-1, N-1)."""
+    if h.shape[-2] == 1:  # N = 2: J += w h^T h with the scalar w = R^-1, entry by entry
+        w = r_inv[..., 0, 0]
+        hx, hy = h[..., 0, 0], h[..., 0, 1]
+        whx = w * hx
+        out = info.copy()
+        out[..., 0, 0] += whx * hx
+        out[..., 0, 1] += whx * hy
+        out[..., 1, 0] += whx * hy
+        out[..., 1, 1] += w * hy * hy
+        return out
     return info + np.swapaxes(h, -1, -2) @ r_inv @ h
 
 
 def bound_trace(info: np.ndarray) -> np.ndarray:
     """trace J^-1 per run; info (M, 2, 2) -> (M,) [m^2]."""
-    return trace(inv2(info))
+    return trace_inv2(info)
 
 
 @dataclass

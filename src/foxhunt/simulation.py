@@ -191,19 +191,20 @@ def simulate(
         psi, infeasible = motion.steer(desired, psi, s, est, fleet, cons)
         s = motion.advance(s, psi, fleet.step_length)
         plan_seconds += time.perf_counter() - t0
-        crit = criteria.criterion_value(criterion, cov_prior, est, s, alt, z_e, r)
+        if tr is not None:  # only recorded, so only computed when kept
+            tr.criterion[:, k] = criteria.criterion_value(criterion, cov_prior, est, s, alt, z_e, r)
 
-        z = measurement.measure(measurement.slant_ranges(truth, s, alt, z_e), noise[:, k - 1], c)
+        u_true, r_true = measurement.unit_vectors(truth, s, alt, z_e)  # for z and for J
+        z = measurement.measure(r_true, noise[:, k - 1], c)
         upd = estimators.ekf_update(est, cov_prior, z, s, alt, z_e, r)
         est, cov = upd.mean, upd.cov
-        info = metrics.information_step(info, measurement.jacobian(truth, s, alt, z_e), r_inv)
+        info = metrics.information_step(info, measurement.jacobian_from_units(u_true), r_inv)
 
         sums.add(k, est, cov, truth, info)
         sums.infeasible += int(infeasible.sum())
         if tr is not None:
             _record(tr, k, s, psi, est, cov, info)
             tr.z[:, k] = z
-            tr.criterion[:, k] = crit
             tr.nis[:, k] = estimators.normalized_innovation_squared(upd.innovation, upd.innovation_cov)
             tr.infeasible[:, k] = infeasible
         if progress is not None:
