@@ -169,7 +169,18 @@ def eig2_max(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap angles [rad] to [-pi, pi)."""
-    w = (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
-    # Just below -pi the modulo rounds up to 2 pi, which would give +pi.
-    return np.where(w >= np.pi, w - 2.0 * np.pi, w)
+    """Wrap angles [rad] to [-pi, pi).
+
+    a - 2 pi floor((a + pi) / 2 pi), which leaves angles already in range
+    bit for bit unchanged (and is several times faster than the float modulo);
+    the last two lines move what rounding puts just outside the range back in.
+    """
+    a = np.asarray(a, dtype=float)
+    w = a - _TWO_PI * np.floor((a + np.pi) * _INV_TWO_PI)
+    w -= _TWO_PI * (w >= np.pi)  # w - 0.0 is w exactly
+    w += _TWO_PI * (w < -np.pi)
+    return w
+
+
+_TWO_PI = 2.0 * np.pi
+_INV_TWO_PI = 1.0 / _TWO_PI

@@ -96,7 +96,16 @@ class Constraints:
 
 def advance(s: np.ndarray, heading: np.ndarray, step_length: np.ndarray) -> np.ndarray:
     """s_k = s_{k-1} + v T [cos psi_k, sin psi_k]; s (..., 2), heading (...), step_length broadcast to heading."""
-    return s + step_length[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    return _advance_cs(s, np.cos(heading), np.sin(heading), step_length)
+
+
+def _advance_cs(s: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray, step_length: np.ndarray) -> np.ndarray:
+    """advance() from the cosines and sines of the headings, entry by entry."""
+    step_length = np.asarray(step_length)
+    out = np.empty(np.broadcast_shapes(s.shape, np.shape(cos_h) + (2,)))
+    out[..., 0] = s[..., 0] + step_length * cos_h
+    out[..., 1] = s[..., 1] + step_length * sin_h
+    return out
 
 
 def clamp_heading(desired: np.ndarray, current: np.ndarray, max_turn: np.ndarray) -> np.ndarray:
@@ -123,21 +132,35 @@ def zone_margin(
     """
     if not cons.has_zones:
         return np.full(np.shape(heading), np.inf)
-    radius = np.broadcast_to(radius, np.shape(heading))
-    best = np.full(np.shape(heading), -np.inf)
+    return _zone_margin_cs(pos, np.cos(heading), np.sin(heading), radius, estimate, cons, half_turn)
+
+
+def _zone_margin_cs(pos, cos_h, sin_h, radius, estimate, cons, half_turn=0.0):
+    """zone_margin() from the cosines and sines of the headings (cons has zones)."""
+    radius = np.broadcast_to(radius, np.shape(cos_h))
+    px, py = pos[..., 0], pos[..., 1]
+    # n(heading +- half_turn) by the angle-addition formulas: one sin and cos for both sides
+    sin_d, cos_d = np.sin(half_turn), np.cos(half_turn)
+    sc, cs, cc, ss = sin_h * cos_d, cos_h * sin_d, cos_h * cos_d, sin_h * sin_d
+    best = np.full(np.shape(cos_h), -np.inf)
     for side in (1.0, -1.0):
-        a = heading + side * half_turn
-        normal = np.stack([-np.sin(a), np.cos(a)], axis=-1)
-        c = pos + side * radius[..., None] * normal
-        m = np.full(np.shape(heading), np.inf)
+        sin_a, cos_a = sc + side * cs, cc - side * ss  # sin, cos of heading + side half_turn
+        sr = side * radius
+        cx, cy = px - sr * sin_a, py + sr * cos_a  # pos + side radius n(a), entry by entry
+        m = np.full(np.shape(cos_h), np.inf)
         if cons.standoff:
-            m = np.minimum(m, np.linalg.norm(c - estimate, axis=-1) - (cons.standoff + radius))
+            ex, ey = cx - estimate[..., 0], cy - estimate[..., 1]
+            m = np.minimum(m, np.sqrt(ex * ex + ey * ey) - (cons.standoff + radius))
         if len(cons.no_fly_radii):
-            d = np.linalg.norm(c[..., None, :] - cons.no_fly_centers, axis=-1)
+            zx = cx[..., None] - cons.no_fly_centers[:, 0]
+            zy = cy[..., None] - cons.no_fly_centers[:, 1]
+            d = np.sqrt(zx * zx + zy * zy)
             m = np.minimum(m, np.min(d - cons.no_fly_radii, axis=-1) - radius)
         if cons.area is not None:
             lo, hi = cons.area
-            inside = np.minimum(np.min(c - lo, axis=-1), np.min(hi - c, axis=-1)) - radius
+            inside = np.minimum(
+                np.minimum(cx - lo[0], cy - lo[1]), np.minimum(hi[0] - cx, hi[1] - cy)
+            ) - radius
             m = np.minimum(m, inside)
         best = np.maximum(best, m)
     return best
@@ -147,13 +170,16 @@ def pair_margin(pos: np.ndarray, others: np.ndarray, cons: Constraints) -> np.nd
     """Smallest separation margin [m] of positions pos (..., 2) to others (..., J, 2); -> (...)."""
     if not cons.has_pairs or others.shape[-2] == 0:
         return np.full(pos.shape[:-1], np.inf)
-    d = np.linalg.norm(pos[..., None, :] - others, axis=-1)
-    m = np.full(d.shape, np.inf)
-    if cons.min_separation is not None:
-        m = np.minimum(m, d - cons.min_separation)
-    if cons.max_separation is not None:
-        m = np.minimum(m, cons.max_separation - d)
-    return np.min(m, axis=-1)
+    dx = pos[..., None, 0] - others[..., 0]
+    dy = pos[..., None, 1] - others[..., 1]
+    d = np.sqrt(dx * dx + dy * dy)
+    if cons.min_separation is not None and cons.max_separation is not None:
+        m = np.minimum(d - cons.min_separation, cons.max_separation - d)
+    elif cons.min_separation is not None:
+        m = d - cons.min_separation
+    else:
+        m = cons.max_separation - d
+    return m[..., 0] if m.shape[-1] == 1 else np.min(m, axis=-1)
 
 
 def waypoint_margin(
@@ -200,11 +226,61 @@ def steer(
     desired, heading (M, N) [rad]; s (M, N, 2) [m]; estimate (M, 2) [m].
     Returns headings (M, N) [rad] and infeasible (M,) bool.
     """
-    n = fleet.n
+    out, _, infeasible = steer_and_advance(desired, heading, s, estimate, fleet, cons)
+    return out, infeasible
+
+
+def steer_and_advance(
+    desired: np.ndarray,
+    heading: np.ndarray,
+    s: np.ndarray,
+    estimate: np.ndarray,
+    fleet: Fleet,
+    cons: Constraints,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """steer() and then advance(): headings (M, N) [rad], next positions (M, N, 2) [m], infeasible (M,).
+
+    One cosine and sine per heading serve the feasibility check and the move.
+    """
     target = clamp_heading(desired, heading, fleet.max_turn)
-    out = target.copy()
+    infeasible = np.zeros(len(heading), dtype=bool)
+    cos_t, sin_t = np.cos(target), np.sin(target)
+    wp = _advance_cs(s, cos_t, sin_t, fleet.step_length)  # (M, N, 2)
     if not (cons.has_zones or cons.has_pairs):
-        return out, np.zeros(len(heading), dtype=bool)
+        return target, wp, infeasible
+    # Cheap first: all clamped desired waypoints at once. Only the runs where one
+    # of them violates a constraint go through the search below; the runs are
+    # independent, so that gives each run what the search over the whole batch would.
+    ok = _all_margins(wp, cos_t, sin_t, estimate, fleet, cons) >= -FEASIBILITY_TOL
+    todo = np.flatnonzero(~np.all(ok, axis=-1))
+    if todo.size == 0:
+        return target, wp, infeasible
+    out = target.copy()
+    out[todo], infeasible[todo] = _steer_search(target[todo], heading[todo], s[todo], estimate[todo], fleet, cons)
+    wp[todo] = advance(s[todo], out[todo], fleet.step_length)
+    return out, wp, infeasible
+
+
+def _all_margins(wp, cos_t, sin_t, estimate, fleet: Fleet, cons: Constraints) -> np.ndarray:
+    """Every UAV's waypoint margin [m], all UAVs at their waypoints wp (M, N, 2); -> (M, N).
+
+    The same margins as `waypoint_margin` with the others at their waypoints in wp;
+    cos_t, sin_t (M, N) of the headings flown there.
+    """
+    n = fleet.n
+    m = np.full(cos_t.shape, np.inf)
+    if cons.has_zones:
+        m = _zone_margin_cs(wp, cos_t, sin_t, fleet.loiter_radius, estimate[:, None, :], cons, fleet.loiter_half_turn)
+    if cons.has_pairs and n > 1:
+        pm = np.stack([pair_margin(wp[:, i], wp[:, [j for j in range(n) if j != i]], cons) for i in range(n)], -1)
+        m = np.minimum(m, pm)
+    return m
+
+
+def _steer_search(target, heading, s, estimate, fleet, cons):
+    """The sequential search of `steer` for runs (B,) with some infeasible clamped waypoint."""
+    n = fleet.n
+    out = target.copy()
 
     def margin_of(i: int) -> tuple[np.ndarray, np.ndarray]:
         """UAV i's margin (M,) against the others' current choices, and their waypoints (M, N-1, 2)."""

@@ -188,8 +188,7 @@ def simulate(
         cov_prior = estimators.ekf_predict(cov, problem.process_noise)
         t0 = time.perf_counter()
         desired = plan.fn(planners.PlanState(k, est, cov_prior, s, psi), ctx)
-        psi, infeasible = motion.steer(desired, psi, s, est, fleet, cons)
-        s = motion.advance(s, psi, fleet.step_length)
+        psi, s, infeasible = motion.steer_and_advance(desired, psi, s, est, fleet, cons)
         plan_seconds += time.perf_counter() - t0
         if tr is not None:  # only recorded, so only computed when kept
             tr.criterion[:, k] = criteria.criterion_value(criterion, cov_prior, est, s, alt, z_e, r)
