@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import criteria, estimators, measurement, metrics, motion, planners
+from . import criteria, estimators, fastloop, measurement, metrics, motion, planners
 from .linalg import inv2
 from .scenario import Scenario
 
@@ -97,8 +97,15 @@ def run_stream(seed: int, run_index: int) -> np.random.Generator:
 
 def toa_noise(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
     """TOA noise of the given runs, (M, K, N) [s]."""
-    shape = (problem.steps, problem.n_uav)
-    return np.stack([problem.sigma_toa * run_stream(problem.seed, int(m)).standard_normal(shape) for m in run_indices])
+    return problem.sigma_toa * standard_normals(problem, run_indices)
+
+
+def standard_normals(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+    """The standard normal draws of the given runs, (M, K, N): toa_noise is sigma_toa times these."""
+    out = np.empty((len(run_indices), problem.steps, problem.n_uav))
+    for row, m in enumerate(run_indices):
+        run_stream(problem.seed, int(m)).standard_normal(out=out[row])
+    return out
 
 
 @dataclass
@@ -138,10 +145,20 @@ def simulate(
     run_indices: np.ndarray | list[int],
     keep_trajectories: bool = True,
     progress: Callable[[int], None] | None = None,
+    backend: str = "numpy",
 ) -> SimResult:
-    """Run the closed loop for the given runs at once (batched over runs)."""
+    """Run the closed loop for the given runs at once (batched over runs).
+
+    backend "numba" runs what foxhunt.fastloop supports (gradient with D, A or E,
+    two UAVs, no trajectories) compiled and on all cores, the rest on numpy;
+    it needs the optional extra `fast`. Its plan_seconds is NaN (not measured).
+    """
     t_start = time.perf_counter()
     run_indices = np.asarray(run_indices, dtype=int)
+    if backend not in ("numpy", "numba"):
+        raise ValueError(f"unknown backend {backend!r}; choose from numpy, numba")
+    if backend == "numba" and fastloop.supports(planner, criterion, problem.n_uav, keep_trajectories):
+        return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
     plan = planners.get_planner(planner)
     criteria.get_criterion(criterion)
     m, n, kk = len(run_indices), problem.n_uav, problem.steps
@@ -217,6 +234,31 @@ def simulate(
         plan_seconds=plan_seconds,
         run_seconds=time.perf_counter() - t_start,
         trajectories=tr,
+    )
+
+
+def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start) -> SimResult:
+    """simulate() on foxhunt.fastloop; runs it hands back (a clamped waypoint infeasible) go to numpy."""
+    kk = problem.steps
+    planners.get_planner(planner)
+    sums_arr, failed = fastloop.closed_loop(
+        problem, criterion, standard_normals(problem, run_indices), motion.FEASIBILITY_TOL
+    )
+    sums = metrics.MetricSums(len(run_indices), *(np.ascontiguousarray(sums_arr[:, j]) for j in range(4)))
+    sums.runs -= int(failed.sum())
+    plan_seconds = float("nan")
+    if failed.any():
+        rest = simulate(problem, planner, criterion, run_indices[failed], keep_trajectories=False)
+        sums = sums.merge(rest.sums)
+    if progress is not None:
+        progress(kk)
+    return SimResult(
+        planner=planner,
+        criterion=criterion,
+        run_indices=run_indices,
+        sums=sums,
+        plan_seconds=plan_seconds,
+        run_seconds=time.perf_counter() - t_start,
     )
 
 

@@ -1,0 +1,96 @@
+"""The numba closed loop (foxhunt.fastloop, backend="numba") against the numpy path.
+
+Metric sums over the same runs must agree to 1e-9 relative (the per-run numbers
+differ only by the rounding of libm against numpy's sin/cos/atan2, and the
+order of the sums over runs). Skipped only when numba is not installed; the
+`test` extra installs it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from foxhunt import fastloop, motion, scenario, simulation
+
+pytest.importorskip("numba")
+
+BASE = scenario.load_scenario("default").model_dump()
+
+
+def problem(duration=60.0, **top):
+    return simulation.Problem.from_scenario(scenario.validate_scenario({**BASE, "duration": duration, **top}))
+
+
+def assert_same_sums(a, b, rtol=1e-9):
+    assert a.runs == b.runs and a.infeasible == b.infeasible
+    for name in ("sq_error", "bound_tr", "nees", "sqrt_trace_p"):
+        x, y = getattr(a, name), getattr(b, name)
+        np.testing.assert_allclose(x, y, rtol=rtol, atol=0, err_msg=name)
+
+
+CASES = {
+    "default": {},
+    # process noise, an emitter above ground, another prior covariance
+    "q_and_altitude": dict(estimator={"method": "ekf", "process_noise": 4.0},
+                           emitter={"position": [6000.0, 8000.0], "altitude": 150.0},
+                           prior={"mean": [4000.0, 6000.0], "covariance": [[4e6, 1e6], [1e6, 9e6]]}),
+    # every kind of constraint present but never binding: the check code runs, no hand-back
+    "all_constraints_loose": dict(constraints={"standoff": 500.0, "min_separation": 100.0, "max_separation": 1e5,
+                                               "no_fly": [{"center": [-9000.0, 0.0], "radius": 100.0}],
+                                               "area": [[-1e5, -1e5], [1e5, 1e5]]}),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("criterion", ["D", "A", "E"])
+def test_numba_sums_equal_numpy(case, criterion):
+    pr = problem(**CASES[case])
+    runs = np.arange(3, 15)
+    got = simulation.simulate(pr, "gradient", criterion, runs, keep_trajectories=False, backend="numba")
+    want = simulation.simulate(pr, "gradient", criterion, runs, keep_trajectories=False)
+    assert_same_sums(got.sums, want.sums)
+    _, failed = fastloop.closed_loop(pr, criterion, simulation.standard_normals(pr, runs), motion.FEASIBILITY_TOL)
+    assert not failed.any()  # all of it ran compiled
+
+
+@pytest.mark.parametrize("constraints", [
+    {"standoff": 1000.0, "min_separation": 1900.0, "max_separation": 2100.0},
+    {"standoff": 1000.0, "no_fly": [{"center": [1000.0, 1500.0], "radius": 600.0}],
+     "area": [[-3000.0, -1000.0], [12000.0, 12000.0]]},
+])
+def test_runs_handed_back_to_numpy_give_the_same_sums(constraints):
+    pr = problem(duration=120.0, constraints=constraints)
+    runs = np.arange(10)
+    _, failed = fastloop.closed_loop(pr, "D", simulation.standard_normals(pr, runs), motion.FEASIBILITY_TOL)
+    assert failed.any()  # the search was needed, so those runs went to numpy
+    got = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
+    want = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False)
+    assert_same_sums(got.sums, want.sums)
+
+
+def test_sums_do_not_depend_on_the_thread_count():
+    import numba
+
+    pr = problem()
+    runs = np.arange(200)  # more than one block of runs
+    z = simulation.standard_normals(pr, runs)
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one, _ = fastloop.closed_loop(pr, "D", z, motion.FEASIBILITY_TOL)
+        numba.set_num_threads(before)
+        many, _ = fastloop.closed_loop(pr, "D", z, motion.FEASIBILITY_TOL)
+    finally:
+        numba.set_num_threads(before)
+    assert np.array_equal(one, many)
+
+
+def test_unsupported_configurations_run_on_numpy():
+    pr = problem(duration=20.0)
+    for planner, criterion, keep in (("orbit", "D", False), ("gradient", "D", True)):
+        got = simulation.simulate(pr, planner, criterion, [0, 1], keep_trajectories=keep, backend="numba")
+        want = simulation.simulate(pr, planner, criterion, [0, 1], keep_trajectories=keep)
+        assert np.array_equal(got.sums.sq_error, want.sums.sq_error)
+    with pytest.raises(ValueError, match="backend"):
+        simulation.simulate(pr, "gradient", "D", [0], backend="cuda")
