@@ -15,7 +15,8 @@ UAVs, standoff and minimum separation active).
    (c) foxhunt batched over those runs,
    checks that all three give the same estimates at every step (to 1e-9
    relative), and prints the ratios against foxhunt batched at M = 10 000
-   measured here.
+   measured here (numpy, and numba when the extra `fast` is installed, whose
+   per-run errors are checked against (c) too).
 
     python benchmarks/bench_closed_loop.py            # the full table (a few minutes)
     python benchmarks/bench_closed_loop.py --quick    # a fast check (M up to 10 000, one repeat)
@@ -34,7 +35,7 @@ import time
 
 import numpy as np
 
-from foxhunt import motion
+from foxhunt import fastloop, motion
 from foxhunt.metrics import MetricSums
 from foxhunt.scenario import load_scenario
 from foxhunt.simulation import Problem, simulate, toa_noise
@@ -50,22 +51,27 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def run_batched(pr: Problem, runs: int, chunk: int) -> tuple[float, MetricSums]:
-    """Wall seconds of runs 0..runs-1 in chunks of at most `chunk` runs, and the merged metric sums."""
-    t0 = time.perf_counter()
+def run_batched(pr: Problem, runs, chunk: int, backend: str = "numpy") -> tuple[float, float, MetricSums]:
+    """Wall and CPU seconds of the given runs (a count or indices) in chunks of at most `chunk` runs,
+    and their merged metric sums."""
+    idx = np.arange(runs) if np.ndim(runs) == 0 else np.asarray(runs)
+    t0, c0 = time.perf_counter(), time.process_time()
     sums = MetricSums.zeros(pr.steps)
-    for start in range(0, runs, chunk):
-        res = simulate(pr, PLANNER, CRITERION, np.arange(start, min(runs, start + chunk)), keep_trajectories=False)
+    for start in range(0, len(idx), chunk):
+        res = simulate(pr, PLANNER, CRITERION, idx[start : start + chunk], keep_trajectories=False, backend=backend)
         sums = sums.merge(res.sums)
-    return time.perf_counter() - t0, sums
+    return time.perf_counter() - t0, time.process_time() - c0, sums
 
 
-def child(runs: int, repeats: int, chunk: int) -> None:
+def child(runs: int, repeats: int, chunk: int, backend: str) -> None:
     """One table row, run in a subprocess: prints JSON."""
     pr = problem()
+    if backend == "numba":
+        run_batched(pr, 1, chunk, backend)  # compile (or load the cache) before timing
     base = peak_rss_mb()
-    secs = [run_batched(pr, runs, chunk)[0] for _ in range(repeats)]
-    print(json.dumps({"runs": runs, "seconds": secs, "steps": pr.steps, "base_mb": base, "peak_mb": peak_rss_mb()}))
+    times = [run_batched(pr, runs, chunk, backend)[:2] for _ in range(repeats)]
+    print(json.dumps({"runs": runs, "seconds": [t[0] for t in times], "cpu": [t[1] for t in times],
+                      "base_mb": base, "peak_mb": peak_rss_mb()}))
 
 
 # --------------------------------------------------------------------------- the plain per-run reference
@@ -179,12 +185,15 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, help="repeats per M below 100 000 (median reported; default 3)")
     ap.add_argument("--reference-runs", type=int, help="runs of the side-by-side comparison (default 20)")
     ap.add_argument("--chunk", type=int, default=10_000, help="runs simulated at once (default 10000)")
+    ap.add_argument("--backend", nargs="+", choices=["numpy", "numba"],
+                    help="backends of the table (default both; numba only if installed)")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     repeats = args.repeats or (1 if args.quick else 3)
     if args.child is not None:
-        child(args.child, repeats if args.child < 100_000 else 1, args.chunk)
+        child(args.child, repeats if args.child < 100_000 else 1, args.chunk, args.backend[0])
         return
+    backends = args.backend or (["numpy", "numba"] if fastloop.available() else ["numpy"])
     runs_list = args.runs or ([1, 100, 10_000] if args.quick else [1, 100, 10_000, 100_000])
     n_ref = args.reference_runs or (5 if args.quick else 20)
     pr = problem()
@@ -193,14 +202,18 @@ def main() -> None:
           f"numpy {np.__version__}, python {sys.version.split()[0]}")
     print("one run-step = plan + move + measure + EKF update + metrics of one run; trajectories not kept\n")
 
-    print(f"{'M':>8} {'repeats':>8} {'median s':>9} {'run-steps/s':>13} {'peak RSS MB':>12} {'(at start)':>11}")
-    rows = {}
-    for m in runs_list:
-        cmd = [sys.executable, __file__, "--child", str(m), "--repeats", str(repeats), "--chunk", str(args.chunk)]
-        out = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
-        sec = statistics.median(out["seconds"])
-        rows[m] = m * kk / sec
-        print(f"{m:>8} {len(out['seconds']):>8} {sec:>9.3f} {rows[m]:>13,.0f} {out['peak_mb']:>12.0f} {out['base_mb']:>11.0f}")
+    print(f"{'backend':>8} {'M':>8} {'repeats':>8} {'median s':>9} {'run-steps/s':>13} {'per CPU-s':>13} "
+          f"{'peak RSS MB':>12} {'(at start)':>11}")
+    for backend in backends:
+        for m in runs_list:
+            cmd = [sys.executable, __file__, "--child", str(m), "--repeats", str(repeats), "--chunk", str(args.chunk),
+                   "--backend", backend]
+            out = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+            sec, cpu = statistics.median(out["seconds"]), statistics.median(out["cpu"])
+            print(f"{backend:>8} {m:>8} {len(out['seconds']):>8} {sec:>9.3f} {m * kk / sec:>13,.0f} "
+                  f"{m * kk / cpu:>13,.0f} {out['peak_mb']:>12.0f} {out['base_mb']:>11.0f}")
+    print("(run-steps/s: wall clock; per CPU-s: per second of CPU time of the process, all threads;\n"
+          " numba: compiled before timing; peak RSS includes the interpreter and imports, the value at start)")
 
     # ---- side by side, this process
     ref_runs = np.arange(n_ref)
@@ -217,27 +230,28 @@ def main() -> None:
     t_plain = median_time(plain, repeats)
     t_single = median_time(single, repeats)
     m_big = 10_000
-    t_big = median_time(lambda: run_batched(pr, m_big, args.chunk), repeats)
-    batched = simulate(pr, PLANNER, CRITERION, ref_runs).trajectories.est
-    rs = {
-        "(a) FilterPy EKF, plain per-run loop": n_ref * kk / t_plain,
-        "(b) foxhunt, M = 1 in a loop": n_ref * kk / t_single,
-        f"(c) foxhunt batched, M = {m_big:,}": m_big * kk / t_big,
-    }
+    rs = {"(a) FilterPy EKF, plain per-run loop": n_ref * kk / t_plain, "(b) foxhunt, M = 1 in a loop": n_ref * kk / t_single}
+    for backend in backends:
+        if backend == "numba":
+            run_batched(pr, 1, args.chunk, backend)  # compile before timing
+        t_big = median_time(lambda: run_batched(pr, m_big, args.chunk, backend), repeats)
+        rs[f"(c) foxhunt batched, M = {m_big:,}, {backend}"] = m_big * kk / t_big
     for name, v in rs.items():
-        print(f"  {name:<40} {v:>13,.0f} run-steps/s")
-    fast = rs[f"(c) foxhunt batched, M = {m_big:,}"]
-    print(f"  ratio (c)/(a) = {fast / rs['(a) FilterPy EKF, plain per-run loop']:.0f}x, "
-          f"(c)/(b) = {fast / rs['(b) foxhunt, M = 1 in a loop']:.0f}x, "
-          f"(b)/(a) = {rs['(b) foxhunt, M = 1 in a loop'] / rs['(a) FilterPy EKF, plain per-run loop']:.2f}x")
+        print(f"  {name:<48} {v:>13,.0f} run-steps/s")
+    a, b = rs["(a) FilterPy EKF, plain per-run loop"], rs["(b) foxhunt, M = 1 in a loop"]
+    for backend in backends:
+        c = rs[f"(c) foxhunt batched, M = {m_big:,}, {backend}"]
+        print(f"  ratios, {backend}: (c)/(a) = {c / a:,.0f}x, (c)/(b) = {c / b:,.0f}x")
+    print(f"  (b)/(a) = {b / a:.2f}x")
 
+    batched = simulate(pr, PLANNER, CRITERION, ref_runs).trajectories.est
     plain_est = np.array([e for e, _ in results["plain"]])
     unchecked = sum(u for _, u in results["plain"])
     single_est = np.array(results["single"])
     scale = np.max(np.abs(batched))
 
-    def rel(a, b):
-        return float(np.max(np.abs(a - b)) / scale)
+    def rel(x, y):
+        return float(np.max(np.abs(x - y)) / scale)
 
     d_pa, d_pb, d_ab = rel(plain_est, batched), rel(single_est, batched), rel(plain_est, single_est)
     ok = max(d_pa, d_pb, d_ab) <= 1e-9 and unchecked == 0
@@ -245,6 +259,15 @@ def main() -> None:
           f"{d_pb:.1e} (b vs c), {d_ab:.1e} (a vs b); tolerance 1e-9 -> {'OK' if ok else 'FAILED'}")
     print(f"  (b vs c bit-identical: {np.array_equal(single_est, batched)}; "
           f"reference steps with an infeasible clamped waypoint: {unchecked})")
+    if "numba" in backends:
+        # numba keeps no trajectories: compare each run's |e_k|^2 (the metric sums of a single run)
+        want = np.sum((batched - pr.truth) ** 2, axis=-1)
+        got = np.array([simulate(pr, PLANNER, CRITERION, [m], keep_trajectories=False, backend="numba").sums.sq_error
+                        for m in ref_runs])
+        d_sq = float(np.max(np.abs(np.sqrt(got) - np.sqrt(want))) / scale)
+        ok &= d_sq <= 1e-9
+        print(f"  numba vs (c): max ||e_k| difference| / max |estimate| = {d_sq:.1e} "
+              f"(per run and step) -> {'OK' if d_sq <= 1e-9 else 'FAILED'}")
     print(f"  peak RSS of this process: {peak_rss_mb():.0f} MB")
     if not ok:
         sys.exit(1)
