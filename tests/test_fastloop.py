@@ -69,21 +69,41 @@ def test_runs_handed_back_to_numpy_give_the_same_sums(constraints):
     assert_same_sums(got.sums, want.sums)
 
 
-def test_sums_do_not_depend_on_the_thread_count():
+def test_per_run_values_do_not_depend_on_the_thread_count_or_the_batch():
     import numba
 
     pr = problem()
-    runs = np.arange(200)  # more than one block of runs
+    runs = np.arange(50)
     z = simulation.standard_normals(pr, runs)
     before = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
         one, _ = fastloop.closed_loop(pr, "D", z, motion.FEASIBILITY_TOL)
-        numba.set_num_threads(before)
-        many, _ = fastloop.closed_loop(pr, "D", z, motion.FEASIBILITY_TOL)
     finally:
         numba.set_num_threads(before)
+    many, _ = fastloop.closed_loop(pr, "D", z, motion.FEASIBILITY_TOL)
     assert np.array_equal(one, many)
+    alone, _ = fastloop.closed_loop(pr, "D", z[[17]], motion.FEASIBILITY_TOL)
+    assert np.array_equal(alone[..., 0], many[..., 17])  # run 17 alone = run 17 in the batch
+
+
+def test_sums_from_values_equal_add():
+    pr = problem(duration=20.0)
+    tr = simulation.simulate(pr, "gradient", "D", range(7)).trajectories
+    from foxhunt import metrics
+
+    truth = np.broadcast_to(pr.truth, (7, 2))
+    info = np.linalg.inv(tr.cov[:, 0])  # any SPD stand-in for J
+    want = metrics.MetricSums.zeros(pr.steps, runs=7)
+    values = np.empty((4, pr.steps + 1, 7))
+    for k in range(pr.steps + 1):
+        want.add(k, tr.est[:, k], tr.cov[:, k], truth, info)
+        values[:, k] = [metrics.squared_error(tr.est[:, k], truth), metrics.bound_trace(info),
+                        metrics.nees(tr.est[:, k], tr.cov[:, k], truth), np.sqrt(np.trace(tr.cov[:, k], axis1=1, axis2=2))]
+    got = metrics.MetricSums.from_values(values)
+    assert got.runs == want.runs
+    for name in ("sq_error", "bound_tr", "nees", "sqrt_trace_p"):
+        assert np.array_equal(getattr(got, name), getattr(want, name)), name
 
 
 def test_unsupported_configurations_run_on_numpy():

@@ -27,7 +27,6 @@ except ImportError:  # the optional extra is not installed
     numba = None
 
 CRITERION_CODES = {"D": 0, "A": 1, "E": 2}
-BLOCK = 64  # runs summed in order into one partial sum
 
 
 def available() -> bool:
@@ -73,171 +72,166 @@ def _zone_margin(px, py, cos_h, sin_h, rad, sin_d, cos_d, ex, ey, standoff, nf_c
     return best
 
 
-def _run_block(
-    b, block, crit, est0, cov0, s0, psi0, info0, truth, dz2, step, max_turn, loiter_r, sin_half, cos_half,
+def _run_one(
+    m, crit, est0, cov0, s0, psi0, info0, truth, dz2, step, max_turn, loiter_r, sin_half, cos_half,
     q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
-    has_area, area, tol, partial, failed,
+    has_area, area, tol, values, failed,
 ):
-    """Runs b*block .. (b+1)*block-1; adds the completed runs' metrics to partial[b] (K+1, 4)."""
-    m_runs, kk = noise.shape[0], noise.shape[1]
-    local = np.empty((kk + 1, 4))
+    """Run m; its metrics into values[:, :, m] (4, K+1), or failed[m] = True if handed back."""
+    kk = noise.shape[1]
+    local = values[:, :, m]
     sx, sy, psi = np.empty(2), np.empty(2), np.empty(2)
     ux, uy, rr = np.empty(2), np.empty(2), np.empty(2)
     tgt, cos_t, sin_t, gx, gy = np.empty(2), np.empty(2), np.empty(2), np.empty(2), np.empty(2)
     w_info = 1.0 / r  # R^-1 for the 1x1 R
-    for m in range(b * block, min(m_runs, (b + 1) * block)):
-        ex, ey = est0[0], est0[1]
-        pa, pb, pd = cov0[0], cov0[1], cov0[2]
-        ja, jb, jd = info0[0], info0[1], info0[2]
+    ex, ey = est0[0], est0[1]
+    pa, pb, pd = cov0[0], cov0[1], cov0[2]
+    ja, jb, jd = info0[0], info0[1], info0[2]
+    for i in range(2):
+        sx[i], sy[i], psi[i] = s0[i, 0], s0[i, 1], psi0[i]
+    ok = True
+    e0, e1 = ex - truth[0], ey - truth[1]
+    det_p = pa * pd - pb * pb
+    local[0, 0] = e0 * e0 + e1 * e1
+    local[1, 0] = (ja + jd) / (ja * jd - jb * jb)
+    local[2, 0] = (pd * e0 * e0 - 2.0 * pb * e0 * e1 + pa * e1 * e1) / det_p
+    local[3, 0] = math.sqrt(pa + pd)
+    for k in range(1, kk + 1):
+        # P^- = P + Q
+        if q != 0.0:
+            pa, pd = pa + q, pd + q
+        # ---- planner gradient: -dJ/ds^i at s_{k-1}, H at the estimate
         for i in range(2):
-            sx[i], sy[i], psi[i] = s0[i, 0], s0[i, 1], psi0[i]
-        ok = True
+            dx, dy = ex - sx[i], ey - sy[i]
+            rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
+            ux[i], uy[i] = dx / rr[i], dy / rr[i]
+        h0, h1 = ux[0] - ux[1], uy[0] - uy[1]
+        g0, g1 = pa * h0 + pb * h1, pb * h0 + pd * h1
+        s_in = h0 * g0 + h1 * g1 + r
+        q0, q1 = g0 / s_in, g1 / s_in
+        a, bb, d = pa - g0 * q0, pb - 0.5 * (g0 * q1 + g1 * q0), pd - g1 * q1  # P+
+        if crit == 0:  # D: det P+ P+^-1
+            det = a * d - bb * bb
+            d00, d01, d11 = det * (d / det), det * (-bb / det), det * (a / det)
+        elif crit == 1:  # A: I
+            d00, d01, d11 = 1.0, 0.0, 1.0
+        else:  # E: v v^T, linalg.eig2_max
+            half_pr = 0.5 * (a - d)
+            rad = math.hypot(half_pr, bb)
+            lam = 0.5 * (a + d) + rad
+            if half_pr >= 0:
+                v0, v1 = lam - d, bb
+            else:
+                v0, v1 = bb, lam - a
+            nv = math.sqrt(v0 * v0 + v1 * v1)
+            if nv == 0.0:
+                v0, v1 = 1.0, 0.0
+            else:
+                v0, v1 = v0 / nv, v1 / nv
+            d00, d01, d11 = v0 * v0, v0 * v1, v1 * v1
+        pd00, pd01 = a * d00 + bb * d01, a * d01 + bb * d11
+        pd10, pd11 = bb * d00 + d * d01, bb * d01 + d * d11
+        w00, w01, w11 = pd00 * a + pd01 * bb, pd00 * bb + pd01 * d, pd10 * bb + pd11 * d
+        bw0, bw1 = (h0 * w00 + h1 * w01) / r, (h0 * w01 + h1 * w11) / r
+        for i in range(2):
+            cx, cy = (bw0, bw1) if i == 0 else (-bw0, -bw1)
+            uc = ux[i] * cx + uy[i] * cy
+            gx[i] = 2.0 * ((cx - ux[i] * uc) / rr[i])
+            gy[i] = 2.0 * ((cy - uy[i] * uc) / rr[i])
+        # ---- steer: clamp to the turn arc, check the clamped waypoints
+        for i in range(2):
+            desired = math.atan2(-gy[i], -gx[i]) if (gx[i] != 0.0 or gy[i] != 0.0) else psi[i]
+            delta = min(max(_wrap(desired - psi[i]), -max_turn[i]), max_turn[i])
+            tgt[i] = _wrap(psi[i] + delta)
+            cos_t[i], sin_t[i] = math.cos(tgt[i]), math.sin(tgt[i])
+        wx0, wy0 = sx[0] + step[0] * cos_t[0], sy[0] + step[0] * sin_t[0]
+        wx1, wy1 = sx[1] + step[1] * cos_t[1], sy[1] + step[1] * sin_t[1]
+        if has_zones:
+            m0 = _zone_margin(wx0, wy0, cos_t[0], sin_t[0], loiter_r[0], sin_half[0], cos_half[0], ex, ey,
+                              standoff, nf_c, nf_r, has_area, area)
+            m1 = _zone_margin(wx1, wy1, cos_t[1], sin_t[1], loiter_r[1], sin_half[1], cos_half[1], ex, ey,
+                              standoff, nf_c, nf_r, has_area, area)
+            if not (m0 >= -tol and m1 >= -tol):
+                ok = False
+        if has_min or has_max:
+            dx, dy = wx0 - wx1, wy0 - wy1
+            dd = math.sqrt(dx * dx + dy * dy)
+            if has_min and not (dd - min_sep >= -tol):
+                ok = False
+            if has_max and not (max_sep - dd >= -tol):
+                ok = False
+        if not ok:
+            break
+        psi[0], psi[1] = tgt[0], tgt[1]
+        sx[0], sy[0], sx[1], sy[1] = wx0, wy0, wx1, wy1
+        # ---- measure at the truth: z = (r1 - r2) + c (n1 - n2)
+        for i in range(2):
+            dx, dy = truth[0] - sx[i], truth[1] - sy[i]
+            rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
+            ux[i], uy[i] = dx / rr[i], dy / rr[i]
+        z = (rr[0] - rr[1]) + c * (sigma * noise[m, k - 1, 0] - sigma * noise[m, k - 1, 1])
+        ht0, ht1 = ux[0] - ux[1], uy[0] - uy[1]
+        # ---- EKF update at the new positions (estimators.ekf_update, linalg._joseph_update_2x1)
+        for i in range(2):
+            dx, dy = ex - sx[i], ey - sy[i]
+            rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
+            ux[i], uy[i] = dx / rr[i], dy / rr[i]
+        h0, h1 = ux[0] - ux[1], uy[0] - uy[1]
+        nu = z - (rr[0] - rr[1])
+        g0, g1 = pa * h0 + pb * h1, pb * h0 + pd * h1
+        s_in = h0 * g0 + h1 * g1 + r
+        k0, k1 = g0 / s_in, g1 / s_in
+        ex, ey = ex + k0 * nu, ey + k1 * nu
+        a00, a01, a10, a11 = 1.0 - k0 * h0, -k0 * h1, -k1 * h0, 1.0 - k1 * h1
+        ap00, ap01 = a00 * pa + a01 * pb, a00 * pb + a01 * pd
+        ap10, ap11 = a10 * pa + a11 * pb, a10 * pb + a11 * pd
+        rk0, rk1 = r * k0, r * k1
+        na = ap00 * a00 + ap01 * a01 + rk0 * k0
+        nb = 0.5 * ((ap00 * a10 + ap01 * a11) + (ap10 * a00 + ap11 * a01)) + rk0 * k1
+        nd = ap10 * a10 + ap11 * a11 + rk1 * k1
+        pa, pb, pd = na, nb, nd
+        # ---- information at the truth and the metrics
+        wh = w_info * ht0
+        ja, jb, jd = ja + wh * ht0, jb + wh * ht1, jd + w_info * ht1 * ht1
         e0, e1 = ex - truth[0], ey - truth[1]
-        det_p = pa * pd - pb * pb
-        local[0, 0] = e0 * e0 + e1 * e1
-        local[0, 1] = (ja + jd) / (ja * jd - jb * jb)
-        local[0, 2] = (pd * e0 * e0 - 2.0 * pb * e0 * e1 + pa * e1 * e1) / det_p
-        local[0, 3] = math.sqrt(pa + pd)
-        for k in range(1, kk + 1):
-            # P^- = P + Q
-            if q != 0.0:
-                pa, pd = pa + q, pd + q
-            # ---- planner gradient: -dJ/ds^i at s_{k-1}, H at the estimate
-            for i in range(2):
-                dx, dy = ex - sx[i], ey - sy[i]
-                rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
-                ux[i], uy[i] = dx / rr[i], dy / rr[i]
-            h0, h1 = ux[0] - ux[1], uy[0] - uy[1]
-            g0, g1 = pa * h0 + pb * h1, pb * h0 + pd * h1
-            s_in = h0 * g0 + h1 * g1 + r
-            q0, q1 = g0 / s_in, g1 / s_in
-            a, bb, d = pa - g0 * q0, pb - 0.5 * (g0 * q1 + g1 * q0), pd - g1 * q1  # P+
-            if crit == 0:  # D: det P+ P+^-1
-                det = a * d - bb * bb
-                d00, d01, d11 = det * (d / det), det * (-bb / det), det * (a / det)
-            elif crit == 1:  # A: I
-                d00, d01, d11 = 1.0, 0.0, 1.0
-            else:  # E: v v^T, linalg.eig2_max
-                half_pr = 0.5 * (a - d)
-                rad = math.hypot(half_pr, bb)
-                lam = 0.5 * (a + d) + rad
-                if half_pr >= 0:
-                    v0, v1 = lam - d, bb
-                else:
-                    v0, v1 = bb, lam - a
-                nv = math.sqrt(v0 * v0 + v1 * v1)
-                if nv == 0.0:
-                    v0, v1 = 1.0, 0.0
-                else:
-                    v0, v1 = v0 / nv, v1 / nv
-                d00, d01, d11 = v0 * v0, v0 * v1, v1 * v1
-            pd00, pd01 = a * d00 + bb * d01, a * d01 + bb * d11
-            pd10, pd11 = bb * d00 + d * d01, bb * d01 + d * d11
-            w00, w01, w11 = pd00 * a + pd01 * bb, pd00 * bb + pd01 * d, pd10 * bb + pd11 * d
-            bw0, bw1 = (h0 * w00 + h1 * w01) / r, (h0 * w01 + h1 * w11) / r
-            for i in range(2):
-                cx, cy = (bw0, bw1) if i == 0 else (-bw0, -bw1)
-                uc = ux[i] * cx + uy[i] * cy
-                gx[i] = 2.0 * ((cx - ux[i] * uc) / rr[i])
-                gy[i] = 2.0 * ((cy - uy[i] * uc) / rr[i])
-            # ---- steer: clamp to the turn arc, check the clamped waypoints
-            for i in range(2):
-                desired = math.atan2(-gy[i], -gx[i]) if (gx[i] != 0.0 or gy[i] != 0.0) else psi[i]
-                delta = min(max(_wrap(desired - psi[i]), -max_turn[i]), max_turn[i])
-                tgt[i] = _wrap(psi[i] + delta)
-                cos_t[i], sin_t[i] = math.cos(tgt[i]), math.sin(tgt[i])
-            wx0, wy0 = sx[0] + step[0] * cos_t[0], sy[0] + step[0] * sin_t[0]
-            wx1, wy1 = sx[1] + step[1] * cos_t[1], sy[1] + step[1] * sin_t[1]
-            if has_zones:
-                m0 = _zone_margin(wx0, wy0, cos_t[0], sin_t[0], loiter_r[0], sin_half[0], cos_half[0], ex, ey,
-                                  standoff, nf_c, nf_r, has_area, area)
-                m1 = _zone_margin(wx1, wy1, cos_t[1], sin_t[1], loiter_r[1], sin_half[1], cos_half[1], ex, ey,
-                                  standoff, nf_c, nf_r, has_area, area)
-                if not (m0 >= -tol and m1 >= -tol):
-                    ok = False
-            if has_min or has_max:
-                dx, dy = wx0 - wx1, wy0 - wy1
-                dd = math.sqrt(dx * dx + dy * dy)
-                if has_min and not (dd - min_sep >= -tol):
-                    ok = False
-                if has_max and not (max_sep - dd >= -tol):
-                    ok = False
-            if not ok:
-                break
-            psi[0], psi[1] = tgt[0], tgt[1]
-            sx[0], sy[0], sx[1], sy[1] = wx0, wy0, wx1, wy1
-            # ---- measure at the truth: z = (r1 - r2) + c (n1 - n2)
-            for i in range(2):
-                dx, dy = truth[0] - sx[i], truth[1] - sy[i]
-                rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
-                ux[i], uy[i] = dx / rr[i], dy / rr[i]
-            z = (rr[0] - rr[1]) + c * (sigma * noise[m, k - 1, 0] - sigma * noise[m, k - 1, 1])
-            ht0, ht1 = ux[0] - ux[1], uy[0] - uy[1]
-            # ---- EKF update at the new positions (estimators.ekf_update, linalg._joseph_update_2x1)
-            for i in range(2):
-                dx, dy = ex - sx[i], ey - sy[i]
-                rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
-                ux[i], uy[i] = dx / rr[i], dy / rr[i]
-            h0, h1 = ux[0] - ux[1], uy[0] - uy[1]
-            nu = z - (rr[0] - rr[1])
-            g0, g1 = pa * h0 + pb * h1, pb * h0 + pd * h1
-            s_in = h0 * g0 + h1 * g1 + r
-            k0, k1 = g0 / s_in, g1 / s_in
-            ex, ey = ex + k0 * nu, ey + k1 * nu
-            a00, a01, a10, a11 = 1.0 - k0 * h0, -k0 * h1, -k1 * h0, 1.0 - k1 * h1
-            ap00, ap01 = a00 * pa + a01 * pb, a00 * pb + a01 * pd
-            ap10, ap11 = a10 * pa + a11 * pb, a10 * pb + a11 * pd
-            rk0, rk1 = r * k0, r * k1
-            na = ap00 * a00 + ap01 * a01 + rk0 * k0
-            nb = 0.5 * ((ap00 * a10 + ap01 * a11) + (ap10 * a00 + ap11 * a01)) + rk0 * k1
-            nd = ap10 * a10 + ap11 * a11 + rk1 * k1
-            pa, pb, pd = na, nb, nd
-            # ---- information at the truth and the metrics
-            wh = w_info * ht0
-            ja, jb, jd = ja + wh * ht0, jb + wh * ht1, jd + w_info * ht1 * ht1
-            e0, e1 = ex - truth[0], ey - truth[1]
-            local[k, 0] = e0 * e0 + e1 * e1
-            local[k, 1] = (ja + jd) / (ja * jd - jb * jb)
-            local[k, 2] = (pd * e0 * e0 - 2.0 * pb * e0 * e1 + pa * e1 * e1) / (pa * pd - pb * pb)
-            local[k, 3] = math.sqrt(pa + pd)
-        if ok:
-            for k in range(kk + 1):
-                for j in range(4):
-                    partial[b, k, j] += local[k, j]
-        else:
-            failed[m] = True
+        local[0, k] = e0 * e0 + e1 * e1
+        local[1, k] = (ja + jd) / (ja * jd - jb * jb)
+        local[2, k] = (pd * e0 * e0 - 2.0 * pb * e0 * e1 + pa * e1 * e1) / (pa * pd - pb * pb)
+        local[3, k] = math.sqrt(pa + pd)
+    if not ok:
+        failed[m] = True
 
 
 def _closed_loop(
     crit, est0, cov0, s0, psi0, info0, truth, dz2, step, max_turn, loiter_r, sin_half, cos_half,
     q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
-    has_area, area, tol, block,
+    has_area, area, tol,
 ):
     m_runs, kk = noise.shape[0], noise.shape[1]
-    n_blocks = (m_runs + block - 1) // block
-    partial = np.zeros((n_blocks, kk + 1, 4))
+    values = np.empty((4, kk + 1, m_runs))
     failed = np.zeros(m_runs, dtype=np.bool_)
-    for b in numba.prange(n_blocks):
-        _run_block(
-            b, block, crit, est0, cov0, s0, psi0, info0, truth, dz2, step, max_turn, loiter_r, sin_half, cos_half,
+    for m in numba.prange(m_runs):
+        _run_one(
+            m, crit, est0, cov0, s0, psi0, info0, truth, dz2, step, max_turn, loiter_r, sin_half, cos_half,
             q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
-            has_area, area, tol, partial, failed,
+            has_area, area, tol, values, failed,
         )
-    return partial, failed
+    return values, failed
 
 
 if numba is not None:
     _wrap = numba.njit(cache=True)(_wrap)
     _zone_margin = numba.njit(cache=True)(_zone_margin)
-    _run_block = numba.njit(cache=True)(_run_block)
+    _run_one = numba.njit(cache=True)(_run_one)
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
 
 
 def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
-    """Metric sums of the runs whose standard normal TOA draws are std_normal (M, K, 2).
+    """Per-run metrics of the runs whose standard normal TOA draws are std_normal (M, K, 2).
 
-    Returns sums (K+1, 4) [|e|^2, trace J^-1, NEES, sqrt trace P] over the runs that
-    completed, and failed (M,) bool: the runs handed back to the numpy path.
+    Returns values (4, K+1, M): |e_k|^2, trace J_k^-1, NEES_k, sqrt trace P_k of
+    each run (metrics.MetricSums.from_values order), and failed (M,) bool: the
+    runs handed back to the numpy path (their values are meaningless).
     """
     if numba is None:
         raise RuntimeError("backend 'numba' needs the optional extra: pip install 'foxhunt[fast]'")
@@ -246,7 +240,7 @@ def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
     d = p0[0, 0] * p0[1, 1] - p0[0, 1] * p0[1, 0]
     info0 = np.array([p0[1, 1] / d, -p0[0, 1] / d, p0[0, 0] / d])  # linalg.inv2
     area = np.zeros(4) if cons.area is None else np.asarray(cons.area, dtype=float).reshape(4)
-    partial, failed = _closed_loop(
+    values, failed = _closed_loop(
         CRITERION_CODES[criterion],
         np.asarray(problem.prior_mean, dtype=float),
         np.array([p0[0, 0], p0[0, 1], p0[1, 1]]),
@@ -276,6 +270,5 @@ def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
         cons.area is not None,
         area,
         float(tol),
-        BLOCK,
     )
-    return partial.sum(axis=0), failed
+    return values, failed

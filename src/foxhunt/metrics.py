@@ -72,6 +72,13 @@ class MetricSums:
         self.nees[k] += nees(est, cov, truth).sum()
         self.sqrt_trace_p[k] += np.sqrt(trace(cov)).sum()
 
+    @classmethod
+    def from_values(cls, values: np.ndarray) -> "MetricSums":
+        """Sums of per-run values (4, K+1, M): |e_k|^2, trace J_k^-1, NEES_k, sqrt trace P_k
+        of each run (the quantities `add` sums), summed over the runs as `add` does."""
+        sq_error, bound_tr, nees_, sqrt_trace_p = (np.sum(v, axis=-1) for v in values)
+        return cls(values.shape[-1], sq_error, bound_tr, nees_, sqrt_trace_p)
+
     def merge(self, other: "MetricSums") -> "MetricSums":
         return MetricSums(
             self.runs + other.runs,

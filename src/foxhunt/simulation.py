@@ -241,12 +241,13 @@ def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
     """simulate() on foxhunt.fastloop; runs it hands back (a clamped waypoint infeasible) go to numpy."""
     kk = problem.steps
     planners.get_planner(planner)
-    sums_arr, failed = fastloop.closed_loop(
+    values, failed = fastloop.closed_loop(
         problem, criterion, standard_normals(problem, run_indices), motion.FEASIBILITY_TOL
     )
-    sums = metrics.MetricSums(len(run_indices), *(np.ascontiguousarray(sums_arr[:, j]) for j in range(4)))
-    sums.runs -= int(failed.sum())
     plan_seconds = float("nan")
+    if failed.any():
+        values = values[..., ~failed]
+    sums = metrics.MetricSums.from_values(values)
     if failed.any():
         rest = simulate(problem, planner, criterion, run_indices[failed], keep_trajectories=False)
         sums = sums.merge(rest.sums)
