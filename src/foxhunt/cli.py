@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, io, metrics, plots
+from . import __version__, fastloop, io, metrics, plots
 from .criteria import CRITERIA
 from .planners import PLANNERS
 from .scenario import Scenario, ScenarioError, load_scenario
@@ -68,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", type=Path, default=Path("foxhunt-demo"), metavar="DIR", help="output folder (default: %(default)s)")
     d.add_argument("--runs", type=_positive_int, default=200, metavar="M", help="Monte Carlo runs (default: %(default)s)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_backend_argument(d)
 
     r = sub.add_parser(
         "run",
@@ -97,7 +98,15 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
     m.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_backend_argument(m)
     return p
+
+
+def _add_backend_argument(p) -> None:
+    p.add_argument("--backend", choices=["numpy", "numba"], default="numpy",
+                   help="numba: the compiled closed loop on all cores for the gradient planner with two UAVs "
+                   "(needs pip install 'foxhunt[fast]'; other configurations run on numpy; the metrics agree "
+                   "with numpy's to ~1e-12, not bit for bit) (default: %(default)s)")
 
 
 def _fmt(x, spec: str) -> str:
@@ -175,12 +184,12 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> list[dict]:
+def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, backend: str = "numpy") -> list[dict]:
     t_start = time.perf_counter()
     problem = Problem.from_scenario(sc)
     bar = _progress_bar(len(configs) * problem.steps, progress, f"{len(configs)} configs x {runs} runs")
     try:
-        results = montecarlo(problem, configs, runs, progress=bar.update)
+        results = montecarlo(problem, configs, runs, progress=bar.update, backend=backend)
     finally:
         bar.close()
     rows, tables = [], {}
@@ -217,15 +226,26 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> 
     return rows
 
 
+def _backend_missing(backend: str) -> bool:
+    if backend == "numba" and not fastloop.available():
+        print("foxhunt: error: --backend numba needs numba: pip install 'foxhunt[fast]'", file=sys.stderr)
+        return True
+    return False
+
+
 def cmd_montecarlo(args) -> int:
+    if _backend_missing(args.backend):
+        return 2
     sc = _with_overrides(load_scenario(args.scenario), seed=args.seed)
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
-    _montecarlo(sc, configs, args.runs, args.out, not args.no_progress)
+    _montecarlo(sc, configs, args.runs, args.out, not args.no_progress, args.backend)
     return 0
 
 
 def cmd_demo(args) -> int:
-    _montecarlo(load_scenario("default"), DEMO_CONFIGS, args.runs, args.out, not args.no_progress)
+    if _backend_missing(args.backend):
+        return 2
+    _montecarlo(load_scenario("default"), DEMO_CONFIGS, args.runs, args.out, not args.no_progress, args.backend)
     return 0
 
 

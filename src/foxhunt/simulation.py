@@ -292,10 +292,12 @@ def montecarlo(
     runs: int,
     keep_trajectories: bool = False,
     progress: Callable[[int], None] | None = None,
+    backend: str = "numpy",
 ) -> list[SimResult]:
-    """Runs 0..runs-1 of every (planner, criterion) on common random numbers."""
+    """Runs 0..runs-1 of every (planner, criterion) on common random numbers (backend: see simulate)."""
     return [
-        simulate(problem, p, c, np.arange(runs), keep_trajectories=keep_trajectories, progress=progress)
+        simulate(problem, p, c, np.arange(runs), keep_trajectories=keep_trajectories, progress=progress,
+                 backend=backend)
         for p, c in configs
     ]
 
@@ -314,8 +316,13 @@ def summarize(result: SimResult, problem: Problem, threshold: float = 50.0) -> d
         "final_anees": float(tab["anees"][-1]),
         "final_mean_sqrt_trace_p": float(tab["mean_sqrt_trace_p"][-1]),
         metrics.first_time_key(threshold): metrics.first_time_below(tab["rmse"], tab["t"], threshold),
-        "plan_us_per_run_step": 1e6 * result.plan_seconds / run_steps,
-        "plan_ms_per_step": 1e3 * result.plan_seconds / problem.steps,
+        # None where the planning time was not measured (backend "numba")
+        "plan_us_per_run_step": _finite_or_none(1e6 * result.plan_seconds / run_steps),
+        "plan_ms_per_step": _finite_or_none(1e3 * result.plan_seconds / problem.steps),
         "run_time": result.run_seconds,
         "infeasible_run_steps": result.sums.infeasible,
     }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if np.isfinite(x) else None
