@@ -114,3 +114,24 @@ def test_unsupported_configurations_run_on_numpy():
         assert np.array_equal(got.sums.sq_error, want.sums.sq_error)
     with pytest.raises(ValueError, match="backend"):
         simulation.simulate(pr, "gradient", "D", [0], backend="cuda")
+
+
+def test_cli_backend_numba_metrics_match_numpy(tmp_path, capsys, monkeypatch):
+    import csv
+
+    from foxhunt.cli import main
+
+    for backend in ("numpy", "numba"):
+        assert main(["montecarlo", "default", "--runs", "6", "--out", str(tmp_path / backend),
+                     "--backend", backend, "--no-progress"]) == 0
+    capsys.readouterr()
+    rows = {b: list(csv.DictReader(open(tmp_path / b / "gradient-D" / "metrics.csv"))) for b in ("numpy", "numba")}
+    for col in ("rmse", "bound", "anees", "mean_sqrt_trace_p"):
+        a = np.array([float(r[col]) for r in rows["numpy"]])
+        b = np.array([float(r[col]) for r in rows["numba"]])
+        np.testing.assert_allclose(b, a, rtol=1e-9, err_msg=col)
+    # without numba: one line, exit code 2
+    monkeypatch.setattr(fastloop, "numba", None)
+    assert main(["montecarlo", "default", "--runs", "2", "--out", str(tmp_path / "x"), "--backend", "numba"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "foxhunt[fast]" in err
