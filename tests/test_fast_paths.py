@@ -122,3 +122,15 @@ def test_steer_check_all_at_once_equals_the_sequential_search(name):
         assert np.array_equal(pos, motion.advance(s, out, pr.fleet.step_length))
         searched += int(np.any(out != target))
     assert searched > 0  # the search was needed somewhere, so both branches ran
+
+
+@pytest.mark.parametrize("seed", [0, 1, 12345, 2**32 + 1, 2**64 + 7, 2**130 + 5])
+def test_standard_normals_equal_the_documented_streams_bit_for_bit(seed):
+    base = scenario.load_scenario("default").model_dump()
+    pr = simulation.Problem.from_scenario(scenario.validate_scenario({**base, "duration": 7.0, "seed": seed}))
+    runs = np.array([0, 1, 2, 1000, 77_777, 2**31, 2**32 - 1, 2**32, 2**33 + 5])  # the last two: 2-word spawn keys
+    got = simulation.standard_normals(pr, runs)
+    for row, m in enumerate(runs):
+        want = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(m),))).standard_normal((7, 2))
+        assert np.array_equal(got[row], want), m
+        assert np.array_equal(got[row], simulation.run_stream(seed, int(m)).standard_normal((7, 2)))
