@@ -8,8 +8,10 @@ so the metric sums do not depend on the thread count).
 
 It is the numpy closed loop (simulation, planners.gradient, criteria,
 estimators.ekf_update, motion.steer, metrics) written out for one run and two
-UAVs, formula by formula in the same order; tests/test_fastloop.py checks the
-metrics against the numpy path to 1e-9. One thing is not written out: when a
+UAVs, formula by formula in the same order, but for the turn limit, which is
+applied to heading unit vectors instead of angles (no atan2, wrap, cos, sin:
+the same headings up to rounding); tests/test_fastloop.py checks the metrics
+against the numpy path to 1e-9. One thing is not written out: when a
 clamped desired waypoint violates a constraint, the run stops here and is
 handed back (`failed`), and the caller runs it again on the numpy path, whose
 search for the nearest feasible heading then applies.
@@ -35,16 +37,6 @@ def available() -> bool:
 
 def supports(planner: str, criterion: str, n_uav: int, keep_trajectories: bool) -> bool:
     return planner == "gradient" and criterion in CRITERION_CODES and n_uav == 2 and not keep_trajectories
-
-
-def _wrap(a):
-    """linalg.wrap_angle for one angle."""
-    w = a - 2.0 * math.pi * math.floor((a + math.pi) * (1.0 / (2.0 * math.pi)))
-    if w >= math.pi:
-        w -= 2.0 * math.pi
-    if w < -math.pi:
-        w += 2.0 * math.pi
-    return w
 
 
 def _zone_margin(px, py, cos_h, sin_h, rad, sin_d, cos_d, ex, ey, standoff, nf_c, nf_r, has_area, area):
@@ -73,22 +65,22 @@ def _zone_margin(px, py, cos_h, sin_h, rad, sin_d, cos_d, ex, ey, standoff, nf_c
 
 
 def _run_one(
-    m, crit, est0, cov0, s0, psi0, info0, truth, dz2, step, max_turn, loiter_r, sin_half, cos_half,
+    m, crit, est0, cov0, s0, cos0, sin0, info0, truth, dz2, step, cos_turn, sin_turn, full_turn, loiter_r, sin_half, cos_half,
     q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
     has_area, area, tol, values, failed,
 ):
     """Run m; its metrics into values[:, :, m] (4, K+1), or failed[m] = True if handed back."""
     kk = noise.shape[1]
     local = values[:, :, m]
-    sx, sy, psi = np.empty(2), np.empty(2), np.empty(2)
+    sx, sy, ch, sh = np.empty(2), np.empty(2), np.empty(2), np.empty(2)  # positions, heading unit vectors
     ux, uy, rr = np.empty(2), np.empty(2), np.empty(2)
-    tgt, cos_t, sin_t, gx, gy = np.empty(2), np.empty(2), np.empty(2), np.empty(2), np.empty(2)
+    cos_t, sin_t, gx, gy = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
     w_info = 1.0 / r  # R^-1 for the 1x1 R
     ex, ey = est0[0], est0[1]
     pa, pb, pd = cov0[0], cov0[1], cov0[2]
     ja, jb, jd = info0[0], info0[1], info0[2]
     for i in range(2):
-        sx[i], sy[i], psi[i] = s0[i, 0], s0[i, 1], psi0[i]
+        sx[i], sy[i], ch[i], sh[i] = s0[i, 0], s0[i, 1], cos0[i], sin0[i]
     ok = True
     e0, e1 = ex - truth[0], ey - truth[1]
     det_p = pa * pd - pb * pb
@@ -140,10 +132,22 @@ def _run_one(
             gy[i] = 2.0 * ((cy - uy[i] * uc) / rr[i])
         # ---- steer: clamp to the turn arc, check the clamped waypoints
         for i in range(2):
-            desired = math.atan2(-gy[i], -gx[i]) if (gx[i] != 0.0 or gy[i] != 0.0) else psi[i]
-            delta = min(max(_wrap(desired - psi[i]), -max_turn[i]), max_turn[i])
-            tgt[i] = _wrap(psi[i] + delta)
-            cos_t[i], sin_t[i] = math.cos(tgt[i]), math.sin(tgt[i])
+            # motion.clamp_heading on unit vectors: -g/|g| if within the turn arc of the
+            # current heading, else the current heading turned by +-omega_max T towards it
+            # (no atan2, wrap, cos, sin); where g = 0 the heading is kept.
+            if gx[i] == 0.0 and gy[i] == 0.0:
+                cos_t[i], sin_t[i] = ch[i], sh[i]
+                continue
+            gn = math.hypot(gx[i], gy[i])
+            dx, dy = -gx[i] / gn, -gy[i] / gn
+            if full_turn[i] or ch[i] * dx + sh[i] * dy >= cos_turn[i]:
+                cos_t[i], sin_t[i] = dx, dy
+            else:
+                side = 1.0 if ch[i] * dy - sh[i] * dx > 0.0 else -1.0  # exactly behind: right, as wrap(pi) = -pi
+                tx = ch[i] * cos_turn[i] - side * sh[i] * sin_turn[i]
+                ty = sh[i] * cos_turn[i] + side * ch[i] * sin_turn[i]
+                tn = math.hypot(tx, ty)  # keeps |(cos, sin)| = 1 over many turning steps
+                cos_t[i], sin_t[i] = tx / tn, ty / tn
         wx0, wy0 = sx[0] + step[0] * cos_t[0], sy[0] + step[0] * sin_t[0]
         wx1, wy1 = sx[1] + step[1] * cos_t[1], sy[1] + step[1] * sin_t[1]
         if has_zones:
@@ -162,7 +166,7 @@ def _run_one(
                 ok = False
         if not ok:
             break
-        psi[0], psi[1] = tgt[0], tgt[1]
+        ch[0], sh[0], ch[1], sh[1] = cos_t[0], sin_t[0], cos_t[1], sin_t[1]
         sx[0], sy[0], sx[1], sy[1] = wx0, wy0, wx1, wy1
         # ---- measure at the truth: z = (r1 - r2) + c (n1 - n2)
         for i in range(2):
@@ -203,7 +207,7 @@ def _run_one(
 
 
 def _closed_loop(
-    crit, est0, cov0, s0, psi0, info0, truth, dz2, step, max_turn, loiter_r, sin_half, cos_half,
+    crit, est0, cov0, s0, cos0, sin0, info0, truth, dz2, step, cos_turn, sin_turn, full_turn, loiter_r, sin_half, cos_half,
     q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
     has_area, area, tol,
 ):
@@ -212,7 +216,7 @@ def _closed_loop(
     failed = np.zeros(m_runs, dtype=np.bool_)
     for m in numba.prange(m_runs):
         _run_one(
-            m, crit, est0, cov0, s0, psi0, info0, truth, dz2, step, max_turn, loiter_r, sin_half, cos_half,
+            m, crit, est0, cov0, s0, cos0, sin0, info0, truth, dz2, step, cos_turn, sin_turn, full_turn, loiter_r, sin_half, cos_half,
             q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
             has_area, area, tol, values, failed,
         )
@@ -220,7 +224,6 @@ def _closed_loop(
 
 
 if numba is not None:
-    _wrap = numba.njit(cache=True)(_wrap)
     _zone_margin = numba.njit(cache=True)(_zone_margin)
     _run_one = numba.njit(cache=True)(_run_one)
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
@@ -245,12 +248,15 @@ def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
         np.asarray(problem.prior_mean, dtype=float),
         np.array([p0[0, 0], p0[0, 1], p0[1, 1]]),
         np.asarray(problem.positions0, dtype=float),
-        np.asarray(problem.headings0, dtype=float),
+        np.cos(problem.headings0),
+        np.sin(problem.headings0),
         info0,
         np.asarray(problem.truth, dtype=float),
         (fl.altitude - problem.emitter_altitude) ** 2,
         np.asarray(fl.step_length, dtype=float),
-        np.asarray(fl.max_turn, dtype=float),
+        np.cos(fl.max_turn),
+        np.sin(fl.max_turn),
+        np.asarray(fl.max_turn) >= np.pi,
         np.asarray(fl.loiter_radius, dtype=float),
         np.sin(fl.loiter_half_turn),  # as motion._zone_margin_cs computes them
         np.cos(fl.loiter_half_turn),
