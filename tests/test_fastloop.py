@@ -131,7 +131,16 @@ def test_cli_backend_numba_metrics_match_numpy(tmp_path, capsys, monkeypatch):
         b = np.array([float(r[col]) for r in rows["numba"]])
         np.testing.assert_allclose(b, a, rtol=1e-9, err_msg=col)
     # without numba: one line, exit code 2
-    monkeypatch.setattr(fastloop, "numba", None)
+    monkeypatch.setattr(fastloop, "available", lambda: False)
     assert main(["montecarlo", "default", "--runs", "2", "--out", str(tmp_path / "x"), "--backend", "numba"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "foxhunt[fast]" in err
+
+
+def test_slices_of_runs_give_the_same_sums(monkeypatch):
+    pr = problem(duration=30.0)
+    runs = np.arange(23)
+    whole = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
+    monkeypatch.setattr(simulation, "NUMBA_SLICE", 5)
+    sliced = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
+    assert_same_sums(sliced.sums, whole.sums, rtol=1e-13)

@@ -19,20 +19,18 @@ search for the nearest feasible heading then applies.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 
 import numpy as np
 
-try:
-    import numba
-except ImportError:  # the optional extra is not installed
-    numba = None
-
 CRITERION_CODES = {"D": 0, "A": 1, "E": 2}
+_compiled = False  # numba is imported, and the kernels below jitted, on first use only (import takes ~0.5 s)
 
 
 def available() -> bool:
-    return numba is not None
+    """Is numba installed (the optional extra `fast`)?"""
+    return importlib.util.find_spec("numba") is not None
 
 
 def supports(planner: str, criterion: str, n_uav: int, keep_trajectories: bool) -> bool:
@@ -214,7 +212,7 @@ def _closed_loop(
     m_runs, kk = noise.shape[0], noise.shape[1]
     values = np.empty((4, kk + 1, m_runs))
     failed = np.zeros(m_runs, dtype=np.bool_)
-    for m in numba.prange(m_runs):
+    for m in _prange(m_runs):
         _run_one(
             m, crit, est0, cov0, s0, cos0, sin0, info0, truth, dz2, step, cos_turn, sin_turn, full_turn, loiter_r, sin_half, cos_half,
             q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
@@ -223,10 +221,23 @@ def _closed_loop(
     return values, failed
 
 
-if numba is not None:
+_prange = range
+
+
+def _compile() -> None:
+    """Replace the kernels by their numba versions (compiled on the first call, cached on disk)."""
+    global _compiled, _prange, _zone_margin, _run_one, _closed_loop
+    if _compiled:
+        return
+    if not available():
+        raise RuntimeError("backend 'numba' needs the optional extra: pip install 'foxhunt[fast]'")
+    import numba
+
+    _prange = numba.prange
     _zone_margin = numba.njit(cache=True)(_zone_margin)
     _run_one = numba.njit(cache=True)(_run_one)
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
+    _compiled = True
 
 
 def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
@@ -236,8 +247,7 @@ def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
     each run (metrics.MetricSums.from_values order), and failed (M,) bool: the
     runs handed back to the numpy path (their values are meaningless).
     """
-    if numba is None:
-        raise RuntimeError("backend 'numba' needs the optional extra: pip install 'foxhunt[fast]'")
+    _compile()
     fl, cons = problem.fleet, problem.constraints
     p0 = problem.prior_cov
     d = p0[0, 0] * p0[1, 1] - p0[0, 1] * p0[1, 0]

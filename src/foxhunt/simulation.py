@@ -306,20 +306,24 @@ def simulate(
     )
 
 
+NUMBA_SLICE = 8192  # runs per call of the compiled loop
+
+
 def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start) -> SimResult:
     """simulate() on foxhunt.fastloop; runs it hands back (a clamped waypoint infeasible) go to numpy."""
     kk = problem.steps
     planners.get_planner(planner)
-    values, failed = fastloop.closed_loop(
-        problem, criterion, standard_normals(problem, run_indices), motion.FEASIBILITY_TOL
-    )
-    plan_seconds = float("nan")
-    if failed.any():
-        values = values[..., ~failed]
-    sums = metrics.MetricSums.from_values(values)
-    if failed.any():
-        rest = simulate(problem, planner, criterion, run_indices[failed], keep_trajectories=False)
-        sums = sums.merge(rest.sums)
+    sums, handed_back = metrics.MetricSums.zeros(kk), []
+    # In slices of NUMBA_SLICE runs: the draws and the per-run values (~10 KB per run
+    # at K = 300) of one slice at a time, whatever the number of runs.
+    for start in range(0, len(run_indices), NUMBA_SLICE):
+        idx = run_indices[start : start + NUMBA_SLICE]
+        values, failed = fastloop.closed_loop(problem, criterion, standard_normals(problem, idx), motion.FEASIBILITY_TOL)
+        sums = sums.merge(metrics.MetricSums.from_values(values[..., ~failed] if failed.any() else values))
+        handed_back.append(idx[failed])
+    rest = np.concatenate(handed_back)
+    if rest.size:
+        sums = sums.merge(simulate(problem, planner, criterion, rest, keep_trajectories=False).sums)
     if progress is not None:
         progress(kk)
     return SimResult(
@@ -327,7 +331,7 @@ def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
         criterion=criterion,
         run_indices=run_indices,
         sums=sums,
-        plan_seconds=plan_seconds,
+        plan_seconds=float("nan"),
         run_seconds=time.perf_counter() - t_start,
     )
 
