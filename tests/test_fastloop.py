@@ -72,8 +72,8 @@ def test_runs_handed_back_to_numpy_give_the_same_sums(constraints):
 def test_per_run_values_do_not_depend_on_the_thread_count_or_the_batch():
     import numba
 
-    pr = problem()
-    runs = np.arange(50)
+    pr = problem(duration=20.0)
+    runs = np.arange(fastloop.PARALLEL_FROM + 10)  # the parallel kernel
     z = simulation.standard_normals(pr, runs)
     before = numba.get_num_threads()
     try:
@@ -83,7 +83,7 @@ def test_per_run_values_do_not_depend_on_the_thread_count_or_the_batch():
         numba.set_num_threads(before)
     many, _ = fastloop.closed_loop(pr, "D", z, motion.FEASIBILITY_TOL)
     assert np.array_equal(one, many)
-    alone, _ = fastloop.closed_loop(pr, "D", z[[17]], motion.FEASIBILITY_TOL)
+    alone, _ = fastloop.closed_loop(pr, "D", z[[17]], motion.FEASIBILITY_TOL)  # the serial kernel
     assert np.array_equal(alone[..., 0], many[..., 17])  # run 17 alone = run 17 in the batch
 
 

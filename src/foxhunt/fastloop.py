@@ -226,7 +226,7 @@ _prange = range
 
 def _compile() -> None:
     """Replace the kernels by their numba versions (compiled on the first call, cached on disk)."""
-    global _compiled, _prange, _zone_margin, _run_one, _closed_loop
+    global _compiled, _prange, _zone_margin, _run_one, _closed_loop, _closed_loop_serial
     if _compiled:
         return
     if not available():
@@ -236,8 +236,13 @@ def _compile() -> None:
     _prange = numba.prange
     _zone_margin = numba.njit(cache=True)(_zone_margin)
     _run_one = numba.njit(cache=True)(_run_one)
+    _closed_loop_serial = numba.njit(cache=True)(_closed_loop)  # prange is range here
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
     _compiled = True
+
+
+_closed_loop_serial = _closed_loop
+PARALLEL_FROM = 256  # runs; below, waking the worker threads costs more than it saves
 
 
 def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
@@ -253,7 +258,8 @@ def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
     d = p0[0, 0] * p0[1, 1] - p0[0, 1] * p0[1, 0]
     info0 = np.array([p0[1, 1] / d, -p0[0, 1] / d, p0[0, 0] / d])  # linalg.inv2
     area = np.zeros(4) if cons.area is None else np.asarray(cons.area, dtype=float).reshape(4)
-    values, failed = _closed_loop(
+    kernel = _closed_loop if len(std_normal) >= PARALLEL_FROM else _closed_loop_serial
+    values, failed = kernel(
         CRITERION_CODES[criterion],
         np.asarray(problem.prior_mean, dtype=float),
         np.array([p0[0, 0], p0[0, 1], p0[1, 1]]),
