@@ -210,7 +210,7 @@ def main() -> None:
                    "--backend", backend]
             out = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
             sec, cpu = statistics.median(out["seconds"]), statistics.median(out["cpu"])
-            print(f"{backend:>8} {m:>8} {len(out['seconds']):>8} {sec:>9.3f} {m * kk / sec:>13,.0f} "
+            print(f"{backend:>8} {m:>8} {len(out['seconds']):>8} {sec:>9.4f} {m * kk / sec:>13,.0f} "
                   f"{m * kk / cpu:>13,.0f} {out['peak_mb']:>12.0f} {out['base_mb']:>11.0f}")
     print("(run-steps/s: wall clock; per CPU-s: per second of CPU time of the process, all threads;\n"
           " numba: compiled before timing; peak RSS includes the interpreter and imports, the value at start)")
