@@ -17,10 +17,11 @@ from . import __version__, io, metrics, plots
 from .criteria import CRITERIA
 from .planners import PLANNERS
 from .scenario import Scenario, ScenarioError, load_scenario
-from .simulation import Problem, configurations, label, montecarlo, simulate, summarize
+from .simulation import MAX_CHUNK, Problem, configurations, default_chunk_size, label, montecarlo, simulate, summarize
 
 DEMO_CONFIGS = [("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("straight", "D"), ("toward", "D"), ("orbit", "D")]
 RMSE_THRESHOLD = 50.0  # m, for "first time the RMSE is below"
+SAVE_RUNS_DEFAULT = "runs.parquet"  # --save-runs without FILE: in the output folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -96,6 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--planner", nargs="+", choices=planners, metavar="PLANNER", help=f"planners (default: the scenario's); {', '.join(planners)}")
     m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
     m.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
+    m.add_argument("--chunk-size", type=_positive_int, metavar="C",
+                   help="runs simulated at once (default: chosen for memory, at most "
+                   f"{MAX_CHUNK}); the results have the same bits for every C")
+    m.add_argument("--save-runs", nargs="?", type=Path, const=True, metavar="FILE",
+                   help="write every run's trajectory (trajectory.csv's columns plus config, planner, "
+                   f"criterion_name, run) to one Parquet file (default: DIR/{SAVE_RUNS_DEFAULT}); "
+                   "needs pip install 'foxhunt[save]'")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -118,11 +126,11 @@ def format_table(rows: list[dict], threshold: float = RMSE_THRESHOLD) -> str:
     return "\n".join(lines)
 
 
-def _progress_bar(total: int, enabled: bool, desc: str):
+def _progress_bar(total: int, enabled: bool, desc: str, unit: str = "step"):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="step", disable=None if enabled else True, file=sys.stderr,
-                dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit=unit, unit_scale=unit != "step", disable=None if enabled else True,
+                file=sys.stderr, dynamic_ncols=True)
 
 
 def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None) -> Scenario:
@@ -175,12 +183,22 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> list[dict]:
+def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chunk_size: int | None = None,
+                save_runs: Path | bool | None = None) -> list[dict]:
+    """The Monte Carlo study behind `montecarlo` and `demo`; save_runs: a file, True for DIR/runs.parquet."""
     t_start = time.perf_counter()
     problem = Problem.from_scenario(sc)
-    bar = _progress_bar(len(configs) * problem.steps, progress, f"{len(configs)} configs x {runs} runs")
+    chunk_size = chunk_size or default_chunk_size(problem, keep_trajectories=save_runs is not None)
+    runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs
+    bar = _progress_bar(len(configs) * runs * problem.steps, progress, f"{len(configs)} configs x {runs} runs", "run-step")
     try:
-        results = montecarlo(problem, configs, runs, progress=bar.update)
+        if runs_file is None:
+            results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size)
+        else:
+            meta = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "runs": runs}
+            with io.RunsWriter(runs_file, problem.n_uav, meta) as writer:
+                results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size,
+                                     on_chunk=lambda res: _save_chunk(writer, problem, res))
     finally:
         bar.close()
     rows, tables = [], {}
@@ -208,6 +226,8 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> 
         "scenario": sc.to_dict(),
         "seed": sc.seed,
         "runs": runs,
+        "chunk_size": chunk_size,
+        "runs_file": None if runs_file is None else str(runs_file),
         "anees_95_interval": list(interval),
         "configs": rows,
         "run_time": time.perf_counter() - t_start,
@@ -217,10 +237,20 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> 
     return rows
 
 
+def _save_chunk(writer, problem: Problem, res) -> None:
+    """Append a chunk's trajectories to the --save-runs file."""
+    tr = res.trajectories
+    cols = io.trajectory_arrays(problem.times, tr.positions, problem.fleet.altitude, tr.headings, tr.z, tr.est,
+                                tr.cov, problem.truth, tr.criterion, tr.bound, tr.infeasible)
+    writer.write(label(res.planner, res.criterion), res.planner, res.criterion, res.run_indices, cols)
+
+
 def cmd_montecarlo(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), seed=args.seed)
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
-    _montecarlo(sc, configs, args.runs, args.out, not args.no_progress)
+    if args.save_runs is not None:
+        io.optional_import("pyarrow.parquet", "save", "--save-runs")  # before any work
+    _montecarlo(sc, configs, args.runs, args.out, not args.no_progress, args.chunk_size, args.save_runs)
     return 0
 
 
@@ -236,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except ScenarioError as exc:
+    except (ScenarioError, io.MissingDependency) as exc:
         print(f"foxhunt: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

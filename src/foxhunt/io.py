@@ -6,11 +6,14 @@ read back is the double that was computed; empty cells stand for "none".
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import importlib
 import json
 import os
+import sys
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -28,11 +31,12 @@ def _read_umask() -> int:
 _UMASK = _read_umask()
 
 
-def atomic_write(path: str | Path, write: Callable[[IO], None], binary: bool = False) -> Path:
-    """Call write(file) on a temporary file beside `path`, then rename it to `path`.
+@contextlib.contextmanager
+def atomic_open(path: str | Path, binary: bool = False) -> Iterator[IO]:
+    """A temporary file beside `path`, renamed to `path` when the block ends without error.
 
     An interruption or an exception leaves no partial file under `path` (and
-    removes the temporary one).
+    removes the temporary one). For files written piece by piece (`RunsWriter`).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -41,7 +45,7 @@ def atomic_write(path: str | Path, write: Callable[[IO], None], binary: bool = F
         # mkstemp makes the file owner-only; give it the mode a plain open() would.
         os.fchmod(fd, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": "", "encoding": "utf-8"})) as f:
-            write(f)
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -51,7 +55,17 @@ def atomic_write(path: str | Path, write: Callable[[IO], None], binary: bool = F
         except FileNotFoundError:
             pass
         raise
-    return path
+
+
+def atomic_write(path: str | Path, write: Callable[[IO], None], binary: bool = False) -> Path:
+    """Call write(file) on a temporary file beside `path`, then rename it to `path`.
+
+    An interruption or an exception leaves no partial file under `path` (and
+    removes the temporary one).
+    """
+    with atomic_open(path, binary) as f:
+        write(f)
+    return Path(path)
 
 
 def _cell(x: Any) -> Any:
@@ -97,6 +111,45 @@ def trajectory_columns(n_uav: int) -> list[str]:
     return cols
 
 
+def trajectory_arrays(
+    t: np.ndarray,
+    positions: np.ndarray,
+    altitudes: np.ndarray,
+    headings: np.ndarray,
+    z: np.ndarray,
+    est: np.ndarray,
+    cov: np.ndarray,
+    truth: np.ndarray,
+    criterion: np.ndarray,
+    bound: np.ndarray,
+    infeasible: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """The trajectory.csv columns of M runs, each flattened to (M (K+1),), run by run.
+
+    t (K+1,) [s], positions (M, K+1, N, 2) [m], altitudes (N,) [m], headings (M, K+1, N) [rad],
+    z (M, K+1, N-1) [m], est (M, K+1, 2), cov (M, K+1, 2, 2), truth (2,), criterion, bound,
+    infeasible (M, K+1). Headings come out in degrees; flags as "infeasible" or "".
+    """
+    m, kp1, n = positions.shape[:3]
+    rows = m * kp1
+    heading_deg = np.rad2deg(headings)
+    cols: dict[str, np.ndarray] = {"k": np.tile(np.arange(kp1), m), "t": np.tile(np.asarray(t, dtype=float), m)}
+    for i in range(n):
+        cols[f"uav{i + 1}_x"] = positions[:, :, i, 0].ravel()
+        cols[f"uav{i + 1}_y"] = positions[:, :, i, 1].ravel()
+        cols[f"uav{i + 1}_z"] = np.full(rows, float(altitudes[i]))
+        cols[f"uav{i + 1}_heading"] = heading_deg[:, :, i].ravel()
+    for j in range(n - 1):
+        cols[f"z{j + 2}"] = z[:, :, j].ravel()
+    cols["est_x"], cols["est_y"] = est[..., 0].ravel(), est[..., 1].ravel()
+    cols["cov_xx"], cols["cov_xy"], cols["cov_yy"] = cov[..., 0, 0].ravel(), cov[..., 0, 1].ravel(), cov[..., 1, 1].ravel()
+    cols["true_x"], cols["true_y"] = np.full(rows, float(truth[0])), np.full(rows, float(truth[1]))
+    cols["criterion"], cols["bound"] = criterion.ravel(), bound.ravel()
+    cols["flags"] = np.where(infeasible.ravel(), "infeasible", "")
+    assert list(cols) == trajectory_columns(n)
+    return cols
+
+
 def trajectory_rows(
     t: np.ndarray,
     positions: np.ndarray,
@@ -112,17 +165,11 @@ def trajectory_rows(
 ) -> list[list[Any]]:
     """Rows of one run: t (K+1,), positions (K+1, N, 2), altitudes (N,), headings (K+1, N) [rad],
     z (K+1, N-1), est (K+1, 2), cov (K+1, 2, 2), truth (2,), criterion, bound, infeasible (K+1,)."""
-    heading_deg = np.rad2deg(headings)
-    rows = []
-    for k in range(len(t)):
-        row: list[Any] = [k, float(t[k])]
-        for i in range(positions.shape[1]):
-            row += [positions[k, i, 0], positions[k, i, 1], float(altitudes[i]), heading_deg[k, i]]
-        row += list(z[k])
-        row += [est[k, 0], est[k, 1], cov[k, 0, 0], cov[k, 0, 1], cov[k, 1, 1], truth[0], truth[1]]
-        row += [criterion[k], bound[k], "infeasible" if infeasible[k] else ""]
-        rows.append(row)
-    return rows
+    cols = trajectory_arrays(
+        t, positions[None], altitudes, headings[None], z[None], est[None], cov[None], truth,
+        criterion[None], bound[None], infeasible[None],
+    )
+    return [list(row) for row in zip(*(c.tolist() for c in cols.values()))]
 
 
 def write_metrics_csv(path: str | Path, table: dict[str, np.ndarray]) -> Path:
@@ -136,3 +183,84 @@ def read_csv(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
     with open(path, newline="", encoding="utf-8") as f:
         reader = csv.DictReader(f)
         return list(reader.fieldnames or []), list(reader)
+
+
+class MissingDependency(ImportError):
+    """An optional dependency is not installed; the message says which extra to install."""
+
+
+def optional_import(module: str, extra: str, feature: str):
+    """import `module`, or raise MissingDependency naming the extra that brings it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingDependency(
+            f"{feature} needs the Python package {module.split('.')[0]!r}: pip install 'foxhunt[{extra}]'"
+        ) from None
+
+
+RUN_KEY_COLUMNS = ("config", "planner", "criterion_name", "run")
+
+
+class RunsWriter:
+    """Every run's trajectory into one Parquet file, streamed one row group per chunk.
+
+    Columns: config (e.g. "gradient-D"), planner, criterion_name, run (m), then
+    trajectory.csv's columns (`trajectory_columns`) with the same values; a null
+    is an empty cell of trajectory.csv (row 0's z and criterion, empty flags).
+    `metadata` (JSON-ready) is stored under the key "foxhunt" of the file's
+    key-value metadata. The file is written under a temporary name and renamed
+    when the `with` block ends without error (atomic). Needs pyarrow.
+    """
+
+    def __init__(self, path: str | Path, n_uav: int, metadata: dict[str, Any] | None = None):
+        self.pa = optional_import("pyarrow", "save", "--save-runs")
+        self.pq = optional_import("pyarrow.parquet", "save", "--save-runs")
+        self.path, self.n_uav, self.rows = Path(path), n_uav, 0
+        strings = ("config", "planner", "criterion_name", "flags")
+        ints = ("run", "k")
+        fields = [
+            (name, self.pa.string() if name in strings else self.pa.int64() if name in ints else self.pa.float64())
+            for name in [*RUN_KEY_COLUMNS, *trajectory_columns(n_uav)]
+        ]
+        meta = {"foxhunt": json.dumps(metadata or {}, allow_nan=False)}
+        self.schema = self.pa.schema(fields, metadata=meta)
+
+    def __enter__(self) -> "RunsWriter":
+        self._file_cm = atomic_open(self.path, binary=True)
+        f = self._file_cm.__enter__()
+        try:
+            self._writer = self.pq.ParquetWriter(f, self.schema, compression="zstd")
+        except BaseException:
+            self._file_cm.__exit__(*sys.exc_info())
+            raise
+        return self
+
+    def write(self, config: str, planner: str, criterion: str, run_indices: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+        """One chunk: run_indices (M,) and `trajectory_arrays` of those runs (M (K+1) rows)."""
+        pa = self.pa
+        rows = len(columns["k"])
+        per_run = rows // len(run_indices)
+        data = {
+            "config": pa.array([config] * rows, pa.string()),
+            "planner": pa.array([planner] * rows, pa.string()),
+            "criterion_name": pa.array([criterion] * rows, pa.string()),
+            "run": pa.array(np.repeat(np.asarray(run_indices, dtype=np.int64), per_run)),
+        }
+        for name, values in columns.items():
+            if name == "flags":
+                data[name] = pa.array(values.tolist(), pa.string(), mask=values == "")
+            elif values.dtype.kind == "f":
+                data[name] = pa.array(values, pa.float64(), mask=~np.isfinite(values))
+            else:
+                data[name] = pa.array(values, pa.int64())
+        self._writer.write_table(pa.table(data, schema=self.schema))
+        self.rows += rows
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self._writer.close()  # the footer; the file itself stays open for atomic_open
+        except BaseException:
+            self._file_cm.__exit__(*sys.exc_info())  # removes the temporary file
+            raise
+        self._file_cm.__exit__(*exc)  # renames it, or removes it if the block failed

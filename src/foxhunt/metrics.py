@@ -39,51 +39,129 @@ def bound_trace(info: np.ndarray) -> np.ndarray:
     return trace(inv2(info))
 
 
+class ExactSums:
+    """Sums of doubles in a (rows, slots) table (e.g. one row per metric, one slot per step k),
+    held exactly.
+
+    Floating-point addition is not associative, so a plain sum over runs
+    depends on how the runs were split into chunks and in which order the
+    chunks were merged. Here every finite double x = q 2^(e-53) (np.frexp,
+    q a 53-bit integer) is added as the integer q 2^(e + 1073) in units of
+    2^-1126, below the smallest subnormal, so each sum is an exact Python
+    integer: any split of the runs, merged in any order, gives the same bits,
+    and `values()` rounds each sum once, correctly. Non-finite values (inf,
+    NaN) are summed apart as floats and added at the end.
+    """
+
+    UNIT_EXPONENT = -1126  # the integers count 2^-1126
+    _HALF = 26  # q is split into halves of 27 and 26 bits, so float64 bincounts of them stay exact
+    _BINS = 2100  # shifts e + 1073 lie in 0..2097
+
+    def __init__(self, rows: int, slots: int):
+        self.exact: list[list[int]] = [[0] * slots for _ in range(rows)]
+        self.special = np.zeros((rows, slots))  # sums of the non-finite values
+
+    def add(self, slot: int, values: np.ndarray) -> None:
+        """Add values (rows, M) to one slot, row by row; exact for M < 2^26 values per call."""
+        values = np.asarray(values, dtype=float)
+        rows = len(self.exact)
+        if values.shape[0] != rows:
+            raise ValueError(f"ExactSums.add: expected {rows} rows, got shape {values.shape}")
+        if values.shape[1] >= 1 << self._HALF:
+            raise ValueError("ExactSums.add: at most 2^26 values per call")
+        finite = np.isfinite(values)
+        if not finite.all():
+            self.special[:, slot] += np.where(finite, 0.0, values).sum(axis=1)
+            values = np.where(finite, values, 0.0)
+        mant, exp = np.frexp(values)  # values = mant 2^exp, 0.5 <= |mant| < 1, exp >= -1073
+        q = (mant * 2.0**53).astype(np.int64)  # exact: values = q 2^(exp - 53)
+        # values = q 2^(shift + UNIT_EXPONENT) with shift = exp + 1073 >= 0; one bin per (row, shift).
+        bins = (exp + 1073 + self._BINS * np.arange(rows)[:, None]).ravel()
+        # Integer partial sums below 2^53 are exact in float64: |hi| < 2^27, lo < 2^26, M < 2^26.
+        hi = np.bincount(bins, weights=(q >> self._HALF).ravel())
+        lo = np.bincount(bins, weights=(q & ((1 << self._HALF) - 1)).ravel())
+        nz = np.flatnonzero((hi != 0) | (lo != 0))
+        for b, h, l in zip(nz.tolist(), hi[nz].tolist(), lo[nz].tolist()):
+            row, shift = divmod(b, self._BINS)
+            self.exact[row][slot] += ((int(h) << self._HALF) + int(l)) << shift
+
+    def merge(self, other: "ExactSums") -> "ExactSums":
+        out = ExactSums(0, 0)
+        out.exact = [[a + b for a, b in zip(ra, rb, strict=True)] for ra, rb in zip(self.exact, other.exact, strict=True)]
+        out.special = self.special + other.special
+        return out
+
+    def values(self) -> np.ndarray:
+        """The sums (rows, slots), each the exact sum correctly rounded to a double (plus non-finite ones)."""
+        unit = 1 << -self.UNIT_EXPONENT
+        # int / int is correctly rounded in Python, whatever the sizes.
+        return np.array([[n / unit for n in row] for row in self.exact]).reshape(self.special.shape) + self.special
+
+
 @dataclass
 class MetricSums:
-    """Sums over runs, per step k = 0..K; add chunks with `add`, merge with `merge`."""
+    """Sums over runs, per step k = 0..K; add chunks with `add`, merge with `merge`.
+
+    The sums are exact (`ExactSums`), so the metrics of runs 0..M-1 have the
+    same bits however the runs were chunked or distributed.
+    """
 
     runs: int
-    sq_error: np.ndarray  # (K+1,) sum of |e|^2 [m^2]
-    bound_tr: np.ndarray  # (K+1,) sum of trace J^-1 [m^2]
-    nees: np.ndarray  # (K+1,) sum of e^T P^-1 e
-    sqrt_trace_p: np.ndarray  # (K+1,) sum of sqrt(trace P) [m]
+    exact: ExactSums  # rows SUM_NAMES, slots k = 0..K
     infeasible: int = 0  # run-steps flagged infeasible
+
+    SUM_NAMES = ("sq_error", "bound_tr", "nees", "sqrt_trace_p")
 
     @classmethod
     def zeros(cls, steps: int, runs: int = 0) -> "MetricSums":
-        z = np.zeros(steps + 1)
-        return cls(runs, z.copy(), z.copy(), z.copy(), z.copy())
+        return cls(runs, ExactSums(len(cls.SUM_NAMES), steps + 1))
 
     def add(self, k: int, est, cov, truth, info) -> None:
         """Add runs' step-k values; est (M, 2), cov (M, 2, 2), truth (M, 2), info (M, 2, 2)."""
-        self.sq_error[k] += squared_error(est, truth).sum()
-        self.bound_tr[k] += bound_trace(info).sum()
-        self.nees[k] += nees(est, cov, truth).sum()
-        self.sqrt_trace_p[k] += np.sqrt(trace(cov)).sum()
+        self.exact.add(k, np.stack([  # rows in SUM_NAMES order
+            squared_error(est, truth), bound_trace(info), nees(est, cov, truth), np.sqrt(trace(cov))
+        ]))
 
     def merge(self, other: "MetricSums") -> "MetricSums":
-        return MetricSums(
-            self.runs + other.runs,
-            self.sq_error + other.sq_error,
-            self.bound_tr + other.bound_tr,
-            self.nees + other.nees,
-            self.sqrt_trace_p + other.sqrt_trace_p,
-            self.infeasible + other.infeasible,
-        )
+        return MetricSums(self.runs + other.runs, self.exact.merge(other.exact), self.infeasible + other.infeasible)
+
+    def sums(self) -> dict[str, np.ndarray]:
+        """name in SUM_NAMES -> (K+1,) sums over runs, correctly rounded."""
+        return dict(zip(self.SUM_NAMES, self.exact.values()))
+
+    @property
+    def sq_error(self) -> np.ndarray:
+        """(K+1,) sum of |e|^2 [m^2]."""
+        return self.sums()["sq_error"]
+
+    @property
+    def bound_tr(self) -> np.ndarray:
+        """(K+1,) sum of trace J^-1 [m^2]."""
+        return self.sums()["bound_tr"]
+
+    @property
+    def nees(self) -> np.ndarray:
+        """(K+1,) sum of e^T P^-1 e."""
+        return self.sums()["nees"]
+
+    @property
+    def sqrt_trace_p(self) -> np.ndarray:
+        """(K+1,) sum of sqrt(trace P) [m]."""
+        return self.sums()["sqrt_trace_p"]
 
     def table(self, dt: float) -> dict[str, np.ndarray]:
         """The metrics.csv columns: rmse_k = sqrt(mean |e|^2), bound_k = sqrt(mean trace J^-1),
         anees_k = mean e^T P^-1 e / 2, mean_sqrt_trace_p."""
         m = self.runs
-        k = np.arange(len(self.sq_error))
+        s = self.sums()
+        k = np.arange(len(s["sq_error"]))
         return {
             "k": k,
             "t": k * dt,
-            "rmse": np.sqrt(self.sq_error / m),
-            "bound": np.sqrt(self.bound_tr / m),
-            "anees": self.nees / (2.0 * m),
-            "mean_sqrt_trace_p": self.sqrt_trace_p / m,
+            "rmse": np.sqrt(s["sq_error"] / m),
+            "bound": np.sqrt(s["bound_tr"] / m),
+            "anees": s["nees"] / (2.0 * m),
+            "mean_sqrt_trace_p": s["sqrt_trace_p"] / m,
         }
 
 

@@ -243,18 +243,94 @@ def label(planner: str, criterion: str) -> str:
     return f"{planner}-{criterion}" if planners.get_planner(planner).uses_criterion else planner
 
 
+CHUNK_MEMORY = 256 * 2**20  # bytes: what one chunk of runs may hold in arrays
+MAX_CHUNK = 10_000  # runs: past a few thousand, a larger batch is no faster
+
+
+def default_chunk_size(problem: Problem, keep_trajectories: bool = False) -> int:
+    """Runs per chunk: at most MAX_CHUNK, and few enough that a chunk's arrays fit in CHUNK_MEMORY.
+
+    Per run: the TOA noise (K, N), working arrays of a step (a few hundred
+    doubles per UAV), and with trajectories (K+1) rows of 4N + 8 doubles.
+    """
+    n, kk = problem.n_uav, problem.steps
+    per_run = 8 * (kk * n + 256 * n)
+    if keep_trajectories:
+        per_run += (kk + 1) * (8 * (4 * n + 8) + 1)
+    return max(1, min(MAX_CHUNK, CHUNK_MEMORY // per_run))
+
+
+def run_chunks(runs: int, chunk_size: int) -> list[range]:
+    """Runs 0..runs-1 in consecutive chunks of at most chunk_size."""
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
+    return [range(a, min(a + chunk_size, runs)) for a in range(0, runs, chunk_size)]
+
+
+def concat_trajectories(parts: list[Trajectories]) -> Trajectories:
+    """The runs of several Trajectories, in order."""
+    return Trajectories(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in vars(parts[0])})
+
+
+def merge_results(parts: list[SimResult]) -> SimResult:
+    """One result from chunks of the same (planner, criterion): sums merged (exactly),
+    run indices, times and (when every part has them) trajectories concatenated."""
+    first = parts[0]
+    if any((p.planner, p.criterion) != (first.planner, first.criterion) for p in parts):
+        raise ValueError("merge_results: the parts are of different configurations")
+    sums = first.sums
+    for p in parts[1:]:
+        sums = sums.merge(p.sums)
+    with_tr = all(p.trajectories is not None for p in parts)
+    return SimResult(
+        planner=first.planner,
+        criterion=first.criterion,
+        run_indices=np.concatenate([p.run_indices for p in parts]),
+        sums=sums,
+        plan_seconds=sum(p.plan_seconds for p in parts),
+        run_seconds=sum(p.run_seconds for p in parts),
+        trajectories=concat_trajectories([p.trajectories for p in parts]) if with_tr else None,
+    )
+
+
 def montecarlo(
     problem: Problem,
     configs: list[tuple[str, str]],
     runs: int,
     keep_trajectories: bool = False,
     progress: Callable[[int], None] | None = None,
+    chunk_size: int | None = None,
+    on_chunk: Callable[[SimResult], None] | None = None,
 ) -> list[SimResult]:
-    """Runs 0..runs-1 of every (planner, criterion) on common random numbers."""
-    return [
-        simulate(problem, p, c, np.arange(runs), keep_trajectories=keep_trajectories, progress=progress)
-        for p, c in configs
-    ]
+    """Runs 0..runs-1 of every (planner, criterion) on common random numbers.
+
+    The runs go in chunks of at most `chunk_size` (default: `default_chunk_size`),
+    whose metric sums are merged exactly: the result has the same bits for any
+    chunk size, and memory is bounded by one chunk. `on_chunk(result)` is called
+    with every chunk's result, trajectories included (to stream them to a file);
+    the returned results hold trajectories only with `keep_trajectories`.
+    `progress(n)` is called with the run-steps done (runs x steps, over all chunks).
+    """
+    with_tr = keep_trajectories or on_chunk is not None
+    if chunk_size is None:
+        chunk_size = default_chunk_size(problem, with_tr)
+    out = []
+    for p, c in configs:
+        # Merged as they come, so only one chunk's arrays are alive at a time.
+        sums, indices, tr_parts, plan_s, run_s = None, [], [], 0.0, 0.0
+        for chunk in run_chunks(runs, chunk_size):
+            step = None if progress is None else (lambda n, size=len(chunk): progress(n * size))
+            res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=with_tr, progress=step)
+            if on_chunk is not None:
+                on_chunk(res)
+            sums = res.sums if sums is None else sums.merge(res.sums)
+            indices.append(res.run_indices)
+            plan_s, run_s = plan_s + res.plan_seconds, run_s + res.run_seconds
+            if keep_trajectories:
+                tr_parts.append(res.trajectories)
+        tr = concat_trajectories(tr_parts) if keep_trajectories else None
+        out.append(SimResult(p, c, np.concatenate(indices), sums, plan_s, run_s, tr))
+    return out
 
 
 def summarize(result: SimResult, problem: Problem, threshold: float = 50.0) -> dict:

@@ -1,0 +1,276 @@
+"""Studies at scale: exact metric sums, chunked Monte Carlo, --save-runs (issue 4)."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io as stdio
+import math
+import sys
+import tracemalloc
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foxhunt import cli, io, metrics, scenario, simulation
+
+pq = pytest.importorskip("pyarrow.parquet", reason="the test extra installs pyarrow")
+
+BASE = scenario.load_scenario("default")
+
+
+def short(duration: float = 12.0, **top) -> scenario.Scenario:
+    return BASE.with_overrides(duration=duration, **top)
+
+
+def invoke(argv: list[str]) -> tuple[int, str, str]:
+    out, err = stdio.StringIO(), stdio.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def scen(tmp_path_factory) -> Path:
+    """The default scenario cut to 12 steps, with three UAVs (so z3 and uav3_* columns exist)."""
+    d = short().model_dump()
+    d["uav"] = d["uav"] + [{**d["uav"][0], "position": [4000.0, -500.0], "altitude": 700.0, "heading": 60.0}]
+    sc = scenario.validate_scenario(d)
+    path = tmp_path_factory.mktemp("scen") / "three.toml"
+    lines = [f"duration = {sc.duration!r}", f"dt = {sc.dt!r}", "seed = 3"]
+    lines += ["[emitter]", f"position = {list(sc.emitter.position)}"]
+    lines += ["[prior]", f"mean = {list(sc.prior.mean)}", f"std = {sc.prior.std!r}"]
+    lines += ["[measurement]", f"sigma_toa = {sc.measurement.sigma_toa!r}"]
+    for u in sc.uav:
+        lines += ["[[uav]]", f"position = {list(u.position)}", f"altitude = {u.altitude!r}", f"heading = {u.heading!r}"]
+    lines += ["[constraints]", "standoff = 1000.0", "min_separation = 300.0"]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+# --------------------------------------------------------------------------- exact sums
+
+
+def test_exact_sums_equal_the_rational_sum_for_any_split_and_order():
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        n = int(rng.integers(1, 200))
+        # magnitudes from subnormal to 1e300, both signs: any finite double
+        v = rng.standard_normal((2, n)) * 10.0 ** rng.integers(-320, 300, (2, n)).astype(float)
+        v[~np.isfinite(v)] = 1.5
+        whole = metrics.ExactSums(2, 3)
+        whole.add(1, v)
+        for r in range(2):
+            exact = float(sum(Fraction(float(x)) for x in v[r]))  # correctly rounded rational sum
+            assert whole.values()[r, 1] == exact == math.fsum(v[r])
+        assert np.all(whole.values()[:, [0, 2]] == 0.0)
+        # the same values in random pieces, merged in a random order
+        cuts = np.sort(rng.integers(0, n + 1, 3))
+        pieces = np.split(v[:, rng.permutation(n)], cuts, axis=1)
+        parts = []
+        for piece in pieces:
+            part = metrics.ExactSums(2, 3)
+            part.add(1, piece)
+            parts.append(part)
+        merged = parts[0]
+        for j in rng.permutation(len(parts) - 1) + 1:
+            merged = merged.merge(parts[j])
+        assert np.array_equal(merged.values(), whole.values())
+
+
+def test_plain_float_sums_would_depend_on_the_split():
+    """Why the sums are exact: the usual float sum of the same numbers changes with the chunking."""
+    v = np.random.default_rng(0).standard_normal(1000) ** 2 * 1e4
+    plain = {float(sum(c.sum() for c in np.array_split(v, n))) for n in range(1, 30)}
+    assert len(plain) > 1  # a plain sum changes in the last bits with the number of chunks ...
+    exact = set()
+    for n in range(1, 30):
+        s = metrics.ExactSums(1, 1)
+        for c in np.array_split(v, n):
+            s.add(0, c[None])
+        exact.add(float(s.values()[0, 0]))
+    assert exact == {math.fsum(v)}  # ... the exact one does not
+
+
+def test_exact_sums_carry_non_finite_values():
+    s = metrics.ExactSums(1, 2)
+    s.add(0, np.array([[1.0, np.inf, 2.0]]))
+    s.add(1, np.array([[np.nan, 1.0]]))
+    v = s.values()
+    assert v[0, 0] == np.inf and np.isnan(v[0, 1])
+
+
+# --------------------------------------------------------------------------- chunked Monte Carlo
+
+
+def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
+    pr = simulation.Problem.from_scenario(short(20.0))
+    configs = [("gradient", "D"), ("straight", "D")]
+    whole = simulation.montecarlo(pr, configs, 23, chunk_size=23)
+    for chunk in (1, 4, 10):
+        parts = simulation.montecarlo(pr, configs, 23, chunk_size=chunk)
+        for a, b in zip(whole, parts):
+            assert (a.planner, a.criterion) == (b.planner, b.criterion)
+            assert np.array_equal(a.run_indices, np.arange(23)) and np.array_equal(b.run_indices, a.run_indices)
+            assert b.sums.runs == 23 and b.sums.infeasible == a.sums.infeasible
+            ta, tb = a.sums.table(pr.dt), b.sums.table(pr.dt)
+            for col in metrics.COLUMNS:
+                assert np.array_equal(ta[col], tb[col]), (chunk, col)
+    # and the sums are the correctly rounded sums of the per-run values
+    tr = simulation.simulate(pr, "gradient", "D", range(23)).trajectories
+    sq = np.sum((tr.est - pr.truth) ** 2, axis=-1)  # (M, K+1)
+    want = [math.fsum(sq[:, k]) for k in range(pr.steps + 1)]
+    assert np.array_equal(whole[0].sums.sq_error, want)
+
+
+def test_montecarlo_progress_counts_run_steps_and_trajectories_concatenate():
+    pr = simulation.Problem.from_scenario(short(10.0))
+    done = []
+    res = simulation.montecarlo(pr, [("gradient", "A")], 11, keep_trajectories=True, chunk_size=4,
+                                progress=done.append)
+    assert sum(done) == 11 * pr.steps and set(done) <= {4, 3}  # per step: the chunk's runs
+    one = simulation.simulate(pr, "gradient", "A", range(11)).trajectories
+    for name, value in vars(res[0].trajectories).items():
+        np.testing.assert_array_equal(value, getattr(one, name), err_msg=name)
+
+
+def test_montecarlo_memory_is_bounded_by_the_chunk():
+    """Peak memory with 10x the runs stays within 1.5x (all runs at once would take ~10x)."""
+    pr = simulation.Problem.from_scenario(short(20.0))
+
+    def peak(runs: int, chunk: int) -> int:
+        tracemalloc.start()
+        try:
+            simulation.montecarlo(pr, [("gradient", "D")], runs, chunk_size=chunk)
+            return tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+
+    small, large, unchunked = peak(400, 400), peak(4000, 400), peak(4000, 4000)
+    assert large < 1.5 * small, (small, large)
+    assert unchunked > 4 * small, (small, unchunked)  # the measure itself sees batch memory
+
+
+def test_default_chunk_size_fits_memory():
+    pr = simulation.Problem.from_scenario(BASE)
+    assert simulation.default_chunk_size(pr) == simulation.MAX_CHUNK
+    with_tr = simulation.default_chunk_size(pr, keep_trajectories=True)
+    assert 1 <= with_tr < simulation.MAX_CHUNK
+    per_run = pr.steps * pr.n_uav * 8 + (pr.steps + 1) * (8 * (4 * pr.n_uav + 8) + 1)
+    assert with_tr * per_run <= simulation.CHUNK_MEMORY
+    huge = simulation.Problem.from_scenario(BASE.with_overrides(duration=5e6))
+    assert simulation.default_chunk_size(huge) * 5e6 * 2 * 8 <= simulation.CHUNK_MEMORY
+    assert simulation.run_chunks(10, 4) == [range(0, 4), range(4, 8), range(8, 10)]
+
+
+def test_cli_metrics_files_have_the_same_bytes_for_every_chunk_size(scen, tmp_path):
+    texts = []
+    for chunk in ("1", "3", "9"):
+        out = tmp_path / f"c{chunk}"
+        code, _, err = invoke(["montecarlo", str(scen), "--runs", "9", "--planner", "gradient", "toward",
+                               "--chunk-size", chunk, "--no-progress", "--out", str(out)])
+        assert code == 0, err
+        texts.append([(out / name / "metrics.csv").read_bytes() for name in ("gradient-D", "toward")])
+    assert texts[0] == texts[1] == texts[2]
+
+
+# --------------------------------------------------------------------------- --save-runs
+
+
+def read_trajectory_csv(path: Path) -> tuple[list[str], list[dict]]:
+    with open(path, newline="", encoding="utf-8") as f:
+        r = csv.DictReader(f)
+        return list(r.fieldnames), list(r)
+
+
+@pytest.fixture(scope="module")
+def saved(scen, tmp_path_factory):
+    """--save-runs at two chunk sizes, two configurations, 7 runs."""
+    base = tmp_path_factory.mktemp("saved")
+    files = {}
+    for chunk in ("2", "7"):
+        out = base / f"c{chunk}"
+        argv = ["montecarlo", str(scen), "--runs", "7", "--planner", "gradient", "straight", "--criterion", "E",
+                "--chunk-size", chunk, "--no-progress", "--out", str(out), "--save-runs"]
+        code, _, err = invoke(argv)
+        assert code == 0, err
+        files[chunk] = out / "runs.parquet"
+    return base, files
+
+
+@pytest.mark.parametrize("m", [0, 3, 6])
+def test_saved_run_equals_run_index(saved, scen, m, capsys):
+    base, files = saved
+    out = base / f"run{m}"
+    assert cli.main(["run", str(scen), "--planner", "gradient", "--criterion", "E", "--run-index", str(m),
+                     "--out", str(out)]) == 0
+    capsys.readouterr()
+    header, rows = read_trajectory_csv(out / "trajectory.csv")
+    for chunk, path in files.items():
+        table = pq.read_table(path, filters=[("config", "=", "gradient-E"), ("run", "=", m)])
+        assert table.column_names == ["config", "planner", "criterion_name", "run", *header]
+        got = table.to_pylist()
+        assert len(got) == len(rows)
+        for want_row, got_row in zip(rows, got):
+            assert (got_row["planner"], got_row["criterion_name"], got_row["run"]) == ("gradient", "E", m)
+            for col in header:
+                cell, value = want_row[col], got_row[col]
+                if cell == "":
+                    assert value is None, (chunk, col)  # an empty cell is a null
+                elif col == "flags":
+                    assert value == cell
+                elif col == "k":
+                    assert value == int(cell)
+                else:
+                    assert value == float(cell), (chunk, col, value, cell)  # the same double
+
+
+def test_saved_file_holds_every_run_in_order_with_metadata(saved, scen):
+    _, files = saved
+    k = 12
+    for path in files.values():
+        f = pq.ParquetFile(path)
+        table = f.read()
+        assert table.num_rows == 2 * 7 * (k + 1)
+        assert table.column("config").to_pylist() == ["gradient-E"] * 7 * (k + 1) + ["straight"] * 7 * (k + 1)
+        assert table.column("run").to_pylist() == (np.repeat(np.arange(7), k + 1).tolist()) * 2
+        assert table.column("k").to_pylist() == list(range(k + 1)) * 14
+        assert "uav3_heading" in table.column_names and "z3" in table.column_names
+        import json
+
+        meta = json.loads(f.schema_arrow.metadata[b"foxhunt"])
+        assert meta["runs"] == 7 and meta["seed"] == 3 and meta["scenario"] == scenario.load_scenario(scen).to_dict()
+    assert pq.read_table(files["2"]).equals(pq.read_table(files["7"]))
+    assert pq.ParquetFile(files["2"]).metadata.num_row_groups == 8  # one per chunk: 4 + 4
+
+
+def test_saved_file_is_written_atomically(tmp_path):
+    pr = simulation.Problem.from_scenario(short(5.0))
+    path = tmp_path / "runs.parquet"
+    calls = []
+
+    def write_then_fail(res):
+        tr = res.trajectories
+        writer.write("gradient-D", "gradient", "D", res.run_indices, io.trajectory_arrays(
+            pr.times, tr.positions, pr.fleet.altitude, tr.headings, tr.z, tr.est, tr.cov, pr.truth,
+            tr.criterion, tr.bound, tr.infeasible))
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        with io.RunsWriter(path, pr.n_uav) as writer:
+            simulation.montecarlo(pr, [("gradient", "D")], 10, chunk_size=3, on_chunk=write_then_fail)
+    assert list(tmp_path.iterdir()) == []  # no file, no temporary left
+
+
+def test_save_runs_without_pyarrow_is_one_line_exit_2(scen, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow now raises ImportError
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)
+    out = tmp_path / "out"
+    code, stdout, err = invoke(["montecarlo", str(scen), "--runs", "2", "--save-runs", "--out", str(out)])
+    assert code == 2 and stdout == ""
+    assert err.count("\n") == 1 and "--save-runs" in err and "pip install 'foxhunt[save]'" in err, err
+    assert not out.exists()
