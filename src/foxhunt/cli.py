@@ -105,7 +105,48 @@ def build_parser() -> argparse.ArgumentParser:
                    f"criterion_name, run) to one Parquet file (default: DIR/{SAVE_RUNS_DEFAULT}); "
                    "needs pip install 'foxhunt[save]'")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_sweep_parser(sub)
     return p
+
+
+def _add_sweep_parser(sub) -> None:
+    w = sub.add_parser(
+        "sweep",
+        help="a grid of Monte Carlo studies over scenario keys, on a Dask cluster (resumable)",
+        description="Run every cell of SWEEP.toml's grid (scenario keys x planner x criterion), each a Monte "
+        "Carlo of the file's runs, as Dask tasks over chunks of runs: on a new local cluster, or on the "
+        "cluster whose scheduler is at --scheduler. Writes DIR/sweep.csv (one row per cell), a figure "
+        "final_vs_KEY.png per varied key and DIR/cells/KEY/{metrics.csv,cell.json}; cells already in DIR "
+        "are not recomputed. The sweep file format is in the README. Needs pip install 'foxhunt[cluster]'.",
+    )
+    w.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
+    w.add_argument("--out", type=Path, default=Path("foxhunt-sweep"), metavar="DIR",
+                   help="output folder, and where finished cells are found again (default: %(default)s)")
+    w.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: start a local cluster)")
+    w.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="worker processes of the local cluster (default: one per core; not with --scheduler)")
+    w.add_argument("--chunk-size", type=_positive_int, default=1000, metavar="C",
+                   help="runs per Dask task (default: %(default)s); the results have the same bits for every C")
+    w.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def cmd_sweep(args) -> int:
+    from . import sweep as sweeps
+
+    if args.scheduler is not None and args.workers is not None:
+        print("foxhunt sweep: error: --workers is for the local cluster; not with --scheduler (see --help)",
+              file=sys.stderr)
+        return 2
+    study = sweeps.load_sweep(args.sweep)  # every error before any output or cluster
+    if sweeps.unfinished(study, args.out):
+        with sweeps.dask_client(args.scheduler, args.workers) as client:
+            done = sweeps.run_sweep(study, args.out, client, args.chunk_size, not args.no_progress)
+    else:  # every cell is done: no cluster needed to redraw the table and figures
+        done = sweeps.run_sweep(study, args.out, None, args.chunk_size, not args.no_progress)
+    print(f"{len(study.cells)} cells ({done.computed} computed, {done.reused} already done) x {study.runs} runs "
+          f"in {done.seconds:.1f} s -> {args.out}/sweep.csv")
+    return 0
 
 
 def _fmt(x, spec: str) -> str:
@@ -259,7 +300,7 @@ def cmd_demo(args) -> int:
     return 0
 
 
-COMMANDS = {"demo": cmd_demo, "run": cmd_run, "montecarlo": cmd_montecarlo}
+COMMANDS = {"demo": cmd_demo, "run": cmd_run, "montecarlo": cmd_montecarlo, "sweep": cmd_sweep}
 
 
 def main(argv: list[str] | None = None) -> int:

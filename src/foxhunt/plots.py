@@ -168,5 +168,36 @@ def trajectories_figure(panels: Mapping[str, tuple], truth, constraints) -> Figu
     return fig
 
 
+def plot_sweep_lines(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], styles: Mapping[str, tuple[int, str]]) -> None:
+    """One line per name over x (n,); series name -> values (n,), NaN where a cell is missing;
+    styles name -> (colour index, line style)."""
+    for name, y in series.items():
+        colour, line = styles[name]
+        ax.plot(x, y, marker="o", ls=line, color=f"C{colour % 10}", ms=4, label=name)
+
+
+def sweep_figure(x: np.ndarray, ticklabels: list[str] | None, key: str, series: Mapping[str, tuple],
+                 styles: Mapping[str, tuple[int, str]], title: str) -> Figure:
+    """Final RMSE (left) and final bound (right) [m] against a swept key's values x (n,);
+    series name -> (rmse (n,), bound (n,)), styles name -> (colour index, line style);
+    ticklabels: categorical x (x = 0..n-1), else None."""
+    fig = Figure(figsize=(11, 4.5), layout="constrained")
+    axes = fig.subplots(1, 2, sharey=True)
+    log_x = ticklabels is None and len(x) > 1 and np.all(x > 0) and x.max() >= 10 * x.min()
+    for ax, j, what in ((axes[0], 0, "final RMSE [m]"), (axes[1], 1, "final bound [m]")):
+        plot_sweep_lines(ax, x, {name: v[j] for name, v in series.items()}, styles)
+        ax.set_yscale("log")
+        if log_x:
+            ax.set_xscale("log")
+        if ticklabels is not None:
+            ax.set_xticks(x, ticklabels, rotation=20, fontsize=8)
+        ax.set_xlabel(key)
+        ax.set_ylabel(what)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_title(title, fontsize=9)
+    axes[1].legend(fontsize=7, loc="best")
+    return fig
+
+
 def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
     return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi), binary=True)
