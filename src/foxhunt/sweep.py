@@ -49,10 +49,11 @@ from pydantic import Field, ValidationError
 
 from . import __version__, io, metrics, plots
 from .scenario import Scenario, ScenarioError, _format_error, _Model, load_scenario, validate_scenario
-from .simulation import Problem, configurations, label, run_chunks, simulate, summarize
+from .simulation import Problem, SimResult, configurations, label, run_chunks, simulate, summarize
 
 RMSE_THRESHOLD = 50.0  # m, for the "first time the RMSE is below" column
 DEFAULT_CHUNK = 1000  # runs per task: seconds of work, small against Dask's per-task cost
+CONNECT_TIMEOUT = "10s"  # to reach a --scheduler
 CELL_FORMAT = 1  # bump when the stored cell layout changes
 CONFIG_ALIASES = {"planner": "planner.method", "criterion": "planner.criterion"}
 _SEGMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)(?:\[([1-9][0-9]*)\])?")
@@ -262,7 +263,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     distributed = io.optional_import("distributed", "cluster", "foxhunt sweep")
     if scheduler is not None:
         try:
-            client = distributed.Client(scheduler, timeout="10s")
+            client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError, ValueError) as exc:
             raise SweepError(f"cannot connect to the Dask scheduler at {scheduler}: {exc}") from None
         with client:
@@ -292,8 +293,6 @@ def _load_finished(out: Path, cell: Cell) -> dict | None:
 
 def _store(out: Path, cell: Cell, sums: metrics.MetricSums, plan_s: float, run_s: float) -> dict:
     """Write a finished cell: metrics.csv, then cell.json (its presence marks the cell done)."""
-    from .simulation import SimResult
-
     problem = Problem.from_scenario(cell.scenario)
     res = SimResult(cell.planner, cell.criterion, np.arange(cell.runs), sums, plan_s, run_s)
     d = _cell_dir(out, cell)

@@ -1,0 +1,252 @@
+"""foxhunt sweep (issue 4): the sweep file, Dask execution, exactness, resumption, errors."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io as stdio
+import json
+import logging
+import sys
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foxhunt import cli, io, scenario, simulation
+from foxhunt import sweep as sweeps
+
+distributed = pytest.importorskip("distributed", reason="the test extra installs dask[distributed]")
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SWEEP = """
+scenario = "default"
+runs = 7
+seed = 5
+
+[set]
+duration = 8.0
+
+[grid]
+"measurement.sigma_toa" = [1e-8, 3e-8]
+planner = ["gradient", "straight"]
+criterion = ["D", "A"]
+"""
+# 2 sigma values x (gradient-D, gradient-A, straight) = 6 cells; the straight planner ignores
+# the criterion and runs once per sigma.
+N_CELLS = 6
+
+
+def invoke(argv: list[str]) -> tuple[int, str, str]:
+    out, err = stdio.StringIO(), stdio.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def write(tmp: Path, text: str, name: str = "sweep.toml") -> Path:
+    path = tmp / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def read_rows(path: Path) -> list[dict]:
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A LocalCluster of two worker processes (real pickling between processes)."""
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=logging.ERROR) as c:
+        with distributed.Client(c) as client:
+            yield c, client
+
+
+@pytest.fixture(scope="module")
+def swept(cluster, tmp_path_factory):
+    """The sweep on the two-worker cluster, chunks of 3 runs (3 tasks per cell)."""
+    base = tmp_path_factory.mktemp("sweep")
+    study = sweeps.load_sweep(write(base, SWEEP))
+    out = base / "out"
+    done = sweeps.run_sweep(study, out, cluster[1], chunk_size=3, progress=False)
+    return study, out, done
+
+
+# --------------------------------------------------------------------------- the grid
+
+
+def test_sweep_file_expands_into_cells():
+    study = sweeps.parse_sweep(SWEEP, Path("s.toml"))
+    assert study.keys == ["measurement.sigma_toa"] and study.runs == 7
+    assert study.configs == [("gradient", "D"), ("gradient", "A"), ("straight", "D")]
+    got = [(c.values["measurement.sigma_toa"], c.label) for c in study.cells]
+    assert got == [(s, lab) for s in (1e-8, 3e-8) for lab in ("gradient-D", "gradient-A", "straight")]
+    for c in study.cells:
+        sc = c.scenario
+        assert (sc.duration, sc.seed, sc.measurement.sigma_toa) == (8.0, 5, c.values["measurement.sigma_toa"])
+        assert (sc.planner.method, sc.planner.criterion) == (c.planner, c.criterion)
+    assert len({c.key for c in study.cells}) == N_CELLS
+
+
+def test_key_paths_reach_every_uav_or_one():
+    base = scenario.load_scenario("default").model_dump()
+    every = sweeps.apply_override(base, "uav.speed", 33.0)
+    assert [u["speed"] for u in every["uav"]] == [33.0, 33.0]
+    second = sweeps.apply_override(base, "uav[2].speed", 33.0)
+    assert [u["speed"] for u in second["uav"]] == [40.0, 33.0]
+    assert base["uav"][1]["speed"] == 40.0  # the input is not changed
+    assert sweeps.apply_override(base, "planner", "orbit")["planner"]["method"] == "orbit"
+    nested = sweeps.parse_sweep('runs = 1\n[grid.uav]\nspeed = [30.0, 50.0]\n', Path("n.toml"))
+    assert nested.keys == ["uav.speed"] and [c.scenario.uav[1].speed for c in nested.cells] == [30.0, 50.0]
+
+
+def test_cell_key_changes_with_what_the_result_depends_on():
+    a = sweeps.parse_sweep(SWEEP, Path("a.toml")).cells[0]
+    same = sweeps.parse_sweep(SWEEP.replace('"default"', '"default"  # comment'), Path("b.toml")).cells[0]
+    assert a.key == same.key  # the sweep file's name and layout do not matter
+    for old, new in (("runs = 7", "runs = 8"), ("seed = 5", "seed = 6"), ("duration = 8.0", "duration = 9.0")):
+        assert sweeps.parse_sweep(SWEEP.replace(old, new), Path("a.toml")).cells[0].key != a.key, old
+
+
+# --------------------------------------------------------------------------- on the cluster
+
+
+def expected_table(cell: sweeps.Cell) -> dict[str, np.ndarray]:
+    """The single-process result: the whole cell in one batch."""
+    pr = simulation.Problem.from_scenario(cell.scenario)
+    return simulation.montecarlo(pr, [(cell.planner, cell.criterion)], cell.runs, chunk_size=cell.runs)[0].sums.table(pr.dt)
+
+
+def test_cluster_results_equal_single_process_exactly(swept, tmp_path):
+    study, out, done = swept
+    assert done.computed == N_CELLS and done.reused == 0
+    rows = read_rows(out / "sweep.csv")
+    assert [r["label"] for r in rows] == [c.label for c in study.cells]
+    for cell, row in zip(study.cells, rows):
+        want = expected_table(cell)
+        ref = io.write_metrics_csv(tmp_path / cell.key / "metrics.csv", want)
+        assert (out / row["metrics_file"]).read_bytes() == ref.read_bytes(), cell.label  # bit for bit
+        assert row["cell"] == cell.key and float(row["measurement.sigma_toa"]) == cell.values["measurement.sigma_toa"]
+        assert float(row["final_rmse"]) == want["rmse"][-1] and float(row["final_bound"]) == want["bound"][-1]
+        assert float(row["final_anees"]) == want["anees"][-1]
+        assert (int(row["runs"]), int(row["seed"])) == (7, 5)
+        record = json.loads((out / "cells" / cell.key / "cell.json").read_text(encoding="utf-8"))
+        assert record["scenario"] == cell.scenario.to_dict()
+
+
+def test_sweep_writes_a_figure_per_varied_key_and_the_record(swept):
+    study, out, _ = swept
+    png = out / "final_vs_measurement.sigma_toa.png"
+    assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 1000
+    record = json.loads((out / "sweep.json").read_text(encoding="utf-8"))
+    assert record["cells"] == N_CELLS and record["varied_keys"] == ["measurement.sigma_toa"]
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+
+
+def test_cli_on_an_existing_scheduler_gives_the_same_table(swept, cluster, tmp_path):
+    """`--scheduler ADDRESS`, another chunk size: the same bytes."""
+    _, out, _ = swept
+    path = write(tmp_path, SWEEP)
+    code, stdout, stderr = invoke(["sweep", str(path), "--scheduler", cluster[0].scheduler_address,
+                                   "--chunk-size", "2", "--out", str(tmp_path / "o"), "--no-progress"])
+    assert code == 0, stderr
+    assert f"{N_CELLS} cells ({N_CELLS} computed, 0 already done)" in stdout
+    assert stderr == ""
+    assert (tmp_path / "o" / "sweep.csv").read_bytes() == (out / "sweep.csv").read_bytes()
+
+
+def test_resume_skips_finished_cells(swept, cluster, tmp_path):
+    study, full_out, _ = swept
+    out = tmp_path / "out"
+    # an "interrupted" sweep: only the first sigma value finished ...
+    part = sweeps.load_sweep(write(tmp_path, SWEEP.replace("[1e-8, 3e-8]", "[1e-8]"), "part.toml"))
+    assert sweeps.run_sweep(part, out, cluster[1], chunk_size=4, progress=False).computed == 3
+    stamps = {p: p.stat().st_mtime_ns for p in (out / "cells").rglob("*")}
+    # ... and one of those cells lost its completion record (as if killed before writing it)
+    lost = part.cells[1].key
+    (out / "cells" / lost / "cell.json").unlink()
+    done = sweeps.run_sweep(study, out, cluster[1], chunk_size=4, progress=False)
+    assert (done.computed, done.reused) == (4, 2)
+    for p, t in stamps.items():
+        if lost not in str(p):
+            assert p.stat().st_mtime_ns == t, p  # finished cells untouched
+    assert (out / "sweep.csv").read_bytes() == (full_out / "sweep.csv").read_bytes()
+    again = sweeps.run_sweep(study, out, None, progress=False)  # nothing left: no cluster needed
+    assert (again.computed, again.reused) == (0, N_CELLS)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+BAD = [
+    ("unknown top-level key", "workers = 3\n" + SWEEP, "workers: unknown key"),
+    ("missing runs", SWEEP.replace("runs = 7", ""), "runs: missing required key"),
+    ("zero runs", SWEEP.replace("runs = 7", "runs = 0"), "runs: Input should be greater than or equal to 1"),
+    ("unknown scenario key", SWEEP.replace('"measurement.sigma_toa"', '"measurement.sigma"'),
+     'grid."measurement.sigma" = 1e-08: measurement.sigma: unknown key'),
+    ("unknown section", SWEEP.replace('"measurement.sigma_toa"', '"sensor.sigma_toa"'), "sensor: unknown key"),
+    ("empty grid list", SWEEP.replace("[1e-8, 3e-8]", "[]"), 'grid."measurement.sigma_toa": must have at least 1 items'),
+    ("empty grid", "runs = 3\n[grid]\n", "grid: must have at least 1 items"),
+    ("no grid", "runs = 3\n", "grid: missing required key"),
+    ("bad value", SWEEP.replace("[1e-8, 3e-8]", "[1e-8, -1.0]"),
+     'grid."measurement.sigma_toa" = -1.0: measurement.sigma_toa: Input should be greater than 0'),
+    ("wrong type", SWEEP.replace("[1e-8, 3e-8]", '["fast"]'), "measurement.sigma_toa: Input should be a valid number"),
+    ("unknown planner", SWEEP.replace('"straight"]', '"zigzag"]'), "planner.method: unknown planner"),
+    ("no such UAV", SWEEP + '"uav[3].speed" = [30.0]\n', 'grid."uav[3].speed" = 30.0: uav[3]: there are only 2'),
+    ("bad key syntax", SWEEP + '"uav..speed" = [30.0]\n', 'grid."uav..speed" = 30.0: not a key path'),
+    ("listed twice", SWEEP.replace("[1e-8, 3e-8]", "[1e-8, 1e-8]"), 'grid."measurement.sigma_toa": 1e-08 is listed twice'),
+    ("bad fixed override", SWEEP.replace("duration = 8.0", "duration = -8.0"), "set.duration: duration: Input should be"),
+    # each value alone is fine (6 s of 1 s steps, 8 s of 4 s steps), the pair is not
+    ("bad combination", SWEEP + 'duration = [8.0, 6.0]\ndt = [4.0]\n',
+     "grid cell measurement.sigma_toa = 1e-08, duration = 6.0, dt = 4.0, gradient-D: duration: must be a whole"),
+    ("planner twice", SWEEP + '"planner.method" = ["orbit"]\n', "planner.method is already given as grid.planner"),
+    ("TOML syntax", SWEEP + "runs = \n", "TOML syntax error"),
+    ("unknown scenario", SWEEP.replace('"default"', '"nowhere.toml"'), "nowhere.toml: no such scenario file"),
+]
+
+
+@pytest.mark.parametrize("text, needle", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_bad_sweep_file_is_one_line_exit_2_and_writes_nothing(tmp_path, text, needle):
+    path = write(tmp_path, text)
+    out = tmp_path / "out"
+    code, stdout, stderr = invoke(["sweep", str(path), "--out", str(out), "--no-progress"])
+    assert code == 2 and stdout == ""
+    assert stderr.count("\n") == 1 and stderr.startswith("foxhunt: error: "), stderr
+    assert needle in stderr, stderr
+    if "no such scenario" not in needle:
+        assert str(path) in stderr  # names the sweep file
+    assert not out.exists()
+
+
+def test_scenario_path_is_relative_to_the_sweep_file(tmp_path):
+    d = tmp_path / "study"
+    d.mkdir()
+    text = resources.files("foxhunt").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
+    (d / "mine.toml").write_text(text.replace("duration = 300.0", "duration = 4.0"), encoding="utf-8")
+    study = sweeps.parse_sweep('scenario = "mine.toml"\nruns = 2\n[grid]\nseed = [1, 2]\n', d / "s.toml")
+    assert [c.scenario.steps for c in study.cells] == [4, 4] and [c.scenario.seed for c in study.cells] == [1, 2]
+
+
+def test_sweep_without_dask_is_one_line_exit_2(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now raises ImportError
+    path = write(tmp_path, SWEEP)
+    code, stdout, stderr = invoke(["sweep", str(path), "--out", str(tmp_path / "out"), "--no-progress"])
+    assert code == 2 and stderr.count("\n") == 1
+    assert "foxhunt sweep needs" in stderr and "pip install 'foxhunt[cluster]'" in stderr, stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_workers_with_scheduler_is_a_usage_error(tmp_path):
+    path = write(tmp_path, SWEEP)
+    code, _, stderr = invoke(["sweep", str(path), "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"])
+    assert code == 2 and "--workers" in stderr and stderr.count("\n") == 1
+
+
+def test_unreachable_scheduler_is_one_line_exit_2(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweeps, "CONNECT_TIMEOUT", "1s")
+    path = write(tmp_path, SWEEP)
+    code, _, stderr = invoke(["sweep", str(path), "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "o")])
+    assert code == 2 and stderr.count("\n") == 1 and "cannot connect to the Dask scheduler" in stderr, stderr
