@@ -250,3 +250,12 @@ def test_unreachable_scheduler_is_one_line_exit_2(tmp_path, monkeypatch):
     path = write(tmp_path, SWEEP)
     code, _, stderr = invoke(["sweep", str(path), "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "o")])
     assert code == 2 and stderr.count("\n") == 1 and "cannot connect to the Dask scheduler" in stderr, stderr
+
+
+def test_sweep_help_answers_how_to_run_it(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["sweep", "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("--out", "--scheduler", "--workers", "--chunk-size", "--no-progress", "foxhunt[cluster]"):
+        assert option in text, option

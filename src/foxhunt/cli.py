@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, io, metrics, plots
+from . import sweep as sweeps
 from .criteria import CRITERIA
 from .planners import PLANNERS
 from .scenario import Scenario, ScenarioError, load_scenario
@@ -126,14 +127,12 @@ def _add_sweep_parser(sub) -> None:
                    help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: start a local cluster)")
     w.add_argument("--workers", type=_positive_int, metavar="N",
                    help="worker processes of the local cluster (default: one per core; not with --scheduler)")
-    w.add_argument("--chunk-size", type=_positive_int, default=1000, metavar="C",
+    w.add_argument("--chunk-size", type=_positive_int, default=sweeps.DEFAULT_CHUNK, metavar="C",
                    help="runs per Dask task (default: %(default)s); the results have the same bits for every C")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def cmd_sweep(args) -> int:
-    from . import sweep as sweeps
-
     if args.scheduler is not None and args.workers is not None:
         print("foxhunt sweep: error: --workers is for the local cluster; not with --scheduler (see --help)",
               file=sys.stderr)

@@ -36,7 +36,9 @@ import itertools
 import json
 import logging
 import re
+import signal
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Iterator
@@ -269,10 +271,25 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         with client:
             yield client
         return
-    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, silence_logs=logging.ERROR) as cluster:
-        with distributed.Client(cluster) as client:
-            yield client
+    with _workers_ignore_ctrl_c():
+        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, silence_logs=logging.ERROR)
+    with cluster, distributed.Client(cluster) as client:
+        yield client
+
+
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c() -> Iterator[None]:
+    """Ignore SIGINT while the worker processes start: they inherit it, so Ctrl-C stops the
+    sweep (which then shuts the cluster down) instead of printing a traceback per worker."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _cell_dir(out: Path, cell: Cell) -> Path:
@@ -349,7 +366,8 @@ def run_sweep(
         data = cell.scenario.model_dump()
         for chunk in run_chunks(cell.runs, chunk_size):
             f = client.submit(run_chunk, data, cell.planner, cell.criterion, chunk.start, chunk.stop,
-                              key=f"foxhunt-{cell.key}-{chunk.start}", pure=False)
+                              # the key names the computation: one already on the cluster is the same result
+                              key=f"foxhunt-{cell.key}-{chunk.start}-{chunk.stop}", pure=False)
             futures.append(f)
             owner[f.key] = (cell, len(chunk))
     pending = {c.key: len(run_chunks(c.runs, chunk_size)) for c in todo}
