@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import foxhunt
 from foxhunt import cli, io, scenario, simulation
 from foxhunt import sweep as sweeps
 
@@ -259,3 +260,25 @@ def test_sweep_help_answers_how_to_run_it(capsys):
     text = capsys.readouterr().out
     for option in ("--out", "--scheduler", "--workers", "--chunk-size", "--no-progress", "foxhunt[cluster]"):
         assert option in text, option
+
+
+class _Done:
+    """A stand-in for a finished Dask future."""
+
+    def __init__(self, value=None, error=None):
+        self.value, self.error = value, error
+
+    def result(self):
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
+def test_worker_with_another_version_or_without_foxhunt_is_an_error():
+    cell = sweeps.parse_sweep(SWEEP, Path("s.toml")).cells[0]
+    sums = object()
+    assert sweeps._chunk_result(_Done((sums, 1.0, 2.0, foxhunt.__version__)), cell) == (sums, 1.0, 2.0)
+    with pytest.raises(sweeps.SweepError, match="a worker runs foxhunt 0.0.1, this is foxhunt"):
+        sweeps._chunk_result(_Done((sums, 1.0, 2.0, "0.0.1")), cell)
+    with pytest.raises(sweeps.SweepError, match="installed on every worker"):
+        sweeps._chunk_result(_Done(error=ModuleNotFoundError("No module named 'foxhunt'")), cell)

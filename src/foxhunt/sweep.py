@@ -252,10 +252,24 @@ def load_sweep(path: str | Path) -> Sweep:
 
 
 def run_chunk(scenario_data: dict[str, Any], planner: str, criterion: str, start: int, stop: int):
-    """One Dask task: runs start..stop-1 of one cell -> (MetricSums, plan seconds, run seconds)."""
+    """One Dask task: runs start..stop-1 of one cell -> (MetricSums, plan seconds, run seconds,
+    the worker's foxhunt version)."""
     problem = Problem.from_scenario(validate_scenario(scenario_data))
     res = simulate(problem, planner, criterion, np.arange(start, stop), keep_trajectories=False)
-    return res.sums, res.plan_seconds, res.run_seconds
+    return res.sums, res.plan_seconds, res.run_seconds, __version__
+
+
+def _chunk_result(future: Any, cell: Cell):
+    """A finished task's result; a worker that cannot run foxhunt, or runs another version, is an error."""
+    try:
+        sums, plan_s, run_s, version = future.result()
+    except ImportError as exc:
+        raise SweepError(f"a task of cell {cell.key} ({cell.label}) failed on a worker: {exc} "
+                         f"(is foxhunt {__version__} installed on every worker?)") from None
+    if version != __version__:
+        raise SweepError(f"a worker runs foxhunt {version}, this is foxhunt {__version__}: "
+                         "install the same version on every worker")
+    return sums, plan_s, run_s
 
 
 @contextlib.contextmanager
@@ -379,7 +393,7 @@ def run_sweep(
               disable=None if progress else True, file=sys.stderr, dynamic_ncols=True) as bar:
         for f in as_completed(futures) if todo else ():
             cell, size = owner[f.key]
-            sums, plan_s, run_s = f.result()
+            sums, plan_s, run_s = _chunk_result(f, cell)
             f.release()
             a = acc.setdefault(cell.key, [None, 0.0, 0.0])
             a[0] = sums if a[0] is None else a[0].merge(sums)  # exact: any order gives the same bits
