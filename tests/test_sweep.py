@@ -104,6 +104,15 @@ def test_key_paths_reach_every_uav_or_one():
     assert nested.keys == ["uav.speed"] and [c.scenario.uav[1].speed for c in nested.cells] == [30.0, 50.0]
 
 
+def test_fixed_overrides_apply_to_every_cell_including_the_planner():
+    study = sweeps.parse_sweep('runs = 2\nseed = 9\n[set]\nplanner = "orbit"\n"uav[1].altitude" = 500.0\n'
+                               '[grid]\n"prior.mean" = [[5000.0, 5000.0], [7000.0, 6000.0]]\n', Path("s.toml"))
+    assert study.configs == [("orbit", "D")] and study.keys == ["prior.mean"]
+    assert [c.scenario.prior.mean for c in study.cells] == [[5000.0, 5000.0], [7000.0, 6000.0]]
+    assert all(c.scenario.uav[0].altitude == 500.0 and c.scenario.uav[1].altitude == 1000.0 for c in study.cells)
+    assert all(c.scenario.seed == 9 and c.label == "orbit" for c in study.cells)
+
+
 def test_cell_key_changes_with_what_the_result_depends_on():
     a = sweeps.parse_sweep(SWEEP, Path("a.toml")).cells[0]
     same = sweeps.parse_sweep(SWEEP.replace('"default"', '"default"  # comment'), Path("b.toml")).cells[0]

@@ -205,6 +205,7 @@ def parse_sweep(text: str, path: Path) -> Sweep:
         origin = f"{name}: set.{_quote(key)}"
         base = _override(base, key, value, origin)
         _validated(base, origin)
+    base_sc = _validated(base, name)  # the planner and criterion when the grid gives none
 
     config_keys: dict[str, str] = {}  # canonical path -> the grid key that gives it
     for key in spec.grid:
