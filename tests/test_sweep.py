@@ -291,3 +291,34 @@ def test_worker_with_another_version_or_without_foxhunt_is_an_error():
         sweeps._chunk_result(_Done((sums, 1.0, 2.0, "0.0.1")), cell)
     with pytest.raises(sweeps.SweepError, match="installed on every worker"):
         sweeps._chunk_result(_Done(error=ModuleNotFoundError("No module named 'foxhunt'")), cell)
+
+
+def fake_records(study: sweeps.Sweep) -> list[dict]:
+    """Records as run_sweep makes them, with made-up final numbers that identify the cell."""
+    return [{"key": c.key, "values": c.values, "label": c.label, "planner": c.planner, "criterion": c.criterion,
+             "runs": c.runs, "seed": c.scenario.seed, "summary": {"final_rmse": float(i), "final_bound": i + 0.5}}
+            for i, c in enumerate(study.cells)]
+
+
+def test_figure_series_put_every_cell_at_its_place():
+    text = SWEEP.replace('criterion = ["D", "A"]', 'criterion = ["D"]\n"uav.speed" = [50.0, 30.0]')
+    study = sweeps.parse_sweep(text, Path("s.toml"))
+    records = fake_records(study)  # cells: sigma x speed x (gradient-D, straight)
+    x, ticks, series, styles = sweeps.figure_series(study, records, "uav.speed")
+    assert ticks is None and list(x) == [30.0, 50.0]  # numeric, sorted
+    assert set(series) == {f"{lab}, measurement.sigma_toa={s}" for lab in ("gradient-D", "straight")
+                           for s in ("1e-08", "3e-08")}
+    for r in records:
+        name = f"{r['label']}, measurement.sigma_toa={json.dumps(r['values']['measurement.sigma_toa'])}"
+        j = list(x).index(r["values"]["uav.speed"])
+        assert series[name][0][j] == r["summary"]["final_rmse"] and series[name][1][j] == r["summary"]["final_bound"]
+    assert styles["gradient-D, measurement.sigma_toa=1e-08"] == (0, "-")
+    assert styles["straight, measurement.sigma_toa=3e-08"] == (1, "--")
+    # a key with list values is categorical; with only planner x criterion, x is the configuration
+    cat = sweeps.parse_sweep('runs = 1\n[grid]\n"prior.mean" = [[1.0, 2.0], [0.0, 0.0]]\n', Path("c.toml"))
+    x, ticks, series, _ = sweeps.figure_series(cat, fake_records(cat), "prior.mean")
+    assert list(x) == [0.0, 1.0] and ticks == ["[0.0, 0.0]", "[1.0, 2.0]"]
+    assert list(series["gradient-D"][0]) == [1.0, 0.0]
+    only = sweeps.parse_sweep('runs = 1\n[grid]\nplanner = ["gradient", "orbit"]\n', Path("o.toml"))
+    x, ticks, series, _ = sweeps.figure_series(only, fake_records(only), "config")
+    assert ticks == ["gradient-D", "orbit"] and list(series["final"][0]) == [0.0, 1.0]

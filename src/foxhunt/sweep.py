@@ -457,35 +457,44 @@ def figure_name(key: str) -> str:
 LINE_STYLES = ("-", "--", ":", "-.")
 
 
-def write_figures(out: Path, sweep: Sweep, records: list[dict]) -> list[Path]:
-    """One figure per varied key: final RMSE and bound against the key's values, a line per
-    configuration (colour) and combination of the other varied keys (line style)."""
-    paths = []
+def figure_series(sweep: Sweep, records: list[dict], key: str):
+    """What the figure of one varied key shows: x positions (n,), tick labels (None for a
+    numeric key), series name -> (final RMSE (n,), final bound (n,)) with NaN for a missing
+    cell, and styles name -> (colour index: the configuration, line style: the combination of
+    the other varied keys). With no varied key (only planner/criterion), x is the configuration
+    and the points are not joined."""
     labels = list(dict.fromkeys(r["label"] for r in records))
+    others = [k for k in sweep.keys if k != key]
+    if sweep.keys:
+        x_of = [json.dumps(r["values"][key]) for r in records]
+        xs = sorted(set(x_of), key=lambda s: _order(json.loads(s)))
+        values = [json.loads(x) for x in xs]
+    else:
+        x_of = [r["label"] for r in records]
+        xs = values = labels
+    combos = list(dict.fromkeys(tuple(json.dumps(r["values"][k]) for k in others) for r in records))
+    series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    styles: dict[str, tuple[int, str]] = {}
+    for r, x in zip(records, x_of):
+        combo = tuple(json.dumps(r["values"][k]) for k in others)
+        name = (r["label"] if sweep.keys else "final") + "".join(f", {k}={v}" for k, v in zip(others, combo))
+        if name not in series:
+            series[name] = (np.full(len(xs), np.nan), np.full(len(xs), np.nan))
+            styles[name] = ((labels.index(r["label"]), LINE_STYLES[combos.index(combo) % len(LINE_STYLES)])
+                            if sweep.keys else (0, ""))  # configurations side by side: markers, no line
+        j = xs.index(x)
+        series[name][0][j], series[name][1][j] = r["summary"]["final_rmse"], r["summary"]["final_bound"]
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+    xpos = np.array(values, dtype=float) if numeric else np.arange(len(values), dtype=float)
+    ticks = None if numeric else [str(_scalar(v)) for v in values]
+    return xpos, ticks, series, styles
+
+
+def write_figures(out: Path, sweep: Sweep, records: list[dict]) -> list[Path]:
+    """One figure per varied key (`figure_series`): final RMSE and bound against its values."""
+    paths = []
     for key in sweep.keys or ["config"]:
-        others = [k for k in sweep.keys if k != key]
-        if sweep.keys:
-            x_of = {id(r): json.dumps(r["values"][key]) for r in records}
-            xs = sorted(set(x_of.values()), key=lambda s: _order(json.loads(s)))
-            values = [json.loads(x) for x in xs]
-        else:  # only planner/criterion vary: the configurations are the x axis
-            x_of = {id(r): r["label"] for r in records}
-            xs = values = labels
-        combos = list(dict.fromkeys(tuple(json.dumps(r["values"][k]) for k in others) for r in records))
-        series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        styles: dict[str, tuple[int, str]] = {}
-        for r in records:
-            combo = tuple(json.dumps(r["values"][k]) for k in others)
-            name = (r["label"] if sweep.keys else "final") + "".join(f", {k}={v}" for k, v in zip(others, combo))
-            if name not in series:
-                series[name] = (np.full(len(xs), np.nan), np.full(len(xs), np.nan))
-                styles[name] = (labels.index(r["label"]) if sweep.keys else 0,
-                                LINE_STYLES[combos.index(combo) % len(LINE_STYLES)])
-            j = xs.index(x_of[id(r)])
-            series[name][0][j], series[name][1][j] = r["summary"]["final_rmse"], r["summary"]["final_bound"]
-        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
-        xpos = np.array(values, dtype=float) if numeric else np.arange(len(values), dtype=float)
-        ticks = None if numeric else [str(_scalar(v)) for v in values]
+        xpos, ticks, series, styles = figure_series(sweep, records, key)
         fig = plots.sweep_figure(xpos, ticks, key, series, styles, f"{sweep.path.name}: {sweep.runs} runs per cell")
         paths.append(plots.save_figure(fig, out / figure_name(key)))
     return paths
