@@ -16,7 +16,7 @@ import pytest
 
 from foxhunt import cli, io, metrics, scenario, simulation
 
-pq = pytest.importorskip("pyarrow.parquet", reason="the test extra installs pyarrow")
+import pyarrow.parquet as pq  # the test extra installs pyarrow
 
 BASE = scenario.load_scenario("default")
 

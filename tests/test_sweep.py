@@ -18,7 +18,7 @@ import foxhunt
 from foxhunt import cli, io, scenario, simulation
 from foxhunt import sweep as sweeps
 
-distributed = pytest.importorskip("distributed", reason="the test extra installs dask[distributed]")
+import distributed  # the test extra installs dask[distributed]
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SWEEP = """
