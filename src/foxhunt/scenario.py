@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from . import geodesy
 from .criteria import get_criterion
 from .measurement import SPEED_OF_LIGHT
 from .planners import get_planner
@@ -51,13 +52,36 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
 
+def _check_latlon(v: Any) -> Any:
+    if isinstance(v, list) and len(v) == 2 and all(isinstance(a, (int, float)) and math.isfinite(a) for a in v):
+        if not (-90.0 <= v[0] <= 90.0 and -180.0 <= v[1] <= 180.0):
+            raise ValueError(f"must be [latitude, longitude] with latitude in [-90, 90] and longitude in [-180, 180] degrees, got {v!r}")
+    return v
+
+
+LatLon = Annotated[list[float], _exactly_two("two numbers [latitude, longitude] in degrees"), BeforeValidator(_check_latlon)]
+
+
+class Origin(_Model):
+    """The local frame's origin (WGS-84): x east, y north, up at this point (see geodesy.py)."""
+
+    latitude: Annotated[float, Field(ge=-90, le=90)]  # deg
+    longitude: Annotated[float, Field(ge=-180, le=180)]  # deg
+    altitude: float = 0.0  # m above the WGS-84 ellipsoid
+
+    def frame(self) -> geodesy.Origin:
+        return geodesy.Origin(self.latitude, self.longitude, self.altitude)
+
+
 class Emitter(_Model):
     position: Vec2  # m, the truth
     altitude: float = 0.0  # m
+    latlon: LatLon | None = None  # deg, instead of position (needs [origin])
 
 
 class Prior(_Model):
     mean: Vec2  # m
+    latlon: LatLon | None = None  # deg, instead of mean (needs [origin])
     std: PosFloat | None = None  # m, covariance std^2 I
     covariance: Mat2 | None = None  # m^2
 
@@ -86,6 +110,7 @@ class Measurement(_Model):
 class Uav(_Model):
     position: Vec2  # m
     altitude: float = 0.0  # m
+    latlon: LatLon | None = None  # deg, instead of position (needs [origin])
     heading: float = 90.0  # deg, counter-clockwise from east
     speed: PosFloat = 40.0  # m/s
     max_turn_rate: Annotated[float, Field(gt=0, le=360)] = 6.0  # deg/s
@@ -150,6 +175,16 @@ class Scenario(_Model):
     constraints: ConstraintsCfg = ConstraintsCfg()
     planner: PlannerCfg = PlannerCfg()
     estimator: EstimatorCfg = EstimatorCfg()
+    origin: Origin | None = None  # WGS-84 origin of the local frame
+
+    @model_validator(mode="before")
+    @classmethod
+    def _resolve_latlon(cls, data: Any) -> Any:
+        return _resolve_latlon(data)
+
+    def geodetic_origin(self) -> geodesy.Origin | None:
+        """The local frame's origin, or None for a scenario without [origin]."""
+        return None if self.origin is None else self.origin.frame()
 
     @field_validator("uav", mode="before")
     @classmethod
@@ -186,6 +221,62 @@ class Scenario(_Model):
 
 
 BUILTIN = ("default",)
+
+
+def _resolve_latlon(data: Any) -> Any:
+    """Fill `position` (`mean` for the prior) from `latlon` via [origin], before validation.
+
+    Exactly one of the two keys is given; both are accepted only when they agree
+    to 1e-6 m (a resolved scenario, e.g. summary.json's, read back). The point
+    converted is at the object's local altitude (the emitter's for the prior).
+    """
+    if not isinstance(data, dict):
+        return data
+    data = dict(data)
+    origin = None
+    if isinstance(data.get("origin"), dict):
+        try:
+            origin = Origin.model_validate(data["origin"]).frame()
+        except ValidationError as exc:
+            raise ValueError(_format_loc(("origin",)) + "." + _format_error(exc.errors()[0])) from None
+    emitter = data.get("emitter")
+    z_e = emitter.get("altitude", 0.0) if isinstance(emitter, dict) else 0.0
+    tables: list[tuple[str, str, Any]] = [("emitter", "position", emitter), ("prior", "mean", data.get("prior"))]
+    if isinstance(data.get("uav"), list):
+        tables += [(f"uav[{i + 1}]", "position", u) for i, u in enumerate(data["uav"])]
+    resolved: dict[str, dict] = {}
+    for where, key, table in tables:
+        if not isinstance(table, dict) or table.get("latlon") is None:
+            continue
+        latlon = table["latlon"]
+        if origin is None:
+            raise ValueError(f"{where}.latlon: needs an [origin] table (latitude, longitude, altitude)")
+        ok = isinstance(latlon, list) and len(latlon) == 2 and all(
+            isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in latlon
+        )
+        if not ok:
+            raise ValueError(f"{where}.latlon: must be two numbers [latitude, longitude] in degrees, got {latlon!r}")
+        try:
+            _check_latlon(latlon)
+        except ValueError as exc:
+            raise ValueError(f"{where}.latlon: {exc}") from None
+        up = table.get("altitude", 0.0) if key == "position" else z_e
+        up = up if isinstance(up, (int, float)) and math.isfinite(up) else 0.0
+        xy = geodesy.latlon_to_xy(latlon, float(up), origin)
+        if key in table:
+            given = table[key]
+            same = isinstance(given, list) and len(given) == 2 and all(isinstance(a, (int, float)) for a in given)
+            if not (same and math.dist(given, xy) <= 1e-6):
+                raise ValueError(f"{where}: give exactly one of '{key}' and 'latlon'")
+        resolved[where] = {**table, key: xy}
+    if not resolved:
+        return data
+    for name in ("emitter", "prior"):
+        if name in resolved:
+            data[name] = resolved[name]
+    if "uav" in data and isinstance(data["uav"], list):
+        data["uav"] = [resolved.get(f"uav[{i + 1}]", u) for i, u in enumerate(data["uav"])]
+    return data
 
 
 def _format_loc(loc: tuple) -> str:
