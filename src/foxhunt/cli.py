@@ -13,7 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, io, metrics, plots
+from . import __version__, export, flightlog, geodesy, io, metrics, plots, realtime
+from .flightlog import LogError
+from .linalg import ellipse_points, error_ellipse_axes
+from .measurement import SPEED_OF_LIGHT
 from .criteria import CRITERIA
 from .planners import PLANNERS
 from .scenario import Scenario, ScenarioError, load_scenario
@@ -82,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
     r.add_argument("--run-index", type=_non_negative_int, default=0, metavar="m",
                    help="which run's random stream to use; equals run m of `montecarlo` (default: 0)")
+    r.add_argument("--qgc-plan", action="store_true",
+                   help="also write DIR/uavI.plan, each UAV's waypoints as a QGroundControl mission (needs [origin])")
 
     m = sub.add_parser(
         "montecarlo",
@@ -97,7 +102,66 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
     m.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_flight_commands(sub, planners, crits)
     return p
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (v > 0 and np.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+def _finite_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return v
+
+
+def _add_flight_commands(sub, planners: list[str], crits: list[str]) -> None:
+    """locate (a recorded flight log) and plan (the real-time JSON-lines step)."""
+    lo = sub.add_parser(
+        "locate",
+        help="locate the emitter from a flight log (CSV of TOAs and GPS fixes); GeoJSON and KML out",
+        description="Run the EKF over the emissions of LOG.csv (columns time, uav, lat, lon, alt, toa; see "
+        "the README) and print the estimate in latitude/longitude with its 95 %% error ellipse. Writes "
+        "DIR/locate.geojson (QGIS), DIR/locate.kml (Google Earth) and DIR/locate.json. The noise, prior, "
+        "origin and UAV count come from --scenario; without one, the origin is the first fix, the prior "
+        "is centred on the fixes, and --sigma-toa is required. A bad row is an error naming its line "
+        "(exit 2, nothing written) unless --skip-bad.",
+    )
+    lo.add_argument("log", type=Path, metavar="LOG.csv", help="the flight log")
+    lo.add_argument("--scenario", metavar="SCENARIO", help="scenario with [origin]: origin, prior, sigma_toa, UAV count")
+    lo.add_argument("--sigma-toa", type=_positive_float, metavar="S", help="TOA noise std [s] (overrides the scenario's)")
+    lo.add_argument("--uavs", type=_int_at_least(2), metavar="N", help="UAV ids are 1..N (default: the scenario's UAVs, or 2)")
+    lo.add_argument("--prior-std", type=_positive_float, metavar="M",
+                    help="prior N(centroid of the fixes, M^2 I) [m] instead of the scenario's (default without a scenario: 20000)")
+    lo.add_argument("--emitter-altitude", type=_finite_float, metavar="H",
+                    help="emitter height above the WGS-84 ellipsoid [m] (default: the scenario's, or 0)")
+    lo.add_argument("--skip-bad", action="store_true", help="skip bad rows (and single-UAV emissions) and count them")
+    lo.add_argument("--out", type=Path, default=Path("foxhunt-locate"), metavar="DIR", help="output folder (default: %(default)s)")
+
+    pl = sub.add_parser(
+        "plan",
+        help="real-time step: JSON lines in (UAV states, TOAs), JSON lines out (estimate, next waypoints)",
+        description="Read one JSON message per line on stdin (the UAVs' states and new TOAs) and answer each "
+        "with one JSON line on stdout: the updated estimate, its covariance and every UAV's next waypoint "
+        "(local, and latitude/longitude when SCENARIO has an [origin]). The filter state is kept between "
+        "lines; a bad line is answered with {\"error\": ...} naming the field, and reading goes on. "
+        "Schema in the README.",
+    )
+    pl.add_argument("scenario", nargs="?", default="default", metavar="SCENARIO",
+                    help="TOML file or built-in name: fleet, constraints, prior, noise (default: %(default)s)")
+    pl.add_argument("--planner", choices=planners, metavar="PLANNER", help=f"overrides [planner] method ({', '.join(planners)})")
+    pl.add_argument("--criterion", choices=crits, metavar="CRITERION", help=f"overrides [planner] criterion ({', '.join(crits)})")
 
 
 def _fmt(x, spec: str) -> str:
@@ -136,6 +200,9 @@ def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None) -> Sc
 
 def cmd_run(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, args.seed)
+    origin = sc.geodetic_origin()
+    if args.qgc_plan and origin is None:
+        raise ScenarioError(f"{args.scenario}: --qgc-plan needs an [origin] table (latitude, longitude, altitude)")
     problem = Problem.from_scenario(sc)
     res = simulate(problem, sc.planner.method, sc.planner.criterion, [args.run_index])
     tr = res.trajectories
@@ -145,7 +212,13 @@ def cmd_run(args) -> int:
         t, tr.positions[0], problem.fleet.altitude, tr.headings[0], tr.z[0], tr.est[0], tr.cov[0],
         problem.truth, tr.criterion[0], tr.bound[0], tr.infeasible[0],
     )
-    io.write_csv(out / "trajectory.csv", io.trajectory_columns(problem.n_uav), rows)
+    header = io.trajectory_columns(problem.n_uav)
+    if origin is not None:  # appended columns, the SPEC's stay as they are
+        uav_ll = geodesy.xy_to_latlon(tr.positions[0], problem.fleet.altitude, origin)
+        est_ll = geodesy.xy_to_latlon(tr.est[0], problem.emitter_altitude, origin)
+        header = header + io.trajectory_geodetic_columns(problem.n_uav)
+        rows = [row + extra for row, extra in zip(rows, io.trajectory_geodetic_values(uav_ll, est_ll))]
+    io.write_csv(out / "trajectory.csv", header, rows)
     final_error = float(np.linalg.norm(tr.est[0, -1] - problem.truth))
     summary = {
         "version": __version__,
@@ -161,6 +234,10 @@ def cmd_run(args) -> int:
         "infeasible_steps": int(tr.infeasible[0].sum()),
         "run_time": res.run_seconds,
     }
+    if origin is not None:
+        summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
+    if args.qgc_plan:
+        summary["qgc_plans"] = [p.name for p in _write_qgc_plans(out, problem, tr.positions[0], origin)]
     title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"
     fig_tr, fig_err = plots.run_figures(
         t, tr.positions[0], tr.est[0], tr.cov[0], problem.truth, tr.bound[0], problem.constraints, title
@@ -229,14 +306,106 @@ def cmd_demo(args) -> int:
     return 0
 
 
-COMMANDS = {"demo": cmd_demo, "run": cmd_run, "montecarlo": cmd_montecarlo}
+def _write_qgc_plans(out: Path, problem: Problem, positions: np.ndarray, origin: geodesy.Origin) -> list[Path]:
+    """DIR/uavI.plan for each UAV: its waypoints k = 1..K, home at its start at the origin's height.
+
+    Altitudes are relative to home (MAV_FRAME_GLOBAL_RELATIVE_ALT), i.e. the UAV's local
+    altitude above the origin; the no-fly circles become keep-out circles and the area a
+    keep-in polygon of the geofence.
+    """
+    cons, fleet = problem.constraints, problem.fleet
+    keep_out = [(geodesy.xy_to_latlon(c, 0.0, origin), r) for c, r in zip(cons.no_fly_centers, cons.no_fly_radii)]
+    keep_in = None
+    if cons.area is not None:
+        (x0, y0), (x1, y1) = cons.area
+        keep_in = geodesy.xy_to_latlon(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), 0.0, origin)
+    paths = []
+    for i in range(problem.n_uav):
+        ll = geodesy.xy_to_latlon(positions[:, i], fleet.altitude[i], origin)  # (K+1, 2)
+        wps = np.column_stack([ll[1:], np.full(len(ll) - 1, fleet.altitude[i])])
+        home = [ll[0, 0], ll[0, 1], origin.altitude]
+        plan = export.qgc_plan(wps, home, float(fleet.speed[i]), keep_out=keep_out, keep_in=keep_in)
+        paths.append(export.write_qgc_plan(out / f"uav{i + 1}.plan", plan))
+    return paths
+
+
+def _locate_settings(args):
+    """The scenario (or None), the UAV count and the noise of `foxhunt locate`."""
+    sc = load_scenario(args.scenario) if args.scenario else None
+    if sc is not None and sc.origin is None:
+        raise ScenarioError(f"{args.scenario}: locate needs an [origin] table to relate the scenario to GPS fixes")
+    if sc is None and args.sigma_toa is None:
+        raise ScenarioError("locate: give --sigma-toa S (the TOA noise std in seconds) or --scenario")
+    n_uav = args.uavs or (len(sc.uav) if sc else 2)
+    return sc, n_uav
+
+
+def cmd_locate(args) -> int:
+    sc, n_uav = _locate_settings(args)
+    log = flightlog.read_log(args.log, n_uav, skip_bad=args.skip_bad)
+    if sc is not None:
+        origin = sc.geodetic_origin()
+        sigma = args.sigma_toa or sc.measurement.sigma_toa
+        c, q = sc.propagation_speed, sc.estimator.process_noise
+        z_e = sc.emitter.altitude if args.emitter_altitude is None else args.emitter_altitude - origin.altitude
+    else:
+        first = log.first_fix()
+        h = 0.0 if args.emitter_altitude is None else args.emitter_altitude
+        origin = geodesy.Origin(first.latitude, first.longitude, h)
+        sigma, c, q, z_e = args.sigma_toa, SPEED_OF_LIGHT, 0.0, 0.0
+    if sc is not None and args.prior_std is None:
+        prior_mean, prior_cov = np.array(sc.prior.mean, dtype=float), sc.prior.matrix()
+    else:
+        std = args.prior_std or 20000.0
+        prior_mean, prior_cov = flightlog.centroid(log, origin), std**2 * np.eye(2)
+    res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q)
+    lat, lon = (float(v) for v in geodesy.xy_to_latlon(res.mean, z_e, origin))
+    a, b, angle = (float(v) for v in error_ellipse_axes(res.cov))
+    ring = geodesy.xy_to_latlon(ellipse_points(res.mean, res.cov), z_e, origin)
+    orient = float(np.degrees(angle))
+    bearing = (90.0 - orient) % 180.0
+    props = {"lat": lat, "lon": lon, "x": float(res.mean[0]), "y": float(res.mean[1]),
+             "semi_major_m": a, "semi_minor_m": b, "orientation_deg": orient, "emissions": res.emissions}
+    out: Path = args.out
+    desc = f"95 % ellipse {a:.1f} m x {b:.1f} m, major axis bearing {bearing:.1f} deg; {res.emissions} emissions"
+    export.write_geojson(out / "locate.geojson", export.geojson(res.track_geodetic, [lat, lon], ring, props))
+    export.write_text(out / "locate.kml", export.kml(res.track_geodetic, [lat, lon], ring, f"foxhunt: {args.log.name}", desc))
+    io.write_json(out / "locate.json", {
+        "version": __version__,
+        "log": str(args.log),
+        "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
+        "estimate": {"lat": lat, "lon": lon, "x": float(res.mean[0]), "y": float(res.mean[1])},
+        "covariance": res.cov.tolist(),
+        "ellipse95": {"semi_major": a, "semi_minor": b, "orientation_deg": orient, "bearing_deg": bearing},
+        "sigma_toa": sigma,
+        "emissions": res.emissions,
+        "skipped_rows": log.skipped,
+        "skipped_lines": log.skipped_lines,
+    })
+    print(f"emitter at {lat:.7f}, {lon:.7f} (x {res.mean[0]:.2f} m east, y {res.mean[1]:.2f} m north of "
+          f"{origin.latitude:.7f}, {origin.longitude:.7f})")
+    print(f"95 % error ellipse: semi-axes {a:.2f} m and {b:.2f} m, major axis {orient:.1f} deg counter-clockwise "
+          f"from east (bearing {bearing:.1f} deg)")
+    skipped = f", {log.skipped} bad rows skipped" if args.skip_bad else ""
+    print(f"{res.emissions} emissions{skipped} -> {out}/locate.geojson, locate.kml, locate.json")
+    return 0
+
+
+def cmd_plan(args) -> int:
+    sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion)
+    engine = realtime.PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin())
+    realtime.serve(engine, sys.stdin, sys.stdout)
+    return 0
+
+
+COMMANDS = {"demo": cmd_demo, "run": cmd_run, "montecarlo": cmd_montecarlo, "locate": cmd_locate, "plan": cmd_plan}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except ScenarioError as exc:
+    except (ScenarioError, LogError) as exc:
         print(f"foxhunt: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

@@ -136,3 +136,14 @@ def read_csv(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
     with open(path, newline="", encoding="utf-8") as f:
         reader = csv.DictReader(f)
         return list(reader.fieldnames or []), list(reader)
+
+
+def trajectory_geodetic_columns(n_uav: int) -> list[str]:
+    """Columns appended to trajectory.csv for a scenario with an [origin]: WGS-84 degrees."""
+    return [f"uav{i}_{a}" for i in range(1, n_uav + 1) for a in ("lat", "lon")] + ["est_lat", "est_lon"]
+
+
+def trajectory_geodetic_values(uav_latlon: np.ndarray, est_latlon: np.ndarray) -> list[list[float]]:
+    """Cells of those columns: uav_latlon (K+1, N, 2), est_latlon (K+1, 2) [deg]."""
+    k = len(est_latlon)
+    return np.concatenate([uav_latlon.reshape(k, -1), est_latlon], axis=1).tolist()

@@ -95,3 +95,30 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     w = (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
     # Just below -pi the modulo rounds up to 2 pi, which would give +pi.
     return np.where(w >= np.pi, w - 2.0 * np.pi, w)
+
+
+CHI2_95_2DOF = 5.991464547107979  # chi-square 95 % quantile, 2 degrees of freedom: -2 ln(0.05)
+
+
+def error_ellipse_axes(cov: np.ndarray, chi2: float = CHI2_95_2DOF) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Semi-axes and orientation of the ellipse x^T P^-1 x = chi2 (95 % by default).
+
+    cov (..., 2, 2) [m^2] -> semi_major (...), semi_minor (...) [m] = sqrt(chi2 lambda),
+    angle (...) [rad] of the major axis, counter-clockwise from +x, in [-pi/2, pi/2).
+    """
+    lam, v = eig2_max(cov)
+    lam_min = np.maximum(trace(cov) - lam, 0.0)
+    angle = np.arctan2(v[..., 1], v[..., 0])
+    angle = wrap_angle(2.0 * angle) / 2.0  # an axis, not a direction
+    return np.sqrt(chi2 * lam), np.sqrt(chi2 * lam_min), angle
+
+
+def ellipse_points(mean: np.ndarray, cov: np.ndarray, count: int = 72, chi2: float = CHI2_95_2DOF) -> np.ndarray:
+    """`count` + 1 points (the first repeated last) counter-clockwise on the ellipse of
+    error_ellipse_axes around mean (..., 2); cov (..., 2, 2) -> (..., count + 1, 2) [m]."""
+    a, b, angle = error_ellipse_axes(cov, chi2)
+    t = np.linspace(0.0, 2.0 * np.pi, count + 1)
+    t[-1] = 0.0  # close the ring exactly
+    c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
+    u, w = a[..., None] * np.cos(t), b[..., None] * np.sin(t)
+    return np.stack([mean[..., :1] + c * u - s * w, mean[..., 1:] + s * u + c * w], axis=-1)

@@ -1,0 +1,233 @@
+"""Flight logs: recorded TOAs with the UAVs' GPS fixes, and the emitter located from them.
+
+The log is a CSV file with a header line naming these columns (in any order):
+
+  time   s    the emission's time tag; every row of one emission has the same time,
+              the rows of one emission are consecutive, and times never decrease
+  uav    -    the UAV's id, a whole number 1..N (UAV 1 is listed first in the scenario)
+  lat    deg  WGS-84 latitude of the UAV at reception
+  lon    deg  WGS-84 longitude
+  alt    m    height above the WGS-84 ellipsoid (GPS height)
+  toa    s    the time of arrival, relative to `time` (only differences between
+              the UAVs of one emission are used, so any common offset cancels;
+              relative times keep the full precision of a double: an absolute
+              time of 1e9 s would keep only ~0.1 us, i.e. 30 m)
+
+One emission is a run of consecutive rows with the same time, one row per UAV
+that received it (at least two UAVs). Within an emission the lowest UAV id
+present is the TDOA reference: z_j = c (toa_ref - toa_j).
+
+Every bad row is an error naming its line (the header is line 1): a malformed
+row (wrong cell count, not a number), a missing or NaN cell, an unknown UAV id,
+a UAV twice in one emission, a time before the previous row's, an emission
+heard by one UAV only. With skip_bad=True such a row (or single-UAV emission)
+is skipped and counted instead; a bad header is always an error.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import estimators, geodesy, measurement
+from .io import write_csv
+
+COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
+
+
+class LogError(ValueError):
+    """A bad flight log; the message is one line naming the file and line."""
+
+
+@dataclass(frozen=True)
+class Emission:
+    """One emission: the UAVs that heard it, in increasing id order."""
+
+    time: float  # s
+    line: int  # the file line of its first row
+    uav: np.ndarray  # (n,) ids 1..N
+    lat: np.ndarray  # (n,) deg
+    lon: np.ndarray  # (n,) deg
+    alt: np.ndarray  # (n,) m, WGS-84 ellipsoid
+    toa: np.ndarray  # (n,) s
+
+
+@dataclass
+class FlightLog:
+    emissions: list[Emission]
+    skipped: int = 0  # rows skipped with skip_bad
+    skipped_lines: list[int] = field(default_factory=list)
+
+    def first_fix(self) -> geodesy.Origin:
+        e = self.emissions[0]
+        return geodesy.Origin(float(e.lat[0]), float(e.lon[0]), float(e.alt[0]))
+
+
+def _number(cell: str, name: str) -> float:
+    text = cell.strip()
+    if text == "":
+        raise ValueError(f"missing {name}")
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"{name} is not a number: {cell!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} is {text} (must be a finite number)")
+    return v
+
+
+def read_log(path: str | Path, n_uav: int, skip_bad: bool = False) -> FlightLog:
+    """Parse and check a flight log whose UAV ids are 1..n_uav (see the module doc)."""
+    path = Path(path)
+    try:
+        f = open(path, newline="", encoding="utf-8")
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    with f:
+        try:
+            lines = list(csv.reader(f))
+        except (csv.Error, UnicodeDecodeError) as exc:
+            raise LogError(f"{path}: not a readable CSV file: {exc}") from None
+    return parse_rows(lines, n_uav, skip_bad, str(path))
+
+
+def parse_rows(rows: list[list[str]], n_uav: int, skip_bad: bool = False, origin: str = "log") -> FlightLog:
+    """The rows of a CSV file (header first) as a FlightLog; `origin` names the file in errors."""
+    if not rows:
+        raise LogError(f"{origin}: line 1: empty file (expected the header {','.join(COLUMNS)})")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in COLUMNS if c not in header]
+    unknown = [h for h in header if h not in COLUMNS]
+    if missing or unknown or len(set(header)) != len(header):
+        what = f"missing column(s) {', '.join(missing)}" if missing else (
+            f"unknown column(s) {', '.join(unknown)}" if unknown else "a column is repeated")
+        raise LogError(f"{origin}: line 1: bad header: {what} (expected {','.join(COLUMNS)})")
+    col = {c: header.index(c) for c in COLUMNS}
+
+    log = FlightLog([])
+    group: list[tuple[int, dict]] = []  # (line, fields) of the current emission
+    last_time = -math.inf
+
+    def bad(line: int, msg: str) -> None:
+        if not skip_bad:
+            raise LogError(f"{origin}: line {line}: {msg}")
+        log.skipped += 1
+        log.skipped_lines.append(line)
+
+    def close_group() -> None:
+        if not group:
+            return
+        if len(group) < 2:
+            line, row = group[0]
+            bad(line, f"the emission at time {row['time']!r} has a TOA from UAV {row['uav']} only (need at least two UAVs)")
+        else:
+            g = sorted(group, key=lambda lr: lr[1]["uav"])
+            log.emissions.append(Emission(
+                time=g[0][1]["time"], line=group[0][0],
+                uav=np.array([r["uav"] for _, r in g], dtype=int),
+                **{k: np.array([r[k] for _, r in g], dtype=float) for k in ("lat", "lon", "alt", "toa")},
+            ))
+        group.clear()
+
+    for i, cells in enumerate(rows[1:], start=2):
+        if not cells or all(c.strip() == "" for c in cells):
+            continue  # blank line
+        if len(cells) != len(header):
+            bad(i, f"malformed row: {len(cells)} cells, expected {len(header)} ({','.join(header)})")
+            continue
+        try:
+            row = {c: _number(cells[col[c]], c) for c in COLUMNS}
+            uav = row["uav"]
+            if uav != int(uav) or not 1 <= uav <= n_uav:
+                raise ValueError(f"unknown UAV id {cells[col['uav']].strip()!r} (ids are 1..{n_uav})")
+            row["uav"] = int(uav)
+            if not (-90.0 <= row["lat"] <= 90.0 and -180.0 <= row["lon"] <= 180.0):
+                raise ValueError(f"lat/lon out of range: {row['lat']!r}, {row['lon']!r}")
+        except ValueError as exc:
+            bad(i, str(exc))
+            continue
+        if row["time"] < last_time:
+            bad(i, f"time {row['time']!r} is before the previous row's {last_time!r} (the log must be sorted by time)")
+            continue
+        if group and row["time"] != group[0][1]["time"]:
+            close_group()
+        if any(r["uav"] == row["uav"] for _, r in group):
+            bad(i, f"UAV {row['uav']} appears twice in the emission at time {row['time']!r}")
+            continue
+        group.append((i, row))
+        last_time = row["time"]
+    close_group()
+    if not log.emissions:
+        raise LogError(f"{origin}: no emission with TOAs from at least two UAVs"
+                       + (f" ({log.skipped} bad rows skipped)" if log.skipped else ""))
+    return log
+
+
+@dataclass(frozen=True)
+class Located:
+    """The EKF's result over a log, in the local frame."""
+
+    mean: np.ndarray  # (2,) m
+    cov: np.ndarray  # (2, 2) m^2
+    tracks: dict[int, np.ndarray]  # UAV id -> (L, 3) local x, y, z [m] of its fixes
+    track_geodetic: dict[int, np.ndarray]  # UAV id -> (L, 3) lat, lon [deg], alt [m]
+    emissions: int
+
+
+def locate(
+    log: FlightLog,
+    origin: geodesy.Origin,
+    prior_mean: np.ndarray,
+    prior_cov: np.ndarray,
+    sigma_toa: float,
+    c: float = measurement.SPEED_OF_LIGHT,
+    emitter_altitude: float = 0.0,
+    process_noise: float = 0.0,
+) -> Located:
+    """Run the EKF (M = 1) over the log's emissions in time order.
+
+    Each emission: P^- = P + Q, then the update with z_j = c (toa_ref - toa_j)
+    from the UAVs that heard it at their fixes converted to the local frame
+    (x east, y north, altitude = up), R = (c sigma_toa)^2 (I + 1 1^T) of that size.
+    prior_mean (2,) [m] and prior_cov (2, 2) [m^2] are in the frame of `origin`;
+    emitter_altitude is the emitter's up coordinate [m].
+    """
+    mean = np.asarray(prior_mean, dtype=float)[None].copy()
+    cov = np.asarray(prior_cov, dtype=float)[None].copy()
+    tracks: dict[int, list] = {}
+    geo: dict[int, list] = {}
+    for e in log.emissions:
+        x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
+        s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
+        zmeas = (c * (e.toa[0] - e.toa[1:]))[None]  # (1, n-1)
+        r = measurement.noise_covariance(len(e.uav), sigma_toa, c)
+        cov = estimators.ekf_predict(cov, process_noise)
+        upd = estimators.ekf_update(mean, cov, zmeas, s, z, emitter_altitude, r)
+        mean, cov = upd.mean, upd.cov
+        for j, uid in enumerate(e.uav):
+            tracks.setdefault(int(uid), []).append((x[j], y[j], z[j]))
+            geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))
+    return Located(
+        mean=mean[0], cov=cov[0],
+        tracks={k: np.array(v) for k, v in sorted(tracks.items())},
+        track_geodetic={k: np.array(v) for k, v in sorted(geo.items())},
+        emissions=len(log.emissions),
+    )
+
+
+def centroid(log: FlightLog, origin: geodesy.Origin) -> np.ndarray:
+    """Mean local position (2,) [m] of every fix in the log."""
+    lat = np.concatenate([e.lat for e in log.emissions])
+    lon = np.concatenate([e.lon for e in log.emissions])
+    alt = np.concatenate([e.alt for e in log.emissions])
+    x, y, _ = geodesy.to_local(lat, lon, alt, origin)
+    return np.array([x.mean(), y.mean()])
+
+
+def write_log(path: str | Path, rows: list[tuple[float, int, float, float, float, float]]) -> Path:
+    """A flight log with rows (time, uav, lat, lon, alt, toa), floats as round-trip decimals."""
+    return write_csv(path, COLUMNS, rows)
