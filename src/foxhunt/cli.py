@@ -376,6 +376,7 @@ def cmd_locate(args) -> int:
         "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
         "estimate": {"lat": lat, "lon": lon, "x": float(res.mean[0]), "y": float(res.mean[1])},
         "covariance": res.cov.tolist(),
+        "prior": {"mean": prior_mean.tolist(), "covariance": prior_cov.tolist()},
         "ellipse95": {"semi_major": a, "semi_minor": b, "orientation_deg": orient, "bearing_deg": bearing},
         "sigma_toa": sigma,
         "emissions": res.emissions,

@@ -1,0 +1,214 @@
+"""`foxhunt locate`: a log generated from a simulated run gives back the run's estimate;
+bad rows are errors naming their line, or skipped and counted; GeoJSON and KML content."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+from pyproj import Transformer
+from _flight import ORIGIN, SimulatedFlight, enu_transformer, invoke, scenario_text, write_log
+
+from foxhunt import flightlog, geodesy
+from foxhunt.linalg import CHI2_95_2DOF, inv2
+
+KML = "{http://www.opengis.net/kml/2.2}"
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    return SimulatedFlight(tmp_path_factory.mktemp("flight"), scenario_text(duration=40.0))
+
+
+@pytest.fixture(scope="module")
+def located(flight, tmp_path_factory):
+    d = tmp_path_factory.mktemp("locate")
+    log = write_log(d / "log.csv", flight.log_rows())
+    code, out, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(d / "out")])
+    assert code == 0 and err == "", err
+    return d / "out", out
+
+
+def test_locate_recovers_the_runs_final_estimate(flight, located):
+    out, text = located
+    res = json.loads((out / "locate.json").read_text())
+    # Same EKF on the same data: the TOA differences reproduce z to ~1e-12 m and the fixes,
+    # written by pyproj and read by pymap3d, reproduce the positions to ~1e-9 m; measured
+    # here: 2e-8 m in the estimate, 4e-12 relative in the covariance.
+    np.testing.assert_allclose([res["estimate"]["x"], res["estimate"]["y"]], flight.est[-1], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(res["covariance"], flight.cov[-1], rtol=1e-8)
+    est_lat, est_lon = float(flight.rows[-1]["est_lat"]), float(flight.rows[-1]["est_lon"])
+    assert res["estimate"]["lat"] == pytest.approx(est_lat, abs=1e-11)  # 1e-11 deg ~ 1 um
+    assert res["estimate"]["lon"] == pytest.approx(est_lon, abs=1e-11)
+    assert res["emissions"] == flight.k and res["skipped_rows"] == 0
+    # The 95 % ellipse: semi-axes sqrt(chi2 * eigenvalues), printed with the estimate.
+    lam = np.linalg.eigvalsh(flight.cov[-1])
+    assert [res["ellipse95"]["semi_major"], res["ellipse95"]["semi_minor"]] == pytest.approx(np.sqrt(CHI2_95_2DOF * lam[::-1]), rel=1e-8)
+    assert f"emitter at {est_lat:.7f}, {est_lon:.7f}" in text
+    assert f"semi-axes {res['ellipse95']['semi_major']:.2f} m and {res['ellipse95']['semi_minor']:.2f} m" in text
+
+
+def test_geojson_has_tracks_estimate_and_ellipse_in_lon_lat_order(flight, located):
+    out, _ = located
+    fc = json.loads((out / "locate.geojson").read_text())
+    assert fc["type"] == "FeatureCollection"
+    kinds = [f["properties"]["kind"] for f in fc["features"]]
+    assert kinds == ["uav_track", "uav_track", "estimate", "error_ellipse_95"]
+    rows = flight.log_rows()
+    for f, uid in zip(fc["features"][:2], (1, 2)):
+        assert f["geometry"]["type"] == "LineString" and f["properties"]["uav"] == uid
+        want = [[r[3], r[2], r[4]] for r in rows if r[1] == uid]  # [lon, lat, alt] (RFC 7946)
+        assert f["geometry"]["coordinates"] == want
+    point = fc["features"][2]["geometry"]
+    res = json.loads((out / "locate.json").read_text())
+    assert point["type"] == "Point" and point["coordinates"] == [res["estimate"]["lon"], res["estimate"]["lat"]]
+    ring = np.array(fc["features"][3]["geometry"]["coordinates"][0])
+    assert fc["features"][3]["geometry"]["type"] == "Polygon"
+    assert ring[0].tolist() == ring[-1].tolist() and len(ring) >= 4
+    lon, lat = ring[:, 0], ring[:, 1]
+    assert 0.5 * np.sum(lon[:-1] * lat[1:] - lon[1:] * lat[:-1]) > 0  # counter-clockwise exterior ring
+    # Every vertex lies on the 95 % ellipse of the final covariance (back in the local frame).
+    # The ring is drawn at local up z = 0 (the emitter's altitude): find each vertex's
+    # height there, then its local x, y (one fixed-point step is ample).
+    tr = enu_transformer()
+    x, y, _ = tr.transform(lon, lat, np.full(len(lon), ORIGIN[2]))
+    h = tr.transform(x, y, np.zeros(len(x)), direction="INVERSE")[2]
+    x, y, _ = tr.transform(lon, lat, h)
+    d = np.stack([x, y], axis=-1) - [res["estimate"]["x"], res["estimate"]["y"]]
+    m2 = np.einsum("pi,ij,pj->p", d, inv2(np.array(res["covariance"])), d)
+    np.testing.assert_allclose(m2, CHI2_95_2DOF, rtol=1e-6)
+
+
+def test_kml_is_kml_2_2_with_the_same_content(located):
+    out, _ = located
+    root = ET.parse(out / "locate.kml").getroot()
+    assert root.tag == f"{KML}kml"
+    marks = root.find(f"{KML}Document").findall(f"{KML}Placemark")
+    assert [m.find(f"{KML}name").text for m in marks] == ["UAV 1", "UAV 2", "emitter estimate", "95 % error ellipse"]
+    fc = json.loads((out / "locate.geojson").read_text())
+    for m, f in zip(marks, fc["features"]):
+        geom = m.find(f".//{KML}coordinates").text.split()
+        coords = [[float(v) for v in c.split(",")] for c in geom]
+        want = f["geometry"]["coordinates"]
+        want = want[0] if f["geometry"]["type"] == "Polygon" else want
+        want = [want] if f["geometry"]["type"] == "Point" else want
+        assert coords == want  # "lon,lat[,alt]" tuples, the same numbers as the GeoJSON
+    assert marks[0].find(f".//{KML}altitudeMode").text == "absolute"
+
+
+def test_row_order_within_an_emission_does_not_matter(flight, tmp_path):
+    rows = flight.log_rows()
+    swapped = [r for k in range(0, len(rows), 2) for r in (rows[k + 1], rows[k])]
+    a = flightlog.parse_rows([["time", "uav", "lat", "lon", "alt", "toa"]] + [[repr(c) for c in r] for r in rows], 2)
+    b = flightlog.parse_rows([["uav", "time", "toa", "lat", "lon", "alt"]] + [[repr(r[i]) for i in (1, 0, 5, 2, 3, 4)] for r in swapped], 2)
+    o = geodesy.Origin(*ORIGIN)
+    ra = flightlog.locate(a, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
+    rb = flightlog.locate(b, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
+    assert ra.mean.tolist() == rb.mean.tolist() and ra.cov.tolist() == rb.cov.tolist()
+
+
+def good_text(flight) -> list[str]:
+    rows = flight.log_rows()[:10]  # 5 emissions, lines 2..11
+    return ["time,uav,lat,lon,alt,toa"] + [",".join(repr(c) for c in r) for r in rows]
+
+
+def edit(lines, line_no: int, new: str | None) -> list[str]:
+    out = list(lines)
+    if new is None:
+        del out[line_no - 1]
+    else:
+        out[line_no - 1] = new
+    return out
+
+
+def cells(lines, line_no, **changes) -> str:
+    names = lines[0].split(",")
+    vals = lines[line_no - 1].split(",")
+    for k, v in changes.items():
+        vals[names.index(k)] = v
+    return ",".join(vals)
+
+
+BAD = [
+    # (description, lines -> bad lines, line number in the message, message part, rows skipped, emissions left)
+    ("unsorted", lambda L: L[:3] + [L[5], L[6], L[3], L[4]] + L[7:], 6, "is before the previous row's", 2, 4),
+    ("unknown id", lambda L: edit(L, 5, cells(L, 5, uav="3")), 5, "unknown UAV id '3' (ids are 1..2)", 2, 4),
+    ("missing cell", lambda L: edit(L, 7, cells(L, 7, toa="")), 7, "missing toa", 2, 4),
+    ("nan cell", lambda L: edit(L, 8, cells(L, 8, lat="nan")), 8, "lat is nan", 2, 4),
+    ("single uav", lambda L: edit(L, 9, None), 8, "has a TOA from UAV 1 only", 1, 4),
+    ("short row", lambda L: edit(L, 3, "1.0,2,47.0"), 3, "malformed row: 3 cells, expected 6", 2, 4),
+    ("not a number", lambda L: edit(L, 4, cells(L, 4, alt="high")), 4, "alt is not a number: 'high'", 2, 4),
+    ("twice", lambda L: edit(L, 3, cells(L, 3, uav="1")), 3, "UAV 1 appears twice", 2, 4),
+]
+
+
+@pytest.mark.parametrize("name, make, line, part, skipped, left", BAD, ids=[b[0] for b in BAD])
+def test_bad_rows_name_their_line_and_skip_bad_counts_them(flight, tmp_path, name, make, line, part, skipped, left):
+    lines = make(good_text(flight))
+    log = tmp_path / "bad.csv"
+    log.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    code, stdout, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(out)])
+    assert code == 2 and stdout == ""
+    assert err.startswith(f"foxhunt: error: {log}: line {line}: ") and part in err, err
+    assert err.count("\n") == 1 and not out.exists()  # one line, nothing written
+    code, stdout, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(out), "--skip-bad"])
+    assert code == 0, err
+    res = json.loads((out / "locate.json").read_text())
+    # A bad row spoils its emission's other row too (it is left alone: a single-UAV emission).
+    assert res["skipped_rows"] == skipped and res["emissions"] == left
+    assert line in res["skipped_lines"]
+    assert f"{left} emissions, {skipped} bad rows skipped" in stdout
+
+
+def test_skipping_equals_leaving_the_emission_out(flight):
+    lines = good_text(flight)
+    rows = [line.split(",") for line in lines]
+    o = geodesy.Origin(*ORIGIN)
+    skipped = flightlog.parse_rows(edit(rows, 5, None), 2, skip_bad=True)
+    removed = flightlog.parse_rows(rows[:3] + rows[5:], 2)  # emission 2 (lines 4, 5) left out
+    assert skipped.skipped == 1 and skipped.skipped_lines == [4]
+    a = flightlog.locate(skipped, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
+    b = flightlog.locate(removed, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
+    assert a.mean.tolist() == b.mean.tolist() and a.emissions == b.emissions == 4
+
+
+@pytest.mark.parametrize(
+    "header, message",
+    [
+        ("time,uav,lat,lon,alt", "line 1: bad header: missing column(s) toa"),
+        ("time,uav,lat,lon,alt,toa,snr", "line 1: bad header: unknown column(s) snr"),
+    ],
+)
+def test_a_bad_header_is_an_error_even_with_skip_bad(flight, tmp_path, header, message):
+    log = write_log(tmp_path / "h.csv", [], header=header)
+    code, _, err = invoke(["locate", str(log), "--sigma-toa", "1e-8", "--skip-bad", "--out", str(tmp_path / "o")])
+    assert code == 2 and message in err
+
+
+def test_without_a_scenario_sigma_is_required_and_the_origin_is_the_first_fix(flight, tmp_path):
+    log = write_log(tmp_path / "log.csv", flight.log_rows())
+    code, _, err = invoke(["locate", str(log), "--out", str(tmp_path / "o")])
+    assert code == 2 and "give --sigma-toa" in err
+    code, out, err = invoke(["locate", str(log), "--sigma-toa", "1e-8", "--prior-std", "3000", "--emitter-altitude", "400",
+                             "--out", str(tmp_path / "o")])
+    assert code == 0, err
+    res = json.loads((tmp_path / "o" / "locate.json").read_text())
+    first = flight.log_rows()[0]
+    assert res["origin"] == {"latitude": first[2], "longitude": first[3], "altitude": 400.0}
+    # The prior is centred on the fixes, in the first fix's frame at 400 m (pyproj, independently).
+    tr = Transformer.from_pipeline(
+        "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84 "
+        f"+step +proj=topocentric +ellps=WGS84 +lat_0={first[2]} +lon_0={first[3]} +h_0=400"
+    )
+    rows = np.array(flight.log_rows())
+    x, y, _ = tr.transform(rows[:, 3], rows[:, 2], rows[:, 4])
+    np.testing.assert_allclose(res["prior"]["mean"], [x.mean(), y.mean()], rtol=0, atol=1e-6)
+    assert res["prior"]["covariance"] == [[9e6, 0.0], [0.0, 9e6]]
+    # From that poor prior, 40 emissions move the estimate towards the truth.
+    lat_t, lon_t, h_t = geodesy.to_geodetic(6000.0, 8000.0, 0.0, geodesy.Origin(*ORIGIN))
+    truth = tr.transform(lon_t, lat_t, h_t)[:2]
+    est = [res["estimate"]["x"], res["estimate"]["y"]]
+    assert np.hypot(*np.subtract(est, truth)) < 0.8 * np.hypot(*np.subtract(res["prior"]["mean"], truth))
