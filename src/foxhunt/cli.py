@@ -387,7 +387,10 @@ def cmd_locate(args) -> int:
           f"{origin.latitude:.7f}, {origin.longitude:.7f})")
     print(f"95 % error ellipse: semi-axes {a:.2f} m and {b:.2f} m, major axis {orient:.1f} deg counter-clockwise "
           f"from east (bearing {bearing:.1f} deg)")
-    skipped = f", {log.skipped} bad rows skipped" if args.skip_bad else ""
+    skipped = ""
+    if args.skip_bad:
+        lines = ", ".join(map(str, log.skipped_lines[:10])) + (", ..." if log.skipped > 10 else "")
+        skipped = f", {log.skipped} bad rows skipped" + (f" (lines {lines})" if log.skipped else "")
     print(f"{res.emissions} emissions{skipped} -> {out}/locate.geojson, locate.kml, locate.json")
     return 0
 
