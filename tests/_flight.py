@@ -13,6 +13,7 @@ import contextlib
 import csv
 import io as stdio
 import math
+import sys
 from importlib import resources
 from pathlib import Path
 
@@ -33,19 +34,18 @@ def scenario_text(duration: float = 40.0, extra: str = "") -> str:
 
 
 def invoke(argv: list[str], stdin: str | None = None) -> tuple[int, str, str]:
+    """cli.main in-process: (exit code, stdout, stderr); stdin text if given."""
     out, err = stdio.StringIO(), stdio.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        if stdin is None:
-            code = cli.main(argv)
-        else:
-            import sys
-
-            old = sys.stdin
-            sys.stdin = stdio.StringIO(stdin)
+    old = sys.stdin
+    sys.stdin = stdio.StringIO(stdin or "")
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             try:
                 code = cli.main(argv)
-            finally:
-                sys.stdin = old
+            except SystemExit as exc:  # argparse's usage errors
+                code = exc.code
+    finally:
+        sys.stdin = old
     return code, out.getvalue(), err.getvalue()
 
 

@@ -212,3 +212,38 @@ def test_without_a_scenario_sigma_is_required_and_the_origin_is_the_first_fix(fl
     truth = tr.transform(lon_t, lat_t, h_t)[:2]
     est = [res["estimate"]["x"], res["estimate"]["y"]]
     assert np.hypot(*np.subtract(est, truth)) < 0.8 * np.hypot(*np.subtract(res["prior"]["mean"], truth))
+
+
+def test_unreadable_log_and_scenario_without_origin_are_one_line_errors(flight, tmp_path):
+    code, _, err = invoke(["locate", str(tmp_path / "nope.csv"), "--sigma-toa", "1e-8", "--out", str(tmp_path / "o")])
+    assert code == 2 and err.startswith(f"foxhunt: error: {tmp_path / 'nope.csv'}: cannot read") and err.count("\n") == 1
+    log = write_log(tmp_path / "log.csv", flight.log_rows()[:4])
+    code, _, err = invoke(["locate", str(log), "--scenario", "default", "--out", str(tmp_path / "o")])
+    assert code == 2 and err == "foxhunt: error: default: locate needs an [origin] table to relate the scenario to GPS fixes\n"
+    code, _, err = invoke(["locate", str(log), "--sigma-toa", "-1", "--out", str(tmp_path / "o")])
+    assert code == 2 and "--sigma-toa: must be a positive number, got -1" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_error_ellipse_axes_and_points_against_eigh():
+    from foxhunt.linalg import ellipse_points, error_ellipse_axes
+
+    assert CHI2_95_2DOF == pytest.approx(-2.0 * np.log(0.05), rel=1e-15)  # chi-square(2) quantile
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(50, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) + 1e-3 * np.eye(2)
+    major, minor, angle = error_ellipse_axes(cov)
+    w, v = np.linalg.eigh(cov)
+    np.testing.assert_allclose(major, np.sqrt(CHI2_95_2DOF * w[:, 1]), rtol=1e-12)
+    np.testing.assert_allclose(minor, np.sqrt(CHI2_95_2DOF * w[:, 0]), rtol=1e-9)
+    # The major axis is the top eigenvector (up to sign), the angle in [-90, 90) deg.
+    np.testing.assert_allclose(np.abs(np.cos(angle) * v[:, 0, 1] + np.sin(angle) * v[:, 1, 1]), 1.0, rtol=1e-12)
+    assert np.all((-np.pi / 2 <= angle) & (angle < np.pi / 2))
+    mean = rng.normal(size=(50, 2)) * 100
+    pts = ellipse_points(mean, cov, count=16)
+    d = pts - mean[:, None, :]
+    m2 = np.einsum("mpi,mij,mpj->mp", d, np.linalg.inv(cov), d)
+    np.testing.assert_allclose(m2, CHI2_95_2DOF, rtol=1e-9)
+    assert np.array_equal(pts[:, 0], pts[:, -1])  # a closed ring
+    cross = d[:, :-1, 0] * d[:, 1:, 1] - d[:, :-1, 1] * d[:, 1:, 0]
+    assert np.all(cross > 0)  # counter-clockwise

@@ -15,9 +15,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse, Rectangle
 
 from .io import atomic_write
+from .linalg import CHI2_95_2DOF  # one source for the 95 % quantile (chi-square, 2 dof)
 from .motion import Constraints
-
-CHI2_95_2DOF = 5.991464547107979  # scipy.stats.chi2.ppf(0.95, 2)
 
 
 def error_ellipse(ax: Axes, mean: np.ndarray, cov: np.ndarray, **kw) -> Ellipse:

@@ -1,0 +1,69 @@
+"""Real-time step latency: milliseconds per message of `foxhunt plan`'s engine.
+
+Feeds the default scenario's simulated flight (with an [origin], so every answer also
+converts to latitude/longitude) through realtime.handle_line, message by message, and
+prints the median and the 95th percentile over the messages, the median of several
+repeats; and, side by side, the same flight through `simulate` (M = 1) per step.
+
+    python benchmarks/bench_realtime.py [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+
+import numpy as np
+
+from foxhunt import geodesy, realtime
+from foxhunt.measurement import slant_ranges
+from foxhunt.scenario import load_scenario
+from foxhunt.simulation import Problem, simulate, toa_noise
+
+
+def flight_messages(problem: Problem) -> list[str]:
+    tr = simulate(problem, "gradient", "D", [0]).trajectories
+    noise = toa_noise(problem, [0])[0]
+    lines = []
+    for k in range(problem.steps + 1):
+        msg = {"t": float(k * problem.dt), "uavs": [
+            {"id": i + 1, "x": float(tr.positions[0, k, i, 0]), "y": float(tr.positions[0, k, i, 1]),
+             "heading": math.degrees(tr.headings[0, k, i])} for i in range(problem.n_uav)]}
+        if k:
+            r = slant_ranges(problem.truth[None], tr.positions[0, k][None], problem.fleet.altitude, problem.emitter_altitude)[0]
+            msg["toa"] = (r / problem.c + noise[k - 1]).tolist()
+        lines.append(json.dumps(msg))
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    sc = load_scenario("default")
+    problem = Problem.from_scenario(sc)
+    origin = geodesy.Origin(47.0, 8.0, 400.0)
+    lines = flight_messages(problem)
+    medians, p95s, sims = [], [], []
+    for _ in range(args.repeats):
+        engine = realtime.PlanEngine(problem, "gradient", "D", origin)
+        per = []
+        for n, line in enumerate(lines, start=1):
+            t0 = time.perf_counter()
+            realtime.handle_line(engine, line, n)
+            per.append(time.perf_counter() - t0)
+        medians.append(1e3 * statistics.median(per))
+        p95s.append(1e3 * float(np.percentile(per, 95)))
+        t0 = time.perf_counter()
+        simulate(problem, "gradient", "D", [0])
+        sims.append(1e3 * (time.perf_counter() - t0) / problem.steps)
+    print(f"default scenario, gradient/D, {len(lines)} messages, median of {args.repeats} repeats")
+    print(f"plan engine: {statistics.median(medians):.3f} ms/message median, {statistics.median(p95s):.3f} ms 95th percentile")
+    print(f"simulate (M = 1): {statistics.median(sims):.3f} ms/step")
+
+
+if __name__ == "__main__":
+    main()
