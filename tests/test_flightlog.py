@@ -247,3 +247,42 @@ def test_error_ellipse_axes_and_points_against_eigh():
     assert np.array_equal(pts[:, 0], pts[:, -1])  # a closed ring
     cross = d[:, :-1, 0] * d[:, 1:, 1] - d[:, :-1, 1] * d[:, 1:, 0]
     assert np.all(cross > 0)  # counter-clockwise
+
+
+THREE_UAVS = """
+[[uav]]
+position = [-1500.0, 2500.0]
+altitude = 900.0
+heading = 10.0
+speed = 35.0
+max_turn_rate = 5.0
+"""
+
+
+@pytest.fixture(scope="module")
+def flight3(tmp_path_factory):
+    text = scenario_text(duration=25.0).replace("[constraints]", THREE_UAVS + "\n[constraints]")
+    return SimulatedFlight(tmp_path_factory.mktemp("flight3"), text)
+
+
+def test_locate_recovers_a_three_uav_run(flight3, tmp_path):
+    assert flight3.n == 3
+    log = write_log(tmp_path / "log.csv", flight3.log_rows())
+    code, _, err = invoke(["locate", str(log), "--scenario", str(flight3.scenario), "--out", str(tmp_path / "o")])
+    assert code == 0, err
+    res = json.loads((tmp_path / "o" / "locate.json").read_text())
+    np.testing.assert_allclose([res["estimate"]["x"], res["estimate"]["y"]], flight3.est[-1], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(res["covariance"], flight3.cov[-1], rtol=1e-8)
+
+
+def test_an_emission_without_uav_1_uses_the_lowest_id_as_reference(flight3):
+    # UAVs 2 and 3 alone, as ids 2, 3 of a 3-UAV log or as ids 1, 2 of a 2-UAV log: the same EKF.
+    rows = [r for r in flight3.log_rows() if r[1] != 1]
+    as_23 = flightlog.parse_rows([["time", "uav", "lat", "lon", "alt", "toa"]] + [[repr(c) for c in r] for r in rows], 3)
+    as_12 = flightlog.parse_rows([["time", "uav", "lat", "lon", "alt", "toa"]]
+                                 + [[repr(c) for c in [r[0], r[1] - 1, *r[2:]]] for r in rows], 2)
+    o = geodesy.Origin(*ORIGIN)
+    a = flightlog.locate(as_23, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
+    b = flightlog.locate(as_12, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
+    assert a.mean.tolist() == b.mean.tolist() and a.cov.tolist() == b.cov.tolist()
+    assert a.emissions == flight3.k and list(a.track_geodetic) == [2, 3]

@@ -34,7 +34,6 @@ from pathlib import Path
 import numpy as np
 
 from . import estimators, geodesy, measurement
-from .io import write_csv
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
 
@@ -173,7 +172,6 @@ class Located:
 
     mean: np.ndarray  # (2,) m
     cov: np.ndarray  # (2, 2) m^2
-    tracks: dict[int, np.ndarray]  # UAV id -> (L, 3) local x, y, z [m] of its fixes
     track_geodetic: dict[int, np.ndarray]  # UAV id -> (L, 3) lat, lon [deg], alt [m]
     emissions: int
 
@@ -198,7 +196,6 @@ def locate(
     """
     mean = np.asarray(prior_mean, dtype=float)[None].copy()
     cov = np.asarray(prior_cov, dtype=float)[None].copy()
-    tracks: dict[int, list] = {}
     geo: dict[int, list] = {}
     for e in log.emissions:
         x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
@@ -209,11 +206,9 @@ def locate(
         upd = estimators.ekf_update(mean, cov, zmeas, s, z, emitter_altitude, r)
         mean, cov = upd.mean, upd.cov
         for j, uid in enumerate(e.uav):
-            tracks.setdefault(int(uid), []).append((x[j], y[j], z[j]))
             geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))
     return Located(
         mean=mean[0], cov=cov[0],
-        tracks={k: np.array(v) for k, v in sorted(tracks.items())},
         track_geodetic={k: np.array(v) for k, v in sorted(geo.items())},
         emissions=len(log.emissions),
     )
@@ -226,8 +221,3 @@ def centroid(log: FlightLog, origin: geodesy.Origin) -> np.ndarray:
     alt = np.concatenate([e.alt for e in log.emissions])
     x, y, _ = geodesy.to_local(lat, lon, alt, origin)
     return np.array([x.mean(), y.mean()])
-
-
-def write_log(path: str | Path, rows: list[tuple[float, int, float, float, float, float]]) -> Path:
-    """A flight log with rows (time, uav, lat, lon, alt, toa), floats as round-trip decimals."""
-    return write_csv(path, COLUMNS, rows)
