@@ -1,4 +1,4 @@
-"""Command line: foxhunt demo | run | montecarlo (SPEC section 6).
+"""Command line: foxhunt demo | run | montecarlo (SPEC section 6) | locate | plan (flight data).
 
 Exit codes: 0 success, 2 bad usage or input (one line on stderr naming the
 problem, no traceback), 130 interrupted.
@@ -14,10 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, export, flightlog, geodesy, io, metrics, plots, realtime
-from .flightlog import LogError
-from .linalg import ellipse_points, error_ellipse_axes
-from .measurement import SPEED_OF_LIGHT
 from .criteria import CRITERIA
+from .flightlog import LogError
+from .measurement import SPEED_OF_LIGHT
 from .planners import PLANNERS
 from .scenario import Scenario, ScenarioError, load_scenario
 from .simulation import Problem, configurations, label, montecarlo, simulate, summarize
@@ -359,34 +358,31 @@ def cmd_locate(args) -> int:
         std = args.prior_std or 20000.0
         prior_mean, prior_cov = flightlog.centroid(log, origin), std**2 * np.eye(2)
     res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q)
-    lat, lon = (float(v) for v in geodesy.xy_to_latlon(res.mean, z_e, origin))
-    a, b, angle = (float(v) for v in error_ellipse_axes(res.cov))
-    ring = geodesy.xy_to_latlon(ellipse_points(res.mean, res.cov), z_e, origin)
-    orient = float(np.degrees(angle))
-    bearing = (90.0 - orient) % 180.0
-    props = {"lat": lat, "lon": lon, "x": float(res.mean[0]), "y": float(res.mean[1]),
-             "semi_major_m": a, "semi_minor_m": b, "orientation_deg": orient, "emissions": res.emissions}
+    report, ring = flightlog.summary(res, origin, z_e)
+    est, ell = report["estimate"], report["ellipse95"]
     out: Path = args.out
-    desc = f"95 % ellipse {a:.1f} m x {b:.1f} m, major axis bearing {bearing:.1f} deg; {res.emissions} emissions"
-    export.write_geojson(out / "locate.geojson", export.geojson(res.track_geodetic, [lat, lon], ring, props))
-    export.write_text(out / "locate.kml", export.kml(res.track_geodetic, [lat, lon], ring, f"foxhunt: {args.log.name}", desc))
+    latlon = [est["lat"], est["lon"]]
+    desc = (f"95 % ellipse {ell['semi_major']:.1f} m x {ell['semi_minor']:.1f} m, major axis bearing "
+            f"{ell['bearing_deg']:.1f} deg; {res.emissions} emissions")
+    props = {**est, "semi_major_m": ell["semi_major"], "semi_minor_m": ell["semi_minor"],
+             "orientation_deg": ell["orientation_deg"], "emissions": res.emissions}
+    export.write_geojson(out / "locate.geojson", export.geojson(res.track_geodetic, latlon, ring, props))
+    export.write_text(out / "locate.kml", export.kml(res.track_geodetic, latlon, ring, f"foxhunt: {args.log.name}", desc))
     io.write_json(out / "locate.json", {
         "version": __version__,
         "log": str(args.log),
         "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
-        "estimate": {"lat": lat, "lon": lon, "x": float(res.mean[0]), "y": float(res.mean[1])},
-        "covariance": res.cov.tolist(),
+        **report,
         "prior": {"mean": prior_mean.tolist(), "covariance": prior_cov.tolist()},
-        "ellipse95": {"semi_major": a, "semi_minor": b, "orientation_deg": orient, "bearing_deg": bearing},
         "sigma_toa": sigma,
         "emissions": res.emissions,
         "skipped_rows": log.skipped,
         "skipped_lines": log.skipped_lines,
     })
-    print(f"emitter at {lat:.7f}, {lon:.7f} (x {res.mean[0]:.2f} m east, y {res.mean[1]:.2f} m north of "
+    print(f"emitter at {est['lat']:.7f}, {est['lon']:.7f} (x {est['x']:.2f} m east, y {est['y']:.2f} m north of "
           f"{origin.latitude:.7f}, {origin.longitude:.7f})")
-    print(f"95 % error ellipse: semi-axes {a:.2f} m and {b:.2f} m, major axis {orient:.1f} deg counter-clockwise "
-          f"from east (bearing {bearing:.1f} deg)")
+    print(f"95 % error ellipse: semi-axes {ell['semi_major']:.2f} m and {ell['semi_minor']:.2f} m, major axis "
+          f"{ell['orientation_deg']:.1f} deg counter-clockwise from east (bearing {ell['bearing_deg']:.1f} deg)")
     skipped = ""
     if args.skip_bad:
         lines = ", ".join(map(str, log.skipped_lines[:10])) + (", ..." if log.skipped > 10 else "")

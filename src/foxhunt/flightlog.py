@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from . import estimators, geodesy, measurement
+from .linalg import ellipse_points, error_ellipse_axes
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
 
@@ -221,3 +222,21 @@ def centroid(log: FlightLog, origin: geodesy.Origin) -> np.ndarray:
     alt = np.concatenate([e.alt for e in log.emissions])
     x, y, _ = geodesy.to_local(lat, lon, alt, origin)
     return np.array([x.mean(), y.mean()])
+
+
+def summary(res: Located, origin: geodesy.Origin, emitter_altitude: float = 0.0) -> tuple[dict, np.ndarray]:
+    """The estimate in latitude/longitude with its 95 % ellipse, and the ellipse's ring.
+
+    -> ({"estimate": {lat, lon, x, y}, "covariance", "ellipse95": {semi_major, semi_minor [m],
+    orientation_deg (of the major axis, counter-clockwise from east), bearing_deg (the same
+    axis as a compass bearing, 0..180)}}, ring (P, 2) lat, lon [deg], closed, counter-clockwise).
+    """
+    lat, lon = (float(v) for v in geodesy.xy_to_latlon(res.mean, emitter_altitude, origin))
+    a, b, angle = (float(v) for v in error_ellipse_axes(res.cov))
+    orient = math.degrees(angle)
+    ring = geodesy.xy_to_latlon(ellipse_points(res.mean, res.cov), emitter_altitude, origin)
+    return {
+        "estimate": {"lat": lat, "lon": lon, "x": float(res.mean[0]), "y": float(res.mean[1])},
+        "covariance": res.cov.tolist(),
+        "ellipse95": {"semi_major": a, "semi_minor": b, "orientation_deg": orient, "bearing_deg": (90.0 - orient) % 180.0},
+    }, ring
