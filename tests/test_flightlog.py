@@ -8,8 +8,15 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from _flight import (
+    ORIGIN,
+    SimulatedFlight,
+    enu_transformer,
+    invoke,
+    scenario_text,
+    write_log,
+)
 from pyproj import Transformer
-from _flight import ORIGIN, SimulatedFlight, enu_transformer, invoke, scenario_text, write_log
 
 from foxhunt import flightlog, geodesy
 from foxhunt.linalg import CHI2_95_2DOF, inv2
@@ -45,7 +52,8 @@ def test_locate_recovers_the_runs_final_estimate(flight, located):
     assert res["emissions"] == flight.k and res["skipped_rows"] == 0
     # The 95 % ellipse: semi-axes sqrt(chi2 * eigenvalues), printed with the estimate.
     lam = np.linalg.eigvalsh(flight.cov[-1])
-    assert [res["ellipse95"]["semi_major"], res["ellipse95"]["semi_minor"]] == pytest.approx(np.sqrt(CHI2_95_2DOF * lam[::-1]), rel=1e-8)
+    axes = [res["ellipse95"]["semi_major"], res["ellipse95"]["semi_minor"]]
+    assert axes == pytest.approx(np.sqrt(CHI2_95_2DOF * lam[::-1]), rel=1e-8)
     assert f"emitter at {est_lat:.7f}, {est_lon:.7f}" in text
     assert f"semi-axes {res['ellipse95']['semi_major']:.2f} m and {res['ellipse95']['semi_minor']:.2f} m" in text
 
@@ -102,7 +110,8 @@ def test_row_order_within_an_emission_does_not_matter(flight, tmp_path):
     rows = flight.log_rows()
     swapped = [r for k in range(0, len(rows), 2) for r in (rows[k + 1], rows[k])]
     a = flightlog.parse_rows([["time", "uav", "lat", "lon", "alt", "toa"]] + [[repr(c) for c in r] for r in rows], 2)
-    b = flightlog.parse_rows([["uav", "time", "toa", "lat", "lon", "alt"]] + [[repr(r[i]) for i in (1, 0, 5, 2, 3, 4)] for r in swapped], 2)
+    reordered = [[repr(r[i]) for i in (1, 0, 5, 2, 3, 4)] for r in swapped]  # columns in another order too
+    b = flightlog.parse_rows([["uav", "time", "toa", "lat", "lon", "alt"]] + reordered, 2)
     o = geodesy.Origin(*ORIGIN)
     ra = flightlog.locate(a, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
     rb = flightlog.locate(b, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)

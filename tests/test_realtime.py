@@ -148,9 +148,9 @@ def test_bad_lines_get_an_error_naming_the_field_and_change_nothing(flight2):
 
 
 def test_plan_without_origin_gives_local_answers_and_rejects_lat_lon(tmp_path):
-    code, out, err = invoke(["plan", "default"], stdin=json.dumps(
-        {"uavs": [{"id": 1, "x": 0.0, "y": 0.0, "heading": 90.0}, {"id": 2, "lat": 47.0, "lon": 8.0, "heading": 90.0}]}) + "\n"
-        + json.dumps({"uavs": [{"id": 1, "x": 0.0, "y": 0.0, "heading": 90.0}, {"id": 2, "x": 2000.0, "y": 0.0, "heading": 90.0}]}) + "\n")
+    start = {"uavs": [{"id": 1, "x": 0.0, "y": 0.0, "heading": 90.0}, {"id": 2, "lat": 47.0, "lon": 8.0, "heading": 90.0}]}
+    local = {"uavs": [{"id": 1, "x": 0.0, "y": 0.0, "heading": 90.0}, {"id": 2, "x": 2000.0, "y": 0.0, "heading": 90.0}]}
+    code, out, err = invoke(["plan", "default"], stdin=json.dumps(start) + "\n" + json.dumps(local) + "\n")
     assert code == 0
     first, second = (json.loads(line) for line in out.splitlines())
     assert first == {"error": "line 1: uavs[1].lat: lat/lon need a scenario with an [origin]"}
