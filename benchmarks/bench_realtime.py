@@ -3,7 +3,8 @@
 Feeds the default scenario's simulated flight (with an [origin], so every answer also
 converts to latitude/longitude) through realtime.handle_line, message by message, and
 prints the median and the 95th percentile over the messages, the median of several
-repeats; and, side by side, the same flight through `simulate` (M = 1) per step.
+repeats; and, side by side, the same flight through `simulate` (M = 1) per step. It also
+prints how closely the answers reproduce the run (largest differences over all steps).
 
     python benchmarks/bench_realtime.py [--repeats 5]
 """
@@ -24,8 +25,7 @@ from foxhunt.scenario import load_scenario
 from foxhunt.simulation import Problem, simulate, toa_noise
 
 
-def flight_messages(problem: Problem) -> list[str]:
-    tr = simulate(problem, "gradient", "D", [0]).trajectories
+def flight_messages(problem: Problem, tr) -> list[str]:
     noise = toa_noise(problem, [0])[0]
     lines = []
     for k in range(problem.steps + 1):
@@ -46,14 +46,15 @@ def main() -> None:
     sc = load_scenario("default")
     problem = Problem.from_scenario(sc)
     origin = geodesy.Origin(47.0, 8.0, 400.0)
-    lines = flight_messages(problem)
+    tr = simulate(problem, "gradient", "D", [0]).trajectories
+    lines = flight_messages(problem, tr)
     medians, p95s, sims = [], [], []
     for _ in range(args.repeats):
         engine = realtime.PlanEngine(problem, "gradient", "D", origin)
-        per = []
+        per, answers = [], []
         for n, line in enumerate(lines, start=1):
             t0 = time.perf_counter()
-            realtime.handle_line(engine, line, n)
+            answers.append(realtime.handle_line(engine, line, n))
             per.append(time.perf_counter() - t0)
         medians.append(1e3 * statistics.median(per))
         p95s.append(1e3 * float(np.percentile(per, 95)))
@@ -63,6 +64,15 @@ def main() -> None:
     print(f"default scenario, gradient/D, {len(lines)} messages, median of {args.repeats} repeats")
     print(f"plan engine: {statistics.median(medians):.3f} ms/message median, {statistics.median(p95s):.3f} ms 95th percentile")
     print(f"simulate (M = 1): {statistics.median(sims):.3f} ms/step")
+    a = [json.loads(x) for x in answers]
+    est = np.array([[x["estimate"]["x"], x["estimate"]["y"]] for x in a])
+    cov = np.array([x["covariance"] for x in a])
+    wp = np.array([[[w["x"], w["y"]] for w in x["waypoints"]] for x in a[:-1]])
+    hd = np.array([[w["heading"] for w in x["waypoints"]] for x in a[:-1]])
+    cov_rel = np.abs(cov - tr.cov[0]).max(axis=(1, 2)) / np.abs(tr.cov[0]).max(axis=(1, 2))
+    print(f"reproduction of the run: estimate {np.abs(est - tr.est[0]).max():.1e} m, covariance {cov_rel.max():.1e} "
+          f"relative, waypoints {np.abs(wp - tr.positions[0, 1:]).max():.1e} m, "
+          f"headings {np.abs(hd - np.degrees(tr.headings[0, 1:])).max():.1e} deg")
 
 
 if __name__ == "__main__":
