@@ -8,6 +8,7 @@ import io as stdio
 import json
 import logging
 import sys
+import tomllib
 from importlib import resources
 from pathlib import Path
 
@@ -322,3 +323,49 @@ def test_figure_series_put_every_cell_at_its_place():
     only = sweeps.parse_sweep('runs = 1\n[grid]\nplanner = ["gradient", "orbit"]\n', Path("o.toml"))
     x, ticks, series, _ = sweeps.figure_series(only, fake_records(only), "config")
     assert ticks == ["gradient-D", "orbit"] and list(series["final"][0]) == [0.0, 1.0]
+
+
+GEODETIC = """
+duration = 6.0
+dt = 1.0
+[origin]
+latitude = 47.0
+longitude = 8.0
+altitude = 400.0
+[emitter]
+latlon = [47.07, 8.08]
+[prior]
+latlon = [47.05, 8.06]
+std = 3000.0
+[measurement]
+sigma_toa = 1e-8
+[[uav]]
+latlon = [47.01, 8.02]
+altitude = 1000.0
+[[uav]]
+position = [2000.0, 0.0]
+altitude = 1000.0
+"""
+
+
+def test_geodetic_points_are_resolved_again_in_every_cell(tmp_path):
+    """A resolved scenario holds latlon and the position it gave; a new origin or altitude must
+    move the position, and a position set in the grid must win over the latlon."""
+    (tmp_path / "geo.toml").write_text(GEODETIC, encoding="utf-8")
+    text = ('scenario = "geo.toml"\nruns = 1\n[grid]\n"origin.altitude" = [400.0, 0.0]\n'
+            '"uav.altitude" = [1000.0, 3000.0]\n"emitter.position" = [[6000.0, 8000.0]]\n')
+    study = sweeps.parse_sweep(text, tmp_path / "s.toml")
+    assert len(study.cells) == 4
+    raw = tomllib.loads(GEODETIC)
+    for cell in study.cells:
+        want = json.loads(json.dumps(raw))
+        want["origin"]["altitude"] = cell.values["origin.altitude"]
+        for u in want["uav"]:
+            u["altitude"] = cell.values["uav.altitude"]
+        want["emitter"] = {"position": [6000.0, 8000.0]}
+        expected = scenario.validate_scenario(want)  # straight from the latlon, never resolved before
+        assert cell.scenario.uav[0].position == expected.uav[0].position
+        assert cell.scenario.prior.mean == expected.prior.mean
+        assert cell.scenario.emitter.position == [6000.0, 8000.0] and cell.scenario.emitter.latlon is None
+    moved = {tuple(c.scenario.uav[0].position) for c in study.cells}
+    assert len(moved) == 4  # each origin height and UAV altitude puts the latlon elsewhere in x, y

@@ -158,9 +158,27 @@ def apply_override(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]
                 put(container[slot], rest, here)
             else:
                 container[slot] = value
+                touched.add((id(container), slot))
 
+    touched: set[tuple[int, Any]] = set()
     put(data, _path(key), "")
+    _one_source_per_point(data, touched)
     return data
+
+
+def _one_source_per_point(data: dict[str, Any], touched: set[tuple[int, Any]]) -> None:
+    """A resolved scenario holds a point given as `latlon` twice: as `latlon` and as the local
+    `position` (`mean` for the prior) it resolved to. After an override the two may disagree
+    (a new origin or altitude, or one of them set): the one just set wins, else `latlon`, and
+    the other is dropped so that validation resolves it again."""
+    uavs = data.get("uav") if isinstance(data.get("uav"), list) else []
+    for table, local in ((data.get("emitter"), "position"), (data.get("prior"), "mean"), *((u, "position") for u in uavs)):
+        if not isinstance(table, dict) or table.get("latlon") is None:
+            continue
+        if (id(table), local) in touched:
+            table["latlon"] = None
+        else:
+            table.pop(local, None)
 
 
 def _validated(data: dict[str, Any], origin: str) -> Scenario:
