@@ -9,6 +9,7 @@ import math
 import sys
 import tracemalloc
 from fractions import Fraction
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from foxhunt import cli, io, metrics, scenario, simulation
 import pyarrow.parquet as pq  # the test extra installs pyarrow
 
 BASE = scenario.load_scenario("default")
+BASE_TEXT = resources.files("foxhunt").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
 
 
 def short(duration: float = 12.0, **top) -> scenario.Scenario:
@@ -207,24 +209,53 @@ def test_saved_run_equals_run_index(saved, scen, m, capsys):
     assert cli.main(["run", str(scen), "--planner", "gradient", "--criterion", "E", "--run-index", str(m),
                      "--out", str(out)]) == 0
     capsys.readouterr()
-    header, rows = read_trajectory_csv(out / "trajectory.csv")
-    for chunk, path in files.items():
-        table = pq.read_table(path, filters=[("config", "=", "gradient-E"), ("run", "=", m)])
-        assert table.column_names == ["config", "planner", "criterion_name", "run", *header]
-        got = table.to_pylist()
-        assert len(got) == len(rows)
-        for want_row, got_row in zip(rows, got):
-            assert (got_row["planner"], got_row["criterion_name"], got_row["run"]) == ("gradient", "E", m)
-            for col in header:
-                cell, value = want_row[col], got_row[col]
-                if cell == "":
-                    assert value is None, (chunk, col)  # an empty cell is a null
-                elif col == "flags":
-                    assert value == cell
-                elif col == "k":
-                    assert value == int(cell)
-                else:
-                    assert value == float(cell), (chunk, col, value, cell)  # the same double
+    for path in files.values():
+        assert_saved_run_equals_csv(path, "gradient-E", m, out / "trajectory.csv")
+
+
+def assert_saved_run_equals_csv(path: Path, config: str, m: int, csv_path: Path) -> None:
+    """Run m of `config` in the Parquet file has trajectory.csv's columns and values, cell by cell."""
+    header, rows = read_trajectory_csv(csv_path)
+    table = pq.read_table(path, filters=[("config", "=", config), ("run", "=", m)])
+    assert table.column_names == ["config", "planner", "criterion_name", "run", *header]
+    got = table.to_pylist()
+    assert len(got) == len(rows)
+    for want_row, got_row in zip(rows, got):
+        assert (got_row["config"], got_row["run"]) == (config, m)
+        for col in header:
+            cell, value = want_row[col], got_row[col]
+            if cell == "":
+                assert value is None, col  # an empty cell is a null
+            elif col == "flags":
+                assert value == cell
+            elif col == "k":
+                assert value == int(cell)
+            else:
+                assert value == float(cell), (col, value, cell)  # the same double
+
+
+GEODETIC_UAVS = """
+[origin]
+latitude = 47.0
+longitude = 8.0
+altitude = 400.0
+"""
+
+
+def test_saved_runs_of_a_geodetic_scenario_have_the_lat_lon_columns(tmp_path, capsys):
+    text = (BASE_TEXT.replace("duration = 300.0", "duration = 6.0")
+            .replace("position = [0.0, 0.0]", "latlon = [47.01, 8.02]") + GEODETIC_UAVS)
+    path = tmp_path / "geo.toml"
+    path.write_text(text, encoding="utf-8")
+    code, _, err = invoke(["montecarlo", str(path), "--runs", "5", "--chunk-size", "2", "--no-progress",
+                           "--out", str(tmp_path / "mc"), "--save-runs", str(tmp_path / "geo.parquet")])
+    assert code == 0, err
+    for m in (1, 4):
+        assert cli.main(["run", str(path), "--run-index", str(m), "--out", str(tmp_path / f"r{m}")]) == 0
+        capsys.readouterr()
+        header = read_trajectory_csv(tmp_path / f"r{m}" / "trajectory.csv")[0]
+        assert header[-2:] == ["est_lat", "est_lon"] and "uav2_lon" in header
+        assert_saved_run_equals_csv(tmp_path / "geo.parquet", "gradient-D", m, tmp_path / f"r{m}" / "trajectory.csv")
 
 
 def test_saved_file_holds_every_run_in_order_with_metadata(saved, scen):

@@ -312,9 +312,10 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
             results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size)
         else:
             meta = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "runs": runs}
-            with io.RunsWriter(runs_file, problem.n_uav, meta) as writer:
+            origin = sc.geodetic_origin()
+            with io.RunsWriter(runs_file, problem.n_uav, meta, geodetic=origin is not None) as writer:
                 results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size,
-                                     on_chunk=lambda res: _save_chunk(writer, problem, res))
+                                     on_chunk=lambda res: _save_chunk(writer, problem, res, origin))
     finally:
         bar.close()
     rows, tables = [], {}
@@ -353,11 +354,15 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     return rows
 
 
-def _save_chunk(writer, problem: Problem, res) -> None:
-    """Append a chunk's trajectories to the --save-runs file."""
+def _save_chunk(writer, problem: Problem, res, origin) -> None:
+    """Append a chunk's trajectories to the --save-runs file (with lat/lon when there is an origin)."""
     tr = res.trajectories
     cols = io.trajectory_arrays(problem.times, tr.positions, problem.fleet.altitude, tr.headings, tr.z, tr.est,
                                 tr.cov, problem.truth, tr.criterion, tr.bound, tr.infeasible)
+    if origin is not None:  # as cmd_run's trajectory.csv
+        uav_ll = geodesy.xy_to_latlon(tr.positions, problem.fleet.altitude, origin)
+        est_ll = geodesy.xy_to_latlon(tr.est, problem.emitter_altitude, origin)
+        cols.update(io.trajectory_geodetic_arrays(uav_ll, est_ll))
     writer.write(label(res.planner, res.criterion), res.planner, res.criterion, res.run_indices, cols)
 
 

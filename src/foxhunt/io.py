@@ -206,22 +206,25 @@ class RunsWriter:
     """Every run's trajectory into one Parquet file, streamed one row group per chunk.
 
     Columns: config (e.g. "gradient-D"), planner, criterion_name, run (m), then
-    trajectory.csv's columns (`trajectory_columns`) with the same values; a null
+    trajectory.csv's columns (`trajectory_columns`, and with `geodetic`
+    `trajectory_geodetic_columns`) with the same values; a null
     is an empty cell of trajectory.csv (row 0's z and criterion, empty flags).
     `metadata` (JSON-ready) is stored under the key "foxhunt" of the file's
     key-value metadata. The file is written under a temporary name and renamed
     when the `with` block ends without error (atomic). Needs pyarrow.
     """
 
-    def __init__(self, path: str | Path, n_uav: int, metadata: dict[str, Any] | None = None):
+    def __init__(self, path: str | Path, n_uav: int, metadata: dict[str, Any] | None = None, geodetic: bool = False):
         self.pa = optional_import("pyarrow", "save", "--save-runs")
         self.pq = optional_import("pyarrow.parquet", "save", "--save-runs")
         self.path, self.n_uav, self.rows = Path(path), n_uav, 0
         strings = ("config", "planner", "criterion_name", "flags")
         ints = ("run", "k")
+        # with an [origin], trajectory.csv's appended lat/lon columns too
+        names = [*RUN_KEY_COLUMNS, *trajectory_columns(n_uav), *(trajectory_geodetic_columns(n_uav) if geodetic else [])]
         fields = [
             (name, self.pa.string() if name in strings else self.pa.int64() if name in ints else self.pa.float64())
-            for name in [*RUN_KEY_COLUMNS, *trajectory_columns(n_uav)]
+            for name in names
         ]
         meta = {"foxhunt": json.dumps(metadata or {}, allow_nan=False)}
         self.schema = self.pa.schema(fields, metadata=meta)
@@ -237,7 +240,8 @@ class RunsWriter:
         return self
 
     def write(self, config: str, planner: str, criterion: str, run_indices: np.ndarray, columns: dict[str, np.ndarray]) -> None:
-        """One chunk: run_indices (M,) and `trajectory_arrays` of those runs (M (K+1) rows)."""
+        """One chunk: run_indices (M,) and `trajectory_arrays` of those runs (M (K+1) rows), with the
+        geodetic columns (`trajectory_geodetic_arrays`) when the file has them."""
         pa = self.pa
         rows = len(columns["k"])
         per_run = rows // len(run_indices)
@@ -267,6 +271,15 @@ class RunsWriter:
 def trajectory_geodetic_columns(n_uav: int) -> list[str]:
     """Columns appended to trajectory.csv for a scenario with an [origin]: WGS-84 degrees."""
     return [f"uav{i}_{a}" for i in range(1, n_uav + 1) for a in ("lat", "lon")] + ["est_lat", "est_lon"]
+
+
+def trajectory_geodetic_arrays(uav_latlon: np.ndarray, est_latlon: np.ndarray) -> dict[str, np.ndarray]:
+    """Those columns of M runs, flattened run by run: uav_latlon (M, K+1, N, 2), est_latlon (M, K+1, 2) [deg]."""
+    n = uav_latlon.shape[2]
+    cols = {f"uav{i + 1}_{a}": uav_latlon[:, :, i, j].ravel() for i in range(n) for j, a in enumerate(("lat", "lon"))}
+    cols["est_lat"], cols["est_lon"] = est_latlon[..., 0].ravel(), est_latlon[..., 1].ravel()
+    assert list(cols) == trajectory_geodetic_columns(n)
+    return cols
 
 
 def trajectory_geodetic_values(uav_latlon: np.ndarray, est_latlon: np.ndarray) -> list[list[float]]:
