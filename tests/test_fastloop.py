@@ -143,4 +143,4 @@ def test_slices_of_runs_give_the_same_sums(monkeypatch):
     whole = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
     monkeypatch.setattr(simulation, "NUMBA_SLICE", 5)
     sliced = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
-    assert_same_sums(sliced.sums, whole.sums, rtol=1e-13)
+    assert_same_sums(sliced.sums, whole.sums, rtol=0)  # exact sums: the same bits
