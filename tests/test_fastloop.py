@@ -144,3 +144,27 @@ def test_slices_of_runs_give_the_same_sums(monkeypatch):
     monkeypatch.setattr(simulation, "NUMBA_SLICE", 5)
     sliced = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
     assert_same_sums(sliced.sums, whole.sums, rtol=0)  # exact sums: the same bits
+
+
+def test_compiled_binning_gives_the_exact_sums_of_from_values():
+    from foxhunt import metrics
+
+    pr = problem(duration=20.0)
+    real, _ = fastloop.closed_loop(pr, "D", simulation.standard_normals(pr, np.arange(40)), motion.FEASIBILITY_TOL)
+    rng = np.random.default_rng(3)
+    wide = rng.standard_normal((4, 5, 300)) * 10.0 ** rng.uniform(-300, 300, (4, 5, 300))  # signs, exponents
+    wide[0, 0, :7] = 0.0
+    wide[1, 2, :3] = 5e-324  # subnormal
+    for values in (real, wide):
+        want = metrics.MetricSums.from_values(values)
+        got = metrics.MetricSums.zeros(values.shape[1] - 1, runs=values.shape[-1])
+        fastloop.add_values_to(got, values)
+        assert got.exact.exact == want.exact.exact  # the same integers
+    zero = metrics.MetricSums.zeros(2, runs=3)
+    assert fastloop.add_values_to(zero, np.zeros((4, 3, 3)))
+    assert zero.exact.exact == metrics.MetricSums.zeros(2).exact.exact
+    bad = real.copy()
+    bad[2, 3, 5] = np.inf  # left to ExactSums.add
+    untouched = metrics.MetricSums.zeros(real.shape[1] - 1)
+    assert not fastloop.add_values_to(untouched, bad)
+    assert untouched.exact.exact == metrics.MetricSums.zeros(real.shape[1] - 1).exact.exact

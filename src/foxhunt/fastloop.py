@@ -221,12 +221,69 @@ def _closed_loop(
     return values, failed
 
 
+def _exponent_range(values):
+    """Smallest and largest frexp exponent of the nonzero values (rows, slots, M), and
+    whether all are finite."""
+    rows, slots, m_runs = values.shape
+    lo = np.full(rows * slots, 10_000)
+    hi = np.full(rows * slots, -10_000)
+    finite = np.ones(rows * slots, dtype=np.bool_)
+    for rk in _prange(rows * slots):
+        r, k = rk // slots, rk % slots
+        for i in range(m_runs):
+            x = values[r, k, i]
+            if not math.isfinite(x):
+                finite[rk] = False
+            elif x != 0.0:
+                e = math.frexp(x)[1]
+                lo[rk], hi[rk] = min(lo[rk], e), max(hi[rk], e)
+    return lo.min(), hi.max(), finite.all()
+
+
+def _bin_values(values, e_lo, span, half):
+    """metrics.ExactSums.add's binning for all slots at once: values (rows, slots, M) ->
+    hi, lo (rows, slots, span) int64 sums of q >> half and q & (2^half - 1), q = mant 2^53,
+    bin e - e_lo for the frexp exponent e."""
+    rows, slots, m_runs = values.shape
+    hi = np.zeros((rows, slots, span), dtype=np.int64)
+    lo = np.zeros((rows, slots, span), dtype=np.int64)
+    mask = (1 << half) - 1
+    for rk in _prange(rows * slots):
+        r, k = rk // slots, rk % slots
+        for i in range(m_runs):
+            x = values[r, k, i]
+            if x != 0.0:
+                mant, e = math.frexp(x)
+                q = np.int64(mant * 9007199254740992.0)  # 2^53: exact
+                hi[r, k, e - e_lo] += q >> half
+                lo[r, k, e - e_lo] += q & mask
+    return hi, lo
+
+
+def add_values_to(sums, values: np.ndarray) -> bool:
+    """metrics.MetricSums.from_values(values) added into sums.exact, the binning compiled.
+
+    values (4, K+1, M) as closed_loop returns them; the same integers as
+    ExactSums.add, so the same bits. Returns False, adding nothing, if a value
+    is not finite (ExactSums.add handles those)."""
+    _compile()
+    e_lo, e_hi, finite = _exponent_range(values)
+    if not finite:
+        return False
+    if e_lo > e_hi:  # all zero
+        return True
+    half = sums.exact._HALF
+    hi, lo = _bin_values(values, e_lo, e_hi - e_lo + 1, half)
+    sums.exact.add_binned(hi, lo, e_lo + 1073)
+    return True
+
+
 _prange = range
 
 
 def _compile() -> None:
     """Replace the kernels by their numba versions (compiled on the first call, cached on disk)."""
-    global _compiled, _prange, _zone_margin, _run_one, _closed_loop, _closed_loop_serial
+    global _compiled, _prange, _zone_margin, _run_one, _closed_loop, _closed_loop_serial, _exponent_range, _bin_values
     if _compiled:
         return
     if not available():
@@ -238,6 +295,8 @@ def _compile() -> None:
     _run_one = numba.njit(cache=True)(_run_one)
     _closed_loop_serial = numba.njit(cache=True)(_closed_loop)  # prange is range here
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
+    _exponent_range = numba.njit(parallel=True, cache=True)(_exponent_range)
+    _bin_values = numba.njit(parallel=True, cache=True)(_bin_values)
     _compiled = True
 
 

@@ -95,6 +95,15 @@ class ExactSums:
             row, shift = divmod(b, self._BINS)
             self.exact[row][slot] += ((int(h) << self._HALF) + int(l)) << shift
 
+    def add_binned(self, hi: np.ndarray, lo: np.ndarray, shift0: int) -> None:
+        """Add integer sums binned as in `add`, every slot at once: hi, lo (rows, slots, B) int64
+        are, for bin j, the sums of q >> _HALF and of q & (2^_HALF - 1) over the values whose
+        shift e + 1073 is shift0 + j (values = q 2^(shift + UNIT_EXPONENT); foxhunt.fastloop
+        bins its runs' values so). Each must stay below 2^63: at most 2^36 values per bin."""
+        r, k, j = np.nonzero((hi != 0) | (lo != 0))
+        for row, slot, b, h, l in zip(r.tolist(), k.tolist(), j.tolist(), hi[r, k, j].tolist(), lo[r, k, j].tolist()):
+            self.exact[row][slot] += ((h << self._HALF) + l) << (shift0 + b)
+
     def merge(self, other: "ExactSums") -> "ExactSums":
         out = ExactSums(0, 0)
         out.exact = [[a + b for a, b in zip(ra, rb, strict=True)] for ra, rb in zip(self.exact, other.exact, strict=True)]

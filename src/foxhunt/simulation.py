@@ -319,7 +319,11 @@ def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
     for start in range(0, len(run_indices), NUMBA_SLICE):
         idx = run_indices[start : start + NUMBA_SLICE]
         values, failed = fastloop.closed_loop(problem, criterion, standard_normals(problem, idx), motion.FEASIBILITY_TOL)
-        sums = sums.merge(metrics.MetricSums.from_values(values[..., ~failed] if failed.any() else values))
+        done = values[..., ~failed] if failed.any() else values
+        part = metrics.MetricSums.zeros(kk, runs=done.shape[-1])
+        if not fastloop.add_values_to(part, done):  # MetricSums.from_values, compiled, unless non-finite
+            part = metrics.MetricSums.from_values(done)
+        sums = sums.merge(part)
         handed_back.append(idx[failed])
     rest = np.concatenate(handed_back)
     if rest.size:
