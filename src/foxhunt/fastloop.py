@@ -267,13 +267,14 @@ def add_values_to(sums, values: np.ndarray) -> bool:
     ExactSums.add, so the same bits. Returns False, adding nothing, if a value
     is not finite (ExactSums.add handles those)."""
     _compile()
-    e_lo, e_hi, finite = _exponent_range(values)
+    parallel = values.shape[-1] >= PARALLEL_FROM
+    e_lo, e_hi, finite = (_exponent_range if parallel else _exponent_range_serial)(values)
     if not finite:
         return False
     if e_lo > e_hi:  # all zero
         return True
     half = sums.exact._HALF
-    hi, lo = _bin_values(values, e_lo, e_hi - e_lo + 1, half)
+    hi, lo = (_bin_values if parallel else _bin_values_serial)(values, e_lo, e_hi - e_lo + 1, half)
     sums.exact.add_binned(hi, lo, e_lo + 1073)
     return True
 
@@ -283,7 +284,8 @@ _prange = range
 
 def _compile() -> None:
     """Replace the kernels by their numba versions (compiled on the first call, cached on disk)."""
-    global _compiled, _prange, _zone_margin, _run_one, _closed_loop, _closed_loop_serial, _exponent_range, _bin_values
+    global _compiled, _prange, _zone_margin, _run_one, _closed_loop, _closed_loop_serial
+    global _exponent_range, _exponent_range_serial, _bin_values, _bin_values_serial
     if _compiled:
         return
     if not available():
@@ -295,12 +297,14 @@ def _compile() -> None:
     _run_one = numba.njit(cache=True)(_run_one)
     _closed_loop_serial = numba.njit(cache=True)(_closed_loop)  # prange is range here
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
+    _exponent_range_serial = numba.njit(cache=True)(_exponent_range)
     _exponent_range = numba.njit(parallel=True, cache=True)(_exponent_range)
+    _bin_values_serial = numba.njit(cache=True)(_bin_values)
     _bin_values = numba.njit(parallel=True, cache=True)(_bin_values)
     _compiled = True
 
 
-_closed_loop_serial = _closed_loop
+_closed_loop_serial, _exponent_range_serial, _bin_values_serial = _closed_loop, _exponent_range, _bin_values
 PARALLEL_FROM = 256  # runs; below, waking the worker threads costs more than it saves
 
 
