@@ -3,8 +3,10 @@
 `simulation.simulate(..., backend="numba")` runs here what it can: planner
 gradient with criterion D, A or E, the EKF, two UAVs (one range difference),
 metrics only (no trajectories). Each run is one loop over k = 1..K in compiled
-code, runs in parallel over the cores (numba prange over fixed blocks of runs,
-so the metric sums do not depend on the thread count).
+code, the runs in parallel over the cores (numba prange over runs). Each run
+writes its per-step metric values; their exact sums (metrics.ExactSums) are
+binned here too (`add_values_to`), to the same integers as ExactSums.add, so
+the sums do not depend on the thread count or the slicing of the runs.
 
 It is the numpy closed loop (simulation, planners.gradient, criteria,
 estimators.ekf_update, motion.steer, metrics) written out for one run and two
@@ -34,6 +36,7 @@ def available() -> bool:
 
 
 def supports(planner: str, criterion: str, n_uav: int, keep_trajectories: bool) -> bool:
+    """Does closed_loop cover this configuration (else simulate runs it on numpy)?"""
     return planner == "gradient" and criterion in CRITERION_CODES and n_uav == 2 and not keep_trajectories
 
 
