@@ -98,9 +98,17 @@ def criterion_gradient(
     h = u[..., :1, :] - u[..., 1:, :]
     p_post = posterior_covariance(p_prior, h, r)
     value, dj = get_criterion(name)(p_post)
-    w = p_post @ dj @ p_post
-    b = psd_solve(np.broadcast_to(r, h.shape[:-2] + r.shape), h @ w)  # R^-1 H W, (M, N-1, 2)
-    c = np.concatenate([np.sum(b, axis=-2, keepdims=True), -b], axis=-2)  # (M, N, 2)
-    g = (np.eye(2) - u[..., :, None] * u[..., None, :]) / rng[..., None, None]  # G^i (M, N, 2, 2)
-    grad = 2.0 * (g @ c[..., None])[..., 0]
-    return value, grad
+    return value, position_gradient(u, rng, h, p_post @ dj @ p_post, r)
+
+
+def position_gradient(u: np.ndarray, rng: np.ndarray, h: np.ndarray, w: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Gradient with respect to every UAV position of a J with dJ/dY = -W (Y = P^-^-1 + H^T R^-1 H).
+
+    u (..., N, 2) and rng (..., N) from measurement.unit_vectors, h (..., N-1, 2)
+    the Jacobian, w (..., 2, 2) symmetric, r (N-1, N-1). With B = R^-1 H W:
+    dJ/ds^1 = 2 G^1 sum_j B_j, dJ/ds^j = -2 G^j B_j (module doc). -> (..., N, 2).
+    """
+    b = psd_solve(np.broadcast_to(r, h.shape[:-2] + r.shape), h @ w)  # R^-1 H W, (..., N-1, 2)
+    c = np.concatenate([np.sum(b, axis=-2, keepdims=True), -b], axis=-2)  # (..., N, 2)
+    g = (np.eye(2) - u[..., :, None] * u[..., None, :]) / rng[..., None, None]  # G^i (..., N, 2, 2)
+    return 2.0 * (g @ c[..., None])[..., 0]

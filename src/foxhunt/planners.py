@@ -9,11 +9,12 @@ decorator line.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import criteria
+from . import criteria, measurement, motion
+from .linalg import inv2, posterior_covariance, wrap_angle
 from .motion import Constraints, Fleet
 
 
@@ -29,8 +30,18 @@ class PlanState:
 
 
 @dataclass(frozen=True)
+class PlannerOptions:
+    """The `[planner]` tuning keys (scenario.PlannerCfg validates them)."""
+
+    grid: int = 9  # search: headings per turn arc, odd >= 3 (docs/planners.md: within 0.1 % of the arc optimum)
+    sweeps: int = 3  # search, N > 2: coordinate-wise passes over the UAVs
+    horizon: int = 10  # horizon: H, steps planned ahead
+    iterations: int = 8  # horizon: optimizer iterations per step (4x on the cold start)
+
+
+@dataclass(frozen=True)
 class PlanContext:
-    """What stays fixed over a run."""
+    """What stays fixed over a run, and the planner's memory across the steps of one simulate call."""
 
     fleet: Fleet
     constraints: Constraints
@@ -39,6 +50,11 @@ class PlanContext:
     emitter_altitude: float  # z_e [m]
     prior_mean: np.ndarray  # (M, 2) [m]
     initial_headings: np.ndarray  # (M, N) [rad]
+    options: PlannerOptions = field(default_factory=PlannerOptions)
+    process_noise: float = 0.0  # Q = process_noise * I [m^2 per step]
+    # Per-run state a planner keeps from step to step (e.g. horizon's plan, (M, H, N)); one
+    # dict per simulate call, every entry batched over the same M runs.
+    memory: dict = field(default_factory=dict)
 
 
 PlannerFn = Callable[[PlanState, PlanContext], np.ndarray]
@@ -120,3 +136,292 @@ def toward(state: PlanState, ctx: PlanContext) -> np.ndarray:
 def orbit(state: PlanState, ctx: PlanContext) -> np.ndarray:
     """Circle the prior mean at the standoff distance."""
     return _circle_guidance(ctx.prior_mean, state, ctx)
+
+
+# --------------------------------------------------------------------------- search
+
+
+def arc_grid(headings: np.ndarray, fleet: Fleet, points: int) -> np.ndarray:
+    """`points` headings evenly across each UAV's turn arc, edges included.
+
+    headings (M, N) [rad] -> (M, N, G) [rad], unwrapped around the current
+    heading; the middle one (G odd) is straight ahead. The arc half-width is
+    min(omega_max T, pi) (a wider arc is the whole circle).
+    """
+    half = np.minimum(fleet.max_turn, np.pi)
+    return headings[..., None] + np.linspace(-1.0, 1.0, points) * half[:, None]
+
+
+def search_headings(state: PlanState, ctx: PlanContext, points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The grid optimum of the one-step criterion over the turn arcs, and its value.
+
+    N = 2: jointly over the G x G heading pairs; N > 2: coordinate-wise, UAV by UAV
+    with the others held at their current choice (straight ahead at first), for
+    `sweeps` passes. Candidates are those of motion's exact feasibility rule
+    (turn circle clear of the zones and inside the area, separations between the
+    waypoints, margins >= -FEASIBILITY_TOL); a run where no candidate is feasible
+    goes to motion.steer, which takes the least-bad heading and flags the step.
+    Returns headings (M, N) [rad] and J at them (M,) (NaN where steer decided).
+    """
+    points = ctx.options.grid if points is None else points
+    fleet, cons = ctx.fleet, ctx.constraints
+    psi0, s0, est = state.headings, state.positions, state.estimate
+    grid = arc_grid(psi0, fleet, points)  # (M, N, G)
+    pos = motion.advance(s0[:, :, None, :], grid, fleet.step_length[:, None])  # (M, N, G, 2)
+    m, n = psi0.shape
+    rows = np.arange(m)
+    if n == 2:
+        u, _ = measurement.unit_vectors(est[:, None, :], pos.swapaxes(1, 2), fleet.altitude, ctx.emitter_altitude)
+        h = (u[:, :, None, 0, :] - u[:, None, :, 1, :])[..., None, :]  # (M, G, G, 1, 2): UAV 1's j1 x UAV 2's j2
+        p_post = posterior_covariance(state.cov_prior[:, None, None], h, ctx.noise_cov)
+        value = criteria.get_criterion(ctx.criterion)(p_post)[0]  # (M, G, G)
+        margin = np.minimum(
+            np.minimum(_zone_margins(pos[:, 0], grid[:, 0], 0, est, ctx)[:, :, None],
+                       _zone_margins(pos[:, 1], grid[:, 1], 1, est, ctx)[:, None, :]),
+            motion.pair_margin(pos[:, 0, :, None, :], pos[:, 1, None, :, None, :], cons),
+        )
+        best = np.argmin(np.where(margin >= -motion.FEASIBILITY_TOL, value, np.inf).reshape(m, -1), axis=1)
+        j1, j2 = np.divmod(best, points)
+        out = np.stack([grid[rows, 0, j1], grid[rows, 1, j2]], axis=-1)
+        ok = margin[rows, j1, j2] >= -motion.FEASIBILITY_TOL
+        j = value[rows, j1, j2]
+    else:
+        out = psi0.copy()
+        for _ in range(ctx.options.sweeps):
+            for i in range(n):
+                others_idx = [q for q in range(n) if q != i]
+                others = motion.advance(s0[:, others_idx], out[:, others_idx], fleet.step_length[others_idx])
+                cand = np.repeat(motion.advance(s0, out, fleet.step_length)[:, None], points, axis=1)  # (M, G, N, 2)
+                cand[:, :, i] = pos[:, i]
+                value = criteria.criterion_value(
+                    ctx.criterion, state.cov_prior[:, None], est[:, None], cand, fleet.altitude,
+                    ctx.emitter_altitude, ctx.noise_cov,
+                )  # (M, G)
+                margin = motion.waypoint_margin(s0[:, i], grid[:, i], i, others, est, fleet, cons)
+                feasible = margin >= -motion.FEASIBILITY_TOL
+                pick = np.where(feasible.any(axis=1), np.argmin(np.where(feasible, value, np.inf), axis=1),
+                                np.argmax(margin, axis=1))
+                out[:, i] = grid[rows, i, pick]
+        final = motion.advance(s0, out, fleet.step_length)
+        ok = np.ones(m, dtype=bool)
+        for i in range(n):
+            others_idx = [q for q in range(n) if q != i]
+            mi = motion.waypoint_margin(s0[:, i], out[:, i : i + 1], i, final[:, others_idx], est, fleet, cons)[:, 0]
+            ok &= mi >= -motion.FEASIBILITY_TOL
+        j = criteria.criterion_value(
+            ctx.criterion, state.cov_prior, est, final, fleet.altitude, ctx.emitter_altitude, ctx.noise_cov
+        )
+    out = wrap_angle(out)
+    bad = np.flatnonzero(~ok)
+    if bad.size:
+        out[bad], _ = motion.steer(out[bad], psi0[bad], s0[bad], est[bad], fleet, cons)
+        j = np.where(ok, j, np.nan)
+    return out, j
+
+
+def _zone_margins(pos: np.ndarray, heading: np.ndarray, i: int, est: np.ndarray, ctx: PlanContext) -> np.ndarray:
+    """motion's turn-circle zone margin of UAV i at waypoints pos (M, G, 2) flown at heading (M, G) -> (M, G)."""
+    f = ctx.fleet
+    return motion.zone_margin(pos, heading, f.loiter_radius[i], est[:, None, :], ctx.constraints, f.loiter_half_turn[i])
+
+
+@register_planner("search", uses_criterion=True)
+def search(state: PlanState, ctx: PlanContext) -> np.ndarray:
+    """The best headings over a grid of each UAV's turn arc (`grid` headings per arc), one step ahead.
+
+    Joint over both UAVs for N = 2, coordinate-wise for N > 2 (see
+    search_headings). The headings are feasible already, so steering keeps them.
+    """
+    return search_headings(state, ctx)[0]
+
+
+# --------------------------------------------------------------------------- horizon
+
+PENALTY_WEIGHT = 1.0  # horizon: weight of sum (violation / v T)^2 against log J (one step length of violation costs a factor e)
+
+
+def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tuple[np.ndarray, np.ndarray]:
+    """Objective of the receding-horizon plan and its analytic gradient.
+
+    x (M, H, N) in [-1, 1]: the heading changes Delta_l = x_l min(omega_max T, pi)
+    for steps l = 1..H. Motion: psi_l = psi_0 + sum_{j<=l} Delta_j,
+    s_l = s_0 + sum_{j<=l} v T [cos psi_j, sin psi_j]. Covariance, with H_l at the
+    current estimate (held fixed while planning): P_1^- = state.cov_prior,
+    P_l^+ = (P_l^-^-1 + H_l^T R^-1 H_l)^-1, P_{l+1}^- = P_l^+ + Q. Objective
+      F = log J(P_H^+) + PENALTY_WEIGHT sum_{l,i} (max(0, -m_l^i) / v_i T)^2
+    with m the constraint margins of every planned waypoint (the turn-circle zone
+    margin of motion.zone_margin per UAV, and each separation margin per pair).
+    Gradient by reverse mode: with Gbar = dF/dP_l^+ and W = P_l^+ Gbar P_l^+,
+    dF/dY_l = -W gives dF/ds_l (criteria.position_gradient) and
+    dF/dP_l^- = P_l^-^-1 W P_l^-^-1 = dF/dP_{l-1}^+; then through the motion,
+    dF/dpsi_j = sum_{l>=j} v T <dF/ds_l, [-sin psi_j, cos psi_j]> (+ the penalty's
+    direct heading terms), dF/dDelta_j = sum_{l>=j} dF/dpsi_l.
+    Returns F (M,) and dF/dx (M, H, N).
+    """
+    fleet, r = ctx.fleet, ctx.noise_cov
+    half = np.minimum(fleet.max_turn, np.pi)  # (N,)
+    step = fleet.step_length  # (N,)
+    psi = state.headings[:, None, :] + np.cumsum(x * half, axis=1)  # (M, H, N)
+    cos, sin = np.cos(psi), np.sin(psi)
+    s = state.positions[:, None] + np.cumsum(step[:, None] * np.stack([cos, sin], axis=-1), axis=1)  # (M, H, N, 2)
+    u, rng = measurement.unit_vectors(state.estimate[:, None, :], s, fleet.altitude, ctx.emitter_altitude)
+    h = u[..., :1, :] - u[..., 1:, :]  # (M, H, N-1, 2)
+    q = ctx.process_noise * np.eye(2)
+    p_minus, p_plus = [state.cov_prior], []
+    for ell in range(x.shape[1]):
+        p_plus.append(posterior_covariance(p_minus[-1], h[:, ell], r))
+        p_minus.append(p_plus[-1] + q)
+    value, dj = criteria.get_criterion(ctx.criterion)(p_plus[-1])
+    f = np.log(value)
+    gbar = dj / value[:, None, None]
+    ds = np.empty_like(s)
+    for ell in reversed(range(x.shape[1])):
+        w = p_plus[ell] @ gbar @ p_plus[ell]
+        ds[:, ell] = criteria.position_gradient(u[:, ell], rng[:, ell], h[:, ell], w, r)
+        if ell:
+            p_inv = inv2(p_minus[ell])
+            gbar = p_inv @ w @ p_inv
+    pen, ds_pen, dpsi = _plan_penalty(s, psi, state.estimate, ctx)
+    f = f + pen
+    ds = ds + ds_pen
+    tail = np.flip(np.cumsum(np.flip(ds, axis=1), axis=1), axis=1)  # sum_{l>=j} dF/ds_l
+    dpsi = dpsi + step * (tail[..., 1] * cos - tail[..., 0] * sin)
+    ddelta = np.flip(np.cumsum(np.flip(dpsi, axis=1), axis=1), axis=1)
+    return f, ddelta * half
+
+
+def _plan_penalty(s: np.ndarray, psi: np.ndarray, est: np.ndarray, ctx: PlanContext):
+    """PENALTY_WEIGHT sum (max(0, -m) / v T)^2 over the planned waypoints, and its gradient.
+
+    s (M, H, N, 2) [m], psi (M, H, N) [rad], est (M, 2) [m]. The zone margin is
+    motion.zone_margin's (better of the two loiter circles, each the smallest
+    clearance over standoff, no-fly circles and area walls); its gradient is that
+    of the active side and constraint (piecewise smooth). Pair margins enter per
+    pair and per separation bound. -> pen (M,), dpen/ds (M, H, N, 2), dpen/dpsi (M, H, N).
+    """
+    fleet, cons = ctx.fleet, ctx.constraints
+    pen = np.zeros(s.shape[0])
+    ds = np.zeros_like(s)
+    dpsi = np.zeros_like(psi)
+    step = fleet.step_length
+    if cons.has_zones:
+        zm, dm_ds, dm_dpsi = zone_margin_gradient(s, psi, est[:, None, None, :], fleet, cons)
+        viol = np.maximum(-zm, 0.0) / step
+        pen += PENALTY_WEIGHT * np.sum(viol * viol, axis=(1, 2))
+        dv = -2.0 * PENALTY_WEIGHT * viol / step  # dpen/dm
+        ds += dv[..., None] * dm_ds
+        dpsi += dv * dm_dpsi
+    if cons.has_pairs:
+        n = s.shape[2]
+        for i in range(n):
+            for j in range(i + 1, n):
+                d_vec = s[:, :, i] - s[:, :, j]
+                d = np.linalg.norm(d_vec, axis=-1)
+                unit = d_vec / np.maximum(d, 1e-9)[..., None]
+                scale = 0.5 * (step[i] + step[j])
+                for bound, sign in ((cons.min_separation, 1.0), (cons.max_separation, -1.0)):
+                    if bound is None:
+                        continue
+                    viol = np.maximum(-sign * (d - bound), 0.0) / scale  # margin sign * (d - bound)
+                    pen += PENALTY_WEIGHT * np.sum(viol * viol, axis=1)
+                    g = (-2.0 * PENALTY_WEIGHT * viol / scale * sign)[..., None] * unit  # dpen/ds_i
+                    ds[:, :, i] += g
+                    ds[:, :, j] -= g
+    return pen, ds, dpsi
+
+
+def zone_margin_gradient(s: np.ndarray, psi: np.ndarray, est: np.ndarray, fleet: Fleet, cons: Constraints):
+    """motion.zone_margin at the loiter circles of waypoints s (..., N, 2) flown at psi (..., N),
+    with its gradient with respect to s and psi. est broadcasts to s.
+
+    Loiter circle on side sigma = +-1: c = s + sigma rho n(psi + sigma delta),
+    n(a) = [-sin a, cos a], so dc/ds = I, dc/dpsi = sigma rho [-cos a, -sin a].
+    -> margin (..., N) [m], d/ds (..., N, 2), d/dpsi (..., N).
+    """
+    rho, half = fleet.loiter_radius, fleet.loiter_half_turn  # (N,)
+    best = np.full(psi.shape, -np.inf)
+    best_dc = np.zeros(s.shape)
+    best_dcdpsi = np.zeros(s.shape)
+    for side in (1.0, -1.0):
+        a = psi + side * half
+        c = s + side * rho[:, None] * np.stack([-np.sin(a), np.cos(a)], axis=-1)
+        dc_dpsi = side * rho[:, None] * np.stack([-np.cos(a), -np.sin(a)], axis=-1)
+        cand, grads = [], []  # each margin (..., N) with dm/dc (..., N, 2)
+        if cons.standoff:
+            rel = c - est
+            d = np.linalg.norm(rel, axis=-1)
+            cand.append(d - (cons.standoff + rho))
+            grads.append(rel / d[..., None])
+        for zc, zr in zip(cons.no_fly_centers, cons.no_fly_radii):
+            rel = c - zc
+            d = np.linalg.norm(rel, axis=-1)
+            cand.append(d - zr - rho)
+            grads.append(rel / d[..., None])
+        if cons.area is not None:
+            (x0, y0), (x1, y1) = cons.area
+            for val, e in ((c[..., 0] - x0, (1.0, 0.0)), (c[..., 1] - y0, (0.0, 1.0)),
+                           (x1 - c[..., 0], (-1.0, 0.0)), (y1 - c[..., 1], (0.0, -1.0))):
+                cand.append(val - rho)
+                grads.append(np.broadcast_to(np.array(e), c.shape))
+        cand_a, grads_a = np.stack(cand, axis=-1), np.stack(grads, axis=-2)  # (..., N, C), (..., N, C, 2)
+        pick = np.argmin(cand_a, axis=-1)[..., None]
+        m = np.take_along_axis(cand_a, pick, axis=-1)[..., 0]
+        dm_dc = np.take_along_axis(grads_a, pick[..., None], axis=-2)[..., 0, :]
+        better = m > best
+        best = np.where(better, m, best)
+        best_dc = np.where(better[..., None], dm_dc, best_dc)
+        best_dcdpsi = np.where(better[..., None], dc_dpsi, best_dcdpsi)
+    return best, best_dc, np.sum(best_dc * best_dcdpsi, axis=-1)
+
+
+def horizon_plan(state: PlanState, ctx: PlanContext, x0: np.ndarray, iterations: int):
+    """Minimize horizon_objective over x in [-1, 1]^(H x N) per run, from x0 (M, H, N).
+
+    Projected, normalized gradient descent with a step size per run: try
+    x - alpha g / max|g|, clipped to the box; keep it and grow alpha by 1.5 if F
+    went down, else keep x and halve alpha. Each run follows its own path (no
+    quantity is shared across the batch), so run m gets the same plan alone or
+    in a batch. -> x (M, H, N), F (M,).
+    """
+    x = x0
+    f, g = horizon_objective(x, state, ctx)
+    alpha = np.full(len(x), 0.5)
+    for _ in range(iterations):
+        gmax = np.max(np.abs(g), axis=(1, 2))
+        direction = g / np.where(gmax > 0, gmax, 1.0)[:, None, None]
+        trial = np.clip(x - alpha[:, None, None] * direction, -1.0, 1.0)
+        ft, gt = horizon_objective(trial, state, ctx)
+        better = ft < f
+        x = np.where(better[:, None, None], trial, x)
+        f = np.where(better, ft, f)
+        g = np.where(better[:, None, None], gt, g)
+        alpha = np.where(better, 1.5 * alpha, 0.5 * alpha)
+    return x, f
+
+
+@register_planner("horizon", uses_criterion=True)
+def horizon(state: PlanState, ctx: PlanContext) -> np.ndarray:
+    """Receding horizon: plan the heading changes of the next H (`horizon`) steps, fly the first.
+
+    Minimizes the criterion of the covariance after H steps (horizon_objective,
+    constraints as penalties over the plan) with `iterations` descent steps,
+    warm-started from the previous step's plan shifted by one step (the last
+    step straight ahead); the cold start at the first step gets 4x the
+    iterations from straight-ahead. The executed first step goes through
+    motion.steer's exact feasibility rule here, so the simulation's steering
+    keeps it. The plan is kept per run in ctx.memory.
+    """
+    opts = ctx.options
+    m, n = state.headings.shape
+    mem = ctx.memory.get("horizon")
+    if mem is not None and mem["k"] == state.k - 1 and mem["x"].shape == (m, opts.horizon, n):
+        x0 = np.concatenate([mem["x"][:, 1:], np.zeros((m, 1, n))], axis=1)
+        iterations = opts.iterations
+    else:
+        x0 = np.zeros((m, opts.horizon, n))
+        iterations = 4 * opts.iterations
+    x, _ = horizon_plan(state, ctx, x0, iterations)
+    ctx.memory["horizon"] = {"k": state.k, "x": x}
+    desired = state.headings + x[:, 0] * np.minimum(ctx.fleet.max_turn, np.pi)
+    out, _ = motion.steer(desired, state.headings, state.positions, state.estimate, ctx.fleet, ctx.constraints)
+    return out

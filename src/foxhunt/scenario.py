@@ -20,7 +20,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from .criteria import get_criterion
 from .measurement import SPEED_OF_LIGHT
-from .planners import get_planner
+from .planners import PlannerOptions, get_planner
 
 
 MAX_STEPS = 10_000_000  # a larger K is a typo, not a study
@@ -118,6 +118,20 @@ class ConstraintsCfg(_Model):
 class PlannerCfg(_Model):
     method: str = "gradient"
     criterion: str = "D"
+    grid: Annotated[int, Field(ge=3, le=1001)] = PlannerOptions.grid  # search: headings per turn arc (odd)
+    sweeps: Annotated[int, Field(ge=1, le=100)] = PlannerOptions.sweeps  # search, N > 2: coordinate-wise passes
+    horizon: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.horizon  # horizon: steps planned ahead
+    iterations: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.iterations  # horizon: optimizer iterations per step
+
+    @field_validator("grid")
+    @classmethod
+    def _odd_grid(cls, v: int) -> int:
+        if v % 2 == 0:
+            raise ValueError(f"must be odd (the straight-ahead heading is on the grid), got {v}")
+        return v
+
+    def options(self) -> PlannerOptions:
+        return PlannerOptions(grid=self.grid, sweeps=self.sweeps, horizon=self.horizon, iterations=self.iterations)
 
     @field_validator("method")
     @classmethod

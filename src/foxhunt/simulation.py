@@ -45,6 +45,7 @@ class Problem:
     headings0: np.ndarray  # (N,) rad
     fleet: motion.Fleet
     constraints: motion.Constraints
+    planner_options: planners.PlannerOptions = planners.PlannerOptions()
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> "Problem":
@@ -78,6 +79,7 @@ class Problem:
                 no_fly_radii=np.array([z.radius for z in cons.no_fly], dtype=float),
                 area=None if cons.area is None else np.array(cons.area, dtype=float),
             ),
+            planner_options=sc.planner.options(),
         )
 
     @property
@@ -164,6 +166,8 @@ def simulate(
         emitter_altitude=z_e,
         prior_mean=np.broadcast_to(problem.prior_mean, (m, 2)),
         initial_headings=psi.copy(),
+        options=problem.planner_options,
+        process_noise=problem.process_noise,
     )
 
     sums = metrics.MetricSums.zeros(kk, runs=m)
