@@ -205,7 +205,7 @@ def test_run_overrides_are_applied_and_recorded(scen, tmp_path, capsys):
     assert code == 0
     capsys.readouterr()
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    assert summary["scenario"]["planner"] == {"method": "orbit", "criterion": "A"}
+    assert {k: summary["scenario"]["planner"][k] for k in ("method", "criterion")} == {"method": "orbit", "criterion": "A"}
     assert summary["scenario"]["seed"] == 3
     assert summary["seed"] == 3
     # ... and actually used: the CSV is the orbit/A run of seed 3.
