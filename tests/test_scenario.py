@@ -204,7 +204,7 @@ BAD = [
     ("unknown-top-level-key", [(TOP, TOP + "colour = 1.0\n")], "colour"),
     ("unknown-key-in-emitter", [("altitude = 0.0\n", "altitude = 0.0\ncolour = 1.0\n")], "emitter.colour"),
     ("unknown-key-in-uav2", [(UAV2_SPEED, UAV2_SPEED + "colour = 1.0\n")], "uav[2].colour"),
-    ("unknown-key-in-planner", [('criterion = "D"\n', 'criterion = "D"\nhorizon = 3\n')], "planner.horizon"),
+    ("unknown-key-in-planner", [('criterion = "D"\n', 'criterion = "D"\nlookahead = 3\n')], "planner.lookahead"),
     ("unknown-table", [(TOP, TOP + "\n[wind]\nspeed = 3.0\n")], "wind"),
     # wrong types
     ("string-for-dt", [("dt = 1.0", 'dt = "1.0"')], "dt"),
@@ -257,6 +257,17 @@ BAD = [
     ("unknown-criterion", [('criterion = "D"', 'criterion = "Q"')], "planner.criterion"),
     ("lower-case-criterion", [('criterion = "D"', 'criterion = "d"')], "planner.criterion"),
     ("unknown-estimator", [(TOP, TOP + '\n[estimator]\nmethod = "magic"\n')], "estimator.method"),
+    # planner tuning keys (search: grid, sweeps; horizon: horizon, iterations)
+    ("even-grid", [('criterion = "D"\n', 'criterion = "D"\ngrid = 8\n')], "planner.grid"),
+    ("grid-below-3", [('criterion = "D"\n', 'criterion = "D"\ngrid = 1\n')], "planner.grid"),
+    ("float-grid", [('criterion = "D"\n', 'criterion = "D"\ngrid = 9.0\n')], "planner.grid"),
+    ("string-grid", [('criterion = "D"\n', 'criterion = "D"\ngrid = "fine"\n')], "planner.grid"),
+    ("zero-sweeps", [('criterion = "D"\n', 'criterion = "D"\nsweeps = 0\n')], "planner.sweeps"),
+    ("zero-horizon", [('criterion = "D"\n', 'criterion = "D"\nhorizon = 0\n')], "planner.horizon"),
+    ("float-horizon", [('criterion = "D"\n', 'criterion = "D"\nhorizon = 2.5\n')], "planner.horizon"),
+    ("negative-iterations", [('criterion = "D"\n', 'criterion = "D"\niterations = -3\n')], "planner.iterations"),
+    ("bool-iterations", [('criterion = "D"\n', 'criterion = "D"\niterations = true\n')], "planner.iterations"),
+    ("huge-horizon", [('criterion = "D"\n', 'criterion = "D"\nhorizon = 100000\n')], "planner.horizon"),
     # prior covariance
     ("covariance-not-symmetric", [(STD, "covariance = [[4.0e6, 1.0e6], [0.5e6, 9.0e6]]")], "prior.covariance"),
     ("covariance-indefinite", [(STD, "covariance = [[1.0e6, 2.0e6], [2.0e6, 1.0e6]]")], "prior.covariance"),
@@ -459,3 +470,15 @@ def test_to_dict_has_defaults_filled_in(tmp_path):
     # JSON-ready and a faithful description: it validates back to the same scenario.
     assert json.loads(json.dumps(d, allow_nan=False)) == d
     assert validate_scenario(d) == sc
+
+
+def test_planner_tuning_keys_reach_the_planner_options():
+    from foxhunt.planners import PlannerOptions
+    from foxhunt.simulation import Problem
+
+    sc = load_scenario("default")
+    assert Problem.from_scenario(sc).planner_options == PlannerOptions()  # the defaults
+    sc = sc.with_overrides(planner={"method": "horizon", "grid": 21, "sweeps": 2, "horizon": 4, "iterations": 5})
+    assert Problem.from_scenario(sc).planner_options == PlannerOptions(grid=21, sweeps=2, horizon=4, iterations=5)
+    with pytest.raises(ScenarioError, match=r"planner\.grid: must be odd"):
+        sc.with_overrides(planner={"grid": 20})
