@@ -167,7 +167,7 @@ def test_run_summary_has_the_resolved_scenario_and_final_numbers(run_default, sc
     assert sc["propagation_speed"] == 299792458.0
     assert sc["emitter"]["altitude"] == 0.0
     assert sc["estimator"]["process_noise"] == 0.0
-    assert sc["planner"] == {"method": "gradient", "criterion": "D", "grid": 9, "sweeps": 3, "horizon": 10, "iterations": 8}
+    assert sc["planner"] == {"method": "gradient", "criterion": "D", "grid": 9, "sweeps": 3, "horizon": 5, "iterations": 8}
     assert summary["seed"] == 0
     assert summary["version"] == foxhunt.__version__
     last = dict(zip(header, rows[-1]))

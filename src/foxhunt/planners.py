@@ -35,7 +35,7 @@ class PlannerOptions:
 
     grid: int = 9  # search: headings per turn arc, odd >= 3 (docs/planners.md: within 0.1 % of the arc optimum)
     sweeps: int = 3  # search, N > 2: coordinate-wise passes over the UAVs
-    horizon: int = 10  # horizon: H, steps planned ahead
+    horizon: int = 5  # horizon: H, steps planned ahead
     iterations: int = 8  # horizon: optimizer iterations per step (4x on the cold start)
 
 

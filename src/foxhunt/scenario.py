@@ -199,7 +199,7 @@ class Scenario(_Model):
         return self.model_dump(mode="json")
 
 
-BUILTIN = ("default",)
+BUILTIN = ("default", "tight", "three_uav")
 
 
 def _format_loc(loc: tuple) -> str:

@@ -1,0 +1,315 @@
+"""Tests of the search and horizon planners (SPEC section 4, issue 3)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from foxhunt import criteria, measurement, motion, planners, scenario, simulation
+from foxhunt.linalg import wrap_angle
+
+
+def problem(name="default", duration=None, **planner_keys):
+    sc = scenario.load_scenario(name)
+    if duration is not None:
+        sc = sc.with_overrides(duration=duration)
+    if planner_keys:
+        sc = sc.with_overrides(planner=planner_keys)
+    return simulation.Problem.from_scenario(sc)
+
+
+CONSTRAINED = motion.Constraints(
+    standoff=1000.0, min_separation=300.0, max_separation=3000.0,
+    no_fly_centers=np.array([[4000.0, 4000.0]]), no_fly_radii=np.array([800.0]),
+    area=np.array([[0.0, 0.0], [8000.0, 8000.0]]),
+)
+
+
+def random_state(rng, m=5, n=2, cons=motion.Constraints(), criterion="D", q=0.0, options=None):
+    """Random estimates, covariances, positions and headings, and a context with these constraints."""
+    a = rng.normal(size=(m, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) * 1e5 + 1e4 * np.eye(2)
+    est = rng.uniform(3000.0, 7000.0, (m, 2))
+    s = rng.uniform(1500.0, 5500.0, (m, n, 2))
+    psi = rng.uniform(-np.pi, np.pi, (m, n))
+    fleet = motion.Fleet(np.array([40.0, 30.0, 50.0, 40.0])[:n], np.deg2rad([6.0, 4.0, 8.0, 5.0])[:n],
+                         rng.uniform(500.0, 1500.0, n), 1.0)
+    ctx = planners.PlanContext(fleet, cons, criterion, measurement.noise_covariance(n, 1e-8), 20.0, est, psi,
+                               options=options or planners.PlannerOptions(), process_noise=q)
+    return planners.PlanState(1, est, cov, s, psi), ctx
+
+
+def plan_value(state, ctx, headings):
+    """J of the one-step predicted posterior at the waypoints reached with `headings` (M, N)."""
+    s = motion.advance(state.positions, headings, ctx.fleet.step_length)
+    f = ctx.fleet
+    return criteria.criterion_value(ctx.criterion, state.cov_prior, state.estimate, s, f.altitude,
+                                    ctx.emitter_altitude, ctx.noise_cov)
+
+
+def all_margins(state, ctx, headings):
+    """Smallest margin over every UAV of the waypoints reached with `headings` (M, N), by motion's rules."""
+    f, n = ctx.fleet, headings.shape[1]
+    s = motion.advance(state.positions, headings, f.step_length)
+    out = np.full(len(headings), np.inf)
+    for i in range(n):
+        others = s[:, [j for j in range(n) if j != i]]
+        mi = motion.waypoint_margin(state.positions[:, i], headings[:, i : i + 1], i, others, state.estimate, f,
+                                    ctx.constraints)[:, 0]
+        out = np.minimum(out, mi)
+    return out
+
+
+# --------------------------------------------------------------------------- search
+
+
+@pytest.mark.parametrize("criterion", ["D", "A", "E"])
+@pytest.mark.parametrize("cons", [motion.Constraints(), CONSTRAINED], ids=["free", "constrained"])
+def test_search_n2_is_the_brute_force_optimum_over_the_grid(criterion, cons):
+    """An independent loop over every pair: same value as the batched (M, G, G) search."""
+    rng = np.random.default_rng(3)
+    g = 7
+    st, ctx = random_state(rng, m=8, cons=cons, criterion=criterion, options=planners.PlannerOptions(grid=g))
+    out, j = planners.search_headings(st, ctx)
+    half = ctx.fleet.max_turn
+    for m in range(8):
+        best, best_j = None, np.inf
+        for a in np.linspace(-1, 1, g):
+            for b in np.linspace(-1, 1, g):
+                hd = st.headings[m : m + 1] + np.array([[a * half[0], b * half[1]]])
+                sub = planners.PlanState(1, st.estimate[m : m + 1], st.cov_prior[m : m + 1],
+                                         st.positions[m : m + 1], st.headings[m : m + 1])
+                if all_margins(sub, ctx, hd)[0] >= -motion.FEASIBILITY_TOL:
+                    v = plan_value(sub, ctx, hd)[0]
+                    if v < best_j:
+                        best, best_j = hd[0], v
+        if best is None:  # nothing feasible: steer decided, no value
+            assert np.isnan(j[m])
+            continue
+        np.testing.assert_allclose(j[m], best_j, rtol=1e-12)
+        np.testing.assert_allclose(wrap_angle(out[m] - best), 0.0, atol=1e-12)
+    if cons is CONSTRAINED:
+        assert np.isfinite(j).sum() >= 3  # the constrained case did test feasible optima
+
+
+def test_search_d_maximizes_h_p_ht_the_rank_one_closed_form():
+    """N = 2: det P+ = det P^- sigma^2 / (sigma^2 + H P^- H^T), so D-search maximizes H P^- H^T."""
+    rng = np.random.default_rng(4)
+    st, ctx = random_state(rng, m=20, options=planners.PlannerOptions(grid=11))
+    out, j = planners.search_headings(st, ctx)
+    f = ctx.fleet
+    grid = planners.arc_grid(st.headings, f, 11)
+    sig2 = ctx.noise_cov[0, 0]
+    best = np.full(20, -np.inf)
+    for a in range(11):
+        for b in range(11):
+            hd = np.stack([grid[:, 0, a], grid[:, 1, b]], axis=-1)
+            s = motion.advance(st.positions, hd, f.step_length)
+            h = measurement.jacobian(st.estimate, s, f.altitude, ctx.emitter_altitude)[:, 0]
+            best = np.maximum(best, np.einsum("mi,mij,mj->m", h, st.cov_prior, h))
+    det = st.cov_prior[:, 0, 0] * st.cov_prior[:, 1, 1] - st.cov_prior[:, 0, 1] ** 2
+    np.testing.assert_allclose(j, det * sig2 / (sig2 + best), rtol=1e-9)
+
+
+def test_search_n3_is_a_coordinatewise_optimum():
+    """After enough sweeps no single UAV can improve J by another feasible grid heading."""
+    rng = np.random.default_rng(5)
+    g = 9
+    st, ctx = random_state(rng, m=10, n=3, criterion="A", options=planners.PlannerOptions(grid=g, sweeps=30))
+    out, j = planners.search_headings(st, ctx)
+    np.testing.assert_allclose(j, plan_value(st, ctx, out), rtol=1e-12)
+    grid = planners.arc_grid(st.headings, ctx.fleet, g)
+    for i in range(3):
+        for a in range(g):
+            hd = out.copy()
+            hd[:, i] = grid[:, i, a]
+            assert np.all(plan_value(st, ctx, hd) >= j * (1 - 1e-12))
+    # and it beats flying straight on
+    assert np.all(j <= plan_value(st, ctx, st.headings) * (1 + 1e-12))
+
+
+def test_search_default_grid_is_within_0p1_percent_of_the_arc_optimum():
+    """On states along real gradient runs (default scenario, 3 criteria): the default grid's optimum
+    against a 201-point grid. docs/planners.md has the full measurement (benchmarks/study_planners.py)."""
+    pr = problem(duration=120.0)
+    worst = 0.0
+    for crit in "DAE":
+        tr = simulation.simulate(pr, "gradient", crit, [0, 1]).trajectories
+        st = planners.PlanState(1, tr.est[:, :-1:4].reshape(-1, 2), tr.cov[:, :-1:4].reshape(-1, 2, 2),
+                                tr.positions[:, :-1:4].reshape(-1, 2, 2), tr.headings[:, :-1:4].reshape(-1, 2))
+        ctx = planners.PlanContext(pr.fleet, pr.constraints, crit, pr.noise_cov, pr.emitter_altitude,
+                                   st.estimate, st.headings, options=pr.planner_options)
+        _, j = planners.search_headings(st, ctx)
+        _, j_fine = planners.search_headings(st, ctx, points=201)
+        assert np.all(np.isfinite(j)) and np.all(j >= j_fine * (1 - 1e-12))
+        worst = max(worst, float(np.max(j / j_fine - 1)))
+    assert worst < 1e-3
+
+
+def test_search_and_horizon_headings_are_kept_by_steering(monkeypatch):
+    """In the closed loop the simulation's motion.steer leaves their headings as they are (feasible)."""
+    seen = []
+    real = motion.steer
+
+    def spy(desired, heading, s, estimate, fleet, cons):
+        out, bad = real(desired, heading, s, estimate, fleet, cons)
+        seen.append((desired, out, bad))
+        return out, bad
+
+    monkeypatch.setattr(simulation.motion, "steer", spy)
+    for name, planner in (("tight", "search"), ("tight", "horizon"), ("three_uav", "search")):
+        seen.clear()
+        simulation.simulate(problem(name, duration=60.0), planner, "D", [0, 1])
+        # the simulation's calls are every other one for horizon (it calls steer itself first)
+        calls = seen[1::2] if planner == "horizon" else seen
+        assert len(calls) == 60
+        for desired, out, bad in calls:
+            np.testing.assert_allclose(wrap_angle(out - desired)[~bad], 0.0, atol=1e-12)
+
+
+def test_search_and_horizon_are_listed_and_use_the_criterion():
+    for name in ("search", "horizon"):
+        assert planners.get_planner(name).uses_criterion
+    from foxhunt import cli
+
+    # the CLI's choices come from the registry
+    args = cli.build_parser().parse_args(["montecarlo", "default", "--runs", "2", "--planner", "search", "horizon"])
+    assert args.planner == ["search", "horizon"]
+
+
+# --------------------------------------------------------------------------- horizon
+
+
+def fd_objective(x, st, ctx, eps=1e-4):
+    g = np.zeros_like(x)
+    for ell, i in np.ndindex(*x.shape[1:]):
+        xp, xm = x.copy(), x.copy()
+        xp[:, ell, i] += eps
+        xm[:, ell, i] -= eps
+        g[:, ell, i] = (planners.horizon_objective(xp, st, ctx)[0] - planners.horizon_objective(xm, st, ctx)[0]) / (2 * eps)
+    return g
+
+
+@pytest.mark.parametrize("criterion", ["D", "A", "E"])
+@pytest.mark.parametrize("n,cons", [(2, motion.Constraints()), (3, CONSTRAINED)], ids=["n2-free", "n3-constrained"])
+def test_horizon_gradient_matches_central_finite_differences(criterion, n, cons):
+    """Through H = 6 covariance updates with process noise, the motion, and the penalties
+    (the constrained case has active standoff, no-fly, area and separation terms)."""
+    rng = np.random.default_rng(6)
+    st, ctx = random_state(rng, m=5, n=n, cons=cons, criterion=criterion, q=3.0)
+    x = rng.uniform(-0.9, 0.9, (5, 6, n))
+    f, g = planners.horizon_objective(x, st, ctx)
+    if cons is CONSTRAINED:
+        assert np.all(planners._plan_penalty(*_plan_path(x, st, ctx), st.estimate, ctx)[0] > 0)
+    gf = fd_objective(x, st, ctx)
+    # FD error ~ eps^2 f''' + roundoff |f| 1e-16 / eps ~ 1e-8 relative to |g| ~ 1e2
+    np.testing.assert_allclose(g, gf, rtol=1e-5, atol=1e-6 * np.abs(g).max())
+
+
+def _plan_path(x, st, ctx):
+    half = np.minimum(ctx.fleet.max_turn, np.pi)
+    psi = st.headings[:, None, :] + np.cumsum(x * half, axis=1)
+    s = st.positions[:, None] + np.cumsum(
+        ctx.fleet.step_length[:, None] * np.stack([np.cos(psi), np.sin(psi)], axis=-1), axis=1)
+    return s, psi
+
+
+def test_horizon_objective_h1_is_log_of_the_one_step_criterion():
+    rng = np.random.default_rng(7)
+    st, ctx = random_state(rng, m=6, criterion="E")
+    x = rng.uniform(-1, 1, (6, 1, 2))
+    f, _ = planners.horizon_objective(x, st, ctx)
+    hd = st.headings + x[:, 0] * ctx.fleet.max_turn
+    np.testing.assert_allclose(f, np.log(plan_value(st, ctx, hd)), rtol=1e-12)
+
+
+def test_horizon_objective_without_process_noise_is_the_information_sum():
+    """Q = 0: P_H^+ = (P^-^-1 + sum_l H_l^T R^-1 H_l)^-1, an independent closed form."""
+    rng = np.random.default_rng(8)
+    st, ctx = random_state(rng, m=4, n=3, criterion="A")
+    x = rng.uniform(-1, 1, (4, 5, 3))
+    s, _ = _plan_path(x, st, ctx)
+    f = ctx.fleet
+    info = np.linalg.inv(st.cov_prior)
+    for ell in range(5):
+        h = measurement.jacobian(st.estimate, s[:, ell], f.altitude, ctx.emitter_altitude)
+        info = info + np.swapaxes(h, -1, -2) @ np.linalg.inv(ctx.noise_cov) @ h
+    want = np.log(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1))
+    np.testing.assert_allclose(planners.horizon_objective(x, st, ctx)[0], want, rtol=1e-10)
+
+
+def test_zone_margin_gradient_is_motions_margin_and_its_derivative():
+    rng = np.random.default_rng(9)
+    st, ctx = random_state(rng, m=7, n=3, cons=CONSTRAINED)
+    f = ctx.fleet
+    est = st.estimate[:, None, :]
+    m, ds, dpsi = planners.zone_margin_gradient(st.positions, st.headings, est, f, CONSTRAINED)
+    want = np.stack([motion.zone_margin(st.positions[:, i], st.headings[:, i], f.loiter_radius[i], st.estimate,
+                                        CONSTRAINED, f.loiter_half_turn[i]) for i in range(3)], axis=1)
+    np.testing.assert_array_equal(m, want)
+    eps = 1e-5
+    for a in range(2):
+        d = np.zeros(2)
+        d[a] = eps
+        fd = (planners.zone_margin_gradient(st.positions + d, st.headings, est, f, CONSTRAINED)[0]
+              - planners.zone_margin_gradient(st.positions - d, st.headings, est, f, CONSTRAINED)[0]) / (2 * eps)
+        np.testing.assert_allclose(ds[..., a], fd, atol=1e-6)
+    fd = (planners.zone_margin_gradient(st.positions, st.headings + 1e-7, est, f, CONSTRAINED)[0]
+          - planners.zone_margin_gradient(st.positions, st.headings - 1e-7, est, f, CONSTRAINED)[0]) / 2e-7
+    np.testing.assert_allclose(dpsi, fd, rtol=1e-5, atol=1e-4)
+
+
+def test_horizon_h1_reaches_the_search_optimum():
+    """With H = 1 the plan is the one-step optimum over the arc: at most the 201-point grid's
+    value plus 1e-6 relative (the arc optimum of a smooth J lies between grid points)."""
+    rng = np.random.default_rng(10)
+    for crit in "DAE":
+        st, ctx = random_state(rng, m=12, criterion=crit)
+        x, f = planners.horizon_plan(st, ctx, np.zeros((12, 1, 2)), 60)
+        _, j_grid = planners.search_headings(st, ctx, points=201)
+        assert np.all(np.exp(f) <= j_grid * (1 + 1e-6)), (crit, np.exp(f) / j_grid - 1)
+
+
+def test_horizon_plan_descends_monotonically_and_stays_in_the_box():
+    rng = np.random.default_rng(11)
+    st, ctx = random_state(rng, m=6, n=3, cons=CONSTRAINED, q=1.0)
+    x0 = rng.uniform(-1, 1, (6, 4, 3))
+    f_prev = planners.horizon_objective(x0, st, ctx)[0]
+    x = x0
+    for _ in range(5):
+        x, f = planners.horizon_plan(st, ctx, x, 3)
+        assert np.all(f <= f_prev) and np.all(np.abs(x) <= 1.0)
+        f_prev = f
+    assert np.all(f < planners.horizon_objective(x0, st, ctx)[0])
+
+
+def test_horizon_run_alone_equals_run_in_a_batch():
+    """The plan kept across steps is per run: run 1 alone is bit-identical to run 1 among others."""
+    pr = problem("tight", duration=25.0, horizon=4, iterations=3)
+    a = simulation.simulate(pr, "horizon", "A", [1]).trajectories
+    b = simulation.simulate(pr, "horizon", "A", [0, 1, 2]).trajectories
+    for f in dataclasses.fields(a):
+        np.testing.assert_array_equal(getattr(a, f.name)[0], getattr(b, f.name)[1])
+
+
+def test_horizon_warm_starts_from_the_shifted_plan(monkeypatch):
+    """Each step after the first starts from the previous plan shifted by one step (last step straight)."""
+    starts = []
+    real = planners.horizon_plan
+
+    def spy(state, ctx, x0, iterations):
+        starts.append((x0.copy(), iterations))
+        x, f = real(state, ctx, x0, iterations)
+        starts.append((x.copy(), None))
+        return x, f
+
+    monkeypatch.setattr(planners, "horizon_plan", spy)
+    simulation.simulate(problem(duration=5.0, horizon=3, iterations=2), "horizon", "D", [0, 4])
+    assert [it for _, it in starts[0::2]] == [8, 2, 2, 2, 2]
+    np.testing.assert_array_equal(starts[0][0], 0.0)
+    for k in range(1, 5):
+        prev, (x0, _) = starts[2 * k - 1][0], starts[2 * k]
+        np.testing.assert_array_equal(x0[:, :-1], prev[:, 1:])
+        np.testing.assert_array_equal(x0[:, -1], 0.0)
