@@ -285,11 +285,14 @@ def test_horizon_plan_descends_monotonically_and_stays_in_the_box():
     assert np.all(f < planners.horizon_objective(x0, st, ctx)[0])
 
 
-def test_horizon_run_alone_equals_run_in_a_batch():
-    """The plan kept across steps is per run: run 1 alone is bit-identical to run 1 among others."""
-    pr = problem("tight", duration=25.0, horizon=4, iterations=3)
-    a = simulation.simulate(pr, "horizon", "A", [1]).trajectories
-    b = simulation.simulate(pr, "horizon", "A", [0, 1, 2]).trajectories
+@pytest.mark.parametrize("name,planner", [("tight", "horizon"), ("three_uav", "horizon"), ("tight", "search"),
+                                          ("three_uav", "search")])
+def test_run_alone_equals_run_in_a_batch(name, planner):
+    """Nothing is shared across runs (horizon's plan is kept per run): run 1 alone is bit-identical
+    to run 1 among others."""
+    pr = problem(name, duration=25.0, horizon=4, iterations=3)
+    a = simulation.simulate(pr, planner, "A", [1]).trajectories
+    b = simulation.simulate(pr, planner, "A", [0, 1, 2]).trajectories
     for f in dataclasses.fields(a):
         np.testing.assert_array_equal(getattr(a, f.name)[0], getattr(b, f.name)[1])
 

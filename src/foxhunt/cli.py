@@ -16,7 +16,7 @@ import numpy as np
 from . import __version__, io, metrics, plots
 from .criteria import CRITERIA
 from .planners import PLANNERS
-from .scenario import Scenario, ScenarioError, load_scenario
+from .scenario import BUILTIN, Scenario, ScenarioError, load_scenario
 from .simulation import Problem, configurations, label, montecarlo, simulate, summarize
 
 DEMO_CONFIGS = [("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("straight", "D"), ("toward", "D"), ("orbit", "D")]
@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="foxhunt",
         description="Find a radio emitter with UAVs: TDOA extended Kalman filter and D/A/E-optimal path planning.",
-        epilog="SCENARIO is a TOML file (see the README's scenario tour) or a built-in name: default.",
+        epilog=f"SCENARIO is a TOML file (see the README's scenario tour) or a built-in name: {', '.join(BUILTIN)}.",
     )
     p.add_argument("--version", action="version", version=f"foxhunt {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")

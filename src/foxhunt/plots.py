@@ -170,3 +170,16 @@ def trajectories_figure(panels: Mapping[str, tuple], truth, constraints) -> Figu
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
     return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi), binary=True)
+
+
+def plot_gap_distribution(ax: Axes, gaps: Mapping[str, np.ndarray], xlabel: str = "J_gradient / J_search - 1") -> None:
+    """Empirical CDF of per-step optimality gaps (positive values, log x axis); gaps label -> (S,)."""
+    for j, label in enumerate(gaps):
+        g = np.sort(np.asarray(gaps[label], dtype=float))
+        g = g[g > 0]
+        if g.size:
+            ax.semilogx(g, np.arange(1, g.size + 1) / g.size, color=f"C{j}", label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("share of steps")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
