@@ -156,9 +156,16 @@ def main() -> None:
     print(f"docs/planners.md and figures -> {args.out}/ in {time.perf_counter() - t_start:.0f} s")
 
 
+def figure_criterion(name, results) -> str:
+    """The criterion whose horizon and gradient final bounds differ most in this scenario (shown in figures)."""
+    return max(CRITERIA, key=lambda c: abs(np.log(results[name, c, "horizon"]["final_bound"]
+                                                  / results[name, c, "gradient"]["final_bound"])))
+
+
 def write_figures(out: Path, problems, results, gaps) -> None:
     for name, problem in problems.items():
-        panels = {f"{label(p, 'D')} (run 0)": results[name, "D", p]["run0"] for p in PLANNERS}
+        fc = figure_criterion(name, results)
+        panels = {f"{label(p, fc)} (run 0)": results[name, fc, p]["run0"] for p in PLANNERS}
         fig = plots.trajectories_figure(panels, problem.truth, problem.constraints)
         plots.save_figure(fig, out / f"planners_{name}_trajectories.png")
         fig = Figure(figsize=(11, 4.2), layout="constrained")
@@ -166,10 +173,10 @@ def write_figures(out: Path, problems, results, gaps) -> None:
         t = problem.times
         keys = [(c, p) for c in CRITERIA for p in PLANNERS]
         plots.plot_rmse_vs_bound(
-            ax1, t, {label(p, c): results[name, c, p]["tab"]["rmse"] for c, p in keys if c == "D"},
-            {label(p, c): results[name, c, p]["tab"]["bound"] for c, p in keys if c == "D"},
+            ax1, t, {label(p, c): results[name, c, p]["tab"]["rmse"] for c, p in keys if c == fc},
+            {label(p, c): results[name, c, p]["tab"]["bound"] for c, p in keys if c == fc},
         )
-        ax1.set_title(f"{name}: RMSE and bound, D criterion", fontsize=9)
+        ax1.set_title(f"{name}: RMSE and bound, {fc} criterion", fontsize=9)
         plots.plot_gap_distribution(ax2, {f"gradient-{c}": gaps[name, c][0] for c in CRITERIA})
         ax2.set_title(f"{name}: per-step gap of gradient to search", fontsize=9)
         plots.save_figure(fig, out / f"planners_{name}_rmse_gap.png")
@@ -279,8 +286,10 @@ def report(runs, problems, results, gaps, grids, lengths, runtime) -> str:
             w(f"| {crit} | {gap.size} | {np.median(gap):.1e} | {np.percentile(gap, 95):.1e} | "
               f"{np.median(sf):.1e} | {np.percentile(sf, 95):.1e} | {left} |")
         w("")
-        w(f"![{name}: run 0 of each planner, D criterion](planners_{name}_trajectories.png)\n")
-        w(f"![{name}: RMSE and bound; gap distribution](planners_{name}_rmse_gap.png)\n")
+        fc = figure_criterion(name, results)
+        w(f"Figures: the {fc} criterion, where horizon and gradient differ most in this scenario.\n")
+        w(f"![{name}: run 0 of each planner, {fc} criterion](planners_{name}_trajectories.png)\n")
+        w(f"![{name}: RMSE and bound ({fc}); gap distribution](planners_{name}_rmse_gap.png)\n")
 
     w("## Horizon length\n")
     w(f"`horizon` with H = {', '.join(map(str, HORIZONS))} (other keys at their defaults), "
