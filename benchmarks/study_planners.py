@@ -37,6 +37,7 @@ GRID_RUNS, GRID_EVERY = 10, 10  # states for the grid measurement: runs 0..9 of 
 SENSITIVITY = (("default", "D"), ("tight", "A"))  # (scenario, criterion) cells of the horizon-length table
 HORIZONS = (1, 3, 5, 10)
 SENSITIVITY_RUNS = 40
+OBJECTIVE_EVERY = 30  # states for the horizon-vs-greedy objective comparison
 CHUNK = 200  # states per batch in the gap computations (the joint grid is (B, G, G, 2, 2))
 
 
@@ -104,6 +105,21 @@ def shortfall(j0, j, j_best):
     return 1.0 - (j0[ok] - j[ok]) / red[ok]
 
 
+def objective_ratio(problem: Problem, criterion: str, tr) -> np.ndarray:
+    """On states along gradient runs (every OBJECTIVE_EVERY-th step): exp(F_horizon - F_greedy), horizon's
+    H-step objective (log J after H steps + penalties) from a cold start (4 x iterations from straight
+    ahead) against the greedy plan (search step after step, estimate fixed). < 1: horizon's plan is better.
+    Also the ratio of the two plans' reductions of log J over the H steps (> 1: horizon's is larger)."""
+    opts = problem.planner_options
+    st, _, _ = states_of(tr, problem, OBJECTIVE_EVERY)
+    ctx = context(problem, criterion, st)
+    xg = planners.greedy_plan(st, ctx, opts.horizon)
+    fg = planners.horizon_objective(xg, st, ctx)[0]
+    fh = planners.horizon_plan(st, ctx, np.zeros_like(xg), 4 * opts.iterations)[1]
+    f0 = np.log(prior_values(problem, criterion, st))  # log J(P^-), before the H steps
+    return np.exp(fh - fg), (f0 - fh) / (f0 - fg)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100, help="Monte Carlo runs per configuration (default: 100)")
@@ -111,7 +127,7 @@ def main() -> None:
     args = ap.parse_args()
     t_start = time.perf_counter()
     key = first_time_key(THRESHOLD)
-    results, gaps, grids, problems = {}, {}, {}, {}
+    results, gaps, grids, problems, objective = {}, {}, {}, {}, {}
     for name in SCENARIOS:
         problem = problems[name] = Problem.from_scenario(load_scenario(name))
         t0 = time.perf_counter()
@@ -136,6 +152,7 @@ def main() -> None:
                     j0 = prior_values(problem, crit, st)
                     gap = j_grad[ok] / j_search[ok] - 1
                     gaps[name, crit] = gap, shortfall(j0[ok], j_grad[ok], j_search[ok]), int(len(ok) - ok.sum())
+                    objective[name, crit] = objective_ratio(problem, crit, res.trajectories)
                     msg += f", gap median {np.median(gap):.2e} p95 {np.percentile(gap, 95):.2e}"
                 print(msg, flush=True)
     lengths = {}
@@ -152,7 +169,7 @@ def main() -> None:
             print(f"{name} horizon-{crit} H = {h}: {time.perf_counter() - t0:.1f} s", flush=True)
     runtime = time.perf_counter() - t_start
     write_figures(args.out, problems, results, gaps)
-    io.atomic_write(args.out / "planners.md", lambda f: f.write(report(args.runs, problems, results, gaps, grids, lengths, runtime)))
+    io.atomic_write(args.out / "planners.md", lambda f: f.write(report(args.runs, problems, results, gaps, grids, lengths, objective, runtime)))
     print(f"docs/planners.md and figures -> {args.out}/ in {time.perf_counter() - t_start:.0f} s")
 
 
@@ -199,7 +216,7 @@ def _earlier(steps: int) -> str:
     return f"below 50 m {abs(steps)} step{'s' if abs(steps) > 1 else ''} {'earlier' if steps > 0 else 'later'}"
 
 
-def report(runs, problems, results, gaps, grids, lengths, runtime) -> str:
+def report(runs, problems, results, gaps, grids, lengths, objective, runtime) -> str:
     key = first_time_key(THRESHOLD)
     opts = planners.PlannerOptions()
     L = []
@@ -291,6 +308,23 @@ def report(runs, problems, results, gaps, grids, lengths, runtime) -> str:
         w(f"![{name}: run 0 of each planner, {fc} criterion](planners_{name}_trajectories.png)\n")
         w(f"![{name}: RMSE and bound ({fc}); gap distribution](planners_{name}_rmse_gap.png)\n")
 
+    w("## Horizon's own objective against the myopic plan\n")
+    w(f"On states along gradient's runs (every {OBJECTIVE_EVERY}th step of every run), the criterion after "
+      f"H = {opts.horizon} steps (penalties included) of horizon's plan from a cold start ("
+      f"{4 * opts.iterations} iterations from straight ahead), divided by that of the greedy plan "
+      "(search step after step, the same estimate held fixed): J_h / J_g below 1 means horizon's plan is "
+      "better. Late in a run H steps change J little, so the table also gives the ratio of the two plans' "
+      "reductions of log J over the H steps (above 1: horizon's reduction is larger).\n")
+    w("| scenario | criterion | states | J_h / J_g median | 5th pct | 95th pct | better by > 1 % | worse by > 1 % "
+      "| reduction ratio median | 5th pct | 95th pct |")
+    w("|:---|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name in problems:
+        for crit in CRITERIA:
+            q, red = objective[name, crit]
+            w(f"| {name} | {crit} | {q.size} | {np.median(q):.4f} | {np.percentile(q, 5):.4f} | "
+              f"{np.percentile(q, 95):.4f} | {100 * np.mean(q < 0.99):.0f} % | {100 * np.mean(q > 1.01):.0f} % | "
+              f"{np.median(red):.3f} | {np.percentile(red, 5):.3f} | {np.percentile(red, 95):.3f} |")
+    w("")
     w("## Horizon length\n")
     w(f"`horizon` with H = {', '.join(map(str, HORIZONS))} (other keys at their defaults), "
       f"{min(runs, SENSITIVITY_RUNS)} runs, with gradient on the same runs:\n")

@@ -316,3 +316,18 @@ def test_horizon_warm_starts_from_the_shifted_plan(monkeypatch):
         prev, (x0, _) = starts[2 * k - 1][0], starts[2 * k]
         np.testing.assert_array_equal(x0[:, :-1], prev[:, 1:])
         np.testing.assert_array_equal(x0[:, -1], 0.0)
+
+
+def test_horizon_plan_beats_the_greedy_rollout_on_its_objective():
+    """Over 8 steps, on 30 seeded random states per criterion: horizon's plan (100 iterations from
+    straight ahead) is at least as good as flying search's choice step after step on 90 % of the
+    states, and lowers J after the 8 steps by more than 5 % on at least a fifth of them (measured:
+    up to a factor 2.3). The descent is local: on 1 of these 90 states it ends 6 % worse in J."""
+    rng = np.random.default_rng(12)
+    for crit in "DAE":
+        st, ctx = random_state(rng, m=30, criterion=crit, options=planners.PlannerOptions(grid=41))
+        xg = planners.greedy_plan(st, ctx, 8)
+        fg, _ = planners.horizon_objective(xg, st, ctx)
+        _, fh = planners.horizon_plan(st, ctx, np.zeros_like(xg), 100)
+        assert np.mean(fh <= fg + 1e-9) >= 0.9, crit
+        assert np.mean(fh < fg + np.log(0.95)) >= 0.2, crit

@@ -399,6 +399,22 @@ def horizon_plan(state: PlanState, ctx: PlanContext, x0: np.ndarray, iterations:
     return x, f
 
 
+def greedy_plan(state: PlanState, ctx: PlanContext, steps: int) -> np.ndarray:
+    """The myopic reference plan: search's choice step after step for `steps` steps, with the
+    estimate held fixed and the covariance propagated as in horizon_objective.
+    -> x (M, steps, N) in [-1, 1], horizon's variables."""
+    f = ctx.fleet
+    half = np.minimum(f.max_turn, np.pi)
+    s, psi, cov, xs = state.positions, state.headings, state.cov_prior, []
+    for _ in range(steps):
+        hd, _ = search_headings(PlanState(state.k, state.estimate, cov, s, psi), ctx)
+        xs.append(np.clip(wrap_angle(hd - psi), -half, half) / half)
+        psi, s = hd, motion.advance(s, hd, f.step_length)
+        h = measurement.jacobian(state.estimate, s, f.altitude, ctx.emitter_altitude)
+        cov = posterior_covariance(cov, h, ctx.noise_cov) + ctx.process_noise * np.eye(2)
+    return np.stack(xs, axis=1)
+
+
 @register_planner("horizon", uses_criterion=True)
 def horizon(state: PlanState, ctx: PlanContext) -> np.ndarray:
     """Receding horizon: plan the heading changes of the next H (`horizon`) steps, fly the first.
