@@ -8,8 +8,8 @@ For the built-in scenarios default, tight (2 deg/s turns, standoff, no-fly circl
 data link) and three_uav, and every planner x criterion, on common random numbers: final
 RMSE, final bound, first step with the RMSE below 50 m, ANEES, planning time; for gradient
 the per-step gap J_gradient / J_search - 1 along its own runs; the measurement behind
-search's default grid; trajectories side by side. About six minutes on 2 cores shared with
-other work, with the default 100 runs (it prints its own run time).
+search's default grid; trajectories side by side. Three to six minutes on 2 cores shared
+with other work, with the default 100 runs (it prints its own run time).
 """
 
 from __future__ import annotations
@@ -117,7 +117,8 @@ def objective_ratio(problem: Problem, criterion: str, tr) -> np.ndarray:
     fg = planners.horizon_objective(xg, st, ctx)[0]
     fh = planners.horizon_plan(st, ctx, np.zeros_like(xg), 4 * opts.iterations)[1]
     f0 = np.log(prior_values(problem, criterion, st))  # log J(P^-), before the H steps
-    return np.exp(fh - fg), (f0 - fh) / (f0 - fg)
+    first = np.tile(np.arange(0, problem.steps, OBJECTIVE_EVERY) == 0, tr.est.shape[0])  # the state before step 1
+    return np.exp(fh - fg), (f0 - fh) / (f0 - fg), first
 
 
 def main() -> None:
@@ -320,7 +321,7 @@ def report(runs, problems, results, gaps, grids, lengths, objective, runtime) ->
     w("|:---|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name in problems:
         for crit in CRITERIA:
-            q, red = objective[name, crit]
+            q, red, _ = objective[name, crit]
             w(f"| {name} | {crit} | {q.size} | {np.median(q):.4f} | {np.percentile(q, 5):.4f} | "
               f"{np.percentile(q, 95):.4f} | {100 * np.mean(q < 0.99):.0f} % | {100 * np.mean(q > 1.01):.0f} % | "
               f"{np.median(red):.3f} | {np.percentile(red, 5):.3f} | {np.percentile(red, 95):.3f} |")
@@ -343,7 +344,7 @@ def report(runs, problems, results, gaps, grids, lengths, objective, runtime) ->
     for name in problems:
         w(f"**`{name}`.** " + findings(name, results, gaps))
         w("")
-    w(closing(problems, results, lengths))
+    w(closing(problems, results, lengths, objective))
     return "\n".join(L) + "\n"
 
 
@@ -372,7 +373,7 @@ def findings(name, results, gaps) -> str:
     return " ".join(out)
 
 
-def closing(problems, results, lengths) -> str:
+def closing(problems, results, lengths, objective) -> str:
     """The summary paragraphs: every number computed, every claim conditioned on the numbers."""
     cells = [(n, c) for n in problems for c in CRITERIA]
     h = {nc: results[(*nc, "horizon")] for nc in cells}
@@ -430,6 +431,16 @@ def closing(problems, results, lengths) -> str:
             "Elsewhere the final bounds are within a few per cent of gradient's: "
             + ", ".join(f"`{n}`-{c} bound {_rel(h[n, c]['final_bound'], g[n, c]['final_bound'])}, RMSE "
                         f"x{rmse[n, c]:.2f}, {_earlier(faster[n, c])}" for n, c in rest) + ".")
+    better = np.concatenate([objective[nc][0] < 0.99 for nc in cells])
+    at_first = np.concatenate([objective[nc][2] for nc in cells])
+    if better.any():
+        out.append(
+            f"\n\n**Horizon's own objective.** Its plan beats the greedy plan's criterion after H steps by more "
+            f"than 1 % on {100 * better.mean():.0f} % of the states along gradient's runs, and "
+            f"{100 * np.mean(at_first[better]):.0f} % of those are the first state (the wide prior, before step 1): "
+            "once the covariance has shrunk, H steps of v T change the geometry too little for a plan to beat "
+            "the greedy one by much, and what horizon gains over a run comes from the first steps and from "
+            "seeing constraints coming.")
     best = {nc: min(HORIZONS, key=lambda hh: lengths[(*nc, hh)]["final_bound"]) for nc in SENSITIVITY}
     longest = HORIZONS[-1]
     out.append(
