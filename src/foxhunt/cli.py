@@ -1,4 +1,4 @@
-"""Command line: foxhunt demo | run | montecarlo (SPEC section 6) | locate | plan (flight data).
+"""Command line: foxhunt demo | run | montecarlo (SPEC section 6) | sweep (studies) | locate | plan (flight data).
 
 Exit codes: 0 success, 2 bad usage or input (one line on stderr naming the
 problem, no traceback), 130 interrupted.
@@ -14,15 +14,17 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, export, flightlog, geodesy, io, metrics, plots, realtime
+from . import sweep as sweeps
 from .criteria import CRITERIA
 from .flightlog import LogError
 from .measurement import SPEED_OF_LIGHT
 from .planners import PLANNERS
 from .scenario import BUILTIN, Scenario, ScenarioError, load_scenario
-from .simulation import Problem, configurations, label, montecarlo, simulate, summarize
+from .simulation import MAX_CHUNK, Problem, configurations, default_chunk_size, label, montecarlo, simulate, summarize
 
 DEMO_CONFIGS = [("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("straight", "D"), ("toward", "D"), ("orbit", "D")]
 RMSE_THRESHOLD = 50.0  # m, for "first time the RMSE is below"
+SAVE_RUNS_DEFAULT = "runs.parquet"  # --save-runs without FILE: in the output folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -100,9 +102,55 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--planner", nargs="+", choices=planners, metavar="PLANNER", help=f"planners (default: the scenario's); {', '.join(planners)}")
     m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
     m.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
+    m.add_argument("--chunk-size", type=_positive_int, metavar="C",
+                   help="runs simulated at once (default: chosen for memory, at most "
+                   f"{MAX_CHUNK}); the results have the same bits for every C")
+    m.add_argument("--save-runs", nargs="?", type=Path, const=True, metavar="FILE",
+                   help="write every run's trajectory (trajectory.csv's columns plus config, planner, "
+                   f"criterion_name, run) to one Parquet file (default: DIR/{SAVE_RUNS_DEFAULT}); "
+                   "needs pip install 'foxhunt[save]'")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_sweep_parser(sub)
     _add_flight_commands(sub, planners, crits)
     return p
+
+
+def _add_sweep_parser(sub) -> None:
+    w = sub.add_parser(
+        "sweep",
+        help="a grid of Monte Carlo studies over scenario keys, on a Dask cluster (resumable)",
+        description="Run every cell of SWEEP.toml's grid (scenario keys x planner x criterion), each a Monte "
+        "Carlo of the file's runs, as Dask tasks over chunks of runs: on a new local cluster, or on the "
+        "cluster whose scheduler is at --scheduler. Writes DIR/sweep.csv (one row per cell), a figure "
+        "final_vs_KEY.png per varied key and DIR/cells/KEY/{metrics.csv,cell.json}; cells already in DIR "
+        "are not recomputed. The sweep file format is in the README. Needs pip install 'foxhunt[cluster]'.",
+    )
+    w.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
+    w.add_argument("--out", type=Path, default=Path("foxhunt-sweep"), metavar="DIR",
+                   help="output folder, and where finished cells are found again (default: %(default)s)")
+    w.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: start a local cluster)")
+    w.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="worker processes of the local cluster (default: one per core; not with --scheduler)")
+    w.add_argument("--chunk-size", type=_positive_int, default=sweeps.DEFAULT_CHUNK, metavar="C",
+                   help="runs per Dask task (default: %(default)s); the results have the same bits for every C")
+    w.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def cmd_sweep(args) -> int:
+    if args.scheduler is not None and args.workers is not None:
+        print("foxhunt sweep: error: --workers is for the local cluster; not with --scheduler (see --help)",
+              file=sys.stderr)
+        return 2
+    study = sweeps.load_sweep(args.sweep)  # every error before any output or cluster
+    if sweeps.unfinished(study, args.out):
+        with sweeps.dask_client(args.scheduler, args.workers) as client:
+            done = sweeps.run_sweep(study, args.out, client, args.chunk_size, not args.no_progress)
+    else:  # every cell is done: no cluster needed to redraw the table and figures
+        done = sweeps.run_sweep(study, args.out, None, args.chunk_size, not args.no_progress)
+    print(f"{len(study.cells)} cells ({done.computed} computed, {done.reused} already done) x {study.runs} runs "
+          f"in {done.seconds:.1f} s -> {args.out}/sweep.csv")
+    return 0
 
 
 def _positive_float(text: str) -> float:
@@ -181,11 +229,11 @@ def format_table(rows: list[dict], threshold: float = RMSE_THRESHOLD) -> str:
     return "\n".join(lines)
 
 
-def _progress_bar(total: int, enabled: bool, desc: str):
+def _progress_bar(total: int, enabled: bool, desc: str, unit: str = "step"):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="step", disable=None if enabled else True, file=sys.stderr,
-                dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit=unit, unit_scale=unit != "step", disable=None if enabled else True,
+                file=sys.stderr, dynamic_ncols=True)
 
 
 def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None) -> Scenario:
@@ -251,12 +299,23 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> list[dict]:
+def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chunk_size: int | None = None,
+                save_runs: Path | bool | None = None) -> list[dict]:
+    """The Monte Carlo study behind `montecarlo` and `demo`; save_runs: a file, True for DIR/runs.parquet."""
     t_start = time.perf_counter()
     problem = Problem.from_scenario(sc)
-    bar = _progress_bar(len(configs) * problem.steps, progress, f"{len(configs)} configs x {runs} runs")
+    chunk_size = chunk_size or default_chunk_size(problem, keep_trajectories=save_runs is not None)
+    runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs
+    bar = _progress_bar(len(configs) * runs * problem.steps, progress, f"{len(configs)} configs x {runs} runs", "run-step")
     try:
-        results = montecarlo(problem, configs, runs, progress=bar.update)
+        if runs_file is None:
+            results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size)
+        else:
+            meta = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "runs": runs}
+            origin = sc.geodetic_origin()
+            with io.RunsWriter(runs_file, problem.n_uav, meta, geodetic=origin is not None) as writer:
+                results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size,
+                                     on_chunk=lambda res: _save_chunk(writer, problem, res, origin))
     finally:
         bar.close()
     rows, tables = [], {}
@@ -284,6 +343,8 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> 
         "scenario": sc.to_dict(),
         "seed": sc.seed,
         "runs": runs,
+        "chunk_size": chunk_size,
+        "runs_file": None if runs_file is None else str(runs_file),
         "anees_95_interval": list(interval),
         "configs": rows,
         "run_time": time.perf_counter() - t_start,
@@ -293,10 +354,24 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> 
     return rows
 
 
+def _save_chunk(writer, problem: Problem, res, origin) -> None:
+    """Append a chunk's trajectories to the --save-runs file (with lat/lon when there is an origin)."""
+    tr = res.trajectories
+    cols = io.trajectory_arrays(problem.times, tr.positions, problem.fleet.altitude, tr.headings, tr.z, tr.est,
+                                tr.cov, problem.truth, tr.criterion, tr.bound, tr.infeasible)
+    if origin is not None:  # as cmd_run's trajectory.csv
+        uav_ll = geodesy.xy_to_latlon(tr.positions, problem.fleet.altitude, origin)
+        est_ll = geodesy.xy_to_latlon(tr.est, problem.emitter_altitude, origin)
+        cols.update(io.trajectory_geodetic_arrays(uav_ll, est_ll))
+    writer.write(label(res.planner, res.criterion), res.planner, res.criterion, res.run_indices, cols)
+
+
 def cmd_montecarlo(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), seed=args.seed)
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
-    _montecarlo(sc, configs, args.runs, args.out, not args.no_progress)
+    if args.save_runs is not None:
+        io.optional_import("pyarrow.parquet", "save", "--save-runs")  # before any work
+    _montecarlo(sc, configs, args.runs, args.out, not args.no_progress, args.chunk_size, args.save_runs)
     return 0
 
 
@@ -398,14 +473,15 @@ def cmd_plan(args) -> int:
     return 0
 
 
-COMMANDS = {"demo": cmd_demo, "run": cmd_run, "montecarlo": cmd_montecarlo, "locate": cmd_locate, "plan": cmd_plan}
+COMMANDS = {"demo": cmd_demo, "run": cmd_run, "montecarlo": cmd_montecarlo, "locate": cmd_locate, "plan": cmd_plan,
+            "sweep": cmd_sweep}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (ScenarioError, LogError) as exc:
+    except (ScenarioError, LogError, io.MissingDependency) as exc:
         print(f"foxhunt: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
