@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import measurement
-from .linalg import det2, eig2_max, inv2, posterior_covariance, psd_solve, trace
+from .linalg import det2, eig2_max, inv2, posterior_covariance, psd_solve, sym2, trace
 
 CriterionFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 CRITERIA: dict[str, CriterionFn] = {}
@@ -103,16 +103,27 @@ def criterion_gradient(
     d00, d01, d11 = dj[..., 0, 0], dj[..., 0, 1], dj[..., 1, 1]
     pd00, pd01 = a * d00 + b * d01, a * d01 + b * d11  # rows of P+ dJ
     pd10, pd11 = b * d00 + d * d01, b * d01 + d * d11
-    w00, w01, w11 = pd00 * a + pd01 * b, pd00 * b + pd01 * d, pd10 * b + pd11 * d
-    hx, hy = h[..., 0], h[..., 1]  # (M, N-1)
-    hw = np.stack([hx * w00[..., None] + hy * w01[..., None], hx * w01[..., None] + hy * w11[..., None]], axis=-1)
+    w = sym2(pd00 * a + pd01 * b, pd00 * b + pd01 * d, pd10 * b + pd11 * d)
+    return value, position_gradient(u, rng, h, w, r)
+
+
+def position_gradient(u: np.ndarray, rng: np.ndarray, h: np.ndarray, w: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Gradient with respect to every UAV position of a J with dJ/dY = -W (Y = P^-^-1 + H^T R^-1 H).
+
+    u (..., N, 2) and rng (..., N) from measurement.unit_vectors, h (..., N-1, 2)
+    the Jacobian, w (..., 2, 2) symmetric, r (N-1, N-1). With B = R^-1 H W:
+    dJ/ds^1 = 2 G^1 sum_j B_j, dJ/ds^j = -2 G^j B_j (module doc). -> (..., N, 2).
+    Entry by entry (no matmul on the stacks of small matrices).
+    """
+    w00, w01, w11 = w[..., 0, 0, None], w[..., 0, 1, None], w[..., 1, 1, None]
+    hx, hy = h[..., 0], h[..., 1]  # (..., N-1)
+    hw = np.stack([hx * w00 + hy * w01, hx * w01 + hy * w11], axis=-1)  # H W
     if r.shape[-1] == 1:
-        bw = hw / r[..., 0, 0]  # R^-1 H W, (M, 1, 2)
+        bw = hw / r[..., 0, 0]  # R^-1 H W, (..., 1, 2)
     else:
         bw = psd_solve(np.broadcast_to(r, hw.shape[:-2] + r.shape), hw)
-    c = np.concatenate([np.sum(bw, axis=-2, keepdims=True), -bw], axis=-2)  # (M, N, 2)
+    c = np.concatenate([np.sum(bw, axis=-2, keepdims=True), -bw], axis=-2)  # (..., N, 2)
     # G^i c^i = (c^i - u^i (u^i . c^i)) / r^i
     ux, uy, cx, cy = u[..., 0], u[..., 1], c[..., 0], c[..., 1]
     uc = ux * cx + uy * cy
-    grad = np.stack([(cx - ux * uc) / rng, (cy - uy * uc) / rng], axis=-1)
-    return value, 2.0 * grad
+    return 2.0 * np.stack([(cx - ux * uc) / rng, (cy - uy * uc) / rng], axis=-1)

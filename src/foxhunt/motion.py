@@ -135,16 +135,20 @@ def zone_margin(
     return _zone_margin_cs(pos, np.cos(heading), np.sin(heading), radius, estimate, cons, half_turn)
 
 
+def loiter_sides(cos_h: np.ndarray, sin_h: np.ndarray, half_turn: np.ndarray | float):
+    """(side, sin a, cos a) for side = +1, -1 and a = heading + side half_turn, by the
+    angle-addition formulas (one sin and cos of the heading serve both sides)."""
+    sin_d, cos_d = np.sin(half_turn), np.cos(half_turn)
+    sc, cs, cc, ss = sin_h * cos_d, cos_h * sin_d, cos_h * cos_d, sin_h * sin_d
+    return [(side, sc + side * cs, cc - side * ss) for side in (1.0, -1.0)]
+
+
 def _zone_margin_cs(pos, cos_h, sin_h, radius, estimate, cons, half_turn=0.0):
     """zone_margin() from the cosines and sines of the headings (cons has zones)."""
     radius = np.broadcast_to(radius, np.shape(cos_h))
     px, py = pos[..., 0], pos[..., 1]
-    # n(heading +- half_turn) by the angle-addition formulas: one sin and cos for both sides
-    sin_d, cos_d = np.sin(half_turn), np.cos(half_turn)
-    sc, cs, cc, ss = sin_h * cos_d, cos_h * sin_d, cos_h * cos_d, sin_h * sin_d
     best = np.full(np.shape(cos_h), -np.inf)
-    for side in (1.0, -1.0):
-        sin_a, cos_a = sc + side * cs, cc - side * ss  # sin, cos of heading + side half_turn
+    for side, sin_a, cos_a in loiter_sides(cos_h, sin_h, half_turn):
         sr = side * radius
         cx, cy = px - sr * sin_a, py + sr * cos_a  # pos + side radius n(a), entry by entry
         m = np.full(np.shape(cos_h), np.inf)

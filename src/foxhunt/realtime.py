@@ -160,6 +160,7 @@ class PlanEngine:
         ctx = self.ctx or planners.PlanContext(
             fleet=pb.fleet, constraints=pb.constraints, criterion=self.criterion, noise_cov=pb.noise_cov,
             emitter_altitude=pb.emitter_altitude, prior_mean=pb.prior_mean[None], initial_headings=psi1.copy(),
+            options=pb.planner_options, process_noise=pb.process_noise,
         )
         cov_prior = estimators.ekf_predict(cov, pb.process_noise)
         desired = self.plan.fn(planners.PlanState(self.k + 1, est, cov_prior, s1, psi1), ctx)
