@@ -298,11 +298,13 @@ def _compile() -> None:
     _prange = numba.prange
     _zone_margin = numba.njit(cache=True)(_zone_margin)
     _run_one = numba.njit(cache=True)(_run_one)
-    _closed_loop_serial = numba.njit(cache=True)(_closed_loop)  # prange is range here
+    # The serial variants are not cached: numba's cache keys them like the parallel ones
+    # (same function), and one would load the other's machine code.
+    _closed_loop_serial = numba.njit(_closed_loop)  # prange is range here
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
-    _exponent_range_serial = numba.njit(cache=True)(_exponent_range)
+    _exponent_range_serial = numba.njit(_exponent_range)
     _exponent_range = numba.njit(parallel=True, cache=True)(_exponent_range)
-    _bin_values_serial = numba.njit(cache=True)(_bin_values)
+    _bin_values_serial = numba.njit(_bin_values)
     _bin_values = numba.njit(parallel=True, cache=True)(_bin_values)
     _compiled = True
 
