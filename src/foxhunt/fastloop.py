@@ -298,8 +298,8 @@ def _compile() -> None:
     _prange = numba.prange
     _zone_margin = numba.njit(cache=True)(_zone_margin)
     _run_one = numba.njit(cache=True)(_run_one)
-    # The serial variants are not cached: numba's cache keys them like the parallel ones
-    # (same function), and one would load the other's machine code.
+    # The serial variants are not cached: compiled from the same functions as the parallel
+    # ones, they could share numba's on-disk cache entries and load the other's machine code.
     _closed_loop_serial = numba.njit(_closed_loop)  # prange is range here
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
     _exponent_range_serial = numba.njit(_exponent_range)
