@@ -268,8 +268,9 @@ def test_montecarlo_writes_one_metrics_file_per_config(mc):
     assert {p.name for p in out.iterdir() if p.is_dir()} == set(MC_CONFIGS)
     for name in MC_CONFIGS:
         header, rows = read_csv(out / name / "metrics.csv")
+        # the SPEC columns first, in order; added columns (never renamed) after them
         assert (out / name / "metrics.csv").read_text(encoding="utf-8").splitlines()[0] == (
-            "k,t,rmse,bound,anees,mean_sqrt_trace_p"
+            "k,t,rmse,bound,anees,mean_sqrt_trace_p,rejected"
         )
         assert len(rows) == K + 1
         assert column(header, rows, "k") == [str(k) for k in range(K + 1)]

@@ -226,10 +226,11 @@ def test_write_metrics_csv_header_and_values(tmp_path):
         "bound": np.array([1.0, 2.0, 3.0]),
         "anees": np.array([1.0 / 3.0, 1.0, 2.0]),
         "mean_sqrt_trace_p": np.array([4.0, 5.0, 6.0]),
+        "rejected": np.array([0.0, 0.25, 1.0]),
     }
     path = io.write_metrics_csv(tmp_path / "m" / "metrics.csv", table)
     rows = read_raw_csv(path)
-    assert rows[0] == ["k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p"]
+    assert rows[0] == ["k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p", "rejected"]
     assert [r[0] for r in rows[1:]] == ["0", "1", "2"]
     for j, col in enumerate(rows[0][1:], start=1):
         assert [float(r[j]) for r in rows[1:]] == list(table[col])

@@ -196,6 +196,7 @@ def direct_table(pr, tr):
         "bound": np.sqrt(np.mean(tr.bound**2, axis=0)),
         "anees": np.mean(nees, axis=0) / 2.0,
         "mean_sqrt_trace_p": np.mean(np.sqrt(np.trace(tr.cov, axis1=-2, axis2=-1)), axis=0),
+        "rejected": np.mean(tr.rejected, axis=0),
     }
 
 

@@ -143,7 +143,7 @@ def cmd_run(args) -> int:
     t = problem.times
     rows = io.trajectory_rows(
         t, tr.positions[0], problem.fleet.altitude, tr.headings[0], tr.z[0], tr.est[0], tr.cov[0],
-        problem.truth, tr.criterion[0], tr.bound[0], tr.infeasible[0],
+        problem.truth, tr.criterion[0], tr.bound[0], tr.infeasible[0], tr.rejected[0],
     )
     io.write_csv(out / "trajectory.csv", io.trajectory_columns(problem.n_uav), rows)
     final_error = float(np.linalg.norm(tr.est[0, -1] - problem.truth))
@@ -159,6 +159,8 @@ def cmd_run(args) -> int:
         "final_sqrt_trace_p": float(np.sqrt(np.trace(tr.cov[0, -1]))),
         "final_bound": float(tr.bound[0, -1]),
         "infeasible_steps": int(tr.infeasible[0].sum()),
+        "estimator": sc.estimator.method,
+        "rejected_steps": int(tr.rejected[0].sum()),
         "run_time": res.run_seconds,
     }
     title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"

@@ -5,9 +5,12 @@ Pure functions over batches: means (M, 2) [m], covariances (M, 2, 2) [m^2].
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from scipy.special import logsumexp
 
 from . import measurement
 from .linalg import joseph_update, psd_solve, symmetrize
@@ -62,3 +65,374 @@ def ekf_update(
 def normalized_innovation_squared(nu: np.ndarray, s_cov: np.ndarray) -> np.ndarray:
     """nu^T S^-1 nu per run; nu (M, m), s_cov (M, m, m) -> (M,)."""
     return np.sum(nu * psd_solve(s_cov, nu[..., None])[..., 0], axis=-1)
+
+
+# =============================================================================== registry
+# An estimator is three pure batched functions over a state whose `mean` (M, 2) [m]
+# and `cov` (M, 2, 2) [m^2] are what the planners and criteria use:
+#   init(prior_mean (2,), prior_cov (2, 2), run_indices (M,), seed, params) -> state
+#   predict(state, q, params) -> state            (P^- = P + Q for a stationary emitter)
+#   update(state, z, s, z_uav, z_e, r, params) -> (state, Update)
+# Update.innovation / innovation_cov are the predicted ones (before this update), so the
+# gate and the NIS mean the same for every estimator.
+
+
+class GaussianState(NamedTuple):
+    """State of a Gaussian filter (EKF, IEKF, UKF)."""
+
+    mean: np.ndarray  # (M, 2) [m]
+    cov: np.ndarray  # (M, 2, 2) [m^2]
+
+
+class ParticleState(NamedTuple):
+    """State of the particle filter; mean and cov are the weighted moments of the particles."""
+
+    mean: np.ndarray  # (M, 2) [m]
+    cov: np.ndarray  # (M, 2, 2) [m^2]
+    particles: np.ndarray  # (M, P, 2) [m]
+    log_weights: np.ndarray  # (M, P), normalized: logsumexp over P is 0
+    rngs: tuple  # M numpy Generators, run m's is SeedSequence(seed, spawn_key=(m, 1))
+
+
+@dataclass(frozen=True)
+class Params:
+    """Tuning of the estimators (the `[estimator]` keys); each estimator reads its own."""
+
+    iterations: int = 10  # IEKF: at most this many Gauss-Newton iterations
+    tolerance: float = 1e-3  # IEKF: stop when the iterate moves less [m]
+    alpha: float = 1.0  # UKF: Merwe scaled sigma points
+    beta: float = 2.0
+    kappa: float = 1.0
+    particles: int = 2000  # PF: particles per run
+    ess_threshold: float = 0.5  # PF: resample when ESS < ess_threshold * P
+
+
+@dataclass(frozen=True)
+class Estimator:
+    name: str
+    init: Callable
+    predict: Callable
+    update: Callable
+
+
+ESTIMATORS: dict[str, Estimator] = {}
+
+
+def register_estimator(name: str, init: Callable | None = None, predict: Callable | None = None):
+    """Register update(state, z, s, z_uav, z_e, r, params) -> (state, Update) under `name`.
+
+    init and predict default to the Gaussian ones (prior as given; P^- = P + Q).
+    """
+
+    def deco(update: Callable) -> Callable:
+        ESTIMATORS[name] = Estimator(name, init or gaussian_init, predict or gaussian_predict, update)
+        return update
+
+    return deco
+
+
+def get_estimator(name: str) -> Estimator:
+    try:
+        return ESTIMATORS[name]
+    except KeyError:
+        raise ValueError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}") from None
+
+
+def gaussian_init(prior_mean, prior_cov, run_indices, seed, params) -> GaussianState:
+    m = len(run_indices)
+    return GaussianState(np.broadcast_to(prior_mean, (m, 2)).copy(), np.broadcast_to(prior_cov, (m, 2, 2)).copy())
+
+
+def gaussian_predict(state: GaussianState, q, params) -> GaussianState:
+    return state._replace(cov=ekf_predict(state.cov, q))
+
+
+def gate_threshold(probability: float | None, dim: int) -> float:
+    """Chi-square gate on the NIS: reject when NIS > chi2.ppf(probability, dim); None = off (inf)."""
+    if probability is None:
+        return np.inf
+    from scipy import stats
+
+    return float(stats.chi2.ppf(probability, dim))
+
+
+def gated_update(est: Estimator, state, z, s, z_uav, z_e, r, params, threshold: float = np.inf):
+    """One update with the chi-square gate: a run whose NIS exceeds `threshold` keeps its
+    predicted state (the whole measurement vector is skipped for that run-step).
+
+    Returns (state, Update, nis (M,), rejected (M,) bool).
+    """
+    new, upd = est.update(state, z, s, z_uav, z_e, r, params)
+    nis = normalized_innovation_squared(upd.innovation, upd.innovation_cov)
+    rejected = nis > threshold
+    if rejected.any():
+        new = _select(rejected, state, new)
+    return new, upd, nis, rejected
+
+
+def _select(mask: np.ndarray, old, new):
+    """Per run: `old` where mask (M,), else `new`; every array field of the state (run axis first)."""
+    out = []
+    for a, b in zip(old, new):
+        if isinstance(b, np.ndarray):
+            out.append(np.where(mask.reshape(mask.shape + (1,) * (b.ndim - 1)), a, b))
+        else:
+            out.append(b)  # e.g. the generators: they advanced either way
+    return type(new)(*out)
+
+
+# =============================================================================== EKF
+
+
+@register_estimator("ekf")
+def _ekf(state: GaussianState, z, s, z_uav, z_e, r, params):
+    upd = ekf_update(state.mean, state.cov, z, s, z_uav, z_e, r)
+    return GaussianState(upd.mean, upd.cov), upd
+
+
+# =============================================================================== IEKF
+
+
+def iekf_update(mean, cov, z, s, z_uav, z_e, r, iterations: int = 10, tolerance: float = 1e-3) -> Update:
+    """Iterated EKF: Gauss-Newton on the MAP of prior N(mean, cov) x likelihood N(z; h(p), R).
+
+    From x_0 = mean, with H_i = H(x_i), K_i = P H_i^T (H_i P H_i^T + R)^-1:
+      x_{i+1} = mean + K_i (z - h(x_i) - H_i (mean - x_i)),
+    until |x_{i+1} - x_i| < tolerance [m] (per run; a converged run is frozen) or
+    `iterations` steps. The covariance is the Joseph form with the last K_i, H_i.
+    One iteration is the EKF. The innovation returned is the EKF's (at the prior mean).
+    Shapes as ekf_update.
+    """
+    x = mean
+    active = np.ones(mean.shape[0], dtype=bool)
+    for i in range(iterations):
+        h = measurement.jacobian(x, s, z_uav, z_e)
+        hx = measurement.predict(x, s, z_uav, z_e)
+        hp = h @ cov
+        s_cov = hp @ np.swapaxes(h, -1, -2) + r
+        gain = np.swapaxes(psd_solve(s_cov, hp), -1, -2)
+        resid = z - hx - (h @ (mean - x)[..., None])[..., 0]
+        x_new = mean + (gain @ resid[..., None])[..., 0]
+        if i == 0:
+            nu0, s0, h_last, k_last = z - hx, s_cov, h, gain
+        else:
+            a = active[:, None, None]
+            h_last, k_last = np.where(a, h, h_last), np.where(a, gain, k_last)
+        moved = np.linalg.norm(x_new - x, axis=-1)
+        x = np.where(active[:, None], x_new, x)
+        active = active & (moved >= tolerance)
+        if not active.any():
+            break
+    return Update(x, joseph_update(cov, k_last, h_last, r), nu0, s0)
+
+
+@register_estimator("iekf")
+def _iekf(state: GaussianState, z, s, z_uav, z_e, r, params: Params):
+    upd = iekf_update(state.mean, state.cov, z, s, z_uav, z_e, r, params.iterations, params.tolerance)
+    return GaussianState(upd.mean, upd.cov), upd
+
+
+# =============================================================================== UKF
+
+
+def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Van der Merwe's scaled sigma-point weights: lambda = alpha^2 (n + kappa) - n;
+    Wm_0 = lambda / (n + lambda), Wc_0 = Wm_0 + 1 - alpha^2 + beta, W_i = 1 / (2 (n + lambda)).
+    Returns wm (2n+1,), wc (2n+1,), lambda."""
+    lam = alpha**2 * (n + kappa) - n
+    wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    wc = wm.copy()
+    wm[0] = lam / (n + lam)
+    wc[0] = wm[0] + 1.0 - alpha**2 + beta
+    return wm, wc, lam
+
+
+def sigma_points(mean: np.ndarray, cov: np.ndarray, lam: float) -> np.ndarray:
+    """chi_0 = x, chi_{1..n} = x + L_i, chi_{n+1..2n} = x - L_i, with L_i the columns of
+    the Cholesky factor of (n + lambda) P. mean (M, n), cov (M, n, n) -> (M, 2n+1, n)."""
+    n = mean.shape[-1]
+    cols = np.swapaxes(np.linalg.cholesky((n + lam) * cov), -1, -2)  # row i = column i of L
+    x = mean[..., None, :]
+    return np.concatenate([x, x + cols, x - cols], axis=-2)
+
+
+def ukf_update(mean, cov, z, s, z_uav, z_e, r, alpha=1.0, beta=2.0, kappa=1.0) -> Update:
+    """Unscented update with Merwe scaled sigma points of N(mean, cov):
+    z_hat = sum Wm h(chi), S = sum Wc (h - z_hat)(h - z_hat)^T + R,
+    C = sum Wc (chi - x)(h - z_hat)^T, K = C S^-1, x += K (z - z_hat), P -= K S K^T.
+    Shapes as ekf_update."""
+    wm, wc, lam = merwe_weights(mean.shape[-1], alpha, beta, kappa)
+    chi = sigma_points(mean, cov, lam)  # (M, 5, 2)
+    hs = measurement.predict(chi, s[..., None, :, :], z_uav, z_e)  # (M, 5, N-1)
+    z_hat = np.einsum("j,mjk->mk", wm, hs)
+    dz = hs - z_hat[..., None, :]
+    dx = chi - mean[..., None, :]
+    s_cov = np.einsum("j,mja,mjb->mab", wc, dz, dz) + r
+    cross = np.einsum("j,mja,mjb->mab", wc, dx, dz)  # (M, 2, N-1)
+    gain = np.swapaxes(psd_solve(s_cov, np.swapaxes(cross, -1, -2)), -1, -2)
+    nu = z - z_hat
+    new_mean = mean + (gain @ nu[..., None])[..., 0]
+    new_cov = symmetrize(cov - gain @ s_cov @ np.swapaxes(gain, -1, -2))
+    return Update(new_mean, new_cov, nu, s_cov)
+
+
+@register_estimator("ukf")
+def _ukf(state: GaussianState, z, s, z_uav, z_e, r, params: Params):
+    upd = ukf_update(state.mean, state.cov, z, s, z_uav, z_e, r, params.alpha, params.beta, params.kappa)
+    return GaussianState(upd.mean, upd.cov), upd
+
+
+# =============================================================================== particle filter
+# A regularized particle filter for the static emitter that copes with the wide prior:
+# when one measurement's likelihood is so sharp that it would leave fewer than
+# ess_threshold * P effective particles (the first steps: a 3 km prior against a band a
+# few metres wide), it is applied in stages L^lambda_1, L^lambda_2, ... with
+# sum lambda = 1 (progressive correction, Oudjane & Musso 2000), each lambda the largest
+# keeping ESS >= ess_threshold * P; after every stage, and whenever the ESS falls below
+# the threshold, the particles are resampled (systematic) and moved by the Liu-West kernel
+#   x' = a x + (1 - a) mu + h L eps,  a = sqrt(1 - h^2),  L L^T = Sigma,  eps ~ N(0, I),
+# (mu, Sigma the weighted moments, h = (4 / ((d + 2) P))^(1 / (d + 4)), d = 2), which keeps
+# the mean and covariance of the cloud and gives the static state the diversity that no
+# process noise provides. Random numbers of run m come only from its own generator
+# SeedSequence(seed, spawn_key=(m, 1)), so run m is the same alone or in a batch and the TOA
+# noise stream (spawn_key=(m,)) is untouched.
+
+PF_MAX_STAGES = 60  # progressive-correction stages per update at most (the last takes the rest)
+_LAMBDA_BISECTIONS = 16  # bisection steps on log lambda (a schedule, not a precise value)
+
+
+def pf_stream(seed: int, run_index: int) -> np.random.Generator:
+    """The particle filter's random stream of run m: SeedSequence(seed, spawn_key=(m, 1))."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(run_index), 1)))
+
+
+def particle_moments(particles: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean (M, 2) and covariance (M, 2, 2); particles (M, P, 2), normalized log-weights (M, P)."""
+    w = np.exp(log_weights)
+    mean = np.einsum("mp,mpa->ma", w, particles)
+    d = particles - mean[:, None, :]
+    return mean, symmetrize(np.einsum("mp,mpa,mpb->mab", w, d, d))
+
+
+def effective_sample_size(log_weights: np.ndarray) -> np.ndarray:
+    """ESS = (sum w)^2 / sum w^2 from unnormalized log-weights (..., P) -> (...)."""
+    return np.exp(2.0 * logsumexp(log_weights, axis=-1) - logsumexp(2.0 * log_weights, axis=-1))
+
+
+def kernel_bandwidth(p: int, d: int = 2) -> float:
+    """Optimal Gaussian-kernel bandwidth for P particles in d dimensions."""
+    return (4.0 / ((d + 2) * p)) ** (1.0 / (d + 4))
+
+
+def systematic_resample(log_weights: np.ndarray, u: float) -> np.ndarray:
+    """Indices (P,) of one run's systematic resample; log_weights (P,), u in [0, 1)."""
+    p = log_weights.shape[-1]
+    cdf = np.cumsum(np.exp(log_weights - log_weights.max()))
+    idx = np.searchsorted(cdf, (u + np.arange(p)) * (cdf[-1] / p), side="right")
+    return np.minimum(idx, p - 1)
+
+
+def _rows(a, idx):
+    """a[idx] for per-run arrays; shared (non-batched) arrays pass through."""
+    a = np.asarray(a)
+    return a[idx] if a.ndim >= 2 else a
+
+
+def pf_init(prior_mean, prior_cov, run_indices, seed, params: Params) -> ParticleState:
+    """P particles per run drawn from the prior N(prior_mean, prior_cov), equal weights."""
+    rngs = tuple(pf_stream(seed, m) for m in run_indices)
+    n = params.particles
+    eps = np.stack([g.standard_normal((n, 2)) for g in rngs]) if rngs else np.empty((0, n, 2))
+    particles = np.asarray(prior_mean, float) + eps @ np.linalg.cholesky(prior_cov).T
+    log_w = np.full(particles.shape[:2], -np.log(n))
+    return ParticleState(*particle_moments(particles, log_w), particles, log_w, rngs)
+
+
+def pf_predict(state: ParticleState, q, params) -> ParticleState:
+    """Random walk x += w, w ~ N(0, Q) (nothing for Q = 0); q as ekf_predict."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim == 0:
+        if q == 0.0:
+            return state
+        q = q * np.eye(2)
+    chol = np.broadcast_to(np.linalg.cholesky(q), (len(state.rngs), 2, 2))
+    eps = np.stack([g.standard_normal(state.particles.shape[1:]) for g in state.rngs])
+    particles = state.particles + eps @ np.swapaxes(chol, -1, -2)
+    return state._replace(particles=particles, mean=state.mean, cov=ekf_predict(state.cov, q))
+
+
+def _log_likelihood(x, z, s, z_uav, z_e, r_inv):
+    """log N(z; h(x), R) up to a constant; x (M, P, 2), z (M, N-1), s (M, N, 2) -> (M, P)."""
+    d = z[:, None, :] - measurement.predict(x, s[:, None, :, :], z_uav, z_e)
+    return -0.5 * np.sum(d * (d @ r_inv), axis=-1)
+
+
+def _stage_lambda(log_w, ll, remaining, target):
+    """Largest lambda in (0, remaining] with ESS(log_w + lambda ll) >= target, per run
+    (bisection on log lambda down to 1e-12 remaining; the smallest if none qualifies)."""
+    full_ok = effective_sample_size(log_w + remaining[:, None] * ll) >= target
+    lo = np.log(remaining) + np.log(1e-12)  # ESS(lo) ~ P: qualifies in practice
+    hi = np.log(remaining)
+    for _ in range(_LAMBDA_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        ok = effective_sample_size(log_w + np.exp(mid)[:, None] * ll) >= target
+        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    return np.where(full_ok, remaining, np.exp(lo))
+
+
+def pf_update(state: ParticleState, z, s, z_uav, z_e, r, params: Params):
+    """Progressive-correction update of the regularized particle filter (see above).
+
+    The innovation is z - sum w h(x) and its covariance sum w (h - z_hat)(h - z_hat)^T + R,
+    over the predicted particles. Shapes as ekf_update."""
+    particles, log_w = state.particles.copy(), state.log_weights.copy()
+    m_runs, p = log_w.shape
+    r_inv = np.linalg.inv(r)
+    w = np.exp(log_w)
+    hx = measurement.predict(particles, s[:, None, :, :], z_uav, z_e)
+    z_hat = np.einsum("mp,mpk->mk", w, hx)
+    dz = hx - z_hat[:, None, :]
+    s_cov = np.einsum("mp,mpa,mpb->mab", w, dz, dz) + r
+    nu = z - z_hat
+    d = z[:, None, :] - hx
+    ll = -0.5 * np.sum(d * (d @ r_inv), axis=-1)
+
+    target = params.ess_threshold * p
+    h = kernel_bandwidth(p)
+    a = np.sqrt(1.0 - h * h)
+    remaining = np.ones(m_runs)
+    for stage in range(PF_MAX_STAGES):
+        act = np.flatnonzero(remaining > 0.0)
+        if act.size == 0:
+            break
+        rem = remaining[act]
+        lam = rem if stage == PF_MAX_STAGES - 1 else _stage_lambda(log_w[act], ll[act], rem, target)
+        done = lam >= rem
+        lw = log_w[act] + lam[:, None] * ll[act]
+        lw -= logsumexp(lw, axis=-1, keepdims=True)
+        log_w[act] = lw
+        remaining[act] = np.where(done, 0.0, rem - lam)
+        # resample after a partial stage, or when the weights have degenerated
+        need = (~done) | (effective_sample_size(lw) < target)
+        res = act[need]
+        if res.size == 0:
+            continue
+        mu, sigma = particle_moments(particles[res], log_w[res])
+        chol = np.linalg.cholesky(sigma)
+        moved = np.empty((res.size, p, 2))
+        for j, mm in enumerate(res):
+            g = state.rngs[mm]
+            idx = systematic_resample(log_w[mm], g.random())
+            eps = g.standard_normal((p, 2))
+            moved[j] = a * particles[mm, idx] + (1.0 - a) * mu[j] + h * (eps @ chol[j].T)
+        particles[res] = moved
+        log_w[res] = -np.log(p)
+        part = res[remaining[res] > 0.0]
+        if part.size:
+            ll[part] = _log_likelihood(particles[part], _rows(z, part), _rows(s, part), _rows(z_uav, part), z_e, r_inv)
+    mean, cov = particle_moments(particles, log_w)
+    new = ParticleState(mean, cov, particles, log_w, state.rngs)
+    return new, Update(mean, cov, nu, s_cov)
+
+
+register_estimator("pf", init=pf_init, predict=pf_predict)(pf_update)

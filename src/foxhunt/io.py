@@ -109,9 +109,11 @@ def trajectory_rows(
     criterion: np.ndarray,
     bound: np.ndarray,
     infeasible: np.ndarray,
+    rejected: np.ndarray | None = None,
 ) -> list[list[Any]]:
     """Rows of one run: t (K+1,), positions (K+1, N, 2), altitudes (N,), headings (K+1, N) [rad],
-    z (K+1, N-1), est (K+1, 2), cov (K+1, 2, 2), truth (2,), criterion, bound, infeasible (K+1,)."""
+    z (K+1, N-1), est (K+1, 2), cov (K+1, 2, 2), truth (2,), criterion, bound, infeasible (K+1,),
+    rejected (K+1,) or None. flags: space-separated words `infeasible`, `rejected` (by the gate)."""
     heading_deg = np.rad2deg(headings)
     rows = []
     for k in range(len(t)):
@@ -120,13 +122,14 @@ def trajectory_rows(
             row += [positions[k, i, 0], positions[k, i, 1], float(altitudes[i]), heading_deg[k, i]]
         row += list(z[k])
         row += [est[k, 0], est[k, 1], cov[k, 0, 0], cov[k, 0, 1], cov[k, 1, 1], truth[0], truth[1]]
-        row += [criterion[k], bound[k], "infeasible" if infeasible[k] else ""]
+        flags = [w for w, on in (("infeasible", infeasible[k]), ("rejected", rejected is not None and rejected[k])) if on]
+        row += [criterion[k], bound[k], " ".join(flags)]
         rows.append(row)
     return rows
 
 
 def write_metrics_csv(path: str | Path, table: dict[str, np.ndarray]) -> Path:
-    """metrics.csv with the columns k, t, rmse, bound, anees, mean_sqrt_trace_p."""
+    """metrics.csv with the columns k, t, rmse, bound, anees, mean_sqrt_trace_p, rejected."""
     rows = zip(*(table[c] for c in METRICS_COLUMNS))
     return write_csv(path, METRICS_COLUMNS, [[int(r[0]), *map(float, r[1:])] for r in rows])
 

@@ -14,7 +14,7 @@ from scipy import stats
 
 from .linalg import inv2, psd_solve, trace
 
-COLUMNS = ("k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p")
+COLUMNS = ("k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p", "rejected")
 
 
 def squared_error(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -49,6 +49,11 @@ class MetricSums:
     nees: np.ndarray  # (K+1,) sum of e^T P^-1 e
     sqrt_trace_p: np.ndarray  # (K+1,) sum of sqrt(trace P) [m]
     infeasible: int = 0  # run-steps flagged infeasible
+    rejected: np.ndarray | None = None  # (K+1,) runs whose z_k the gate rejected (zeros if None)
+
+    def __post_init__(self) -> None:
+        if self.rejected is None:
+            self.rejected = np.zeros_like(self.sq_error)
 
     @classmethod
     def zeros(cls, steps: int, runs: int = 0) -> "MetricSums":
@@ -70,11 +75,12 @@ class MetricSums:
             self.nees + other.nees,
             self.sqrt_trace_p + other.sqrt_trace_p,
             self.infeasible + other.infeasible,
+            self.rejected + other.rejected,
         )
 
     def table(self, dt: float) -> dict[str, np.ndarray]:
         """The metrics.csv columns: rmse_k = sqrt(mean |e|^2), bound_k = sqrt(mean trace J^-1),
-        anees_k = mean e^T P^-1 e / 2, mean_sqrt_trace_p."""
+        anees_k = mean e^T P^-1 e / 2, mean_sqrt_trace_p, rejected_k = fraction of runs gated."""
         m = self.runs
         k = np.arange(len(self.sq_error))
         return {
@@ -84,6 +90,7 @@ class MetricSums:
             "bound": np.sqrt(self.bound_tr / m),
             "anees": self.nees / (2.0 * m),
             "mean_sqrt_trace_p": self.sqrt_trace_p / m,
+            "rejected": self.rejected / m,  # fraction of runs whose z_k the gate rejected
         }
 
 

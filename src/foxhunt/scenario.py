@@ -13,12 +13,13 @@ import re
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .criteria import get_criterion
+from .estimators import Params, get_estimator
 from .measurement import SPEED_OF_LIGHT
 from .planners import get_planner
 
@@ -81,6 +82,10 @@ class Prior(_Model):
 
 class Measurement(_Model):
     sigma_toa: PosFloat  # s
+    # Outliers (multipath / NLOS): each TOA is independently late by outlier_delay with
+    # probability outlier_fraction (drawn from run m's stream SeedSequence(seed, spawn_key=(m, 2))).
+    outlier_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
+    outlier_delay: NonNegFloat = 0.0  # s; 300 m of excess path is 300 / c = 1.0007e-6 s
 
 
 class Uav(_Model):
@@ -133,8 +138,30 @@ class PlannerCfg(_Model):
 
 
 class EstimatorCfg(_Model):
-    method: Literal["ekf"] = "ekf"
+    method: str = "ekf"  # ekf | iekf | ukf | pf
     process_noise: NonNegFloat = 0.0  # m^2 per step: Q = process_noise * I
+    # chi-square gate on the normalized innovation squared: a run-step whose NIS exceeds
+    # chi2.ppf(gate, N-1) is rejected (no update); absent = no gate
+    gate: Annotated[float, Field(gt=0, lt=1)] | None = None
+    iterations: Annotated[int, Field(ge=1, le=1000)] = 10  # iekf: Gauss-Newton iterations at most
+    tolerance: PosFloat = 1e-3  # iekf: stop when the iterate moves less [m]
+    alpha: Annotated[float, Field(gt=0, le=1)] = 1.0  # ukf: Merwe sigma-point spread
+    beta: NonNegFloat = 2.0  # ukf: prior knowledge of the distribution (2 for Gaussian)
+    kappa: Annotated[float, Field(gt=-2)] = 1.0  # ukf: secondary scaling (n + kappa > 0)
+    particles: Annotated[int, Field(ge=10, le=1_000_000)] = 2000  # pf: particles per run
+    ess_threshold: Annotated[float, Field(gt=0, le=1)] = 0.5  # pf: resample below this ESS / P
+
+    @field_validator("method")
+    @classmethod
+    def _known_method(cls, v: str) -> str:
+        get_estimator(v)  # raises ValueError naming the choices
+        return v
+
+    def params(self) -> Params:
+        return Params(
+            iterations=self.iterations, tolerance=self.tolerance, alpha=self.alpha, beta=self.beta,
+            kappa=self.kappa, particles=self.particles, ess_threshold=self.ess_threshold,
+        )
 
 
 class Scenario(_Model):

@@ -45,6 +45,11 @@ class Problem:
     headings0: np.ndarray  # (N,) rad
     fleet: motion.Fleet
     constraints: motion.Constraints
+    estimator: str = "ekf"  # name in estimators.ESTIMATORS
+    estimator_params: estimators.Params = field(default_factory=estimators.Params)
+    gate: float | None = None  # chi-square probability of the NIS gate; None = off
+    outlier_fraction: float = 0.0  # probability that a TOA is late
+    outlier_delay: float = 0.0  # s, how late
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> "Problem":
@@ -78,6 +83,11 @@ class Problem:
                 no_fly_radii=np.array([z.radius for z in cons.no_fly], dtype=float),
                 area=None if cons.area is None else np.array(cons.area, dtype=float),
             ),
+            estimator=sc.estimator.method,
+            estimator_params=sc.estimator.params(),
+            gate=sc.estimator.gate,
+            outlier_fraction=sc.measurement.outlier_fraction,
+            outlier_delay=sc.measurement.outlier_delay,
         )
 
     @property
@@ -101,6 +111,20 @@ def toa_noise(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
     return np.stack([problem.sigma_toa * run_stream(problem.seed, int(m)).standard_normal(shape) for m in run_indices])
 
 
+def outlier_delays(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+    """Extra TOA delays of the given runs, (M, K, N) [s]: each TOA is late by outlier_delay
+    with probability outlier_fraction, decided by run m's own stream
+    SeedSequence(seed, spawn_key=(m, 2)).random((K, N)) < outlier_fraction, so the clean
+    noise (spawn_key=(m,)) is the same with and without outliers."""
+    shape = (problem.steps, problem.n_uav)
+    late = [
+        np.random.default_rng(np.random.SeedSequence(problem.seed, spawn_key=(int(m), 2))).random(shape)
+        < problem.outlier_fraction
+        for m in run_indices
+    ]
+    return problem.outlier_delay * np.stack(late).astype(float) if late else np.zeros((0, *shape))
+
+
 @dataclass
 class Trajectories:
     """Everything per run and step k = 0..K (row 0: the start and the prior)."""
@@ -114,6 +138,7 @@ class Trajectories:
     bound: np.ndarray  # (M, K+1) m, sqrt(trace J_k^-1)
     nis: np.ndarray  # (M, K+1) normalized innovation squared, NaN at k = 0
     infeasible: np.ndarray  # (M, K+1) bool
+    rejected: np.ndarray  # (M, K+1) bool, the gate rejected z_k (no update)
 
 
 @dataclass
@@ -150,9 +175,13 @@ def simulate(
     r_inv = np.linalg.inv(r)
 
     noise = toa_noise(problem, run_indices)
+    if problem.outlier_fraction > 0.0:
+        noise = noise + outlier_delays(problem, run_indices)
     truth = np.broadcast_to(problem.truth, (m, 2))
-    est = np.broadcast_to(problem.prior_mean, (m, 2)).copy()
-    cov = np.broadcast_to(problem.prior_cov, (m, 2, 2)).copy()
+    filt, fparams = estimators.get_estimator(problem.estimator), problem.estimator_params
+    gate = estimators.gate_threshold(problem.gate, n - 1)
+    state = filt.init(problem.prior_mean, problem.prior_cov, run_indices, problem.seed, fparams)
+    est, cov = state.mean, state.cov
     s = np.broadcast_to(problem.positions0, (m, n, 2)).copy()
     psi = np.broadcast_to(problem.headings0, (m, n)).copy()
     info = np.broadcast_to(inv2(problem.prior_cov), (m, 2, 2)).copy()
@@ -180,12 +209,14 @@ def simulate(
             bound=np.empty((m, kk + 1)),
             nis=np.full((m, kk + 1), np.nan),
             infeasible=np.zeros((m, kk + 1), dtype=bool),
+            rejected=np.zeros((m, kk + 1), dtype=bool),
         )
         _record(tr, 0, s, psi, est, cov, info)
 
     plan_seconds = 0.0
     for k in range(1, kk + 1):
-        cov_prior = estimators.ekf_predict(cov, problem.process_noise)
+        state = filt.predict(state, problem.process_noise, fparams)
+        est, cov_prior = state.mean, state.cov
         t0 = time.perf_counter()
         desired = plan.fn(planners.PlanState(k, est, cov_prior, s, psi), ctx)
         psi, infeasible = motion.steer(desired, psi, s, est, fleet, cons)
@@ -194,17 +225,19 @@ def simulate(
         crit = criteria.criterion_value(criterion, cov_prior, est, s, alt, z_e, r)
 
         z = measurement.measure(measurement.slant_ranges(truth, s, alt, z_e), noise[:, k - 1], c)
-        upd = estimators.ekf_update(est, cov_prior, z, s, alt, z_e, r)
-        est, cov = upd.mean, upd.cov
+        state, upd, nis, rejected = estimators.gated_update(filt, state, z, s, alt, z_e, r, fparams, gate)
+        est, cov = state.mean, state.cov
         info = metrics.information_step(info, measurement.jacobian(truth, s, alt, z_e), r_inv)
 
         sums.add(k, est, cov, truth, info)
         sums.infeasible += int(infeasible.sum())
+        sums.rejected[k] += int(rejected.sum())
         if tr is not None:
             _record(tr, k, s, psi, est, cov, info)
             tr.z[:, k] = z
             tr.criterion[:, k] = crit
-            tr.nis[:, k] = estimators.normalized_innovation_squared(upd.innovation, upd.innovation_cov)
+            tr.nis[:, k] = nis
+            tr.rejected[:, k] = rejected
             tr.infeasible[:, k] = infeasible
         if progress is not None:
             progress(1)
@@ -275,4 +308,6 @@ def summarize(result: SimResult, problem: Problem, threshold: float = 50.0) -> d
         "plan_ms_per_step": 1e3 * result.plan_seconds / problem.steps,
         "run_time": result.run_seconds,
         "infeasible_run_steps": result.sums.infeasible,
+        "estimator": problem.estimator,
+        "rejected_run_steps": int(result.sums.rejected.sum()),
     }
