@@ -10,7 +10,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import logsumexp
 
 from . import measurement
 from .linalg import joseph_update, psd_solve, symmetrize
@@ -103,7 +102,7 @@ class Params:
     alpha: float = 1.0  # UKF: Merwe scaled sigma points
     beta: float = 2.0
     kappa: float = 1.0
-    particles: int = 2000  # PF: particles per run
+    particles: int = 1000  # PF: particles per run
     ess_threshold: float = 0.5  # PF: resample when ESS < ess_threshold * P
 
 
@@ -193,21 +192,23 @@ def _ekf(state: GaussianState, z, s, z_uav, z_e, r, params):
 # =============================================================================== IEKF
 
 
-def iekf_update(mean, cov, z, s, z_uav, z_e, r, iterations: int = 10, tolerance: float = 1e-3) -> Update:
-    """Iterated EKF: Gauss-Newton on the MAP of prior N(mean, cov) x likelihood N(z; h(p), R).
+def gauss_newton_update(mean, cov, z, r, h_fn, jac_fn, iterations: int = 10, tolerance: float = 1e-3) -> Update:
+    """Iterated EKF update: Gauss-Newton on the MAP of prior N(mean, cov) x likelihood N(z; h(p), R).
 
     From x_0 = mean, with H_i = H(x_i), K_i = P H_i^T (H_i P H_i^T + R)^-1:
       x_{i+1} = mean + K_i (z - h(x_i) - H_i (mean - x_i)),
-    until |x_{i+1} - x_i| < tolerance [m] (per run; a converged run is frozen) or
-    `iterations` steps. The covariance is the Joseph form with the last K_i, H_i.
-    One iteration is the EKF. The innovation returned is the EKF's (at the prior mean).
-    Shapes as ekf_update.
+    until |x_{i+1} - x_i| < tolerance [m] (per run; a converged run is frozen, so a run's
+    result does not depend on the batch) or `iterations` steps. The covariance is the
+    Joseph form with the last K_i, H_i. One iteration is the EKF; for a linear h it is the
+    Kalman filter. The innovation returned is the EKF's (at the prior mean).
+    mean (M, 2), cov (M, 2, 2), z (M, m), r (m, m); h_fn(x (M, 2)) -> (M, m),
+    jac_fn(x) -> (M, m, 2).
     """
     x = mean
     active = np.ones(mean.shape[0], dtype=bool)
     for i in range(iterations):
-        h = measurement.jacobian(x, s, z_uav, z_e)
-        hx = measurement.predict(x, s, z_uav, z_e)
+        h = jac_fn(x)
+        hx = h_fn(x)
         hp = h @ cov
         s_cov = hp @ np.swapaxes(h, -1, -2) + r
         gain = np.swapaxes(psd_solve(s_cov, hp), -1, -2)
@@ -224,6 +225,16 @@ def iekf_update(mean, cov, z, s, z_uav, z_e, r, iterations: int = 10, tolerance:
         if not active.any():
             break
     return Update(x, joseph_update(cov, k_last, h_last, r), nu0, s0)
+
+
+def iekf_update(mean, cov, z, s, z_uav, z_e, r, iterations: int = 10, tolerance: float = 1e-3) -> Update:
+    """Iterated EKF update with the range differences (gauss_newton_update); shapes as ekf_update."""
+    return gauss_newton_update(
+        mean, cov, z, r,
+        lambda x: measurement.predict(x, s, z_uav, z_e),
+        lambda x: measurement.jacobian(x, s, z_uav, z_e),
+        iterations, tolerance,
+    )  # fmt: skip
 
 
 @register_estimator("iekf")
@@ -307,16 +318,23 @@ def pf_stream(seed: int, run_index: int) -> np.random.Generator:
 
 
 def particle_moments(particles: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted mean (M, 2) and covariance (M, 2, 2); particles (M, P, 2), normalized log-weights (M, P)."""
-    w = np.exp(log_weights)
-    mean = np.einsum("mp,mpa->ma", w, particles)
+    """Weighted mean (M, d) and covariance (M, d, d); particles (M, P, d), normalized log-weights (M, P)."""
+    w = np.exp(log_weights)[..., None]
+    mean = np.sum(w * particles, axis=-2)
     d = particles - mean[:, None, :]
-    return mean, symmetrize(np.einsum("mp,mpa,mpb->mab", w, d, d))
+    return mean, symmetrize(np.einsum("mpa,mpb->mab", w * d, d))
+
+
+def log_normalize(log_weights: np.ndarray) -> np.ndarray:
+    """Log-weights (..., P) shifted so that sum exp = 1."""
+    top = log_weights.max(axis=-1, keepdims=True)
+    return log_weights - (top + np.log(np.sum(np.exp(log_weights - top), axis=-1, keepdims=True)))
 
 
 def effective_sample_size(log_weights: np.ndarray) -> np.ndarray:
     """ESS = (sum w)^2 / sum w^2 from unnormalized log-weights (..., P) -> (...)."""
-    return np.exp(2.0 * logsumexp(log_weights, axis=-1) - logsumexp(2.0 * log_weights, axis=-1))
+    w = np.exp(log_weights - log_weights.max(axis=-1, keepdims=True))
+    return np.sum(w, axis=-1) ** 2 / np.sum(w * w, axis=-1)
 
 
 def kernel_bandwidth(p: int, d: int = 2) -> float:
@@ -370,14 +388,18 @@ def _log_likelihood(x, z, s, z_uav, z_e, r_inv):
 def _stage_lambda(log_w, ll, remaining, target):
     """Largest lambda in (0, remaining] with ESS(log_w + lambda ll) >= target, per run
     (bisection on log lambda down to 1e-12 remaining; the smallest if none qualifies)."""
-    full_ok = effective_sample_size(log_w + remaining[:, None] * ll) >= target
-    lo = np.log(remaining) + np.log(1e-12)  # ESS(lo) ~ P: qualifies in practice
-    hi = np.log(remaining)
-    for _ in range(_LAMBDA_BISECTIONS):
-        mid = 0.5 * (lo + hi)
-        ok = effective_sample_size(log_w + np.exp(mid)[:, None] * ll) >= target
-        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
-    return np.where(full_ok, remaining, np.exp(lo))
+    lam = remaining.copy()
+    short = np.flatnonzero(effective_sample_size(log_w + remaining[:, None] * ll) < target)
+    if short.size:
+        lw, l1 = log_w[short], ll[short]
+        hi = np.log(remaining[short])
+        lo = hi + np.log(1e-12)  # ESS(lo) ~ P: qualifies in practice
+        for _ in range(_LAMBDA_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            ok = effective_sample_size(lw + np.exp(mid)[:, None] * l1) >= target
+            lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+        lam[short] = np.exp(lo)
+    return lam
 
 
 def pf_update(state: ParticleState, z, s, z_uav, z_e, r, params: Params):
@@ -388,11 +410,9 @@ def pf_update(state: ParticleState, z, s, z_uav, z_e, r, params: Params):
     particles, log_w = state.particles.copy(), state.log_weights.copy()
     m_runs, p = log_w.shape
     r_inv = np.linalg.inv(r)
-    w = np.exp(log_w)
     hx = measurement.predict(particles, s[:, None, :, :], z_uav, z_e)
-    z_hat = np.einsum("mp,mpk->mk", w, hx)
-    dz = hx - z_hat[:, None, :]
-    s_cov = np.einsum("mp,mpa,mpb->mab", w, dz, dz) + r
+    z_hat, s_cov = particle_moments(hx, log_w)  # moments of the predicted measurements
+    s_cov = s_cov + r
     nu = z - z_hat
     d = z[:, None, :] - hx
     ll = -0.5 * np.sum(d * (d @ r_inv), axis=-1)
@@ -408,8 +428,7 @@ def pf_update(state: ParticleState, z, s, z_uav, z_e, r, params: Params):
         rem = remaining[act]
         lam = rem if stage == PF_MAX_STAGES - 1 else _stage_lambda(log_w[act], ll[act], rem, target)
         done = lam >= rem
-        lw = log_w[act] + lam[:, None] * ll[act]
-        lw -= logsumexp(lw, axis=-1, keepdims=True)
+        lw = log_normalize(log_w[act] + lam[:, None] * ll[act])
         log_w[act] = lw
         remaining[act] = np.where(done, 0.0, rem - lam)
         # resample after a partial stage, or when the weights have degenerated
