@@ -144,6 +144,7 @@ def cmd_run(args) -> int:
     rows = io.trajectory_rows(
         t, tr.positions[0], problem.fleet.altitude, tr.headings[0], tr.z[0], tr.est[0], tr.cov[0],
         problem.truth, tr.criterion[0], tr.bound[0], tr.infeasible[0], tr.rejected[0],
+        tr.restarted[0],
     )
     io.write_csv(out / "trajectory.csv", io.trajectory_columns(problem.n_uav), rows)
     final_error = float(np.linalg.norm(tr.est[0, -1] - problem.truth))
@@ -161,6 +162,7 @@ def cmd_run(args) -> int:
         "infeasible_steps": int(tr.infeasible[0].sum()),
         "estimator": sc.estimator.method,
         "rejected_steps": int(tr.rejected[0].sum()),
+        "restarted_steps": int(tr.restarted[0].sum()),
         "run_time": res.run_seconds,
     }
     title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"

@@ -112,19 +112,23 @@ class Estimator:
     init: Callable
     predict: Callable
     update: Callable
+    reset: Callable  # reset(state, idx (runs), prior_mean, prior_cov, params) -> state: those runs restart
 
 
 ESTIMATORS: dict[str, Estimator] = {}
 
 
-def register_estimator(name: str, init: Callable | None = None, predict: Callable | None = None):
+def register_estimator(name: str, init: Callable | None = None, predict: Callable | None = None,
+                       reset: Callable | None = None):  # fmt: skip
     """Register update(state, z, s, z_uav, z_e, r, params) -> (state, Update) under `name`.
 
-    init and predict default to the Gaussian ones (prior as given; P^- = P + Q).
+    init, predict and reset default to the Gaussian ones (prior as given; P^- = P + Q).
     """
 
     def deco(update: Callable) -> Callable:
-        ESTIMATORS[name] = Estimator(name, init or gaussian_init, predict or gaussian_predict, update)
+        ESTIMATORS[name] = Estimator(
+            name, init or gaussian_init, predict or gaussian_predict, update, reset or gaussian_reset
+        )
         return update
 
     return deco
@@ -144,6 +148,28 @@ def gaussian_init(prior_mean, prior_cov, run_indices, seed, params) -> GaussianS
 
 def gaussian_predict(state: GaussianState, q, params) -> GaussianState:
     return state._replace(cov=ekf_predict(state.cov, q))
+
+
+def gaussian_reset(state: GaussianState, idx, prior_mean, prior_cov, params) -> GaussianState:
+    mean, cov = state.mean.copy(), state.cov.copy()
+    mean[idx], cov[idx] = prior_mean, prior_cov
+    return GaussianState(mean, cov)
+
+
+def take_runs(state, idx):
+    """The sub-state of runs idx (the generators are shared, so drawing from them advances the originals)."""
+    return type(state)(*[a[idx] if isinstance(a, np.ndarray) else tuple(a[i] for i in idx) for a in state])
+
+
+def put_runs(state, idx, sub):
+    """A copy of `state` with runs idx replaced by `sub` (as from take_runs)."""
+    out = []
+    for a, b in zip(state, sub):
+        if isinstance(a, np.ndarray):
+            a = a.copy()
+            a[idx] = b
+        out.append(a)
+    return type(state)(*out)
 
 
 def gate_threshold(probability: float | None, dim: int) -> float:
@@ -167,6 +193,41 @@ def gated_update(est: Estimator, state, z, s, z_uav, z_e, r, params, threshold: 
     if rejected.any():
         new = _select(rejected, state, new)
     return new, upd, nis, rejected
+
+
+@dataclass
+class Gate:
+    """The chi-square gate of one batch of runs, with lock-out recovery.
+
+    A run whose NIS exceeds `threshold` skips the update (keeps its predicted state). An
+    estimator that took in an outlier in the first steps, while the prior is too wide for
+    any gate to tell it apart, can end up sure of a wrong place and reject every later
+    measurement; so after `patience` consecutive rejections (0 = never) the run's estimator
+    restarts from the prior and takes in the current measurement ungated.
+    """
+
+    threshold: float
+    patience: int
+    prior_mean: np.ndarray  # (2,) [m]
+    prior_cov: np.ndarray  # (2, 2) [m^2]
+    streak: np.ndarray  # (M,) consecutive rejections so far
+
+    @classmethod
+    def make(cls, probability: float | None, dim: int, patience: int, prior_mean, prior_cov, runs: int) -> "Gate":
+        return cls(gate_threshold(probability, dim), patience, prior_mean, prior_cov, np.zeros(runs, dtype=int))
+
+    def update(self, est: Estimator, state, z, s, z_uav, z_e, r, params):
+        """gated_update with the restart; returns (state, Update, nis, rejected, restarted) (M,)."""
+        new, upd, nis, rejected = gated_update(est, state, z, s, z_uav, z_e, r, params, self.threshold)
+        self.streak = np.where(rejected, self.streak + 1, 0)
+        restarted = np.zeros_like(rejected)
+        if self.patience > 0 and np.any(self.streak >= self.patience):
+            idx = np.flatnonzero(self.streak >= self.patience)
+            sub = est.reset(take_runs(state, idx), slice(None), self.prior_mean, self.prior_cov, params)
+            sub, _ = est.update(sub, z[idx], s[idx], _rows(z_uav, idx), z_e, r, params)
+            new = put_runs(new, idx, sub)
+            rejected[idx], restarted[idx], self.streak[idx] = False, True, 0
+        return new, upd, nis, rejected, restarted
 
 
 def _select(mask: np.ndarray, old, new):
@@ -366,6 +427,16 @@ def pf_init(prior_mean, prior_cov, run_indices, seed, params: Params) -> Particl
     return ParticleState(*particle_moments(particles, log_w), particles, log_w, rngs)
 
 
+def pf_reset(state: ParticleState, idx, prior_mean, prior_cov, params) -> ParticleState:
+    """Runs idx restart from particles drawn from the prior with their own generators."""
+    sel = np.arange(len(state.rngs))[idx]
+    fresh = np.stack([state.rngs[i].standard_normal(state.particles.shape[1:]) for i in sel])
+    particles, log_w = state.particles.copy(), state.log_weights.copy()
+    particles[sel] = np.asarray(prior_mean, float) + fresh @ np.linalg.cholesky(prior_cov).T
+    log_w[sel] = -np.log(particles.shape[1])
+    return ParticleState(*particle_moments(particles, log_w), particles, log_w, state.rngs)
+
+
 def pf_predict(state: ParticleState, q, params) -> ParticleState:
     """Random walk x += w, w ~ N(0, Q) (nothing for Q = 0); q as ekf_predict."""
     q = np.asarray(q, dtype=float)
@@ -454,4 +525,4 @@ def pf_update(state: ParticleState, z, s, z_uav, z_e, r, params: Params):
     return new, Update(mean, cov, nu, s_cov)
 
 
-register_estimator("pf", init=pf_init, predict=pf_predict)(pf_update)
+register_estimator("pf", init=pf_init, predict=pf_predict, reset=pf_reset)(pf_update)

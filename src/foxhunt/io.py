@@ -110,10 +110,12 @@ def trajectory_rows(
     bound: np.ndarray,
     infeasible: np.ndarray,
     rejected: np.ndarray | None = None,
+    restarted: np.ndarray | None = None,
 ) -> list[list[Any]]:
     """Rows of one run: t (K+1,), positions (K+1, N, 2), altitudes (N,), headings (K+1, N) [rad],
     z (K+1, N-1), est (K+1, 2), cov (K+1, 2, 2), truth (2,), criterion, bound, infeasible (K+1,),
-    rejected (K+1,) or None. flags: space-separated words `infeasible`, `rejected` (by the gate)."""
+    rejected, restarted (K+1,) or None. flags: space-separated words `infeasible`, `rejected` (by the
+    gate), `restarted` (the estimator restarted from the prior after a gate lock-out)."""
     heading_deg = np.rad2deg(headings)
     rows = []
     for k in range(len(t)):
@@ -122,7 +124,8 @@ def trajectory_rows(
             row += [positions[k, i, 0], positions[k, i, 1], float(altitudes[i]), heading_deg[k, i]]
         row += list(z[k])
         row += [est[k, 0], est[k, 1], cov[k, 0, 0], cov[k, 0, 1], cov[k, 1, 1], truth[0], truth[1]]
-        flags = [w for w, on in (("infeasible", infeasible[k]), ("rejected", rejected is not None and rejected[k])) if on]
+        words = (("infeasible", infeasible), ("rejected", rejected), ("restarted", restarted))
+        flags = [w for w, on in words if on is not None and on[k]]
         row += [criterion[k], bound[k], " ".join(flags)]
         rows.append(row)
     return rows

@@ -50,6 +50,7 @@ class MetricSums:
     sqrt_trace_p: np.ndarray  # (K+1,) sum of sqrt(trace P) [m]
     infeasible: int = 0  # run-steps flagged infeasible
     rejected: np.ndarray | None = None  # (K+1,) runs whose z_k the gate rejected (zeros if None)
+    restarted: int = 0  # run-steps at which the estimator restarted from the prior (gate lock-out)
 
     def __post_init__(self) -> None:
         if self.rejected is None:
@@ -76,6 +77,7 @@ class MetricSums:
             self.sqrt_trace_p + other.sqrt_trace_p,
             self.infeasible + other.infeasible,
             self.rejected + other.rejected,
+            self.restarted + other.restarted,
         )
 
     def table(self, dt: float) -> dict[str, np.ndarray]:

@@ -170,3 +170,48 @@ def trajectories_figure(panels: Mapping[str, tuple], truth, constraints) -> Figu
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
     return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi), binary=True)
+
+
+def plot_rmse_ratio(ax: Axes, t: np.ndarray, ratio: Mapping[str, np.ndarray], target: float | None = None) -> None:
+    """RMSE / bound of every configuration over time (log scale), with an optional target line."""
+    for j, label in enumerate(ratio):
+        ax.semilogy(t, ratio[label], color=f"C{j}", label=label)
+    ax.axhline(1.0, color="k", lw=0.8)
+    if target is not None:
+        ax.axhline(target, color="k", ls="--", lw=0.8, label=f"{target:g} x bound")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("RMSE / bound")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def ratio_anees_figure(t, ratio, anees, interval, title, target: float | None = None) -> Figure:
+    """Monte Carlo: RMSE / bound and ANEES (with its 95 % interval) of every configuration."""
+    fig = Figure(figsize=(11, 4.5), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    plot_rmse_ratio(ax1, t, ratio, target)
+    ax1.set_title(title, fontsize=9)
+    plot_anees(ax2, t, anees, interval)
+    ax2.legend(fontsize=8)
+    ax2.set_title("ANEES (1 = consistent)", fontsize=9)
+    return fig
+
+
+def plot_rmse(ax: Axes, t: np.ndarray, rmse: Mapping[str, np.ndarray], bound: np.ndarray | None = None) -> None:
+    """RMSE of every configuration over time (log scale) [m], with an optional bound."""
+    for j, label in enumerate(rmse):
+        ax.semilogy(t, rmse[label], color=f"C{j}", label=label)
+    if bound is not None:
+        ax.semilogy(t, bound, "k:", label="bound")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("RMSE [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def rmse_figure(t, rmse, title, bound=None) -> Figure:
+    fig = Figure(figsize=(6.4, 4.4), layout="constrained")
+    ax = fig.subplots()
+    plot_rmse(ax, t, rmse, bound)
+    ax.set_title(title, fontsize=9)
+    return fig

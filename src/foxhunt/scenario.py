@@ -143,6 +143,8 @@ class EstimatorCfg(_Model):
     # chi-square gate on the normalized innovation squared: a run-step whose NIS exceeds
     # chi2.ppf(gate, N-1) is rejected (no update); absent = no gate
     gate: Annotated[float, Field(gt=0, lt=1)] | None = None
+    # after this many consecutive rejections a run's estimator restarts from the prior (0 = never)
+    gate_patience: Annotated[int, Field(ge=0)] = 5
     iterations: Annotated[int, Field(ge=1, le=1000)] = 10  # iekf: Gauss-Newton iterations at most
     tolerance: PosFloat = 1e-3  # iekf: stop when the iterate moves less [m]
     alpha: Annotated[float, Field(gt=0, le=1)] = 1.0  # ukf: Merwe sigma-point spread

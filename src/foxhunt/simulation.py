@@ -48,6 +48,7 @@ class Problem:
     estimator: str = "ekf"  # name in estimators.ESTIMATORS
     estimator_params: estimators.Params = field(default_factory=estimators.Params)
     gate: float | None = None  # chi-square probability of the NIS gate; None = off
+    gate_patience: int = 5  # consecutive rejections after which a run restarts from the prior (0 = never)
     outlier_fraction: float = 0.0  # probability that a TOA is late
     outlier_delay: float = 0.0  # s, how late
 
@@ -86,6 +87,7 @@ class Problem:
             estimator=sc.estimator.method,
             estimator_params=sc.estimator.params(),
             gate=sc.estimator.gate,
+            gate_patience=sc.estimator.gate_patience,
             outlier_fraction=sc.measurement.outlier_fraction,
             outlier_delay=sc.measurement.outlier_delay,
         )
@@ -139,6 +141,7 @@ class Trajectories:
     nis: np.ndarray  # (M, K+1) normalized innovation squared, NaN at k = 0
     infeasible: np.ndarray  # (M, K+1) bool
     rejected: np.ndarray  # (M, K+1) bool, the gate rejected z_k (no update)
+    restarted: np.ndarray  # (M, K+1) bool, the estimator restarted from the prior at k (gate lock-out)
 
 
 @dataclass
@@ -179,7 +182,7 @@ def simulate(
         noise = noise + outlier_delays(problem, run_indices)
     truth = np.broadcast_to(problem.truth, (m, 2))
     filt, fparams = estimators.get_estimator(problem.estimator), problem.estimator_params
-    gate = estimators.gate_threshold(problem.gate, n - 1)
+    gate = estimators.Gate.make(problem.gate, n - 1, problem.gate_patience, problem.prior_mean, problem.prior_cov, m)
     state = filt.init(problem.prior_mean, problem.prior_cov, run_indices, problem.seed, fparams)
     est, cov = state.mean, state.cov
     s = np.broadcast_to(problem.positions0, (m, n, 2)).copy()
@@ -210,6 +213,7 @@ def simulate(
             nis=np.full((m, kk + 1), np.nan),
             infeasible=np.zeros((m, kk + 1), dtype=bool),
             rejected=np.zeros((m, kk + 1), dtype=bool),
+            restarted=np.zeros((m, kk + 1), dtype=bool),
         )
         _record(tr, 0, s, psi, est, cov, info)
 
@@ -225,19 +229,21 @@ def simulate(
         crit = criteria.criterion_value(criterion, cov_prior, est, s, alt, z_e, r)
 
         z = measurement.measure(measurement.slant_ranges(truth, s, alt, z_e), noise[:, k - 1], c)
-        state, upd, nis, rejected = estimators.gated_update(filt, state, z, s, alt, z_e, r, fparams, gate)
+        state, upd, nis, rejected, restarted = gate.update(filt, state, z, s, alt, z_e, r, fparams)
         est, cov = state.mean, state.cov
         info = metrics.information_step(info, measurement.jacobian(truth, s, alt, z_e), r_inv)
 
         sums.add(k, est, cov, truth, info)
         sums.infeasible += int(infeasible.sum())
         sums.rejected[k] += int(rejected.sum())
+        sums.restarted += int(restarted.sum())
         if tr is not None:
             _record(tr, k, s, psi, est, cov, info)
             tr.z[:, k] = z
             tr.criterion[:, k] = crit
             tr.nis[:, k] = nis
             tr.rejected[:, k] = rejected
+            tr.restarted[:, k] = restarted
             tr.infeasible[:, k] = infeasible
         if progress is not None:
             progress(1)
@@ -310,4 +316,5 @@ def summarize(result: SimResult, problem: Problem, threshold: float = 50.0) -> d
         "infeasible_run_steps": result.sums.infeasible,
         "estimator": problem.estimator,
         "rejected_run_steps": int(result.sums.rejected.sum()),
+        "restarted_run_steps": result.sums.restarted,
     }
