@@ -103,7 +103,7 @@ def test_outliers_shift_the_measured_range_differences_by_c_times_the_delay():
     assert np.count_nonzero(want) > 10
 
 
-@pytest.mark.parametrize("method", ["ukf"])
+@pytest.mark.parametrize("method", ["ukf", "pf"])
 def test_gate_rejects_the_outliers_and_little_else(method):
     delay = 300.0 / 299_792_458.0
     pr = make_problem(200.0, {"method": method, "gate": 0.999, "process_noise": 0.0},
