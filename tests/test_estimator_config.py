@@ -32,6 +32,7 @@ BAD = [
     ("estimator", "iterations", "0"),
     ("estimator", "iterations", "2.5"),
     ("estimator", "tolerance", "0.0"),
+    ("estimator", "line_search", '"yes"'),
     ("estimator", "alpha", "0.0"),
     ("estimator", "alpha", "1.5"),
     ("estimator", "beta", "-1.0"),

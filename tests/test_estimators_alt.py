@@ -61,12 +61,45 @@ def test_iekf_one_iteration_is_the_ekf():
     z = rng.normal(0.0, 800.0, size=(m, 2))
     r = ref_r(3, 1e-8)
     ekf = estimators.ekf_update(mean, cov, z, s, Z3, 0.0, r)
-    one = estimators.iekf_update(mean, cov, z, s, Z3, 0.0, r, iterations=1)
+    one = estimators.iekf_update(mean, cov, z, s, Z3, 0.0, r, iterations=1, line_search=False)
     for a, b in zip(one, ekf):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
     # and more iterations do move it (the test above is not vacuous)
     many = estimators.iekf_update(mean, cov, z, s, Z3, 0.0, r, iterations=20)
     assert np.max(np.linalg.norm(many.mean - ekf.mean, axis=-1)) > 10.0
+
+
+def test_iekf_line_search_never_increases_the_map_cost():
+    # the hard case of the closed loop: a prior that is a long thin band (an EKF update from a
+    # 3 km prior), then a second, nearly parallel range difference
+    rng = np.random.default_rng(503)
+    m = 60
+    prior_mean, prior_cov = np.array([5000.0, 5000.0]), 3000.0**2 * np.eye(2)
+    truth = rng.normal(prior_mean, 3000.0, size=(m, 2))
+    s1, s2 = S3[:2], S3[:2] + np.array([[0.0, 400.0], [0.0, 400.0]])
+    r = ref_r(2, 1e-8)
+    z1 = np.array([measurements(t, [s1], Z3[:2], 1e-8, rng)[0] for t in truth])
+    z2 = np.array([measurements(t, [s2], Z3[:2], 1e-8, rng)[0] for t in truth])
+    first = estimators.ekf_update(np.broadcast_to(prior_mean, (m, 2)), np.broadcast_to(prior_cov, (m, 2, 2)), z1,
+                                  np.broadcast_to(s1, (m, 2, 2)), Z3[:2], 0.0, r)  # fmt: skip
+    mean, cov, s = first.mean, first.cov, np.broadcast_to(s2, (m, 2, 2))
+
+    def cost(x):
+        out = []
+        for i, xi in enumerate(x):
+            e, d = xi - mean[i], z2[i] - ref_h(xi, s2, Z3[:2])
+            out.append(e @ np.linalg.solve(cov[i], e) + d @ np.linalg.solve(r, d))
+        return np.array(out)
+
+    def costs(line_search):
+        return np.array([cost(mean)] + [cost(estimators.iekf_update(mean, cov, z2, s, Z3[:2], 0.0, r, n, 1e-12,
+                                                                    line_search).mean) for n in range(1, 8)])  # fmt: skip
+
+    damped = costs(True)
+    assert np.all(damped[1:] <= damped[:-1] * (1 + 1e-12))
+    # plain Gauss-Newton does overshoot here: its cost goes up in some run at some iteration
+    plain = costs(False)
+    assert np.any(plain[1:] > plain[:-1] * (1 + 1e-6))
 
 
 def test_gauss_newton_on_a_linear_measurement_is_the_kalman_filter():
@@ -109,7 +142,8 @@ def test_iekf_converges_to_the_map_of_the_same_posterior():
     ref = optimize.minimize(neg_log_post, prior_mean, jac=grad, method="BFGS", options={"gtol": 1e-12})
     assert np.linalg.norm(x_map - ref.x) < 1e-3, (x_map, ref.x)
     # stationarity: the gradient at the IEKF mean vanishes relative to its two parts
-    assert np.linalg.norm(grad(x_map)) < 1e-9 * np.linalg.norm(p_inv @ (x_map - prior_mean))
+    # (to 1e-6 relative: near the minimum rounding in f stops the halved steps first)
+    assert np.linalg.norm(grad(x_map)) < 1e-6 * np.linalg.norm(p_inv @ (x_map - prior_mean))
     # the EKF stops far from the MAP here (the test can tell them apart)
     ekf = estimators.ekf_update(prior_mean[None], prior_cov[None], z[None], S3[None], Z3, 0.0, r)
     assert np.linalg.norm(ekf.mean[0] - ref.x) > 20.0

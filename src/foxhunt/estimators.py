@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import measurement
-from .linalg import joseph_update, psd_solve, symmetrize
+from .linalg import inv2, joseph_update, psd_solve, symmetrize
 
 
 class Update(NamedTuple):
@@ -99,6 +99,7 @@ class Params:
 
     iterations: int = 10  # IEKF: at most this many Gauss-Newton iterations
     tolerance: float = 1e-3  # IEKF: stop when the iterate moves less [m]
+    line_search: bool = True  # IEKF: halve the Gauss-Newton step until the MAP cost decreases
     alpha: float = 1.0  # UKF: Merwe scaled sigma points
     beta: float = 2.0
     kappa: float = 1.0
@@ -253,18 +254,32 @@ def _ekf(state: GaussianState, z, s, z_uav, z_e, r, params):
 # =============================================================================== IEKF
 
 
-def gauss_newton_update(mean, cov, z, r, h_fn, jac_fn, iterations: int = 10, tolerance: float = 1e-3) -> Update:
-    """Iterated EKF update: Gauss-Newton on the MAP of prior N(mean, cov) x likelihood N(z; h(p), R).
+def gauss_newton_update(
+    mean, cov, z, r, h_fn, jac_fn, iterations: int = 10, tolerance: float = 1e-3, line_search: bool = True
+) -> Update:
+    """Iterated EKF update: Gauss-Newton on the MAP of prior N(mean, cov) x likelihood N(z; h(p), R),
+    i.e. the minimum of f(x) = (x - mean)^T P^-1 (x - mean) + (z - h(x))^T R^-1 (z - h(x)).
 
-    From x_0 = mean, with H_i = H(x_i), K_i = P H_i^T (H_i P H_i^T + R)^-1:
-      x_{i+1} = mean + K_i (z - h(x_i) - H_i (mean - x_i)),
-    until |x_{i+1} - x_i| < tolerance [m] (per run; a converged run is frozen, so a run's
-    result does not depend on the batch) or `iterations` steps. The covariance is the
-    Joseph form with the last K_i, H_i. One iteration is the EKF; for a linear h it is the
-    Kalman filter. The innovation returned is the EKF's (at the prior mean).
+    From x_0 = mean, with H_i = H(x_i), K_i = P H_i^T (H_i P H_i^T + R)^-1, the Gauss-Newton point
+      g_i = mean + K_i (z - h(x_i) - H_i (mean - x_i)),
+    and x_{i+1} = x_i + t (g_i - x_i), where with `line_search` t is halved (up to 30 times)
+    until f(x_{i+1}) <= f(x_i) (damped Gauss-Newton: from a wide prior the full step can
+    overshoot far along the range-difference band), else t = 1. Stops when
+    |x_{i+1} - x_i| < tolerance [m] (per run; a converged run is frozen, so a run's result
+    does not depend on the batch) or after `iterations` steps. The covariance is the Joseph
+    form with the last K_i, H_i. One iteration without the line search is the EKF; for a
+    linear h the first step is the Kalman filter's. The innovation returned is the EKF's
+    (at the prior mean).
     mean (M, 2), cov (M, 2, 2), z (M, m), r (m, m); h_fn(x (M, 2)) -> (M, m),
     jac_fn(x) -> (M, m, 2).
     """
+    p_inv = inv2(cov)
+    r_b = np.broadcast_to(r, z.shape[:-1] + r.shape)
+
+    def cost(x, hx):
+        e, d = (x - mean)[..., None], (z - hx)[..., None]
+        return np.sum(e * (p_inv @ e), axis=(-2, -1)) + np.sum(d * psd_solve(r_b, d), axis=(-2, -1))
+
     x = mean
     active = np.ones(mean.shape[0], dtype=bool)
     for i in range(iterations):
@@ -275,6 +290,17 @@ def gauss_newton_update(mean, cov, z, r, h_fn, jac_fn, iterations: int = 10, tol
         gain = np.swapaxes(psd_solve(s_cov, hp), -1, -2)
         resid = z - hx - (h @ (mean - x)[..., None])[..., 0]
         x_new = mean + (gain @ resid[..., None])[..., 0]
+        if line_search:
+            f_old, step, t = cost(x, hx), x_new - x, np.ones(len(x))
+            f_new = cost(x_new, h_fn(x_new))
+            for _ in range(30):
+                worse = f_new > f_old
+                if not worse.any():
+                    break
+                t = np.where(worse, 0.5 * t, t)
+                x_try = x + t[:, None] * step
+                f_new = np.where(worse, cost(x_try, h_fn(x_try)), f_new)
+            x_new = x + t[:, None] * step
         if i == 0:
             nu0, s0, h_last, k_last = z - hx, s_cov, h, gain
         else:
@@ -288,19 +314,23 @@ def gauss_newton_update(mean, cov, z, r, h_fn, jac_fn, iterations: int = 10, tol
     return Update(x, joseph_update(cov, k_last, h_last, r), nu0, s0)
 
 
-def iekf_update(mean, cov, z, s, z_uav, z_e, r, iterations: int = 10, tolerance: float = 1e-3) -> Update:
+def iekf_update(
+    mean, cov, z, s, z_uav, z_e, r, iterations: int = 10, tolerance: float = 1e-3, line_search: bool = True
+) -> Update:
     """Iterated EKF update with the range differences (gauss_newton_update); shapes as ekf_update."""
     return gauss_newton_update(
         mean, cov, z, r,
         lambda x: measurement.predict(x, s, z_uav, z_e),
         lambda x: measurement.jacobian(x, s, z_uav, z_e),
-        iterations, tolerance,
+        iterations, tolerance, line_search,
     )  # fmt: skip
 
 
 @register_estimator("iekf")
 def _iekf(state: GaussianState, z, s, z_uav, z_e, r, params: Params):
-    upd = iekf_update(state.mean, state.cov, z, s, z_uav, z_e, r, params.iterations, params.tolerance)
+    upd = iekf_update(
+        state.mean, state.cov, z, s, z_uav, z_e, r, params.iterations, params.tolerance, params.line_search
+    )
     return GaussianState(upd.mean, upd.cov), upd
 
 

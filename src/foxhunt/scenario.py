@@ -147,6 +147,7 @@ class EstimatorCfg(_Model):
     gate_patience: Annotated[int, Field(ge=0)] = 5
     iterations: Annotated[int, Field(ge=1, le=1000)] = 10  # iekf: Gauss-Newton iterations at most
     tolerance: PosFloat = 1e-3  # iekf: stop when the iterate moves less [m]
+    line_search: bool = True  # iekf: halve the Gauss-Newton step until the MAP cost decreases
     alpha: Annotated[float, Field(gt=0, le=1)] = 1.0  # ukf: Merwe sigma-point spread
     beta: NonNegFloat = 2.0  # ukf: prior knowledge of the distribution (2 for Gaussian)
     kappa: Annotated[float, Field(gt=-2)] = 1.0  # ukf: secondary scaling (n + kappa > 0)
@@ -161,7 +162,7 @@ class EstimatorCfg(_Model):
 
     def params(self) -> Params:
         return Params(
-            iterations=self.iterations, tolerance=self.tolerance, alpha=self.alpha, beta=self.beta,
+            iterations=self.iterations, tolerance=self.tolerance, line_search=self.line_search, alpha=self.alpha, beta=self.beta,
             kappa=self.kappa, particles=self.particles, ess_threshold=self.ess_threshold,
         )
 
