@@ -18,7 +18,10 @@ TEXT = (scenario.resources.files("foxhunt") / "scenarios/default.toml").read_tex
 def invoke(argv):
     out, err = stdio.StringIO(), stdio.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main(argv)
+        try:
+            code = cli.main(argv)
+        except SystemExit as exc:  # argparse's usage errors
+            code = exc.code
     return code, out.getvalue(), err.getvalue()
 
 
@@ -125,3 +128,15 @@ def test_run_and_montecarlo_report_rejections(tmp_path):
     rows = (tmp_path / "m" / "gradient-D" / "metrics.csv").read_text(encoding="utf-8").splitlines()
     assert rows[0].split(",")[-1] == "rejected"
     np.testing.assert_allclose([float(r.split(",")[-1]) for r in rows[1:]], res.trajectories.rejected.mean(axis=0))
+
+
+def test_estimator_option_overrides_the_scenario(tmp_path):
+    code, _, err = invoke(["run", "default", "--estimator", "iekf", "--out", str(tmp_path / "r")])
+    assert code == 0, err
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text(encoding="utf-8"))
+    assert summary["estimator"] == "iekf" and summary["scenario"]["estimator"]["method"] == "iekf"
+    pr = simulation.Problem.from_scenario(scenario.load_scenario("default").with_overrides(estimator={"method": "iekf"}))
+    tr = simulation.simulate(pr, "gradient", "D", [0]).trajectories
+    assert summary["final_error"] == float(np.linalg.norm(tr.est[0, -1] - pr.truth))
+    code, _, err = invoke(["montecarlo", "default", "--runs", "2", "--estimator", "kalman"])
+    assert code == 2 and "--estimator" in err and "Traceback" not in err

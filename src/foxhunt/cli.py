@@ -15,6 +15,7 @@ import numpy as np
 
 from . import __version__, io, metrics, plots
 from .criteria import CRITERIA
+from .estimators import ESTIMATORS
 from .planners import PLANNERS
 from .scenario import Scenario, ScenarioError, load_scenario
 from .simulation import Problem, configurations, label, montecarlo, simulate, summarize
@@ -56,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"foxhunt {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
-    planners, crits = sorted(PLANNERS), sorted(CRITERIA)
+    planners, crits, ests = sorted(PLANNERS), sorted(CRITERIA), list(ESTIMATORS)
 
     d = sub.add_parser(
         "demo",
@@ -80,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--planner", choices=planners, metavar="PLANNER", help=f"planner, overrides [planner] method ({', '.join(planners)})")
     r.add_argument("--criterion", choices=crits, metavar="CRITERION", help=f"criterion, overrides [planner] criterion ({', '.join(crits)})")
     r.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
+    r.add_argument("--estimator", choices=ests, metavar="ESTIMATOR", help=f"estimator, overrides [estimator] method ({', '.join(ests)})")
     r.add_argument("--run-index", type=_non_negative_int, default=0, metavar="m",
                    help="which run's random stream to use; equals run m of `montecarlo` (default: 0)")
 
@@ -96,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--planner", nargs="+", choices=planners, metavar="PLANNER", help=f"planners (default: the scenario's); {', '.join(planners)}")
     m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
     m.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
+    m.add_argument("--estimator", choices=ests, metavar="ESTIMATOR", help=f"estimator, overrides [estimator] method ({', '.join(ests)})")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -134,8 +137,13 @@ def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None) -> Sc
     return sc.with_overrides(**upd) if upd else sc
 
 
+def _with_estimator(sc: Scenario, name: str | None) -> Scenario:
+    return sc.with_overrides(estimator={"method": name}) if name else sc
+
+
 def cmd_run(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, args.seed)
+    sc = _with_estimator(sc, args.estimator)
     problem = Problem.from_scenario(sc)
     res = simulate(problem, sc.planner.method, sc.planner.criterion, [args.run_index])
     tr = res.trajectories
@@ -222,7 +230,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool) -> 
 
 
 def cmd_montecarlo(args) -> int:
-    sc = _with_overrides(load_scenario(args.scenario), seed=args.seed)
+    sc = _with_estimator(_with_overrides(load_scenario(args.scenario), seed=args.seed), args.estimator)
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
     _montecarlo(sc, configs, args.runs, args.out, not args.no_progress)
     return 0

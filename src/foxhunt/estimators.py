@@ -1,6 +1,9 @@
-"""Estimators of the emitter position (SPEC section 2).
+"""Estimators of the emitter position (SPEC section 2), registered by name.
 
 Pure functions over batches: means (M, 2) [m], covariances (M, 2, 2) [m^2].
+`ekf_predict` / `ekf_update` are the EKF; the registry (`get_estimator`) adds the
+iterated EKF (`iekf`), the unscented KF (`ukf`) and a particle filter (`pf`), each a
+state with `mean` and `cov` that the planners use, plus the chi-square gate (`Gate`).
 """
 
 from __future__ import annotations
@@ -477,7 +480,8 @@ def pf_predict(state: ParticleState, q, params) -> ParticleState:
     chol = np.broadcast_to(np.linalg.cholesky(q), (len(state.rngs), 2, 2))
     eps = np.stack([g.standard_normal(state.particles.shape[1:]) for g in state.rngs])
     particles = state.particles + eps @ np.swapaxes(chol, -1, -2)
-    return state._replace(particles=particles, mean=state.mean, cov=ekf_predict(state.cov, q))
+    mean, cov = particle_moments(particles, state.log_weights)  # the filter's own moments, not P + Q
+    return state._replace(particles=particles, mean=mean, cov=cov)
 
 
 def _log_likelihood(x, z, s, z_uav, z_e, r_inv):
