@@ -5,7 +5,7 @@ Writes docs/estimators.md and its figures (docs/estimators_*.png) and prints the
 
     python benchmarks/study_estimators.py [--runs 1000] [--out docs]
 
-About 6 minutes on one core for 1000 runs (the particle filter takes most of it).
+About 15 minutes for 1000 runs on a shared 2-core machine (the particle filter takes most of it).
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ def main() -> None:
         for gate in (None, GATE):
             res = simulate(with_gate(base, gate), "gradient", "D", idx, keep_trajectories=False)
             tab = res.sums.table(base.dt)
-            outl[(name, gate)] = (tab, int(res.sums.rejected.sum()))
+            outl[(name, gate)] = (tab, int(res.sums.rejected.sum()), res.sums.restarted)
             print(f"{name} outliers gate={gate}: final RMSE {tab['rmse'][-1]:.2f} m (clean "
                   f"{clean[name]['rmse'][-1]:.2f} m), rejected {outl[(name, gate)][1]} run-steps", flush=True)
 
@@ -198,15 +198,26 @@ def write_doc(path, rows, clean, outl, interval, runs, elapsed, outlier_names) -
         "",
         "![RMSE with outliers, with and without the gate](estimators_outliers.png)",
         "",
-        "| estimator | clean final RMSE [m] | outliers, no gate [m] | outliers, gated [m] | gated / clean | "
-        "rejected run-steps (gated) | rejected run-steps (no gate: 0) |",
-        "|:---|---:|---:|---:|---:|---:|---:|",
+        "| estimator | clean final RMSE [m] | clean final bound [m] | outliers, no gate [m] | outliers, gated [m] | "
+        f"gated / clean | rejected run-steps (of {runs * (len(clean['ekf']['k']) - 1)}) | restarts |",
+        "|:---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name in outlier_names:
         c = clean[name]["rmse"][-1]
         ng, g = outl[(name, None)], outl[(name, GATE)]
-        lines.append(f"| {name} | {c:.2f} | {ng[0]['rmse'][-1]:.2f} | {g[0]['rmse'][-1]:.2f} | "
-                     f"{g[0]['rmse'][-1] / c:.2f} | {g[1]} | {ng[1]} |")
+        lines.append(f"| {name} | {c:.2f} | {clean[name]['bound'][-1]:.2f} | {ng[0]['rmse'][-1]:.2f} | "
+                     f"{g[0]['rmse'][-1]:.2f} | {g[0]['rmse'][-1] / c:.2f} | {g[1]} | {g[2]} |")
+    lines += [
+        "",
+        "With one TOA of the two late, the range difference is off by 300 m, about 70 standard deviations; "
+        f"with {OUTLIER_FRACTION:.0%} late TOAs that is {2 * OUTLIER_FRACTION * (1 - OUTLIER_FRACTION):.1%} of "
+        "the run-steps. Without the gate a single such measurement in the first steps, when the prior is "
+        "wide, drives every estimator to a wrong place. The gate cannot tell an outlier from a good measurement "
+        "then either, so a filter can take one in and afterwards reject every good measurement; `gate_patience` "
+        "(default 5) restarts such a run from the prior (the restarts column), and the spikes in the figure are "
+        "runs restarting late. A clean RMSE far above its bound means some clean runs diverged; the gate's "
+        "restarts can then make the gated case better than the clean one.",
+    ]
     best = min(rows, key=lambda r: r["max_ratio_late"])
     ratio_ok = [r for r in rows if r["max_ratio_late"] <= RATIO_TARGET]
     lines += [

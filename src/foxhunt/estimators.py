@@ -106,7 +106,7 @@ class Params:
     alpha: float = 1.0  # UKF: Merwe scaled sigma points
     beta: float = 2.0
     kappa: float = 1.0
-    particles: int = 1000  # PF: particles per run
+    particles: int = 2000  # PF: particles per run
     ess_threshold: float = 0.5  # PF: resample when ESS < ess_threshold * P
 
 

@@ -151,7 +151,7 @@ class EstimatorCfg(_Model):
     alpha: Annotated[float, Field(gt=0, le=1)] = 1.0  # ukf: Merwe sigma-point spread
     beta: NonNegFloat = 2.0  # ukf: prior knowledge of the distribution (2 for Gaussian)
     kappa: Annotated[float, Field(gt=-2)] = 1.0  # ukf: secondary scaling (n + kappa > 0)
-    particles: Annotated[int, Field(ge=10, le=1_000_000)] = 1000  # pf: particles per run
+    particles: Annotated[int, Field(ge=10, le=1_000_000)] = 2000  # pf: particles per run
     ess_threshold: Annotated[float, Field(gt=0, le=1)] = 0.5  # pf: resample below this ESS / P
 
     @field_validator("method")
