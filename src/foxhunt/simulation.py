@@ -3,14 +3,17 @@
 One step k = 1..K, batched over M runs:
   P^- = P_{k-1} + Q;  the planner picks psi_k from (p_hat_{k-1}, P^-, s_{k-1}, psi_{k-1});
   s_k = s_{k-1} + v T [cos psi_k, sin psi_k];  z_k is measured at s_k from the truth;
-  the EKF updates to (p_hat_k, P_k);  J_k = J_{k-1} + H(p, s_k)^T R^-1 H(p, s_k).
+  the estimator ([estimator] method; EKF by default) updates to (p_hat_k, P_k), unless the
+  gate rejects z_k;  J_k = J_{k-1} + H(p, s_k)^T R^-1 H(p, s_k).
 
 Random numbers: run m draws its TOA noise from its own stream,
   rng_m = numpy.random.default_rng(numpy.random.SeedSequence(seed, spawn_key=(m,)))
   n = sigma_toa * rng_m.standard_normal((K, N))     # n[k-1, i-1] is n_k^i [s]
 (the m-th child of SeedSequence(seed).spawn), so run m has the same numbers alone,
 in any batch or on any worker, and every planner sees the same noise (common
-random numbers).
+random numbers). Other draws of run m have their own streams, so they leave the TOA
+noise alone: the particle filter SeedSequence(seed, spawn_key=(m, 1)), the outliers
+SeedSequence(seed, spawn_key=(m, 2)).
 """
 
 from __future__ import annotations
