@@ -138,6 +138,13 @@ def register_estimator(name: str, init: Callable | None = None, predict: Callabl
     return deco
 
 
+def working_bytes(name: str, params: Params) -> int:
+    """Memory an estimator works with per run [bytes] beyond the mean and covariance
+    (for sizing chunks of runs): the particle filter's particles, weights, predicted
+    measurements and temporaries, about 24 doubles per particle."""
+    return 8 * 24 * params.particles if name == "pf" else 0
+
+
 def get_estimator(name: str) -> Estimator:
     try:
         return ESTIMATORS[name]
