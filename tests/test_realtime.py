@@ -45,14 +45,15 @@ def drive(flight: SimulatedFlight, lines: list[str], *extra: str) -> list[dict]:
     return [json.loads(line) for line in out.splitlines()]
 
 
-def check_reproduces(flight: SimulatedFlight, answers: list[dict], atol_m: float, atol_deg: float = 1e-9) -> None:
+def check_reproduces(flight: SimulatedFlight, answers: list[dict], atol_m: float, atol_deg: float = 1e-9,
+                     cov_rtol: float = 1e-9) -> None:  # fmt: skip
     """Every answer against the run: measured on 300 steps, local states agree to 3e-9 m
     (estimates), 1.5e-10 m (waypoints), 2.3e-10 deg; geodetic ones to 3.3e-8 m, 2e-8 m, 1.6e-9 deg."""
     assert len(answers) == flight.k + 1
     for k, a in enumerate(answers):
         assert a["k"] == k and a["t"] == float(flight.rows[k]["t"]) and a["measured"] == (k > 0)
         np.testing.assert_allclose([a["estimate"]["x"], a["estimate"]["y"]], flight.est[k], rtol=1e-12, atol=atol_m)
-        np.testing.assert_allclose(a["covariance"], flight.cov[k], rtol=1e-9, atol=0)
+        np.testing.assert_allclose(a["covariance"], flight.cov[k], rtol=cov_rtol, atol=0)
         if k == flight.k:
             continue  # the run ends here; its next waypoints are not in trajectory.csv
         nxt = flight.rows[k + 1]
@@ -61,12 +62,13 @@ def check_reproduces(flight: SimulatedFlight, answers: list[dict], atol_m: float
         np.testing.assert_allclose([w["heading"] for w in wps], flight.heading[k + 1], rtol=0, atol=atol_deg)
         np.testing.assert_allclose([[w["lat"], w["lon"]] for w in wps],
                                    [[float(nxt[f"uav{i}_lat"]), float(nxt[f"uav{i}_lon"])] for i in range(1, flight.n + 1)],
-                                   rtol=0, atol=1e-11)
-        assert a["criterion"] == pytest.approx(float(nxt["criterion"]), rel=1e-8)
+                                   rtol=0, atol=max(1e-11, 1e-5 * atol_m))
+        assert a["criterion"] == pytest.approx(float(nxt["criterion"]), rel=max(1e-8, 10 * cov_rtol))
         assert a["flags"] == (["infeasible"] if nxt["flags"] else [])
     last = flight.rows[-1]
-    assert answers[-1]["estimate"]["lat"] == pytest.approx(float(last["est_lat"]), abs=1e-11)
-    assert answers[-1]["estimate"]["lon"] == pytest.approx(float(last["est_lon"]), abs=1e-11)
+    geo = max(1e-11, 1e-5 * atol_m)  # deg; 1e-5 deg is 1.1 m
+    assert answers[-1]["estimate"]["lat"] == pytest.approx(float(last["est_lat"]), abs=geo)
+    assert answers[-1]["estimate"]["lon"] == pytest.approx(float(last["est_lon"]), abs=geo)
 
 
 @pytest.fixture(scope="module")
@@ -156,3 +158,20 @@ def test_plan_without_origin_gives_local_answers_and_rejects_lat_lon(tmp_path):
     assert first == {"error": "line 1: uavs[1].lat: lat/lon need a scenario with an [origin]"}
     assert second["k"] == 0 and "lat" not in second["estimate"] and "lat" not in second["waypoints"][0]
     assert second["estimate"] == {"x": 5000.0, "y": 5000.0} and second["covariance"] == [[9e6, 0.0], [0.0, 9e6]]
+
+
+@pytest.mark.parametrize("method", ["iekf", "ukf", "pf"])
+def test_plan_reproduces_run_with_every_estimator(tmp_path, method):
+    # the engine uses the scenario's estimator (and its gate), like `foxhunt run`
+    # (the IEKF iterated to convergence: a stop on a 1 mm step would let rounding decide the count)
+    extra = f'\n[estimator]\nmethod = "{method}"\ngate = 0.999\nparticles = 300\niterations = 100\ntolerance = 1e-9\n'
+    flight = SimulatedFlight(tmp_path, scenario_text(duration=30.0, extra=extra))
+    answers = drive(flight, [json.dumps(m) for m in messages(flight)])
+    # The TOAs' round trip through trajectory.csv perturbs z by ~1e-9 relative. The UKF and
+    # the PF (whose resampling decisions it could in principle flip; here it does not) agree
+    # to 1e-9 m; the IEKF's damped Gauss-Newton path (halvings are discrete) moves by up to
+    # 2.4e-4 m on this run, so it gets 1 mm and 1e-6 relative.
+    if method == "iekf":
+        check_reproduces(flight, answers, atol_m=1e-3, atol_deg=1e-4, cov_rtol=1e-6)
+    else:
+        check_reproduces(flight, answers, atol_m=1e-6)

@@ -2,9 +2,9 @@
 
 `PlanEngine` keeps the filter state between messages and does, per message, what
 one step of `simulation.simulate` does, in the order a flight sees it: the UAVs
-report where they are (s_k, psi_k) with the TOAs they measured there; the EKF
-updates with z_k = c (toa_ref - toa_j) (from P^- of the previous message, or the
-prior on the first one); then the registered planner and `motion.steer` choose
+report where they are (s_k, psi_k) with the TOAs they measured there; the scenario's
+estimator (`[estimator] method`, the EKF by default, with its gate) updates with
+z_k = c (toa_ref - toa_j) (from P^- of the previous message, or the prior on the first one); then the registered planner and `motion.steer` choose
 the next headings psi_{k+1} from (p_hat_k, P_k + Q, s_k, psi_k), and the next
 waypoints s_{k+1} = s_k + v T [cos psi_{k+1}, sin psi_{k+1}]. Fed the positions,
 headings and TOAs of a simulated run, it reproduces that run.
@@ -60,13 +60,19 @@ def _opt(v: float | None) -> float | None:
 class PlanEngine:
     """The closed loop of one run (M = 1), one message at a time."""
 
-    def __init__(self, problem: Problem, planner: str, criterion: str, origin: geodesy.Origin | None = None):
+    def __init__(self, problem: Problem, planner: str, criterion: str, origin: geodesy.Origin | None = None,
+                 run_index: int = 0):  # fmt: skip
         self.problem, self.origin = problem, origin
         self.plan = planners.get_planner(planner)
         criteria.get_criterion(criterion)
         self.criterion = criterion
-        self.est = problem.prior_mean[None].copy()  # (1, 2)
-        self.cov_prior = problem.prior_cov[None].copy()  # P^- for the next update (1, 2, 2)
+        # The scenario's estimator (and gate), as in simulate; a particle filter draws from
+        # run `run_index`'s stream, so the engine reproduces that run of `foxhunt run`.
+        self.filt, self.params = estimators.get_estimator(problem.estimator), problem.estimator_params
+        self.state = self.filt.init(problem.prior_mean, problem.prior_cov, np.array([run_index]), problem.seed,
+                                    self.params)  # fmt: skip  # the predicted state for the next update
+        self.gate = estimators.Gate.make(problem.gate, problem.n_uav - 1, problem.gate_patience,
+                                         problem.prior_mean, problem.prior_cov, 1)  # fmt: skip
         self.k = 0  # messages answered
         self.ctx: planners.PlanContext | None = None
 
@@ -148,29 +154,35 @@ class PlanEngine:
         toa = self._toa(msg)
         pb, c = self.problem, self.problem.c
 
-        est, cov = self.est, self.cov_prior
+        state, gate_flags = self.state, []
         if toa is not None:
             have = np.flatnonzero(np.isfinite(toa))  # the lowest id present is the reference
             z = (c * (toa[have[0]] - toa[have[1:]]))[None]
             r = measurement.noise_covariance(len(have), pb.sigma_toa, c)
-            upd = estimators.ekf_update(est, cov, z, s[None, have], alt[have], pb.emitter_altitude, r)
-            est, cov = upd.mean, upd.cov
+            self.gate.threshold = estimators.gate_threshold(pb.gate, len(have) - 1)
+            state, _, _, rejected, restarted = self.gate.update(
+                self.filt, state, z, s[None, have], alt[have], pb.emitter_altitude, r, self.params
+            )
+            gate_flags = [w for w, on in (("rejected", rejected[0]), ("restarted", restarted[0])) if on]
+        est, cov = state.mean, state.cov
 
         s1, psi1 = s[None], psi[None]
         ctx = self.ctx or planners.PlanContext(
             fleet=pb.fleet, constraints=pb.constraints, criterion=self.criterion, noise_cov=pb.noise_cov,
             emitter_altitude=pb.emitter_altitude, prior_mean=pb.prior_mean[None], initial_headings=psi1.copy(),
         )
-        cov_prior = estimators.ekf_predict(cov, pb.process_noise)
-        desired = self.plan.fn(planners.PlanState(self.k + 1, est, cov_prior, s1, psi1), ctx)
-        psi_next, infeasible = motion.steer(desired, psi1, s1, est, pb.fleet, pb.constraints)
+        pred = self.filt.predict(state, pb.process_noise, self.params)
+        p_hat, cov_prior = pred.mean, pred.cov  # what the planner sees, as in simulate
+        desired = self.plan.fn(planners.PlanState(self.k + 1, p_hat, cov_prior, s1, psi1), ctx)
+        psi_next, infeasible = motion.steer(desired, psi1, s1, p_hat, pb.fleet, pb.constraints)
         s_next = motion.advance(s1, psi_next, pb.fleet.step_length)
         crit = criteria.criterion_value(
-            self.criterion, cov_prior, est, s_next, pb.fleet.altitude, pb.emitter_altitude, pb.noise_cov
+            self.criterion, cov_prior, p_hat, s_next, pb.fleet.altitude, pb.emitter_altitude, pb.noise_cov
         )
         out = self._answer(t, toa is not None, est[0], cov[0], s_next[0], psi_next[0], float(crit[0]), bool(infeasible[0]))
+        out["flags"] += gate_flags
         # Commit the state only now: a bad message above changed nothing.
-        self.est, self.cov_prior, self.ctx, self.k = est, cov_prior, ctx, self.k + 1
+        self.state, self.ctx, self.k = pred, ctx, self.k + 1
         return out
 
     def _answer(self, t, measured, est, cov, s_next, psi_next, crit, infeasible) -> dict:
