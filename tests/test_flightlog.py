@@ -295,3 +295,16 @@ def test_an_emission_without_uav_1_uses_the_lowest_id_as_reference(flight3):
     b = flightlog.locate(as_12, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
     assert a.mean.tolist() == b.mean.tolist() and a.cov.tolist() == b.cov.tolist()
     assert a.emissions == flight3.k and list(a.track_geodetic) == [2, 3]
+
+
+@pytest.mark.parametrize("method", ["ukf", "pf"])
+def test_locate_uses_the_scenarios_estimator(tmp_path, method):
+    extra = f'\n[estimator]\nmethod = "{method}"\ngate = 0.999\nparticles = 300\n'
+    fl = SimulatedFlight(tmp_path, scenario_text(duration=30.0, extra=extra))
+    log = write_log(tmp_path / "log.csv", fl.log_rows())
+    code, _, err = invoke(["locate", str(log), "--scenario", str(fl.scenario), "--out", str(tmp_path / "out")])
+    assert code == 0 and err == "", err
+    res = json.loads((tmp_path / "out" / "locate.json").read_text())
+    # the run's own estimator on the same data (to the round trip of the fixes, as above)
+    np.testing.assert_allclose([res["estimate"]["x"], res["estimate"]["y"]], fl.est[-1], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(res["covariance"], fl.cov[-1], rtol=1e-8)

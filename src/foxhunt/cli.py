@@ -445,7 +445,10 @@ def cmd_locate(args) -> int:
     else:
         std = args.prior_std or 20000.0
         prior_mean, prior_cov = flightlog.centroid(log, origin), std**2 * np.eye(2)
-    res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q)
+    est_kw = {} if sc is None else {"estimator": sc.estimator.method, "params": sc.estimator.params(),
+                                    "gate": sc.estimator.gate, "seed": sc.seed,
+                                    "gate_patience": sc.estimator.gate_patience}  # fmt: skip
+    res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw)
     report, ring = flightlog.summary(res, origin, z_e)
     est, ell = report["estimate"], report["ellipse95"]
     out: Path = args.out

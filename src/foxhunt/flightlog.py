@@ -186,8 +186,15 @@ def locate(
     c: float = measurement.SPEED_OF_LIGHT,
     emitter_altitude: float = 0.0,
     process_noise: float = 0.0,
+    estimator: str = "ekf",
+    params: estimators.Params | None = None,
+    gate: float | None = None,
+    seed: int = 0,
+    gate_patience: int = 5,
 ) -> Located:
-    """Run the EKF (M = 1) over the log's emissions in time order.
+    """Run the estimator (M = 1; the EKF by default, else a name in estimators.ESTIMATORS with
+    its `params`, the chi-square `gate` probability or None with `gate_patience`, and `seed`
+    for the particle filter's stream of run 0) over the log's emissions in time order.
 
     Each emission: P^- = P + Q, then the update with z_j = c (toa_ref - toa_j)
     from the UAVs that heard it at their fixes converted to the local frame
@@ -195,21 +202,23 @@ def locate(
     prior_mean (2,) [m] and prior_cov (2, 2) [m^2] are in the frame of `origin`;
     emitter_altitude is the emitter's up coordinate [m].
     """
-    mean = np.asarray(prior_mean, dtype=float)[None].copy()
-    cov = np.asarray(prior_cov, dtype=float)[None].copy()
+    filt, params = estimators.get_estimator(estimator), params or estimators.Params()
+    prior_mean, prior_cov = np.asarray(prior_mean, dtype=float), np.asarray(prior_cov, dtype=float)
+    state = filt.init(prior_mean, prior_cov, np.array([0]), seed, params)
+    gating = estimators.Gate.make(gate, 1, gate_patience, prior_mean, prior_cov, 1)
     geo: dict[int, list] = {}
     for e in log.emissions:
         x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
         s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
         zmeas = (c * (e.toa[0] - e.toa[1:]))[None]  # (1, n-1)
         r = measurement.noise_covariance(len(e.uav), sigma_toa, c)
-        cov = estimators.ekf_predict(cov, process_noise)
-        upd = estimators.ekf_update(mean, cov, zmeas, s, z, emitter_altitude, r)
-        mean, cov = upd.mean, upd.cov
+        state = filt.predict(state, process_noise, params)
+        gating.threshold = estimators.gate_threshold(gate, len(e.uav) - 1)
+        state = gating.update(filt, state, zmeas, s, z, emitter_altitude, r, params)[0]
         for j, uid in enumerate(e.uav):
             geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))
     return Located(
-        mean=mean[0], cov=cov[0],
+        mean=state.mean[0], cov=state.cov[0],
         track_geodetic={k: np.array(v) for k, v in sorted(geo.items())},
         emissions=len(log.emissions),
     )
