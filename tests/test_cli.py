@@ -167,7 +167,7 @@ def test_run_summary_has_the_resolved_scenario_and_final_numbers(run_default, sc
     assert sc["propagation_speed"] == 299792458.0
     assert sc["emitter"]["altitude"] == 0.0
     assert sc["estimator"]["process_noise"] == 0.0
-    assert sc["planner"] == {"method": "gradient", "criterion": "D"}
+    assert sc["planner"] == {"method": "gradient", "criterion": "D", "grid": 9, "sweeps": 3, "horizon": 5, "iterations": 8}
     assert summary["seed"] == 0
     assert summary["version"] == foxhunt.__version__
     last = dict(zip(header, rows[-1]))
@@ -205,7 +205,7 @@ def test_run_overrides_are_applied_and_recorded(scen, tmp_path, capsys):
     assert code == 0
     capsys.readouterr()
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    assert summary["scenario"]["planner"] == {"method": "orbit", "criterion": "A"}
+    assert {k: summary["scenario"]["planner"][k] for k in ("method", "criterion")} == {"method": "orbit", "criterion": "A"}
     assert summary["scenario"]["seed"] == 3
     assert summary["seed"] == 3
     # ... and actually used: the CSV is the orbit/A run of seed 3.

@@ -170,6 +170,7 @@ class PlanEngine:
         ctx = self.ctx or planners.PlanContext(
             fleet=pb.fleet, constraints=pb.constraints, criterion=self.criterion, noise_cov=pb.noise_cov,
             emitter_altitude=pb.emitter_altitude, prior_mean=pb.prior_mean[None], initial_headings=psi1.copy(),
+            options=pb.planner_options, process_noise=pb.process_noise,
         )
         pred = self.filt.predict(state, pb.process_noise, self.params)
         p_hat, cov_prior = pred.mean, pred.cov  # what the planner sees, as in simulate

@@ -54,6 +54,7 @@ class Problem:
     gate_patience: int = 5  # consecutive rejections after which a run restarts from the prior (0 = never)
     outlier_fraction: float = 0.0  # probability that a TOA is late
     outlier_delay: float = 0.0  # s, how late
+    planner_options: planners.PlannerOptions = planners.PlannerOptions()
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> "Problem":
@@ -93,6 +94,7 @@ class Problem:
             gate_patience=sc.estimator.gate_patience,
             outlier_fraction=sc.measurement.outlier_fraction,
             outlier_delay=sc.measurement.outlier_delay,
+            planner_options=sc.planner.options(),
         )
 
     @property
@@ -199,6 +201,8 @@ def simulate(
         emitter_altitude=z_e,
         prior_mean=np.broadcast_to(problem.prior_mean, (m, 2)),
         initial_headings=psi.copy(),
+        options=problem.planner_options,
+        process_noise=problem.process_noise,
     )
 
     sums = metrics.MetricSums.zeros(kk, runs=m)
