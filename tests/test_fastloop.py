@@ -112,6 +112,11 @@ def test_unsupported_configurations_run_on_numpy():
         got = simulation.simulate(pr, planner, criterion, [0, 1], keep_trajectories=keep, backend="numba")
         want = simulation.simulate(pr, planner, criterion, [0, 1], keep_trajectories=keep)
         assert np.array_equal(got.sums.sq_error, want.sums.sq_error)
+    for estimator in ({"method": "ukf"}, {"method": "ekf", "gate": 0.999}):  # not the plain EKF
+        pr_e = problem(duration=20.0, estimator=estimator)
+        got = simulation.simulate(pr_e, "gradient", "D", [0, 1], keep_trajectories=False, backend="numba")
+        want = simulation.simulate(pr_e, "gradient", "D", [0, 1], keep_trajectories=False)
+        assert np.array_equal(got.sums.sq_error, want.sums.sq_error) and np.isfinite(got.plan_seconds)
     with pytest.raises(ValueError, match="backend"):
         simulation.simulate(pr, "gradient", "D", [0], backend="cuda")
 

@@ -16,6 +16,7 @@ import numpy as np
 from . import __version__, export, fastloop, flightlog, geodesy, io, metrics, plots, realtime
 from . import sweep as sweeps
 from .criteria import CRITERIA
+from .estimators import ESTIMATORS
 from .flightlog import LogError
 from .measurement import SPEED_OF_LIGHT
 from .planners import PLANNERS
@@ -60,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"foxhunt {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
-    planners, crits = sorted(PLANNERS), sorted(CRITERIA)
+    planners, crits, ests = sorted(PLANNERS), sorted(CRITERIA), list(ESTIMATORS)
 
     d = sub.add_parser(
         "demo",
@@ -85,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--planner", choices=planners, metavar="PLANNER", help=f"planner, overrides [planner] method ({', '.join(planners)})")
     r.add_argument("--criterion", choices=crits, metavar="CRITERION", help=f"criterion, overrides [planner] criterion ({', '.join(crits)})")
     r.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
+    r.add_argument("--estimator", choices=ests, metavar="ESTIMATOR", help=f"estimator, overrides [estimator] method ({', '.join(ests)})")
     r.add_argument("--run-index", type=_non_negative_int, default=0, metavar="m",
                    help="which run's random stream to use; equals run m of `montecarlo` (default: 0)")
     r.add_argument("--qgc-plan", action="store_true",
@@ -103,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--planner", nargs="+", choices=planners, metavar="PLANNER", help=f"planners (default: the scenario's); {', '.join(planners)}")
     m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
     m.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
+    m.add_argument("--estimator", choices=ests, metavar="ESTIMATOR", help=f"estimator, overrides [estimator] method ({', '.join(ests)})")
     m.add_argument("--chunk-size", type=_positive_int, metavar="C",
                    help="runs simulated at once (default: chosen for memory, at most "
                    f"{MAX_CHUNK}); the results have the same bits for every C")
@@ -261,8 +264,13 @@ def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None) -> Sc
     return sc.with_overrides(**upd) if upd else sc
 
 
+def _with_estimator(sc: Scenario, name: str | None) -> Scenario:
+    return sc.with_overrides(estimator={"method": name}) if name else sc
+
+
 def cmd_run(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, args.seed)
+    sc = _with_estimator(sc, args.estimator)
     origin = sc.geodetic_origin()
     if args.qgc_plan and origin is None:
         raise ScenarioError(f"{args.scenario}: --qgc-plan needs an [origin] table (latitude, longitude, altitude)")
@@ -273,7 +281,8 @@ def cmd_run(args) -> int:
     t = problem.times
     rows = io.trajectory_rows(
         t, tr.positions[0], problem.fleet.altitude, tr.headings[0], tr.z[0], tr.est[0], tr.cov[0],
-        problem.truth, tr.criterion[0], tr.bound[0], tr.infeasible[0],
+        problem.truth, tr.criterion[0], tr.bound[0], tr.infeasible[0], tr.rejected[0],
+        tr.restarted[0],
     )
     header = io.trajectory_columns(problem.n_uav)
     if origin is not None:  # appended columns, the SPEC's stay as they are
@@ -295,6 +304,9 @@ def cmd_run(args) -> int:
         "final_sqrt_trace_p": float(np.sqrt(np.trace(tr.cov[0, -1]))),
         "final_bound": float(tr.bound[0, -1]),
         "infeasible_steps": int(tr.infeasible[0].sum()),
+        "estimator": sc.estimator.method,
+        "rejected_steps": int(tr.rejected[0].sum()),
+        "restarted_steps": int(tr.restarted[0].sum()),
         "run_time": res.run_seconds,
     }
     if origin is not None:
@@ -374,7 +386,8 @@ def _save_chunk(writer, problem: Problem, res, origin) -> None:
     """Append a chunk's trajectories to the --save-runs file (with lat/lon when there is an origin)."""
     tr = res.trajectories
     cols = io.trajectory_arrays(problem.times, tr.positions, problem.fleet.altitude, tr.headings, tr.z, tr.est,
-                                tr.cov, problem.truth, tr.criterion, tr.bound, tr.infeasible)
+                                tr.cov, problem.truth, tr.criterion, tr.bound, tr.infeasible, tr.rejected,
+                                tr.restarted)
     if origin is not None:  # as cmd_run's trajectory.csv
         uav_ll = geodesy.xy_to_latlon(tr.positions, problem.fleet.altitude, origin)
         est_ll = geodesy.xy_to_latlon(tr.est, problem.emitter_altitude, origin)
@@ -385,7 +398,7 @@ def _save_chunk(writer, problem: Problem, res, origin) -> None:
 def cmd_montecarlo(args) -> int:
     if _backend_missing(args.backend):
         return 2
-    sc = _with_overrides(load_scenario(args.scenario), seed=args.seed)
+    sc = _with_estimator(_with_overrides(load_scenario(args.scenario), seed=args.seed), args.estimator)
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
     if args.save_runs is not None:
         io.optional_import("pyarrow.parquet", "save", "--save-runs")  # before any work
@@ -453,7 +466,10 @@ def cmd_locate(args) -> int:
     else:
         std = args.prior_std or 20000.0
         prior_mean, prior_cov = flightlog.centroid(log, origin), std**2 * np.eye(2)
-    res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q)
+    est_kw = {} if sc is None else {"estimator": sc.estimator.method, "params": sc.estimator.params(),
+                                    "gate": sc.estimator.gate, "seed": sc.seed,
+                                    "gate_patience": sc.estimator.gate_patience}  # fmt: skip
+    res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw)
     report, ring = flightlog.summary(res, origin, z_e)
     est, ell = report["estimate"], report["ellipse95"]
     out: Path = args.out

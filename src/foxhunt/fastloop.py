@@ -1,7 +1,7 @@
 """The closed loop compiled with numba (optional extra `fast`: pip install 'foxhunt[fast]').
 
 `simulation.simulate(..., backend="numba")` runs here what it can: planner
-gradient with criterion D, A or E, the EKF, two UAVs (one range difference),
+gradient with criterion D, A or E, the plain EKF (no gate, no outliers), two UAVs (one range difference),
 metrics only (no trajectories). Each run is one loop over k = 1..K in compiled
 code, the runs in parallel over the cores (numba prange over runs). Each run
 writes its per-step metric values; their exact sums (metrics.ExactSums) are
@@ -35,9 +35,12 @@ def available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
-def supports(planner: str, criterion: str, n_uav: int, keep_trajectories: bool) -> bool:
-    """Does closed_loop cover this configuration (else simulate runs it on numpy)?"""
-    return planner == "gradient" and criterion in CRITERION_CODES and n_uav == 2 and not keep_trajectories
+def supports(problem, planner: str, criterion: str, keep_trajectories: bool) -> bool:
+    """Does closed_loop cover this configuration (else simulate runs it on numpy)? The plain EKF
+    (no NIS gate, no outliers), the gradient planner with D, A or E, two UAVs, no trajectories."""
+    plain_ekf = problem.estimator == "ekf" and problem.gate is None and problem.outlier_fraction == 0.0
+    return (plain_ekf and planner == "gradient" and criterion in CRITERION_CODES and problem.n_uav == 2
+            and not keep_trajectories)
 
 
 def _zone_margin(px, py, cos_h, sin_h, rad, sin_d, cos_d, ex, ey, standoff, nf_c, nf_r, has_area, area):

@@ -123,12 +123,16 @@ def trajectory_arrays(
     criterion: np.ndarray,
     bound: np.ndarray,
     infeasible: np.ndarray,
+    rejected: np.ndarray | None = None,
+    restarted: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """The trajectory.csv columns of M runs, each flattened to (M (K+1),), run by run.
 
     t (K+1,) [s], positions (M, K+1, N, 2) [m], altitudes (N,) [m], headings (M, K+1, N) [rad],
     z (M, K+1, N-1) [m], est (M, K+1, 2), cov (M, K+1, 2, 2), truth (2,), criterion, bound,
-    infeasible (M, K+1). Headings come out in degrees; flags as "infeasible" or "".
+    infeasible, rejected, restarted (M, K+1) (the last two may be None). Headings come out in
+    degrees; flags as space-separated words `infeasible`, `rejected` (the gate rejected z_k),
+    `restarted` (the estimator restarted from the prior after a gate lock-out), or "".
     """
     m, kp1, n = positions.shape[:3]
     rows = m * kp1
@@ -145,7 +149,11 @@ def trajectory_arrays(
     cols["cov_xx"], cols["cov_xy"], cols["cov_yy"] = cov[..., 0, 0].ravel(), cov[..., 0, 1].ravel(), cov[..., 1, 1].ravel()
     cols["true_x"], cols["true_y"] = np.full(rows, float(truth[0])), np.full(rows, float(truth[1]))
     cols["criterion"], cols["bound"] = criterion.ravel(), bound.ravel()
-    cols["flags"] = np.where(infeasible.ravel(), "infeasible", "")
+    flags = np.where(infeasible.ravel(), "infeasible", "").astype(object)
+    for word, on in (("rejected", rejected), ("restarted", restarted)):
+        if on is not None:
+            flags = np.where(on.ravel(), np.where(flags == "", word, flags + " " + word), flags)
+    cols["flags"] = flags.astype(str)
     assert list(cols) == trajectory_columns(n)
     return cols
 
@@ -162,18 +170,22 @@ def trajectory_rows(
     criterion: np.ndarray,
     bound: np.ndarray,
     infeasible: np.ndarray,
+    rejected: np.ndarray | None = None,
+    restarted: np.ndarray | None = None,
 ) -> list[list[Any]]:
     """Rows of one run: t (K+1,), positions (K+1, N, 2), altitudes (N,), headings (K+1, N) [rad],
-    z (K+1, N-1), est (K+1, 2), cov (K+1, 2, 2), truth (2,), criterion, bound, infeasible (K+1,)."""
+    z (K+1, N-1), est (K+1, 2), cov (K+1, 2, 2), truth (2,), criterion, bound, infeasible (K+1,),
+    rejected, restarted (K+1,) or None (see trajectory_arrays for the flags)."""
     cols = trajectory_arrays(
         t, positions[None], altitudes, headings[None], z[None], est[None], cov[None], truth,
         criterion[None], bound[None], infeasible[None],
+        None if rejected is None else rejected[None], None if restarted is None else restarted[None],
     )
     return [list(row) for row in zip(*(c.tolist() for c in cols.values()))]
 
 
 def write_metrics_csv(path: str | Path, table: dict[str, np.ndarray]) -> Path:
-    """metrics.csv with the columns k, t, rmse, bound, anees, mean_sqrt_trace_p."""
+    """metrics.csv with the columns k, t, rmse, bound, anees, mean_sqrt_trace_p, rejected."""
     rows = zip(*(table[c] for c in METRICS_COLUMNS))
     return write_csv(path, METRICS_COLUMNS, [[int(r[0]), *map(float, r[1:])] for r in rows])
 

@@ -14,7 +14,7 @@ from scipy import stats
 
 from .linalg import quad_inv2, trace, trace_inv2
 
-COLUMNS = ("k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p")
+COLUMNS = ("k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p", "rejected")
 
 
 def squared_error(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -128,6 +128,12 @@ class MetricSums:
     runs: int
     exact: ExactSums  # rows SUM_NAMES, slots k = 0..K
     infeasible: int = 0  # run-steps flagged infeasible
+    rejected: np.ndarray | None = None  # (K+1,) runs whose z_k the gate rejected (zeros if None)
+    restarted: int = 0  # run-steps at which the estimator restarted from the prior (gate lock-out)
+
+    def __post_init__(self) -> None:
+        if self.rejected is None:
+            self.rejected = np.zeros(self.exact.special.shape[1])  # counts: exact in float64
 
     SUM_NAMES = ("sq_error", "bound_tr", "nees", "sqrt_trace_p")
 
@@ -151,7 +157,10 @@ class MetricSums:
         return out
 
     def merge(self, other: "MetricSums") -> "MetricSums":
-        return MetricSums(self.runs + other.runs, self.exact.merge(other.exact), self.infeasible + other.infeasible)
+        return MetricSums(
+            self.runs + other.runs, self.exact.merge(other.exact), self.infeasible + other.infeasible,
+            self.rejected + other.rejected, self.restarted + other.restarted,
+        )
 
     def sums(self) -> dict[str, np.ndarray]:
         """name in SUM_NAMES -> (K+1,) sums over runs, correctly rounded."""
@@ -179,7 +188,7 @@ class MetricSums:
 
     def table(self, dt: float) -> dict[str, np.ndarray]:
         """The metrics.csv columns: rmse_k = sqrt(mean |e|^2), bound_k = sqrt(mean trace J^-1),
-        anees_k = mean e^T P^-1 e / 2, mean_sqrt_trace_p."""
+        anees_k = mean e^T P^-1 e / 2, mean_sqrt_trace_p, rejected_k = fraction of runs gated."""
         m = self.runs
         s = self.sums()
         k = np.arange(len(s["sq_error"]))
@@ -190,6 +199,7 @@ class MetricSums:
             "bound": np.sqrt(s["bound_tr"] / m),
             "anees": s["nees"] / (2.0 * m),
             "mean_sqrt_trace_p": s["sqrt_trace_p"] / m,
+            "rejected": self.rejected / m,  # fraction of runs whose z_k the gate rejected
         }
 
 

@@ -3,14 +3,17 @@
 One step k = 1..K, batched over M runs:
   P^- = P_{k-1} + Q;  the planner picks psi_k from (p_hat_{k-1}, P^-, s_{k-1}, psi_{k-1});
   s_k = s_{k-1} + v T [cos psi_k, sin psi_k];  z_k is measured at s_k from the truth;
-  the EKF updates to (p_hat_k, P_k);  J_k = J_{k-1} + H(p, s_k)^T R^-1 H(p, s_k).
+  the estimator ([estimator] method; EKF by default) updates to (p_hat_k, P_k), unless the
+  gate rejects z_k;  J_k = J_{k-1} + H(p, s_k)^T R^-1 H(p, s_k).
 
 Random numbers: run m draws its TOA noise from its own stream,
   rng_m = numpy.random.default_rng(numpy.random.SeedSequence(seed, spawn_key=(m,)))
   n = sigma_toa * rng_m.standard_normal((K, N))     # n[k-1, i-1] is n_k^i [s]
 (the m-th child of SeedSequence(seed).spawn), so run m has the same numbers alone,
 in any batch or on any worker, and every planner sees the same noise (common
-random numbers).
+random numbers). Other draws of run m have their own streams, so they leave the TOA
+noise alone: the particle filter SeedSequence(seed, spawn_key=(m, 1)), the outliers
+SeedSequence(seed, spawn_key=(m, 2)).
 """
 
 from __future__ import annotations
@@ -45,6 +48,12 @@ class Problem:
     headings0: np.ndarray  # (N,) rad
     fleet: motion.Fleet
     constraints: motion.Constraints
+    estimator: str = "ekf"  # name in estimators.ESTIMATORS
+    estimator_params: estimators.Params = field(default_factory=estimators.Params)
+    gate: float | None = None  # chi-square probability of the NIS gate; None = off
+    gate_patience: int = 5  # consecutive rejections after which a run restarts from the prior (0 = never)
+    outlier_fraction: float = 0.0  # probability that a TOA is late
+    outlier_delay: float = 0.0  # s, how late
     planner_options: planners.PlannerOptions = planners.PlannerOptions()
 
     @classmethod
@@ -79,6 +88,12 @@ class Problem:
                 no_fly_radii=np.array([z.radius for z in cons.no_fly], dtype=float),
                 area=None if cons.area is None else np.array(cons.area, dtype=float),
             ),
+            estimator=sc.estimator.method,
+            estimator_params=sc.estimator.params(),
+            gate=sc.estimator.gate,
+            gate_patience=sc.estimator.gate_patience,
+            outlier_fraction=sc.measurement.outlier_fraction,
+            outlier_delay=sc.measurement.outlier_delay,
             planner_options=sc.planner.options(),
         )
 
@@ -179,6 +194,20 @@ def _pcg64_states(seed: int, runs: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
+def outlier_delays(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+    """Extra TOA delays of the given runs, (M, K, N) [s]: each TOA is late by outlier_delay
+    with probability outlier_fraction, decided by run m's own stream
+    SeedSequence(seed, spawn_key=(m, 2)).random((K, N)) < outlier_fraction, so the clean
+    noise (spawn_key=(m,)) is the same with and without outliers."""
+    shape = (problem.steps, problem.n_uav)
+    late = [
+        np.random.default_rng(np.random.SeedSequence(problem.seed, spawn_key=(int(m), 2))).random(shape)
+        < problem.outlier_fraction
+        for m in run_indices
+    ]
+    return problem.outlier_delay * np.stack(late).astype(float) if late else np.zeros((0, *shape))
+
+
 @dataclass
 class Trajectories:
     """Everything per run and step k = 0..K (row 0: the start and the prior)."""
@@ -192,6 +221,8 @@ class Trajectories:
     bound: np.ndarray  # (M, K+1) m, sqrt(trace J_k^-1)
     nis: np.ndarray  # (M, K+1) normalized innovation squared, NaN at k = 0
     infeasible: np.ndarray  # (M, K+1) bool
+    rejected: np.ndarray  # (M, K+1) bool, the gate rejected z_k (no update)
+    restarted: np.ndarray  # (M, K+1) bool, the estimator restarted from the prior at k (gate lock-out)
 
 
 @dataclass
@@ -221,14 +252,14 @@ def simulate(
     """Run the closed loop for the given runs at once (batched over runs).
 
     backend "numba" runs what foxhunt.fastloop supports (gradient with D, A or E,
-    two UAVs, no trajectories) compiled and on all cores, the rest on numpy;
+    the plain EKF, two UAVs, no trajectories) compiled and on all cores, the rest on numpy;
     it needs the optional extra `fast`. Its plan_seconds is NaN (not measured).
     """
     t_start = time.perf_counter()
     run_indices = np.asarray(run_indices, dtype=int)
     if backend not in ("numpy", "numba"):
         raise ValueError(f"unknown backend {backend!r}; choose from numpy, numba")
-    if backend == "numba" and fastloop.supports(planner, criterion, problem.n_uav, keep_trajectories):
+    if backend == "numba" and fastloop.supports(problem, planner, criterion, keep_trajectories):
         return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
     plan = planners.get_planner(planner)
     criteria.get_criterion(criterion)
@@ -238,9 +269,13 @@ def simulate(
     r_inv = np.linalg.inv(r)
 
     noise = toa_noise(problem, run_indices)
+    if problem.outlier_fraction > 0.0:
+        noise = noise + outlier_delays(problem, run_indices)
     truth = np.broadcast_to(problem.truth, (m, 2))
-    est = np.broadcast_to(problem.prior_mean, (m, 2)).copy()
-    cov = np.broadcast_to(problem.prior_cov, (m, 2, 2)).copy()
+    filt, fparams = estimators.get_estimator(problem.estimator), problem.estimator_params
+    gate = estimators.Gate.make(problem.gate, n - 1, problem.gate_patience, problem.prior_mean, problem.prior_cov, m)
+    state = filt.init(problem.prior_mean, problem.prior_cov, run_indices, problem.seed, fparams)
+    est, cov = state.mean, state.cov
     s = np.broadcast_to(problem.positions0, (m, n, 2)).copy()
     psi = np.broadcast_to(problem.headings0, (m, n)).copy()
     info = np.broadcast_to(inv2(problem.prior_cov), (m, 2, 2)).copy()
@@ -270,12 +305,15 @@ def simulate(
             bound=np.empty((m, kk + 1)),
             nis=np.full((m, kk + 1), np.nan),
             infeasible=np.zeros((m, kk + 1), dtype=bool),
+            rejected=np.zeros((m, kk + 1), dtype=bool),
+            restarted=np.zeros((m, kk + 1), dtype=bool),
         )
         _record(tr, 0, s, psi, est, cov, info)
 
     plan_seconds = 0.0
     for k in range(1, kk + 1):
-        cov_prior = estimators.ekf_predict(cov, problem.process_noise)
+        state = filt.predict(state, problem.process_noise, fparams)
+        est, cov_prior = state.mean, state.cov
         t0 = time.perf_counter()
         desired = plan.fn(planners.PlanState(k, est, cov_prior, s, psi), ctx)
         psi, s, infeasible = motion.steer_and_advance(desired, psi, s, est, fleet, cons)
@@ -285,16 +323,20 @@ def simulate(
 
         u_true, r_true = measurement.unit_vectors(truth, s, alt, z_e)  # for z and for J
         z = measurement.measure(r_true, noise[:, k - 1], c)
-        upd = estimators.ekf_update(est, cov_prior, z, s, alt, z_e, r)
-        est, cov = upd.mean, upd.cov
+        state, upd, nis, rejected, restarted = gate.update(filt, state, z, s, alt, z_e, r, fparams)
+        est, cov = state.mean, state.cov
         info = metrics.information_step(info, measurement.jacobian_from_units(u_true), r_inv)
 
         sums.add(k, est, cov, truth, info)
         sums.infeasible += int(infeasible.sum())
+        sums.rejected[k] += int(rejected.sum())
+        sums.restarted += int(restarted.sum())
         if tr is not None:
             _record(tr, k, s, psi, est, cov, info)
             tr.z[:, k] = z
-            tr.nis[:, k] = estimators.normalized_innovation_squared(upd.innovation, upd.innovation_cov)
+            tr.nis[:, k] = nis
+            tr.rejected[:, k] = rejected
+            tr.restarted[:, k] = restarted
             tr.infeasible[:, k] = infeasible
         if progress is not None:
             progress(1)
@@ -375,10 +417,11 @@ def default_chunk_size(problem: Problem, keep_trajectories: bool = False) -> int
     """Runs per chunk: at most MAX_CHUNK, and few enough that a chunk's arrays fit in CHUNK_MEMORY.
 
     Per run: the TOA noise (K, N), working arrays of a step (a few hundred
-    doubles per UAV), and with trajectories (K+1) rows of 4N + 8 doubles.
+    doubles per UAV), the estimator's working memory (the particle filter's particles), and
+    with trajectories (K+1) rows of 4N + 8 doubles.
     """
     n, kk = problem.n_uav, problem.steps
-    per_run = 8 * (kk * n + 256 * n)
+    per_run = 8 * (kk * n + 256 * n) + estimators.working_bytes(problem.estimator, problem.estimator_params)
     if keep_trajectories:
         per_run += (kk + 1) * (8 * (4 * n + 8) + 1)
     return max(1, min(MAX_CHUNK, CHUNK_MEMORY // per_run))
@@ -479,6 +522,9 @@ def summarize(result: SimResult, problem: Problem, threshold: float = 50.0) -> d
         "plan_ms_per_step": _finite_or_none(1e3 * result.plan_seconds / problem.steps),
         "run_time": result.run_seconds,
         "infeasible_run_steps": result.sums.infeasible,
+        "estimator": problem.estimator,
+        "rejected_run_steps": int(result.sums.rejected.sum()),
+        "restarted_run_steps": result.sums.restarted,
     }
 
 
