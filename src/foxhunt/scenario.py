@@ -348,8 +348,9 @@ def _format_error(err: dict) -> str:
             loc = f"{loc}.{head}" if loc else head
             msg = rest
     elif kind in ("too_short", "too_long"):
-        bound = f"at least {ctx['min_length']}" if kind == "too_short" else f"at most {ctx['max_length']}"
-        msg, show_input = f"must have {bound} items, got {ctx['actual_length']}", False
+        n = ctx["min_length"] if kind == "too_short" else ctx["max_length"]
+        bound = f"at least {n}" if kind == "too_short" else f"at most {n}"
+        msg, show_input = f"must have {bound} item{'' if n == 1 else 's'}, got {ctx['actual_length']}", False
     elif kind == "extra_forbidden":
         msg, show_input = "unknown key", False
     elif kind == "missing":
