@@ -49,7 +49,9 @@ PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
 
 
-class _Model(BaseModel):
+class StrictModel(BaseModel):
+    """Strict, frozen, unknown keys forbidden, no NaN or inf: the base of every scenario table (and of sweep files)."""
+
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
 
@@ -63,7 +65,7 @@ def _check_latlon(v: Any) -> Any:
 LatLon = Annotated[list[float], _exactly_two("two numbers [latitude, longitude] in degrees"), BeforeValidator(_check_latlon)]
 
 
-class Origin(_Model):
+class Origin(StrictModel):
     """The local frame's origin (WGS-84): x east, y north, up at this point (see geodesy.py)."""
 
     latitude: Annotated[float, Field(ge=-90, le=90)]  # deg
@@ -74,13 +76,13 @@ class Origin(_Model):
         return geodesy.Origin(self.latitude, self.longitude, self.altitude)
 
 
-class Emitter(_Model):
+class Emitter(StrictModel):
     position: Vec2  # m, the truth
     altitude: float = 0.0  # m
     latlon: LatLon | None = None  # deg, instead of position (needs [origin])
 
 
-class Prior(_Model):
+class Prior(StrictModel):
     mean: Vec2  # m
     latlon: LatLon | None = None  # deg, instead of mean (needs [origin])
     std: PosFloat | None = None  # m, covariance std^2 I
@@ -104,7 +106,7 @@ class Prior(_Model):
         return self.std**2 * np.eye(2)
 
 
-class Measurement(_Model):
+class Measurement(StrictModel):
     sigma_toa: PosFloat  # s
     # Outliers (multipath / NLOS): each TOA is independently late by outlier_delay with
     # probability outlier_fraction (drawn from run m's stream SeedSequence(seed, spawn_key=(m, 2))).
@@ -112,7 +114,7 @@ class Measurement(_Model):
     outlier_delay: NonNegFloat = 0.0  # s; 300 m of excess path is 300 / c = 1.0007e-6 s
 
 
-class Uav(_Model):
+class Uav(StrictModel):
     position: Vec2  # m
     altitude: float = 0.0  # m
     latlon: LatLon | None = None  # deg, instead of position (needs [origin])
@@ -121,12 +123,12 @@ class Uav(_Model):
     max_turn_rate: Annotated[float, Field(gt=0, le=360)] = 6.0  # deg/s
 
 
-class NoFly(_Model):
+class NoFly(StrictModel):
     center: Vec2  # m
     radius: PosFloat  # m
 
 
-class ConstraintsCfg(_Model):
+class ConstraintsCfg(StrictModel):
     standoff: NonNegFloat | None = None  # m
     min_separation: NonNegFloat | None = None  # m
     max_separation: PosFloat | None = None  # m
@@ -145,7 +147,7 @@ class ConstraintsCfg(_Model):
         return self
 
 
-class PlannerCfg(_Model):
+class PlannerCfg(StrictModel):
     method: str = "gradient"
     criterion: str = "D"
     grid: Annotated[int, Field(ge=3, le=1001)] = PlannerOptions.grid  # search: headings per turn arc (odd)
@@ -176,7 +178,7 @@ class PlannerCfg(_Model):
         return v
 
 
-class EstimatorCfg(_Model):
+class EstimatorCfg(StrictModel):
     method: str = "ekf"  # ekf | iekf | ukf | pf
     process_noise: NonNegFloat = 0.0  # m^2 per step: Q = process_noise * I
     # chi-square gate on the normalized innovation squared: a run-step whose NIS exceeds
@@ -206,7 +208,7 @@ class EstimatorCfg(_Model):
         )
 
 
-class Scenario(_Model):
+class Scenario(StrictModel):
     name: str = "unnamed"
     duration: PosFloat  # s
     dt: PosFloat  # s
@@ -282,7 +284,7 @@ def _resolve_latlon(data: Any) -> Any:
         try:
             origin = Origin.model_validate(data["origin"]).frame()
         except ValidationError as exc:
-            raise ValueError(_format_loc(("origin",)) + "." + _format_error(exc.errors()[0])) from None
+            raise ValueError(_format_loc(("origin",)) + "." + format_error(exc.errors()[0])) from None
     emitter = data.get("emitter")
     z_e = emitter.get("altitude", 0.0) if isinstance(emitter, dict) else 0.0
     tables: list[tuple[str, str, Any]] = [("emitter", "position", emitter), ("prior", "mean", data.get("prior"))]
@@ -335,7 +337,8 @@ def _format_loc(loc: tuple) -> str:
     return out
 
 
-def _format_error(err: dict) -> str:
+def format_error(err: dict) -> str:
+    """One pydantic error as one line, `key.path: message (got value)`, as scenario and sweep errors print it."""
     loc = _format_loc(err["loc"])
     msg, kind, ctx = err["msg"], err["type"], err.get("ctx") or {}
     show_input = True
@@ -366,7 +369,7 @@ def validate_scenario(data: dict[str, Any], origin: str = "scenario") -> Scenari
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(f"{origin}: {_format_error(exc.errors()[0])}") from None
+        raise ScenarioError(f"{origin}: {format_error(exc.errors()[0])}") from None
 
 
 def parse_scenario(text: str, origin: str = "scenario") -> Scenario:

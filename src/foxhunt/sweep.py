@@ -50,7 +50,7 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from . import __version__, io, metrics, plots
-from .scenario import Scenario, ScenarioError, _format_error, _Model, load_scenario, validate_scenario
+from .scenario import Scenario, ScenarioError, StrictModel, format_error, load_scenario, validate_scenario
 from .simulation import Problem, SimResult, configurations, label, run_chunks, simulate, summarize
 
 RMSE_THRESHOLD = 50.0  # m, for the "first time the RMSE is below" column
@@ -65,7 +65,7 @@ class SweepError(ScenarioError):
     """Bad sweep input; one line naming the file and key."""
 
 
-class SweepFile(_Model):
+class SweepFile(StrictModel):
     scenario: str = "default"
     runs: Annotated[int, Field(ge=1)]
     seed: Annotated[int, Field(ge=0)] | None = None
@@ -185,7 +185,7 @@ def _validated(data: dict[str, Any], origin: str) -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        raise SweepError(f"{origin}: {_format_error(exc.errors()[0])}") from None
+        raise SweepError(f"{origin}: {format_error(exc.errors()[0])}") from None
 
 
 def _override(base: dict[str, Any], key: str, value: Any, origin: str) -> dict[str, Any]:
@@ -212,7 +212,7 @@ def parse_sweep(text: str, path: Path) -> Sweep:
     try:
         spec = SweepFile.model_validate(raw)
     except ValidationError as exc:
-        raise SweepError(f"{name}: {_format_error(exc.errors()[0])}") from None
+        raise SweepError(f"{name}: {format_error(exc.errors()[0])}") from None
 
     source = path.parent / spec.scenario
     base_sc = load_scenario(source if source.is_file() else spec.scenario)
