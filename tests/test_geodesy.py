@@ -105,6 +105,24 @@ def test_scenario_latlon_resolves_to_the_local_position():
     assert sc.with_overrides(seed=4).emitter == sc.emitter
 
 
+def test_overrides_resolve_latlon_again():
+    text = geo_text(**{
+        "position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]",
+        "position = [2000.0, 0.0]": "latlon = [47.0, 8.02]",
+    })
+    sc = parse_scenario(text, "geo.toml")
+    moved = sc.with_overrides(origin={"latitude": 47.01})  # a new origin moves every latlon point
+    o = moved.geodetic_origin()
+    pe, pn, _ = pyproj_enu(o).transform(8.08, 47.07, 400.0)
+    assert moved.emitter.position == pytest.approx([pe, pn], abs=1e-6)
+    pe, pn, _ = pyproj_enu(o).transform(8.02, 47.0, 1400.0)
+    assert moved.uav[1].position == pytest.approx([pe, pn], abs=1e-6)
+    assert moved.uav[0].position == [0.0, 0.0]  # given locally: it stays
+    # Setting the local position replaces the latlon.
+    local = sc.with_overrides(emitter={"position": [100.0, 200.0]})
+    assert local.emitter.position == [100.0, 200.0] and local.emitter.latlon is None
+
+
 @pytest.mark.parametrize(
     "replace, message",
     [

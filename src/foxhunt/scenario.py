@@ -254,11 +254,27 @@ class Scenario(StrictModel):
         return int(round(self.duration / self.dt))
 
     def with_overrides(self, **sections: dict[str, Any]) -> "Scenario":
-        """A copy with some keys replaced, validated again; e.g. planner={"method": "orbit"}."""
+        """A copy with some keys replaced, validated again; e.g. planner={"method": "orbit"}.
+
+        A point given as `latlon` is held twice in a resolved scenario (as `latlon` and
+        as the local position it gave); it is resolved again from `latlon` (so a new
+        origin or altitude moves it), unless the override sets the local position itself.
+        """
         data = self.model_dump()
         for key, value in sections.items():
             base = data.get(key)
             data[key] = {**base, **value} if isinstance(value, dict) and isinstance(base, dict) else value
+        for name, local in (("emitter", "position"), ("prior", "mean")):
+            table, given = data.get(name), sections.get(name)
+            if isinstance(table, dict) and table.get("latlon") is not None:
+                if isinstance(given, dict) and local in given and "latlon" not in given:
+                    table["latlon"] = None
+                else:
+                    table.pop(local, None)
+        if "uav" not in sections:
+            for u in data.get("uav") or []:
+                if u.get("latlon") is not None:
+                    u.pop("position", None)
         return validate_scenario(data, self.name)
 
     def to_dict(self) -> dict[str, Any]:
