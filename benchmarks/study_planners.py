@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from foxhunt import __version__, io, planners, plots
 from foxhunt.linalg import wrap_angle
@@ -186,17 +185,15 @@ def write_figures(out: Path, problems, results, gaps) -> None:
         panels = {f"{label(p, fc)} (run 0)": results[name, fc, p]["run0"] for p in PLANNERS}
         fig = plots.trajectories_figure(panels, problem.truth, problem.constraints)
         plots.save_figure(fig, out / f"planners_{name}_trajectories.png")
-        fig = Figure(figsize=(11, 4.2), layout="constrained")
-        ax1, ax2 = fig.subplots(1, 2)
-        t = problem.times
         keys = [(c, p) for c in CRITERIA for p in PLANNERS]
-        plots.plot_rmse_vs_bound(
-            ax1, t, {label(p, c): results[name, c, p]["tab"]["rmse"] for c, p in keys if c == fc},
+        fig = plots.rmse_gap_figure(
+            problem.times,
+            {label(p, c): results[name, c, p]["tab"]["rmse"] for c, p in keys if c == fc},
             {label(p, c): results[name, c, p]["tab"]["bound"] for c, p in keys if c == fc},
+            {f"gradient-{c}": gaps[name, c][0] for c in CRITERIA},
+            f"{name}: RMSE and bound, {fc} criterion",
+            f"{name}: per-step gap of gradient to search",
         )
-        ax1.set_title(f"{name}: RMSE and bound, {fc} criterion", fontsize=9)
-        plots.plot_gap_distribution(ax2, {f"gradient-{c}": gaps[name, c][0] for c in CRITERIA})
-        ax2.set_title(f"{name}: per-step gap of gradient to search", fontsize=9)
         plots.save_figure(fig, out / f"planners_{name}_rmse_gap.png")
 
 

@@ -258,3 +258,14 @@ def plot_gap_distribution(ax: Axes, gaps: Mapping[str, np.ndarray], xlabel: str 
     ax.set_ylabel("share of steps")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
+
+
+def rmse_gap_figure(t, rmse, bound, gaps, title_rmse: str, title_gap: str) -> Figure:
+    """RMSE against the bound (left) and the distribution of per-step gaps (right)."""
+    fig = Figure(figsize=(11, 4.2), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    plot_rmse_vs_bound(ax1, t, rmse, bound)
+    ax1.set_title(title_rmse, fontsize=9)
+    plot_gap_distribution(ax2, gaps)
+    ax2.set_title(title_gap, fontsize=9)
+    return fig
