@@ -25,6 +25,15 @@ from foxhunt import cli
 C = 299_792_458.0
 ORIGIN = (47.0, 8.0, 400.0)
 ORIGIN_TOML = "\n[origin]\nlatitude = 47.0\nlongitude = 8.0\naltitude = 400.0\n"
+# A third UAV, inserted before [constraints] by the three-UAV tests.
+THREE_UAVS = """
+[[uav]]
+position = [-1500.0, 2500.0]
+altitude = 900.0
+heading = 10.0
+speed = 35.0
+max_turn_rate = 5.0
+"""
 
 
 def scenario_text(duration: float = 40.0, extra: str = "") -> str:

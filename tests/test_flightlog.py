@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from _flight import (
     ORIGIN,
+    THREE_UAVS,
     SimulatedFlight,
     enu_transformer,
     invoke,
@@ -257,15 +258,6 @@ def test_error_ellipse_axes_and_points_against_eigh():
     cross = d[:, :-1, 0] * d[:, 1:, 1] - d[:, :-1, 1] * d[:, 1:, 0]
     assert np.all(cross > 0)  # counter-clockwise
 
-
-THREE_UAVS = """
-[[uav]]
-position = [-1500.0, 2500.0]
-altitude = 900.0
-heading = 10.0
-speed = 35.0
-max_turn_rate = 5.0
-"""
 
 
 @pytest.fixture(scope="module")

@@ -7,16 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from _flight import SimulatedFlight, enu_transformer, invoke, scenario_text
-
-THREE_UAVS = """
-[[uav]]
-position = [-1500.0, 2500.0]
-altitude = 900.0
-heading = 10.0
-speed = 35.0
-max_turn_rate = 5.0
-"""
+from _flight import THREE_UAVS, SimulatedFlight, enu_transformer, invoke, scenario_text
 
 
 def messages(flight: SimulatedFlight, geodetic: bool = False) -> list[dict]:
@@ -78,8 +69,7 @@ def flight2(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def flight3(tmp_path_factory):
-    extra = THREE_UAVS.replace("[[uav]]", "[[uav]]", 1)
-    text = scenario_text(duration=40.0).replace("[constraints]", extra + "\n[constraints]")
+    text = scenario_text(duration=40.0).replace("[constraints]", THREE_UAVS + "\n[constraints]")
     text = text.replace("# max_separation = 20000.0", "max_separation = 6000.0")
     text = text.replace("# no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
                         "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]")

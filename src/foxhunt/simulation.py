@@ -439,27 +439,6 @@ def concat_trajectories(parts: list[Trajectories]) -> Trajectories:
     return Trajectories(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in vars(parts[0])})
 
 
-def merge_results(parts: list[SimResult]) -> SimResult:
-    """One result from chunks of the same (planner, criterion): sums merged (exactly),
-    run indices, times and (when every part has them) trajectories concatenated."""
-    first = parts[0]
-    if any((p.planner, p.criterion) != (first.planner, first.criterion) for p in parts):
-        raise ValueError("merge_results: the parts are of different configurations")
-    sums = first.sums
-    for p in parts[1:]:
-        sums = sums.merge(p.sums)
-    with_tr = all(p.trajectories is not None for p in parts)
-    return SimResult(
-        planner=first.planner,
-        criterion=first.criterion,
-        run_indices=np.concatenate([p.run_indices for p in parts]),
-        sums=sums,
-        plan_seconds=sum(p.plan_seconds for p in parts),
-        run_seconds=sum(p.run_seconds for p in parts),
-        trajectories=concat_trajectories([p.trajectories for p in parts]) if with_tr else None,
-    )
-
-
 def montecarlo(
     problem: Problem,
     configs: list[tuple[str, str]],
