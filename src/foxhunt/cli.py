@@ -172,24 +172,23 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (v > 0 and np.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return v
+def _float_where(ok, requirement: str):
+    """argparse type: a number for which ok(v) holds, else 'must be <requirement>'."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {requirement}, got {text}")
+        return v
+
+    return parse
 
 
-def _finite_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not np.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
-    return v
+_positive_float = _float_where(lambda v: v > 0 and np.isfinite(v), "a positive number")
+_finite_float = _float_where(np.isfinite, "a finite number")
 
 
 def _add_flight_commands(sub, planners: list[str], crits: list[str]) -> None:
@@ -255,22 +254,19 @@ def _progress_bar(total: int, enabled: bool, desc: str, unit: str = "step"):
                 file=sys.stderr, dynamic_ncols=True)
 
 
-def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None) -> Scenario:
+def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None, estimator=None) -> Scenario:
     upd: dict = {}
     if planner or criterion:
         upd["planner"] = {k: v for k, v in (("method", planner), ("criterion", criterion)) if v}
     if seed is not None:
         upd["seed"] = seed
+    if estimator:
+        upd["estimator"] = {"method": estimator}
     return sc.with_overrides(**upd) if upd else sc
 
 
-def _with_estimator(sc: Scenario, name: str | None) -> Scenario:
-    return sc.with_overrides(estimator={"method": name}) if name else sc
-
-
 def cmd_run(args) -> int:
-    sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, args.seed)
-    sc = _with_estimator(sc, args.estimator)
+    sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, args.seed, args.estimator)
     origin = sc.geodetic_origin()
     if args.qgc_plan and origin is None:
         raise ScenarioError(f"{args.scenario}: --qgc-plan needs an [origin] table (latitude, longitude, altitude)")
@@ -398,7 +394,7 @@ def _save_chunk(writer, problem: Problem, res, origin) -> None:
 def cmd_montecarlo(args) -> int:
     if _backend_missing(args.backend):
         return 2
-    sc = _with_estimator(_with_overrides(load_scenario(args.scenario), seed=args.seed), args.estimator)
+    sc = _with_overrides(load_scenario(args.scenario), seed=args.seed, estimator=args.estimator)
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
     if args.save_runs is not None:
         io.optional_import("pyarrow.parquet", "save", "--save-runs")  # before any work
