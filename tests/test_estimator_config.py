@@ -92,7 +92,7 @@ def test_gate_restarts_a_locked_out_run_from_the_prior():
     s = np.array([[[0.0, 0.0], [2000.0, 0.0]]] * 2)
     z_uav = np.array([1000.0, 1000.0])
     r = 2 * 9.0 * np.eye(1)
-    gate = estimators.Gate.make(0.999, 1, 2, prior_mean, prior_cov, 2)
+    gate = estimators.Gate.make(0.999, 2, prior_mean, prior_cov, 2)
     state = ekf.init(prior_mean, 4.0 * np.eye(2), np.arange(2), 0, params)  # sure of itself
     z_ok = estimators.measurement.predict(state.mean, s, z_uav)
     z = z_ok + np.array([[0.0], [500.0]])  # run 1 disagrees by 500 m, again and again

@@ -9,7 +9,7 @@ state with `mean` and `cov` that the planners use, plus the chi-square gate (`Ga
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -234,19 +234,26 @@ class Gate:
     restarts from the prior and takes in the current measurement ungated.
     """
 
-    threshold: float
+    probability: float | None  # chi-square probability of the gate; None = off
     patience: int
     prior_mean: np.ndarray  # (2,) [m]
     prior_cov: np.ndarray  # (2, 2) [m^2]
     streak: np.ndarray  # (M,) consecutive rejections so far
+    _thresholds: dict = field(default_factory=dict, repr=False)  # measurement size -> threshold
 
     @classmethod
-    def make(cls, probability: float | None, dim: int, patience: int, prior_mean, prior_cov, runs: int) -> "Gate":
-        return cls(gate_threshold(probability, dim), patience, prior_mean, prior_cov, np.zeros(runs, dtype=int))
+    def make(cls, probability: float | None, patience: int, prior_mean, prior_cov, runs: int) -> "Gate":
+        return cls(probability, patience, prior_mean, prior_cov, np.zeros(runs, dtype=int))
+
+    def threshold(self, dim: int) -> float:
+        """gate_threshold for dim range differences (flight data may have fewer than N - 1)."""
+        if dim not in self._thresholds:
+            self._thresholds[dim] = gate_threshold(self.probability, dim)
+        return self._thresholds[dim]
 
     def update(self, est: Estimator, state, z, s, z_uav, z_e, r, params):
         """gated_update with the restart; returns (state, Update, nis, rejected, restarted) (M,)."""
-        new, upd, nis, rejected = gated_update(est, state, z, s, z_uav, z_e, r, params, self.threshold)
+        new, upd, nis, rejected = gated_update(est, state, z, s, z_uav, z_e, r, params, self.threshold(z.shape[-1]))
         self.streak = np.where(rejected, self.streak + 1, 0)
         restarted = np.zeros_like(rejected)
         if self.patience > 0 and np.any(self.streak >= self.patience):

@@ -205,15 +205,14 @@ def locate(
     filt, params = estimators.get_estimator(estimator), params or estimators.Params()
     prior_mean, prior_cov = np.asarray(prior_mean, dtype=float), np.asarray(prior_cov, dtype=float)
     state = filt.init(prior_mean, prior_cov, np.array([0]), seed, params)
-    gating = estimators.Gate.make(gate, 1, gate_patience, prior_mean, prior_cov, 1)
+    gating = estimators.Gate.make(gate, gate_patience, prior_mean, prior_cov, 1)
     geo: dict[int, list] = {}
     for e in log.emissions:
         x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
         s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
-        zmeas = (c * (e.toa[0] - e.toa[1:]))[None]  # (1, n-1)
+        zmeas = measurement.toa_differences(e.toa, c)[None]  # (1, n-1)
         r = measurement.noise_covariance(len(e.uav), sigma_toa, c)
         state = filt.predict(state, process_noise, params)
-        gating.threshold = estimators.gate_threshold(gate, len(e.uav) - 1)
         state = gating.update(filt, state, zmeas, s, z, emitter_altitude, r, params)[0]
         for j, uid in enumerate(e.uav):
             geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))

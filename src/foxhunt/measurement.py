@@ -79,3 +79,12 @@ def measure(r_true: np.ndarray, toa_noise: np.ndarray, c: float = SPEED_OF_LIGHT
     r_true (M, N) [m], toa_noise (M, N) [s] -> z (M, N-1) [m].
     """
     return range_differences(r_true) + c * (toa_noise[..., :1] - toa_noise[..., 1:])
+
+
+def toa_differences(toa: np.ndarray, c: float = SPEED_OF_LIGHT) -> np.ndarray:
+    """Range differences from recorded TOAs: z_j = c (t^1 - t^j), the first TOA the reference.
+
+    toa (..., n) [s], any common epoch -> z (..., n-1) [m].
+    """
+    toa = np.asarray(toa, dtype=float)
+    return c * (toa[..., :1] - toa[..., 1:])

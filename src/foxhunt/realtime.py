@@ -71,7 +71,7 @@ class PlanEngine:
         self.filt, self.params = estimators.get_estimator(problem.estimator), problem.estimator_params
         self.state = self.filt.init(problem.prior_mean, problem.prior_cov, np.array([run_index]), problem.seed,
                                     self.params)  # fmt: skip  # the predicted state for the next update
-        self.gate = estimators.Gate.make(problem.gate, problem.n_uav - 1, problem.gate_patience,
+        self.gate = estimators.Gate.make(problem.gate, problem.gate_patience,
                                          problem.prior_mean, problem.prior_cov, 1)  # fmt: skip
         self.k = 0  # messages answered
         self.ctx: planners.PlanContext | None = None
@@ -157,9 +157,8 @@ class PlanEngine:
         state, gate_flags = self.state, []
         if toa is not None:
             have = np.flatnonzero(np.isfinite(toa))  # the lowest id present is the reference
-            z = (c * (toa[have[0]] - toa[have[1:]]))[None]
+            z = measurement.toa_differences(toa[have], c)[None]
             r = measurement.noise_covariance(len(have), pb.sigma_toa, c)
-            self.gate.threshold = estimators.gate_threshold(pb.gate, len(have) - 1)
             state, _, _, rejected, restarted = self.gate.update(
                 self.filt, state, z, s[None, have], alt[have], pb.emitter_altitude, r, self.params
             )

@@ -273,7 +273,7 @@ def simulate(
         noise = noise + outlier_delays(problem, run_indices)
     truth = np.broadcast_to(problem.truth, (m, 2))
     filt, fparams = estimators.get_estimator(problem.estimator), problem.estimator_params
-    gate = estimators.Gate.make(problem.gate, n - 1, problem.gate_patience, problem.prior_mean, problem.prior_cov, m)
+    gate = estimators.Gate.make(problem.gate, problem.gate_patience, problem.prior_mean, problem.prior_cov, m)
     state = filt.init(problem.prior_mean, problem.prior_cov, run_indices, problem.seed, fparams)
     est, cov = state.mean, state.cov
     s = np.broadcast_to(problem.positions0, (m, n, 2)).copy()
