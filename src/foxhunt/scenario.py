@@ -256,25 +256,20 @@ class Scenario(StrictModel):
     def with_overrides(self, **sections: dict[str, Any]) -> "Scenario":
         """A copy with some keys replaced, validated again; e.g. planner={"method": "orbit"}.
 
-        A point given as `latlon` is held twice in a resolved scenario (as `latlon` and
-        as the local position it gave); it is resolved again from `latlon` (so a new
-        origin or altitude moves it), unless the override sets the local position itself.
+        Points given as `latlon` are resolved again (see one_source_per_point): a new
+        origin or altitude moves them; a local position set by the override wins.
         """
         data = self.model_dump()
+        touched: set[tuple[int, Any]] = set()
         for key, value in sections.items():
             base = data.get(key)
             data[key] = {**base, **value} if isinstance(value, dict) and isinstance(base, dict) else value
-        for name, local in (("emitter", "position"), ("prior", "mean")):
-            table, given = data.get(name), sections.get(name)
-            if isinstance(table, dict) and table.get("latlon") is not None:
-                if isinstance(given, dict) and local in given and "latlon" not in given:
-                    table["latlon"] = None
-                else:
-                    table.pop(local, None)
-        if "uav" not in sections:
-            for u in data.get("uav") or []:
-                if u.get("latlon") is not None:
-                    u.pop("position", None)
+            tables = data[key] if isinstance(data[key], list) else [data[key]]  # [[uav]] given whole
+            given = [value] if isinstance(value, dict) else value if isinstance(value, list) else []
+            for table, keys in zip(tables, given):
+                if isinstance(table, dict) and isinstance(keys, dict):
+                    touched.update((id(table), k) for k in keys)
+        one_source_per_point(data, touched)
         return validate_scenario(data, self.name)
 
     def to_dict(self) -> dict[str, Any]:
@@ -283,6 +278,25 @@ class Scenario(StrictModel):
 
 
 BUILTIN = ("default", "tight", "three_uav")
+
+
+def one_source_per_point(data: dict[str, Any], touched: set[tuple[int, Any]]) -> None:
+    """Make a resolved scenario's points resolvable again after overrides, in place.
+
+    A resolved scenario holds a point given as `latlon` twice: as `latlon` and as the local
+    `position` (`mean` for the prior) it resolved to. After an override the two may disagree
+    (a new origin or altitude, or one of them set): the local one wins where it was just set
+    (`(id(table), key)` in touched), else `latlon`; the other is dropped, so that validation
+    resolves the point again.
+    """
+    uavs = data.get("uav") if isinstance(data.get("uav"), list) else []
+    for table, local in ((data.get("emitter"), "position"), (data.get("prior"), "mean"), *((u, "position") for u in uavs)):
+        if not isinstance(table, dict) or table.get("latlon") is None:
+            continue
+        if (id(table), local) in touched:
+            table["latlon"] = None
+        else:
+            table.pop(local, None)
 
 
 def _resolve_latlon(data: Any) -> Any:

@@ -50,7 +50,15 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from . import __version__, io, metrics, plots
-from .scenario import Scenario, ScenarioError, StrictModel, format_error, load_scenario, validate_scenario
+from .scenario import (
+    Scenario,
+    ScenarioError,
+    StrictModel,
+    format_error,
+    load_scenario,
+    one_source_per_point,
+    validate_scenario,
+)
 from .simulation import Problem, SimResult, configurations, label, run_chunks, simulate, summarize
 
 RMSE_THRESHOLD = 50.0  # m, for the "first time the RMSE is below" column
@@ -162,23 +170,8 @@ def apply_override(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]
 
     touched: set[tuple[int, Any]] = set()
     put(data, _path(key), "")
-    _one_source_per_point(data, touched)
+    one_source_per_point(data, touched)
     return data
-
-
-def _one_source_per_point(data: dict[str, Any], touched: set[tuple[int, Any]]) -> None:
-    """A resolved scenario holds a point given as `latlon` twice: as `latlon` and as the local
-    `position` (`mean` for the prior) it resolved to. After an override the two may disagree
-    (a new origin or altitude, or one of them set): the one just set wins, else `latlon`, and
-    the other is dropped so that validation resolves it again."""
-    uavs = data.get("uav") if isinstance(data.get("uav"), list) else []
-    for table, local in ((data.get("emitter"), "position"), (data.get("prior"), "mean"), *((u, "position") for u in uavs)):
-        if not isinstance(table, dict) or table.get("latlon") is None:
-            continue
-        if (id(table), local) in touched:
-            table["latlon"] = None
-        else:
-            table.pop(local, None)
 
 
 def _validated(data: dict[str, Any], origin: str) -> Scenario:
