@@ -4,7 +4,7 @@
 one step of `simulation.simulate` does, in the order a flight sees it: the UAVs
 report where they are (s_k, psi_k) with the TOAs they measured there; the scenario's
 estimator (`[estimator] method`, the EKF by default, with its gate) updates with
-z_k = c (toa_ref - toa_j) (from P^- of the previous message, or the prior on the first one); then the registered planner and `motion.steer` choose
+z_k = c (toa_ref - toa_j) (from P^- of the previous message, or the prior on the first one); then the registered planner and `motion.steer` (via `simulation.plan_step`, as in simulate) choose
 the next headings psi_{k+1} from (p_hat_k, P_k + Q, s_k, psi_k), and the next
 waypoints s_{k+1} = s_k + v T [cos psi_{k+1}, sin psi_{k+1}]. Fed the positions,
 headings and TOAs of a simulated run, it reproduces that run.
@@ -38,9 +38,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from . import criteria, estimators, geodesy, measurement, motion, planners
+from . import criteria, estimators, geodesy, measurement, planners
 from .linalg import error_ellipse_axes
-from .simulation import Problem
+from .simulation import Problem, plan_context, plan_step
 
 
 class MessageError(ValueError):
@@ -166,16 +166,10 @@ class PlanEngine:
         est, cov = state.mean, state.cov
 
         s1, psi1 = s[None], psi[None]
-        ctx = self.ctx or planners.PlanContext(
-            fleet=pb.fleet, constraints=pb.constraints, criterion=self.criterion, noise_cov=pb.noise_cov,
-            emitter_altitude=pb.emitter_altitude, prior_mean=pb.prior_mean[None], initial_headings=psi1.copy(),
-            options=pb.planner_options, process_noise=pb.process_noise,
-        )
-        pred = self.filt.predict(state, pb.process_noise, self.params)
-        p_hat, cov_prior = pred.mean, pred.cov  # what the planner sees, as in simulate
-        desired = self.plan.fn(planners.PlanState(self.k + 1, p_hat, cov_prior, s1, psi1), ctx)
-        psi_next, infeasible = motion.steer(desired, psi1, s1, p_hat, pb.fleet, pb.constraints)
-        s_next = motion.advance(s1, psi_next, pb.fleet.step_length)
+        ctx = self.ctx or plan_context(pb, self.criterion, psi1)
+        pred, psi_next, s_next, infeasible, _ = plan_step(pb, self.plan, ctx, self.filt, self.params, state,
+                                                          self.k + 1, s1, psi1)  # fmt: skip
+        p_hat, cov_prior = pred.mean, pred.cov  # what the planner saw, as in simulate
         crit = criteria.criterion_value(
             self.criterion, cov_prior, p_hat, s_next, pb.fleet.altitude, pb.emitter_altitude, pb.noise_cov
         )

@@ -264,8 +264,7 @@ def simulate(
     plan = planners.get_planner(planner)
     criteria.get_criterion(criterion)
     m, n, kk = len(run_indices), problem.n_uav, problem.steps
-    fleet, cons = problem.fleet, problem.constraints
-    alt, z_e, r, c = fleet.altitude, problem.emitter_altitude, problem.noise_cov, problem.c
+    alt, z_e, r, c = problem.fleet.altitude, problem.emitter_altitude, problem.noise_cov, problem.c
     r_inv = np.linalg.inv(r)
 
     noise = toa_noise(problem, run_indices)
@@ -279,17 +278,7 @@ def simulate(
     s = np.broadcast_to(problem.positions0, (m, n, 2)).copy()
     psi = np.broadcast_to(problem.headings0, (m, n)).copy()
     info = np.broadcast_to(inv2(problem.prior_cov), (m, 2, 2)).copy()
-    ctx = planners.PlanContext(
-        fleet=fleet,
-        constraints=cons,
-        criterion=criterion,
-        noise_cov=r,
-        emitter_altitude=z_e,
-        prior_mean=np.broadcast_to(problem.prior_mean, (m, 2)),
-        initial_headings=psi.copy(),
-        options=problem.planner_options,
-        process_noise=problem.process_noise,
-    )
+    ctx = plan_context(problem, criterion, psi)
 
     sums = metrics.MetricSums.zeros(kk, runs=m)
     sums.add(0, est, cov, truth, info)
@@ -312,12 +301,9 @@ def simulate(
 
     plan_seconds = 0.0
     for k in range(1, kk + 1):
-        state = filt.predict(state, problem.process_noise, fparams)
+        state, psi, s, infeasible, seconds = plan_step(problem, plan, ctx, filt, fparams, state, k, s, psi)
         est, cov_prior = state.mean, state.cov
-        t0 = time.perf_counter()
-        desired = plan.fn(planners.PlanState(k, est, cov_prior, s, psi), ctx)
-        psi, s, infeasible = motion.steer_and_advance(desired, psi, s, est, fleet, cons)
-        plan_seconds += time.perf_counter() - t0
+        plan_seconds += seconds
         if tr is not None:  # only recorded, so only computed when kept
             tr.criterion[:, k] = criteria.criterion_value(criterion, cov_prior, est, s, alt, z_e, r)
 
@@ -350,6 +336,37 @@ def simulate(
         run_seconds=time.perf_counter() - t_start,
         trajectories=tr,
     )
+
+
+def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray) -> planners.PlanContext:
+    """What the planner sees fixed over a run, for the runs of initial_headings (M, N) [rad]."""
+    return planners.PlanContext(
+        fleet=problem.fleet,
+        constraints=problem.constraints,
+        criterion=criterion,
+        noise_cov=problem.noise_cov,
+        emitter_altitude=problem.emitter_altitude,
+        prior_mean=np.broadcast_to(problem.prior_mean, (len(initial_headings), 2)),
+        initial_headings=initial_headings.copy(),
+        options=problem.planner_options,
+        process_noise=problem.process_noise,
+    )
+
+
+def plan_step(problem: Problem, plan: planners.Planner, ctx: planners.PlanContext, filt, params, state, k: int,
+              s: np.ndarray, psi: np.ndarray):  # fmt: skip
+    """The planning half of step k (shared by simulate and the real-time engine).
+
+    P^- = the estimator's prediction of state; the planner's desired headings from
+    (p_hat_{k-1}, P^-, s_{k-1}, psi_{k-1}), steered onto the turn arcs and the constraints,
+    and the UAVs moved. s (M, N, 2) [m], psi (M, N) [rad]. Returns (the predicted state,
+    psi_k (M, N), s_k (M, N, 2), infeasible (M,), wall seconds of planning and steering).
+    """
+    pred = filt.predict(state, problem.process_noise, params)
+    t0 = time.perf_counter()
+    desired = plan.fn(planners.PlanState(k, pred.mean, pred.cov, s, psi), ctx)
+    psi, s, infeasible = motion.steer_and_advance(desired, psi, s, pred.mean, problem.fleet, problem.constraints)
+    return pred, psi, s, infeasible, time.perf_counter() - t0
 
 
 NUMBA_SLICE = 8192  # runs per call of the compiled loop
