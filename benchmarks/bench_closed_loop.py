@@ -35,10 +35,10 @@ import time
 
 import numpy as np
 
-from foxhunt import fastloop, motion
-from foxhunt.metrics import MetricSums
+from foxhunt.planning import motion
 from foxhunt.scenario import load_scenario
-from foxhunt.simulation import Problem, simulate, toa_noise
+from foxhunt.sim import Problem, fastloop, simulate, toa_noise
+from foxhunt.sim.metrics import MetricSums
 
 PLANNER, CRITERION = "gradient", "D"
 

@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
-from foxhunt import metrics
 from foxhunt.linalg import trace
+from foxhunt.sim import metrics
 
 STEPS, REPEATS = 100, 7
 

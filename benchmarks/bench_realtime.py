@@ -19,10 +19,11 @@ import time
 
 import numpy as np
 
-from foxhunt import geodesy, realtime
-from foxhunt.measurement import slant_ranges
+from foxhunt import geodesy
+from foxhunt.flight import realtime
+from foxhunt.models.tdoa import slant_ranges
 from foxhunt.scenario import load_scenario
-from foxhunt.simulation import Problem, simulate, toa_noise
+from foxhunt.sim import Problem, simulate, toa_noise
 
 
 def flight_messages(problem: Problem, tr) -> list[str]:

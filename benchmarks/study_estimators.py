@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from foxhunt import estimators, io, metrics, plots
+from foxhunt import estimators
+from foxhunt.outputs import files, plots
 from foxhunt.scenario import load_scenario
-from foxhunt.simulation import Problem, simulate
+from foxhunt.sim import Problem, metrics, simulate
 
 ESTIMATORS = ["ekf", "iekf", "ukf", "pf"]
 RATIO_TARGET, FROM_STEP = 1.2, 100  # RMSE within 1.2x the bound from step 100 on
@@ -247,7 +248,7 @@ def write_doc(path, rows, clean, outl, interval, runs, elapsed, outlier_names) -
         "is made for; both readings are given.",
         "",
     ]
-    io.atomic_write(path, lambda f: f.write("\n".join(lines)))
+    files.atomic_write(path, lambda f: f.write("\n".join(lines)))
 
 
 if __name__ == "__main__":

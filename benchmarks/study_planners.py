@@ -20,11 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from foxhunt import __version__, io, planners, plots
+from foxhunt import __version__
 from foxhunt.linalg import wrap_angle
-from foxhunt.metrics import first_time_key
+from foxhunt.outputs import files, plots
+from foxhunt.planning import planners
 from foxhunt.scenario import load_scenario
-from foxhunt.simulation import Problem, label, simulate, summarize
+from foxhunt.sim import Problem, label, simulate, summarize
+from foxhunt.sim.metrics import first_time_key
 
 SCENARIOS = ("default", "tight", "three_uav")
 PLANNERS = ("gradient", "search", "horizon")
@@ -74,7 +76,7 @@ def search_values(problem, criterion, st, points=None) -> np.ndarray:
 
 
 def prior_values(problem, criterion, st) -> np.ndarray:
-    from foxhunt.criteria import get_criterion
+    from foxhunt.planning.criteria import get_criterion
 
     return get_criterion(criterion)(st.cov_prior)[0]
 
@@ -169,7 +171,7 @@ def main() -> None:
             print(f"{name} horizon-{crit} H = {h}: {time.perf_counter() - t0:.1f} s", flush=True)
     runtime = time.perf_counter() - t_start
     write_figures(args.out, problems, results, gaps)
-    io.atomic_write(args.out / "planners.md", lambda f: f.write(report(args.runs, problems, results, gaps, grids, lengths, objective, runtime)))
+    files.atomic_write(args.out / "planners.md", lambda f: f.write(report(args.runs, problems, results, gaps, grids, lengths, objective, runtime)))
     print(f"docs/planners.md and figures -> {args.out}/ in {time.perf_counter() - t_start:.0f} s")
 
 

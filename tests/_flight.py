@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from pyproj import Transformer
 
-from foxhunt import cli
+from foxhunt.apps import cli
 
 C = 299_792_458.0
 ORIGIN = (47.0, 8.0, 400.0)

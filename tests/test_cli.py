@@ -9,17 +9,16 @@ import math
 import re
 import subprocess
 import sys
-import tomllib
-from importlib import metadata, resources
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import foxhunt
-from foxhunt import cli
+from foxhunt.apps import cli
 from foxhunt.scenario import load_scenario
-from foxhunt.simulation import Problem, simulate, toa_noise
+from foxhunt.sim import Problem, simulate, toa_noise
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 TRAJECTORY_HEADER_2 = [
@@ -467,9 +466,10 @@ def test_python_dash_m_foxhunt_bad_input_exit_code(tmp_path):
     assert len(proc.stderr.splitlines()) == 1 and "Traceback" not in proc.stderr
 
 
-def test_console_script_is_declared():
-    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
-    data = tomllib.loads(pyproject.read_text(encoding="utf-8"))
-    assert data["project"]["scripts"]["foxhunt"] == "foxhunt.cli:main"
-    eps = metadata.entry_points(group="console_scripts", name="foxhunt")
-    assert [ep.value for ep in eps] == ["foxhunt.cli:main"]
+def test_installed_console_script_runs_the_cli():
+    """The `foxhunt` executable the install put beside this Python answers like the module."""
+    exe = Path(sys.executable).with_name("foxhunt")
+    proc = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"foxhunt {foxhunt.__version__}"
+    bad = subprocess.run([str(exe), "run", "no_such_scenario"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "no_such_scenario" in bad.stderr and "Traceback" not in bad.stderr

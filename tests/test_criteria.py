@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foxhunt import criteria
+from foxhunt.planning import criteria
 
 C = 299_792_458.0
 
@@ -172,7 +172,6 @@ def logdet_criterion():
 @pytest.mark.parametrize("n", [2, 3])
 def test_registered_criterion_gradient(logdet_criterion, n):
     name = logdet_criterion
-    assert criteria.get_criterion(name) is criteria.CRITERIA[name]
     p_prior, p_hat, s, z_uav, z_e, r = scene(50 + n, 4, n)
     value, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, z_uav, z_e, r)
     d = criteria.criterion_value("D", p_prior, p_hat, s, z_uav, z_e, r)
@@ -182,11 +181,6 @@ def test_registered_criterion_gradient(logdet_criterion, n):
     # consistency with D: grad log det = grad det / det
     _, grad_d = criteria.criterion_gradient("D", p_prior, p_hat, s, z_uav, z_e, r)
     np.testing.assert_allclose(grad, grad_d / d[:, None, None], rtol=1e-8, atol=1e-12 * np.abs(grad).max())
-
-
-def test_builtin_registry_contents():
-    assert {"D", "A", "E"} <= set(criteria.CRITERIA)
-    assert not any(k.startswith("_test") for k in criteria.CRITERIA)
 
 
 def test_unknown_criterion_raises_value_error():

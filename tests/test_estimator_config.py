@@ -9,7 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from foxhunt import cli, estimators, scenario, simulation
+from foxhunt import estimators, scenario, sim
+from foxhunt.apps import cli
+from foxhunt.models import tdoa
 
 BASE = scenario.load_scenario("default").model_dump()
 TEXT = (scenario.resources.files("foxhunt") / "scenarios/default.toml").read_text(encoding="utf-8")
@@ -75,7 +77,7 @@ def test_good_estimator_keys_reach_the_problem(tmp_path):
     text = text.replace("sigma_toa = 1e-8", "sigma_toa = 1e-8\noutlier_fraction = 0.1\noutlier_delay = 1e-6")
     path = tmp_path / "good.toml"
     path.write_text(text, encoding="utf-8")
-    pr = simulation.Problem.from_scenario(scenario.load_scenario(path))
+    pr = sim.Problem.from_scenario(scenario.load_scenario(path))
     assert pr.estimator == "ukf" and pr.gate == 0.99 and pr.gate_patience == 3
     assert pr.estimator_params == estimators.Params(iterations=4, tolerance=0.01, alpha=0.5, beta=1.0, kappa=0.0,
                                                     particles=64, ess_threshold=0.3)  # fmt: skip
@@ -94,7 +96,7 @@ def test_gate_restarts_a_locked_out_run_from_the_prior():
     r = 2 * 9.0 * np.eye(1)
     gate = estimators.Gate.make(0.999, 2, prior_mean, prior_cov, 2)
     state = ekf.init(prior_mean, 4.0 * np.eye(2), np.arange(2), 0, params)  # sure of itself
-    z_ok = estimators.measurement.predict(state.mean, s, z_uav)
+    z_ok = tdoa.predict(state.mean, s, z_uav)
     z = z_ok + np.array([[0.0], [500.0]])  # run 1 disagrees by 500 m, again and again
     state, _, _, rej, res = gate.update(ekf, state, z, s, z_uav, 0.0, r, params)
     assert list(rej) == [False, True] and not res.any()
@@ -115,7 +117,7 @@ def test_run_and_montecarlo_report_rejections(tmp_path):
     code, _, err = invoke(["run", str(path), "--out", str(tmp_path / "r"), "--run-index", "2"])
     assert code == 0, err
     summary = json.loads((tmp_path / "r" / "summary.json").read_text(encoding="utf-8"))
-    tr = simulation.simulate(simulation.Problem.from_scenario(scenario.load_scenario(path)), "gradient", "D", [2]).trajectories
+    tr = sim.simulate(sim.Problem.from_scenario(scenario.load_scenario(path)), "gradient", "D", [2]).trajectories
     assert summary["rejected_steps"] == int(tr.rejected.sum()) > 0 and summary["estimator"] == "ukf"
     lines = (tmp_path / "r" / "trajectory.csv").read_text(encoding="utf-8").splitlines()
     flags = [line.rsplit(",", 1)[1] for line in lines[1:]]
@@ -123,7 +125,7 @@ def test_run_and_montecarlo_report_rejections(tmp_path):
     code, _, err = invoke(["montecarlo", str(path), "--runs", "4", "--no-progress", "--out", str(tmp_path / "m")])
     assert code == 0, err
     s = json.loads((tmp_path / "m" / "summary.json").read_text(encoding="utf-8"))["configs"][0]
-    res = simulation.simulate(simulation.Problem.from_scenario(scenario.load_scenario(path)), "gradient", "D", range(4))
+    res = sim.simulate(sim.Problem.from_scenario(scenario.load_scenario(path)), "gradient", "D", range(4))
     assert s["rejected_run_steps"] == int(res.sums.rejected.sum()) > 0
     rows = (tmp_path / "m" / "gradient-D" / "metrics.csv").read_text(encoding="utf-8").splitlines()
     assert rows[0].split(",")[-1] == "rejected"
@@ -135,8 +137,8 @@ def test_estimator_option_overrides_the_scenario(tmp_path):
     assert code == 0, err
     summary = json.loads((tmp_path / "r" / "summary.json").read_text(encoding="utf-8"))
     assert summary["estimator"] == "iekf" and summary["scenario"]["estimator"]["method"] == "iekf"
-    pr = simulation.Problem.from_scenario(scenario.load_scenario("default").with_overrides(estimator={"method": "iekf"}))
-    tr = simulation.simulate(pr, "gradient", "D", [0]).trajectories
+    pr = sim.Problem.from_scenario(scenario.load_scenario("default").with_overrides(estimator={"method": "iekf"}))
+    tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
     assert summary["final_error"] == float(np.linalg.norm(tr.est[0, -1] - pr.truth))
     code, _, err = invoke(["montecarlo", "default", "--runs", "2", "--estimator", "kalman"])
     assert code == 2 and "--estimator" in err and "Traceback" not in err

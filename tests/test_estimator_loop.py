@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from foxhunt import criteria, estimators, planners, scenario, simulation
+from foxhunt import estimators, scenario, sim
+from foxhunt.planning import criteria, planners
 
 BASE = scenario.load_scenario("default").model_dump()
 
@@ -16,7 +17,7 @@ def make_problem(duration=6.0, estimator=None, measurement=None, **top):
     d = {**BASE, "duration": duration, **top}
     d["estimator"] = {**BASE["estimator"], "process_noise": 1.0, "particles": 200, **(estimator or {})}
     d["measurement"] = {**BASE["measurement"], **(measurement or {})}
-    return simulation.Problem.from_scenario(scenario.validate_scenario(d))
+    return sim.Problem.from_scenario(scenario.validate_scenario(d))
 
 
 @pytest.mark.parametrize("method", sorted(estimators.ESTIMATORS))
@@ -32,7 +33,7 @@ def test_planner_receives_the_estimators_own_covariance(monkeypatch, planner, me
 
     monkeypatch.setitem(planners.PLANNERS, planner, planners.Planner(planner, spy, orig.uses_criterion))
     runs = np.array([0, 1, 2])
-    tr = simulation.simulate(pr, planner, "A", runs).trajectories
+    tr = sim.simulate(pr, planner, "A", runs).trajectories
     assert [k for k, _, _ in seen] == list(range(1, pr.steps + 1))
 
     # the estimator on its own, fed the recorded positions and measurements
@@ -56,7 +57,7 @@ def test_planner_receives_the_estimators_own_covariance(monkeypatch, planner, me
 
 def test_estimators_differ_in_the_loop():
     # the dispatch is real: the same noise gives different estimates per estimator
-    finals = {m: simulation.simulate(make_problem(20.0, {"method": m}), "gradient", "D", [0]).trajectories.est[0, -1]
+    finals = {m: sim.simulate(make_problem(20.0, {"method": m}), "gradient", "D", [0]).trajectories.est[0, -1]
               for m in estimators.ESTIMATORS}  # fmt: skip
     vals = list(finals.values())
     assert all(not np.array_equal(a, b) for i, a in enumerate(vals) for b in vals[i + 1 :])
@@ -64,9 +65,9 @@ def test_estimators_differ_in_the_loop():
 
 def test_pf_in_the_loop_is_the_same_alone_and_in_a_batch():
     pr = make_problem(15.0, {"method": "pf"})
-    batch = simulation.simulate(pr, "gradient", "D", [0, 1, 2, 3]).trajectories
+    batch = sim.simulate(pr, "gradient", "D", [0, 1, 2, 3]).trajectories
     for j, m in enumerate([3, 1]):
-        one = simulation.simulate(pr, "gradient", "D", [m]).trajectories
+        one = sim.simulate(pr, "gradient", "D", [m]).trajectories
         assert np.array_equal(one.est[0], batch.est[m]) and np.array_equal(one.cov[0], batch.cov[m])
         assert np.array_equal(one.positions[0], batch.positions[m])
 
@@ -78,15 +79,15 @@ def test_outlier_draws_have_the_configured_fraction_and_leave_the_clean_noise_al
     delay = 300.0 / 299_792_458.0
     pr = make_problem(300.0, measurement={"outlier_fraction": 0.05, "outlier_delay": delay})
     runs = np.arange(40)
-    d = simulation.outlier_delays(pr, runs)
+    d = sim.outlier_delays(pr, runs)
     assert d.shape == (40, 300, 2) and set(np.unique(d)) == {0.0, delay}
     late = (d > 0).mean()
     # 24 000 Bernoulli(0.05) draws: sd sqrt(0.05 * 0.95 / 24000) = 0.0014, bound 5 sd
     assert abs(late - 0.05) < 5 * math.sqrt(0.05 * 0.95 / d.size), late
     # independent of the TOA noise and per run: run 7 alone equals run 7 in the batch
-    np.testing.assert_array_equal(simulation.outlier_delays(pr, [7])[0], d[7])
+    np.testing.assert_array_equal(sim.outlier_delays(pr, [7])[0], d[7])
     clean = make_problem(300.0)
-    np.testing.assert_array_equal(simulation.toa_noise(pr, runs), simulation.toa_noise(clean, runs))
+    np.testing.assert_array_equal(sim.toa_noise(pr, runs), sim.toa_noise(clean, runs))
 
 
 def test_outliers_shift_the_measured_range_differences_by_c_times_the_delay():
@@ -95,9 +96,9 @@ def test_outliers_shift_the_measured_range_differences_by_c_times_the_delay():
     clean = make_problem(60.0)
     runs = [0, 1, 2]
     # `straight` flies the same path whatever the estimate, so z differs only by the outliers
-    zd = simulation.simulate(dirty, "straight", "D", runs).trajectories.z[:, 1:, 0]
-    zc = simulation.simulate(clean, "straight", "D", runs).trajectories.z[:, 1:, 0]
-    d = simulation.outlier_delays(dirty, runs)
+    zd = sim.simulate(dirty, "straight", "D", runs).trajectories.z[:, 1:, 0]
+    zc = sim.simulate(clean, "straight", "D", runs).trajectories.z[:, 1:, 0]
+    d = sim.outlier_delays(dirty, runs)
     want = dirty.c * (d[..., 0] - d[..., 1])  # late at UAV 1: +300 m; at UAV 2: -300 m
     np.testing.assert_allclose(zd - zc, want, atol=1e-6)
     assert np.count_nonzero(want) > 10
@@ -109,9 +110,9 @@ def test_gate_rejects_the_outliers_and_little_else(method):
     pr = make_problem(200.0, {"method": method, "gate": 0.999, "process_noise": 0.0},
                       {"outlier_fraction": 0.05, "outlier_delay": delay})  # fmt: skip
     runs = np.arange(10)
-    res = simulation.simulate(pr, "gradient", "D", runs)
+    res = sim.simulate(pr, "gradient", "D", runs)
     tr = res.trajectories
-    d = simulation.outlier_delays(pr, runs)
+    d = sim.outlier_delays(pr, runs)
     bad = (d[..., 0] != d[..., 1])  # one of the two TOAs late: z is off by 300 m (100 sd)
     rejected = tr.rejected[:, 1:]
     # from step 20 on the filter's innovation sd is a few metres: every 300 m outlier is caught

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from foxhunt import estimators, measurement
+from foxhunt import estimators
+from foxhunt.models import tdoa
 
 C = 299_792_458.0
 
@@ -160,7 +161,7 @@ def test_predict_then_update_leaves_mean_to_the_update():
     cov = estimators.ekf_predict(np.diag([1e6, 2e6])[None], np.diag([100.0, 50.0]))
     s = np.array([[[0.0, 0.0], [2000.0, 0.0]]])
     z_uav = np.array([1000.0, 1000.0])
-    z = measurement.predict(mean, s, z_uav, 0.0)
+    z = tdoa.predict(mean, s, z_uav, 0.0)
     upd = estimators.ekf_update(mean, cov, z, s, z_uav, 0.0, ref_r(2, 1e-8))
     np.testing.assert_allclose(upd.mean, mean, rtol=0, atol=1e-9)
     assert np.trace(upd.cov[0]) < np.trace(cov[0])
@@ -188,7 +189,7 @@ def _innovation_statistics(n: int, seed: int, m_runs: int = 2000, steps: int = 2
     prior_mean = np.array([6000.0, 8000.0])
     prior_cov = np.diag([50.0**2, 50.0**2])  # small prior: the linearization error is negligible
     truth = prior_mean + rng.standard_normal((m_runs, 2)) @ np.linalg.cholesky(prior_cov).T
-    r = measurement.noise_covariance(n, sigma_toa)
+    r = tdoa.noise_covariance(n, sigma_toa)
     start = np.array([[0.0, 0.0], [2000.0, 0.0], [-2000.0, 1000.0]])[:n]
     velocity = 40.0 * np.array([[0.0, 1.0], [0.0, 1.0], [1.0, 0.0]])[:n]
     mean = np.broadcast_to(prior_mean, (m_runs, 2)).copy()
@@ -197,9 +198,9 @@ def _innovation_statistics(n: int, seed: int, m_runs: int = 2000, steps: int = 2
     nu_norm = np.empty((steps, m_runs))
     for k in range(steps):
         s = np.broadcast_to(start + (k + 1) * 10.0 * velocity, (m_runs, n, 2))  # 10 s steps
-        r_true = measurement.slant_ranges(truth, s, z_uav, z_e)
+        r_true = tdoa.slant_ranges(truth, s, z_uav, z_e)
         toa_noise = rng.normal(0.0, sigma_toa, size=(m_runs, n))  # per UAV, independent
-        z = measurement.measure(r_true, toa_noise)
+        z = tdoa.measure(r_true, toa_noise)
         cov = estimators.ekf_predict(cov)
         upd = estimators.ekf_update(mean, cov, z, s, z_uav, z_e, r)
         mean, cov = upd.mean, upd.cov

@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
-from _flight import ORIGIN, enu_transformer, invoke, read_rows, scenario_text
 
-from foxhunt.io import trajectory_columns
+from _flight import ORIGIN, enu_transformer, invoke, read_rows, scenario_text
+from foxhunt.outputs.files import trajectory_columns
 
 NO_FLY = "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]"
 AREA = "area = [[-5000.0, -5000.0], [20000.0, 20000.0]]"

@@ -11,7 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foxhunt import estimators, linalg, measurement, metrics, motion, scenario, simulation
+from foxhunt import estimators, linalg, scenario, sim
+from foxhunt.models import tdoa
+from foxhunt.planning import motion
+from foxhunt.sim import metrics
 
 
 def spd2(rng, batch, scale):
@@ -88,7 +91,7 @@ def test_slant_ranges_entry_by_entry_equal_the_norm():
     alt = np.array([1000.0, 700.0, 1200.0])
     d = p[:, None, :] - s
     want = np.sqrt(np.sum(d * d, axis=-1) + (alt - 20.0) ** 2)
-    assert np.array_equal(measurement.slant_ranges(p, s, alt, 20.0), want)  # same sums, same order
+    assert np.array_equal(tdoa.slant_ranges(p, s, alt, 20.0), want)  # same sums, same order
 
 
 def test_wrap_angle_leaves_angles_in_range_bit_for_bit():
@@ -108,8 +111,8 @@ SCENARIOS = {
 def test_steer_check_all_at_once_equals_the_sequential_search(name):
     base = scenario.load_scenario("default").model_dump()
     d = {**base, "duration": 120.0, **SCENARIOS[name]}
-    pr = simulation.Problem.from_scenario(scenario.validate_scenario(d))
-    tr = simulation.simulate(pr, "gradient", "D", range(6)).trajectories
+    pr = sim.Problem.from_scenario(scenario.validate_scenario(d))
+    tr = sim.simulate(pr, "gradient", "D", range(6)).trajectories
     rng = np.random.default_rng(7)
     searched = 0
     for k in range(0, pr.steps, 5):  # states of real runs, desired headings at random
@@ -127,10 +130,10 @@ def test_steer_check_all_at_once_equals_the_sequential_search(name):
 @pytest.mark.parametrize("seed", [0, 1, 12345, 2**32 + 1, 2**64 + 7, 2**130 + 5])
 def test_standard_normals_equal_the_documented_streams_bit_for_bit(seed):
     base = scenario.load_scenario("default").model_dump()
-    pr = simulation.Problem.from_scenario(scenario.validate_scenario({**base, "duration": 7.0, "seed": seed}))
+    pr = sim.Problem.from_scenario(scenario.validate_scenario({**base, "duration": 7.0, "seed": seed}))
     runs = np.array([0, 1, 2, 1000, 77_777, 2**31, 2**32 - 1, 2**32, 2**33 + 5])  # the last two: 2-word spawn keys
-    got = simulation.standard_normals(pr, runs)
+    got = sim.standard_normals(pr, runs)
     for row, m in enumerate(runs):
         want = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(m),))).standard_normal((7, 2))
         assert np.array_equal(got[row], want), m
-        assert np.array_equal(got[row], simulation.run_stream(seed, int(m)).standard_normal((7, 2)))
+        assert np.array_equal(got[row], sim.run_stream(seed, int(m)).standard_normal((7, 2)))

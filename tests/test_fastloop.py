@@ -11,7 +11,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foxhunt import fastloop, motion, scenario, simulation
+from foxhunt import scenario, sim
+from foxhunt.planning import motion
+from foxhunt.sim import fastloop
 
 pytest.importorskip("numba")
 
@@ -19,7 +21,7 @@ BASE = scenario.load_scenario("default").model_dump()
 
 
 def problem(duration=60.0, **top):
-    return simulation.Problem.from_scenario(scenario.validate_scenario({**BASE, "duration": duration, **top}))
+    return sim.Problem.from_scenario(scenario.validate_scenario({**BASE, "duration": duration, **top}))
 
 
 def assert_same_sums(a, b, rtol=1e-9):
@@ -47,10 +49,10 @@ CASES = {
 def test_numba_sums_equal_numpy(case, criterion):
     pr = problem(**CASES[case])
     runs = np.arange(3, 15)
-    got = simulation.simulate(pr, "gradient", criterion, runs, keep_trajectories=False, backend="numba")
-    want = simulation.simulate(pr, "gradient", criterion, runs, keep_trajectories=False)
+    got = sim.simulate(pr, "gradient", criterion, runs, keep_trajectories=False, backend="numba")
+    want = sim.simulate(pr, "gradient", criterion, runs, keep_trajectories=False)
     assert_same_sums(got.sums, want.sums)
-    _, failed = fastloop.closed_loop(pr, criterion, simulation.standard_normals(pr, runs), motion.FEASIBILITY_TOL)
+    _, failed = fastloop.closed_loop(pr, criterion, sim.standard_normals(pr, runs), motion.FEASIBILITY_TOL)
     assert not failed.any()  # all of it ran compiled
 
 
@@ -62,10 +64,10 @@ def test_numba_sums_equal_numpy(case, criterion):
 def test_runs_handed_back_to_numpy_give_the_same_sums(constraints):
     pr = problem(duration=120.0, constraints=constraints)
     runs = np.arange(10)
-    _, failed = fastloop.closed_loop(pr, "D", simulation.standard_normals(pr, runs), motion.FEASIBILITY_TOL)
+    _, failed = fastloop.closed_loop(pr, "D", sim.standard_normals(pr, runs), motion.FEASIBILITY_TOL)
     assert failed.any()  # the search was needed, so those runs went to numpy
-    got = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
-    want = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False)
+    got = sim.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
+    want = sim.simulate(pr, "gradient", "D", runs, keep_trajectories=False)
     assert_same_sums(got.sums, want.sums)
 
 
@@ -74,7 +76,7 @@ def test_per_run_values_do_not_depend_on_the_thread_count_or_the_batch():
 
     pr = problem(duration=20.0)
     runs = np.arange(fastloop.PARALLEL_FROM + 10)  # the parallel kernel
-    z = simulation.standard_normals(pr, runs)
+    z = sim.standard_normals(pr, runs)
     before = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
@@ -89,8 +91,8 @@ def test_per_run_values_do_not_depend_on_the_thread_count_or_the_batch():
 
 def test_sums_from_values_equal_add():
     pr = problem(duration=20.0)
-    tr = simulation.simulate(pr, "gradient", "D", range(7)).trajectories
-    from foxhunt import metrics
+    tr = sim.simulate(pr, "gradient", "D", range(7)).trajectories
+    from foxhunt.sim import metrics
 
     truth = np.broadcast_to(pr.truth, (7, 2))
     info = np.linalg.inv(tr.cov[:, 0])  # any SPD stand-in for J
@@ -109,22 +111,22 @@ def test_sums_from_values_equal_add():
 def test_unsupported_configurations_run_on_numpy():
     pr = problem(duration=20.0)
     for planner, criterion, keep in (("orbit", "D", False), ("gradient", "D", True)):
-        got = simulation.simulate(pr, planner, criterion, [0, 1], keep_trajectories=keep, backend="numba")
-        want = simulation.simulate(pr, planner, criterion, [0, 1], keep_trajectories=keep)
+        got = sim.simulate(pr, planner, criterion, [0, 1], keep_trajectories=keep, backend="numba")
+        want = sim.simulate(pr, planner, criterion, [0, 1], keep_trajectories=keep)
         assert np.array_equal(got.sums.sq_error, want.sums.sq_error)
     for estimator in ({"method": "ukf"}, {"method": "ekf", "gate": 0.999}):  # not the plain EKF
         pr_e = problem(duration=20.0, estimator=estimator)
-        got = simulation.simulate(pr_e, "gradient", "D", [0, 1], keep_trajectories=False, backend="numba")
-        want = simulation.simulate(pr_e, "gradient", "D", [0, 1], keep_trajectories=False)
+        got = sim.simulate(pr_e, "gradient", "D", [0, 1], keep_trajectories=False, backend="numba")
+        want = sim.simulate(pr_e, "gradient", "D", [0, 1], keep_trajectories=False)
         assert np.array_equal(got.sums.sq_error, want.sums.sq_error) and np.isfinite(got.plan_seconds)
     with pytest.raises(ValueError, match="backend"):
-        simulation.simulate(pr, "gradient", "D", [0], backend="cuda")
+        sim.simulate(pr, "gradient", "D", [0], backend="cuda")
 
 
 def test_cli_backend_numba_metrics_match_numpy(tmp_path, capsys, monkeypatch):
     import csv
 
-    from foxhunt.cli import main
+    from foxhunt.apps.cli import main
 
     for backend in ("numpy", "numba"):
         assert main(["montecarlo", "default", "--runs", "6", "--out", str(tmp_path / backend),
@@ -145,17 +147,17 @@ def test_cli_backend_numba_metrics_match_numpy(tmp_path, capsys, monkeypatch):
 def test_slices_of_runs_give_the_same_sums(monkeypatch):
     pr = problem(duration=30.0)
     runs = np.arange(23)
-    whole = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
-    monkeypatch.setattr(simulation, "NUMBA_SLICE", 5)
-    sliced = simulation.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
+    whole = sim.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
+    monkeypatch.setattr(sim.simulation, "NUMBA_SLICE", 5)
+    sliced = sim.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
     assert_same_sums(sliced.sums, whole.sums, rtol=0)  # exact sums: the same bits
 
 
 def test_compiled_binning_gives_the_exact_sums_of_from_values():
-    from foxhunt import metrics
+    from foxhunt.sim import metrics
 
     pr = problem(duration=20.0)
-    real, _ = fastloop.closed_loop(pr, "D", simulation.standard_normals(pr, np.arange(40)), motion.FEASIBILITY_TOL)
+    real, _ = fastloop.closed_loop(pr, "D", sim.standard_normals(pr, np.arange(40)), motion.FEASIBILITY_TOL)
     rng = np.random.default_rng(3)
     wide = rng.standard_normal((4, 5, 300)) * 10.0 ** rng.uniform(-300, 300, (4, 5, 300))  # signs, exponents
     wide[0, 0, :7] = 0.0

@@ -8,6 +8,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from pyproj import Transformer
+
 from _flight import (
     ORIGIN,
     THREE_UAVS,
@@ -17,9 +19,8 @@ from _flight import (
     scenario_text,
     write_log,
 )
-from pyproj import Transformer
-
-from foxhunt import flightlog, geodesy
+from foxhunt import geodesy
+from foxhunt.flight import flightlog
 from foxhunt.linalg import CHI2_95_2DOF, inv2
 
 KML = "{http://www.opengis.net/kml/2.2}"

@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from _flight import SimulatedFlight, invoke, scenario_text, write_log
 
 DIGESTS = Path(__file__).with_name("golden_digests.json")
@@ -102,7 +103,7 @@ def _montecarlo(folder: Path, name: str, argv: list[str], parquet: bool = False)
 def _sweep(folder: Path) -> dict[str, str]:
     import distributed
 
-    from foxhunt import sweep as sweeps
+    from foxhunt.apps import sweep as sweeps
 
     path = folder / "sweep.toml"
     path.write_text(SWEEP, encoding="utf-8")

@@ -11,7 +11,7 @@ import stat
 import numpy as np
 import pytest
 
-from foxhunt import io
+from foxhunt.outputs import files
 
 
 def listing(folder) -> set[str]:
@@ -41,7 +41,7 @@ def test_atomic_write_target_appears_only_complete(tmp_path):
         seen_during_write.append(target.exists())
         f.write("second half\n")
 
-    io.atomic_write(target, writer)
+    files.atomic_write(target, writer)
     assert seen_during_write == [False]
     assert target.read_text(encoding="utf-8") == "first half, second half\n"
     assert listing(tmp_path) == {"out.txt"}
@@ -58,7 +58,7 @@ def test_atomic_write_replaces_an_existing_file_only_when_complete(tmp_path):
         seen_during_write.append(target.read_text(encoding="utf-8"))
         f.write(" content\n")
 
-    io.atomic_write(target, writer)
+    files.atomic_write(target, writer)
     assert seen_during_write == ["old content\n"]
     assert target.read_text(encoding="utf-8") == "new content\n"
     assert listing(tmp_path) == {"out.txt"}
@@ -74,7 +74,7 @@ def test_atomic_write_writes_beside_the_target(tmp_path):
         f.flush()
         during.append(listing(target.parent))
 
-    io.atomic_write(target, writer)
+    files.atomic_write(target, writer)
     assert len(during[0]) == 1 and "out.txt" not in during[0]
     assert listing(target.parent) == {"out.txt"}
 
@@ -90,7 +90,7 @@ def test_atomic_write_failure_leaves_no_target_and_no_temporary(tmp_path):
         raise Boom("midway")
 
     with pytest.raises(Boom):
-        io.atomic_write(target, writer)
+        files.atomic_write(target, writer)
     assert not target.exists()
     assert listing(tmp_path) == before
 
@@ -106,7 +106,7 @@ def test_atomic_write_failure_keeps_the_old_content(tmp_path):
         raise Boom("midway")
 
     with pytest.raises(Boom):
-        io.atomic_write(target, writer)
+        files.atomic_write(target, writer)
     assert target.read_text(encoding="utf-8") == "old content\n"
     assert listing(tmp_path) == before
 
@@ -119,14 +119,14 @@ def test_atomic_write_interrupt_cleans_up(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        io.atomic_write(target, writer, binary=True)
+        files.atomic_write(target, writer, binary=True)
     assert listing(tmp_path) == set()
 
 
 def test_atomic_write_binary_and_creates_folders(tmp_path):
     target = tmp_path / "a" / "b" / "blob.bin"
     payload = bytes(range(256)) * 3
-    io.atomic_write(target, lambda f: f.write(payload), binary=True)
+    files.atomic_write(target, lambda f: f.write(payload), binary=True)
     assert target.read_bytes() == payload
 
 
@@ -136,7 +136,7 @@ def test_atomic_write_gives_the_permissions_of_a_normal_file(tmp_path):
     # not private to the owner as a bare temporary file (0o600) is.
     umask = os.umask(0o022)
     try:
-        io.atomic_write(tmp_path / "atomic.txt", lambda f: f.write("x"))
+        files.atomic_write(tmp_path / "atomic.txt", lambda f: f.write("x"))
         with open(tmp_path / "plain.txt", "w") as f:
             f.write("x")
     finally:
@@ -167,7 +167,7 @@ AWKWARD = [
 
 def test_write_csv_floats_read_back_as_the_identical_doubles(tmp_path):
     path = tmp_path / "f.csv"
-    io.write_csv(path, ["a", "b"], [[v, -v] for v in AWKWARD])
+    files.write_csv(path, ["a", "b"], [[v, -v] for v in AWKWARD])
     rows = read_raw_csv(path)
     assert rows[0] == ["a", "b"]
     assert len(rows) == 1 + len(AWKWARD)
@@ -178,13 +178,13 @@ def test_write_csv_floats_read_back_as_the_identical_doubles(tmp_path):
 def test_write_csv_float32_reads_back_as_its_double(tmp_path):
     path = tmp_path / "f.csv"
     x = np.float32(0.1)
-    io.write_csv(path, ["x"], [[x]])
+    files.write_csv(path, ["x"], [[x]])
     assert float(read_raw_csv(path)[1][0]) == float(x)
 
 
 def test_write_csv_negative_zero_keeps_its_sign(tmp_path):
     path = tmp_path / "f.csv"
-    io.write_csv(path, ["x"], [[-0.0], [np.float64(-0.0)], [0.0]])
+    files.write_csv(path, ["x"], [[-0.0], [np.float64(-0.0)], [0.0]])
     cells = [float(r[0]) for r in read_raw_csv(path)[1:]]
     assert cells == [0.0, 0.0, 0.0]
     assert [math.copysign(1.0, c) for c in cells] == [-1.0, -1.0, 1.0]
@@ -192,7 +192,7 @@ def test_write_csv_negative_zero_keeps_its_sign(tmp_path):
 
 def test_write_csv_nan_is_an_empty_cell_and_other_cells_pass_through(tmp_path):
     path = tmp_path / "f.csv"
-    io.write_csv(
+    files.write_csv(
         path,
         ["k", "z", "flag", "n"],
         [[0, float("nan"), "", np.int64(7)], [1, np.float64("nan"), "infeasible", 8], [2, 1.5, "", 9]],
@@ -214,7 +214,7 @@ def test_write_csv_is_atomic_when_a_row_fails(tmp_path):
             raise Boom("bad row")
 
     with pytest.raises(Boom):
-        io.write_csv(tmp_path / "f.csv", ["a"], [[1.0]] * 100 + [Bad()])
+        files.write_csv(tmp_path / "f.csv", ["a"], [[1.0]] * 100 + [Bad()])
     assert listing(tmp_path) == set()
 
 
@@ -228,7 +228,7 @@ def test_write_metrics_csv_header_and_values(tmp_path):
         "mean_sqrt_trace_p": np.array([4.0, 5.0, 6.0]),
         "rejected": np.array([0.0, 0.25, 1.0]),
     }
-    path = io.write_metrics_csv(tmp_path / "m" / "metrics.csv", table)
+    path = files.write_metrics_csv(tmp_path / "m" / "metrics.csv", table)
     rows = read_raw_csv(path)
     assert rows[0] == ["k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p", "rejected"]
     assert [r[0] for r in rows[1:]] == ["0", "1", "2"]
@@ -241,7 +241,7 @@ def test_write_metrics_csv_header_and_values(tmp_path):
 
 def test_write_json_numpy_values_round_trip(tmp_path):
     path = tmp_path / "s.json"
-    io.write_json(path, {"a": np.float64(0.1) + 0.2, "b": np.int64(3), "c": np.array([1.5, -0.0]), "d": True})
+    files.write_json(path, {"a": np.float64(0.1) + 0.2, "b": np.int64(3), "c": np.array([1.5, -0.0]), "d": True})
     data = json.loads(path.read_text(encoding="utf-8"))
     assert data == {"a": 0.1 + 0.2, "b": 3, "c": [1.5, -0.0], "d": True}
 
@@ -249,7 +249,7 @@ def test_write_json_numpy_values_round_trip(tmp_path):
 def test_write_json_never_leaves_invalid_json(tmp_path):
     path = tmp_path / "s.json"
     try:
-        io.write_json(path, {"x": float("nan")})
+        files.write_json(path, {"x": float("nan")})
     except ValueError:
         assert listing(tmp_path) == set()  # refused: nothing half-written
     else:  # accepted: must still be strict JSON (no bare NaN)
@@ -260,7 +260,7 @@ def test_write_json_never_leaves_invalid_json(tmp_path):
 
 
 def test_trajectory_columns_two_uavs():
-    assert io.trajectory_columns(2) == [
+    assert files.trajectory_columns(2) == [
         "k", "t",
         "uav1_x", "uav1_y", "uav1_z", "uav1_heading",
         "uav2_x", "uav2_y", "uav2_z", "uav2_heading",
@@ -270,7 +270,7 @@ def test_trajectory_columns_two_uavs():
 
 
 def test_trajectory_columns_three_uavs():
-    assert io.trajectory_columns(3) == [
+    assert files.trajectory_columns(3) == [
         "k", "t",
         "uav1_x", "uav1_y", "uav1_z", "uav1_heading",
         "uav2_x", "uav2_y", "uav2_z", "uav2_heading",

@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foxhunt import motion, scenario, simulation
+from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
+from foxhunt.planning import motion
 
 V, OMEGA_DEG, DT = 40.0, 6.0, 1.0  # the default UAV: R = v / omega ~ 382 m, arc +-6 deg
 BRUTE = 20001  # headings of the brute-force scan of a turn arc
@@ -506,7 +507,7 @@ def corner_problem(no_fly_center, no_fly_radius, duration=300.0):
     d["constraints"]["no_fly"] = [{"center": list(no_fly_center), "radius": no_fly_radius}]
     d["uav"][0]["position"] = [4000.0, 6000.0]
     d["uav"][1]["position"] = [8000.0, 6000.0]
-    return simulation.Problem.from_scenario(scenario.validate_scenario(d))
+    return sim.Problem.from_scenario(scenario.validate_scenario(d))
 
 
 CORNER_CASES = [((4500.0, 9500.0), 600.0), ((7500.0, 8000.0), 500.0), ((6000.0, 6500.0), 700.0)]
@@ -523,7 +524,7 @@ def zone_violations(problem, positions):
 @pytest.mark.parametrize("center,radius", CORNER_CASES)
 def test_closed_loop_is_never_led_into_a_corner(center, radius):
     problem = corner_problem(center, radius)
-    res = simulation.simulate(problem, "gradient", "D", range(6))
+    res = sim.simulate(problem, "gradient", "D", range(6))
     tr = res.trajectories
     area, nofly = zone_violations(problem, tr.positions)
     assert area >= -1e-6, f"left the area by {-area:.3f} m"
@@ -543,7 +544,7 @@ def test_point_only_rule_would_be_led_into_a_corner(monkeypatch):
 
     monkeypatch.setattr(motion, "waypoint_margin", point_only)
     problem = corner_problem(*CORNER_CASES[0])
-    tr = simulation.simulate(problem, "gradient", "D", range(6)).trajectories
+    tr = sim.simulate(problem, "gradient", "D", range(6)).trajectories
     area, _ = zone_violations(problem, tr.positions)
     assert tr.infeasible.sum() > 100
     assert area < -50.0

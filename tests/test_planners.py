@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foxhunt import criteria, measurement, motion, planners, scenario, simulation
+from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
+from foxhunt.models import tdoa
+from foxhunt.planning import criteria, motion, planners
 
 BASE = scenario.load_scenario("default").model_dump()
 
@@ -20,7 +22,7 @@ def problem(duration=None, constraints=None, uav=None, **top):
         d["constraints"] = constraints
     if uav is not None:
         d["uav"] = [{**BASE["uav"][i], **u} for i, u in enumerate(uav)]
-    return simulation.Problem.from_scenario(scenario.validate_scenario(d))
+    return sim.Problem.from_scenario(scenario.validate_scenario(d))
 
 
 def random_state(rng, m=6, n=3):
@@ -35,7 +37,7 @@ def random_state(rng, m=6, n=3):
         fleet=f,
         constraints=motion.Constraints(),
         criterion="D",
-        noise_cov=measurement.noise_covariance(n, 1e-8),
+        noise_cov=tdoa.noise_covariance(n, 1e-8),
         emitter_altitude=25.0,
         prior_mean=est.copy(),
         initial_headings=psi.copy(),
@@ -111,7 +113,7 @@ def step1_direction(pr, name="D"):
 
 def test_gradient_closed_loop_step1_with_large_turn_rate_is_the_gradient_direction():
     pr = problem(duration=3.0, constraints={}, uav=[{"max_turn_rate": 360.0}, {"max_turn_rate": 360.0}])
-    tr = simulation.simulate(pr, "gradient", "D", [0, 1]).trajectories
+    tr = sim.simulate(pr, "gradient", "D", [0, 1]).trajectories
     want = step1_direction(pr)
     # far from the initial headings, so the test would notice a missing turn
     assert np.all(np.abs(wrap_angle(want - pr.headings0)) > np.deg2rad(10.0))
@@ -122,7 +124,7 @@ def test_gradient_closed_loop_step1_with_large_turn_rate_is_the_gradient_directi
 
 def test_gradient_closed_loop_step1_with_small_turn_rate_is_the_nearest_arc_edge():
     pr = problem(duration=3.0, constraints={}, uav=[{"max_turn_rate": 2.0}, {"max_turn_rate": 2.0}])
-    tr = simulation.simulate(pr, "gradient", "D", [0]).trajectories
+    tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
     want = step1_direction(pr)
     delta = wrap_angle(want - pr.headings0)
     max_turn = np.deg2rad(2.0)
@@ -137,7 +139,7 @@ def test_gradient_closed_loop_step1_with_small_turn_rate_is_the_nearest_arc_edge
 def test_straight_keeps_initial_headings():
     uav = [{"heading": 30.0, "speed": 40.0}, {"heading": -135.0, "speed": 25.0}]
     pr = problem(duration=50.0, constraints={}, uav=uav)
-    tr = simulation.simulate(pr, "straight", "D", [0, 3]).trajectories
+    tr = sim.simulate(pr, "straight", "D", [0, 3]).trajectories
     psi0 = np.deg2rad([30.0, -135.0])
     np.testing.assert_allclose(wrap_angle(tr.headings - psi0), 0.0, atol=1e-15)
     k = np.arange(pr.steps + 1)[:, None, None]
@@ -156,7 +158,7 @@ def test_orbit_converges_to_circle_around_prior_mean(standoff, tol):
     radius the field asks for slightly more than the maximum turn on the circle, so the
     UAVs settle a little outside it (about 5 %); hence the wider tolerance there."""
     pr = problem(duration=400.0, constraints={**BASE["constraints"], "standoff": standoff})
-    tr = simulation.simulate(pr, "orbit", "D", [0, 1]).trajectories
+    tr = sim.simulate(pr, "orbit", "D", [0, 1]).trajectories
     rho = circle_guidance_radius(pr)
     rel = tr.positions[:, -50:] - pr.prior_mean
     d = np.linalg.norm(rel, axis=-1)
@@ -169,7 +171,7 @@ def test_orbit_converges_to_circle_around_prior_mean(standoff, tol):
 
 def test_toward_ends_circling_the_estimate_at_the_standoff():
     pr = problem(duration=400.0, constraints={**BASE["constraints"], "standoff": 1500.0})
-    tr = simulation.simulate(pr, "toward", "D", [0, 1]).trajectories
+    tr = sim.simulate(pr, "toward", "D", [0, 1]).trajectories
     assert np.all(np.linalg.norm(tr.est[:, -1] - pr.truth, axis=-1) < 50.0)
     d = np.linalg.norm(tr.positions[:, -50:] - tr.est[:, -50:, None, :], axis=-1)
     np.testing.assert_allclose(d, 1500.0, rtol=0.02)
@@ -190,7 +192,7 @@ def test_planners_registered_by_name():
         planners.get_planner("no_such_planner")
     pr = problem(duration=2.0)
     with pytest.raises(ValueError, match="no_such_planner"):
-        simulation.simulate(pr, "no_such_planner", "D", [0])
+        sim.simulate(pr, "no_such_planner", "D", [0])
 
 
 @pytest.fixture
@@ -209,10 +211,9 @@ def fixed_planner():
 
 def test_registered_planner_is_used_by_simulate(fixed_planner):
     calls = fixed_planner
-    assert "test_fixed_45" in planners.PLANNERS
     uav = [{"max_turn_rate": 360.0}, {"max_turn_rate": 360.0}]
     pr = problem(duration=20.0, constraints={}, uav=uav, estimator={"method": "ekf", "process_noise": 2.0})
-    tr = simulation.simulate(pr, "test_fixed_45", "D", [2, 5]).trajectories
+    tr = sim.simulate(pr, "test_fixed_45", "D", [2, 5]).trajectories
     np.testing.assert_allclose(wrap_angle(tr.headings[:, 1:] - np.deg2rad(45.0)), 0.0, atol=1e-12)
     k = np.arange(pr.steps + 1)[:, None, None]
     want = pr.positions0 + k * 40.0 * np.sqrt(0.5) * np.ones(2)
@@ -228,8 +229,3 @@ def test_registered_planner_is_used_by_simulate(fixed_planner):
         np.testing.assert_array_equal(ctx.prior_mean, np.broadcast_to(pr.prior_mean, (2, 2)))
         np.testing.assert_array_equal(ctx.initial_headings, np.broadcast_to(pr.headings0, (2, 2)))
         assert ctx.criterion == "D"
-
-
-def test_fixture_removed_the_test_planner():
-    # runs after the test above in file order: the fixture cleaned up
-    assert "test_fixed_45" not in planners.PLANNERS

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+
 from _flight import THREE_UAVS, SimulatedFlight, enu_transformer, invoke, scenario_text
 
 

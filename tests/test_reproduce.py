@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from foxhunt.cli import main
+from foxhunt.apps.cli import main
 
 C = 299_792_458.0
 

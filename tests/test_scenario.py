@@ -9,7 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from foxhunt.scenario import Scenario, ScenarioError, load_scenario, parse_scenario, validate_scenario
+from foxhunt.scenario import (
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    parse_scenario,
+    validate_scenario,
+)
 
 # SPEC section 6's example, verbatim: "The scenario above is the built-in default".
 SPEC_TOML = """\
@@ -473,8 +479,8 @@ def test_to_dict_has_defaults_filled_in(tmp_path):
 
 
 def test_planner_tuning_keys_reach_the_planner_options():
-    from foxhunt.planners import PlannerOptions
-    from foxhunt.simulation import Problem
+    from foxhunt.planning.planners import PlannerOptions
+    from foxhunt.sim import Problem
 
     sc = load_scenario("default")
     assert Problem.from_scenario(sc).planner_options == PlannerOptions()  # the defaults

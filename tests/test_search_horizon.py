@@ -7,8 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from foxhunt import criteria, measurement, motion, planners, scenario, simulation
+from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
+from foxhunt.models import tdoa
+from foxhunt.planning import criteria, motion, planners
 
 
 def problem(name="default", duration=None, **planner_keys):
@@ -17,7 +19,7 @@ def problem(name="default", duration=None, **planner_keys):
         sc = sc.with_overrides(duration=duration)
     if planner_keys:
         sc = sc.with_overrides(planner=planner_keys)
-    return simulation.Problem.from_scenario(sc)
+    return sim.Problem.from_scenario(sc)
 
 
 CONSTRAINED = motion.Constraints(
@@ -36,7 +38,7 @@ def random_state(rng, m=5, n=2, cons=motion.Constraints(), criterion="D", q=0.0,
     psi = rng.uniform(-np.pi, np.pi, (m, n))
     fleet = motion.Fleet(np.array([40.0, 30.0, 50.0, 40.0])[:n], np.deg2rad([6.0, 4.0, 8.0, 5.0])[:n],
                          rng.uniform(500.0, 1500.0, n), 1.0)
-    ctx = planners.PlanContext(fleet, cons, criterion, measurement.noise_covariance(n, 1e-8), 20.0, est, psi,
+    ctx = planners.PlanContext(fleet, cons, criterion, tdoa.noise_covariance(n, 1e-8), 20.0, est, psi,
                                options=options or planners.PlannerOptions(), process_noise=q)
     return planners.PlanState(1, est, cov, s, psi), ctx
 
@@ -107,7 +109,7 @@ def test_search_d_maximizes_h_p_ht_the_rank_one_closed_form():
         for b in range(11):
             hd = np.stack([grid[:, 0, a], grid[:, 1, b]], axis=-1)
             s = motion.advance(st.positions, hd, f.step_length)
-            h = measurement.jacobian(st.estimate, s, f.altitude, ctx.emitter_altitude)[:, 0]
+            h = tdoa.jacobian(st.estimate, s, f.altitude, ctx.emitter_altitude)[:, 0]
             best = np.maximum(best, np.einsum("mi,mij,mj->m", h, st.cov_prior, h))
     det = st.cov_prior[:, 0, 0] * st.cov_prior[:, 1, 1] - st.cov_prior[:, 0, 1] ** 2
     np.testing.assert_allclose(j, det * sig2 / (sig2 + best), rtol=1e-9)
@@ -136,7 +138,7 @@ def test_search_default_grid_is_within_0p1_percent_of_the_arc_optimum():
     pr = problem(duration=120.0)
     worst = 0.0
     for crit in "DAE":
-        tr = simulation.simulate(pr, "gradient", crit, [0, 1]).trajectories
+        tr = sim.simulate(pr, "gradient", crit, [0, 1]).trajectories
         st = planners.PlanState(1, tr.est[:, :-1:4].reshape(-1, 2), tr.cov[:, :-1:4].reshape(-1, 2, 2),
                                 tr.positions[:, :-1:4].reshape(-1, 2, 2), tr.headings[:, :-1:4].reshape(-1, 2))
         ctx = planners.PlanContext(pr.fleet, pr.constraints, crit, pr.noise_cov, pr.emitter_altitude,
@@ -158,10 +160,10 @@ def test_search_and_horizon_headings_are_kept_by_steering(monkeypatch):
         seen.append((desired, out, bad))
         return out, pos, bad
 
-    monkeypatch.setattr(simulation.motion, "steer_and_advance", spy)
+    monkeypatch.setattr(motion, "steer_and_advance", spy)
     for name, planner in (("tight", "search"), ("tight", "horizon"), ("three_uav", "search")):
         seen.clear()
-        simulation.simulate(problem(name, duration=60.0), planner, "D", [0, 1])
+        sim.simulate(problem(name, duration=60.0), planner, "D", [0, 1])
         # the simulation's calls are every other one for horizon (it calls steer itself first)
         calls = seen[1::2] if planner == "horizon" else seen
         assert len(calls) == 60
@@ -172,7 +174,7 @@ def test_search_and_horizon_headings_are_kept_by_steering(monkeypatch):
 def test_search_and_horizon_are_listed_and_use_the_criterion():
     for name in ("search", "horizon"):
         assert planners.get_planner(name).uses_criterion
-    from foxhunt import cli
+    from foxhunt.apps import cli
 
     # the CLI's choices come from the registry
     args = cli.build_parser().parse_args(["montecarlo", "default", "--runs", "2", "--planner", "search", "horizon"])
@@ -234,7 +236,7 @@ def test_horizon_objective_without_process_noise_is_the_information_sum():
     f = ctx.fleet
     info = np.linalg.inv(st.cov_prior)
     for ell in range(5):
-        h = measurement.jacobian(st.estimate, s[:, ell], f.altitude, ctx.emitter_altitude)
+        h = tdoa.jacobian(st.estimate, s[:, ell], f.altitude, ctx.emitter_altitude)
         info = info + np.swapaxes(h, -1, -2) @ np.linalg.inv(ctx.noise_cov) @ h
     want = np.log(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1))
     np.testing.assert_allclose(planners.horizon_objective(x, st, ctx)[0], want, rtol=1e-10)
@@ -291,8 +293,8 @@ def test_run_alone_equals_run_in_a_batch(name, planner):
     """Nothing is shared across runs (horizon's plan is kept per run): run 1 alone is bit-identical
     to run 1 among others."""
     pr = problem(name, duration=25.0, horizon=4, iterations=3)
-    a = simulation.simulate(pr, planner, "A", [1]).trajectories
-    b = simulation.simulate(pr, planner, "A", [0, 1, 2]).trajectories
+    a = sim.simulate(pr, planner, "A", [1]).trajectories
+    b = sim.simulate(pr, planner, "A", [0, 1, 2]).trajectories
     for f in dataclasses.fields(a):
         np.testing.assert_array_equal(getattr(a, f.name)[0], getattr(b, f.name)[1])
 
@@ -309,7 +311,7 @@ def test_horizon_warm_starts_from_the_shifted_plan(monkeypatch):
         return x, f
 
     monkeypatch.setattr(planners, "horizon_plan", spy)
-    simulation.simulate(problem(duration=5.0, horizon=3, iterations=2), "horizon", "D", [0, 4])
+    sim.simulate(problem(duration=5.0, horizon=3, iterations=2), "horizon", "D", [0, 4])
     assert [it for _, it in starts[0::2]] == [8, 2, 2, 2, 2]
     np.testing.assert_array_equal(starts[0][0], 0.0)
     for k in range(1, 5):

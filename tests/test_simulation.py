@@ -9,8 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foxhunt import criteria, metrics, simulation, scenario
+from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
+from foxhunt.planning import criteria
+from foxhunt.sim import metrics
 
 BASE = scenario.load_scenario("default").model_dump()
 
@@ -23,7 +25,7 @@ def make_problem(duration=60.0, three_uavs=False, **top):
         d["uav"] = BASE["uav"] + [{**BASE["uav"][0], "position": [4000.0, -500.0], "altitude": 700.0, "heading": 60.0}]
         d["emitter"] = {**BASE["emitter"], "altitude": 50.0}
         d["estimator"] = {"method": "ekf", "process_noise": 1.0}
-    return simulation.Problem.from_scenario(scenario.validate_scenario(d))
+    return sim.Problem.from_scenario(scenario.validate_scenario(d))
 
 
 PROBLEMS = {"default": make_problem(), "three_uavs": make_problem(three_uavs=True)}
@@ -53,15 +55,15 @@ def noise_cov(pr):
 
 def test_batched_runs_are_bit_identical_to_single_runs():
     pr = make_problem(duration=120.0)
-    batch = simulation.simulate(pr, "gradient", "D", list(range(10))).trajectories
+    batch = sim.simulate(pr, "gradient", "D", list(range(10))).trajectories
     for m in range(10):
-        one = simulation.simulate(pr, "gradient", "D", [m]).trajectories
+        one = sim.simulate(pr, "gradient", "D", [m]).trajectories
         for name, value in vars(batch).items():
             a, b = value[m], getattr(one, name)[0]
             same = np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
             assert same, f"run {m}: {name} differs (max {np.nanmax(np.abs(np.asarray(a, float) - b))})"
     # and in any order / subset
-    sub = simulation.simulate(pr, "gradient", "D", [7, 2]).trajectories
+    sub = sim.simulate(pr, "gradient", "D", [7, 2]).trajectories
     assert np.array_equal(sub.est, batch.est[[7, 2]]) and np.array_equal(sub.positions, batch.positions[[7, 2]])
 
 
@@ -69,13 +71,13 @@ def test_batched_runs_are_bit_identical_to_single_runs():
 def test_run_stream_is_the_mth_spawned_child(seed):
     children = np.random.SeedSequence(seed).spawn(7)
     for m in range(7):
-        a = simulation.run_stream(seed, m).standard_normal(50)
+        a = sim.run_stream(seed, m).standard_normal(50)
         b = np.random.default_rng(children[m]).standard_normal(50)
         assert np.array_equal(a, b)
-    assert not np.array_equal(simulation.run_stream(seed, 0).standard_normal(5), simulation.run_stream(seed, 1).standard_normal(5))
+    assert not np.array_equal(sim.run_stream(seed, 0).standard_normal(5), sim.run_stream(seed, 1).standard_normal(5))
     # toa_noise: n[k-1, i-1] = sigma_toa * rng_m.standard_normal((K, N))
     pr = make_problem(duration=20.0, seed=seed)
-    noise = simulation.toa_noise(pr, np.array([4, 0, 6]))
+    noise = sim.toa_noise(pr, np.array([4, 0, 6]))
     for row, m in enumerate([4, 0, 6]):
         want = pr.sigma_toa * np.random.default_rng(children[m]).standard_normal((pr.steps, pr.n_uav))
         assert np.array_equal(noise[row], want)
@@ -84,9 +86,9 @@ def test_run_stream_is_the_mth_spawned_child(seed):
 def test_common_random_numbers_across_planners():
     pr = make_problem(duration=60.0)
     runs = np.arange(5)
-    noise = simulation.toa_noise(pr, runs)  # (M, K, N)
+    noise = sim.toa_noise(pr, runs)  # (M, K, N)
     want_resid = pr.c * (noise[..., :1] - noise[..., 1:])  # c (n^1 - n^j)
-    results = {p: simulation.simulate(pr, p, "D", runs).trajectories for p in ("gradient", "straight", "orbit")}
+    results = {p: sim.simulate(pr, p, "D", runs).trajectories for p in ("gradient", "straight", "orbit")}
     for name, tr in results.items():
         # the measurement noise actually applied: z_k minus the true range differences at s_k
         r = np.array([[ranges(pr.truth, tr.positions[m, k], pr.fleet.altitude, pr.emitter_altitude)
@@ -110,7 +112,7 @@ def test_common_random_numbers_across_planners():
 @pytest.fixture(scope="module", params=list(PROBLEMS))
 def run(request):
     pr = PROBLEMS[request.param]
-    res = simulation.simulate(pr, "gradient", "D", [0, 1, 2])
+    res = sim.simulate(pr, "gradient", "D", [0, 1, 2])
     return pr, res.trajectories
 
 
@@ -202,7 +204,7 @@ def direct_table(pr, tr):
 
 def test_metric_sums_table_and_merge():
     pr = make_problem(duration=60.0)
-    full = simulation.simulate(pr, "gradient", "D", range(10))
+    full = sim.simulate(pr, "gradient", "D", range(10))
     tab = full.sums.table(pr.dt)
     assert tuple(tab) == metrics.COLUMNS
     want = direct_table(pr, full.trajectories)
@@ -211,8 +213,8 @@ def test_metric_sums_table_and_merge():
     assert full.sums.runs == 10 and full.runs == 10
     assert full.sums.infeasible == int(full.trajectories.infeasible.sum())
 
-    a = simulation.simulate(pr, "gradient", "D", range(5), keep_trajectories=False)
-    b = simulation.simulate(pr, "gradient", "D", range(5, 10), keep_trajectories=False)
+    a = sim.simulate(pr, "gradient", "D", range(5), keep_trajectories=False)
+    b = sim.simulate(pr, "gradient", "D", range(5, 10), keep_trajectories=False)
     assert a.trajectories is None
     merged = a.sums.merge(b.sums)
     assert merged.runs == 10 and merged.infeasible == full.sums.infeasible
@@ -249,7 +251,7 @@ def test_final_rmse_near_the_bound_on_the_default_scenario():
     or a bound evaluated at the wrong positions, without tying the test to the
     estimator's small-sample behaviour."""
     pr = make_problem(duration=300.0)
-    res = simulation.simulate(pr, "gradient", "D", range(200), keep_trajectories=False)
+    res = sim.simulate(pr, "gradient", "D", range(200), keep_trajectories=False)
     tab = res.sums.table(pr.dt)
     rmse, bound = tab["rmse"][-1], tab["bound"][-1]
     assert bound / 3 < rmse < 3 * bound, (rmse, bound)

@@ -13,11 +13,13 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq  # the test extra installs pyarrow
 import pytest
 
-from foxhunt import cli, io, metrics, scenario, simulation
-
-import pyarrow.parquet as pq  # the test extra installs pyarrow
+from foxhunt import scenario, sim
+from foxhunt.apps import cli
+from foxhunt.outputs import files
+from foxhunt.sim import metrics
 
 BASE = scenario.load_scenario("default")
 BASE_TEXT = resources.files("foxhunt").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
@@ -108,11 +110,11 @@ def test_exact_sums_carry_non_finite_values():
 
 
 def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
-    pr = simulation.Problem.from_scenario(short(20.0))
+    pr = sim.Problem.from_scenario(short(20.0))
     configs = [("gradient", "D"), ("straight", "D")]
-    whole = simulation.montecarlo(pr, configs, 23, chunk_size=23)
+    whole = sim.montecarlo(pr, configs, 23, chunk_size=23)
     for chunk in (1, 4, 10):
-        parts = simulation.montecarlo(pr, configs, 23, chunk_size=chunk)
+        parts = sim.montecarlo(pr, configs, 23, chunk_size=chunk)
         for a, b in zip(whole, parts):
             assert (a.planner, a.criterion) == (b.planner, b.criterion)
             assert np.array_equal(a.run_indices, np.arange(23)) and np.array_equal(b.run_indices, a.run_indices)
@@ -121,31 +123,31 @@ def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
             for col in metrics.COLUMNS:
                 assert np.array_equal(ta[col], tb[col]), (chunk, col)
     # and the sums are the correctly rounded sums of the per-run values
-    tr = simulation.simulate(pr, "gradient", "D", range(23)).trajectories
+    tr = sim.simulate(pr, "gradient", "D", range(23)).trajectories
     sq = np.sum((tr.est - pr.truth) ** 2, axis=-1)  # (M, K+1)
     want = [math.fsum(sq[:, k]) for k in range(pr.steps + 1)]
     assert np.array_equal(whole[0].sums.sq_error, want)
 
 
 def test_montecarlo_progress_counts_run_steps_and_trajectories_concatenate():
-    pr = simulation.Problem.from_scenario(short(10.0))
+    pr = sim.Problem.from_scenario(short(10.0))
     done = []
-    res = simulation.montecarlo(pr, [("gradient", "A")], 11, keep_trajectories=True, chunk_size=4,
+    res = sim.montecarlo(pr, [("gradient", "A")], 11, keep_trajectories=True, chunk_size=4,
                                 progress=done.append)
     assert sum(done) == 11 * pr.steps and set(done) <= {4, 3}  # per step: the chunk's runs
-    one = simulation.simulate(pr, "gradient", "A", range(11)).trajectories
+    one = sim.simulate(pr, "gradient", "A", range(11)).trajectories
     for name, value in vars(res[0].trajectories).items():
         np.testing.assert_array_equal(value, getattr(one, name), err_msg=name)
 
 
 def test_montecarlo_memory_is_bounded_by_the_chunk():
     """Peak memory with 10x the runs stays within 1.5x (all runs at once would take ~10x)."""
-    pr = simulation.Problem.from_scenario(short(20.0))
+    pr = sim.Problem.from_scenario(short(20.0))
 
     def peak(runs: int, chunk: int) -> int:
         tracemalloc.start()
         try:
-            simulation.montecarlo(pr, [("gradient", "D")], runs, chunk_size=chunk)
+            sim.montecarlo(pr, [("gradient", "D")], runs, chunk_size=chunk)
             return tracemalloc.get_traced_memory()[1]
         finally:
             tracemalloc.stop()
@@ -156,15 +158,15 @@ def test_montecarlo_memory_is_bounded_by_the_chunk():
 
 
 def test_default_chunk_size_fits_memory():
-    pr = simulation.Problem.from_scenario(BASE)
-    assert simulation.default_chunk_size(pr) == simulation.MAX_CHUNK
-    with_tr = simulation.default_chunk_size(pr, keep_trajectories=True)
-    assert 1 <= with_tr < simulation.MAX_CHUNK
+    pr = sim.Problem.from_scenario(BASE)
+    assert sim.default_chunk_size(pr) == sim.MAX_CHUNK
+    with_tr = sim.default_chunk_size(pr, keep_trajectories=True)
+    assert 1 <= with_tr < sim.MAX_CHUNK
     per_run = pr.steps * pr.n_uav * 8 + (pr.steps + 1) * (8 * (4 * pr.n_uav + 8) + 1)
-    assert with_tr * per_run <= simulation.CHUNK_MEMORY
-    huge = simulation.Problem.from_scenario(BASE.with_overrides(duration=5e6))
-    assert simulation.default_chunk_size(huge) * 5e6 * 2 * 8 <= simulation.CHUNK_MEMORY
-    assert simulation.run_chunks(10, 4) == [range(0, 4), range(4, 8), range(8, 10)]
+    assert with_tr * per_run <= sim.CHUNK_MEMORY
+    huge = sim.Problem.from_scenario(BASE.with_overrides(duration=5e6))
+    assert sim.default_chunk_size(huge) * 5e6 * 2 * 8 <= sim.CHUNK_MEMORY
+    assert sim.run_chunks(10, 4) == [range(0, 4), range(4, 8), range(8, 10)]
 
 
 def test_cli_metrics_files_have_the_same_bytes_for_every_chunk_size(scen, tmp_path):
@@ -278,13 +280,13 @@ def test_saved_file_holds_every_run_in_order_with_metadata(saved, scen):
 
 
 def test_saved_file_is_written_atomically(tmp_path):
-    pr = simulation.Problem.from_scenario(short(5.0))
+    pr = sim.Problem.from_scenario(short(5.0))
     path = tmp_path / "runs.parquet"
     calls = []
 
     def write_then_fail(res):
         tr = res.trajectories
-        writer.write("gradient-D", "gradient", "D", res.run_indices, io.trajectory_arrays(
+        writer.write("gradient-D", "gradient", "D", res.run_indices, files.trajectory_arrays(
             pr.times, tr.positions, pr.fleet.altitude, tr.headings, tr.z, tr.est, tr.cov, pr.truth,
             tr.criterion, tr.bound, tr.infeasible))
         calls.append(1)
@@ -292,8 +294,8 @@ def test_saved_file_is_written_atomically(tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        with io.RunsWriter(path, pr.n_uav) as writer:
-            simulation.montecarlo(pr, [("gradient", "D")], 10, chunk_size=3, on_chunk=write_then_fail)
+        with files.RunsWriter(path, pr.n_uav) as writer:
+            sim.montecarlo(pr, [("gradient", "D")], 10, chunk_size=3, on_chunk=write_then_fail)
     assert list(tmp_path.iterdir()) == []  # no file, no temporary left
 
 

@@ -12,14 +12,15 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
+import distributed  # the test extra installs dask[distributed]
 import numpy as np
 import pytest
 
 import foxhunt
-from foxhunt import cli, io, scenario, simulation
-from foxhunt import sweep as sweeps
-
-import distributed  # the test extra installs dask[distributed]
+from foxhunt import scenario, sim
+from foxhunt.apps import cli
+from foxhunt.apps import sweep as sweeps
+from foxhunt.outputs import files
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SWEEP = """
@@ -127,8 +128,8 @@ def test_cell_key_changes_with_what_the_result_depends_on():
 
 def expected_table(cell: sweeps.Cell) -> dict[str, np.ndarray]:
     """The single-process result: the whole cell in one batch."""
-    pr = simulation.Problem.from_scenario(cell.scenario)
-    return simulation.montecarlo(pr, [(cell.planner, cell.criterion)], cell.runs, chunk_size=cell.runs)[0].sums.table(pr.dt)
+    pr = sim.Problem.from_scenario(cell.scenario)
+    return sim.montecarlo(pr, [(cell.planner, cell.criterion)], cell.runs, chunk_size=cell.runs)[0].sums.table(pr.dt)
 
 
 def test_cluster_results_equal_single_process_exactly(swept, tmp_path):
@@ -138,7 +139,7 @@ def test_cluster_results_equal_single_process_exactly(swept, tmp_path):
     assert [r["label"] for r in rows] == [c.label for c in study.cells]
     for cell, row in zip(study.cells, rows):
         want = expected_table(cell)
-        ref = io.write_metrics_csv(tmp_path / cell.key / "metrics.csv", want)
+        ref = files.write_metrics_csv(tmp_path / cell.key / "metrics.csv", want)
         assert (out / row["metrics_file"]).read_bytes() == ref.read_bytes(), cell.label  # bit for bit
         assert row["cell"] == cell.key and float(row["measurement.sigma_toa"]) == cell.values["measurement.sigma_toa"]
         assert float(row["final_rmse"]) == want["rmse"][-1] and float(row["final_bound"]) == want["bound"][-1]

@@ -16,14 +16,21 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-from . import geodesy
-from .criteria import get_criterion
-from .estimators import Params, get_estimator
-from .measurement import SPEED_OF_LIGHT
-from .planners import PlannerOptions, get_planner
-
+from foxhunt import geodesy
+from foxhunt.estimators import Params, get_estimator
+from foxhunt.models.tdoa import SPEED_OF_LIGHT
+from foxhunt.planning.criteria import get_criterion
+from foxhunt.planning.planners import PlannerOptions, get_planner
 
 MAX_STEPS = 10_000_000  # a larger K is a typo, not a study
 

@@ -19,7 +19,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from .metrics import COLUMNS as METRICS_COLUMNS
+from foxhunt.sim.metrics import COLUMNS as METRICS_COLUMNS
 
 
 def _read_umask() -> int:

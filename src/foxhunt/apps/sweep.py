@@ -49,8 +49,9 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import Field, ValidationError
 
-from . import __version__, io, metrics, plots
-from .scenario import (
+from foxhunt import __version__
+from foxhunt.outputs import files, plots
+from foxhunt.scenario import (
     Scenario,
     ScenarioError,
     StrictModel,
@@ -59,7 +60,16 @@ from .scenario import (
     one_source_per_point,
     validate_scenario,
 )
-from .simulation import Problem, SimResult, configurations, label, run_chunks, simulate, summarize
+from foxhunt.sim import (
+    Problem,
+    SimResult,
+    configurations,
+    label,
+    metrics,
+    run_chunks,
+    simulate,
+    summarize,
+)
 
 RMSE_THRESHOLD = 50.0  # m, for the "first time the RMSE is below" column
 DEFAULT_CHUNK = 1000  # runs per task: seconds of work, small against Dask's per-task cost
@@ -288,7 +298,7 @@ def _chunk_result(future: Any, cell: Cell):
 def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
     """A dask.distributed Client: to the scheduler at `scheduler`, or on a new LocalCluster of
     `workers` single-threaded worker processes (default: one per core)."""
-    distributed = io.optional_import("distributed", "cluster", "foxhunt sweep")
+    distributed = files.optional_import("distributed", "cluster", "foxhunt sweep")
     if scheduler is not None:
         try:
             client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
@@ -339,7 +349,7 @@ def _store(out: Path, cell: Cell, sums: metrics.MetricSums, plan_s: float, run_s
     problem = Problem.from_scenario(cell.scenario)
     res = SimResult(cell.planner, cell.criterion, np.arange(cell.runs), sums, plan_s, run_s)
     d = _cell_dir(out, cell)
-    io.write_metrics_csv(d / "metrics.csv", sums.table(problem.dt))
+    files.write_metrics_csv(d / "metrics.csv", sums.table(problem.dt))
     record = {
         "key": cell.key,
         "version": __version__,
@@ -352,7 +362,7 @@ def _store(out: Path, cell: Cell, sums: metrics.MetricSums, plan_s: float, run_s
         "scenario": cell.scenario.to_dict(),
         "summary": summarize(res, problem, RMSE_THRESHOLD),
     }
-    io.write_json(d / "cell.json", record)
+    files.write_json(d / "cell.json", record)
     return record
 
 
@@ -385,7 +395,7 @@ def run_sweep(
     todo = [c for k, c in unique.items() if k not in records]
     if todo and client is None:
         raise ValueError("run_sweep: cells to compute but no client")
-    as_completed = io.optional_import("distributed", "cluster", "foxhunt sweep").as_completed if todo else None
+    as_completed = files.optional_import("distributed", "cluster", "foxhunt sweep").as_completed if todo else None
 
     futures, owner = [], {}
     for cell in todo:
@@ -420,7 +430,7 @@ def run_sweep(
     write_table(out / "sweep.csv", sweep, ordered)
     write_figures(out, sweep, ordered)
     seconds = time.perf_counter() - t_start
-    io.write_json(out / "sweep.json", {
+    files.write_json(out / "sweep.json", {
         "version": __version__,
         "sweep_file": str(sweep.path),
         "runs": sweep.runs,
@@ -458,7 +468,7 @@ def write_table(path: Path, sweep: Sweep, records: list[dict]) -> Path:
         row += [r["label"], r["planner"], r["criterion"], r["runs"], r["seed"]]
         row += [s[c] if s[c] is not None else "" for c in TABLE_COLUMNS[5:]]
         rows.append([*row, f"cells/{r['key']}/metrics.csv"])
-    return io.write_csv(path, table_header(sweep), rows)
+    return files.write_csv(path, table_header(sweep), rows)
 
 
 def figure_name(key: str) -> str:

@@ -14,9 +14,11 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse, Rectangle
 
-from .io import atomic_write
-from .linalg import CHI2_95_2DOF  # one source for the 95 % quantile (chi-square, 2 dof)
-from .motion import Constraints
+from foxhunt.linalg import (
+    CHI2_95_2DOF,  # one source for the 95 % quantile (chi-square, 2 dof)
+)
+from foxhunt.outputs.files import atomic_write
+from foxhunt.planning.motion import Constraints
 
 
 def error_ellipse(ax: Axes, mean: np.ndarray, cov: np.ndarray, **kw) -> Ellipse:

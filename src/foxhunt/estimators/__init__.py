@@ -14,8 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import measurement
-from .linalg import inv2, joseph_update, psd_solve, symmetrize
+from foxhunt.linalg import inv2, joseph_update, psd_solve, symmetrize
+from foxhunt.models import tdoa
 
 
 class Update(NamedTuple):
@@ -54,9 +54,9 @@ def ekf_update(
     nu = z - h(p_hat), S = H P H^T + R, K = P H^T S^-1 (by solving with S),
     p_hat += K nu, P = (I - K H) P (I - K H)^T + K R K^T, symmetrized.
     """
-    u, ranges = measurement.unit_vectors(mean, s, z_uav, z_e)  # one pass for H and h(p_hat)
-    h = measurement.jacobian_from_units(u)
-    nu = z - measurement.range_differences(ranges)
+    u, ranges = tdoa.unit_vectors(mean, s, z_uav, z_e)  # one pass for H and h(p_hat)
+    h = tdoa.jacobian_from_units(u)
+    nu = z - tdoa.range_differences(ranges)
     if h.shape[-2] == 1 and cov.shape[-1] == 2:
         gain, s_cov = _gain_2x1(cov, h, r)
         new_mean = mean + gain[..., 0] * nu  # K nu with K (M, 2, 1), nu (M, 1)
@@ -354,8 +354,8 @@ def iekf_update(
     """Iterated EKF update with the range differences (gauss_newton_update); shapes as ekf_update."""
     return gauss_newton_update(
         mean, cov, z, r,
-        lambda x: measurement.predict(x, s, z_uav, z_e),
-        lambda x: measurement.jacobian(x, s, z_uav, z_e),
+        lambda x: tdoa.predict(x, s, z_uav, z_e),
+        lambda x: tdoa.jacobian(x, s, z_uav, z_e),
         iterations, tolerance, line_search,
     )  # fmt: skip
 
@@ -399,7 +399,7 @@ def ukf_update(mean, cov, z, s, z_uav, z_e, r, alpha=1.0, beta=2.0, kappa=1.0) -
     Shapes as ekf_update."""
     wm, wc, lam = merwe_weights(mean.shape[-1], alpha, beta, kappa)
     chi = sigma_points(mean, cov, lam)  # (M, 5, 2)
-    hs = measurement.predict(chi, s[..., None, :, :], z_uav, z_e)  # (M, 5, N-1)
+    hs = tdoa.predict(chi, s[..., None, :, :], z_uav, z_e)  # (M, 5, N-1)
     z_hat = np.einsum("j,mjk->mk", wm, hs)
     dz = hs - z_hat[..., None, :]
     dx = chi - mean[..., None, :]
@@ -517,7 +517,7 @@ def pf_predict(state: ParticleState, q, params) -> ParticleState:
 
 def _log_likelihood(x, z, s, z_uav, z_e, r_inv):
     """log N(z; h(x), R) up to a constant; x (M, P, 2), z (M, N-1), s (M, N, 2) -> (M, P)."""
-    d = z[:, None, :] - measurement.predict(x, s[:, None, :, :], z_uav, z_e)
+    d = z[:, None, :] - tdoa.predict(x, s[:, None, :, :], z_uav, z_e)
     return -0.5 * np.sum(d * (d @ r_inv), axis=-1)
 
 
@@ -546,7 +546,7 @@ def pf_update(state: ParticleState, z, s, z_uav, z_e, r, params: Params):
     particles, log_w = state.particles.copy(), state.log_weights.copy()
     m_runs, p = log_w.shape
     r_inv = np.linalg.inv(r)
-    hx = measurement.predict(particles, s[:, None, :, :], z_uav, z_e)
+    hx = tdoa.predict(particles, s[:, None, :, :], z_uav, z_e)
     z_hat, s_cov = particle_moments(hx, log_w)  # moments of the predicted measurements
     s_cov = s_cov + r
     nu = z - z_hat

@@ -24,9 +24,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import criteria, estimators, fastloop, measurement, metrics, motion, planners
-from .linalg import inv2
-from .scenario import Scenario
+from foxhunt import estimators
+from foxhunt.linalg import inv2
+from foxhunt.models import tdoa
+from foxhunt.planning import criteria, motion, planners
+from foxhunt.scenario import Scenario
+from foxhunt.sim import fastloop, metrics
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,7 @@ class Problem:
             prior_cov=sc.prior.matrix(),
             process_noise=sc.estimator.process_noise,
             sigma_toa=sc.measurement.sigma_toa,
-            noise_cov=measurement.noise_covariance(n, sc.measurement.sigma_toa, sc.propagation_speed),
+            noise_cov=tdoa.noise_covariance(n, sc.measurement.sigma_toa, sc.propagation_speed),
             positions0=np.array([u.position for u in sc.uav], dtype=float),
             headings0=np.deg2rad([u.heading for u in sc.uav]),
             fleet=motion.Fleet(
@@ -307,11 +310,11 @@ def simulate(
         if tr is not None:  # only recorded, so only computed when kept
             tr.criterion[:, k] = criteria.criterion_value(criterion, cov_prior, est, s, alt, z_e, r)
 
-        u_true, r_true = measurement.unit_vectors(truth, s, alt, z_e)  # for z and for J
-        z = measurement.measure(r_true, noise[:, k - 1], c)
+        u_true, r_true = tdoa.unit_vectors(truth, s, alt, z_e)  # for z and for J
+        z = tdoa.measure(r_true, noise[:, k - 1], c)
         state, upd, nis, rejected, restarted = gate.update(filt, state, z, s, alt, z_e, r, fparams)
         est, cov = state.mean, state.cov
-        info = metrics.information_step(info, measurement.jacobian_from_units(u_true), r_inv)
+        info = metrics.information_step(info, tdoa.jacobian_from_units(u_true), r_inv)
 
         sums.add(k, est, cov, truth, info)
         sums.infeasible += int(infeasible.sum())

@@ -13,15 +13,28 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, export, fastloop, flightlog, geodesy, io, metrics, plots, realtime
-from . import sweep as sweeps
-from .criteria import CRITERIA
-from .estimators import ESTIMATORS
-from .flightlog import LogError
-from .measurement import SPEED_OF_LIGHT
-from .planners import PLANNERS
-from .scenario import BUILTIN, Scenario, ScenarioError, load_scenario
-from .simulation import MAX_CHUNK, Problem, configurations, default_chunk_size, label, montecarlo, simulate, summarize
+from foxhunt import __version__, geodesy
+from foxhunt.apps import sweep as sweeps
+from foxhunt.estimators import ESTIMATORS
+from foxhunt.flight import flightlog, realtime
+from foxhunt.flight.flightlog import LogError
+from foxhunt.models.tdoa import SPEED_OF_LIGHT
+from foxhunt.outputs import export, files, plots
+from foxhunt.planning.criteria import CRITERIA
+from foxhunt.planning.planners import PLANNERS
+from foxhunt.scenario import BUILTIN, Scenario, ScenarioError, load_scenario
+from foxhunt.sim import (
+    MAX_CHUNK,
+    Problem,
+    configurations,
+    default_chunk_size,
+    fastloop,
+    label,
+    metrics,
+    montecarlo,
+    simulate,
+    summarize,
+)
 
 DEMO_CONFIGS = [("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("straight", "D"), ("toward", "D"), ("orbit", "D")]
 RMSE_THRESHOLD = 50.0  # m, for "first time the RMSE is below"
@@ -275,18 +288,18 @@ def cmd_run(args) -> int:
     tr = res.trajectories
     out: Path = args.out
     t = problem.times
-    rows = io.trajectory_rows(
+    rows = files.trajectory_rows(
         t, tr.positions[0], problem.fleet.altitude, tr.headings[0], tr.z[0], tr.est[0], tr.cov[0],
         problem.truth, tr.criterion[0], tr.bound[0], tr.infeasible[0], tr.rejected[0],
         tr.restarted[0],
     )
-    header = io.trajectory_columns(problem.n_uav)
+    header = files.trajectory_columns(problem.n_uav)
     if origin is not None:  # appended columns, the SPEC's stay as they are
         uav_ll = geodesy.xy_to_latlon(tr.positions[0], problem.fleet.altitude, origin)
         est_ll = geodesy.xy_to_latlon(tr.est[0], problem.emitter_altitude, origin)
-        header = header + io.trajectory_geodetic_columns(problem.n_uav)
-        rows = [row + extra for row, extra in zip(rows, io.trajectory_geodetic_values(uav_ll, est_ll))]
-    io.write_csv(out / "trajectory.csv", header, rows)
+        header = header + files.trajectory_geodetic_columns(problem.n_uav)
+        rows = [row + extra for row, extra in zip(rows, files.trajectory_geodetic_values(uav_ll, est_ll))]
+    files.write_csv(out / "trajectory.csv", header, rows)
     final_error = float(np.linalg.norm(tr.est[0, -1] - problem.truth))
     summary = {
         "version": __version__,
@@ -315,7 +328,7 @@ def cmd_run(args) -> int:
     )
     plots.save_figure(fig_tr, out / "trajectory.png")
     plots.save_figure(fig_err, out / "error.png")
-    io.write_json(out / "summary.json", summary)
+    files.write_json(out / "summary.json", summary)
     print(
         f"{title}: final error {final_error:.2f} m, sqrt(trace P) {summary['final_sqrt_trace_p']:.2f} m, "
         f"bound {summary['final_bound']:.2f} m, {summary['infeasible_steps']} infeasible steps -> {out}/"
@@ -337,7 +350,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
         else:
             meta = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "runs": runs}
             origin = sc.geodetic_origin()
-            with io.RunsWriter(runs_file, problem.n_uav, meta, geodetic=origin is not None) as writer:
+            with files.RunsWriter(runs_file, problem.n_uav, meta, geodetic=origin is not None) as writer:
                 results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size,
                                      on_chunk=lambda res: _save_chunk(writer, problem, res, origin))
     finally:
@@ -346,7 +359,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     for res in results:
         row = summarize(res, problem, RMSE_THRESHOLD)
         tables[row["label"]] = tab = res.sums.table(problem.dt)
-        io.write_metrics_csv(out / row["label"] / "metrics.csv", tab)
+        files.write_metrics_csv(out / row["label"] / "metrics.csv", tab)
         row["metrics_file"] = f"{row['label']}/metrics.csv"
         rows.append(row)
     t = problem.times
@@ -362,7 +375,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
         tr = simulate(problem, p, c, [0]).trajectories
         panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
     plots.save_figure(plots.trajectories_figure(panels, problem.truth, problem.constraints), out / "trajectories.png")
-    io.write_json(out / "summary.json", {
+    files.write_json(out / "summary.json", {
         "version": __version__,
         "scenario": sc.to_dict(),
         "seed": sc.seed,
@@ -381,13 +394,13 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
 def _save_chunk(writer, problem: Problem, res, origin) -> None:
     """Append a chunk's trajectories to the --save-runs file (with lat/lon when there is an origin)."""
     tr = res.trajectories
-    cols = io.trajectory_arrays(problem.times, tr.positions, problem.fleet.altitude, tr.headings, tr.z, tr.est,
+    cols = files.trajectory_arrays(problem.times, tr.positions, problem.fleet.altitude, tr.headings, tr.z, tr.est,
                                 tr.cov, problem.truth, tr.criterion, tr.bound, tr.infeasible, tr.rejected,
                                 tr.restarted)
     if origin is not None:  # as cmd_run's trajectory.csv
         uav_ll = geodesy.xy_to_latlon(tr.positions, problem.fleet.altitude, origin)
         est_ll = geodesy.xy_to_latlon(tr.est, problem.emitter_altitude, origin)
-        cols.update(io.trajectory_geodetic_arrays(uav_ll, est_ll))
+        cols.update(files.trajectory_geodetic_arrays(uav_ll, est_ll))
     writer.write(label(res.planner, res.criterion), res.planner, res.criterion, res.run_indices, cols)
 
 
@@ -397,7 +410,7 @@ def cmd_montecarlo(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), seed=args.seed, estimator=args.estimator)
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
     if args.save_runs is not None:
-        io.optional_import("pyarrow.parquet", "save", "--save-runs")  # before any work
+        files.optional_import("pyarrow.parquet", "save", "--save-runs")  # before any work
     _montecarlo(sc, configs, args.runs, args.out, not args.no_progress, args.chunk_size, args.save_runs, args.backend)
     return 0
 
@@ -476,7 +489,7 @@ def cmd_locate(args) -> int:
              "orientation_deg": ell["orientation_deg"], "emissions": res.emissions}
     export.write_geojson(out / "locate.geojson", export.geojson(res.track_geodetic, latlon, ring, props))
     export.write_text(out / "locate.kml", export.kml(res.track_geodetic, latlon, ring, f"foxhunt: {args.log.name}", desc))
-    io.write_json(out / "locate.json", {
+    files.write_json(out / "locate.json", {
         "version": __version__,
         "log": str(args.log),
         "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
@@ -514,7 +527,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (ScenarioError, LogError, io.MissingDependency) as exc:
+    except (ScenarioError, LogError, files.MissingDependency) as exc:
         print(f"foxhunt: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

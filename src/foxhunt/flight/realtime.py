@@ -38,9 +38,11 @@ from typing import IO, Any
 
 import numpy as np
 
-from . import criteria, estimators, geodesy, measurement, planners
-from .linalg import error_ellipse_axes
-from .simulation import Problem, plan_context, plan_step
+from foxhunt import estimators, geodesy
+from foxhunt.linalg import error_ellipse_axes
+from foxhunt.models import tdoa
+from foxhunt.planning import criteria, planners
+from foxhunt.sim import Problem, plan_context, plan_step
 
 
 class MessageError(ValueError):
@@ -157,8 +159,8 @@ class PlanEngine:
         state, gate_flags = self.state, []
         if toa is not None:
             have = np.flatnonzero(np.isfinite(toa))  # the lowest id present is the reference
-            z = measurement.toa_differences(toa[have], c)[None]
-            r = measurement.noise_covariance(len(have), pb.sigma_toa, c)
+            z = tdoa.toa_differences(toa[have], c)[None]
+            r = tdoa.noise_covariance(len(have), pb.sigma_toa, c)
             state, _, _, rejected, restarted = self.gate.update(
                 self.filt, state, z, s[None, have], alt[have], pb.emitter_altitude, r, self.params
             )

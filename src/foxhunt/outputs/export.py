@@ -21,7 +21,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from .io import atomic_write, write_json
+from foxhunt.outputs.files import atomic_write, write_json
 
 KML_NS = "http://www.opengis.net/kml/2.2"
 MAV_CMD_NAV_WAYPOINT = 16

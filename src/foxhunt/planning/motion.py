@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .linalg import wrap_angle
+from foxhunt.linalg import wrap_angle
 
 ARC_GRID = 121  # headings tried across a turn arc when the desired one is infeasible
 SWEEPS = 3  # passes over the UAVs, so a separation one UAV cannot keep alone is kept by the next

@@ -20,8 +20,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import measurement
-from .linalg import det2, eig2_max, inv2, posterior_covariance, psd_solve, sym2, trace
+from foxhunt.linalg import (
+    det2,
+    eig2_max,
+    inv2,
+    posterior_covariance,
+    psd_solve,
+    sym2,
+    trace,
+)
+from foxhunt.models import tdoa
 
 CriterionFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 CRITERIA: dict[str, CriterionFn] = {}
@@ -76,7 +84,7 @@ def predicted_posterior(
     p_prior (..., 2, 2) [m^2] is P^- = P_{k-1} + Q; r (N-1, N-1) [m^2]. -> (..., 2, 2).
     Leading axes broadcast, so a grid of candidates can be evaluated at once.
     """
-    h = measurement.jacobian(p_hat, s, z_uav, z_e)
+    h = tdoa.jacobian(p_hat, s, z_uav, z_e)
     return posterior_covariance(p_prior, h, r)
 
 
@@ -94,8 +102,8 @@ def criterion_gradient(
 
     Returns value (M,) and grad (M, N, 2) [criterion units per m] (see module doc).
     """
-    u, rng = measurement.unit_vectors(p_hat, s, z_uav, z_e)
-    h = measurement.jacobian_from_units(u)
+    u, rng = tdoa.unit_vectors(p_hat, s, z_uav, z_e)
+    h = tdoa.jacobian_from_units(u)
     p_post = posterior_covariance(p_prior, h, r)
     value, dj = get_criterion(name)(p_post)
     # W = P+ (dJ/dP+) P+ entry by entry (both symmetric 2x2)
@@ -110,7 +118,7 @@ def criterion_gradient(
 def position_gradient(u: np.ndarray, rng: np.ndarray, h: np.ndarray, w: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Gradient with respect to every UAV position of a J with dJ/dY = -W (Y = P^-^-1 + H^T R^-1 H).
 
-    u (..., N, 2) and rng (..., N) from measurement.unit_vectors, h (..., N-1, 2)
+    u (..., N, 2) and rng (..., N) from tdoa.unit_vectors, h (..., N-1, 2)
     the Jacobian, w (..., 2, 2) symmetric, r (N-1, N-1). With B = R^-1 H W:
     dJ/ds^1 = 2 G^1 sum_j B_j, dJ/ds^j = -2 G^j B_j (module doc). -> (..., N, 2).
     Entry by entry (no matmul on the stacks of small matrices).

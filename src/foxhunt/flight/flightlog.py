@@ -33,8 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import estimators, geodesy, measurement
-from .linalg import ellipse_points, error_ellipse_axes
+from foxhunt import estimators, geodesy
+from foxhunt.linalg import ellipse_points, error_ellipse_axes
+from foxhunt.models import tdoa
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
 
@@ -183,7 +184,7 @@ def locate(
     prior_mean: np.ndarray,
     prior_cov: np.ndarray,
     sigma_toa: float,
-    c: float = measurement.SPEED_OF_LIGHT,
+    c: float = tdoa.SPEED_OF_LIGHT,
     emitter_altitude: float = 0.0,
     process_noise: float = 0.0,
     estimator: str = "ekf",
@@ -210,8 +211,8 @@ def locate(
     for e in log.emissions:
         x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
         s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
-        zmeas = measurement.toa_differences(e.toa, c)[None]  # (1, n-1)
-        r = measurement.noise_covariance(len(e.uav), sigma_toa, c)
+        zmeas = tdoa.toa_differences(e.toa, c)[None]  # (1, n-1)
+        r = tdoa.noise_covariance(len(e.uav), sigma_toa, c)
         state = filt.predict(state, process_noise, params)
         state = gating.update(filt, state, zmeas, s, z, emitter_altitude, r, params)[0]
         for j, uid in enumerate(e.uav):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from .linalg import quad_inv2, trace, trace_inv2
+from foxhunt.linalg import quad_inv2, trace, trace_inv2
 
 COLUMNS = ("k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p", "rejected")
 

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import criteria, measurement, motion
-from .linalg import inv2, posterior_covariance, wrap_angle
-from .motion import Constraints, Fleet, loiter_sides
+from foxhunt.linalg import inv2, posterior_covariance, wrap_angle
+from foxhunt.models import tdoa
+from foxhunt.planning import criteria, motion
+from foxhunt.planning.motion import Constraints, Fleet, loiter_sides
 
 
 @dataclass(frozen=True)
@@ -171,7 +172,7 @@ def search_headings(state: PlanState, ctx: PlanContext, points: int | None = Non
     m, n = psi0.shape
     rows = np.arange(m)
     if n == 2:
-        u, _ = measurement.unit_vectors(est[:, None, :], pos.swapaxes(1, 2), fleet.altitude, ctx.emitter_altitude)
+        u, _ = tdoa.unit_vectors(est[:, None, :], pos.swapaxes(1, 2), fleet.altitude, ctx.emitter_altitude)
         h = (u[:, :, None, 0, :] - u[:, None, :, 1, :])[..., None, :]  # (M, G, G, 1, 2): UAV 1's j1 x UAV 2's j2
         p_post = posterior_covariance(state.cov_prior[:, None, None], h, ctx.noise_cov)
         value = criteria.get_criterion(ctx.criterion)(p_post)[0]  # (M, G, G)
@@ -264,7 +265,7 @@ def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tupl
     psi = state.headings[:, None, :] + np.cumsum(x * half, axis=1)  # (M, H, N)
     cos, sin = np.cos(psi), np.sin(psi)
     s = state.positions[:, None] + np.cumsum(step[:, None] * np.stack([cos, sin], axis=-1), axis=1)  # (M, H, N, 2)
-    u, rng = measurement.unit_vectors(state.estimate[:, None, :], s, fleet.altitude, ctx.emitter_altitude)
+    u, rng = tdoa.unit_vectors(state.estimate[:, None, :], s, fleet.altitude, ctx.emitter_altitude)
     h = u[..., :1, :] - u[..., 1:, :]  # (M, H, N-1, 2)
     q = ctx.process_noise * np.eye(2)
     p_minus, p_plus = [state.cov_prior], []
@@ -409,7 +410,7 @@ def greedy_plan(state: PlanState, ctx: PlanContext, steps: int) -> np.ndarray:
         hd, _ = search_headings(PlanState(state.k, state.estimate, cov, s, psi), ctx)
         xs.append(np.clip(wrap_angle(hd - psi), -half, half) / half)
         psi, s = hd, motion.advance(s, hd, f.step_length)
-        h = measurement.jacobian(state.estimate, s, f.altitude, ctx.emitter_altitude)
+        h = tdoa.jacobian(state.estimate, s, f.altitude, ctx.emitter_altitude)
         cov = posterior_covariance(cov, h, ctx.noise_cov) + ctx.process_noise * np.eye(2)
     return np.stack(xs, axis=1)
 

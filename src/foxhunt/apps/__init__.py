@@ -1,0 +1,1 @@
+"""Applications: the command line and Dask sweeps."""

@@ -1,0 +1,1 @@
+"""Flight data: recorded TOA logs (`locate`) and the real-time step (`plan`)."""

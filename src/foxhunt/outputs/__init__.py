@@ -1,0 +1,1 @@
+"""Output files (CSV, JSON, Parquet, GeoJSON, KML, QGroundControl) and figures."""

@@ -1,0 +1,1 @@
+"""Planning: design criteria, UAV motion and constraints, and the planners."""
