@@ -89,10 +89,10 @@ def reference_run(pr: Problem, noise: np.ndarray) -> tuple[np.ndarray, int]:
     """
     from filterpy.kalman import ExtendedKalmanFilter
 
-    n, fl, cons = pr.n_uav, pr.fleet, pr.constraints
-    dz2 = (fl.altitude - pr.emitter_altitude) ** 2
-    r_mat, r_inv = pr.noise_cov, np.linalg.inv(pr.noise_cov)
-    truth = pr.truth
+    n, fl, cons = pr.n_uav, pr.world.fleet, pr.world.constraints
+    dz2 = (fl.altitude - pr.world.emitter_altitude) ** 2
+    r_mat, r_inv = pr.world.model.noise_cov(), np.linalg.inv(pr.world.model.noise_cov())
+    truth = pr.world.truth
 
     def units(p, s):
         d = p - s
@@ -108,16 +108,16 @@ def reference_run(pr: Problem, noise: np.ndarray) -> tuple[np.ndarray, int]:
         return u[0] - u[1:]
 
     ekf = ExtendedKalmanFilter(dim_x=2, dim_z=n - 1)
-    ekf.x = pr.prior_mean.reshape(2, 1).copy()
-    ekf.P = pr.prior_cov.copy()
+    ekf.x = pr.estimation.prior_mean.reshape(2, 1).copy()
+    ekf.P = pr.estimation.prior_cov.copy()
     ekf.R = r_mat
-    ekf.Q = pr.process_noise * np.eye(2)
-    s, psi = pr.positions0.copy(), pr.headings0.copy()
-    info = np.linalg.inv(pr.prior_cov)
+    ekf.Q = pr.estimation.process_noise * np.eye(2)
+    s, psi = pr.world.positions0.copy(), pr.world.headings0.copy()
+    info = np.linalg.inv(pr.estimation.prior_cov)
     est = [ekf.x[:, 0].copy()]
     unchecked = 0
     for k in range(1, pr.steps + 1):
-        if pr.process_noise:
+        if pr.estimation.process_noise:
             ekf.predict()  # F = I: P = P + Q
         p_hat, p = ekf.x[:, 0], ekf.P
         # planner: -d det(P+)/ds^i at the current positions
@@ -156,7 +156,7 @@ def reference_run(pr: Problem, noise: np.ndarray) -> tuple[np.ndarray, int]:
         psi, s = target, wp
         # measure at the truth, update, metrics
         u_t, r_t = units(truth, s)
-        z = (r_t[0] - r_t[1:]) + pr.c * (noise[k - 1, 0] - noise[k - 1, 1:])
+        z = (r_t[0] - r_t[1:]) + pr.world.model.c * (noise[k - 1, 0] - noise[k - 1, 1:])
         ekf.update(z[:, None], jac, hx, args=(s,), hx_args=(s,))
         h_t = u_t[0] - u_t[1:]
         info = info + h_t.T @ r_inv @ h_t
@@ -261,7 +261,7 @@ def main() -> None:
           f"reference steps with an infeasible clamped waypoint: {unchecked})")
     if "numba" in backends:
         # numba keeps no trajectories: compare each run's |e_k|^2 (the metric sums of a single run)
-        want = np.sum((batched - pr.truth) ** 2, axis=-1)
+        want = np.sum((batched - pr.world.truth) ** 2, axis=-1)
         got = np.array([simulate(pr, PLANNER, CRITERION, [m], keep_trajectories=False, backend="numba").sums.sq_error
                         for m in ref_runs])
         d_sq = float(np.max(np.abs(np.sqrt(got) - np.sqrt(want))) / scale)

@@ -34,8 +34,8 @@ def flight_messages(problem: Problem, tr) -> list[str]:
             {"id": i + 1, "x": float(tr.positions[0, k, i, 0]), "y": float(tr.positions[0, k, i, 1]),
              "heading": math.degrees(tr.headings[0, k, i])} for i in range(problem.n_uav)]}
         if k:
-            r = slant_ranges(problem.truth[None], tr.positions[0, k][None], problem.fleet.altitude, problem.emitter_altitude)[0]
-            msg["toa"] = (r / problem.c + noise[k - 1]).tolist()
+            r = slant_ranges(problem.world.truth[None], tr.positions[0, k][None], problem.world.fleet.altitude, problem.world.emitter_altitude)[0]
+            msg["toa"] = (r / problem.world.model.c + noise[k - 1]).tolist()
         lines.append(json.dumps(msg))
     return lines
 

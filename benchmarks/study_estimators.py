@@ -46,16 +46,15 @@ def with_gate(pr: Problem, gate: float | None) -> Problem:
 def estimator_cost(pr: Problem, tr, runs: int, repeats: int) -> float:
     """Estimator-only cost [us per run-step]: init + predict + update replayed on recorded
     positions and measurements of `runs` runs (median of `repeats`)."""
-    est, params = estimators.get_estimator(pr.estimator), pr.estimator_params
+    est, params = estimators.get_estimator(pr.estimation.method), pr.estimation.params
     idx = np.arange(runs)
-    alt, z_e, r = pr.fleet.altitude, pr.emitter_altitude, pr.noise_cov
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        st = est.init(pr.prior_mean, pr.prior_cov, idx, pr.seed, params)
+        st = est.init(pr.estimation.prior_mean, pr.estimation.prior_cov, idx, pr.seed, params)
         for k in range(1, pr.steps + 1):
-            st = est.predict(st, pr.process_noise, params)
-            st, _ = est.update(st, tr.z[:runs, k], tr.positions[:runs, k], alt, z_e, r, params)
+            st = est.predict(st, pr.estimation.process_noise, params)
+            st, _ = est.update(st, tr.z[:runs, k], tr.positions[:runs, k], pr.world.model, params)
         times.append(time.perf_counter() - t0)
     return 1e6 * statistics.median(times) / (runs * pr.steps)
 

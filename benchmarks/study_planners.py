@@ -50,7 +50,7 @@ def states_of(tr, problem: Problem, every: int = 1):
     st = planners.PlanState(
         1,
         tr.est[:, sl].reshape(-1, 2),
-        (tr.cov[:, sl] + problem.process_noise * np.eye(2)).reshape(-1, 2, 2),
+        (tr.cov[:, sl] + problem.estimation.process_noise * np.eye(2)).reshape(-1, 2, 2),
         tr.positions[:, sl].reshape(-1, n, 2),
         tr.headings[:, sl].reshape(-1, n),
     )
@@ -60,8 +60,8 @@ def states_of(tr, problem: Problem, every: int = 1):
 
 def context(problem: Problem, criterion: str, st: planners.PlanState) -> planners.PlanContext:
     return planners.PlanContext(
-        problem.fleet, problem.constraints, criterion, problem.noise_cov, problem.emitter_altitude,
-        st.estimate, st.headings, options=problem.planner_options, process_noise=problem.process_noise,
+        problem.world.fleet, problem.world.constraints, criterion, problem.world.model,
+        st.estimate, st.headings, options=problem.planner_options, process_noise=problem.estimation.process_noise,
     )
 
 
@@ -144,7 +144,7 @@ def main() -> None:
                 row["run0"] = res.trajectories.positions[0], res.trajectories.est[0], res.trajectories.cov[0]
                 row["tab"] = res.sums.table(problem.dt)
                 turn = np.abs(wrap_angle(np.diff(res.trajectories.headings, axis=1)))
-                row["at_limit"] = float(np.mean(turn >= problem.fleet.max_turn - 1e-9))
+                row["at_limit"] = float(np.mean(turn >= problem.world.fleet.max_turn - 1e-9))
                 results[name, crit, p] = row
                 msg = f"{name} {label(p, crit)}: {time.perf_counter() - t0:.1f} s"
                 if p == "gradient":
@@ -185,7 +185,7 @@ def write_figures(out: Path, problems, results, gaps) -> None:
     for name, problem in problems.items():
         fc = figure_criterion(name, results)
         panels = {f"{label(p, fc)} (run 0)": results[name, fc, p]["run0"] for p in PLANNERS}
-        fig = plots.trajectories_figure(panels, problem.truth, problem.constraints)
+        fig = plots.trajectories_figure(panels, problem.world.truth, problem.world.constraints)
         plots.save_figure(fig, out / f"planners_{name}_trajectories.png")
         keys = [(c, p) for c in CRITERIA for p in PLANNERS]
         fig = plots.rmse_gap_figure(
@@ -348,7 +348,6 @@ def report(runs, problems, results, gaps, grids, lengths, objective, runtime) ->
 
 
 def findings(name, results, gaps) -> str:
-    key = first_time_key(THRESHOLD)
     out = []
     gmed = max(np.median(gaps[name, c][0]) for c in CRITERIA)
     g95 = max(np.percentile(gaps[name, c][0], 95) for c in CRITERIA)

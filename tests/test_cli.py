@@ -278,7 +278,7 @@ def test_montecarlo_writes_one_metrics_file_per_config(mc):
 
 def test_montecarlo_metrics_equal_the_simulated_runs(mc, problem):
     out = mc[0]
-    truth = problem.truth
+    truth = problem.world.truth
     for name, (planner, criterion) in MC_CONFIGS.items():
         header, rows = read_csv(out / name / "metrics.csv")
         tr = simulate(problem, planner, criterion, [0, 1, 2, 3, 4]).trajectories

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _models import tdoa_model
 from foxhunt.planning import criteria
 
 C = 299_792_458.0
@@ -50,8 +51,8 @@ def finite_difference_gradient(name, p_prior, p_hat, s, z_uav, z_e, r, step):
         for k in range(2):
             d = np.zeros_like(s)
             d[..., i, k] = step
-            plus = criteria.criterion_value(name, p_prior, p_hat, s + d, z_uav, z_e, r)
-            minus = criteria.criterion_value(name, p_prior, p_hat, s - d, z_uav, z_e, r)
+            plus = criteria.criterion_value(name, p_prior, p_hat, s + d, tdoa_model(z_uav, z_e, r))
+            minus = criteria.criterion_value(name, p_prior, p_hat, s - d, tdoa_model(z_uav, z_e, r))
             g[..., i, k] = (plus - minus) / (2.0 * step)
     return g
 
@@ -77,9 +78,9 @@ def test_rank_one_closed_forms_n2():
     p_prior, p_hat, s, z_uav, z_e, r = scene(10, m, 2, sigma_toa=sigma_toa, std=2000.0)
     sigma2 = 2.0 * (C * sigma_toa) ** 2
     assert r[0, 0] == pytest.approx(sigma2, rel=1e-15)
-    d = criteria.criterion_value("D", p_prior, p_hat, s, z_uav, z_e, r)
-    a = criteria.criterion_value("A", p_prior, p_hat, s, z_uav, z_e, r)
-    e = criteria.criterion_value("E", p_prior, p_hat, s, z_uav, z_e, r)
+    d = criteria.criterion_value("D", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
+    a = criteria.criterion_value("A", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
+    e = criteria.criterion_value("E", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     assert d.shape == a.shape == e.shape == (m,)
     for i in range(m):
         h = ref_h(p_hat[i], s[i], z_uav, z_e)[0]  # (2,)
@@ -98,7 +99,7 @@ def test_rank_one_closed_forms_n2():
 
 def test_predicted_posterior_information_form_n3():
     p_prior, p_hat, s, z_uav, z_e, r = scene(11, 4, 3)
-    pp = criteria.predicted_posterior(p_prior, p_hat, s, z_uav, z_e, r)
+    pp = criteria.predicted_posterior(p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     for i in range(4):
         h = ref_h(p_hat[i], s[i], z_uav, z_e)
         info = np.linalg.inv(np.linalg.inv(p_prior[i]) + h.T @ np.linalg.inv(r) @ h)
@@ -114,7 +115,7 @@ def test_d_optimality_ordering_n2():
     z_uav, z_e = np.array([1000.0, 1300.0]), 0.0
     r = ref_r(2, sigma_toa)
     cand = rng.uniform(-4000.0, 4000.0, size=(500, 2, 2))  # 500 candidate pairs (s1, s2)
-    d = criteria.criterion_value("D", p_prior, p_hat, cand, z_uav, z_e, r)  # broadcast over candidates
+    d = criteria.criterion_value("D", p_prior, p_hat, cand, tdoa_model(z_uav, z_e, r))  # broadcast over candidates
     assert d.shape == (500,)
     php = np.array([ref_h(p_hat, c, z_uav, z_e)[0] @ p_prior @ ref_h(p_hat, c, z_uav, z_e)[0] for c in cand])
     assert np.argmax(php) == np.argmin(d)
@@ -133,20 +134,20 @@ def test_gradient_against_finite_differences(name, n):
     m = 5
     p_prior, p_hat, s, z_uav, z_e, r = scene(30 + n, m, n)
     # E is only differentiable away from coinciding eigenvalues: check the scene has a gap
-    w = np.linalg.eigvalsh(criteria.predicted_posterior(p_prior, p_hat, s, z_uav, z_e, r))
+    w = np.linalg.eigvalsh(criteria.predicted_posterior(p_prior, p_hat, s, tdoa_model(z_uav, z_e, r)))
     assert np.all((w[:, 1] - w[:, 0]) > 0.2 * w[:, 1])
-    value, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, z_uav, z_e, r)
+    value, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     assert value.shape == (m,) and grad.shape == (m, n, 2)
-    np.testing.assert_allclose(value, criteria.criterion_value(name, p_prior, p_hat, s, z_uav, z_e, r), rtol=1e-13)
+    np.testing.assert_allclose(value, criteria.criterion_value(name, p_prior, p_hat, s, tdoa_model(z_uav, z_e, r)), rtol=1e-13)
     fd = finite_difference_gradient(name, p_prior, p_hat, s, z_uav, z_e, r, step=0.05)
     assert_gradient_matches(grad, fd)
 
 
 def test_gradient_batch_rows_equal_single_runs():
     p_prior, p_hat, s, z_uav, z_e, r = scene(40, 4, 3)
-    _, grad = criteria.criterion_gradient("D", p_prior, p_hat, s, z_uav, z_e, r)
+    _, grad = criteria.criterion_gradient("D", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     for i in range(4):
-        _, g1 = criteria.criterion_gradient("D", p_prior[i : i + 1], p_hat[i : i + 1], s[i : i + 1], z_uav, z_e, r)
+        _, g1 = criteria.criterion_gradient("D", p_prior[i : i + 1], p_hat[i : i + 1], s[i : i + 1], tdoa_model(z_uav, z_e, r))
         np.testing.assert_allclose(g1[0], grad[i], rtol=1e-12, atol=1e-12 * np.abs(grad[i]).max())
 
 
@@ -173,13 +174,13 @@ def logdet_criterion():
 def test_registered_criterion_gradient(logdet_criterion, n):
     name = logdet_criterion
     p_prior, p_hat, s, z_uav, z_e, r = scene(50 + n, 4, n)
-    value, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, z_uav, z_e, r)
-    d = criteria.criterion_value("D", p_prior, p_hat, s, z_uav, z_e, r)
+    value, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
+    d = criteria.criterion_value("D", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     np.testing.assert_allclose(value, np.log(d), rtol=1e-12)
     fd = finite_difference_gradient(name, p_prior, p_hat, s, z_uav, z_e, r, step=0.05)
     assert_gradient_matches(grad, fd)
     # consistency with D: grad log det = grad det / det
-    _, grad_d = criteria.criterion_gradient("D", p_prior, p_hat, s, z_uav, z_e, r)
+    _, grad_d = criteria.criterion_gradient("D", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     np.testing.assert_allclose(grad, grad_d / d[:, None, None], rtol=1e-8, atol=1e-12 * np.abs(grad).max())
 
 
@@ -188,6 +189,6 @@ def test_unknown_criterion_raises_value_error():
     with pytest.raises(ValueError, match="unknown criterion 'Z'"):
         criteria.get_criterion("Z")
     with pytest.raises(ValueError, match="unknown criterion"):
-        criteria.criterion_value("Z", p_prior, p_hat, s, z_uav, z_e, r)
+        criteria.criterion_value("Z", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     with pytest.raises(ValueError, match="unknown criterion"):
-        criteria.criterion_gradient("d", p_prior, p_hat, s, z_uav, z_e, r)
+        criteria.criterion_gradient("d", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))

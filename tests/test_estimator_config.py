@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from _models import tdoa_model
 from foxhunt import estimators, scenario, sim
 from foxhunt.apps import cli
 from foxhunt.models import tdoa
@@ -78,10 +79,13 @@ def test_good_estimator_keys_reach_the_problem(tmp_path):
     path = tmp_path / "good.toml"
     path.write_text(text, encoding="utf-8")
     pr = sim.Problem.from_scenario(scenario.load_scenario(path))
-    assert pr.estimator == "ukf" and pr.gate == 0.99 and pr.gate_patience == 3
-    assert pr.estimator_params == estimators.Params(iterations=4, tolerance=0.01, alpha=0.5, beta=1.0, kappa=0.0,
-                                                    particles=64, ess_threshold=0.3)  # fmt: skip
-    assert pr.outlier_fraction == 0.1 and pr.outlier_delay == 1e-6
+    assert pr.estimation.method == "ukf" and pr.estimation.gate == 0.99 and pr.estimation.gate_patience == 3
+    assert pr.estimation.params == estimators.UkfParams(alpha=0.5, beta=1.0, kappa=0.0)  # the chosen one's keys
+    sc = scenario.load_scenario(path)  # every estimator's keys are kept, for the one chosen later
+    for method, want in (("iekf", estimators.IekfParams(iterations=4, tolerance=0.01)),
+                         ("pf", estimators.PfParams(particles=64, ess_threshold=0.3)), ("ekf", estimators.NoParams())):
+        assert sc.with_overrides(estimator={"method": method}).estimator.params() == want
+    assert pr.world.outlier_fraction == 0.1 and pr.world.outlier_delay == 1e-6
     d = scenario.load_scenario("default").to_dict()
     assert d["estimator"]["method"] == "ekf" and d["estimator"]["gate"] is None
     assert d["measurement"]["outlier_fraction"] == 0.0
@@ -90,7 +94,7 @@ def test_good_estimator_keys_reach_the_problem(tmp_path):
 def test_gate_restarts_a_locked_out_run_from_the_prior():
     prior_mean, prior_cov = np.array([5000.0, 5000.0]), 1e4 * np.eye(2)
     ekf = estimators.get_estimator("ekf")
-    params = estimators.Params()
+    params = estimators.NoParams()
     s = np.array([[[0.0, 0.0], [2000.0, 0.0]]] * 2)
     z_uav = np.array([1000.0, 1000.0])
     r = 2 * 9.0 * np.eye(1)
@@ -98,12 +102,12 @@ def test_gate_restarts_a_locked_out_run_from_the_prior():
     state = ekf.init(prior_mean, 4.0 * np.eye(2), np.arange(2), 0, params)  # sure of itself
     z_ok = tdoa.predict(state.mean, s, z_uav)
     z = z_ok + np.array([[0.0], [500.0]])  # run 1 disagrees by 500 m, again and again
-    state, _, _, rej, res = gate.update(ekf, state, z, s, z_uav, 0.0, r, params)
+    state, _, _, rej, res = gate.update(ekf, state, z, s, tdoa_model(z_uav, 0.0, r), params)
     assert list(rej) == [False, True] and not res.any()
-    state, _, _, rej, res = gate.update(ekf, state, z, s, z_uav, 0.0, r, params)
+    state, _, _, rej, res = gate.update(ekf, state, z, s, tdoa_model(z_uav, 0.0, r), params)
     assert list(rej) == [False, False] and list(res) == [False, True]
     # run 1 restarted from the prior and took in z ungated
-    want = estimators.ekf_update(prior_mean[None], prior_cov[None], z[1:], s[1:], z_uav, 0.0, r)
+    want = estimators.ekf_update(prior_mean[None], prior_cov[None], z[1:], s[1:], tdoa_model(z_uav, 0.0, r))
     np.testing.assert_allclose(state.mean[1], want.mean[0], rtol=1e-12)
     np.testing.assert_allclose(state.cov[1], want.cov[0], rtol=1e-12)
     assert list(gate.streak) == [0, 0]
@@ -139,6 +143,6 @@ def test_estimator_option_overrides_the_scenario(tmp_path):
     assert summary["estimator"] == "iekf" and summary["scenario"]["estimator"]["method"] == "iekf"
     pr = sim.Problem.from_scenario(scenario.load_scenario("default").with_overrides(estimator={"method": "iekf"}))
     tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
-    assert summary["final_error"] == float(np.linalg.norm(tr.est[0, -1] - pr.truth))
+    assert summary["final_error"] == float(np.linalg.norm(tr.est[0, -1] - pr.world.truth))
     code, _, err = invoke(["montecarlo", "default", "--runs", "2", "--estimator", "kalman"])
     assert code == 2 and "--estimator" in err and "Traceback" not in err

@@ -38,18 +38,16 @@ def test_planner_receives_the_estimators_own_covariance(monkeypatch, planner, me
 
     # the estimator on its own, fed the recorded positions and measurements
     est = estimators.get_estimator(method)
-    params = pr.estimator_params
-    state = est.init(pr.prior_mean, pr.prior_cov, runs, pr.seed, params)
+    params = pr.estimation.params
+    state = est.init(pr.estimation.prior_mean, pr.estimation.prior_cov, runs, pr.seed, params)
     np.testing.assert_array_equal(tr.est[:, 0], state.mean)
     for k, planner_est, planner_cov in seen:
-        state = est.predict(state, pr.process_noise, params)
+        state = est.predict(state, pr.estimation.process_noise, params)
         np.testing.assert_allclose(planner_est, state.mean, rtol=1e-12)
         np.testing.assert_allclose(planner_cov, state.cov, rtol=1e-12)
-        crit = criteria.criterion_value("A", state.cov, state.mean, tr.positions[:, k], pr.fleet.altitude,
-                                        pr.emitter_altitude, pr.noise_cov)  # fmt: skip
+        crit = criteria.criterion_value("A", state.cov, state.mean, tr.positions[:, k], pr.world.model)
         np.testing.assert_allclose(tr.criterion[:, k], crit, rtol=1e-12)
-        state, _ = est.update(state, tr.z[:, k], tr.positions[:, k], pr.fleet.altitude, pr.emitter_altitude,
-                              pr.noise_cov, params)  # fmt: skip
+        state, _ = est.update(state, tr.z[:, k], tr.positions[:, k], pr.world.model, params)
         np.testing.assert_allclose(tr.est[:, k], state.mean, rtol=1e-12)
         np.testing.assert_allclose(tr.cov[:, k], state.cov, rtol=1e-12)
     assert not tr.rejected.any()
@@ -99,7 +97,7 @@ def test_outliers_shift_the_measured_range_differences_by_c_times_the_delay():
     zd = sim.simulate(dirty, "straight", "D", runs).trajectories.z[:, 1:, 0]
     zc = sim.simulate(clean, "straight", "D", runs).trajectories.z[:, 1:, 0]
     d = sim.outlier_delays(dirty, runs)
-    want = dirty.c * (d[..., 0] - d[..., 1])  # late at UAV 1: +300 m; at UAV 2: -300 m
+    want = dirty.world.model.c * (d[..., 0] - d[..., 1])  # late at UAV 1: +300 m; at UAV 2: -300 m
     np.testing.assert_allclose(zd - zc, want, atol=1e-6)
     assert np.count_nonzero(want) > 10
 

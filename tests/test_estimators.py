@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
+from _models import tdoa_model
 from foxhunt import estimators
 from foxhunt.models import tdoa
 
@@ -102,7 +103,7 @@ def test_ekf_matches_filterpy(n):
     for k in range(steps):
         cov = estimators.ekf_predict(cov, q)
         s = np.broadcast_to(track[k], (m_runs, n, 2))
-        upd = estimators.ekf_update(mean, cov, z_seq[k], s, z_uav, z_e, r)
+        upd = estimators.ekf_update(mean, cov, z_seq[k], s, tdoa_model(z_uav, z_e, r))
         mean, cov = upd.mean, upd.cov
         assert mean.shape == (m_runs, 2) and cov.shape == (m_runs, 2, 2)
         np.testing.assert_allclose(mean, fp_means[k], rtol=1e-9)
@@ -124,9 +125,9 @@ def test_ekf_update_single_run_equals_batch_row():
     z_uav = np.array([900.0, 1100.0, 1300.0])
     z = rng.normal(0.0, 500.0, size=(m_runs, n - 1))
     r = ref_r(n, 1e-8)
-    full = estimators.ekf_update(mean, cov, z, s, z_uav, 0.0, r)
+    full = estimators.ekf_update(mean, cov, z, s, tdoa_model(z_uav, 0.0, r))
     for mm in range(m_runs):
-        one = estimators.ekf_update(mean[mm : mm + 1], cov[mm : mm + 1], z[mm : mm + 1], s[mm : mm + 1], z_uav, 0.0, r)
+        one = estimators.ekf_update(mean[mm : mm + 1], cov[mm : mm + 1], z[mm : mm + 1], s[mm : mm + 1], tdoa_model(z_uav, 0.0, r))
         np.testing.assert_allclose(one.mean[0], full.mean[mm], rtol=1e-13)
         np.testing.assert_allclose(one.cov[0], full.cov[mm], rtol=1e-12)
 
@@ -162,7 +163,7 @@ def test_predict_then_update_leaves_mean_to_the_update():
     s = np.array([[[0.0, 0.0], [2000.0, 0.0]]])
     z_uav = np.array([1000.0, 1000.0])
     z = tdoa.predict(mean, s, z_uav, 0.0)
-    upd = estimators.ekf_update(mean, cov, z, s, z_uav, 0.0, ref_r(2, 1e-8))
+    upd = estimators.ekf_update(mean, cov, z, s, tdoa_model(z_uav, 0.0, ref_r(2, 1e-8)))
     np.testing.assert_allclose(upd.mean, mean, rtol=0, atol=1e-9)
     assert np.trace(upd.cov[0]) < np.trace(cov[0])
 
@@ -202,7 +203,7 @@ def _innovation_statistics(n: int, seed: int, m_runs: int = 2000, steps: int = 2
         toa_noise = rng.normal(0.0, sigma_toa, size=(m_runs, n))  # per UAV, independent
         z = tdoa.measure(r_true, toa_noise)
         cov = estimators.ekf_predict(cov)
-        upd = estimators.ekf_update(mean, cov, z, s, z_uav, z_e, r)
+        upd = estimators.ekf_update(mean, cov, z, s, tdoa_model(z_uav, z_e, r))
         mean, cov = upd.mean, upd.cov
         nis[k] = estimators.normalized_innovation_squared(upd.innovation, upd.innovation_cov)
         nu_norm[k] = upd.innovation[:, 0] / np.sqrt(upd.innovation_cov[:, 0, 0])

@@ -10,6 +10,7 @@ import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy import optimize
 
+from _models import tdoa_model
 from foxhunt import estimators
 
 C = 299_792_458.0
@@ -60,12 +61,12 @@ def test_iekf_one_iteration_is_the_ekf():
     s = np.broadcast_to(S3, (m, 3, 2)).copy()
     z = rng.normal(0.0, 800.0, size=(m, 2))
     r = ref_r(3, 1e-8)
-    ekf = estimators.ekf_update(mean, cov, z, s, Z3, 0.0, r)
-    one = estimators.iekf_update(mean, cov, z, s, Z3, 0.0, r, iterations=1, line_search=False)
+    ekf = estimators.ekf_update(mean, cov, z, s, tdoa_model(Z3, 0.0, r))
+    one = estimators.iekf_update(mean, cov, z, s, tdoa_model(Z3, 0.0, r), iterations=1, line_search=False)
     for a, b in zip(one, ekf):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
     # and more iterations do move it (the test above is not vacuous)
-    many = estimators.iekf_update(mean, cov, z, s, Z3, 0.0, r, iterations=20)
+    many = estimators.iekf_update(mean, cov, z, s, tdoa_model(Z3, 0.0, r), iterations=20)
     assert np.max(np.linalg.norm(many.mean - ekf.mean, axis=-1)) > 10.0
 
 
@@ -81,7 +82,7 @@ def test_iekf_line_search_never_increases_the_map_cost():
     z1 = np.array([measurements(t, [s1], Z3[:2], 1e-8, rng)[0] for t in truth])
     z2 = np.array([measurements(t, [s2], Z3[:2], 1e-8, rng)[0] for t in truth])
     first = estimators.ekf_update(np.broadcast_to(prior_mean, (m, 2)), np.broadcast_to(prior_cov, (m, 2, 2)), z1,
-                                  np.broadcast_to(s1, (m, 2, 2)), Z3[:2], 0.0, r)  # fmt: skip
+                                  np.broadcast_to(s1, (m, 2, 2)), tdoa_model(Z3[:2], 0.0, r))  # fmt: skip
     mean, cov, s = first.mean, first.cov, np.broadcast_to(s2, (m, 2, 2))
 
     def cost(x):
@@ -92,7 +93,7 @@ def test_iekf_line_search_never_increases_the_map_cost():
         return np.array(out)
 
     def costs(line_search):
-        return np.array([cost(mean)] + [cost(estimators.iekf_update(mean, cov, z2, s, Z3[:2], 0.0, r, n, 1e-12,
+        return np.array([cost(mean)] + [cost(estimators.iekf_update(mean, cov, z2, s, tdoa_model(Z3[:2], 0.0, r), n, 1e-12,
                                                                     line_search).mean) for n in range(1, 8)])  # fmt: skip
 
     damped = costs(True)
@@ -137,7 +138,7 @@ def test_iekf_converges_to_the_map_of_the_same_posterior():
     def grad(x):
         return p_inv @ (x - prior_mean) - ref_jac(x, S3, Z3).T @ r_inv @ (z - ref_h(x, S3, Z3))
 
-    upd = estimators.iekf_update(prior_mean[None], prior_cov[None], z[None], S3[None], Z3, 0.0, r, 100, 1e-9)
+    upd = estimators.iekf_update(prior_mean[None], prior_cov[None], z[None], S3[None], tdoa_model(Z3, 0.0, r), 100, 1e-9)
     x_map = upd.mean[0]
     ref = optimize.minimize(neg_log_post, prior_mean, jac=grad, method="BFGS", options={"gtol": 1e-12})
     assert np.linalg.norm(x_map - ref.x) < 1e-3, (x_map, ref.x)
@@ -145,7 +146,7 @@ def test_iekf_converges_to_the_map_of_the_same_posterior():
     # (to 1e-6 relative: near the minimum rounding in f stops the halved steps first)
     assert np.linalg.norm(grad(x_map)) < 1e-6 * np.linalg.norm(p_inv @ (x_map - prior_mean))
     # the EKF stops far from the MAP here (the test can tell them apart)
-    ekf = estimators.ekf_update(prior_mean[None], prior_cov[None], z[None], S3[None], Z3, 0.0, r)
+    ekf = estimators.ekf_update(prior_mean[None], prior_cov[None], z[None], S3[None], tdoa_model(Z3, 0.0, r))
     assert np.linalg.norm(ekf.mean[0] - ref.x) > 20.0
     # covariance: the Joseph form with H at the MAP, i.e. (P^-1 + H^T R^-1 H)^-1 there
     h = ref_jac(x_map, S3, Z3)
@@ -183,12 +184,12 @@ def test_ukf_matches_filterpy(n, alpha, beta, kappa):
             f.update(z_seq[k, mm], s=track[k], z_uav=z_uav)
             fp_mean[k, mm], fp_cov[k, mm], fp_s[k, mm] = f.x, f.P, f.S
 
-    params = estimators.Params(alpha=alpha, beta=beta, kappa=kappa)
+    params = estimators.UkfParams(alpha=alpha, beta=beta, kappa=kappa)
     ukf = estimators.get_estimator("ukf")
     state = ukf.init(mean0, cov0, np.arange(m_runs), 0, params)
     for k in range(steps):
         state = ukf.predict(state, q, params)
-        state, upd = ukf.update(state, z_seq[k], np.broadcast_to(track[k], (m_runs, n, 2)), z_uav, 0.0, r, params)
+        state, upd = ukf.update(state, z_seq[k], np.broadcast_to(track[k], (m_runs, n, 2)), tdoa_model(z_uav, 0.0, r), params)
         np.testing.assert_allclose(state.mean, fp_mean[k], rtol=1e-9)
         np.testing.assert_allclose(state.cov, fp_cov[k], rtol=1e-9, atol=1e-9 * np.abs(fp_cov[k]).max())
         np.testing.assert_allclose(upd.innovation_cov, fp_s[k], rtol=1e-9)
@@ -243,12 +244,12 @@ def test_pf_matches_the_grid_posterior_from_a_wide_prior():
     g_sd = np.sqrt(np.diag(g_cov))
     assert g_sd.max() < 0.25 * 1500.0  # a posterior far narrower than the prior: the hard case
 
-    m_runs, params = 8, estimators.Params(particles=4000)
+    m_runs, params = 8, estimators.PfParams(particles=4000)
     pf = estimators.get_estimator("pf")
     state = pf.init(prior_mean, prior_cov, np.arange(m_runs), 7, params)
     for k in range(3):
         state, _ = pf.update(state, np.broadcast_to(z_seq[k], (m_runs, 2)), np.broadcast_to(s_seq[k], (m_runs, 3, 2)),
-                             Z3, 0.0, r, params)  # fmt: skip
+                             tdoa_model(Z3, 0.0, r), params)  # fmt: skip
     # Per run the PF mean's Monte Carlo error is about sd / sqrt(ESS) ~ 0.02 sd; allow 0.25 sd
     # per run (regularization adds a little bias) and 0.1 sd for the mean over the 8 runs.
     err = (state.mean - g_mean) / g_sd
@@ -262,7 +263,7 @@ def test_pf_matches_the_grid_posterior_from_a_wide_prior():
     # the EKF on the same data is far off (the comparison can fail)
     ekf = (prior_mean[None], prior_cov[None])
     for k in range(3):
-        u = estimators.ekf_update(ekf[0], ekf[1], z_seq[k][None], s_seq[k][None], Z3, 0.0, r)
+        u = estimators.ekf_update(ekf[0], ekf[1], z_seq[k][None], s_seq[k][None], tdoa_model(Z3, 0.0, r))
         ekf = (u.mean, u.cov)
     ekf_err, ekf_sd = (ekf[0][0] - g_mean) / g_sd, np.sqrt(np.diag(ekf[1][0]))
     assert np.max(np.abs(ekf_err)) > 0.25 or np.max(np.abs(ekf_sd / g_sd - 1.0)) > 0.15, (ekf_err, ekf_sd / g_sd)
@@ -274,14 +275,14 @@ def test_pf_runs_are_the_same_alone_and_in_a_batch():
     r = ref_r(2, 1e-8)
     s2 = S3[:2]
     z = measurements(np.array([6000.0, 8000.0]), [s2, s2 + 200.0], Z3[:2], 1e-8, rng)
-    params, pf = estimators.Params(particles=300), estimators.get_estimator("pf")
+    params, pf = estimators.PfParams(particles=300), estimators.get_estimator("pf")
 
     def run(indices):
         st = pf.init(prior_mean, prior_cov, np.array(indices), 3, params)
         for k in range(2):
             st = pf.predict(st, 4.0, params)
             st, _ = pf.update(st, np.broadcast_to(z[k], (len(indices), 1)),
-                              np.broadcast_to(s2 + 200.0 * k, (len(indices), 2, 2)), Z3[:2], 0.0, r, params)  # fmt: skip
+                              np.broadcast_to(s2 + 200.0 * k, (len(indices), 2, 2)), tdoa_model(Z3[:2], 0.0, r), params)  # fmt: skip
         return st
 
     batch = run([0, 1, 2, 3])
@@ -310,10 +311,10 @@ def test_gate_rejects_and_keeps_the_predicted_state():
     clean = np.array([ref_h(mean[0], S3[:2], Z3[:2])] * m)
     z = clean + np.array([[0.0], [300.0], [2.0], [-300.0]])  # runs 1 and 3: +-300 m outliers
     ekf = estimators.get_estimator("ekf")
-    state = ekf.init(mean[0], cov[0], np.arange(m), 0, estimators.Params())
+    state = ekf.init(mean[0], cov[0], np.arange(m), 0, estimators.NoParams())
     thr = estimators.gate_threshold(0.999, 1)
     assert abs(thr - 10.827566170662733) < 1e-9  # chi2(1) 99.9 % quantile
-    new, upd, nis, rejected = estimators.gated_update(ekf, state, z, s, Z3[:2], 0.0, r, estimators.Params(), thr)
+    new, upd, nis, rejected, _ = estimators.gated_update(ekf, state, z, s, tdoa_model(Z3[:2], 0.0, r), estimators.NoParams(), thr)
     np.testing.assert_array_equal(rejected, [False, True, False, True])
     np.testing.assert_array_equal(new.mean[[1, 3]], mean[[1, 3]])
     np.testing.assert_array_equal(new.cov[[1, 3]], cov[[1, 3]])
@@ -321,4 +322,4 @@ def test_gate_rejects_and_keeps_the_predicted_state():
     np.testing.assert_allclose(nis, [float(n @ np.linalg.solve(sc, n)) for n, sc in zip(upd.innovation, upd.innovation_cov)],
                                rtol=1e-12)  # fmt: skip
     # no gate: nothing rejected
-    assert not estimators.gated_update(ekf, state, z, s, Z3[:2], 0.0, r, estimators.Params())[3].any()
+    assert not estimators.gated_update(ekf, state, z, s, tdoa_model(Z3[:2], 0.0, r), estimators.NoParams()).rejected.any()

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foxhunt import estimators, linalg, scenario, sim
+from foxhunt import linalg, scenario, sim
+from foxhunt.estimators import kalman
 from foxhunt.models import tdoa
 from foxhunt.planning import motion
 from foxhunt.sim import metrics
@@ -62,7 +63,7 @@ def test_ekf_gain_closed_form_equals_solve():
     p = spd2(rng, 100, 1e4)
     h = rng.standard_normal((100, 1, 2))
     r = np.array([[18.0]])
-    gain, s = estimators._gain_2x1(p, h, r)
+    gain, s = kalman._gain_2x1(p, h, r)
     hp = h @ p
     s_ref = hp @ np.swapaxes(h, -1, -2) + r
     close(s, s_ref)
@@ -118,11 +119,11 @@ def test_steer_check_all_at_once_equals_the_sequential_search(name):
     for k in range(0, pr.steps, 5):  # states of real runs, desired headings at random
         s, psi, est = tr.positions[:, k], tr.headings[:, k], tr.est[:, k]
         desired = psi + rng.uniform(-1.0, 1.0, psi.shape)
-        out, pos, bad = motion.steer_and_advance(desired, psi, s, est, pr.fleet, pr.constraints)
-        target = motion.clamp_heading(desired, psi, pr.fleet.max_turn)
-        ref_out, ref_bad = motion._steer_search(target, psi, s, est, pr.fleet, pr.constraints)
+        out, pos, bad = motion.steer_and_advance(desired, psi, s, est, pr.world.fleet, pr.world.constraints)
+        target = motion.clamp_heading(desired, psi, pr.world.fleet.max_turn)
+        ref_out, ref_bad = motion._steer_search(target, psi, s, est, pr.world.fleet, pr.world.constraints)
         assert np.array_equal(out, ref_out) and np.array_equal(bad, ref_bad)
-        assert np.array_equal(pos, motion.advance(s, out, pr.fleet.step_length))
+        assert np.array_equal(pos, motion.advance(s, out, pr.world.fleet.step_length))
         searched += int(np.any(out != target))
     assert searched > 0  # the search was needed somewhere, so both branches ran
 

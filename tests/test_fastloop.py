@@ -94,7 +94,7 @@ def test_sums_from_values_equal_add():
     tr = sim.simulate(pr, "gradient", "D", range(7)).trajectories
     from foxhunt.sim import metrics
 
-    truth = np.broadcast_to(pr.truth, (7, 2))
+    truth = np.broadcast_to(pr.world.truth, (7, 2))
     info = np.linalg.inv(tr.cov[:, 0])  # any SPD stand-in for J
     want = metrics.MetricSums.zeros(pr.steps, runs=7)
     values = np.empty((4, pr.steps + 1, 7))
@@ -148,7 +148,7 @@ def test_slices_of_runs_give_the_same_sums(monkeypatch):
     pr = problem(duration=30.0)
     runs = np.arange(23)
     whole = sim.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
-    monkeypatch.setattr(sim.simulation, "NUMBA_SLICE", 5)
+    monkeypatch.setattr(sim.loop, "NUMBA_SLICE", 5)
     sliced = sim.simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
     assert_same_sums(sliced.sums, whole.sums, rtol=0)  # exact sums: the same bits
 

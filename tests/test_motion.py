@@ -514,10 +514,10 @@ CORNER_CASES = [((4500.0, 9500.0), 600.0), ((7500.0, 8000.0), 500.0), ((6000.0, 
 
 
 def zone_violations(problem, positions):
-    lo, hi = problem.constraints.area
+    lo, hi = problem.world.constraints.area
     area = np.min(np.minimum(positions - lo, hi - positions), axis=-1)
-    d = np.linalg.norm(positions[..., None, :] - problem.constraints.no_fly_centers, axis=-1)
-    nofly = np.min(d - problem.constraints.no_fly_radii, axis=-1)
+    d = np.linalg.norm(positions[..., None, :] - problem.world.constraints.no_fly_centers, axis=-1)
+    nofly = np.min(d - problem.world.constraints.no_fly_radii, axis=-1)
     return area.min(), nofly.min()
 
 

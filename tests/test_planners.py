@@ -37,8 +37,7 @@ def random_state(rng, m=6, n=3):
         fleet=f,
         constraints=motion.Constraints(),
         criterion="D",
-        noise_cov=tdoa.noise_covariance(n, 1e-8),
-        emitter_altitude=25.0,
+        model=tdoa.TdoaModel(f.altitude, 1e-8, 25.0),
         prior_mean=est.copy(),
         initial_headings=psi.copy(),
     )
@@ -53,7 +52,7 @@ def fd_gradient(name, st, ctx, h=0.03):
             sp, sm = st.positions.copy(), st.positions.copy()
             sp[:, i, a] += h
             sm[:, i, a] -= h
-            args = (ctx.fleet.altitude, ctx.emitter_altitude, ctx.noise_cov)
+            args = (ctx.model,)
             jp = criteria.criterion_value(name, st.cov_prior, st.estimate, sp, *args)
             jm = criteria.criterion_value(name, st.cov_prior, st.estimate, sm, *args)
             g[:, i, a] = (jp - jm) / (2 * h)
@@ -70,7 +69,7 @@ def test_gradient_planner_heads_along_negative_gradient(name):
     ctx = planners.PlanContext(**{**ctx.__dict__, "criterion": name})
     out = planners.get_planner("gradient").fn(st, ctx)
     _, g = criteria.criterion_gradient(
-        name, st.cov_prior, st.estimate, st.positions, ctx.fleet.altitude, ctx.emitter_altitude, ctx.noise_cov
+        name, st.cov_prior, st.estimate, st.positions, ctx.model
     )
     assert out.shape == st.headings.shape
     np.testing.assert_allclose(wrap_angle(out - np.arctan2(-g[..., 1], -g[..., 0])), 0.0, atol=1e-12)
@@ -95,7 +94,7 @@ def test_gradient_planner_keeps_heading_where_gradient_vanishes(monkeypatch):
     monkeypatch.setattr(criteria, "criterion_gradient", fake)
     out = planners.gradient(st, ctx)
     assert out[0, 1] == st.headings[0, 1] and out[3, 0] == st.headings[3, 0]
-    _, g = real("D", st.cov_prior, st.estimate, st.positions, ctx.fleet.altitude, ctx.emitter_altitude, ctx.noise_cov)
+    _, g = real("D", st.cov_prior, st.estimate, st.positions, ctx.model)
     want = np.arctan2(-g[..., 1], -g[..., 0])
     mask = np.ones(out.shape, dtype=bool)
     mask[0, 1] = mask[3, 0] = False
@@ -104,9 +103,9 @@ def test_gradient_planner_keeps_heading_where_gradient_vanishes(monkeypatch):
 
 def step1_direction(pr, name="D"):
     """-grad J direction at the start (prior mean, prior covariance + Q, initial positions)."""
-    cov = pr.prior_cov + pr.process_noise * np.eye(2)
+    cov = pr.estimation.prior_cov + pr.estimation.process_noise * np.eye(2)
     _, g = criteria.criterion_gradient(
-        name, cov[None], pr.prior_mean[None], pr.positions0[None], pr.fleet.altitude, pr.emitter_altitude, pr.noise_cov
+        name, cov[None], pr.estimation.prior_mean[None], pr.world.positions0[None], pr.world.model
     )
     return np.arctan2(-g[0, :, 1], -g[0, :, 0])
 
@@ -116,20 +115,20 @@ def test_gradient_closed_loop_step1_with_large_turn_rate_is_the_gradient_directi
     tr = sim.simulate(pr, "gradient", "D", [0, 1]).trajectories
     want = step1_direction(pr)
     # far from the initial headings, so the test would notice a missing turn
-    assert np.all(np.abs(wrap_angle(want - pr.headings0)) > np.deg2rad(10.0))
+    assert np.all(np.abs(wrap_angle(want - pr.world.headings0)) > np.deg2rad(10.0))
     np.testing.assert_allclose(wrap_angle(tr.headings[:, 1] - want), 0.0, atol=1e-12)
     step = 40.0 * np.stack([np.cos(want), np.sin(want)], axis=-1)
-    np.testing.assert_allclose(tr.positions[:, 1] - pr.positions0, np.broadcast_to(step, (2, 2, 2)), atol=1e-9)
+    np.testing.assert_allclose(tr.positions[:, 1] - pr.world.positions0, np.broadcast_to(step, (2, 2, 2)), atol=1e-9)
 
 
 def test_gradient_closed_loop_step1_with_small_turn_rate_is_the_nearest_arc_edge():
     pr = problem(duration=3.0, constraints={}, uav=[{"max_turn_rate": 2.0}, {"max_turn_rate": 2.0}])
     tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
     want = step1_direction(pr)
-    delta = wrap_angle(want - pr.headings0)
+    delta = wrap_angle(want - pr.world.headings0)
     max_turn = np.deg2rad(2.0)
     assert np.all(np.abs(delta) > max_turn)  # the gradient direction is outside the arc
-    edge = pr.headings0 + np.sign(delta) * max_turn
+    edge = pr.world.headings0 + np.sign(delta) * max_turn
     np.testing.assert_allclose(wrap_angle(tr.headings[0, 1] - edge), 0.0, atol=1e-12)
 
 
@@ -144,12 +143,12 @@ def test_straight_keeps_initial_headings():
     np.testing.assert_allclose(wrap_angle(tr.headings - psi0), 0.0, atol=1e-15)
     k = np.arange(pr.steps + 1)[:, None, None]
     step = np.array([40.0, 25.0])[:, None] * np.stack([np.cos(psi0), np.sin(psi0)], -1)
-    want = pr.positions0 + k * step  # (K+1, N, 2)
+    want = pr.world.positions0 + k * step  # (K+1, N, 2)
     np.testing.assert_allclose(tr.positions, np.broadcast_to(want, tr.positions.shape), rtol=0, atol=1e-9)
 
 
 def circle_guidance_radius(pr):
-    return max(pr.constraints.standoff or 0.0, pr.fleet.turn_radius[0])
+    return max(pr.world.constraints.standoff or 0.0, pr.world.fleet.turn_radius[0])
 
 
 @pytest.mark.parametrize("standoff,tol", [(1000.0, 0.02), (200.0, 0.06)])
@@ -160,7 +159,7 @@ def test_orbit_converges_to_circle_around_prior_mean(standoff, tol):
     pr = problem(duration=400.0, constraints={**BASE["constraints"], "standoff": standoff})
     tr = sim.simulate(pr, "orbit", "D", [0, 1]).trajectories
     rho = circle_guidance_radius(pr)
-    rel = tr.positions[:, -50:] - pr.prior_mean
+    rel = tr.positions[:, -50:] - pr.estimation.prior_mean
     d = np.linalg.norm(rel, axis=-1)
     np.testing.assert_allclose(d, rho, rtol=tol)
     assert np.all(d >= 0.995 * rho)
@@ -172,11 +171,11 @@ def test_orbit_converges_to_circle_around_prior_mean(standoff, tol):
 def test_toward_ends_circling_the_estimate_at_the_standoff():
     pr = problem(duration=400.0, constraints={**BASE["constraints"], "standoff": 1500.0})
     tr = sim.simulate(pr, "toward", "D", [0, 1]).trajectories
-    assert np.all(np.linalg.norm(tr.est[:, -1] - pr.truth, axis=-1) < 50.0)
+    assert np.all(np.linalg.norm(tr.est[:, -1] - pr.world.truth, axis=-1) < 50.0)
     d = np.linalg.norm(tr.positions[:, -50:] - tr.est[:, -50:, None, :], axis=-1)
     np.testing.assert_allclose(d, 1500.0, rtol=0.02)
     # it did fly there: it started far away
-    assert np.all(np.linalg.norm(pr.positions0 - pr.truth, axis=-1) > 6000.0)
+    assert np.all(np.linalg.norm(pr.world.positions0 - pr.world.truth, axis=-1) > 6000.0)
 
 
 # --------------------------------------------------------------------------- registry
@@ -216,7 +215,7 @@ def test_registered_planner_is_used_by_simulate(fixed_planner):
     tr = sim.simulate(pr, "test_fixed_45", "D", [2, 5]).trajectories
     np.testing.assert_allclose(wrap_angle(tr.headings[:, 1:] - np.deg2rad(45.0)), 0.0, atol=1e-12)
     k = np.arange(pr.steps + 1)[:, None, None]
-    want = pr.positions0 + k * 40.0 * np.sqrt(0.5) * np.ones(2)
+    want = pr.world.positions0 + k * 40.0 * np.sqrt(0.5) * np.ones(2)
     np.testing.assert_allclose(tr.positions, np.broadcast_to(want, tr.positions.shape), atol=1e-9)
     # what the planner was shown before step k: the state after step k-1, P^- = P_{k-1} + Q
     assert [st.k for st, _ in calls] == list(range(1, pr.steps + 1))
@@ -226,6 +225,6 @@ def test_registered_planner_is_used_by_simulate(fixed_planner):
         np.testing.assert_allclose(st.cov_prior, tr.cov[:, k - 1] + 2.0 * np.eye(2), rtol=1e-14)
         np.testing.assert_array_equal(st.positions, tr.positions[:, k - 1])
         np.testing.assert_array_equal(st.headings, tr.headings[:, k - 1])
-        np.testing.assert_array_equal(ctx.prior_mean, np.broadcast_to(pr.prior_mean, (2, 2)))
-        np.testing.assert_array_equal(ctx.initial_headings, np.broadcast_to(pr.headings0, (2, 2)))
+        np.testing.assert_array_equal(ctx.prior_mean, np.broadcast_to(pr.estimation.prior_mean, (2, 2)))
+        np.testing.assert_array_equal(ctx.initial_headings, np.broadcast_to(pr.world.headings0, (2, 2)))
         assert ctx.criterion == "D"

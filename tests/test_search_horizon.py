@@ -38,7 +38,7 @@ def random_state(rng, m=5, n=2, cons=motion.Constraints(), criterion="D", q=0.0,
     psi = rng.uniform(-np.pi, np.pi, (m, n))
     fleet = motion.Fleet(np.array([40.0, 30.0, 50.0, 40.0])[:n], np.deg2rad([6.0, 4.0, 8.0, 5.0])[:n],
                          rng.uniform(500.0, 1500.0, n), 1.0)
-    ctx = planners.PlanContext(fleet, cons, criterion, tdoa.noise_covariance(n, 1e-8), 20.0, est, psi,
+    ctx = planners.PlanContext(fleet, cons, criterion, tdoa.TdoaModel(fleet.altitude, 1e-8, 20.0), est, psi,
                                options=options or planners.PlannerOptions(), process_noise=q)
     return planners.PlanState(1, est, cov, s, psi), ctx
 
@@ -46,9 +46,7 @@ def random_state(rng, m=5, n=2, cons=motion.Constraints(), criterion="D", q=0.0,
 def plan_value(state, ctx, headings):
     """J of the one-step predicted posterior at the waypoints reached with `headings` (M, N)."""
     s = motion.advance(state.positions, headings, ctx.fleet.step_length)
-    f = ctx.fleet
-    return criteria.criterion_value(ctx.criterion, state.cov_prior, state.estimate, s, f.altitude,
-                                    ctx.emitter_altitude, ctx.noise_cov)
+    return criteria.criterion_value(ctx.criterion, state.cov_prior, state.estimate, s, ctx.model)
 
 
 def all_margins(state, ctx, headings):
@@ -103,13 +101,13 @@ def test_search_d_maximizes_h_p_ht_the_rank_one_closed_form():
     out, j = planners.search_headings(st, ctx)
     f = ctx.fleet
     grid = planners.arc_grid(st.headings, f, 11)
-    sig2 = ctx.noise_cov[0, 0]
+    sig2 = ctx.model.noise_cov()[0, 0]
     best = np.full(20, -np.inf)
     for a in range(11):
         for b in range(11):
             hd = np.stack([grid[:, 0, a], grid[:, 1, b]], axis=-1)
             s = motion.advance(st.positions, hd, f.step_length)
-            h = tdoa.jacobian(st.estimate, s, f.altitude, ctx.emitter_altitude)[:, 0]
+            h = tdoa.jacobian(st.estimate, s, f.altitude, ctx.model.emitter_altitude)[:, 0]
             best = np.maximum(best, np.einsum("mi,mij,mj->m", h, st.cov_prior, h))
     det = st.cov_prior[:, 0, 0] * st.cov_prior[:, 1, 1] - st.cov_prior[:, 0, 1] ** 2
     np.testing.assert_allclose(j, det * sig2 / (sig2 + best), rtol=1e-9)
@@ -141,7 +139,7 @@ def test_search_default_grid_is_within_0p1_percent_of_the_arc_optimum():
         tr = sim.simulate(pr, "gradient", crit, [0, 1]).trajectories
         st = planners.PlanState(1, tr.est[:, :-1:4].reshape(-1, 2), tr.cov[:, :-1:4].reshape(-1, 2, 2),
                                 tr.positions[:, :-1:4].reshape(-1, 2, 2), tr.headings[:, :-1:4].reshape(-1, 2))
-        ctx = planners.PlanContext(pr.fleet, pr.constraints, crit, pr.noise_cov, pr.emitter_altitude,
+        ctx = planners.PlanContext(pr.world.fleet, pr.world.constraints, crit, pr.world.model,
                                    st.estimate, st.headings, options=pr.planner_options)
         _, j = planners.search_headings(st, ctx)
         _, j_fine = planners.search_headings(st, ctx, points=201)
@@ -236,8 +234,8 @@ def test_horizon_objective_without_process_noise_is_the_information_sum():
     f = ctx.fleet
     info = np.linalg.inv(st.cov_prior)
     for ell in range(5):
-        h = tdoa.jacobian(st.estimate, s[:, ell], f.altitude, ctx.emitter_altitude)
-        info = info + np.swapaxes(h, -1, -2) @ np.linalg.inv(ctx.noise_cov) @ h
+        h = tdoa.jacobian(st.estimate, s[:, ell], f.altitude, ctx.model.emitter_altitude)
+        info = info + np.swapaxes(h, -1, -2) @ np.linalg.inv(ctx.model.noise_cov()) @ h
     want = np.log(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1))
     np.testing.assert_allclose(planners.horizon_objective(x, st, ctx)[0], want, rtol=1e-10)
 

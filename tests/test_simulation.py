@@ -47,7 +47,7 @@ def jac(p, s, z_uav, z_e):
 
 def noise_cov(pr):
     n = pr.n_uav
-    return (pr.c * pr.sigma_toa) ** 2 * (np.eye(n - 1) + np.ones((n - 1, n - 1)))
+    return (pr.world.model.c * pr.world.model.sigma_toa) ** 2 * (np.eye(n - 1) + np.ones((n - 1, n - 1)))
 
 
 # --------------------------------------------------------------------------- random streams
@@ -79,7 +79,7 @@ def test_run_stream_is_the_mth_spawned_child(seed):
     pr = make_problem(duration=20.0, seed=seed)
     noise = sim.toa_noise(pr, np.array([4, 0, 6]))
     for row, m in enumerate([4, 0, 6]):
-        want = pr.sigma_toa * np.random.default_rng(children[m]).standard_normal((pr.steps, pr.n_uav))
+        want = pr.world.model.sigma_toa * np.random.default_rng(children[m]).standard_normal((pr.steps, pr.n_uav))
         assert np.array_equal(noise[row], want)
 
 
@@ -87,11 +87,11 @@ def test_common_random_numbers_across_planners():
     pr = make_problem(duration=60.0)
     runs = np.arange(5)
     noise = sim.toa_noise(pr, runs)  # (M, K, N)
-    want_resid = pr.c * (noise[..., :1] - noise[..., 1:])  # c (n^1 - n^j)
+    want_resid = pr.world.model.c * (noise[..., :1] - noise[..., 1:])  # c (n^1 - n^j)
     results = {p: sim.simulate(pr, p, "D", runs).trajectories for p in ("gradient", "straight", "orbit")}
     for name, tr in results.items():
         # the measurement noise actually applied: z_k minus the true range differences at s_k
-        r = np.array([[ranges(pr.truth, tr.positions[m, k], pr.fleet.altitude, pr.emitter_altitude)
+        r = np.array([[ranges(pr.world.truth, tr.positions[m, k], pr.world.fleet.altitude, pr.world.emitter_altitude)
                        for k in range(1, pr.steps + 1)] for m in range(len(runs))])
         resid = tr.z[:, 1:] - (r[..., :1] - r[..., 1:])
         np.testing.assert_allclose(resid, want_resid, rtol=0, atol=1e-8, err_msg=name)
@@ -101,9 +101,9 @@ def test_common_random_numbers_across_planners():
     for field in ("positions", "headings", "est", "cov", "bound"):
         for other in ("straight", "orbit"):
             assert np.array_equal(getattr(g, field)[:, 0], getattr(results[other], field)[:, 0]), field
-    np.testing.assert_array_equal(g.positions[:, 0], np.broadcast_to(pr.positions0, (5, 2, 2)))
-    np.testing.assert_array_equal(g.est[:, 0], np.broadcast_to(pr.prior_mean, (5, 2)))
-    np.testing.assert_array_equal(g.cov[:, 0], np.broadcast_to(pr.prior_cov, (5, 2, 2)))
+    np.testing.assert_array_equal(g.positions[:, 0], np.broadcast_to(pr.world.positions0, (5, 2, 2)))
+    np.testing.assert_array_equal(g.est[:, 0], np.broadcast_to(pr.estimation.prior_mean, (5, 2)))
+    np.testing.assert_array_equal(g.cov[:, 0], np.broadcast_to(pr.estimation.prior_cov, (5, 2, 2)))
 
 
 # --------------------------------------------------------------------------- recorded columns
@@ -118,9 +118,9 @@ def run(request):
 
 def test_motion_in_the_loop(run):
     pr, tr = run
-    step = pr.fleet.step_length[:, None] * np.stack([np.cos(tr.headings[:, 1:]), np.sin(tr.headings[:, 1:])], -1)
+    step = pr.world.fleet.step_length[:, None] * np.stack([np.cos(tr.headings[:, 1:]), np.sin(tr.headings[:, 1:])], -1)
     np.testing.assert_allclose(np.diff(tr.positions, axis=1), step, rtol=0, atol=1e-9)
-    assert np.all(np.abs(wrap_angle(np.diff(tr.headings, axis=1))) <= pr.fleet.max_turn + 1e-12)
+    assert np.all(np.abs(wrap_angle(np.diff(tr.headings, axis=1))) <= pr.world.fleet.max_turn + 1e-12)
     np.testing.assert_allclose(pr.times, np.arange(pr.steps + 1) * pr.dt)
 
 
@@ -128,10 +128,10 @@ def test_bound_column_from_own_information(run):
     pr, tr = run
     r_inv = np.linalg.inv(noise_cov(pr))
     for m in range(tr.positions.shape[0]):
-        info = np.linalg.inv(pr.prior_cov)
+        info = np.linalg.inv(pr.estimation.prior_cov)
         for k in range(pr.steps + 1):
             if k:
-                h = jac(pr.truth, tr.positions[m, k], pr.fleet.altitude, pr.emitter_altitude)
+                h = jac(pr.world.truth, tr.positions[m, k], pr.world.fleet.altitude, pr.world.emitter_altitude)
                 info = info + h.T @ r_inv @ h
             want = np.sqrt(np.trace(np.linalg.inv(info)))
             np.testing.assert_allclose(tr.bound[m, k], want, rtol=1e-10, err_msg=f"run {m} step {k}")
@@ -140,11 +140,11 @@ def test_bound_column_from_own_information(run):
 def test_ekf_in_the_loop_reproduced_by_plain_numpy(run):
     pr, tr = run
     r = noise_cov(pr)
-    q = pr.process_noise * np.eye(2)
-    alt, z_e = pr.fleet.altitude, pr.emitter_altitude
+    q = pr.estimation.process_noise * np.eye(2)
+    alt, z_e = pr.world.fleet.altitude, pr.world.emitter_altitude
     for m in range(tr.positions.shape[0]):
-        x = pr.prior_mean.copy()
-        p = pr.prior_cov.copy()
+        x = pr.estimation.prior_mean.copy()
+        p = pr.estimation.prior_cov.copy()
         for k in range(1, pr.steps + 1):
             p = p + q
             s_k = tr.positions[m, k]
@@ -165,11 +165,11 @@ def test_ekf_in_the_loop_reproduced_by_plain_numpy(run):
 
 def test_recorded_criterion(run):
     pr, tr = run
-    q = pr.process_noise * np.eye(2)
+    q = pr.estimation.process_noise * np.eye(2)
     cov_prior = tr.cov[:, :-1] + q
     for k in range(1, pr.steps + 1):
         want = criteria.criterion_value(
-            "D", cov_prior[:, k - 1], tr.est[:, k - 1], tr.positions[:, k], pr.fleet.altitude, pr.emitter_altitude, pr.noise_cov
+            "D", cov_prior[:, k - 1], tr.est[:, k - 1], tr.positions[:, k], pr.world.model
         )
         np.testing.assert_allclose(tr.criterion[:, k], want, rtol=1e-12)
     assert np.all(np.isnan(tr.criterion[:, 0]))
@@ -180,7 +180,7 @@ def test_recorded_criterion(run):
         for m in range(tr.positions.shape[0]):
             for k in range(1, pr.steps + 1):
                 pm = cov_prior[m, k - 1]
-                h = jac(tr.est[m, k - 1], tr.positions[m, k], pr.fleet.altitude, pr.emitter_altitude)[0]
+                h = jac(tr.est[m, k - 1], tr.positions[m, k], pr.world.fleet.altitude, pr.world.emitter_altitude)[0]
                 want = np.linalg.det(pm) * sig2 / (sig2 + h @ pm @ h)
                 np.testing.assert_allclose(tr.criterion[m, k], want, rtol=1e-8)
 
@@ -189,7 +189,7 @@ def test_recorded_criterion(run):
 
 
 def direct_table(pr, tr):
-    e = tr.est - pr.truth
+    e = tr.est - pr.world.truth
     nees = np.einsum("mki,mkij,mkj->mk", e, np.linalg.inv(tr.cov), e)
     return {
         "k": np.arange(pr.steps + 1),

@@ -124,7 +124,7 @@ def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
                 assert np.array_equal(ta[col], tb[col]), (chunk, col)
     # and the sums are the correctly rounded sums of the per-run values
     tr = sim.simulate(pr, "gradient", "D", range(23)).trajectories
-    sq = np.sum((tr.est - pr.truth) ** 2, axis=-1)  # (M, K+1)
+    sq = np.sum((tr.est - pr.world.truth) ** 2, axis=-1)  # (M, K+1)
     want = [math.fsum(sq[:, k]) for k in range(pr.steps + 1)]
     assert np.array_equal(whole[0].sums.sq_error, want)
 
@@ -287,8 +287,7 @@ def test_saved_file_is_written_atomically(tmp_path):
     def write_then_fail(res):
         tr = res.trajectories
         writer.write("gradient-D", "gradient", "D", res.run_indices, files.trajectory_arrays(
-            pr.times, tr.positions, pr.fleet.altitude, tr.headings, tr.z, tr.est, tr.cov, pr.truth,
-            tr.criterion, tr.bound, tr.infeasible))
+            tr, pr.times, pr.world.fleet.altitude, pr.world.truth))
         calls.append(1)
         if len(calls) == 2:
             raise KeyboardInterrupt

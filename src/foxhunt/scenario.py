@@ -22,12 +22,13 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    create_model,
     field_validator,
     model_validator,
 )
 
 from foxhunt import geodesy
-from foxhunt.estimators import Params, get_estimator
+from foxhunt.estimators import ESTIMATORS, EstimatorParams, get_estimator
 from foxhunt.models.tdoa import SPEED_OF_LIGHT
 from foxhunt.planning.criteria import get_criterion
 from foxhunt.planning.planners import PlannerOptions, get_planner
@@ -185,22 +186,17 @@ class PlannerCfg(StrictModel):
         return v
 
 
-class EstimatorCfg(StrictModel):
-    method: str = "ekf"  # ekf | iekf | ukf | pf
+class _EstimatorCommon(StrictModel):
+    """The `[estimator]` keys every estimator shares; the tuning keys come from the estimators' own
+    parameter classes (`EstimatorCfg` below), which are the one place of their defaults and bounds."""
+
+    method: str = "ekf"  # a name in foxhunt.estimators.ESTIMATORS
     process_noise: NonNegFloat = 0.0  # m^2 per step: Q = process_noise * I
     # chi-square gate on the normalized innovation squared: a run-step whose NIS exceeds
     # chi2.ppf(gate, N-1) is rejected (no update); absent = no gate
     gate: Annotated[float, Field(gt=0, lt=1)] | None = None
     # after this many consecutive rejections a run's estimator restarts from the prior (0 = never)
     gate_patience: Annotated[int, Field(ge=0)] = 5
-    iterations: Annotated[int, Field(ge=1, le=1000)] = 10  # iekf: Gauss-Newton iterations at most
-    tolerance: PosFloat = 1e-3  # iekf: stop when the iterate moves less [m]
-    line_search: bool = True  # iekf: halve the Gauss-Newton step until the MAP cost decreases
-    alpha: Annotated[float, Field(gt=0, le=1)] = 1.0  # ukf: Merwe sigma-point spread
-    beta: NonNegFloat = 2.0  # ukf: prior knowledge of the distribution (2 for Gaussian)
-    kappa: Annotated[float, Field(gt=-2)] = 1.0  # ukf: secondary scaling (n + kappa > 0)
-    particles: Annotated[int, Field(ge=10, le=1_000_000)] = 2000  # pf: particles per run
-    ess_threshold: Annotated[float, Field(gt=0, le=1)] = 0.5  # pf: resample below this ESS / P
 
     @field_validator("method")
     @classmethod
@@ -208,11 +204,28 @@ class EstimatorCfg(StrictModel):
         get_estimator(v)  # raises ValueError naming the choices
         return v
 
-    def params(self) -> Params:
-        return Params(
-            iterations=self.iterations, tolerance=self.tolerance, line_search=self.line_search, alpha=self.alpha, beta=self.beta,
-            kappa=self.kappa, particles=self.particles, ess_threshold=self.ess_threshold,
-        )
+    def params(self) -> EstimatorParams:
+        """The chosen estimator's parameters (its parameter class, from this table's keys)."""
+        cls = get_estimator(self.method).params
+        return cls(**{k: getattr(self, k) for k in cls.model_fields})
+
+
+def _tuning_fields() -> dict[str, Any]:
+    """Every registered estimator's parameter fields, as (annotation, FieldInfo) for create_model.
+
+    The table is flat (`[estimator] particles = 500`), so a key means the same for every
+    estimator that has it; two estimators declaring one key differently is a programming error.
+    """
+    fields: dict[str, Any] = {}
+    for est in ESTIMATORS.values():
+        for name, info in est.params.model_fields.items():
+            if name in fields and repr(fields[name][1]) != repr(info):
+                raise TypeError(f"estimator parameter {name!r} is declared differently by two estimators")
+            fields[name] = (info.annotation, info)
+    return fields
+
+
+EstimatorCfg = create_model("EstimatorCfg", __base__=_EstimatorCommon, **_tuning_fields())
 
 
 class Scenario(StrictModel):

@@ -25,6 +25,7 @@ from foxhunt.planning.planners import PLANNERS
 from foxhunt.scenario import BUILTIN, Scenario, ScenarioError, load_scenario
 from foxhunt.sim import (
     MAX_CHUNK,
+    RMSE_THRESHOLD,
     Problem,
     configurations,
     default_chunk_size,
@@ -32,12 +33,12 @@ from foxhunt.sim import (
     label,
     metrics,
     montecarlo,
+    run_summary,
     simulate,
-    summarize,
+    study_row,
 )
 
 DEMO_CONFIGS = [("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("straight", "D"), ("toward", "D"), ("orbit", "D")]
-RMSE_THRESHOLD = 50.0  # m, for "first time the RMSE is below"
 SAVE_RUNS_DEFAULT = "runs.parquet"  # --save-runs without FILE: in the output folder
 
 
@@ -247,7 +248,7 @@ def _fmt(x, spec: str) -> str:
 
 
 def format_table(rows: list[dict], threshold: float = RMSE_THRESHOLD) -> str:
-    """The comparison table (Markdown) of `summarize` rows."""
+    """The comparison table (Markdown) of `study_row` rows."""
     key = metrics.first_time_key(threshold)
     head = ["config", "final RMSE [m]", "final bound [m]", "RMSE/bound", "final ANEES",
             f"first t RMSE<{threshold:g} m [s]", "plan [µs/run-step]", "plan [ms/step]"]
@@ -288,49 +289,30 @@ def cmd_run(args) -> int:
     tr = res.trajectories
     out: Path = args.out
     t = problem.times
-    rows = files.trajectory_rows(
-        t, tr.positions[0], problem.fleet.altitude, tr.headings[0], tr.z[0], tr.est[0], tr.cov[0],
-        problem.truth, tr.criterion[0], tr.bound[0], tr.infeasible[0], tr.rejected[0],
-        tr.restarted[0],
-    )
+    world = problem.world
+    rows = files.trajectory_rows(tr, t, world.fleet.altitude, world.truth)
     header = files.trajectory_columns(problem.n_uav)
     if origin is not None:  # appended columns, the SPEC's stay as they are
-        uav_ll = geodesy.xy_to_latlon(tr.positions[0], problem.fleet.altitude, origin)
-        est_ll = geodesy.xy_to_latlon(tr.est[0], problem.emitter_altitude, origin)
+        uav_ll = geodesy.xy_to_latlon(tr.positions[0], world.fleet.altitude, origin)
+        est_ll = geodesy.xy_to_latlon(tr.est[0], world.emitter_altitude, origin)
         header = header + files.trajectory_geodetic_columns(problem.n_uav)
         rows = [row + extra for row, extra in zip(rows, files.trajectory_geodetic_values(uav_ll, est_ll))]
     files.write_csv(out / "trajectory.csv", header, rows)
-    final_error = float(np.linalg.norm(tr.est[0, -1] - problem.truth))
-    summary = {
-        "version": __version__,
-        "scenario": sc.to_dict(),
-        "seed": sc.seed,
-        "run_index": args.run_index,
-        "planner": sc.planner.method,
-        "criterion": sc.planner.criterion,
-        "steps": problem.steps,
-        "final_error": final_error,
-        "final_sqrt_trace_p": float(np.sqrt(np.trace(tr.cov[0, -1]))),
-        "final_bound": float(tr.bound[0, -1]),
-        "infeasible_steps": int(tr.infeasible[0].sum()),
-        "estimator": sc.estimator.method,
-        "rejected_steps": int(tr.rejected[0].sum()),
-        "restarted_steps": int(tr.restarted[0].sum()),
-        "run_time": res.run_seconds,
-    }
+    summary = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "run_index": args.run_index,
+               **run_summary(res, problem)}  # fmt: skip
     if origin is not None:
         summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
     if args.qgc_plan:
         summary["qgc_plans"] = [p.name for p in _write_qgc_plans(out, problem, tr.positions[0], origin)]
     title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"
     fig_tr, fig_err = plots.run_figures(
-        t, tr.positions[0], tr.est[0], tr.cov[0], problem.truth, tr.bound[0], problem.constraints, title
+        t, tr.positions[0], tr.est[0], tr.cov[0], world.truth, tr.bound[0], world.constraints, title
     )
     plots.save_figure(fig_tr, out / "trajectory.png")
     plots.save_figure(fig_err, out / "error.png")
     files.write_json(out / "summary.json", summary)
     print(
-        f"{title}: final error {final_error:.2f} m, sqrt(trace P) {summary['final_sqrt_trace_p']:.2f} m, "
+        f"{title}: final error {summary['final_error']:.2f} m, sqrt(trace P) {summary['final_sqrt_trace_p']:.2f} m, "
         f"bound {summary['final_bound']:.2f} m, {summary['infeasible_steps']} infeasible steps -> {out}/"
     )
     return 0
@@ -357,7 +339,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
         bar.close()
     rows, tables = [], {}
     for res in results:
-        row = summarize(res, problem, RMSE_THRESHOLD)
+        row = study_row(res, problem)
         tables[row["label"]] = tab = res.sums.table(problem.dt)
         files.write_metrics_csv(out / row["label"] / "metrics.csv", tab)
         row["metrics_file"] = f"{row['label']}/metrics.csv"
@@ -374,7 +356,8 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     for p, c in configs:
         tr = simulate(problem, p, c, [0]).trajectories
         panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
-    plots.save_figure(plots.trajectories_figure(panels, problem.truth, problem.constraints), out / "trajectories.png")
+    world = problem.world
+    plots.save_figure(plots.trajectories_figure(panels, world.truth, world.constraints), out / "trajectories.png")
     files.write_json(out / "summary.json", {
         "version": __version__,
         "scenario": sc.to_dict(),
@@ -394,12 +377,11 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
 def _save_chunk(writer, problem: Problem, res, origin) -> None:
     """Append a chunk's trajectories to the --save-runs file (with lat/lon when there is an origin)."""
     tr = res.trajectories
-    cols = files.trajectory_arrays(problem.times, tr.positions, problem.fleet.altitude, tr.headings, tr.z, tr.est,
-                                tr.cov, problem.truth, tr.criterion, tr.bound, tr.infeasible, tr.rejected,
-                                tr.restarted)
+    world = problem.world
+    cols = files.trajectory_arrays(tr, problem.times, world.fleet.altitude, world.truth)
     if origin is not None:  # as cmd_run's trajectory.csv
-        uav_ll = geodesy.xy_to_latlon(tr.positions, problem.fleet.altitude, origin)
-        est_ll = geodesy.xy_to_latlon(tr.est, problem.emitter_altitude, origin)
+        uav_ll = geodesy.xy_to_latlon(tr.positions, world.fleet.altitude, origin)
+        est_ll = geodesy.xy_to_latlon(tr.est, world.emitter_altitude, origin)
         cols.update(files.trajectory_geodetic_arrays(uav_ll, est_ll))
     writer.write(label(res.planner, res.criterion), res.planner, res.criterion, res.run_indices, cols)
 
@@ -430,7 +412,7 @@ def _write_qgc_plans(out: Path, problem: Problem, positions: np.ndarray, origin:
     altitude above the origin; the no-fly circles become keep-out circles and the area a
     keep-in polygon of the geofence.
     """
-    cons, fleet = problem.constraints, problem.fleet
+    cons, fleet = problem.world.constraints, problem.world.fleet
     keep_out = [(geodesy.xy_to_latlon(c, 0.0, origin), r) for c, r in zip(cons.no_fly_centers, cons.no_fly_radii)]
     keep_in = None
     if cons.area is not None:

@@ -68,10 +68,10 @@ from foxhunt.sim import (
     metrics,
     run_chunks,
     simulate,
-    summarize,
+    study_row,
 )
+from foxhunt.sim.summary import RMSE_THRESHOLD
 
-RMSE_THRESHOLD = 50.0  # m, for the "first time the RMSE is below" column
 DEFAULT_CHUNK = 1000  # runs per task: seconds of work, small against Dask's per-task cost
 CONNECT_TIMEOUT = "10s"  # to reach a --scheduler
 CELL_FORMAT = 1  # bump when the stored cell layout changes
@@ -360,7 +360,7 @@ def _store(out: Path, cell: Cell, sums: metrics.MetricSums, plan_s: float, run_s
         "runs": cell.runs,
         "seed": cell.scenario.seed,
         "scenario": cell.scenario.to_dict(),
-        "summary": summarize(res, problem, RMSE_THRESHOLD),
+        "summary": study_row(res, problem),
     }
     files.write_json(d / "cell.json", record)
     return record

@@ -34,8 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from foxhunt import estimators, geodesy
-from foxhunt.linalg import ellipse_points, error_ellipse_axes
+from foxhunt.linalg import ellipse_points
 from foxhunt.models import tdoa
+from foxhunt.sim.summary import estimate_summary
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
 
@@ -188,7 +189,7 @@ def locate(
     emitter_altitude: float = 0.0,
     process_noise: float = 0.0,
     estimator: str = "ekf",
-    params: estimators.Params | None = None,
+    params: estimators.EstimatorParams | None = None,
     gate: float | None = None,
     seed: int = 0,
     gate_patience: int = 5,
@@ -203,7 +204,8 @@ def locate(
     prior_mean (2,) [m] and prior_cov (2, 2) [m^2] are in the frame of `origin`;
     emitter_altitude is the emitter's up coordinate [m].
     """
-    filt, params = estimators.get_estimator(estimator), params or estimators.Params()
+    filt = estimators.get_estimator(estimator)
+    params = params or filt.params()
     prior_mean, prior_cov = np.asarray(prior_mean, dtype=float), np.asarray(prior_cov, dtype=float)
     state = filt.init(prior_mean, prior_cov, np.array([0]), seed, params)
     gating = estimators.Gate.make(gate, gate_patience, prior_mean, prior_cov, 1)
@@ -212,13 +214,14 @@ def locate(
         x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
         s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
         zmeas = tdoa.toa_differences(e.toa, c)[None]  # (1, n-1)
-        r = tdoa.noise_covariance(len(e.uav), sigma_toa, c)
+        model = tdoa.TdoaModel(z, sigma_toa, emitter_altitude, c)  # the UAVs that heard it, at their heights
         state = filt.predict(state, process_noise, params)
-        state = gating.update(filt, state, zmeas, s, z, emitter_altitude, r, params)[0]
+        state = gating.update(filt, state, zmeas, s, model, params).state
         for j, uid in enumerate(e.uav):
             geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))
+    mean, cov = filt.moments(state)
     return Located(
-        mean=state.mean[0], cov=state.cov[0],
+        mean=mean[0], cov=cov[0],
         track_geodetic={k: np.array(v) for k, v in sorted(geo.items())},
         emissions=len(log.emissions),
     )
@@ -241,11 +244,7 @@ def summary(res: Located, origin: geodesy.Origin, emitter_altitude: float = 0.0)
     axis as a compass bearing, 0..180)}}, ring (P, 2) lat, lon [deg], closed, counter-clockwise).
     """
     lat, lon = (float(v) for v in geodesy.xy_to_latlon(res.mean, emitter_altitude, origin))
-    a, b, angle = (float(v) for v in error_ellipse_axes(res.cov))
-    orient = math.degrees(angle)
     ring = geodesy.xy_to_latlon(ellipse_points(res.mean, res.cov), emitter_altitude, origin)
-    return {
-        "estimate": {"lat": lat, "lon": lon, "x": float(res.mean[0]), "y": float(res.mean[1])},
-        "covariance": res.cov.tolist(),
-        "ellipse95": {"semi_major": a, "semi_minor": b, "orientation_deg": orient, "bearing_deg": (90.0 - orient) % 180.0},
-    }, ring
+    report = estimate_summary(res.mean, res.cov)
+    report["estimate"] = {"lat": lat, "lon": lon, **report["estimate"]}
+    return report, ring

@@ -70,17 +70,17 @@ class PlanEngine:
         self.criterion = criterion
         # The scenario's estimator (and gate), as in simulate; a particle filter draws from
         # run `run_index`'s stream, so the engine reproduces that run of `foxhunt run`.
-        self.filt, self.params = estimators.get_estimator(problem.estimator), problem.estimator_params
-        self.state = self.filt.init(problem.prior_mean, problem.prior_cov, np.array([run_index]), problem.seed,
+        setup = problem.estimation
+        self.filt, self.params = estimators.get_estimator(setup.method), setup.params
+        self.state = self.filt.init(setup.prior_mean, setup.prior_cov, np.array([run_index]), problem.seed,
                                     self.params)  # fmt: skip  # the predicted state for the next update
-        self.gate = estimators.Gate.make(problem.gate, problem.gate_patience,
-                                         problem.prior_mean, problem.prior_cov, 1)  # fmt: skip
+        self.gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, 1)
         self.k = 0  # messages answered
         self.ctx: planners.PlanContext | None = None
 
     # -- parsing -------------------------------------------------------------------------
     def _uavs(self, msg: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n, fleet = self.problem.n_uav, self.problem.fleet
+        n, fleet = self.problem.n_uav, self.problem.world.fleet
         uavs = msg.get("uavs")
         if not isinstance(uavs, list):
             raise MessageError(f"uavs: must be a list of the {n} UAVs' states")
@@ -154,27 +154,24 @@ class PlanEngine:
         t = _num(msg["t"], "t") if msg.get("t") is not None else None
         s, psi, alt = self._uavs(msg)
         toa = self._toa(msg)
-        pb, c = self.problem, self.problem.c
+        pb, model = self.problem, self.problem.world.model
 
         state, gate_flags = self.state, []
         if toa is not None:
             have = np.flatnonzero(np.isfinite(toa))  # the lowest id present is the reference
-            z = tdoa.toa_differences(toa[have], c)[None]
-            r = tdoa.noise_covariance(len(have), pb.sigma_toa, c)
-            state, _, _, rejected, restarted = self.gate.update(
-                self.filt, state, z, s[None, have], alt[have], pb.emitter_altitude, r, self.params
-            )
-            gate_flags = [w for w, on in (("rejected", rejected[0]), ("restarted", restarted[0])) if on]
-        est, cov = state.mean, state.cov
+            z = tdoa.toa_differences(toa[have], model.c)[None]
+            heard = tdoa.TdoaModel(alt[have], model.sigma_toa, model.emitter_altitude, model.c)  # as reported
+            upd = self.gate.update(self.filt, state, z, s[None, have], heard, self.params)
+            state = upd.state
+            gate_flags = [w for w, on in (("rejected", upd.rejected[0]), ("restarted", upd.restarted[0])) if on]
+        est, cov = self.filt.moments(state)
 
         s1, psi1 = s[None], psi[None]
         ctx = self.ctx or plan_context(pb, self.criterion, psi1)
-        pred, psi_next, s_next, infeasible, _ = plan_step(pb, self.plan, ctx, self.filt, self.params, state,
-                                                          self.k + 1, s1, psi1)  # fmt: skip
-        p_hat, cov_prior = pred.mean, pred.cov  # what the planner saw, as in simulate
-        crit = criteria.criterion_value(
-            self.criterion, cov_prior, p_hat, s_next, pb.fleet.altitude, pb.emitter_altitude, pb.noise_cov
-        )
+        step = plan_step(pb, self.plan, ctx, self.filt, self.params, state, self.k + 1, s1, psi1)
+        pred, psi_next, s_next, infeasible = step.predicted, step.headings, step.positions, step.infeasible
+        p_hat, cov_prior = self.filt.moments(pred)  # what the planner saw, as in simulate
+        crit = criteria.criterion_value(self.criterion, cov_prior, p_hat, s_next, model)
         out = self._answer(t, toa is not None, est[0], cov[0], s_next[0], psi_next[0], float(crit[0]), bool(infeasible[0]))
         out["flags"] += gate_flags
         # Commit the state only now: a bad message above changed nothing.
@@ -190,14 +187,14 @@ class PlanEngine:
         out["estimate"] = {"x": float(est[0]), "y": float(est[1])}
         out["covariance"] = [[float(cov[0, 0]), float(cov[0, 1])], [float(cov[1, 0]), float(cov[1, 1])]]
         out["ellipse95"] = {"semi_major": float(a), "semi_minor": float(b), "orientation_deg": math.degrees(angle)}
-        alt = self.problem.fleet.altitude
+        alt = self.problem.world.fleet.altitude
         wps = [
             {"id": i + 1, "x": float(s_next[i, 0]), "y": float(s_next[i, 1]), "z": float(alt[i]),
              "heading": math.degrees(psi_next[i])}
             for i in range(len(s_next))
         ]
         if self.origin is not None:
-            lat, lon, _ = geodesy.to_geodetic(est[0], est[1], self.problem.emitter_altitude, self.origin)
+            lat, lon, _ = geodesy.to_geodetic(est[0], est[1], self.problem.world.emitter_altitude, self.origin)
             out["estimate"].update(lat=float(lat), lon=float(lon))
             wlat, wlon, walt = geodesy.to_geodetic(s_next[:, 0], s_next[:, 1], alt, self.origin)
             for i, w in enumerate(wps):

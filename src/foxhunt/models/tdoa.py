@@ -1,4 +1,4 @@
-"""TDOA measurement model (SPEC section 1).
+"""TDOA measurement model (SPEC section 1): the functions, and `TdoaModel`, the model object.
 
 Shapes: M runs, N UAVs. Emitter positions p (M, 2) [m]; UAV horizontal
 positions s (M, N, 2) [m]; UAV altitudes z_uav (N,) or (M, N) [m]; emitter
@@ -7,7 +7,11 @@ altitude z_e [m]. UAV 1 (index 0) is the TDOA reference.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
+
+from foxhunt.models.base import Linearization
 
 SPEED_OF_LIGHT = 299_792_458.0  # m/s
 
@@ -88,3 +92,83 @@ def toa_differences(toa: np.ndarray, c: float = SPEED_OF_LIGHT) -> np.ndarray:
     """
     toa = np.asarray(toa, dtype=float)
     return c * (toa[..., :1] - toa[..., 1:])
+
+
+@dataclass(frozen=True)
+class TdoaModel:
+    """Range differences z_j = r^1 - r^j (j = 2..N) from N sensors' TOAs: a `MeasurementModel`.
+
+    altitudes (N,) or (M, N) [m] are the sensors' (UAVs') altitudes, emitter_altitude
+    z_e [m] the emitter's (known); sigma_toa [s] the TOA noise per sensor and c [m/s] the
+    propagation speed, so R = (c sigma_toa)^2 (I + 1 1^T) (every difference shares UAV 1's
+    noise). UAV 1 (index 0) is the reference.
+
+    Jacobian and its motion with the sensors: row j of H is u^1 - u^j with the horizontal
+    part of the unit line-of-sight vectors u^i = (p - s^i) / r^i, and
+    du^i/ds^i = -(I - u^i u^i^T) / r^i =: -G^i, so for F with dF/dH = g (rows g_j),
+    dF/ds^1 = -G^1 sum_j g_j and dF/ds^j = G^j g_j.
+    """
+
+    altitudes: np.ndarray  # (N,) or (M, N) [m]
+    sigma_toa: float  # [s]
+    emitter_altitude: float = 0.0  # z_e [m]
+    c: float = SPEED_OF_LIGHT  # [m/s]
+    _r: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        alt = np.asarray(self.altitudes, dtype=float)
+        object.__setattr__(self, "altitudes", alt)
+        object.__setattr__(self, "_r", noise_covariance(alt.shape[-1], self.sigma_toa, self.c))
+
+    @property
+    def n_sensors(self) -> int:
+        return int(self.altitudes.shape[-1])
+
+    @property
+    def dim(self) -> int:
+        return self.n_sensors - 1
+
+    def predict(self, p: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """h(p) = [r^1 - r^j]_{j=2..N} (..., N-1) [m]."""
+        return predict(p, s, self.altitudes, self.emitter_altitude)
+
+    def jacobian(self, p: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """H (..., N-1, 2) [1]."""
+        return jacobian(p, s, self.altitudes, self.emitter_altitude)
+
+    def linearize(self, p: np.ndarray, s: np.ndarray) -> Linearization:
+        """h and H from one pass of unit vectors u (..., N, 2) and slant ranges r (..., N) (kept as aux)."""
+        u, r = unit_vectors(p, s, self.altitudes, self.emitter_altitude)
+        return Linearization(range_differences(r), jacobian_from_units(u), (u, r))
+
+    def noise_cov(self) -> np.ndarray:
+        """R (N-1, N-1) [m^2]."""
+        return self._r
+
+    def residual(self, z: np.ndarray, h: np.ndarray) -> np.ndarray:
+        return z - h
+
+    def position_vjp(self, lin: Linearization, g_jac: np.ndarray) -> np.ndarray:
+        """dF/ds (..., N, 2) [per m] from dF/dH = g_jac (..., N-1, 2) (class doc); entry by entry."""
+        u, rng = lin.aux
+        c = np.concatenate([-np.sum(g_jac, axis=-2, keepdims=True), g_jac], axis=-2)  # (..., N, 2)
+        # G^i c^i = (c^i - u^i (u^i . c^i)) / r^i
+        ux, uy, cx, cy = u[..., 0], u[..., 1], c[..., 0], c[..., 1]
+        uc = ux * cx + uy * cy
+        return np.stack([(cx - ux * uc) / rng, (cy - uy * uc) / rng], axis=-1)
+
+    def sensors(self, idx: np.ndarray) -> "TdoaModel":
+        """The sensors idx only (the first of them the reference)."""
+        return TdoaModel(self.altitudes[..., idx], self.sigma_toa, self.emitter_altitude, self.c)
+
+    def runs(self, idx: np.ndarray) -> "TdoaModel":
+        """Runs idx: per-run altitudes (M, N) are taken; shared ones (N,) pass through."""
+        if self.altitudes.ndim < 2:
+            return self
+        return TdoaModel(self.altitudes[idx], self.sigma_toa, self.emitter_altitude, self.c)
+
+    def measure(self, truth: np.ndarray, s: np.ndarray, toa_noise: np.ndarray) -> tuple[np.ndarray, Linearization]:
+        """Range differences z (M, N-1) [m] measured at s (M, N, 2) of an emitter at truth (M, 2) with
+        TOA errors toa_noise (M, N) [s] (`measure`), and the linearization at the truth (for the bound)."""
+        lin = self.linearize(truth, s)
+        return measure(lin.aux[1], toa_noise, self.c), lin

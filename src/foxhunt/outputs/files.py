@@ -20,6 +20,7 @@ from typing import IO, Any
 import numpy as np
 
 from foxhunt.sim.metrics import COLUMNS as METRICS_COLUMNS
+from foxhunt.sim.results import Trajectories
 
 
 def _read_umask() -> int:
@@ -111,76 +112,40 @@ def trajectory_columns(n_uav: int) -> list[str]:
     return cols
 
 
-def trajectory_arrays(
-    t: np.ndarray,
-    positions: np.ndarray,
-    altitudes: np.ndarray,
-    headings: np.ndarray,
-    z: np.ndarray,
-    est: np.ndarray,
-    cov: np.ndarray,
-    truth: np.ndarray,
-    criterion: np.ndarray,
-    bound: np.ndarray,
-    infeasible: np.ndarray,
-    rejected: np.ndarray | None = None,
-    restarted: np.ndarray | None = None,
-) -> dict[str, np.ndarray]:
-    """The trajectory.csv columns of M runs, each flattened to (M (K+1),), run by run.
+def trajectory_arrays(tr: Trajectories, t: np.ndarray, altitudes: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
+    """The trajectory.csv columns of the M runs of `tr`, each flattened to (M (K+1),), run by run.
 
-    t (K+1,) [s], positions (M, K+1, N, 2) [m], altitudes (N,) [m], headings (M, K+1, N) [rad],
-    z (M, K+1, N-1) [m], est (M, K+1, 2), cov (M, K+1, 2, 2), truth (2,), criterion, bound,
-    infeasible, rejected, restarted (M, K+1) (the last two may be None). Headings come out in
-    degrees; flags as space-separated words `infeasible`, `rejected` (the gate rejected z_k),
-    `restarted` (the estimator restarted from the prior after a gate lock-out), or "".
+    t (K+1,) [s], altitudes (N,) [m], truth (2,) [m]. Headings come out in degrees; flags as
+    space-separated words `infeasible`, `rejected` (the gate rejected z_k), `restarted` (the
+    estimator restarted from the prior after a gate lock-out), or "".
     """
-    m, kp1, n = positions.shape[:3]
+    m, kp1, n = tr.positions.shape[:3]
     rows = m * kp1
-    heading_deg = np.rad2deg(headings)
+    heading_deg = np.rad2deg(tr.headings)
     cols: dict[str, np.ndarray] = {"k": np.tile(np.arange(kp1), m), "t": np.tile(np.asarray(t, dtype=float), m)}
     for i in range(n):
-        cols[f"uav{i + 1}_x"] = positions[:, :, i, 0].ravel()
-        cols[f"uav{i + 1}_y"] = positions[:, :, i, 1].ravel()
+        cols[f"uav{i + 1}_x"] = tr.positions[:, :, i, 0].ravel()
+        cols[f"uav{i + 1}_y"] = tr.positions[:, :, i, 1].ravel()
         cols[f"uav{i + 1}_z"] = np.full(rows, float(altitudes[i]))
         cols[f"uav{i + 1}_heading"] = heading_deg[:, :, i].ravel()
     for j in range(n - 1):
-        cols[f"z{j + 2}"] = z[:, :, j].ravel()
+        cols[f"z{j + 2}"] = tr.z[:, :, j].ravel()
+    est, cov = tr.est, tr.cov
     cols["est_x"], cols["est_y"] = est[..., 0].ravel(), est[..., 1].ravel()
     cols["cov_xx"], cols["cov_xy"], cols["cov_yy"] = cov[..., 0, 0].ravel(), cov[..., 0, 1].ravel(), cov[..., 1, 1].ravel()
     cols["true_x"], cols["true_y"] = np.full(rows, float(truth[0])), np.full(rows, float(truth[1]))
-    cols["criterion"], cols["bound"] = criterion.ravel(), bound.ravel()
-    flags = np.where(infeasible.ravel(), "infeasible", "").astype(object)
-    for word, on in (("rejected", rejected), ("restarted", restarted)):
-        if on is not None:
-            flags = np.where(on.ravel(), np.where(flags == "", word, flags + " " + word), flags)
+    cols["criterion"], cols["bound"] = tr.criterion.ravel(), tr.bound.ravel()
+    flags = np.where(tr.infeasible.ravel(), "infeasible", "").astype(object)
+    for word, on in (("rejected", tr.rejected), ("restarted", tr.restarted)):
+        flags = np.where(on.ravel(), np.where(flags == "", word, flags + " " + word), flags)
     cols["flags"] = flags.astype(str)
     assert list(cols) == trajectory_columns(n)
     return cols
 
 
-def trajectory_rows(
-    t: np.ndarray,
-    positions: np.ndarray,
-    altitudes: np.ndarray,
-    headings: np.ndarray,
-    z: np.ndarray,
-    est: np.ndarray,
-    cov: np.ndarray,
-    truth: np.ndarray,
-    criterion: np.ndarray,
-    bound: np.ndarray,
-    infeasible: np.ndarray,
-    rejected: np.ndarray | None = None,
-    restarted: np.ndarray | None = None,
-) -> list[list[Any]]:
-    """Rows of one run: t (K+1,), positions (K+1, N, 2), altitudes (N,), headings (K+1, N) [rad],
-    z (K+1, N-1), est (K+1, 2), cov (K+1, 2, 2), truth (2,), criterion, bound, infeasible (K+1,),
-    rejected, restarted (K+1,) or None (see trajectory_arrays for the flags)."""
-    cols = trajectory_arrays(
-        t, positions[None], altitudes, headings[None], z[None], est[None], cov[None], truth,
-        criterion[None], bound[None], infeasible[None],
-        None if rejected is None else rejected[None], None if restarted is None else restarted[None],
-    )
+def trajectory_rows(tr: Trajectories, t: np.ndarray, altitudes: np.ndarray, truth: np.ndarray) -> list[list[Any]]:
+    """The rows of trajectory.csv for the single run of `tr` (see trajectory_arrays)."""
+    cols = trajectory_arrays(tr, t, altitudes, truth)
     return [list(row) for row in zip(*(c.tolist() for c in cols.values()))]
 
 

@@ -8,9 +8,10 @@ follows for any criterion from the chain rule below.
 Predicted posterior, with H evaluated at the current estimate p_hat and the
 candidate UAV positions s:  Y = P^-^-1 + H^T R^-1 H,  P+ = Y^-1.
 With W = P+ (dJ/dP+) P+ (symmetric), dJ = -<W, dY> = -2 <R^-1 H W, dH>.
-Row j of H is u^1 - u^j with u^i = (p - s^i)/r^i, and
-du^i/ds^i = -(I - u^i u^i^T) / r^i =: -G^i (horizontal u^i, slant r^i), so with
-B = R^-1 H W (M, N-1, 2):
+So dJ/dH = -2 R^-1 H W, and the measurement model carries that to the UAV
+positions (its `position_vjp`, dH/ds). For TDOA, row j of H is u^1 - u^j with
+u^i = (p - s^i)/r^i and du^i/ds^i = -(I - u^i u^i^T) / r^i =: -G^i (horizontal
+u^i, slant r^i), so with B = R^-1 H W (M, N-1, 2):
   dJ/ds^1 = 2 G^1 sum_j B_j,     dJ/ds^j = -2 G^j B_j   (j = 2..N).
 """
 
@@ -29,7 +30,7 @@ from foxhunt.linalg import (
     sym2,
     trace,
 )
-from foxhunt.models import tdoa
+from foxhunt.models.base import Linearization, MeasurementModel
 
 CriterionFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 CRITERIA: dict[str, CriterionFn] = {}
@@ -76,62 +77,56 @@ def get_criterion(name: str) -> CriterionFn:
         raise ValueError(f"unknown criterion {name!r}; choose from {', '.join(CRITERIA)}") from None
 
 
-def predicted_posterior(
-    p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float, r: np.ndarray
-) -> np.ndarray:
+def predicted_posterior(p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, model: MeasurementModel) -> np.ndarray:
     """P+(s) for candidate UAV positions s (..., N, 2), H at the estimate p_hat (..., 2).
 
-    p_prior (..., 2, 2) [m^2] is P^- = P_{k-1} + Q; r (N-1, N-1) [m^2]. -> (..., 2, 2).
+    p_prior (..., 2, 2) [m^2] is P^- = P_{k-1} + Q; model gives H and R. -> (..., 2, 2).
     Leading axes broadcast, so a grid of candidates can be evaluated at once.
     """
-    h = tdoa.jacobian(p_hat, s, z_uav, z_e)
-    return posterior_covariance(p_prior, h, r)
+    return posterior_covariance(p_prior, model.jacobian(p_hat, s), model.noise_cov())
 
 
-def criterion_value(
-    name: str, p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float, r: np.ndarray
-) -> np.ndarray:
+def criterion_value(name: str, p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, model: MeasurementModel) -> np.ndarray:
     """J(P+(s)); shapes as predicted_posterior; -> (...)."""
-    return get_criterion(name)(predicted_posterior(p_prior, p_hat, s, z_uav, z_e, r))[0]
+    return get_criterion(name)(predicted_posterior(p_prior, p_hat, s, model))[0]
 
 
 def criterion_gradient(
-    name: str, p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float, r: np.ndarray
+    name: str, p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, model: MeasurementModel
 ) -> tuple[np.ndarray, np.ndarray]:
     """J(P+(s)) and its analytic gradient with respect to each UAV position.
 
     Returns value (M,) and grad (M, N, 2) [criterion units per m] (see module doc).
     """
-    u, rng = tdoa.unit_vectors(p_hat, s, z_uav, z_e)
-    h = tdoa.jacobian_from_units(u)
-    p_post = posterior_covariance(p_prior, h, r)
+    lin = model.linearize(p_hat, s)
+    p_post = posterior_covariance(p_prior, lin.jac, model.noise_cov())
     value, dj = get_criterion(name)(p_post)
-    # W = P+ (dJ/dP+) P+ entry by entry (both symmetric 2x2)
-    a, b, d = p_post[..., 0, 0], p_post[..., 0, 1], p_post[..., 1, 1]
-    d00, d01, d11 = dj[..., 0, 0], dj[..., 0, 1], dj[..., 1, 1]
-    pd00, pd01 = a * d00 + b * d01, a * d01 + b * d11  # rows of P+ dJ
+    return value, position_gradient(model, lin, sandwich2(p_post, dj))
+
+
+def sandwich2(p: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """W = P G P for symmetric 2x2 P and G (..., 2, 2), entry by entry."""
+    a, b, d = p[..., 0, 0], p[..., 0, 1], p[..., 1, 1]
+    d00, d01, d11 = g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]
+    pd00, pd01 = a * d00 + b * d01, a * d01 + b * d11  # rows of P G
     pd10, pd11 = b * d00 + d * d01, b * d01 + d * d11
-    w = sym2(pd00 * a + pd01 * b, pd00 * b + pd01 * d, pd10 * b + pd11 * d)
-    return value, position_gradient(u, rng, h, w, r)
+    return sym2(pd00 * a + pd01 * b, pd00 * b + pd01 * d, pd10 * b + pd11 * d)
 
 
-def position_gradient(u: np.ndarray, rng: np.ndarray, h: np.ndarray, w: np.ndarray, r: np.ndarray) -> np.ndarray:
+def position_gradient(model: MeasurementModel, lin: Linearization, w: np.ndarray) -> np.ndarray:
     """Gradient with respect to every UAV position of a J with dJ/dY = -W (Y = P^-^-1 + H^T R^-1 H).
 
-    u (..., N, 2) and rng (..., N) from tdoa.unit_vectors, h (..., N-1, 2)
-    the Jacobian, w (..., 2, 2) symmetric, r (N-1, N-1). With B = R^-1 H W:
-    dJ/ds^1 = 2 G^1 sum_j B_j, dJ/ds^j = -2 G^j B_j (module doc). -> (..., N, 2).
+    lin: the model's linearization at the estimate and the UAV positions (H (..., m, 2));
+    w (..., 2, 2) symmetric. dJ = -<W, dY> = -2 <R^-1 H W, dH>, so dJ/dH = -2 R^-1 H W,
+    and the model's vector-Jacobian product carries it to the positions. -> (..., N, 2).
     Entry by entry (no matmul on the stacks of small matrices).
     """
+    h, r = lin.jac, model.noise_cov()
     w00, w01, w11 = w[..., 0, 0, None], w[..., 0, 1, None], w[..., 1, 1, None]
-    hx, hy = h[..., 0], h[..., 1]  # (..., N-1)
+    hx, hy = h[..., 0], h[..., 1]  # (..., m)
     hw = np.stack([hx * w00 + hy * w01, hx * w01 + hy * w11], axis=-1)  # H W
     if r.shape[-1] == 1:
         bw = hw / r[..., 0, 0]  # R^-1 H W, (..., 1, 2)
     else:
         bw = psd_solve(np.broadcast_to(r, hw.shape[:-2] + r.shape), hw)
-    c = np.concatenate([np.sum(bw, axis=-2, keepdims=True), -bw], axis=-2)  # (..., N, 2)
-    # G^i c^i = (c^i - u^i (u^i . c^i)) / r^i
-    ux, uy, cx, cy = u[..., 0], u[..., 1], c[..., 0], c[..., 1]
-    uc = ux * cx + uy * cy
-    return 2.0 * np.stack([(cx - ux * uc) / rng, (cy - uy * uc) / rng], axis=-1)
+    return model.position_vjp(lin, -2.0 * bw)

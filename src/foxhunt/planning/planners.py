@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from foxhunt.linalg import inv2, posterior_covariance, wrap_angle
-from foxhunt.models import tdoa
+from foxhunt.models.base import MeasurementModel
 from foxhunt.planning import criteria, motion
 from foxhunt.planning.motion import Constraints, Fleet, loiter_sides
 
@@ -47,8 +47,7 @@ class PlanContext:
     fleet: Fleet
     constraints: Constraints
     criterion: str
-    noise_cov: np.ndarray  # R (N-1, N-1) [m^2]
-    emitter_altitude: float  # z_e [m]
+    model: MeasurementModel  # what the UAVs measure (H, R and dH/ds at candidate positions)
     prior_mean: np.ndarray  # (M, 2) [m]
     initial_headings: np.ndarray  # (M, N) [rad]
     options: PlannerOptions = field(default_factory=PlannerOptions)
@@ -92,15 +91,7 @@ def gradient(state: PlanState, ctx: PlanContext) -> np.ndarray:
 
     Where the gradient vanishes the UAV keeps its heading.
     """
-    _, g = criteria.criterion_gradient(
-        ctx.criterion,
-        state.cov_prior,
-        state.estimate,
-        state.positions,
-        ctx.fleet.altitude,
-        ctx.emitter_altitude,
-        ctx.noise_cov,
-    )
+    _, g = criteria.criterion_gradient(ctx.criterion, state.cov_prior, state.estimate, state.positions, ctx.model)
     desired = np.arctan2(-g[..., 1], -g[..., 0])
     return np.where(np.any(g != 0.0, axis=-1), desired, state.headings)
 
@@ -172,10 +163,9 @@ def search_headings(state: PlanState, ctx: PlanContext, points: int | None = Non
     m, n = psi0.shape
     rows = np.arange(m)
     if n == 2:
-        u, _ = tdoa.unit_vectors(est[:, None, :], pos.swapaxes(1, 2), fleet.altitude, ctx.emitter_altitude)
-        h = (u[:, :, None, 0, :] - u[:, None, :, 1, :])[..., None, :]  # (M, G, G, 1, 2): UAV 1's j1 x UAV 2's j2
-        p_post = posterior_covariance(state.cov_prior[:, None, None], h, ctx.noise_cov)
-        value = criteria.get_criterion(ctx.criterion)(p_post)[0]  # (M, G, G)
+        pairs = np.stack(np.broadcast_arrays(pos[:, 0, :, None], pos[:, 1, None, :]), axis=-2)  # (M, G, G, 2, 2)
+        value = criteria.criterion_value(ctx.criterion, state.cov_prior[:, None, None], est[:, None, None], pairs,
+                                         ctx.model)  # (M, G, G): UAV 1's j1 x UAV 2's j2  # fmt: skip
         margin = np.minimum(
             np.minimum(_zone_margins(pos[:, 0], grid[:, 0], 0, est, ctx)[:, :, None],
                        _zone_margins(pos[:, 1], grid[:, 1], 1, est, ctx)[:, None, :]),
@@ -194,10 +184,8 @@ def search_headings(state: PlanState, ctx: PlanContext, points: int | None = Non
                 others = motion.advance(s0[:, others_idx], out[:, others_idx], fleet.step_length[others_idx])
                 cand = np.repeat(motion.advance(s0, out, fleet.step_length)[:, None], points, axis=1)  # (M, G, N, 2)
                 cand[:, :, i] = pos[:, i]
-                value = criteria.criterion_value(
-                    ctx.criterion, state.cov_prior[:, None], est[:, None], cand, fleet.altitude,
-                    ctx.emitter_altitude, ctx.noise_cov,
-                )  # (M, G)
+                value = criteria.criterion_value(ctx.criterion, state.cov_prior[:, None], est[:, None], cand,
+                                                 ctx.model)  # (M, G)  # fmt: skip
                 margin = motion.waypoint_margin(s0[:, i], grid[:, i], i, others, est, fleet, cons)
                 feasible = margin >= -motion.FEASIBILITY_TOL
                 pick = np.where(feasible.any(axis=1), np.argmin(np.where(feasible, value, np.inf), axis=1),
@@ -209,9 +197,7 @@ def search_headings(state: PlanState, ctx: PlanContext, points: int | None = Non
             others_idx = [q for q in range(n) if q != i]
             mi = motion.waypoint_margin(s0[:, i], out[:, i : i + 1], i, final[:, others_idx], est, fleet, cons)[:, 0]
             ok &= mi >= -motion.FEASIBILITY_TOL
-        j = criteria.criterion_value(
-            ctx.criterion, state.cov_prior, est, final, fleet.altitude, ctx.emitter_altitude, ctx.noise_cov
-        )
+        j = criteria.criterion_value(ctx.criterion, state.cov_prior, est, final, ctx.model)
     out = wrap_angle(out)
     bad = np.flatnonzero(~ok)
     if bad.size:
@@ -259,14 +245,15 @@ def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tupl
     direct heading terms), dF/dDelta_j = sum_{l>=j} dF/dpsi_l.
     Returns F (M,) and dF/dx (M, H, N).
     """
-    fleet, r = ctx.fleet, ctx.noise_cov
+    fleet, model = ctx.fleet, ctx.model
+    r = model.noise_cov()
     half = np.minimum(fleet.max_turn, np.pi)  # (N,)
     step = fleet.step_length  # (N,)
     psi = state.headings[:, None, :] + np.cumsum(x * half, axis=1)  # (M, H, N)
     cos, sin = np.cos(psi), np.sin(psi)
     s = state.positions[:, None] + np.cumsum(step[:, None] * np.stack([cos, sin], axis=-1), axis=1)  # (M, H, N, 2)
-    u, rng = tdoa.unit_vectors(state.estimate[:, None, :], s, fleet.altitude, ctx.emitter_altitude)
-    h = u[..., :1, :] - u[..., 1:, :]  # (M, H, N-1, 2)
+    lin = model.linearize(state.estimate[:, None, :], s)
+    h = lin.jac  # (M, H, m, 2)
     q = ctx.process_noise * np.eye(2)
     p_minus, p_plus = [state.cov_prior], []
     for ell in range(x.shape[1]):
@@ -275,13 +262,13 @@ def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tupl
     value, dj = criteria.get_criterion(ctx.criterion)(p_plus[-1])
     f = np.log(value)
     gbar = dj / value[:, None, None]
-    ds = np.empty_like(s)
+    w = np.empty(p_plus[0].shape[:1] + (x.shape[1], 2, 2))  # (M, H, 2, 2): dF/dY_l = -W_l
     for ell in reversed(range(x.shape[1])):
-        w = p_plus[ell] @ gbar @ p_plus[ell]
-        ds[:, ell] = criteria.position_gradient(u[:, ell], rng[:, ell], h[:, ell], w, r)
+        w[:, ell] = p_plus[ell] @ gbar @ p_plus[ell]
         if ell:
             p_inv = inv2(p_minus[ell])
-            gbar = p_inv @ w @ p_inv
+            gbar = p_inv @ w[:, ell] @ p_inv
+    ds = criteria.position_gradient(model, lin, w)  # all planned steps at once
     pen, ds_pen, dpsi = _plan_penalty(s, psi, state.estimate, ctx)
     f = f + pen
     ds = ds + ds_pen
@@ -410,8 +397,7 @@ def greedy_plan(state: PlanState, ctx: PlanContext, steps: int) -> np.ndarray:
         hd, _ = search_headings(PlanState(state.k, state.estimate, cov, s, psi), ctx)
         xs.append(np.clip(wrap_angle(hd - psi), -half, half) / half)
         psi, s = hd, motion.advance(s, hd, f.step_length)
-        h = tdoa.jacobian(state.estimate, s, f.altitude, ctx.emitter_altitude)
-        cov = posterior_covariance(cov, h, ctx.noise_cov) + ctx.process_noise * np.eye(2)
+        cov = criteria.predicted_posterior(cov, state.estimate, s, ctx.model) + ctx.process_noise * np.eye(2)
     return np.stack(xs, axis=1)
 
 

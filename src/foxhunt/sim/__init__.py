@@ -1,23 +1,33 @@
-"""Simulation: the closed loop over Monte Carlo runs, its random streams, metrics and results."""
+"""Simulation: a scenario resolved into a `Problem` (`problem`: the world, the estimation set-up,
+the planner options, the random draws), the closed loop (`loop`), Monte Carlo studies in
+chunks (`montecarlo`), what they return (`results`), the metrics (`metrics`), the headline
+figures (`summary`) and the compiled loop (`fastloop`, optional extra `fast`)."""
 
-from foxhunt.sim.simulation import (
+from foxhunt.sim.loop import NUMBA_SLICE, PlannedStep, plan_context, plan_step, simulate
+from foxhunt.sim.montecarlo import (
     CHUNK_MEMORY,
     MAX_CHUNK,
-    Problem,
-    SimResult,
-    Trajectories,
-    concat_trajectories,
     configurations,
     default_chunk_size,
     label,
     montecarlo,
-    outlier_delays,
-    plan_context,
-    plan_step,
     run_chunks,
+)
+from foxhunt.sim.problem import (
+    Estimation,
+    Problem,
+    World,
+    outlier_delays,
     run_stream,
-    simulate,
     standard_normals,
-    summarize,
     toa_noise,
 )
+from foxhunt.sim.results import SimResult, Trajectories, concat_trajectories
+from foxhunt.sim.summary import RMSE_THRESHOLD, estimate_summary, run_summary, study_row, summarize
+
+__all__ = [
+    "CHUNK_MEMORY", "Estimation", "MAX_CHUNK", "NUMBA_SLICE", "PlannedStep", "Problem", "RMSE_THRESHOLD",
+    "SimResult", "Trajectories", "World", "concat_trajectories", "configurations", "default_chunk_size",
+    "estimate_summary", "label", "montecarlo", "outlier_delays", "plan_context", "plan_step", "run_chunks",
+    "run_stream", "run_summary", "simulate", "standard_normals", "study_row", "summarize", "toa_noise",
+]

@@ -38,7 +38,8 @@ def available() -> bool:
 def supports(problem, planner: str, criterion: str, keep_trajectories: bool) -> bool:
     """Does closed_loop cover this configuration (else simulate runs it on numpy)? The plain EKF
     (no NIS gate, no outliers), the gradient planner with D, A or E, two UAVs, no trajectories."""
-    plain_ekf = problem.estimator == "ekf" and problem.gate is None and problem.outlier_fraction == 0.0
+    setup = problem.estimation
+    plain_ekf = setup.method == "ekf" and setup.gate is None and problem.world.outlier_fraction == 0.0
     return (plain_ekf and planner == "gradient" and criterion in CRITERION_CODES and problem.n_uav == 2
             and not keep_trajectories)
 
@@ -324,22 +325,23 @@ def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
     runs handed back to the numpy path (their values are meaningless).
     """
     _compile()
-    fl, cons = problem.fleet, problem.constraints
-    p0 = problem.prior_cov
+    world, setup = problem.world, problem.estimation
+    fl, cons = world.fleet, world.constraints
+    p0 = setup.prior_cov
     d = p0[0, 0] * p0[1, 1] - p0[0, 1] * p0[1, 0]
     info0 = np.array([p0[1, 1] / d, -p0[0, 1] / d, p0[0, 0] / d])  # linalg.inv2
     area = np.zeros(4) if cons.area is None else np.asarray(cons.area, dtype=float).reshape(4)
     kernel = _closed_loop if len(std_normal) >= PARALLEL_FROM else _closed_loop_serial
     values, failed = kernel(
         CRITERION_CODES[criterion],
-        np.asarray(problem.prior_mean, dtype=float),
+        np.asarray(setup.prior_mean, dtype=float),
         np.array([p0[0, 0], p0[0, 1], p0[1, 1]]),
-        np.asarray(problem.positions0, dtype=float),
-        np.cos(problem.headings0),
-        np.sin(problem.headings0),
+        np.asarray(world.positions0, dtype=float),
+        np.cos(world.headings0),
+        np.sin(world.headings0),
         info0,
-        np.asarray(problem.truth, dtype=float),
-        (fl.altitude - problem.emitter_altitude) ** 2,
+        np.asarray(world.truth, dtype=float),
+        (fl.altitude - world.emitter_altitude) ** 2,
         np.asarray(fl.step_length, dtype=float),
         np.cos(fl.max_turn),
         np.sin(fl.max_turn),
@@ -347,10 +349,10 @@ def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
         np.asarray(fl.loiter_radius, dtype=float),
         np.sin(fl.loiter_half_turn),  # as motion._zone_margin_cs computes them
         np.cos(fl.loiter_half_turn),
-        float(problem.process_noise),
-        float(problem.noise_cov[0, 0]),
-        float(problem.c),
-        float(problem.sigma_toa),
+        float(setup.process_noise),
+        float(world.model.noise_cov()[0, 0]),
+        float(world.model.c),
+        float(world.model.sigma_toa),
         std_normal,
         cons.has_zones,
         float(cons.standoff or 0.0),

@@ -1,0 +1,147 @@
+"""The estimator protocol, its registry and the conventions every estimator keeps.
+
+State conventions
+-----------------
+- An estimator's state is a NamedTuple whose first two fields are `mean` (M, 2) [m] and
+  `cov` (M, 2, 2) [m^2]: what the planners and criteria use (`moments`). Every other
+  ndarray field has the run axis first too, so a run's sub-state is `take_runs(state, idx)`
+  and the gate can keep a run's old state with `select`.
+- A tuple field holds one object per run (the particle filter's generators, which advance
+  in place): `take_runs` takes its entries, `put_runs` and `select` leave it as it is (the
+  objects are shared with the sub-state).
+- Run m's result never depends on the other runs in the batch: no quantity is pooled over
+  runs, and random numbers come from run m's own stream (`foxhunt.sim.streams`).
+- Functions are pure: an update returns a new state and never writes into its input.
+
+An estimator is five functions over such a state (`Estimator`), with a parameter class
+(`params`) that is the single source of its `[estimator]` keys, their defaults and their
+validation (the scenario builds its `[estimator]` table from these classes). Registering
+one is one call of `register_estimator`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from foxhunt.estimators import gaussian
+from foxhunt.models.base import MeasurementModel
+
+
+class Update(NamedTuple):
+    """Result of one measurement update (innovation and its covariance predicted before it)."""
+
+    mean: np.ndarray  # (M, 2) [m]
+    cov: np.ndarray  # (M, 2, 2) [m^2]
+    innovation: np.ndarray  # (M, m) [m]
+    innovation_cov: np.ndarray  # (M, m, m) [m^2]
+
+
+class EstimatorParams(BaseModel):
+    """Base of the per-estimator parameter classes: frozen, strict, unknown keys forbidden.
+
+    A subclass's fields are `[estimator]` keys: type, default and bounds (pydantic `Field`)
+    are declared there once. The scenario file validates them with these definitions.
+    """
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class NoParams(EstimatorParams):
+    """An estimator without tuning keys (the EKF)."""
+
+
+State = Any  # a NamedTuple with mean (M, 2) and cov (M, 2, 2) first (see the module doc)
+InitFn = Callable[[np.ndarray, np.ndarray, np.ndarray, int, Any], State]
+PredictFn = Callable[[State, Any, Any], State]
+UpdateFn = Callable[[State, np.ndarray, np.ndarray, MeasurementModel, Any], tuple[State, Update]]
+ResetFn = Callable[[State, Any, np.ndarray, np.ndarray, Any], State]
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """One registered estimator: pure batched functions over its state.
+
+    init(prior_mean (2,), prior_cov (2, 2), run_indices (M,), seed, params) -> state
+    predict(state, q, params) -> state                  P^- = P + Q for a stationary emitter
+    update(state, z (M, m), s (M, N, 2), model, params) -> (state, Update)
+    reset(state, idx, prior_mean, prior_cov, params) -> state     runs idx restart from the prior
+    moments(state) -> (mean (M, 2), cov (M, 2, 2))
+    params: the parameter class; memory_per_run(params) [bytes] sizes chunks of runs.
+    """
+
+    name: str
+    init: InitFn
+    predict: PredictFn
+    update: UpdateFn
+    reset: ResetFn
+    params: type[EstimatorParams] = NoParams
+    memory_per_run: Callable[[Any], int] = lambda params: 0
+
+    @staticmethod
+    def moments(state: State) -> tuple[np.ndarray, np.ndarray]:
+        return state.mean, state.cov
+
+
+ESTIMATORS: dict[str, Estimator] = {}
+
+
+def register_estimator(name: str, params: type[EstimatorParams] = NoParams, init: InitFn | None = None,
+                       predict: PredictFn | None = None, reset: ResetFn | None = None,
+                       memory_per_run: Callable[[Any], int] | None = None) -> Callable[[UpdateFn], UpdateFn]:  # fmt: skip
+    """Register update(state, z, s, model, params) -> (state, Update) under `name`.
+
+    init, predict and reset default to the Gaussian ones (the prior as given; P^- = P + Q).
+    """
+    def deco(update: UpdateFn) -> UpdateFn:
+        ESTIMATORS[name] = Estimator(
+            name, init or gaussian.gaussian_init, predict or gaussian.gaussian_predict, update,
+            reset or gaussian.gaussian_reset, params, memory_per_run or (lambda p: 0),
+        )  # fmt: skip
+        return update
+
+    return deco
+
+
+def get_estimator(name: str) -> Estimator:
+    try:
+        return ESTIMATORS[name]
+    except KeyError:
+        raise ValueError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}") from None
+
+
+def default_params(name: str) -> EstimatorParams:
+    """The parameters of estimator `name` with every default."""
+    return get_estimator(name).params()
+
+
+def take_runs(state: State, idx: np.ndarray) -> State:
+    """The sub-state of runs idx (tuple entries are shared, so drawing from a generator advances
+    the original's)."""
+    return type(state)(*[a[idx] if isinstance(a, np.ndarray) else tuple(a[i] for i in idx) for a in state])
+
+
+def put_runs(state: State, idx: np.ndarray, sub: State) -> State:
+    """A copy of `state` with runs idx replaced by `sub` (as from take_runs)."""
+    out = []
+    for a, b in zip(state, sub):
+        if isinstance(a, np.ndarray):
+            a = a.copy()
+            a[idx] = b
+        out.append(a)
+    return type(state)(*out)
+
+
+def select(mask: np.ndarray, old: State, new: State) -> State:
+    """Per run: `old` where mask (M,), else `new`; every array field of the state (run axis first)."""
+    out = []
+    for a, b in zip(old, new):
+        if isinstance(b, np.ndarray):
+            out.append(np.where(mask.reshape(mask.shape + (1,) * (b.ndim - 1)), a, b))
+        else:
+            out.append(b)  # e.g. the generators: they advanced either way
+    return type(new)(*out)

@@ -1,0 +1,77 @@
+"""The measurement-model interface that estimators, criteria and planners use.
+
+A measurement model says what the sensors (the UAVs) measure of a 2-D emitter
+position p: the prediction h(p; s), its Jacobian H = dh/dp, the noise covariance R,
+the residual z - h, and how the Jacobian moves with the sensor positions s (dH/ds,
+as a vector-Jacobian product, for the planners' gradients). It is built once from
+the fixed part of the geometry (sensor altitudes, the emitter's altitude, the noise)
+and evaluated at the sensor positions s of each step or candidate.
+
+Shapes: leading axes broadcast (runs first; planners add candidate axes): emitter
+positions p (..., 2) [m], sensor positions s (..., N, 2) [m]; m measurements per
+sensor set, e.g. m = N - 1 range differences.
+
+A new kind of measurement (sensor position errors, clock offsets, range-dependent
+noise, FDOA, AOA) is a new class with these methods; nothing else changes.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+
+class Linearization(NamedTuple):
+    """h and H at (p, s), and what the model needs to differentiate H with respect to s."""
+
+    h: np.ndarray  # (..., m) predicted measurement
+    jac: np.ndarray  # (..., m, 2) H = dh/dp
+    aux: Any  # model-specific intermediates for `position_vjp` (e.g. unit vectors and ranges)
+
+
+@runtime_checkable
+class MeasurementModel(Protocol):
+    """What estimators, criteria and planners need of a measurement (see the module doc)."""
+
+    @property
+    def n_sensors(self) -> int:
+        """N, the number of sensors the model is built for."""
+        ...
+
+    @property
+    def dim(self) -> int:
+        """m, the size of one measurement vector."""
+        ...
+
+    def predict(self, p: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """h(p; s) (..., m)."""
+        ...
+
+    def jacobian(self, p: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """H = dh/dp at (p, s) (..., m, 2)."""
+        ...
+
+    def linearize(self, p: np.ndarray, s: np.ndarray) -> Linearization:
+        """h and H in one pass, with what `position_vjp` needs."""
+        ...
+
+    def noise_cov(self) -> np.ndarray:
+        """R (m, m), or (..., m, m) broadcasting with the runs."""
+        ...
+
+    def residual(self, z: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """z - h in the measurement's own space (e.g. wrapped for angles); (..., m)."""
+        ...
+
+    def position_vjp(self, lin: Linearization, g_jac: np.ndarray) -> np.ndarray:
+        """dF/ds (..., N, 2) from dF/dH = g_jac (..., m, 2), for H at `lin`'s (p, s)."""
+        ...
+
+    def sensors(self, idx: np.ndarray) -> "MeasurementModel":
+        """The model of the sensors idx only (those that heard an emission), in that order."""
+        ...
+
+    def runs(self, idx: np.ndarray) -> "MeasurementModel":
+        """The model of runs idx, where a per-run field has a run axis; shared fields pass through."""
+        ...

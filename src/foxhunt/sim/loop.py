@@ -1,0 +1,196 @@
+"""The closed loop (SPEC section 5), batched over runs.
+
+One step k = 1..K, batched over M runs:
+  P^- = P_{k-1} + Q;  the planner picks psi_k from (p_hat_{k-1}, P^-, s_{k-1}, psi_{k-1});
+  s_k = s_{k-1} + v T [cos psi_k, sin psi_k];  z_k is measured at s_k from the truth;
+  the estimator ([estimator] method; EKF by default) updates to (p_hat_k, P_k), unless the
+  gate rejects z_k;  J_k = J_{k-1} + H(p, s_k)^T R^-1 H(p, s_k).
+
+Run m's random numbers come from its own streams (foxhunt.streams), so run m has the
+same numbers alone, in any batch or on any worker, and every planner sees the same noise.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from foxhunt import estimators
+from foxhunt.linalg import inv2
+from foxhunt.planning import criteria, motion, planners
+from foxhunt.sim import fastloop, metrics
+from foxhunt.sim.problem import Problem, outlier_delays, standard_normals, toa_noise
+from foxhunt.sim.results import SimResult, Trajectories
+
+NUMBA_SLICE = 8192  # runs per call of the compiled loop
+
+
+class PlannedStep(NamedTuple):
+    """The planning half of one step, batched over M runs."""
+
+    predicted: Any  # the estimator's predicted state (P^- = P + Q), what the planner saw
+    headings: np.ndarray  # psi_k (M, N) [rad], steered onto the turn arcs and the constraints
+    positions: np.ndarray  # s_k (M, N, 2) [m]
+    infeasible: np.ndarray  # (M,) bool: no heading met every constraint
+    seconds: float  # wall time of planning and steering
+
+
+def simulate(
+    problem: Problem,
+    planner: str,
+    criterion: str,
+    run_indices: np.ndarray | list[int],
+    keep_trajectories: bool = True,
+    progress: Callable[[int], None] | None = None,
+    backend: str = "numpy",
+) -> SimResult:
+    """Run the closed loop for the given runs at once (batched over runs).
+
+    backend "numba" runs what foxhunt.sim.fastloop supports (gradient with D, A or E,
+    the plain EKF, two UAVs, no trajectories) compiled and on all cores, the rest on numpy;
+    it needs the optional extra `fast`. Its plan_seconds is NaN (not measured).
+    """
+    t_start = time.perf_counter()
+    run_indices = np.asarray(run_indices, dtype=int)
+    if backend not in ("numpy", "numba"):
+        raise ValueError(f"unknown backend {backend!r}; choose from numpy, numba")
+    if backend == "numba" and fastloop.supports(problem, planner, criterion, keep_trajectories):
+        return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
+    plan = planners.get_planner(planner)
+    criteria.get_criterion(criterion)
+    world, setup = problem.world, problem.estimation
+    m, n, kk = len(run_indices), world.n_uav, world.steps
+    model = world.model
+    r_inv = np.linalg.inv(model.noise_cov())
+
+    noise = toa_noise(problem, run_indices)
+    if world.outlier_fraction > 0.0:
+        noise = noise + outlier_delays(problem, run_indices)
+    truth = np.broadcast_to(world.truth, (m, 2))
+    filt, fparams = estimators.get_estimator(setup.method), setup.params
+    gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, m)
+    state = filt.init(setup.prior_mean, setup.prior_cov, run_indices, problem.seed, fparams)
+    est, cov = filt.moments(state)
+    s = np.broadcast_to(world.positions0, (m, n, 2)).copy()
+    psi = np.broadcast_to(world.headings0, (m, n)).copy()
+    info = np.broadcast_to(inv2(setup.prior_cov), (m, 2, 2)).copy()
+    ctx = plan_context(problem, criterion, psi)
+
+    sums = metrics.MetricSums.zeros(kk, runs=m)
+    sums.add(0, est, cov, truth, info)
+    tr = Trajectories.empty(m, kk, n) if keep_trajectories else None
+    if tr is not None:
+        _record(tr, 0, s, psi, est, cov, info)
+
+    plan_seconds = 0.0
+    for k in range(1, kk + 1):
+        step = plan_step(problem, plan, ctx, filt, fparams, state, k, s, psi)
+        state, psi, s = step.predicted, step.headings, step.positions
+        est, cov_prior = filt.moments(state)
+        plan_seconds += step.seconds
+        if tr is not None:  # only recorded, so only computed when kept
+            tr.criterion[:, k] = criteria.criterion_value(criterion, cov_prior, est, s, model)
+
+        z, lin_true = model.measure(truth, s, noise[:, k - 1])  # and H at the truth, for J
+        upd = gate.update(filt, state, z, s, model, fparams)
+        state = upd.state
+        est, cov = filt.moments(state)
+        info = metrics.information_step(info, lin_true.jac, r_inv)
+
+        sums.add(k, est, cov, truth, info)
+        sums.infeasible += int(step.infeasible.sum())
+        sums.rejected[k] += int(upd.rejected.sum())
+        sums.restarted += int(upd.restarted.sum())
+        if tr is not None:
+            _record(tr, k, s, psi, est, cov, info)
+            tr.z[:, k] = z
+            tr.nis[:, k] = upd.nis
+            tr.rejected[:, k] = upd.rejected
+            tr.restarted[:, k] = upd.restarted
+            tr.infeasible[:, k] = step.infeasible
+        if progress is not None:
+            progress(1)
+
+    return SimResult(
+        planner=planner,
+        criterion=criterion,
+        run_indices=run_indices,
+        sums=sums,
+        plan_seconds=plan_seconds,
+        run_seconds=time.perf_counter() - t_start,
+        trajectories=tr,
+    )
+
+
+def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray) -> planners.PlanContext:
+    """What the planner sees fixed over a run, for the runs of initial_headings (M, N) [rad]."""
+    world, setup = problem.world, problem.estimation
+    return planners.PlanContext(
+        fleet=world.fleet,
+        constraints=world.constraints,
+        criterion=criterion,
+        model=world.model,
+        prior_mean=np.broadcast_to(setup.prior_mean, (len(initial_headings), 2)),
+        initial_headings=initial_headings.copy(),
+        options=problem.planner_options,
+        process_noise=setup.process_noise,
+    )
+
+
+def plan_step(problem: Problem, plan: planners.Planner, ctx: planners.PlanContext, filt: estimators.Estimator,
+              params: Any, state: Any, k: int, s: np.ndarray, psi: np.ndarray) -> PlannedStep:  # fmt: skip
+    """The planning half of step k (shared by simulate and the real-time engine).
+
+    P^- = the estimator's prediction of state; the planner's desired headings from
+    (p_hat_{k-1}, P^-, s_{k-1}, psi_{k-1}), steered onto the turn arcs and the constraints,
+    and the UAVs moved. s (M, N, 2) [m], psi (M, N) [rad].
+    """
+    pred = filt.predict(state, problem.estimation.process_noise, params)
+    mean, cov = filt.moments(pred)
+    t0 = time.perf_counter()
+    desired = plan.fn(planners.PlanState(k, mean, cov, s, psi), ctx)
+    world = problem.world
+    psi, s, infeasible = motion.steer_and_advance(desired, psi, s, mean, world.fleet, world.constraints)
+    return PlannedStep(pred, psi, s, infeasible, time.perf_counter() - t0)
+
+
+def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start) -> SimResult:
+    """simulate() on foxhunt.sim.fastloop; runs it hands back (a clamped waypoint infeasible) go to numpy."""
+    kk = problem.steps
+    planners.get_planner(planner)
+    sums, handed_back = metrics.MetricSums.zeros(kk), []
+    # In slices of NUMBA_SLICE runs: the draws and the per-run values (~10 KB per run
+    # at K = 300) of one slice at a time, whatever the number of runs.
+    for start in range(0, len(run_indices), NUMBA_SLICE):
+        idx = run_indices[start : start + NUMBA_SLICE]
+        values, failed = fastloop.closed_loop(problem, criterion, standard_normals(problem, idx), motion.FEASIBILITY_TOL)
+        done = values[..., ~failed] if failed.any() else values
+        part = metrics.MetricSums.zeros(kk, runs=done.shape[-1])
+        if not fastloop.add_values_to(part, done):  # MetricSums.from_values, compiled, unless non-finite
+            part = metrics.MetricSums.from_values(done)
+        sums = sums.merge(part)
+        handed_back.append(idx[failed])
+    rest = np.concatenate(handed_back)
+    if rest.size:
+        sums = sums.merge(simulate(problem, planner, criterion, rest, keep_trajectories=False).sums)
+    if progress is not None:
+        progress(kk)
+    return SimResult(
+        planner=planner,
+        criterion=criterion,
+        run_indices=run_indices,
+        sums=sums,
+        plan_seconds=float("nan"),
+        run_seconds=time.perf_counter() - t_start,
+    )
+
+
+def _record(tr: Trajectories, k: int, s, psi, est, cov, info) -> None:
+    tr.positions[:, k] = s
+    tr.headings[:, k] = psi
+    tr.est[:, k] = est
+    tr.cov[:, k] = cov
+    tr.bound[:, k] = np.sqrt(metrics.bound_trace(info))

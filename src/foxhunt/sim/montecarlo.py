@@ -1,0 +1,97 @@
+"""Monte Carlo studies: planner x criterion configurations over runs 0..M-1, in chunks of runs
+whose metric sums merge exactly (the result has the same bits for any chunk size)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from foxhunt import estimators
+from foxhunt.planning import planners
+from foxhunt.sim.loop import simulate
+from foxhunt.sim.problem import Problem
+from foxhunt.sim.results import SimResult, Trajectories
+
+CHUNK_MEMORY = 256 * 2**20  # bytes: what one chunk of runs may hold in arrays
+MAX_CHUNK = 10_000  # runs: past a few thousand, a larger batch is no faster
+
+
+def configurations(planner_names: list[str], criterion_names: list[str]) -> list[tuple[str, str]]:
+    """Planner x criterion pairs; a planner that ignores the criterion runs once (with the first)."""
+    out: list[tuple[str, str]] = []
+    for p in planner_names:
+        for c in criterion_names if planners.get_planner(p).uses_criterion else criterion_names[:1]:
+            if (p, c) not in out:
+                out.append((p, c))
+    return out
+
+
+def label(planner: str, criterion: str) -> str:
+    """'gradient-D', or just 'orbit' for a planner that ignores the criterion."""
+    return f"{planner}-{criterion}" if planners.get_planner(planner).uses_criterion else planner
+
+
+def default_chunk_size(problem: Problem, keep_trajectories: bool = False) -> int:
+    """Runs per chunk: at most MAX_CHUNK, and few enough that a chunk's arrays fit in CHUNK_MEMORY.
+
+    Per run: the TOA noise (K, N), working arrays of a step (a few hundred
+    doubles per UAV), the estimator's working memory (the particle filter's particles), and
+    with trajectories (K+1) rows of 4N + 8 doubles.
+    """
+    n, kk = problem.n_uav, problem.steps
+    setup = problem.estimation
+    per_run = 8 * (kk * n + 256 * n) + estimators.get_estimator(setup.method).memory_per_run(setup.params)
+    if keep_trajectories:
+        per_run += (kk + 1) * (8 * (4 * n + 8) + 1)
+    return max(1, min(MAX_CHUNK, CHUNK_MEMORY // per_run))
+
+
+def run_chunks(runs: int, chunk_size: int) -> list[range]:
+    """Runs 0..runs-1 in consecutive chunks of at most chunk_size."""
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
+    return [range(a, min(a + chunk_size, runs)) for a in range(0, runs, chunk_size)]
+
+
+def montecarlo(
+    problem: Problem,
+    configs: list[tuple[str, str]],
+    runs: int,
+    keep_trajectories: bool = False,
+    progress: Callable[[int], None] | None = None,
+    chunk_size: int | None = None,
+    on_chunk: Callable[[SimResult], None] | None = None,
+    backend: str = "numpy",
+) -> list[SimResult]:
+    """Runs 0..runs-1 of every (planner, criterion) on common random numbers.
+
+    The runs go in chunks of at most `chunk_size` (default: `default_chunk_size`),
+    whose metric sums are merged exactly: the result has the same bits for any
+    chunk size, and memory is bounded by one chunk. `on_chunk(result)` is called
+    with every chunk's result, trajectories included (to stream them to a file);
+    the returned results hold trajectories only with `keep_trajectories`.
+    `progress(n)` is called with the run-steps done (runs x steps, over all chunks).
+    backend: see simulate (chunks with trajectories run on numpy).
+    """
+    with_tr = keep_trajectories or on_chunk is not None
+    if chunk_size is None:
+        chunk_size = default_chunk_size(problem, with_tr)
+    out = []
+    for p, c in configs:
+        # Merged as they come, so only one chunk's arrays are alive at a time.
+        sums, indices, tr_parts, plan_s, run_s = None, [], [], 0.0, 0.0
+        for chunk in run_chunks(runs, chunk_size):
+            step = None if progress is None else (lambda n, size=len(chunk): progress(n * size))
+            res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=with_tr, progress=step,
+                           backend=backend)  # fmt: skip
+            if on_chunk is not None:
+                on_chunk(res)
+            sums = res.sums if sums is None else sums.merge(res.sums)
+            indices.append(res.run_indices)
+            plan_s, run_s = plan_s + res.plan_seconds, run_s + res.run_seconds
+            if keep_trajectories:
+                tr_parts.append(res.trajectories)
+        tr = Trajectories.concat(tr_parts) if keep_trajectories else None
+        out.append(SimResult(p, c, np.concatenate(indices), sums, plan_s, run_s, tr))
+    return out

@@ -1,0 +1,157 @@
+"""A scenario resolved into arrays: the world, the estimation set-up and the planner's options.
+
+`World` is what is out there and what the UAVs can do: the true emitter, the fleet and where it
+starts, the constraints, the measurement physics (`model`) and how the TOAs are corrupted.
+`Estimation` is what the filter is told: the estimator and its parameters, the prior, Q and
+the gate. `Problem` joins them with the planner options and the seed of the random streams.
+SI units and radians throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from foxhunt import streams
+from foxhunt.estimators import EstimatorParams, NoParams
+from foxhunt.models.tdoa import TdoaModel
+from foxhunt.planning import motion
+from foxhunt.planning.planners import PlannerOptions
+from foxhunt.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class World:
+    """The truth, the fleet, the constraints and the measurement physics."""
+
+    steps: int  # K
+    dt: float  # s
+    truth: np.ndarray  # (2,) m
+    positions0: np.ndarray  # (N, 2) m
+    headings0: np.ndarray  # (N,) rad
+    fleet: motion.Fleet
+    constraints: motion.Constraints
+    model: TdoaModel  # what the UAVs measure: altitudes, emitter altitude, sigma_toa, c
+    outlier_fraction: float = 0.0  # probability that a TOA is late
+    outlier_delay: float = 0.0  # s, how late
+
+    @property
+    def n_uav(self) -> int:
+        return self.fleet.n
+
+    @property
+    def emitter_altitude(self) -> float:
+        return self.model.emitter_altitude
+
+    @property
+    def times(self) -> np.ndarray:
+        """t_k = k T for k = 0..K [s]."""
+        return np.arange(self.steps + 1) * self.dt
+
+
+@dataclass(frozen=True)
+class Estimation:
+    """The estimator and what it is told: the prior, the process noise, the gate."""
+
+    prior_mean: np.ndarray  # (2,) m
+    prior_cov: np.ndarray  # (2, 2) m^2
+    method: str = "ekf"  # name in estimators.ESTIMATORS
+    params: EstimatorParams = field(default_factory=NoParams)  # the method's parameter class
+    process_noise: float = 0.0  # m^2 per step: Q = process_noise * I
+    gate: float | None = None  # chi-square probability of the NIS gate; None = off
+    gate_patience: int = 5  # consecutive rejections after which a run restarts from the prior (0 = never)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One scenario, ready to simulate."""
+
+    world: World
+    estimation: Estimation
+    seed: int = 0  # of the random streams (foxhunt.streams)
+    planner_options: PlannerOptions = PlannerOptions()
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> "Problem":
+        cons = sc.constraints
+        altitude = np.array([u.altitude for u in sc.uav], dtype=float)
+        world = World(
+            steps=sc.steps,
+            dt=sc.dt,
+            truth=np.array(sc.emitter.position, dtype=float),
+            positions0=np.array([u.position for u in sc.uav], dtype=float),
+            headings0=np.deg2rad([u.heading for u in sc.uav]),
+            fleet=motion.Fleet(
+                speed=np.array([u.speed for u in sc.uav], dtype=float),
+                max_turn_rate=np.deg2rad([u.max_turn_rate for u in sc.uav]),
+                altitude=altitude,
+                dt=sc.dt,
+            ),
+            constraints=motion.Constraints(
+                standoff=cons.standoff,
+                min_separation=cons.min_separation,
+                max_separation=cons.max_separation,
+                no_fly_centers=np.array([z.center for z in cons.no_fly], dtype=float).reshape(-1, 2),
+                no_fly_radii=np.array([z.radius for z in cons.no_fly], dtype=float),
+                area=None if cons.area is None else np.array(cons.area, dtype=float),
+            ),
+            model=TdoaModel(altitude, sc.measurement.sigma_toa, sc.emitter.altitude, sc.propagation_speed),
+            outlier_fraction=sc.measurement.outlier_fraction,
+            outlier_delay=sc.measurement.outlier_delay,
+        )
+        estimation = Estimation(
+            prior_mean=np.array(sc.prior.mean, dtype=float),
+            prior_cov=sc.prior.matrix(),
+            method=sc.estimator.method,
+            params=sc.estimator.params(),
+            process_noise=sc.estimator.process_noise,
+            gate=sc.estimator.gate,
+            gate_patience=sc.estimator.gate_patience,
+        )
+        return cls(world, estimation, sc.seed, sc.planner.options())
+
+    # The quantities nearly every caller needs, without the path.
+    @property
+    def steps(self) -> int:
+        return self.world.steps
+
+    @property
+    def dt(self) -> float:
+        return self.world.dt
+
+    @property
+    def n_uav(self) -> int:
+        return self.world.n_uav
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.world.times
+
+
+# --------------------------------------------------------------------------- random draws
+
+
+def run_stream(seed: int, run_index: int) -> np.random.Generator:
+    """The TOA-noise stream of run m: SeedSequence(seed, spawn_key=(m,)) (foxhunt.streams)."""
+    return streams.stream(seed, run_index, streams.TOA_NOISE)
+
+
+def standard_normals(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+    """The standard normal TOA draws of the given runs, (M, K, N): toa_noise is sigma_toa times these."""
+    return streams.standard_normals(problem.seed, run_indices, (problem.steps, problem.n_uav))
+
+
+def toa_noise(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+    """TOA noise of the given runs, (M, K, N) [s]."""
+    return problem.world.model.sigma_toa * standard_normals(problem, run_indices)
+
+
+def outlier_delays(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+    """Extra TOA delays of the given runs, (M, K, N) [s]: each TOA is late by outlier_delay
+    with probability outlier_fraction, decided by run m's own stream (streams.OUTLIERS):
+    SeedSequence(seed, spawn_key=(m, 2)).random((K, N)) < outlier_fraction, so the clean
+    noise (spawn_key=(m,)) is the same with and without outliers."""
+    w = problem.world
+    late = streams.uniforms(problem.seed, run_indices, streams.OUTLIERS, (w.steps, w.n_uav)) < w.outlier_fraction
+    return w.outlier_delay * late.astype(float)

@@ -1,0 +1,89 @@
+"""The headline figures of a result, one builder per kind of result, one set of conventions.
+
+Final values are at k = K. `RMSE_THRESHOLD` is the one "found" level of every summary: the
+first time the RMSE (or, for one run, the error) is below it. The key names are the output
+files' (README, Output files): a Monte Carlo row (`montecarlo`, `demo`, `sweep`), one run's
+summary (`run`), an estimate with its 95 % ellipse (`locate`, and `plan`'s answers).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from foxhunt.linalg import error_ellipse_axes
+from foxhunt.sim import metrics
+from foxhunt.sim.montecarlo import label
+from foxhunt.sim.problem import Problem
+from foxhunt.sim.results import SimResult
+
+RMSE_THRESHOLD = 50.0  # m: "found", for first_time_rmse_below_50m
+
+
+def study_row(result: SimResult, problem: Problem, threshold: float = RMSE_THRESHOLD) -> dict:
+    """A Monte Carlo configuration: final RMSE, bound, ANEES, first time below the threshold, costs, counts."""
+    tab = result.sums.table(problem.dt)
+    run_steps = result.runs * problem.steps
+    return {
+        "label": label(result.planner, result.criterion),
+        "planner": result.planner,
+        "criterion": result.criterion,
+        "runs": result.runs,
+        "final_rmse": float(tab["rmse"][-1]),
+        "final_bound": float(tab["bound"][-1]),
+        "final_anees": float(tab["anees"][-1]),
+        "final_mean_sqrt_trace_p": float(tab["mean_sqrt_trace_p"][-1]),
+        metrics.first_time_key(threshold): metrics.first_time_below(tab["rmse"], tab["t"], threshold),
+        # None where the planning time was not measured (backend "numba")
+        "plan_us_per_run_step": _finite_or_none(1e6 * result.plan_seconds / run_steps),
+        "plan_ms_per_step": _finite_or_none(1e3 * result.plan_seconds / problem.steps),
+        "run_time": result.run_seconds,
+        "infeasible_run_steps": result.sums.infeasible,
+        "estimator": problem.estimation.method,
+        "rejected_run_steps": int(result.sums.rejected.sum()),
+        "restarted_run_steps": result.sums.restarted,
+    }
+
+
+summarize = study_row  # the name the library has used
+
+
+def run_summary(result: SimResult, problem: Problem) -> dict:
+    """One run (result of a single run, with trajectories): the same figures for that run."""
+    tr = result.trajectories
+    assert tr is not None and tr.runs == 1, "run_summary: one run with its trajectories"
+    error = np.linalg.norm(tr.est[0] - problem.world.truth, axis=-1)
+    return {
+        "planner": result.planner,
+        "criterion": result.criterion,
+        "steps": problem.steps,
+        "final_error": float(np.linalg.norm(tr.est[0, -1] - problem.world.truth)),
+        "final_sqrt_trace_p": float(np.sqrt(np.trace(tr.cov[0, -1]))),
+        "final_bound": float(tr.bound[0, -1]),
+        metrics.first_time_key(RMSE_THRESHOLD).replace("rmse", "error"):
+            metrics.first_time_below(error, problem.times, RMSE_THRESHOLD),
+        "infeasible_steps": int(tr.infeasible[0].sum()),
+        "estimator": problem.estimation.method,
+        "rejected_steps": int(tr.rejected[0].sum()),
+        "restarted_steps": int(tr.restarted[0].sum()),
+        "run_time": result.run_seconds,
+    }
+
+
+def ellipse95(cov: np.ndarray) -> dict:
+    """The 95 % error ellipse of cov (2, 2) [m^2]: semi-axes [m], the major axis counter-clockwise
+    from east and as a compass bearing (0..180) [deg]."""
+    a, b, angle = (float(v) for v in error_ellipse_axes(cov))
+    orient = math.degrees(angle)
+    return {"semi_major": a, "semi_minor": b, "orientation_deg": orient, "bearing_deg": (90.0 - orient) % 180.0}
+
+
+def estimate_summary(mean: np.ndarray, cov: np.ndarray) -> dict:
+    """An estimate (2,) [m] with its covariance (2, 2) [m^2] and 95 % ellipse (`locate`)."""
+    return {"estimate": {"x": float(mean[0]), "y": float(mean[1])}, "covariance": cov.tolist(),
+            "ellipse95": ellipse95(cov)}  # fmt: skip
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if np.isfinite(x) else None
