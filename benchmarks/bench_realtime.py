@@ -3,8 +3,10 @@
 Feeds the default scenario's simulated flight (with an [origin], so every answer also
 converts to latitude/longitude) through realtime.handle_line, message by message, and
 prints the median and the 95th percentile over the messages, the median of several
-repeats; and, side by side, the same flight through `simulate` (M = 1) per step. It also
-prints how closely the answers reproduce the run (largest differences over all steps).
+repeats; the same for PlanEngine.step alone on the messages' Observations (parsed
+beforehand: what a non-JSON adapter pays); and, side by side, the same flight through
+`simulate` (M = 1) per step. It also prints how closely the answers reproduce the run
+(largest differences over all steps).
 
     python benchmarks/bench_realtime.py [--repeats 5]
 """
@@ -49,7 +51,8 @@ def main() -> None:
     origin = geodesy.Origin(47.0, 8.0, 400.0)
     tr = simulate(problem, "gradient", "D", [0]).trajectories
     lines = flight_messages(problem, tr)
-    medians, p95s, sims = [], [], []
+    obs = [realtime.parse_message(json.loads(line), problem.n_uav, problem.fleet.altitude, origin) for line in lines]
+    medians, p95s, step_medians, step_p95s, sims = [], [], [], [], []
     for _ in range(args.repeats):
         engine = realtime.PlanEngine(problem, "gradient", "D", origin)
         per, answers = [], []
@@ -59,11 +62,20 @@ def main() -> None:
             per.append(time.perf_counter() - t0)
         medians.append(1e3 * statistics.median(per))
         p95s.append(1e3 * float(np.percentile(per, 95)))
+        engine, per = realtime.PlanEngine(problem, "gradient", "D", origin), []
+        for o in obs:
+            t0 = time.perf_counter()
+            engine.step(o)
+            per.append(time.perf_counter() - t0)
+        step_medians.append(1e3 * statistics.median(per))
+        step_p95s.append(1e3 * float(np.percentile(per, 95)))
         t0 = time.perf_counter()
         simulate(problem, "gradient", "D", [0])
         sims.append(1e3 * (time.perf_counter() - t0) / problem.steps)
     print(f"default scenario, gradient/D, {len(lines)} messages, median of {args.repeats} repeats")
     print(f"plan engine: {statistics.median(medians):.3f} ms/message median, {statistics.median(p95s):.3f} ms 95th percentile")
+    print(f"step alone: {statistics.median(step_medians):.3f} ms/observation median, "
+          f"{statistics.median(step_p95s):.3f} ms 95th percentile")
     print(f"simulate (M = 1): {statistics.median(sims):.3f} ms/step")
     a = [json.loads(x) for x in answers]
     est = np.array([[x["estimate"]["x"], x["estimate"]["y"]] for x in a])

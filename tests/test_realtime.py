@@ -1,5 +1,7 @@
 """`foxhunt plan`: driven by a simulated flight it reproduces `foxhunt run`; bad lines are
-answered with an error naming the field and change nothing."""
+answered with an error naming the field and change nothing. Its three pieces (parse_message,
+PlanEngine.step, serialize) on their own: the observations they read, the run they reproduce
+without JSON, and a failed step that changes nothing."""
 
 from __future__ import annotations
 
@@ -8,7 +10,12 @@ import json
 import numpy as np
 import pytest
 
-from _flight import THREE_UAVS, SimulatedFlight, enu_transformer, invoke, scenario_text
+from _flight import ORIGIN, THREE_UAVS, SimulatedFlight, enu_transformer, invoke, scenario_text
+from foxhunt import geodesy
+from foxhunt.flight import realtime
+from foxhunt.flight.realtime import Command, Observation, PlanEngine, local_state, parse_message, serialize
+from foxhunt.scenario import load_scenario
+from foxhunt.sim import Problem
 
 
 def messages(flight: SimulatedFlight, geodetic: bool = False) -> list[dict]:
@@ -166,3 +173,170 @@ def test_plan_reproduces_run_with_every_estimator(tmp_path, method):
         check_reproduces(flight, answers, atol_m=1e-3, atol_deg=1e-4, cov_rtol=1e-6)
     else:
         check_reproduces(flight, answers, atol_m=1e-6)
+
+
+# -- the three pieces ----------------------------------------------------------------------
+def engine_of(scenario) -> PlanEngine:
+    """The engine `foxhunt plan SCENARIO` runs."""
+    sc = load_scenario(scenario)
+    return PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin())
+
+
+def observations(flight: SimulatedFlight, geodetic: bool = False) -> list[Observation]:
+    """What messages(flight) says, built without JSON (the fixes from pyproj if geodetic)."""
+    tr, origin = enu_transformer(), geodesy.Origin(*ORIGIN)
+    out = []
+    for k in range(flight.k + 1):
+        pos, psi = flight.pos[k], np.radians(flight.heading[k])
+        toa, t = (flight.toa(k) if k else None), float(flight.rows[k]["t"])
+        if geodetic:
+            lon, lat, alt = tr.transform(pos[:, 0], pos[:, 1], pos[:, 2], direction="INVERSE")
+            out.append(Observation.from_geodetic(lat, lon, psi, origin, pos[:, 2], alt=alt, toa=toa, t=t))
+        else:
+            out.append(Observation(pos[:, :2], psi, pos[:, 2], toa, t))
+    return out
+
+
+def test_parse_message_of_local_states():
+    msg = {"t": 3.5, "toa": [2e-5, None, 3e-5],
+           "uavs": [{"id": 3, "x": -1.5, "y": 2.0, "heading": 180.0, "z": 650.0},
+                    {"id": 1, "x": 10.0, "y": -20.0, "heading": 90.0},
+                    {"id": 2, "x": 0, "y": 7, "heading": -45}]}  # fmt: skip
+    obs = parse_message(msg, 3, np.array([1000.0, 1100.0, 900.0]), None)
+    assert obs.t == 3.5 and obs.n_uav == 3
+    np.testing.assert_array_equal(obs.positions, [[10.0, -20.0], [0.0, 7.0], [-1.5, 2.0]])
+    np.testing.assert_array_equal(obs.headings, np.radians([90.0, -45.0, 180.0]))
+    np.testing.assert_array_equal(obs.altitudes, [1000.0, 1100.0, 650.0])  # the scenario's where no z
+    np.testing.assert_array_equal(obs.toa, [2e-5, np.nan, 3e-5])
+    bare = parse_message({"uavs": msg["uavs"]}, 3, np.array([1000.0, 1100.0, 900.0]), None)
+    assert bare.toa is None and bare.t is None
+
+
+def test_parse_message_of_geodetic_states_against_pyproj():
+    tr, origin = enu_transformer(), geodesy.Origin(*ORIGIN)
+    default = np.array([1000.0, 1200.0])
+    # UAV 1 reports its ellipsoidal height; UAV 2, 9 km out, none: it is taken at the
+    # ellipsoid height origin + its scenario altitude, and keeps that altitude (not the up
+    # coordinate pyproj gives there, lower by the curvature drop).
+    lon1, lat1, alt1 = tr.transform(1500.0, -2500.0, 987.5, direction="INVERSE")
+    lat2, lon2 = 47.05, 8.09
+    msg = {"uavs": [{"id": 2, "lat": lat2, "lon": lon2, "heading": 10.0},
+                    {"id": 1, "lat": lat1, "lon": lon1, "alt": alt1, "heading": 20.0}]}  # fmt: skip
+    obs = parse_message(msg, 2, default, origin)
+    e2, n2, u2 = tr.transform(lon2, lat2, ORIGIN[2] + default[1])
+    np.testing.assert_allclose(obs.positions, [[1500.0, -2500.0], [e2, n2]], rtol=0, atol=1e-6)
+    assert obs.altitudes[0] == pytest.approx(987.5, abs=1e-6) and obs.altitudes[1] == default[1]
+    assert default[1] - u2 > 5.0  # the drop the default altitude leaves out
+    np.testing.assert_array_equal(obs.headings, np.radians([20.0, 10.0]))
+    # the same conversion for a whole fleet at once (alt NaN: not reported), as a MAVLink adapter would
+    s, alt = local_state([lat1, lat2], [lon1, lon2], [alt1, np.nan], origin, default)
+    np.testing.assert_allclose(s, obs.positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(alt, obs.altitudes, rtol=0, atol=1e-9)
+    fleet = Observation.from_geodetic([lat1, lat2], [lon1, lon2], np.radians([20.0, 10.0]), origin, default,
+                                      alt=[alt1, np.nan])  # fmt: skip
+    np.testing.assert_allclose(fleet.positions, obs.positions, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(fleet.altitudes[1], default[1])
+
+
+GOOD_OBSERVATION = {"positions": np.zeros((2, 2)), "headings": np.zeros(2), "altitudes": np.full(2, 1000.0)}
+
+
+def test_observation_is_read_only():
+    obs = Observation(**GOOD_OBSERVATION, toa=[1e-5, 2e-5])
+    with pytest.raises(ValueError):
+        obs.positions[0, 0] = 1.0  # a copy of the caller's array, read-only
+    assert GOOD_OBSERVATION["positions"].flags.writeable
+
+
+@pytest.mark.parametrize("change", [{"positions": np.zeros((2, 3))}, {"headings": np.zeros(3)},
+                                    {"altitudes": [1000.0, np.nan]}, {"toa": [1e-5]}, {"toa": [1e-5, np.inf]},
+                                    {"toa": [1e-5, np.nan]}, {"t": np.nan}])  # fmt: skip
+def test_observation_checks_its_arrays(change):
+    with pytest.raises(ValueError, match=f"^{next(iter(change))}: "):
+        Observation(**{**GOOD_OBSERVATION, **change})
+
+
+def check_commands(flight: SimulatedFlight, commands: list[Command], atol_m: float, atol_deg: float = 1e-9) -> None:
+    """Commands against the run, as check_reproduces does for the JSON answers."""
+    assert len(commands) == flight.k + 1
+    for k, cmd in enumerate(commands):
+        assert cmd.k == k and cmd.t == float(flight.rows[k]["t"]) and cmd.measured == (k > 0)
+        np.testing.assert_allclose(cmd.estimate, flight.est[k], rtol=1e-12, atol=atol_m)
+        np.testing.assert_allclose(cmd.covariance, flight.cov[k], rtol=1e-9, atol=0)
+        if k == flight.k:
+            continue
+        nxt = flight.rows[k + 1]
+        np.testing.assert_allclose(cmd.waypoints, flight.pos[k + 1, :, :2], rtol=0, atol=atol_m)
+        np.testing.assert_array_equal(cmd.altitudes, flight.pos[k + 1, :, 2])
+        np.testing.assert_allclose(np.degrees(cmd.headings), flight.heading[k + 1], rtol=0, atol=atol_deg)
+        assert cmd.criterion == pytest.approx(float(nxt["criterion"]), rel=1e-8)
+        assert cmd.flags == (("infeasible",) if nxt["flags"] else ())
+
+
+@pytest.mark.parametrize("geodetic", [False, True])
+def test_step_on_observations_reproduces_run(flight2, geodetic):
+    engine = engine_of(flight2.scenario)
+    commands = [engine.step(obs) for obs in observations(flight2, geodetic)]
+    check_commands(flight2, commands, atol_m=1e-6, atol_deg=1e-7 if geodetic else 1e-9)
+
+
+def test_step_on_observations_reproduces_run_three_uavs_with_constraints(flight3):
+    engine = engine_of(flight3.scenario)
+    check_commands(flight3, [engine.step(obs) for obs in observations(flight3)], atol_m=1e-6)
+
+
+def test_serialize_of_step_of_parse_is_the_plan_answer(flight3):
+    msgs = messages(flight3, geodetic=True)
+    msgs[1]["toa"][0] = None  # a UAV that heard nothing
+    msgs[2].pop("t")
+    lines = [json.dumps(m) for m in msgs]
+    code, out, err = invoke(["plan", str(flight3.scenario)], stdin="\n".join(lines) + "\n")
+    assert code == 0 and err == ""
+    engine = engine_of(flight3.scenario)
+    pb = engine.problem
+    mine = []
+    for line in lines:
+        obs = parse_message(json.loads(line), pb.n_uav, pb.fleet.altitude, engine.origin)
+        mine.append(json.dumps(serialize(engine.step(obs), engine.origin, pb.emitter_altitude), allow_nan=False))
+    assert mine == out.splitlines()
+    first, third = json.loads(mine[0]), json.loads(mine[2])
+    assert list(first) == ["k", "t", "measured", "estimate", "covariance", "ellipse95", "waypoints", "criterion", "flags"]
+    assert "t" not in third and list(first["estimate"]) == ["x", "y", "lat", "lon"]
+    assert list(first["waypoints"][0]) == ["id", "x", "y", "z", "heading", "lat", "lon", "alt"]
+
+
+def test_failed_step_leaves_the_engine_unchanged(flight2, tmp_path, monkeypatch):
+    # A gated particle filter: its state holds the generators it draws from, its gate a count.
+    path = tmp_path / "pf.toml"
+    path.write_text(flight2.scenario.read_text(encoding="utf-8")
+                    + '\n[estimator]\nmethod = "pf"\nparticles = 200\ngate = 0.9\ngate_patience = 2\n',
+                    encoding="utf-8")  # fmt: skip
+    obs = observations(flight2)[:8]
+    obs[3] = Observation(obs[3].positions, obs[3].headings, obs[3].altitudes, obs[3].toa + [0.0, 3e-5], obs[3].t)
+    reference = engine_of(path)
+    want = [reference.step(o) for o in obs]
+    assert want[3].flags == ("rejected",)  # an outlier: a second rejection in a row would restart
+    engine = engine_of(path)
+    got = [engine.step(o) for o in obs[:3]]
+    three = Observation(np.zeros((3, 2)), np.zeros(3), np.full(3, 1000.0))
+    with pytest.raises(ValueError, match="observation: has 3 UAVs, the scenario 2"):
+        engine.step(three)
+    with pytest.raises(TypeError):
+        engine.step(json.loads(json.dumps(messages(flight2)[3])))  # a message, not an Observation
+    # A failure inside the planner, after the gate took in an outlier and the filter drew.
+    real = realtime.plan_step
+
+    def fail_after(*args):
+        real(*args)
+        raise RuntimeError("planner failed")
+
+    monkeypatch.setattr(realtime, "plan_step", fail_after)
+    with pytest.raises(RuntimeError):
+        engine.step(obs[3])
+    monkeypatch.setattr(realtime, "plan_step", real)
+    assert engine.k == 3
+    got += [engine.step(o) for o in obs[3:]]
+    for a, b in zip(got, want):
+        assert a.k == b.k and a.flags == b.flags and a.criterion == b.criterion
+        for name in ("estimate", "covariance", "waypoints", "headings"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))

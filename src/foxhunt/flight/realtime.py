@@ -1,13 +1,26 @@
-"""The real-time step: one JSON message in (UAV states, new TOAs), one out (estimate, waypoints).
+"""The real-time step: UAV states and new TOAs in, an estimate and the next waypoints out.
 
-`PlanEngine` keeps the filter state between messages and does, per message, what
-one step of `simulation.simulate` does, in the order a flight sees it: the UAVs
+Three pieces, so that any transport can drive the same step (`foxhunt plan` reads JSON
+lines; a MAVLink adapter would build the observation from autopilot fixes):
+
+  parse_message(msg, n_uav, default_altitudes, origin) -> Observation   the JSON checks
+  PlanEngine.step(observation) -> Command                               filter and planner
+  serialize(command, origin, emitter_altitude) -> dict                  the JSON answer
+
+`Observation` holds what the UAVs report in local coordinates; `local_state` (and
+`Observation.from_geodetic`) convert WGS-84 fixes into them through the scenario's
+[origin]. `handle_line` and `serve` answer JSON lines on top of the three
+(`PlanEngine.answer` does one decoded message).
+
+`PlanEngine` keeps the filter state between observations and does, per observation,
+what one step of `simulation.simulate` does, in the order a flight sees it: the UAVs
 report where they are (s_k, psi_k) with the TOAs they measured there; the scenario's
 estimator (`[estimator] method`, the EKF by default, with its gate) updates with
-z_k = c (toa_ref - toa_j) (from P^- of the previous message, or the prior on the first one); then the registered planner and `motion.steer` (via `simulation.plan_step`, as in simulate) choose
-the next headings psi_{k+1} from (p_hat_k, P_k + Q, s_k, psi_k), and the next
-waypoints s_{k+1} = s_k + v T [cos psi_{k+1}, sin psi_{k+1}]. Fed the positions,
-headings and TOAs of a simulated run, it reproduces that run.
+z_k = c (toa_ref - toa_j) (from P^- of the previous observation, or the prior on the
+first one); then the registered planner and `motion.steer` (via `simulation.plan_step`,
+as in simulate) choose the next headings psi_{k+1} from (p_hat_k, P_k + Q, s_k, psi_k),
+and the next waypoints s_{k+1} = s_k + v T [cos psi_{k+1}, sin psi_{k+1}]. Fed the
+positions, headings and TOAs of a simulated run, it reproduces that run.
 
 Input message (one JSON object per line):
   {"t": 12.0,                                  optional, echoed back [s]
@@ -25,15 +38,19 @@ Output message:
    "ellipse95": {"semi_major", "semi_minor", "orientation_deg"},
    "waypoints": [{"id", "x", "y", "z", "heading", "lat", "lon", "alt"}],
    "criterion": 1.2e3, "flags": []}
-lat/lon/alt only with an [origin]. A bad message gets {"error": "line L: FIELD: ..."}
-and changes no state.
+lat/lon/alt only with an [origin]; "criterion" is null when not finite; "flags" are
+"infeasible" (no heading met the constraints), "rejected" (the gate skipped the TOAs),
+"restarted" (the gate restarted the estimator from the prior), in that order. A bad
+message gets {"error": "line L: FIELD: ..."} and changes no state.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from collections.abc import Iterable
+from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
@@ -49,18 +66,191 @@ class MessageError(ValueError):
     """A bad input message; the text names the field."""
 
 
+def _frozen(a: Any) -> np.ndarray:
+    """A read-only float copy of a."""
+    out = np.array(a, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+# -- the observation -----------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)  # eq on arrays is ambiguous: compare fields
+class Observation:
+    """What the N UAVs report at one step, in the local frame (one run: no run axis).
+
+    The arrays are stored as read-only float copies; the constructor raises ValueError
+    naming the field when the shapes disagree or a value is not finite.
+    """
+
+    positions: np.ndarray  # s (N, 2) [m], local east, north
+    headings: np.ndarray  # psi (N,) [rad], counter-clockwise from east
+    altitudes: np.ndarray  # (N,) [m], local up: as reported, or the scenario's
+    toa: np.ndarray | None = None  # (N,) [s], any common epoch, NaN for a UAV that heard nothing; None: no measurement
+    t: float | None = None  # [s], echoed in the Command
+
+    def __post_init__(self) -> None:
+        pos, psi, alt = _frozen(self.positions), _frozen(self.headings), _frozen(self.altitudes)
+        if pos.ndim != 2 or pos.shape[1] != 2:
+            raise ValueError(f"positions: must have shape (N, 2), got {pos.shape}")
+        n = pos.shape[0]
+        for name, a in (("headings", psi), ("altitudes", alt)):
+            if a.shape != (n,):
+                raise ValueError(f"{name}: must have shape ({n},) like positions, got {a.shape}")
+        for name, a in (("positions", pos), ("headings", psi), ("altitudes", alt)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{name}: must be finite")
+        toa = None
+        if self.toa is not None:
+            toa = _frozen(self.toa)
+            if toa.shape != (n,):
+                raise ValueError(f"toa: must have shape ({n},) like positions, got {toa.shape}")
+            if np.any(np.isinf(toa)):
+                raise ValueError("toa: must be finite or NaN (a UAV that heard nothing)")
+            if np.sum(np.isfinite(toa)) < 2:
+                raise ValueError("toa: need TOAs from at least two UAVs")
+        if self.t is not None and not math.isfinite(self.t):
+            raise ValueError(f"t: must be finite or None, got {self.t!r}")
+        t = None if self.t is None else float(self.t)
+        for name, value in (("positions", pos), ("headings", psi), ("altitudes", alt), ("toa", toa), ("t", t)):
+            object.__setattr__(self, name, value)
+
+    @property
+    def n_uav(self) -> int:
+        return self.positions.shape[0]
+
+    @classmethod
+    def from_geodetic(cls, lat, lon, headings, origin: geodesy.Origin, default_altitudes, alt=None, toa=None,
+                      t: float | None = None) -> Observation:  # fmt: skip
+        """The observation of WGS-84 fixes lat, lon (N,) [deg], alt (N,) [m, ellipsoid; NaN or
+        None: not reported]; headings (N,) [rad] and the rest as in the constructor (see local_state)."""
+        positions, altitudes = local_state(lat, lon, alt, origin, default_altitudes)
+        return cls(positions, headings, altitudes, toa, t)
+
+
+def local_state(lat, lon, alt, origin: geodesy.Origin, default_altitudes) -> tuple[np.ndarray, np.ndarray]:
+    """Local positions (..., 2) [m] and altitudes (...) [m] of UAV fixes through the scenario's origin.
+
+    lat, lon (...) [deg]; alt (...) [m above the WGS-84 ellipsoid], NaN (or alt None for all)
+    where a fix has none; default_altitudes (...) [m, local up], the scenario's. A fix with
+    an altitude gets its up coordinate; one without is taken at the ellipsoid height
+    origin.altitude + default and keeps the default (its up coordinate would differ by the
+    curvature drop, which the flat-frame model does not carry; see geodesy).
+    """
+    lat, lon = np.asarray(lat, dtype=float), np.asarray(lon, dtype=float)
+    default = np.broadcast_to(np.asarray(default_altitudes, dtype=float), lat.shape)
+    given = np.full(lat.shape, np.nan) if alt is None else np.broadcast_to(np.asarray(alt, dtype=float), lat.shape)
+    missing = np.isnan(given)
+    x, y, up = geodesy.to_local(lat, lon, np.where(missing, origin.altitude + default, given), origin)
+    return np.stack([x, y], axis=-1), np.where(missing, default, up)
+
+
+# -- parsing: JSON message -> Observation --------------------------------------------------
 def _num(v: Any, where: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise MessageError(f"{where}: must be a finite number, got {json.dumps(v)}")
     return float(v)
 
 
-def _opt(v: float | None) -> float | None:
-    return None if v is None or not math.isfinite(v) else float(v)
+def parse_message(msg: Any, n_uav: int, default_altitudes: np.ndarray, origin: geodesy.Origin | None) -> Observation:
+    """The Observation of one decoded JSON message (see the module doc); raises MessageError.
+
+    n_uav: the scenario's N; default_altitudes (N,) [m]: the scenario's, for UAVs that
+    report none; origin: the scenario's, needed only by lat/lon states.
+    """
+    if not isinstance(msg, dict):
+        raise MessageError("message: must be a JSON object")
+    unknown = sorted(set(msg) - {"t", "uavs", "toa"})
+    if unknown:
+        raise MessageError(f"{unknown[0]}: unknown field (expected t, uavs, toa)")
+    t = _num(msg["t"], "t") if msg.get("t") is not None else None
+    s, psi, alt = _uavs(msg, n_uav, default_altitudes, origin)
+    return Observation(s, psi, alt, _toa(msg, n_uav), t)
+
+
+def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Origin | None):
+    """(positions (N, 2) [m], headings (N,) [rad], altitudes (N,) [m]) of msg["uavs"]."""
+    uavs = msg.get("uavs")
+    if not isinstance(uavs, list):
+        raise MessageError(f"uavs: must be a list of the {n} UAVs' states")
+    if len(uavs) != n:
+        raise MessageError(f"uavs: must list all {n} UAVs, got {len(uavs)}")
+    s, psi, alt = np.empty((n, 2)), np.empty(n), np.array(default_altitudes, dtype=float)
+    seen: set[int] = set()
+    for j, u in enumerate(uavs):
+        where = f"uavs[{j}]"
+        if not isinstance(u, dict):
+            raise MessageError(f"{where}: must be an object")
+        uid = u.get("id")
+        if isinstance(uid, bool) or not isinstance(uid, int) or not 1 <= uid <= n:
+            raise MessageError(f"{where}.id: must be a UAV id 1..{n}, got {json.dumps(uid)}")
+        if uid in seen:
+            raise MessageError(f"{where}.id: UAV {uid} is listed twice")
+        seen.add(uid)
+        i = uid - 1
+        local, geo = ("x" in u or "y" in u), ("lat" in u or "lon" in u)
+        allowed = {"id", "heading"} | ({"x", "y", "z"} if local else {"lat", "lon", "alt"})
+        extra = sorted(set(u) - allowed)
+        if local and geo:
+            raise MessageError(f"{where}: give x, y or lat, lon, not both")
+        if extra:
+            raise MessageError(f"{where}.{extra[0]}: unknown field")
+        if not local and not geo:
+            raise MessageError(f"{where}: missing x, y (or lat, lon)")
+        for key in ("x", "y") if local else ("lat", "lon"):
+            if key not in u:
+                raise MessageError(f"{where}.{key}: missing")
+        if "heading" not in u:
+            raise MessageError(f"{where}.heading: missing")
+        psi[i] = math.radians(_num(u["heading"], f"{where}.heading"))
+        if local:
+            s[i] = _num(u["x"], f"{where}.x"), _num(u["y"], f"{where}.y")
+            if "z" in u:
+                alt[i] = _num(u["z"], f"{where}.z")
+        else:
+            if origin is None:
+                raise MessageError(f"{where}.lat: lat/lon need a scenario with an [origin]")
+            lat, lon = _num(u["lat"], f"{where}.lat"), _num(u["lon"], f"{where}.lon")
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                raise MessageError(f"{where}.lat: lat/lon out of range: {lat!r}, {lon!r}")
+            h = _num(u["alt"], f"{where}.alt") if "alt" in u else None
+            # One fix at a time (as the answers' digests were pinned), through the same
+            # conversion a MAVLink adapter uses for a whole fleet.
+            s[i], alt[i] = local_state(lat, lon, h, origin, alt[i])
+    return s, psi, alt
+
+
+def _toa(msg: dict, n: int) -> np.ndarray | None:
+    """msg["toa"] as (N,) [s], NaN for null; None when absent or null."""
+    toa = msg.get("toa")
+    if toa is None:
+        return None
+    if not isinstance(toa, list) or len(toa) != n:
+        raise MessageError(f"toa: must be a list of {n} TOAs [s] (null for a UAV without one)")
+    out = np.array([np.nan if v is None else _num(v, f"toa[{i}]") for i, v in enumerate(toa)])
+    if np.sum(np.isfinite(out)) < 2:
+        raise MessageError("toa: need TOAs from at least two UAVs")
+    return out
+
+
+# -- the step: Observation -> Command ------------------------------------------------------
+@dataclass(frozen=True, eq=False)  # eq on arrays is ambiguous: compare fields
+class Command:
+    """The engine's answer to one Observation: where the emitter is, where the UAVs fly next."""
+
+    k: int  # observations answered before this one (0 for the first)
+    t: float | None  # the observation's t [s]
+    measured: bool  # the observation had TOAs
+    estimate: np.ndarray  # p_hat_k (2,) [m], local, after this observation's TOAs
+    covariance: np.ndarray  # P_k (2, 2) [m^2]
+    waypoints: np.ndarray  # s_{k+1} (N, 2) [m], local
+    headings: np.ndarray  # psi_{k+1} (N,) [rad], counter-clockwise from east
+    altitudes: np.ndarray  # (N,) [m], local up: the scenario's planned altitudes
+    criterion: float  # the planner's criterion at the waypoints (inf or NaN when undefined)
+    flags: tuple[str, ...]  # of "infeasible", "rejected", "restarted", in that order
 
 
 class PlanEngine:
-    """The closed loop of one run (M = 1), one message at a time."""
+    """The closed loop of one run (M = 1), one observation at a time."""
 
     def __init__(self, problem: Problem, planner: str, criterion: str, origin: geodesy.Origin | None = None,
                  run_index: int = 0):  # fmt: skip
@@ -75,139 +265,88 @@ class PlanEngine:
                                     self.params)  # fmt: skip  # the predicted state for the next update
         self.gate = estimators.Gate.make(problem.gate, problem.gate_patience,
                                          problem.prior_mean, problem.prior_cov, 1)  # fmt: skip
-        self.k = 0  # messages answered
-        self.ctx: planners.PlanContext | None = None
+        self.k = 0  # observations answered
+        self.ctx: planners.PlanContext | None = None  # fixed by the first observation's headings
 
-    # -- parsing -------------------------------------------------------------------------
-    def _uavs(self, msg: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n, fleet = self.problem.n_uav, self.problem.fleet
-        uavs = msg.get("uavs")
-        if not isinstance(uavs, list):
-            raise MessageError(f"uavs: must be a list of the {n} UAVs' states")
-        if len(uavs) != n:
-            raise MessageError(f"uavs: must list all {n} UAVs, got {len(uavs)}")
-        s, psi, alt = np.empty((n, 2)), np.empty(n), fleet.altitude.astype(float).copy()
-        seen: set[int] = set()
-        for j, u in enumerate(uavs):
-            where = f"uavs[{j}]"
-            if not isinstance(u, dict):
-                raise MessageError(f"{where}: must be an object")
-            uid = u.get("id")
-            if isinstance(uid, bool) or not isinstance(uid, int) or not 1 <= uid <= n:
-                raise MessageError(f"{where}.id: must be a UAV id 1..{n}, got {json.dumps(uid)}")
-            if uid in seen:
-                raise MessageError(f"{where}.id: UAV {uid} is listed twice")
-            seen.add(uid)
-            i = uid - 1
-            local, geo = ("x" in u or "y" in u), ("lat" in u or "lon" in u)
-            allowed = {"id", "heading"} | ({"x", "y", "z"} if local else {"lat", "lon", "alt"})
-            extra = sorted(set(u) - allowed)
-            if local and geo:
-                raise MessageError(f"{where}: give x, y or lat, lon, not both")
-            if extra:
-                raise MessageError(f"{where}.{extra[0]}: unknown field")
-            if not local and not geo:
-                raise MessageError(f"{where}: missing x, y (or lat, lon)")
-            for key in ("x", "y") if local else ("lat", "lon"):
-                if key not in u:
-                    raise MessageError(f"{where}.{key}: missing")
-            if "heading" not in u:
-                raise MessageError(f"{where}.heading: missing")
-            psi[i] = math.radians(_num(u["heading"], f"{where}.heading"))
-            if local:
-                s[i] = _num(u["x"], f"{where}.x"), _num(u["y"], f"{where}.y")
-                if "z" in u:
-                    alt[i] = _num(u["z"], f"{where}.z")
-            else:
-                if self.origin is None:
-                    raise MessageError(f"{where}.lat: lat/lon need a scenario with an [origin]")
-                lat, lon = _num(u["lat"], f"{where}.lat"), _num(u["lon"], f"{where}.lon")
-                if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-                    raise MessageError(f"{where}.lat: lat/lon out of range: {lat!r}, {lon!r}")
-                h = _num(u["alt"], f"{where}.alt") if "alt" in u else self.origin.altitude + alt[i]
-                x, y, up = geodesy.to_local(lat, lon, h, self.origin)
-                s[i] = float(x), float(y)
-                if "alt" in u:
-                    alt[i] = float(up)
-        return s, psi, alt
+    def step(self, obs: Observation) -> Command:
+        """The estimator's update with obs's TOAs (if any), then the planner's next waypoints.
 
-    def _toa(self, msg: dict) -> np.ndarray | None:
-        n = self.problem.n_uav
-        toa = msg.get("toa")
-        if toa is None:
-            return None
-        if not isinstance(toa, list) or len(toa) != n:
-            raise MessageError(f"toa: must be a list of {n} TOAs [s] (null for a UAV without one)")
-        out = np.array([np.nan if v is None else _num(v, f"toa[{i}]") for i, v in enumerate(toa)])
-        if np.sum(np.isfinite(out)) < 2:
-            raise MessageError("toa: need TOAs from at least two UAVs")
-        return out
-
-    # -- one step --------------------------------------------------------------------------
-    def step(self, msg: Any) -> dict:
-        """Answer one message (see the module doc); raises MessageError and leaves the state as it was."""
-        if not isinstance(msg, dict):
-            raise MessageError("message: must be a JSON object")
-        unknown = sorted(set(msg) - {"t", "uavs", "toa"})
-        if unknown:
-            raise MessageError(f"{unknown[0]}: unknown field (expected t, uavs, toa)")
-        t = _num(msg["t"], "t") if msg.get("t") is not None else None
-        s, psi, alt = self._uavs(msg)
-        toa = self._toa(msg)
-        pb, c = self.problem, self.problem.c
-
-        state, gate_flags = self.state, []
-        if toa is not None:
-            have = np.flatnonzero(np.isfinite(toa))  # the lowest id present is the reference
-            z = tdoa.toa_differences(toa[have], c)[None]
-            r = tdoa.noise_covariance(len(have), pb.sigma_toa, c)
-            state, _, _, rejected, restarted = self.gate.update(
-                self.filt, state, z, s[None, have], alt[have], pb.emitter_altitude, r, self.params
+        Raises ValueError for an observation of another number of UAVs than the scenario's.
+        The engine's state (filter, gate, k) is replaced only when the step returns: an
+        exception anywhere (a bad observation, a failure in the estimator or planner) leaves
+        it as it was.
+        """
+        if not isinstance(obs, Observation):
+            raise TypeError(f"step takes an Observation (parse_message makes one), got {type(obs).__name__}")
+        pb = self.problem
+        if obs.n_uav != pb.n_uav:
+            raise ValueError(f"observation: has {obs.n_uav} UAVs, the scenario {pb.n_uav}")
+        # Copies: the gate counts rejections in place and a particle filter's state holds
+        # the generators it draws from.
+        state, gate = copy.deepcopy(self.state), copy.deepcopy(self.gate)
+        flags: list[str] = []
+        if obs.toa is not None:
+            have = np.flatnonzero(np.isfinite(obs.toa))  # the lowest id present is the reference
+            z = tdoa.toa_differences(obs.toa[have], pb.c)[None]
+            r = tdoa.noise_covariance(len(have), pb.sigma_toa, pb.c)
+            state, _, _, rejected, restarted = gate.update(
+                self.filt, state, z, obs.positions[None, have], obs.altitudes[have], pb.emitter_altitude, r, self.params
             )
-            gate_flags = [w for w, on in (("rejected", rejected[0]), ("restarted", restarted[0])) if on]
-        est, cov = state.mean, state.cov
-
-        s1, psi1 = s[None], psi[None]
-        ctx = self.ctx or plan_context(pb, self.criterion, psi1)
+            flags = [w for w, on in (("rejected", rejected[0]), ("restarted", restarted[0])) if on]
+        s, psi = obs.positions[None], obs.headings[None]
+        ctx = self.ctx or plan_context(pb, self.criterion, psi)
         pred, psi_next, s_next, infeasible, _ = plan_step(pb, self.plan, ctx, self.filt, self.params, state,
-                                                          self.k + 1, s1, psi1)  # fmt: skip
-        p_hat, cov_prior = pred.mean, pred.cov  # what the planner saw, as in simulate
-        crit = criteria.criterion_value(
-            self.criterion, cov_prior, p_hat, s_next, pb.fleet.altitude, pb.emitter_altitude, pb.noise_cov
-        )
-        out = self._answer(t, toa is not None, est[0], cov[0], s_next[0], psi_next[0], float(crit[0]), bool(infeasible[0]))
-        out["flags"] += gate_flags
-        # Commit the state only now: a bad message above changed nothing.
-        self.state, self.ctx, self.k = pred, ctx, self.k + 1
-        return out
+                                                          self.k + 1, s, psi)  # fmt: skip
+        # The criterion of what the planner saw (p_hat, P^-), as in simulate.
+        crit = criteria.criterion_value(self.criterion, pred.cov, pred.mean, s_next, pb.fleet.altitude,
+                                        pb.emitter_altitude, pb.noise_cov)  # fmt: skip
+        command = Command(
+            k=self.k, t=obs.t, measured=obs.toa is not None,
+            estimate=_frozen(state.mean[0]), covariance=_frozen(state.cov[0]),
+            waypoints=_frozen(s_next[0]), headings=_frozen(psi_next[0]), altitudes=_frozen(pb.fleet.altitude),
+            criterion=float(crit[0]), flags=("infeasible",) * bool(infeasible[0]) + tuple(flags),
+        )  # fmt: skip
+        self.state, self.gate, self.ctx, self.k = pred, gate, ctx, self.k + 1
+        return command
 
-    def _answer(self, t, measured, est, cov, s_next, psi_next, crit, infeasible) -> dict:
-        a, b, angle = error_ellipse_axes(cov)
-        out: dict[str, Any] = {"k": self.k}
-        if t is not None:
-            out["t"] = t
-        out["measured"] = measured
-        out["estimate"] = {"x": float(est[0]), "y": float(est[1])}
-        out["covariance"] = [[float(cov[0, 0]), float(cov[0, 1])], [float(cov[1, 0]), float(cov[1, 1])]]
-        out["ellipse95"] = {"semi_major": float(a), "semi_minor": float(b), "orientation_deg": math.degrees(angle)}
-        alt = self.problem.fleet.altitude
-        wps = [
-            {"id": i + 1, "x": float(s_next[i, 0]), "y": float(s_next[i, 1]), "z": float(alt[i]),
-             "heading": math.degrees(psi_next[i])}
-            for i in range(len(s_next))
-        ]
-        if self.origin is not None:
-            lat, lon, _ = geodesy.to_geodetic(est[0], est[1], self.problem.emitter_altitude, self.origin)
-            out["estimate"].update(lat=float(lat), lon=float(lon))
-            wlat, wlon, walt = geodesy.to_geodetic(s_next[:, 0], s_next[:, 1], alt, self.origin)
-            for i, w in enumerate(wps):
-                w.update(lat=float(wlat[i]), lon=float(wlon[i]), alt=float(walt[i]))
-        out["waypoints"] = wps
-        out["criterion"] = _opt(crit)
-        out["flags"] = ["infeasible"] if infeasible else []
-        return out
+    def answer(self, msg: Any) -> dict:
+        """serialize(step(parse_message(msg))) with this engine's scenario: one decoded JSON message."""
+        pb = self.problem
+        obs = parse_message(msg, pb.n_uav, pb.fleet.altitude, self.origin)
+        return serialize(self.step(obs), self.origin, pb.emitter_altitude)
 
 
+# -- serialising: Command -> JSON answer ---------------------------------------------------
+def serialize(command: Command, origin: geodesy.Origin | None, emitter_altitude: float) -> dict:
+    """The JSON answer to a Command (see the module doc); lat/lon/alt only with an origin,
+    the estimate's at the emitter altitude [m, local up]."""
+    est, cov, s_next, alt = command.estimate, command.covariance, command.waypoints, command.altitudes
+    a, b, angle = error_ellipse_axes(cov)
+    out: dict[str, Any] = {"k": command.k}
+    if command.t is not None:
+        out["t"] = command.t
+    out["measured"] = command.measured
+    out["estimate"] = {"x": float(est[0]), "y": float(est[1])}
+    out["covariance"] = [[float(cov[0, 0]), float(cov[0, 1])], [float(cov[1, 0]), float(cov[1, 1])]]
+    out["ellipse95"] = {"semi_major": float(a), "semi_minor": float(b), "orientation_deg": math.degrees(angle)}
+    wps = [
+        {"id": i + 1, "x": float(s_next[i, 0]), "y": float(s_next[i, 1]), "z": float(alt[i]),
+         "heading": math.degrees(command.headings[i])}
+        for i in range(len(s_next))
+    ]  # fmt: skip
+    if origin is not None:
+        lat, lon, _ = geodesy.to_geodetic(est[0], est[1], emitter_altitude, origin)
+        out["estimate"].update(lat=float(lat), lon=float(lon))
+        wlat, wlon, walt = geodesy.to_geodetic(s_next[:, 0], s_next[:, 1], alt, origin)
+        for i, w in enumerate(wps):
+            w.update(lat=float(wlat[i]), lon=float(wlon[i]), alt=float(walt[i]))
+    out["waypoints"] = wps
+    out["criterion"] = command.criterion if math.isfinite(command.criterion) else None
+    out["flags"] = list(command.flags)
+    return out
+
+
+# -- JSON lines --------------------------------------------------------------------------
 def handle_line(engine: PlanEngine, line: str, number: int) -> str:
     """The answer line (JSON, no newline) to input line `number` (1-based)."""
     try:
@@ -215,7 +354,7 @@ def handle_line(engine: PlanEngine, line: str, number: int) -> str:
     except json.JSONDecodeError as exc:
         return json.dumps({"error": f"line {number}: not JSON: {exc.msg} at column {exc.colno}"})
     try:
-        return json.dumps(engine.step(msg), allow_nan=False)
+        return json.dumps(engine.answer(msg), allow_nan=False)
     except MessageError as exc:
         return json.dumps({"error": f"line {number}: {exc}"})
 
