@@ -11,9 +11,10 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 from pydantic import (
@@ -111,6 +112,7 @@ class Prior(StrictModel):
     def matrix(self) -> np.ndarray:
         if self.covariance is not None:
             return np.array(self.covariance, dtype=float)
+        assert self.std is not None  # _one_of: std or covariance
         return self.std**2 * np.eye(2)
 
 
@@ -225,7 +227,10 @@ def _tuning_fields() -> dict[str, Any]:
     return fields
 
 
-EstimatorCfg = create_model("EstimatorCfg", __base__=_EstimatorCommon, **_tuning_fields())
+if TYPE_CHECKING:  # the type checker sees the common keys; the tuning keys are the estimators' own
+    EstimatorCfg = _EstimatorCommon
+else:
+    EstimatorCfg = create_model("EstimatorCfg", __base__=_EstimatorCommon, **_tuning_fields())
 
 
 class Scenario(StrictModel):
@@ -309,7 +314,7 @@ def one_source_per_point(data: dict[str, Any], touched: set[tuple[int, Any]]) ->
     (`(id(table), key)` in touched), else `latlon`; the other is dropped, so that validation
     resolves the point again.
     """
-    uavs = data.get("uav") if isinstance(data.get("uav"), list) else []
+    uavs: list = data["uav"] if isinstance(data.get("uav"), list) else []
     for table, local in ((data.get("emitter"), "position"), (data.get("prior"), "mean"), *((u, "position") for u in uavs)):
         if not isinstance(table, dict) or table.get("latlon") is None:
             continue
@@ -387,7 +392,7 @@ def _format_loc(loc: tuple) -> str:
     return out
 
 
-def format_error(err: dict) -> str:
+def format_error(err: Mapping[str, Any]) -> str:
     """One pydantic error as one line, `key.path: message (got value)`, as scenario and sweep errors print it."""
     loc = _format_loc(err["loc"])
     msg, kind, ctx = err["msg"], err["type"], err.get("ctx") or {}

@@ -19,7 +19,7 @@ from foxhunt.estimators import ESTIMATORS
 from foxhunt.flight import flightlog, realtime
 from foxhunt.flight.flightlog import LogError
 from foxhunt.models.tdoa import SPEED_OF_LIGHT
-from foxhunt.outputs import export, files, plots
+from foxhunt.outputs import export, files
 from foxhunt.planning.criteria import CRITERIA
 from foxhunt.planning.planners import PLANNERS
 from foxhunt.scenario import BUILTIN, Scenario, ScenarioError, load_scenario
@@ -280,6 +280,8 @@ def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None, estim
 
 
 def cmd_run(args) -> int:
+    from foxhunt.outputs import plots  # matplotlib: imported by the commands that draw
+
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, args.seed, args.estimator)
     origin = sc.geodetic_origin()
     if args.qgc_plan and origin is None:
@@ -287,6 +289,7 @@ def cmd_run(args) -> int:
     problem = Problem.from_scenario(sc)
     res = simulate(problem, sc.planner.method, sc.planner.criterion, [args.run_index])
     tr = res.trajectories
+    assert tr is not None  # simulate keeps them by default
     out: Path = args.out
     t = problem.times
     world = problem.world
@@ -303,6 +306,7 @@ def cmd_run(args) -> int:
     if origin is not None:
         summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
     if args.qgc_plan:
+        assert origin is not None  # checked above
         summary["qgc_plans"] = [p.name for p in _write_qgc_plans(out, problem, tr.positions[0], origin)]
     title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"
     fig_tr, fig_err = plots.run_figures(
@@ -321,10 +325,12 @@ def cmd_run(args) -> int:
 def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chunk_size: int | None = None,
                 save_runs: Path | bool | None = None, backend: str = "numpy") -> list[dict]:
     """The Monte Carlo study behind `montecarlo` and `demo`; save_runs: a file, True for DIR/runs.parquet."""
+    from foxhunt.outputs import plots  # matplotlib: imported by the commands that draw, not by --help
+
     t_start = time.perf_counter()
     problem = Problem.from_scenario(sc)
     chunk_size = chunk_size or default_chunk_size(problem, keep_trajectories=save_runs is not None)
-    runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs
+    runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs if isinstance(save_runs, Path) else None
     bar = _progress_bar(len(configs) * runs * problem.steps, progress, f"{len(configs)} configs x {runs} runs", "run-step")
     try:
         if runs_file is None:
@@ -355,6 +361,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     panels = {}
     for p, c in configs:
         tr = simulate(problem, p, c, [0]).trajectories
+        assert tr is not None
         panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
     world = problem.world
     plots.save_figure(plots.trajectories_figure(panels, world.truth, world.constraints), out / "trajectories.png")
@@ -377,6 +384,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
 def _save_chunk(writer, problem: Problem, res, origin) -> None:
     """Append a chunk's trajectories to the --save-runs file (with lat/lon when there is an origin)."""
     tr = res.trajectories
+    assert tr is not None  # simulate keeps them by default
     world = problem.world
     cols = files.trajectory_arrays(tr, problem.times, world.fleet.altitude, world.truth)
     if origin is not None:  # as cmd_run's trajectory.csv

@@ -50,7 +50,7 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from foxhunt import __version__
-from foxhunt.outputs import files, plots
+from foxhunt.outputs import files
 from foxhunt.scenario import (
     Scenario,
     ScenarioError,
@@ -158,6 +158,7 @@ def apply_override(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]
         if not isinstance(node, dict):
             raise ValueError(f"{where} is not a table")
         here = f"{where}.{name}" if where else name
+        targets: list[tuple[Any, Any]]  # (container, key or index) pairs to set
         if index is not None:
             items = node.get(name)
             if not isinstance(items, list):
@@ -413,7 +414,7 @@ def run_sweep(
 
     with tqdm(total=total, desc=f"{len(todo)} cells x {sweep.runs} runs", unit="run-step", unit_scale=True,
               disable=None if progress else True, file=sys.stderr, dynamic_ncols=True) as bar:
-        for f in as_completed(futures) if todo else ():
+        for f in as_completed(futures) if as_completed is not None else ():
             cell, size = owner[f.key]
             sums, plan_s, run_s = _chunk_result(f, cell)
             f.release()
@@ -513,6 +514,8 @@ def figure_series(sweep: Sweep, records: list[dict], key: str):
 
 def write_figures(out: Path, sweep: Sweep, records: list[dict]) -> list[Path]:
     """One figure per varied key (`figure_series`): final RMSE and bound against its values."""
+    from foxhunt.outputs import plots  # matplotlib: only when drawing
+
     paths = []
     for key in sweep.keys or ["config"]:
         xpos, ticks, series, styles = figure_series(sweep, records, key)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -39,7 +40,7 @@ def _lonlatalt(points: np.ndarray) -> list[list[float]]:
 
 def geojson(
     tracks: dict[int, np.ndarray],
-    estimate: np.ndarray,
+    estimate: Sequence[float] | np.ndarray,
     ellipse: np.ndarray,
     properties: dict[str, Any] | None = None,
 ) -> dict:
@@ -61,7 +62,7 @@ def _coords(points: np.ndarray) -> str:
     return " ".join(",".join(repr(v) for v in c) for c in _lonlatalt(points))
 
 
-def kml(tracks: dict[int, np.ndarray], estimate: np.ndarray, ellipse: np.ndarray, name: str, description: str = "") -> str:
+def kml(tracks: dict[int, np.ndarray], estimate: Sequence[float] | np.ndarray, ellipse: np.ndarray, name: str, description: str = "") -> str:
     """KML 2.2 document text with the same content as `geojson`."""
     ET.register_namespace("", KML_NS)
     q = lambda tag: f"{{{KML_NS}}}{tag}"  # noqa: E731
@@ -108,11 +109,11 @@ def write_text(path: str | Path, text: str) -> Path:
 
 def qgc_plan(
     waypoints: np.ndarray,
-    home: np.ndarray,
+    home: Sequence[float] | np.ndarray,
     cruise_speed: float,
     vehicle_type: int = MAV_TYPE_FIXED_WING,
     firmware_type: int = MAV_AUTOPILOT_GENERIC,
-    keep_out: list[tuple[np.ndarray, float]] = (),
+    keep_out: Sequence[tuple[np.ndarray, float]] = (),
     keep_in: np.ndarray | None = None,
 ) -> dict:
     """A QGroundControl plan: waypoints (K, 3) latitude, longitude [deg], altitude above

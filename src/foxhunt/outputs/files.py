@@ -45,7 +45,8 @@ def atomic_open(path: str | Path, binary: bool = False) -> Iterator[IO]:
     try:
         # mkstemp makes the file owner-only; give it the mode a plain open() would.
         os.fchmod(fd, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_UMASK)
-        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": "", "encoding": "utf-8"})) as f:
+        f: IO
+        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", newline="", encoding="utf-8")) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())

@@ -26,7 +26,7 @@ def error_ellipse(ax: Axes, mean: np.ndarray, cov: np.ndarray, **kw) -> Ellipse:
     w, v = np.linalg.eigh(cov)
     angle = np.degrees(np.arctan2(v[1, 1], v[0, 1]))
     width, height = 2.0 * np.sqrt(CHI2_95_2DOF * np.maximum(w[::-1], 0.0))
-    e = Ellipse(mean, width, height, angle=angle, fill=False, **kw)
+    e = Ellipse((float(mean[0]), float(mean[1])), width, height, angle=angle, fill=False, **kw)
     ax.add_patch(e)
     return e
 
@@ -80,7 +80,7 @@ def _zoom_on_the_estimate(ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.
     xlim, ylim = ax.get_xlim(), ax.get_ylim()
     if half > 0.02 * max(xlim[1] - xlim[0], ylim[1] - ylim[0]):
         return  # the ellipses are visible as they are
-    ins = ax.inset_axes([0.66, 0.66, 0.32, 0.32])
+    ins = ax.inset_axes((0.66, 0.66, 0.32, 0.32))
     rel = est - truth  # the inset is in metres from the emitter, so its ticks stay short
     k = len(est) - 1
     for j, kk in enumerate(sorted({k // 2, (3 * k) // 4, k})):

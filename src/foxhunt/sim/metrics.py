@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from foxhunt.linalg import quad_inv2, trace, trace_inv2
 
@@ -127,19 +126,15 @@ class MetricSums:
 
     runs: int
     exact: ExactSums  # rows SUM_NAMES, slots k = 0..K
+    rejected: np.ndarray  # (K+1,) runs whose z_k the gate rejected (counts: exact in float64)
     infeasible: int = 0  # run-steps flagged infeasible
-    rejected: np.ndarray | None = None  # (K+1,) runs whose z_k the gate rejected (zeros if None)
     restarted: int = 0  # run-steps at which the estimator restarted from the prior (gate lock-out)
-
-    def __post_init__(self) -> None:
-        if self.rejected is None:
-            self.rejected = np.zeros(self.exact.special.shape[1])  # counts: exact in float64
 
     SUM_NAMES = ("sq_error", "bound_tr", "nees", "sqrt_trace_p")
 
     @classmethod
     def zeros(cls, steps: int, runs: int = 0) -> "MetricSums":
-        return cls(runs, ExactSums(len(cls.SUM_NAMES), steps + 1))
+        return cls(runs, ExactSums(len(cls.SUM_NAMES), steps + 1), np.zeros(steps + 1))
 
     def add(self, k: int, est, cov, truth, info) -> None:
         """Add runs' step-k values; est (M, 2), cov (M, 2, 2), truth (M, 2), info (M, 2, 2)."""
@@ -158,8 +153,8 @@ class MetricSums:
 
     def merge(self, other: "MetricSums") -> "MetricSums":
         return MetricSums(
-            self.runs + other.runs, self.exact.merge(other.exact), self.infeasible + other.infeasible,
-            self.rejected + other.rejected, self.restarted + other.restarted,
+            self.runs + other.runs, self.exact.merge(other.exact), self.rejected + other.rejected,
+            self.infeasible + other.infeasible, self.restarted + other.restarted,
         )
 
     def sums(self) -> dict[str, np.ndarray]:
@@ -194,7 +189,7 @@ class MetricSums:
         k = np.arange(len(s["sq_error"]))
         return {
             "k": k,
-            "t": k * dt,
+            "t": np.asarray(k * dt),
             "rmse": np.sqrt(s["sq_error"] / m),
             "bound": np.sqrt(s["bound_tr"] / m),
             "anees": s["nees"] / (2.0 * m),
@@ -205,6 +200,8 @@ class MetricSums:
 
 def anees_interval(runs: int, dim: int = 2, level: float = 0.95) -> tuple[float, float]:
     """Two-sided interval of ANEES for a consistent filter: dim*M*ANEES ~ chi2(dim*M)."""
+    from scipy import stats  # ~0.5 s to import: only when a study reports its interval
+
     dof = dim * runs
     a = (1.0 - level) / 2.0
     return float(stats.chi2.ppf(a, dof) / dof), float(stats.chi2.ppf(1.0 - a, dof) / dof)

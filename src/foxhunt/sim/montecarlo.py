@@ -91,7 +91,9 @@ def montecarlo(
             indices.append(res.run_indices)
             plan_s, run_s = plan_s + res.plan_seconds, run_s + res.run_seconds
             if keep_trajectories:
+                assert res.trajectories is not None  # simulate keeps them when asked
                 tr_parts.append(res.trajectories)
         tr = Trajectories.concat(tr_parts) if keep_trajectories else None
+        assert sums is not None  # runs >= 1: at least one chunk
         out.append(SimResult(p, c, np.concatenate(indices), sums, plan_s, run_s, tr))
     return out
