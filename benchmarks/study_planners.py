@@ -27,11 +27,11 @@ from foxhunt.planning import planners
 from foxhunt.scenario import load_scenario
 from foxhunt.sim import Problem, label, simulate, summarize
 from foxhunt.sim.metrics import first_time_key
+from foxhunt.sim.summary import RMSE_THRESHOLD as THRESHOLD
 
 SCENARIOS = ("default", "tight", "three_uav")
 PLANNERS = ("gradient", "search", "horizon")
 CRITERIA = ("D", "A", "E")
-THRESHOLD = 50.0  # m
 GRIDS = (3, 5, 9, 17, 33)  # search grids measured against the reference
 REFERENCE_GRID = 121  # headings per arc of the reference optimum
 GRID_RUNS, GRID_EVERY = 10, 10  # states for the grid measurement: runs 0..9 of gradient, every 6th step
