@@ -228,6 +228,7 @@ def test_run_index_equals_that_run_of_a_batch(scen, problem, tmp_path, capsys):
     assert est_x != batch.est[0, :, 0].tolist()  # another run's noise really was used
 
 
+@pytest.mark.slow
 def test_run_flags_infeasible_steps(tmp_path, capsys):
     # A box the UAVs cannot stay inside: heading north at 40 m/s, it is left after a few steps.
     scen = tmp_path / "boxed.toml"
@@ -318,6 +319,7 @@ def test_montecarlo_plots_table_and_no_progress(mc):
 DEMO_LABELS = ["gradient-D", "gradient-A", "gradient-E", "straight", "toward", "orbit"]
 
 
+@pytest.mark.slow
 def test_demo_prints_all_configs_and_writes_plots(tmp_path, capsys):
     out = tmp_path / "demo"
     assert cli.main(["demo", "--runs", "3", "--out", str(out), "--no-progress"]) == 0
@@ -445,6 +447,7 @@ def test_top_level_help_lists_the_commands(capsys):
 # --------------------------------------------------------------------------- entry points
 
 
+@pytest.mark.slow
 def test_python_dash_m_foxhunt_run(scen, tmp_path):
     out = tmp_path / "out"
     proc = subprocess.run(
@@ -457,6 +460,7 @@ def test_python_dash_m_foxhunt_run(scen, tmp_path):
     assert header == TRAJECTORY_HEADER_2 and len(rows) == K + 1
 
 
+@pytest.mark.slow
 def test_python_dash_m_foxhunt_bad_input_exit_code(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "foxhunt", "run", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")],
@@ -466,6 +470,7 @@ def test_python_dash_m_foxhunt_bad_input_exit_code(tmp_path):
     assert len(proc.stderr.splitlines()) == 1 and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_installed_console_script_runs_the_cli():
     """The `foxhunt` executable the install put beside this Python answers like the module."""
     exe = Path(sys.executable).with_name("foxhunt")

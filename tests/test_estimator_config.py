@@ -109,6 +109,7 @@ def test_gate_restarts_a_locked_out_run_from_the_prior():
     assert list(gate.streak) == [0, 0]
 
 
+@pytest.mark.slow
 def test_run_and_montecarlo_report_rejections(tmp_path):
     text = TEXT.replace("duration = 300.0", "duration = 60.0") + '\n[estimator]\nmethod = "ukf"\ngate = 0.999\n'
     text = text.replace("sigma_toa = 1e-8", "sigma_toa = 1e-8\noutlier_fraction = 0.1\noutlier_delay = 1.0007e-6")

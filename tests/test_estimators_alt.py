@@ -229,6 +229,7 @@ def grid_posterior(prior_mean, prior_cov, z_seq, s_seq, z_uav, r, half_width, n=
     return mean, (w[:, None] * d).T @ d
 
 
+@pytest.mark.slow
 def test_pf_matches_the_grid_posterior_from_a_wide_prior():
     rng = np.random.default_rng(520)
     truth = np.array([6000.0, 7000.0])

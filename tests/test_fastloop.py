@@ -123,6 +123,7 @@ def test_unsupported_configurations_run_on_numpy():
         sim.simulate(pr, "gradient", "D", [0], backend="cuda")
 
 
+@pytest.mark.slow
 def test_cli_backend_numba_metrics_match_numpy(tmp_path, capsys, monkeypatch):
     import csv
 

@@ -521,6 +521,7 @@ def zone_violations(problem, positions):
     return area.min(), nofly.min()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("center,radius", CORNER_CASES)
 def test_closed_loop_is_never_led_into_a_corner(center, radius):
     problem = corner_problem(center, radius)
@@ -533,6 +534,7 @@ def test_closed_loop_is_never_led_into_a_corner(center, radius):
     assert len(flagged) == 0, f"{len(flagged)} run-steps flagged infeasible, first (run, k) = {tuple(flagged[0])}"
 
 
+@pytest.mark.slow
 def test_point_only_rule_would_be_led_into_a_corner(monkeypatch):
     """Counter-check: with the turn circles shrunk to points (a check of the waypoint alone)
     the same closed loop flies to the edge of the area, cannot turn away in time and leaves it."""

@@ -132,6 +132,7 @@ def test_search_n3_is_a_coordinatewise_optimum():
     assert np.all(j <= plan_value(st, ctx, st.headings) * (1 + 1e-12))
 
 
+@pytest.mark.slow
 def test_search_default_grid_is_within_0p1_percent_of_the_arc_optimum():
     """On states along real gradient runs (default scenario, 3 criteria): the default grid's optimum
     against a 201-point grid. docs/planners.md has the full measurement (benchmarks/study_planners.py)."""

@@ -169,6 +169,7 @@ def test_default_chunk_size_fits_memory():
     assert sim.run_chunks(10, 4) == [range(0, 4), range(4, 8), range(8, 10)]
 
 
+@pytest.mark.slow
 def test_cli_metrics_files_have_the_same_bytes_for_every_chunk_size(scen, tmp_path):
     texts = []
     for chunk in ("1", "3", "9"):
@@ -204,6 +205,7 @@ def saved(scen, tmp_path_factory):
     return base, files
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("m", [0, 3, 6])
 def test_saved_run_equals_run_index(saved, scen, m, capsys):
     base, files = saved
@@ -260,6 +262,7 @@ def test_saved_runs_of_a_geodetic_scenario_have_the_lat_lon_columns(tmp_path, ca
         assert_saved_run_equals_csv(tmp_path / "geo.parquet", "gradient-D", m, tmp_path / f"r{m}" / "trajectory.csv")
 
 
+@pytest.mark.slow
 def test_saved_file_holds_every_run_in_order_with_metadata(saved, scen):
     _, files = saved
     k = 12

@@ -132,6 +132,7 @@ def expected_table(cell: sweeps.Cell) -> dict[str, np.ndarray]:
     return sim.montecarlo(pr, [(cell.planner, cell.criterion)], cell.runs, chunk_size=cell.runs)[0].sums.table(pr.dt)
 
 
+@pytest.mark.slow
 def test_cluster_results_equal_single_process_exactly(swept, tmp_path):
     study, out, done = swept
     assert done.computed == N_CELLS and done.reused == 0
@@ -149,6 +150,7 @@ def test_cluster_results_equal_single_process_exactly(swept, tmp_path):
         assert record["scenario"] == cell.scenario.to_dict()
 
 
+@pytest.mark.slow
 def test_sweep_writes_a_figure_per_varied_key_and_the_record(swept):
     study, out, _ = swept
     png = out / "final_vs_measurement.sigma_toa.png"
@@ -158,6 +160,7 @@ def test_sweep_writes_a_figure_per_varied_key_and_the_record(swept):
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
 
 
+@pytest.mark.slow
 def test_cli_on_an_existing_scheduler_gives_the_same_table(swept, cluster, tmp_path):
     """`--scheduler ADDRESS`, another chunk size: the same bytes."""
     _, out, _ = swept
@@ -170,6 +173,7 @@ def test_cli_on_an_existing_scheduler_gives_the_same_table(swept, cluster, tmp_p
     assert (tmp_path / "o" / "sweep.csv").read_bytes() == (out / "sweep.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_resume_skips_finished_cells(swept, cluster, tmp_path):
     study, full_out, _ = swept
     out = tmp_path / "out"
