@@ -269,6 +269,62 @@ def test_pf_matches_the_grid_posterior_from_a_wide_prior():
     assert np.max(np.abs(ekf_err)) > 0.25 or np.max(np.abs(ekf_sd / g_sd - 1.0)) > 0.15, (ekf_err, ekf_sd / g_sd)
 
 
+@pytest.mark.parametrize("p,d", [(2000, 2), (3000, 2), (500, 1), (10_000, 3)])
+def test_kernel_bandwidth_is_the_gaussian_optimum(p, d):
+    # Silverman's rule for a Gaussian kernel, h = (4 / ((d + 2) P))^(1 / (d + 4)), written out
+    assert estimators.kernel_bandwidth(p, d) == pytest.approx((4.0 / ((d + 2) * p)) ** (1.0 / (d + 4)), rel=1e-14)
+
+
+def test_pf_move_jitters_by_the_bandwidth_and_keeps_the_moments():
+    """One Liu-West move inside pf_update, x' = a x + (1 - a) mu + h L eps with
+    a = sqrt(1 - h^2), h = (4 / (4 P))^(1/6) for d = 2 (closed form here, not the package's).
+
+    Set-up: every third particle carries the weight (ESS = P/3 < P/2) and the measurement
+    carries no information (R = 1e300 I: the log-likelihood, ~1e-294, leaves the weights
+    as they are to the last bit), so the update resamples once (systematic: each weighted
+    particle exactly three times, in place: output j comes from particle 3 (j // 3)) and
+    moves once, then takes the rest of the flat likelihood without resampling again.
+
+    Whitened by the cloud's (mu, Sigma), the jitter r = x' - a x - (1 - a) mu is h eps:
+    T = mean |r|^2 / (2 h^2) ~ chi2_2n / 2n over n = M P = 12000 draws, sd 1/sqrt(n) =
+    0.0091; we allow 5 sd (0.046). A bandwidth 1.3x off either way gives T = 1.69 or 0.59.
+    The moved cloud keeps mu and Sigma: its whitened mean is h mean(eps), sd h/sqrt(n) =
+    0.0024, and its whitened covariance a^2 I + a h (Y'E + E'Y)/n + h^2 E'E/n has entries
+    within sd sqrt((4 a^2 h^2 + 2 h^4)/n) = 0.0047 of I; 5 sd each. (Seeds 0-39 gave sds
+    0.0089, 0.0025 and 0.0050: as stated.) This catches a wrong shrinkage a (e.g. 1 - h^2:
+    the covariance 6 % low) or a missing (1 - a) mu."""
+    m_runs, p = 4, 3000
+    h = (4.0 / (4 * p)) ** (1.0 / 6.0)
+    a = math.sqrt(1.0 - h * h)
+    n = m_runs * p
+    params, pf = estimators.Params(particles=p), estimators.get_estimator("pf")
+    state = pf.init(np.array([5000.0, 5000.0]), np.array([[4.0e4, 1.2e4], [1.2e4, 2.5e4]]), np.arange(m_runs), 11,
+                    params)  # fmt: skip
+    src = state.particles.copy()
+    heavy = src[:, ::3]  # the weighted particles
+    mu = heavy.mean(axis=1)
+    dev = heavy - mu[:, None]
+    sigma = np.einsum("mpa,mpb->mab", dev, dev) / heavy.shape[1]
+    log_w = np.full((m_runs, p), -np.inf)
+    log_w[:, ::3] = -math.log(p // 3)
+    state = state._replace(mean=mu, cov=sigma, log_weights=log_w)
+    new, _ = pf.update(state, np.zeros((m_runs, 2)), np.broadcast_to(S3, (m_runs, 3, 2)), Z3, 0.0, 1e300 * np.eye(2),
+                       params)  # fmt: skip
+    np.testing.assert_allclose(np.exp(new.log_weights), 1.0 / p, rtol=1e-12)  # it resampled
+
+    white = np.linalg.inv(np.linalg.cholesky(sigma))  # W Sigma W^T = I
+    x_from = src[:, (np.arange(p) // 3) * 3]
+    r = np.einsum("mab,mpb->mpa", white, new.particles - a * x_from - (1.0 - a) * mu[:, None])
+    t = np.mean(np.sum(r**2, axis=-1)) / (2.0 * h * h)
+    assert abs(t - 1.0) < 5.0 / math.sqrt(n), t
+
+    y = np.einsum("mab,mpb->mpa", white, new.particles - mu[:, None])
+    assert np.all(np.abs(y.mean(axis=(0, 1))) < 5.0 * h / math.sqrt(n)), y.mean(axis=(0, 1))
+    cov_sd = math.sqrt((4.0 * a * a * h * h + 2.0 * h**4) / n)
+    c = np.einsum("mpa,mpb->ab", y, y) / n
+    assert np.all(np.abs(c - np.eye(2)) < 5.0 * cov_sd), c
+
+
 def test_pf_runs_are_the_same_alone_and_in_a_batch():
     rng = np.random.default_rng(521)
     prior_mean, prior_cov = np.array([5000.0, 5000.0]), 3000.0**2 * np.eye(2)
