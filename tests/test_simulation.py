@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
@@ -247,12 +248,41 @@ def test_final_rmse_near_the_bound_on_the_default_scenario():
     """Regression guard, not a consistency claim: the EKF started from a 3 km prior with
     range-difference data is biased and overconfident early on and is not efficient, so
     its RMSE is not expected to attain the Bayesian bound; on the default scenario it
-    ends about 1.5x above it. A factor 3 either way catches a broken update, a wrong R,
-    or a bound evaluated at the wrong positions, without tying the test to the
-    estimator's small-sample behaviour."""
+    ends about 1.58x above it (seeds 0-29, 200 runs each: mean 1.58, sd 0.062 between
+    seeds, min 1.44, max 1.72; the delta-method sd of one seed's ratio from its runs'
+    spread is 0.067). The window is that mean +- 4 sd. Seed 0 gives 1.55, so a bound or
+    an RMSE reported 30 % off (1.19 or 2.02) fails, and so do R or J off by a factor 2.
+    (Noise 30 % weaker than R says is not caught here: early on the error is set by the
+    nonlinearity, not the noise; the efficient regime below, with a stated interval, is.)"""
     pr = make_problem(duration=300.0)
     res = sim.simulate(pr, "gradient", "D", range(200), keep_trajectories=False)
     tab = res.sums.table(pr.dt)
     rmse, bound = tab["rmse"][-1], tab["bound"][-1]
-    assert bound / 3 < rmse < 3 * bound, (rmse, bound)
+    assert 1.3 < rmse / bound < 1.85, (rmse, bound)
     assert rmse < 0.01 * tab["rmse"][0]  # and it did localize
+
+
+def test_final_rmse_attains_the_bound_from_a_tight_prior():
+    """Where the EKF is efficient it attains the bound: from a 100 m prior (its mean 100 m
+    off the truth) the linearization error is far below the 4 m range-difference noise, and
+    after 300 steps the data hold ~6000x the prior's information, so the final errors are
+    e_m ~ N(0, J_m^-1) up to a bias below 0.1 m (against a bound of 1.3 m;
+    the error ellipse has axes 0.35 m and 1.27 m).
+
+    Then sum_m |e_m|^2 has mean sum_m t_m (t_m = tr J_m^-1, the run's bound^2) and
+    variance 2 sum_m tr(J_m^-2) <= 2 sum_m t_m^2, at most that of (sum t_m) chi2_nu / nu
+    with nu = (sum t_m)^2 / sum t_m^2 (= 400 here: the runs fly nearly the same path);
+    equality is the one-degree-of-freedom case, an elongated error ellipse, which it
+    nearly is (Satterthwaite's approximation). RMSE / bound must lie in the central 99.9 % interval of
+    sqrt(chi2_nu / nu), [0.885, 1.118] for nu = 400 (seeds 0-19 gave 0.935-1.060, sd
+    0.033; seed 0 gives 1.044). A bound or an RMSE 30 % off, a missing factor 2 in R or
+    in J (a factor sqrt 2 in the ratio) fails."""
+    pr = make_problem(duration=300.0, prior={**BASE["prior"], "std": 100.0, "mean": [5940.0, 8080.0]})
+    res = sim.simulate(pr, "gradient", "D", range(400))
+    tab = res.sums.table(pr.dt)
+    ratio = tab["rmse"][-1] / tab["bound"][-1]
+    t = res.trajectories.bound[:, -1] ** 2
+    nu = t.sum() ** 2 / np.sum(t**2)
+    lo, hi = np.sqrt(stats.chi2.ppf([0.0005, 0.9995], nu) / nu)
+    assert lo < ratio < hi, (ratio, lo, hi, nu)
+    assert 0.87 < lo and hi < 1.13  # the interval is as narrow as stated (nu near 400)
