@@ -162,9 +162,15 @@ def test_predict_then_update_leaves_mean_to_the_update():
     s = np.array([[[0.0, 0.0], [2000.0, 0.0]]])
     z_uav = np.array([1000.0, 1000.0])
     z = tdoa.predict(mean, s, z_uav, 0.0)
-    upd = estimators.ekf_update(mean, cov, z, s, z_uav, 0.0, ref_r(2, 1e-8))
+    r = ref_r(2, 1e-8)
+    upd = estimators.ekf_update(mean, cov, z, s, z_uav, 0.0, r)
     np.testing.assert_allclose(upd.mean, mean, rtol=0, atol=1e-9)
-    assert np.trace(upd.cov[0]) < np.trace(cov[0])
+    # and the covariance is the rank-one update P - P h h^T P / (h P h^T + r) with P = P^-
+    # (N = 2: one range difference; h the reference model's Jacobian at the mean)
+    h = ref_jacobian(mean[0][:, None], s[0], z_uav, 0.0)[0]
+    ph = cov[0] @ h
+    np.testing.assert_allclose(upd.cov[0], cov[0] - np.outer(ph, ph) / (h @ ph + r[0, 0]), rtol=1e-9,
+                               atol=1e-9 * np.abs(cov[0]).max())  # fmt: skip
 
 
 def test_normalized_innovation_squared_against_direct_formula():

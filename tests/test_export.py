@@ -4,7 +4,6 @@ QGroundControl mission plans (--qgc-plan) checked against the .plan format's req
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -90,12 +89,19 @@ def test_qgc_plan_has_the_required_fields(run_dir, uav):
 
 
 def test_waypoints_are_one_step_apart_on_the_ground(run_dir):
-    # Consecutive waypoints are v T = 40 m apart (haversine on the mean radius, ~0.3 % off WGS-84).
+    # Consecutive waypoints are v T = 40 m apart at the UAV's ellipsoidal height h (origin
+    # 400 m + altitude 1000 m); their latitude/longitude are its nadir, so on the WGS-84
+    # ellipsoid (pyproj's geodesic, not the package's frame) they are 40 R / (R + h) apart,
+    # R the radius of curvature along the track, 6.367e6 to 6.389e6 m at 47 deg: a ratio
+    # 1 - 2.195e-4 to within 1e-6 (the tangent plane's departure over 2 km is ~1e-7).
+    from pyproj import Geod
+
+    geod = Geod(ellps="WGS84")
     items = strict_json(run_dir / "uav1.plan")["mission"]["items"]
+    want = 40.0 * (1.0 - 1400.0 / 6.378e6)
     for a, b in zip(items, items[1:]):
-        (la1, lo1), (la2, lo2) = map(math.radians, a["params"][4:6]), map(math.radians, b["params"][4:6])
-        h = math.sin((la2 - la1) / 2) ** 2 + math.cos(la1) * math.cos(la2) * math.sin((lo2 - lo1) / 2) ** 2
-        assert 2 * 6371008.8 * math.asin(math.sqrt(h)) == pytest.approx(40.0, rel=5e-3)
+        (la1, lo1), (la2, lo2) = a["params"][4:6], b["params"][4:6]
+        assert geod.inv(lo1, la1, lo2, la2)[2] == pytest.approx(want, rel=3e-6)
 
 
 def test_qgc_plan_needs_an_origin(tmp_path):

@@ -152,18 +152,18 @@ def circle_guidance_radius(pr):
     return max(pr.constraints.standoff or 0.0, pr.fleet.turn_radius[0])
 
 
-@pytest.mark.parametrize("standoff,tol", [(1000.0, 0.02), (200.0, 0.06)])
+@pytest.mark.parametrize("standoff,tol", [(1000.0, 0.01), (200.0, 0.06)])
 def test_orbit_converges_to_circle_around_prior_mean(standoff, tol):
-    """Radius max(standoff, v / omega), counter-clockwise. With the standoff below the turn
-    radius the field asks for slightly more than the maximum turn on the circle, so the
-    UAVs settle a little outside it (about 5 %); hence the wider tolerance there."""
+    """Radius max(standoff, v / omega), counter-clockwise. The 40 m steps settle on a cycle
+    just outside the circle: 0.76 % outside at the 1000 m standoff. With the standoff below
+    the turn radius the field asks for slightly more than the maximum turn on the circle,
+    so the UAVs settle further outside it (4.99 %); hence the wider tolerance there."""
     pr = problem(duration=400.0, constraints={**BASE["constraints"], "standoff": standoff})
     tr = sim.simulate(pr, "orbit", "D", [0, 1]).trajectories
     rho = circle_guidance_radius(pr)
     rel = tr.positions[:, -50:] - pr.prior_mean
     d = np.linalg.norm(rel, axis=-1)
-    np.testing.assert_allclose(d, rho, rtol=tol)
-    assert np.all(d >= 0.995 * rho)
+    assert np.all((d >= rho) & (d <= (1.0 + tol) * rho)), (d.min() / rho, d.max() / rho)
     vel = np.diff(tr.positions[:, -51:], axis=1)
     cross = rel[..., 0] * vel[..., 1] - rel[..., 1] * vel[..., 0]
     assert np.all(cross > 0)  # counter-clockwise
@@ -172,9 +172,11 @@ def test_orbit_converges_to_circle_around_prior_mean(standoff, tol):
 def test_toward_ends_circling_the_estimate_at_the_standoff():
     pr = problem(duration=400.0, constraints={**BASE["constraints"], "standoff": 1500.0})
     tr = sim.simulate(pr, "toward", "D", [0, 1]).trajectories
-    assert np.all(np.linalg.norm(tr.est[:, -1] - pr.truth, axis=-1) < 50.0)
+    # it localized: within 5 bounds (seeds 0-5 gave 0.9-2.5; the bound is 0.82 m here)
+    assert np.all(np.linalg.norm(tr.est[:, -1] - pr.truth, axis=-1) < 5.0 * tr.bound[:, -1])
+    # on a cycle 0.32-0.36 % outside the standoff circle (seeds 0-5)
     d = np.linalg.norm(tr.positions[:, -50:] - tr.est[:, -50:, None, :], axis=-1)
-    np.testing.assert_allclose(d, 1500.0, rtol=0.02)
+    assert np.all((d >= 1500.0) & (d <= 1.01 * 1500.0)), (d.min(), d.max())
     # it did fly there: it started far away
     assert np.all(np.linalg.norm(pr.positions0 - pr.truth, axis=-1) > 6000.0)
 

@@ -172,14 +172,19 @@ def test_search_and_horizon_headings_are_kept_by_steering(monkeypatch):
             np.testing.assert_allclose(wrap_angle(out - desired)[~bad], 0.0, atol=1e-12)
 
 
-def test_search_and_horizon_are_listed_and_use_the_criterion():
+def test_search_and_horizon_are_listed_and_use_the_criterion(monkeypatch, capsys):
     for name in ("search", "horizon"):
         assert planners.get_planner(name).uses_criterion
     from foxhunt.apps import cli
 
-    # the CLI's choices come from the registry
-    args = cli.build_parser().parse_args(["montecarlo", "default", "--runs", "2", "--planner", "search", "horizon"])
-    assert args.planner == ["search", "horizon"]
+    # the CLI's choices come from the registry: a name it holds parses, one it does not is a
+    # usage error, until it is registered
+    argv = ["montecarlo", "default", "--runs", "2", "--planner", "search", "horizon", "test_only_planner"]
+    with pytest.raises(SystemExit) as exc:
+        cli.build_parser().parse_args(argv)
+    assert exc.value.code == 2 and "test_only_planner" in capsys.readouterr().err
+    monkeypatch.setitem(planners.PLANNERS, "test_only_planner", planners.get_planner("straight"))
+    assert cli.build_parser().parse_args(argv).planner == ["search", "horizon", "test_only_planner"]
 
 
 # --------------------------------------------------------------------------- horizon
