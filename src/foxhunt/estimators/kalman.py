@@ -27,7 +27,7 @@ def ekf_update(mean: np.ndarray, cov: np.ndarray, z: np.ndarray, s: np.ndarray, 
     p_hat += K nu, P = (I - K H) P (I - K H)^T + K R K^T, symmetrized.
     """
     lin = model.linearize(mean, s)  # one pass for H and h(p_hat)
-    h, r = lin.jac, model.noise_cov()
+    h, r = lin.jac, lin.noise
     nu = model.residual(z, lin.h)
     if h.shape[-2] == 1 and cov.shape[-1] == 2:
         gain, s_cov = _gain_2x1(cov, h, r)
@@ -133,9 +133,10 @@ def gauss_newton_update(
 
 def iekf_update(mean, cov, z, s, model: MeasurementModel, iterations: int = 10, tolerance: float = 1e-3,
                 line_search: bool = True) -> Update:  # fmt: skip
-    """Iterated EKF update with the model's h and H at s (gauss_newton_update); shapes as ekf_update."""
+    """Iterated EKF update with the model's h and H at s (gauss_newton_update), R at the prior mean;
+    shapes as ekf_update."""
     return gauss_newton_update(
-        mean, cov, z, model.noise_cov(), lambda x: model.predict(x, s), lambda x: model.jacobian(x, s),
+        mean, cov, z, model.noise_cov(mean, s), lambda x: model.predict(x, s), lambda x: model.jacobian(x, s),
         iterations, tolerance, line_search, model.residual,
     )  # fmt: skip
 
@@ -182,14 +183,14 @@ def ukf_update(mean, cov, z, s, model: MeasurementModel, alpha=1.0, beta=2.0, ka
     """Unscented update with Merwe scaled sigma points of N(mean, cov):
     z_hat = sum Wm h(chi), S = sum Wc (h - z_hat)(h - z_hat)^T + R,
     C = sum Wc (chi - x)(h - z_hat)^T, K = C S^-1, x += K (z - z_hat), P -= K S K^T.
-    Shapes as ekf_update."""
+    R is the model's at the prior mean. Shapes as ekf_update."""
     wm, wc, lam = merwe_weights(mean.shape[-1], alpha, beta, kappa)
     chi = sigma_points(mean, cov, lam)  # (M, 5, 2)
     hs = model.predict(chi, s[..., None, :, :])  # (M, 5, m)
     z_hat = np.einsum("j,mjk->mk", wm, hs)
     dz = hs - z_hat[..., None, :]
     dx = chi - mean[..., None, :]
-    s_cov = np.einsum("j,mja,mjb->mab", wc, dz, dz) + model.noise_cov()
+    s_cov = np.einsum("j,mja,mjb->mab", wc, dz, dz) + model.noise_cov(mean, s)
     cross = np.einsum("j,mja,mjb->mab", wc, dx, dz)  # (M, 2, m)
     gain = np.swapaxes(psd_solve(s_cov, np.swapaxes(cross, -1, -2)), -1, -2)
     nu = model.residual(z, z_hat)

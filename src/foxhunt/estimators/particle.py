@@ -157,7 +157,7 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
     over the predicted particles. Shapes as ekf_update."""
     particles, log_w = state.particles.copy(), state.log_weights.copy()
     m_runs, p = log_w.shape
-    r = model.noise_cov()
+    r = model.noise_cov(state.mean, s)  # at the cloud's mean: one R per run
     r_inv = np.linalg.inv(r)
     hx = model.predict(particles, s[:, None, :, :])
     z_hat, s_cov = particle_moments(hx, log_w)  # moments of the predicted measurements

@@ -2,8 +2,8 @@
 
 A measurement model says what the sensors (the UAVs) measure of a 2-D emitter
 position p: the prediction h(p; s), its Jacobian H = dh/dp, the noise covariance R,
-the residual z - h, and how the Jacobian moves with the sensor positions s (dH/ds,
-as a vector-Jacobian product, for the planners' gradients). It is built once from
+the residual z - h, and how the Jacobian and R move with the sensor positions s (dH/ds
+and dR/ds, as a vector-Jacobian product, for the planners' gradients). It is built once from
 the fixed part of the geometry (sensor altitudes, the emitter's altitude, the noise)
 and evaluated at the sensor positions s of each step or candidate.
 
@@ -23,10 +23,11 @@ import numpy as np
 
 
 class Linearization(NamedTuple):
-    """h and H at (p, s), and what the model needs to differentiate H with respect to s."""
+    """h, H and R at (p, s), and what the model needs to differentiate them with respect to s."""
 
     h: np.ndarray  # (..., m) predicted measurement
     jac: np.ndarray  # (..., m, 2) H = dh/dp
+    noise: np.ndarray  # (m, m) or (..., m, m) R at (p, s)
     aux: Any  # model-specific intermediates for `position_vjp` (e.g. unit vectors and ranges)
 
 
@@ -44,6 +45,11 @@ class MeasurementModel(Protocol):
         """m, the size of one measurement vector."""
         ...
 
+    @property
+    def constant_noise(self) -> bool:
+        """R does not depend on (p, s): callers may evaluate it once, and dF/dR is not needed."""
+        ...
+
     def predict(self, p: np.ndarray, s: np.ndarray) -> np.ndarray:
         """h(p; s) (..., m)."""
         ...
@@ -53,19 +59,31 @@ class MeasurementModel(Protocol):
         ...
 
     def linearize(self, p: np.ndarray, s: np.ndarray) -> Linearization:
-        """h and H in one pass, with what `position_vjp` needs."""
+        """h, H and R in one pass, with what `position_vjp` needs."""
         ...
 
-    def noise_cov(self) -> np.ndarray:
-        """R (m, m), or (..., m, m) broadcasting with the runs."""
+    def noise_cov(self, p: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """R at (p, s): (m, m), or (..., m, m) when it depends on the geometry (e.g. on the ranges)."""
+        ...
+
+    def error_std(self, p: np.ndarray, s: np.ndarray) -> np.ndarray | float:
+        """Standard deviation of each sensor's raw error at (p, s), (..., N) or a scalar, in the
+        units `measure` takes (for TDOA: each UAV's TOA error [s])."""
+        ...
+
+    def measure(self, p: np.ndarray, s: np.ndarray, errors: np.ndarray) -> tuple[np.ndarray, Linearization]:
+        """The measurement z (..., m) of an emitter truly at p, taken at s with the sensors' raw
+        errors (..., N) (the simulation draws them: error_std x standard normals, plus outliers),
+        and the linearization at the truth (for the bound)."""
         ...
 
     def residual(self, z: np.ndarray, h: np.ndarray) -> np.ndarray:
         """z - h in the measurement's own space (e.g. wrapped for angles); (..., m)."""
         ...
 
-    def position_vjp(self, lin: Linearization, g_jac: np.ndarray) -> np.ndarray:
-        """dF/ds (..., N, 2) from dF/dH = g_jac (..., m, 2), for H at `lin`'s (p, s)."""
+    def position_vjp(self, lin: Linearization, g_jac: np.ndarray, g_noise: np.ndarray | None = None) -> np.ndarray:
+        """dF/ds (..., N, 2) from dF/dH = g_jac (..., m, 2) and dF/dR = g_noise (..., m, m), for H and
+        R at `lin`'s (p, s); g_noise is None for a model with constant_noise."""
         ...
 
     def sensors(self, idx: np.ndarray) -> "MeasurementModel":

@@ -128,6 +128,10 @@ class TdoaModel:
     def dim(self) -> int:
         return self.n_sensors - 1
 
+    @property
+    def constant_noise(self) -> bool:
+        return True
+
     def predict(self, p: np.ndarray, s: np.ndarray) -> np.ndarray:
         """h(p) = [r^1 - r^j]_{j=2..N} (..., N-1) [m]."""
         return predict(p, s, self.altitudes, self.emitter_altitude)
@@ -139,17 +143,18 @@ class TdoaModel:
     def linearize(self, p: np.ndarray, s: np.ndarray) -> Linearization:
         """h and H from one pass of unit vectors u (..., N, 2) and slant ranges r (..., N) (kept as aux)."""
         u, r = unit_vectors(p, s, self.altitudes, self.emitter_altitude)
-        return Linearization(range_differences(r), jacobian_from_units(u), (u, r))
+        return Linearization(range_differences(r), jacobian_from_units(u), self._r, (u, r))
 
-    def noise_cov(self) -> np.ndarray:
-        """R (N-1, N-1) [m^2]."""
+    def noise_cov(self, p: np.ndarray | None = None, s: np.ndarray | None = None) -> np.ndarray:
+        """R (N-1, N-1) [m^2], the same everywhere (p and s are not needed)."""
         return self._r
 
     def residual(self, z: np.ndarray, h: np.ndarray) -> np.ndarray:
         return z - h
 
-    def position_vjp(self, lin: Linearization, g_jac: np.ndarray) -> np.ndarray:
-        """dF/ds (..., N, 2) [per m] from dF/dH = g_jac (..., N-1, 2) (class doc); entry by entry."""
+    def position_vjp(self, lin: Linearization, g_jac: np.ndarray, g_noise: np.ndarray | None = None) -> np.ndarray:
+        """dF/ds (..., N, 2) [per m] from dF/dH = g_jac (..., N-1, 2) (class doc); entry by entry.
+        R is constant, so dF/dR (g_noise) contributes nothing."""
         u, rng = lin.aux
         c = np.concatenate([-np.sum(g_jac, axis=-2, keepdims=True), g_jac], axis=-2)  # (..., N, 2)
         # G^i c^i = (c^i - u^i (u^i . c^i)) / r^i
@@ -167,8 +172,12 @@ class TdoaModel:
             return self
         return TdoaModel(self.altitudes[idx], self.sigma_toa, self.emitter_altitude, self.c)
 
-    def measure(self, truth: np.ndarray, s: np.ndarray, toa_noise: np.ndarray) -> tuple[np.ndarray, Linearization]:
-        """Range differences z (M, N-1) [m] measured at s (M, N, 2) of an emitter at truth (M, 2) with
-        TOA errors toa_noise (M, N) [s] (`measure`), and the linearization at the truth (for the bound)."""
-        lin = self.linearize(truth, s)
-        return measure(lin.aux[1], toa_noise, self.c), lin
+    def error_std(self, p: np.ndarray | None = None, s: np.ndarray | None = None) -> float:
+        """sigma_toa [s], every UAV's TOA error, the same everywhere."""
+        return self.sigma_toa
+
+    def measure(self, p: np.ndarray, s: np.ndarray, errors: np.ndarray) -> tuple[np.ndarray, Linearization]:
+        """Range differences z (M, N-1) [m] measured at s (M, N, 2) of an emitter at p (M, 2) with
+        TOA errors (M, N) [s] (`measure`), and the linearization at the truth (for the bound)."""
+        lin = self.linearize(p, s)
+        return measure(lin.aux[1], errors, self.c), lin

@@ -83,7 +83,8 @@ def predicted_posterior(p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, m
     p_prior (..., 2, 2) [m^2] is P^- = P_{k-1} + Q; model gives H and R. -> (..., 2, 2).
     Leading axes broadcast, so a grid of candidates can be evaluated at once.
     """
-    return posterior_covariance(p_prior, model.jacobian(p_hat, s), model.noise_cov())
+    lin = model.linearize(p_hat, s)
+    return posterior_covariance(p_prior, lin.jac, lin.noise)
 
 
 def criterion_value(name: str, p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, model: MeasurementModel) -> np.ndarray:
@@ -99,7 +100,7 @@ def criterion_gradient(
     Returns value (M,) and grad (M, N, 2) [criterion units per m] (see module doc).
     """
     lin = model.linearize(p_hat, s)
-    p_post = posterior_covariance(p_prior, lin.jac, model.noise_cov())
+    p_post = posterior_covariance(p_prior, lin.jac, lin.noise)
     value, dj = get_criterion(name)(p_post)
     return value, position_gradient(model, lin, sandwich2(p_post, dj))
 
@@ -116,17 +117,22 @@ def sandwich2(p: np.ndarray, g: np.ndarray) -> np.ndarray:
 def position_gradient(model: MeasurementModel, lin: Linearization, w: np.ndarray) -> np.ndarray:
     """Gradient with respect to every UAV position of a J with dJ/dY = -W (Y = P^-^-1 + H^T R^-1 H).
 
-    lin: the model's linearization at the estimate and the UAV positions (H (..., m, 2));
-    w (..., 2, 2) symmetric. dJ = -<W, dY> = -2 <R^-1 H W, dH>, so dJ/dH = -2 R^-1 H W,
-    and the model's vector-Jacobian product carries it to the positions. -> (..., N, 2).
-    Entry by entry (no matmul on the stacks of small matrices).
+    lin: the model's linearization at the estimate and the UAV positions (H (..., m, 2), R);
+    w (..., 2, 2) symmetric. dJ = -<W, dY> = -2 <R^-1 H W, dH> + <R^-1 H W H^T R^-1, dR>, so
+    dJ/dH = -2 R^-1 H W and dJ/dR = R^-1 H W H^T R^-1 (only needed where R depends on the
+    geometry), and the model's vector-Jacobian product carries them to the positions.
+    -> (..., N, 2). Entry by entry for the constant R (no matmul on stacks of small matrices).
     """
-    h, r = lin.jac, model.noise_cov()
+    h, r = lin.jac, lin.noise
     w00, w01, w11 = w[..., 0, 0, None], w[..., 0, 1, None], w[..., 1, 1, None]
     hx, hy = h[..., 0], h[..., 1]  # (..., m)
     hw = np.stack([hx * w00 + hy * w01, hx * w01 + hy * w11], axis=-1)  # H W
     if r.shape[-1] == 1:
-        bw = hw / r[..., 0, 0]  # R^-1 H W, (..., 1, 2)
+        bw = hw / r[..., 0:1, 0:1]  # R^-1 H W, (..., 1, 2)
     else:
         bw = psd_solve(np.broadcast_to(r, hw.shape[:-2] + r.shape), hw)
-    return model.position_vjp(lin, -2.0 * bw)
+    g_noise = None
+    if not model.constant_noise:
+        g_noise = psd_solve(np.broadcast_to(r, hw.shape[:-2] + r.shape[-2:]),
+                            np.swapaxes(bw @ np.swapaxes(h, -1, -2), -1, -2))  # R^-1 (R^-1 H W H^T)^T  # fmt: skip
+    return model.position_vjp(lin, -2.0 * bw, g_noise)

@@ -246,7 +246,6 @@ def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tupl
     Returns F (M,) and dF/dx (M, H, N).
     """
     fleet, model = ctx.fleet, ctx.model
-    r = model.noise_cov()
     half = np.minimum(fleet.max_turn, np.pi)  # (N,)
     step = fleet.step_length  # (N,)
     psi = state.headings[:, None, :] + np.cumsum(x * half, axis=1)  # (M, H, N)
@@ -254,10 +253,11 @@ def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tupl
     s = state.positions[:, None] + np.cumsum(step[:, None] * np.stack([cos, sin], axis=-1), axis=1)  # (M, H, N, 2)
     lin = model.linearize(state.estimate[:, None, :], s)
     h = lin.jac  # (M, H, m, 2)
+    r = np.broadcast_to(lin.noise, h.shape[:-2] + lin.noise.shape[-2:])  # R at every planned step
     q = ctx.process_noise * np.eye(2)
     p_minus, p_plus = [state.cov_prior], []
     for ell in range(x.shape[1]):
-        p_plus.append(posterior_covariance(p_minus[-1], h[:, ell], r))
+        p_plus.append(posterior_covariance(p_minus[-1], h[:, ell], r[:, ell]))
         p_minus.append(p_plus[-1] + q)
     value, dj = criteria.get_criterion(ctx.criterion)(p_plus[-1])
     f = np.log(value)

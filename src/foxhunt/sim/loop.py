@@ -22,7 +22,7 @@ from foxhunt import estimators
 from foxhunt.linalg import inv2
 from foxhunt.planning import criteria, motion, planners
 from foxhunt.sim import fastloop, metrics
-from foxhunt.sim.problem import Problem, outlier_delays, standard_normals, toa_noise
+from foxhunt.sim.problem import Problem, outlier_delays, standard_normals
 from foxhunt.sim.results import SimResult, Trajectories
 
 NUMBA_SLICE = 8192  # runs per call of the compiled loop
@@ -64,11 +64,10 @@ def simulate(
     world, setup = problem.world, problem.estimation
     m, n, kk = len(run_indices), world.n_uav, world.steps
     model = world.model
-    r_inv = np.linalg.inv(model.noise_cov())
+    r_inv = np.linalg.inv(model.noise_cov(world.truth, world.positions0)) if model.constant_noise else None
 
-    noise = toa_noise(problem, run_indices)
-    if world.outlier_fraction > 0.0:
-        noise = noise + outlier_delays(problem, run_indices)
+    normals = standard_normals(problem, run_indices)  # (M, K, N): the sensors' errors in units of their std
+    late = outlier_delays(problem, run_indices) if world.outlier_fraction > 0.0 else None
     truth = np.broadcast_to(world.truth, (m, 2))
     filt, fparams = estimators.get_estimator(setup.method), setup.params
     gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, m)
@@ -94,11 +93,14 @@ def simulate(
         if tr is not None:  # only recorded, so only computed when kept
             tr.criterion[:, k] = criteria.criterion_value(criterion, cov_prior, est, s, model)
 
-        z, lin_true = model.measure(truth, s, noise[:, k - 1])  # and H at the truth, for J
+        errors = model.error_std(truth, s) * normals[:, k - 1]
+        if late is not None:
+            errors = errors + late[:, k - 1]
+        z, lin_true = model.measure(truth, s, errors)  # and H at the truth, for J
         upd = gate.update(filt, state, z, s, model, fparams)
         state = upd.state
         est, cov = filt.moments(state)
-        info = metrics.information_step(info, lin_true.jac, r_inv)
+        info = metrics.information_step(info, lin_true.jac, np.linalg.inv(lin_true.noise) if r_inv is None else r_inv)
 
         sums.add(k, est, cov, truth, info)
         sums.infeasible += int(step.infeasible.sum())
