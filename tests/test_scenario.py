@@ -246,6 +246,27 @@ BAD = [
     ("negative-process-noise", [(TOP, TOP + "\n[estimator]\nprocess_noise = -1.0\n")], "estimator.process_noise"),
     ("zero-no-fly-radius", [(CONS, CONS + "no_fly = [{ center = [0.0, 0.0], radius = 0.0 }]\n")],
      "constraints.no_fly[1].radius"),
+    # outside the physically sensible ranges (issue 15: each of these crashed a run mid-way)
+    ("tiny-propagation-speed", [(TOP, TOP + "propagation_speed = 1e-300\n")], "propagation_speed"),
+    ("huge-propagation-speed", [(TOP, TOP + "propagation_speed = 1e300\n")], "propagation_speed"),
+    ("tiny-sigma_toa", [("sigma_toa = 1e-8", "sigma_toa = 1e-100")], "measurement.sigma_toa"),
+    ("sigma_toa-1e-14", [("sigma_toa = 1e-8", "sigma_toa = 1e-14")], "measurement.sigma_toa"),
+    ("tiny-std", [(STD, "std = 1e-100")], "prior.std"),
+    ("huge-std", [(STD, "std = 1e160")], "prior.std"),
+    ("std-1e150", [(STD, "std = 1e150")], "prior.std"),
+    ("huge-covariance", [(STD, "covariance = [[1e300, 0.0], [0.0, 1e300]]")], "prior.covariance"),
+    ("huge-uav2-position", [(UAV2_POS, "position = [1e200, 0.0]")], "uav[2].position"),
+    ("huge-emitter-position", [("position = [6000.0, 8000.0]", "position = [6000.0, 1e200]")], "emitter.position"),
+    ("huge-uav2-altitude", [(UAV2_BLOCK, UAV2_BLOCK.replace("altitude = 1000.0", "altitude = 1e200"))], "uav[2].altitude"),
+    ("prior-too-wide-for-the-noise", [("sigma_toa = 1e-8", "sigma_toa = 1e-12"), (STD, "std = 30000.0")], "prior"),
+    ("range-noise-too-small", [(TOP, TOP + "propagation_speed = 343.0\n")], "measurement.sigma_toa"),
+    ("huge-emitter-altitude", [("altitude = 0.0\n", "altitude = 1e200\n")], "emitter.altitude"),
+    ("huge-uav2-speed", [(UAV2_SPEED, "heading = 90.0\nspeed = 1e300\n")], "uav[2].speed"),
+    ("tiny-turn-rate", [("max_turn_rate = 6.0       # deg/s", "max_turn_rate = 1e-300")], "uav[1].max_turn_rate"),
+    ("huge-outlier-delay", [("sigma_toa = 1e-8", "sigma_toa = 1e-8\noutlier_delay = 1e300")],
+     "measurement.outlier_delay"),
+    ("huge-standoff", [("standoff = 1000.0", "standoff = 1e300")], "constraints.standoff"),
+    ("huge-process-noise", [(TOP, TOP + "\n[estimator]\nprocess_noise = 1e300\n")], "estimator.process_noise"),
     # UAV count
     ("one-uav", [(UAV2_BLOCK, "")], "uav"),
     ("no-uav", [(UAV1_BLOCK, ""), (UAV2_BLOCK, "")], "uav"),
@@ -488,3 +509,29 @@ def test_planner_tuning_keys_reach_the_planner_options():
     assert Problem.from_scenario(sc).planner_options == PlannerOptions(grid=21, sweeps=2, horizon=4, iterations=5)
     with pytest.raises(ScenarioError, match=r"planner\.grid: must be odd"):
         sc.with_overrides(planner={"grid": 20})
+
+
+@pytest.mark.parametrize("over", [
+    {"measurement": {"sigma_toa": 1e-11}, "prior": {"std": 2000.0}},  # prior std / range noise 6.7e5
+    {"measurement": {"sigma_toa": 1e-3}},
+    {"prior": {"std": 1e-2}},
+    {"prior": {"std": 1e7}, "measurement": {"sigma_toa": 1e-4}},
+    {"propagation_speed": 343.0, "measurement": {"sigma_toa": 1e-5}, "prior": {"std": 300.0}},  # sound
+    {"uav": "max_turn_rate", "value": 1e-3},
+    {"uav": "speed", "value": 1e3},
+    {"measurement": {"sigma_toa": 1e-8, "outlier_delay": 1.0, "outlier_fraction": 0.1}},
+])  # fmt: skip
+def test_the_edges_of_the_sensible_ranges_run_without_warnings(over):
+    """The bounds are inclusive and a short run at each of them, with every estimator, completes with
+    finite results (pytest turns any RuntimeWarning into an error here)."""
+    import numpy as np
+
+    from foxhunt.sim import Problem, simulate
+
+    sc = load_scenario("default")
+    if "uav" in over:
+        over = {"uav": [{**u.model_dump(), over["uav"]: over["value"]} for u in sc.uav]}
+    for method in ("ekf", "iekf", "ukf", "pf"):
+        case = sc.with_overrides(duration=30.0, estimator={"method": method, "particles": 300}, **over)
+        tr = simulate(Problem.from_scenario(case), "gradient", "D", [0, 1]).trajectories
+        assert np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.cov)) and np.all(np.isfinite(tr.positions))

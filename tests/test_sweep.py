@@ -208,7 +208,7 @@ BAD = [
     ("empty grid", "runs = 3\n[grid]\n", "grid: must have at least 1 item"),
     ("no grid", "runs = 3\n", "grid: missing required key"),
     ("bad value", SWEEP.replace("[1e-8, 3e-8]", "[1e-8, -1.0]"),
-     'grid."measurement.sigma_toa" = -1.0: measurement.sigma_toa: Input should be greater than 0'),
+     'grid."measurement.sigma_toa" = -1.0: measurement.sigma_toa: Input should be greater than or equal to 1e-12'),
     ("wrong type", SWEEP.replace("[1e-8, 3e-8]", '["fast"]'), "measurement.sigma_toa: Input should be a valid number"),
     ("unknown planner", SWEEP.replace('"straight"]', '"zigzag"]'), "planner.method: unknown planner"),
     ("no such UAV", SWEEP + '"uav[3].speed" = [30.0]\n', 'grid."uav[3].speed" = 30.0: uav[3]: there are only 2'),

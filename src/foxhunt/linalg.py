@@ -25,6 +25,30 @@ def psd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.solve(s, b)
 
 
+def cholesky_psd(a: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factors of symmetric positive semi-definite matrices a (..., n, n).
+
+    np.linalg.cholesky where it succeeds (bit for bit); a matrix it rejects (singular or, by
+    rounding, slightly indefinite: e.g. a particle cloud collapsed onto a line or a point)
+    is factored as a + eps I instead, eps = 1e-12 trace(a) (or 1e-300), so a degenerate
+    cloud keeps a finite factor of its own size rather than stopping the run.
+    """
+    try:
+        return np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        pass
+    flat = a.reshape(-1, *a.shape[-2:])
+    out = np.empty_like(flat)
+    eye = np.eye(a.shape[-1])
+    for i, m in enumerate(flat):
+        try:
+            out[i] = np.linalg.cholesky(m)
+        except np.linalg.LinAlgError:
+            eps = max(1e-12 * float(np.trace(m)), 1e-300)
+            out[i] = np.linalg.cholesky(symmetrize(m) + eps * eye)
+    return out.reshape(a.shape)
+
+
 def sym2(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
     """The symmetric 2x2 matrices [[xx, xy], [xy, yy]] from their entries (...) -> (..., 2, 2)."""
     xx, xy, yy = np.broadcast_arrays(xx, xy, yy)

@@ -52,10 +52,28 @@ def _exactly_two(what: str):
     return BeforeValidator(check)
 
 
-Vec2 = Annotated[list[float], _exactly_two("two numbers [x, y]")]
-Mat2 = Annotated[list[Vec2], _exactly_two("two rows [[.., ..], [.., ..]]")]
+# Physically sensible ranges: beyond them the numbers mean a typo (or a unit slip), and the
+# numerics would overflow or lose every digit long before the model stops making sense.
+MAX_DISTANCE = 1e7  # m: positions, distances and standard deviations (a quarter of the Earth's circumference)
+MAX_ALTITUDE = 1e5  # m: altitudes above (or below) the origin
+SIGMA_TOA_RANGE = (1e-12, 1e-3)  # s: 0.3 mm to 300 km of range noise
+PROPAGATION_SPEED_RANGE = (1.0, 1e9)  # m/s: sound in water or air to beyond light in vacuum
+MAX_SPEED = 1e3  # m/s: UAV speed
+MIN_TURN_RATE = 1e-3  # deg/s: a turn radius of 2 300 km at 40 m/s
+MIN_STD = 1e-2  # m: prior standard deviation (and sqrt of a covariance eigenvalue)
+MAX_DELAY = 1.0  # s: outlier delay (300 000 km of excess path)
+MAX_PROCESS_NOISE = MAX_DISTANCE**2  # m^2 per step
+MIN_RANGE_NOISE = 1e-4  # m: c sigma_toa; below it the rounding of 10 km ranges is no longer small beside it
+MAX_PRIOR_TO_NOISE = 1e6  # prior std / (c sigma_toa): a larger contraction breaks the filters in double precision
+
+Coord = Annotated[float, Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
+Vec2 = Annotated[list[Coord], _exactly_two("two numbers [x, y]")]
+Mat2 = Annotated[list[Annotated[list[float], _exactly_two("two numbers [x, y]")]], _exactly_two("two rows [[.., ..], [.., ..]]")]
 PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
+Distance = Annotated[float, Field(ge=0, le=MAX_DISTANCE)]
+PosDistance = Annotated[float, Field(gt=0, le=MAX_DISTANCE)]
+Altitude = Annotated[float, Field(ge=-MAX_ALTITUDE, le=MAX_ALTITUDE)]
 
 
 class StrictModel(BaseModel):
@@ -79,7 +97,7 @@ class Origin(StrictModel):
 
     latitude: Annotated[float, Field(ge=-90, le=90)]  # deg
     longitude: Annotated[float, Field(ge=-180, le=180)]  # deg
-    altitude: float = 0.0  # m above the WGS-84 ellipsoid
+    altitude: Altitude = 0.0  # m above the WGS-84 ellipsoid
 
     def frame(self) -> geodesy.Origin:
         return geodesy.Origin(self.latitude, self.longitude, self.altitude)
@@ -87,14 +105,14 @@ class Origin(StrictModel):
 
 class Emitter(StrictModel):
     position: Vec2  # m, the truth
-    altitude: float = 0.0  # m
+    altitude: Altitude = 0.0  # m
     latlon: LatLon | None = None  # deg, instead of position (needs [origin])
 
 
 class Prior(StrictModel):
     mean: Vec2  # m
     latlon: LatLon | None = None  # deg, instead of mean (needs [origin])
-    std: PosFloat | None = None  # m, covariance std^2 I
+    std: Annotated[float, Field(ge=MIN_STD, le=MAX_DISTANCE)] | None = None  # m, covariance std^2 I
     covariance: Mat2 | None = None  # m^2
 
     @model_validator(mode="after")
@@ -105,8 +123,11 @@ class Prior(StrictModel):
             c = np.array(self.covariance)
             if c[0, 1] != c[1, 0]:
                 raise ValueError("covariance: must be symmetric")
-            if not (c[0, 0] > 0 and np.linalg.det(c) > 0):
+            lam = np.linalg.eigvalsh(c)  # no det: it overflows for entries near 1e300
+            if not lam[0] > 0:
                 raise ValueError("covariance: must be positive definite")
+            if not (lam[0] >= MIN_STD**2 and lam[-1] <= MAX_DISTANCE**2):
+                raise ValueError(f"covariance: eigenvalues must lie in [{MIN_STD**2:g}, {MAX_DISTANCE**2:g}] m^2, got {lam[0]:g}, {lam[-1]:g}")
         return self
 
     def matrix(self) -> np.ndarray:
@@ -117,33 +138,33 @@ class Prior(StrictModel):
 
 
 class Measurement(StrictModel):
-    sigma_toa: PosFloat  # s
+    sigma_toa: Annotated[float, Field(ge=SIGMA_TOA_RANGE[0], le=SIGMA_TOA_RANGE[1])]  # s
     # Outliers (multipath / NLOS): each TOA is independently late by outlier_delay with
     # probability outlier_fraction (drawn from run m's stream SeedSequence(seed, spawn_key=(m, 2))).
     outlier_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
-    outlier_delay: NonNegFloat = 0.0  # s; 300 m of excess path is 300 / c = 1.0007e-6 s
+    outlier_delay: Annotated[float, Field(ge=0, le=MAX_DELAY)] = 0.0  # s; 300 m of excess path is 300 / c = 1.0007e-6 s
 
 
 class Uav(StrictModel):
     position: Vec2  # m
-    altitude: float = 0.0  # m
+    altitude: Altitude = 0.0  # m
     latlon: LatLon | None = None  # deg, instead of position (needs [origin])
     heading: float = 90.0  # deg, counter-clockwise from east
-    speed: PosFloat = 40.0  # m/s
-    max_turn_rate: Annotated[float, Field(gt=0, le=360)] = 6.0  # deg/s
+    speed: Annotated[float, Field(gt=0, le=MAX_SPEED)] = 40.0  # m/s
+    max_turn_rate: Annotated[float, Field(ge=MIN_TURN_RATE, le=360)] = 6.0  # deg/s
 
 
 class NoFly(StrictModel):
     center: Vec2  # m
-    radius: PosFloat  # m
+    radius: PosDistance  # m
 
 
 class ConstraintsCfg(StrictModel):
-    standoff: NonNegFloat | None = None  # m
-    min_separation: NonNegFloat | None = None  # m
-    max_separation: PosFloat | None = None  # m
+    standoff: Distance | None = None  # m
+    min_separation: Distance | None = None  # m
+    max_separation: PosDistance | None = None  # m
     no_fly: list[NoFly] = []
-    area: Mat2 | None = None  # [[xmin, ymin], [xmax, ymax]] m
+    area: Annotated[list[Vec2], _exactly_two("two rows [[.., ..], [.., ..]]")] | None = None  # [[xmin, ymin], [xmax, ymax]] m
 
     @model_validator(mode="after")
     def _consistent(self) -> "ConstraintsCfg":
@@ -193,7 +214,7 @@ class _EstimatorCommon(StrictModel):
     parameter classes (`EstimatorCfg` below), which are the one place of their defaults and bounds."""
 
     method: str = "ekf"  # a name in foxhunt.estimators.ESTIMATORS
-    process_noise: NonNegFloat = 0.0  # m^2 per step: Q = process_noise * I
+    process_noise: Annotated[float, Field(ge=0, le=MAX_PROCESS_NOISE)] = 0.0  # m^2 per step: Q = process_noise * I
     # chi-square gate on the normalized innovation squared: a run-step whose NIS exceeds
     # chi2.ppf(gate, N-1) is rejected (no update); absent = no gate
     gate: Annotated[float, Field(gt=0, lt=1)] | None = None
@@ -238,7 +259,7 @@ class Scenario(StrictModel):
     duration: PosFloat  # s
     dt: PosFloat  # s
     seed: Annotated[int, Field(ge=0)] = 0
-    propagation_speed: PosFloat = SPEED_OF_LIGHT  # m/s
+    propagation_speed: Annotated[float, Field(ge=PROPAGATION_SPEED_RANGE[0], le=PROPAGATION_SPEED_RANGE[1])] = SPEED_OF_LIGHT  # m/s
     emitter: Emitter
     prior: Prior
     measurement: Measurement
@@ -271,6 +292,18 @@ class Scenario(StrictModel):
             raise ValueError(f"duration: more than {MAX_STEPS} steps of dt")
         if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
             raise ValueError("duration: must be a whole positive multiple of dt")
+        return self
+
+    @model_validator(mode="after")
+    def _resolvable(self) -> "Scenario":
+        noise = self.propagation_speed * self.measurement.sigma_toa  # m, range noise per TOA
+        if noise < MIN_RANGE_NOISE:
+            raise ValueError(f"measurement.sigma_toa: the range noise propagation_speed x sigma_toa is {noise:g} m, "
+                             f"below {MIN_RANGE_NOISE:g} m")  # fmt: skip
+        widest = math.sqrt(float(np.linalg.eigvalsh(self.prior.matrix())[-1]))
+        if widest > MAX_PRIOR_TO_NOISE * noise:
+            raise ValueError(f"prior: {widest:g} m wide is more than {MAX_PRIOR_TO_NOISE:g} times the range noise "
+                             f"propagation_speed x sigma_toa = {noise:g} m")  # fmt: skip
         return self
 
     @property
@@ -392,6 +425,11 @@ def _format_loc(loc: tuple) -> str:
     return out
 
 
+_BOUND_WORDS = {"greater_than": "greater than", "greater_than_equal": "greater than or equal to",
+                "less_than": "less than", "less_than_equal": "less than or equal to"}
+_BOUND_KEYS = {"greater_than": "gt", "greater_than_equal": "ge", "less_than": "lt", "less_than_equal": "le"}
+
+
 def format_error(err: Mapping[str, Any]) -> str:
     """One pydantic error as one line, `key.path: message (got value)`, as scenario and sweep errors print it."""
     loc = _format_loc(err["loc"])
@@ -409,6 +447,8 @@ def format_error(err: Mapping[str, Any]) -> str:
         n = ctx["min_length"] if kind == "too_short" else ctx["max_length"]
         bound = f"at least {n}" if kind == "too_short" else f"at most {n}"
         msg, show_input = f"must have {bound} item{'' if n == 1 else 's'}, got {ctx['actual_length']}", False
+    elif kind in _BOUND_WORDS and isinstance(ctx.get(_BOUND_KEYS[kind]), (int, float)):
+        msg = f"Input should be {_BOUND_WORDS[kind]} {ctx[_BOUND_KEYS[kind]]:g}"  # 1e-12, not 0.000000000001
     elif kind == "extra_forbidden":
         msg, show_input = "unknown key", False
     elif kind == "missing":

@@ -24,7 +24,7 @@ from pydantic import Field
 
 from foxhunt import streams
 from foxhunt.estimators.base import EstimatorParams, Update, register_estimator
-from foxhunt.linalg import symmetrize
+from foxhunt.linalg import cholesky_psd, symmetrize
 from foxhunt.models.base import MeasurementModel
 
 
@@ -186,7 +186,7 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
         if res.size == 0:
             continue
         mu, sigma = particle_moments(particles[res], log_w[res])
-        chol = np.linalg.cholesky(sigma)
+        chol = cholesky_psd(sigma)  # a collapsed cloud (one surviving particle) is singular
         moved = np.empty((res.size, p, 2))
         for j, mm in enumerate(res):
             g = state.rngs[mm]
