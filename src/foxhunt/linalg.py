@@ -2,12 +2,16 @@
 
 Every function works on stacks of matrices: the leading axes are batch axes
 (Monte Carlo runs first), the last two are the matrix. Each formula lives here
-once; the rest of the package calls these.
+once; the rest of the package calls these. The closed forms for 2x2 matrices
+work on their entries in foxhunt.scalar2, which the compiled loop (sim.fastloop)
+shares.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from foxhunt import scalar2
 
 
 def symmetrize(a: np.ndarray) -> np.ndarray:
@@ -61,23 +65,10 @@ def _joseph_update_matmul(p, k, h, r):
 
 
 def _joseph_update_2x1(p, k, h, r):
-    """joseph_update for P (..., 2, 2), K (..., 2, 1), H (..., 1, 2), R (..., 1, 1).
-
-    A = I - K H = [[1 - k0 h0, -k0 h1], [-k1 h0, 1 - k1 h1]];  P+ = A P A^T + r K K^T,
-    with the off-diagonal the mean of (A P A^T)_01 and (A P A^T)_10 (symmetrized).
-    """
-    a, b, d = p[..., 0, 0], p[..., 0, 1], p[..., 1, 1]
-    k0, k1 = k[..., 0, 0], k[..., 1, 0]
-    h0, h1 = h[..., 0, 0], h[..., 0, 1]
-    rr = r[..., 0, 0]
-    a00, a01, a10, a11 = 1.0 - k0 * h0, -k0 * h1, -k1 * h0, 1.0 - k1 * h1
-    ap00, ap01 = a00 * a + a01 * b, a00 * b + a01 * d  # rows of A P
-    ap10, ap11 = a10 * a + a11 * b, a10 * b + a11 * d
-    rk0, rk1 = rr * k0, rr * k1
-    xx = ap00 * a00 + ap01 * a01 + rk0 * k0
-    xy = 0.5 * ((ap00 * a10 + ap01 * a11) + (ap10 * a00 + ap11 * a01)) + rk0 * k1
-    yy = ap10 * a10 + ap11 * a11 + rk1 * k1
-    return sym2(xx, xy, yy)
+    """joseph_update for P (..., 2, 2), K (..., 2, 1), H (..., 1, 2), R (..., 1, 1): scalar2.joseph_2x1
+    on the stacks of entries."""
+    return sym2(*scalar2.joseph_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], k[..., 0, 0], k[..., 1, 0],
+                                    h[..., 0, 0], h[..., 0, 1], r[..., 0, 0]))
 
 
 def posterior_covariance(p: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -100,17 +91,14 @@ def _posterior_covariance_matmul(p, h, r):
 
 
 def _posterior_covariance_2x1(p, h, r):
-    a, b, d = p[..., 0, 0], p[..., 0, 1], p[..., 1, 1]
-    h0, h1 = h[..., 0, 0], h[..., 0, 1]
-    g0, g1 = a * h0 + b * h1, b * h0 + d * h1  # P h^T
-    s = h0 * g0 + h1 * g1 + r[..., 0, 0]
-    q0, q1 = g0 / s, g1 / s
-    return sym2(a - g0 * q0, b - 0.5 * (g0 * q1 + g1 * q0), d - g1 * q1)
+    """posterior_covariance for P (..., 2, 2), H (..., 1, 2), R (..., 1, 1): scalar2.posterior_2x1."""
+    return sym2(*scalar2.posterior_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], h[..., 0, 0], h[..., 0, 1],
+                                       r[..., 0, 0]))
 
 
 def det2(a: np.ndarray) -> np.ndarray:
     """Determinant of 2x2 matrices; a (..., 2, 2) -> (...)."""
-    return a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+    return scalar2.det2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1])
 
 
 def inv2(a: np.ndarray) -> np.ndarray:
@@ -126,7 +114,7 @@ def inv2(a: np.ndarray) -> np.ndarray:
 
 def trace_inv2(a: np.ndarray) -> np.ndarray:
     """trace(A^-1) = (a00 + a11) / det A of 2x2 matrices; a (..., 2, 2) -> (...)."""
-    return (a[..., 0, 0] + a[..., 1, 1]) / det2(a)
+    return scalar2.trace_inv2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1])
 
 
 def quad_inv2(a: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -134,9 +122,7 @@ def quad_inv2(a: np.ndarray, e: np.ndarray) -> np.ndarray:
 
     With A = [[p, q], [q, r]]: (r e0^2 - 2 q e0 e1 + p e1^2) / det A.
     """
-    e0, e1 = e[..., 0], e[..., 1]
-    num = a[..., 1, 1] * e0 * e0 - 2.0 * a[..., 0, 1] * e0 * e1 + a[..., 0, 0] * e1 * e1
-    return num / det2(a)
+    return scalar2.quad_inv2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1], e[..., 0], e[..., 1])
 
 
 def trace(a: np.ndarray) -> np.ndarray:
@@ -155,9 +141,7 @@ def eig2_max(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     eigenvalues coincide every direction is an eigenvector; (1, 0) is returned.
     """
     p, q, r = a[..., 0, 0], a[..., 0, 1], a[..., 1, 1]
-    half = 0.5 * (p - r)
-    rad = np.hypot(half, q)
-    lam = 0.5 * (p + r) + rad
+    lam, half = scalar2.eig2_max_value(p, q, r)
     # For p >= r use (lam - r, q): its first entry is >= rad, so no cancellation.
     v1 = np.stack([lam - r, q], axis=-1)
     v2 = np.stack([q, lam - p], axis=-1)

@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from foxhunt import scalar2
 from foxhunt.linalg import inv2, joseph_update, psd_solve, symmetrize
 from foxhunt.models import tdoa
 
@@ -71,13 +72,11 @@ def ekf_update(
 
 def _gain_2x1(cov: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """K (M, 2, 1) and S (M, 1, 1) for one measurement (N = 2): g = P h^T, S = h g + r, K = g / S."""
-    a, b, d = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
-    h0, h1 = h[..., 0, 0], h[..., 0, 1]
-    g0, g1 = a * h0 + b * h1, b * h0 + d * h1
-    s = h0 * g0 + h1 * g1 + r[..., 0, 0]
+    k0, k1, s = scalar2.gain_2x1(cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1], h[..., 0, 0], h[..., 0, 1],
+                                 r[..., 0, 0])
     gain = np.empty(s.shape + (2, 1))
-    gain[..., 0, 0] = g0 / s
-    gain[..., 1, 0] = g1 / s
+    gain[..., 0, 0] = k0
+    gain[..., 1, 0] = k1
     return gain, s[..., None, None]
 
 

@@ -20,6 +20,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from foxhunt import scalar2
 from foxhunt.linalg import (
     det2,
     eig2_max,
@@ -107,11 +108,8 @@ def criterion_gradient(
     p_post = posterior_covariance(p_prior, h, r)
     value, dj = get_criterion(name)(p_post)
     # W = P+ (dJ/dP+) P+ entry by entry (both symmetric 2x2)
-    a, b, d = p_post[..., 0, 0], p_post[..., 0, 1], p_post[..., 1, 1]
-    d00, d01, d11 = dj[..., 0, 0], dj[..., 0, 1], dj[..., 1, 1]
-    pd00, pd01 = a * d00 + b * d01, a * d01 + b * d11  # rows of P+ dJ
-    pd10, pd11 = b * d00 + d * d01, b * d01 + d * d11
-    w = sym2(pd00 * a + pd01 * b, pd00 * b + pd01 * d, pd10 * b + pd11 * d)
+    w = sym2(*scalar2.sandwich2(p_post[..., 0, 0], p_post[..., 0, 1], p_post[..., 1, 1],
+                                dj[..., 0, 0], dj[..., 0, 1], dj[..., 1, 1]))
     return value, position_gradient(u, rng, h, w, r)
 
 
@@ -124,14 +122,11 @@ def position_gradient(u: np.ndarray, rng: np.ndarray, h: np.ndarray, w: np.ndarr
     Entry by entry (no matmul on the stacks of small matrices).
     """
     w00, w01, w11 = w[..., 0, 0, None], w[..., 0, 1, None], w[..., 1, 1, None]
-    hx, hy = h[..., 0], h[..., 1]  # (..., N-1)
-    hw = np.stack([hx * w00 + hy * w01, hx * w01 + hy * w11], axis=-1)  # H W
+    hw = np.stack(scalar2.sym_matvec2(w00, w01, w11, h[..., 0], h[..., 1]), axis=-1)  # H W, rows (..., N-1)
     if r.shape[-1] == 1:
         bw = hw / r[..., 0, 0]  # R^-1 H W, (..., 1, 2)
     else:
         bw = psd_solve(np.broadcast_to(r, hw.shape[:-2] + r.shape), hw)
     c = np.concatenate([np.sum(bw, axis=-2, keepdims=True), -bw], axis=-2)  # (..., N, 2)
-    # G^i c^i = (c^i - u^i (u^i . c^i)) / r^i
-    ux, uy, cx, cy = u[..., 0], u[..., 1], c[..., 0], c[..., 1]
-    uc = ux * cx + uy * cy
-    return 2.0 * np.stack([(cx - ux * uc) / rng, (cy - uy * uc) / rng], axis=-1)
+    # 2 G^i c^i = 2 (c^i - u^i (u^i . c^i)) / r^i
+    return np.stack(scalar2.los_gradient(u[..., 0], u[..., 1], rng, c[..., 0], c[..., 1]), axis=-1)
