@@ -2,18 +2,29 @@
 
 Metric sums over the same runs must agree to 1e-9 relative (the per-run numbers
 differ only by the rounding of libm against numpy's sin/cos/atan2, and the
-order of the sums over runs). Skipped only when numba is not installed; the
-`test` extra installs it.
+order of the sums over runs). Per run, on an asymmetric problem in variants
+where each constraint binds, the compiled values agree with numpy's to 1e-9 step
+by step until the step where numpy needed its feasible-heading search, where the
+compiled loop must hand the run back; swapping any two same-typed fields of the
+kernel's inputs breaks that or the check of its constraint margins. Every
+Problem field must be classified in fastloop.PROBLEM_FIELDS. Skipped only when
+numba is not installed; the `test` extra installs it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import itertools
+import types
+import typing
+
 import numpy as np
 import pytest
 
-from foxhunt import scenario, sim
-from foxhunt.planning import motion
-from foxhunt.sim import fastloop
+from foxhunt import estimators, scenario, sim
+from foxhunt.planning import motion, planners
+from foxhunt.sim import fastloop, metrics
 
 pytest.importorskip("numba")
 
@@ -175,3 +186,322 @@ def test_compiled_binning_gives_the_exact_sums_of_from_values():
     untouched = metrics.MetricSums.zeros(real.shape[1] - 1)
     assert not fastloop.add_values_to(untouched, bad)
     assert untouched.exact.exact == metrics.MetricSums.zeros(real.shape[1] - 1).exact.exact
+
+
+# ------------------------------------------------------------------ which Problem fields the kernel uses
+
+
+def dataclass_leaf_paths(cls: type, prefix: str = "") -> list[str]:
+    """Dotted paths of the fields of dataclass cls, nested dataclasses (also in a union, e.g.
+    `Params | None`) replaced by their own fields."""
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        members = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, types.UnionType) else (hint,)
+        nested = [t for t in members if dataclasses.is_dataclass(t)]
+        if nested:
+            for t in nested:
+                out += [p for p in dataclass_leaf_paths(t, f"{prefix}{f.name}.") if p not in out]
+        else:
+            out.append(prefix + f.name)
+    return out
+
+
+def test_every_problem_field_is_classified_for_the_kernel():
+    fields = dataclass_leaf_paths(sim.Problem)
+    assert "fleet.speed" in fields and "estimator_params.particles" in fields  # the recursion works
+    missing = [p for p in fields if p not in fastloop.PROBLEM_FIELDS]
+    assert not missing, (
+        f"Problem field(s) {missing} are not in fastloop.PROBLEM_FIELDS. Decide for each what the compiled "
+        "loop does with it and add it to the table: READ (kernel_inputs passes it to the kernel), REFUSED "
+        "with the one value the kernel implements (supports() is False for any other, so simulate runs "
+        "numpy), or IRRELEVANT (say why nothing the kernel supports depends on it)."
+    )
+    stale = [p for p in fastloop.PROBLEM_FIELDS if p not in fields]
+    assert not stale, f"fastloop.PROBLEM_FIELDS names {stale}, which are no Problem fields (any more): remove them"
+    assert {u.kind for u in fastloop.PROBLEM_FIELDS.values()} <= {fastloop.READ, fastloop.REFUSED, fastloop.IRRELEVANT}
+
+
+def _other(value):
+    """Another value of the same kind (the perturbation below)."""
+    if value is None:
+        return 0.5
+    if isinstance(value, (bool, np.bool_)):
+        return not value
+    if isinstance(value, (int, np.integer)):
+        return value + 1
+    if isinstance(value, (float, np.floating)):
+        return 1.5 * value + 1.0
+    if isinstance(value, np.ndarray):
+        return 1.25 * value + 1.0
+    if isinstance(value, str):
+        return value + "_other"
+    raise TypeError(f"test_field_classification_is_honest: no other value for {type(value)}; add one to _other")
+
+
+def _replaced(obj, path: str, value):
+    """obj (a frozen dataclass) with the field at dotted path replaced."""
+    head, _, rest = path.partition(".")
+    return dataclasses.replace(obj, **{head: _replaced(getattr(obj, head), rest, value) if rest else value})
+
+
+def _leaves(inputs) -> list[np.ndarray]:
+    return [np.asarray(v) for part in inputs for v in part]
+
+
+def test_field_classification_is_honest():
+    """Changing a READ field changes the kernel inputs; an IRRELEVANT one changes neither them nor
+    supports(); a REFUSED one makes supports() False."""
+    pr = asym_problem()  # every field set, no constraint off
+    base = _leaves(fastloop.kernel_inputs(pr, "E", motion.FEASIBILITY_TOL))
+    assert fastloop.supports(pr, "gradient", "E", False)
+    for path, use in fastloop.PROBLEM_FIELDS.items():
+        other = _replaced(pr, path, _other(fastloop.field_value(pr, path)))
+        if use.kind == fastloop.REFUSED:
+            assert not fastloop.supports(other, "gradient", "E", False), path
+            continue
+        assert fastloop.supports(other, "gradient", "E", False), path
+        same = all(np.array_equal(a, b) for a, b in
+                   zip(base, _leaves(fastloop.kernel_inputs(other, "E", motion.FEASIBILITY_TOL))))  # fmt: skip
+        assert same == (use.kind == fastloop.IRRELEVANT), f"{path} is {use.kind}, but the kernel inputs " + (
+            "do not depend on it" if same else "change with it")
+
+
+# ------------------------------------------------------------------ the kernel against numpy, field by field
+# An asymmetric problem (every field distinct: two UAVs with different speeds, turn rates,
+# altitudes, headings; an emitter altitude, process noise, a correlated prior, dt = 2 s; every
+# constraint on) in variants where different constraints bind, for different runs at different
+# steps. The compiled runs must equal numpy's step by step until the step where numpy needed
+# its feasible-heading search, and be handed back exactly there (NaN from there on). The
+# kernel's margin functions must equal motion's on waypoints all over the constraints. Then
+# every swap of two same-typed fields of KernelInputs (or of two entries of one) breaks one of
+# these checks (test_swapped_kernel_inputs_are_caught).
+
+ASYM = {
+    "duration": 100.0, "dt": 2.0,
+    "emitter": {"position": [6000.0, 8000.0], "altitude": 150.0},
+    "prior": {"mean": [4000.0, 6500.0], "covariance": [[4e6, 1e6], [1e6, 9e6]]},
+    "estimator": {"method": "ekf", "process_noise": 4.0},
+    "measurement": {"sigma_toa": 2e-8},
+    "uav": [{"position": [4000.0, 3000.0], "altitude": 1000.0, "heading": 90.0, "speed": 40.0, "max_turn_rate": 6.0},
+            {"position": [2500.0, -300.0], "altitude": 700.0, "heading": 60.0, "speed": 55.0, "max_turn_rate": 4.0}],
+    "constraints": {"standoff": 1000.0, "min_separation": 400.0, "max_separation": 12000.0,
+                    "no_fly": [{"center": [-3000.0, 1500.0], "radius": 500.0}, {"center": [-4000.0, 9000.0], "radius": 700.0}],
+                    "area": [[-8000.0, -6000.0], [15000.0, 16000.0]]},
+}  # fmt: skip
+
+
+def asym_problem(constraints=None, uav=None, **top):
+    cfg = {**BASE, **ASYM, **top}
+    cfg["constraints"] = {**ASYM["constraints"], **(constraints or {})}
+    if uav is not None:
+        cfg["uav"] = [{**u, **o} for u, o in zip(ASYM["uav"], uav)]
+    return sim.Problem.from_scenario(scenario.validate_scenario(cfg))
+
+
+VARIANTS = {  # name: (criterion, asym_problem arguments); each binds the constraint it is named after
+    "standoff": ("E", {}),
+    "min_separation": ("D", {"constraints": {"standoff": 100.0, "min_separation": 3000.0}}),
+    "max_separation": ("A", {"constraints": {"standoff": 100.0, "max_separation": 5000.0}}),
+    "no_fly": ("D", {"constraints": {"standoff": 100.0, "no_fly": [{"center": [5350.0, 5420.0], "radius": 500.0},
+                                                                 {"center": [3390.0, 1650.0], "radius": 400.0}]}}),
+    "area": ("E", {"constraints": {"standoff": 100.0, "area": [[810.0, -6000.0], [5340.0, 5820.0]]}}),
+    "full_turn": ("A", {"uav": [{}, {"max_turn_rate": 120.0}]}),  # UAV 2 turns any way in one step
+}
+RUNS = np.arange(24)
+
+
+def numpy_reference(pr, criterion, runs):
+    """The numpy path's per-run metric values (4, K+1, M) and, per run, the first step whose
+    clamped desired waypoints violate a constraint (where the compiled loop hands it back),
+    K + 1 if none."""
+    tr = sim.simulate(pr, "gradient", criterion, runs).trajectories
+    truth = np.broadcast_to(pr.truth, (len(runs), 2))
+    values = np.stack([np.stack([metrics.squared_error(tr.est[:, k], truth), tr.bound[:, k] ** 2,
+                                 metrics.nees(tr.est[:, k], tr.cov[:, k], truth),
+                                 np.sqrt(tr.cov[:, k, 0, 0] + tr.cov[:, k, 1, 1])]) for k in range(pr.steps + 1)], axis=1)
+    ctx = sim.simulation.plan_context(pr, criterion, tr.headings[:, 0])
+    first = np.full(len(runs), pr.steps + 1)
+    for k in range(pr.steps, 0, -1):
+        prior = planners.PlanState(k, tr.est[:, k - 1], estimators.ekf_predict(tr.cov[:, k - 1], pr.process_noise),
+                                   tr.positions[:, k - 1], tr.headings[:, k - 1])
+        target = motion.clamp_heading(planners.gradient(prior, ctx), prior.headings, pr.fleet.max_turn)
+        cos_t, sin_t = np.cos(target), np.sin(target)
+        wp = motion._advance_cs(prior.positions, cos_t, sin_t, pr.fleet.step_length)
+        ok = np.all(motion._all_margins(wp, cos_t, sin_t, prior.estimate, pr.fleet, pr.constraints)
+                    >= -motion.FEASIBILITY_TOL, axis=-1)  # fmt: skip
+        first[~ok] = k
+    return values, first
+
+
+@functools.cache
+def references():
+    """Per variant: (criterion, problem, the standard normals, numpy_reference)."""
+    out = {}
+    for name, (criterion, kw) in VARIANTS.items():
+        pr = asym_problem(**kw)
+        out[name] = criterion, pr, sim.standard_normals(pr, RUNS), numpy_reference(pr, criterion, RUNS)
+    return out
+
+
+def loop_mismatches(name, inputs) -> str | None:
+    """What differs between the compiled runs on `inputs` and numpy's for variant `name`, or None."""
+    _, pr, z, (want, first) = references()[name]
+    try:
+        got, failed = fastloop.run_kernel(inputs, z)
+    except (ValueError, ArithmeticError) as exc:  # e.g. a step count that does not fit the draws
+        return f"{name}: {type(exc).__name__}: {exc}"
+    handed_back_at = np.where(np.isnan(got[0]).any(axis=0), np.argmax(np.isnan(got[0]), axis=0), pr.steps + 1)
+    if not (np.array_equal(handed_back_at, first) and np.array_equal(failed, first <= pr.steps)):
+        return f"{name}: handed back at {handed_back_at}, numpy searched first at {first}"
+    for m in range(len(RUNS)):
+        a, b = got[:, : first[m], m], want[:, : first[m], m]
+        if not np.allclose(a, b, rtol=1e-9, atol=0.0):
+            return f"{name}: run {m} differs, max rel {np.max(np.abs(a - b) / np.abs(b)):.2e}"
+    return None
+
+
+def test_compiled_runs_equal_numpy_until_the_step_handed_back():
+    for name in VARIANTS:
+        criterion, pr, _, (_, first) = references()[name]
+        assert 0 < np.sum(first <= pr.steps) < len(RUNS), name  # some runs handed back, some not
+        inputs = fastloop.kernel_inputs(pr, criterion, motion.FEASIBILITY_TOL)
+        assert loop_mismatches(name, inputs) is None
+
+
+@functools.cache
+def margin_samples():
+    """Waypoints of both UAVs (S, 2, 2) [m] with headings (S, 2) [rad] and estimates (S, 2) [m], near the
+    estimate, the no-fly circles and the area walls of asym_problem() and at separations around both
+    bounds, and motion's zone margins (S, 2) and pair margins (S,) there."""
+    pr = asym_problem()
+    cons, fl = pr.constraints, pr.fleet
+    rng = np.random.default_rng(5)
+    (x0, y0), (x1, y1) = cons.area
+    anchors = np.array([*cons.no_fly_centers, [x0, 0.0], [x1, 5000.0], [2000.0, y0], [3000.0, y1], [4000.0, 6500.0]])
+    s = 600
+    est = np.array([4000.0, 6500.0]) + rng.normal(0.0, 1500.0, (s, 2))
+    first = np.where(rng.random((s, 1)) < 0.3, est, anchors[rng.integers(len(anchors), size=s)])
+    first = first + rng.normal(0.0, 900.0, (s, 2))
+    sep = rng.uniform(0.0, 14000.0, s)[:, None] * np.stack([np.cos(a := rng.uniform(0, 2 * np.pi, s)), np.sin(a)], -1)
+    pos = np.stack([first, first + sep], axis=1)
+    heading = rng.uniform(-np.pi, np.pi, (s, 2))
+    zone = np.stack([motion.zone_margin(pos[:, i], heading[:, i], fl.loiter_radius[i], est, cons, fl.loiter_half_turn[i])
+                     for i in range(2)], axis=-1)  # fmt: skip
+    pair = motion.pair_margin(pos[:, 0], pos[:, 1, None, :], cons)
+    return pos, heading, est, zone, pair
+
+
+def kernel_margins(inputs, pos, heading, est):
+    """The compiled zone margins (S, 2) and pair margins (S,) [m] of fastloop on `inputs`."""
+    fastloop._compile()
+    fl, cons = inputs.fleet, inputs.constraints
+    zone = np.array([[fastloop._zone_margin(
+        px=p[i, 0], py=p[i, 1], cos_h=np.cos(h[i]), sin_h=np.sin(h[i]), rad=fl.loiter_radius[i], sin_d=fl.sin_half[i],
+        cos_d=fl.cos_half[i], ex=e[0], ey=e[1], standoff=cons.standoff, nf_c=cons.no_fly_centers, nf_r=cons.no_fly_radii,
+        area=cons.area) for i in range(2)] for p, h, e in zip(pos, heading, est)])  # fmt: skip
+    pair = np.array([fastloop._pair_margin(p[0, 0], p[0, 1], p[1, 0], p[1, 1], min_sep=cons.min_separation,
+                                           max_sep=cons.max_separation) for p in pos])  # fmt: skip
+    return zone, pair
+
+
+def margin_mismatches(inputs) -> str | None:
+    pos, heading, est, zone, pair = margin_samples()
+    got_zone, got_pair = kernel_margins(inputs, pos, heading, est)
+    for name, got, want in (("zone", got_zone, zone), ("pair", got_pair, pair)):
+        if not np.allclose(got, want, rtol=1e-12, atol=1e-9):
+            return f"{name} margins differ by up to {np.max(np.abs(got - want)):.3g} m"
+    return None
+
+
+def test_kernel_margins_equal_motion():
+    pos, _, est, zone, pair = margin_samples()
+    # every constraint is the tightest one for some samples
+    pr = asym_problem()
+    for off in ({"standoff": None}, {"no_fly": [ASYM["constraints"]["no_fly"][1]]},
+                {"no_fly": [ASYM["constraints"]["no_fly"][0]]}, {"area": None}):
+        cons = asym_problem(constraints=off).constraints
+        _, heading, *_ = margin_samples()
+        m = np.stack([motion.zone_margin(pos[:, i], heading[:, i], pr.fleet.loiter_radius[i], est, cons,
+                                         pr.fleet.loiter_half_turn[i]) for i in range(2)], -1)  # fmt: skip
+        assert np.sum(m != zone) > 20, off
+    assert np.sum(pair < -1.0) > 20 and np.all(np.isfinite(pair))
+    assert margin_mismatches(fastloop.kernel_inputs(pr, "E", motion.FEASIBILITY_TOL)) is None
+
+
+def kernel_input_swaps(inputs):
+    """(label, KernelInputs) with two same-typed fields swapped, for every such pair, and with
+    two entries (rows, columns) of one array field swapped, for every such pair."""
+    fields = [(g, f) for g in inputs._fields for f in getattr(inputs, g)._fields]
+
+    def get(g, f):
+        return getattr(getattr(inputs, g), f)
+
+    def put(inp, g, f, v):
+        return inp._replace(**{g: getattr(inp, g)._replace(**{f: v})})
+
+    def kind(v):
+        return (np.ndarray, v.dtype, v.shape) if isinstance(v, np.ndarray) else type(v)
+
+    out = []
+    for (g1, f1), (g2, f2) in itertools.combinations(fields, 2):
+        a, b = get(g1, f1), get(g2, f2)
+        if kind(a) == kind(b):
+            out.append((f"{g1}.{f1} <-> {g2}.{f2}", put(put(inputs, g1, f1, b), g2, f2, a)))
+    for g, f in fields:
+        a = get(g, f)
+        if not isinstance(a, np.ndarray):
+            continue
+        for axis in range(a.ndim):
+            for i, j in itertools.combinations(range(a.shape[axis]), 2):
+                b = a.copy()
+                idx = [slice(None)] * a.ndim
+                idx[axis] = [i, j]
+                b[tuple(idx)] = b[tuple(idx[:axis] + [[j, i]] + idx[axis + 1:])]
+                out.append((f"{g}.{f} entries {i} <-> {j} along axis {axis}", put(inputs, g, f, b)))
+    return out
+
+
+# Swaps no check here can see, and why.
+UNSEEN_SWAPS = {
+    # c (sigma n1 - sigma n2) against sigma (c n1 - c n2): the same to rounding; tests/test_golden.py
+    # pins the bits of the numba metrics, which such a swap changes.
+    "loop.c <-> loop.sigma_toa",
+}
+
+
+def test_swapped_kernel_inputs_are_caught():
+    """Swapping any two same-typed fields of KernelInputs, or two entries of one, makes
+    test_compiled_runs_equal_numpy_until_the_step_handed_back or test_kernel_margins_equal_motion fail."""
+    refs = references()
+    inputs = {name: fastloop.kernel_inputs(pr, c, motion.FEASIBILITY_TOL) for name, (c, pr, *_) in refs.items()}
+    base = fastloop.kernel_inputs(asym_problem(), "E", motion.FEASIBILITY_TOL)
+    swaps = {name: dict(kernel_input_swaps(inp)) for name, inp in inputs.items()}
+    labels = [label for label, _ in kernel_input_swaps(base)]
+    assert len(labels) > 100 and all(list(s) == labels for s in swaps.values())
+    unseen = []
+    for (label, swapped) in kernel_input_swaps(base):
+        seen = margin_mismatches(swapped) is not None or any(
+            loop_mismatches(name, swaps[name][label]) is not None for name in refs)
+        if not seen:
+            unseen.append(label)
+    assert set(unseen) == UNSEEN_SWAPS, f"swaps no check catches: {sorted(set(unseen) - UNSEEN_SWAPS)}"
+
+
+def test_draws_must_fit_the_inputs():
+    pr = problem(duration=20.0)
+    inputs = fastloop.kernel_inputs(pr, "D", motion.FEASIBILITY_TOL)
+    z = sim.standard_normals(pr, np.arange(3))
+    for bad in (z[:, :-1], z[:, :, :1], z[0]):
+        with pytest.raises(ValueError, match="std_normal"):
+            fastloop.run_kernel(inputs, bad)
+
+
+def test_scalar2_is_the_file_the_kernel_cache_is_pinned_to():
+    digest = fastloop.scalar2_digest()
+    assert digest == fastloop.SCALAR2_SHA256, (
+        "foxhunt/scalar2.py changed. numba's on-disk cache of the fastloop kernels, which inline its "
+        "functions, does not see edits of scalar2.py, so fastloop compiles without the cache until the "
+        f'pin is updated: set SCALAR2_SHA256 = "{digest}" in foxhunt/sim/fastloop.py.'
+    )

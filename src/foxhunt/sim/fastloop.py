@@ -10,24 +10,46 @@ the sums do not depend on the thread count or the slicing of the runs.
 
 It is the numpy closed loop (simulation, planners.gradient, criteria,
 estimators.ekf_update, motion.steer, metrics) written out for one run and two
-UAVs, formula by formula in the same order, but for the turn limit, which is
-applied to heading unit vectors instead of angles (no atan2, wrap, cos, sin:
-the same headings up to rounding); tests/test_fastloop.py checks the metrics
-against the numpy path to 1e-9. One thing is not written out: when a
-clamped desired waypoint violates a constraint, the run stops here and is
-handed back (`failed`), and the caller runs it again on the numpy path, whose
-search for the nearest feasible heading then applies.
+UAVs, in the same order, but for the turn limit, which is applied to heading
+unit vectors instead of angles (no atan2, wrap, cos, sin: the same headings up
+to rounding); tests/test_fastloop.py checks it against the numpy path to 1e-9.
+The 2x2 closed forms (gain, Joseph update, posterior covariance, W = P D P, the
+largest eigenvalue, trace J^-1, NEES, the loiter circles and clearances) are not
+copies: the kernel calls foxhunt.scalar2's functions, the ones the numpy path
+calls, compiled. One thing is not written out: when a clamped desired waypoint
+violates a constraint, the run stops here and is handed back (`failed`), and
+the caller runs it again on the numpy path, whose search for the nearest
+feasible heading then applies.
+
+What the kernel reads of a Problem is `kernel_inputs` (a KernelInputs of three
+named tuples, no positional argument lists), and PROBLEM_FIELDS says for every
+Problem field whether the kernel reads it, refuses it (`supports` is False
+unless it has the one value the kernel implements) or does not depend on it;
+tests/test_fastloop.py fails when a Problem field is missing from the table.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib.util
 import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
+from foxhunt import scalar2
+from foxhunt.linalg import inv2
+
 CRITERION_CODES = {"D": 0, "A": 1, "E": 2}
 _compiled = False  # numba is imported, and the kernels below jitted, on first use only (import takes ~0.5 s)
+
+# numba's on-disk cache of the kernels below is keyed on this file only, not on scalar2.py,
+# whose functions they inline; so the cache is used only while scalar2.py is the one pinned
+# here (tests/test_fastloop.py says when to update the pin).
+SCALAR2_SHA256 = "9eb50dedd48323f6357dd4e0f76b15a47cecd03a981bf1b9aff23fcb204d61c3"
 
 
 def available() -> bool:
@@ -35,64 +57,305 @@ def available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
+# ------------------------------------------------------------------ which Problem fields the kernel uses
+
+READ, REFUSED, IRRELEVANT = "read", "refused", "irrelevant"
+
+
+@dataclass(frozen=True)
+class FieldUse:
+    """How the compiled loop treats one Problem field.
+
+    kind READ: kernel_inputs passes it to the kernel (note: into which KernelInputs fields);
+    REFUSED: the kernel implements only `required`, so supports() is False for any other value;
+    IRRELEVANT: no configuration the kernel supports depends on it (note: why).
+    """
+
+    kind: str
+    note: str
+    required: object = None  # REFUSED: the one value the kernel covers
+
+
+def _read(note: str) -> FieldUse:
+    return FieldUse(READ, note)
+
+
+def _refused(required: object, note: str) -> FieldUse:
+    return FieldUse(REFUSED, note, required)
+
+
+def _irrelevant(note: str) -> FieldUse:
+    return FieldUse(IRRELEVANT, note)
+
+
+_NOT_EKF = "tuning of iekf / ukf / pf; the plain EKF (estimator 'ekf', required) has none"
+_NOT_GRADIENT = "options of the search and horizon planners; the kernel runs only 'gradient', which has none"
+
+# Every field of simulation.Problem, nested dataclasses by dotted path. A new field must be
+# added here (tests/test_fastloop.py fails until it is): READ if kernel_inputs passes it on,
+# REFUSED with the value the kernel implements if it cannot, IRRELEVANT if nothing the
+# kernel supports depends on it.
+PROBLEM_FIELDS: dict[str, FieldUse] = {
+    "steps": _read("loop.steps: K (std_normal must be (M, K, 2))"),
+    "dt": _irrelevant("the output times only; the motion uses fleet.dt"),
+    "c": _read("loop.c"),
+    "seed": _irrelevant("the caller draws std_normal with it (simulation.standard_normals)"),
+    "truth": _read("loop.truth"),
+    "emitter_altitude": _read("fleet.dz2"),
+    "prior_mean": _read("loop.prior_mean"),
+    "prior_cov": _read("loop.prior_cov, loop.prior_info"),
+    "process_noise": _read("loop.process_noise"),
+    "sigma_toa": _read("loop.sigma_toa: the TOA noise is sigma_toa std_normal"),
+    "noise_cov": _read("loop.r = R[0, 0] (R is 1x1 for two UAVs)"),
+    "positions0": _read("fleet.positions0"),
+    "headings0": _read("fleet.cos0, fleet.sin0"),
+    "fleet.speed": _read("fleet.step, fleet.loiter_radius; its length N must be 2 (supports)"),
+    "fleet.max_turn_rate": _read("fleet.cos_turn, sin_turn, full_turn, loiter_radius, sin_half, cos_half"),
+    "fleet.altitude": _read("fleet.dz2"),
+    "fleet.dt": _read("fleet.step, cos_turn, sin_turn, full_turn, loiter_radius, sin_half, cos_half"),
+    "constraints.standoff": _read("constraints.standoff"),
+    "constraints.min_separation": _read("constraints.min_separation"),
+    "constraints.max_separation": _read("constraints.max_separation"),
+    "constraints.no_fly_centers": _read("constraints.no_fly_centers"),
+    "constraints.no_fly_radii": _read("constraints.no_fly_radii"),
+    "constraints.area": _read("constraints.area"),
+    "estimator": _refused("ekf", "the kernel's filter is the plain EKF"),
+    "estimator_params.iterations": _irrelevant(_NOT_EKF),
+    "estimator_params.tolerance": _irrelevant(_NOT_EKF),
+    "estimator_params.line_search": _irrelevant(_NOT_EKF),
+    "estimator_params.alpha": _irrelevant(_NOT_EKF),
+    "estimator_params.beta": _irrelevant(_NOT_EKF),
+    "estimator_params.kappa": _irrelevant(_NOT_EKF),
+    "estimator_params.particles": _irrelevant(_NOT_EKF),
+    "estimator_params.ess_threshold": _irrelevant(_NOT_EKF),
+    "gate": _refused(None, "the kernel has no NIS gate"),
+    "gate_patience": _irrelevant("used only by the gate, which is refused"),
+    "outlier_fraction": _refused(0.0, "the kernel draws no outliers"),
+    "outlier_delay": _irrelevant("used only with outlier_fraction > 0, which is refused"),
+    "planner_options.grid": _irrelevant(_NOT_GRADIENT),
+    "planner_options.sweeps": _irrelevant(_NOT_GRADIENT),
+    "planner_options.horizon": _irrelevant(_NOT_GRADIENT),
+    "planner_options.iterations": _irrelevant(_NOT_GRADIENT),
+}
+
+
+def field_value(obj, path: str):
+    """The attribute at a dotted path ("fleet.speed") of obj."""
+    return functools.reduce(getattr, path.split("."), obj)
+
+
+def _is(value, required) -> bool:
+    return value is None if required is None else (value is not None and bool(value == required))
+
+
 def supports(problem, planner: str, criterion: str, keep_trajectories: bool) -> bool:
-    """Does closed_loop cover this configuration (else simulate runs it on numpy)? The plain EKF
-    (no NIS gate, no outliers), the gradient planner with D, A or E, two UAVs, no trajectories."""
-    plain_ekf = problem.estimator == "ekf" and problem.gate is None and problem.outlier_fraction == 0.0
-    return (plain_ekf and planner == "gradient" and criterion in CRITERION_CODES and problem.n_uav == 2
-            and not keep_trajectories)
+    """Does closed_loop cover this configuration (else simulate runs it on numpy)? Every REFUSED
+    field of PROBLEM_FIELDS at its required value (the plain EKF: no NIS gate, no outliers), two
+    UAVs, the gradient planner with D, A or E, no trajectories."""
+    refused_ok = all(_is(field_value(problem, path), use.required)
+                     for path, use in PROBLEM_FIELDS.items() if use.kind == REFUSED)  # fmt: skip
+    return (refused_ok and problem.n_uav == 2 and planner == "gradient" and criterion in CRITERION_CODES
+            and not keep_trajectories)  # fmt: skip
 
 
-def _zone_margin(px, py, cos_h, sin_h, rad, sin_d, cos_d, ex, ey, standoff, nf_c, nf_r, has_area, area):
-    """motion._zone_margin_cs for one waypoint; sin_d, cos_d of the loiter half turn."""
-    sc, cs, cc, ss = sin_h * cos_d, cos_h * sin_d, cos_h * cos_d, sin_h * sin_d
+# ------------------------------------------------------------------ what the kernel reads
+
+
+class FleetInputs(NamedTuple):
+    """The two UAVs; every field is (2,), UAV 1 then UAV 2, but positions0 (2, 2)."""
+
+    positions0: np.ndarray  # s_0 [m]
+    cos0: np.ndarray  # cos psi_0
+    sin0: np.ndarray  # sin psi_0
+    dz2: np.ndarray  # (z^i - z_e)^2 [m^2]
+    step: np.ndarray  # v T [m]
+    cos_turn: np.ndarray  # cos(omega_max T)
+    sin_turn: np.ndarray  # sin(omega_max T)
+    full_turn: np.ndarray  # bool: omega_max T >= pi, every heading is within reach
+    loiter_radius: np.ndarray  # [m] (motion.Fleet.loiter_radius)
+    sin_half: np.ndarray  # sin(Delta / 2) (motion.Fleet.loiter_half_turn)
+    cos_half: np.ndarray  # cos(Delta / 2)
+
+
+class ConstraintInputs(NamedTuple):
+    """motion.Constraints, an absent constraint as the value that never binds."""
+
+    standoff: float  # [m] from the current estimate; 0 = none (as motion: `if cons.standoff`)
+    min_separation: float  # [m]; -inf = none
+    max_separation: float  # [m]; inf = none
+    no_fly_centers: np.ndarray  # (Z, 2) [m]
+    no_fly_radii: np.ndarray  # (Z,) [m]
+    area: np.ndarray  # (4,) xmin, ymin, xmax, ymax [m]; -inf, -inf, inf, inf = none
+    tol: float  # [m]: margins >= -tol count as feasible (motion.FEASIBILITY_TOL)
+
+
+class LoopInputs(NamedTuple):
+    """The filter, the measurements and the criterion."""
+
+    criterion: int  # CRITERION_CODES
+    steps: int  # K
+    truth: np.ndarray  # (2,) [m]
+    prior_mean: np.ndarray  # (2,) [m]
+    prior_cov: np.ndarray  # (3,) P_0 entries 00, 01, 11 [m^2]
+    prior_info: np.ndarray  # (3,) J_0 = P_0^-1 entries 00, 01, 11 [1/m^2]
+    process_noise: float  # q, Q = q I [m^2 per step]
+    r: float  # R, the variance of the range difference [m^2]
+    c: float  # propagation speed [m/s]
+    sigma_toa: float  # [s]
+
+
+class KernelInputs(NamedTuple):
+    """Everything the compiled loop reads but the draws; its three parts go to the kernel as three
+    arguments (numba compiles named tuples of arrays and scalars as they are)."""
+
+    fleet: FleetInputs
+    constraints: ConstraintInputs
+    loop: LoopInputs
+
+
+def _f64(x) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
+def kernel_inputs(problem, criterion: str, tol: float) -> KernelInputs:
+    """The KernelInputs of a Problem (two UAVs) for criterion D, A or E and feasibility tolerance tol [m].
+
+    Derived quantities are computed as the numpy path computes them (motion.Fleet's
+    properties, linalg.inv2 of the prior), so both start from the same bits.
+    """
+    fl, cons = problem.fleet, problem.constraints
+    p0, j0 = _f64(problem.prior_cov), inv2(_f64(problem.prior_cov))
+    return KernelInputs(
+        fleet=FleetInputs(
+            positions0=_f64(problem.positions0),
+            cos0=_f64(np.cos(problem.headings0)),
+            sin0=_f64(np.sin(problem.headings0)),
+            dz2=_f64((fl.altitude - problem.emitter_altitude) ** 2),
+            step=_f64(fl.step_length),
+            cos_turn=_f64(np.cos(fl.max_turn)),
+            sin_turn=_f64(np.sin(fl.max_turn)),
+            full_turn=np.ascontiguousarray(np.asarray(fl.max_turn) >= np.pi),
+            loiter_radius=_f64(fl.loiter_radius),
+            sin_half=_f64(np.sin(fl.loiter_half_turn)),  # as motion._zone_margin_cs computes them
+            cos_half=_f64(np.cos(fl.loiter_half_turn)),
+        ),
+        constraints=ConstraintInputs(
+            standoff=float(cons.standoff or 0.0),
+            min_separation=-math.inf if cons.min_separation is None else float(cons.min_separation),
+            max_separation=math.inf if cons.max_separation is None else float(cons.max_separation),
+            no_fly_centers=_f64(np.reshape(cons.no_fly_centers, (-1, 2))),
+            no_fly_radii=_f64(cons.no_fly_radii),
+            area=_f64([-math.inf, -math.inf, math.inf, math.inf] if cons.area is None else np.reshape(cons.area, 4)),
+            tol=float(tol),
+        ),
+        loop=LoopInputs(
+            criterion=CRITERION_CODES[criterion],
+            steps=int(problem.steps),
+            truth=_f64(problem.truth),
+            prior_mean=_f64(problem.prior_mean),
+            prior_cov=_f64([p0[0, 0], p0[0, 1], p0[1, 1]]),
+            prior_info=_f64([j0[0, 0], j0[0, 1], j0[1, 1]]),
+            process_noise=float(problem.process_noise),
+            r=float(problem.noise_cov[0, 0]),
+            c=float(problem.c),
+            sigma_toa=float(problem.sigma_toa),
+        ),
+    )
+
+
+# ------------------------------------------------------------------ the kernel (jitted by _compile)
+
+
+def _zone_margin(px, py, cos_h, sin_h, rad, sin_d, cos_d, ex, ey, standoff, nf_c, nf_r, area):
+    """motion._zone_margin_cs for one waypoint [m]: (px, py) flown at heading (cos_h, sin_h), loiter
+    radius rad and half turn (sin_d, cos_d), the estimate (ex, ey); the constraints as in
+    ConstraintInputs (standoff 0, no zones, an infinite area: none)."""
+    s_p, c_p, s_m, c_m = scalar2.loiter_angles(cos_h, sin_h, sin_d, cos_d)
     best = -math.inf
-    for side in (1.0, -1.0):
-        sin_a, cos_a = sc + side * cs, cc - side * ss
-        sr = side * rad
-        cx, cy = px - sr * sin_a, py + sr * cos_a
+    for side, sin_a, cos_a in ((1.0, s_p, c_p), (-1.0, s_m, c_m)):
+        cx, cy = scalar2.loiter_centre(px, py, sin_a, cos_a, side * rad)
         m = math.inf
-        if standoff > 0.0:
-            dx, dy = cx - ex, cy - ey
-            m = min(m, math.sqrt(dx * dx + dy * dy) - (standoff + rad))
+        if standoff != 0.0:
+            m = min(m, scalar2.circle_clearance(cx - ex, cy - ey, standoff + rad))
         if nf_r.shape[0] > 0:
             mz = math.inf
             for z in range(nf_r.shape[0]):
-                zx, zy = cx - nf_c[z, 0], cy - nf_c[z, 1]
-                mz = min(mz, math.sqrt(zx * zx + zy * zy) - nf_r[z])
+                mz = min(mz, scalar2.circle_clearance(cx - nf_c[z, 0], cy - nf_c[z, 1], nf_r[z]))
             m = min(m, mz - rad)
-        if has_area:
-            inside = min(min(cx - area[0], cy - area[1]), min(area[2] - cx, area[3] - cy)) - rad
-            m = min(m, inside)
+        if math.isfinite(area[0]):  # else there is none (all infinite)
+            m = min(m, scalar2.box_clearance(cx, cy, area[0], area[1], area[2], area[3], rad))
         best = max(best, m)
     return best
 
 
-def _run_one(
-    m, crit, est0, cov0, s0, cos0, sin0, info0, truth, dz2, step, cos_turn, sin_turn, full_turn, loiter_r, sin_half, cos_half,
-    q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
-    has_area, area, tol, values, failed,
-):
-    """Run m; its metrics into values[:, :, m] (4, K+1), or failed[m] = True if handed back."""
-    kk = noise.shape[1]
-    local = values[:, :, m]
+def _pair_margin(x0, y0, x1, y1, min_sep, max_sep):
+    """motion.pair_margin of the two waypoints [m] (min_sep -inf, max_sep inf: none)."""
+    dx, dy = x0 - x1, y0 - y1
+    dd = math.sqrt(dx * dx + dy * dy)
+    return np.minimum(dd - min_sep, max_sep - dd)
+
+
+def _has_zones(standoff, nf_r, area):
+    """motion.Constraints.has_zones of the kernel's constraints."""
+    return standoff != 0.0 or nf_r.shape[0] > 0 or math.isfinite(area[0])
+
+
+def _criterion_gradient(crit, a, b, d):
+    """dJ/dP+ (entries 00, 01, 11) of criterion code crit at P+ = [[a, b], [b, d]] (criteria)."""
+    if crit == 0:  # D: det P+ P+^-1 (d_optimality: det2 times inv2)
+        det = scalar2.det2(a, b, b, d)
+        return det * (d / det), det * (-b / det), det * (a / det)
+    if crit == 1:  # A: I
+        return 1.0, 0.0, 1.0
+    # E: v v^T with v the top eigenvector, chosen and normalized as linalg.eig2_max
+    lam, half = scalar2.eig2_max_value(a, b, d)
+    if half >= 0:
+        v0, v1 = lam - d, b
+    else:
+        v0, v1 = b, lam - a
+    nv = math.sqrt(v0 * v0 + v1 * v1)
+    if nv == 0.0:
+        v0, v1 = 1.0, 0.0
+    else:
+        v0, v1 = v0 / nv, v1 / nv
+    return v0 * v0, v0 * v1, v1 * v1
+
+
+def _metrics(local, k, e0, e1, pa, pb, pd, ja, jb, jd):
+    """Slot k of one run's metrics (metrics.MetricSums order): |e|^2, trace J^-1, NEES, sqrt trace P."""
+    local[0, k] = e0 * e0 + e1 * e1
+    local[1, k] = scalar2.trace_inv2(ja, jb, jb, jd)
+    local[2, k] = scalar2.quad_inv2(pa, pb, pb, pd, e0, e1)
+    local[3, k] = math.sqrt(pa + pd)
+
+
+def _run_one(m, fl, cons, lp, noise, values, failed):
+    """Run m of the draws noise (M, K, 2); its metrics into values[:, :, m] (4, K+1), or failed[m] = True
+    if handed back. fl, cons, lp: the FleetInputs, ConstraintInputs, LoopInputs."""
+    # Everything out of the named tuples once per run: numba counts references to every array in
+    # a tuple each time the tuple is passed on, which inside the loop costs more than the arithmetic.
+    dz2, step, full_turn, cos_turn, sin_turn = fl.dz2, fl.step, fl.full_turn, fl.cos_turn, fl.sin_turn
+    rad0, sin_d0, cos_d0 = fl.loiter_radius[0], fl.sin_half[0], fl.cos_half[0]
+    rad1, sin_d1, cos_d1 = fl.loiter_radius[1], fl.sin_half[1], fl.cos_half[1]
+    standoff, nf_c, nf_r, area = cons.standoff, cons.no_fly_centers, cons.no_fly_radii, cons.area
+    min_sep, max_sep, tol = cons.min_separation, cons.max_separation, cons.tol
+    crit, q, r, c, sigma = lp.criterion, lp.process_noise, lp.r, lp.c, lp.sigma_toa
+    zones = _has_zones(standoff, nf_r, area)
+    pairs = min_sep != -math.inf or max_sep != math.inf
+    w_info = 1.0 / r  # R^-1 for the 1x1 R
+    noise_m, local = noise[m], values[:, :, m]
     sx, sy, ch, sh = np.empty(2), np.empty(2), np.empty(2), np.empty(2)  # positions, heading unit vectors
     ux, uy, rr = np.empty(2), np.empty(2), np.empty(2)
     cos_t, sin_t, gx, gy = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
-    w_info = 1.0 / r  # R^-1 for the 1x1 R
-    ex, ey = est0[0], est0[1]
-    pa, pb, pd = cov0[0], cov0[1], cov0[2]
-    ja, jb, jd = info0[0], info0[1], info0[2]
+    tx0, ty0 = lp.truth[0], lp.truth[1]
+    ex, ey = lp.prior_mean[0], lp.prior_mean[1]
+    pa, pb, pd = lp.prior_cov[0], lp.prior_cov[1], lp.prior_cov[2]
+    ja, jb, jd = lp.prior_info[0], lp.prior_info[1], lp.prior_info[2]
     for i in range(2):
-        sx[i], sy[i], ch[i], sh[i] = s0[i, 0], s0[i, 1], cos0[i], sin0[i]
+        sx[i], sy[i], ch[i], sh[i] = fl.positions0[i, 0], fl.positions0[i, 1], fl.cos0[i], fl.sin0[i]
     ok = True
-    e0, e1 = ex - truth[0], ey - truth[1]
-    det_p = pa * pd - pb * pb
-    local[0, 0] = e0 * e0 + e1 * e1
-    local[1, 0] = (ja + jd) / (ja * jd - jb * jb)
-    local[2, 0] = (pd * e0 * e0 - 2.0 * pb * e0 * e1 + pa * e1 * e1) / det_p
-    local[3, 0] = math.sqrt(pa + pd)
-    for k in range(1, kk + 1):
+    _metrics(local, 0, ex - tx0, ey - ty0, pa, pb, pd, ja, jb, jd)
+    for k in range(1, lp.steps + 1):
         # P^- = P + Q
         if q != 0.0:
             pa, pd = pa + q, pd + q
@@ -102,38 +365,14 @@ def _run_one(
             rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
             ux[i], uy[i] = dx / rr[i], dy / rr[i]
         h0, h1 = ux[0] - ux[1], uy[0] - uy[1]
-        g0, g1 = pa * h0 + pb * h1, pb * h0 + pd * h1
-        s_in = h0 * g0 + h1 * g1 + r
-        q0, q1 = g0 / s_in, g1 / s_in
-        a, bb, d = pa - g0 * q0, pb - 0.5 * (g0 * q1 + g1 * q0), pd - g1 * q1  # P+
-        if crit == 0:  # D: det P+ P+^-1
-            det = a * d - bb * bb
-            d00, d01, d11 = det * (d / det), det * (-bb / det), det * (a / det)
-        elif crit == 1:  # A: I
-            d00, d01, d11 = 1.0, 0.0, 1.0
-        else:  # E: v v^T, linalg.eig2_max
-            half_pr = 0.5 * (a - d)
-            rad = math.hypot(half_pr, bb)
-            lam = 0.5 * (a + d) + rad
-            if half_pr >= 0:
-                v0, v1 = lam - d, bb
-            else:
-                v0, v1 = bb, lam - a
-            nv = math.sqrt(v0 * v0 + v1 * v1)
-            if nv == 0.0:
-                v0, v1 = 1.0, 0.0
-            else:
-                v0, v1 = v0 / nv, v1 / nv
-            d00, d01, d11 = v0 * v0, v0 * v1, v1 * v1
-        pd00, pd01 = a * d00 + bb * d01, a * d01 + bb * d11
-        pd10, pd11 = bb * d00 + d * d01, bb * d01 + d * d11
-        w00, w01, w11 = pd00 * a + pd01 * bb, pd00 * bb + pd01 * d, pd10 * bb + pd11 * d
-        bw0, bw1 = (h0 * w00 + h1 * w01) / r, (h0 * w01 + h1 * w11) / r
+        a, b, d = scalar2.posterior_2x1(pa, pb, pd, h0, h1, r)  # P+
+        d00, d01, d11 = _criterion_gradient(crit, a, b, d)
+        w00, w01, w11 = scalar2.sandwich2(a, b, d, d00, d01, d11)
+        hw0, hw1 = scalar2.sym_matvec2(w00, w01, w11, h0, h1)
+        bw0, bw1 = hw0 / r, hw1 / r  # B = R^-1 H W
         for i in range(2):
             cx, cy = (bw0, bw1) if i == 0 else (-bw0, -bw1)
-            uc = ux[i] * cx + uy[i] * cy
-            gx[i] = 2.0 * ((cx - ux[i] * uc) / rr[i])
-            gy[i] = 2.0 * ((cy - uy[i] * uc) / rr[i])
+            gx[i], gy[i] = scalar2.los_gradient(ux[i], uy[i], rr[i], cx, cy)
         # ---- steer: clamp to the turn arc, check the clamped waypoints
         for i in range(2):
             # motion.clamp_heading on unit vectors: -g/|g| if within the turn arc of the
@@ -154,30 +393,25 @@ def _run_one(
                 cos_t[i], sin_t[i] = tx / tn, ty / tn
         wx0, wy0 = sx[0] + step[0] * cos_t[0], sy[0] + step[0] * sin_t[0]
         wx1, wy1 = sx[1] + step[1] * cos_t[1], sy[1] + step[1] * sin_t[1]
-        if has_zones:
-            m0 = _zone_margin(wx0, wy0, cos_t[0], sin_t[0], loiter_r[0], sin_half[0], cos_half[0], ex, ey,
-                              standoff, nf_c, nf_r, has_area, area)
-            m1 = _zone_margin(wx1, wy1, cos_t[1], sin_t[1], loiter_r[1], sin_half[1], cos_half[1], ex, ey,
-                              standoff, nf_c, nf_r, has_area, area)
+        if zones:
+            m0 = _zone_margin(px=wx0, py=wy0, cos_h=cos_t[0], sin_h=sin_t[0], rad=rad0, sin_d=sin_d0, cos_d=cos_d0,
+                              ex=ex, ey=ey, standoff=standoff, nf_c=nf_c, nf_r=nf_r, area=area)
+            m1 = _zone_margin(px=wx1, py=wy1, cos_h=cos_t[1], sin_h=sin_t[1], rad=rad1, sin_d=sin_d1, cos_d=cos_d1,
+                              ex=ex, ey=ey, standoff=standoff, nf_c=nf_c, nf_r=nf_r, area=area)
             if not (m0 >= -tol and m1 >= -tol):
                 ok = False
-        if has_min or has_max:
-            dx, dy = wx0 - wx1, wy0 - wy1
-            dd = math.sqrt(dx * dx + dy * dy)
-            if has_min and not (dd - min_sep >= -tol):
-                ok = False
-            if has_max and not (max_sep - dd >= -tol):
-                ok = False
+        if pairs and not (_pair_margin(wx0, wy0, wx1, wy1, min_sep=min_sep, max_sep=max_sep) >= -tol):
+            ok = False
         if not ok:
             break
         ch[0], sh[0], ch[1], sh[1] = cos_t[0], sin_t[0], cos_t[1], sin_t[1]
         sx[0], sy[0], sx[1], sy[1] = wx0, wy0, wx1, wy1
         # ---- measure at the truth: z = (r1 - r2) + c (n1 - n2)
         for i in range(2):
-            dx, dy = truth[0] - sx[i], truth[1] - sy[i]
+            dx, dy = tx0 - sx[i], ty0 - sy[i]
             rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
             ux[i], uy[i] = dx / rr[i], dy / rr[i]
-        z = (rr[0] - rr[1]) + c * (sigma * noise[m, k - 1, 0] - sigma * noise[m, k - 1, 1])
+        z = (rr[0] - rr[1]) + c * (sigma * noise_m[k - 1, 0] - sigma * noise_m[k - 1, 1])
         ht0, ht1 = ux[0] - ux[1], uy[0] - uy[1]
         # ---- EKF update at the new positions (estimators.ekf_update, linalg._joseph_update_2x1)
         for i in range(2):
@@ -186,44 +420,24 @@ def _run_one(
             ux[i], uy[i] = dx / rr[i], dy / rr[i]
         h0, h1 = ux[0] - ux[1], uy[0] - uy[1]
         nu = z - (rr[0] - rr[1])
-        g0, g1 = pa * h0 + pb * h1, pb * h0 + pd * h1
-        s_in = h0 * g0 + h1 * g1 + r
-        k0, k1 = g0 / s_in, g1 / s_in
+        k0, k1, _ = scalar2.gain_2x1(pa, pb, pd, h0, h1, r)
         ex, ey = ex + k0 * nu, ey + k1 * nu
-        a00, a01, a10, a11 = 1.0 - k0 * h0, -k0 * h1, -k1 * h0, 1.0 - k1 * h1
-        ap00, ap01 = a00 * pa + a01 * pb, a00 * pb + a01 * pd
-        ap10, ap11 = a10 * pa + a11 * pb, a10 * pb + a11 * pd
-        rk0, rk1 = r * k0, r * k1
-        na = ap00 * a00 + ap01 * a01 + rk0 * k0
-        nb = 0.5 * ((ap00 * a10 + ap01 * a11) + (ap10 * a00 + ap11 * a01)) + rk0 * k1
-        nd = ap10 * a10 + ap11 * a11 + rk1 * k1
-        pa, pb, pd = na, nb, nd
-        # ---- information at the truth and the metrics
-        wh = w_info * ht0
-        ja, jb, jd = ja + wh * ht0, jb + wh * ht1, jd + w_info * ht1 * ht1
-        e0, e1 = ex - truth[0], ey - truth[1]
-        local[0, k] = e0 * e0 + e1 * e1
-        local[1, k] = (ja + jd) / (ja * jd - jb * jb)
-        local[2, k] = (pd * e0 * e0 - 2.0 * pb * e0 * e1 + pa * e1 * e1) / (pa * pd - pb * pb)
-        local[3, k] = math.sqrt(pa + pd)
+        pa, pb, pd = scalar2.joseph_2x1(pa, pb, pd, k0, k1, h0, h1, r)
+        # ---- information at the truth (metrics.information_step) and the metrics
+        ja, jb, _, jd = scalar2.information_2x1(ja, jb, jb, jd, w_info, ht0, ht1)
+        _metrics(local, k, ex - tx0, ey - ty0, pa, pb, pd, ja, jb, jd)
     if not ok:
         failed[m] = True
 
 
-def _closed_loop(
-    crit, est0, cov0, s0, cos0, sin0, info0, truth, dz2, step, cos_turn, sin_turn, full_turn, loiter_r, sin_half, cos_half,
-    q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
-    has_area, area, tol,
-):
-    m_runs, kk = noise.shape[0], noise.shape[1]
-    values = np.empty((4, kk + 1, m_runs))
+def _closed_loop(fl, cons, lp, noise):
+    # The three named tuples come separately: numba's parallel loops take flat tuples of
+    # arrays as arguments, not nested ones. Each has its own type, so a mix-up does not compile.
+    m_runs = noise.shape[0]
+    values = np.full((4, lp.steps + 1, m_runs), np.nan)  # a run handed back at step k leaves k.. NaN
     failed = np.zeros(m_runs, dtype=np.bool_)
     for m in _prange(m_runs):
-        _run_one(
-            m, crit, est0, cov0, s0, cos0, sin0, info0, truth, dz2, step, cos_turn, sin_turn, full_turn, loiter_r, sin_half, cos_half,
-            q, r, c, sigma, noise, has_zones, standoff, has_min, min_sep, has_max, max_sep, nf_c, nf_r,
-            has_area, area, tol, values, failed,
-        )
+        _run_one(m, fl, cons, lp, noise, values, failed)
     return values, failed
 
 
@@ -288,23 +502,41 @@ def add_values_to(sums, values: np.ndarray) -> bool:
 _prange = range
 
 
+def scalar2_digest() -> str:
+    """SHA-256 of foxhunt/scalar2.py (newlines normalized), the file SCALAR2_SHA256 pins; "" if unreadable."""
+    try:
+        text = Path(scalar2.__file__).read_text(encoding="utf-8")
+    except OSError:
+        return ""
+    return hashlib.sha256(text.replace("\r\n", "\n").encode()).hexdigest()
+
+
 def _compile() -> None:
     """Replace the kernels by their numba versions (compiled on the first call, cached on disk)."""
-    global _compiled, _prange, _zone_margin, _run_one, _closed_loop, _closed_loop_serial
+    global _compiled, _prange, _zone_margin, _pair_margin, _has_zones, _criterion_gradient, _metrics
+    global _run_one, _closed_loop, _closed_loop_serial
     global _exponent_range, _exponent_range_serial, _bin_values, _bin_values_serial
     if _compiled:
         return
     if not available():
         raise RuntimeError("backend 'numba' needs the optional extra: pip install 'foxhunt[fast]'")
     import numba
+    from numba.extending import register_jitable
 
+    # The kernel calls scalar2's functions themselves; inlined into it (numba IR), as are the
+    # helpers below, which is as fast as the formulas written out in place.
+    for fn in scalar2.FUNCTIONS:
+        register_jitable(fn)
+    cache = scalar2_digest() == SCALAR2_SHA256  # a cache built on another scalar2.py would be stale
     _prange = numba.prange
-    _zone_margin = numba.njit(cache=True)(_zone_margin)
-    _run_one = numba.njit(cache=True)(_run_one)
+    inline = numba.njit(cache=cache)
+    _zone_margin, _pair_margin, _has_zones = inline(_zone_margin), inline(_pair_margin), inline(_has_zones)
+    _criterion_gradient, _metrics = inline(_criterion_gradient), inline(_metrics)
+    _run_one = numba.njit(cache=cache)(_run_one)
     # The serial variants are not cached: compiled from the same functions as the parallel
     # ones, they could share numba's on-disk cache entries and load the other's machine code.
     _closed_loop_serial = numba.njit(_closed_loop)  # prange is range here
-    _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
+    _closed_loop = numba.njit(parallel=True, cache=cache)(_closed_loop)
     _exponent_range_serial = numba.njit(_exponent_range)
     _exponent_range = numba.njit(parallel=True, cache=True)(_exponent_range)
     _bin_values_serial = numba.njit(_bin_values)
@@ -321,47 +553,17 @@ def closed_loop(problem, criterion: str, std_normal: np.ndarray, tol: float):
 
     Returns values (4, K+1, M): |e_k|^2, trace J_k^-1, NEES_k, sqrt trace P_k of
     each run (metrics.MetricSums.from_values order), and failed (M,) bool: the
-    runs handed back to the numpy path (their values are meaningless).
+    runs handed back to the numpy path; the values of such a run are those of the
+    numpy path up to the step where it was handed back, NaN from there on.
     """
+    return run_kernel(kernel_inputs(problem, criterion, tol), std_normal)
+
+
+def run_kernel(inputs: KernelInputs, std_normal: np.ndarray):
+    """closed_loop on inputs made by kernel_inputs; std_normal (M, K, 2). -> values (4, K+1, M), failed (M,)."""
     _compile()
-    fl, cons = problem.fleet, problem.constraints
-    p0 = problem.prior_cov
-    d = p0[0, 0] * p0[1, 1] - p0[0, 1] * p0[1, 0]
-    info0 = np.array([p0[1, 1] / d, -p0[0, 1] / d, p0[0, 0] / d])  # linalg.inv2
-    area = np.zeros(4) if cons.area is None else np.asarray(cons.area, dtype=float).reshape(4)
+    std_normal = _f64(std_normal)
+    if std_normal.ndim != 3 or std_normal.shape[1:] != (inputs.loop.steps, 2):
+        raise ValueError(f"std_normal must be (runs, {inputs.loop.steps}, 2), got {std_normal.shape}")
     kernel = _closed_loop if len(std_normal) >= PARALLEL_FROM else _closed_loop_serial
-    values, failed = kernel(
-        CRITERION_CODES[criterion],
-        np.asarray(problem.prior_mean, dtype=float),
-        np.array([p0[0, 0], p0[0, 1], p0[1, 1]]),
-        np.asarray(problem.positions0, dtype=float),
-        np.cos(problem.headings0),
-        np.sin(problem.headings0),
-        info0,
-        np.asarray(problem.truth, dtype=float),
-        (fl.altitude - problem.emitter_altitude) ** 2,
-        np.asarray(fl.step_length, dtype=float),
-        np.cos(fl.max_turn),
-        np.sin(fl.max_turn),
-        np.asarray(fl.max_turn) >= np.pi,
-        np.asarray(fl.loiter_radius, dtype=float),
-        np.sin(fl.loiter_half_turn),  # as motion._zone_margin_cs computes them
-        np.cos(fl.loiter_half_turn),
-        float(problem.process_noise),
-        float(problem.noise_cov[0, 0]),
-        float(problem.c),
-        float(problem.sigma_toa),
-        std_normal,
-        cons.has_zones,
-        float(cons.standoff or 0.0),
-        cons.min_separation is not None,
-        float(cons.min_separation or 0.0),
-        cons.max_separation is not None,
-        float(cons.max_separation or 0.0),
-        np.asarray(cons.no_fly_centers, dtype=float).reshape(-1, 2),
-        np.asarray(cons.no_fly_radii, dtype=float),
-        cons.area is not None,
-        area,
-        float(tol),
-    )
-    return values, failed
+    return kernel(inputs.fleet, inputs.constraints, inputs.loop, std_normal)
