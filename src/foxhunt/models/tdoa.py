@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from foxhunt import scalar2
 from foxhunt.models.base import Linearization
 
 SPEED_OF_LIGHT = 299_792_458.0  # m/s
@@ -157,10 +158,7 @@ class TdoaModel:
         R is constant, so dF/dR (g_noise) contributes nothing."""
         u, rng = lin.aux
         c = np.concatenate([-np.sum(g_jac, axis=-2, keepdims=True), g_jac], axis=-2)  # (..., N, 2)
-        # G^i c^i = (c^i - u^i (u^i . c^i)) / r^i
-        ux, uy, cx, cy = u[..., 0], u[..., 1], c[..., 0], c[..., 1]
-        uc = ux * cx + uy * cy
-        return np.stack([(cx - ux * uc) / rng, (cy - uy * uc) / rng], axis=-1)
+        return np.stack(scalar2.los_projection(u[..., 0], u[..., 1], rng, c[..., 0], c[..., 1]), axis=-1)
 
     def sensors(self, idx: np.ndarray) -> "TdoaModel":
         """The sensors idx only (the first of them the reference)."""

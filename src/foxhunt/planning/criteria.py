@@ -21,6 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from foxhunt import scalar2
 from foxhunt.linalg import (
     det2,
     eig2_max,
@@ -107,11 +108,7 @@ def criterion_gradient(
 
 def sandwich2(p: np.ndarray, g: np.ndarray) -> np.ndarray:
     """W = P G P for symmetric 2x2 P and G (..., 2, 2), entry by entry."""
-    a, b, d = p[..., 0, 0], p[..., 0, 1], p[..., 1, 1]
-    d00, d01, d11 = g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]
-    pd00, pd01 = a * d00 + b * d01, a * d01 + b * d11  # rows of P G
-    pd10, pd11 = b * d00 + d * d01, b * d01 + d * d11
-    return sym2(pd00 * a + pd01 * b, pd00 * b + pd01 * d, pd10 * b + pd11 * d)
+    return sym2(*scalar2.sandwich2(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]))
 
 
 def position_gradient(model: MeasurementModel, lin: Linearization, w: np.ndarray) -> np.ndarray:
@@ -125,8 +122,7 @@ def position_gradient(model: MeasurementModel, lin: Linearization, w: np.ndarray
     """
     h, r = lin.jac, lin.noise
     w00, w01, w11 = w[..., 0, 0, None], w[..., 0, 1, None], w[..., 1, 1, None]
-    hx, hy = h[..., 0], h[..., 1]  # (..., m)
-    hw = np.stack([hx * w00 + hy * w01, hx * w01 + hy * w11], axis=-1)  # H W
+    hw = np.stack(scalar2.sym_matvec2(w00, w01, w11, h[..., 0], h[..., 1]), axis=-1)  # H W, rows (..., m)
     if r.shape[-1] == 1:
         bw = hw / r[..., 0:1, 0:1]  # R^-1 H W, (..., 1, 2)
     else:
