@@ -4,6 +4,7 @@ bad rows are errors naming their line, or skipped and counted; GeoJSON and KML c
 from __future__ import annotations
 
 import json
+import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -199,6 +200,71 @@ def test_a_bad_header_is_an_error_even_with_skip_bad(flight, tmp_path, header, m
     assert code == 2 and message in err
 
 
+def test_a_duplicated_column_is_named(tmp_path):
+    log = write_log(tmp_path / "h.csv", [], header="time,uav,lat,lon,alt,toa,toa")
+    code, out, err = invoke(["locate", str(log), "--sigma-toa", "1e-8", "--skip-bad", "--out", str(tmp_path / "o")])
+    assert code == 2 and out == "" and not (tmp_path / "o").exists()
+    assert err == (f"foxhunt: error: {log}: line 1: bad header: duplicated column(s) toa "
+                   "(expected time,uav,lat,lon,alt,toa)\n")
+
+
+def test_a_byte_order_mark_is_accepted(flight, located, tmp_path):
+    # As spreadsheet programs save CSV ("UTF-8 with BOM"): the same answer as without.
+    log = write_log(tmp_path / "bom.csv", flight.log_rows())
+    log.write_bytes(b"\xef\xbb\xbf" + log.read_bytes())
+    code, _, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / "o")])
+    assert code == 0 and err == "", err
+    mine, theirs = (json.loads((d / "locate.json").read_text()) for d in (tmp_path / "o", located[0]))
+    assert mine.pop("log") != theirs.pop("log") and mine == theirs
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--sigma-toa", "1e-300", "argument --sigma-toa: must be in [1e-15, 1e-3] s, got 1e-300"),
+    ("--sigma-toa", "0.01", "argument --sigma-toa: must be in [1e-15, 1e-3] s, got 0.01"),
+    ("--prior-std", "1e300", "argument --prior-std: must be in [1, 1e7] m, got 1e300"),
+    ("--prior-std", "0.5", "argument --prior-std: must be in [1, 1e7] m, got 0.5"),
+    ("--emitter-altitude", "1e300", "argument --emitter-altitude: must be within +-1e5 m, got 1e300"),
+    ("--emitter-altitude=-2e5", None, "argument --emitter-altitude: must be within +-1e5 m, got -2e5"),
+])  # fmt: skip
+def test_locate_options_out_of_range_are_one_line_errors(flight, tmp_path, option, value, message):
+    # Each of the first values crashed mid-run (OverflowError, NaN in locate.json).
+    log = write_log(tmp_path / "log.csv", flight.log_rows()[:6])
+    argv = ["locate", str(log), "--sigma-toa", "1e-8", "--out", str(tmp_path / "o"), option] + ([value] if value else [])
+    code, out, err = invoke(argv)
+    assert code == 2 and out == "" and err == f"foxhunt locate: error: {message} (see --help)\n"
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("column, value, message", [
+    ("toa", "1e300", "toa 1e300 out of range (at most 1e4 s in magnitude)"),
+    ("toa", "-10000.5", "toa -10000.5 out of range (at most 1e4 s in magnitude)"),
+    ("alt", "1e300", "alt 1e300 out of range (at most 1e7 m in magnitude)"),
+])  # fmt: skip
+def test_log_cells_out_of_range_name_their_line(flight, tmp_path, column, value, message):
+    lines = edit(good_text(flight), 4, cells(good_text(flight), 4, **{column: value}))
+    log = tmp_path / "bad.csv"
+    log.write_text("\n".join(lines) + "\n")
+    code, out, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / "o")])
+    assert code == 2 and out == "" and err == f"foxhunt: error: {log}: line 4: {message}\n"
+    assert not (tmp_path / "o").exists()
+    code, out, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / "o"),
+                             "--skip-bad"])  # fmt: skip
+    assert code == 0 and err == "" and "4 emissions, 2 bad rows skipped (lines 4, 5)" in out
+
+
+def test_locate_at_the_range_limits_runs_without_warnings(flight, tmp_path):
+    log = write_log(tmp_path / "log.csv", flight.log_rows())
+    for extra in (["--sigma-toa", "1e-15", "--prior-std", "1e7"], ["--sigma-toa", "1e-3", "--prior-std", "1"],
+                  ["--sigma-toa", "1e-15", "--prior-std", "1", "--emitter-altitude", "1e5"],
+                  ["--sigma-toa", "1e-3", "--prior-std", "1e7", "--emitter-altitude=-1e5"]):  # fmt: skip
+        with warnings.catch_warnings(record=True) as caught:  # pytest would swallow them, not stderr
+            warnings.simplefilter("always")
+            code, _, err = invoke(["locate", str(log), "--out", str(tmp_path / "o"), *extra])
+        assert code == 0 and err == "" and not caught, (extra, err, [str(w.message) for w in caught])
+        res = json.loads((tmp_path / "o" / "locate.json").read_text())
+        assert np.all(np.isfinite(res["covariance"]))
+
+
 def test_without_a_scenario_sigma_is_required_and_the_origin_is_the_first_fix(flight, tmp_path):
     log = write_log(tmp_path / "log.csv", flight.log_rows())
     code, _, err = invoke(["locate", str(log), "--out", str(tmp_path / "o")])
@@ -232,7 +298,7 @@ def test_unreadable_log_and_scenario_without_origin_are_one_line_errors(flight, 
     code, _, err = invoke(["locate", str(log), "--scenario", "default", "--out", str(tmp_path / "o")])
     assert code == 2 and err == "foxhunt: error: default: locate needs an [origin] table to relate the scenario to GPS fixes\n"
     code, _, err = invoke(["locate", str(log), "--sigma-toa", "-1", "--out", str(tmp_path / "o")])
-    assert code == 2 and "--sigma-toa: must be a positive number, got -1" in err
+    assert code == 2 and "--sigma-toa: must be in [1e-15, 1e-3] s, got -1" in err
     assert not (tmp_path / "o").exists()
 
 

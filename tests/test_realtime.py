@@ -6,6 +6,7 @@ without JSON, and a failed step that changes nothing."""
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -145,6 +146,75 @@ def test_bad_lines_get_an_error_naming_the_field_and_change_nothing(flight2):
         if e is not None:
             assert set(a) == {"error"} and a["error"].startswith(e), (a, e)
     assert [a for a, e in zip(answers, expected) if e is None] == drive(flight2, good)  # no state changed
+
+
+def _with(msg: dict, uav: int | None = None, **changes) -> str:
+    """msg as a JSON line with changes to UAV `uav`'s state (its index in msg["uavs"]) or to the message."""
+    msg = json.loads(json.dumps(msg))
+    (msg["uavs"][uav] if uav is not None else msg).update(changes)
+    return json.dumps(msg)
+
+
+HOSTILE = [  # each of these killed `foxhunt plan` (traceback, exit 1, the filter state lost)
+    (dict(uav=0, x=1e300), "uavs[0].x: out of range (at most 1e7 m in magnitude), got 1e+300"),
+    (dict(uav=1, z=1e300), "uavs[1].z: out of range (at most 1e7 m in magnitude), got 1e+300"),
+    (dict(toa=[1e300, 0.0]), "toa[0]: out of range (at most 1e10 s in magnitude), got 1e+300"),
+    (dict(toa=[1e200, -1e200]), "toa[0]: out of range (at most 1e10 s in magnitude), got 1e+200"),
+    (dict(toa=[3e-5, 2.00003]), "toa[1]: differs from toa[0] by 2 s (at most 1 s: c dt would exceed any range difference)"),
+    (dict(uav=0, y=10**400), f"uavs[0].y: out of range (at most 1e7 m in magnitude), got {'1' + '0' * 199}... (401 characters)"),
+    (dict(t=10**400), f"t: out of range (beyond a double), got {'1' + '0' * 199}... (401 characters)"),
+    (dict(uav=0, heading="h" * 10_000_000), f'uavs[0].heading: must be a finite number, got "{"h" * 199}... (10000002 characters)'),
+]
+
+
+def test_hostile_lines_get_an_error_and_change_nothing(flight2):
+    good = [json.dumps(m) for m in messages(flight2)][:len(HOSTILE) + 4]
+    lines, expected = [], []
+    for j, line in enumerate(good):
+        if 2 <= j < len(HOSTILE) + 2:  # after two good lines, with TOAs on the second
+            changes, err = HOSTILE[j - 2]
+            lines.append(_with(json.loads(line), **changes))
+            expected.append({"error": f"line {len(lines)}: {err}"})
+        lines.append(line)
+        expected.append(None)
+    lines += ["[" * 100_000, '{"t": ' + "9" * 5000 + "}"]
+    expected += [{"error": f"line {len(lines) - 1}: not JSON: nested too deeply"},
+                 {"error": f"line {len(lines)}: not JSON: a number with too many digits"}]  # fmt: skip
+    with warnings.catch_warnings(record=True) as caught:  # pytest would swallow them, not stderr
+        warnings.simplefilter("always")
+        code, out, err = invoke(["plan", str(flight2.scenario)], stdin="\n".join(lines) + "\n")
+    assert code == 0 and err == "" and not caught, (err, [str(w.message) for w in caught])
+    answers = [json.loads(line) for line in out.splitlines()]
+    assert len(answers) == len(expected)
+    for a, e in zip(answers, expected):
+        if e is not None:
+            assert a == e
+    # The good lines' answers are those of an engine that never saw the bad ones.
+    assert [a for a, e in zip(answers, expected) if e is None] == drive(flight2, good)
+
+
+def test_a_degenerate_step_is_an_error_line_and_changes_nothing(flight2, monkeypatch):
+    # Should the numerics still give a non-finite estimate or waypoint, the line gets an
+    # error and the engine goes on as if it had not seen it (NaN would not even be JSON).
+    msgs = messages(flight2)[:6]
+    real = realtime.plan_step
+    calls = []
+
+    def nan_on_third(*args):
+        planned = real(*args)
+        calls.append(1)
+        if len(calls) == 3:
+            return planned._replace(positions=np.full_like(planned.positions, np.nan))
+        return planned
+
+    monkeypatch.setattr(realtime, "plan_step", nan_on_third)
+    engine = engine_of(flight2.scenario)
+    got = [realtime.handle_line(engine, json.dumps(m), n) for n, m in enumerate(msgs[:3] + msgs[2:], start=1)]
+    monkeypatch.setattr(realtime, "plan_step", real)
+    assert json.loads(got[2]) == {"error": "line 3: waypoints: not finite after this observation (the observation is ignored)"}
+    reference = engine_of(flight2.scenario)
+    want = [realtime.handle_line(reference, json.dumps(m), 0) for m in msgs]
+    assert got[:2] + got[3:] == want
 
 
 def test_plan_without_origin_gives_local_answers_and_rejects_lat_lon(tmp_path):

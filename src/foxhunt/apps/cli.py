@@ -201,8 +201,12 @@ def _float_where(ok, requirement: str):
     return parse
 
 
-_positive_float = _float_where(lambda v: v > 0 and np.isfinite(v), "a positive number")
-_finite_float = _float_where(np.isfinite, "a finite number")
+# locate's physical ranges: beyond them the EKF's products over- or underflow (sigma_toa
+# 1e-300, prior std 1e300) and no flight makes sense (1e-15 s is 0.3 mm, 1e-3 s 300 km).
+SIGMA_TOA_RANGE, PRIOR_STD_RANGE, MAX_EMITTER_ALTITUDE = (1e-15, 1e-3), (1.0, 1e7), 1e5
+_sigma_toa = _float_where(lambda v: SIGMA_TOA_RANGE[0] <= v <= SIGMA_TOA_RANGE[1], "in [1e-15, 1e-3] s")
+_prior_std = _float_where(lambda v: PRIOR_STD_RANGE[0] <= v <= PRIOR_STD_RANGE[1], "in [1, 1e7] m")
+_emitter_altitude = _float_where(lambda v: abs(v) <= MAX_EMITTER_ALTITUDE, "within +-1e5 m")
 
 
 def _add_flight_commands(sub, planners: list[str], crits: list[str]) -> None:
@@ -219,12 +223,12 @@ def _add_flight_commands(sub, planners: list[str], crits: list[str]) -> None:
     )
     lo.add_argument("log", type=Path, metavar="LOG.csv", help="the flight log")
     lo.add_argument("--scenario", metavar="SCENARIO", help="scenario with [origin]: origin, prior, sigma_toa, UAV count")
-    lo.add_argument("--sigma-toa", type=_positive_float, metavar="S", help="TOA noise std [s] (overrides the scenario's)")
+    lo.add_argument("--sigma-toa", type=_sigma_toa, metavar="S", help="TOA noise std [s], 1e-15..1e-3 (overrides the scenario's)")
     lo.add_argument("--uavs", type=_int_at_least(2), metavar="N", help="UAV ids are 1..N (default: the scenario's UAVs, or 2)")
-    lo.add_argument("--prior-std", type=_positive_float, metavar="M",
-                    help="prior N(centroid of the fixes, M^2 I) [m] instead of the scenario's (default without a scenario: 20000)")
-    lo.add_argument("--emitter-altitude", type=_finite_float, metavar="H",
-                    help="emitter height above the WGS-84 ellipsoid [m] (default: the scenario's, or 0)")
+    lo.add_argument("--prior-std", type=_prior_std, metavar="M",
+                    help="prior N(centroid of the fixes, M^2 I) [m], 1..1e7, instead of the scenario's (default without a scenario: 20000)")
+    lo.add_argument("--emitter-altitude", type=_emitter_altitude, metavar="H",
+                    help="emitter height above the WGS-84 ellipsoid [m], |H| <= 1e5 (default: the scenario's, or 0)")
     lo.add_argument("--skip-bad", action="store_true", help="skip bad rows (and single-UAV emissions) and count them")
     lo.add_argument("--out", type=Path, default=Path("foxhunt-locate"), metavar="DIR", help="output folder (default: %(default)s)")
 
@@ -470,6 +474,10 @@ def cmd_locate(args) -> int:
                                     "gate_patience": sc.estimator.gate_patience}  # fmt: skip
     res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw)
     report, ring = flightlog.summary(res, origin, z_e)
+    # Within the validated ranges this should not happen; if the numerics still degenerate,
+    # say so before anything is written (NaN is no JSON).
+    if not all(np.all(np.isfinite(a)) for a in (res.mean, res.cov, ring)):
+        raise LogError(f"{args.log}: the estimate came out non-finite (the TOAs and fixes fit no emitter position)")
     est, ell = report["estimate"], report["ellipse95"]
     out: Path = args.out
     latlon = [est["lat"], est["lon"]]

@@ -39,6 +39,10 @@ from foxhunt.models import tdoa
 from foxhunt.sim.summary import estimate_summary
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
+# Beyond these the squared ranges and c * toa overflow or lose every digit; no real flight
+# comes near: alt as `foxhunt plan`'s positions, toa relative to the emission's time tag.
+MAX_ALT = 1e7  # m
+MAX_TOA = 1e4  # s
 
 
 class LogError(ValueError):
@@ -86,7 +90,7 @@ def read_log(path: str | Path, n_uav: int, skip_bad: bool = False) -> FlightLog:
     """Parse and check a flight log whose UAV ids are 1..n_uav (see the module doc)."""
     path = Path(path)
     try:
-        f = open(path, newline="", encoding="utf-8")
+        f = open(path, newline="", encoding="utf-8-sig")  # -sig: spreadsheets start CSV with a byte-order mark
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
     with f:
@@ -104,9 +108,10 @@ def parse_rows(rows: list[list[str]], n_uav: int, skip_bad: bool = False, origin
     header = [h.strip() for h in rows[0]]
     missing = [c for c in COLUMNS if c not in header]
     unknown = [h for h in header if h not in COLUMNS]
-    if missing or unknown or len(set(header)) != len(header):
+    duplicated = [c for c in COLUMNS if header.count(c) > 1]
+    if missing or unknown or duplicated:
         what = f"missing column(s) {', '.join(missing)}" if missing else (
-            f"unknown column(s) {', '.join(unknown)}" if unknown else "a column is repeated")
+            f"unknown column(s) {', '.join(unknown)}" if unknown else f"duplicated column(s) {', '.join(duplicated)}")
         raise LogError(f"{origin}: line 1: bad header: {what} (expected {','.join(COLUMNS)})")
     col = {c: header.index(c) for c in COLUMNS}
 
@@ -149,6 +154,10 @@ def parse_rows(rows: list[list[str]], n_uav: int, skip_bad: bool = False, origin
             row["uav"] = int(uav)
             if not (-90.0 <= row["lat"] <= 90.0 and -180.0 <= row["lon"] <= 180.0):
                 raise ValueError(f"lat/lon out of range: {row['lat']!r}, {row['lon']!r}")
+            for c, limit in (("alt", MAX_ALT), ("toa", MAX_TOA)):
+                if abs(row[c]) > limit:
+                    raise ValueError(f"{c} {cells[col[c]].strip()[:40]} out of range (at most {limit:.0e} "
+                                     f"{'m' if c == 'alt' else 's'} in magnitude)".replace("e+0", "e"))
         except ValueError as exc:
             bad(i, str(exc))
             continue

@@ -42,6 +42,12 @@ lat/lon/alt only with an [origin]; "criterion" is null when not finite; "flags" 
 "infeasible" (no heading met the constraints), "rejected" (the gate skipped the TOAs),
 "restarted" (the gate restarted the estimator from the prior), in that order. A bad
 message gets {"error": "line L: FIELD: ..."} and changes no state.
+
+Bounds (beyond them no flight makes sense, and doubles overflow in the squared ranges):
+|x|, |y|, |z|, |alt| <= MAX_COORDINATE = 1e7 m; |toa| <= MAX_TOA = 1e10 s (any epoch, e.g.
+GPS seconds) and |toa_j - toa_ref| <= MAX_TOA_DIFFERENCE = 1 s (c dt = 3e8 m, more than
+any range difference within the position bounds). A step whose estimate, covariance or
+waypoints come out non-finite fails (StepError) and changes no state either.
 """
 
 from __future__ import annotations
@@ -61,9 +67,32 @@ from foxhunt.models import tdoa
 from foxhunt.planning import criteria, planners
 from foxhunt.sim import Problem, plan_context, plan_step
 
+MAX_COORDINATE = 1e7  # m: |x|, |y|, |z|, |alt| (the Earth's diameter is 1.3e7 m)
+MAX_TOA = 1e10  # s: |toa| in any epoch (GPS seconds are ~1.4e9)
+MAX_TOA_DIFFERENCE = 1.0  # s: |toa_j - toa_ref|; c * 1 s = 3e8 m
+ECHO = 200  # characters of a bad value quoted in an error
+
+
+def _sci(x: float) -> str:
+    """1e7 as "1e7" (not "1e+07") in the error messages."""
+    return f"{x:g}".replace("e+0", "e").replace("e+", "e")
+
 
 class MessageError(ValueError):
     """A bad input message; the text names the field."""
+
+
+class StepError(ValueError):
+    """A step that degenerated (a non-finite estimate, covariance or waypoint); nothing changed."""
+
+
+def _echo(v: Any) -> str:
+    """v as JSON for an error message, cut to ECHO characters (a bad value may be megabytes)."""
+    try:
+        text = json.dumps(v)
+    except (ValueError, RecursionError):  # an integer past the str limit, nesting past the stack
+        text = f"<{type(v).__name__}>"
+    return text if len(text) <= ECHO else f"{text[:ECHO]}... ({len(text)} characters)"
 
 
 def _frozen(a: Any) -> np.ndarray:
@@ -99,6 +128,9 @@ class Observation:
         for name, a in (("positions", pos), ("headings", psi), ("altitudes", alt)):
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"{name}: must be finite")
+        for name, a in (("positions", pos), ("altitudes", alt)):
+            if np.any(np.abs(a) > MAX_COORDINATE):
+                raise ValueError(f"{name}: must be within {_sci(MAX_COORDINATE)} m of the origin")
         toa = None
         if self.toa is not None:
             toa = _frozen(self.toa)
@@ -108,6 +140,7 @@ class Observation:
                 raise ValueError("toa: must be finite or NaN (a UAV that heard nothing)")
             if np.sum(np.isfinite(toa)) < 2:
                 raise ValueError("toa: need TOAs from at least two UAVs")
+            _check_toa(toa, "toa", ValueError)
         if self.t is not None and not math.isfinite(self.t):
             raise ValueError(f"t: must be finite or None, got {self.t!r}")
         t = None if self.t is None else float(self.t)
@@ -145,10 +178,36 @@ def local_state(lat, lon, alt, origin: geodesy.Origin, default_altitudes) -> tup
 
 
 # -- parsing: JSON message -> Observation --------------------------------------------------
-def _num(v: Any, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise MessageError(f"{where}: must be a finite number, got {json.dumps(v)}")
-    return float(v)
+def _num(v: Any, where: str, limit: float | None = None, unit: str = "") -> float:
+    """v as a float; a MessageError naming `where` unless it is a finite number with |v| <= limit."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise MessageError(f"{where}: must be a finite number, got {_echo(v)}")
+    try:
+        f = float(v)
+    except OverflowError:  # an integer beyond the doubles: out of range, not "not finite"
+        f = math.inf
+        if limit is None:
+            raise MessageError(f"{where}: out of range (beyond a double), got {_echo(v)}") from None
+    else:
+        if not math.isfinite(f):
+            raise MessageError(f"{where}: must be a finite number, got {_echo(v)}")
+    if limit is not None and abs(f) > limit:
+        raise MessageError(f"{where}: out of range (at most {_sci(limit)} {unit} in magnitude), got {_echo(v)}")
+    return f
+
+
+def _check_toa(toa: np.ndarray, where: str, error: type[ValueError]) -> None:
+    """toa (N,) [s], NaN for none: |toa| <= MAX_TOA and within MAX_TOA_DIFFERENCE of the reference's."""
+    have = np.flatnonzero(np.isfinite(toa))
+    for i in have:
+        if abs(toa[i]) > MAX_TOA:
+            raise error(f"{where}[{i}]: out of range (at most {_sci(MAX_TOA)} s in magnitude), got {toa[i]!r}")
+    ref = have[0]  # the lowest id present, as in the step
+    for i in have[1:]:
+        dt = float(toa[i]) - float(toa[ref])  # both within MAX_TOA: no overflow
+        if abs(dt) > MAX_TOA_DIFFERENCE:
+            raise error(f"{where}[{i}]: differs from toa[{ref}] by {dt:g} s (at most {_sci(MAX_TOA_DIFFERENCE)} s: "
+                        f"c dt would exceed any range difference)")
 
 
 def parse_message(msg: Any, n_uav: int, default_altitudes: np.ndarray, origin: geodesy.Origin | None) -> Observation:
@@ -161,10 +220,15 @@ def parse_message(msg: Any, n_uav: int, default_altitudes: np.ndarray, origin: g
         raise MessageError("message: must be a JSON object")
     unknown = sorted(set(msg) - {"t", "uavs", "toa"})
     if unknown:
-        raise MessageError(f"{unknown[0]}: unknown field (expected t, uavs, toa)")
+        raise MessageError(f"{_key(unknown[0])}: unknown field (expected t, uavs, toa)")
     t = _num(msg["t"], "t") if msg.get("t") is not None else None
     s, psi, alt = _uavs(msg, n_uav, default_altitudes, origin)
     return Observation(s, psi, alt, _toa(msg, n_uav), t)
+
+
+def _key(k: str) -> str:
+    """A field name for an error message, cut like a value."""
+    return k if len(k) <= ECHO else f"{k[:ECHO]}... ({len(k)} characters)"
 
 
 def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Origin | None):
@@ -182,7 +246,7 @@ def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Orig
             raise MessageError(f"{where}: must be an object")
         uid = u.get("id")
         if isinstance(uid, bool) or not isinstance(uid, int) or not 1 <= uid <= n:
-            raise MessageError(f"{where}.id: must be a UAV id 1..{n}, got {json.dumps(uid)}")
+            raise MessageError(f"{where}.id: must be a UAV id 1..{n}, got {_echo(uid)}")
         if uid in seen:
             raise MessageError(f"{where}.id: UAV {uid} is listed twice")
         seen.add(uid)
@@ -193,7 +257,7 @@ def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Orig
         if local and geo:
             raise MessageError(f"{where}: give x, y or lat, lon, not both")
         if extra:
-            raise MessageError(f"{where}.{extra[0]}: unknown field")
+            raise MessageError(f"{where}.{_key(extra[0])}: unknown field")
         if not local and not geo:
             raise MessageError(f"{where}: missing x, y (or lat, lon)")
         for key in ("x", "y") if local else ("lat", "lon"):
@@ -203,19 +267,23 @@ def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Orig
             raise MessageError(f"{where}.heading: missing")
         psi[i] = math.radians(_num(u["heading"], f"{where}.heading"))
         if local:
-            s[i] = _num(u["x"], f"{where}.x"), _num(u["y"], f"{where}.y")
+            s[i] = (_num(u["x"], f"{where}.x", MAX_COORDINATE, "m"),
+                    _num(u["y"], f"{where}.y", MAX_COORDINATE, "m"))  # fmt: skip
             if "z" in u:
-                alt[i] = _num(u["z"], f"{where}.z")
+                alt[i] = _num(u["z"], f"{where}.z", MAX_COORDINATE, "m")
         else:
             if origin is None:
                 raise MessageError(f"{where}.lat: lat/lon need a scenario with an [origin]")
             lat, lon = _num(u["lat"], f"{where}.lat"), _num(u["lon"], f"{where}.lon")
             if not (-90 <= lat <= 90 and -180 <= lon <= 180):
                 raise MessageError(f"{where}.lat: lat/lon out of range: {lat!r}, {lon!r}")
-            h = _num(u["alt"], f"{where}.alt") if "alt" in u else None
+            h = _num(u["alt"], f"{where}.alt", MAX_COORDINATE, "m") if "alt" in u else None
             # One fix at a time (as the answers' digests were pinned), through the same
             # conversion a MAVLink adapter uses for a whole fleet.
             s[i], alt[i] = local_state(lat, lon, h, origin, alt[i])
+            if max(abs(s[i, 0]), abs(s[i, 1]), abs(alt[i])) > MAX_COORDINATE:  # e.g. the far side of the Earth
+                raise MessageError(f"{where}.lat: the fix is more than {_sci(MAX_COORDINATE)} m from the origin "
+                                   "in the local frame")
     return s, psi, alt
 
 
@@ -226,9 +294,10 @@ def _toa(msg: dict, n: int) -> np.ndarray | None:
         return None
     if not isinstance(toa, list) or len(toa) != n:
         raise MessageError(f"toa: must be a list of {n} TOAs [s] (null for a UAV without one)")
-    out = np.array([np.nan if v is None else _num(v, f"toa[{i}]") for i, v in enumerate(toa)])
+    out = np.array([np.nan if v is None else _num(v, f"toa[{i}]", MAX_TOA, "s") for i, v in enumerate(toa)])
     if np.sum(np.isfinite(out)) < 2:
         raise MessageError("toa: need TOAs from at least two UAVs")
+    _check_toa(out, "toa", MessageError)
     return out
 
 
@@ -271,8 +340,8 @@ class PlanEngine:
     def step(self, obs: Observation) -> Command:
         """The estimator's update with obs's TOAs (if any), then the planner's next waypoints.
 
-        Raises ValueError for an observation of another number of UAVs than the scenario's.
-        The engine's state (filter, gate, k) is replaced only when the step returns: an
+        Raises ValueError for an observation of another number of UAVs than the scenario's,
+        StepError when the estimate, covariance or waypoints come out non-finite. The engine's state (filter, gate, k) is replaced only when the step returns: an
         exception anywhere (a bad observation, a failure in the estimator or planner) leaves
         it as it was.
         """
@@ -300,6 +369,11 @@ class PlanEngine:
         p_hat, cov_prior = self.filt.moments(planned.predicted)
         crit = criteria.criterion_value(self.criterion, cov_prior, p_hat, s_next, model)
         mean, cov = self.filt.moments(state)
+        # Within the bounds of parse_message this should not happen; if the numerics still
+        # degenerate, fail before anything is committed (and before NaN reaches the JSON).
+        for name, a in (("estimate", mean), ("covariance", cov), ("waypoints", s_next), ("headings", planned.headings)):
+            if not np.all(np.isfinite(a)):
+                raise StepError(f"{name}: not finite after this observation (the observation is ignored)")
         command = Command(
             k=self.k, t=obs.t, measured=obs.toa is not None,
             estimate=_frozen(mean[0]), covariance=_frozen(cov[0]),
@@ -354,10 +428,16 @@ def handle_line(engine: PlanEngine, line: str, number: int) -> str:
         msg = json.loads(line)
     except json.JSONDecodeError as exc:
         return json.dumps({"error": f"line {number}: not JSON: {exc.msg} at column {exc.colno}"})
+    except RecursionError:
+        return json.dumps({"error": f"line {number}: not JSON: nested too deeply"})
+    except ValueError:  # Python's limit on the digits of an integer (4300)
+        return json.dumps({"error": f"line {number}: not JSON: a number with too many digits"})
     try:
         return json.dumps(engine.answer(msg), allow_nan=False)
-    except MessageError as exc:
+    except (MessageError, StepError) as exc:
         return json.dumps({"error": f"line {number}: {exc}"})
+    except (ValueError, ArithmeticError, RecursionError) as exc:  # a failure in the step: its state is unchanged
+        return json.dumps({"error": f"line {number}: step: failed ({type(exc).__name__}: {_key(str(exc))})"})
 
 
 def serve(engine: PlanEngine, lines: Iterable[str], out: IO) -> tuple[int, int]:
