@@ -7,9 +7,9 @@ The log is a CSV file with a header line naming these columns (in any order):
   uav    -    the UAV's id, a whole number 1..N (UAV 1 is listed first in the scenario)
   lat    deg  WGS-84 latitude of the UAV at reception
   lon    deg  WGS-84 longitude
-  alt    m    height above the WGS-84 ellipsoid (GPS height)
-  toa    s    the time of arrival, relative to `time` (only differences between
-              the UAVs of one emission are used, so any common offset cancels;
+  alt    m    height above the WGS-84 ellipsoid (GPS height), |alt| <= MAX_ALT = 1e7
+  toa    s    the time of arrival, relative to `time`, |toa| <= MAX_TOA = 1e4 (only
+              differences between the UAVs of one emission are used, so any common offset cancels;
               relative times keep the full precision of a double: an absolute
               time of 1e9 s would keep only ~0.1 us, i.e. 30 m)
 
@@ -17,11 +17,13 @@ One emission is a run of consecutive rows with the same time, one row per UAV
 that received it (at least two UAVs). Within an emission the lowest UAV id
 present is the TDOA reference: z_j = c (toa_ref - toa_j).
 
-Every bad row is an error naming its line (the header is line 1): a malformed
-row (wrong cell count, not a number), a missing or NaN cell, an unknown UAV id,
-a UAV twice in one emission, a time before the previous row's, an emission
-heard by one UAV only. With skip_bad=True such a row (or single-UAV emission)
-is skipped and counted instead; a bad header is always an error.
+The file may start with a UTF-8 byte-order mark (spreadsheet programs write one); a
+header names each column once. Every bad row is an error naming its line (the header
+is line 1): a malformed row (wrong cell count, not a number), a missing or NaN cell,
+an unknown UAV id, lat/lon, alt or toa out of range, a UAV twice in one emission, a
+time before the previous row's, an emission heard by one UAV only. With
+skip_bad=True such a row (or single-UAV emission) is skipped and counted instead; a
+bad header is always an error.
 """
 
 from __future__ import annotations
