@@ -311,7 +311,7 @@ def test_figure_series_put_every_cell_at_its_place():
     study = sweeps.parse_sweep(text, Path("s.toml"))
     records = fake_records(study)  # cells: sigma x speed x (gradient-D, straight)
     x, ticks, series, styles = sweeps.figure_series(study, records, "uav.speed")
-    assert ticks is None and list(x) == [30.0, 50.0]  # numeric, sorted
+    assert list(x) == [30.0, 50.0] and ticks == ["30.0", "50.0"]  # numeric, sorted; labelled as written
     assert set(series) == {f"{lab}, measurement.sigma_toa={s}" for lab in ("gradient-D", "straight")
                            for s in ("1e-08", "3e-08")}
     for r in records:

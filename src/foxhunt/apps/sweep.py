@@ -478,10 +478,31 @@ def figure_name(key: str) -> str:
 
 LINE_STYLES = ("-", "--", ":", "-.")
 
+# The unit of every scenario key that has one (README, The scenario file), for the figures' x labels;
+# keys are written without UAV indices ("uav[2].speed" -> "uav.speed").
+KEY_UNITS = {
+    "duration": "s", "dt": "s", "propagation_speed": "m/s",
+    "emitter.position": "m", "emitter.altitude": "m", "emitter.latlon": "deg",
+    "prior.mean": "m", "prior.latlon": "deg", "prior.std": "m", "prior.covariance": "m^2",
+    "measurement.sigma_toa": "s", "measurement.outlier_delay": "s",
+    "uav.position": "m", "uav.altitude": "m", "uav.latlon": "deg", "uav.heading": "deg", "uav.speed": "m/s",
+    "uav.max_turn_rate": "deg/s",
+    "constraints.standoff": "m", "constraints.min_separation": "m", "constraints.max_separation": "m",
+    "constraints.area": "m",
+    "estimator.process_noise": "m^2", "estimator.tolerance": "m",
+    "origin.latitude": "deg", "origin.longitude": "deg", "origin.altitude": "m",
+}
+
+
+def axis_label(key: str) -> str:
+    """A varied key with its unit, e.g. 'measurement.sigma_toa [s]'; the key alone if it has none."""
+    unit = KEY_UNITS.get(re.sub(r"\[\d+\]", "", key))
+    return f"{key} [{unit}]" if unit else key
+
 
 def figure_series(sweep: Sweep, records: list[dict], key: str):
-    """What the figure of one varied key shows: x positions (n,), tick labels (None for a
-    numeric key), series name -> (final RMSE (n,), final bound (n,)) with NaN for a missing
+    """What the figure of one varied key shows: x positions (n,: the values of a numeric key,
+    else 0..n-1), tick labels (n,: the values as JSON, as in the legend and cell.json), series name -> (final RMSE (n,), final bound (n,)) with NaN for a missing
     cell, and styles name -> (colour index: the configuration, line style: the combination of
     the other varied keys). With no varied key (only planner/criterion), x is the configuration
     and the points are not joined."""
@@ -508,7 +529,8 @@ def figure_series(sweep: Sweep, records: list[dict], key: str):
         series[name][0][j], series[name][1][j] = r["summary"]["final_rmse"], r["summary"]["final_bound"]
     numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
     xpos = np.array(values, dtype=float) if numeric else np.arange(len(values), dtype=float)
-    ticks = None if numeric else [str(_scalar(v)) for v in values]
+    # The values' own shortest repr (json.dumps of a float is repr): no offset, no 3x10^2.
+    ticks = [json.dumps(v) if numeric else str(_scalar(v)) for v in values]
     return xpos, ticks, series, styles
 
 
@@ -519,7 +541,8 @@ def write_figures(out: Path, sweep: Sweep, records: list[dict]) -> list[Path]:
     paths = []
     for key in sweep.keys or ["config"]:
         xpos, ticks, series, styles = figure_series(sweep, records, key)
-        fig = plots.sweep_figure(xpos, ticks, key, series, styles, f"{sweep.path.name}: {sweep.runs} runs per cell")
+        fig = plots.sweep_figure(xpos, ticks, axis_label(key), series, styles,
+                                 f"{sweep.path.name}: {sweep.runs} runs per cell")
         paths.append(plots.save_figure(fig, out / figure_name(key)))
     return paths
 

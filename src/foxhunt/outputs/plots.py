@@ -13,6 +13,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse, Rectangle
+from matplotlib.ticker import NullLocator
 
 from foxhunt.linalg import (
     CHI2_95_2DOF,  # one source for the 95 % quantile (chi-square, 2 dof)
@@ -71,16 +72,31 @@ def plot_trajectories(
     if title:
         ax.set_title(title, fontsize=9)
     if zoom and len(est) > 2:
-        _zoom_on_the_estimate(ax, est, cov, truth)
+        _zoom_on_the_estimate(ax, est, cov, truth, np.concatenate([positions.reshape(-1, 2), est]))
 
 
-def _zoom_on_the_estimate(ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> None:
-    """An inset around the final estimate, where the late ellipses would be too small to see."""
+INSET_SIZE = 0.30  # of the axes, each way
+# Inset corners (x0, y0) in axes fractions, in order of preference. The margins keep the inset's
+# tick labels and title inside the axes: clear of the panel title above and of the legend,
+# which is outside the axes (trajectory_legend).
+INSET_CORNERS = ((1 - INSET_SIZE - 0.02, 1 - INSET_SIZE - 0.09), (0.09, 1 - INSET_SIZE - 0.09),
+                 (1 - INSET_SIZE - 0.02, 0.08), (0.09, 0.08))
+
+
+def _zoom_on_the_estimate(ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.ndarray,
+                          drawn: np.ndarray) -> Axes | None:
+    """An inset around the final estimate, where the late ellipses would be too small to see,
+    in the corner that covers the fewest of the drawn points (M, 2) [m]; None if not needed."""
     half = 3.0 * np.sqrt(CHI2_95_2DOF * np.linalg.eigvalsh(cov[-1])[-1]) + np.linalg.norm(est[-1] - truth)
     xlim, ylim = ax.get_xlim(), ax.get_ylim()
     if half > 0.02 * max(xlim[1] - xlim[0], ylim[1] - ylim[0]):
-        return  # the ellipses are visible as they are
-    ins = ax.inset_axes((0.66, 0.66, 0.32, 0.32))
+        return None  # the ellipses are visible as they are
+    # The limits before drawing (the equal aspect widens one of them): close enough to pick a corner.
+    fx = (drawn[:, 0] - xlim[0]) / (xlim[1] - xlim[0])
+    fy = (drawn[:, 1] - ylim[0]) / (ylim[1] - ylim[0])
+    covered = [np.count_nonzero((fx > x0) & (fx < x0 + INSET_SIZE) & (fy > y0) & (fy < y0 + INSET_SIZE))
+               for x0, y0 in INSET_CORNERS]
+    ins = ax.inset_axes((*INSET_CORNERS[int(np.argmin(covered))], INSET_SIZE, INSET_SIZE))
     rel = est - truth  # the inset is in metres from the emitter, so its ticks stay short
     k = len(est) - 1
     for j, kk in enumerate(sorted({k // 2, (3 * k) // 4, k})):
@@ -93,6 +109,17 @@ def _zoom_on_the_estimate(ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.
     ins.locator_params(nbins=3)
     ins.tick_params(labelsize=6)
     ins.set_title("from the emitter [m]", fontsize=7)
+    return ins
+
+
+def trajectory_legend(fig: Figure, ax: Axes) -> None:
+    """One legend for the figure, below the axes (outside them, so it covers no track and no
+    inset), from ax's labelled artists (one entry per label)."""
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles))  # several no-fly circles: one entry
+    ncols = max(1, min(len(unique), int(fig.get_figwidth() / 1.2)))
+    fig.legend(list(unique.values()), list(unique), loc="outside lower center", ncols=ncols, fontsize=7,
+               frameon=False)
 
 
 def plot_error_vs_bound(
@@ -134,7 +161,7 @@ def run_figures(t, positions, est, cov, truth, bound, constraints, title) -> tup
     fig_tr = Figure(figsize=(6.4, 5.6), layout="constrained")
     ax = fig_tr.subplots()
     plot_trajectories(ax, positions, est, cov, truth, constraints, title=title)
-    ax.legend(fontsize=7, loc="best")
+    trajectory_legend(fig_tr, ax)
     fig_err = Figure(figsize=(6.4, 4.2), layout="constrained")
     ax = fig_err.subplots()
     err = np.linalg.norm(est - truth, axis=-1)
@@ -165,7 +192,7 @@ def trajectories_figure(panels: Mapping[str, tuple], truth, constraints) -> Figu
         plot_trajectories(ax, pos, est, cov, truth, constraints, title=label)
     for ax in axes[n:]:
         ax.set_visible(False)
-    axes[0].legend(fontsize=7, loc="best")
+    trajectory_legend(fig, axes[0])  # every panel has the same entries
     return fig
 
 
@@ -177,22 +204,23 @@ def plot_sweep_lines(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], 
         ax.plot(x, y, marker="o", ls=line, color=f"C{colour % 10}", ms=4, label=name)
 
 
-def sweep_figure(x: np.ndarray, ticklabels: list[str] | None, key: str, series: Mapping[str, tuple],
+def sweep_figure(x: np.ndarray, ticklabels: list[str], xlabel: str, series: Mapping[str, tuple],
                  styles: Mapping[str, tuple[int, str]], title: str) -> Figure:
-    """Final RMSE (left) and final bound (right) [m] against a swept key's values x (n,);
-    series name -> (rmse (n,), bound (n,)), styles name -> (colour index, line style);
-    ticklabels: categorical x (x = 0..n-1), else None."""
+    """Final RMSE (left) and final bound (right) [m] against a swept key's values x (n,), one
+    tick at each, labelled ticklabels (n,) (a categorical key: x = 0..n-1); series name ->
+    (rmse (n,), bound (n,)), styles name -> (colour index, line style)."""
     fig = Figure(figsize=(11, 4.5), layout="constrained")
     axes = fig.subplots(1, 2, sharey=True)
-    log_x = ticklabels is None and len(x) > 1 and np.all(x > 0) and x.max() >= 10 * x.min()
+    log_x = len(x) > 1 and np.all(x > 0) and x.max() >= 10 * x.min()
     for ax, j, what in ((axes[0], 0, "final RMSE [m]"), (axes[1], 1, "final bound [m]")):
         plot_sweep_lines(ax, x, {name: v[j] for name, v in series.items()}, styles)
         ax.set_yscale("log")
         if log_x:
             ax.set_xscale("log")
-        if ticklabels is not None:
-            ax.set_xticks(x, ticklabels, rotation=20, fontsize=8)
-        ax.set_xlabel(key)
+        # Ticks at the swept values only, labelled as written: no offset text, no 3x10^2 minor labels.
+        ax.set_xticks(x, ticklabels, rotation=20, fontsize=8)
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set_xlabel(xlabel)
         ax.set_ylabel(what)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_title(title, fontsize=9)
