@@ -152,8 +152,9 @@ def write_doc(path, rows, clean, outl, interval, runs, elapsed, outlier_names) -
         f"{platform.machine()}, Python {platform.python_version()}, one process; the machine was shared, so "
         "the costs are indicative). Default scenario (truth and prior mean fixed, only the noise varies), "
         f"planner `gradient`, criterion D, {runs} Monte Carlo runs on common random numbers; every estimator "
-        "with its default settings (see the README's scenario tour). The planner steers on each estimator's "
-        "own covariance, so the trajectories, and with them the bound, differ a little between estimators.",
+        "with its default settings (see [The scenario file](../README.md#the-scenario-file) in the README). "
+        "The planner steers on each estimator's own covariance, so the trajectories, and with them the bound, "
+        "differ a little between estimators.",
         "",
         "## 1. The EKF, measured first",
         "",

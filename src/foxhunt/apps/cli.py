@@ -71,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="foxhunt",
         description="Find a radio emitter with UAVs: TDOA extended Kalman filter and D/A/E-optimal path planning.",
-        epilog=f"SCENARIO is a TOML file (see the README's scenario tour) or a built-in name: {', '.join(BUILTIN)}.",
+        epilog=f"SCENARIO is a TOML file (every key: the README's section 'The scenario file') "
+               f"or a built-in name: {', '.join(BUILTIN)}.",
     )
     p.add_argument("--version", action="version", version=f"foxhunt {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
