@@ -94,8 +94,9 @@ def _zoom_on_the_estimate(ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.
     # The limits before drawing (the equal aspect widens one of them): close enough to pick a corner.
     fx = (drawn[:, 0] - xlim[0]) / (xlim[1] - xlim[0])
     fy = (drawn[:, 1] - ylim[0]) / (ylim[1] - ylim[0])
-    covered = [np.count_nonzero((fx > x0) & (fx < x0 + INSET_SIZE) & (fy > y0) & (fy < y0 + INSET_SIZE))
-               for x0, y0 in INSET_CORNERS]
+    # Points under the inset or under its tick labels and title (about 0.09 beside it).
+    covered = [np.count_nonzero((fx > x0 - 0.09) & (fx < x0 + INSET_SIZE) & (fy > y0 - 0.08)
+                                & (fy < y0 + INSET_SIZE + 0.09)) for x0, y0 in INSET_CORNERS]
     ins = ax.inset_axes((*INSET_CORNERS[int(np.argmin(covered))], INSET_SIZE, INSET_SIZE))
     rel = est - truth  # the inset is in metres from the emitter, so its ticks stay short
     k = len(est) - 1
