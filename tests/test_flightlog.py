@@ -219,8 +219,8 @@ def test_a_byte_order_mark_is_accepted(flight, located, tmp_path):
 
 
 @pytest.mark.parametrize("option, value, message", [
-    ("--sigma-toa", "1e-300", "argument --sigma-toa: must be in [1e-15, 1e-3] s, got 1e-300"),
-    ("--sigma-toa", "0.01", "argument --sigma-toa: must be in [1e-15, 1e-3] s, got 0.01"),
+    ("--sigma-toa", "1e-300", "argument --sigma-toa: must be in [1e-12, 1e-3] s, got 1e-300"),
+    ("--sigma-toa", "0.01", "argument --sigma-toa: must be in [1e-12, 1e-3] s, got 0.01"),
     ("--prior-std", "1e300", "argument --prior-std: must be in [1, 1e7] m, got 1e300"),
     ("--prior-std", "0.5", "argument --prior-std: must be in [1, 1e7] m, got 0.5"),
     ("--emitter-altitude", "1e300", "argument --emitter-altitude: must be within +-1e5 m, got 1e300"),
@@ -254,9 +254,10 @@ def test_log_cells_out_of_range_name_their_line(flight, tmp_path, column, value,
 
 def test_locate_at_the_range_limits_runs_without_warnings(flight, tmp_path):
     log = write_log(tmp_path / "log.csv", flight.log_rows())
-    for extra in (["--sigma-toa", "1e-15", "--prior-std", "1e7"], ["--sigma-toa", "1e-3", "--prior-std", "1"],
-                  ["--sigma-toa", "1e-15", "--prior-std", "1", "--emitter-altitude", "1e5"],
-                  ["--sigma-toa", "1e-3", "--prior-std", "1e7", "--emitter-altitude=-1e5"]):  # fmt: skip
+    for extra in (["--sigma-toa", "1e-12", "--prior-std", "299"], ["--sigma-toa", "1e-3", "--prior-std", "1"],
+                  ["--sigma-toa", "1e-12", "--prior-std", "1", "--emitter-altitude", "1e5"],
+                  ["--sigma-toa", "1e-3", "--prior-std", "1e7", "--emitter-altitude=-1e5"],
+                  ["--sigma-toa", "3.4e-5", "--prior-std", "1e7"]):  # fmt: skip
         with warnings.catch_warnings(record=True) as caught:  # pytest would swallow them, not stderr
             warnings.simplefilter("always")
             code, _, err = invoke(["locate", str(log), "--out", str(tmp_path / "o"), *extra])
@@ -298,7 +299,7 @@ def test_unreadable_log_and_scenario_without_origin_are_one_line_errors(flight, 
     code, _, err = invoke(["locate", str(log), "--scenario", "default", "--out", str(tmp_path / "o")])
     assert code == 2 and err == "foxhunt: error: default: locate needs an [origin] table to relate the scenario to GPS fixes\n"
     code, _, err = invoke(["locate", str(log), "--sigma-toa", "-1", "--out", str(tmp_path / "o")])
-    assert code == 2 and "--sigma-toa: must be in [1e-15, 1e-3] s, got -1" in err
+    assert code == 2 and "--sigma-toa: must be in [1e-12, 1e-3] s, got -1" in err
     assert not (tmp_path / "o").exists()
 
 
@@ -367,3 +368,12 @@ def test_locate_uses_the_scenarios_estimator(tmp_path, method):
     # the run's own estimator on the same data (to the round trip of the fixes, as above)
     np.testing.assert_allclose([res["estimate"]["x"], res["estimate"]["y"]], fl.est[-1], rtol=0, atol=1e-6)
     np.testing.assert_allclose(res["covariance"], fl.cov[-1], rtol=1e-8)
+
+
+def test_locate_refuses_a_prior_too_wide_for_the_noise(flight, tmp_path):
+    """As a scenario's: a prior more than 1e6 times the range noise c sigma_toa is refused (the filters
+    break down in double precision there), in one line naming --prior-std, nothing written."""
+    log = write_log(tmp_path / "log.csv", flight.log_rows())
+    code, _, err = invoke(["locate", str(log), "--sigma-toa", "1e-11", "--out", str(tmp_path / "o")])  # 20 km prior
+    assert code == 2 and len(err.splitlines()) == 1 and "more than 1e+06 times" in err and "--prior-std" in err
+    assert not (tmp_path / "o").exists()

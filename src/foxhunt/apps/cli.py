@@ -7,6 +7,7 @@ problem, no traceback), 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from foxhunt import __version__, geodesy
+from foxhunt import scenario as scenario_limits
 from foxhunt.apps import sweep as sweeps
 from foxhunt.estimators import ESTIMATORS
 from foxhunt.flight import flightlog, realtime
@@ -202,10 +204,10 @@ def _float_where(ok, requirement: str):
     return parse
 
 
-# locate's physical ranges: beyond them the EKF's products over- or underflow (sigma_toa
-# 1e-300, prior std 1e300) and no flight makes sense (1e-15 s is 0.3 mm, 1e-3 s 300 km).
-SIGMA_TOA_RANGE, PRIOR_STD_RANGE, MAX_EMITTER_ALTITUDE = (1e-15, 1e-3), (1.0, 1e7), 1e5
-_sigma_toa = _float_where(lambda v: SIGMA_TOA_RANGE[0] <= v <= SIGMA_TOA_RANGE[1], "in [1e-15, 1e-3] s")
+# locate's physical ranges, the scenario file's (foxhunt.scenario): beyond them the EKF's
+# products over- or underflow (sigma_toa 1e-300, prior std 1e300) and no flight makes sense.
+SIGMA_TOA_RANGE, PRIOR_STD_RANGE, MAX_EMITTER_ALTITUDE = scenario_limits.SIGMA_TOA_RANGE, (1.0, 1e7), 1e5
+_sigma_toa = _float_where(lambda v: SIGMA_TOA_RANGE[0] <= v <= SIGMA_TOA_RANGE[1], "in [1e-12, 1e-3] s")
 _prior_std = _float_where(lambda v: PRIOR_STD_RANGE[0] <= v <= PRIOR_STD_RANGE[1], "in [1, 1e7] m")
 _emitter_altitude = _float_where(lambda v: abs(v) <= MAX_EMITTER_ALTITUDE, "within +-1e5 m")
 
@@ -224,7 +226,7 @@ def _add_flight_commands(sub, planners: list[str], crits: list[str]) -> None:
     )
     lo.add_argument("log", type=Path, metavar="LOG.csv", help="the flight log")
     lo.add_argument("--scenario", metavar="SCENARIO", help="scenario with [origin]: origin, prior, sigma_toa, UAV count")
-    lo.add_argument("--sigma-toa", type=_sigma_toa, metavar="S", help="TOA noise std [s], 1e-15..1e-3 (overrides the scenario's)")
+    lo.add_argument("--sigma-toa", type=_sigma_toa, metavar="S", help="TOA noise std [s], 1e-12..1e-3 (overrides the scenario's)")
     lo.add_argument("--uavs", type=_int_at_least(2), metavar="N", help="UAV ids are 1..N (default: the scenario's UAVs, or 2)")
     lo.add_argument("--prior-std", type=_prior_std, metavar="M",
                     help="prior N(centroid of the fixes, M^2 I) [m], 1..1e7, instead of the scenario's (default without a scenario: 20000)")
@@ -473,6 +475,10 @@ def cmd_locate(args) -> int:
     est_kw = {} if sc is None else {"estimator": sc.estimator.method, "params": sc.estimator.params(),
                                     "gate": sc.estimator.gate, "seed": sc.seed,
                                     "gate_patience": sc.estimator.gate_patience}  # fmt: skip
+    widest, noise = math.sqrt(float(np.linalg.eigvalsh(prior_cov)[-1])), c * sigma
+    if widest > scenario_limits.MAX_PRIOR_TO_NOISE * noise:  # as for a scenario: the filters break down
+        raise ScenarioError(f"locate: the prior ({widest:g} m) is more than {scenario_limits.MAX_PRIOR_TO_NOISE:g} "
+                            f"times as wide as the range noise c x sigma_toa = {noise:g} m: give --prior-std")  # fmt: skip
     res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw)
     report, ring = flightlog.summary(res, origin, z_e)
     # Within the validated ranges this should not happen; if the numerics still degenerate,
