@@ -34,18 +34,25 @@ class GatedUpdate(NamedTuple):
     nis: np.ndarray  # (M,) normalized innovation squared
     rejected: np.ndarray  # (M,) bool: the gate rejected z_k (no update)
     restarted: np.ndarray  # (M,) bool: the run restarted from the prior and took z_k ungated
+    degenerate: np.ndarray  # (M,) bool: the update was not finite (e.g. a singular S); no update
 
 
 def gated_update(est: Estimator, state: State, z: np.ndarray, s: np.ndarray, model: MeasurementModel, params,
                  threshold: float = np.inf) -> GatedUpdate:  # fmt: skip
     """One update with the chi-square gate: a run whose NIS exceeds `threshold` keeps its
-    predicted state (the whole measurement vector is skipped for that run-step)."""
-    new, upd = est.update(state, z, s, model, params)
-    nis = normalized_innovation_squared(upd.innovation, upd.innovation_cov)
-    rejected = nis > threshold
-    if rejected.any():
-        new = select(rejected, state, new)
-    return GatedUpdate(new, upd, nis, rejected, np.zeros_like(rejected))
+    predicted state (the whole measurement vector is skipped for that run-step). So does a run
+    whose update is not finite (degenerate: a singular innovation covariance, an overflow),
+    flagged apart from the gate's rejections, so that no NaN ever enters a state."""
+    with np.errstate(all="ignore"):  # a degenerate run is caught below, whatever numpy says of it
+        new, upd = est.update(state, z, s, model, params)
+        nis = normalized_innovation_squared(upd.innovation, upd.innovation_cov)
+    mean, cov = est.moments(new)
+    degenerate = ~(np.isfinite(nis) & np.all(np.isfinite(mean), axis=-1) & np.all(np.isfinite(cov), axis=(-2, -1)))
+    rejected = (nis > threshold) & ~degenerate
+    keep = rejected | degenerate
+    if keep.any():
+        new = select(keep, state, new)
+    return GatedUpdate(new, upd, nis, rejected, np.zeros_like(rejected), degenerate)
 
 
 @dataclass

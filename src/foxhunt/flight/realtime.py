@@ -40,7 +40,8 @@ Output message:
    "criterion": 1.2e3, "flags": []}
 lat/lon/alt only with an [origin]; "criterion" is null when not finite; "flags" are
 "infeasible" (no heading met the constraints), "rejected" (the gate skipped the TOAs),
-"restarted" (the gate restarted the estimator from the prior), in that order. A bad
+"restarted" (the gate restarted the estimator from the prior), "degenerate" (the update was
+not finite and was skipped), in that order. A bad
 message gets {"error": "line L: FIELD: ..."} and changes no state.
 
 Bounds (beyond them no flight makes sense, and doubles overflow in the squared ranges):
@@ -315,7 +316,7 @@ class Command:
     headings: np.ndarray  # psi_{k+1} (N,) [rad], counter-clockwise from east
     altitudes: np.ndarray  # (N,) [m], local up: the scenario's planned altitudes
     criterion: float  # the planner's criterion at the waypoints (inf or NaN when undefined)
-    flags: tuple[str, ...]  # of "infeasible", "rejected", "restarted", in that order
+    flags: tuple[str, ...]  # of "infeasible", "rejected", "restarted", "degenerate", in that order
 
 
 class PlanEngine:
@@ -360,7 +361,8 @@ class PlanEngine:
             heard = tdoa.TdoaModel(obs.altitudes[have], model.sigma_toa, model.emitter_altitude, model.c)  # as reported
             upd = gate.update(self.filt, state, z, obs.positions[None, have], heard, self.params)
             state = upd.state
-            flags = [w for w, on in (("rejected", upd.rejected[0]), ("restarted", upd.restarted[0])) if on]
+            flags = [w for w, on in (("rejected", upd.rejected[0]), ("restarted", upd.restarted[0]),
+                                     ("degenerate", upd.degenerate[0])) if on]  # fmt: skip
         s, psi = obs.positions[None], obs.headings[None]
         ctx = self.ctx or plan_context(pb, self.criterion, psi)
         planned = plan_step(pb, self.plan, ctx, self.filt, self.params, state, self.k + 1, s, psi)

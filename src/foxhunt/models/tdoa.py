@@ -47,11 +47,16 @@ def predict(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0.0) -
 def unit_vectors(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0.0):
     """Horizontal part of the unit line-of-sight vectors u^i = (p - s^i) / r^i.
 
-    Returns u (M, N, 2) [1] and the slant ranges r (M, N) [m].
+    Returns u (M, N, 2) [1] and the slant ranges r (M, N) [m]. Where r^i = 0 (a UAV exactly at
+    the point, at its altitude) the direction is undefined and u^i = 0, the subgradient of r^i
+    there that changes nothing: that UAV's range says nothing about a displacement.
     """
     d = p[..., None, :] - s
     r = _norm3(d, np.asarray(z_uav, dtype=float) - z_e)
-    return d / r[..., None], r
+    if np.all(r > 0.0):
+        return d / r[..., None], r
+    return np.divide(d, r[..., None], out=np.zeros(np.broadcast_shapes(d.shape, r[..., None].shape)),
+                     where=r[..., None] > 0.0), r  # fmt: skip
 
 
 def jacobian(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0.0) -> np.ndarray:
@@ -158,6 +163,8 @@ class TdoaModel:
         R is constant, so dF/dR (g_noise) contributes nothing."""
         u, rng = lin.aux
         c = np.concatenate([-np.sum(g_jac, axis=-2, keepdims=True), g_jac], axis=-2)  # (..., N, 2)
+        if not np.all(rng > 0.0):  # at r = 0 (unit_vectors' u = 0) the UAV's range gives no gradient
+            rng = np.where(rng > 0.0, rng, np.inf)
         return np.stack(scalar2.los_projection(u[..., 0], u[..., 1], rng, c[..., 0], c[..., 1]), axis=-1)
 
     def sensors(self, idx: np.ndarray) -> "TdoaModel":

@@ -89,11 +89,11 @@ def get_planner(name: str) -> Planner:
 def gradient(state: PlanState, ctx: PlanContext) -> np.ndarray:
     """The paper's method: head along -dJ/ds^i evaluated at the current positions.
 
-    Where the gradient vanishes the UAV keeps its heading.
+    Where the gradient vanishes (or is not finite: a degenerate estimate) the UAV keeps its heading.
     """
     _, g = criteria.criterion_gradient(ctx.criterion, state.cov_prior, state.estimate, state.positions, ctx.model)
     desired = np.arctan2(-g[..., 1], -g[..., 0])
-    return np.where(np.any(g != 0.0, axis=-1), desired, state.headings)
+    return np.where(np.any(g != 0.0, axis=-1) & np.all(np.isfinite(g), axis=-1), desired, state.headings)
 
 
 @register_planner("straight")

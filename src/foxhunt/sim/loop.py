@@ -106,12 +106,14 @@ def simulate(
         sums.infeasible += int(step.infeasible.sum())
         sums.rejected[k] += int(upd.rejected.sum())
         sums.restarted += int(upd.restarted.sum())
+        sums.degenerate += int(upd.degenerate.sum())
         if tr is not None:
             _record(tr, k, s, psi, est, cov, info)
             tr.z[:, k] = z
             tr.nis[:, k] = upd.nis
             tr.rejected[:, k] = upd.rejected
             tr.restarted[:, k] = upd.restarted
+            tr.degenerate[:, k] = upd.degenerate
             tr.infeasible[:, k] = step.infeasible
         if progress is not None:
             progress(1)

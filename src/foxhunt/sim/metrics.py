@@ -126,6 +126,7 @@ class MetricSums:
     rejected: np.ndarray  # (K+1,) runs whose z_k the gate rejected (counts: exact in float64)
     infeasible: int = 0  # run-steps flagged infeasible
     restarted: int = 0  # run-steps at which the estimator restarted from the prior (gate lock-out)
+    degenerate: int = 0  # run-steps whose update was not finite (skipped)
 
     SUM_NAMES = ("sq_error", "bound_tr", "nees", "sqrt_trace_p")
 
@@ -151,7 +152,7 @@ class MetricSums:
     def merge(self, other: "MetricSums") -> "MetricSums":
         return MetricSums(
             self.runs + other.runs, self.exact.merge(other.exact), self.rejected + other.rejected,
-            self.infeasible + other.infeasible, self.restarted + other.restarted,
+            self.infeasible + other.infeasible, self.restarted + other.restarted, self.degenerate + other.degenerate,
         )
 
     def sums(self) -> dict[str, np.ndarray]:

@@ -24,6 +24,7 @@ class Trajectories:
     infeasible: np.ndarray  # (M, K+1) bool
     rejected: np.ndarray  # (M, K+1) bool, the gate rejected z_k (no update)
     restarted: np.ndarray  # (M, K+1) bool, the estimator restarted from the prior at k (gate lock-out)
+    degenerate: np.ndarray  # (M, K+1) bool, the update at k was not finite and was skipped
 
     @classmethod
     def empty(cls, runs: int, steps: int, n_uav: int) -> "Trajectories":
@@ -41,6 +42,7 @@ class Trajectories:
             infeasible=np.zeros((m, kp1), dtype=bool),
             rejected=np.zeros((m, kp1), dtype=bool),
             restarted=np.zeros((m, kp1), dtype=bool),
+            degenerate=np.zeros((m, kp1), dtype=bool),
         )
 
     @property

@@ -43,6 +43,7 @@ def study_row(result: SimResult, problem: Problem, threshold: float = RMSE_THRES
         "estimator": problem.estimation.method,
         "rejected_run_steps": int(result.sums.rejected.sum()),
         "restarted_run_steps": result.sums.restarted,
+        "degenerate_run_steps": result.sums.degenerate,
     }
 
 
@@ -67,6 +68,7 @@ def run_summary(result: SimResult, problem: Problem) -> dict:
         "estimator": problem.estimation.method,
         "rejected_steps": int(tr.rejected[0].sum()),
         "restarted_steps": int(tr.restarted[0].sum()),
+        "degenerate_steps": int(tr.degenerate[0].sum()),
         "run_time": result.run_seconds,
     }
 
