@@ -53,7 +53,7 @@ def unit_vectors(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0
     """
     d = p[..., None, :] - s
     r = _norm3(d, np.asarray(z_uav, dtype=float) - z_e)
-    if np.all(r > 0.0):
+    if r.all():  # slant ranges are >= 0: all nonzero is all positive
         return d / r[..., None], r
     return np.divide(d, r[..., None], out=np.zeros(np.broadcast_shapes(d.shape, r[..., None].shape)),
                      where=r[..., None] > 0.0), r  # fmt: skip
@@ -163,9 +163,15 @@ class TdoaModel:
         R is constant, so dF/dR (g_noise) contributes nothing."""
         u, rng = lin.aux
         c = np.concatenate([-np.sum(g_jac, axis=-2, keepdims=True), g_jac], axis=-2)  # (..., N, 2)
-        if not np.all(rng > 0.0):  # at r = 0 (unit_vectors' u = 0) the UAV's range gives no gradient
+        if not rng.all():  # at r = 0 (unit_vectors' u = 0) the UAV's range gives no gradient
             rng = np.where(rng > 0.0, rng, np.inf)
         return np.stack(scalar2.los_projection(u[..., 0], u[..., 1], rng, c[..., 0], c[..., 1]), axis=-1)
+
+    def pair_jacobians(self, p: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """H (M, G, G, 1, 2) at p (M, 2) for two UAVs at every pair of candidate waypoints pos (M, 2, G, 2)
+        (UAV 1's j1 x UAV 2's j2): the unit vectors once per UAV and candidate, then their differences."""
+        u, _ = unit_vectors(p[:, None, :], pos.swapaxes(1, 2), self.altitudes, self.emitter_altitude)  # (M, G, 2, 2)
+        return (u[:, :, None, 0, :] - u[:, None, :, 1, :])[..., None, :]
 
     def sensors(self, idx: np.ndarray) -> "TdoaModel":
         """The sensors idx only (the first of them the reference)."""

@@ -163,9 +163,8 @@ def search_headings(state: PlanState, ctx: PlanContext, points: int | None = Non
     m, n = psi0.shape
     rows = np.arange(m)
     if n == 2:
-        pairs = np.stack(np.broadcast_arrays(pos[:, 0, :, None], pos[:, 1, None, :]), axis=-2)  # (M, G, G, 2, 2)
-        value = criteria.criterion_value(ctx.criterion, state.cov_prior[:, None, None], est[:, None, None], pairs,
-                                         ctx.model)  # (M, G, G): UAV 1's j1 x UAV 2's j2  # fmt: skip
+        h, r = _pair_jacobians(ctx.model, est, pos)  # (M, G, G, m, 2): UAV 1's j1 x UAV 2's j2
+        value = criteria.get_criterion(ctx.criterion)(posterior_covariance(state.cov_prior[:, None, None], h, r))[0]
         margin = np.minimum(
             np.minimum(_zone_margins(pos[:, 0], grid[:, 0], 0, est, ctx)[:, :, None],
                        _zone_margins(pos[:, 1], grid[:, 1], 1, est, ctx)[:, None, :]),
@@ -204,6 +203,17 @@ def search_headings(state: PlanState, ctx: PlanContext, points: int | None = Non
         out[bad], _ = motion.steer(out[bad], psi0[bad], s0[bad], est[bad], fleet, cons)
         j = np.where(ok, j, np.nan)
     return out, j
+
+
+def _pair_jacobians(model, est: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """H and R at the estimate est (M, 2) for every pair of two UAVs' candidate waypoints pos (M, 2, G, 2):
+    -> H (M, G, G, m, 2), R. A model whose R is constant may offer `pair_jacobians(p, pos)`, which
+    works per UAV (2 G evaluations, not 2 G^2); any other gets the G x G pairs evaluated whole."""
+    if model.constant_noise and hasattr(model, "pair_jacobians"):
+        return model.pair_jacobians(est, pos), model.noise_cov(est, pos[:, :, 0])
+    pairs = np.stack(np.broadcast_arrays(pos[:, 0, :, None], pos[:, 1, None, :]), axis=-2)  # (M, G, G, 2, 2)
+    lin = model.linearize(est[:, None, None], pairs)
+    return lin.jac, lin.noise
 
 
 def _zone_margins(pos: np.ndarray, heading: np.ndarray, i: int, est: np.ndarray, ctx: PlanContext) -> np.ndarray:
