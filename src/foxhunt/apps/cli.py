@@ -7,7 +7,9 @@ problem, no traceback), 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -25,6 +27,8 @@ from foxhunt.planning.planners import PLANNERS
 from foxhunt.scenario import BUILTIN, Scenario, ScenarioError, load_scenario
 from foxhunt.sim import (
     MAX_CHUNK,
+    MAX_RUN_INDEX,
+    MAX_RUNS,
     RMSE_THRESHOLD,
     Problem,
     configurations,
@@ -49,8 +53,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def _int_at_least(lo: int):
-    """argparse type: a whole number >= lo."""
+def _int_at_least(lo: int, hi: int | None = None):
+    """argparse type: a whole number >= lo (and <= hi)."""
 
     def parse(text: str) -> int:
         try:
@@ -59,12 +63,15 @@ def _int_at_least(lo: int):
             raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
         if v < lo:
             raise argparse.ArgumentTypeError(f"must be at least {lo}, got {v}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"must be at most {hi}, got {v}")
         return v
 
     return parse
 
 
 _positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
+_run_count, _run_index = _int_at_least(1, MAX_RUNS), _int_at_least(0, MAX_RUN_INDEX)  # int64 run indices
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -85,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
         "and write metrics, summary and plots into DIR.",
     )
     d.add_argument("--out", type=Path, default=Path("foxhunt-demo"), metavar="DIR", help="output folder (default: %(default)s)")
-    d.add_argument("--runs", type=_positive_int, default=200, metavar="M", help="Monte Carlo runs (default: %(default)s)")
+    d.add_argument("--runs", type=_run_count, default=200, metavar="M", help="Monte Carlo runs (default: %(default)s)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_backend_argument(d)
 
@@ -101,8 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--criterion", choices=crits, metavar="CRITERION", help=f"criterion, overrides [planner] criterion ({', '.join(crits)})")
     r.add_argument("--seed", type=_non_negative_int, metavar="S", help="overrides the scenario seed")
     r.add_argument("--estimator", choices=ests, metavar="ESTIMATOR", help=f"estimator, overrides [estimator] method ({', '.join(ests)})")
-    r.add_argument("--run-index", type=_non_negative_int, default=0, metavar="m",
-                   help="which run's random stream to use; equals run m of `montecarlo` (default: 0)")
+    r.add_argument("--run-index", type=_run_index, default=0, metavar="m",
+                   help="which run's random stream to use, at most 2^63 - 1; equals run m of `montecarlo` "
+                   "(default: 0)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--qgc-plan", action="store_true",
                    help="also write DIR/uavI.plan, each UAV's waypoints as a QGroundControl mission (needs [origin])")
 
@@ -114,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
         "DIR/summary.json and the plots rmse_vs_bound.png and trajectories.png; prints a table.",
     )
     m.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in scenario name")
-    m.add_argument("--runs", type=_positive_int, required=True, metavar="M", help="number of runs")
+    m.add_argument("--runs", type=_run_count, required=True, metavar="M", help="number of runs (at most 2^63 - 1)")
     m.add_argument("--out", type=Path, default=Path("foxhunt-montecarlo"), metavar="DIR", help="output folder (default: %(default)s)")
     m.add_argument("--planner", nargs="+", choices=planners, metavar="PLANNER", help=f"planners (default: the scenario's); {', '.join(planners)}")
     m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
@@ -164,7 +173,8 @@ def _add_sweep_parser(sub) -> None:
     w.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: start a local cluster)")
     w.add_argument("--workers", type=_positive_int, metavar="N",
-                   help="worker processes of the local cluster (default: one per core; not with --scheduler)")
+                   help="worker processes of the local cluster, at most one per core (default: one per core; not with "
+                   "--scheduler); they exit with this process, however it ends")
     w.add_argument("--chunk-size", type=_positive_int, default=sweeps.DEFAULT_CHUNK, metavar="C",
                    help="runs per Dask task (default: %(default)s); the results have the same bits for every C")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -176,6 +186,12 @@ def cmd_sweep(args) -> int:
               file=sys.stderr)
         return 2
     study = sweeps.load_sweep(args.sweep)  # every error before any output or cluster
+    files.check_folder(args.out)
+    cores = sweeps.usable_cores()
+    if args.workers is not None and args.workers > cores:  # each worker is a process of ~125 MB
+        print(f"foxhunt sweep: warning: --workers {args.workers} is more than the {cores} cores; using {cores}",
+              file=sys.stderr)
+        args.workers = cores
     if sweeps.unfinished(study, args.out):
         with sweeps.dask_client(args.scheduler, args.workers) as client:
             done = sweeps.run_sweep(study, args.out, client, args.chunk_size, not args.no_progress)
@@ -287,34 +303,40 @@ def cmd_run(args) -> int:
     if args.qgc_plan and origin is None:
         raise ScenarioError(f"{args.scenario}: --qgc-plan needs an [origin] table (latitude, longitude, altitude)")
     problem = Problem.from_scenario(sc)
-    res = simulate(problem, sc.planner.method, sc.planner.criterion, [args.run_index])
-    tr = res.trajectories
-    assert tr is not None  # simulate keeps them by default
     out: Path = args.out
-    t = problem.times
-    world = problem.world
-    rows = files.trajectory_rows(tr, t, world.fleet.altitude, world.truth)
-    header = files.trajectory_columns(problem.n_uav)
-    if origin is not None:  # appended columns, the SPEC's stay as they are
-        uav_ll = geodesy.xy_to_latlon(tr.positions[0], world.fleet.altitude, origin)
-        est_ll = geodesy.xy_to_latlon(tr.est[0], world.emitter_altitude, origin)
-        header = header + files.trajectory_geodetic_columns(problem.n_uav)
-        rows = [row + extra for row, extra in zip(rows, files.trajectory_geodetic_values(uav_ll, est_ll))]
-    files.write_csv(out / "trajectory.csv", header, rows)
-    summary = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "run_index": args.run_index,
-               **run_summary(res, problem)}  # fmt: skip
-    if origin is not None:
-        summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
-    if args.qgc_plan:
-        assert origin is not None  # checked above
-        summary["qgc_plans"] = [p.name for p in _write_qgc_plans(out, problem, tr.positions[0], origin)]
-    title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"
-    fig_tr, fig_err = plots.run_figures(
-        t, tr.positions[0], tr.est[0], tr.cov[0], world.truth, tr.bound[0], world.constraints, title
-    )
-    plots.save_figure(fig_tr, out / "trajectory.png")
-    plots.save_figure(fig_err, out / "error.png")
-    files.write_json(out / "summary.json", summary)
+    with files.staged_folder(out) as stage:  # --out checked before the run; all files or none
+        d = stage.dir
+        bar = _progress_bar(problem.steps, not args.no_progress, f"run {args.run_index}")
+        try:
+            res = simulate(problem, sc.planner.method, sc.planner.criterion, [args.run_index], progress=bar.update)
+        finally:
+            bar.close()
+        tr = res.trajectories
+        assert tr is not None  # simulate keeps them by default
+        t = problem.times
+        world = problem.world
+        rows = files.trajectory_rows(tr, t, world.fleet.altitude, world.truth)
+        header = files.trajectory_columns(problem.n_uav)
+        if origin is not None:  # appended columns, the SPEC's stay as they are
+            uav_ll = geodesy.xy_to_latlon(tr.positions[0], world.fleet.altitude, origin)
+            est_ll = geodesy.xy_to_latlon(tr.est[0], world.emitter_altitude, origin)
+            header = header + files.trajectory_geodetic_columns(problem.n_uav)
+            rows = [row + extra for row, extra in zip(rows, files.trajectory_geodetic_values(uav_ll, est_ll))]
+        files.write_csv(d / "trajectory.csv", header, rows)
+        summary = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "run_index": args.run_index,
+                   **run_summary(res, problem)}  # fmt: skip
+        if origin is not None:
+            summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
+        if args.qgc_plan:
+            assert origin is not None  # checked above
+            summary["qgc_plans"] = [p.name for p in _write_qgc_plans(d, problem, tr.positions[0], origin)]
+        title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"
+        fig_tr, fig_err = plots.run_figures(
+            t, tr.positions[0], tr.est[0], tr.cov[0], world.truth, tr.bound[0], world.constraints, title
+        )
+        plots.save_figure(fig_tr, d / "trajectory.png")
+        plots.save_figure(fig_err, d / "error.png")
+        files.write_json(d / "summary.json", summary)
     print(
         f"{title}: final error {summary['final_error']:.2f} m, sqrt(trace P) {summary['final_sqrt_trace_p']:.2f} m, "
         f"bound {summary['final_bound']:.2f} m, {summary['infeasible_steps']} infeasible steps -> {out}/"
@@ -325,12 +347,36 @@ def cmd_run(args) -> int:
 def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chunk_size: int | None = None,
                 save_runs: Path | bool | None = None, backend: str = "numpy") -> list[dict]:
     """The Monte Carlo study behind `montecarlo` and `demo`; save_runs: a file, True for DIR/runs.parquet."""
-    from foxhunt.outputs import plots  # matplotlib: imported by the commands that draw, not by --help
 
     t_start = time.perf_counter()
     problem = Problem.from_scenario(sc)
     chunk_size = chunk_size or default_chunk_size(problem, keep_trajectories=save_runs is not None)
     runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs if isinstance(save_runs, Path) else None
+    with files.staged_folder(out) as stage:  # the output paths checked before any run; all files or none
+        d = stage.dir
+        runs_tmp = None if runs_file is None else stage.path(runs_file)
+        rows = _montecarlo_files(sc, problem, configs, runs, d, progress, chunk_size, runs_tmp, backend)
+        files.write_json(d / "summary.json", {
+            "version": __version__,
+            "scenario": sc.to_dict(),
+            "seed": sc.seed,
+            "runs": runs,
+            "chunk_size": chunk_size,
+            "runs_file": None if runs_file is None else str(runs_file),
+            "anees_95_interval": list(metrics.anees_interval(runs)),
+            "configs": rows,
+            "run_time": time.perf_counter() - t_start,
+        })
+    print(format_table(rows))
+    print(f"{len(rows)} configurations x {runs} runs -> {out}/")
+    return rows
+
+
+def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Path, progress: bool, chunk_size: int,
+                      runs_file: Path | None, backend: str) -> list[dict]:
+    """_montecarlo's runs, metrics files and figures, written into d; the summary rows."""
+    from foxhunt.outputs import plots
+
     bar = _progress_bar(len(configs) * runs * problem.steps, progress, f"{len(configs)} configs x {runs} runs", "run-step")
     try:
         if runs_file is None:
@@ -347,7 +393,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     for res in results:
         row = study_row(res, problem)
         tables[row["label"]] = tab = res.sums.table(problem.dt)
-        files.write_metrics_csv(out / row["label"] / "metrics.csv", tab)
+        files.write_metrics_csv(d / row["label"] / "metrics.csv", tab)
         row["metrics_file"] = f"{row['label']}/metrics.csv"
         rows.append(row)
     t = problem.times
@@ -356,7 +402,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
         t, {k: v["rmse"] for k, v in tables.items()}, {k: v["bound"] for k, v in tables.items()},
         {k: v["anees"] for k, v in tables.items()}, interval, f"{sc.name}: {runs} runs",
     )
-    plots.save_figure(fig, out / "rmse_vs_bound.png")
+    plots.save_figure(fig, d / "rmse_vs_bound.png")
     # Run 0 again alone for the trajectory panels: bit-identical to run 0 of the batch.
     panels = {}
     for p, c in configs:
@@ -364,20 +410,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
         assert tr is not None
         panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
     world = problem.world
-    plots.save_figure(plots.trajectories_figure(panels, world.truth, world.constraints), out / "trajectories.png")
-    files.write_json(out / "summary.json", {
-        "version": __version__,
-        "scenario": sc.to_dict(),
-        "seed": sc.seed,
-        "runs": runs,
-        "chunk_size": chunk_size,
-        "runs_file": None if runs_file is None else str(runs_file),
-        "anees_95_interval": list(interval),
-        "configs": rows,
-        "run_time": time.perf_counter() - t_start,
-    })
-    print(format_table(rows))
-    print(f"{len(rows)} configurations x {runs} runs -> {out}/")
+    plots.save_figure(plots.trajectories_figure(panels, world.truth, world.constraints), d / "trajectories.png")
     return rows
 
 
@@ -448,6 +481,7 @@ def _locate_settings(args):
 
 
 def cmd_locate(args) -> int:
+    files.check_folder(args.out)  # before reading the log
     sc, n_uav = _locate_settings(args)
     log = flightlog.read_log(args.log, n_uav, skip_bad=args.skip_bad)
     if sc is not None:
@@ -477,19 +511,22 @@ def cmd_locate(args) -> int:
             f"{ell['bearing_deg']:.1f} deg; {res.emissions} emissions")
     props = {**est, "semi_major_m": ell["semi_major"], "semi_minor_m": ell["semi_minor"],
              "orientation_deg": ell["orientation_deg"], "emissions": res.emissions}
-    export.write_geojson(out / "locate.geojson", export.geojson(res.track_geodetic, latlon, ring, props))
-    export.write_text(out / "locate.kml", export.kml(res.track_geodetic, latlon, ring, f"foxhunt: {args.log.name}", desc))
-    files.write_json(out / "locate.json", {
-        "version": __version__,
-        "log": str(args.log),
-        "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
-        **report,
-        "prior": {"mean": prior_mean.tolist(), "covariance": prior_cov.tolist()},
-        "sigma_toa": sigma,
-        "emissions": res.emissions,
-        "skipped_rows": log.skipped,
-        "skipped_lines": log.skipped_lines,
-    })
+    with files.staged_folder(out) as stage:  # all three files or none
+        d = stage.dir
+        export.write_geojson(d / "locate.geojson", export.geojson(res.track_geodetic, latlon, ring, props))
+        export.write_text(d / "locate.kml", export.kml(res.track_geodetic, latlon, ring, f"foxhunt: {args.log.name}",
+                                                       desc))
+        files.write_json(d / "locate.json", {
+            "version": __version__,
+            "log": str(args.log),
+            "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
+            **report,
+            "prior": {"mean": prior_mean.tolist(), "covariance": prior_cov.tolist()},
+            "sigma_toa": sigma,
+            "emissions": res.emissions,
+            "skipped_rows": log.skipped,
+            "skipped_lines": log.skipped_lines,
+        })
     print(f"emitter at {est['lat']:.7f}, {est['lon']:.7f} (x {est['x']:.2f} m east, y {est['y']:.2f} m north of "
           f"{origin.latitude:.7f}, {origin.longitude:.7f})")
     print(f"95 % error ellipse: semi-axes {ell['semi_major']:.2f} m and {ell['semi_minor']:.2f} m, major axis "
@@ -513,8 +550,14 @@ COMMANDS = {"demo": cmd_demo, "run": cmd_run, "montecarlo": cmd_montecarlo, "loc
             "sweep": cmd_sweep}
 
 
+def _terminated(signum, frame):
+    raise KeyboardInterrupt  # so that SIGTERM unwinds like Ctrl-C: the temporary files go, exit 130
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    in_main = threading.current_thread() is threading.main_thread()  # signal handlers only there
+    previous = signal.signal(signal.SIGTERM, _terminated) if in_main else None
     try:
         return COMMANDS[args.command](args)
     except (ScenarioError, LogError, files.MissingDependency) as exc:
@@ -526,6 +569,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("foxhunt: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ import hashlib
 import itertools
 import json
 import logging
+import os
 import re
 import signal
 import sys
@@ -295,10 +296,20 @@ def _chunk_result(future: Any, cell: Cell):
     return sums, plan_s, run_s
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity, where the OS tells)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 @contextlib.contextmanager
 def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
     """A dask.distributed Client: to the scheduler at `scheduler`, or on a new LocalCluster of
-    `workers` single-threaded worker processes (default: one per core)."""
+    `workers` single-threaded worker processes (default: one per core). The local workers exit
+    when this process does, even on SIGKILL: distributed's worker processes watch a pipe from
+    their parent and exit when it closes (distributed.process.AsyncProcess)."""
     distributed = files.optional_import("distributed", "cluster", "foxhunt sweep")
     if scheduler is not None:
         try:
@@ -367,6 +378,14 @@ def _store(out: Path, cell: Cell, sums: metrics.MetricSums, plan_s: float, run_s
     return record
 
 
+def _tasks(todo: list[Cell], chunk_size: int) -> Iterator[tuple[Cell, dict[str, Any], range]]:
+    """(cell, its scenario data, chunk of runs) of every task, made as they are submitted."""
+    for cell in todo:
+        data = cell.scenario.model_dump()
+        for chunk in run_chunks(cell.runs, chunk_size):
+            yield cell, data, chunk
+
+
 def unfinished(sweep: Sweep, out: Path) -> list[Cell]:
     """The cells (one per key) not yet stored in `out`."""
     unique = {c.key: c for c in sweep.cells}
@@ -398,26 +417,37 @@ def run_sweep(
         raise ValueError("run_sweep: cells to compute but no client")
     as_completed = files.optional_import("distributed", "cluster", "foxhunt sweep").as_completed if todo else None
 
-    futures, owner = [], {}
-    for cell in todo:
-        data = cell.scenario.model_dump()
-        for chunk in run_chunks(cell.runs, chunk_size):
-            f = client.submit(run_chunk, data, cell.planner, cell.criterion, chunk.start, chunk.stop,
-                              # the key names the computation: one already on the cluster is the same result
-                              key=f"foxhunt-{cell.key}-{chunk.start}-{chunk.stop}", pure=False)
-            futures.append(f)
-            owner[f.key] = (cell, len(chunk))
+    owner: dict[str, tuple[Cell, int]] = {}
     pending = {c.key: len(run_chunks(c.runs, chunk_size)) for c in todo}
     acc: dict[str, list] = {}
     total = sum(c.runs * c.scenario.steps for c in todo)
+    tasks = _tasks(todo, chunk_size)
+    # A window of tasks on the cluster at a time, topped up as they finish: any number of runs
+    # or cells takes bounded memory here and on the scheduler (not one future per chunk up front).
+    window = 4 * max(1, sum(client.nthreads().values())) if todo else 0
+    running = as_completed() if as_completed is not None else None
+
+    def submit_next() -> None:
+        item = next(tasks, None)
+        if item is not None:
+            cell, data, chunk = item
+            f = client.submit(run_chunk, data, cell.planner, cell.criterion, chunk.start, chunk.stop,
+                              # the key names the computation: one already on the cluster is the same result
+                              key=f"foxhunt-{cell.key}-{chunk.start}-{chunk.stop}", pure=False)
+            owner[f.key] = (cell, len(chunk))
+            running.add(f)
+
+    for _ in range(window):
+        submit_next()
     from tqdm import tqdm
 
     with tqdm(total=total, desc=f"{len(todo)} cells x {sweep.runs} runs", unit="run-step", unit_scale=True,
               disable=None if progress else True, file=sys.stderr, dynamic_ncols=True) as bar:
-        for f in as_completed(futures) if as_completed is not None else ():
-            cell, size = owner[f.key]
+        for f in running if running is not None else ():
+            cell, size = owner.pop(f.key)
             sums, plan_s, run_s = _chunk_result(f, cell)
             f.release()
+            submit_next()
             a = acc.setdefault(cell.key, [None, 0.0, 0.0])
             a[0] = sums if a[0] is None else a[0].merge(sums)  # exact: any order gives the same bits
             a[1] += plan_s
@@ -428,21 +458,24 @@ def run_sweep(
             bar.update(size * cell.scenario.steps)
 
     ordered = [records[c.key] for c in sweep.cells]
-    write_table(out / "sweep.csv", sweep, ordered)
-    write_figures(out, sweep, ordered)
-    seconds = time.perf_counter() - t_start
-    files.write_json(out / "sweep.json", {
-        "version": __version__,
-        "sweep_file": str(sweep.path),
-        "runs": sweep.runs,
-        "varied_keys": sweep.keys,
-        "configs": [label(p, c) for p, c in sweep.configs],
-        "cells": len(sweep.cells),
-        "computed": len(todo),
-        "reused": len(unique) - len(todo),
-        "chunk_size": chunk_size,
-        "run_time": seconds,
-    })
+    # The finished cells stay in DIR/cells (resumable); the table, sweep.json and the figures
+    # appear together or not at all.
+    with files.staged_folder(out) as stage:
+        write_table(stage.dir / "sweep.csv", sweep, ordered)
+        write_figures(stage.dir, sweep, ordered)
+        seconds = time.perf_counter() - t_start
+        files.write_json(stage.dir / "sweep.json", {
+            "version": __version__,
+            "sweep_file": str(sweep.path),
+            "runs": sweep.runs,
+            "varied_keys": sweep.keys,
+            "configs": [label(p, c) for p, c in sweep.configs],
+            "cells": len(sweep.cells),
+            "computed": len(todo),
+            "reused": len(unique) - len(todo),
+            "chunk_size": chunk_size,
+            "run_time": seconds,
+        })
     return SweepRun(ordered, len(todo), len(unique) - len(todo), seconds)
 
 

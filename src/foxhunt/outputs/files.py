@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import importlib
 import json
 import os
+import shutil
 import sys
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
@@ -68,6 +70,78 @@ def atomic_write(path: str | Path, write: Callable[[IO], None], binary: bool = F
     with atomic_open(path, binary) as f:
         write(f)
     return Path(path)
+
+
+def check_folder(out: str | Path) -> Path:
+    """`out` as an output folder: raises NotADirectoryError if it exists and is not a folder."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, "not a folder", str(out))
+    return out
+
+
+def check_file(path: str | Path) -> Path:
+    """`path` as an output file: raises IsADirectoryError if it is a folder (or '')."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "a folder, not a file", str(path))
+    return path
+
+
+class StagedFolder:
+    """Where a command writes the files that `staged_folder` moves into place at the end."""
+
+    def __init__(self, out: Path, tmp: Path):
+        self.out, self.dir = out, tmp
+        self._elsewhere: list[tuple[Path, Path]] = []  # (temporary, final) outside `out`
+
+    def path(self, final: str | Path) -> Path:
+        """Where to write the file that is to end up at `final`: its place in `dir` if `final`
+        is inside `out`, else a temporary name beside `final` (the same file system)."""
+        final = Path(os.path.abspath(check_file(final)))
+        try:
+            return self.dir / final.relative_to(self.out)
+        except ValueError:
+            pass
+        final.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".staged", dir=final.parent)
+        os.close(fd)
+        self._elsewhere.append((Path(tmp), final))
+        return Path(tmp)
+
+    def _commit(self) -> None:
+        moves = [(src, self.out / src.relative_to(self.dir)) for src in sorted(self.dir.rglob("*")) if not src.is_dir()]
+        for src, dest in [*moves, *self._elsewhere]:
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            if dest.is_file():  # a replaced file keeps its mode, as atomic_open does
+                os.chmod(src, dest.stat().st_mode & 0o7777)
+            os.replace(src, dest)
+
+    def _discard(self) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)
+        for tmp, _ in self._elsewhere:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+
+
+@contextlib.contextmanager
+def staged_folder(out: str | Path) -> Iterator[StagedFolder]:
+    """All of a command's output files or none: they are written into a temporary folder
+    (`.dir`) beside `out`, and moved into `out` one by one (os.replace) only when the block
+    ends without error. An exception or an interruption leaves `out` as it was (not even
+    created) and removes the temporary folder; files of `out` the command does not write stay.
+
+    Files that belong elsewhere (e.g. --save-runs FILE) are written to `.path(final)` and
+    moved with the others. Raises NotADirectoryError at once if `out` is a file.
+    """
+    out = Path(os.path.abspath(check_folder(out)))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = StagedFolder(out, Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".staged", dir=out.parent)))
+    try:
+        yield stage
+        stage._commit()
+    finally:
+        stage._discard()
 
 
 def _cell(x: Any) -> Any:

@@ -7,6 +7,8 @@ from foxhunt.sim.loop import NUMBA_SLICE, PlannedStep, plan_context, plan_step, 
 from foxhunt.sim.montecarlo import (
     CHUNK_MEMORY,
     MAX_CHUNK,
+    MAX_RUN_INDEX,
+    MAX_RUNS,
     configurations,
     default_chunk_size,
     label,
@@ -26,7 +28,7 @@ from foxhunt.sim.results import SimResult, Trajectories, concat_trajectories
 from foxhunt.sim.summary import RMSE_THRESHOLD, estimate_summary, run_summary, study_row, summarize
 
 __all__ = [
-    "CHUNK_MEMORY", "Estimation", "MAX_CHUNK", "NUMBA_SLICE", "PlannedStep", "Problem", "RMSE_THRESHOLD",
+    "CHUNK_MEMORY", "Estimation", "MAX_CHUNK", "MAX_RUN_INDEX", "MAX_RUNS", "NUMBA_SLICE", "PlannedStep", "Problem", "RMSE_THRESHOLD",
     "SimResult", "Trajectories", "World", "concat_trajectories", "configurations", "default_chunk_size",
     "estimate_summary", "label", "montecarlo", "outlier_delays", "plan_context", "plan_step", "run_chunks",
     "run_stream", "run_summary", "simulate", "standard_normals", "study_row", "summarize", "toa_noise",

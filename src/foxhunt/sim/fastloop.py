@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import types
 
 import numpy as np
 
@@ -302,15 +303,23 @@ def _compile() -> None:
     _prange = numba.prange
     _zone_margin = numba.njit(cache=True)(_zone_margin)
     _run_one = numba.njit(cache=True)(_run_one)
-    # The serial variants are not cached: compiled from the same functions as the parallel
-    # ones, they could share numba's on-disk cache entries and load the other's machine code.
-    _closed_loop_serial = numba.njit(_closed_loop)  # prange is range here
+    # The serial variants are compiled from copies named *_serial: numba names its on-disk
+    # cache entries after the function's qualified name (not the parallel flag), so a copy
+    # has entries of its own and never loads the parallel variant's machine code.
+    _closed_loop_serial = numba.njit(cache=True)(_serial_copy(_closed_loop))  # prange is range here
     _closed_loop = numba.njit(parallel=True, cache=True)(_closed_loop)
-    _exponent_range_serial = numba.njit(_exponent_range)
+    _exponent_range_serial = numba.njit(cache=True)(_serial_copy(_exponent_range))
     _exponent_range = numba.njit(parallel=True, cache=True)(_exponent_range)
-    _bin_values_serial = numba.njit(_bin_values)
+    _bin_values_serial = numba.njit(cache=True)(_serial_copy(_bin_values))
     _bin_values = numba.njit(parallel=True, cache=True)(_bin_values)
     _compiled = True
+
+
+def _serial_copy(fn):
+    """fn's code under the name fn_serial (its own numba cache entries)."""
+    copy = types.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}_serial", fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = f"{fn.__qualname__}_serial"
+    return copy
 
 
 _closed_loop_serial, _exponent_range_serial, _bin_values_serial = _closed_loop, _exponent_range, _bin_values

@@ -3,7 +3,7 @@ whose metric sums merge exactly (the result has the same bits for any chunk size
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -15,6 +15,8 @@ from foxhunt.sim.results import SimResult, Trajectories
 
 CHUNK_MEMORY = 256 * 2**20  # bytes: what one chunk of runs may hold in arrays
 MAX_CHUNK = 10_000  # runs: past a few thousand, a larger batch is no faster
+MAX_RUN_INDEX = 2**63 - 1  # run indices are int64 (the arrays of indices, Parquet's run column)
+MAX_RUNS = MAX_RUN_INDEX  # runs 0..MAX_RUNS-1
 
 
 def configurations(planner_names: list[str], criterion_names: list[str]) -> list[tuple[str, str]]:
@@ -47,11 +49,35 @@ def default_chunk_size(problem: Problem, keep_trajectories: bool = False) -> int
     return max(1, min(MAX_CHUNK, CHUNK_MEMORY // per_run))
 
 
-def run_chunks(runs: int, chunk_size: int) -> list[range]:
-    """Runs 0..runs-1 in consecutive chunks of at most chunk_size."""
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
-    return [range(a, min(a + chunk_size, runs)) for a in range(0, runs, chunk_size)]
+class RunChunks(Sequence[range]):
+    """Runs 0..runs-1 in consecutive chunks of at most chunk_size, made when asked for: any
+    number of runs takes no memory (a list of 1e8 ranges took gigabytes)."""
+
+    def __init__(self, runs: int, chunk_size: int):
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
+        self.runs, self.chunk_size = runs, chunk_size
+        self._starts = range(0, runs, chunk_size)
+
+    def __len__(self) -> int:
+        return len(self._starts)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        a = self._starts[i]
+        return range(a, min(a + self.chunk_size, self.runs))
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other) if isinstance(other, (list, RunChunks)) else NotImplemented
+
+    def __repr__(self) -> str:
+        return f"RunChunks({self.runs}, {self.chunk_size})"
+
+
+def run_chunks(runs: int, chunk_size: int) -> RunChunks:
+    """Runs 0..runs-1 in consecutive chunks of at most chunk_size (a lazy sequence of ranges)."""
+    return RunChunks(runs, chunk_size)
 
 
 def montecarlo(
@@ -80,7 +106,7 @@ def montecarlo(
     out = []
     for p, c in configs:
         # Merged as they come, so only one chunk's arrays are alive at a time.
-        sums, indices, tr_parts, plan_s, run_s = None, [], [], 0.0, 0.0
+        sums, tr_parts, plan_s, run_s = None, [], 0.0, 0.0
         for chunk in run_chunks(runs, chunk_size):
             step = None if progress is None else (lambda n, size=len(chunk): progress(n * size))
             res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=with_tr, progress=step,
@@ -88,12 +114,12 @@ def montecarlo(
             if on_chunk is not None:
                 on_chunk(res)
             sums = res.sums if sums is None else sums.merge(res.sums)
-            indices.append(res.run_indices)
             plan_s, run_s = plan_s + res.plan_seconds, run_s + res.run_seconds
             if keep_trajectories:
                 assert res.trajectories is not None  # simulate keeps them when asked
                 tr_parts.append(res.trajectories)
         tr = Trajectories.concat(tr_parts) if keep_trajectories else None
         assert sums is not None  # runs >= 1: at least one chunk
-        out.append(SimResult(p, c, np.concatenate(indices), sums, plan_s, run_s, tr))
+        # the chunks cover 0..runs-1 in order: the indices are made once, not kept per chunk
+        out.append(SimResult(p, c, np.arange(runs), sums, plan_s, run_s, tr))
     return out
