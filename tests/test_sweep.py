@@ -374,3 +374,140 @@ def test_geodetic_points_are_resolved_again_in_every_cell(tmp_path):
         assert cell.scenario.emitter.position == [6000.0, 8000.0] and cell.scenario.emitter.latlon is None
     moved = {tuple(c.scenario.uav[0].position) for c in study.cells}
     assert len(moved) == 4  # each origin height and UAV altitude puts the latlon elsewhere in x, y
+
+
+# --------------------------------------------------------------------------- robustness (issue 15)
+
+
+def test_failed_sweep_keeps_finished_cells_and_the_previous_table_figures_and_record(swept, tmp_path, monkeypatch):
+    """Cells are resumable, so they stay; sweep.csv, sweep.json and the figures change together or not."""
+    import shutil
+
+    study, full_out, _ = swept
+    out = tmp_path / "out"
+    shutil.copytree(full_out, out)
+    (out / "sweep.csv").write_text("previous table\n", encoding="utf-8")
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(sweeps, "write_figures", fail)  # after sweep.csv, before sweep.json
+    with pytest.raises(OSError, match="disk full"):
+        sweeps.run_sweep(study, out, None, progress=False)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no temporary folder left
+
+
+def test_tasks_are_submitted_in_a_window_not_all_at_once(tmp_path):
+    """One future per chunk up front was unbounded (runs = 1e12: 1e9 futures); the window is
+    4 tasks per worker thread, topped up as they finish."""
+    study = sweeps.parse_sweep(SWEEP.replace("runs = 7", "runs = 40"), tmp_path / "s.toml")
+    in_flight, most = set(), [0]
+
+    class Future:
+        def __init__(self, key, result):
+            self.key, self._result = key, result
+
+        def result(self):
+            in_flight.discard(self.key)
+            return self._result
+
+        def release(self):
+            pass
+
+    class Client:
+        def nthreads(self):
+            return {"w1": 1}
+
+        def submit(self, fn, *args, key, pure):
+            in_flight.add(key)
+            most[0] = max(most[0], len(in_flight))
+            return Future(key, fn(*args))
+
+    class AsCompleted:  # distributed.as_completed over finished futures, in submission order
+        def __init__(self):
+            self.queue = []
+
+        def add(self, f):
+            self.queue.append(f)
+
+        def __iter__(self):
+            while self.queue:
+                yield self.queue.pop(0)
+
+    orig = distributed.as_completed
+    distributed.as_completed = AsCompleted
+    try:
+        done = sweeps.run_sweep(study, tmp_path / "out", Client(), chunk_size=1, progress=False)
+    finally:
+        distributed.as_completed = orig
+    assert done.computed == N_CELLS and most[0] == 4  # 6 cells x 40 chunks, at most 4 at a time
+    assert (tmp_path / "out" / "sweep.csv").is_file()
+
+
+def test_workers_beyond_the_cores_are_capped_with_a_warning(tmp_path, monkeypatch):
+    """--workers 1000 started 155 worker processes of 125 MB."""
+    seen = []
+
+    @contextlib.contextmanager
+    def fake_client(scheduler, workers):
+        seen.append(workers)
+        yield None
+
+    monkeypatch.setattr(sweeps, "usable_cores", lambda: 2)
+    monkeypatch.setattr(sweeps, "dask_client", fake_client)
+    monkeypatch.setattr(sweeps, "run_sweep", lambda *a: sweeps.SweepRun([], 0, 0, 0.0))
+    path = write(tmp_path, SWEEP)
+    for workers in ("1000", "2", "1"):
+        code, _, err = invoke(["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", workers])
+        assert code == 0
+        assert err == ("foxhunt sweep: warning: --workers 1000 is more than the 2 cores; using 2\n"
+                       if workers == "1000" else "")
+    assert seen == [2, 2, 1]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_local_workers_exit_with_the_sweep_process(tmp_path, sig):
+    """SIGTERM is handled as Ctrl-C (exit 130, no sweep files); on SIGKILL the workers exit too."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    path = write(tmp_path, SWEEP.replace("runs = 7", "runs = 100000"))
+    src = str(Path(cli.__file__).resolve().parents[2])
+    proc = subprocess.Popen([sys.executable, "-m", "foxhunt", "sweep", str(path), "--out", str(tmp_path / "o"),
+                             "--workers", "2", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONPATH": src})
+    deadline = time.monotonic() + 120
+    while len(children := _children(proc.pid)) < 3:  # two workers and the resource tracker
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.2)
+    time.sleep(2)  # the workers at work
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=120)
+    if sig == "SIGTERM":
+        assert proc.returncode == 130 and err.splitlines()[-1] == "foxhunt: interrupted", err
+        assert "leaked semaphore" not in err
+    else:
+        assert proc.returncode == -signal.SIGKILL
+    while any(Path(f"/proc/{c}").exists() for c in children):
+        assert time.monotonic() < deadline, f"workers still running after the sweep process ended: {children}"
+        time.sleep(0.2)
+    assert not (tmp_path / "o" / "sweep.csv").exists()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
