@@ -146,7 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_backend_argument(p) -> None:
     p.add_argument("--backend", choices=["numpy", "numba"], default="numpy",
                    help="numba: the compiled closed loop on all cores for the gradient planner with two UAVs "
-                   "(needs pip install 'foxhunt[fast]'; other configurations, and --save-runs, run on numpy; "
+                   "(needs pip install 'foxhunt[fast]'; compiled on first use, ~5-10 s, and cached on disk; other "
+                   "configurations, and --save-runs, run on numpy; "
                    "the metrics agree with numpy's to ~1e-12, not bit for bit) (default: %(default)s)")
 
 
