@@ -34,6 +34,7 @@ import functools
 import hashlib
 import importlib.util
 import math
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -530,15 +531,23 @@ def _compile() -> None:
     _zone_margin, _pair_margin, _has_zones = inline(_zone_margin), inline(_pair_margin), inline(_has_zones)
     _criterion_gradient, _metrics = inline(_criterion_gradient), inline(_metrics)
     _run_one = numba.njit(cache=cache)(_run_one)
-    # The serial variants are not cached: compiled from the same functions as the parallel
-    # ones, they could share numba's on-disk cache entries and load the other's machine code.
-    _closed_loop_serial = numba.njit(_closed_loop)  # prange is range here
+    # The serial variants are compiled from copies named *_serial: numba names its on-disk
+    # cache entries after the function's qualified name (not the parallel flag), so a copy
+    # has entries of its own and never loads the parallel variant's machine code.
+    _closed_loop_serial = numba.njit(cache=cache)(_serial_copy(_closed_loop))  # prange is range here
     _closed_loop = numba.njit(parallel=True, cache=cache)(_closed_loop)
-    _exponent_range_serial = numba.njit(_exponent_range)
+    _exponent_range_serial = numba.njit(cache=True)(_serial_copy(_exponent_range))
     _exponent_range = numba.njit(parallel=True, cache=True)(_exponent_range)
-    _bin_values_serial = numba.njit(_bin_values)
+    _bin_values_serial = numba.njit(cache=True)(_serial_copy(_bin_values))
     _bin_values = numba.njit(parallel=True, cache=True)(_bin_values)
     _compiled = True
+
+
+def _serial_copy(fn):
+    """fn's code under the name fn_serial (its own numba cache entries)."""
+    copy = types.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}_serial", fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = f"{fn.__qualname__}_serial"
+    return copy
 
 
 _closed_loop_serial, _exponent_range_serial, _bin_values_serial = _closed_loop, _exponent_range, _bin_values
