@@ -25,7 +25,7 @@ from foxhunt.linalg import wrap_angle
 from foxhunt.outputs import files, plots
 from foxhunt.planning import planners
 from foxhunt.scenario import load_scenario
-from foxhunt.sim import Problem, label, simulate, summarize
+from foxhunt.sim import Problem, label, simulate, study_row
 from foxhunt.sim.metrics import first_time_key
 from foxhunt.sim.summary import RMSE_THRESHOLD as THRESHOLD
 
@@ -139,7 +139,7 @@ def main() -> None:
             for p in PLANNERS:
                 t0 = time.perf_counter()
                 res = simulate(problem, p, crit, range(args.runs), keep_trajectories=True)
-                row = summarize(res, problem, THRESHOLD)
+                row = study_row(res, problem, THRESHOLD)
                 row["first_step"] = None if row[key] is None else int(round(row[key] / problem.dt))
                 row["run0"] = res.trajectories.positions[0], res.trajectories.est[0], res.trajectories.cov[0]
                 row["tab"] = res.sums.table(problem.dt)
@@ -161,13 +161,13 @@ def main() -> None:
     for name, crit in SENSITIVITY:
         sc = load_scenario(name)
         runs_h = min(args.runs, SENSITIVITY_RUNS)
-        lengths[name, crit, "gradient"] = summarize(simulate(problems[name], "gradient", crit, range(runs_h)),
+        lengths[name, crit, "gradient"] = study_row(simulate(problems[name], "gradient", crit, range(runs_h)),
                                                     problems[name], THRESHOLD)
         for h in HORIZONS:
             t0 = time.perf_counter()
             problem = Problem.from_scenario(sc.with_overrides(planner={"horizon": h}))
             res = simulate(problem, "horizon", crit, range(runs_h), keep_trajectories=False)
-            lengths[name, crit, h] = summarize(res, problem, THRESHOLD)
+            lengths[name, crit, h] = study_row(res, problem, THRESHOLD)
             print(f"{name} horizon-{crit} H = {h}: {time.perf_counter() - t0:.1f} s", flush=True)
     runtime = time.perf_counter() - t_start
     write_figures(args.out, problems, results, gaps)

@@ -62,6 +62,11 @@ UpdateFn = Callable[[State, np.ndarray, np.ndarray, MeasurementModel, Any], tupl
 ResetFn = Callable[[State, Any, np.ndarray, np.ndarray, Any], State]
 
 
+def no_extra_memory(params: Any) -> int:
+    """memory_per_run of an estimator that holds only the mean and covariance [bytes]."""
+    return 0
+
+
 @dataclass(frozen=True)
 class Estimator:
     """One registered estimator: pure batched functions over its state.
@@ -80,7 +85,7 @@ class Estimator:
     update: UpdateFn
     reset: ResetFn
     params: type[EstimatorParams] = NoParams
-    memory_per_run: Callable[[Any], int] = lambda params: 0
+    memory_per_run: Callable[[Any], int] = no_extra_memory
 
     @staticmethod
     def moments(state: State) -> tuple[np.ndarray, np.ndarray]:
@@ -100,7 +105,7 @@ def register_estimator(name: str, params: type[EstimatorParams] = NoParams, init
     def deco(update: UpdateFn) -> UpdateFn:
         ESTIMATORS[name] = Estimator(
             name, init or gaussian.gaussian_init, predict or gaussian.gaussian_predict, update,
-            reset or gaussian.gaussian_reset, params, memory_per_run or (lambda p: 0),
+            reset or gaussian.gaussian_reset, params, memory_per_run or no_extra_memory,
         )  # fmt: skip
         return update
 

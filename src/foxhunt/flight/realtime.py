@@ -63,10 +63,10 @@ from typing import IO, Any
 import numpy as np
 
 from foxhunt import estimators, geodesy
-from foxhunt.linalg import error_ellipse_axes
 from foxhunt.models import tdoa
 from foxhunt.planning import criteria, planners
 from foxhunt.sim import Problem, plan_context, plan_step
+from foxhunt.sim.summary import ellipse95
 
 MAX_COORDINATE = 1e7  # m: |x|, |y|, |z|, |alt| (the Earth's diameter is 1.3e7 m)
 MAX_TOA = 1e10  # s: |toa| in any epoch (GPS seconds are ~1.4e9)
@@ -398,14 +398,14 @@ def serialize(command: Command, origin: geodesy.Origin | None, emitter_altitude:
     """The JSON answer to a Command (see the module doc); lat/lon/alt only with an origin,
     the estimate's at the emitter altitude [m, local up]."""
     est, cov, s_next, alt = command.estimate, command.covariance, command.waypoints, command.altitudes
-    a, b, angle = error_ellipse_axes(cov)
     out: dict[str, Any] = {"k": command.k}
     if command.t is not None:
         out["t"] = command.t
     out["measured"] = command.measured
     out["estimate"] = {"x": float(est[0]), "y": float(est[1])}
     out["covariance"] = [[float(cov[0, 0]), float(cov[0, 1])], [float(cov[1, 0]), float(cov[1, 1])]]
-    out["ellipse95"] = {"semi_major": float(a), "semi_minor": float(b), "orientation_deg": math.degrees(angle)}
+    ell = ellipse95(cov)  # locate's, without the compass bearing
+    out["ellipse95"] = {key: ell[key] for key in ("semi_major", "semi_minor", "orientation_deg")}
     wps = [
         {"id": i + 1, "x": float(s_next[i, 0]), "y": float(s_next[i, 1]), "z": float(alt[i]),
          "heading": math.degrees(command.headings[i])}

@@ -24,12 +24,12 @@ from foxhunt.sim.problem import (
     standard_normals,
     toa_noise,
 )
-from foxhunt.sim.results import SimResult, Trajectories, concat_trajectories
-from foxhunt.sim.summary import RMSE_THRESHOLD, estimate_summary, run_summary, study_row, summarize
+from foxhunt.sim.results import SimResult, Trajectories
+from foxhunt.sim.summary import RMSE_THRESHOLD, estimate_summary, run_summary, study_row
 
 __all__ = [
     "CHUNK_MEMORY", "Estimation", "MAX_CHUNK", "MAX_RUN_INDEX", "MAX_RUNS", "NUMBA_SLICE", "PlannedStep", "Problem", "RMSE_THRESHOLD",
-    "SimResult", "Trajectories", "World", "concat_trajectories", "configurations", "default_chunk_size",
+    "SimResult", "Trajectories", "World", "configurations", "default_chunk_size",
     "estimate_summary", "label", "montecarlo", "outlier_delays", "plan_context", "plan_step", "run_chunks",
-    "run_stream", "run_summary", "simulate", "standard_normals", "study_row", "summarize", "toa_noise",
+    "run_stream", "run_summary", "simulate", "standard_normals", "study_row", "toa_noise",
 ]

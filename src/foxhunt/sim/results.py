@@ -59,11 +59,6 @@ class Trajectories:
         return Trajectories(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in vars(parts[0])})
 
 
-def concat_trajectories(parts: list[Trajectories]) -> Trajectories:
-    """The runs of several Trajectories, in order."""
-    return Trajectories.concat(parts)
-
-
 @dataclass
 class SimResult:
     planner: str

@@ -47,9 +47,6 @@ def study_row(result: SimResult, problem: Problem, threshold: float = RMSE_THRES
     }
 
 
-summarize = study_row  # the name the library has used
-
-
 def run_summary(result: SimResult, problem: Problem) -> dict:
     """One run (result of a single run, with trajectories): the same figures for that run."""
     tr = result.trajectories
