@@ -103,3 +103,23 @@ def test_gated_update_separates_degenerate_from_rejected():
     assert list(res.rejected) == [False, True, False] and list(res.degenerate) == [False, False, True]
     np.testing.assert_array_equal(res.state.mean[1:], state.mean[1:])
     assert not np.array_equal(res.state.mean[0], state.mean[0])
+
+
+def test_a_collapsed_particle_cloud_is_flagged_and_never_claims_to_know_the_emitter():
+    """1 s outliers (3e8 m of range) leave one particle of a PF's cloud: its covariance is singular.
+    Such an update is degenerate: the run keeps its predicted cloud, so no run ends sure of a wrong
+    place: the final errors are 1.8-1.9 sqrt(trace P) here, and must stay under 3. (Regularizing
+    the singular factor instead, with eps = 1e-12 trace, ended run 0 5.3 km off with a spread of
+    1e-10 m.)"""
+    from foxhunt.scenario import load_scenario
+    from foxhunt.sim import Problem, simulate
+
+    sc = load_scenario("default").with_overrides(duration=30.0, estimator={"method": "pf", "particles": 300},
+                                                 measurement={"sigma_toa": 1e-8, "outlier_delay": 1.0,
+                                                              "outlier_fraction": 0.1})  # fmt: skip
+    pr = Problem.from_scenario(sc)
+    tr = simulate(pr, "gradient", "D", [0, 1]).trajectories
+    assert tr.degenerate.any() and np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.cov))
+    error = np.linalg.norm(tr.est - pr.world.truth, axis=-1)
+    spread = np.sqrt(tr.cov[..., 0, 0] + tr.cov[..., 1, 1])
+    assert np.all(error[:, -1] < 3.0 * spread[:, -1]), (error[:, -1], spread[:, -1])

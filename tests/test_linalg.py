@@ -262,18 +262,19 @@ def test_wrap_angle_just_below_minus_pi_stays_in_range():
     assert np.all(w >= -np.pi) and np.all(w < np.pi), w
 
 
-def test_cholesky_psd_is_numpys_where_that_succeeds_and_finite_where_it_fails():
+def test_cholesky_where_is_numpys_where_that_succeeds_and_marks_where_it_fails():
     rng = np.random.default_rng(5)
     a = rng.normal(size=(6, 2, 2))
     spd = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
-    np.testing.assert_array_equal(linalg.cholesky_psd(spd), np.linalg.cholesky(spd))  # bit for bit
+    chol, ok = linalg.cholesky_where(spd)
+    np.testing.assert_array_equal(chol, np.linalg.cholesky(spd))  # bit for bit
+    assert ok.all()
     bad = spd.copy()
     bad[2] = [[4.0, 2.0], [2.0, 1.0]]  # rank one: a cloud on a line
     bad[4] = 0.0  # a cloud on a point
     with pytest.raises(np.linalg.LinAlgError):
         np.linalg.cholesky(bad)
-    chol = linalg.cholesky_psd(bad)
-    assert np.all(np.isfinite(chol))
-    np.testing.assert_array_equal(chol[[0, 1, 3, 5]], np.linalg.cholesky(spd[[0, 1, 3, 5]]))
-    np.testing.assert_allclose(chol[2] @ chol[2].T, bad[2], atol=1e-10)  # eps = 1e-12 trace
-    np.testing.assert_allclose(chol[4] @ chol[4].T, 0.0, atol=1e-150)
+    chol, ok = linalg.cholesky_where(bad)
+    assert list(ok) == [True, True, False, True, False, True]
+    np.testing.assert_array_equal(chol[ok], np.linalg.cholesky(spd[ok]))
+    assert np.all(chol[~ok] == 0.0)

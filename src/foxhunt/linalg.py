@@ -29,28 +29,25 @@ def psd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.solve(s, b)
 
 
-def cholesky_psd(a: np.ndarray) -> np.ndarray:
-    """Lower Cholesky factors of symmetric positive semi-definite matrices a (..., n, n).
+def cholesky_where(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lower Cholesky factors of the positive definite matrices among a (..., n, n), and which.
 
-    np.linalg.cholesky where it succeeds (bit for bit); a matrix it rejects (singular or, by
-    rounding, slightly indefinite: e.g. a particle cloud collapsed onto a line or a point)
-    is factored as a + eps I instead, eps = 1e-12 trace(a) (or 1e-300), so a degenerate
-    cloud keeps a finite factor of its own size rather than stopping the run.
+    -> (L (..., n, n), ok (...) bool): np.linalg.cholesky's factor (bit for bit) where ok, zeros
+    where a matrix is not positive definite (singular, or indefinite by rounding: e.g. a
+    particle cloud collapsed onto a line or a point). The caller decides what such a run means.
     """
     try:
-        return np.linalg.cholesky(a)
+        return np.linalg.cholesky(a), np.ones(a.shape[:-2], dtype=bool)
     except np.linalg.LinAlgError:
         pass
     flat = a.reshape(-1, *a.shape[-2:])
-    out = np.empty_like(flat)
-    eye = np.eye(a.shape[-1])
+    out, ok = np.zeros_like(flat), np.ones(len(flat), dtype=bool)
     for i, m in enumerate(flat):
         try:
             out[i] = np.linalg.cholesky(m)
         except np.linalg.LinAlgError:
-            eps = max(1e-12 * float(np.trace(m)), 1e-300)
-            out[i] = np.linalg.cholesky(symmetrize(m) + eps * eye)
-    return out.reshape(a.shape)
+            ok[i] = False
+    return out.reshape(a.shape), ok.reshape(a.shape[:-2])
 
 
 def sym2(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:

@@ -17,6 +17,12 @@ def normalized_innovation_squared(nu: np.ndarray, s_cov: np.ndarray) -> np.ndarr
     return np.sum(nu * psd_solve(s_cov, nu[..., None])[..., 0], axis=-1)
 
 
+def finite_runs(est: Estimator, state: State) -> np.ndarray:
+    """(M,) bool: the runs whose mean and covariance are finite."""
+    mean, cov = est.moments(state)
+    return np.all(np.isfinite(mean), axis=-1) & np.all(np.isfinite(cov), axis=(-2, -1))
+
+
 def gate_threshold(probability: float | None, dim: int) -> float:
     """Chi-square gate on the NIS: reject when NIS > chi2.ppf(probability, dim); None = off (inf)."""
     if probability is None:
@@ -46,8 +52,7 @@ def gated_update(est: Estimator, state: State, z: np.ndarray, s: np.ndarray, mod
     with np.errstate(all="ignore"):  # a degenerate run is caught below, whatever numpy says of it
         new, upd = est.update(state, z, s, model, params)
         nis = normalized_innovation_squared(upd.innovation, upd.innovation_cov)
-    mean, cov = est.moments(new)
-    degenerate = ~(np.isfinite(nis) & np.all(np.isfinite(mean), axis=-1) & np.all(np.isfinite(cov), axis=(-2, -1)))
+    degenerate = ~(np.isfinite(nis) & finite_runs(est, new))
     rejected = (nis > threshold) & ~degenerate
     keep = rejected | degenerate
     if keep.any():
@@ -91,8 +96,13 @@ class Gate:
         self.streak = np.where(rejected, self.streak + 1, 0)
         if self.patience > 0 and np.any(self.streak >= self.patience):
             idx = np.flatnonzero(self.streak >= self.patience)
-            sub = est.reset(take_runs(state, idx), slice(None), self.prior_mean, self.prior_cov, params)
-            sub, _ = est.update(sub, z[idx], s[idx], model.runs(idx), params)
+            fresh = est.reset(take_runs(state, idx), slice(None), self.prior_mean, self.prior_cov, params)
+            with np.errstate(all="ignore"):
+                sub, _ = est.update(fresh, z[idx], s[idx], model.runs(idx), params)
+            bad = ~finite_runs(est, sub)  # restarted, but the update degenerated: keep the prior
+            if bad.any():
+                sub = select(bad, fresh, sub)
+                res.degenerate[idx[bad]] = True
             new = put_runs(new, idx, sub)
             rejected[idx], restarted[idx], self.streak[idx] = False, True, 0
         return res._replace(state=new)

@@ -24,7 +24,7 @@ from pydantic import Field
 
 from foxhunt import streams
 from foxhunt.estimators.base import EstimatorParams, Update, register_estimator
-from foxhunt.linalg import cholesky_psd, symmetrize
+from foxhunt.linalg import cholesky_where, symmetrize
 from foxhunt.models.base import MeasurementModel
 
 
@@ -166,6 +166,7 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
     d = model.residual(z[:, None, :], hx)
     ll = -0.5 * np.sum(d * (d @ r_inv), axis=-1)
 
+    collapsed = np.zeros(m_runs, dtype=bool)  # a run whose cloud lost every direction of spread
     target = params.ess_threshold * p
     h = kernel_bandwidth(p)
     a = np.sqrt(1.0 - h * h)
@@ -186,7 +187,8 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
         if res.size == 0:
             continue
         mu, sigma = particle_moments(particles[res], log_w[res])
-        chol = cholesky_psd(sigma)  # a collapsed cloud (one surviving particle) is singular
+        chol, ok = cholesky_where(sigma)
+        collapsed[res[~ok]] = True
         moved = np.empty((res.size, p, 2))
         for j, mm in enumerate(res):
             g = state.rngs[mm]
@@ -199,6 +201,10 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
         if part.size:
             ll[part] = _log_likelihood(particles[part], z[part], s[part], model.runs(part), r_inv)
     mean, cov = particle_moments(particles, log_w)
+    # A collapsed cloud (one surviving particle: a singular covariance) would claim to know the
+    # emitter exactly, and stay so: its update is reported not finite, so the gate keeps the
+    # run's predicted cloud and flags the step degenerate.
+    mean[collapsed] = np.nan
     new = ParticleState(mean, cov, particles, log_w, state.rngs)
     return new, Update(mean, cov, nu, s_cov)
 
