@@ -48,6 +48,8 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import os
+import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from decimal import Decimal
@@ -69,6 +71,7 @@ DEFAULT_MAX_GAP = 1.0  # s
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 DATAFLASH_MAGIC = b"\xa3\x95"
 MIN_UNIX_US = 10**15  # 2001-09-09: a MAVLink time_usec at least this is Unix time, else boot time
+MAX_SPEED = 1000.0  # m/s between two fixes: more is a damaged log (the scenario's speed limit too)
 CLOCK_STEP_US = 20_000  # SYSTEM_TIME's UTC - boot offset jumping by more than this is a clock step
 _EXTRA = "logs"
 
@@ -123,10 +126,26 @@ class Track:
 
 @contextlib.contextmanager
 def _quiet() -> Iterator[None]:
-    """The log readers' own prints (pymavlink's 'bad header ...') kept off the terminal."""
+    """The log readers' own prints ('bad header ...') kept off the terminal: pymavlink's Python code
+    prints to sys.stdout/sys.stderr, its compiled DataFlash indexer to the file descriptors."""
     sink = io.StringIO()
-    with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
-        yield
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    saved = []
+    try:
+        with open(os.devnull, "w") as null:
+            for fd in (1, 2):
+                try:
+                    saved.append((fd, os.dup(fd)))
+                    os.dup2(null.fileno(), fd)
+                except OSError:  # no such descriptor (an embedding without stdio): nothing to hide
+                    pass
+            with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+                yield
+    finally:
+        for fd, copy in saved:
+            os.dup2(copy, fd)
+            os.close(copy)
 
 
 def _why(exc: BaseException) -> str:
@@ -136,9 +155,10 @@ def _why(exc: BaseException) -> str:
 
 def _ellipsoidal(alt_msl: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
     """Heights above MSL [m] -> above the WGS-84 ellipsoid, with the EGM96 undulation."""
-    if len(alt_msl) == 0:
-        return np.zeros(0)
-    return np.asarray(geoid.msl_to_ellipsoidal(alt_msl, lat, lon), dtype=float)
+    out = np.full(len(alt_msl), np.nan)
+    ok = (np.abs(lat) <= 90) & (np.abs(lon) <= 180)  # the others are refused by _track, naming them
+    out[ok] = geoid.msl_to_ellipsoidal(alt_msl[ok], lat[ok], lon[ok])
+    return out
 
 
 def _track(path: Path, fmt: str, source: str, time: str, height: str, t: np.ndarray, lat, lon, alt,
@@ -165,6 +185,15 @@ def _track(path: Path, fmt: str, source: str, time: str, height: str, t: np.ndar
         i = int(np.flatnonzero(bad)[0])
         raise IngestError(f"{path}: {source}: a fix out of range at {gpstime.describe(int(t[i]))}: "
                           f"lat {lat[i]!r}, lon {lon[i]!r}, height {alt[i]!r}")
+    if len(t) > 1:  # a damaged log (DataFlash has no checksums) shows as a jump no aircraft makes
+        dt_s = np.diff(t) / gpstime.NS
+        north = np.diff(lat) * 111_320.0
+        east = ((np.diff(lon) + 180.0) % 360.0 - 180.0) * 111_320.0 * np.cos(np.radians(lat[1:]))
+        speed = np.sqrt(north**2 + east**2 + np.diff(alt) ** 2) / dt_s
+        if np.max(speed) > MAX_SPEED:
+            i = int(np.argmax(speed))
+            raise IngestError(f"{path}: {source}: the fixes at {gpstime.describe(int(t[i]))} and {dt_s[i]:g} s later "
+                              f"are {speed[i] * dt_s[i]:.0f} m apart (faster than {MAX_SPEED:g} m/s): a damaged log?")
     return Track(path, fmt, source, time, height, t, lat, lon, alt, unused)
 
 
@@ -308,7 +337,7 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         how = "time_usec (boot time) -> UTC through SYSTEM_TIME"
         ok[np.flatnonzero(ok)[~mapped]] = False
         t_unix_us, unused = t_unix_us[mapped], int(np.sum(~ok))
-    lat, lon, msl = a[ok, 2] * 1e-7, a[ok, 3] * 1e-7, a[ok, 4] * 1e-3
+    lat, lon, msl = a[ok, 2] / 1e7, a[ok, 3] / 1e7, a[ok, 4] / 1e3
     t = gpstime.unix_ns_to_gps_ns(t_unix_us * 1000, leap_seconds)
     return _track(path, "MAVLink tlog", f"GPS_RAW_INT of system {src[0]}", f"{how} + {_leap_text(leap_seconds)}",
                   "alt (above MSL) + EGM96 undulation", t, lat, lon, _ellipsoidal(msl, lat, lon), unused)
@@ -341,7 +370,7 @@ def _boot_to_unix(path: Path, boot_us: np.ndarray, pairs: list | None) -> tuple[
         slope, icpt = 0.0, 0.0
     rel = (boot_us - b0).astype(float)
     unix = boot_us + seg_off[0] + np.round(icpt + slope * rel).astype(np.int64)
-    mapped = boot_us >= (b[start - 1] if start > 0 else np.iinfo(np.int64).min)
+    mapped = boot_us > (b[start - 1] if start > 0 else np.iinfo(np.int64).min)
     return unix, mapped
 
 
@@ -410,7 +439,8 @@ def toa_mode(path: Path, rows: Sequence[ToaRow], mode: str = "auto") -> str:
         if len(ok) == 2:
             raise IngestError(f"{path}: cannot tell whether toa is absolute or relative to gps_time (both are "
                               "within 1 s of zero): give --toa absolute or --toa relative")
-        mode = max(fits, key=lambda m: sum(map(fits[m], rows)))  # name the first row off the likelier mode
+        # name the first row off the likelier mode (relative, locate's, on a tie)
+        mode = max(fits, key=lambda m: (sum(map(fits[m], rows)), m == "relative"))
     bad = next((r for r in rows if not fits[mode](r)), None)
     if bad is not None:
         raise IngestError(f"{path}: line {bad.line}: toa {gpstime.text(bad.toa)} is not {need[mode]} "
@@ -509,7 +539,7 @@ def ingest(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps
                 continue
             kept.append((gpstime.text(t0), rows[i].uav, *pos, float(gpstime.sub(arrival, t0))))
         if len(kept) >= 2:
-            out.rows.extend(kept)
+            out.rows.extend(sorted(kept, key=lambda row: row[1]))
             out.emissions += 1
     if not out.emissions:
         why = (f" ({len(out.single)} emissions heard by one UAV only: do the UAVs' gps_time tags differ? see "
