@@ -571,7 +571,9 @@ def report(result: Ingested, toa_path: str | Path, time_base: str, max_gap: floa
         "toa": result.toa,
         "max_gap": max_gap,
         "match_tolerance": match_tolerance,
-        "leap_seconds": leap_seconds,
+        "leap_seconds": leap_seconds,  # as stated (null: the table's)
+        "gps_minus_utc": int(gpstime.gps_minus_utc(int(result.tracks[0].t[0]) // gpstime.NS + gpstime.GPS_EPOCH_UNIX))
+        if leap_seconds is None else leap_seconds,  # s, at UAV 1's first fix
         "uavs": [{"uav": i + 1, **t.summary()} for i, t in enumerate(result.tracks)],
         "emissions": result.emissions,
         "rows": len(result.rows),
