@@ -409,7 +409,7 @@ def test_a_reception_in_a_gap_longer_than_max_gap_is_refused(flight, tmp_path):
     # UAV 2's 33 rows in the 3.4 s gap go (an emission every 0.104 s); their emissions stay, heard by UAVs 1 and 3
     assert report["gap_rows"] == 33 and report["emissions"] == len(flight.emissions)
     assert report["rows"] == 3 * len(flight.emissions) - 33 and len(read(out / "log.csv")) == report["rows"]
-    assert f"{report['gap_rows']} rows outside the fixes dropped" in stdout
+    assert f"{report['gap_rows']} rows outside the fixes or in gaps dropped" in stdout
 
 
 def test_receptions_outside_the_3d_fixes_are_refused(flight, tmp_path):

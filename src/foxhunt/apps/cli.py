@@ -348,7 +348,7 @@ def cmd_ingest(args) -> int:
     if res.single:
         dropped += f", {len(res.single)} heard by one UAV only dropped (lines {_lines(res.single)})"
     if res.gaps:
-        dropped += f", {len(res.gaps)} rows outside the fixes dropped (lines {_lines(res.gaps)})"
+        dropped += f", {len(res.gaps)} rows outside the fixes or in gaps dropped (lines {_lines(res.gaps)})"
     print(f"{res.emissions} emissions ({len(res.rows)} rows){dropped} -> {out}/log.csv, ingest.json")
     print(f"next: foxhunt locate {out}/log.csv --uavs {len(res.tracks)} --sigma-toa S (or --scenario S)")
     return 0
