@@ -20,7 +20,7 @@ from _flight import (
     scenario_text,
     write_log,
 )
-from foxhunt import geodesy
+from foxhunt import geodesy, geoid
 from foxhunt.flight import flightlog
 from foxhunt.linalg import CHI2_95_2DOF, inv2
 
@@ -114,8 +114,17 @@ def test_kml_is_kml_2_2_with_the_same_content(located):
         want = f["geometry"]["coordinates"]
         want = want[0] if f["geometry"]["type"] == "Polygon" else want
         want = [want] if f["geometry"]["type"] == "Point" else want
+        if f["properties"]["kind"] == "uav_track":
+            # the GeoJSON's heights are ellipsoidal (RFC 7946), the KML's above mean sea level
+            # (altitudeMode absolute): they differ by the EGM96 undulation, 48.39 m at 47 N 8 E
+            assert f["properties"]["height"] == "m above the WGS-84 ellipsoid"
+            lon, lat, h = np.array(want).T
+            np.testing.assert_allclose(np.array(coords)[:, 2], h - geoid.undulation(lat, lon), rtol=0, atol=1e-9)
+            np.testing.assert_allclose(h - np.array(coords)[:, 2], 48.39, atol=0.05)
+            coords, want = [c[:2] for c in coords], [w[:2] for w in want]
         assert coords == want  # "lon,lat[,alt]" tuples, the same numbers as the GeoJSON
     assert marks[0].find(f".//{KML}altitudeMode").text == "absolute"
+    assert "above mean sea level" in root.find(f"{KML}Document/{KML}description").text
 
 
 def test_row_order_within_an_emission_does_not_matter(flight, tmp_path):

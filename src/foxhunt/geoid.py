@@ -34,7 +34,6 @@ from importlib import resources
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import ndimage
 
 #: GeographicLib's PGM encoding of egm96-15.pgm: N = OFFSET + SCALE * value [m].
 _OFFSET = -108.0
@@ -48,6 +47,8 @@ _PAD = 16
 @functools.lru_cache(maxsize=1)
 def _coefficients() -> np.ndarray:
     """The cubic B-spline coefficients of the padded grid (721, 1440 + 2 _PAD)."""
+    from scipy import ndimage  # on first use: `import foxhunt.apps.cli` stays light
+
     with resources.files("foxhunt.data").joinpath("egm96-15.npz").open("rb") as f:
         with np.load(f, allow_pickle=False) as data:
             dlon = data["dlon"].astype(np.int32)
@@ -62,6 +63,8 @@ def undulation(lat_deg: ArrayLike, lon_deg: ArrayLike) -> np.ndarray:
     if np.any(np.abs(lat) > 90.0):
         bad = lat[np.abs(lat) > 90.0].flat[0]
         raise ValueError(f"latitude {bad!r} is outside [-90, 90] degrees")
+    from scipy import ndimage
+
     ok = np.isfinite(lat) & np.isfinite(lon)
     row = (90.0 - np.where(ok, lat, 0.0)) / _STEP
     col = np.mod(np.where(ok, lon, 0.0), 360.0) / _STEP + _PAD

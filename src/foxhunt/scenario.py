@@ -209,6 +209,30 @@ class PlannerCfg(StrictModel):
         return v
 
 
+class MissionCfg(StrictModel):
+    """`run --qgc-plan`'s mission settings (README, "Missions for QGroundControl"); the run ignores them.
+
+    None means the default derived per UAV from its turn radius r = speed / max_turn_rate
+    (foxhunt.outputs.mission.settings): spacing r, acceptance radius spacing / 4, fence
+    margin = the acceptance radius.
+    """
+
+    waypoint_spacing: PosDistance | None = None  # m along the planned track between mission waypoints
+    acceptance_radius: PosDistance | None = None  # m: MAV_CMD_NAV_WAYPOINT param 2
+    fence_margin: Distance | None = None  # m: the geofence lies this far beyond the planner's area and no-fly circles
+    takeoff: bool = False  # a MAV_CMD_NAV_TAKEOFF item first
+    takeoff_altitude: Annotated[float, Field(gt=0, le=MAX_ALTITUDE)] = 50.0  # m above home
+    return_to_launch: bool = False  # a MAV_CMD_NAV_RETURN_TO_LAUNCH item last
+
+    @model_validator(mode="after")
+    def _radius_below_half_spacing(self) -> "MissionCfg":
+        if self.waypoint_spacing is not None and self.acceptance_radius is not None:
+            if not self.acceptance_radius < self.waypoint_spacing / 2:
+                raise ValueError(f"acceptance_radius: must be less than half the waypoint_spacing "
+                                 f"({self.waypoint_spacing:g} m), got {self.acceptance_radius:g}")
+        return self
+
+
 class _EstimatorCommon(StrictModel):
     """The `[estimator]` keys every estimator shares; the tuning keys come from the estimators' own
     parameter classes (`EstimatorCfg` below), which are the one place of their defaults and bounds."""
@@ -268,6 +292,7 @@ class Scenario(StrictModel):
     planner: PlannerCfg = PlannerCfg()
     estimator: EstimatorCfg = EstimatorCfg()
     origin: Origin | None = None  # WGS-84 origin of the local frame
+    mission: MissionCfg = MissionCfg()  # run --qgc-plan's mission files
 
     @model_validator(mode="before")
     @classmethod

@@ -23,7 +23,7 @@ from foxhunt.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
 from foxhunt.flight import flightlog, realtime
 from foxhunt.flight.flightlog import LogError
 from foxhunt.models.tdoa import SPEED_OF_LIGHT
-from foxhunt.outputs import export, files
+from foxhunt.outputs import export, files, mission
 from foxhunt.planning.criteria import CRITERIA
 from foxhunt.planning.planners import PLANNERS
 from foxhunt.scenario import BUILTIN, Scenario, ScenarioError, load_scenario
@@ -118,7 +118,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: 0)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--qgc-plan", action="store_true",
-                   help="also write DIR/uavI.plan, each UAV's waypoints as a QGroundControl mission (needs [origin])")
+                   help="also write DIR/uavI.plan, each UAV's track as a QGroundControl mission a fixed-wing can fly "
+                   "(thinned waypoints, acceptance radius, geofence, optional takeoff and return: the scenario's "
+                   "[mission] keys; needs [origin])")
+    r.add_argument("--kml", action="store_true",
+                   help="also write DIR/trajectory.kml (Google Earth: the tracks above mean sea level, the final "
+                   "estimate and its 95 %% ellipse; needs [origin])")
 
     m = sub.add_parser(
         "montecarlo",
@@ -315,9 +320,14 @@ def cmd_run(args) -> int:
 
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, args.seed, args.estimator)
     origin = sc.geodetic_origin()
-    if args.qgc_plan and origin is None:
-        raise ScenarioError(f"{args.scenario}: --qgc-plan needs an [origin] table (latitude, longitude, altitude)")
+    for flag, wanted in (("--qgc-plan", args.qgc_plan), ("--kml", args.kml)):
+        if wanted and origin is None:
+            raise ScenarioError(f"{args.scenario}: {flag} needs an [origin] table (latitude, longitude, altitude)")
     problem = Problem.from_scenario(sc)
+    mission_settings = None
+    if args.qgc_plan:  # the [mission] keys checked against the fleet before the run
+        mission_settings = mission.settings(sc.mission, problem.world.fleet, problem.world.constraints,
+                                            str(args.scenario))
     out: Path = args.out
     with files.staged_folder(out) as stage:  # --out checked before the run; all files or none
         d = stage.dir
@@ -343,8 +353,13 @@ def cmd_run(args) -> int:
         if origin is not None:
             summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
         if args.qgc_plan:
+            assert origin is not None and mission_settings is not None  # checked above
+            plans = mission.qgc_plans(tr.positions[0], world.fleet, world.constraints, origin, mission_settings)
+            summary["qgc_plans"] = [export.write_qgc_plan(d / f"uav{i + 1}.plan", plan).name
+                                    for i, plan in enumerate(plans)]
+        if args.kml:
             assert origin is not None  # checked above
-            summary["qgc_plans"] = [p.name for p in _write_qgc_plans(d, problem, tr.positions[0], origin)]
+            _write_run_kml(d / "trajectory.kml", problem, tr, origin, f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}")
         title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"
         fig_tr, fig_err = plots.run_figures(
             t, tr.positions[0], tr.est[0], tr.cov[0], world.truth, tr.bound[0], world.constraints, title
@@ -472,27 +487,21 @@ def cmd_demo(args) -> int:
     return 0
 
 
-def _write_qgc_plans(out: Path, problem: Problem, positions: np.ndarray, origin: geodesy.Origin) -> list[Path]:
-    """DIR/uavI.plan for each UAV: its waypoints k = 1..K, home at its start at the origin's height.
+def _write_run_kml(path: Path, problem: Problem, tr, origin: geodesy.Origin, name: str) -> Path:
+    """trajectory.kml of run 0 of `tr`: each UAV's track at the origin's height plus its altitude
+    (as its mission flies it), the final estimate and its 95 % ellipse."""
+    from foxhunt.linalg import ellipse_points
 
-    Altitudes are relative to home (MAV_FRAME_GLOBAL_RELATIVE_ALT), i.e. the UAV's local
-    altitude above the origin; the no-fly circles become keep-out circles and the area a
-    keep-in polygon of the geofence.
-    """
-    cons, fleet = problem.world.constraints, problem.world.fleet
-    keep_out = [(geodesy.xy_to_latlon(c, 0.0, origin), r) for c, r in zip(cons.no_fly_centers, cons.no_fly_radii)]
-    keep_in = None
-    if cons.area is not None:
-        (x0, y0), (x1, y1) = cons.area
-        keep_in = geodesy.xy_to_latlon(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), 0.0, origin)
-    paths = []
+    world = problem.world
+    tracks = {}
     for i in range(problem.n_uav):
-        ll = geodesy.xy_to_latlon(positions[:, i], fleet.altitude[i], origin)  # (K+1, 2)
-        wps = np.column_stack([ll[1:], np.full(len(ll) - 1, fleet.altitude[i])])
-        home = [ll[0, 0], ll[0, 1], origin.altitude]
-        plan = export.qgc_plan(wps, home, float(fleet.speed[i]), keep_out=keep_out, keep_in=keep_in)
-        paths.append(export.write_qgc_plan(out / f"uav{i + 1}.plan", plan))
-    return paths
+        ll = geodesy.xy_to_latlon(tr.positions[0][:, i], world.fleet.altitude[i], origin)
+        tracks[i + 1] = np.column_stack([ll, np.full(len(ll), origin.altitude + world.fleet.altitude[i])])
+    est, cov = tr.est[0][-1], tr.cov[0][-1]
+    est_ll = geodesy.xy_to_latlon(est, world.emitter_altitude, origin)
+    ring = geodesy.xy_to_latlon(ellipse_points(est, cov), world.emitter_altitude, origin)
+    desc = f"final estimate after {problem.steps} steps; the truth is at x {world.truth[0]:g} m, y {world.truth[1]:g} m"
+    return export.write_text(path, export.kml(tracks, est_ll, ring, name, desc))
 
 
 def _locate_settings(args):
