@@ -562,7 +562,8 @@ def cmd_locate(args) -> int:
             f"{ell['bearing_deg']:.1f} deg; {res.emissions} emissions")
     props = {**est, "semi_major_m": ell["semi_major"], "semi_minor_m": ell["semi_minor"],
              "orientation_deg": ell["orientation_deg"], "emissions": res.emissions}
-    with files.staged_folder(out) as stage:  # all three files or none
+    fig = _locate_figure(log, res, bmap, origin, f"foxhunt locate {args.log.name}: {res.emissions} emissions")
+    with files.staged_folder(out) as stage:  # all four files or none
         d = stage.dir
         export.write_geojson(d / "locate.geojson", export.geojson(res.track_geodetic, latlon, ring, props))
         export.write_text(d / "locate.kml", export.kml(res.track_geodetic, latlon, ring, f"foxhunt: {args.log.name}",
@@ -582,6 +583,9 @@ def cmd_locate(args) -> int:
             "batch_map": batch_report,
             "warning": warning,
         })
+        from foxhunt.outputs import plots
+
+        plots.save_figure(fig, d / "locate.png")
     print(f"emitter at {est['lat']:.7f}, {est['lon']:.7f} (x {est['x']:.2f} m east, y {est['y']:.2f} m north of "
           f"{origin.latitude:.7f}, {origin.longitude:.7f})")
     print(f"95 % error ellipse: semi-axes {ell['semi_major']:.2f} m and {ell['semi_minor']:.2f} m, major axis "
@@ -598,8 +602,24 @@ def cmd_locate(args) -> int:
         skipped = f", {log.skipped} bad rows skipped" + (f" (lines {_lines(log.skipped_lines)})" if log.skipped else "")
     if res.impossible:
         skipped += f", {res.impossible} physically impossible, not used (lines {_lines(res.impossible_lines)})"
-    print(f"{res.emissions} emissions{skipped} -> {out}/locate.geojson, locate.kml, locate.json")
+    print(f"{res.emissions} emissions{skipped} -> {out}/locate.geojson, locate.kml, locate.json, locate.png")
     return 0
+
+
+def _locate_figure(log, res, bmap, origin: geodesy.Origin, title: str):
+    """locate.png's figure: tracks and fixes in metres east and north of the estimate."""
+    from foxhunt.outputs import plots  # matplotlib: imported by the commands that draw
+
+    def local(lat, lon, alt) -> np.ndarray:
+        x, y, _ = geodesy.to_local(lat, lon, alt, origin)
+        return np.stack([np.ravel(x), np.ravel(y)], axis=-1) - res.mean
+
+    tracks = {uid: local(t[:, 0], t[:, 1], t[:, 2]) for uid, t in res.track_geodetic.items()}
+    fixes = [local(e.lat, e.lon, e.alt) for e in log.emissions]
+    mask = res.used_mask
+    used = np.concatenate([f for f, u in zip(fixes, mask) if u] or [np.zeros((0, 2))])
+    unused = np.concatenate([f for f, u in zip(fixes, mask) if not u] or [np.zeros((0, 2))])
+    return plots.locate_figure(tracks, used, unused, res.cov, bmap.mean - res.mean, title)
 
 
 def _lines(numbers: list[int], most: int = 10) -> str:

@@ -194,6 +194,8 @@ class Located:
     used: fit.TdoaHistory = field(repr=False)
     possible: fit.TdoaHistory = field(repr=False)
     impossible_lines: list[int]  # file lines of the impossible emissions' first rows
+    # per emission of the log, in order: did the estimator take it in (as `used`)?
+    used_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool), repr=False)
 
     @property
     def impossible(self) -> int:
@@ -240,6 +242,7 @@ def locate(
     geo: dict[int, list] = {}
     used, possible = fit.TdoaHistory(sigma_toa, emitter_altitude, c), fit.TdoaHistory(sigma_toa, emitter_altitude, c)
     impossible: list[int] = []
+    taken: list[bool] = []
     for e in log.emissions:
         x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
         s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
@@ -254,6 +257,7 @@ def locate(
             possible.add(zmeas[0], s[0], z)
             if not (upd.rejected[0] or upd.degenerate[0]):
                 used.add(zmeas[0], s[0], z)
+        taken.append(not (upd.impossible[0] or upd.rejected[0] or upd.degenerate[0]))
         for j, uid in enumerate(e.uav):
             geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))
     mean, cov = filt.moments(state)
@@ -261,6 +265,7 @@ def locate(
         mean=mean[0], cov=cov[0],
         track_geodetic={k: np.array(v) for k, v in sorted(geo.items())},
         emissions=len(log.emissions), used=used, possible=possible, impossible_lines=impossible,
+        used_mask=np.array(taken, dtype=bool),
     )
 
 

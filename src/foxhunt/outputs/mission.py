@@ -113,20 +113,17 @@ def thin(path: np.ndarray, spacing: float, centers: np.ndarray | None = None,
 
     out: list[int] = []
     last = 0
-    while True:
+    while last < k:
         j = int(np.searchsorted(s, s[last] + spacing, side="left"))
-        if j > k:
-            break
+        if j > k:  # the end is less than a spacing ahead
+            if out and s[k] - s[last] < spacing / 2 and clear(out[-2] if len(out) > 1 else 0, k):
+                out[-1] = k
+                break
+            j = k
         while not clear(last, j):
             j -= 1
         out.append(j)
         last = j
-    if last < k:
-        before = out[-2] if len(out) > 1 else 0
-        if out and s[k] - s[last] < spacing / 2 and clear(before, k):
-            out[-1] = k
-        else:
-            out.append(k)
     return np.array(out, dtype=int)
 
 

@@ -300,3 +300,49 @@ def rmse_gap_figure(t, rmse, bound, gaps, title_rmse: str, title_gap: str) -> Fi
     plot_gap_distribution(ax2, gaps)
     ax2.set_title(title_gap, fontsize=9)
     return fig
+
+
+def plot_located(ax: Axes, tracks: Mapping[int, np.ndarray], used: np.ndarray, unused: np.ndarray,
+                 cov: np.ndarray, batch: np.ndarray | None = None, legend: bool = True) -> None:
+    """`foxhunt locate`'s picture in metres east and north of the estimate (at the origin of ax):
+    each UAV's track (id -> (L, 2) [m]), the UAV positions of the emissions the estimator took
+    in (used (U, 2)) and of the others (unused (R, 2): impossible, rejected by the gate or
+    degenerate), the estimate with its 95 % ellipse (cov (2, 2) [m^2]), the batch MAP (2,)."""
+    for j, (uid, tr) in enumerate(tracks.items()):
+        ax.plot(tr[:, 0], tr[:, 1], lw=2.4, alpha=0.55, color=f"C{j % 10}", label=f"UAV {uid}")
+        ax.plot(*tr[0], "o", color=f"C{j % 10}", ms=4)
+    if len(used):
+        ax.plot(used[:, 0], used[:, 1], ".", color="k", ms=1.5, label=f"fixes of the emissions used ({len(used)})")
+    if len(unused):
+        ax.plot(unused[:, 0], unused[:, 1], "x", color="C3", ms=4, label=f"fixes of emissions not used ({len(unused)})")
+    error_ellipse(ax, np.zeros(2), cov, color="C3", lw=1.2, label="95 % ellipse")
+    if batch is not None:
+        ax.plot(*batch, "+", color="C2", ms=9, mew=1.5, label="batch MAP")
+    ax.plot(0.0, 0.0, "*", color="k", ms=10, label="estimate")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east of the estimate [m]")
+    ax.set_ylabel("north of the estimate [m]")
+    ax.grid(True, alpha=0.3)
+    if legend:
+        ax.legend(fontsize=7, loc="best")
+
+
+def locate_figure(tracks: Mapping[int, np.ndarray], used: np.ndarray, unused: np.ndarray, cov: np.ndarray,
+                  batch: np.ndarray | None, title: str) -> Figure:
+    """Two panels of plot_located: the whole flight, and the estimate close up (1.6 times its
+    ellipse's semi-major axis each way, wider to show the batch MAP if it is near)."""
+    fig = Figure(figsize=(11, 5.2), layout="constrained")
+    whole, close = fig.subplots(1, 2)
+    plot_located(whole, tracks, used, unused, cov, batch)
+    whole.set_title(title, fontsize=9)
+    plot_located(close, tracks, used, unused, cov, batch, legend=False)
+    axes = np.sqrt(CHI2_95_2DOF * np.maximum(np.linalg.eigvalsh(cov)[::-1], 0.0))
+    half = 1.6 * float(axes[0])
+    if batch is not None and np.linalg.norm(batch) < 10 * half:
+        half = max(half, 1.3 * float(np.max(np.abs(batch))))
+    half = max(half, 1.0)
+    close.set_xlim(-half, half)
+    close.set_ylim(-half, half)
+    close.set_aspect("equal", adjustable="box")
+    close.set_title(f"close up: 95 % ellipse, semi-axes {axes[0]:.3g} m and {axes[1]:.3g} m", fontsize=9)
+    return fig
