@@ -24,7 +24,7 @@ from foxhunt.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
 from foxhunt.flight import flightlog, ingest, realtime
 from foxhunt.flight.flightlog import LogError
 from foxhunt.models.tdoa import SPEED_OF_LIGHT
-from foxhunt.outputs import export, files
+from foxhunt.outputs import export, files, mission
 from foxhunt.planning.criteria import CRITERIA
 from foxhunt.planning.planners import PLANNERS
 from foxhunt.scenario import BUILTIN, Scenario, ScenarioError, load_scenario
@@ -119,7 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: 0)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--qgc-plan", action="store_true",
-                   help="also write DIR/uavI.plan, each UAV's waypoints as a QGroundControl mission (needs [origin])")
+                   help="also write DIR/uavI.plan, each UAV's track as a QGroundControl mission a fixed-wing can fly "
+                   "(thinned waypoints, acceptance radius, geofence, optional takeoff and return: the scenario's "
+                   "[mission] keys; needs [origin])")
+    r.add_argument("--kml", action="store_true",
+                   help="also write DIR/trajectory.kml (Google Earth: the tracks above mean sea level, the final "
+                   "estimate and its 95 %% ellipse; needs [origin])")
 
     m = sub.add_parser(
         "montecarlo",
@@ -395,9 +400,14 @@ def cmd_run(args) -> int:
 
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, args.seed, args.estimator)
     origin = sc.geodetic_origin()
-    if args.qgc_plan and origin is None:
-        raise ScenarioError(f"{args.scenario}: --qgc-plan needs an [origin] table (latitude, longitude, altitude)")
+    for flag, wanted in (("--qgc-plan", args.qgc_plan), ("--kml", args.kml)):
+        if wanted and origin is None:
+            raise ScenarioError(f"{args.scenario}: {flag} needs an [origin] table (latitude, longitude, altitude)")
     problem = Problem.from_scenario(sc)
+    mission_settings = None
+    if args.qgc_plan:  # the [mission] keys checked against the fleet before the run
+        mission_settings = mission.settings(sc.mission, problem.world.fleet, problem.world.constraints,
+                                            str(args.scenario))
     out: Path = args.out
     with files.staged_folder(out) as stage:  # --out checked before the run; all files or none
         d = stage.dir
@@ -423,8 +433,13 @@ def cmd_run(args) -> int:
         if origin is not None:
             summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
         if args.qgc_plan:
+            assert origin is not None and mission_settings is not None  # checked above
+            plans = mission.qgc_plans(tr.positions[0], world.fleet, world.constraints, origin, mission_settings)
+            summary["qgc_plans"] = [export.write_qgc_plan(d / f"uav{i + 1}.plan", plan).name
+                                    for i, plan in enumerate(plans)]
+        if args.kml:
             assert origin is not None  # checked above
-            summary["qgc_plans"] = [p.name for p in _write_qgc_plans(d, problem, tr.positions[0], origin)]
+            _write_run_kml(d / "trajectory.kml", problem, tr, origin, f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}")
         title = f"{sc.name}: {label(sc.planner.method, sc.planner.criterion)}, run {args.run_index}"
         fig_tr, fig_err = plots.run_figures(
             t, tr.positions[0], tr.est[0], tr.cov[0], world.truth, tr.bound[0], world.constraints, title
@@ -552,27 +567,21 @@ def cmd_demo(args) -> int:
     return 0
 
 
-def _write_qgc_plans(out: Path, problem: Problem, positions: np.ndarray, origin: geodesy.Origin) -> list[Path]:
-    """DIR/uavI.plan for each UAV: its waypoints k = 1..K, home at its start at the origin's height.
+def _write_run_kml(path: Path, problem: Problem, tr, origin: geodesy.Origin, name: str) -> Path:
+    """trajectory.kml of run 0 of `tr`: each UAV's track at the origin's height plus its altitude
+    (as its mission flies it), the final estimate and its 95 % ellipse."""
+    from foxhunt.linalg import ellipse_points
 
-    Altitudes are relative to home (MAV_FRAME_GLOBAL_RELATIVE_ALT), i.e. the UAV's local
-    altitude above the origin; the no-fly circles become keep-out circles and the area a
-    keep-in polygon of the geofence.
-    """
-    cons, fleet = problem.world.constraints, problem.world.fleet
-    keep_out = [(geodesy.xy_to_latlon(c, 0.0, origin), r) for c, r in zip(cons.no_fly_centers, cons.no_fly_radii)]
-    keep_in = None
-    if cons.area is not None:
-        (x0, y0), (x1, y1) = cons.area
-        keep_in = geodesy.xy_to_latlon(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), 0.0, origin)
-    paths = []
+    world = problem.world
+    tracks = {}
     for i in range(problem.n_uav):
-        ll = geodesy.xy_to_latlon(positions[:, i], fleet.altitude[i], origin)  # (K+1, 2)
-        wps = np.column_stack([ll[1:], np.full(len(ll) - 1, fleet.altitude[i])])
-        home = [ll[0, 0], ll[0, 1], origin.altitude]
-        plan = export.qgc_plan(wps, home, float(fleet.speed[i]), keep_out=keep_out, keep_in=keep_in)
-        paths.append(export.write_qgc_plan(out / f"uav{i + 1}.plan", plan))
-    return paths
+        ll = geodesy.xy_to_latlon(tr.positions[0][:, i], world.fleet.altitude[i], origin)
+        tracks[i + 1] = np.column_stack([ll, np.full(len(ll), origin.altitude + world.fleet.altitude[i])])
+    est, cov = tr.est[0][-1], tr.cov[0][-1]
+    est_ll = geodesy.xy_to_latlon(est, world.emitter_altitude, origin)
+    ring = geodesy.xy_to_latlon(ellipse_points(est, cov), world.emitter_altitude, origin)
+    desc = f"final estimate after {problem.steps} steps; the truth is at x {world.truth[0]:g} m, y {world.truth[1]:g} m"
+    return export.write_text(path, export.kml(tracks, est_ll, ring, name, desc))
 
 
 def _locate_settings(args):
@@ -633,7 +642,8 @@ def cmd_locate(args) -> int:
             f"{ell['bearing_deg']:.1f} deg; {res.emissions} emissions")
     props = {**est, "semi_major_m": ell["semi_major"], "semi_minor_m": ell["semi_minor"],
              "orientation_deg": ell["orientation_deg"], "emissions": res.emissions}
-    with files.staged_folder(out) as stage:  # all three files or none
+    fig = _locate_figure(log, res, bmap, origin, f"foxhunt locate {args.log.name}: {res.emissions} emissions")
+    with files.staged_folder(out) as stage:  # all four files or none
         d = stage.dir
         export.write_geojson(d / "locate.geojson", export.geojson(res.track_geodetic, latlon, ring, props))
         export.write_text(d / "locate.kml", export.kml(res.track_geodetic, latlon, ring, f"foxhunt: {args.log.name}",
@@ -653,6 +663,9 @@ def cmd_locate(args) -> int:
             "batch_map": batch_report,
             "warning": warning,
         })
+        from foxhunt.outputs import plots
+
+        plots.save_figure(fig, d / "locate.png")
     print(f"emitter at {est['lat']:.7f}, {est['lon']:.7f} (x {est['x']:.2f} m east, y {est['y']:.2f} m north of "
           f"{origin.latitude:.7f}, {origin.longitude:.7f})")
     print(f"95 % error ellipse: semi-axes {ell['semi_major']:.2f} m and {ell['semi_minor']:.2f} m, major axis "
@@ -669,8 +682,24 @@ def cmd_locate(args) -> int:
         skipped = f", {log.skipped} bad rows skipped" + (f" (lines {_lines(log.skipped_lines)})" if log.skipped else "")
     if res.impossible:
         skipped += f", {res.impossible} physically impossible, not used (lines {_lines(res.impossible_lines)})"
-    print(f"{res.emissions} emissions{skipped} -> {out}/locate.geojson, locate.kml, locate.json")
+    print(f"{res.emissions} emissions{skipped} -> {out}/locate.geojson, locate.kml, locate.json, locate.png")
     return 0
+
+
+def _locate_figure(log, res, bmap, origin: geodesy.Origin, title: str):
+    """locate.png's figure: tracks and fixes in metres east and north of the estimate."""
+    from foxhunt.outputs import plots  # matplotlib: imported by the commands that draw
+
+    def local(lat, lon, alt) -> np.ndarray:
+        x, y, _ = geodesy.to_local(lat, lon, alt, origin)
+        return np.stack([np.ravel(x), np.ravel(y)], axis=-1) - res.mean
+
+    tracks = {uid: local(t[:, 0], t[:, 1], t[:, 2]) for uid, t in res.track_geodetic.items()}
+    fixes = [local(e.lat, e.lon, e.alt) for e in log.emissions]
+    mask = res.used_mask
+    used = np.concatenate([f for f, u in zip(fixes, mask) if u] or [np.zeros((0, 2))])
+    unused = np.concatenate([f for f, u in zip(fixes, mask) if not u] or [np.zeros((0, 2))])
+    return plots.locate_figure(tracks, used, unused, res.cov, bmap.mean - res.mean, title)
 
 
 def _lines(numbers: list[int], most: int = 10) -> str:
