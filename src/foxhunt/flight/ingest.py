@@ -6,19 +6,14 @@ Inputs:
   an ArduPilot DataFlash log (`.bin`) or a MAVLink telemetry log (`.tlog`) (both read with
   pymavlink). The format is told by the file's first bytes, not its name. What is read:
 
-  ======================  ====================================  ==================================  =========================
-  format                  fixes (3-D fixes only)                GPS time of a fix                   height -> ellipsoidal
-  ======================  ====================================  ==================================  =========================
-  ULog                    vehicle_gps_position (else            time_utc_usec (UTC) + GPS-UTC       altitude_ellipsoid_m as it
-                          sensor_gps), instance 0: latitude_deg,                                    is (altitude_msl_m + N
-                          longitude_deg, fix_type >= 3                                              when it is all zero)
-  DataFlash               GPS, instance I = 0: Lat, Lng,        GWk * 604800 + GMS / 1000 (the      Alt (above MSL) + N
-                          Status >= 3                           receiver's GPS week and ms)
-  tlog                    GPS_RAW_INT of the one vehicle:       time_usec if it is Unix time (UTC)  alt (mm above MSL) + N
-                          lat, lon, fix_type >= 3               + GPS-UTC, else (boot time) through
-                                                                the vehicle's SYSTEM_TIME pairs
-                                                                (time_boot_ms, time_unix_usec)
-  ======================  ====================================  ==================================  =========================
+  * ULog: vehicle_gps_position (else sensor_gps), instance 0, fix_type >= 3; GPS time =
+    time_utc_usec (UTC) + GPS-UTC; height altitude_ellipsoid_m as it is (altitude_msl_m + N
+    where it is all zero).
+  * DataFlash: GPS, instance I = 0, Status >= 3; GPS time = GWk * 604800 s + GMS ms (the
+    receiver's GPS week and ms); height Alt (above MSL) + N.
+  * tlog: GPS_RAW_INT of the one vehicle in the log, fix_type >= 3; GPS time = time_usec if
+    it is Unix time (UTC) + GPS-UTC, else (boot time) through the vehicle's SYSTEM_TIME pairs
+    (time_boot_ms, time_unix_usec) + GPS-UTC; height alt (mm above MSL) + N.
 
   N is the EGM96 geoid undulation (`foxhunt.geoid`); GPS-UTC the leap seconds
   (`gpstime.LEAP_SECONDS`, 18 s since 2017) or a stated `leap_seconds`.
@@ -233,14 +228,14 @@ def _read_ulog(path: Path, leap_seconds: int | None) -> Track:
         raise IngestError(f"{path}: no vehicle_gps_position or sensor_gps topic (the GPS fixes) in this ULog")
     d, name = data.data, data.name
 
-    def field(*names: str, scale: float = 1.0) -> np.ndarray | None:
+    def column(*names: str, scale: float = 1.0) -> np.ndarray | None:
         for n in names:
             if n in d:
                 return np.asarray(d[n], dtype=float) * (1.0 if n.endswith(("_deg", "_m")) else scale)
         return None
 
-    lat, lon = field("latitude_deg", "lat", scale=1e-7), field("longitude_deg", "lon", scale=1e-7)
-    ell, msl = field("altitude_ellipsoid_m", "alt_ellipsoid", scale=1e-3), field("altitude_msl_m", "alt", scale=1e-3)
+    lat, lon = column("latitude_deg", "lat", scale=1e-7), column("longitude_deg", "lon", scale=1e-7)
+    ell, msl = column("altitude_ellipsoid_m", "alt_ellipsoid", scale=1e-3), column("altitude_msl_m", "alt", scale=1e-3)
     missing = [n for n, v in (("latitude_deg", lat), ("longitude_deg", lon), ("time_utc_usec", d.get("time_utc_usec")),
                               ("fix_type", d.get("fix_type")), ("altitude_ellipsoid_m", ell if ell is not None else msl))
                if v is None]  # fmt: skip
