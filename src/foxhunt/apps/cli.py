@@ -240,10 +240,11 @@ def _add_flight_commands(sub, planners: list[str], crits: list[str]) -> None:
     """locate (a recorded flight log) and plan (the real-time JSON-lines step)."""
     lo = sub.add_parser(
         "locate",
-        help="locate the emitter from a flight log (CSV of TOAs and GPS fixes); GeoJSON and KML out",
+        help="locate the emitter from a flight log (CSV of TOAs and GPS fixes); GeoJSON, KML and a picture out",
         description="Run the estimator (the scenario's, or --estimator, default gsf) over the emissions of LOG.csv (columns time, uav, lat, lon, alt, toa; see "
         "the README) and print the estimate in latitude/longitude with its 95 %% error ellipse. Writes "
-        "DIR/locate.geojson (QGIS), DIR/locate.kml (Google Earth) and DIR/locate.json. The noise, prior, "
+        "DIR/locate.geojson (QGIS; heights above the WGS-84 ellipsoid), DIR/locate.kml (Google Earth; heights "
+        "above mean sea level, EGM96), DIR/locate.json and the picture DIR/locate.png. The noise, prior, "
         "origin and UAV count come from --scenario; without one, the origin is the first fix, the prior "
         "is centred on the fixes, and --sigma-toa is required. A bad row is an error naming its line "
         "(exit 2, nothing written) unless --skip-bad.",
