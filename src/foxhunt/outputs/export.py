@@ -221,7 +221,7 @@ def mission_items_int(plan: dict) -> list[dict[str, Any]]:
             "seq": seq, "frame": item["frame"], "command": item["command"], "current": 0,
             "autocontinue": int(bool(item["autoContinue"])),
             "param1": p[0], "param2": p[1], "param3": p[2], "param4": p[3],
-            "x": int(round(p[4] * 1e7)) if glob else int(p[4]), "y": int(round(p[5] * 1e7)) if glob else int(p[5]),
+            "x": round(p[4] * 1e7) if glob else int(p[4]), "y": round(p[5] * 1e7) if glob else int(p[5]),
             "z": p[6], "mission_type": 0,
         })
     return out
