@@ -166,7 +166,8 @@ def test_run_summary_has_the_resolved_scenario_and_final_numbers(run_default, sc
     assert sc["propagation_speed"] == 299792458.0
     assert sc["emitter"]["altitude"] == 0.0
     assert sc["estimator"]["process_noise"] == 0.0
-    assert sc["planner"] == {"method": "gradient", "criterion": "D", "grid": 9, "sweeps": 3, "horizon": 5, "iterations": 8}
+    assert sc["planner"] == {"method": "gradient", "criterion": "D", "grid": 9, "sweeps": 3, "horizon": 5, "iterations": 8,
+                             "deadline": None, "path_weight": 1.0, "localize_weight": 0.0, "localize_radius": 50.0}
     assert summary["seed"] == 0
     assert summary["version"] == foxhunt.__version__
     last = dict(zip(header, rows[-1]))

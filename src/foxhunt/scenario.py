@@ -184,7 +184,11 @@ class PlannerCfg(StrictModel):
     grid: Annotated[int, Field(ge=3, le=1001)] = PlannerOptions.grid  # search: headings per turn arc (odd)
     sweeps: Annotated[int, Field(ge=1, le=100)] = PlannerOptions.sweeps  # search, N > 2: coordinate-wise passes
     horizon: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.horizon  # horizon: steps planned ahead
-    iterations: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.iterations  # horizon: optimizer iterations per step
+    iterations: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.iterations  # horizon, mission, clairvoyant: optimizer iterations per step
+    deadline: Annotated[float, Field(gt=0)] | None = None  # mission: the time [s] whose covariance counts (absent: the end)
+    path_weight: Annotated[float, Field(ge=0, le=1000)] = PlannerOptions.path_weight  # mission: weight of the plan's average log criterion
+    localize_weight: Annotated[float, Field(ge=0, le=1000)] = PlannerOptions.localize_weight  # mission: cost of a step not yet localized
+    localize_radius: Annotated[float, Field(gt=0)] = PlannerOptions.localize_radius  # mission: [m] localized below this sqrt(trace P)
 
     @field_validator("grid")
     @classmethod
@@ -194,7 +198,9 @@ class PlannerCfg(StrictModel):
         return v
 
     def options(self) -> PlannerOptions:
-        return PlannerOptions(grid=self.grid, sweeps=self.sweeps, horizon=self.horizon, iterations=self.iterations)
+        return PlannerOptions(grid=self.grid, sweeps=self.sweeps, horizon=self.horizon, iterations=self.iterations,
+                              deadline=self.deadline, path_weight=self.path_weight,
+                              localize_weight=self.localize_weight, localize_radius=self.localize_radius)  # fmt: skip
 
     @field_validator("method")
     @classmethod

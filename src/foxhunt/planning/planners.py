@@ -37,7 +37,11 @@ class PlannerOptions:
     grid: int = 9  # search: headings per turn arc, odd >= 3 (docs/planners.md: within 0.1 % of the arc optimum)
     sweeps: int = 3  # search, N > 2: coordinate-wise passes over the UAVs
     horizon: int = 5  # horizon: H, steps planned ahead
-    iterations: int = 8  # horizon: optimizer iterations per step (4x on the cold start)
+    iterations: int = 8  # horizon, mission, clairvoyant: optimizer iterations per step (horizon: 4x on the cold start)
+    deadline: float | None = None  # mission: the time [s] whose covariance counts (None: the mission's end)
+    path_weight: float = 1.0  # mission: weight of the average log criterion over the plan beside the end's
+    localize_weight: float = 0.0  # mission: weight of each step before sqrt(trace P) < localize_radius (0: off)
+    localize_radius: float = 50.0  # mission: [m] the localization term's radius
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,8 @@ class PlanContext:
     initial_headings: np.ndarray  # (M, N) [rad]
     options: PlannerOptions = field(default_factory=PlannerOptions)
     process_noise: float = 0.0  # Q = process_noise * I [m^2 per step]
+    steps: int = 0  # K, the mission's last step
+    truth: np.ndarray | None = None  # (M, 2) [m]: only a planner told the truth (clairvoyant) reads it; None outside simulation
     # Per-run state a planner keeps from step to step (e.g. horizon's plan, (M, H, N)); one
     # dict per simulate call, every entry batched over the same M runs.
     memory: dict = field(default_factory=dict)

@@ -134,6 +134,10 @@ PROBLEM_FIELDS: dict[str, FieldUse] = {
     "planner_options.sweeps": _irrelevant(_NOT_GRADIENT),
     "planner_options.horizon": _irrelevant(_NOT_GRADIENT),
     "planner_options.iterations": _irrelevant(_NOT_GRADIENT),
+    "planner_options.deadline": _irrelevant(_NOT_GRADIENT),
+    "planner_options.path_weight": _irrelevant(_NOT_GRADIENT),
+    "planner_options.localize_weight": _irrelevant(_NOT_GRADIENT),
+    "planner_options.localize_radius": _irrelevant(_NOT_GRADIENT),
 }
 
 

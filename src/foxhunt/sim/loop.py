@@ -77,7 +77,7 @@ def simulate(
     s = np.broadcast_to(world.positions0, (m, n, 2)).copy()
     psi = np.broadcast_to(world.headings0, (m, n)).copy()
     info = np.broadcast_to(inv2(setup.prior_cov), (m, 2, 2)).copy()
-    ctx = plan_context(problem, criterion, psi)
+    ctx = plan_context(problem, criterion, psi, told_truth=True)
 
     sums = metrics.MetricSums.zeros(kk, runs=m)
     sums.add(0, est, cov, truth, info)
@@ -132,18 +132,23 @@ def simulate(
     )
 
 
-def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray) -> planners.PlanContext:
-    """What the planner sees fixed over a run, for the runs of initial_headings (M, N) [rad]."""
+def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray,
+                 told_truth: bool = False) -> planners.PlanContext:  # fmt: skip
+    """What the planner sees fixed over a run, for the runs of initial_headings (M, N) [rad];
+    the true emitter position only when told_truth (simulation: for clairvoyant)."""
     world, setup = problem.world, problem.estimation
+    m = len(initial_headings)
     return planners.PlanContext(
         fleet=world.fleet,
         constraints=world.constraints,
         criterion=criterion,
         model=world.model,
-        prior_mean=np.broadcast_to(setup.prior_mean, (len(initial_headings), 2)),
+        prior_mean=np.broadcast_to(setup.prior_mean, (m, 2)),
         initial_headings=initial_headings.copy(),
         options=problem.planner_options,
         process_noise=setup.process_noise,
+        steps=world.steps,
+        truth=np.broadcast_to(world.truth, (m, 2)) if told_truth else None,
     )
 
 

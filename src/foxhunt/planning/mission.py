@@ -1,0 +1,377 @@
+"""Whole-mission planning: every UAV's heading sequence up to a target step, and the two
+planners built on it, `clairvoyant` (told the truth: the limit) and `mission` (without it).
+
+Variables: x (M, L, N) in [-1, 1], the heading changes Delta_l = x_l min(omega_max T, pi)
+of the remaining steps l = 1..L (L = target step - k + 1, shrinking as the mission goes on),
+as horizon's. Motion: psi_l = psi_0 + sum_{j<=l} Delta_j, s_l = s_0 + sum_{j<=l} v T [cos psi_j, sin psi_j].
+
+Objective, for emitter hypotheses p_q (M, Q, 2) with weights w_q (Q,) summing to 1:
+  F = sum_q w_q sum_l [c_l log J(P_l(p_q)) + a softplus(log(trace P_l(p_q) / rho^2))]
+    + PENALTY_WEIGHT sum_{l,i} (max(0, -m_l^i) / v_i T)^2,
+  P_l(p) = (P^-^-1 + sum_{j<=l} H_j(p)^T R^-1 H_j(p))^-1   (H at the hypothesis p),
+with c_l = 1 at the target step plus path_weight / L at every step (the end's criterion and
+the plan's average log criterion; the average also smooths the landscape the optimizer
+sees), the optional localization term (a = localize_weight, rho = localize_radius: a cost
+for every step before the emitter is localized), J the criterion and m the constraint
+margins of every planned waypoint (planners._plan_penalty, the standoff around `center`).
+With Q = 0 process noise the information adds up, so all L covariances come from one
+cumulative sum; with process noise they are propagated step by step (P_{l+1}^- = P_l^+ + Q).
+
+Gradient (tested against finite differences): with G_l = dF/dP_l (step_costs) and
+S_l = P_l G_l P_l, the information added at step j enters every P_l with l >= j, so
+dF/dY_j = -W_j, W_j = sum_{l>=j} S_l (with Q: the adjoint recursion of horizon_objective),
+dF/ds_j = sum_q position_gradient(H_j(p_q), W_j) (criteria.position_gradient), and through
+the motion as in horizon_objective.
+
+Optimizer: projected L-BFGS, batched over runs with every run on its own path
+(projected_lbfgs); a fresh plan starts from several plans at once (multistart).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import pickle
+
+import numpy as np
+from scipy.special import expit
+
+from foxhunt.linalg import cholesky2, eig2_max, inv2, posterior_covariance, sym2, trace, wrap_angle
+from foxhunt.planning import criteria
+from foxhunt.planning.motion import Fleet
+from foxhunt.planning.planners import _plan_penalty, register_planner
+
+
+def rollout(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, fleet: Fleet) -> tuple[np.ndarray, np.ndarray]:
+    """Headings psi (M, L, N) [rad] and positions s (M, L, N, 2) [m] of the plan x (M, L, N) from
+    s0 (M, N, 2), psi0 (M, N)."""
+    half = np.minimum(fleet.max_turn, np.pi)
+    psi = psi0[:, None, :] + np.cumsum(x * half, axis=1)
+    step = fleet.step_length[:, None]
+    s = s0[:, None] + np.cumsum(step * np.stack([np.cos(psi), np.sin(psi)], axis=-1), axis=1)
+    return psi, s
+
+
+def _information(h: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """H^T R^-1 H per step; h (..., m, 2), r (m, m) or (..., m, m) -> (..., 2, 2)."""
+    if h.shape[-2] == 1 and r.shape[-1] == 1:
+        w = 1.0 / r[..., 0, 0]
+        a, b = h[..., 0, 0], h[..., 0, 1]
+        return sym2(w * a * a, w * a * b, w * b * b)
+    return np.swapaxes(h, -1, -2) @ np.linalg.solve(np.broadcast_to(r, h.shape[:-2] + r.shape[-2:]), h)
+
+
+def step_weights(steps: int, path_weight: float) -> np.ndarray:
+    """c_l (L,) of the objective: 1 at the target step, plus path_weight / L at every step."""
+    c = np.full(steps, path_weight / steps)
+    c[-1] += 1.0
+    return c
+
+
+def step_costs(p: np.ndarray, c: np.ndarray, crit, localize: tuple[float, float] | None):
+    """The per-step terms of the objective and their gradients: p (..., 2, 2) [m^2] the plan's
+    covariances, c (...) their weights of log J; localize (weight, radius [m]) adds
+    weight softplus(log(trace P / radius^2)) (about weight log(trace P / radius^2) while sqrt(trace P)
+    is above radius, about 0 below it: each step before the emitter is localized costs).
+    -> cost (...), d cost / dP (..., 2, 2)."""
+    value, dj = crit(p)
+    cost = c * np.log(value)
+    grad = (c / value)[..., None, None] * dj
+    if localize is not None:
+        weight, radius = localize
+        tr = trace(p)
+        u = np.log(tr / radius**2)
+        cost = cost + weight * np.logaddexp(0.0, u)
+        grad = grad + (weight * expit(u) / tr)[..., None, None] * np.eye(2)
+    return cost, grad
+
+
+def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.ndarray, points: np.ndarray,
+                      weights: np.ndarray, center: np.ndarray, ctx, path_weight: float = 0.0,
+                      localize: tuple[float, float] | None = None):  # fmt: skip
+    """F (M,) of the module doc and dF/dx (M, L, N) for the plan x (M, L, N).
+
+    s0 (M, N, 2) [m], psi0 (M, N) [rad]: where the plan starts; cov0 (M, 2, 2) [m^2]: P^- of its
+    first step; points (M, Q, 2) [m] with weights (Q,): the emitter hypotheses; center (M, 2) [m]:
+    the standoff's centre; ctx: the planners' PlanContext (fleet, constraints, criterion, model, Q);
+    path_weight: of the average log criterion over the plan's steps (step_weights); localize:
+    (weight, radius [m]) of step_costs' localization term.
+    """
+    fleet, model = ctx.fleet, ctx.model
+    psi, s = rollout(x, s0, psi0, fleet)
+    lin = model.linearize(points[:, :, None, :], s[:, None])  # H (M, Q, L, m, 2)
+    crit = criteria.get_criterion(ctx.criterion)
+    nq, steps = points.shape[1], x.shape[1]
+    c = step_weights(steps, path_weight)
+    if ctx.process_noise == 0.0 and path_weight == 0.0 and localize is None:  # one covariance counts
+        p = inv2(inv2(cov0)[:, None] + np.sum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, 2, 2)
+        value, dj = crit(p)
+        logj = np.log(value)
+        w = criteria.sandwich2(p, weights[:, None, None] * dj / value[..., None, None])[:, :, None]  # every step's
+    elif ctx.process_noise == 0.0:  # the information adds up: every step's covariance at once
+        p = inv2(inv2(cov0)[:, None, None] + np.cumsum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, L, 2, 2)
+        cost, grad = step_costs(p, c, crit, localize)
+        logj = np.sum(cost, axis=-1)
+        src = criteria.sandwich2(p, weights[:, None, None, None] * grad)
+        w = np.flip(np.cumsum(np.flip(src, axis=2), axis=2), axis=2)  # Y_l enters every P_j, j >= l
+    else:  # P_{l+1}^- = P_l^+ + Q, step by step; the adjoint G_l = c_l J'_l / J_l + P_{l+1}^-^-1 W_{l+1} P_{l+1}^-^-1
+        qn = ctx.process_noise * np.eye(2)
+        r = np.broadcast_to(lin.noise, lin.jac.shape[:-2] + lin.noise.shape[-2:])
+        p_minus = [np.broadcast_to(cov0[:, None], points.shape[:2] + (2, 2))]
+        p_plus = []
+        for ell in range(steps):
+            p_plus.append(posterior_covariance(p_minus[-1], lin.jac[:, :, ell], r[:, :, ell]))
+            p_minus.append(p_plus[-1] + qn)
+        logj = np.zeros(points.shape[:2])
+        w = np.empty(points.shape[:2] + (steps, 2, 2))
+        carry = np.zeros(points.shape[:2] + (2, 2))
+        for ell in reversed(range(steps)):
+            g = carry
+            if c[ell] or localize is not None:
+                cost, grad = step_costs(p_plus[ell], np.full(points.shape[:2], c[ell]), crit, localize)
+                logj = logj + cost
+                g = g + weights[:, None, None] * grad
+            w[:, :, ell] = criteria.sandwich2(p_plus[ell], g)
+            if ell:
+                p_inv = inv2(p_minus[ell])
+                carry = p_inv @ w[:, :, ell] @ p_inv
+    f = logj @ weights
+    ds = np.sum(criteria.position_gradient(model, lin, w), axis=1) if nq > 1 else criteria.position_gradient(model, lin, w)[:, 0]
+    pen, ds_pen, dpsi = _plan_penalty(s, psi, center, ctx)
+    f = f + pen
+    ds = ds + ds_pen
+    step = fleet.step_length
+    tail = np.flip(np.cumsum(np.flip(ds, axis=1), axis=1), axis=1)  # sum_{l>=j} dF/ds_l
+    dpsi = dpsi + step * (tail[..., 1] * np.cos(psi) - tail[..., 0] * np.sin(psi))
+    ddelta = np.flip(np.cumsum(np.flip(dpsi, axis=1), axis=1), axis=1)
+    return f, ddelta * np.minimum(fleet.max_turn, np.pi)
+
+
+# --------------------------------------------------------------------------- the optimizers
+
+ARMIJO = 1e-4  # sufficient decrease of a step
+LBFGS_HISTORY = 8  # curvature pairs kept per run
+FIRST_STEP = 0.1  # the first (gradient) step moves the largest variable by this [x units]
+
+
+def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HISTORY):
+    """Minimize fun over the box [-1, 1] per run, batched: projected L-BFGS.
+
+    fun(x (M, L, N)) -> (F (M,), dF/dx (M, L, N)). The direction is the L-BFGS two-loop
+    recursion over each run's last `history` steps, on the free variables (a variable at a
+    bound whose gradient pushes it outward is held); the trial point is clipped to the box and
+    kept if it decreases F enough (Armijo), else the run's step is quartered and its history
+    cleared. A non-descent direction falls back to the scaled gradient. Every run keeps its own
+    history and step, so run m follows the same path alone or in a batch. One evaluation per
+    iteration. -> x, F.
+    """
+    m = len(x)
+    f, g = fun(x)
+    flat = (m, -1)
+    s_hist = np.zeros((m, history, x[0].size))
+    y_hist = np.zeros_like(s_hist)
+    rho = np.zeros((m, history))  # 0 marks an empty slot
+    t = np.ones(m)
+    fresh = np.ones(m, dtype=bool)  # no curvature yet: a gradient step of bounded length
+    for _ in range(iterations):
+        gf = g.reshape(flat)
+        held = ((x.reshape(flat) <= -1.0) & (gf > 0)) | ((x.reshape(flat) >= 1.0) & (gf < 0))
+        q = np.where(held, 0.0, gf)
+        alpha = np.zeros((m, history))
+        for j in reversed(range(history)):  # newest last
+            alpha[:, j] = rho[:, j] * np.sum(s_hist[:, j] * q, axis=1)
+            q = q - alpha[:, j, None] * y_hist[:, j]
+        sy, yy = 1.0 / np.where(rho[:, -1] > 0, rho[:, -1], 1.0), np.sum(y_hist[:, -1] ** 2, axis=1)
+        gamma = np.where(rho[:, -1] > 0, sy / np.where(yy > 0, yy, 1.0), 1.0)
+        r = gamma[:, None] * q
+        for j in range(history):
+            beta = rho[:, j] * np.sum(y_hist[:, j] * r, axis=1)
+            r = r + (alpha[:, j] - beta)[:, None] * s_hist[:, j]
+        d = np.where(held, 0.0, -r)
+        gmax = np.max(np.abs(np.where(held, 0.0, gf)), axis=1)
+        descent = np.sum(d * gf, axis=1) < 0
+        steepest = fresh | ~descent
+        d = np.where(steepest[:, None], -np.where(held, 0.0, gf) * (FIRST_STEP / np.where(gmax > 0, gmax, 1.0))[:, None], d)
+        trial = np.clip(x + (t[:, None] * d).reshape(x.shape), -1.0, 1.0)
+        ft, gt = fun(trial)
+        dx = (trial - x).reshape(flat)
+        ok = np.isfinite(ft) & (ft <= f + ARMIJO * np.sum(gf * dx, axis=1))
+        dy = (gt - g).reshape(flat)
+        curv = np.sum(dx * dy, axis=1)
+        store = ok & (curv > 1e-12 * np.sum(dx * dx, axis=1))
+        s_hist = np.where(store[:, None, None], np.concatenate([s_hist[:, 1:], dx[:, None]], axis=1), s_hist)
+        y_hist = np.where(store[:, None, None], np.concatenate([y_hist[:, 1:], dy[:, None]], axis=1), y_hist)
+        rho = np.where(store[:, None], np.concatenate([rho[:, 1:], (1.0 / np.where(store, curv, 1.0))[:, None]], axis=1), rho)
+        fresh = np.where(ok, fresh & ~store, fresh)
+        # a refused step: shorter next time, and the curvature that proposed it forgotten
+        t = np.where(ok, 1.0, 0.25 * t)
+        rho = np.where((~ok)[:, None] & (t < 0.2)[:, None], 0.0, rho)
+        fresh = fresh | (~ok & (t < 0.2))
+        x = np.where(ok[:, None, None], trial, x)
+        f = np.where(ok, ft, f)
+        g = np.where(ok[:, None, None], gt, g)
+    return x, f
+
+
+def multistart(objective, starts: np.ndarray, stages, iterations: int) -> np.ndarray:
+    """One run's best plan from several starts: projected_lbfgs on all starts (S, L, N) at once
+    through each sequence of path weights in stages (objective(path_weight, S) -> fun over S
+    copies of the run), `iterations` iterations per weight; the plan with the lowest value of
+    the objective that counts (every sequence's last weight, the same for all). -> (L, N)."""
+    plans, values = [], []
+    for weights in stages:
+        x = starts
+        for pw in weights:
+            x, f = projected_lbfgs(objective(pw, len(starts)), x, iterations)
+        plans.append(x)
+        values.append(f)
+    plans_a, values_a = np.concatenate(plans), np.concatenate(values)
+    return plans_a[np.argmin(np.where(np.isfinite(values_a), values_a, np.inf))]
+
+
+# --------------------------------------------------------------------------- the planners
+
+COLD_ITERATIONS = 1000  # projected L-BFGS iterations of a cold start, per start and path weight
+# clairvoyant's cold start: from each start straight to the end criterion, and through the
+# path-weighted objective first (its landscape leads past local optima of the end criterion alone)
+CLAIRVOYANT_STAGES = ((0.0,), (1.0, 0.0), (3.0, 0.0))
+HEDGE_FRACTION = 0.01  # mission: hedge over hypotheses while the posterior's largest std exceeds this share of the nearest UAV's distance
+PLAN_TOLERANCE = 1e-9  # [rad] a heading this close to the planned one is on the plan
+UNSCENTED_KAPPA = 1.0  # hypotheses at the mean and mean +- sqrt((2 + kappa) lambda_i) v_i
+
+
+def target_step(k: int, ctx) -> int:
+    """The step whose covariance counts when planning step k: the deadline's (`[planner]
+    deadline` [s]) until it has passed, then the mission's last, K."""
+    deadline = ctx.options.deadline
+    if deadline is not None:
+        t_step = round(deadline / ctx.fleet.dt)
+        if k <= t_step < ctx.steps:
+            return t_step
+    return ctx.steps
+
+
+def hypotheses(mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the emitter may be: the unscented points of N(mean, cov), mean (M, 2) [m], cov (M, 2, 2)
+    [m^2] -> points (M, 5, 2) [m] and weights (5,) (kappa / (2 + kappa) at the mean, 1 / (2 (2 + kappa))
+    at mean +- sqrt(2 + kappa) L e_i with L the Cholesky factor); they reproduce the mean and
+    the covariance of the posterior."""
+    lower = np.sqrt(2.0 + UNSCENTED_KAPPA) * cholesky2(cov)
+    cols = np.swapaxes(lower, -1, -2)  # (M, 2, 2): the columns of L as rows
+    points = np.concatenate([mean[:, None], mean[:, None] + cols, mean[:, None] - cols], axis=1)
+    side = 1.0 / (2.0 * (2.0 + UNSCENTED_KAPPA))
+    return points, np.array([UNSCENTED_KAPPA / (2.0 + UNSCENTED_KAPPA)] + [side] * 4)
+
+
+def cold_starts(steps: int, n: int) -> np.ndarray:
+    """Where a fresh plan starts, (3, steps, n): straight ahead, and every UAV turning at half
+    its rate, all left or all right."""
+    return np.stack([np.zeros((steps, n)), np.full((steps, n), 0.5), np.full((steps, n), -0.5)])
+
+
+def _cold_key(name, ctx, path_weight, stages, steps, arrays) -> str:
+    """What a cold-start plan depends on, as a digest: the planner and its settings, the
+    fleet, constraints and measurement model, and the run's own state (arrays)."""
+    fixed = (name, ctx.criterion, path_weight, stages, steps, ctx.process_noise, ctx.fleet, ctx.constraints,
+             ctx.model)  # fmt: skip
+    return hashlib.sha256(pickle.dumps(fixed) + b"".join(np.ascontiguousarray(a).tobytes() for a in arrays)).hexdigest()
+
+
+_COLD_PLANS: dict[str, np.ndarray] = {}  # cold-start plans by _cold_key: a study's chunks start alike
+_COLD_PLANS_KEPT = 64
+
+
+def _cold_plan(objective, key: str, steps: int, n: int, stages) -> np.ndarray:
+    """multistart's plan from cold_starts through stages, remembered by key (the same inputs
+    give the same plan, so a Monte Carlo study's chunks pay for it once)."""
+    plan = _COLD_PLANS.get(key)
+    if plan is None:
+        plan = multistart(objective, cold_starts(steps, n), stages, COLD_ITERATIONS)
+        if len(_COLD_PLANS) >= _COLD_PLANS_KEPT:
+            _COLD_PLANS.pop(next(iter(_COLD_PLANS)))
+        _COLD_PLANS[key] = plan
+    return plan
+
+
+def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight: float = 0.0,
+                  localize: tuple[float, float] | None = None, stages: tuple[tuple[float, ...], ...] | None = None,
+                  refine_on_plan: bool = True) -> np.ndarray:  # fmt: skip
+    """Desired headings (M, N) [rad] for step k: the first step of the plan to the target step.
+
+    groups: [(rows (R,) int, points (R, Q, 2) [m], weights (Q,))], the emitter hypotheses of
+    the runs in rows (the groups partition the runs; each group is optimized on its own, so
+    a run's plan does not depend on the others'); center (M, 2) [m]: the standoff's centre.
+    Warm (the plan of step k - 1 kept in ctx.memory[name]): the plan shifted by one step (a step
+    straight ahead appended when the target moved on), refined by `iterations` steps of
+    projected_lbfgs (unless refine_on_plan is False and the UAVs are where the plan put them:
+    then the rest of an optimal plan is still optimal). Cold (first step, or the memory lost):
+    multistart from cold_starts through `stages` of path weights, once per distinct run state
+    (in a Monte Carlo study every run starts alike, so once), the best plan kept.
+    """
+    m, n = state.headings.shape
+    steps = target_step(state.k, ctx) - state.k + 1
+    stages = stages or ((path_weight,),)
+    half = np.minimum(ctx.fleet.max_turn, np.pi)
+
+    def objective(rows, pts, w, pw=path_weight):
+        def fun(x):
+            return mission_objective(x, state.positions[rows], state.headings[rows], state.cov_prior[rows],
+                                     pts, w, center[rows], ctx, pw, localize)  # fmt: skip
+        return fun
+
+    mem = ctx.memory.get(name)
+    x = np.empty((m, steps, n))
+    if mem is not None and mem["k"] == state.k - 1 and len(mem["x"]) == m:
+        prev = mem["x"][:, 1:]
+        x[:] = np.concatenate([prev, np.zeros((m, steps - prev.shape[1], n))], axis=1)[:, :steps]
+        on_plan = np.all(np.abs(wrap_angle(state.headings - mem["headings"])) <= PLAN_TOLERANCE, axis=1)
+        for rows, pts, w in groups:
+            todo = rows if refine_on_plan else rows[~on_plan[rows]]
+            if todo.size:
+                sel = np.searchsorted(rows, todo) if not refine_on_plan else slice(None)
+                x[todo] = projected_lbfgs(objective(todo, pts[sel], w), x[todo], ctx.options.iterations)[0]
+    else:
+        for rows, pts, w in groups:
+            for j, run in enumerate(rows):
+                arrays = (state.positions[run], state.headings[run], state.cov_prior[run], pts[j], w, center[run])
+                key = _cold_key(name, ctx, (path_weight, localize), stages, steps, arrays)
+                x[run] = _cold_plan(lambda pw, s, run=run, p=pts[j : j + 1], w=w: objective([run] * s, p.repeat(s, 0), w, pw),
+                                    key, steps, n, stages)  # fmt: skip
+    desired = state.headings + x[:, 0] * half
+    ctx.memory[name] = {"k": state.k, "x": x, "headings": desired}
+    return desired
+
+
+@register_planner("clairvoyant", uses_criterion=True)
+def clairvoyant(state, ctx) -> np.ndarray:
+    """The limit, not a recommendation: told the true emitter position, plans every UAV's
+    heading sequence over the whole mission for the criterion of the covariance at its end
+    (the bound's: H at the truth, no path weight), the standoff around the truth while planning.
+
+    Whole-mission multistart at the first step (CLAIRVOYANT_STAGES); afterwards the plan is
+    refined only for runs the steering took off it (it keeps the standoff around the
+    estimate, as for every planner).
+    """
+    if ctx.truth is None:
+        raise ValueError("clairvoyant is told the true emitter position: it exists only in simulation")
+    rows = np.arange(len(ctx.truth))
+    return plan_headings("clairvoyant", state, ctx, [(rows, ctx.truth[:, None, :], np.ones(1))], ctx.truth,
+                         stages=CLAIRVOYANT_STAGES, refine_on_plan=False)  # fmt: skip
+
+
+@register_planner("mission", uses_criterion=True)
+def mission(state, ctx) -> np.ndarray:
+    """Plans for the end of the mission (or the `[planner] deadline`) without the truth: the
+    module doc's objective with path_weight, over the remaining steps (shrinking horizon),
+    re-planned every step from the last plan. While the posterior is wide against the
+    distance to the UAVs (its largest std above HEDGE_FRACTION of the nearest UAV's
+    distance) the criterion is the expectation over the unscented points of the posterior
+    (hypotheses), after that at the estimate alone."""
+    points, weights = hypotheses(state.estimate, state.cov_prior)
+    spread = np.sqrt(eig2_max(state.cov_prior)[0])
+    near = np.min(np.linalg.norm(state.positions - state.estimate[:, None], axis=-1), axis=1)
+    wide = spread > HEDGE_FRACTION * near
+    groups = [(np.flatnonzero(wide), points[wide], weights), (np.flatnonzero(~wide), state.estimate[~wide, None], np.ones(1))]
+    opts = ctx.options
+    localize = (opts.localize_weight, opts.localize_radius) if opts.localize_weight > 0 else None
+    return plan_headings("mission", state, ctx, [g for g in groups if g[0].size], state.estimate, opts.path_weight,
+                         localize)  # fmt: skip
