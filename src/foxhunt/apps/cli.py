@@ -44,9 +44,14 @@ from foxhunt.sim import (
     simulate,
     study_row,
 )
-from foxhunt.sim.summary import fit_text
+from foxhunt.sim.summary import add_efficiency, fit_text
 
 DEMO_CONFIGS = [("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("straight", "D"), ("toward", "D"), ("orbit", "D")]
+# After the paper's row: the whole-mission planner and the limit, on the first runs only (they
+# cost milliseconds per run-step where the one-step planners cost microseconds).
+DEMO_MISSION_CONFIGS = [("mission", "D"), ("clairvoyant", "D")]
+DEMO_MISSION_RUNS = 10
+TOLD_THE_TRUTH = ("clairvoyant",)  # planners that read the true emitter position: simulation only
 SAVE_RUNS_DEFAULT = "runs.parquet"  # --save-runs without FILE: in the output folder
 
 
@@ -99,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--out", type=Path, default=Path("foxhunt-demo"), metavar="DIR", help="output folder (default: %(default)s)")
     d.add_argument("--runs", type=_run_count, default=200, metavar="M", help="Monte Carlo runs (default: %(default)s)")
+    d.add_argument("--mission-runs", type=_int_at_least(0, MAX_RUNS), default=DEMO_MISSION_RUNS, metavar="R",
+                   help="runs (the first R of the M) of the whole-mission rows mission-D and clairvoyant-D, "
+                        "printed after the paper's; 0 leaves them out (default: %(default)s)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_backend_argument(d)
 
@@ -367,12 +375,13 @@ def _fmt(x, spec: str) -> str:
 def format_table(rows: list[dict], threshold: float = RMSE_THRESHOLD) -> str:
     """The comparison table (Markdown) of `study_row` rows."""
     key = metrics.first_time_key(threshold)
-    head = ["config", "estimator", "final RMSE [m]", "final bound [m]", "RMSE/bound", "final ANEES",
-            f"first t RMSE<{threshold:g} m [s]", "plan [µs/run-step]", "plan [ms/step]"]
+    head = ["config", "estimator", "runs", "final RMSE [m]", "final bound [m]", "RMSE/bound", "efficiency",
+            "final ANEES", f"first t RMSE<{threshold:g} m [s]", "plan [µs/run-step]", "plan [ms/step]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---:" if i else ":---" for i in range(len(head))) + "|"]
     for r in rows:
-        cells = [r["label"], r["estimator"], _fmt(r["final_rmse"], ".2f"), _fmt(r["final_bound"], ".2f"),
-                 _fmt(r["final_rmse"] / r["final_bound"], ".2f"), _fmt(r["final_anees"], ".2f"),
+        cells = [r["label"], r["estimator"], str(r["runs"]), _fmt(r["final_rmse"], ".2f"), _fmt(r["final_bound"], ".2f"),
+                 _fmt(r["final_rmse"] / r["final_bound"], ".2f"), _fmt(r.get("efficiency"), ".2f"),
+                 _fmt(r["final_anees"], ".2f"),
                  _fmt(r[key], ".0f"), _fmt(r["plan_us_per_run_step"], ".1f"), _fmt(r["plan_ms_per_step"], ".2f")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -456,9 +465,11 @@ def cmd_run(args) -> int:
 
 
 def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chunk_size: int | None = None,
-                save_runs: Path | bool | None = None, backend: str = "numpy", paper: bool = False) -> list[dict]:
+                save_runs: Path | bool | None = None, backend: str = "numpy", paper: bool = False,
+                after: tuple[list, int] | None = None) -> list[dict]:  # fmt: skip
     """The Monte Carlo study behind `montecarlo` and `demo`; save_runs: a file, True for DIR/runs.parquet;
-    paper: also the paper's configuration (gradient, D, the EKF) on the same runs, as DIR/gradient-D-ekf."""
+    paper: also the paper's configuration (gradient, D, the EKF) on the same runs, as DIR/gradient-D-ekf;
+    after: (configs, R), configurations run on the first R runs only, listed last."""
 
     t_start = time.perf_counter()
     problem = Problem.from_scenario(sc)
@@ -467,7 +478,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     with files.staged_folder(out) as stage:  # the output paths checked before any run; all files or none
         d = stage.dir
         runs_tmp = None if runs_file is None else stage.path(runs_file)
-        rows = _montecarlo_files(sc, problem, configs, runs, d, progress, chunk_size, runs_tmp, backend, paper)
+        rows = _montecarlo_files(sc, problem, configs, runs, d, progress, chunk_size, runs_tmp, backend, paper, after)
         files.write_json(d / "summary.json", {
             "version": __version__,
             "scenario": sc.to_dict(),
@@ -485,15 +496,18 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
 
 
 def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Path, progress: bool, chunk_size: int,
-                      runs_file: Path | None, backend: str, paper: bool = False) -> list[dict]:
+                      runs_file: Path | None, backend: str, paper: bool = False,
+                      after: tuple[list, int] | None = None) -> list[dict]:  # fmt: skip
     """_montecarlo's runs, metrics files and figures, written into d; the summary rows."""
     from foxhunt.outputs import plots
 
     ekf = None
     if paper and problem.estimation.method != "ekf":
         ekf = Problem.from_scenario(sc.with_overrides(estimator={"method": "ekf"}))
-    total = (len(configs) + (ekf is not None)) * runs * problem.steps
-    bar = _progress_bar(total, progress, f"{len(configs) + (ekf is not None)} configs x {runs} runs", "run-step")
+    late, late_runs = after or ([], 0)
+    total = ((len(configs) + (ekf is not None)) * runs + len(late) * late_runs) * problem.steps
+    bar = _progress_bar(total, progress, f"{len(configs) + (ekf is not None) + len(late)} configs x {runs} runs",
+                        "run-step")  # fmt: skip
     try:
         if runs_file is None:
             results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size, backend=backend)
@@ -505,12 +519,14 @@ def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Pat
                                      on_chunk=lambda res: _save_chunk(writer, problem, res, origin))
         papers = [] if ekf is None else montecarlo(ekf, [("gradient", "D")], runs, progress=bar.update,
                                                      chunk_size=chunk_size, backend=backend)  # fmt: skip
+        lates = montecarlo(problem, late, late_runs, progress=bar.update, chunk_size=chunk_size) if late else []
     finally:
         bar.close()
     rows, tables = [], {}
     pairs = [(r, problem, "") for r in results]
     if ekf is not None:
         pairs += [(r, ekf, "-ekf") for r in papers]
+    pairs += [(r, problem, "") for r in lates]
     for res, pr, suffix in pairs:
         row = study_row(res, pr)
         row["label"] += suffix
@@ -518,6 +534,7 @@ def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Pat
         files.write_metrics_csv(d / row["label"] / "metrics.csv", tab)
         row["metrics_file"] = f"{row['label']}/metrics.csv"
         rows.append(row)
+    add_efficiency(rows)
     t = problem.times
     interval = metrics.anees_interval(runs)
     fig = plots.comparison_figure(
@@ -527,7 +544,7 @@ def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Pat
     plots.save_figure(fig, d / "rmse_vs_bound.png")
     # Run 0 again alone for the trajectory panels: bit-identical to run 0 of the batch.
     panels = {}
-    for p, c in configs:
+    for p, c in list(configs) + list(late):
         tr = simulate(problem, p, c, [0]).trajectories
         assert tr is not None
         panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
@@ -564,7 +581,8 @@ def cmd_demo(args) -> int:
     if _backend_missing(args.backend):
         return 2
     _montecarlo(load_scenario("default"), DEMO_CONFIGS, args.runs, args.out, not args.no_progress,
-                backend=args.backend, paper=True)
+                backend=args.backend, paper=True,
+                after=(DEMO_MISSION_CONFIGS, min(args.runs, args.mission_runs)) if args.mission_runs else None)
     return 0
 
 
@@ -710,6 +728,9 @@ def _lines(numbers: list[int], most: int = 10) -> str:
 
 def cmd_plan(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, estimator=args.estimator)
+    if sc.planner.method in TOLD_THE_TRUTH:
+        raise ScenarioError(f"plan: planner {sc.planner.method!r} is told the true emitter position and exists only "
+                            "in simulation (a limit, not a recommendation); choose another planner")  # fmt: skip
     engine = realtime.PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin())
     realtime.serve(engine, sys.stdin, sys.stdout)
     return 0

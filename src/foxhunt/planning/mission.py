@@ -212,16 +212,35 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
     return x, f
 
 
+def blocked(fun, block: int, steps: int):
+    """fun over plans whose heading change is constant over blocks of `block` steps: z (M, B, N)
+    -> fun(x) with x_l = z_{l // block}, and dF/dz (the block sums of dF/dx)."""
+    owner = np.arange(steps) // block
+
+    def fz(z):
+        f, g = fun(z[:, owner])
+        gz = np.zeros(z.shape)
+        np.add.at(gz, (slice(None), owner), g)
+        return f, gz
+
+    return fz
+
+
 def multistart(objective, starts: np.ndarray, stages, iterations: int) -> np.ndarray:
     """One run's best plan from several starts: projected_lbfgs on all starts (S, L, N) at once
     through each sequence of path weights in stages (objective(path_weight, S) -> fun over S
-    copies of the run), `iterations` iterations per weight; the plan with the lowest value of
-    the objective that counts (every sequence's last weight, the same for all). -> (L, N)."""
+    copies of the run); for each weight first COARSE_ITERATIONS on plans constant over blocks
+    of COARSE_BLOCK steps (the shape of the path: which way round, how far out, converges in
+    far fewer iterations), then `iterations` on the full plan. The plan with the lowest value
+    of the objective that counts (every sequence's last weight, the same for all). -> (L, N)."""
+    steps = starts.shape[1]
     plans, values = [], []
     for weights in stages:
         x = starts
         for pw in weights:
-            x, f = projected_lbfgs(objective(pw, len(starts)), x, iterations)
+            fun = objective(pw, len(starts))
+            z, _ = projected_lbfgs(blocked(fun, COARSE_BLOCK, steps), x[:, ::COARSE_BLOCK], COARSE_ITERATIONS)
+            x, f = projected_lbfgs(fun, z[:, np.arange(steps) // COARSE_BLOCK], iterations)
         plans.append(x)
         values.append(f)
     plans_a, values_a = np.concatenate(plans), np.concatenate(values)
@@ -230,7 +249,11 @@ def multistart(objective, starts: np.ndarray, stages, iterations: int) -> np.nda
 
 # --------------------------------------------------------------------------- the planners
 
-COLD_ITERATIONS = 1000  # projected L-BFGS iterations of a cold start, per start and path weight
+# projected L-BFGS iterations of a cold start, per start and path weight: clairvoyant's is the
+# limit, computed once per study; mission's first step stays within a real-time step (~0.1 s)
+CLAIRVOYANT_COLD_ITERATIONS = 1000
+MISSION_COLD_ITERATIONS = 100
+COARSE_BLOCK, COARSE_ITERATIONS = 10, 200  # multistart's first stage: plans constant over 10-step blocks
 # clairvoyant's cold start: from each start straight to the end criterion, and through the
 # path-weighted objective first (its landscape leads past local optima of the end criterion alone)
 CLAIRVOYANT_STAGES = ((0.0,), (1.0, 0.0), (3.0, 0.0))
@@ -280,12 +303,12 @@ _COLD_PLANS: dict[str, np.ndarray] = {}  # cold-start plans by _cold_key: a stud
 _COLD_PLANS_KEPT = 64
 
 
-def _cold_plan(objective, key: str, steps: int, n: int, stages) -> np.ndarray:
+def _cold_plan(objective, key: str, steps: int, n: int, stages, iterations: int) -> np.ndarray:
     """multistart's plan from cold_starts through stages, remembered by key (the same inputs
     give the same plan, so a Monte Carlo study's chunks pay for it once)."""
     plan = _COLD_PLANS.get(key)
     if plan is None:
-        plan = multistart(objective, cold_starts(steps, n), stages, COLD_ITERATIONS)
+        plan = multistart(objective, cold_starts(steps, n), stages, iterations)
         if len(_COLD_PLANS) >= _COLD_PLANS_KEPT:
             _COLD_PLANS.pop(next(iter(_COLD_PLANS)))
         _COLD_PLANS[key] = plan
@@ -294,7 +317,7 @@ def _cold_plan(objective, key: str, steps: int, n: int, stages) -> np.ndarray:
 
 def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight: float = 0.0,
                   localize: tuple[float, float] | None = None, stages: tuple[tuple[float, ...], ...] | None = None,
-                  refine_on_plan: bool = True) -> np.ndarray:  # fmt: skip
+                  refine_on_plan: bool = True, cold_iterations: int = 0) -> np.ndarray:  # fmt: skip
     """Desired headings (M, N) [rad] for step k: the first step of the plan to the target step.
 
     groups: [(rows (R,) int, points (R, Q, 2) [m], weights (Q,))], the emitter hypotheses of
@@ -333,9 +356,9 @@ def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight
         for rows, pts, w in groups:
             for j, run in enumerate(rows):
                 arrays = (state.positions[run], state.headings[run], state.cov_prior[run], pts[j], w, center[run])
-                key = _cold_key(name, ctx, (path_weight, localize), stages, steps, arrays)
+                key = _cold_key(name, ctx, (path_weight, localize, cold_iterations), stages, steps, arrays)
                 x[run] = _cold_plan(lambda pw, s, run=run, p=pts[j : j + 1], w=w: objective([run] * s, p.repeat(s, 0), w, pw),
-                                    key, steps, n, stages)  # fmt: skip
+                                    key, steps, n, stages, cold_iterations)  # fmt: skip
     desired = state.headings + x[:, 0] * half
     ctx.memory[name] = {"k": state.k, "x": x, "headings": desired}
     return desired
@@ -355,7 +378,7 @@ def clairvoyant(state, ctx) -> np.ndarray:
         raise ValueError("clairvoyant is told the true emitter position: it exists only in simulation")
     rows = np.arange(len(ctx.truth))
     return plan_headings("clairvoyant", state, ctx, [(rows, ctx.truth[:, None, :], np.ones(1))], ctx.truth,
-                         stages=CLAIRVOYANT_STAGES, refine_on_plan=False)  # fmt: skip
+                         stages=CLAIRVOYANT_STAGES, refine_on_plan=False, cold_iterations=CLAIRVOYANT_COLD_ITERATIONS)  # fmt: skip
 
 
 @register_planner("mission", uses_criterion=True)
@@ -374,4 +397,4 @@ def mission(state, ctx) -> np.ndarray:
     opts = ctx.options
     localize = (opts.localize_weight, opts.localize_radius) if opts.localize_weight > 0 else None
     return plan_headings("mission", state, ctx, [g for g in groups if g[0].size], state.estimate, opts.path_weight,
-                         localize)  # fmt: skip
+                         localize, cold_iterations=MISSION_COLD_ITERATIONS)  # fmt: skip

@@ -25,11 +25,11 @@ from foxhunt.sim.problem import (
     toa_noise,
 )
 from foxhunt.sim.results import SimResult, Trajectories
-from foxhunt.sim.summary import RMSE_THRESHOLD, estimate_summary, run_summary, study_row
+from foxhunt.sim.summary import RMSE_THRESHOLD, add_efficiency, estimate_summary, run_summary, study_row
 
 __all__ = [
     "CHUNK_MEMORY", "Estimation", "MAX_CHUNK", "MAX_RUN_INDEX", "MAX_RUNS", "NUMBA_SLICE", "PlannedStep", "Problem", "RMSE_THRESHOLD",
-    "SimResult", "Trajectories", "World", "configurations", "default_chunk_size",
+    "SimResult", "Trajectories", "World", "add_efficiency", "configurations", "default_chunk_size",
     "estimate_summary", "label", "montecarlo", "outlier_delays", "plan_context", "plan_step", "run_chunks",
     "run_stream", "run_summary", "simulate", "standard_normals", "study_row", "toa_noise",
 ]

@@ -21,6 +21,18 @@ from foxhunt.sim.problem import Problem
 from foxhunt.sim.results import SimResult
 
 RMSE_THRESHOLD = 50.0  # m: "found", for first_time_rmse_below_50m
+LIMIT_PLANNER = "clairvoyant"  # the planner whose final bound is the limit of `efficiency`
+
+
+def add_efficiency(rows: list[dict]) -> list[dict]:
+    """Every study_row gains `efficiency` = the clairvoyant row's final bound (same criterion) / its
+    own final bound (1 for the limit itself, below 1 for a planner short of it), or None where the
+    rows have no clairvoyant row of its criterion. In place; returns rows."""
+    limit = {r["criterion"]: r["final_bound"] for r in rows if r["planner"] == LIMIT_PLANNER}
+    for r in rows:
+        lim = limit.get(r["criterion"])
+        r["efficiency"] = None if lim is None or not r["final_bound"] > 0 else float(lim / r["final_bound"])
+    return rows
 
 
 def study_row(result: SimResult, problem: Problem, threshold: float = RMSE_THRESHOLD) -> dict:

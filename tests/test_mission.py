@@ -1,0 +1,240 @@
+"""The whole-mission planners (issue 12): the objective against finite differences and an
+independent covariance recursion, the optimizer against known optima, and clairvoyant and
+mission in the closed loop (the limit, feasibility, batch independence, the real-time refusal)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from foxhunt.apps import cli
+from foxhunt.flight.realtime import PlanEngine
+from foxhunt.linalg import det2, posterior_covariance, trace
+from foxhunt.planning import mission
+from foxhunt.planning.planners import PlanState
+from foxhunt.scenario import ScenarioError, load_scenario, validate_scenario
+from foxhunt.sim import Problem, add_efficiency, plan_context, simulate, study_row
+
+
+def problem(name: str = "default", duration: float | None = None, **planner) -> Problem:
+    sc = load_scenario(name)
+    upd: dict = {}
+    if duration is not None:
+        upd["duration"] = duration
+    if planner:
+        upd["planner"] = planner
+    return Problem.from_scenario(sc.with_overrides(**upd) if upd else sc)
+
+
+def setup(name, m=2, steps=12, criterion="D", seed=1, process_noise=0.0):
+    pb = problem(name)
+    w = pb.world
+    rng = np.random.default_rng(seed)
+    n = w.n_uav
+    ctx = dataclasses.replace(plan_context(pb, criterion, np.broadcast_to(w.headings0, (m, n))),
+                              process_noise=process_noise)  # fmt: skip
+    x = rng.uniform(-1, 1, (m, steps, n))
+    s0 = np.broadcast_to(w.positions0, (m, n, 2)).copy()
+    psi0 = np.broadcast_to(w.headings0, (m, n)).copy()
+    cov0 = np.broadcast_to(pb.estimation.prior_cov, (m, 2, 2)) * 0.01
+    points = w.truth + rng.normal(0.0, 800.0, (m, 3, 2))
+    weights = np.array([0.5, 0.3, 0.2])
+    center = np.broadcast_to(pb.estimation.prior_mean, (m, 2)).copy()
+    return ctx, x, s0, psi0, cov0, points, weights, center
+
+
+def numerical_gradient(fun, x, eps=1e-6):
+    g = np.zeros_like(x)
+    for idx in np.ndindex(x.shape):
+        xp, xm = x.copy(), x.copy()
+        xp[idx] += eps
+        xm[idx] -= eps
+        g[idx] = (fun(xp)[idx[0]] - fun(xm)[idx[0]]) / (2 * eps)
+    return g
+
+
+@pytest.mark.parametrize("name", ["default", "tight", "three_uav"])
+@pytest.mark.parametrize("process_noise", [0.0, 3.0])
+@pytest.mark.parametrize("terms", [(0.0, None), (1.0, None), (1.0, (0.3, 50.0))])
+@pytest.mark.parametrize("criterion", ["D", "A"])
+def test_objective_gradient_matches_finite_differences(name, process_noise, terms, criterion):
+    ctx, x, s0, psi0, cov0, points, weights, center = setup(name, criterion=criterion, process_noise=process_noise)
+    path_weight, localize = terms
+
+    def value(v):
+        return mission.mission_objective(v, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize)[0]
+
+    _, g = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize)
+    num = numerical_gradient(value, x)
+    assert np.max(np.abs(g - num)) <= 1e-4 * np.max(np.abs(num)) + 1e-7  # central differences, eps 1e-6
+
+
+def test_objective_value_is_the_criterion_of_the_sequential_posterior():
+    """The end term against P_L from L sequential covariance updates (an independent recursion),
+    with and without process noise; no penalty here (no constraints)."""
+    for q in (0.0, 2.5):
+        ctx, x, s0, psi0, cov0, points, weights, center = setup("default", m=1, steps=20, process_noise=q)
+        ctx = dataclasses.replace(ctx, constraints=type(ctx.constraints)())
+        f, _ = mission.mission_objective(x, s0, psi0, cov0, points[:, :1], np.ones(1), center, ctx)
+        _, s = mission.rollout(x, s0, psi0, ctx.fleet)
+        p = cov0[0]
+        for ell in range(x.shape[1]):
+            lin = ctx.model.linearize(points[0, :1], s[:, ell])
+            p = posterior_covariance(p, lin.jac[0], lin.noise)
+            if ell + 1 < x.shape[1]:
+                p = p + q * np.eye(2)
+        assert f[0] == pytest.approx(np.log(det2(p)), rel=1e-12, abs=1e-12)
+
+
+def test_path_and_localization_terms_by_hand():
+    ctx, x, s0, psi0, cov0, points, weights, center = setup("default", m=1, steps=8)
+    ctx = dataclasses.replace(ctx, constraints=type(ctx.constraints)(), criterion="A")
+    pts, w1 = points[:, :1], np.ones(1)
+    f0 = mission.mission_objective(x, s0, psi0, cov0, pts, w1, center, ctx)[0][0]
+    f = mission.mission_objective(x, s0, psi0, cov0, pts, w1, center, ctx, 2.0, (0.5, 30.0))[0][0]
+    _, s = mission.rollout(x, s0, psi0, ctx.fleet)
+    p, extra = cov0[0], 0.0
+    for ell in range(x.shape[1]):
+        lin = ctx.model.linearize(pts[0], s[:, ell])
+        p = posterior_covariance(p, lin.jac[0], lin.noise)
+        tr = trace(p)
+        extra += 2.0 / x.shape[1] * np.log(tr) + 0.5 * np.log1p(tr / 30.0**2)
+    assert f == pytest.approx(f0 + extra, rel=1e-12)
+
+
+def test_hypotheses_reproduce_the_posterior_mean_and_covariance():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(5, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) * 1e4 + np.eye(2)
+    mean = rng.normal(size=(5, 2)) * 1e3
+    pts, w = mission.hypotheses(mean, cov)
+    assert w.sum() == pytest.approx(1.0) and np.all(w > 0)
+    mu = np.einsum("q,mqi->mi", w, pts)
+    d = pts - mu[:, None]
+    np.testing.assert_allclose(mu, mean, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(np.einsum("q,mqi,mqj->mij", w, d, d), cov, rtol=1e-10)
+
+
+def test_projected_lbfgs_finds_the_box_optimum_of_a_quadratic():
+    """F = 1/2 (x - c)^T A (x - c) over [-1, 1]^n, a coupled A: the optimum from scipy's L-BFGS-B
+    (an independent implementation); every run of the batch on its own."""
+    rng = np.random.default_rng(0)
+    m, n = 3, 12
+    b = rng.normal(size=(m, n, n))
+    a = b @ np.swapaxes(b, -1, -2) + n * np.eye(n)
+    c = rng.normal(0.0, 2.0, (m, n))
+
+    def fun(x):
+        d = x[..., 0] - c
+        ad = np.einsum("mij,mj->mi", a, d)
+        return 0.5 * np.sum(d * ad, axis=1), ad[..., None]
+
+    x, f = mission.projected_lbfgs(fun, np.zeros((m, n, 1)), 200)
+    for i in range(m):
+        ref = minimize(lambda v: (0.5 * (v - c[i]) @ a[i] @ (v - c[i]), a[i] @ (v - c[i])), np.zeros(n), jac=True,
+                       method="L-BFGS-B", bounds=[(-1, 1)] * n, options={"ftol": 1e-15, "gtol": 1e-12})  # fmt: skip
+        np.testing.assert_allclose(x[i, :, 0], ref.x, atol=1e-6)
+        assert f[i] <= ref.fun + 1e-9
+    # run 1 alone follows the same path as in the batch
+    alone, _ = mission.projected_lbfgs(lambda v: tuple(r[1:2] for r in fun(np.concatenate([x[:1], v, x[2:]]))),
+                                       np.zeros((1, n, 1)), 200)  # fmt: skip
+    assert np.array_equal(alone[0], x[1])
+
+
+def test_blocked_gradient_is_the_block_sum():
+    ctx, x, s0, psi0, cov0, points, weights, center = setup("tight", steps=20)
+
+    def fun(v):
+        return mission.mission_objective(v, s0, psi0, cov0, points, weights, center, ctx, 1.0)
+
+    fz = mission.blocked(fun, 6, 20)
+    z = np.random.default_rng(2).uniform(-1, 1, (2, 4, 2))
+    _, g = fz(z)
+    num = numerical_gradient(lambda v: fz(v)[0], z)
+    assert np.max(np.abs(g - num)) <= 1e-5 * np.max(np.abs(num))
+
+
+def test_target_step_follows_the_deadline():
+    pb = problem("default", deadline=100.0)
+    ctx = plan_context(pb, "D", pb.world.headings0[None])
+    assert [mission.target_step(k, ctx) for k in (1, 100, 101, 300)] == [100, 100, 300, 300]
+    assert mission.target_step(5, plan_context(problem("default"), "D", pb.world.headings0[None])) == 300
+
+
+def test_planner_keys_are_validated_by_name():
+    data = load_scenario("default").to_dict()
+    for key, bad in (("deadline", -1.0), ("path_weight", -0.5), ("localize_weight", "x"), ("localize_radius", 0.0)):
+        d = json.loads(json.dumps(data))
+        d["planner"][key] = bad
+        with pytest.raises(ScenarioError, match=f"planner.{key}"):
+            validate_scenario(d)
+
+
+def test_clairvoyant_needs_the_truth():
+    pb = problem("default")
+    ctx = plan_context(pb, "D", pb.world.headings0[None])  # not told the truth
+    st = PlanState(1, pb.estimation.prior_mean[None], pb.estimation.prior_cov[None], pb.world.positions0[None],
+                   pb.world.headings0[None])  # fmt: skip
+    with pytest.raises(ValueError, match="true emitter position"):
+        mission.clairvoyant(st, ctx)
+    with pytest.raises(ValueError, match="only in simulation"):
+        PlanEngine(pb, "clairvoyant", "D")
+
+
+def test_plan_command_refuses_clairvoyant_in_one_line(capsys):
+    assert cli.main(["plan", "default", "--planner", "clairvoyant"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "clairvoyant" in err and "simulation" in err
+
+
+@pytest.fixture(scope="module")
+def short_runs():
+    """Planners on the first 90 s of the default scenario, criterion A, runs 0..2 (common noise)."""
+    pb = problem("default", duration=90.0)
+    out = {p: simulate(pb, p, "A", [0, 1, 2]) for p in ("gradient", "search", "toward", "mission", "clairvoyant")}
+    return pb, out
+
+
+def test_clairvoyant_is_the_limit_and_mission_approaches_it(short_runs):
+    pb, out = short_runs
+    bound = {p: r.sums.table(pb.dt)["bound"][-1] for p, r in out.items()}
+    for p in ("gradient", "search", "toward", "mission"):
+        assert bound["clairvoyant"] <= bound[p], bound
+    assert bound["mission"] <= 1.5 * bound["clairvoyant"], bound
+    assert bound["mission"] < 0.8 * bound["gradient"], bound
+    rows = add_efficiency([study_row(r, pb) for r in out.values()])
+    eff = {r["planner"]: r["efficiency"] for r in rows}
+    assert eff["clairvoyant"] == 1.0 and all(0 < eff[p] < 1 for p in ("gradient", "search", "toward"))
+
+
+def test_mission_and_clairvoyant_steps_are_feasible(short_runs):
+    pb, out = short_runs
+    for p in ("mission", "clairvoyant"):
+        tr = out[p].trajectories
+        assert not tr.infeasible.any()
+        turn = np.abs(np.angle(np.exp(1j * np.diff(tr.headings, axis=1))))
+        assert np.all(turn <= pb.world.fleet.max_turn + 1e-12)
+        standoff = np.linalg.norm(tr.positions[:, 1:] - tr.est[:, :-1, None], axis=-1)
+        assert np.all(standoff >= pb.world.constraints.standoff - 1e-6)
+
+
+def test_mission_run_is_the_same_alone_or_in_a_batch():
+    pb = problem("tight", duration=25.0)
+    mission._COLD_PLANS.clear()
+    batch = simulate(pb, "mission", "D", [0, 1, 2]).trajectories
+    mission._COLD_PLANS.clear()
+    alone = simulate(pb, "mission", "D", [2]).trajectories
+    for name in ("positions", "headings", "est", "cov", "bound"):
+        assert np.array_equal(getattr(batch, name)[2], getattr(alone, name)[0]), name
+
+
+def test_add_efficiency_needs_the_limit_of_the_same_criterion():
+    rows = [{"planner": "clairvoyant", "criterion": "D", "final_bound": 0.5},
+            {"planner": "gradient", "criterion": "D", "final_bound": 2.0},
+            {"planner": "gradient", "criterion": "A", "final_bound": 2.0}]  # fmt: skip
+    add_efficiency(rows)
+    assert [r["efficiency"] for r in rows] == [1.0, 0.25, None]
