@@ -159,8 +159,9 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
     fun(x (M, L, N)) -> (F (M,), dF/dx (M, L, N)). The direction is the L-BFGS two-loop
     recursion over each run's last `history` steps, on the free variables (a variable at a
     bound whose gradient pushes it outward is held); the trial point is clipped to the box and
-    kept if it decreases F enough (Armijo), else the run's step is quartered and its history
-    cleared. A non-descent direction falls back to the scaled gradient. Every run keeps its own
+    kept if it decreases F enough (Armijo), else the run's step is quartered (and after a second
+    refusal in a row its history cleared). A non-descent direction, or no curvature yet, falls
+    back to the gradient scaled so that the largest variable moves FIRST_STEP. Every run keeps its own
     history and step, so run m follows the same path alone or in a batch. One evaluation per
     iteration. -> x, F.
     """
