@@ -17,7 +17,7 @@ from foxhunt import scalar2
 from foxhunt.estimators.base import EstimatorParams, NoParams, Update, register_estimator
 from foxhunt.estimators.gaussian import GaussianState
 from foxhunt.linalg import cholesky_where, inv2, joseph_update, psd_solve, symmetrize
-from foxhunt.models.base import MeasurementModel
+from foxhunt.models.base import Linearization, MeasurementModel
 
 # =============================================================================== EKF
 
@@ -28,19 +28,35 @@ def ekf_update(mean: np.ndarray, cov: np.ndarray, z: np.ndarray, s: np.ndarray, 
     nu = z - h(p_hat), S = H P H^T + R, K = P H^T S^-1 (by solving with S),
     p_hat += K nu, P = (I - K H) P (I - K H)^T + K R K^T, symmetrized.
     """
-    lin = model.linearize(mean, s)  # one pass for H and h(p_hat)
-    h, r = lin.jac, lin.noise
+    return ekf_update_linearized(mean, cov, z, model.linearize(mean, s), model)  # one pass for H and h(p_hat)
+
+
+def ekf_update_linearized(mean: np.ndarray, cov: np.ndarray, z: np.ndarray, lin: Linearization,
+                          model: MeasurementModel) -> Update:  # fmt: skip
+    """ekf_update with h, H and R at the prior mean given (`lin`, as from model.linearize)."""
     nu = model.residual(z, lin.h)
+    gain, s_cov, new_cov = ekf_gain(cov, lin)
+    return Update(ekf_correct(mean, gain, nu), new_cov, nu, s_cov)
+
+
+def ekf_gain(cov: np.ndarray, lin: Linearization) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the EKF update does not take from z: the gain K (M, 2, m), S (M, m, m) and the Joseph
+    covariance (M, 2, 2), for the prior covariance cov and the linearization lin at its mean."""
+    h, r = lin.jac, lin.noise
     if h.shape[-2] == 1 and cov.shape[-1] == 2:
         gain, s_cov = _gain_2x1(cov, h, r)
-        new_mean = mean + gain[..., 0] * nu  # K nu with K (M, 2, 1), nu (M, 1)
     else:
         hp = h @ cov
         s_cov = hp @ np.swapaxes(h, -1, -2) + r
         gain = np.swapaxes(psd_solve(s_cov, hp), -1, -2)  # K = (S^-1 H P)^T since S, P symmetric
-        new_mean = mean + (gain @ nu[..., None])[..., 0]
-    new_cov = joseph_update(cov, gain, h, r)
-    return Update(new_mean, new_cov, nu, s_cov)
+    return gain, s_cov, joseph_update(cov, gain, h, r)
+
+
+def ekf_correct(mean: np.ndarray, gain: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """p_hat + K nu; mean (M, 2), gain (M, 2, m), nu (M, m)."""
+    if gain.shape[-1] == 1:
+        return mean + gain[..., 0] * nu  # K (M, 2, 1), nu (M, 1)
+    return mean + (gain @ nu[..., None])[..., 0]
 
 
 def _gain_2x1(cov: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

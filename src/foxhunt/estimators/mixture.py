@@ -25,14 +25,23 @@ posterior is a sum of Gaussians, each small enough that the measurement is linea
    from the linearization at the mixture mean m by sum_i w_i d_i^T R^-1 d_i < `merge`) and so
    is its Jacobian (relative variation below `turn`: the information on where along the band
    the emitter is comes from the Jacobian turning, step after step), the run's mixture is
-   replaced by its moment-matched Gaussian. From then on it is the EKF, on a covariance small
-   enough for it, tested every `recheck` updates and split again only if the geometry makes
-   the measurement nonlinear across it (a UAV passing close to the emitter).
+   replaced by its moment-matched Gaussian. The test is made at the start of the next update,
+   with that update's UAV positions, on the linearizations at the components that steps 1 and
+   2 use too (the moments, all that planners and outputs see, are the same either way). From
+   then on it is the EKF, on a covariance small enough for it, tested every `recheck` updates
+   and split again only if the geometry makes the measurement nonlinear across it (a UAV
+   passing close to the emitter).
 
 Planners, the gate and the outputs see the mixture's mean and covariance. Storage: the
 components of run m are padded to the largest count among the runs, (M, C, ...); an empty
 slot has log-weight -inf. The update works on the flat list of live components, so its cost
 follows their number: hundreds per run in the first steps, one per run soon after.
+
+Cost. The first update is the dearest (the prior's grid split into about a thousand
+components per run, a third of which stay). In a batch every run starts from the same grid
+with the UAVs at the same place, so only the NIS and the weights differ between runs: those
+runs go through `split_shared` and `update_shared`, which test and update each component
+once for all of them and give the same bits as `split` and `update_components` run by run.
 """
 
 from __future__ import annotations
@@ -42,12 +51,12 @@ from typing import Annotated, NamedTuple
 import numpy as np
 from pydantic import Field
 
-from foxhunt.estimators.base import EstimatorParams, Update, put_runs, register_estimator
+from foxhunt.estimators.base import EstimatorParams, Update, put_runs, register_estimator, take_runs
 from foxhunt.estimators.gate import normalized_innovation_squared
 from foxhunt.estimators.gaussian import ekf_predict
-from foxhunt.estimators.kalman import ekf_update
+from foxhunt.estimators.kalman import ekf_correct, ekf_gain, ekf_update, ekf_update_linearized
 from foxhunt.linalg import cholesky2, psd_solve, symmetrize
-from foxhunt.models.base import MeasurementModel
+from foxhunt.models.base import Linearization, MeasurementModel
 
 
 class GsfParams(EstimatorParams):
@@ -104,20 +113,25 @@ def flatten(state: MixtureState) -> Flat:
 
 
 def _starts(rows: np.ndarray) -> np.ndarray:
-    """Index of each run's first component in a flat list (rows non-decreasing, no run missing)."""
+    """Index of each run's first component in a flat list (rows non-decreasing)."""
     return np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
 
 
+def _run_of(rows: np.ndarray) -> np.ndarray:
+    """Each component's run as an index into the runs present, in order (rows non-decreasing)."""
+    return np.cumsum(np.r_[0, rows[1:] != rows[:-1]])
+
+
 def run_sum(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Per-run sums of x (T, ...) over its components -> (M, ...)."""
+    """Per-run sums of x (T, ...) over its components -> (runs present, ...)."""
     return np.add.reduceat(x, _starts(rows), axis=0)
 
 
 def run_log_normalize(log_w: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Log-weights (T,) shifted so that each run's weights sum to 1."""
-    st = _starts(rows)
+    st, run = _starts(rows), _run_of(rows)
     top = np.maximum.reduceat(log_w, st)
-    return log_w - (top + np.log(np.add.reduceat(np.exp(log_w - top[rows]), st)))[rows]
+    return log_w - (top + np.log(np.add.reduceat(np.exp(log_w - top[run]), st)))[run]
 
 
 def flat_moments(f: Flat) -> tuple[np.ndarray, np.ndarray]:
@@ -213,21 +227,54 @@ def _quad(d: np.ndarray, r: np.ndarray) -> np.ndarray:
     return normalized_innovation_squared(d, np.broadcast_to(r, d.shape[:-1] + r.shape[-2:]))
 
 
-def nonlinearity(means, covs, z, s, model: MeasurementModel):
+# ------------------------------------------------------------------ linearizations of components
+
+
+def _lin_take(lin: Linearization, idx) -> Linearization:
+    """The linearizations idx of a stack (T, ...); R passes through where it is one (m, m) for all."""
+    noise = lin.noise if lin.noise.ndim == 2 else lin.noise[idx]
+    return Linearization(lin.h[idx], lin.jac[idx], noise, None)
+
+
+def _lin_concat(parts: list[Linearization]) -> Linearization:
+    """Stacks of linearizations one after the other."""
+    if all(p.noise.ndim == 2 for p in parts):
+        noise = parts[0].noise  # a model's constant R
+    else:
+        noise = np.concatenate([np.broadcast_to(p.noise, p.h.shape[:-1] + p.noise.shape[-2:]) for p in parts])
+    return Linearization(np.concatenate([p.h for p in parts]), np.concatenate([p.jac for p in parts]), noise, None)
+
+
+def _linearize(means: np.ndarray, rows: np.ndarray, s: np.ndarray, model: MeasurementModel) -> Linearization:
+    """h, H and R at component means (T, 2) of runs rows (T,), the UAVs at s (M, N, 2)."""
+    lin = model.runs(rows).linearize(means, s[rows])
+    return Linearization(lin.h, lin.jac, lin.noise, None)
+
+
+# ------------------------------------------------------------------ step 1: the split
+
+
+class Shape(NamedTuple):
+    """What the split test needs of T components and does not take from z (`shape`)."""
+
+    eta: np.ndarray  # (T, 2) nonlinearity along the axes (module doc, step 1), in units of R
+    axes: np.ndarray  # (T, 2, 2) [m] the axes L v_0 (least informed), L v_1 as columns, one std long
+    h_mean: np.ndarray  # (T, m) [m] E[h] over the component (five points)
+    s_ut: np.ndarray  # (T, m, m) [m^2] cov[h] + R over the component
+    logdet: np.ndarray  # (T,) log det s_ut
+
+
+def shape(means, covs, lin: Linearization, s, model: MeasurementModel) -> Shape:
     """How nonlinear h is across each of T components along its principal axes in the
-    information's metric (the least-informed first), and the component's predicted
-    log-likelihood under the unscented innovation covariance.
+    information's metric (the least-informed first), and the moments of h over it.
 
     With P = L L^T and the whitened information A = (H L)^T R^-1 (H L), the axis is
     w = L v for the unit eigenvector v of A's smallest eigenvalue (for one range difference:
     along the band, where H w = 0); eta = (1/6) sum_{t = +-sqrt 3} d(t)^T R^-1 d(t) with
     d(t) = h(m + t w) - h(m) - t H w. The five points m, m +- sqrt 3 L v_j give the moments
-    of h over the component (weights 1/3 and 1/6): z_hat and S_ut = cov + R.
-    means (T, 2), covs (T, 2, 2), z (T, m), s (T, N, 2) -> eta (T, 2) along w = L v_0 and
-    L v_1, those axes (T, 2, 2) [m] (columns, one standard deviation long), nis (T,),
-    loglik (T,) = -(nis + log det S_ut) / 2."""
+    of h over the component (weights 1/3 and 1/6): h_mean and s_ut = cov + R.
+    means (T, 2), covs (T, 2, 2), lin the linearization at the means, s (T, N, 2)."""
     chol = cholesky2(covs)
-    lin = model.linearize(means, s)
     r = lin.noise
     rb = np.broadcast_to(r, lin.h.shape[:-1] + r.shape[-2:])
     hl = lin.jac @ chol  # (T, m, 2)
@@ -249,8 +296,23 @@ def nonlinearity(means, covs, z, s, model: MeasurementModel):
     dev = np.concatenate([lin.h[:, None], hp], axis=1) - h_mean[:, None]
     wc = np.r_[1.0 / 3.0, np.full(4, 1.0 / 6.0)]
     s_ut = np.einsum("j,tja,tjb->tab", wc, dev, dev) + rb
-    nis = _quad(model.residual(z, h_mean), s_ut)
-    return eta, steps / _GH, nis, -0.5 * (nis + _logdet(s_ut))
+    return Shape(eta, steps / _GH, h_mean, s_ut, _logdet(s_ut))
+
+
+def reach(sh: Shape, z: np.ndarray, model: MeasurementModel) -> tuple[np.ndarray, np.ndarray]:
+    """The NIS of z (..., m) under each component's unscented innovation covariance (sh broadcast
+    to z), and the component's predicted log-likelihood -(nis + log det S_ut) / 2; -> (...,) twice."""
+    nis = _quad(model.residual(z, sh.h_mean), sh.s_ut)
+    return nis, -0.5 * (nis + sh.logdet)
+
+
+def nonlinearity(means, covs, z, s, model: MeasurementModel):
+    """`shape` and `reach` of T components: means (T, 2), covs (T, 2, 2), z (T, m), s (T, N, 2)
+    -> eta (T, 2) along w = L v_0 and L v_1, those axes (T, 2, 2) [m] (columns, one standard
+    deviation long), nis (T,), loglik (T,)."""
+    sh = shape(means, covs, model.linearize(means, s), s, model)
+    nis, loglik = reach(sh, z, model)
+    return sh.eta, sh.axes, nis, loglik
 
 
 def split_offsets(eta: float | np.ndarray, threshold: float, reach: float = SPLIT_REACH) -> tuple[np.ndarray, np.ndarray, float]:
@@ -272,127 +334,286 @@ def split_offsets(eta: float | np.ndarray, threshold: float, reach: float = SPLI
     return u, lw - np.log(np.sum(np.exp(lw))), beta
 
 
-def split(f: Flat, z, s, model: MeasurementModel, params: GsfParams, check: np.ndarray) -> Flat:
+def _to_split(eta, nis, pred, best, params: GsfParams) -> np.ndarray:
+    """Which tested components to split (module doc, step 1): nonlinear along the band (axis 0;
+    across it the update copes with the curvature), within reach, and not negligible against the
+    heaviest predicted weight `best` of their run (pred and best: log-weights after the update)."""
+    return (eta > params.split) & (nis <= params.reach) & (pred >= best + np.log(max(params.prune, 1e-300)))
+
+
+def _children(means, covs, log_w, eta, axis, params: GsfParams):
+    """The children of n components (means (n, 2), covs (n, 2, 2), log_w (n,)) split along axis
+    (n, 2) [m] (one std long), sized by their eta (n,) (split_offsets, rounded to a few sizes so
+    that they batch). -> parent (k,) (index into the n), means (k, 2), covs (k, 2, 2),
+    log-weights (k,), ordered by size, then parent, then child."""
+    level = np.ceil(np.log(eta / params.split) / np.log(1.0 / SPLIT_STD**4) * 2.0) / 2.0
+    level = np.minimum(level, 12.0)
+    parent, c_means, c_covs, c_lw = [], [], [], []
+    for lev in np.unique(level):
+        at = np.flatnonzero(level == lev)
+        u, lw, beta = split_offsets(SPLIT_STD ** (-4.0 * lev) * params.split, params.split)
+        w = axis[at]
+        n = len(u)
+        parent.append(np.repeat(at, n))
+        c_means.append((means[at, None, :] + u[None, :, None] * w[:, None, :]).reshape(-1, 2))
+        c = symmetrize(covs[at] - (1.0 - beta * beta) * (w[:, :, None] * w[:, None, :]))
+        c_covs.append(np.repeat(c, n, axis=0))
+        c_lw.append((log_w[at, None] + lw[None, :]).reshape(-1))
+    return np.concatenate(parent), np.concatenate(c_means), np.concatenate(c_covs), np.concatenate(c_lw)
+
+
+def split(f: Flat, lin: Linearization, z, s, model: MeasurementModel, params: GsfParams, check: np.ndarray):
     """Split the nonlinear components that matter (module doc, step 1) in the runs where check
     (M,) bool: each round tests the components not tested yet (at first all of those runs',
-    then the children of the last round)."""
+    then the children of the last round); a run holding more than max_components is split no
+    further. lin is the linearization at f's means; -> the new (Flat, Linearization)."""
     runs = len(check)
     fresh = check[f.rows]
     best = np.full(runs, -np.inf)  # per run: the heaviest predicted weight seen
-    log_prune = np.log(max(params.prune, 1e-300))
     for _ in range(params.max_splits):
         cand = np.flatnonzero(fresh)
         if cand.size == 0:
             break
         rc = f.rows[cand]
-        eta2, axes, nis, loglik = nonlinearity(f.means[cand], f.covs[cand], z[rc], s[rc], model.runs(rc))
-        # along the band (axis 0); across it the iterated update copes with the curvature
-        eta, axis = eta2[:, 0], axes[..., 0]
-        # the weight a component would have after the update, against the run's heaviest
+        sh = shape(f.means[cand], f.covs[cand], _lin_take(lin, cand), s[rc], model.runs(rc))
+        nis, loglik = reach(sh, z[rc], model.runs(rc))
         pred = f.log_weights[cand] + loglik
         np.maximum.at(best, rc, pred)
-        bad_c = (eta > params.split) & (nis <= params.reach) & (pred >= best[rc] + log_prune)
-        count = np.bincount(f.rows, minlength=runs)
-        if not bad_c.any() or count.max() > params.max_components:
+        room = np.bincount(f.rows, minlength=runs) <= params.max_components
+        bad_c = _to_split(sh.eta[:, 0], nis, pred, best[rc], params) & room[rc]
+        if not bad_c.any():
             break
         t = cand[bad_c]
-        eta, axis = eta[bad_c], axis[bad_c]
-        bad = np.zeros(len(f.rows), dtype=bool)
-        bad[t] = True
-        # children per component: by its eta, rounded to a few sizes so that they batch
-        level = np.ceil(np.log(eta / params.split) / np.log(1.0 / SPLIT_STD**4) * 2.0) / 2.0
-        level = np.minimum(level, 12.0)
-        new_rows, new_means, new_covs, new_lw = [], [], [], []
-        for lev in np.unique(level):
-            at = level == lev
-            sel = t[at]
-            u, lw, beta = split_offsets(SPLIT_STD ** (-4.0 * lev) * params.split, params.split)
-            w = axis[at]  # one standard deviation along the axis [m]
-            n = len(u)
-            new_rows.append(np.repeat(f.rows[sel], n))
-            new_means.append((f.means[sel, None, :] + u[None, :, None] * w[:, None, :]).reshape(-1, 2))
-            c = symmetrize(f.covs[sel] - (1.0 - beta * beta) * (w[:, :, None] * w[:, None, :]))
-            new_covs.append(np.repeat(c, n, axis=0))
-            new_lw.append((f.log_weights[sel, None] + lw[None, :]).reshape(-1))
-        keep = ~bad
-        rows = np.concatenate([f.rows[keep]] + new_rows)
+        parent, c_means, c_covs, c_lw = _children(f.means[t], f.covs[t], f.log_weights[t], sh.eta[bad_c, 0],
+                                                  sh.axes[bad_c, :, 0], params)  # fmt: skip
+        c_rows = f.rows[t][parent]
+        keep = np.ones(len(f.rows), dtype=bool)
+        keep[t] = False
+        rows = np.concatenate([f.rows[keep], c_rows])
         order = np.argsort(rows, kind="stable")
-        fresh = np.concatenate([np.zeros(int(keep.sum()), dtype=bool), np.ones(len(rows) - int(keep.sum()), dtype=bool)])[order]
+        fresh = np.r_[np.zeros(len(rows) - len(c_rows), dtype=bool), np.ones(len(c_rows), dtype=bool)][order]
         f = Flat(
             rows[order],
-            np.concatenate([f.means[keep]] + new_means)[order],
-            np.concatenate([f.covs[keep]] + new_covs)[order],
-            np.concatenate([f.log_weights[keep]] + new_lw)[order],
+            np.concatenate([f.means[keep], c_means])[order],
+            np.concatenate([f.covs[keep], c_covs])[order],
+            np.concatenate([f.log_weights[keep], c_lw])[order],
         )
-    return f
+        lin = _lin_take(_lin_concat([_lin_take(lin, keep), _linearize(c_means, c_rows, s, model)]), order)
+    return f, lin
+
+
+def shared_prior_runs(state: MixtureState, s: np.ndarray, model: MeasurementModel) -> np.ndarray:
+    """The runs at the prior's grid (no update yet) that hold exactly the first such run's
+    components, with the UAVs exactly where its are (the first step of a batch): their split
+    tests differ only in z (`split_shared`). Empty unless at least two, and for a model with
+    fields per run (whose `runs` is not the model itself)."""
+    fresh = np.flatnonzero(state.updates == 0)
+    if fresh.size < 2 or model.runs(fresh[:2]) is not model:
+        return fresh[:0]
+    a = fresh[0]
+    same = (np.all(state.means[fresh] == state.means[a], axis=(1, 2))
+            & np.all(state.covs[fresh] == state.covs[a], axis=(1, 2, 3))
+            & np.all(state.log_weights[fresh] == state.log_weights[a], axis=1)
+            & np.all(s[fresh] == s[a], axis=(1, 2)))  # fmt: skip
+    group = fresh[same]
+    return group if group.size >= 2 else fresh[:0]
+
+
+def split_shared(f: Flat, lin: Linearization, z, s, model: MeasurementModel, params: GsfParams):
+    """`split` of G runs that hold the same components f (one run: rows all 0) with the UAVs at
+    the same s (1, N, 2), each with its own z (G, m), to the same bits. Only the NIS and the
+    predicted weights depend on z: a component's children are the same in every run that
+    splits it. So the components form one list of nodes (f's, then each round's children in
+    split's order), each test is made once per node, and a run holds some of the nodes, in
+    node order, which is split's order. -> the nodes (Flat, rows all 0), their Linearization,
+    and held (G, nodes) bool."""
+    g = len(z)
+    nodes, node_lin = f, lin
+    held = np.ones((g, len(f.rows)), dtype=bool)
+    fresh = np.arange(len(f.rows))  # the nodes not tested yet
+    best = np.full(g, -np.inf)
+    for _ in range(params.max_splits):
+        if fresh.size == 0:
+            break
+        cand = held[:, fresh]  # (G, F)
+        sh = shape(nodes.means[fresh], nodes.covs[fresh], _lin_take(node_lin, fresh), s[[0] * fresh.size], model)
+        nis, loglik = reach(sh, z[:, None, :], model)  # (G, F)
+        pred = np.where(cand, nodes.log_weights[fresh] + loglik, -np.inf)
+        best = np.maximum(best, pred.max(axis=1))
+        room = held.sum(axis=1) <= params.max_components
+        bad = _to_split(sh.eta[:, 0], nis, pred, best[:, None], params) & cand & room[:, None]
+        if not bad.any():
+            break
+        t = np.flatnonzero(bad.any(axis=0))  # split in at least one run (index into fresh)
+        parent, c_means, c_covs, c_lw = _children(nodes.means[fresh[t]], nodes.covs[fresh[t]],
+                                                  nodes.log_weights[fresh[t]], sh.eta[t, 0], sh.axes[t, :, 0],
+                                                  params)  # fmt: skip
+        held[:, fresh] &= ~bad
+        held = np.concatenate([held, bad[:, t[parent]]], axis=1)
+        n = len(nodes.rows)
+        fresh = np.arange(n, n + len(parent))
+        nodes = Flat(np.zeros(n + len(parent), dtype=int), np.concatenate([nodes.means, c_means]),
+                     np.concatenate([nodes.covs, c_covs]), np.concatenate([nodes.log_weights, c_lw]))  # fmt: skip
+        node_lin = _lin_concat([node_lin, _linearize(c_means, np.zeros(len(parent), dtype=int), s, model)])
+    return nodes, node_lin, held
+
+
+# ------------------------------------------------------------------ steps 2 and 3: the update
+
+
+class Outcome(NamedTuple):
+    """One update of some runs (`runs`, in order): their components after it and the prune, and
+    the mixture's innovation and its covariance (gsf_update)."""
+
+    flat: Flat  # rows: indices of the batch's runs
+    runs: np.ndarray  # (n,)
+    innovation: np.ndarray  # (n, m) [m]
+    innovation_cov: np.ndarray  # (n, m, m) [m^2]
+
+
+def reweigh(rows, log_w, h, nu, s_cov, logdet, z, model: MeasurementModel, params: GsfParams):
+    """Steps 2 and 3 past the components' EKF updates: rows (T,) non-decreasing, log_w (T,) the
+    weights before, h (T, m) at the prior means, nu (T, m) and s_cov (T, m, m) the innovations
+    and their covariances, logdet (T,) log det s_cov, z (n, m) the measurements of the n runs.
+    -> keep (T,) bool (the components that stay), their new log-weights, the mixture's
+    innovation (n, m) and its covariance (n, m, m)."""
+    w_old = np.exp(log_w)
+    z_hat = run_sum(w_old[:, None] * h, rows)
+    run = _run_of(rows)
+    dz = h - z_hat[run]
+    s_mix = run_sum(w_old[:, None, None] * (s_cov + dz[:, :, None] * dz[:, None, :]), rows)
+    log_w = run_log_normalize(log_w - 0.5 * (_quad(nu, s_cov) + logdet), rows)
+    # (renormalized whether or not a component went, so that a run's bits never depend on its batch)
+    top = np.maximum.reduceat(log_w, _starts(rows))[run]
+    keep = (log_w >= np.log(params.prune)) | (log_w == top) if params.prune > 0.0 else np.ones(len(log_w), dtype=bool)
+    return keep, run_log_normalize(log_w[keep], rows[keep]), model.residual(z, z_hat), s_mix
+
+
+def update_components(f: Flat, lin: Linearization, z, model: MeasurementModel, params: GsfParams) -> Outcome:
+    """Every component by the EKF at its linearization lin, reweighed and pruned (z (M, m), every
+    run in f)."""
+    upd = ekf_update_linearized(f.means, f.covs, z[f.rows], lin, model.runs(f.rows))
+    s_cov = upd.innovation_cov
+    keep, log_w, nu, s_mix = reweigh(f.rows, f.log_weights, lin.h, upd.innovation, s_cov, _logdet(s_cov), z, model,
+                                     params)  # fmt: skip
+    return Outcome(Flat(f.rows[keep], upd.mean[keep], upd.cov[keep], log_w), np.arange(len(z)), nu, s_mix)
+
+
+def update_shared(nodes: Flat, lin: Linearization, held: np.ndarray, group: np.ndarray, z, model: MeasurementModel,
+                  params: GsfParams) -> Outcome:  # fmt: skip
+    """update_components of split_shared's components, to the same bits: the gain and the covariance
+    once per node, the innovation per run and node, the mean only for what stays (group (G,) the
+    runs, increasing; z (M, m) the batch's)."""
+    gain, s_cov, new_cov = ekf_gain(nodes.covs, lin)
+    logdet = _logdet(s_cov)
+    run, node = np.nonzero(held)  # run-major, nodes in order
+    rows = group[run]
+    nu = model.residual(z[rows], lin.h[node])
+    keep, log_w, nu_mix, s_mix = reweigh(rows, nodes.log_weights[node], lin.h[node], nu, s_cov[node], logdet[node],
+                                         z[group], model, params)  # fmt: skip
+    k = np.flatnonzero(keep)
+    kn = node[k]
+    flat = Flat(rows[k], ekf_correct(nodes.means[kn], gain[kn], nu[k]), new_cov[kn], log_w)
+    return Outcome(flat, group, nu_mix, s_mix)
+
+
+# ------------------------------------------------------------------ step 4: the collapse
+
+
+def collapse(f: Flat, lin: Linearization, s, model: MeasurementModel, params: GsfParams, runs: int):
+    """Replace every run whose measurement is linear across its mixture (module doc, step 4) by its
+    moment-matched Gaussian. lin is the linearization at f's means; -> the new (Flat,
+    Linearization), a collapsed run's at its mean."""
+    count = np.bincount(f.rows, minlength=runs)
+    multi_runs = np.flatnonzero(count > 1)
+    if multi_runs.size == 0:
+        return f, lin
+    mean, cov = flat_moments(f)
+    at = _linearize(mean[multi_runs], multi_runs, s, model)  # at each multi run's mean
+    multi = count[f.rows] > 1
+    rows = f.rows[multi]
+    run = _run_of(rows)  # index into multi_runs
+    jac = at.jac[run]
+    d = model.residual(lin.h[multi], at.h[run] + (jac @ (f.means[multi] - mean[rows])[..., None])[..., 0])
+    w = np.exp(f.log_weights[multi])
+    dev = run_sum(w * _quad(d, at.noise if at.noise.ndim == 2 else at.noise[run]), rows)
+    # how much the Jacobian turns and scales across the mixture, in the mixture's own metric: the
+    # information on the band's position along itself comes from that, step after step
+    chol = cholesky2(cov[multi_runs])[run]
+    hl, dj = jac @ chol, (lin.jac[multi] - jac) @ chol
+    jvar = run_sum(w * np.sum(dj * dj, axis=(-2, -1)) / np.maximum(np.sum(hl * hl, axis=(-2, -1)), 1e-300), rows)
+    one = (dev < params.merge) & (jvar < params.turn)  # (multi runs,)
+    if not one.any():
+        return f, lin
+    gone = np.zeros(runs, dtype=bool)
+    gone[multi_runs[one]] = True
+    drop = gone[f.rows]
+    first = np.flatnonzero(drop & np.r_[True, f.rows[1:] != f.rows[:-1]])
+    keep = ~drop
+    keep[first] = True
+    means, covs, log_w = f.means.copy(), f.covs.copy(), f.log_weights.copy()
+    means[first], covs[first], log_w[first] = mean[f.rows[first]], cov[f.rows[first]], 0.0
+    h, jac_all, noise = lin.h.copy(), lin.jac.copy(), lin.noise
+    h[first], jac_all[first] = at.h[one], at.jac[one]
+    if noise.ndim == 3:
+        noise = noise.copy()
+        noise[first] = at.noise[one]
+    return Flat(f.rows[keep], means[keep], covs[keep], log_w[keep]), _lin_take(Linearization(h, jac_all, noise, None), keep)
+
+
+# ------------------------------------------------------------------ one update
+
+
+def _update_runs(state: MixtureState, z, s, model: MeasurementModel, params: GsfParams, due: np.ndarray) -> Outcome:
+    """Collapse, split, update, reweigh and prune the components of every run of state; due (M,):
+    the one-Gaussian runs to test for nonlinearity."""
+    runs = len(state.mean)
+    f = flatten(state)
+    f, lin = collapse(f, _linearize(f.means, f.rows, s, model), s, model, params, runs)
+    check = (np.bincount(f.rows, minlength=runs) > 1) | due
+    f, lin = split(f, lin, z, s, model, params, check)
+    return update_components(f, lin, z, model, params)
+
+
+def _update_shared(state: MixtureState, group: np.ndarray, z, s, model: MeasurementModel, params: GsfParams) -> Outcome:
+    """_update_runs of the runs `group` of shared_prior_runs (the same components and UAV positions),
+    to the same bits: what does not depend on z once for all."""
+    f = flatten(take_runs(state, group[:1]))
+    s1 = s[group[:1]]
+    f, lin = collapse(f, _linearize(f.means, f.rows, s1, model), s1, model, params, 1)
+    nodes, node_lin, held = split_shared(f, lin, z[group], s1, model, params)
+    return update_shared(nodes, node_lin, held, group, z, model, params)
 
 
 def gsf_update(state: MixtureState, z, s, model: MeasurementModel, params: GsfParams):
-    """Split, update, reweight, prune and collapse (module doc).
+    """Collapse, split, update, reweigh and prune (module doc).
 
     The innovation reported is z - sum w_i h(m_i), its covariance sum w_i (S_i + (h_i - z_hat)(h_i - z_hat)^T),
     with the weights before the update. Shapes as ekf_update."""
     runs = len(state.mean)
     updates = state.updates + 1
-    count = np.isfinite(state.log_weights).sum(axis=1)
     # a run of one Gaussian is checked for nonlinearity every `recheck` updates only
-    check = (count > 1) | (state.updates % params.recheck == 0)
-    if state.log_weights.shape[1] == 1 and not check.any():
+    due = state.updates % params.recheck == 0
+    if state.log_weights.shape[1] == 1 and not due.any():
         upd = ekf_update(state.mean, state.cov, z, s, model)
         return MixtureState(upd.mean, upd.cov, upd.mean[:, None], upd.cov[:, None], state.log_weights, updates), upd
-    f = split(flatten(state), z, s, model, params, check)
-    zt, st_, mt = z[f.rows], s[f.rows], model.runs(f.rows)
-    upd = ekf_update(f.means, f.covs, zt, st_, mt)
-    h_i = model.residual(zt, upd.innovation)  # h(m_i) = z - nu_i for a model whose residual is z - h
-    w_old = np.exp(f.log_weights)
-    z_hat = run_sum(w_old[:, None] * h_i, f.rows)
-    dz = h_i - z_hat[f.rows]
-    s_mix = run_sum(w_old[:, None, None] * (upd.innovation_cov + dz[:, :, None] * dz[:, None, :]), f.rows)
-    nu = model.residual(z, z_hat)
-
-    nis = _quad(upd.innovation, upd.innovation_cov)
-    logdet = _logdet(upd.innovation_cov)
-    log_w = run_log_normalize(f.log_weights - 0.5 * (nis + logdet), f.rows)
-    # (renormalized whether or not a component went, so that a run's bits never depend on its batch)
-    top = np.maximum.reduceat(log_w, _starts(f.rows))[f.rows]
-    keep = (log_w >= np.log(params.prune)) | (log_w == top) if params.prune > 0.0 else np.ones(len(log_w), dtype=bool)
-    f = Flat(f.rows[keep], upd.mean[keep], upd.cov[keep], run_log_normalize(log_w[keep], f.rows[keep]))
-    new = _collapse(f, s, model, params, runs, updates)
+    group = shared_prior_runs(state, s, model)
+    if group.size == 0:
+        out = _update_runs(state, z, s, model, params, due)
+        return (new := pack(out.flat, runs, updates)), Update(new.mean, new.cov, out.innovation, out.innovation_cov)
+    parts = [_update_shared(state, group, z, s, model, params)]
+    rest = np.flatnonzero(~np.isin(np.arange(runs), group))
+    if rest.size:
+        sub = _update_runs(take_runs(state, rest), z[rest], s[rest], model.runs(rest), params, due[rest])
+        parts.append(sub._replace(flat=sub.flat._replace(rows=rest[sub.flat.rows]), runs=rest))
+    flat = Flat(*(np.concatenate(fields) for fields in zip(*(p.flat for p in parts))))
+    flat = Flat(*(a[np.argsort(flat.rows, kind="stable")] for a in flat))
+    nu = np.empty((runs,) + parts[0].innovation.shape[1:])
+    s_mix = np.empty((runs,) + parts[0].innovation_cov.shape[1:])
+    for p in parts:
+        nu[p.runs], s_mix[p.runs] = p.innovation, p.innovation_cov
+    new = pack(flat, runs, updates)
     return new, Update(new.mean, new.cov, nu, s_mix)
-
-
-def _collapse(f: Flat, s, model: MeasurementModel, params: GsfParams, runs: int, updates: np.ndarray) -> MixtureState:
-    """Replace every run whose measurement is linear across its mixture by its moment-matched Gaussian."""
-    mean, cov = flat_moments(f)
-    count = np.bincount(f.rows, minlength=runs)
-    if count.max(initial=0) <= 1:
-        return MixtureState(mean, cov, f.means[:, None], f.covs[:, None], f.log_weights[:, None], updates)
-    multi = count[f.rows] > 1
-    sub_rows = f.rows[multi]
-    sub_model = model.runs(sub_rows)
-    lin = sub_model.linearize(mean[sub_rows], s[sub_rows])
-    lin_i = sub_model.linearize(f.means[multi], s[sub_rows])
-    d = model.residual(lin_i.h, lin.h + (lin.jac @ (f.means[multi] - mean[sub_rows])[..., None])[..., 0])
-    w = np.exp(f.log_weights[multi])
-    dev = np.zeros(runs)
-    np.add.at(dev, sub_rows, w * _quad(d, lin.noise))
-    # how much the Jacobian turns and scales across the mixture, in the mixture's own metric: the
-    # information on the band's position along itself comes from that, step after step
-    chol = cholesky2(cov[sub_rows])
-    hl = lin.jac @ chol
-    dj = (lin_i.jac - lin.jac) @ chol
-    jvar = np.zeros(runs)
-    np.add.at(jvar, sub_rows, w * np.sum(dj * dj, axis=(-2, -1)) / np.maximum(np.sum(hl * hl, axis=(-2, -1)), 1e-300))
-    dev = np.maximum(dev / params.merge, jvar / params.turn) * params.merge
-    one = (count > 1) & (dev < params.merge)
-    if one.any():
-        drop = one[f.rows]
-        first = drop & np.r_[True, f.rows[1:] != f.rows[:-1]]
-        keep = ~drop | first
-        means, covs, log_w = f.means.copy(), f.covs.copy(), f.log_weights.copy()
-        means[first], covs[first], log_w[first] = mean[f.rows[first]], cov[f.rows[first]], 0.0
-        f = Flat(f.rows[keep], means[keep], covs[keep], log_w[keep])
-    return pack(f, runs, updates)
 
 
 def gsf_memory_per_run(params: GsfParams) -> int:
