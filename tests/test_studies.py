@@ -159,7 +159,7 @@ def test_montecarlo_memory_is_bounded_by_the_chunk():
 
 def test_default_chunk_size_fits_memory():
     gsf = sim.Problem.from_scenario(BASE)  # the default estimator holds components: chunks bounded by memory
-    assert 1 <= sim.default_chunk_size(gsf) < sim.MAX_CHUNK
+    assert 1 <= sim.default_chunk_size(gsf) <= sim.MAX_CHUNK
     assert sim.default_chunk_size(gsf) * estimators.get_estimator("gsf").memory_per_run(gsf.estimation.params) <= sim.CHUNK_MEMORY
     pr = sim.Problem.from_scenario(BASE.with_overrides(estimator={"method": "ekf"}))
     assert sim.default_chunk_size(pr) == sim.MAX_CHUNK

@@ -79,6 +79,7 @@ SPLIT_MEANS = np.array([-1.0575154615, 0.0, 1.0575154615])
 SPLIT_STD = 0.6715662887
 GRID_EXTENT = 3.5  # the prior's grid covers it out to this many standard deviations
 SPLIT_REACH = 3.0  # a split covers the component out to this many standard deviations
+SLICE = 2**16  # components per slice of runs in an update (its working memory, ~1 KB each, whatever the batch)
 _GH = np.sqrt(3.0)  # the three-point Gauss-Hermite nodes are 0, +-sqrt 3 with weights 2/3, 1/6, 1/6
 
 
@@ -585,41 +586,70 @@ def _update_shared(state: MixtureState, group: np.ndarray, z, s, model: Measurem
     return update_shared(nodes, node_lin, held, group, z, model, params)
 
 
+def _splits_now(mean, cov, z, s, model: MeasurementModel, params: GsfParams) -> np.ndarray:
+    """(n,) bool: would `split` split these one-Gaussian runs (mean (n, 2), cov (n, 2, 2), z (n, m),
+    s (n, N, 2), model of these runs)? The same test on the same numbers as split's first round."""
+    sh = shape(mean, cov, _linearize(mean, np.arange(len(mean)), s, model), s, model)
+    nis, loglik = reach(sh, z, model)
+    return _to_split(sh.eta[:, 0], nis, loglik, loglik, params)  # its predicted log-weight is 0 + loglik, the run's best
+
+
 def gsf_update(state: MixtureState, z, s, model: MeasurementModel, params: GsfParams):
     """Collapse, split, update, reweigh and prune (module doc).
 
+    A run of one Gaussian that is not split is updated by ekf_update directly (the mixture code
+    would give the same bits), so the mixture code sees only the runs that hold a mixture or
+    split now; the first update of runs at the prior's grid is shared (split_shared).
     The innovation reported is z - sum w_i h(m_i), its covariance sum w_i (S_i + (h_i - z_hat)(h_i - z_hat)^T),
     with the weights before the update. Shapes as ekf_update."""
     runs = len(state.mean)
     updates = state.updates + 1
     # a run of one Gaussian is checked for nonlinearity every `recheck` updates only
     due = state.updates % params.recheck == 0
-    if state.log_weights.shape[1] == 1 and not due.any():
+    ekf = np.isfinite(state.log_weights).sum(axis=1) == 1
+    if (ekf & due).any():
+        t = np.flatnonzero(ekf & due)
+        ekf[t] = ~_splits_now(state.mean[t], state.cov[t], z[t], s[t], model.runs(t), params)
+    if ekf.all():
         upd = ekf_update(state.mean, state.cov, z, s, model)
-        return MixtureState(upd.mean, upd.cov, upd.mean[:, None], upd.cov[:, None], state.log_weights, updates), upd
+        return MixtureState(upd.mean, upd.cov, upd.mean[:, None], upd.cov[:, None], np.zeros((runs, 1)), updates), upd
+    parts = []
+    if ekf.any():
+        e = np.flatnonzero(ekf)
+        upd = ekf_update(state.mean[e], state.cov[e], z[e], s[e], model.runs(e))
+        parts.append(Outcome(Flat(e, upd.mean, upd.cov, np.zeros(e.size)), e, upd.innovation, upd.innovation_cov))
     group = shared_prior_runs(state, s, model)
-    if group.size == 0:
-        out = _update_runs(state, z, s, model, params, due)
-        return (new := pack(out.flat, runs, updates)), Update(new.mean, new.cov, out.innovation, out.innovation_cov)
-    parts = [_update_shared(state, group, z, s, model, params)]
-    rest = np.flatnonzero(~np.isin(np.arange(runs), group))
+    if group.size:  # the first update of a batch
+        step = max(1, SLICE // (8 * state.log_weights.shape[1]))  # a run holds about 8 times its grid before the prune
+        for sl in np.array_split(group, -(-group.size // step)):
+            parts.append(_update_shared(state, sl, z, s, model, params))
+        ekf[group] = True  # (done)
+    rest = np.flatnonzero(~ekf)
     if rest.size:
-        sub = _update_runs(take_runs(state, rest), z[rest], s[rest], model.runs(rest), params, due[rest])
-        parts.append(sub._replace(flat=sub.flat._replace(rows=rest[sub.flat.rows]), runs=rest))
-    flat = Flat(*(np.concatenate(fields) for fields in zip(*(p.flat for p in parts))))
-    flat = Flat(*(a[np.argsort(flat.rows, kind="stable")] for a in flat))
-    nu = np.empty((runs,) + parts[0].innovation.shape[1:])
-    s_mix = np.empty((runs,) + parts[0].innovation_cov.shape[1:])
-    for p in parts:
-        nu[p.runs], s_mix[p.runs] = p.innovation, p.innovation_cov
+        count = np.isfinite(state.log_weights[rest]).sum(axis=1)
+        piece = (np.cumsum(count) - count) // SLICE  # slices of about SLICE components
+        for sl in np.split(rest, np.flatnonzero(np.diff(piece)) + 1):
+            sub = _update_runs(take_runs(state, sl), z[sl], s[sl], model.runs(sl), params, due[sl])
+            parts.append(sub._replace(flat=sub.flat._replace(rows=sl[sub.flat.rows]), runs=sl))
+    if len(parts) == 1:
+        out = parts[0]
+        flat, nu, s_mix = out.flat, out.innovation, out.innovation_cov
+    else:
+        flat = Flat(*(np.concatenate(fields) for fields in zip(*(p.flat for p in parts))))
+        flat = Flat(*(a[np.argsort(flat.rows, kind="stable")] for a in flat))
+        nu = np.empty((runs,) + parts[0].innovation.shape[1:])
+        s_mix = np.empty((runs,) + parts[0].innovation_cov.shape[1:])
+        for p in parts:
+            nu[p.runs], s_mix[p.runs] = p.innovation, p.innovation_cov
     new = pack(flat, runs, updates)
     return new, Update(new.mean, new.cov, nu, s_mix)
 
 
 def gsf_memory_per_run(params: GsfParams) -> int:
-    """Memory [bytes] per run at most (for sizing chunks of runs): max_components components and
-    the update's temporaries, about 60 doubles each; in practice far fewer are live."""
-    return 8 * 60 * min(params.max_components, 400)
+    """Memory [bytes] per run (for sizing chunks of runs): the padded state, 8 doubles a slot, a
+    few copies alive, for the tens of slots of the first updates (a run's count is bounded by
+    `prune`); the update works in slices of runs of at most SLICE components, whatever the batch."""
+    return 8 * 8 * 4 * min(params.max_components, 64)
 
 
 register_estimator("gsf", GsfParams, init=gsf_init, predict=gsf_predict, reset=gsf_reset,
