@@ -55,7 +55,7 @@ from foxhunt.estimators.base import EstimatorParams, Update, put_runs, register_
 from foxhunt.estimators.gate import normalized_innovation_squared
 from foxhunt.estimators.gaussian import ekf_predict
 from foxhunt.estimators.kalman import ekf_correct, ekf_gain, ekf_update, ekf_update_linearized
-from foxhunt.linalg import cholesky2, psd_solve, symmetrize
+from foxhunt.linalg import cholesky2, psd_solve, sym2, symmetrize
 from foxhunt.models.base import Linearization, MeasurementModel
 
 
@@ -136,12 +136,14 @@ def run_log_normalize(log_w: np.ndarray, rows: np.ndarray) -> np.ndarray:
 
 
 def flat_moments(f: Flat) -> tuple[np.ndarray, np.ndarray]:
-    """Mixture mean (M, 2) and covariance (M, 2, 2): sum w (P_i + (m_i - m)(m_i - m)^T)."""
+    """Mixture mean (M, 2) and covariance (M, 2, 2): sum w (P_i + (m_i - m)(m_i - m)^T), entry by entry."""
     w = np.exp(f.log_weights)
     mean = run_sum(w[:, None] * f.means, f.rows)
-    d = f.means - mean[f.rows]
-    cov = run_sum(w[:, None, None] * (f.covs + d[:, :, None] * d[:, None, :]), f.rows)
-    return mean, symmetrize(cov)
+    d = f.means - mean[_run_of(f.rows)]
+    c = np.stack([f.covs[:, 0, 0] + d[:, 0] * d[:, 0], f.covs[:, 0, 1] + d[:, 0] * d[:, 1],
+                  f.covs[:, 1, 1] + d[:, 1] * d[:, 1]], axis=-1)  # fmt: skip
+    c = run_sum(w[:, None] * c, f.rows)
+    return mean, sym2(c[:, 0], c[:, 1], c[:, 2])
 
 
 def pack(f: Flat, runs: int, updates: np.ndarray) -> MixtureState:
@@ -275,17 +277,12 @@ def shape(means, covs, lin: Linearization, s, model: MeasurementModel) -> Shape:
     d(t) = h(m + t w) - h(m) - t H w. The five points m, m +- sqrt 3 L v_j give the moments
     of h over the component (weights 1/3 and 1/6): h_mean and s_ut = cov + R.
     means (T, 2), covs (T, 2, 2), lin the linearization at the means, s (T, N, 2)."""
+    if lin.h.shape[-1] == 1:
+        return _shape_one(means, covs, lin, s, model)
     chol = cholesky2(covs)
-    r = lin.noise
-    rb = np.broadcast_to(r, lin.h.shape[:-1] + r.shape[-2:])
+    rb = np.broadcast_to(lin.noise, lin.h.shape[:-1] + lin.noise.shape[-2:])
     hl = lin.jac @ chol  # (T, m, 2)
-    if hl.shape[-2] == 1:  # A = g g^T / r: the least-informed direction is perpendicular to g
-        g = hl[:, 0, :]
-        norm = np.hypot(g[:, 0], g[:, 1])
-        norm = np.where(norm > 0.0, norm, 1.0)
-        v = np.stack([np.stack([-g[:, 1], g[:, 0]], -1), g], axis=-1) / norm[:, None, None]
-    else:
-        _, v = np.linalg.eigh(symmetrize(np.swapaxes(hl, -1, -2) @ psd_solve(rb, hl)))
+    _, v = np.linalg.eigh(symmetrize(np.swapaxes(hl, -1, -2) @ psd_solve(rb, hl)))
     steps = _GH * (chol @ v)  # (T, 2, 2): column j = sqrt 3 L v_j
     pts = means[:, None, :] + np.concatenate([steps, -steps], axis=-1).swapaxes(-1, -2)  # (T, 4, 2)
     hp = model.predict(pts, s[:, None])  # (T, 4, m)
@@ -298,6 +295,38 @@ def shape(means, covs, lin: Linearization, s, model: MeasurementModel) -> Shape:
     wc = np.r_[1.0 / 3.0, np.full(4, 1.0 / 6.0)]
     s_ut = np.einsum("j,tja,tjb->tab", wc, dev, dev) + rb
     return Shape(eta, steps / _GH, h_mean, s_ut, _logdet(s_ut))
+
+
+def _shape_one(means, covs, lin: Linearization, s, model: MeasurementModel) -> Shape:
+    """shape for one measurement (m = 1, two UAVs), entry by entry (numpy's small matmuls and
+    temporaries cost several times more; this is the test made on every component of every
+    mixture at every update). With L = [[l00, 0], [l10, l11]] and g = H L, A = g g^T / r: v_1 =
+    g / |g| and v_0 is v_1 turned by 90 degrees (v = 0 where g = 0, and eta 0)."""
+    mx, my = means[:, 0], means[:, 1]
+    h, hx, hy = lin.h[:, 0], lin.jac[:, 0, 0], lin.jac[:, 0, 1]
+    r = lin.noise[..., 0, 0]
+    l00 = np.sqrt(covs[:, 0, 0])
+    l10 = covs[:, 0, 1] / l00
+    l11 = np.sqrt(np.maximum(covs[:, 1, 1] - l10 * l10, 0.0))
+    g0, g1 = hx * l00 + hy * l10, hy * l11
+    n = np.sqrt(g0 * g0 + g1 * g1)
+    n = n + (n == 0.0)
+    c0, c1 = g0 / n, g1 / n
+    axes = np.empty((len(mx), 2, 2))  # columns L v_0, L v_1
+    axes[:, 0, 0], axes[:, 1, 0] = l00 * -c1, l10 * -c1 + l11 * c0
+    axes[:, 0, 1], axes[:, 1, 1] = l00 * c0, l10 * c0 + l11 * c1
+    sx, sy = _GH * axes[:, 0, :].T, _GH * axes[:, 1, :].T  # (2, T): sqrt 3 L v_j
+    pts = np.empty((4, len(mx), 2))  # m + sqrt 3 L v_0, m + sqrt 3 L v_1, then minus
+    pts[:2, :, 0], pts[:2, :, 1] = mx + sx, my + sy
+    pts[2:, :, 0], pts[2:, :, 1] = mx - sx, my - sy
+    hp = model.predict(pts, s)[..., 0]  # (4, T)
+    lin_step = hx * sx + hy * sy  # (2, T): H sqrt 3 L v_j
+    ep, em = hp[:2] - (h + lin_step), hp[2:] - (h - lin_step)
+    eta = ((ep * (ep / r) + em * (em / r)) / 6.0).T  # (T, 2)
+    h_mean = h / 3.0 + (((hp[0] + hp[1]) + hp[2]) + hp[3]) / 6.0
+    e, ek = h - h_mean, hp - h_mean
+    s_ut = (e * e / 3.0 + (((ek[0] * ek[0] + ek[1] * ek[1]) + ek[2] * ek[2]) + ek[3] * ek[3]) / 6.0) + r
+    return Shape(eta, axes, h_mean[:, None], s_ut[:, None, None], np.log(s_ut))
 
 
 def reach(sh: Shape, z: np.ndarray, model: MeasurementModel) -> tuple[np.ndarray, np.ndarray]:
@@ -534,16 +563,10 @@ def collapse(f: Flat, lin: Linearization, s, model: MeasurementModel, params: Gs
     multi = count[f.rows] > 1
     rows = f.rows[multi]
     run = _run_of(rows)  # index into multi_runs
-    jac = at.jac[run]
-    d = model.residual(lin.h[multi], at.h[run] + (jac @ (f.means[multi] - mean[rows])[..., None])[..., 0])
     w = np.exp(f.log_weights[multi])
-    dev = run_sum(w * _quad(d, at.noise if at.noise.ndim == 2 else at.noise[run]), rows)
-    # how much the Jacobian turns and scales across the mixture, in the mixture's own metric: the
-    # information on the band's position along itself comes from that, step after step
-    chol = cholesky2(cov[multi_runs])[run]
-    hl, dj = jac @ chol, (lin.jac[multi] - jac) @ chol
-    jvar = run_sum(w * np.sum(dj * dj, axis=(-2, -1)) / np.maximum(np.sum(hl * hl, axis=(-2, -1)), 1e-300), rows)
-    one = (dev < params.merge) & (jvar < params.turn)  # (multi runs,)
+    dev, jvar = _collapse_terms(f.means[multi] - mean[rows], lin.h[multi], lin.jac[multi], at, cholesky2(cov[multi_runs]),
+                                run, model)  # fmt: skip
+    one = (run_sum(w * dev, rows) < params.merge) & (run_sum(w * jvar, rows) < params.turn)  # (multi runs,)
     if not one.any():
         return f, lin
     gone = np.zeros(runs, dtype=bool)
@@ -562,6 +585,29 @@ def collapse(f: Flat, lin: Linearization, s, model: MeasurementModel, params: Gs
     return Flat(f.rows[keep], means[keep], covs[keep], log_w[keep]), _lin_take(Linearization(h, jac_all, noise, None), keep)
 
 
+def _collapse_terms(dm, h_i, jac_i, at: Linearization, chol, run, model: MeasurementModel):
+    """Per component (T) of the mixtures tested: d^T R^-1 d with d = h(m_i) - h(m) - H (m_i - m), and
+    how much the Jacobian turns and scales, |(H_i - H) L|^2 / |H L|^2 in the mixture's own metric
+    (L L^T its covariance): the information on the band's position along itself comes from that,
+    step after step. dm (T, 2) = m_i - m, h_i (T, m) and jac_i (T, m, 2) at m_i, `at` at the
+    mixtures' means and chol their L (runs tested), run (T,) a component's index into those."""
+    if h_i.shape[-1] == 1:  # entry by entry
+        r = at.noise[..., 0, 0] if at.noise.ndim == 2 else at.noise[run, 0, 0]
+        hx, hy = at.jac[:, 0, 0], at.jac[:, 0, 1]
+        d = model.residual(h_i[:, 0], at.h[run, 0] + (hx[run] * dm[:, 0] + hy[run] * dm[:, 1]))
+        l00, l10, l11 = chol[:, 0, 0], chol[:, 1, 0], chol[:, 1, 1]
+        g0, g1 = hx * l00 + hy * l10, hy * l11
+        ex, ey = jac_i[:, 0, 0] - hx[run], jac_i[:, 0, 1] - hy[run]
+        e0, e1 = ex * l00[run] + ey * l10[run], ey * l11[run]
+        return d * (d / r), (e0 * e0 + e1 * e1) / np.maximum((g0 * g0 + g1 * g1)[run], 1e-300)
+    jac = at.jac[run]
+    d = model.residual(h_i, at.h[run] + (jac @ dm[..., None])[..., 0])
+    chol = chol[run]
+    hl, dj = jac @ chol, (jac_i - jac) @ chol
+    return (_quad(d, at.noise if at.noise.ndim == 2 else at.noise[run]),
+            np.sum(dj * dj, axis=(-2, -1)) / np.maximum(np.sum(hl * hl, axis=(-2, -1)), 1e-300))  # fmt: skip
+
+
 # ------------------------------------------------------------------ one update
 
 
@@ -576,14 +622,15 @@ def _update_runs(state: MixtureState, z, s, model: MeasurementModel, params: Gsf
     return update_components(f, lin, z, model, params)
 
 
-def _update_shared(state: MixtureState, group: np.ndarray, z, s, model: MeasurementModel, params: GsfParams) -> Outcome:
+def _update_shared(state: MixtureState, group: np.ndarray, z, s, model: MeasurementModel, params: GsfParams):
     """_update_runs of the runs `group` of shared_prior_runs (the same components and UAV positions),
-    to the same bits: what does not depend on z once for all."""
+    to the same bits: what does not depend on z once for all. -> (Outcome, the components before
+    the prune, all runs)."""
     f = flatten(take_runs(state, group[:1]))
     s1 = s[group[:1]]
     f, lin = collapse(f, _linearize(f.means, f.rows, s1, model), s1, model, params, 1)
     nodes, node_lin, held = split_shared(f, lin, z[group], s1, model, params)
-    return update_shared(nodes, node_lin, held, group, z, model, params)
+    return update_shared(nodes, node_lin, held, group, z, model, params), int(held.sum())
 
 
 def _splits_now(mean, cov, z, s, model: MeasurementModel, params: GsfParams) -> np.ndarray:
@@ -619,10 +666,14 @@ def gsf_update(state: MixtureState, z, s, model: MeasurementModel, params: GsfPa
         upd = ekf_update(state.mean[e], state.cov[e], z[e], s[e], model.runs(e))
         parts.append(Outcome(Flat(e, upd.mean, upd.cov, np.zeros(e.size)), e, upd.innovation, upd.innovation_cov))
     group = shared_prior_runs(state, s, model)
-    if group.size:  # the first update of a batch
-        step = max(1, SLICE // (8 * state.log_weights.shape[1]))  # a run holds about 8 times its grid before the prune
-        for sl in np.array_split(group, -(-group.size // step)):
-            parts.append(_update_shared(state, sl, z, s, model, params))
+    if group.size:  # the first update of a batch, in slices of runs sized by the first one's components
+        done, step = 0, max(1, SLICE // (8 * state.log_weights.shape[1]))
+        while done < group.size:
+            sl = group[done : done + step]
+            out, held = _update_shared(state, sl, z, s, model, params)
+            parts.append(out)
+            done += sl.size
+            step = max(1, 4 * SLICE * sl.size // max(held, 1))
         ekf[group] = True  # (done)
     rest = np.flatnonzero(~ekf)
     if rest.size:
