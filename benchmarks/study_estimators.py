@@ -104,7 +104,7 @@ def final_nees_share(pr: Problem, runs: int, chunk: int = 2000) -> tuple[float, 
     return above / runs, above, worst
 
 
-def loop_costs(runs: int, repeats: int = 3) -> dict[str, list[float]]:
+def loop_costs(runs: int, repeats: int = 5) -> dict[str, list[float]]:
     """Closed-loop cost [us per run-step] of the default estimator and the EKF at M = runs as
     `foxhunt montecarlo` runs them (in chunks sized for memory: the EKF's 10 000 at once, gsf's
     components need smaller ones), no trajectories, alternating (the machine is shared: the
@@ -261,10 +261,13 @@ def write_doc(path, rows, clean, wide, nees, costs, outl, interval, runs, args, 
         "5.6 km off with a 400 m ellipse. What is left, and what `gsf` does: a coarse grid of the prior (one "
         "prior standard deviation apart), every component split along the band where the range difference is "
         "nonlinear across it (the three-point Gauss-Hermite measure of the second-order term, in units of R), "
-        "weights from the innovation likelihoods, pruning below 1e-5, and a run collapsed to one Gaussian only when "
-        "both h and its Jacobian are linear across the whole mixture. The hunt's cost is in the first 10-20 steps; "
-        "after that it is the EKF on a covariance small enough for the EKF, checked for nonlinearity every 5 "
-        "updates.",
+        "weights from the innovation likelihoods, pruning below 1e-3 (1e-5 made about four times as many component "
+        "updates in the mixture steps, for the same accuracy), and a run collapsed to one Gaussian only when both h "
+        "and its Jacobian are linear across the whole mixture. The hunt's cost is in the first 10-20 steps; after "
+        "that it is the EKF on a covariance small enough for the EKF, checked for nonlinearity every 5 updates. The "
+        "first update, the dearest (about 260 components per run before the prune), is shared by the runs of a "
+        "batch: they start from the same grid with the UAVs at the same place, so each component is tested and its "
+        "gain computed once for all of them (the same bits as run by run).",
         "",
         "## 2. Every estimator",
         "",

@@ -71,6 +71,30 @@ def test_one_gaussian_between_checks_is_the_ekf_to_the_bit():
     assert np.array_equal(new.updates, [2, 3])
 
 
+def test_the_first_update_shared_by_a_batch_is_the_same_as_run_by_run():
+    """Runs at the prior's grid with the UAVs at the same place go through split_shared and
+    update_shared (each component tested once for all); alone, a run goes through split: the same
+    bits. A run whose UAVs are elsewhere leaves the group and still gets its own bits."""
+    model = TdoaModel(np.array([1000.0, 1000.0]), 1e-8)
+    params = estimators.GsfParams()
+    prior_mean, prior_cov = np.array([5000.0, 5000.0]), 9e6 * np.eye(2)
+    runs = 6
+    state = mixture.gsf_init(prior_mean, prior_cov, np.arange(runs), 0, params)
+    s = np.broadcast_to(np.array([[0.0, 40.0], [2000.0, 40.0]]), (runs, 2, 2)).copy()
+    s[4] += 1.0  # not in the group
+    z = model.predict(np.array([6000.0, 8000.0]), s) + np.random.default_rng(1).normal(scale=3.0, size=(runs, 1))
+    assert mixture.shared_prior_runs(state, s, model).tolist() == [0, 1, 2, 3, 5]
+    batch, upd = mixture.gsf_update(state, z, s, model, params)
+    assert np.isfinite(batch.log_weights).sum(axis=1).min() > 10  # a mixture in every run
+    for m in range(runs):
+        one, u1 = mixture.gsf_update(base.take_runs(state, np.array([m])), z[[m]], s[[m]], model, params)
+        c = one.log_weights.shape[1]
+        assert np.array_equal(one.means[0], batch.means[m, :c]) and np.array_equal(one.covs[0], batch.covs[m, :c])
+        assert np.array_equal(one.log_weights[0], batch.log_weights[m, :c]) and np.all(np.isinf(batch.log_weights[m, c:]))
+        assert np.array_equal(one.mean[0], batch.mean[m]) and np.array_equal(one.cov[0], batch.cov[m])
+        assert np.array_equal(u1.innovation[0], upd.innovation[m]) and np.array_equal(u1.innovation_cov[0], upd.innovation_cov[m])
+
+
 def test_reset_grows_the_slots_and_the_gate_can_mix_states_of_different_sizes():
     params = estimators.GsfParams()
     prior_mean, prior_cov = np.array([5000.0, 5000.0]), 9e6 * np.eye(2)

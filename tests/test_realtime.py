@@ -45,10 +45,12 @@ def drive(flight: SimulatedFlight, lines: list[str], *extra: str) -> list[dict]:
     return [json.loads(line) for line in out.splitlines()]
 
 
-def check_reproduces(flight: SimulatedFlight, answers: list[dict], atol_m: float, atol_deg: float = 1e-9,
+def check_reproduces(flight: SimulatedFlight, answers: list[dict], atol_m: float, atol_deg: float = 1e-8,
                      cov_rtol: float = 1e-9) -> None:  # fmt: skip
     """Every answer against the run: measured on 300 steps, local states agree to 3e-9 m
-    (estimates), 1.5e-10 m (waypoints), 2.3e-10 deg; geodetic ones to 3.3e-8 m, 2e-8 m, 1.6e-9 deg."""
+    (estimates), 1.5e-10 m (waypoints), 2.3e-10 deg (1.5e-9 deg at one step of the 60 s flight
+    with gsf's prune 1e-3, estimates within 5e-10 m there: the planner's heading amplifies the
+    last bits of the TOA route); geodetic ones to 3.3e-8 m, 2e-8 m, 1.6e-9 deg."""
     assert len(answers) == flight.k + 1
     for k, a in enumerate(answers):
         assert a["k"] == k and a["t"] == float(flight.rows[k]["t"]) and a["measured"] == (k > 0)
@@ -326,8 +328,8 @@ def test_observation_checks_its_arrays(change):
         Observation(**{**GOOD_OBSERVATION, **change})
 
 
-def check_commands(flight: SimulatedFlight, commands: list[Command], atol_m: float, atol_deg: float = 1e-9) -> None:
-    """Commands against the run, as check_reproduces does for the JSON answers."""
+def check_commands(flight: SimulatedFlight, commands: list[Command], atol_m: float, atol_deg: float = 1e-8) -> None:
+    """Commands against the run, as check_reproduces does for the JSON answers (and its tolerances)."""
     assert len(commands) == flight.k + 1
     for k, cmd in enumerate(commands):
         assert cmd.k == k and cmd.t == float(flight.rows[k]["t"]) and cmd.measured == (k > 0)
@@ -347,7 +349,7 @@ def check_commands(flight: SimulatedFlight, commands: list[Command], atol_m: flo
 def test_step_on_observations_reproduces_run(flight2, geodetic):
     engine = engine_of(flight2.scenario)
     commands = [engine.step(obs) for obs in observations(flight2, geodetic)]
-    check_commands(flight2, commands, atol_m=1e-6, atol_deg=1e-7 if geodetic else 1e-9)
+    check_commands(flight2, commands, atol_m=1e-6, atol_deg=1e-7 if geodetic else 1e-8)
 
 
 def test_step_on_observations_reproduces_run_three_uavs_with_constraints(flight3):

@@ -35,13 +35,20 @@ posterior is a sum of Gaussians, each small enough that the measurement is linea
 Planners, the gate and the outputs see the mixture's mean and covariance. Storage: the
 components of run m are padded to the largest count among the runs, (M, C, ...); an empty
 slot has log-weight -inf. The update works on the flat list of live components, so its cost
-follows their number: hundreds per run in the first steps, one per run soon after.
+follows their number: tens per run in the first steps (`prune` bounds them), one per run soon
+after.
 
-Cost. The first update is the dearest (the prior's grid split into about a thousand
-components per run, a third of which stay). In a batch every run starts from the same grid
-with the UAVs at the same place, so only the NIS and the weights differ between runs: those
-runs go through `split_shared` and `update_shared`, which test and update each component
-once for all of them and give the same bits as `split` and `update_components` run by run.
+Cost (`gsf_update`). A run of one Gaussian that is not split (between rechecks, or rechecked
+and linear) is updated by `ekf_update` directly, whatever the rest of the batch holds: the
+mixture code, which would give the same bits, sees only the runs that hold a mixture or split
+now, in slices of about SLICE components (its working memory does not grow with the batch). The
+first update is the dearest (the prior's grid split into about 260 components per run before
+the prune). In a batch every run starts from the same grid with the UAVs at the same place, so
+only the NIS and the weights differ between runs: those runs go through `split_shared` and
+`update_shared`, which test each component and compute its gain once for all of them and give
+the same bits as `split` and `update_components` run by run. For one range difference the split
+test, the collapse test and the moments are written entry by entry (numpy's matmuls on stacks
+of 2x2 matrices cost several times more).
 """
 
 from __future__ import annotations
