@@ -109,7 +109,7 @@ class MixtureState(NamedTuple):
 class Flat(NamedTuple):
     """The live components of a batch, run by run: component t belongs to run rows[t]."""
 
-    rows: np.ndarray  # (T,) int, non-decreasing, every run at least once
+    rows: np.ndarray  # (T,) int, non-decreasing (a whole batch's: every run at least once)
     means: np.ndarray  # (T, 2) [m]
     covs: np.ndarray  # (T, 2, 2) [m^2]
     log_weights: np.ndarray  # (T,)
@@ -336,7 +336,7 @@ def _shape_one(means, covs, lin: Linearization, s, model: MeasurementModel) -> S
     return Shape(eta, axes, h_mean[:, None], s_ut[:, None, None], np.log(s_ut))
 
 
-def reach(sh: Shape, z: np.ndarray, model: MeasurementModel) -> tuple[np.ndarray, np.ndarray]:
+def reach_nis(sh: Shape, z: np.ndarray, model: MeasurementModel) -> tuple[np.ndarray, np.ndarray]:
     """The NIS of z (..., m) under each component's unscented innovation covariance (sh broadcast
     to z), and the component's predicted log-likelihood -(nis + log det S_ut) / 2; -> (...,) twice."""
     nis = _quad(model.residual(z, sh.h_mean), sh.s_ut)
@@ -344,11 +344,11 @@ def reach(sh: Shape, z: np.ndarray, model: MeasurementModel) -> tuple[np.ndarray
 
 
 def nonlinearity(means, covs, z, s, model: MeasurementModel):
-    """`shape` and `reach` of T components: means (T, 2), covs (T, 2, 2), z (T, m), s (T, N, 2)
+    """`shape` and `reach_nis` of T components: means (T, 2), covs (T, 2, 2), z (T, m), s (T, N, 2)
     -> eta (T, 2) along w = L v_0 and L v_1, those axes (T, 2, 2) [m] (columns, one standard
     deviation long), nis (T,), loglik (T,)."""
     sh = shape(means, covs, model.linearize(means, s), s, model)
-    nis, loglik = reach(sh, z, model)
+    nis, loglik = reach_nis(sh, z, model)
     return sh.eta, sh.axes, nis, loglik
 
 
@@ -413,7 +413,7 @@ def split(f: Flat, lin: Linearization, z, s, model: MeasurementModel, params: Gs
             break
         rc = f.rows[cand]
         sh = shape(f.means[cand], f.covs[cand], _lin_take(lin, cand), s[rc], model.runs(rc))
-        nis, loglik = reach(sh, z[rc], model.runs(rc))
+        nis, loglik = reach_nis(sh, z[rc], model.runs(rc))
         pred = f.log_weights[cand] + loglik
         np.maximum.at(best, rc, pred)
         room = np.bincount(f.rows, minlength=runs) <= params.max_components
@@ -474,7 +474,7 @@ def split_shared(f: Flat, lin: Linearization, z, s, model: MeasurementModel, par
             break
         cand = held[:, fresh]  # (G, F)
         sh = shape(nodes.means[fresh], nodes.covs[fresh], _lin_take(node_lin, fresh), s[[0] * fresh.size], model)
-        nis, loglik = reach(sh, z[:, None, :], model)  # (G, F)
+        nis, loglik = reach_nis(sh, z[:, None, :], model)  # (G, F)
         pred = np.where(cand, nodes.log_weights[fresh] + loglik, -np.inf)
         best = np.maximum(best, pred.max(axis=1))
         room = held.sum(axis=1) <= params.max_components
@@ -644,7 +644,7 @@ def _splits_now(mean, cov, z, s, model: MeasurementModel, params: GsfParams) -> 
     """(n,) bool: would `split` split these one-Gaussian runs (mean (n, 2), cov (n, 2, 2), z (n, m),
     s (n, N, 2), model of these runs)? The same test on the same numbers as split's first round."""
     sh = shape(mean, cov, _linearize(mean, np.arange(len(mean)), s, model), s, model)
-    nis, loglik = reach(sh, z, model)
+    nis, loglik = reach_nis(sh, z, model)
     return _to_split(sh.eta[:, 0], nis, loglik, loglik, params)  # its predicted log-weight is 0 + loglik, the run's best
 
 
