@@ -25,14 +25,30 @@ posterior is a sum of Gaussians, each small enough that the measurement is linea
    from the linearization at the mixture mean m by sum_i w_i d_i^T R^-1 d_i < `merge`) and so
    is its Jacobian (relative variation below `turn`: the information on where along the band
    the emitter is comes from the Jacobian turning, step after step), the run's mixture is
-   replaced by its moment-matched Gaussian. From then on it is the EKF, on a covariance small
-   enough for it, tested every `recheck` updates and split again only if the geometry makes
-   the measurement nonlinear across it (a UAV passing close to the emitter).
+   replaced by its moment-matched Gaussian. The test is made at the start of the next update,
+   with that update's UAV positions, on the linearizations at the components that steps 1 and
+   2 use too (the moments, all that planners and outputs see, are the same either way). From
+   then on it is the EKF, on a covariance small enough for it, tested every `recheck` updates
+   and split again only if the geometry makes the measurement nonlinear across it (a UAV
+   passing close to the emitter).
 
 Planners, the gate and the outputs see the mixture's mean and covariance. Storage: the
 components of run m are padded to the largest count among the runs, (M, C, ...); an empty
 slot has log-weight -inf. The update works on the flat list of live components, so its cost
-follows their number: hundreds per run in the first steps, one per run soon after.
+follows their number: tens per run in the first steps (`prune` bounds them), one per run soon
+after.
+
+Cost (`gsf_update`). A run of one Gaussian that is not split (between rechecks, or rechecked
+and linear) is updated by `ekf_update` directly, whatever the rest of the batch holds: the
+mixture code, which would give the same bits, sees only the runs that hold a mixture or split
+now, in slices of about SLICE components (its working memory does not grow with the batch). The
+first update is the dearest (the prior's grid split into about 260 components per run before
+the prune). In a batch every run starts from the same grid with the UAVs at the same place, so
+only the NIS and the weights differ between runs: those runs go through `split_shared` and
+`update_shared`, which test each component and compute its gain once for all of them and give
+the same bits as `split` and `update_components` run by run. For one range difference the split
+test, the collapse test and the moments are written entry by entry (numpy's matmuls on stacks
+of 2x2 matrices cost several times more).
 """
 
 from __future__ import annotations
@@ -42,12 +58,12 @@ from typing import Annotated, NamedTuple
 import numpy as np
 from pydantic import Field
 
-from foxhunt.estimators.base import EstimatorParams, Update, put_runs, register_estimator
+from foxhunt.estimators.base import EstimatorParams, Update, put_runs, register_estimator, take_runs
 from foxhunt.estimators.gate import normalized_innovation_squared
 from foxhunt.estimators.gaussian import ekf_predict
-from foxhunt.estimators.kalman import ekf_update
-from foxhunt.linalg import cholesky2, psd_solve, symmetrize
-from foxhunt.models.base import MeasurementModel
+from foxhunt.estimators.kalman import ekf_correct, ekf_gain, ekf_update, ekf_update_linearized
+from foxhunt.linalg import cholesky2, psd_solve, sym2, symmetrize
+from foxhunt.models.base import Linearization, MeasurementModel
 
 
 class GsfParams(EstimatorParams):
@@ -58,7 +74,7 @@ class GsfParams(EstimatorParams):
     merge: Annotated[float, Field(gt=0)] = 0.05  # collapse a run's mixture when h is this linear across it
     turn: Annotated[float, Field(gt=0)] = 0.01  # ... and its Jacobian varies by less than this across it
     reach: Annotated[float, Field(gt=0)] = 50.0  # split only components whose NIS is at most this
-    prune: Annotated[float, Field(ge=0, lt=1e-2)] = 1e-5  # drop components lighter than this
+    prune: Annotated[float, Field(ge=0, lt=1e-2)] = 1e-3  # drop components lighter than this
     recheck: Annotated[int, Field(ge=1, le=1000)] = 5  # check a one-Gaussian run's nonlinearity every this many updates
     max_splits: Annotated[int, Field(ge=0, le=40)] = 16  # split rounds per update at most
     max_components: Annotated[int, Field(ge=1, le=100_000)] = 2000  # per run; no split beyond
@@ -70,6 +86,7 @@ SPLIT_MEANS = np.array([-1.0575154615, 0.0, 1.0575154615])
 SPLIT_STD = 0.6715662887
 GRID_EXTENT = 3.5  # the prior's grid covers it out to this many standard deviations
 SPLIT_REACH = 3.0  # a split covers the component out to this many standard deviations
+SLICE = 2**16  # components per slice of runs in an update (its working memory, ~1 KB each, whatever the batch)
 _GH = np.sqrt(3.0)  # the three-point Gauss-Hermite nodes are 0, +-sqrt 3 with weights 2/3, 1/6, 1/6
 
 
@@ -92,7 +109,7 @@ class MixtureState(NamedTuple):
 class Flat(NamedTuple):
     """The live components of a batch, run by run: component t belongs to run rows[t]."""
 
-    rows: np.ndarray  # (T,) int, non-decreasing, every run at least once
+    rows: np.ndarray  # (T,) int, non-decreasing (a whole batch's: every run at least once)
     means: np.ndarray  # (T, 2) [m]
     covs: np.ndarray  # (T, 2, 2) [m^2]
     log_weights: np.ndarray  # (T,)
@@ -104,29 +121,36 @@ def flatten(state: MixtureState) -> Flat:
 
 
 def _starts(rows: np.ndarray) -> np.ndarray:
-    """Index of each run's first component in a flat list (rows non-decreasing, no run missing)."""
+    """Index of each run's first component in a flat list (rows non-decreasing)."""
     return np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
 
 
+def _run_of(rows: np.ndarray) -> np.ndarray:
+    """Each component's run as an index into the runs present, in order (rows non-decreasing)."""
+    return np.cumsum(np.r_[0, rows[1:] != rows[:-1]])
+
+
 def run_sum(x: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Per-run sums of x (T, ...) over its components -> (M, ...)."""
+    """Per-run sums of x (T, ...) over its components -> (runs present, ...)."""
     return np.add.reduceat(x, _starts(rows), axis=0)
 
 
 def run_log_normalize(log_w: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Log-weights (T,) shifted so that each run's weights sum to 1."""
-    st = _starts(rows)
+    st, run = _starts(rows), _run_of(rows)
     top = np.maximum.reduceat(log_w, st)
-    return log_w - (top + np.log(np.add.reduceat(np.exp(log_w - top[rows]), st)))[rows]
+    return log_w - (top + np.log(np.add.reduceat(np.exp(log_w - top[run]), st)))[run]
 
 
 def flat_moments(f: Flat) -> tuple[np.ndarray, np.ndarray]:
-    """Mixture mean (M, 2) and covariance (M, 2, 2): sum w (P_i + (m_i - m)(m_i - m)^T)."""
+    """Mixture mean (M, 2) and covariance (M, 2, 2): sum w (P_i + (m_i - m)(m_i - m)^T), entry by entry."""
     w = np.exp(f.log_weights)
     mean = run_sum(w[:, None] * f.means, f.rows)
-    d = f.means - mean[f.rows]
-    cov = run_sum(w[:, None, None] * (f.covs + d[:, :, None] * d[:, None, :]), f.rows)
-    return mean, symmetrize(cov)
+    d = f.means - mean[_run_of(f.rows)]
+    c = np.stack([f.covs[:, 0, 0] + d[:, 0] * d[:, 0], f.covs[:, 0, 1] + d[:, 0] * d[:, 1],
+                  f.covs[:, 1, 1] + d[:, 1] * d[:, 1]], axis=-1)  # fmt: skip
+    c = run_sum(w[:, None] * c, f.rows)
+    return mean, sym2(c[:, 0], c[:, 1], c[:, 2])
 
 
 def pack(f: Flat, runs: int, updates: np.ndarray) -> MixtureState:
@@ -213,31 +237,59 @@ def _quad(d: np.ndarray, r: np.ndarray) -> np.ndarray:
     return normalized_innovation_squared(d, np.broadcast_to(r, d.shape[:-1] + r.shape[-2:]))
 
 
-def nonlinearity(means, covs, z, s, model: MeasurementModel):
+# ------------------------------------------------------------------ linearizations of components
+
+
+def _lin_take(lin: Linearization, idx) -> Linearization:
+    """The linearizations idx of a stack (T, ...); R passes through where it is one (m, m) for all."""
+    noise = lin.noise if lin.noise.ndim == 2 else lin.noise[idx]
+    return Linearization(lin.h[idx], lin.jac[idx], noise, None)
+
+
+def _lin_concat(parts: list[Linearization]) -> Linearization:
+    """Stacks of linearizations one after the other."""
+    if all(p.noise.ndim == 2 for p in parts):
+        noise = parts[0].noise  # a model's constant R
+    else:
+        noise = np.concatenate([np.broadcast_to(p.noise, p.h.shape[:-1] + p.noise.shape[-2:]) for p in parts])
+    return Linearization(np.concatenate([p.h for p in parts]), np.concatenate([p.jac for p in parts]), noise, None)
+
+
+def _linearize(means: np.ndarray, rows: np.ndarray, s: np.ndarray, model: MeasurementModel) -> Linearization:
+    """h, H and R at component means (T, 2) of runs rows (T,), the UAVs at s (M, N, 2)."""
+    lin = model.runs(rows).linearize(means, s[rows])
+    return Linearization(lin.h, lin.jac, lin.noise, None)
+
+
+# ------------------------------------------------------------------ step 1: the split
+
+
+class Shape(NamedTuple):
+    """What the split test needs of T components and does not take from z (`shape`)."""
+
+    eta: np.ndarray  # (T, 2) nonlinearity along the axes (module doc, step 1), in units of R
+    axes: np.ndarray  # (T, 2, 2) [m] the axes L v_0 (least informed), L v_1 as columns, one std long
+    h_mean: np.ndarray  # (T, m) [m] E[h] over the component (five points)
+    s_ut: np.ndarray  # (T, m, m) [m^2] cov[h] + R over the component
+    logdet: np.ndarray  # (T,) log det s_ut
+
+
+def shape(means, covs, lin: Linearization, s, model: MeasurementModel) -> Shape:
     """How nonlinear h is across each of T components along its principal axes in the
-    information's metric (the least-informed first), and the component's predicted
-    log-likelihood under the unscented innovation covariance.
+    information's metric (the least-informed first), and the moments of h over it.
 
     With P = L L^T and the whitened information A = (H L)^T R^-1 (H L), the axis is
     w = L v for the unit eigenvector v of A's smallest eigenvalue (for one range difference:
     along the band, where H w = 0); eta = (1/6) sum_{t = +-sqrt 3} d(t)^T R^-1 d(t) with
     d(t) = h(m + t w) - h(m) - t H w. The five points m, m +- sqrt 3 L v_j give the moments
-    of h over the component (weights 1/3 and 1/6): z_hat and S_ut = cov + R.
-    means (T, 2), covs (T, 2, 2), z (T, m), s (T, N, 2) -> eta (T, 2) along w = L v_0 and
-    L v_1, those axes (T, 2, 2) [m] (columns, one standard deviation long), nis (T,),
-    loglik (T,) = -(nis + log det S_ut) / 2."""
+    of h over the component (weights 1/3 and 1/6): h_mean and s_ut = cov + R.
+    means (T, 2), covs (T, 2, 2), lin the linearization at the means, s (T, N, 2)."""
+    if lin.h.shape[-1] == 1:
+        return _shape_one(means, covs, lin, s, model)
     chol = cholesky2(covs)
-    lin = model.linearize(means, s)
-    r = lin.noise
-    rb = np.broadcast_to(r, lin.h.shape[:-1] + r.shape[-2:])
+    rb = np.broadcast_to(lin.noise, lin.h.shape[:-1] + lin.noise.shape[-2:])
     hl = lin.jac @ chol  # (T, m, 2)
-    if hl.shape[-2] == 1:  # A = g g^T / r: the least-informed direction is perpendicular to g
-        g = hl[:, 0, :]
-        norm = np.hypot(g[:, 0], g[:, 1])
-        norm = np.where(norm > 0.0, norm, 1.0)
-        v = np.stack([np.stack([-g[:, 1], g[:, 0]], -1), g], axis=-1) / norm[:, None, None]
-    else:
-        _, v = np.linalg.eigh(symmetrize(np.swapaxes(hl, -1, -2) @ psd_solve(rb, hl)))
+    _, v = np.linalg.eigh(symmetrize(np.swapaxes(hl, -1, -2) @ psd_solve(rb, hl)))
     steps = _GH * (chol @ v)  # (T, 2, 2): column j = sqrt 3 L v_j
     pts = means[:, None, :] + np.concatenate([steps, -steps], axis=-1).swapaxes(-1, -2)  # (T, 4, 2)
     hp = model.predict(pts, s[:, None])  # (T, 4, m)
@@ -249,8 +301,55 @@ def nonlinearity(means, covs, z, s, model: MeasurementModel):
     dev = np.concatenate([lin.h[:, None], hp], axis=1) - h_mean[:, None]
     wc = np.r_[1.0 / 3.0, np.full(4, 1.0 / 6.0)]
     s_ut = np.einsum("j,tja,tjb->tab", wc, dev, dev) + rb
-    nis = _quad(model.residual(z, h_mean), s_ut)
-    return eta, steps / _GH, nis, -0.5 * (nis + _logdet(s_ut))
+    return Shape(eta, steps / _GH, h_mean, s_ut, _logdet(s_ut))
+
+
+def _shape_one(means, covs, lin: Linearization, s, model: MeasurementModel) -> Shape:
+    """shape for one measurement (m = 1, two UAVs), entry by entry (numpy's small matmuls and
+    temporaries cost several times more; this is the test made on every component of every
+    mixture at every update). With L = [[l00, 0], [l10, l11]] and g = H L, A = g g^T / r: v_1 =
+    g / |g| and v_0 is v_1 turned by 90 degrees (v = 0 where g = 0, and eta 0)."""
+    mx, my = means[:, 0], means[:, 1]
+    h, hx, hy = lin.h[:, 0], lin.jac[:, 0, 0], lin.jac[:, 0, 1]
+    r = lin.noise[..., 0, 0]
+    l00 = np.sqrt(covs[:, 0, 0])
+    l10 = covs[:, 0, 1] / l00
+    l11 = np.sqrt(np.maximum(covs[:, 1, 1] - l10 * l10, 0.0))
+    g0, g1 = hx * l00 + hy * l10, hy * l11
+    n = np.sqrt(g0 * g0 + g1 * g1)
+    n = n + (n == 0.0)
+    c0, c1 = g0 / n, g1 / n
+    axes = np.empty((len(mx), 2, 2))  # columns L v_0, L v_1
+    axes[:, 0, 0], axes[:, 1, 0] = l00 * -c1, l10 * -c1 + l11 * c0
+    axes[:, 0, 1], axes[:, 1, 1] = l00 * c0, l10 * c0 + l11 * c1
+    sx, sy = _GH * axes[:, 0, :].T, _GH * axes[:, 1, :].T  # (2, T): sqrt 3 L v_j
+    pts = np.empty((4, len(mx), 2))  # m + sqrt 3 L v_0, m + sqrt 3 L v_1, then minus
+    pts[:2, :, 0], pts[:2, :, 1] = mx + sx, my + sy
+    pts[2:, :, 0], pts[2:, :, 1] = mx - sx, my - sy
+    hp = model.predict(pts, s)[..., 0]  # (4, T)
+    lin_step = hx * sx + hy * sy  # (2, T): H sqrt 3 L v_j
+    ep, em = hp[:2] - (h + lin_step), hp[2:] - (h - lin_step)
+    eta = ((ep * (ep / r) + em * (em / r)) / 6.0).T  # (T, 2)
+    h_mean = h / 3.0 + (((hp[0] + hp[1]) + hp[2]) + hp[3]) / 6.0
+    e, ek = h - h_mean, hp - h_mean
+    s_ut = (e * e / 3.0 + (((ek[0] * ek[0] + ek[1] * ek[1]) + ek[2] * ek[2]) + ek[3] * ek[3]) / 6.0) + r
+    return Shape(eta, axes, h_mean[:, None], s_ut[:, None, None], np.log(s_ut))
+
+
+def reach_nis(sh: Shape, z: np.ndarray, model: MeasurementModel) -> tuple[np.ndarray, np.ndarray]:
+    """The NIS of z (..., m) under each component's unscented innovation covariance (sh broadcast
+    to z), and the component's predicted log-likelihood -(nis + log det S_ut) / 2; -> (...,) twice."""
+    nis = _quad(model.residual(z, sh.h_mean), sh.s_ut)
+    return nis, -0.5 * (nis + sh.logdet)
+
+
+def nonlinearity(means, covs, z, s, model: MeasurementModel):
+    """`shape` and `reach_nis` of T components: means (T, 2), covs (T, 2, 2), z (T, m), s (T, N, 2)
+    -> eta (T, 2) along w = L v_0 and L v_1, those axes (T, 2, 2) [m] (columns, one standard
+    deviation long), nis (T,), loglik (T,)."""
+    sh = shape(means, covs, model.linearize(means, s), s, model)
+    nis, loglik = reach_nis(sh, z, model)
+    return sh.eta, sh.axes, nis, loglik
 
 
 def split_offsets(eta: float | np.ndarray, threshold: float, reach: float = SPLIT_REACH) -> tuple[np.ndarray, np.ndarray, float]:
@@ -272,133 +371,343 @@ def split_offsets(eta: float | np.ndarray, threshold: float, reach: float = SPLI
     return u, lw - np.log(np.sum(np.exp(lw))), beta
 
 
-def split(f: Flat, z, s, model: MeasurementModel, params: GsfParams, check: np.ndarray) -> Flat:
+def _to_split(eta, nis, pred, best, params: GsfParams) -> np.ndarray:
+    """Which tested components to split (module doc, step 1): nonlinear along the band (axis 0;
+    across it the update copes with the curvature), within reach, and not negligible against the
+    heaviest predicted weight `best` of their run (pred and best: log-weights after the update)."""
+    return (eta > params.split) & (nis <= params.reach) & (pred >= best + np.log(max(params.prune, 1e-300)))
+
+
+def _children(means, covs, log_w, eta, axis, params: GsfParams):
+    """The children of n components (means (n, 2), covs (n, 2, 2), log_w (n,)) split along axis
+    (n, 2) [m] (one std long), sized by their eta (n,) (split_offsets, rounded to a few sizes so
+    that they batch). -> parent (k,) (index into the n), means (k, 2), covs (k, 2, 2),
+    log-weights (k,), ordered by size, then parent, then child."""
+    level = np.ceil(np.log(eta / params.split) / np.log(1.0 / SPLIT_STD**4) * 2.0) / 2.0
+    level = np.minimum(level, 12.0)
+    parent, c_means, c_covs, c_lw = [], [], [], []
+    for lev in np.unique(level):
+        at = np.flatnonzero(level == lev)
+        u, lw, beta = split_offsets(SPLIT_STD ** (-4.0 * lev) * params.split, params.split)
+        w = axis[at]
+        n = len(u)
+        parent.append(np.repeat(at, n))
+        c_means.append((means[at, None, :] + u[None, :, None] * w[:, None, :]).reshape(-1, 2))
+        c = symmetrize(covs[at] - (1.0 - beta * beta) * (w[:, :, None] * w[:, None, :]))
+        c_covs.append(np.repeat(c, n, axis=0))
+        c_lw.append((log_w[at, None] + lw[None, :]).reshape(-1))
+    return np.concatenate(parent), np.concatenate(c_means), np.concatenate(c_covs), np.concatenate(c_lw)
+
+
+def split(f: Flat, lin: Linearization, z, s, model: MeasurementModel, params: GsfParams, check: np.ndarray):
     """Split the nonlinear components that matter (module doc, step 1) in the runs where check
     (M,) bool: each round tests the components not tested yet (at first all of those runs',
-    then the children of the last round)."""
+    then the children of the last round); a run holding more than max_components is split no
+    further. lin is the linearization at f's means; -> the new (Flat, Linearization)."""
     runs = len(check)
     fresh = check[f.rows]
     best = np.full(runs, -np.inf)  # per run: the heaviest predicted weight seen
-    log_prune = np.log(max(params.prune, 1e-300))
     for _ in range(params.max_splits):
         cand = np.flatnonzero(fresh)
         if cand.size == 0:
             break
         rc = f.rows[cand]
-        eta2, axes, nis, loglik = nonlinearity(f.means[cand], f.covs[cand], z[rc], s[rc], model.runs(rc))
-        # along the band (axis 0); across it the iterated update copes with the curvature
-        eta, axis = eta2[:, 0], axes[..., 0]
-        # the weight a component would have after the update, against the run's heaviest
+        sh = shape(f.means[cand], f.covs[cand], _lin_take(lin, cand), s[rc], model.runs(rc))
+        nis, loglik = reach_nis(sh, z[rc], model.runs(rc))
         pred = f.log_weights[cand] + loglik
         np.maximum.at(best, rc, pred)
-        bad_c = (eta > params.split) & (nis <= params.reach) & (pred >= best[rc] + log_prune)
-        count = np.bincount(f.rows, minlength=runs)
-        if not bad_c.any() or count.max() > params.max_components:
+        room = np.bincount(f.rows, minlength=runs) <= params.max_components
+        bad_c = _to_split(sh.eta[:, 0], nis, pred, best[rc], params) & room[rc]
+        if not bad_c.any():
             break
         t = cand[bad_c]
-        eta, axis = eta[bad_c], axis[bad_c]
-        bad = np.zeros(len(f.rows), dtype=bool)
-        bad[t] = True
-        # children per component: by its eta, rounded to a few sizes so that they batch
-        level = np.ceil(np.log(eta / params.split) / np.log(1.0 / SPLIT_STD**4) * 2.0) / 2.0
-        level = np.minimum(level, 12.0)
-        new_rows, new_means, new_covs, new_lw = [], [], [], []
-        for lev in np.unique(level):
-            at = level == lev
-            sel = t[at]
-            u, lw, beta = split_offsets(SPLIT_STD ** (-4.0 * lev) * params.split, params.split)
-            w = axis[at]  # one standard deviation along the axis [m]
-            n = len(u)
-            new_rows.append(np.repeat(f.rows[sel], n))
-            new_means.append((f.means[sel, None, :] + u[None, :, None] * w[:, None, :]).reshape(-1, 2))
-            c = symmetrize(f.covs[sel] - (1.0 - beta * beta) * (w[:, :, None] * w[:, None, :]))
-            new_covs.append(np.repeat(c, n, axis=0))
-            new_lw.append((f.log_weights[sel, None] + lw[None, :]).reshape(-1))
-        keep = ~bad
-        rows = np.concatenate([f.rows[keep]] + new_rows)
+        parent, c_means, c_covs, c_lw = _children(f.means[t], f.covs[t], f.log_weights[t], sh.eta[bad_c, 0],
+                                                  sh.axes[bad_c, :, 0], params)  # fmt: skip
+        c_rows = f.rows[t][parent]
+        keep = np.ones(len(f.rows), dtype=bool)
+        keep[t] = False
+        rows = np.concatenate([f.rows[keep], c_rows])
         order = np.argsort(rows, kind="stable")
-        fresh = np.concatenate([np.zeros(int(keep.sum()), dtype=bool), np.ones(len(rows) - int(keep.sum()), dtype=bool)])[order]
+        fresh = np.r_[np.zeros(len(rows) - len(c_rows), dtype=bool), np.ones(len(c_rows), dtype=bool)][order]
         f = Flat(
             rows[order],
-            np.concatenate([f.means[keep]] + new_means)[order],
-            np.concatenate([f.covs[keep]] + new_covs)[order],
-            np.concatenate([f.log_weights[keep]] + new_lw)[order],
+            np.concatenate([f.means[keep], c_means])[order],
+            np.concatenate([f.covs[keep], c_covs])[order],
+            np.concatenate([f.log_weights[keep], c_lw])[order],
         )
-    return f
+        lin = _lin_take(_lin_concat([_lin_take(lin, keep), _linearize(c_means, c_rows, s, model)]), order)
+    return f, lin
+
+
+def shared_prior_runs(state: MixtureState, s: np.ndarray, model: MeasurementModel) -> np.ndarray:
+    """The runs at the prior's grid (no update yet) that hold exactly the first such run's
+    components, with the UAVs exactly where its are (the first step of a batch): their split
+    tests differ only in z (`split_shared`). Empty unless at least two, and for a model with
+    fields per run (whose `runs` is not the model itself)."""
+    fresh = np.flatnonzero(state.updates == 0)
+    if fresh.size < 2 or model.runs(fresh[:2]) is not model:
+        return fresh[:0]
+    a = fresh[0]
+    same = (np.all(state.means[fresh] == state.means[a], axis=(1, 2))
+            & np.all(state.covs[fresh] == state.covs[a], axis=(1, 2, 3))
+            & np.all(state.log_weights[fresh] == state.log_weights[a], axis=1)
+            & np.all(s[fresh] == s[a], axis=(1, 2)))  # fmt: skip
+    group = fresh[same]
+    return group if group.size >= 2 else fresh[:0]
+
+
+def split_shared(f: Flat, lin: Linearization, z, s, model: MeasurementModel, params: GsfParams):
+    """`split` of G runs that hold the same components f (one run: rows all 0) with the UAVs at
+    the same s (1, N, 2), each with its own z (G, m), to the same bits. Only the NIS and the
+    predicted weights depend on z: a component's children are the same in every run that
+    splits it. So the components form one list of nodes (f's, then each round's children in
+    split's order), each test is made once per node, and a run holds some of the nodes, in
+    node order, which is split's order. -> the nodes (Flat, rows all 0), their Linearization,
+    and held (G, nodes) bool."""
+    g = len(z)
+    nodes, node_lin = f, lin
+    held = np.ones((g, len(f.rows)), dtype=bool)
+    fresh = np.arange(len(f.rows))  # the nodes not tested yet
+    best = np.full(g, -np.inf)
+    for _ in range(params.max_splits):
+        if fresh.size == 0:
+            break
+        cand = held[:, fresh]  # (G, F)
+        sh = shape(nodes.means[fresh], nodes.covs[fresh], _lin_take(node_lin, fresh), s[[0] * fresh.size], model)
+        nis, loglik = reach_nis(sh, z[:, None, :], model)  # (G, F)
+        pred = np.where(cand, nodes.log_weights[fresh] + loglik, -np.inf)
+        best = np.maximum(best, pred.max(axis=1))
+        room = held.sum(axis=1) <= params.max_components
+        bad = _to_split(sh.eta[:, 0], nis, pred, best[:, None], params) & cand & room[:, None]
+        if not bad.any():
+            break
+        t = np.flatnonzero(bad.any(axis=0))  # split in at least one run (index into fresh)
+        parent, c_means, c_covs, c_lw = _children(nodes.means[fresh[t]], nodes.covs[fresh[t]],
+                                                  nodes.log_weights[fresh[t]], sh.eta[t, 0], sh.axes[t, :, 0],
+                                                  params)  # fmt: skip
+        held[:, fresh] &= ~bad
+        held = np.concatenate([held, bad[:, t[parent]]], axis=1)
+        n = len(nodes.rows)
+        fresh = np.arange(n, n + len(parent))
+        nodes = Flat(np.zeros(n + len(parent), dtype=int), np.concatenate([nodes.means, c_means]),
+                     np.concatenate([nodes.covs, c_covs]), np.concatenate([nodes.log_weights, c_lw]))  # fmt: skip
+        node_lin = _lin_concat([node_lin, _linearize(c_means, np.zeros(len(parent), dtype=int), s, model)])
+    return nodes, node_lin, held
+
+
+# ------------------------------------------------------------------ steps 2 and 3: the update
+
+
+class Outcome(NamedTuple):
+    """One update of some runs (`runs`, in order): their components after it and the prune, and
+    the mixture's innovation and its covariance (gsf_update)."""
+
+    flat: Flat  # rows: indices of the batch's runs
+    runs: np.ndarray  # (n,)
+    innovation: np.ndarray  # (n, m) [m]
+    innovation_cov: np.ndarray  # (n, m, m) [m^2]
+
+
+def reweigh(rows, log_w, h, nu, s_cov, logdet, z, model: MeasurementModel, params: GsfParams):
+    """Steps 2 and 3 past the components' EKF updates: rows (T,) non-decreasing, log_w (T,) the
+    weights before, h (T, m) at the prior means, nu (T, m) and s_cov (T, m, m) the innovations
+    and their covariances, logdet (T,) log det s_cov, z (n, m) the measurements of the n runs.
+    -> keep (T,) bool (the components that stay), their new log-weights, the mixture's
+    innovation (n, m) and its covariance (n, m, m)."""
+    w_old = np.exp(log_w)
+    z_hat = run_sum(w_old[:, None] * h, rows)
+    run = _run_of(rows)
+    dz = h - z_hat[run]
+    s_mix = run_sum(w_old[:, None, None] * (s_cov + dz[:, :, None] * dz[:, None, :]), rows)
+    log_w = run_log_normalize(log_w - 0.5 * (_quad(nu, s_cov) + logdet), rows)
+    # (renormalized whether or not a component went, so that a run's bits never depend on its batch)
+    top = np.maximum.reduceat(log_w, _starts(rows))[run]
+    keep = (log_w >= np.log(params.prune)) | (log_w == top) if params.prune > 0.0 else np.ones(len(log_w), dtype=bool)
+    return keep, run_log_normalize(log_w[keep], rows[keep]), model.residual(z, z_hat), s_mix
+
+
+def update_components(f: Flat, lin: Linearization, z, model: MeasurementModel, params: GsfParams) -> Outcome:
+    """Every component by the EKF at its linearization lin, reweighed and pruned (z (M, m), every
+    run in f)."""
+    upd = ekf_update_linearized(f.means, f.covs, z[f.rows], lin, model.runs(f.rows))
+    s_cov = upd.innovation_cov
+    keep, log_w, nu, s_mix = reweigh(f.rows, f.log_weights, lin.h, upd.innovation, s_cov, _logdet(s_cov), z, model,
+                                     params)  # fmt: skip
+    return Outcome(Flat(f.rows[keep], upd.mean[keep], upd.cov[keep], log_w), np.arange(len(z)), nu, s_mix)
+
+
+def update_shared(nodes: Flat, lin: Linearization, held: np.ndarray, group: np.ndarray, z, model: MeasurementModel,
+                  params: GsfParams) -> Outcome:  # fmt: skip
+    """update_components of split_shared's components, to the same bits: the gain and the covariance
+    once per node, the innovation per run and node, the mean only for what stays (group (G,) the
+    runs, increasing; z (M, m) the batch's)."""
+    gain, s_cov, new_cov = ekf_gain(nodes.covs, lin)
+    logdet = _logdet(s_cov)
+    run, node = np.nonzero(held)  # run-major, nodes in order
+    rows = group[run]
+    nu = model.residual(z[rows], lin.h[node])
+    keep, log_w, nu_mix, s_mix = reweigh(rows, nodes.log_weights[node], lin.h[node], nu, s_cov[node], logdet[node],
+                                         z[group], model, params)  # fmt: skip
+    k = np.flatnonzero(keep)
+    kn = node[k]
+    flat = Flat(rows[k], ekf_correct(nodes.means[kn], gain[kn], nu[k]), new_cov[kn], log_w)
+    return Outcome(flat, group, nu_mix, s_mix)
+
+
+# ------------------------------------------------------------------ step 4: the collapse
+
+
+def collapse(f: Flat, lin: Linearization, s, model: MeasurementModel, params: GsfParams, runs: int):
+    """Replace every run whose measurement is linear across its mixture (module doc, step 4) by its
+    moment-matched Gaussian. lin is the linearization at f's means; -> the new (Flat,
+    Linearization), a collapsed run's at its mean."""
+    count = np.bincount(f.rows, minlength=runs)
+    multi_runs = np.flatnonzero(count > 1)
+    if multi_runs.size == 0:
+        return f, lin
+    mean, cov = flat_moments(f)
+    at = _linearize(mean[multi_runs], multi_runs, s, model)  # at each multi run's mean
+    multi = count[f.rows] > 1
+    rows = f.rows[multi]
+    run = _run_of(rows)  # index into multi_runs
+    w = np.exp(f.log_weights[multi])
+    dev, jvar = _collapse_terms(f.means[multi] - mean[rows], lin.h[multi], lin.jac[multi], at, cholesky2(cov[multi_runs]),
+                                run, model)  # fmt: skip
+    one = (run_sum(w * dev, rows) < params.merge) & (run_sum(w * jvar, rows) < params.turn)  # (multi runs,)
+    if not one.any():
+        return f, lin
+    gone = np.zeros(runs, dtype=bool)
+    gone[multi_runs[one]] = True
+    drop = gone[f.rows]
+    first = np.flatnonzero(drop & np.r_[True, f.rows[1:] != f.rows[:-1]])
+    keep = ~drop
+    keep[first] = True
+    means, covs, log_w = f.means.copy(), f.covs.copy(), f.log_weights.copy()
+    means[first], covs[first], log_w[first] = mean[f.rows[first]], cov[f.rows[first]], 0.0
+    h, jac_all, noise = lin.h.copy(), lin.jac.copy(), lin.noise
+    h[first], jac_all[first] = at.h[one], at.jac[one]
+    if noise.ndim == 3:
+        noise = noise.copy()
+        noise[first] = at.noise[one]
+    return Flat(f.rows[keep], means[keep], covs[keep], log_w[keep]), _lin_take(Linearization(h, jac_all, noise, None), keep)
+
+
+def _collapse_terms(dm, h_i, jac_i, at: Linearization, chol, run, model: MeasurementModel):
+    """Per component (T) of the mixtures tested: d^T R^-1 d with d = h(m_i) - h(m) - H (m_i - m), and
+    how much the Jacobian turns and scales, |(H_i - H) L|^2 / |H L|^2 in the mixture's own metric
+    (L L^T its covariance): the information on the band's position along itself comes from that,
+    step after step. dm (T, 2) = m_i - m, h_i (T, m) and jac_i (T, m, 2) at m_i, `at` at the
+    mixtures' means and chol their L (runs tested), run (T,) a component's index into those."""
+    if h_i.shape[-1] == 1:  # entry by entry
+        r = at.noise[..., 0, 0] if at.noise.ndim == 2 else at.noise[run, 0, 0]
+        hx, hy = at.jac[:, 0, 0], at.jac[:, 0, 1]
+        d = model.residual(h_i[:, 0], at.h[run, 0] + (hx[run] * dm[:, 0] + hy[run] * dm[:, 1]))
+        l00, l10, l11 = chol[:, 0, 0], chol[:, 1, 0], chol[:, 1, 1]
+        g0, g1 = hx * l00 + hy * l10, hy * l11
+        ex, ey = jac_i[:, 0, 0] - hx[run], jac_i[:, 0, 1] - hy[run]
+        e0, e1 = ex * l00[run] + ey * l10[run], ey * l11[run]
+        return d * (d / r), (e0 * e0 + e1 * e1) / np.maximum((g0 * g0 + g1 * g1)[run], 1e-300)
+    jac = at.jac[run]
+    d = model.residual(h_i, at.h[run] + (jac @ dm[..., None])[..., 0])
+    chol = chol[run]
+    hl, dj = jac @ chol, (jac_i - jac) @ chol
+    return (_quad(d, at.noise if at.noise.ndim == 2 else at.noise[run]),
+            np.sum(dj * dj, axis=(-2, -1)) / np.maximum(np.sum(hl * hl, axis=(-2, -1)), 1e-300))  # fmt: skip
+
+
+# ------------------------------------------------------------------ one update
+
+
+def _update_runs(state: MixtureState, z, s, model: MeasurementModel, params: GsfParams, due: np.ndarray) -> Outcome:
+    """Collapse, split, update, reweigh and prune the components of every run of state; due (M,):
+    the one-Gaussian runs to test for nonlinearity."""
+    runs = len(state.mean)
+    f = flatten(state)
+    f, lin = collapse(f, _linearize(f.means, f.rows, s, model), s, model, params, runs)
+    check = (np.bincount(f.rows, minlength=runs) > 1) | due
+    f, lin = split(f, lin, z, s, model, params, check)
+    return update_components(f, lin, z, model, params)
+
+
+def _update_shared(state: MixtureState, group: np.ndarray, z, s, model: MeasurementModel, params: GsfParams):
+    """_update_runs of the runs `group` of shared_prior_runs (the same components and UAV positions),
+    to the same bits: what does not depend on z once for all. -> (Outcome, the components before
+    the prune, all runs)."""
+    f = flatten(take_runs(state, group[:1]))
+    s1 = s[group[:1]]
+    f, lin = collapse(f, _linearize(f.means, f.rows, s1, model), s1, model, params, 1)
+    nodes, node_lin, held = split_shared(f, lin, z[group], s1, model, params)
+    return update_shared(nodes, node_lin, held, group, z, model, params), int(held.sum())
+
+
+def _splits_now(mean, cov, z, s, model: MeasurementModel, params: GsfParams) -> np.ndarray:
+    """(n,) bool: would `split` split these one-Gaussian runs (mean (n, 2), cov (n, 2, 2), z (n, m),
+    s (n, N, 2), model of these runs)? The same test on the same numbers as split's first round."""
+    sh = shape(mean, cov, _linearize(mean, np.arange(len(mean)), s, model), s, model)
+    nis, loglik = reach_nis(sh, z, model)
+    return _to_split(sh.eta[:, 0], nis, loglik, loglik, params)  # its predicted log-weight is 0 + loglik, the run's best
 
 
 def gsf_update(state: MixtureState, z, s, model: MeasurementModel, params: GsfParams):
-    """Split, update, reweight, prune and collapse (module doc).
+    """Collapse, split, update, reweigh and prune (module doc).
 
+    A run of one Gaussian that is not split is updated by ekf_update directly (the mixture code
+    would give the same bits), so the mixture code sees only the runs that hold a mixture or
+    split now; the first update of runs at the prior's grid is shared (split_shared).
     The innovation reported is z - sum w_i h(m_i), its covariance sum w_i (S_i + (h_i - z_hat)(h_i - z_hat)^T),
     with the weights before the update. Shapes as ekf_update."""
     runs = len(state.mean)
     updates = state.updates + 1
-    count = np.isfinite(state.log_weights).sum(axis=1)
     # a run of one Gaussian is checked for nonlinearity every `recheck` updates only
-    check = (count > 1) | (state.updates % params.recheck == 0)
-    if state.log_weights.shape[1] == 1 and not check.any():
+    due = state.updates % params.recheck == 0
+    ekf = np.isfinite(state.log_weights).sum(axis=1) == 1
+    if (ekf & due).any():
+        t = np.flatnonzero(ekf & due)
+        ekf[t] = ~_splits_now(state.mean[t], state.cov[t], z[t], s[t], model.runs(t), params)
+    if ekf.all():
         upd = ekf_update(state.mean, state.cov, z, s, model)
-        return MixtureState(upd.mean, upd.cov, upd.mean[:, None], upd.cov[:, None], state.log_weights, updates), upd
-    f = split(flatten(state), z, s, model, params, check)
-    zt, st_, mt = z[f.rows], s[f.rows], model.runs(f.rows)
-    upd = ekf_update(f.means, f.covs, zt, st_, mt)
-    h_i = model.residual(zt, upd.innovation)  # h(m_i) = z - nu_i for a model whose residual is z - h
-    w_old = np.exp(f.log_weights)
-    z_hat = run_sum(w_old[:, None] * h_i, f.rows)
-    dz = h_i - z_hat[f.rows]
-    s_mix = run_sum(w_old[:, None, None] * (upd.innovation_cov + dz[:, :, None] * dz[:, None, :]), f.rows)
-    nu = model.residual(z, z_hat)
-
-    nis = _quad(upd.innovation, upd.innovation_cov)
-    logdet = _logdet(upd.innovation_cov)
-    log_w = run_log_normalize(f.log_weights - 0.5 * (nis + logdet), f.rows)
-    # (renormalized whether or not a component went, so that a run's bits never depend on its batch)
-    top = np.maximum.reduceat(log_w, _starts(f.rows))[f.rows]
-    keep = (log_w >= np.log(params.prune)) | (log_w == top) if params.prune > 0.0 else np.ones(len(log_w), dtype=bool)
-    f = Flat(f.rows[keep], upd.mean[keep], upd.cov[keep], run_log_normalize(log_w[keep], f.rows[keep]))
-    new = _collapse(f, s, model, params, runs, updates)
+        return MixtureState(upd.mean, upd.cov, upd.mean[:, None], upd.cov[:, None], np.zeros((runs, 1)), updates), upd
+    parts = []
+    if ekf.any():
+        e = np.flatnonzero(ekf)
+        upd = ekf_update(state.mean[e], state.cov[e], z[e], s[e], model.runs(e))
+        parts.append(Outcome(Flat(e, upd.mean, upd.cov, np.zeros(e.size)), e, upd.innovation, upd.innovation_cov))
+    group = shared_prior_runs(state, s, model)
+    if group.size:  # the first update of a batch, in slices of runs sized by the first one's components
+        done, step = 0, max(1, SLICE // (8 * state.log_weights.shape[1]))
+        while done < group.size:
+            sl = group[done : done + step]
+            out, held = _update_shared(state, sl, z, s, model, params)
+            parts.append(out)
+            done += sl.size
+            step = max(1, 4 * SLICE * sl.size // max(held, 1))
+        ekf[group] = True  # (done)
+    rest = np.flatnonzero(~ekf)
+    if rest.size:
+        count = np.isfinite(state.log_weights[rest]).sum(axis=1)
+        piece = (np.cumsum(count) - count) // SLICE  # slices of about SLICE components
+        for sl in np.split(rest, np.flatnonzero(np.diff(piece)) + 1):
+            sub = _update_runs(take_runs(state, sl), z[sl], s[sl], model.runs(sl), params, due[sl])
+            parts.append(sub._replace(flat=sub.flat._replace(rows=sl[sub.flat.rows]), runs=sl))
+    if len(parts) == 1:
+        out = parts[0]
+        flat, nu, s_mix = out.flat, out.innovation, out.innovation_cov
+    else:
+        flat = Flat(*(np.concatenate(fields) for fields in zip(*(p.flat for p in parts))))
+        flat = Flat(*(a[np.argsort(flat.rows, kind="stable")] for a in flat))
+        nu = np.empty((runs,) + parts[0].innovation.shape[1:])
+        s_mix = np.empty((runs,) + parts[0].innovation_cov.shape[1:])
+        for p in parts:
+            nu[p.runs], s_mix[p.runs] = p.innovation, p.innovation_cov
+    new = pack(flat, runs, updates)
     return new, Update(new.mean, new.cov, nu, s_mix)
 
 
-def _collapse(f: Flat, s, model: MeasurementModel, params: GsfParams, runs: int, updates: np.ndarray) -> MixtureState:
-    """Replace every run whose measurement is linear across its mixture by its moment-matched Gaussian."""
-    mean, cov = flat_moments(f)
-    count = np.bincount(f.rows, minlength=runs)
-    if count.max(initial=0) <= 1:
-        return MixtureState(mean, cov, f.means[:, None], f.covs[:, None], f.log_weights[:, None], updates)
-    multi = count[f.rows] > 1
-    sub_rows = f.rows[multi]
-    sub_model = model.runs(sub_rows)
-    lin = sub_model.linearize(mean[sub_rows], s[sub_rows])
-    lin_i = sub_model.linearize(f.means[multi], s[sub_rows])
-    d = model.residual(lin_i.h, lin.h + (lin.jac @ (f.means[multi] - mean[sub_rows])[..., None])[..., 0])
-    w = np.exp(f.log_weights[multi])
-    dev = np.zeros(runs)
-    np.add.at(dev, sub_rows, w * _quad(d, lin.noise))
-    # how much the Jacobian turns and scales across the mixture, in the mixture's own metric: the
-    # information on the band's position along itself comes from that, step after step
-    chol = cholesky2(cov[sub_rows])
-    hl = lin.jac @ chol
-    dj = (lin_i.jac - lin.jac) @ chol
-    jvar = np.zeros(runs)
-    np.add.at(jvar, sub_rows, w * np.sum(dj * dj, axis=(-2, -1)) / np.maximum(np.sum(hl * hl, axis=(-2, -1)), 1e-300))
-    dev = np.maximum(dev / params.merge, jvar / params.turn) * params.merge
-    one = (count > 1) & (dev < params.merge)
-    if one.any():
-        drop = one[f.rows]
-        first = drop & np.r_[True, f.rows[1:] != f.rows[:-1]]
-        keep = ~drop | first
-        means, covs, log_w = f.means.copy(), f.covs.copy(), f.log_weights.copy()
-        means[first], covs[first], log_w[first] = mean[f.rows[first]], cov[f.rows[first]], 0.0
-        f = Flat(f.rows[keep], means[keep], covs[keep], log_w[keep])
-    return pack(f, runs, updates)
-
-
 def gsf_memory_per_run(params: GsfParams) -> int:
-    """Memory [bytes] per run at most (for sizing chunks of runs): max_components components and
-    the update's temporaries, about 60 doubles each; in practice far fewer are live."""
-    return 8 * 60 * min(params.max_components, 400)
+    """Memory [bytes] per run (for sizing chunks of runs): the padded state, 8 doubles a slot, a
+    few copies alive, for the tens of slots of the first updates (a run's count is bounded by
+    `prune`); the update works in slices of runs of at most SLICE components, whatever the batch."""
+    return 8 * 8 * 4 * min(params.max_components, 64)
 
 
 register_estimator("gsf", GsfParams, init=gsf_init, predict=gsf_predict, reset=gsf_reset,
