@@ -161,7 +161,7 @@ def test_blocked_gradient_is_the_block_sum():
 def test_target_step_follows_the_deadline():
     pb = problem("default", deadline=100.0)
     ctx = plan_context(pb, "D", pb.world.headings0[None])
-    assert [mission.target_step(k, ctx) for k in (1, 100, 101, 300)] == [100, 100, 300, 300]
+    assert [mission.target_step(k, ctx) for k in (1, 100, 101, 300, 302)] == [100, 100, 300, 300, 302]
     assert mission.target_step(5, plan_context(problem("default"), "D", pb.world.headings0[None])) == 300
 
 

@@ -414,3 +414,13 @@ def test_failed_step_leaves_the_engine_unchanged(flight2, tmp_path, monkeypatch)
         assert a.k == b.k and a.flags == b.flags and a.criterion == b.criterion
         for name in ("estimate", "covariance", "waypoints", "headings"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_plan_reproduces_run_with_the_mission_planner(tmp_path):
+    """`plan` steps the whole-mission planner as `run` does (its plan kept from answer to answer);
+    the TOAs' round trip through trajectory.csv moves the estimate's last bits, which the
+    optimizer's accept/refuse decisions may amplify: 1 mm and 1e-4 deg."""
+    text = scenario_text(duration=20.0).replace('method = "gradient"', 'method = "mission"')
+    flight = SimulatedFlight(tmp_path, text)
+    answers = drive(flight, [json.dumps(m) for m in messages(flight)])
+    check_reproduces(flight, answers, atol_m=1e-3, atol_deg=1e-4, cov_rtol=1e-6)

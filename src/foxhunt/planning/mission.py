@@ -265,13 +265,14 @@ UNSCENTED_KAPPA = 1.0  # hypotheses at the mean and mean +- sqrt((2 + kappa) lam
 
 def target_step(k: int, ctx) -> int:
     """The step whose covariance counts when planning step k: the deadline's (`[planner]
-    deadline` [s]) until it has passed, then the mission's last, K."""
+    deadline` [s]) until it has passed, then the mission's last, K; past K (`plan` goes on
+    as long as the flight does) the step being planned itself."""
     deadline = ctx.options.deadline
     if deadline is not None:
         t_step = round(deadline / ctx.fleet.dt)
         if k <= t_step < ctx.steps:
             return t_step
-    return ctx.steps
+    return max(ctx.steps, k)
 
 
 def hypotheses(mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
