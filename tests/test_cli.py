@@ -317,7 +317,8 @@ def test_montecarlo_plots_table_and_no_progress(mc):
 
 # --------------------------------------------------------------------------- demo
 
-DEMO_LABELS = ["gradient-D", "gradient-A", "gradient-E", "straight", "toward", "orbit", "gradient-D-ekf"]
+DEMO_LABELS = ["gradient-D", "gradient-A", "gradient-E", "straight", "toward", "orbit", "gradient-D-ekf", "mission-D",
+               "clairvoyant-D"]
 
 
 @pytest.mark.slow
@@ -337,6 +338,11 @@ def test_demo_prints_all_configs_and_writes_plots(tmp_path, capsys):
     # the default estimator for every row but the paper's own (gradient, D, the EKF)
     assert {c["label"]: c["estimator"] for c in summary["configs"]} == {
         n: "ekf" if n == "gradient-D-ekf" else "gsf" for n in DEMO_LABELS}
+    # the whole-mission rows after the paper's, on the first min(M, --mission-runs) runs, with the limit's efficiency
+    eff = {c["label"]: c for c in summary["configs"]}
+    assert [c["label"] for c in summary["configs"]][-3:] == ["gradient-D-ekf", "mission-D", "clairvoyant-D"]
+    assert eff["clairvoyant-D"]["efficiency"] == 1.0 and eff["mission-D"]["runs"] == 3
+    assert 0 < eff["gradient-D"]["efficiency"] < 1 and eff["gradient-A"]["efficiency"] is None
     assert captured.err == ""
 
 
