@@ -235,6 +235,19 @@ def test_round_trip_real_ulog_gives_the_emitter_back_within_the_noise(located):
     assert located["fit"]["p_value"] > 0.001 and located["emissions"] == len(range(2, 422, 2))
 
 
+def test_round_trip_from_the_default_20_km_prior_is_not_confidently_wrong(flight, ingested):
+    """locate as the README shows it (no --prior-std: 20 km): the default estimator must keep the
+    emitter's component (gsf with prune 1e-4 ended 21.5 m off with a 1.7 m ellipse here)."""
+    out, _ = ingested
+    code, _, err = invoke(["locate", str(out / "log.csv"), "--uavs", "3", "--sigma-toa", repr(SIGMA),
+                           "--emitter-altitude", repr(H_EMITTER), "--out", str(flight.dir / "located20")])
+    assert code == 0 and err == "", err
+    located = json.loads((flight.dir / "located20" / "locate.json").read_text())
+    est = located["estimate"]
+    e = np.array([est["x"], est["y"]]) - EMITTER_XY
+    assert e @ np.linalg.solve(np.array(located["covariance"]), e) < 13.8 and np.hypot(*e) < 3.0
+
+
 def test_ulog_fixes_and_gps_time_are_read_as_px4_wrote_them(flight, ingested):
     rows = read(ingested[0] / "log.csv")
     uav1 = [r for r in rows if r["uav"] == "1"]

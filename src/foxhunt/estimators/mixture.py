@@ -74,7 +74,7 @@ class GsfParams(EstimatorParams):
     merge: Annotated[float, Field(gt=0)] = 0.05  # collapse a run's mixture when h is this linear across it
     turn: Annotated[float, Field(gt=0)] = 0.01  # ... and its Jacobian varies by less than this across it
     reach: Annotated[float, Field(gt=0)] = 50.0  # split only components whose NIS is at most this
-    prune: Annotated[float, Field(ge=0, lt=1e-2)] = 1e-4  # drop components lighter than this (1e-3 lost a 3-UAV locate)
+    prune: Annotated[float, Field(ge=0, lt=1e-2)] = 1e-5  # drop components lighter than this (1e-4 and up lose a 3-UAV locate)
     recheck: Annotated[int, Field(ge=1, le=1000)] = 5  # check a one-Gaussian run's nonlinearity every this many updates
     max_splits: Annotated[int, Field(ge=0, le=40)] = 16  # split rounds per update at most
     max_components: Annotated[int, Field(ge=1, le=100_000)] = 2000  # per run; no split beyond
