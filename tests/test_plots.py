@@ -69,6 +69,38 @@ def test_trajectories_figure_legend_and_insets_do_not_collide(runs):
     check_trajectory_axes(fig, visible, renderer)
 
 
+def test_trajectories_grid_figure_in_two_columns_with_panels_of_their_own(runs):
+    """docs/planners.md's figures: four panels in 2 x 2 against one truth, and panels that bring
+    their own truth and constraints (several scenarios); legend and insets clear of the tracks."""
+    problem, tracks = runs
+    world = problem.world
+    panels = {f"{p} {i}": tracks[p][:3] for p in tracks for i in range(2)}
+    fig = plots.trajectories_grid_figure(panels, world.truth, world.constraints, cols=2)
+    renderer = drawn(fig)
+    visible = [ax for ax in fig.axes if ax.get_visible() and ax.child_axes]
+    assert len(visible) == 4
+    check_trajectory_axes(fig, visible, renderer)
+    x0 = sorted({round(ax.get_position().x0, 3) for ax in visible})
+    assert len(x0) == 2  # two columns
+    own = {k: (*v, world.truth + 100.0, None) for k, v in panels.items()}
+    fig = plots.trajectories_grid_figure(own, cols=4)
+    drawn(fig)
+    (star,) = [ln for ln in fig.axes[0].lines if ln.get_marker() == "*"]
+    assert np.allclose(star.get_xydata()[0], world.truth + 100.0)  # each panel's own truth
+
+
+def test_rmse_bound_ratio_figure_draws_the_ratio_of_each_configuration():
+    t = np.arange(5.0)
+    rmse = {"a": np.array([4.0, 3, 2, 1, 1]), "b": np.array([8.0, 6, 4, 2, 2])}
+    bound = {"a": np.ones(5), "b": np.full(5, 2.0)}
+    fig = plots.rmse_bound_ratio_figure(t, rmse, bound, "title", threshold=3.0, target=1.15)
+    drawn(fig)
+    left, right = fig.axes
+    assert [ln.get_label() for ln in right.lines[:2]] == ["a", "b"]
+    assert np.allclose(right.lines[1].get_ydata(), rmse["b"] / bound["b"])
+    assert any(np.allclose(ln.get_ydata(), 3.0) for ln in left.lines)  # the threshold line
+
+
 def test_inset_takes_the_corner_with_the_fewest_points():
     """Tracks through the upper-right corner: the inset goes to the next free corner (upper left)."""
     k = 100

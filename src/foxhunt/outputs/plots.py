@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse, Rectangle
-from matplotlib.ticker import NullLocator
+from matplotlib.ticker import MaxNLocator, NullLocator
 
 from foxhunt.linalg import (
     CHI2_95_2DOF,  # one source for the 95 % quantile (chi-square, 2 dof)
@@ -194,6 +194,50 @@ def trajectories_figure(panels: Mapping[str, tuple], truth, constraints) -> Figu
     for ax in axes[n:]:
         ax.set_visible(False)
     trajectory_legend(fig, axes[0])  # every panel has the same entries
+    return fig
+
+
+def trajectories_grid_figure(panels: Mapping[str, tuple], truth=None, constraints=None, cols: int = 3) -> Figure:
+    """Small multiples in `cols` columns: panels label -> (positions, est, cov) drawn against the
+    shared truth (2,) [m] and constraints, or (positions, est, cov, truth, constraints) with their
+    own (one run of each of several scenarios)."""
+    n = len(panels)
+    cols = max(1, min(n, cols))
+    rows = -(-n // cols)
+    fig = Figure(figsize=(4.2 * cols, 4.0 * rows), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    for ax, (label, panel) in zip(axes, panels.items()):
+        pos, est, cov, *own = panel
+        tru, cons = own if own else (truth, constraints)
+        plot_trajectories(ax, pos, est, cov, tru, cons, title=label)
+        ax.xaxis.set_major_locator(MaxNLocator(5))  # east ticks in km steps stay apart at this width
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    # one legend for all panels: the union of their entries (panels may differ in UAVs and zones)
+    unique: dict = {}
+    for ax in axes[:n]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            unique.setdefault(label, handle)
+    unique = dict(sorted(unique.items(), key=lambda kv: not kv[0].startswith("UAV ")))  # the UAVs first (stable)
+    ncols = max(1, min(len(unique), int(fig.get_figwidth() / 1.2)))
+    fig.legend(list(unique.values()), list(unique), loc="outside lower center", ncols=ncols, fontsize=7, frameon=False)
+    return fig
+
+
+def rmse_bound_ratio_figure(t, rmse: Mapping[str, np.ndarray], bound: Mapping[str, np.ndarray], title: str,
+                            threshold: float | None = None, target: float | None = None) -> Figure:
+    """Monte Carlo: RMSE (solid) and bound (dotted) of every configuration over time, with an
+    optional threshold line [m] (left), and RMSE / bound with an optional target (right)."""
+    fig = Figure(figsize=(11, 4.5), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    plot_rmse_vs_bound(ax1, t, rmse, bound)
+    if threshold is not None:
+        ax1.axhline(threshold, color="0.4", ls="--", lw=0.8)
+        ax1.annotate(f"{threshold:g} m", (t[-1], threshold), xytext=(-4, 3), textcoords="offset points",
+                     ha="right", fontsize=7, color="0.3")
+    ax1.set_title(title, fontsize=9)
+    plot_rmse_ratio(ax2, t, {label: rmse[label] / bound[label] for label in rmse}, target)
+    ax2.set_title("RMSE / bound (1 = the path's CRLB reached)", fontsize=9)
     return fig
 
 
