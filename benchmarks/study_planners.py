@@ -207,7 +207,7 @@ def mission_truth(state, ctx):
     opts = ctx.options
     localize = (opts.localize_weight, opts.localize_radius) if opts.localize_weight > 0 else None
     return mission_mod.plan_headings("mission_truth", state, ctx, _truth_group(ctx), ctx.truth, opts.path_weight,
-                                     localize)  # fmt: skip
+                                     localize, cold_iterations=mission_mod.MISSION_COLD_ITERATIONS)  # fmt: skip
 
 
 STEP_SECONDS: list[float] = []  # the per-step planning times of the last timed run
@@ -337,7 +337,10 @@ def first_plans(problem: Problem, crit: str) -> dict:
     for stage in mission_mod.CLAIRVOYANT_STAGES:
         x = starts
         for pw in stage:
-            x, f = mission_mod.projected_lbfgs(fun(pw), x, mission_mod.COLD_ITERATIONS)
+            coarse = mission_mod.blocked(fun(pw), mission_mod.COARSE_BLOCK, steps)
+            z, _ = mission_mod.projected_lbfgs(coarse, x[:, ::mission_mod.COARSE_BLOCK], mission_mod.COARSE_ITERATIONS)
+            x, f = mission_mod.projected_lbfgs(fun(pw), z[:, np.arange(steps) // mission_mod.COARSE_BLOCK],
+                                               mission_mod.CLAIRVOYANT_COLD_ITERATIONS)  # as multistart does
         values.append(f)
         bounds.append(open_loop_bound(problem, x))
     out["local_values"] = np.array(values)  # (stages, starts): end criterion log J + penalty
@@ -579,12 +582,14 @@ def report(data: dict) -> str:
       f"hedged over the 5 unscented points of the posterior while it is wide (largest std above "
       f"{mission_mod.HEDGE_FRACTION:g} x the nearest UAV's distance), at the estimate after that; re-planned every step "
       f"from the last plan ({opts.iterations} projected L-BFGS iterations), a multistart from {len(mission_mod.cold_starts(2, 2))} "
-      f"plans x {mission_mod.COLD_ITERATIONS} iterations at the first step. Optional `localize_weight` (default "
+      f"plans x ({mission_mod.COARSE_ITERATIONS} iterations on {mission_mod.COARSE_BLOCK}-step blocks, then "
+      f"{mission_mod.MISSION_COLD_ITERATIONS} on the full plan) at the first step. Optional `localize_weight` (default "
       f"{opts.localize_weight:g}) and `deadline`.")
     w(f"- `clairvoyant`: **the limit, not a recommendation** — it is told the true emitter position, which no "
       f"flight has. It optimizes the whole mission's headings for the end criterion at the truth (multistart from "
       f"{len(mission_mod.cold_starts(2, 2))} plans through {len(mission_mod.CLAIRVOYANT_STAGES)} sequences of path "
-      f"weights, {mission_mod.COLD_ITERATIONS} iterations each, at step 1) and refines the plan only when the "
+      f"weights, {mission_mod.COARSE_ITERATIONS} iterations on {mission_mod.COARSE_BLOCK}-step blocks and "
+      f"{mission_mod.CLAIRVOYANT_COLD_ITERATIONS} on the full plan each, at step 1) and refines the plan only when the "
       "steering takes a run off it (the steering keeps the standoff around the estimate, as for every planner).\n")
     w("## The measures\n")
     w(f"Final values are at the mission's last step. *bound* = sqrt(mean over runs of trace J_K^-1), J the Fisher "
@@ -770,8 +775,8 @@ def targets_prose(data, fails) -> str:
         f"- **One run, at most {TARGET_MS:g} ms per step: {'met' if later_ok else 'missed'}** (first step "
         f"{first:.0f} ms, later at most {mx:.0f} ms).")
     if first > TARGET_MS:
-        out[-1] += (f" ({len(mission_mod.cold_starts(2, 2))} starts x {mission_mod.COLD_ITERATIONS} iterations on the "
-                    "whole mission), so `foxhunt plan` at dt = 1 s answers its first observation late by about that "
+        out[-1] += (f" ({len(mission_mod.cold_starts(2, 2))} starts x ({mission_mod.COARSE_ITERATIONS} + "
+                    f"{mission_mod.MISSION_COLD_ITERATIONS}) iterations on the whole mission), so `foxhunt plan` at dt = 1 s answers its first observation late by about that "
                     "much, and keeps up from the second on.")
     mc = [rows[n, c, "mission"]["plan_us_per_run_step"] for n, c in cells]
     out.append(f"- **Monte Carlo cost** of mission: {min(mc) / 1e3:.1f}-{max(mc) / 1e3:.1f} ms per run-step "
@@ -859,7 +864,7 @@ def gap_section(data) -> str:
     w("**At step 1, open loop**: the whole-mission plans made from the prior, flown exactly as planned (no steering, "
       "no re-planning), their final bound at the truth; and clairvoyant's multistart taken apart: the "
       f"{len(mission_mod.cold_starts(2, 2))} starts x {len(mission_mod.CLAIRVOYANT_STAGES)} path-weight sequences, "
-      f"{mission_mod.COLD_ITERATIONS} iterations each, each local optimum's final bound, and the ratio of the worst "
+      f"{mission_mod.COARSE_ITERATIONS} + {mission_mod.CLAIRVOYANT_COLD_ITERATIONS} iterations each, each local optimum's final bound, and the ratio of the worst "
       "to the best value of the criterion J they optimize:\n")
     w("| cell | mission's first plan [m] | told the truth, first plan [m] | clairvoyant's plan [m] | "
       "local optima, bound best .. worst [m] | within 1 % of the best | J worst / best |")
