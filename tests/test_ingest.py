@@ -1,6 +1,6 @@
 """`foxhunt ingest`: autopilot logs + the payload's TOA file -> locate's log.
 
-UAV 1 flies on the real PX4 log of shared/data (px4_sitl_sample.ulg, written by PX4, not by us);
+UAV 1 flies on the real PX4 log tests/data/px4_sitl_sample.ulg (written by PX4, not by us);
 UAVs 2 and 3 on an ArduPilot DataFlash log and a MAVLink tlog that these tests write with
 pymavlink (its DataFlash format table and MAVLink encoders), on straight lines with known
 positions, MSL heights (ellipsoidal - EGM96) and times. TOAs come from an emitter at a known
@@ -30,7 +30,7 @@ from pymavlink import DFReader  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 from pyulog import ULog  # noqa: E402
 
-ULG = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4_sitl_sample.ulg"
+ULG = Path(__file__).resolve().parent / "data" / "px4_sitl_sample.ulg"  # a copy of shared/data's, with its licence
 C = 299_792_458.0
 NS = 10**9
 GPS_UNIX = 315_964_800
