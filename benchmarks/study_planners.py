@@ -33,7 +33,7 @@ import numpy as np
 from foxhunt import __version__, estimators
 from foxhunt.linalg import inv2, trace, wrap_angle
 from foxhunt.outputs import files, plots
-from foxhunt.planning import criteria, planners
+from foxhunt.planning import criteria, motion, planners
 from foxhunt.planning import mission as mission_mod
 from foxhunt.scenario import load_scenario, parse_scenario
 from foxhunt.sim import Problem, plan_context, simulate, study_row
@@ -296,7 +296,7 @@ def open_loop_bound(problem: Problem, x: np.ndarray) -> np.ndarray:
     w = problem.world
     s0 = np.broadcast_to(w.positions0, (len(x),) + w.positions0.shape)
     psi0 = np.broadcast_to(w.headings0, (len(x),) + w.headings0.shape)
-    _, s = mission_mod.rollout(x, s0, psi0, w.fleet)
+    s = motion.plan_rollout(x, s0, psi0, w.fleet)[3]
     lin = w.model.linearize(np.broadcast_to(w.truth, s.shape[:2] + (2,)), s)
     info = inv2(problem.estimation.prior_cov) + np.sum(mission_mod._information(lin.jac, lin.noise), axis=1)
     return np.sqrt(trace(inv2(info)))
@@ -304,7 +304,7 @@ def open_loop_bound(problem: Problem, x: np.ndarray) -> np.ndarray:
 
 def open_loop_path(w, x: np.ndarray) -> np.ndarray:
     """Positions (K, N, 2) [m] of one plan x (K, N) flown exactly from the start of world w."""
-    return mission_mod.rollout(x[None], w.positions0[None], w.headings0[None], w.fleet)[1][0]  # (K, N, 2)
+    return motion.plan_rollout(x[None], w.positions0[None], w.headings0[None], w.fleet)[3][0]  # (K, N, 2)
 
 
 def first_plans(problem: Problem, crit: str) -> dict:

@@ -14,7 +14,7 @@ from scipy.optimize import minimize
 from foxhunt.apps import cli
 from foxhunt.flight.realtime import PlanEngine
 from foxhunt.linalg import det2, posterior_covariance, trace
-from foxhunt.planning import mission
+from foxhunt.planning import mission, motion
 from foxhunt.planning.planners import PlanState
 from foxhunt.scenario import ScenarioError, load_scenario, validate_scenario
 from foxhunt.sim import Problem, add_efficiency, plan_context, simulate, study_row
@@ -77,10 +77,10 @@ def test_objective_value_is_the_criterion_of_the_sequential_posterior():
     """The end term against P_L from L sequential covariance updates (an independent recursion),
     with and without process noise; no penalty here (no constraints)."""
     for q in (0.0, 2.5):
-        ctx, x, s0, psi0, cov0, points, weights, center = setup("default", m=1, steps=20, process_noise=q)
+        ctx, x, s0, psi0, cov0, points, _, center = setup("default", m=1, steps=20, process_noise=q)
         ctx = dataclasses.replace(ctx, constraints=type(ctx.constraints)())
         f, _ = mission.mission_objective(x, s0, psi0, cov0, points[:, :1], np.ones(1), center, ctx)
-        _, s = mission.rollout(x, s0, psi0, ctx.fleet)
+        s = motion.plan_rollout(x, s0, psi0, ctx.fleet)[3]
         p = cov0[0]
         for ell in range(x.shape[1]):
             lin = ctx.model.linearize(points[0, :1], s[:, ell])
@@ -91,12 +91,12 @@ def test_objective_value_is_the_criterion_of_the_sequential_posterior():
 
 
 def test_path_and_localization_terms_by_hand():
-    ctx, x, s0, psi0, cov0, points, weights, center = setup("default", m=1, steps=8)
+    ctx, x, s0, psi0, cov0, points, _, center = setup("default", m=1, steps=8)
     ctx = dataclasses.replace(ctx, constraints=type(ctx.constraints)(), criterion="A")
     pts, w1 = points[:, :1], np.ones(1)
     f0 = mission.mission_objective(x, s0, psi0, cov0, pts, w1, center, ctx)[0][0]
     f = mission.mission_objective(x, s0, psi0, cov0, pts, w1, center, ctx, 2.0, (0.5, 30.0))[0][0]
-    _, s = mission.rollout(x, s0, psi0, ctx.fleet)
+    s = motion.plan_rollout(x, s0, psi0, ctx.fleet)[3]
     p, extra = cov0[0], 0.0
     for ell in range(x.shape[1]):
         lin = ctx.model.linearize(pts[0], s[:, ell])
@@ -135,7 +135,7 @@ def test_projected_lbfgs_finds_the_box_optimum_of_a_quadratic():
 
     x, f = mission.projected_lbfgs(fun, np.zeros((m, n, 1)), 200)
     for i in range(m):
-        ref = minimize(lambda v: (0.5 * (v - c[i]) @ a[i] @ (v - c[i]), a[i] @ (v - c[i])), np.zeros(n), jac=True,
+        ref = minimize(lambda v, a=a[i], c=c[i]: (0.5 * (v - c) @ a @ (v - c), a @ (v - c)), np.zeros(n), jac=True,
                        method="L-BFGS-B", bounds=[(-1, 1)] * n, options={"ftol": 1e-15, "gtol": 1e-12})  # fmt: skip
         np.testing.assert_allclose(x[i, :, 0], ref.x, atol=1e-6)
         assert f[i] <= ref.fun + 1e-9
@@ -146,7 +146,7 @@ def test_projected_lbfgs_finds_the_box_optimum_of_a_quadratic():
 
 
 def test_blocked_gradient_is_the_block_sum():
-    ctx, x, s0, psi0, cov0, points, weights, center = setup("tight", steps=20)
+    ctx, _, s0, psi0, cov0, points, weights, center = setup("tight", steps=20)
 
     def fun(v):
         return mission.mission_objective(v, s0, psi0, cov0, points, weights, center, ctx, 1.0)

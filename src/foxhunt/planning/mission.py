@@ -3,7 +3,7 @@ planners built on it, `clairvoyant` (told the truth: the limit) and `mission` (w
 
 Variables: x (M, L, N) in [-1, 1], the heading changes Delta_l = x_l min(omega_max T, pi)
 of the remaining steps l = 1..L (L = target step - k + 1, shrinking as the mission goes on),
-as horizon's. Motion: psi_l = psi_0 + sum_{j<=l} Delta_j, s_l = s_0 + sum_{j<=l} v T [cos psi_j, sin psi_j].
+as horizon's; motion.plan_rollout flies them (psi_l = psi_0 + sum_{j<=l} Delta_j, s_l = s_0 + sum_{j<=l} v T [cos psi_j, sin psi_j]).
 
 Objective, for emitter hypotheses p_q (M, Q, 2) with weights w_q (Q,) summing to 1:
   F = sum_q w_q sum_l [c_l log J(P_l(p_q)) + a softplus(log(trace P_l(p_q) / rho^2))]
@@ -21,7 +21,7 @@ Gradient (tested against finite differences): with G_l = dF/dP_l (step_costs) an
 S_l = P_l G_l P_l, the information added at step j enters every P_l with l >= j, so
 dF/dY_j = -W_j, W_j = sum_{l>=j} S_l (with Q: the adjoint recursion of horizon_objective),
 dF/ds_j = sum_q position_gradient(H_j(p_q), W_j) (criteria.position_gradient), and through
-the motion as in horizon_objective.
+the motion (motion.plan_rollout_vjp, which horizon_objective uses too).
 
 Optimizer: projected L-BFGS, batched over runs with every run on its own path
 (projected_lbfgs); a fresh plan starts from several plans at once (multistart).
@@ -37,18 +37,8 @@ from scipy.special import expit
 
 from foxhunt.linalg import cholesky2, eig2_max, inv2, posterior_covariance, sym2, trace, wrap_angle
 from foxhunt.planning import criteria
-from foxhunt.planning.motion import Fleet
+from foxhunt.planning.motion import plan_rollout, plan_rollout_vjp
 from foxhunt.planning.planners import _plan_penalty, register_planner
-
-
-def rollout(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, fleet: Fleet) -> tuple[np.ndarray, np.ndarray]:
-    """Headings psi (M, L, N) [rad] and positions s (M, L, N, 2) [m] of the plan x (M, L, N) from
-    s0 (M, N, 2), psi0 (M, N)."""
-    half = np.minimum(fleet.max_turn, np.pi)
-    psi = psi0[:, None, :] + np.cumsum(x * half, axis=1)
-    step = fleet.step_length[:, None]
-    s = s0[:, None] + np.cumsum(step * np.stack([np.cos(psi), np.sin(psi)], axis=-1), axis=1)
-    return psi, s
 
 
 def _information(h: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -97,7 +87,7 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
     (weight, radius [m]) of step_costs' localization term.
     """
     fleet, model = ctx.fleet, ctx.model
-    psi, s = rollout(x, s0, psi0, fleet)
+    psi, cos, sin, s = plan_rollout(x, s0, psi0, fleet)
     lin = model.linearize(points[:, :, None, :], s[:, None])  # H (M, Q, L, m, 2)
     crit = criteria.get_criterion(ctx.criterion)
     nq, steps = points.shape[1], x.shape[1]
@@ -137,13 +127,7 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
     f = logj @ weights
     ds = np.sum(criteria.position_gradient(model, lin, w), axis=1) if nq > 1 else criteria.position_gradient(model, lin, w)[:, 0]
     pen, ds_pen, dpsi = _plan_penalty(s, psi, center, ctx)
-    f = f + pen
-    ds = ds + ds_pen
-    step = fleet.step_length
-    tail = np.flip(np.cumsum(np.flip(ds, axis=1), axis=1), axis=1)  # sum_{l>=j} dF/ds_l
-    dpsi = dpsi + step * (tail[..., 1] * np.cos(psi) - tail[..., 0] * np.sin(psi))
-    ddelta = np.flip(np.cumsum(np.flip(dpsi, axis=1), axis=1), axis=1)
-    return f, ddelta * np.minimum(fleet.max_turn, np.pi)
+    return f + pen, plan_rollout_vjp(ds + ds_pen, dpsi, cos, sin, fleet)
 
 
 # --------------------------------------------------------------------------- the optimizers

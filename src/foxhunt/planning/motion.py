@@ -109,6 +109,27 @@ def _advance_cs(s: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray, step_length
     return out
 
 
+def plan_rollout(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, fleet: Fleet):
+    """A plan of heading changes Delta_l = x_l min(omega_max T, pi), x (M, L, N) in [-1, 1], flown from
+    s0 (M, N, 2) [m], psi0 (M, N) [rad]: psi_l = psi_0 + sum_{j<=l} Delta_j,
+    s_l = s_0 + sum_{j<=l} v T [cos psi_j, sin psi_j]. -> psi (M, L, N), cos psi, sin psi, s (M, L, N, 2)."""
+    half = np.minimum(fleet.max_turn, np.pi)  # (N,)
+    psi = psi0[:, None, :] + np.cumsum(x * half, axis=1)
+    cos, sin = np.cos(psi), np.sin(psi)
+    s = s0[:, None] + np.cumsum(fleet.step_length[:, None] * np.stack([cos, sin], axis=-1), axis=1)
+    return psi, cos, sin, s
+
+
+def plan_rollout_vjp(ds: np.ndarray, dpsi: np.ndarray, cos: np.ndarray, sin: np.ndarray, fleet: Fleet) -> np.ndarray:
+    """dF/dx of plan_rollout's plan from dF/ds_l (M, L, N, 2) and the direct dF/dpsi_l (M, L, N):
+    dF/dpsi_j += sum_{l>=j} v T <dF/ds_l, [-sin psi_j, cos psi_j]>, dF/dDelta_j = sum_{l>=j} dF/dpsi_l,
+    dF/dx = dF/dDelta min(omega_max T, pi). -> (M, L, N)."""
+    tail = np.flip(np.cumsum(np.flip(ds, axis=1), axis=1), axis=1)  # sum_{l>=j} dF/ds_l
+    dpsi = dpsi + fleet.step_length * (tail[..., 1] * cos - tail[..., 0] * sin)
+    ddelta = np.flip(np.cumsum(np.flip(dpsi, axis=1), axis=1), axis=1)
+    return ddelta * np.minimum(fleet.max_turn, np.pi)
+
+
 def clamp_heading(desired: np.ndarray, current: np.ndarray, max_turn: np.ndarray) -> np.ndarray:
     """The heading on the arc |psi - current| <= max_turn closest to `desired` (wrapped) [rad]."""
     delta = np.clip(wrap_angle(desired - current), -max_turn, max_turn)

@@ -262,11 +262,7 @@ def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tupl
     Returns F (M,) and dF/dx (M, H, N).
     """
     fleet, model = ctx.fleet, ctx.model
-    half = np.minimum(fleet.max_turn, np.pi)  # (N,)
-    step = fleet.step_length  # (N,)
-    psi = state.headings[:, None, :] + np.cumsum(x * half, axis=1)  # (M, H, N)
-    cos, sin = np.cos(psi), np.sin(psi)
-    s = state.positions[:, None] + np.cumsum(step[:, None] * np.stack([cos, sin], axis=-1), axis=1)  # (M, H, N, 2)
+    psi, cos, sin, s = motion.plan_rollout(x, state.positions, state.headings, fleet)  # (M, H, N), (M, H, N, 2)
     lin = model.linearize(state.estimate[:, None, :], s)
     h = lin.jac  # (M, H, m, 2)
     r = np.broadcast_to(lin.noise, h.shape[:-2] + lin.noise.shape[-2:])  # R at every planned step
@@ -286,12 +282,7 @@ def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tupl
             gbar = p_inv @ w[:, ell] @ p_inv
     ds = criteria.position_gradient(model, lin, w)  # all planned steps at once
     pen, ds_pen, dpsi = _plan_penalty(s, psi, state.estimate, ctx)
-    f = f + pen
-    ds = ds + ds_pen
-    tail = np.flip(np.cumsum(np.flip(ds, axis=1), axis=1), axis=1)  # sum_{l>=j} dF/ds_l
-    dpsi = dpsi + step * (tail[..., 1] * cos - tail[..., 0] * sin)
-    ddelta = np.flip(np.cumsum(np.flip(dpsi, axis=1), axis=1), axis=1)
-    return f, ddelta * half
+    return f + pen, motion.plan_rollout_vjp(ds + ds_pen, dpsi, cos, sin, fleet)
 
 
 def _plan_penalty(s: np.ndarray, psi: np.ndarray, est: np.ndarray, ctx: PlanContext):
