@@ -51,7 +51,6 @@ DEMO_CONFIGS = [("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("strai
 # cost milliseconds per run-step where the one-step planners cost microseconds).
 DEMO_MISSION_CONFIGS = [("mission", "D"), ("clairvoyant", "D")]
 DEMO_MISSION_RUNS = 10
-TOLD_THE_TRUTH = ("clairvoyant",)  # planners that read the true emitter position: simulation only
 SAVE_RUNS_DEFAULT = "runs.parquet"  # --save-runs without FILE: in the output folder
 
 
@@ -728,10 +727,11 @@ def _lines(numbers: list[int], most: int = 10) -> str:
 
 def cmd_plan(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, estimator=args.estimator)
-    if sc.planner.method in TOLD_THE_TRUTH:
-        raise ScenarioError(f"plan: planner {sc.planner.method!r} is told the true emitter position and exists only "
-                            "in simulation (a limit, not a recommendation); choose another planner")  # fmt: skip
-    engine = realtime.PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin())
+    try:
+        engine = realtime.PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion,
+                                     sc.geodetic_origin())  # fmt: skip
+    except ValueError as exc:  # a planner told the truth (the scenario is validated already)
+        raise ScenarioError(f"plan: {exc}") from None
     realtime.serve(engine, sys.stdin, sys.stdout)
     return 0
 

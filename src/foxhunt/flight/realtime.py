@@ -334,8 +334,9 @@ class PlanEngine:
                  run_index: int = 0):  # fmt: skip
         self.problem, self.origin = problem, origin
         self.plan = planners.get_planner(planner)
-        if planner == "clairvoyant":  # reads PlanContext.truth, which a real flight does not have
-            raise ValueError("planner 'clairvoyant' is told the true emitter position: it exists only in simulation")
+        if self.plan.told_truth:  # it reads PlanContext.truth, which a real flight does not have
+            raise ValueError(f"planner {planner!r} is told the true emitter position: it exists only in simulation "
+                             "(a limit, not a recommendation); choose another planner")  # fmt: skip
         criteria.get_criterion(criterion)
         self.criterion = criterion
         # The scenario's estimator (and gate), as in simulate; a particle filter draws from

@@ -350,7 +350,7 @@ def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight
     return desired
 
 
-@register_planner("clairvoyant", uses_criterion=True)
+@register_planner("clairvoyant", uses_criterion=True, told_truth=True)
 def clairvoyant(state, ctx) -> np.ndarray:
     """The limit, not a recommendation: told the true emitter position, plans every UAV's
     heading sequence over the whole mission for the criterion of the covariance at its end

@@ -71,14 +71,15 @@ class Planner:
     name: str
     fn: PlannerFn
     uses_criterion: bool
+    told_truth: bool = False  # reads PlanContext.truth: simulation only, never a real flight
 
 
 PLANNERS: dict[str, Planner] = {}
 
 
-def register_planner(name: str, uses_criterion: bool = False) -> Callable[[PlannerFn], PlannerFn]:
+def register_planner(name: str, uses_criterion: bool = False, told_truth: bool = False) -> Callable[[PlannerFn], PlannerFn]:
     def deco(fn: PlannerFn) -> PlannerFn:
-        PLANNERS[name] = Planner(name, fn, uses_criterion)
+        PLANNERS[name] = Planner(name, fn, uses_criterion, told_truth)
         return fn
 
     return deco
