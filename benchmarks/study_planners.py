@@ -9,7 +9,7 @@ planner): every planner x criterion (D, A, E) on the built-in scenarios default,
 three_uav, and criterion D on four scenarios defined below that the planners were not tuned
 on; final RMSE, final bound, RMSE / bound, efficiency (clairvoyant's final bound / the
 planner's), the first time the RMSE is below 50 m, infeasible run-steps, planning cost; the
-issue's targets for `mission`; `mission` with `localize_weight` 0.02 (the trade-off); where
+issue's targets for `mission`; `mission` without its localization deadline (what the deadline costs); where
 mission's remaining gap to clairvoyant comes from (mission told the truth, the local optima
 of the whole-mission plan, more iterations per step, the steering around the estimate); the
 one-run planning time per step; search's grid (short form).
@@ -47,8 +47,7 @@ BUILTIN = ("default", "tight", "three_uav")
 CRITERIA = ("D", "A", "E")
 PLANNERS = ("gradient", "search", "horizon", "toward", "orbit", "straight", "mission", "clairvoyant")
 FIGURE_PLANNERS = ("clairvoyant", "mission", "gradient", "toward")
-LOCALIZE = 0.02  # the extra row: mission with [planner] localize_weight = LOCALIZE
-LOC_LABEL = f"mission, localize_weight {LOCALIZE:g}"
+LOC_LABEL = "mission, localize_penalty 0 (no deadline)"  # the extra row: mission without its deadline
 LOC_SCENARIOS = ("default", "tight")  # criterion D
 TARGET_BOUND, TARGET_RATIO, TARGET_T50, TARGET_MS = 1.5, 1.15, 1.1, 100.0  # the issue's deliverable 3
 
@@ -432,7 +431,7 @@ def measure(args) -> dict:
                 rows[name, crit, p] = r = run_config(problem, p, crit, runs, keep_paths=p == "clairvoyant")
                 log(f"{name} {p}-{crit}: {r['wall']:.1f} s, bound {r['final_bound']:.3g}, t50 {r['t50']}")
         if name in LOC_SCENARIOS:
-            rows[name, "D", LOC_LABEL] = r = run_config(with_options(problem, localize_weight=LOCALIZE), "mission", "D", runs)
+            rows[name, "D", LOC_LABEL] = r = run_config(with_options(problem, localize_penalty=0.0), "mission", "D", runs)
             log(f"{name} {LOC_LABEL}: {r['wall']:.1f} s")
     data["rows"], data["info"] = rows, info
     gap = {}
@@ -614,7 +613,12 @@ def report(data: dict) -> str:
       f"plans x ({mission_mod.COARSE_ITERATIONS} iterations on {mission_mod.COARSE_BLOCK}-step blocks, then "
       f"{mission_mod.MISSION_COLD_ITERATIONS} on the full plan) at the first step; it plans and steers its steps "
       f"{mission_mod.PLAN_CLEARANCE_STEPS:g} step inside the standoff and the separations (which a step can hold and "
-      f"its successor break). Optional `localize_weight` (default {opts.localize_weight:g}) and `deadline`.")
+      f"its successor break). By default the plan also has the expected error below `localize_radius` "
+      f"({opts.localize_radius:g} m) by the step the paper's planner would (predicted by flying gradient from the "
+      f"mission's start with the current posterior's hypotheses, re-estimated until it passes; a quadratic penalty "
+      f"of weight `localize_penalty` = {opts.localize_penalty:g} on the log, refinements only, not the multistart); "
+      "`localize_deadline` fixes that time, `localize_penalty` 0 drops it. Optional `localize_weight` (default "
+      f"{opts.localize_weight:g}) and `deadline`.")
     w(f"- `clairvoyant`: **the limit, not a recommendation** — it is told the true emitter position, which no "
       f"flight has. It optimizes the whole mission's headings for the end criterion at the truth (multistart from "
       f"{len(mission_mod.cold_starts(2, 2))} plans through {len(mission_mod.CLAIRVOYANT_STAGES)} sequences of path "
@@ -690,8 +694,8 @@ def report(data: dict) -> str:
     # ---- per scenario
     w("## Results on the built-in scenarios\n")
     w("Every planner x criterion; mission and clairvoyant in bold; criterion-free planners are run once and "
-      f"compared with each criterion's clairvoyant; the labelled extra row is mission with `localize_weight` "
-      f"{LOCALIZE:g} (criterion D). The figures are criterion D: run 0 of clairvoyant, mission, gradient and "
+      "compared with each criterion's clairvoyant; the labelled extra row is mission without its localization "
+      "deadline (`localize_penalty` 0, criterion D). The figures are criterion D: run 0 of clairvoyant, mission, gradient and "
       "toward, and RMSE and bound over time with RMSE / bound.\n")
     for name in BUILTIN:
         w(f"### `{name}` ({info[name]['n_uav']} UAVs, {info[name]['steps']} steps, {info[name]['runs']} runs)\n")
@@ -710,11 +714,10 @@ def report(data: dict) -> str:
     w("![run 0 of clairvoyant and mission on each unseen scenario](planners_unseen_trajectories.png)\n")
 
     # ---- localize
-    w("## The trade-off of `localize_weight`\n")
-    w(f"`localize_weight` = {LOCALIZE:g} adds a cost for every step before sqrt(trace P) < `localize_radius` "
-      f"({opts.localize_radius:g} m), criterion D:\n")
-    w("| scenario | mission bound [m] | with localize_weight | mission t50 [s] | with localize_weight | gradient t50 [s] | "
-      "efficiency, without / with |")
+    w("## What the localization deadline costs\n")
+    w("mission by default, and with `localize_penalty` 0 (no deadline: the end criterion alone), criterion D:\n")
+    w("| scenario | mission bound [m] | without the deadline | mission t50 [s] | without the deadline | gradient t50 [s] | "
+      "efficiency, with / without |")
     w("|:---|---:|---:|---:|---:|---:|---:|")
     for name in LOC_SCENARIOS:
         m, lo, g = rows[name, "D", "mission"], rows[name, "D", LOC_LABEL], rows[name, "D", "gradient"]
@@ -825,28 +828,25 @@ def targets_prose(data, fails) -> str:
             "end criterion rather than being a flaw of mission's: the limit itself localizes late, clairvoyant's t50 "
             f"being x{_span([t for n, c in cells if (t := t50_ratio(rows, n, c, 'clairvoyant')) is not None])} "
             "gradient's, because the path that pays at the end spends the first minute or two getting into position "
-            f"rather than below {THRESHOLD:g} m; `localize_weight` buys early localization back at the end's expense "
-            "(below).")
+            f"rather than below {THRESHOLD:g} m; the localization deadline (on by default) bends the plan toward "
+            "gradient's time (below).")
     return "\n".join(out)
 
 
 def localize_prose(data) -> str:
     rows = data["rows"]
-    parts, checks = [], []
+    parts = []
     for name in LOC_SCENARIOS:
-        m, lo = rows[name, "D", "mission"], rows[name, "D", LOC_LABEL]
-        parts.append(f"`{name}`: t50 {_f(m['t50'], '.0f')} -> {_f(lo['t50'], '.0f')} s, final bound "
-                     f"{_m(m['final_bound'])} -> {_m(lo['final_bound'])} m (x{lo['final_bound'] / m['final_bound']:.2f})")
-        b = 1 / eff(rows, name, "D", LOC_LABEL)
-        t = t50_ratio(rows, name, "D", LOC_LABEL)
-        checks.append(f"`{name}` bound x{b:.2f} the limit ({mark(b <= TARGET_BOUND)}), t50 x{_f(t, '.2f')} gradient's "
-                      f"({mark(t is not None and t <= TARGET_T50)}), infeasible run-steps {lo['infeasible_run_steps']} "
-                      f"against gradient's {rows[name, 'D', 'gradient']['infeasible_run_steps']}")
-    return ("A real trade-off: " + "; ".join(parts) + ". Against the targets: " + "; ".join(checks) + ". The "
-            "localization term pays for every step the covariance is still wide, so the plan spends the first minute "
-            "shrinking it instead of setting up the geometry for the end. With the default 0 mission plans for the end "
-            "only; a study or flight that needs the emitter found early sets it (or `deadline`, for the covariance at a "
-            "given time).")
+        m, lo, g = rows[name, "D", "mission"], rows[name, "D", LOC_LABEL], rows[name, "D", "gradient"]
+        parts.append(f"`{name}`: t50 {_f(lo['t50'], '.0f')} s without it, {_f(m['t50'], '.0f')} s with it "
+                     f"(gradient's {_f(g['t50'], '.0f')} s); final bound {_m(lo['final_bound'])} -> "
+                     f"{_m(m['final_bound'])} m (x{m['final_bound'] / lo['final_bound']:.2f})")
+    return ("The deadline buys gradient's time at a few per cent of the end: " + "; ".join(parts) + ". Without it "
+            "mission plans for the end alone, and the path that pays at the end spends the first minute getting into "
+            "position rather than below the radius. The deadline is a constraint, not a weight: the penalty is zero "
+            "once the predicted error at the deadline is below the radius, so it bends the end's plan only as far as "
+            "it must (a weighted cost for every step not yet localized, `localize_weight`, kept pushing after that, and "
+            "on default-A and -E it moved the first plan to another basin with x2.5-2.9 the end's bound).")
 
 
 def gap_numbers(data) -> dict:

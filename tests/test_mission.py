@@ -59,16 +59,19 @@ def numerical_gradient(fun, x, eps=1e-6):
 
 @pytest.mark.parametrize("name", ["default", "tight", "three_uav"])
 @pytest.mark.parametrize("process_noise", [0.0, 3.0])
-@pytest.mark.parametrize("terms", [(0.0, None), (1.0, None), (1.0, (0.3, 50.0))])
+@pytest.mark.parametrize("terms", [(0.0, None, None), (1.0, None, None), (1.0, (0.3, 50.0), None),
+                                   (0.0, None, (np.array([3, 7]), 10.0, 10.0))])  # fmt: skip
 @pytest.mark.parametrize("criterion", ["D", "A"])
 def test_objective_gradient_matches_finite_differences(name, process_noise, terms, criterion):
     ctx, x, s0, psi0, cov0, points, weights, center = setup(name, criterion=criterion, process_noise=process_noise)
-    path_weight, localize = terms
+    path_weight, localize, at = terms
 
     def value(v):
-        return mission.mission_objective(v, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize)[0]
+        return mission.mission_objective(v, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize, at)[0]
 
-    _, g = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize)
+    f, g = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize, at)
+    if at is not None:  # the deadline's term is active here (else this tests nothing of it)
+        assert np.all(f > mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize)[0])
     num = numerical_gradient(value, x)
     assert np.max(np.abs(g - num)) <= 1e-4 * np.max(np.abs(num)) + 1e-7  # central differences, eps 1e-6
 
@@ -104,6 +107,109 @@ def test_path_and_localization_terms_by_hand():
         tr = trace(p)
         extra += 2.0 / x.shape[1] * np.log(tr) + 0.5 * np.log1p(tr / 30.0**2)
     assert f == pytest.approx(f0 + extra, rel=1e-12)
+
+
+@pytest.mark.parametrize("process_noise", [0.0, 2.5])
+def test_deadline_term_by_hand(process_noise):
+    """mu max(0, log(sum_q w_q trace P_d(p_q) / rho^2))^2 at step d, from an independent covariance
+    recursion; zero where the expected error is below rho."""
+    ctx, x, s0, psi0, cov0, points, weights, center = setup("default", m=1, steps=10, process_noise=process_noise)
+    ctx = dataclasses.replace(ctx, constraints=type(ctx.constraints)())
+    f0 = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx)[0][0]
+    s = motion.plan_rollout(x, s0, psi0, ctx.fleet)[3]
+    d = 4
+    tr = np.zeros(len(weights))
+    for q in range(len(weights)):
+        p = cov0[0]
+        for ell in range(d + 1):
+            lin = ctx.model.linearize(points[0, q], s[:, ell])
+            p = posterior_covariance(p, lin.jac[0], lin.noise)
+            if ell < d:
+                p = p + process_noise * np.eye(2)
+        tr[q] = trace(p)
+    expected = float(weights @ tr)
+    for radius, mu in ((0.5 * np.sqrt(expected), 7.0), (2.0 * np.sqrt(expected), 7.0)):
+        f = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, 0.0, None,
+                                      (np.array([d]), radius, mu))[0][0]  # fmt: skip
+        if radius < np.sqrt(expected):
+            assert f - f0 == pytest.approx(mu * np.log(expected / radius**2) ** 2, rel=1e-9)
+        else:
+            assert f == pytest.approx(f0, rel=1e-12)
+
+
+def test_greedy_localization_step_is_where_gradients_flight_gets_below_the_radius():
+    """The predicted step against the same flight made by simulate's planner and steering (gradient,
+    no noise on the path: the headings depend on the estimate, here held at the truth by a prior
+    there), and the expected trace over hypotheses recomputed along that path independently."""
+    pb = problem("default")
+    w = pb.world
+    ctx = plan_context(pb, "D", w.headings0[None])
+    state = PlanState(1, w.truth[None], pb.estimation.prior_cov[None], w.positions0[None], w.headings0[None])
+    pts, wts = mission.hypotheses(state.estimate, state.cov_prior * 0.05)
+    radius = 80.0
+    k = int(mission.greedy_localization_step(state, ctx, radius, pts, wts)[0])
+    # by hand: gradient's headings and steering, step after step
+    from foxhunt.planning.planners import gradient
+
+    s, psi, cov = state.positions, state.headings, state.cov_prior
+    info = np.broadcast_to(np.linalg.inv(cov)[:, None], (1, 5, 2, 2))
+    for step in range(1, ctx.steps + 1):
+        hd = gradient(PlanState(step, state.estimate, cov, s, psi), ctx)
+        psi, _ = motion.steer(hd, psi, s, state.estimate, ctx.fleet, ctx.constraints)
+        s = motion.advance(s, psi, ctx.fleet.step_length)
+        lin = ctx.model.linearize(state.estimate, s)
+        cov = posterior_covariance(cov, lin.jac, lin.noise)
+        for q in range(5):
+            lq = ctx.model.linearize(pts[:, q], s)
+            info = info.copy()
+            info[:, q] += np.swapaxes(lq.jac, -1, -2) @ np.linalg.solve(lq.noise, lq.jac)
+        if float(np.sum(trace(np.linalg.inv(info)) * wts)) <= radius**2:
+            break
+    assert k == step and 1 < k < ctx.steps
+    # larger radius: no later; a radius no flight reaches: the mission's end
+    assert mission.greedy_localization_step(state, ctx, 4 * radius, pts, wts)[0] <= k
+    assert mission.greedy_localization_step(state, ctx, 1e-3, pts, wts)[0] == ctx.steps
+
+
+def test_localization_deadline_given_off_and_frozen_once_passed():
+    pb = problem("default", localize_deadline=42.0)
+    w = pb.world
+    ctx = plan_context(pb, "D", np.broadcast_to(w.headings0, (3, 2)))
+    est = np.broadcast_to(pb.estimation.prior_mean, (3, 2)).copy()
+    state = PlanState(1, est, np.broadcast_to(pb.estimation.prior_cov, (3, 2, 2)), np.broadcast_to(w.positions0, (3, 2, 2)),
+                      ctx.initial_headings)  # fmt: skip
+    steps, radius, mu = mission.localization_deadline("mission", state, ctx)
+    assert steps.tolist() == [42, 42, 42] and radius == 50.0 and mu == 10.0
+    off = plan_context(problem("default", localize_penalty=0.0), "D", ctx.initial_headings)
+    assert mission.localization_deadline("mission", state, off) is None
+    auto = plan_context(pb.__class__.from_scenario(load_scenario("default")), "D", ctx.initial_headings)
+    first = mission.localization_deadline("mission", state, auto)[0].copy()
+    assert np.all((1 < first) & (first < auto.steps))
+    # a run whose deadline has passed keeps it, whatever the others' estimates do
+    mem = auto.memory[mission.DEADLINE + "mission"]
+    mem["steps"] = np.array([1, first[1], first[2]])
+    later = dataclasses.replace(state, k=2, estimate=est + 2000.0)
+    again = mission.localization_deadline("mission", later, auto)[0]
+    assert again[0] == 1 and again[1] == again[2] and again[1] != first[1]
+
+
+@pytest.mark.slow
+def test_mission_localizes_about_as_early_as_gradient_and_without_the_deadline_it_does_not():
+    """The deadline's point (issue 12's target: RMSE below 50 m within 1.1x gradient's time), on the
+    bound (the RMSE's first crossing is too noisy at 4 runs): seeded, default scenario, criterion D;
+    4 runs gave gradient 54 s, mission 56 s, and 71 s with localize_penalty = 0."""
+    runs = range(4)
+
+    def crossing(pb, planner):
+        tr = simulate(pb, planner, "D", runs).trajectories
+        b = np.sqrt(np.mean(tr.bound**2, axis=0))
+        return int(np.flatnonzero(b < 50.0)[0]), float(b[-1])
+
+    t_grad, _ = crossing(problem("default"), "gradient")
+    t_mis, b_mis = crossing(problem("default"), "mission")
+    t_off, b_off = crossing(problem("default", localize_penalty=0.0), "mission")
+    assert t_mis <= 1.1 * t_grad < t_off
+    assert b_mis <= 1.15 * b_off  # the end pays a little for it
 
 
 def test_hypotheses_reproduce_the_posterior_mean_and_covariance():
@@ -167,7 +273,8 @@ def test_target_step_follows_the_deadline():
 
 def test_planner_keys_are_validated_by_name():
     data = load_scenario("default").to_dict()
-    for key, bad in (("deadline", -1.0), ("path_weight", -0.5), ("localize_weight", "x"), ("localize_radius", 0.0)):
+    for key, bad in (("deadline", -1.0), ("path_weight", -0.5), ("localize_weight", "x"), ("localize_radius", 0.0),
+                     ("localize_deadline", 0.0), ("localize_penalty", -1.0)):  # fmt: skip
         d = json.loads(json.dumps(data))
         d["planner"][key] = bad
         with pytest.raises(ScenarioError, match=f"planner.{key}"):

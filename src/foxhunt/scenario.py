@@ -217,6 +217,8 @@ class PlannerCfg(StrictModel):
     path_weight: Annotated[float, Field(ge=0, le=1000)] = PlannerOptions.path_weight  # mission: weight of the plan's average log criterion
     localize_weight: Annotated[float, Field(ge=0, le=1000)] = PlannerOptions.localize_weight  # mission: cost of a step not yet localized
     localize_radius: Annotated[float, Field(gt=0)] = PlannerOptions.localize_radius  # mission: [m] localized below this sqrt(trace P)
+    localize_deadline: Annotated[float, Field(gt=0)] | None = None  # mission: [s] localized by then (absent: when gradient would be)
+    localize_penalty: Annotated[float, Field(ge=0, le=1e6)] = PlannerOptions.localize_penalty  # mission: the deadline's penalty (0: none)
 
     @field_validator("grid")
     @classmethod
@@ -228,7 +230,8 @@ class PlannerCfg(StrictModel):
     def options(self) -> PlannerOptions:
         return PlannerOptions(grid=self.grid, sweeps=self.sweeps, horizon=self.horizon, iterations=self.iterations,
                               deadline=self.deadline, path_weight=self.path_weight,
-                              localize_weight=self.localize_weight, localize_radius=self.localize_radius)  # fmt: skip
+                              localize_weight=self.localize_weight, localize_radius=self.localize_radius,
+                              localize_deadline=self.localize_deadline, localize_penalty=self.localize_penalty)  # fmt: skip
 
     @field_validator("method")
     @classmethod
@@ -406,11 +409,13 @@ class Scenario(StrictModel):
         return data
 
 
-# Keys (issue 16: measurement errors) that Scenario.to_dict leaves out at these, their default values.
+# Keys added after the first outputs were pinned (issue 16's measurement errors, issue 12's deadline)
+# that Scenario.to_dict leaves out at these, their default values.
 OMITTED_AT_DEFAULT: dict[str, dict[str, Any]] = {
     "measurement": {"reference_range": None, "path_loss_exponent": None},
     "uav": {"position_std": 0.0, "position_bias_std": 0.0, "position_bias_tau": None},
     "estimator": {"model_range_noise": True, "model_position_errors": True},
+    "planner": {"localize_deadline": None, "localize_penalty": PlannerOptions.localize_penalty},  # issue 12
 }
 
 BUILTIN = ("default", "tight", "three_uav")

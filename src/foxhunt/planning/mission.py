@@ -7,12 +7,16 @@ as horizon's; motion.plan_rollout flies them (psi_l = psi_0 + sum_{j<=l} Delta_j
 
 Objective, for emitter hypotheses p_q (M, Q, 2) with weights w_q (Q,) summing to 1:
   F = sum_q w_q sum_l [c_l log J(P_l(p_q)) + a softplus(log(trace P_l(p_q) / rho^2))]
+    + mu max(0, log(sum_q w_q trace P_d(p_q) / rho^2))^2
     + PENALTY_WEIGHT sum_{l,i} (max(0, -m_l^i) / v_i T)^2,
   P_l(p) = (P^-^-1 + sum_{j<=l} H_j(p)^T R^-1 H_j(p))^-1   (H at the hypothesis p),
 with c_l = 1 at the target step plus path_weight / L at every step (the end's criterion and
 the plan's average log criterion; the average also smooths the landscape the optimizer
 sees), the optional localization term (a = localize_weight, rho = localize_radius: a cost
-for every step before the emitter is localized), J the criterion and m the constraint
+for every step before the emitter is localized), the localization deadline (the expected squared
+error at step d below rho^2, a constraint as a quadratic penalty of weight mu = localize_penalty,
+zero where it holds: it bends the plan only as far as the deadline needs; d from
+localization_deadline), J the criterion and m the constraint
 margins of every planned waypoint (planners._plan_penalty, the standoff around `center`).
 With Q = 0 process noise the information adds up, so all L covariances come from one
 cumulative sum; with process noise they are propagated step by step (P_{l+1}^- = P_l^+ + Q).
@@ -38,8 +42,8 @@ from scipy.special import expit
 
 from foxhunt.linalg import cholesky2, eig2_max, inv2, posterior_covariance, sym2, trace, wrap_angle
 from foxhunt.planning import criteria
-from foxhunt.planning.motion import plan_rollout, plan_rollout_vjp, steer
-from foxhunt.planning.planners import PREPARED, _plan_penalty, register_planner
+from foxhunt.planning.motion import plan_rollout, plan_rollout_vjp, steer, steer_and_advance
+from foxhunt.planning.planners import PREPARED, PlanState, _plan_penalty, gradient, register_planner
 
 
 def _information(h: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -76,9 +80,20 @@ def step_costs(p: np.ndarray, c: np.ndarray, crit, localize: tuple[float, float]
     return cost, grad
 
 
+def deadline_costs(p: np.ndarray, weights: np.ndarray, radius: float, mu: float):
+    """The localization deadline's term: mu max(0, log(T / radius^2))^2 with T = sum_q w_q trace P_q
+    the expected squared error over the hypotheses, zero once sqrt(T) <= radius; p (M, Q, 2, 2) [m^2],
+    weights (Q,). -> cost (M,), d cost / dP_q / w_q (M, Q, 2, 2) (the objective weights it by w_q)."""
+    t = np.sum(trace(p) * weights, axis=-1)
+    u = np.maximum(np.log(t / radius**2), 0.0)
+    g = (2.0 * mu * u / t)[:, None, None, None] * np.eye(2)
+    return mu * u * u, np.broadcast_to(g, p.shape)
+
+
 def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.ndarray, points: np.ndarray,
                       weights: np.ndarray, center: np.ndarray, ctx, path_weight: float = 0.0,
-                      localize: tuple[float, float] | None = None):  # fmt: skip
+                      localize: tuple[float, float] | None = None,
+                      localize_at: tuple[np.ndarray, float, float] | None = None):  # fmt: skip
     """F (M,) of the module doc and dF/dx (M, L, N) for the plan x (M, L, N).
 
     s0 (M, N, 2) [m], psi0 (M, N) [rad]: where the plan starts; cov0 (M, 2, 2) [m^2]: P^- of its
@@ -93,7 +108,7 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
     crit = criteria.get_criterion(ctx.criterion)
     nq, steps = points.shape[1], x.shape[1]
     c = step_weights(steps, path_weight)
-    if ctx.process_noise == 0.0 and path_weight == 0.0 and localize is None:  # one covariance counts
+    if ctx.process_noise == 0.0 and path_weight == 0.0 and localize is None and localize_at is None:  # one covariance counts
         p = inv2(inv2(cov0)[:, None] + np.sum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, 2, 2)
         value, dj = crit(p)
         logj = np.log(value)
@@ -101,6 +116,12 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
     elif ctx.process_noise == 0.0:  # the information adds up: every step's covariance at once
         p = inv2(inv2(cov0)[:, None, None] + np.cumsum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, L, 2, 2)
         cost, grad = step_costs(p, c, crit, localize)
+        if localize_at is not None:
+            idx, radius, mu = localize_at
+            runs = np.arange(len(idx))
+            dc, dg = deadline_costs(p[runs, :, idx], weights, radius, mu)  # (M,), (M, Q, 2, 2)
+            cost[runs, :, idx] += dc[:, None]
+            grad[runs, :, idx] += dg
         logj = np.sum(cost, axis=-1)
         src = criteria.sandwich2(p, weights[:, None, None, None] * grad)
         w = np.flip(np.cumsum(np.flip(src, axis=2), axis=2), axis=2)  # Y_l enters every P_j, j >= l
@@ -117,8 +138,13 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
         carry = np.zeros(points.shape[:2] + (2, 2))
         for ell in reversed(range(steps)):
             g = carry
-            if c[ell] or localize is not None:
+            here = None if localize_at is None else localize_at[0] == ell  # (M,) the runs whose deadline is step ell
+            if c[ell] or localize is not None or (here is not None and np.any(here)):
                 cost, grad = step_costs(p_plus[ell], np.full(points.shape[:2], c[ell]), crit, localize)
+                if here is not None and np.any(here):
+                    dc, dg = deadline_costs(p_plus[ell], weights, localize_at[1], localize_at[2])
+                    cost = cost + np.where(here, dc, 0.0)[:, None]
+                    grad = grad + np.where(here[:, None, None, None], dg, 0.0)
                 logj = logj + cost
                 g = g + weights[:, None, None] * grad
             w[:, :, ell] = criteria.sandwich2(p_plus[ell], g)
@@ -313,7 +339,8 @@ def _cold_plan(objective, key: str, steps: int, n: int, stages, iterations: int)
 
 def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight: float = 0.0,
                   localize: tuple[float, float] | None = None, stages: tuple[tuple[float, ...], ...] | None = None,
-                  refine_on_plan: bool = True, cold_iterations: int = 0, *, iterations: int) -> np.ndarray:  # fmt: skip
+                  refine_on_plan: bool = True, cold_iterations: int = 0, *, iterations: int,
+                  localize_at: tuple[np.ndarray, float, float] | None = None) -> np.ndarray:  # fmt: skip
     """Desired headings (M, N) [rad] for step k: the first step of the plan to the target step.
 
     groups: [(rows (R,) int, points (R, Q, 2) [m], weights (Q,))], the emitter hypotheses of
@@ -325,16 +352,25 @@ def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight
     then the rest of an optimal plan is still optimal). Cold (first step, or the memory lost):
     multistart from cold_starts through `stages` of path weights, once per distinct run state
     (in a Monte Carlo study every run starts alike, so once), the best plan kept.
+    localize_at (deadline steps (M,), radius [m], mu): the localization deadline's term, in
+    the refinements only: the multistart (and the refinement of a prepared plan, made the same
+    way) chooses the plan's shape for the end alone, and the deadline then bends it (in a trial
+    with the term in the multistart too and a deadline of 35-52 s, default-D's first plan changed
+    basin: the end's bound 2.6x).
     """
     m, n = state.headings.shape
     steps = target_step(state.k, ctx) - state.k + 1
     stages = stages or ((path_weight,),)
     half = np.minimum(ctx.fleet.max_turn, np.pi)
 
-    def objective(rows, pts, w, pw=path_weight):
+    def objective(rows, pts, w, pw=path_weight, cold=False):
+        at = None
+        if localize_at is not None and not cold:  # the multistart picks the plan's shape for the end alone
+            at = (np.clip(localize_at[0][rows] - state.k, 0, steps - 1), localize_at[1], localize_at[2])
+
         def fun(x):
             return mission_objective(x, state.positions[rows], state.headings[rows], state.cov_prior[rows],
-                                     pts, w, center[rows], ctx, pw, localize)  # fmt: skip
+                                     pts, w, center[rows], ctx, pw, localize, at)  # fmt: skip
         return fun
 
     mem = ctx.memory.get(name)
@@ -357,10 +393,10 @@ def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight
                 arrays = (state.positions[run], state.headings[run], state.cov_prior[run], pts[j], w, center[run])
                 key = _cold_key(name, ctx, (path_weight, localize, cold_iterations), stages, steps, arrays)
                 if key not in _COLD_PLANS and prepared is not None and prepared.shape == x.shape:
-                    x[run] = projected_lbfgs(objective([run], pts[j : j + 1], w), prepared[run : run + 1],
+                    x[run] = projected_lbfgs(objective([run], pts[j : j + 1], w, cold=True), prepared[run : run + 1],
                                              iterations)[0][0]  # fmt: skip
                     continue
-                x[run] = _cold_plan(lambda pw, s, run=run, p=pts[j : j + 1], w=w: objective([run] * s, p.repeat(s, 0), w, pw),
+                x[run] = _cold_plan(lambda pw, s, run=run, p=pts[j : j + 1], w=w: objective([run] * s, p.repeat(s, 0), w, pw, cold=True),
                                     key, steps, n, stages, cold_iterations)  # fmt: skip
     desired = state.headings + x[:, 0] * half
     ctx.memory[name] = {"k": state.k, "x": x, "headings": desired}
@@ -392,7 +428,9 @@ def mission(state, ctx) -> np.ndarray:
     re-planned every step from the last plan. While the posterior is wide against the
     distance to the UAVs (its largest std above HEDGE_FRACTION of the nearest UAV's
     distance) the criterion is the expectation over the unscented points of the posterior
-    (hypotheses), after that at the estimate alone."""
+    (hypotheses), after that at the estimate alone. With the localization deadline (default: the
+    step by which the paper's planner would localize, localization_deadline) the plan also gets
+    the expected error below `localize_radius` by then: the end's plan, bent as far as that needs."""
     points, weights = hypotheses(state.estimate, state.cov_prior)
     spread = np.sqrt(eig2_max(state.cov_prior)[0])
     near = np.min(np.linalg.norm(state.positions - state.estimate[:, None], axis=-1), axis=1)
@@ -408,12 +446,72 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
     steered onto that room. -> desired headings (M, N) [rad]."""
     opts = ctx.options
     localize = (opts.localize_weight, opts.localize_radius) if opts.localize_weight > 0 else None
+    localize_at = localization_deadline(name, state, ctx)
     clearance = PLAN_CLEARANCE_STEPS * float(np.min(ctx.fleet.step_length))
     room = ctx.constraints.inflated(clearance)
     desired = plan_headings(name, state, dataclasses.replace(ctx, constraints=room),  # the same memory dict
                             groups, center, opts.path_weight, localize, cold_iterations=MISSION_COLD_ITERATIONS,
-                            iterations=MISSION_ITERATION_FACTOR * opts.iterations)  # fmt: skip
+                            iterations=MISSION_ITERATION_FACTOR * opts.iterations, localize_at=localize_at)  # fmt: skip
     # The step itself with that room where the turn arc allows it (the steering then keeps it
     # as it is): the plan's constraints are penalties, and a step on the boundary of the standoff
     # is lost when the estimate moves by a metre.
     return steer(desired, state.headings, state.positions, state.estimate, ctx.fleet, room)[0]
+
+
+DEADLINE = "deadline:"  # ctx.memory[DEADLINE + name]: the localization deadline's start state and steps
+
+
+def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, float] | None:
+    """The localization deadline of mission's objective: (steps (M,) int, radius [m], penalty mu),
+    or None with `[planner] localize_penalty` 0.
+
+    The step is `[planner] localize_deadline` [s] where given; else the step after which the paper's
+    planner would have the expected squared error below radius^2 had it flown this mission from
+    its start (greedy_localization_step from the first step's state, with the emitter hypotheses
+    of the current posterior), re-estimated every step until it has passed: the first guess,
+    from the prior, is off by as much as the prior mean is, and it converges as the posterior does.
+    """
+    opts = ctx.options
+    if opts.localize_penalty == 0.0:
+        return None
+    m, radius = len(state.estimate), opts.localize_radius
+    if opts.localize_deadline is not None:
+        return np.full(m, round(opts.localize_deadline / ctx.fleet.dt)), radius, opts.localize_penalty
+    mem = ctx.memory.get(DEADLINE + name)
+    if mem is None or len(mem["steps"]) != m:
+        mem = ctx.memory[DEADLINE + name] = {"start": state, "steps": np.full(m, np.iinfo(np.int64).max)}
+    ahead = state.k <= mem["steps"]  # a passed deadline stays: each run's on its own, whatever its batch
+    if np.any(ahead):
+        start = dataclasses.replace(mem["start"], estimate=state.estimate)
+        steps = greedy_localization_step(start, ctx, radius, *hypotheses(state.estimate, state.cov_prior))
+        mem["steps"] = np.where(ahead, steps, mem["steps"])
+    return mem["steps"], radius, opts.localize_penalty
+
+
+def greedy_localization_step(state, ctx, radius: float, points: np.ndarray | None = None,
+                             weights: np.ndarray | None = None) -> np.ndarray:
+    """The step (M,) int after which the paper's planner is predicted to have the expected squared
+    error sum_q w_q trace P_q <= radius^2 [m^2], flying from `state`: gradient's headings at the
+    estimate (held fixed) and its covariance, steered as every planner's step, and P_q the covariance
+    with H at hypothesis q (points (M, Q, 2) [m], weights (Q,); default the estimate alone);
+    ctx.steps where that is not within the mission."""
+    if points is None:
+        points, weights = state.estimate[:, None], np.ones(1)
+    m = len(state.estimate)
+    s, psi, cov, est = state.positions, state.headings, state.cov_prior, state.estimate
+    info = np.broadcast_to(inv2(cov)[:, None], points.shape[:2] + (2, 2))
+    out = np.full(m, max(ctx.steps, state.k))
+    found = np.sum(trace(inv2(info)) * weights, -1) <= radius**2
+    out[found] = state.k
+    for j in range(max(ctx.steps - state.k + 1, 0)):
+        if found.all():
+            break
+        hd = gradient(PlanState(state.k + j, est, cov, s, psi), ctx)
+        psi, s, _ = steer_and_advance(hd, psi, s, est, ctx.fleet, ctx.constraints)
+        cov = criteria.predicted_posterior(cov, est, s, ctx.model) + ctx.process_noise * np.eye(2)
+        lin = ctx.model.linearize(points, s[:, None])
+        info = info + _information(lin.jac, lin.noise)
+        newly = ~found & (np.sum(trace(inv2(info)) * weights, -1) <= radius**2)
+        out[newly] = state.k + j
+        found |= newly
+    return out

@@ -41,7 +41,9 @@ class PlannerOptions:
     deadline: float | None = None  # mission: the time [s] whose covariance counts (None: the mission's end)
     path_weight: float = 1.0  # mission: weight of the average log criterion over the plan beside the end's
     localize_weight: float = 0.0  # mission: weight of each step before sqrt(trace P) < localize_radius (0: off)
-    localize_radius: float = 50.0  # mission: [m] the localization term's radius
+    localize_radius: float = 50.0  # mission: [m] localized: sqrt(trace P) below this
+    localize_deadline: float | None = None  # mission: [s] localized by then (None: when gradient would be)
+    localize_penalty: float = 10.0  # mission: mu of the deadline's penalty (0: no deadline)
 
 
 @dataclass(frozen=True)

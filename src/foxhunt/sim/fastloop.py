@@ -140,6 +140,8 @@ PROBLEM_FIELDS: dict[str, FieldUse] = {
     "planner_options.path_weight": _irrelevant(_NOT_GRADIENT),
     "planner_options.localize_weight": _irrelevant(_NOT_GRADIENT),
     "planner_options.localize_radius": _irrelevant(_NOT_GRADIENT),
+    "planner_options.localize_deadline": _irrelevant(_NOT_GRADIENT),
+    "planner_options.localize_penalty": _irrelevant(_NOT_GRADIENT),
 }
 
 
