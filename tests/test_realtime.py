@@ -456,8 +456,10 @@ def test_plan_reproduces_run_with_the_mission_planner(tmp_path):
     """`plan` steps the whole-mission planner as `run` does (its plan kept from answer to answer);
     the TOAs' round trip through trajectory.csv moves the estimate's last bits, which the
     optimizer's accept/refuse decisions may amplify (more with its 24 iterations per step than
-    with 8, which kept it within 1 mm and 1e-4 deg): 1 cm and 0.01 deg."""
+    with 8, which kept it within 1 mm and 1e-4 deg; with the localization deadline one step of
+    this flight differs by 0.012 deg, estimates within 5e-10 m, decaying to 1e-5 deg in 4 steps):
+    1 cm and 0.03 deg."""
     text = scenario_text(duration=20.0).replace('method = "gradient"', 'method = "mission"')
     flight = SimulatedFlight(tmp_path, text)
     answers = drive(flight, [json.dumps(m) for m in messages(flight)])
-    check_reproduces(flight, answers, atol_m=1e-2, atol_deg=1e-2, cov_rtol=1e-6)
+    check_reproduces(flight, answers, atol_m=1e-2, atol_deg=3e-2, cov_rtol=1e-6)
