@@ -67,6 +67,7 @@ MIN_RANGE_NOISE = 1e-4  # m: c sigma_toa; below it the rounding of 10 km ranges 
 DEFAULT_REFERENCE_RANGE = 1000.0  # m: [measurement] reference_range where absent
 MAX_PATH_LOSS_EXPONENT = 10.0  # 1: free space is 2, ground propagation about 4
 MAX_POSITION_STD = 1e4  # m: a GNSS error std beyond it is a unit slip
+MAX_CLOCK_OFFSET = 1e-3  # s: a receiver clock offset std beyond it (300 km of range) is a unit slip
 MAX_PRIOR_TO_NOISE = 1e6  # prior std / (c sigma_toa): a larger contraction breaks the filters in double precision
 
 Coord = Annotated[float, Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
@@ -151,6 +152,14 @@ class Measurement(StrictModel):
     # DEFAULT_REFERENCE_RANGE) has no effect without path_loss_exponent (as outlier_delay without outlier_fraction).
     reference_range: PosDistance | None = None  # m, where the TOA noise is sigma_toa
     path_loss_exponent: Annotated[float, Field(ge=0, le=MAX_PATH_LOSS_EXPONENT)] | None = None  # 1
+    # Receiver clock offsets (sim.sensor_errors): every receiver's clock is off by a constant drawn
+    # per run, N(0, clock_offset_std^2), plus a random walk of clock_drift_std [s/sqrt(s)]; absent = 0.
+    clock_offset_std: Annotated[float, Field(ge=0, le=MAX_CLOCK_OFFSET)] = 0.0  # s
+    clock_drift_std: Annotated[float, Field(ge=0, le=MAX_CLOCK_OFFSET)] = 0.0  # s/sqrt(s)
+
+    @property
+    def clock_offsets(self) -> bool:
+        return self.clock_offset_std > 0.0 or self.clock_drift_std > 0.0
 
     @property
     def range_dependent(self) -> bool:
@@ -160,6 +169,15 @@ class Measurement(StrictModel):
     def reference_range_m(self) -> float:
         """reference_range [m], DEFAULT_REFERENCE_RANGE where absent."""
         return DEFAULT_REFERENCE_RANGE if self.reference_range is None else self.reference_range
+
+
+class Reference(StrictModel):
+    """A reference emitter at a known position whose signal every UAV also receives (issue 16: it
+    calibrates the receivers' clock offsets, models.noisy_tdoa.CalibratedTdoaModel)."""
+
+    position: Vec2  # m
+    altitude: Altitude = 0.0  # m, as the emitter's
+    sigma_toa: Annotated[float, Field(ge=SIGMA_TOA_RANGE[0], le=SIGMA_TOA_RANGE[1])] | None = None  # s; absent: [measurement]'s
 
 
 class Uav(StrictModel):
@@ -282,6 +300,8 @@ class _EstimatorCommon(StrictModel):
     # measurement errors of issue 16: false = the filter assumes sigma_toa at every range / exact positions
     model_range_noise: bool = True
     model_position_errors: bool = True
+    # false: the filter takes the raw range differences (biased by the clock offsets) and ignores [reference]
+    model_clock_offsets: bool = True
 
     @field_validator("method")
     @classmethod
@@ -331,6 +351,7 @@ class Scenario(StrictModel):
     estimator: EstimatorCfg = EstimatorCfg()
     origin: Origin | None = None  # WGS-84 origin of the local frame
     mission: MissionCfg = MissionCfg()  # run --qgc-plan's mission files
+    reference: Reference | None = None  # a reference emitter at a known position (clock calibration)
 
     @model_validator(mode="before")
     @classmethod
@@ -369,6 +390,23 @@ class Scenario(StrictModel):
                              f"propagation_speed x sigma_toa = {noise:g} m")  # fmt: skip
         return self
 
+    @model_validator(mode="after")
+    def _clocks_calibrated(self) -> Scenario:
+        ms = self.measurement
+        if ms.clock_offsets and self.estimator.model_clock_offsets and self.reference is None:
+            key = "clock_offset_std" if ms.clock_offset_std > 0.0 else "clock_drift_std"
+            raise ValueError(f"measurement.{key}: the receivers' clock offsets cannot be estimated without a reference "
+                             "emitter (the filters have a 2-D state, no clock states); add a [reference] table "
+                             "(position = [x, y]) or set [estimator] model_clock_offsets = false (a biased filter)")  # fmt: skip
+        placed = any(u.position_std > 0.0 or u.position_bias_std > 0.0 for u in self.uav)
+        if self.reference is not None and placed:
+            raise ValueError("reference: not supported together with [[uav]] position errors (they move the "
+                             "reference's range differences too, correlated with the emitter's: not modelled)")  # fmt: skip
+        if ms.clock_offsets and any(u.position_bias_std > 0.0 for u in self.uav):
+            raise ValueError("measurement.clock_offset_std: not supported together with [[uav]] position_bias_std "
+                             "(the bound has no joint recursion over both)")  # fmt: skip
+        return self
+
     @property
     def steps(self) -> int:
         """K, the number of measurement steps."""
@@ -398,6 +436,9 @@ class Scenario(StrictModel):
         are not at their defaults (OMITTED_AT_DEFAULT), so that every output of a scenario without
         them (summary.json, a sweep cell's key, runs.parquet's metadata) keeps its bytes."""
         data = self.model_dump(mode="json")
+        for table, default in OMITTED_TABLES_AT_DEFAULT.items():
+            if data.get(table, default) == default:
+                data.pop(table, None)
         for table, defaults in OMITTED_AT_DEFAULT.items():
             for t in data[table] if isinstance(data[table], list) else [data[table]]:
                 for key, default in defaults.items():
@@ -408,10 +449,12 @@ class Scenario(StrictModel):
 
 # Keys (issue 16: measurement errors) that Scenario.to_dict leaves out at these, their default values.
 OMITTED_AT_DEFAULT: dict[str, dict[str, Any]] = {
-    "measurement": {"reference_range": None, "path_loss_exponent": None},
+    "measurement": {"reference_range": None, "path_loss_exponent": None, "clock_offset_std": 0.0, "clock_drift_std": 0.0},
     "uav": {"position_std": 0.0, "position_bias_std": 0.0, "position_bias_tau": None},
-    "estimator": {"model_range_noise": True, "model_position_errors": True},
+    "estimator": {"model_range_noise": True, "model_position_errors": True, "model_clock_offsets": True},
 }
+# Tables (issue 16) that Scenario.to_dict leaves out at these, their default values.
+OMITTED_TABLES_AT_DEFAULT: dict[str, Any] = {"reference": None}
 
 BUILTIN = ("default", "tight", "three_uav")
 

@@ -10,6 +10,8 @@ with KEY one of the spawn-key suffixes below, each named once here:
   PARTICLES = (1,)  the particle filter's draws (initial cloud, resampling, kernel moves)
   OUTLIERS  = (2,)  which TOAs arrive late: random((K, N)) < outlier_fraction
   POSITION_ERRORS = (3,)  the UAVs' GNSS errors: standard_normal((2, K + 1, N, 2)) (sim.sensor_errors)
+  CLOCK_OFFSETS = (4,)    the receivers' clock offsets: standard_normal((K + 1, N)) (sim.sensor_errors)
+  REFERENCE_TOA = (5,)    the reference emitter's TOA noise: standard_normal((K, N))
 
 A new random quantity takes a new suffix, so the existing streams, and every result that
 depends on them, stay as they are.
@@ -23,6 +25,8 @@ TOA_NOISE: tuple[int, ...] = ()
 PARTICLES: tuple[int, ...] = (1,)
 OUTLIERS: tuple[int, ...] = (2,)
 POSITION_ERRORS: tuple[int, ...] = (3,)
+CLOCK_OFFSETS: tuple[int, ...] = (4,)
+REFERENCE_TOA: tuple[int, ...] = (5,)
 
 
 def stream(seed: int, run_index: int, key: tuple[int, ...] = TOA_NOISE) -> np.random.Generator:

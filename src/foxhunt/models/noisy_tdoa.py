@@ -25,7 +25,7 @@ Shapes as models.tdoa: p (..., 2) [m], s (..., N, 2) [m]; R (..., N-1, N-1) [m^2
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -188,3 +188,104 @@ def as_noisy(model: TdoaModel, reference_range: float = 1000.0, path_loss_expone
     """A TdoaModel's geometry and sigma_toa with the given noise options."""
     return NoisyTdoaModel(model.altitudes, model.sigma_toa, model.emitter_altitude, model.c, reference_range,
                           path_loss_exponent, position_var)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class CalibratedTdoaModel(NoisyTdoaModel):
+    """Range differences calibrated against a reference emitter at a known position (issue 16, clock
+    offsets): a `MeasurementModel` whose measurement is the differential z_cal, with a 2-D state.
+
+    Receiver i's clock is off by b_i, so each TOA is late by b_i and the range differences get
+    d_j = c (b_1 - b_j). The UAVs also take the TOAs of a reference emitter at p_ref (altitude
+    z_ref), which carry the same offsets: z = h(p; s) + d + v, z_ref = h(p_ref; s) + d + v_ref. So
+    z_cal = z - (z_ref - h(p_ref; s)) = h(p; s) + v - v_ref
+    exactly (d cancels whatever it is, constant or drifting), white over the steps as v and v_ref,
+    with covariance R_cal(p, s) = R(p, s) + R_ref(s): R NoisyTdoaModel's at the emitter's ranges,
+    R_ref = covariance_from_variances(a_ref) with a_ref,i = (c sigma_ref)^2 (r_ref^i / r_ref0)^n at
+    the reference's slant ranges r_ref^i = |(p_ref, z_ref) - (s^i, z^i)| (the same path-loss law,
+    its own TOA error sigma_ref at the reference range r_ref0). R_ref depends on s only:
+    dR_cal/dp = dR/dp, and dF/ds^i gains -(dF/da_ref,i) a_ref,i'(r_ref^i) u_ref^i.
+    `calibrate` makes z_cal; every other method is that of the model of z_cal. UAV position errors
+    are not in R_ref (they move h(p_ref; s) too, correlated with h(p; s)'s: the scenario refuses them
+    together)."""
+
+    reference_position: np.ndarray = field(default_factory=lambda: np.zeros(2))  # p_ref (2,) [m]
+    reference_altitude: float = 0.0  # z_ref [m]
+    reference_sigma_toa: float = 1e-8  # sigma_ref [s] at reference_range
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "reference_position", np.asarray(self.reference_position, dtype=float))
+
+    def reference_variances(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The reference's per-UAV variances a_ref (..., N) [m^2], da_ref/dr (..., N) [m] and unit
+        vectors u_ref (..., N, 2) at the sensor positions s (..., N, 2)."""
+        u, r = unit_vectors(self.reference_position, s, self.altitudes, self.reference_altitude)
+        a, da = uav_variances(r, 0.0, self.reference_sigma_toa, self.c, self.reference_range, self.path_loss_exponent, 0.0)
+        return a, da, u
+
+    def reference_prediction(self, s: np.ndarray) -> np.ndarray:
+        """h(p_ref; s) (..., N-1) [m]: the reference's range differences without errors."""
+        return range_differences(slant_ranges(self.reference_position, s, self.altitudes, self.reference_altitude))
+
+    def calibrate(self, z: np.ndarray, z_ref: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """z_cal = z - (z_ref - h(p_ref; s)) (..., N-1) [m] from the emitter's z and the reference's
+        z_ref (..., N-1) [m], both measured at the reported s (..., N, 2) [m] (class doc)."""
+        return z - (z_ref - self.reference_prediction(s))
+
+    def linearize(self, p: np.ndarray, s: np.ndarray) -> Linearization:
+        """h, H and R_cal (..., N-1, N-1) at (p, s); aux (u, r, da/dr, u_ref, da_ref/dr)."""
+        lin = super().linearize(p, s)
+        a_ref, da_ref, u_ref = self.reference_variances(s)
+        return Linearization(lin.h, lin.jac, lin.noise + covariance_from_variances(a_ref), (*lin.aux, u_ref, da_ref))
+
+    def noise_cov(self, p: np.ndarray | None = None, s: np.ndarray | None = None) -> np.ndarray:
+        """R_cal = R(p, s) + R_ref(s) (..., N-1, N-1) [m^2]."""
+        r = super().noise_cov(p, s)
+        return r + covariance_from_variances(self.reference_variances(np.asarray(s))[0])
+
+    @staticmethod
+    def _emitter_part(lin: Linearization) -> Linearization:
+        return Linearization(lin.h, lin.jac, lin.noise, lin.aux[:3])
+
+    def noise_jacobian(self, lin: Linearization) -> np.ndarray:
+        """dR_cal/dp = dR/dp (..., 2, N-1, N-1) [m]: R_ref does not depend on p."""
+        return super().noise_jacobian(self._emitter_part(lin))
+
+    def position_vjp(self, lin: Linearization, g_jac: np.ndarray, g_noise: np.ndarray | None = None) -> np.ndarray:
+        """dF/ds (..., N, 2): NoisyTdoaModel's, plus through R_ref: -(dF/da_ref,i) a_ref,i'(r_ref^i) u_ref^i."""
+        out = super().position_vjp(self._emitter_part(lin), g_jac, g_noise)
+        if g_noise is None:
+            return out
+        u_ref, da_ref = lin.aux[3:]
+        ga = variance_gradient(np.broadcast_to(g_noise, lin.h.shape[:-1] + g_noise.shape[-2:]))
+        return out - (ga * da_ref)[..., None] * u_ref
+
+    def impossible(self, z: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """NoisyTdoaModel's test of z_cal (..., N-1) with the reference's variances added (its ranges are known at s)."""
+        a, _ = uav_variances(np.full(self.altitudes.shape[-1:], IMPOSSIBLE_RANGE), 0.0, self.sigma_toa, self.c,
+                             self.reference_range, self.path_loss_exponent, self.position_var)  # fmt: skip
+        a = np.maximum(a, (self.c * self.sigma_toa) ** 2 + self.position_var) + self.reference_variances(s)[0]
+        return impossible_range_differences(z, s, self.altitudes, np.sqrt(a[..., :1] + a[..., 1:]))
+
+    def sensors(self, idx: np.ndarray) -> CalibratedTdoaModel:
+        return replace(self, altitudes=self.altitudes[..., idx], position_var=np.asarray(self.position_var)[idx])
+
+    def runs(self, idx: np.ndarray) -> CalibratedTdoaModel:
+        return self if self.altitudes.ndim < 2 else replace(self, altitudes=self.altitudes[idx])
+
+    def at_altitudes(self, altitudes: np.ndarray) -> CalibratedTdoaModel:
+        return replace(self, altitudes=altitudes)
+
+    def with_position_var(self, position_var: np.ndarray | float) -> CalibratedTdoaModel:
+        return replace(self, position_var=position_var)
+
+
+def as_calibrated(model: TdoaModel, reference_position: np.ndarray, reference_altitude: float,
+                  reference_sigma_toa: float) -> CalibratedTdoaModel:  # fmt: skip
+    """model (TdoaModel or NoisyTdoaModel: its noise options kept) calibrated against a reference
+    emitter at reference_position (2,) [m], reference_altitude [m], TOA error reference_sigma_toa [s]."""
+    noisy = model if isinstance(model, NoisyTdoaModel) else as_noisy(model)
+    return CalibratedTdoaModel(noisy.altitudes, noisy.sigma_toa, noisy.emitter_altitude, noisy.c, noisy.reference_range,
+                               noisy.path_loss_exponent, noisy.position_var, np.asarray(reference_position, dtype=float),
+                               reference_altitude, reference_sigma_toa)  # fmt: skip

@@ -123,6 +123,8 @@ PROBLEM_FIELDS: dict[str, FieldUse] = {
     "world.outlier_fraction": _refused(0.0, "the kernel draws no outliers"),
     "world.outlier_delay": _irrelevant("used only with outlier_fraction > 0, which is refused"),
     "world.position_errors": _refused(None, "the kernel's UAVs report their true positions"),
+    "world.clock_errors": _refused(None, "the kernel's receivers' clocks are perfect"),
+    "world.reference": _refused(None, "the kernel has no reference emitter"),
     "estimation.prior_mean": _read("loop.prior_mean"),
     "estimation.prior_cov": _read("loop.prior_cov, loop.prior_info"),
     "estimation.method": _refused("ekf", "the kernel's filter is the plain EKF"),

@@ -9,7 +9,11 @@ One step k = 1..K, batched over M runs:
 With issue 16's keys: the TOA noise grows with the true slant ranges (the model's error_std), J_k
 adds the Gaussian's full Fisher information (metrics.gaussian_information), and the UAVs report
 s_k while they measure at s_k - e_k (their GNSS errors, sim.sensor_errors, which also gives J_k);
-the estimator and the planner use the estimation's model (`Estimation.model_of`).
+the estimator and the planner use the estimation's model (`Estimation.model_of`). With receiver
+clock offsets every TOA is late by its receiver's offset b_k (sim.sensor_errors); with a reference
+emitter the UAVs take its TOAs too (the same offsets, its own noise), and a filter whose model is a
+CalibratedTdoaModel takes z calibrated against it; J_k is then the joint bound over [p, offsets]
+(sensor_errors.ClockBound).
 
 Run m's random numbers come from its own streams (foxhunt.streams), so run m has the
 same numbers alone, in any batch or on any worker, and every planner sees the same noise.
@@ -23,9 +27,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from foxhunt import estimators
+from foxhunt import estimators, streams
 from foxhunt.linalg import inv2
-from foxhunt.models.noisy_tdoa import NoisyTdoaModel, as_noisy, sensor_jacobian
+from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel, as_noisy, sensor_jacobian
 from foxhunt.planning import criteria, motion, planners
 from foxhunt.sim import fastloop, metrics, sensor_errors
 from foxhunt.sim.problem import Problem, outlier_delays, standard_normals
@@ -73,6 +77,10 @@ def simulate(
     r_inv = np.linalg.inv(model.noise_cov(world.truth, world.positions0)) if model.constant_noise else None
     pe = world.position_errors
     offsets = None if pe is None else sensor_errors.draw_offsets(problem.seed, run_indices, kk, world.dt, pe)
+    ce, ref = world.clock_errors, world.reference
+    clocks = None if ce is None else sensor_errors.draw_clock_offsets(problem.seed, run_indices, kk, world.dt, n, ce)
+    ref_normals = None if ref is None else reference_normals(problem, run_indices)
+    calibrated = ref is not None and isinstance(fmodel, CalibratedTdoaModel)
 
     normals = standard_normals(problem, run_indices)  # (M, K, N): the sensors' errors in units of their std
     late = outlier_delays(problem, run_indices) if world.outlier_fraction > 0.0 else None
@@ -84,7 +92,7 @@ def simulate(
     s = np.broadcast_to(world.positions0, (m, n, 2)).copy()
     psi = np.broadcast_to(world.headings0, (m, n)).copy()
     info = np.broadcast_to(inv2(setup.prior_cov), (m, 2, 2)).copy()
-    bound = _Bound(model, pe, setup.prior_cov, world.dt, m)
+    bound = _Bound(model, pe, setup.prior_cov, world.dt, m, ce, n)
     ctx = plan_context(problem, criterion, psi, told_truth=True)
 
     sums = metrics.MetricSums.zeros(kk, runs=m)
@@ -106,14 +114,24 @@ def simulate(
         errors = model.error_std(truth, s_true) * normals[:, k - 1]
         if late is not None:
             errors = errors + late[:, k - 1]
+        if clocks is not None:
+            errors = errors + clocks[:, k - 1]
         z, lin_true = model.measure(truth, s_true, errors)  # and H at the truth, for J
-        upd = gate.update(filt, state, z, s, fmodel, fparams)
+        lin_ref = None
+        z_in = z
+        if ref is not None:  # the reference's TOAs: the same clocks, its own noise
+            p_ref = np.broadcast_to(ref.position, (m, 2))
+            e_ref = ref.model.error_std(p_ref, s_true) * ref_normals[:, k - 1]
+            z_ref, lin_ref = ref.model.measure(p_ref, s_true, e_ref if clocks is None else e_ref + clocks[:, k - 1])
+            if calibrated:
+                z_in = fmodel.calibrate(z, z_ref, s)
+        upd = gate.update(filt, state, z_in, s, fmodel, fparams)
         state = upd.state
         est, cov = filt.moments(state)
         if bound.plain:
             info = metrics.information_step(info, lin_true.jac, np.linalg.inv(lin_true.noise) if r_inv is None else r_inv)
         else:
-            info = bound.step(info, truth, s_true, lin_true)
+            info = bound.step(info, truth, s_true, lin_true, lin_ref)
 
         sums.add(k, est, cov, truth, info)
         sums.infeasible += int(step.infeasible.sum())
@@ -216,23 +234,40 @@ def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
 class _Bound:
     """J_k's step where it is not plain J + H^T R^-1 H (sim.sensor_errors, metrics.gaussian_information):
     R depends on the geometry (NoisyTdoaModel: its spread term too), or the UAVs' positions are
-    uncertain (R + J_s Sigma_w J_s^T at the truth; with a bias, sensor_errors.BiasBound)."""
+    uncertain (R + J_s Sigma_w J_s^T at the truth; with a bias, sensor_errors.BiasBound), or the
+    receivers' clocks are off (sensor_errors.ClockBound, with the reference's measurements if any)."""
 
-    def __init__(self, model, pe: sensor_errors.PositionErrors | None, prior_cov: np.ndarray, dt: float, runs: int):
+    def __init__(self, model, pe: sensor_errors.PositionErrors | None, prior_cov: np.ndarray, dt: float, runs: int,
+                 ce: sensor_errors.ClockErrors | None = None, n: int = 2):  # fmt: skip
         self.model = model
-        self.plain = pe is None and not isinstance(model, NoisyTdoaModel)
-        self.bias, self.exact = None, pe is None
+        self.plain = pe is None and ce is None and not isinstance(model, NoisyTdoaModel)
+        self.bias, self.exact, self.clock = None, pe is None, None
         if pe is not None:
             self.model = (model if isinstance(model, NoisyTdoaModel) else as_noisy(model)).with_position_var(pe.std**2)
             if pe.has_bias:
                 self.bias = sensor_errors.BiasBound(prior_cov, pe, dt, runs)
+        if ce is not None:  # the scenario refuses clock offsets with a GNSS bias
+            self.clock = sensor_errors.ClockBound(prior_cov, ce, dt, model.c, n, runs)
 
-    def step(self, info: np.ndarray, truth: np.ndarray, s_true: np.ndarray, lin_true) -> np.ndarray:
+    def step(self, info: np.ndarray, truth: np.ndarray, s_true: np.ndarray, lin_true, lin_ref=None) -> np.ndarray:
+        """J_k from J_{k-1} = info (M, 2, 2), the truth (M, 2), the true positions s_true (M, N, 2) and the
+        linearizations at the truth of the emitter's and (None: no reference) the reference's measurement."""
         lin = lin_true if self.exact else self.model.linearize(truth, s_true)  # R + J_s Sigma_w J_s^T
+        if self.clock is not None:
+            self.clock.step(lin.jac, lin.noise, None if lin_ref is None else lin_ref.noise)
+            return self.clock.information()
         if self.bias is None:
             return info + metrics.gaussian_information(lin.jac, lin.noise, self.model.noise_jacobian(lin))
         self.bias.step(lin.jac, sensor_jacobian(lin.aux[0]), lin.noise)
         return self.bias.information()
+
+
+def reference_normals(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+    """The standard normal draws of the reference emitter's TOA noise, (M, K, N): run m's stream
+    streams.REFERENCE_TOA, standard_normal((K, N))."""
+    shape = (problem.steps, problem.n_uav)
+    draws = [streams.stream(problem.seed, int(i), streams.REFERENCE_TOA).standard_normal(shape) for i in run_indices]
+    return np.stack(draws) if draws else np.zeros((0, *shape))
 
 
 def _record(tr: Trajectories, k: int, s, psi, est, cov, info) -> None:

@@ -9,19 +9,27 @@ SI units and radians throughout.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from foxhunt import streams
 from foxhunt.estimators import DEFAULT_ESTIMATOR, EstimatorParams, default_params
 from foxhunt.models.base import MeasurementModel
-from foxhunt.models.noisy_tdoa import NoisyTdoaModel
+from foxhunt.models.noisy_tdoa import NoisyTdoaModel, as_calibrated
 from foxhunt.models.tdoa import TdoaModel
 from foxhunt.planning import motion
 from foxhunt.planning.planners import PlannerOptions
 from foxhunt.scenario import Scenario
-from foxhunt.sim.sensor_errors import PositionErrors
+from foxhunt.sim.sensor_errors import ClockErrors, PositionErrors
+
+
+class ReferenceEmitter(NamedTuple):
+    """A reference emitter at a known position whose TOAs every UAV takes too (issue 16)."""
+
+    position: np.ndarray  # p_ref (2,) [m]
+    model: TdoaModel  # what the UAVs measure of it: the world's model at its altitude with its sigma_toa
 
 
 @dataclass(frozen=True)
@@ -39,6 +47,8 @@ class World:
     outlier_fraction: float = 0.0  # probability that a TOA is late
     outlier_delay: float = 0.0  # s, how late
     position_errors: PositionErrors | None = None  # the UAVs' GNSS errors (sim.sensor_errors); None = exact positions
+    clock_errors: ClockErrors | None = None  # the receivers' clock offsets (sim.sensor_errors); None = perfect clocks
+    reference: ReferenceEmitter | None = None  # a reference emitter the UAVs also receive; None = none
 
     @property
     def n_uav(self) -> int:
@@ -110,6 +120,9 @@ class Problem:
             outlier_fraction=sc.measurement.outlier_fraction,
             outlier_delay=sc.measurement.outlier_delay,
             position_errors=position_errors,
+            clock_errors=ClockErrors(sc.measurement.clock_offset_std, sc.measurement.clock_drift_std)
+            if sc.measurement.clock_offsets else None,
+            reference=reference_emitter(sc, truth_model),
         )
         estimation = Estimation(
             prior_mean=np.array(sc.prior.mean, dtype=float),
@@ -158,12 +171,27 @@ def measurement_models(sc: Scenario, altitude: np.ndarray) -> tuple[TdoaModel, M
     ranged = ms.range_dependent and est.model_range_noise
     placed = errors is not None and est.model_position_errors
     if not ranged and not placed:
-        return truth, (None if truth is base else base), errors
-    n = ms.path_loss_exponent if ranged else None
-    told = NoisyTdoaModel(altitude, ms.sigma_toa, sc.emitter.altitude, sc.propagation_speed,
-                          ms.reference_range_m, 0.0 if n is None else n,
-                          errors.total_var() if placed and errors is not None else 0.0)  # fmt: skip
-    return truth, told, errors
+        told = base
+    else:
+        n = ms.path_loss_exponent if ranged else None
+        told = NoisyTdoaModel(altitude, ms.sigma_toa, sc.emitter.altitude, sc.propagation_speed,
+                              ms.reference_range_m, 0.0 if n is None else n,
+                              errors.total_var() if placed and errors is not None else 0.0)  # fmt: skip
+    ref = sc.reference
+    if ref is not None and est.model_clock_offsets:  # the filter takes z calibrated against the reference
+        told = as_calibrated(told, np.array(ref.position, dtype=float), ref.altitude,
+                             ms.sigma_toa if ref.sigma_toa is None else ref.sigma_toa)  # fmt: skip
+    return truth, (None if told is base and truth is base else told), errors
+
+
+def reference_emitter(sc: Scenario, truth: TdoaModel) -> ReferenceEmitter | None:
+    """The scenario's [reference], with the model of what the UAVs measure of it (the truth's, at its
+    altitude and with its sigma_toa), or None."""
+    ref = sc.reference
+    if ref is None:
+        return None
+    sigma = sc.measurement.sigma_toa if ref.sigma_toa is None else ref.sigma_toa
+    return ReferenceEmitter(np.array(ref.position, dtype=float), replace(truth, sigma_toa=sigma, emitter_altitude=ref.altitude))
 
 
 # --------------------------------------------------------------------------- random draws

@@ -1,4 +1,5 @@
-"""UAV position errors in the simulation (issue 16): their draws and the bound with them.
+"""UAV position errors and receiver clock offsets in the simulation (issue 16): their draws and the
+bound with them.
 
 Each UAV i reports the horizontal position s_k^i (what the planner commands and the filter is
 given) while it is at s_k^i - e_k^i, where the TOAs are taken. The GNSS error is
@@ -17,6 +18,19 @@ With a bias the errors are correlated in time and do not average out: the bound 
 covariance recursion of the linear-Gaussian model over the augmented state [p, b^1..b^N]
 (`BiasBound`, a Kalman covariance recursion at the truth: the posterior CRLB of the linearized
 model), whose p block's inverse is J_k; it leaves out the small spread term of a range-dependent R.
+
+Receiver clock offsets. Receiver i's clock is off by b_k^i [s] (each TOA late by it):
+  b_k^i = b_0^i + sigma_d sqrt(T) sum_{l=1..k} xi_l^i,  b_0^i ~ N(0, sigma_b^2),
+a constant offset (std sigma_b, `clock_offset_std`) plus an optional random walk (sigma_d,
+`clock_drift_std` [s/sqrt(s)]). Only differences reach the range differences:
+z_j = h_j + d_j + v_j with d_j = c (b^1 - b^j), so d ~ N(0, c^2 sigma_b^2 (I + 1 1^T)) at the
+start (the TOA noise's structure, models.tdoa.noise_covariance) and its steps have covariance
+c^2 sigma_d^2 T (I + 1 1^T). The bound over the joint state [p, d_2..d_N] (`ClockBound`, a Kalman
+covariance recursion at the truth) takes the emitter's z (rows [H, I]) and, with a reference
+emitter at a known position, the reference's z_ref = h(p_ref; s) + d + v_ref (rows [0, I]) as
+separate information: with constant offsets the reference pins d over all the steps, which the
+per-step differential calibration (models.noisy_tdoa.CalibratedTdoaModel, whose bound is
+sum H^T (R + R_ref)^-1 H) gives away. Without a reference only d's prior limits it.
 """
 
 from __future__ import annotations
@@ -27,6 +41,7 @@ import numpy as np
 
 from foxhunt import streams
 from foxhunt.linalg import inv2, symmetrize
+from foxhunt.models.tdoa import noise_covariance
 
 
 class PositionErrors(NamedTuple):
@@ -92,6 +107,58 @@ class BiasBound:
         ph = p @ np.swapaxes(ha, -1, -2)
         s = ha @ ph + noise
         self.cov = symmetrize(p - ph @ np.linalg.solve(s, np.swapaxes(ph, -1, -2)))
+
+    def information(self) -> np.ndarray:
+        return inv2(self.cov[:, :2, :2])
+
+
+class ClockErrors(NamedTuple):
+    """The receivers' clock errors (module doc), the same law for every receiver."""
+
+    offset_std: float  # sigma_b [s], the constant offset's std
+    drift_std: float  # sigma_d [s/sqrt(s)], the random walk's (0: constant offsets)
+
+
+def draw_clock_offsets(seed: int, run_indices: np.ndarray, steps: int, dt: float, n: int, ce: ClockErrors) -> np.ndarray:
+    """b_k^i (M, K, N) [s] for k = 1..K (module doc), from run m's stream streams.CLOCK_OFFSETS:
+    its standard_normal((K + 1, N)), [0] b_0 / sigma_b and [1:] the random walk's xi_k."""
+    draws = np.stack([streams.stream(seed, int(m), streams.CLOCK_OFFSETS).standard_normal((steps + 1, n))
+                      for m in run_indices]) if len(run_indices) else np.zeros((0, steps + 1, n))  # fmt: skip
+    out = np.broadcast_to(ce.offset_std * draws[:, :1], (len(run_indices), steps, n))
+    if ce.drift_std > 0.0:
+        return out + ce.drift_std * np.sqrt(dt) * np.cumsum(draws[:, 1:], axis=1)
+    return out.copy()
+
+
+class ClockBound:
+    """The covariance recursion over [p, d_2..d_N] (module doc) for M runs: D = 2 + (N - 1).
+
+    init: blockdiag(P_0, c^2 sigma_b^2 (I + 1 1^T)); each step `step(h, noise, ref_noise)` predicts
+    d (P_dd += c^2 sigma_d^2 T (I + 1 1^T)) and updates with z = H dp + d + v (noise R) and, when
+    ref_noise is given, z_ref = d + v_ref (noise R_ref), all at the truth. `information()` is
+    J_k = (P_k)_pp^-1 (M, 2, 2) [1/m^2]."""
+
+    def __init__(self, prior_cov: np.ndarray, ce: ClockErrors, dt: float, c: float, n: int, runs: int):
+        self.m = n - 1
+        self.cov = np.zeros((runs, 2 + self.m, 2 + self.m))
+        self.cov[:, :2, :2] = prior_cov
+        self.cov[:, 2:, 2:] = noise_covariance(n, ce.offset_std, c)
+        self.q = noise_covariance(n, ce.drift_std * np.sqrt(dt), c)
+
+    def step(self, h: np.ndarray, noise: np.ndarray, ref_noise: np.ndarray | None = None) -> None:
+        """h (M, m, 2) = H; noise (M, m, m) or (m, m) = R and ref_noise R_ref [m^2] (None: no reference)."""
+        m, runs = self.m, len(self.cov)
+        p = self.cov.copy()
+        p[:, 2:, 2:] += self.q
+        eye = np.broadcast_to(np.eye(m), (runs, m, m))
+        rows = np.concatenate([h, eye], axis=-1)  # (M, m, D): z's rows [H, I]
+        r = np.broadcast_to(noise, (runs, m, m))
+        if ref_noise is not None:  # z_ref's rows [0, I], its noise independent of z's
+            rows = np.concatenate([rows, np.concatenate([np.zeros((runs, m, 2)), eye], axis=-1)], axis=-2)
+            zero = np.zeros((runs, m, m))
+            r = np.block([[r, zero], [zero, np.broadcast_to(ref_noise, (runs, m, m))]])
+        ph = p @ np.swapaxes(rows, -1, -2)
+        self.cov = symmetrize(p - ph @ np.linalg.solve(rows @ ph + r, np.swapaxes(ph, -1, -2)))
 
     def information(self) -> np.ndarray:
         return inv2(self.cov[:, :2, :2])
