@@ -42,6 +42,7 @@ import numpy as np
 from foxhunt import streams
 from foxhunt.linalg import inv2, symmetrize
 from foxhunt.models.tdoa import noise_covariance
+from foxhunt.sim.metrics import gaussian_information
 
 
 class PositionErrors(NamedTuple):
@@ -162,3 +163,15 @@ class ClockBound:
 
     def information(self) -> np.ndarray:
         return inv2(self.cov[:, :2, :2])
+
+
+def calibrated_information(model, truth: np.ndarray, positions: np.ndarray, prior_cov: np.ndarray) -> np.ndarray:
+    """The differential calibration's bound: J_k = P_0^-1 + sum_{l<=k} J(z_cal,l), the Fisher information
+    of each step's calibrated measurement z_cal ~ N(h(p; s_l), R_cal(p, s_l)) (metrics.gaussian_information,
+    with its spread term), for the model `model` (a CalibratedTdoaModel) at the truth. What a filter of
+    z_cal can reach; ClockBound's J_k is at least this (it uses the same data without differencing).
+    truth (M, 2) [m], positions (M, K, N, 2) [m] (s_1..s_K), prior_cov (2, 2) [m^2] -> (M, K+1, 2, 2) [1/m^2]."""
+    lin = model.linearize(truth[:, None, :], positions)
+    steps = gaussian_information(lin.jac, lin.noise, model.noise_jacobian(lin))  # (M, K, 2, 2)
+    zero = np.zeros(steps.shape[:1] + (1,) + steps.shape[2:])
+    return inv2(prior_cov) + np.concatenate([zero, np.cumsum(steps, axis=1)], axis=1)
