@@ -1,6 +1,7 @@
-"""Measurement-error study (issue 16, deliverable 5 for range-dependent noise and UAV position
-errors): the final RMSE and bound against each error's size, with and without the filter (and the
-planners, which plan with the filter's model) modelling it, and how the paths change.
+"""Measurement-error study (issue 16, deliverable 5 for range-dependent noise, UAV position errors
+and receiver clock offsets): the final RMSE and bound against each error's size, with and without
+the filter (and the planners, which plan with the filter's model) modelling it, and how the paths
+change.
 
 Writes docs/realism.md and its figures (docs/realism_*.png) and prints the tables.
 
@@ -19,9 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from foxhunt import __version__
+from foxhunt.models.noisy_tdoa import as_calibrated
 from foxhunt.outputs import files, plots
 from foxhunt.scenario import Scenario, load_scenario
-from foxhunt.sim import Problem, montecarlo
+from foxhunt.sim import Problem, montecarlo, sensor_errors
 
 REFERENCE_RANGE = 8000.0  # m: about the UAVs' range to the emitter in the first minutes (10 km at the start)
 EXPONENTS = [0.0, 1.0, 2.0, 3.0, 4.0]  # path_loss_exponent n
@@ -30,6 +32,9 @@ BIAS_STDS = [2.0, 5.0, 10.0]  # m, Gauss-Markov bias per axis (white 0)
 BIAS_TAU = 60.0  # s
 LOST = 10.0  # a run whose final error exceeds LOST x the cell's final bound is lost
 PLANNERS = [("gradient", "D"), ("mission", "D")]  # the paper's and the best one of docs/planners.md
+CLOCK_STDS = [0.0, 1.0, 3.0, 10.0, 30.0]  # ns, clock_offset_std
+CLOCK_DRIFTS = [1e-11, 1e-10, 1e-9]  # s/sqrt(s), clock_drift_std (with 10 ns of constant offset)
+REFERENCE = [1000.0, -2000.0]  # m: the reference emitter, a known site behind the UAVs' start
 
 
 def scenario(exponent: float = 0.0, position_std: float = 0.0, bias_std: float = 0.0, modelled: bool = True) -> Scenario:
@@ -43,6 +48,42 @@ def scenario(exponent: float = 0.0, position_std: float = 0.0, bias_std: float =
                  "position_bias_tau": BIAS_TAU if bias_std else None}  # fmt: skip
         over["uav"] = [{**u.model_dump(), **extra} for u in sc.uav]
     return sc.with_overrides(**over)
+
+
+def clock_scenario(std_ns: float, calibrated: bool, drift: float = 0.0, exponent: float = 0.0) -> Scenario:
+    """The default scenario with receiver clock offsets (std_ns [ns], drift [s/sqrt(s)]) and the reference
+    emitter at REFERENCE (sigma_toa the emitter's); calibrated False: the filter takes the raw z."""
+    over: dict = {"measurement": {"clock_offset_std": std_ns * 1e-9, "clock_drift_std": drift},
+                  "estimator": {"model_clock_offsets": calibrated}, "reference": {"position": REFERENCE}}  # fmt: skip
+    if exponent:
+        over["measurement"] |= {"reference_range": REFERENCE_RANGE, "path_loss_exponent": exponent}
+    return load_scenario("default").with_overrides(**over)
+
+
+def differential_bound(res, pr) -> float:
+    """sqrt(mean trace J_K^-1) [m] of the calibrated measurement along each run's path
+    (sensor_errors.calibrated_information), what a filter of z_cal can reach."""
+    tr = res.trajectories
+    truth = np.broadcast_to(pr.world.truth, (len(tr.est), 2))
+    model = as_calibrated(pr.world.model, pr.world.reference.position, pr.world.reference.model.emitter_altitude,
+                          pr.world.reference.model.sigma_toa)  # fmt: skip
+    info = sensor_errors.calibrated_information(model, truth, tr.positions[:, 1:], pr.estimation.prior_cov)[:, -1]
+    return float(np.sqrt(np.mean(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1))))
+
+
+def clock_sweep(values: list[float], make, runs: int, label: str) -> dict:
+    """For every value, calibrated and not: (RMSE, joint bound, differential bound, median error, lost)."""
+    out: dict = {"calibrated": [], "raw": []}
+    for v in values:
+        for key, rows in out.items():
+            sc = make(v, key == "calibrated")
+            rmse, bound, res, pr = final(sc, runs)
+            err = final_errors(res, pr)
+            row = (rmse, bound, differential_bound(res, pr), float(np.median(err)), int(np.sum(~(err <= LOST * bound))))
+            rows.append(row)
+            print(f"{label} = {v:g}, {key}: final RMSE {rmse:.2f} m, joint bound {bound:.2f} m, differential bound "
+                  f"{row[2]:.2f} m, median {row[3]:.2f} m, {row[4]} lost", flush=True)
+    return out
 
 
 def final(sc: Scenario, runs: int, planner: str = "gradient", criterion: str = "D"):
@@ -76,7 +117,8 @@ def sweep(label: str, values: list[float], make, runs: int) -> dict:
 
 
 def mean_distance(tr, truth: np.ndarray) -> float:
-    """Mean horizontal distance [m] of every UAV to the emitter over the mission's steps and runs."""
+    """Mean horizontal distance [m] of every UAV to the point truth (2,) (the emitter, or the reference)
+    over the mission's steps and runs."""
     return float(np.mean(np.linalg.norm(tr.positions[:, 1:] - truth, axis=-1)))
 
 
@@ -92,6 +134,9 @@ def main() -> None:
     ranged = sweep("path_loss_exponent", EXPONENTS, lambda n, m: scenario(exponent=n, modelled=m), args.runs)
     placed = sweep("position_std", POSITION_STDS, lambda s, m: scenario(position_std=s, modelled=m), args.runs)
     biased = sweep("position_bias_std", BIAS_STDS, lambda s, m: scenario(bias_std=s, modelled=m), args.runs)
+    clocked = clock_sweep(CLOCK_STDS, lambda v, cal: clock_scenario(v, cal), args.runs, "clock_offset_std [ns]")
+    drifting = clock_sweep(CLOCK_DRIFTS, lambda v, cal: clock_scenario(10.0, cal, drift=v), args.runs,
+                           "clock_drift_std [s/sqrt(s)]")  # fmt: skip
 
     styles = {"modelled": (0, "-"), "not modelled": (3, "--")}
     for name, values, res, xlabel, title in (
@@ -102,6 +147,15 @@ def main() -> None:
         series = {"modelled": tuple(np.array(res["modelled"]).T[:2]), "not modelled": tuple(np.array(res["ignored"]).T[:2])}
         plots.save_figure(plots.sweep_figure(np.array(values, dtype=float), [f"{v:g}" for v in values], xlabel, series,
                                              styles, f"{title}; gradient/D, {args.runs} runs"), out / f"realism_{name}.png")  # fmt: skip
+    cal, raw = np.array(clocked["calibrated"]).T, np.array(clocked["raw"]).T
+    nan = np.full(len(CLOCK_STDS), np.nan)
+    clock_series = {"calibrated (bound: differential)": (cal[0], cal[2]), "not calibrated": (raw[0], raw[1]),
+                    "joint bound [p, offsets]": (nan, cal[1])}  # fmt: skip
+    clock_styles = {"calibrated (bound: differential)": (0, "-"), "not calibrated": (3, "--"), "joint bound [p, offsets]": (2, ":")}
+    plots.save_figure(plots.sweep_figure(np.array(CLOCK_STDS), [f"{v:g}" for v in CLOCK_STDS], "clock_offset_std [ns]",
+                                         clock_series, clock_styles,
+                                         f"receiver clock offsets, reference at {REFERENCE}; gradient/D, {args.runs} runs"),
+                      out / "realism_clock.png")  # fmt: skip
 
     cases = {"n = 0 (today)": scenario(), "n = 4": scenario(exponent=4.0), "position_std 20 m": scenario(position_std=20.0)}
     paths: dict = {}
@@ -115,12 +169,25 @@ def main() -> None:
                   f"final RMSE {rmse:.2f} m, bound {bound:.2f} m", flush=True)
             if case != "position_std 20 m":
                 panels[f"{planner}/{criterion}, {case}"] = (tr.positions[0], tr.est[0], tr.cov[0])
+    clock_cases = {"no offsets, not calibrated (today)": clock_scenario(0.0, False),
+                   "10 ns, calibrated": clock_scenario(10.0, True),
+                   "no offsets, not calibrated, n = 2": clock_scenario(0.0, False, exponent=2.0),
+                   "10 ns, calibrated, n = 2": clock_scenario(10.0, True, exponent=2.0)}  # fmt: skip
+    clock_paths: dict = {}
+    for planner, criterion in PLANNERS:
+        for case, sc in clock_cases.items():
+            rmse, bound, res, pr = final(sc, args.path_runs, planner, criterion)
+            tr = res.trajectories
+            clock_paths[(planner, case)] = (mean_distance(tr, pr.world.truth), mean_distance(tr, np.array(REFERENCE)),
+                                            rmse, bound)  # fmt: skip
+            print(f"clock paths {planner}/{criterion}, {case}: mean distance {clock_paths[(planner, case)][0]:.0f} m "
+                  f"(to the reference {clock_paths[(planner, case)][1]:.0f} m), final RMSE {rmse:.2f} m", flush=True)
     cons = Problem.from_scenario(scenario()).world.constraints
     plots.save_figure(plots.trajectories_grid_figure(panels, load_scenario("default").emitter.position, cons, cols=2),
                       out / "realism_paths.png")  # fmt: skip
 
     elapsed = time.perf_counter() - t_start
-    write_doc(out / "realism.md", ranged, placed, biased, paths, args, elapsed)
+    write_doc(out / "realism.md", ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths)
     print(f"-> {out / 'realism.md'} ({elapsed:.0f} s)")
 
 
@@ -133,14 +200,25 @@ def _table(values, res, key: str, unit: str, runs: int) -> list[str]:
     return lines
 
 
-def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed) -> None:
+def _clock_table(values, res, key: str, unit: str, runs: int) -> list[str]:
+    lines = [(f"| {key} {unit} | calibrated: RMSE [m] | differential bound [m] | joint bound [m] | median error [m] | "
+              "lost | not calibrated: RMSE [m] | median error [m] | lost |"),
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for v, (rc, bc, dc, mc, lc), (rr, _, _, mr, lr) in zip(values, res["calibrated"], res["raw"]):
+        lines.append(f"| {v:g} | {rc:.2f} | {dc:.2f} | {bc:.2f} | {mc:.2f} | {lc}/{runs} | {rr:.2f} | {mr:.2f} | {lr}/{runs} |")
+    return lines
+
+
+def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths) -> None:
     r4m, r4i = ranged["modelled"][-1], ranged["ignored"][-1]
     p20m, p20i = placed["modelled"][-1], placed["ignored"][-1]
     b10m, b10i = biased["modelled"][-1], biased["ignored"][-1]
     w10 = placed["modelled"][POSITION_STDS.index(10.0)]
     d = {k: v[0] for k, v in paths.items()}
+    c10c, c10r = clocked["calibrated"][CLOCK_STDS.index(10.0)], clocked["raw"][CLOCK_STDS.index(10.0)]
+    c30c, c30r = clocked["calibrated"][-1], clocked["raw"][-1]
     lines = [
-        "# Measurement errors: what range-dependent noise and UAV position errors cost",
+        "# Measurement errors: what range-dependent noise, UAV position errors and receiver clock offsets cost",
         "",
         (f"Written by `python benchmarks/study_realism.py --runs {args.runs} --path-runs {args.path_runs}` (foxhunt "
         f"{__version__}; {elapsed / 60:.1f} min on {platform.machine()}, a 2-core machine shared with other work). "
@@ -169,6 +247,12 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed) -> None:
         (f"- Paths: with n = 4 the UAVs fly at a mean distance of {d[('gradient', 'n = 4')]:.0f} m from the emitter "
         f"under gradient/D ({d[('gradient', 'n = 0 (today)')]:.0f} m at n = 0) and {d[('mission', 'n = 4')]:.0f} m "
         f"under mission/D ({d[('mission', 'n = 0 (today)')]:.0f} m at n = 0)."),
+        (f"- Receiver clock offsets of 10 ns (3 m of range each), calibrated against a reference emitter at "
+        f"{REFERENCE}: final RMSE {c10c[0]:.2f} m (differential bound {c10c[2]:.2f} m, joint bound {c10c[1]:.2f} m); "
+        f"not calibrated {c10r[0]:.2f} m ({c10r[4]}/{args.runs} lost); no offsets, no calibration "
+        f"{clocked['raw'][0][0]:.2f} m. At 30 ns: {c30c[0]:.2f} m calibrated, {c30r[0]:.2f} m not. The calibration "
+        "costs the reference's noise at every step (R + R_ref): the joint bound, which learns the offsets over all "
+        f"the steps, is {100 * (1 - c10c[1] / c10c[2]):.0f} % below the differential one at 10 ns."),
         "",
         "## 1. Range-dependent noise",
         "",
@@ -210,12 +294,45 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed) -> None:
         "",
         "![run 0's paths, n = 0 and n = 4](realism_paths.png)",
         "",
+        "## 5. Receiver clock offsets",
+        "",
+        ("Every receiver's clock is off by a constant drawn per run, N(0, clock_offset_std^2), so range difference j "
+        "is off by c (b_1 - b_j). A reference emitter at a known position "
+        f"({REFERENCE} m, on the ground, sigma_toa the emitter's) is heard at every step. *Calibrated* "
+        "(`[estimator] model_clock_offsets = true`): the filter takes z - (z_ref - h(p_ref; s)), whose error is "
+        "v - v_ref whatever the offsets, with covariance R + R_ref; *differential bound* = the bound of that "
+        "measurement along each run's path; *joint bound* = the bound over [p, offsets] with the reference's "
+        "measurements as separate information (the column `bound` of metrics.csv), the lower limit. *Not "
+        "calibrated* (`model_clock_offsets = false`): the filter takes the raw z (biased by the offsets) with R; "
+        "the reference is still there, so the joint bound is the same data's."),
+        "",
+        *_clock_table(CLOCK_STDS, clocked, "clock_offset_std", "[ns]", args.runs),
+        "",
+        "![final RMSE and bound against clock_offset_std](realism_clock.png)",
+        "",
+        ("With a random walk on top (clock_offset_std 10 ns, clock_drift_std as below; over the 300 s "
+        "the walk's std is clock_drift_std x sqrt(300 s)): the calibration cancels it as it does the constant part, "
+        "while the joint bound loses what it learnt of the offsets as they wander."),
+        "",
+        *_clock_table(CLOCK_DRIFTS, drifting, "clock_drift_std", "[s/sqrt(s)]", args.runs),
+        "",
+        (f"How the paths change (runs 0..{args.path_runs - 1}): with constant TOA noise R_ref does not depend on "
+        "where the UAVs are, so the calibration scales R and the planner's criterion only; with range-dependent "
+        f"noise (n = 2, sigma_toa at {REFERENCE_RANGE:g} m) R_ref grows with the distance to the reference, and the "
+        "planner (dR/ds through R_ref) weighs the distance to both emitters."),
+        "",
+        "| planner | case | mean distance to the emitter [m] | to the reference [m] | final RMSE [m] | final bound [m] |",
+        "|:---|:---|---:|---:|---:|---:|",
+        *[f"| {p}/D | {c} | {v[0]:.0f} | {v[1]:.0f} | {v[2]:.2f} | {v[3]:.2f} |" for (p, c), v in clock_paths.items()],
+        "",
         "## What this study does not cover",
         "",
-        ("Receiver clock offsets and an unknown emitter height (issue 16, deliverables 2 and 4) are not "
-        "implemented yet. The GNSS error is horizontal only (the altitudes stay exact). The filter models a bias "
-        "as white noise of the same total variance; estimating the biases as states would recover part of the "
-        "gap to the bound."),
+        ("An unknown emitter height (issue 16, deliverable 4) is not implemented yet. The GNSS error is "
+        "horizontal only (the altitudes stay exact). The filter models a bias as white noise of the same total "
+        "variance; estimating the biases as states would recover part of the gap to the bound. Clock offsets "
+        "without a reference emitter cannot be calibrated by the 2-D filters (no clock states; the scenario "
+        "refuses it unless model_clock_offsets = false), and a reference together with UAV position errors is "
+        "not modelled."),
         "",
     ]
     files.atomic_write(path, lambda f: f.write("\n".join(lines)))
