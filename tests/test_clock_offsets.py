@@ -8,6 +8,8 @@ the joint bound, and the closed loop's consistency with and without the calibrat
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -314,3 +316,41 @@ def test_gsf_with_the_calibration_is_consistent_and_without_it_is_not():
     tab_raw = raw.sums.table(pr.dt)
     assert tab_raw["anees"][-1] > 10.0
     assert tab_raw["rmse"][-1] > 3.0 * tab_raw["bound"][-1]
+
+
+# ------------------------------------------------------------------ foxhunt plan's engine
+
+
+def test_plan_engine_calibrates_with_the_reference_toas():
+    """`foxhunt plan` (PlanEngine) with a calibrating scenario: TOAs built by hand along a simulated
+    run's positions; offsets added to both emitters' TOAs leave the answers as they were (to
+    rounding), and an observation without reference_toa is refused naming the field."""
+    from foxhunt.flight.realtime import Observation, PlanEngine, handle_line
+
+    sc = with_clocks(1e-8).with_overrides(duration=20.0)
+    pr = Problem.from_scenario(sc)
+    tr = simulate(pr, "gradient", "D", np.arange(1)).trajectories
+    alt, rng = pr.world.fleet.altitude, np.random.default_rng(4)
+    b = np.array([2e-8, -4e-8])  # 6 m and 12 m of range
+
+    def answers(offsets):
+        eng, out = PlanEngine(pr, "gradient", "D", None), []
+        for k in range(1, pr.steps + 1):
+            s = tr.positions[0, k]
+            r = slant_ranges(pr.world.truth, s, alt, pr.world.emitter_altitude)
+            r_ref = slant_ranges(pr.world.reference.position, s, alt, pr.world.reference.model.emitter_altitude)
+            n, n_ref = 1e-8 * rng.normal(size=2), 1e-8 * rng.normal(size=2)
+            obs = Observation(s, tr.headings[0, k], alt, toa=r / C + n + offsets, reference_toa=r_ref / C + n_ref + offsets)
+            out.append(eng.step(obs).estimate)
+        return np.array(out)
+
+    rng = np.random.default_rng(4)
+    a = answers(0.0)
+    rng = np.random.default_rng(4)
+    np.testing.assert_allclose(answers(b), a, atol=1e-6)
+    assert np.all(np.isfinite(a)) and np.linalg.norm(a[-1] - pr.world.truth) < 500.0
+    eng = PlanEngine(pr, "gradient", "D", None)
+    line = '{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 90}, {"id": 2, "x": 2000, "y": 0, "heading": 90}], "toa": [1e-5, 2e-5]}'
+    assert json.loads(handle_line(eng, line, 1))["error"].startswith("line 1: reference_toa: needed with toa")
+    ok = json.loads(handle_line(eng, line[:-1] + ', "reference_toa": [3e-5, 1e-5]}', 2))
+    assert "error" not in ok and ok["measured"]

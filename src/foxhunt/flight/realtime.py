@@ -29,9 +29,12 @@ Input message (one JSON object per line):
              "z": 1000.0},                     optional local altitude [m] (default: the scenario's)
             {"id": 2, "lat": 47.0, "lon": 8.0, or WGS-84 (needs the scenario's [origin]);
              "alt": 1400.0, "heading": 90.0}], "alt" optional [m, ellipsoid]
-   "toa": [3.3e-5, 3.1e-5]}                    optional: TOA of UAV i at index i-1 [s], any
+   "toa": [3.3e-5, 3.1e-5],                    optional: TOA of UAV i at index i-1 [s], any
                                                common epoch; null for a UAV that heard
                                                nothing; absent or null: no measurement
+   "reference_toa": [2.1e-5, 2.6e-5]}          the reference emitter's TOAs, as toa (needed
+                                               with toa when the scenario calibrates the
+                                               clocks against its [reference]; else ignored)
 Output message:
   {"k": 3, "t": 12.0, "measured": true,
    "estimate": {"x", "y", "lat", "lon"}, "covariance": [[xx, xy], [xy, yy]],
@@ -75,7 +78,7 @@ from foxhunt.estimators import fit
 from foxhunt.estimators.fit import Fit
 from foxhunt.flight import gpstime
 from foxhunt.models import tdoa
-from foxhunt.models.noisy_tdoa import NoisyTdoaModel
+from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel
 from foxhunt.planning import criteria, planners
 from foxhunt.sim import Problem, plan_context, plan_step
 from foxhunt.sim.summary import ellipse95, fit_summary
@@ -135,6 +138,9 @@ class Observation:
     # local up]; None: at `positions` and `altitudes`. The planner starts from `positions`.
     measured_positions: np.ndarray | None = None
     measured_altitudes: np.ndarray | None = None
+    # The reference emitter's TOAs (N,) [s] (any common epoch, NaN for none) of the same step, for a
+    # scenario that calibrates the receivers' clocks against its [reference]; None: not reported.
+    reference_toa: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         pos, psi, alt = _frozen(self.positions), _frozen(self.headings), _frozen(self.altitudes)
@@ -160,6 +166,14 @@ class Observation:
             if np.sum(np.isfinite(toa)) < 2:
                 raise ValueError("toa: need TOAs from at least two UAVs")
             _check_toa(toa, "toa", ValueError)
+        ref_toa = None
+        if self.reference_toa is not None:
+            ref_toa = _frozen(self.reference_toa)
+            if ref_toa.shape != (n,):
+                raise ValueError(f"reference_toa: must have shape ({n},) like positions, got {ref_toa.shape}")
+            if np.any(np.isinf(ref_toa)):
+                raise ValueError("reference_toa: must be finite or NaN (a UAV that heard nothing)")
+            _check_toa(ref_toa, "reference_toa", ValueError)
         if self.t is not None and not math.isfinite(self.t):
             raise ValueError(f"t: must be finite or None, got {self.t!r}")
         t = None if self.t is None else float(self.t)
@@ -171,7 +185,7 @@ class Observation:
             if not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_COORDINATE):
                 raise ValueError(f"{name}: must be finite and within {_sci(MAX_COORDINATE)} m of the origin")
         for name, value in (("positions", pos), ("headings", psi), ("altitudes", alt), ("toa", toa), ("t", t),
-                            ("measured_positions", mpos), ("measured_altitudes", malt)):
+                            ("measured_positions", mpos), ("measured_altitudes", malt), ("reference_toa", ref_toa)):
             object.__setattr__(self, name, value)
 
     @property
@@ -245,12 +259,12 @@ def parse_message(msg: Any, n_uav: int, default_altitudes: np.ndarray, origin: g
     """
     if not isinstance(msg, dict):
         raise MessageError("message: must be a JSON object")
-    unknown = sorted(set(msg) - {"t", "uavs", "toa"})
+    unknown = sorted(set(msg) - {"t", "uavs", "toa", "reference_toa"})
     if unknown:
-        raise MessageError(f"{_key(unknown[0])}: unknown field (expected t, uavs, toa)")
+        raise MessageError(f"{_key(unknown[0])}: unknown field (expected t, uavs, toa, reference_toa)")
     t = _num(msg["t"], "t") if msg.get("t") is not None else None
     s, psi, alt = _uavs(msg, n_uav, default_altitudes, origin)
-    return Observation(s, psi, alt, _toa(msg, n_uav), t)
+    return Observation(s, psi, alt, _toa(msg, n_uav), t, reference_toa=_toa(msg, n_uav, "reference_toa"))
 
 
 def _key(k: str) -> str:
@@ -314,17 +328,17 @@ def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Orig
     return s, psi, alt
 
 
-def _toa(msg: dict, n: int) -> np.ndarray | None:
-    """msg["toa"] as (N,) [s], NaN for null; None when absent or null."""
-    toa = msg.get("toa")
+def _toa(msg: dict, n: int, key: str = "toa") -> np.ndarray | None:
+    """msg[key] ("toa" or "reference_toa") as (N,) [s], NaN for null; None when absent or null."""
+    toa = msg.get(key)
     if toa is None:
         return None
     if not isinstance(toa, list) or len(toa) != n:
-        raise MessageError(f"toa: must be a list of {n} TOAs [s] (null for a UAV without one)")
-    out = np.array([np.nan if v is None else _num(v, f"toa[{i}]", MAX_TOA, "s") for i, v in enumerate(toa)])
+        raise MessageError(f"{key}: must be a list of {n} TOAs [s] (null for a UAV without one)")
+    out = np.array([np.nan if v is None else _num(v, f"{key}[{i}]", MAX_TOA, "s") for i, v in enumerate(toa)])
     if np.sum(np.isfinite(out)) < 2:
-        raise MessageError("toa: need TOAs from at least two UAVs")
-    _check_toa(out, "toa", MessageError)
+        raise MessageError(f"{key}: need TOAs from at least two UAVs")
+    _check_toa(out, key, MessageError)
     return _exactly_relative(toa, out)
 
 
@@ -462,15 +476,27 @@ class PlanEngine:
         model = self.problem.world.model
         flags: list[str] = []
         taken = None  # (z, s, altitudes) of a measurement the estimator took in
+        told = self.problem.estimation.model_of(self.problem.world)
+        calibrated = isinstance(told, CalibratedTdoaModel)
         if obs.toa is not None:
-            have = np.flatnonzero(np.isfinite(obs.toa))  # the lowest id present is the reference
+            heard_toa = np.isfinite(obs.toa)
+            if calibrated:  # z - (z_ref - h(p_ref; s)) over the UAVs that heard both emitters
+                if obs.reference_toa is None:
+                    raise MessageError("reference_toa: needed with toa: the scenario calibrates the receivers' clocks "
+                                       "against its [reference] emitter")  # fmt: skip
+                heard_toa &= np.isfinite(obs.reference_toa)
+                if heard_toa.sum() < 2:
+                    raise MessageError("reference_toa: need TOAs of both emitters from at least two UAVs")
+            have = np.flatnonzero(heard_toa)  # the lowest id present is the reference
             mpos, malt = obs.measured_positions, obs.measured_altitudes
             assert mpos is not None and malt is not None  # __post_init__ fills them in
             z = tdoa.toa_differences(obs.toa[have], model.c)[None]
             heard = tdoa.TdoaModel(malt[have], model.sigma_toa, model.emitter_altitude, model.c)  # as reported
-            told = self.problem.estimation.model_of(self.problem.world)
             if isinstance(told, NoisyTdoaModel):  # the scenario's noise model (issue 16), at the reported heights
                 heard = told.sensors(have).at_altitudes(malt[have])
+            if calibrated:
+                assert obs.reference_toa is not None and isinstance(heard, CalibratedTdoaModel)
+                z = heard.calibrate(z, tdoa.toa_differences(obs.reference_toa[have], model.c)[None], mpos[None, have])
             upd = gate.update(self.filt, state, z, mpos[None, have], heard, self.params)
             state = upd.state
             flags = [w for w, on in (("rejected", upd.rejected[0]), ("restarted", upd.restarted[0]),
