@@ -217,6 +217,8 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
     d = {k: v[0] for k, v in paths.items()}
     c10c, c10r = clocked["calibrated"][CLOCK_STDS.index(10.0)], clocked["raw"][CLOCK_STDS.index(10.0)]
     c30c, c30r = clocked["calibrated"][-1], clocked["raw"][-1]
+    below = max([v for v, c, r in zip(CLOCK_STDS, clocked["calibrated"], clocked["raw"]) if r[0] < c[0]], default=0.0)
+    cd, k0, k2 = clock_paths, "no offsets, not calibrated, n = 2", "10 ns, calibrated, n = 2"
     lines = [
         "# Measurement errors: what range-dependent noise, UAV position errors and receiver clock offsets cost",
         "",
@@ -252,7 +254,14 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         f"not calibrated {c10r[0]:.2f} m ({c10r[4]}/{args.runs} lost); no offsets, no calibration "
         f"{clocked['raw'][0][0]:.2f} m. At 30 ns: {c30c[0]:.2f} m calibrated, {c30r[0]:.2f} m not. The calibration "
         "costs the reference's noise at every step (R + R_ref): the joint bound, which learns the offsets over all "
-        f"the steps, is {100 * (1 - c10c[1] / c10c[2]):.0f} % below the differential one at 10 ns."),
+        f"the steps, is {100 * (1 - c10c[1] / c10c[2]):.0f} % below the differential one at 10 ns. Without offsets "
+        f"the calibration costs x{clocked['calibrated'][0][0] / clocked['raw'][0][0]:.2f} in RMSE; the raw z is "
+        f"better up to {below:g} ns of offsets here."),
+        (f"- Paths with the calibration and n = 2: gradient/D flies at {cd[('gradient', k2)][1]:.0f} m from the reference "
+        f"({cd[('gradient', k0)][1]:.0f} m without offsets and calibration) and {cd[('gradient', k2)][0]:.0f} m from the "
+        f"emitter ({cd[('gradient', k0)][0]:.0f} m); mission/D at {cd[('mission', k2)][1]:.0f} m from the reference "
+        f"({cd[('mission', k0)][1]:.0f} m) and {cd[('mission', k2)][0]:.0f} m from the emitter "
+        f"({cd[('mission', k0)][0]:.0f} m): the planners trade distance to the emitter for distance to the reference."),
         "",
         "## 1. Range-dependent noise",
         "",
