@@ -354,3 +354,16 @@ def test_plan_engine_calibrates_with_the_reference_toas():
     assert json.loads(handle_line(eng, line, 1))["error"].startswith("line 1: reference_toa: needed with toa")
     ok = json.loads(handle_line(eng, line[:-1] + ', "reference_toa": [3e-5, 1e-5]}', 2))
     assert "error" not in ok and ok["measured"]
+
+
+def test_a_sweep_can_set_the_absent_reference_table():
+    """`foxhunt sweep`'s override of reference.position on a scenario without [reference] (its dump has None)."""
+    from foxhunt.apps.sweep import apply_override, axis_label
+    from foxhunt.scenario import validate_scenario
+
+    sc = load_scenario("default")
+    data = apply_override(sc.model_dump(), "reference.position", [1000.0, -2000.0])
+    data = apply_override(data, "measurement.clock_offset_std", 1e-8)
+    got = validate_scenario(data)
+    assert got.reference is not None and got.reference.position == [1000.0, -2000.0]
+    assert axis_label("measurement.clock_offset_std") == "measurement.clock_offset_std [s]"

@@ -173,8 +173,8 @@ def apply_override(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]
             targets = [(node, name)]
         for container, slot in targets:
             if rest:
-                if isinstance(container, dict) and slot not in container:
-                    container[slot] = {}  # validation then names the unknown key
+                if isinstance(container, dict) and container.get(slot) is None:
+                    container[slot] = {}  # validation then names the unknown key; an absent optional table (None) starts empty
                 put(container[slot], rest, here)
             else:
                 container[slot] = value
@@ -519,6 +519,8 @@ KEY_UNITS = {
     "emitter.position": "m", "emitter.altitude": "m", "emitter.latlon": "deg",
     "prior.mean": "m", "prior.latlon": "deg", "prior.std": "m", "prior.covariance": "m^2",
     "measurement.sigma_toa": "s", "measurement.outlier_delay": "s", "measurement.reference_range": "m",
+    "measurement.clock_offset_std": "s", "measurement.clock_drift_std": "s/sqrt(s)",
+    "reference.position": "m", "reference.altitude": "m", "reference.sigma_toa": "s",
     "uav.position": "m", "uav.altitude": "m", "uav.latlon": "deg", "uav.heading": "deg", "uav.speed": "m/s",
     "uav.max_turn_rate": "deg/s", "uav.position_std": "m", "uav.position_bias_std": "m", "uav.position_bias_tau": "s",
     "constraints.standoff": "m", "constraints.min_separation": "m", "constraints.max_separation": "m",
