@@ -367,3 +367,23 @@ def test_a_sweep_can_set_the_absent_reference_table():
     got = validate_scenario(data)
     assert got.reference is not None and got.reference.position == [1000.0, -2000.0]
     assert axis_label("measurement.clock_offset_std") == "measurement.clock_offset_std [s]"
+
+
+def test_fly_refuses_a_calibrating_scenario(tmp_path):
+    """`foxhunt fly`'s --toa source carries no reference TOAs: a calibrating scenario is a usage error
+    (one line, exit 2, --out left alone), not a flight whose every step fails."""
+    import contextlib
+    import io
+
+    from _mavsim import scenario_text
+    from foxhunt.apps import cli
+
+    geo = tmp_path / "geo.toml"
+    geo.write_text(scenario_text() + '\n[reference]\nposition = [1000.0, -2000.0]\n')
+    out, err = tmp_path / "out", io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        code = cli.main(["fly", str(geo), "--mavlink", "udpin:127.0.0.1:1", "udpin:127.0.0.1:2", "--toa", "-",
+                         "--out", str(out)])  # fmt: skip
+    msg = err.getvalue().strip()
+    assert code == 2 and len(msg.splitlines()) == 1 and "[reference]" in msg and "model_clock_offsets = false" in msg
+    assert not out.exists()

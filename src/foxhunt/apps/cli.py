@@ -404,6 +404,9 @@ def cmd_fly(args) -> int:
     for name in ("log.csv", "decisions.jsonl"):
         if (out / name).exists():
             raise ScenarioError(f"fly: {out / name} exists: fly never writes over a flight's record (choose another --out)")
+    if sc.reference is not None and sc.estimator.model_clock_offsets:  # every step would fail without them
+        raise ScenarioError("fly: the scenario calibrates the clocks against its [reference] emitter, whose TOAs the "
+                            "--toa source does not carry; remove [reference] or set [estimator] model_clock_offsets = false")  # fmt: skip
     files.optional_import("pymavlink.mavutil", "mavlink", "foxhunt fly")
     problem = Problem.from_scenario(sc)
     try:
