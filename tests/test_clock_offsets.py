@@ -387,3 +387,33 @@ def test_fly_refuses_a_calibrating_scenario(tmp_path):
     msg = err.getvalue().strip()
     assert code == 2 and len(msg.splitlines()) == 1 and "[reference]" in msg and "model_clock_offsets = false" in msg
     assert not out.exists()
+
+
+@pytest.mark.parametrize("exponent", [None, 2.0])
+def test_plans_fit_check_takes_the_filters_r(exponent):
+    """plan's fit check with R as the filter has it: a calibrated z carries the reference's noise too,
+    and with a path loss each UAV's own; TOAs drawn by hand from that model along a run's positions
+    (300 steps, dof 298: chi2 / dof has std 0.08) give chi2 / dof within [0.75, 1.25] (R without the
+    reference's part: about 2; with sigma_toa at every range on the n = 2 scenario: far off)."""
+    from foxhunt.flight.realtime import Observation, PlanEngine
+
+    over = {} if exponent is None else {"measurement": {"clock_offset_std": 1e-8, "path_loss_exponent": exponent,
+                                                         "reference_range": 5000.0}}  # fmt: skip
+    sc = with_clocks(1e-8, **over)
+    pr = Problem.from_scenario(sc)
+    tr = simulate(pr, "gradient", "D", np.arange(1)).trajectories
+    alt, rng = pr.world.fleet.altitude, np.random.default_rng(11)
+    model, ref = pr.world.model, pr.world.reference.model
+    eng = PlanEngine(pr, "gradient", "D", None)
+    offsets = np.array([3e-8, -1e-8])
+    for k in range(1, pr.steps + 1):
+        s = tr.positions[0, k]
+        r = slant_ranges(pr.world.truth, s, alt, pr.world.emitter_altitude)
+        r_ref = slant_ranges(pr.world.reference.position, s, alt, ref.emitter_altitude)
+        sig = model.error_std(pr.world.truth, s) if isinstance(model, NoisyTdoaModel) else model.sigma_toa
+        sig_ref = ref.error_std(pr.world.reference.position, s) if isinstance(ref, NoisyTdoaModel) else ref.sigma_toa
+        obs = Observation(s, tr.headings[0, k], alt, toa=r / C + sig * rng.normal(size=2) + offsets,
+                          reference_toa=r_ref / C + sig_ref * rng.normal(size=2) + offsets)  # fmt: skip
+        cmd = eng.step(obs)
+    assert cmd.fit.dof == pr.steps - 2
+    assert 0.75 <= float(cmd.fit.chi2) / cmd.fit.dof <= 1.25

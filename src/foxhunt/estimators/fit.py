@@ -123,18 +123,22 @@ class TdoaHistory:
     """TDOA measurements taken one at a time, kept as one `Batch` per number of UAVs that heard
     them (flight data: a UAV may miss an emission), with each measurement's own UAV altitudes.
 
-    add(z (n-1,) [m], s (n, 2) [m], altitudes (n,) [m]) keeps one (the first of its UAVs the
-    reference); batches() gives the Batches (stacked, L measurements each, TdoaModel with
-    altitudes (L, n)). Rows are appended into arrays of doubling capacity, so a step costs
-    O(1) amortized, and batches(pending=...) includes one more measurement without keeping it.
+    add(z (n-1,) [m], s (n, 2) [m], altitudes (n,) [m][, position_var (n,) [m^2]]) keeps one (the
+    first of its UAVs the reference); batches() gives the Batches (stacked, L measurements each,
+    TdoaModel with altitudes (L, n); with `model`, a NoisyTdoaModel such as the filter's (issue 16:
+    range-dependent noise, position errors, a reference emitter's calibration), that model at the
+    altitudes (L, n) and each measurement's UAVs' position_var (L, n), so that R is the filter's).
+    Rows are appended into arrays of doubling capacity, so a step costs O(1) amortized, and
+    batches(pending=...) includes one more measurement without keeping it.
     """
 
-    def __init__(self, sigma_toa: float, emitter_altitude: float = 0.0, c: float | None = None):
+    def __init__(self, sigma_toa: float, emitter_altitude: float = 0.0, c: float | None = None, model=None):
         self.sigma_toa, self.emitter_altitude = float(sigma_toa), float(emitter_altitude)
         self.c = SPEED_OF_LIGHT if c is None else float(c)
-        self._rows: dict[int, list] = {}  # n -> [z (cap, n-1), s (cap, n, 2), alt (cap, n), count]
+        self.model = model
+        self._rows: dict[int, list] = {}  # n -> [z (cap, n-1), s (cap, n, 2), alt (cap, n), var (cap, n), count]
 
-    def _put(self, z, s, alt) -> int:
+    def _put(self, z, s, alt, position_var=None) -> int:
         """Write a measurement into the next free slot of its group (not counted); -> n."""
         z, s, alt = np.asarray(z, dtype=float), np.asarray(s, dtype=float), np.asarray(alt, dtype=float)
         n = alt.shape[-1]
@@ -142,29 +146,33 @@ class TdoaHistory:
             raise ValueError(f"TdoaHistory: z {z.shape}, s {s.shape} do not fit {n} altitudes")
         group = self._rows.get(n)
         if group is None:
-            group = self._rows[n] = [np.empty((8, n - 1)), np.empty((8, n, 2)), np.empty((8, n)), 0]
-        count = group[3]
+            group = self._rows[n] = [np.empty((8, n - 1)), np.empty((8, n, 2)), np.empty((8, n)), np.empty((8, n)), 0]
+        count = group[4]
         if count == len(group[0]):
-            for j in range(3):
+            for j in range(4):
                 grown = np.empty((2 * count,) + group[j].shape[1:])
                 grown[:count] = group[j]
                 group[j] = grown
         group[0][count], group[1][count], group[2][count] = z, s, alt
+        group[3][count] = 0.0 if position_var is None else position_var
         return n
 
-    def add(self, z, s, altitudes) -> None:
-        """Keep a measurement: z (n-1,) [m], s (n, 2) [m], altitudes (n,) [m]."""
-        n = self._put(z, s, altitudes)
-        self._rows[n][3] += 1
+    def add(self, z, s, altitudes, position_var=None) -> None:
+        """Keep a measurement: z (n-1,) [m], s (n, 2) [m], altitudes (n,) [m], the UAVs' position_var (n,) [m^2]."""
+        n = self._put(z, s, altitudes, position_var)
+        self._rows[n][4] += 1
 
     def batches(self, pending: tuple | None = None) -> list[Batch]:
-        """The kept measurements as Batches (one per UAV count), and `pending` (z, s, altitudes)
+        """The kept measurements as Batches (one per UAV count), and `pending` (add's arguments)
         among them if given (written into a free slot, not kept)."""
         extra = None if pending is None else self._put(*pending)
         out = []
-        for n, (z, s, alt, count) in sorted(self._rows.items()):
+        for n, (z, s, alt, var, count) in sorted(self._rows.items()):
             count += n == extra
             if count:
-                out.append(Batch(z[:count], s[:count], TdoaModel(alt[:count], self.sigma_toa, self.emitter_altitude,
-                                                                 self.c)))  # fmt: skip
+                if self.model is None:
+                    model = TdoaModel(alt[:count], self.sigma_toa, self.emitter_altitude, self.c)
+                else:
+                    model = self.model.at_altitudes(alt[:count]).with_position_var(var[:count])
+                out.append(Batch(z[:count], s[:count], model))
         return out

@@ -407,8 +407,9 @@ class PlanEngine:
         self.gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, 1)
         self.k = 0  # observations answered
         # The measurements the estimator took in so far, for the fit check of every answer.
+        told = problem.estimation.model_of(problem.world)  # R as the filter has it (issue 16's noise models)
         self.history = fit.TdoaHistory(problem.world.model.sigma_toa, problem.world.model.emitter_altitude,
-                                       problem.world.model.c)  # fmt: skip
+                                       problem.world.model.c, told if isinstance(told, NoisyTdoaModel) else None)  # fmt: skip
         self.ctx: planners.PlanContext | None = None  # fixed by the first observation's headings
         self.prepared = self._prepare()
 
@@ -472,10 +473,10 @@ class PlanEngine:
 
     def _update(self, obs: Observation, state: Any, gate: Any) -> tuple[Any, list[str], tuple | None]:
         """The estimator's update of `state` with obs's TOAs (gate updated in place); ->
-        (state, flags, (z, s, altitudes) of the measurement taken in, or None)."""
+        (state, flags, (z, s, altitudes, position_var or None) of the measurement taken in, or None)."""
         model = self.problem.world.model
         flags: list[str] = []
-        taken = None  # (z, s, altitudes) of a measurement the estimator took in
+        taken = None  # (z, s, altitudes, position_var) of a measurement the estimator took in
         told = self.problem.estimation.model_of(self.problem.world)
         calibrated = isinstance(told, CalibratedTdoaModel)
         if obs.toa is not None:
@@ -503,7 +504,8 @@ class PlanEngine:
                                      ("degenerate", upd.degenerate[0]), ("impossible", upd.impossible[0]))
                      if on]  # fmt: skip
             if not (upd.rejected[0] or upd.degenerate[0] or upd.impossible[0]):
-                taken = (z[0], mpos[have], malt[have])
+                var = np.broadcast_to(heard.position_var, have.shape) if isinstance(heard, NoisyTdoaModel) else None
+                taken = (z[0], mpos[have], malt[have], var)
         return state, flags, taken
 
     def absorb(self, obs: Observation) -> list[str]:

@@ -101,8 +101,8 @@ class NoisyTdoaModel(TdoaModel):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        q = np.asarray(self.position_var, dtype=float)
-        object.__setattr__(self, "position_var", np.broadcast_to(q, self.altitudes.shape[-1:]).copy())
+        q = np.asarray(self.position_var, dtype=float)  # (N,), or per measurement (L, N) as the altitudes (fit.TdoaHistory)
+        object.__setattr__(self, "position_var", np.broadcast_to(q, self.altitudes.shape[-1:] if q.ndim < 2 else q.shape).copy())
 
     @property
     def constant_noise(self) -> bool:
@@ -152,7 +152,7 @@ class NoisyTdoaModel(TdoaModel):
 
     def sensors(self, idx: np.ndarray) -> NoisyTdoaModel:
         return NoisyTdoaModel(self.altitudes[..., idx], self.sigma_toa, self.emitter_altitude, self.c,
-                              self.reference_range, self.path_loss_exponent, np.asarray(self.position_var)[idx])  # fmt: skip
+                              self.reference_range, self.path_loss_exponent, np.asarray(self.position_var)[..., idx])  # fmt: skip
 
     def runs(self, idx: np.ndarray) -> NoisyTdoaModel:
         if self.altitudes.ndim < 2:
@@ -269,7 +269,7 @@ class CalibratedTdoaModel(NoisyTdoaModel):
         return impossible_range_differences(z, s, self.altitudes, np.sqrt(a[..., :1] + a[..., 1:]))
 
     def sensors(self, idx: np.ndarray) -> CalibratedTdoaModel:
-        return replace(self, altitudes=self.altitudes[..., idx], position_var=np.asarray(self.position_var)[idx])
+        return replace(self, altitudes=self.altitudes[..., idx], position_var=np.asarray(self.position_var)[..., idx])
 
     def runs(self, idx: np.ndarray) -> CalibratedTdoaModel:
         return self if self.altitudes.ndim < 2 else replace(self, altitudes=self.altitudes[idx])
