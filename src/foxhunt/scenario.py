@@ -68,6 +68,7 @@ DEFAULT_REFERENCE_RANGE = 1000.0  # m: [measurement] reference_range where absen
 MAX_PATH_LOSS_EXPONENT = 10.0  # 1: free space is 2, ground propagation about 4
 MAX_POSITION_STD = 1e4  # m: a GNSS error std beyond it is a unit slip
 MAX_CLOCK_OFFSET = 1e-3  # s: a receiver clock offset std beyond it (300 km of range) is a unit slip
+DEFAULT_HEIGHT_NODES = 25  # [estimator] height_nodes where absent (estimators.height.DEFAULT_NODES)
 MAX_PRIOR_TO_NOISE = 1e6  # prior std / (c sigma_toa): a larger contraction breaks the filters in double precision
 
 Coord = Annotated[float, Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
@@ -118,6 +119,10 @@ class Prior(StrictModel):
     latlon: LatLon | None = None  # deg, instead of mean (needs [origin])
     std: Annotated[float, Field(ge=MIN_STD, le=MAX_DISTANCE)] | None = None  # m, covariance std^2 I
     covariance: Mat2 | None = None  # m^2
+    # The emitter's height (issue 16, estimators.height): its prior mean (absent: [emitter] altitude, the
+    # height known) and std (absent or 0: known, the filter's height is `altitude`; > 0: a bank over it)
+    altitude: Altitude | None = None  # m
+    altitude_std: Annotated[float, Field(ge=0, le=MAX_ALTITUDE)] = 0.0  # m
 
     @model_validator(mode="after")
     def _one_of(self) -> "Prior":
@@ -305,6 +310,8 @@ class _EstimatorCommon(StrictModel):
     model_position_errors: bool = True
     # false: the filter takes the raw range differences (biased by the clock offsets) and ignores [reference]
     model_clock_offsets: bool = True
+    # the number of height nodes of the bank (estimators.height) where [prior] altitude_std > 0
+    height_nodes: Annotated[int, Field(ge=1, le=49)] = DEFAULT_HEIGHT_NODES
 
     @field_validator("method")
     @classmethod
@@ -410,6 +417,21 @@ class Scenario(StrictModel):
                              "(the bound has no joint recursion over both)")  # fmt: skip
         return self
 
+    @model_validator(mode="after")
+    def _height_supported(self) -> Scenario:
+        if self.prior.altitude_std == 0.0:
+            return self
+        if self.reference is not None:
+            raise ValueError("prior.altitude_std: an unknown emitter height is not supported together with [reference] "
+                             "(the reference's calibration would need the height too)")  # fmt: skip
+        if any(u.position_std > 0.0 or u.position_bias_std > 0.0 for u in self.uav):
+            raise ValueError("prior.altitude_std: an unknown emitter height is not supported together with [[uav]] "
+                             "position errors (the bound has no joint recursion over both)")  # fmt: skip
+        if self.measurement.clock_offsets:
+            raise ValueError("prior.altitude_std: an unknown emitter height is not supported together with receiver "
+                             "clock offsets (the bound has no joint recursion over both)")  # fmt: skip
+        return self
+
     @property
     def steps(self) -> int:
         """K, the number of measurement steps."""
@@ -455,7 +477,9 @@ class Scenario(StrictModel):
 OMITTED_AT_DEFAULT: dict[str, dict[str, Any]] = {
     "measurement": {"reference_range": None, "path_loss_exponent": None, "clock_offset_std": 0.0, "clock_drift_std": 0.0},
     "uav": {"position_std": 0.0, "position_bias_std": 0.0, "position_bias_tau": None},
-    "estimator": {"model_range_noise": True, "model_position_errors": True, "model_clock_offsets": True},
+    "estimator": {"model_range_noise": True, "model_position_errors": True, "model_clock_offsets": True,
+                  "height_nodes": DEFAULT_HEIGHT_NODES},
+    "prior": {"altitude": None, "altitude_std": 0.0},
     "planner": {"localize_deadline": None, "localize_penalty": PlannerOptions.localize_penalty},  # issue 12
 }
 # Tables (issue 16) that Scenario.to_dict leaves out at these, their default values.

@@ -518,6 +518,7 @@ KEY_UNITS = {
     "duration": "s", "dt": "s", "propagation_speed": "m/s",
     "emitter.position": "m", "emitter.altitude": "m", "emitter.latlon": "deg",
     "prior.mean": "m", "prior.latlon": "deg", "prior.std": "m", "prior.covariance": "m^2",
+    "prior.altitude": "m", "prior.altitude_std": "m",
     "measurement.sigma_toa": "s", "measurement.outlier_delay": "s", "measurement.reference_range": "m",
     "measurement.clock_offset_std": "s", "measurement.clock_drift_std": "s/sqrt(s)",
     "reference.position": "m", "reference.altitude": "m", "reference.sigma_toa": "s",

@@ -401,7 +401,7 @@ class PlanEngine:
         # The scenario's estimator (and gate), as in simulate; a particle filter draws from
         # run `run_index`'s stream, so the engine reproduces that run of `foxhunt run`.
         setup = problem.estimation
-        self.filt, self.params = estimators.get_estimator(setup.method), setup.params
+        self.filt, self.params = setup.estimator(), setup.params
         self.state = self.filt.init(setup.prior_mean, setup.prior_cov, np.array([run_index]), problem.seed,
                                     self.params)  # fmt: skip  # the predicted state for the next update
         self.gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, 1)

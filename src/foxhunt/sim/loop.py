@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from foxhunt import estimators, streams
+from foxhunt.estimators import height as height_mod
 from foxhunt.linalg import inv2
 from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel, as_noisy, sensor_jacobian
 from foxhunt.planning import criteria, motion, planners
@@ -85,14 +87,14 @@ def simulate(
     normals = standard_normals(problem, run_indices)  # (M, K, N): the sensors' errors in units of their std
     late = outlier_delays(problem, run_indices) if world.outlier_fraction > 0.0 else None
     truth = np.broadcast_to(world.truth, (m, 2))
-    filt, fparams = estimators.get_estimator(setup.method), setup.params
+    filt, fparams = setup.estimator(), setup.params
     gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, m)
     state = filt.init(setup.prior_mean, setup.prior_cov, run_indices, problem.seed, fparams)
     est, cov = filt.moments(state)
     s = np.broadcast_to(world.positions0, (m, n, 2)).copy()
     psi = np.broadcast_to(world.headings0, (m, n)).copy()
     info = np.broadcast_to(inv2(setup.prior_cov), (m, 2, 2)).copy()
-    bound = _Bound(model, pe, setup.prior_cov, world.dt, m, ce, n)
+    bound = _Bound(model, pe, setup.prior_cov, world.dt, m, ce, n, setup.height)
     ctx = plan_context(problem, criterion, psi, told_truth=True)
 
     sums = metrics.MetricSums.zeros(kk, runs=m)
@@ -159,7 +161,16 @@ def simulate(
         plan_seconds=plan_seconds,
         run_seconds=time.perf_counter() - t_start,
         trajectories=tr,
+        height=None if bound.height is None else height_result(state, bound.height.info3, setup.height.std),
     )
+
+
+def height_result(state, info3: np.ndarray, prior_std: float) -> dict[str, Any]:
+    """The unknown height's outcome of M runs: the posterior's mean and std (M,) [m], the bound
+    ((J3^-1)_zz)^(1/2) (M,) [m] and the observability warning (estimators.height), at the end."""
+    mean, std = height_mod.height_moments(state)
+    return {"mean": mean, "std": std, "bound": height_mod.height_bound(info3),
+            "warning": height_mod.height_observability(info3, prior_std)}
 
 
 def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray,
@@ -193,6 +204,8 @@ def plan_step(problem: Problem, plan: planners.Planner, ctx: planners.PlanContex
     pred = filt.predict(state, problem.estimation.process_noise, params)
     mean, cov = filt.moments(pred)
     t0 = time.perf_counter()
+    if height_mod.is_bank(pred):  # the criteria see the height's uncertainty (estimators.height.HeightNuisanceModel)
+        ctx = replace(ctx, model=height_mod.planning_model(ctx.model, pred))
     desired = plan.fn(planners.PlanState(k, mean, cov, s, psi), ctx)
     world = problem.world
     psi, s, infeasible = motion.steer_and_advance(desired, psi, s, mean, world.fleet, world.constraints)
@@ -235,12 +248,16 @@ class _Bound:
     """J_k's step where it is not plain J + H^T R^-1 H (sim.sensor_errors, metrics.gaussian_information):
     R depends on the geometry (NoisyTdoaModel: its spread term too), or the UAVs' positions are
     uncertain (R + J_s Sigma_w J_s^T at the truth; with a bias, sensor_errors.BiasBound), or the
-    receivers' clocks are off (sensor_errors.ClockBound, with the reference's measurements if any)."""
+    receivers' clocks are off (sensor_errors.ClockBound, with the reference's measurements if any), or the
+    emitter's height is unknown (estimators.height.HeightBound: the 3x3 recursion over [p, z_e], its
+    horizontal Schur complement; the scenario refuses it with position errors or clock offsets)."""
 
     def __init__(self, model, pe: sensor_errors.PositionErrors | None, prior_cov: np.ndarray, dt: float, runs: int,
-                 ce: sensor_errors.ClockErrors | None = None, n: int = 2):  # fmt: skip
+                 ce: sensor_errors.ClockErrors | None = None, n: int = 2,
+                 height: height_mod.HeightPrior | None = None):  # fmt: skip
         self.model = model
-        self.plain = pe is None and ce is None and not isinstance(model, NoisyTdoaModel)
+        self.height = None if height is None else height_mod.HeightBound(model, prior_cov, height.std, runs)
+        self.plain = pe is None and ce is None and height is None and not isinstance(model, NoisyTdoaModel)
         self.bias, self.exact, self.clock = None, pe is None, None
         if pe is not None:
             self.model = (model if isinstance(model, NoisyTdoaModel) else as_noisy(model)).with_position_var(pe.std**2)
@@ -252,6 +269,8 @@ class _Bound:
     def step(self, info: np.ndarray, truth: np.ndarray, s_true: np.ndarray, lin_true, lin_ref=None) -> np.ndarray:
         """J_k from J_{k-1} = info (M, 2, 2), the truth (M, 2), the true positions s_true (M, N, 2) and the
         linearizations at the truth of the emitter's and (None: no reference) the reference's measurement."""
+        if self.height is not None:
+            return self.height.step(lin_true, truth, s_true)
         lin = lin_true if self.exact else self.model.linearize(truth, s_true)  # R + J_s Sigma_w J_s^T
         if self.clock is not None:
             self.clock.step(lin.jac, lin.noise, None if lin_ref is None else lin_ref.noise)

@@ -7,7 +7,6 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from foxhunt import estimators
 from foxhunt.planning import planners
 from foxhunt.sim.loop import simulate
 from foxhunt.sim.problem import Problem
@@ -43,7 +42,7 @@ def default_chunk_size(problem: Problem, keep_trajectories: bool = False) -> int
     """
     n, kk = problem.n_uav, problem.steps
     setup = problem.estimation
-    per_run = 8 * (kk * n + 256 * n) + estimators.get_estimator(setup.method).memory_per_run(setup.params)
+    per_run = 8 * (kk * n + 256 * n) + setup.estimator().memory_per_run(setup.params)
     if keep_trajectories:
         per_run += (kk + 1) * (8 * (4 * n + 8) + 1)
     return max(1, min(MAX_CHUNK, CHUNK_MEMORY // per_run))

@@ -15,7 +15,8 @@ from typing import NamedTuple
 import numpy as np
 
 from foxhunt import streams
-from foxhunt.estimators import DEFAULT_ESTIMATOR, EstimatorParams, default_params
+from foxhunt.estimators import DEFAULT_ESTIMATOR, Estimator, EstimatorParams, default_params, get_estimator
+from foxhunt.estimators.height import HeightPrior, height_bank
 from foxhunt.models.base import MeasurementModel
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel, as_calibrated
 from foxhunt.models.tdoa import TdoaModel
@@ -76,10 +77,17 @@ class Estimation:
     gate: float | None = None  # chi-square probability of the NIS gate; None = off
     gate_patience: int = 5  # consecutive rejections after which a run restarts from the prior (0 = never)
     model: MeasurementModel | None = None  # the filter's (and planners') measurement model; None = the world's
+    height: HeightPrior | None = None  # the prior on an unknown emitter height (estimators.height); None = known
 
     def model_of(self, world: World) -> MeasurementModel:
-        """The measurement model the filter and the planners use."""
+        """The measurement model the filter and the planners use (with an unknown height: the emitter at
+        the prior's mean height)."""
         return world.model if self.model is None else self.model
+
+    def estimator(self) -> Estimator:
+        """The estimator of `method`, as a bank over the height nodes when the height is unknown."""
+        est = get_estimator(self.method)
+        return est if self.height is None else height_bank(est, self.height)
 
 
 @dataclass(frozen=True)
@@ -133,6 +141,9 @@ class Problem:
             gate=sc.estimator.gate,
             gate_patience=sc.estimator.gate_patience,
             model=filter_model,
+            height=HeightPrior(sc.prior.altitude if sc.prior.altitude is not None else sc.emitter.altitude,
+                               sc.prior.altitude_std, sc.estimator.height_nodes)
+            if sc.prior.altitude_std > 0.0 else None,
         )
         return cls(world, estimation, sc.seed, sc.planner.options())
 
@@ -181,6 +192,9 @@ def measurement_models(sc: Scenario, altitude: np.ndarray) -> tuple[TdoaModel, M
     if ref is not None and est.model_clock_offsets:  # the filter takes z calibrated against the reference
         told = as_calibrated(told, np.array(ref.position, dtype=float), ref.altitude,
                              ms.sigma_toa if ref.sigma_toa is None else ref.sigma_toa)  # fmt: skip
+    if sc.prior.altitude is not None and sc.prior.altitude != sc.emitter.altitude:
+        # the filter's emitter height is the prior's (mean): known and wrong where altitude_std = 0
+        told = replace(truth if told is base else told, emitter_altitude=sc.prior.altitude)
     return truth, (None if told is base and truth is base else told), errors
 
 

@@ -70,6 +70,8 @@ class SimResult:
     plan_seconds: float  # wall time in the planner and steering, all steps
     run_seconds: float  # wall time of the whole closed loop
     trajectories: Trajectories | None = field(default=None, repr=False)
+    # an unknown emitter height (sim.loop.height_result): its posterior mean, std and bound per run at the end
+    height: dict | None = field(default=None, repr=False)
 
     @property
     def runs(self) -> int:

@@ -1,0 +1,443 @@
+"""Unknown emitter height (issue 16): a bank of 2-D filters over the height, its bound and the planners' model.
+
+The emitter is at (p, z_e) with p (2,) the horizontal position the filters estimate and z_e its
+height, unknown with the prior z_e ~ N(zbar, sigma_z^2) (`[prior] altitude`, `altitude_std`).
+
+Design: a multiple-model bank, Rao-Blackwellized over a discrete height. The filters, criteria
+and planners are written for a 2-D state with 2x2 primitives throughout; a 3-D EKF would need
+each of them rewritten (and a single Gaussian over z_e is exactly what fails from a wide prior,
+the reason the default filter is a Gaussian sum). Instead the prior is replaced by Q Gauss-Hermite
+nodes z_q with weights w_q (`height_nodes`: they reproduce the prior's moments up to order 2Q - 1),
+and node q runs a 2-D filter of the configured method ([estimator] method, any registered one)
+whose model has the emitter at z_q. Since the range differences depend on the altitudes only
+through z^i - z_e, node q's model is the filter's model with the UAV altitudes shifted by
+-(z_q - zbar) (`node_model`): the same model class, per-run altitudes (M Q, N), the node axis folded
+into the run axis, so the inner estimator is used as it is. By Bayes' rule each node's weight
+follows its measurement likelihood,
+  w_q <- w_q N(nu_q; 0, S_q),  normalized per run,
+with nu_q and S_q the innovation and its covariance the node's filter reports (its Update; for
+the Gaussian-sum filter the moment-matched ones of its mixture). The reported moments are the
+mixture's: mean = sum w_q m_q, cov = sum w_q (P_q + (m_q - mean)(m_q - mean)^T) (M, 2), (M, 2, 2),
+and the height's posterior mean sum w_q z_q and variance sum w_q (z_q - zbar_post)^2. The height is
+resolved to the spacing of the nodes only: where the data pin it between two nodes the
+posterior sits on the nearer one (Q = 7 nodes of N(0, 300^2) are 0, +-245, +-502, +-796 m).
+
+The bound. Over the 3-D state [x, y, z_e] at the truth the Fisher information is
+  J3_0 = blockdiag(P_0^-1, sigma_z^-2),  J3_k = J3_{k-1} + G_k^T R^-1 G_k (+ the spread term of a
+  range-dependent R, metrics.gaussian_information),  G_k = [H_k, g_k],
+with g = dh/dz_e, g_j = w^j - w^1, w^i = (z^i - z_e) / r^i (`height_jacobian`). The horizontal bound
+is the inverse of its Schur complement J_pp - J_pz J_zz^-1 J_zp (`horizontal_information`), >= the
+known-height bound's inverse; the height's is ((J3^-1)_zz)^(1/2). Where every UAV flies at one
+altitude far from the emitter, w^i ~ (z - z_e) / r^i is nearly the same for every UAV and g ~ 0:
+the height is not observable and its bound stays near sigma_z (`height_observability`).
+
+The planners' objective (`HeightNuisanceModel`): the predicted 3x3 information of the next step with
+the current height posterior as a prior independent of p, [[P^-^-1 + H^T R^-1 H, H^T R^-1 g],
+[g^T R^-1 H, g^T R^-1 g + 1/var_z]], has the Schur complement P^-^-1 + H^T (R + var_z g g^T)^-1 H
+(Woodbury): the 2-D model with R_eff = R + var_z g g^T, which every criterion and planner takes as a
+model whose noise depends on the geometry. (The posterior's cross-covariance of p and z_e is left
+out: conservative, var_z is the marginal variance.)
+
+Shapes: M runs, Q nodes, N UAVs, m = N - 1 range differences; SI units.
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from foxhunt.estimators.base import Estimator, State, Update
+from foxhunt.linalg import inv2
+from foxhunt.models.base import Linearization
+from foxhunt.models.noisy_tdoa import NoisyTdoaModel, covariance_from_variances
+from foxhunt.models.tdoa import TdoaModel, slant_ranges
+
+DEFAULT_NODES = 25  # [estimator] height_nodes where absent
+UNOBSERVABLE = 0.9  # height bound / prior std above which the height counts as unobservable
+
+
+class HeightPrior(NamedTuple):
+    """The prior on the emitter's height and its discretization."""
+
+    mean: float  # zbar [m]
+    std: float  # sigma_z [m], > 0
+    nodes: int = DEFAULT_NODES  # Q
+
+    def grid(self) -> tuple[np.ndarray, np.ndarray]:
+        return height_nodes(self.mean, self.std, self.nodes)
+
+
+def height_nodes(mean: float, std: float, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Hermite nodes z_q (Q,) [m] and weights w_q (Q,) (sum 1) of N(mean, std^2): the
+    probabilists' rule (weight exp(-x^2 / 2)), z_q = mean + std x_q. sum w_q f(z_q) = E f(z) for
+    every polynomial f of degree <= 2Q - 1."""
+    x, w = np.polynomial.hermite_e.hermegauss(count)
+    return mean + std * x, w / np.sum(w)
+
+
+# --------------------------------------------------------------------------- the bank's state
+
+
+BANK_FIELDS = ("mean", "cov", "log_weight", "log_lik", "height_mean", "height_var")
+_BANK_TYPES: dict[type, type] = {}
+
+
+def bank_type(inner: type) -> type:
+    """The bank's state class for an inner state class: BANK_FIELDS, then the inner state's fields
+    as inner_<name> with the node axis after the run axis ((M, Q, ...) arrays; a tuple field, one
+    object per run, as M tuples of Q), so that take_runs, select and put_runs work on it as on any
+    state; with `align` where the inner state has it."""
+    if inner not in _BANK_TYPES:
+        base = collections.namedtuple(f"HeightBank_{inner.__name__}", BANK_FIELDS + tuple(f"inner_{f}" for f in inner._fields))
+        ns: dict[str, Any] = {"__slots__": (), "inner_type": inner}
+        if hasattr(inner, "align"):
+            def align(self, other):
+                a, b = unfold(self).align(unfold(other))
+                return refold(self, a), refold(other, b)
+            ns["align"] = align
+        _BANK_TYPES[inner] = type(base.__name__, (base,), ns)
+    return _BANK_TYPES[inner]
+
+
+def is_bank(state: Any) -> bool:
+    return hasattr(type(state), "inner_type") and getattr(state, "_fields", ())[: len(BANK_FIELDS)] == BANK_FIELDS
+
+
+def unfold(state) -> State:
+    """The inner state of M Q runs (run m's node q at m Q + q)."""
+    out = []
+    for a in state[len(BANK_FIELDS):]:
+        if isinstance(a, np.ndarray):
+            out.append(a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]))
+        else:
+            out.append(tuple(x for t in a for x in t))
+    return type(state).inner_type(*out)
+
+
+def _fold_fields(inner: State, q: int) -> list:
+    out = []
+    for a in inner:
+        if isinstance(a, np.ndarray):
+            out.append(a.reshape((a.shape[0] // q, q) + a.shape[1:]))
+        else:
+            out.append(tuple(tuple(a[i : i + q]) for i in range(0, len(a), q)))
+    return out
+
+
+def refold(like, inner: State):
+    """`like` (a bank state) with its inner state replaced by `inner` (M Q runs); moments as they were."""
+    return type(like)(*like[: len(BANK_FIELDS)], *_fold_fields(inner, like.log_weight.shape[1]))
+
+
+def mixture_moments(means: np.ndarray, covs: np.ndarray, log_w: np.ndarray, nodes: np.ndarray):
+    """The bank's discrete moments: means (M, Q, 2), covs (M, Q, 2, 2), log_w (M, Q) normalized, nodes
+    (Q,) [m] -> mean (M, 2), cov (M, 2, 2), height mean (M,), height variance (M,) (module doc)."""
+    w = np.exp(log_w)
+    mean = np.einsum("mq,mqa->ma", w, means)
+    d = means - mean[:, None]
+    cov = np.einsum("mq,mqab->mab", w, covs + d[..., :, None] * d[..., None, :])
+    zm = w @ nodes
+    dz = nodes[None] - zm[:, None]
+    return mean, 0.5 * (cov + np.swapaxes(cov, -1, -2)), zm, np.sum(w * dz * dz, axis=1)
+
+
+def log_posterior_fit(log_post: np.ndarray, nodes: np.ndarray):
+    """The height posterior between the nodes: the parabola through the log posterior density
+    log_post (M, Q) at the heaviest node and its two neighbours (the edge's three at an edge), in
+    Newton form l(z) = l_a + f (z - z_a) + c (z - z_a)(z - z_b): its peak z* = (z_a + z_b)/2 - f/(2c)
+    (clamped to the nodes' span) and variance -1/(2c). Exact for a Gaussian posterior (the prior,
+    and a model linear in z_e). -> z* (M,), var (M,) [m^2] (NaN where the parabola is not concave)
+    and the three nodes' index a (M,)."""
+    q = len(nodes)
+    a = np.clip(np.argmax(log_post, axis=1) - 1, 0, q - 3)
+    za, zb, zc = nodes[a], nodes[a + 1], nodes[a + 2]
+    rows = np.arange(len(a))
+    la, lb, lc = log_post[rows, a], log_post[rows, a + 1], log_post[rows, a + 2]
+    f = (lb - la) / (zb - za)
+    c = ((lc - lb) / (zc - zb) - f) / (zc - za)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        peak = np.clip(0.5 * (za + zb) - f / (2.0 * c), nodes[0], nodes[-1])
+        var = np.where(c < 0.0, -0.5 / c, np.nan)
+    return peak, var, a
+
+
+def refined_moments(means: np.ndarray, covs: np.ndarray, log_lik: np.ndarray, log_w: np.ndarray, nodes: np.ndarray,
+                    prior: HeightPrior):  # fmt: skip
+    """The bank's moments with the height resolved between the nodes (module doc). The height
+    posterior is `log_posterior_fit` of log L_q + log N(z_q; zbar, sigma_z^2). Where it is narrower
+    than the nodes it fits (sd below the smaller of their two spacings) the horizontal posterior is
+    that of each node's filter carried to z ~ N(z*, var): the means by the parabola m(z) through the
+    three nodes' means, m(z) = m* + m1 (z - z*) + m2 (z - z*)^2, so E m = m* + m2 var and
+    Cov m = m1 m1^T var + 2 m2 m2^T var^2, plus the covariance of the nodes bracketing z* (linear in z).
+    Elsewhere the discrete mixture's (`mixture_moments`). Shapes as mixture_moments; log_lik (M, Q)."""
+    mean, cov, zm, zv = mixture_moments(means, covs, log_w, nodes)
+    peak, var, a = log_posterior_fit(log_lik - 0.5 * ((nodes - prior.mean) / prior.std) ** 2, nodes)
+    rows = np.arange(len(a))
+    za, zb, zc = nodes[a], nodes[a + 1], nodes[a + 2]
+    fine = np.isfinite(var) & (var < np.minimum(zb - za, zc - zb) ** 2)
+    if not fine.any():
+        return mean, cov, zm, zv
+    ma, mb, mc = means[rows, a], means[rows, a + 1], means[rows, a + 2]
+    f1 = (mb - ma) / (zb - za)[:, None]
+    m2 = ((mc - mb) / (zc - zb)[:, None] - f1) / (zc - za)[:, None]
+    m_star = ma + f1 * (peak - za)[:, None] + m2 * ((peak - za) * (peak - zb))[:, None]
+    m1 = f1 + m2 * (2.0 * peak - za - zb)[:, None]
+    v = np.where(fine, var, 0.0)[:, None]
+    i = np.clip(np.searchsorted(nodes, peak) - 1, 0, len(nodes) - 2)  # z_i <= z* <= z_i+1
+    t = ((peak - nodes[i]) / (nodes[i + 1] - nodes[i]))[:, None, None]
+    p_z = (1.0 - t) * covs[rows, i] + t * covs[rows, i + 1]
+    cov_f = p_z + v[..., None] * (m1[:, :, None] * m1[:, None, :] + 2.0 * v[..., None] * m2[:, :, None] * m2[:, None, :])
+    sel = fine[:, None]
+    return (np.where(sel, m_star + m2 * v, mean), np.where(sel[..., None], cov_f, cov),
+            np.where(fine, peak, zm), np.where(fine, var, zv))  # fmt: skip
+
+
+def _log_normalize(log_w: np.ndarray) -> np.ndarray:
+    top = np.max(log_w, axis=1, keepdims=True)
+    return log_w - (top + np.log(np.sum(np.exp(log_w - top), axis=1, keepdims=True)))
+
+
+def node_model(model: TdoaModel, shifts: np.ndarray, runs: int) -> TdoaModel:
+    """Node q's model for every run, the node axis folded into the run axis: model's altitudes (N,)
+    or (M, N) [m] as (M Q, N), shifted by -shifts[q] (shifts (Q,) = z_q - zbar [m]): the same range
+    differences as the emitter at z_q (they depend on z^i - z_e only). Any model class with per-run
+    altitudes (TdoaModel, NoisyTdoaModel)."""
+    alt = np.broadcast_to(model.altitudes, (runs, model.altitudes.shape[-1]))
+    return replace(model, altitudes=(alt[:, None, :] - shifts[None, :, None]).reshape(-1, alt.shape[-1]))
+
+
+def height_bank(inner: Estimator, prior: HeightPrior) -> Estimator:
+    """The bank of `inner` filters over the height nodes of `prior` (module doc), an Estimator of a
+    2-D state whose params are inner's. Its model argument is the filter's model with the emitter
+    at the prior mean; its state is bank_type(inner state)."""
+    nodes, weights = prior.grid()
+    shifts, q, log_w0 = nodes - prior.mean, len(nodes), np.log(weights)
+
+    def finish(inner_state, log_lik):
+        mean, cov = inner.moments(inner_state)
+        m = len(mean) // q
+        log_w = _log_normalize(log_w0 + log_lik)
+        mom = refined_moments(mean.reshape(m, q, 2), cov.reshape(m, q, 2, 2), log_lik, log_w, nodes, prior)
+        return bank_type(type(inner_state))(*mom[:2], log_w, log_lik, *mom[2:], *_fold_fields(inner_state, q))
+
+    def init(prior_mean, prior_cov, run_indices, seed, params):
+        run_indices = np.asarray(run_indices, dtype=int)
+        st = inner.init(prior_mean, prior_cov, np.repeat(run_indices, q), seed, params)  # node q of run m: run m's streams
+        return finish(st, np.zeros((len(run_indices), q)))
+
+    def predict(state, qn, params):
+        return finish(inner.predict(unfold(state), qn, params), state.log_lik)
+
+    def reset(state, idx, prior_mean, prior_cov, params):
+        sel = np.arange(len(state.mean))[idx]
+        st = inner.reset(unfold(state), (sel[:, None] * q + np.arange(q)).ravel(), prior_mean, prior_cov, params)
+        log_lik = state.log_lik.copy()
+        log_lik[sel] = 0.0
+        return finish(st, log_lik)
+
+    def update(state, z, s, model, params):
+        m = len(z)
+        st, upd = inner.update(unfold(state), np.repeat(z, q, axis=0), np.repeat(s, q, axis=0),
+                               node_model(model, shifts, m), params)  # fmt: skip
+        nu = upd.innovation.reshape(m, q, -1)
+        s_cov = upd.innovation_cov.reshape(m, q, nu.shape[-1], nu.shape[-1])
+        _, logdet = np.linalg.slogdet(s_cov)
+        quad = np.sum(nu * np.linalg.solve(s_cov, nu[..., None])[..., 0], axis=-1)
+        # log L_q up to a constant of the run (the same for every node: it cancels in the weights and the fit)
+        log_lik = state.log_lik - 0.5 * (quad + logdet)
+        log_lik = log_lik - np.max(log_lik, axis=1, keepdims=True)
+        w0 = np.exp(state.log_weight)  # the innovation over the nodes, with the weights before (as the gsf's)
+        nu_mix = np.einsum("mq,mqi->mi", w0, nu)
+        d = nu - nu_mix[:, None]
+        s_mix = np.einsum("mq,mqij->mij", w0, s_cov + d[..., :, None] * d[..., None, :])
+        new = finish(st, log_lik)
+        return new, Update(new.mean, new.cov, nu_mix, s_mix)
+
+    return Estimator(f"{inner.name}+height", init, predict, update, reset, inner.params,
+                     lambda params: q * inner.memory_per_run(params) + 8 * 4 * q)  # fmt: skip
+
+
+def height_moments(state) -> tuple[np.ndarray, np.ndarray]:
+    """The height's posterior mean and std (M,) [m] of a bank state."""
+    return state.height_mean, np.sqrt(state.height_var)
+
+
+# --------------------------------------------------------------------------- the bound
+
+
+def height_jacobian(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e) -> np.ndarray:
+    """g = dh/dz_e (..., N-1) [1]: g_j = w^j - w^1, w^i = (z^i - z_e) / r^i (0 where r^i = 0).
+    p (..., 2), s (..., N, 2), z_uav (N,) or (..., N) [m], z_e [m] (scalar or broadcast to (..., 1))."""
+    return _height_rows(_slopes(slant_ranges(p, s, z_uav, z_e), np.asarray(z_uav, dtype=float) - z_e))
+
+
+def _slopes(r: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    """w^i = dz_i / r^i (..., N), 0 where r^i = 0."""
+    return np.divide(dz, r, out=np.zeros(np.broadcast_shapes(r.shape, np.shape(dz))), where=r > 0.0)
+
+
+def _height_rows(w: np.ndarray) -> np.ndarray:
+    return w[..., 1:] - w[..., :1]
+
+
+def full_information(model: TdoaModel, lin: Linearization, p: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Fisher information over [x, y, z_e] (..., 3, 3) [1/m^2] of one measurement at lin = model's
+    linearization at (p, s): metrics.gaussian_information with G = [H, g] and, for a NoisyTdoaModel,
+    dR/d[x, y, z_e] (da_i/dz_e = -a_i'(r) w^i: position_var must be 0, which the scenario ensures)."""
+    from foxhunt.sim.metrics import gaussian_information  # here: foxhunt.sim imports the estimators
+
+    r = lin.aux[1]
+    dz = model.altitudes - model.emitter_altitude
+    w = _slopes(r, dz)
+    jac = np.concatenate([lin.jac, _height_rows(w)[..., None]], axis=-1)
+    dnoise = None
+    if isinstance(model, NoisyTdoaModel):
+        dz_noise = covariance_from_variances(-lin.aux[2] * w)
+        dnoise = np.concatenate([model.noise_jacobian(lin), dz_noise[..., None, :, :]], axis=-3)
+    return gaussian_information(jac, lin.noise, dnoise)
+
+
+def prior_information(prior_cov: np.ndarray, height_std: float, runs: int) -> np.ndarray:
+    """J3_0 = blockdiag(P_0^-1, sigma_z^-2) (M, 3, 3) [1/m^2]."""
+    j = np.zeros((runs, 3, 3))
+    j[:, :2, :2] = inv2(prior_cov)
+    j[:, 2, 2] = height_std**-2
+    return j
+
+
+def horizontal_information(j3: np.ndarray) -> np.ndarray:
+    """The Schur complement J_pp - J_pz J_zz^-1 J_zp (..., 2, 2) of J3 (..., 3, 3): the inverse of
+    the horizontal block of J3^-1, the information on p with z_e unknown."""
+    return j3[..., :2, :2] - j3[..., :2, 2:] * j3[..., 2:, :2] / j3[..., 2:, 2:]
+
+
+def height_bound(j3: np.ndarray) -> np.ndarray:
+    """((J3^-1)_zz)^(1/2) (...,) [m]: the height's bound, 1 / sqrt(J_zz - J_zp J_pp^-1 J_pz)."""
+    jpz = j3[..., :2, 2]
+    return 1.0 / np.sqrt(j3[..., 2, 2] - np.einsum("...a,...ab,...b->...", jpz, inv2(j3[..., :2, :2]), jpz))
+
+
+class HeightBound:
+    """The 3x3 recursion over [x, y, z_e] at the truth for M runs (module doc); `truth_model` has
+    the true emitter altitude. `information()` is the horizontal Schur complement (M, 2, 2)."""
+
+    def __init__(self, truth_model: TdoaModel, prior_cov: np.ndarray, height_std: float, runs: int):
+        self.model = truth_model
+        self.info3 = prior_information(prior_cov, height_std, runs)
+
+    def step(self, lin_true: Linearization, truth: np.ndarray, s_true: np.ndarray) -> np.ndarray:
+        self.info3 = self.info3 + full_information(self.model, lin_true, truth, s_true)
+        return horizontal_information(self.info3)
+
+
+def height_observability(j3: np.ndarray, height_std: float) -> str | None:
+    """A plain warning when the height bound after the run stays near its prior std (>= UNOBSERVABLE
+    of it, mean over runs): the altitudes do not make it observable. j3 (M, 3, 3); None if observable."""
+    ratio = float(np.mean(height_bound(j3))) / height_std
+    if ratio < UNOBSERVABLE:
+        return None
+    return (f"the emitter's height is not observable from these altitudes: its bound is {ratio:.0%} of its prior std "
+            f"({height_std:g} m) after the run (UAVs at different altitudes, or nearer the emitter, make it observable)")
+
+
+# --------------------------------------------------------------------------- the planners' model
+
+
+@dataclass(frozen=True)
+class HeightNuisanceModel:
+    """The planners' model with the height unknown: `base` (the filter's model, the emitter at the
+    height posterior's mean) with R_eff = R + var_z g g^T (module doc), var_z (M,) [m^2] the height's
+    posterior variance per run (the first axis of every argument is the run axis).
+
+    position_vjp: through R_eff, dF/dg = 2 var_z (dF/dR_eff) g, and g_j = w^j - w^1 with
+    dw^i/ds^i = (w^i / r^i) u^i (r^i the slant range, u^i the horizontal unit vector), so
+    dF/ds^i gains (dF/dw^i) (w^i / r^i) u^i with dF/dw^1 = -sum_j (dF/dg)_j, dF/dw^j = (dF/dg)_j."""
+
+    base: TdoaModel
+    height_var: np.ndarray  # (M,) [m^2]
+
+    @property
+    def n_sensors(self) -> int:
+        return self.base.n_sensors
+
+    @property
+    def dim(self) -> int:
+        return self.base.dim
+
+    @property
+    def constant_noise(self) -> bool:
+        return False
+
+    def _var(self, lead: tuple) -> np.ndarray:
+        v = np.asarray(self.height_var, dtype=float)
+        return v.reshape(v.shape + (1,) * (len(lead) - v.ndim)) if lead else v
+
+    def predict(self, p, s):
+        return self.base.predict(p, s)
+
+    def jacobian(self, p, s):
+        return self.base.jacobian(p, s)
+
+    def linearize(self, p: np.ndarray, s: np.ndarray) -> Linearization:
+        """h, H and R_eff (..., m, m); aux (base's linearization, w (..., N), var_z broadcast)."""
+        lin = self.base.linearize(p, s)
+        u, r = lin.aux[0], lin.aux[1]
+        w = _slopes(r, self.base.altitudes - self.base.emitter_altitude)
+        g = _height_rows(w)
+        var = self._var(lin.h.shape[:-1])
+        noise = lin.noise + var[..., None, None] * g[..., :, None] * g[..., None, :]
+        return Linearization(lin.h, lin.jac, noise, (lin, w, var, u, r))
+
+    def noise_cov(self, p, s):
+        return self.linearize(p, s).noise
+
+    def residual(self, z, h):
+        return self.base.residual(z, h)
+
+    def impossible(self, z, s):
+        return self.base.impossible(z, s)
+
+    def error_std(self, p=None, s=None):
+        return self.base.error_std(p, s)
+
+    def measure(self, p, s, errors):
+        return self.base.measure(p, s, errors)
+
+    def position_vjp(self, lin: Linearization, g_jac: np.ndarray, g_noise: np.ndarray | None = None) -> np.ndarray:
+        """dF/ds (..., N, 2) from dF/dH and dF/dR_eff (class doc)."""
+        base_lin, w, var, u, r = lin.aux
+        out = self.base.position_vjp(base_lin, g_jac, None if self.base.constant_noise else g_noise)
+        if g_noise is None:
+            return out
+        g = _height_rows(w)
+        gg = np.broadcast_to(g_noise, g.shape + g.shape[-1:])
+        dg = 2.0 * var[..., None] * np.einsum("...ij,...j->...i", 0.5 * (gg + np.swapaxes(gg, -1, -2)), g)
+        dw = np.concatenate([-np.sum(dg, axis=-1, keepdims=True), dg], axis=-1)  # (..., N)
+        scale = np.divide(w, r, out=np.zeros_like(w * r), where=r > 0.0)
+        return out + (dw * scale)[..., None] * u
+
+    def sensors(self, idx):
+        return HeightNuisanceModel(self.base.sensors(idx), self.height_var)
+
+    def runs(self, idx):
+        return HeightNuisanceModel(self.base.runs(idx), np.asarray(self.height_var)[idx])
+
+
+def planning_model(model, state) -> Any:
+    """The planners' model for a bank state (its height posterior) over `model` (the filter's, or a
+    HeightNuisanceModel of it from an earlier step); model itself for any other state."""
+    if not is_bank(state):
+        return model
+    base = model.base if isinstance(model, HeightNuisanceModel) else model
+    # H and g at the prior's mean height: per-run altitudes would not broadcast over the planners' candidate axes
+    return HeightNuisanceModel(base, state.height_var)
+
+
+__all__ = [
+    "DEFAULT_NODES", "HeightBound", "HeightNuisanceModel", "HeightPrior", "bank_type", "full_information",
+    "height_bank", "height_bound", "height_jacobian", "height_moments", "height_nodes", "height_observability",
+    "horizontal_information", "is_bank", "mixture_moments", "node_model", "planning_model", "prior_information",
+]
