@@ -240,14 +240,12 @@ def height_bank(inner: Estimator, prior: HeightPrior) -> Estimator:
 
     def update(state, z, s, model, params):
         m = len(z)
-        st, upd = inner.update(unfold(state), np.repeat(z, q, axis=0), np.repeat(s, q, axis=0),
-                               node_model(model, shifts, m), params)  # fmt: skip
+        before, zz, ss, fm = unfold(state), np.repeat(z, q, axis=0), np.repeat(s, q, axis=0), node_model(model, shifts, m)
+        st, upd = inner.update(before, zz, ss, fm, params)
         nu = upd.innovation.reshape(m, q, -1)
         s_cov = upd.innovation_cov.reshape(m, q, nu.shape[-1], nu.shape[-1])
-        _, logdet = np.linalg.slogdet(s_cov)
-        quad = np.sum(nu * np.linalg.solve(s_cov, nu[..., None])[..., 0], axis=-1)
         # log L_q up to a constant of the run (the same for every node: it cancels in the weights and the fit)
-        log_lik = state.log_lik - 0.5 * (quad + logdet)
+        log_lik = state.log_lik + predictive_log_likelihood(before, upd, zz, ss, fm).reshape(m, q)
         log_lik = log_lik - np.max(log_lik, axis=1, keepdims=True)
         w0 = np.exp(state.log_weight)  # the innovation over the nodes, with the weights before (as the gsf's)
         nu_mix = np.einsum("mq,mqi->mi", w0, nu)
@@ -258,6 +256,30 @@ def height_bank(inner: Estimator, prior: HeightPrior) -> Estimator:
 
     return Estimator(f"{inner.name}+height", init, predict, update, reset, inner.params,
                      lambda params: q * inner.memory_per_run(params) + 8 * 4 * q)  # fmt: skip
+
+
+def predictive_log_likelihood(state, upd: Update, z: np.ndarray, s: np.ndarray, model) -> np.ndarray:
+    """log p(z_k | z_1..k-1) per run (R,) up to a constant, for the filter state before the update and
+    its Update: for a Gaussian-sum state (fields means, covs, log_weights) the mixture's,
+    log sum_c w_c N(nu_c; 0, S_c) with each component linearized at its mean (S_c = H_c P_c H_c^T + R_c:
+    from a wide prior the moment-matched Gaussian of a multimodal predictive is far from it); else
+    the Gaussian N(nu; 0, S) of the Update's innovation. z (R, m), s (R, N, 2)."""
+    if all(hasattr(state, f) for f in ("means", "covs", "log_weights")):
+        rows, cols = np.nonzero(np.isfinite(state.log_weights))
+        lin = model.runs(rows).linearize(state.means[rows, cols], s[rows])
+        hp = lin.jac @ state.covs[rows, cols]
+        ll = state.log_weights[rows, cols] + _log_gauss(model.residual(z[rows], lin.h),
+                                                        hp @ np.swapaxes(lin.jac, -1, -2) + lin.noise)  # fmt: skip
+        top = np.full(len(z), -np.inf)
+        np.maximum.at(top, rows, ll)
+        return top + np.log(np.bincount(rows, weights=np.exp(ll - top[rows]), minlength=len(z)))
+    return _log_gauss(upd.innovation, upd.innovation_cov)
+
+
+def _log_gauss(nu: np.ndarray, s_cov: np.ndarray) -> np.ndarray:
+    """log N(nu; 0, S) + (m/2) log 2 pi: nu (..., m), S (..., m, m) -> (...)."""
+    _, logdet = np.linalg.slogdet(s_cov)
+    return -0.5 * (np.sum(nu * np.linalg.solve(s_cov, nu[..., None])[..., 0], axis=-1) + logdet)
 
 
 def height_moments(state) -> tuple[np.ndarray, np.ndarray]:
