@@ -68,7 +68,7 @@ DEFAULT_REFERENCE_RANGE = 1000.0  # m: [measurement] reference_range where absen
 MAX_PATH_LOSS_EXPONENT = 10.0  # 1: free space is 2, ground propagation about 4
 MAX_POSITION_STD = 1e4  # m: a GNSS error std beyond it is a unit slip
 MAX_CLOCK_OFFSET = 1e-3  # s: a receiver clock offset std beyond it (300 km of range) is a unit slip
-DEFAULT_HEIGHT_NODES = 25  # [estimator] height_nodes where absent (estimators.height.DEFAULT_NODES)
+DEFAULT_HEIGHT_NODES = 41  # [estimator] height_nodes where absent (estimators.height.DEFAULT_NODES)
 MAX_PRIOR_TO_NOISE = 1e6  # prior std / (c sigma_toa): a larger contraction breaks the filters in double precision
 
 Coord = Annotated[float, Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
@@ -311,7 +311,7 @@ class _EstimatorCommon(StrictModel):
     # false: the filter takes the raw range differences (biased by the clock offsets) and ignores [reference]
     model_clock_offsets: bool = True
     # the number of height nodes of the bank (estimators.height) where [prior] altitude_std > 0
-    height_nodes: Annotated[int, Field(ge=1, le=49)] = DEFAULT_HEIGHT_NODES
+    height_nodes: Annotated[int, Field(ge=1, le=201)] = DEFAULT_HEIGHT_NODES
 
     @field_validator("method")
     @classmethod

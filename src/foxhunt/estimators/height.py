@@ -6,21 +6,27 @@ height, unknown with the prior z_e ~ N(zbar, sigma_z^2) (`[prior] altitude`, `al
 Design: a multiple-model bank, Rao-Blackwellized over a discrete height. The filters, criteria
 and planners are written for a 2-D state with 2x2 primitives throughout; a 3-D EKF would need
 each of them rewritten (and a single Gaussian over z_e is exactly what fails from a wide prior,
-the reason the default filter is a Gaussian sum). Instead the prior is replaced by Q Gauss-Hermite
-nodes z_q with weights w_q (`height_nodes`: they reproduce the prior's moments up to order 2Q - 1),
-and node q runs a 2-D filter of the configured method ([estimator] method, any registered one)
-whose model has the emitter at z_q. Since the range differences depend on the altitudes only
-through z^i - z_e, node q's model is the filter's model with the UAV altitudes shifted by
--(z_q - zbar) (`node_model`): the same model class, per-run altitudes (M Q, N), the node axis folded
-into the run axis, so the inner estimator is used as it is. By Bayes' rule each node's weight
+the reason the default filter is a Gaussian sum). Instead the prior is replaced by Q nodes z_q with
+weights w_q (`height_nodes`: evenly spaced, their mean and variance the prior's), and node q runs a
+2-D filter of the configured method ([estimator] method, any registered one) whose model has the
+emitter at z_q. Since the range differences depend on the altitudes only through z^i - z_e, node q's
+model is the filter's model with the UAV altitudes shifted by -(z_q - zbar) (`node_model`): the same
+model class with per-run altitudes (M Q, N), the node axis folded into the run axis, so the inner
+estimator runs as it is, one code path for one run and many. By Bayes' rule each node's weight
 follows its measurement likelihood,
-  w_q <- w_q N(nu_q; 0, S_q),  normalized per run,
-with nu_q and S_q the innovation and its covariance the node's filter reports (its Update; for
-the Gaussian-sum filter the moment-matched ones of its mixture). The reported moments are the
-mixture's: mean = sum w_q m_q, cov = sum w_q (P_q + (m_q - mean)(m_q - mean)^T) (M, 2), (M, 2, 2),
-and the height's posterior mean sum w_q z_q and variance sum w_q (z_q - zbar_post)^2. The height is
-resolved to the spacing of the nodes only: where the data pin it between two nodes the
-posterior sits on the nearer one (Q = 7 nodes of N(0, 300^2) are 0, +-245, +-502, +-796 m).
+  w_q <- w_q p(z_k | z_1..k-1, z_q),  normalized per run,
+the node filter's predictive density (`predictive_log_likelihood`: N(nu_q; 0, S_q) of its
+innovation, for a Gaussian sum its mixture's). The height posterior's density is then known at the
+nodes; the posterior between them is the parabola of its log through the heaviest node and its
+neighbours (`log_posterior_fit`: exact for a Gaussian posterior), its peak and curvature the height's
+posterior mean and variance. Where that is narrower than the nodes' spacing the horizontal moments are
+the node filters' carried to that height (`refined_moments`, the delta method on the parabola through
+their means); elsewhere the mixture's, mean = sum w_q m_q, cov = sum w_q (P_q + (m_q - mean)(m_q - mean)^T)
+(M, 2), (M, 2, 2), which is what planners, the gate and the metrics see. The resolution is set by
+the spacing 8 sigma_z / (Q - 1): the log likelihood is not a parabola in z_e over hundreds of metres
+(the slant ranges' curvature), so the fit is biased where the nodes are far apart (docs/realism.md:
+Q = 41 nodes 60 m apart for sigma_z = 300 m is consistent, Q = 15 is not); raise [estimator]
+height_nodes with a wider prior.
 
 The bound. Over the 3-D state [x, y, z_e] at the truth the Fisher information is
   J3_0 = blockdiag(P_0^-1, sigma_z^-2),  J3_k = J3_{k-1} + G_k^T R^-1 G_k (+ the spread term of a
@@ -55,7 +61,8 @@ from foxhunt.models.base import Linearization
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel, covariance_from_variances
 from foxhunt.models.tdoa import TdoaModel, slant_ranges
 
-DEFAULT_NODES = 25  # [estimator] height_nodes where absent
+DEFAULT_NODES = 41  # [estimator] height_nodes where absent
+NODE_EXTENT = 4.0  # the nodes span the prior's mean +- this many std
 UNOBSERVABLE = 0.9  # height bound / prior std above which the height counts as unobservable
 
 
@@ -71,11 +78,22 @@ class HeightPrior(NamedTuple):
 
 
 def height_nodes(mean: float, std: float, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Hermite nodes z_q (Q,) [m] and weights w_q (Q,) (sum 1) of N(mean, std^2): the
-    probabilists' rule (weight exp(-x^2 / 2)), z_q = mean + std x_q. sum w_q f(z_q) = E f(z) for
-    every polynomial f of degree <= 2Q - 1."""
-    x, w = np.polynomial.hermite_e.hermegauss(count)
-    return mean + std * x, w / np.sum(w)
+    """Q = count height nodes z_q (Q,) [m], evenly spaced over mean +- min(NODE_EXTENT, sqrt Q) std, with weights
+    w_q (Q,) (sum 1) ~ the prior's density there, the grid scaled so that the discrete variance is
+    exactly std^2 (the truncation would lose 0.1 % at 4 std): sum w_q z_q = mean,
+    sum w_q (z_q - mean)^2 = std^2, the fourth moment within 8 % of 3 std^4 for Q >= 3 and 2.5 % for Q >= 9. Q = 1: the mean.
+
+    Evenly spaced, not Gauss-Hermite: what limits the bank is the spacing of the nodes where the
+    posterior ends up (the fit between them, `refined_moments`), and Gauss-Hermite's spread most of
+    them into the tails (25 nodes of N(0, 300^2): 135 m apart at the centre, against 100 m here; closed
+    loop, observable geometry of docs/realism.md: final RMSE 3.5 m and ANEES 4.0 against 2.6 m and 1.5)."""
+    if count == 1:
+        return np.array([float(mean)]), np.ones(1)
+    extent = min(NODE_EXTENT, np.sqrt(count))  # few nodes: not far into the tails, where their weight is nil
+    x = np.linspace(-extent, extent, count)
+    w = np.exp(-0.5 * x * x)
+    w = w / np.sum(w)
+    return mean + std * x / np.sqrt(w @ (x * x)), w
 
 
 # --------------------------------------------------------------------------- the bank's state
@@ -144,54 +162,90 @@ def mixture_moments(means: np.ndarray, covs: np.ndarray, log_w: np.ndarray, node
     return mean, 0.5 * (cov + np.swapaxes(cov, -1, -2)), zm, np.sum(w * dz * dz, axis=1)
 
 
-def log_posterior_fit(log_post: np.ndarray, nodes: np.ndarray):
-    """The height posterior between the nodes: the parabola through the log posterior density
-    log_post (M, Q) at the heaviest node and its two neighbours (the edge's three at an edge), in
-    Newton form l(z) = l_a + f (z - z_a) + c (z - z_a)(z - z_b): its peak z* = (z_a + z_b)/2 - f/(2c)
-    (clamped to the nodes' span) and variance -1/(2c). Exact for a Gaussian posterior (the prior,
-    and a model linear in z_e). -> z* (M,), var (M,) [m^2] (NaN where the parabola is not concave)
-    and the three nodes' index a (M,)."""
-    q = len(nodes)
-    a = np.clip(np.argmax(log_post, axis=1) - 1, 0, q - 3)
-    za, zb, zc = nodes[a], nodes[a + 1], nodes[a + 2]
-    rows = np.arange(len(a))
-    la, lb, lc = log_post[rows, a], log_post[rows, a + 1], log_post[rows, a + 2]
-    f = (lb - la) / (zb - za)
-    c = ((lc - lb) / (zc - zb) - f) / (zc - za)
+# The polynomial through the nodes around the height posterior's peak: a parabola. (A cubic through four
+# nodes, for the log likelihood's asymmetry in z_e, did worse in the closed loop: the far nodes' filters
+# are off, their likelihoods not smooth in z_e.)
+FIT_DEGREE = 2
+
+
+def _local_fit(nodes: np.ndarray, top: np.ndarray, degree: int):
+    """The degree + 1 consecutive nodes around each run's node `top` (M,): their first index a (M,),
+    and the local coordinate x = (z - z_top) / h (h the nodes' mean spacing there) at them (M, degree + 1)."""
+    a = np.clip(top - degree // 2, 0, len(nodes) - degree - 1)
+    z = nodes[a[:, None] + np.arange(degree + 1)]
+    h = (z[:, -1] - z[:, 0]) / degree
+    return a, (z - nodes[top][:, None]) / h[:, None], h
+
+
+def _poly(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Coefficients c (M, d + 1, ...) of the polynomial sum_i c_i x^i through (x (M, d + 1), y (M, d + 1, ...))."""
+    v = x[:, :, None] ** np.arange(x.shape[1])
+    return np.linalg.solve(v, y.reshape(y.shape[:2] + (-1,))).reshape(y.shape)
+
+
+def log_posterior_fit(log_post: np.ndarray, nodes: np.ndarray, degree: int = FIT_DEGREE):
+    """The height posterior between the nodes: the polynomial of `degree` through the log posterior
+    density log_post (M, Q) at the nodes around the heaviest, its peak z* (the stationary point within
+    those nodes where it is highest and concave) and var = -1 / l''(z*). Exact for a Gaussian posterior
+    (the prior; a model linear in z_e). -> z* (M,), var (M,) [m^2] (NaN where no concave peak lies
+    within the nodes), the local fit (a, x, h) and x* (M,)."""
+    top = np.argmax(log_post, axis=1)
+    a, x, h = _local_fit(nodes, top, degree)
+    rows = np.arange(len(top))
+    y = log_post[rows[:, None], a[:, None] + np.arange(degree + 1)]
+    c = _poly(x, y - y.max(axis=1, keepdims=True))  # (M, d + 1)
+    dc = c[:, 1:] * np.arange(1, degree + 1)  # l'(x) coefficients
+    if degree == 2:
+        cand = (-dc[:, 0] / dc[:, 1])[:, None]
+    else:  # the roots of the quadratic l'(x) = dc0 + dc1 x + dc2 x^2
+        disc = np.sqrt(np.maximum(dc[:, 1] ** 2 - 4.0 * dc[:, 2] * dc[:, 0], 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cand = np.stack([(-dc[:, 1] + disc) / (2.0 * dc[:, 2]), (-dc[:, 1] - disc) / (2.0 * dc[:, 2])], axis=1)
+            cand = np.where(np.abs(dc[:, 2:3]) > 1e-12 * np.abs(dc[:, 1:2]), cand, (-dc[:, 0] / dc[:, 1])[:, None])
+    powers = cand[..., None] ** np.arange(degree + 1)
+    val = np.einsum("mki,mi->mk", powers, c)
+    curv = np.einsum("mki,mi->mk", powers[..., : degree - 1], c[:, 2:] * np.arange(2, degree + 1) * np.arange(1, degree))
+    ok = np.isfinite(cand) & (cand >= x[:, :1]) & (cand <= x[:, -1:]) & (curv < 0.0)
+    best = np.argmax(np.where(ok, val, -np.inf), axis=1)
+    xs, ks = cand[rows, best], curv[rows, best]
+    found = ok[rows, best]
     with np.errstate(divide="ignore", invalid="ignore"):
-        peak = np.clip(0.5 * (za + zb) - f / (2.0 * c), nodes[0], nodes[-1])
-        var = np.where(c < 0.0, -0.5 / c, np.nan)
-    return peak, var, a
+        var = np.where(found, -(h * h) / ks, np.nan)
+    return np.where(found, nodes[top] + h * xs, np.nan), var, (a, x, h), np.where(found, xs, 0.0)
 
 
 def refined_moments(means: np.ndarray, covs: np.ndarray, log_lik: np.ndarray, log_w: np.ndarray, nodes: np.ndarray,
                     prior: HeightPrior):  # fmt: skip
     """The bank's moments with the height resolved between the nodes (module doc). The height
     posterior is `log_posterior_fit` of log L_q + log N(z_q; zbar, sigma_z^2). Where it is narrower
-    than the nodes it fits (sd below the smaller of their two spacings) the horizontal posterior is
-    that of each node's filter carried to z ~ N(z*, var): the means by the parabola m(z) through the
-    three nodes' means, m(z) = m* + m1 (z - z*) + m2 (z - z*)^2, so E m = m* + m2 var and
-    Cov m = m1 m1^T var + 2 m2 m2^T var^2, plus the covariance of the nodes bracketing z* (linear in z).
-    Elsewhere the discrete mixture's (`mixture_moments`). Shapes as mixture_moments; log_lik (M, Q)."""
-    mean, cov, zm, zv = mixture_moments(means, covs, log_w, nodes)
-    peak, var, a = log_posterior_fit(log_lik - 0.5 * ((nodes - prior.mean) / prior.std) ** 2, nodes)
-    rows = np.arange(len(a))
-    za, zb, zc = nodes[a], nodes[a + 1], nodes[a + 2]
-    fine = np.isfinite(var) & (var < np.minimum(zb - za, zc - zb) ** 2)
+    than the nodes of the fit (sd below their spacing h) the horizontal posterior is each node's filter's
+    carried to z ~ N(z*, var) by the delta method: the means by the polynomial m(z) through those
+    nodes' means, E m = m(z*) + m''(z*) var / 2, Cov m = m'(z*) m'(z*)^T var + m'' m''^T var^2 / 2,
+    plus the covariance of the nodes bracketing z* (linear in z). Elsewhere the discrete mixture's
+    (`mixture_moments`), and always with fewer than 3 nodes. Shapes as mixture_moments; log_lik (M, Q)."""
+    mom = mixture_moments(means, covs, log_w, nodes)
+    if len(nodes) < 3:
+        return mom
+    mean, cov, zm, zv = mom
+    degree = min(FIT_DEGREE, len(nodes) - 1)
+    peak, var, (a, x, h), xs = log_posterior_fit(log_lik - 0.5 * ((nodes - prior.mean) / prior.std) ** 2, nodes, degree)
+    fine = np.isfinite(var) & (var < h * h)
     if not fine.any():
-        return mean, cov, zm, zv
-    ma, mb, mc = means[rows, a], means[rows, a + 1], means[rows, a + 2]
-    f1 = (mb - ma) / (zb - za)[:, None]
-    m2 = ((mc - mb) / (zc - zb)[:, None] - f1) / (zc - za)[:, None]
-    m_star = ma + f1 * (peak - za)[:, None] + m2 * ((peak - za) * (peak - zb))[:, None]
-    m1 = f1 + m2 * (2.0 * peak - za - zb)[:, None]
+        return mom
+    rows = np.arange(len(a))
+    cm = _poly(x, means[rows[:, None], a[:, None] + np.arange(degree + 1)])  # (M, d + 1, 2)
+    k = np.arange(degree + 1)
+    m0 = np.einsum("mi,mia->ma", xs[:, None] ** k, cm)
+    m1 = np.einsum("mi,mia->ma", (k * xs[:, None] ** np.maximum(k - 1, 0)), cm) / h[:, None]
+    m2 = np.einsum("mi,mia->ma", (k * (k - 1) * xs[:, None] ** np.maximum(k - 2, 0)), cm) / (h * h)[:, None]
     v = np.where(fine, var, 0.0)[:, None]
-    i = np.clip(np.searchsorted(nodes, peak) - 1, 0, len(nodes) - 2)  # z_i <= z* <= z_i+1
-    t = ((peak - nodes[i]) / (nodes[i + 1] - nodes[i]))[:, None, None]
+    z_star = np.where(fine, peak, nodes[0])
+    i = np.clip(np.searchsorted(nodes, z_star) - 1, 0, len(nodes) - 2)  # z_i <= z* <= z_i+1
+    t = ((z_star - nodes[i]) / (nodes[i + 1] - nodes[i]))[:, None, None]
     p_z = (1.0 - t) * covs[rows, i] + t * covs[rows, i + 1]
-    cov_f = p_z + v[..., None] * (m1[:, :, None] * m1[:, None, :] + 2.0 * v[..., None] * m2[:, :, None] * m2[:, None, :])
+    cov_f = p_z + v[..., None] * (m1[:, :, None] * m1[:, None, :] + 0.5 * v[..., None] * m2[:, :, None] * m2[:, None, :])
     sel = fine[:, None]
-    return (np.where(sel, m_star + m2 * v, mean), np.where(sel[..., None], cov_f, cov),
+    return (np.where(sel, m0 + 0.5 * m2 * v, mean), np.where(sel[..., None], cov_f, cov),
             np.where(fine, peak, zm), np.where(fine, var, zv))  # fmt: skip
 
 
