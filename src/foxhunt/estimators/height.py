@@ -11,8 +11,8 @@ weights w_q (`height_nodes`: evenly spaced, their mean and variance the prior's)
 2-D filter of the configured method ([estimator] method, any registered one) whose model has the
 emitter at z_q. Since the range differences depend on the altitudes only through z^i - z_e, node q's
 model is the filter's model with the UAV altitudes shifted by -(z_q - zbar) (`node_model`): the same
-model class with per-run altitudes (M Q, N), the node axis folded into the run axis, so the inner
-estimator runs as it is, one code path for one run and many. By Bayes' rule each node's weight
+model class and shapes, so the inner estimator runs as it is on the M runs of each node, one code
+path for one run and many (the state keeps the nodes after the run axis, `bank_type`). By Bayes' rule each node's weight
 follows its measurement likelihood,
   w_q <- w_q p(z_k | z_1..k-1, z_q),  normalized per run,
 the node filter's predictive density (`predictive_log_likelihood`: N(nu_q; 0, S_q) of its
@@ -145,6 +145,12 @@ def _fold_fields(inner: State, q: int) -> list:
     return out
 
 
+def node_state(state, j: int) -> State:
+    """Node j's inner state of the M runs of a bank state."""
+    return type(state).inner_type(*[a[:, j] if isinstance(a, np.ndarray) else tuple(t[j] for t in a)
+                                    for a in state[len(BANK_FIELDS):]])  # fmt: skip
+
+
 def refold(like, inner: State):
     """`like` (a bank state) with its inner state replaced by `inner` (M Q runs); moments as they were."""
     return type(like)(*like[: len(BANK_FIELDS)], *_fold_fields(inner, like.log_weight.shape[1]))
@@ -154,10 +160,10 @@ def mixture_moments(means: np.ndarray, covs: np.ndarray, log_w: np.ndarray, node
     """The bank's discrete moments: means (M, Q, 2), covs (M, Q, 2, 2), log_w (M, Q) normalized, nodes
     (Q,) [m] -> mean (M, 2), cov (M, 2, 2), height mean (M,), height variance (M,) (module doc)."""
     w = np.exp(log_w)
-    mean = np.einsum("mq,mqa->ma", w, means)
+    mean = np.sum(w[..., None] * means, axis=1)  # sums over an axis, not einsum or @: the same bits in any batch
     d = means - mean[:, None]
-    cov = np.einsum("mq,mqab->mab", w, covs + d[..., :, None] * d[..., None, :])
-    zm = w @ nodes
+    cov = np.sum(w[..., None, None] * (covs + d[..., :, None] * d[..., None, :]), axis=1)
+    zm = np.sum(w * nodes, axis=1)
     dz = nodes[None] - zm[:, None]
     return mean, 0.5 * (cov + np.swapaxes(cov, -1, -2)), zm, np.sum(w * dz * dz, axis=1)
 
@@ -203,8 +209,8 @@ def log_posterior_fit(log_post: np.ndarray, nodes: np.ndarray, degree: int = FIT
             cand = np.stack([(-dc[:, 1] + disc) / (2.0 * dc[:, 2]), (-dc[:, 1] - disc) / (2.0 * dc[:, 2])], axis=1)
             cand = np.where(np.abs(dc[:, 2:3]) > 1e-12 * np.abs(dc[:, 1:2]), cand, (-dc[:, 0] / dc[:, 1])[:, None])
     powers = cand[..., None] ** np.arange(degree + 1)
-    val = np.einsum("mki,mi->mk", powers, c)
-    curv = np.einsum("mki,mi->mk", powers[..., : degree - 1], c[:, 2:] * np.arange(2, degree + 1) * np.arange(1, degree))
+    val = np.sum(powers * c[:, None], axis=-1)
+    curv = np.sum(powers[..., : degree - 1] * (c[:, 2:] * np.arange(2, degree + 1) * np.arange(1, degree))[:, None], axis=-1)
     ok = np.isfinite(cand) & (cand >= x[:, :1]) & (cand <= x[:, -1:]) & (curv < 0.0)
     best = np.argmax(np.where(ok, val, -np.inf), axis=1)
     xs, ks = cand[rows, best], curv[rows, best]
@@ -235,9 +241,9 @@ def refined_moments(means: np.ndarray, covs: np.ndarray, log_lik: np.ndarray, lo
     rows = np.arange(len(a))
     cm = _poly(x, means[rows[:, None], a[:, None] + np.arange(degree + 1)])  # (M, d + 1, 2)
     k = np.arange(degree + 1)
-    m0 = np.einsum("mi,mia->ma", xs[:, None] ** k, cm)
-    m1 = np.einsum("mi,mia->ma", (k * xs[:, None] ** np.maximum(k - 1, 0)), cm) / h[:, None]
-    m2 = np.einsum("mi,mia->ma", (k * (k - 1) * xs[:, None] ** np.maximum(k - 2, 0)), cm) / (h * h)[:, None]
+    m0 = np.sum((xs[:, None] ** k)[..., None] * cm, axis=1)
+    m1 = np.sum((k * xs[:, None] ** np.maximum(k - 1, 0))[..., None] * cm, axis=1) / h[:, None]
+    m2 = np.sum((k * (k - 1) * xs[:, None] ** np.maximum(k - 2, 0))[..., None] * cm, axis=1) / (h * h)[:, None]
     v = np.where(fine, var, 0.0)[:, None]
     z_star = np.where(fine, peak, nodes[0])
     i = np.clip(np.searchsorted(nodes, z_star) - 1, 0, len(nodes) - 2)  # z_i <= z* <= z_i+1
@@ -254,13 +260,29 @@ def _log_normalize(log_w: np.ndarray) -> np.ndarray:
     return log_w - (top + np.log(np.sum(np.exp(log_w - top), axis=1, keepdims=True)))
 
 
-def node_model(model: TdoaModel, shifts: np.ndarray, runs: int) -> TdoaModel:
-    """Node q's model for every run, the node axis folded into the run axis: model's altitudes (N,)
-    or (M, N) [m] as (M Q, N), shifted by -shifts[q] (shifts (Q,) = z_q - zbar [m]): the same range
-    differences as the emitter at z_q (they depend on z^i - z_e only). Any model class with per-run
-    altitudes (TdoaModel, NoisyTdoaModel)."""
-    alt = np.broadcast_to(model.altitudes, (runs, model.altitudes.shape[-1]))
-    return replace(model, altitudes=(alt[:, None, :] - shifts[None, :, None]).reshape(-1, alt.shape[-1]))
+def node_model(model: TdoaModel, shift: float) -> TdoaModel:
+    """A node's model: `model` (the emitter at zbar) with its UAV altitudes (N,) or (M, N) [m] shifted by
+    -shift (shift = z_q - zbar [m]): the same range differences, H and R as the emitter at z_q (they
+    depend on z^i - z_e only), the same class (TdoaModel, NoisyTdoaModel) with the same shapes, so
+    every estimator (the UKF's sigma points, the particles: extra axes before N) takes it."""
+    return replace(model, altitudes=model.altitudes - shift)
+
+
+def _stack_nodes(subs: list) -> list:
+    """The bank's inner fields (M, Q, ...) from the Q nodes' states of M runs each (brought to one
+    shape by `align` where the state has it, e.g. the Gaussian sum's padded components)."""
+    if hasattr(subs[0], "align"):
+        top = subs[0]
+        for other in subs[1:]:
+            top, _ = top.align(other)
+        subs = [top.align(x)[1] for x in subs]
+    out = []
+    for fields in zip(*subs):
+        if isinstance(fields[0], np.ndarray):
+            out.append(np.stack(fields, axis=1))
+        else:
+            out.append(tuple(zip(*fields)))
+    return out
 
 
 def height_bank(inner: Estimator, prior: HeightPrior) -> Estimator:
@@ -294,17 +316,25 @@ def height_bank(inner: Estimator, prior: HeightPrior) -> Estimator:
 
     def update(state, z, s, model, params):
         m = len(z)
-        before, zz, ss, fm = unfold(state), np.repeat(z, q, axis=0), np.repeat(s, q, axis=0), node_model(model, shifts, m)
-        st, upd = inner.update(before, zz, ss, fm, params)
-        nu = upd.innovation.reshape(m, q, -1)
-        s_cov = upd.innovation_cov.reshape(m, q, nu.shape[-1], nu.shape[-1])
+        subs, nus, s_covs, lls = [], [], [], []
+        for j in range(q):  # node by node: each a batch of M runs with its own model
+            before = node_state(state, j)
+            mj = node_model(model, shifts[j])
+            sub, upd = inner.update(before, z, s, mj, params)
+            subs.append(sub)
+            nus.append(upd.innovation)
+            s_covs.append(upd.innovation_cov)
+            lls.append(predictive_log_likelihood(before, upd, z, s, mj))
+        nu, s_cov = np.stack(nus, axis=1), np.stack(s_covs, axis=1)  # (M, Q, m), (M, Q, m, m)
         # log L_q up to a constant of the run (the same for every node: it cancels in the weights and the fit)
-        log_lik = state.log_lik + predictive_log_likelihood(before, upd, zz, ss, fm).reshape(m, q)
+        log_lik = state.log_lik + np.stack(lls, axis=1)
         log_lik = log_lik - np.max(log_lik, axis=1, keepdims=True)
         w0 = np.exp(state.log_weight)  # the innovation over the nodes, with the weights before (as the gsf's)
-        nu_mix = np.einsum("mq,mqi->mi", w0, nu)
+        nu_mix = np.sum(w0[..., None] * nu, axis=1)
         d = nu - nu_mix[:, None]
-        s_mix = np.einsum("mq,mqij->mij", w0, s_cov + d[..., :, None] * d[..., None, :])
+        s_mix = np.sum(w0[..., None, None] * (s_cov + d[..., :, None] * d[..., None, :]), axis=1)
+        st = type(state).inner_type(*[a.reshape((m * q,) + a.shape[2:]) if isinstance(a, np.ndarray)
+                                      else tuple(x for tt in a for x in tt) for a in _stack_nodes(subs)])  # fmt: skip
         new = finish(st, log_lik)
         return new, Update(new.mean, new.cov, nu_mix, s_mix)
 
@@ -321,9 +351,9 @@ def predictive_log_likelihood(state, upd: Update, z: np.ndarray, s: np.ndarray, 
     if all(hasattr(state, f) for f in ("means", "covs", "log_weights")):
         rows, cols = np.nonzero(np.isfinite(state.log_weights))
         lin = model.runs(rows).linearize(state.means[rows, cols], s[rows])
-        hp = lin.jac @ state.covs[rows, cols]
-        ll = state.log_weights[rows, cols] + _log_gauss(model.residual(z[rows], lin.h),
-                                                        hp @ np.swapaxes(lin.jac, -1, -2) + lin.noise)  # fmt: skip
+        hp = np.sum(lin.jac[..., :, :, None] * state.covs[rows, cols][..., None, :, :], axis=-2)  # H P
+        hph = np.sum(hp[..., :, None, :] * lin.jac[..., None, :, :], axis=-1)
+        ll = state.log_weights[rows, cols] + _log_gauss(model.residual(z[rows], lin.h), hph + lin.noise)
         top = np.full(len(z), -np.inf)
         np.maximum.at(top, rows, ll)
         return top + np.log(np.bincount(rows, weights=np.exp(ll - top[rows]), minlength=len(z)))
@@ -433,7 +463,7 @@ class HeightNuisanceModel:
     dF/ds^i gains (dF/dw^i) (w^i / r^i) u^i with dF/dw^1 = -sum_j (dF/dg)_j, dF/dw^j = (dF/dg)_j."""
 
     base: TdoaModel
-    height_var: np.ndarray  # (M,) [m^2]
+    height_var: np.ndarray  # (M,) or () [m^2]
 
     @property
     def n_sensors(self) -> int:
@@ -490,7 +520,7 @@ class HeightNuisanceModel:
             return out
         g = _height_rows(w)
         gg = np.broadcast_to(g_noise, g.shape + g.shape[-1:])
-        dg = 2.0 * var[..., None] * np.einsum("...ij,...j->...i", 0.5 * (gg + np.swapaxes(gg, -1, -2)), g)
+        dg = 2.0 * var[..., None] * np.sum(0.5 * (gg + np.swapaxes(gg, -1, -2)) * g[..., None, :], axis=-1)
         dw = np.concatenate([-np.sum(dg, axis=-1, keepdims=True), dg], axis=-1)  # (..., N)
         scale = np.divide(w, r, out=np.zeros_like(w * r), where=r > 0.0)
         return out + (dw * scale)[..., None] * u
@@ -499,17 +529,25 @@ class HeightNuisanceModel:
         return HeightNuisanceModel(self.base.sensors(idx), self.height_var)
 
     def runs(self, idx):
-        return HeightNuisanceModel(self.base.runs(idx), np.asarray(self.height_var)[idx])
+        v = np.asarray(self.height_var)
+        return HeightNuisanceModel(self.base.runs(idx), v if v.ndim == 0 else v[idx])
 
 
-def planning_model(model, state) -> Any:
-    """The planners' model for a bank state (its height posterior) over `model` (the filter's, or a
-    HeightNuisanceModel of it from an earlier step); model itself for any other state."""
+# Planners that evaluate the model on axes other than the runs first (mission's and clairvoyant's
+# multistart: one run's starts as the batch): they get the prior's height variance, the same for every run.
+SHARED_MODEL_PLANNERS = frozenset({"mission", "clairvoyant"})
+
+
+def planning_model(model, state, planner: str, prior: HeightPrior) -> Any:
+    """The planners' model for a bank state over `model` (the filter's, or a HeightNuisanceModel of it
+    from an earlier step): var_z each run's height posterior variance, or for SHARED_MODEL_PLANNERS the
+    prior's sigma_z^2 (they see the height's uncertainty, not what the runs learnt of it); H and g at the
+    prior's mean height (per-run altitudes would not broadcast over the planners' candidate axes).
+    model itself for any other state."""
     if not is_bank(state):
         return model
     base = model.base if isinstance(model, HeightNuisanceModel) else model
-    # H and g at the prior's mean height: per-run altitudes would not broadcast over the planners' candidate axes
-    return HeightNuisanceModel(base, state.height_var)
+    return HeightNuisanceModel(base, np.asarray(prior.std**2) if planner in SHARED_MODEL_PLANNERS else state.height_var)
 
 
 __all__ = [

@@ -205,7 +205,7 @@ def plan_step(problem: Problem, plan: planners.Planner, ctx: planners.PlanContex
     mean, cov = filt.moments(pred)
     t0 = time.perf_counter()
     if height_mod.is_bank(pred):  # the criteria see the height's uncertainty (estimators.height.HeightNuisanceModel)
-        ctx = replace(ctx, model=height_mod.planning_model(ctx.model, pred))
+        ctx = replace(ctx, model=height_mod.planning_model(ctx.model, pred, plan.name, problem.estimation.height))
     desired = plan.fn(planners.PlanState(k, mean, cov, s, psi), ctx)
     world = problem.world
     psi, s, infeasible = motion.steer_and_advance(desired, psi, s, mean, world.fleet, world.constraints)

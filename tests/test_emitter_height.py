@@ -1,0 +1,328 @@
+"""Issue 16, unknown emitter height (estimators.height, [prior] altitude / altitude_std).
+
+Against independent computations: the prior's moments for the nodes, the model with the emitter
+moved instead of the UAVs for the node models, the plain filter for a bank of one node (and of a
+vanishing prior std), finite differences of the model's range differences for g = dh/dz_e and of
+R for the spread term, the batch Fisher information over [x, y, z_e] of a static geometry for the
+bound, finite differences of the criterion for the planners' model, and the closed loop's
+consistency with the height modelled and not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from foxhunt import estimators
+from foxhunt.estimators import height
+from foxhunt.models.noisy_tdoa import NoisyTdoaModel
+from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
+from foxhunt.models.tdoa import TdoaModel
+from foxhunt.planning import criteria
+from foxhunt.scenario import OMITTED_AT_DEFAULT, ScenarioError, load_scenario
+from foxhunt.sim import Problem, simulate
+
+TRUE_HEIGHT = 500.0
+
+
+def observable(std=300.0, altitude=0.0, alts=(300.0, 2500.0), method="gsf", **est):
+    """The default scenario with the UAVs at two altitudes and the emitter at 500 m, the height prior
+    N(altitude, std^2) (std 0: known, at `altitude`)."""
+    sc = load_scenario("default")
+    uav = [{**u.model_dump(), "altitude": a} for u, a in zip(sc.uav, alts)]
+    return sc.with_overrides(emitter={"altitude": TRUE_HEIGHT}, prior={"altitude": altitude, "altitude_std": std},
+                             uav=uav, estimator={"method": method, **est})  # fmt: skip
+
+
+def fd(fun, x, step):
+    out = []
+    for idx in np.ndindex(x.shape[1:]):
+        d = np.zeros_like(x)
+        d[(slice(None), *idx)] = step
+        out.append((fun(x + d) - fun(x - d)) / (2 * step))
+    return out
+
+
+# ------------------------------------------------------------------ nodes and node models
+
+
+@pytest.mark.parametrize("q", [2, 3, 5, 9, 41, 101])
+def test_nodes_reproduce_the_priors_moments(q):
+    z, w = height.height_nodes(120.0, 300.0, q)
+    assert z.shape == w.shape == (q,) and np.all(w > 0) and np.all(np.diff(z) > 0)
+    np.testing.assert_allclose(np.sum(w), 1.0, rtol=1e-14)
+    np.testing.assert_allclose(w @ z, 120.0, rtol=1e-13)
+    np.testing.assert_allclose(w @ (z - 120.0) ** 2, 300.0**2, rtol=1e-12)
+    if q >= 9:  # the Gaussian's kurtosis, to the grid's truncation
+        np.testing.assert_allclose(w @ (z - 120.0) ** 4 / 300.0**4, 3.0, rtol=0.025)
+    z1, w1 = height.height_nodes(120.0, 300.0, 1)
+    assert z1.tolist() == [120.0] and w1.tolist() == [1.0]
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_node_model_is_the_emitter_at_the_node(noisy):
+    """Shifting the UAVs' altitudes by -(z_q - zbar) gives the range differences, H and R of the
+    emitter at z_q (they depend on z^i - z_e only)."""
+    alt = np.array([300.0, 1200.0, 2500.0])
+    base = NoisyTdoaModel(alt, 1e-8, 100.0, C, 3000.0, 2.0) if noisy else TdoaModel(alt, 1e-8, 100.0)
+    rng = np.random.default_rng(1)
+    m, nodes = 4, np.array([-400.0, 100.0, 700.0])
+    p, s = rng.uniform(-5000, 5000, (m, 2)), rng.uniform(-5000, 5000, (m, 3, 2))
+    for zq in nodes:
+        lin = height.node_model(base, zq - 100.0).linearize(p, s)
+        ref = (NoisyTdoaModel(alt, 1e-8, zq, C, 3000.0, 2.0) if noisy else TdoaModel(alt, 1e-8, zq)).linearize(p, s)
+        np.testing.assert_allclose(lin.h, ref.h, rtol=1e-12)
+        np.testing.assert_allclose(lin.jac, ref.jac, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(np.broadcast_to(lin.noise, (m, 2, 2)), np.broadcast_to(ref.noise, (m, 2, 2)), rtol=1e-10)
+
+
+def _steps(model, k=25, m=3, seed=2):
+    rng = np.random.default_rng(seed)
+    truth = np.array([6000.0, 8000.0])
+    s = np.cumsum(rng.normal(0, 40, (k, m, model.n_sensors, 2)), axis=0) + np.linspace(0, 2000, model.n_sensors)[:, None]
+    z = [model.predict(np.broadcast_to(truth, (m, 2)), s[i]) + rng.normal(0, 3.0, (m, model.dim)) for i in range(k)]
+    return s, z
+
+
+@pytest.mark.parametrize("method", ["ekf", "gsf", "ukf"])
+def test_a_bank_of_one_node_is_the_plain_filter(method):
+    model = TdoaModel(np.array([300.0, 2500.0]), 1e-8, 0.0)
+    inner = estimators.get_estimator(method)
+    bank = height.height_bank(inner, height.HeightPrior(0.0, 300.0, 1))
+    params = inner.params()
+    a = inner.init(np.array([5000.0, 5000.0]), 9e6 * np.eye(2), np.arange(3), 0, params)
+    b = bank.init(np.array([5000.0, 5000.0]), 9e6 * np.eye(2), np.arange(3), 0, params)
+    for s, z in zip(*_steps(model)):
+        a, _ = inner.update(inner.predict(a, 0.0, params), z, s, model, params)
+        b, _ = bank.update(bank.predict(b, 0.0, params), z, s, model, params)
+    np.testing.assert_allclose(b.mean, a.mean, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(b.cov, a.cov, rtol=1e-12, atol=1e-12)
+
+
+def test_a_vanishing_height_std_is_the_known_height_in_the_closed_loop():
+    """altitude_std 1e-6 m, 41 nodes: the closed loop (gsf, gradient/D, the planners' R_eff too) gives
+    the runs of the known height to 1e-6 m."""
+    runs = np.arange(3)
+    a = simulate(Problem.from_scenario(observable(0.0, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs)
+    b = simulate(Problem.from_scenario(observable(1e-6, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs)
+    np.testing.assert_allclose(b.trajectories.est, a.trajectories.est, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(b.trajectories.positions, a.trajectories.positions, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(b.height["mean"], TRUE_HEIGHT, atol=1e-5)
+
+
+def test_the_bank_is_batch_independent():
+    pr = Problem.from_scenario(observable().with_overrides(duration=40.0))
+    all_ = simulate(pr, "gradient", "D", np.arange(5))
+    sub = simulate(pr, "gradient", "D", np.array([3, 1]))
+    np.testing.assert_array_equal(sub.trajectories.est, all_.trajectories.est[[3, 1]])
+    np.testing.assert_array_equal(sub.height["mean"], all_.height["mean"][[3, 1]])
+
+
+@pytest.mark.parametrize("method", ["ekf", "iekf", "ukf", "pf"])
+def test_every_registered_estimator_runs_in_the_bank(method):
+    """From a prior near the truth (the EKF's start), 20 s: the bank of any estimator gives finite
+    moments and a height posterior that has moved from its prior."""
+    sc = observable(method=method, height_nodes=9, particles=500).with_overrides(
+        duration=20.0, prior={"mean": [6050.0, 8050.0], "std": 100.0})
+    res = simulate(Problem.from_scenario(sc), "gradient", "D", np.arange(2))
+    assert np.all(np.isfinite(res.trajectories.est)) and np.all(np.isfinite(res.height["std"]))
+    assert np.all(res.height["std"] < 0.5 * 300.0)
+
+
+# ------------------------------------------------------------------ the bound
+
+
+def test_height_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(4)
+    alt = np.array([300.0, 1200.0, 2500.0])
+    p, s = rng.uniform(-5000, 5000, (5, 2)), rng.uniform(-5000, 5000, (5, 3, 2))
+    g = height.height_jacobian(p, s, alt, 150.0)
+    num = (TdoaModel(alt, 1e-8, 150.0 + 1e-3).predict(p, s) - TdoaModel(alt, 1e-8, 150.0 - 1e-3).predict(p, s)) / 2e-3
+    np.testing.assert_allclose(g, num, rtol=1e-6, atol=1e-10)
+
+
+def test_noisy_models_height_spread_term_matches_finite_differences_of_r():
+    """full_information's dR/dz_e for a range-dependent R against central differences of R in z_e:
+    the information 1/2 tr(R^-1 dR/dz R^-1 dR/dz) of the spread."""
+    alt = np.array([300.0, 2500.0, 900.0])
+    rng = np.random.default_rng(5)
+    p, s = rng.uniform(-3000, 3000, (4, 2)), rng.uniform(-3000, 3000, (4, 3, 2))
+    mk = lambda ze: NoisyTdoaModel(alt, 1e-8, ze, C, 2000.0, 2.0)  # noqa: E731
+    model = mk(80.0)
+    lin = model.linearize(p, s)
+    info = height.full_information(model, lin, p, s)
+    dr = (mk(80.0 + 1e-2).noise_cov(p, s) - mk(80.0 - 1e-2).noise_cov(p, s)) / 2e-2
+    a = np.linalg.solve(lin.noise, dr)
+    g = height.height_jacobian(p, s, alt, 80.0)
+    want_zz = np.einsum("mi,mij,mj->m", g, np.linalg.inv(lin.noise), g) + 0.5 * np.einsum("mij,mji->m", a, a)
+    np.testing.assert_allclose(info[:, 2, 2], want_zz, rtol=1e-6)
+    np.testing.assert_allclose(info[:, :2, :2], height.full_information(TdoaModel(alt, 1e-8, 80.0), lin, p, s)[:, :2, :2]
+                               + 0.5 * np.einsum("maij,mbji->mab", *[np.linalg.solve(lin.noise[:, None], model.noise_jacobian(lin))] * 2),
+                               rtol=1e-10)  # fmt: skip
+
+
+def test_the_bound_is_the_batch_schur_complement_and_above_the_known_height_bound():
+    """A static geometry: the recursion's horizontal information against the batch Fisher information
+    over [x, y, z_e] of all K measurements at once (finite-difference Jacobians of h, R block-diagonal,
+    the prior blockdiag(P_0^-1, sigma_z^-2)), inverted and its horizontal block inverted back; the
+    height's bound the batch's (J^-1)_zz; and the horizontal bound at least the known height's."""
+    alt = np.array([300.0, 2500.0, 1200.0])
+    model = TdoaModel(alt, 1e-8, 500.0)
+    truth = np.array([[6000.0, 8000.0]])
+    k, sz, p0 = 12, 300.0, 9e6 * np.eye(2)
+    s_all = np.stack([np.array([[0.0, 0.0], [2000.0, 0.0], [1000.0, 3000.0]]) + 150.0 * i for i in range(k)])[:, None]
+    rec = height.HeightBound(model, p0, sz, 1)
+    known = np.linalg.inv(p0)[None]
+    for s in s_all:
+        lin = model.linearize(truth, s)
+        info = rec.step(lin, truth, s)
+        known = known + lin.jac[0].T @ np.linalg.inv(lin.noise) @ lin.jac[0]
+
+    def h3(x):  # x (1, 3): [x, y, z_e] -> all K measurements (1, K m)
+        return np.concatenate([TdoaModel(alt, 1e-8, x[0, 2]).predict(x[:, :2], s) for s in s_all], axis=-1)
+
+    x0 = np.array([[6000.0, 8000.0, 500.0]])
+    g = np.stack(fd(h3, x0, 1e-3), axis=-1)[0]  # (K m, 3)
+    r = np.kron(np.eye(k), model.noise_cov())
+    j = g.T @ np.linalg.solve(r, g)
+    j[:2, :2] += np.linalg.inv(p0)
+    j[2, 2] += sz**-2
+    cov = np.linalg.inv(j)
+    np.testing.assert_allclose(info[0], np.linalg.inv(cov[:2, :2]), rtol=1e-6)
+    np.testing.assert_allclose(height.height_bound(rec.info3)[0], np.sqrt(cov[2, 2]), rtol=1e-6)
+    assert np.trace(np.linalg.inv(info[0])) >= np.trace(np.linalg.inv(known[0]))
+    assert np.trace(np.linalg.inv(info[0])) > 1.05 * np.trace(np.linalg.inv(known[0]))  # the height costs here
+
+
+def _height_bound_ratio(alts, truth_xy=(6000.0, 8000.0)):
+    model = TdoaModel(np.array(alts), 1e-8, 0.0)
+    truth = np.array([truth_xy])
+    rec = height.HeightBound(model, 9e6 * np.eye(2), 300.0, 1)
+    for i in range(300):  # the UAVs fly east 40 m/s, 300 s
+        s = np.array([[[40.0 * i, 0.0], [2000.0 + 40.0 * i, 0.0]]])
+        rec.step(model.linearize(truth, s), truth, s)
+    return height.height_bound(rec.info3)[0] / 300.0, rec.info3
+
+
+def test_the_height_is_unobservable_at_one_altitude_far_away_and_said_so():
+    ratio, info3 = _height_bound_ratio((1000.0, 1000.0))
+    assert ratio > height.UNOBSERVABLE
+    assert "not observable" in height.height_observability(info3, 300.0)
+    ratio_obs, info_obs = _height_bound_ratio((300.0, 2500.0))
+    assert ratio_obs < 0.05 and height.height_observability(info_obs, 300.0) is None
+
+
+# ------------------------------------------------------------------ the planners' model
+
+
+@pytest.mark.parametrize("name", ["D", "A"])
+@pytest.mark.parametrize("noisy", [False, True])
+def test_planning_models_criterion_gradient_matches_finite_differences(name, noisy):
+    alt = np.array([300.0, 2500.0, 1200.0])
+    base = NoisyTdoaModel(alt, 1e-8, 0.0, C, 3000.0, 2.0) if noisy else TdoaModel(alt, 1e-8, 0.0)
+    rng = np.random.default_rng(7)
+    m = 4
+    var = rng.uniform(100.0, 9e4, m)
+    model = height.HeightNuisanceModel(base, var)
+    a = rng.normal(size=(m, 2, 2))
+    p_prior = a @ np.swapaxes(a, -1, -2) * 1e4 + 1e3 * np.eye(2)
+    p_hat, s = rng.uniform(4000, 8000, (m, 2)), rng.uniform(-3000, 3000, (m, 3, 2))
+    _, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, model)
+    num = np.stack(fd(lambda x: criteria.criterion_value(name, p_prior, p_hat, x, model), s, 1e-2), axis=-1).reshape(grad.shape)
+    np.testing.assert_allclose(grad, num, rtol=1e-5, atol=1e-9 * np.max(np.abs(num)))
+    # the Schur complement of the 3x3 predicted information with the height prior var
+    lin = base.linearize(p_hat, s)
+    g = height.height_jacobian(p_hat, s, alt, 0.0)
+    j = np.zeros((m, 3, 3))
+    r_inv = np.linalg.inv(lin.noise)
+    gg = np.concatenate([lin.jac, g[..., None]], axis=-1)
+    j = np.swapaxes(gg, -1, -2) @ r_inv @ gg
+    j[:, :2, :2] += np.linalg.inv(p_prior)
+    j[:, 2, 2] += 1.0 / var
+    np.testing.assert_allclose(criteria.predicted_posterior(p_prior, p_hat, s, model), np.linalg.inv(j)[:, :2, :2], rtol=1e-8)
+
+
+@pytest.mark.parametrize("planner", ["search", "horizon", "mission", "orbit"])
+def test_the_planners_take_the_height_model(planner):
+    sc = observable(height_nodes=9).with_overrides(duration=6.0)
+    res = simulate(Problem.from_scenario(sc), planner, "D", np.arange(2))
+    assert np.all(np.isfinite(res.trajectories.positions))
+
+
+# ------------------------------------------------------------------ the closed loop
+
+RUNS = 20
+
+
+def test_the_modelled_height_is_consistent_and_found_and_the_unmodelled_one_is_not():
+    """gsf, gradient/D, 20 runs (seed 0), UAVs at 300 m and 2500 m, the emitter at 500 m, the prior
+    N(0, 300^2): the final ANEES within [0.6, 1.6] (chi2(40)/40's 95 % interval is [0.60, 1.48]), the
+    RMSE within 25 % of the bound, the height's posterior within 3 std of the truth in every run and
+    its std within 25 % of its bound. The height known but wrong (0 m, altitude_std = 0): the
+    filter is biased, ANEES > 100 and the RMSE over 30 times the bound."""
+    pr = Problem.from_scenario(observable())
+    res = simulate(pr, "gradient", "D", np.arange(RUNS), keep_trajectories=False)
+    tab = res.sums.table(pr.dt)
+    assert 0.6 < tab["anees"][-1] < 1.6
+    assert abs(tab["rmse"][-1] / tab["bound"][-1] - 1.0) < 0.25
+    err = res.height["mean"] - TRUE_HEIGHT
+    assert np.all(np.abs(err) < 3.0 * res.height["std"])
+    assert abs(np.mean(res.height["std"]) / np.mean(res.height["bound"]) - 1.0) < 0.25
+    assert res.height["warning"] is None
+    wrong = simulate(Problem.from_scenario(observable(0.0, 0.0)), "gradient", "D", np.arange(RUNS), keep_trajectories=False)
+    tw = wrong.sums.table(pr.dt)
+    assert tw["anees"][-1] > 100.0 and tw["rmse"][-1] > 30.0 * tw["bound"][-1]
+    assert wrong.height is None
+
+
+def test_the_loop_warns_where_the_height_is_not_observable():
+    """Both UAVs at the emitter's altitude: g = 0 at the truth (the ranges depend on (z^i - z_e)^2, the
+    same for z_e and its mirror 2 z^i - z_e), the height's bound stays at its prior std."""
+    sc = observable(alts=(TRUE_HEIGHT, TRUE_HEIGHT), height_nodes=9).with_overrides(duration=100.0)
+    res = simulate(Problem.from_scenario(sc), "gradient", "D", np.arange(2), keep_trajectories=False)
+    assert "not observable" in res.height["warning"]
+    assert np.all(res.height["bound"] > 0.9 * 300.0)
+
+
+# ------------------------------------------------------------------ the scenario
+
+
+def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_before():
+    sc = load_scenario("default")
+    pr = Problem.from_scenario(sc)
+    assert pr.estimation.height is None and pr.estimation.model is None
+    d = sc.to_dict()
+    assert not {"altitude", "altitude_std"} & set(d["prior"]) and "height_nodes" not in d["estimator"]
+    assert {"altitude", "altitude_std"} <= set(OMITTED_AT_DEFAULT["prior"])
+    # the prior at the emitter's own altitude and std 0 is the known height
+    same = sc.with_overrides(prior={"altitude": sc.emitter.altitude})
+    assert Problem.from_scenario(same).estimation.model is None
+    sc2 = observable()
+    assert sc2.with_overrides() == sc2 and sc2.to_dict()["prior"]["altitude_std"] == 300.0
+    pr2 = Problem.from_scenario(sc2)
+    assert pr2.estimation.height == height.HeightPrior(0.0, 300.0, height.DEFAULT_NODES)
+    assert pr2.estimation.model_of(pr2.world).emitter_altitude == 0.0 and pr2.world.model.emitter_altitude == TRUE_HEIGHT
+
+
+@pytest.mark.parametrize(("over", "key"), [
+    ({"prior": {"altitude_std": -1.0}}, "prior.altitude_std"),
+    ({"prior": {"altitude": 1e6}}, "prior.altitude"),
+    ({"prior": {"altitude": "high"}}, "prior.altitude"),
+    ({"estimator": {"height_nodes": 0}}, "estimator.height_nodes"),
+    ({"prior": {"altitude_std": 10.0}, "reference": {"position": [0.0, 0.0]}}, "prior.altitude_std"),
+    ({"prior": {"altitude_std": 10.0}, "measurement": {"clock_offset_std": 1e-9,
+                                                       "sigma_toa": 1e-8}, "estimator": {"model_clock_offsets": False}},
+     "prior.altitude_std"),
+])  # fmt: skip
+def test_bad_values_name_the_key(over, key):
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario("default").with_overrides(**over)
+    msg = str(exc.value)
+    assert "\n" not in msg and f": {key}: " in msg
+
+
+def test_position_errors_with_an_unknown_height_are_refused():
+    sc = load_scenario("default")
+    uav = [{**u.model_dump(), "position_std": 2.0} for u in sc.uav]
+    with pytest.raises(ScenarioError, match=r": prior\.altitude_std: .*\[\[uav\]\] position errors"):
+        sc.with_overrides(prior={"altitude_std": 50.0}, uav=uav)
