@@ -1,13 +1,13 @@
-"""Measurement-error study (issue 16, deliverable 5 for range-dependent noise, UAV position errors
-and receiver clock offsets): the final RMSE and bound against each error's size, with and without
-the filter (and the planners, which plan with the filter's model) modelling it, and how the paths
-change.
+"""Measurement-error study (issue 16, deliverable 5 for range-dependent noise, UAV position errors,
+receiver clock offsets and an unknown emitter height): the final RMSE and bound against each
+error's size, with and without the filter (and the planners, which plan with the filter's model)
+modelling it, and how the paths change.
 
 Writes docs/realism.md and its figures (docs/realism_*.png) and prints the tables.
 
-    python benchmarks/study_realism.py [--runs 800] [--path-runs 16] [--out docs]
+    python benchmarks/study_realism.py [--runs 800] [--path-runs 16] [--height-runs 100] [--out docs]
 
-About 10 minutes at the defaults on a shared 2-core machine.
+About 12 minutes at the defaults on a shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from foxhunt import __version__
 from foxhunt.models.noisy_tdoa import as_calibrated
 from foxhunt.outputs import files, plots
 from foxhunt.scenario import Scenario, load_scenario
-from foxhunt.sim import Problem, montecarlo, sensor_errors
+from foxhunt.sim import Problem, montecarlo, sensor_errors, simulate
 
 REFERENCE_RANGE = 8000.0  # m: about the UAVs' range to the emitter in the first minutes (10 km at the start)
 EXPONENTS = [0.0, 1.0, 2.0, 3.0, 4.0]  # path_loss_exponent n
@@ -35,6 +35,10 @@ PLANNERS = [("gradient", "D"), ("mission", "D")]  # the paper's and the best one
 CLOCK_STDS = [0.0, 1.0, 3.0, 10.0, 30.0]  # ns, clock_offset_std
 CLOCK_DRIFTS = [1e-11, 1e-10, 1e-9]  # s/sqrt(s), clock_drift_std (with 10 ns of constant offset)
 REFERENCE = [1000.0, -2000.0]  # m: the reference emitter, a known site behind the UAVs' start
+HEIGHTS = [0.0, 100.0, 300.0, 500.0, 1000.0]  # m: the emitter's true height; the prior's mean is 0
+HEIGHT_STD = 300.0  # m: [prior] altitude_std where the height is modelled
+GEOMETRIES = {"observable: UAVs at 300 m and 2500 m": (300.0, 2500.0),
+              "weakly observable: both UAVs at 1000 m (default)": (1000.0, 1000.0)}  # fmt: skip
 
 
 def scenario(exponent: float = 0.0, position_std: float = 0.0, bias_std: float = 0.0, modelled: bool = True) -> Scenario:
@@ -116,6 +120,39 @@ def sweep(label: str, values: list[float], make, runs: int) -> dict:
     return out
 
 
+def height_scenario(truth_height: float, modelled: bool, altitudes: tuple[float, float]) -> Scenario:
+    """The default scenario with the emitter at truth_height, the UAVs at `altitudes` and the prior's
+    height mean 0 with std HEIGHT_STD (modelled) or 0 (not: the filter takes the height as 0 m)."""
+    sc = load_scenario("default")
+    uav = [{**u.model_dump(), "altitude": a} for u, a in zip(sc.uav, altitudes)]
+    return sc.with_overrides(emitter={"altitude": truth_height}, uav=uav,
+                             prior={"altitude": 0.0, "altitude_std": HEIGHT_STD if modelled else 0.0})  # fmt: skip
+
+
+def height_sweep(runs: int) -> dict:
+    """For every geometry, true height and modelled or not: final (RMSE, bound, ANEES, lost, height RMSE,
+    mean height std, mean height bound, warning) over runs 0..runs-1 (one batch: simulate keeps the
+    height's outcome, SimResult.height)."""
+    out: dict = {}
+    for geo, alts in GEOMETRIES.items():
+        for z in HEIGHTS:
+            for modelled in (True, False):
+                pr = Problem.from_scenario(height_scenario(z, modelled, alts))
+                res = simulate(pr, "gradient", "D", np.arange(runs))
+                tab = res.sums.table(pr.dt)
+                rmse, bound = float(tab["rmse"][-1]), float(tab["bound"][-1])
+                err = np.linalg.norm(res.trajectories.est[:, -1] - pr.world.truth, axis=-1)
+                row = [rmse, bound, float(tab["anees"][-1]), int(np.sum(~(err <= LOST * bound)))]
+                if res.height is not None:
+                    h = res.height
+                    row += [float(np.sqrt(np.mean((h["mean"] - z) ** 2))), float(np.mean(h["std"])),
+                            float(np.mean(h["bound"])), h["warning"]]  # fmt: skip
+                out[(geo, z, modelled)] = row
+                print(f"height {geo}, z_e = {z:g} m, {'modelled' if modelled else 'not modelled'}: "
+                      + ", ".join(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row), flush=True)
+    return out
+
+
 def mean_distance(tr, truth: np.ndarray) -> float:
     """Mean horizontal distance [m] of every UAV to the point truth (2,) (the emitter, or the reference)
     over the mission's steps and runs."""
@@ -126,10 +163,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=800, help="Monte Carlo runs per sweep cell")
     ap.add_argument("--path-runs", type=int, default=16, help="runs per planner for the paths")
+    ap.add_argument("--height-runs", type=int, default=100, help="runs per cell of the unknown height's sweep")
+    ap.add_argument("--only-height", action="store_true", help="run the height's sweep alone and print it (no doc)")
     ap.add_argument("--out", default="docs")
     args = ap.parse_args()
     out = Path(args.out)
     t_start = time.perf_counter()
+    t0 = time.perf_counter()
+    heights = height_sweep(args.height_runs)
+    height_seconds = time.perf_counter() - t0
+    if args.only_height:
+        print(f"({height_seconds:.0f} s)")
+        return
 
     ranged = sweep("path_loss_exponent", EXPONENTS, lambda n, m: scenario(exponent=n, modelled=m), args.runs)
     placed = sweep("position_std", POSITION_STDS, lambda s, m: scenario(position_std=s, modelled=m), args.runs)
@@ -187,7 +232,8 @@ def main() -> None:
                       out / "realism_paths.png")  # fmt: skip
 
     elapsed = time.perf_counter() - t_start
-    write_doc(out / "realism.md", ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths)
+    write_doc(out / "realism.md", ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths, heights,
+              height_seconds)  # fmt: skip
     print(f"-> {out / 'realism.md'} ({elapsed:.0f} s)")
 
 
@@ -209,7 +255,19 @@ def _clock_table(values, res, key: str, unit: str, runs: int) -> list[str]:
     return lines
 
 
-def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths) -> None:
+def _height_table(heights: dict, geo: str) -> list[str]:
+    rows = [("| true height [m] | RMSE [m] | bound [m] | ANEES | lost | height RMSE [m] | height std [m] | height bound [m] "
+             "| not modelled: RMSE [m] | bound, height known [m] | ANEES | lost |"),
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for z in HEIGHTS:
+        a, b = heights[(geo, z, True)], heights[(geo, z, False)]
+        rows.append(f"| {z:g} | {a[0]:.2f} | {a[1]:.2f} | {a[2]:.2f} | {a[3]} | {a[4]:.1f} | {a[5]:.1f} | {a[6]:.1f} "
+                    f"| {b[0]:.2f} | {b[1]:.2f} | {b[2]:.3g} | {b[3]} |")  # fmt: skip
+    return rows
+
+
+def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths, heights,
+              height_seconds) -> None:  # fmt: skip
     r4m, r4i = ranged["modelled"][-1], ranged["ignored"][-1]
     p20m, p20i = placed["modelled"][-1], placed["ignored"][-1]
     b10m, b10i = biased["modelled"][-1], biased["ignored"][-1]
@@ -219,10 +277,14 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
     c30c, c30r = clocked["calibrated"][-1], clocked["raw"][-1]
     below = max([v for v, c, r in zip(CLOCK_STDS, clocked["calibrated"], clocked["raw"]) if r[0] < c[0]], default=0.0)
     cd, k0, k2 = clock_paths, "no offsets, not calibrated, n = 2", "10 ns, calibrated, n = 2"
+    g_obs, g_weak = list(GEOMETRIES)
+    ho, hn, hw = heights[(g_obs, 500.0, True)], heights[(g_obs, 500.0, False)], heights[(g_weak, 500.0, True)]
     lines = [
-        "# Measurement errors: what range-dependent noise, UAV position errors and receiver clock offsets cost",
+        ("# Measurement errors: what range-dependent noise, UAV position errors, receiver clock offsets and an unknown "
+         "emitter height cost"),
         "",
-        (f"Written by `python benchmarks/study_realism.py --runs {args.runs} --path-runs {args.path_runs}` (foxhunt "
+        (f"Written by `python benchmarks/study_realism.py --runs {args.runs} --path-runs {args.path_runs} --height-runs "
+        f"{args.height_runs}` (foxhunt "
         f"{__version__}; {elapsed / 60:.1f} min on {platform.machine()}, a 2-core machine shared with other work). "
         "Every number below is from that run and written by the script; the prose around them is its template. "
         f"The default scenario (emitter at [6000, 8000] m, UAVs from [0, 0] and [2000, 0] at 1000 m, 300 s), the "
@@ -262,6 +324,11 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         f"emitter ({cd[('gradient', k0)][0]:.0f} m); mission/D at {cd[('mission', k2)][1]:.0f} m from the reference "
         f"({cd[('mission', k0)][1]:.0f} m) and {cd[('mission', k2)][0]:.0f} m from the emitter "
         f"({cd[('mission', k0)][0]:.0f} m): the planners trade distance to the emitter for distance to the reference."),
+        (f"- Unknown emitter height (the emitter at 500 m, the prior's height N(0, {HEIGHT_STD:g}^2)), UAVs at 300 m and "
+        f"2500 m: final RMSE {ho[0]:.2f} m modelled (bound {ho[1]:.2f} m, ANEES {ho[2]:.2f}; the height found to "
+        f"{ho[4]:.1f} m RMSE, its bound {ho[6]:.1f} m), {hn[0]:.1f} m not modelled (the filter told 0 m; ANEES "
+        f"{hn[2]:.3g}). With both UAVs at 1000 m the height is only weakly observable (its bound {hw[6]:.0f} m of "
+        f"the prior's {HEIGHT_STD:g} m)."),
         "",
         "## 1. Range-dependent noise",
         "",
@@ -334,9 +401,29 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         "|:---|:---|---:|---:|---:|---:|",
         *[f"| {p}/D | {c} | {v[0]:.0f} | {v[1]:.0f} | {v[2]:.2f} | {v[3]:.2f} |" for (p, c), v in clock_paths.items()],
         "",
+        "## 6. Unknown emitter height",
+        "",
+        (f"The emitter's true height as below, the prior's N(0, {HEIGHT_STD:g}^2) (`[prior] altitude = 0`, "
+        f"`altitude_std = {HEIGHT_STD:g}`; the bank of gsf filters over 41 height nodes, estimators.height). *bound* = "
+        "the horizontal Schur complement of the Fisher information over [x, y, z_e] with the height's prior; *height "
+        "bound* its ((J^-1)_zz)^(1/2); *not modelled* = `altitude_std = 0`: the filter takes the height as 0 m, its "
+        f"bound the known (true) height's. gradient/D, runs 0..{args.height_runs - 1} per cell "
+        f"({height_seconds / 60:.1f} min for the section)."),
+        "",
+        *[line for geo in GEOMETRIES for line in (f"**{geo}**", "", *_height_table(heights, geo), "")],
+        ("Where the height is observable (UAVs at different altitudes) the bank finds it and the horizontal error "
+        "stays at its bound whatever the height; not modelled, a height error of a few hundred metres biases every "
+        "run by tens to hundreds of metres. With every UAV at one altitude z the ranges depend on (z - z_e)^2: "
+        "z_e and its mirror 2 z - z_e give the same measurements, and g = dh/dz_e = 0 where the emitter is at the "
+        "UAVs' altitude; far away g is small for any height. The height's bound then stays near its prior std and "
+        "the loop says so (SimResult.height['warning'])."),
+        *[f"- {geo}, true height {z:g} m: {row[7]}" for (geo, z, mod), row in heights.items() if mod and row[7]],
+        "",
         "## What this study does not cover",
         "",
-        ("An unknown emitter height (issue 16, deliverable 4) is not implemented yet. The GNSS error is "
+        ("An unknown emitter height is not combined with UAV position errors, clock offsets or a reference "
+        "emitter (the scenario refuses it); mission and clairvoyant plan with the prior's height variance, not "
+        "each run's posterior. The GNSS error is "
         "horizontal only (the altitudes stay exact). The filter models a bias as white noise of the same total "
         "variance; estimating the biases as states would recover part of the gap to the bound. Clock offsets "
         "without a reference emitter cannot be calibrated by the 2-D filters (no clock states; the scenario "
