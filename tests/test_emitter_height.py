@@ -207,9 +207,9 @@ def _height_bound_ratio(alts, truth_xy=(6000.0, 8000.0)):
 def test_the_height_is_unobservable_at_one_altitude_far_away_and_said_so():
     ratio, info3 = _height_bound_ratio((1000.0, 1000.0))
     assert ratio > height.UNOBSERVABLE
-    assert "not observable" in height.height_observability(info3, 300.0)
+    assert "not observable" in height.height_observability(height.height_bound(info3), 300.0)
     ratio_obs, info_obs = _height_bound_ratio((300.0, 2500.0))
-    assert ratio_obs < 0.05 and height.height_observability(info_obs, 300.0) is None
+    assert ratio_obs < 0.05 and height.height_observability(height.height_bound(info_obs), 300.0) is None
 
 
 # ------------------------------------------------------------------ the planners' model
@@ -326,3 +326,30 @@ def test_position_errors_with_an_unknown_height_are_refused():
     uav = [{**u.model_dump(), "position_std": 2.0} for u in sc.uav]
     with pytest.raises(ScenarioError, match=r": prior\.altitude_std: .*\[\[uav\]\] position errors"):
         sc.with_overrides(prior={"altitude_std": 50.0}, uav=uav)
+
+
+def test_montecarlo_and_run_report_the_height_and_warn(tmp_path):
+    """`foxhunt montecarlo` (chunks of 1 run: the chunks' heights merged) and `foxhunt run` write the height's
+    figures into summary.json and print the warning where the height is not observable."""
+    import json
+
+    from _flight import invoke
+
+    scen = tmp_path / "h.toml"
+    scen.write_text(
+        'duration = 40.0\ndt = 1.0\n[emitter]\nposition = [6000.0, 8000.0]\naltitude = 1000.0\n'
+        '[prior]\nmean = [5000.0, 5000.0]\nstd = 3000.0\naltitude = 1000.0\naltitude_std = 300.0\n'
+        '[measurement]\nsigma_toa = 1e-8\n[estimator]\nheight_nodes = 9\n'
+        '[[uav]]\nposition = [0.0, 0.0]\naltitude = 1000.0\n[[uav]]\nposition = [2000.0, 0.0]\naltitude = 1000.0\n')
+    code, _, err = invoke(["montecarlo", str(scen), "--runs", "2", "--chunk-size", "1", "--out", str(tmp_path / "mc"),
+                           "--no-progress"])
+    assert code == 0, err
+    assert "warning" in err and "not observable" in err
+    rows = json.loads((tmp_path / "mc" / "summary.json").read_text())
+    row = rows["configs"][0]
+    assert "not observable" in row["height_warning"] and row["final_height_bound"] > 0.9 * 300.0
+    code, _, err = invoke(["run", str(scen), "--out", str(tmp_path / "run")])
+    assert code == 0, err
+    assert "not observable" in err
+    summ = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summ["final_height_bound"] > 0.9 * 300.0 and "not observable" in summ["height_warning"]

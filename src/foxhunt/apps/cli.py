@@ -544,6 +544,8 @@ def cmd_run(args) -> int:
         files.write_csv(d / "trajectory.csv", header, rows)
         summary = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "run_index": args.run_index,
                    **run_summary(res, problem)}  # fmt: skip
+        if summary.get("height_warning"):
+            print(f"foxhunt: warning: {summary['height_warning']}", file=sys.stderr)
         if origin is not None:
             summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
         if args.qgc_plan:
@@ -633,6 +635,8 @@ def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Pat
     pairs += [(r, problem, "") for r in lates]
     for res, pr, suffix in pairs:
         row = study_row(res, pr)
+        if row.get("height_warning"):
+            print(f"foxhunt: warning: {row['label']}: {row['height_warning']}", file=sys.stderr)
         row["label"] += suffix
         tables[row["label"]] = tab = res.sums.table(problem.dt)
         files.write_metrics_csv(d / row["label"] / "metrics.csv", tab)

@@ -439,10 +439,11 @@ class HeightBound:
         return horizontal_information(self.info3)
 
 
-def height_observability(j3: np.ndarray, height_std: float) -> str | None:
-    """A plain warning when the height bound after the run stays near its prior std (>= UNOBSERVABLE
-    of it, mean over runs): the altitudes do not make it observable. j3 (M, 3, 3); None if observable."""
-    ratio = float(np.mean(height_bound(j3))) / height_std
+def height_observability(bounds: np.ndarray, height_std: float) -> str | None:
+    """A plain warning when the height's bound after the run stays near its prior std (>= UNOBSERVABLE
+    of it, mean over runs): the altitudes do not make it observable. bounds (M,) [m] (`height_bound`);
+    None if observable."""
+    ratio = float(np.mean(bounds)) / height_std
     if ratio < UNOBSERVABLE:
         return None
     return (f"the emitter's height is not observable from these altitudes: its bound is {ratio:.0%} of its prior std "

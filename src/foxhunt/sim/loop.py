@@ -169,8 +169,14 @@ def height_result(state, info3: np.ndarray, prior_std: float) -> dict[str, Any]:
     """The unknown height's outcome of M runs: the posterior's mean and std (M,) [m], the bound
     ((J3^-1)_zz)^(1/2) (M,) [m] and the observability warning (estimators.height), at the end."""
     mean, std = height_mod.height_moments(state)
-    return {"mean": mean, "std": std, "bound": height_mod.height_bound(info3),
-            "warning": height_mod.height_observability(info3, prior_std)}
+    bound = height_mod.height_bound(info3)
+    return {"mean": mean, "std": std, "bound": bound, "warning": height_mod.height_observability(bound, prior_std)}
+
+
+def merge_height_results(parts: list[dict], prior_std: float) -> dict:
+    """height_result of consecutive chunks of runs, as one: the arrays concatenated, the warning again."""
+    out = {k: np.concatenate([p[k] for p in parts]) for k in ("mean", "std", "bound")}
+    return {**out, "warning": height_mod.height_observability(out["bound"], prior_std)}
 
 
 def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray,

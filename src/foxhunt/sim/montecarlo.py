@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from foxhunt.planning import planners
-from foxhunt.sim.loop import simulate
+from foxhunt.sim.loop import merge_height_results, simulate
 from foxhunt.sim.problem import Problem
 from foxhunt.sim.results import SimResult, Trajectories
 
@@ -105,13 +105,15 @@ def montecarlo(
     out = []
     for p, c in configs:
         # Merged as they come, so only one chunk's arrays are alive at a time.
-        sums, tr_parts, plan_s, run_s = None, [], 0.0, 0.0
+        sums, tr_parts, plan_s, run_s, heights = None, [], 0.0, 0.0, []
         for chunk in run_chunks(runs, chunk_size):
             step = None if progress is None else (lambda n, size=len(chunk): progress(n * size))
             res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=with_tr, progress=step,
                            backend=backend)  # fmt: skip
             if on_chunk is not None:
                 on_chunk(res)
+            if res.height is not None:
+                heights.append(res.height)
             sums = res.sums if sums is None else sums.merge(res.sums)
             plan_s, run_s = plan_s + res.plan_seconds, run_s + res.run_seconds
             if keep_trajectories:
@@ -120,5 +122,6 @@ def montecarlo(
         tr = Trajectories.concat(tr_parts) if keep_trajectories else None
         assert sums is not None  # runs >= 1: at least one chunk
         # the chunks cover 0..runs-1 in order: the indices are made once, not kept per chunk
-        out.append(SimResult(p, c, np.arange(runs), sums, plan_s, run_s, tr))
+        height = merge_height_results(heights, problem.estimation.height.std) if heights else None
+        out.append(SimResult(p, c, np.arange(runs), sums, plan_s, run_s, tr, height))
     return out

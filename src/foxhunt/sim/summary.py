@@ -59,8 +59,17 @@ def study_row(result: SimResult, problem: Problem, threshold: float = RMSE_THRES
         "restarted_run_steps": result.sums.restarted,
         "degenerate_run_steps": result.sums.degenerate,
         "impossible_run_steps": result.sums.impossible,
+        **height_summary(result),
     }
 
+
+def height_summary(result: SimResult) -> dict:
+    """An unknown emitter height's figures (means over the runs; none where the height is known)."""
+    h = result.height
+    if h is None:
+        return {}
+    return {"final_height_mean": float(np.mean(h["mean"])), "final_height_std": float(np.mean(h["std"])),
+            "final_height_bound": float(np.mean(h["bound"])), "height_warning": h["warning"]}
 
 def run_summary(result: SimResult, problem: Problem) -> dict:
     """One run (result of a single run, with trajectories): the same figures for that run."""
@@ -83,6 +92,7 @@ def run_summary(result: SimResult, problem: Problem) -> dict:
         "degenerate_steps": int(tr.degenerate[0].sum()),
         "impossible_steps": int(tr.impossible[0].sum()),
         "run_time": result.run_seconds,
+        **height_summary(result),
     }
 
 
