@@ -147,7 +147,9 @@ def test_noisy_models_height_spread_term_matches_finite_differences_of_r():
     alt = np.array([300.0, 2500.0, 900.0])
     rng = np.random.default_rng(5)
     p, s = rng.uniform(-3000, 3000, (4, 2)), rng.uniform(-3000, 3000, (4, 3, 2))
-    mk = lambda ze: NoisyTdoaModel(alt, 1e-8, ze, C, 2000.0, 2.0)  # noqa: E731
+    def mk(ze):
+        return NoisyTdoaModel(alt, 1e-8, ze, C, 2000.0, 2.0)
+
     model = mk(80.0)
     lin = model.linearize(p, s)
     info = height.full_information(model, lin, p, s)
