@@ -355,3 +355,41 @@ def test_montecarlo_and_run_report_the_height_and_warn(tmp_path):
     assert "not observable" in err
     summ = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summ["final_height_bound"] > 0.9 * 300.0 and "not observable" in summ["height_warning"]
+
+
+def test_the_loop_plans_with_each_runs_height_posterior():
+    """plan_step hands the planners R_eff with each run's height posterior variance (mission and
+    clairvoyant: the prior's), and the predicted covariance is then larger than the known height's."""
+    from dataclasses import replace
+
+    from foxhunt.planning import planners
+    from foxhunt.sim.loop import plan_context, plan_step
+
+    pr = Problem.from_scenario(observable(height_nodes=9))
+    filt, params = pr.estimation.estimator(), pr.estimation.params
+    state = filt.init(pr.estimation.prior_mean, pr.estimation.prior_cov, np.arange(3), 0, params)
+    nodes, _ = pr.estimation.height.grid()  # three runs' likelihoods of the height: N(200, 20^2), N(200, 100^2), flat
+    state = state._replace(log_lik=-0.5 * ((nodes - 200.0) / np.array([[20.0], [100.0], [1e9]])) ** 2)
+    want = filt.predict(state, 0.0, params).height_var
+    assert want[0] < want[1] < want[2]
+    ctx = plan_context(pr, "D", np.zeros((3, 2)))
+    seen = []
+
+    def spy(ps, c):
+        seen.append(c.model)
+        return np.zeros((3, 2))
+
+    s0, psi0 = np.broadcast_to(pr.world.positions0, (3, 2, 2)).copy(), np.zeros((3, 2))
+    plan_step(pr, planners.Planner("gradient", spy, True), ctx, filt, params, state, 1, s0, psi0)
+    plan_step(pr, planners.Planner("mission", spy, True), ctx, filt, params, state, 1, s0, psi0)
+    np.testing.assert_array_equal(seen[0].height_var, want)
+    assert float(seen[1].height_var) == 300.0**2 and seen[0].base is ctx.model
+    model = seen[0]
+    again = height.planning_model(model, state, "mission", pr.estimation.height)
+    assert again.base is ctx.model and float(again.height_var) == 300.0**2
+    p_hat = np.broadcast_to([6000.0, 8000.0], (3, 2))
+    s = np.broadcast_to([[0.0, 0.0], [2000.0, 0.0]], (3, 2, 2))
+    p0 = np.broadcast_to(1e4 * np.eye(2), (3, 2, 2))
+    known = criteria.criterion_value("D", p0, p_hat, s, ctx.model)
+    unknown = criteria.criterion_value("D", p0, p_hat, s, model)
+    assert np.all(unknown > known) and unknown[2] > unknown[1] > unknown[0]
