@@ -360,7 +360,6 @@ def test_montecarlo_and_run_report_the_height_and_warn(tmp_path):
 def test_the_loop_plans_with_each_runs_height_posterior():
     """plan_step hands the planners R_eff with each run's height posterior variance (mission and
     clairvoyant: the prior's), and the predicted covariance is then larger than the known height's."""
-    from dataclasses import replace
 
     from foxhunt.planning import planners
     from foxhunt.sim.loop import plan_context, plan_step
