@@ -185,12 +185,17 @@ def test_localization_deadline_given_off_and_frozen_once_passed():
     auto = plan_context(pb.__class__.from_scenario(load_scenario("default")), "D", ctx.initial_headings)
     first = mission.localization_deadline("mission", state, auto)[0].copy()
     assert np.all((1 < first) & (first < auto.steps))
-    # a run whose deadline has passed keeps it, whatever the others' estimates do
+    # a run whose deadline has passed keeps it, whatever the others' estimates do; the others' next
+    # rollout, in slices of ROLLOUT_SLICE steps, ends where a whole one from the mission's start with
+    # the posterior of its first slice does
     mem = auto.memory[mission.DEADLINE + "mission"]
     mem["steps"] = np.array([1, first[1], first[2]])
     later = dataclasses.replace(state, k=2, estimate=est + 2000.0)
-    again = mission.localization_deadline("mission", later, auto)[0]
-    assert again[0] == 1 and again[1] == again[2] and again[1] != first[1]
+    whole = mission.greedy_localization_step(dataclasses.replace(state, estimate=later.estimate), auto, 50.0)
+    assert whole[1] - 1 > mission.ROLLOUT_SLICE  # this one takes more than a slice
+    for k in range(2, 2 + -(-int(whole[1]) // mission.ROLLOUT_SLICE) + 1):
+        again = mission.localization_deadline("mission", dataclasses.replace(later, k=k), auto)[0]
+    assert again[0] == 1 and again[1] == again[2] == whole[1] and again[1] != first[1]
 
 
 @pytest.mark.slow

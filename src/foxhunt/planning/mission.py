@@ -458,7 +458,14 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
     return steer(desired, state.headings, state.positions, state.estimate, ctx.fleet, room)[0]
 
 
-DEADLINE = "deadline:"  # ctx.memory[DEADLINE + name]: the localization deadline's start state and steps
+DEADLINE = "deadline:"  # ctx.memory[DEADLINE + name]: the localization deadline's start state, steps and rollout
+# Gradient steps of the deadline's rollout per planning step after the first (about 0.3 ms each for
+# one run). A whole rollout every step (to gradient's localization: 54 steps on default, 104 on
+# long) cost up to 30 ms and put 9-12 of long's 601 answers over 100 ms. Where the rollout ends
+# within a slice it is the whole rollout of that step; else it completes a step or two later, with
+# the posterior of the step it started (slices of 12 made default's deadline jumpier, and its end
+# worse: 0.61 m against 0.46-0.50 m on 4 runs).
+ROLLOUT_SLICE = 64
 
 
 def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, float] | None:
@@ -467,9 +474,12 @@ def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, flo
 
     The step is `[planner] localize_deadline` [s] where given; else the step after which the paper's
     planner would have the expected squared error below radius^2 had it flown this mission from
-    its start (greedy_localization_step from the first step's state, with the emitter hypotheses
-    of the current posterior), re-estimated every step until it has passed: the first guess,
-    from the prior, is off by as much as the prior mean is, and it converges as the posterior does.
+    its start (a rollout of gradient from the first step's state, with the emitter hypotheses of
+    the posterior when the rollout starts: greedy_localization_step), re-estimated until it has
+    passed: the first guess, from the prior, is off by as much as the prior mean is, and it
+    converges as the posterior does. The first rollout runs whole; after that each step advances
+    every run's rollout by ROLLOUT_SLICE steps, and a run whose rollout completed starts the next
+    from its current posterior (each run on its own: the same whatever its batch).
     """
     opts = ctx.options
     if opts.localize_penalty == 0.0:
@@ -479,13 +489,64 @@ def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, flo
         return np.full(m, round(opts.localize_deadline / ctx.fleet.dt)), radius, opts.localize_penalty
     mem = ctx.memory.get(DEADLINE + name)
     if mem is None or len(mem["steps"]) != m:
-        mem = ctx.memory[DEADLINE + name] = {"start": state, "steps": np.full(m, np.iinfo(np.int64).max)}
-    ahead = state.k <= mem["steps"]  # a passed deadline stays: each run's on its own, whatever its batch
+        roll = _start_rollout(state, state, radius, ctx)
+        _advance_rollout(roll, ctx, radius, None)
+        mem = ctx.memory[DEADLINE + name] = {"start": state, "steps": roll["out"].copy(), "roll": None}
+        return mem["steps"], radius, opts.localize_penalty
+    ahead = state.k <= mem["steps"]  # a passed deadline stays
     if np.any(ahead):
-        start = dataclasses.replace(mem["start"], estimate=state.estimate)
-        steps = greedy_localization_step(start, ctx, radius, *hypotheses(state.estimate, state.cov_prior))
-        mem["steps"] = np.where(ahead, steps, mem["steps"])
+        roll = mem["roll"]
+        if roll is None:
+            roll = mem["roll"] = _start_rollout(mem["start"], state, radius, ctx)
+        else:
+            again = roll["done"]
+            if np.any(again):
+                fresh = _start_rollout(mem["start"], state, radius, ctx)
+                for key, val in fresh.items():
+                    if isinstance(val, np.ndarray):
+                        roll[key] = np.where(again.reshape((-1,) + (1,) * (val.ndim - 1)), val, roll[key])
+        was = roll["done"].copy()
+        _advance_rollout(roll, ctx, radius, ROLLOUT_SLICE)
+        new = roll["done"] & ~was & ahead
+        mem["steps"] = np.where(new, roll["out"], mem["steps"])
     return mem["steps"], radius, opts.localize_penalty
+
+
+def _start_rollout(start, now, radius: float, ctx) -> dict:
+    """A rollout of greedy_localization_step from `start`'s positions, headings and covariance with
+    `now`'s estimate and hypotheses (its posterior); every array batched over the runs."""
+    points, weights = hypotheses(now.estimate, now.cov_prior)
+    info = np.broadcast_to(inv2(start.cov_prior)[:, None], points.shape[:2] + (2, 2)).copy()
+    found = np.sum(trace(inv2(info)) * weights, -1) <= radius**2
+    m = len(now.estimate)
+    return {"k0": start.k, "s": start.positions.copy(), "psi": start.headings.copy(), "cov": start.cov_prior.copy(),
+            "est": now.estimate.copy(), "points": points, "weights": np.broadcast_to(weights, (m, len(weights))).copy(),
+            "info": info, "j": np.zeros(m, dtype=np.int64), "done": found,
+            "out": np.where(found, start.k, max(ctx.steps, start.k))}  # fmt: skip
+
+
+def _advance_rollout(roll: dict, ctx, radius: float, iterations: int | None) -> None:
+    """Up to `iterations` (None: until every run is done) more steps of the runs' rollouts, in place:
+    gradient's headings at the rollout's estimate and covariance, steered as every planner's step;
+    a run is done once sum_q w_q trace P_q <= radius^2 (out = the step) or at the mission's end."""
+    last = max(ctx.steps - roll["k0"] + 1, 0)
+    count = 0
+    while not np.all(roll["done"]) and (iterations is None or count < iterations):
+        count += 1
+        go = ~roll["done"]
+        est, cov = roll["est"], roll["cov"]
+        hd = gradient(PlanState(roll["k0"], est, cov, roll["s"], roll["psi"]), ctx)
+        psi, s, _ = steer_and_advance(hd, roll["psi"], roll["s"], est, ctx.fleet, ctx.constraints)
+        cov = criteria.predicted_posterior(cov, est, s, ctx.model) + ctx.process_noise * np.eye(2)
+        lin = ctx.model.linearize(roll["points"], s[:, None])
+        info = roll["info"] + _information(lin.jac, lin.noise)
+        crossed = np.sum(trace(inv2(info)) * roll["weights"], -1) <= radius**2
+        roll["out"] = np.where(go & crossed, roll["k0"] + roll["j"], roll["out"])
+        roll["j"] = np.where(go, roll["j"] + 1, roll["j"])
+        roll["done"] = roll["done"] | (go & (crossed | (roll["j"] >= last)))
+        roll["psi"], roll["s"] = np.where(go[:, None], psi, roll["psi"]), np.where(go[:, None, None], s, roll["s"])
+        roll["cov"] = np.where(go[:, None, None], cov, roll["cov"])
+        roll["info"] = np.where(go[:, None, None, None], info, roll["info"])
 
 
 def greedy_localization_step(state, ctx, radius: float, points: np.ndarray | None = None,
@@ -493,25 +554,13 @@ def greedy_localization_step(state, ctx, radius: float, points: np.ndarray | Non
     """The step (M,) int after which the paper's planner is predicted to have the expected squared
     error sum_q w_q trace P_q <= radius^2 [m^2], flying from `state`: gradient's headings at the
     estimate (held fixed) and its covariance, steered as every planner's step, and P_q the covariance
-    with H at hypothesis q (points (M, Q, 2) [m], weights (Q,); default the estimate alone);
-    ctx.steps where that is not within the mission."""
-    if points is None:
-        points, weights = state.estimate[:, None], np.ones(1)
-    m = len(state.estimate)
-    s, psi, cov, est = state.positions, state.headings, state.cov_prior, state.estimate
-    info = np.broadcast_to(inv2(cov)[:, None], points.shape[:2] + (2, 2))
-    out = np.full(m, max(ctx.steps, state.k))
-    found = np.sum(trace(inv2(info)) * weights, -1) <= radius**2
-    out[found] = state.k
-    for j in range(max(ctx.steps - state.k + 1, 0)):
-        if found.all():
-            break
-        hd = gradient(PlanState(state.k + j, est, cov, s, psi), ctx)
-        psi, s, _ = steer_and_advance(hd, psi, s, est, ctx.fleet, ctx.constraints)
-        cov = criteria.predicted_posterior(cov, est, s, ctx.model) + ctx.process_noise * np.eye(2)
-        lin = ctx.model.linearize(points, s[:, None])
-        info = info + _information(lin.jac, lin.noise)
-        newly = ~found & (np.sum(trace(inv2(info)) * weights, -1) <= radius**2)
-        out[newly] = state.k + j
-        found |= newly
-    return out
+    with H at hypothesis q (points (M, Q, 2) [m], weights (Q,); default the posterior's unscented
+    points); ctx.steps where that is not within the mission."""
+    roll = _start_rollout(state, state, radius, ctx)
+    if points is not None:
+        roll["points"], roll["weights"] = points, np.broadcast_to(weights, points.shape[:2]).copy()
+        info = np.broadcast_to(inv2(state.cov_prior)[:, None], points.shape[:2] + (2, 2)).copy()
+        roll["info"], roll["done"] = info, np.sum(trace(inv2(info)) * roll["weights"], -1) <= radius**2
+        roll["out"] = np.where(roll["done"], state.k, max(ctx.steps, state.k))
+    _advance_rollout(roll, ctx, radius, None)
+    return roll["out"]
