@@ -294,7 +294,10 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         f"{LOST:g} x the cell's final bound (README, [What exactly is computed]"
         "(../README.md#what-exactly-is-computed)). *Not modelled* = `[estimator] model_range_noise = false` / "
         "`model_position_errors = false`: the filter assumes sigma_toa at every range and exact UAV positions; the "
-        "planner, which plans with the filter's model, does too, so the path (and with it the bound) changes as well."),
+        "planner, which plans with the filter's model, does too, so the path (and with it the bound) changes as well. "
+        "Every cell of the tables is the Monte Carlo that `foxhunt sweep` runs over the same keys: "
+        "`foxhunt sweep benchmarks/realism_sweep.toml` gives the first table's cells (tests/test_realism_sweep.py "
+        "checks a sweep's cells against this script's, to the bit, for every error source)."),
         "",
         "## Headline",
         "",
