@@ -202,7 +202,13 @@ def main() -> None:
                                          f"receiver clock offsets, reference at {REFERENCE}; gradient/D, {args.runs} runs"),
                       out / "realism_clock.png")  # fmt: skip
 
-    cases = {"n = 0 (today)": scenario(), "n = 4": scenario(exponent=4.0), "position_std 20 m": scenario(position_std=20.0)}
+    high_low = GEOMETRIES["observable: UAVs at 300 m and 2500 m"]
+    unknown = height_scenario(500.0, True, high_low)  # the prior N(0, HEIGHT_STD^2), the truth 500 m
+    cases = {"n = 0 (today)": scenario(), "n = 4": scenario(exponent=4.0), "position_std 20 m": scenario(position_std=20.0),
+             "position bias 10 m (tau 60 s)": scenario(bias_std=10.0),
+             "UAVs at 300 / 2500 m, height 500 m known": unknown.with_overrides(prior={"altitude": 500.0,
+                                                                                     "altitude_std": 0.0}),
+             f"UAVs at 300 / 2500 m, height 500 m unknown (prior std {HEIGHT_STD:g} m)": unknown}  # fmt: skip
     paths: dict = {}
     panels: dict = {}
     for planner, criterion in PLANNERS:
@@ -212,7 +218,7 @@ def main() -> None:
             paths[(planner, case)] = (mean_distance(tr, pr.world.truth), rmse, bound)
             print(f"paths {planner}/{criterion}, {case}: mean distance {paths[(planner, case)][0]:.0f} m, "
                   f"final RMSE {rmse:.2f} m, bound {bound:.2f} m", flush=True)
-            if case != "position_std 20 m":
+            if case in ("n = 0 (today)", "n = 4"):
                 panels[f"{planner}/{criterion}, {case}"] = (tr.positions[0], tr.est[0], tr.cov[0])
     clock_cases = {"no offsets, not calibrated (today)": clock_scenario(0.0, False),
                    "10 ns, calibrated": clock_scenario(10.0, True),
