@@ -109,7 +109,8 @@ def bank_type(inner: type) -> type:
     object per run, as M tuples of Q), so that take_runs, select and put_runs work on it as on any
     state; with `align` where the inner state has it."""
     if inner not in _BANK_TYPES:
-        base = collections.namedtuple(f"HeightBank_{inner.__name__}", BANK_FIELDS + tuple(f"inner_{f}" for f in inner._fields))
+        fields = BANK_FIELDS + tuple(f"inner_{f}" for f in inner._fields)  # type: ignore[attr-defined]
+        base = collections.namedtuple(f"HeightBank_{inner.__name__}", fields)  # type: ignore[misc]  # a class per inner state
         ns: dict[str, Any] = {"__slots__": (), "inner_type": inner}
         if hasattr(inner, "align"):
             def align(self, other):
@@ -126,7 +127,7 @@ def is_bank(state: Any) -> bool:
 
 def unfold(state) -> State:
     """The inner state of M Q runs (run m's node q at m Q + q)."""
-    out = []
+    out: list[Any] = []
     for a in state[len(BANK_FIELDS):]:
         if isinstance(a, np.ndarray):
             out.append(a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]))
@@ -136,7 +137,7 @@ def unfold(state) -> State:
 
 
 def _fold_fields(inner: State, q: int) -> list:
-    out = []
+    out: list[Any] = []
     for a in inner:
         if isinstance(a, np.ndarray):
             out.append(a.reshape((a.shape[0] // q, q) + a.shape[1:]))
@@ -276,7 +277,7 @@ def _stack_nodes(subs: list) -> list:
         for other in subs[1:]:
             top, _ = top.align(other)
         subs = [top.align(x)[1] for x in subs]
-    out = []
+    out: list[Any] = []
     for fields in zip(*subs):
         if isinstance(fields[0], np.ndarray):
             out.append(np.stack(fields, axis=1))

@@ -136,13 +136,14 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
         logj = np.zeros(points.shape[:2])
         w = np.empty(points.shape[:2] + (steps, 2, 2))
         carry = np.zeros(points.shape[:2] + (2, 2))
+        at_steps, at_radius, at_mu = localize_at if localize_at is not None else (None, 0.0, 0.0)
         for ell in reversed(range(steps)):
             g = carry
-            here = None if localize_at is None else localize_at[0] == ell  # (M,) the runs whose deadline is step ell
+            here = None if at_steps is None else at_steps == ell  # (M,) the runs whose deadline is step ell
             if c[ell] or localize is not None or (here is not None and np.any(here)):
                 cost, grad = step_costs(p_plus[ell], np.full(points.shape[:2], c[ell]), crit, localize)
                 if here is not None and np.any(here):
-                    dc, dg = deadline_costs(p_plus[ell], weights, localize_at[1], localize_at[2])
+                    dc, dg = deadline_costs(p_plus[ell], weights, at_radius, at_mu)
                     cost = cost + np.where(here, dc, 0.0)[:, None]
                     grad = grad + np.where(here[:, None, None, None], dg, 0.0)
                 logj = logj + cost
@@ -558,6 +559,7 @@ def greedy_localization_step(state, ctx, radius: float, points: np.ndarray | Non
     points); ctx.steps where that is not within the mission."""
     roll = _start_rollout(state, state, radius, ctx)
     if points is not None:
+        assert weights is not None, "points need their weights"
         roll["points"], roll["weights"] = points, np.broadcast_to(weights, points.shape[:2]).copy()
         info = np.broadcast_to(inv2(state.cov_prior)[:, None], points.shape[:2] + (2, 2)).copy()
         roll["info"], roll["done"] = info, np.sum(trace(inv2(info)) * roll["weights"], -1) <= radius**2

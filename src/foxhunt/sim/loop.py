@@ -122,10 +122,12 @@ def simulate(
         lin_ref = None
         z_in = z
         if ref is not None:  # the reference's TOAs: the same clocks, its own noise
+            assert ref_normals is not None  # drawn with the reference
             p_ref = np.broadcast_to(ref.position, (m, 2))
             e_ref = ref.model.error_std(p_ref, s_true) * ref_normals[:, k - 1]
             z_ref, lin_ref = ref.model.measure(p_ref, s_true, e_ref if clocks is None else e_ref + clocks[:, k - 1])
             if calibrated:
+                assert isinstance(fmodel, CalibratedTdoaModel)
                 z_in = fmodel.calibrate(z, z_ref, s)
         upd = gate.update(filt, state, z_in, s, fmodel, fparams)
         state = upd.state
@@ -161,7 +163,8 @@ def simulate(
         plan_seconds=plan_seconds,
         run_seconds=time.perf_counter() - t_start,
         trajectories=tr,
-        height=None if bound.height is None else height_result(state, bound.height.info3, setup.height.std),
+        height=None if bound.height is None or setup.height is None else height_result(state, bound.height.info3,
+                                                                                         setup.height.std),
     )
 
 
@@ -211,6 +214,7 @@ def plan_step(problem: Problem, plan: planners.Planner, ctx: planners.PlanContex
     mean, cov = filt.moments(pred)
     t0 = time.perf_counter()
     if height_mod.is_bank(pred):  # the criteria see the height's uncertainty (estimators.height.HeightNuisanceModel)
+        assert problem.estimation.height is not None  # a bank only with a height prior
         ctx = replace(ctx, model=height_mod.planning_model(ctx.model, pred, plan.name, problem.estimation.height))
     desired = plan.fn(planners.PlanState(k, mean, cov, s, psi), ctx)
     world = problem.world

@@ -122,6 +122,7 @@ def montecarlo(
         tr = Trajectories.concat(tr_parts) if keep_trajectories else None
         assert sums is not None  # runs >= 1: at least one chunk
         # the chunks cover 0..runs-1 in order: the indices are made once, not kept per chunk
-        height = merge_height_results(heights, problem.estimation.height.std) if heights else None
+        prior = problem.estimation.height
+        height = merge_height_results(heights, prior.std) if heights and prior is not None else None
         out.append(SimResult(p, c, np.arange(runs), sums, plan_s, run_s, tr, height))
     return out
