@@ -13,6 +13,7 @@ import json
 import numpy as np
 import pytest
 
+from _numdiff import fd
 from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel
 from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
 from foxhunt.models.tdoa import noise_covariance, slant_ranges
@@ -34,16 +35,6 @@ def scene(seed=3, m=5, n=3):
     a = rng.normal(size=(m, 2, 2))
     p_prior = a @ np.swapaxes(a, -1, -2) * 2e5 + 5e4 * np.eye(2)
     return p_prior, rng.uniform(4000.0, 8000.0, (m, 2)), rng.uniform(-3000.0, 3000.0, (m, n, 2))
-
-
-def fd(fun, x, step):
-    """Central differences of fun with respect to each entry of x (runs first), in C order."""
-    out = []
-    for idx in np.ndindex(x.shape[1:]):
-        d = np.zeros_like(x)
-        d[(slice(None), *idx)] = step
-        out.append((fun(x + d) - fun(x - d)) / (2 * step))
-    return out
 
 
 # ------------------------------------------------------------------ the truth's offsets
@@ -417,3 +408,4 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
         cmd = eng.step(obs)
     assert cmd.fit.dof == pr.steps - 2
     assert 0.75 <= float(cmd.fit.chi2) / cmd.fit.dof <= 1.25
+

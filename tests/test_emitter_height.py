@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _numdiff import fd
 from foxhunt import estimators
 from foxhunt.estimators import height
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel
@@ -32,15 +33,6 @@ def observable(std=300.0, altitude=0.0, alts=(300.0, 2500.0), method="gsf", **es
     uav = [{**u.model_dump(), "altitude": a} for u, a in zip(sc.uav, alts)]
     return sc.with_overrides(emitter={"altitude": TRUE_HEIGHT}, prior={"altitude": altitude, "altitude_std": std},
                              uav=uav, estimator={"method": method, **est})  # fmt: skip
-
-
-def fd(fun, x, step):
-    out = []
-    for idx in np.ndindex(x.shape[1:]):
-        d = np.zeros_like(x)
-        d[(slice(None), *idx)] = step
-        out.append((fun(x + d) - fun(x - d)) / (2 * step))
-    return out
 
 
 # ------------------------------------------------------------------ nodes and node models

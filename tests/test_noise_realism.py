@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _numdiff import fd
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel, sensor_jacobian
 from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
 from foxhunt.models.tdoa import TdoaModel
@@ -30,17 +31,6 @@ def scene(seed=3, m=5, n=3, exponent=2.0, position_var=(4.0, 9.0, 25.0)):
     s = rng.uniform(-3000.0, 3000.0, (m, n, 2))
     model = NoisyTdoaModel(np.linspace(600.0, 1500.0, n), 3e-8, 40.0, C, 5000.0, exponent, np.array(position_var[:n]))
     return p_prior, p_hat, s, model
-
-
-def fd(fun, x, step):
-    """Central differences of fun with respect to each entry of x (runs first), one array per
-    entry of x[0] in C order."""
-    out = []
-    for idx in np.ndindex(x.shape[1:]):
-        d = np.zeros_like(x)
-        d[(slice(None), *idx)] = step
-        out.append((fun(x + d) - fun(x - d)) / (2 * step))
-    return out
 
 
 # ------------------------------------------------------------------ the model
