@@ -9,6 +9,7 @@ the joint bound, and the closed loop's consistency with and without the calibrat
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -409,3 +410,16 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
     assert cmd.fit.dof == pr.steps - 2
     assert 0.75 <= float(cmd.fit.chi2) / cmd.fit.dof <= 1.25
 
+
+def test_an_observations_reference_toa_is_checked_as_its_toa():
+    """Observation's reference_toa: the same checks as toa, by name (an all-NaN one raised IndexError)."""
+    from foxhunt.flight.realtime import Observation
+
+    s, psi, alt, toa = np.zeros((2, 2)), np.zeros(2), np.full(2, 1000.0), np.array([1e-5, 2e-5])
+    for bad, needle in (([np.nan, np.nan], "need TOAs from at least two UAVs"), ([1e-5], "must have shape (2,)"),
+                        ([np.inf, 1e-5], "must be finite or NaN"), ([1e-5, 2.0], "differs from toa[0]")):  # fmt: skip
+        with pytest.raises(ValueError, match=r"^reference_toa" + ("" if "[" in needle else ": ")):
+            Observation(s, psi, alt, toa=toa, reference_toa=np.array(bad))
+        with pytest.raises(ValueError, match=re.escape(needle)):
+            Observation(s, psi, alt, toa=toa, reference_toa=np.array(bad))
+    assert Observation(s, psi, alt, toa=toa, reference_toa=toa + 1e-7).reference_toa is not None

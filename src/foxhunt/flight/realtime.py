@@ -156,24 +156,7 @@ class Observation:
         for name, a in (("positions", pos), ("altitudes", alt)):
             if np.any(np.abs(a) > MAX_COORDINATE):
                 raise ValueError(f"{name}: must be within {_sci(MAX_COORDINATE)} m of the origin")
-        toa = None
-        if self.toa is not None:
-            toa = _frozen(self.toa)
-            if toa.shape != (n,):
-                raise ValueError(f"toa: must have shape ({n},) like positions, got {toa.shape}")
-            if np.any(np.isinf(toa)):
-                raise ValueError("toa: must be finite or NaN (a UAV that heard nothing)")
-            if np.sum(np.isfinite(toa)) < 2:
-                raise ValueError("toa: need TOAs from at least two UAVs")
-            _check_toa(toa, "toa", ValueError)
-        ref_toa = None
-        if self.reference_toa is not None:
-            ref_toa = _frozen(self.reference_toa)
-            if ref_toa.shape != (n,):
-                raise ValueError(f"reference_toa: must have shape ({n},) like positions, got {ref_toa.shape}")
-            if np.any(np.isinf(ref_toa)):
-                raise ValueError("reference_toa: must be finite or NaN (a UAV that heard nothing)")
-            _check_toa(ref_toa, "reference_toa", ValueError)
+        toa, ref_toa = _toa_field(self.toa, "toa", n), _toa_field(self.reference_toa, "reference_toa", n)
         if self.t is not None and not math.isfinite(self.t):
             raise ValueError(f"t: must be finite or None, got {self.t!r}")
         t = None if self.t is None else float(self.t)
@@ -235,6 +218,22 @@ def _num(v: Any, where: str, limit: float | None = None, unit: str = "") -> floa
     if limit is not None and abs(f) > limit:
         raise MessageError(f"{where}: out of range (at most {_sci(limit)} {unit} in magnitude), got {_echo(v)}")
     return f
+
+
+def _toa_field(value, name: str, n: int) -> np.ndarray | None:
+    """An Observation's TOA vector (`toa`, `reference_toa`) checked, or None: shape (n,), finite or
+    NaN (a UAV that heard nothing), at least two UAVs, within range (_check_toa)."""
+    if value is None:
+        return None
+    toa = _frozen(value)
+    if toa.shape != (n,):
+        raise ValueError(f"{name}: must have shape ({n},) like positions, got {toa.shape}")
+    if np.any(np.isinf(toa)):
+        raise ValueError(f"{name}: must be finite or NaN (a UAV that heard nothing)")
+    if np.sum(np.isfinite(toa)) < 2:
+        raise ValueError(f"{name}: need TOAs from at least two UAVs")
+    _check_toa(toa, name, ValueError)
+    return toa
 
 
 def _check_toa(toa: np.ndarray, where: str, error: type[ValueError]) -> None:
