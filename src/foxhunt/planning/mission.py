@@ -513,10 +513,14 @@ def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, flo
     return mem["steps"], radius, opts.localize_penalty
 
 
-def _start_rollout(start, now, radius: float, ctx) -> dict:
+def _start_rollout(start, now, radius: float, ctx, points: np.ndarray | None = None,
+                   weights: np.ndarray | None = None) -> dict:
     """A rollout of greedy_localization_step from `start`'s positions, headings and covariance with
-    `now`'s estimate and hypotheses (its posterior); every array batched over the runs."""
-    points, weights = hypotheses(now.estimate, now.cov_prior)
+    `now`'s estimate and hypotheses points (M, Q, 2) [m], weights (Q,) (default: the unscented points
+    of `now`'s posterior); every array batched over the runs."""
+    if points is None:
+        points, weights = hypotheses(now.estimate, now.cov_prior)
+    assert weights is not None, "points need their weights"
     info = np.broadcast_to(inv2(start.cov_prior)[:, None], points.shape[:2] + (2, 2)).copy()
     found = np.sum(trace(inv2(info)) * weights, -1) <= radius**2
     m = len(now.estimate)
@@ -557,12 +561,6 @@ def greedy_localization_step(state, ctx, radius: float, points: np.ndarray | Non
     estimate (held fixed) and its covariance, steered as every planner's step, and P_q the covariance
     with H at hypothesis q (points (M, Q, 2) [m], weights (Q,); default the posterior's unscented
     points); ctx.steps where that is not within the mission."""
-    roll = _start_rollout(state, state, radius, ctx)
-    if points is not None:
-        assert weights is not None, "points need their weights"
-        roll["points"], roll["weights"] = points, np.broadcast_to(weights, points.shape[:2]).copy()
-        info = np.broadcast_to(inv2(state.cov_prior)[:, None], points.shape[:2] + (2, 2)).copy()
-        roll["info"], roll["done"] = info, np.sum(trace(inv2(info)) * roll["weights"], -1) <= radius**2
-        roll["out"] = np.where(roll["done"], state.k, max(ctx.steps, state.k))
+    roll = _start_rollout(state, state, radius, ctx, points, weights)
     _advance_rollout(roll, ctx, radius, None)
     return roll["out"]
