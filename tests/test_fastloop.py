@@ -470,8 +470,8 @@ def kernel_input_swaps(inputs):
 
 # Swaps no check here can see, and why.
 UNSEEN_SWAPS = {
-    # c (sigma n1 - sigma n2) against sigma (c n1 - c n2): the same to rounding; tests/test_golden.py
-    # pins the bits of the numba metrics, which such a swap changes.
+    # c (sigma n1 - sigma n2) against sigma (c n1 - c n2): the same to rounding, so no check with a
+    # tolerance sees it (tests/test_golden.py compares the numba metrics to 1e-6 relative).
     "loop.c <-> loop.sigma_toa",
 }
 

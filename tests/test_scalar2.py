@@ -1,8 +1,8 @@
 """foxhunt.scalar2: the 2x2 closed forms shared by the numpy path and the compiled loop.
 
 The numpy path calls them on arrays, the compiled loop (sim.fastloop) on floats; both must
-give the same bits, entry by entry. (That the compiled loop gives numpy's bits is pinned by
-tests/test_golden.py, the numba metrics included.)
+give the same bits, entry by entry. (The compiled loop's metrics against numpy's are checked in
+tests/test_fastloop.py, to 1e-9: libm's sin/cos/atan2 round differently from numpy's.)
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ branches, so the same code runs
 
 Both paths therefore evaluate the same operations in the same order, and the numpy path
 stays the bit-exact reference of the compiled one. Changing a formula here changes both
-(and the digests pinned by tests/test_golden.py).
+(and the outputs pinned by tests/test_golden.py).
 
 numba's on-disk cache of the fastloop kernels only watches fastloop.py, not this file,
 so fastloop pins this file's SHA-256 (fastloop.SCALAR2_SHA256): while the two differ, the
