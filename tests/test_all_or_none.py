@@ -276,7 +276,7 @@ def test_sigterm_is_like_ctrl_c_exit_130_and_no_temporary_files(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
                             env={**os.environ, "PYTHONPATH": str(SRC)})
     deadline = time.monotonic() + 120
-    while not list(tmp_path.glob(".mc.*.staged/.runs.parquet.*.tmp")):  # the Parquet file is being written
+    while not list(tmp_path.glob("mc/.foxhunt.*.staged/.runs.parquet.*.tmp")):  # the Parquet file is being written
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.1)
     proc.send_signal(signal.SIGTERM)

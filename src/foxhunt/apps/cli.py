@@ -8,7 +8,9 @@ problem, no traceback), 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import errno
 import math
+import os
 import signal
 import sys
 import threading
@@ -57,7 +59,7 @@ SAVE_RUNS_DEFAULT = "runs.parquet"  # --save-runs without FILE: in the output fo
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error (no usage dump) and exit code 2."""
 
-    def error(self, message: str):  # noqa: D401 - argparse API
+    def error(self, message: str):  # argparse API
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
@@ -213,11 +215,12 @@ def cmd_sweep(args) -> int:
         print(f"foxhunt sweep: warning: --workers {args.workers} is more than the {cores} cores; using {cores}",
               file=sys.stderr)
         args.workers = cores
-    if sweeps.unfinished(study, args.out):
-        with sweeps.dask_client(args.scheduler, args.workers) as client:
-            done = sweeps.run_sweep(study, args.out, client, args.chunk_size, not args.no_progress)
-    else:  # every cell is done: no cluster needed to redraw the table and figures
-        done = sweeps.run_sweep(study, args.out, None, args.chunk_size, not args.no_progress)
+    with files.locked_folder(args.out):  # before the cluster: a second sweep into DIR is refused at once
+        if sweeps.unfinished(study, args.out):
+            with sweeps.dask_client(args.scheduler, args.workers) as client:
+                done = sweeps.run_sweep(study, args.out, client, args.chunk_size, not args.no_progress)
+        else:  # every cell is done: no cluster needed to redraw the table and figures
+            done = sweeps.run_sweep(study, args.out, None, args.chunk_size, not args.no_progress)
     print(f"{len(study.cells)} cells ({done.computed} computed, {done.reused} already done) x {study.runs} runs "
           f"in {done.seconds:.1f} s -> {args.out}/sweep.csv")
     return 0
@@ -401,6 +404,11 @@ def cmd_fly(args) -> int:
         raise ScenarioError(f"fly: {len(args.mavlink)} --mavlink connections for the scenario's {len(sc.uav)} UAVs "
                             "(one per UAV, UAV 1 first)")  # fmt: skip
     out = files.check_folder(args.out)
+    with files.locked_folder(out):  # for the whole flight: a second writer into DIR is refused
+        return _fly(args, sc, origin, out)
+
+
+def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
     for name in ("log.csv", "decisions.jsonl"):
         if (out / name).exists():
             raise ScenarioError(f"fly: {out / name} exists: fly never writes over a flight's record (choose another --out)")
@@ -581,6 +589,10 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     problem = Problem.from_scenario(sc)
     chunk_size = chunk_size or default_chunk_size(problem, keep_trajectories=save_runs is not None)
     runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs if isinstance(save_runs, Path) else None
+    if runs_file is not None:
+        labels = [label(p, c) for p, c in [*configs, *(after[0] if after else [])]] + ["gradient-D-ekf"] * paper
+        _check_runs_file(runs_file, out, ["summary.json", "rmse_vs_bound.png", "trajectories.png",
+                                          *(f"{name}/metrics.csv" for name in labels)])
     with files.staged_folder(out) as stage:  # the output paths checked before any run; all files or none
         d = stage.dir
         runs_tmp = None if runs_file is None else stage.path(runs_file)
@@ -599,6 +611,23 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     print(format_table(rows))
     print(f"{len(rows)} configurations x {runs} runs -> {out}/")
     return rows
+
+
+def _check_runs_file(runs_file: Path, out: Path, outputs: list[str]) -> None:
+    """--save-runs FILE may be inside --out (DIR/runs.parquet by default), but not one of the study's
+    own files there (`outputs`, relative to out), nor a folder holding some, nor inside one of them:
+    raises FileExistsError naming FILE."""
+    files.check_file(runs_file)
+    real = Path(os.path.realpath(runs_file))
+    try:
+        rel = real.relative_to(os.path.realpath(out))
+    except ValueError:
+        return
+    for name in [*outputs, files.LOCK_NAME]:
+        own = Path(name)
+        if rel == own or own.is_relative_to(rel) or rel.is_relative_to(own):
+            raise FileExistsError(errno.EEXIST, f"--save-runs would replace the study's own {name} in --out {out}",
+                                  str(runs_file))
 
 
 def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Path, progress: bool, chunk_size: int,
@@ -859,7 +888,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminated) if in_main else None
     try:
         return COMMANDS[args.command](args)
-    except (ScenarioError, LogError, files.MissingDependency, fly.FlyError) as exc:
+    except (ScenarioError, LogError, files.MissingDependency, files.OutputInUse, fly.FlyError) as exc:
         print(f"foxhunt: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

@@ -408,7 +408,13 @@ def run_sweep(
     progress: bool = True,
 ) -> SweepRun:
     """Compute the cells not yet in `out` on `client` (a dask.distributed Client; None will do
-    when every cell is done), then write sweep.csv, sweep.json and the figures."""
+    when every cell is done), then write sweep.csv, sweep.json and the figures; all holding
+    `out`'s lock (`files.locked_folder`), so that a second sweep into `out` is refused."""
+    with files.locked_folder(out):
+        return _run_sweep(sweep, out, client, chunk_size, progress)
+
+
+def _run_sweep(sweep: Sweep, out: Path, client: Any, chunk_size: int, progress: bool) -> SweepRun:
     t_start = time.perf_counter()
     unique = {c.key: c for c in sweep.cells}
     records = {k: r for k, c in unique.items() if (r := _load_finished(out, c)) is not None}

@@ -9,15 +9,17 @@ from __future__ import annotations
 import contextlib
 import csv
 import errno
+import fcntl
 import importlib
 import json
 import os
+import re
 import shutil
 import sys
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Self
 
 import numpy as np
 
@@ -88,30 +90,195 @@ def check_file(path: str | Path) -> Path:
     return path
 
 
+LOCK_NAME = ".foxhunt.lock"  # in an output folder while a foxhunt process writes it
+_STAGED_IN_OUT = re.compile(r"\.foxhunt\.[a-z0-9_]+\.staged")  # mkdtemp's random part has no dot
+_HELD: dict[tuple[str, str], int] = {}  # (real folder, lock name) -> depth, the locks this process holds
+
+
+class OutputInUse(Exception):
+    """Another process is writing the output folder (or file): it holds its lock."""
+
+
+def _tree_size(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file() and not p.is_symlink())
+
+
+def _remove_stale(folder: Path, pattern: re.Pattern[str], shown: Path) -> None:
+    """Remove the staging folders in `folder` left by a writer that is gone (whoever holds the lock
+    is the only writer, so every one there is stale) and say so in one line on stderr."""
+    stale = [p for p in folder.iterdir() if pattern.fullmatch(p.name) and p.is_dir() and not p.is_symlink()]
+    if not stale:
+        return
+    size = sum(_tree_size(p) for p in stale)
+    for p in stale:
+        shutil.rmtree(p, ignore_errors=True)
+    print(f"foxhunt: removed {len(stale)} unfinished staging folder{'s' * (len(stale) > 1)} ({size / 1e6:.1f} MB) "
+          f"left in {shown} by a foxhunt process that was killed", file=sys.stderr)
+
+
+def _open_lock(path: Path) -> int:
+    try:
+        return os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    except PermissionError:
+        if not path.exists():
+            raise
+        return os.open(path, os.O_RDONLY | os.O_CLOEXEC)  # someone else's lock file still locks
+
+
+def _acquire(folder: Path, name: str, shown: Path) -> tuple[int, bool]:
+    """An exclusive flock on folder/name (made, and `folder` too, if missing): (its fd, whether
+    `folder` was made). Raises OutputInUse if another process holds it.
+
+    The file is removed on release, so the lock taken may be on a file already removed (or
+    replaced) by the writer that just ended: then again on the file now there.
+    """
+    made = False
+    path = folder / name
+    for _ in range(100):
+        if not folder.is_dir():
+            try:
+                folder.mkdir(parents=True)
+                made = True
+            except FileExistsError:
+                pass
+        try:
+            fd = _open_lock(path)
+        except FileNotFoundError:  # the folder went away between the two calls (its last writer removed it)
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+            os.close(fd)
+            by = f" (pid {pid})" if pid.isdigit() else ""
+            raise OutputInUse(f"{shown}: another foxhunt process{by} is writing it; wait for it to end or "
+                              "choose another output path") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            now = os.stat(path)
+        except FileNotFoundError:
+            now = None
+        mine = os.fstat(fd)
+        if now is not None and (now.st_dev, now.st_ino) == (mine.st_dev, mine.st_ino):
+            with contextlib.suppress(OSError):  # the pid only makes the refusal clearer
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+            return fd, made
+        os.close(fd)
+    raise OutputInUse(f"{shown}: its lock file {name} keeps being replaced by other processes")
+
+
+@contextlib.contextmanager
+def _guard(folder: Path, name: str, stale: re.Pattern[str], shown: Path) -> Iterator[None]:
+    """Hold the lock folder/name for the block (re-entrant within this process); on taking it,
+    remove the staging folders matching `stale`; on release remove the lock file, and `folder`
+    if this made it and it is empty."""
+    key = (os.path.realpath(folder), name)
+    if key in _HELD:
+        _HELD[key] += 1
+        try:
+            yield
+        finally:
+            _HELD[key] -= 1
+        return
+    fd, made = _acquire(folder, name, shown)
+    _HELD[key] = 1
+    try:
+        _remove_stale(folder, stale, shown)
+        yield
+    finally:
+        del _HELD[key]
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(folder / name)  # still locked: a process that opened it sees it gone and tries again
+        os.close(fd)
+        if made:
+            with contextlib.suppress(OSError):  # not empty: something was written
+                folder.rmdir()
+
+
+@contextlib.contextmanager
+def locked_folder(out: str | Path) -> Iterator[Path]:
+    """Hold the lock of output folder `out` (DIR/.foxhunt.lock, an flock: the system releases it
+    when the process ends, however it ends) for the block: another process that tries raises
+    OutputInUse naming `out`. Taking it removes the staging folders of writers that are gone
+    (one line on stderr). Makes `out` if missing, and removes it again at the end if still empty.
+    Re-entrant within a process. File-system errors name `out`, not the lock file."""
+    shown = Path(out)
+    folder = Path(os.path.abspath(check_folder(out)))
+    try:
+        with _guard(folder, LOCK_NAME, _STAGED_IN_OUT, shown):
+            yield shown
+    except OSError as exc:
+        raise _named(exc, lambda p: shown if Path(p) in (folder, folder / LOCK_NAME) else None) from exc
+
+
+_TMP_NAME = re.compile(r"\.(.+)\.[a-z0-9_]+\.tmp")  # atomic_open's temporary names
+
+
+def _named(exc: OSError, user_path: Callable[[str], Path | None]) -> OSError:
+    """`exc` again with its file names as the user knows them (user_path(name), or as they are if None)."""
+
+    def name(p: Any) -> Any:
+        if not isinstance(p, (str, os.PathLike)):
+            return p
+        mapped = user_path(os.path.abspath(p))
+        return p if mapped is None else str(mapped)
+
+    first, second = name(exc.filename), name(exc.filename2)
+    if (first, second) == (exc.filename, exc.filename2):
+        return exc
+    try:
+        new = type(exc)(exc.errno, exc.strerror, first, None, second)
+    except TypeError:
+        new = OSError(exc.errno, exc.strerror, first, None, second)
+    return new.with_traceback(exc.__traceback__)
+
+
 class StagedFolder:
     """Where a command writes the files that `staged_folder` moves into place at the end."""
 
-    def __init__(self, out: Path, tmp: Path):
-        self.out, self.dir = out, tmp
-        self._elsewhere: list[tuple[Path, Path]] = []  # (temporary, final) outside `out`
+    def __init__(self, out: Path, tmp: Path, shown: Path | None = None):
+        self.out, self.dir, self.shown = out, tmp, shown or out
+        self._elsewhere: list[tuple[Path, Path, Path]] = []  # (temporary, final, as given) outside `out`
+        self._guards = contextlib.ExitStack()
 
     def path(self, final: str | Path) -> Path:
         """Where to write the file that is to end up at `final`: its place in `dir` if `final`
-        is inside `out`, else a temporary name beside `final` (the same file system)."""
-        final = Path(os.path.abspath(check_file(final)))
+        is inside `out`, else in a staging folder beside `final` (the same file system), held by
+        the lock `.NAME.foxhunt.lock` beside it for the rest of the block."""
+        given = check_file(final)
+        final = Path(os.path.abspath(given))
         try:
             return self.dir / final.relative_to(self.out)
         except ValueError:
             pass
-        final.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".staged", dir=final.parent)
-        os.close(fd)
-        self._elsewhere.append((Path(tmp), final))
-        return Path(tmp)
+        stale = re.compile(rf"\.{re.escape(final.name)}\.foxhunt\.[a-z0-9_]+\.staged")
+        try:
+            self._guards.enter_context(_guard(final.parent, f".{final.name}.foxhunt.lock", stale, given))
+            tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.foxhunt.", suffix=".staged", dir=final.parent))
+        except OSError as exc:
+            raise _named(exc, lambda p: given if Path(p).parent == final.parent else None) from exc
+        self._elsewhere.append((tmp / final.name, final, given))
+        return tmp / final.name
+
+    def user_path(self, path: str) -> Path | None:
+        """The path as the user knows it of `path` (absolute) in a staging folder, else None."""
+        p = Path(path)
+        for base, shown in [(self.dir, self.shown)] + [(tmp.parent, given.parent) for tmp, _, given in self._elsewhere]:
+            try:
+                parts = list(p.relative_to(base).parts)
+            except ValueError:
+                continue
+            if parts and (m := _TMP_NAME.fullmatch(parts[-1])):
+                parts[-1] = m.group(1)
+            return shown.joinpath(*parts)
+        return None
 
     def _commit(self) -> None:
         moves = [(src, self.out / src.relative_to(self.dir)) for src in sorted(self.dir.rglob("*")) if not src.is_dir()]
-        for src, dest in [*moves, *self._elsewhere]:
+        for src, dest in [*moves, *((tmp, final) for tmp, final, _ in self._elsewhere)]:
             dest.parent.mkdir(parents=True, exist_ok=True)
             if dest.is_file():  # a replaced file keeps its mode, as atomic_open does
                 os.chmod(src, dest.stat().st_mode & 0o7777)
@@ -119,29 +286,40 @@ class StagedFolder:
 
     def _discard(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
-        for tmp, _ in self._elsewhere:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
+        for tmp, _, _ in self._elsewhere:
+            shutil.rmtree(tmp.parent, ignore_errors=True)
+        self._guards.close()
 
 
 @contextlib.contextmanager
 def staged_folder(out: str | Path) -> Iterator[StagedFolder]:
-    """All of a command's output files or none: they are written into a temporary folder
-    (`.dir`) beside `out`, and moved into `out` one by one (os.replace) only when the block
-    ends without error. An exception or an interruption leaves `out` as it was (not even
-    created) and removes the temporary folder; files of `out` the command does not write stay.
+    """All of a command's output files or none: they are written into a staging folder inside
+    `out` (`DIR/.foxhunt.*.staged`: the same file system, so the moves are renames), and moved
+    into `out` one by one (os.replace) only when the block ends without error. An exception or an
+    interruption leaves `out` as it was (not even created, if it was not there) and removes the
+    staging folder; files of `out` the command does not write stay. The block holds `out`'s lock
+    (`locked_folder`): a second writer is refused, and a writer killed (SIGKILL) leaves a staging
+    folder that the next one removes.
 
     Files that belong elsewhere (e.g. --save-runs FILE) are written to `.path(final)` and
-    moved with the others. Raises NotADirectoryError at once if `out` is a file.
+    moved with the others. Raises NotADirectoryError at once if `out` is a file. File-system
+    errors name the paths as the user gave them (`out`/NAME), never the staging folder.
     """
-    out = Path(os.path.abspath(check_folder(out)))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = StagedFolder(out, Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".staged", dir=out.parent)))
-    try:
-        yield stage
-        stage._commit()
-    finally:
-        stage._discard()
+    shown = Path(out)
+    with locked_folder(out):
+        out = Path(os.path.abspath(out))
+        stage: StagedFolder | None = None
+        try:
+            stage = StagedFolder(out, Path(tempfile.mkdtemp(prefix=".foxhunt.", suffix=".staged", dir=out)), shown)
+            try:
+                yield stage
+                stage._commit()
+            finally:
+                stage._discard()
+        except OSError as exc:
+            # mkdtemp's own error names the staging folder: that is `out` for the user
+            raise _named(exc, lambda p: shown if stage is None and Path(p).parent == out
+                         else None if stage is None else stage.user_path(p)) from exc
 
 
 def _cell(x: Any) -> Any:
@@ -283,7 +461,7 @@ class RunsWriter:
         meta = {"foxhunt": json.dumps(metadata or {}, allow_nan=False)}
         self.schema = self.pa.schema(fields, metadata=meta)
 
-    def __enter__(self) -> "RunsWriter":
+    def __enter__(self) -> Self:
         self._file_cm = atomic_open(self.path, binary=True)
         f = self._file_cm.__enter__()
         try:
