@@ -41,7 +41,8 @@ def atomic_open(path: str | Path, binary: bool = False) -> Iterator[IO]:
     """A temporary file beside `path`, renamed to `path` when the block ends without error.
 
     An interruption or an exception leaves no partial file under `path` (and
-    removes the temporary one). For files written piece by piece (`RunsWriter`).
+    removes the temporary one); an OSError that names no file (a full disk) is raised
+    naming `path`. For files written piece by piece (`RunsWriter`).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -55,11 +56,14 @@ def atomic_open(path: str | Path, binary: bool = False) -> Iterator[IO]:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError) and exc.errno is not None and exc.filename is None:
+            # a failed write() or fsync() (a full disk) names no file: this one
+            raise _renamed(exc, str(path), None) from exc
         raise
 
 
@@ -112,8 +116,9 @@ def _remove_stale(folder: Path, pattern: re.Pattern[str], shown: Path) -> None:
     size = sum(_tree_size(p) for p in stale)
     for p in stale:
         shutil.rmtree(p, ignore_errors=True)
-    print(f"foxhunt: removed {len(stale)} unfinished staging folder{'s' * (len(stale) > 1)} ({size / 1e6:.1f} MB) "
-          f"left in {shown} by a foxhunt process that was killed", file=sys.stderr)
+    amount = f"{size / 1e6:.1f} MB" if size >= 1e5 else f"{size / 1e3:.0f} kB"
+    print(f"foxhunt: removed {len(stale)} unfinished staging folder{'s' * (len(stale) > 1)} ({amount}) "
+          f"left in {shown} by a foxhunt process that ended without finishing", file=sys.stderr)
 
 
 def _open_lock(path: Path) -> int:
@@ -229,10 +234,15 @@ def _named(exc: OSError, user_path: Callable[[str], Path | None]) -> OSError:
     first, second = name(exc.filename), name(exc.filename2)
     if (first, second) == (exc.filename, exc.filename2):
         return exc
+    return _renamed(exc, first, second)
+
+
+def _renamed(exc: OSError, filename: Any, filename2: Any) -> OSError:
+    """An OSError of exc's class, errno and message naming filename (and filename2)."""
     try:
-        new = type(exc)(exc.errno, exc.strerror, first, None, second)
-    except TypeError:
-        new = OSError(exc.errno, exc.strerror, first, None, second)
+        new = type(exc)(exc.errno, exc.strerror, filename, None, filename2)
+    except TypeError:  # a subclass with another signature
+        new = OSError(exc.errno, exc.strerror, filename, None, filename2)
     return new.with_traceback(exc.__traceback__)
 
 
