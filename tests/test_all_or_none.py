@@ -97,20 +97,18 @@ def test_staged_folder_moves_every_file_in_at_the_end_and_keeps_the_rest(tmp_pat
 def test_staged_folder_on_failure_leaves_out_as_it_was(tmp_path, error):
     out = tmp_path / "out"
     elsewhere = tmp_path / "runs.parquet"
-    with pytest.raises(error):
-        with files.staged_folder(out) as stage:
-            files.write_json(stage.dir / "a.json", {})
-            stage.path(elsewhere).write_bytes(b"x")
-            raise error()
+    with pytest.raises(error), files.staged_folder(out) as stage:
+        files.write_json(stage.dir / "a.json", {})
+        stage.path(elsewhere).write_bytes(b"x")
+        raise error()
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # not even `out`
 
 
 def test_staged_folder_refuses_a_file_and_stage_path_a_folder(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("keep", encoding="utf-8")
-    with pytest.raises(NotADirectoryError, match="not a folder"):
-        with files.staged_folder(blocker):
-            raise AssertionError("not reached")
+    with pytest.raises(NotADirectoryError, match="not a folder"), files.staged_folder(blocker):
+        raise AssertionError("not reached")
     with files.staged_folder(tmp_path / "out") as stage:
         with pytest.raises(IsADirectoryError):
             stage.path(tmp_path)
@@ -216,8 +214,8 @@ def test_run_chunks_are_lazy_for_any_number_of_runs():
     assert peak < 2**20 and len(chunks) == 10**6 and chunks[-1] == range(10**6 - 1, 10**6)
     chunks = run_chunks(2**63 - 1, 1000)
     assert len(chunks) == (2**63 - 1 + 999) // 1000
-    assert chunks[0] == range(0, 1000) and chunks[-1] == range((len(chunks) - 1) * 1000, 2**63 - 1)
-    assert run_chunks(10, 4) == [range(0, 4), range(4, 8), range(8, 10)]
+    assert chunks[0] == range(1000) and chunks[-1] == range((len(chunks) - 1) * 1000, 2**63 - 1)
+    assert run_chunks(10, 4) == [range(4), range(4, 8), range(8, 10)]
     assert run_chunks(10, 4)[1:] == [range(4, 8), range(8, 10)]
     with pytest.raises(ValueError, match="chunk_size"):
         run_chunks(10, 0)
@@ -260,9 +258,9 @@ def test_the_largest_run_index_runs_and_one_more_is_a_one_line_error(tmp_path):
             invoke([*argv, "--out", str(tmp_path / "o")])
         assert ei.value.code == 2
     err = subprocess.run([sys.executable, "-m", "foxhunt", "run", "default", "--run-index", str(2**63)],
-                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(SRC)}).stderr
-    assert err.splitlines() == [f"foxhunt run: error: argument --run-index: must be at most {2**63 - 1}, "
-                                f"got {2**63} (see --help)"]
+                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(SRC)}, check=False).stderr
+    assert err.splitlines() == [(f"foxhunt run: error: argument --run-index: must be at most {2**63 - 1}, "
+                                f"got {2**63} (see --help)")]
 
 
 # --------------------------------------------------------------------------- SIGTERM

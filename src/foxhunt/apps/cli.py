@@ -154,7 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{MAX_CHUNK}); the results have the same bits for every C")
     m.add_argument("--save-runs", nargs="?", type=Path, const=True, metavar="FILE",
                    help="write every run's trajectory (trajectory.csv's columns plus config, planner, "
-                   f"criterion_name, run) to one Parquet file (default: DIR/{SAVE_RUNS_DEFAULT}); "
+                   f"criterion_name, run) to one Parquet file (default: DIR/{SAVE_RUNS_DEFAULT}; inside DIR any "
+                   "name but the study's own files); "
                    "needs pip install 'foxhunt[save]'")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_backend_argument(m)
