@@ -10,6 +10,8 @@ consistency with the height modelled and not.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -19,7 +21,7 @@ from foxhunt.estimators import height
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel
 from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
 from foxhunt.models.tdoa import TdoaModel
-from foxhunt.planning import criteria
+from foxhunt.planning import criteria, planners
 from foxhunt.scenario import OMITTED_AT_DEFAULT, ScenarioError, load_scenario
 from foxhunt.sim import Problem, simulate
 
@@ -236,11 +238,34 @@ def test_planning_models_criterion_gradient_matches_finite_differences(name, noi
     np.testing.assert_allclose(criteria.predicted_posterior(p_prior, p_hat, s, model), np.linalg.inv(j)[:, :2, :2], rtol=1e-8)
 
 
-@pytest.mark.parametrize("planner", ["search", "horizon", "mission", "orbit"])
-def test_the_planners_take_the_height_model(planner):
+@pytest.mark.parametrize("planner", ["gradient", "search", "horizon", "mission", "orbit"])
+def test_the_planners_take_the_height_model(planner, monkeypatch):
+    """Every step, the planner's model is the height nuisance model over the filter's, with each run's
+    height posterior variance (mission: the prior's), and its predicted posterior is wider than the
+    known-height model's at the same state."""
+    seen = []
+    orig = planners.PLANNERS[planner]
+
+    def spy(state, ctx):
+        seen.append((state, ctx.model))
+        return orig.fn(state, ctx)
+
+    monkeypatch.setitem(planners.PLANNERS, planner, dataclasses.replace(orig, fn=spy))
     sc = observable(height_nodes=9).with_overrides(duration=6.0)
     res = simulate(Problem.from_scenario(sc), planner, "D", np.arange(2))
-    assert np.all(np.isfinite(res.trajectories.positions))
+    assert np.all(np.isfinite(res.trajectories.positions)) and len(seen) >= 5
+    for k, (state, model) in enumerate(seen):
+        assert isinstance(model, height.HeightNuisanceModel), k
+        var = np.broadcast_to(model.height_var, (2,))
+        if planner in height.SHARED_MODEL_PLANNERS:
+            np.testing.assert_array_equal(var, 300.0**2)
+        else:
+            assert np.all((var > 0.0) & (var <= 300.0**2 * (1 + 1e-12))), (k, var)
+            assert k == 0 or np.all(var < 300.0**2), (k, var)  # the runs learn the height
+        s = state.positions + 100.0 * np.array([[1.0, 0.0], [0.0, 1.0]])  # candidate next positions
+        wide = criteria.predicted_posterior(state.cov_prior, state.estimate, s, model)
+        known = criteria.predicted_posterior(state.cov_prior, state.estimate, s, model.base)
+        assert np.all(np.linalg.det(wide) > np.linalg.det(known) * (1 + 1e-9)), k
 
 
 # ------------------------------------------------------------------ the closed loop

@@ -359,6 +359,28 @@ def test_systematic_resample_counts():
         assert np.all(counts >= np.floor(5 * w)) and np.all(counts <= np.ceil(5 * w)), counts
 
 
+@pytest.mark.parametrize("method", ["ekf", "gsf"])
+def test_the_gate_has_one_degree_of_freedom_per_range_difference(method):
+    """Three UAVs, two range differences: the gate's threshold is chi2(2)'s 99.9 % quantile (13.82),
+    not chi2(1)'s (10.83). An innovation with NIS 12 passes, one with NIS 15 is rejected; with two
+    UAVs NIS 12 is rejected. The NIS is made exactly: nu = sqrt(target) L e, S = L L^T, |e| = 1."""
+    est = estimators.get_estimator(method)
+    params = est.params()
+    for n, target, rejected in ((3, 12.0, False), (3, 15.0, True), (2, 12.0, True)):
+        mean, cov = np.array([6000.0, 8000.0]), 100.0 * np.eye(2)
+        s = S3[None, :n]
+        model = tdoa_model(Z3[:n], 0.0, ref_r(n, 1e-8))
+        state = est.init(mean, cov, np.arange(1), 0, params)
+        clean = ref_h(mean, S3[:n], Z3[:n])[None]
+        _, upd = est.update(state, clean, s, model, params)  # S at this state, whatever the z
+        e = np.ones(n - 1) / math.sqrt(n - 1)
+        z = clean - upd.innovation + math.sqrt(target) * (np.linalg.cholesky(upd.innovation_cov[0]) @ e)
+        gate = estimators.Gate.make(0.999, 0, mean, cov, 1)
+        res = gate.update(est, state, z, s, model, params)
+        np.testing.assert_allclose(res.nis, target, rtol=1e-9)
+        assert bool(res.rejected[0]) is rejected, (n, target)
+
+
 def test_gate_rejects_and_keeps_the_predicted_state():
     m = 4
     mean = np.array([[6000.0, 8000.0]] * m)

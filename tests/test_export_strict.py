@@ -16,6 +16,7 @@ import contextlib
 import io
 import json
 import re
+import struct
 from importlib import resources
 
 import numpy as np
@@ -155,8 +156,9 @@ def test_mission_item_int_encoding_can_fail():
     mav = mavlink.MAVLink(None)
     plan = export.qgc_plan(np.array([[47.0, 8.0, 100.0]]), [47.0, 8.0, 350.0], 40.0)
     (f,) = export.mission_items_int(plan)
+    assert mav.decode(bytearray(mavlink.MAVLink_mission_item_int_message(1, 1, **f).pack(mav))).x == f["x"]
     f["x"] = int(300.0 * 1e7)  # beyond int32
-    with pytest.raises(Exception):
+    with pytest.raises(struct.error, match="format requires -2147483648 <= number <= 2147483647"):
         mavlink.MAVLink_mission_item_int_message(1, 1, **f).pack(mav)
 
 
