@@ -535,3 +535,45 @@ def test_the_edges_of_the_sensible_ranges_run_without_warnings(over):
         case = sc.with_overrides(duration=30.0, estimator={"method": method, "particles": 300}, **over)
         tr = simulate(Problem.from_scenario(case), "gradient", "D", [0, 1]).trajectories
         assert np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.cov)) and np.all(np.isfinite(tr.positions))
+
+
+# --------------------------------------------------------------------------- sizes
+
+
+def test_a_huge_or_multiline_name_is_refused_and_a_long_one_taken(tmp_path):
+    # A 50 MB name once took 8 GB and minutes in drawing the plot title.
+    for name, why in (("x" * 1_000_000, "must be at most 200 characters, got 1000000"),
+                      ("two\\nlines", "must not contain control characters or line breaks"),
+                      ("tab\\there", "must not contain control characters or line breaks")):  # fmt: skip
+        msg = load_error(write(tmp_path, edited(('name = "default"', f'name = "{name}"'))))
+        assert names_key(msg.replace(str(tmp_path), ""), "name") and why in msg and len(msg) < 250, msg[:300]
+    assert parse_scenario(edited(('name = "default"', f'name = "{"é" * 200}"'))).name == "é" * 200
+
+
+@pytest.mark.parametrize("edits, key", [
+    pytest.param([("sigma_toa = 1e-8", f'sigma_toa = "{"z" * 1_000_000}"')], "measurement.sigma_toa", id="bad-value"),
+    pytest.param([('method = "gradient"', f'method = "{"g" * 1_000_000}"')], "planner.method", id="planner"),
+    pytest.param([(TOP, TOP + f'"{"k" * 1_000_000}" = 1.0\n')], "k" * 80, id="unknown-key"),
+    pytest.param([(UAV2_POS, f"position = [{', '.join(['1.0'] * 200_000)}]")], "uav[2].position", id="long-list"),
+])  # fmt: skip
+def test_an_error_quotes_a_huge_value_or_key_cut_short(tmp_path, edits, key):
+    msg = load_error(write(tmp_path, edited(*edits)))
+    assert len(msg) < 300 and key in msg, msg[:400]
+
+
+def test_the_uav_and_no_fly_lists_are_bounded(tmp_path):
+    uavs = UAV2_BLOCK * 100  # 101 UAVs
+    msg = load_error(write(tmp_path, edited((UAV2_BLOCK, uavs))))
+    assert "uav: at most 100 [[uav]] tables, got 101" in msg, msg
+    circles = ", ".join(["{ center = [3000.0, 4000.0], radius = 800.0 }"] * 1001)
+    msg = load_error(write(tmp_path, edited(("# no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
+                                             f"no_fly = [{circles}]"))))  # fmt: skip
+    assert "constraints.no_fly: must have at most 1000 items, got 1001" in msg, msg
+    assert len(parse_scenario(edited((UAV2_BLOCK, UAV2_BLOCK * 99))).uav) == 100
+
+
+def test_a_scenario_file_over_10_mib_is_refused_unread(tmp_path):
+    path = write(tmp_path, SPEC_TOML + "#" * (10 * 2**20))
+    msg = load_error(path)
+    assert msg == f"{path}: larger than 10 MiB: not a scenario file"
+    assert load_scenario(write(tmp_path, SPEC_TOML + "#" * (10 * 2**20 - len(SPEC_TOML) - 1))).name == "default"

@@ -11,6 +11,7 @@ import json
 import math
 import re
 import tomllib
+import unicodedata
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -18,6 +19,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
@@ -35,10 +37,62 @@ from foxhunt.planning.criteria import get_criterion
 from foxhunt.planning.planners import PlannerOptions, get_planner
 
 MAX_STEPS = 10_000_000  # a larger K is a typo, not a study
+# Sizes: beyond them an input is a mistake (a pasted file, a generator gone wrong), and taking it
+# whole would cost memory and time out of all proportion (a megabyte name titles every plot).
+MAX_FILE_BYTES = 10 * 2**20  # a scenario (or sweep) file; the built-in ones are 2 kB
+MAX_NAME = 200  # characters of [scenario] name
+MAX_CHOICE = 64  # characters of a planner, criterion or estimator name (the known ones are short)
+MAX_UAVS = 100  # [[uav]] tables
+MAX_NO_FLY = 1000  # [constraints] no_fly circles
+ECHO = 80  # characters of a bad value (or odd key) quoted in an error
 
 
 class ScenarioError(ValueError):
     """Bad scenario input; the message is one line naming the file and key."""
+
+
+def echo(v: Any) -> str:
+    """repr(v) for an error message, cut to ECHO characters (a bad value may be megabytes)."""
+    if isinstance(v, str) and len(v) > ECHO:  # not repr of the whole first
+        return f"{v[:ECHO]!r}... ({len(v)} characters)"
+    try:
+        text = repr(v)
+    except ValueError:  # an integer past Python's limit on digits
+        text = f"<{type(v).__name__}>"
+    return text if len(text) <= ECHO else f"{text[:ECHO]}... ({len(text)} characters)"
+
+
+def quote_key(key: str) -> str:
+    """A key as an error names it: bare when plain, else JSON-quoted (one line), cut to ECHO characters."""
+    if re.fullmatch(r"[A-Za-z0-9_-]+", key) and len(key) <= ECHO:
+        return key
+    return json.dumps(key) if len(key) <= ECHO else f"{json.dumps(key[:ECHO])}... ({len(key)} characters)"
+
+
+def read_bounded(path: Path, what: str, error: type[ValueError]) -> str:
+    """The UTF-8 text of a user's file of at most MAX_FILE_BYTES; `error` (one line naming the path) if
+    it is larger or cannot be read. Reads at most one byte past the limit, whatever the file's size."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+        if len(data) > MAX_FILE_BYTES:
+            raise error(f"{path}: larger than {MAX_FILE_BYTES // 2**20} MiB: not a {what} file")
+        return data.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read: {exc}") from None
+
+
+def _one_line_text(v: str) -> str:
+    """An after-validator: no control characters (newlines, tabs, escapes) or line separators."""
+    bad = next((c for c in v if unicodedata.category(c) in ("Cc", "Zl", "Zp")), None)
+    if bad is not None:
+        raise ValueError(f"must not contain control characters or line breaks, got {echo(bad)} at "
+                         f"position {v.index(bad)}")  # fmt: skip
+    return v
+
+
+Name = Annotated[str, Field(max_length=MAX_NAME), AfterValidator(_one_line_text)]
+Choice = Annotated[str, Field(max_length=MAX_CHOICE)]  # checked against the registry by the table's validator
 
 
 def _exactly_two(what: str):
@@ -46,7 +100,7 @@ def _exactly_two(what: str):
 
     def check(v: Any) -> Any:
         if not isinstance(v, list) or len(v) != 2:
-            raise ValueError(f"must be {what}, got {v!r}")
+            raise ValueError(f"must be {what}, got {echo(v)}")
         return v
 
     return BeforeValidator(check)
@@ -90,7 +144,7 @@ class StrictModel(BaseModel):
 def _check_latlon(v: Any) -> Any:
     if isinstance(v, list) and len(v) == 2 and all(isinstance(a, (int, float)) and math.isfinite(a) for a in v):
         if not (-90.0 <= v[0] <= 90.0 and -180.0 <= v[1] <= 180.0):
-            raise ValueError(f"must be [latitude, longitude] with latitude in [-90, 90] and longitude in [-180, 180] degrees, got {v!r}")
+            raise ValueError(f"must be [latitude, longitude] with latitude in [-90, 90] and longitude in [-180, 180] degrees, got {echo(v)}")
     return v
 
 
@@ -214,7 +268,7 @@ class ConstraintsCfg(StrictModel):
     standoff: Distance | None = None  # m
     min_separation: Distance | None = None  # m
     max_separation: PosDistance | None = None  # m
-    no_fly: list[NoFly] = []
+    no_fly: Annotated[list[NoFly], Field(max_length=MAX_NO_FLY)] = []
     area: Annotated[list[Vec2], _exactly_two("two rows [[.., ..], [.., ..]]")] | None = None  # [[xmin, ymin], [xmax, ymax]] m
 
     @model_validator(mode="after")
@@ -230,8 +284,8 @@ class ConstraintsCfg(StrictModel):
 
 
 class PlannerCfg(StrictModel):
-    method: str = "gradient"
-    criterion: str = "D"
+    method: Choice = "gradient"
+    criterion: Choice = "D"
     grid: Annotated[int, Field(ge=3, le=1001)] = PlannerOptions.grid  # search: headings per turn arc (odd)
     sweeps: Annotated[int, Field(ge=1, le=100)] = PlannerOptions.sweeps  # search, N > 2: coordinate-wise passes
     horizon: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.horizon  # horizon: steps planned ahead
@@ -297,7 +351,7 @@ class _EstimatorCommon(StrictModel):
     """The `[estimator]` keys every estimator shares; the tuning keys come from the estimators' own
     parameter classes (`EstimatorCfg` below), which are the one place of their defaults and bounds."""
 
-    method: str = DEFAULT_ESTIMATOR  # a name in foxhunt.estimators.ESTIMATORS (the paper's EKF is "ekf")
+    method: Choice = DEFAULT_ESTIMATOR  # a name in foxhunt.estimators.ESTIMATORS (the paper's EKF is "ekf")
     process_noise: Annotated[float, Field(ge=0, le=MAX_PROCESS_NOISE)] = 0.0  # m^2 per step: Q = process_noise * I
     # chi-square gate on the normalized innovation squared: a run-step whose NIS exceeds
     # chi2.ppf(gate, N-1) is rejected (no update); absent = no gate
@@ -347,7 +401,7 @@ else:
 
 
 class Scenario(StrictModel):
-    name: str = "unnamed"
+    name: Name = "unnamed"  # titles the plots
     duration: PosFloat  # s
     dt: PosFloat  # s
     seed: Annotated[int, Field(ge=0)] = 0
@@ -355,7 +409,7 @@ class Scenario(StrictModel):
     emitter: Emitter
     prior: Prior
     measurement: Measurement
-    uav: list[Uav]
+    uav: list[Uav]  # 2..MAX_UAVS (_uav_count)
     constraints: ConstraintsCfg = ConstraintsCfg()
     planner: PlannerCfg = PlannerCfg()
     estimator: EstimatorCfg = EstimatorCfg()
@@ -374,9 +428,11 @@ class Scenario(StrictModel):
 
     @field_validator("uav", mode="before")
     @classmethod
-    def _two_uavs(cls, v: Any) -> Any:
+    def _uav_count(cls, v: Any) -> Any:
         if isinstance(v, list) and len(v) < 2:
             raise ValueError(f"need at least 2 [[uav]] tables, got {len(v)}")
+        if isinstance(v, list) and len(v) > MAX_UAVS:  # before validating every one of them
+            raise ValueError(f"at most {MAX_UAVS} [[uav]] tables, got {len(v)}")
         return v
 
     @model_validator(mode="after")
@@ -539,7 +595,7 @@ def _resolve_latlon(data: Any) -> Any:
             isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in latlon
         )
         if not ok:
-            raise ValueError(f"{where}.latlon: must be two numbers [latitude, longitude] in degrees, got {latlon!r}")
+            raise ValueError(f"{where}.latlon: must be two numbers [latitude, longitude] in degrees, got {echo(latlon)}")
         try:
             _check_latlon(latlon)
         except ValueError as exc:
@@ -570,8 +626,7 @@ def _format_loc(loc: tuple) -> str:
         if isinstance(part, int):
             out += f"[{part + 1}]"
         else:
-            key = part if re.fullmatch(r"[A-Za-z0-9_-]+", part) else json.dumps(part)
-            out += ("." if out else "") + key
+            out += ("." if out else "") + quote_key(part)
     return out
 
 
@@ -593,6 +648,8 @@ def format_error(err: Mapping[str, Any]) -> str:
         if sep and " " not in head:
             loc = f"{loc}.{head}" if loc else head
             msg = rest
+    elif kind == "string_too_long":
+        msg, show_input = f"must be at most {ctx['max_length']} characters, got {len(err['input'])}", False
     elif kind in ("too_short", "too_long"):
         n = ctx["min_length"] if kind == "too_short" else ctx["max_length"]
         bound = f"at least {n}" if kind == "too_short" else f"at most {n}"
@@ -605,7 +662,7 @@ def format_error(err: Mapping[str, Any]) -> str:
         msg, show_input = "missing required key", False
     got = err.get("input")
     if show_input and not isinstance(got, (dict, list)):
-        msg += f" (got {got!r})"
+        msg += f" (got {echo(got)})"
     return f"{loc}: {msg}" if loc else msg
 
 
@@ -630,11 +687,7 @@ def load_scenario(source: str | Path) -> Scenario:
     """A scenario from a TOML file path, or a built-in one by name (e.g. "default")."""
     path = Path(source)
     if path.is_file():
-        try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ScenarioError(f"{path}: cannot read: {exc}") from None
-        return parse_scenario(text, str(path))
+        return parse_scenario(read_bounded(path, "scenario", ScenarioError), str(path))
     if str(source) in BUILTIN:
         text = resources.files("foxhunt").joinpath(f"scenarios/{source}.toml").read_text(encoding="utf-8")
         return parse_scenario(text, f"built-in scenario {source!r}")
