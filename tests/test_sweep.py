@@ -237,6 +237,30 @@ def test_bad_sweep_file_is_one_line_exit_2_and_writes_nothing(tmp_path, text, ne
     assert not out.exists()
 
 
+SIZES = [
+    ("huge grid value", SWEEP.replace("[1e-8, 3e-8]", f'[1e-8, "{"q" * 1_000_000}"]'),
+     'grid."measurement.sigma_toa" = "' + "q" * 79 + '... (1000002 characters): measurement.sigma_toa: Input should be a '
+     "valid number (got 'qqqq"),
+    ("huge key", SWEEP + f'"{"k" * 1_000_000}" = [1.0]\n', 'grid."' + "k" * 80 + '"... (1000000 characters) = 1.0: "' + "k" * 80
+     + '"... (1000000 characters): unknown key'),
+    ("values listed twice", SWEEP.replace("[1e-8, 3e-8]", f'["{"d" * 1_000_000}", "{"d" * 1_000_000}"]'),
+     'grid."measurement.sigma_toa": "' + "d" * 79 + "... (1000002 characters) is listed twice"),
+    ("too many values", SWEEP.replace("[1e-8, 3e-8]", "[" + ", ".join(["1e-8"] * 1001) + "]"),
+     'grid."measurement.sigma_toa": must have at most 1000 items, got 1001'),
+    ("too many cells", SWEEP + "seed = [" + ", ".join(map(str, range(1000))) + "]\ndt = [1.0, 2.0]\n",
+     "grid: 16000 combinations, more than 10000 (each cell is a Monte Carlo study)"),
+    ("file over 10 MiB", SWEEP + "#" * (10 * 2**20), "larger than 10 MiB: not a sweep file"),
+]
+
+
+@pytest.mark.parametrize("text, needle", [b[1:] for b in SIZES], ids=[b[0] for b in SIZES])
+def test_huge_sweep_input_is_one_short_line(tmp_path, text, needle):
+    path = write(tmp_path, text)
+    code, stdout, stderr = invoke(["sweep", str(path), "--out", str(tmp_path / "out"), "--no-progress"])
+    assert code == 2 and stdout == "" and stderr.count("\n") == 1, stderr[:300]
+    assert needle in stderr and len(stderr) < 400, stderr[:500]
+
+
 def test_scenario_path_is_relative_to_the_sweep_file(tmp_path):
     d = tmp_path / "study"
     d.mkdir()

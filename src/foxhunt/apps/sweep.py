@@ -35,10 +35,10 @@ import hashlib
 import itertools
 import json
 import logging
+import math
 import os
 import re
 import signal
-import sys
 import threading
 import time
 import tomllib
@@ -51,14 +51,18 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from foxhunt import __version__
+from foxhunt.apps.progress import progress as progress_report
 from foxhunt.outputs import files
 from foxhunt.scenario import (
+    ECHO,
     Scenario,
     ScenarioError,
     StrictModel,
     format_error,
     load_scenario,
     one_source_per_point,
+    quote_key,
+    read_bounded,
     validate_scenario,
 )
 from foxhunt.sim import (
@@ -77,6 +81,11 @@ DEFAULT_CHUNK = 1000  # runs per task: seconds of work, small against Dask's per
 CONNECT_TIMEOUT = "10s"  # to reach a --scheduler
 CELL_FORMAT = 1  # bump when the stored cell layout changes
 CONFIG_ALIASES = {"planner": "planner.method", "criterion": "planner.criterion"}
+# Sizes beyond which a sweep file is a mistake: every cell is validated when the file is read.
+MAX_KEYS = 100  # keys of [set], and of [grid]
+MAX_VALUES = 1000  # values of one grid key
+MAX_CELLS = 10_000  # combinations of the grid's values (planner and criterion included)
+MAX_PATH = 4096  # characters of the scenario path
 _SEGMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)(?:\[([1-9][0-9]*)\])?")
 
 
@@ -85,11 +94,12 @@ class SweepError(ScenarioError):
 
 
 class SweepFile(StrictModel):
-    scenario: str = "default"
+    scenario: Annotated[str, Field(max_length=MAX_PATH)] = "default"
     runs: Annotated[int, Field(ge=1)]
     seed: Annotated[int, Field(ge=0)] | None = None
-    set: dict[str, Any] = {}
-    grid: Annotated[dict[str, Annotated[list[Any], Field(min_length=1)]], Field(min_length=1)]
+    set: Annotated[dict[str, Any], Field(max_length=MAX_KEYS)] = {}
+    grid: Annotated[dict[str, Annotated[list[Any], Field(min_length=1, max_length=MAX_VALUES)]],
+                    Field(min_length=1, max_length=MAX_KEYS)]
 
 
 @dataclass(frozen=True)
@@ -133,10 +143,6 @@ def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[prefix + k] = v
     return out
-
-
-def _quote(key: str) -> str:
-    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)
 
 
 def _path(key: str) -> list[tuple[str, int | None]]:
@@ -201,7 +207,9 @@ def _override(base: dict[str, Any], key: str, value: Any, origin: str) -> dict[s
 
 
 def _show(value: Any) -> str:
-    return json.dumps(value) if not isinstance(value, float) else repr(value)
+    """A grid value as an error names it: JSON (a float as Python prints it), cut to ECHO characters."""
+    text = repr(value) if isinstance(value, float) else json.dumps(value)
+    return text if len(text) <= ECHO else f"{text[:ECHO]}... ({len(text)} characters)"
 
 
 def parse_sweep(text: str, path: Path) -> Sweep:
@@ -218,6 +226,10 @@ def parse_sweep(text: str, path: Path) -> Sweep:
         spec = SweepFile.model_validate(raw)
     except ValidationError as exc:
         raise SweepError(f"{name}: {format_error(exc.errors()[0])}") from None
+    combinations = math.prod(len(values) for values in spec.grid.values())  # before validating any cell
+    if combinations > MAX_CELLS:
+        raise SweepError(f"{name}: grid: {combinations} combinations, more than {MAX_CELLS} (each cell is a Monte "
+                         "Carlo study)")  # fmt: skip
 
     source = path.parent / spec.scenario
     base_sc = load_scenario(source if source.is_file() else spec.scenario)
@@ -225,7 +237,7 @@ def parse_sweep(text: str, path: Path) -> Sweep:
     if spec.seed is not None:
         base["seed"] = spec.seed
     for key, value in spec.set.items():
-        origin = f"{name}: set.{_quote(key)}"
+        origin = f"{name}: set.{quote_key(key)}"
         base = _override(base, key, value, origin)
         _validated(base, origin)
     base_sc = _validated(base, name)  # the planner and criterion when the grid gives none
@@ -235,14 +247,14 @@ def parse_sweep(text: str, path: Path) -> Sweep:
         canon = CONFIG_ALIASES.get(key, key)
         if canon in CONFIG_ALIASES.values():
             if canon in config_keys:
-                raise SweepError(f"{name}: grid.{_quote(key)}: {canon} is already given as grid.{_quote(config_keys[canon])}")
+                raise SweepError(f"{name}: grid.{quote_key(key)}: {canon} is already given as grid.{quote_key(config_keys[canon])}")
             config_keys[canon] = key
     for key, values in spec.grid.items():
         dup = [v for i, v in enumerate(values) if v in values[:i]]
         if dup:
-            raise SweepError(f"{name}: grid.{_quote(key)}: {_show(dup[0])} is listed twice")
+            raise SweepError(f"{name}: grid.{quote_key(key)}: {_show(dup[0])} is listed twice")
         for v in values:  # each value alone first, so an error names its key
-            origin = f"{name}: grid.{_quote(key)} = {_show(v)}"
+            origin = f"{name}: grid.{quote_key(key)} = {_show(v)}"
             _validated(_override(base, key, v, origin), origin)
 
     keys = [k for k in spec.grid if k not in config_keys.values()]
@@ -265,11 +277,7 @@ def parse_sweep(text: str, path: Path) -> Sweep:
 
 def load_sweep(path: str | Path) -> Sweep:
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SweepError(f"{path}: cannot read: {exc}") from None
-    return parse_sweep(text, path)
+    return parse_sweep(read_bounded(path, "sweep", SweepError), path)
 
 
 # --------------------------------------------------------------------------- running
@@ -440,10 +448,8 @@ def run_sweep(
 
     for _ in range(window):
         submit_next()
-    from tqdm import tqdm
-
-    with tqdm(total=total, desc=f"{len(todo)} cells x {sweep.runs} runs", unit="run-step", unit_scale=True,
-              disable=None if progress else True, file=sys.stderr, dynamic_ncols=True) as bar:
+    with progress_report(total, progress, "foxhunt sweep", f"{len(todo)} cells x {sweep.runs} runs",
+                         "run-step") as bar:
         for f in running if running is not None else ():
             cell, size = owner.pop(f.key)
             sums, plan_s, run_s = _chunk_result(f, cell)
