@@ -5,6 +5,8 @@ without JSON, and a failed step that changes nothing."""
 
 from __future__ import annotations
 
+import dataclasses
+import io as stdio
 import json
 import warnings
 
@@ -187,7 +189,7 @@ HOSTILE = [  # each of these killed `foxhunt plan` (traceback, exit 1, the filte
     (dict(toa=[3e-5, 2.00003]), "toa[1]: differs from toa[0] by 2 s (at most 1 s: c dt would exceed any range difference)"),
     (dict(uav=0, y=10**400), f"uavs[0].y: out of range (at most 1e7 m in magnitude), got {'1' + '0' * 199}... (401 characters)"),
     (dict(t=10**400), f"t: out of range (beyond a double), got {'1' + '0' * 199}... (401 characters)"),
-    (dict(uav=0, heading="h" * 10_000_000), f'uavs[0].heading: must be a finite number, got "{"h" * 199}... (10000002 characters)'),
+    (dict(uav=0, heading="h" * 1_000_000), f'uavs[0].heading: must be a finite number, got "{"h" * 199}... (1000002 characters)'),
 ]
 
 
@@ -215,6 +217,75 @@ def test_hostile_lines_get_an_error_and_change_nothing(flight2):
             assert a == e
     # The good lines' answers are those of an engine that never saw the bad ones.
     assert [a for a, e in zip(answers, expected) if e is None] == drive(flight2, good)
+
+
+def test_a_line_too_long_is_refused_unread_and_changes_nothing(flight2):
+    limit = 2**20  # realtime.MAX_LINE, characters
+    good = [json.dumps(m) for m in messages(flight2)][:4]
+    huge = good[2][:-1] + ', "x": "' + "h" * limit + '"}'  # a message a runaway sender padded
+    refused = {"error": f"line 3: longer than {limit} characters ({len(huge)}): refused unread"}
+
+    class Stream(stdio.StringIO):  # records the longest piece read at once
+        longest = 0
+
+        def readline(self, size=-1):
+            line = super().readline(size)
+            Stream.longest = max(Stream.longest, len(line))
+            return line
+
+    for lines in (Stream("\n".join(good[:2] + [huge] + good[2:]) + "\n"), good[:2] + [huge] + good[2:]):
+        out = stdio.StringIO()
+        assert realtime.serve(engine_of(flight2.scenario), lines, out) == (5, 1)
+        answers = [json.loads(line) for line in out.getvalue().splitlines()]
+        assert answers[2] == refused
+        assert answers[:2] + answers[3:] == drive(flight2, good)
+    assert Stream.longest <= limit + 2
+    assert realtime.MAX_LINE == limit
+
+
+def _at(msg: dict, t: float) -> str:
+    return json.dumps({**msg, "t": t})
+
+
+def test_a_repeated_or_out_of_order_t_is_an_error_line_and_changes_nothing(flight2):
+    # A UDP retransmit (the same t again) or a late message (an earlier t) would be taken in as news.
+    msgs = messages(flight2)[:6]
+    lines = [json.dumps(m) for m in msgs[:3]] + [json.dumps(msgs[2]), _at(msgs[3], msgs[1]["t"])]
+    lines += [json.dumps(m) for m in msgs[3:]]
+    code, out, err = invoke(["plan", str(flight2.scenario)], stdin="\n".join(lines) + "\n")
+    assert code == 0 and err == ""
+    answers = [json.loads(line) for line in out.splitlines()]
+    assert answers[3] == {"error": "line 4: t: 2.0 repeats the last answered message's t = 2.0 (a duplicate or out of "
+                                   "order): ignored"}  # fmt: skip
+    assert answers[4] == {"error": "line 5: t: 1.0 is before the last answered message's t = 2.0 (a duplicate or out "
+                                   "of order): ignored"}  # fmt: skip
+    assert answers[:3] + answers[5:] == drive(flight2, [json.dumps(m) for m in msgs])
+    # Messages without t are not checked; the next one with t is checked against the last t given.
+    untimed = [json.dumps({k: v for k, v in m.items() if k != "t"}) for m in msgs]
+    answers = drive(flight2, [json.dumps(msgs[0]), untimed[1], untimed[1], _at(msgs[2], 0.0), json.dumps(msgs[2])])
+    assert [("error" in a) for a in answers] == [False, False, False, True, False]
+    # absorb (foxhunt fly's extra emissions of a step) takes the step's t, not an earlier one
+    engine, obs = engine_of(flight2.scenario), observations(flight2)[:3]
+    engine.step(obs[0])
+    engine.step(obs[1])
+    assert engine.absorb(obs[1]) == []
+    with pytest.raises(realtime.MessageError, match="t: 0.0 is before the last answered message's t = 1.0"):
+        engine.absorb(dataclasses.replace(obs[2], t=0.0))
+    with pytest.raises(realtime.MessageError, match="t: 1.0 repeats"):
+        engine.step(obs[1])
+
+
+def test_a_jump_in_t_is_flagged_and_taken_in_as_usual(flight2):
+    msgs = messages(flight2)[:6]
+    dt = load_scenario(flight2.scenario).dt
+    later = [json.dumps(m) for m in msgs[:3]] + [_at(m, m["t"] + 5.5 * dt) for m in msgs[3:]]
+    just = [json.dumps(m) for m in msgs[:3]] + [_at(m, m["t"] + 4 * dt) for m in msgs[3:]]  # 5 dt: not flagged
+    usual = drive(flight2, [json.dumps(m) for m in msgs])
+    for lines, gap in ((later, True), (just, False)):
+        answers = drive(flight2, lines)
+        assert [a["flags"] for a in answers] == [f + ["gap"] * (gap and k == 3) for k, f in enumerate(a["flags"] for a in usual)]
+        for a, b in zip(answers, usual):  # the numbers are those of the stream without the jump
+            assert {**a, "t": 0, "flags": 0} == {**b, "t": 0, "flags": 0}
 
 
 def test_a_degenerate_step_is_an_error_line_and_changes_nothing(flight2, monkeypatch):

@@ -22,8 +22,9 @@ as in simulate) choose the next headings psi_{k+1} from (p_hat_k, P_k + Q, s_k, 
 and the next waypoints s_{k+1} = s_k + v T [cos psi_{k+1}, sin psi_{k+1}]. Fed the
 positions, headings and TOAs of a simulated run, it reproduces that run.
 
-Input message (one JSON object per line):
-  {"t": 12.0,                                  optional, echoed back [s]
+Input message (one JSON object per line, at most MAX_LINE characters):
+  {"t": 12.0,                                  optional, echoed back [s]; after the last
+                                               answered message's t (else an error)
    "uavs": [{"id": 1, "x": 0.0, "y": 0.0,      every UAV 1..N once, any order; local [m]
              "heading": 90.0,                  deg, counter-clockwise from east
              "z": 1000.0},                     optional local altitude [m] (default: the scenario's)
@@ -48,9 +49,11 @@ null where dof <= 0); "flags" are
 "infeasible" (no heading met the constraints), "rejected" (the gate skipped the TOAs),
 "restarted" (the gate restarted the estimator from the prior), "degenerate" (the update was
 not finite and was skipped), "impossible" (the TOAs are physically impossible, e.g. one 1 ms
-off: a range difference beyond the UAVs' 3-D distance plus 5 sigma; they are not used), in
-that order. A bad
-message gets {"error": "line L: FIELD: ..."} and changes no state.
+off: a range difference beyond the UAVs' 3-D distance plus 5 sigma; they are not used), "gap"
+(t is more than GAP_STEPS dt after the last answered message's: messages were lost, the filter
+still predicted one step), in that order. A bad message gets {"error": "line L: FIELD: ..."} and
+changes no state; so does one whose t repeats or precedes the last answered message's (a
+retransmit, or out of order), and a line longer than MAX_LINE, unread.
 
 Bounds (beyond them no flight makes sense, and doubles overflow in the squared ranges):
 |x|, |y|, |z|, |alt| <= MAX_COORDINATE = 1e7 m; |toa| <= MAX_TOA = 1e10 s (any epoch, e.g.
@@ -67,7 +70,7 @@ import copy
 import decimal
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import IO, Any, Self
 
@@ -88,6 +91,8 @@ MAX_TOA = 1e10  # s: |toa| in any epoch (GPS seconds are ~1.4e9)
 MAX_TOA_DIFFERENCE = 1.0  # s: |toa_j - toa_ref|; c * 1 s = 3e8 m
 EXACT_ABOVE = 1.0  # s: TOAs beyond this (absolute times) are subtracted exactly in decimal (_exactly_relative)
 ECHO = 200  # characters of a bad value quoted in an error
+MAX_LINE = 2**20  # characters of one input line (a message of 100 UAVs is about 20 000): a longer one is refused unread
+GAP_STEPS = 5.0  # a message whose t is more than this many dt after the last answered one is flagged "gap"
 
 
 def _sci(x: float) -> str:
@@ -381,7 +386,7 @@ class Command:
     headings: np.ndarray  # psi_{k+1} (N,) [rad], counter-clockwise from east
     altitudes: np.ndarray  # (N,) [m], local up: the scenario's planned altitudes
     criterion: float  # the planner's criterion at the waypoints (inf or NaN when undefined)
-    flags: tuple[str, ...]  # of "infeasible", "rejected", "restarted", "degenerate", "impossible", in that order
+    flags: tuple[str, ...]  # of "infeasible", "rejected", "restarted", "degenerate", "impossible", "gap", in that order
     fit: Fit | None = None  # the estimate's goodness of fit to every measurement taken in so far (estimators.fit)
 
 
@@ -405,6 +410,7 @@ class PlanEngine:
                                     self.params)  # fmt: skip  # the predicted state for the next update
         self.gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, 1)
         self.k = 0  # observations answered
+        self.t_last: float | None = None  # t of the last answered observation that had one (the order check)
         # The measurements the estimator took in so far, for the fit check of every answer.
         told = problem.estimation.model_of(problem.world)  # R as the filter has it (issue 16's noise models)
         self.history = fit.TdoaHistory(problem.world.model.sigma_toa, problem.world.model.emitter_altitude,
@@ -436,6 +442,7 @@ class PlanEngine:
         pb, model = self.problem, self.problem.world.model
         if obs.n_uav != pb.n_uav:
             raise ValueError(f"observation: has {obs.n_uav} UAVs, the scenario {pb.n_uav}")
+        gap = self._check_time(obs.t, strictly=True)
         # Copies: the gate counts rejections in place and a particle filter's state holds
         # the generators it draws from.
         state, gate = copy.deepcopy(self.state), copy.deepcopy(self.gate)
@@ -462,13 +469,28 @@ class PlanEngine:
             estimate=_frozen(mean[0]), covariance=_frozen(cov[0]),
             waypoints=_frozen(s_next[0]), headings=_frozen(planned.headings[0]),
             altitudes=_frozen(pb.world.fleet.altitude),
-            criterion=float(crit[0]), flags=("infeasible",) * bool(planned.infeasible[0]) + tuple(flags),
+            criterion=float(crit[0]), flags=("infeasible",) * bool(planned.infeasible[0]) + tuple(flags) + ("gap",) * gap,
             fit=fit.fit_of(mean[0], self.history.batches(pending=taken)),  # the new measurement not kept yet
         )  # fmt: skip
         self.state, self.gate, self.ctx, self.k = planned.predicted, gate, ctx, self.k + 1
+        self.t_last = self.t_last if obs.t is None else obs.t
         if taken is not None:
             self.history.add(*taken)
         return command
+
+    def _check_time(self, t: float | None, strictly: bool) -> bool:
+        """Raise MessageError when t is not after (strictly: not after; else: before) the last answered
+        observation's t: a repeated message (a retransmit) or one out of order would otherwise be taken
+        in again, or late, as if new. -> whether t jumps more than GAP_STEPS dt past it (messages lost:
+        the filter still predicts one step between two answers). A t of None is not checked."""
+        last = self.t_last
+        if t is None or last is None:
+            return False
+        if t < last or (strictly and t == last):
+            how = "repeats" if t == last else "is before"
+            raise MessageError(f"t: {t!r} {how} the last answered message's t = {last!r} (a duplicate or out of "
+                               "order): ignored")  # fmt: skip
+        return t - last > GAP_STEPS * self.problem.dt
 
     def _update(self, obs: Observation, state: Any, gate: Any) -> tuple[Any, list[str], tuple | None]:
         """The estimator's update of `state` with obs's TOAs (gate updated in place); ->
@@ -511,11 +533,13 @@ class PlanEngine:
         """Take in obs's TOAs without planning (an extra emission between two steps, e.g. when
         `foxhunt fly` has two ready at one step): the update, then the prediction P += Q, as
         between two steps; k does not advance. -> the update's flags (as a Command's, without
-        "infeasible"). The state is replaced only when it returns, as in step."""
+        "infeasible"). The state is replaced only when it returns, as in step. obs.t may equal the last
+        step's t (the extras of a step share it) but not be before it (MessageError); it is not kept."""
         if not isinstance(obs, Observation) or obs.toa is None:
             raise TypeError("absorb takes an Observation with TOAs")
         if obs.n_uav != self.problem.n_uav:
             raise ValueError(f"observation: has {obs.n_uav} UAVs, the scenario {self.problem.n_uav}")
+        self._check_time(obs.t, strictly=False)
         state, gate = copy.deepcopy(self.state), copy.deepcopy(self.gate)
         state, flags, taken = self._update(obs, state, gate)
         predicted = self.filt.predict(state, self.problem.estimation.process_noise, self.params)
@@ -567,8 +591,14 @@ def serialize(command: Command, origin: geodesy.Origin | None, emitter_altitude:
 
 
 # -- JSON lines --------------------------------------------------------------------------
+def _too_long(number: int, length: int) -> str:
+    return json.dumps({"error": f"line {number}: longer than {MAX_LINE} characters ({length}): refused unread"})
+
+
 def handle_line(engine: PlanEngine, line: str, number: int) -> str:
     """The answer line (JSON, no newline) to input line `number` (1-based)."""
+    if len(line) > MAX_LINE and len(line.rstrip("\r\n")) > MAX_LINE:
+        return _too_long(number, len(line.rstrip("\r\n")))
     try:
         msg = json.loads(line, parse_float=ExactFloat)  # the texts, for absolute TOAs (_exactly_relative)
     except json.JSONDecodeError as exc:
@@ -585,13 +615,35 @@ def handle_line(engine: PlanEngine, line: str, number: int) -> str:
         return json.dumps({"error": f"line {number}: step: failed ({type(exc).__name__}: {_key(str(exc))})"})
 
 
-def serve(engine: PlanEngine, lines: Iterable[str], out: IO) -> tuple[int, int]:
-    """Answer every non-blank line, flushing after each; -> (answered, errors)."""
-    answered = errors = 0
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
+def _bounded_lines(lines: Iterable[str] | IO) -> Iterator[str | int]:
+    """The lines of `lines`; from a stream (one with readline), a line longer than MAX_LINE characters
+    as its length instead, read through in pieces and not kept (a runaway sender's line may be
+    gigabytes)."""
+    readline = getattr(lines, "readline", None)
+    if readline is None:
+        yield from lines
+        return
+    while line := readline(MAX_LINE + 2):  # room for "\r\n"
+        if len(line) <= MAX_LINE or line.endswith("\n"):
+            yield line
             continue
-        reply = handle_line(engine, line, number)
+        length = len(line)
+        while not line.endswith("\n") and (line := readline(MAX_LINE)):
+            length += len(line)
+        yield length - line.endswith("\n") - line.endswith("\r\n")
+
+
+def serve(engine: PlanEngine, lines: Iterable[str] | IO, out: IO) -> tuple[int, int]:
+    """Answer every non-blank line, flushing after each; -> (answered, errors). A line longer than
+    MAX_LINE characters gets an error without being read into memory whole."""
+    answered = errors = 0
+    for number, line in enumerate(_bounded_lines(lines), start=1):
+        if isinstance(line, int):
+            reply = _too_long(number, line)
+        elif not line.strip():
+            continue
+        else:
+            reply = handle_line(engine, line, number)
         errors += reply.startswith('{"error"')
         answered += 1
         out.write(reply + "\n")
