@@ -302,8 +302,8 @@ def test_run_shows_a_progress_bar_per_step_unless_no_progress(tmp_path, monkeypa
     seen = []
 
     class Bar:
-        def __init__(self, total, enabled, desc, unit="step"):
-            self.args, self.n = (total, enabled, desc), 0
+        def __init__(self, total, enabled, what, desc, unit="step"):
+            self.args, self.n = (total, enabled, what, desc), 0
             seen.append(self)
 
         def update(self, n=1):
@@ -312,10 +312,10 @@ def test_run_shows_a_progress_bar_per_step_unless_no_progress(tmp_path, monkeypa
         def close(self):
             pass
 
-    monkeypatch.setattr(cli, "_progress_bar", Bar)
+    monkeypatch.setattr(cli, "progress_report", Bar)
     assert invoke(["run", str(scen), "--out", str(tmp_path / "a")])[0] == 0
     assert invoke(["run", str(scen), "--out", str(tmp_path / "b"), "--no-progress", "--run-index", "3"])[0] == 0
-    assert [b.args for b in seen] == [(12, True, "run 0"), (12, False, "run 3")]
+    assert [b.args for b in seen] == [(12, True, "foxhunt run", "run 0"), (12, False, "foxhunt run", "run 3")]
     assert [b.n for b in seen] == [12, 12]  # one update per step
 
 

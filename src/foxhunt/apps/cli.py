@@ -20,6 +20,7 @@ import numpy as np
 from foxhunt import __version__, geodesy
 from foxhunt import scenario as scenario_limits
 from foxhunt.apps import sweep as sweeps
+from foxhunt.apps.progress import progress as progress_report
 from foxhunt.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
 from foxhunt.flight import flightlog, fly, ingest, realtime
 from foxhunt.flight.flightlog import LogError
@@ -272,6 +273,7 @@ def _add_flight_commands(sub, planners: list[str], crits: list[str]) -> None:
                     f"{', '.join(ESTIMATORS)}")
     lo.add_argument("--skip-bad", action="store_true", help="skip bad rows (and single-UAV emissions) and count them")
     lo.add_argument("--out", type=Path, default=Path("foxhunt-locate"), metavar="DIR", help="output folder (default: %(default)s)")
+    lo.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     pl = sub.add_parser(
         "plan",
@@ -491,13 +493,6 @@ def format_table(rows: list[dict], threshold: float = RMSE_THRESHOLD) -> str:
     return "\n".join(lines)
 
 
-def _progress_bar(total: int, enabled: bool, desc: str, unit: str = "step"):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, unit_scale=unit != "step", disable=None if enabled else True,
-                file=sys.stderr, dynamic_ncols=True)
-
-
 def _with_overrides(sc: Scenario, planner=None, criterion=None, seed=None, estimator=None) -> Scenario:
     upd: dict = {}
     if planner or criterion:
@@ -525,7 +520,7 @@ def cmd_run(args) -> int:
     out: Path = args.out
     with files.staged_folder(out) as stage:  # --out checked before the run; all files or none
         d = stage.dir
-        bar = _progress_bar(problem.steps, not args.no_progress, f"run {args.run_index}")
+        bar = progress_report(problem.steps, not args.no_progress, "foxhunt run", f"run {args.run_index}")
         try:
             res = simulate(problem, sc.planner.method, sc.planner.criterion, [args.run_index], progress=bar.update)
         finally:
@@ -612,8 +607,8 @@ def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Pat
         ekf = Problem.from_scenario(sc.with_overrides(estimator={"method": "ekf"}))
     late, late_runs = after or ([], 0)
     total = ((len(configs) + (ekf is not None)) * runs + len(late) * late_runs) * problem.steps
-    bar = _progress_bar(total, progress, f"{len(configs) + (ekf is not None) + len(late)} configs x {runs} runs",
-                        "run-step")  # fmt: skip
+    bar = progress_report(total, progress, "foxhunt demo" if paper else "foxhunt montecarlo",
+                    f"{len(configs) + (ekf is not None) + len(late)} configs x {runs} runs", "run-step")  # fmt: skip
     try:
         if runs_file is None:
             results = montecarlo(problem, configs, runs, progress=bar.update, chunk_size=chunk_size, backend=backend)
@@ -752,7 +747,8 @@ def cmd_locate(args) -> int:
     if widest > scenario_limits.MAX_PRIOR_TO_NOISE * noise:  # as for a scenario: the filters break down
         raise ScenarioError(f"locate: the prior ({widest:g} m) is more than {scenario_limits.MAX_PRIOR_TO_NOISE:g} "
                             f"times as wide as the range noise c x sigma_toa = {noise:g} m: give --prior-std")  # fmt: skip
-    res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw)
+    with progress_report(len(log.emissions), not args.no_progress, "foxhunt locate", "emissions", "emission") as bar:
+        res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw, progress=bar.update)
     report, ring = flightlog.summary(res, origin, z_e)
     # Within the validated ranges this should not happen; if the numerics still degenerate,
     # say so before anything is written (NaN is no JSON).

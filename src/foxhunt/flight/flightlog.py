@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -222,6 +223,7 @@ def locate(
     gate: float | None = None,
     seed: int = 0,
     gate_patience: int = 5,
+    progress: Callable[[int], None] | None = None,
 ) -> Located:
     """Run the estimator (M = 1; estimators.DEFAULT_ESTIMATOR by default, else a name in estimators.ESTIMATORS with
     its `params`, the chi-square `gate` probability or None with `gate_patience`, and `seed`
@@ -232,7 +234,7 @@ def locate(
     (x east, y north, altitude = up), R = (c sigma_toa)^2 (I + 1 1^T) of that size; an
     emission whose z is physically impossible (TdoaModel.impossible) is not used, and counted.
     prior_mean (2,) [m] and prior_cov (2, 2) [m^2] are in the frame of `origin`;
-    emitter_altitude is the emitter's up coordinate [m].
+    emitter_altitude is the emitter's up coordinate [m]. `progress(1)` is called after each emission.
     """
     filt = estimators.get_estimator(estimator)
     params = params or filt.params()
@@ -260,6 +262,8 @@ def locate(
         taken.append(not (upd.impossible[0] or upd.rejected[0] or upd.degenerate[0]))
         for j, uid in enumerate(e.uav):
             geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))
+        if progress is not None:
+            progress(1)
     mean, cov = filt.moments(state)
     return Located(
         mean=mean[0], cov=cov[0],
