@@ -171,6 +171,12 @@ BAD = [
     ("short row", lambda L: edit(L, 3, "1.0,2,47.0"), 3, "malformed row: 3 cells, expected 6", 2, 4),
     ("not a number", lambda L: edit(L, 4, cells(L, 4, alt="high")), 4, "alt is not a number: 'high'", 2, 4),
     ("twice", lambda L: edit(L, 3, cells(L, 3, uav="1")), 3, "UAV 1 appears twice", 2, 4),
+    ("huge cell", lambda L: edit(L, 4, cells(L, 4, alt="h" * 100_000)), 4,
+     f"alt is not a number: '{'h' * 80}'... (100000 characters)", 2, 4),
+    ("huge id", lambda L: edit(L, 5, cells(L, 5, uav="9" * 300)), 5,
+     f"unknown UAV id '{'9' * 80}'... (300 characters) (ids are 1..2)", 2, 4),
+    ("huge number", lambda L: edit(L, 5, cells(L, 5, uav="9" * 100_000)), 5,
+     f"uav is '{'9' * 80}'... (100000 characters) (must be a finite number)", 2, 4),
 ]
 
 

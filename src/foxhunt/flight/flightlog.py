@@ -40,6 +40,7 @@ from foxhunt import estimators, geodesy
 from foxhunt.estimators import batch, fit
 from foxhunt.linalg import ellipse_points
 from foxhunt.models import tdoa
+from foxhunt.scenario import ECHO, echo
 from foxhunt.sim.summary import estimate_summary, fit_summary, fit_text
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
@@ -84,9 +85,9 @@ def _number(cell: str, name: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise ValueError(f"{name} is not a number: {cell!r}") from None
+        raise ValueError(f"{name} is not a number: {echo(cell)}") from None
     if not math.isfinite(v):
-        raise ValueError(f"{name} is {text} (must be a finite number)")
+        raise ValueError(f"{name} is {text if len(text) <= ECHO else echo(text)} (must be a finite number)")
     return v
 
 
@@ -154,7 +155,7 @@ def parse_rows(rows: list[list[str]], n_uav: int, skip_bad: bool = False, origin
             row = {c: _number(cells[col[c]], c) for c in COLUMNS}
             uav = row["uav"]
             if uav != int(uav) or not 1 <= uav <= n_uav:
-                raise ValueError(f"unknown UAV id {cells[col['uav']].strip()!r} (ids are 1..{n_uav})")
+                raise ValueError(f"unknown UAV id {echo(cells[col['uav']].strip())} (ids are 1..{n_uav})")
             row["uav"] = int(uav)
             if not (-90.0 <= row["lat"] <= 90.0 and -180.0 <= row["lon"] <= 180.0):
                 raise ValueError(f"lat/lon out of range: {row['lat']!r}, {row['lon']!r}")

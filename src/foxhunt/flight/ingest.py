@@ -57,6 +57,7 @@ from foxhunt.flight import gpstime
 from foxhunt.flight.flightlog import COLUMNS as LOG_COLUMNS
 from foxhunt.flight.flightlog import LogError
 from foxhunt.outputs.files import optional_import
+from foxhunt.scenario import echo
 
 TIME_BASES = ("gps-week", "gps", "unix")
 TOA_MODES = ("auto", "absolute", "relative")
@@ -413,7 +414,7 @@ def read_toa_file(path: str | Path, n_uav: int) -> tuple[list[ToaRow], list[str]
                 raise IngestError(f"{path}: line {i}: {c} is {exc}") from None
         uav = values["uav"]
         if uav != uav.to_integral_value() or not 1 <= uav <= n_uav:
-            raise IngestError(f"{path}: line {i}: unknown UAV id {cells[col['uav']].strip()!r} (the {n_uav} "
+            raise IngestError(f"{path}: line {i}: unknown UAV id {echo(cells[col['uav']].strip())} (the {n_uav} "
                               f"--uav-log files are UAVs 1..{n_uav})")
         rows.append(ToaRow(i, values["gps_time"], int(uav), values["toa"]))
     if not rows:
