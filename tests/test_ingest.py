@@ -476,8 +476,8 @@ def test_bad_logs_are_one_line_errors_naming_the_file(flight, tmp_path, name, ma
     ("gps_time,uav,toa\n139777.5,1\n", "line 2: malformed row: 2 cells, expected 3"),
     ("gps_time,uav,toa\n139777.5,4,0.1\n", "line 2: unknown UAV id '4' (the 3 --uav-log files are UAVs 1..3)"),
     ("gps_time,uav,toa\n139777.5,1.5,0.1\n", "line 2: unknown UAV id '1.5'"),
-    ("gps_time,uav,toa\n139777.5,1." + "0" * 300 + "1,0.1\n", f"line 2: unknown UAV id '1.{'0' * 78}'... (303 "
-     "characters) (the 3 --uav-log files"),
+    ("gps_time,uav,toa\n139777.5,1." + "0" * 300 + "1,0.1\n", (f"line 2: unknown UAV id '1.{'0' * 78}'... (303 "
+                                                      "characters) (the 3 --uav-log files")),
     ("gps_time,uav,toa\n139777.5,1,\n", "line 2: missing toa"),
     ("gps_time,uav,toa\n139777.5,1,0.1\n139777.5,1,0.2\n", "line 3: UAV 1 appears twice in the emission at gps_time "
      "139777.5 (also line 2)"),
