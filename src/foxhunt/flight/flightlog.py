@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +40,7 @@ from foxhunt import estimators, geodesy
 from foxhunt.estimators import batch, fit
 from foxhunt.linalg import ellipse_points
 from foxhunt.models import tdoa
+from foxhunt.scenario import ECHO, echo
 from foxhunt.sim.summary import estimate_summary, fit_summary, fit_text
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
@@ -83,9 +85,9 @@ def _number(cell: str, name: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise ValueError(f"{name} is not a number: {cell!r}") from None
+        raise ValueError(f"{name} is not a number: {echo(cell)}") from None
     if not math.isfinite(v):
-        raise ValueError(f"{name} is {text} (must be a finite number)")
+        raise ValueError(f"{name} is {text if len(text) <= ECHO else echo(text)} (must be a finite number)")
     return v
 
 
@@ -153,7 +155,7 @@ def parse_rows(rows: list[list[str]], n_uav: int, skip_bad: bool = False, origin
             row = {c: _number(cells[col[c]], c) for c in COLUMNS}
             uav = row["uav"]
             if uav != int(uav) or not 1 <= uav <= n_uav:
-                raise ValueError(f"unknown UAV id {cells[col['uav']].strip()!r} (ids are 1..{n_uav})")
+                raise ValueError(f"unknown UAV id {echo(cells[col['uav']].strip())} (ids are 1..{n_uav})")
             row["uav"] = int(uav)
             if not (-90.0 <= row["lat"] <= 90.0 and -180.0 <= row["lon"] <= 180.0):
                 raise ValueError(f"lat/lon out of range: {row['lat']!r}, {row['lon']!r}")
@@ -222,6 +224,7 @@ def locate(
     gate: float | None = None,
     seed: int = 0,
     gate_patience: int = 5,
+    progress: Callable[[int], None] | None = None,
 ) -> Located:
     """Run the estimator (M = 1; estimators.DEFAULT_ESTIMATOR by default, else a name in estimators.ESTIMATORS with
     its `params`, the chi-square `gate` probability or None with `gate_patience`, and `seed`
@@ -232,7 +235,7 @@ def locate(
     (x east, y north, altitude = up), R = (c sigma_toa)^2 (I + 1 1^T) of that size; an
     emission whose z is physically impossible (TdoaModel.impossible) is not used, and counted.
     prior_mean (2,) [m] and prior_cov (2, 2) [m^2] are in the frame of `origin`;
-    emitter_altitude is the emitter's up coordinate [m].
+    emitter_altitude is the emitter's up coordinate [m]. `progress(1)` is called after each emission.
     """
     filt = estimators.get_estimator(estimator)
     params = params or filt.params()
@@ -260,6 +263,8 @@ def locate(
         taken.append(not (upd.impossible[0] or upd.rejected[0] or upd.degenerate[0]))
         for j, uid in enumerate(e.uav):
             geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))
+        if progress is not None:
+            progress(1)
     mean, cov = filt.moments(state)
     return Located(
         mean=mean[0], cov=cov[0],
