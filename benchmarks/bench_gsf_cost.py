@@ -1,4 +1,4 @@
-"""Closed-loop cost of the default estimator (gsf) against the EKF at M = 10 000 (issue 11's target:
+"""Closed-loop cost of the default estimator (gsf) against the EKF at M = 10 000 (the target:
 at most 3x per run-step), measured as `docs/estimators.md` section 5 measures it
 (`study_estimators.loop_costs`: `sim.montecarlo`, gradient/D, default scenario, chunks sized for
 memory, no trajectories kept, numpy; gsf and ekf alternately, the ratio taken per pair because the

@@ -1,4 +1,4 @@
-"""Estimator study (issues 5 and 11): RMSE / bound, ANEES and cost of every estimator on the default
+"""Estimator study: RMSE / bound, ANEES and cost of every estimator on the default
 scenario with gradient/D, the default (gsf) beside the paper's EKF from wider priors, the share of
 confidently wrong runs in 10 000, the closed-loop cost at M = 10 000, and outliers with and without
 the chi-square gate.

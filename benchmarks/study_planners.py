@@ -1,4 +1,4 @@
-"""The planner study of issue 12: every planner against the clairvoyant limit.
+"""The planner study: every planner against the clairvoyant limit.
 
 Regenerates docs/planners.md and its figures (docs/planners_<scenario>_*.png):
 
@@ -653,7 +653,7 @@ def report(data: dict) -> str:
       f"{min(geffs):.2f}-{max(geffs):.2f}): " + headline_sentence(data) + "\n")
 
     # ---- targets
-    w("## The targets (issue 12, deliverable 3), for `mission`\n")
+    w("## The targets for `mission`\n")
     w(f"Targets: final bound <= {TARGET_BOUND:g} x clairvoyant's; final RMSE <= {TARGET_RATIO:g} x its own final "
       f"bound; t50 <= {TARGET_T50:g} x gradient's; no more infeasible run-steps than gradient; one run: at most "
       f"{TARGET_MS:g} ms planning per step (measured below); the Monte Carlo cost per run-step is stated.\n")
@@ -745,9 +745,9 @@ def report(data: dict) -> str:
     w(f"\nThe default grid is within {100 * worst:.1e} % of the reference optimum on every measured state (the "
       "issue-3 target was 0.1 %).\n")
     w("## What this version dropped\n")
-    w(f"The previous study (issue 3; docs/planners.md at commit {prev}) also measured search's grid at G = 3..33 on "
+    w(f"The previous study (docs/planners.md at commit {prev}) also measured search's grid at G = 3..33 on "
       "three scenarios, the per-step gap of gradient to search (about 1e-8 of J: gradient is at the one-step optimum), "
-      "horizon's H-step objective against the greedy plan and the horizon length H = 1..10. Those answered issue 3's "
+      "horizon's H-step objective against the greedy plan and the horizon length H = 1..10. Those answered that study's "
       "questions and do not change with mission and clairvoyant; the grid is kept above in a short form (it is what "
       "`[planner] grid`'s default rests on), the rest is in the git history.\n")
     return "\n".join(L) + "\n"

@@ -1,5 +1,5 @@
-"""Measurement-error study (issue 16, deliverable 5 for range-dependent noise, UAV position errors,
-receiver clock offsets and an unknown emitter height): the final RMSE and bound against each
+"""Measurement-error study (range-dependent noise, UAV position errors, receiver clock offsets and
+an unknown emitter height): the final RMSE and bound against each
 error's size, with and without the filter (and the planners, which plan with the filter's model)
 modelling it, and how the paths change.
 

@@ -125,8 +125,8 @@ class TdoaHistory:
 
     add(z (n-1,) [m], s (n, 2) [m], altitudes (n,) [m][, position_var (n,) [m^2]]) keeps one (the
     first of its UAVs the reference); batches() gives the Batches (stacked, L measurements each,
-    TdoaModel with altitudes (L, n); with `model`, a NoisyTdoaModel such as the filter's (issue 16:
-    range-dependent noise, position errors, a reference emitter's calibration), that model at the
+    TdoaModel with altitudes (L, n); with `model`, a NoisyTdoaModel such as the filter's
+    (range-dependent noise, position errors, a reference emitter's calibration), that model at the
     altitudes (L, n) and each measurement's UAVs' position_var (L, n), so that R is the filter's).
     Rows are appended into arrays of doubling capacity, so a step costs O(1) amortized, and
     batches(pending=...) includes one more measurement without keeping it.

@@ -1,4 +1,4 @@
-"""TDOA with geometry-dependent noise (issue 16): range-dependent TOA noise and UAV position errors.
+"""TDOA with geometry-dependent noise: range-dependent TOA noise and UAV position errors.
 
 Both error sources give each UAV i an error variance a_i, in m^2 of range, that depends on its
 own slant range r^i only (z^i - z_e fixed):
@@ -192,7 +192,7 @@ def as_noisy(model: TdoaModel, reference_range: float = 1000.0, path_loss_expone
 
 @dataclass(frozen=True)
 class CalibratedTdoaModel(NoisyTdoaModel):
-    """Range differences calibrated against a reference emitter at a known position (issue 16, clock
+    """Range differences calibrated against a reference emitter at a known position (clock
     offsets): a `MeasurementModel` whose measurement is the differential z_cal, with a 2-D state.
 
     Receiver i's clock is off by b_i, so each TOA is late by b_i and the range differences get

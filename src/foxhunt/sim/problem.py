@@ -27,7 +27,7 @@ from foxhunt.sim.sensor_errors import ClockErrors, PositionErrors
 
 
 class ReferenceEmitter(NamedTuple):
-    """A reference emitter at a known position whose TOAs every UAV takes too (issue 16)."""
+    """A reference emitter at a known position whose TOAs every UAV takes too (clock-offset calibration)."""
 
     position: np.ndarray  # p_ref (2,) [m]
     model: TdoaModel  # what the UAVs measure of it: the world's model at its altitude with its sigma_toa

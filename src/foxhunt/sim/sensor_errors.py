@@ -1,4 +1,4 @@
-"""UAV position errors and receiver clock offsets in the simulation (issue 16): their draws and the
+"""UAV position errors and receiver clock offsets in the simulation: their draws and the
 bound with them.
 
 Each UAV i reports the horizontal position s_k^i (what the planner commands and the filter is
