@@ -18,6 +18,7 @@ from _flight import SimulatedFlight, enu_transformer, invoke, scenario_text, wri
 from foxhunt import geodesy
 from foxhunt.estimators import batch, fit
 from foxhunt.flight import flightlog
+from foxhunt.models.noisy_tdoa import NoisyTdoaModel
 
 C = 299_792_458.0
 SIGMA = 1e-8
@@ -135,7 +136,7 @@ def _truth_in(origin: dict) -> np.ndarray:
 def test_the_default_estimator_finds_that_mode_itself(flight, tmp_path):
     """The same log and mode with the default estimator (gsf): the filter's own estimate is where
     the batch MAP is (within 1 m), near the truth, and the data fit it: no warning."""
-    code, out, err = invoke(["locate", str(flight.log), "--sigma-toa", "1e-8", "--out", str(tmp_path / "o")])
+    code, _, err = invoke(["locate", str(flight.log), "--sigma-toa", "1e-8", "--out", str(tmp_path / "o")])
     assert code == 0 and err == ""
     res = json.loads((tmp_path / "o" / "locate.json").read_text())
     est, bm = res["estimate"], res["batch_map"]
@@ -166,3 +167,61 @@ def test_locate_finds_the_mode_the_filter_missed_and_warns(flight, tmp_path):
     assert len(lines) == 5 and lines[0].startswith("emitter at ") and lines[2].startswith("fit: chi2 = ")
     assert lines[3].startswith(f"batch MAP: {bm['lat']:.7f}, {bm['lon']:.7f} (x {bm['x']:.2f} m, y {bm['y']:.2f} m)")
     assert abs(bm["lat"] - lat) < 1e-3 and abs(bm["lon"] - lon) < 1e-3
+
+
+def _synthetic_history(count: int, noisy: bool = False, seed: int = 0) -> fit.TdoaHistory:
+    """`count` emissions of an emitter at (1200, -800) m, heard by two UAVs (two in three) or three
+    at random places; with `noisy`, by two UAVs, with a NoisyTdoaModel (path loss, each row's own
+    position_var)."""
+    rng = np.random.default_rng(seed)
+    model = NoisyTdoaModel(np.zeros(2), SIGMA, 0.0, C, 1000.0, 2.0, 0.0) if noisy else None
+    history = fit.TdoaHistory(SIGMA, 0.0, C, model=model)
+    truth = np.array([1200.0, -800.0])
+    for k in range(count):
+        n = 2 if k % 3 or noisy else 3
+        s, alt = rng.uniform(-3000.0, 3000.0, (n, 2)), rng.uniform(300.0, 900.0, n)
+        r = np.sqrt(np.sum((truth - s) ** 2, axis=-1) + alt**2)
+        history.add(r[0] - r[1:] + 3.0 * rng.standard_normal(n - 1), s, alt, rng.uniform(0.0, 4.0, n))
+    return history
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_chunked_sums_equal_the_whole_sums(noisy):
+    """chi2 and the normal terms summed over chunks of a few rows (many chunks per batch) are the
+    sums over whole batches to rounding; each chunk holds at most `chunk` entries."""
+    batches = _synthetic_history(500, noisy).batches()
+    x = np.random.default_rng(1).uniform(-2000.0, 2000.0, (7, 3, 2))
+    whole, small = 10**9, 21 * 3 * 5  # 21 points: 5 rows of three UAVs, 7 of two per chunk
+    for b in batches:
+        parts = fit.chunks(b, 21, small)
+        assert len(parts) > 10 and all(21 * len(p.z) * p.s.shape[1] <= small for p in parts)
+        np.testing.assert_array_equal(np.concatenate([p.z for p in parts]), b.z)
+    assert fit.chunks(batches[0], 21, whole) == [batches[0]]  # fits: the batch itself, summed as before
+    np.testing.assert_allclose(fit.chi_square(x, batches, small), fit.chi_square(x, batches, whole), rtol=1e-12)
+    got, want = fit.normal_terms(x, batches, small), fit.normal_terms(x, batches, whole)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12 * np.max(np.abs(w)))
+
+
+def test_batch_map_memory_does_not_grow_with_the_emissions():
+    """The batch MAP of 3000 emissions (its 41 x 41 start grid against all of them at once would
+    take ~100 MB per temporary) peaks at a few chunks' worth of memory, the same as 600 emissions',
+    and chunking changes its answer by rounding only."""
+    import tracemalloc
+
+    prior_mean, prior_cov = np.zeros(2), 3000.0**2 * np.eye(2)
+    peaks, maps = [], []
+    for count in (600, 3000):
+        batches = _synthetic_history(count).batches()
+        tracemalloc.start()
+        try:
+            maps.append(batch.batch_map(prior_mean, prior_cov, batches))
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+    bound = 8 * 8 * fit.CHUNK  # bytes: eight float64 temporaries of CHUNK entries
+    assert max(peaks) < bound and peaks[1] < 1.5 * peaks[0]
+    whole = batch.batch_map(prior_mean, prior_cov, batches, chunk=10**12)  # the 3000 at once
+    np.testing.assert_allclose(maps[1].mean, whole.mean, rtol=0, atol=1e-6)
+    assert maps[1].cost == pytest.approx(whole.cost, rel=1e-12)
+    np.testing.assert_allclose(maps[1].cov, whole.cov, rtol=1e-9)

@@ -13,6 +13,12 @@ measurement axis first, with a model whose per-measurement fields (e.g. TDOA alt
 (L, n)) carry that axis too; flight logs, whose emissions may be heard by fewer UAVs, give
 one batch per number of UAVs. Estimates x (..., 2) [m] broadcast against every batch: the
 results have x's leading shape.
+
+The sums over the measurements are taken over chunks of a batch's rows, so that no temporary
+holds more than about `chunk` (default CHUNK) entries of (estimates x measurements x sensors):
+a long flight log's batch MAP evaluates a 41 x 41 grid against every emission, which at once
+would need 64 bytes per (point, emission). A batch that fits in one chunk is summed as one
+array, as before; more chunks change the sums by rounding only.
 """
 
 from __future__ import annotations
@@ -27,6 +33,9 @@ from foxhunt.models.base import MeasurementModel
 from foxhunt.models.tdoa import SPEED_OF_LIGHT, TdoaModel
 
 FIT_WARNING_P = 1e-3  # below this p-value the data do not fit the model (locate warns)
+# Entries (estimates x measurements x sensors) per chunk of the sums (module doc): the largest
+# temporaries are a few float64 arrays of this many entries, ~8 MiB each.
+CHUNK = 2**20
 
 
 class Batch(NamedTuple):
@@ -63,22 +72,36 @@ def measurement_count(batches: Sequence[Batch]) -> int:
     return sum(b.size for b in batches)
 
 
-def chi_square(x: np.ndarray, batches: Sequence[Batch]) -> np.ndarray:
-    """chi2(x) (...) of the measurements in `batches` at estimates x (..., 2) [m] (see the module doc)."""
+def chunks(batch: Batch, points: int, chunk: int = CHUNK) -> list[Batch]:
+    """`batch` split along its L axis into consecutive Batches of at most max(1, chunk // (points n))
+    measurements each (n sensors), for sums over `points` estimates; [batch] itself when it fits."""
+    rows = max(1, int(chunk) // max(1, points * batch.model.n_sensors))
+    length = len(batch.z)
+    if length <= rows:
+        return [batch]
+    return [Batch(batch.z[i : i + rows], batch.s[i : i + rows], batch.model.runs(np.arange(i, min(i + rows, length))))
+            for i in range(0, length, rows)]  # fmt: skip
+
+
+def chi_square(x: np.ndarray, batches: Sequence[Batch], chunk: int = CHUNK) -> np.ndarray:
+    """chi2(x) (...) of the measurements in `batches` at estimates x (..., 2) [m], summed over
+    `chunks` of at most ~`chunk` entries (see the module doc)."""
     x = np.asarray(x, dtype=float)
     total = np.zeros(x.shape[:-1])
-    for b in batches:
-        xb = x[..., None, :]  # (..., 1, 2) against the L axis
-        e = b.model.residual(b.z, b.model.predict(xb, b.s))  # (..., L, m)
-        total = total + _weighted_sum(e, b.model.noise_cov(xb, b.s))
+    xb = x[..., None, :]  # (..., 1, 2) against the L axis
+    for whole in batches:
+        for b in chunks(whole, total.size, chunk):
+            e = b.model.residual(b.z, b.model.predict(xb, b.s))  # (..., L, m)
+            total = total + _weighted_sum(e, b.model.noise_cov(xb, b.s))
     return total
 
 
-def normal_terms(x: np.ndarray, batches: Sequence[Batch]) -> NormalTerms:
-    """chi2, sum H^T R^-1 H and sum H^T R^-1 e at estimates x (..., 2) [m], H and R at x."""
+def normal_terms(x: np.ndarray, batches: Sequence[Batch], chunk: int = CHUNK) -> NormalTerms:
+    """chi2, sum H^T R^-1 H and sum H^T R^-1 e at estimates x (..., 2) [m], H and R at x, summed
+    over `chunks` of at most ~`chunk` entries (module doc)."""
     x = np.asarray(x, dtype=float)
     chi2, info, grad = np.zeros(x.shape[:-1]), np.zeros(x.shape[:-1] + (2, 2)), np.zeros(x.shape)
-    for b in batches:
+    for b in (part for whole in batches for part in chunks(whole, chi2.size, chunk)):
         lin = b.model.linearize(x[..., None, :], b.s)  # h (..., L, m), jac (..., L, m, 2)
         e = b.model.residual(b.z, lin.h)
         r = np.broadcast_to(lin.noise, e.shape + e.shape[-1:])
@@ -109,9 +132,9 @@ def goodness_of_fit(chi2: np.ndarray | float, count: int, fitted: int = 2) -> Fi
     return Fit(chi2, dof, np.asarray(special.chdtrc(dof, chi2), dtype=float))
 
 
-def fit_of(x: np.ndarray, batches: Sequence[Batch]) -> Fit:
-    """goodness_of_fit of chi_square(x, batches) over the batches' scalar measurements; x (..., 2) [m]."""
-    return goodness_of_fit(chi_square(x, batches), measurement_count(batches))
+def fit_of(x: np.ndarray, batches: Sequence[Batch], chunk: int = CHUNK) -> Fit:
+    """goodness_of_fit of chi_square(x, batches, chunk) over the batches' scalar measurements; x (..., 2) [m]."""
+    return goodness_of_fit(chi_square(x, batches, chunk), measurement_count(batches))
 
 
 def poor_fit(fit: Fit, level: float = FIT_WARNING_P) -> np.ndarray:

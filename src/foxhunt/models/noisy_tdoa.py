@@ -155,10 +155,15 @@ class NoisyTdoaModel(TdoaModel):
                               self.reference_range, self.path_loss_exponent, np.asarray(self.position_var)[..., idx])  # fmt: skip
 
     def runs(self, idx: np.ndarray) -> NoisyTdoaModel:
+        """Runs idx of the per-run altitudes (M, N) and, per run too, position_var (M, N) (fit.TdoaHistory's)."""
         if self.altitudes.ndim < 2:
             return self
         return NoisyTdoaModel(self.altitudes[idx], self.sigma_toa, self.emitter_altitude, self.c,
-                              self.reference_range, self.path_loss_exponent, self.position_var)  # fmt: skip
+                              self.reference_range, self.path_loss_exponent, self._runs_var(idx))  # fmt: skip
+
+    def _runs_var(self, idx: np.ndarray) -> np.ndarray:
+        var = np.asarray(self.position_var)
+        return var[idx] if var.ndim >= 2 else var
 
     def at_altitudes(self, altitudes: np.ndarray) -> NoisyTdoaModel:
         """The same model with the sensors at other altitudes (N,) or (M, N) [m] (e.g. as reported)."""
@@ -272,7 +277,8 @@ class CalibratedTdoaModel(NoisyTdoaModel):
         return replace(self, altitudes=self.altitudes[..., idx], position_var=np.asarray(self.position_var)[..., idx])
 
     def runs(self, idx: np.ndarray) -> CalibratedTdoaModel:
-        return self if self.altitudes.ndim < 2 else replace(self, altitudes=self.altitudes[idx])
+        return self if self.altitudes.ndim < 2 else replace(self, altitudes=self.altitudes[idx],
+                                                            position_var=self._runs_var(idx))  # fmt: skip
 
     def at_altitudes(self, altitudes: np.ndarray) -> CalibratedTdoaModel:
         return replace(self, altitudes=altitudes)
