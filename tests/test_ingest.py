@@ -528,3 +528,41 @@ def test_leap_second_table():
     assert gpstime.gps_minus_utc(utc(2017, 1, 1)) == 18 == gpstime.gps_minus_utc(utc(2026, 12, 1))
     assert gpstime.unix_to_gps(Decimal("1710773359.526")) == Decimal("1394808577.526")
     assert gpstime.seconds("1.4e9") == 1_400_000_000 and gpstime.text(Decimal("1.40E+9")) == "1400000000"
+
+
+def two_uav_toa_file(flight: Flight, name: str) -> Path:
+    """The flight's TOAs of UAVs 1 and 2 only."""
+    return flight.toa_file(name, rows=[(tag, [r for r in recs if r[0] <= 2]) for tag, recs in flight.emissions])
+
+
+@pytest.mark.parametrize("how", ["same path", "another path to it", "a copy", "a cut copy"])
+def test_one_log_given_for_two_uavs_is_refused(flight, tmp_path, how):
+    """The same ULog as UAV 1's and UAV 2's (by its path, another path to the same file, a copy of
+    its bytes, or a copy cut short, i.e. the same fixes) would put both UAVs at one place: refused
+    with one line naming both, nothing written."""
+    toa = two_uav_toa_file(flight, "toa12.csv")
+    second = tmp_path / "second.ulg"
+    if how == "same path":
+        second = ULG
+    elif how == "another path to it":
+        second = tmp_path / ".." / tmp_path.name / ".." / tmp_path.name / "link.ulg"
+        (tmp_path / "link.ulg").symlink_to(ULG)
+    elif how == "a copy":
+        second.write_bytes(ULG.read_bytes())
+    else:  # pyulog reads a ULog cut short up to its last whole message: fewer fixes, the same ones
+        data = ULG.read_bytes()
+        second.write_bytes(data[: int(0.7 * len(data))])
+    out = tmp_path / "out"
+    code, stdout, err = invoke(["ingest", str(toa), "--uav-log", str(ULG), "--uav-log", str(second),
+                                "--time-base", "gps-week", "--out", str(out)])  # fmt: skip
+    assert code == 2 and stdout == "" and err.count("\n") == 1 and "Traceback" not in err, err
+    assert "UAV 2's" in err and "UAV 1's" in err and str(second) in err, err
+    assert ("same file" if how in ("same path", "another path to it") else "GPS track is UAV 1's") in err, err
+    assert not out.exists()
+
+
+def test_two_different_logs_are_accepted(flight, tmp_path):
+    """The check compares positions, not formats or times alone: UAV 1's ULog and UAV 2's DataFlash log pass."""
+    code, _, err = invoke(["ingest", str(two_uav_toa_file(flight, "toa12.csv")), "--uav-log", str(ULG), "--uav-log",
+                           str(flight.bin), "--time-base", "gps-week", "--out", str(tmp_path / "out")])  # fmt: skip
+    assert code == 0 and err == "", err

@@ -35,7 +35,8 @@ text), toa relative to it.
 Times are exact: every time is read as a decimal text (never a float), fixes carry whole
 nanoseconds of GPS time, and toa - gps_time is taken exactly before it becomes a (small)
 float, so absolute GPS times near 1.4e9 s give what relative ones give. Every problem is an
-IngestError: one line naming the file (and the TOA file's line).
+IngestError: one line naming the file (and the TOA file's line); so is one log given for two
+UAVs (the same file, or fixes at identical positions at every common GPS time, as a copy's).
 """
 
 from __future__ import annotations
@@ -496,9 +497,11 @@ def ingest(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps
     toa_path = Path(toa_path)
     if len(logs) < 2:
         raise IngestError("foxhunt ingest: give at least two --uav-log files (one per UAV, UAV 1 first)")
+    _refuse_same_file(logs)
     rows, ignored = read_toa_file(toa_path, len(logs))
     mode = toa_mode(toa_path, rows, toa)
     tracks = [read_track(p, leap_seconds) for p in logs]
+    _refuse_same_track(tracks)
     tags, weeks = _to_gps(toa_path, rows, time_base, gps_week, tracks, leap_seconds)
     relative = [r.toa if mode == "relative" else gpstime.sub(r.toa, r.tag) for r in rows]
     order = sorted(range(len(rows)), key=lambda i: (tags[i], rows[i].uav, rows[i].line))
@@ -541,6 +544,33 @@ def ingest(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps
                "--match-tolerance)") if out.single else ""
         raise IngestError(f"{toa_path}: no emission heard by two UAVs at fixes of their logs{why}")
     return out
+
+
+def _refuse_same_file(logs: Sequence[str | Path]) -> None:
+    """One log given for two UAVs would put both at the same place: every TDOA then 0 or impossible."""
+    paths = [Path(p) for p in logs]
+    for j, b in enumerate(paths):
+        for i, a in enumerate(paths[:j]):
+            try:
+                same = os.path.samefile(a, b)
+            except OSError:  # a missing file: read_track names it
+                same = a.resolve() == b.resolve()
+            if same:
+                raise IngestError(f"{b}: UAV {j + 1}'s log is the same file as UAV {i + 1}'s ({a}): give each UAV "
+                                  "its own --uav-log")  # fmt: skip
+
+
+def _refuse_same_track(tracks: Sequence[Track]) -> None:
+    """Two logs whose fixes at every common GPS time are identical (a copy of one log, whole or cut)
+    are one UAV's flight given twice: two receivers are never at exactly the same place then."""
+    for j, b in enumerate(tracks):
+        for i, a in enumerate(tracks[:j]):
+            _, ia, ib = np.intersect1d(a.t, b.t, assume_unique=True, return_indices=True)
+            if len(ia) >= 2 and all(np.array_equal(x[ia], y[ib]) for x, y in ((a.lat, b.lat), (a.lon, b.lon),
+                                                                               (a.alt, b.alt))):  # fmt: skip
+                raise IngestError(f"{b.path}: UAV {j + 1}'s GPS track is UAV {i + 1}'s ({a.path}): its {len(ia)} "
+                                  "fixes at the same GPS times are at identical positions (the same flight's log "
+                                  "given twice?)")  # fmt: skip
 
 
 def write_log(path: str | Path, result: Ingested) -> Path:
