@@ -395,3 +395,30 @@ def test_locate_refuses_a_prior_too_wide_for_the_noise(flight, tmp_path):
     code, _, err = invoke(["locate", str(log), "--sigma-toa", "1e-11", "--out", str(tmp_path / "o")])  # 20 km prior
     assert code == 2 and len(err.splitlines()) == 1 and "more than 1e+06 times" in err and "--prior-std" in err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("estimator", ["ekf", "gsf", "pf"])
+def test_no_usable_emission_is_an_error(flight, tmp_path, estimator):
+    """UAV 2's fixes the same as UAV 1's (what one autopilot log given for both UAVs gives): every
+    range difference is beyond their zero distance, impossible; with no emission taken in, the
+    "estimate" would be the prior mean. One line saying so, exit 2, nothing written."""
+    rows = flight.log_rows()
+    for r1, r2 in zip(rows[0::2], rows[1::2]):
+        r2[2:5] = r1[2:5]
+    log = write_log(tmp_path / "same.csv", rows)
+    out = tmp_path / "o"
+    code, stdout, err = invoke(["locate", str(log), "--sigma-toa", "1e-8", "--estimator", estimator,
+                                "--out", str(out)])  # fmt: skip
+    assert code == 2 and stdout == "" and err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"foxhunt: error: {log}: no usable emission: all {flight.k} have physically impossible"), err
+    assert not out.exists()
+    with pytest.raises(flightlog.LogError, match="^no usable emission: all"):  # the Python API too
+        parsed = flightlog.read_log(log, 2)
+        flightlog.locate(parsed, parsed.first_fix(), flightlog.centroid(parsed, parsed.first_fix()),
+                         1e6 * np.eye(2), 1e-8)  # fmt: skip
+
+
+def test_no_usable_emission_names_what_happened_to_them():
+    assert flightlog._no_usable_emission(9, 4, 3, 2) == ("no usable emission: of 9, 4 have physically impossible "
+                                                          "TOAs, 3 were rejected by the gate, 2 made the estimator "
+                                                          "degenerate")  # fmt: skip

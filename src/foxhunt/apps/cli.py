@@ -752,7 +752,10 @@ def cmd_locate(args) -> int:
     if widest > scenario_limits.MAX_PRIOR_TO_NOISE * noise:  # as for a scenario: the filters break down
         raise ScenarioError(f"locate: the prior ({widest:g} m) is more than {scenario_limits.MAX_PRIOR_TO_NOISE:g} "
                             f"times as wide as the range noise c x sigma_toa = {noise:g} m: give --prior-std")  # fmt: skip
-    res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw)
+    try:
+        res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw)
+    except LogError as exc:  # no usable emission: say which log
+        raise LogError(f"{args.log}: {exc}") from None
     report, ring = flightlog.summary(res, origin, z_e)
     # Within the validated ranges this should not happen; if the numerics still degenerate,
     # say so before anything is written (NaN is no JSON).

@@ -232,7 +232,8 @@ def locate(
     (x east, y north, altitude = up), R = (c sigma_toa)^2 (I + 1 1^T) of that size; an
     emission whose z is physically impossible (TdoaModel.impossible) is not used, and counted.
     prior_mean (2,) [m] and prior_cov (2, 2) [m^2] are in the frame of `origin`;
-    emitter_altitude is the emitter's up coordinate [m].
+    emitter_altitude is the emitter's up coordinate [m]. Raises LogError (one line, saying why)
+    when the estimator took in no emission: its estimate would be the prior's, located from nothing.
     """
     filt = estimators.get_estimator(estimator)
     params = params or filt.params()
@@ -243,6 +244,7 @@ def locate(
     used, possible = fit.TdoaHistory(sigma_toa, emitter_altitude, c), fit.TdoaHistory(sigma_toa, emitter_altitude, c)
     impossible: list[int] = []
     taken: list[bool] = []
+    rejected = degenerate = 0
     for e in log.emissions:
         x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
         s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
@@ -258,8 +260,12 @@ def locate(
             if not (upd.rejected[0] or upd.degenerate[0]):
                 used.add(zmeas[0], s[0], z)
         taken.append(not (upd.impossible[0] or upd.rejected[0] or upd.degenerate[0]))
+        rejected += bool(upd.rejected[0] and not upd.impossible[0])
+        degenerate += bool(upd.degenerate[0] and not (upd.impossible[0] or upd.rejected[0]))
         for j, uid in enumerate(e.uav):
             geo.setdefault(int(uid), []).append((e.lat[j], e.lon[j], e.alt[j]))
+    if not any(taken):
+        raise LogError(_no_usable_emission(len(log.emissions), len(impossible), rejected, degenerate))
     mean, cov = filt.moments(state)
     return Located(
         mean=mean[0], cov=cov[0],
@@ -267,6 +273,16 @@ def locate(
         emissions=len(log.emissions), used=used, possible=possible, impossible_lines=impossible,
         used_mask=np.array(taken, dtype=bool),
     )
+
+
+def _no_usable_emission(emissions: int, impossible: int, rejected: int, degenerate: int) -> str:
+    if impossible == emissions:
+        return (f"no usable emission: all {emissions} have physically impossible TOAs (a range difference beyond "
+                "the distance between the UAVs: one UAV's fixes given for two? TOAs in the wrong unit?)")
+    parts = [f"{n} {what}" for n, what in ((impossible, "have physically impossible TOAs"),
+                                           (rejected, "were rejected by the gate"),
+                                           (degenerate, "made the estimator degenerate")) if n]  # fmt: skip
+    return f"no usable emission: of {emissions}, {', '.join(parts)}"
 
 
 def locate_batch(res: Located, prior_mean: np.ndarray, prior_cov: np.ndarray) -> batch.BatchMap:
