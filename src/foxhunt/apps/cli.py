@@ -825,10 +825,9 @@ def _locate_figure(log, res, bmap, origin: geodesy.Origin, title: str):
         return np.stack([np.ravel(x), np.ravel(y)], axis=-1) - res.mean
 
     tracks = {uid: local(t[:, 0], t[:, 1], t[:, 2]) for uid, t in res.track_geodetic.items()}
-    fixes = [local(e.lat, e.lon, e.alt) for e in log.emissions]
-    mask = res.used_mask
-    used = np.concatenate([f for f, u in zip(fixes, mask) if u] or [np.zeros((0, 2))])
-    unused = np.concatenate([f for f, u in zip(fixes, mask) if not u] or [np.zeros((0, 2))])
+    fixes = local(*log.fixes())
+    mask = np.repeat(res.used_mask, [len(e.uav) for e in log.emissions])  # per fix: was its emission used?
+    used, unused = fixes[mask], fixes[~mask]
     return plots.locate_figure(tracks, used, unused, res.cov, bmap.mean - res.mean, title)
 
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -71,6 +72,11 @@ class FlightLog:
     skipped: int = 0  # rows skipped with skip_bad
     skipped_lines: list[int] = field(default_factory=list)
 
+    def fixes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """lat, lon [deg], alt [m] (R,) of every row, emission by emission."""
+        return (np.concatenate([e.lat for e in self.emissions]), np.concatenate([e.lon for e in self.emissions]),
+                np.concatenate([e.alt for e in self.emissions]))  # fmt: skip
+
     def first_fix(self) -> geodesy.Origin:
         e = self.emissions[0]
         return geodesy.Origin(float(e.lat[0]), float(e.lon[0]), float(e.alt[0]))
@@ -97,18 +103,19 @@ def read_log(path: str | Path, n_uav: int, skip_bad: bool = False) -> FlightLog:
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
     with f:
-        try:
-            lines = list(csv.reader(f))
+        try:  # row by row: a long log is never held as text and parsed cells at once
+            return parse_rows(csv.reader(f), n_uav, skip_bad, str(path))
         except (csv.Error, UnicodeDecodeError) as exc:
             raise LogError(f"{path}: not a readable CSV file: {exc}") from None
-    return parse_rows(lines, n_uav, skip_bad, str(path))
 
 
-def parse_rows(rows: list[list[str]], n_uav: int, skip_bad: bool = False, origin: str = "log") -> FlightLog:
+def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, origin: str = "log") -> FlightLog:
     """The rows of a CSV file (header first) as a FlightLog; `origin` names the file in errors."""
-    if not rows:
+    rows = iter(rows)
+    first = next(rows, None)
+    if first is None:
         raise LogError(f"{origin}: line 1: empty file (expected the header {','.join(COLUMNS)})")
-    header = [h.strip() for h in rows[0]]
+    header = [h.strip() for h in first]
     missing = [c for c in COLUMNS if c not in header]
     unknown = [h for h in header if h not in COLUMNS]
     duplicated = [c for c in COLUMNS if header.count(c) > 1]
@@ -117,9 +124,10 @@ def parse_rows(rows: list[list[str]], n_uav: int, skip_bad: bool = False, origin
             f"unknown column(s) {', '.join(unknown)}" if unknown else f"duplicated column(s) {', '.join(duplicated)}")
         raise LogError(f"{origin}: line 1: bad header: {what} (expected {','.join(COLUMNS)})")
     col = {c: header.index(c) for c in COLUMNS}
+    where = [col[c] for c in COLUMNS]
 
     log = FlightLog([])
-    group: list[tuple[int, dict]] = []  # (line, fields) of the current emission
+    group: list[tuple[int, tuple]] = []  # (line, (time, uav, lat, lon, alt, toa)) of the current emission
     last_time = -math.inf
 
     def bad(line: int, msg: str) -> None:
@@ -133,47 +141,49 @@ def parse_rows(rows: list[list[str]], n_uav: int, skip_bad: bool = False, origin
             return
         if len(group) < 2:
             line, row = group[0]
-            bad(line, f"the emission at time {row['time']!r} has a TOA from UAV {row['uav']} only (need at least two UAVs)")
+            bad(line, f"the emission at time {row[0]!r} has a TOA from UAV {row[1]} only (need at least two UAVs)")
         else:
-            g = sorted(group, key=lambda lr: lr[1]["uav"])
-            log.emissions.append(Emission(
-                time=g[0][1]["time"], line=group[0][0],
-                uav=np.array([r["uav"] for _, r in g], dtype=int),
-                **{k: np.array([r[k] for _, r in g], dtype=float) for k in ("lat", "lon", "alt", "toa")},
-            ))
+            g = np.array(sorted((r for _, r in group), key=lambda r: r[1]))  # (n, 6), by UAV id
+            log.emissions.append(Emission(time=group[0][1][0], line=group[0][0], uav=g[:, 1].astype(int), lat=g[:, 2],
+                                          lon=g[:, 3], alt=g[:, 4], toa=g[:, 5]))  # fmt: skip
         group.clear()
 
-    for i, cells in enumerate(rows[1:], start=2):
-        if not cells or all(c.strip() == "" for c in cells):
-            continue  # blank line
+    for i, cells in enumerate(rows, start=2):
         if len(cells) != len(header):
+            if not cells or all(c.strip() == "" for c in cells):
+                continue  # blank line
             bad(i, f"malformed row: {len(cells)} cells, expected {len(header)} ({','.join(header)})")
             continue
         try:
-            row = {c: _number(cells[col[c]], c) for c in COLUMNS}
-            uav = row["uav"]
+            try:  # the common case at once; any problem is told cell by cell (_number) below
+                time, uav, lat, lon, alt, toa = (float(cells[j]) for j in where)
+                if not math.isfinite(time + uav + lat + lon + alt + toa):
+                    raise ValueError
+            except ValueError:
+                if all(c.strip() == "" for c in cells):
+                    continue  # blank line (as many empty cells as the header's)
+                time, uav, lat, lon, alt, toa = (_number(cells[col[c]], c) for c in COLUMNS)
             if uav != int(uav) or not 1 <= uav <= n_uav:
                 raise ValueError(f"unknown UAV id {cells[col['uav']].strip()!r} (ids are 1..{n_uav})")
-            row["uav"] = int(uav)
-            if not (-90.0 <= row["lat"] <= 90.0 and -180.0 <= row["lon"] <= 180.0):
-                raise ValueError(f"lat/lon out of range: {row['lat']!r}, {row['lon']!r}")
-            for c, limit in (("alt", MAX_ALT), ("toa", MAX_TOA)):
-                if abs(row[c]) > limit:
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                raise ValueError(f"lat/lon out of range: {lat!r}, {lon!r}")
+            for c, v, limit in (("alt", alt, MAX_ALT), ("toa", toa, MAX_TOA)):
+                if abs(v) > limit:
                     raise ValueError(f"{c} {cells[col[c]].strip()[:40]} out of range (at most {limit:.0e} "
                                      f"{'m' if c == 'alt' else 's'} in magnitude)".replace("e+0", "e"))
         except ValueError as exc:
             bad(i, str(exc))
             continue
-        if row["time"] < last_time:
-            bad(i, f"time {row['time']!r} is before the previous row's {last_time!r} (the log must be sorted by time)")
+        if time < last_time:
+            bad(i, f"time {time!r} is before the previous row's {last_time!r} (the log must be sorted by time)")
             continue
-        if group and row["time"] != group[0][1]["time"]:
+        if group and time != group[0][1][0]:
             close_group()
-        if any(r["uav"] == row["uav"] for _, r in group):
-            bad(i, f"UAV {row['uav']} appears twice in the emission at time {row['time']!r}")
+        if any(r[1] == uav for _, r in group):
+            bad(i, f"UAV {int(uav)} appears twice in the emission at time {time!r}")
             continue
-        group.append((i, row))
-        last_time = row["time"]
+        group.append((i, (time, int(uav), lat, lon, alt, toa)))
+        last_time = time
     close_group()
     if not log.emissions:
         raise LogError(f"{origin}: no emission with TOAs from at least two UAVs"
@@ -245,8 +255,10 @@ def locate(
     impossible: list[int] = []
     taken: list[bool] = []
     rejected = degenerate = 0
-    for e in log.emissions:
-        x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
+    # every fix converted at once (element by element, as one emission's at a time), then split per emission
+    ends = np.cumsum([len(e.uav) for e in log.emissions])[:-1]
+    local = [np.split(v, ends) for v in geodesy.to_local(*log.fixes(), origin)]
+    for e, x, y, z in zip(log.emissions, *local):
         s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
         zmeas = tdoa.toa_differences(e.toa, c)[None]  # (1, n-1)
         model = tdoa.TdoaModel(z, sigma_toa, emitter_altitude, c)  # the UAVs that heard it, at their heights
@@ -294,10 +306,7 @@ def locate_batch(res: Located, prior_mean: np.ndarray, prior_cov: np.ndarray) ->
 
 def centroid(log: FlightLog, origin: geodesy.Origin) -> np.ndarray:
     """Mean local position (2,) [m] of every fix in the log."""
-    lat = np.concatenate([e.lat for e in log.emissions])
-    lon = np.concatenate([e.lon for e in log.emissions])
-    alt = np.concatenate([e.alt for e in log.emissions])
-    x, y, _ = geodesy.to_local(lat, lon, alt, origin)
+    x, y, _ = geodesy.to_local(*log.fixes(), origin)
     return np.array([x.mean(), y.mean()])
 
 
