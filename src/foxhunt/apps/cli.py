@@ -777,8 +777,11 @@ def cmd_locate(args) -> int:
     if widest > scenario_limits.MAX_PRIOR_TO_NOISE * noise:  # as for a scenario: the filters break down
         raise ScenarioError(f"locate: the prior ({widest:g} m) is more than {scenario_limits.MAX_PRIOR_TO_NOISE:g} "
                             f"times as wide as the range noise c x sigma_toa = {noise:g} m: give --prior-std")  # fmt: skip
-    with progress_report(len(log.emissions), not args.no_progress, "foxhunt locate", "emissions", "emission") as bar:
-        res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw, progress=bar.update)
+    try:
+        with progress_report(len(log.emissions), not args.no_progress, "foxhunt locate", "emissions", "emission") as bar:
+            res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw, progress=bar.update)
+    except LogError as exc:  # no usable emission: say which log
+        raise LogError(f"{args.log}: {exc}") from None
     report, ring = flightlog.summary(res, origin, z_e)
     # Within the validated ranges this should not happen; if the numerics still degenerate,
     # say so before anything is written (NaN is no JSON).
@@ -848,10 +851,9 @@ def _locate_figure(log, res, bmap, origin: geodesy.Origin, title: str):
         return np.stack([np.ravel(x), np.ravel(y)], axis=-1) - res.mean
 
     tracks = {uid: local(t[:, 0], t[:, 1], t[:, 2]) for uid, t in res.track_geodetic.items()}
-    fixes = [local(e.lat, e.lon, e.alt) for e in log.emissions]
-    mask = res.used_mask
-    used = np.concatenate([f for f, u in zip(fixes, mask) if u] or [np.zeros((0, 2))])
-    unused = np.concatenate([f for f, u in zip(fixes, mask) if not u] or [np.zeros((0, 2))])
+    fixes = local(*log.fixes())
+    mask = np.repeat(res.used_mask, [len(e.uav) for e in log.emissions])  # per fix: was its emission used?
+    used, unused = fixes[mask], fixes[~mask]
     return plots.locate_figure(tracks, used, unused, res.cov, bmap.mean - res.mean, title)
 
 
