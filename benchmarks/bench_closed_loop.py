@@ -112,13 +112,13 @@ def reference_run(pr: Problem, noise: np.ndarray) -> tuple[np.ndarray, int]:
     ekf.x = pr.estimation.prior_mean.reshape(2, 1).copy()
     ekf.P = pr.estimation.prior_cov.copy()
     ekf.R = r_mat
-    ekf.Q = pr.estimation.process_noise * np.eye(2)
+    ekf.Q = pr.estimation.transition.covar(pr.dt)
     s, psi = pr.world.positions0.copy(), pr.world.headings0.copy()
     info = np.linalg.inv(pr.estimation.prior_cov)
     est = [ekf.x[:, 0].copy()]
     unchecked = 0
     for k in range(1, pr.steps + 1):
-        if pr.estimation.process_noise:
+        if ekf.Q.any():
             ekf.predict()  # F = I: P = P + Q
         p_hat, p = ekf.x[:, 0], ekf.P
         # planner: -d det(P+)/ds^i at the current positions

@@ -61,7 +61,7 @@ def estimator_cost(pr: Problem, tr, runs: int, repeats: int) -> float:
         t0 = time.perf_counter()
         st = est.init(pr.estimation.prior_mean, pr.estimation.prior_cov, idx, pr.seed, params)
         for k in range(1, pr.steps + 1):
-            st = est.predict(st, pr.estimation.process_noise, params)
+            st = est.predict(st, pr.estimation.transition, pr.dt, params)
             st, _ = est.update(st, tr.z[:runs, k], tr.positions[:runs, k], pr.world.model, params)
         times.append(time.perf_counter() - t0)
     return 1e6 * statistics.median(times) / (runs * pr.steps)

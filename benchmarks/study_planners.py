@@ -280,7 +280,7 @@ def step1(problem: Problem, crit: str):
     setup = problem.estimation
     filt = estimators.get_estimator(setup.method)
     st = filt.predict(filt.init(setup.prior_mean, setup.prior_cov, np.array([0]), problem.seed, setup.params),
-                      setup.process_noise, setup.params)  # fmt: skip
+                      setup.transition, problem.dt, setup.params)  # fmt: skip
     mean, cov = filt.moments(st)
     w = problem.world
     s0, psi0 = w.positions0[None].copy(), w.headings0[None].copy()
@@ -391,11 +391,11 @@ def grid_measurement(problem: Problem, crit: str) -> dict:
     sl = slice(0, problem.steps, GRID_EVERY)
     n = problem.n_uav
     st = planners.PlanState(1, tr.est[:, sl].reshape(-1, 2),
-                            (tr.cov[:, sl] + problem.estimation.process_noise * np.eye(2)).reshape(-1, 2, 2),
+                            (tr.cov[:, sl] + problem.estimation.transition.covar(problem.dt)).reshape(-1, 2, 2),
                             tr.positions[:, sl].reshape(-1, n, 2), tr.headings[:, sl].reshape(-1, n))  # fmt: skip
     ctx = planners.PlanContext(problem.world.fleet, problem.world.constraints, crit, problem.world.model,
                                st.estimate, st.headings, options=problem.planner_options,
-                               process_noise=problem.estimation.process_noise)  # fmt: skip
+                               process_cov=problem.estimation.transition.covar(problem.dt))  # fmt: skip
     j = planners.search_headings(st, ctx)[1]
     ref = planners.search_headings(st, ctx, REFERENCE_GRID)[1]
     j0 = criteria.get_criterion(crit)(st.cov_prior)[0]

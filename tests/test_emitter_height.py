@@ -19,6 +19,7 @@ from foxhunt.estimators import height
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel
 from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
 from foxhunt.models.tdoa import TdoaModel
+from foxhunt.models.transition import RandomWalk
 from foxhunt.planning import criteria
 from foxhunt.scenario import OMITTED_AT_DEFAULT, ScenarioError, load_scenario
 from foxhunt.sim import Problem, simulate
@@ -85,8 +86,8 @@ def test_a_bank_of_one_node_is_the_plain_filter(method):
     a = inner.init(np.array([5000.0, 5000.0]), 9e6 * np.eye(2), np.arange(3), 0, params)
     b = bank.init(np.array([5000.0, 5000.0]), 9e6 * np.eye(2), np.arange(3), 0, params)
     for s, z in zip(*_steps(model)):
-        a, _ = inner.update(inner.predict(a, 0.0, params), z, s, model, params)
-        b, _ = bank.update(bank.predict(b, 0.0, params), z, s, model, params)
+        a, _ = inner.update(inner.predict(a, RandomWalk(), 1.0, params), z, s, model, params)
+        b, _ = bank.update(bank.predict(b, RandomWalk(), 1.0, params), z, s, model, params)
     np.testing.assert_allclose(b.mean, a.mean, rtol=1e-12, atol=0)
     np.testing.assert_allclose(b.cov, a.cov, rtol=1e-12, atol=1e-12)
 
@@ -361,7 +362,7 @@ def test_the_loop_plans_with_each_runs_height_posterior():
     state = filt.init(pr.estimation.prior_mean, pr.estimation.prior_cov, np.arange(3), 0, params)
     nodes, _ = pr.estimation.height.grid()  # three runs' likelihoods of the height: N(200, 20^2), N(200, 100^2), flat
     state = state._replace(log_lik=-0.5 * ((nodes - 200.0) / np.array([[20.0], [100.0], [1e9]])) ** 2)
-    want = filt.predict(state, 0.0, params).height_var
+    want = filt.predict(state, RandomWalk(), 1.0, params).height_var
     assert want[0] < want[1] < want[2]
     ctx = plan_context(pr, "D", np.zeros((3, 2)))
     seen = []

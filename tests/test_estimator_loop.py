@@ -42,7 +42,7 @@ def test_planner_receives_the_estimators_own_covariance(monkeypatch, planner, me
     state = est.init(pr.estimation.prior_mean, pr.estimation.prior_cov, runs, pr.seed, params)
     np.testing.assert_array_equal(tr.est[:, 0], state.mean)
     for k, planner_est, planner_cov in seen:
-        state = est.predict(state, pr.estimation.process_noise, params)
+        state = est.predict(state, pr.estimation.transition, pr.dt, params)
         np.testing.assert_allclose(planner_est, state.mean, rtol=1e-12)
         np.testing.assert_allclose(planner_cov, state.cov, rtol=1e-12)
         crit = criteria.criterion_value("A", state.cov, state.mean, tr.positions[:, k], pr.world.model)

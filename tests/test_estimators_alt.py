@@ -12,6 +12,7 @@ from scipy import optimize
 
 from _models import tdoa_model
 from foxhunt import estimators
+from foxhunt.models.transition import RandomWalk
 
 C = 299_792_458.0
 
@@ -188,7 +189,7 @@ def test_ukf_matches_filterpy(n, alpha, beta, kappa):
     ukf = estimators.get_estimator("ukf")
     state = ukf.init(mean0, cov0, np.arange(m_runs), 0, params)
     for k in range(steps):
-        state = ukf.predict(state, q, params)
+        state = ukf.predict(state, RandomWalk(q), 1.0, params)
         state, upd = ukf.update(state, z_seq[k], np.broadcast_to(track[k], (m_runs, n, 2)), tdoa_model(z_uav, 0.0, r), params)
         np.testing.assert_allclose(state.mean, fp_mean[k], rtol=1e-9)
         np.testing.assert_allclose(state.cov, fp_cov[k], rtol=1e-9, atol=1e-9 * np.abs(fp_cov[k]).max())
@@ -337,7 +338,7 @@ def test_pf_runs_are_the_same_alone_and_in_a_batch():
     def run(indices):
         st = pf.init(prior_mean, prior_cov, np.array(indices), 3, params)
         for k in range(2):
-            st = pf.predict(st, 4.0, params)
+            st = pf.predict(st, RandomWalk(4.0), 1.0, params)
             st, _ = pf.update(st, np.broadcast_to(z[k], (len(indices), 1)),
                               np.broadcast_to(s2 + 200.0 * k, (len(indices), 2, 2)), tdoa_model(Z3[:2], 0.0, r), params)  # fmt: skip
         return st

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from foxhunt import estimators, scenario, sim
+from foxhunt.models.transition import RandomWalk
 from foxhunt.planning import motion, planners
 from foxhunt.sim import fastloop, metrics
 
@@ -240,6 +241,8 @@ def _other(value):
         return 1.25 * value + 1.0
     if isinstance(value, str):
         return value + "_other"
+    if isinstance(value, RandomWalk):
+        return RandomWalk(1.5 * value.diffusion + 1.0, value.ndim)
     if isinstance(value, estimators.EstimatorParams):
         return estimators.PfParams(particles=123)  # another estimator's parameters
     raise TypeError(f"test_field_classification_is_honest: no other value for {type(value)}; add one to _other")
@@ -287,7 +290,7 @@ ASYM = {
     "duration": 100.0, "dt": 2.0,
     "emitter": {"position": [6000.0, 8000.0], "altitude": 150.0},
     "prior": {"mean": [4000.0, 6500.0], "covariance": [[4e6, 1e6], [1e6, 9e6]]},
-    "estimator": {"method": "ekf", "process_noise": 4.0},
+    "estimator": {"method": "ekf", "process_noise": 2.0},  # m^2/s: 4 m^2 per step of 2 s
     "measurement": {"sigma_toa": 2e-8},
     "uav": [{"position": [4000.0, 3000.0], "altitude": 1000.0, "heading": 90.0, "speed": 40.0, "max_turn_rate": 6.0},
             {"position": [2500.0, -300.0], "altitude": 700.0, "heading": 60.0, "speed": 55.0, "max_turn_rate": 4.0}],
@@ -329,7 +332,7 @@ def numpy_reference(pr, criterion, runs):
     ctx = sim.plan_context(pr, criterion, tr.headings[:, 0])
     first = np.full(len(runs), pr.steps + 1)
     for k in range(pr.steps, 0, -1):
-        prior = planners.PlanState(k, tr.est[:, k - 1], estimators.ekf_predict(tr.cov[:, k - 1], pr.estimation.process_noise),
+        prior = planners.PlanState(k, tr.est[:, k - 1], estimators.ekf_predict(tr.cov[:, k - 1], pr.estimation.transition.covar(pr.dt)),
                                    tr.positions[:, k - 1], tr.headings[:, k - 1])
         target = motion.clamp_heading(planners.gradient(prior, ctx), prior.headings, pr.world.fleet.max_turn)
         cos_t, sin_t = np.cos(target), np.sin(target)

@@ -36,7 +36,7 @@ def setup(name, m=2, steps=12, criterion="D", seed=1, process_noise=0.0):
     rng = np.random.default_rng(seed)
     n = w.n_uav
     ctx = dataclasses.replace(plan_context(pb, criterion, np.broadcast_to(w.headings0, (m, n))),
-                              process_noise=process_noise)  # fmt: skip
+                              process_cov=process_noise * np.eye(2))  # fmt: skip
     x = rng.uniform(-1, 1, (m, steps, n))
     s0 = np.broadcast_to(w.positions0, (m, n, 2)).copy()
     psi0 = np.broadcast_to(w.headings0, (m, n)).copy()

@@ -52,6 +52,9 @@ class RangeNoiseTdoa:
     def residual(self, z, h):
         return z - h
 
+    def measurement_mean(self, h, weights):
+        return self.base.measurement_mean(h, weights)
+
     def impossible(self, z, s):
         """TdoaModel's test with sigma_0: the range differences no emitter explains do not depend on
         where the noise is larger."""

@@ -355,7 +355,8 @@ def test_mission_objective_gradient_with_geometry_dependent_noise(process_noise,
     pb = Problem.from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0}))
     w, m, steps = pb.world, 2, 10
     rng = np.random.default_rng(4)
-    ctx = dataclasses.replace(plan_context(pb, "D", np.broadcast_to(w.headings0, (m, 2))), process_noise=process_noise)
+    ctx = dataclasses.replace(plan_context(pb, "D", np.broadcast_to(w.headings0, (m, 2))),
+                              process_cov=process_noise * np.eye(2))
     assert isinstance(ctx.model, NoisyTdoaModel)
     x = rng.uniform(-1, 1, (m, steps, 2))
     s0, psi0 = np.broadcast_to(w.positions0, (m, 2, 2)).copy(), np.broadcast_to(w.headings0, (m, 2)).copy()

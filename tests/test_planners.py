@@ -103,7 +103,7 @@ def test_gradient_planner_keeps_heading_where_gradient_vanishes(monkeypatch):
 
 def step1_direction(pr, name="D"):
     """-grad J direction at the start (prior mean, prior covariance + Q, initial positions)."""
-    cov = pr.estimation.prior_cov + pr.estimation.process_noise * np.eye(2)
+    cov = pr.estimation.prior_cov + pr.estimation.transition.covar(pr.dt)
     _, g = criteria.criterion_gradient(
         name, cov[None], pr.estimation.prior_mean[None], pr.world.positions0[None], pr.world.model
     )

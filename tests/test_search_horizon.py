@@ -39,7 +39,7 @@ def random_state(rng, m=5, n=2, cons=motion.Constraints(), criterion="D", q=0.0,
     fleet = motion.Fleet(np.array([40.0, 30.0, 50.0, 40.0])[:n], np.deg2rad([6.0, 4.0, 8.0, 5.0])[:n],
                          rng.uniform(500.0, 1500.0, n), 1.0)
     ctx = planners.PlanContext(fleet, cons, criterion, tdoa.TdoaModel(fleet.altitude, 1e-8, 20.0), est, psi,
-                               options=options or planners.PlannerOptions(), process_noise=q)
+                               options=options or planners.PlannerOptions(), process_cov=q * np.eye(2))
     return planners.PlanState(1, est, cov, s, psi), ctx
 
 

@@ -144,7 +144,7 @@ def test_bound_column_from_own_information(run):
 def test_ekf_in_the_loop_reproduced_by_plain_numpy(run):
     pr, tr = run
     r = noise_cov(pr)
-    q = pr.estimation.process_noise * np.eye(2)
+    q = pr.estimation.transition.covar(pr.dt)
     alt, z_e = pr.world.fleet.altitude, pr.world.emitter_altitude
     for m in range(tr.positions.shape[0]):
         x = pr.estimation.prior_mean.copy()
@@ -169,7 +169,7 @@ def test_ekf_in_the_loop_reproduced_by_plain_numpy(run):
 
 def test_recorded_criterion(run):
     pr, tr = run
-    q = pr.estimation.process_noise * np.eye(2)
+    q = pr.estimation.transition.covar(pr.dt)
     cov_prior = tr.cov[:, :-1] + q
     for k in range(1, pr.steps + 1):
         want = criteria.criterion_value(

@@ -62,7 +62,7 @@ MAX_SPEED = 1e3  # m/s: UAV speed
 MIN_TURN_RATE = 1e-3  # deg/s: a turn radius of 2 300 km at 40 m/s
 MIN_STD = 1e-2  # m: prior standard deviation (and sqrt of a covariance eigenvalue)
 MAX_DELAY = 1.0  # s: outlier delay (300 000 km of excess path)
-MAX_PROCESS_NOISE = MAX_DISTANCE**2  # m^2 per step
+MAX_PROCESS_NOISE = MAX_DISTANCE**2  # m^2/s
 MIN_RANGE_NOISE = 1e-4  # m: c sigma_toa; below it the rounding of 10 km ranges is no longer small beside it
 DEFAULT_REFERENCE_RANGE = 1000.0  # m: [measurement] reference_range where absent
 MAX_PATH_LOSS_EXPONENT = 10.0  # 1: free space is 2, ground propagation about 4
@@ -298,7 +298,7 @@ class _EstimatorCommon(StrictModel):
     parameter classes (`EstimatorCfg` below), which are the one place of their defaults and bounds."""
 
     method: str = DEFAULT_ESTIMATOR  # a name in foxhunt.estimators.ESTIMATORS (the paper's EKF is "ekf")
-    process_noise: Annotated[float, Field(ge=0, le=MAX_PROCESS_NOISE)] = 0.0  # m^2 per step: Q = process_noise * I
+    process_noise: Annotated[float, Field(ge=0, le=MAX_PROCESS_NOISE)] = 0.0  # m^2/s: Q = process_noise dt I per step
     # chi-square gate on the normalized innovation squared: a run-step whose NIS exceeds
     # chi2.ppf(gate, N-1) is rejected (no update); absent = no gate
     gate: Annotated[float, Field(gt=0, lt=1)] | None = None

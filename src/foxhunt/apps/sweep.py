@@ -526,7 +526,7 @@ KEY_UNITS = {
     "uav.max_turn_rate": "deg/s", "uav.position_std": "m", "uav.position_bias_std": "m", "uav.position_bias_tau": "s",
     "constraints.standoff": "m", "constraints.min_separation": "m", "constraints.max_separation": "m",
     "constraints.area": "m",
-    "estimator.process_noise": "m^2", "estimator.tolerance": "m",
+    "estimator.process_noise": "m^2/s", "estimator.tolerance": "m",
     "origin.latitude": "deg", "origin.longitude": "deg", "origin.altitude": "m",
 }
 

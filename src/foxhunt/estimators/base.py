@@ -2,8 +2,9 @@
 
 State conventions
 -----------------
-- An estimator's state is a NamedTuple whose first two fields are `mean` (M, 2) [m] and
-  `cov` (M, 2, 2) [m^2]: what the planners and criteria use (`moments`). Every other
+- An estimator's state is a NamedTuple whose first two fields are `mean` (M, n) and `cov`
+  (M, n, n), the emitter's position [m] first (`foxhunt.models.transition.POSITION_MAPPING`;
+  n = 2 for the static emitter, whose mean and covariance the planners and criteria use, `moments`). Every other
   ndarray field has the run axis first too, so a run's sub-state is `take_runs(state, idx)`
   and the gate can keep a run's old state with `select`.
 - A tuple field holds one object per run (the particle filter's generators, which advance
@@ -15,6 +16,10 @@ State conventions
 - A state whose fields have a batch-dependent size beyond the run axis (the Gaussian-sum
   filter pads its components to the fullest run) has a method `align(other)` returning both
   states brought to one shape; `select` and `put_runs` call it.
+
+The state moves between measurements by a transition model (`foxhunt.models.transition`),
+which the prediction takes with the time interval dt; the measurement model reads the
+position part of the state (`on_state`, applied to every registered update).
 
 An estimator is five functions over such a state (`Estimator`), with a parameter class
 (`params`) that is the single source of its `[estimator]` keys, their defaults and their
@@ -33,6 +38,7 @@ from pydantic import BaseModel, ConfigDict
 
 from foxhunt.estimators import gaussian
 from foxhunt.models.base import MeasurementModel
+from foxhunt.models.transition import TransitionModel, on_state
 
 
 class Update(NamedTuple):
@@ -60,7 +66,7 @@ class NoParams(EstimatorParams):
 
 State = Any  # a NamedTuple with mean (M, 2) and cov (M, 2, 2) first (see the module doc)
 InitFn = Callable[[np.ndarray, np.ndarray, np.ndarray, int, Any], State]
-PredictFn = Callable[[State, Any, Any], State]
+PredictFn = Callable[[State, TransitionModel, float, Any], State]
 UpdateFn = Callable[[State, np.ndarray, np.ndarray, MeasurementModel, Any], tuple[State, Update]]
 ResetFn = Callable[[State, Any, np.ndarray, np.ndarray, Any], State]
 
@@ -74,9 +80,9 @@ def no_extra_memory(params: Any) -> int:
 class Estimator:
     """One registered estimator: pure batched functions over its state.
 
-    init(prior_mean (2,), prior_cov (2, 2), run_indices (M,), seed, params) -> state
-    predict(state, q, params) -> state                  P^- = P + Q for a stationary emitter
-    update(state, z (M, m), s (M, N, 2), model, params) -> (state, Update)
+    init(prior_mean (n,), prior_cov (n, n), run_indices (M,), seed, params) -> state
+    predict(state, transition, dt, params) -> state     over dt [s]: P^- = F P F^T + Q(dt) (P + Q(dt) static)
+    update(state, z (M, m), s (M, N, 2), model, params) -> (state, Update)   model of the position part
     reset(state, idx, prior_mean, prior_cov, params) -> state     runs idx restart from the prior
     moments(state) -> (mean (M, 2), cov (M, 2, 2))
     params: the parameter class; memory_per_run(params) [bytes] sizes chunks of runs.
@@ -104,11 +110,16 @@ def register_estimator(name: str, params: type[EstimatorParams] = NoParams, init
                        memory_per_run: Callable[[Any], int] | None = None) -> Callable[[UpdateFn], UpdateFn]:  # fmt: skip
     """Register update(state, z, s, model, params) -> (state, Update) under `name`.
 
-    init, predict and reset default to the Gaussian ones (the prior as given; P^- = P + Q).
+    init, predict and reset default to the Gaussian ones (the prior as given; the Kalman prediction).
+    The update is given the measurement model over the state's dimension (`on_state`: the model
+    itself for a 2-D state), so a model of the position serves any state.
     """
     def deco(update: UpdateFn) -> UpdateFn:
+        def on_position(state, z, s, model, params):
+            return update(state, z, s, on_state(model, state.mean.shape[-1]), params)
+
         ESTIMATORS[name] = Estimator(
-            name, init or gaussian.gaussian_init, predict or gaussian.gaussian_predict, update,
+            name, init or gaussian.gaussian_init, predict or gaussian.gaussian_predict, on_position,
             reset or gaussian.gaussian_reset, params, memory_per_run or no_extra_memory,
         )  # fmt: skip
         return update

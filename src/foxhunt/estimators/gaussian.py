@@ -8,13 +8,14 @@ from typing import NamedTuple
 import numpy as np
 
 from foxhunt.linalg import symmetrize
+from foxhunt.models.transition import TransitionModel, predict_gaussian
 
 
 class GaussianState(NamedTuple):
     """State of a Gaussian filter (EKF, IEKF, UKF)."""
 
-    mean: np.ndarray  # (M, 2) [m]
-    cov: np.ndarray  # (M, 2, 2) [m^2]
+    mean: np.ndarray  # (M, n), position [m] first (n = 2: the static emitter)
+    cov: np.ndarray  # (M, n, n)
 
 
 def ekf_predict(cov: np.ndarray, q: np.ndarray | float = 0.0) -> np.ndarray:
@@ -31,12 +32,14 @@ def ekf_predict(cov: np.ndarray, q: np.ndarray | float = 0.0) -> np.ndarray:
 
 
 def gaussian_init(prior_mean, prior_cov, run_indices, seed, params) -> GaussianState:
-    m = len(run_indices)
-    return GaussianState(np.broadcast_to(prior_mean, (m, 2)).copy(), np.broadcast_to(prior_cov, (m, 2, 2)).copy())
+    m, n = len(run_indices), np.shape(prior_mean)[-1]
+    return GaussianState(np.broadcast_to(prior_mean, (m, n)).copy(), np.broadcast_to(prior_cov, (m, n, n)).copy())
 
 
-def gaussian_predict(state: GaussianState, q, params) -> GaussianState:
-    return state._replace(cov=ekf_predict(state.cov, q))
+def gaussian_predict(state: GaussianState, transition: TransitionModel, dt: float, params) -> GaussianState:
+    """The Kalman prediction over dt [s] (models.transition.predict_gaussian): f(mean), F P F^T + Q(dt)."""
+    mean, cov = predict_gaussian(state.mean, state.cov, transition, dt)
+    return state._replace(mean=mean, cov=cov)
 
 
 def gaussian_reset(state: GaussianState, idx, prior_mean, prior_cov, params) -> GaussianState:

@@ -57,7 +57,7 @@ import numpy as np
 
 from foxhunt.estimators.base import Estimator, State, Update
 from foxhunt.linalg import inv2
-from foxhunt.models.base import Linearization
+from foxhunt.models.base import Linearization, register_model
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel, covariance_from_variances
 from foxhunt.models.tdoa import TdoaModel, slant_ranges
 
@@ -305,8 +305,8 @@ def height_bank(inner: Estimator, prior: HeightPrior) -> Estimator:
         st = inner.init(prior_mean, prior_cov, np.repeat(run_indices, q), seed, params)  # node q of run m: run m's streams
         return finish(st, np.zeros((len(run_indices), q)))
 
-    def predict(state, qn, params):
-        return finish(inner.predict(unfold(state), qn, params), state.log_lik)
+    def predict(state, transition, dt, params):
+        return finish(inner.predict(unfold(state), transition, dt, params), state.log_lik)
 
     def reset(state, idx, prior_mean, prior_cov, params):
         sel = np.arange(len(state.mean))[idx]
@@ -454,6 +454,7 @@ def height_observability(bounds: np.ndarray, height_std: float) -> str | None:
 # --------------------------------------------------------------------------- the planners' model
 
 
+@register_model("height_nuisance")
 @dataclass(frozen=True)
 class HeightNuisanceModel:
     """The planners' model with the height unknown: `base` (the filter's model, the emitter at the
@@ -504,6 +505,9 @@ class HeightNuisanceModel:
 
     def residual(self, z, h):
         return self.base.residual(z, h)
+
+    def measurement_mean(self, h, weights):
+        return self.base.measurement_mean(h, weights)
 
     def impossible(self, z, s):
         return self.base.impossible(z, s)

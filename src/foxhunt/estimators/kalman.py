@@ -106,7 +106,7 @@ def gauss_newton_update(
     mean (M, 2), cov (M, 2, 2), z (M, m), r (m, m) or (M, m, m); h_fn(x (M, 2)) -> (M, m),
     jac_fn(x) -> (M, m, 2); residual(z, h) -> z - h in the measurement's space.
     """
-    p_inv = inv2(cov)
+    p_inv = inv2(cov) if cov.shape[-1] == 2 else np.linalg.inv(cov)  # closed form for the 2-D position
     r_b = np.broadcast_to(r, z.shape[:-1] + r.shape[-2:])
 
     def cost(x, hx):
@@ -209,17 +209,25 @@ class SigmaLinearization(NamedTuple):
     ok: np.ndarray  # (M,) bool: P is positive definite (else the moments are NaN)
 
 
-def statistical_linearization(mean, cov, h_fn, wm, wc, lam, idx=slice(None)) -> SigmaLinearization:
+def weighted_mean(h: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """sum_j w_j h_j over the sigma points: h (M, k, m), w (k,) -> (M, m); the mean of a vector-space
+    measurement (a model's `measurement_mean` for another space)."""
+    return np.einsum("j,mjk->mk", w, h)
+
+
+def statistical_linearization(mean, cov, h_fn, wm, wc, lam, idx=slice(None), mean_fn=weighted_mean,
+                              residual=np.subtract) -> SigmaLinearization:  # fmt: skip
     """Statistical linear regression of h w.r.t. N(mean, cov) on Merwe sigma points chi (the
     unscented transform): h(x) ~ z_bar + A (x - mean) + e with A = Psi^T cov^-1 and e of covariance
     Omega = Phi - A cov A^T (h's spread about that line: the linearization error).
-    mean (M, n), cov (M, n, n); h_fn(chi (M, 2n+1, n), idx) -> (M, 2n+1, m) for the runs idx of the batch."""
+    mean (M, n), cov (M, n, n); h_fn(chi (M, 2n+1, n), idx) -> (M, 2n+1, m) for the runs idx of the batch;
+    mean_fn(h, wm) -> z_bar and residual(h, z_bar) -> h - z_bar in the measurement's space."""
     chol, ok = cholesky_where((mean.shape[-1] + lam) * cov)
     cols = np.swapaxes(chol, -1, -2)  # row i = column i of L
     offsets = np.concatenate([np.zeros_like(mean)[..., None, :], cols, -cols], axis=-2)
     hs = h_fn(mean[..., None, :] + offsets, idx)
-    z_bar = np.einsum("j,mjk->mk", wm, hs)
-    dz = hs - z_bar[..., None, :]
+    z_bar = mean_fn(hs, wm)
+    dz = residual(hs, z_bar[..., None, :])
     psi = np.einsum("j,mja,mjb->mab", wc, offsets, dz)
     phi = np.einsum("j,mja,mjb->mab", wc, dz, dz)
     if not ok.all():
@@ -234,20 +242,21 @@ def statistical_linearization(mean, cov, h_fn, wm, wc, lam, idx=slice(None)) -> 
 IPLF_COST_SLACK = 1e-6
 
 
-def _iplf_cost(x, offsets, idx, m, p_inv, z, w, wm, h_fn, residual, h_bar=None):
+def _iplf_cost(x, offsets, idx, m, p_inv, z, w, wm, h_fn, residual, h_bar=None, mean_fn=weighted_mean):
     """The line search's cost f_i(x) = (x - m)^T P^-1 (x - m) + (z - h_i(x))^T w^-1 (z - h_i(x)), w = R + Omega_i,
     h_i(x) = sum Wm h(x + offsets) (h averaged over N(x, P_i); h_bar if given) for the runs idx -> (M',)."""
     if h_bar is None:
-        h_bar = np.einsum("j,mjk->mk", wm, h_fn(x[..., None, :] + offsets, idx))
+        h_bar = mean_fn(h_fn(x[..., None, :] + offsets, idx), wm)
     e, d = (x - m)[..., None], residual(z, h_bar)[..., None]
     return np.sum(e * (p_inv @ e), axis=(-2, -1)) + np.sum(d * psd_solve(w, d), axis=(-2, -1))
 
 
-def _halve_until_no_rise(x, step, offsets, idx, m, p_inv, z, w, z_bar, wm, h_fn, residual) -> np.ndarray:
+def _halve_until_no_rise(x, step, offsets, idx, m, p_inv, z, w, z_bar, wm, h_fn, residual,
+                         mean_fn=weighted_mean) -> np.ndarray:  # fmt: skip
     """Step lengths t (M',): 1, halved (up to 30 times) while f_i(x + t step) > f_i(x) (1 + IPLF_COST_SLACK);
     z_bar = h_i(x). The arguments as _iplf_cost's, for the runs idx."""
     f_old = _iplf_cost(x, offsets, idx, m, p_inv, z, w, wm, h_fn, residual, z_bar)
-    f_new = _iplf_cost(x + step, offsets, idx, m, p_inv, z, w, wm, h_fn, residual)
+    f_new = _iplf_cost(x + step, offsets, idx, m, p_inv, z, w, wm, h_fn, residual, mean_fn=mean_fn)
     t = np.ones(len(x))
     for _ in range(30):
         worse = np.flatnonzero(f_new > f_old * (1.0 + IPLF_COST_SLACK))  # NaN compares False: caught by the caller
@@ -255,13 +264,13 @@ def _halve_until_no_rise(x, step, offsets, idx, m, p_inv, z, w, z_bar, wm, h_fn,
             break
         t[worse] *= 0.5
         f_new[worse] = _iplf_cost(x[worse] + t[worse, None] * step[worse], offsets[worse], idx[worse], m[worse],
-                                  p_inv[worse], z[worse], w[worse], wm, h_fn, residual)  # fmt: skip
+                                  p_inv[worse], z[worse], w[worse], wm, h_fn, residual, mean_fn=mean_fn)  # fmt: skip
     return t
 
 
 def posterior_linearization_update(
     mean, cov, z, r, h_fn, alpha=0.5, beta=2.0, kappa=1.0, iterations: int = 10, tolerance: float = 1e-3,
-    line_search: bool = True, residual=np.subtract,
+    line_search: bool = True, residual=np.subtract, mean_fn=weighted_mean,
 ) -> Update:  # fmt: skip
     """Iterated posterior linearization (IPLF; Garcia-Fernandez, Svensson, Morelande and Sarkka,
     "Posterior linearization filter: principles and implementation using sigma points", IEEE
@@ -290,11 +299,12 @@ def posterior_linearization_update(
     definite, a step not finite) keeps its last iterate. The innovation returned is the unscented
     one (z - z_bar_0, S_0), predicted from the prior.
     mean (M, n), cov (M, n, n), z (M, m), r (m, m) or (M, m, m); h_fn(chi (M', k, n), idx) ->
-    (M', k, m) for the runs idx (an index array, or slice(None) for all); residual(z, h) -> z - h.
+    (M', k, m) for the runs idx (an index array, or slice(None) for all); residual(z, h) -> z - h and
+    mean_fn(h (M', k, m), wm (k,)) -> (M', m) the weighted mean, in the measurement's space.
     """
     wm, wc, lam = merwe_weights(mean.shape[-1], alpha, beta, kappa)
     r_b = np.broadcast_to(r, z.shape[:-1] + r.shape[-2:])
-    lin = statistical_linearization(mean, cov, h_fn, wm, wc, lam)
+    lin = statistical_linearization(mean, cov, h_fn, wm, wc, lam, mean_fn=mean_fn, residual=residual)
     s0 = lin.phi + r_b
     nu0 = residual(z, lin.z_bar)
     gain = np.swapaxes(psd_solve(s0, np.swapaxes(lin.psi, -1, -2)), -1, -2)  # K = Psi S^-1
@@ -307,7 +317,7 @@ def posterior_linearization_update(
     for _ in range(iterations - 1):
         if active.size == 0:
             break
-        lin = statistical_linearization(x[active], p[active], h_fn, wm, wc, lam, active)
+        lin = statistical_linearization(x[active], p[active], h_fn, wm, wc, lam, active, mean_fn, residual)
         if not lin.ok.all():  # P_i not positive definite (rounding): the run keeps its iterate
             active, lin = active[lin.ok], SigmaLinearization(*(f[lin.ok] for f in lin))
             if active.size == 0:
@@ -327,7 +337,7 @@ def posterior_linearization_update(
         if rows.size:
             idx = active[rows]
             t[rows] = _halve_until_no_rise(xa[rows], step[rows], lin.offsets[rows], idx, mean[idx], p_inv[idx], z[idx],
-                                           w[rows], lin.z_bar[rows], wm, h_fn, residual)  # fmt: skip
+                                           w[rows], lin.z_bar[rows], wm, h_fn, residual, mean_fn)  # fmt: skip
         x_new = xa + t[:, None] * step
         p_new = pa + t[:, None, None] * p_step
         good = np.all(np.isfinite(x_new), axis=-1) & np.all(np.isfinite(p_new), axis=(-2, -1))
@@ -358,7 +368,7 @@ def ukf_update(mean, cov, z, s, model: MeasurementModel, alpha=0.5, beta=2.0, ka
 
     return posterior_linearization_update(
         mean, cov, z, model.noise_cov(mean, s), h_fn, alpha, beta, kappa, iterations, tolerance, line_search,
-        model.residual,
+        model.residual, model.measurement_mean,
     )  # fmt: skip
 
 

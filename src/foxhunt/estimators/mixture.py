@@ -69,10 +69,10 @@ from pydantic import Field
 
 from foxhunt.estimators.base import EstimatorParams, Update, put_runs, register_estimator, take_runs
 from foxhunt.estimators.gate import normalized_innovation_squared
-from foxhunt.estimators.gaussian import ekf_predict
 from foxhunt.estimators.kalman import ekf_correct, ekf_gain, ekf_update, ekf_update_linearized
 from foxhunt.linalg import cholesky2, psd_solve, sym2, symmetrize
 from foxhunt.models.base import Linearization, MeasurementModel
+from foxhunt.models.transition import TransitionModel, predict_gaussian
 
 
 class GsfParams(EstimatorParams):
@@ -233,12 +233,14 @@ def gsf_reset(state: MixtureState, idx, prior_mean, prior_cov, params: GsfParams
     return put_runs(state, sel, fresh)
 
 
-def gsf_predict(state: MixtureState, q, params) -> MixtureState:
-    """P_i += Q for every component (the emitter is static)."""
-    covs = ekf_predict(state.covs, q)
-    if covs is state.covs:
+def gsf_predict(state: MixtureState, transition: TransitionModel, dt: float, params) -> MixtureState:
+    """Every component's Kalman prediction over dt [s] (P_i += Q(dt) for the static emitter), and the
+    mixture's moments' (a linear transition moves them so)."""
+    means, covs = predict_gaussian(state.means, state.covs, transition, dt)
+    if covs is state.covs and means is state.means:
         return state
-    return state._replace(covs=covs, cov=ekf_predict(state.cov, q))
+    mean, cov = predict_gaussian(state.mean, state.cov, transition, dt)
+    return state._replace(mean=mean, cov=cov, means=means, covs=covs)
 
 
 def _logdet(a: np.ndarray) -> np.ndarray:

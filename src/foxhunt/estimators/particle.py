@@ -26,6 +26,7 @@ from foxhunt import streams
 from foxhunt.estimators.base import EstimatorParams, Update, register_estimator
 from foxhunt.linalg import cholesky_where, symmetrize
 from foxhunt.models.base import MeasurementModel
+from foxhunt.models.transition import TransitionModel
 
 
 class PfParams(EstimatorParams):
@@ -96,8 +97,8 @@ def systematic_resample(log_weights: np.ndarray, u: float) -> np.ndarray:
 def pf_init(prior_mean, prior_cov, run_indices, seed, params: PfParams) -> ParticleState:
     """P particles per run drawn from the prior N(prior_mean, prior_cov), equal weights."""
     rngs = tuple(pf_stream(seed, m) for m in run_indices)
-    n = params.particles
-    eps = np.stack([g.standard_normal((n, 2)) for g in rngs]) if rngs else np.empty((0, n, 2))
+    n, d = params.particles, np.shape(prior_mean)[-1]  # d = 2: the static emitter's position
+    eps = np.stack([g.standard_normal((n, d)) for g in rngs]) if rngs else np.empty((0, n, d))
     particles = np.asarray(prior_mean, float) + eps @ np.linalg.cholesky(prior_cov).T
     log_w = np.full(particles.shape[:2], -np.log(n))
     return ParticleState(*particle_moments(particles, log_w), particles, log_w, rngs)
@@ -113,16 +114,29 @@ def pf_reset(state: ParticleState, idx, prior_mean, prior_cov, params) -> Partic
     return ParticleState(*particle_moments(particles, log_w), particles, log_w, state.rngs)
 
 
-def pf_predict(state: ParticleState, q, params) -> ParticleState:
-    """Random walk x += w, w ~ N(0, Q) (nothing for Q = 0); q as ekf_predict."""
-    q = np.asarray(q, dtype=float)
-    if q.ndim == 0:
-        if q == 0.0:
+def _noise_factor(q: np.ndarray) -> np.ndarray:
+    """A factor L of Q (n, n), L L^T = Q: the Cholesky factor, or for a singular Q (a held acceleration
+    drives the 4-D constant-velocity state through rank 2) V sqrt(Lambda) of its eigendecomposition."""
+    try:
+        return np.linalg.cholesky(q)
+    except np.linalg.LinAlgError:
+        lam, v = np.linalg.eigh(q)
+        return v * np.sqrt(np.clip(lam, 0.0, None))
+
+
+def pf_predict(state: ParticleState, transition: TransitionModel, dt: float, params) -> ParticleState:
+    """Every particle through the transition over dt [s]: x = f(x, dt) + w, w ~ N(0, Q(dt)) from the run's
+    stream (for the static emitter's random walk x += w; nothing at all for Q = 0)."""
+    q = transition.covar(dt)
+    if not q.any():
+        if transition.static:
             return state
-        q = q * np.eye(2)
-    chol = np.broadcast_to(np.linalg.cholesky(q), (len(state.rngs), 2, 2))
-    eps = np.stack([g.standard_normal(state.particles.shape[1:]) for g in state.rngs])
-    particles = state.particles + eps @ np.swapaxes(chol, -1, -2)
+        particles = transition.function(state.particles, dt)
+    else:
+        n = q.shape[-1]
+        chol = np.broadcast_to(_noise_factor(q), (len(state.rngs), n, n))
+        eps = np.stack([g.standard_normal(state.particles.shape[1:]) for g in state.rngs])
+        particles = transition.function(state.particles, dt) + eps @ np.swapaxes(chol, -1, -2)
     mean, cov = particle_moments(particles, state.log_weights)  # the filter's own moments, not P + Q
     return state._replace(particles=particles, mean=mean, cov=cov)
 
@@ -179,7 +193,7 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
 
     collapsed = np.zeros(m_runs, dtype=bool)  # a run whose cloud lost every direction of spread
     target = params.ess_threshold * p
-    h = kernel_bandwidth(p)
+    h = kernel_bandwidth(p, particles.shape[-1])
     a = np.sqrt(1.0 - h * h)
     remaining = np.ones(m_runs)
     for stage in range(PF_MAX_STAGES):
@@ -200,11 +214,11 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
         mu, sigma = particle_moments(particles[res], log_w[res])
         chol, ok = cholesky_where(sigma)
         collapsed[res[~ok]] = True
-        moved = np.empty((res.size, p, 2))
+        moved = np.empty((res.size, p, particles.shape[-1]))
         for j, mm in enumerate(res):
             g = state.rngs[mm]
             idx = systematic_resample(log_w[mm], g.random())
-            eps = g.standard_normal((p, 2))
+            eps = g.standard_normal((p, particles.shape[-1]))
             moved[j] = a * particles[mm, idx] + (1.0 - a) * mu[j] + h * (eps @ chol[j].T)
         particles[res] = moved
         log_w[res] = -np.log(p)

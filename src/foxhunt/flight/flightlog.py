@@ -39,6 +39,7 @@ from foxhunt import estimators, geodesy
 from foxhunt.estimators import batch, fit
 from foxhunt.linalg import ellipse_points
 from foxhunt.models import tdoa
+from foxhunt.models.transition import RandomWalk, TransitionModel
 from foxhunt.sim.summary import estimate_summary, fit_summary, fit_text
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
@@ -216,18 +217,21 @@ def locate(
     sigma_toa: float,
     c: float = tdoa.SPEED_OF_LIGHT,
     emitter_altitude: float = 0.0,
-    process_noise: float = 0.0,
+    process_noise: float | TransitionModel = 0.0,
     estimator: str = estimators.DEFAULT_ESTIMATOR,
     params: estimators.EstimatorParams | None = None,
     gate: float | None = None,
     seed: int = 0,
     gate_patience: int = 5,
+    first_dt: float = 1.0,
 ) -> Located:
     """Run the estimator (M = 1; estimators.DEFAULT_ESTIMATOR by default, else a name in estimators.ESTIMATORS with
     its `params`, the chi-square `gate` probability or None with `gate_patience`, and `seed`
     for the particle filter's stream of run 0) over the log's emissions in time order.
 
-    Each emission: P^- = P + Q, then the update with z_j = c (toa_ref - toa_j)
+    Each emission: the prediction over the time since the previous emission (first_dt [s] before the
+    first) by the transition `process_noise` (a float: RandomWalk(process_noise [m^2/s]), P^- = P + Q(dt)),
+    then the update with z_j = c (toa_ref - toa_j)
     from the UAVs that heard it at their fixes converted to the local frame
     (x east, y north, altitude = up), R = (c sigma_toa)^2 (I + 1 1^T) of that size; an
     emission whose z is physically impossible (TdoaModel.impossible) is not used, and counted.
@@ -243,12 +247,15 @@ def locate(
     used, possible = fit.TdoaHistory(sigma_toa, emitter_altitude, c), fit.TdoaHistory(sigma_toa, emitter_altitude, c)
     impossible: list[int] = []
     taken: list[bool] = []
+    transition = process_noise if isinstance(process_noise, TransitionModel) else RandomWalk(process_noise)
+    last_time = None
     for e in log.emissions:
         x, y, z = geodesy.to_local(e.lat, e.lon, e.alt, origin)
         s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
         zmeas = tdoa.toa_differences(e.toa, c)[None]  # (1, n-1)
         model = tdoa.TdoaModel(z, sigma_toa, emitter_altitude, c)  # the UAVs that heard it, at their heights
-        state = filt.predict(state, process_noise, params)
+        state = filt.predict(state, transition, first_dt if last_time is None else e.time - last_time, params)
+        last_time = e.time
         upd = gating.update(filt, state, zmeas, s, model, params)
         state = upd.state
         if upd.impossible[0]:

@@ -405,6 +405,7 @@ class PlanEngine:
                                     self.params)  # fmt: skip  # the predicted state for the next update
         self.gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, 1)
         self.k = 0  # observations answered
+        self.t_next: float | None = None  # the time [s] the state is predicted to (the last t + dt), if messages give t
         # The measurements the estimator took in so far, for the fit check of every answer.
         told = problem.estimation.model_of(problem.world)  # R as the filter has it (issue 16's noise models)
         self.history = fit.TdoaHistory(problem.world.model.sigma_toa, problem.world.model.emitter_altitude,
@@ -439,7 +440,7 @@ class PlanEngine:
         # Copies: the gate counts rejections in place and a particle filter's state holds
         # the generators it draws from.
         state, gate = copy.deepcopy(self.state), copy.deepcopy(self.gate)
-        state, flags, taken = self._update(obs, state, gate)
+        state, flags, taken = self._update(obs, self._predict_to(state, obs.t), gate)
         s, psi = obs.positions[None], obs.headings[None]
         if self.ctx is None:
             ctx = plan_context(pb, self.criterion, psi)
@@ -466,6 +467,7 @@ class PlanEngine:
             fit=fit.fit_of(mean[0], self.history.batches(pending=taken)),  # the new measurement not kept yet
         )  # fmt: skip
         self.state, self.gate, self.ctx, self.k = planned.predicted, gate, ctx, self.k + 1
+        self.t_next = None if obs.t is None else obs.t + pb.dt
         if taken is not None:
             self.history.add(*taken)
         return command
@@ -507,6 +509,14 @@ class PlanEngine:
                 taken = (z[0], mpos[have], malt[have], var)
         return state, flags, taken
 
+    def _predict_to(self, state, t: float | None):
+        """state predicted on over t - t_next when an observation's time t [s] is later than the time the
+        state was predicted to (the last message's t + the scenario's dt); as it is otherwise (no t, or
+        an observation early: a prediction is not undone)."""
+        if t is None or self.t_next is None or t <= self.t_next:
+            return state
+        return self.filt.predict(state, self.problem.estimation.transition, t - self.t_next, self.params)
+
     def absorb(self, obs: Observation) -> list[str]:
         """Take in obs's TOAs without planning (an extra emission between two steps, e.g. when
         `foxhunt fly` has two ready at one step): the update, then the prediction P += Q, as
@@ -517,12 +527,13 @@ class PlanEngine:
         if obs.n_uav != self.problem.n_uav:
             raise ValueError(f"observation: has {obs.n_uav} UAVs, the scenario {self.problem.n_uav}")
         state, gate = copy.deepcopy(self.state), copy.deepcopy(self.gate)
-        state, flags, taken = self._update(obs, state, gate)
-        predicted = self.filt.predict(state, self.problem.estimation.process_noise, self.params)
+        state, flags, taken = self._update(obs, self._predict_to(state, obs.t), gate)
+        predicted = self.filt.predict(state, self.problem.estimation.transition, self.problem.dt, self.params)
         mean, cov = self.filt.moments(predicted)
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
             raise StepError("estimate: not finite after this observation (the observation is ignored)")
         self.state, self.gate = predicted, gate
+        self.t_next = None if obs.t is None else obs.t + self.problem.dt
         if taken is not None:
             self.history.add(*taken)
         return flags

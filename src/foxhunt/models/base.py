@@ -2,7 +2,7 @@
 
 A measurement model says what the sensors (the UAVs) measure of a 2-D emitter
 position p: the prediction h(p; s), its Jacobian H = dh/dp, the noise covariance R,
-the residual z - h, and how the Jacobian and R move with the sensor positions s (dH/ds
+the residual z - h and the mean of several predictions, and how the Jacobian and R move with the sensor positions s (dH/ds
 and dR/ds, as a vector-Jacobian product, for the planners' gradients). It is built once from
 the fixed part of the geometry (sensor altitudes, the emitter's altitude, the noise)
 and evaluated at the sensor positions s of each step or candidate.
@@ -17,7 +17,8 @@ noise, FDOA, AOA) is a new class with these methods; nothing else changes.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Any, NamedTuple, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
@@ -78,7 +79,14 @@ class MeasurementModel(Protocol):
         ...
 
     def residual(self, z: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """z - h in the measurement's own space (e.g. wrapped for angles); (..., m)."""
+        """z - h in the measurement's own space (e.g. wrapped for angles); (..., m). FilterPy's
+        `residual_z`: residual(h, h) = 0."""
+        ...
+
+    def measurement_mean(self, h: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """The weighted mean of measurements h (..., P, m) with weights (P,) summing to 1, in the
+        measurement's own space (e.g. a circular mean for angles): what statistical linearization
+        (the unscented transform) takes as the predicted measurement; FilterPy's `z_mean_fn`. -> (..., m)."""
         ...
 
     def impossible(self, z: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -100,3 +108,18 @@ class MeasurementModel(Protocol):
     def runs(self, idx: np.ndarray) -> "MeasurementModel":
         """The model of runs idx, where a per-run field has a run axis; shared fields pass through."""
         ...
+
+
+MEASUREMENT_MODELS: dict[str, type] = {}  # every measurement-model class by name (register_model)
+_M = TypeVar("_M", bound=type)
+
+
+def register_model(name: str) -> Callable[[_M], _M]:
+    """Register a measurement-model class under `name` (a class decorator). The registry is what
+    the models' contract (tests/test_contract.py) runs over: a registered model passes it."""
+
+    def deco(cls: _M) -> _M:
+        MEASUREMENT_MODELS[name] = cls
+        return cls
+
+    return deco

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from foxhunt.models.base import Linearization
+from foxhunt.models.base import Linearization, register_model
 from foxhunt.models.tdoa import (
     TdoaModel,
     impossible_range_differences,
@@ -88,6 +88,7 @@ def sensor_jacobian(u: np.ndarray) -> np.ndarray:
     return js
 
 
+@register_model("noisy_tdoa")
 @dataclass(frozen=True)
 class NoisyTdoaModel(TdoaModel):
     """TdoaModel whose R depends on the geometry (module doc): a `MeasurementModel` with
@@ -190,6 +191,7 @@ def as_noisy(model: TdoaModel, reference_range: float = 1000.0, path_loss_expone
                           path_loss_exponent, position_var)  # fmt: skip
 
 
+@register_model("calibrated_tdoa")
 @dataclass(frozen=True)
 class CalibratedTdoaModel(NoisyTdoaModel):
     """Range differences calibrated against a reference emitter at a known position (issue 16, clock

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from foxhunt import scalar2
-from foxhunt.models.base import Linearization
+from foxhunt.models.base import Linearization, register_model
 
 SPEED_OF_LIGHT = 299_792_458.0  # m/s
 # A range difference beyond the sensors' baseline by more than this many of its standard
@@ -121,6 +121,7 @@ def toa_differences(toa: np.ndarray, c: float = SPEED_OF_LIGHT) -> np.ndarray:
     return c * (toa[..., :1] - toa[..., 1:])
 
 
+@register_model("tdoa")
 @dataclass(frozen=True)
 class TdoaModel:
     """Range differences z_j = r^1 - r^j (j = 2..N) from N sensors' TOAs: a `MeasurementModel`.
@@ -178,6 +179,10 @@ class TdoaModel:
 
     def residual(self, z: np.ndarray, h: np.ndarray) -> np.ndarray:
         return z - h
+
+    def measurement_mean(self, h: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """sum_j w_j h_j: range differences are a vector space. h (..., P, N-1), weights (P,)."""
+        return np.einsum("j,...jk->...k", weights, h)
 
     def impossible(self, z: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(...,) bool: some |z_j| (z (..., N-1) [m]) beyond the 3-D distance of UAVs 1 and j at s

@@ -108,12 +108,12 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
     crit = criteria.get_criterion(ctx.criterion)
     nq, steps = points.shape[1], x.shape[1]
     c = step_weights(steps, path_weight)
-    if ctx.process_noise == 0.0 and path_weight == 0.0 and localize is None and localize_at is None:  # one covariance counts
+    if not ctx.process_cov.any() and path_weight == 0.0 and localize is None and localize_at is None:  # one covariance counts
         p = inv2(inv2(cov0)[:, None] + np.sum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, 2, 2)
         value, dj = crit(p)
         logj = np.log(value)
         w = criteria.sandwich2(p, weights[:, None, None] * dj / value[..., None, None])[:, :, None]  # every step's
-    elif ctx.process_noise == 0.0:  # the information adds up: every step's covariance at once
+    elif not ctx.process_cov.any():  # the information adds up: every step's covariance at once
         p = inv2(inv2(cov0)[:, None, None] + np.cumsum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, L, 2, 2)
         cost, grad = step_costs(p, c, crit, localize)
         if localize_at is not None:
@@ -126,7 +126,7 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
         src = criteria.sandwich2(p, weights[:, None, None, None] * grad)
         w = np.flip(np.cumsum(np.flip(src, axis=2), axis=2), axis=2)  # Y_l enters every P_j, j >= l
     else:  # P_{l+1}^- = P_l^+ + Q, step by step; the adjoint G_l = c_l J'_l / J_l + P_{l+1}^-^-1 W_{l+1} P_{l+1}^-^-1
-        qn = ctx.process_noise * np.eye(2)
+        qn = ctx.process_cov
         r = np.broadcast_to(lin.noise, lin.jac.shape[:-2] + lin.noise.shape[-2:])
         p_minus = [np.broadcast_to(cov0[:, None], points.shape[:2] + (2, 2))]
         p_plus = []
@@ -317,7 +317,7 @@ def cold_starts(steps: int, n: int) -> np.ndarray:
 def _cold_key(name, ctx, path_weight, stages, steps, arrays) -> str:
     """What a cold-start plan depends on, as a digest: the planner and its settings, the
     fleet, constraints and measurement model, and the run's own state (arrays)."""
-    fixed = (name, ctx.criterion, path_weight, stages, steps, ctx.process_noise, ctx.fleet, ctx.constraints,
+    fixed = (name, ctx.criterion, path_weight, stages, steps, ctx.process_cov, ctx.fleet, ctx.constraints,
              ctx.model)  # fmt: skip
     return hashlib.sha256(pickle.dumps(fixed) + b"".join(np.ascontiguousarray(a).tobytes() for a in arrays)).hexdigest()
 
@@ -542,7 +542,7 @@ def _advance_rollout(roll: dict, ctx, radius: float, iterations: int | None) -> 
         est, cov = roll["est"], roll["cov"]
         hd = gradient(PlanState(roll["k0"], est, cov, roll["s"], roll["psi"]), ctx)
         psi, s, _ = steer_and_advance(hd, roll["psi"], roll["s"], est, ctx.fleet, ctx.constraints)
-        cov = criteria.predicted_posterior(cov, est, s, ctx.model) + ctx.process_noise * np.eye(2)
+        cov = criteria.predicted_posterior(cov, est, s, ctx.model) + ctx.process_cov
         lin = ctx.model.linearize(roll["points"], s[:, None])
         info = roll["info"] + _information(lin.jac, lin.noise)
         crossed = np.sum(trace(inv2(info)) * roll["weights"], -1) <= radius**2

@@ -57,7 +57,8 @@ class PlanContext:
     prior_mean: np.ndarray  # (M, 2) [m]
     initial_headings: np.ndarray  # (M, N) [rad]
     options: PlannerOptions = field(default_factory=PlannerOptions)
-    process_noise: float = 0.0  # Q = process_noise * I [m^2 per step]
+    # Q per step (2, 2) [m^2]: the position block of the estimator's transition's covar(dt)
+    process_cov: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
     steps: int = 0  # K, the mission's last step
     truth: np.ndarray | None = None  # (M, 2) [m]: only a planner told the truth (clairvoyant) reads it; None outside simulation
     # Per-run state a planner keeps from step to step (e.g. horizon's plan, (M, H, N)); one
@@ -272,7 +273,7 @@ def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tupl
     lin = model.linearize(state.estimate[:, None, :], s)
     h = lin.jac  # (M, H, m, 2)
     r = np.broadcast_to(lin.noise, h.shape[:-2] + lin.noise.shape[-2:])  # R at every planned step
-    q = ctx.process_noise * np.eye(2)
+    q = ctx.process_cov
     p_minus, p_plus = [state.cov_prior], []
     for ell in range(x.shape[1]):
         p_plus.append(posterior_covariance(p_minus[-1], h[:, ell], r[:, ell]))
@@ -410,7 +411,7 @@ def greedy_plan(state: PlanState, ctx: PlanContext, steps: int) -> np.ndarray:
         hd, _ = search_headings(PlanState(state.k, state.estimate, cov, s, psi), ctx)
         xs.append(np.clip(wrap_angle(hd - psi), -half, half) / half)
         psi, s = hd, motion.advance(s, hd, f.step_length)
-        cov = criteria.predicted_posterior(cov, state.estimate, s, ctx.model) + ctx.process_noise * np.eye(2)
+        cov = criteria.predicted_posterior(cov, state.estimate, s, ctx.model) + ctx.process_cov
     return np.stack(xs, axis=1)
 
 

@@ -46,6 +46,7 @@ import numpy as np
 from foxhunt import scalar2
 from foxhunt.linalg import inv2
 from foxhunt.models.tdoa import TdoaModel
+from foxhunt.models.transition import RandomWalk
 
 CRITERION_CODES = {"D": 0, "A": 1, "E": 2}
 _compiled = False  # numba is imported, and the kernels below jitted, on first use only (import takes ~0.5 s)
@@ -102,7 +103,7 @@ _NOT_GRADIENT = "options of the search and horizon planners; the kernel runs onl
 # kernel supports depends on it.
 PROBLEM_FIELDS: dict[str, FieldUse] = {
     "world.steps": _read("loop.steps: K (std_normal must be (M, K, 2))"),
-    "world.dt": _irrelevant("the output times only; the motion uses world.fleet.dt"),
+    "world.dt": _read("loop.process_noise, the transition's covar(world.dt) (the motion uses world.fleet.dt)"),
     "world.truth": _read("loop.truth"),
     "world.positions0": _read("fleet.positions0"),
     "world.headings0": _read("fleet.cos0, fleet.sin0"),
@@ -129,7 +130,8 @@ PROBLEM_FIELDS: dict[str, FieldUse] = {
     "estimation.prior_cov": _read("loop.prior_cov, loop.prior_info"),
     "estimation.method": _refused("ekf", "the kernel's filter is the plain EKF"),
     "estimation.params": _irrelevant(_NOT_EKF),
-    "estimation.process_noise": _read("loop.process_noise"),
+    "estimation.transition": _read("loop.process_noise: covar(world.dt)[0, 0], the random walk's per step "
+                                   "(a 2-D RandomWalk of a scalar diffusion: supports)"),
     "estimation.gate": _refused(None, "the kernel has no NIS gate"),
     "estimation.height": _refused(None, "the kernel's emitter height is known"),
     "estimation.gate_patience": _irrelevant("used only by the gate, which is refused"),
@@ -160,12 +162,14 @@ def _is(value, required) -> bool:
 def supports(problem, planner: str, criterion: str, keep_trajectories: bool) -> bool:
     """Does closed_loop cover this configuration (else simulate runs it on numpy)? Every REFUSED
     field of PROBLEM_FIELDS at its required value (the plain EKF: no NIS gate, no outliers), two
-    UAVs measuring TDOA (`TdoaModel`, not another measurement model), the gradient planner with D,
-    A or E, no trajectories."""
+    UAVs measuring TDOA (`TdoaModel`, not another measurement model), the static emitter's random walk
+    (`RandomWalk`, 2-D), the gradient planner with D, A or E, no trajectories."""
     refused_ok = all(_is(field_value(problem, path), use.required)
                      for path, use in PROBLEM_FIELDS.items() if use.kind == REFUSED)  # fmt: skip
+    transition = problem.estimation.transition
     return (refused_ok and type(problem.world.model) is TdoaModel and problem.n_uav == 2 and planner == "gradient"
-            and criterion in CRITERION_CODES and not keep_trajectories)  # fmt: skip
+            and criterion in CRITERION_CODES and not keep_trajectories
+            and type(transition) is RandomWalk and transition.ndim == 2 and np.ndim(transition.diffusion) == 0)  # fmt: skip
 
 
 # ------------------------------------------------------------------ what the kernel reads
@@ -209,7 +213,7 @@ class LoopInputs(NamedTuple):
     prior_mean: np.ndarray  # (2,) [m]
     prior_cov: np.ndarray  # (3,) P_0 entries 00, 01, 11 [m^2]
     prior_info: np.ndarray  # (3,) J_0 = P_0^-1 entries 00, 01, 11 [1/m^2]
-    process_noise: float  # q, Q = q I [m^2 per step]
+    process_noise: float  # q, Q = q I [m^2 per step]: the random walk's covar(dt) = q I
     r: float  # R, the variance of the range difference [m^2]
     c: float  # propagation speed [m/s]
     sigma_toa: float  # [s]
@@ -268,7 +272,7 @@ def kernel_inputs(problem, criterion: str, tol: float) -> KernelInputs:
             prior_mean=_f64(setup.prior_mean),
             prior_cov=_f64([p0[0, 0], p0[0, 1], p0[1, 1]]),
             prior_info=_f64([j0[0, 0], j0[0, 1], j0[1, 1]]),
-            process_noise=float(setup.process_noise),
+            process_noise=float(setup.transition.covar(world.dt)[0, 0]),
             r=float(model.noise_cov()[0, 0]),
             c=float(model.c),
             sigma_toa=float(model.sigma_toa),

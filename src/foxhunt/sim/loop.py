@@ -32,6 +32,7 @@ from foxhunt import estimators, streams
 from foxhunt.estimators import height as height_mod
 from foxhunt.linalg import inv2
 from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel, as_noisy, sensor_jacobian
+from foxhunt.models.transition import position_cov
 from foxhunt.planning import criteria, motion, planners
 from foxhunt.sim import fastloop, metrics, sensor_errors
 from foxhunt.sim.problem import Problem, outlier_delays, standard_normals
@@ -196,7 +197,7 @@ def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray,
         prior_mean=np.broadcast_to(setup.prior_mean, (m, 2)),
         initial_headings=initial_headings.copy(),
         options=problem.planner_options,
-        process_noise=setup.process_noise,
+        process_cov=position_cov(setup.transition.covar(world.dt)),
         steps=world.steps,
         truth=np.broadcast_to(world.truth, (m, 2)) if told_truth else None,
     )
@@ -210,7 +211,7 @@ def plan_step(problem: Problem, plan: planners.Planner, ctx: planners.PlanContex
     (p_hat_{k-1}, P^-, s_{k-1}, psi_{k-1}), steered onto the turn arcs and the constraints,
     and the UAVs moved. s (M, N, 2) [m], psi (M, N) [rad].
     """
-    pred = filt.predict(state, problem.estimation.process_noise, params)
+    pred = filt.predict(state, problem.estimation.transition, problem.world.dt, params)
     mean, cov = filt.moments(pred)
     t0 = time.perf_counter()
     if height_mod.is_bank(pred):  # the criteria see the height's uncertainty (estimators.height.HeightNuisanceModel)

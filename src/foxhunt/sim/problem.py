@@ -20,6 +20,7 @@ from foxhunt.estimators.height import HeightPrior, height_bank
 from foxhunt.models.base import MeasurementModel
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel, as_calibrated
 from foxhunt.models.tdoa import TdoaModel
+from foxhunt.models.transition import RandomWalk, TransitionModel
 from foxhunt.planning import motion
 from foxhunt.planning.planners import PlannerOptions
 from foxhunt.scenario import Scenario
@@ -67,13 +68,14 @@ class World:
 
 @dataclass(frozen=True)
 class Estimation:
-    """The estimator and what it is told: the prior, the process noise, the gate."""
+    """The estimator and what it is told: the prior, the transition model, the gate."""
 
     prior_mean: np.ndarray  # (2,) m
     prior_cov: np.ndarray  # (2, 2) m^2
     method: str = DEFAULT_ESTIMATOR  # name in estimators.ESTIMATORS
     params: EstimatorParams = field(default_factory=lambda: default_params(DEFAULT_ESTIMATOR))  # the method's parameter class
-    process_noise: float = 0.0  # m^2 per step: Q = process_noise * I
+    # how the state moves between steps: RandomWalk(process_noise [m^2/s]), Q = process_noise dt I per step
+    transition: TransitionModel = field(default_factory=RandomWalk)
     gate: float | None = None  # chi-square probability of the NIS gate; None = off
     gate_patience: int = 5  # consecutive rejections after which a run restarts from the prior (0 = never)
     model: MeasurementModel | None = None  # the filter's (and planners') measurement model; None = the world's
@@ -137,7 +139,7 @@ class Problem:
             prior_cov=sc.prior.matrix(),
             method=sc.estimator.method,
             params=sc.estimator.params(),
-            process_noise=sc.estimator.process_noise,
+            transition=RandomWalk(sc.estimator.process_noise),
             gate=sc.estimator.gate,
             gate_patience=sc.estimator.gate_patience,
             model=filter_model,
