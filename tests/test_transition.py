@@ -72,3 +72,25 @@ def test_every_estimator_takes_the_transition_and_dt():
         added = grown - est.moments(state)[1]
         tol = 1e-9 if name != "pf" else 15.0  # 2000 particles: the sample covariance of a 100 m^2 draw
         np.testing.assert_allclose(added, np.broadcast_to(100.0 * np.eye(2), added.shape), atol=tol, err_msg=name)
+
+
+def test_live_engine_predicts_over_the_messages_times():
+    """foxhunt plan's engine: a message later than the last t + dt predicts over the gap too (here no
+    TOAs, so the state is only predicted: P_0 + q (dt + gap + dt) after the second message); without
+    t, or on time, one dt per message."""
+    from foxhunt.flight.realtime import Observation, PlanEngine
+
+    cfg = {**BASE, "duration": 10.0, "estimator": {"method": "ekf", "process_noise": 7.0}}
+    pr = sim.Problem.from_scenario(scenario.validate_scenario(cfg))
+    w = pr.world
+
+    def cov_after(times):
+        eng = PlanEngine(pr, "gradient", "D")
+        for t in times:
+            eng.step(Observation(w.positions0, w.headings0, w.fleet.altitude, None, t))
+        return eng.filt.moments(eng.state)[1][0]
+
+    p0 = pr.estimation.prior_cov
+    np.testing.assert_allclose(cov_after([0.0, 4.0]), p0 + 7.0 * 5.0 * np.eye(2), rtol=1e-12)
+    np.testing.assert_allclose(cov_after([0.0, 1.0]), p0 + 7.0 * 2.0 * np.eye(2), rtol=1e-12)
+    np.testing.assert_allclose(cov_after([None, None]), p0 + 7.0 * 2.0 * np.eye(2), rtol=1e-12)
