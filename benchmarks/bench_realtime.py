@@ -1,7 +1,7 @@
 """Real-time step latency: milliseconds per message of `foxhunt plan`'s engine.
 
 Feeds the default scenario's simulated flight (with an [origin], so every answer also
-converts to latitude/longitude) through realtime.handle_line, message by message, and
+converts to latitude/longitude) through plan_engine.handle_line, message by message, and
 prints the median and the 95th percentile over the messages, the median of several
 repeats; the same for PlanEngine.step alone on the messages' Observations (parsed
 beforehand: what a non-JSON adapter pays); and, side by side, the same flight through
@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from foxhunt import geodesy
-from foxhunt.flight import realtime
+from foxhunt.flight import plan_engine
 from foxhunt.models.tdoa import slant_ranges
 from foxhunt.planning import mission as mission_mod
 from foxhunt.scenario import load_scenario
@@ -62,18 +62,18 @@ def main() -> None:
     origin = geodesy.Origin(47.0, 8.0, 400.0)
     tr = simulate(problem, "gradient", "D", [0]).trajectories
     lines = flight_messages(problem, tr)
-    obs = [realtime.parse_message(json.loads(line), problem.n_uav, problem.world.fleet.altitude, origin) for line in lines]
+    obs = [plan_engine.parse_message(json.loads(line), problem.n_uav, problem.world.fleet.altitude, origin) for line in lines]
     medians, p95s, step_medians, step_p95s, sims = [], [], [], [], []
     for _ in range(args.repeats):
-        engine = realtime.PlanEngine(problem, "gradient", "D", origin)
+        engine = plan_engine.PlanEngine(problem, "gradient", "D", origin)
         per, answers = [], []
         for n, line in enumerate(lines, start=1):
             t0 = time.perf_counter()
-            answers.append(realtime.handle_line(engine, line, n))
+            answers.append(plan_engine.handle_line(engine, line, n))
             per.append(time.perf_counter() - t0)
         medians.append(1e3 * statistics.median(per))
         p95s.append(1e3 * float(np.percentile(per, 95)))
-        engine, per = realtime.PlanEngine(problem, "gradient", "D", origin), []
+        engine, per = plan_engine.PlanEngine(problem, "gradient", "D", origin), []
         for o in obs:
             t0 = time.perf_counter()
             engine.step(o)
@@ -109,12 +109,12 @@ def startup(args) -> None:
     for _ in range(args.repeats):
         mission_mod._COLD_PLANS.clear()
         t0 = time.perf_counter()
-        engine = realtime.PlanEngine(problem, args.planner, "D")
+        engine = plan_engine.PlanEngine(problem, args.planner, "D")
         starts.append(1e3 * (time.perf_counter() - t0))
         per = []
         for n, line in enumerate(lines, start=1):
             t0 = time.perf_counter()
-            reply = realtime.handle_line(engine, line, n)
+            reply = plan_engine.handle_line(engine, line, n)
             per.append(1e3 * (time.perf_counter() - t0))
             assert not reply.startswith('{"error"'), reply
         firsts.append(per[0])

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from foxhunt import __version__, estimators
-from foxhunt.flight import realtime
+from foxhunt.flight import plan_engine
 from foxhunt.linalg import inv2, trace, wrap_angle
 from foxhunt.models.tdoa import slant_ranges
 from foxhunt.outputs import files, plots
@@ -372,11 +372,11 @@ def engine_timing(problem: Problem, crit: str) -> dict:
     toa[1:] += toa_noise(problem, [0])[0]
     mission_mod._COLD_PLANS.clear()
     t0 = time.perf_counter()
-    engine = realtime.PlanEngine(problem, "mission", crit)
+    engine = plan_engine.PlanEngine(problem, "mission", crit)
     start = time.perf_counter() - t0
     per = []
     for k in range(problem.steps + 1):
-        obs = realtime.Observation(pos[k], tr.headings[0, k], w.fleet.altitude, toa[k] if k else None)
+        obs = plan_engine.Observation(pos[k], tr.headings[0, k], w.fleet.altitude, toa[k] if k else None)
         t0 = time.perf_counter()
         engine.step(obs)
         per.append(time.perf_counter() - t0)

@@ -23,7 +23,7 @@ def test_every_name_in_all_resolves(package):
 
 
 def test_top_level_names_are_the_subpackages_objects():
-    from foxhunt.flight.realtime import PlanEngine
+    from foxhunt.flight.plan_engine import PlanEngine
     from foxhunt.sim.loop import simulate
 
     assert foxhunt.simulate is simulate and foxhunt.PlanEngine is PlanEngine

@@ -317,7 +317,7 @@ def test_plan_engine_calibrates_with_the_reference_toas():
     """`foxhunt plan` (PlanEngine) with a calibrating scenario: TOAs built by hand along a simulated
     run's positions; offsets added to both emitters' TOAs leave the answers as they were (to
     rounding), and an observation without reference_toa is refused naming the field."""
-    from foxhunt.flight.realtime import Observation, PlanEngine, handle_line
+    from foxhunt.flight.plan_engine import Observation, PlanEngine, handle_line
 
     sc = with_clocks(1e-8).with_overrides(duration=20.0)
     pr = Problem.from_scenario(sc)
@@ -387,7 +387,7 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
     and with a path loss each UAV's own; TOAs drawn by hand from that model along a run's positions
     (300 steps, dof 298: chi2 / dof has std 0.08) give chi2 / dof within [0.75, 1.25] (R without the
     reference's part: about 2; with sigma_toa at every range on the n = 2 scenario: far off)."""
-    from foxhunt.flight.realtime import Observation, PlanEngine
+    from foxhunt.flight.plan_engine import Observation, PlanEngine
 
     over = {} if exponent is None else {"measurement": {"clock_offset_std": 1e-8, "path_loss_exponent": exponent,
                                                          "reference_range": 5000.0}}  # fmt: skip
@@ -413,7 +413,7 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
 
 def test_an_observations_reference_toa_is_checked_as_its_toa():
     """Observation's reference_toa: the same checks as toa, by name (an all-NaN one raised IndexError)."""
-    from foxhunt.flight.realtime import Observation
+    from foxhunt.flight.plan_engine import Observation
 
     s, psi, alt, toa = np.zeros((2, 2)), np.zeros(2), np.full(2, 1000.0), np.array([1e-5, 2e-5])
     for bad, needle in (([np.nan, np.nan], "need TOAs from at least two UAVs"), ([1e-5], "must have shape (2,)"),

@@ -11,7 +11,7 @@ import pytest
 
 from _flight import ORIGIN, enu_transformer, invoke, read_rows, scenario_text
 from foxhunt import geoid
-from foxhunt.outputs import mission as mission_mod
+from foxhunt.outputs import waypoint_missions as mission_mod
 from foxhunt.outputs.files import trajectory_columns
 
 NO_FLY = "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]"

@@ -5,7 +5,7 @@
 - `locate.geojson` passes the `geojson` package's validation;
 - every item of every `run --qgc-plan` mission goes through pymavlink's MISSION_ITEM_INT
   encoding and decoding unchanged, with the commands and frames MAVLink defines;
-- the missions are flyable by the rules of foxhunt.outputs.mission (spacing, acceptance
+- the missions are flyable by the rules of foxhunt.outputs.waypoint_missions (spacing, acceptance
   radius, fence margin, takeoff and return), and bad `[mission]` keys are one-line errors;
 - `locate.png` shows the tracks, the emissions used and not used, the estimate and its ellipse.
 """
@@ -24,7 +24,7 @@ import pytest
 
 from _flight import ORIGIN_TOML, SimulatedFlight, invoke, read_rows, scenario_text, write_log
 from foxhunt import geoid
-from foxhunt.outputs import export, mission
+from foxhunt.outputs import export, waypoint_missions
 
 fastkml = pytest.importorskip("fastkml")
 geojson = pytest.importorskip("geojson")
@@ -176,7 +176,7 @@ def test_tight_missions_are_flyable(tight_run):
         # box would be breached by any tracking error. The fence lies `margin` outside it.
         edge = np.min([track[:, 0] - x0, x1 - track[:, 0], track[:, 1] - y0, y1 - track[:, 1]], axis=0)
         assert np.sum(edge < 5.0) > 20 and margin == pytest.approx(r / 4)
-        idx = mission.thin(track, info["waypoint_spacing"], [center], [radius])
+        idx = waypoint_missions.thin(track, info["waypoint_spacing"], [center], [radius])
         legs = np.array([track[0], *track[idx]])
         steps = np.linalg.norm(np.diff(legs, axis=0), axis=1)
         assert steps.min() >= 0.95 * info["waypoint_spacing"] and steps.max() <= 1.5 * info["waypoint_spacing"] + 40.0
@@ -184,8 +184,8 @@ def test_tight_missions_are_flyable(tight_run):
         assert 2 * info["acceptance_radius"] < steps.min()
         # no leg cuts into the no-fly circle; the planned points stay within the legs' reach
         for a, b in zip(legs, legs[1:]):
-            assert mission._segment_distance(a, b, center[None])[0] >= radius
-        assert info["max_offset_from_planned_track"] == pytest.approx(mission.track_offset(track, idx))
+            assert waypoint_missions._segment_distance(a, b, center[None])[0] >= radius
+        assert info["max_offset_from_planned_track"] == pytest.approx(waypoint_missions.track_offset(track, idx))
         assert info["max_offset_from_planned_track"] < r * (1 - np.cos(0.75))  # the chord of a 1.5 r arc
         fence = plan["geoFence"]
         assert fence["circles"][0]["circle"]["radius"] == pytest.approx(radius - margin)
@@ -199,33 +199,33 @@ def test_thin_keeps_legs_out_of_a_no_fly_circle():
     # the straight legs would cut 280 m into it; thinning shortens them instead
     t = np.arange(0, 160) * 40.0 / 1010.0
     track = 1010.0 * np.column_stack([np.cos(t), np.sin(t)])
-    idx = mission.thin(track, 1500.0, [[0.0, 0.0]], [1000.0])
+    idx = waypoint_missions.thin(track, 1500.0, [[0.0, 0.0]], [1000.0])
     legs = np.array([track[0], *track[idx]])
     for a, b in zip(legs, legs[1:]):
-        assert mission._segment_distance(a, b, np.zeros((1, 2)))[0] >= 1000.0 - 1e-9
-    free = mission.thin(track, 1500.0)  # without the circle: the full spacing
+        assert waypoint_missions._segment_distance(a, b, np.zeros((1, 2)))[0] >= 1000.0 - 1e-9
+    free = waypoint_missions.thin(track, 1500.0)  # without the circle: the full spacing
     assert len(free) < len(idx) and idx[-1] == free[-1] == len(track) - 1
 
 
 def test_thin_on_a_straight_track():
     track = np.column_stack([np.arange(0, 31) * 40.0, np.zeros(31)])  # 1200 m
-    np.testing.assert_array_equal(mission.thin(track, 400.0), [10, 20, 30])
-    np.testing.assert_array_equal(mission.thin(track, 500.0), [13, 30])  # 1200 = 520 + 680: the end replaces none
-    np.testing.assert_array_equal(mission.thin(track, 10.0), np.arange(1, 31))  # below a step: every point
-    np.testing.assert_array_equal(mission.thin(track, 1000.0), [30])  # the last 200 m < 500 m: the end replaces it
+    np.testing.assert_array_equal(waypoint_missions.thin(track, 400.0), [10, 20, 30])
+    np.testing.assert_array_equal(waypoint_missions.thin(track, 500.0), [13, 30])  # 1200 = 520 + 680: the end replaces none
+    np.testing.assert_array_equal(waypoint_missions.thin(track, 10.0), np.arange(1, 31))  # below a step: every point
+    np.testing.assert_array_equal(waypoint_missions.thin(track, 1000.0), [30])  # the last 200 m < 500 m: the end replaces it
 
 
 @pytest.mark.parametrize("keys, message", [
     ("waypoint_spacing = 400.0\nacceptance_radius = 250.0",
-     "mission.acceptance_radius: must be less than half the waypoint_spacing (400 m), got 250"),
+     "waypoint_missions.acceptance_radius: must be less than half the waypoint_spacing (400 m), got 250"),
     ("acceptance_radius = 300.0",
-     "mission.acceptance_radius: must be less than half the waypoint spacing of uav[1] (381.972 m, its turn radius), got 300"),
-    ("fence_margin = 900.0", "mission.fence_margin: 900 m leaves nothing of the keep-out circle of "
+     "waypoint_missions.acceptance_radius: must be less than half the waypoint spacing of uav[1] (381.972 m, its turn radius), got 300"),
+    ("fence_margin = 900.0", "waypoint_missions.fence_margin: 900 m leaves nothing of the keep-out circle of "
                              "constraints.no_fly[1] (radius 800 m); set a smaller margin"),
-    ("spacing = 300.0", "mission.spacing: unknown key"),
-    ("takeoff = 1", "mission.takeoff: Input should be a valid boolean"),
-    ("fence_margin = -1.0", "mission.fence_margin: Input should be greater than or equal to 0"),
-    ("takeoff_altitude = 0.0", "mission.takeoff_altitude: Input should be greater than 0"),
+    ("spacing = 300.0", "waypoint_missions.spacing: unknown key"),
+    ("takeoff = 1", "waypoint_missions.takeoff: Input should be a valid boolean"),
+    ("fence_margin = -1.0", "waypoint_missions.fence_margin: Input should be greater than or equal to 0"),
+    ("takeoff_altitude = 0.0", "waypoint_missions.takeoff_altitude: Input should be greater than 0"),
 ])
 def test_bad_mission_keys_are_one_line_errors(tmp_path, keys, message):
     no_fly = "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]"

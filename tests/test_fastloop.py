@@ -507,9 +507,9 @@ def test_draws_must_fit_the_inputs():
 
 
 def test_scalar2_is_the_file_the_kernel_cache_is_pinned_to():
-    digest = fastloop.scalar2_digest()
-    assert digest == fastloop.SCALAR2_SHA256, (
-        "foxhunt/scalar2.py changed. numba's on-disk cache of the fastloop kernels, which inline its "
-        "functions, does not see edits of scalar2.py, so fastloop compiles without the cache until the "
-        f'pin is updated: set SCALAR2_SHA256 = "{digest}" in foxhunt/sim/fastloop.py.'
+    digest = fastloop.closed_forms_digest()
+    assert digest == fastloop.CLOSED_FORMS_SHA256, (
+        "foxhunt/closed_forms.py changed. numba's on-disk cache of the fastloop kernels, which inline its "
+        "functions, does not see edits of closed_forms.py, so fastloop compiles without the cache until the "
+        f'pin is updated: set CLOSED_FORMS_SHA256 = "{digest}" in foxhunt/sim/fastloop.py.'
     )

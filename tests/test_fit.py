@@ -14,7 +14,7 @@ import pytest
 from scipy import stats
 
 from _flight import SimulatedFlight, invoke, scenario_text, write_log
-from foxhunt.estimators import batch, fit
+from foxhunt.estimators import fit, map_fit
 from foxhunt.models import tdoa as tdoa_fns
 
 C = tdoa_fns.SPEED_OF_LIGHT
@@ -81,7 +81,7 @@ def test_on_data_from_the_model_chi2_has_mean_dof_and_uniform_p_values():
         toa = ranges(truth, s, alt) / C + SIGMA * rng.standard_normal((50, 2))
         z = C * (toa[:, :1] - toa[:, 1:])
         batches = [fit.Batch(z, s, tdoa_fns.TdoaModel(np.broadcast_to(alt, (50, 2)), SIGMA))]
-        x, _ = batch.gauss_newton(truth[None], prior_mean, prior_cov, batches)
+        x, _ = map_fit.gauss_newton(truth[None], prior_mean, prior_cov, batches)
         f = fit.fit_of(x[0], batches)
         chi2.append(float(f.chi2))
         p.append(float(f.p_value))

@@ -15,7 +15,7 @@ import pytest
 
 from _flight import SimulatedFlight, invoke, read_rows, scenario_text, write_log
 from foxhunt import estimators
-from foxhunt.flight.realtime import Observation, PlanEngine
+from foxhunt.flight.plan_engine import Observation, PlanEngine
 from foxhunt.models import TdoaModel
 from foxhunt.models import tdoa as tdoa_fns
 from foxhunt.outputs import files

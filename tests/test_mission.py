@@ -12,7 +12,7 @@ import pytest
 from scipy.optimize import minimize
 
 from foxhunt.apps import cli
-from foxhunt.flight.realtime import Observation, PlanEngine
+from foxhunt.flight.plan_engine import Observation, PlanEngine
 from foxhunt.linalg import det2, posterior_covariance, trace
 from foxhunt.planning import mission, motion
 from foxhunt.planning.planners import PlanState

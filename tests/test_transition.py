@@ -78,7 +78,7 @@ def test_live_engine_predicts_over_the_messages_times():
     """foxhunt plan's engine: a message later than the last t + dt predicts over the gap too (here no
     TOAs, so the state is only predicted: P_0 + q (dt + gap + dt) after the second message); without
     t, or on time, one dt per message."""
-    from foxhunt.flight.realtime import Observation, PlanEngine
+    from foxhunt.flight.plan_engine import Observation, PlanEngine
 
     cfg = {**BASE, "duration": 10.0, "estimator": {"method": "ekf", "process_noise": 7.0}}
     pr = sim.Problem.from_scenario(scenario.validate_scenario(cfg))

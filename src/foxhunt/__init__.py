@@ -7,7 +7,7 @@ E-optimality) under turn-rate, speed and geometric constraints.
 The layout follows the roles: `models` (what the UAVs measure), `estimators`, `planning`
 (criteria, motion and constraints, planners), `sim` (problem, closed loop, Monte Carlo,
 metrics), `outputs` (files and figures), `flight` (flight logs, the real-time step),
-`apps` (command line, sweeps); `scenario` reads scenario files, `streams` names the
+`apps` (command line, sweeps); `scenario` reads scenario files, `random_streams` names the
 random streams, `linalg` and `geodesy` are the shared primitives.
 
 The names in `__all__` are the public API, importable from here (loaded on first use, so
@@ -39,8 +39,8 @@ _API = {
     "simulate": "foxhunt.sim",
     "montecarlo": "foxhunt.sim",
     "configurations": "foxhunt.sim",
-    "PlanEngine": "foxhunt.flight.realtime",
-    "Observation": "foxhunt.flight.realtime",
+    "PlanEngine": "foxhunt.flight.plan_engine",
+    "Observation": "foxhunt.flight.plan_engine",
 }
 
 __all__ = ["__version__", *_API]

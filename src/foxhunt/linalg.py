@@ -3,7 +3,7 @@
 Every function works on stacks of matrices: the leading axes are batch axes
 (Monte Carlo runs first), the last two are the matrix. Each formula lives here
 once; the rest of the package calls these. The closed forms for 2x2 matrices
-work on their entries in foxhunt.scalar2, which the compiled loop (sim.fastloop)
+work on their entries in foxhunt.closed_forms, which the compiled loop (sim.fastloop)
 shares.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from foxhunt import scalar2
+from foxhunt import closed_forms
 
 
 def symmetrize(a: np.ndarray) -> np.ndarray:
@@ -98,9 +98,9 @@ def _joseph_update_matmul(p, k, h, r):
 
 
 def _joseph_update_2x1(p, k, h, r):
-    """joseph_update for P (..., 2, 2), K (..., 2, 1), H (..., 1, 2), R (..., 1, 1): scalar2.joseph_2x1
+    """joseph_update for P (..., 2, 2), K (..., 2, 1), H (..., 1, 2), R (..., 1, 1): closed_forms.joseph_2x1
     on the stacks of entries."""
-    return sym2(*scalar2.joseph_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], k[..., 0, 0], k[..., 1, 0],
+    return sym2(*closed_forms.joseph_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], k[..., 0, 0], k[..., 1, 0],
                                     h[..., 0, 0], h[..., 0, 1], r[..., 0, 0]))
 
 
@@ -124,14 +124,14 @@ def _posterior_covariance_matmul(p, h, r):
 
 
 def _posterior_covariance_2x1(p, h, r):
-    """posterior_covariance for P (..., 2, 2), H (..., 1, 2), R (..., 1, 1): scalar2.posterior_2x1."""
-    return sym2(*scalar2.posterior_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], h[..., 0, 0], h[..., 0, 1],
+    """posterior_covariance for P (..., 2, 2), H (..., 1, 2), R (..., 1, 1): closed_forms.posterior_2x1."""
+    return sym2(*closed_forms.posterior_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], h[..., 0, 0], h[..., 0, 1],
                                        r[..., 0, 0]))
 
 
 def det2(a: np.ndarray) -> np.ndarray:
     """Determinant of 2x2 matrices; a (..., 2, 2) -> (...)."""
-    return scalar2.det2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1])
+    return closed_forms.det2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1])
 
 
 def inv2(a: np.ndarray) -> np.ndarray:
@@ -147,7 +147,7 @@ def inv2(a: np.ndarray) -> np.ndarray:
 
 def trace_inv2(a: np.ndarray) -> np.ndarray:
     """trace(A^-1) = (a00 + a11) / det A of 2x2 matrices; a (..., 2, 2) -> (...)."""
-    return scalar2.trace_inv2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1])
+    return closed_forms.trace_inv2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1])
 
 
 def quad_inv2(a: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -155,7 +155,7 @@ def quad_inv2(a: np.ndarray, e: np.ndarray) -> np.ndarray:
 
     With A = [[p, q], [q, r]]: (r e0^2 - 2 q e0 e1 + p e1^2) / det A.
     """
-    return scalar2.quad_inv2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1], e[..., 0], e[..., 1])
+    return closed_forms.quad_inv2(a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1], e[..., 0], e[..., 1])
 
 
 def trace(a: np.ndarray) -> np.ndarray:
@@ -174,7 +174,7 @@ def eig2_max(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     eigenvalues coincide every direction is an eigenvector; (1, 0) is returned.
     """
     p, q, r = a[..., 0, 0], a[..., 0, 1], a[..., 1, 1]
-    lam, half = scalar2.eig2_max_value(p, q, r)
+    lam, half = closed_forms.eig2_max_value(p, q, r)
     # For p >= r use (lam - r, q): its first entry is >= rad, so no cancellation.
     v1 = np.stack([lam - r, q], axis=-1)
     v2 = np.stack([q, lam - p], axis=-1)

@@ -327,7 +327,7 @@ class MissionCfg(StrictModel):
     """`run --qgc-plan`'s mission settings (README, "Missions for QGroundControl"); the run ignores them.
 
     None means the default derived per UAV from its turn radius r = speed / max_turn_rate
-    (foxhunt.outputs.mission.settings): spacing r, acceptance radius spacing / 4, fence
+    (foxhunt.outputs.waypoint_missions.settings): spacing r, acceptance radius spacing / 4, fence
     margin = the acceptance radius.
     """
 

@@ -24,10 +24,10 @@ from foxhunt import scenario as scenario_limits
 from foxhunt.apps import sweep as sweeps
 from foxhunt.apps.progress import progress as progress_report
 from foxhunt.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
-from foxhunt.flight import flightlog, fly, ingest, realtime
+from foxhunt.flight import flightlog, fly, ingest, plan_engine
 from foxhunt.flight.flightlog import LogError
 from foxhunt.models.tdoa import SPEED_OF_LIGHT
-from foxhunt.outputs import export, files, mission
+from foxhunt.outputs import export, files, waypoint_missions
 from foxhunt.planning.criteria import CRITERIA
 from foxhunt.planning.planners import PLANNERS
 from foxhunt.scenario import BUILTIN, Scenario, ScenarioError, load_scenario
@@ -421,7 +421,7 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
     files.optional_import("pymavlink.mavutil", "mavlink", "foxhunt fly")
     problem = Problem.from_scenario(sc)
     try:
-        engine = realtime.PlanEngine(problem, sc.planner.method, sc.planner.criterion, origin)
+        engine = plan_engine.PlanEngine(problem, sc.planner.method, sc.planner.criterion, origin)
     except ValueError as exc:  # a planner told the truth
         raise ScenarioError(f"fly: {exc}") from None
     toa = fly.ToaSource(args.toa)  # listens at once: a port in use is an error before anything else
@@ -524,7 +524,7 @@ def cmd_run(args) -> int:
     problem = Problem.from_scenario(sc)
     mission_settings = None
     if args.qgc_plan:  # the [mission] keys checked against the fleet before the run
-        mission_settings = mission.settings(sc.mission, problem.world.fleet, problem.world.constraints,
+        mission_settings = waypoint_missions.settings(sc.mission, problem.world.fleet, problem.world.constraints,
                                             str(args.scenario))
     out: Path = args.out
     with files.staged_folder(out) as stage:  # --out checked before the run; all files or none
@@ -554,7 +554,7 @@ def cmd_run(args) -> int:
             summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
         if args.qgc_plan:
             assert origin is not None and mission_settings is not None  # checked above
-            plans = mission.qgc_plans(tr.positions[0], world.fleet, world.constraints, origin, mission_settings)
+            plans = waypoint_missions.qgc_plans(tr.positions[0], world.fleet, world.constraints, origin, mission_settings)
             summary["qgc_plans"] = [export.write_qgc_plan(d / f"uav{i + 1}.plan", plan).name
                                     for i, plan in enumerate(plans)]
         if args.kml:
@@ -865,11 +865,11 @@ def _lines(numbers: list[int], most: int = 10) -> str:
 def cmd_plan(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, estimator=args.estimator)
     try:
-        engine = realtime.PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion,
+        engine = plan_engine.PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion,
                                      sc.geodetic_origin())  # fmt: skip
     except ValueError as exc:  # a planner told the truth (the scenario is validated already)
         raise ScenarioError(f"plan: {exc}") from None
-    realtime.serve(engine, sys.stdin, sys.stdout)
+    plan_engine.serve(engine, sys.stdin, sys.stdout)
     return 0
 
 

@@ -11,7 +11,7 @@ State conventions
   in place): `take_runs` takes its entries, `put_runs` and `select` leave it as it is (the
   objects are shared with the sub-state).
 - Run m's result never depends on the other runs in the batch: no quantity is pooled over
-  runs, and random numbers come from run m's own stream (`foxhunt.sim.streams`).
+  runs, and random numbers come from run m's own stream (`foxhunt.random_streams`).
 - Functions are pure: an update returns a new state and never writes into its input.
 - A state whose fields have a batch-dependent size beyond the run axis (the Gaussian-sum
   filter pads its components to the fullest run) has a method `align(other)` returning both

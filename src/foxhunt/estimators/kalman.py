@@ -13,7 +13,7 @@ from typing import Annotated, NamedTuple
 import numpy as np
 from pydantic import Field
 
-from foxhunt import scalar2
+from foxhunt import closed_forms
 from foxhunt.estimators.base import EstimatorParams, NoParams, Update, register_estimator
 from foxhunt.estimators.gaussian import GaussianState
 from foxhunt.linalg import cholesky_where, inv2, joseph_update, psd_solve, symmetrize
@@ -61,7 +61,7 @@ def ekf_correct(mean: np.ndarray, gain: np.ndarray, nu: np.ndarray) -> np.ndarra
 
 def _gain_2x1(cov: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """K (M, 2, 1) and S (M, 1, 1) for one measurement (N = 2): g = P h^T, S = h g + r, K = g / S."""
-    k0, k1, s = scalar2.gain_2x1(cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1], h[..., 0, 0], h[..., 0, 1],
+    k0, k1, s = closed_forms.gain_2x1(cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1], h[..., 0, 0], h[..., 0, 1],
                                  r[..., 0, 0])
     gain = np.empty(s.shape + (2, 1))
     gain[..., 0, 0] = k0

@@ -22,7 +22,7 @@ from typing import Annotated, NamedTuple
 import numpy as np
 from pydantic import Field
 
-from foxhunt import streams
+from foxhunt import random_streams
 from foxhunt.estimators.base import EstimatorParams, Update, register_estimator
 from foxhunt.linalg import cholesky_where, symmetrize
 from foxhunt.models.base import MeasurementModel
@@ -57,8 +57,8 @@ _LAMBDA_BISECTIONS = 16  # bisection steps on log lambda (a schedule, not a prec
 
 
 def pf_stream(seed: int, run_index: int) -> np.random.Generator:
-    """The particle filter's random stream of run m (streams.PARTICLES): SeedSequence(seed, spawn_key=(m, 1))."""
-    return streams.stream(seed, run_index, streams.PARTICLES)
+    """The particle filter's random stream of run m (random_streams.PARTICLES): SeedSequence(seed, spawn_key=(m, 1))."""
+    return random_streams.stream(seed, run_index, random_streams.PARTICLES)
 
 
 def particle_moments(particles: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

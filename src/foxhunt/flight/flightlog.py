@@ -37,11 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from foxhunt import estimators, geodesy
-from foxhunt.estimators import batch, fit
+from foxhunt.estimators import fit, map_fit
 from foxhunt.linalg import ellipse_points
 from foxhunt.models import tdoa
-from foxhunt.scenario import ECHO, echo
 from foxhunt.models.transition import RandomWalk, TransitionModel
+from foxhunt.scenario import ECHO, echo
 from foxhunt.sim.summary import estimate_summary, fit_summary, fit_text
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
@@ -309,11 +309,11 @@ def _no_usable_emission(emissions: int, impossible: int, rejected: int, degenera
     return f"no usable emission: of {emissions}, {', '.join(parts)}"
 
 
-def locate_batch(res: Located, prior_mean: np.ndarray, prior_cov: np.ndarray) -> batch.BatchMap:
-    """The batch MAP (estimators.batch) of the prior N(prior_mean (2,), prior_cov (2, 2)) [m, m^2]
+def locate_batch(res: Located, prior_mean: np.ndarray, prior_cov: np.ndarray) -> map_fit.BatchMap:
+    """The batch MAP (estimators.map_fit) of the prior N(prior_mean (2,), prior_cov (2, 2)) [m, m^2]
     and every physically possible emission of `res` (the gate's rejections included: it checks
     the filter, whose gate judged them), started from the filter's estimate among others."""
-    return batch.batch_map(prior_mean, prior_cov, res.possible.batches(), starts=res.mean[None])
+    return map_fit.batch_map(prior_mean, prior_cov, res.possible.batches(), starts=res.mean[None])
 
 
 def centroid(log: FlightLog, origin: geodesy.Origin) -> np.ndarray:
@@ -338,7 +338,7 @@ def summary(res: Located, origin: geodesy.Origin, emitter_altitude: float = 0.0)
     return report, ring
 
 
-def batch_summary(bmap: batch.BatchMap, origin: geodesy.Origin, emitter_altitude: float = 0.0) -> dict:
+def batch_summary(bmap: map_fit.BatchMap, origin: geodesy.Origin, emitter_altitude: float = 0.0) -> dict:
     """locate.json's "batch_map": {lat, lon [deg], x, y [m], covariance [m^2], ellipse95 (as the
     estimate's), cost (the MAP cost f), fit (fit_summary of its goodness of fit)}."""
     lat, lon = (float(v) for v in geodesy.xy_to_latlon(bmap.mean, emitter_altitude, origin))
@@ -347,7 +347,7 @@ def batch_summary(bmap: batch.BatchMap, origin: geodesy.Origin, emitter_altitude
             "ellipse95": report["ellipse95"], "cost": bmap.cost, "fit": fit_summary(bmap.fit)}  # fmt: skip
 
 
-def fit_warning(res: Located, bmap: batch.BatchMap | None = None) -> str | None:
+def fit_warning(res: Located, bmap: map_fit.BatchMap | None = None) -> str | None:
     """One line when the estimate does not fit the emissions it took in (p < fit.FIT_WARNING_P),
     naming what may be wrong and where the batch MAP is; None when it fits."""
     est_fit = res.estimate_fit

@@ -17,7 +17,7 @@ ground station's HEARTBEAT once a second. At each step:
    fixes around their instants (`toa-partial`), else dropped (`toa-missing`). The ready
    emissions of a step go to the flight log and, in time order, to the estimator: the older
    ones without planning (`PlanEngine.absorb`), the newest with the step below;
-3. the step: `realtime.PlanEngine.step` with the UAVs' latest fixes (positions, altitudes,
+3. the step: `plan_engine.PlanEngine.step` with the UAVs' latest fixes (positions, altitudes,
    headings) and that emission's TOAs at the fixes of their reception instants
    (`Observation.measured_positions`); no emission: the filter only predicts (`no-toa`);
 4. the commands: each UAV's waypoint is checked against the scenario's constraints with the
@@ -62,7 +62,7 @@ from typing import IO, Any
 import numpy as np
 
 from foxhunt import geodesy, geoid
-from foxhunt.flight import flightlog, gpstime, realtime
+from foxhunt.flight import flightlog, gpstime, plan_engine
 from foxhunt.flight.mavlink import Fix, Link
 from foxhunt.planning import motion
 from foxhunt.sim import Problem
@@ -103,14 +103,14 @@ def parse_toa_line(line: str, n_uav: int) -> tuple[Decimal, int, Decimal]:
         raise ValueError('not a JSON object {"gps_time": s, "uav": i, "toa": s}')  # noqa: TRY004 - a bad line, as the others
     unknown = sorted(set(msg) - {"gps_time", "uav", "toa"})
     if unknown:
-        raise ValueError(f"{realtime._key(unknown[0])}: unknown field (expected gps_time, uav, toa)")
+        raise ValueError(f"{plan_engine._key(unknown[0])}: unknown field (expected gps_time, uav, toa)")
     values = {}
     for key in ("gps_time", "uav", "toa"):
         if key not in msg:
             raise ValueError(f"{key}: missing")
         v = msg[key]
         if not isinstance(v, Decimal) or not v.is_finite():
-            raise ValueError(f"{key}: must be a number, got {realtime._echo(v if not isinstance(v, Decimal) else str(v))}")
+            raise ValueError(f"{key}: must be a number, got {plan_engine._echo(v if not isinstance(v, Decimal) else str(v))}")
         if v != 0 and not -30 <= v.adjusted() <= 12:  # gpstime's range: 1e-30 .. 1e12 s
             raise ValueError(f"{key}: out of range, got {str(v)[:40]}")
         values[key] = v
@@ -118,7 +118,7 @@ def parse_toa_line(line: str, n_uav: int) -> tuple[Decimal, int, Decimal]:
     if uav != uav.to_integral_value() or not 1 <= uav <= n_uav:
         raise ValueError(f"uav: must be a UAV id 1..{n_uav}, got {str(uav)[:40]}")
     t, toa = values["gps_time"], values["toa"]
-    limit = Decimal(repr(realtime.MAX_TOA_DIFFERENCE))
+    limit = Decimal(repr(plan_engine.MAX_TOA_DIFFERENCE))
     rel = gpstime.sub(toa, t)
     if abs(rel) > limit:
         if abs(toa) > limit:
@@ -290,7 +290,7 @@ def connect(conns: list[str], sysid: int, timeout: float, stop: threading.Event)
 class Flight:
     """One live flight: the links, the TOA source, the engine and the records (module doc)."""
 
-    def __init__(self, problem: Problem, engine: realtime.PlanEngine, origin: geodesy.Origin, links: list[Link],
+    def __init__(self, problem: Problem, engine: plan_engine.PlanEngine, origin: geodesy.Origin, links: list[Link],
                  toa: ToaSource, out: Path, settings: Settings, stdout: IO, stderr: IO):  # fmt: skip
         self.pb, self.engine, self.origin, self.links, self.toa = problem, engine, origin, links, toa
         self.settings, self.stdout, self.stderr = settings, stdout, stderr
@@ -498,10 +498,10 @@ class Flight:
         lat = np.array([f.lat for f in fixes])
         lon = np.array([f.lon for f in fixes])
         ell = geoid.msl_to_ellipsoidal(np.array([f.alt for f in fixes]), lat, lon)
-        return realtime.local_state(lat, lon, ell, self.origin, np.zeros(len(fixes)))
+        return plan_engine.local_state(lat, lon, ell, self.origin, np.zeros(len(fixes)))
 
     def _observation(self, e: Emission, fixes: list[Fix | None], positions: np.ndarray, headings: np.ndarray,
-                     altitudes: np.ndarray, t: float) -> realtime.Observation:  # fmt: skip
+                     altitudes: np.ndarray, t: float) -> plan_engine.Observation:  # fmt: skip
         """The Observation of emission e: the UAVs where they are now, the TOAs where they were received."""
         have = [i for i, f in enumerate(fixes) if f is not None]
         toa = np.full(self.n, np.nan)
@@ -509,7 +509,7 @@ class Flight:
         mpos, malt = positions.copy(), altitudes.copy()
         mp, ma = self._local([f for f in fixes if f is not None])
         mpos[have], malt[have] = mp, ma
-        return realtime.Observation(positions, headings, altitudes, toa, t, mpos, malt)
+        return plan_engine.Observation(positions, headings, altitudes, toa, t, mpos, malt)
 
     def step(self, k: int, t: float, events: set[str]) -> dict:
         """Step k at t [s since the start] (module doc); -> the decisions.jsonl record."""
@@ -540,7 +540,7 @@ class Flight:
             self.used += 1
             absorbed.append({"gps_time": gpstime.text(e.gps_time), "flags": flags})
         try:
-            obs = realtime.Observation(positions, headings, altitudes, None, t)
+            obs = plan_engine.Observation(positions, headings, altitudes, None, t)
             if resolved:
                 e, fixes = resolved[-1]
                 obs = self._observation(e, fixes, positions, headings, altitudes, t)
@@ -554,7 +554,7 @@ class Flight:
             events.add("step-failed")
             record.update(k=k, error=f"step: {exc}", events=sorted(events), emission=emission)
             return record
-        answer = realtime.serialize(cmd, self.origin, self.pb.world.emitter_altitude)
+        answer = plan_engine.serialize(cmd, self.origin, self.pb.world.emitter_altitude)
         record.update(answer)
         record["emission"] = emission
         sent, not_sent = self._command(cmd, positions, why_not, events)
@@ -571,7 +571,7 @@ class Flight:
                                                  "age": round(time.time() - fix.t, 3)},
                 "last_ack": link.last_ack}  # fmt: skip
 
-    def _targets(self, cmd: realtime.Command, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _targets(self, cmd: plan_engine.Command, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The points to send (N, 2) [m] and their leads (N,) [m]: each UAV's waypoint carried
         further along its planned heading, to `lead` metres from where it is (Settings.lead), or
         half that, a quarter..., the longest that is safe to loiter at, else the waypoint itself.
@@ -606,7 +606,7 @@ class Flight:
                 lead /= 2
         return targets, leads
 
-    def _command(self, cmd: realtime.Command, positions: np.ndarray, why_not: list[str | None],
+    def _command(self, cmd: plan_engine.Command, positions: np.ndarray, why_not: list[str | None],
                  events: set[str]) -> tuple[list[dict], list[dict]]:  # fmt: skip
         """Send each UAV that may be commanded the target of its feasible waypoint; -> (sent, not sent)."""
         world = self.pb.world

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from foxhunt import scalar2
+from foxhunt import closed_forms
 from foxhunt.models.base import Linearization, register_model
 
 SPEED_OF_LIGHT = 299_792_458.0  # m/s
@@ -197,7 +197,7 @@ class TdoaModel:
         c = np.concatenate([-np.sum(g_jac, axis=-2, keepdims=True), g_jac], axis=-2)  # (..., N, 2)
         if not rng.all():  # at r = 0 (unit_vectors' u = 0) the UAV's range gives no gradient
             rng = np.where(rng > 0.0, rng, np.inf)
-        return np.stack(scalar2.los_projection(u[..., 0], u[..., 1], rng, c[..., 0], c[..., 1]), axis=-1)
+        return np.stack(closed_forms.los_projection(u[..., 0], u[..., 1], rng, c[..., 0], c[..., 1]), axis=-1)
 
     def pair_jacobians(self, p: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """H (M, G, G, 1, 2) at p (M, 2) for two UAVs at every pair of candidate waypoints pos (M, 2, G, 2)

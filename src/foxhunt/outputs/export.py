@@ -17,7 +17,7 @@
   QGroundControl writes them, optionally a MAV_CMD_NAV_RETURN_TO_LAUNCH (20) item in
   MAV_FRAME_MISSION (2); plannedHomePosition's altitude is above mean sea level (EGM96).
   `mission_items_int` gives the items as MAVLink MISSION_ITEM_INT fields. What goes into a
-  mission (the thinning, the fence margin) is foxhunt.outputs.mission's.
+  mission (the thinning, the fence margin) is foxhunt.outputs.waypoint_missions's.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from foxhunt import scalar2
+from foxhunt import closed_forms
 from foxhunt.linalg import (
     det2,
     eig2_max,
@@ -108,7 +108,7 @@ def criterion_gradient(
 
 def sandwich2(p: np.ndarray, g: np.ndarray) -> np.ndarray:
     """W = P G P for symmetric 2x2 P and G (..., 2, 2), entry by entry."""
-    return sym2(*scalar2.sandwich2(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]))
+    return sym2(*closed_forms.sandwich2(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]))
 
 
 def position_gradient(model: MeasurementModel, lin: Linearization, w: np.ndarray) -> np.ndarray:
@@ -122,7 +122,7 @@ def position_gradient(model: MeasurementModel, lin: Linearization, w: np.ndarray
     """
     h, r = lin.jac, lin.noise
     w00, w01, w11 = w[..., 0, 0, None], w[..., 0, 1, None], w[..., 1, 1, None]
-    hw = np.stack(scalar2.sym_matvec2(w00, w01, w11, h[..., 0], h[..., 1]), axis=-1)  # H W, rows (..., m)
+    hw = np.stack(closed_forms.sym_matvec2(w00, w01, w11, h[..., 0], h[..., 1]), axis=-1)  # H W, rows (..., m)
     if r.shape[-1] == 1:
         bw = hw / r[..., 0:1, 0:1]  # R^-1 H W, (..., 1, 2)
     else:

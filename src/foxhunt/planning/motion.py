@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from foxhunt import scalar2
+from foxhunt import closed_forms
 from foxhunt.linalg import wrap_angle
 
 ARC_GRID = 121  # headings tried across a turn arc when the desired one is infeasible
@@ -172,7 +172,7 @@ def zone_margin(
 def loiter_sides(cos_h: np.ndarray, sin_h: np.ndarray, half_turn: np.ndarray | float):
     """(side, sin a, cos a) for side = +1, -1 and a = heading + side half_turn, by the
     angle-addition formulas (one sin and cos of the heading serve both sides)."""
-    sin_p, cos_p, sin_m, cos_m = scalar2.loiter_angles(cos_h, sin_h, np.sin(half_turn), np.cos(half_turn))
+    sin_p, cos_p, sin_m, cos_m = closed_forms.loiter_angles(cos_h, sin_h, np.sin(half_turn), np.cos(half_turn))
     return [(1.0, sin_p, cos_p), (-1.0, sin_m, cos_m)]
 
 
@@ -182,18 +182,18 @@ def _zone_margin_cs(pos, cos_h, sin_h, radius, estimate, cons, half_turn=0.0):
     px, py = pos[..., 0], pos[..., 1]
     best = np.full(np.shape(cos_h), -np.inf)
     for side, sin_a, cos_a in loiter_sides(cos_h, sin_h, half_turn):
-        cx, cy = scalar2.loiter_centre(px, py, sin_a, cos_a, side * radius)  # pos + side radius n(a)
+        cx, cy = closed_forms.loiter_centre(px, py, sin_a, cos_a, side * radius)  # pos + side radius n(a)
         m = np.full(np.shape(cos_h), np.inf)
         if cons.standoff:
-            m = np.minimum(m, scalar2.circle_clearance(cx - estimate[..., 0], cy - estimate[..., 1],
+            m = np.minimum(m, closed_forms.circle_clearance(cx - estimate[..., 0], cy - estimate[..., 1],
                                                        cons.standoff + radius))
         if len(cons.no_fly_radii):
             zx = cx[..., None] - cons.no_fly_centers[:, 0]
             zy = cy[..., None] - cons.no_fly_centers[:, 1]
-            m = np.minimum(m, np.min(scalar2.circle_clearance(zx, zy, cons.no_fly_radii), axis=-1) - radius)
+            m = np.minimum(m, np.min(closed_forms.circle_clearance(zx, zy, cons.no_fly_radii), axis=-1) - radius)
         if cons.area is not None:
             (x0, y0), (x1, y1) = cons.area
-            m = np.minimum(m, scalar2.box_clearance(cx, cy, x0, y0, x1, y1, radius))
+            m = np.minimum(m, closed_forms.box_clearance(cx, cy, x0, y0, x1, y1, radius))
         best = np.maximum(best, m)
     return best
 

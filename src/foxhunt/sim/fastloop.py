@@ -15,7 +15,7 @@ unit vectors instead of angles (no atan2, wrap, cos, sin: the same headings up
 to rounding); tests/test_fastloop.py checks it against the numpy path to 1e-9.
 The 2x2 closed forms (gain, Joseph update, posterior covariance, W = P D P, the
 largest eigenvalue, trace J^-1, NEES, the loiter circles and clearances) are not
-copies: the kernel calls foxhunt.scalar2's functions, the ones the numpy path
+copies: the kernel calls foxhunt.closed_forms's functions, the ones the numpy path
 calls, compiled. Two things are not written out: when a clamped desired waypoint
 violates a constraint, or a measured range difference exceeds the UAVs' 3-D
 distance (where a physically impossible one begins: TdoaModel.impossible), the
@@ -43,7 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from foxhunt import scalar2
+from foxhunt import closed_forms
 from foxhunt.linalg import inv2
 from foxhunt.models.tdoa import TdoaModel
 from foxhunt.models.transition import RandomWalk
@@ -51,10 +51,10 @@ from foxhunt.models.transition import RandomWalk
 CRITERION_CODES = {"D": 0, "A": 1, "E": 2}
 _compiled = False  # numba is imported, and the kernels below jitted, on first use only (import takes ~0.5 s)
 
-# numba's on-disk cache of the kernels below is keyed on this file only, not on scalar2.py,
-# whose functions they inline; so the cache is used only while scalar2.py is the one pinned
+# numba's on-disk cache of the kernels below is keyed on this file only, not on closed_forms.py,
+# whose functions they inline; so the cache is used only while closed_forms.py is the one pinned
 # here (tests/test_fastloop.py says when to update the pin).
-SCALAR2_SHA256 = "ab1b6b432b03f50a77431a96733942285e49bf596a062a4eecd6032b74ae5296"
+CLOSED_FORMS_SHA256 = "c49a39d05cfd84bdec4da067cdbd9469a878f49b0ed16b0b63f52383352f4ede"
 
 
 def available() -> bool:
@@ -287,20 +287,20 @@ def _zone_margin(px, py, cos_h, sin_h, rad, sin_d, cos_d, ex, ey, standoff, nf_c
     """motion._zone_margin_cs for one waypoint [m]: (px, py) flown at heading (cos_h, sin_h), loiter
     radius rad and half turn (sin_d, cos_d), the estimate (ex, ey); the constraints as in
     ConstraintInputs (standoff 0, no zones, an infinite area: none)."""
-    s_p, c_p, s_m, c_m = scalar2.loiter_angles(cos_h, sin_h, sin_d, cos_d)
+    s_p, c_p, s_m, c_m = closed_forms.loiter_angles(cos_h, sin_h, sin_d, cos_d)
     best = -math.inf
     for side, sin_a, cos_a in ((1.0, s_p, c_p), (-1.0, s_m, c_m)):
-        cx, cy = scalar2.loiter_centre(px, py, sin_a, cos_a, side * rad)
+        cx, cy = closed_forms.loiter_centre(px, py, sin_a, cos_a, side * rad)
         m = math.inf
         if standoff != 0.0:
-            m = min(m, scalar2.circle_clearance(cx - ex, cy - ey, standoff + rad))
+            m = min(m, closed_forms.circle_clearance(cx - ex, cy - ey, standoff + rad))
         if nf_r.shape[0] > 0:
             mz = math.inf
             for z in range(nf_r.shape[0]):
-                mz = min(mz, scalar2.circle_clearance(cx - nf_c[z, 0], cy - nf_c[z, 1], nf_r[z]))
+                mz = min(mz, closed_forms.circle_clearance(cx - nf_c[z, 0], cy - nf_c[z, 1], nf_r[z]))
             m = min(m, mz - rad)
         if math.isfinite(area[0]):  # else there is none (all infinite)
-            m = min(m, scalar2.box_clearance(cx, cy, area[0], area[1], area[2], area[3], rad))
+            m = min(m, closed_forms.box_clearance(cx, cy, area[0], area[1], area[2], area[3], rad))
         best = max(best, m)
     return best
 
@@ -320,12 +320,12 @@ def _has_zones(standoff, nf_r, area):
 def _criterion_gradient(crit, a, b, d):
     """dJ/dP+ (entries 00, 01, 11) of criterion code crit at P+ = [[a, b], [b, d]] (criteria)."""
     if crit == 0:  # D: det P+ P+^-1 (d_optimality: det2 times inv2)
-        det = scalar2.det2(a, b, b, d)
+        det = closed_forms.det2(a, b, b, d)
         return det * (d / det), det * (-b / det), det * (a / det)
     if crit == 1:  # A: I
         return 1.0, 0.0, 1.0
     # E: v v^T with v the top eigenvector, chosen and normalized as linalg.eig2_max
-    lam, half = scalar2.eig2_max_value(a, b, d)
+    lam, half = closed_forms.eig2_max_value(a, b, d)
     if half >= 0:
         v0, v1 = lam - d, b
     else:
@@ -341,8 +341,8 @@ def _criterion_gradient(crit, a, b, d):
 def _metrics(local, k, e0, e1, pa, pb, pd, ja, jb, jd):
     """Slot k of one run's metrics (metrics.MetricSums order): |e|^2, trace J^-1, NEES, sqrt trace P."""
     local[0, k] = e0 * e0 + e1 * e1
-    local[1, k] = scalar2.trace_inv2(ja, jb, jb, jd)
-    local[2, k] = scalar2.quad_inv2(pa, pb, pb, pd, e0, e1)
+    local[1, k] = closed_forms.trace_inv2(ja, jb, jb, jd)
+    local[2, k] = closed_forms.quad_inv2(pa, pb, pb, pd, e0, e1)
     local[3, k] = math.sqrt(pa + pd)
 
 
@@ -383,14 +383,14 @@ def _run_one(m, fl, cons, lp, noise, values, failed):
             rr[i] = math.sqrt(dx * dx + dy * dy + dz2[i])
             ux[i], uy[i] = dx / rr[i], dy / rr[i]
         h0, h1 = ux[0] - ux[1], uy[0] - uy[1]
-        a, b, d = scalar2.posterior_2x1(pa, pb, pd, h0, h1, r)  # P+
+        a, b, d = closed_forms.posterior_2x1(pa, pb, pd, h0, h1, r)  # P+
         d00, d01, d11 = _criterion_gradient(crit, a, b, d)
-        w00, w01, w11 = scalar2.sandwich2(a, b, d, d00, d01, d11)
-        hw0, hw1 = scalar2.sym_matvec2(w00, w01, w11, h0, h1)
+        w00, w01, w11 = closed_forms.sandwich2(a, b, d, d00, d01, d11)
+        hw0, hw1 = closed_forms.sym_matvec2(w00, w01, w11, h0, h1)
         bw0, bw1 = hw0 / r, hw1 / r  # B = R^-1 H W
         for i in range(2):
             cx, cy = (bw0, bw1) if i == 0 else (-bw0, -bw1)
-            gx[i], gy[i] = scalar2.los_gradient(ux[i], uy[i], rr[i], cx, cy)
+            gx[i], gy[i] = closed_forms.los_gradient(ux[i], uy[i], rr[i], cx, cy)
         # ---- steer: clamp to the turn arc, check the clamped waypoints
         for i in range(2):
             # motion.clamp_heading on unit vectors: -g/|g| if within the turn arc of the
@@ -447,11 +447,11 @@ def _run_one(m, fl, cons, lp, noise, values, failed):
             ux[i], uy[i] = dx / rr[i], dy / rr[i]
         h0, h1 = ux[0] - ux[1], uy[0] - uy[1]
         nu = z - (rr[0] - rr[1])
-        k0, k1, _ = scalar2.gain_2x1(pa, pb, pd, h0, h1, r)
+        k0, k1, _ = closed_forms.gain_2x1(pa, pb, pd, h0, h1, r)
         ex, ey = ex + k0 * nu, ey + k1 * nu
-        pa, pb, pd = scalar2.joseph_2x1(pa, pb, pd, k0, k1, h0, h1, r)
+        pa, pb, pd = closed_forms.joseph_2x1(pa, pb, pd, k0, k1, h0, h1, r)
         # ---- information at the truth (metrics.information_step) and the metrics
-        ja, jb, _, jd = scalar2.information_2x1(ja, jb, jb, jd, w_info, ht0, ht1)
+        ja, jb, _, jd = closed_forms.information_2x1(ja, jb, jb, jd, w_info, ht0, ht1)
         _metrics(local, k, ex - tx0, ey - ty0, pa, pb, pd, ja, jb, jd)
     if not ok:
         failed[m] = True
@@ -529,10 +529,10 @@ def add_values_to(sums, values: np.ndarray) -> bool:
 _prange = range
 
 
-def scalar2_digest() -> str:
-    """SHA-256 of foxhunt/scalar2.py (newlines normalized), the file SCALAR2_SHA256 pins; "" if unreadable."""
+def closed_forms_digest() -> str:
+    """SHA-256 of foxhunt/closed_forms.py (newlines normalized), the file CLOSED_FORMS_SHA256 pins; "" if unreadable."""
     try:
-        text = Path(scalar2.__file__).read_text(encoding="utf-8")
+        text = Path(closed_forms.__file__).read_text(encoding="utf-8")
     except OSError:
         return ""
     return hashlib.sha256(text.replace("\r\n", "\n").encode()).hexdigest()
@@ -550,11 +550,11 @@ def _compile() -> None:
     import numba
     from numba.extending import register_jitable
 
-    # The kernel calls scalar2's functions themselves; inlined into it (numba IR), as are the
+    # The kernel calls closed_forms' functions themselves; inlined into it (numba IR), as are the
     # helpers below, which is as fast as the formulas written out in place.
-    for fn in scalar2.FUNCTIONS:
+    for fn in closed_forms.FUNCTIONS:
         register_jitable(fn)
-    cache = scalar2_digest() == SCALAR2_SHA256  # a cache built on another scalar2.py would be stale
+    cache = closed_forms_digest() == CLOSED_FORMS_SHA256  # a cache built on another closed_forms.py would be stale
     _prange = numba.prange
     inline = numba.njit(cache=cache)
     _zone_margin, _pair_margin, _has_zones = inline(_zone_margin), inline(_pair_margin), inline(_has_zones)

@@ -15,7 +15,7 @@ emitter the UAVs take its TOAs too (the same offsets, its own noise), and a filt
 CalibratedTdoaModel takes z calibrated against it; J_k is then the joint bound over [p, offsets]
 (sensor_errors.ClockBound).
 
-Run m's random numbers come from its own streams (foxhunt.streams), so run m has the
+Run m's random numbers come from its own streams (foxhunt.random_streams), so run m has the
 same numbers alone, in any batch or on any worker, and every planner sees the same noise.
 """
 
@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from foxhunt import estimators, streams
+from foxhunt import estimators, random_streams
 from foxhunt.estimators import height as height_mod
 from foxhunt.linalg import inv2
 from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel, as_noisy, sensor_jacobian
@@ -294,9 +294,9 @@ class _Bound:
 
 def reference_normals(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
     """The standard normal draws of the reference emitter's TOA noise, (M, K, N): run m's stream
-    streams.REFERENCE_TOA, standard_normal((K, N))."""
+    random_streams.REFERENCE_TOA, standard_normal((K, N))."""
     shape = (problem.steps, problem.n_uav)
-    draws = [streams.stream(problem.seed, int(i), streams.REFERENCE_TOA).standard_normal(shape) for i in run_indices]
+    draws = [random_streams.stream(problem.seed, int(i), random_streams.REFERENCE_TOA).standard_normal(shape) for i in run_indices]
     return np.stack(draws) if draws else np.zeros((0, *shape))
 
 

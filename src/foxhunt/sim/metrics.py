@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from foxhunt import scalar2
+from foxhunt import closed_forms
 from foxhunt.linalg import quad_inv2, trace, trace_inv2
 
 COLUMNS = ("k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p", "rejected")
@@ -32,7 +32,7 @@ def nees(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:
 def information_step(info: np.ndarray, h: np.ndarray, r_inv: np.ndarray) -> np.ndarray:
     """J_k = J_{k-1} + H^T R^-1 H; info (M, 2, 2) [1/m^2], h (M, N-1, 2) at the truth, r_inv (N-1, N-1)."""
     if h.shape[-2] == 1:  # N = 2: J += w h^T h with the scalar w = R^-1, entry by entry
-        entries = scalar2.information_2x1(info[..., 0, 0], info[..., 0, 1], info[..., 1, 0], info[..., 1, 1],
+        entries = closed_forms.information_2x1(info[..., 0, 0], info[..., 0, 1], info[..., 1, 0], info[..., 1, 1],
                                           r_inv[..., 0, 0], h[..., 0, 0], h[..., 0, 1])
         out = np.empty(np.broadcast_shapes(info.shape, h.shape[:-2] + (2, 2)))
         out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = entries

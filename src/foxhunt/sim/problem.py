@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from foxhunt import streams
+from foxhunt import random_streams
 from foxhunt.estimators import DEFAULT_ESTIMATOR, Estimator, EstimatorParams, default_params, get_estimator
 from foxhunt.estimators.height import HeightPrior, height_bank
 from foxhunt.models.base import MeasurementModel
@@ -98,7 +98,7 @@ class Problem:
 
     world: World
     estimation: Estimation
-    seed: int = 0  # of the random streams (foxhunt.streams)
+    seed: int = 0  # of the random streams (foxhunt.random_streams)
     planner_options: PlannerOptions = PlannerOptions()
 
     @classmethod
@@ -214,13 +214,13 @@ def reference_emitter(sc: Scenario, truth: TdoaModel) -> ReferenceEmitter | None
 
 
 def run_stream(seed: int, run_index: int) -> np.random.Generator:
-    """The TOA-noise stream of run m: SeedSequence(seed, spawn_key=(m,)) (foxhunt.streams)."""
-    return streams.stream(seed, run_index, streams.TOA_NOISE)
+    """The TOA-noise stream of run m: SeedSequence(seed, spawn_key=(m,)) (foxhunt.random_streams)."""
+    return random_streams.stream(seed, run_index, random_streams.TOA_NOISE)
 
 
 def standard_normals(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
     """The standard normal TOA draws of the given runs, (M, K, N): toa_noise is sigma_toa times these."""
-    return streams.standard_normals(problem.seed, run_indices, (problem.steps, problem.n_uav))
+    return random_streams.standard_normals(problem.seed, run_indices, (problem.steps, problem.n_uav))
 
 
 def toa_noise(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
@@ -230,9 +230,9 @@ def toa_noise(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
 
 def outlier_delays(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
     """Extra TOA delays of the given runs, (M, K, N) [s]: each TOA is late by outlier_delay
-    with probability outlier_fraction, decided by run m's own stream (streams.OUTLIERS):
+    with probability outlier_fraction, decided by run m's own stream (random_streams.OUTLIERS):
     SeedSequence(seed, spawn_key=(m, 2)).random((K, N)) < outlier_fraction, so the clean
     noise (spawn_key=(m,)) is the same with and without outliers."""
     w = problem.world
-    late = streams.uniforms(problem.seed, run_indices, streams.OUTLIERS, (w.steps, w.n_uav)) < w.outlier_fraction
+    late = random_streams.uniforms(problem.seed, run_indices, random_streams.OUTLIERS, (w.steps, w.n_uav)) < w.outlier_fraction
     return w.outlier_delay * late.astype(float)

@@ -39,7 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from foxhunt import streams
+from foxhunt import random_streams
 from foxhunt.linalg import inv2, symmetrize
 from foxhunt.models.tdoa import noise_covariance
 from foxhunt.sim.metrics import gaussian_information
@@ -66,10 +66,10 @@ class PositionErrors(NamedTuple):
 
 
 def draw_offsets(seed: int, run_indices: np.ndarray, steps: int, dt: float, pe: PositionErrors) -> np.ndarray:
-    """e_k^i (M, K, N, 2) [m] for k = 1..K (module doc), from run m's stream streams.POSITION_ERRORS:
+    """e_k^i (M, K, N, 2) [m] for k = 1..K (module doc), from run m's stream random_streams.POSITION_ERRORS:
     its standard_normal((2, K + 1, N, 2)), [0, 1:] the white draws, [1] b_0 and the bias's xi_k."""
     n = len(pe.std)
-    draws = np.stack([streams.stream(seed, int(m), streams.POSITION_ERRORS).standard_normal((2, steps + 1, n, 2))
+    draws = np.stack([random_streams.stream(seed, int(m), random_streams.POSITION_ERRORS).standard_normal((2, steps + 1, n, 2))
                       for m in run_indices]) if len(run_indices) else np.zeros((0, 2, steps + 1, n, 2))  # fmt: skip
     out = pe.std[:, None] * draws[:, 0, 1:]
     if not pe.has_bias:
@@ -121,9 +121,9 @@ class ClockErrors(NamedTuple):
 
 
 def draw_clock_offsets(seed: int, run_indices: np.ndarray, steps: int, dt: float, n: int, ce: ClockErrors) -> np.ndarray:
-    """b_k^i (M, K, N) [s] for k = 1..K (module doc), from run m's stream streams.CLOCK_OFFSETS:
+    """b_k^i (M, K, N) [s] for k = 1..K (module doc), from run m's stream random_streams.CLOCK_OFFSETS:
     its standard_normal((K + 1, N)), [0] b_0 / sigma_b and [1:] the random walk's xi_k."""
-    draws = np.stack([streams.stream(seed, int(m), streams.CLOCK_OFFSETS).standard_normal((steps + 1, n))
+    draws = np.stack([random_streams.stream(seed, int(m), random_streams.CLOCK_OFFSETS).standard_normal((steps + 1, n))
                       for m in run_indices]) if len(run_indices) else np.zeros((0, steps + 1, n))  # fmt: skip
     out = np.broadcast_to(ce.offset_std * draws[:, :1], (len(run_indices), steps, n))
     if ce.drift_std > 0.0:

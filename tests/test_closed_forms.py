@@ -1,4 +1,4 @@
-"""foxhunt.scalar2: the 2x2 closed forms shared by the numpy path and the compiled loop.
+"""foxhunt.closed_forms: the 2x2 closed forms shared by the numpy path and the compiled loop.
 
 The numpy path calls them on arrays, the compiled loop (sim.fastloop) on floats; both must
 give the same bits, entry by entry. (The compiled loop's metrics against numpy's are checked in
@@ -11,18 +11,18 @@ import inspect
 
 import numpy as np
 
-from foxhunt import scalar2
+from foxhunt import closed_forms
 
 
 def test_functions_lists_every_function():
-    public = {name for name, fn in inspect.getmembers(scalar2, inspect.isfunction)
-              if fn.__module__ == scalar2.__name__ and not name.startswith("_")}  # fmt: skip
-    assert public == {fn.__name__ for fn in scalar2.FUNCTIONS}, "add new functions to scalar2.FUNCTIONS (numba needs them)"
+    public = {name for name, fn in inspect.getmembers(closed_forms, inspect.isfunction)
+              if fn.__module__ == closed_forms.__name__ and not name.startswith("_")}  # fmt: skip
+    assert public == {fn.__name__ for fn in closed_forms.FUNCTIONS}, "add new functions to closed_forms.FUNCTIONS (numba needs them)"
 
 
 def test_floats_and_arrays_give_the_same_bits():
     rng = np.random.default_rng(1)
-    for fn in scalar2.FUNCTIONS:
+    for fn in closed_forms.FUNCTIONS:
         n = len(inspect.signature(fn).parameters)
         args = rng.normal(0.0, 1.0, (n, 50)) * 10.0 ** rng.integers(-3, 4, (n, 1))
         on_arrays = fn(*args)

@@ -16,7 +16,7 @@ stays the bit-exact reference of the compiled one. Changing a formula here chang
 (and the outputs pinned by tests/test_golden.py).
 
 numba's on-disk cache of the fastloop kernels only watches fastloop.py, not this file,
-so fastloop pins this file's SHA-256 (fastloop.SCALAR2_SHA256): while the two differ, the
+so fastloop pins this file's SHA-256 (fastloop.CLOSED_FORMS_SHA256): while the two differ, the
 kernels are compiled without the cache, and tests/test_fastloop.py fails until the pin
 is updated.
 """

@@ -16,7 +16,7 @@ from scipy import optimize
 
 from _flight import SimulatedFlight, enu_transformer, invoke, scenario_text, write_log
 from foxhunt import geodesy
-from foxhunt.estimators import batch, fit
+from foxhunt.estimators import fit, map_fit
 from foxhunt.flight import flightlog
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel
 
@@ -114,9 +114,9 @@ def test_gauss_newton_needs_the_multiple_starts(bare):
     orders of magnitude above the MAP's: the lowest of the starts wins."""
     _, _, prior_mean, prior_cov, res = bare
     batches = res.possible.batches()
-    bmap = batch.batch_map(prior_mean, prior_cov, batches, starts=res.mean[None])
+    bmap = map_fit.batch_map(prior_mean, prior_cov, batches, starts=res.mean[None])
     assert len(bmap.starts) >= 3 and np.all(bmap.costs >= bmap.cost)
-    far, cost = batch.gauss_newton(np.array([[28840.0, -1807.0]]), prior_mean, prior_cov, batches)
+    far, cost = map_fit.gauss_newton(np.array([[28840.0, -1807.0]]), prior_mean, prior_cov, batches)
     assert cost[0] > 1e4 * bmap.cost and np.linalg.norm(far[0] - bmap.mean) > 20e3
     terms = fit.normal_terms(bmap.mean, batches)  # a stationary point of f: the normal equations hold
     gradient = np.linalg.solve(prior_cov, prior_mean - bmap.mean) + terms.grad
@@ -215,13 +215,13 @@ def test_batch_map_memory_does_not_grow_with_the_emissions():
         batches = _synthetic_history(count).batches()
         tracemalloc.start()
         try:
-            maps.append(batch.batch_map(prior_mean, prior_cov, batches))
+            maps.append(map_fit.batch_map(prior_mean, prior_cov, batches))
             peaks.append(tracemalloc.get_traced_memory()[1])
         finally:
             tracemalloc.stop()
     bound = 8 * 8 * fit.CHUNK  # bytes: eight float64 temporaries of CHUNK entries
     assert max(peaks) < bound and peaks[1] < 1.5 * peaks[0]
-    whole = batch.batch_map(prior_mean, prior_cov, batches, chunk=10**12)  # the 3000 at once
+    whole = map_fit.batch_map(prior_mean, prior_cov, batches, chunk=10**12)  # the 3000 at once
     np.testing.assert_allclose(maps[1].mean, whole.mean, rtol=0, atol=1e-6)
     assert maps[1].cost == pytest.approx(whole.cost, rel=1e-12)
     np.testing.assert_allclose(maps[1].cov, whole.cov, rtol=1e-9)

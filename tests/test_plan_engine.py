@@ -15,8 +15,8 @@ import pytest
 
 from _flight import ORIGIN, THREE_UAVS, SimulatedFlight, enu_transformer, invoke, scenario_text
 from foxhunt import geodesy
-from foxhunt.flight import realtime
-from foxhunt.flight.realtime import Command, Observation, PlanEngine, local_state, parse_message, serialize
+from foxhunt.flight import plan_engine
+from foxhunt.flight.plan_engine import Command, Observation, PlanEngine, local_state, parse_message, serialize
 from foxhunt.scenario import load_scenario
 from foxhunt.sim import Problem
 
@@ -220,7 +220,7 @@ def test_hostile_lines_get_an_error_and_change_nothing(flight2):
 
 
 def test_a_line_too_long_is_refused_unread_and_changes_nothing(flight2):
-    limit = 2**20  # realtime.MAX_LINE, characters
+    limit = 2**20  # plan_engine.MAX_LINE, characters
     good = [json.dumps(m) for m in messages(flight2)][:4]
     huge = good[2][:-1] + ', "x": "' + "h" * limit + '"}'  # a message a runaway sender padded
     refused = {"error": f"line 3: longer than {limit} characters ({len(huge)}): refused unread"}
@@ -235,12 +235,12 @@ def test_a_line_too_long_is_refused_unread_and_changes_nothing(flight2):
 
     for lines in (Stream("\n".join(good[:2] + [huge] + good[2:]) + "\n"), good[:2] + [huge] + good[2:]):
         out = stdio.StringIO()
-        assert realtime.serve(engine_of(flight2.scenario), lines, out) == (5, 1)
+        assert plan_engine.serve(engine_of(flight2.scenario), lines, out) == (5, 1)
         answers = [json.loads(line) for line in out.getvalue().splitlines()]
         assert answers[2] == refused
         assert answers[:2] + answers[3:] == drive(flight2, good)
     assert Stream.longest <= limit + 2
-    assert realtime.MAX_LINE == limit
+    assert plan_engine.MAX_LINE == limit
 
 
 def _at(msg: dict, t: float) -> str:
@@ -269,9 +269,9 @@ def test_a_repeated_or_out_of_order_t_is_an_error_line_and_changes_nothing(fligh
     engine.step(obs[0])
     engine.step(obs[1])
     assert engine.absorb(obs[1]) == []
-    with pytest.raises(realtime.MessageError, match="t: 0.0 is before the last answered message's t = 1.0"):
+    with pytest.raises(plan_engine.MessageError, match="t: 0.0 is before the last answered message's t = 1.0"):
         engine.absorb(dataclasses.replace(obs[2], t=0.0))
-    with pytest.raises(realtime.MessageError, match="t: 1.0 repeats"):
+    with pytest.raises(plan_engine.MessageError, match="t: 1.0 repeats"):
         engine.step(obs[1])
 
 
@@ -292,7 +292,7 @@ def test_a_degenerate_step_is_an_error_line_and_changes_nothing(flight2, monkeyp
     # Should the numerics still give a non-finite estimate or waypoint, the line gets an
     # error and the engine goes on as if it had not seen it (NaN would not even be JSON).
     msgs = messages(flight2)[:6]
-    real = realtime.plan_step
+    real = plan_engine.plan_step
     calls = []
 
     def nan_on_third(*args):
@@ -303,12 +303,12 @@ def test_a_degenerate_step_is_an_error_line_and_changes_nothing(flight2, monkeyp
         return planned
 
     engine = engine_of(flight2.scenario)  # before the patch: its start-up plan calls plan_step too
-    monkeypatch.setattr(realtime, "plan_step", nan_on_third)
-    got = [realtime.handle_line(engine, json.dumps(m), n) for n, m in enumerate(msgs[:3] + msgs[2:], start=1)]
-    monkeypatch.setattr(realtime, "plan_step", real)
+    monkeypatch.setattr(plan_engine, "plan_step", nan_on_third)
+    got = [plan_engine.handle_line(engine, json.dumps(m), n) for n, m in enumerate(msgs[:3] + msgs[2:], start=1)]
+    monkeypatch.setattr(plan_engine, "plan_step", real)
     assert json.loads(got[2]) == {"error": "line 3: waypoints: not finite after this observation (the observation is ignored)"}
     reference = engine_of(flight2.scenario)
-    want = [realtime.handle_line(reference, json.dumps(m), 0) for m in msgs]
+    want = [plan_engine.handle_line(reference, json.dumps(m), 0) for m in msgs]
     assert got[:2] + got[3:] == want
 
 
@@ -505,16 +505,16 @@ def test_failed_step_leaves_the_engine_unchanged(flight2, tmp_path, monkeypatch)
     with pytest.raises(TypeError):
         engine.step(json.loads(json.dumps(messages(flight2)[3])))  # a message, not an Observation
     # A failure inside the planner, after the gate took in an outlier and the filter drew.
-    real = realtime.plan_step
+    real = plan_engine.plan_step
 
     def fail_after(*args):
         real(*args)
         raise RuntimeError("planner failed")
 
-    monkeypatch.setattr(realtime, "plan_step", fail_after)
+    monkeypatch.setattr(plan_engine, "plan_step", fail_after)
     with pytest.raises(RuntimeError):
         engine.step(obs[3])
-    monkeypatch.setattr(realtime, "plan_step", real)
+    monkeypatch.setattr(plan_engine, "plan_step", real)
     assert engine.k == 3
     got += [engine.step(o) for o in obs[3:]]
     for a, b in zip(got, want):
