@@ -233,7 +233,7 @@ def blocked(fun, block: int, steps: int):
     def fz(z):
         f, g = fun(z[:, owner])
         gz = np.zeros(z.shape)
-        np.add.at(gz, (slice(None), owner), g)
+        np.add.at(gz, (slice(None), owner), g)  # type: ignore[arg-type]  # numpy stubs take no slice in the tuple
         return f, gz
 
     return fz
