@@ -217,15 +217,15 @@ def test_thin_on_a_straight_track():
 
 @pytest.mark.parametrize("keys, message", [
     ("waypoint_spacing = 400.0\nacceptance_radius = 250.0",
-     "waypoint_missions.acceptance_radius: must be less than half the waypoint_spacing (400 m), got 250"),
+     "mission.acceptance_radius: must be less than half the waypoint_spacing (400 m), got 250"),
     ("acceptance_radius = 300.0",
-     "waypoint_missions.acceptance_radius: must be less than half the waypoint spacing of uav[1] (381.972 m, its turn radius), got 300"),
-    ("fence_margin = 900.0", "waypoint_missions.fence_margin: 900 m leaves nothing of the keep-out circle of "
+     "mission.acceptance_radius: must be less than half the waypoint spacing of uav[1] (381.972 m, its turn radius), got 300"),
+    ("fence_margin = 900.0", "mission.fence_margin: 900 m leaves nothing of the keep-out circle of "
                              "constraints.no_fly[1] (radius 800 m); set a smaller margin"),
-    ("spacing = 300.0", "waypoint_missions.spacing: unknown key"),
-    ("takeoff = 1", "waypoint_missions.takeoff: Input should be a valid boolean"),
-    ("fence_margin = -1.0", "waypoint_missions.fence_margin: Input should be greater than or equal to 0"),
-    ("takeoff_altitude = 0.0", "waypoint_missions.takeoff_altitude: Input should be greater than 0"),
+    ("spacing = 300.0", "mission.spacing: unknown key"),
+    ("takeoff = 1", "mission.takeoff: Input should be a valid boolean"),
+    ("fence_margin = -1.0", "mission.fence_margin: Input should be greater than or equal to 0"),
+    ("takeoff_altitude = 0.0", "mission.takeoff_altitude: Input should be greater than 0"),
 ])
 def test_bad_mission_keys_are_one_line_errors(tmp_path, keys, message):
     no_fly = "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]"
