@@ -63,3 +63,24 @@ def xy_to_latlon(xy: np.ndarray, z, origin: Origin) -> np.ndarray:
     xy = np.asarray(xy, dtype=float)
     lat, lon, _ = to_geodetic(xy[..., 0], xy[..., 1], np.broadcast_to(z, xy.shape[:-1]), origin)
     return np.stack([lat, lon], axis=-1)
+
+
+def tracks_latlon(positions: np.ndarray, altitudes, est: np.ndarray, emitter_altitude: float,
+                  origin: Origin) -> tuple[np.ndarray, np.ndarray]:
+    """UAV tracks and estimates in latitude/longitude, for the outputs with geodetic columns.
+
+    positions (..., N, 2) [m] at up altitudes (N,) [m], est (..., 2) [m] at up emitter_altitude [m]
+    -> (uav (..., N, 2), est (..., 2)) [deg].
+    """
+    return xy_to_latlon(positions, altitudes, origin), xy_to_latlon(est, emitter_altitude, origin)
+
+
+def estimate_latlon(mean: np.ndarray, cov: np.ndarray, z: float, origin: Origin) -> tuple[np.ndarray, np.ndarray]:
+    """An estimate and its 95 % error ellipse in latitude/longitude, for the maps (KML, GeoJSON).
+
+    mean (2,) [m], cov (2, 2) [m^2], at up z [m] -> (latlon (2,), ring (P, 2)) [deg], the ring
+    closed and counter-clockwise (linalg.ellipse_points).
+    """
+    from foxhunt.linalg import ellipse_points
+
+    return xy_to_latlon(mean, z, origin), xy_to_latlon(ellipse_points(mean, cov), z, origin)

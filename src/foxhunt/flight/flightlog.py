@@ -38,7 +38,6 @@ import numpy as np
 
 from foxhunt import estimators, geodesy
 from foxhunt.estimators import fit, map_fit
-from foxhunt.linalg import ellipse_points
 from foxhunt.models import tdoa
 from foxhunt.models.transition import RandomWalk, TransitionModel
 from foxhunt.scenario import ECHO, echo
@@ -330,8 +329,8 @@ def summary(res: Located, origin: geodesy.Origin, emitter_altitude: float = 0.0)
     axis as a compass bearing, 0..180)}, "fit": {chi2, dof, p_value} (of the estimate to the
     emissions it took in)}, ring (P, 2) lat, lon [deg], closed, counter-clockwise).
     """
-    lat, lon = (float(v) for v in geodesy.xy_to_latlon(res.mean, emitter_altitude, origin))
-    ring = geodesy.xy_to_latlon(ellipse_points(res.mean, res.cov), emitter_altitude, origin)
+    latlon, ring = geodesy.estimate_latlon(res.mean, res.cov, emitter_altitude, origin)
+    lat, lon = (float(v) for v in latlon)
     report = estimate_summary(res.mean, res.cov)
     report["estimate"] = {"lat": lat, "lon": lon, **report["estimate"]}
     report["fit"] = fit_summary(res.estimate_fit)

@@ -610,3 +610,19 @@ def report(result: Ingested, toa_path: str | Path, time_base: str, max_gap: floa
         "gap_lines": result.gaps,
     }
 
+
+
+@dataclass
+class IngestReport:
+    """What `foxhunt ingest` made: the log rows and ingest.json's content (without its version)."""
+
+    result: Ingested
+    summary: dict
+
+
+def ingest_report(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps_week: int | None = None,
+                  max_gap: float = DEFAULT_MAX_GAP, toa: str = "auto", match_tolerance: float = 0.0,
+                  skip_gaps: bool = False, leap_seconds: int | None = None) -> IngestReport:
+    """ingest(...) with its report (the arguments are ingest's); raises IngestError."""
+    res = ingest(toa_path, logs, time_base, gps_week, max_gap, toa, match_tolerance, skip_gaps, leap_seconds)
+    return IngestReport(res, report(res, toa_path, time_base, max_gap, match_tolerance, leap_seconds))
