@@ -18,10 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from foxhunt.apps import cli
+from foxhunt.apps import cli, commands
+from foxhunt.apps import sweep as sweeps
+from foxhunt.flight import flightlog
 from foxhunt.outputs import files
 from foxhunt.scenario import load_scenario
-from foxhunt.sim import MAX_RUN_INDEX, Problem, fastloop, montecarlo, run_chunks, simulate, standard_normals
+from foxhunt.sim import MAX_RUN_INDEX, Problem, fastloop, montecarlo, run_chunks, simulate, standard_normals, studies
 
 SRC = Path(cli.__file__).resolve().parents[2]
 
@@ -177,9 +179,9 @@ def test_bad_output_paths_are_one_line_exit_2_before_any_work(tmp_path, monkeypa
     blocker = tmp_path / "file"
     blocker.write_text("keep", encoding="utf-8")
     for name in ("simulate", "montecarlo"):
-        monkeypatch.setattr(cli, name, never)
-    monkeypatch.setattr(cli.flightlog, "read_log", never)
-    monkeypatch.setattr(cli.sweeps, "run_sweep", never)
+        monkeypatch.setattr(studies, name, never)
+    monkeypatch.setattr(flightlog, "read_log", never)
+    monkeypatch.setattr(sweeps, "run_sweep", never)
     sweep = tmp_path / "s.toml"
     sweep.write_text(f'scenario = "{scen}"\nruns = 2\n[grid]\nseed = [1, 2]\n', encoding="utf-8")
     argv = {
@@ -310,7 +312,7 @@ def test_run_shows_a_progress_bar_per_step_unless_no_progress(tmp_path, monkeypa
         def close(self):
             pass
 
-    monkeypatch.setattr(cli, "progress_report", Bar)
+    monkeypatch.setattr(commands.run, "progress_report", Bar)
     assert invoke(["run", str(scen), "--out", str(tmp_path / "a")])[0] == 0
     assert invoke(["run", str(scen), "--out", str(tmp_path / "b"), "--no-progress", "--run-index", "3"])[0] == 0
     assert [b.args for b in seen] == [(12, True, "foxhunt run", "run 0"), (12, False, "foxhunt run", "run 3")]

@@ -19,6 +19,7 @@ import pytest
 
 from foxhunt.apps import cli
 from foxhunt.apps import sweep as sweeps
+from foxhunt.sim import studies
 
 SRC = Path(cli.__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(SRC)}
@@ -193,7 +194,7 @@ def test_a_second_writer_is_refused_with_one_line_naming_the_folder(tmp_path, mo
     """Both writers succeeded and left a mixed folder."""
     scen, out = short_scenario(tmp_path), tmp_path / "out"
     for name in ("simulate", "montecarlo"):
-        monkeypatch.setattr(cli, name, never)
+        monkeypatch.setattr(studies, name, never)
     monkeypatch.setattr(sweeps, "dask_client", never)  # refused before a cluster is started
     sweep = tmp_path / "s.toml"
     sweep.write_text(f'scenario = "{scen}"\nruns = 2\n[grid]\nseed = [1, 2]\n', encoding="utf-8")
@@ -249,7 +250,7 @@ def test_save_runs_onto_one_of_the_studys_own_files_is_refused(tmp_path, monkeyp
     out.mkdir()
     (out / "summary.json").write_text("previous\n", encoding="utf-8")
     (tmp_path / "link").symlink_to(out)  # the same file by another spelling is refused too
-    monkeypatch.setattr(cli, "montecarlo", never)
+    monkeypatch.setattr(studies, "montecarlo", never)
     for runs_file in (out / name, tmp_path / "link" / name):
         code, stdout, err = invoke(["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress",
                                     "--save-runs", str(runs_file)])

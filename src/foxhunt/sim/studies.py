@@ -120,7 +120,7 @@ def study_chunk_size(problem: Problem, chunk_size: int | None, keep_trajectories
     return chunk_size or default_chunk_size(problem, keep_trajectories=keep_trajectories)
 
 
-def montecarlo_study(sc: Scenario, problem: Problem, configs: Sequence[tuple[str, str]], runs: int, chunk_size: int,
+def montecarlo_study(sc: Scenario, problem: Problem, configs: list[tuple[str, str]], runs: int, chunk_size: int,
                      progress: Progress | None = None, backend: str = "numpy", paper: bool = False,
                      after: tuple[list, int] | None = None,
                      on_chunk: Callable[[SimResult], None] | None = None) -> StudyReport:  # fmt: skip
