@@ -1,4 +1,5 @@
 """Output files, each written atomically (`files`: CSV, JSON, Parquet; `export`: GeoJSON, KML,
-QGroundControl missions), and the figures (`plots`, the one module that imports matplotlib)."""
+QGroundControl missions), the figures (`plots`, the one module that imports matplotlib) and every
+command's output files, one writer each, in one registry (`writers`)."""
 
-__all__ = ["export", "files", "plots"]
+__all__ = ["export", "files", "plots", "writers"]

@@ -1,7 +1,8 @@
 """Simulation: a scenario resolved into a `Problem` (`problem`: the world, the estimation set-up,
 the planner options, the random draws), the closed loop (`loop`), Monte Carlo studies in
 chunks (`montecarlo`), what they return (`results`), the metrics (`metrics`), the headline
-figures (`summary`) and the compiled loop (`fastloop`, optional extra `fast`)."""
+figures (`summary`), the workflows of `foxhunt run`, `montecarlo` and `demo` as report objects
+(`studies`) and the compiled loop (`fastloop`, optional extra `fast`)."""
 
 from foxhunt.sim.loop import NUMBA_SLICE, PlannedStep, plan_context, plan_step, simulate
 from foxhunt.sim.montecarlo import (
