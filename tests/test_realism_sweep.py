@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import importlib.util
-import logging
 from pathlib import Path
 
 import distributed  # the test extra installs dask[distributed]
@@ -26,8 +25,7 @@ def study():
 
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
-                                  silence_logs=logging.ERROR) as c, distributed.Client(c) as cl:  # fmt: skip
+    with sweeps.local_cluster(1, processes=False) as c, distributed.Client(c) as cl:
         yield cl
 
 

@@ -6,8 +6,12 @@ import contextlib
 import csv
 import io as stdio
 import json
-import logging
+import os
+import signal
+import socket
+import subprocess
 import sys
+import time
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -62,10 +66,8 @@ def read_rows(path: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def cluster():
     """A LocalCluster of two worker processes (real pickling between processes)."""
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  silence_logs=logging.ERROR) as c:
-        with distributed.Client(c) as client:
-            yield c, client
+    with sweeps.local_cluster(2) as c, distributed.Client(c) as client:
+        yield c, client
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +154,7 @@ def test_cluster_results_equal_single_process_exactly(swept, tmp_path):
 
 @pytest.mark.slow
 def test_sweep_writes_a_figure_per_varied_key_and_the_record(swept):
-    study, out, _ = swept
+    _, out, _ = swept
     png = out / "final_vs_measurement.sigma_toa.png"
     assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 1000
     record = json.loads((out / "sweep.json").read_text(encoding="utf-8"))
@@ -249,7 +251,7 @@ def test_scenario_path_is_relative_to_the_sweep_file(tmp_path):
 def test_sweep_without_dask_is_one_line_exit_2(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now raises ImportError
     path = write(tmp_path, SWEEP)
-    code, stdout, stderr = invoke(["sweep", str(path), "--out", str(tmp_path / "out"), "--no-progress"])
+    code, _, stderr = invoke(["sweep", str(path), "--out", str(tmp_path / "out"), "--no-progress"])
     assert code == 2 and stderr.count("\n") == 1
     assert "foxhunt sweep needs" in stderr and "pip install 'foxhunt[cluster]'" in stderr, stderr
     assert not (tmp_path / "out").exists()
@@ -479,35 +481,79 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+# One short cell, then a long one: the short cell's record (DIR/cells/KEY/cell.json) is the sign
+# that the workers are at work, with the long cell's runs (seconds each) still to come.
+SHORT_THEN_LONG = """
+scenario = "default"
+runs = 20
+seed = 5
+
+[grid]
+duration = [4.0, 2000.0]
+planner = ["gradient"]
+"""
+
+
+def _sweep_process(tmp_path: Path, text: str, *args: str) -> subprocess.Popen:
+    path = write(tmp_path, text)
+    src = str(Path(cli.__file__).resolve().parents[2])
+    return subprocess.Popen([sys.executable, "-m", "foxhunt", "sweep", str(path), "--out", str(tmp_path / "o"),
+                             "--no-progress", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": src})  # fmt: skip
+
+
+def _wait_for(what: str, ready, proc: subprocess.Popen | None = None, timeout: float = 300.0, poll: float = 0.05):
+    """ready()'s first true value, polled (while proc runs); the deadline is for a hang, not a speed."""
+    deadline = time.monotonic() + timeout
+    while not (value := ready()):
+        assert proc is None or proc.poll() is None, f"the sweep ended before {what}: {proc.communicate()}"
+        assert time.monotonic() < deadline, f"no {what} within {timeout:g} s"
+        time.sleep(poll)
+    return value
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
-@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
-def test_local_workers_exit_with_the_sweep_process(tmp_path, sig):
-    """SIGTERM is handled as Ctrl-C (exit 130, no sweep files); on SIGKILL the workers exit too."""
-    import os
-    import signal
-    import subprocess
-    import time
-
-    path = write(tmp_path, SWEEP.replace("runs = 7", "runs = 100000"))
-    src = str(Path(cli.__file__).resolve().parents[2])
-    proc = subprocess.Popen([sys.executable, "-m", "foxhunt", "sweep", str(path), "--out", str(tmp_path / "o"),
-                             "--workers", "2", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env={**os.environ, "PYTHONPATH": src})
-    deadline = time.monotonic() + 120
-    while len(children := _children(proc.pid)) < 3:  # two workers and the resource tracker
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.2)
-    time.sleep(2)  # the workers at work
-    proc.send_signal(getattr(signal, sig))
-    _, err = proc.communicate(timeout=120)
-    if sig == "SIGTERM":
-        assert proc.returncode == 130 and err.splitlines()[-1] == "foxhunt: interrupted", err
-        assert "leaked semaphore" not in err
-    else:
+@pytest.mark.parametrize("sig, when", [("SIGTERM", "starting"), ("SIGTERM", "working"), ("SIGINT", "working"),
+                                       ("SIGKILL", "working")])  # fmt: skip
+def test_local_workers_exit_with_the_sweep_process(tmp_path, sig, when):
+    """SIGTERM is handled as Ctrl-C: one line, exit 130, no sweep files, also while the cluster
+    starts ("starting": as soon as both worker processes exist); on SIGKILL the workers exit too.
+    (SIGINT while the cluster starts is ignored, as the workers must inherit ignoring it.)"""
+    proc = _sweep_process(tmp_path, SHORT_THEN_LONG, "--workers", "2", "--chunk-size", "1")
+    try:
+        children = _wait_for("two workers and the resource tracker",
+                             lambda: c if len(c := _children(proc.pid)) >= 3 else None, proc)  # fmt: skip
+        if when == "working":
+            _wait_for("the short cell", lambda: list((tmp_path / "o" / "cells").glob("*/cell.json")), proc)
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    if sig == "SIGKILL":
         assert proc.returncode == -signal.SIGKILL
-    while any(Path(f"/proc/{c}").exists() for c in children):
-        assert time.monotonic() < deadline, f"workers still running after the sweep process ended: {children}"
-        time.sleep(0.2)
+    else:
+        assert proc.returncode == 130, err
+        assert err.splitlines() == ["foxhunt: interrupted"], err  # no traceback, no leaked semaphore
+    _wait_for("end of the workers", lambda: not any(Path(f"/proc/{c}").exists() for c in children))
     assert not (tmp_path / "o" / "sweep.csv").exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+@pytest.mark.slow
+def test_a_sweep_beside_another_dask_does_not_want_its_dashboard_port(tmp_path):
+    """Port 8787 (Dask's dashboard) taken, as by any other Dask on the machine: the sweep's local
+    cluster binds none of its own fixed ports, so distributed has nothing to warn about."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as held:
+        try:
+            held.bind(("127.0.0.1", 8787))
+            held.listen()
+        except OSError:  # taken already: held by someone else all the same
+            pass
+        proc = _sweep_process(tmp_path, SWEEP, "--workers", "1")
+        out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert f"{N_CELLS} cells ({N_CELLS} computed" in out
+    assert "already in use" not in err and err == "", err

@@ -88,7 +88,7 @@ class SweepFile(StrictModel):
     scenario: str = "default"
     runs: Annotated[int, Field(ge=1)]
     seed: Annotated[int, Field(ge=0)] | None = None
-    set: dict[str, Any] = {}
+    set: dict[str, Any] = Field(default_factory=dict)
     grid: Annotated[dict[str, Annotated[list[Any], Field(min_length=1)]], Field(min_length=1)]
 
 
@@ -157,7 +157,7 @@ def apply_override(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]
     def put(node: Any, parts: list[tuple[str, int | None]], where: str) -> None:
         (name, index), rest = parts[0], parts[1:]
         if not isinstance(node, dict):
-            raise ValueError(f"{where} is not a table")
+            raise ValueError(f"{where} is not a table")  # noqa: TRY004 - bad input, as the other errors here
         here = f"{where}.{name}" if where else name
         targets: list[tuple[Any, Any]]  # (container, key or index) pairs to set
         if index is not None:
@@ -319,25 +319,57 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         with client:
             yield client
         return
-    with _workers_ignore_ctrl_c():
-        cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address=None, silence_logs=logging.ERROR)
-    with cluster, distributed.Client(cluster) as client:
+    cluster = client = None
+    try:
+        with _signals_held(ignore_sigint=True):
+            cluster = local_cluster(workers)
+            client = distributed.Client(cluster)
         yield client
+    finally:
+        with _signals_held(ignore_sigint=False):
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def local_cluster(workers: int | None = None, processes: bool = True) -> Any:
+    """A distributed.LocalCluster of `workers` single-threaded workers (default: one per core),
+    quiet below ERROR, without a dashboard: the scheduler's HTTP server (which it starts all the
+    same) on a free loopback port, as its default port 8787 is taken by any other Dask on the
+    machine and distributed then warns."""
+    distributed = files.optional_import("distributed", "cluster", "foxhunt sweep")
+    return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
+                                    dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
+                                    silence_logs=logging.ERROR)  # fmt: skip
 
 
 @contextlib.contextmanager
-def _workers_ignore_ctrl_c() -> Iterator[None]:
-    """Ignore SIGINT while the worker processes start: they inherit it, so Ctrl-C stops the
-    sweep (which then shuts the cluster down) instead of printing a traceback per worker."""
-    if threading.current_thread() is not threading.main_thread():
+def _signals_held(ignore_sigint: bool) -> Iterator[None]:
+    """Hold SIGTERM and SIGINT while distributed starts or closes the local cluster, and deliver
+    a held one (to the handler from before) when the block ends.
+
+    Why: interrupted inside LocalCluster's start, a worker is left half-started, and distributed's
+    own close of the cluster at exit fails on it with a traceback. With `ignore_sigint`, SIGINT is
+    ignored instead: the worker processes started meanwhile inherit that, so a Ctrl-C at the
+    terminal (sent to the whole process group) stops the sweep, which then shuts the cluster down,
+    instead of printing a traceback per worker.
+    """
+    if threading.current_thread() is not threading.main_thread():  # signal handlers only there
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    held: list[int] = []
+    kinds = (signal.SIGTERM, signal.SIGINT)
+    previous = {s: signal.getsignal(s) for s in kinds}
+    signal.signal(signal.SIGTERM, lambda signum, _frame: held.append(signum))
+    signal.signal(signal.SIGINT, signal.SIG_IGN if ignore_sigint else (lambda signum, _frame: held.append(signum)))
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)  # None: set outside Python
+    if held:
+        signal.raise_signal(held[0])
 
 
 def _cell_dir(out: Path, cell: Cell) -> Path:
