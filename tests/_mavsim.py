@@ -62,6 +62,7 @@ class SimVehicle(threading.Thread):
         self.pending: list[tuple[float, np.ndarray]] = []
         self.commands: list[dict] = []  # every COMMAND_INT: {"t", "mode", "msg": fields, "result"}
         self.after_drop = 0  # packets that arrived after the link dropped
+        self.loops = 0  # passes of run()'s loop: each one reads every packet that has arrived
         self.lock = threading.Lock()
         self.stop_event = threading.Event()
         self.t0 = time.monotonic()
@@ -168,6 +169,7 @@ class SimVehicle(threading.Thread):
                 if now >= next_fix:
                     self._position(now)
                     next_fix += 1.0 / self.rate
+            self.loops += 1
             self.stop_event.wait(self.tick)
         self.conn.close()
 
@@ -192,6 +194,7 @@ class ToaFeeder(threading.Thread):
         self.write = write  # write(text) instead of UDP datagrams (e.g. fly's stdin)
         self.stop_event = threading.Event()
         self.sent = 0
+        self.garbage_until: Decimal | None = None  # gps_time of the emission the last garbage line came after
 
     def stop(self) -> None:
         self.stop_event.set()
@@ -216,6 +219,8 @@ class ToaFeeder(threading.Thread):
                 lines.append(self.extra[i](line) if i in self.extra else line)
             if self.garbage:
                 lines.append(self.garbage.pop(0))
+                if not self.garbage:
+                    self.garbage_until = t
             time.sleep(self.delay)  # the payload's processing
             for line in lines:
                 if line is None:

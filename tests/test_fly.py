@@ -2,7 +2,11 @@
 
 Each flight runs `python -m foxhunt fly` as a subprocess against simulated vehicles and a
 TOA feeder (tests/_mavsim.py) in this process, on ephemeral UDP ports. No assertion is on
-timing: they are on what was sent, logged and decided.
+timing: they are on what was sent, logged and decided. fly is clocked by the wall clock, so what
+a flight does in a given time depends on the machine's speed and load; a test that needs so
+many measured steps, or a loss and steps after it, flies a mission far longer than that and
+stops it with SIGTERM once the decisions show it (`Flight.until`, a deadline only for a hang),
+and the link timeout is long (`LINK_TIMEOUT`) but where a test loses a link on purpose.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import io
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -32,13 +37,16 @@ from foxhunt.scenario import parse_scenario
 from foxhunt.sim import Problem, simulate
 
 SRC = Path(__file__).resolve().parents[1] / "src"
+LINK_TIMEOUT = 30.0  # s: no UAV lost, no fix too old, on however loaded a machine
+LONG = 120.0  # s: the duration of a flight that `Flight.until` stops (600 steps of 0.2 s)
+HANG = 300.0  # s: the deadline for what a test waits for (a hang, not a speed)
 
 
 class Flight:
     """A fly subprocess, its simulated vehicles and its TOA feeder."""
 
     def __init__(self, tmp: Path, n_uav=2, dt=0.2, duration=2.0, vehicle_kw=None, feeder_kw=None, args=(),
-                 start_feeder=True, standoff=500.0, stdin=False):  # fmt: skip
+                 start_feeder=True, standoff=500.0, stdin=False, link_timeout=LINK_TIMEOUT):  # fmt: skip
         self.text = ms.scenario_text(n_uav, dt, duration, standoff=standoff)
         self.scenario = tmp / "s.toml"
         self.scenario.write_text(self.text, encoding="utf-8")
@@ -52,7 +60,7 @@ class Flight:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "foxhunt", "fly", str(self.scenario), "--mavlink",
              *[f"udpin:127.0.0.1:{p}" for p in ports], "--toa", toa,
-             "--out", str(self.out), "--connect-timeout", "20", "--link-timeout", "2.5", *args],
+             "--out", str(self.out), "--connect-timeout", "20", "--link-timeout", f"{link_timeout:g}", *args],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             stdin=subprocess.PIPE if stdin else subprocess.DEVNULL)  # fmt: skip
         vehicle_kw = vehicle_kw or {}
@@ -71,13 +79,15 @@ class Flight:
                                    self.sc.measurement.sigma_toa, dt, **feeder_kw)  # fmt: skip
         if start_feeder:
             self.feeder.start()
+        self._read, self._so_far = 0, []  # decisions_so_far: bytes of decisions.jsonl read, their records
 
     def _write_stdin(self, text: str) -> None:
         assert self.proc.stdin is not None
         self.proc.stdin.write(text)
         self.proc.stdin.flush()
 
-    def wait(self, timeout=120.0) -> tuple[int, str, str]:
+    def wait(self, timeout=HANG) -> tuple[int, str, str]:
+        """Wait for fly to exit, and for every vehicle to have read what fly sent it; -> (code, stdout, stderr)."""
         try:
             if self.proc.stdin is not None:  # communicate() would close it under the feeder
                 deadline = time.monotonic() + timeout
@@ -85,9 +95,30 @@ class Flight:
                     time.sleep(0.05)
                 self.feeder.stop()
             out, err = self.proc.communicate(timeout=timeout)
+            self.settle()
         finally:
             self.stop()
         return self.proc.returncode, out, err
+
+    def until(self, what: str, done, timeout=HANG) -> tuple[int, str, str]:
+        """Let the flight go on until done(the decisions so far) is true, then end it with SIGTERM;
+        -> wait()'s (code, stdout, stderr). A flight that ends first, or a timeout, fails the test."""
+        deadline = time.monotonic() + timeout
+        while not done(self.decisions_so_far()):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                code, _, err = self.wait()
+                pytest.fail(f"no {what}: the flight ended (exit code {code}) or {timeout:g} s passed\n{err}")
+            time.sleep(0.05)
+        self.proc.send_signal(signal.SIGTERM)
+        return self.wait()
+
+    def settle(self, timeout=HANG) -> None:
+        """Wait until every running vehicle has read all it was sent (two passes of its loop from now)."""
+        start = [v.loops for v in self.vehicles]
+        deadline = time.monotonic() + timeout
+        while any(v.is_alive() and v.loops < n + 2 for v, n in zip(self.vehicles, start)):
+            assert time.monotonic() < deadline, "a simulated vehicle hangs"
+            time.sleep(0.01)
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -96,6 +127,19 @@ class Flight:
         for v in self.vehicles:
             v.stop()
         self.feeder.stop()
+
+    def decisions_so_far(self) -> list[dict]:
+        """decisions.jsonl's whole lines while fly writes it (each line parsed once)."""
+        try:
+            with open(self.out / "decisions.jsonl", "rb") as fh:
+                fh.seek(self._read)
+                data = fh.read()
+        except FileNotFoundError:
+            return self._so_far
+        whole = data[: data.rfind(b"\n") + 1]
+        self._read += len(whole)
+        self._so_far += [json.loads(line) for line in whole.splitlines()]
+        return self._so_far
 
     def decisions(self) -> list[dict]:
         return [json.loads(line) for line in (self.out / "decisions.jsonl").read_text(encoding="utf-8").splitlines()]
@@ -122,6 +166,25 @@ def flight(tmp_path):
 
 def no_traceback(err: str) -> None:
     assert "Traceback" not in err, err
+
+
+def measured(n: int):
+    """done() of Flight.until: n steps measured (an emission's TOAs in the step)."""
+    return lambda decisions: sum(bool(d.get("measured")) for d in decisions) >= n
+
+
+def used(n: int):
+    """done() of Flight.until: n emissions used (measured, or absorbed before a newer one)."""
+    return lambda decisions: sum(
+        1 + sum("error" not in a for a in d["emission"]["absorbed_before"]) for d in decisions if d.get("measured")
+    ) >= n
+
+
+def interrupted(code: int, err: str) -> None:
+    """fly ended by Flight.until's SIGTERM, as it should be."""
+    assert code == 130, err
+    no_traceback(err)
+    assert "log.csv and decisions.jsonl are complete" in err
 
 
 # -- pieces without a network ----------------------------------------------------------
@@ -225,17 +288,15 @@ def test_without_pymavlink_fly_names_the_extra(tmp_path, monkeypatch):
 
 # -- flights -----------------------------------------------------------------------------
 def test_a_flight_commands_logs_and_replays_through_locate(flight, tmp_path):
-    f = flight(duration=2.0, vehicle_kw={1: {"autopilot": "px4"}})
-    code, out, err = f.wait()
-    assert code == 0, err
-    no_traceback(err)
+    f = flight(duration=LONG, vehicle_kw={1: {"autopilot": "px4"}})
+    code, out, err = f.until("6 measured steps", measured(6))
+    interrupted(code, err)
     decisions = f.decisions()
-    assert len(decisions) == f.sc.steps + 1 == len(out.splitlines())
-    assert sum(d["measured"] for d in decisions) >= f.sc.steps // 2
+    assert len(decisions) == len(out.splitlines())
     # Every COMMAND_INT as pymavlink decodes it on the vehicle, against what fly says it sent.
     for i, v in enumerate(f.vehicles):
         sent = [s for d in decisions for s in d["sent"] if s["id"] == i + 1]
-        assert len(v.commands) == len(sent) >= f.sc.steps
+        assert len(v.commands) == len(sent) >= len(decisions) - 1
         for c, s in zip(v.commands, sent):
             m = c["msg"]
             assert m["command"] == 192 and m["frame"] == 5  # MAV_CMD_DO_REPOSITION, MAV_FRAME_GLOBAL_INT
@@ -268,32 +329,31 @@ def test_a_flight_commands_logs_and_replays_through_locate(flight, tmp_path):
 
 
 def test_a_vehicle_in_the_wrong_mode_is_not_commanded_and_estimating_goes_on(flight):
-    f = flight(vehicle_kw={1: {"mode": ms.ARDUPLANE_LOITER}})
-    code, _, err = f.wait()
-    assert code == 0, err
-    no_traceback(err)
+    f = flight(duration=LONG, vehicle_kw={1: {"mode": ms.ARDUPLANE_LOITER}})
+    code, _, err = f.until("5 measured steps", measured(5))
+    interrupted(code, err)
     assert "UAV 2 is in LOITER, not a guided mode: not commanded (estimating goes on)" in err
     assert f.vehicles[1].commands == []
-    assert len(f.vehicles[0].commands) >= f.sc.steps
     decisions = f.decisions()
+    assert len(f.vehicles[0].commands) == sum(len(d["sent"]) for d in decisions) >= len(decisions) - 1
     assert all(d["not_sent"] == [{"id": 2, "reason": "in LOITER, not a guided mode"}] for d in decisions)
-    assert sum(d["measured"] for d in decisions) >= f.sc.steps // 2
 
 
 def test_toas_on_stdin(flight):
-    f = flight(stdin=True)
-    code, _, err = f.wait()
-    assert code == 0, err
-    no_traceback(err)
-    decisions = f.decisions()
-    assert sum(d["measured"] for d in decisions) >= f.sc.steps // 2
+    f = flight(stdin=True, duration=LONG)
+    code, _, err = f.until("5 measured steps", measured(5))
+    interrupted(code, err)
+    assert sum(d["measured"] for d in f.decisions()) >= 5
 
 
 def test_an_infeasible_waypoint_is_not_sent(flight):
+    """... and a flight not interrupted flies every step of the mission, then exits with 0."""
     f = flight(standoff=2500.0)  # both UAVs start inside the standoff circle around the prior mean
-    code, _, err = f.wait()
+    code, out, err = f.wait()
     assert code == 0, err
+    no_traceback(err)
     decisions = f.decisions()
+    assert [d["k"] for d in decisions] == list(range(f.sc.steps + 1)) and len(out.splitlines()) == len(decisions)
     first = decisions[0]  # from the prior: every waypoint inside the standoff
     assert first["sent"] == [] and "not-sent-infeasible" in first["events"] and "infeasible" in first["flags"]
     assert [n["id"] for n in first["not_sent"]] == [1, 2]
@@ -305,34 +365,43 @@ def test_an_infeasible_waypoint_is_not_sent(flight):
 @pytest.mark.parametrize("n_uav", [3, pytest.param(2, marks=pytest.mark.slow)])
 def test_a_link_dropped_mid_flight_is_lost_and_the_others_go_on(flight, n_uav):
     last = n_uav - 1
-    f = flight(n_uav=n_uav, duration=4.4, vehicle_kw={last: {"drop_after": 3}})
-    code, _, err = f.wait()
-    assert code == 0, err
-    no_traceback(err)
+
+    def lost_at(decisions: list[dict]) -> int | None:
+        return next((k for k, d in enumerate(decisions) if d["uavs"][last]["lost"]), None)
+
+    def enough_after(decisions: list[dict]) -> bool:  # 5 steps after the loss, 1 measured if it can be
+        k = lost_at(decisions)
+        return k is not None and len(decisions) - k >= 5 and (n_uav == 2 or measured(1)(decisions[k + 1:]))
+
+    # The lost link's timeout is short (the others' fixes come 4 times a second)
+    f = flight(n_uav=n_uav, duration=LONG, vehicle_kw={last: {"drop_after": 3}}, link_timeout=4.0)
+    code, _, err = f.until(f"the loss of UAV {n_uav} and 5 steps after it", enough_after)
+    interrupted(code, err)
     assert f"UAV {n_uav} lost: no HEARTBEAT for" in err
     decisions = f.decisions()
-    lost_at = next(k for k, d in enumerate(decisions) if d["uavs"][last]["lost"])
-    after = decisions[lost_at:]
-    assert len(after) >= 3
+    lost = lost_at(decisions)
+    assert lost is not None
+    after = decisions[lost:]
     others = set(range(1, n_uav))
     assert all({s["id"] for s in d["sent"]} == others for d in after)
     assert all(d["not_sent"] == [{"id": n_uav, "reason": "lost"}] for d in after)
-    measured = [d for d in after[1:] if d["measured"]]
+    measured_after = [d for d in after[1:] if d["measured"]]
     if n_uav == 3:  # its TOAs no longer expected: the other two measure on
-        assert measured and all(d["emission"]["uavs"] == [1, 2] for d in measured)
+        assert measured_after and all(d["emission"]["uavs"] == [1, 2] for d in measured_after)
     else:  # one UAV left: no TDOA, the filter predicts (but for an emission both heard before the loss)
-        assert len(measured) <= 1
+        assert len(measured_after) <= 1
     for v in f.vehicles[:last]:
-        assert len(v.commands) > lost_at
+        assert len(v.commands) > lost
 
 
 def test_a_vehicle_that_never_answers_is_one_line_and_nothing_written(flight):
-    f = flight(vehicle_kw={1: {"silent": True}}, args=["--connect-timeout", "1.5"], start_feeder=False)
+    # UAV 1 must answer in time (it sends its HEARTBEAT once a second): a generous timeout
+    f = flight(vehicle_kw={1: {"silent": True}}, args=["--connect-timeout", "8"], start_feeder=False)
     code, _out, err = f.wait()
     assert code == 2
     no_traceback(err)
     assert err.strip().splitlines() == [
-        (f"foxhunt: error: UAV 2 (--mavlink {f.proc.args[7]}): no HEARTBEAT within 1.5 s; nothing was commanded "
+        (f"foxhunt: error: UAV 2 (--mavlink {f.proc.args[7]}): no HEARTBEAT within 8 s; nothing was commanded "
         "(fly needs every UAV of the scenario; check the link, or leave the UAV out of the scenario)")]
     assert f.vehicles[0].commands == [] and not f.out.exists()
 
@@ -360,29 +429,30 @@ GARBAGE = [
 def test_garbage_on_the_toa_stream_is_reported_and_changes_nothing(flight):
     count = iter(range(10**6))
     spoil = {1: lambda line: line.replace('"toa": ', '"toa": "') + '"' if next(count) % 4 == 3 else line}
-    f = flight(feeder_kw={"garbage": list(GARBAGE), "extra": spoil})
-    code, _, err = f.wait()
-    assert code == 0, err
-    no_traceback(err)
+    f = flight(duration=LONG, feeder_kw={"garbage": list(GARBAGE), "extra": spoil})
+
+    def after_the_garbage(decisions: list[dict]) -> bool:
+        # An emission used that the feeder sent after the last garbage line: fly read every line
+        # before it (one UDP socket, one queue, drained whole at every poll).
+        until = f.feeder.garbage_until
+        return until is not None and measured(3)(decisions) and any(
+            d["emission"] is not None and Decimal(d["emission"]["gps_time"]) > until for d in decisions)
+
+    code, _, err = f.until("an emission used after all the garbage", after_the_garbage)
+    interrupted(code, err)
     assert "TOA line ignored:" in err
     assert "s from the host's GPS time (at most 10 s ahead, 600 s behind): is the payload on GPS time" in err
+    summary = re.search(r"(\d+) malformed and \d+ late TOA lines", err)
+    assert summary and int(summary[1]) >= len(GARBAGE), err
     decisions = f.decisions()
     assert any("toa-malformed" in d["events"] for d in decisions)
-    assert sum(d["measured"] for d in decisions) >= 3
     assert all(np.isfinite(d["estimate"]["x"]) for d in decisions)
 
 
 def test_sigterm_leaves_complete_logs(flight):
-    f = flight(duration=60.0)
-    decisions = f.out / "decisions.jsonl"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and (not decisions.exists() or len(decisions.read_text().splitlines()) < 6):
-        time.sleep(0.1)
-    f.proc.send_signal(signal.SIGTERM)
-    code, out, err = f.wait()
-    assert code == 130, err
-    no_traceback(err)
-    assert "log.csv and decisions.jsonl are complete" in err
+    f = flight(duration=LONG)
+    code, out, err = f.until("6 steps, 2 measured", lambda decisions: len(decisions) >= 6 and measured(2)(decisions))
+    interrupted(code, err)
     records = f.decisions()  # every line whole JSON
     assert 6 <= len(records) < f.sc.steps and len(out.splitlines()) == len(records)
     assert (f.out / "log.csv").read_text().endswith("\n")
@@ -392,7 +462,8 @@ def test_sigterm_leaves_complete_logs(flight):
 @pytest.mark.slow
 def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
     """fly against the simulated vehicles, on the scenario of `foxhunt run`: the final error of
-    the closed loop against run's (and with wind and command latency)."""
+    the closed loop against run's (and with wind and command latency), each flight stopped once
+    it has used as many emissions as run has steps."""
     duration = 12.0
     sc = parse_scenario(ms.scenario_text(2, 0.2, duration))
     problem = Problem.from_scenario(sc)
@@ -406,12 +477,12 @@ def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
                            ("wind+latency, --heading track", windy, ["--heading", "track"])):  # fmt: skip
         sub = tmp_path / name.replace(" ", "_").replace(",", "")
         sub.mkdir()
-        f = Flight(sub, duration=duration, vehicle_kw={0: kw, 1: kw}, args=args)
+        f = Flight(sub, duration=LONG, vehicle_kw={0: kw, 1: kw}, args=args)
         try:
-            code, _, err = f.wait()
+            code, _, err = f.until(f"{sc.steps} emissions used", used(sc.steps))
         finally:
             f.stop()
-        assert code == 0, err
+        interrupted(code, err)
         last = f.decisions()[-1]
         errors[name] = (f.final_error(), math.sqrt(last["covariance"][0][0] + last["covariance"][1][1]))
     print(f"run: error {run_error:.1f} m, sqrt(trace P) {run_spread:.1f} m; fly: " +
