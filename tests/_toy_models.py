@@ -12,9 +12,43 @@ from foxhunt.linalg import wrap_angle
 from foxhunt.models.base import Linearization, register_model
 
 
+class _ReportMixin:
+    """The report path's members (models.base) of a toy without altitudes, position errors or calibration:
+    the readings are the measurement itself."""
+
+    @property
+    def plain(self) -> bool:
+        return False
+
+    @property
+    def calibrated(self) -> bool:
+        return False
+
+    def from_readings(self, readings):
+        return np.asarray(readings, dtype=float)
+
+    def calibrate(self, z, z_ref, s):
+        raise TypeError("not calibrated")
+
+    def at_altitudes(self, altitudes):
+        return self
+
+    def with_position_var(self, position_var):
+        raise TypeError("no position errors")
+
+    def position_variance(self):
+        return None
+
+    def noise_jacobian(self, lin):
+        return None
+
+    def height_noise_jacobian(self, lin):
+        return None
+
+
 @register_model("toy_linear")
 @dataclass(frozen=True)
-class LinearModel:
+class LinearModel(_ReportMixin):
     """Each sensor i measures the emitter's offset p - s^i [m] with per-axis variance var_i [m^2]:
     h (..., 2N) linear in p (H = the stacked identities), R = diag(var_i I_2)."""
 
@@ -73,7 +107,7 @@ class LinearModel:
 
 @register_model("toy_bearing")
 @dataclass(frozen=True)
-class BearingModel:
+class BearingModel(_ReportMixin):
     """Each sensor i measures the bearing atan2(dy, dx) [rad] of d = p - s^i with std sigma_i [rad];
     the residual is wrapped to [-pi, pi) and the mean is the circular one. With rho = |d|:
     H_i = [-dy, dx] / rho^2, and F = g . H_i has dF/ds^i = -dF/dd."""

@@ -2,7 +2,7 @@
 
 Against independent computations: finite differences of the model's own predict / noise_cov for
 dR/dp and the criteria's gradients (with the dR/ds term), a Monte Carlo Fisher information for
-metrics.gaussian_information, the literature's CRLB with sensor position errors (Ho, Lu &
+gaussian_information, the literature's CRLB with sensor position errors (Ho, Lu &
 Kovavisaruch 2007: the Schur complement of the full Fisher information over [p, s] with the
 Gaussian prior on s) computed by brute force, the batch Schur complement for a constant bias, and
 the closed loop's bound rebuilt by hand from the drawn GNSS errors.
@@ -14,12 +14,13 @@ import numpy as np
 import pytest
 
 from _numdiff import fd
+from foxhunt.models.information import gaussian_information
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel, sensor_jacobian
 from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
 from foxhunt.models.tdoa import TdoaModel
 from foxhunt.planning import criteria
 from foxhunt.scenario import ScenarioError, load_scenario, validate_scenario
-from foxhunt.sim import Problem, metrics, sensor_errors, simulate
+from foxhunt.sim import Problem, sensor_errors, simulate
 from foxhunt.sim.problem import standard_normals
 
 
@@ -106,8 +107,8 @@ def test_gaussian_information_matches_a_monte_carlo_fisher_information():
     p = np.array([[400.0, 900.0]])
     s = np.array([[[0.0, 0.0], [1500.0, 200.0], [-300.0, 1800.0]]])
     lin = model.linearize(p, s)
-    total = metrics.gaussian_information(lin.jac, lin.noise, model.noise_jacobian(lin))[0]
-    mean_only = metrics.gaussian_information(lin.jac, lin.noise)[0]
+    total = gaussian_information(lin.jac, lin.noise, model.noise_jacobian(lin))[0]
+    mean_only = gaussian_information(lin.jac, lin.noise)[0]
     assert np.trace(total - mean_only) > 0.2 * np.trace(total)
 
     def logpdf(z, x):
@@ -137,7 +138,7 @@ def test_crlb_with_sensor_position_errors_is_ho_et_al_s_schur_complement():
     plain = TdoaModel(model.altitudes, model.sigma_toa, model.emitter_altitude)
     p = np.array([[5200.0, 7300.0]])
     s = np.array([[[0.0, 0.0], [3000.0, 500.0], [1500.0, 4000.0], [-2000.0, 2500.0]]])
-    closed = np.linalg.inv(metrics.gaussian_information(model.jacobian(p, s), model.noise_cov(p, s)))[0]
+    closed = np.linalg.inv(gaussian_information(model.jacobian(p, s), model.noise_cov(p, s)))[0]
 
     h = np.stack(fd(lambda x: plain.predict(x, s), p, 0.01), -1)[0]  # (m, 2)
     js = np.stack(fd(lambda x: plain.predict(p, x), s, 0.01), -1)[0]  # (m, 2N)
@@ -150,7 +151,7 @@ def test_crlb_with_sensor_position_errors_is_ho_et_al_s_schur_complement():
     np.testing.assert_allclose(schur, np.linalg.inv(fim)[:2, :2], rtol=1e-9)
     np.testing.assert_allclose(closed, schur, rtol=1e-6)
     # and the position errors cost: the bound is wider than with exact positions
-    exact = np.linalg.inv(metrics.gaussian_information(plain.jacobian(p, s), plain.noise_cov()))[0]
+    exact = np.linalg.inv(gaussian_information(plain.jacobian(p, s), plain.noise_cov()))[0]
     assert np.trace(closed) > 1.5 * np.trace(exact)
     assert n == s.shape[1]
 
@@ -246,7 +247,7 @@ def test_what_the_filter_is_told():
 
 def test_truth_noise_scales_with_the_true_ranges_and_the_bound_adds_the_full_information():
     """The loop's TOA errors are sigma_toa (r / r_ref)^(n/2) x the run's standard normals, at the
-    true positions; its bound the sum of metrics.gaussian_information along them."""
+    true positions; its bound the sum of gaussian_information along them."""
     pr = Problem.from_scenario(with_keys({"reference_range": 3000.0, "path_loss_exponent": 3.0}, duration=10.0))
     res = simulate(pr, "gradient", "D", [0, 1])
     tr, w = res.trajectories, pr.world
@@ -259,7 +260,7 @@ def test_truth_noise_scales_with_the_true_ranges_and_the_bound_adds_the_full_inf
         errors = 1e-8 * (r / 3000.0) ** 1.5 * normals[:, k - 1]
         np.testing.assert_allclose(tr.z[:, k], (r[:, :1] - r[:, 1:]) + C * (errors[:, :1] - errors[:, 1:]), rtol=1e-12)
         lin = w.model.linearize(truth, s)
-        info = info + metrics.gaussian_information(lin.jac, lin.noise, w.model.noise_jacobian(lin))
+        info = info + gaussian_information(lin.jac, lin.noise, w.model.noise_jacobian(lin))
     np.testing.assert_allclose(tr.bound[:, -1], np.sqrt(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1)), rtol=1e-10)
 
 
@@ -277,7 +278,7 @@ def test_gnss_errors_move_the_measurement_not_the_reported_track_and_enter_the_b
         z_ref = w.model.measure(truth, s_true, 1e-8 * normals[:, k - 1])[0]
         np.testing.assert_allclose(tr.z[:, k], z_ref, rtol=1e-12)
         lin = told.linearize(truth, s_true)  # R + J_s (20 m)^2 J_s^T at the truth
-        info = info + metrics.gaussian_information(lin.jac, lin.noise, told.noise_jacobian(lin))
+        info = info + gaussian_information(lin.jac, lin.noise, told.noise_jacobian(lin))
     np.testing.assert_allclose(tr.bound[:, -1], np.sqrt(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1)), rtol=1e-9)
     exact = simulate(Problem.from_scenario(with_keys(duration=10.0)), "gradient", "D", [0, 1, 2]).trajectories
     assert np.all(tr.bound[:, -1] > exact.bound[:, -1])

@@ -773,6 +773,9 @@ def cmd_locate(args) -> int:
                                     "gate_patience": sc.estimator.gate_patience}  # fmt: skip
     if sc is None and args.estimator:
         est_kw = {"estimator": args.estimator}
+    if sc is not None:  # the scenario's error models and an unknown emitter height, as `run` has them
+        override_z = None if args.emitter_altitude is None else z_e
+        est_kw["model"], est_kw["height"] = flightlog.scenario_model(sc, args.sigma_toa or None, override_z)
     widest, noise = math.sqrt(float(np.linalg.eigvalsh(prior_cov)[-1])), c * sigma
     if widest > scenario_limits.MAX_PRIOR_TO_NOISE * noise:  # as for a scenario: the filters break down
         raise ScenarioError(f"locate: the prior ({widest:g} m) is more than {scenario_limits.MAX_PRIOR_TO_NOISE:g} "

@@ -148,9 +148,9 @@ class TdoaHistory:
 
     add(z (n-1,) [m], s (n, 2) [m], altitudes (n,) [m][, position_var (n,) [m^2]]) keeps one (the
     first of its UAVs the reference); batches() gives the Batches (stacked, L measurements each,
-    TdoaModel with altitudes (L, n); with `model`, a NoisyTdoaModel such as the filter's
-    (range-dependent noise, position errors, a reference emitter's calibration), that model at the
-    altitudes (L, n) and each measurement's UAVs' position_var (L, n), so that R is the filter's).
+    TdoaModel with altitudes (L, n); with `model`, the filter's (e.g. with range-dependent noise,
+    position errors, a reference emitter's calibration), that model at the altitudes (L, n) and, where
+    it has position variances, each measurement's UAVs' (L, n), so that R is the filter's).
     Rows are appended into arrays of doubling capacity, so a step costs O(1) amortized, and
     batches(pending=...) includes one more measurement without keeping it.
     """
@@ -195,7 +195,10 @@ class TdoaHistory:
             if count:
                 if self.model is None:
                     model = TdoaModel(alt[:count], self.sigma_toa, self.emitter_altitude, self.c)
-                else:
-                    model = self.model.at_altitudes(alt[:count]).with_position_var(var[:count])
+                else:  # the filter's model at these altitudes, with these position variances where it has them
+                    model = self.model  # (variances first: the full fleet's would not fit fewer UAVs' altitudes)
+                    if model.position_variance() is not None:
+                        model = model.with_position_var(var[:count])
+                    model = model.at_altitudes(alt[:count])
                 out.append(Batch(z[:count], s[:count], model))
         return out

@@ -30,7 +30,7 @@ height_nodes with a wider prior.
 
 The bound. Over the 3-D state [x, y, z_e] at the truth the Fisher information is
   J3_0 = blockdiag(P_0^-1, sigma_z^-2),  J3_k = J3_{k-1} + G_k^T R^-1 G_k (+ the spread term of a
-  range-dependent R, metrics.gaussian_information),  G_k = [H_k, g_k],
+  range-dependent R, models.information.gaussian_information),  G_k = [H_k, g_k],
 with g = dh/dz_e, g_j = w^j - w^1, w^i = (z^i - z_e) / r^i (`height_jacobian`). The horizontal bound
 is the inverse of its Schur complement J_pp - J_pz J_zz^-1 J_zp (`horizontal_information`), >= the
 known-height bound's inverse; the height's is ((J3^-1)_zz)^(1/2). Where every UAV flies at one
@@ -58,7 +58,7 @@ import numpy as np
 from foxhunt.estimators.base import Estimator, State, Update
 from foxhunt.linalg import inv2
 from foxhunt.models.base import Linearization, register_model
-from foxhunt.models.noisy_tdoa import NoisyTdoaModel, covariance_from_variances
+from foxhunt.models.information import gaussian_information
 from foxhunt.models.tdoa import TdoaModel, slant_ranges
 
 DEFAULT_NODES = 41  # [estimator] height_nodes where absent
@@ -392,18 +392,17 @@ def _height_rows(w: np.ndarray) -> np.ndarray:
 
 def full_information(model: TdoaModel, lin: Linearization, p: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Fisher information over [x, y, z_e] (..., 3, 3) [1/m^2] of one measurement at lin = model's
-    linearization at (p, s): metrics.gaussian_information with G = [H, g] and, for a NoisyTdoaModel,
-    dR/d[x, y, z_e] (da_i/dz_e = -a_i'(r) w^i: position_var must be 0, which the scenario ensures)."""
-    from foxhunt.sim.metrics import gaussian_information  # here: foxhunt.sim imports the estimators
-
+    linearization at (p, s): models.information.gaussian_information with G = [H, g] and, where R depends
+    on the geometry (the model's noise_jacobian and height_noise_jacobian), dR/d[x, y, z_e] (da_i/dz_e = -a_i'(r) w^i: position_var must be 0, which the scenario ensures)."""
     r = lin.aux[1]
     dz = model.altitudes - model.emitter_altitude
     w = _slopes(r, dz)
     jac = np.concatenate([lin.jac, _height_rows(w)[..., None]], axis=-1)
-    dnoise = None
-    if isinstance(model, NoisyTdoaModel):
-        dz_noise = covariance_from_variances(-lin.aux[2] * w)
-        dnoise = np.concatenate([model.noise_jacobian(lin), dz_noise[..., None, :, :]], axis=-3)
+    dnoise = model.noise_jacobian(lin)  # dR/d[x, y], None: R constant (then dR/dz_e = 0 too)
+    if dnoise is not None:
+        dz_noise = model.height_noise_jacobian(lin)
+        dz_noise = np.zeros(dnoise.shape[:-3] + dnoise.shape[-2:]) if dz_noise is None else dz_noise
+        dnoise = np.concatenate([dnoise, dz_noise[..., None, :, :]], axis=-3)
     return gaussian_information(jac, lin.noise, dnoise)
 
 
@@ -530,6 +529,46 @@ class HeightNuisanceModel:
         dw = np.concatenate([-np.sum(dg, axis=-1, keepdims=True), dg], axis=-1)  # (..., N)
         scale = np.divide(w, r, out=np.zeros_like(w * r), where=r > 0.0)
         return out + (dw * scale)[..., None] * u
+
+    @property
+    def plain(self) -> bool:
+        return False
+
+    @property
+    def calibrated(self) -> bool:
+        return self.base.calibrated
+
+    def from_readings(self, readings):
+        return self.base.from_readings(readings)
+
+    def calibrate(self, z, z_ref, s):
+        return self.base.calibrate(z, z_ref, s)
+
+    def at_altitudes(self, altitudes):
+        return HeightNuisanceModel(self.base.at_altitudes(altitudes), self.height_var)
+
+    def with_position_var(self, position_var):
+        return HeightNuisanceModel(self.base.with_position_var(position_var), self.height_var)
+
+    def position_variance(self):
+        return self.base.position_variance()
+
+    def noise_jacobian(self, lin: Linearization) -> np.ndarray:
+        """dR_eff/dp (..., 2, m, m) [m]: base's dR/dp (if any) + var_z (dg g^T + g dg^T), with
+        dg/dp from dw^i/dp = -(w^i / r^i) u^i."""
+        base_lin, w, var, u, r = lin.aux
+        scale = np.divide(w, r, out=np.zeros_like(w * r), where=r > 0.0)
+        dw = -scale[..., None, :] * np.moveaxis(u, -1, -2)  # (..., 2, N): d w^i / d p_a
+        dg = _height_rows(dw)  # (..., 2, m)
+        g = _height_rows(w)[..., None, :]  # (..., 1, m)
+        outer = dg[..., :, None] * g[..., None, :] + g[..., :, None] * dg[..., None, :]  # (..., 2, m, m)
+        out = var[..., None, None, None] * outer
+        base = self.base.noise_jacobian(base_lin)
+        return out if base is None else out + base
+
+    def height_noise_jacobian(self, lin: Linearization) -> np.ndarray:
+        raise TypeError("HeightNuisanceModel: the emitter's height is integrated out here (the planners' model), "
+                        "not a parameter: take the base model's")
 
     def sensors(self, idx):
         return HeightNuisanceModel(self.base.sensors(idx), self.height_var)

@@ -13,6 +13,13 @@ The log is a CSV file with a header line naming these columns (in any order):
               relative times keep the full precision of a double: an absolute
               time of 1e9 s would keep only ~0.1 us, i.e. 30 m)
 
+and optionally
+
+  reference_toa  s  the time of arrival of the reference emitter's signal at the same UAV in the same
+                    step (as toa, relative to `time`, |reference_toa| <= MAX_TOA): what a scenario that
+                    calibrates the receivers' clocks against its [reference] needs (locate refuses such a
+                    scenario without it); ignored otherwise
+
 One emission is a run of consecutive rows with the same time, one row per UAV
 that received it (at least two UAVs). Within an emission the lowest UAV id
 present is the TDOA reference: z_j = c (toa_ref - toa_j).
@@ -38,13 +45,18 @@ import numpy as np
 
 from foxhunt import estimators, geodesy
 from foxhunt.estimators import fit, map_fit
+from foxhunt.estimators.height import HeightPrior, height_bank
 from foxhunt.linalg import ellipse_points
 from foxhunt.models import tdoa
+from foxhunt.models.base import MeasurementModel
+from foxhunt.models.report import SensorReport, measurement
 from foxhunt.models.transition import RandomWalk, TransitionModel
-from foxhunt.scenario import ECHO, echo
+from foxhunt.scenario import ECHO, Scenario, echo
+from foxhunt.sim.problem import Problem
 from foxhunt.sim.summary import estimate_summary, fit_summary, fit_text
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
+OPTIONAL_COLUMNS = ("reference_toa",)  # the reference emitter's TOAs, for a scenario that calibrates the clocks
 # Beyond these the squared ranges and c * toa overflow or lose every digit; no real flight
 # comes near: alt as `foxhunt plan`'s positions, toa relative to the emission's time tag.
 MAX_ALT = 1e7  # m
@@ -66,6 +78,7 @@ class Emission:
     lon: np.ndarray  # (n,) deg
     alt: np.ndarray  # (n,) m, WGS-84 ellipsoid
     toa: np.ndarray  # (n,) s
+    reference_toa: np.ndarray | None = None  # (n,) s, the reference emitter's (the optional column), or None
 
 
 @dataclass
@@ -73,6 +86,7 @@ class FlightLog:
     emissions: list[Emission]
     skipped: int = 0  # rows skipped with skip_bad
     skipped_lines: list[int] = field(default_factory=list)
+    has_reference: bool = False  # the log has the reference_toa column
 
     def fixes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """lat, lon [deg], alt [m] (R,) of every row, emission by emission."""
@@ -119,17 +133,18 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
         raise LogError(f"{origin}: line 1: empty file (expected the header {','.join(COLUMNS)})")
     header = [h.strip() for h in first]
     missing = [c for c in COLUMNS if c not in header]
-    unknown = [h for h in header if h not in COLUMNS]
-    duplicated = [c for c in COLUMNS if header.count(c) > 1]
+    unknown = [h for h in header if h not in COLUMNS + OPTIONAL_COLUMNS]
+    duplicated = [c for c in COLUMNS + OPTIONAL_COLUMNS if header.count(c) > 1]
     if missing or unknown or duplicated:
         what = f"missing column(s) {', '.join(missing)}" if missing else (
             f"unknown column(s) {', '.join(unknown)}" if unknown else f"duplicated column(s) {', '.join(duplicated)}")
         raise LogError(f"{origin}: line 1: bad header: {what} (expected {','.join(COLUMNS)})")
-    col = {c: header.index(c) for c in COLUMNS}
+    col = {c: header.index(c) for c in COLUMNS + OPTIONAL_COLUMNS if c in header}
     where = [col[c] for c in COLUMNS]
+    ref_col = col.get("reference_toa")
 
-    log = FlightLog([])
-    group: list[tuple[int, tuple]] = []  # (line, (time, uav, lat, lon, alt, toa)) of the current emission
+    log = FlightLog([], has_reference=ref_col is not None)
+    group: list[tuple[int, tuple]] = []  # (line, (time, uav, lat, lon, alt, toa, reference_toa)) of the current emission
     last_time = -math.inf
 
     def bad(line: int, msg: str) -> None:
@@ -145,9 +160,10 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
             line, row = group[0]
             bad(line, f"the emission at time {row[0]!r} has a TOA from UAV {row[1]} only (need at least two UAVs)")
         else:
-            g = np.array(sorted((r for _, r in group), key=lambda r: r[1]))  # (n, 6), by UAV id
+            g = np.array(sorted((r for _, r in group), key=lambda r: r[1]))  # (n, 7), by UAV id
             log.emissions.append(Emission(time=group[0][1][0], line=group[0][0], uav=g[:, 1].astype(int), lat=g[:, 2],
-                                          lon=g[:, 3], alt=g[:, 4], toa=g[:, 5]))  # fmt: skip
+                                          lon=g[:, 3], alt=g[:, 4], toa=g[:, 5],
+                                          reference_toa=None if ref_col is None else g[:, 6]))  # fmt: skip
         group.clear()
 
     for i, cells in enumerate(rows, start=2):
@@ -169,7 +185,8 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
                 raise ValueError(f"unknown UAV id {echo(cells[col['uav']].strip())} (ids are 1..{n_uav})")
             if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
                 raise ValueError(f"lat/lon out of range: {lat!r}, {lon!r}")
-            for c, v, limit in (("alt", alt, MAX_ALT), ("toa", toa, MAX_TOA)):
+            ref = math.nan if ref_col is None else _number(cells[ref_col], "reference_toa")
+            for c, v, limit in (("alt", alt, MAX_ALT), ("toa", toa, MAX_TOA), ("reference_toa", ref, MAX_TOA)):
                 if abs(v) > limit:
                     raise ValueError(f"{c} {cells[col[c]].strip()[:40]} out of range (at most {limit:.0e} "
                                      f"{'m' if c == 'alt' else 's'} in magnitude)".replace("e+0", "e"))
@@ -184,7 +201,7 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
         if any(r[1] == uav for _, r in group):
             bad(i, f"UAV {int(uav)} appears twice in the emission at time {time!r}")
             continue
-        group.append((i, (time, int(uav), lat, lon, alt, toa)))
+        group.append((i, (time, int(uav), lat, lon, alt, toa, ref)))
         last_time = time
     close_group()
     if not log.emissions:
@@ -236,6 +253,8 @@ def locate(
     gate_patience: int = 5,
     progress: Callable[[int], None] | None = None,
     first_dt: float = 1.0,
+    model: MeasurementModel | None = None,
+    height: HeightPrior | None = None,
 ) -> Located:
     """Run the estimator (M = 1; estimators.DEFAULT_ESTIMATOR by default, else a name in estimators.ESTIMATORS with
     its `params`, the chi-square `gate` probability or None with `gate_patience`, and `seed`
@@ -246,7 +265,14 @@ def locate(
     then the update with z_j = c (toa_ref - toa_j)
     from the UAVs that heard it at their fixes converted to the local frame
     (x east, y north, altitude = up), R = (c sigma_toa)^2 (I + 1 1^T) of that size; an
-    emission whose z is physically impossible (TdoaModel.impossible) is not used, and counted.
+    emission whose z is physically impossible (the model's `impossible`) is not used, and counted.
+    `model` is the measurement model of the whole fleet (N UAVs) a scenario configures (sim.Problem's
+    filter model: range-dependent noise, position errors, calibration against a reference emitter,
+    whose TOAs the log's reference_toa column must then give); each emission takes the model of the
+    UAVs that heard it at their fixes' altitudes (models.report, as `run` and `plan` do); None: the
+    plain TDOA model of sigma_toa, emitter_altitude and c (then those arguments are its; else the
+    model's). `height`: the emitter's height unknown with this prior, the estimator run as a bank over
+    height nodes (estimators.height, as `run` does); None: the height known.
     prior_mean (2,) [m] and prior_cov (2, 2) [m^2] are in the frame of `origin`;
     emitter_altitude is the emitter's up coordinate [m]. `progress(1)` is called after each emission.
     Raises LogError (one line, saying why) when the estimator took in no emission: its estimate
@@ -254,11 +280,20 @@ def locate(
     """
     filt = estimators.get_estimator(estimator)
     params = params or filt.params()
+    if height is not None:
+        filt = height_bank(filt, height)
+    if model is None:
+        n_uav = max(int(e.uav[-1]) for e in log.emissions)
+        model = tdoa.TdoaModel(np.zeros(n_uav), sigma_toa, emitter_altitude, c)
+    elif model.calibrated and not log.has_reference:
+        raise LogError("the scenario calibrates the receivers' clocks against its [reference] emitter: the log "
+                       "needs a reference_toa column (the reference's TOAs)")  # fmt: skip
     prior_mean, prior_cov = np.asarray(prior_mean, dtype=float), np.asarray(prior_cov, dtype=float)
     state = filt.init(prior_mean, prior_cov, np.array([0]), seed, params)
     gating = estimators.Gate.make(gate, gate_patience, prior_mean, prior_cov, 1)
     geo: dict[int, list] = {}
-    used, possible = fit.TdoaHistory(sigma_toa, emitter_altitude, c), fit.TdoaHistory(sigma_toa, emitter_altitude, c)
+    used = fit.TdoaHistory(sigma_toa, emitter_altitude, c, model)  # R as the filter has it
+    possible = fit.TdoaHistory(sigma_toa, emitter_altitude, c, model)
     impossible: list[int] = []
     taken: list[bool] = []
     rejected = degenerate = 0
@@ -268,19 +303,20 @@ def locate(
     ends = np.cumsum([len(e.uav) for e in log.emissions])[:-1]
     local = [np.split(v, ends) for v in geodesy.to_local(*log.fixes(), origin)]
     for e, x, y, z in zip(log.emissions, *local):
-        s = np.stack([x, y], axis=-1)[None]  # (1, n, 2)
-        zmeas = tdoa.toa_differences(e.toa, c)[None]  # (1, n-1)
-        model = tdoa.TdoaModel(z, sigma_toa, emitter_altitude, c)  # the UAVs that heard it, at their heights
+        # the UAVs that heard it (the lowest id the reference), at their fixes and heights: the model of them
+        ref = None if e.reference_toa is None else e.reference_toa[None]
+        report = SensorReport(np.stack([x, y], axis=-1)[None], e.toa[None], z, ref, sensors=e.uav - 1)
+        meas = measurement(model, report)
         state = filt.predict(state, transition, first_dt if last_time is None else e.time - last_time, params)
         last_time = e.time
-        upd = gating.update(filt, state, zmeas, s, model, params)
+        upd = gating.update(filt, state, meas.z, meas.s, meas.model, params)
         state = upd.state
         if upd.impossible[0]:
             impossible.append(e.line)
         else:
-            possible.add(zmeas[0], s[0], z)
+            possible.add(*meas.record())
             if not (upd.rejected[0] or upd.degenerate[0]):
-                used.add(zmeas[0], s[0], z)
+                used.add(*meas.record())
         taken.append(not (upd.impossible[0] or upd.rejected[0] or upd.degenerate[0]))
         rejected += bool(upd.rejected[0] and not upd.impossible[0])
         degenerate += bool(upd.degenerate[0] and not (upd.impossible[0] or upd.rejected[0]))
@@ -297,6 +333,23 @@ def locate(
         emissions=len(log.emissions), used=used, possible=possible, impossible_lines=impossible,
         used_mask=np.array(taken, dtype=bool),
     )
+
+
+def scenario_model(sc: Scenario, sigma_toa: float | None = None,
+                   emitter_altitude: float | None = None) -> tuple[MeasurementModel, HeightPrior | None]:  # fmt: skip
+    """The measurement model of the whole fleet that scenario `sc` configures for its filter (as `run`
+    and `plan` build it: range-dependent noise, UAV position errors, calibration against the
+    [reference], the emitter at the prior's height) and the prior of an unknown emitter height (None:
+    known), for `locate`. sigma_toa [s] and emitter_altitude [m, local up] replace the scenario's
+    (the command line's overrides; the altitude also the height prior's mean)."""
+    if sigma_toa is not None:
+        sc = sc.model_copy(update={"measurement": sc.measurement.model_copy(update={"sigma_toa": sigma_toa})})
+    if emitter_altitude is not None:
+        prior = sc.prior if sc.prior.altitude is None else sc.prior.model_copy(update={"altitude": emitter_altitude})
+        sc = sc.model_copy(update={"emitter": sc.emitter.model_copy(update={"altitude": emitter_altitude}),
+                                   "prior": prior})  # fmt: skip
+    problem = Problem.from_scenario(sc)
+    return problem.estimation.model_of(problem.world), problem.estimation.height
 
 
 def _no_usable_emission(emissions: int, impossible: int, rejected: int, degenerate: int) -> str:

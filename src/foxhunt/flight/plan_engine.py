@@ -80,8 +80,7 @@ from foxhunt import estimators, geodesy
 from foxhunt.estimators import fit
 from foxhunt.estimators.fit import Fit
 from foxhunt.flight import gpstime
-from foxhunt.models import tdoa
-from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel
+from foxhunt.models.report import ReportError, SensorReport, measurement
 from foxhunt.planning import criteria, planners
 from foxhunt.sim import Problem, plan_context, plan_step
 from foxhunt.sim.summary import ellipse95, fit_summary
@@ -390,6 +389,15 @@ class Command:
     fit: Fit | None = None  # the estimate's goodness of fit to every measurement taken in so far (estimators.fit)
 
 
+# The message's words for a report that gives no measurement (models.report.ReportError's field).
+_REPORT_ERRORS = {
+    "reference": "reference_toa: needed with toa: the scenario calibrates the receivers' clocks against its "
+                 "[reference] emitter",
+    "reference_sensors": "reference_toa: need TOAs of both emitters from at least two UAVs",
+    "sensors": "toa: need TOAs from at least two UAVs",
+}
+
+
 class PlanEngine:
     """The closed loop of one run (M = 1), one observation at a time."""
 
@@ -413,9 +421,9 @@ class PlanEngine:
         self.t_last: float | None = None  # t of the last answered observation that had one (the order check)
         self.t_next: float | None = None  # the time [s] the state is predicted to (the last t + dt), if messages give t
         # The measurements the estimator took in so far, for the fit check of every answer.
-        told = problem.estimation.model_of(problem.world)  # R as the filter has it (issue 16's noise models)
-        self.history = fit.TdoaHistory(problem.world.model.sigma_toa, problem.world.model.emitter_altitude,
-                                       problem.world.model.c, told if isinstance(told, NoisyTdoaModel) else None)  # fmt: skip
+        told = problem.estimation.model_of(problem.world)  # R as the filter has it (its noise models)
+        w = problem.world.model
+        self.history = fit.TdoaHistory(w.sigma_toa, w.emitter_altitude, w.c, told)
         self.ctx: planners.PlanContext | None = None  # fixed by the first observation's headings
         self.prepared = self._prepare()
 
@@ -497,38 +505,26 @@ class PlanEngine:
     def _update(self, obs: Observation, state: Any, gate: Any) -> tuple[Any, list[str], tuple | None]:
         """The estimator's update of `state` with obs's TOAs (gate updated in place); ->
         (state, flags, (z, s, altitudes, position_var or None) of the measurement taken in, or None)."""
-        model = self.problem.world.model
         flags: list[str] = []
         taken = None  # (z, s, altitudes, position_var) of a measurement the estimator took in
         told = self.problem.estimation.model_of(self.problem.world)
-        calibrated = isinstance(told, CalibratedTdoaModel)
         if obs.toa is not None:
-            heard_toa = np.isfinite(obs.toa)
-            if calibrated:  # z - (z_ref - h(p_ref; s)) over the UAVs that heard both emitters
-                if obs.reference_toa is None:
-                    raise MessageError("reference_toa: needed with toa: the scenario calibrates the receivers' clocks "
-                                       "against its [reference] emitter")  # fmt: skip
-                heard_toa &= np.isfinite(obs.reference_toa)
-                if heard_toa.sum() < 2:
-                    raise MessageError("reference_toa: need TOAs of both emitters from at least two UAVs")
-            have = np.flatnonzero(heard_toa)  # the lowest id present is the reference
             mpos, malt = obs.measured_positions, obs.measured_altitudes
             assert mpos is not None and malt is not None  # __post_init__ fills them in
-            z = tdoa.toa_differences(obs.toa[have], model.c)[None]
-            heard = tdoa.TdoaModel(malt[have], model.sigma_toa, model.emitter_altitude, model.c)  # as reported
-            if isinstance(told, NoisyTdoaModel):  # the scenario's noise model (issue 16), at the reported heights
-                heard = told.sensors(have).at_altitudes(malt[have])
-            if calibrated:
-                assert obs.reference_toa is not None and isinstance(heard, CalibratedTdoaModel)
-                z = heard.calibrate(z, tdoa.toa_differences(obs.reference_toa[have], model.c)[None], mpos[None, have])
-            upd = gate.update(self.filt, state, z, mpos[None, have], heard, self.params)
+            # the UAVs that heard (both emitters, for a calibrated model), at their reported heights, the
+            # lowest id present the reference: the scenario's model of them (models.report)
+            ref = None if obs.reference_toa is None else obs.reference_toa[None]
+            try:
+                meas = measurement(told, SensorReport(mpos[None], obs.toa[None], malt, ref))
+            except ReportError as exc:
+                raise MessageError(_REPORT_ERRORS.get(exc.field, f"toa: {exc}")) from None
+            upd = gate.update(self.filt, state, meas.z, meas.s, meas.model, self.params)
             state = upd.state
             flags = [w for w, on in (("rejected", upd.rejected[0]), ("restarted", upd.restarted[0]),
                                      ("degenerate", upd.degenerate[0]), ("impossible", upd.impossible[0]))
                      if on]  # fmt: skip
             if not (upd.rejected[0] or upd.degenerate[0] or upd.impossible[0]):
-                var = np.broadcast_to(heard.position_var, have.shape) if isinstance(heard, NoisyTdoaModel) else None
-                taken = (z[0], mpos[have], malt[have], var)
+                taken = meas.record()
         return state, flags, taken
 
     def _predict_to(self, state, t: float | None):

@@ -109,6 +109,56 @@ class MeasurementModel(Protocol):
         """The model of runs idx, where a per-run field has a run axis; shared fields pass through."""
         ...
 
+    # What differs between models on the way from the sensors' reports to an update (models.report),
+    # in the information bound and in the fast paths: asked of the model, never read off its class.
+
+    @property
+    def plain(self) -> bool:
+        """The model is SPEC section 1's plain one (constant R, no error model, no calibration): what the
+        compiled loop (sim.fastloop) and the plain information step J + H^T R^-1 H implement. A model
+        that changes h, R or the measurement says False."""
+        ...
+
+    @property
+    def calibrated(self) -> bool:
+        """Its measurement is calibrated against a reference emitter's (`calibrate`): a report needs the
+        reference's readings too."""
+        ...
+
+    def from_readings(self, readings: np.ndarray) -> np.ndarray:
+        """The measurement z (..., m) of the sensors' raw readings (..., N) (for TDOA: TOAs [s], any
+        common epoch -> range differences against the first sensor [m])."""
+        ...
+
+    def calibrate(self, z: np.ndarray, z_ref: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """z (..., m) calibrated against the reference's measurement z_ref (..., m), both taken at s
+        (..., N, 2); only for a `calibrated` model (others raise TypeError)."""
+        ...
+
+    def at_altitudes(self, altitudes: np.ndarray) -> MeasurementModel:
+        """The model with its sensors at the (reported) altitudes (N,) or (..., N) [m]; a model that
+        has no altitudes returns itself."""
+        ...
+
+    def with_position_var(self, position_var: np.ndarray | float) -> MeasurementModel:
+        """The model with the sensors' reported horizontal positions uncertain, per-axis variance
+        position_var (N,) or (..., N) [m^2], projected into R (a model without them: raises TypeError)."""
+        ...
+
+    def position_variance(self) -> np.ndarray | None:
+        """The sensors' position variances (N,) or (..., N) [m^2] projected into R, or None (exact positions)."""
+        ...
+
+    def noise_jacobian(self, lin: Linearization) -> np.ndarray | None:
+        """dR/dp (..., 2, m, m) [m] at lin's (p, s) (the spread term of the Fisher information), None
+        where R does not depend on p."""
+        ...
+
+    def height_noise_jacobian(self, lin: Linearization) -> np.ndarray | None:
+        """dR/dz_e (..., m, m) [m] at lin's (p, s), the emitter height's part of dR (the height bank's
+        bound), None where R does not depend on the emitter's height."""
+        ...
+
 
 MEASUREMENT_MODELS: dict[str, type] = {}  # every measurement-model class by name (register_model)
 _M = TypeVar("_M", bound=type)

@@ -109,6 +109,14 @@ class NoisyTdoaModel(TdoaModel):
     def constant_noise(self) -> bool:
         return False
 
+    @property
+    def plain(self) -> bool:
+        return False
+
+    def position_variance(self) -> np.ndarray:
+        """position_var (N,) or (..., N) [m^2]."""
+        return np.asarray(self.position_var)
+
     def _dz2(self) -> np.ndarray:
         return (self.altitudes - self.emitter_altitude) ** 2
 
@@ -133,6 +141,15 @@ class NoisyTdoaModel(TdoaModel):
         """dR/dp (..., 2, N-1, N-1) [m] at lin's (p, s): dR/dp_x and dR/dp_y (da_i/dp = a_i'(r) u^i)."""
         u, _, da = lin.aux
         return np.stack([covariance_from_variances(da * u[..., 0]), covariance_from_variances(da * u[..., 1])], axis=-3)
+
+    def height_noise_jacobian(self, lin: Linearization) -> np.ndarray:
+        """dR/dz_e (..., N-1, N-1) [m] at lin's (p, s): da_i/dz_e = -a_i'(r) w^i with w^i = (z^i - z_e) / r^i
+        (0 where r^i = 0); exact for position_var = 0 (the scenario refuses position errors with an
+        unknown height)."""
+        r, da = lin.aux[1], lin.aux[2]
+        dz = self.altitudes - self.emitter_altitude
+        w = np.divide(dz, r, out=np.zeros(np.broadcast_shapes(r.shape, np.shape(dz))), where=r > 0.0)
+        return covariance_from_variances(-da * w)
 
     def impossible(self, z: np.ndarray, s: np.ndarray) -> np.ndarray:
         """TdoaModel's test with each UAV's error std at IMPOSSIBLE_RANGE (the emitter's range is
@@ -224,6 +241,10 @@ class CalibratedTdoaModel(NoisyTdoaModel):
         super().__post_init__()
         object.__setattr__(self, "reference_position", np.asarray(self.reference_position, dtype=float))
 
+    @property
+    def calibrated(self) -> bool:
+        return True
+
     def reference_variances(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The reference's per-UAV variances a_ref (..., N) [m^2], da_ref/dr (..., N) [m] and unit
         vectors u_ref (..., N, 2) at the sensor positions s (..., N, 2)."""
@@ -258,6 +279,10 @@ class CalibratedTdoaModel(NoisyTdoaModel):
     def noise_jacobian(self, lin: Linearization) -> np.ndarray:
         """dR_cal/dp = dR/dp (..., 2, N-1, N-1) [m]: R_ref does not depend on p."""
         return super().noise_jacobian(self._emitter_part(lin))
+
+    def height_noise_jacobian(self, lin: Linearization) -> np.ndarray:
+        """dR_cal/dz_e = dR/dz_e: R_ref does not depend on the emitter's height."""
+        return super().height_noise_jacobian(self._emitter_part(lin))
 
     def position_vjp(self, lin: Linearization, g_jac: np.ndarray, g_noise: np.ndarray | None = None) -> np.ndarray:
         """dF/ds (..., N, 2): NoisyTdoaModel's, plus through R_ref: -(dF/da_ref,i) a_ref,i'(r_ref^i) u_ref^i."""

@@ -215,6 +215,44 @@ class TdoaModel:
             return self
         return TdoaModel(self.altitudes[idx], self.sigma_toa, self.emitter_altitude, self.c)
 
+    @property
+    def plain(self) -> bool:
+        """True: this is SPEC section 1's model (its subclasses, with other noise, say False)."""
+        return True
+
+    @property
+    def calibrated(self) -> bool:
+        return False
+
+    def from_readings(self, readings: np.ndarray) -> np.ndarray:
+        """Range differences z (..., N-1) [m] from the TOAs (..., N) [s] (`toa_differences`)."""
+        return toa_differences(readings, self.c)
+
+    def calibrate(self, z: np.ndarray, z_ref: np.ndarray, s: np.ndarray) -> np.ndarray:
+        raise TypeError(f"{type(self).__name__} is not calibrated against a reference emitter")
+
+    def at_altitudes(self, altitudes: np.ndarray) -> TdoaModel:
+        """The same model with the sensors at other altitudes (N,) or (M, N) [m] (e.g. as reported)."""
+        return TdoaModel(altitudes, self.sigma_toa, self.emitter_altitude, self.c)
+
+    def with_position_var(self, position_var: np.ndarray | float) -> TdoaModel:
+        """The NoisyTdoaModel of this geometry and sigma_toa with the position variances (N,) [m^2] in R."""
+        from foxhunt.models.noisy_tdoa import as_noisy  # noisy_tdoa builds on this module
+
+        return as_noisy(self, position_var=position_var)
+
+    def position_variance(self) -> np.ndarray | None:
+        """None: the sensors' positions are exact."""
+        return None
+
+    def noise_jacobian(self, lin: Linearization) -> np.ndarray | None:
+        """None: R is constant."""
+        return None
+
+    def height_noise_jacobian(self, lin: Linearization) -> np.ndarray | None:
+        """None: R does not depend on the emitter's height."""
+        return None
+
     def error_std(self, p: np.ndarray | None = None, s: np.ndarray | None = None) -> np.ndarray | float:
         """sigma_toa [s], every UAV's TOA error, the same everywhere."""
         return self.sigma_toa

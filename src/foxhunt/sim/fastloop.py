@@ -45,7 +45,6 @@ import numpy as np
 
 from foxhunt import closed_forms
 from foxhunt.linalg import inv2
-from foxhunt.models.tdoa import TdoaModel
 from foxhunt.models.transition import RandomWalk
 
 CRITERION_CODES = {"D": 0, "A": 1, "E": 2}
@@ -162,12 +161,12 @@ def _is(value, required) -> bool:
 def supports(problem, planner: str, criterion: str, keep_trajectories: bool) -> bool:
     """Does closed_loop cover this configuration (else simulate runs it on numpy)? Every REFUSED
     field of PROBLEM_FIELDS at its required value (the plain EKF: no NIS gate, no outliers), two
-    UAVs measuring TDOA (`TdoaModel`, not another measurement model), the static emitter's random walk
+    UAVs measuring plain TDOA (a model whose `plain` says so: SPEC section 1's, which the kernel implements), the static emitter's random walk
     (`RandomWalk`, 2-D), the gradient planner with D, A or E, no trajectories."""
     refused_ok = all(_is(field_value(problem, path), use.required)
                      for path, use in PROBLEM_FIELDS.items() if use.kind == REFUSED)  # fmt: skip
     transition = problem.estimation.transition
-    return (refused_ok and type(problem.world.model) is TdoaModel and problem.n_uav == 2 and planner == "gradient"
+    return (refused_ok and problem.world.model.plain and problem.n_uav == 2 and planner == "gradient"
             and criterion in CRITERION_CODES and not keep_trajectories
             and type(transition) is RandomWalk and transition.ndim == 2 and np.ndim(transition.diffusion) == 0)  # fmt: skip
 

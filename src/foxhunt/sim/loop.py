@@ -7,12 +7,13 @@ One step k = 1..K, batched over M runs:
   is physically impossible (the model's `impossible`) or the gate rejects it;
   J_k = J_{k-1} + H(p, s_k)^T R^-1 H(p, s_k).
 With issue 16's keys: the TOA noise grows with the true slant ranges (the model's error_std), J_k
-adds the Gaussian's full Fisher information (metrics.gaussian_information), and the UAVs report
+adds the Gaussian's full Fisher information (models.information.gaussian_information), and the UAVs report
 s_k while they measure at s_k - e_k (their GNSS errors, sim.sensor_errors, which also gives J_k);
 the estimator and the planner use the estimation's model (`Estimation.model_of`). With receiver
 clock offsets every TOA is late by its receiver's offset b_k (sim.sensor_errors); with a reference
-emitter the UAVs take its TOAs too (the same offsets, its own noise), and a filter whose model is a
-CalibratedTdoaModel takes z calibrated against it; J_k is then the joint bound over [p, offsets]
+emitter the UAVs take its TOAs too (the same offsets, its own noise), and a filter whose model is
+calibrated takes z calibrated against it (what the UAVs report becomes the filter's measurement by
+models.report, as in `plan` and `locate`); J_k is then the joint bound over [p, offsets]
 (sensor_errors.ClockBound).
 
 Run m's random numbers come from its own streams (foxhunt.random_streams), so run m has the
@@ -31,7 +32,9 @@ import numpy as np
 from foxhunt import estimators, random_streams
 from foxhunt.estimators import height as height_mod
 from foxhunt.linalg import inv2
-from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel, as_noisy, sensor_jacobian
+from foxhunt.models.information import gaussian_information
+from foxhunt.models.noisy_tdoa import sensor_jacobian
+from foxhunt.models.report import SensorReport, measurement
 from foxhunt.models.transition import position_cov
 from foxhunt.planning import criteria, motion, planners
 from foxhunt.sim import fastloop, metrics, sensor_errors
@@ -83,7 +86,6 @@ def simulate(
     ce, ref = world.clock_errors, world.reference
     clocks = None if ce is None else sensor_errors.draw_clock_offsets(problem.seed, run_indices, kk, world.dt, n, ce)
     ref_normals = None if ref is None else reference_normals(problem, run_indices)
-    calibrated = ref is not None and isinstance(fmodel, CalibratedTdoaModel)
 
     normals = standard_normals(problem, run_indices)  # (M, K, N): the sensors' errors in units of their std
     late = outlier_delays(problem, run_indices) if world.outlier_fraction > 0.0 else None
@@ -120,17 +122,15 @@ def simulate(
         if clocks is not None:
             errors = errors + clocks[:, k - 1]
         z, lin_true = model.measure(truth, s_true, errors)  # and H at the truth, for J
-        lin_ref = None
-        z_in = z
+        lin_ref = z_ref = None
         if ref is not None:  # the reference's TOAs: the same clocks, its own noise
             assert ref_normals is not None  # drawn with the reference
             p_ref = np.broadcast_to(ref.position, (m, 2))
             e_ref = ref.model.error_std(p_ref, s_true) * ref_normals[:, k - 1]
             z_ref, lin_ref = ref.model.measure(p_ref, s_true, e_ref if clocks is None else e_ref + clocks[:, k - 1])
-            if calibrated:
-                assert isinstance(fmodel, CalibratedTdoaModel)
-                z_in = fmodel.calibrate(z, z_ref, s)
-        upd = gate.update(filt, state, z_in, s, fmodel, fparams)
+        # what the UAVs report (where they think they were, z and the reference's) -> the filter's measurement
+        meas = measurement(fmodel, SensorReport(s, measured=z, measured_reference=z_ref))
+        upd = gate.update(filt, state, meas.z, meas.s, meas.model, fparams)
         state = upd.state
         est, cov = filt.moments(state)
         if bound.plain:
@@ -256,7 +256,7 @@ def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
 
 
 class _Bound:
-    """J_k's step where it is not plain J + H^T R^-1 H (sim.sensor_errors, metrics.gaussian_information):
+    """J_k's step where it is not plain J + H^T R^-1 H (sim.sensor_errors, models.information.gaussian_information):
     R depends on the geometry (NoisyTdoaModel: its spread term too), or the UAVs' positions are
     uncertain (R + J_s Sigma_w J_s^T at the truth; with a bias, sensor_errors.BiasBound), or the
     receivers' clocks are off (sensor_errors.ClockBound, with the reference's measurements if any), or the
@@ -268,10 +268,10 @@ class _Bound:
                  height: height_mod.HeightPrior | None = None):  # fmt: skip
         self.model = model
         self.height = None if height is None else height_mod.HeightBound(model, prior_cov, height.std, runs)
-        self.plain = pe is None and ce is None and height is None and not isinstance(model, NoisyTdoaModel)
+        self.plain = pe is None and ce is None and height is None and model.plain
         self.bias, self.exact, self.clock = None, pe is None, None
         if pe is not None:
-            self.model = (model if isinstance(model, NoisyTdoaModel) else as_noisy(model)).with_position_var(pe.std**2)
+            self.model = model.with_position_var(pe.std**2)
             if pe.has_bias:
                 self.bias = sensor_errors.BiasBound(prior_cov, pe, dt, runs)
         if ce is not None:  # the scenario refuses clock offsets with a GNSS bias
@@ -287,7 +287,7 @@ class _Bound:
             self.clock.step(lin.jac, lin.noise, None if lin_ref is None else lin_ref.noise)
             return self.clock.information()
         if self.bias is None:
-            return info + metrics.gaussian_information(lin.jac, lin.noise, self.model.noise_jacobian(lin))
+            return info + gaussian_information(lin.jac, lin.noise, self.model.noise_jacobian(lin))
         self.bias.step(lin.jac, sensor_jacobian(lin.aux[0]), lin.noise)
         return self.bias.information()
 

@@ -40,19 +40,6 @@ def information_step(info: np.ndarray, h: np.ndarray, r_inv: np.ndarray) -> np.n
     return info + np.swapaxes(h, -1, -2) @ r_inv @ h
 
 
-def gaussian_information(jac: np.ndarray, noise: np.ndarray, dnoise: np.ndarray | None = None) -> np.ndarray:
-    """Fisher information about p of one measurement z ~ N(h(p), R(p)):
-      J_ab = (dh/dp_a)^T R^-1 (dh/dp_b) + 1/2 tr(R^-1 dR/dp_a R^-1 dR/dp_b)
-    (the second term is the information in the spread of z, present when R depends on p).
-    jac (..., m, 2) = H, noise (..., m, m) = R [m^2], dnoise (..., 2, m, m) = dR/dp [m] or None
-    (R does not depend on p). -> (..., 2, 2) [1/m^2]."""
-    info = np.swapaxes(jac, -1, -2) @ np.linalg.solve(np.broadcast_to(noise, jac.shape[:-2] + noise.shape[-2:]), jac)
-    if dnoise is None:
-        return info
-    a = np.linalg.solve(np.broadcast_to(noise[..., None, :, :], dnoise.shape), dnoise)  # R^-1 dR/dp_a
-    return info + 0.5 * np.einsum("...aij,...bji->...ab", a, a)
-
-
 def bound_trace(info: np.ndarray) -> np.ndarray:
     """trace J^-1 per run; info (M, 2, 2) -> (M,) [m^2]."""
     return trace_inv2(info)

@@ -13,7 +13,7 @@ models.noisy_tdoa.sensor_jacobian). With white errors only, step k's information
 the sensor positions as nuisance parameters with their Gaussian prior is (Ho, Lu & Kovavisaruch
 2007) the Schur complement of the joint Fisher information over [p, s_k],
   H^T R^-1 H - H^T R^-1 J_s (J_s^T R^-1 J_s + Sigma_w^-1)^-1 J_s^T R^-1 H = H^T (R + J_s Sigma_w J_s^T)^-1 H,
-which the loop adds up (with the spread term of a range-dependent R, metrics.gaussian_information).
+which the loop adds up (with the spread term of a range-dependent R, models.information.gaussian_information).
 With a bias the errors are correlated in time and do not average out: the bound is then the
 covariance recursion of the linear-Gaussian model over the augmented state [p, b^1..b^N]
 (`BiasBound`, a Kalman covariance recursion at the truth: the posterior CRLB of the linearized
@@ -41,8 +41,8 @@ import numpy as np
 
 from foxhunt import random_streams
 from foxhunt.linalg import inv2, symmetrize
+from foxhunt.models.information import gaussian_information
 from foxhunt.models.tdoa import noise_covariance
-from foxhunt.sim.metrics import gaussian_information
 
 
 class PositionErrors(NamedTuple):
@@ -167,7 +167,7 @@ class ClockBound:
 
 def calibrated_information(model, truth: np.ndarray, positions: np.ndarray, prior_cov: np.ndarray) -> np.ndarray:
     """The differential calibration's bound: J_k = P_0^-1 + sum_{l<=k} J(z_cal,l), the Fisher information
-    of each step's calibrated measurement z_cal ~ N(h(p; s_l), R_cal(p, s_l)) (metrics.gaussian_information,
+    of each step's calibrated measurement z_cal ~ N(h(p; s_l), R_cal(p, s_l)) (models.information.gaussian_information,
     with its spread term), for the model `model` (a CalibratedTdoaModel) at the truth. What a filter of
     z_cal can reach; ClockBound's J_k is at least this (it uses the same data without differencing).
     truth (M, 2) [m], positions (M, K, N, 2) [m] (s_1..s_K), prior_cov (2, 2) [m^2] -> (M, K+1, 2, 2) [1/m^2]."""
