@@ -25,6 +25,7 @@ from foxhunt import estimators
 from foxhunt.estimators.height import HeightNuisanceModel
 from foxhunt.models import MEASUREMENT_MODELS, RandomWalk, TdoaModel, on_state
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel, as_calibrated
+from foxhunt.models.report import ReportError, SensorReport, measurement
 
 M, N = 3, 3  # runs, sensors of the examples
 RNG = np.random.default_rng(20240611)
@@ -94,6 +95,51 @@ def test_position_vjp_is_the_derivative_of_h_and_r_with_the_sensors(name):
     got = model.position_vjp(model.linearize(P, S), g_jac, g_noise)
     assert got.shape == (M, N, 2)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * max(np.abs(want).max(), 1e-300))
+
+
+@pytest.mark.parametrize("name", list(MODEL_EXAMPLES))
+def test_noise_jacobian_is_the_derivative_of_r_with_the_emitter(name):
+    """noise_jacobian = dR/dp by central differences; None only for a model whose R does not depend on p."""
+    model = MODEL_EXAMPLES[name](ALL)
+    m = model.dim
+    got = model.noise_jacobian(model.linearize(P, S))
+    want = np.moveaxis(_stack_fd(lambda p: np.broadcast_to(model.noise_cov(p, S), (M, m, m)), P, 0.01, (2,)), -1, 1)
+    if got is None:
+        np.testing.assert_array_equal(want, 0.0)
+        return
+    assert got.shape == (M, 2, m, m)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * max(np.abs(want).max(), 1e-300))
+
+
+@pytest.mark.parametrize("name", ["tdoa", "noisy_tdoa", "calibrated_tdoa", "height_nuisance"])
+def test_a_report_of_some_sensors_is_the_model_of_those_sensors(name):
+    """models.report: TOAs of sensors 0 and 2 (1 did not hear: NaN), reported altitudes and, for a
+    calibrated model, the reference's TOAs give z = h + the TOAs' errors' differences (calibrated: the
+    offsets cancel) and the model of sensors [0, 2] at those altitudes (its R, its h)."""
+    model = MODEL_EXAMPLES[name](ALL).runs(np.array([0]))  # one run, (1, N) altitudes
+    p, s = P[:1], S[:1]
+    heard, alt = np.array([0, 2]), np.array([950.0, 650.0])
+    sub = MODEL_EXAMPLES[name](heard).runs(np.array([0])).at_altitudes(alt)
+    c = 299_792_458.0
+    r = np.sqrt(np.sum((p[:, None, :] - s) ** 2, axis=-1) + (np.array([950.0, 0.0, 650.0]) - 40.0) ** 2)
+    offsets = np.array([[2e-7, 0.0, -1e-7]])  # receiver clock offsets [s]
+    toa = r / c + offsets
+    toa[0, 1] = np.nan
+    ref_toa = None
+    if model.calibrated:
+        r_ref = np.sqrt(np.sum((model.reference_position - s) ** 2, axis=-1)
+                        + (np.array([950.0, 0.0, 650.0]) - model.reference_altitude) ** 2)  # fmt: skip
+        ref_toa = r_ref / c + offsets
+    meas = measurement(model, SensorReport(s, toa, np.array([950.0, 0.0, 650.0]), ref_toa))
+    np.testing.assert_array_equal(meas.sensors, heard)
+    np.testing.assert_array_equal(meas.s, s[:, heard])
+    want = sub.predict(p, s[:, heard]) + (0.0 if model.calibrated else c * (offsets[:, :1] - offsets[:, 2:]))
+    np.testing.assert_allclose(meas.z, want, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(meas.model.noise_cov(p, s[:, heard]), sub.noise_cov(p, s[:, heard]), rtol=1e-12)
+    if model.calibrated:
+        with pytest.raises(ReportError) as exc:
+            measurement(model, SensorReport(s, toa))
+        assert exc.value.field == "reference"
 
 
 @pytest.mark.parametrize("name", list(MODEL_EXAMPLES))
