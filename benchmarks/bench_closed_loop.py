@@ -37,6 +37,7 @@ import numpy as np
 
 from foxhunt.planning import motion
 from foxhunt.scenario import load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, fastloop, simulate, toa_noise
 from foxhunt.sim.metrics import MetricSums
 
@@ -45,7 +46,7 @@ PLANNER, CRITERION = "gradient", "D"
 
 def problem() -> Problem:
     # the paper's EKF: what the numba loop compiles and what the FilterPy loop reproduces
-    return Problem.from_scenario(load_scenario("default").with_overrides(estimator={"method": "ekf"}))
+    return problem_from_scenario(load_scenario("default").with_overrides(estimator={"method": "ekf"}))
 
 
 def peak_rss_mb() -> float:

@@ -32,6 +32,7 @@ from foxhunt.flight import plan_engine
 from foxhunt.models.tdoa import slant_ranges
 from foxhunt.planning import mission as mission_mod
 from foxhunt.scenario import load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, simulate, toa_noise
 
 
@@ -58,7 +59,7 @@ def main() -> None:
     if args.planner != "gradient" or args.shift:
         return startup(args)
     sc = load_scenario("default")
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     origin = geodesy.Origin(47.0, 8.0, 400.0)
     tr = simulate(problem, "gradient", "D", [0]).trajectories
     lines = flight_messages(problem, tr)
@@ -101,7 +102,7 @@ def main() -> None:
 
 def startup(args) -> None:
     """The engine's start-up and per-answer times for args.planner on a flight shifted args.shift m east."""
-    problem = Problem.from_scenario(load_scenario("default"))
+    problem = problem_from_scenario(load_scenario("default"))
     tr = simulate(problem, "gradient", "D", [0]).trajectories
     shifted = dataclasses.replace(tr, positions=tr.positions + np.array([args.shift, 0.0]))
     lines = flight_messages(problem, shifted)

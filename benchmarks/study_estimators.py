@@ -24,6 +24,7 @@ import numpy as np
 from foxhunt import estimators
 from foxhunt.outputs import files, plots
 from foxhunt.scenario import load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, metrics, montecarlo, simulate
 
 ESTIMATORS = ["gsf", "ekf", "iekf", "ukf", "pf"]
@@ -44,7 +45,7 @@ def problem_for(method: str, prior_std: float | None = None, **measurement) -> P
         over["measurement"] = measurement
     if prior_std is not None:
         over["prior"] = {"mean": sc.prior.mean, "std": prior_std}
-    return Problem.from_scenario(sc.with_overrides(**over))
+    return problem_from_scenario(sc.with_overrides(**over))
 
 
 def with_gate(pr: Problem, gate: float | None) -> Problem:

@@ -22,7 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import _mavsim as ms
 from foxhunt.scenario import parse_scenario
-from foxhunt.sim import Problem, simulate
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import simulate
 from test_fly import Flight
 
 DURATION = 12.0
@@ -41,7 +42,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     sc = parse_scenario(ms.scenario_text(2, 0.2, DURATION))
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     tr = simulate(problem, sc.planner.method, sc.planner.criterion, [0]).trajectories
     print("| flight | final error [m] | final sqrt(trace P) [m] |\n|:---|---:|---:|")
     print(f"| `foxhunt run` | {float(np.hypot(*(tr.est[0][-1] - problem.world.truth))):.1f} | "

@@ -38,6 +38,7 @@ from foxhunt.outputs import files, plots
 from foxhunt.planning import criteria, motion, planners
 from foxhunt.planning import mission as mission_mod
 from foxhunt.scenario import load_scenario, parse_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, plan_context, simulate, study_row, toa_noise
 from foxhunt.sim.metrics import first_time_key
 from foxhunt.sim.summary import RMSE_THRESHOLD as THRESHOLD
@@ -243,7 +244,7 @@ def problem_of(name: str, duration: float | None = None) -> Problem:
     sc = parse_scenario(UNSEEN[name][1], f"study scenario {name!r}") if name in UNSEEN else load_scenario(name)
     if duration is not None:
         sc = sc.with_overrides(duration=duration)
-    return Problem.from_scenario(sc)
+    return problem_from_scenario(sc)
 
 
 def with_options(problem: Problem, **opts) -> Problem:

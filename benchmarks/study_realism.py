@@ -23,7 +23,8 @@ from foxhunt import __version__
 from foxhunt.models.noisy_tdoa import as_calibrated
 from foxhunt.outputs import files, plots
 from foxhunt.scenario import Scenario, load_scenario
-from foxhunt.sim import Problem, montecarlo, sensor_errors, simulate
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import montecarlo, sensor_errors, simulate
 
 REFERENCE_RANGE = 8000.0  # m: about the UAVs' range to the emitter in the first minutes (10 km at the start)
 EXPONENTS = [0.0, 1.0, 2.0, 3.0, 4.0]  # path_loss_exponent n
@@ -92,7 +93,7 @@ def clock_sweep(values: list[float], make, runs: int, label: str) -> dict:
 
 def final(sc: Scenario, runs: int, planner: str = "gradient", criterion: str = "D"):
     """Final RMSE and bound [m] over runs 0..runs-1, the result (with trajectories) and the problem."""
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     res = montecarlo(pr, [(planner, criterion)], runs, keep_trajectories=True)[0]
     tab = res.sums.table(pr.dt)
     return float(tab["rmse"][-1]), float(tab["bound"][-1]), res, pr
@@ -137,7 +138,7 @@ def height_sweep(runs: int) -> dict:
     for geo, alts in GEOMETRIES.items():
         for z in HEIGHTS:
             for modelled in (True, False):
-                pr = Problem.from_scenario(height_scenario(z, modelled, alts))
+                pr = problem_from_scenario(height_scenario(z, modelled, alts))
                 res = simulate(pr, "gradient", "D", np.arange(runs))
                 tab = res.sums.table(pr.dt)
                 rmse, bound = float(tab["rmse"][-1]), float(tab["bound"][-1])
@@ -233,7 +234,7 @@ def main() -> None:
                                             rmse, bound)  # fmt: skip
             print(f"clock paths {planner}/{criterion}, {case}: mean distance {clock_paths[(planner, case)][0]:.0f} m "
                   f"(to the reference {clock_paths[(planner, case)][1]:.0f} m), final RMSE {rmse:.2f} m", flush=True)
-    cons = Problem.from_scenario(scenario()).world.constraints
+    cons = problem_from_scenario(scenario()).world.constraints
     plots.save_figure(plots.trajectories_grid_figure(panels, load_scenario("default").emitter.position, cons, cols=2),
                       out / "realism_paths.png")  # fmt: skip
 

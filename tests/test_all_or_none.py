@@ -21,7 +21,8 @@ import pytest
 from foxhunt.apps import cli
 from foxhunt.outputs import files
 from foxhunt.scenario import load_scenario
-from foxhunt.sim import MAX_RUN_INDEX, Problem, fastloop, montecarlo, run_chunks, simulate, standard_normals
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import MAX_RUN_INDEX, fastloop, montecarlo, run_chunks, simulate, standard_normals
 
 SRC = Path(cli.__file__).resolve().parents[2]
 
@@ -223,7 +224,7 @@ def test_run_chunks_are_lazy_for_any_number_of_runs():
 
 def test_a_huge_study_starts_in_bounded_memory(tmp_path, monkeypatch):
     """2e6 chunks: a list of them up front took ~100 MB (and 1e8 of them, --runs 1e12, gigabytes)."""
-    problem = Problem.from_scenario(load_scenario(short_scenario(tmp_path)))
+    problem = problem_from_scenario(load_scenario(short_scenario(tmp_path)))
     first = []
 
     class Started(Exception):
@@ -246,7 +247,7 @@ def test_a_huge_study_starts_in_bounded_memory(tmp_path, monkeypatch):
 
 
 def test_the_largest_run_index_runs_and_one_more_is_a_one_line_error(tmp_path):
-    problem = Problem.from_scenario(load_scenario(short_scenario(tmp_path)))
+    problem = problem_from_scenario(load_scenario(short_scenario(tmp_path)))
     res = simulate(problem, "gradient", "D", [MAX_RUN_INDEX, 0])
     assert MAX_RUN_INDEX == 2**63 - 1 and res.run_indices.tolist() == [MAX_RUN_INDEX, 0]
     assert np.isfinite(res.trajectories.est).all()
@@ -325,7 +326,7 @@ def test_serial_numba_kernels_are_cached_on_disk(tmp_path):
     code = (
         "from foxhunt.sim import Problem, fastloop, simulate\n"
         "from foxhunt.scenario import load_scenario\n"
-        "p = Problem.from_scenario(load_scenario('default').with_overrides(duration=5.0, estimator={'method': 'ekf'}))\n"
+        "p = problem_from_scenario(load_scenario('default').with_overrides(duration=5.0, estimator={'method': 'ekf'}))\n"
         "simulate(p, 'gradient', 'D', list(range(10)), keep_trajectories=False, backend='numba')\n"
         "k = (fastloop._closed_loop_serial, fastloop._exponent_range_serial, fastloop._bin_values_serial)\n"
         "print([sum(f.stats.cache_hits.values()) for f in k], [sum(f.stats.cache_misses.values()) for f in k])\n"

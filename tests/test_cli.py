@@ -18,6 +18,7 @@ import pytest
 import foxhunt
 from foxhunt.apps import cli
 from foxhunt.scenario import load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, simulate, toa_noise
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -82,7 +83,7 @@ def scen(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def problem(scen) -> Problem:
-    return Problem.from_scenario(load_scenario(scen))
+    return problem_from_scenario(load_scenario(scen))
 
 
 @pytest.fixture(scope="module")
@@ -210,7 +211,7 @@ def test_run_overrides_are_applied_and_recorded(scen, tmp_path, capsys):
     assert summary["seed"] == 3
     # ... and actually used: the CSV is the orbit/A run of seed 3.
     sc = load_scenario(scen).with_overrides(planner={"method": "orbit", "criterion": "A"}, seed=3)
-    tr = simulate(Problem.from_scenario(sc), "orbit", "A", [0]).trajectories
+    tr = simulate(problem_from_scenario(sc), "orbit", "A", [0]).trajectories
     header, rows = read_csv(out / "trajectory.csv")
     np.testing.assert_array_equal(floats(header, rows, "est_x"), tr.est[0, :, 0])
     np.testing.assert_array_equal(floats(header, rows, "uav1_x"), tr.positions[0, :, 0, 0])
@@ -242,7 +243,7 @@ def test_run_flags_infeasible_steps(tmp_path, capsys):
     capsys.readouterr()
     header, rows = read_csv(out / "trajectory.csv")
     flags = column(header, rows, "flags")
-    tr = simulate(Problem.from_scenario(load_scenario(scen)), "gradient", "D", [0]).trajectories
+    tr = simulate(problem_from_scenario(load_scenario(scen)), "gradient", "D", [0]).trajectories
     assert flags == ["infeasible" if f else "" for f in tr.infeasible[0]]
     assert flags[0] == "" and "infeasible" in flags
 

@@ -20,7 +20,8 @@ from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
 from foxhunt.models.tdoa import noise_covariance, slant_ranges
 from foxhunt.planning import criteria
 from foxhunt.scenario import OMITTED_AT_DEFAULT, ScenarioError, load_scenario
-from foxhunt.sim import Problem, montecarlo, simulate
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import montecarlo, simulate
 from foxhunt.sim.sensor_errors import ClockBound, ClockErrors, calibrated_information, draw_clock_offsets
 
 P_REF = np.array([-2500.0, 1500.0])
@@ -214,7 +215,7 @@ def with_clocks(std=1e-8, drift=0.0, reference=True, modelled=True, **over):
 
 def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_before():
     sc = load_scenario("default")
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     assert pr.world.clock_errors is None and pr.world.reference is None and pr.estimation.model is None
     d = sc.to_dict()
     assert "reference" not in d and not set(d["measurement"]) & {"clock_offset_std", "clock_drift_std"}
@@ -259,8 +260,8 @@ def test_the_calibration_cancels_the_offsets_in_the_closed_loop():
     """With the calibration the estimates do not depend on the offsets (up to rounding): 30 ns of
     offsets and none give the same runs; the joint bound differs (it sees the offsets)."""
     runs = np.arange(6)
-    a = simulate(Problem.from_scenario(with_clocks(3e-8, 1e-10)), "gradient", "D", runs)
-    b = simulate(Problem.from_scenario(with_clocks(0.0, 0.0)), "gradient", "D", runs)
+    a = simulate(problem_from_scenario(with_clocks(3e-8, 1e-10)), "gradient", "D", runs)
+    b = simulate(problem_from_scenario(with_clocks(0.0, 0.0)), "gradient", "D", runs)
     np.testing.assert_allclose(a.trajectories.est, b.trajectories.est, atol=1e-5)
     assert np.max(np.abs(a.trajectories.z[:, 1:] - b.trajectories.z[:, 1:])) > 1.0  # the raw z (recorded) carry them
     assert np.all(a.trajectories.bound[:, -1] > b.trajectories.bound[:, -1])
@@ -268,7 +269,7 @@ def test_the_calibration_cancels_the_offsets_in_the_closed_loop():
 
 def test_the_loops_bound_is_the_joint_recursion_and_below_the_differential_bound():
     sc = with_clocks(1e-8)
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     res = simulate(pr, "gradient", "D", np.arange(4))
     tr, model = res.trajectories, pr.estimation.model_of(pr.world)
     truth = np.broadcast_to(pr.world.truth, (4, 2))
@@ -295,8 +296,8 @@ def test_gsf_with_the_calibration_is_consistent_and_without_it_is_not():
     filter's own, as without offsets) and the final RMSE within 15 % of the differential bound;
     without it the offsets (10 ns is 3 m of range per receiver) bias every run: ANEES > 10 and the
     RMSE more than 3 times the joint bound."""
-    cal = montecarlo(Problem.from_scenario(with_clocks(1e-8)), [("gradient", "D")], RUNS, keep_trajectories=True)[0]
-    pr = Problem.from_scenario(with_clocks(1e-8))
+    cal = montecarlo(problem_from_scenario(with_clocks(1e-8)), [("gradient", "D")], RUNS, keep_trajectories=True)[0]
+    pr = problem_from_scenario(with_clocks(1e-8))
     tab = cal.sums.table(pr.dt)
     assert 0.75 < tab["anees"][-1] < 1.3
     truth = np.broadcast_to(pr.world.truth, (RUNS, 2))
@@ -304,7 +305,7 @@ def test_gsf_with_the_calibration_is_consistent_and_without_it_is_not():
                                   pr.estimation.prior_cov)  # fmt: skip
     diff_bound = np.sqrt(np.mean(np.trace(np.linalg.inv(diff[:, -1]), axis1=-2, axis2=-1)))
     assert abs(tab["rmse"][-1] / diff_bound - 1.0) < 0.15
-    raw = montecarlo(Problem.from_scenario(with_clocks(1e-8, modelled=False)), [("gradient", "D")], RUNS)[0]
+    raw = montecarlo(problem_from_scenario(with_clocks(1e-8, modelled=False)), [("gradient", "D")], RUNS)[0]
     tab_raw = raw.sums.table(pr.dt)
     assert tab_raw["anees"][-1] > 10.0
     assert tab_raw["rmse"][-1] > 3.0 * tab_raw["bound"][-1]
@@ -320,7 +321,7 @@ def test_plan_engine_calibrates_with_the_reference_toas():
     from foxhunt.flight.plan_engine import Observation, PlanEngine, handle_line
 
     sc = with_clocks(1e-8).with_overrides(duration=20.0)
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     tr = simulate(pr, "gradient", "D", np.arange(1)).trajectories
     alt, rng = pr.world.fleet.altitude, np.random.default_rng(4)
     b = np.array([2e-8, -4e-8])  # 6 m and 12 m of range
@@ -392,7 +393,7 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
     over = {} if exponent is None else {"measurement": {"clock_offset_std": 1e-8, "path_loss_exponent": exponent,
                                                          "reference_range": 5000.0}}  # fmt: skip
     sc = with_clocks(1e-8, **over)
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     tr = simulate(pr, "gradient", "D", np.arange(1)).trajectories
     alt, rng = pr.world.fleet.altitude, np.random.default_rng(11)
     model, ref = pr.world.model, pr.world.reference.model

@@ -12,6 +12,7 @@ from foxhunt import estimators
 from foxhunt.estimators import kalman
 from foxhunt.models import TdoaModel
 from foxhunt.models import tdoa as tdoa_fns
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 THROUGH = """
 name = "through"
@@ -114,14 +115,14 @@ def test_a_collapsed_particle_cloud_is_flagged_and_never_claims_to_know_the_emit
     1e-10 m.) Such outliers are physically impossible and never reach a filter
     (test_impossible.py); here that check is off, to reach the collapse."""
     from foxhunt.scenario import load_scenario
-    from foxhunt.sim import Problem, simulate
+    from foxhunt.sim import simulate
 
     monkeypatch.setattr(TdoaModel, "impossible", lambda self, z, s: np.zeros(z.shape[:-1], dtype=bool))
 
     sc = load_scenario("default").with_overrides(duration=30.0, estimator={"method": "pf", "particles": 300},
                                                  measurement={"sigma_toa": 1e-8, "outlier_delay": 1.0,
                                                               "outlier_fraction": 0.1})  # fmt: skip
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     tr = simulate(pr, "gradient", "D", [0, 1]).trajectories
     assert tr.degenerate.any() and np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.cov))
     error = np.linalg.norm(tr.est - pr.world.truth, axis=-1)

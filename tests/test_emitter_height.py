@@ -24,7 +24,8 @@ from foxhunt.models.tdoa import TdoaModel
 from foxhunt.models.transition import RandomWalk
 from foxhunt.planning import criteria, planners
 from foxhunt.scenario import OMITTED_AT_DEFAULT, ScenarioError, load_scenario
-from foxhunt.sim import Problem, simulate
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import simulate
 
 TRUE_HEIGHT = 500.0
 
@@ -98,15 +99,15 @@ def test_a_vanishing_height_std_is_the_known_height_in_the_closed_loop():
     """altitude_std 1e-6 m, 41 nodes: the closed loop (gsf, gradient/D, the planners' R_eff too) gives
     the runs of the known height to 1e-6 m."""
     runs = np.arange(3)
-    a = simulate(Problem.from_scenario(observable(0.0, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs)
-    b = simulate(Problem.from_scenario(observable(1e-6, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs)
+    a = simulate(problem_from_scenario(observable(0.0, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs)
+    b = simulate(problem_from_scenario(observable(1e-6, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs)
     np.testing.assert_allclose(b.trajectories.est, a.trajectories.est, rtol=0, atol=1e-6)
     np.testing.assert_allclose(b.trajectories.positions, a.trajectories.positions, rtol=0, atol=1e-6)
     np.testing.assert_allclose(b.height["mean"], TRUE_HEIGHT, atol=1e-5)
 
 
 def test_the_bank_is_batch_independent():
-    pr = Problem.from_scenario(observable().with_overrides(duration=40.0))
+    pr = problem_from_scenario(observable().with_overrides(duration=40.0))
     all_ = simulate(pr, "gradient", "D", np.arange(5))
     sub = simulate(pr, "gradient", "D", np.array([3, 1]))
     np.testing.assert_array_equal(sub.trajectories.est, all_.trajectories.est[[3, 1]])
@@ -119,7 +120,7 @@ def test_every_registered_estimator_runs_in_the_bank(method):
     moments and a height posterior that has moved from its prior."""
     sc = observable(method=method, height_nodes=9, particles=500).with_overrides(
         duration=20.0, prior={"mean": [6050.0, 8050.0], "std": 100.0})
-    res = simulate(Problem.from_scenario(sc), "gradient", "D", np.arange(2))
+    res = simulate(problem_from_scenario(sc), "gradient", "D", np.arange(2))
     assert np.all(np.isfinite(res.trajectories.est)) and np.all(np.isfinite(res.height["std"]))
     assert np.all(res.height["std"] < 0.5 * 300.0)
 
@@ -253,7 +254,7 @@ def test_the_planners_take_the_height_model(planner, monkeypatch):
 
     monkeypatch.setitem(planners.PLANNERS, planner, dataclasses.replace(orig, fn=spy))
     sc = observable(height_nodes=9).with_overrides(duration=6.0)
-    res = simulate(Problem.from_scenario(sc), planner, "D", np.arange(2))
+    res = simulate(problem_from_scenario(sc), planner, "D", np.arange(2))
     assert np.all(np.isfinite(res.trajectories.positions)) and len(seen) >= 5
     for k, (state, model) in enumerate(seen):
         assert isinstance(model, height.HeightNuisanceModel), k
@@ -280,7 +281,7 @@ def test_the_modelled_height_is_consistent_and_found_and_the_unmodelled_one_is_n
     RMSE within 25 % of the bound, the height's posterior within 3 std of the truth in every run and
     its std within 25 % of its bound. The height known but wrong (0 m, altitude_std = 0): the
     filter is biased, ANEES > 100 and the RMSE over 30 times the bound."""
-    pr = Problem.from_scenario(observable())
+    pr = problem_from_scenario(observable())
     res = simulate(pr, "gradient", "D", np.arange(RUNS), keep_trajectories=False)
     tab = res.sums.table(pr.dt)
     assert 0.6 < tab["anees"][-1] < 1.6
@@ -289,7 +290,7 @@ def test_the_modelled_height_is_consistent_and_found_and_the_unmodelled_one_is_n
     assert np.all(np.abs(err) < 3.0 * res.height["std"])
     assert abs(np.mean(res.height["std"]) / np.mean(res.height["bound"]) - 1.0) < 0.25
     assert res.height["warning"] is None
-    wrong = simulate(Problem.from_scenario(observable(0.0, 0.0)), "gradient", "D", np.arange(RUNS), keep_trajectories=False)
+    wrong = simulate(problem_from_scenario(observable(0.0, 0.0)), "gradient", "D", np.arange(RUNS), keep_trajectories=False)
     tw = wrong.sums.table(pr.dt)
     assert tw["anees"][-1] > 100.0 and tw["rmse"][-1] > 30.0 * tw["bound"][-1]
     assert wrong.height is None
@@ -299,7 +300,7 @@ def test_the_loop_warns_where_the_height_is_not_observable():
     """Both UAVs at the emitter's altitude: g = 0 at the truth (the ranges depend on (z^i - z_e)^2, the
     same for z_e and its mirror 2 z^i - z_e), the height's bound stays at its prior std."""
     sc = observable(alts=(TRUE_HEIGHT, TRUE_HEIGHT), height_nodes=9).with_overrides(duration=100.0)
-    res = simulate(Problem.from_scenario(sc), "gradient", "D", np.arange(2), keep_trajectories=False)
+    res = simulate(problem_from_scenario(sc), "gradient", "D", np.arange(2), keep_trajectories=False)
     assert "not observable" in res.height["warning"]
     assert np.all(res.height["bound"] > 0.9 * 300.0)
 
@@ -309,17 +310,17 @@ def test_the_loop_warns_where_the_height_is_not_observable():
 
 def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_before():
     sc = load_scenario("default")
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     assert pr.estimation.height is None and pr.estimation.model is None
     d = sc.to_dict()
     assert not {"altitude", "altitude_std"} & set(d["prior"]) and "height_nodes" not in d["estimator"]
     assert {"altitude", "altitude_std"} <= set(OMITTED_AT_DEFAULT["prior"])
     # the prior at the emitter's own altitude and std 0 is the known height
     same = sc.with_overrides(prior={"altitude": sc.emitter.altitude})
-    assert Problem.from_scenario(same).estimation.model is None
+    assert problem_from_scenario(same).estimation.model is None
     sc2 = observable()
     assert sc2.with_overrides() == sc2 and sc2.to_dict()["prior"]["altitude_std"] == 300.0
-    pr2 = Problem.from_scenario(sc2)
+    pr2 = problem_from_scenario(sc2)
     assert pr2.estimation.height == height.HeightPrior(0.0, 300.0, height.DEFAULT_NODES)
     assert pr2.estimation.model_of(pr2.world).emitter_altitude == 0.0 and pr2.world.model.emitter_altitude == TRUE_HEIGHT
 
@@ -382,7 +383,7 @@ def test_the_loop_plans_with_each_runs_height_posterior():
     from foxhunt.planning import planners
     from foxhunt.sim.loop import plan_context, plan_step
 
-    pr = Problem.from_scenario(observable(height_nodes=9))
+    pr = problem_from_scenario(observable(height_nodes=9))
     filt, params = pr.estimation.estimator(), pr.estimation.params
     state = filt.init(pr.estimation.prior_mean, pr.estimation.prior_cov, np.arange(3), 0, params)
     nodes, _ = pr.estimation.height.grid()  # three runs' likelihoods of the height: N(200, 20^2), N(200, 100^2), flat

@@ -13,6 +13,7 @@ from _models import tdoa_model
 from foxhunt import estimators, scenario, sim
 from foxhunt.apps import cli
 from foxhunt.models import tdoa
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 BASE = scenario.load_scenario("default").model_dump()
 TEXT = (scenario.resources.files("foxhunt") / "scenarios/default.toml").read_text(encoding="utf-8")
@@ -78,7 +79,7 @@ def test_good_estimator_keys_reach_the_problem(tmp_path):
     text = text.replace("sigma_toa = 1e-8", "sigma_toa = 1e-8\noutlier_fraction = 0.1\noutlier_delay = 1e-6")
     path = tmp_path / "good.toml"
     path.write_text(text, encoding="utf-8")
-    pr = sim.Problem.from_scenario(scenario.load_scenario(path))
+    pr = problem_from_scenario(scenario.load_scenario(path))
     assert pr.estimation.method == "ukf" and pr.estimation.gate == 0.99 and pr.estimation.gate_patience == 3
     assert pr.estimation.params == estimators.UkfParams(alpha=0.5, beta=1.0, kappa=0.0)  # the chosen one's keys
     sc = scenario.load_scenario(path)  # every estimator's keys are kept, for the one chosen later
@@ -122,7 +123,7 @@ def test_run_and_montecarlo_report_rejections(tmp_path):
     code, _, err = invoke(["run", str(path), "--out", str(tmp_path / "r"), "--run-index", "2"])
     assert code == 0, err
     summary = json.loads((tmp_path / "r" / "summary.json").read_text(encoding="utf-8"))
-    tr = sim.simulate(sim.Problem.from_scenario(scenario.load_scenario(path)), "gradient", "D", [2]).trajectories
+    tr = sim.simulate(problem_from_scenario(scenario.load_scenario(path)), "gradient", "D", [2]).trajectories
     assert summary["rejected_steps"] == int(tr.rejected.sum()) > 0 and summary["estimator"] == "ukf"
     lines = (tmp_path / "r" / "trajectory.csv").read_text(encoding="utf-8").splitlines()
     flags = [line.rsplit(",", 1)[1] for line in lines[1:]]
@@ -130,7 +131,7 @@ def test_run_and_montecarlo_report_rejections(tmp_path):
     code, _, err = invoke(["montecarlo", str(path), "--runs", "4", "--no-progress", "--out", str(tmp_path / "m")])
     assert code == 0, err
     s = json.loads((tmp_path / "m" / "summary.json").read_text(encoding="utf-8"))["configs"][0]
-    res = sim.simulate(sim.Problem.from_scenario(scenario.load_scenario(path)), "gradient", "D", range(4))
+    res = sim.simulate(problem_from_scenario(scenario.load_scenario(path)), "gradient", "D", range(4))
     assert s["rejected_run_steps"] == int(res.sums.rejected.sum()) > 0
     rows = (tmp_path / "m" / "gradient-D" / "metrics.csv").read_text(encoding="utf-8").splitlines()
     assert rows[0].split(",")[-1] == "rejected"
@@ -142,7 +143,7 @@ def test_estimator_option_overrides_the_scenario(tmp_path):
     assert code == 0, err
     summary = json.loads((tmp_path / "r" / "summary.json").read_text(encoding="utf-8"))
     assert summary["estimator"] == "iekf" and summary["scenario"]["estimator"]["method"] == "iekf"
-    pr = sim.Problem.from_scenario(scenario.load_scenario("default").with_overrides(estimator={"method": "iekf"}))
+    pr = problem_from_scenario(scenario.load_scenario("default").with_overrides(estimator={"method": "iekf"}))
     tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
     assert summary["final_error"] == float(np.linalg.norm(tr.est[0, -1] - pr.world.truth))
     code, _, err = invoke(["montecarlo", "default", "--runs", "2", "--estimator", "kalman"])

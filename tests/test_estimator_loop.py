@@ -9,6 +9,7 @@ import pytest
 
 from foxhunt import estimators, scenario, sim
 from foxhunt.planning import criteria, planners
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 BASE = scenario.load_scenario("default").model_dump()
 
@@ -17,7 +18,7 @@ def make_problem(duration=6.0, estimator=None, measurement=None, **top):
     d = {**BASE, "duration": duration, **top}
     d["estimator"] = {**BASE["estimator"], "method": "ekf", "process_noise": 1.0, "particles": 200, **(estimator or {})}
     d["measurement"] = {**BASE["measurement"], **(measurement or {})}
-    return sim.Problem.from_scenario(scenario.validate_scenario(d))
+    return problem_from_scenario(scenario.validate_scenario(d))
 
 
 @pytest.mark.parametrize("method", sorted(estimators.ESTIMATORS))

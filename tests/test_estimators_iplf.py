@@ -14,6 +14,7 @@ from _models import tdoa_model
 from foxhunt import estimators
 from foxhunt.estimators.kalman import posterior_linearization_update, statistical_linearization
 from foxhunt.scenario import load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, metrics, simulate
 
 C = 299_792_458.0
@@ -169,7 +170,7 @@ def test_a_run_whose_covariance_is_not_positive_definite_degenerates_alone():
 
 
 def _default_problem(**estimator) -> Problem:
-    return Problem.from_scenario(load_scenario("default").with_overrides(estimator={"method": "ukf", **estimator}))
+    return problem_from_scenario(load_scenario("default").with_overrides(estimator={"method": "ukf", **estimator}))
 
 
 def test_the_runs_the_plain_ukf_loses_end_near_the_emitter():

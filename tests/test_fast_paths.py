@@ -15,6 +15,7 @@ from foxhunt import linalg, scenario, sim
 from foxhunt.estimators import kalman
 from foxhunt.models import tdoa
 from foxhunt.planning import motion
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import metrics
 
 
@@ -112,7 +113,7 @@ SCENARIOS = {
 def test_steer_check_all_at_once_equals_the_sequential_search(name):
     base = scenario.load_scenario("default").model_dump()
     d = {**base, "duration": 120.0, **SCENARIOS[name]}
-    pr = sim.Problem.from_scenario(scenario.validate_scenario(d))
+    pr = problem_from_scenario(scenario.validate_scenario(d))
     tr = sim.simulate(pr, "gradient", "D", range(6)).trajectories
     rng = np.random.default_rng(7)
     searched = 0
@@ -131,7 +132,7 @@ def test_steer_check_all_at_once_equals_the_sequential_search(name):
 @pytest.mark.parametrize("seed", [0, 1, 12345, 2**32 + 1, 2**64 + 7, 2**130 + 5])
 def test_standard_normals_equal_the_documented_streams_bit_for_bit(seed):
     base = scenario.load_scenario("default").model_dump()
-    pr = sim.Problem.from_scenario(scenario.validate_scenario({**base, "duration": 7.0, "seed": seed}))
+    pr = problem_from_scenario(scenario.validate_scenario({**base, "duration": 7.0, "seed": seed}))
     runs = np.array([0, 1, 2, 1000, 77_777, 2**31, 2**32 - 1, 2**32, 2**33 + 5])  # the last two: 2-word spawn keys
     got = sim.standard_normals(pr, runs)
     for row, m in enumerate(runs):

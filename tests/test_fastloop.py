@@ -25,6 +25,7 @@ import pytest
 from foxhunt import estimators, scenario, sim
 from foxhunt.models.transition import RandomWalk
 from foxhunt.planning import motion, planners
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import fastloop, metrics
 
 pytest.importorskip("numba")
@@ -33,7 +34,7 @@ BASE = scenario.load_scenario("default").model_dump()
 
 
 def problem(duration=60.0, **top):
-    return sim.Problem.from_scenario(scenario.validate_scenario({**BASE, "duration": duration, **top}))
+    return problem_from_scenario(scenario.validate_scenario({**BASE, "duration": duration, **top}))
 
 
 def assert_same_sums(a, b, rtol=1e-9):
@@ -305,7 +306,7 @@ def asym_problem(constraints=None, uav=None, **top):
     cfg["constraints"] = {**ASYM["constraints"], **(constraints or {})}
     if uav is not None:
         cfg["uav"] = [{**u, **o} for u, o in zip(ASYM["uav"], uav)]
-    return sim.Problem.from_scenario(scenario.validate_scenario(cfg))
+    return problem_from_scenario(scenario.validate_scenario(cfg))
 
 
 VARIANTS = {  # name: (criterion, asym_problem arguments); each binds the constraint it is named after

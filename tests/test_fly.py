@@ -29,7 +29,8 @@ from foxhunt import geodesy, geoid
 from foxhunt.apps import cli
 from foxhunt.flight import flightlog, fly, gpstime, mavlink
 from foxhunt.scenario import parse_scenario
-from foxhunt.sim import Problem, simulate
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import simulate
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -395,7 +396,7 @@ def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
     the closed loop against run's (and with wind and command latency)."""
     duration = 12.0
     sc = parse_scenario(ms.scenario_text(2, 0.2, duration))
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     res = simulate(problem, sc.planner.method, sc.planner.criterion, [0])
     tr = res.trajectories
     run_error = float(np.hypot(*(tr.est[0][-1] - problem.world.truth)))

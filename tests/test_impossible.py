@@ -20,6 +20,7 @@ from foxhunt.models import TdoaModel
 from foxhunt.models import tdoa as tdoa_fns
 from foxhunt.outputs import files
 from foxhunt.scenario import load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, Trajectories, simulate
 from foxhunt.sim.problem import World, outlier_delays
 
@@ -167,7 +168,7 @@ def faulty_problem(duration=30.0, gate=None):
     sc = load_scenario("default").with_overrides(duration=duration)
     if gate is not None:
         sc = sc.with_overrides(estimator={"method": "ekf", "gate": gate, "gate_patience": 2})
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     w = pr.world
     m = w.model
     model = FaultyTdoa(m.altitudes, m.sigma_toa, m.emitter_altitude, m.c, faults=dict(FAULTS))
@@ -197,7 +198,7 @@ def test_one_late_toa_of_a_second_is_impossible_two_cancel():
     TOAs is late, and impossible exactly then; when both are late they cancel."""
     late_toas = {"sigma_toa": SIGMA, "outlier_fraction": 0.2, "outlier_delay": 1.0}
     sc = load_scenario("default").with_overrides(duration=60.0, measurement=late_toas)
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     runs = np.arange(4)
     tr = simulate(pr, "gradient", "D", runs).trajectories
     late = outlier_delays(pr, runs) > 0  # (M, K, N)
@@ -215,7 +216,7 @@ def test_flags_word_and_counts_in_the_files(tmp_path):
     code, _, err = invoke(["run", str(path), "--out", str(tmp_path / "run"), "--no-progress"])
     assert code == 0, err
     rows = read_rows(tmp_path / "run" / "trajectory.csv")
-    pr = Problem.from_scenario(load_scenario(path))
+    pr = problem_from_scenario(load_scenario(path))
     late = outlier_delays(pr, np.array([0]))[0] > 0
     want = [k for k in range(1, pr.steps + 1) if late[k - 1, 0] != late[k - 1, 1]]
     assert [int(r["k"]) for r in rows if "impossible" in r["flags"].split()] == want and want
@@ -247,7 +248,7 @@ def test_numba_hands_an_impossible_measurement_back_to_numpy(monkeypatch):
     from foxhunt.planning import motion
     from foxhunt.sim import fastloop, loop
 
-    pr = Problem.from_scenario(load_scenario("default").with_overrides(duration=40.0))
+    pr = problem_from_scenario(load_scenario("default").with_overrides(duration=40.0))
     real = loop.standard_normals
 
     def with_a_fault(problem, run_indices):
@@ -277,7 +278,7 @@ def flight(tmp_path_factory):
 
 def engine_of(flight) -> PlanEngine:
     sc = load_scenario(flight.scenario)
-    return PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin())
+    return PlanEngine(problem_from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin())
 
 
 def observation(flight, k, toa="clean") -> Observation:

@@ -17,6 +17,7 @@ from foxhunt.linalg import det2, posterior_covariance, trace
 from foxhunt.planning import mission, motion
 from foxhunt.planning.planners import PlanState
 from foxhunt.scenario import ScenarioError, load_scenario, validate_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, add_efficiency, plan_context, simulate, study_row
 
 
@@ -27,7 +28,7 @@ def problem(name: str = "default", duration: float | None = None, **planner) -> 
         upd["duration"] = duration
     if planner:
         upd["planner"] = planner
-    return Problem.from_scenario(sc.with_overrides(**upd) if upd else sc)
+    return problem_from_scenario(sc.with_overrides(**upd) if upd else sc)
 
 
 def setup(name, m=2, steps=12, criterion="D", seed=1, process_noise=0.0):
@@ -182,7 +183,7 @@ def test_localization_deadline_given_off_and_frozen_once_passed():
     assert steps.tolist() == [42, 42, 42] and radius == 50.0 and mu == 10.0
     off = plan_context(problem("default", localize_penalty=0.0), "D", ctx.initial_headings)
     assert mission.localization_deadline("mission", state, off) is None
-    auto = plan_context(pb.__class__.from_scenario(load_scenario("default")), "D", ctx.initial_headings)
+    auto = plan_context(problem_from_scenario(load_scenario("default")), "D", ctx.initial_headings)
     first = mission.localization_deadline("mission", state, auto)[0].copy()
     assert np.all((1 < first) & (first < auto.steps))
     # a run whose deadline has passed keeps it, whatever the others' estimates do; the others' next

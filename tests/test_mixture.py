@@ -12,13 +12,14 @@ from foxhunt import estimators, scenario, sim
 from foxhunt.estimators import base, mixture
 from foxhunt.estimators.kalman import ekf_update
 from foxhunt.models.tdoa import TdoaModel
+from foxhunt.scenario_to_problem import problem_from_scenario
 from test_degenerate import THROUGH
 
 DEFAULT = scenario.load_scenario("default")
 
 
 def problem(method="gsf", duration=300.0, **over):
-    return sim.Problem.from_scenario(DEFAULT.with_overrides(duration=duration, estimator={"method": method}, **over))
+    return problem_from_scenario(DEFAULT.with_overrides(duration=duration, estimator={"method": method}, **over))
 
 
 def table(pr, runs, planner="gradient"):
@@ -157,13 +158,13 @@ def test_a_uav_flying_through_the_emitter_is_followed():
     across the prior near the UAVs): gsf ends within 3 m in each of 10 runs, consistently."""
     d = tomllib.loads(THROUGH)
     d["estimator"] = {"method": "gsf"}
-    pr = sim.Problem.from_scenario(scenario.validate_scenario(d, "through"))
+    pr = problem_from_scenario(scenario.validate_scenario(d, "through"))
     _, tr = table(pr, 10, planner="straight")
     e = tr.est[:, -1] - pr.world.truth
     assert np.linalg.norm(e, axis=-1).max() < 3.0
     assert np.einsum("mi,mij,mj->m", e, np.linalg.inv(tr.cov[:, -1]), e).max() < 18.4
     d["estimator"] = {"method": "ekf"}
-    _, tr = table(sim.Problem.from_scenario(scenario.validate_scenario(d, "through")), 2, planner="straight")
+    _, tr = table(problem_from_scenario(scenario.validate_scenario(d, "through")), 2, planner="straight")
     assert np.linalg.norm(tr.est[:, -1] - pr.world.truth, axis=-1).min() > 1000.0  # the EKF's failure, for contrast
 
 
@@ -172,7 +173,7 @@ def test_outliers_with_the_gate_cost_at_most_half_the_clean_rmse():
     runs within 1.5x the clean one (1.06x measured over 1000 runs)."""
     delay = 300.0 / DEFAULT.propagation_speed
     clean, _ = table(problem(), 200)
-    pr = sim.Problem.from_scenario(DEFAULT.with_overrides(
+    pr = problem_from_scenario(DEFAULT.with_overrides(
         estimator={"method": "gsf", "gate": 0.999}, measurement={"outlier_fraction": 0.05, "outlier_delay": delay}))
     dirty, _ = table(pr, 200)
     assert dirty["rmse"][-1] <= 1.5 * clean["rmse"][-1]

@@ -19,6 +19,7 @@ from foxhunt.models import Linearization, MeasurementModel, TdoaModel
 from foxhunt.models import tdoa as tdoa_fns
 from foxhunt.planning import criteria, planners
 from foxhunt.scenario import load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, simulate
 from foxhunt.sim.problem import World
 
@@ -150,7 +151,7 @@ def test_ekf_takes_the_local_noise():
 
 
 def test_with_gamma_zero_it_is_the_tdoa_model_to_the_bit_in_the_closed_loop():
-    pr = Problem.from_scenario(load_scenario("default").with_overrides(duration=40.0))
+    pr = problem_from_scenario(load_scenario("default").with_overrides(duration=40.0))
     w = pr.world
     flat = RangeNoiseTdoa(w.model, gamma=0.0)
     ref = simulate(pr, "gradient", "A", [0, 1]).trajectories
@@ -163,7 +164,7 @@ def test_with_gamma_zero_it_is_the_tdoa_model_to_the_bit_in_the_closed_loop():
 
 @pytest.mark.parametrize("planner", ["gradient", "search", "horizon"])
 def test_planners_run_with_range_dependent_noise_and_it_changes_their_paths(planner):
-    pr = Problem.from_scenario(load_scenario("default").with_overrides(duration=30.0))
+    pr = problem_from_scenario(load_scenario("default").with_overrides(duration=30.0))
     w = pr.world
     ranged = Problem(World(**{**vars(w), "model": RangeNoiseTdoa(w.model)}), pr.estimation, pr.seed, pr.planner_options)
     ref = simulate(pr, planner, "D", [0]).trajectories

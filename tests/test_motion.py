@@ -13,6 +13,7 @@ import pytest
 from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
 from foxhunt.planning import motion
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 V, OMEGA_DEG, DT = 40.0, 6.0, 1.0  # the default UAV: R = v / omega ~ 382 m, arc +-6 deg
 BRUTE = 20001  # headings of the brute-force scan of a turn arc
@@ -507,7 +508,7 @@ def corner_problem(no_fly_center, no_fly_radius, duration=300.0):
     d["constraints"]["no_fly"] = [{"center": list(no_fly_center), "radius": no_fly_radius}]
     d["uav"][0]["position"] = [4000.0, 6000.0]
     d["uav"][1]["position"] = [8000.0, 6000.0]
-    return sim.Problem.from_scenario(scenario.validate_scenario(d))
+    return problem_from_scenario(scenario.validate_scenario(d))
 
 
 CORNER_CASES = [((4500.0, 9500.0), 600.0), ((7500.0, 8000.0), 500.0), ((6000.0, 6500.0), 700.0)]

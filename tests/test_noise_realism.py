@@ -20,7 +20,8 @@ from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
 from foxhunt.models.tdoa import TdoaModel
 from foxhunt.planning import criteria
 from foxhunt.scenario import ScenarioError, load_scenario, validate_scenario
-from foxhunt.sim import Problem, sensor_errors, simulate
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import sensor_errors, simulate
 from foxhunt.sim.problem import standard_normals
 
 
@@ -218,13 +219,13 @@ def test_bad_keys_are_one_line_errors_naming_the_key(bad, key):
 
 
 def test_reference_range_alone_changes_nothing_and_defaults_to_1_km():
-    assert type(Problem.from_scenario(with_keys({"reference_range": 5000.0})).world.model) is TdoaModel
-    assert Problem.from_scenario(with_keys({"path_loss_exponent": 2.0})).world.model.reference_range == 1000.0
+    assert type(problem_from_scenario(with_keys({"reference_range": 5000.0})).world.model) is TdoaModel
+    assert problem_from_scenario(with_keys({"path_loss_exponent": 2.0})).world.model.reference_range == 1000.0
 
 
 def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_they_were():
     sc = load_scenario("default")
-    pr = Problem.from_scenario(sc)
+    pr = problem_from_scenario(sc)
     assert type(pr.world.model) is TdoaModel and pr.world.position_errors is None and pr.estimation.model is None
     d = sc.to_dict()
     assert "reference_range" not in d["measurement"] and "position_std" not in d["uav"][0]
@@ -235,12 +236,12 @@ def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_they_were():
 
 def test_what_the_filter_is_told():
     ranged = {"reference_range": 5000.0, "path_loss_exponent": 2.0}
-    pr = Problem.from_scenario(with_keys(ranged, {"position_std": 3.0, "position_bias_std": 4.0, "position_bias_tau": 60.0}))
+    pr = problem_from_scenario(with_keys(ranged, {"position_std": 3.0, "position_bias_std": 4.0, "position_bias_tau": 60.0}))
     assert isinstance(pr.world.model, NoisyTdoaModel) and not np.any(pr.world.model.position_var)
     told = pr.estimation.model
     assert isinstance(told, NoisyTdoaModel) and told.path_loss_exponent == 2.0
     np.testing.assert_array_equal(told.position_var, [25.0, 25.0])
-    off = Problem.from_scenario(with_keys(ranged, {"position_std": 3.0},
+    off = problem_from_scenario(with_keys(ranged, {"position_std": 3.0},
                                           {"model_range_noise": False, "model_position_errors": False}))  # fmt: skip
     assert type(off.estimation.model) is TdoaModel  # sigma_toa everywhere, exact positions
 
@@ -248,7 +249,7 @@ def test_what_the_filter_is_told():
 def test_truth_noise_scales_with_the_true_ranges_and_the_bound_adds_the_full_information():
     """The loop's TOA errors are sigma_toa (r / r_ref)^(n/2) x the run's standard normals, at the
     true positions; its bound the sum of gaussian_information along them."""
-    pr = Problem.from_scenario(with_keys({"reference_range": 3000.0, "path_loss_exponent": 3.0}, duration=10.0))
+    pr = problem_from_scenario(with_keys({"reference_range": 3000.0, "path_loss_exponent": 3.0}, duration=10.0))
     res = simulate(pr, "gradient", "D", [0, 1])
     tr, w = res.trajectories, pr.world
     normals = standard_normals(pr, np.array([0, 1]))
@@ -265,7 +266,7 @@ def test_truth_noise_scales_with_the_true_ranges_and_the_bound_adds_the_full_inf
 
 
 def test_gnss_errors_move_the_measurement_not_the_reported_track_and_enter_the_bound():
-    pr = Problem.from_scenario(with_keys(uav={"position_std": 20.0}, duration=10.0))
+    pr = problem_from_scenario(with_keys(uav={"position_std": 20.0}, duration=10.0))
     res = simulate(pr, "gradient", "D", [0, 1, 2])
     tr, w = res.trajectories, pr.world
     e = sensor_errors.draw_offsets(pr.seed, np.arange(3), 10, 1.0, w.position_errors)
@@ -280,7 +281,7 @@ def test_gnss_errors_move_the_measurement_not_the_reported_track_and_enter_the_b
         lin = told.linearize(truth, s_true)  # R + J_s (20 m)^2 J_s^T at the truth
         info = info + gaussian_information(lin.jac, lin.noise, told.noise_jacobian(lin))
     np.testing.assert_allclose(tr.bound[:, -1], np.sqrt(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1)), rtol=1e-9)
-    exact = simulate(Problem.from_scenario(with_keys(duration=10.0)), "gradient", "D", [0, 1, 2]).trajectories
+    exact = simulate(problem_from_scenario(with_keys(duration=10.0)), "gradient", "D", [0, 1, 2]).trajectories
     assert np.all(tr.bound[:, -1] > exact.bound[:, -1])
 
 
@@ -288,7 +289,7 @@ def test_gnss_errors_move_the_measurement_not_the_reported_track_and_enter_the_b
 def test_every_estimator_runs_with_geometry_dependent_noise(method):
     sc = with_keys({"reference_range": 5000.0, "path_loss_exponent": 2.0}, {"position_std": 5.0},
                    {"method": method}, duration=20.0)  # fmt: skip
-    tr = simulate(Problem.from_scenario(sc), "gradient", "D", [0, 1]).trajectories
+    tr = simulate(problem_from_scenario(sc), "gradient", "D", [0, 1]).trajectories
     assert np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.bound))
 
 
@@ -304,8 +305,8 @@ def test_ekf_uses_r_at_the_estimate():
 
 @pytest.mark.parametrize("planner", ["gradient", "search", "horizon", "mission"])
 def test_planners_see_the_noise_model(planner):
-    ref = simulate(Problem.from_scenario(with_keys(duration=20.0)), planner, "D", [0]).trajectories
-    got = simulate(Problem.from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, duration=20.0)),
+    ref = simulate(problem_from_scenario(with_keys(duration=20.0)), planner, "D", [0]).trajectories
+    got = simulate(problem_from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, duration=20.0)),
                    planner, "D", [0]).trajectories  # fmt: skip
     assert np.all(np.isfinite(got.est)) and np.max(np.abs(got.positions - ref.positions)) > 1.0
 
@@ -313,16 +314,16 @@ def test_planners_see_the_noise_model(planner):
 def test_the_compiled_loop_leaves_the_new_keys_to_numpy():
     from foxhunt.sim import fastloop
 
-    plain = Problem.from_scenario(with_keys())
+    plain = problem_from_scenario(with_keys())
     assert fastloop.supports(plain, "gradient", "D", False) == (plain.estimation.method == "ekf")
     for sc in (with_keys({"reference_range": 5000.0, "path_loss_exponent": 2.0}, estimator={"method": "ekf"}),
                with_keys(uav={"position_std": 3.0}, estimator={"method": "ekf", "model_position_errors": False})):
-        assert not fastloop.supports(Problem.from_scenario(sc), "gradient", "D", False)
+        assert not fastloop.supports(problem_from_scenario(sc), "gradient", "D", False)
 
 
 def test_with_the_snr_falling_with_range_the_planner_comes_closer():
     def mean_distance(sc):
-        tr = simulate(Problem.from_scenario(sc), "gradient", "D", [0, 1]).trajectories
+        tr = simulate(problem_from_scenario(sc), "gradient", "D", [0, 1]).trajectories
         return np.mean(np.linalg.norm(tr.positions[:, 1:] - sc.emitter.position, axis=-1))
 
     flat = mean_distance(with_keys(duration=150.0))
@@ -353,7 +354,7 @@ def test_mission_objective_gradient_with_geometry_dependent_noise(process_noise,
     from foxhunt.planning import mission
     from foxhunt.sim import plan_context
 
-    pb = Problem.from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0}))
+    pb = problem_from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0}))
     w, m, steps = pb.world, 2, 10
     rng = np.random.default_rng(4)
     ctx = dataclasses.replace(plan_context(pb, "D", np.broadcast_to(w.headings0, (m, 2))),
@@ -382,7 +383,7 @@ def test_horizon_objective_gradient_with_geometry_dependent_noise():
     from foxhunt.planning import planners
     from foxhunt.sim import plan_context
 
-    pb = Problem.from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0}))
+    pb = problem_from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0}))
     w, m = pb.world, 3
     rng = np.random.default_rng(5)
     ctx = plan_context(pb, "A", np.broadcast_to(w.headings0, (m, 2)))
@@ -407,7 +408,7 @@ def test_modelled_errors_keep_the_filter_consistent_and_unmodelled_ones_do_not()
 
     def table(**est):
         sc = with_keys({"reference_range": 8000.0, "path_loss_exponent": 3.0}, {"position_std": 10.0}, est, duration=150.0)
-        return montecarlo(Problem.from_scenario(sc), [("gradient", "D")], 200)[0].sums.table(1.0)
+        return montecarlo(problem_from_scenario(sc), [("gradient", "D")], 200)[0].sums.table(1.0)
 
     good, blind = table(), table(model_position_errors=False)
     assert abs(good["rmse"][-1] / good["bound"][-1] - 1.0) < 0.1

@@ -18,7 +18,7 @@ from foxhunt import geodesy
 from foxhunt.flight import plan_engine
 from foxhunt.flight.plan_engine import Command, Observation, PlanEngine, local_state, parse_message, serialize
 from foxhunt.scenario import load_scenario
-from foxhunt.sim import Problem
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 
 def messages(flight: SimulatedFlight, geodetic: bool = False) -> list[dict]:
@@ -358,7 +358,7 @@ def test_plan_reproduces_run_with_range_dependent_noise(tmp_path):
 def engine_of(scenario) -> PlanEngine:
     """The engine `foxhunt plan SCENARIO` runs."""
     sc = load_scenario(scenario)
-    return PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin())
+    return PlanEngine(problem_from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin())
 
 
 def observations(flight: SimulatedFlight, geodetic: bool = False) -> list[Observation]:

@@ -9,6 +9,7 @@ from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
 from foxhunt.models import tdoa
 from foxhunt.planning import criteria, motion, planners
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 BASE = scenario.load_scenario("default").model_dump()
 
@@ -22,7 +23,7 @@ def problem(duration=None, constraints=None, uav=None, **top):
         d["constraints"] = constraints
     if uav is not None:
         d["uav"] = [{**BASE["uav"][i], **u} for i, u in enumerate(uav)]
-    return sim.Problem.from_scenario(scenario.validate_scenario(d))
+    return problem_from_scenario(scenario.validate_scenario(d))
 
 
 def random_state(rng, m=6, n=3):

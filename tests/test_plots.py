@@ -13,7 +13,8 @@ from matplotlib.figure import Figure
 from foxhunt.apps import sweep as sweeps
 from foxhunt.outputs import plots
 from foxhunt.scenario import load_scenario
-from foxhunt.sim import Problem, simulate
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import simulate
 
 
 def drawn(fig):
@@ -26,7 +27,7 @@ def drawn(fig):
 @pytest.fixture(scope="module")
 def runs():
     """Run 0 of the default scenario (the run figure's) with two planners: what `run` and `montecarlo` draw."""
-    problem = Problem.from_scenario(load_scenario("default"))
+    problem = problem_from_scenario(load_scenario("default"))
     out = {}
     for planner in ("gradient", "toward"):
         tr = simulate(problem, planner, "D", [0]).trajectories

@@ -16,6 +16,7 @@ from foxhunt.scenario import (
     parse_scenario,
     validate_scenario,
 )
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 # SPEC section 6's example, verbatim: "The scenario above is the built-in default".
 SPEC_TOML = """\
@@ -501,12 +502,11 @@ def test_to_dict_has_defaults_filled_in(tmp_path):
 
 def test_planner_tuning_keys_reach_the_planner_options():
     from foxhunt.planning.planners import PlannerOptions
-    from foxhunt.sim import Problem
 
     sc = load_scenario("default")
-    assert Problem.from_scenario(sc).planner_options == PlannerOptions()  # the defaults
+    assert problem_from_scenario(sc).planner_options == PlannerOptions()  # the defaults
     sc = sc.with_overrides(planner={"method": "horizon", "grid": 21, "sweeps": 2, "horizon": 4, "iterations": 5})
-    assert Problem.from_scenario(sc).planner_options == PlannerOptions(grid=21, sweeps=2, horizon=4, iterations=5)
+    assert problem_from_scenario(sc).planner_options == PlannerOptions(grid=21, sweeps=2, horizon=4, iterations=5)
     with pytest.raises(ScenarioError, match=r"planner\.grid: must be odd"):
         sc.with_overrides(planner={"grid": 20})
 
@@ -526,14 +526,14 @@ def test_the_edges_of_the_sensible_ranges_run_without_warnings(over):
     finite results (pytest turns any RuntimeWarning into an error here)."""
     import numpy as np
 
-    from foxhunt.sim import Problem, simulate
+    from foxhunt.sim import simulate
 
     sc = load_scenario("default")
     if "uav" in over:
         over = {"uav": [{**u.model_dump(), over["uav"]: over["value"]} for u in sc.uav]}
     for method in ("ekf", "iekf", "ukf", "pf"):
         case = sc.with_overrides(duration=30.0, estimator={"method": method, "particles": 300}, **over)
-        tr = simulate(Problem.from_scenario(case), "gradient", "D", [0, 1]).trajectories
+        tr = simulate(problem_from_scenario(case), "gradient", "D", [0, 1]).trajectories
         assert np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.cov)) and np.all(np.isfinite(tr.positions))
 
 

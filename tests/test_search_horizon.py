@@ -11,6 +11,7 @@ from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
 from foxhunt.models import tdoa
 from foxhunt.planning import criteria, motion, planners
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 
 def problem(name="default", duration=None, **planner_keys):
@@ -19,7 +20,7 @@ def problem(name="default", duration=None, **planner_keys):
         sc = sc.with_overrides(duration=duration)
     if planner_keys:
         sc = sc.with_overrides(planner=planner_keys)
-    return sim.Problem.from_scenario(sc)
+    return problem_from_scenario(sc)
 
 
 CONSTRAINED = motion.Constraints(

@@ -13,6 +13,7 @@ from scipy import stats
 from foxhunt import scenario, sim
 from foxhunt.linalg import wrap_angle
 from foxhunt.planning import criteria
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import metrics
 
 BASE = scenario.load_scenario("default").model_dump()
@@ -28,7 +29,7 @@ def make_problem(duration=60.0, three_uavs=False, **top):
         d["uav"] = BASE["uav"] + [{**BASE["uav"][0], "position": [4000.0, -500.0], "altitude": 700.0, "heading": 60.0}]
         d["emitter"] = {**BASE["emitter"], "altitude": 50.0}
         d["estimator"] = {"method": "ekf", "process_noise": 1.0}
-    return sim.Problem.from_scenario(scenario.validate_scenario(d))
+    return problem_from_scenario(scenario.validate_scenario(d))
 
 
 PROBLEMS = {"default": make_problem(), "three_uavs": make_problem(three_uavs=True)}

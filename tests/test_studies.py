@@ -19,6 +19,7 @@ import pytest
 from foxhunt import estimators, scenario, sim
 from foxhunt.apps import cli
 from foxhunt.outputs import files
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import metrics
 
 BASE = scenario.load_scenario("default")
@@ -110,7 +111,7 @@ def test_exact_sums_carry_non_finite_values():
 
 
 def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
-    pr = sim.Problem.from_scenario(short(20.0))
+    pr = problem_from_scenario(short(20.0))
     configs = [("gradient", "D"), ("straight", "D")]
     whole = sim.montecarlo(pr, configs, 23, chunk_size=23)
     for chunk in (1, 4, 10):
@@ -130,7 +131,7 @@ def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
 
 
 def test_montecarlo_progress_counts_run_steps_and_trajectories_concatenate():
-    pr = sim.Problem.from_scenario(short(10.0))
+    pr = problem_from_scenario(short(10.0))
     done = []
     res = sim.montecarlo(pr, [("gradient", "A")], 11, keep_trajectories=True, chunk_size=4,
                                 progress=done.append)
@@ -142,7 +143,7 @@ def test_montecarlo_progress_counts_run_steps_and_trajectories_concatenate():
 
 def test_montecarlo_memory_is_bounded_by_the_chunk():
     """Peak memory with 10x the runs stays within 1.5x (all runs at once would take ~10x)."""
-    pr = sim.Problem.from_scenario(short(20.0))
+    pr = problem_from_scenario(short(20.0))
 
     def peak(runs: int, chunk: int) -> int:
         tracemalloc.start()
@@ -158,16 +159,16 @@ def test_montecarlo_memory_is_bounded_by_the_chunk():
 
 
 def test_default_chunk_size_fits_memory():
-    gsf = sim.Problem.from_scenario(BASE)  # the default estimator holds components: chunks bounded by memory
+    gsf = problem_from_scenario(BASE)  # the default estimator holds components: chunks bounded by memory
     assert 1 <= sim.default_chunk_size(gsf) <= sim.MAX_CHUNK
     assert sim.default_chunk_size(gsf) * estimators.get_estimator("gsf").memory_per_run(gsf.estimation.params) <= sim.CHUNK_MEMORY
-    pr = sim.Problem.from_scenario(BASE.with_overrides(estimator={"method": "ekf"}))
+    pr = problem_from_scenario(BASE.with_overrides(estimator={"method": "ekf"}))
     assert sim.default_chunk_size(pr) == sim.MAX_CHUNK
     with_tr = sim.default_chunk_size(pr, keep_trajectories=True)
     assert 1 <= with_tr < sim.MAX_CHUNK
     per_run = pr.steps * pr.n_uav * 8 + (pr.steps + 1) * (8 * (4 * pr.n_uav + 8) + 1)
     assert with_tr * per_run <= sim.CHUNK_MEMORY
-    huge = sim.Problem.from_scenario(BASE.with_overrides(duration=5e6))
+    huge = problem_from_scenario(BASE.with_overrides(duration=5e6))
     assert sim.default_chunk_size(huge) * 5e6 * 2 * 8 <= sim.CHUNK_MEMORY
     assert sim.run_chunks(10, 4) == [range(0, 4), range(4, 8), range(8, 10)]
 
@@ -286,7 +287,7 @@ def test_saved_file_holds_every_run_in_order_with_metadata(saved, scen):
 
 
 def test_saved_file_is_written_atomically(tmp_path):
-    pr = sim.Problem.from_scenario(short(5.0))
+    pr = problem_from_scenario(short(5.0))
     path = tmp_path / "runs.parquet"
     calls = []
 

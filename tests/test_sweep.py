@@ -21,6 +21,7 @@ from foxhunt import scenario, sim
 from foxhunt.apps import cli
 from foxhunt.apps import sweep as sweeps
 from foxhunt.outputs import files
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SWEEP = """
@@ -128,7 +129,7 @@ def test_cell_key_changes_with_what_the_result_depends_on():
 
 def expected_table(cell: sweeps.Cell) -> dict[str, np.ndarray]:
     """The single-process result: the whole cell in one batch."""
-    pr = sim.Problem.from_scenario(cell.scenario)
+    pr = problem_from_scenario(cell.scenario)
     return sim.montecarlo(pr, [(cell.planner, cell.criterion)], cell.runs, chunk_size=cell.runs)[0].sums.table(pr.dt)
 
 

@@ -9,6 +9,7 @@ from foxhunt import estimators, geodesy, scenario, sim
 from foxhunt.estimators.kalman import ekf_update
 from foxhunt.flight import flightlog
 from foxhunt.models import RandomWalk, TdoaModel, position, position_cov
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 BASE = scenario.load_scenario("default").model_dump()
 
@@ -26,7 +27,7 @@ def test_random_walk_covariance_grows_with_dt():
 def test_simulation_predicts_over_the_scenarios_dt():
     """dt = 2 s, process_noise 50 m^2/s: the EKF's first posterior is the update of P_0 + 100 I."""
     cfg = {**BASE, "duration": 4.0, "dt": 2.0, "estimator": {"method": "ekf", "process_noise": 50.0}}
-    pr = sim.Problem.from_scenario(scenario.validate_scenario(cfg))
+    pr = problem_from_scenario(scenario.validate_scenario(cfg))
     tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
     model = pr.estimation.model_of(pr.world)
     upd = ekf_update(pr.estimation.prior_mean[None], (pr.estimation.prior_cov + 100.0 * np.eye(2))[None],
@@ -81,7 +82,7 @@ def test_live_engine_predicts_over_the_messages_times():
     from foxhunt.flight.plan_engine import Observation, PlanEngine
 
     cfg = {**BASE, "duration": 10.0, "estimator": {"method": "ekf", "process_noise": 7.0}}
-    pr = sim.Problem.from_scenario(scenario.validate_scenario(cfg))
+    pr = problem_from_scenario(scenario.validate_scenario(cfg))
     w = pr.world
 
     def cov_after(times):

@@ -7,7 +7,8 @@ E-optimality) under turn-rate, speed and geometric constraints.
 The layout follows the roles: `models` (what the UAVs measure), `estimators`, `planning`
 (criteria, motion and constraints, planners), `sim` (problem, closed loop, Monte Carlo,
 metrics), `outputs` (files and figures), `flight` (flight logs, the real-time step),
-`apps` (command line, sweeps); `scenario` reads scenario files, `random_streams` names the
+`apps` (command line, sweeps); `scenario` reads scenario files, `scenario_to_problem` resolves
+one into a `Problem`, `random_streams` names the
 random streams, `linalg` and `geodesy` are the shared primitives.
 
 The names in `__all__` are the public API, importable from here (loaded on first use, so
@@ -36,6 +37,7 @@ _API = {
     "get_criterion": "foxhunt.planning",
     "register_criterion": "foxhunt.planning",
     "Problem": "foxhunt.sim",
+    "problem_from_scenario": "foxhunt.scenario_to_problem",
     "simulate": "foxhunt.sim",
     "montecarlo": "foxhunt.sim",
     "configurations": "foxhunt.sim",

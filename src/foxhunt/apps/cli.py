@@ -31,6 +31,7 @@ from foxhunt.outputs import export, files, waypoint_missions
 from foxhunt.planning.criteria import CRITERIA
 from foxhunt.planning.planners import PLANNERS
 from foxhunt.scenario import BUILTIN, Scenario, ScenarioError, load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import (
     MAX_CHUNK,
     MAX_RUN_INDEX,
@@ -419,7 +420,7 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
         raise ScenarioError("fly: the scenario calibrates the clocks against its [reference] emitter, whose TOAs the "
                             "--toa source does not carry; remove [reference] or set [estimator] model_clock_offsets = false")  # fmt: skip
     files.optional_import("pymavlink.mavutil", "mavlink", "foxhunt fly")
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     try:
         engine = plan_engine.PlanEngine(problem, sc.planner.method, sc.planner.criterion, origin)
     except ValueError as exc:  # a planner told the truth
@@ -521,7 +522,7 @@ def cmd_run(args) -> int:
     for flag, wanted in (("--qgc-plan", args.qgc_plan), ("--kml", args.kml)):
         if wanted and origin is None:
             raise ScenarioError(f"{args.scenario}: {flag} needs an [origin] table (latitude, longitude, altitude)")
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     mission_settings = None
     if args.qgc_plan:  # the [mission] keys checked against the fleet before the run
         mission_settings = waypoint_missions.settings(sc.mission, problem.world.fleet, problem.world.constraints,
@@ -582,7 +583,7 @@ def _montecarlo(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     after: (configs, R), configurations run on the first R runs only, listed last."""
 
     t_start = time.perf_counter()
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     chunk_size = chunk_size or default_chunk_size(problem, keep_trajectories=save_runs is not None)
     runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs if isinstance(save_runs, Path) else None
     if runs_file is not None:
@@ -634,7 +635,7 @@ def _montecarlo_files(sc: Scenario, problem: Problem, configs, runs: int, d: Pat
 
     ekf = None
     if paper and problem.estimation.method != "ekf":
-        ekf = Problem.from_scenario(sc.with_overrides(estimator={"method": "ekf"}))
+        ekf = problem_from_scenario(sc.with_overrides(estimator={"method": "ekf"}))
     late, late_runs = after or ([], 0)
     total = ((len(configs) + (ekf is not None)) * runs + len(late) * late_runs) * problem.steps
     bar = progress_report(total, progress, "foxhunt demo" if paper else "foxhunt montecarlo",
@@ -868,7 +869,7 @@ def _lines(numbers: list[int], most: int = 10) -> str:
 def cmd_plan(args) -> int:
     sc = _with_overrides(load_scenario(args.scenario), args.planner, args.criterion, estimator=args.estimator)
     try:
-        engine = plan_engine.PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion,
+        engine = plan_engine.PlanEngine(problem_from_scenario(sc), sc.planner.method, sc.planner.criterion,
                                      sc.geodetic_origin())  # fmt: skip
     except ValueError as exc:  # a planner told the truth (the scenario is validated already)
         raise ScenarioError(f"plan: {exc}") from None

@@ -65,8 +65,8 @@ from foxhunt.scenario import (
     read_bounded,
     validate_scenario,
 )
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import (
-    Problem,
     SimResult,
     configurations,
     label,
@@ -286,7 +286,7 @@ def load_sweep(path: str | Path) -> Sweep:
 def run_chunk(scenario_data: dict[str, Any], planner: str, criterion: str, start: int, stop: int):
     """One Dask task: runs start..stop-1 of one cell -> (MetricSums, plan seconds, run seconds,
     the worker's foxhunt version)."""
-    problem = Problem.from_scenario(validate_scenario(scenario_data))
+    problem = problem_from_scenario(validate_scenario(scenario_data))
     res = simulate(problem, planner, criterion, np.arange(start, stop), keep_trajectories=False)
     return res.sums, res.plan_seconds, res.run_seconds, __version__
 
@@ -366,7 +366,7 @@ def _load_finished(out: Path, cell: Cell) -> dict | None:
 
 def _store(out: Path, cell: Cell, sums: metrics.MetricSums, plan_s: float, run_s: float) -> dict:
     """Write a finished cell: metrics.csv, then cell.json (its presence marks the cell done)."""
-    problem = Problem.from_scenario(cell.scenario)
+    problem = problem_from_scenario(cell.scenario)
     res = SimResult(cell.planner, cell.criterion, np.arange(cell.runs), sums, plan_s, run_s)
     d = _cell_dir(out, cell)
     files.write_metrics_csv(d / "metrics.csv", sums.table(problem.dt))

@@ -52,7 +52,7 @@ from foxhunt.models.base import MeasurementModel
 from foxhunt.models.report import SensorReport, measurement
 from foxhunt.models.transition import RandomWalk, TransitionModel
 from foxhunt.scenario import ECHO, Scenario, echo
-from foxhunt.sim.problem import Problem
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim.summary import estimate_summary, fit_summary, fit_text
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
@@ -348,7 +348,7 @@ def scenario_model(sc: Scenario, sigma_toa: float | None = None,
         prior = sc.prior if sc.prior.altitude is None else sc.prior.model_copy(update={"altitude": emitter_altitude})
         sc = sc.model_copy(update={"emitter": sc.emitter.model_copy(update={"altitude": emitter_altitude}),
                                    "prior": prior})  # fmt: skip
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     return problem.estimation.model_of(problem.world), problem.estimation.height
 
 
