@@ -156,3 +156,12 @@ def test_the_height_bank_is_refused_with_position_errors_as_in_run(scenarios, tm
     why = "prior.altitude_std: an unknown emitter height is not supported together with [[uav]] position errors"
     assert code == code_run == 2 and why in err and why in err_run, (err, err_run)
 
+
+
+def test_a_bad_reference_toa_cell_names_its_line(tmp_path):
+    rows = [[1.0, 1, 47.0, 8.0, 1400.0, 3e-5, 2e-5], [1.0, 2, 47.0, 8.03, 1400.0, 3.1e-5, ""]]
+    log = write_log(tmp_path / "log.csv", rows, HEADER)
+    with pytest.raises(flightlog.LogError, match=r"line 3: missing reference_toa"):
+        flightlog.read_log(log, 2)
+    good = flightlog.read_log(write_log(tmp_path / "ok.csv", [rows[0], rows[0][:1] + [2] + rows[0][2:]], HEADER), 2)
+    assert good.has_reference and good.emissions[0].reference_toa.tolist() == [2e-5, 2e-5]

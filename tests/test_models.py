@@ -98,6 +98,34 @@ class RangeNoiseTdoa:
     def sensors(self, idx):
         return RangeNoiseTdoa(self.base.sensors(idx), self.r0, self.gamma)
 
+    # the report path's members (models.base): TDOA's readings, no calibration, no position errors
+    plain = False
+    calibrated = False
+
+    def from_readings(self, readings):
+        return self.base.from_readings(readings)
+
+    def calibrate(self, z, z_ref, s):
+        return self.base.calibrate(z, z_ref, s)
+
+    def at_altitudes(self, altitudes):
+        return RangeNoiseTdoa(self.base.at_altitudes(altitudes), self.r0, self.gamma)
+
+    def with_position_var(self, position_var):
+        raise TypeError("RangeNoiseTdoa has no position errors")
+
+    def position_variance(self):
+        return None
+
+    def noise_jacobian(self, lin):
+        """dR/dp (..., 2, m, m): dvar_i/dp = (gamma var_i / r_i) u_i."""
+        u, rng = lin.aux
+        dvar = self.gamma * self._var(rng) / rng
+        return np.stack([self._r(dvar * u[..., 0]), self._r(dvar * u[..., 1])], axis=-3)
+
+    def height_noise_jacobian(self, lin):
+        raise TypeError("RangeNoiseTdoa: the emitter's height is not a parameter here")
+
     def runs(self, idx):
         return RangeNoiseTdoa(self.base.runs(idx), self.r0, self.gamma)
 
