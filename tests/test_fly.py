@@ -34,7 +34,8 @@ from foxhunt import geodesy, geoid
 from foxhunt.apps import cli
 from foxhunt.flight import flightlog, fly, gpstime, mavlink
 from foxhunt.scenario import parse_scenario
-from foxhunt.sim import Problem, simulate
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import simulate
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 LINK_TIMEOUT = 30.0  # s: no UAV lost, no fix too old, on however loaded a machine
@@ -466,7 +467,7 @@ def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
     it has used as many emissions as run has steps."""
     duration = 12.0
     sc = parse_scenario(ms.scenario_text(2, 0.2, duration))
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     res = simulate(problem, sc.planner.method, sc.planner.criterion, [0])
     tr = res.trajectories
     run_error = float(np.hypot(*(tr.est[0][-1] - problem.world.truth)))

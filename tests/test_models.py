@@ -19,6 +19,7 @@ from foxhunt.models import Linearization, MeasurementModel, TdoaModel
 from foxhunt.models import tdoa as tdoa_fns
 from foxhunt.planning import criteria, planners
 from foxhunt.scenario import load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import Problem, simulate
 from foxhunt.sim.problem import World
 
@@ -97,6 +98,34 @@ class RangeNoiseTdoa:
     def sensors(self, idx):
         return RangeNoiseTdoa(self.base.sensors(idx), self.r0, self.gamma)
 
+    # the report path's members (models.base): TDOA's readings, no calibration, no position errors
+    plain = False
+    calibrated = False
+
+    def from_readings(self, readings):
+        return self.base.from_readings(readings)
+
+    def calibrate(self, z, z_ref, s):
+        return self.base.calibrate(z, z_ref, s)
+
+    def at_altitudes(self, altitudes):
+        return RangeNoiseTdoa(self.base.at_altitudes(altitudes), self.r0, self.gamma)
+
+    def with_position_var(self, position_var):
+        raise TypeError("RangeNoiseTdoa has no position errors")
+
+    def position_variance(self):
+        return None
+
+    def noise_jacobian(self, lin):
+        """dR/dp (..., 2, m, m): dvar_i/dp = (gamma var_i / r_i) u_i."""
+        u, rng = lin.aux
+        dvar = self.gamma * self._var(rng) / rng
+        return np.stack([self._r(dvar * u[..., 0]), self._r(dvar * u[..., 1])], axis=-3)
+
+    def height_noise_jacobian(self, lin):
+        raise TypeError("RangeNoiseTdoa: the emitter's height is not a parameter here")
+
     def runs(self, idx):
         return RangeNoiseTdoa(self.base.runs(idx), self.r0, self.gamma)
 
@@ -150,7 +179,7 @@ def test_ekf_takes_the_local_noise():
 
 
 def test_with_gamma_zero_it_is_the_tdoa_model_to_the_bit_in_the_closed_loop():
-    pr = Problem.from_scenario(load_scenario("default").with_overrides(duration=40.0))
+    pr = problem_from_scenario(load_scenario("default").with_overrides(duration=40.0))
     w = pr.world
     flat = RangeNoiseTdoa(w.model, gamma=0.0)
     ref = simulate(pr, "gradient", "A", [0, 1]).trajectories
@@ -163,7 +192,7 @@ def test_with_gamma_zero_it_is_the_tdoa_model_to_the_bit_in_the_closed_loop():
 
 @pytest.mark.parametrize("planner", ["gradient", "search", "horizon"])
 def test_planners_run_with_range_dependent_noise_and_it_changes_their_paths(planner):
-    pr = Problem.from_scenario(load_scenario("default").with_overrides(duration=30.0))
+    pr = problem_from_scenario(load_scenario("default").with_overrides(duration=30.0))
     w = pr.world
     ranged = Problem(World(**{**vars(w), "model": RangeNoiseTdoa(w.model)}), pr.estimation, pr.seed, pr.planner_options)
     ref = simulate(pr, planner, "D", [0]).trajectories

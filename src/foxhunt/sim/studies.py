@@ -15,6 +15,7 @@ import numpy as np
 
 from foxhunt import geodesy
 from foxhunt.scenario import Scenario, load_scenario
+from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import metrics
 from foxhunt.sim.loop import simulate
 from foxhunt.sim.montecarlo import default_chunk_size, label, montecarlo
@@ -65,7 +66,7 @@ class RunReport:
 
 
 def run_once(sc: Scenario, problem: Problem, run_index: int, progress: Callable[[int], None] | None = None) -> RunReport:
-    """Run `run_index` of the scenario's planner and criterion on `problem` (= Problem.from_scenario(sc));
+    """Run `run_index` of the scenario's planner and criterion on `problem` (= problem_from_scenario(sc));
     progress(n) after every n steps."""
     res = simulate(problem, sc.planner.method, sc.planner.criterion, [run_index], progress=progress)
     tr = res.trajectories
@@ -133,7 +134,7 @@ def montecarlo_study(sc: Scenario, problem: Problem, configs: list[tuple[str, st
     """
     ekf = None
     if paper and problem.estimation.method != "ekf":
-        ekf = Problem.from_scenario(sc.with_overrides(estimator={"method": "ekf"}))
+        ekf = problem_from_scenario(sc.with_overrides(estimator={"method": "ekf"}))
     late, late_runs = after or ([], 0)
     total = ((len(configs) + (ekf is not None)) * runs + len(late) * late_runs) * problem.steps
     desc = f"{len(configs) + (ekf is not None) + len(late)} configs x {runs} runs"

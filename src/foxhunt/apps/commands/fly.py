@@ -13,7 +13,7 @@ from foxhunt.apps import arguments
 from foxhunt.flight import fly, plan_engine
 from foxhunt.outputs import files
 from foxhunt.scenario import Scenario, ScenarioError, load_scenario
-from foxhunt.sim import Problem
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 NAME = "fly"
 
@@ -94,7 +94,7 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
         raise ScenarioError("fly: the scenario calibrates the clocks against its [reference] emitter, whose TOAs the "
                             "--toa source does not carry; remove [reference] or set [estimator] model_clock_offsets = false")  # fmt: skip
     files.optional_import("pymavlink.mavutil", "mavlink", "foxhunt fly")
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     try:
         engine = plan_engine.PlanEngine(problem, sc.planner.method, sc.planner.criterion, origin)
     except ValueError as exc:  # a planner told the truth

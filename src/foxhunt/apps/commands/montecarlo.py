@@ -16,7 +16,8 @@ from foxhunt.apps import arguments
 from foxhunt.apps.progress import progress as progress_report
 from foxhunt.outputs import files, writers
 from foxhunt.scenario import Scenario, load_scenario
-from foxhunt.sim import MAX_CHUNK, Problem, configurations, label, studies
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import MAX_CHUNK, configurations, label, studies
 
 NAME = "montecarlo"
 SAVE_RUNS_DEFAULT = "runs.parquet"  # --save-runs without FILE: in the output folder
@@ -69,7 +70,7 @@ def write_study(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     """The Monte Carlo study behind `montecarlo` and `demo` (sim.studies.montecarlo_study) and its
     files in out, all or none; prints the table. save_runs: a file, True for DIR/runs.parquet."""
     t_start = time.perf_counter()
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     chunk_size = studies.study_chunk_size(problem, chunk_size, keep_trajectories=save_runs is not None)
     runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs if isinstance(save_runs, Path) else None
     if runs_file is not None:

@@ -8,7 +8,7 @@ import sys
 from foxhunt.apps import arguments
 from foxhunt.flight import plan_engine
 from foxhunt.scenario import ScenarioError, load_scenario
-from foxhunt.sim import Problem
+from foxhunt.scenario_to_problem import problem_from_scenario
 
 NAME = "plan"
 
@@ -36,7 +36,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args) -> int:
     sc = arguments.with_overrides(load_scenario(args.scenario), args.planner, args.criterion, estimator=args.estimator)
     try:
-        engine = plan_engine.PlanEngine(Problem.from_scenario(sc), sc.planner.method, sc.planner.criterion,
+        engine = plan_engine.PlanEngine(problem_from_scenario(sc), sc.planner.method, sc.planner.criterion,
                                         sc.geodetic_origin())  # fmt: skip
     except ValueError as exc:  # a planner told the truth (the scenario is validated already)
         raise ScenarioError(f"plan: {exc}") from None

@@ -10,7 +10,8 @@ from foxhunt.apps import arguments
 from foxhunt.apps.progress import progress as progress_report
 from foxhunt.outputs import files, waypoint_missions, writers
 from foxhunt.scenario import ScenarioError, load_scenario
-from foxhunt.sim import Problem, studies
+from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import studies
 
 NAME = "run"
 
@@ -49,7 +50,7 @@ def run(args) -> int:
     for flag, wanted in (("--qgc-plan", args.qgc_plan), ("--kml", args.kml)):
         if wanted and origin is None:
             raise ScenarioError(f"{args.scenario}: {flag} needs an [origin] table (latitude, longitude, altitude)")
-    problem = Problem.from_scenario(sc)
+    problem = problem_from_scenario(sc)
     if args.qgc_plan:  # the [mission] keys checked against the fleet before the run
         waypoint_missions.settings(sc.mission, problem.world.fleet, problem.world.constraints, str(args.scenario))
     out: Path = args.out
