@@ -72,8 +72,17 @@ def child(runs: int, repeats: int, chunk: int, backend: str) -> None:
         run_batched(pr, 1, chunk, backend)  # compile (or load the cache) before timing
     base = peak_rss_mb()
     times = [run_batched(pr, runs, chunk, backend)[:2] for _ in range(repeats)]
-    print(json.dumps({"runs": runs, "seconds": [t[0] for t in times], "cpu": [t[1] for t in times],
-                      "base_mb": base, "peak_mb": peak_rss_mb()}))
+    print(
+        json.dumps(
+            {
+                "runs": runs,
+                "seconds": [t[0] for t in times],
+                "cpu": [t[1] for t in times],
+                "base_mb": base,
+                "peak_mb": peak_rss_mb(),
+            }
+        )
+    )
 
 
 # --------------------------------------------------------------------------- the plain per-run reference
@@ -187,8 +196,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, help="repeats per M below 100 000 (median reported; default 3)")
     ap.add_argument("--reference-runs", type=int, help="runs of the side-by-side comparison (default 20)")
     ap.add_argument("--chunk", type=int, default=10_000, help="runs simulated at once (default 10000)")
-    ap.add_argument("--backend", nargs="+", choices=["numpy", "numba"],
-                    help="backends of the table (default both; numba only if installed)")
+    ap.add_argument(
+        "--backend",
+        nargs="+",
+        choices=["numpy", "numba"],
+        help="backends of the table (default both; numba only if installed)",
+    )
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     repeats = args.repeats or (1 if args.quick else 3)
@@ -200,22 +213,40 @@ def main() -> None:
     n_ref = args.reference_runs or (5 if args.quick else 20)
     pr = problem()
     kk = pr.steps
-    print(f"{PLANNER}-{CRITERION}, default scenario: K = {kk} steps, N = {pr.n_uav} UAVs, "
-          f"numpy {np.__version__}, python {sys.version.split()[0]}")
+    print(
+        f"{PLANNER}-{CRITERION}, default scenario: K = {kk} steps, N = {pr.n_uav} UAVs, "
+        f"numpy {np.__version__}, python {sys.version.split()[0]}"
+    )
     print("one run-step = plan + move + measure + EKF update + metrics of one run; trajectories not kept\n")
 
-    print(f"{'backend':>8} {'M':>8} {'repeats':>8} {'median s':>9} {'run-steps/s':>13} {'per CPU-s':>13} "
-          f"{'peak RSS MB':>12} {'(at start)':>11}")
+    print(
+        f"{'backend':>8} {'M':>8} {'repeats':>8} {'median s':>9} {'run-steps/s':>13} {'per CPU-s':>13} "
+        f"{'peak RSS MB':>12} {'(at start)':>11}"
+    )
     for backend in backends:
         for m in runs_list:
-            cmd = [sys.executable, __file__, "--child", str(m), "--repeats", str(repeats), "--chunk", str(args.chunk),
-                   "--backend", backend]
+            cmd = [
+                sys.executable,
+                __file__,
+                "--child",
+                str(m),
+                "--repeats",
+                str(repeats),
+                "--chunk",
+                str(args.chunk),
+                "--backend",
+                backend,
+            ]
             out = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
             sec, cpu = statistics.median(out["seconds"]), statistics.median(out["cpu"])
-            print(f"{backend:>8} {m:>8} {len(out['seconds']):>8} {sec:>9.4f} {m * kk / sec:>13,.0f} "
-                  f"{m * kk / cpu:>13,.0f} {out['peak_mb']:>12.0f} {out['base_mb']:>11.0f}")
-    print("(run-steps/s: wall clock; per CPU-s: per second of CPU time of the process, all threads;\n"
-          " numba: compiled before timing; peak RSS includes the interpreter and imports, the value at start)")
+            print(
+                f"{backend:>8} {m:>8} {len(out['seconds']):>8} {sec:>9.4f} {m * kk / sec:>13,.0f} "
+                f"{m * kk / cpu:>13,.0f} {out['peak_mb']:>12.0f} {out['base_mb']:>11.0f}"
+            )
+    print(
+        "(run-steps/s: wall clock; per CPU-s: per second of CPU time of the process, all threads;\n"
+        " numba: compiled before timing; peak RSS includes the interpreter and imports, the value at start)"
+    )
 
     # ---- side by side, this process
     ref_runs = np.arange(n_ref)
@@ -232,11 +263,14 @@ def main() -> None:
     t_plain = median_time(plain, repeats)
     t_single = median_time(single, repeats)
     m_big = 10_000
-    rs = {"(a) FilterPy EKF, plain per-run loop": n_ref * kk / t_plain, "(b) foxhunt, M = 1 in a loop": n_ref * kk / t_single}
+    rs = {
+        "(a) FilterPy EKF, plain per-run loop": n_ref * kk / t_plain,
+        "(b) foxhunt, M = 1 in a loop": n_ref * kk / t_single,
+    }
     for backend in backends:
         if backend == "numba":
             run_batched(pr, 1, args.chunk, backend)  # compile before timing
-        t_big = median_time(lambda: run_batched(pr, m_big, args.chunk, backend), repeats)
+        t_big = median_time(lambda backend=backend: run_batched(pr, m_big, args.chunk, backend), repeats)
         rs[f"(c) foxhunt batched, M = {m_big:,}, {backend}"] = m_big * kk / t_big
     for name, v in rs.items():
         print(f"  {name:<48} {v:>13,.0f} run-steps/s")
@@ -257,19 +291,29 @@ def main() -> None:
 
     d_pa, d_pb, d_ab = rel(plain_est, batched), rel(single_est, batched), rel(plain_est, single_est)
     ok = max(d_pa, d_pb, d_ab) <= 1e-9 and unchecked == 0
-    print(f"  same estimates at every step: max |difference| / max |estimate| = {d_pa:.1e} (a vs c), "
-          f"{d_pb:.1e} (b vs c), {d_ab:.1e} (a vs b); tolerance 1e-9 -> {'OK' if ok else 'FAILED'}")
-    print(f"  (b vs c bit-identical: {np.array_equal(single_est, batched)}; "
-          f"reference steps with an infeasible clamped waypoint: {unchecked})")
+    print(
+        f"  same estimates at every step: max |difference| / max |estimate| = {d_pa:.1e} (a vs c), "
+        f"{d_pb:.1e} (b vs c), {d_ab:.1e} (a vs b); tolerance 1e-9 -> {'OK' if ok else 'FAILED'}"
+    )
+    print(
+        f"  (b vs c bit-identical: {np.array_equal(single_est, batched)}; "
+        f"reference steps with an infeasible clamped waypoint: {unchecked})"
+    )
     if "numba" in backends:
         # numba keeps no trajectories: compare each run's |e_k|^2 (the metric sums of a single run)
         want = np.sum((batched - pr.world.truth) ** 2, axis=-1)
-        got = np.array([simulate(pr, PLANNER, CRITERION, [m], keep_trajectories=False, backend="numba").sums.sq_error
-                        for m in ref_runs])
+        got = np.array(
+            [
+                simulate(pr, PLANNER, CRITERION, [m], keep_trajectories=False, backend="numba").sums.sq_error
+                for m in ref_runs
+            ]
+        )
         d_sq = float(np.max(np.abs(np.sqrt(got) - np.sqrt(want))) / scale)
         ok &= d_sq <= 1e-9
-        print(f"  numba vs (c): max ||e_k| difference| / max |estimate| = {d_sq:.1e} "
-              f"(per run and step) -> {'OK' if d_sq <= 1e-9 else 'FAILED'}")
+        print(
+            f"  numba vs (c): max ||e_k| difference| / max |estimate| = {d_sq:.1e} "
+            f"(per run and step) -> {'OK' if d_sq <= 1e-9 else 'FAILED'}"
+        )
     print(f"  peak RSS of this process: {peak_rss_mb():.0f} MB")
     if not ok:
         sys.exit(1)

@@ -31,7 +31,9 @@ def main() -> None:
     for g, e, r in zip(costs[DEFAULT], costs["ekf"], ratios):
         print(f"{DEFAULT} {g:.2f}  ekf {e:.2f} us/run-step  ratio {r:.2f}")
     med = statistics.median(ratios)
-    print(f"M = {args.runs}: median ratio {med:.2f} (target <= {COST_TARGET:g}: {'met' if med <= COST_TARGET else 'not met'})")
+    print(
+        f"M = {args.runs}: median ratio {med:.2f} (target <= {COST_TARGET:g}: {'met' if med <= COST_TARGET else 'not met'})"
+    )
 
 
 if __name__ == "__main__":

@@ -40,11 +40,25 @@ def flight_messages(problem: Problem, tr) -> list[str]:
     noise = toa_noise(problem, [0])[0]
     lines = []
     for k in range(problem.steps + 1):
-        msg = {"t": float(k * problem.dt), "uavs": [
-            {"id": i + 1, "x": float(tr.positions[0, k, i, 0]), "y": float(tr.positions[0, k, i, 1]),
-             "heading": math.degrees(tr.headings[0, k, i])} for i in range(problem.n_uav)]}
+        msg = {
+            "t": float(k * problem.dt),
+            "uavs": [
+                {
+                    "id": i + 1,
+                    "x": float(tr.positions[0, k, i, 0]),
+                    "y": float(tr.positions[0, k, i, 1]),
+                    "heading": math.degrees(tr.headings[0, k, i]),
+                }
+                for i in range(problem.n_uav)
+            ],
+        }
         if k:
-            r = slant_ranges(problem.world.truth[None], tr.positions[0, k][None], problem.world.fleet.altitude, problem.world.emitter_altitude)[0]
+            r = slant_ranges(
+                problem.world.truth[None],
+                tr.positions[0, k][None],
+                problem.world.fleet.altitude,
+                problem.world.emitter_altitude,
+            )[0]
             msg["toa"] = (r / problem.world.model.c + noise[k - 1]).tolist()
         lines.append(json.dumps(msg))
     return lines
@@ -63,7 +77,10 @@ def main() -> None:
     origin = geodesy.Origin(47.0, 8.0, 400.0)
     tr = simulate(problem, "gradient", "D", [0]).trajectories
     lines = flight_messages(problem, tr)
-    obs = [plan_engine.parse_message(json.loads(line), problem.n_uav, problem.world.fleet.altitude, origin) for line in lines]
+    obs = [
+        plan_engine.parse_message(json.loads(line), problem.n_uav, problem.world.fleet.altitude, origin)
+        for line in lines
+    ]
     medians, p95s, step_medians, step_p95s, sims = [], [], [], [], []
     for _ in range(args.repeats):
         engine = plan_engine.PlanEngine(problem, "gradient", "D", origin)
@@ -85,9 +102,13 @@ def main() -> None:
         simulate(problem, "gradient", "D", [0])
         sims.append(1e3 * (time.perf_counter() - t0) / problem.steps)
     print(f"default scenario, gradient/D, {len(lines)} messages, median of {args.repeats} repeats")
-    print(f"plan engine: {statistics.median(medians):.3f} ms/message median, {statistics.median(p95s):.3f} ms 95th percentile")
-    print(f"step alone: {statistics.median(step_medians):.3f} ms/observation median, "
-          f"{statistics.median(step_p95s):.3f} ms 95th percentile")
+    print(
+        f"plan engine: {statistics.median(medians):.3f} ms/message median, {statistics.median(p95s):.3f} ms 95th percentile"
+    )
+    print(
+        f"step alone: {statistics.median(step_medians):.3f} ms/observation median, "
+        f"{statistics.median(step_p95s):.3f} ms 95th percentile"
+    )
     print(f"simulate (M = 1): {statistics.median(sims):.3f} ms/step")
     a = [json.loads(x) for x in answers]
     est = np.array([[x["estimate"]["x"], x["estimate"]["y"]] for x in a])
@@ -95,9 +116,11 @@ def main() -> None:
     wp = np.array([[[w["x"], w["y"]] for w in x["waypoints"]] for x in a[:-1]])
     hd = np.array([[w["heading"] for w in x["waypoints"]] for x in a[:-1]])
     cov_rel = np.abs(cov - tr.cov[0]).max(axis=(1, 2)) / np.abs(tr.cov[0]).max(axis=(1, 2))
-    print(f"reproduction of the run: estimate {np.abs(est - tr.est[0]).max():.1e} m, covariance {cov_rel.max():.1e} "
-          f"relative, waypoints {np.abs(wp - tr.positions[0, 1:]).max():.1e} m, "
-          f"headings {np.abs(hd - np.degrees(tr.headings[0, 1:])).max():.1e} deg")
+    print(
+        f"reproduction of the run: estimate {np.abs(est - tr.est[0]).max():.1e} m, covariance {cov_rel.max():.1e} "
+        f"relative, waypoints {np.abs(wp - tr.positions[0, 1:]).max():.1e} m, "
+        f"headings {np.abs(hd - np.degrees(tr.headings[0, 1:])).max():.1e} deg"
+    )
 
 
 def startup(args) -> None:
@@ -121,10 +144,14 @@ def startup(args) -> None:
         firsts.append(per[0])
         later_max.append(max(per[1:]))
         later_med.append(statistics.median(per[1:]))
-    print(f"default scenario, {args.planner}/D, {len(lines)} messages, positions shifted {args.shift:g} m east, "
-          f"median of {args.repeats} repeats [ms]")
-    print(f"start-up (PlanEngine()): {statistics.median(starts):.1f}; first answer: {statistics.median(firsts):.1f}; "
-          f"later answers: median {statistics.median(later_med):.1f}, slowest {statistics.median(later_max):.1f}")
+    print(
+        f"default scenario, {args.planner}/D, {len(lines)} messages, positions shifted {args.shift:g} m east, "
+        f"median of {args.repeats} repeats [ms]"
+    )
+    print(
+        f"start-up (PlanEngine()): {statistics.median(starts):.1f}; first answer: {statistics.median(firsts):.1f}; "
+        f"later answers: median {statistics.median(later_med):.1f}, slowest {statistics.median(later_max):.1f}"
+    )
 
 
 if __name__ == "__main__":

@@ -42,8 +42,10 @@ def write_long_log(path: Path, rows: int, uavs: int = 2, seed: int = 0) -> Path:
     lat, lon, alt = geodesy.to_geodetic(x, y, z, ORIGIN)
     r = np.sqrt((x - EMITTER[0]) ** 2 + (y - EMITTER[1]) ** 2 + z**2)
     toa = r / SPEED_OF_LIGHT + SIGMA_TOA * np.random.default_rng(seed).standard_normal(r.shape)
-    table = np.stack([np.repeat(t, uavs), np.tile(np.arange(1, uavs + 1), k), lat.ravel(), lon.ravel(),
-                      alt.ravel(), toa.ravel()], axis=-1)  # fmt: skip
+    table = np.stack(
+        [np.repeat(t, uavs), np.tile(np.arange(1, uavs + 1), k), lat.ravel(), lon.ravel(), alt.ravel(), toa.ravel()],
+        axis=-1,
+    )
     with open(path, "w", encoding="utf-8") as f:
         f.write("time,uav,lat,lon,alt,toa\n")
         np.savetxt(f, table, fmt=["%.1f", "%d", "%.9f", "%.9f", "%.3f", "%.15e"], delimiter=",")
@@ -79,15 +81,33 @@ def main() -> None:
         log = folder / "long.csv"
         start = time.perf_counter()
         write_long_log(log, args.rows, args.uavs)
-        print(f"log: {args.rows} rows, {args.rows // args.uavs} emissions, {log.stat().st_size / 2**20:.0f} MiB, "
-              f"written in {time.perf_counter() - start:.1f} s")  # fmt: skip
+        print(
+            f"log: {args.rows} rows, {args.rows // args.uavs} emissions, {log.stat().st_size / 2**20:.0f} MiB, "
+            f"written in {time.perf_counter() - start:.1f} s"
+        )
         if args.stages:  # before locate: RUSAGE_CHILDREN's peak is the largest child's so far
-            read = ("import sys; from foxhunt.flight import flightlog; "
-                    "print(len(flightlog.read_log(sys.argv[1], int(sys.argv[2])).emissions))")  # fmt: skip
+            read = (
+                "import sys; from foxhunt.flight import flightlog; "
+                "print(len(flightlog.read_log(sys.argv[1], int(sys.argv[2])).emissions))"
+            )
             wall, cpu, rss, _ = _child(["-c", read, str(log), str(args.uavs)])
             print(f"read_log alone: {wall:.1f} s wall, {cpu:.1f} s CPU, peak RSS {rss:.0f} MiB")
-        wall, cpu, rss, out = _child(["-m", "foxhunt", "locate", str(log), "--sigma-toa", str(SIGMA_TOA), "--uavs",
-                                 str(args.uavs), "--emitter-altitude", str(ORIGIN.altitude), "--out", str(folder / "locate")])  # fmt: skip
+        wall, cpu, rss, out = _child(
+            [
+                "-m",
+                "foxhunt",
+                "locate",
+                str(log),
+                "--sigma-toa",
+                str(SIGMA_TOA),
+                "--uavs",
+                str(args.uavs),
+                "--emitter-altitude",
+                str(ORIGIN.altitude),
+                "--out",
+                str(folder / "locate"),
+            ]
+        )
         print(f"locate: {wall:.1f} s wall, {cpu:.1f} s CPU, peak RSS {rss:.0f} MiB (largest child so far)")
         print(out.strip().splitlines()[0])
 

@@ -29,7 +29,11 @@ from foxhunt.sim import Problem, metrics, montecarlo, simulate
 
 ESTIMATORS = ["gsf", "ekf", "iekf", "ukf", "pf"]
 DEFAULT = estimators.DEFAULT_ESTIMATOR
-RATIO_TARGET, FROM_STEP, ANEES_SHARE = 1.1, 30, 0.9  # RMSE within 1.1x the bound, ANEES inside on 90 % of the steps, from step 30
+RATIO_TARGET, FROM_STEP, ANEES_SHARE = (
+    1.1,
+    30,
+    0.9,
+)  # RMSE within 1.1x the bound, ANEES inside on 90 % of the steps, from step 30
 LATE_TARGET, LATE_STEP = 1.5, 100  # every registered estimator within 1.5x the bound from step 100
 NEES_QUANTILE, NEES_SHARE = 0.999, 0.003  # at most 0.3 % of runs with final NEES above the chi-square 0.999 quantile
 COST_TARGET, COST_RUNS = 3.0, 10_000  # closed loop at most 3x the EKF's per run-step at M = 10 000
@@ -97,7 +101,9 @@ def final_nees_share(pr: Problem, runs: int, chunk: int = 2000) -> tuple[float, 
     q = stats.chi2.ppf(NEES_QUANTILE, 2)
     above, worst = 0, 0.0
     for start in range(0, runs, chunk):
-        tr = simulate(pr, "gradient", "D", np.arange(start, min(runs, start + chunk)), keep_trajectories=True).trajectories
+        tr = simulate(
+            pr, "gradient", "D", np.arange(start, min(runs, start + chunk)), keep_trajectories=True
+        ).trajectories
         e = tr.est[:, -1] - pr.world.truth
         nees = np.einsum("mi,mij,mj->m", e, np.linalg.inv(tr.cov[:, -1]), e)
         above += int(np.sum(nees > q))
@@ -112,18 +118,20 @@ def loop_costs(runs: int, repeats: int = 5) -> dict[str, list[float]]:
     ratio is taken per pair)."""
     out: dict[str, list[float]] = {DEFAULT: [], "ekf": []}
     for _ in range(repeats):
-        for name in out:
+        for name, times in out.items():
             pr = problem_for(name)
             t0 = time.perf_counter()
             montecarlo(pr, [("gradient", "D")], runs)
-            out[name].append(1e6 * (time.perf_counter() - t0) / (runs * pr.steps))
+            times.append(1e6 * (time.perf_counter() - t0) / (runs * pr.steps))
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000)
-    ap.add_argument("--nees-runs", type=int, default=10_000, help="runs for the share of confidently wrong final estimates")
+    ap.add_argument(
+        "--nees-runs", type=int, default=10_000, help="runs for the share of confidently wrong final estimates"
+    )
     ap.add_argument("--cost-runs", type=int, default=COST_RUNS, help="M of the closed-loop cost comparison")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs")
     ap.add_argument("--replay-runs", type=int, default=200, help="runs replayed for the estimator-only cost")
@@ -142,12 +150,17 @@ def main() -> None:
         clean[name] = tab
         row = {"estimator": name, **targets(tab, interval)}
         row["loop_us"] = 1e6 * res.run_seconds / (runs * pr.steps)
-        row["estimator_us"] = estimator_cost(pr, res.trajectories, min(args.replay_runs, runs), 1 if name == "pf" else 3)
+        row["estimator_us"] = estimator_cost(
+            pr, res.trajectories, min(args.replay_runs, runs), 1 if name == "pf" else 3
+        )
         rows.append(row)
-        print(f"{name}: max RMSE/bound k>={FROM_STEP} {row['max_ratio_late']:.3f}, ANEES k>={FROM_STEP} "
-              f"[{row['anees_min_late']:.3f}, {row['anees_max_late']:.3f}] ({100 * row['anees_inside_late']:.0f} % "
-              f"of steps inside {interval[0]:.3f}..{interval[1]:.3f}), loop {row['loop_us']:.1f} us/run-step, "
-              f"estimator {row['estimator_us']:.1f} us/run-step", flush=True)
+        print(
+            f"{name}: max RMSE/bound k>={FROM_STEP} {row['max_ratio_late']:.3f}, ANEES k>={FROM_STEP} "
+            f"[{row['anees_min_late']:.3f}, {row['anees_max_late']:.3f}] ({100 * row['anees_inside_late']:.0f} % "
+            f"of steps inside {interval[0]:.3f}..{interval[1]:.3f}), loop {row['loop_us']:.1f} us/run-step, "
+            f"estimator {row['estimator_us']:.1f} us/run-step",
+            flush=True,
+        )
 
     wide = {}
     for std in PRIORS:
@@ -155,18 +168,27 @@ def main() -> None:
             tab = simulate(problem_for(name, std), "gradient", "D", idx, keep_trajectories=False).sums.table(1.0)
             wide[(name, std)] = (tab, targets(tab, interval))
             r = wide[(name, std)][1]
-            print(f"prior {std:g} m, {name}: max RMSE/bound k>={FROM_STEP} {r['max_ratio_late']:.3f}, "
-                  f"ANEES inside {100 * r['anees_inside_late']:.0f} %", flush=True)
+            print(
+                f"prior {std:g} m, {name}: max RMSE/bound k>={FROM_STEP} {r['max_ratio_late']:.3f}, "
+                f"ANEES inside {100 * r['anees_inside_late']:.0f} %",
+                flush=True,
+            )
 
     nees = {name: final_nees_share(problem_for(name), args.nees_runs) for name in (DEFAULT, "ekf")}
     for name, (share, count, worst) in nees.items():
-        print(f"{name}: {count} of {args.nees_runs} runs ({100 * share:.2f} %) with final NEES above the chi-square "
-              f"{NEES_QUANTILE} quantile; worst final error {worst:.1f} m", flush=True)
+        print(
+            f"{name}: {count} of {args.nees_runs} runs ({100 * share:.2f} %) with final NEES above the chi-square "
+            f"{NEES_QUANTILE} quantile; worst final error {worst:.1f} m",
+            flush=True,
+        )
 
     costs = loop_costs(args.cost_runs)
     ratios = [g / e for g, e in zip(costs[DEFAULT], costs["ekf"])]
-    print(f"closed loop at M = {args.cost_runs}: {DEFAULT} {costs[DEFAULT]}, ekf {costs['ekf']} us/run-step; "
-          f"ratios {[round(x, 2) for x in ratios]}", flush=True)
+    print(
+        f"closed loop at M = {args.cost_runs}: {DEFAULT} {costs[DEFAULT]}, ekf {costs['ekf']} us/run-step; "
+        f"ratios {[round(x, 2) for x in ratios]}",
+        flush=True,
+    )
 
     delay = OUTLIER_METRES / load_scenario("default").propagation_speed
     outl = {}
@@ -176,30 +198,61 @@ def main() -> None:
             res = simulate(with_gate(base, gate), "gradient", "D", idx, keep_trajectories=False)
             tab = res.sums.table(base.dt)
             outl[(name, gate)] = (tab, int(res.sums.rejected.sum()), res.sums.restarted)
-            print(f"{name} outliers gate={gate}: final RMSE {tab['rmse'][-1]:.2f} m (clean "
-                  f"{clean[name]['rmse'][-1]:.2f} m), rejected {outl[(name, gate)][1]} run-steps", flush=True)
+            print(
+                f"{name} outliers gate={gate}: final RMSE {tab['rmse'][-1]:.2f} m (clean "
+                f"{clean[name]['rmse'][-1]:.2f} m), rejected {outl[(name, gate)][1]} run-steps",
+                flush=True,
+            )
 
     t = np.arange(len(clean["ekf"]["k"])) * 1.0
     out.mkdir(parents=True, exist_ok=True)
     pair = (DEFAULT, "ekf")
-    plots.save_figure(plots.ratio_anees_figure(
-        t, {n: clean[n]["rmse"] / clean[n]["bound"] for n in pair}, {n: clean[n]["anees"] for n in pair}, interval,
-        f"{DEFAULT} (the default) and the paper's EKF, default scenario, gradient/D, {runs} runs", RATIO_TARGET),
-        out / "estimators_ekf.png")  # fmt: skip
-    plots.save_figure(plots.ratio_anees_figure(
-        t, {n: clean[n]["rmse"] / clean[n]["bound"] for n in ESTIMATORS}, {n: clean[n]["anees"] for n in ESTIMATORS},
-        interval, f"every estimator, default scenario, gradient/D, {runs} runs", RATIO_TARGET), out / "estimators_all.png")
-    plots.save_figure(plots.ratio_anees_figure(
-        t, {f"{n}, prior {s / 1000:g} km": wide[(n, s)][0]["rmse"] / wide[(n, s)][0]["bound"] for s in PRIORS for n in pair},
-        {f"{n}, prior {s / 1000:g} km": wide[(n, s)][0]["anees"] for s in PRIORS for n in pair}, interval,
-        f"wider priors, default scenario otherwise, gradient/D, {runs} runs", RATIO_TARGET), out / "estimators_wide.png")
+    plots.save_figure(
+        plots.ratio_anees_figure(
+            t,
+            {n: clean[n]["rmse"] / clean[n]["bound"] for n in pair},
+            {n: clean[n]["anees"] for n in pair},
+            interval,
+            f"{DEFAULT} (the default) and the paper's EKF, default scenario, gradient/D, {runs} runs",
+            RATIO_TARGET,
+        ),
+        out / "estimators_ekf.png",
+    )
+    plots.save_figure(
+        plots.ratio_anees_figure(
+            t,
+            {n: clean[n]["rmse"] / clean[n]["bound"] for n in ESTIMATORS},
+            {n: clean[n]["anees"] for n in ESTIMATORS},
+            interval,
+            f"every estimator, default scenario, gradient/D, {runs} runs",
+            RATIO_TARGET,
+        ),
+        out / "estimators_all.png",
+    )
+    plots.save_figure(
+        plots.ratio_anees_figure(
+            t,
+            {
+                f"{n}, prior {s / 1000:g} km": wide[(n, s)][0]["rmse"] / wide[(n, s)][0]["bound"]
+                for s in PRIORS
+                for n in pair
+            },
+            {f"{n}, prior {s / 1000:g} km": wide[(n, s)][0]["anees"] for s in PRIORS for n in pair},
+            interval,
+            f"wider priors, default scenario otherwise, gradient/D, {runs} runs",
+            RATIO_TARGET,
+        ),
+        out / "estimators_wide.png",
+    )
     rmse_out = {}
     for name in args.outlier_estimators:
         rmse_out[f"{name} clean"] = clean[name]["rmse"]
         rmse_out[f"{name} outliers, no gate"] = outl[(name, None)][0]["rmse"]
         rmse_out[f"{name} outliers, gate {GATE}"] = outl[(name, GATE)][0]["rmse"]
-    plots.save_figure(plots.rmse_figure(
-        t, rmse_out, f"{OUTLIER_FRACTION:.0%} of TOAs {OUTLIER_METRES:g} m late, {runs} runs"), out / "estimators_outliers.png")
+    plots.save_figure(
+        plots.rmse_figure(t, rmse_out, f"{OUTLIER_FRACTION:.0%} of TOAs {OUTLIER_METRES:g} m late, {runs} runs"),
+        out / "estimators_outliers.png",
+    )
 
     elapsed = time.perf_counter() - t_start
     write_doc(out / "estimators.md", rows, clean, wide, nees, costs, outl, interval, runs, args, elapsed)
@@ -211,9 +264,11 @@ def _ok(flag: bool) -> str:
 
 
 def _row(r: dict) -> str:
-    return (f"{r['max_ratio_late']:.3f} | {r['mean_ratio_late']:.3f} | {r['max_ratio_100']:.3f} | {r['anees_min_late']:.3f}.."
-            f"{r['anees_max_late']:.3f}, {r['anees_mean_late']:.3f} | {100 * r['anees_inside_late']:.0f} % | "
-            f"{r['final_rmse']:.2f} | {r['final_bound']:.2f}")
+    return (
+        f"{r['max_ratio_late']:.3f} | {r['mean_ratio_late']:.3f} | {r['max_ratio_100']:.3f} | {r['anees_min_late']:.3f}.."
+        f"{r['anees_max_late']:.3f}, {r['anees_mean_late']:.3f} | {100 * r['anees_inside_late']:.0f} % | "
+        f"{r['final_rmse']:.2f} | {r['final_bound']:.2f}"
+    )
 
 
 def write_doc(path, rows, clean, wide, nees, costs, outl, interval, runs, args, elapsed) -> None:
@@ -222,9 +277,11 @@ def write_doc(path, rows, clean, wide, nees, costs, outl, interval, runs, args, 
     g, e = by[DEFAULT], by["ekf"]
     ratios = [a / b for a, b in zip(costs[DEFAULT], costs["ekf"])]
     cost_ratio = statistics.median(ratios)
-    head = (f"| estimator | max RMSE/bound, k >= {FROM_STEP} | mean RMSE/bound, k >= {FROM_STEP} | max RMSE/bound, "
-            f"k >= {LATE_STEP} | ANEES k >= {FROM_STEP} (min..max, mean) | steps with ANEES in [{lo:.3f}, {hi:.3f}], "
-            f"k >= {FROM_STEP} | final RMSE [m] | final bound [m]")
+    head = (
+        f"| estimator | max RMSE/bound, k >= {FROM_STEP} | mean RMSE/bound, k >= {FROM_STEP} | max RMSE/bound, "
+        f"k >= {LATE_STEP} | ANEES k >= {FROM_STEP} (min..max, mean) | steps with ANEES in [{lo:.3f}, {hi:.3f}], "
+        f"k >= {FROM_STEP} | final RMSE [m] | final bound [m]"
+    )
     lines = [
         "# Estimators: how close to the bound, how trustworthy the covariance",
         "",
@@ -341,8 +398,10 @@ def write_doc(path, rows, clean, wide, nees, costs, outl, interval, runs, args, 
     for name in args.outlier_estimators:
         c = clean[name]["rmse"][-1]
         ng, gg = outl[(name, None)], outl[(name, GATE)]
-        lines.append(f"| {name} | {c:.2f} | {clean[name]['bound'][-1]:.2f} | {ng[0]['rmse'][-1]:.2f} | "
-                     f"{gg[0]['rmse'][-1]:.2f} | {gg[0]['rmse'][-1] / c:.2f} | {gg[1]} | {gg[2]} |")
+        lines.append(
+            f"| {name} | {c:.2f} | {clean[name]['bound'][-1]:.2f} | {ng[0]['rmse'][-1]:.2f} | "
+            f"{gg[0]['rmse'][-1]:.2f} | {gg[0]['rmse'][-1] / c:.2f} | {gg[1]} | {gg[2]} |"
+        )
     lines += [
         "",
         "With one TOA of the two late, the range difference is off by 300 m, about 70 standard deviations. "
@@ -357,23 +416,35 @@ def write_doc(path, rows, clean, wide, nees, costs, outl, interval, runs, args, 
         "|:---|:---|:---|:---|",
     ]
     for name, r in [(DEFAULT, g)] + [(f"{DEFAULT}, prior {s / 1000:g} km", wide[(DEFAULT, s)][1]) for s in PRIORS]:
-        lines.append(f"| RMSE <= {RATIO_TARGET} x bound for every k >= {FROM_STEP} | {name} | max "
-                     f"{r['max_ratio_late']:.3f} | {_ok(r['max_ratio_late'] <= RATIO_TARGET)} |")
-        lines.append(f"| ANEES inside [{lo:.3f}, {hi:.3f}] on >= {ANEES_SHARE:.0%} of the steps k >= {FROM_STEP} | {name} | "
-                     f"{100 * r['anees_inside_late']:.0f} % | {_ok(r['anees_inside_late'] >= ANEES_SHARE)} |")
-    lines.append(f"| final NEES above the chi-square {NEES_QUANTILE} quantile in <= {100 * NEES_SHARE:.1f} % of "
-                 f"{args.nees_runs} runs | {DEFAULT} | {100 * share_g:.2f} % | {_ok(share_g <= NEES_SHARE)} |")
-    lines.append(f"| closed loop <= {COST_TARGET:g} x the EKF's per run-step at M = {args.cost_runs} | {DEFAULT} | "
-                 f"{cost_ratio:.2f} x | {_ok(cost_ratio <= COST_TARGET)} |")
+        lines.append(
+            f"| RMSE <= {RATIO_TARGET} x bound for every k >= {FROM_STEP} | {name} | max "
+            f"{r['max_ratio_late']:.3f} | {_ok(r['max_ratio_late'] <= RATIO_TARGET)} |"
+        )
+        lines.append(
+            f"| ANEES inside [{lo:.3f}, {hi:.3f}] on >= {ANEES_SHARE:.0%} of the steps k >= {FROM_STEP} | {name} | "
+            f"{100 * r['anees_inside_late']:.0f} % | {_ok(r['anees_inside_late'] >= ANEES_SHARE)} |"
+        )
+    lines.append(
+        f"| final NEES above the chi-square {NEES_QUANTILE} quantile in <= {100 * NEES_SHARE:.1f} % of "
+        f"{args.nees_runs} runs | {DEFAULT} | {100 * share_g:.2f} % | {_ok(share_g <= NEES_SHARE)} |"
+    )
+    lines.append(
+        f"| closed loop <= {COST_TARGET:g} x the EKF's per run-step at M = {args.cost_runs} | {DEFAULT} | "
+        f"{cost_ratio:.2f} x | {_ok(cost_ratio <= COST_TARGET)} |"
+    )
     for name in args.outlier_estimators:
         gr = outl[(name, GATE)][0]["rmse"][-1] / clean[name]["rmse"][-1]
-        lines.append(f"| gated final RMSE <= {OUTLIER_TARGET} x clean | {name} | {gr:.2f} | {_ok(gr <= OUTLIER_TARGET)} |")
+        lines.append(
+            f"| gated final RMSE <= {OUTLIER_TARGET} x clean | {name} | {gr:.2f} | {_ok(gr <= OUTLIER_TARGET)} |"
+        )
     for r in rows:
-        lines.append(f"| RMSE <= {LATE_TARGET} x bound for every k >= {LATE_STEP} | {r['estimator']} | max "
-                     f"{r['max_ratio_100']:.3f} | {_ok(r['max_ratio_100'] <= LATE_TARGET)} |")
+        lines.append(
+            f"| RMSE <= {LATE_TARGET} x bound for every k >= {LATE_STEP} | {r['estimator']} | max "
+            f"{r['max_ratio_100']:.3f} | {_ok(r['max_ratio_100'] <= LATE_TARGET)} |"
+        )
     lines += [
         "",
-        "The EKF is the paper's, kept bit for bit (`method = \"ekf\"`), as the reference the others are measured "
+        'The EKF is the paper\'s, kept bit for bit (`method = "ekf"`), as the reference the others are measured '
         "against; it is the one registered estimator that stays above 1.5x the bound. For a consistent filter "
         "about 5 % of the steps fall outside the per-step 95 % interval by chance, and neighbouring steps are "
         "strongly correlated.",

@@ -45,8 +45,10 @@ def main() -> None:
     problem = problem_from_scenario(sc)
     tr = simulate(problem, sc.planner.method, sc.planner.criterion, [0]).trajectories
     print("| flight | final error [m] | final sqrt(trace P) [m] |\n|:---|---:|---:|")
-    print(f"| `foxhunt run` | {float(np.hypot(*(tr.est[0][-1] - problem.world.truth))):.1f} | "
-          f"{float(np.sqrt(np.trace(tr.cov[0][-1]))):.1f} |")  # fmt: skip
+    print(
+        f"| `foxhunt run` | {float(np.hypot(*(tr.est[0][-1] - problem.world.truth))):.1f} | "
+        f"{float(np.sqrt(np.trace(tr.cov[0][-1]))):.1f} |"
+    )
     for name, kw, extra in CONDITIONS:
         errors, spreads = [], []
         for _ in range(args.repeats):

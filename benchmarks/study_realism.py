@@ -38,19 +38,26 @@ CLOCK_DRIFTS = [1e-11, 1e-10, 1e-9]  # s/sqrt(s), clock_drift_std (with 10 ns of
 REFERENCE = [1000.0, -2000.0]  # m: the reference emitter, a known site behind the UAVs' start
 HEIGHTS = [0.0, 100.0, 300.0, 500.0, 1000.0]  # m: the emitter's true height; the prior's mean is 0
 HEIGHT_STD = 300.0  # m: [prior] altitude_std where the height is modelled
-GEOMETRIES = {"observable: UAVs at 300 m and 2500 m": (300.0, 2500.0),
-              "weakly observable: both UAVs at 1000 m (default)": (1000.0, 1000.0)}  # fmt: skip
+GEOMETRIES = {
+    "observable: UAVs at 300 m and 2500 m": (300.0, 2500.0),
+    "weakly observable: both UAVs at 1000 m (default)": (1000.0, 1000.0),
+}
 
 
-def scenario(exponent: float = 0.0, position_std: float = 0.0, bias_std: float = 0.0, modelled: bool = True) -> Scenario:
+def scenario(
+    exponent: float = 0.0, position_std: float = 0.0, bias_std: float = 0.0, modelled: bool = True
+) -> Scenario:
     """The default scenario with the given errors; modelled False: the filter is not told of them."""
     sc = load_scenario("default")
     over: dict = {"estimator": {"model_range_noise": modelled, "model_position_errors": modelled}}
     if exponent:
         over["measurement"] = {"reference_range": REFERENCE_RANGE, "path_loss_exponent": exponent}
     if position_std or bias_std:
-        extra = {"position_std": position_std, "position_bias_std": bias_std,
-                 "position_bias_tau": BIAS_TAU if bias_std else None}  # fmt: skip
+        extra = {
+            "position_std": position_std,
+            "position_bias_std": bias_std,
+            "position_bias_tau": BIAS_TAU if bias_std else None,
+        }
         over["uav"] = [{**u.model_dump(), **extra} for u in sc.uav]
     return sc.with_overrides(**over)
 
@@ -58,8 +65,11 @@ def scenario(exponent: float = 0.0, position_std: float = 0.0, bias_std: float =
 def clock_scenario(std_ns: float, calibrated: bool, drift: float = 0.0, exponent: float = 0.0) -> Scenario:
     """The default scenario with receiver clock offsets (std_ns [ns], drift [s/sqrt(s)]) and the reference
     emitter at REFERENCE (sigma_toa the emitter's); calibrated False: the filter takes the raw z."""
-    over: dict = {"measurement": {"clock_offset_std": std_ns * 1e-9, "clock_drift_std": drift},
-                  "estimator": {"model_clock_offsets": calibrated}, "reference": {"position": REFERENCE}}  # fmt: skip
+    over: dict = {
+        "measurement": {"clock_offset_std": std_ns * 1e-9, "clock_drift_std": drift},
+        "estimator": {"model_clock_offsets": calibrated},
+        "reference": {"position": REFERENCE},
+    }
     if exponent:
         over["measurement"] |= {"reference_range": REFERENCE_RANGE, "path_loss_exponent": exponent}
     return load_scenario("default").with_overrides(**over)
@@ -70,8 +80,12 @@ def differential_bound(res, pr) -> float:
     (sensor_errors.calibrated_information), what a filter of z_cal can reach."""
     tr = res.trajectories
     truth = np.broadcast_to(pr.world.truth, (len(tr.est), 2))
-    model = as_calibrated(pr.world.model, pr.world.reference.position, pr.world.reference.model.emitter_altitude,
-                          pr.world.reference.model.sigma_toa)  # fmt: skip
+    model = as_calibrated(
+        pr.world.model,
+        pr.world.reference.position,
+        pr.world.reference.model.emitter_altitude,
+        pr.world.reference.model.sigma_toa,
+    )
     info = sensor_errors.calibrated_information(model, truth, tr.positions[:, 1:], pr.estimation.prior_cov)[:, -1]
     return float(np.sqrt(np.mean(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1))))
 
@@ -86,8 +100,11 @@ def clock_sweep(values: list[float], make, runs: int, label: str) -> dict:
             err = final_errors(res, pr)
             row = (rmse, bound, differential_bound(res, pr), float(np.median(err)), int(np.sum(~(err <= LOST * bound))))
             rows.append(row)
-            print(f"{label} = {v:g}, {key}: final RMSE {rmse:.2f} m, joint bound {bound:.2f} m, differential bound "
-                  f"{row[2]:.2f} m, median {row[3]:.2f} m, {row[4]} lost", flush=True)
+            print(
+                f"{label} = {v:g}, {key}: final RMSE {rmse:.2f} m, joint bound {bound:.2f} m, differential bound "
+                f"{row[2]:.2f} m, median {row[3]:.2f} m, {row[4]} lost",
+                flush=True,
+            )
     return out
 
 
@@ -116,8 +133,11 @@ def sweep(label: str, values: list[float], make, runs: int) -> dict:
             rmse, bound, res, pr = final(make(v, modelled), runs)
             err = final_errors(res, pr)
             out[key].append((rmse, bound, float(np.median(err)), int(np.sum(~(err <= LOST * bound)))))
-            print(f"{label} = {v:g}, {key}: final RMSE {rmse:.2f} m, bound {bound:.2f} m, median {out[key][-1][2]:.2f} m, "
-                  f"{out[key][-1][3]} lost", flush=True)
+            print(
+                f"{label} = {v:g}, {key}: final RMSE {rmse:.2f} m, bound {bound:.2f} m, median {out[key][-1][2]:.2f} m, "
+                f"{out[key][-1][3]} lost",
+                flush=True,
+            )
     return out
 
 
@@ -126,8 +146,11 @@ def height_scenario(truth_height: float, modelled: bool, altitudes: tuple[float,
     height mean 0 with std HEIGHT_STD (modelled) or 0 (not: the filter takes the height as 0 m)."""
     sc = load_scenario("default")
     uav = [{**u.model_dump(), "altitude": a} for u, a in zip(sc.uav, altitudes)]
-    return sc.with_overrides(emitter={"altitude": truth_height}, uav=uav,
-                             prior={"altitude": 0.0, "altitude_std": HEIGHT_STD if modelled else 0.0})  # fmt: skip
+    return sc.with_overrides(
+        emitter={"altitude": truth_height},
+        uav=uav,
+        prior={"altitude": 0.0, "altitude_std": HEIGHT_STD if modelled else 0.0},
+    )
 
 
 def height_sweep(runs: int) -> dict:
@@ -146,11 +169,18 @@ def height_sweep(runs: int) -> dict:
                 row = [rmse, bound, float(tab["anees"][-1]), int(np.sum(~(err <= LOST * bound)))]
                 if res.height is not None:
                     h = res.height
-                    row += [float(np.sqrt(np.mean((h["mean"] - z) ** 2))), float(np.mean(h["std"])),
-                            float(np.mean(h["bound"])), h["warning"]]  # fmt: skip
+                    row += [
+                        float(np.sqrt(np.mean((h["mean"] - z) ** 2))),
+                        float(np.mean(h["std"])),
+                        float(np.mean(h["bound"])),
+                        h["warning"],
+                    ]
                 out[(geo, z, modelled)] = row
-                print(f"height {geo}, z_e = {z:g} m, {'modelled' if modelled else 'not modelled'}: "
-                      + ", ".join(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row), flush=True)
+                print(
+                    f"height {geo}, z_e = {z:g} m, {'modelled' if modelled else 'not modelled'}: "
+                    + ", ".join(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row),
+                    flush=True,
+                )
     return out
 
 
@@ -181,8 +211,9 @@ def main() -> None:
     placed = sweep("position_std", POSITION_STDS, lambda s, m: scenario(position_std=s, modelled=m), args.runs)
     biased = sweep("position_bias_std", BIAS_STDS, lambda s, m: scenario(bias_std=s, modelled=m), args.runs)
     clocked = clock_sweep(CLOCK_STDS, lambda v, cal: clock_scenario(v, cal), args.runs, "clock_offset_std [ns]")
-    drifting = clock_sweep(CLOCK_DRIFTS, lambda v, cal: clock_scenario(10.0, cal, drift=v), args.runs,
-                           "clock_drift_std [s/sqrt(s)]")  # fmt: skip
+    drifting = clock_sweep(
+        CLOCK_DRIFTS, lambda v, cal: clock_scenario(10.0, cal, drift=v), args.runs, "clock_drift_std [s/sqrt(s)]"
+    )
 
     styles = {"modelled": (0, "-"), "not modelled": (3, "--")}
     for name, values, res, xlabel, title in (
@@ -190,26 +221,57 @@ def main() -> None:
         ("position", POSITION_STDS, placed, "position_std [m] (white)", "UAV GNSS error, white per step"),
         ("bias", BIAS_STDS, biased, f"position_bias_std [m] (tau {BIAS_TAU:g} s)", "UAV GNSS bias, Gauss-Markov"),
     ):
-        series = {"modelled": tuple(np.array(res["modelled"]).T[:2]), "not modelled": tuple(np.array(res["ignored"]).T[:2])}
-        plots.save_figure(plots.sweep_figure(np.array(values, dtype=float), [f"{v:g}" for v in values], xlabel, series,
-                                             styles, f"{title}; gradient/D, {args.runs} runs"), out / f"realism_{name}.png")  # fmt: skip
+        series = {
+            "modelled": tuple(np.array(res["modelled"]).T[:2]),
+            "not modelled": tuple(np.array(res["ignored"]).T[:2]),
+        }
+        plots.save_figure(
+            plots.sweep_figure(
+                np.array(values, dtype=float),
+                [f"{v:g}" for v in values],
+                xlabel,
+                series,
+                styles,
+                f"{title}; gradient/D, {args.runs} runs",
+            ),
+            out / f"realism_{name}.png",
+        )
     cal, raw = np.array(clocked["calibrated"]).T, np.array(clocked["raw"]).T
     nan = np.full(len(CLOCK_STDS), np.nan)
-    clock_series = {"calibrated (bound: differential)": (cal[0], cal[2]), "not calibrated": (raw[0], raw[1]),
-                    "joint bound [p, offsets]": (nan, cal[1])}  # fmt: skip
-    clock_styles = {"calibrated (bound: differential)": (0, "-"), "not calibrated": (3, "--"), "joint bound [p, offsets]": (2, ":")}
-    plots.save_figure(plots.sweep_figure(np.array(CLOCK_STDS), [f"{v:g}" for v in CLOCK_STDS], "clock_offset_std [ns]",
-                                         clock_series, clock_styles,
-                                         f"receiver clock offsets, reference at {REFERENCE}; gradient/D, {args.runs} runs"),
-                      out / "realism_clock.png")  # fmt: skip
+    clock_series = {
+        "calibrated (bound: differential)": (cal[0], cal[2]),
+        "not calibrated": (raw[0], raw[1]),
+        "joint bound [p, offsets]": (nan, cal[1]),
+    }
+    clock_styles = {
+        "calibrated (bound: differential)": (0, "-"),
+        "not calibrated": (3, "--"),
+        "joint bound [p, offsets]": (2, ":"),
+    }
+    plots.save_figure(
+        plots.sweep_figure(
+            np.array(CLOCK_STDS),
+            [f"{v:g}" for v in CLOCK_STDS],
+            "clock_offset_std [ns]",
+            clock_series,
+            clock_styles,
+            f"receiver clock offsets, reference at {REFERENCE}; gradient/D, {args.runs} runs",
+        ),
+        out / "realism_clock.png",
+    )
 
     high_low = GEOMETRIES["observable: UAVs at 300 m and 2500 m"]
     unknown = height_scenario(500.0, True, high_low)  # the prior N(0, HEIGHT_STD^2), the truth 500 m
-    cases = {"n = 0 (today)": scenario(), "n = 4": scenario(exponent=4.0), "position_std 20 m": scenario(position_std=20.0),
-             "position bias 10 m (tau 60 s)": scenario(bias_std=10.0),
-             "UAVs at 300 / 2500 m, height 500 m known": unknown.with_overrides(prior={"altitude": 500.0,
-                                                                                     "altitude_std": 0.0}),
-             f"UAVs at 300 / 2500 m, height 500 m unknown (prior std {HEIGHT_STD:g} m)": unknown}  # fmt: skip
+    cases = {
+        "n = 0 (today)": scenario(),
+        "n = 4": scenario(exponent=4.0),
+        "position_std 20 m": scenario(position_std=20.0),
+        "position bias 10 m (tau 60 s)": scenario(bias_std=10.0),
+        "UAVs at 300 / 2500 m, height 500 m known": unknown.with_overrides(
+            prior={"altitude": 500.0, "altitude_std": 0.0}
+        ),
+        f"UAVs at 300 / 2500 m, height 500 m unknown (prior std {HEIGHT_STD:g} m)": unknown,
+    }
     paths: dict = {}
     panels: dict = {}
     for planner, criterion in PLANNERS:
@@ -217,64 +279,109 @@ def main() -> None:
             rmse, bound, res, pr = final(sc, args.path_runs, planner, criterion)
             tr = res.trajectories
             paths[(planner, case)] = (mean_distance(tr, pr.world.truth), rmse, bound)
-            print(f"paths {planner}/{criterion}, {case}: mean distance {paths[(planner, case)][0]:.0f} m, "
-                  f"final RMSE {rmse:.2f} m, bound {bound:.2f} m", flush=True)
+            print(
+                f"paths {planner}/{criterion}, {case}: mean distance {paths[(planner, case)][0]:.0f} m, "
+                f"final RMSE {rmse:.2f} m, bound {bound:.2f} m",
+                flush=True,
+            )
             if case in ("n = 0 (today)", "n = 4"):
                 panels[f"{planner}/{criterion}, {case}"] = (tr.positions[0], tr.est[0], tr.cov[0])
-    clock_cases = {"no offsets, not calibrated (today)": clock_scenario(0.0, False),
-                   "10 ns, calibrated": clock_scenario(10.0, True),
-                   "no offsets, not calibrated, n = 2": clock_scenario(0.0, False, exponent=2.0),
-                   "10 ns, calibrated, n = 2": clock_scenario(10.0, True, exponent=2.0)}  # fmt: skip
+    clock_cases = {
+        "no offsets, not calibrated (today)": clock_scenario(0.0, False),
+        "10 ns, calibrated": clock_scenario(10.0, True),
+        "no offsets, not calibrated, n = 2": clock_scenario(0.0, False, exponent=2.0),
+        "10 ns, calibrated, n = 2": clock_scenario(10.0, True, exponent=2.0),
+    }
     clock_paths: dict = {}
     for planner, criterion in PLANNERS:
         for case, sc in clock_cases.items():
             rmse, bound, res, pr = final(sc, args.path_runs, planner, criterion)
             tr = res.trajectories
-            clock_paths[(planner, case)] = (mean_distance(tr, pr.world.truth), mean_distance(tr, np.array(REFERENCE)),
-                                            rmse, bound)  # fmt: skip
-            print(f"clock paths {planner}/{criterion}, {case}: mean distance {clock_paths[(planner, case)][0]:.0f} m "
-                  f"(to the reference {clock_paths[(planner, case)][1]:.0f} m), final RMSE {rmse:.2f} m", flush=True)
+            clock_paths[(planner, case)] = (
+                mean_distance(tr, pr.world.truth),
+                mean_distance(tr, np.array(REFERENCE)),
+                rmse,
+                bound,
+            )
+            print(
+                f"clock paths {planner}/{criterion}, {case}: mean distance {clock_paths[(planner, case)][0]:.0f} m "
+                f"(to the reference {clock_paths[(planner, case)][1]:.0f} m), final RMSE {rmse:.2f} m",
+                flush=True,
+            )
     cons = problem_from_scenario(scenario()).world.constraints
-    plots.save_figure(plots.trajectories_grid_figure(panels, load_scenario("default").emitter.position, cons, cols=2),
-                      out / "realism_paths.png")  # fmt: skip
+    plots.save_figure(
+        plots.trajectories_grid_figure(panels, load_scenario("default").emitter.position, cons, cols=2),
+        out / "realism_paths.png",
+    )
 
     elapsed = time.perf_counter() - t_start
-    write_doc(out / "realism.md", ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths, heights,
-              height_seconds)  # fmt: skip
+    write_doc(
+        out / "realism.md",
+        ranged,
+        placed,
+        biased,
+        paths,
+        args,
+        elapsed,
+        clocked,
+        drifting,
+        clock_paths,
+        heights,
+        height_seconds,
+    )
     print(f"-> {out / 'realism.md'} ({elapsed:.0f} s)")
 
 
 def _table(values, res, key: str, unit: str, runs: int) -> list[str]:
-    lines = [(f"| {key} {unit} | modelled: RMSE [m] | bound [m] | median error [m] | lost | not modelled: RMSE [m] | "
-             f"bound [m] | median error [m] | lost |"),
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    lines = [
+        (
+            f"| {key} {unit} | modelled: RMSE [m] | bound [m] | median error [m] | lost | not modelled: RMSE [m] | "
+            f"bound [m] | median error [m] | lost |"
+        ),
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for v, (rm, bm, mm, lm), (ri, bi, mi, li) in zip(values, res["modelled"], res["ignored"]):
-        lines.append(f"| {v:g} | {rm:.2f} | {bm:.2f} | {mm:.2f} | {lm}/{runs} | {ri:.2f} | {bi:.2f} | {mi:.2f} | {li}/{runs} |")
+        lines.append(
+            f"| {v:g} | {rm:.2f} | {bm:.2f} | {mm:.2f} | {lm}/{runs} | {ri:.2f} | {bi:.2f} | {mi:.2f} | {li}/{runs} |"
+        )
     return lines
 
 
 def _clock_table(values, res, key: str, unit: str, runs: int) -> list[str]:
-    lines = [(f"| {key} {unit} | calibrated: RMSE [m] | differential bound [m] | joint bound [m] | median error [m] | "
-              "lost | not calibrated: RMSE [m] | median error [m] | lost |"),
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    lines = [
+        (
+            f"| {key} {unit} | calibrated: RMSE [m] | differential bound [m] | joint bound [m] | median error [m] | "
+            "lost | not calibrated: RMSE [m] | median error [m] | lost |"
+        ),
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for v, (rc, bc, dc, mc, lc), (rr, _, _, mr, lr) in zip(values, res["calibrated"], res["raw"]):
-        lines.append(f"| {v:g} | {rc:.2f} | {dc:.2f} | {bc:.2f} | {mc:.2f} | {lc}/{runs} | {rr:.2f} | {mr:.2f} | {lr}/{runs} |")
+        lines.append(
+            f"| {v:g} | {rc:.2f} | {dc:.2f} | {bc:.2f} | {mc:.2f} | {lc}/{runs} | {rr:.2f} | {mr:.2f} | {lr}/{runs} |"
+        )
     return lines
 
 
 def _height_table(heights: dict, geo: str) -> list[str]:
-    rows = [("| true height [m] | RMSE [m] | bound [m] | ANEES | lost | height RMSE [m] | height std [m] | height bound [m] "
-             "| not modelled: RMSE [m] | bound, height known [m] | ANEES | lost |"),
-            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    rows = [
+        (
+            "| true height [m] | RMSE [m] | bound [m] | ANEES | lost | height RMSE [m] | height std [m] | height bound [m] "
+            "| not modelled: RMSE [m] | bound, height known [m] | ANEES | lost |"
+        ),
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for z in HEIGHTS:
         a, b = heights[(geo, z, True)], heights[(geo, z, False)]
-        rows.append(f"| {z:g} | {a[0]:.2f} | {a[1]:.2f} | {a[2]:.2f} | {a[3]} | {a[4]:.1f} | {a[5]:.1f} | {a[6]:.1f} "
-                    f"| {b[0]:.2f} | {b[1]:.2f} | {b[2]:.3g} | {b[3]} |")  # fmt: skip
+        rows.append(
+            f"| {z:g} | {a[0]:.2f} | {a[1]:.2f} | {a[2]:.2f} | {a[3]} | {a[4]:.1f} | {a[5]:.1f} | {a[6]:.1f} "
+            f"| {b[0]:.2f} | {b[1]:.2f} | {b[2]:.3g} | {b[3]} |"
+        )
     return rows
 
 
-def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths, heights,
-              height_seconds) -> None:  # fmt: skip
+def write_doc(
+    path: Path, ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths, heights, height_seconds
+) -> None:
     r4m, r4i = ranged["modelled"][-1], ranged["ignored"][-1]
     p20m, p20i = placed["modelled"][-1], placed["ignored"][-1]
     b10m, b10i = biased["modelled"][-1], biased["ignored"][-1]
@@ -287,64 +394,84 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
     g_obs, g_weak = list(GEOMETRIES)
     ho, hn, hw = heights[(g_obs, 500.0, True)], heights[(g_obs, 500.0, False)], heights[(g_weak, 500.0, True)]
     lines = [
-        ("# Measurement errors: what range-dependent noise, UAV position errors, receiver clock offsets and an unknown "
-         "emitter height cost"),
+        (
+            "# Measurement errors: what range-dependent noise, UAV position errors, receiver clock offsets and an unknown "
+            "emitter height cost"
+        ),
         "",
-        (f"Written by `python benchmarks/study_realism.py --runs {args.runs} --path-runs {args.path_runs} --height-runs "
-        f"{args.height_runs}` (foxhunt "
-        f"{__version__}; {elapsed / 60:.1f} min on {platform.machine()}, a 2-core machine shared with other work). "
-        "Every number below is from that run and written by the script; the prose around them is its template. "
-        f"The default scenario (emitter at [6000, 8000] m, UAVs from [0, 0] and [2000, 0] at 1000 m, 300 s), the "
-        f"default estimator (`gsf`), planner `gradient` with criterion D, runs 0..{args.runs - 1} on common random "
-        "numbers (every cell the same TOA noise and the same GNSS draws). *bound* = sqrt(mean trace J_K^-1) along "
-        "each run's own path, with the errors in it; *lost* = the runs whose final error exceeds "
-        f"{LOST:g} x the cell's final bound (README, [What exactly is computed]"
-        "(../README.md#what-exactly-is-computed)). *Not modelled* = `[estimator] model_range_noise = false` / "
-        "`model_position_errors = false`: the filter assumes sigma_toa at every range and exact UAV positions; the "
-        "planner, which plans with the filter's model, does too, so the path (and with it the bound) changes as well. "
-        "Every cell of the tables is the Monte Carlo that `foxhunt sweep` runs over the same keys: "
-        "`foxhunt sweep benchmarks/realism_sweep.toml` gives the first table's cells (tests/test_realism_sweep.py "
-        "checks a sweep's cells against this script's, to the bit, for every error source)."),
+        (
+            f"Written by `python benchmarks/study_realism.py --runs {args.runs} --path-runs {args.path_runs} --height-runs "
+            f"{args.height_runs}` (foxhunt "
+            f"{__version__}; {elapsed / 60:.1f} min on {platform.machine()}, a 2-core machine shared with other work). "
+            "Every number below is from that run and written by the script; the prose around them is its template. "
+            f"The default scenario (emitter at [6000, 8000] m, UAVs from [0, 0] and [2000, 0] at 1000 m, 300 s), the "
+            f"default estimator (`gsf`), planner `gradient` with criterion D, runs 0..{args.runs - 1} on common random "
+            "numbers (every cell the same TOA noise and the same GNSS draws). *bound* = sqrt(mean trace J_K^-1) along "
+            "each run's own path, with the errors in it; *lost* = the runs whose final error exceeds "
+            f"{LOST:g} x the cell's final bound (README, [What exactly is computed]"
+            "(../README.md#what-exactly-is-computed)). *Not modelled* = `[estimator] model_range_noise = false` / "
+            "`model_position_errors = false`: the filter assumes sigma_toa at every range and exact UAV positions; the "
+            "planner, which plans with the filter's model, does too, so the path (and with it the bound) changes as well. "
+            "Every cell of the tables is the Monte Carlo that `foxhunt sweep` runs over the same keys: "
+            "`foxhunt sweep benchmarks/realism_sweep.toml` gives the first table's cells (tests/test_realism_sweep.py "
+            "checks a sweep's cells against this script's, to the bit, for every error source)."
+        ),
         "",
         "## Headline",
         "",
-        (f"- Range-dependent noise, n = 4 (sigma_toa at {REFERENCE_RANGE:g} m): final RMSE {r4m[0]:.2f} m modelled, "
-        f"{r4i[0]:.2f} m not (bound {r4m[1]:.2f} m and {r4i[1]:.2f} m); at n = 0 {ranged['modelled'][0][0]:.2f} m."),
-        (f"- White GNSS error of 20 m per axis: final RMSE {p20m[0]:.2f} m modelled ({p20m[3]}/{args.runs} runs lost), "
-        f"{p20i[0]:.2f} m not ({p20i[3]}/{args.runs} lost, median error {p20i[2]:.2f} m); bound {p20m[1]:.2f} m "
-        f"(exact positions: RMSE {placed['modelled'][0][0]:.2f} m, bound {placed['modelled'][0][1]:.2f} m). A filter "
-        "told the positions are exact becomes overconfident and some runs lock onto a wrong point."),
-        (f"- Gauss-Markov GNSS bias of 10 m (tau {BIAS_TAU:g} s): bound {b10m[1]:.2f} m, against {w10[1]:.2f} m for "
-        f"10 m of white error: the bias does not average out over the steps. Final RMSE {b10m[0]:.2f} m modelled, "
-        f"{b10i[0]:.2f} m not: the filter's per-step model (R + J_s Sigma_s J_s^T, independent from step to step) "
-        "changes little here."),
-        (f"- Paths: with n = 4 the UAVs fly at a mean distance of {d[('gradient', 'n = 4')]:.0f} m from the emitter "
-        f"under gradient/D ({d[('gradient', 'n = 0 (today)')]:.0f} m at n = 0) and {d[('mission', 'n = 4')]:.0f} m "
-        f"under mission/D ({d[('mission', 'n = 0 (today)')]:.0f} m at n = 0)."),
-        (f"- Receiver clock offsets of 10 ns (3 m of range each), calibrated against a reference emitter at "
-        f"{REFERENCE}: final RMSE {c10c[0]:.2f} m (differential bound {c10c[2]:.2f} m, joint bound {c10c[1]:.2f} m); "
-        f"not calibrated {c10r[0]:.2f} m ({c10r[4]}/{args.runs} lost); no offsets, no calibration "
-        f"{clocked['raw'][0][0]:.2f} m. At 30 ns: {c30c[0]:.2f} m calibrated, {c30r[0]:.2f} m not. The calibration "
-        "costs the reference's noise at every step (R + R_ref): the joint bound, which learns the offsets over all "
-        f"the steps, is {100 * (1 - c10c[1] / c10c[2]):.0f} % below the differential one at 10 ns. Without offsets "
-        f"the calibration costs x{clocked['calibrated'][0][0] / clocked['raw'][0][0]:.2f} in RMSE; the raw z is "
-        f"better up to {below:g} ns of offsets here."),
-        (f"- Paths with the calibration and n = 2: gradient/D flies at {cd[('gradient', k2)][1]:.0f} m from the reference "
-        f"({cd[('gradient', k0)][1]:.0f} m without offsets and calibration) and {cd[('gradient', k2)][0]:.0f} m from the "
-        f"emitter ({cd[('gradient', k0)][0]:.0f} m); mission/D at {cd[('mission', k2)][1]:.0f} m from the reference "
-        f"({cd[('mission', k0)][1]:.0f} m) and {cd[('mission', k2)][0]:.0f} m from the emitter "
-        f"({cd[('mission', k0)][0]:.0f} m): the planners trade distance to the emitter for distance to the reference."),
-        (f"- Unknown emitter height (the emitter at 500 m, the prior's height N(0, {HEIGHT_STD:g}^2)), UAVs at 300 m and "
-        f"2500 m: final RMSE {ho[0]:.2f} m modelled (bound {ho[1]:.2f} m, ANEES {ho[2]:.2f}; the height found to "
-        f"{ho[4]:.1f} m RMSE, its bound {ho[6]:.1f} m), {hn[0]:.1f} m not modelled (the filter told 0 m; ANEES "
-        f"{hn[2]:.3g}). With both UAVs at 1000 m the height is only weakly observable (its bound {hw[6]:.0f} m of "
-        f"the prior's {HEIGHT_STD:g} m)."),
+        (
+            f"- Range-dependent noise, n = 4 (sigma_toa at {REFERENCE_RANGE:g} m): final RMSE {r4m[0]:.2f} m modelled, "
+            f"{r4i[0]:.2f} m not (bound {r4m[1]:.2f} m and {r4i[1]:.2f} m); at n = 0 {ranged['modelled'][0][0]:.2f} m."
+        ),
+        (
+            f"- White GNSS error of 20 m per axis: final RMSE {p20m[0]:.2f} m modelled ({p20m[3]}/{args.runs} runs lost), "
+            f"{p20i[0]:.2f} m not ({p20i[3]}/{args.runs} lost, median error {p20i[2]:.2f} m); bound {p20m[1]:.2f} m "
+            f"(exact positions: RMSE {placed['modelled'][0][0]:.2f} m, bound {placed['modelled'][0][1]:.2f} m). A filter "
+            "told the positions are exact becomes overconfident and some runs lock onto a wrong point."
+        ),
+        (
+            f"- Gauss-Markov GNSS bias of 10 m (tau {BIAS_TAU:g} s): bound {b10m[1]:.2f} m, against {w10[1]:.2f} m for "
+            f"10 m of white error: the bias does not average out over the steps. Final RMSE {b10m[0]:.2f} m modelled, "
+            f"{b10i[0]:.2f} m not: the filter's per-step model (R + J_s Sigma_s J_s^T, independent from step to step) "
+            "changes little here."
+        ),
+        (
+            f"- Paths: with n = 4 the UAVs fly at a mean distance of {d[('gradient', 'n = 4')]:.0f} m from the emitter "
+            f"under gradient/D ({d[('gradient', 'n = 0 (today)')]:.0f} m at n = 0) and {d[('mission', 'n = 4')]:.0f} m "
+            f"under mission/D ({d[('mission', 'n = 0 (today)')]:.0f} m at n = 0)."
+        ),
+        (
+            f"- Receiver clock offsets of 10 ns (3 m of range each), calibrated against a reference emitter at "
+            f"{REFERENCE}: final RMSE {c10c[0]:.2f} m (differential bound {c10c[2]:.2f} m, joint bound {c10c[1]:.2f} m); "
+            f"not calibrated {c10r[0]:.2f} m ({c10r[4]}/{args.runs} lost); no offsets, no calibration "
+            f"{clocked['raw'][0][0]:.2f} m. At 30 ns: {c30c[0]:.2f} m calibrated, {c30r[0]:.2f} m not. The calibration "
+            "costs the reference's noise at every step (R + R_ref): the joint bound, which learns the offsets over all "
+            f"the steps, is {100 * (1 - c10c[1] / c10c[2]):.0f} % below the differential one at 10 ns. Without offsets "
+            f"the calibration costs x{clocked['calibrated'][0][0] / clocked['raw'][0][0]:.2f} in RMSE; the raw z is "
+            f"better up to {below:g} ns of offsets here."
+        ),
+        (
+            f"- Paths with the calibration and n = 2: gradient/D flies at {cd[('gradient', k2)][1]:.0f} m from the reference "
+            f"({cd[('gradient', k0)][1]:.0f} m without offsets and calibration) and {cd[('gradient', k2)][0]:.0f} m from the "
+            f"emitter ({cd[('gradient', k0)][0]:.0f} m); mission/D at {cd[('mission', k2)][1]:.0f} m from the reference "
+            f"({cd[('mission', k0)][1]:.0f} m) and {cd[('mission', k2)][0]:.0f} m from the emitter "
+            f"({cd[('mission', k0)][0]:.0f} m): the planners trade distance to the emitter for distance to the reference."
+        ),
+        (
+            f"- Unknown emitter height (the emitter at 500 m, the prior's height N(0, {HEIGHT_STD:g}^2)), UAVs at 300 m and "
+            f"2500 m: final RMSE {ho[0]:.2f} m modelled (bound {ho[1]:.2f} m, ANEES {ho[2]:.2f}; the height found to "
+            f"{ho[4]:.1f} m RMSE, its bound {ho[6]:.1f} m), {hn[0]:.1f} m not modelled (the filter told 0 m; ANEES "
+            f"{hn[2]:.3g}). With both UAVs at 1000 m the height is only weakly observable (its bound {hw[6]:.0f} m of "
+            f"the prior's {HEIGHT_STD:g} m)."
+        ),
         "",
         "## 1. Range-dependent noise",
         "",
-        (f"sigma_i = sigma_toa (r_i / r_ref)^(n/2) with r_ref = {REFERENCE_RANGE:g} m (the start is ~10 km away, the "
-        "end a few km): n = 0 is today's constant noise. Closer than r_ref the noise is smaller than sigma_toa, "
-        "farther it is larger, so the larger n, the more the distance flown at matters."),
+        (
+            f"sigma_i = sigma_toa (r_i / r_ref)^(n/2) with r_ref = {REFERENCE_RANGE:g} m (the start is ~10 km away, the "
+            "end a few km): n = 0 is today's constant noise. Closer than r_ref the noise is smaller than sigma_toa, "
+            "farther it is larger, so the larger n, the more the distance flown at matters."
+        ),
         "",
         *_table(EXPONENTS, ranged, "path_loss_exponent", "n", args.runs),
         "",
@@ -352,9 +479,11 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         "",
         "## 2. UAV position errors, white",
         "",
-        ("Each UAV reports its position with a white horizontal GNSS error of position_std per axis per step; the "
-        "TOAs are taken at the true positions. Modelled, the filter adds J_s Sigma_s J_s^T to R (Ho, Lu & "
-        "Kovavisaruch 2007)."),
+        (
+            "Each UAV reports its position with a white horizontal GNSS error of position_std per axis per step; the "
+            "TOAs are taken at the true positions. Modelled, the filter adds J_s Sigma_s J_s^T to R (Ho, Lu & "
+            "Kovavisaruch 2007)."
+        ),
         "",
         *_table(POSITION_STDS, placed, "position_std", "[m]", args.runs),
         "",
@@ -362,8 +491,10 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         "",
         f"## 3. UAV position errors, a bias (Gauss-Markov, tau = {BIAS_TAU:g} s)",
         "",
-        ("position_std 0, position_bias_std as below. The bound is the covariance recursion over the emitter and the "
-        "biases (the bias is learnt only as far as the geometry separates it from the emitter's position)."),
+        (
+            "position_std 0, position_bias_std as below. The bound is the covariance recursion over the emitter and the "
+            "biases (the bias is learnt only as far as the geometry separates it from the emitter's position)."
+        ),
         "",
         *_table(BIAS_STDS, biased, "position_bias_std", "[m]", args.runs),
         "",
@@ -371,8 +502,10 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         "",
         "## 4. How the paths change",
         "",
-        (f"Runs 0..{args.path_runs - 1}, the filter modelling the errors. Mean distance = the UAVs' horizontal "
-        "distance from the emitter averaged over steps, UAVs and runs."),
+        (
+            f"Runs 0..{args.path_runs - 1}, the filter modelling the errors. Mean distance = the UAVs' horizontal "
+            "distance from the emitter averaged over steps, UAVs and runs."
+        ),
         "",
         "| planner | case | mean distance [m] | final RMSE [m] | final bound [m] |",
         "|:---|:---|---:|---:|---:|",
@@ -382,30 +515,36 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         "",
         "## 5. Receiver clock offsets",
         "",
-        ("Every receiver's clock is off by a constant drawn per run, N(0, clock_offset_std^2), so range difference j "
-        "is off by c (b_1 - b_j). A reference emitter at a known position "
-        f"({REFERENCE} m, on the ground, sigma_toa the emitter's) is heard at every step. *Calibrated* "
-        "(`[estimator] model_clock_offsets = true`): the filter takes z - (z_ref - h(p_ref; s)), whose error is "
-        "v - v_ref whatever the offsets, with covariance R + R_ref; *differential bound* = the bound of that "
-        "measurement along each run's path; *joint bound* = the bound over [p, offsets] with the reference's "
-        "measurements as separate information (the column `bound` of metrics.csv), the lower limit. *Not "
-        "calibrated* (`model_clock_offsets = false`): the filter takes the raw z (biased by the offsets) with R; "
-        "the reference is still there, so the joint bound is the same data's."),
+        (
+            "Every receiver's clock is off by a constant drawn per run, N(0, clock_offset_std^2), so range difference j "
+            "is off by c (b_1 - b_j). A reference emitter at a known position "
+            f"({REFERENCE} m, on the ground, sigma_toa the emitter's) is heard at every step. *Calibrated* "
+            "(`[estimator] model_clock_offsets = true`): the filter takes z - (z_ref - h(p_ref; s)), whose error is "
+            "v - v_ref whatever the offsets, with covariance R + R_ref; *differential bound* = the bound of that "
+            "measurement along each run's path; *joint bound* = the bound over [p, offsets] with the reference's "
+            "measurements as separate information (the column `bound` of metrics.csv), the lower limit. *Not "
+            "calibrated* (`model_clock_offsets = false`): the filter takes the raw z (biased by the offsets) with R; "
+            "the reference is still there, so the joint bound is the same data's."
+        ),
         "",
         *_clock_table(CLOCK_STDS, clocked, "clock_offset_std", "[ns]", args.runs),
         "",
         "![final RMSE and bound against clock_offset_std](realism_clock.png)",
         "",
-        ("With a random walk on top (clock_offset_std 10 ns, clock_drift_std as below; over the 300 s "
-        "the walk's std is clock_drift_std x sqrt(300 s)): the calibration cancels it as it does the constant part, "
-        "while the joint bound loses what it learnt of the offsets as they wander."),
+        (
+            "With a random walk on top (clock_offset_std 10 ns, clock_drift_std as below; over the 300 s "
+            "the walk's std is clock_drift_std x sqrt(300 s)): the calibration cancels it as it does the constant part, "
+            "while the joint bound loses what it learnt of the offsets as they wander."
+        ),
         "",
         *_clock_table(CLOCK_DRIFTS, drifting, "clock_drift_std", "[s/sqrt(s)]", args.runs),
         "",
-        (f"How the paths change (runs 0..{args.path_runs - 1}): with constant TOA noise R_ref does not depend on "
-        "where the UAVs are, so the calibration scales R and the planner's criterion only; with range-dependent "
-        f"noise (n = 2, sigma_toa at {REFERENCE_RANGE:g} m) R_ref grows with the distance to the reference, and the "
-        "planner (dR/ds through R_ref) weighs the distance to both emitters."),
+        (
+            f"How the paths change (runs 0..{args.path_runs - 1}): with constant TOA noise R_ref does not depend on "
+            "where the UAVs are, so the calibration scales R and the planner's criterion only; with range-dependent "
+            f"noise (n = 2, sigma_toa at {REFERENCE_RANGE:g} m) R_ref grows with the distance to the reference, and the "
+            "planner (dR/ds through R_ref) weighs the distance to both emitters."
+        ),
         "",
         "| planner | case | mean distance to the emitter [m] | to the reference [m] | final RMSE [m] | final bound [m] |",
         "|:---|:---|---:|---:|---:|---:|",
@@ -413,32 +552,38 @@ def write_doc(path: Path, ranged, placed, biased, paths, args, elapsed, clocked,
         "",
         "## 6. Unknown emitter height",
         "",
-        (f"The emitter's true height as below, the prior's N(0, {HEIGHT_STD:g}^2) (`[prior] altitude = 0`, "
-        f"`altitude_std = {HEIGHT_STD:g}`; the bank of gsf filters over 41 height nodes, estimators.height). *bound* = "
-        "the horizontal Schur complement of the Fisher information over [x, y, z_e] with the height's prior; *height "
-        "bound* its ((J^-1)_zz)^(1/2); *not modelled* = `altitude_std = 0`: the filter takes the height as 0 m, its "
-        f"bound the known (true) height's. gradient/D, runs 0..{args.height_runs - 1} per cell "
-        f"({height_seconds / 60:.1f} min for the section)."),
+        (
+            f"The emitter's true height as below, the prior's N(0, {HEIGHT_STD:g}^2) (`[prior] altitude = 0`, "
+            f"`altitude_std = {HEIGHT_STD:g}`; the bank of gsf filters over 41 height nodes, estimators.height). *bound* = "
+            "the horizontal Schur complement of the Fisher information over [x, y, z_e] with the height's prior; *height "
+            "bound* its ((J^-1)_zz)^(1/2); *not modelled* = `altitude_std = 0`: the filter takes the height as 0 m, its "
+            f"bound the known (true) height's. gradient/D, runs 0..{args.height_runs - 1} per cell "
+            f"({height_seconds / 60:.1f} min for the section)."
+        ),
         "",
         *[line for geo in GEOMETRIES for line in (f"**{geo}**", "", *_height_table(heights, geo), "")],
-        ("Where the height is observable (UAVs at different altitudes) the bank finds it and the horizontal error "
-        "stays at its bound whatever the height; not modelled, a height error of a few hundred metres biases every "
-        "run by tens to hundreds of metres. With every UAV at one altitude z the ranges depend on (z - z_e)^2: "
-        "z_e and its mirror 2 z - z_e give the same measurements, and g = dh/dz_e = 0 where the emitter is at the "
-        "UAVs' altitude; far away g is small for any height. The height's bound then stays near its prior std and "
-        "the loop says so (SimResult.height['warning'])."),
+        (
+            "Where the height is observable (UAVs at different altitudes) the bank finds it and the horizontal error "
+            "stays at its bound whatever the height; not modelled, a height error of a few hundred metres biases every "
+            "run by tens to hundreds of metres. With every UAV at one altitude z the ranges depend on (z - z_e)^2: "
+            "z_e and its mirror 2 z - z_e give the same measurements, and g = dh/dz_e = 0 where the emitter is at the "
+            "UAVs' altitude; far away g is small for any height. The height's bound then stays near its prior std and "
+            "the loop says so (SimResult.height['warning'])."
+        ),
         *[f"- {geo}, true height {z:g} m: {row[7]}" for (geo, z, mod), row in heights.items() if mod and row[7]],
         "",
         "## What this study does not cover",
         "",
-        ("An unknown emitter height is not combined with UAV position errors, clock offsets or a reference "
-        "emitter (the scenario refuses it); mission and clairvoyant plan with the prior's height variance, not "
-        "each run's posterior. The GNSS error is "
-        "horizontal only (the altitudes stay exact). The filter models a bias as white noise of the same total "
-        "variance; estimating the biases as states would recover part of the gap to the bound. Clock offsets "
-        "without a reference emitter cannot be calibrated by the 2-D filters (no clock states; the scenario "
-        "refuses it unless model_clock_offsets = false), and a reference together with UAV position errors is "
-        "not modelled."),
+        (
+            "An unknown emitter height is not combined with UAV position errors, clock offsets or a reference "
+            "emitter (the scenario refuses it); mission and clairvoyant plan with the prior's height variance, not "
+            "each run's posterior. The GNSS error is "
+            "horizontal only (the altitudes stay exact). The filter models a bias as white noise of the same total "
+            "variance; estimating the biases as states would recover part of the gap to the bound. Clock offsets "
+            "without a reference emitter cannot be calibrated by the 2-D filters (no clock states; the scenario "
+            "refuses it unless model_clock_offsets = false), and a reference together with UAV position errors is "
+            "not modelled."
+        ),
         "",
     ]
     files.atomic_write(path, lambda f: f.write("\n".join(lines)))

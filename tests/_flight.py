@@ -82,9 +82,13 @@ class SimulatedFlight:
         self.rows = read_rows(folder / "run" / "trajectory.csv")
         self.n = sum(1 for key in self.rows[0] if key.endswith("_heading"))
         self.k = len(self.rows) - 1
-        f = lambda r, key: float(r[key])  # noqa: E731
-        self.pos = np.array([[[f(r, f"uav{i}_x"), f(r, f"uav{i}_y"), f(r, f"uav{i}_z")] for i in range(1, self.n + 1)]
-                             for r in self.rows])  # (K+1, N, 3)
+        f = lambda r, key: float(r[key])
+        self.pos = np.array(
+            [
+                [[f(r, f"uav{i}_x"), f(r, f"uav{i}_y"), f(r, f"uav{i}_z")] for i in range(1, self.n + 1)]
+                for r in self.rows
+            ]
+        )  # (K+1, N, 3)
         self.heading = np.array([[f(r, f"uav{i}_heading") for i in range(1, self.n + 1)] for r in self.rows])
         self.est = np.array([[f(r, "est_x"), f(r, "est_y")] for r in self.rows])
         self.cov = np.array([[[f(r, "cov_xx"), f(r, "cov_xy")], [f(r, "cov_xy"), f(r, "cov_yy")]] for r in self.rows])

@@ -42,10 +42,28 @@ def free_udp_port() -> int:
 
 
 class SimVehicle(threading.Thread):
-    def __init__(self, port: int, sysid: int, origin: geodesy.Origin, position, heading_deg: float, speed: float,
-                 max_turn_rate_deg: float, altitude: float, autopilot: str = "ardupilot", mode: int | None = None,
-                 wind=(0.0, 0.0), gps_noise: float = 0.0, latency: float = 0.0, rate: float = 4.0, seed: int = 0,
-                 drop_after: int | None = None, silent: bool = False, tick: float = 0.02, hold: bool = False):  # fmt: skip
+    def __init__(
+        self,
+        port: int,
+        sysid: int,
+        origin: geodesy.Origin,
+        position,
+        heading_deg: float,
+        speed: float,
+        max_turn_rate_deg: float,
+        altitude: float,
+        autopilot: str = "ardupilot",
+        mode: int | None = None,
+        wind=(0.0, 0.0),
+        gps_noise: float = 0.0,
+        latency: float = 0.0,
+        rate: float = 4.0,
+        seed: int = 0,
+        drop_after: int | None = None,
+        silent: bool = False,
+        tick: float = 0.02,
+        hold: bool = False,
+    ):
         super().__init__(daemon=True, name=f"sim-vehicle-{sysid}")
         self.port, self.sysid, self.origin = port, sysid, origin
         self.pos = np.array(position, dtype=float)
@@ -118,10 +136,17 @@ class SimVehicle(threading.Thread):
         lat, lon, ell = geodesy.to_geodetic(pos[0], pos[1], self.altitude, self.origin)
         msl = float(geoid.ellipsoidal_to_msl(ell, lat, lon))
         hdg = round(math.degrees(math.pi / 2 - psi) * 100) % 36000
-        self.conn.mav.global_position_int_send(int((now - self.t0) * 1000), round(float(lat) * 1e7),
-                                               round(float(lon) * 1e7), round(msl * 1000),
-                                               round(self.altitude * 1000), round(v[1] * 100),
-                                               round(v[0] * 100), 0, hdg)  # fmt: skip
+        self.conn.mav.global_position_int_send(
+            int((now - self.t0) * 1000),
+            round(float(lat) * 1e7),
+            round(float(lon) * 1e7),
+            round(msl * 1000),
+            round(self.altitude * 1000),
+            round(v[1] * 100),
+            round(v[0] * 100),
+            0,
+            hdg,
+        )
 
     def _command(self, msg, now: float) -> None:
         fields = msg.to_dict()
@@ -181,9 +206,20 @@ def gps_now_ns() -> int:
 class ToaFeeder(threading.Thread):
     """JSON TOA lines over UDP to 127.0.0.1:port from the vehicles' true positions (module doc)."""
 
-    def __init__(self, port: int, vehicles: list[SimVehicle], emitter, emitter_altitude: float, sigma: float,
-                 period: float, delay: float = 0.05, seed: int = 1, garbage: list[str] | None = None,
-                 extra: dict | None = None, write=None):  # fmt: skip
+    def __init__(
+        self,
+        port: int,
+        vehicles: list[SimVehicle],
+        emitter,
+        emitter_altitude: float,
+        sigma: float,
+        period: float,
+        delay: float = 0.05,
+        seed: int = 1,
+        garbage: list[str] | None = None,
+        extra: dict | None = None,
+        write=None,
+    ):
         super().__init__(daemon=True, name="sim-toa")
         self.port, self.vehicles, self.sigma, self.period, self.delay = port, vehicles, sigma, period, delay
         self.emitter, self.z_e = np.asarray(emitter, float), emitter_altitude
@@ -236,7 +272,9 @@ class ToaFeeder(threading.Thread):
         self.sock.close()
 
 
-def scenario_text(n_uav: int = 2, dt: float = 0.2, duration: float = 6.0, extra: str = "", standoff: float = 500.0) -> str:
+def scenario_text(
+    n_uav: int = 2, dt: float = 0.2, duration: float = 6.0, extra: str = "", standoff: float = 500.0
+) -> str:
     """A small scenario with an [origin] for the fly tests: the emitter 2-3 km ahead."""
     uavs = [([0.0, 0.0], 60.0), ([1500.0, 0.0], 90.0), ([-1500.0, 200.0], 45.0)][:n_uav]
     text = f"""

@@ -151,7 +151,9 @@ class BearingModel(_ReportMixin):
         return wrap_angle(z - h)
 
     def measurement_mean(self, h, weights):
-        return np.arctan2(np.einsum("j,...jk->...k", weights, np.sin(h)), np.einsum("j,...jk->...k", weights, np.cos(h)))
+        return np.arctan2(
+            np.einsum("j,...jk->...k", weights, np.sin(h)), np.einsum("j,...jk->...k", weights, np.cos(h))
+        )
 
     def impossible(self, z, s):
         return np.zeros(z.shape[:-1], dtype=bool)

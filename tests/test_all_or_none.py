@@ -45,8 +45,11 @@ def invoke(argv: list[str]) -> tuple[int, str, str]:
 
 def digests(folder: Path) -> dict[str, str]:
     """Every file under folder (hidden ones too) -> its SHA-256."""
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def leftovers(folder: Path) -> list[str]:
@@ -153,8 +156,22 @@ def test_failing_montecarlo_writes_no_metrics_without_summary(tmp_path, monkeypa
     scen, out, runs_file = short_scenario(tmp_path), tmp_path / "mc", tmp_path / "elsewhere" / "runs.parquet"
     pytest.importorskip("pyarrow")
     monkeypatch.setattr(files, "write_json", fail_on_call(1, files.write_json))  # summary.json, last
-    code, _, err = invoke(["montecarlo", str(scen), "--runs", "3", "--out", str(out), "--no-progress",
-                           "--planner", "gradient", "straight", "--save-runs", str(runs_file)])
+    code, _, err = invoke(
+        [
+            "montecarlo",
+            str(scen),
+            "--runs",
+            "3",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--planner",
+            "gradient",
+            "straight",
+            "--save-runs",
+            str(runs_file),
+        ]
+    )
     assert code == 2 and "disk full" in err
     assert not out.exists() and not runs_file.exists()
     assert leftovers(tmp_path) == []
@@ -163,8 +180,9 @@ def test_failing_montecarlo_writes_no_metrics_without_summary(tmp_path, monkeypa
 def test_montecarlo_save_runs_outside_out_appears_with_the_rest(tmp_path):
     pytest.importorskip("pyarrow")
     scen, out, runs_file = short_scenario(tmp_path), tmp_path / "mc", tmp_path / "elsewhere" / "r.parquet"
-    code, _, err = invoke(["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress",
-                           "--save-runs", str(runs_file)])
+    code, _, err = invoke(
+        ["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress", "--save-runs", str(runs_file)]
+    )
     assert code == 0, err
     assert runs_file.is_file() and (out / "summary.json").is_file() and (out / "gradient-D" / "metrics.csv").is_file()
     assert leftovers(tmp_path) == []
@@ -191,8 +209,16 @@ def test_bad_output_paths_are_one_line_exit_2_before_any_work(tmp_path, monkeypa
         "locate": ["locate", str(tmp_path / "log.csv"), "--sigma-toa", "1e-8", "--out", str(blocker)],
         "sweep": ["sweep", str(sweep), "--out", str(blocker)],
         "save-runs ''": ["montecarlo", str(scen), "--runs", "2", "--out", str(tmp_path / "o"), "--save-runs", ""],
-        "save-runs folder": ["montecarlo", str(scen), "--runs", "2", "--out", str(tmp_path / "o"),
-                             "--save-runs", str(tmp_path)],
+        "save-runs folder": [
+            "montecarlo",
+            str(scen),
+            "--runs",
+            "2",
+            "--out",
+            str(tmp_path / "o"),
+            "--save-runs",
+            str(tmp_path),
+        ],
     }[command]
     if command.startswith("save-runs"):
         pytest.importorskip("pyarrow")
@@ -255,15 +281,23 @@ def test_the_largest_run_index_runs_and_one_more_is_a_one_line_error(tmp_path):
     assert np.isfinite(res.trajectories.est).all()
     last = standard_normals(problem, [MAX_RUN_INDEX])[0]
     assert not np.array_equal(last, standard_normals(problem, [0])[0])
-    for argv, name in ((["run", "default", "--run-index", str(2**63)], "--run-index"),
-                       (["montecarlo", "default", "--runs", str(2**63)], "--runs")):
+    for argv, name in (
+        (["run", "default", "--run-index", str(2**63)], "--run-index"),
+        (["montecarlo", "default", "--runs", str(2**63)], "--runs"),
+    ):
         with pytest.raises(SystemExit) as ei:
             invoke([*argv, "--out", str(tmp_path / "o")])
         assert ei.value.code == 2
-    err = subprocess.run([sys.executable, "-m", "foxhunt", "run", "default", "--run-index", str(2**63)],
-                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(SRC)}, check=False).stderr
-    assert err.splitlines() == [(f"foxhunt run: error: argument --run-index: must be at most {2**63 - 1}, "
-                                f"got {2**63} (see --help)")]
+    err = subprocess.run(
+        [sys.executable, "-m", "foxhunt", "run", "default", "--run-index", str(2**63)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(SRC)},
+        check=False,
+    ).stderr
+    assert err.splitlines() == [
+        (f"foxhunt run: error: argument --run-index: must be at most {2**63 - 1}, got {2**63} (see --help)")
+    ]
 
 
 # --------------------------------------------------------------------------- SIGTERM
@@ -272,10 +306,26 @@ def test_the_largest_run_index_runs_and_one_more_is_a_one_line_error(tmp_path):
 def test_sigterm_is_like_ctrl_c_exit_130_and_no_temporary_files(tmp_path):
     pytest.importorskip("pyarrow")
     out = tmp_path / "mc"
-    proc = subprocess.Popen([sys.executable, "-m", "foxhunt", "montecarlo", "default", "--runs", "100000",
-                             "--out", str(out), "--save-runs", "--no-progress"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
-                            env={**os.environ, "PYTHONPATH": str(SRC)})
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "foxhunt",
+            "montecarlo",
+            "default",
+            "--runs",
+            "100000",
+            "--out",
+            str(out),
+            "--save-runs",
+            "--no-progress",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(SRC)},
+    )
     deadline = time.monotonic() + 120
     while not list(tmp_path.glob("mc/.foxhunt.*.staged/.runs.parquet.*.tmp")):  # the Parquet file is being written
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
@@ -326,7 +376,8 @@ def test_serial_numba_kernels_are_cached_on_disk(tmp_path):
     """Below 256 runs (the serial kernels) a second process loads the compiled code instead of
     recompiling it (~5 s a call before)."""
     code = (
-        "from foxhunt.sim import Problem, fastloop, simulate\n"
+        "from foxhunt.sim import fastloop, simulate\n"
+        "from foxhunt.scenario_to_problem import problem_from_scenario\n"
         "from foxhunt.scenario import load_scenario\n"
         "p = problem_from_scenario(load_scenario('default').with_overrides(duration=5.0, estimator={'method': 'ekf'}))\n"
         "simulate(p, 'gradient', 'D', list(range(10)), keep_trajectories=False, backend='numba')\n"
@@ -335,7 +386,9 @@ def test_serial_numba_kernels_are_cached_on_disk(tmp_path):
         "print(fastloop._closed_loop_serial.py_func.__qualname__, fastloop._closed_loop.py_func.__qualname__)\n"
     )
     env = {**os.environ, "PYTHONPATH": str(SRC), "NUMBA_CACHE_DIR": str(tmp_path)}
-    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
-            for _ in range(2)]
+    runs = [
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
+        for _ in range(2)
+    ]
     assert runs[0].splitlines()[0] == "[0, 0, 0] [1, 1, 1]"  # compiled, and stored
     assert runs[1].splitlines() == ["[1, 1, 1] [0, 0, 0]", "_closed_loop_serial _closed_loop"]

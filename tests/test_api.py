@@ -10,8 +10,16 @@ import pytest
 
 import foxhunt
 
-PACKAGES = ["foxhunt", "foxhunt.models", "foxhunt.estimators", "foxhunt.planning", "foxhunt.sim", "foxhunt.outputs",
-            "foxhunt.flight", "foxhunt.apps"]  # fmt: skip
+PACKAGES = [
+    "foxhunt",
+    "foxhunt.models",
+    "foxhunt.estimators",
+    "foxhunt.planning",
+    "foxhunt.sim",
+    "foxhunt.outputs",
+    "foxhunt.flight",
+    "foxhunt.apps",
+]
 
 
 @pytest.mark.parametrize("package", PACKAGES)

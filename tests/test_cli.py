@@ -23,12 +23,28 @@ from foxhunt.sim import Problem, simulate, toa_noise
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 TRAJECTORY_HEADER_2 = [
-    "k", "t",
-    "uav1_x", "uav1_y", "uav1_z", "uav1_heading",
-    "uav2_x", "uav2_y", "uav2_z", "uav2_heading",
+    "k",
+    "t",
+    "uav1_x",
+    "uav1_y",
+    "uav1_z",
+    "uav1_heading",
+    "uav2_x",
+    "uav2_y",
+    "uav2_z",
+    "uav2_heading",
     "z2",
-    "est_x", "est_y", "cov_xx", "cov_xy", "cov_yy", "true_x", "true_y", "criterion", "bound", "flags",
-]  # fmt: skip
+    "est_x",
+    "est_y",
+    "cov_xx",
+    "cov_xy",
+    "cov_yy",
+    "true_x",
+    "true_y",
+    "criterion",
+    "bound",
+    "flags",
+]
 METRICS_HEADER = ["k", "t", "rmse", "bound", "anees", "mean_sqrt_trace_p"]
 K = 20  # steps of the short scenario (duration 20 s, dt 1 s)
 
@@ -113,8 +129,13 @@ def test_run_row0_is_the_start_and_the_prior(run_default):
     row0 = dict(zip(header, rows[0]))
     assert row0["z2"] == "" and row0["criterion"] == "" and row0["flags"] == ""
     assert [float(row0[c]) for c in ("uav1_x", "uav1_y", "uav1_z", "uav2_x", "uav2_y", "uav2_z")] == [
-        0.0, 0.0, 1000.0, 2000.0, 0.0, 1000.0,
-    ]  # fmt: skip
+        0.0,
+        0.0,
+        1000.0,
+        2000.0,
+        0.0,
+        1000.0,
+    ]
     assert float(row0["uav1_heading"]) == pytest.approx(90.0, abs=1e-12)
     assert float(row0["uav2_heading"]) == pytest.approx(90.0, abs=1e-12)
     assert [float(row0[c]) for c in ("est_x", "est_y")] == [5000.0, 5000.0]
@@ -160,15 +181,25 @@ def test_run_z_is_the_range_difference_at_the_rows_positions(run_default, proble
 
 
 def test_run_summary_has_the_resolved_scenario_and_final_numbers(run_default, scen):
-    out, header, rows, summary, _, _ = run_default
+    _out, header, rows, summary, _, _ = run_default
     assert summary["scenario"] == load_scenario(scen).to_dict()
     sc = summary["scenario"]
     assert sc["duration"] == 20.0
     assert sc["propagation_speed"] == 299792458.0
     assert sc["emitter"]["altitude"] == 0.0
     assert sc["estimator"]["process_noise"] == 0.0
-    assert sc["planner"] == {"method": "gradient", "criterion": "D", "grid": 9, "sweeps": 3, "horizon": 5, "iterations": 8,
-                             "deadline": None, "path_weight": 1.0, "localize_weight": 0.0, "localize_radius": 50.0}
+    assert sc["planner"] == {
+        "method": "gradient",
+        "criterion": "D",
+        "grid": 9,
+        "sweeps": 3,
+        "horizon": 5,
+        "iterations": 8,
+        "deadline": None,
+        "path_weight": 1.0,
+        "localize_weight": 0.0,
+        "localize_radius": 50.0,
+    }
     assert summary["seed"] == 0
     assert summary["version"] == foxhunt.__version__
     last = dict(zip(header, rows[-1]))
@@ -206,7 +237,10 @@ def test_run_overrides_are_applied_and_recorded(scen, tmp_path, capsys):
     assert code == 0
     capsys.readouterr()
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    assert {k: summary["scenario"]["planner"][k] for k in ("method", "criterion")} == {"method": "orbit", "criterion": "A"}
+    assert {k: summary["scenario"]["planner"][k] for k in ("method", "criterion")} == {
+        "method": "orbit",
+        "criterion": "A",
+    }
     assert summary["scenario"]["seed"] == 3
     assert summary["seed"] == 3
     # ... and actually used: the CSV is the orbit/A run of seed 3.
@@ -235,7 +269,9 @@ def test_run_flags_infeasible_steps(tmp_path, capsys):
     # A box the UAVs cannot stay inside: heading north at 40 m/s, it is left after a few steps.
     scen = tmp_path / "boxed.toml"
     scen.write_text(
-        short_text(**{"# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]": "area = [[-100.0, -100.0], [2100.0, 100.0]]"}),
+        short_text(
+            **{"# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]": "area = [[-100.0, -100.0], [2100.0, 100.0]]"}
+        ),
         encoding="utf-8",
     )
     out = tmp_path / "out"
@@ -255,9 +291,22 @@ def test_run_flags_infeasible_steps(tmp_path, capsys):
 def mc(scen, tmp_path_factory):
     out = tmp_path_factory.mktemp("mc") / "out"
     code, stdout, stderr = invoke(
-        ["montecarlo", str(scen), "--runs", "5", "--planner", "gradient", "straight",
-         "--criterion", "D", "A", "--no-progress", "--out", str(out)]
-    )  # fmt: skip
+        [
+            "montecarlo",
+            str(scen),
+            "--runs",
+            "5",
+            "--planner",
+            "gradient",
+            "straight",
+            "--criterion",
+            "D",
+            "A",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0, stderr
     return out, stdout, stderr
 
@@ -290,8 +339,9 @@ def test_montecarlo_metrics_equal_the_simulated_runs(mc, problem):
         np.testing.assert_allclose(floats(header, rows, "rmse"), rmse, rtol=1e-12)
         np.testing.assert_allclose(floats(header, rows, "bound"), np.sqrt(np.mean(tr.bound**2, axis=0)), rtol=1e-12)
         trace_p = tr.cov[..., 0, 0] + tr.cov[..., 1, 1]
-        np.testing.assert_allclose(floats(header, rows, "mean_sqrt_trace_p"), np.mean(np.sqrt(trace_p), axis=0),
-                                   rtol=1e-12)
+        np.testing.assert_allclose(
+            floats(header, rows, "mean_sqrt_trace_p"), np.mean(np.sqrt(trace_p), axis=0), rtol=1e-12
+        )
         nees = np.einsum("mki,mki->mk", e, np.linalg.solve(tr.cov, e[..., None])[..., 0])
         np.testing.assert_allclose(floats(header, rows, "anees"), np.mean(nees, axis=0) / 2, rtol=1e-8)
 
@@ -318,8 +368,17 @@ def test_montecarlo_plots_table_and_no_progress(mc):
 
 # --------------------------------------------------------------------------- demo
 
-DEMO_LABELS = ["gradient-D", "gradient-A", "gradient-E", "straight", "toward", "orbit", "gradient-D-ekf", "mission-D",
-               "clairvoyant-D"]
+DEMO_LABELS = [
+    "gradient-D",
+    "gradient-A",
+    "gradient-E",
+    "straight",
+    "toward",
+    "orbit",
+    "gradient-D-ekf",
+    "mission-D",
+    "clairvoyant-D",
+]
 
 
 @pytest.mark.slow
@@ -338,7 +397,8 @@ def test_demo_prints_all_configs_and_writes_plots(tmp_path, capsys):
     assert summary["scenario"] == load_scenario("default").to_dict()
     # the default estimator for every row but the paper's own (gradient, D, the EKF)
     assert {c["label"]: c["estimator"] for c in summary["configs"]} == {
-        n: "ekf" if n == "gradient-D-ekf" else "gsf" for n in DEMO_LABELS}
+        n: "ekf" if n == "gradient-D-ekf" else "gsf" for n in DEMO_LABELS
+    }
     # the whole-mission rows after the paper's, on the first min(M, --mission-runs) runs, with the limit's efficiency
     eff = {c["label"]: c for c in summary["configs"]}
     assert [c["label"] for c in summary["configs"]][-3:] == ["gradient-D-ekf", "mission-D", "clairvoyant-D"]
@@ -371,18 +431,28 @@ def syntax_error_scenario(tmp_path: Path) -> Path:
 #  or a function of tmp_path giving it)
 BAD_CLI = [
     ("run-bad-scenario", lambda s, t, o: ["run", str(bad_scenario(t)), "--out", o], False, "sigma_toa"),
-    ("run-toml-syntax", lambda s, t, o: ["run", str(syntax_error_scenario(t)), "--out", o], False,
-     lambda t: f"line {line_starting('dt =')}"),
+    (
+        "run-toml-syntax",
+        lambda s, t, o: ["run", str(syntax_error_scenario(t)), "--out", o],
+        False,
+        lambda t: f"line {line_starting('dt =')}",
+    ),
     ("run-missing-file", lambda s, t, o: ["run", str(t / "missing.toml"), "--out", o], False, "missing.toml"),
     ("run-directory", lambda s, t, o: ["run", str(t), "--out", o], False, lambda t: str(t)),
-    ("montecarlo-bad-scenario",
-     lambda s, t, o: ["montecarlo", str(bad_scenario(t)), "--runs", "2", "--no-progress", "--out", o], False,
-     "sigma_toa"),
+    (
+        "montecarlo-bad-scenario",
+        lambda s, t, o: ["montecarlo", str(bad_scenario(t)), "--runs", "2", "--no-progress", "--out", o],
+        False,
+        "sigma_toa",
+    ),
     ("run-unknown-planner", lambda s, t, o: ["run", str(s), "--planner", "teleport", "--out", o], True, "teleport"),
     ("run-unknown-criterion", lambda s, t, o: ["run", str(s), "--criterion", "Q", "--out", o], True, "--criterion"),
-    ("montecarlo-unknown-planner",
-     lambda s, t, o: ["montecarlo", str(s), "--runs", "2", "--planner", "gradient", "teleport", "--out", o], True,
-     "teleport"),
+    (
+        "montecarlo-unknown-planner",
+        lambda s, t, o: ["montecarlo", str(s), "--runs", "2", "--planner", "gradient", "teleport", "--out", o],
+        True,
+        "teleport",
+    ),
     ("montecarlo-runs-0", lambda s, t, o: ["montecarlo", str(s), "--runs", "0", "--out", o], True, "--runs"),
     ("montecarlo-runs-abc", lambda s, t, o: ["montecarlo", str(s), "--runs", "abc", "--out", o], True, "--runs"),
     ("montecarlo-runs-missing", lambda s, t, o: ["montecarlo", str(s), "--out", o], True, "--runs"),
@@ -463,8 +533,12 @@ def test_python_dash_m_foxhunt_run(scen, tmp_path):
     out = tmp_path / "out"
     proc = subprocess.run(
         [sys.executable, "-m", "foxhunt", "run", str(scen), "--out", str(out)],
-        capture_output=True, text=True, timeout=120, cwd=tmp_path,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     header, rows = read_csv(out / "trajectory.csv")
@@ -475,8 +549,12 @@ def test_python_dash_m_foxhunt_run(scen, tmp_path):
 def test_python_dash_m_foxhunt_bad_input_exit_code(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "foxhunt", "run", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, timeout=120, cwd=tmp_path,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        check=False,
+    )
     assert proc.returncode == 2
     assert len(proc.stderr.splitlines()) == 1 and "Traceback" not in proc.stderr
 
@@ -485,7 +563,9 @@ def test_python_dash_m_foxhunt_bad_input_exit_code(tmp_path):
 def test_installed_console_script_runs_the_cli():
     """The `foxhunt` executable the install put beside this Python answers like the module."""
     exe = Path(sys.executable).with_name("foxhunt")
-    proc = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0 and proc.stdout.strip() == f"foxhunt {foxhunt.__version__}"
-    bad = subprocess.run([str(exe), "run", "no_such_scenario"], capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [str(exe), "run", "no_such_scenario"], capture_output=True, text=True, timeout=120, check=False
+    )
     assert bad.returncode == 2 and "no_such_scenario" in bad.stderr and "Traceback" not in bad.stderr

@@ -28,8 +28,9 @@ P_REF = np.array([-2500.0, 1500.0])
 
 
 def calibrated(n=3, exponent=2.0, sigma_ref=2e-8):
-    return CalibratedTdoaModel(np.linspace(600.0, 1500.0, n), 3e-8, 40.0, C, 5000.0, exponent, 0.0, P_REF, 120.0,
-                               sigma_ref)  # fmt: skip
+    return CalibratedTdoaModel(
+        np.linspace(600.0, 1500.0, n), 3e-8, 40.0, C, 5000.0, exponent, 0.0, P_REF, 120.0, sigma_ref
+    )
 
 
 def scene(seed=3, m=5, n=3):
@@ -122,14 +123,18 @@ def test_criterion_gradient_includes_the_references_dr_ds(name, n):
     p_prior, p_hat, s = scene(n=n)
     model = calibrated(n=n, exponent=4.0, sigma_ref=6e-8)
     _, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, model)
-    num = np.stack(fd(lambda x: criteria.criterion_value(name, p_prior, p_hat, x, model), s, 0.05), axis=-1).reshape(grad.shape)
+    num = np.stack(fd(lambda x: criteria.criterion_value(name, p_prior, p_hat, x, model), s, 0.05), axis=-1).reshape(
+        grad.shape
+    )
     scale = np.max(np.abs(grad), axis=(-2, -1), keepdims=True)
     assert np.max(np.abs(grad - num) / scale) < 1e-6
     lin = model.linearize(p_hat, s)
     post = criteria.predicted_posterior(p_prior, p_hat, s, model)
     w = criteria.sandwich2(post, criteria.get_criterion(name)(post)[1])
     si = np.linalg.solve(lin.noise, lin.jac @ w)
-    g_noise = np.linalg.solve(lin.noise, np.swapaxes(np.linalg.solve(lin.noise, lin.jac @ w @ np.swapaxes(lin.jac, -1, -2)), -1, -2))
+    g_noise = np.linalg.solve(
+        lin.noise, np.swapaxes(np.linalg.solve(lin.noise, lin.jac @ w @ np.swapaxes(lin.jac, -1, -2)), -1, -2)
+    )
     without = NoisyTdoaModel.position_vjp(model, type(lin)(lin.h, lin.jac, lin.noise, lin.aux[:3]), -2.0 * si, g_noise)
     assert np.max(np.abs(without - num) / scale) > 1e-3
 
@@ -161,11 +166,11 @@ def batch_information(p0, h, r, r_ref, sigma0, q, k):
     prior_cov[:2, :2] = p0
     for a in range(k):
         for b in range(k):
-            prior_cov[2 + a * m:2 + (a + 1) * m, 2 + b * m:2 + (b + 1) * m] = sigma0 + (min(a, b) + 1) * q
+            prior_cov[2 + a * m : 2 + (a + 1) * m, 2 + b * m : 2 + (b + 1) * m] = sigma0 + (min(a, b) + 1) * q
     j = np.linalg.inv(prior_cov)
     for a in range(k):
         e = np.zeros((m, dim))
-        e[:, 2 + a * m:2 + (a + 1) * m] = np.eye(m)
+        e[:, 2 + a * m : 2 + (a + 1) * m] = np.eye(m)
         rows = e.copy()
         rows[:, :2] = h
         j += rows.T @ np.linalg.solve(r, rows)
@@ -206,8 +211,11 @@ def test_joint_bound_is_the_batch_schur_complement(drift, with_reference):
 
 def with_clocks(std=1e-8, drift=0.0, reference=True, modelled=True, **over):
     sc = load_scenario("default")
-    o = {"measurement": {"clock_offset_std": std, "clock_drift_std": drift},
-         "estimator": {"model_clock_offsets": modelled}, **over}  # fmt: skip
+    o = {
+        "measurement": {"clock_offset_std": std, "clock_drift_std": drift},
+        "estimator": {"model_clock_offsets": modelled},
+        **over,
+    }
     if reference:
         o["reference"] = {"position": [3000.0, 2000.0]}
     return sc.with_overrides(**o)
@@ -226,14 +234,17 @@ def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_before():
     assert sc2.with_overrides() == sc2 and sc2.to_dict()["reference"]["position"] == [3000.0, 2000.0]
 
 
-@pytest.mark.parametrize(("over", "key"), [
-    ({"measurement": {"clock_offset_std": -1e-9}}, "measurement.clock_offset_std"),
-    ({"measurement": {"clock_drift_std": 1.0}}, "measurement.clock_drift_std"),
-    ({"reference": {"position": [1.0]}}, "reference.position"),
-    ({"reference": {"position": [1.0, 2.0], "sigma_toa": 0.0}}, "reference.sigma_toa"),
-    ({"reference": {"position": [1.0, 2.0], "height": 3.0}}, "reference.height"),
-    ({"estimator": {"model_clock_offsets": 1}}, "estimator.model_clock_offsets"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("over", "key"),
+    [
+        ({"measurement": {"clock_offset_std": -1e-9}}, "measurement.clock_offset_std"),
+        ({"measurement": {"clock_drift_std": 1.0}}, "measurement.clock_drift_std"),
+        ({"reference": {"position": [1.0]}}, "reference.position"),
+        ({"reference": {"position": [1.0, 2.0], "sigma_toa": 0.0}}, "reference.sigma_toa"),
+        ({"reference": {"position": [1.0, 2.0], "height": 3.0}}, "reference.height"),
+        ({"estimator": {"model_clock_offsets": 1}}, "estimator.model_clock_offsets"),
+    ],
+)
 def test_bad_values_name_the_key(over, key):
     with pytest.raises(ScenarioError) as exc:
         load_scenario("default").with_overrides(**over)
@@ -280,7 +291,9 @@ def test_the_loops_bound_is_the_joint_recursion_and_below_the_differential_bound
         lin = pr.world.model.linearize(truth, s)
         lin_ref = ref_model.linearize(np.broadcast_to(pr.world.reference.position, (4, 2)), s)
         joint.step(lin.jac, lin.noise, lin_ref.noise)
-    np.testing.assert_allclose(tr.bound[:, -1], np.sqrt(np.trace(np.linalg.inv(joint.information()), axis1=1, axis2=2)), rtol=1e-9)
+    np.testing.assert_allclose(
+        tr.bound[:, -1], np.sqrt(np.trace(np.linalg.inv(joint.information()), axis1=1, axis2=2)), rtol=1e-9
+    )
     diff = calibrated_information(model, truth, tr.positions[:, 1:], pr.estimation.prior_cov)
     diff_bound = np.sqrt(np.trace(np.linalg.inv(diff), axis1=-2, axis2=-1))
     assert np.all(tr.bound[:, 1:] <= diff_bound[:, 1:] * (1 + 1e-9))
@@ -301,8 +314,9 @@ def test_gsf_with_the_calibration_is_consistent_and_without_it_is_not():
     tab = cal.sums.table(pr.dt)
     assert 0.75 < tab["anees"][-1] < 1.3
     truth = np.broadcast_to(pr.world.truth, (RUNS, 2))
-    diff = calibrated_information(pr.estimation.model_of(pr.world), truth, cal.trajectories.positions[:, 1:],
-                                  pr.estimation.prior_cov)  # fmt: skip
+    diff = calibrated_information(
+        pr.estimation.model_of(pr.world), truth, cal.trajectories.positions[:, 1:], pr.estimation.prior_cov
+    )
     diff_bound = np.sqrt(np.mean(np.trace(np.linalg.inv(diff[:, -1]), axis1=-2, axis2=-1)))
     assert abs(tab["rmse"][-1] / diff_bound - 1.0) < 0.15
     raw = montecarlo(problem_from_scenario(with_clocks(1e-8, modelled=False)), [("gradient", "D")], RUNS)[0]
@@ -333,7 +347,9 @@ def test_plan_engine_calibrates_with_the_reference_toas():
             r = slant_ranges(pr.world.truth, s, alt, pr.world.emitter_altitude)
             r_ref = slant_ranges(pr.world.reference.position, s, alt, pr.world.reference.model.emitter_altitude)
             n, n_ref = 1e-8 * rng.normal(size=2), 1e-8 * rng.normal(size=2)
-            obs = Observation(s, tr.headings[0, k], alt, toa=r / C + n + offsets, reference_toa=r_ref / C + n_ref + offsets)
+            obs = Observation(
+                s, tr.headings[0, k], alt, toa=r / C + n + offsets, reference_toa=r_ref / C + n_ref + offsets
+            )
             out.append(eng.step(obs).estimate)
         return np.array(out)
 
@@ -372,11 +388,12 @@ def test_fly_refuses_a_calibrating_scenario(tmp_path):
     from foxhunt.apps import cli
 
     geo = tmp_path / "geo.toml"
-    geo.write_text(scenario_text() + '\n[reference]\nposition = [1000.0, -2000.0]\n')
+    geo.write_text(scenario_text() + "\n[reference]\nposition = [1000.0, -2000.0]\n")
     out, err = tmp_path / "out", io.StringIO()
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
-        code = cli.main(["fly", str(geo), "--mavlink", "udpin:127.0.0.1:1", "udpin:127.0.0.1:2", "--toa", "-",
-                         "--out", str(out)])  # fmt: skip
+        code = cli.main(
+            ["fly", str(geo), "--mavlink", "udpin:127.0.0.1:1", "udpin:127.0.0.1:2", "--toa", "-", "--out", str(out)]
+        )
     msg = err.getvalue().strip()
     assert code == 2 and len(msg.splitlines()) == 1 and "[reference]" in msg and "model_clock_offsets = false" in msg
     assert not out.exists()
@@ -390,8 +407,11 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
     reference's part: about 2; with sigma_toa at every range on the n = 2 scenario: far off)."""
     from foxhunt.flight.plan_engine import Observation, PlanEngine
 
-    over = {} if exponent is None else {"measurement": {"clock_offset_std": 1e-8, "path_loss_exponent": exponent,
-                                                         "reference_range": 5000.0}}  # fmt: skip
+    over = (
+        {}
+        if exponent is None
+        else {"measurement": {"clock_offset_std": 1e-8, "path_loss_exponent": exponent, "reference_range": 5000.0}}
+    )
     sc = with_clocks(1e-8, **over)
     pr = problem_from_scenario(sc)
     tr = simulate(pr, "gradient", "D", np.arange(1)).trajectories
@@ -405,8 +425,13 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
         r_ref = slant_ranges(pr.world.reference.position, s, alt, ref.emitter_altitude)
         sig = model.error_std(pr.world.truth, s) if isinstance(model, NoisyTdoaModel) else model.sigma_toa
         sig_ref = ref.error_std(pr.world.reference.position, s) if isinstance(ref, NoisyTdoaModel) else ref.sigma_toa
-        obs = Observation(s, tr.headings[0, k], alt, toa=r / C + sig * rng.normal(size=2) + offsets,
-                          reference_toa=r_ref / C + sig_ref * rng.normal(size=2) + offsets)  # fmt: skip
+        obs = Observation(
+            s,
+            tr.headings[0, k],
+            alt,
+            toa=r / C + sig * rng.normal(size=2) + offsets,
+            reference_toa=r_ref / C + sig_ref * rng.normal(size=2) + offsets,
+        )
         cmd = eng.step(obs)
     assert cmd.fit.dof == pr.steps - 2
     assert 0.75 <= float(cmd.fit.chi2) / cmd.fit.dof <= 1.25
@@ -417,8 +442,12 @@ def test_an_observations_reference_toa_is_checked_as_its_toa():
     from foxhunt.flight.plan_engine import Observation
 
     s, psi, alt, toa = np.zeros((2, 2)), np.zeros(2), np.full(2, 1000.0), np.array([1e-5, 2e-5])
-    for bad, needle in (([np.nan, np.nan], "need TOAs from at least two UAVs"), ([1e-5], "must have shape (2,)"),
-                        ([np.inf, 1e-5], "must be finite or NaN"), ([1e-5, 2.0], "differs from toa[0]")):  # fmt: skip
+    for bad, needle in (
+        ([np.nan, np.nan], "need TOAs from at least two UAVs"),
+        ([1e-5], "must have shape (2,)"),
+        ([np.inf, 1e-5], "must be finite or NaN"),
+        ([1e-5, 2.0], "differs from toa[0]"),
+    ):
         with pytest.raises(ValueError, match=r"^reference_toa" + ("" if "[" in needle else ": ")):
             Observation(s, psi, alt, toa=toa, reference_toa=np.array(bad))
         with pytest.raises(ValueError, match=re.escape(needle)):

@@ -15,9 +15,14 @@ from foxhunt import closed_forms
 
 
 def test_functions_lists_every_function():
-    public = {name for name, fn in inspect.getmembers(closed_forms, inspect.isfunction)
-              if fn.__module__ == closed_forms.__name__ and not name.startswith("_")}  # fmt: skip
-    assert public == {fn.__name__ for fn in closed_forms.FUNCTIONS}, "add new functions to closed_forms.FUNCTIONS (numba needs them)"
+    public = {
+        name
+        for name, fn in inspect.getmembers(closed_forms, inspect.isfunction)
+        if fn.__module__ == closed_forms.__name__ and not name.startswith("_")
+    }
+    assert public == {fn.__name__ for fn in closed_forms.FUNCTIONS}, (
+        "add new functions to closed_forms.FUNCTIONS (numba needs them)"
+    )
 
 
 def test_floats_and_arrays_give_the_same_bits():

@@ -36,11 +36,15 @@ ALT = np.array([900.0, 1200.0, 700.0]) + RNG.normal(0.0, 50.0, (M, N))  # per-ru
 # name -> example(idx): the model of the sensors idx (built from scratch), per-run fields where it has them
 MODEL_EXAMPLES = {
     "tdoa": lambda idx: TdoaModel(ALT[:, idx], 1e-8, 40.0),
-    "noisy_tdoa": lambda idx: NoisyTdoaModel(ALT[:, idx], 2e-8, 40.0, 299_792_458.0, 3000.0, 2.5,
-                                             np.array([25.0, 4.0, 100.0])[idx]),
-    "calibrated_tdoa": lambda idx: as_calibrated(MODEL_EXAMPLES["noisy_tdoa"](idx), np.array([-2000.0, 3000.0]),
-                                                 150.0, 1.5e-8),
-    "height_nuisance": lambda idx: HeightNuisanceModel(TdoaModel(ALT[:, idx], 1e-8, 40.0), np.array([400.0, 90.0, 2500.0])),
+    "noisy_tdoa": lambda idx: NoisyTdoaModel(
+        ALT[:, idx], 2e-8, 40.0, 299_792_458.0, 3000.0, 2.5, np.array([25.0, 4.0, 100.0])[idx]
+    ),
+    "calibrated_tdoa": lambda idx: as_calibrated(
+        MODEL_EXAMPLES["noisy_tdoa"](idx), np.array([-2000.0, 3000.0]), 150.0, 1.5e-8
+    ),
+    "height_nuisance": lambda idx: HeightNuisanceModel(
+        TdoaModel(ALT[:, idx], 1e-8, 40.0), np.array([400.0, 90.0, 2500.0])
+    ),
     "toy_linear": lambda idx: LinearModel(np.array([4.0, 9.0, 1.0])[idx]),
     "toy_bearing": lambda idx: BearingModel(np.array([0.01, 0.02, 0.005])[idx]),
 }
@@ -72,8 +76,11 @@ def test_jacobian_and_linearize_agree_with_predict(name):
     lin = model.linearize(P, S)
     np.testing.assert_array_equal(lin.h, h)
     np.testing.assert_allclose(lin.jac, jac, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(np.broadcast_to(lin.noise, (M, model.dim, model.dim)),
-                               np.broadcast_to(model.noise_cov(P, S), (M, model.dim, model.dim)), rtol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        np.broadcast_to(lin.noise, (M, model.dim, model.dim)),
+        np.broadcast_to(model.noise_cov(P, S), (M, model.dim, model.dim)),
+        rtol=1e-12,
+    )
 
 
 @pytest.mark.parametrize("name", list(MODEL_EXAMPLES))
@@ -127,8 +134,10 @@ def test_a_report_of_some_sensors_is_the_model_of_those_sensors(name):
     toa[0, 1] = np.nan
     ref_toa = None
     if model.calibrated:
-        r_ref = np.sqrt(np.sum((model.reference_position - s) ** 2, axis=-1)
-                        + (np.array([950.0, 0.0, 650.0]) - model.reference_altitude) ** 2)  # fmt: skip
+        r_ref = np.sqrt(
+            np.sum((model.reference_position - s) ** 2, axis=-1)
+            + (np.array([950.0, 0.0, 650.0]) - model.reference_altitude) ** 2
+        )
         ref_toa = r_ref / c + offsets
     meas = measurement(model, SensorReport(s, toa, np.array([950.0, 0.0, 650.0]), ref_toa))
     np.testing.assert_array_equal(meas.sensors, heard)
@@ -150,8 +159,9 @@ def test_slicing_by_runs_and_by_sensors(name):
     np.testing.assert_array_equal(sub.predict(P[runs], S[runs]), model.predict(P, S)[runs])
     np.testing.assert_array_equal(sub.linearize(P[runs], S[runs]).jac, model.linearize(P, S).jac[runs])
     r_all = np.broadcast_to(model.noise_cov(P, S), (M, model.dim, model.dim))
-    np.testing.assert_allclose(np.broadcast_to(sub.noise_cov(P[runs], S[runs]), (2, model.dim, model.dim)), r_all[runs],
-                               rtol=1e-13)  # fmt: skip
+    np.testing.assert_allclose(
+        np.broadcast_to(sub.noise_cov(P[runs], S[runs]), (2, model.dim, model.dim)), r_all[runs], rtol=1e-13
+    )
     for idx in (np.array([0, 2]), np.array([2, 0, 1])):
         got, built = model.sensors(idx), MODEL_EXAMPLES[name](idx)
         assert got.n_sensors == len(idx) and got.dim == built.dim
@@ -159,8 +169,9 @@ def test_slicing_by_runs_and_by_sensors(name):
         np.testing.assert_array_equal(got.predict(P, s), built.predict(P, s))
         np.testing.assert_array_equal(got.jacobian(P, s), built.jacobian(P, s))
         np.testing.assert_array_equal(got.noise_cov(P, s), built.noise_cov(P, s))
-        np.testing.assert_array_equal(np.broadcast_to(got.error_std(P, s), (M, len(idx))),
-                                      np.broadcast_to(built.error_std(P, s), (M, len(idx))))  # fmt: skip
+        np.testing.assert_array_equal(
+            np.broadcast_to(got.error_std(P, s), (M, len(idx))), np.broadcast_to(built.error_std(P, s), (M, len(idx)))
+        )
 
 
 @pytest.mark.parametrize("name", list(MODEL_EXAMPLES))
@@ -172,7 +183,9 @@ def test_residual_and_the_mean_in_measurement_space(name):
     np.testing.assert_array_equal(model.residual(h, h), 0.0)
     w = np.array([0.1, 0.5, 0.15, 0.25])
     copies = np.broadcast_to(h[:, None, :], (M, 4, model.dim))
-    np.testing.assert_allclose(model.residual(model.measurement_mean(copies, w), h), 0.0, atol=1e-12 * (1 + np.abs(h).max()))
+    np.testing.assert_allclose(
+        model.residual(model.measurement_mean(copies, w), h), 0.0, atol=1e-12 * (1 + np.abs(h).max())
+    )
     eps = 1e-5 * (1.0 + np.abs(h).max())
     # spread about h taken through the model (for angles: across +-pi when h is near it)
     spread = np.stack([model.predict(P + eps * RNG.normal(size=(M, 2)) * 1e3, S) for _ in range(4)], axis=1)
@@ -245,16 +258,21 @@ def run_estimator(name, mean0, cov0, steps, transition, runs):
 
 CASES = {  # transition, prior mean, prior covariance
     "random_walk": (RandomWalk(30.0), np.array([1000.0, 2000.0]), np.array([[2.5e5, 5e4], [5e4, 1.6e5]])),
-    "constant_velocity": (ConstantVelocity(2.0), np.array([1000.0, 2000.0, 10.0, -5.0]),
-                          np.diag([2.5e5, 1.6e5, 100.0, 64.0])),
+    "constant_velocity": (
+        ConstantVelocity(2.0),
+        np.array([1000.0, 2000.0, 10.0, -5.0]),
+        np.diag([2.5e5, 1.6e5, 100.0, 64.0]),
+    ),
 }
 # The Gaussian-sum filter takes the 2-D static emitter only: its prior grid (prior_split), its split
 # directions and its closed forms are written for a 2-D state.
 TWO_D_ONLY = {"gsf"}
 
 
-@pytest.mark.parametrize(("name", "case"), [(n, c) for n in estimators.ESTIMATORS for c in CASES
-                                            if CASES[c][0].ndim == 2 or n not in TWO_D_ONLY])  # fmt: skip
+@pytest.mark.parametrize(
+    ("name", "case"),
+    [(n, c) for n in estimators.ESTIMATORS for c in CASES if CASES[c][0].ndim == 2 or n not in TWO_D_ONLY],
+)
 def test_estimator_equals_the_kalman_filter_on_a_linear_gaussian_model(name, case):
     transition, mean0, cov0 = CASES[case]
     runs = 2
@@ -275,6 +293,7 @@ def test_estimator_equals_the_kalman_filter_on_a_linear_gaussian_model(name, cas
 
 
 # ------------------------------------------------------------------ a moving emitter, end to end
+
 
 def moving_emitter_tdoa(runs, steps, transition, mean0, cov0, seed):
     """Truths drawn from the prior and moved by the transition; TDOA of three fixed UAVs at 1 s."""

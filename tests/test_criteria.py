@@ -138,7 +138,9 @@ def test_gradient_against_finite_differences(name, n):
     assert np.all((w[:, 1] - w[:, 0]) > 0.2 * w[:, 1])
     value, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     assert value.shape == (m,) and grad.shape == (m, n, 2)
-    np.testing.assert_allclose(value, criteria.criterion_value(name, p_prior, p_hat, s, tdoa_model(z_uav, z_e, r)), rtol=1e-13)
+    np.testing.assert_allclose(
+        value, criteria.criterion_value(name, p_prior, p_hat, s, tdoa_model(z_uav, z_e, r)), rtol=1e-13
+    )
     fd = finite_difference_gradient(name, p_prior, p_hat, s, z_uav, z_e, r, step=0.05)
     assert_gradient_matches(grad, fd)
 
@@ -147,7 +149,9 @@ def test_gradient_batch_rows_equal_single_runs():
     p_prior, p_hat, s, z_uav, z_e, r = scene(40, 4, 3)
     _, grad = criteria.criterion_gradient("D", p_prior, p_hat, s, tdoa_model(z_uav, z_e, r))
     for i in range(4):
-        _, g1 = criteria.criterion_gradient("D", p_prior[i : i + 1], p_hat[i : i + 1], s[i : i + 1], tdoa_model(z_uav, z_e, r))
+        _, g1 = criteria.criterion_gradient(
+            "D", p_prior[i : i + 1], p_hat[i : i + 1], s[i : i + 1], tdoa_model(z_uav, z_e, r)
+        )
         np.testing.assert_allclose(g1[0], grad[i], rtol=1e-12, atol=1e-12 * np.abs(grad[i]).max())
 
 
@@ -161,7 +165,7 @@ def logdet_criterion():
 
     @criteria.register_criterion(name)
     def logdet(p):
-        sign, ld = np.linalg.slogdet(p)
+        _sign, ld = np.linalg.slogdet(p)
         return ld, np.linalg.inv(p)  # d log det P / dP = P^-1 (symmetric P)
 
     try:

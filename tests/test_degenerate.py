@@ -119,9 +119,11 @@ def test_a_collapsed_particle_cloud_is_flagged_and_never_claims_to_know_the_emit
 
     monkeypatch.setattr(TdoaModel, "impossible", lambda self, z, s: np.zeros(z.shape[:-1], dtype=bool))
 
-    sc = load_scenario("default").with_overrides(duration=30.0, estimator={"method": "pf", "particles": 300},
-                                                 measurement={"sigma_toa": 1e-8, "outlier_delay": 1.0,
-                                                              "outlier_fraction": 0.1})  # fmt: skip
+    sc = load_scenario("default").with_overrides(
+        duration=30.0,
+        estimator={"method": "pf", "particles": 300},
+        measurement={"sigma_toa": 1e-8, "outlier_delay": 1.0, "outlier_fraction": 0.1},
+    )
     pr = problem_from_scenario(sc)
     tr = simulate(pr, "gradient", "D", [0, 1]).trajectories
     assert tr.degenerate.any() and np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.cov))

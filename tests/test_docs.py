@@ -32,8 +32,8 @@ def section(text: str, heading: str) -> str:
     """From the heading line to the next heading of the same or a higher level."""
     level = heading.split(" ")[0]
     start = text.index(f"\n{heading}\n")
-    end = re.search(rf"\n#{{1,{len(level)}}} ", text[start + 1:])
-    return text[start: start + 1 + end.start()] if end else text[start:]
+    end = re.search(rf"\n#{{1,{len(level)}}} ", text[start + 1 :])
+    return text[start : start + 1 + end.start()] if end else text[start:]
 
 
 def summary_bullets() -> list[str]:
@@ -71,8 +71,9 @@ def test_readme_documents_every_key_of_runs_summary_json(tmp_path):
     assert set(json.loads((tmp_path / "plain" / "summary.json").read_text())) == keys(base)
     origin = "\n[origin]\nlatitude = 47.0\nlongitude = 8.0\naltitude = 400.0\n"
     (tmp_path / "geo").mkdir()
-    code, _, err = invoke(["run", str(short_scenario(tmp_path / "geo", origin)), "--out", str(tmp_path / "geo" / "o"),
-                           "--qgc-plan"])
+    code, _, err = invoke(
+        ["run", str(short_scenario(tmp_path / "geo", origin)), "--out", str(tmp_path / "geo" / "o"), "--qgc-plan"]
+    )
     assert code == 0, err
     written = set(json.loads((tmp_path / "geo" / "o" / "summary.json").read_text()))
     assert written == keys(base) | keys(geodetic) | keys(qgc)
@@ -83,8 +84,20 @@ def test_readme_documents_every_key_of_montecarlos_summary_json(tmp_path):
     _, mc = summary_bullets()
     top, entry = mc.split("Each entry of `configs`")
     assert {"chunk_size", "runs_file"} <= keys(top)  # the keys that were missing
-    code, _, err = invoke(["montecarlo", str(short_scenario(tmp_path)), "--runs", "2", "--planner", "gradient",
-                           "straight", "--out", str(tmp_path / "mc"), "--no-progress"])
+    code, _, err = invoke(
+        [
+            "montecarlo",
+            str(short_scenario(tmp_path)),
+            "--runs",
+            "2",
+            "--planner",
+            "gradient",
+            "straight",
+            "--out",
+            str(tmp_path / "mc"),
+            "--no-progress",
+        ]
+    )
     assert code == 0, err
     summary = json.loads((tmp_path / "mc" / "summary.json").read_text())
     assert set(summary) == keys(top)
@@ -121,10 +134,12 @@ def slug(heading: str) -> str:
 
 
 def anchors(path: Path) -> set[str]:
-    return {slug(h) for h in re.findall(r"^#+ (.+)$", path.read_text(encoding="utf-8"), flags=re.M)}
+    return {slug(h) for h in re.findall(r"^#+ (.+)$", path.read_text(encoding="utf-8"), flags=re.MULTILINE)}
 
 
-@pytest.mark.parametrize("doc", ["README.md", *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md"))])
+@pytest.mark.parametrize(
+    "doc", ["README.md", *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md"))]
+)
 def test_links_stay_in_the_repository_and_resolve(doc):
     path = ROOT / doc
     for target, anchor in re.findall(r"\]\(([^)#\s]*)(#[^)\s]*)?\)", path.read_text(encoding="utf-8")):

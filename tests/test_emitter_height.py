@@ -35,8 +35,12 @@ def observable(std=300.0, altitude=0.0, alts=(300.0, 2500.0), method="gsf", **es
     N(altitude, std^2) (std 0: known, at `altitude`)."""
     sc = load_scenario("default")
     uav = [{**u.model_dump(), "altitude": a} for u, a in zip(sc.uav, alts)]
-    return sc.with_overrides(emitter={"altitude": TRUE_HEIGHT}, prior={"altitude": altitude, "altitude_std": std},
-                             uav=uav, estimator={"method": method, **est})  # fmt: skip
+    return sc.with_overrides(
+        emitter={"altitude": TRUE_HEIGHT},
+        prior={"altitude": altitude, "altitude_std": std},
+        uav=uav,
+        estimator={"method": method, **est},
+    )
 
 
 # ------------------------------------------------------------------ nodes and node models
@@ -69,13 +73,18 @@ def test_node_model_is_the_emitter_at_the_node(noisy):
         ref = (NoisyTdoaModel(alt, 1e-8, zq, C, 3000.0, 2.0) if noisy else TdoaModel(alt, 1e-8, zq)).linearize(p, s)
         np.testing.assert_allclose(lin.h, ref.h, rtol=1e-12)
         np.testing.assert_allclose(lin.jac, ref.jac, rtol=1e-10, atol=1e-14)
-        np.testing.assert_allclose(np.broadcast_to(lin.noise, (m, 2, 2)), np.broadcast_to(ref.noise, (m, 2, 2)), rtol=1e-10)
+        np.testing.assert_allclose(
+            np.broadcast_to(lin.noise, (m, 2, 2)), np.broadcast_to(ref.noise, (m, 2, 2)), rtol=1e-10
+        )
 
 
 def _steps(model, k=25, m=3, seed=2):
     rng = np.random.default_rng(seed)
     truth = np.array([6000.0, 8000.0])
-    s = np.cumsum(rng.normal(0, 40, (k, m, model.n_sensors, 2)), axis=0) + np.linspace(0, 2000, model.n_sensors)[:, None]
+    s = (
+        np.cumsum(rng.normal(0, 40, (k, m, model.n_sensors, 2)), axis=0)
+        + np.linspace(0, 2000, model.n_sensors)[:, None]
+    )
     z = [model.predict(np.broadcast_to(truth, (m, 2)), s[i]) + rng.normal(0, 3.0, (m, model.dim)) for i in range(k)]
     return s, z
 
@@ -99,8 +108,12 @@ def test_a_vanishing_height_std_is_the_known_height_in_the_closed_loop():
     """altitude_std 1e-6 m, 41 nodes: the closed loop (gsf, gradient/D, the planners' R_eff too) gives
     the runs of the known height to 1e-6 m."""
     runs = np.arange(3)
-    a = simulate(problem_from_scenario(observable(0.0, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs)
-    b = simulate(problem_from_scenario(observable(1e-6, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs)
+    a = simulate(
+        problem_from_scenario(observable(0.0, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs
+    )
+    b = simulate(
+        problem_from_scenario(observable(1e-6, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs
+    )
     np.testing.assert_allclose(b.trajectories.est, a.trajectories.est, rtol=0, atol=1e-6)
     np.testing.assert_allclose(b.trajectories.positions, a.trajectories.positions, rtol=0, atol=1e-6)
     np.testing.assert_allclose(b.height["mean"], TRUE_HEIGHT, atol=1e-5)
@@ -119,7 +132,8 @@ def test_every_registered_estimator_runs_in_the_bank(method):
     """From a prior near the truth (the EKF's start), 20 s: the bank of any estimator gives finite
     moments and a height posterior that has moved from its prior."""
     sc = observable(method=method, height_nodes=9, particles=500).with_overrides(
-        duration=20.0, prior={"mean": [6050.0, 8050.0], "std": 100.0})
+        duration=20.0, prior={"mean": [6050.0, 8050.0], "std": 100.0}
+    )
     res = simulate(problem_from_scenario(sc), "gradient", "D", np.arange(2))
     assert np.all(np.isfinite(res.trajectories.est)) and np.all(np.isfinite(res.height["std"]))
     assert np.all(res.height["std"] < 0.5 * 300.0)
@@ -143,6 +157,7 @@ def test_noisy_models_height_spread_term_matches_finite_differences_of_r():
     alt = np.array([300.0, 2500.0, 900.0])
     rng = np.random.default_rng(5)
     p, s = rng.uniform(-3000, 3000, (4, 2)), rng.uniform(-3000, 3000, (4, 3, 2))
+
     def mk(ze):
         return NoisyTdoaModel(alt, 1e-8, ze, C, 2000.0, 2.0)
 
@@ -154,9 +169,12 @@ def test_noisy_models_height_spread_term_matches_finite_differences_of_r():
     g = height.height_jacobian(p, s, alt, 80.0)
     want_zz = np.einsum("mi,mij,mj->m", g, np.linalg.inv(lin.noise), g) + 0.5 * np.einsum("mij,mji->m", a, a)
     np.testing.assert_allclose(info[:, 2, 2], want_zz, rtol=1e-6)
-    np.testing.assert_allclose(info[:, :2, :2], height.full_information(TdoaModel(alt, 1e-8, 80.0), lin, p, s)[:, :2, :2]
-                               + 0.5 * np.einsum("maij,mbji->mab", *[np.linalg.solve(lin.noise[:, None], model.noise_jacobian(lin))] * 2),
-                               rtol=1e-10)  # fmt: skip
+    np.testing.assert_allclose(
+        info[:, :2, :2],
+        height.full_information(TdoaModel(alt, 1e-8, 80.0), lin, p, s)[:, :2, :2]
+        + 0.5 * np.einsum("maij,mbji->mab", *[np.linalg.solve(lin.noise[:, None], model.noise_jacobian(lin))] * 2),
+        rtol=1e-10,
+    )
 
 
 def test_the_bound_is_the_batch_schur_complement_and_above_the_known_height_bound():
@@ -226,7 +244,9 @@ def test_planning_models_criterion_gradient_matches_finite_differences(name, noi
     p_prior = a @ np.swapaxes(a, -1, -2) * 1e4 + 1e3 * np.eye(2)
     p_hat, s = rng.uniform(4000, 8000, (m, 2)), rng.uniform(-3000, 3000, (m, 3, 2))
     _, grad = criteria.criterion_gradient(name, p_prior, p_hat, s, model)
-    num = np.stack(fd(lambda x: criteria.criterion_value(name, p_prior, p_hat, x, model), s, 1e-2), axis=-1).reshape(grad.shape)
+    num = np.stack(fd(lambda x: criteria.criterion_value(name, p_prior, p_hat, x, model), s, 1e-2), axis=-1).reshape(
+        grad.shape
+    )
     np.testing.assert_allclose(grad, num, rtol=1e-5, atol=1e-9 * np.max(np.abs(num)))
     # the Schur complement of the 3x3 predicted information with the height prior var
     lin = base.linearize(p_hat, s)
@@ -237,7 +257,9 @@ def test_planning_models_criterion_gradient_matches_finite_differences(name, noi
     j = np.swapaxes(gg, -1, -2) @ r_inv @ gg
     j[:, :2, :2] += np.linalg.inv(p_prior)
     j[:, 2, 2] += 1.0 / var
-    np.testing.assert_allclose(criteria.predicted_posterior(p_prior, p_hat, s, model), np.linalg.inv(j)[:, :2, :2], rtol=1e-8)
+    np.testing.assert_allclose(
+        criteria.predicted_posterior(p_prior, p_hat, s, model), np.linalg.inv(j)[:, :2, :2], rtol=1e-8
+    )
 
 
 @pytest.mark.parametrize("planner", ["gradient", "search", "horizon", "mission", "orbit"])
@@ -290,7 +312,9 @@ def test_the_modelled_height_is_consistent_and_found_and_the_unmodelled_one_is_n
     assert np.all(np.abs(err) < 3.0 * res.height["std"])
     assert abs(np.mean(res.height["std"]) / np.mean(res.height["bound"]) - 1.0) < 0.25
     assert res.height["warning"] is None
-    wrong = simulate(problem_from_scenario(observable(0.0, 0.0)), "gradient", "D", np.arange(RUNS), keep_trajectories=False)
+    wrong = simulate(
+        problem_from_scenario(observable(0.0, 0.0)), "gradient", "D", np.arange(RUNS), keep_trajectories=False
+    )
     tw = wrong.sums.table(pr.dt)
     assert tw["anees"][-1] > 100.0 and tw["rmse"][-1] > 30.0 * tw["bound"][-1]
     assert wrong.height is None
@@ -322,19 +346,29 @@ def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_before():
     assert sc2.with_overrides() == sc2 and sc2.to_dict()["prior"]["altitude_std"] == 300.0
     pr2 = problem_from_scenario(sc2)
     assert pr2.estimation.height == height.HeightPrior(0.0, 300.0, height.DEFAULT_NODES)
-    assert pr2.estimation.model_of(pr2.world).emitter_altitude == 0.0 and pr2.world.model.emitter_altitude == TRUE_HEIGHT
+    assert (
+        pr2.estimation.model_of(pr2.world).emitter_altitude == 0.0 and pr2.world.model.emitter_altitude == TRUE_HEIGHT
+    )
 
 
-@pytest.mark.parametrize(("over", "key"), [
-    ({"prior": {"altitude_std": -1.0}}, "prior.altitude_std"),
-    ({"prior": {"altitude": 1e6}}, "prior.altitude"),
-    ({"prior": {"altitude": "high"}}, "prior.altitude"),
-    ({"estimator": {"height_nodes": 0}}, "estimator.height_nodes"),
-    ({"prior": {"altitude_std": 10.0}, "reference": {"position": [0.0, 0.0]}}, "prior.altitude_std"),
-    ({"prior": {"altitude_std": 10.0}, "measurement": {"clock_offset_std": 1e-9,
-                                                       "sigma_toa": 1e-8}, "estimator": {"model_clock_offsets": False}},
-     "prior.altitude_std"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("over", "key"),
+    [
+        ({"prior": {"altitude_std": -1.0}}, "prior.altitude_std"),
+        ({"prior": {"altitude": 1e6}}, "prior.altitude"),
+        ({"prior": {"altitude": "high"}}, "prior.altitude"),
+        ({"estimator": {"height_nodes": 0}}, "estimator.height_nodes"),
+        ({"prior": {"altitude_std": 10.0}, "reference": {"position": [0.0, 0.0]}}, "prior.altitude_std"),
+        (
+            {
+                "prior": {"altitude_std": 10.0},
+                "measurement": {"clock_offset_std": 1e-9, "sigma_toa": 1e-8},
+                "estimator": {"model_clock_offsets": False},
+            },
+            "prior.altitude_std",
+        ),
+    ],
+)
 def test_bad_values_name_the_key(over, key):
     with pytest.raises(ScenarioError) as exc:
         load_scenario("default").with_overrides(**over)
@@ -358,12 +392,14 @@ def test_montecarlo_and_run_report_the_height_and_warn(tmp_path):
 
     scen = tmp_path / "h.toml"
     scen.write_text(
-        'duration = 40.0\ndt = 1.0\n[emitter]\nposition = [6000.0, 8000.0]\naltitude = 1000.0\n'
-        '[prior]\nmean = [5000.0, 5000.0]\nstd = 3000.0\naltitude = 1000.0\naltitude_std = 300.0\n'
-        '[measurement]\nsigma_toa = 1e-8\n[estimator]\nheight_nodes = 9\n'
-        '[[uav]]\nposition = [0.0, 0.0]\naltitude = 1000.0\n[[uav]]\nposition = [2000.0, 0.0]\naltitude = 1000.0\n')
-    code, _, err = invoke(["montecarlo", str(scen), "--runs", "2", "--chunk-size", "1", "--out", str(tmp_path / "mc"),
-                           "--no-progress"])
+        "duration = 40.0\ndt = 1.0\n[emitter]\nposition = [6000.0, 8000.0]\naltitude = 1000.0\n"
+        "[prior]\nmean = [5000.0, 5000.0]\nstd = 3000.0\naltitude = 1000.0\naltitude_std = 300.0\n"
+        "[measurement]\nsigma_toa = 1e-8\n[estimator]\nheight_nodes = 9\n"
+        "[[uav]]\nposition = [0.0, 0.0]\naltitude = 1000.0\n[[uav]]\nposition = [2000.0, 0.0]\naltitude = 1000.0\n"
+    )
+    code, _, err = invoke(
+        ["montecarlo", str(scen), "--runs", "2", "--chunk-size", "1", "--out", str(tmp_path / "mc"), "--no-progress"]
+    )
     assert code == 0, err
     assert "warning" in err and "not observable" in err
     rows = json.loads((tmp_path / "mc" / "summary.json").read_text())

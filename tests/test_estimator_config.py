@@ -74,8 +74,10 @@ def test_bad_estimator_and_outlier_keys_are_one_line_errors_naming_the_key(tmp_p
 
 
 def test_good_estimator_keys_reach_the_problem(tmp_path):
-    text = TEXT + ('\n[estimator]\nmethod = "ukf"\ngate = 0.99\ngate_patience = 3\niterations = 4\ntolerance = 0.01\n'
-                   "alpha = 0.5\nbeta = 1.0\nkappa = 0.0\nparticles = 64\ness_threshold = 0.3\n")  # fmt: skip
+    text = TEXT + (
+        '\n[estimator]\nmethod = "ukf"\ngate = 0.99\ngate_patience = 3\niterations = 4\ntolerance = 0.01\n'
+        "alpha = 0.5\nbeta = 1.0\nkappa = 0.0\nparticles = 64\ness_threshold = 0.3\n"
+    )
     text = text.replace("sigma_toa = 1e-8", "sigma_toa = 1e-8\noutlier_fraction = 0.1\noutlier_delay = 1e-6")
     path = tmp_path / "good.toml"
     path.write_text(text, encoding="utf-8")
@@ -83,8 +85,11 @@ def test_good_estimator_keys_reach_the_problem(tmp_path):
     assert pr.estimation.method == "ukf" and pr.estimation.gate == 0.99 and pr.estimation.gate_patience == 3
     assert pr.estimation.params == estimators.UkfParams(alpha=0.5, beta=1.0, kappa=0.0)  # the chosen one's keys
     sc = scenario.load_scenario(path)  # every estimator's keys are kept, for the one chosen later
-    for method, want in (("iekf", estimators.IekfParams(iterations=4, tolerance=0.01)),
-                         ("pf", estimators.PfParams(particles=64, ess_threshold=0.3)), ("ekf", estimators.NoParams())):
+    for method, want in (
+        ("iekf", estimators.IekfParams(iterations=4, tolerance=0.01)),
+        ("pf", estimators.PfParams(particles=64, ess_threshold=0.3)),
+        ("ekf", estimators.NoParams()),
+    ):
         assert sc.with_overrides(estimator={"method": method}).estimator.params() == want
     assert pr.world.outlier_fraction == 0.1 and pr.world.outlier_delay == 1e-6
     d = scenario.load_scenario("default").to_dict()

@@ -56,8 +56,10 @@ def test_planner_receives_the_estimators_own_covariance(monkeypatch, planner, me
 
 def test_estimators_differ_in_the_loop():
     # the dispatch is real: the same noise gives different estimates per estimator
-    finals = {m: sim.simulate(make_problem(20.0, {"method": m}), "gradient", "D", [0]).trajectories.est[0, -1]
-              for m in estimators.ESTIMATORS}  # fmt: skip
+    finals = {
+        m: sim.simulate(make_problem(20.0, {"method": m}), "gradient", "D", [0]).trajectories.est[0, -1]
+        for m in estimators.ESTIMATORS
+    }
     vals = list(finals.values())
     assert all(not np.array_equal(a, b) for i, a in enumerate(vals) for b in vals[i + 1 :])
 
@@ -106,13 +108,16 @@ def test_outliers_shift_the_measured_range_differences_by_c_times_the_delay():
 @pytest.mark.parametrize("method", ["ukf", "pf"])
 def test_gate_rejects_the_outliers_and_little_else(method):
     delay = 300.0 / 299_792_458.0
-    pr = make_problem(200.0, {"method": method, "gate": 0.999, "process_noise": 0.0},
-                      {"outlier_fraction": 0.05, "outlier_delay": delay})  # fmt: skip
+    pr = make_problem(
+        200.0,
+        {"method": method, "gate": 0.999, "process_noise": 0.0},
+        {"outlier_fraction": 0.05, "outlier_delay": delay},
+    )
     runs = np.arange(10)
     res = sim.simulate(pr, "gradient", "D", runs)
     tr = res.trajectories
     d = sim.outlier_delays(pr, runs)
-    bad = (d[..., 0] != d[..., 1])  # one of the two TOAs late: z is off by 300 m (100 sd)
+    bad = d[..., 0] != d[..., 1]  # one of the two TOAs late: z is off by 300 m (100 sd)
     rejected = tr.rejected[:, 1:]
     # from step 20 on the filter's innovation sd is a few metres: every 300 m outlier is caught
     assert np.all(rejected[:, 19:][bad[:, 19:]]), "an outlier got through"

@@ -127,7 +127,9 @@ def test_ekf_update_single_run_equals_batch_row():
     r = ref_r(n, 1e-8)
     full = estimators.ekf_update(mean, cov, z, s, tdoa_model(z_uav, 0.0, r))
     for mm in range(m_runs):
-        one = estimators.ekf_update(mean[mm : mm + 1], cov[mm : mm + 1], z[mm : mm + 1], s[mm : mm + 1], tdoa_model(z_uav, 0.0, r))
+        one = estimators.ekf_update(
+            mean[mm : mm + 1], cov[mm : mm + 1], z[mm : mm + 1], s[mm : mm + 1], tdoa_model(z_uav, 0.0, r)
+        )
         np.testing.assert_allclose(one.mean[0], full.mean[mm], rtol=1e-13)
         np.testing.assert_allclose(one.cov[0], full.cov[mm], rtol=1e-12)
 
@@ -170,8 +172,9 @@ def test_predict_then_update_leaves_mean_to_the_update():
     # (N = 2: one range difference; h the reference model's Jacobian at the mean)
     h = ref_jacobian(mean[0][:, None], s[0], z_uav, 0.0)[0]
     ph = cov[0] @ h
-    np.testing.assert_allclose(upd.cov[0], cov[0] - np.outer(ph, ph) / (h @ ph + r[0, 0]), rtol=1e-9,
-                               atol=1e-9 * np.abs(cov[0]).max())  # fmt: skip
+    np.testing.assert_allclose(
+        upd.cov[0], cov[0] - np.outer(ph, ph) / (h @ ph + r[0, 0]), rtol=1e-9, atol=1e-9 * np.abs(cov[0]).max()
+    )
 
 
 def test_normalized_innovation_squared_against_direct_formula():

@@ -82,8 +82,13 @@ def test_iekf_line_search_never_increases_the_map_cost():
     r = ref_r(2, 1e-8)
     z1 = np.array([measurements(t, [s1], Z3[:2], 1e-8, rng)[0] for t in truth])
     z2 = np.array([measurements(t, [s2], Z3[:2], 1e-8, rng)[0] for t in truth])
-    first = estimators.ekf_update(np.broadcast_to(prior_mean, (m, 2)), np.broadcast_to(prior_cov, (m, 2, 2)), z1,
-                                  np.broadcast_to(s1, (m, 2, 2)), tdoa_model(Z3[:2], 0.0, r))  # fmt: skip
+    first = estimators.ekf_update(
+        np.broadcast_to(prior_mean, (m, 2)),
+        np.broadcast_to(prior_cov, (m, 2, 2)),
+        z1,
+        np.broadcast_to(s1, (m, 2, 2)),
+        tdoa_model(Z3[:2], 0.0, r),
+    )
     mean, cov, s = first.mean, first.cov, np.broadcast_to(s2, (m, 2, 2))
 
     def cost(x):
@@ -94,8 +99,13 @@ def test_iekf_line_search_never_increases_the_map_cost():
         return np.array(out)
 
     def costs(line_search):
-        return np.array([cost(mean)] + [cost(estimators.iekf_update(mean, cov, z2, s, tdoa_model(Z3[:2], 0.0, r), n, 1e-12,
-                                                                    line_search).mean) for n in range(1, 8)])  # fmt: skip
+        return np.array(
+            [cost(mean)]
+            + [
+                cost(estimators.iekf_update(mean, cov, z2, s, tdoa_model(Z3[:2], 0.0, r), n, 1e-12, line_search).mean)
+                for n in range(1, 8)
+            ]
+        )
 
     damped = costs(True)
     assert np.all(damped[1:] <= damped[:-1] * (1 + 1e-12))
@@ -139,7 +149,9 @@ def test_iekf_converges_to_the_map_of_the_same_posterior():
     def grad(x):
         return p_inv @ (x - prior_mean) - ref_jac(x, S3, Z3).T @ r_inv @ (z - ref_h(x, S3, Z3))
 
-    upd = estimators.iekf_update(prior_mean[None], prior_cov[None], z[None], S3[None], tdoa_model(Z3, 0.0, r), 100, 1e-9)
+    upd = estimators.iekf_update(
+        prior_mean[None], prior_cov[None], z[None], S3[None], tdoa_model(Z3, 0.0, r), 100, 1e-9
+    )
     x_map = upd.mean[0]
     ref = optimize.minimize(neg_log_post, prior_mean, jac=grad, method="BFGS", options={"gtol": 1e-12})
     assert np.linalg.norm(x_map - ref.x) < 1e-3, (x_map, ref.x)
@@ -190,7 +202,9 @@ def test_ukf_matches_filterpy(n, alpha, beta, kappa):
     state = ukf.init(mean0, cov0, np.arange(m_runs), 0, params)
     for k in range(steps):
         state = ukf.predict(state, RandomWalk(q), 1.0, params)
-        state, upd = ukf.update(state, z_seq[k], np.broadcast_to(track[k], (m_runs, n, 2)), tdoa_model(z_uav, 0.0, r), params)
+        state, upd = ukf.update(
+            state, z_seq[k], np.broadcast_to(track[k], (m_runs, n, 2)), tdoa_model(z_uav, 0.0, r), params
+        )
         np.testing.assert_allclose(state.mean, fp_mean[k], rtol=1e-9)
         np.testing.assert_allclose(state.cov, fp_cov[k], rtol=1e-9, atol=1e-9 * np.abs(fp_cov[k]).max())
         np.testing.assert_allclose(upd.innovation_cov, fp_s[k], rtol=1e-9)
@@ -250,8 +264,13 @@ def test_pf_matches_the_grid_posterior_from_a_wide_prior():
     pf = estimators.get_estimator("pf")
     state = pf.init(prior_mean, prior_cov, np.arange(m_runs), 7, params)
     for k in range(3):
-        state, _ = pf.update(state, np.broadcast_to(z_seq[k], (m_runs, 2)), np.broadcast_to(s_seq[k], (m_runs, 3, 2)),
-                             tdoa_model(Z3, 0.0, r), params)  # fmt: skip
+        state, _ = pf.update(
+            state,
+            np.broadcast_to(z_seq[k], (m_runs, 2)),
+            np.broadcast_to(s_seq[k], (m_runs, 3, 2)),
+            tdoa_model(Z3, 0.0, r),
+            params,
+        )
     # Per run the PF mean's Monte Carlo error is about sd / sqrt(ESS) ~ 0.02 sd; allow 0.25 sd
     # per run (regularization adds a little bias) and 0.1 sd for the mean over the 8 runs.
     err = (state.mean - g_mean) / g_sd
@@ -300,8 +319,9 @@ def test_pf_move_jitters_by_the_bandwidth_and_keeps_the_moments():
     a = math.sqrt(1.0 - h * h)
     n = m_runs * p
     params, pf = estimators.PfParams(particles=p), estimators.get_estimator("pf")
-    state = pf.init(np.array([5000.0, 5000.0]), np.array([[4.0e4, 1.2e4], [1.2e4, 2.5e4]]), np.arange(m_runs), 11,
-                    params)  # fmt: skip
+    state = pf.init(
+        np.array([5000.0, 5000.0]), np.array([[4.0e4, 1.2e4], [1.2e4, 2.5e4]]), np.arange(m_runs), 11, params
+    )
     src = state.particles.copy()
     heavy = src[:, ::3]  # the weighted particles
     mu = heavy.mean(axis=1)
@@ -339,8 +359,13 @@ def test_pf_runs_are_the_same_alone_and_in_a_batch():
         st = pf.init(prior_mean, prior_cov, np.array(indices), 3, params)
         for k in range(2):
             st = pf.predict(st, RandomWalk(4.0), 1.0, params)
-            st, _ = pf.update(st, np.broadcast_to(z[k], (len(indices), 1)),
-                              np.broadcast_to(s2 + 200.0 * k, (len(indices), 2, 2)), tdoa_model(Z3[:2], 0.0, r), params)  # fmt: skip
+            st, _ = pf.update(
+                st,
+                np.broadcast_to(z[k], (len(indices), 1)),
+                np.broadcast_to(s2 + 200.0 * k, (len(indices), 2, 2)),
+                tdoa_model(Z3[:2], 0.0, r),
+                params,
+            )
         return st
 
     batch = run([0, 1, 2, 3])
@@ -394,12 +419,17 @@ def test_gate_rejects_and_keeps_the_predicted_state():
     state = ekf.init(mean[0], cov[0], np.arange(m), 0, estimators.NoParams())
     thr = estimators.gate_threshold(0.999, 1)
     assert abs(thr - 10.827566170662733) < 1e-9  # chi2(1) 99.9 % quantile
-    new, upd, nis, rejected, _, _, _ = estimators.gated_update(ekf, state, z, s, tdoa_model(Z3[:2], 0.0, r), estimators.NoParams(), thr)
+    new, upd, nis, rejected, _, _, _ = estimators.gated_update(
+        ekf, state, z, s, tdoa_model(Z3[:2], 0.0, r), estimators.NoParams(), thr
+    )
     np.testing.assert_array_equal(rejected, [False, True, False, True])
     np.testing.assert_array_equal(new.mean[[1, 3]], mean[[1, 3]])
     np.testing.assert_array_equal(new.cov[[1, 3]], cov[[1, 3]])
     np.testing.assert_allclose(new.mean[[0, 2]], upd.mean[[0, 2]], rtol=0)
-    np.testing.assert_allclose(nis, [float(n @ np.linalg.solve(sc, n)) for n, sc in zip(upd.innovation, upd.innovation_cov)],
-                               rtol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        nis, [float(n @ np.linalg.solve(sc, n)) for n, sc in zip(upd.innovation, upd.innovation_cov)], rtol=1e-12
+    )
     # no gate: nothing rejected
-    assert not estimators.gated_update(ekf, state, z, s, tdoa_model(Z3[:2], 0.0, r), estimators.NoParams()).rejected.any()
+    assert not estimators.gated_update(
+        ekf, state, z, s, tdoa_model(Z3[:2], 0.0, r), estimators.NoParams()
+    ).rejected.any()

@@ -41,8 +41,9 @@ def linear_case(m_runs: int, dim: int, rng):
 
 
 @pytest.mark.parametrize("dim", [1, 2])
-@pytest.mark.parametrize("iterations,tolerance,line_search", [(1, 1e-3, True), (10, 1e-3, True), (10, 1e-12, False),
-                                                              (50, 1e-12, True)])  # fmt: skip
+@pytest.mark.parametrize(
+    "iterations,tolerance,line_search", [(1, 1e-3, True), (10, 1e-3, True), (10, 1e-12, False), (50, 1e-12, True)]
+)
 @pytest.mark.parametrize("alpha", [1.0, 0.5, 0.1])
 def test_a_linear_h_gives_the_kalman_filter(dim, iterations, tolerance, line_search, alpha):
     rng = np.random.default_rng(700 + dim)
@@ -129,8 +130,7 @@ def test_the_line_search_cannot_make_the_first_iteration_differ_from_the_ukf():
         s_cov = np.einsum("j,mja,mjb->mab", wc, dz, dz) + R1
         k = np.einsum("j,mja,mjb->mab", wc, dx, dz) / s_cov
         np.testing.assert_allclose(one.mean, mean + k[..., 0] * (z - z_hat), rtol=1e-12)
-        np.testing.assert_allclose(one.cov, cov - k @ s_cov @ np.swapaxes(k, -1, -2), rtol=1e-9,
-                                   atol=1e-9 * cov.max())  # fmt: skip
+        np.testing.assert_allclose(one.cov, cov - k @ s_cov @ np.swapaxes(k, -1, -2), rtol=1e-9, atol=1e-9 * cov.max())
 
 
 def test_a_run_is_the_same_alone_and_in_a_batch():

@@ -4,6 +4,7 @@ and the mission rules (thinned waypoints, acceptance radius, fence margin, home 
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -23,7 +24,7 @@ def run_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("qgc")
     text = scenario_text(duration=30.0).replace(f"# {NO_FLY}", NO_FLY).replace(f"# {AREA}", AREA)
     (d / "s.toml").write_text(text)
-    code, out, err = invoke(["run", str(d / "s.toml"), "--out", str(d / "out"), "--qgc-plan"])
+    code, _out, err = invoke(["run", str(d / "s.toml"), "--out", str(d / "out"), "--qgc-plan"])
     assert code == 0, err
     return d / "out"
 
@@ -39,11 +40,13 @@ def test_trajectory_gains_lat_lon_columns_after_the_spec_ones(run_dir):
     header = (run_dir / "trajectory.csv").read_text().splitlines()[0].split(",")
     spec = trajectory_columns(2)
     assert header[: len(spec)] == spec  # the SPEC's columns, untouched, first
-    assert header[len(spec):] == ["uav1_lat", "uav1_lon", "uav2_lat", "uav2_lon", "est_lat", "est_lon"]
+    assert header[len(spec) :] == ["uav1_lat", "uav1_lon", "uav2_lat", "uav2_lon", "est_lat", "est_lon"]
     tr = enu_transformer()
     for r in read_rows(run_dir / "trajectory.csv"):
         for i in (1, 2):
-            lon, lat, _ = tr.transform(float(r[f"uav{i}_x"]), float(r[f"uav{i}_y"]), float(r[f"uav{i}_z"]), direction="INVERSE")
+            lon, lat, _ = tr.transform(
+                float(r[f"uav{i}_x"]), float(r[f"uav{i}_y"]), float(r[f"uav{i}_z"]), direction="INVERSE"
+            )
             assert (float(r[f"uav{i}_lat"]), float(r[f"uav{i}_lon"])) == pytest.approx((lat, lon), abs=1e-11)
         lon, lat, _ = tr.transform(float(r["est_x"]), float(r["est_y"]), 0.0, direction="INVERSE")
         assert (float(r["est_lat"]), float(r["est_lon"])) == pytest.approx((lat, lon), abs=1e-11)
@@ -87,7 +90,9 @@ def test_qgc_plan_has_the_required_fields(run_dir, uav):
     for j, (item, k) in enumerate(zip(items, idx), start=1):
         row = rows[k]
         assert item["type"] == "SimpleItem" and item["autoContinue"] is True
-        assert item["command"] == 16 and item["frame"] == 3 and item["doJumpId"] == j  # NAV_WAYPOINT, GLOBAL_RELATIVE_ALT
+        assert (
+            item["command"] == 16 and item["frame"] == 3 and item["doJumpId"] == j
+        )  # NAV_WAYPOINT, GLOBAL_RELATIVE_ALT
         p = item["params"]
         assert len(p) == 7 and all(v is None or isinstance(v, (int, float)) for v in p[:4])
         assert p[:4] == [0, info["acceptance_radius"], 0, None]
@@ -105,8 +110,10 @@ def test_qgc_plan_has_the_required_fields(run_dir, uav):
     assert circle["circle"]["radius"] == pytest.approx(800.0 - m, rel=1e-12)
     (poly,) = fence["polygons"]
     assert poly["inclusion"] is True and poly["version"] == 1 and len(poly["polygon"]) == 4
-    corners = [tr.transform(x, y, 0.0, direction="INVERSE")[1::-1] for x, y in
-               [(-5000 - m, -5000 - m), (20000 + m, -5000 - m), (20000 + m, 20000 + m), (-5000 - m, 20000 + m)]]
+    corners = [
+        tr.transform(x, y, 0.0, direction="INVERSE")[1::-1]
+        for x, y in [(-5000 - m, -5000 - m), (20000 + m, -5000 - m), (20000 + m, 20000 + m), (-5000 - m, 20000 + m)]
+    ]
     np.testing.assert_allclose(poly["polygon"], corners, rtol=0, atol=1e-11)
 
 
@@ -127,8 +134,10 @@ def test_waypoints_are_a_spacing_apart_on_the_ground(run_dir):
     track = planned_track(rows, 1)
     spacing = plan["foxhunt"]["waypoint_spacing"]
     idx = [0, *mission_mod.thin(track, spacing, [[3000.0, 4000.0]], [800.0])]
-    ll = [[float(rows[0]["uav1_lat"]), float(rows[0]["uav1_lon"])]] + [it["params"][4:6] for it in plan["mission"]["items"]]
-    for (a, b), (pa, pb) in zip(zip(idx, idx[1:]), zip(ll, ll[1:])):
+    ll = [[float(rows[0]["uav1_lat"]), float(rows[0]["uav1_lon"])]] + [
+        it["params"][4:6] for it in plan["mission"]["items"]
+    ]
+    for (a, b), (pa, pb) in zip(itertools.pairwise(idx), itertools.pairwise(ll)):
         d = float(np.linalg.norm(track[b] - track[a]))
         assert d >= 0.95 * spacing
         assert geod.inv(pa[1], pa[0], pb[1], pb[0])[2] == pytest.approx(d * (1.0 - 1400.0 / 6.378e6), rel=3e-6)

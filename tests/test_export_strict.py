@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import itertools
 import json
 import re
 import struct
@@ -54,8 +55,9 @@ def tight_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("strict-run")
     text = resources.files("foxhunt").joinpath("scenarios/tight.toml").read_text(encoding="utf-8")
     (d / "tight.toml").write_text(text + ORIGIN_TOML + MISSION, encoding="utf-8")
-    code, out, err = invoke(["run", str(d / "tight.toml"), "--out", str(d / "out"), "--qgc-plan", "--kml",
-                             "--no-progress"])
+    code, _out, err = invoke(
+        ["run", str(d / "tight.toml"), "--out", str(d / "out"), "--qgc-plan", "--kml", "--no-progress"]
+    )
     assert code == 0, err
     return d / "out"
 
@@ -84,7 +86,7 @@ def test_strict_mode_rejects_the_old_element_order(located, tmp_path):
     m = re.search(r"(\s*<description>95[^<]*</description>)(\s*<styleUrl>#estimate</styleUrl>)", text)
     assert m is not None
     bad = tmp_path / "bad.kml"
-    bad.write_text(text[: m.start()] + m.group(2) + m.group(1) + text[m.end():], encoding="utf-8")
+    bad.write_text(text[: m.start()] + m.group(2) + m.group(1) + text[m.end() :], encoding="utf-8")
     with pytest.raises(AssertionError, match="description"), contextlib.redirect_stdout(io.StringIO()):
         fastkml.KML.parse(bad)  # fastkml also prints the schema error
 
@@ -92,7 +94,7 @@ def test_strict_mode_rejects_the_old_element_order(located, tmp_path):
 def test_run_kml_tracks_are_the_missions_heights_above_sea_level(tight_run):
     rows = read_rows(tight_run / "trajectory.csv")
     doc = fastkml.KML.parse(tight_run / "trajectory.kml")
-    track = list(doc.features[0].features)[0].geometry
+    track = next(iter(doc.features[0].features)).geometry
     coords = np.array(track.coords)  # lon, lat, alt
     lat, lon = np.array([[float(r["uav1_lat"]), float(r["uav1_lon"])] for r in rows]).T
     np.testing.assert_array_equal(coords[:, :2], np.column_stack([lon, lat]))
@@ -131,7 +133,10 @@ def test_every_mission_item_survives_mavlinks_mission_item_int(tight_run):
         items, fields = plan["mission"]["items"], export.mission_items_int(plan)
         assert len(fields) == len(items) > 3
         for item, f in zip(items, fields):
-            assert f["command"] in known and f["frame"] in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_MISSION)
+            assert f["command"] in known and f["frame"] in (
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                mavlink.MAV_FRAME_MISSION,
+            )
             msg = mavlink.MAVLink_mission_item_int_message(1, 1, **f)
             decoded = mav.decode(bytearray(msg.pack(mav)))  # raises on an int32 overflow or a bad CRC
             assert decoded.get_type() == "MISSION_ITEM_INT"
@@ -183,7 +188,7 @@ def test_tight_missions_are_flyable(tight_run):
         # every acceptance circle is clear of the next one
         assert 2 * info["acceptance_radius"] < steps.min()
         # no leg cuts into the no-fly circle; the planned points stay within the legs' reach
-        for a, b in zip(legs, legs[1:]):
+        for a, b in itertools.pairwise(legs):
             assert waypoint_missions._segment_distance(a, b, center[None])[0] >= radius
         assert info["max_offset_from_planned_track"] == pytest.approx(waypoint_missions.track_offset(track, idx))
         assert info["max_offset_from_planned_track"] < r * (1 - np.cos(0.75))  # the chord of a 1.5 r arc
@@ -201,7 +206,7 @@ def test_thin_keeps_legs_out_of_a_no_fly_circle():
     track = 1010.0 * np.column_stack([np.cos(t), np.sin(t)])
     idx = waypoint_missions.thin(track, 1500.0, [[0.0, 0.0]], [1000.0])
     legs = np.array([track[0], *track[idx]])
-    for a, b in zip(legs, legs[1:]):
+    for a, b in itertools.pairwise(legs):
         assert waypoint_missions._segment_distance(a, b, np.zeros((1, 2)))[0] >= 1000.0 - 1e-9
     free = waypoint_missions.thin(track, 1500.0)  # without the circle: the full spacing
     assert len(free) < len(idx) and idx[-1] == free[-1] == len(track) - 1
@@ -210,23 +215,37 @@ def test_thin_keeps_legs_out_of_a_no_fly_circle():
 def test_thin_on_a_straight_track():
     track = np.column_stack([np.arange(0, 31) * 40.0, np.zeros(31)])  # 1200 m
     np.testing.assert_array_equal(waypoint_missions.thin(track, 400.0), [10, 20, 30])
-    np.testing.assert_array_equal(waypoint_missions.thin(track, 500.0), [13, 30])  # 1200 = 520 + 680: the end replaces none
+    np.testing.assert_array_equal(
+        waypoint_missions.thin(track, 500.0), [13, 30]
+    )  # 1200 = 520 + 680: the end replaces none
     np.testing.assert_array_equal(waypoint_missions.thin(track, 10.0), np.arange(1, 31))  # below a step: every point
-    np.testing.assert_array_equal(waypoint_missions.thin(track, 1000.0), [30])  # the last 200 m < 500 m: the end replaces it
+    np.testing.assert_array_equal(
+        waypoint_missions.thin(track, 1000.0), [30]
+    )  # the last 200 m < 500 m: the end replaces it
 
 
-@pytest.mark.parametrize("keys, message", [
-    ("waypoint_spacing = 400.0\nacceptance_radius = 250.0",
-     "mission.acceptance_radius: must be less than half the waypoint_spacing (400 m), got 250"),
-    ("acceptance_radius = 300.0",
-     "mission.acceptance_radius: must be less than half the waypoint spacing of uav[1] (381.972 m, its turn radius), got 300"),
-    ("fence_margin = 900.0", "mission.fence_margin: 900 m leaves nothing of the keep-out circle of "
-                             "constraints.no_fly[1] (radius 800 m); set a smaller margin"),
-    ("spacing = 300.0", "mission.spacing: unknown key"),
-    ("takeoff = 1", "mission.takeoff: Input should be a valid boolean"),
-    ("fence_margin = -1.0", "mission.fence_margin: Input should be greater than or equal to 0"),
-    ("takeoff_altitude = 0.0", "mission.takeoff_altitude: Input should be greater than 0"),
-])
+@pytest.mark.parametrize(
+    "keys, message",
+    [
+        (
+            "waypoint_spacing = 400.0\nacceptance_radius = 250.0",
+            "mission.acceptance_radius: must be less than half the waypoint_spacing (400 m), got 250",
+        ),
+        (
+            "acceptance_radius = 300.0",
+            "mission.acceptance_radius: must be less than half the waypoint spacing of uav[1] (381.972 m, its turn radius), got 300",
+        ),
+        (
+            "fence_margin = 900.0",
+            "mission.fence_margin: 900 m leaves nothing of the keep-out circle of "
+            "constraints.no_fly[1] (radius 800 m); set a smaller margin",
+        ),
+        ("spacing = 300.0", "mission.spacing: unknown key"),
+        ("takeoff = 1", "mission.takeoff: Input should be a valid boolean"),
+        ("fence_margin = -1.0", "mission.fence_margin: Input should be greater than or equal to 0"),
+        ("takeoff_altitude = 0.0", "mission.takeoff_altitude: Input should be greater than 0"),
+    ],
+)
 def test_bad_mission_keys_are_one_line_errors(tmp_path, keys, message):
     no_fly = "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]"
     text = scenario_text(duration=5.0).replace(f"# {no_fly}", no_fly) + f"\n[mission]\n{keys}\n"
@@ -248,14 +267,24 @@ def test_locate_writes_its_picture(located):
 def test_locate_figure_shows_the_emissions_used_and_not():
     from foxhunt.outputs import plots
 
-    tracks = {1: np.array([[-5000.0, -8000.0], [-4000.0, -7000.0]]), 2: np.array([[-3000.0, -8000.0], [-2000.0, -7500.0]])}
+    tracks = {
+        1: np.array([[-5000.0, -8000.0], [-4000.0, -7000.0]]),
+        2: np.array([[-3000.0, -8000.0], [-2000.0, -7500.0]]),
+    }
     used, unused = np.array([[-5000.0, -8000.0], [-3000.0, -8000.0]]), np.array([[-4000.0, -7000.0]])
     cov = np.array([[900.0, 300.0], [300.0, 400.0]])
     fig = plots.locate_figure(tracks, used, unused, cov, np.array([3.0, -2.0]), "t")
     whole, close = fig.axes
     labels = [t.get_text() for t in whole.get_legend().get_texts()]
-    assert labels == ["UAV 1", "UAV 2", "fixes of the emissions used (2)", "fixes of emissions not used (1)",
-                      "95 % ellipse", "batch MAP", "estimate"]
+    assert labels == [
+        "UAV 1",
+        "UAV 2",
+        "fixes of the emissions used (2)",
+        "fixes of emissions not used (1)",
+        "95 % ellipse",
+        "batch MAP",
+        "estimate",
+    ]
     assert whole.get_xlabel() == "east of the estimate [m]" and whole.get_ylabel() == "north of the estimate [m]"
     half = 1.6 * np.sqrt(5.991464547107979 * np.linalg.eigvalsh(cov)[-1])
     assert close.get_xlim() == pytest.approx((-half, half)) and close.get_ylim() == pytest.approx((-half, half))

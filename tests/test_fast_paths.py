@@ -104,8 +104,13 @@ def test_wrap_angle_leaves_angles_in_range_bit_for_bit():
 SCENARIOS = {
     # the default scenario's standoff and separation, made tight so that the search runs
     "tight": dict(constraints={"standoff": 1000.0, "min_separation": 1900.0, "max_separation": 2100.0}),
-    "zones": dict(constraints={"standoff": 1000.0, "no_fly": [{"center": [1000.0, 1500.0], "radius": 600.0}],
-                               "area": [[-3000.0, -1000.0], [12000.0, 12000.0]]}),
+    "zones": dict(
+        constraints={
+            "standoff": 1000.0,
+            "no_fly": [{"center": [1000.0, 1500.0], "radius": 600.0}],
+            "area": [[-3000.0, -1000.0], [12000.0, 12000.0]],
+        }
+    ),
 }
 
 

@@ -47,13 +47,21 @@ def assert_same_sums(a, b, rtol=1e-9):
 CASES = {
     "default": {},
     # process noise, an emitter above ground, another prior covariance
-    "q_and_altitude": dict(estimator={"method": "ekf", "process_noise": 4.0},
-                           emitter={"position": [6000.0, 8000.0], "altitude": 150.0},
-                           prior={"mean": [4000.0, 6000.0], "covariance": [[4e6, 1e6], [1e6, 9e6]]}),
+    "q_and_altitude": dict(
+        estimator={"method": "ekf", "process_noise": 4.0},
+        emitter={"position": [6000.0, 8000.0], "altitude": 150.0},
+        prior={"mean": [4000.0, 6000.0], "covariance": [[4e6, 1e6], [1e6, 9e6]]},
+    ),
     # every kind of constraint present but never binding: the check code runs, no hand-back
-    "all_constraints_loose": dict(constraints={"standoff": 500.0, "min_separation": 100.0, "max_separation": 1e5,
-                                               "no_fly": [{"center": [-9000.0, 0.0], "radius": 100.0}],
-                                               "area": [[-1e5, -1e5], [1e5, 1e5]]}),
+    "all_constraints_loose": dict(
+        constraints={
+            "standoff": 500.0,
+            "min_separation": 100.0,
+            "max_separation": 1e5,
+            "no_fly": [{"center": [-9000.0, 0.0], "radius": 100.0}],
+            "area": [[-1e5, -1e5], [1e5, 1e5]],
+        }
+    ),
 }
 
 
@@ -69,11 +77,17 @@ def test_numba_sums_equal_numpy(case, criterion):
     assert not failed.any()  # all of it ran compiled
 
 
-@pytest.mark.parametrize("constraints", [
-    {"standoff": 1000.0, "min_separation": 1900.0, "max_separation": 2100.0},
-    {"standoff": 1000.0, "no_fly": [{"center": [1000.0, 1500.0], "radius": 600.0}],
-     "area": [[-3000.0, -1000.0], [12000.0, 12000.0]]},
-])
+@pytest.mark.parametrize(
+    "constraints",
+    [
+        {"standoff": 1000.0, "min_separation": 1900.0, "max_separation": 2100.0},
+        {
+            "standoff": 1000.0,
+            "no_fly": [{"center": [1000.0, 1500.0], "radius": 600.0}],
+            "area": [[-3000.0, -1000.0], [12000.0, 12000.0]],
+        },
+    ],
+)
 def test_runs_handed_back_to_numpy_give_the_same_sums(constraints):
     pr = problem(duration=120.0, constraints=constraints)
     runs = np.arange(10)
@@ -113,8 +127,12 @@ def test_sums_from_values_equal_add():
     values = np.empty((4, pr.steps + 1, 7))
     for k in range(pr.steps + 1):
         want.add(k, tr.est[:, k], tr.cov[:, k], truth, info)
-        values[:, k] = [metrics.squared_error(tr.est[:, k], truth), metrics.bound_trace(info),
-                        metrics.nees(tr.est[:, k], tr.cov[:, k], truth), np.sqrt(np.trace(tr.cov[:, k], axis1=1, axis2=2))]
+        values[:, k] = [
+            metrics.squared_error(tr.est[:, k], truth),
+            metrics.bound_trace(info),
+            metrics.nees(tr.est[:, k], tr.cov[:, k], truth),
+            np.sqrt(np.trace(tr.cov[:, k], axis1=1, axis2=2)),
+        ]
     got = metrics.MetricSums.from_values(values)
     assert got.runs == want.runs
     for name in ("sq_error", "bound_tr", "nees", "sqrt_trace_p"):
@@ -143,10 +161,27 @@ def test_cli_backend_numba_metrics_match_numpy(tmp_path, capsys, monkeypatch):
     from foxhunt.apps.cli import main
 
     for backend in ("numpy", "numba"):
-        assert main(["montecarlo", "default", "--runs", "6", "--out", str(tmp_path / backend),
-                     "--backend", backend, "--no-progress"]) == 0
+        assert (
+            main(
+                [
+                    "montecarlo",
+                    "default",
+                    "--runs",
+                    "6",
+                    "--out",
+                    str(tmp_path / backend),
+                    "--backend",
+                    backend,
+                    "--no-progress",
+                ]
+            )
+            == 0
+        )
     capsys.readouterr()
-    rows = {b: list(csv.DictReader(open(tmp_path / b / "gradient-D" / "metrics.csv"))) for b in ("numpy", "numba")}
+    rows = {
+        b: list(csv.DictReader((tmp_path / b / "gradient-D" / "metrics.csv").read_text().splitlines()))
+        for b in ("numpy", "numba")
+    }
     for col in ("rmse", "bound", "anees", "mean_sqrt_trace_p"):
         a = np.array([float(r[col]) for r in rows["numpy"]])
         b = np.array([float(r[col]) for r in rows["numba"]])
@@ -271,10 +306,13 @@ def test_field_classification_is_honest():
             assert not fastloop.supports(other, "gradient", "E", False), path
             continue
         assert fastloop.supports(other, "gradient", "E", False), path
-        same = all(np.array_equal(a, b) for a, b in
-                   zip(base, _leaves(fastloop.kernel_inputs(other, "E", motion.FEASIBILITY_TOL))))  # fmt: skip
+        same = all(
+            np.array_equal(a, b)
+            for a, b in zip(base, _leaves(fastloop.kernel_inputs(other, "E", motion.FEASIBILITY_TOL)))
+        )
         assert same == (use.kind == fastloop.IRRELEVANT), f"{path} is {use.kind}, but the kernel inputs " + (
-            "do not depend on it" if same else "change with it")
+            "do not depend on it" if same else "change with it"
+        )
 
 
 # ------------------------------------------------------------------ the kernel against numpy, field by field
@@ -288,17 +326,24 @@ def test_field_classification_is_honest():
 # these checks (test_swapped_kernel_inputs_are_caught).
 
 ASYM = {
-    "duration": 100.0, "dt": 2.0,
+    "duration": 100.0,
+    "dt": 2.0,
     "emitter": {"position": [6000.0, 8000.0], "altitude": 150.0},
     "prior": {"mean": [4000.0, 6500.0], "covariance": [[4e6, 1e6], [1e6, 9e6]]},
     "estimator": {"method": "ekf", "process_noise": 2.0},  # m^2/s: 4 m^2 per step of 2 s
     "measurement": {"sigma_toa": 2e-8},
-    "uav": [{"position": [4000.0, 3000.0], "altitude": 1000.0, "heading": 90.0, "speed": 40.0, "max_turn_rate": 6.0},
-            {"position": [2500.0, -300.0], "altitude": 700.0, "heading": 60.0, "speed": 55.0, "max_turn_rate": 4.0}],
-    "constraints": {"standoff": 1000.0, "min_separation": 400.0, "max_separation": 12000.0,
-                    "no_fly": [{"center": [-3000.0, 1500.0], "radius": 500.0}, {"center": [-4000.0, 9000.0], "radius": 700.0}],
-                    "area": [[-8000.0, -6000.0], [15000.0, 16000.0]]},
-}  # fmt: skip
+    "uav": [
+        {"position": [4000.0, 3000.0], "altitude": 1000.0, "heading": 90.0, "speed": 40.0, "max_turn_rate": 6.0},
+        {"position": [2500.0, -300.0], "altitude": 700.0, "heading": 60.0, "speed": 55.0, "max_turn_rate": 4.0},
+    ],
+    "constraints": {
+        "standoff": 1000.0,
+        "min_separation": 400.0,
+        "max_separation": 12000.0,
+        "no_fly": [{"center": [-3000.0, 1500.0], "radius": 500.0}, {"center": [-4000.0, 9000.0], "radius": 700.0}],
+        "area": [[-8000.0, -6000.0], [15000.0, 16000.0]],
+    },
+}
 
 
 def asym_problem(constraints=None, uav=None, **top):
@@ -313,8 +358,18 @@ VARIANTS = {  # name: (criterion, asym_problem arguments); each binds the constr
     "standoff": ("E", {}),
     "min_separation": ("D", {"constraints": {"standoff": 100.0, "min_separation": 3000.0}}),
     "max_separation": ("A", {"constraints": {"standoff": 100.0, "max_separation": 5000.0}}),
-    "no_fly": ("D", {"constraints": {"standoff": 100.0, "no_fly": [{"center": [5350.0, 5420.0], "radius": 500.0},
-                                                                 {"center": [3390.0, 1650.0], "radius": 400.0}]}}),
+    "no_fly": (
+        "D",
+        {
+            "constraints": {
+                "standoff": 100.0,
+                "no_fly": [
+                    {"center": [5350.0, 5420.0], "radius": 500.0},
+                    {"center": [3390.0, 1650.0], "radius": 400.0},
+                ],
+            }
+        },
+    ),
     "area": ("E", {"constraints": {"standoff": 100.0, "area": [[810.0, -6000.0], [5340.0, 5820.0]]}}),
     "full_turn": ("A", {"uav": [{}, {"max_turn_rate": 120.0}]}),  # UAV 2 turns any way in one step
 }
@@ -327,19 +382,38 @@ def numpy_reference(pr, criterion, runs):
     K + 1 if none."""
     tr = sim.simulate(pr, "gradient", criterion, runs).trajectories
     truth = np.broadcast_to(pr.world.truth, (len(runs), 2))
-    values = np.stack([np.stack([metrics.squared_error(tr.est[:, k], truth), tr.bound[:, k] ** 2,
-                                 metrics.nees(tr.est[:, k], tr.cov[:, k], truth),
-                                 np.sqrt(tr.cov[:, k, 0, 0] + tr.cov[:, k, 1, 1])]) for k in range(pr.steps + 1)], axis=1)
+    values = np.stack(
+        [
+            np.stack(
+                [
+                    metrics.squared_error(tr.est[:, k], truth),
+                    tr.bound[:, k] ** 2,
+                    metrics.nees(tr.est[:, k], tr.cov[:, k], truth),
+                    np.sqrt(tr.cov[:, k, 0, 0] + tr.cov[:, k, 1, 1]),
+                ]
+            )
+            for k in range(pr.steps + 1)
+        ],
+        axis=1,
+    )
     ctx = sim.plan_context(pr, criterion, tr.headings[:, 0])
     first = np.full(len(runs), pr.steps + 1)
     for k in range(pr.steps, 0, -1):
-        prior = planners.PlanState(k, tr.est[:, k - 1], estimators.ekf_predict(tr.cov[:, k - 1], pr.estimation.transition.covar(pr.dt)),
-                                   tr.positions[:, k - 1], tr.headings[:, k - 1])
+        prior = planners.PlanState(
+            k,
+            tr.est[:, k - 1],
+            estimators.ekf_predict(tr.cov[:, k - 1], pr.estimation.transition.covar(pr.dt)),
+            tr.positions[:, k - 1],
+            tr.headings[:, k - 1],
+        )
         target = motion.clamp_heading(planners.gradient(prior, ctx), prior.headings, pr.world.fleet.max_turn)
         cos_t, sin_t = np.cos(target), np.sin(target)
         wp = motion._advance_cs(prior.positions, cos_t, sin_t, pr.world.fleet.step_length)
-        ok = np.all(motion._all_margins(wp, cos_t, sin_t, prior.estimate, pr.world.fleet, pr.world.constraints)
-                    >= -motion.FEASIBILITY_TOL, axis=-1)  # fmt: skip
+        ok = np.all(
+            motion._all_margins(wp, cos_t, sin_t, prior.estimate, pr.world.fleet, pr.world.constraints)
+            >= -motion.FEASIBILITY_TOL,
+            axis=-1,
+        )
         first[~ok] = k
     return values, first
 
@@ -396,8 +470,13 @@ def margin_samples():
     sep = rng.uniform(0.0, 14000.0, s)[:, None] * np.stack([np.cos(a := rng.uniform(0, 2 * np.pi, s)), np.sin(a)], -1)
     pos = np.stack([first, first + sep], axis=1)
     heading = rng.uniform(-np.pi, np.pi, (s, 2))
-    zone = np.stack([motion.zone_margin(pos[:, i], heading[:, i], fl.loiter_radius[i], est, cons, fl.loiter_half_turn[i])
-                     for i in range(2)], axis=-1)  # fmt: skip
+    zone = np.stack(
+        [
+            motion.zone_margin(pos[:, i], heading[:, i], fl.loiter_radius[i], est, cons, fl.loiter_half_turn[i])
+            for i in range(2)
+        ],
+        axis=-1,
+    )
     pair = motion.pair_margin(pos[:, 0], pos[:, 1, None, :], cons)
     return pos, heading, est, zone, pair
 
@@ -406,12 +485,37 @@ def kernel_margins(inputs, pos, heading, est):
     """The compiled zone margins (S, 2) and pair margins (S,) [m] of fastloop on `inputs`."""
     fastloop._compile()
     fl, cons = inputs.fleet, inputs.constraints
-    zone = np.array([[fastloop._zone_margin(
-        px=p[i, 0], py=p[i, 1], cos_h=np.cos(h[i]), sin_h=np.sin(h[i]), rad=fl.loiter_radius[i], sin_d=fl.sin_half[i],
-        cos_d=fl.cos_half[i], ex=e[0], ey=e[1], standoff=cons.standoff, nf_c=cons.no_fly_centers, nf_r=cons.no_fly_radii,
-        area=cons.area) for i in range(2)] for p, h, e in zip(pos, heading, est)])  # fmt: skip
-    pair = np.array([fastloop._pair_margin(p[0, 0], p[0, 1], p[1, 0], p[1, 1], min_sep=cons.min_separation,
-                                           max_sep=cons.max_separation) for p in pos])  # fmt: skip
+    zone = np.array(
+        [
+            [
+                fastloop._zone_margin(
+                    px=p[i, 0],
+                    py=p[i, 1],
+                    cos_h=np.cos(h[i]),
+                    sin_h=np.sin(h[i]),
+                    rad=fl.loiter_radius[i],
+                    sin_d=fl.sin_half[i],
+                    cos_d=fl.cos_half[i],
+                    ex=e[0],
+                    ey=e[1],
+                    standoff=cons.standoff,
+                    nf_c=cons.no_fly_centers,
+                    nf_r=cons.no_fly_radii,
+                    area=cons.area,
+                )
+                for i in range(2)
+            ]
+            for p, h, e in zip(pos, heading, est)
+        ]
+    )
+    pair = np.array(
+        [
+            fastloop._pair_margin(
+                p[0, 0], p[0, 1], p[1, 0], p[1, 1], min_sep=cons.min_separation, max_sep=cons.max_separation
+            )
+            for p in pos
+        ]
+    )
     return zone, pair
 
 
@@ -428,12 +532,28 @@ def test_kernel_margins_equal_motion():
     pos, _, est, zone, pair = margin_samples()
     # every constraint is the tightest one for some samples
     pr = asym_problem()
-    for off in ({"standoff": None}, {"no_fly": [ASYM["constraints"]["no_fly"][1]]},
-                {"no_fly": [ASYM["constraints"]["no_fly"][0]]}, {"area": None}):
+    for off in (
+        {"standoff": None},
+        {"no_fly": [ASYM["constraints"]["no_fly"][1]]},
+        {"no_fly": [ASYM["constraints"]["no_fly"][0]]},
+        {"area": None},
+    ):
         cons = asym_problem(constraints=off).world.constraints
         _, heading, *_ = margin_samples()
-        m = np.stack([motion.zone_margin(pos[:, i], heading[:, i], pr.world.fleet.loiter_radius[i], est, cons,
-                                         pr.world.fleet.loiter_half_turn[i]) for i in range(2)], -1)  # fmt: skip
+        m = np.stack(
+            [
+                motion.zone_margin(
+                    pos[:, i],
+                    heading[:, i],
+                    pr.world.fleet.loiter_radius[i],
+                    est,
+                    cons,
+                    pr.world.fleet.loiter_half_turn[i],
+                )
+                for i in range(2)
+            ],
+            -1,
+        )
         assert np.sum(m != zone) > 20, off
     assert np.sum(pair < -1.0) > 20 and np.all(np.isfinite(pair))
     assert margin_mismatches(fastloop.kernel_inputs(pr, "E", motion.FEASIBILITY_TOL)) is None
@@ -467,7 +587,7 @@ def kernel_input_swaps(inputs):
                 b = a.copy()
                 idx = [slice(None)] * a.ndim
                 idx[axis] = [i, j]
-                b[tuple(idx)] = b[tuple(idx[:axis] + [[j, i]] + idx[axis + 1:])]
+                b[tuple(idx)] = b[tuple(idx[:axis] + [[j, i]] + idx[axis + 1 :])]
                 out.append((f"{g}.{f} entries {i} <-> {j} along axis {axis}", put(inputs, g, f, b)))
     return out
 
@@ -490,9 +610,10 @@ def test_swapped_kernel_inputs_are_caught():
     labels = [label for label, _ in kernel_input_swaps(base)]
     assert len(labels) > 100 and all(list(s) == labels for s in swaps.values())
     unseen = []
-    for (label, swapped) in kernel_input_swaps(base):
+    for label, swapped in kernel_input_swaps(base):
         seen = margin_mismatches(swapped) is not None or any(
-            loop_mismatches(name, swaps[name][label]) is not None for name in refs)
+            loop_mismatches(name, swaps[name][label]) is not None for name in refs
+        )
         if not seen:
             unseen.append(label)
     assert set(unseen) == UNSEEN_SWAPS, f"swaps no check catches: {sorted(set(unseen) - UNSEEN_SWAPS)}"

@@ -102,8 +102,9 @@ def long_flight(tmp_path_factory):
 
 def _locate(flight, tmp_path, name, rows, *opts):
     log = write_log(tmp_path / f"{name}.csv", rows)
-    code, out, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / name),
-                             *opts])  # fmt: skip
+    code, out, err = invoke(
+        ["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / name), *opts]
+    )
     return code, out, err, json.loads((tmp_path / name / "locate.json").read_text())
 
 
@@ -151,8 +152,15 @@ def _chi2_of_rows(flight, rows, estimate):
 def test_every_plan_answer_carries_the_fit_of_the_measurements_so_far(long_flight):
     lines = []
     for k in range(41):
-        uavs = [{"id": i + 1, "x": float(long_flight.pos[k, i, 0]), "y": float(long_flight.pos[k, i, 1]),
-                 "heading": float(long_flight.heading[k, i])} for i in range(2)]  # fmt: skip
+        uavs = [
+            {
+                "id": i + 1,
+                "x": float(long_flight.pos[k, i, 0]),
+                "y": float(long_flight.pos[k, i, 1]),
+                "heading": float(long_flight.heading[k, i]),
+            }
+            for i in range(2)
+        ]
         msg = {"t": float(k), "uavs": uavs}
         if k and k != 7:  # line 8 measures nothing
             msg["toa"] = long_flight.toa(k)
@@ -166,9 +174,15 @@ def test_every_plan_answer_carries_the_fit_of_the_measurements_so_far(long_fligh
         f = a["fit"]
         assert f["dof"] == n - 2 and (f["p_value"] is None) == (n <= 2)
         est = np.array([a["estimate"]["x"], a["estimate"]["y"]])
-        want = sum((C * (long_flight.toa(j)[0] - long_flight.toa(j)[1])
-                    - (ranges(est, long_flight.pos[j, :, :2], long_flight.pos[j, :, 2]) @ [1.0, -1.0])) ** 2
-                   for j in range(1, k + 1) if j != 7) / (2 * (C * SIGMA) ** 2)  # fmt: skip
+        want = sum(
+            (
+                C * (long_flight.toa(j)[0] - long_flight.toa(j)[1])
+                - (ranges(est, long_flight.pos[j, :, :2], long_flight.pos[j, :, 2]) @ [1.0, -1.0])
+            )
+            ** 2
+            for j in range(1, k + 1)
+            if j != 7
+        ) / (2 * (C * SIGMA) ** 2)
         assert f["chi2"] == pytest.approx(want, rel=1e-7, abs=1e-9)
         if f["p_value"] is not None:
             assert f["p_value"] == pytest.approx(stats.chi2.sf(f["chi2"], n - 2), rel=1e-12)

@@ -46,8 +46,9 @@ def located(flight, tmp_path_factory):
 
 def fit_warning_only(err: str) -> bool:
     """stderr is empty or the one line of locate's fit warning."""
-    return err == "" or (err.startswith("foxhunt locate: warning: the data do not fit the model")
-                         and err.count("\n") == 1)  # fmt: skip
+    return err == "" or (
+        err.startswith("foxhunt locate: warning: the data do not fit the model") and err.count("\n") == 1
+    )
 
 
 def test_locate_recovers_the_runs_final_estimate(flight, located):
@@ -171,12 +172,30 @@ BAD = [
     ("short row", lambda L: edit(L, 3, "1.0,2,47.0"), 3, "malformed row: 3 cells, expected 6", 2, 4),
     ("not a number", lambda L: edit(L, 4, cells(L, 4, alt="high")), 4, "alt is not a number: 'high'", 2, 4),
     ("twice", lambda L: edit(L, 3, cells(L, 3, uav="1")), 3, "UAV 1 appears twice", 2, 4),
-    ("huge cell", lambda L: edit(L, 4, cells(L, 4, alt="h" * 100_000)), 4,
-     f"alt is not a number: '{'h' * 80}'... (100000 characters)", 2, 4),
-    ("huge id", lambda L: edit(L, 5, cells(L, 5, uav="9" * 300)), 5,
-     f"unknown UAV id '{'9' * 80}'... (300 characters) (ids are 1..2)", 2, 4),
-    ("huge number", lambda L: edit(L, 5, cells(L, 5, uav="9" * 100_000)), 5,
-     f"uav is '{'9' * 80}'... (100000 characters) (must be a finite number)", 2, 4),
+    (
+        "huge cell",
+        lambda L: edit(L, 4, cells(L, 4, alt="h" * 100_000)),
+        4,
+        f"alt is not a number: '{'h' * 80}'... (100000 characters)",
+        2,
+        4,
+    ),
+    (
+        "huge id",
+        lambda L: edit(L, 5, cells(L, 5, uav="9" * 300)),
+        5,
+        f"unknown UAV id '{'9' * 80}'... (300 characters) (ids are 1..2)",
+        2,
+        4,
+    ),
+    (
+        "huge number",
+        lambda L: edit(L, 5, cells(L, 5, uav="9" * 100_000)),
+        5,
+        f"uav is '{'9' * 80}'... (100000 characters) (must be a finite number)",
+        2,
+        4,
+    ),
 ]
 
 
@@ -190,7 +209,9 @@ def test_bad_rows_name_their_line_and_skip_bad_counts_them(flight, tmp_path, nam
     assert code == 2 and stdout == ""
     assert err.startswith(f"foxhunt: error: {log}: line {line}: ") and part in err, err
     assert err.count("\n") == 1 and not out.exists()  # one line, nothing written
-    code, stdout, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(out), "--skip-bad"])
+    code, stdout, err = invoke(
+        ["locate", str(log), "--scenario", str(flight.scenario), "--out", str(out), "--skip-bad"]
+    )
     assert code == 0, err
     res = json.loads((out / "locate.json").read_text())
     # A bad row spoils its emission's other row too (it is left alone: a single-UAV emission).
@@ -228,8 +249,9 @@ def test_a_duplicated_column_is_named(tmp_path):
     log = write_log(tmp_path / "h.csv", [], header="time,uav,lat,lon,alt,toa,toa")
     code, out, err = invoke(["locate", str(log), "--sigma-toa", "1e-8", "--skip-bad", "--out", str(tmp_path / "o")])
     assert code == 2 and out == "" and not (tmp_path / "o").exists()
-    assert err == (f"foxhunt: error: {log}: line 1: bad header: duplicated column(s) toa "
-                   "(expected time,uav,lat,lon,alt,toa)\n")
+    assert err == (
+        f"foxhunt: error: {log}: line 1: bad header: duplicated column(s) toa (expected time,uav,lat,lon,alt,toa)\n"
+    )
 
 
 def test_a_byte_order_mark_is_accepted(flight, located, tmp_path):
@@ -242,28 +264,36 @@ def test_a_byte_order_mark_is_accepted(flight, located, tmp_path):
     assert mine.pop("log") != theirs.pop("log") and mine == theirs
 
 
-@pytest.mark.parametrize("option, value, message", [
-    ("--sigma-toa", "1e-300", "argument --sigma-toa: must be in [1e-12, 1e-3] s, got 1e-300"),
-    ("--sigma-toa", "0.01", "argument --sigma-toa: must be in [1e-12, 1e-3] s, got 0.01"),
-    ("--prior-std", "1e300", "argument --prior-std: must be in [1, 1e7] m, got 1e300"),
-    ("--prior-std", "0.5", "argument --prior-std: must be in [1, 1e7] m, got 0.5"),
-    ("--emitter-altitude", "1e300", "argument --emitter-altitude: must be within +-1e5 m, got 1e300"),
-    ("--emitter-altitude=-2e5", None, "argument --emitter-altitude: must be within +-1e5 m, got -2e5"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "option, value, message",
+    [
+        ("--sigma-toa", "1e-300", "argument --sigma-toa: must be in [1e-12, 1e-3] s, got 1e-300"),
+        ("--sigma-toa", "0.01", "argument --sigma-toa: must be in [1e-12, 1e-3] s, got 0.01"),
+        ("--prior-std", "1e300", "argument --prior-std: must be in [1, 1e7] m, got 1e300"),
+        ("--prior-std", "0.5", "argument --prior-std: must be in [1, 1e7] m, got 0.5"),
+        ("--emitter-altitude", "1e300", "argument --emitter-altitude: must be within +-1e5 m, got 1e300"),
+        ("--emitter-altitude=-2e5", None, "argument --emitter-altitude: must be within +-1e5 m, got -2e5"),
+    ],
+)
 def test_locate_options_out_of_range_are_one_line_errors(flight, tmp_path, option, value, message):
     # Each of the first values crashed mid-run (OverflowError, NaN in locate.json).
     log = write_log(tmp_path / "log.csv", flight.log_rows()[:6])
-    argv = ["locate", str(log), "--sigma-toa", "1e-8", "--out", str(tmp_path / "o"), option] + ([value] if value else [])
+    argv = ["locate", str(log), "--sigma-toa", "1e-8", "--out", str(tmp_path / "o"), option] + (
+        [value] if value else []
+    )
     code, out, err = invoke(argv)
     assert code == 2 and out == "" and err == f"foxhunt locate: error: {message} (see --help)\n"
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("column, value, message", [
-    ("toa", "1e300", "toa 1e300 out of range (at most 1e4 s in magnitude)"),
-    ("toa", "-10000.5", "toa -10000.5 out of range (at most 1e4 s in magnitude)"),
-    ("alt", "1e300", "alt 1e300 out of range (at most 1e7 m in magnitude)"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "column, value, message",
+    [
+        ("toa", "1e300", "toa 1e300 out of range (at most 1e4 s in magnitude)"),
+        ("toa", "-10000.5", "toa -10000.5 out of range (at most 1e4 s in magnitude)"),
+        ("alt", "1e300", "alt 1e300 out of range (at most 1e7 m in magnitude)"),
+    ],
+)
 def test_log_cells_out_of_range_name_their_line(flight, tmp_path, column, value, message):
     lines = edit(good_text(flight), 4, cells(good_text(flight), 4, **{column: value}))
     log = tmp_path / "bad.csv"
@@ -271,17 +301,21 @@ def test_log_cells_out_of_range_name_their_line(flight, tmp_path, column, value,
     code, out, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / "o")])
     assert code == 2 and out == "" and err == f"foxhunt: error: {log}: line 4: {message}\n"
     assert not (tmp_path / "o").exists()
-    code, out, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / "o"),
-                             "--skip-bad"])  # fmt: skip
+    code, out, err = invoke(
+        ["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / "o"), "--skip-bad"]
+    )
     assert code == 0 and err == "" and "4 emissions, 2 bad rows skipped (lines 4, 5)" in out
 
 
 def test_locate_at_the_range_limits_runs_without_warnings(flight, tmp_path):
     log = write_log(tmp_path / "log.csv", flight.log_rows())
-    for extra in (["--sigma-toa", "1e-12", "--prior-std", "299"], ["--sigma-toa", "1e-3", "--prior-std", "1"],
-                  ["--sigma-toa", "1e-12", "--prior-std", "1", "--emitter-altitude", "1e5"],
-                  ["--sigma-toa", "1e-3", "--prior-std", "1e7", "--emitter-altitude=-1e5"],
-                  ["--sigma-toa", "3.4e-5", "--prior-std", "1e7"]):  # fmt: skip
+    for extra in (
+        ["--sigma-toa", "1e-12", "--prior-std", "299"],
+        ["--sigma-toa", "1e-3", "--prior-std", "1"],
+        ["--sigma-toa", "1e-12", "--prior-std", "1", "--emitter-altitude", "1e5"],
+        ["--sigma-toa", "1e-3", "--prior-std", "1e7", "--emitter-altitude=-1e5"],
+        ["--sigma-toa", "3.4e-5", "--prior-std", "1e7"],
+    ):
         with warnings.catch_warnings(record=True) as caught:  # pytest would swallow them, not stderr
             warnings.simplefilter("always")
             code, _, err = invoke(["locate", str(log), "--out", str(tmp_path / "o"), *extra])
@@ -294,8 +328,20 @@ def test_without_a_scenario_sigma_is_required_and_the_origin_is_the_first_fix(fl
     log = write_log(tmp_path / "log.csv", flight.log_rows())
     code, _, err = invoke(["locate", str(log), "--out", str(tmp_path / "o")])
     assert code == 2 and "give --sigma-toa" in err
-    code, out, err = invoke(["locate", str(log), "--sigma-toa", "1e-8", "--prior-std", "3000", "--emitter-altitude", "400",
-                             "--out", str(tmp_path / "o")])
+    code, _out, err = invoke(
+        [
+            "locate",
+            str(log),
+            "--sigma-toa",
+            "1e-8",
+            "--prior-std",
+            "3000",
+            "--emitter-altitude",
+            "400",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     assert code == 0, err
     res = json.loads((tmp_path / "o" / "locate.json").read_text())
     first = flight.log_rows()[0]
@@ -318,10 +364,15 @@ def test_without_a_scenario_sigma_is_required_and_the_origin_is_the_first_fix(fl
 
 def test_unreadable_log_and_scenario_without_origin_are_one_line_errors(flight, tmp_path):
     code, _, err = invoke(["locate", str(tmp_path / "nope.csv"), "--sigma-toa", "1e-8", "--out", str(tmp_path / "o")])
-    assert code == 2 and err.startswith(f"foxhunt: error: {tmp_path / 'nope.csv'}: cannot read") and err.count("\n") == 1
+    assert (
+        code == 2 and err.startswith(f"foxhunt: error: {tmp_path / 'nope.csv'}: cannot read") and err.count("\n") == 1
+    )
     log = write_log(tmp_path / "log.csv", flight.log_rows()[:4])
     code, _, err = invoke(["locate", str(log), "--scenario", "default", "--out", str(tmp_path / "o")])
-    assert code == 2 and err == "foxhunt: error: default: locate needs an [origin] table to relate the scenario to GPS fixes\n"
+    assert (
+        code == 2
+        and err == "foxhunt: error: default: locate needs an [origin] table to relate the scenario to GPS fixes\n"
+    )
     code, _, err = invoke(["locate", str(log), "--sigma-toa", "-1", "--out", str(tmp_path / "o")])
     assert code == 2 and "--sigma-toa: must be in [1e-12, 1e-3] s, got -1" in err
     assert not (tmp_path / "o").exists()
@@ -351,7 +402,6 @@ def test_error_ellipse_axes_and_points_against_eigh():
     assert np.all(cross > 0)  # counter-clockwise
 
 
-
 @pytest.fixture(scope="module")
 def flight3(tmp_path_factory):
     text = scenario_text(duration=25.0).replace("[constraints]", THREE_UAVS + "\n[constraints]")
@@ -371,9 +421,12 @@ def test_locate_recovers_a_three_uav_run(flight3, tmp_path):
 def test_an_emission_without_uav_1_uses_the_lowest_id_as_reference(flight3):
     # UAVs 2 and 3 alone, as ids 2, 3 of a 3-UAV log or as ids 1, 2 of a 2-UAV log: the same EKF.
     rows = [r for r in flight3.log_rows() if r[1] != 1]
-    as_23 = flightlog.parse_rows([["time", "uav", "lat", "lon", "alt", "toa"]] + [[repr(c) for c in r] for r in rows], 3)
-    as_12 = flightlog.parse_rows([["time", "uav", "lat", "lon", "alt", "toa"]]
-                                 + [[repr(c) for c in [r[0], r[1] - 1, *r[2:]]] for r in rows], 2)
+    as_23 = flightlog.parse_rows(
+        [["time", "uav", "lat", "lon", "alt", "toa"]] + [[repr(c) for c in r] for r in rows], 3
+    )
+    as_12 = flightlog.parse_rows(
+        [["time", "uav", "lat", "lon", "alt", "toa"]] + [[repr(c) for c in [r[0], r[1] - 1, *r[2:]]] for r in rows], 2
+    )
     o = geodesy.Origin(*ORIGIN)
     a = flightlog.locate(as_23, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
     b = flightlog.locate(as_12, o, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), 1e-8)
@@ -413,18 +466,20 @@ def test_no_usable_emission_is_an_error(flight, tmp_path, estimator):
         r2[2:5] = r1[2:5]
     log = write_log(tmp_path / "same.csv", rows)
     out = tmp_path / "o"
-    code, stdout, err = invoke(["locate", str(log), "--sigma-toa", "1e-8", "--estimator", estimator,
-                                "--out", str(out)])  # fmt: skip
+    code, stdout, err = invoke(["locate", str(log), "--sigma-toa", "1e-8", "--estimator", estimator, "--out", str(out)])
     assert code == 2 and stdout == "" and err.count("\n") == 1 and "Traceback" not in err, err
     assert err.startswith(f"foxhunt: error: {log}: no usable emission: all {flight.k} have physically impossible"), err
     assert not out.exists()
     with pytest.raises(flightlog.LogError, match="^no usable emission: all"):  # the Python API too
         parsed = flightlog.read_log(log, 2)
-        flightlog.locate(parsed, parsed.first_fix(), flightlog.centroid(parsed, parsed.first_fix()),
-                         1e6 * np.eye(2), 1e-8)  # fmt: skip
+        flightlog.locate(
+            parsed, parsed.first_fix(), flightlog.centroid(parsed, parsed.first_fix()), 1e6 * np.eye(2), 1e-8
+        )
 
 
 def test_no_usable_emission_names_what_happened_to_them():
-    assert flightlog._no_usable_emission(9, 4, 3, 2) == ("no usable emission: of 9, 4 have physically impossible "
-                                                          "TOAs, 3 were rejected by the gate, 2 made the estimator "
-                                                          "degenerate")  # fmt: skip
+    assert flightlog._no_usable_emission(9, 4, 3, 2) == (
+        "no usable emission: of 9, 4 have physically impossible "
+        "TOAs, 3 were rejected by the gate, 2 made the estimator "
+        "degenerate"
+    )

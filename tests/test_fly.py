@@ -46,8 +46,20 @@ HANG = 300.0  # s: the deadline for what a test waits for (a hang, not a speed)
 class Flight:
     """A fly subprocess, its simulated vehicles and its TOA feeder."""
 
-    def __init__(self, tmp: Path, n_uav=2, dt=0.2, duration=2.0, vehicle_kw=None, feeder_kw=None, args=(),
-                 start_feeder=True, standoff=500.0, stdin=False, link_timeout=LINK_TIMEOUT):  # fmt: skip
+    def __init__(
+        self,
+        tmp: Path,
+        n_uav=2,
+        dt=0.2,
+        duration=2.0,
+        vehicle_kw=None,
+        feeder_kw=None,
+        args=(),
+        start_feeder=True,
+        standoff=500.0,
+        stdin=False,
+        link_timeout=LINK_TIMEOUT,
+    ):
         self.text = ms.scenario_text(n_uav, dt, duration, standoff=standoff)
         self.scenario = tmp / "s.toml"
         self.scenario.write_text(self.text, encoding="utf-8")
@@ -59,25 +71,54 @@ class Flight:
         env = dict(os.environ, PYTHONPATH=str(SRC))
         toa = "-" if stdin else f"udp:127.0.0.1:{self.toa_port}"
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "foxhunt", "fly", str(self.scenario), "--mavlink",
-             *[f"udpin:127.0.0.1:{p}" for p in ports], "--toa", toa,
-             "--out", str(self.out), "--connect-timeout", "20", "--link-timeout", f"{link_timeout:g}", *args],
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL)  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "foxhunt",
+                "fly",
+                str(self.scenario),
+                "--mavlink",
+                *[f"udpin:127.0.0.1:{p}" for p in ports],
+                "--toa",
+                toa,
+                "--out",
+                str(self.out),
+                "--connect-timeout",
+                "20",
+                "--link-timeout",
+                f"{link_timeout:g}",
+                *args,
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+        )
         vehicle_kw = vehicle_kw or {}
         self.vehicles = []
         for i, (port, u) in enumerate(zip(ports, self.sc.uav)):
             kw = {"gps_noise": 0.3, "seed": 10 + i, **vehicle_kw.get(i, {})}
             sysid = kw.pop("sysid", i + 1)
-            self.vehicles.append(ms.SimVehicle(port, sysid, self.origin, u.position, u.heading, u.speed,
-                                               u.max_turn_rate, u.altitude, **kw))  # fmt: skip
+            self.vehicles.append(
+                ms.SimVehicle(
+                    port, sysid, self.origin, u.position, u.heading, u.speed, u.max_turn_rate, u.altitude, **kw
+                )
+            )
         for v in self.vehicles:
             v.start()
         feeder_kw = dict(feeder_kw or {})
         if stdin:
             feeder_kw["write"] = self._write_stdin
-        self.feeder = ms.ToaFeeder(self.toa_port, self.vehicles, self.sc.emitter.position, self.sc.emitter.altitude,
-                                   self.sc.measurement.sigma_toa, dt, **feeder_kw)  # fmt: skip
+        self.feeder = ms.ToaFeeder(
+            self.toa_port,
+            self.vehicles,
+            self.sc.emitter.position,
+            self.sc.emitter.altitude,
+            self.sc.measurement.sigma_toa,
+            dt,
+            **feeder_kw,
+        )
         if start_feeder:
             self.feeder.start()
         self._read, self._so_far = 0, []  # decisions_so_far: bytes of decisions.jsonl read, their records
@@ -147,8 +188,9 @@ class Flight:
 
     def final_error(self) -> float:
         last = self.decisions()[-1]
-        return math.hypot(last["estimate"]["x"] - self.sc.emitter.position[0],
-                          last["estimate"]["y"] - self.sc.emitter.position[1])  # fmt: skip
+        return math.hypot(
+            last["estimate"]["x"] - self.sc.emitter.position[0], last["estimate"]["y"] - self.sc.emitter.position[1]
+        )
 
 
 @pytest.fixture
@@ -176,9 +218,10 @@ def measured(n: int):
 
 def used(n: int):
     """done() of Flight.until: n emissions used (measured, or absorbed before a newer one)."""
-    return lambda decisions: sum(
-        1 + sum("error" not in a for a in d["emission"]["absorbed_before"]) for d in decisions if d.get("measured")
-    ) >= n
+    return lambda decisions: (
+        sum(1 + sum("error" not in a for a in d["emission"]["absorbed_before"]) for d in decisions if d.get("measured"))
+        >= n
+    )
 
 
 def interrupted(code: int, err: str) -> None:
@@ -199,17 +242,24 @@ def test_toa_lines_are_exact_decimals_absolute_gps_seconds_lose_nothing():
     assert abs(float(absolute) - float(t) - float(rel)) > 1e-9
 
 
-@pytest.mark.parametrize("line, what", [
-    ("{", "not JSON"), ("[1, 2]", "JSON object"), ('{"gps_time": 1, "uav": 1}', "toa: missing"),
-    ('{"gps_time": 1, "uav": 3, "toa": 0}', "uav: must be a UAV id 1..2"),
-    ('{"gps_time": 1, "uav": 1.5, "toa": 0}', "uav"), ('{"gps_time": 1, "uav": true, "toa": 0}', "uav"),
-    ('{"gps_time": "x", "uav": 1, "toa": 0}', "gps_time: must be a number"),
-    ('{"gps_time": NaN, "uav": 1, "toa": 0}', "not a number"),
-    ('{"gps_time": 1e400, "uav": 1, "toa": 0}', "out of range"),
-    ('{"gps_time": 1000, "uav": 1, "toa": 5}', "toa: neither"),
-    ('{"gps_time": 1, "uav": 1, "toa": 0, "snr": 3}', "snr: unknown field"),
-    ("[" * 100000 + "]" * 100000, "longer than"), ('{"gps_time": ' + "[" * 1500 + "]" * 1500 + "}", "not JSON"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "line, what",
+    [
+        ("{", "not JSON"),
+        ("[1, 2]", "JSON object"),
+        ('{"gps_time": 1, "uav": 1}', "toa: missing"),
+        ('{"gps_time": 1, "uav": 3, "toa": 0}', "uav: must be a UAV id 1..2"),
+        ('{"gps_time": 1, "uav": 1.5, "toa": 0}', "uav"),
+        ('{"gps_time": 1, "uav": true, "toa": 0}', "uav"),
+        ('{"gps_time": "x", "uav": 1, "toa": 0}', "gps_time: must be a number"),
+        ('{"gps_time": NaN, "uav": 1, "toa": 0}', "not a number"),
+        ('{"gps_time": 1e400, "uav": 1, "toa": 0}', "out of range"),
+        ('{"gps_time": 1000, "uav": 1, "toa": 5}', "toa: neither"),
+        ('{"gps_time": 1, "uav": 1, "toa": 0, "snr": 3}', "snr: unknown field"),
+        ("[" * 100000 + "]" * 100000, "longer than"),
+        ('{"gps_time": ' + "[" * 1500 + "]" * 1500 + "}", "not JSON"),
+    ],
+)
 def test_bad_toa_lines_name_the_problem(line, what):
     with pytest.raises(ValueError, match=what):
         fly.parse_toa_line(line, 2)
@@ -263,14 +313,16 @@ def test_bad_usage_is_one_line_and_leaves_out_alone(tmp_path):
     for argv, what in cases:
         code, _, err = invoke(["fly", *argv, "--toa", "-", "--out", str(out)])
         assert code == 2 and what in err and len(err.strip().splitlines()) == 1, err
-    code, _, err = invoke(["fly", str(geo), "--mavlink", "udpin:127.0.0.1:1", "udpin:127.0.0.1:2", "--toa",
-                           "tcp:x", "--out", str(out)])  # fmt: skip
+    code, _, err = invoke(
+        ["fly", str(geo), "--mavlink", "udpin:127.0.0.1:1", "udpin:127.0.0.1:2", "--toa", "tcp:x", "--out", str(out)]
+    )
     assert code == 2 and "--toa tcp:x" in err
     assert not out.exists()
     out.mkdir()
     (out / "log.csv").write_text("a flight before\n")
-    code, _, err = invoke(["fly", str(geo), "--mavlink", "udpin:127.0.0.1:1", "udpin:127.0.0.1:2", "--toa", "-",
-                           "--out", str(out)])  # fmt: skip
+    code, _, err = invoke(
+        ["fly", str(geo), "--mavlink", "udpin:127.0.0.1:1", "udpin:127.0.0.1:2", "--toa", "-", "--out", str(out)]
+    )
     assert code == 2 and "never writes over" in err
     assert (out / "log.csv").read_text() == "a flight before\n"
 
@@ -280,10 +332,22 @@ def test_without_pymavlink_fly_names_the_extra(tmp_path, monkeypatch):
     geo.write_text(ms.scenario_text())
     monkeypatch.setitem(sys.modules, "pymavlink", None)  # import pymavlink raises ImportError
     monkeypatch.setitem(sys.modules, "pymavlink.mavutil", None)
-    code, _, err = invoke(["fly", str(geo), "--mavlink", "udpin:127.0.0.1:1", "udpin:127.0.0.1:2", "--toa", "-",
-                           "--out", str(tmp_path / "out")])  # fmt: skip
-    assert code == 2 and err.strip() == ("foxhunt: error: foxhunt fly needs the Python package 'pymavlink': "
-                                         "pip install 'foxhunt[mavlink]'")  # fmt: skip
+    code, _, err = invoke(
+        [
+            "fly",
+            str(geo),
+            "--mavlink",
+            "udpin:127.0.0.1:1",
+            "udpin:127.0.0.1:2",
+            "--toa",
+            "-",
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )
+    assert code == 2 and err.strip() == (
+        "foxhunt: error: foxhunt fly needs the Python package 'pymavlink': pip install 'foxhunt[mavlink]'"
+    )
     assert not (tmp_path / "out").exists()
 
 
@@ -321,12 +385,16 @@ def test_a_flight_commands_logs_and_replays_through_locate(flight, tmp_path):
     # The log replays through locate, close to the live estimate.
     log = flightlog.read_log(f.out / "log.csv", 2)
     assert len(log.emissions) >= sum(d["measured"] for d in decisions)
-    code, out, err = invoke(["locate", str(f.out / "log.csv"), "--scenario", str(f.scenario), "--out",
-                             str(tmp_path / "loc")])  # fmt: skip
+    code, out, err = invoke(
+        ["locate", str(f.out / "log.csv"), "--scenario", str(f.scenario), "--out", str(tmp_path / "loc")]
+    )
     assert code == 0, err
     located = json.loads((tmp_path / "loc" / "locate.json").read_text())["estimate"]
     last = decisions[-1]["estimate"]
-    assert math.hypot(located["x"] - last["x"], located["y"] - last["y"]) < 0.5 * decisions[-1]["ellipse95"]["semi_major"] + 5
+    assert (
+        math.hypot(located["x"] - last["x"], located["y"] - last["y"])
+        < 0.5 * decisions[-1]["ellipse95"]["semi_major"] + 5
+    )
 
 
 def test_a_vehicle_in_the_wrong_mode_is_not_commanded_and_estimating_goes_on(flight):
@@ -372,7 +440,7 @@ def test_a_link_dropped_mid_flight_is_lost_and_the_others_go_on(flight, n_uav):
 
     def enough_after(decisions: list[dict]) -> bool:  # 5 steps after the loss, 1 measured if it can be
         k = lost_at(decisions)
-        return k is not None and len(decisions) - k >= 5 and (n_uav == 2 or measured(1)(decisions[k + 1:]))
+        return k is not None and len(decisions) - k >= 5 and (n_uav == 2 or measured(1)(decisions[k + 1 :]))
 
     # The lost link's timeout is short (the others' fixes come 4 times a second)
     f = flight(n_uav=n_uav, duration=LONG, vehicle_kw={last: {"drop_after": 3}}, link_timeout=4.0)
@@ -402,8 +470,11 @@ def test_a_vehicle_that_never_answers_is_one_line_and_nothing_written(flight):
     assert code == 2
     no_traceback(err)
     assert err.strip().splitlines() == [
-        (f"foxhunt: error: UAV 2 (--mavlink {f.proc.args[7]}): no HEARTBEAT within 8 s; nothing was commanded "
-        "(fly needs every UAV of the scenario; check the link, or leave the UAV out of the scenario)")]
+        (
+            f"foxhunt: error: UAV 2 (--mavlink {f.proc.args[7]}): no HEARTBEAT within 8 s; nothing was commanded "
+            "(fly needs every UAV of the scenario; check the link, or leave the UAV out of the scenario)"
+        )
+    ]
     assert f.vehicles[0].commands == [] and not f.out.exists()
 
 
@@ -419,11 +490,21 @@ def test_two_connections_to_one_vehicle_are_refused(flight):
 GARBAGE = [
     '{"gps_time": 99999999999, "uav": 1, "toa": 0.00001}',  # 3000 years ahead
     '{"gps_time": 5, "uav": 2, "toa": 0.00001}',  # 1980
-    "{", "not json at all", '{"gps_time": "1", "uav": 1, "toa": 0}', '{"gps_time": 1, "uav": 7, "toa": 0}',
-    '{"gps_time": 1, "uav": -1, "toa": 0}', '{"gps_time": 1e999, "uav": 1, "toa": 0}',
-    '{"gps_time": NaN, "uav": 1, "toa": Infinity}', '{"gps_time": 1, "uav": 1, "toa": 12345678901234567890}',
-    "[" * 50000, '{"gps_time": ' + "9" * 5000 + ', "uav": 1, "toa": 0}', "\x00\xff\xfe garbage",
-    '{"gps_time": 1.5, "uav": 1, "toa": 0.001, "extra": {"deep": [1, 2, 3]}}', "null", "[]", '""',
+    "{",
+    "not json at all",
+    '{"gps_time": "1", "uav": 1, "toa": 0}',
+    '{"gps_time": 1, "uav": 7, "toa": 0}',
+    '{"gps_time": 1, "uav": -1, "toa": 0}',
+    '{"gps_time": 1e999, "uav": 1, "toa": 0}',
+    '{"gps_time": NaN, "uav": 1, "toa": Infinity}',
+    '{"gps_time": 1, "uav": 1, "toa": 12345678901234567890}',
+    "[" * 50000,
+    '{"gps_time": ' + "9" * 5000 + ', "uav": 1, "toa": 0}',
+    "\x00\xff\xfe garbage",
+    '{"gps_time": 1.5, "uav": 1, "toa": 0.001, "extra": {"deep": [1, 2, 3]}}',
+    "null",
+    "[]",
+    '""',
 ]
 
 
@@ -436,8 +517,11 @@ def test_garbage_on_the_toa_stream_is_reported_and_changes_nothing(flight):
         # An emission used that the feeder sent after the last garbage line: fly read every line
         # before it (one UDP socket, one queue, drained whole at every poll).
         until = f.feeder.garbage_until
-        return until is not None and measured(3)(decisions) and any(
-            d["emission"] is not None and Decimal(d["emission"]["gps_time"]) > until for d in decisions)
+        return (
+            until is not None
+            and measured(3)(decisions)
+            and any(d["emission"] is not None and Decimal(d["emission"]["gps_time"]) > until for d in decisions)
+        )
 
     code, _, err = f.until("an emission used after all the garbage", after_the_garbage)
     interrupted(code, err)
@@ -474,8 +558,11 @@ def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
     run_spread = float(np.sqrt(np.trace(tr.cov[0][-1])))
     errors = {}
     windy = {"hold": True, "wind": (6.0, -4.0), "latency": 0.3}
-    for name, kw, args in (("calm", {"hold": True}, []), ("wind+latency", windy, []),
-                           ("wind+latency, --heading track", windy, ["--heading", "track"])):  # fmt: skip
+    for name, kw, args in (
+        ("calm", {"hold": True}, []),
+        ("wind+latency", windy, []),
+        ("wind+latency, --heading track", windy, ["--heading", "track"]),
+    ):
         sub = tmp_path / name.replace(" ", "_").replace(",", "")
         sub.mkdir()
         f = Flight(sub, duration=LONG, vehicle_kw={0: kw, 1: kw}, args=args)
@@ -486,8 +573,10 @@ def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
         interrupted(code, err)
         last = f.decisions()[-1]
         errors[name] = (f.final_error(), math.sqrt(last["covariance"][0][0] + last["covariance"][1][1]))
-    print(f"run: error {run_error:.1f} m, sqrt(trace P) {run_spread:.1f} m; fly: " +
-          ", ".join(f"{k} error {e:.1f} m, sqrt(trace P) {s:.1f} m" for k, (e, s) in errors.items()))
+    print(
+        f"run: error {run_error:.1f} m, sqrt(trace P) {run_spread:.1f} m; fly: "
+        + ", ".join(f"{k} error {e:.1f} m, sqrt(trace P) {s:.1f} m" for k, (e, s) in errors.items())
+    )
     for e, s in errors.values():
         assert e < max(3 * s, 3 * run_spread, 3 * run_error)
         assert s < 4 * run_spread

@@ -84,12 +84,14 @@ def geo_text(**replace: str) -> str:
 
 
 def test_scenario_latlon_resolves_to_the_local_position():
-    text = geo_text(**{
-        "position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]\naltitude = 35.0",
-        "altitude = 0.0\n": "",
-        "mean = [5000.0, 5000.0]": "latlon = [47.05, 8.06]",
-        "position = [2000.0, 0.0]": "latlon = [47.0, 8.02]",
-    })
+    text = geo_text(
+        **{
+            "position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]\naltitude = 35.0",
+            "altitude = 0.0\n": "",
+            "mean = [5000.0, 5000.0]": "latlon = [47.05, 8.06]",
+            "position = [2000.0, 0.0]": "latlon = [47.0, 8.02]",
+        }
+    )
     sc = parse_scenario(text, "geo.toml")
     o = sc.geodetic_origin()
     assert o == geodesy.Origin(47.0, 8.0, 400.0)
@@ -106,10 +108,12 @@ def test_scenario_latlon_resolves_to_the_local_position():
 
 
 def test_overrides_resolve_latlon_again():
-    text = geo_text(**{
-        "position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]",
-        "position = [2000.0, 0.0]": "latlon = [47.0, 8.02]",
-    })
+    text = geo_text(
+        **{
+            "position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]",
+            "position = [2000.0, 0.0]": "latlon = [47.0, 8.02]",
+        }
+    )
     sc = parse_scenario(text, "geo.toml")
     moved = sc.with_overrides(origin={"latitude": 47.01})  # a new origin moves every latlon point
     o = moved.geodetic_origin()
@@ -126,13 +130,22 @@ def test_overrides_resolve_latlon_again():
 @pytest.mark.parametrize(
     "replace, message",
     [
-        ({"position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]", ORIGIN_TOML: ""},
-         "geo.toml: emitter.latlon: needs an [origin] table"),
-        ({"position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]\nposition = [1.0, 2.0]"},
-         "geo.toml: emitter: give exactly one of 'position' and 'latlon'"),
-        ({"mean = [5000.0, 5000.0]": "mean = [1.0, 2.0]\nlatlon = [47.07, 8.08]"},
-         "geo.toml: prior: give exactly one of 'mean' and 'latlon'"),
-        ({"position = [2000.0, 0.0]": "latlon = [95.0, 8.0]"}, "geo.toml: uav[2].latlon: must be [latitude, longitude]"),
+        (
+            {"position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]", ORIGIN_TOML: ""},
+            "geo.toml: emitter.latlon: needs an [origin] table",
+        ),
+        (
+            {"position = [6000.0, 8000.0]   # m, truth": "latlon = [47.07, 8.08]\nposition = [1.0, 2.0]"},
+            "geo.toml: emitter: give exactly one of 'position' and 'latlon'",
+        ),
+        (
+            {"mean = [5000.0, 5000.0]": "mean = [1.0, 2.0]\nlatlon = [47.07, 8.08]"},
+            "geo.toml: prior: give exactly one of 'mean' and 'latlon'",
+        ),
+        (
+            {"position = [2000.0, 0.0]": "latlon = [95.0, 8.0]"},
+            "geo.toml: uav[2].latlon: must be [latitude, longitude]",
+        ),
         ({"position = [2000.0, 0.0]": 'latlon = [47.0, "8"]'}, "geo.toml: uav[2].latlon: must be two numbers"),
         ({"position = [2000.0, 0.0]": "latlon = [47.0]"}, "geo.toml: uav[2].latlon: must be two numbers"),
         ({"latitude = 47.0": "latitude = 91.0"}, "geo.toml: origin.latitude: Input should be less than or equal to 90"),

@@ -73,9 +73,11 @@ def test_poles_seam_nan_and_bad_latitude():
 
 def _pgm_bytes() -> bytes:
     """GeographicLib's egm96-15.pgm rebuilt from the shipped file."""
-    with resources.files("foxhunt.data").joinpath("egm96-15.npz").open("rb") as f:
-        with np.load(f, allow_pickle=False) as data:
-            dlon, header = data["dlon"].astype(np.int32), str(data["pgm_header"])
+    with (
+        resources.files("foxhunt.data").joinpath("egm96-15.npz").open("rb") as f,
+        np.load(f, allow_pickle=False) as data,
+    ):
+        dlon, header = data["dlon"].astype(np.int32), str(data["pgm_header"])
     values = (np.cumsum(dlon, axis=1) + 32768).astype(">u2")
     return header.encode() + values.tobytes()
 

@@ -60,8 +60,11 @@ ITERATED_RTOL = 1e-5
 #: difference moves its paths by metres (measured up to 27 m and 5 deg over 300 steps) and
 #: with them the bound by up to 2e-4. Its outputs pin the estimate, covariance, criterion and
 #: bound at 1e-2, and not its path columns; tests/test_search_horizon.py checks what it does.
-HORIZON = ("run/default-horizon-A/trajectory.csv", "run/tight-horizon-D/trajectory.csv",
-           "run/three_uav-horizon-E/trajectory.csv")  # fmt: skip
+HORIZON = (
+    "run/default-horizon-A/trajectory.csv",
+    "run/tight-horizon-D/trajectory.csv",
+    "run/three_uav-horizon-E/trajectory.csv",
+)
 HORIZON_RTOL = 1e-2
 _PATH_COLUMN = re.compile(r"^(uav\d+_(x|y|heading|lat|lon)|z\d+)$")
 _NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf)\b")
@@ -116,13 +119,14 @@ def _csv_difference(want: str, got: str, rtol: float, skip_paths: bool) -> str |
 
 def _text_difference(want: str, got: str) -> str | None:
     """Compare two texts token by token: the words exactly, the numbers to TEXT_RTOL."""
+
     def split(text: str) -> tuple[list[str], list[str]]:
         return _NUMBER.split(text), _NUMBER.findall(text)
 
     (words_a, nums_a), (words_b, nums_b) = split(want), split(got)
     if words_a != words_b or len(nums_a) != len(nums_b):
         diff = next((i for i, (p, q) in enumerate(zip(words_a, words_b)) if p != q), min(len(words_a), len(words_b)))
-        return f"text differs near {(words_a[diff:diff + 1] or [''])[0][:60]!r} / {(words_b[diff:diff + 1] or [''])[0][:60]!r}"
+        return f"text differs near {(words_a[diff : diff + 1] or [''])[0][:60]!r} / {(words_b[diff : diff + 1] or [''])[0][:60]!r}"
     for x, y in zip(nums_a, nums_b):
         if not _float_close(x, y, TEXT_RTOL * max(abs(_as_float(x) or 0.0), 1.0)):
             return f"{x} pinned, {y} written"
@@ -139,8 +143,10 @@ def first_difference(name: str, want: str, got: str) -> str | None:
     if name.endswith(".parquet"):  # metadata and schema, then the table as CSV
         head_a, head_b = want.split("\n", 2), got.split("\n", 2)
         return _text_difference("\n".join(head_a[:2]), "\n".join(head_b[:2])) or _csv_difference(
-            head_a[2], head_b[2], RTOL, skip_paths=False)
+            head_a[2], head_b[2], RTOL, skip_paths=False
+        )
     return _text_difference(want, got)
+
 
 GATED = """
 [estimator]
@@ -225,8 +231,9 @@ def _sweep(folder: Path) -> dict[str, str]:
 
     path = folder / "sweep.toml"
     path.write_text(SWEEP, encoding="utf-8")
-    with distributed.Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None,
-                            silence_logs=logging.ERROR) as client:  # fmt: skip
+    with distributed.Client(
+        processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None, silence_logs=logging.ERROR
+    ) as client:
         sweeps.run_sweep(sweeps.load_sweep(path), folder / "sweep", client, chunk_size=2, progress=False)
     return {"sweep/sweep.csv": _text(folder / "sweep" / "sweep.csv")}
 
@@ -234,14 +241,24 @@ def _sweep(folder: Path) -> dict[str, str]:
 def _flight_files(folder: Path) -> dict[str, str]:
     """foxhunt plan's answers to a simulated flight and locate.json of its log."""
     got = {}
-    for name, extra, argv in (("plan2", EKF, []), ("plan_pf", GATED.format(method="pf"), ["--planner", "search"]),
-                              ("plan_gsf", "", [])):  # fmt: skip
+    for name, extra, argv in (
+        ("plan2", EKF, []),
+        ("plan_pf", GATED.format(method="pf"), ["--planner", "search"]),
+        ("plan_gsf", "", []),
+    ):
         (folder / name).mkdir()
         flight = SimulatedFlight(folder / name, scenario_text(40.0, extra))
         lines = []
         for k in range(flight.k + 1):
-            uavs = [{"id": i + 1, "x": float(flight.pos[k, i, 0]), "y": float(flight.pos[k, i, 1]),
-                     "heading": float(flight.heading[k, i])} for i in range(flight.n)]
+            uavs = [
+                {
+                    "id": i + 1,
+                    "x": float(flight.pos[k, i, 0]),
+                    "y": float(flight.pos[k, i, 1]),
+                    "heading": float(flight.heading[k, i]),
+                }
+                for i in range(flight.n)
+            ]
             msg = {"t": float(k), "uavs": uavs, **({"toa": flight.toa(k)} if k else {})}
             lines.append(json.dumps(msg))
         lines.insert(3, '{"uavs": 7}')  # an error line changes nothing
@@ -265,14 +282,24 @@ def compute(folder: Path) -> dict[str, str]:
     EKF by name and keep their digests, apart from the resolved scenario they record."""
     got: dict[str, str] = {}
     ekf = ["--estimator", "ekf"]
-    for planner, crit in (("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("search", "D"),
-                          ("horizon", "A"), ("straight", "D"), ("toward", "D"), ("orbit", "D")):  # fmt: skip
+    for planner, crit in (
+        ("gradient", "D"),
+        ("gradient", "A"),
+        ("gradient", "E"),
+        ("search", "D"),
+        ("horizon", "A"),
+        ("straight", "D"),
+        ("toward", "D"),
+        ("orbit", "D"),
+    ):
         got |= _run(folder, f"default-{planner}-{crit}", ["default", "--planner", planner, "--criterion", crit, *ekf])
     got |= _run(folder, "default-run7", ["default", "--run-index", "7", "--seed", "11", *ekf])
     for planner, crit in (("gradient", "E"), ("horizon", "D"), ("search", "A")):
         got |= _run(folder, f"tight-{planner}-{crit}", ["tight", "--planner", planner, "--criterion", crit, *ekf])
     for planner, crit in (("gradient", "D"), ("search", "A"), ("horizon", "E")):
-        got |= _run(folder, f"three_uav-{planner}-{crit}", ["three_uav", "--planner", planner, "--criterion", crit, *ekf])
+        got |= _run(
+            folder, f"three_uav-{planner}-{crit}", ["three_uav", "--planner", planner, "--criterion", crit, *ekf]
+        )
     for est in ("iekf", "ukf", "pf", "gsf"):
         got |= _run(folder, f"default-{est}", ["default", "--estimator", est])
     got |= _run(folder, "three_uav-gsf", ["three_uav", "--estimator", "gsf"])
@@ -282,21 +309,51 @@ def compute(folder: Path) -> dict[str, str]:
     geo = _scenario(folder, "geo", scenario_text(300.0))
     got |= _run(folder, "geo", [geo, "--qgc-plan", *ekf], files=("trajectory.csv", "uav1.plan", "uav2.plan"))
 
-    got |= _montecarlo(folder, "mc-default", ["default", "--runs", "12", "--chunk-size", "5", "--planner", "gradient",
-                                              "search", "toward", "--criterion", "D", "E", *ekf], parquet=True)
+    got |= _montecarlo(
+        folder,
+        "mc-default",
+        [
+            "default",
+            "--runs",
+            "12",
+            "--chunk-size",
+            "5",
+            "--planner",
+            "gradient",
+            "search",
+            "toward",
+            "--criterion",
+            "D",
+            "E",
+            *ekf,
+        ],
+        parquet=True,
+    )
     got |= _montecarlo(folder, "mc-geo", [geo, "--runs", "3", "--planner", "gradient", *ekf], parquet=True)
-    got |= _montecarlo(folder, "mc-gsf", ["default", "--runs", "12", "--chunk-size", "5", "--planner", "gradient",
-                                          "toward"], parquet=True)
+    got |= _montecarlo(
+        folder,
+        "mc-gsf",
+        ["default", "--runs", "12", "--chunk-size", "5", "--planner", "gradient", "toward"],
+        parquet=True,
+    )
     got |= _montecarlo(folder, "mc-gated-pf", [_scenario(folder, "mc-gated", _gated("pf", True, 60.0)), "--runs", "4"])
-    got |= _montecarlo(folder, "mc-gated-ekf", [_scenario(folder, "mc-gated-ekf", _gated("ekf", True, 120.0)),
-                                                "--runs", "40", "--chunk-size", "16"])
+    got |= _montecarlo(
+        folder,
+        "mc-gated-ekf",
+        [_scenario(folder, "mc-gated-ekf", _gated("ekf", True, 120.0)), "--runs", "40", "--chunk-size", "16"],
+    )
     got |= _montecarlo(folder, "mc-three", ["three_uav", "--runs", "6", "--planner", "gradient", "orbit", *ekf])
-    got |= _montecarlo(folder, "mc-tight", ["tight", "--runs", "4", "--planner", "gradient", "straight", "--criterion", "A",
-                                            *ekf])  # fmt: skip
-    got |= _montecarlo(folder, "mc-numba", ["default", "--runs", "300", "--backend", "numba", "--planner", "gradient",
-                                            "--criterion", "D", "A", "E", *ekf])
-    got |= _montecarlo(folder, "mc-numba-tight", ["tight", "--runs", "12", "--backend", "numba", "--planner", "gradient",
-                                                  *ekf])  # fmt: skip
+    got |= _montecarlo(
+        folder, "mc-tight", ["tight", "--runs", "4", "--planner", "gradient", "straight", "--criterion", "A", *ekf]
+    )
+    got |= _montecarlo(
+        folder,
+        "mc-numba",
+        ["default", "--runs", "300", "--backend", "numba", "--planner", "gradient", "--criterion", "D", "A", "E", *ekf],
+    )
+    got |= _montecarlo(
+        folder, "mc-numba-tight", ["tight", "--runs", "12", "--backend", "numba", "--planner", "gradient", *ekf]
+    )
     got |= _sweep(folder)
     got |= _flight_files(folder)
     return got
@@ -305,25 +362,28 @@ def compute(folder: Path) -> dict[str, str]:
 PINNED = "k,est_x,cov_xy,uav1_x,uav1_lat,flags\n0,6000.0,2500.0,10.0,47.1,\n1,6001.25,-0.5,20.0,47.2,gated\n"
 
 
-@pytest.mark.parametrize(("name", "edit", "passes"), [
-    ("run/x/trajectory.csv", ("6001.25", "6001.2500001"), True),  # 1.6e-11 relative
-    ("run/x/trajectory.csv", ("6001.25", "6001.26"), False),
-    ("run/x/trajectory.csv", ("-0.5,", "-0.5000002,"), True),  # near zero: the column's floor
-    ("run/x/trajectory.csv", ("-0.5,", "-0.51,"), False),
-    ("run/x/trajectory.csv", ("47.2,", "47.20000001,"), True),  # 1 mm
-    ("run/x/trajectory.csv", ("47.2,", "47.200001,"), False),  # 11 cm
-    ("run/x/trajectory.csv", ("1,6001", "2,6001"), False),  # an index is exact
-    ("run/x/trajectory.csv", ("gated", "lost"), False),
-    ("run/x/trajectory.csv", ("flags", "flag"), False),
-    ("run/x/trajectory.csv", ("2500.0", "nan"), False),
-    ("run/default-horizon-A/trajectory.csv", ("20.0,", "25.0,"), True),  # horizon's path is not pinned
-    ("run/default-horizon-A/trajectory.csv", ("6001.25", "6101.25"), False),
-    ("run/default-iekf/trajectory.csv", ("6001.25", "6001.26"), True),  # 1.7e-6
-    ("run/default-iekf/trajectory.csv", ("6001.25", "6001.5"), False),
-    ("plan/x", ("6001.25", "6001.2500000001"), True),
-    ("plan/x", ("6001.25", "6001.2501"), False),
-    ("plan/x", ("gated", "lost"), False),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("name", "edit", "passes"),
+    [
+        ("run/x/trajectory.csv", ("6001.25", "6001.2500001"), True),  # 1.6e-11 relative
+        ("run/x/trajectory.csv", ("6001.25", "6001.26"), False),
+        ("run/x/trajectory.csv", ("-0.5,", "-0.5000002,"), True),  # near zero: the column's floor
+        ("run/x/trajectory.csv", ("-0.5,", "-0.51,"), False),
+        ("run/x/trajectory.csv", ("47.2,", "47.20000001,"), True),  # 1 mm
+        ("run/x/trajectory.csv", ("47.2,", "47.200001,"), False),  # 11 cm
+        ("run/x/trajectory.csv", ("1,6001", "2,6001"), False),  # an index is exact
+        ("run/x/trajectory.csv", ("gated", "lost"), False),
+        ("run/x/trajectory.csv", ("flags", "flag"), False),
+        ("run/x/trajectory.csv", ("2500.0", "nan"), False),
+        ("run/default-horizon-A/trajectory.csv", ("20.0,", "25.0,"), True),  # horizon's path is not pinned
+        ("run/default-horizon-A/trajectory.csv", ("6001.25", "6101.25"), False),
+        ("run/default-iekf/trajectory.csv", ("6001.25", "6001.26"), True),  # 1.7e-6
+        ("run/default-iekf/trajectory.csv", ("6001.25", "6001.5"), False),
+        ("plan/x", ("6001.25", "6001.2500000001"), True),
+        ("plan/x", ("6001.25", "6001.2501"), False),
+        ("plan/x", ("gated", "lost"), False),
+    ],
+)
 def test_the_comparison_takes_rounding_and_catches_a_change(name, edit, passes):
     got = PINNED.replace(*edit)
     assert got != PINNED

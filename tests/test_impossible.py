@@ -53,8 +53,9 @@ def test_the_boundary_is_the_3d_baseline_plus_5_sigma():
     s2 = np.array([[[0.0, 0.0], [2000.0, 0.0]]] * 2)
     z = np.array([[2100.0], [2100.0]])  # beyond 2000 m + 21 m, within sqrt(2000^2 + 3000^2)
     assert runs.impossible(z, s2).tolist() == [True, False]
-    assert TdoaModel(np.zeros(2), SIGMA).impossible(np.array([[np.nan], [np.inf], [-np.inf]]),
-                                                    np.zeros((3, 2, 2))).tolist() == [False, True, True]  # fmt: skip
+    assert TdoaModel(np.zeros(2), SIGMA).impossible(
+        np.array([[np.nan], [np.inf], [-np.inf]]), np.zeros((3, 2, 2))
+    ).tolist() == [False, True, True]
 
 
 def test_a_possible_range_difference_is_never_impossible():
@@ -160,8 +161,10 @@ class FaultyTdoa(TdoaModel):
         return z, lin
 
 
-FAULTS = {5: lambda z: z - C * 1.0,  # UAV 2's TOA 1 s late
-          9: lambda z: 1e9 * z}  # TOAs in ns instead of s: every difference 1e9 times too large
+FAULTS = {
+    5: lambda z: z - C * 1.0,  # UAV 2's TOA 1 s late
+    9: lambda z: 1e9 * z,
+}  # TOAs in ns instead of s: every difference 1e9 times too large
 
 
 def faulty_problem(duration=30.0, gate=None):
@@ -209,8 +212,9 @@ def test_one_late_toa_of_a_second_is_impossible_two_cancel():
 
 
 def test_flags_word_and_counts_in_the_files(tmp_path):
-    text = scenario_text(60.0).replace("sigma_toa = 1e-8          # s\n",
-                                       "sigma_toa = 1e-8\noutlier_fraction = 0.1\noutlier_delay = 1.0\n")
+    text = scenario_text(60.0).replace(
+        "sigma_toa = 1e-8          # s\n", "sigma_toa = 1e-8\noutlier_fraction = 0.1\noutlier_delay = 1.0\n"
+    )
     path = tmp_path / "late.toml"
     path.write_text(text, encoding="utf-8")
     code, _, err = invoke(["run", str(path), "--out", str(tmp_path / "run"), "--no-progress"])
@@ -222,8 +226,19 @@ def test_flags_word_and_counts_in_the_files(tmp_path):
     assert [int(r["k"]) for r in rows if "impossible" in r["flags"].split()] == want and want
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["impossible_steps"] == len(want)
-    code, _, err = invoke(["montecarlo", str(path), "--runs", "3", "--planner", "gradient", "--out",
-                           str(tmp_path / "mc"), "--no-progress"])  # fmt: skip
+    code, _, err = invoke(
+        [
+            "montecarlo",
+            str(path),
+            "--runs",
+            "3",
+            "--planner",
+            "gradient",
+            "--out",
+            str(tmp_path / "mc"),
+            "--no-progress",
+        ]
+    )
     assert code == 0, err
     mc = json.loads((tmp_path / "mc" / "summary.json").read_text())
     late3 = outlier_delays(pr, np.arange(3)) > 0
@@ -303,8 +318,9 @@ def test_the_plan_engine_flags_an_impossible_measurement_and_only_predicts(fligh
         np.testing.assert_array_equal(got.covariance, ref.covariance)
         np.testing.assert_array_equal(got.waypoints, ref.waypoints)
         assert got.fit.dof == ref.fit.dof and got.fit.chi2 == ref.fit.chi2  # nor in the fit
-    answer = got_engine.answer({"uavs": [{"id": i + 1, "x": 0.0, "y": 0.0, "heading": 90.0} for i in range(2)],
-                                "toa": [0.0, 5e-6]})  # 1.5 km at the same point: impossible
+    answer = got_engine.answer(
+        {"uavs": [{"id": i + 1, "x": 0.0, "y": 0.0, "heading": 90.0} for i in range(2)], "toa": [0.0, 5e-6]}
+    )  # 1.5 km at the same point: impossible
     assert answer["flags"][-1] == "impossible"
 
 
@@ -313,8 +329,18 @@ def test_toas_in_ns_are_an_error_line_of_plan_and_change_nothing(flight):
     error line before the engine; the next line is answered as if the bad one had not come."""
     lines = []
     for k in range(6):
-        msg = {"t": float(k), "uavs": [{"id": i + 1, "x": float(flight.pos[k, i, 0]), "y": float(flight.pos[k, i, 1]),
-                                        "heading": float(flight.heading[k, i])} for i in range(2)]}  # fmt: skip
+        msg = {
+            "t": float(k),
+            "uavs": [
+                {
+                    "id": i + 1,
+                    "x": float(flight.pos[k, i, 0]),
+                    "y": float(flight.pos[k, i, 1]),
+                    "heading": float(flight.heading[k, i]),
+                }
+                for i in range(2)
+            ],
+        }
         if k:
             msg["toa"] = flight.toa(k)
         lines.append(json.dumps(msg))
@@ -342,8 +368,9 @@ def test_locate_does_not_use_impossible_emissions(flight, tmp_path):
     out = {}
     for name, data in (("bad", bad), ("without", without)):
         log = write_log(tmp_path / f"{name}.csv", data)
-        code, text, err = invoke(["locate", str(log), "--scenario", str(flight.scenario),
-                                  "--out", str(tmp_path / name)])  # fmt: skip
+        code, text, err = invoke(
+            ["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / name)]
+        )
         assert code == 0, err
         out[name] = json.loads((tmp_path / name / "locate.json").read_text()), text
     (got, text), (ref, _) = out["bad"], out["without"]

@@ -26,9 +26,9 @@ from foxhunt.flight import gpstime, ingest
 
 pytest.importorskip("pyulog")
 pytest.importorskip("pymavlink")
-from pymavlink import DFReader  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-from pyulog import ULog  # noqa: E402
+from pymavlink import DFReader
+from pymavlink.dialects.v20 import common as mavlink2
+from pyulog import ULog
 
 ULG = Path(__file__).resolve().parent / "data" / "px4_sitl_sample.ulg"  # a copy of shared/data's, with its licence
 C = 299_792_458.0
@@ -53,13 +53,20 @@ def ecef(lat, lon, h) -> np.ndarray:
 # ---------------------------------------------------------------- writing logs with pymavlink
 
 DF_FMT = DFReader.DFFormat(0x80, "FMT", 89, "BBnNZ", "Type,Length,Name,Format,Columns")
-DF_GPS = DFReader.DFFormat(130, "GPS", 0, "QBBIHBcLLeffffB", "TimeUS,I,Status,GMS,GWk,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ,Yaw,U")
+DF_GPS = DFReader.DFFormat(
+    130, "GPS", 0, "QBBIHBcLLeffffB", "TimeUS,I,Status,GMS,GWk,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ,Yaw,U"
+)
 
 
 def df_format(f: DFReader.DFFormat) -> bytes:
     return struct.pack("BBB", 0xA3, 0x95, 0x80) + struct.pack(
-        DF_FMT.msg_struct, f.type, struct.calcsize(f.msg_struct) + 3, f.name.encode(), f.format.encode(),
-        ",".join(f.columns).encode())
+        DF_FMT.msg_struct,
+        f.type,
+        struct.calcsize(f.msg_struct) + 3,
+        f.name.encode(),
+        f.format.encode(),
+        ",".join(f.columns).encode(),
+    )
 
 
 def df_message(f: DFReader.DFFormat, *values) -> bytes:
@@ -72,17 +79,50 @@ def write_dataflash(path: Path, t_ns, lat_e7, lon_e7, alt_cm, status=None, extra
     for k, t in enumerate(t_ns):
         ms = int(t) // 1_000_000
         st = 3 if status is None else int(status[k])
-        data += df_message(DF_GPS, 5_000_000 + k * 200_000, 0, st, ms % 604_800_000, ms // 604_800_000, 12, 70,
-                           int(lat_e7[k]), int(lon_e7[k]), int(alt_cm[k]), 30.0, 0.0, 0.0, 0.0, 1)
+        data += df_message(
+            DF_GPS,
+            5_000_000 + k * 200_000,
+            0,
+            st,
+            ms % 604_800_000,
+            ms // 604_800_000,
+            12,
+            70,
+            int(lat_e7[k]),
+            int(lon_e7[k]),
+            int(alt_cm[k]),
+            30.0,
+            0.0,
+            0.0,
+            0.0,
+            1,
+        )
         if extra_instance:  # a second receiver (I = 1), far away: must not be read
-            data += df_message(DF_GPS, 5_000_000 + k * 200_000, 1, 3, ms % 604_800_000, ms // 604_800_000, 12, 70,
-                               0, 0, 0, 0.0, 0.0, 0.0, 0.0, 1)
+            data += df_message(
+                DF_GPS,
+                5_000_000 + k * 200_000,
+                1,
+                3,
+                ms % 604_800_000,
+                ms // 604_800_000,
+                12,
+                70,
+                0,
+                0,
+                0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                1,
+            )
     path.write_bytes(data)
     return path
 
 
-def write_tlog(path: Path, t_ns, lat_e7, lon_e7, alt_mm, unix_time=False, boot_offset_us=None,
-               clock=None, sysid=1) -> Path:
+def write_tlog(
+    path: Path, t_ns, lat_e7, lon_e7, alt_mm, unix_time=False, boot_offset_us=None, clock=None, sysid=1
+) -> Path:
     """GPS_RAW_INT (time_usec as boot time with SYSTEM_TIME pairs, or as Unix time) as a tlog."""
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
     gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -101,14 +141,19 @@ def write_tlog(path: Path, t_ns, lat_e7, lon_e7, alt_mm, unix_time=False, boot_o
             pairs = clock(boot) if clock else (boot // 1000, boot // 1000 * 1000 + off)
             put(mav, mav.system_time_encode(pairs[1], pairs[0]))
             put(gcs, gcs.system_time_encode(pairs[1] + 7_000_000, 0))
-        put(mav, mav.gps_raw_int_encode(u if unix_time else boot, 3, int(lat_e7[k]), int(lon_e7[k]), int(alt_mm[k]),
-                                        70, 90, 3000, 0, 12))
+        put(
+            mav,
+            mav.gps_raw_int_encode(
+                u if unix_time else boot, 3, int(lat_e7[k]), int(lon_e7[k]), int(alt_mm[k]), 70, 90, 3000, 0, 12
+            ),
+        )
         put(mav, mav.heartbeat_encode(1, 3, 0, 0, 4, 3))
     path.write_bytes(data)
     return path
 
 
 # ---------------------------------------------------------------- the flight
+
 
 class Line:
     """A synthetic UAV on a straight line in latitude, longitude, ellipsoidal height, sampled at 5 Hz."""
@@ -146,12 +191,16 @@ class Flight:
         lat0, lon0 = float(self.ulat[0]), float(self.ulon[0])
         self.uav2 = Line(lat0 + 0.0002, lon0 + 0.0265, 600.0, 2.7e-4, 0.0, 0.5)  # 2 km east, north at 30 m/s
         self.uav3 = Line(lat0 + 0.018, lon0 - 0.003, 650.0, 0.0, 3.98e-4, -0.3)  # 2 km north, east at 30 m/s
-        self.bin = write_dataflash(folder / "uav2.bin", self.uav2.t, self.uav2.lat_e7, self.uav2.lon_e7, self.uav2.msl_cm)
-        self.tlog = write_tlog(folder / "uav3.tlog", self.uav3.t, self.uav3.lat_e7, self.uav3.lon_e7,
-                               self.uav3.msl_cm * 10)
+        self.bin = write_dataflash(
+            folder / "uav2.bin", self.uav2.t, self.uav2.lat_e7, self.uav2.lon_e7, self.uav2.msl_cm
+        )
+        self.tlog = write_tlog(
+            folder / "uav3.tlog", self.uav3.t, self.uav3.lat_e7, self.uav3.lon_e7, self.uav3.msl_cm * 10
+        )
         to_enu = Transformer.from_pipeline(
             "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84 "
-            f"+step +proj=topocentric +ellps=WGS84 +lat_0={lat0} +lon_0={lon0} +h_0={H_EMITTER}")
+            f"+step +proj=topocentric +ellps=WGS84 +lat_0={lat0} +lon_0={lon0} +h_0={H_EMITTER}"
+        )
         lon_e, lat_e, h_e = to_enu.transform(*EMITTER_XY, 0.0, direction="INVERSE")
         self.emitter = ecef(lat_e, lon_e, h_e)
         rng = np.random.default_rng(20240318)
@@ -172,8 +221,15 @@ class Flight:
                     for _ in range(3):  # the UAV moves ~1 mm while the signal flies: a fixed point
                         arrival = t_emit + Decimal(float(np.linalg.norm(ecef(*line.at(arrival)) - self.emitter) / C))
                     rows.append((uav, arrival))
-                self.emissions.append((tag, [(u, a, (a - tag + Decimal(float(SIGMA * rng.standard_normal())))
-                                              .quantize(Decimal("1e-18"))) for u, a in rows]))
+                self.emissions.append(
+                    (
+                        tag,
+                        [
+                            (u, a, (a - tag + Decimal(float(SIGMA * rng.standard_normal()))).quantize(Decimal("1e-18")))
+                            for u, a in rows
+                        ],
+                    )
+                )
 
     def logs(self) -> list[str]:
         return ["--uav-log", str(ULG), "--uav-log", str(self.bin), "--uav-log", str(self.tlog)]
@@ -217,14 +273,28 @@ def ingested(flight):
 @pytest.fixture(scope="module")
 def located(flight, ingested):
     out, _ = ingested
-    code, stdout, err = invoke(["locate", str(out / "log.csv"), "--uavs", "3", "--sigma-toa", repr(SIGMA),
-                                "--emitter-altitude", repr(H_EMITTER), "--prior-std", "10000",
-                                "--out", str(flight.dir / "located")])
+    code, _stdout, err = invoke(
+        [
+            "locate",
+            str(out / "log.csv"),
+            "--uavs",
+            "3",
+            "--sigma-toa",
+            repr(SIGMA),
+            "--emitter-altitude",
+            repr(H_EMITTER),
+            "--prior-std",
+            "10000",
+            "--out",
+            str(flight.dir / "located"),
+        ]
+    )
     assert code == 0 and err == "", err
     return json.loads((flight.dir / "located" / "locate.json").read_text())
 
 
 # ---------------------------------------------------------------- the round trip on the real ULog
+
 
 def test_round_trip_real_ulog_gives_the_emitter_back_within_the_noise(located):
     est = located["estimate"]
@@ -241,8 +311,20 @@ def test_round_trip_from_the_default_20_km_prior_is_not_confidently_wrong(flight
     left it 45 m off after the first update with a weight of 1e-4: with prune 1e-4 it ended 21.5 m
     off with a 1.7 m ellipse here)."""
     out, _ = ingested
-    code, _, err = invoke(["locate", str(out / "log.csv"), "--uavs", "3", "--sigma-toa", repr(SIGMA),
-                           "--emitter-altitude", repr(H_EMITTER), "--out", str(flight.dir / "located20")])
+    code, _, err = invoke(
+        [
+            "locate",
+            str(out / "log.csv"),
+            "--uavs",
+            "3",
+            "--sigma-toa",
+            repr(SIGMA),
+            "--emitter-altitude",
+            repr(H_EMITTER),
+            "--out",
+            str(flight.dir / "located20"),
+        ]
+    )
     assert code == 0 and err == "", err
     located = json.loads((flight.dir / "located20" / "locate.json").read_text())
     est = located["estimate"]
@@ -267,7 +349,11 @@ def test_ulog_fixes_and_gps_time_are_read_as_px4_wrote_them(flight, ingested):
     report = json.loads((ingested[0] / "ingest.json").read_text())
     u1 = report["uavs"][0]
     assert (u1["source"], u1["height"], u1["fixes"], u1["unused_fixes"]) == (
-        "vehicle_gps_position", "altitude_ellipsoid_m", 423, 160)  # 160 fixes before the 3-D fix
+        "vehicle_gps_position",
+        "altitude_ellipsoid_m",
+        423,
+        160,
+    )  # 160 fixes before the 3-D fix
     assert Decimal(u1["first_fix_gps_time"]) == Decimal(int(flight.ut[0])) / NS
     assert report["gps_weeks"] == [WEEK] and report["toa"] == "relative" and report["ignored_columns"] == ["snr"]
 
@@ -312,8 +398,9 @@ def test_a_unix_time_base_is_gps_time_minus_the_18_leap_seconds(flight, ingested
     assert (tmp_path / "unix" / "log.csv").read_bytes() == (ingested[0] / "log.csv").read_bytes()
     # Stated otherwise (17 s), every UTC time moves by 1 s: the TOA tags and the ULog's and tlog's fixes
     # together, so the rows fall on other fixes of the DataFlash log (GPS time) and UAV 2 moves 30 m.
-    code, _, err = run_ingest(flight, flight.toa_file("unix.csv", base="unix"), tmp_path / "u17", "--leap-seconds",
-                              "17", base="unix")
+    code, _, err = run_ingest(
+        flight, flight.toa_file("unix.csv", base="unix"), tmp_path / "u17", "--leap-seconds", "17", base="unix"
+    )
     assert code == 0, err
     a, b = read(ingested[0] / "log.csv"), read(tmp_path / "u17" / "log.csv")
     assert Decimal(a[0]["time"]) - Decimal(b[0]["time"]) == 1
@@ -340,16 +427,20 @@ def test_tlog_boot_time_maps_through_the_vehicles_system_time_after_a_clock_step
         return boot_us // 1000, boot_us // 1000 * 1000 + off
 
     line_off = (int(line.t[0]) // 1000 + (GPS_UNIX - LEAP) * 1_000_000) - 30_000_000
-    tlog = write_tlog(tmp_path / "step.tlog", line.t, line.lat_e7, line.lon_e7, line.msl_cm * 10,
-                      boot_offset_us=line_off, clock=clock)
+    tlog = write_tlog(
+        tmp_path / "step.tlog", line.t, line.lat_e7, line.lon_e7, line.msl_cm * 10, boot_offset_us=line_off, clock=clock
+    )
     good, stepped = ingest.read_track(flight.tlog), ingest.read_track(tlog)
     # The fixes before the step cannot be timed and are left out; the others are timed as without the step.
-    assert stepped.unused == 11 and np.array_equal(stepped.t, good.t[11:]) and np.array_equal(stepped.lat, good.lat[11:])
+    assert (
+        stepped.unused == 11 and np.array_equal(stepped.t, good.t[11:]) and np.array_equal(stepped.lat, good.lat[11:])
+    )
 
 
 def test_absolute_gps_times_give_the_estimate_of_relative_ones_to_1_mm(flight, ingested, located, tmp_path):
-    code, _, err = run_ingest(flight, flight.toa_file("abs.csv", base="gps", absolute=True), tmp_path / "abs",
-                              base="gps")
+    code, _, err = run_ingest(
+        flight, flight.toa_file("abs.csv", base="gps", absolute=True), tmp_path / "abs", base="gps"
+    )
     assert code == 0, err
     # toa - gps_time is exact, so the log is the same to the bit as from relative TOAs ...
     assert (tmp_path / "abs" / "log.csv").read_bytes() == (ingested[0] / "log.csv").read_bytes()
@@ -364,8 +455,22 @@ def test_absolute_gps_times_give_the_estimate_of_relative_ones_to_1_mm(flight, i
         w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
         w.writeheader()
         w.writerows([{**r, "time": str(Decimal(r["time"]) - t0)} for r in rows])
-    code, _, err = invoke(["locate", str(rel), "--uavs", "3", "--sigma-toa", repr(SIGMA), "--emitter-altitude",
-                           repr(H_EMITTER), "--prior-std", "10000", "--out", str(tmp_path / "loc")])
+    code, _, err = invoke(
+        [
+            "locate",
+            str(rel),
+            "--uavs",
+            "3",
+            "--sigma-toa",
+            repr(SIGMA),
+            "--emitter-altitude",
+            repr(H_EMITTER),
+            "--prior-std",
+            "10000",
+            "--out",
+            str(tmp_path / "loc"),
+        ]
+    )
     assert code == 0, err
     shifted = json.loads((tmp_path / "loc" / "locate.json").read_text())["estimate"]
     assert np.hypot(shifted["x"] - located["estimate"]["x"], shifted["y"] - located["estimate"]["y"]) < 1e-3
@@ -384,8 +489,11 @@ def test_matching_by_time_tag_drops_emissions_heard_once_and_tolerates_stated_of
     with localcontext() as ctx:
         ctx.prec = 60
         # UAV 2 tagged the emission 40 us later than UAV 1 and 3, with its toa relative to its own tag
-        rows = [(tag, [recs[0], recs[2]]), (tag + Decimal("0.00004"), [(2, recs[1][1], recs[1][2] - Decimal("0.00004"))]),
-                flight.emissions[6]]
+        rows = [
+            (tag, [recs[0], recs[2]]),
+            (tag + Decimal("0.00004"), [(2, recs[1][1], recs[1][2] - Decimal("0.00004"))]),
+            flight.emissions[6],
+        ]
     toa = flight.toa_file("offset.csv", base="gps", rows=rows)
     code, out, err = run_ingest(flight, toa, tmp_path / "exact", base="gps")
     assert code == 0, err
@@ -441,54 +549,102 @@ def garbage(path: Path, data: bytes) -> str:
     return str(path)
 
 
-@pytest.mark.parametrize("name, make, message", [
-    ("text.ulg", lambda p: garbage(p, b"time,uav\n1,2\n"), "not a PX4 ULog (.ulg), an ArduPilot DataFlash log (.bin) "
-     "or a MAVLink telemetry log (.tlog)"),
-    ("empty.bin", lambda p: garbage(p, b""), "(empty file)"),
-    ("cut.ulg", lambda p: garbage(p, ULG.read_bytes()[:3000]), "no vehicle_gps_position or sensor_gps topic"),
-    ("nogps.bin", lambda p: garbage(p, df_format(DF_FMT)), "no GPS message (the GPS fixes) in this DataFlash log"),
-    ("nofix.bin", lambda p: str(write_dataflash(p, [T0], [0], [0], [0], status=[1])), "GPS (instance 0) has no 3-D "
-     "GPS fix"),
-    ("nogps.tlog", lambda p: garbage(p, struct.pack(">Q", 1) + mavlink2.MAVLink(None, 1, 1).heartbeat_encode(
-        1, 3, 0, 0, 4, 3).pack(mavlink2.MAVLink(None, 1, 1))), "no GPS_RAW_INT message"),
-    ("noclock.tlog", lambda p: str(write_tlog(p, [T0, T0 + NS], [1, 1], [1, 1], [0, 0], clock=lambda b: (b // 1000, 0))),
-     "GPS_RAW_INT times are boot times and the log has no SYSTEM_TIME with a UTC time"),
-    ("jump.bin", lambda p: str(write_dataflash(p, [T0, T0 + NS // 5], [473977420, 474977420], [85455940] * 2,
-                                               [50000] * 2)),
-     "are 11132 m apart (faster than 1000 m/s): a damaged log?"),
-    ("missing.bin", lambda p: str(p), "cannot read"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "name, make, message",
+    [
+        (
+            "text.ulg",
+            lambda p: garbage(p, b"time,uav\n1,2\n"),
+            "not a PX4 ULog (.ulg), an ArduPilot DataFlash log (.bin) or a MAVLink telemetry log (.tlog)",
+        ),
+        ("empty.bin", lambda p: garbage(p, b""), "(empty file)"),
+        ("cut.ulg", lambda p: garbage(p, ULG.read_bytes()[:3000]), "no vehicle_gps_position or sensor_gps topic"),
+        ("nogps.bin", lambda p: garbage(p, df_format(DF_FMT)), "no GPS message (the GPS fixes) in this DataFlash log"),
+        (
+            "nofix.bin",
+            lambda p: str(write_dataflash(p, [T0], [0], [0], [0], status=[1])),
+            "GPS (instance 0) has no 3-D GPS fix",
+        ),
+        (
+            "nogps.tlog",
+            lambda p: garbage(
+                p,
+                struct.pack(">Q", 1)
+                + mavlink2.MAVLink(None, 1, 1).heartbeat_encode(1, 3, 0, 0, 4, 3).pack(mavlink2.MAVLink(None, 1, 1)),
+            ),
+            "no GPS_RAW_INT message",
+        ),
+        (
+            "noclock.tlog",
+            lambda p: str(write_tlog(p, [T0, T0 + NS], [1, 1], [1, 1], [0, 0], clock=lambda b: (b // 1000, 0))),
+            "GPS_RAW_INT times are boot times and the log has no SYSTEM_TIME with a UTC time",
+        ),
+        (
+            "jump.bin",
+            lambda p: str(write_dataflash(p, [T0, T0 + NS // 5], [473977420, 474977420], [85455940] * 2, [50000] * 2)),
+            "are 11132 m apart (faster than 1000 m/s): a damaged log?",
+        ),
+        ("missing.bin", lambda p: str(p), "cannot read"),
+    ],
+)
 def test_bad_logs_are_one_line_errors_naming_the_file(flight, tmp_path, name, make, message):
     bad = make(tmp_path / name)
     out = tmp_path / "out"
-    code, stdout, err = invoke(["ingest", str(flight.toa_file("toa.csv")), "--uav-log", str(ULG), "--uav-log",
-                                str(flight.bin), "--uav-log", bad, "--time-base", "gps-week", "--out", str(out)])
+    code, stdout, err = invoke(
+        [
+            "ingest",
+            str(flight.toa_file("toa.csv")),
+            "--uav-log",
+            str(ULG),
+            "--uav-log",
+            str(flight.bin),
+            "--uav-log",
+            bad,
+            "--time-base",
+            "gps-week",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 2 and stdout == "" and err.count("\n") == 1 and "Traceback" not in err, err
     assert err.startswith(f"foxhunt: error: {bad}: ") and message in err, err
     assert not out.exists()
 
 
-@pytest.mark.parametrize("text, message", [
-    ("gps_time,toa\n1,2\n", "line 1: bad header: missing column(s) uav (expected gps_time,uav,toa)"),
-    ("", "line 1: empty file"),
-    ("gps_time,uav,toa\n139777.5,1,abc\n", "line 2: toa is not a number: 'abc'"),
-    ("gps_time,uav,toa\n139777.5,1,nan\n", "line 2: toa is not a finite number: 'nan'"),
-    ("gps_time,uav,toa\n139777.5,1\n", "line 2: malformed row: 2 cells, expected 3"),
-    ("gps_time,uav,toa\n139777.5,4,0.1\n", "line 2: unknown UAV id '4' (the 3 --uav-log files are UAVs 1..3)"),
-    ("gps_time,uav,toa\n139777.5,1.5,0.1\n", "line 2: unknown UAV id '1.5'"),
-    ("gps_time,uav,toa\n139777.5,1." + "0" * 300 + "1,0.1\n", (f"line 2: unknown UAV id '1.{'0' * 78}'... (303 "
-                                                      "characters) (the 3 --uav-log files")),
-    ("gps_time,uav,toa\n139777.5,1,\n", "line 2: missing toa"),
-    ("gps_time,uav,toa\n139777.5,1,0.1\n139777.5,1,0.2\n", "line 3: UAV 1 appears twice in the emission at gps_time "
-     "139777.5 (also line 2)"),
-    ("gps_time,uav,toa\n139777.5,1,0.1\n139777.5,2,139777.6\n", "line 3: toa 139777.6 is not at most 1 s in "
-     "magnitude (relative to gps_time)"),
-    ("gps_time,uav,toa\n1710773370.5,1,0.1\n1710773370.5,2,0.2\n", "gps_time 1710773370.5 is not a time of week "
-     "(0 <= gps_time < 604800 s): is --time-base right?"),
-    ("gps_time,uav,toa\n0.5,1,0.1\n0.5,2,0.2\n", "cannot tell whether toa is absolute or relative"),
-    ("gps_time,uav,toa\n139777.5,1,0.1\n", "no emission heard by two UAVs at fixes of their logs (1 emissions heard "
-     "by one UAV only"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("gps_time,toa\n1,2\n", "line 1: bad header: missing column(s) uav (expected gps_time,uav,toa)"),
+        ("", "line 1: empty file"),
+        ("gps_time,uav,toa\n139777.5,1,abc\n", "line 2: toa is not a number: 'abc'"),
+        ("gps_time,uav,toa\n139777.5,1,nan\n", "line 2: toa is not a finite number: 'nan'"),
+        ("gps_time,uav,toa\n139777.5,1\n", "line 2: malformed row: 2 cells, expected 3"),
+        ("gps_time,uav,toa\n139777.5,4,0.1\n", "line 2: unknown UAV id '4' (the 3 --uav-log files are UAVs 1..3)"),
+        ("gps_time,uav,toa\n139777.5,1.5,0.1\n", "line 2: unknown UAV id '1.5'"),
+        (
+            "gps_time,uav,toa\n139777.5,1." + "0" * 300 + "1,0.1\n",
+            (f"line 2: unknown UAV id '1.{'0' * 78}'... (303 characters) (the 3 --uav-log files"),
+        ),
+        ("gps_time,uav,toa\n139777.5,1,\n", "line 2: missing toa"),
+        (
+            "gps_time,uav,toa\n139777.5,1,0.1\n139777.5,1,0.2\n",
+            "line 3: UAV 1 appears twice in the emission at gps_time 139777.5 (also line 2)",
+        ),
+        (
+            "gps_time,uav,toa\n139777.5,1,0.1\n139777.5,2,139777.6\n",
+            "line 3: toa 139777.6 is not at most 1 s in magnitude (relative to gps_time)",
+        ),
+        (
+            "gps_time,uav,toa\n1710773370.5,1,0.1\n1710773370.5,2,0.2\n",
+            "gps_time 1710773370.5 is not a time of week (0 <= gps_time < 604800 s): is --time-base right?",
+        ),
+        ("gps_time,uav,toa\n0.5,1,0.1\n0.5,2,0.2\n", "cannot tell whether toa is absolute or relative"),
+        (
+            "gps_time,uav,toa\n139777.5,1,0.1\n",
+            "no emission heard by two UAVs at fixes of their logs (1 emissions heard by one UAV only",
+        ),
+    ],
+)
 def test_bad_toa_files_are_one_line_errors_naming_the_line(flight, tmp_path, text, message):
     toa = tmp_path / "bad.csv"
     toa.write_text(text, encoding="utf-8")
@@ -498,19 +654,26 @@ def test_bad_toa_files_are_one_line_errors_naming_the_line(flight, tmp_path, tex
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--uav-log", "a.ulg"], "give at least two --uav-log files"),
-    (["--uav-log", "a.ulg", "--uav-log", "b.bin", "--gps-week", "2306", "--time-base", "gps"],
-     "--gps-week is for --time-base gps-week only"),
-    (["--uav-log", "a.ulg", "--uav-log", "b.bin", "--time-base", "gps", "--max-gap", "0"],
-     "argument --max-gap: must be in (0, 3600] s, got 0"),
-    (["--uav-log", "a.ulg", "--uav-log", "b.bin"], "the following arguments are required: --time-base"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--uav-log", "a.ulg"], "give at least two --uav-log files"),
+        (
+            ["--uav-log", "a.ulg", "--uav-log", "b.bin", "--gps-week", "2306", "--time-base", "gps"],
+            "--gps-week is for --time-base gps-week only",
+        ),
+        (
+            ["--uav-log", "a.ulg", "--uav-log", "b.bin", "--time-base", "gps", "--max-gap", "0"],
+            "argument --max-gap: must be in (0, 3600] s, got 0",
+        ),
+        (["--uav-log", "a.ulg", "--uav-log", "b.bin"], "the following arguments are required: --time-base"),
+    ],
+)
 def test_bad_options_are_one_line_errors(tmp_path, argv, message):
     toa = tmp_path / "t.csv"
     toa.write_text("gps_time,uav,toa\n1,1,0\n", encoding="utf-8")
     argv = argv if "--time-base" in argv or "required" in message else argv + ["--time-base", "gps"]
-    code, stdout, err = invoke(["ingest", str(toa), *argv, "--out", str(tmp_path / "o")])
+    code, _stdout, err = invoke(["ingest", str(toa), *argv, "--out", str(tmp_path / "o")])
     assert code == 2 and err.count("\n") == 1 and message in err, err
 
 
@@ -519,12 +682,13 @@ def test_a_missing_extra_names_it(flight, tmp_path, monkeypatch):
 
     monkeypatch.setitem(sys.modules, "pyulog", None)  # import pyulog -> ImportError
     code, _, err = run_ingest(flight, flight.toa_file("toa.csv"), tmp_path / "o")
-    assert code == 2 and err == ("foxhunt: error: foxhunt ingest of a PX4 ULog needs the Python package 'pyulog': "
-                                 "pip install 'foxhunt[logs]'\n")
+    assert code == 2 and err == (
+        "foxhunt: error: foxhunt ingest of a PX4 ULog needs the Python package 'pyulog': pip install 'foxhunt[logs]'\n"
+    )
 
 
 def test_leap_second_table():
-    utc = lambda *d: __import__("calendar").timegm((*d, 0, 0, 0))  # noqa: E731
+    utc = lambda *d: __import__("calendar").timegm((*d, 0, 0, 0))
     assert gpstime.gps_minus_utc(utc(1980, 1, 6)) == 0
     assert gpstime.gps_minus_utc(utc(2016, 12, 31) + 86399) == 17
     assert gpstime.gps_minus_utc(utc(2017, 1, 1)) == 18 == gpstime.gps_minus_utc(utc(2026, 12, 1))
@@ -555,8 +719,20 @@ def test_one_log_given_for_two_uavs_is_refused(flight, tmp_path, how):
         data = ULG.read_bytes()
         second.write_bytes(data[: int(0.7 * len(data))])
     out = tmp_path / "out"
-    code, stdout, err = invoke(["ingest", str(toa), "--uav-log", str(ULG), "--uav-log", str(second),
-                                "--time-base", "gps-week", "--out", str(out)])  # fmt: skip
+    code, stdout, err = invoke(
+        [
+            "ingest",
+            str(toa),
+            "--uav-log",
+            str(ULG),
+            "--uav-log",
+            str(second),
+            "--time-base",
+            "gps-week",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 2 and stdout == "" and err.count("\n") == 1 and "Traceback" not in err, err
     assert "UAV 2's" in err and "UAV 1's" in err and str(second) in err, err
     assert ("same file" if how in ("same path", "another path to it") else "GPS track is UAV 1's") in err, err
@@ -565,6 +741,18 @@ def test_one_log_given_for_two_uavs_is_refused(flight, tmp_path, how):
 
 def test_two_different_logs_are_accepted(flight, tmp_path):
     """The check compares positions, not formats or times alone: UAV 1's ULog and UAV 2's DataFlash log pass."""
-    code, _, err = invoke(["ingest", str(two_uav_toa_file(flight, "toa12.csv")), "--uav-log", str(ULG), "--uav-log",
-                           str(flight.bin), "--time-base", "gps-week", "--out", str(tmp_path / "out")])  # fmt: skip
+    code, _, err = invoke(
+        [
+            "ingest",
+            str(two_uav_toa_file(flight, "toa12.csv")),
+            "--uav-log",
+            str(ULG),
+            "--uav-log",
+            str(flight.bin),
+            "--time-base",
+            "gps-week",
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )
     assert code == 0 and err == "", err

@@ -201,7 +201,7 @@ def test_eig2_max_nearly_diagonal():
     a = np.zeros((100, 2, 2))
     a[:, 0, 0], a[:, 1, 1] = d[:, 0], d[:, 1]
     a[:, 0, 1] = a[:, 1, 0] = q
-    lam, v = _check_eig2_max(a)
+    _lam, v = _check_eig2_max(a)
     # the top eigenvector is (nearly) the axis of the larger diagonal entry
     axis = np.argmax(d, axis=-1)
     np.testing.assert_allclose(np.abs(v[np.arange(100), axis]), 1.0, rtol=1e-6)

@@ -28,16 +28,20 @@ TRUTH = np.array([6000.0, 8000.0])
 FLIGHTS = 4  # seeded flights per error model for the consistency check
 # The default scenario over 100 s with a prior near the truth (the EKF from the default 3 km prior is
 # confidently wrong for its first minutes: test_flightlog), so that NEES measures the error models.
-BASE = (scenario_text(duration=100.0).replace("mean = [5000.0, 5000.0]", "mean = [5800.0, 8300.0]")
-        .replace("std = 3000.0 ", "std = 500.0 "))  # fmt: skip
+BASE = (
+    scenario_text(duration=100.0)
+    .replace("mean = [5000.0, 5000.0]", "mean = [5800.0, 8300.0]")
+    .replace("std = 3000.0 ", "std = 500.0 ")
+)
 PATH_LOSS, REF_RANGE = 2.0, 3000.0
 POSITION_STD = 15.0  # m
 REF_POS, REF_ALT, CLOCK_STD = np.array([3000.0, -2000.0]), 50.0, 3e-8  # m, m, s
 HEIGHT_STD = 200.0  # m
 KEYS = {
     "plain": BASE,
-    "path_loss": BASE.replace("sigma_toa = 1e-8 ", f"path_loss_exponent = {PATH_LOSS}\nreference_range = {REF_RANGE}\n"
-                              "sigma_toa = 1e-8 "),
+    "path_loss": BASE.replace(
+        "sigma_toa = 1e-8 ", f"path_loss_exponent = {PATH_LOSS}\nreference_range = {REF_RANGE}\nsigma_toa = 1e-8 "
+    ),
     "position": BASE.replace("max_turn_rate = 6.0", f"max_turn_rate = 6.0\nposition_std = {POSITION_STD}"),
     "reference": BASE.replace("sigma_toa = 1e-8 ", f"clock_offset_std = {CLOCK_STD}\nsigma_toa = 1e-8 ")
     + f"\n[reference]\nposition = [{REF_POS[0]}, {REF_POS[1]}]\naltitude = {REF_ALT}\n",
@@ -77,10 +81,22 @@ def log_rows(flight: SimulatedFlight, key: str, seed: int, z_e: float = 0.0) -> 
     reported = pos.copy()
     if key == "position":  # the UAVs report where they are not
         reported[..., :2] += POSITION_STD * rng.standard_normal((k, n, 2))
-    lon, lat, alt = enu_transformer().transform(reported[..., 0], reported[..., 1], reported[..., 2],
-                                                direction="INVERSE")  # fmt: skip
-    return [[float(flight.rows[j + 1]["t"]), i + 1, float(lat[j, i]), float(lon[j, i]), float(alt[j, i]),
-             float(toa[j, i]), float(ref_toa[j, i])] for j in range(k) for i in range(n)]  # fmt: skip
+    lon, lat, alt = enu_transformer().transform(
+        reported[..., 0], reported[..., 1], reported[..., 2], direction="INVERSE"
+    )
+    return [
+        [
+            float(flight.rows[j + 1]["t"]),
+            i + 1,
+            float(lat[j, i]),
+            float(lon[j, i]),
+            float(alt[j, i]),
+            float(toa[j, i]),
+            float(ref_toa[j, i]),
+        ]
+        for j in range(k)
+        for i in range(n)
+    ]
 
 
 HEADER = "time,uav,lat,lon,alt,toa,reference_toa"
@@ -91,9 +107,20 @@ def located(path, scenario) -> tuple[np.ndarray, np.ndarray]:
     sc = load_scenario(scenario)
     model, height = flightlog.scenario_model(sc)
     log = flightlog.read_log(path, len(sc.uav))
-    res = flightlog.locate(log, sc.geodetic_origin(), np.array(sc.prior.mean), sc.prior.matrix(), SIGMA,
-                           sc.propagation_speed, sc.emitter.altitude, sc.estimator.process_noise,
-                           estimator=sc.estimator.method, params=sc.estimator.params(), model=model, height=height)  # fmt: skip
+    res = flightlog.locate(
+        log,
+        sc.geodetic_origin(),
+        np.array(sc.prior.mean),
+        sc.prior.matrix(),
+        SIGMA,
+        sc.propagation_speed,
+        sc.emitter.altitude,
+        sc.estimator.process_noise,
+        estimator=sc.estimator.method,
+        params=sc.estimator.params(),
+        model=model,
+        height=height,
+    )
     return res.mean, res.cov
 
 
@@ -141,7 +168,9 @@ def test_the_plain_model_is_overconfident_with_the_keys_data(flight, scenarios, 
 def test_a_calibrating_scenario_needs_the_reference_column(flight, scenarios, tmp_path):
     rows = [r[:6] for r in log_rows(flight, "reference", seed=0)]
     log = write_log(tmp_path / "log.csv", rows)
-    code, out, err = invoke(["locate", str(log), "--scenario", str(scenarios["reference"]), "--out", str(tmp_path / "o")])
+    code, out, err = invoke(
+        ["locate", str(log), "--scenario", str(scenarios["reference"]), "--out", str(tmp_path / "o")]
+    )
     assert code == 2 and out == "" and err.count("\n") == 1 and "reference_toa column" in err, err
     assert not (tmp_path / "o").exists()
 
@@ -155,7 +184,6 @@ def test_the_height_bank_is_refused_with_position_errors_as_in_run(scenarios, tm
     code, _, err = invoke(["locate", str(log), "--scenario", str(scenario), "--out", str(tmp_path / "o")])
     why = "prior.altitude_std: an unknown emitter height is not supported together with [[uav]] position errors"
     assert code == code_run == 2 and why in err and why in err_run, (err, err_run)
-
 
 
 def test_a_bad_reference_toa_cell_names_its_line(tmp_path):

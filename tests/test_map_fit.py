@@ -59,7 +59,8 @@ def local_data(log, origin):
     tr = Transformer.from_pipeline(
         "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84 "
         f"+step +proj=topocentric +ellps=WGS84 +lat_0={origin.latitude} +lon_0={origin.longitude} "
-        f"+h_0={origin.altitude}")
+        f"+h_0={origin.altitude}"
+    )
     z, s, alt = [], [], []
     for e in log.emissions:
         east, north, up = tr.transform(e.lon, e.lat, e.alt)
@@ -73,8 +74,15 @@ def test_batch_map_is_the_least_squares_minimum(bare):
     log, origin, prior_mean, prior_cov, res = bare
     bmap = flightlog.locate_batch(res, prior_mean, prior_cov)
     data = local_data(log, origin)
-    ls = optimize.least_squares(whitened_residuals, bmap.mean + [40.0, -30.0], args=(prior_mean, prior_cov, data),
-                                method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)  # fmt: skip
+    ls = optimize.least_squares(
+        whitened_residuals,
+        bmap.mean + [40.0, -30.0],
+        args=(prior_mean, prior_cov, data),
+        method="lm",
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
+    )
     assert ls.success
     np.testing.assert_allclose(bmap.mean, ls.x, rtol=0, atol=1e-6)
     assert bmap.cost == pytest.approx(2.0 * ls.cost, rel=1e-9)  # least_squares' cost is half the squared norm
@@ -89,10 +97,19 @@ def test_batch_covariance_is_the_inverse_gauss_newton_hessian(bare):
     data = local_data(log, origin)
     # (P0^-1 + sum H^T R^-1 H) = J^T J of the whitened residuals' Jacobian, by central differences
     h = 1e-3
-    jac = np.stack([(whitened_residuals(bmap.mean + d, prior_mean, prior_cov, data)
-                     - whitened_residuals(bmap.mean - d, prior_mean, prior_cov, data)) / (2 * h)
-                    for d in h * np.eye(2)], axis=-1)  # fmt: skip
+    jac = np.stack(
+        [
+            (
+                whitened_residuals(bmap.mean + d, prior_mean, prior_cov, data)
+                - whitened_residuals(bmap.mean - d, prior_mean, prior_cov, data)
+            )
+            / (2 * h)
+            for d in h * np.eye(2)
+        ],
+        axis=-1,
+    )
     np.testing.assert_allclose(bmap.cov, np.linalg.inv(jac.T @ jac), rtol=1e-6)
+
     # and the Hessian of f itself (which has the residuals' curvature too, small at the MAP):
     # f/2's Hessian by central differences, inverted, within 1 % of the covariance
     def f(x):
@@ -102,8 +119,9 @@ def test_batch_covariance_is_the_inverse_gauss_newton_hessian(bare):
     hess = np.empty((2, 2))
     for i, di in enumerate(h * np.eye(2)):
         for j, dj in enumerate(h * np.eye(2)):
-            hess[i, j] = (f(bmap.mean + di + dj) - f(bmap.mean + di - dj) - f(bmap.mean - di + dj)
-                          + f(bmap.mean - di - dj)) / (4 * h * h)  # fmt: skip
+            hess[i, j] = (
+                f(bmap.mean + di + dj) - f(bmap.mean + di - dj) - f(bmap.mean - di + dj) + f(bmap.mean - di - dj)
+            ) / (4 * h * h)
     got, want = bmap.cov, np.linalg.inv(hess / 2.0)
     assert np.max(np.abs(got - want)) < 1e-2 * np.max(np.abs(want))
     assert np.max(np.abs(got - np.linalg.inv(jac.T @ jac))) < np.max(np.abs(got - want))  # GN, not the full Hessian
@@ -129,7 +147,8 @@ def _truth_in(origin: dict) -> np.ndarray:
     e, n, _ = Transformer.from_pipeline(
         "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84 "
         f"+step +proj=topocentric +ellps=WGS84 +lat_0={origin['latitude']} +lon_0={origin['longitude']} "
-        f"+h_0={origin['altitude']}").transform(lon, lat, alt)  # fmt: skip
+        f"+h_0={origin['altitude']}"
+    ).transform(lon, lat, alt)
     return np.array([e, n])
 
 
@@ -150,8 +169,9 @@ def test_locate_finds_the_mode_the_filter_missed_and_warns(flight, tmp_path):
     prior, --sigma-toa 1e-8) with --estimator ekf: the EKF ends 22 km off with a 24 m ellipse; the batch MAP is within
     60 m of the truth (the rest is the emitter's height: it is 400 m above the assumed 0 m),
     and the fit check of the filter's estimate warns, naming the batch MAP, which fits."""
-    code, out, err = invoke(["locate", str(flight.log), "--sigma-toa", "1e-8", "--estimator", "ekf",
-                             "--out", str(tmp_path / "o")])  # fmt: skip
+    code, out, err = invoke(
+        ["locate", str(flight.log), "--sigma-toa", "1e-8", "--estimator", "ekf", "--out", str(tmp_path / "o")]
+    )
     assert code == 0
     res = json.loads((tmp_path / "o" / "locate.json").read_text())
     truth = _truth_in(res["origin"])

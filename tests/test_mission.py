@@ -36,8 +36,9 @@ def setup(name, m=2, steps=12, criterion="D", seed=1, process_noise=0.0):
     w = pb.world
     rng = np.random.default_rng(seed)
     n = w.n_uav
-    ctx = dataclasses.replace(plan_context(pb, criterion, np.broadcast_to(w.headings0, (m, n))),
-                              process_cov=process_noise * np.eye(2))  # fmt: skip
+    ctx = dataclasses.replace(
+        plan_context(pb, criterion, np.broadcast_to(w.headings0, (m, n))), process_cov=process_noise * np.eye(2)
+    )
     x = rng.uniform(-1, 1, (m, steps, n))
     s0 = np.broadcast_to(w.positions0, (m, n, 2)).copy()
     psi0 = np.broadcast_to(w.headings0, (m, n)).copy()
@@ -60,8 +61,10 @@ def numerical_gradient(fun, x, eps=1e-6):
 
 @pytest.mark.parametrize("name", ["default", "tight", "three_uav"])
 @pytest.mark.parametrize("process_noise", [0.0, 3.0])
-@pytest.mark.parametrize("terms", [(0.0, None, None), (1.0, None, None), (1.0, (0.3, 50.0), None),
-                                   (0.0, None, (np.array([3, 7]), 10.0, 10.0))])  # fmt: skip
+@pytest.mark.parametrize(
+    "terms",
+    [(0.0, None, None), (1.0, None, None), (1.0, (0.3, 50.0), None), (0.0, None, (np.array([3, 7]), 10.0, 10.0))],
+)
 @pytest.mark.parametrize("criterion", ["D", "A"])
 def test_objective_gradient_matches_finite_differences(name, process_noise, terms, criterion):
     ctx, x, s0, psi0, cov0, points, weights, center = setup(name, criterion=criterion, process_noise=process_noise)
@@ -72,7 +75,9 @@ def test_objective_gradient_matches_finite_differences(name, process_noise, term
 
     f, g = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize, at)
     if at is not None:  # the deadline's term is active here (else this tests nothing of it)
-        assert np.all(f > mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize)[0])
+        assert np.all(
+            f > mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize)[0]
+        )
     num = numerical_gradient(value, x)
     assert np.max(np.abs(g - num)) <= 1e-4 * np.max(np.abs(num)) + 1e-7  # central differences, eps 1e-6
 
@@ -130,8 +135,9 @@ def test_deadline_term_by_hand(process_noise):
         tr[q] = trace(p)
     expected = float(weights @ tr)
     for radius, mu in ((0.5 * np.sqrt(expected), 7.0), (2.0 * np.sqrt(expected), 7.0)):
-        f = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, 0.0, None,
-                                      (np.array([d]), radius, mu))[0][0]  # fmt: skip
+        f = mission.mission_objective(
+            x, s0, psi0, cov0, points, weights, center, ctx, 0.0, None, (np.array([d]), radius, mu)
+        )[0][0]
         if radius < np.sqrt(expected):
             assert f - f0 == pytest.approx(mu * np.log(expected / radius**2) ** 2, rel=1e-9)
         else:
@@ -177,8 +183,13 @@ def test_localization_deadline_given_off_and_frozen_once_passed():
     w = pb.world
     ctx = plan_context(pb, "D", np.broadcast_to(w.headings0, (3, 2)))
     est = np.broadcast_to(pb.estimation.prior_mean, (3, 2)).copy()
-    state = PlanState(1, est, np.broadcast_to(pb.estimation.prior_cov, (3, 2, 2)), np.broadcast_to(w.positions0, (3, 2, 2)),
-                      ctx.initial_headings)  # fmt: skip
+    state = PlanState(
+        1,
+        est,
+        np.broadcast_to(pb.estimation.prior_cov, (3, 2, 2)),
+        np.broadcast_to(w.positions0, (3, 2, 2)),
+        ctx.initial_headings,
+    )
     steps, radius, mu = mission.localization_deadline("mission", state, ctx)
     assert steps.tolist() == [42, 42, 42] and radius == 50.0 and mu == 10.0
     off = plan_context(problem("default", localize_penalty=0.0), "D", ctx.initial_headings)
@@ -247,13 +258,20 @@ def test_projected_lbfgs_finds_the_box_optimum_of_a_quadratic():
 
     x, f = mission.projected_lbfgs(fun, np.zeros((m, n, 1)), 200)
     for i in range(m):
-        ref = minimize(lambda v, a=a[i], c=c[i]: (0.5 * (v - c) @ a @ (v - c), a @ (v - c)), np.zeros(n), jac=True,
-                       method="L-BFGS-B", bounds=[(-1, 1)] * n, options={"ftol": 1e-15, "gtol": 1e-12})  # fmt: skip
+        ref = minimize(
+            lambda v, a=a[i], c=c[i]: (0.5 * (v - c) @ a @ (v - c), a @ (v - c)),
+            np.zeros(n),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=[(-1, 1)] * n,
+            options={"ftol": 1e-15, "gtol": 1e-12},
+        )
         np.testing.assert_allclose(x[i, :, 0], ref.x, atol=1e-6)
         assert f[i] <= ref.fun + 1e-9
     # run 1 alone follows the same path as in the batch
-    alone, _ = mission.projected_lbfgs(lambda v: tuple(r[1:2] for r in fun(np.concatenate([x[:1], v, x[2:]]))),
-                                       np.zeros((1, n, 1)), 200)  # fmt: skip
+    alone, _ = mission.projected_lbfgs(
+        lambda v: tuple(r[1:2] for r in fun(np.concatenate([x[:1], v, x[2:]]))), np.zeros((1, n, 1)), 200
+    )
     assert np.array_equal(alone[0], x[1])
 
 
@@ -279,8 +297,14 @@ def test_target_step_follows_the_deadline():
 
 def test_planner_keys_are_validated_by_name():
     data = load_scenario("default").to_dict()
-    for key, bad in (("deadline", -1.0), ("path_weight", -0.5), ("localize_weight", "x"), ("localize_radius", 0.0),
-                     ("localize_deadline", 0.0), ("localize_penalty", -1.0)):  # fmt: skip
+    for key, bad in (
+        ("deadline", -1.0),
+        ("path_weight", -0.5),
+        ("localize_weight", "x"),
+        ("localize_radius", 0.0),
+        ("localize_deadline", 0.0),
+        ("localize_penalty", -1.0),
+    ):
         d = json.loads(json.dumps(data))
         d["planner"][key] = bad
         with pytest.raises(ScenarioError, match=f"planner.{key}"):
@@ -290,8 +314,13 @@ def test_planner_keys_are_validated_by_name():
 def test_clairvoyant_needs_the_truth():
     pb = problem("default")
     ctx = plan_context(pb, "D", pb.world.headings0[None])  # not told the truth
-    st = PlanState(1, pb.estimation.prior_mean[None], pb.estimation.prior_cov[None], pb.world.positions0[None],
-                   pb.world.headings0[None])  # fmt: skip
+    st = PlanState(
+        1,
+        pb.estimation.prior_mean[None],
+        pb.estimation.prior_cov[None],
+        pb.world.positions0[None],
+        pb.world.headings0[None],
+    )
     with pytest.raises(ValueError, match="true emitter position"):
         mission.clairvoyant(st, ctx)
     with pytest.raises(ValueError, match="only in simulation"):
@@ -346,9 +375,11 @@ def test_mission_run_is_the_same_alone_or_in_a_batch():
 
 
 def test_add_efficiency_needs_the_limit_of_the_same_criterion():
-    rows = [{"planner": "clairvoyant", "criterion": "D", "final_bound": 0.5},
-            {"planner": "gradient", "criterion": "D", "final_bound": 2.0},
-            {"planner": "gradient", "criterion": "A", "final_bound": 2.0}]  # fmt: skip
+    rows = [
+        {"planner": "clairvoyant", "criterion": "D", "final_bound": 0.5},
+        {"planner": "gradient", "criterion": "D", "final_bound": 2.0},
+        {"planner": "gradient", "criterion": "A", "final_bound": 2.0},
+    ]
     add_efficiency(rows)
     assert [r["efficiency"] for r in rows] == [1.0, 0.25, None]
 
@@ -365,7 +396,9 @@ def test_inflated_constraints_tighten_the_moving_ones_by_the_clearance():
     m1 = motion.zone_margin(pos, psi, 900.0, est, only.inflated(10.0))
     assert m1 == pytest.approx(m0 - 10.0, abs=1e-9)
     pair = np.array([[1000.0, 0.0]])
-    assert motion.pair_margin(np.zeros(2), pair, tight) == pytest.approx(motion.pair_margin(np.zeros(2), pair, cons) - 10.0)
+    assert motion.pair_margin(np.zeros(2), pair, tight) == pytest.approx(
+        motion.pair_margin(np.zeros(2), pair, cons) - 10.0
+    )
     off = motion.Constraints().inflated(10.0)  # off stays off
     assert not off.has_zones and not off.has_pairs
 

@@ -108,16 +108,26 @@ def test_the_first_update_shared_by_a_batch_is_the_same_as_run_by_run():
         one, u1 = mixture.gsf_update(base.take_runs(state, np.array([m])), z[[m]], s[[m]], model, params)
         c = one.log_weights.shape[1]
         assert np.array_equal(one.means[0], batch.means[m, :c]) and np.array_equal(one.covs[0], batch.covs[m, :c])
-        assert np.array_equal(one.log_weights[0], batch.log_weights[m, :c]) and np.all(np.isinf(batch.log_weights[m, c:]))
+        assert np.array_equal(one.log_weights[0], batch.log_weights[m, :c]) and np.all(
+            np.isinf(batch.log_weights[m, c:])
+        )
         assert np.array_equal(one.mean[0], batch.mean[m]) and np.array_equal(one.cov[0], batch.cov[m])
-        assert np.array_equal(u1.innovation[0], upd.innovation[m]) and np.array_equal(u1.innovation_cov[0], upd.innovation_cov[m])
+        assert np.array_equal(u1.innovation[0], upd.innovation[m]) and np.array_equal(
+            u1.innovation_cov[0], upd.innovation_cov[m]
+        )
 
 
 def test_reset_grows_the_slots_and_the_gate_can_mix_states_of_different_sizes():
     params = estimators.GsfParams()
     prior_mean, prior_cov = np.array([5000.0, 5000.0]), 9e6 * np.eye(2)
-    one = mixture.MixtureState(np.zeros((3, 2)), np.broadcast_to(np.eye(2), (3, 2, 2)).copy(), np.zeros((3, 1, 2)),
-                               np.broadcast_to(np.eye(2), (3, 1, 2, 2)).copy(), np.zeros((3, 1)), np.full(3, 7))  # fmt: skip
+    one = mixture.MixtureState(
+        np.zeros((3, 2)),
+        np.broadcast_to(np.eye(2), (3, 2, 2)).copy(),
+        np.zeros((3, 1, 2)),
+        np.broadcast_to(np.eye(2), (3, 1, 2, 2)).copy(),
+        np.zeros((3, 1)),
+        np.full(3, 7),
+    )
     fresh = mixture.gsf_reset(one, np.array([1]), prior_mean, prior_cov, params)
     c = len(mixture.prior_split(prior_mean, prior_cov, params.grid).rows)
     assert fresh.log_weights.shape == (3, c) and np.isfinite(fresh.log_weights[1]).sum() == c
@@ -173,7 +183,10 @@ def test_outliers_with_the_gate_cost_at_most_half_the_clean_rmse():
     runs within 1.5x the clean one (1.06x measured over 1000 runs)."""
     delay = 300.0 / DEFAULT.propagation_speed
     clean, _ = table(problem(), 200)
-    pr = problem_from_scenario(DEFAULT.with_overrides(
-        estimator={"method": "gsf", "gate": 0.999}, measurement={"outlier_fraction": 0.05, "outlier_delay": delay}))
+    pr = problem_from_scenario(
+        DEFAULT.with_overrides(
+            estimator={"method": "gsf", "gate": 0.999}, measurement={"outlier_fraction": 0.05, "outlier_delay": delay}
+        )
+    )
     dirty, _ = table(pr, 200)
     assert dirty["rmse"][-1] <= 1.5 * clean["rmse"][-1]

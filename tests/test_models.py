@@ -90,8 +90,9 @@ class RangeNoiseTdoa:
             return out
         u, rng = lin.aux
         # dF/dvar_1 = sum of every g_jk; dF/dvar_j = g_jj. dvar_i/dr_i = gamma var_i / r_i, dr_i/ds^i = -u_i.
-        g_var = np.concatenate([np.sum(g_noise, axis=(-2, -1))[..., None], np.diagonal(g_noise, axis1=-2, axis2=-1)],
-                               axis=-1)  # fmt: skip
+        g_var = np.concatenate(
+            [np.sum(g_noise, axis=(-2, -1))[..., None], np.diagonal(g_noise, axis1=-2, axis2=-1)], axis=-1
+        )
         dvar = self.gamma * self._var(rng) / rng
         return out - (g_var * dvar)[..., None] * u
 
@@ -155,14 +156,21 @@ def test_criterion_gradient_with_range_dependent_noise_matches_finite_difference
         for k in range(2):
             d = np.zeros_like(s)
             d[:, i, k] = step
-            fd[:, i, k] = (criteria.criterion_value(name, p_prior, p_hat, s + d, model)
-                           - criteria.criterion_value(name, p_prior, p_hat, s - d, model)) / (2 * step)  # fmt: skip
+            fd[:, i, k] = (
+                criteria.criterion_value(name, p_prior, p_hat, s + d, model)
+                - criteria.criterion_value(name, p_prior, p_hat, s - d, model)
+            ) / (2 * step)
     scale = np.max(np.abs(grad), axis=(-2, -1), keepdims=True)
     assert np.max(np.abs(grad - fd) / scale) < 1e-6
     # and the noise term matters: without dR/ds the gradient is off by far more than that
-    without = criteria.position_gradient(model.base, model.linearize(p_hat, s), criteria.sandwich2(
-        criteria.predicted_posterior(p_prior, p_hat, s, model), criteria.get_criterion(name)(
-            criteria.predicted_posterior(p_prior, p_hat, s, model))[1]))  # fmt: skip
+    without = criteria.position_gradient(
+        model.base,
+        model.linearize(p_hat, s),
+        criteria.sandwich2(
+            criteria.predicted_posterior(p_prior, p_hat, s, model),
+            criteria.get_criterion(name)(criteria.predicted_posterior(p_prior, p_hat, s, model))[1],
+        ),
+    )
     assert np.max(np.abs(without - fd) / scale) > 1e-3
 
 

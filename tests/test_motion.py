@@ -135,9 +135,7 @@ def test_zone_margin_no_fly_closed_forms(theta):
     c_left, c_right = rotated_case(theta, pos, [0.0, 250.0], [0.0, -300.0])
     cons = motion.Constraints(no_fly_centers=np.stack([c_left, c_right]), no_fly_radii=np.array([100.0, 100.0]))
     # left circle: min(150 - 200, 400 - 200) = -50; right circle: min(350 - 200, 200 - 200) = 0
-    np.testing.assert_allclose(
-        motion.zone_margin(pos, np.array(psi), R_TURN, np.zeros(2), cons), 0.0, atol=1e-9
-    )
+    np.testing.assert_allclose(motion.zone_margin(pos, np.array(psi), R_TURN, np.zeros(2), cons), 0.0, atol=1e-9)
 
 
 @pytest.mark.parametrize("theta", [0.0, 0.9, -2.4])
@@ -200,8 +198,12 @@ def test_zone_margin_combines_constraints_per_circle_and_batches():
     p = rng.uniform(-500, 500, (3, 4, 2))
     h = rng.uniform(-np.pi, np.pi, (3, 4))
     est = rng.uniform(-500, 500, (3, 1, 2))
-    cons = motion.Constraints(standoff=80.0, no_fly_centers=np.array([[50.0, 50.0], [-300.0, 0.0]]),
-                              no_fly_radii=np.array([70.0, 40.0]), area=np.array([[-900.0, -900.0], [900.0, 900.0]]))
+    cons = motion.Constraints(
+        standoff=80.0,
+        no_fly_centers=np.array([[50.0, 50.0], [-300.0, 0.0]]),
+        no_fly_radii=np.array([70.0, 40.0]),
+        area=np.array([[-900.0, -900.0], [900.0, 900.0]]),
+    )
     m = motion.zone_margin(p, h, R_TURN, est, cons)
     assert m.shape == (3, 4)
     for a in range(3):
@@ -213,15 +215,19 @@ def test_zone_margin_combines_constraints_per_circle_and_batches():
                     np.linalg.norm(c - est[a, 0]) - 80.0 - R_TURN,
                     np.linalg.norm(c - [50.0, 50.0]) - 70.0 - R_TURN,
                     np.linalg.norm(c - [-300.0, 0.0]) - 40.0 - R_TURN,
-                    c[0] + 900 - R_TURN, c[1] + 900 - R_TURN, 900 - c[0] - R_TURN, 900 - c[1] - R_TURN,
+                    c[0] + 900 - R_TURN,
+                    c[1] + 900 - R_TURN,
+                    900 - c[0] - R_TURN,
+                    900 - c[1] - R_TURN,
                 )
                 best = max(best, mm)
             np.testing.assert_allclose(m[a, b], best, rtol=1e-12, atol=1e-9)
 
 
 def test_zone_margin_without_zones_is_inf():
-    m = motion.zone_margin(np.zeros((2, 3, 2)), np.zeros((2, 3)), R_TURN, np.zeros((2, 1, 2)),
-                           motion.Constraints(min_separation=10.0))
+    m = motion.zone_margin(
+        np.zeros((2, 3, 2)), np.zeros((2, 3)), R_TURN, np.zeros((2, 1, 2)), motion.Constraints(min_separation=10.0)
+    )
     assert m.shape == (2, 3) and np.all(np.isposinf(m))
 
 
@@ -317,7 +323,9 @@ def check_steer_against_brute_force(f, cons, desired, heading, s, est):
     final_bad = np.zeros(len(s), dtype=bool)
     for i in range(f.n):
         others = np.delete(chosen, i, axis=1)
-        final_bad |= motion.waypoint_margin(s[:, i], out[:, i : i + 1], i, others, est, f, cons)[:, 0] < -motion.FEASIBILITY_TOL
+        final_bad |= (
+            motion.waypoint_margin(s[:, i], out[:, i : i + 1], i, others, est, f, cons)[:, 0] < -motion.FEASIBILITY_TOL
+        )
     np.testing.assert_array_equal(flagged, final_bad)
     if not cons.has_pairs:  # without separations each UAV is alone: flagged iff its arc has nothing feasible
         np.testing.assert_array_equal(flagged, none_any)
@@ -386,7 +394,9 @@ def test_steer_with_separations_against_brute_force(monkeypatch):
     f, cons, desired, heading, s, est = separation_cases()
     out, flagged = motion.steer(desired, heading, s, est, f, cons)
     moved = np.any(out != motion.clamp_heading(desired, heading, f.max_turn), axis=1) & ~flagged
-    picked = np.concatenate([np.flatnonzero(moved)[:40], np.flatnonzero(flagged)[:30], np.flatnonzero(~moved & ~flagged)[:30]])
+    picked = np.concatenate(
+        [np.flatnonzero(moved)[:40], np.flatnonzero(flagged)[:30], np.flatnonzero(~moved & ~flagged)[:30]]
+    )
     args = (desired[picked], heading[picked], s[picked], est[picked])
     counts = check_steer_against_brute_force(f, cons, *args)
     assert min(counts.values()) >= 10, counts
@@ -430,7 +440,7 @@ def test_steer_least_bad_in_a_narrow_corridor():
     assert flagged.all()
     step_pkg = 2 * f.max_turn[0] / (motion.ARC_GRID - 1)
     for i in range(2):
-        offsets, grid, margins = arc_scan(s[:, i], heading[:, i], i, np.zeros((2, 0, 2)), np.zeros((2, 2)), f, cons)
+        offsets, _grid, margins = arc_scan(s[:, i], heading[:, i], i, np.zeros((2, 0, 2)), np.zeros((2, 2)), f, cons)
         assert np.all(margins < 0)
         best = offsets[np.argmax(margins, axis=1)]
         np.testing.assert_allclose(wrap_angle(out[:, i] - heading[:, i]), best, atol=step_pkg)
@@ -489,7 +499,7 @@ def test_feasible_waypoint_has_a_feasible_successor(theta_deg, turn):
     # the outer circle is far outside the area, so the waypoint rests on the inner circle only
     outer = pos - rt * n
     assert np.min(np.minimum(outer - area[0], area[1] - outer)) - rt < -0.9 * rt
-    offsets, grid, margins = arc_scan(pos[None], np.array([psi]), 0, none, est, f, cons)
+    _offsets, _grid, margins = arc_scan(pos[None], np.array([psi]), 0, none, est, f, cons)
     assert margins.max() >= -1e-6, f"no feasible successor of a feasible waypoint: best margin {margins.max():.3f} m"
 
 

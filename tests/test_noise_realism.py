@@ -91,10 +91,13 @@ def test_criterion_gradient_includes_dr_ds(name, n):
     scale = np.max(np.abs(grad), axis=(-2, -1), keepdims=True)
     assert np.max(np.abs(grad - num) / scale) < 1e-6
     lin = model.linearize(p_hat, s)
-    w = criteria.sandwich2(criteria.predicted_posterior(p_prior, p_hat, s, model),
-                           criteria.get_criterion(name)(criteria.predicted_posterior(p_prior, p_hat, s, model))[1])  # fmt: skip
-    without = TdoaModel.position_vjp(model, type(lin)(lin.h, lin.jac, lin.noise, lin.aux[:2]),
-                                     -2.0 * np.linalg.solve(lin.noise, lin.jac @ w))  # fmt: skip
+    w = criteria.sandwich2(
+        criteria.predicted_posterior(p_prior, p_hat, s, model),
+        criteria.get_criterion(name)(criteria.predicted_posterior(p_prior, p_hat, s, model))[1],
+    )
+    without = TdoaModel.position_vjp(
+        model, type(lin)(lin.h, lin.jac, lin.noise, lin.aux[:2]), -2.0 * np.linalg.solve(lin.noise, lin.jac @ w)
+    )
     assert np.max(np.abs(without - num) / scale) > 1e-3  # the dR/ds term matters here
 
 
@@ -119,7 +122,9 @@ def test_gaussian_information_matches_a_monte_carlo_fisher_information():
 
     rng = np.random.default_rng(7)
     z = model.predict(p, s)[0] + rng.multivariate_normal(np.zeros(2), lin.noise[0], size=200_000)
-    score = np.stack([(logpdf(z, p + e) - logpdf(z, p - e)) / 2e-2 for e in (np.array([[0.01, 0]]), np.array([[0, 0.01]]))], -1)
+    score = np.stack(
+        [(logpdf(z, p + e) - logpdf(z, p - e)) / 2e-2 for e in (np.array([[0.01, 0]]), np.array([[0, 0.01]]))], -1
+    )
     mc = score.T @ score / len(z)
     # Monte Carlo error of E[s s^T] with 2e5 draws: ~ sqrt(2 / 2e5) = 0.3% of the entries' scale
     np.testing.assert_allclose(mc, total, atol=0.02 * np.max(np.abs(total)))
@@ -206,12 +211,15 @@ def with_keys(measurement=None, uav=None, estimator=None, duration=30.0):
     return sc.with_overrides(**over)
 
 
-@pytest.mark.parametrize("bad, key", [
-    ({"measurement": {"reference_range": -5.0}}, "reference_range"),
-    ({"measurement": {"reference_range": 1000.0, "path_loss_exponent": -1.0}}, "path_loss_exponent"),
-    ({"uav": {"position_bias_std": 3.0}}, "position_bias_tau"),
-    ({"uav": {"position_std": -1.0}}, "position_std"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "bad, key",
+    [
+        ({"measurement": {"reference_range": -5.0}}, "reference_range"),
+        ({"measurement": {"reference_range": 1000.0, "path_loss_exponent": -1.0}}, "path_loss_exponent"),
+        ({"uav": {"position_bias_std": 3.0}}, "position_bias_tau"),
+        ({"uav": {"position_std": -1.0}}, "position_std"),
+    ],
+)
 def test_bad_keys_are_one_line_errors_naming_the_key(bad, key):
     with pytest.raises(ScenarioError) as exc:
         with_keys(**bad)
@@ -236,13 +244,16 @@ def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_they_were():
 
 def test_what_the_filter_is_told():
     ranged = {"reference_range": 5000.0, "path_loss_exponent": 2.0}
-    pr = problem_from_scenario(with_keys(ranged, {"position_std": 3.0, "position_bias_std": 4.0, "position_bias_tau": 60.0}))
+    pr = problem_from_scenario(
+        with_keys(ranged, {"position_std": 3.0, "position_bias_std": 4.0, "position_bias_tau": 60.0})
+    )
     assert isinstance(pr.world.model, NoisyTdoaModel) and not np.any(pr.world.model.position_var)
     told = pr.estimation.model
     assert isinstance(told, NoisyTdoaModel) and told.path_loss_exponent == 2.0
     np.testing.assert_array_equal(told.position_var, [25.0, 25.0])
-    off = problem_from_scenario(with_keys(ranged, {"position_std": 3.0},
-                                          {"model_range_noise": False, "model_position_errors": False}))  # fmt: skip
+    off = problem_from_scenario(
+        with_keys(ranged, {"position_std": 3.0}, {"model_range_noise": False, "model_position_errors": False})
+    )
     assert type(off.estimation.model) is TdoaModel  # sigma_toa everywhere, exact positions
 
 
@@ -287,8 +298,9 @@ def test_gnss_errors_move_the_measurement_not_the_reported_track_and_enter_the_b
 
 @pytest.mark.parametrize("method", ["ekf", "iekf", "ukf", "pf", "gsf"])
 def test_every_estimator_runs_with_geometry_dependent_noise(method):
-    sc = with_keys({"reference_range": 5000.0, "path_loss_exponent": 2.0}, {"position_std": 5.0},
-                   {"method": method}, duration=20.0)  # fmt: skip
+    sc = with_keys(
+        {"reference_range": 5000.0, "path_loss_exponent": 2.0}, {"position_std": 5.0}, {"method": method}, duration=20.0
+    )
     tr = simulate(problem_from_scenario(sc), "gradient", "D", [0, 1]).trajectories
     assert np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.bound))
 
@@ -306,8 +318,12 @@ def test_ekf_uses_r_at_the_estimate():
 @pytest.mark.parametrize("planner", ["gradient", "search", "horizon", "mission"])
 def test_planners_see_the_noise_model(planner):
     ref = simulate(problem_from_scenario(with_keys(duration=20.0)), planner, "D", [0]).trajectories
-    got = simulate(problem_from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, duration=20.0)),
-                   planner, "D", [0]).trajectories  # fmt: skip
+    got = simulate(
+        problem_from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, duration=20.0)),
+        planner,
+        "D",
+        [0],
+    ).trajectories
     assert np.all(np.isfinite(got.est)) and np.max(np.abs(got.positions - ref.positions)) > 1.0
 
 
@@ -316,8 +332,10 @@ def test_the_compiled_loop_leaves_the_new_keys_to_numpy():
 
     plain = problem_from_scenario(with_keys())
     assert fastloop.supports(plain, "gradient", "D", False) == (plain.estimation.method == "ekf")
-    for sc in (with_keys({"reference_range": 5000.0, "path_loss_exponent": 2.0}, estimator={"method": "ekf"}),
-               with_keys(uav={"position_std": 3.0}, estimator={"method": "ekf", "model_position_errors": False})):
+    for sc in (
+        with_keys({"reference_range": 5000.0, "path_loss_exponent": 2.0}, estimator={"method": "ekf"}),
+        with_keys(uav={"position_std": 3.0}, estimator={"method": "ekf", "model_position_errors": False}),
+    ):
         assert not fastloop.supports(problem_from_scenario(sc), "gradient", "D", False)
 
 
@@ -354,11 +372,14 @@ def test_mission_objective_gradient_with_geometry_dependent_noise(process_noise,
     from foxhunt.planning import mission
     from foxhunt.sim import plan_context
 
-    pb = problem_from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0}))
+    pb = problem_from_scenario(
+        with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0})
+    )
     w, m, steps = pb.world, 2, 10
     rng = np.random.default_rng(4)
-    ctx = dataclasses.replace(plan_context(pb, "D", np.broadcast_to(w.headings0, (m, 2))),
-                              process_cov=process_noise * np.eye(2))
+    ctx = dataclasses.replace(
+        plan_context(pb, "D", np.broadcast_to(w.headings0, (m, 2))), process_cov=process_noise * np.eye(2)
+    )
     assert isinstance(ctx.model, NoisyTdoaModel)
     x = rng.uniform(-1, 1, (m, steps, 2))
     s0, psi0 = np.broadcast_to(w.positions0, (m, 2, 2)).copy(), np.broadcast_to(w.headings0, (m, 2)).copy()
@@ -383,12 +404,19 @@ def test_horizon_objective_gradient_with_geometry_dependent_noise():
     from foxhunt.planning import planners
     from foxhunt.sim import plan_context
 
-    pb = problem_from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0}))
+    pb = problem_from_scenario(
+        with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, {"position_std": 30.0})
+    )
     w, m = pb.world, 3
     rng = np.random.default_rng(5)
     ctx = plan_context(pb, "A", np.broadcast_to(w.headings0, (m, 2)))
-    st = planners.PlanState(1, w.truth + rng.normal(0.0, 500.0, (m, 2)), np.broadcast_to(pb.estimation.prior_cov, (m, 2, 2)) * 0.05,
-                            np.broadcast_to(w.positions0, (m, 2, 2)).copy(), np.broadcast_to(w.headings0, (m, 2)).copy())  # fmt: skip
+    st = planners.PlanState(
+        1,
+        w.truth + rng.normal(0.0, 500.0, (m, 2)),
+        np.broadcast_to(pb.estimation.prior_cov, (m, 2, 2)) * 0.05,
+        np.broadcast_to(w.positions0, (m, 2, 2)).copy(),
+        np.broadcast_to(w.headings0, (m, 2)).copy(),
+    )
     x = rng.uniform(-0.9, 0.9, (m, 6, 2))
     g = planners.horizon_objective(x, st, ctx)[1]
     num = np.zeros_like(x)
@@ -396,7 +424,9 @@ def test_horizon_objective_gradient_with_geometry_dependent_noise():
         xp, xm = x.copy(), x.copy()
         xp[:, ell, i] += 1e-4
         xm[:, ell, i] -= 1e-4
-        num[:, ell, i] = (planners.horizon_objective(xp, st, ctx)[0] - planners.horizon_objective(xm, st, ctx)[0]) / 2e-4
+        num[:, ell, i] = (
+            planners.horizon_objective(xp, st, ctx)[0] - planners.horizon_objective(xm, st, ctx)[0]
+        ) / 2e-4
     np.testing.assert_allclose(g, num, rtol=1e-5, atol=1e-6 * np.abs(g).max())
 
 
@@ -407,7 +437,9 @@ def test_modelled_errors_keep_the_filter_consistent_and_unmodelled_ones_do_not()
     from foxhunt.sim import montecarlo
 
     def table(**est):
-        sc = with_keys({"reference_range": 8000.0, "path_loss_exponent": 3.0}, {"position_std": 10.0}, est, duration=150.0)
+        sc = with_keys(
+            {"reference_range": 8000.0, "path_loss_exponent": 3.0}, {"position_std": 10.0}, est, duration=150.0
+        )
         return montecarlo(problem_from_scenario(sc), [("gradient", "D")], 200)[0].sums.table(1.0)
 
     good, blind = table(), table(model_position_errors=False)

@@ -54,8 +54,12 @@ def tmpfs(where: Path, options: str = ""):
     where.mkdir()
     if shutil.which("mount") is None or os.geteuid() != 0:
         pytest.skip("mounting a tmpfs needs root and mount(8)")
-    done = subprocess.run(["mount", "-t", "tmpfs", *(["-o", options] if options else []), "tmpfs", str(where)],
-                          capture_output=True, text=True, check=False)
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", *(["-o", options] if options else []), "tmpfs", str(where)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     if done.returncode != 0:
         pytest.skip(f"mount -t tmpfs is not permitted here: {done.stderr.strip()}")
     try:
@@ -100,13 +104,25 @@ def test_run_into_another_file_system(tmp_path, elsewhere, sub):
 def test_montecarlo_and_its_runs_file_into_another_file_system(tmp_path, elsewhere):
     pytest.importorskip("pyarrow")
     scen = short_scenario(tmp_path)
-    code, _, err = invoke(["montecarlo", str(scen), "--runs", "2", "--out", str(elsewhere), "--no-progress",
-                           "--save-runs"])
+    code, _, err = invoke(
+        ["montecarlo", str(scen), "--runs", "2", "--out", str(elsewhere), "--no-progress", "--save-runs"]
+    )
     assert code == 0, err
     assert (elsewhere / "runs.parquet").is_file() and (elsewhere / "summary.json").is_file()
     # --out here, --save-runs FILE on the other file system
-    code, _, err = invoke(["montecarlo", str(scen), "--runs", "2", "--out", str(tmp_path / "mc"), "--no-progress",
-                           "--save-runs", str(elsewhere / "sub" / "r.parquet")])
+    code, _, err = invoke(
+        [
+            "montecarlo",
+            str(scen),
+            "--runs",
+            "2",
+            "--out",
+            str(tmp_path / "mc"),
+            "--no-progress",
+            "--save-runs",
+            str(elsewhere / "sub" / "r.parquet"),
+        ]
+    )
     assert code == 0, err
     assert (elsewhere / "sub" / "r.parquet").is_file() and (tmp_path / "mc" / "summary.json").is_file()
     assert hidden(tmp_path) == [] and hidden(elsewhere) == []
@@ -150,8 +166,9 @@ def test_sweep_into_another_file_system_computes_and_reruns(tmp_path, elsewhere,
     import distributed
 
     monkeypatch.setattr(distributed, "as_completed", _AsCompleted)
-    study = sweeps.parse_sweep('scenario = "default"\nruns = 2\n[set]\nduration = 6.0\n[grid]\nseed = [1, 2]\n',
-                               tmp_path / "s.toml")
+    study = sweeps.parse_sweep(
+        'scenario = "default"\nruns = 2\n[set]\nduration = 6.0\n[grid]\nseed = [1, 2]\n', tmp_path / "s.toml"
+    )
     out = elsewhere
     assert sweeps.run_sweep(study, out, _Client(), progress=False).computed == 2
     assert sweeps.run_sweep(study, out, None, progress=False).reused == 2
@@ -176,8 +193,13 @@ with files.staged_folder(sys.argv[1]) as stage:
 @contextlib.contextmanager
 def holder(*paths: Path):
     """Another process in the middle of writing paths[0] (and the --save-runs file paths[1])."""
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, *map(str, paths)], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True, env=ENV)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, *map(str, paths)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     try:
         assert proc.stdout is not None and proc.stdout.readline() == "ready\n"
         yield proc
@@ -198,8 +220,11 @@ def test_a_second_writer_is_refused_with_one_line_naming_the_folder(tmp_path, mo
     monkeypatch.setattr(sweeps, "dask_client", never)  # refused before a cluster is started
     sweep = tmp_path / "s.toml"
     sweep.write_text(f'scenario = "{scen}"\nruns = 2\n[grid]\nseed = [1, 2]\n', encoding="utf-8")
-    argv = {"run": ["run", str(scen)], "montecarlo": ["montecarlo", str(scen), "--runs", "2"],
-            "sweep": ["sweep", str(sweep)]}[command]
+    argv = {
+        "run": ["run", str(scen)],
+        "montecarlo": ["montecarlo", str(scen), "--runs", "2"],
+        "sweep": ["sweep", str(sweep)],
+    }[command]
     with holder(out):
         code, stdout, err = invoke([*argv, "--out", str(out), "--no-progress"])
         assert code == 2 and stdout == ""
@@ -226,14 +251,19 @@ def test_a_killed_writers_staging_is_removed_by_the_next_writer_with_one_line(tm
         proc.send_signal(signal.SIGKILL)  # the system releases the flock
         proc.wait()
     assert len(hidden(tmp_path)) == 4  # both staging folders, both lock files
-    code, _, err = invoke(["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress",
-                           "--save-runs", str(runs)])
+    code, _, err = invoke(
+        ["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress", "--save-runs", str(runs)]
+    )
     assert code == 0, err
     assert err.splitlines() == [
-        (f"foxhunt: removed 1 unfinished staging folder (1 kB) left in {out} by a foxhunt process that ended "
-        "without finishing"),
-        (f"foxhunt: removed 1 unfinished staging folder (3 kB) left in {runs} by a foxhunt process that ended "
-        "without finishing"),
+        (
+            f"foxhunt: removed 1 unfinished staging folder (1 kB) left in {out} by a foxhunt process that ended "
+            "without finishing"
+        ),
+        (
+            f"foxhunt: removed 1 unfinished staging folder (3 kB) left in {runs} by a foxhunt process that ended "
+            "without finishing"
+        ),
     ]
     assert hidden(tmp_path) == [] and not (out / "half.csv").exists() and runs.is_file()
 
@@ -241,8 +271,17 @@ def test_a_killed_writers_staging_is_removed_by_the_next_writer_with_one_line(tm
 # --------------------------------------------------------------------------- --save-runs
 
 
-@pytest.mark.parametrize("name", ["summary.json", "gradient-D/metrics.csv", "gradient-D", "summary.json/r.parquet",
-                                  "trajectories.png", ".foxhunt.lock"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "summary.json",
+        "gradient-D/metrics.csv",
+        "gradient-D",
+        "summary.json/r.parquet",
+        "trajectories.png",
+        ".foxhunt.lock",
+    ],
+)
 def test_save_runs_onto_one_of_the_studys_own_files_is_refused(tmp_path, monkeypatch, name):
     """--save-runs DIR/summary.json silently replaced the summary with the runs."""
     pytest.importorskip("pyarrow")
@@ -252,12 +291,17 @@ def test_save_runs_onto_one_of_the_studys_own_files_is_refused(tmp_path, monkeyp
     (tmp_path / "link").symlink_to(out)  # the same file by another spelling is refused too
     monkeypatch.setattr(studies, "montecarlo", never)
     for runs_file in (out / name, tmp_path / "link" / name):
-        code, stdout, err = invoke(["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress",
-                                    "--save-runs", str(runs_file)])
+        code, stdout, err = invoke(
+            ["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress", "--save-runs", str(runs_file)]
+        )
         assert code == 2 and stdout == ""
-        assert err.splitlines() == [(f"foxhunt: error: cannot write output: [Errno 17] --save-runs would replace the "
-                                    f"study's own {'gradient-D/metrics.csv' if 'gradient-D' in name else name.split('/')[0]} "
-                                    f"in --out {out}: '{runs_file}'")], err
+        assert err.splitlines() == [
+            (
+                f"foxhunt: error: cannot write output: [Errno 17] --save-runs would replace the "
+                f"study's own {'gradient-D/metrics.csv' if 'gradient-D' in name else name.split('/')[0]} "
+                f"in --out {out}: '{runs_file}'"
+            )
+        ], err
     assert (out / "summary.json").read_text(encoding="utf-8") == "previous\n"
     assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
 
@@ -266,8 +310,9 @@ def test_save_runs_beside_the_studys_files_is_kept(tmp_path):
     pytest.importorskip("pyarrow")
     scen, out = short_scenario(tmp_path), tmp_path / "mc"
     for name in ("runs.parquet", "gradient-D/runs.parquet"):
-        code, _, err = invoke(["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress",
-                               "--save-runs", str(out / name)])
+        code, _, err = invoke(
+            ["montecarlo", str(scen), "--runs", "2", "--out", str(out), "--no-progress", "--save-runs", str(out / name)]
+        )
         assert code == 0, err
         assert (out / name).is_file() and (out / "gradient-D" / "metrics.csv").is_file()
 
@@ -294,6 +339,7 @@ def test_a_full_disk_names_the_file_in_out(tmp_path, monkeypatch):
     with tmpfs(tmp_path / "small", "size=24k"):  # trajectory.csv fits, trajectory.png (~50 kB) does not
         code, stdout, err = invoke(["run", str(scen), "--out", "small/out", "--no-progress"])
         assert code == 2 and stdout == ""
-        assert err.splitlines() == [("foxhunt: error: cannot write output: [Errno 28] No space left on device: "
-                                    "'small/out/trajectory.png'")]
+        assert err.splitlines() == [
+            ("foxhunt: error: cannot write output: [Errno 28] No space left on device: 'small/out/trajectory.png'")
+        ]
         assert list((tmp_path / "small").iterdir()) == []  # not even created

@@ -47,8 +47,9 @@ def drive(flight: SimulatedFlight, lines: list[str], *extra: str) -> list[dict]:
     return [json.loads(line) for line in out.splitlines()]
 
 
-def check_reproduces(flight: SimulatedFlight, answers: list[dict], atol_m: float, atol_deg: float = 1e-8,
-                     cov_rtol: float = 1e-9) -> None:  # fmt: skip
+def check_reproduces(
+    flight: SimulatedFlight, answers: list[dict], atol_m: float, atol_deg: float = 1e-8, cov_rtol: float = 1e-9
+) -> None:
     """Every answer against the run: measured on 300 steps, local states agree to 3e-9 m
     (estimates), 1.5e-10 m (waypoints), 2.3e-10 deg (1.5e-9 deg at one step of the 60 s flight
     with gsf's prune 1e-3, estimates within 5e-10 m there: the planner's heading amplifies the
@@ -64,9 +65,12 @@ def check_reproduces(flight: SimulatedFlight, answers: list[dict], atol_m: float
         wps = sorted(a["waypoints"], key=lambda w: w["id"])
         np.testing.assert_allclose([[w["x"], w["y"], w["z"]] for w in wps], flight.pos[k + 1], rtol=0, atol=atol_m)
         np.testing.assert_allclose([w["heading"] for w in wps], flight.heading[k + 1], rtol=0, atol=atol_deg)
-        np.testing.assert_allclose([[w["lat"], w["lon"]] for w in wps],
-                                   [[float(nxt[f"uav{i}_lat"]), float(nxt[f"uav{i}_lon"])] for i in range(1, flight.n + 1)],
-                                   rtol=0, atol=max(1e-11, 1e-5 * atol_m))
+        np.testing.assert_allclose(
+            [[w["lat"], w["lon"]] for w in wps],
+            [[float(nxt[f"uav{i}_lat"]), float(nxt[f"uav{i}_lon"])] for i in range(1, flight.n + 1)],
+            rtol=0,
+            atol=max(1e-11, 1e-5 * atol_m),
+        )
         assert a["criterion"] == pytest.approx(float(nxt["criterion"]), rel=max(1e-8, 10 * cov_rtol))
         assert a["flags"] == (["infeasible"] if nxt["flags"] else [])
     last = flight.rows[-1]
@@ -84,8 +88,10 @@ def flight2(tmp_path_factory):
 def flight3(tmp_path_factory):
     text = scenario_text(duration=40.0).replace("[constraints]", THREE_UAVS + "\n[constraints]")
     text = text.replace("# max_separation = 20000.0", "max_separation = 6000.0")
-    text = text.replace("# no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
-                        "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]")
+    text = text.replace(
+        "# no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
+        "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
+    )
     return SimulatedFlight(tmp_path_factory.mktemp("f3"), text)
 
 
@@ -130,30 +136,47 @@ def test_plan_takes_geodetic_states(flight2):
 
 BAD_LINES = [
     ("{not json", "line {n}: not JSON"),
-    ('[1, 2]', "line {n}: message: must be a JSON object"),
+    ("[1, 2]", "line {n}: message: must be a JSON object"),
     ('{"uavs": 3}', "line {n}: uavs: must be a list"),
     ('{"uavs": [], "toa": null}', "line {n}: uavs: must list all 2 UAVs, got 0"),
-    ('{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 90}, {"id": 3, "x": 0, "y": 0, "heading": 90}]}',
-     "line {n}: uavs[1].id: must be a UAV id 1..2, got 3"),
-    ('{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 90}, {"id": 1, "x": 0, "y": 0, "heading": 90}]}',
-     "line {n}: uavs[1].id: UAV 1 is listed twice"),
-    ('{"uavs": [{"id": 1, "x": 0, "y": 0}, {"id": 2, "x": 0, "y": 0, "heading": 90}]}', "line {n}: uavs[0].heading: missing"),
-    ('{"uavs": [{"id": 1, "x": "a", "y": 0, "heading": 9}, {"id": 2, "x": 0, "y": 0, "heading": 90}]}',
-     'line {n}: uavs[0].x: must be a finite number, got "a"'),
-    ('{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 9, "speed": 3}, {"id": 2, "x": 0, "y": 0, "heading": 90}]}',
-     "line {n}: uavs[0].speed: unknown field"),
-    ('{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 9}, {"id": 2, "x": 0, "y": 0, "heading": 90}], "toa": [1e-5]}',
-     "line {n}: toa: must be a list of 2 TOAs"),
-    ('{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 9}, {"id": 2, "x": 0, "y": 0, "heading": 90}], "toa": [1e-5, null]}',
-     "line {n}: toa: need TOAs from at least two UAVs"),
-    ('{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 9}, {"id": 2, "x": 0, "y": 0, "heading": 90}], "toa": [1e-5, NaN]}',
-     "line {n}: toa[1]: must be a finite number, got NaN"),
+    (
+        '{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 90}, {"id": 3, "x": 0, "y": 0, "heading": 90}]}',
+        "line {n}: uavs[1].id: must be a UAV id 1..2, got 3",
+    ),
+    (
+        '{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 90}, {"id": 1, "x": 0, "y": 0, "heading": 90}]}',
+        "line {n}: uavs[1].id: UAV 1 is listed twice",
+    ),
+    (
+        '{"uavs": [{"id": 1, "x": 0, "y": 0}, {"id": 2, "x": 0, "y": 0, "heading": 90}]}',
+        "line {n}: uavs[0].heading: missing",
+    ),
+    (
+        '{"uavs": [{"id": 1, "x": "a", "y": 0, "heading": 9}, {"id": 2, "x": 0, "y": 0, "heading": 90}]}',
+        'line {n}: uavs[0].x: must be a finite number, got "a"',
+    ),
+    (
+        '{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 9, "speed": 3}, {"id": 2, "x": 0, "y": 0, "heading": 90}]}',
+        "line {n}: uavs[0].speed: unknown field",
+    ),
+    (
+        '{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 9}, {"id": 2, "x": 0, "y": 0, "heading": 90}], "toa": [1e-5]}',
+        "line {n}: toa: must be a list of 2 TOAs",
+    ),
+    (
+        '{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 9}, {"id": 2, "x": 0, "y": 0, "heading": 90}], "toa": [1e-5, null]}',
+        "line {n}: toa: need TOAs from at least two UAVs",
+    ),
+    (
+        '{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 9}, {"id": 2, "x": 0, "y": 0, "heading": 90}], "toa": [1e-5, NaN]}',
+        "line {n}: toa[1]: must be a finite number, got NaN",
+    ),
     ('{"uav": []}', "line {n}: uav: unknown field"),
 ]
 
 
 def test_bad_lines_get_an_error_naming_the_field_and_change_nothing(flight2):
-    good = [json.dumps(m) for m in messages(flight2)][:len(BAD_LINES) + 2]
+    good = [json.dumps(m) for m in messages(flight2)][: len(BAD_LINES) + 2]
     lines, expected = [], []  # expected: the error's start, or None for a good line's answer
     for j, msg in enumerate(good):
         if j == 2:
@@ -186,15 +209,24 @@ HOSTILE = [  # each of these killed `foxhunt plan` (traceback, exit 1, the filte
     (dict(uav=1, z=1e300), "uavs[1].z: out of range (at most 1e7 m in magnitude), got 1e+300"),
     (dict(toa=[1e300, 0.0]), "toa[0]: out of range (at most 1e10 s in magnitude), got 1e+300"),
     (dict(toa=[1e200, -1e200]), "toa[0]: out of range (at most 1e10 s in magnitude), got 1e+200"),
-    (dict(toa=[3e-5, 2.00003]), "toa[1]: differs from toa[0] by 2 s (at most 1 s: c dt would exceed any range difference)"),
-    (dict(uav=0, y=10**400), f"uavs[0].y: out of range (at most 1e7 m in magnitude), got {'1' + '0' * 199}... (401 characters)"),
+    (
+        dict(toa=[3e-5, 2.00003]),
+        "toa[1]: differs from toa[0] by 2 s (at most 1 s: c dt would exceed any range difference)",
+    ),
+    (
+        dict(uav=0, y=10**400),
+        f"uavs[0].y: out of range (at most 1e7 m in magnitude), got {'1' + '0' * 199}... (401 characters)",
+    ),
     (dict(t=10**400), f"t: out of range (beyond a double), got {'1' + '0' * 199}... (401 characters)"),
-    (dict(uav=0, heading="h" * 1_000_000), f'uavs[0].heading: must be a finite number, got "{"h" * 199}... (1000002 characters)'),
+    (
+        dict(uav=0, heading="h" * 1_000_000),
+        f'uavs[0].heading: must be a finite number, got "{"h" * 199}... (1000002 characters)',
+    ),
 ]
 
 
 def test_hostile_lines_get_an_error_and_change_nothing(flight2):
-    good = [json.dumps(m) for m in messages(flight2)][:len(HOSTILE) + 4]
+    good = [json.dumps(m) for m in messages(flight2)][: len(HOSTILE) + 4]
     lines, expected = [], []
     for j, line in enumerate(good):
         if 2 <= j < len(HOSTILE) + 2:  # after two good lines, with TOAs on the second
@@ -204,8 +236,10 @@ def test_hostile_lines_get_an_error_and_change_nothing(flight2):
         lines.append(line)
         expected.append(None)
     lines += ["[" * 100_000, '{"t": ' + "9" * 5000 + "}"]
-    expected += [{"error": f"line {len(lines) - 1}: not JSON: nested too deeply"},
-                 {"error": f"line {len(lines)}: not JSON: a number with too many digits"}]  # fmt: skip
+    expected += [
+        {"error": f"line {len(lines) - 1}: not JSON: nested too deeply"},
+        {"error": f"line {len(lines)}: not JSON: a number with too many digits"},
+    ]
     with warnings.catch_warnings(record=True) as caught:  # pytest would swallow them, not stderr
         warnings.simplefilter("always")
         code, out, err = invoke(["plan", str(flight2.scenario)], stdin="\n".join(lines) + "\n")
@@ -255,10 +289,12 @@ def test_a_repeated_or_out_of_order_t_is_an_error_line_and_changes_nothing(fligh
     code, out, err = invoke(["plan", str(flight2.scenario)], stdin="\n".join(lines) + "\n")
     assert code == 0 and err == ""
     answers = [json.loads(line) for line in out.splitlines()]
-    assert answers[3] == {"error": "line 4: t: 2.0 repeats the last answered message's t = 2.0 (a duplicate or out of "
-                                   "order): ignored"}  # fmt: skip
-    assert answers[4] == {"error": "line 5: t: 1.0 is before the last answered message's t = 2.0 (a duplicate or out "
-                                   "of order): ignored"}  # fmt: skip
+    assert answers[3] == {
+        "error": "line 4: t: 2.0 repeats the last answered message's t = 2.0 (a duplicate or out of order): ignored"
+    }
+    assert answers[4] == {
+        "error": "line 5: t: 1.0 is before the last answered message's t = 2.0 (a duplicate or out of order): ignored"
+    }
     assert answers[:3] + answers[5:] == drive(flight2, [json.dumps(m) for m in msgs])
     # Messages without t are not checked; the next one with t is checked against the last t given.
     untimed = [json.dumps({k: v for k, v in m.items() if k != "t"}) for m in msgs]
@@ -283,7 +319,9 @@ def test_a_jump_in_t_is_flagged_and_taken_in_as_usual(flight2):
     usual = drive(flight2, [json.dumps(m) for m in msgs])
     for lines, gap in ((later, True), (just, False)):
         answers = drive(flight2, lines)
-        assert [a["flags"] for a in answers] == [f + ["gap"] * (gap and k == 3) for k, f in enumerate(a["flags"] for a in usual)]
+        assert [a["flags"] for a in answers] == [
+            f + ["gap"] * (gap and k == 3) for k, f in enumerate(a["flags"] for a in usual)
+        ]
         for a, b in zip(answers, usual):  # the numbers are those of the stream without the jump
             assert {**a, "t": 0, "flags": 0} == {**b, "t": 0, "flags": 0}
 
@@ -306,16 +344,22 @@ def test_a_degenerate_step_is_an_error_line_and_changes_nothing(flight2, monkeyp
     monkeypatch.setattr(plan_engine, "plan_step", nan_on_third)
     got = [plan_engine.handle_line(engine, json.dumps(m), n) for n, m in enumerate(msgs[:3] + msgs[2:], start=1)]
     monkeypatch.setattr(plan_engine, "plan_step", real)
-    assert json.loads(got[2]) == {"error": "line 3: waypoints: not finite after this observation (the observation is ignored)"}
+    assert json.loads(got[2]) == {
+        "error": "line 3: waypoints: not finite after this observation (the observation is ignored)"
+    }
     reference = engine_of(flight2.scenario)
     want = [plan_engine.handle_line(reference, json.dumps(m), 0) for m in msgs]
     assert got[:2] + got[3:] == want
 
 
 def test_plan_without_origin_gives_local_answers_and_rejects_lat_lon(tmp_path):
-    start = {"uavs": [{"id": 1, "x": 0.0, "y": 0.0, "heading": 90.0}, {"id": 2, "lat": 47.0, "lon": 8.0, "heading": 90.0}]}
-    local = {"uavs": [{"id": 1, "x": 0.0, "y": 0.0, "heading": 90.0}, {"id": 2, "x": 2000.0, "y": 0.0, "heading": 90.0}]}
-    code, out, err = invoke(["plan", "default"], stdin=json.dumps(start) + "\n" + json.dumps(local) + "\n")
+    start = {
+        "uavs": [{"id": 1, "x": 0.0, "y": 0.0, "heading": 90.0}, {"id": 2, "lat": 47.0, "lon": 8.0, "heading": 90.0}]
+    }
+    local = {
+        "uavs": [{"id": 1, "x": 0.0, "y": 0.0, "heading": 90.0}, {"id": 2, "x": 2000.0, "y": 0.0, "heading": 90.0}]
+    }
+    code, out, _err = invoke(["plan", "default"], stdin=json.dumps(start) + "\n" + json.dumps(local) + "\n")
     assert code == 0
     first, second = (json.loads(line) for line in out.splitlines())
     assert first == {"error": "line 1: uavs[1].lat: lat/lon need a scenario with an [origin]"}
@@ -345,8 +389,12 @@ def test_plan_reproduces_run_with_range_dependent_noise(tmp_path):
     # the flight's TOA errors grow with the range as the run's do
     text = scenario_text(duration=30.0)
     assert text.count("sigma_toa = 1e-8          # s") == 1
-    flight = SimulatedFlight(tmp_path, text.replace("sigma_toa = 1e-8          # s",
-                                                    "sigma_toa = 1e-8\npath_loss_exponent = 4.0\nreference_range = 8000.0"))  # fmt: skip
+    flight = SimulatedFlight(
+        tmp_path,
+        text.replace(
+            "sigma_toa = 1e-8          # s", "sigma_toa = 1e-8\npath_loss_exponent = 4.0\nreference_range = 8000.0"
+        ),
+    )
     d = flight.pos[1:, :, :2] - np.array(flight.truth)
     r = np.sqrt(np.sum(d * d, axis=-1) + (flight.pos[1:, :, 2] - flight.z_e) ** 2)
     flight.noise = flight.noise * (r / 8000.0) ** 2.0
@@ -377,10 +425,15 @@ def observations(flight: SimulatedFlight, geodetic: bool = False) -> list[Observ
 
 
 def test_parse_message_of_local_states():
-    msg = {"t": 3.5, "toa": [2e-5, None, 3e-5],
-           "uavs": [{"id": 3, "x": -1.5, "y": 2.0, "heading": 180.0, "z": 650.0},
-                    {"id": 1, "x": 10.0, "y": -20.0, "heading": 90.0},
-                    {"id": 2, "x": 0, "y": 7, "heading": -45}]}  # fmt: skip
+    msg = {
+        "t": 3.5,
+        "toa": [2e-5, None, 3e-5],
+        "uavs": [
+            {"id": 3, "x": -1.5, "y": 2.0, "heading": 180.0, "z": 650.0},
+            {"id": 1, "x": 10.0, "y": -20.0, "heading": 90.0},
+            {"id": 2, "x": 0, "y": 7, "heading": -45},
+        ],
+    }
     obs = parse_message(msg, 3, np.array([1000.0, 1100.0, 900.0]), None)
     assert obs.t == 3.5 and obs.n_uav == 3
     np.testing.assert_array_equal(obs.positions, [[10.0, -20.0], [0.0, 7.0], [-1.5, 2.0]])
@@ -399,8 +452,12 @@ def test_parse_message_of_geodetic_states_against_pyproj():
     # coordinate pyproj gives there, lower by the curvature drop).
     lon1, lat1, alt1 = tr.transform(1500.0, -2500.0, 987.5, direction="INVERSE")
     lat2, lon2 = 47.05, 8.09
-    msg = {"uavs": [{"id": 2, "lat": lat2, "lon": lon2, "heading": 10.0},
-                    {"id": 1, "lat": lat1, "lon": lon1, "alt": alt1, "heading": 20.0}]}  # fmt: skip
+    msg = {
+        "uavs": [
+            {"id": 2, "lat": lat2, "lon": lon2, "heading": 10.0},
+            {"id": 1, "lat": lat1, "lon": lon1, "alt": alt1, "heading": 20.0},
+        ]
+    }
     obs = parse_message(msg, 2, default, origin)
     e2, n2, u2 = tr.transform(lon2, lat2, ORIGIN[2] + default[1])
     np.testing.assert_allclose(obs.positions, [[1500.0, -2500.0], [e2, n2]], rtol=0, atol=1e-6)
@@ -411,8 +468,9 @@ def test_parse_message_of_geodetic_states_against_pyproj():
     s, alt = local_state([lat1, lat2], [lon1, lon2], [alt1, np.nan], origin, default)
     np.testing.assert_allclose(s, obs.positions, rtol=0, atol=1e-9)
     np.testing.assert_allclose(alt, obs.altitudes, rtol=0, atol=1e-9)
-    fleet = Observation.from_geodetic([lat1, lat2], [lon1, lon2], np.radians([20.0, 10.0]), origin, default,
-                                      alt=[alt1, np.nan])  # fmt: skip
+    fleet = Observation.from_geodetic(
+        [lat1, lat2], [lon1, lon2], np.radians([20.0, 10.0]), origin, default, alt=[alt1, np.nan]
+    )
     np.testing.assert_allclose(fleet.positions, obs.positions, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(fleet.altitudes[1], default[1])
 
@@ -427,9 +485,18 @@ def test_observation_is_read_only():
     assert GOOD_OBSERVATION["positions"].flags.writeable
 
 
-@pytest.mark.parametrize("change", [{"positions": np.zeros((2, 3))}, {"headings": np.zeros(3)},
-                                    {"altitudes": [1000.0, np.nan]}, {"toa": [1e-5]}, {"toa": [1e-5, np.inf]},
-                                    {"toa": [1e-5, np.nan]}, {"t": np.nan}])  # fmt: skip
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"positions": np.zeros((2, 3))},
+        {"headings": np.zeros(3)},
+        {"altitudes": [1000.0, np.nan]},
+        {"toa": [1e-5]},
+        {"toa": [1e-5, np.inf]},
+        {"toa": [1e-5, np.nan]},
+        {"t": np.nan},
+    ],
+)
 def test_observation_checks_its_arrays(change):
     with pytest.raises(ValueError, match=f"^{next(iter(change))}: "):
         Observation(**{**GOOD_OBSERVATION, **change})
@@ -479,8 +546,18 @@ def test_serialize_of_step_of_parse_is_the_plan_answer(flight3):
         mine.append(json.dumps(serialize(engine.step(obs), engine.origin, pb.world.emitter_altitude), allow_nan=False))
     assert mine == out.splitlines()
     first, third = json.loads(mine[0]), json.loads(mine[2])
-    assert list(first) == ["k", "t", "measured", "estimate", "covariance", "ellipse95", "waypoints", "criterion", "fit",
-                           "flags"]
+    assert list(first) == [
+        "k",
+        "t",
+        "measured",
+        "estimate",
+        "covariance",
+        "ellipse95",
+        "waypoints",
+        "criterion",
+        "fit",
+        "flags",
+    ]
     assert "t" not in third and list(first["estimate"]) == ["x", "y", "lat", "lon"]
     assert list(first["waypoints"][0]) == ["id", "x", "y", "z", "heading", "lat", "lon", "alt"]
 
@@ -488,9 +565,11 @@ def test_serialize_of_step_of_parse_is_the_plan_answer(flight3):
 def test_failed_step_leaves_the_engine_unchanged(flight2, tmp_path, monkeypatch):
     # A gated particle filter: its state holds the generators it draws from, its gate a count.
     path = tmp_path / "pf.toml"
-    path.write_text(flight2.scenario.read_text(encoding="utf-8")
-                    + '\n[estimator]\nmethod = "pf"\nparticles = 200\ngate = 0.9\ngate_patience = 2\n',
-                    encoding="utf-8")  # fmt: skip
+    path.write_text(
+        flight2.scenario.read_text(encoding="utf-8")
+        + '\n[estimator]\nmethod = "pf"\nparticles = 200\ngate = 0.9\ngate_patience = 2\n',
+        encoding="utf-8",
+    )
     obs = observations(flight2)[:8]
     # 900 m late: an outlier, but possible (3e-5 s, 9 km, would be impossible)
     obs[3] = Observation(obs[3].positions, obs[3].headings, obs[3].altitudes, obs[3].toa + [0.0, 3e-6], obs[3].t)

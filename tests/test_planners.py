@@ -69,9 +69,7 @@ def test_gradient_planner_heads_along_negative_gradient(name):
     st, ctx = random_state(rng)
     ctx = planners.PlanContext(**{**ctx.__dict__, "criterion": name})
     out = planners.get_planner("gradient").fn(st, ctx)
-    _, g = criteria.criterion_gradient(
-        name, st.cov_prior, st.estimate, st.positions, ctx.model
-    )
+    _, g = criteria.criterion_gradient(name, st.cov_prior, st.estimate, st.positions, ctx.model)
     assert out.shape == st.headings.shape
     np.testing.assert_allclose(wrap_angle(out - np.arctan2(-g[..., 1], -g[..., 0])), 0.0, atol=1e-12)
     # and that is downhill for the criterion itself (finite differences, independent of the

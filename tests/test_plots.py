@@ -51,8 +51,9 @@ def test_run_figure_legend_and_inset_do_not_collide(runs):
     problem, tracks = runs
     pos, est, cov, bound = tracks["gradient"]
     world = problem.world
-    fig, _ = plots.run_figures(problem.times, pos, est, cov, world.truth, bound, world.constraints,
-                               "default: gradient-D, run 0")
+    fig, _ = plots.run_figures(
+        problem.times, pos, est, cov, world.truth, bound, world.constraints, "default: gradient-D, run 0"
+    )
     renderer = drawn(fig)
     check_trajectory_axes(fig, fig.axes[:1], renderer)
     labels = [t.get_text() for t in fig.legends[0].get_texts()]  # one entry each
@@ -128,15 +129,20 @@ planner = ["gradient", "straight"]
 """
 
 
-@pytest.mark.parametrize("key, xlabel, ticks", [
-    ("measurement.sigma_toa", "measurement.sigma_toa [s]", ["1e-08", "2e-08", "4e-08"]),  # was an offset '1e-8'
-    ("uav.speed", "uav.speed [m/s]", ["30.0", "100.0", "300.0"]),  # log x: was '3x10^1', ... '3x10^2'
-    ("planner.grid", "planner.grid", ["3", "9"]),  # no unit: the key alone
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "key, xlabel, ticks",
+    [
+        ("measurement.sigma_toa", "measurement.sigma_toa [s]", ["1e-08", "2e-08", "4e-08"]),  # was an offset '1e-8'
+        ("uav.speed", "uav.speed [m/s]", ["30.0", "100.0", "300.0"]),  # log x: was '3x10^1', ... '3x10^2'
+        ("planner.grid", "planner.grid", ["3", "9"]),  # no unit: the key alone
+    ],
+)
 def test_sweep_figure_has_the_unit_and_the_values_as_tick_labels(key, xlabel, ticks):
     study = sweeps.parse_sweep(SWEEP, Path("s.toml"))
-    records = [{"key": c.key, "values": c.values, "label": c.label, "summary": {"final_rmse": 1.0 + i,
-                "final_bound": 0.5 + i}} for i, c in enumerate(study.cells)]  # fmt: skip
+    records = [
+        {"key": c.key, "values": c.values, "label": c.label, "summary": {"final_rmse": 1.0 + i, "final_bound": 0.5 + i}}
+        for i, c in enumerate(study.cells)
+    ]
     x, labels, series, styles = sweeps.figure_series(study, records, key)
     fig = plots.sweep_figure(x, labels, sweeps.axis_label(key), series, styles, "s.toml")
     drawn(fig)

@@ -35,8 +35,11 @@ def test_plain_lines_every_few_seconds_and_one_at_the_end(monkeypatch):
         for _ in range(12):
             bar.update(1)
     lines = err.getvalue().splitlines()
-    assert lines == ["foxhunt run: step 5/40 (12 %), 5 s elapsed", "foxhunt run: step 10/40 (25 %), 10 s elapsed",
-                     "foxhunt run: step 12/40 (30 %), 13 s elapsed"]  # fmt: skip
+    assert lines == [
+        "foxhunt run: step 5/40 (12 %), 5 s elapsed",
+        "foxhunt run: step 10/40 (25 %), 10 s elapsed",
+        "foxhunt run: step 12/40 (30 %), 13 s elapsed",
+    ]
     bar.close()  # again: nothing more
     assert err.getvalue().splitlines() == lines
 
@@ -78,8 +81,9 @@ def test_a_command_off_a_terminal_reports_progress_in_plain_lines(tmp_path, monk
     assert lines and all(pattern.fullmatch(line) for line in lines), err
     done = [int(pattern.fullmatch(line)[1]) for line in lines]
     assert done == sorted(done) and done[-1] == (12 if command == ["run"] else 36) and len(lines) >= 3, lines
-    code, _, err = invoke([command[0], str(path), *command[1:], "--out", str(tmp_path / "b"), "--planner", "straight",
-                           "--no-progress"])  # fmt: skip
+    code, _, err = invoke(
+        [command[0], str(path), *command[1:], "--out", str(tmp_path / "b"), "--planner", "straight", "--no-progress"]
+    )
     assert code == 0 and err == ""
 
 

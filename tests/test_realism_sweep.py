@@ -32,21 +32,33 @@ def client():
 NS = (3.0, 10.0)  # clock offsets [ns]: the study's unit (the sweep's values are the study's ns * 1e-9, to the bit)
 # (the sweep's [set] and [grid], the study's scenario of a cell)
 CASES = {
-    "range": ('"measurement.reference_range" = 8000.0',
-              '"measurement.path_loss_exponent" = [2.0, 4.0]\n"estimator.model_range_noise" = [true, false]',
-              lambda s, v: s.scenario(exponent=v["measurement.path_loss_exponent"],
-                                      modelled=v["estimator.model_range_noise"])),
-    "position": ("", '"uav.position_std" = [5.0, 20.0]\n"estimator.model_position_errors" = [true, false]',
-                 lambda s, v: s.scenario(position_std=v["uav.position_std"],
-                                         modelled=v["estimator.model_position_errors"])),
-    "clock": ('"reference.position" = [1000.0, -2000.0]',
-              (f'"measurement.clock_offset_std" = [{", ".join(repr(ns * 1e-9) for ns in NS)}]\n'
-               '"estimator.model_clock_offsets" = [true, false]'),
-              lambda s, v: s.clock_scenario({ns * 1e-9: ns for ns in NS}[v["measurement.clock_offset_std"]],
-                                            v["estimator.model_clock_offsets"])),
-    "height": ('"uav[1].altitude" = 300.0\n"uav[2].altitude" = 2500.0\n"prior.altitude" = 0.0',
-               '"emitter.altitude" = [0.0, 500.0]\n"prior.altitude_std" = [0.0, 300.0]',
-               lambda s, v: s.height_scenario(v["emitter.altitude"], v["prior.altitude_std"] > 0, (300.0, 2500.0))),
+    "range": (
+        '"measurement.reference_range" = 8000.0',
+        '"measurement.path_loss_exponent" = [2.0, 4.0]\n"estimator.model_range_noise" = [true, false]',
+        lambda s, v: s.scenario(
+            exponent=v["measurement.path_loss_exponent"], modelled=v["estimator.model_range_noise"]
+        ),
+    ),
+    "position": (
+        "",
+        '"uav.position_std" = [5.0, 20.0]\n"estimator.model_position_errors" = [true, false]',
+        lambda s, v: s.scenario(position_std=v["uav.position_std"], modelled=v["estimator.model_position_errors"]),
+    ),
+    "clock": (
+        '"reference.position" = [1000.0, -2000.0]',
+        (
+            f'"measurement.clock_offset_std" = [{", ".join(repr(ns * 1e-9) for ns in NS)}]\n'
+            '"estimator.model_clock_offsets" = [true, false]'
+        ),
+        lambda s, v: s.clock_scenario(
+            {ns * 1e-9: ns for ns in NS}[v["measurement.clock_offset_std"]], v["estimator.model_clock_offsets"]
+        ),
+    ),
+    "height": (
+        '"uav[1].altitude" = 300.0\n"uav[2].altitude" = 2500.0\n"prior.altitude" = 0.0',
+        '"emitter.altitude" = [0.0, 500.0]\n"prior.altitude_std" = [0.0, 300.0]',
+        lambda s, v: s.height_scenario(v["emitter.altitude"], v["prior.altitude_std"] > 0, (300.0, 2500.0)),
+    ),
 }
 
 

@@ -87,6 +87,7 @@ def test_run_and_locate_write_every_file_through_the_registry(tmp_path, monkeypa
     monkeypatch.setattr(writers, "WRITERS", dict(writers.WRITERS))
     called: list[str] = []
     for name, fn in list(writers.WRITERS.items()):
+
         def spy(folder, report, _fn=fn, _name=name):
             called.append(_name)
             return _fn(folder, report)
@@ -99,12 +100,15 @@ def test_run_and_locate_write_every_file_through_the_registry(tmp_path, monkeypa
     summary = json.loads((tmp_path / "run" / "summary.json").read_text(encoding="utf-8"))
     assert summary["qgc_plans"] == ["uav1.plan", "uav2.plan"]
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == sorted(
-        ["trajectory.csv", "uav1.plan", "uav2.plan", "trajectory.kml", "trajectory.png", "error.png", "summary.json"])
+        ["trajectory.csv", "uav1.plan", "uav2.plan", "trajectory.kml", "trajectory.png", "error.png", "summary.json"]
+    )
     called.clear()
     writers.WRITERS["locate.png"] = lambda folder, report: []  # a writer left out of the registry writes nothing
     log = tmp_path / "log.csv"
     log.write_text(_log_text(tmp_path / "run" / "trajectory.csv"), encoding="utf-8")
-    code, _, err = invoke(["locate", str(log), "--scenario", str(scen), "--out", str(tmp_path / "loc"), "--no-progress"])
+    code, _, err = invoke(
+        ["locate", str(log), "--scenario", str(scen), "--out", str(tmp_path / "loc"), "--no-progress"]
+    )
     assert code == 0, err
     assert called == ["locate.geojson", "locate.kml", "locate.json"]
     assert sorted(p.name for p in (tmp_path / "loc").iterdir()) == ["locate.geojson", "locate.json", "locate.kml"]
@@ -142,7 +146,9 @@ def test_the_estimate_and_its_ring_are_converted_once_for_the_run_kml_and_locate
     assert len(calls) == 1
     log = tmp_path / "log.csv"
     log.write_text(_log_text(tmp_path / "run" / "trajectory.csv"), encoding="utf-8")
-    code, _, err = invoke(["locate", str(log), "--scenario", str(scen), "--out", str(tmp_path / "loc"), "--no-progress"])
+    code, _, err = invoke(
+        ["locate", str(log), "--scenario", str(scen), "--out", str(tmp_path / "loc"), "--no-progress"]
+    )
     assert code == 0, err
     assert len(calls) == 2
     got = json.loads((tmp_path / "loc" / "locate.json").read_text(encoding="utf-8"))["estimate"]

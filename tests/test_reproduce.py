@@ -114,7 +114,7 @@ def test_every_column_of_trajectory_csv_is_reproduced(tmp_path, crit, capsys):
     rows = read(tmp_path / "out" / "trajectory.csv")
     n, K = 3, 40
     assert len(rows) == K + 1
-    f = lambda row, key: float(row[key])  # noqa: E731
+    f = lambda row, key: float(row[key])
     pos = np.array([[[f(r, f"uav{i}_x"), f(r, f"uav{i}_y")] for i in (1, 2, 3)] for r in rows])
     hdg = np.deg2rad([[f(r, f"uav{i}_heading") for i in (1, 2, 3)] for r in rows])
 
@@ -128,7 +128,13 @@ def test_every_column_of_trajectory_csv_is_reproduced(tmp_path, crit, capsys):
     ekf.R = r_matrix(n)
     info = np.linalg.inv(P0)
     assert rows[0]["z2"] == rows[0]["criterion"] == ""
-    assert [f(rows[0], c) for c in ("est_x", "est_y", "cov_xx", "cov_xy", "cov_yy")] == [5000.0, 5000.0, 4e6, 5e5, 2.5e6]
+    assert [f(rows[0], c) for c in ("est_x", "est_y", "cov_xx", "cov_xy", "cov_yy")] == [
+        5000.0,
+        5000.0,
+        4e6,
+        5e5,
+        2.5e6,
+    ]
 
     for k in range(1, K + 1):
         row, prev = rows[k], rows[k - 1]
@@ -150,7 +156,10 @@ def test_every_column_of_trajectory_csv_is_reproduced(tmp_path, crit, capsys):
             for d in range(2):
                 e = np.zeros((n, 2))
                 e[i, d] = 1e-2
-                g.append((criterion(crit, p_prior, p_hat, pos[k - 1] + e) - criterion(crit, p_prior, p_hat, pos[k - 1] - e)) / 2e-2)
+                g.append(
+                    (criterion(crit, p_prior, p_hat, pos[k - 1] + e) - criterion(crit, p_prior, p_hat, pos[k - 1] - e))
+                    / 2e-2
+                )
             want = math.atan2(-g[1], -g[0])
             delta = max(-math.radians(w), min(math.radians(w), math.remainder(want - hdg[k - 1, i], 2 * math.pi)))
             assert math.remainder(hdg[k, i] - (hdg[k - 1, i] + delta), 2 * math.pi) == pytest.approx(0.0, abs=1e-6)

@@ -183,8 +183,10 @@ def test_file_with_optional_sections_and_covariance(tmp_path):
         edited(
             (STD, "covariance = [[4.0e6, 1.0e6], [1.0e6, 9.0e6]]"),
             ("# max_separation = 20000.0", "max_separation = 20000.0"),
-            ("# no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
-             "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]"),
+            (
+                "# no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
+                "no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
+            ),
             ("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]", "area = [[-5000.0, -5000.0], [20000.0, 20000.0]]"),
         ),
     )
@@ -245,8 +247,11 @@ BAD = [
     ("zero-turn-rate", [("max_turn_rate = 6.0       # deg/s", "max_turn_rate = 0.0")], "uav[1].max_turn_rate"),
     ("zero-propagation-speed", [(TOP, TOP + "propagation_speed = 0.0\n")], "propagation_speed"),
     ("negative-process-noise", [(TOP, TOP + "\n[estimator]\nprocess_noise = -1.0\n")], "estimator.process_noise"),
-    ("zero-no-fly-radius", [(CONS, CONS + "no_fly = [{ center = [0.0, 0.0], radius = 0.0 }]\n")],
-     "constraints.no_fly[1].radius"),
+    (
+        "zero-no-fly-radius",
+        [(CONS, CONS + "no_fly = [{ center = [0.0, 0.0], radius = 0.0 }]\n")],
+        "constraints.no_fly[1].radius",
+    ),
     # outside the physically sensible ranges (issue 15: each of these crashed a run mid-way)
     ("tiny-propagation-speed", [(TOP, TOP + "propagation_speed = 1e-300\n")], "propagation_speed"),
     ("huge-propagation-speed", [(TOP, TOP + "propagation_speed = 1e300\n")], "propagation_speed"),
@@ -258,14 +263,21 @@ BAD = [
     ("huge-covariance", [(STD, "covariance = [[1e300, 0.0], [0.0, 1e300]]")], "prior.covariance"),
     ("huge-uav2-position", [(UAV2_POS, "position = [1e200, 0.0]")], "uav[2].position"),
     ("huge-emitter-position", [("position = [6000.0, 8000.0]", "position = [6000.0, 1e200]")], "emitter.position"),
-    ("huge-uav2-altitude", [(UAV2_BLOCK, UAV2_BLOCK.replace("altitude = 1000.0", "altitude = 1e200"))], "uav[2].altitude"),
+    (
+        "huge-uav2-altitude",
+        [(UAV2_BLOCK, UAV2_BLOCK.replace("altitude = 1000.0", "altitude = 1e200"))],
+        "uav[2].altitude",
+    ),
     ("prior-too-wide-for-the-noise", [("sigma_toa = 1e-8", "sigma_toa = 1e-12"), (STD, "std = 30000.0")], "prior"),
     ("range-noise-too-small", [(TOP, TOP + "propagation_speed = 343.0\n")], "measurement.sigma_toa"),
     ("huge-emitter-altitude", [("altitude = 0.0\n", "altitude = 1e200\n")], "emitter.altitude"),
     ("huge-uav2-speed", [(UAV2_SPEED, "heading = 90.0\nspeed = 1e300\n")], "uav[2].speed"),
     ("tiny-turn-rate", [("max_turn_rate = 6.0       # deg/s", "max_turn_rate = 1e-300")], "uav[1].max_turn_rate"),
-    ("huge-outlier-delay", [("sigma_toa = 1e-8", "sigma_toa = 1e-8\noutlier_delay = 1e300")],
-     "measurement.outlier_delay"),
+    (
+        "huge-outlier-delay",
+        [("sigma_toa = 1e-8", "sigma_toa = 1e-8\noutlier_delay = 1e300")],
+        "measurement.outlier_delay",
+    ),
     ("huge-standoff", [("standoff = 1000.0", "standoff = 1e300")], "constraints.standoff"),
     ("huge-process-noise", [(TOP, TOP + "\n[estimator]\nprocess_noise = 1e300\n")], "estimator.process_noise"),
     # UAV count
@@ -276,8 +288,11 @@ BAD = [
     ("uav2-position-1-number", [(UAV2_POS, "position = [2000.0]")], "uav[2].position"),
     ("uav2-position-string", [(UAV2_POS, 'position = "2000, 0"')], "uav[2].position"),
     ("uav2-position-number", [(UAV2_POS, "position = 2000.0")], "uav[2].position"),
-    ("emitter-position-3-numbers", [("position = [6000.0, 8000.0]", "position = [6000.0, 8000.0, 0.0]")],
-     "emitter.position"),
+    (
+        "emitter-position-3-numbers",
+        [("position = [6000.0, 8000.0]", "position = [6000.0, 8000.0, 0.0]")],
+        "emitter.position",
+    ),
     ("prior-mean-1-number", [("mean = [5000.0, 5000.0]", "mean = [5000.0]")], "prior.mean"),
     ("emitter-position-missing", [("position = [6000.0, 8000.0]   # m, truth\n", "")], "emitter.position"),
     # planner
@@ -301,8 +316,7 @@ BAD = [
     ("covariance-indefinite", [(STD, "covariance = [[1.0e6, 2.0e6], [2.0e6, 1.0e6]]")], "prior.covariance"),
     ("covariance-negative-definite", [(STD, "covariance = [[-1.0e6, 0.0], [0.0, -1.0e6]]")], "prior.covariance"),
     ("covariance-singular", [(STD, "covariance = [[1.0e6, 1.0e6], [1.0e6, 1.0e6]]")], "prior.covariance"),
-    ("covariance-3x3", [(STD, "covariance = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]")],
-     "prior.covariance"),
+    ("covariance-3x3", [(STD, "covariance = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]")], "prior.covariance"),
     ("covariance-row-of-3", [(STD, "covariance = [[1.0, 0.0, 0.0], [0.0, 1.0]]")], "prior.covariance"),
     ("both-std-and-covariance", [(STD, STD + "\ncovariance = [[1.0, 0.0], [0.0, 1.0]]")], "prior"),
     ("neither-std-nor-covariance", [(STD, "")], "prior"),
@@ -311,20 +325,41 @@ BAD = [
     ("dt-does-not-divide-duration", [("dt = 1.0", "dt = 0.7")], "duration"),
     ("duration-shorter-than-dt", [("duration = 300.0", "duration = 0.5")], "duration"),
     # separations and area
-    ("max-equals-min-separation", [("# max_separation = 20000.0", "max_separation = 300.0")],
-     "constraints.max_separation"),
-    ("max-below-min-separation", [("# max_separation = 20000.0", "max_separation = 200.0")],
-     "constraints.max_separation"),
-    ("area-xmin-above-xmax", [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]",
-                              "area = [[20000.0, -5000.0], [-5000.0, 20000.0]]")], "constraints.area"),
-    ("area-empty-in-y", [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]",
-                         "area = [[-5000.0, 7.0], [20000.0, 7.0]]")], "constraints.area"),
-    ("area-corner-of-3", [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]",
-                          "area = [[-5000.0, -5000.0, 0.0], [20000.0, 20000.0]]")], "constraints.area"),
-    ("area-one-corner", [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]",
-                         "area = [[-5000.0, -5000.0]]")], "constraints.area"),
-    ("area-flat-list", [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]",
-                        "area = [-5000.0, -5000.0, 20000.0, 20000.0]")], "constraints.area"),
+    (
+        "max-equals-min-separation",
+        [("# max_separation = 20000.0", "max_separation = 300.0")],
+        "constraints.max_separation",
+    ),
+    (
+        "max-below-min-separation",
+        [("# max_separation = 20000.0", "max_separation = 200.0")],
+        "constraints.max_separation",
+    ),
+    (
+        "area-xmin-above-xmax",
+        [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]", "area = [[20000.0, -5000.0], [-5000.0, 20000.0]]")],
+        "constraints.area",
+    ),
+    (
+        "area-empty-in-y",
+        [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]", "area = [[-5000.0, 7.0], [20000.0, 7.0]]")],
+        "constraints.area",
+    ),
+    (
+        "area-corner-of-3",
+        [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]", "area = [[-5000.0, -5000.0, 0.0], [20000.0, 20000.0]]")],
+        "constraints.area",
+    ),
+    (
+        "area-one-corner",
+        [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]", "area = [[-5000.0, -5000.0]]")],
+        "constraints.area",
+    ),
+    (
+        "area-flat-list",
+        [("# area = [[-5000.0, -5000.0], [20000.0, 20000.0]]", "area = [-5000.0, -5000.0, 20000.0, 20000.0]")],
+        "constraints.area",
+    ),
 ]
 
 
@@ -511,16 +546,19 @@ def test_planner_tuning_keys_reach_the_planner_options():
         sc.with_overrides(planner={"grid": 20})
 
 
-@pytest.mark.parametrize("over", [
-    {"measurement": {"sigma_toa": 1e-11}, "prior": {"std": 2000.0}},  # prior std / range noise 6.7e5
-    {"measurement": {"sigma_toa": 1e-3}},
-    {"prior": {"std": 1e-2}},
-    {"prior": {"std": 1e7}, "measurement": {"sigma_toa": 1e-4}},
-    {"propagation_speed": 343.0, "measurement": {"sigma_toa": 1e-5}, "prior": {"std": 300.0}},  # sound
-    {"uav": "max_turn_rate", "value": 1e-3},
-    {"uav": "speed", "value": 1e3},
-    {"measurement": {"sigma_toa": 1e-8, "outlier_delay": 1.0, "outlier_fraction": 0.1}},
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "over",
+    [
+        {"measurement": {"sigma_toa": 1e-11}, "prior": {"std": 2000.0}},  # prior std / range noise 6.7e5
+        {"measurement": {"sigma_toa": 1e-3}},
+        {"prior": {"std": 1e-2}},
+        {"prior": {"std": 1e7}, "measurement": {"sigma_toa": 1e-4}},
+        {"propagation_speed": 343.0, "measurement": {"sigma_toa": 1e-5}, "prior": {"std": 300.0}},  # sound
+        {"uav": "max_turn_rate", "value": 1e-3},
+        {"uav": "speed", "value": 1e3},
+        {"measurement": {"sigma_toa": 1e-8, "outlier_delay": 1.0, "outlier_fraction": 0.1}},
+    ],
+)
 def test_the_edges_of_the_sensible_ranges_run_without_warnings(over):
     """The bounds are inclusive and a short run at each of them, with every estimator, completes with
     finite results (pytest turns any RuntimeWarning into an error here)."""
@@ -542,20 +580,27 @@ def test_the_edges_of_the_sensible_ranges_run_without_warnings(over):
 
 def test_a_huge_or_multiline_name_is_refused_and_a_long_one_taken(tmp_path):
     # A 50 MB name once took 8 GB and minutes in drawing the plot title.
-    for name, why in (("x" * 1_000_000, "must be at most 200 characters, got 1000000"),
-                      ("two\\nlines", "must not contain control characters or line breaks"),
-                      ("tab\\there", "must not contain control characters or line breaks")):  # fmt: skip
+    for name, why in (
+        ("x" * 1_000_000, "must be at most 200 characters, got 1000000"),
+        ("two\\nlines", "must not contain control characters or line breaks"),
+        ("tab\\there", "must not contain control characters or line breaks"),
+    ):
         msg = load_error(write(tmp_path, edited(('name = "default"', f'name = "{name}"'))))
         assert names_key(msg.replace(str(tmp_path), ""), "name") and why in msg and len(msg) < 250, msg[:300]
     assert parse_scenario(edited(('name = "default"', f'name = "{"é" * 200}"'))).name == "é" * 200
 
 
-@pytest.mark.parametrize("edits, key", [
-    pytest.param([("sigma_toa = 1e-8", f'sigma_toa = "{"z" * 1_000_000}"')], "measurement.sigma_toa", id="bad-value"),
-    pytest.param([('method = "gradient"', f'method = "{"g" * 1_000_000}"')], "planner.method", id="planner"),
-    pytest.param([(TOP, TOP + f'"{"k" * 1_000_000}" = 1.0\n')], "k" * 80, id="unknown-key"),
-    pytest.param([(UAV2_POS, f"position = [{', '.join(['1.0'] * 200_000)}]")], "uav[2].position", id="long-list"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "edits, key",
+    [
+        pytest.param(
+            [("sigma_toa = 1e-8", f'sigma_toa = "{"z" * 1_000_000}"')], "measurement.sigma_toa", id="bad-value"
+        ),
+        pytest.param([('method = "gradient"', f'method = "{"g" * 1_000_000}"')], "planner.method", id="planner"),
+        pytest.param([(TOP, TOP + f'"{"k" * 1_000_000}" = 1.0\n')], "k" * 80, id="unknown-key"),
+        pytest.param([(UAV2_POS, f"position = [{', '.join(['1.0'] * 200_000)}]")], "uav[2].position", id="long-list"),
+    ],
+)
 def test_an_error_quotes_a_huge_value_or_key_cut_short(tmp_path, edits, key):
     msg = load_error(write(tmp_path, edited(*edits)))
     assert len(msg) < 300 and key in msg, msg[:400]
@@ -566,8 +611,9 @@ def test_the_uav_and_no_fly_lists_are_bounded(tmp_path):
     msg = load_error(write(tmp_path, edited((UAV2_BLOCK, uavs))))
     assert "uav: at most 100 [[uav]] tables, got 101" in msg, msg
     circles = ", ".join(["{ center = [3000.0, 4000.0], radius = 800.0 }"] * 1001)
-    msg = load_error(write(tmp_path, edited(("# no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]",
-                                             f"no_fly = [{circles}]"))))  # fmt: skip
+    msg = load_error(
+        write(tmp_path, edited(("# no_fly = [{ center = [3000.0, 4000.0], radius = 800.0 }]", f"no_fly = [{circles}]")))
+    )
     assert "constraints.no_fly: must have at most 1000 items, got 1001" in msg, msg
     assert len(parse_scenario(edited((UAV2_BLOCK, UAV2_BLOCK * 99))).uav) == 100
 

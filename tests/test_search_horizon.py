@@ -24,8 +24,11 @@ def problem(name="default", duration=None, **planner_keys):
 
 
 CONSTRAINED = motion.Constraints(
-    standoff=1000.0, min_separation=300.0, max_separation=3000.0,
-    no_fly_centers=np.array([[4000.0, 4000.0]]), no_fly_radii=np.array([800.0]),
+    standoff=1000.0,
+    min_separation=300.0,
+    max_separation=3000.0,
+    no_fly_centers=np.array([[4000.0, 4000.0]]),
+    no_fly_radii=np.array([800.0]),
     area=np.array([[0.0, 0.0], [8000.0, 8000.0]]),
 )
 
@@ -37,10 +40,19 @@ def random_state(rng, m=5, n=2, cons=motion.Constraints(), criterion="D", q=0.0,
     est = rng.uniform(3000.0, 7000.0, (m, 2))
     s = rng.uniform(1500.0, 5500.0, (m, n, 2))
     psi = rng.uniform(-np.pi, np.pi, (m, n))
-    fleet = motion.Fleet(np.array([40.0, 30.0, 50.0, 40.0])[:n], np.deg2rad([6.0, 4.0, 8.0, 5.0])[:n],
-                         rng.uniform(500.0, 1500.0, n), 1.0)
-    ctx = planners.PlanContext(fleet, cons, criterion, tdoa.TdoaModel(fleet.altitude, 1e-8, 20.0), est, psi,
-                               options=options or planners.PlannerOptions(), process_cov=q * np.eye(2))
+    fleet = motion.Fleet(
+        np.array([40.0, 30.0, 50.0, 40.0])[:n], np.deg2rad([6.0, 4.0, 8.0, 5.0])[:n], rng.uniform(500.0, 1500.0, n), 1.0
+    )
+    ctx = planners.PlanContext(
+        fleet,
+        cons,
+        criterion,
+        tdoa.TdoaModel(fleet.altitude, 1e-8, 20.0),
+        est,
+        psi,
+        options=options or planners.PlannerOptions(),
+        process_cov=q * np.eye(2),
+    )
     return planners.PlanState(1, est, cov, s, psi), ctx
 
 
@@ -57,8 +69,9 @@ def all_margins(state, ctx, headings):
     out = np.full(len(headings), np.inf)
     for i in range(n):
         others = s[:, [j for j in range(n) if j != i]]
-        mi = motion.waypoint_margin(state.positions[:, i], headings[:, i : i + 1], i, others, state.estimate, f,
-                                    ctx.constraints)[:, 0]
+        mi = motion.waypoint_margin(
+            state.positions[:, i], headings[:, i : i + 1], i, others, state.estimate, f, ctx.constraints
+        )[:, 0]
         out = np.minimum(out, mi)
     return out
 
@@ -80,8 +93,9 @@ def test_search_n2_is_the_brute_force_optimum_over_the_grid(criterion, cons):
         for a in np.linspace(-1, 1, g):
             for b in np.linspace(-1, 1, g):
                 hd = st.headings[m : m + 1] + np.array([[a * half[0], b * half[1]]])
-                sub = planners.PlanState(1, st.estimate[m : m + 1], st.cov_prior[m : m + 1],
-                                         st.positions[m : m + 1], st.headings[m : m + 1])
+                sub = planners.PlanState(
+                    1, st.estimate[m : m + 1], st.cov_prior[m : m + 1], st.positions[m : m + 1], st.headings[m : m + 1]
+                )
                 if all_margins(sub, ctx, hd)[0] >= -motion.FEASIBILITY_TOL:
                     v = plan_value(sub, ctx, hd)[0]
                     if v < best_j:
@@ -99,7 +113,7 @@ def test_search_d_maximizes_h_p_ht_the_rank_one_closed_form():
     """N = 2: det P+ = det P^- sigma^2 / (sigma^2 + H P^- H^T), so D-search maximizes H P^- H^T."""
     rng = np.random.default_rng(4)
     st, ctx = random_state(rng, m=20, options=planners.PlannerOptions(grid=11))
-    out, j = planners.search_headings(st, ctx)
+    _out, j = planners.search_headings(st, ctx)
     f = ctx.fleet
     grid = planners.arc_grid(st.headings, f, 11)
     sig2 = ctx.model.noise_cov()[0, 0]
@@ -139,10 +153,22 @@ def test_search_default_grid_is_within_0p1_percent_of_the_arc_optimum():
     worst = 0.0
     for crit in "DAE":
         tr = sim.simulate(pr, "gradient", crit, [0, 1]).trajectories
-        st = planners.PlanState(1, tr.est[:, :-1:4].reshape(-1, 2), tr.cov[:, :-1:4].reshape(-1, 2, 2),
-                                tr.positions[:, :-1:4].reshape(-1, 2, 2), tr.headings[:, :-1:4].reshape(-1, 2))
-        ctx = planners.PlanContext(pr.world.fleet, pr.world.constraints, crit, pr.world.model,
-                                   st.estimate, st.headings, options=pr.planner_options)
+        st = planners.PlanState(
+            1,
+            tr.est[:, :-1:4].reshape(-1, 2),
+            tr.cov[:, :-1:4].reshape(-1, 2, 2),
+            tr.positions[:, :-1:4].reshape(-1, 2, 2),
+            tr.headings[:, :-1:4].reshape(-1, 2),
+        )
+        ctx = planners.PlanContext(
+            pr.world.fleet,
+            pr.world.constraints,
+            crit,
+            pr.world.model,
+            st.estimate,
+            st.headings,
+            options=pr.planner_options,
+        )
         _, j = planners.search_headings(st, ctx)
         _, j_fine = planners.search_headings(st, ctx, points=201)
         assert np.all(np.isfinite(j)) and np.all(j >= j_fine * (1 - 1e-12))
@@ -195,7 +221,9 @@ def fd_objective(x, st, ctx, eps=1e-4):
         xp, xm = x.copy(), x.copy()
         xp[:, ell, i] += eps
         xm[:, ell, i] -= eps
-        g[:, ell, i] = (planners.horizon_objective(xp, st, ctx)[0] - planners.horizon_objective(xm, st, ctx)[0]) / (2 * eps)
+        g[:, ell, i] = (planners.horizon_objective(xp, st, ctx)[0] - planners.horizon_objective(xm, st, ctx)[0]) / (
+            2 * eps
+        )
     return g
 
 
@@ -207,7 +235,7 @@ def test_horizon_gradient_matches_central_finite_differences(criterion, n, cons)
     rng = np.random.default_rng(6)
     st, ctx = random_state(rng, m=5, n=n, cons=cons, criterion=criterion, q=3.0)
     x = rng.uniform(-0.9, 0.9, (5, 6, n))
-    f, g = planners.horizon_objective(x, st, ctx)
+    _f, g = planners.horizon_objective(x, st, ctx)
     if cons is CONSTRAINED:
         assert np.all(planners._plan_penalty(*_plan_path(x, st, ctx), st.estimate, ctx)[0] > 0)
     gf = fd_objective(x, st, ctx)
@@ -219,7 +247,8 @@ def _plan_path(x, st, ctx):
     half = np.minimum(ctx.fleet.max_turn, np.pi)
     psi = st.headings[:, None, :] + np.cumsum(x * half, axis=1)
     s = st.positions[:, None] + np.cumsum(
-        ctx.fleet.step_length[:, None] * np.stack([np.cos(psi), np.sin(psi)], axis=-1), axis=1)
+        ctx.fleet.step_length[:, None] * np.stack([np.cos(psi), np.sin(psi)], axis=-1), axis=1
+    )
     return s, psi
 
 
@@ -253,18 +282,34 @@ def test_zone_margin_gradient_is_motions_margin_and_its_derivative():
     f = ctx.fleet
     est = st.estimate[:, None, :]
     m, ds, dpsi = planners.zone_margin_gradient(st.positions, st.headings, est, f, CONSTRAINED)
-    want = np.stack([motion.zone_margin(st.positions[:, i], st.headings[:, i], f.loiter_radius[i], st.estimate,
-                                        CONSTRAINED, f.loiter_half_turn[i]) for i in range(3)], axis=1)
+    want = np.stack(
+        [
+            motion.zone_margin(
+                st.positions[:, i],
+                st.headings[:, i],
+                f.loiter_radius[i],
+                st.estimate,
+                CONSTRAINED,
+                f.loiter_half_turn[i],
+            )
+            for i in range(3)
+        ],
+        axis=1,
+    )
     np.testing.assert_array_equal(m, want)
     eps = 1e-5
     for a in range(2):
         d = np.zeros(2)
         d[a] = eps
-        fd = (planners.zone_margin_gradient(st.positions + d, st.headings, est, f, CONSTRAINED)[0]
-              - planners.zone_margin_gradient(st.positions - d, st.headings, est, f, CONSTRAINED)[0]) / (2 * eps)
+        fd = (
+            planners.zone_margin_gradient(st.positions + d, st.headings, est, f, CONSTRAINED)[0]
+            - planners.zone_margin_gradient(st.positions - d, st.headings, est, f, CONSTRAINED)[0]
+        ) / (2 * eps)
         np.testing.assert_allclose(ds[..., a], fd, atol=1e-6)
-    fd = (planners.zone_margin_gradient(st.positions, st.headings + 1e-7, est, f, CONSTRAINED)[0]
-          - planners.zone_margin_gradient(st.positions, st.headings - 1e-7, est, f, CONSTRAINED)[0]) / 2e-7
+    fd = (
+        planners.zone_margin_gradient(st.positions, st.headings + 1e-7, est, f, CONSTRAINED)[0]
+        - planners.zone_margin_gradient(st.positions, st.headings - 1e-7, est, f, CONSTRAINED)[0]
+    ) / 2e-7
     np.testing.assert_allclose(dpsi, fd, rtol=1e-5, atol=1e-4)
 
 
@@ -274,7 +319,7 @@ def test_horizon_h1_reaches_the_search_optimum():
     rng = np.random.default_rng(10)
     for crit in "DAE":
         st, ctx = random_state(rng, m=12, criterion=crit)
-        x, f = planners.horizon_plan(st, ctx, np.zeros((12, 1, 2)), 60)
+        _x, f = planners.horizon_plan(st, ctx, np.zeros((12, 1, 2)), 60)
         _, j_grid = planners.search_headings(st, ctx, points=201)
         assert np.all(np.exp(f) <= j_grid * (1 + 1e-6)), (crit, np.exp(f) / j_grid - 1)
 
@@ -292,8 +337,9 @@ def test_horizon_plan_descends_monotonically_and_stays_in_the_box():
     assert np.all(f < planners.horizon_objective(x0, st, ctx)[0])
 
 
-@pytest.mark.parametrize("name,planner", [("tight", "horizon"), ("three_uav", "horizon"), ("tight", "search"),
-                                          ("three_uav", "search")])
+@pytest.mark.parametrize(
+    "name,planner", [("tight", "horizon"), ("three_uav", "horizon"), ("tight", "search"), ("three_uav", "search")]
+)
 def test_run_alone_equals_run_in_a_batch(name, planner):
     """Nothing is shared across runs (horizon's plan is kept per run): run 1 alone is bit-identical
     to run 1 among others."""

@@ -6,6 +6,8 @@ plain numpy code (own slant ranges, Jacobians, EKF), not with the package's help
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -96,8 +98,15 @@ def test_common_random_numbers_across_planners():
     results = {p: sim.simulate(pr, p, "D", runs).trajectories for p in ("gradient", "straight", "orbit")}
     for name, tr in results.items():
         # the measurement noise actually applied: z_k minus the true range differences at s_k
-        r = np.array([[ranges(pr.world.truth, tr.positions[m, k], pr.world.fleet.altitude, pr.world.emitter_altitude)
-                       for k in range(1, pr.steps + 1)] for m in range(len(runs))])
+        r = np.array(
+            [
+                [
+                    ranges(pr.world.truth, tr.positions[m, k], pr.world.fleet.altitude, pr.world.emitter_altitude)
+                    for k in range(1, pr.steps + 1)
+                ]
+                for m in range(len(runs))
+            ]
+        )
         resid = tr.z[:, 1:] - (r[..., :1] - r[..., 1:])
         np.testing.assert_allclose(resid, want_resid, rtol=0, atol=1e-8, err_msg=name)
         assert np.all(np.isnan(tr.z[:, 0]))
@@ -173,9 +182,7 @@ def test_recorded_criterion(run):
     q = pr.estimation.transition.covar(pr.dt)
     cov_prior = tr.cov[:, :-1] + q
     for k in range(1, pr.steps + 1):
-        want = criteria.criterion_value(
-            "D", cov_prior[:, k - 1], tr.est[:, k - 1], tr.positions[:, k], pr.world.model
-        )
+        want = criteria.criterion_value("D", cov_prior[:, k - 1], tr.est[:, k - 1], tr.positions[:, k], pr.world.model)
         np.testing.assert_allclose(tr.criterion[:, k], want, rtol=1e-12)
     assert np.all(np.isnan(tr.criterion[:, 0]))
     if pr.n_uav == 2:
@@ -236,7 +243,7 @@ def test_anees_interval():
         lo, hi = metrics.anees_interval(m)
         assert 0 < lo < 1 < hi
         widths.append(hi - lo)
-    assert all(w1 > w2 for w1, w2 in zip(widths, widths[1:]))
+    assert all(w1 > w2 for w1, w2 in itertools.pairwise(widths))
     lo95, hi95 = metrics.anees_interval(50)
     lo99, hi99 = metrics.anees_interval(50, level=0.99)
     assert lo99 < lo95 and hi99 > hi95

@@ -133,8 +133,7 @@ def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
 def test_montecarlo_progress_counts_run_steps_and_trajectories_concatenate():
     pr = problem_from_scenario(short(10.0))
     done = []
-    res = sim.montecarlo(pr, [("gradient", "A")], 11, keep_trajectories=True, chunk_size=4,
-                                progress=done.append)
+    res = sim.montecarlo(pr, [("gradient", "A")], 11, keep_trajectories=True, chunk_size=4, progress=done.append)
     assert sum(done) == 11 * pr.steps and set(done) <= {4, 3}  # per step: the chunk's runs
     one = sim.simulate(pr, "gradient", "A", range(11)).trajectories
     for name, value in vars(res[0].trajectories).items():
@@ -161,7 +160,10 @@ def test_montecarlo_memory_is_bounded_by_the_chunk():
 def test_default_chunk_size_fits_memory():
     gsf = problem_from_scenario(BASE)  # the default estimator holds components: chunks bounded by memory
     assert 1 <= sim.default_chunk_size(gsf) <= sim.MAX_CHUNK
-    assert sim.default_chunk_size(gsf) * estimators.get_estimator("gsf").memory_per_run(gsf.estimation.params) <= sim.CHUNK_MEMORY
+    assert (
+        sim.default_chunk_size(gsf) * estimators.get_estimator("gsf").memory_per_run(gsf.estimation.params)
+        <= sim.CHUNK_MEMORY
+    )
     pr = problem_from_scenario(BASE.with_overrides(estimator={"method": "ekf"}))
     assert sim.default_chunk_size(pr) == sim.MAX_CHUNK
     with_tr = sim.default_chunk_size(pr, keep_trajectories=True)
@@ -170,7 +172,7 @@ def test_default_chunk_size_fits_memory():
     assert with_tr * per_run <= sim.CHUNK_MEMORY
     huge = problem_from_scenario(BASE.with_overrides(duration=5e6))
     assert sim.default_chunk_size(huge) * 5e6 * 2 * 8 <= sim.CHUNK_MEMORY
-    assert sim.run_chunks(10, 4) == [range(0, 4), range(4, 8), range(8, 10)]
+    assert sim.run_chunks(10, 4) == [range(4), range(4, 8), range(8, 10)]
 
 
 @pytest.mark.slow
@@ -178,8 +180,22 @@ def test_cli_metrics_files_have_the_same_bytes_for_every_chunk_size(scen, tmp_pa
     texts = []
     for chunk in ("1", "3", "9"):
         out = tmp_path / f"c{chunk}"
-        code, _, err = invoke(["montecarlo", str(scen), "--runs", "9", "--planner", "gradient", "toward",
-                               "--chunk-size", chunk, "--no-progress", "--out", str(out)])
+        code, _, err = invoke(
+            [
+                "montecarlo",
+                str(scen),
+                "--runs",
+                "9",
+                "--planner",
+                "gradient",
+                "toward",
+                "--chunk-size",
+                chunk,
+                "--no-progress",
+                "--out",
+                str(out),
+            ]
+        )
         assert code == 0, err
         texts.append([(out / name / "metrics.csv").read_bytes() for name in ("gradient-D", "toward")])
     assert texts[0] == texts[1] == texts[2]
@@ -201,8 +217,23 @@ def saved(scen, tmp_path_factory):
     files = {}
     for chunk in ("2", "7"):
         out = base / f"c{chunk}"
-        argv = ["montecarlo", str(scen), "--runs", "7", "--planner", "gradient", "straight", "--criterion", "E",
-                "--chunk-size", chunk, "--no-progress", "--out", str(out), "--save-runs"]
+        argv = [
+            "montecarlo",
+            str(scen),
+            "--runs",
+            "7",
+            "--planner",
+            "gradient",
+            "straight",
+            "--criterion",
+            "E",
+            "--chunk-size",
+            chunk,
+            "--no-progress",
+            "--out",
+            str(out),
+            "--save-runs",
+        ]
         code, _, err = invoke(argv)
         assert code == 0, err
         files[chunk] = out / "runs.parquet"
@@ -214,8 +245,12 @@ def saved(scen, tmp_path_factory):
 def test_saved_run_equals_run_index(saved, scen, m, capsys):
     base, files = saved
     out = base / f"run{m}"
-    assert cli.main(["run", str(scen), "--planner", "gradient", "--criterion", "E", "--run-index", str(m),
-                     "--out", str(out)]) == 0
+    assert (
+        cli.main(
+            ["run", str(scen), "--planner", "gradient", "--criterion", "E", "--run-index", str(m), "--out", str(out)]
+        )
+        == 0
+    )
     capsys.readouterr()
     for path in files.values():
         assert_saved_run_equals_csv(path, "gradient-E", m, out / "trajectory.csv")
@@ -251,12 +286,29 @@ altitude = 400.0
 
 
 def test_saved_runs_of_a_geodetic_scenario_have_the_lat_lon_columns(tmp_path, capsys):
-    text = (BASE_TEXT.replace("duration = 300.0", "duration = 6.0")
-            .replace("position = [0.0, 0.0]", "latlon = [47.01, 8.02]") + GEODETIC_UAVS)
+    text = (
+        BASE_TEXT.replace("duration = 300.0", "duration = 6.0").replace(
+            "position = [0.0, 0.0]", "latlon = [47.01, 8.02]"
+        )
+        + GEODETIC_UAVS
+    )
     path = tmp_path / "geo.toml"
     path.write_text(text, encoding="utf-8")
-    code, _, err = invoke(["montecarlo", str(path), "--runs", "5", "--chunk-size", "2", "--no-progress",
-                           "--out", str(tmp_path / "mc"), "--save-runs", str(tmp_path / "geo.parquet")])
+    code, _, err = invoke(
+        [
+            "montecarlo",
+            str(path),
+            "--runs",
+            "5",
+            "--chunk-size",
+            "2",
+            "--no-progress",
+            "--out",
+            str(tmp_path / "mc"),
+            "--save-runs",
+            str(tmp_path / "geo.parquet"),
+        ]
+    )
     assert code == 0, err
     for m in (1, 4):
         assert cli.main(["run", str(path), "--run-index", str(m), "--out", str(tmp_path / f"r{m}")]) == 0
@@ -293,15 +345,19 @@ def test_saved_file_is_written_atomically(tmp_path):
 
     def write_then_fail(res):
         tr = res.trajectories
-        writer.write("gradient-D", "gradient", "D", res.run_indices, files.trajectory_arrays(
-            tr, pr.times, pr.world.fleet.altitude, pr.world.truth))
+        writer.write(
+            "gradient-D",
+            "gradient",
+            "D",
+            res.run_indices,
+            files.trajectory_arrays(tr, pr.times, pr.world.fleet.altitude, pr.world.truth),
+        )
         calls.append(1)
         if len(calls) == 2:
             raise KeyboardInterrupt
 
-    with pytest.raises(KeyboardInterrupt):
-        with files.RunsWriter(path, pr.n_uav) as writer:
-            sim.montecarlo(pr, [("gradient", "D")], 10, chunk_size=3, on_chunk=write_then_fail)
+    with pytest.raises(KeyboardInterrupt), files.RunsWriter(path, pr.n_uav) as writer:
+        sim.montecarlo(pr, [("gradient", "D")], 10, chunk_size=3, on_chunk=write_then_fail)
     assert list(tmp_path.iterdir()) == []  # no file, no temporary left
 
 

@@ -105,13 +105,16 @@ def test_key_paths_reach_every_uav_or_one():
     assert [u["speed"] for u in second["uav"]] == [40.0, 33.0]
     assert base["uav"][1]["speed"] == 40.0  # the input is not changed
     assert sweeps.apply_override(base, "planner", "orbit")["planner"]["method"] == "orbit"
-    nested = sweeps.parse_sweep('runs = 1\n[grid.uav]\nspeed = [30.0, 50.0]\n', Path("n.toml"))
+    nested = sweeps.parse_sweep("runs = 1\n[grid.uav]\nspeed = [30.0, 50.0]\n", Path("n.toml"))
     assert nested.keys == ["uav.speed"] and [c.scenario.uav[1].speed for c in nested.cells] == [30.0, 50.0]
 
 
 def test_fixed_overrides_apply_to_every_cell_including_the_planner():
-    study = sweeps.parse_sweep('runs = 2\nseed = 9\n[set]\nplanner = "orbit"\n"uav[1].altitude" = 500.0\n'
-                               '[grid]\n"prior.mean" = [[5000.0, 5000.0], [7000.0, 6000.0]]\n', Path("s.toml"))
+    study = sweeps.parse_sweep(
+        'runs = 2\nseed = 9\n[set]\nplanner = "orbit"\n"uav[1].altitude" = 500.0\n'
+        '[grid]\n"prior.mean" = [[5000.0, 5000.0], [7000.0, 6000.0]]\n',
+        Path("s.toml"),
+    )
     assert study.configs == [("orbit", "D")] and study.keys == ["prior.mean"]
     assert [c.scenario.prior.mean for c in study.cells] == [[5000.0, 5000.0], [7000.0, 6000.0]]
     assert all(c.scenario.uav[0].altitude == 500.0 and c.scenario.uav[1].altitude == 1000.0 for c in study.cells)
@@ -168,8 +171,19 @@ def test_cli_on_an_existing_scheduler_gives_the_same_table(swept, cluster, tmp_p
     """`--scheduler ADDRESS`, another chunk size: the same bytes."""
     _, out, _ = swept
     path = write(tmp_path, SWEEP)
-    code, stdout, stderr = invoke(["sweep", str(path), "--scheduler", cluster[0].scheduler_address,
-                                   "--chunk-size", "2", "--out", str(tmp_path / "o"), "--no-progress"])
+    code, stdout, stderr = invoke(
+        [
+            "sweep",
+            str(path),
+            "--scheduler",
+            cluster[0].scheduler_address,
+            "--chunk-size",
+            "2",
+            "--out",
+            str(tmp_path / "o"),
+            "--no-progress",
+        ]
+    )
     assert code == 0, stderr
     assert f"{N_CELLS} cells ({N_CELLS} computed, 0 already done)" in stdout
     assert stderr == ""
@@ -204,23 +218,40 @@ BAD = [
     ("unknown top-level key", "workers = 3\n" + SWEEP, "workers: unknown key"),
     ("missing runs", SWEEP.replace("runs = 7", ""), "runs: missing required key"),
     ("zero runs", SWEEP.replace("runs = 7", "runs = 0"), "runs: Input should be greater than or equal to 1"),
-    ("unknown scenario key", SWEEP.replace('"measurement.sigma_toa"', '"measurement.sigma"'),
-     'grid."measurement.sigma" = 1e-08: measurement.sigma: unknown key'),
+    (
+        "unknown scenario key",
+        SWEEP.replace('"measurement.sigma_toa"', '"measurement.sigma"'),
+        'grid."measurement.sigma" = 1e-08: measurement.sigma: unknown key',
+    ),
     ("unknown section", SWEEP.replace('"measurement.sigma_toa"', '"sensor.sigma_toa"'), "sensor: unknown key"),
     ("empty grid list", SWEEP.replace("[1e-8, 3e-8]", "[]"), 'grid."measurement.sigma_toa": must have at least 1 item'),
     ("empty grid", "runs = 3\n[grid]\n", "grid: must have at least 1 item"),
     ("no grid", "runs = 3\n", "grid: missing required key"),
-    ("bad value", SWEEP.replace("[1e-8, 3e-8]", "[1e-8, -1.0]"),
-     'grid."measurement.sigma_toa" = -1.0: measurement.sigma_toa: Input should be greater than or equal to 1e-12'),
+    (
+        "bad value",
+        SWEEP.replace("[1e-8, 3e-8]", "[1e-8, -1.0]"),
+        'grid."measurement.sigma_toa" = -1.0: measurement.sigma_toa: Input should be greater than or equal to 1e-12',
+    ),
     ("wrong type", SWEEP.replace("[1e-8, 3e-8]", '["fast"]'), "measurement.sigma_toa: Input should be a valid number"),
     ("unknown planner", SWEEP.replace('"straight"]', '"zigzag"]'), "planner.method: unknown planner"),
     ("no such UAV", SWEEP + '"uav[3].speed" = [30.0]\n', 'grid."uav[3].speed" = 30.0: uav[3]: there are only 2'),
     ("bad key syntax", SWEEP + '"uav..speed" = [30.0]\n', 'grid."uav..speed" = 30.0: not a key path'),
-    ("listed twice", SWEEP.replace("[1e-8, 3e-8]", "[1e-8, 1e-8]"), 'grid."measurement.sigma_toa": 1e-08 is listed twice'),
-    ("bad fixed override", SWEEP.replace("duration = 8.0", "duration = -8.0"), "set.duration: duration: Input should be"),
+    (
+        "listed twice",
+        SWEEP.replace("[1e-8, 3e-8]", "[1e-8, 1e-8]"),
+        'grid."measurement.sigma_toa": 1e-08 is listed twice',
+    ),
+    (
+        "bad fixed override",
+        SWEEP.replace("duration = 8.0", "duration = -8.0"),
+        "set.duration: duration: Input should be",
+    ),
     # each value alone is fine (6 s of 1 s steps, 8 s of 4 s steps), the pair is not
-    ("bad combination", SWEEP + 'duration = [8.0, 6.0]\ndt = [4.0]\n',
-     "grid cell measurement.sigma_toa = 1e-08, duration = 6.0, dt = 4.0, gradient-D: duration: must be a whole"),
+    (
+        "bad combination",
+        SWEEP + "duration = [8.0, 6.0]\ndt = [4.0]\n",
+        "grid cell measurement.sigma_toa = 1e-08, duration = 6.0, dt = 4.0, gradient-D: duration: must be a whole",
+    ),
     ("planner twice", SWEEP + '"planner.method" = ["orbit"]\n', "planner.method is already given as grid.planner"),
     ("TOML syntax", SWEEP + "runs = \n", "TOML syntax error"),
     ("unknown scenario", SWEEP.replace('"default"', '"nowhere.toml"'), "nowhere.toml: no such scenario file"),
@@ -241,17 +272,38 @@ def test_bad_sweep_file_is_one_line_exit_2_and_writes_nothing(tmp_path, text, ne
 
 
 SIZES = [
-    ("huge grid value", SWEEP.replace("[1e-8, 3e-8]", f'[1e-8, "{"q" * 1_000_000}"]'),
-     'grid."measurement.sigma_toa" = "' + "q" * 79 + '... (1000002 characters): measurement.sigma_toa: Input should be a '
-     "valid number (got 'qqqq"),
-    ("huge key", SWEEP + f'"{"k" * 1_000_000}" = [1.0]\n', 'grid."' + "k" * 80 + '"... (1000000 characters) = 1.0: "' + "k" * 80
-     + '"... (1000000 characters): unknown key'),
-    ("values listed twice", SWEEP.replace("[1e-8, 3e-8]", f'["{"d" * 1_000_000}", "{"d" * 1_000_000}"]'),
-     'grid."measurement.sigma_toa": "' + "d" * 79 + "... (1000002 characters) is listed twice"),
-    ("too many values", SWEEP.replace("[1e-8, 3e-8]", "[" + ", ".join(["1e-8"] * 1001) + "]"),
-     'grid."measurement.sigma_toa": must have at most 1000 items, got 1001'),
-    ("too many cells", SWEEP + "seed = [" + ", ".join(map(str, range(1000))) + "]\ndt = [1.0, 2.0]\n",
-     "grid: 16000 combinations, more than 10000 (each cell is a Monte Carlo study)"),
+    (
+        "huge grid value",
+        SWEEP.replace("[1e-8, 3e-8]", f'[1e-8, "{"q" * 1_000_000}"]'),
+        'grid."measurement.sigma_toa" = "'
+        + "q" * 79
+        + "... (1000002 characters): measurement.sigma_toa: Input should be a "
+        "valid number (got 'qqqq",
+    ),
+    (
+        "huge key",
+        SWEEP + f'"{"k" * 1_000_000}" = [1.0]\n',
+        'grid."'
+        + "k" * 80
+        + '"... (1000000 characters) = 1.0: "'
+        + "k" * 80
+        + '"... (1000000 characters): unknown key',
+    ),
+    (
+        "values listed twice",
+        SWEEP.replace("[1e-8, 3e-8]", f'["{"d" * 1_000_000}", "{"d" * 1_000_000}"]'),
+        'grid."measurement.sigma_toa": "' + "d" * 79 + "... (1000002 characters) is listed twice",
+    ),
+    (
+        "too many values",
+        SWEEP.replace("[1e-8, 3e-8]", "[" + ", ".join(["1e-8"] * 1001) + "]"),
+        'grid."measurement.sigma_toa": must have at most 1000 items, got 1001',
+    ),
+    (
+        "too many cells",
+        SWEEP + "seed = [" + ", ".join(map(str, range(1000))) + "]\ndt = [1.0, 2.0]\n",
+        "grid: 16000 combinations, more than 10000 (each cell is a Monte Carlo study)",
+    ),
     ("file over 10 MiB", SWEEP + "#" * (10 * 2**20), "larger than 10 MiB: not a sweep file"),
 ]
 
@@ -328,9 +380,19 @@ def test_worker_with_another_version_or_without_foxhunt_is_an_error():
 
 def fake_records(study: sweeps.Sweep) -> list[dict]:
     """Records as run_sweep makes them, with made-up final numbers that identify the cell."""
-    return [{"key": c.key, "values": c.values, "label": c.label, "planner": c.planner, "criterion": c.criterion,
-             "runs": c.runs, "seed": c.scenario.seed, "summary": {"final_rmse": float(i), "final_bound": i + 0.5}}
-            for i, c in enumerate(study.cells)]
+    return [
+        {
+            "key": c.key,
+            "values": c.values,
+            "label": c.label,
+            "planner": c.planner,
+            "criterion": c.criterion,
+            "runs": c.runs,
+            "seed": c.scenario.seed,
+            "summary": {"final_rmse": float(i), "final_bound": i + 0.5},
+        }
+        for i, c in enumerate(study.cells)
+    ]
 
 
 def test_figure_series_put_every_cell_at_its_place():
@@ -339,8 +401,9 @@ def test_figure_series_put_every_cell_at_its_place():
     records = fake_records(study)  # cells: sigma x speed x (gradient-D, straight)
     x, ticks, series, styles = sweeps.figure_series(study, records, "uav.speed")
     assert list(x) == [30.0, 50.0] and ticks == ["30.0", "50.0"]  # numeric, sorted; labelled as written
-    assert set(series) == {f"{lab}, measurement.sigma_toa={s}" for lab in ("gradient-D", "straight")
-                           for s in ("1e-08", "3e-08")}
+    assert set(series) == {
+        f"{lab}, measurement.sigma_toa={s}" for lab in ("gradient-D", "straight") for s in ("1e-08", "3e-08")
+    }
     for r in records:
         name = f"{r['label']}, measurement.sigma_toa={json.dumps(r['values']['measurement.sigma_toa'])}"
         j = list(x).index(r["values"]["uav.speed"])
@@ -384,8 +447,10 @@ def test_geodetic_points_are_resolved_again_in_every_cell(tmp_path):
     """A resolved scenario holds latlon and the position it gave; a new origin or altitude must
     move the position, and a position set in the grid must win over the latlon."""
     (tmp_path / "geo.toml").write_text(GEODETIC, encoding="utf-8")
-    text = ('scenario = "geo.toml"\nruns = 1\n[grid]\n"origin.altitude" = [400.0, 0.0]\n'
-            '"uav.altitude" = [1000.0, 3000.0]\n"emitter.position" = [[6000.0, 8000.0]]\n')
+    text = (
+        'scenario = "geo.toml"\nruns = 1\n[grid]\n"origin.altitude" = [400.0, 0.0]\n'
+        '"uav.altitude" = [1000.0, 3000.0]\n"emitter.position" = [[6000.0, 8000.0]]\n'
+    )
     study = sweeps.parse_sweep(text, tmp_path / "s.toml")
     assert len(study.cells) == 4
     raw = tomllib.loads(GEODETIC)
@@ -489,8 +554,9 @@ def test_workers_beyond_the_cores_are_capped_with_a_warning(tmp_path, monkeypatc
     for workers in ("1000", "2", "1"):
         code, _, err = invoke(["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", workers])
         assert code == 0
-        assert err == ("foxhunt sweep: warning: --workers 1000 is more than the 2 cores; using 2\n"
-                       if workers == "1000" else "")
+        assert err == (
+            "foxhunt sweep: warning: --workers 1000 is more than the 2 cores; using 2\n" if workers == "1000" else ""
+        )
     assert seen == [2, 2, 1]
 
 
@@ -522,9 +588,13 @@ planner = ["gradient"]
 def _sweep_process(tmp_path: Path, text: str, *args: str) -> subprocess.Popen:
     path = write(tmp_path, text)
     src = str(Path(cli.__file__).resolve().parents[2])
-    return subprocess.Popen([sys.executable, "-m", "foxhunt", "sweep", str(path), "--out", str(tmp_path / "o"),
-                             "--no-progress", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": src})  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "foxhunt", "sweep", str(path), "--out", str(tmp_path / "o"), "--no-progress", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": src},
+    )
 
 
 def _wait_for(what: str, ready, proc: subprocess.Popen | None = None, timeout: float = 300.0, poll: float = 0.05):
@@ -539,16 +609,18 @@ def _wait_for(what: str, ready, proc: subprocess.Popen | None = None, timeout: f
 
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
-@pytest.mark.parametrize("sig, when", [("SIGTERM", "starting"), ("SIGTERM", "working"), ("SIGINT", "working"),
-                                       ("SIGKILL", "working")])  # fmt: skip
+@pytest.mark.parametrize(
+    "sig, when", [("SIGTERM", "starting"), ("SIGTERM", "working"), ("SIGINT", "working"), ("SIGKILL", "working")]
+)
 def test_local_workers_exit_with_the_sweep_process(tmp_path, sig, when):
     """SIGTERM is handled as Ctrl-C: one line, exit 130, no sweep files, also while the cluster
     starts ("starting": as soon as both worker processes exist); on SIGKILL the workers exit too.
     (SIGINT while the cluster starts is ignored, as the workers must inherit ignoring it.)"""
     proc = _sweep_process(tmp_path, SHORT_THEN_LONG, "--workers", "2", "--chunk-size", "1")
     try:
-        children = _wait_for("two workers and the resource tracker",
-                             lambda: c if len(c := _children(proc.pid)) >= 3 else None, proc)  # fmt: skip
+        children = _wait_for(
+            "two workers and the resource tracker", lambda: c if len(c := _children(proc.pid)) >= 3 else None, proc
+        )
         if when == "working":
             _wait_for("the short cell", lambda: list((tmp_path / "o" / "cells").glob("*/cell.json")), proc)
         proc.send_signal(getattr(signal, sig))

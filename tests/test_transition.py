@@ -30,8 +30,13 @@ def test_simulation_predicts_over_the_scenarios_dt():
     pr = problem_from_scenario(scenario.validate_scenario(cfg))
     tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
     model = pr.estimation.model_of(pr.world)
-    upd = ekf_update(pr.estimation.prior_mean[None], (pr.estimation.prior_cov + 100.0 * np.eye(2))[None],
-                     tr.z[:, 1], tr.positions[:, 1], model)  # fmt: skip
+    upd = ekf_update(
+        pr.estimation.prior_mean[None],
+        (pr.estimation.prior_cov + 100.0 * np.eye(2))[None],
+        tr.z[:, 1],
+        tr.positions[:, 1],
+        model,
+    )
     np.testing.assert_allclose(tr.est[:, 1], upd.mean, rtol=1e-12)
     np.testing.assert_allclose(tr.cov[:, 1], upd.cov, rtol=1e-12)
 

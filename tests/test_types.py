@@ -13,6 +13,13 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_mypy_finds_no_errors(tmp_path):
     from mypy import api
 
-    stdout, stderr, status = api.run(["--config-file", str(ROOT / "pyproject.toml"), "--cache-dir",
-                                      str(tmp_path / "cache"), str(ROOT / "src" / "foxhunt")])  # fmt: skip
+    stdout, stderr, status = api.run(
+        [
+            "--config-file",
+            str(ROOT / "pyproject.toml"),
+            "--cache-dir",
+            str(tmp_path / "cache"),
+            str(ROOT / "src" / "foxhunt"),
+        ]
+    )
     assert status == 0, stdout + stderr

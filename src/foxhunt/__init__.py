@@ -45,7 +45,7 @@ _API = {
     "Observation": "foxhunt.flight.plan_engine",
 }
 
-__all__ = ["__version__", *_API]
+__all__ = ["__version__", *_API]  # noqa: PLE0604 - the lazy names, strings all
 
 
 def __getattr__(name: str) -> Any:

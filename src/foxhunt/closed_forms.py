@@ -142,7 +142,21 @@ def box_clearance(cx, cy, xmin, ymin, xmax, ymax, radius):
 
 
 FUNCTIONS = (
-    det2, trace_inv2, quad_inv2, sym_matvec2, innovation_2x1, gain_2x1, posterior_2x1, joseph_2x1,
-    information_2x1, sandwich2, eig2_max_value, los_projection, los_gradient, loiter_angles, loiter_centre,
-    circle_clearance, box_clearance,
-)  # fmt: skip
+    det2,
+    trace_inv2,
+    quad_inv2,
+    sym_matvec2,
+    innovation_2x1,
+    gain_2x1,
+    posterior_2x1,
+    joseph_2x1,
+    information_2x1,
+    sandwich2,
+    eig2_max_value,
+    los_projection,
+    los_gradient,
+    loiter_angles,
+    loiter_centre,
+    circle_clearance,
+    box_clearance,
+)

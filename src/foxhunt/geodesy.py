@@ -32,8 +32,12 @@ class Origin:
 def to_local(lat, lon, alt, origin: Origin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(east, north, up) [m] of geodetic points lat, lon [deg], alt [m] (arrays of one shape)."""
     e, n, u = pymap3d.geodetic2enu(
-        np.asarray(lat, dtype=float), np.asarray(lon, dtype=float), np.asarray(alt, dtype=float),
-        origin.latitude, origin.longitude, origin.altitude,
+        np.asarray(lat, dtype=float),
+        np.asarray(lon, dtype=float),
+        np.asarray(alt, dtype=float),
+        origin.latitude,
+        origin.longitude,
+        origin.altitude,
     )
     return np.asarray(e), np.asarray(n), np.asarray(u)
 
@@ -41,8 +45,12 @@ def to_local(lat, lon, alt, origin: Origin) -> tuple[np.ndarray, np.ndarray, np.
 def to_geodetic(x, y, z, origin: Origin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(latitude, longitude [deg], altitude [m]) of local points x east, y north, z up [m]."""
     lat, lon, alt = pymap3d.enu2geodetic(
-        np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(z, dtype=float),
-        origin.latitude, origin.longitude, origin.altitude,
+        np.asarray(x, dtype=float),
+        np.asarray(y, dtype=float),
+        np.asarray(z, dtype=float),
+        origin.latitude,
+        origin.longitude,
+        origin.altitude,
     )
     return np.asarray(lat), np.asarray(lon), np.asarray(alt)
 
@@ -65,8 +73,9 @@ def xy_to_latlon(xy: np.ndarray, z, origin: Origin) -> np.ndarray:
     return np.stack([lat, lon], axis=-1)
 
 
-def tracks_latlon(positions: np.ndarray, altitudes, est: np.ndarray, emitter_altitude: float,
-                  origin: Origin) -> tuple[np.ndarray, np.ndarray]:
+def tracks_latlon(
+    positions: np.ndarray, altitudes, est: np.ndarray, emitter_altitude: float, origin: Origin
+) -> tuple[np.ndarray, np.ndarray]:
     """UAV tracks and estimates in latitude/longitude, for the outputs with geodetic columns.
 
     positions (..., N, 2) [m] at up altitudes (N,) [m], est (..., 2) [m] at up emitter_altitude [m]

@@ -49,9 +49,11 @@ def _coefficients() -> np.ndarray:
     """The cubic B-spline coefficients of the padded grid (721, 1440 + 2 _PAD)."""
     from scipy import ndimage  # on first use: `import foxhunt.apps.cli` stays light
 
-    with resources.files("foxhunt.data").joinpath("egm96-15.npz").open("rb") as f:
-        with np.load(f, allow_pickle=False) as data:
-            dlon = data["dlon"].astype(np.int32)
+    with (
+        resources.files("foxhunt.data").joinpath("egm96-15.npz").open("rb") as f,
+        np.load(f, allow_pickle=False) as data,
+    ):
+        dlon = data["dlon"].astype(np.int32)
     n = _OFFSET + _SCALE * (np.cumsum(dlon, axis=1) + 32768).astype(float)
     n = np.concatenate([n[:, -_PAD:], n, n[:, :_PAD]], axis=1)
     return ndimage.spline_filter(n, order=3, mode="mirror")

@@ -100,8 +100,18 @@ def _joseph_update_matmul(p, k, h, r):
 def _joseph_update_2x1(p, k, h, r):
     """joseph_update for P (..., 2, 2), K (..., 2, 1), H (..., 1, 2), R (..., 1, 1): closed_forms.joseph_2x1
     on the stacks of entries."""
-    return sym2(*closed_forms.joseph_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], k[..., 0, 0], k[..., 1, 0],
-                                    h[..., 0, 0], h[..., 0, 1], r[..., 0, 0]))
+    return sym2(
+        *closed_forms.joseph_2x1(
+            p[..., 0, 0],
+            p[..., 0, 1],
+            p[..., 1, 1],
+            k[..., 0, 0],
+            k[..., 1, 0],
+            h[..., 0, 0],
+            h[..., 0, 1],
+            r[..., 0, 0],
+        )
+    )
 
 
 def posterior_covariance(p: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -125,8 +135,9 @@ def _posterior_covariance_matmul(p, h, r):
 
 def _posterior_covariance_2x1(p, h, r):
     """posterior_covariance for P (..., 2, 2), H (..., 1, 2), R (..., 1, 1): closed_forms.posterior_2x1."""
-    return sym2(*closed_forms.posterior_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], h[..., 0, 0], h[..., 0, 1],
-                                       r[..., 0, 0]))
+    return sym2(
+        *closed_forms.posterior_2x1(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], h[..., 0, 0], h[..., 0, 1], r[..., 0, 0])
+    )
 
 
 def det2(a: np.ndarray) -> np.ndarray:

@@ -48,7 +48,12 @@ def standard_normals(seed: int, run_indices: np.ndarray, shape: tuple[int, ...])
     bit_gen = np.random.PCG64()
     gen = np.random.Generator(bit_gen)
     for row, (state, inc) in zip(np.flatnonzero(small), _pcg64_states(seed, run_indices[small])):
-        bit_gen.state = {"bit_generator": "PCG64", "state": {"state": state, "inc": inc}, "has_uint32": 0, "uinteger": 0}
+        bit_gen.state = {
+            "bit_generator": "PCG64",
+            "state": {"state": state, "inc": inc},
+            "has_uint32": 0,
+            "uinteger": 0,
+        }
         gen.standard_normal(out=out[row])
     for row in np.flatnonzero(~small):
         stream(seed, int(run_indices[row])).standard_normal(out=out[row])

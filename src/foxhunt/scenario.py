@@ -86,8 +86,9 @@ def _one_line_text(v: str) -> str:
     """An after-validator: no control characters (newlines, tabs, escapes) or line separators."""
     bad = next((c for c in v if unicodedata.category(c) in ("Cc", "Zl", "Zp")), None)
     if bad is not None:
-        raise ValueError(f"must not contain control characters or line breaks, got {echo(bad)} at "
-                         f"position {v.index(bad)}")  # fmt: skip
+        raise ValueError(
+            f"must not contain control characters or line breaks, got {echo(bad)} at position {v.index(bad)}"
+        )
     return v
 
 
@@ -127,7 +128,9 @@ MAX_PRIOR_TO_NOISE = 1e6  # prior std / (c sigma_toa): a larger contraction brea
 
 Coord = Annotated[float, Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
 Vec2 = Annotated[list[Coord], _exactly_two("two numbers [x, y]")]
-Mat2 = Annotated[list[Annotated[list[float], _exactly_two("two numbers [x, y]")]], _exactly_two("two rows [[.., ..], [.., ..]]")]
+Mat2 = Annotated[
+    list[Annotated[list[float], _exactly_two("two numbers [x, y]")]], _exactly_two("two rows [[.., ..], [.., ..]]")
+]
 PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
 Distance = Annotated[float, Field(ge=0, le=MAX_DISTANCE)]
@@ -142,13 +145,19 @@ class StrictModel(BaseModel):
 
 
 def _check_latlon(v: Any) -> Any:
-    if isinstance(v, list) and len(v) == 2 and all(isinstance(a, (int, float)) and math.isfinite(a) for a in v):
-        if not (-90.0 <= v[0] <= 90.0 and -180.0 <= v[1] <= 180.0):
-            raise ValueError(f"must be [latitude, longitude] with latitude in [-90, 90] and longitude in [-180, 180] degrees, got {echo(v)}")
+    finite_pair = (
+        isinstance(v, list) and len(v) == 2 and all(isinstance(a, (int, float)) and math.isfinite(a) for a in v)
+    )
+    if finite_pair and not (-90.0 <= v[0] <= 90.0 and -180.0 <= v[1] <= 180.0):
+        raise ValueError(
+            f"must be [latitude, longitude] with latitude in [-90, 90] and longitude in [-180, 180] degrees, got {echo(v)}"
+        )
     return v
 
 
-LatLon = Annotated[list[float], _exactly_two("two numbers [latitude, longitude] in degrees"), BeforeValidator(_check_latlon)]
+LatLon = Annotated[
+    list[float], _exactly_two("two numbers [latitude, longitude] in degrees"), BeforeValidator(_check_latlon)
+]
 
 
 class Origin(StrictModel):
@@ -179,7 +188,7 @@ class Prior(StrictModel):
     altitude_std: Annotated[float, Field(ge=0, le=MAX_ALTITUDE)] = 0.0  # m
 
     @model_validator(mode="after")
-    def _one_of(self) -> "Prior":
+    def _one_of(self) -> Prior:
         if (self.std is None) == (self.covariance is None):
             raise ValueError("give exactly one of 'std' and 'covariance'")
         if self.covariance is not None:
@@ -190,7 +199,9 @@ class Prior(StrictModel):
             if not lam[0] > 0:
                 raise ValueError("covariance: must be positive definite")
             if not (lam[0] >= MIN_STD**2 and lam[-1] <= MAX_DISTANCE**2):
-                raise ValueError(f"covariance: eigenvalues must lie in [{MIN_STD**2:g}, {MAX_DISTANCE**2:g}] m^2, got {lam[0]:g}, {lam[-1]:g}")
+                raise ValueError(
+                    f"covariance: eigenvalues must lie in [{MIN_STD**2:g}, {MAX_DISTANCE**2:g}] m^2, got {lam[0]:g}, {lam[-1]:g}"
+                )
         return self
 
     def matrix(self) -> np.ndarray:
@@ -236,7 +247,9 @@ class Reference(StrictModel):
 
     position: Vec2  # m
     altitude: Altitude = 0.0  # m, as the emitter's
-    sigma_toa: Annotated[float, Field(ge=SIGMA_TOA_RANGE[0], le=SIGMA_TOA_RANGE[1])] | None = None  # s; absent: [measurement]'s
+    sigma_toa: Annotated[float, Field(ge=SIGMA_TOA_RANGE[0], le=SIGMA_TOA_RANGE[1])] | None = (
+        None  # s; absent: [measurement]'s
+    )
 
 
 class Uav(StrictModel):
@@ -253,7 +266,7 @@ class Uav(StrictModel):
     position_bias_tau: PosFloat | None = None  # s (needed with position_bias_std > 0)
 
     @model_validator(mode="after")
-    def _bias_needs_tau(self) -> "Uav":
+    def _bias_needs_tau(self) -> Uav:
         if self.position_bias_std > 0 and self.position_bias_tau is None:
             raise ValueError("position_bias_tau: needed with position_bias_std > 0 (the bias's time constant, s)")
         return self
@@ -269,13 +282,15 @@ class ConstraintsCfg(StrictModel):
     min_separation: Distance | None = None  # m
     max_separation: PosDistance | None = None  # m
     no_fly: Annotated[list[NoFly], Field(max_length=MAX_NO_FLY)] = []
-    area: Annotated[list[Vec2], _exactly_two("two rows [[.., ..], [.., ..]]")] | None = None  # [[xmin, ymin], [xmax, ymax]] m
+    area: Annotated[list[Vec2], _exactly_two("two rows [[.., ..], [.., ..]]")] | None = (
+        None  # [[xmin, ymin], [xmax, ymax]] m
+    )
 
     @model_validator(mode="after")
-    def _consistent(self) -> "ConstraintsCfg":
-        if self.min_separation is not None and self.max_separation is not None:
-            if self.max_separation <= self.min_separation:
-                raise ValueError("max_separation: must exceed min_separation")
+    def _consistent(self) -> ConstraintsCfg:
+        lo, hi = self.min_separation, self.max_separation
+        if lo is not None and hi is not None and hi <= lo:
+            raise ValueError("max_separation: must exceed min_separation")
         if self.area is not None:
             (x0, y0), (x1, y1) = self.area
             if not (x0 < x1 and y0 < y1):
@@ -289,13 +304,27 @@ class PlannerCfg(StrictModel):
     grid: Annotated[int, Field(ge=3, le=1001)] = PlannerOptions.grid  # search: headings per turn arc (odd)
     sweeps: Annotated[int, Field(ge=1, le=100)] = PlannerOptions.sweeps  # search, N > 2: coordinate-wise passes
     horizon: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.horizon  # horizon: steps planned ahead
-    iterations: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.iterations  # horizon, mission, clairvoyant: optimizer iterations per step
-    deadline: Annotated[float, Field(gt=0)] | None = None  # mission: the time [s] whose covariance counts (absent: the end)
-    path_weight: Annotated[float, Field(ge=0, le=1000)] = PlannerOptions.path_weight  # mission: weight of the plan's average log criterion
-    localize_weight: Annotated[float, Field(ge=0, le=1000)] = PlannerOptions.localize_weight  # mission: cost of a step not yet localized
-    localize_radius: Annotated[float, Field(gt=0)] = PlannerOptions.localize_radius  # mission: [m] localized below this sqrt(trace P)
-    localize_deadline: Annotated[float, Field(gt=0)] | None = None  # mission: [s] localized by then (absent: when gradient would be)
-    localize_penalty: Annotated[float, Field(ge=0, le=1e6)] = PlannerOptions.localize_penalty  # mission: the deadline's penalty (0: none)
+    iterations: Annotated[int, Field(ge=1, le=1000)] = (
+        PlannerOptions.iterations
+    )  # horizon, mission, clairvoyant: optimizer iterations per step
+    deadline: Annotated[float, Field(gt=0)] | None = (
+        None  # mission: the time [s] whose covariance counts (absent: the end)
+    )
+    path_weight: Annotated[float, Field(ge=0, le=1000)] = (
+        PlannerOptions.path_weight
+    )  # mission: weight of the plan's average log criterion
+    localize_weight: Annotated[float, Field(ge=0, le=1000)] = (
+        PlannerOptions.localize_weight
+    )  # mission: cost of a step not yet localized
+    localize_radius: Annotated[float, Field(gt=0)] = (
+        PlannerOptions.localize_radius
+    )  # mission: [m] localized below this sqrt(trace P)
+    localize_deadline: Annotated[float, Field(gt=0)] | None = (
+        None  # mission: [s] localized by then (absent: when gradient would be)
+    )
+    localize_penalty: Annotated[float, Field(ge=0, le=1e6)] = (
+        PlannerOptions.localize_penalty
+    )  # mission: the deadline's penalty (0: none)
 
     @field_validator("grid")
     @classmethod
@@ -305,10 +334,18 @@ class PlannerCfg(StrictModel):
         return v
 
     def options(self) -> PlannerOptions:
-        return PlannerOptions(grid=self.grid, sweeps=self.sweeps, horizon=self.horizon, iterations=self.iterations,
-                              deadline=self.deadline, path_weight=self.path_weight,
-                              localize_weight=self.localize_weight, localize_radius=self.localize_radius,
-                              localize_deadline=self.localize_deadline, localize_penalty=self.localize_penalty)  # fmt: skip
+        return PlannerOptions(
+            grid=self.grid,
+            sweeps=self.sweeps,
+            horizon=self.horizon,
+            iterations=self.iterations,
+            deadline=self.deadline,
+            path_weight=self.path_weight,
+            localize_weight=self.localize_weight,
+            localize_radius=self.localize_radius,
+            localize_deadline=self.localize_deadline,
+            localize_penalty=self.localize_penalty,
+        )
 
     @field_validator("method")
     @classmethod
@@ -339,11 +376,12 @@ class MissionCfg(StrictModel):
     return_to_launch: bool = False  # a MAV_CMD_NAV_RETURN_TO_LAUNCH item last
 
     @model_validator(mode="after")
-    def _radius_below_half_spacing(self) -> "MissionCfg":
-        if self.waypoint_spacing is not None and self.acceptance_radius is not None:
-            if not self.acceptance_radius < self.waypoint_spacing / 2:
-                raise ValueError(f"acceptance_radius: must be less than half the waypoint_spacing "
-                                 f"({self.waypoint_spacing:g} m), got {self.acceptance_radius:g}")
+    def _radius_below_half_spacing(self) -> MissionCfg:
+        spacing, radius = self.waypoint_spacing, self.acceptance_radius
+        if spacing is not None and radius is not None and not radius < spacing / 2:
+            raise ValueError(
+                f"acceptance_radius: must be less than half the waypoint_spacing ({spacing:g} m), got {radius:g}"
+            )
         return self
 
 
@@ -405,7 +443,9 @@ class Scenario(StrictModel):
     duration: PosFloat  # s
     dt: PosFloat  # s
     seed: Annotated[int, Field(ge=0)] = 0
-    propagation_speed: Annotated[float, Field(ge=PROPAGATION_SPEED_RANGE[0], le=PROPAGATION_SPEED_RANGE[1])] = SPEED_OF_LIGHT  # m/s
+    propagation_speed: Annotated[float, Field(ge=PROPAGATION_SPEED_RANGE[0], le=PROPAGATION_SPEED_RANGE[1])] = (
+        SPEED_OF_LIGHT  # m/s
+    )
     emitter: Emitter
     prior: Prior
     measurement: Measurement
@@ -436,7 +476,7 @@ class Scenario(StrictModel):
         return v
 
     @model_validator(mode="after")
-    def _whole_steps(self) -> "Scenario":
+    def _whole_steps(self) -> Scenario:
         k = self.duration / self.dt
         if not math.isfinite(k) or k > MAX_STEPS:
             raise ValueError(f"duration: more than {MAX_STEPS} steps of dt")
@@ -445,15 +485,19 @@ class Scenario(StrictModel):
         return self
 
     @model_validator(mode="after")
-    def _resolvable(self) -> "Scenario":
+    def _resolvable(self) -> Scenario:
         noise = self.propagation_speed * self.measurement.sigma_toa  # m, range noise per TOA
         if noise < MIN_RANGE_NOISE:
-            raise ValueError(f"measurement.sigma_toa: the range noise propagation_speed x sigma_toa is {noise:g} m, "
-                             f"below {MIN_RANGE_NOISE:g} m")  # fmt: skip
+            raise ValueError(
+                f"measurement.sigma_toa: the range noise propagation_speed x sigma_toa is {noise:g} m, "
+                f"below {MIN_RANGE_NOISE:g} m"
+            )
         widest = math.sqrt(float(np.linalg.eigvalsh(self.prior.matrix())[-1]))
         if widest > MAX_PRIOR_TO_NOISE * noise:
-            raise ValueError(f"prior: {widest:g} m wide is more than {MAX_PRIOR_TO_NOISE:g} times the range noise "
-                             f"propagation_speed x sigma_toa = {noise:g} m")  # fmt: skip
+            raise ValueError(
+                f"prior: {widest:g} m wide is more than {MAX_PRIOR_TO_NOISE:g} times the range noise "
+                f"propagation_speed x sigma_toa = {noise:g} m"
+            )
         return self
 
     @model_validator(mode="after")
@@ -461,16 +505,22 @@ class Scenario(StrictModel):
         ms = self.measurement
         if ms.clock_offsets and self.estimator.model_clock_offsets and self.reference is None:
             key = "clock_offset_std" if ms.clock_offset_std > 0.0 else "clock_drift_std"
-            raise ValueError(f"measurement.{key}: the receivers' clock offsets cannot be estimated without a reference "
-                             "emitter (the filters have a 2-D state, no clock states); add a [reference] table "
-                             "(position = [x, y]) or set [estimator] model_clock_offsets = false (a biased filter)")  # fmt: skip
+            raise ValueError(
+                f"measurement.{key}: the receivers' clock offsets cannot be estimated without a reference "
+                "emitter (the filters have a 2-D state, no clock states); add a [reference] table "
+                "(position = [x, y]) or set [estimator] model_clock_offsets = false (a biased filter)"
+            )
         placed = any(u.position_std > 0.0 or u.position_bias_std > 0.0 for u in self.uav)
         if self.reference is not None and placed:
-            raise ValueError("reference: not supported together with [[uav]] position errors (they move the "
-                             "reference's range differences too, correlated with the emitter's: not modelled)")  # fmt: skip
+            raise ValueError(
+                "reference: not supported together with [[uav]] position errors (they move the "
+                "reference's range differences too, correlated with the emitter's: not modelled)"
+            )
         if ms.clock_offsets and any(u.position_bias_std > 0.0 for u in self.uav):
-            raise ValueError("measurement.clock_offset_std: not supported together with [[uav]] position_bias_std "
-                             "(the bound has no joint recursion over both)")  # fmt: skip
+            raise ValueError(
+                "measurement.clock_offset_std: not supported together with [[uav]] position_bias_std "
+                "(the bound has no joint recursion over both)"
+            )
         return self
 
     @model_validator(mode="after")
@@ -478,22 +528,28 @@ class Scenario(StrictModel):
         if self.prior.altitude_std == 0.0:
             return self
         if self.reference is not None:
-            raise ValueError("prior.altitude_std: an unknown emitter height is not supported together with [reference] "
-                             "(the reference's calibration would need the height too)")  # fmt: skip
+            raise ValueError(
+                "prior.altitude_std: an unknown emitter height is not supported together with [reference] "
+                "(the reference's calibration would need the height too)"
+            )
         if any(u.position_std > 0.0 or u.position_bias_std > 0.0 for u in self.uav):
-            raise ValueError("prior.altitude_std: an unknown emitter height is not supported together with [[uav]] "
-                             "position errors (the bound has no joint recursion over both)")  # fmt: skip
+            raise ValueError(
+                "prior.altitude_std: an unknown emitter height is not supported together with [[uav]] "
+                "position errors (the bound has no joint recursion over both)"
+            )
         if self.measurement.clock_offsets:
-            raise ValueError("prior.altitude_std: an unknown emitter height is not supported together with receiver "
-                             "clock offsets (the bound has no joint recursion over both)")  # fmt: skip
+            raise ValueError(
+                "prior.altitude_std: an unknown emitter height is not supported together with receiver "
+                "clock offsets (the bound has no joint recursion over both)"
+            )
         return self
 
     @property
     def steps(self) -> int:
         """K, the number of measurement steps."""
-        return int(round(self.duration / self.dt))
+        return round(self.duration / self.dt)
 
-    def with_overrides(self, **sections: dict[str, Any]) -> "Scenario":
+    def with_overrides(self, **sections: dict[str, Any]) -> Scenario:
         """A copy with some keys replaced, validated again; e.g. planner={"method": "orbit"}.
 
         Points given as `latlon` are resolved again (see one_source_per_point): a new
@@ -531,10 +587,19 @@ class Scenario(StrictModel):
 # Keys added after the first outputs were pinned (issue 16's measurement errors, issue 12's deadline)
 # that Scenario.to_dict leaves out at these, their default values.
 OMITTED_AT_DEFAULT: dict[str, dict[str, Any]] = {
-    "measurement": {"reference_range": None, "path_loss_exponent": None, "clock_offset_std": 0.0, "clock_drift_std": 0.0},
+    "measurement": {
+        "reference_range": None,
+        "path_loss_exponent": None,
+        "clock_offset_std": 0.0,
+        "clock_drift_std": 0.0,
+    },
     "uav": {"position_std": 0.0, "position_bias_std": 0.0, "position_bias_tau": None},
-    "estimator": {"model_range_noise": True, "model_position_errors": True, "model_clock_offsets": True,
-                  "height_nodes": DEFAULT_HEIGHT_NODES},
+    "estimator": {
+        "model_range_noise": True,
+        "model_position_errors": True,
+        "model_clock_offsets": True,
+        "height_nodes": DEFAULT_HEIGHT_NODES,
+    },
     "prior": {"altitude": None, "altitude_std": 0.0},
     "planner": {"localize_deadline": None, "localize_penalty": PlannerOptions.localize_penalty},  # issue 12
 }
@@ -554,7 +619,11 @@ def one_source_per_point(data: dict[str, Any], touched: set[tuple[int, Any]]) ->
     resolves the point again.
     """
     uavs: list = data["uav"] if isinstance(data.get("uav"), list) else []
-    for table, local in ((data.get("emitter"), "position"), (data.get("prior"), "mean"), *((u, "position") for u in uavs)):
+    for table, local in (
+        (data.get("emitter"), "position"),
+        (data.get("prior"), "mean"),
+        *((u, "position") for u in uavs),
+    ):
         if not isinstance(table, dict) or table.get("latlon") is None:
             continue
         if (id(table), local) in touched:
@@ -591,11 +660,15 @@ def _resolve_latlon(data: Any) -> Any:
         latlon = table["latlon"]
         if origin is None:
             raise ValueError(f"{where}.latlon: needs an [origin] table (latitude, longitude, altitude)")
-        ok = isinstance(latlon, list) and len(latlon) == 2 and all(
-            isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in latlon
+        ok = (
+            isinstance(latlon, list)
+            and len(latlon) == 2
+            and all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in latlon)
         )
         if not ok:
-            raise ValueError(f"{where}.latlon: must be two numbers [latitude, longitude] in degrees, got {echo(latlon)}")
+            raise ValueError(
+                f"{where}.latlon: must be two numbers [latitude, longitude] in degrees, got {echo(latlon)}"
+            )
         try:
             _check_latlon(latlon)
         except ValueError as exc:
@@ -630,8 +703,12 @@ def _format_loc(loc: tuple) -> str:
     return out
 
 
-_BOUND_WORDS = {"greater_than": "greater than", "greater_than_equal": "greater than or equal to",
-                "less_than": "less than", "less_than_equal": "less than or equal to"}
+_BOUND_WORDS = {
+    "greater_than": "greater than",
+    "greater_than_equal": "greater than or equal to",
+    "less_than": "less than",
+    "less_than_equal": "less than or equal to",
+}
 _BOUND_KEYS = {"greater_than": "gt", "greater_than_equal": "ge", "less_than": "lt", "less_than_equal": "le"}
 
 

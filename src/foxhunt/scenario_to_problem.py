@@ -51,7 +51,8 @@ def problem_from_scenario(sc: Scenario) -> Problem:
         outlier_delay=sc.measurement.outlier_delay,
         position_errors=position_errors,
         clock_errors=ClockErrors(sc.measurement.clock_offset_std, sc.measurement.clock_drift_std)
-        if sc.measurement.clock_offsets else None,
+        if sc.measurement.clock_offsets
+        else None,
         reference=reference_emitter(sc, truth_model),
     )
     estimation = Estimation(
@@ -63,14 +64,20 @@ def problem_from_scenario(sc: Scenario) -> Problem:
         gate=sc.estimator.gate,
         gate_patience=sc.estimator.gate_patience,
         model=filter_model,
-        height=HeightPrior(sc.prior.altitude if sc.prior.altitude is not None else sc.emitter.altitude,
-                           sc.prior.altitude_std, sc.estimator.height_nodes)
-        if sc.prior.altitude_std > 0.0 else None,
+        height=HeightPrior(
+            sc.prior.altitude if sc.prior.altitude is not None else sc.emitter.altitude,
+            sc.prior.altitude_std,
+            sc.estimator.height_nodes,
+        )
+        if sc.prior.altitude_std > 0.0
+        else None,
     )
     return Problem(world, estimation, sc.seed, sc.planner.options())
 
 
-def measurement_models(sc: Scenario, altitude: np.ndarray) -> tuple[TdoaModel, MeasurementModel | None, PositionErrors | None]:
+def measurement_models(
+    sc: Scenario, altitude: np.ndarray
+) -> tuple[TdoaModel, MeasurementModel | None, PositionErrors | None]:
     """The truth's measurement model, the filter's (None: the same) and the UAVs' GNSS errors (None:
     exact), from [measurement]'s reference_range / path_loss_exponent, [[uav]]'s position_* and
     [estimator]'s model_range_noise / model_position_errors. Without those keys: TdoaModel, None, None."""
@@ -78,8 +85,14 @@ def measurement_models(sc: Scenario, altitude: np.ndarray) -> tuple[TdoaModel, M
     base = TdoaModel(altitude, ms.sigma_toa, sc.emitter.altitude, sc.propagation_speed)
     truth = base
     if ms.path_loss_exponent is not None:
-        truth = NoisyTdoaModel(altitude, ms.sigma_toa, sc.emitter.altitude, sc.propagation_speed,
-                               ms.reference_range_m, ms.path_loss_exponent)  # fmt: skip
+        truth = NoisyTdoaModel(
+            altitude,
+            ms.sigma_toa,
+            sc.emitter.altitude,
+            sc.propagation_speed,
+            ms.reference_range_m,
+            ms.path_loss_exponent,
+        )
     std = np.array([u.position_std for u in sc.uav], dtype=float)
     bias = np.array([u.position_bias_std for u in sc.uav], dtype=float)
     tau = np.array([np.inf if u.position_bias_tau is None else u.position_bias_tau for u in sc.uav], dtype=float)
@@ -90,13 +103,23 @@ def measurement_models(sc: Scenario, altitude: np.ndarray) -> tuple[TdoaModel, M
         told = base
     else:
         n = ms.path_loss_exponent if ranged else None
-        told = NoisyTdoaModel(altitude, ms.sigma_toa, sc.emitter.altitude, sc.propagation_speed,
-                              ms.reference_range_m, 0.0 if n is None else n,
-                              errors.total_var() if placed and errors is not None else 0.0)  # fmt: skip
+        told = NoisyTdoaModel(
+            altitude,
+            ms.sigma_toa,
+            sc.emitter.altitude,
+            sc.propagation_speed,
+            ms.reference_range_m,
+            0.0 if n is None else n,
+            errors.total_var() if placed and errors is not None else 0.0,
+        )
     ref = sc.reference
     if ref is not None and est.model_clock_offsets:  # the filter takes z calibrated against the reference
-        told = as_calibrated(told, np.array(ref.position, dtype=float), ref.altitude,
-                             ms.sigma_toa if ref.sigma_toa is None else ref.sigma_toa)  # fmt: skip
+        told = as_calibrated(
+            told,
+            np.array(ref.position, dtype=float),
+            ref.altitude,
+            ms.sigma_toa if ref.sigma_toa is None else ref.sigma_toa,
+        )
     if sc.prior.altitude is not None and sc.prior.altitude != sc.emitter.altitude:
         # the filter's emitter height is the prior's (mean): known and wrong where altitude_std = 0
         told = replace(truth if told is base else told, emitter_altitude=sc.prior.altitude)
@@ -110,4 +133,6 @@ def reference_emitter(sc: Scenario, truth: TdoaModel) -> ReferenceEmitter | None
     if ref is None:
         return None
     sigma = sc.measurement.sigma_toa if ref.sigma_toa is None else ref.sigma_toa
-    return ReferenceEmitter(np.array(ref.position, dtype=float), replace(truth, sigma_toa=sigma, emitter_altitude=ref.altitude))
+    return ReferenceEmitter(
+        np.array(ref.position, dtype=float), replace(truth, sigma_toa=sigma, emitter_altitude=ref.altitude)
+    )

@@ -71,11 +71,15 @@ def estimators() -> list[str]:
 
 
 def add_backend_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--backend", choices=["numpy", "numba"], default="numpy",
-                   help="numba: the compiled closed loop on all cores for the gradient planner with two UAVs and --estimator ekf "
-                   "(needs pip install 'foxhunt[fast]'; compiled on first use, ~5-10 s, and cached on disk; other "
-                   "configurations, and --save-runs, run on numpy; "
-                   "the metrics agree with numpy's to ~1e-12, not bit for bit) (default: %(default)s)")
+    p.add_argument(
+        "--backend",
+        choices=["numpy", "numba"],
+        default="numpy",
+        help="numba: the compiled closed loop on all cores for the gradient planner with two UAVs and --estimator ekf "
+        "(needs pip install 'foxhunt[fast]'; compiled on first use, ~5-10 s, and cached on disk; other "
+        "configurations, and --save-runs, run on numpy; "
+        "the metrics agree with numpy's to ~1e-12, not bit for bit) (default: %(default)s)",
+    )
 
 
 def backend_missing(backend: str) -> bool:

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="foxhunt",
         description="Find a radio emitter with UAVs: TDOA extended Kalman filter and D/A/E-optimal path planning.",
         epilog=f"SCENARIO is a TOML file (every key: the README's section 'The scenario file') "
-               f"or a built-in name: {', '.join(BUILTIN)}.",
+        f"or a built-in name: {', '.join(BUILTIN)}.",
     )
     p.add_argument("--version", action="version", version=f"foxhunt {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser, metavar="COMMAND")

@@ -44,8 +44,11 @@ class PlainProgress:
         if self.closed:
             return
         share = f" ({100 * self.n / self.total:.0f} %)" if self.total else ""
-        print(f"{self.what}: {self.unit} {self.n}/{self.total}{share}, {now - self.start:.0f} s elapsed",
-              file=self.file, flush=True)  # fmt: skip
+        print(
+            f"{self.what}: {self.unit} {self.n}/{self.total}{share}, {now - self.start:.0f} s elapsed",
+            file=self.file,
+            flush=True,
+        )
         self.last, self.shown = now, self.n
 
     def __enter__(self) -> Self:
@@ -65,5 +68,6 @@ def progress(total: int, enabled: bool, what: str, desc: str, unit: str = "step"
     isatty = getattr(file, "isatty", None)
     if enabled and not (isatty is not None and isatty()):
         return PlainProgress(total, what, unit, file)
-    return tqdm(total=total, desc=desc, unit=unit, unit_scale=unit != "step", disable=not enabled, file=file,
-                dynamic_ncols=True)  # fmt: skip
+    return tqdm(
+        total=total, desc=desc, unit=unit, unit_scale=unit != "step", disable=not enabled, file=file, dynamic_ncols=True
+    )

@@ -98,8 +98,10 @@ class SweepFile(StrictModel):
     runs: Annotated[int, Field(ge=1)]
     seed: Annotated[int, Field(ge=0)] | None = None
     set: Annotated[dict[str, Any], Field(default_factory=dict, max_length=MAX_KEYS)]
-    grid: Annotated[dict[str, Annotated[list[Any], Field(min_length=1, max_length=MAX_VALUES)]],
-                    Field(min_length=1, max_length=MAX_KEYS)]
+    grid: Annotated[
+        dict[str, Annotated[list[Any], Field(min_length=1, max_length=MAX_VALUES)]],
+        Field(min_length=1, max_length=MAX_KEYS),
+    ]
 
 
 @dataclass(frozen=True)
@@ -117,8 +119,14 @@ class Cell:
     @property
     def key(self) -> str:
         """A hash of everything the result depends on."""
-        ident = {"format": CELL_FORMAT, "version": __version__, "scenario": self.scenario.to_dict(),
-                 "planner": self.planner, "criterion": self.criterion, "runs": self.runs}
+        ident = {
+            "format": CELL_FORMAT,
+            "version": __version__,
+            "scenario": self.scenario.to_dict(),
+            "planner": self.planner,
+            "criterion": self.criterion,
+            "runs": self.runs,
+        }
         return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:20]
 
 
@@ -180,7 +188,9 @@ def apply_override(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]
         for container, slot in targets:
             if rest:
                 if isinstance(container, dict) and container.get(slot) is None:
-                    container[slot] = {}  # validation then names the unknown key; an absent optional table (None) starts empty
+                    container[
+                        slot
+                    ] = {}  # validation then names the unknown key; an absent optional table (None) starts empty
                 put(container[slot], rest, here)
             else:
                 container[slot] = value
@@ -228,8 +238,9 @@ def parse_sweep(text: str, path: Path) -> Sweep:
         raise SweepError(f"{name}: {format_error(exc.errors()[0])}") from None
     combinations = math.prod(len(values) for values in spec.grid.values())  # before validating any cell
     if combinations > MAX_CELLS:
-        raise SweepError(f"{name}: grid: {combinations} combinations, more than {MAX_CELLS} (each cell is a Monte "
-                         "Carlo study)")  # fmt: skip
+        raise SweepError(
+            f"{name}: grid: {combinations} combinations, more than {MAX_CELLS} (each cell is a Monte Carlo study)"
+        )
 
     source = path.parent / spec.scenario
     base_sc = load_scenario(source if source.is_file() else spec.scenario)
@@ -247,7 +258,9 @@ def parse_sweep(text: str, path: Path) -> Sweep:
         canon = CONFIG_ALIASES.get(key, key)
         if canon in CONFIG_ALIASES.values():
             if canon in config_keys:
-                raise SweepError(f"{name}: grid.{quote_key(key)}: {canon} is already given as grid.{quote_key(config_keys[canon])}")
+                raise SweepError(
+                    f"{name}: grid.{quote_key(key)}: {canon} is already given as grid.{quote_key(config_keys[canon])}"
+                )
             config_keys[canon] = key
     for key, values in spec.grid.items():
         dup = [v for i, v in enumerate(values) if v in values[:i]]
@@ -258,9 +271,14 @@ def parse_sweep(text: str, path: Path) -> Sweep:
             _validated(_override(base, key, v, origin), origin)
 
     keys = [k for k in spec.grid if k not in config_keys.values()]
-    planners_ = spec.grid[config_keys["planner.method"]] if "planner.method" in config_keys else [base_sc.planner.method]
-    criteria_ = (spec.grid[config_keys["planner.criterion"]] if "planner.criterion" in config_keys
-                 else [base_sc.planner.criterion])
+    planners_ = (
+        spec.grid[config_keys["planner.method"]] if "planner.method" in config_keys else [base_sc.planner.method]
+    )
+    criteria_ = (
+        spec.grid[config_keys["planner.criterion"]]
+        if "planner.criterion" in config_keys
+        else [base_sc.planner.criterion]
+    )
     configs = configurations(planners_, criteria_)
     cells = []
     for combo in itertools.product(*(spec.grid[k] for k in keys)):
@@ -296,11 +314,14 @@ def _chunk_result(future: Any, cell: Cell):
     try:
         sums, plan_s, run_s, version = future.result()
     except ImportError as exc:
-        raise SweepError(f"a task of cell {cell.key} ({cell.label}) failed on a worker: {exc} "
-                         f"(is foxhunt {__version__} installed on every worker?)") from None
+        raise SweepError(
+            f"a task of cell {cell.key} ({cell.label}) failed on a worker: {exc} "
+            f"(is foxhunt {__version__} installed on every worker?)"
+        ) from None
     if version != __version__:
-        raise SweepError(f"a worker runs foxhunt {version}, this is foxhunt {__version__}: "
-                         "install the same version on every worker")
+        raise SweepError(
+            f"a worker runs foxhunt {version}, this is foxhunt {__version__}: install the same version on every worker"
+        )
     return sums, plan_s, run_s
 
 
@@ -347,9 +368,14 @@ def local_cluster(workers: int | None = None, processes: bool = True) -> Any:
     same) on a free loopback port, as its default port 8787 is taken by any other Dask on the
     machine and distributed then warns."""
     distributed = files.optional_import("distributed", "cluster", "foxhunt sweep")
-    return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                                    dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
-                                    silence_logs=logging.ERROR)  # fmt: skip
+    return distributed.LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=processes,
+        dashboard_address="127.0.0.1:0",
+        scheduler_kwargs={"dashboard": False},
+        silence_logs=logging.ERROR,
+    )
 
 
 @contextlib.contextmanager
@@ -477,17 +503,24 @@ def _run_sweep(sweep: Sweep, out: Path, client: Any, chunk_size: int, progress: 
         item = next(tasks, None)
         if item is not None:
             cell, data, chunk = item
-            f = client.submit(run_chunk, data, cell.planner, cell.criterion, chunk.start, chunk.stop,
-                              # the key names the computation: one already on the cluster is the same result
-                              key=f"foxhunt-{cell.key}-{chunk.start}-{chunk.stop}", pure=False)
+            f = client.submit(
+                run_chunk,
+                data,
+                cell.planner,
+                cell.criterion,
+                chunk.start,
+                chunk.stop,
+                # the key names the computation: one already on the cluster is the same result
+                key=f"foxhunt-{cell.key}-{chunk.start}-{chunk.stop}",
+                pure=False,
+            )
             owner[f.key] = (cell, len(chunk))
             assert running is not None  # there are tasks, so distributed was imported
             running.add(f)
 
     for _ in range(window):
         submit_next()
-    with progress_report(total, progress, "foxhunt sweep", f"{len(todo)} cells x {sweep.runs} runs",
-                         "run-step") as bar:
+    with progress_report(total, progress, "foxhunt sweep", f"{len(todo)} cells x {sweep.runs} runs", "run-step") as bar:
         for f in running if running is not None else ():
             cell, size = owner.pop(f.key)
             sums, plan_s, run_s = _chunk_result(f, cell)
@@ -509,25 +542,39 @@ def _run_sweep(sweep: Sweep, out: Path, client: Any, chunk_size: int, progress: 
         write_table(stage.dir / "sweep.csv", sweep, ordered)
         write_figures(stage.dir, sweep, ordered)
         seconds = time.perf_counter() - t_start
-        files.write_json(stage.dir / "sweep.json", {
-            "version": __version__,
-            "sweep_file": str(sweep.path),
-            "runs": sweep.runs,
-            "varied_keys": sweep.keys,
-            "configs": [label(p, c) for p, c in sweep.configs],
-            "cells": len(sweep.cells),
-            "computed": len(todo),
-            "reused": len(unique) - len(todo),
-            "chunk_size": chunk_size,
-            "run_time": seconds,
-        })
+        files.write_json(
+            stage.dir / "sweep.json",
+            {
+                "version": __version__,
+                "sweep_file": str(sweep.path),
+                "runs": sweep.runs,
+                "varied_keys": sweep.keys,
+                "configs": [label(p, c) for p, c in sweep.configs],
+                "cells": len(sweep.cells),
+                "computed": len(todo),
+                "reused": len(unique) - len(todo),
+                "chunk_size": chunk_size,
+                "run_time": seconds,
+            },
+        )
     return SweepRun(ordered, len(todo), len(unique) - len(todo), seconds)
 
 
 # --------------------------------------------------------------------------- outputs
 
-TABLE_COLUMNS = ("label", "planner", "criterion", "runs", "seed", "final_rmse", "final_bound", "final_anees",
-                 "final_mean_sqrt_trace_p", metrics.first_time_key(RMSE_THRESHOLD), "infeasible_run_steps")
+TABLE_COLUMNS = (
+    "label",
+    "planner",
+    "criterion",
+    "runs",
+    "seed",
+    "final_rmse",
+    "final_bound",
+    "final_anees",
+    "final_mean_sqrt_trace_p",
+    metrics.first_time_key(RMSE_THRESHOLD),
+    "infeasible_run_steps",
+)
 
 
 def table_header(sweep: Sweep) -> list[str]:
@@ -559,19 +606,44 @@ LINE_STYLES = ("-", "--", ":", "-.")
 # The unit of every scenario key that has one (README, The scenario file), for the figures' x labels;
 # keys are written without UAV indices ("uav[2].speed" -> "uav.speed").
 KEY_UNITS = {
-    "duration": "s", "dt": "s", "propagation_speed": "m/s",
-    "emitter.position": "m", "emitter.altitude": "m", "emitter.latlon": "deg",
-    "prior.mean": "m", "prior.latlon": "deg", "prior.std": "m", "prior.covariance": "m^2",
-    "prior.altitude": "m", "prior.altitude_std": "m",
-    "measurement.sigma_toa": "s", "measurement.outlier_delay": "s", "measurement.reference_range": "m",
-    "measurement.clock_offset_std": "s", "measurement.clock_drift_std": "s/sqrt(s)",
-    "reference.position": "m", "reference.altitude": "m", "reference.sigma_toa": "s",
-    "uav.position": "m", "uav.altitude": "m", "uav.latlon": "deg", "uav.heading": "deg", "uav.speed": "m/s",
-    "uav.max_turn_rate": "deg/s", "uav.position_std": "m", "uav.position_bias_std": "m", "uav.position_bias_tau": "s",
-    "constraints.standoff": "m", "constraints.min_separation": "m", "constraints.max_separation": "m",
+    "duration": "s",
+    "dt": "s",
+    "propagation_speed": "m/s",
+    "emitter.position": "m",
+    "emitter.altitude": "m",
+    "emitter.latlon": "deg",
+    "prior.mean": "m",
+    "prior.latlon": "deg",
+    "prior.std": "m",
+    "prior.covariance": "m^2",
+    "prior.altitude": "m",
+    "prior.altitude_std": "m",
+    "measurement.sigma_toa": "s",
+    "measurement.outlier_delay": "s",
+    "measurement.reference_range": "m",
+    "measurement.clock_offset_std": "s",
+    "measurement.clock_drift_std": "s/sqrt(s)",
+    "reference.position": "m",
+    "reference.altitude": "m",
+    "reference.sigma_toa": "s",
+    "uav.position": "m",
+    "uav.altitude": "m",
+    "uav.latlon": "deg",
+    "uav.heading": "deg",
+    "uav.speed": "m/s",
+    "uav.max_turn_rate": "deg/s",
+    "uav.position_std": "m",
+    "uav.position_bias_std": "m",
+    "uav.position_bias_tau": "s",
+    "constraints.standoff": "m",
+    "constraints.min_separation": "m",
+    "constraints.max_separation": "m",
     "constraints.area": "m",
-    "estimator.process_noise": "m^2/s", "estimator.tolerance": "m",
-    "origin.latitude": "deg", "origin.longitude": "deg", "origin.altitude": "m",
+    "estimator.process_noise": "m^2/s",
+    "estimator.tolerance": "m",
+    "origin.latitude": "deg",
+    "origin.longitude": "deg",
+    "origin.altitude": "m",
 }
 
 
@@ -604,8 +676,11 @@ def figure_series(sweep: Sweep, records: list[dict], key: str):
         name = (r["label"] if sweep.keys else "final") + "".join(f", {k}={v}" for k, v in zip(others, combo))
         if name not in series:
             series[name] = (np.full(len(xs), np.nan), np.full(len(xs), np.nan))
-            styles[name] = ((labels.index(r["label"]), LINE_STYLES[combos.index(combo) % len(LINE_STYLES)])
-                            if sweep.keys else (0, ""))  # configurations side by side: markers, no line
+            styles[name] = (
+                (labels.index(r["label"]), LINE_STYLES[combos.index(combo) % len(LINE_STYLES)])
+                if sweep.keys
+                else (0, "")
+            )  # configurations side by side: markers, no line
         j = xs.index(x)
         series[name][0][j], series[name][1][j] = r["summary"]["final_rmse"], r["summary"]["final_bound"]
     numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
@@ -622,8 +697,9 @@ def write_figures(out: Path, sweep: Sweep, records: list[dict]) -> list[Path]:
     paths = []
     for key in sweep.keys or ["config"]:
         xpos, ticks, series, styles = figure_series(sweep, records, key)
-        fig = plots.sweep_figure(xpos, ticks, axis_label(key), series, styles,
-                                 f"{sweep.path.name}: {sweep.runs} runs per cell")
+        fig = plots.sweep_figure(
+            xpos, ticks, axis_label(key), series, styles, f"{sweep.path.name}: {sweep.runs} runs per cell"
+        )
         paths.append(plots.save_figure(fig, out / figure_name(key)))
     return paths
 

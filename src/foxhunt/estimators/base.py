@@ -105,23 +105,34 @@ ESTIMATORS: dict[str, Estimator] = {}
 DEFAULT_ESTIMATOR = "gsf"  # the scenario's, locate's and Estimation's default; "ekf" is the paper's EKF
 
 
-def register_estimator(name: str, params: type[EstimatorParams] = NoParams, init: InitFn | None = None,
-                       predict: PredictFn | None = None, reset: ResetFn | None = None,
-                       memory_per_run: Callable[[Any], int] | None = None) -> Callable[[UpdateFn], UpdateFn]:  # fmt: skip
+def register_estimator(
+    name: str,
+    params: type[EstimatorParams] = NoParams,
+    init: InitFn | None = None,
+    predict: PredictFn | None = None,
+    reset: ResetFn | None = None,
+    memory_per_run: Callable[[Any], int] | None = None,
+) -> Callable[[UpdateFn], UpdateFn]:
     """Register update(state, z, s, model, params) -> (state, Update) under `name`.
 
     init, predict and reset default to the Gaussian ones (the prior as given; the Kalman prediction).
     The update is given the measurement model over the state's dimension (`on_state`: the model
     itself for a 2-D state), so a model of the position serves any state.
     """
+
     def deco(update: UpdateFn) -> UpdateFn:
         def on_position(state, z, s, model, params):
             return update(state, z, s, on_state(model, state.mean.shape[-1]), params)
 
         ESTIMATORS[name] = Estimator(
-            name, init or gaussian.gaussian_init, predict or gaussian.gaussian_predict, on_position,
-            reset or gaussian.gaussian_reset, params, memory_per_run or no_extra_memory,
-        )  # fmt: skip
+            name,
+            init or gaussian.gaussian_init,
+            predict or gaussian.gaussian_predict,
+            on_position,
+            reset or gaussian.gaussian_reset,
+            params,
+            memory_per_run or no_extra_memory,
+        )
         return update
 
     return deco

@@ -79,8 +79,10 @@ def chunks(batch: Batch, points: int, chunk: int = CHUNK) -> list[Batch]:
     length = len(batch.z)
     if length <= rows:
         return [batch]
-    return [Batch(batch.z[i : i + rows], batch.s[i : i + rows], batch.model.runs(np.arange(i, min(i + rows, length))))
-            for i in range(0, length, rows)]  # fmt: skip
+    return [
+        Batch(batch.z[i : i + rows], batch.s[i : i + rows], batch.model.runs(np.arange(i, min(i + rows, length))))
+        for i in range(0, length, rows)
+    ]
 
 
 def chi_square(x: np.ndarray, batches: Sequence[Batch], chunk: int = CHUNK) -> np.ndarray:

@@ -44,8 +44,15 @@ class GatedUpdate(NamedTuple):
     impossible: np.ndarray  # (M,) bool: z_k is physically impossible (model.impossible); no update, not gated
 
 
-def gated_update(est: Estimator, state: State, z: np.ndarray, s: np.ndarray, model: MeasurementModel, params,
-                 threshold: float = np.inf) -> GatedUpdate:  # fmt: skip
+def gated_update(
+    est: Estimator,
+    state: State,
+    z: np.ndarray,
+    s: np.ndarray,
+    model: MeasurementModel,
+    params,
+    threshold: float = np.inf,
+) -> GatedUpdate:
     """One update with the chi-square gate: a run whose NIS exceeds `threshold` keeps its
     predicted state (the whole measurement vector is skipped for that run-step). So does a run
     whose update is not finite (degenerate: a singular innovation covariance, an overflow),
@@ -67,8 +74,9 @@ def gated_update(est: Estimator, state: State, z: np.ndarray, s: np.ndarray, mod
     return GatedUpdate(new, upd, nis, rejected, np.zeros_like(rejected), degenerate, impossible)
 
 
-def _update_possible(est: Estimator, state: State, z: np.ndarray, s: np.ndarray, model: MeasurementModel, params,
-                     impossible: np.ndarray) -> tuple[State, Update]:  # fmt: skip
+def _update_possible(
+    est: Estimator, state: State, z: np.ndarray, s: np.ndarray, model: MeasurementModel, params, impossible: np.ndarray
+) -> tuple[State, Update]:
     """est.update on the runs that are not impossible (M,) only; the others keep `state`, with the
     predicted mean and covariance and a NaN innovation (m,) and innovation covariance (m, m) in
     the Update. With none impossible it is est.update itself (the same bits)."""
@@ -110,7 +118,7 @@ class Gate:
     _thresholds: dict = field(default_factory=dict, repr=False)  # measurement size -> threshold
 
     @classmethod
-    def make(cls, probability: float | None, patience: int, prior_mean, prior_cov, runs: int) -> "Gate":
+    def make(cls, probability: float | None, patience: int, prior_mean, prior_cov, runs: int) -> Gate:
         return cls(probability, patience, prior_mean, prior_cov, np.zeros(runs, dtype=int))
 
     def threshold(self, dim: int) -> float:
@@ -119,8 +127,9 @@ class Gate:
             self._thresholds[dim] = gate_threshold(self.probability, dim)
         return self._thresholds[dim]
 
-    def update(self, est: Estimator, state: State, z: np.ndarray, s: np.ndarray, model: MeasurementModel,
-               params) -> GatedUpdate:  # fmt: skip
+    def update(
+        self, est: Estimator, state: State, z: np.ndarray, s: np.ndarray, model: MeasurementModel, params
+    ) -> GatedUpdate:
         """gated_update with the restart after `patience` rejections in a row."""
         res = gated_update(est, state, z, s, model, params, self.threshold(z.shape[-1]))
         new, rejected, restarted = res.state, res.rejected, res.restarted

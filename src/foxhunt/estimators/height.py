@@ -113,9 +113,11 @@ def bank_type(inner: type) -> type:
         base = collections.namedtuple(f"HeightBank_{inner.__name__}", fields)  # type: ignore[misc]  # a class per inner state
         ns: dict[str, Any] = {"__slots__": (), "inner_type": inner}
         if hasattr(inner, "align"):
+
             def align(self, other):
                 a, b = unfold(self).align(unfold(other))
                 return refold(self, a), refold(other, b)
+
             ns["align"] = align
         _BANK_TYPES[inner] = type(base.__name__, (base,), ns)
     return _BANK_TYPES[inner]
@@ -128,7 +130,7 @@ def is_bank(state: Any) -> bool:
 def unfold(state) -> State:
     """The inner state of M Q runs (run m's node q at m Q + q)."""
     out: list[Any] = []
-    for a in state[len(BANK_FIELDS):]:
+    for a in state[len(BANK_FIELDS) :]:
         if isinstance(a, np.ndarray):
             out.append(a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]))
         else:
@@ -148,8 +150,9 @@ def _fold_fields(inner: State, q: int) -> list:
 
 def node_state(state, j: int) -> State:
     """Node j's inner state of the M runs of a bank state."""
-    return type(state).inner_type(*[a[:, j] if isinstance(a, np.ndarray) else tuple(t[j] for t in a)
-                                    for a in state[len(BANK_FIELDS):]])  # fmt: skip
+    return type(state).inner_type(
+        *[a[:, j] if isinstance(a, np.ndarray) else tuple(t[j] for t in a) for a in state[len(BANK_FIELDS) :]]
+    )
 
 
 def refold(like, inner: State):
@@ -211,7 +214,9 @@ def log_posterior_fit(log_post: np.ndarray, nodes: np.ndarray, degree: int = FIT
             cand = np.where(np.abs(dc[:, 2:3]) > 1e-12 * np.abs(dc[:, 1:2]), cand, (-dc[:, 0] / dc[:, 1])[:, None])
     powers = cand[..., None] ** np.arange(degree + 1)
     val = np.sum(powers * c[:, None], axis=-1)
-    curv = np.sum(powers[..., : degree - 1] * (c[:, 2:] * np.arange(2, degree + 1) * np.arange(1, degree))[:, None], axis=-1)
+    curv = np.sum(
+        powers[..., : degree - 1] * (c[:, 2:] * np.arange(2, degree + 1) * np.arange(1, degree))[:, None], axis=-1
+    )
     ok = np.isfinite(cand) & (cand >= x[:, :1]) & (cand <= x[:, -1:]) & (curv < 0.0)
     best = np.argmax(np.where(ok, val, -np.inf), axis=1)
     xs, ks = cand[rows, best], curv[rows, best]
@@ -221,8 +226,9 @@ def log_posterior_fit(log_post: np.ndarray, nodes: np.ndarray, degree: int = FIT
     return np.where(found, nodes[top] + h * xs, np.nan), var, (a, x, h), np.where(found, xs, 0.0)
 
 
-def refined_moments(means: np.ndarray, covs: np.ndarray, log_lik: np.ndarray, log_w: np.ndarray, nodes: np.ndarray,
-                    prior: HeightPrior):  # fmt: skip
+def refined_moments(
+    means: np.ndarray, covs: np.ndarray, log_lik: np.ndarray, log_w: np.ndarray, nodes: np.ndarray, prior: HeightPrior
+):
     """The bank's moments with the height resolved between the nodes (module doc). The height
     posterior is `log_posterior_fit` of log L_q + log N(z_q; zbar, sigma_z^2). Where it is narrower
     than the nodes of the fit (sd below their spacing h) the horizontal posterior is each node's filter's
@@ -250,10 +256,16 @@ def refined_moments(means: np.ndarray, covs: np.ndarray, log_lik: np.ndarray, lo
     i = np.clip(np.searchsorted(nodes, z_star) - 1, 0, len(nodes) - 2)  # z_i <= z* <= z_i+1
     t = ((z_star - nodes[i]) / (nodes[i + 1] - nodes[i]))[:, None, None]
     p_z = (1.0 - t) * covs[rows, i] + t * covs[rows, i + 1]
-    cov_f = p_z + v[..., None] * (m1[:, :, None] * m1[:, None, :] + 0.5 * v[..., None] * m2[:, :, None] * m2[:, None, :])
+    cov_f = p_z + v[..., None] * (
+        m1[:, :, None] * m1[:, None, :] + 0.5 * v[..., None] * m2[:, :, None] * m2[:, None, :]
+    )
     sel = fine[:, None]
-    return (np.where(sel, m0 + 0.5 * m2 * v, mean), np.where(sel[..., None], cov_f, cov),
-            np.where(fine, peak, zm), np.where(fine, var, zv))  # fmt: skip
+    return (
+        np.where(sel, m0 + 0.5 * m2 * v, mean),
+        np.where(sel[..., None], cov_f, cov),
+        np.where(fine, peak, zm),
+        np.where(fine, var, zv),
+    )
 
 
 def _log_normalize(log_w: np.ndarray) -> np.ndarray:
@@ -302,7 +314,9 @@ def height_bank(inner: Estimator, prior: HeightPrior) -> Estimator:
 
     def init(prior_mean, prior_cov, run_indices, seed, params):
         run_indices = np.asarray(run_indices, dtype=int)
-        st = inner.init(prior_mean, prior_cov, np.repeat(run_indices, q), seed, params)  # node q of run m: run m's streams
+        st = inner.init(
+            prior_mean, prior_cov, np.repeat(run_indices, q), seed, params
+        )  # node q of run m: run m's streams
         return finish(st, np.zeros((len(run_indices), q)))
 
     def predict(state, transition, dt, params):
@@ -334,13 +348,24 @@ def height_bank(inner: Estimator, prior: HeightPrior) -> Estimator:
         nu_mix = np.sum(w0[..., None] * nu, axis=1)
         d = nu - nu_mix[:, None]
         s_mix = np.sum(w0[..., None, None] * (s_cov + d[..., :, None] * d[..., None, :]), axis=1)
-        st = type(state).inner_type(*[a.reshape((m * q,) + a.shape[2:]) if isinstance(a, np.ndarray)
-                                      else tuple(x for tt in a for x in tt) for a in _stack_nodes(subs)])  # fmt: skip
+        st = type(state).inner_type(
+            *[
+                a.reshape((m * q,) + a.shape[2:]) if isinstance(a, np.ndarray) else tuple(x for tt in a for x in tt)
+                for a in _stack_nodes(subs)
+            ]
+        )
         new = finish(st, log_lik)
         return new, Update(new.mean, new.cov, nu_mix, s_mix)
 
-    return Estimator(f"{inner.name}+height", init, predict, update, reset, inner.params,
-                     lambda params: q * inner.memory_per_run(params) + 8 * 4 * q)  # fmt: skip
+    return Estimator(
+        f"{inner.name}+height",
+        init,
+        predict,
+        update,
+        reset,
+        inner.params,
+        lambda params: q * inner.memory_per_run(params) + 8 * 4 * q,
+    )
 
 
 def predictive_log_likelihood(state, upd: Update, z: np.ndarray, s: np.ndarray, model) -> np.ndarray:
@@ -446,8 +471,10 @@ def height_observability(bounds: np.ndarray, height_std: float) -> str | None:
     ratio = float(np.mean(bounds)) / height_std
     if ratio < UNOBSERVABLE:
         return None
-    return (f"the emitter's height is not observable from these altitudes: its bound is {ratio:.0%} of its prior std "
-            f"({height_std:g} m) after the run (UAVs at different altitudes, or nearer the emitter, make it observable)")
+    return (
+        f"the emitter's height is not observable from these altitudes: its bound is {ratio:.0%} of its prior std "
+        f"({height_std:g} m) after the run (UAVs at different altitudes, or nearer the emitter, make it observable)"
+    )
 
 
 # --------------------------------------------------------------------------- the planners' model
@@ -567,8 +594,10 @@ class HeightNuisanceModel:
         return out if base is None else out + base
 
     def height_noise_jacobian(self, lin: Linearization) -> np.ndarray:
-        raise TypeError("HeightNuisanceModel: the emitter's height is integrated out here (the planners' model), "
-                        "not a parameter: take the base model's")
+        raise TypeError(
+            "HeightNuisanceModel: the emitter's height is integrated out here (the planners' model), "
+            "not a parameter: take the base model's"
+        )
 
     def sensors(self, idx):
         return HeightNuisanceModel(self.base.sensors(idx), self.height_var)
@@ -596,7 +625,22 @@ def planning_model(model, state, planner: str, prior: HeightPrior) -> Any:
 
 
 __all__ = [
-    "DEFAULT_NODES", "HeightBound", "HeightNuisanceModel", "HeightPrior", "bank_type", "full_information",
-    "height_bank", "height_bound", "height_jacobian", "height_moments", "height_nodes", "height_observability",
-    "horizontal_information", "is_bank", "mixture_moments", "node_model", "planning_model", "prior_information",
+    "DEFAULT_NODES",
+    "HeightBound",
+    "HeightNuisanceModel",
+    "HeightPrior",
+    "bank_type",
+    "full_information",
+    "height_bank",
+    "height_bound",
+    "height_jacobian",
+    "height_moments",
+    "height_nodes",
+    "height_observability",
+    "horizontal_information",
+    "is_bank",
+    "mixture_moments",
+    "node_model",
+    "planning_model",
+    "prior_information",
 ]

@@ -31,8 +31,9 @@ def ekf_update(mean: np.ndarray, cov: np.ndarray, z: np.ndarray, s: np.ndarray, 
     return ekf_update_linearized(mean, cov, z, model.linearize(mean, s), model)  # one pass for H and h(p_hat)
 
 
-def ekf_update_linearized(mean: np.ndarray, cov: np.ndarray, z: np.ndarray, lin: Linearization,
-                          model: MeasurementModel) -> Update:  # fmt: skip
+def ekf_update_linearized(
+    mean: np.ndarray, cov: np.ndarray, z: np.ndarray, lin: Linearization, model: MeasurementModel
+) -> Update:
     """ekf_update with h, H and R at the prior mean given (`lin`, as from model.linearize)."""
     nu = model.residual(z, lin.h)
     gain, s_cov, new_cov = ekf_gain(cov, lin)
@@ -61,8 +62,9 @@ def ekf_correct(mean: np.ndarray, gain: np.ndarray, nu: np.ndarray) -> np.ndarra
 
 def _gain_2x1(cov: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """K (M, 2, 1) and S (M, 1, 1) for one measurement (N = 2): g = P h^T, S = h g + r, K = g / S."""
-    k0, k1, s = closed_forms.gain_2x1(cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1], h[..., 0, 0], h[..., 0, 1],
-                                 r[..., 0, 0])
+    k0, k1, s = closed_forms.gain_2x1(
+        cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1], h[..., 0, 0], h[..., 0, 1], r[..., 0, 0]
+    )
     gain = np.empty(s.shape + (2, 1))
     gain[..., 0, 0] = k0
     gain[..., 1, 0] = k1
@@ -87,9 +89,17 @@ class IekfParams(EstimatorParams):
 
 
 def gauss_newton_update(
-    mean, cov, z, r, h_fn, jac_fn, iterations: int = 10, tolerance: float = 1e-3, line_search: bool = True,
+    mean,
+    cov,
+    z,
+    r,
+    h_fn,
+    jac_fn,
+    iterations: int = 10,
+    tolerance: float = 1e-3,
+    line_search: bool = True,
     residual=np.subtract,
-) -> Update:  # fmt: skip
+) -> Update:
     """Iterated EKF update: Gauss-Newton on the MAP of prior N(mean, cov) x likelihood N(z; h(p), R),
     i.e. the minimum of f(x) = (x - mean)^T P^-1 (x - mean) + (z - h(x))^T R^-1 (z - h(x)).
 
@@ -147,14 +157,23 @@ def gauss_newton_update(
     return Update(x, joseph_update(cov, k_last, h_last, r), nu0, s0)
 
 
-def iekf_update(mean, cov, z, s, model: MeasurementModel, iterations: int = 10, tolerance: float = 1e-3,
-                line_search: bool = True) -> Update:  # fmt: skip
+def iekf_update(
+    mean, cov, z, s, model: MeasurementModel, iterations: int = 10, tolerance: float = 1e-3, line_search: bool = True
+) -> Update:
     """Iterated EKF update with the model's h and H at s (gauss_newton_update), R at the prior mean;
     shapes as ekf_update."""
     return gauss_newton_update(
-        mean, cov, z, model.noise_cov(mean, s), lambda x: model.predict(x, s), lambda x: model.jacobian(x, s),
-        iterations, tolerance, line_search, model.residual,
-    )  # fmt: skip
+        mean,
+        cov,
+        z,
+        model.noise_cov(mean, s),
+        lambda x: model.predict(x, s),
+        lambda x: model.jacobian(x, s),
+        iterations,
+        tolerance,
+        line_search,
+        model.residual,
+    )
 
 
 @register_estimator("iekf", IekfParams)
@@ -215,8 +234,9 @@ def weighted_mean(h: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.einsum("j,mjk->mk", w, h)
 
 
-def statistical_linearization(mean, cov, h_fn, wm, wc, lam, idx=slice(None), mean_fn=weighted_mean,
-                              residual=np.subtract) -> SigmaLinearization:  # fmt: skip
+def statistical_linearization(
+    mean, cov, h_fn, wm, wc, lam, idx=slice(None), mean_fn=weighted_mean, residual=np.subtract
+) -> SigmaLinearization:
     """Statistical linear regression of h w.r.t. N(mean, cov) on Merwe sigma points chi (the
     unscented transform): h(x) ~ z_bar + A (x - mean) + e with A = Psi^T cov^-1 and e of covariance
     Omega = Phi - A cov A^T (h's spread about that line: the linearization error).
@@ -251,8 +271,9 @@ def _iplf_cost(x, offsets, idx, m, p_inv, z, w, wm, h_fn, residual, h_bar=None, 
     return np.sum(e * (p_inv @ e), axis=(-2, -1)) + np.sum(d * psd_solve(w, d), axis=(-2, -1))
 
 
-def _halve_until_no_rise(x, step, offsets, idx, m, p_inv, z, w, z_bar, wm, h_fn, residual,
-                         mean_fn=weighted_mean) -> np.ndarray:  # fmt: skip
+def _halve_until_no_rise(
+    x, step, offsets, idx, m, p_inv, z, w, z_bar, wm, h_fn, residual, mean_fn=weighted_mean
+) -> np.ndarray:
     """Step lengths t (M',): 1, halved (up to 30 times) while f_i(x + t step) > f_i(x) (1 + IPLF_COST_SLACK);
     z_bar = h_i(x). The arguments as _iplf_cost's, for the runs idx."""
     f_old = _iplf_cost(x, offsets, idx, m, p_inv, z, w, wm, h_fn, residual, z_bar)
@@ -263,15 +284,37 @@ def _halve_until_no_rise(x, step, offsets, idx, m, p_inv, z, w, z_bar, wm, h_fn,
         if worse.size == 0:
             break
         t[worse] *= 0.5
-        f_new[worse] = _iplf_cost(x[worse] + t[worse, None] * step[worse], offsets[worse], idx[worse], m[worse],
-                                  p_inv[worse], z[worse], w[worse], wm, h_fn, residual, mean_fn=mean_fn)  # fmt: skip
+        f_new[worse] = _iplf_cost(
+            x[worse] + t[worse, None] * step[worse],
+            offsets[worse],
+            idx[worse],
+            m[worse],
+            p_inv[worse],
+            z[worse],
+            w[worse],
+            wm,
+            h_fn,
+            residual,
+            mean_fn=mean_fn,
+        )
     return t
 
 
 def posterior_linearization_update(
-    mean, cov, z, r, h_fn, alpha=0.5, beta=2.0, kappa=1.0, iterations: int = 10, tolerance: float = 1e-3,
-    line_search: bool = True, residual=np.subtract, mean_fn=weighted_mean,
-) -> Update:  # fmt: skip
+    mean,
+    cov,
+    z,
+    r,
+    h_fn,
+    alpha=0.5,
+    beta=2.0,
+    kappa=1.0,
+    iterations: int = 10,
+    tolerance: float = 1e-3,
+    line_search: bool = True,
+    residual=np.subtract,
+    mean_fn=weighted_mean,
+) -> Update:
     """Iterated posterior linearization (IPLF; Garcia-Fernandez, Svensson, Morelande and Sarkka,
     "Posterior linearization filter: principles and implementation using sigma points", IEEE
     TSP 63(20), 2015) on Merwe scaled sigma points, damped by a line search.
@@ -336,8 +379,21 @@ def posterior_linearization_update(
         rows = np.flatnonzero(np.linalg.norm(step, axis=-1) >= tolerance) if line_search else np.empty(0, int)
         if rows.size:
             idx = active[rows]
-            t[rows] = _halve_until_no_rise(xa[rows], step[rows], lin.offsets[rows], idx, mean[idx], p_inv[idx], z[idx],
-                                           w[rows], lin.z_bar[rows], wm, h_fn, residual, mean_fn)  # fmt: skip
+            t[rows] = _halve_until_no_rise(
+                xa[rows],
+                step[rows],
+                lin.offsets[rows],
+                idx,
+                mean[idx],
+                p_inv[idx],
+                z[idx],
+                w[rows],
+                lin.z_bar[rows],
+                wm,
+                h_fn,
+                residual,
+                mean_fn,
+            )
         x_new = xa + t[:, None] * step
         p_new = pa + t[:, None, None] * p_step
         good = np.all(np.isfinite(x_new), axis=-1) & np.all(np.isfinite(p_new), axis=(-2, -1))
@@ -347,8 +403,19 @@ def posterior_linearization_update(
     return Update(x, p, nu0, s0)
 
 
-def ukf_update(mean, cov, z, s, model: MeasurementModel, alpha=0.5, beta=2.0, kappa=1.0, iterations: int = 10,
-               tolerance: float = 1e-3, line_search: bool = True) -> Update:  # fmt: skip
+def ukf_update(
+    mean,
+    cov,
+    z,
+    s,
+    model: MeasurementModel,
+    alpha=0.5,
+    beta=2.0,
+    kappa=1.0,
+    iterations: int = 10,
+    tolerance: float = 1e-3,
+    line_search: bool = True,
+) -> Update:
     """Unscented update with Merwe scaled sigma points of N(mean, cov), iterated as the posterior
     linearization filter (posterior_linearization_update). Its first linearization is the
     plain UKF: z_hat = sum Wm h(chi), S = sum Wc (h - z_hat)(h - z_hat)^T + R,
@@ -367,13 +434,35 @@ def ukf_update(mean, cov, z, s, model: MeasurementModel, alpha=0.5, beta=2.0, ka
         return runs.predict(chi, s[idx][..., None, :, :])
 
     return posterior_linearization_update(
-        mean, cov, z, model.noise_cov(mean, s), h_fn, alpha, beta, kappa, iterations, tolerance, line_search,
-        model.residual, model.measurement_mean,
-    )  # fmt: skip
+        mean,
+        cov,
+        z,
+        model.noise_cov(mean, s),
+        h_fn,
+        alpha,
+        beta,
+        kappa,
+        iterations,
+        tolerance,
+        line_search,
+        model.residual,
+        model.measurement_mean,
+    )
 
 
 @register_estimator("ukf", UkfParams)
 def _ukf(state: GaussianState, z, s, model, params: UkfParams):
-    upd = ukf_update(state.mean, state.cov, z, s, model, params.alpha, params.beta, params.kappa,
-                     params.linearizations, params.linearization_tolerance, params.line_search)  # fmt: skip
+    upd = ukf_update(
+        state.mean,
+        state.cov,
+        z,
+        s,
+        model,
+        params.alpha,
+        params.beta,
+        params.kappa,
+        params.linearizations,
+        params.linearization_tolerance,
+        params.line_search,
+    )
     return GaussianState(upd.mean, upd.cov), upd

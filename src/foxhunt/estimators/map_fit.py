@@ -43,15 +43,23 @@ class BatchMap(NamedTuple):
     costs: np.ndarray  # (S,) f at the ends
 
 
-def map_cost(x: np.ndarray, prior_mean: np.ndarray, prior_cov: np.ndarray, batches: Sequence[Batch],
-             chunk: int = CHUNK) -> np.ndarray:  # fmt: skip
+def map_cost(
+    x: np.ndarray, prior_mean: np.ndarray, prior_cov: np.ndarray, batches: Sequence[Batch], chunk: int = CHUNK
+) -> np.ndarray:
     """f(x) (...) of the module doc at x (..., 2) [m]."""
     x = np.asarray(x, dtype=float)
     return quad_inv2(np.asarray(prior_cov, dtype=float), x - prior_mean) + chi_square(x, batches, chunk)
 
 
-def gauss_newton(starts: np.ndarray, prior_mean: np.ndarray, prior_cov: np.ndarray, batches: Sequence[Batch],
-                 iterations: int = 100, tolerance: float = 1e-9, chunk: int = CHUNK) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def gauss_newton(
+    starts: np.ndarray,
+    prior_mean: np.ndarray,
+    prior_cov: np.ndarray,
+    batches: Sequence[Batch],
+    iterations: int = 100,
+    tolerance: float = 1e-9,
+    chunk: int = CHUNK,
+) -> tuple[np.ndarray, np.ndarray]:
     """Damped Gauss-Newton on f from each start (S, 2) [m] (module doc), batched over the starts.
 
     The step t d is halved (up to 40 times) until f(x + t d) <= f(x) (+ 1e-12 |f(x)| of
@@ -88,8 +96,15 @@ def gauss_newton(starts: np.ndarray, prior_mean: np.ndarray, prior_cov: np.ndarr
     return x, f
 
 
-def grid_starts(prior_mean: np.ndarray, prior_cov: np.ndarray, batches: Sequence[Batch], points: int = GRID_POINTS,
-                keep: int = GRID_STARTS, sigmas: float = PRIOR_SIGMAS, chunk: int = CHUNK) -> np.ndarray:  # fmt: skip
+def grid_starts(
+    prior_mean: np.ndarray,
+    prior_cov: np.ndarray,
+    batches: Sequence[Batch],
+    points: int = GRID_POINTS,
+    keep: int = GRID_STARTS,
+    sigmas: float = PRIOR_SIGMAS,
+    chunk: int = CHUNK,
+) -> np.ndarray:
     """Starts for gauss_newton: the `keep` lowest local minima of f (over the 8 neighbours) on a
     points x points grid spanning +-sigmas prior standard deviations along the prior's principal
     axes around its mean. -> (S, 2) [m], S <= keep, the lowest first."""
@@ -113,8 +128,15 @@ def grid_starts(prior_mean: np.ndarray, prior_cov: np.ndarray, batches: Sequence
     return grid.reshape(-1, 2)[idx]
 
 
-def batch_map(prior_mean: np.ndarray, prior_cov: np.ndarray, batches: Sequence[Batch], starts: np.ndarray | None = None,
-              grid: bool = True, chunk: int = CHUNK, **options) -> BatchMap:  # fmt: skip
+def batch_map(
+    prior_mean: np.ndarray,
+    prior_cov: np.ndarray,
+    batches: Sequence[Batch],
+    starts: np.ndarray | None = None,
+    grid: bool = True,
+    chunk: int = CHUNK,
+    **options,
+) -> BatchMap:
     """The batch MAP of prior N(prior_mean (2,), prior_cov (2, 2)) and the measurements in `batches`:
     gauss_newton from `starts` (S0, 2) [m] (e.g. a filter's estimate), the prior mean and, with
     `grid`, grid_starts; the lowest end, with its covariance and fit (module doc), every sum over
@@ -128,5 +150,6 @@ def batch_map(prior_mean: np.ndarray, prior_cov: np.ndarray, batches: Sequence[B
     best = int(np.argmin(np.where(np.isfinite(costs), costs, np.inf)))
     mean = ends[best]
     info = inv2(prior_cov) + normal_terms(mean, batches, chunk).info
-    return BatchMap(mean, symmetrize(inv2(info)), float(costs[best]), fit_of(mean, batches, chunk), all_starts, ends,
-                    costs)
+    return BatchMap(
+        mean, symmetrize(inv2(info)), float(costs[best]), fit_of(mean, batches, chunk), all_starts, ends, costs
+    )

@@ -83,7 +83,9 @@ class GsfParams(EstimatorParams):
     merge: Annotated[float, Field(gt=0)] = 0.05  # collapse a run's mixture when h is this linear across it
     turn: Annotated[float, Field(gt=0)] = 0.01  # ... and its Jacobian varies by less than this across it
     reach: Annotated[float, Field(gt=0)] = 50.0  # split only components whose NIS is at most this
-    prune: Annotated[float, Field(ge=0, lt=1e-2)] = 1e-3  # drop components lighter than this (docs/estimators.md: 1e-5..1e-3 as accurate)
+    prune: Annotated[float, Field(ge=0, lt=1e-2)] = (
+        1e-3  # drop components lighter than this (docs/estimators.md: 1e-5..1e-3 as accurate)
+    )
     recheck: Annotated[int, Field(ge=1, le=1000)] = 5  # check a one-Gaussian run's nonlinearity every this many updates
     max_splits: Annotated[int, Field(ge=0, le=40)] = 16  # split rounds per update at most
     max_components: Annotated[int, Field(ge=1, le=100_000)] = 2000  # per run; no split beyond
@@ -156,8 +158,10 @@ def flat_moments(f: Flat) -> tuple[np.ndarray, np.ndarray]:
     w = np.exp(f.log_weights)
     mean = run_sum(w[:, None] * f.means, f.rows)
     d = f.means - mean[_run_of(f.rows)]
-    c = np.stack([f.covs[:, 0, 0] + d[:, 0] * d[:, 0], f.covs[:, 0, 1] + d[:, 0] * d[:, 1],
-                  f.covs[:, 1, 1] + d[:, 1] * d[:, 1]], axis=-1)  # fmt: skip
+    c = np.stack(
+        [f.covs[:, 0, 0] + d[:, 0] * d[:, 0], f.covs[:, 0, 1] + d[:, 0] * d[:, 1], f.covs[:, 1, 1] + d[:, 1] * d[:, 1]],
+        axis=-1,
+    )
     c = run_sum(w[:, None] * c, f.rows)
     return mean, sym2(c[:, 0], c[:, 1], c[:, 2])
 
@@ -216,9 +220,11 @@ def _prior_state(prior_mean, prior_cov, runs: int, params: GsfParams) -> Mixture
     return MixtureState(
         np.broadcast_to(np.asarray(prior_mean, float), (runs, 2)).copy(),
         np.broadcast_to(np.asarray(prior_cov, float), (runs, 2, 2)).copy(),
-        np.broadcast_to(g.means, (runs, c, 2)).copy(), np.broadcast_to(g.covs, (runs, c, 2, 2)).copy(),
-        np.broadcast_to(g.log_weights, (runs, c)).copy(), np.zeros(runs, dtype=int),
-    )  # fmt: skip
+        np.broadcast_to(g.means, (runs, c, 2)).copy(),
+        np.broadcast_to(g.covs, (runs, c, 2, 2)).copy(),
+        np.broadcast_to(g.log_weights, (runs, c)).copy(),
+        np.zeros(runs, dtype=int),
+    )
 
 
 def gsf_init(prior_mean, prior_cov, run_indices, seed, params: GsfParams) -> MixtureState:
@@ -370,7 +376,9 @@ def nonlinearity(means, covs, z, s, model: MeasurementModel):
     return sh.eta, sh.axes, nis, loglik
 
 
-def split_offsets(eta: float | np.ndarray, threshold: float, reach: float = SPLIT_REACH) -> tuple[np.ndarray, np.ndarray, float]:
+def split_offsets(
+    eta: float | np.ndarray, threshold: float, reach: float = SPLIT_REACH
+) -> tuple[np.ndarray, np.ndarray, float]:
     """The 1-D split of N(0, 1) that makes a component with nonlinearity eta linear enough.
 
     eta scales with the fourth power of the component's size, so the children need the
@@ -452,8 +460,9 @@ def split(f: Flat, lin: Linearization, z, s, model: MeasurementModel, params: Gs
         if not bad_c.any():
             break
         t = cand[bad_c]
-        parent, c_means, c_covs, c_lw = _children(f.means[t], f.covs[t], f.log_weights[t], eta[bad_c],
-                                                  axis[bad_c], params)  # fmt: skip
+        parent, c_means, c_covs, c_lw = _children(
+            f.means[t], f.covs[t], f.log_weights[t], eta[bad_c], axis[bad_c], params
+        )
         c_rows = f.rows[t][parent]
         keep = np.ones(len(f.rows), dtype=bool)
         keep[t] = False
@@ -479,10 +488,12 @@ def shared_prior_runs(state: MixtureState, s: np.ndarray, model: MeasurementMode
     if fresh.size < 2 or model.runs(fresh[:2]) is not model:
         return fresh[:0]
     a = fresh[0]
-    same = (np.all(state.means[fresh] == state.means[a], axis=(1, 2))
-            & np.all(state.covs[fresh] == state.covs[a], axis=(1, 2, 3))
-            & np.all(state.log_weights[fresh] == state.log_weights[a], axis=1)
-            & np.all(s[fresh] == s[a], axis=(1, 2)))  # fmt: skip
+    same = (
+        np.all(state.means[fresh] == state.means[a], axis=(1, 2))
+        & np.all(state.covs[fresh] == state.covs[a], axis=(1, 2, 3))
+        & np.all(state.log_weights[fresh] == state.log_weights[a], axis=1)
+        & np.all(s[fresh] == s[a], axis=(1, 2))
+    )
     group = fresh[same]
     return group if group.size >= 2 else fresh[:0]
 
@@ -514,15 +525,19 @@ def split_shared(f: Flat, lin: Linearization, z, s, model: MeasurementModel, par
         if not bad.any():
             break
         t = np.flatnonzero(bad.any(axis=0))  # split in at least one run (index into fresh)
-        parent, c_means, c_covs, c_lw = _children(nodes.means[fresh[t]], nodes.covs[fresh[t]],
-                                                  nodes.log_weights[fresh[t]], eta[t], axis[t],
-                                                  params)  # fmt: skip
+        parent, c_means, c_covs, c_lw = _children(
+            nodes.means[fresh[t]], nodes.covs[fresh[t]], nodes.log_weights[fresh[t]], eta[t], axis[t], params
+        )
         held[:, fresh] &= ~bad
         held = np.concatenate([held, bad[:, t[parent]]], axis=1)
         n = len(nodes.rows)
         fresh = np.arange(n, n + len(parent))
-        nodes = Flat(np.zeros(n + len(parent), dtype=int), np.concatenate([nodes.means, c_means]),
-                     np.concatenate([nodes.covs, c_covs]), np.concatenate([nodes.log_weights, c_lw]))  # fmt: skip
+        nodes = Flat(
+            np.zeros(n + len(parent), dtype=int),
+            np.concatenate([nodes.means, c_means]),
+            np.concatenate([nodes.covs, c_covs]),
+            np.concatenate([nodes.log_weights, c_lw]),
+        )
         node_lin = _lin_concat([node_lin, _linearize(c_means, np.zeros(len(parent), dtype=int), s, model)])
     return nodes, node_lin, held
 
@@ -563,13 +578,15 @@ def update_components(f: Flat, lin: Linearization, z, model: MeasurementModel, p
     run in f)."""
     upd = ekf_update_linearized(f.means, f.covs, z[f.rows], lin, model.runs(f.rows))
     s_cov = upd.innovation_cov
-    keep, log_w, nu, s_mix = reweigh(f.rows, f.log_weights, lin.h, upd.innovation, s_cov, _logdet(s_cov), z, model,
-                                     params)  # fmt: skip
+    keep, log_w, nu, s_mix = reweigh(
+        f.rows, f.log_weights, lin.h, upd.innovation, s_cov, _logdet(s_cov), z, model, params
+    )
     return Outcome(Flat(f.rows[keep], upd.mean[keep], upd.cov[keep], log_w), np.arange(len(z)), nu, s_mix)
 
 
-def update_shared(nodes: Flat, lin: Linearization, held: np.ndarray, group: np.ndarray, z, model: MeasurementModel,
-                  params: GsfParams) -> Outcome:  # fmt: skip
+def update_shared(
+    nodes: Flat, lin: Linearization, held: np.ndarray, group: np.ndarray, z, model: MeasurementModel, params: GsfParams
+) -> Outcome:
     """update_components of split_shared's components, to the same bits: the gain and the covariance
     once per node, the innovation per run and node, the mean only for what stays (group (G,) the
     runs, increasing; z (M, m) the batch's)."""
@@ -578,8 +595,9 @@ def update_shared(nodes: Flat, lin: Linearization, held: np.ndarray, group: np.n
     run, node = np.nonzero(held)  # run-major, nodes in order
     rows = group[run]
     nu = model.residual(z[rows], lin.h[node])
-    keep, log_w, nu_mix, s_mix = reweigh(rows, nodes.log_weights[node], lin.h[node], nu, s_cov[node], logdet[node],
-                                         z[group], model, params)  # fmt: skip
+    keep, log_w, nu_mix, s_mix = reweigh(
+        rows, nodes.log_weights[node], lin.h[node], nu, s_cov[node], logdet[node], z[group], model, params
+    )
     k = np.flatnonzero(keep)
     kn = node[k]
     flat = Flat(rows[k], ekf_correct(nodes.means[kn], gain[kn], nu[k]), new_cov[kn], log_w)
@@ -603,8 +621,9 @@ def collapse(f: Flat, lin: Linearization, s, model: MeasurementModel, params: Gs
     rows = f.rows[multi]
     run = _run_of(rows)  # index into multi_runs
     w = np.exp(f.log_weights[multi])
-    dev, jvar = _collapse_terms(f.means[multi] - mean[rows], lin.h[multi], lin.jac[multi], at, cholesky2(cov[multi_runs]),
-                                run, model)  # fmt: skip
+    dev, jvar = _collapse_terms(
+        f.means[multi] - mean[rows], lin.h[multi], lin.jac[multi], at, cholesky2(cov[multi_runs]), run, model
+    )
     one = (run_sum(w * dev, rows) < params.merge) & (run_sum(w * jvar, rows) < params.turn)  # (multi runs,)
     if not one.any():
         return f, lin
@@ -621,7 +640,9 @@ def collapse(f: Flat, lin: Linearization, s, model: MeasurementModel, params: Gs
     if noise.ndim == 3:
         noise = noise.copy()
         noise[first] = at.noise[one]
-    return Flat(f.rows[keep], means[keep], covs[keep], log_w[keep]), _lin_take(Linearization(h, jac_all, noise, None), keep)
+    return Flat(f.rows[keep], means[keep], covs[keep], log_w[keep]), _lin_take(
+        Linearization(h, jac_all, noise, None), keep
+    )
 
 
 def _collapse_terms(dm, h_i, jac_i, at: Linearization, chol, run, model: MeasurementModel):
@@ -643,8 +664,10 @@ def _collapse_terms(dm, h_i, jac_i, at: Linearization, chol, run, model: Measure
     d = model.residual(h_i, at.h[run] + (jac @ dm[..., None])[..., 0])
     chol = chol[run]
     hl, dj = jac @ chol, (jac_i - jac) @ chol
-    return (_quad(d, at.noise if at.noise.ndim == 2 else at.noise[run]),
-            np.sum(dj * dj, axis=(-2, -1)) / np.maximum(np.sum(hl * hl, axis=(-2, -1)), 1e-300))  # fmt: skip
+    return (
+        _quad(d, at.noise if at.noise.ndim == 2 else at.noise[run]),
+        np.sum(dj * dj, axis=(-2, -1)) / np.maximum(np.sum(hl * hl, axis=(-2, -1)), 1e-300),
+    )
 
 
 # ------------------------------------------------------------------ one update
@@ -740,5 +763,6 @@ def gsf_memory_per_run(params: GsfParams) -> int:
     return 8 * 8 * 4 * min(params.max_components, 64)
 
 
-register_estimator("gsf", GsfParams, init=gsf_init, predict=gsf_predict, reset=gsf_reset,
-                   memory_per_run=gsf_memory_per_run)(gsf_update)  # fmt: skip
+register_estimator(
+    "gsf", GsfParams, init=gsf_init, predict=gsf_predict, reset=gsf_reset, memory_per_run=gsf_memory_per_run
+)(gsf_update)

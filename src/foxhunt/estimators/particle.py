@@ -189,7 +189,11 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
     s_cov = s_cov + r
     nu = model.residual(z, z_hat)
     d = model.residual(z[:, None, :], hx)
-    ll = -0.5 * np.sum(d * (d @ r_inv), axis=-1) if model.constant_noise else _local_log_likelihood(d, particles, s, model)
+    ll = (
+        -0.5 * np.sum(d * (d @ r_inv), axis=-1)
+        if model.constant_noise
+        else _local_log_likelihood(d, particles, s, model)
+    )
 
     collapsed = np.zeros(m_runs, dtype=bool)  # a run whose cloud lost every direction of spread
     target = params.ess_threshold * p
@@ -234,5 +238,6 @@ def pf_update(state: ParticleState, z, s, model: MeasurementModel, params: PfPar
     return new, Update(mean, cov, nu, s_cov)
 
 
-register_estimator("pf", PfParams, init=pf_init, predict=pf_predict, reset=pf_reset,
-                   memory_per_run=pf_memory_per_run)(pf_update)  # fmt: skip
+register_estimator("pf", PfParams, init=pf_init, predict=pf_predict, reset=pf_reset, memory_per_run=pf_memory_per_run)(
+    pf_update
+)

@@ -89,8 +89,11 @@ class FlightLog:
 
     def fixes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """lat, lon [deg], alt [m] (R,) of every row, emission by emission."""
-        return (np.concatenate([e.lat for e in self.emissions]), np.concatenate([e.lon for e in self.emissions]),
-                np.concatenate([e.alt for e in self.emissions]))  # fmt: skip
+        return (
+            np.concatenate([e.lat for e in self.emissions]),
+            np.concatenate([e.lon for e in self.emissions]),
+            np.concatenate([e.alt for e in self.emissions]),
+        )
 
     def first_fix(self) -> geodesy.Origin:
         e = self.emissions[0]
@@ -114,7 +117,7 @@ def read_log(path: str | Path, n_uav: int, skip_bad: bool = False) -> FlightLog:
     """Parse and check a flight log whose UAV ids are 1..n_uav (see the module doc)."""
     path = Path(path)
     try:
-        f = open(path, newline="", encoding="utf-8-sig")  # -sig: spreadsheets start CSV with a byte-order mark
+        f = open(path, newline="", encoding="utf-8-sig")  # noqa: SIM115 - `with f` below; -sig: spreadsheets start CSV with a byte-order mark
     except OSError as exc:
         raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
     with f:
@@ -135,15 +138,24 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
     unknown = [h for h in header if h not in COLUMNS + OPTIONAL_COLUMNS]
     duplicated = [c for c in COLUMNS + OPTIONAL_COLUMNS if header.count(c) > 1]
     if missing or unknown or duplicated:
-        what = f"missing column(s) {', '.join(missing)}" if missing else (
-            f"unknown column(s) {', '.join(unknown)}" if unknown else f"duplicated column(s) {', '.join(duplicated)}")
+        what = (
+            f"missing column(s) {', '.join(missing)}"
+            if missing
+            else (
+                f"unknown column(s) {', '.join(unknown)}"
+                if unknown
+                else f"duplicated column(s) {', '.join(duplicated)}"
+            )
+        )
         raise LogError(f"{origin}: line 1: bad header: {what} (expected {','.join(COLUMNS)})")
     col = {c: header.index(c) for c in COLUMNS + OPTIONAL_COLUMNS if c in header}
     where = [col[c] for c in COLUMNS]
     ref_col = col.get("reference_toa")
 
     log = FlightLog([], has_reference=ref_col is not None)
-    group: list[tuple[int, tuple]] = []  # (line, (time, uav, lat, lon, alt, toa, reference_toa)) of the current emission
+    group: list[
+        tuple[int, tuple]
+    ] = []  # (line, (time, uav, lat, lon, alt, toa, reference_toa)) of the current emission
     last_time = -math.inf
 
     def bad(line: int, msg: str) -> None:
@@ -160,9 +172,18 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
             bad(line, f"the emission at time {row[0]!r} has a TOA from UAV {row[1]} only (need at least two UAVs)")
         else:
             g = np.array(sorted((r for _, r in group), key=lambda r: r[1]))  # (n, 7), by UAV id
-            log.emissions.append(Emission(time=group[0][1][0], line=group[0][0], uav=g[:, 1].astype(int), lat=g[:, 2],
-                                          lon=g[:, 3], alt=g[:, 4], toa=g[:, 5],
-                                          reference_toa=None if ref_col is None else g[:, 6]))  # fmt: skip
+            log.emissions.append(
+                Emission(
+                    time=group[0][1][0],
+                    line=group[0][0],
+                    uav=g[:, 1].astype(int),
+                    lat=g[:, 2],
+                    lon=g[:, 3],
+                    alt=g[:, 4],
+                    toa=g[:, 5],
+                    reference_toa=None if ref_col is None else g[:, 6],
+                )
+            )
         group.clear()
 
     for i, cells in enumerate(rows, start=2):
@@ -187,8 +208,10 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
             ref = math.nan if ref_col is None else _number(cells[ref_col], "reference_toa")
             for c, v, limit in (("alt", alt, MAX_ALT), ("toa", toa, MAX_TOA), ("reference_toa", ref, MAX_TOA)):
                 if abs(v) > limit:
-                    raise ValueError(f"{c} {cells[col[c]].strip()[:40]} out of range (at most {limit:.0e} "
-                                     f"{'m' if c == 'alt' else 's'} in magnitude)".replace("e+0", "e"))
+                    raise ValueError(
+                        f"{c} {cells[col[c]].strip()[:40]} out of range (at most {limit:.0e} "
+                        f"{'m' if c == 'alt' else 's'} in magnitude)".replace("e+0", "e")
+                    )
         except ValueError as exc:
             bad(i, str(exc))
             continue
@@ -204,8 +227,10 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
         last_time = time
     close_group()
     if not log.emissions:
-        raise LogError(f"{origin}: no emission with TOAs from at least two UAVs"
-                       + (f" ({log.skipped} bad rows skipped)" if log.skipped else ""))
+        raise LogError(
+            f"{origin}: no emission with TOAs from at least two UAVs"
+            + (f" ({log.skipped} bad rows skipped)" if log.skipped else "")
+        )
     return log
 
 
@@ -285,8 +310,10 @@ def locate(
         n_uav = max(int(e.uav[-1]) for e in log.emissions)
         model = tdoa.TdoaModel(np.zeros(n_uav), sigma_toa, emitter_altitude, c)
     elif model.calibrated and not log.has_reference:
-        raise LogError("the scenario calibrates the receivers' clocks against its [reference] emitter: the log "
-                       "needs a reference_toa column (the reference's TOAs)")  # fmt: skip
+        raise LogError(
+            "the scenario calibrates the receivers' clocks against its [reference] emitter: the log "
+            "needs a reference_toa column (the reference's TOAs)"
+        )
     prior_mean, prior_cov = np.asarray(prior_mean, dtype=float), np.asarray(prior_cov, dtype=float)
     state = filt.init(prior_mean, prior_cov, np.array([0]), seed, params)
     gating = estimators.Gate.make(gate, gate_patience, prior_mean, prior_cov, 1)
@@ -327,15 +354,20 @@ def locate(
         raise LogError(_no_usable_emission(len(log.emissions), len(impossible), rejected, degenerate))
     mean, cov = filt.moments(state)
     return Located(
-        mean=mean[0], cov=cov[0],
+        mean=mean[0],
+        cov=cov[0],
         track_geodetic={k: np.array(v) for k, v in sorted(geo.items())},
-        emissions=len(log.emissions), used=used, possible=possible, impossible_lines=impossible,
+        emissions=len(log.emissions),
+        used=used,
+        possible=possible,
+        impossible_lines=impossible,
         used_mask=np.array(taken, dtype=bool),
     )
 
 
-def scenario_model(sc: Scenario, sigma_toa: float | None = None,
-                   emitter_altitude: float | None = None) -> tuple[MeasurementModel, HeightPrior | None]:  # fmt: skip
+def scenario_model(
+    sc: Scenario, sigma_toa: float | None = None, emitter_altitude: float | None = None
+) -> tuple[MeasurementModel, HeightPrior | None]:
     """The measurement model of the whole fleet that scenario `sc` configures for its filter (as `run`
     and `plan` build it: range-dependent noise, UAV position errors, calibration against the
     [reference], the emitter at the prior's height) and the prior of an unknown emitter height (None:
@@ -345,19 +377,28 @@ def scenario_model(sc: Scenario, sigma_toa: float | None = None,
         sc = sc.model_copy(update={"measurement": sc.measurement.model_copy(update={"sigma_toa": sigma_toa})})
     if emitter_altitude is not None:
         prior = sc.prior if sc.prior.altitude is None else sc.prior.model_copy(update={"altitude": emitter_altitude})
-        sc = sc.model_copy(update={"emitter": sc.emitter.model_copy(update={"altitude": emitter_altitude}),
-                                   "prior": prior})  # fmt: skip
+        sc = sc.model_copy(
+            update={"emitter": sc.emitter.model_copy(update={"altitude": emitter_altitude}), "prior": prior}
+        )
     problem = problem_from_scenario(sc)
     return problem.estimation.model_of(problem.world), problem.estimation.height
 
 
 def _no_usable_emission(emissions: int, impossible: int, rejected: int, degenerate: int) -> str:
     if impossible == emissions:
-        return (f"no usable emission: all {emissions} have physically impossible TOAs (a range difference beyond "
-                "the distance between the UAVs: one UAV's fixes given for two? TOAs in the wrong unit?)")
-    parts = [f"{n} {what}" for n, what in ((impossible, "have physically impossible TOAs"),
-                                           (rejected, "were rejected by the gate"),
-                                           (degenerate, "made the estimator degenerate")) if n]  # fmt: skip
+        return (
+            f"no usable emission: all {emissions} have physically impossible TOAs (a range difference beyond "
+            "the distance between the UAVs: one UAV's fixes given for two? TOAs in the wrong unit?)"
+        )
+    parts = [
+        f"{n} {what}"
+        for n, what in (
+            (impossible, "have physically impossible TOAs"),
+            (rejected, "were rejected by the gate"),
+            (degenerate, "made the estimator degenerate"),
+        )
+        if n
+    ]
     return f"no usable emission: of {emissions}, {', '.join(parts)}"
 
 
@@ -395,8 +436,15 @@ def batch_summary(bmap: map_fit.BatchMap, origin: geodesy.Origin, emitter_altitu
     estimate's), cost (the MAP cost f), fit (fit_summary of its goodness of fit)}."""
     lat, lon = (float(v) for v in geodesy.xy_to_latlon(bmap.mean, emitter_altitude, origin))
     report = estimate_summary(bmap.mean, bmap.cov)
-    return {"lat": lat, "lon": lon, **report["estimate"], "covariance": report["covariance"],
-            "ellipse95": report["ellipse95"], "cost": bmap.cost, "fit": fit_summary(bmap.fit)}  # fmt: skip
+    return {
+        "lat": lat,
+        "lon": lon,
+        **report["estimate"],
+        "covariance": report["covariance"],
+        "ellipse95": report["ellipse95"],
+        "cost": bmap.cost,
+        "fit": fit_summary(bmap.fit),
+    }
 
 
 def fit_warning(res: Located, bmap: map_fit.BatchMap | None = None) -> str | None:
@@ -405,8 +453,10 @@ def fit_warning(res: Located, bmap: map_fit.BatchMap | None = None) -> str | Non
     est_fit = res.estimate_fit
     if not fit.poor_fit(est_fit):
         return None
-    text = (f"the data do not fit the model at the estimate ({fit_text(est_fit)} < {fit.FIT_WARNING_P:g}): "
-            "check sigma_toa, the TOAs (a clock offset?) and the fixes, or the estimate is on a wrong mode")
+    text = (
+        f"the data do not fit the model at the estimate ({fit_text(est_fit)} < {fit.FIT_WARNING_P:g}): "
+        "check sigma_toa, the TOAs (a clock offset?) and the fixes, or the estimate is on a wrong mode"
+    )
     if bmap is not None:
         away = float(np.linalg.norm(bmap.mean - res.mean))
         fits = "fits" if not fit.poor_fit(bmap.fit) else "does not fit either"

@@ -110,7 +110,9 @@ def parse_toa_line(line: str, n_uav: int) -> tuple[Decimal, int, Decimal]:
             raise ValueError(f"{key}: missing")
         v = msg[key]
         if not isinstance(v, Decimal) or not v.is_finite():
-            raise ValueError(f"{key}: must be a number, got {plan_engine._echo(v if not isinstance(v, Decimal) else str(v))}")
+            raise ValueError(
+                f"{key}: must be a number, got {plan_engine._echo(v if not isinstance(v, Decimal) else str(v))}"
+            )
         if v != 0 and not -30 <= v.adjusted() <= 12:  # gpstime's range: 1e-30 .. 1e12 s
             raise ValueError(f"{key}: out of range, got {str(v)[:40]}")
         values[key] = v
@@ -122,8 +124,10 @@ def parse_toa_line(line: str, n_uav: int) -> tuple[Decimal, int, Decimal]:
     rel = gpstime.sub(toa, t)
     if abs(rel) > limit:
         if abs(toa) > limit:
-            raise ValueError(f"toa: neither within {limit} s of gps_time (absolute) nor at most {limit} s "
-                             f"(relative), got {str(toa)[:40]}")  # fmt: skip
+            raise ValueError(
+                f"toa: neither within {limit} s of gps_time (absolute) nor at most {limit} s "
+                f"(relative), got {str(toa)[:40]}"
+            )
         rel = toa  # relative to gps_time already
     return t, int(uav), rel
 
@@ -260,9 +264,11 @@ def connect(conns: list[str], sysid: int, timeout: float, stop: threading.Event)
                 for lk in links:
                     assert lk.target is not None
                     if lk.target[0] in seen:  # two connections to one vehicle: the fleet is not the scenario's
-                        raise FlyError(f"UAV {seen[lk.target[0]].uav} (--mavlink {seen[lk.target[0]].conn}) and UAV "
-                                       f"{lk.uav} (--mavlink {lk.conn}) are the same vehicle, system "
-                                       f"{lk.target[0]}: one connection per UAV")  # fmt: skip
+                        raise FlyError(
+                            f"UAV {seen[lk.target[0]].uav} (--mavlink {seen[lk.target[0]].conn}) and UAV "
+                            f"{lk.uav} (--mavlink {lk.conn}) are the same vehicle, system "
+                            f"{lk.target[0]}: one connection per UAV"
+                        )
                     seen[lk.target[0]] = lk
                 return links
             if stop.is_set():
@@ -273,9 +279,11 @@ def connect(conns: list[str], sysid: int, timeout: float, stop: threading.Event)
             if now >= deadline:
                 lk = waiting[0]
                 what = "no HEARTBEAT" if lk.last_heartbeat is None else "a HEARTBEAT but no GLOBAL_POSITION_INT fix"
-                raise FlyError(f"UAV {lk.uav} (--mavlink {lk.conn}): {what} within {timeout:g} s; nothing was "
-                               "commanded (fly needs every UAV of the scenario; check the link, or leave the UAV "
-                               "out of the scenario)")  # fmt: skip
+                raise FlyError(
+                    f"UAV {lk.uav} (--mavlink {lk.conn}): {what} within {timeout:g} s; nothing was "
+                    "commanded (fly needs every UAV of the scenario; check the link, or leave the UAV "
+                    "out of the scenario)"
+                )
             if now - last_beat >= HEARTBEAT_PERIOD:  # some autopilots only talk to a GCS they hear
                 for link in links:
                     link.heartbeat()
@@ -290,8 +298,18 @@ def connect(conns: list[str], sysid: int, timeout: float, stop: threading.Event)
 class Flight:
     """One live flight: the links, the TOA source, the engine and the records (module doc)."""
 
-    def __init__(self, problem: Problem, engine: plan_engine.PlanEngine, origin: geodesy.Origin, links: list[Link],
-                 toa: ToaSource, out: Path, settings: Settings, stdout: IO, stderr: IO):  # fmt: skip
+    def __init__(
+        self,
+        problem: Problem,
+        engine: plan_engine.PlanEngine,
+        origin: geodesy.Origin,
+        links: list[Link],
+        toa: ToaSource,
+        out: Path,
+        settings: Settings,
+        stdout: IO,
+        stderr: IO,
+    ):
         self.pb, self.engine, self.origin, self.links, self.toa = problem, engine, origin, links, toa
         self.settings, self.stdout, self.stderr = settings, stdout, stderr
         self.n = problem.n_uav
@@ -366,9 +384,11 @@ class Flight:
                 t, uav, rel = parse_toa_line(line.strip(), self.n)
                 ahead = float(gpstime.sub(t, self.gps_now()))
                 if not -MAX_TOA_AGE <= ahead <= MAX_TOA_AHEAD:  # never matched with fixes; would pile up
-                    raise ValueError(f"gps_time {gpstime.text(t)[:40]} is {ahead:+.3g} s from the host's GPS time "
-                                     f"(at most {MAX_TOA_AHEAD:g} s ahead, {MAX_TOA_AGE:g} s behind): is the "
-                                     "payload on GPS time, and the host clock?")  # fmt: skip
+                    raise ValueError(
+                        f"gps_time {gpstime.text(t)[:40]} is {ahead:+.3g} s from the host's GPS time "
+                        f"(at most {MAX_TOA_AHEAD:g} s ahead, {MAX_TOA_AGE:g} s behind): is the "
+                        "payload on GPS time, and the host clock?"
+                    )
             except ValueError as exc:
                 self.malformed += 1
                 events.add("toa-malformed")
@@ -389,7 +409,9 @@ class Flight:
     def _report(self, text: str) -> None:
         self.reported += 1
         if self.reported <= MAX_REPORTS:
-            self.say(text + (" (further TOA problems are counted, not printed)" if self.reported == MAX_REPORTS else ""))
+            self.say(
+                text + (" (further TOA problems are counted, not printed)" if self.reported == MAX_REPORTS else "")
+            )
 
     def _wait_until(self, due: float, events: set[str], stop: threading.Event) -> None:
         """Poll the links and the TOAs until time.monotonic() >= due (or stop)."""
@@ -415,9 +437,11 @@ class Flight:
         for i, link in enumerate(self.links):
             if not self.lost[i] and link.heartbeat_age() > self.settings.link_timeout:
                 self.lost[i] = True
-                self.say(f"UAV {i + 1} lost: no HEARTBEAT for {link.heartbeat_age():.1f} s (more than "
-                         f"{self.settings.link_timeout:g} s): no longer commanded, its TOAs no longer expected; "
-                         "the others go on")  # fmt: skip
+                self.say(
+                    f"UAV {i + 1} lost: no HEARTBEAT for {link.heartbeat_age():.1f} s (more than "
+                    f"{self.settings.link_timeout:g} s): no longer commanded, its TOAs no longer expected; "
+                    "the others go on"
+                )
             if self.lost[i]:
                 why.append("lost")
                 events.add("lost")
@@ -434,8 +458,11 @@ class Flight:
             if reason is not None:
                 events.add("not-commanded")
             if (reason is None) != self.commanded[i]:
-                self.say(f"UAV {i + 1} is {reason}: not commanded (estimating goes on)" if reason
-                         else f"UAV {i + 1} is in {mode}: commanded")  # fmt: skip
+                self.say(
+                    f"UAV {i + 1} is {reason}: not commanded (estimating goes on)"
+                    if reason
+                    else f"UAV {i + 1} is in {mode}: commanded"
+                )
                 self.commanded[i] = reason is None
             why.append(reason)
         return why
@@ -457,9 +484,12 @@ class Flight:
 
     def _partial(self, e: Emission) -> list[Fix | None]:
         """Each receiver's fix at its instant where there is one (None elsewhere)."""
-        return [None if i not in e.toa else
-                self.links[i].fix_at(self.host_time(gpstime.add(e.gps_time, e.toa[i])), MAX_FIX_GAP)
-                for i in range(self.n)]  # fmt: skip
+        return [
+            None
+            if i not in e.toa
+            else self.links[i].fix_at(self.host_time(gpstime.add(e.gps_time, e.toa[i])), MAX_FIX_GAP)
+            for i in range(self.n)
+        ]
 
     def _emissions(self, events: set[str]) -> list[tuple[Emission, list[Fix | None]]]:
         """The emissions resolved at this step, in time order, each with its receivers' fixes
@@ -488,8 +518,9 @@ class Flight:
             if fix is None:
                 continue
             alt = float(geoid.msl_to_ellipsoidal(fix.alt, fix.lat, fix.lon))
-            rows.append(f"{gpstime.text(e.gps_time)},{i + 1},{fix.lat!r},{fix.lon!r},{alt!r},"
-                        f"{gpstime.text(e.toa[i])}\n")  # fmt: skip
+            rows.append(
+                f"{gpstime.text(e.gps_time)},{i + 1},{fix.lat!r},{fix.lon!r},{alt!r},{gpstime.text(e.toa[i])}\n"
+            )
         self.log.write("".join(rows))  # one write: an interruption never leaves half an emission
         self.logged += 1
 
@@ -500,8 +531,15 @@ class Flight:
         ell = geoid.msl_to_ellipsoidal(np.array([f.alt for f in fixes]), lat, lon)
         return plan_engine.local_state(lat, lon, ell, self.origin, np.zeros(len(fixes)))
 
-    def _observation(self, e: Emission, fixes: list[Fix | None], positions: np.ndarray, headings: np.ndarray,
-                     altitudes: np.ndarray, t: float) -> plan_engine.Observation:  # fmt: skip
+    def _observation(
+        self,
+        e: Emission,
+        fixes: list[Fix | None],
+        positions: np.ndarray,
+        headings: np.ndarray,
+        altitudes: np.ndarray,
+        t: float,
+    ) -> plan_engine.Observation:
         """The Observation of emission e: the UAVs where they are now, the TOAs where they were received."""
         have = [i for i, f in enumerate(fixes) if f is not None]
         toa = np.full(self.n, np.nan)
@@ -544,8 +582,11 @@ class Flight:
             if resolved:
                 e, fixes = resolved[-1]
                 obs = self._observation(e, fixes, positions, headings, altitudes, t)
-                emission = {"gps_time": gpstime.text(e.gps_time), "uavs": [i + 1 for i, f in enumerate(fixes) if f],
-                            "absorbed_before": absorbed}  # fmt: skip
+                emission = {
+                    "gps_time": gpstime.text(e.gps_time),
+                    "uavs": [i + 1 for i, f in enumerate(fixes) if f],
+                    "absorbed_before": absorbed,
+                }
                 self.used += 1
             else:
                 events.add("no-toa")
@@ -558,18 +599,25 @@ class Flight:
         record.update(answer)
         record["emission"] = emission
         sent, not_sent = self._command(cmd, positions, why_not, events)
-        record.update(sent=sent, not_sent=not_sent, events=sorted(events),
-                      uavs=[self._uav_state(i) for i in range(self.n)])  # fmt: skip
+        record.update(
+            sent=sent, not_sent=not_sent, events=sorted(events), uavs=[self._uav_state(i) for i in range(self.n)]
+        )
         return record
 
     def _uav_state(self, i: int) -> dict:
         link = self.links[i]
         fix = link.latest()
-        return {"id": i + 1, "lost": self.lost[i], "mode": link.mode()[1], "armed": link.armed,
-                "heartbeat_age": None if math.isinf(link.heartbeat_age()) else round(link.heartbeat_age(), 3),
-                "fix": None if fix is None else {"lat": fix.lat, "lon": fix.lon, "alt_msl": fix.alt,
-                                                 "age": round(time.time() - fix.t, 3)},
-                "last_ack": link.last_ack}  # fmt: skip
+        return {
+            "id": i + 1,
+            "lost": self.lost[i],
+            "mode": link.mode()[1],
+            "armed": link.armed,
+            "heartbeat_age": None if math.isinf(link.heartbeat_age()) else round(link.heartbeat_age(), 3),
+            "fix": None
+            if fix is None
+            else {"lat": fix.lat, "lon": fix.lon, "alt_msl": fix.alt, "age": round(time.time() - fix.t, 3)},
+            "last_ack": link.last_ack,
+        }
 
     def _targets(self, cmd: plan_engine.Command, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The points to send (N, 2) [m] and their leads (N,) [m]: each UAV's waypoint carried
@@ -595,8 +643,14 @@ class Flight:
             lead = self.lead[i]
             while lead > step[i] * (1 + 1e-9):
                 p = positions[i] + lead * u[i]
-                tangent = motion.zone_margin(p[None], cmd.headings[i][None], fleet.loiter_radius[i],
-                                             cmd.estimate[None], cons, fleet.loiter_half_turn[i])[0]  # fmt: skip
+                tangent = motion.zone_margin(
+                    p[None],
+                    cmd.headings[i][None],
+                    fleet.loiter_radius[i],
+                    cmd.estimate[None],
+                    cons,
+                    fleet.loiter_half_turn[i],
+                )[0]
                 centred = motion.zone_margin(p[None], cmd.headings[i][None], 0.0, cmd.estimate[None], cons)[0]
                 others = np.delete(targets, i, axis=0)
                 pair = motion.pair_margin(p[None], others[None], cons)[0]
@@ -606,8 +660,9 @@ class Flight:
                 lead /= 2
         return targets, leads
 
-    def _command(self, cmd: plan_engine.Command, positions: np.ndarray, why_not: list[str | None],
-                 events: set[str]) -> tuple[list[dict], list[dict]]:  # fmt: skip
+    def _command(
+        self, cmd: plan_engine.Command, positions: np.ndarray, why_not: list[str | None], events: set[str]
+    ) -> tuple[list[dict], list[dict]]:
         """Send each UAV that may be commanded the target of its feasible waypoint; -> (sent, not sent)."""
         world = self.pb.world
         wp = cmd.waypoints
@@ -617,20 +672,41 @@ class Flight:
         sent, not_sent = [], []
         for i in range(self.n):
             others = np.delete(wp, i, axis=0)
-            margin = float(motion.waypoint_margin(positions[i][None], cmd.headings[i][None, None], i, others[None],
-                                                  cmd.estimate[None], world.fleet, world.constraints)[0, 0])  # fmt: skip
+            margin = float(
+                motion.waypoint_margin(
+                    positions[i][None],
+                    cmd.headings[i][None, None],
+                    i,
+                    others[None],
+                    cmd.estimate[None],
+                    world.fleet,
+                    world.constraints,
+                )[0, 0]
+            )
             if why_not[i] is not None:
                 not_sent.append({"id": i + 1, "reason": why_not[i]})
             elif not margin >= -motion.FEASIBILITY_TOL:  # the rule of the simulation, on the waypoint itself
                 events.add("not-sent-infeasible")
-                not_sent.append({"id": i + 1, "reason": f"infeasible: the waypoint misses a constraint by "
-                                                        f"{-margin:.1f} m"})  # fmt: skip
+                not_sent.append(
+                    {"id": i + 1, "reason": f"infeasible: the waypoint misses a constraint by {-margin:.1f} m"}
+                )
             else:
-                fields = self.links[i].reposition(float(lat[i]), float(lon[i]), float(msl[i]),
-                                                  float(world.fleet.speed[i]))  # fmt: skip
-                sent.append({"id": i + 1, "lat": float(lat[i]), "lon": float(lon[i]), "alt_msl": float(msl[i]),
-                             "x": float(targets[i, 0]), "y": float(targets[i, 1]), "lead": float(leads[i]),
-                             "ground_speed": float(world.fleet.speed[i]), "command_int": fields})  # fmt: skip
+                fields = self.links[i].reposition(
+                    float(lat[i]), float(lon[i]), float(msl[i]), float(world.fleet.speed[i])
+                )
+                sent.append(
+                    {
+                        "id": i + 1,
+                        "lat": float(lat[i]),
+                        "lon": float(lon[i]),
+                        "alt_msl": float(msl[i]),
+                        "x": float(targets[i, 0]),
+                        "y": float(targets[i, 1]),
+                        "lead": float(leads[i]),
+                        "ground_speed": float(world.fleet.speed[i]),
+                        "command_int": fields,
+                    }
+                )
         return sent, not_sent
 
     def status(self, record: dict) -> str:
@@ -642,11 +718,13 @@ class Flight:
         sent = " ".join(str(s["id"]) for s in record["sent"]) or "none"
         held = "; ".join(f"{n['id']} {n['reason']}" for n in record["not_sent"])
         flags = " ".join(record["flags"]) or "-"
-        return (f"{head} estimate {est['lat']:.7f}, {est['lon']:.7f} (x {est['x']:.1f} m, y {est['y']:.1f} m), "
-                f"95 % ellipse {ell['semi_major']:.1f} x {ell['semi_minor']:.1f} m; "
-                f"{'measured' if record['measured'] else 'predicted'}; sent to {sent}"
-                + (f" (not to {held})" if held else "")
-                + f"; flags {flags}; events {' '.join(record['events']) or '-'}")  # fmt: skip
+        return (
+            f"{head} estimate {est['lat']:.7f}, {est['lon']:.7f} (x {est['x']:.1f} m, y {est['y']:.1f} m), "
+            f"95 % ellipse {ell['semi_major']:.1f} x {ell['semi_minor']:.1f} m; "
+            f"{'measured' if record['measured'] else 'predicted'}; sent to {sent}"
+            + (f" (not to {held})" if held else "")
+            + f"; flags {flags}; events {' '.join(record['events']) or '-'}"
+        )
 
     def run(self, stop: threading.Event) -> int:
         """Steps k = 0..K until the end of the mission or `stop`; -> the steps done."""
@@ -669,6 +747,8 @@ class Flight:
         return k
 
     def summary(self, k: int) -> str:
-        return (f"{k} steps, {self.used} emissions used ({self.logged} logged, {self.dropped} dropped), "
-                f"{self.malformed} malformed and {self.late} late TOA lines, lost UAVs: "
-                f"{', '.join(str(i + 1) for i in range(self.n) if self.lost[i]) or 'none'}")
+        return (
+            f"{k} steps, {self.used} emissions used ({self.logged} logged, {self.dropped} dropped), "
+            f"{self.malformed} malformed and {self.late} late TOA lines, lost UAVs: "
+            f"{', '.join(str(i + 1) for i in range(self.n) if self.lost[i]) or 'none'}"
+        )

@@ -28,11 +28,25 @@ NS = 1_000_000_000
 
 # (UTC date from which, GPS - UTC [s]): the leap seconds of IERS Bulletin C since the GPS epoch.
 LEAP_SECONDS = (
-    ((1981, 7, 1), 1), ((1982, 7, 1), 2), ((1983, 7, 1), 3), ((1985, 7, 1), 4), ((1988, 1, 1), 5),
-    ((1990, 1, 1), 6), ((1991, 1, 1), 7), ((1992, 7, 1), 8), ((1993, 7, 1), 9), ((1994, 7, 1), 10),
-    ((1996, 1, 1), 11), ((1997, 7, 1), 12), ((1999, 1, 1), 13), ((2006, 1, 1), 14), ((2009, 1, 1), 15),
-    ((2012, 7, 1), 16), ((2015, 7, 1), 17), ((2017, 1, 1), 18),
-)  # fmt: skip
+    ((1981, 7, 1), 1),
+    ((1982, 7, 1), 2),
+    ((1983, 7, 1), 3),
+    ((1985, 7, 1), 4),
+    ((1988, 1, 1), 5),
+    ((1990, 1, 1), 6),
+    ((1991, 1, 1), 7),
+    ((1992, 7, 1), 8),
+    ((1993, 7, 1), 9),
+    ((1994, 7, 1), 10),
+    ((1996, 1, 1), 11),
+    ((1997, 7, 1), 12),
+    ((1999, 1, 1), 13),
+    ((2006, 1, 1), 14),
+    ((2009, 1, 1), 15),
+    ((2012, 7, 1), 16),
+    ((2015, 7, 1), 17),
+    ((2017, 1, 1), 18),
+)
 _LEAP_UNIX = np.array([calendar.timegm((y, m, d, 0, 0, 0)) for (y, m, d), _ in LEAP_SECONDS], dtype=np.int64)
 _LEAP_COUNT = np.array([0] + [n for _, n in LEAP_SECONDS], dtype=np.int64)
 
@@ -111,7 +125,7 @@ def utc_text(gps_ns: int) -> str:
     """'2024-03-18 14:49:11.206 UTC' of a GPS time [ns], for messages (ms shown, truncated)."""
     approx = (gps_ns // NS) + GPS_EPOCH_UNIX
     unix_ns = gps_ns + GPS_EPOCH_UNIX * NS - int(gps_minus_utc(approx - int(gps_minus_utc(approx)))) * NS
-    stamp = dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc) + dt.timedelta(microseconds=unix_ns // 1000)
+    stamp = dt.datetime(1970, 1, 1, tzinfo=dt.UTC) + dt.timedelta(microseconds=unix_ns // 1000)
     return stamp.strftime("%Y-%m-%d %H:%M:%S.") + f"{stamp.microsecond // 1000:03d} UTC"
 
 

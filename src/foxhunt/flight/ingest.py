@@ -93,11 +93,18 @@ class Track:
     unused: int = 0  # fixes left out (no 3-D fix, no time, repeated)
 
     def summary(self) -> dict:
-        return {"log": str(self.path), "format": self.format, "source": self.source, "time": self.time,
-                "height": self.height, "fixes": int(len(self.t)), "unused_fixes": self.unused,
-                "first_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[0]))),
-                "last_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[-1]))),
-                "longest_gap": float(np.max(np.diff(self.t), initial=0)) / gpstime.NS}  # fmt: skip
+        return {
+            "log": str(self.path),
+            "format": self.format,
+            "source": self.source,
+            "time": self.time,
+            "height": self.height,
+            "fixes": len(self.t),
+            "unused_fixes": self.unused,
+            "first_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[0]))),
+            "last_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[-1]))),
+            "longest_gap": float(np.max(np.diff(self.t), initial=0)) / gpstime.NS,
+        }
 
     def position(self, t: Decimal, max_gap_ns: int) -> tuple[float, float, float] | str:
         """(lat, lon, alt) interpolated to GPS time t [s], or what is wrong (outside, gap)."""
@@ -107,18 +114,25 @@ class Track:
         if a >= 0 and t_ns == int(self.t[a]):
             return float(self.lat[a]), float(self.lon[a]), float(self.alt[a])
         if a < 0 or a + 1 >= len(self.t):
-            return (f"is outside the 3-D fixes of {self.path} ({gpstime.describe(int(self.t[0]))} to "
-                    f"{gpstime.describe(int(self.t[-1]))})")
+            return (
+                f"is outside the 3-D fixes of {self.path} ({gpstime.describe(int(self.t[0]))} to "
+                f"{gpstime.describe(int(self.t[-1]))})"
+            )
         ta, tb = int(self.t[a]), int(self.t[a + 1])
         if tb - ta > max_gap_ns:
-            return (f"falls in a gap of {(tb - ta) / gpstime.NS:g} s between two fixes of {self.path} (from "
-                    f"{gpstime.describe(ta)}; --max-gap is {max_gap_ns / gpstime.NS:g} s)")
+            return (
+                f"falls in a gap of {(tb - ta) / gpstime.NS:g} s between two fixes of {self.path} (from "
+                f"{gpstime.describe(ta)}; --max-gap is {max_gap_ns / gpstime.NS:g} s)"
+            )
         w = float(gpstime.sub(t_ns, Decimal(ta)) / (tb - ta))
         dlon = (float(self.lon[a + 1]) - float(self.lon[a]) + 180.0) % 360.0 - 180.0  # across the antimeridian
         lon = float(self.lon[a]) + w * dlon
         lon = (lon + 180.0) % 360.0 - 180.0 if abs(lon) > 180.0 else lon
-        return (float(self.lat[a]) + w * (float(self.lat[a + 1]) - float(self.lat[a])), lon,
-                float(self.alt[a]) + w * (float(self.alt[a + 1]) - float(self.alt[a])))
+        return (
+            float(self.lat[a]) + w * (float(self.lat[a + 1]) - float(self.lat[a])),
+            lon,
+            float(self.alt[a]) + w * (float(self.alt[a + 1]) - float(self.alt[a])),
+        )
 
 
 @contextlib.contextmanager
@@ -158,8 +172,9 @@ def _ellipsoidal(alt_msl: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> np.nd
     return out
 
 
-def _track(path: Path, fmt: str, source: str, time: str, height: str, t: np.ndarray, lat, lon, alt,
-           unused: int) -> Track:
+def _track(
+    path: Path, fmt: str, source: str, time: str, height: str, t: np.ndarray, lat, lon, alt, unused: int
+) -> Track:
     """A Track of fixes in any order: sorted by time, exact repeats dropped, checked."""
     t = np.asarray(t, dtype=np.int64)
     lat, lon, alt = (np.asarray(a, dtype=float) for a in (lat, lon, alt))
@@ -176,12 +191,20 @@ def _track(path: Path, fmt: str, source: str, time: str, height: str, t: np.ndar
         keep = np.concatenate([[True], ~same])
         unused += int(np.sum(~keep))
         t, lat, lon, alt = t[keep], lat[keep], lon[keep], alt[keep]
-    bad = ~(np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180)
-            & (np.abs(alt) <= 1e5))
+    bad = ~(
+        np.isfinite(lat)
+        & np.isfinite(lon)
+        & np.isfinite(alt)
+        & (np.abs(lat) <= 90)
+        & (np.abs(lon) <= 180)
+        & (np.abs(alt) <= 1e5)
+    )
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
-        raise IngestError(f"{path}: {source}: a fix out of range at {gpstime.describe(int(t[i]))}: "
-                          f"lat {lat[i]!r}, lon {lon[i]!r}, height {alt[i]!r}")
+        raise IngestError(
+            f"{path}: {source}: a fix out of range at {gpstime.describe(int(t[i]))}: "
+            f"lat {lat[i]!r}, lon {lon[i]!r}, height {alt[i]!r}"
+        )
     if len(t) > 1:  # a damaged log (DataFlash has no checksums) shows as a jump no aircraft makes
         dt_s = np.diff(t) / gpstime.NS
         north = np.diff(lat) * 111_320.0
@@ -189,8 +212,10 @@ def _track(path: Path, fmt: str, source: str, time: str, height: str, t: np.ndar
         speed = np.sqrt(north**2 + east**2 + np.diff(alt) ** 2) / dt_s
         if np.max(speed) > MAX_SPEED:
             i = int(np.argmax(speed))
-            raise IngestError(f"{path}: {source}: the fixes at {gpstime.describe(int(t[i]))} and {dt_s[i]:g} s later "
-                              f"are {speed[i] * dt_s[i]:.0f} m apart (faster than {MAX_SPEED:g} m/s): a damaged log?")
+            raise IngestError(
+                f"{path}: {source}: the fixes at {gpstime.describe(int(t[i]))} and {dt_s[i]:g} s later "
+                f"are {speed[i] * dt_s[i]:.0f} m apart (faster than {MAX_SPEED:g} m/s): a damaged log?"
+            )
     return Track(path, fmt, source, time, height, t, lat, lon, alt, unused)
 
 
@@ -208,8 +233,10 @@ def read_track(path: str | Path, leap_seconds: int | None = None) -> Track:
         return _read_dataflash(path)
     if len(head) > 8 and head[8] in (0xFE, 0xFD):  # tlog: 8-byte timestamp, then a MAVLink 1 or 2 frame
         return _read_tlog(path, leap_seconds)
-    raise IngestError(f"{path}: not a PX4 ULog (.ulg), an ArduPilot DataFlash log (.bin) or a MAVLink "
-                      "telemetry log (.tlog)" + (" (empty file)" if not head else ""))
+    raise IngestError(
+        f"{path}: not a PX4 ULog (.ulg), an ArduPilot DataFlash log (.bin) or a MAVLink "
+        "telemetry log (.tlog)" + (" (empty file)" if not head else "")
+    )
 
 
 def _leap_text(leap_seconds: int | None) -> str:
@@ -238,9 +265,17 @@ def _read_ulog(path: Path, leap_seconds: int | None) -> Track:
 
     lat, lon = column("latitude_deg", "lat", scale=1e-7), column("longitude_deg", "lon", scale=1e-7)
     ell, msl = column("altitude_ellipsoid_m", "alt_ellipsoid", scale=1e-3), column("altitude_msl_m", "alt", scale=1e-3)
-    missing = [n for n, v in (("latitude_deg", lat), ("longitude_deg", lon), ("time_utc_usec", d.get("time_utc_usec")),
-                              ("fix_type", d.get("fix_type")), ("altitude_ellipsoid_m", ell if ell is not None else msl))
-               if v is None]  # fmt: skip
+    missing = [
+        n
+        for n, v in (
+            ("latitude_deg", lat),
+            ("longitude_deg", lon),
+            ("time_utc_usec", d.get("time_utc_usec")),
+            ("fix_type", d.get("fix_type")),
+            ("altitude_ellipsoid_m", ell if ell is not None else msl),
+        )
+        if v is None
+    ]
     if missing:
         raise IngestError(f"{path}: {name} has no field {', '.join(missing)}")
     assert lat is not None and lon is not None
@@ -252,8 +287,18 @@ def _read_ulog(path: Path, leap_seconds: int | None) -> Track:
         assert msl is not None
         alt, height = _ellipsoidal(msl[ok], lat[ok], lon[ok]), "altitude_msl_m + EGM96 undulation"
     t = gpstime.unix_ns_to_gps_ns(utc[ok] * 1000, leap_seconds)
-    return _track(path, "PX4 ULog", name, f"time_utc_usec + {_leap_text(leap_seconds)}", height, t,
-                  lat[ok], lon[ok], alt, int(np.sum(~ok)))
+    return _track(
+        path,
+        "PX4 ULog",
+        name,
+        f"time_utc_usec + {_leap_text(leap_seconds)}",
+        height,
+        t,
+        lat[ok],
+        lon[ok],
+        alt,
+        int(np.sum(~ok)),
+    )
 
 
 def _read_dataflash(path: Path) -> Track:
@@ -270,8 +315,10 @@ def _read_dataflash(path: Path) -> Track:
                         columns = set(m.get_fieldnames())
                         missing = [c for c in ("GWk", "GMS", "Lat", "Lng", "Alt", "Status") if c not in columns]
                         if missing:
-                            raise IngestError(f"{path}: the GPS message has no field {', '.join(missing)} "
-                                              "(needs ArduPilot's GPS week time GWk, GMS)")
+                            raise IngestError(
+                                f"{path}: the GPS message has no field {', '.join(missing)} "
+                                "(needs ArduPilot's GPS week time GWk, GMS)"
+                            )
                     if "I" in columns and int(m.I) != 0:
                         continue
                     if int(m.Status) < 3 or int(m.GWk) <= 0:
@@ -290,8 +337,18 @@ def _read_dataflash(path: Path) -> Track:
     week, ms = a[:, 0].astype(np.int64), a[:, 1].astype(np.int64)
     t = (week * gpstime.WEEK * 1000 + ms) * 1_000_000
     lat, lon, msl = (a[:, k].astype(float) for k in (2, 3, 4))
-    return _track(path, "ArduPilot DataFlash", "GPS (instance 0)", "GWk * 604800 s + GMS (GPS time)",
-                  "Alt (above MSL) + EGM96 undulation", t, lat, lon, _ellipsoidal(msl, lat, lon), unused)
+    return _track(
+        path,
+        "ArduPilot DataFlash",
+        "GPS (instance 0)",
+        "GWk * 604800 s + GMS (GPS time)",
+        "Alt (above MSL) + EGM96 undulation",
+        t,
+        lat,
+        lon,
+        _ellipsoidal(msl, lat, lon),
+        unused,
+    )
 
 
 def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
@@ -305,8 +362,9 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
                 while (m := mlog.recv_match(type=["GPS_RAW_INT", "SYSTEM_TIME"], blocking=False)) is not None:
                     src = (int(m.get_srcSystem()), int(m.get_srcComponent()))
                     if m.get_type() == "GPS_RAW_INT":
-                        gps.setdefault(src, []).append((int(m.time_usec), int(m.fix_type), int(m.lat), int(m.lon),
-                                                        int(m.alt)))
+                        gps.setdefault(src, []).append(
+                            (int(m.time_usec), int(m.fix_type), int(m.lat), int(m.lon), int(m.alt))
+                        )
                     else:
                         clock.setdefault(src, []).append((int(m.time_boot_ms), int(m.time_unix_usec)))
             finally:
@@ -317,8 +375,10 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         raise IngestError(f"{path}: no GPS_RAW_INT message (the GPS fixes) in this telemetry log")
     systems = sorted({s for s, _ in gps})
     if len(systems) > 1:
-        raise IngestError(f"{path}: GPS_RAW_INT from {len(systems)} vehicles (system ids "
-                          f"{', '.join(map(str, systems))}): give one log per UAV")
+        raise IngestError(
+            f"{path}: GPS_RAW_INT from {len(systems)} vehicles (system ids "
+            f"{', '.join(map(str, systems))}): give one log per UAV"
+        )
     src = (systems[0], 1) if (systems[0], 1) in gps else min(gps)
     a = np.array(gps[src], dtype=np.int64)
     time_us, fix = a[:, 0], a[:, 1]
@@ -336,8 +396,18 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         t_unix_us, unused = t_unix_us[mapped], int(np.sum(~ok))
     lat, lon, msl = a[ok, 2] / 1e7, a[ok, 3] / 1e7, a[ok, 4] / 1e3
     t = gpstime.unix_ns_to_gps_ns(t_unix_us * 1000, leap_seconds)
-    return _track(path, "MAVLink tlog", f"GPS_RAW_INT of system {src[0]}", f"{how} + {_leap_text(leap_seconds)}",
-                  "alt (above MSL) + EGM96 undulation", t, lat, lon, _ellipsoidal(msl, lat, lon), unused)
+    return _track(
+        path,
+        "MAVLink tlog",
+        f"GPS_RAW_INT of system {src[0]}",
+        f"{how} + {_leap_text(leap_seconds)}",
+        "alt (above MSL) + EGM96 undulation",
+        t,
+        lat,
+        lon,
+        _ellipsoidal(msl, lat, lon),
+        unused,
+    )
 
 
 def _boot_to_unix(path: Path, boot_us: np.ndarray, pairs: list | None) -> tuple[np.ndarray, np.ndarray]:
@@ -352,8 +422,10 @@ def _boot_to_unix(path: Path, boot_us: np.ndarray, pairs: list | None) -> tuple[
         raise IngestError(f"{path}: GPS_RAW_INT's boot time runs backwards (the autopilot rebooted?): split the log")
     p = np.array([q for q in (pairs or []) if q[1] >= MIN_UNIX_US], dtype=np.int64).reshape(-1, 2)
     if len(p) == 0:
-        raise IngestError(f"{path}: GPS_RAW_INT times are boot times and the log has no SYSTEM_TIME with a UTC "
-                          "time (time_unix_usec) of that vehicle to relate them to GPS time")
+        raise IngestError(
+            f"{path}: GPS_RAW_INT times are boot times and the log has no SYSTEM_TIME with a UTC "
+            "time (time_unix_usec) of that vehicle to relate them to GPS time"
+        )
     b, u = p[:, 0] * 1000, p[:, 1]
     if np.any(np.diff(b) < 0):
         raise IngestError(f"{path}: SYSTEM_TIME's boot time runs backwards (the autopilot rebooted?): split the log")
@@ -415,8 +487,10 @@ def read_toa_file(path: str | Path, n_uav: int) -> tuple[list[ToaRow], list[str]
                 raise IngestError(f"{path}: line {i}: {c} is {exc}") from None
         uav = values["uav"]
         if uav != uav.to_integral_value() or not 1 <= uav <= n_uav:
-            raise IngestError(f"{path}: line {i}: unknown UAV id {echo(cells[col['uav']].strip())} (the {n_uav} "
-                              f"--uav-log files are UAVs 1..{n_uav})")
+            raise IngestError(
+                f"{path}: line {i}: unknown UAV id {echo(cells[col['uav']].strip())} (the {n_uav} "
+                f"--uav-log files are UAVs 1..{n_uav})"
+            )
         rows.append(ToaRow(i, values["gps_time"], int(uav), values["toa"]))
     if not rows:
         raise IngestError(f"{path}: no TOA rows")
@@ -426,28 +500,35 @@ def read_toa_file(path: str | Path, n_uav: int) -> tuple[list[ToaRow], list[str]
 def toa_mode(path: Path, rows: Sequence[ToaRow], mode: str = "auto") -> str:
     """'absolute' (toa on gps_time's time base) or 'relative' (toa - gps_time): as stated, checked
     against every row, or (auto) the one that every row fits."""
-    fits = {"absolute": lambda r: abs(gpstime.sub(r.toa, r.tag)) <= MAX_TOA_OFFSET,
-            "relative": lambda r: abs(r.toa) <= MAX_TOA_OFFSET}  # fmt: skip
+    fits = {
+        "absolute": lambda r: abs(gpstime.sub(r.toa, r.tag)) <= MAX_TOA_OFFSET,
+        "relative": lambda r: abs(r.toa) <= MAX_TOA_OFFSET,
+    }
     need = {"absolute": "within 1 s of gps_time", "relative": "at most 1 s in magnitude (relative to gps_time)"}
     if mode == "auto":
         ok = [m for m in fits if all(fits[m](r) for r in rows)]
         if len(ok) == 1:
             return ok[0]
         if len(ok) == 2:
-            raise IngestError(f"{path}: cannot tell whether toa is absolute or relative to gps_time (both are "
-                              "within 1 s of zero): give --toa absolute or --toa relative")
+            raise IngestError(
+                f"{path}: cannot tell whether toa is absolute or relative to gps_time (both are "
+                "within 1 s of zero): give --toa absolute or --toa relative"
+            )
         # name the first row off the likelier mode (relative, locate's, on a tie)
         mode = max(fits, key=lambda m: (sum(map(fits[m], rows)), m == "relative"))
     bad = next((r for r in rows if not fits[mode](r)), None)
     if bad is not None:
-        raise IngestError(f"{path}: line {bad.line}: toa {gpstime.text(bad.toa)} is not {need[mode]} "
-                          f"(gps_time {gpstime.text(bad.tag)}); toa is either absolute or relative, the same in "
-                          "every row")
+        raise IngestError(
+            f"{path}: line {bad.line}: toa {gpstime.text(bad.toa)} is not {need[mode]} "
+            f"(gps_time {gpstime.text(bad.tag)}); toa is either absolute or relative, the same in "
+            "every row"
+        )
     return mode
 
 
-def _to_gps(path: Path, rows: Sequence[ToaRow], base: str, week: int | None, tracks: Sequence[Track],
-            leap_seconds: int | None) -> tuple[list[Decimal], list[int]]:
+def _to_gps(
+    path: Path, rows: Sequence[ToaRow], base: str, week: int | None, tracks: Sequence[Track], leap_seconds: int | None
+) -> tuple[list[Decimal], list[int]]:
     """Every row's gps_time on GPS time [s], and the GPS weeks used (time base gps-week)."""
     if base not in TIME_BASES:
         raise ValueError(f"unknown time base {base!r}")
@@ -457,9 +538,11 @@ def _to_gps(path: Path, rows: Sequence[ToaRow], base: str, week: int | None, tra
         mid = (min(int(t.t[0]) for t in tracks) + max(int(t.t[-1]) for t in tracks)) // 2 // gpstime.NS
         for r in rows:
             if not 0 <= r.tag < gpstime.WEEK:
-                raise IngestError(f"{path}: line {r.line}: gps_time {gpstime.text(r.tag)} is not a time of week "
-                                  f"(0 <= gps_time < 604800 s): is --time-base right?")
-            w = week if week is not None else int(round((mid - float(r.tag)) / gpstime.WEEK))
+                raise IngestError(
+                    f"{path}: line {r.line}: gps_time {gpstime.text(r.tag)} is not a time of week "
+                    f"(0 <= gps_time < 604800 s): is --time-base right?"
+                )
+            w = week if week is not None else round((mid - float(r.tag)) / gpstime.WEEK)
             weeks.add(w)
             out.append(gpstime.week_to_gps(w, r.tag))
     elif base == "gps":
@@ -470,8 +553,10 @@ def _to_gps(path: Path, rows: Sequence[ToaRow], base: str, week: int | None, tra
     else:
         for r in rows:
             if r.tag < gpstime.GPS_EPOCH_UNIX:
-                raise IngestError(f"{path}: line {r.line}: gps_time {gpstime.text(r.tag)} is before the GPS epoch "
-                                  "(1980-01-06) as Unix time: is --time-base right?")
+                raise IngestError(
+                    f"{path}: line {r.line}: gps_time {gpstime.text(r.tag)} is before the GPS epoch "
+                    "(1980-01-06) as Unix time: is --time-base right?"
+                )
             out.append(gpstime.unix_to_gps(r.tag, leap_seconds))
     return out, sorted(weeks)
 
@@ -490,9 +575,17 @@ class Ingested:
     gaps: list[int] = field(default_factory=list)  # lines dropped with skip_gaps
 
 
-def ingest(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps_week: int | None = None,
-           max_gap: float = DEFAULT_MAX_GAP, toa: str = "auto", match_tolerance: float = 0.0,
-           skip_gaps: bool = False, leap_seconds: int | None = None) -> Ingested:
+def ingest(
+    toa_path: str | Path,
+    logs: Sequence[str | Path],
+    time_base: str,
+    gps_week: int | None = None,
+    max_gap: float = DEFAULT_MAX_GAP,
+    toa: str = "auto",
+    match_tolerance: float = 0.0,
+    skip_gaps: bool = False,
+    leap_seconds: int | None = None,
+) -> Ingested:
     """Read every UAV's log and the TOA file, match the emissions and interpolate the fixes
     (the module doc); raises IngestError."""
     toa_path = Path(toa_path)
@@ -513,14 +606,16 @@ def ingest(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps
             groups[-1].append(i)
         else:
             groups.append([i])
-    max_gap_ns = int(round(max_gap * gpstime.NS))
+    max_gap_ns = round(max_gap * gpstime.NS)
     out = Ingested([], 0, tracks, mode, weeks, ignored)
     for g in groups:
         seen: dict[int, int] = {}
         for i in g:
             if rows[i].uav in seen:
-                raise IngestError(f"{toa_path}: line {rows[i].line}: UAV {rows[i].uav} appears twice in the emission "
-                                  f"at gps_time {gpstime.text(rows[g[0]].tag)} (also line {seen[rows[i].uav]})")
+                raise IngestError(
+                    f"{toa_path}: line {rows[i].line}: UAV {rows[i].uav} appears twice in the emission "
+                    f"at gps_time {gpstime.text(rows[g[0]].tag)} (also line {seen[rows[i].uav]})"
+                )
             seen[rows[i].uav] = rows[i].line
         if len(g) < 2:
             out.single.append(rows[g[0]].line)
@@ -532,8 +627,10 @@ def ingest(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps
             pos = tracks[rows[i].uav - 1].position(arrival, max_gap_ns)
             if isinstance(pos, str):
                 if not skip_gaps:
-                    raise IngestError(f"{toa_path}: line {rows[i].line}: UAV {rows[i].uav}'s reception at "
-                                      f"{gpstime.describe(gpstime.to_ns(arrival))} {pos}")
+                    raise IngestError(
+                        f"{toa_path}: line {rows[i].line}: UAV {rows[i].uav}'s reception at "
+                        f"{gpstime.describe(gpstime.to_ns(arrival))} {pos}"
+                    )
                 out.gaps.append(rows[i].line)
                 continue
             kept.append((gpstime.text(t0), rows[i].uav, *pos, float(gpstime.sub(arrival, t0))))
@@ -541,8 +638,14 @@ def ingest(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps
             out.rows.extend(sorted(kept, key=lambda row: row[1]))
             out.emissions += 1
     if not out.emissions:
-        why = (f" ({len(out.single)} emissions heard by one UAV only: do the UAVs' gps_time tags differ? see "
-               "--match-tolerance)") if out.single else ""
+        why = (
+            (
+                f" ({len(out.single)} emissions heard by one UAV only: do the UAVs' gps_time tags differ? see "
+                "--match-tolerance)"
+            )
+            if out.single
+            else ""
+        )
         raise IngestError(f"{toa_path}: no emission heard by two UAVs at fixes of their logs{why}")
     return out
 
@@ -557,8 +660,9 @@ def _refuse_same_file(logs: Sequence[str | Path]) -> None:
             except OSError:  # a missing file: read_track names it
                 same = a.resolve() == b.resolve()
             if same:
-                raise IngestError(f"{b}: UAV {j + 1}'s log is the same file as UAV {i + 1}'s ({a}): give each UAV "
-                                  "its own --uav-log")  # fmt: skip
+                raise IngestError(
+                    f"{b}: UAV {j + 1}'s log is the same file as UAV {i + 1}'s ({a}): give each UAV its own --uav-log"
+                )
 
 
 def _refuse_same_track(tracks: Sequence[Track]) -> None:
@@ -567,11 +671,14 @@ def _refuse_same_track(tracks: Sequence[Track]) -> None:
     for j, b in enumerate(tracks):
         for i, a in enumerate(tracks[:j]):
             _, ia, ib = np.intersect1d(a.t, b.t, assume_unique=True, return_indices=True)
-            if len(ia) >= 2 and all(np.array_equal(x[ia], y[ib]) for x, y in ((a.lat, b.lat), (a.lon, b.lon),
-                                                                               (a.alt, b.alt))):  # fmt: skip
-                raise IngestError(f"{b.path}: UAV {j + 1}'s GPS track is UAV {i + 1}'s ({a.path}): its {len(ia)} "
-                                  "fixes at the same GPS times are at identical positions (the same flight's log "
-                                  "given twice?)")  # fmt: skip
+            if len(ia) >= 2 and all(
+                np.array_equal(x[ia], y[ib]) for x, y in ((a.lat, b.lat), (a.lon, b.lon), (a.alt, b.alt))
+            ):
+                raise IngestError(
+                    f"{b.path}: UAV {j + 1}'s GPS track is UAV {i + 1}'s ({a.path}): its {len(ia)} "
+                    "fixes at the same GPS times are at identical positions (the same flight's log "
+                    "given twice?)"
+                )
 
 
 def write_log(path: str | Path, result: Ingested) -> Path:
@@ -587,8 +694,14 @@ def write_log(path: str | Path, result: Ingested) -> Path:
     return atomic_write(path, write)
 
 
-def report(result: Ingested, toa_path: str | Path, time_base: str, max_gap: float, match_tolerance: float,
-           leap_seconds: int | None) -> dict:
+def report(
+    result: Ingested,
+    toa_path: str | Path,
+    time_base: str,
+    max_gap: float,
+    match_tolerance: float,
+    leap_seconds: int | None,
+) -> dict:
     """ingest.json: the inputs, how times and heights were read, and the counts."""
     return {
         "toa_file": str(toa_path),
@@ -599,7 +712,8 @@ def report(result: Ingested, toa_path: str | Path, time_base: str, max_gap: floa
         "match_tolerance": match_tolerance,
         "leap_seconds": leap_seconds,  # as stated (null: the table's)
         "gps_minus_utc": int(gpstime.gps_minus_utc(int(result.tracks[0].t[0]) // gpstime.NS + gpstime.GPS_EPOCH_UNIX))
-        if leap_seconds is None else leap_seconds,  # s, at UAV 1's first fix
+        if leap_seconds is None
+        else leap_seconds,  # s, at UAV 1's first fix
         "uavs": [{"uav": i + 1, **t.summary()} for i, t in enumerate(result.tracks)],
         "emissions": result.emissions,
         "rows": len(result.rows),
@@ -611,7 +725,6 @@ def report(result: Ingested, toa_path: str | Path, time_base: str, max_gap: floa
     }
 
 
-
 @dataclass
 class IngestReport:
     """What `foxhunt ingest` made: the log rows and ingest.json's content (without its version)."""
@@ -620,9 +733,17 @@ class IngestReport:
     summary: dict
 
 
-def ingest_report(toa_path: str | Path, logs: Sequence[str | Path], time_base: str, gps_week: int | None = None,
-                  max_gap: float = DEFAULT_MAX_GAP, toa: str = "auto", match_tolerance: float = 0.0,
-                  skip_gaps: bool = False, leap_seconds: int | None = None) -> IngestReport:
+def ingest_report(
+    toa_path: str | Path,
+    logs: Sequence[str | Path],
+    time_base: str,
+    gps_week: int | None = None,
+    max_gap: float = DEFAULT_MAX_GAP,
+    toa: str = "auto",
+    match_tolerance: float = 0.0,
+    skip_gaps: bool = False,
+    leap_seconds: int | None = None,
+) -> IngestReport:
     """ingest(...) with its report (the arguments are ingest's); raises IngestError."""
     res = ingest(toa_path, logs, time_base, gps_week, max_gap, toa, match_tolerance, skip_gaps, leap_seconds)
     return IngestReport(res, report(res, toa_path, time_base, max_gap, match_tolerance, leap_seconds))

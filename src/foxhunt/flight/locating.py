@@ -80,8 +80,7 @@ def scenario_and_uavs(settings: LocateSettings) -> tuple[Scenario | None, int]:
     return sc, n_uav
 
 
-def locate_log(path: Path, settings: LocateSettings,
-               progress: Callable[[int], Any] | None = None) -> LocateReport:  # fmt: skip
+def locate_log(path: Path, settings: LocateSettings, progress: Callable[[int], Any] | None = None) -> LocateReport:
     """Read the flight log at `path` and locate its emitter; progress(total emissions) returns a
     reporter (update(n), a context manager) for the filter's emissions.
 
@@ -107,9 +106,17 @@ def locate_log(path: Path, settings: LocateSettings,
     else:
         std = settings.prior_std or DEFAULT_PRIOR_STD
         prior_mean, prior_cov = flightlog.centroid(log, origin), std**2 * np.eye(2)
-    est_kw: dict = {} if sc is None else {"estimator": sc.estimator.method, "params": sc.estimator.params(),
-                                          "gate": sc.estimator.gate, "seed": sc.seed,
-                                          "gate_patience": sc.estimator.gate_patience}  # fmt: skip
+    est_kw: dict = (
+        {}
+        if sc is None
+        else {
+            "estimator": sc.estimator.method,
+            "params": sc.estimator.params(),
+            "gate": sc.estimator.gate,
+            "seed": sc.seed,
+            "gate_patience": sc.estimator.gate_patience,
+        }
+    )
     if sc is None and settings.estimator:
         est_kw = {"estimator": settings.estimator}
     if sc is not None:  # the scenario's error models and an unknown emitter height, as `run` has them
@@ -117,15 +124,18 @@ def locate_log(path: Path, settings: LocateSettings,
         est_kw["model"], est_kw["height"] = flightlog.scenario_model(sc, settings.sigma_toa or None, override_z)
     widest, noise = math.sqrt(float(np.linalg.eigvalsh(prior_cov)[-1])), c * sigma
     if widest > scenario_limits.MAX_PRIOR_TO_NOISE * noise:  # as for a scenario: the filters break down
-        raise ScenarioError(f"locate: the prior ({widest:g} m) is more than {scenario_limits.MAX_PRIOR_TO_NOISE:g} "
-                            f"times as wide as the range noise c x sigma_toa = {noise:g} m: give --prior-std")  # fmt: skip
+        raise ScenarioError(
+            f"locate: the prior ({widest:g} m) is more than {scenario_limits.MAX_PRIOR_TO_NOISE:g} "
+            f"times as wide as the range noise c x sigma_toa = {noise:g} m: give --prior-std"
+        )
     try:
         if progress is None:
             res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw)
         else:
             with progress(len(log.emissions)) as bar:
-                res = flightlog.locate(log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw,
-                                       progress=bar.update)  # fmt: skip
+                res = flightlog.locate(
+                    log, origin, prior_mean, prior_cov, sigma, c, z_e, q, **est_kw, progress=bar.update
+                )
     except LogError as exc:  # no usable emission: say which log
         raise LogError(f"{path}: {exc}") from None
     report, ring = flightlog.summary(res, origin, z_e)
@@ -136,5 +146,18 @@ def locate_log(path: Path, settings: LocateSettings,
     bmap = flightlog.locate_batch(res, prior_mean, prior_cov)
     if not (np.all(np.isfinite(bmap.mean)) and np.all(np.isfinite(bmap.cov))):
         raise LogError(f"{path}: the batch MAP came out non-finite (the TOAs and fixes fit no emitter position)")
-    return LocateReport(path, log, origin, z_e, sigma, prior_mean, prior_cov, res, bmap, report, ring,
-                        flightlog.batch_summary(bmap, origin, z_e), flightlog.fit_warning(res, bmap))  # fmt: skip
+    return LocateReport(
+        path,
+        log,
+        origin,
+        z_e,
+        sigma,
+        prior_mean,
+        prior_cov,
+        res,
+        bmap,
+        report,
+        ring,
+        flightlog.batch_summary(bmap, origin, z_e),
+        flightlog.fit_warning(res, bmap),
+    )

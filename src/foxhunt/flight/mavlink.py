@@ -119,8 +119,9 @@ class Link:
         mu = mavutil()
         self.mav_module = mu.mavlink
         # robust_parsing: a corrupt packet comes back as BAD_DATA instead of an exception.
-        self.master = mu.mavlink_connection(conn, source_system=sysid, source_component=GCS_COMPONENT,
-                                            robust_parsing=True, autoreconnect=True)  # fmt: skip
+        self.master = mu.mavlink_connection(
+            conn, source_system=sysid, source_component=GCS_COMPONENT, robust_parsing=True, autoreconnect=True
+        )
         self.target: tuple[int, int] | None = None  # (system, component) of the autopilot
         self.autopilot: int | None = None
         self.mav_type: int | None = None
@@ -175,9 +176,16 @@ class Link:
             if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0) or (msg.lat == 0 and msg.lon == 0):
                 self.bad_packets += 1  # 0, 0: the autopilot has no position yet
                 return
-            self.fixes.append(Fix(self._stamp(int(msg.time_boot_ms)), lat, lon, msg.alt * 1e-3,
-                                  heading_of(int(msg.hdg), int(msg.vx), int(msg.vy)),
-                                  heading_of(UNKNOWN_HEADING, int(msg.vx), int(msg.vy))))  # fmt: skip
+            self.fixes.append(
+                Fix(
+                    self._stamp(int(msg.time_boot_ms)),
+                    lat,
+                    lon,
+                    msg.alt * 1e-3,
+                    heading_of(int(msg.hdg), int(msg.vx), int(msg.vy)),
+                    heading_of(UNKNOWN_HEADING, int(msg.vx), int(msg.vy)),
+                )
+            )
         elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_DO_REPOSITION:
             self.last_ack = int(msg.result)
             self.acks[self.last_ack] = self.acks.get(self.last_ack, 0) + 1
@@ -225,11 +233,18 @@ class Link:
         if b.t - a.t > max_gap:
             return None
         w = (t - a.t) / (b.t - a.t)
+
         def angle(p: float, q: float) -> float:
             return p + w * math.atan2(math.sin(q - p), math.cos(q - p))
 
-        return Fix(t, a.lat + w * (b.lat - a.lat), a.lon + w * (b.lon - a.lon), a.alt + w * (b.alt - a.alt),
-                   angle(a.heading, b.heading), angle(a.track, b.track))  # fmt: skip
+        return Fix(
+            t,
+            a.lat + w * (b.lat - a.lat),
+            a.lon + w * (b.lon - a.lon),
+            a.alt + w * (b.alt - a.alt),
+            angle(a.heading, b.heading),
+            angle(a.track, b.track),
+        )
 
     # -- sending -------------------------------------------------------------------------
     def heartbeat(self) -> None:
@@ -245,12 +260,20 @@ class Link:
         param2 per autopilot (module doc); param4 (yaw) NaN: unchanged, as a fixed-wing needs."""
         assert self.target is not None
         fields: dict[str, Any] = {
-            "target_system": self.target[0], "target_component": self.target[1],
-            "frame": MAV_FRAME_GLOBAL_INT, "command": MAV_CMD_DO_REPOSITION, "current": 0, "autocontinue": 0,
-            "param1": float(ground_speed), "param2": float(CHANGE_MODE if self.autopilot == PX4 else 0),
-            "param3": 0.0, "param4": math.nan,
-            "x": round(lat * 1e7), "y": round(lon * 1e7), "z": float(alt_msl),
-        }  # fmt: skip
+            "target_system": self.target[0],
+            "target_component": self.target[1],
+            "frame": MAV_FRAME_GLOBAL_INT,
+            "command": MAV_CMD_DO_REPOSITION,
+            "current": 0,
+            "autocontinue": 0,
+            "param1": float(ground_speed),
+            "param2": float(CHANGE_MODE if self.autopilot == PX4 else 0),
+            "param3": 0.0,
+            "param4": math.nan,
+            "x": round(lat * 1e7),
+            "y": round(lon * 1e7),
+            "z": float(alt_msl),
+        }
         try:
             self.master.mav.command_int_send(*fields.values())
         except (OSError, ValueError) as exc:

@@ -171,8 +171,16 @@ class Observation:
                 raise ValueError(f"{name}: must have shape {shape} like positions, got {a.shape}")
             if not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_COORDINATE):
                 raise ValueError(f"{name}: must be finite and within {_sci(MAX_COORDINATE)} m of the origin")
-        for name, value in (("positions", pos), ("headings", psi), ("altitudes", alt), ("toa", toa), ("t", t),
-                            ("measured_positions", mpos), ("measured_altitudes", malt), ("reference_toa", ref_toa)):
+        for name, value in (
+            ("positions", pos),
+            ("headings", psi),
+            ("altitudes", alt),
+            ("toa", toa),
+            ("t", t),
+            ("measured_positions", mpos),
+            ("measured_altitudes", malt),
+            ("reference_toa", ref_toa),
+        ):
             object.__setattr__(self, name, value)
 
     @property
@@ -180,8 +188,9 @@ class Observation:
         return self.positions.shape[0]
 
     @classmethod
-    def from_geodetic(cls, lat, lon, headings, origin: geodesy.Origin, default_altitudes, alt=None, toa=None,
-                      t: float | None = None) -> Observation:  # fmt: skip
+    def from_geodetic(
+        cls, lat, lon, headings, origin: geodesy.Origin, default_altitudes, alt=None, toa=None, t: float | None = None
+    ) -> Observation:
         """The observation of WGS-84 fixes lat, lon (N,) [deg], alt (N,) [m, ellipsoid; NaN or
         None: not reported]; headings (N,) [rad] and the rest as in the constructor (see local_state)."""
         positions, altitudes = local_state(lat, lon, alt, origin, default_altitudes)
@@ -250,8 +259,10 @@ def _check_toa(toa: np.ndarray, where: str, error: type[ValueError]) -> None:
     for i in have[1:]:
         dt = float(toa[i]) - float(toa[ref])  # both within MAX_TOA: no overflow
         if abs(dt) > MAX_TOA_DIFFERENCE:
-            raise error(f"{where}[{i}]: differs from toa[{ref}] by {dt:g} s (at most {_sci(MAX_TOA_DIFFERENCE)} s: "
-                        f"c dt would exceed any range difference)")
+            raise error(
+                f"{where}[{i}]: differs from toa[{ref}] by {dt:g} s (at most {_sci(MAX_TOA_DIFFERENCE)} s: "
+                f"c dt would exceed any range difference)"
+            )
 
 
 def parse_message(msg: Any, n_uav: int, default_altitudes: np.ndarray, origin: geodesy.Origin | None) -> Observation:
@@ -311,8 +322,7 @@ def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Orig
             raise MessageError(f"{where}.heading: missing")
         psi[i] = math.radians(_num(u["heading"], f"{where}.heading"))
         if local:
-            s[i] = (_num(u["x"], f"{where}.x", MAX_COORDINATE, "m"),
-                    _num(u["y"], f"{where}.y", MAX_COORDINATE, "m"))  # fmt: skip
+            s[i] = (_num(u["x"], f"{where}.x", MAX_COORDINATE, "m"), _num(u["y"], f"{where}.y", MAX_COORDINATE, "m"))
             if "z" in u:
                 alt[i] = _num(u["z"], f"{where}.z", MAX_COORDINATE, "m")
         else:
@@ -326,8 +336,9 @@ def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Orig
             # conversion a MAVLink adapter uses for a whole fleet.
             s[i], alt[i] = local_state(lat, lon, h, origin, alt[i])
             if max(abs(s[i, 0]), abs(s[i, 1]), abs(alt[i])) > MAX_COORDINATE:  # e.g. the far side of the Earth
-                raise MessageError(f"{where}.lat: the fix is more than {_sci(MAX_COORDINATE)} m from the origin "
-                                   "in the local frame")
+                raise MessageError(
+                    f"{where}.lat: the fix is more than {_sci(MAX_COORDINATE)} m from the origin in the local frame"
+                )
     return s, psi, alt
 
 
@@ -392,7 +403,7 @@ class Command:
 # The message's words for a report that gives no measurement (models.report.ReportError's field).
 _REPORT_ERRORS = {
     "reference": "reference_toa: needed with toa: the scenario calibrates the receivers' clocks against its "
-                 "[reference] emitter",
+    "[reference] emitter",
     "reference_sensors": "reference_toa: need TOAs of both emitters from at least two UAVs",
     "sensors": "toa: need TOAs from at least two UAVs",
 }
@@ -401,21 +412,25 @@ _REPORT_ERRORS = {
 class PlanEngine:
     """The closed loop of one run (M = 1), one observation at a time."""
 
-    def __init__(self, problem: Problem, planner: str, criterion: str, origin: geodesy.Origin | None = None,
-                 run_index: int = 0):  # fmt: skip
+    def __init__(
+        self, problem: Problem, planner: str, criterion: str, origin: geodesy.Origin | None = None, run_index: int = 0
+    ):
         self.problem, self.origin = problem, origin
         self.plan = planners.get_planner(planner)
         if self.plan.told_truth:  # it reads PlanContext.truth, which a real flight does not have
-            raise ValueError(f"planner {planner!r} is told the true emitter position: it exists only in simulation "
-                             "(a limit, not a recommendation); choose another planner")  # fmt: skip
+            raise ValueError(
+                f"planner {planner!r} is told the true emitter position: it exists only in simulation "
+                "(a limit, not a recommendation); choose another planner"
+            )
         criteria.get_criterion(criterion)
         self.criterion = criterion
         # The scenario's estimator (and gate), as in simulate; a particle filter draws from
         # run `run_index`'s stream, so the engine reproduces that run of `foxhunt run`.
         setup = problem.estimation
         self.filt, self.params = setup.estimator(), setup.params
-        self.state = self.filt.init(setup.prior_mean, setup.prior_cov, np.array([run_index]), problem.seed,
-                                    self.params)  # fmt: skip  # the predicted state for the next update
+        self.state = self.filt.init(
+            setup.prior_mean, setup.prior_cov, np.array([run_index]), problem.seed, self.params
+        )  # the predicted state for the next update
         self.gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, 1)
         self.k = 0  # observations answered
         self.t_last: float | None = None  # t of the last answered observation that had one (the order check)
@@ -434,9 +449,22 @@ class PlanEngine:
         instead of starting cold, so no answer waits for it; -> entries for PlanContext.memory."""
         pb, w = self.problem, self.problem.world
         ctx = plan_context(pb, self.criterion, w.headings0[None])
-        plan_step(pb, self.plan, ctx, self.filt, self.params, copy.deepcopy(self.state), 1, w.positions0[None],
-                  w.headings0[None])  # fmt: skip
-        return {planners.PREPARED + name: mem["x"] for name, mem in ctx.memory.items() if isinstance(mem, dict) and "x" in mem}
+        plan_step(
+            pb,
+            self.plan,
+            ctx,
+            self.filt,
+            self.params,
+            copy.deepcopy(self.state),
+            1,
+            w.positions0[None],
+            w.headings0[None],
+        )
+        return {
+            planners.PREPARED + name: mem["x"]
+            for name, mem in ctx.memory.items()
+            if isinstance(mem, dict) and "x" in mem
+        }
 
     def step(self, obs: Observation) -> Command:
         """The estimator's update with obs's TOAs (if any), then the planner's next waypoints.
@@ -474,13 +502,18 @@ class PlanEngine:
             if not np.all(np.isfinite(a)):
                 raise StepError(f"{name}: not finite after this observation (the observation is ignored)")
         command = Command(
-            k=self.k, t=obs.t, measured=obs.toa is not None,
-            estimate=_frozen(mean[0]), covariance=_frozen(cov[0]),
-            waypoints=_frozen(s_next[0]), headings=_frozen(planned.headings[0]),
+            k=self.k,
+            t=obs.t,
+            measured=obs.toa is not None,
+            estimate=_frozen(mean[0]),
+            covariance=_frozen(cov[0]),
+            waypoints=_frozen(s_next[0]),
+            headings=_frozen(planned.headings[0]),
             altitudes=_frozen(pb.world.fleet.altitude),
-            criterion=float(crit[0]), flags=("infeasible",) * bool(planned.infeasible[0]) + tuple(flags) + ("gap",) * gap,
+            criterion=float(crit[0]),
+            flags=("infeasible",) * bool(planned.infeasible[0]) + tuple(flags) + ("gap",) * gap,
             fit=fit.fit_of(mean[0], self.history.batches(pending=taken)),  # the new measurement not kept yet
-        )  # fmt: skip
+        )
         self.state, self.gate, self.ctx, self.k = planned.predicted, gate, ctx, self.k + 1
         self.t_last = self.t_last if obs.t is None else obs.t
         self.t_next = None if obs.t is None else obs.t + pb.dt
@@ -498,8 +531,9 @@ class PlanEngine:
             return False
         if t < last or (strictly and t == last):
             how = "repeats" if t == last else "is before"
-            raise MessageError(f"t: {t!r} {how} the last answered message's t = {last!r} (a duplicate or out of "
-                               "order): ignored")  # fmt: skip
+            raise MessageError(
+                f"t: {t!r} {how} the last answered message's t = {last!r} (a duplicate or out of order): ignored"
+            )
         return t - last > GAP_STEPS * self.problem.dt
 
     def _update(self, obs: Observation, state: Any, gate: Any) -> tuple[Any, list[str], tuple | None]:
@@ -520,9 +554,16 @@ class PlanEngine:
                 raise MessageError(_REPORT_ERRORS.get(exc.field, f"toa: {exc}")) from None
             upd = gate.update(self.filt, state, meas.z, meas.s, meas.model, self.params)
             state = upd.state
-            flags = [w for w, on in (("rejected", upd.rejected[0]), ("restarted", upd.restarted[0]),
-                                     ("degenerate", upd.degenerate[0]), ("impossible", upd.impossible[0]))
-                     if on]  # fmt: skip
+            flags = [
+                w
+                for w, on in (
+                    ("rejected", upd.rejected[0]),
+                    ("restarted", upd.restarted[0]),
+                    ("degenerate", upd.degenerate[0]),
+                    ("impossible", upd.impossible[0]),
+                )
+                if on
+            ]
             if not (upd.rejected[0] or upd.degenerate[0] or upd.impossible[0]):
                 taken = meas.record()
         return state, flags, taken
@@ -579,10 +620,15 @@ def serialize(command: Command, origin: geodesy.Origin | None, emitter_altitude:
     ell = ellipse95(cov)  # locate's, without the compass bearing
     out["ellipse95"] = {key: ell[key] for key in ("semi_major", "semi_minor", "orientation_deg")}
     wps = [
-        {"id": i + 1, "x": float(s_next[i, 0]), "y": float(s_next[i, 1]), "z": float(alt[i]),
-         "heading": math.degrees(command.headings[i])}
+        {
+            "id": i + 1,
+            "x": float(s_next[i, 0]),
+            "y": float(s_next[i, 1]),
+            "z": float(alt[i]),
+            "heading": math.degrees(command.headings[i]),
+        }
         for i in range(len(s_next))
-    ]  # fmt: skip
+    ]
     if origin is not None:
         lat, lon, _ = geodesy.to_geodetic(est[0], est[1], emitter_altitude, origin)
         out["estimate"].update(lat=float(lat), lon=float(lon))

@@ -9,6 +9,18 @@ from foxhunt.models.noisy_tdoa import NoisyTdoaModel
 from foxhunt.models.tdoa import SPEED_OF_LIGHT, TdoaModel
 from foxhunt.models.transition import POSITION_MAPPING, RandomWalk, TransitionModel, on_state, position, position_cov
 
-__all__ = ["MEASUREMENT_MODELS", "POSITION_MAPPING", "SPEED_OF_LIGHT", "Linearization", "MeasurementModel",
-           "NoisyTdoaModel", "RandomWalk", "TdoaModel", "TransitionModel", "on_state", "position", "position_cov",
-           "register_model"]
+__all__ = [
+    "MEASUREMENT_MODELS",
+    "POSITION_MAPPING",
+    "SPEED_OF_LIGHT",
+    "Linearization",
+    "MeasurementModel",
+    "NoisyTdoaModel",
+    "RandomWalk",
+    "TdoaModel",
+    "TransitionModel",
+    "on_state",
+    "position",
+    "position_cov",
+    "register_model",
+]

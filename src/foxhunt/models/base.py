@@ -101,11 +101,11 @@ class MeasurementModel(Protocol):
         R at `lin`'s (p, s); g_noise is None for a model with constant_noise."""
         ...
 
-    def sensors(self, idx: np.ndarray) -> "MeasurementModel":
+    def sensors(self, idx: np.ndarray) -> MeasurementModel:
         """The model of the sensors idx only (those that heard an emission), in that order."""
         ...
 
-    def runs(self, idx: np.ndarray) -> "MeasurementModel":
+    def runs(self, idx: np.ndarray) -> MeasurementModel:
         """The model of runs idx, where a per-run field has a run axis; shared fields pass through."""
         ...
 

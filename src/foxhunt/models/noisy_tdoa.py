@@ -46,8 +46,15 @@ MIN_RANGE = 1.0  # m: the ranges are floored here in the noise (a UAV on top of 
 IMPOSSIBLE_RANGE = 1e5  # m
 
 
-def uav_variances(r: np.ndarray, dz2: np.ndarray | float, sigma_toa: float, c: float, reference_range: float,
-                  path_loss_exponent: float, position_var: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def uav_variances(
+    r: np.ndarray,
+    dz2: np.ndarray | float,
+    sigma_toa: float,
+    c: float,
+    reference_range: float,
+    path_loss_exponent: float,
+    position_var: np.ndarray | float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Each UAV's error variance a_i and da_i/dr (module doc).
 
     r (..., N) slant ranges [m], dz2 (N,) or (..., N) (z^i - z_e)^2 [m^2], sigma_toa [s] at
@@ -75,7 +82,9 @@ def covariance_from_variances(a: np.ndarray) -> np.ndarray:
 def variance_gradient(g_noise: np.ndarray) -> np.ndarray:
     """dF/da (..., N) from dF/dR = g_noise (..., N-1, N-1) for R = covariance_from_variances(a):
     dF/da_1 = sum of all entries, dF/da_j = (dF/dR)_jj."""
-    return np.concatenate([np.sum(g_noise, axis=(-2, -1))[..., None], np.diagonal(g_noise, axis1=-2, axis2=-1)], axis=-1)
+    return np.concatenate(
+        [np.sum(g_noise, axis=(-2, -1))[..., None], np.diagonal(g_noise, axis1=-2, axis2=-1)], axis=-1
+    )
 
 
 def sensor_jacobian(u: np.ndarray) -> np.ndarray:
@@ -102,8 +111,12 @@ class NoisyTdoaModel(TdoaModel):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        q = np.asarray(self.position_var, dtype=float)  # (N,), or per measurement (L, N) as the altitudes (fit.TdoaHistory)
-        object.__setattr__(self, "position_var", np.broadcast_to(q, self.altitudes.shape[-1:] if q.ndim < 2 else q.shape).copy())
+        q = np.asarray(
+            self.position_var, dtype=float
+        )  # (N,), or per measurement (L, N) as the altitudes (fit.TdoaHistory)
+        object.__setattr__(
+            self, "position_var", np.broadcast_to(q, self.altitudes.shape[-1:] if q.ndim < 2 else q.shape).copy()
+        )
 
     @property
     def constant_noise(self) -> bool:
@@ -122,8 +135,9 @@ class NoisyTdoaModel(TdoaModel):
 
     def variances(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """a_i and da_i/dr at the slant ranges r (..., N) (uav_variances)."""
-        return uav_variances(r, self._dz2(), self.sigma_toa, self.c, self.reference_range, self.path_loss_exponent,
-                             self.position_var)  # fmt: skip
+        return uav_variances(
+            r, self._dz2(), self.sigma_toa, self.c, self.reference_range, self.path_loss_exponent, self.position_var
+        )
 
     def linearize(self, p: np.ndarray, s: np.ndarray) -> Linearization:
         """h, H and R (..., N-1, N-1) at (p, s); aux (u, r, da/dr)."""
@@ -154,8 +168,15 @@ class NoisyTdoaModel(TdoaModel):
     def impossible(self, z: np.ndarray, s: np.ndarray) -> np.ndarray:
         """TdoaModel's test with each UAV's error std at IMPOSSIBLE_RANGE (the emitter's range is
         unknown here; the position error enters at its largest, |u| = 1)."""
-        a, _ = uav_variances(np.full(self.altitudes.shape[-1:], IMPOSSIBLE_RANGE), 0.0, self.sigma_toa, self.c,
-                             self.reference_range, self.path_loss_exponent, self.position_var)  # fmt: skip
+        a, _ = uav_variances(
+            np.full(self.altitudes.shape[-1:], IMPOSSIBLE_RANGE),
+            0.0,
+            self.sigma_toa,
+            self.c,
+            self.reference_range,
+            self.path_loss_exponent,
+            self.position_var,
+        )
         a = np.maximum(a, (self.c * self.sigma_toa) ** 2 + self.position_var)
         return impossible_range_differences(z, s, self.altitudes, np.sqrt(a[0] + a[1:]))
 
@@ -169,15 +190,29 @@ class NoisyTdoaModel(TdoaModel):
         return out - (ga * da)[..., None] * u
 
     def sensors(self, idx: np.ndarray) -> NoisyTdoaModel:
-        return NoisyTdoaModel(self.altitudes[..., idx], self.sigma_toa, self.emitter_altitude, self.c,
-                              self.reference_range, self.path_loss_exponent, np.asarray(self.position_var)[..., idx])  # fmt: skip
+        return NoisyTdoaModel(
+            self.altitudes[..., idx],
+            self.sigma_toa,
+            self.emitter_altitude,
+            self.c,
+            self.reference_range,
+            self.path_loss_exponent,
+            np.asarray(self.position_var)[..., idx],
+        )
 
     def runs(self, idx: np.ndarray) -> NoisyTdoaModel:
         """Runs idx of the per-run altitudes (M, N) and, per run too, position_var (M, N) (fit.TdoaHistory's)."""
         if self.altitudes.ndim < 2:
             return self
-        return NoisyTdoaModel(self.altitudes[idx], self.sigma_toa, self.emitter_altitude, self.c,
-                              self.reference_range, self.path_loss_exponent, self._runs_var(idx))  # fmt: skip
+        return NoisyTdoaModel(
+            self.altitudes[idx],
+            self.sigma_toa,
+            self.emitter_altitude,
+            self.c,
+            self.reference_range,
+            self.path_loss_exponent,
+            self._runs_var(idx),
+        )
 
     def _runs_var(self, idx: np.ndarray) -> np.ndarray:
         var = np.asarray(self.position_var)
@@ -185,13 +220,27 @@ class NoisyTdoaModel(TdoaModel):
 
     def at_altitudes(self, altitudes: np.ndarray) -> NoisyTdoaModel:
         """The same model with the sensors at other altitudes (N,) or (M, N) [m] (e.g. as reported)."""
-        return NoisyTdoaModel(altitudes, self.sigma_toa, self.emitter_altitude, self.c, self.reference_range,
-                              self.path_loss_exponent, self.position_var)  # fmt: skip
+        return NoisyTdoaModel(
+            altitudes,
+            self.sigma_toa,
+            self.emitter_altitude,
+            self.c,
+            self.reference_range,
+            self.path_loss_exponent,
+            self.position_var,
+        )
 
     def with_position_var(self, position_var: np.ndarray | float) -> NoisyTdoaModel:
         """The same model with another position_var [m^2] (e.g. the truth's, for the bound)."""
-        return NoisyTdoaModel(self.altitudes, self.sigma_toa, self.emitter_altitude, self.c, self.reference_range,
-                              self.path_loss_exponent, position_var)  # fmt: skip
+        return NoisyTdoaModel(
+            self.altitudes,
+            self.sigma_toa,
+            self.emitter_altitude,
+            self.c,
+            self.reference_range,
+            self.path_loss_exponent,
+            position_var,
+        )
 
     def error_std(self, p: np.ndarray | None = None, s: np.ndarray | None = None) -> np.ndarray:
         """Each UAV's TOA error std sigma_toa (r^i / r_ref)^(n/2) (..., N) [s] at (p, s) (the position
@@ -206,11 +255,22 @@ class NoisyTdoaModel(TdoaModel):
         return measure(lin.aux[1], errors, self.c), lin
 
 
-def as_noisy(model: TdoaModel, reference_range: float = 1000.0, path_loss_exponent: float = 0.0,
-             position_var: np.ndarray | float = 0.0) -> NoisyTdoaModel:  # fmt: skip
+def as_noisy(
+    model: TdoaModel,
+    reference_range: float = 1000.0,
+    path_loss_exponent: float = 0.0,
+    position_var: np.ndarray | float = 0.0,
+) -> NoisyTdoaModel:
     """A TdoaModel's geometry and sigma_toa with the given noise options."""
-    return NoisyTdoaModel(model.altitudes, model.sigma_toa, model.emitter_altitude, model.c, reference_range,
-                          path_loss_exponent, position_var)  # fmt: skip
+    return NoisyTdoaModel(
+        model.altitudes,
+        model.sigma_toa,
+        model.emitter_altitude,
+        model.c,
+        reference_range,
+        path_loss_exponent,
+        position_var,
+    )
 
 
 @register_model("calibrated_tdoa")
@@ -249,7 +309,9 @@ class CalibratedTdoaModel(NoisyTdoaModel):
         """The reference's per-UAV variances a_ref (..., N) [m^2], da_ref/dr (..., N) [m] and unit
         vectors u_ref (..., N, 2) at the sensor positions s (..., N, 2)."""
         u, r = unit_vectors(self.reference_position, s, self.altitudes, self.reference_altitude)
-        a, da = uav_variances(r, 0.0, self.reference_sigma_toa, self.c, self.reference_range, self.path_loss_exponent, 0.0)
+        a, da = uav_variances(
+            r, 0.0, self.reference_sigma_toa, self.c, self.reference_range, self.path_loss_exponent, 0.0
+        )
         return a, da, u
 
     def reference_prediction(self, s: np.ndarray) -> np.ndarray:
@@ -295,8 +357,15 @@ class CalibratedTdoaModel(NoisyTdoaModel):
 
     def impossible(self, z: np.ndarray, s: np.ndarray) -> np.ndarray:
         """NoisyTdoaModel's test of z_cal (..., N-1) with the reference's variances added (its ranges are known at s)."""
-        a, _ = uav_variances(np.full(self.altitudes.shape[-1:], IMPOSSIBLE_RANGE), 0.0, self.sigma_toa, self.c,
-                             self.reference_range, self.path_loss_exponent, self.position_var)  # fmt: skip
+        a, _ = uav_variances(
+            np.full(self.altitudes.shape[-1:], IMPOSSIBLE_RANGE),
+            0.0,
+            self.sigma_toa,
+            self.c,
+            self.reference_range,
+            self.path_loss_exponent,
+            self.position_var,
+        )
         a = np.maximum(a, (self.c * self.sigma_toa) ** 2 + self.position_var) + self.reference_variances(s)[0]
         return impossible_range_differences(z, s, self.altitudes, np.sqrt(a[..., :1] + a[..., 1:]))
 
@@ -304,8 +373,11 @@ class CalibratedTdoaModel(NoisyTdoaModel):
         return replace(self, altitudes=self.altitudes[..., idx], position_var=np.asarray(self.position_var)[..., idx])
 
     def runs(self, idx: np.ndarray) -> CalibratedTdoaModel:
-        return self if self.altitudes.ndim < 2 else replace(self, altitudes=self.altitudes[idx],
-                                                            position_var=self._runs_var(idx))  # fmt: skip
+        return (
+            self
+            if self.altitudes.ndim < 2
+            else replace(self, altitudes=self.altitudes[idx], position_var=self._runs_var(idx))
+        )
 
     def at_altitudes(self, altitudes: np.ndarray) -> CalibratedTdoaModel:
         return replace(self, altitudes=altitudes)
@@ -314,11 +386,21 @@ class CalibratedTdoaModel(NoisyTdoaModel):
         return replace(self, position_var=position_var)
 
 
-def as_calibrated(model: TdoaModel, reference_position: np.ndarray, reference_altitude: float,
-                  reference_sigma_toa: float) -> CalibratedTdoaModel:  # fmt: skip
+def as_calibrated(
+    model: TdoaModel, reference_position: np.ndarray, reference_altitude: float, reference_sigma_toa: float
+) -> CalibratedTdoaModel:
     """model (TdoaModel or NoisyTdoaModel: its noise options kept) calibrated against a reference
     emitter at reference_position (2,) [m], reference_altitude [m], TOA error reference_sigma_toa [s]."""
     noisy = model if isinstance(model, NoisyTdoaModel) else as_noisy(model)
-    return CalibratedTdoaModel(noisy.altitudes, noisy.sigma_toa, noisy.emitter_altitude, noisy.c, noisy.reference_range,
-                               noisy.path_loss_exponent, noisy.position_var, np.asarray(reference_position, dtype=float),
-                               reference_altitude, reference_sigma_toa)  # fmt: skip
+    return CalibratedTdoaModel(
+        noisy.altitudes,
+        noisy.sigma_toa,
+        noisy.emitter_altitude,
+        noisy.c,
+        noisy.reference_range,
+        noisy.path_loss_exponent,
+        noisy.position_var,
+        np.asarray(reference_position, dtype=float),
+        reference_altitude,
+        reference_sigma_toa,
+    )

@@ -76,8 +76,10 @@ def measurement(model: MeasurementModel, report: SensorReport) -> Measurement:
         keep &= np.all(np.isfinite(report.readings), axis=0)
     if model.calibrated:
         if report.reference is None and report.measured_reference is None:
-            raise ReportError("reference", "needed with the readings: the model calibrates the receivers' clocks "
-                                           "against a reference emitter")  # fmt: skip
+            raise ReportError(
+                "reference",
+                "needed with the readings: the model calibrates the receivers' clocks against a reference emitter",
+            )
         if report.reference is not None:
             keep &= np.all(np.isfinite(report.reference), axis=0)
     whole = bool(keep.all()) and len(idx) == n_full  # every sensor, in order: the model as it is
@@ -85,7 +87,9 @@ def measurement(model: MeasurementModel, report: SensorReport) -> Measurement:
     sub = model if whole else model.sensors(heard)
     if sub.dim < 1:
         if model.calibrated and report.reference is not None:
-            raise ReportError("reference_sensors", "need readings of both emitters from enough sensors for a measurement")
+            raise ReportError(
+                "reference_sensors", "need readings of both emitters from enough sensors for a measurement"
+            )
         raise ReportError("sensors", "need readings from enough sensors for a measurement")
     alt = None if report.altitudes is None else np.asarray(report.altitudes, dtype=float)[..., keep]
     if alt is not None:

@@ -60,8 +60,9 @@ def unit_vectors(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0
     r = _norm3(d, np.asarray(z_uav, dtype=float) - z_e)
     if r.all():  # slant ranges are >= 0: all nonzero is all positive
         return d / r[..., None], r
-    return np.divide(d, r[..., None], out=np.zeros(np.broadcast_shapes(d.shape, r[..., None].shape)),
-                     where=r[..., None] > 0.0), r  # fmt: skip
+    return np.divide(
+        d, r[..., None], out=np.zeros(np.broadcast_shapes(d.shape, r[..., None].shape)), where=r[..., None] > 0.0
+    ), r
 
 
 def jacobian(p: np.ndarray, s: np.ndarray, z_uav: np.ndarray, z_e: float = 0.0) -> np.ndarray:
@@ -83,8 +84,9 @@ def baselines(s: np.ndarray, z_uav: np.ndarray) -> np.ndarray:
     return _norm3(s[..., :1, :] - s[..., 1:, :], z_uav[..., :1] - z_uav[..., 1:])
 
 
-def impossible_range_differences(z: np.ndarray, s: np.ndarray, z_uav: np.ndarray, sigma: np.ndarray,
-                                 sigmas: float = IMPOSSIBLE_SIGMAS) -> np.ndarray:  # fmt: skip
+def impossible_range_differences(
+    z: np.ndarray, s: np.ndarray, z_uav: np.ndarray, sigma: np.ndarray, sigmas: float = IMPOSSIBLE_SIGMAS
+) -> np.ndarray:
     """(...,) bool: some |z_j| > baseline_1j + sigmas sigma_j (`baselines`), which no emitter
     position explains. z (..., N-1) [m], s (..., N, 2) [m], z_uav (N,) or (..., N) [m], sigma (N-1,)
     [m] the std of each z_j. NaN is never impossible, +-inf always."""
@@ -205,11 +207,11 @@ class TdoaModel:
         u, _ = unit_vectors(p[:, None, :], pos.swapaxes(1, 2), self.altitudes, self.emitter_altitude)  # (M, G, 2, 2)
         return (u[:, :, None, 0, :] - u[:, None, :, 1, :])[..., None, :]
 
-    def sensors(self, idx: np.ndarray) -> "TdoaModel":
+    def sensors(self, idx: np.ndarray) -> TdoaModel:
         """The sensors idx only (the first of them the reference)."""
         return TdoaModel(self.altitudes[..., idx], self.sigma_toa, self.emitter_altitude, self.c)
 
-    def runs(self, idx: np.ndarray) -> "TdoaModel":
+    def runs(self, idx: np.ndarray) -> TdoaModel:
         """Runs idx: per-run altitudes (M, N) are taken; shared ones (N,) pass through."""
         if self.altitudes.ndim < 2:
             return self

@@ -93,8 +93,9 @@ class RandomWalk:
         return (self.diffusion * dt) * np.eye(self.ndim)
 
 
-def predict_gaussian(mean: np.ndarray, cov: np.ndarray, transition: TransitionModel,
-                     dt: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def predict_gaussian(
+    mean: np.ndarray, cov: np.ndarray, transition: TransitionModel, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The Kalman prediction of N(mean (..., n), cov (..., n, n)) over dt [s]: f(mean), F P F^T + Q.
 
     A static transition adds Q only (P + Q, symmetrized; cov itself when Q = 0), so a random walk

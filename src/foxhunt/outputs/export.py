@@ -63,14 +63,27 @@ def geojson(
     """FeatureCollection of the UAV tracks (id -> (L, 3) lat, lon, alt), the estimate
     (lat, lon) and its error ellipse ((P, 2) lat, lon, closed and counter-clockwise)."""
     feats = [
-        {"type": "Feature", "properties": {"kind": "uav_track", "uav": uid, "height": GEOJSON_HEIGHTS},
-         "geometry": {"type": "LineString", "coordinates": _lonlatalt(tr)}}
+        {
+            "type": "Feature",
+            "properties": {"kind": "uav_track", "uav": uid, "height": GEOJSON_HEIGHTS},
+            "geometry": {"type": "LineString", "coordinates": _lonlatalt(tr)},
+        }
         for uid, tr in tracks.items()
     ]
-    feats.append({"type": "Feature", "properties": {"kind": "estimate", **(properties or {})},
-                  "geometry": {"type": "Point", "coordinates": _lonlatalt(np.asarray(estimate)[None])[0]}})
-    feats.append({"type": "Feature", "properties": {"kind": "error_ellipse_95"},
-                  "geometry": {"type": "Polygon", "coordinates": [_lonlatalt(ellipse)]}})
+    feats.append(
+        {
+            "type": "Feature",
+            "properties": {"kind": "estimate", **(properties or {})},
+            "geometry": {"type": "Point", "coordinates": _lonlatalt(np.asarray(estimate)[None])[0]},
+        }
+    )
+    feats.append(
+        {
+            "type": "Feature",
+            "properties": {"kind": "error_ellipse_95"},
+            "geometry": {"type": "Polygon", "coordinates": [_lonlatalt(ellipse)]},
+        }
+    )
     return {"type": "FeatureCollection", "features": feats}
 
 
@@ -78,17 +91,24 @@ def _coords(points: np.ndarray) -> str:
     return " ".join(",".join(repr(v) for v in c) for c in _lonlatalt(points))
 
 
-KML_HEIGHTS = ("Track heights (altitudeMode absolute) are metres above mean sea level (EGM96 geoid); "
-               "the estimate and its 95 % error ellipse are on the ground.")
+KML_HEIGHTS = (
+    "Track heights (altitudeMode absolute) are metres above mean sea level (EGM96 geoid); "
+    "the estimate and its 95 % error ellipse are on the ground."
+)
 
 
-def kml(tracks: dict[int, np.ndarray], estimate: Sequence[float] | np.ndarray, ellipse: np.ndarray, name: str,
-        description: str = "") -> str:
+def kml(
+    tracks: dict[int, np.ndarray],
+    estimate: Sequence[float] | np.ndarray,
+    ellipse: np.ndarray,
+    name: str,
+    description: str = "",
+) -> str:
     """KML 2.2 document text with the same content as `geojson`: tracks (id -> (L, 3) lat, lon
     [deg], height above the WGS-84 ellipsoid [m]) are written at their heights above mean sea
     level (EGM96); `description` goes to the estimate's Placemark."""
     ET.register_namespace("", KML_NS)
-    q = lambda tag: f"{{{KML_NS}}}{tag}"  # noqa: E731
+    q = lambda tag: f"{{{KML_NS}}}{tag}"
     root = ET.Element(q("kml"))
     doc = ET.SubElement(root, q("Document"))
     ET.SubElement(doc, q("name")).text = name
@@ -142,8 +162,14 @@ def write_text(path: str | Path, text: str) -> Path:
 
 
 def _item(j: int, command: int, frame: int, params: list) -> dict:
-    return {"type": "SimpleItem", "autoContinue": True, "command": command, "doJumpId": j, "frame": frame,
-            "params": params}
+    return {
+        "type": "SimpleItem",
+        "autoContinue": True,
+        "command": command,
+        "doJumpId": j,
+        "frame": frame,
+        "params": params,
+    }
 
 
 def qgc_plan(
@@ -169,11 +195,23 @@ def qgc_plan(
     vertices, both optional. `info` (JSON-ready) goes under the top-level key "foxhunt"."""
     items = []
     if takeoff_altitude is not None:
-        items.append(_item(1, MAV_CMD_NAV_TAKEOFF, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                           [TAKEOFF_PITCH, 0, 0, None, float(home[0]), float(home[1]), float(takeoff_altitude)]))
+        items.append(
+            _item(
+                1,
+                MAV_CMD_NAV_TAKEOFF,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                [TAKEOFF_PITCH, 0, 0, None, float(home[0]), float(home[1]), float(takeoff_altitude)],
+            )
+        )
     for lat, lon, alt in np.asarray(waypoints, dtype=float):
-        items.append(_item(len(items) + 1, MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                           [0, float(acceptance_radius), 0, None, float(lat), float(lon), float(alt)]))
+        items.append(
+            _item(
+                len(items) + 1,
+                MAV_CMD_NAV_WAYPOINT,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                [0, float(acceptance_radius), 0, None, float(lat), float(lon), float(alt)],
+            )
+        )
     if return_to_launch:
         items.append(_item(len(items) + 1, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_FRAME_MISSION, [0, 0, 0, 0, 0, 0, 0]))
     plan = {
@@ -195,9 +233,9 @@ def qgc_plan(
                 {"version": 1, "inclusion": False, "circle": {"center": [float(c[0]), float(c[1])], "radius": float(r)}}
                 for c, r in keep_out
             ],
-            "polygons": [] if keep_in is None else [
-                {"version": 1, "inclusion": True, "polygon": [[float(a), float(b)] for a, b in keep_in]}
-            ],
+            "polygons": []
+            if keep_in is None
+            else [{"version": 1, "inclusion": True, "polygon": [[float(a), float(b)] for a, b in keep_in]}],
         },
         "rallyPoints": {"version": 2, "points": []},
     }
@@ -217,13 +255,23 @@ def mission_items_int(plan: dict) -> list[dict[str, Any]]:
     for seq, item in enumerate(plan["mission"]["items"]):
         p = [float("nan") if v is None else float(v) for v in item["params"]]
         glob = item["frame"] in GLOBAL_FRAMES
-        out.append({
-            "seq": seq, "frame": item["frame"], "command": item["command"], "current": 0,
-            "autocontinue": int(bool(item["autoContinue"])),
-            "param1": p[0], "param2": p[1], "param3": p[2], "param4": p[3],
-            "x": round(p[4] * 1e7) if glob else int(p[4]), "y": round(p[5] * 1e7) if glob else int(p[5]),
-            "z": p[6], "mission_type": 0,
-        })
+        out.append(
+            {
+                "seq": seq,
+                "frame": item["frame"],
+                "command": item["command"],
+                "current": 0,
+                "autocontinue": int(bool(item["autoContinue"])),
+                "param1": p[0],
+                "param2": p[1],
+                "param3": p[2],
+                "param4": p[3],
+                "x": round(p[4] * 1e7) if glob else int(p[4]),
+                "y": round(p[5] * 1e7) if glob else int(p[5]),
+                "z": p[6],
+                "mission_type": 0,
+            }
+        )
     return out
 
 

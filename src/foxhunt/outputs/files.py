@@ -51,7 +51,7 @@ def atomic_open(path: str | Path, binary: bool = False) -> Iterator[IO]:
         # mkstemp makes the file owner-only; give it the mode a plain open() would.
         os.fchmod(fd, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~_UMASK)
         f: IO
-        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", newline="", encoding="utf-8")) as f:
+        with os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", newline="", encoding="utf-8") as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
@@ -117,8 +117,11 @@ def _remove_stale(folder: Path, pattern: re.Pattern[str], shown: Path) -> None:
     for p in stale:
         shutil.rmtree(p, ignore_errors=True)
     amount = f"{size / 1e6:.1f} MB" if size >= 1e5 else f"{size / 1e3:.0f} kB"
-    print(f"foxhunt: removed {len(stale)} unfinished staging folder{'s' * (len(stale) > 1)} ({amount}) "
-          f"left in {shown} by a foxhunt process that ended without finishing", file=sys.stderr)
+    print(
+        f"foxhunt: removed {len(stale)} unfinished staging folder{'s' * (len(stale) > 1)} ({amount}) "
+        f"left in {shown} by a foxhunt process that ended without finishing",
+        file=sys.stderr,
+    )
 
 
 def _open_lock(path: Path) -> int:
@@ -156,8 +159,9 @@ def _acquire(folder: Path, name: str, shown: Path) -> tuple[int, bool]:
             pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
             os.close(fd)
             by = f" (pid {pid})" if pid.isdigit() else ""
-            raise OutputInUse(f"{shown}: another foxhunt process{by} is writing it; wait for it to end or "
-                              "choose another output path") from None
+            raise OutputInUse(
+                f"{shown}: another foxhunt process{by} is writing it; wait for it to end or choose another output path"
+            ) from None
         except BaseException:
             os.close(fd)
             raise
@@ -328,8 +332,12 @@ def staged_folder(out: str | Path) -> Iterator[StagedFolder]:
                 stage._discard()
         except OSError as exc:
             # mkdtemp's own error names the staging folder: that is `out` for the user
-            raise _named(exc, lambda p: shown if stage is None and Path(p).parent == out
-                         else None if stage is None else stage.user_path(p)) from exc
+            raise _named(
+                exc,
+                lambda p: (
+                    shown if stage is None and Path(p).parent == out else None if stage is None else stage.user_path(p)
+                ),
+            ) from exc
 
 
 def _cell(x: Any) -> Any:
@@ -375,7 +383,9 @@ def trajectory_columns(n_uav: int) -> list[str]:
     return cols
 
 
-def trajectory_arrays(tr: Trajectories, t: np.ndarray, altitudes: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
+def trajectory_arrays(
+    tr: Trajectories, t: np.ndarray, altitudes: np.ndarray, truth: np.ndarray
+) -> dict[str, np.ndarray]:
     """The trajectory.csv columns of the M runs of `tr`, each flattened to (M (K+1),), run by run.
 
     t (K+1,) [s], altitudes (N,) [m], truth (2,) [m]. Headings come out in degrees; flags as
@@ -396,12 +406,20 @@ def trajectory_arrays(tr: Trajectories, t: np.ndarray, altitudes: np.ndarray, tr
         cols[f"z{j + 2}"] = tr.z[:, :, j].ravel()
     est, cov = tr.est, tr.cov
     cols["est_x"], cols["est_y"] = est[..., 0].ravel(), est[..., 1].ravel()
-    cols["cov_xx"], cols["cov_xy"], cols["cov_yy"] = cov[..., 0, 0].ravel(), cov[..., 0, 1].ravel(), cov[..., 1, 1].ravel()
+    cols["cov_xx"], cols["cov_xy"], cols["cov_yy"] = (
+        cov[..., 0, 0].ravel(),
+        cov[..., 0, 1].ravel(),
+        cov[..., 1, 1].ravel(),
+    )
     cols["true_x"], cols["true_y"] = np.full(rows, float(truth[0])), np.full(rows, float(truth[1]))
     cols["criterion"], cols["bound"] = tr.criterion.ravel(), tr.bound.ravel()
     flags = np.where(tr.infeasible.ravel(), "infeasible", "").astype(object)
-    for word, on in (("rejected", tr.rejected), ("restarted", tr.restarted), ("degenerate", tr.degenerate),
-                     ("impossible", tr.impossible)):
+    for word, on in (
+        ("rejected", tr.rejected),
+        ("restarted", tr.restarted),
+        ("degenerate", tr.degenerate),
+        ("impossible", tr.impossible),
+    ):
         flags = np.where(on.ravel(), np.where(flags == "", word, flags + " " + word), flags)
     cols["flags"] = flags.astype(str)
     assert list(cols) == trajectory_columns(n)
@@ -463,7 +481,11 @@ class RunsWriter:
         strings = ("config", "planner", "criterion_name", "flags")
         ints = ("run", "k")
         # with an [origin], trajectory.csv's appended lat/lon columns too
-        names = [*RUN_KEY_COLUMNS, *trajectory_columns(n_uav), *(trajectory_geodetic_columns(n_uav) if geodetic else [])]
+        names = [
+            *RUN_KEY_COLUMNS,
+            *trajectory_columns(n_uav),
+            *(trajectory_geodetic_columns(n_uav) if geodetic else []),
+        ]
         fields = [
             (name, self.pa.string() if name in strings else self.pa.int64() if name in ints else self.pa.float64())
             for name in names
@@ -481,7 +503,9 @@ class RunsWriter:
             raise
         return self
 
-    def write(self, config: str, planner: str, criterion: str, run_indices: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+    def write(
+        self, config: str, planner: str, criterion: str, run_indices: np.ndarray, columns: dict[str, np.ndarray]
+    ) -> None:
         """One chunk: run_indices (M,) and `trajectory_arrays` of those runs (M (K+1) rows), with the
         geodetic columns (`trajectory_geodetic_arrays`) when the file has them."""
         pa = self.pa
@@ -510,6 +534,8 @@ class RunsWriter:
             self._file_cm.__exit__(*sys.exc_info())  # removes the temporary file
             raise
         self._file_cm.__exit__(*exc)  # renames it, or removes it if the block failed
+
+
 def trajectory_geodetic_columns(n_uav: int) -> list[str]:
     """Columns appended to trajectory.csv for a scenario with an [origin]: WGS-84 degrees."""
     return [f"uav{i}_{a}" for i in range(1, n_uav + 1) for a in ("lat", "lon")] + ["est_lat", "est_lon"]

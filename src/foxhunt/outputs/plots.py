@@ -54,15 +54,23 @@ def plot_trajectories(
     ax.plot(est[:, 0], est[:, 1], ".-", color="0.5", ms=2, lw=0.6, label="estimate")
     ks = np.unique(np.geomspace(1, len(est) - 1, ellipses).astype(int)) if len(est) > 1 else [0]
     for j, k in enumerate([0, *ks]):
-        error_ellipse(ax, est[k], cov[k], color="C3", lw=0.8, alpha=0.3 + 0.7 * j / max(len(ks), 1),
-                      label="95 % ellipse" if j == 0 else None)
+        error_ellipse(
+            ax,
+            est[k],
+            cov[k],
+            color="C3",
+            lw=0.8,
+            alpha=0.3 + 0.7 * j / max(len(ks), 1),
+            label="95 % ellipse" if j == 0 else None,
+        )
     ax.plot(*truth, "*", color="k", ms=12, label="emitter")
     if constraints is not None:
         for c, r in zip(constraints.no_fly_centers, constraints.no_fly_radii):
             ax.add_patch(Circle(c, r, color="C1", alpha=0.25, label="no-fly"))
         if constraints.standoff:
-            ax.add_patch(Circle(est[-1], constraints.standoff, fill=False, ls="--", color="0.3", lw=0.8,
-                                label="standoff"))
+            ax.add_patch(
+                Circle(est[-1], constraints.standoff, fill=False, ls="--", color="0.3", lw=0.8, label="standoff")
+            )
         if constraints.area is not None:
             (x0, y0), (x1, y1) = constraints.area
             ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, color="0.3", lw=0.8))
@@ -79,12 +87,17 @@ INSET_SIZE = 0.30  # of the axes, each way
 # Inset corners (x0, y0) in axes fractions, in order of preference. The margins keep the inset's
 # tick labels and title inside the axes: clear of the panel title above and of the legend,
 # which is outside the axes (trajectory_legend).
-INSET_CORNERS = ((1 - INSET_SIZE - 0.02, 1 - INSET_SIZE - 0.09), (0.09, 1 - INSET_SIZE - 0.09),
-                 (1 - INSET_SIZE - 0.02, 0.08), (0.09, 0.08))
+INSET_CORNERS = (
+    (1 - INSET_SIZE - 0.02, 1 - INSET_SIZE - 0.09),
+    (0.09, 1 - INSET_SIZE - 0.09),
+    (1 - INSET_SIZE - 0.02, 0.08),
+    (0.09, 0.08),
+)
 
 
-def _zoom_on_the_estimate(ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.ndarray,
-                          drawn: np.ndarray) -> Axes | None:
+def _zoom_on_the_estimate(
+    ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.ndarray, drawn: np.ndarray
+) -> Axes | None:
     """An inset around the final estimate, where the late ellipses would be too small to see,
     in the corner that covers the fewest of the drawn points (M, 2) [m]; None if not needed."""
     half = 3.0 * np.sqrt(CHI2_95_2DOF * np.linalg.eigvalsh(cov[-1])[-1]) + np.linalg.norm(est[-1] - truth)
@@ -95,8 +108,10 @@ def _zoom_on_the_estimate(ax: Axes, est: np.ndarray, cov: np.ndarray, truth: np.
     fx = (drawn[:, 0] - xlim[0]) / (xlim[1] - xlim[0])
     fy = (drawn[:, 1] - ylim[0]) / (ylim[1] - ylim[0])
     # Points under the inset or under its tick labels and title (about 0.09 beside it).
-    covered = [np.count_nonzero((fx > x0 - 0.09) & (fx < x0 + INSET_SIZE) & (fy > y0 - 0.08)
-                                & (fy < y0 + INSET_SIZE + 0.09)) for x0, y0 in INSET_CORNERS]
+    covered = [
+        np.count_nonzero((fx > x0 - 0.09) & (fx < x0 + INSET_SIZE) & (fy > y0 - 0.08) & (fy < y0 + INSET_SIZE + 0.09))
+        for x0, y0 in INSET_CORNERS
+    ]
     ins = ax.inset_axes((*INSET_CORNERS[int(np.argmin(covered))], INSET_SIZE, INSET_SIZE))
     rel = est - truth  # the inset is in metres from the emitter, so its ticks stay short
     k = len(est) - 1
@@ -119,8 +134,7 @@ def trajectory_legend(fig: Figure, ax: Axes) -> None:
     handles, labels = ax.get_legend_handles_labels()
     unique = dict(zip(labels, handles))  # several no-fly circles: one entry
     ncols = max(1, min(len(unique), int(fig.get_figwidth() / 1.2)))
-    fig.legend(list(unique.values()), list(unique), loc="outside lower center", ncols=ncols, fontsize=7,
-               frameon=False)
+    fig.legend(list(unique.values()), list(unique), loc="outside lower center", ncols=ncols, fontsize=7, frameon=False)
 
 
 def plot_error_vs_bound(
@@ -136,7 +150,9 @@ def plot_error_vs_bound(
     ax.legend(fontsize=8)
 
 
-def plot_rmse_vs_bound(ax: Axes, t: np.ndarray, rmse: Mapping[str, np.ndarray], bound: Mapping[str, np.ndarray]) -> None:
+def plot_rmse_vs_bound(
+    ax: Axes, t: np.ndarray, rmse: Mapping[str, np.ndarray], bound: Mapping[str, np.ndarray]
+) -> None:
     """RMSE (solid) and bound (dotted, same colour) of every configuration, log scale [m]."""
     for j, label in enumerate(rmse):
         ax.semilogy(t, rmse[label], color=f"C{j}", label=label)
@@ -224,8 +240,14 @@ def trajectories_grid_figure(panels: Mapping[str, tuple], truth=None, constraint
     return fig
 
 
-def rmse_bound_ratio_figure(t, rmse: Mapping[str, np.ndarray], bound: Mapping[str, np.ndarray], title: str,
-                            threshold: float | None = None, target: float | None = None) -> Figure:
+def rmse_bound_ratio_figure(
+    t,
+    rmse: Mapping[str, np.ndarray],
+    bound: Mapping[str, np.ndarray],
+    title: str,
+    threshold: float | None = None,
+    target: float | None = None,
+) -> Figure:
     """Monte Carlo: RMSE (solid) and bound (dotted) of every configuration over time, with an
     optional threshold line [m] (left), and RMSE / bound with an optional target (right)."""
     fig = Figure(figsize=(11, 4.5), layout="constrained")
@@ -233,15 +255,24 @@ def rmse_bound_ratio_figure(t, rmse: Mapping[str, np.ndarray], bound: Mapping[st
     plot_rmse_vs_bound(ax1, t, rmse, bound)
     if threshold is not None:
         ax1.axhline(threshold, color="0.4", ls="--", lw=0.8)
-        ax1.annotate(f"{threshold:g} m", (t[-1], threshold), xytext=(-4, 3), textcoords="offset points",
-                     ha="right", fontsize=7, color="0.3")
+        ax1.annotate(
+            f"{threshold:g} m",
+            (t[-1], threshold),
+            xytext=(-4, 3),
+            textcoords="offset points",
+            ha="right",
+            fontsize=7,
+            color="0.3",
+        )
     ax1.set_title(title, fontsize=9)
     plot_rmse_ratio(ax2, t, {label: rmse[label] / bound[label] for label in rmse}, target)
     ax2.set_title("RMSE / bound (1 = the path's CRLB reached)", fontsize=9)
     return fig
 
 
-def plot_sweep_lines(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], styles: Mapping[str, tuple[int, str]]) -> None:
+def plot_sweep_lines(
+    ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], styles: Mapping[str, tuple[int, str]]
+) -> None:
     """One line per name over x (n,); series name -> values (n,), NaN where a cell is missing;
     styles name -> (colour index, line style)."""
     for name, y in series.items():
@@ -249,8 +280,14 @@ def plot_sweep_lines(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], 
         ax.plot(x, y, marker="o", ls=line, color=f"C{colour % 10}", ms=4, label=name)
 
 
-def sweep_figure(x: np.ndarray, ticklabels: list[str], xlabel: str, series: Mapping[str, tuple],
-                 styles: Mapping[str, tuple[int, str]], title: str) -> Figure:
+def sweep_figure(
+    x: np.ndarray,
+    ticklabels: list[str],
+    xlabel: str,
+    series: Mapping[str, tuple],
+    styles: Mapping[str, tuple[int, str]],
+    title: str,
+) -> Figure:
     """Final RMSE (left) and final bound (right) [m] against a swept key's values x (n,), one
     tick at each, labelled ticklabels (n,) (a categorical key: x = 0..n-1); series name ->
     (rmse (n,), bound (n,)), styles name -> (colour index, line style)."""
@@ -346,8 +383,15 @@ def rmse_gap_figure(t, rmse, bound, gaps, title_rmse: str, title_gap: str) -> Fi
     return fig
 
 
-def plot_located(ax: Axes, tracks: Mapping[int, np.ndarray], used: np.ndarray, unused: np.ndarray,
-                 cov: np.ndarray, batch: np.ndarray | None = None, legend: bool = True) -> None:
+def plot_located(
+    ax: Axes,
+    tracks: Mapping[int, np.ndarray],
+    used: np.ndarray,
+    unused: np.ndarray,
+    cov: np.ndarray,
+    batch: np.ndarray | None = None,
+    legend: bool = True,
+) -> None:
     """`foxhunt locate`'s picture in metres east and north of the estimate (at the origin of ax):
     each UAV's track (id -> (L, 2) [m]), the UAV positions of the emissions the estimator took
     in (used (U, 2)) and of the others (unused (R, 2): impossible, rejected by the gate or
@@ -371,8 +415,14 @@ def plot_located(ax: Axes, tracks: Mapping[int, np.ndarray], used: np.ndarray, u
         ax.legend(fontsize=7, loc="best")
 
 
-def locate_figure(tracks: Mapping[int, np.ndarray], used: np.ndarray, unused: np.ndarray, cov: np.ndarray,
-                  batch: np.ndarray | None, title: str) -> Figure:
+def locate_figure(
+    tracks: Mapping[int, np.ndarray],
+    used: np.ndarray,
+    unused: np.ndarray,
+    cov: np.ndarray,
+    batch: np.ndarray | None,
+    title: str,
+) -> Figure:
     """Two panels of plot_located: the whole flight, and the estimate close up (1.6 times its
     ellipse's semi-major axis each way, wider to show the batch MAP if it is near)."""
     fig = Figure(figsize=(11, 5.2), layout="constrained")

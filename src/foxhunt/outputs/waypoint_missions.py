@@ -28,6 +28,7 @@ undulation there), as QGroundControl and MAVLink expect it.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -67,16 +68,21 @@ def settings(cfg: MissionCfg, fleet: Fleet, constraints: Constraints, where: str
         spacing = float(r) if cfg.waypoint_spacing is None else cfg.waypoint_spacing
         accept = spacing / 4 if cfg.acceptance_radius is None else cfg.acceptance_radius
         if cfg.acceptance_radius is not None and not accept < spacing / 2:
-            raise ScenarioError(f"{where}: mission.acceptance_radius: must be less than half the waypoint spacing of "
-                                f"uav[{i + 1}] ({spacing:g} m, its turn radius), got {accept:g}")
+            raise ScenarioError(
+                f"{where}: mission.acceptance_radius: must be less than half the waypoint spacing of "
+                f"uav[{i + 1}] ({spacing:g} m, its turn radius), got {accept:g}"
+            )
         margin = accept if cfg.fence_margin is None else cfg.fence_margin
         for c, rad in enumerate(radii):
             if margin >= rad:
                 what = "" if cfg.fence_margin is not None else f" (the default, uav[{i + 1}]'s acceptance radius)"
-                raise ScenarioError(f"{where}: mission.fence_margin: {margin:g} m{what} leaves nothing of the keep-out "
-                                    f"circle of constraints.no_fly[{c + 1}] (radius {rad:g} m); set a smaller margin")
-        out.append(Settings(spacing, accept, margin, cfg.takeoff_altitude if cfg.takeoff else None,
-                            cfg.return_to_launch))
+                raise ScenarioError(
+                    f"{where}: mission.fence_margin: {margin:g} m{what} leaves nothing of the keep-out "
+                    f"circle of constraints.no_fly[{c + 1}] (radius {rad:g} m); set a smaller margin"
+                )
+        out.append(
+            Settings(spacing, accept, margin, cfg.takeoff_altitude if cfg.takeoff else None, cfg.return_to_launch)
+        )
     return out
 
 
@@ -87,8 +93,9 @@ def _segment_distance(a: np.ndarray, b: np.ndarray, points: np.ndarray) -> np.nd
     return np.linalg.norm(points - (a + t[:, None] * ab), axis=-1)
 
 
-def thin(path: np.ndarray, spacing: float, centers: np.ndarray | None = None,
-         radii: np.ndarray | None = None) -> np.ndarray:
+def thin(
+    path: np.ndarray, spacing: float, centers: np.ndarray | None = None, radii: np.ndarray | None = None
+) -> np.ndarray:
     """Indices (ascending, >= 1, ending with K) of the points of `path` (K+1, 2) [m] kept as waypoints.
 
     From the start (index 0, not itself a waypoint) each next waypoint is the first point at
@@ -108,7 +115,7 @@ def thin(path: np.ndarray, spacing: float, centers: np.ndarray | None = None,
         if j == i + 1 or len(radii) == 0:
             return True
         chord = _segment_distance(path[i], path[j], centers)
-        track = np.min(np.linalg.norm(path[i: j + 1, None, :] - centers[None], axis=-1), axis=0)
+        track = np.min(np.linalg.norm(path[i : j + 1, None, :] - centers[None], axis=-1), axis=0)
         return bool(np.all(chord >= np.minimum(radii, track) - 1e-9))
 
     out: list[int] = []
@@ -132,16 +139,19 @@ def track_offset(path: np.ndarray, idx: np.ndarray) -> float:
     path = np.asarray(path, dtype=float)
     legs = [0, *(int(i) for i in idx)]
     worst = 0.0
-    for a, b in zip(legs, legs[1:]):
-        worst = max(worst, float(np.max(_segment_distance(path[a], path[b], path[a: b + 1]))))
+    for a, b in itertools.pairwise(legs):
+        worst = max(worst, float(np.max(_segment_distance(path[a], path[b], path[a : b + 1]))))
     return worst
 
 
-def qgc_plans(positions: np.ndarray, fleet: Fleet, constraints: Constraints, origin: geodesy.Origin,
-              sets: Sequence[Settings]) -> list[dict]:
+def qgc_plans(
+    positions: np.ndarray, fleet: Fleet, constraints: Constraints, origin: geodesy.Origin, sets: Sequence[Settings]
+) -> list[dict]:
     """The QGroundControl plan of every UAV from its planned positions (K+1, N, 2) [m] (row 0: the start)."""
-    keep_out = [(geodesy.xy_to_latlon(c, 0.0, origin), float(r)) for c, r in
-                zip(constraints.no_fly_centers, constraints.no_fly_radii)]
+    keep_out = [
+        (geodesy.xy_to_latlon(c, 0.0, origin), float(r))
+        for c, r in zip(constraints.no_fly_centers, constraints.no_fly_radii)
+    ]
     plans = []
     for i, st in enumerate(sets):
         track = positions[:, i]
@@ -158,16 +168,23 @@ def qgc_plans(positions: np.ndarray, fleet: Fleet, constraints: Constraints, ori
         info = {
             "version": __version__,
             "heights": "plannedHomePosition: m above mean sea level (EGM96); items: m above home "
-                       "(MAV_FRAME_GLOBAL_RELATIVE_ALT), home at the origin's height",
+            "(MAV_FRAME_GLOBAL_RELATIVE_ALT), home at the origin's height",
             **asdict(st),
             "planned_steps": len(track) - 1,
             "waypoints": len(idx),
             "max_offset_from_planned_track": track_offset(track, idx),
         }
-        plans.append(export.qgc_plan(
-            wps, [ll[0, 0], ll[0, 1], home_msl], float(fleet.speed[i]),
-            keep_out=[(c, r - st.fence_margin) for c, r in keep_out], keep_in=keep_in,
-            acceptance_radius=st.acceptance_radius, takeoff_altitude=st.takeoff_altitude,
-            return_to_launch=st.return_to_launch, info=info,
-        ))
+        plans.append(
+            export.qgc_plan(
+                wps,
+                [ll[0, 0], ll[0, 1], home_msl],
+                float(fleet.speed[i]),
+                keep_out=[(c, r - st.fence_margin) for c, r in keep_out],
+                keep_in=keep_in,
+                acceptance_radius=st.acceptance_radius,
+                takeoff_altitude=st.takeoff_altitude,
+                return_to_launch=st.return_to_launch,
+                info=info,
+            )
+        )
     return plans

@@ -85,8 +85,9 @@ def write_qgc_plans(folder: Path, report: Any) -> list[Path]:
     world = report.problem.world
     assert report.origin is not None  # the command checks it before the run
     settings = waypoint_missions.settings(report.scenario.mission, world.fleet, world.constraints, report.scenario.name)
-    plans = waypoint_missions.qgc_plans(report.trajectories.positions[0], world.fleet, world.constraints,
-                                        report.origin, settings)  # fmt: skip
+    plans = waypoint_missions.qgc_plans(
+        report.trajectories.positions[0], world.fleet, world.constraints, report.origin, settings
+    )
     return [export.write_qgc_plan(folder / plan_name(i), plan) for i, plan in enumerate(plans)]
 
 
@@ -110,8 +111,16 @@ def _run_figures(report: Any):
     from foxhunt.outputs import plots  # matplotlib: imported by the writers that draw
 
     tr, world = report.trajectories, report.problem.world
-    return plots.run_figures(report.problem.times, tr.positions[0], tr.est[0], tr.cov[0], world.truth, tr.bound[0],
-                             world.constraints, report.title)  # fmt: skip
+    return plots.run_figures(
+        report.problem.times,
+        tr.positions[0],
+        tr.est[0],
+        tr.cov[0],
+        world.truth,
+        tr.bound[0],
+        world.constraints,
+        report.title,
+    )
 
 
 @register_writer("trajectory.png")
@@ -143,8 +152,12 @@ def write_rmse_vs_bound_png(folder: Path, report: Any) -> list[Path]:
 
     tables = report.tables
     fig = plots.comparison_figure(
-        report.problem.times, {k: v["rmse"] for k, v in tables.items()}, {k: v["bound"] for k, v in tables.items()},
-        {k: v["anees"] for k, v in tables.items()}, report.anees_interval, f"{report.scenario.name}: {report.runs} runs",
+        report.problem.times,
+        {k: v["rmse"] for k, v in tables.items()},
+        {k: v["bound"] for k, v in tables.items()},
+        {k: v["anees"] for k, v in tables.items()},
+        report.anees_interval,
+        f"{report.scenario.name}: {report.runs} runs",
     )
     return [plots.save_figure(fig, folder / "rmse_vs_bound.png")]
 
@@ -166,8 +179,9 @@ def runs_chunk_columns(problem: Any, result: Any, origin: geodesy.Origin | None)
     world = problem.world
     cols = files.trajectory_arrays(tr, problem.times, world.fleet.altitude, world.truth)
     if origin is not None:  # as trajectory.csv
-        uav_ll, est_ll = geodesy.tracks_latlon(tr.positions, world.fleet.altitude, tr.est, world.emitter_altitude,
-                                               origin)  # fmt: skip
+        uav_ll, est_ll = geodesy.tracks_latlon(
+            tr.positions, world.fleet.altitude, tr.est, world.emitter_altitude, origin
+        )
         cols.update(files.trajectory_geodetic_arrays(uav_ll, est_ll))
     return cols
 
@@ -177,16 +191,23 @@ def runs_chunk_columns(problem: Any, result: Any, origin: geodesy.Origin | None)
 
 def _locate_description(report: Any) -> str:
     ell = report.estimate["ellipse95"]
-    return (f"95 % ellipse {ell['semi_major']:.1f} m x {ell['semi_minor']:.1f} m, major axis bearing "
-            f"{ell['bearing_deg']:.1f} deg; {report.located.emissions} emissions")
+    return (
+        f"95 % ellipse {ell['semi_major']:.1f} m x {ell['semi_minor']:.1f} m, major axis bearing "
+        f"{ell['bearing_deg']:.1f} deg; {report.located.emissions} emissions"
+    )
 
 
 @register_writer("locate.geojson")
 def write_locate_geojson(folder: Path, report: Any) -> list[Path]:
     """QGIS: the tracks, the estimate and its 95 % ellipse, heights above the WGS-84 ellipsoid."""
     est, ell = report.estimate["estimate"], report.estimate["ellipse95"]
-    props = {**est, "semi_major_m": ell["semi_major"], "semi_minor_m": ell["semi_minor"],
-             "orientation_deg": ell["orientation_deg"], "emissions": report.located.emissions}
+    props = {
+        **est,
+        "semi_major_m": ell["semi_major"],
+        "semi_minor_m": ell["semi_minor"],
+        "orientation_deg": ell["orientation_deg"],
+        "emissions": report.located.emissions,
+    }
     collection = export.geojson(report.located.track_geodetic, report.latlon, report.ring, props)
     return [export.write_geojson(folder / "locate.geojson", collection)]
 
@@ -194,8 +215,13 @@ def write_locate_geojson(folder: Path, report: Any) -> list[Path]:
 @register_writer("locate.kml")
 def write_locate_kml(folder: Path, report: Any) -> list[Path]:
     """Google Earth: the same, heights above mean sea level (EGM96)."""
-    text = export.kml(report.located.track_geodetic, report.latlon, report.ring, f"foxhunt: {report.log_path.name}",
-                      _locate_description(report))  # fmt: skip
+    text = export.kml(
+        report.located.track_geodetic,
+        report.latlon,
+        report.ring,
+        f"foxhunt: {report.log_path.name}",
+        _locate_description(report),
+    )
     return [export.write_text(folder / "locate.kml", text)]
 
 
@@ -203,21 +229,26 @@ def write_locate_kml(folder: Path, report: Any) -> list[Path]:
 def write_locate_json(folder: Path, report: Any) -> list[Path]:
     """The estimate, its ellipse and fit, the settings, the counts and the batch MAP (README)."""
     origin, log, res = report.origin, report.log, report.located
-    return [files.write_json(folder / "locate.json", {
-        "version": _version(),
-        "log": str(report.log_path),
-        "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
-        **report.estimate,
-        "prior": {"mean": report.prior_mean.tolist(), "covariance": report.prior_cov.tolist()},
-        "sigma_toa": report.sigma_toa,
-        "emissions": res.emissions,
-        "skipped_rows": log.skipped,
-        "skipped_lines": log.skipped_lines,
-        "impossible_emissions": res.impossible,
-        "impossible_lines": res.impossible_lines,
-        "batch_map": report.batch_map,
-        "warning": report.warning,
-    })]
+    return [
+        files.write_json(
+            folder / "locate.json",
+            {
+                "version": _version(),
+                "log": str(report.log_path),
+                "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
+                **report.estimate,
+                "prior": {"mean": report.prior_mean.tolist(), "covariance": report.prior_cov.tolist()},
+                "sigma_toa": report.sigma_toa,
+                "emissions": res.emissions,
+                "skipped_rows": log.skipped,
+                "skipped_lines": log.skipped_lines,
+                "impossible_emissions": res.impossible,
+                "impossible_lines": res.impossible_lines,
+                "batch_map": report.batch_map,
+                "warning": report.warning,
+            },
+        )
+    ]
 
 
 @register_writer("locate.png")

@@ -15,7 +15,18 @@ from foxhunt.planning.planners import (
 )
 
 __all__ = [
-    "CRITERIA", "PLANNERS", "Constraints", "Fleet", "PlanContext", "PlanState", "PlannerOptions",
-    "criterion_gradient", "criterion_value", "get_criterion", "get_planner", "register_criterion",
-    "register_planner", "steer",
+    "CRITERIA",
+    "PLANNERS",
+    "Constraints",
+    "Fleet",
+    "PlanContext",
+    "PlanState",
+    "PlannerOptions",
+    "criterion_gradient",
+    "criterion_value",
+    "get_criterion",
+    "get_planner",
+    "register_criterion",
+    "register_planner",
+    "steer",
 ]

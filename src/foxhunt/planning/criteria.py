@@ -88,7 +88,9 @@ def predicted_posterior(p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, m
     return posterior_covariance(p_prior, lin.jac, lin.noise)
 
 
-def criterion_value(name: str, p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, model: MeasurementModel) -> np.ndarray:
+def criterion_value(
+    name: str, p_prior: np.ndarray, p_hat: np.ndarray, s: np.ndarray, model: MeasurementModel
+) -> np.ndarray:
     """J(P+(s)); shapes as predicted_posterior; -> (...)."""
     return get_criterion(name)(predicted_posterior(p_prior, p_hat, s, model))[0]
 
@@ -108,7 +110,9 @@ def criterion_gradient(
 
 def sandwich2(p: np.ndarray, g: np.ndarray) -> np.ndarray:
     """W = P G P for symmetric 2x2 P and G (..., 2, 2), entry by entry."""
-    return sym2(*closed_forms.sandwich2(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]))
+    return sym2(
+        *closed_forms.sandwich2(p[..., 0, 0], p[..., 0, 1], p[..., 1, 1], g[..., 0, 0], g[..., 0, 1], g[..., 1, 1])
+    )
 
 
 def position_gradient(model: MeasurementModel, lin: Linearization, w: np.ndarray) -> np.ndarray:
@@ -129,6 +133,7 @@ def position_gradient(model: MeasurementModel, lin: Linearization, w: np.ndarray
         bw = psd_solve(np.broadcast_to(r, hw.shape[:-2] + r.shape[-2:]), hw)
     g_noise = None
     if not model.constant_noise:
-        g_noise = psd_solve(np.broadcast_to(r, hw.shape[:-2] + r.shape[-2:]),
-                            np.swapaxes(bw @ np.swapaxes(h, -1, -2), -1, -2))  # R^-1 (R^-1 H W H^T)^T  # fmt: skip
+        g_noise = psd_solve(
+            np.broadcast_to(r, hw.shape[:-2] + r.shape[-2:]), np.swapaxes(bw @ np.swapaxes(h, -1, -2), -1, -2)
+        )  # R^-1 (R^-1 H W H^T)^T
     return model.position_vjp(lin, -2.0 * bw, g_noise)

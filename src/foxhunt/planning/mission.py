@@ -90,10 +90,19 @@ def deadline_costs(p: np.ndarray, weights: np.ndarray, radius: float, mu: float)
     return mu * u * u, np.broadcast_to(g, p.shape)
 
 
-def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.ndarray, points: np.ndarray,
-                      weights: np.ndarray, center: np.ndarray, ctx, path_weight: float = 0.0,
-                      localize: tuple[float, float] | None = None,
-                      localize_at: tuple[np.ndarray, float, float] | None = None):  # fmt: skip
+def mission_objective(
+    x: np.ndarray,
+    s0: np.ndarray,
+    psi0: np.ndarray,
+    cov0: np.ndarray,
+    points: np.ndarray,
+    weights: np.ndarray,
+    center: np.ndarray,
+    ctx,
+    path_weight: float = 0.0,
+    localize: tuple[float, float] | None = None,
+    localize_at: tuple[np.ndarray, float, float] | None = None,
+):
     """F (M,) of the module doc and dF/dx (M, L, N) for the plan x (M, L, N).
 
     s0 (M, N, 2) [m], psi0 (M, N) [rad]: where the plan starts; cov0 (M, 2, 2) [m^2]: P^- of its
@@ -108,7 +117,9 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
     crit = criteria.get_criterion(ctx.criterion)
     nq, steps = points.shape[1], x.shape[1]
     c = step_weights(steps, path_weight)
-    if not ctx.process_cov.any() and path_weight == 0.0 and localize is None and localize_at is None:  # one covariance counts
+    if (
+        not ctx.process_cov.any() and path_weight == 0.0 and localize is None and localize_at is None
+    ):  # one covariance counts
         p = inv2(inv2(cov0)[:, None] + np.sum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, 2, 2)
         value, dj = crit(p)
         logj = np.log(value)
@@ -152,8 +163,14 @@ def mission_objective(x: np.ndarray, s0: np.ndarray, psi0: np.ndarray, cov0: np.
             if ell:
                 p_inv = inv2(p_minus[ell])
                 carry = p_inv @ w[:, :, ell] @ p_inv
-    f = np.sum(logj * weights, axis=-1)  # not a matmul: BLAS would sum a run's terms in an order that depends on the batch
-    ds = np.sum(criteria.position_gradient(model, lin, w), axis=1) if nq > 1 else criteria.position_gradient(model, lin, w)[:, 0]
+    f = np.sum(
+        logj * weights, axis=-1
+    )  # not a matmul: BLAS would sum a run's terms in an order that depends on the batch
+    ds = (
+        np.sum(criteria.position_gradient(model, lin, w), axis=1)
+        if nq > 1
+        else criteria.position_gradient(model, lin, w)[:, 0]
+    )
     pen, ds_pen, dpsi = _plan_penalty(s, psi, center, ctx)
     return f + pen, plan_rollout_vjp(ds + ds_pen, dpsi, cos, sin, fleet)
 
@@ -203,7 +220,9 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
         gmax = np.max(np.abs(np.where(held, 0.0, gf)), axis=1)
         descent = np.sum(d * gf, axis=1) < 0
         steepest = fresh | ~descent
-        d = np.where(steepest[:, None], -np.where(held, 0.0, gf) * (FIRST_STEP / np.where(gmax > 0, gmax, 1.0))[:, None], d)
+        d = np.where(
+            steepest[:, None], -np.where(held, 0.0, gf) * (FIRST_STEP / np.where(gmax > 0, gmax, 1.0))[:, None], d
+        )
         trial = np.clip(x + (t[:, None] * d).reshape(x.shape), -1.0, 1.0)
         ft, gt = fun(trial)
         dx = (trial - x).reshape(flat)
@@ -213,7 +232,9 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
         store = ok & (curv > 1e-12 * np.sum(dx * dx, axis=1))
         s_hist = np.where(store[:, None, None], np.concatenate([s_hist[:, 1:], dx[:, None]], axis=1), s_hist)
         y_hist = np.where(store[:, None, None], np.concatenate([y_hist[:, 1:], dy[:, None]], axis=1), y_hist)
-        rho = np.where(store[:, None], np.concatenate([rho[:, 1:], (1.0 / np.where(store, curv, 1.0))[:, None]], axis=1), rho)
+        rho = np.where(
+            store[:, None], np.concatenate([rho[:, 1:], (1.0 / np.where(store, curv, 1.0))[:, None]], axis=1), rho
+        )
         fresh = np.where(ok, fresh & ~store, fresh)
         # a refused step: shorter next time, and the curvature that proposed it forgotten
         t = np.where(ok, 1.0, 0.25 * t)
@@ -317,8 +338,7 @@ def cold_starts(steps: int, n: int) -> np.ndarray:
 def _cold_key(name, ctx, path_weight, stages, steps, arrays) -> str:
     """What a cold-start plan depends on, as a digest: the planner and its settings, the
     fleet, constraints and measurement model, and the run's own state (arrays)."""
-    fixed = (name, ctx.criterion, path_weight, stages, steps, ctx.process_cov, ctx.fleet, ctx.constraints,
-             ctx.model)  # fmt: skip
+    fixed = (name, ctx.criterion, path_weight, stages, steps, ctx.process_cov, ctx.fleet, ctx.constraints, ctx.model)
     return hashlib.sha256(pickle.dumps(fixed) + b"".join(np.ascontiguousarray(a).tobytes() for a in arrays)).hexdigest()
 
 
@@ -338,10 +358,21 @@ def _cold_plan(objective, key: str, steps: int, n: int, stages, iterations: int)
     return plan
 
 
-def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight: float = 0.0,
-                  localize: tuple[float, float] | None = None, stages: tuple[tuple[float, ...], ...] | None = None,
-                  refine_on_plan: bool = True, cold_iterations: int = 0, *, iterations: int,
-                  localize_at: tuple[np.ndarray, float, float] | None = None) -> np.ndarray:  # fmt: skip
+def plan_headings(
+    name: str,
+    state,
+    ctx,
+    groups,
+    center: np.ndarray,
+    path_weight: float = 0.0,
+    localize: tuple[float, float] | None = None,
+    stages: tuple[tuple[float, ...], ...] | None = None,
+    refine_on_plan: bool = True,
+    cold_iterations: int = 0,
+    *,
+    iterations: int,
+    localize_at: tuple[np.ndarray, float, float] | None = None,
+) -> np.ndarray:
     """Desired headings (M, N) [rad] for step k: the first step of the plan to the target step.
 
     groups: [(rows (R,) int, points (R, Q, 2) [m], weights (Q,))], the emitter hypotheses of
@@ -370,8 +401,20 @@ def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight
             at = (np.clip(localize_at[0][rows] - state.k, 0, steps - 1), localize_at[1], localize_at[2])
 
         def fun(x):
-            return mission_objective(x, state.positions[rows], state.headings[rows], state.cov_prior[rows],
-                                     pts, w, center[rows], ctx, pw, localize, at)  # fmt: skip
+            return mission_objective(
+                x,
+                state.positions[rows],
+                state.headings[rows],
+                state.cov_prior[rows],
+                pts,
+                w,
+                center[rows],
+                ctx,
+                pw,
+                localize,
+                at,
+            )
+
         return fun
 
     mem = ctx.memory.get(name)
@@ -394,11 +437,20 @@ def plan_headings(name: str, state, ctx, groups, center: np.ndarray, path_weight
                 arrays = (state.positions[run], state.headings[run], state.cov_prior[run], pts[j], w, center[run])
                 key = _cold_key(name, ctx, (path_weight, localize, cold_iterations), stages, steps, arrays)
                 if key not in _COLD_PLANS and prepared is not None and prepared.shape == x.shape:
-                    x[run] = projected_lbfgs(objective([run], pts[j : j + 1], w, cold=True), prepared[run : run + 1],
-                                             iterations)[0][0]  # fmt: skip
+                    x[run] = projected_lbfgs(
+                        objective([run], pts[j : j + 1], w, cold=True), prepared[run : run + 1], iterations
+                    )[0][0]
                     continue
-                x[run] = _cold_plan(lambda pw, s, run=run, p=pts[j : j + 1], w=w: objective([run] * s, p.repeat(s, 0), w, pw, cold=True),
-                                    key, steps, n, stages, cold_iterations)  # fmt: skip
+                x[run] = _cold_plan(
+                    lambda pw, s, run=run, p=pts[j : j + 1], w=w: objective(
+                        [run] * s, p.repeat(s, 0), w, pw, cold=True
+                    ),
+                    key,
+                    steps,
+                    n,
+                    stages,
+                    cold_iterations,
+                )
     desired = state.headings + x[:, 0] * half
     ctx.memory[name] = {"k": state.k, "x": x, "headings": desired}
     return desired
@@ -417,9 +469,17 @@ def clairvoyant(state, ctx) -> np.ndarray:
     if ctx.truth is None:
         raise ValueError("clairvoyant is told the true emitter position: it exists only in simulation")
     rows = np.arange(len(ctx.truth))
-    return plan_headings("clairvoyant", state, ctx, [(rows, ctx.truth[:, None, :], np.ones(1))], ctx.truth,
-                         stages=CLAIRVOYANT_STAGES, refine_on_plan=False, cold_iterations=CLAIRVOYANT_COLD_ITERATIONS,
-                         iterations=ctx.options.iterations)  # fmt: skip
+    return plan_headings(
+        "clairvoyant",
+        state,
+        ctx,
+        [(rows, ctx.truth[:, None, :], np.ones(1))],
+        ctx.truth,
+        stages=CLAIRVOYANT_STAGES,
+        refine_on_plan=False,
+        cold_iterations=CLAIRVOYANT_COLD_ITERATIONS,
+        iterations=ctx.options.iterations,
+    )
 
 
 @register_planner("mission", uses_criterion=True)
@@ -436,7 +496,10 @@ def mission(state, ctx) -> np.ndarray:
     spread = np.sqrt(eig2_max(state.cov_prior)[0])
     near = np.min(np.linalg.norm(state.positions - state.estimate[:, None], axis=-1), axis=1)
     wide = spread > HEDGE_FRACTION * near
-    groups = [(np.flatnonzero(wide), points[wide], weights), (np.flatnonzero(~wide), state.estimate[~wide, None], np.ones(1))]
+    groups = [
+        (np.flatnonzero(wide), points[wide], weights),
+        (np.flatnonzero(~wide), state.estimate[~wide, None], np.ones(1)),
+    ]
     return mission_headings("mission", state, ctx, [g for g in groups if g[0].size], state.estimate)
 
 
@@ -450,9 +513,18 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
     localize_at = localization_deadline(name, state, ctx)
     clearance = PLAN_CLEARANCE_STEPS * float(np.min(ctx.fleet.step_length))
     room = ctx.constraints.inflated(clearance)
-    desired = plan_headings(name, state, dataclasses.replace(ctx, constraints=room),  # the same memory dict
-                            groups, center, opts.path_weight, localize, cold_iterations=MISSION_COLD_ITERATIONS,
-                            iterations=MISSION_ITERATION_FACTOR * opts.iterations, localize_at=localize_at)  # fmt: skip
+    desired = plan_headings(
+        name,
+        state,
+        dataclasses.replace(ctx, constraints=room),  # the same memory dict
+        groups,
+        center,
+        opts.path_weight,
+        localize,
+        cold_iterations=MISSION_COLD_ITERATIONS,
+        iterations=MISSION_ITERATION_FACTOR * opts.iterations,
+        localize_at=localize_at,
+    )
     # The step itself with that room where the turn arc allows it (the steering then keeps it
     # as it is): the plan's constraints are penalties, and a step on the boundary of the standoff
     # is lost when the estimate moves by a metre.
@@ -513,8 +585,9 @@ def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, flo
     return mem["steps"], radius, opts.localize_penalty
 
 
-def _start_rollout(start, now, radius: float, ctx, points: np.ndarray | None = None,
-                   weights: np.ndarray | None = None) -> dict:
+def _start_rollout(
+    start, now, radius: float, ctx, points: np.ndarray | None = None, weights: np.ndarray | None = None
+) -> dict:
     """A rollout of greedy_localization_step from `start`'s positions, headings and covariance with
     `now`'s estimate and hypotheses points (M, Q, 2) [m], weights (Q,) (default: the unscented points
     of `now`'s posterior); every array batched over the runs."""
@@ -524,10 +597,19 @@ def _start_rollout(start, now, radius: float, ctx, points: np.ndarray | None = N
     info = np.broadcast_to(inv2(start.cov_prior)[:, None], points.shape[:2] + (2, 2)).copy()
     found = np.sum(trace(inv2(info)) * weights, -1) <= radius**2
     m = len(now.estimate)
-    return {"k0": start.k, "s": start.positions.copy(), "psi": start.headings.copy(), "cov": start.cov_prior.copy(),
-            "est": now.estimate.copy(), "points": points, "weights": np.broadcast_to(weights, (m, len(weights))).copy(),
-            "info": info, "j": np.zeros(m, dtype=np.int64), "done": found,
-            "out": np.where(found, start.k, max(ctx.steps, start.k))}  # fmt: skip
+    return {
+        "k0": start.k,
+        "s": start.positions.copy(),
+        "psi": start.headings.copy(),
+        "cov": start.cov_prior.copy(),
+        "est": now.estimate.copy(),
+        "points": points,
+        "weights": np.broadcast_to(weights, (m, len(weights))).copy(),
+        "info": info,
+        "j": np.zeros(m, dtype=np.int64),
+        "done": found,
+        "out": np.where(found, start.k, max(ctx.steps, start.k)),
+    }
 
 
 def _advance_rollout(roll: dict, ctx, radius: float, iterations: int | None) -> None:
@@ -554,8 +636,9 @@ def _advance_rollout(roll: dict, ctx, radius: float, iterations: int | None) -> 
         roll["info"] = np.where(go[:, None, None, None], info, roll["info"])
 
 
-def greedy_localization_step(state, ctx, radius: float, points: np.ndarray | None = None,
-                             weights: np.ndarray | None = None) -> np.ndarray:
+def greedy_localization_step(
+    state, ctx, radius: float, points: np.ndarray | None = None, weights: np.ndarray | None = None
+) -> np.ndarray:
     """The step (M,) int after which the paper's planner is predicted to have the expected squared
     error sum_q w_q trace P_q <= radius^2 [m^2], flying from `state`: gradient's headings at the
     estimate (held fixed) and its covariance, steered as every planner's step, and P_q the covariance

@@ -103,8 +103,10 @@ class Constraints:
             standoff=self.standoff + clearance if self.standoff else self.standoff,
             min_separation=None if self.min_separation is None else self.min_separation + clearance,
             max_separation=None if self.max_separation is None else self.max_separation - clearance,
-            no_fly_centers=self.no_fly_centers, no_fly_radii=self.no_fly_radii, area=self.area,
-        )  # fmt: skip
+            no_fly_centers=self.no_fly_centers,
+            no_fly_radii=self.no_fly_radii,
+            area=self.area,
+        )
 
 
 def advance(s: np.ndarray, heading: np.ndarray, step_length: np.ndarray) -> np.ndarray:
@@ -185,8 +187,9 @@ def _zone_margin_cs(pos, cos_h, sin_h, radius, estimate, cons, half_turn=0.0):
         cx, cy = closed_forms.loiter_centre(px, py, sin_a, cos_a, side * radius)  # pos + side radius n(a)
         m = np.full(np.shape(cos_h), np.inf)
         if cons.standoff:
-            m = np.minimum(m, closed_forms.circle_clearance(cx - estimate[..., 0], cy - estimate[..., 1],
-                                                       cons.standoff + radius))
+            m = np.minimum(
+                m, closed_forms.circle_clearance(cx - estimate[..., 0], cy - estimate[..., 1], cons.standoff + radius)
+            )
         if len(cons.no_fly_radii):
             zx = cx[..., None] - cons.no_fly_centers[:, 0]
             zy = cy[..., None] - cons.no_fly_centers[:, 1]

@@ -37,7 +37,9 @@ class PlannerOptions:
     grid: int = 9  # search: headings per turn arc, odd >= 3 (docs/planners.md: within 0.1 % of the arc optimum)
     sweeps: int = 3  # search, N > 2: coordinate-wise passes over the UAVs
     horizon: int = 5  # horizon: H, steps planned ahead
-    iterations: int = 8  # horizon, mission, clairvoyant: optimizer iterations per step (horizon: 4x on the cold start; mission: 3x)
+    iterations: int = (
+        8  # horizon, mission, clairvoyant: optimizer iterations per step (horizon: 4x on the cold start; mission: 3x)
+    )
     deadline: float | None = None  # mission: the time [s] whose covariance counts (None: the mission's end)
     path_weight: float = 1.0  # mission: weight of the average log criterion over the plan beside the end's
     localize_weight: float = 0.0  # mission: weight of each step before sqrt(trace P) < localize_radius (0: off)
@@ -60,7 +62,9 @@ class PlanContext:
     # Q per step (2, 2) [m^2]: the position block of the estimator's transition's covar(dt)
     process_cov: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
     steps: int = 0  # K, the mission's last step
-    truth: np.ndarray | None = None  # (M, 2) [m]: only a planner told the truth (clairvoyant) reads it; None outside simulation
+    truth: np.ndarray | None = (
+        None  # (M, 2) [m]: only a planner told the truth (clairvoyant) reads it; None outside simulation
+    )
     # Per-run state a planner keeps from step to step (e.g. horizon's plan, (M, H, N)); one
     # dict per simulate call, every entry batched over the same M runs.
     memory: dict = field(default_factory=dict)
@@ -83,7 +87,9 @@ class Planner:
 PLANNERS: dict[str, Planner] = {}
 
 
-def register_planner(name: str, uses_criterion: bool = False, told_truth: bool = False) -> Callable[[PlannerFn], PlannerFn]:
+def register_planner(
+    name: str, uses_criterion: bool = False, told_truth: bool = False
+) -> Callable[[PlannerFn], PlannerFn]:
     def deco(fn: PlannerFn) -> PlannerFn:
         PLANNERS[name] = Planner(name, fn, uses_criterion, told_truth)
         return fn
@@ -179,8 +185,10 @@ def search_headings(state: PlanState, ctx: PlanContext, points: int | None = Non
         h, r = _pair_jacobians(ctx.model, est, pos)  # (M, G, G, m, 2): UAV 1's j1 x UAV 2's j2
         value = criteria.get_criterion(ctx.criterion)(posterior_covariance(state.cov_prior[:, None, None], h, r))[0]
         margin = np.minimum(
-            np.minimum(_zone_margins(pos[:, 0], grid[:, 0], 0, est, ctx)[:, :, None],
-                       _zone_margins(pos[:, 1], grid[:, 1], 1, est, ctx)[:, None, :]),
+            np.minimum(
+                _zone_margins(pos[:, 0], grid[:, 0], 0, est, ctx)[:, :, None],
+                _zone_margins(pos[:, 1], grid[:, 1], 1, est, ctx)[:, None, :],
+            ),
             motion.pair_margin(pos[:, 0, :, None, :], pos[:, 1, None, :, None, :], cons),
         )
         best = np.argmin(np.where(margin >= -motion.FEASIBILITY_TOL, value, np.inf).reshape(m, -1), axis=1)
@@ -196,12 +204,16 @@ def search_headings(state: PlanState, ctx: PlanContext, points: int | None = Non
                 others = motion.advance(s0[:, others_idx], out[:, others_idx], fleet.step_length[others_idx])
                 cand = np.repeat(motion.advance(s0, out, fleet.step_length)[:, None], points, axis=1)  # (M, G, N, 2)
                 cand[:, :, i] = pos[:, i]
-                value = criteria.criterion_value(ctx.criterion, state.cov_prior[:, None], est[:, None], cand,
-                                                 ctx.model)  # (M, G)  # fmt: skip
+                value = criteria.criterion_value(
+                    ctx.criterion, state.cov_prior[:, None], est[:, None], cand, ctx.model
+                )  # (M, G)
                 margin = motion.waypoint_margin(s0[:, i], grid[:, i], i, others, est, fleet, cons)
                 feasible = margin >= -motion.FEASIBILITY_TOL
-                pick = np.where(feasible.any(axis=1), np.argmin(np.where(feasible, value, np.inf), axis=1),
-                                np.argmax(margin, axis=1))
+                pick = np.where(
+                    feasible.any(axis=1),
+                    np.argmin(np.where(feasible, value, np.inf), axis=1),
+                    np.argmax(margin, axis=1),
+                )
                 out[:, i] = grid[rows, i, pick]
         final = motion.advance(s0, out, fleet.step_length)
         ok = np.ones(m, dtype=bool)
@@ -247,7 +259,9 @@ def search(state: PlanState, ctx: PlanContext) -> np.ndarray:
 
 # --------------------------------------------------------------------------- horizon
 
-PENALTY_WEIGHT = 1.0  # horizon: weight of sum (violation / v T)^2 against log J (one step length of violation costs a factor e)
+PENALTY_WEIGHT = (
+    1.0  # horizon: weight of sum (violation / v T)^2 against log J (one step length of violation costs a factor e)
+)
 
 
 def horizon_objective(x: np.ndarray, state: PlanState, ctx: PlanContext) -> tuple[np.ndarray, np.ndarray]:
@@ -360,8 +374,12 @@ def zone_margin_gradient(s: np.ndarray, psi: np.ndarray, est: np.ndarray, fleet:
             grads.append(rel / d[..., None])
         if cons.area is not None:
             (x0, y0), (x1, y1) = cons.area
-            for val, e in ((c[..., 0] - x0, (1.0, 0.0)), (c[..., 1] - y0, (0.0, 1.0)),
-                           (x1 - c[..., 0], (-1.0, 0.0)), (y1 - c[..., 1], (0.0, -1.0))):
+            for val, e in (
+                (c[..., 0] - x0, (1.0, 0.0)),
+                (c[..., 1] - y0, (0.0, 1.0)),
+                (x1 - c[..., 0], (-1.0, 0.0)),
+                (y1 - c[..., 1], (0.0, -1.0)),
+            ):
                 cand.append(val - rho)
                 grads.append(np.broadcast_to(np.array(e), c.shape))
         cand_a, grads_a = np.stack(cand, axis=-1), np.stack(grads, axis=-2)  # (..., N, C), (..., N, C, 2)

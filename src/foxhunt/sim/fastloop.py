@@ -53,7 +53,7 @@ _compiled = False  # numba is imported, and the kernels below jitted, on first u
 # numba's on-disk cache of the kernels below is keyed on this file only, not on closed_forms.py,
 # whose functions they inline; so the cache is used only while closed_forms.py is the one pinned
 # here (tests/test_fastloop.py says when to update the pin).
-CLOSED_FORMS_SHA256 = "c49a39d05cfd84bdec4da067cdbd9469a878f49b0ed16b0b63f52383352f4ede"
+CLOSED_FORMS_SHA256 = "d2bde4c40dd72008e5194c495b94c091c7aabf56c57f40087795c526becde892"
 
 
 def available() -> bool:
@@ -108,7 +108,9 @@ PROBLEM_FIELDS: dict[str, FieldUse] = {
     "world.headings0": _read("fleet.cos0, fleet.sin0"),
     "world.fleet.speed": _read("fleet.step, fleet.loiter_radius; its length N must be 2 (supports)"),
     "world.fleet.max_turn_rate": _read("fleet.cos_turn, sin_turn, full_turn, loiter_radius, sin_half, cos_half"),
-    "world.fleet.altitude": _irrelevant("the planned altitudes of the outputs; the measurement uses world.model.altitudes"),
+    "world.fleet.altitude": _irrelevant(
+        "the planned altitudes of the outputs; the measurement uses world.model.altitudes"
+    ),
     "world.fleet.dt": _read("fleet.step, cos_turn, sin_turn, full_turn, loiter_radius, sin_half, cos_half"),
     "world.constraints.standoff": _read("constraints.standoff"),
     "world.constraints.min_separation": _read("constraints.min_separation"),
@@ -129,8 +131,10 @@ PROBLEM_FIELDS: dict[str, FieldUse] = {
     "estimation.prior_cov": _read("loop.prior_cov, loop.prior_info"),
     "estimation.method": _refused("ekf", "the kernel's filter is the plain EKF"),
     "estimation.params": _irrelevant(_NOT_EKF),
-    "estimation.transition": _read("loop.process_noise: covar(world.dt)[0, 0], the random walk's per step "
-                                   "(a 2-D RandomWalk of a scalar diffusion: supports)"),
+    "estimation.transition": _read(
+        "loop.process_noise: covar(world.dt)[0, 0], the random walk's per step "
+        "(a 2-D RandomWalk of a scalar diffusion: supports)"
+    ),
     "estimation.gate": _refused(None, "the kernel has no NIS gate"),
     "estimation.height": _refused(None, "the kernel's emitter height is known"),
     "estimation.gate_patience": _irrelevant("used only by the gate, which is refused"),
@@ -163,12 +167,21 @@ def supports(problem, planner: str, criterion: str, keep_trajectories: bool) -> 
     field of PROBLEM_FIELDS at its required value (the plain EKF: no NIS gate, no outliers), two
     UAVs measuring plain TDOA (a model whose `plain` says so: SPEC section 1's, which the kernel implements), the static emitter's random walk
     (`RandomWalk`, 2-D), the gradient planner with D, A or E, no trajectories."""
-    refused_ok = all(_is(field_value(problem, path), use.required)
-                     for path, use in PROBLEM_FIELDS.items() if use.kind == REFUSED)  # fmt: skip
+    refused_ok = all(
+        _is(field_value(problem, path), use.required) for path, use in PROBLEM_FIELDS.items() if use.kind == REFUSED
+    )
     transition = problem.estimation.transition
-    return (refused_ok and problem.world.model.plain and problem.n_uav == 2 and planner == "gradient"
-            and criterion in CRITERION_CODES and not keep_trajectories
-            and type(transition) is RandomWalk and transition.ndim == 2 and np.ndim(transition.diffusion) == 0)  # fmt: skip
+    return (
+        refused_ok
+        and problem.world.model.plain
+        and problem.n_uav == 2
+        and planner == "gradient"
+        and criterion in CRITERION_CODES
+        and not keep_trajectories
+        and type(transition) is RandomWalk
+        and transition.ndim == 2
+        and np.ndim(transition.diffusion) == 0
+    )
 
 
 # ------------------------------------------------------------------ what the kernel reads
@@ -411,10 +424,36 @@ def _run_one(m, fl, cons, lp, noise, values, failed):
         wx0, wy0 = sx[0] + step[0] * cos_t[0], sy[0] + step[0] * sin_t[0]
         wx1, wy1 = sx[1] + step[1] * cos_t[1], sy[1] + step[1] * sin_t[1]
         if zones:
-            m0 = _zone_margin(px=wx0, py=wy0, cos_h=cos_t[0], sin_h=sin_t[0], rad=rad0, sin_d=sin_d0, cos_d=cos_d0,
-                              ex=ex, ey=ey, standoff=standoff, nf_c=nf_c, nf_r=nf_r, area=area)
-            m1 = _zone_margin(px=wx1, py=wy1, cos_h=cos_t[1], sin_h=sin_t[1], rad=rad1, sin_d=sin_d1, cos_d=cos_d1,
-                              ex=ex, ey=ey, standoff=standoff, nf_c=nf_c, nf_r=nf_r, area=area)
+            m0 = _zone_margin(
+                px=wx0,
+                py=wy0,
+                cos_h=cos_t[0],
+                sin_h=sin_t[0],
+                rad=rad0,
+                sin_d=sin_d0,
+                cos_d=cos_d0,
+                ex=ex,
+                ey=ey,
+                standoff=standoff,
+                nf_c=nf_c,
+                nf_r=nf_r,
+                area=area,
+            )
+            m1 = _zone_margin(
+                px=wx1,
+                py=wy1,
+                cos_h=cos_t[1],
+                sin_h=sin_t[1],
+                rad=rad1,
+                sin_d=sin_d1,
+                cos_d=cos_d1,
+                ex=ex,
+                ey=ey,
+                standoff=standoff,
+                nf_c=nf_c,
+                nf_r=nf_r,
+                area=area,
+            )
             if not (m0 >= -tol and m1 >= -tol):
                 ok = False
         if pairs and not (_pair_margin(wx0, wy0, wx1, wy1, min_sep=min_sep, max_sep=max_sep) >= -tol):

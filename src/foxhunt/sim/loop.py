@@ -134,7 +134,9 @@ def simulate(
         state = upd.state
         est, cov = filt.moments(state)
         if bound.plain:
-            info = metrics.information_step(info, lin_true.jac, np.linalg.inv(lin_true.noise) if r_inv is None else r_inv)
+            info = metrics.information_step(
+                info, lin_true.jac, np.linalg.inv(lin_true.noise) if r_inv is None else r_inv
+            )
         else:
             info = bound.step(info, truth, s_true, lin_true, lin_ref)
 
@@ -164,8 +166,9 @@ def simulate(
         plan_seconds=plan_seconds,
         run_seconds=time.perf_counter() - t_start,
         trajectories=tr,
-        height=None if bound.height is None or setup.height is None else height_result(state, bound.height.info3,
-                                                                                         setup.height.std),
+        height=None
+        if bound.height is None or setup.height is None
+        else height_result(state, bound.height.info3, setup.height.std),
     )
 
 
@@ -183,8 +186,9 @@ def merge_height_results(parts: list[dict], prior_std: float) -> dict:
     return {**out, "warning": height_mod.height_observability(out["bound"], prior_std)}
 
 
-def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray,
-                 told_truth: bool = False) -> planners.PlanContext:  # fmt: skip
+def plan_context(
+    problem: Problem, criterion: str, initial_headings: np.ndarray, told_truth: bool = False
+) -> planners.PlanContext:
     """What the planner sees fixed over a run, for the runs of initial_headings (M, N) [rad];
     the true emitter position only when told_truth (simulation: for clairvoyant)."""
     world, setup = problem.world, problem.estimation
@@ -203,8 +207,17 @@ def plan_context(problem: Problem, criterion: str, initial_headings: np.ndarray,
     )
 
 
-def plan_step(problem: Problem, plan: planners.Planner, ctx: planners.PlanContext, filt: estimators.Estimator,
-              params: Any, state: Any, k: int, s: np.ndarray, psi: np.ndarray) -> PlannedStep:  # fmt: skip
+def plan_step(
+    problem: Problem,
+    plan: planners.Planner,
+    ctx: planners.PlanContext,
+    filt: estimators.Estimator,
+    params: Any,
+    state: Any,
+    k: int,
+    s: np.ndarray,
+    psi: np.ndarray,
+) -> PlannedStep:
     """The planning half of step k (shared by simulate and the real-time engine).
 
     P^- = the estimator's prediction of state; the planner's desired headings from
@@ -233,7 +246,9 @@ def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
     # at K = 300) of one slice at a time, whatever the number of runs.
     for start in range(0, len(run_indices), NUMBA_SLICE):
         idx = run_indices[start : start + NUMBA_SLICE]
-        values, failed = fastloop.closed_loop(problem, criterion, standard_normals(problem, idx), motion.FEASIBILITY_TOL)
+        values, failed = fastloop.closed_loop(
+            problem, criterion, standard_normals(problem, idx), motion.FEASIBILITY_TOL
+        )
         done = values[..., ~failed] if failed.any() else values
         part = metrics.MetricSums.zeros(kk, runs=done.shape[-1])
         if not fastloop.add_values_to(part, done):  # MetricSums.from_values, compiled, unless non-finite
@@ -263,9 +278,17 @@ class _Bound:
     emitter's height is unknown (estimators.height.HeightBound: the 3x3 recursion over [p, z_e], its
     horizontal Schur complement; the scenario refuses it with position errors or clock offsets)."""
 
-    def __init__(self, model, pe: sensor_errors.PositionErrors | None, prior_cov: np.ndarray, dt: float, runs: int,
-                 ce: sensor_errors.ClockErrors | None = None, n: int = 2,
-                 height: height_mod.HeightPrior | None = None):  # fmt: skip
+    def __init__(
+        self,
+        model,
+        pe: sensor_errors.PositionErrors | None,
+        prior_cov: np.ndarray,
+        dt: float,
+        runs: int,
+        ce: sensor_errors.ClockErrors | None = None,
+        n: int = 2,
+        height: height_mod.HeightPrior | None = None,
+    ):
         self.model = model
         self.height = None if height is None else height_mod.HeightBound(model, prior_cov, height.std, runs)
         self.plain = pe is None and ce is None and height is None and model.plain
@@ -296,7 +319,10 @@ def reference_normals(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
     """The standard normal draws of the reference emitter's TOA noise, (M, K, N): run m's stream
     random_streams.REFERENCE_TOA, standard_normal((K, N))."""
     shape = (problem.steps, problem.n_uav)
-    draws = [random_streams.stream(problem.seed, int(i), random_streams.REFERENCE_TOA).standard_normal(shape) for i in run_indices]
+    draws = [
+        random_streams.stream(problem.seed, int(i), random_streams.REFERENCE_TOA).standard_normal(shape)
+        for i in run_indices
+    ]
     return np.stack(draws) if draws else np.zeros((0, *shape))
 
 

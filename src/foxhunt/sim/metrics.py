@@ -32,8 +32,15 @@ def nees(est: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:
 def information_step(info: np.ndarray, h: np.ndarray, r_inv: np.ndarray) -> np.ndarray:
     """J_k = J_{k-1} + H^T R^-1 H; info (M, 2, 2) [1/m^2], h (M, N-1, 2) at the truth, r_inv (N-1, N-1)."""
     if h.shape[-2] == 1:  # N = 2: J += w h^T h with the scalar w = R^-1, entry by entry
-        entries = closed_forms.information_2x1(info[..., 0, 0], info[..., 0, 1], info[..., 1, 0], info[..., 1, 1],
-                                          r_inv[..., 0, 0], h[..., 0, 0], h[..., 0, 1])
+        entries = closed_forms.information_2x1(
+            info[..., 0, 0],
+            info[..., 0, 1],
+            info[..., 1, 0],
+            info[..., 1, 1],
+            r_inv[..., 0, 0],
+            h[..., 0, 0],
+            h[..., 0, 1],
+        )
         out = np.empty(np.broadcast_shapes(info.shape, h.shape[:-2] + (2, 2)))
         out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = entries
         return out
@@ -100,9 +107,11 @@ class ExactSums:
         for row, slot, b, h, l in zip(r.tolist(), k.tolist(), j.tolist(), hi[r, k, j].tolist(), lo[r, k, j].tolist()):
             self.exact[row][slot] += ((h << self._HALF) + l) << (shift0 + b)
 
-    def merge(self, other: "ExactSums") -> "ExactSums":
+    def merge(self, other: ExactSums) -> ExactSums:
         out = ExactSums(0, 0)
-        out.exact = [[a + b for a, b in zip(ra, rb, strict=True)] for ra, rb in zip(self.exact, other.exact, strict=True)]
+        out.exact = [
+            [a + b for a, b in zip(ra, rb, strict=True)] for ra, rb in zip(self.exact, other.exact, strict=True)
+        ]
         out.special = self.special + other.special
         return out
 
@@ -132,17 +141,25 @@ class MetricSums:
     SUM_NAMES = ("sq_error", "bound_tr", "nees", "sqrt_trace_p")
 
     @classmethod
-    def zeros(cls, steps: int, runs: int = 0) -> "MetricSums":
+    def zeros(cls, steps: int, runs: int = 0) -> MetricSums:
         return cls(runs, ExactSums(len(cls.SUM_NAMES), steps + 1), np.zeros(steps + 1))
 
     def add(self, k: int, est, cov, truth, info) -> None:
         """Add runs' step-k values; est (M, 2), cov (M, 2, 2), truth (M, 2), info (M, 2, 2)."""
-        self.exact.add(k, np.stack([  # rows in SUM_NAMES order
-            squared_error(est, truth), bound_trace(info), nees(est, cov, truth), np.sqrt(trace(cov))
-        ]))
+        self.exact.add(
+            k,
+            np.stack(
+                [  # rows in SUM_NAMES order
+                    squared_error(est, truth),
+                    bound_trace(info),
+                    nees(est, cov, truth),
+                    np.sqrt(trace(cov)),
+                ]
+            ),
+        )
 
     @classmethod
-    def from_values(cls, values: np.ndarray) -> "MetricSums":
+    def from_values(cls, values: np.ndarray) -> MetricSums:
         """Sums of per-run values (4, K+1, M): the quantities `add` sums (rows in SUM_NAMES
         order: |e_k|^2, trace J_k^-1, NEES_k, sqrt trace P_k of each run), summed as `add` does."""
         out = cls.zeros(values.shape[1] - 1, runs=values.shape[-1])
@@ -150,10 +167,14 @@ class MetricSums:
             out.exact.add(k, values[:, k])
         return out
 
-    def merge(self, other: "MetricSums") -> "MetricSums":
+    def merge(self, other: MetricSums) -> MetricSums:
         return MetricSums(
-            self.runs + other.runs, self.exact.merge(other.exact), self.rejected + other.rejected,
-            self.infeasible + other.infeasible, self.restarted + other.restarted, self.degenerate + other.degenerate,
+            self.runs + other.runs,
+            self.exact.merge(other.exact),
+            self.rejected + other.rejected,
+            self.infeasible + other.infeasible,
+            self.restarted + other.restarted,
+            self.degenerate + other.degenerate,
             self.impossible + other.impossible,
         )
 

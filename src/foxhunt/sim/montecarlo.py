@@ -108,8 +108,7 @@ def montecarlo(
         sums, tr_parts, plan_s, run_s, heights = None, [], 0.0, 0.0, []
         for chunk in run_chunks(runs, chunk_size):
             step = None if progress is None else (lambda n, size=len(chunk): progress(n * size))
-            res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=with_tr, progress=step,
-                           backend=backend)  # fmt: skip
+            res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=with_tr, progress=step, backend=backend)
             if on_chunk is not None:
                 on_chunk(res)
             if res.height is not None:

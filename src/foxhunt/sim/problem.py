@@ -72,7 +72,9 @@ class Estimation:
     prior_mean: np.ndarray  # (2,) m
     prior_cov: np.ndarray  # (2, 2) m^2
     method: str = DEFAULT_ESTIMATOR  # name in estimators.ESTIMATORS
-    params: EstimatorParams = field(default_factory=lambda: default_params(DEFAULT_ESTIMATOR))  # the method's parameter class
+    params: EstimatorParams = field(
+        default_factory=lambda: default_params(DEFAULT_ESTIMATOR)
+    )  # the method's parameter class
     # how the state moves between steps: RandomWalk(process_noise [m^2/s]), Q = process_noise dt I per step
     transition: TransitionModel = field(default_factory=RandomWalk)
     gate: float | None = None  # chi-square probability of the NIS gate; None = off
@@ -142,5 +144,8 @@ def outlier_delays(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
     SeedSequence(seed, spawn_key=(m, 2)).random((K, N)) < outlier_fraction, so the clean
     noise (spawn_key=(m,)) is the same with and without outliers."""
     w = problem.world
-    late = random_streams.uniforms(problem.seed, run_indices, random_streams.OUTLIERS, (w.steps, w.n_uav)) < w.outlier_fraction
+    late = (
+        random_streams.uniforms(problem.seed, run_indices, random_streams.OUTLIERS, (w.steps, w.n_uav))
+        < w.outlier_fraction
+    )
     return w.outlier_delay * late.astype(float)

@@ -28,7 +28,7 @@ class Trajectories:
     impossible: np.ndarray  # (M, K+1) bool, z_k was physically impossible (never used)
 
     @classmethod
-    def empty(cls, runs: int, steps: int, n_uav: int) -> "Trajectories":
+    def empty(cls, runs: int, steps: int, n_uav: int) -> Trajectories:
         """Arrays for M runs of K steps; the cells a step may leave unset are NaN or False."""
         m, kp1, n = runs, steps + 1, n_uav
         return cls(
@@ -51,12 +51,12 @@ class Trajectories:
     def runs(self) -> int:
         return self.positions.shape[0]
 
-    def run(self, i: int) -> "Trajectories":
+    def run(self, i: int) -> Trajectories:
         """Row i alone (still with its run axis, of length 1)."""
         return Trajectories(**{name: getattr(self, name)[i : i + 1] for name in vars(self)})
 
     @staticmethod
-    def concat(parts: list["Trajectories"]) -> "Trajectories":
+    def concat(parts: list[Trajectories]) -> Trajectories:
         """The runs of several Trajectories, in order."""
         return Trajectories(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in vars(parts[0])})
 

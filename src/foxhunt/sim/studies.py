@@ -23,7 +23,14 @@ from foxhunt.sim.problem import Problem
 from foxhunt.sim.results import SimResult, Trajectories
 from foxhunt.sim.summary import RMSE_THRESHOLD, add_efficiency, run_summary, study_row
 
-DEMO_CONFIGS = [("gradient", "D"), ("gradient", "A"), ("gradient", "E"), ("straight", "D"), ("toward", "D"), ("orbit", "D")]
+DEMO_CONFIGS = [
+    ("gradient", "D"),
+    ("gradient", "A"),
+    ("gradient", "E"),
+    ("straight", "D"),
+    ("toward", "D"),
+    ("orbit", "D"),
+]
 # After the paper's row: the whole-mission planner and the limit, on the first runs only (they
 # cost milliseconds per run-step where the one-step planners cost microseconds).
 DEMO_MISSION_CONFIGS = [("mission", "D"), ("clairvoyant", "D")]
@@ -65,7 +72,9 @@ class RunReport:
         return f"{self.scenario.name}: {self.label}, run {self.run_index}"
 
 
-def run_once(sc: Scenario, problem: Problem, run_index: int, progress: Callable[[int], None] | None = None) -> RunReport:
+def run_once(
+    sc: Scenario, problem: Problem, run_index: int, progress: Callable[[int], None] | None = None
+) -> RunReport:
     """Run `run_index` of the scenario's planner and criterion on `problem` (= problem_from_scenario(sc));
     progress(n) after every n steps."""
     res = simulate(problem, sc.planner.method, sc.planner.criterion, [run_index], progress=progress)
@@ -76,8 +85,9 @@ def run_once(sc: Scenario, problem: Problem, run_index: int, progress: Callable[
     summary = {"scenario": sc.to_dict(), "seed": sc.seed, "run_index": run_index, **run_summary(res, problem)}
     uav_ll = est_ll = None
     if origin is not None:
-        uav_ll, est_ll = geodesy.tracks_latlon(tr.positions[0], world.fleet.altitude, tr.est[0],
-                                               world.emitter_altitude, origin)  # fmt: skip
+        uav_ll, est_ll = geodesy.tracks_latlon(
+            tr.positions[0], world.fleet.altitude, tr.est[0], world.emitter_altitude, origin
+        )
         summary["final_estimate_lat"], summary["final_estimate_lon"] = (float(v) for v in est_ll[-1])
     return RunReport(sc, problem, res, run_index, origin, uav_ll, est_ll, summary)
 
@@ -111,9 +121,16 @@ class StudyReport:
     def summary(self) -> dict:
         """summary.json without its version."""
         sc = self.scenario
-        return {"scenario": sc.to_dict(), "seed": sc.seed, "runs": self.runs, "chunk_size": self.chunk_size,
-                "runs_file": self.runs_file, "anees_95_interval": list(self.anees_interval), "configs": self.rows,
-                "run_time": self.run_time}  # fmt: skip
+        return {
+            "scenario": sc.to_dict(),
+            "seed": sc.seed,
+            "runs": self.runs,
+            "chunk_size": self.chunk_size,
+            "runs_file": self.runs_file,
+            "anees_95_interval": list(self.anees_interval),
+            "configs": self.rows,
+            "run_time": self.run_time,
+        }
 
 
 def study_chunk_size(problem: Problem, chunk_size: int | None, keep_trajectories: bool) -> int:
@@ -121,10 +138,18 @@ def study_chunk_size(problem: Problem, chunk_size: int | None, keep_trajectories
     return chunk_size or default_chunk_size(problem, keep_trajectories=keep_trajectories)
 
 
-def montecarlo_study(sc: Scenario, problem: Problem, configs: list[tuple[str, str]], runs: int, chunk_size: int,
-                     progress: Progress | None = None, backend: str = "numpy", paper: bool = False,
-                     after: tuple[list, int] | None = None,
-                     on_chunk: Callable[[SimResult], None] | None = None) -> StudyReport:  # fmt: skip
+def montecarlo_study(
+    sc: Scenario,
+    problem: Problem,
+    configs: list[tuple[str, str]],
+    runs: int,
+    chunk_size: int,
+    progress: Progress | None = None,
+    backend: str = "numpy",
+    paper: bool = False,
+    after: tuple[list, int] | None = None,
+    on_chunk: Callable[[SimResult], None] | None = None,
+) -> StudyReport:
     """Runs 0..runs-1 of every configuration on common random numbers, and run 0 again alone for
     the trajectory panels (bit-identical to run 0 of the batch).
 
@@ -145,8 +170,11 @@ def montecarlo_study(sc: Scenario, problem: Problem, configs: list[tuple[str, st
             results = montecarlo(problem, configs, runs, progress=update, chunk_size=chunk_size, backend=backend)
         else:
             results = montecarlo(problem, configs, runs, progress=update, chunk_size=chunk_size, on_chunk=on_chunk)
-        papers = [] if ekf is None else montecarlo(ekf, [("gradient", "D")], runs, progress=update,
-                                                     chunk_size=chunk_size, backend=backend)  # fmt: skip
+        papers = (
+            []
+            if ekf is None
+            else montecarlo(ekf, [("gradient", "D")], runs, progress=update, chunk_size=chunk_size, backend=backend)
+        )
         lates = montecarlo(problem, late, late_runs, progress=update, chunk_size=chunk_size) if late else []
     finally:
         if bar is not None:
@@ -195,13 +223,33 @@ def _fmt(x, spec: str) -> str:
 def format_table(rows: list[dict], threshold: float = RMSE_THRESHOLD) -> str:
     """The comparison table (Markdown) of `study_row` rows."""
     key = metrics.first_time_key(threshold)
-    head = ["config", "estimator", "runs", "final RMSE [m]", "final bound [m]", "RMSE/bound", "efficiency",
-            "final ANEES", f"first t RMSE<{threshold:g} m [s]", "plan [µs/run-step]", "plan [ms/step]"]
+    head = [
+        "config",
+        "estimator",
+        "runs",
+        "final RMSE [m]",
+        "final bound [m]",
+        "RMSE/bound",
+        "efficiency",
+        "final ANEES",
+        f"first t RMSE<{threshold:g} m [s]",
+        "plan [µs/run-step]",
+        "plan [ms/step]",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---:" if i else ":---" for i in range(len(head))) + "|"]
     for r in rows:
-        cells = [r["label"], r["estimator"], str(r["runs"]), _fmt(r["final_rmse"], ".2f"), _fmt(r["final_bound"], ".2f"),
-                 _fmt(r["final_rmse"] / r["final_bound"], ".2f"), _fmt(r.get("efficiency"), ".2f"),
-                 _fmt(r["final_anees"], ".2f"),
-                 _fmt(r[key], ".0f"), _fmt(r["plan_us_per_run_step"], ".1f"), _fmt(r["plan_ms_per_step"], ".2f")]
+        cells = [
+            r["label"],
+            r["estimator"],
+            str(r["runs"]),
+            _fmt(r["final_rmse"], ".2f"),
+            _fmt(r["final_bound"], ".2f"),
+            _fmt(r["final_rmse"] / r["final_bound"], ".2f"),
+            _fmt(r.get("efficiency"), ".2f"),
+            _fmt(r["final_anees"], ".2f"),
+            _fmt(r[key], ".0f"),
+            _fmt(r["plan_us_per_run_step"], ".1f"),
+            _fmt(r["plan_ms_per_step"], ".2f"),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -68,8 +68,13 @@ def height_summary(result: SimResult) -> dict:
     h = result.height
     if h is None:
         return {}
-    return {"final_height_mean": float(np.mean(h["mean"])), "final_height_std": float(np.mean(h["std"])),
-            "final_height_bound": float(np.mean(h["bound"])), "height_warning": h["warning"]}
+    return {
+        "final_height_mean": float(np.mean(h["mean"])),
+        "final_height_std": float(np.mean(h["std"])),
+        "final_height_bound": float(np.mean(h["bound"])),
+        "height_warning": h["warning"],
+    }
+
 
 def run_summary(result: SimResult, problem: Problem) -> dict:
     """One run (result of a single run, with trajectories): the same figures for that run."""
@@ -83,8 +88,9 @@ def run_summary(result: SimResult, problem: Problem) -> dict:
         "final_error": float(np.linalg.norm(tr.est[0, -1] - problem.world.truth)),
         "final_sqrt_trace_p": float(np.sqrt(np.trace(tr.cov[0, -1]))),
         "final_bound": float(tr.bound[0, -1]),
-        metrics.first_time_key(RMSE_THRESHOLD).replace("rmse", "error"):
-            metrics.first_time_below(error, problem.times, RMSE_THRESHOLD),
+        metrics.first_time_key(RMSE_THRESHOLD).replace("rmse", "error"): metrics.first_time_below(
+            error, problem.times, RMSE_THRESHOLD
+        ),
         "infeasible_steps": int(tr.infeasible[0].sum()),
         "estimator": problem.estimation.method,
         "rejected_steps": int(tr.rejected[0].sum()),
@@ -106,15 +112,21 @@ def ellipse95(cov: np.ndarray) -> dict:
 
 def estimate_summary(mean: np.ndarray, cov: np.ndarray) -> dict:
     """An estimate (2,) [m] with its covariance (2, 2) [m^2] and 95 % ellipse (`locate`)."""
-    return {"estimate": {"x": float(mean[0]), "y": float(mean[1])}, "covariance": cov.tolist(),
-            "ellipse95": ellipse95(cov)}  # fmt: skip
+    return {
+        "estimate": {"x": float(mean[0]), "y": float(mean[1])},
+        "covariance": cov.tolist(),
+        "ellipse95": ellipse95(cov),
+    }
 
 
 def fit_summary(fit: Fit) -> dict:
     """The goodness of fit of one estimate (estimators.fit.Fit): {"chi2", "dof", "p_value"}; chi2
     and p_value are None where not finite (p_value where dof <= 0)."""
-    return {"chi2": _finite_or_none(float(fit.chi2)), "dof": int(fit.dof),
-            "p_value": _finite_or_none(float(fit.p_value))}  # fmt: skip
+    return {
+        "chi2": _finite_or_none(float(fit.chi2)),
+        "dof": int(fit.dof),
+        "p_value": _finite_or_none(float(fit.p_value)),
+    }
 
 
 def fit_text(fit: Fit) -> str:

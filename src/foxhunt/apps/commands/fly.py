@@ -25,7 +25,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="live guidance: MAVLink autopilots (ArduPlane, PX4) + a TOA stream -> the UAVs' next waypoints",
         description="Guide the scenario's UAVs live: connect to each autopilot as a ground station (one --mavlink "
         "CONN per UAV, UAV 1 first; wait for its HEARTBEAT and a GLOBAL_POSITION_INT fix), read TOAs from --toa "
-        "(JSON lines {\"gps_time\": s, \"uav\": i, \"toa\": s}, on stdin with - or as UDP datagrams with "
+        '(JSON lines {"gps_time": s, "uav": i, "toa": s}, on stdin with - or as UDP datagrams with '
         "udp:HOST:PORT), and every dt seconds (the scenario's) run the estimator and planner of `foxhunt plan` "
         "and send each UAV its next waypoint as COMMAND_INT MAV_CMD_DO_REPOSITION (MAV_FRAME_GLOBAL_INT, height "
         "above mean sea level, ground speed = the UAV's speed). Only a UAV that is armed and in a guided mode "
@@ -38,38 +38,85 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "section on live guidance.",
     )
     f.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in name, with an [origin]")
-    f.add_argument("--mavlink", nargs="+", required=True, metavar="CONN",
-                   help="one pymavlink connection per UAV, in order: udpin:0.0.0.0:14551, udpout:HOST:PORT, "
-                   "tcp:HOST:PORT, /dev/ttyUSB0 ...")
+    f.add_argument(
+        "--mavlink",
+        nargs="+",
+        required=True,
+        metavar="CONN",
+        help="one pymavlink connection per UAV, in order: udpin:0.0.0.0:14551, udpout:HOST:PORT, "
+        "tcp:HOST:PORT, /dev/ttyUSB0 ...",
+    )
     f.add_argument("--toa", required=True, metavar="SOURCE", help="- (stdin) or udp:HOST:PORT (listen there)")
-    f.add_argument("--out", required=True, type=Path, metavar="DIR",
-                   help="folder for log.csv and decisions.jsonl (which must not exist yet)")
-    f.add_argument("--sysid", type=arguments.int_at_least(1, 255), default=255, metavar="N",
-                   help="our MAVLink system id as a ground station, 1..255 (default: %(default)s)")
-    f.add_argument("--planner", choices=planners, metavar="PLANNER", help=f"overrides [planner] method ({', '.join(planners)})")
-    f.add_argument("--criterion", choices=crits, metavar="CRITERION", help=f"overrides [planner] criterion ({', '.join(crits)})")
-    f.add_argument("--estimator", choices=ests, metavar="ESTIMATOR",
-                   help=f"overrides [estimator] method ({', '.join(ests)})")
+    f.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        metavar="DIR",
+        help="folder for log.csv and decisions.jsonl (which must not exist yet)",
+    )
+    f.add_argument(
+        "--sysid",
+        type=arguments.int_at_least(1, 255),
+        default=255,
+        metavar="N",
+        help="our MAVLink system id as a ground station, 1..255 (default: %(default)s)",
+    )
+    f.add_argument(
+        "--planner", choices=planners, metavar="PLANNER", help=f"overrides [planner] method ({', '.join(planners)})"
+    )
+    f.add_argument(
+        "--criterion", choices=crits, metavar="CRITERION", help=f"overrides [planner] criterion ({', '.join(crits)})"
+    )
+    f.add_argument(
+        "--estimator", choices=ests, metavar="ESTIMATOR", help=f"overrides [estimator] method ({', '.join(ests)})"
+    )
     seconds = arguments.float_where(lambda v: 0 < v <= 3600, "in (0, 3600] s")
-    f.add_argument("--connect-timeout", type=seconds, default=fly.DEFAULT_CONNECT_TIMEOUT, metavar="S",
-                   help="wait at most S seconds for every vehicle's first HEARTBEAT and fix; one that does not "
-                   "answer is an error (exit code 2, nothing commanded) (default: %(default)s)")
-    f.add_argument("--link-timeout", type=seconds, default=fly.DEFAULT_LINK_TIMEOUT, metavar="S",
-                   help="a UAV without HEARTBEAT for S seconds is lost for the rest of the flight (default: %(default)s)")
-    f.add_argument("--toa-wait", type=seconds, default=fly.DEFAULT_TOA_WAIT, metavar="S",
-                   help="S seconds after its gps_time an emission still missing TOAs is used as it is (two UAVs or "
-                   "more) or dropped (default: %(default)s)")
-    f.add_argument("--lead", type=arguments.float_where(lambda v: 0 <= v <= 3600, "in [0, 3600] s"), metavar="S",
-                   help="send each UAV a target S seconds of flight ahead along its planned heading (halved until "
-                   "it is safe to loiter at; 0: the planned waypoint itself, one step ahead), so that a fixed-wing "
-                   "autopilot flies the heading instead of circling a target it has reached (default: three turn "
-                   "radii, 3 speed / max_turn_rate)")
-    f.add_argument("--heading", choices=["hdg", "track"], default="hdg",
-                   help="the UAV heading the planner starts from: hdg = GLOBAL_POSITION_INT's hdg (the nose), track = "
-                   "the direction of its ground velocity vx, vy, which in wind is what the planner's motion model "
-                   "means (the nose crabs into the wind) (default: %(default)s)")
-    f.add_argument("--leap-seconds", type=arguments.int_at_least(0, 100), metavar="N",
-                   help="GPS-UTC [s] instead of the leap second table's (18 since 2017-01-01)")
+    f.add_argument(
+        "--connect-timeout",
+        type=seconds,
+        default=fly.DEFAULT_CONNECT_TIMEOUT,
+        metavar="S",
+        help="wait at most S seconds for every vehicle's first HEARTBEAT and fix; one that does not "
+        "answer is an error (exit code 2, nothing commanded) (default: %(default)s)",
+    )
+    f.add_argument(
+        "--link-timeout",
+        type=seconds,
+        default=fly.DEFAULT_LINK_TIMEOUT,
+        metavar="S",
+        help="a UAV without HEARTBEAT for S seconds is lost for the rest of the flight (default: %(default)s)",
+    )
+    f.add_argument(
+        "--toa-wait",
+        type=seconds,
+        default=fly.DEFAULT_TOA_WAIT,
+        metavar="S",
+        help="S seconds after its gps_time an emission still missing TOAs is used as it is (two UAVs or "
+        "more) or dropped (default: %(default)s)",
+    )
+    f.add_argument(
+        "--lead",
+        type=arguments.float_where(lambda v: 0 <= v <= 3600, "in [0, 3600] s"),
+        metavar="S",
+        help="send each UAV a target S seconds of flight ahead along its planned heading (halved until "
+        "it is safe to loiter at; 0: the planned waypoint itself, one step ahead), so that a fixed-wing "
+        "autopilot flies the heading instead of circling a target it has reached (default: three turn "
+        "radii, 3 speed / max_turn_rate)",
+    )
+    f.add_argument(
+        "--heading",
+        choices=["hdg", "track"],
+        default="hdg",
+        help="the UAV heading the planner starts from: hdg = GLOBAL_POSITION_INT's hdg (the nose), track = "
+        "the direction of its ground velocity vx, vy, which in wind is what the planner's motion model "
+        "means (the nose crabs into the wind) (default: %(default)s)",
+    )
+    f.add_argument(
+        "--leap-seconds",
+        type=arguments.int_at_least(0, 100),
+        metavar="N",
+        help="GPS-UTC [s] instead of the leap second table's (18 since 2017-01-01)",
+    )
     return f
 
 
@@ -79,8 +126,10 @@ def run(args) -> int:
     if origin is None:
         raise ScenarioError(f"{args.scenario}: fly needs an [origin] table (the vehicles report latitude/longitude)")
     if len(args.mavlink) != len(sc.uav):
-        raise ScenarioError(f"fly: {len(args.mavlink)} --mavlink connections for the scenario's {len(sc.uav)} UAVs "
-                            "(one per UAV, UAV 1 first)")  # fmt: skip
+        raise ScenarioError(
+            f"fly: {len(args.mavlink)} --mavlink connections for the scenario's {len(sc.uav)} UAVs "
+            "(one per UAV, UAV 1 first)"
+        )
     out = files.check_folder(args.out)
     with files.locked_folder(out):  # for the whole flight: a second writer into DIR is refused
         return _fly(args, sc, origin, out)
@@ -89,10 +138,14 @@ def run(args) -> int:
 def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
     for name in ("log.csv", "decisions.jsonl"):
         if (out / name).exists():
-            raise ScenarioError(f"fly: {out / name} exists: fly never writes over a flight's record (choose another --out)")
+            raise ScenarioError(
+                f"fly: {out / name} exists: fly never writes over a flight's record (choose another --out)"
+            )
     if sc.reference is not None and sc.estimator.model_clock_offsets:  # every step would fail without them
-        raise ScenarioError("fly: the scenario calibrates the clocks against its [reference] emitter, whose TOAs the "
-                            "--toa source does not carry; remove [reference] or set [estimator] model_clock_offsets = false")  # fmt: skip
+        raise ScenarioError(
+            "fly: the scenario calibrates the clocks against its [reference] emitter, whose TOAs the "
+            "--toa source does not carry; remove [reference] or set [estimator] model_clock_offsets = false"
+        )
     files.optional_import("pymavlink.mavutil", "mavlink", "foxhunt fly")
     problem = problem_from_scenario(sc)
     try:
@@ -105,13 +158,18 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
     # Ctrl-C and SIGTERM end the loop between two steps (not inside a write): the files stay whole.
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
     try:
-        settings = fly.Settings(args.connect_timeout, args.link_timeout, args.toa_wait, args.leap_seconds, args.lead,
-                                args.heading)
+        settings = fly.Settings(
+            args.connect_timeout, args.link_timeout, args.toa_wait, args.leap_seconds, args.lead, args.heading
+        )
         links = fly.connect(args.mavlink, args.sysid, args.connect_timeout, stop)
         steps = 0
         if links:
-            print(f"foxhunt fly: {len(links)} UAVs answered; flying {problem.steps} steps of {problem.dt:g} s -> "
-                  f"{out}/log.csv, decisions.jsonl", file=sys.stderr, flush=True)
+            print(
+                f"foxhunt fly: {len(links)} UAVs answered; flying {problem.steps} steps of {problem.dt:g} s -> "
+                f"{out}/log.csv, decisions.jsonl",
+                file=sys.stderr,
+                flush=True,
+            )
             flight = fly.Flight(problem, engine, origin, links, toa, out, settings, sys.stdout, sys.stderr)
             try:
                 steps = flight.run(stop)
@@ -123,7 +181,10 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
         for s, h in previous.items():
             signal.signal(s, h)
     if stop.is_set():
-        print("foxhunt: interrupted" + (f" after {steps} steps; log.csv and decisions.jsonl are complete" if steps else ""),
-              file=sys.stderr)
+        print(
+            "foxhunt: interrupted"
+            + (f" after {steps} steps; log.csv and decisions.jsonl are complete" if steps else ""),
+            file=sys.stderr,
+        )
         return 130
     return 0

@@ -32,34 +32,68 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "logs: foxhunt ingest'.",
     )
     g.add_argument("toa_file", type=Path, metavar="TOA.csv", help="the payload's TOA file (gps_time, uav, toa)")
-    g.add_argument("--uav-log", action="append", required=True, type=Path, metavar="LOG",
-                   help="one autopilot log per UAV, in order: the first is UAV 1 (.ulg, .bin or .tlog, told by content); "
-                   "at least two")
-    g.add_argument("--time-base", required=True, choices=ingest.TIME_BASES,
-                   help="what gps_time (and an absolute toa) counts: gps-week = seconds of the GPS week (the week "
-                   "from --gps-week or the logs), gps = seconds since the GPS epoch 1980-01-06 (no leap seconds), "
-                   "unix = POSIX UTC seconds since 1970 (as date +%%s)")
-    g.add_argument("--gps-week", type=arguments.non_negative_int, metavar="W",
-                   help="with --time-base gps-week: the full GPS week number (default: the week that puts each "
-                   "time tag inside the logs)")
-    g.add_argument("--toa", dest="toa_mode", choices=ingest.TOA_MODES, default="auto",
-                   help="toa is absolute (within 1 s of gps_time) or relative to gps_time (|toa| <= 1 s); auto tells "
-                   "them apart by value (default: %(default)s)")
-    g.add_argument("--max-gap", type=arguments.float_where(lambda v: 0 < v <= 3600, "in (0, 3600] s"),
-                   default=ingest.DEFAULT_MAX_GAP, metavar="S",
-                   help="refuse a reception instant between two fixes more than S seconds apart (linear "
-                   "interpolation errs by about a S^2/8 for an acceleration a) (default: %(default)s)")
-    g.add_argument("--match-tolerance", type=arguments.float_where(lambda v: 0 <= v <= 1, "in [0, 1] s"), default=0.0,
-                   metavar="S",
-                   help="rows whose gps_time lies within S seconds of a run's first are one emission (default: 0, "
-                   "equal tags)")
-    g.add_argument("--skip-gaps", action="store_true",
-                   help="drop (and count) TOA rows outside the logs or in a gap instead of stopping")
-    g.add_argument("--leap-seconds", type=arguments.int_at_least(0, 100), metavar="N",
-                   help="GPS-UTC [s] for every UTC time (ULog, tlog, --time-base unix) instead of the leap "
-                   "second table (18 s since 2017-01-01)")
-    g.add_argument("--out", type=Path, default=Path("foxhunt-ingest"), metavar="DIR",
-                   help="output folder (default: %(default)s)")
+    g.add_argument(
+        "--uav-log",
+        action="append",
+        required=True,
+        type=Path,
+        metavar="LOG",
+        help="one autopilot log per UAV, in order: the first is UAV 1 (.ulg, .bin or .tlog, told by content); "
+        "at least two",
+    )
+    g.add_argument(
+        "--time-base",
+        required=True,
+        choices=ingest.TIME_BASES,
+        help="what gps_time (and an absolute toa) counts: gps-week = seconds of the GPS week (the week "
+        "from --gps-week or the logs), gps = seconds since the GPS epoch 1980-01-06 (no leap seconds), "
+        "unix = POSIX UTC seconds since 1970 (as date +%%s)",
+    )
+    g.add_argument(
+        "--gps-week",
+        type=arguments.non_negative_int,
+        metavar="W",
+        help="with --time-base gps-week: the full GPS week number (default: the week that puts each "
+        "time tag inside the logs)",
+    )
+    g.add_argument(
+        "--toa",
+        dest="toa_mode",
+        choices=ingest.TOA_MODES,
+        default="auto",
+        help="toa is absolute (within 1 s of gps_time) or relative to gps_time (|toa| <= 1 s); auto tells "
+        "them apart by value (default: %(default)s)",
+    )
+    g.add_argument(
+        "--max-gap",
+        type=arguments.float_where(lambda v: 0 < v <= 3600, "in (0, 3600] s"),
+        default=ingest.DEFAULT_MAX_GAP,
+        metavar="S",
+        help="refuse a reception instant between two fixes more than S seconds apart (linear "
+        "interpolation errs by about a S^2/8 for an acceleration a) (default: %(default)s)",
+    )
+    g.add_argument(
+        "--match-tolerance",
+        type=arguments.float_where(lambda v: 0 <= v <= 1, "in [0, 1] s"),
+        default=0.0,
+        metavar="S",
+        help="rows whose gps_time lies within S seconds of a run's first are one emission (default: 0, equal tags)",
+    )
+    g.add_argument(
+        "--skip-gaps",
+        action="store_true",
+        help="drop (and count) TOA rows outside the logs or in a gap instead of stopping",
+    )
+    g.add_argument(
+        "--leap-seconds",
+        type=arguments.int_at_least(0, 100),
+        metavar="N",
+        help="GPS-UTC [s] for every UTC time (ULog, tlog, --time-base unix) instead of the leap "
+        "second table (18 s since 2017-01-01)",
+    )
+    g.add_argument(
+        "--out", type=Path, default=Path("foxhunt-ingest"), metavar="DIR", help="output folder (default: %(default)s)"
+    )
     return g
 
 
@@ -67,23 +101,36 @@ def run(args) -> int:
     files.check_folder(args.out)  # before reading anything
     if args.gps_week is not None and args.time_base != "gps-week":
         raise ingest.IngestError("foxhunt ingest: --gps-week is for --time-base gps-week only")
-    report = ingest.ingest_report(args.toa_file, args.uav_log, args.time_base, args.gps_week, args.max_gap,
-                                  args.toa_mode, args.match_tolerance, args.skip_gaps, args.leap_seconds)  # fmt: skip
+    report = ingest.ingest_report(
+        args.toa_file,
+        args.uav_log,
+        args.time_base,
+        args.gps_week,
+        args.max_gap,
+        args.toa_mode,
+        args.match_tolerance,
+        args.skip_gaps,
+        args.leap_seconds,
+    )
     out: Path = args.out
     with files.staged_folder(out) as stage:  # both files or none
         writers.write(stage.dir, report, OUTPUTS)
     res = report.result
     for i, t in enumerate(res.tracks, start=1):
         s = t.summary()
-        print(f"UAV {i}: {t.path} ({t.format}, {t.source}): {s['fixes']} fixes from GPS {s['first_fix_gps_time']} "
-              f"to {s['last_fix_gps_time']} s, longest gap {s['longest_gap']:g} s; heights: {t.height}")
+        print(
+            f"UAV {i}: {t.path} ({t.format}, {t.source}): {s['fixes']} fixes from GPS {s['first_fix_gps_time']} "
+            f"to {s['last_fix_gps_time']} s, longest gap {s['longest_gap']:g} s; heights: {t.height}"
+        )
     weeks = f", GPS week {', '.join(map(str, res.weeks))}" if res.weeks else ""
     print(f"TOA file: time base {args.time_base}{weeks}, toa {res.toa}")
     dropped = ""
     if res.single:
         dropped += f", {len(res.single)} heard by one UAV only dropped (lines {arguments.line_list(res.single)})"
     if res.gaps:
-        dropped += f", {len(res.gaps)} rows outside the fixes or in gaps dropped (lines {arguments.line_list(res.gaps)})"
+        dropped += (
+            f", {len(res.gaps)} rows outside the fixes or in gaps dropped (lines {arguments.line_list(res.gaps)})"
+        )
     print(f"{res.emissions} emissions ({len(res.rows)} rows){dropped} -> {out}/log.csv, ingest.json")
     print(f"next: foxhunt locate {out}/log.csv --uavs {len(res.tracks)} --sigma-toa S (or --scenario S)")
     return 0

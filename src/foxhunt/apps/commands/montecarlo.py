@@ -34,20 +34,55 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "DIR/summary.json and the plots rmse_vs_bound.png and trajectories.png; prints a table.",
     )
     m.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in scenario name")
-    m.add_argument("--runs", type=arguments.run_count, required=True, metavar="M", help="number of runs (at most 2^63 - 1)")
-    m.add_argument("--out", type=Path, default=Path("foxhunt-montecarlo"), metavar="DIR", help="output folder (default: %(default)s)")
-    m.add_argument("--planner", nargs="+", choices=planners, metavar="PLANNER", help=f"planners (default: the scenario's); {', '.join(planners)}")
-    m.add_argument("--criterion", nargs="+", choices=crits, metavar="CRITERION", help=f"criteria (default: the scenario's); {', '.join(crits)}")
+    m.add_argument(
+        "--runs", type=arguments.run_count, required=True, metavar="M", help="number of runs (at most 2^63 - 1)"
+    )
+    m.add_argument(
+        "--out",
+        type=Path,
+        default=Path("foxhunt-montecarlo"),
+        metavar="DIR",
+        help="output folder (default: %(default)s)",
+    )
+    m.add_argument(
+        "--planner",
+        nargs="+",
+        choices=planners,
+        metavar="PLANNER",
+        help=f"planners (default: the scenario's); {', '.join(planners)}",
+    )
+    m.add_argument(
+        "--criterion",
+        nargs="+",
+        choices=crits,
+        metavar="CRITERION",
+        help=f"criteria (default: the scenario's); {', '.join(crits)}",
+    )
     m.add_argument("--seed", type=arguments.non_negative_int, metavar="S", help="overrides the scenario seed")
-    m.add_argument("--estimator", choices=ests, metavar="ESTIMATOR", help=f"estimator, overrides [estimator] method ({', '.join(ests)})")
-    m.add_argument("--chunk-size", type=arguments.positive_int, metavar="C",
-                   help="runs simulated at once (default: chosen for memory, at most "
-                   f"{MAX_CHUNK}); the results have the same bits for every C")
-    m.add_argument("--save-runs", nargs="?", type=Path, const=True, metavar="FILE",
-                   help="write every run's trajectory (trajectory.csv's columns plus config, planner, "
-                   f"criterion_name, run) to one Parquet file (default: DIR/{SAVE_RUNS_DEFAULT}; inside DIR any "
-                   "name but the study's own files); "
-                   "needs pip install 'foxhunt[save]'")
+    m.add_argument(
+        "--estimator",
+        choices=ests,
+        metavar="ESTIMATOR",
+        help=f"estimator, overrides [estimator] method ({', '.join(ests)})",
+    )
+    m.add_argument(
+        "--chunk-size",
+        type=arguments.positive_int,
+        metavar="C",
+        help="runs simulated at once (default: chosen for memory, at most "
+        f"{MAX_CHUNK}); the results have the same bits for every C",
+    )
+    m.add_argument(
+        "--save-runs",
+        nargs="?",
+        type=Path,
+        const=True,
+        metavar="FILE",
+        help="write every run's trajectory (trajectory.csv's columns plus config, planner, "
+        f"criterion_name, run) to one Parquet file (default: DIR/{SAVE_RUNS_DEFAULT}; inside DIR any "
+        "name but the study's own files); "
+        "needs pip install 'foxhunt[save]'",
+    )
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
     arguments.add_backend_argument(m)
     return m
@@ -64,9 +99,18 @@ def run(args) -> int:
     return 0
 
 
-def write_study(sc: Scenario, configs, runs: int, out: Path, progress: bool, chunk_size: int | None = None,
-                save_runs: Path | bool | None = None, backend: str = "numpy", paper: bool = False,
-                after: tuple[list, int] | None = None) -> list[dict]:  # fmt: skip
+def write_study(
+    sc: Scenario,
+    configs,
+    runs: int,
+    out: Path,
+    progress: bool,
+    chunk_size: int | None = None,
+    save_runs: Path | bool | None = None,
+    backend: str = "numpy",
+    paper: bool = False,
+    after: tuple[list, int] | None = None,
+) -> list[dict]:
     """The Monte Carlo study behind `montecarlo` and `demo` (sim.studies.montecarlo_study) and its
     files in out, all or none; prints the table. save_runs: a file, True for DIR/runs.parquet."""
     t_start = time.perf_counter()
@@ -74,8 +118,16 @@ def write_study(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
     chunk_size = studies.study_chunk_size(problem, chunk_size, keep_trajectories=save_runs is not None)
     runs_file = out / SAVE_RUNS_DEFAULT if save_runs is True else save_runs if isinstance(save_runs, Path) else None
     if runs_file is not None:
-        _check_runs_file(runs_file, out, ["summary.json", "rmse_vs_bound.png", "trajectories.png",
-                                          *(f"{name}/metrics.csv" for name in studies.study_labels(configs, after, paper))])
+        _check_runs_file(
+            runs_file,
+            out,
+            [
+                "summary.json",
+                "rmse_vs_bound.png",
+                "trajectories.png",
+                *(f"{name}/metrics.csv" for name in studies.study_labels(configs, after, paper)),
+            ],
+        )
     what = "foxhunt demo" if paper else "foxhunt montecarlo"
 
     def bar(total: int, desc: str):
@@ -89,17 +141,20 @@ def write_study(sc: Scenario, configs, runs: int, out: Path, progress: bool, chu
             meta = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "runs": runs}
             origin = sc.geodetic_origin()
             with files.RunsWriter(stage.path(runs_file), problem.n_uav, meta, geodetic=origin is not None) as w:
+
                 def save(res) -> None:
                     cols = writers.runs_chunk_columns(problem, res, origin)
                     w.write(label(res.planner, res.criterion), res.planner, res.criterion, res.run_indices, cols)
 
-                report = studies.montecarlo_study(sc, problem, configs, runs, chunk_size, bar, backend, paper, after,
-                                                  on_chunk=save)  # fmt: skip
+                report = studies.montecarlo_study(
+                    sc, problem, configs, runs, chunk_size, bar, backend, paper, after, on_chunk=save
+                )
         for warning in report.warnings:
             print(f"foxhunt: warning: {warning}", file=sys.stderr)
         writers.write(d, report, STUDY_OUTPUTS[:-1])
-        report = replace(report, runs_file=None if runs_file is None else str(runs_file),
-                         run_time=time.perf_counter() - t_start)
+        report = replace(
+            report, runs_file=None if runs_file is None else str(runs_file), run_time=time.perf_counter() - t_start
+        )
         writers.write(d, report, STUDY_OUTPUTS[-1:])
     print(studies.format_table(report.rows))
     print(f"{len(report.rows)} configurations x {runs} runs -> {out}/")
@@ -119,5 +174,6 @@ def _check_runs_file(runs_file: Path, out: Path, outputs: list[str]) -> None:
     for name in [*outputs, files.LOCK_NAME]:
         own = Path(name)
         if rel == own or own.is_relative_to(rel) or rel.is_relative_to(own):
-            raise FileExistsError(errno.EEXIST, f"--save-runs would replace the study's own {name} in --out {out}",
-                                  str(runs_file))
+            raise FileExistsError(
+                errno.EEXIST, f"--save-runs would replace the study's own {name} in --out {out}", str(runs_file)
+            )

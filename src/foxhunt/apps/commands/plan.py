@@ -21,23 +21,34 @@ def add_parser(sub) -> argparse.ArgumentParser:
         description="Read one JSON message per line on stdin (the UAVs' states and new TOAs) and answer each "
         "with one JSON line on stdout: the updated estimate, its covariance and every UAV's next waypoint "
         "(local, and latitude/longitude when SCENARIO has an [origin]). The filter state is kept between "
-        "lines; a bad line is answered with {\"error\": ...} naming the field, and reading goes on. "
+        'lines; a bad line is answered with {"error": ...} naming the field, and reading goes on. '
         "Schema in the README.",
     )
-    pl.add_argument("scenario", nargs="?", default="default", metavar="SCENARIO",
-                    help="TOML file or built-in name: fleet, constraints, prior, noise (default: %(default)s)")
-    pl.add_argument("--planner", choices=planners, metavar="PLANNER", help=f"overrides [planner] method ({', '.join(planners)})")
-    pl.add_argument("--criterion", choices=crits, metavar="CRITERION", help=f"overrides [planner] criterion ({', '.join(crits)})")
-    pl.add_argument("--estimator", choices=ests, metavar="ESTIMATOR",
-                    help=f"overrides [estimator] method ({', '.join(ests)})")
+    pl.add_argument(
+        "scenario",
+        nargs="?",
+        default="default",
+        metavar="SCENARIO",
+        help="TOML file or built-in name: fleet, constraints, prior, noise (default: %(default)s)",
+    )
+    pl.add_argument(
+        "--planner", choices=planners, metavar="PLANNER", help=f"overrides [planner] method ({', '.join(planners)})"
+    )
+    pl.add_argument(
+        "--criterion", choices=crits, metavar="CRITERION", help=f"overrides [planner] criterion ({', '.join(crits)})"
+    )
+    pl.add_argument(
+        "--estimator", choices=ests, metavar="ESTIMATOR", help=f"overrides [estimator] method ({', '.join(ests)})"
+    )
     return pl
 
 
 def run(args) -> int:
     sc = arguments.with_overrides(load_scenario(args.scenario), args.planner, args.criterion, estimator=args.estimator)
     try:
-        engine = plan_engine.PlanEngine(problem_from_scenario(sc), sc.planner.method, sc.planner.criterion,
-                                        sc.geodetic_origin())  # fmt: skip
+        engine = plan_engine.PlanEngine(
+            problem_from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin()
+        )
     except ValueError as exc:  # a planner told the truth (the scenario is validated already)
         raise ScenarioError(f"plan: {exc}") from None
     plan_engine.serve(engine, sys.stdin, sys.stdout)

@@ -25,22 +25,49 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "in the README), DIR/summary.json and the plots trajectory.png and error.png.",
     )
     r.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in scenario name")
-    r.add_argument("--out", type=Path, default=Path("foxhunt-run"), metavar="DIR", help="output folder (default: %(default)s)")
-    r.add_argument("--planner", choices=planners, metavar="PLANNER", help=f"planner, overrides [planner] method ({', '.join(planners)})")
-    r.add_argument("--criterion", choices=crits, metavar="CRITERION", help=f"criterion, overrides [planner] criterion ({', '.join(crits)})")
+    r.add_argument(
+        "--out", type=Path, default=Path("foxhunt-run"), metavar="DIR", help="output folder (default: %(default)s)"
+    )
+    r.add_argument(
+        "--planner",
+        choices=planners,
+        metavar="PLANNER",
+        help=f"planner, overrides [planner] method ({', '.join(planners)})",
+    )
+    r.add_argument(
+        "--criterion",
+        choices=crits,
+        metavar="CRITERION",
+        help=f"criterion, overrides [planner] criterion ({', '.join(crits)})",
+    )
     r.add_argument("--seed", type=arguments.non_negative_int, metavar="S", help="overrides the scenario seed")
-    r.add_argument("--estimator", choices=ests, metavar="ESTIMATOR", help=f"estimator, overrides [estimator] method ({', '.join(ests)})")
-    r.add_argument("--run-index", type=arguments.run_index, default=0, metavar="m",
-                   help="which run's random stream to use, at most 2^63 - 1; equals run m of `montecarlo` "
-                   "(default: 0)")
+    r.add_argument(
+        "--estimator",
+        choices=ests,
+        metavar="ESTIMATOR",
+        help=f"estimator, overrides [estimator] method ({', '.join(ests)})",
+    )
+    r.add_argument(
+        "--run-index",
+        type=arguments.run_index,
+        default=0,
+        metavar="m",
+        help="which run's random stream to use, at most 2^63 - 1; equals run m of `montecarlo` (default: 0)",
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    r.add_argument("--qgc-plan", action="store_true",
-                   help="also write DIR/uavI.plan, each UAV's track as a QGroundControl mission a fixed-wing can fly "
-                   "(thinned waypoints, acceptance radius, geofence, optional takeoff and return: the scenario's "
-                   "[mission] keys; needs [origin])")
-    r.add_argument("--kml", action="store_true",
-                   help="also write DIR/trajectory.kml (Google Earth: the tracks above mean sea level, the final "
-                   "estimate and its 95 %% ellipse; needs [origin])")
+    r.add_argument(
+        "--qgc-plan",
+        action="store_true",
+        help="also write DIR/uavI.plan, each UAV's track as a QGroundControl mission a fixed-wing can fly "
+        "(thinned waypoints, acceptance radius, geofence, optional takeoff and return: the scenario's "
+        "[mission] keys; needs [origin])",
+    )
+    r.add_argument(
+        "--kml",
+        action="store_true",
+        help="also write DIR/trajectory.kml (Google Earth: the tracks above mean sea level, the final "
+        "estimate and its 95 %% ellipse; needs [origin])",
+    )
     return r
 
 
@@ -62,8 +89,13 @@ def run(args) -> int:
             bar.close()
         if report.summary.get("height_warning"):
             print(f"foxhunt: warning: {report.summary['height_warning']}", file=sys.stderr)
-        names = ["trajectory.csv", *(["uavN.plan"] * args.qgc_plan), *(["trajectory.kml"] * args.kml),
-                 "trajectory.png", "error.png"]
+        names = [
+            "trajectory.csv",
+            *(["uavN.plan"] * args.qgc_plan),
+            *(["trajectory.kml"] * args.kml),
+            "trajectory.png",
+            "error.png",
+        ]
         written = writers.write(stage.dir, report, names)
         if args.qgc_plan:
             report.summary["qgc_plans"] = [p.name for p in written["uavN.plan"]]

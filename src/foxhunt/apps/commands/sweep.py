@@ -24,31 +24,52 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "are not recomputed. The sweep file format is in the README. Needs pip install 'foxhunt[cluster]'.",
     )
     w.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
-    w.add_argument("--out", type=Path, default=Path("foxhunt-sweep"), metavar="DIR",
-                   help="output folder, and where finished cells are found again (default: %(default)s)")
-    w.add_argument("--scheduler", metavar="ADDRESS",
-                   help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: start a local cluster)")
-    w.add_argument("--workers", type=arguments.positive_int, metavar="N",
-                   help="worker processes of the local cluster, at most one per core (default: one per core; not with "
-                   "--scheduler); they exit with this process, however it ends")
-    w.add_argument("--chunk-size", type=arguments.positive_int, default=sweeps.DEFAULT_CHUNK, metavar="C",
-                   help="runs per Dask task (default: %(default)s); the results have the same bits for every C")
+    w.add_argument(
+        "--out",
+        type=Path,
+        default=Path("foxhunt-sweep"),
+        metavar="DIR",
+        help="output folder, and where finished cells are found again (default: %(default)s)",
+    )
+    w.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: start a local cluster)",
+    )
+    w.add_argument(
+        "--workers",
+        type=arguments.positive_int,
+        metavar="N",
+        help="worker processes of the local cluster, at most one per core (default: one per core; not with "
+        "--scheduler); they exit with this process, however it ends",
+    )
+    w.add_argument(
+        "--chunk-size",
+        type=arguments.positive_int,
+        default=sweeps.DEFAULT_CHUNK,
+        metavar="C",
+        help="runs per Dask task (default: %(default)s); the results have the same bits for every C",
+    )
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
     return w
 
 
 def run(args) -> int:
     if args.scheduler is not None and args.workers is not None:
-        print("foxhunt sweep: error: --workers is for the local cluster; not with --scheduler (see --help)",
-              file=sys.stderr)
+        print(
+            "foxhunt sweep: error: --workers is for the local cluster; not with --scheduler (see --help)",
+            file=sys.stderr,
+        )
         return 2
     study = sweeps.load_sweep(args.sweep)  # every error before any output or cluster
     files.check_folder(args.out)
     cores = sweeps.usable_cores()
     workers = args.workers
     if workers is not None and workers > cores:  # each worker is a process of ~125 MB
-        print(f"foxhunt sweep: warning: --workers {workers} is more than the {cores} cores; using {cores}",
-              file=sys.stderr)
+        print(
+            f"foxhunt sweep: warning: --workers {workers} is more than the {cores} cores; using {cores}",
+            file=sys.stderr,
+        )
         workers = cores
     with files.locked_folder(args.out):  # before the cluster: a second sweep into DIR is refused at once
         if sweeps.unfinished(study, args.out):
@@ -56,6 +77,8 @@ def run(args) -> int:
                 done = sweeps.run_sweep(study, args.out, client, args.chunk_size, not args.no_progress)
         else:  # every cell is done: no cluster needed to redraw the table and figures
             done = sweeps.run_sweep(study, args.out, None, args.chunk_size, not args.no_progress)
-    print(f"{len(study.cells)} cells ({done.computed} computed, {done.reused} already done) x {study.runs} runs "
-          f"in {done.seconds:.1f} s -> {args.out}/sweep.csv")
+    print(
+        f"{len(study.cells)} cells ({done.computed} computed, {done.reused} already done) x {study.runs} runs "
+        f"in {done.seconds:.1f} s -> {args.out}/sweep.csv"
+    )
     return 0
