@@ -1,4 +1,4 @@
-"""Issue 15 (robustness): all outputs or none, output paths checked first, bounded memory for
+"""Robustness: all outputs or none, output paths checked first, bounded memory for
 any --runs, the largest run index, SIGTERM like Ctrl-C, progress of `run`, cached numba kernels."""
 
 from __future__ import annotations

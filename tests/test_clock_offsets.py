@@ -1,4 +1,4 @@
-"""Issue 16, receiver clock offsets (sim.sensor_errors, models.noisy_tdoa.CalibratedTdoaModel).
+"""Receiver clock offsets (sim.sensor_errors, models.noisy_tdoa.CalibratedTdoaModel).
 
 Against independent computations: the drawn offsets' statistics, TOAs built by hand for the
 calibrated measurement, finite differences of the model's own noise_cov and of the criteria for

@@ -1,4 +1,4 @@
-"""Degenerate numerics never stop a run (issue 15, item 2): a UAV exactly at the emitter, and an
+"""Degenerate numerics never stop a run: a UAV exactly at the emitter, and an
 update that comes out not finite, which is flagged `degenerate` and skipped."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The README against what foxhunt does (issue 15, item 8): the summary.json keys it documents
+"""The README against what foxhunt does: the summary.json keys it documents
 are the keys `run` and `montecarlo` write, the Commands synopsis lists every option, and links
 stay inside the repository and land on a file (and heading) that exists."""
 

@@ -1,4 +1,4 @@
-"""Issue 16, unknown emitter height (estimators.height, [prior] altitude / altitude_std).
+"""Unknown emitter height (estimators.height, [prior] altitude / altitude_std).
 
 Against independent computations: the prior's moments for the nodes, the model with the emitter
 moved instead of the UAVs for the node models, the plain filter for a bank of one node (and of a

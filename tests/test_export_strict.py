@@ -1,4 +1,4 @@
-"""Field-ready files, checked with the software users open them in (issue 13).
+"""Field-ready files, checked with the software users open them in.
 
 - every KML foxhunt writes (`locate.kml`, `run --kml`'s `trajectory.kml`) parses with fastkml
   in its default strict mode, which validates against the OGC KML 2.2 schema;

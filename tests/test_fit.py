@@ -1,4 +1,4 @@
-"""The fit check (issue 11): chi2 of the normalized residuals of every measurement taken in so
+"""The fit check: chi2 of the normalized residuals of every measurement taken in so
 far, at the estimate, with dof = n - 2. Against an independent per-measurement sum (mixed
 emission sizes), its distribution on data from the model, and `locate` and `plan`: a wrong
 sigma_toa or shifted TOAs make p tiny, which `locate` says in one stderr line and in

@@ -1,4 +1,4 @@
-"""`foxhunt fly` over real MAVLink on the loopback interface (issue 14).
+"""`foxhunt fly` over real MAVLink on the loopback interface.
 
 Each flight runs `python -m foxhunt fly` as a subprocess against simulated vehicles and a
 TOA feeder (tests/_mavsim.py) in this process, on ephemeral UDP ports. No assertion is on

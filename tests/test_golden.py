@@ -278,7 +278,7 @@ def _flight_files(folder: Path) -> dict[str, str]:
 
 
 def compute(folder: Path) -> dict[str, str]:
-    """Every output; those pinned before the default estimator changed to gsf (issue 11) run the
+    """Every output; those pinned before the default estimator changed to gsf run the
     EKF by name and keep their digests, apart from the resolved scenario they record."""
     got: dict[str, str] = {}
     ekf = ["--estimator", "ekf"]

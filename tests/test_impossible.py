@@ -1,4 +1,4 @@
-"""Physically impossible measurements (issue 11): a range difference z_j = r^1 - r^j can never
+"""Physically impossible measurements: a range difference z_j = r^1 - r^j can never
 exceed the 3-D distance of UAVs 1 and j; beyond it by more than 5 sigma_j the measurement is
 rejected before any update (flag `impossible`), never moves the estimate, does not count
 toward the gate's lock-out, and is counted: in the model, the gate, simulate (and the numba

@@ -1,4 +1,4 @@
-"""The batch MAP (issue 11): the minimum over all emissions at once of the prior term plus the
+"""The batch MAP: the minimum over all emissions at once of the prior term plus the
 normalized residuals, by multi-start damped Gauss-Newton. Against scipy.optimize.least_squares
 on the same data, its covariance against finite differences, and the multimodal case: from a
 20 km prior the EKF of `locate` ends on a wrong mode, confidently; the batch MAP is near the

@@ -1,4 +1,4 @@
-"""The whole-mission planners (issue 12): the objective against finite differences and an
+"""The whole-mission planners: the objective against finite differences and an
 independent covariance recursion, the optimizer against known optima, and clairvoyant and
 mission in the closed loop (the limit, feasibility, batch independence, the real-time refusal)."""
 
@@ -212,7 +212,7 @@ def test_localization_deadline_given_off_and_frozen_once_passed():
 
 @pytest.mark.slow
 def test_mission_localizes_about_as_early_as_gradient_and_without_the_deadline_it_does_not():
-    """The deadline's point (issue 12's target: RMSE below 50 m within 1.1x gradient's time), on the
+    """The deadline's point (the target: RMSE below 50 m within 1.1x gradient's time), on the
     bound (the RMSE's first crossing is too noisy at 4 runs): seeded, default scenario, criterion D;
     4 runs gave gradient 54 s, mission 56 s, and 71 s with localize_penalty = 0."""
     runs = range(4)

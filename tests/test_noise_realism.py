@@ -1,4 +1,4 @@
-"""Issue 16, range-dependent noise and UAV position errors (models.noisy_tdoa, sim.sensor_errors).
+"""Range-dependent noise and UAV position errors (models.noisy_tdoa, sim.sensor_errors).
 
 Against independent computations: finite differences of the model's own predict / noise_cov for
 dR/dp and the criteria's gradients (with the dR/ds term), a Monte Carlo Fisher information for

@@ -385,7 +385,7 @@ def test_plan_reproduces_run_with_every_estimator(tmp_path, method):
 
 
 def test_plan_reproduces_run_with_range_dependent_noise(tmp_path):
-    # issue 16: the engine's filter and planner use the scenario's noise model, as `foxhunt run`;
+    # the engine's filter and planner use the scenario's noise model, as `foxhunt run`;
     # the flight's TOA errors grow with the range as the run's do
     text = scenario_text(duration=30.0)
     assert text.count("sigma_toa = 1e-8          # s") == 1

@@ -1,4 +1,4 @@
-"""Figures (issue 15, item 8): where the legend, the zoom inset and the titles land once drawn,
+"""Figures: where the legend, the zoom inset and the titles land once drawn,
 and the sweep figure's axis labels. Bounding boxes come from the Agg renderer."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue 16's study with `foxhunt sweep`: every error source's keys sweep, and a sweep's cells are
+"""The measurement-error study with `foxhunt sweep`: every error source's keys sweep, and a sweep's cells are
 the Monte Carlo of benchmarks/study_realism.py's scenarios to the bit (short missions, few runs)."""
 
 from __future__ import annotations

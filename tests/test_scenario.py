@@ -252,7 +252,7 @@ BAD = [
         [(CONS, CONS + "no_fly = [{ center = [0.0, 0.0], radius = 0.0 }]\n")],
         "constraints.no_fly[1].radius",
     ),
-    # outside the physically sensible ranges (issue 15: each of these crashed a run mid-way)
+    # outside the physically sensible ranges (each of these crashed a run mid-way)
     ("tiny-propagation-speed", [(TOP, TOP + "propagation_speed = 1e-300\n")], "propagation_speed"),
     ("huge-propagation-speed", [(TOP, TOP + "propagation_speed = 1e300\n")], "propagation_speed"),
     ("tiny-sigma_toa", [("sigma_toa = 1e-8", "sigma_toa = 1e-100")], "measurement.sigma_toa"),

@@ -1,4 +1,4 @@
-"""Tests of the search and horizon planners (SPEC section 4, issue 3)."""
+"""Tests of the search and horizon planners (SPEC section 4)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Studies at scale: exact metric sums, chunked Monte Carlo, --save-runs (issue 4)."""
+"""Studies at scale: exact metric sums, chunked Monte Carlo, --save-runs."""
 
 from __future__ import annotations
 

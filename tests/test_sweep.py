@@ -1,4 +1,4 @@
-"""foxhunt sweep (issue 4): the sweep file, Dask execution, exactness, resumption, errors."""
+"""foxhunt sweep: the sweep file, Dask execution, exactness, resumption, errors."""
 
 from __future__ import annotations
 
@@ -468,7 +468,7 @@ def test_geodetic_points_are_resolved_again_in_every_cell(tmp_path):
     assert len(moved) == 4  # each origin height and UAV altitude puts the latlon elsewhere in x, y
 
 
-# --------------------------------------------------------------------------- robustness (issue 15)
+# --------------------------------------------------------------------------- robustness
 
 
 def test_failed_sweep_keeps_finished_cells_and_the_previous_table_figures_and_record(swept, tmp_path, monkeypatch):

@@ -182,7 +182,7 @@ class Prior(StrictModel):
     latlon: LatLon | None = None  # deg, instead of mean (needs [origin])
     std: Annotated[float, Field(ge=MIN_STD, le=MAX_DISTANCE)] | None = None  # m, covariance std^2 I
     covariance: Mat2 | None = None  # m^2
-    # The emitter's height (issue 16, estimators.height): its prior mean (absent: [emitter] altitude, the
+    # The emitter's height (estimators.height): its prior mean (absent: [emitter] altitude, the
     # height known) and std (absent or 0: known, the filter's height is `altitude`; > 0: a bank over it)
     altitude: Altitude | None = None  # m
     altitude_std: Annotated[float, Field(ge=0, le=MAX_ALTITUDE)] = 0.0  # m
@@ -242,7 +242,7 @@ class Measurement(StrictModel):
 
 
 class Reference(StrictModel):
-    """A reference emitter at a known position whose signal every UAV also receives (issue 16: it
+    """A reference emitter at a known position whose signal every UAV also receives (it
     calibrates the receivers' clock offsets, models.noisy_tdoa.CalibratedTdoaModel)."""
 
     position: Vec2  # m
@@ -397,7 +397,7 @@ class _EstimatorCommon(StrictModel):
     # after this many consecutive rejections a run's estimator restarts from the prior (0 = never)
     gate_patience: Annotated[int, Field(ge=0)] = 5
     # what the filter (and the planners, which plan with the filter's model) are told of the
-    # measurement errors of issue 16: false = the filter assumes sigma_toa at every range / exact positions
+    # the measurement errors: false = the filter assumes sigma_toa at every range / exact positions
     model_range_noise: bool = True
     model_position_errors: bool = True
     # false: the filter takes the raw range differences (biased by the clock offsets) and ignores [reference]
@@ -569,7 +569,7 @@ class Scenario(StrictModel):
         return validate_scenario(data, self.name)
 
     def to_dict(self) -> dict[str, Any]:
-        """The resolved scenario, with defaults filled in (JSON-ready); issue 16's keys only where they
+        """The resolved scenario, with defaults filled in (JSON-ready); the measurement-error keys only where they
         are not at their defaults (OMITTED_AT_DEFAULT), so that every output of a scenario without
         them (summary.json, a sweep cell's key, runs.parquet's metadata) keeps its bytes."""
         data = self.model_dump(mode="json")
@@ -584,7 +584,7 @@ class Scenario(StrictModel):
         return data
 
 
-# Keys added after the first outputs were pinned (issue 16's measurement errors, issue 12's deadline)
+# Keys added after the first outputs were pinned (the measurement errors, mission's localization deadline)
 # that Scenario.to_dict leaves out at these, their default values.
 OMITTED_AT_DEFAULT: dict[str, dict[str, Any]] = {
     "measurement": {
@@ -601,9 +601,9 @@ OMITTED_AT_DEFAULT: dict[str, dict[str, Any]] = {
         "height_nodes": DEFAULT_HEIGHT_NODES,
     },
     "prior": {"altitude": None, "altitude_std": 0.0},
-    "planner": {"localize_deadline": None, "localize_penalty": PlannerOptions.localize_penalty},  # issue 12
+    "planner": {"localize_deadline": None, "localize_penalty": PlannerOptions.localize_penalty},
 }
-# Tables (issue 16) that Scenario.to_dict leaves out at these, their default values.
+# Tables (the measurement errors) that Scenario.to_dict leaves out at these, their default values.
 OMITTED_TABLES_AT_DEFAULT: dict[str, Any] = {"reference": None}
 
 BUILTIN = ("default", "tight", "three_uav")

@@ -1,4 +1,4 @@
-"""Sweeps: a grid over scenario keys, each cell a Monte Carlo, run as Dask tasks (issue 4).
+"""Sweeps: a grid over scenario keys, each cell a Monte Carlo, run as Dask tasks.
 
 A sweep file (TOML) names a base scenario, the runs per cell and a grid:
 

@@ -1,4 +1,4 @@
-"""Unknown emitter height (issue 16): a bank of 2-D filters over the height, its bound and the planners' model.
+"""Unknown emitter height: a bank of 2-D filters over the height, its bound and the planners' model.
 
 The emitter is at (p, z_e) with p (2,) the horizontal position the filters estimate and z_e its
 height, unknown with the prior z_e ~ N(zbar, sigma_z^2) (`[prior] altitude`, `altitude_std`).

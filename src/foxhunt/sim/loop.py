@@ -6,7 +6,7 @@ One step k = 1..K, batched over M runs:
   the estimator ([estimator] method; EKF by default) updates to (p_hat_k, P_k), unless z_k
   is physically impossible (the model's `impossible`) or the gate rejects it;
   J_k = J_{k-1} + H(p, s_k)^T R^-1 H(p, s_k).
-With issue 16's keys: the TOA noise grows with the true slant ranges (the model's error_std), J_k
+With the measurement-error keys: the TOA noise grows with the true slant ranges (the model's error_std), J_k
 adds the Gaussian's full Fisher information (models.information.gaussian_information), and the UAVs report
 s_k while they measure at s_k - e_k (their GNSS errors, sim.sensor_errors, which also gives J_k);
 the estimator and the planner use the estimation's model (`Estimation.model_of`). With receiver
