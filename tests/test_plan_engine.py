@@ -19,6 +19,7 @@ from foxhunt.flight import plan_engine
 from foxhunt.flight.plan_engine import Command, Observation, PlanEngine, local_state, parse_message, serialize
 from foxhunt.scenario import load_scenario
 from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim import simulate
 
 
 def messages(flight: SimulatedFlight, geodetic: bool = False) -> list[dict]:
@@ -613,3 +614,21 @@ def test_plan_reproduces_run_with_the_mission_planner(tmp_path):
     flight = SimulatedFlight(tmp_path, text)
     answers = drive(flight, [json.dumps(m) for m in messages(flight)])
     check_reproduces(flight, answers, atol_m=1e-2, atol_deg=3e-2, cov_rtol=1e-6)
+
+
+def test_the_live_engine_is_built_without_the_truth(flight2, monkeypatch):
+    """`plan` hands its engine a world without the emitter's true position (a real flight has none;
+    that plan still reproduces run is checked above), and a simulation refuses such a world."""
+    seen = []
+    real = plan_engine.PlanEngine.__init__
+
+    def spy(self, problem, *args, **kwargs):
+        seen.append(problem)
+        real(self, problem, *args, **kwargs)
+
+    monkeypatch.setattr(plan_engine.PlanEngine, "__init__", spy)
+    lines = [json.dumps(m) for m in messages(flight2)]
+    assert len(drive(flight2, lines)) == len(lines)
+    assert len(seen) == 1 and seen[0].world.truth is None
+    with pytest.raises(ValueError, match="no truth"):
+        simulate(seen[0], "gradient", "D", [0])

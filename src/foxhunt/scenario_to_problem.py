@@ -21,15 +21,18 @@ from foxhunt.sim.problem import Estimation, Problem, ReferenceEmitter, World
 from foxhunt.sim.sensor_errors import ClockErrors, PositionErrors
 
 
-def problem_from_scenario(sc: Scenario) -> Problem:
-    """The Problem of scenario `sc`: its world, estimation set-up, seed and planner options."""
+def problem_from_scenario(sc: Scenario, *, truth: bool = True) -> Problem:
+    """The Problem of scenario `sc`: its world, estimation set-up, seed and planner options.
+
+    truth=False leaves the emitter's true position out (World.truth None): the problem of the live
+    engine (`plan`, `fly`, `locate`), which never knows it; only a simulation needs it."""
     cons = sc.constraints
     altitude = np.array([u.altitude for u in sc.uav], dtype=float)
     truth_model, filter_model, position_errors = measurement_models(sc, altitude)
     world = World(
         steps=sc.steps,
         dt=sc.dt,
-        truth=np.array(sc.emitter.position, dtype=float),
+        truth=np.array(sc.emitter.position, dtype=float) if truth else None,
         positions0=np.array([u.position for u in sc.uav], dtype=float),
         headings0=np.deg2rad([u.heading for u in sc.uav]),
         fleet=motion.Fleet(

@@ -380,7 +380,7 @@ def scenario_model(
         sc = sc.model_copy(
             update={"emitter": sc.emitter.model_copy(update={"altitude": emitter_altitude}), "prior": prior}
         )
-    problem = problem_from_scenario(sc)
+    problem = problem_from_scenario(sc, truth=False)
     return problem.estimation.model_of(problem.world), problem.estimation.height
 
 

@@ -73,6 +73,8 @@ def simulate(
     run_indices = np.asarray(run_indices, dtype=int)
     if backend not in ("numpy", "numba"):
         raise ValueError(f"unknown backend {backend!r}; choose from numpy, numba")
+    if problem.world.truth is None:
+        raise ValueError("simulate: the world has no truth (the emitter's position): build it with truth=True")
     if backend == "numba" and fastloop.supports(problem, planner, criterion, keep_trajectories):
         return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
     plan = planners.get_planner(planner)
@@ -89,6 +91,7 @@ def simulate(
 
     normals = standard_normals(problem, run_indices)  # (M, K, N): the sensors' errors in units of their std
     late = outlier_delays(problem, run_indices) if world.outlier_fraction > 0.0 else None
+    assert world.truth is not None  # checked above
     truth = np.broadcast_to(world.truth, (m, 2))
     filt, fparams = setup.estimator(), setup.params
     gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, m)
@@ -203,7 +206,7 @@ def plan_context(
         options=problem.planner_options,
         process_cov=position_cov(setup.transition.covar(world.dt)),
         steps=world.steps,
-        truth=np.broadcast_to(world.truth, (m, 2)) if told_truth else None,
+        truth=np.broadcast_to(world.truth, (m, 2)) if told_truth and world.truth is not None else None,
     )
 
 

@@ -35,11 +35,12 @@ class ReferenceEmitter(NamedTuple):
 
 @dataclass(frozen=True)
 class World:
-    """The truth, the fleet, the constraints and the measurement physics."""
+    """The truth, the fleet, the constraints and the measurement physics (`truth` None where the
+    emitter's position is not known: the live engine's world)."""
 
     steps: int  # K
     dt: float  # s
-    truth: np.ndarray  # (2,) m
+    truth: np.ndarray | None  # (2,) m; None outside a simulation
     positions0: np.ndarray  # (N, 2) m
     headings0: np.ndarray  # (N,) rad
     fleet: motion.Fleet

@@ -147,7 +147,7 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
             "--toa source does not carry; remove [reference] or set [estimator] model_clock_offsets = false"
         )
     files.optional_import("pymavlink.mavutil", "mavlink", "foxhunt fly")
-    problem = problem_from_scenario(sc)
+    problem = problem_from_scenario(sc, truth=False)
     try:
         engine = plan_engine.PlanEngine(problem, sc.planner.method, sc.planner.criterion, origin)
     except ValueError as exc:  # a planner told the truth

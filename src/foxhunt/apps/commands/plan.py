@@ -47,7 +47,7 @@ def run(args) -> int:
     sc = arguments.with_overrides(load_scenario(args.scenario), args.planner, args.criterion, estimator=args.estimator)
     try:
         engine = plan_engine.PlanEngine(
-            problem_from_scenario(sc), sc.planner.method, sc.planner.criterion, sc.geodetic_origin()
+            problem_from_scenario(sc, truth=False), sc.planner.method, sc.planner.criterion, sc.geodetic_origin()
         )
     except ValueError as exc:  # a planner told the truth (the scenario is validated already)
         raise ScenarioError(f"plan: {exc}") from None
