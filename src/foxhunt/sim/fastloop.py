@@ -45,7 +45,6 @@ import numpy as np
 
 from foxhunt import closed_forms
 from foxhunt.linalg import inv2
-from foxhunt.models.transition import RandomWalk
 
 CRITERION_CODES = {"D": 0, "A": 1, "E": 2}
 _compiled = False  # numba is imported, and the kernels below jitted, on first use only (import takes ~0.5 s)
@@ -178,10 +177,15 @@ def supports(problem, planner: str, criterion: str, keep_trajectories: bool) -> 
         and planner == "gradient"
         and criterion in CRITERION_CODES
         and not keep_trajectories
-        and type(transition) is RandomWalk
+        and transition.static  # the kernel adds q I per step to a 2-D state that does not move
         and transition.ndim == 2
-        and np.ndim(transition.diffusion) == 0
+        and _isotropic(transition.covar(problem.world.dt))
     )
+
+
+def _isotropic(q: np.ndarray) -> bool:
+    """q (2, 2) [m^2] is q[0, 0] I, what the kernel's one process_noise number stands for."""
+    return bool(np.array_equal(q, q[0, 0] * np.eye(2)))
 
 
 # ------------------------------------------------------------------ what the kernel reads
