@@ -117,6 +117,14 @@ def _csv_difference(want: str, got: str, rtol: float, skip_paths: bool) -> str |
     return None
 
 
+def _without_column(text: str, column: str) -> str:
+    rows = list(csv.reader(text.splitlines()))
+    if not rows or column not in rows[0]:
+        return text
+    j = rows[0].index(column)
+    return "\n".join(",".join(r[:j] + r[j + 1 :]) for r in rows) + "\n"
+
+
 def _text_difference(want: str, got: str) -> str | None:
     """Compare two texts token by token: the words exactly, the numbers to TEXT_RTOL."""
 
@@ -133,8 +141,18 @@ def _text_difference(want: str, got: str) -> str | None:
     return None
 
 
+#: foxhunt's version, recorded in locate.json, runs.parquet's metadata and the .plan files, is not a
+#: result: it differs between a release and a checkout run uninstalled (0.0.0+unknown).
+_VERSION = re.compile(r'(\\?"version\\?": \\?")[^"\\]*')
+#: sweep.csv's `cell` is a digest of the cell's identity, foxhunt's version included.
+_UNPINNED_COLUMNS = {"sweep/sweep.csv": ("cell", "metrics_file")}
+
+
 def first_difference(name: str, want: str, got: str) -> str | None:
     """Where output `name` as written (`got`) leaves its pinned text (`want`), or None."""
+    want, got = _VERSION.sub(r"\1*", want), _VERSION.sub(r"\1*", got)
+    for column in _UNPINNED_COLUMNS.get(name, ()):
+        want, got = _without_column(want, column), _without_column(got, column)
     if want == got:
         return None
     if name.endswith(".csv"):
@@ -388,6 +406,15 @@ def test_the_comparison_takes_rounding_and_catches_a_change(name, edit, passes):
     got = PINNED.replace(*edit)
     assert got != PINNED
     assert (first_difference(name, PINNED, got) is None) is passes
+
+
+def test_the_version_and_the_sweep_cells_digest_are_not_results():
+    pinned = '{"version": "0.1.0", "method": "gsf"}\n'
+    assert first_difference("locate/x", pinned, pinned.replace("0.1.0", "0.0.0+unknown")) is None
+    assert first_difference("locate/x", pinned, pinned.replace("gsf", "ekf")) is not None
+    sweep = "cell,planner,final_rmse,metrics_file\nb5d42963,gradient,1.5,cells/b5d42963/metrics.csv\n"
+    assert first_difference("sweep/sweep.csv", sweep, sweep.replace("b5d42963", "017841c8")) is None
+    assert first_difference("sweep/sweep.csv", sweep, sweep.replace("1.5", "1.6")) is not None
 
 
 def load_golden() -> dict[str, str]:
