@@ -159,6 +159,8 @@ def first_difference(name: str, want: str, got: str) -> str | None:
         rtol = HORIZON_RTOL if name in HORIZON else ITERATED_RTOL if name in ITERATED else RTOL
         return _csv_difference(want, got, rtol, skip_paths=name in HORIZON)
     if name.endswith(".parquet"):  # metadata and schema, then the table as CSV
+        # the schema's text ends in an abridged copy of the metadata (compared whole on the line before)
+        want, got = (re.sub(r" \| -- schema metadata --.*", "", t) for t in (want, got))
         head_a, head_b = want.split("\n", 2), got.split("\n", 2)
         return _text_difference("\n".join(head_a[:2]), "\n".join(head_b[:2])) or _csv_difference(
             head_a[2], head_b[2], RTOL, skip_paths=False

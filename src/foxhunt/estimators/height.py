@@ -613,16 +613,15 @@ SHARED_MODEL_PLANNERS = frozenset({"mission", "clairvoyant"})
 
 
 def planning_model(model, state, planner: str, prior: HeightPrior) -> Any:
-    """The planners' model for a bank state over `model` (the filter's: plan_step wraps it anew every
-    step and never keeps the wrapped one): var_z each run's height posterior variance, or for
-    SHARED_MODEL_PLANNERS the prior's sigma_z^2 (they see the height's uncertainty, not what the runs
-    learnt of it); H and g at the prior's mean height (per-run altitudes would not broadcast over the
-    planners' candidate axes). model itself for any other state."""
+    """The planners' model for a bank state over `model` (the filter's, or a HeightNuisanceModel of it
+    from an earlier step): var_z each run's height posterior variance, or for SHARED_MODEL_PLANNERS the
+    prior's sigma_z^2 (they see the height's uncertainty, not what the runs learnt of it); H and g at the
+    prior's mean height (per-run altitudes would not broadcast over the planners' candidate axes).
+    model itself for any other state."""
     if not is_bank(state):
         return model
-    return HeightNuisanceModel(
-        model, np.asarray(prior.std**2) if planner in SHARED_MODEL_PLANNERS else state.height_var
-    )
+    base = model.base if isinstance(model, HeightNuisanceModel) else model
+    return HeightNuisanceModel(base, np.asarray(prior.std**2) if planner in SHARED_MODEL_PLANNERS else state.height_var)
 
 
 __all__ = [
