@@ -42,13 +42,14 @@ def scenario_text(duration: float = 40.0, extra: str = "") -> str:
     return text.replace("duration = 300.0", f"duration = {duration}") + ORIGIN_TOML + extra
 
 
-def invoke(argv: list[str], stdin: str | None = None) -> tuple[int, str, str]:
+def invoke(argv: list[str], stdin: str | None = None) -> tuple[int | str | None, str, str]:
     """cli.main in-process: (exit code, stdout, stderr); stdin text if given."""
     out, err = stdio.StringIO(), stdio.StringIO()
     old = sys.stdin
     sys.stdin = stdio.StringIO(stdin or "")
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code: int | str | None
             try:
                 code = cli.main(argv)
             except SystemExit as exc:  # argparse's usage errors
@@ -73,6 +74,8 @@ def read_rows(path: Path) -> list[dict[str, str]]:
 
 class SimulatedFlight:
     """`foxhunt run` of a scenario with an origin, and what a flight would have recorded."""
+
+    log: Path  # locate's log file, where a test writes one (flightlog.COLUMNS)
 
     def __init__(self, folder: Path, text: str, seed: int = 0, sigma: float = 1e-8, truth=(6000.0, 8000.0), z_e=0.0):
         self.scenario = folder / "flight.toml"

@@ -278,7 +278,7 @@ def test_the_largest_run_index_runs_and_one_more_is_a_one_line_error(tmp_path):
     problem = problem_from_scenario(load_scenario(short_scenario(tmp_path)))
     res = simulate(problem, "gradient", "D", [MAX_RUN_INDEX, 0])
     assert MAX_RUN_INDEX == 2**63 - 1 and res.run_indices.tolist() == [MAX_RUN_INDEX, 0]
-    assert np.isfinite(res.trajectories.est).all()
+    assert np.isfinite(res.kept_trajectories().est).all()
     last = standard_normals(problem, [MAX_RUN_INDEX])[0]
     assert not np.array_equal(last, standard_normals(problem, [0])[0])
     for argv, name in (

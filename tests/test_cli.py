@@ -225,7 +225,7 @@ def test_run_output_folder_has_no_leftovers(run_default):
 
 def test_run_estimates_equal_the_simulation(run_default, problem):
     _, header, rows, _, _, _ = run_default
-    tr = simulate(problem, "gradient", "D", [0]).trajectories
+    tr = simulate(problem, "gradient", "D", [0]).kept_trajectories()
     est = np.stack([floats(header, rows, "est_x"), floats(header, rows, "est_y")], axis=1)
     np.testing.assert_array_equal(est, tr.est[0])
     np.testing.assert_array_equal(floats(header, rows, "bound"), tr.bound[0])
@@ -245,7 +245,7 @@ def test_run_overrides_are_applied_and_recorded(scen, tmp_path, capsys):
     assert summary["seed"] == 3
     # ... and actually used: the CSV is the orbit/A run of seed 3.
     sc = load_scenario(scen).with_overrides(planner={"method": "orbit", "criterion": "A"}, seed=3)
-    tr = simulate(problem_from_scenario(sc), "orbit", "A", [0]).trajectories
+    tr = simulate(problem_from_scenario(sc), "orbit", "A", [0]).kept_trajectories()
     header, rows = read_csv(out / "trajectory.csv")
     np.testing.assert_array_equal(floats(header, rows, "est_x"), tr.est[0, :, 0])
     np.testing.assert_array_equal(floats(header, rows, "uav1_x"), tr.positions[0, :, 0, 0])
@@ -256,7 +256,7 @@ def test_run_index_equals_that_run_of_a_batch(scen, problem, tmp_path, capsys):
     assert cli.main(["run", str(scen), "--out", str(out), "--run-index", "2"]) == 0
     capsys.readouterr()
     header, rows = read_csv(out / "trajectory.csv")
-    batch = simulate(problem, "gradient", "D", [0, 1, 2, 3]).trajectories
+    batch = simulate(problem, "gradient", "D", [0, 1, 2, 3]).kept_trajectories()
     est_x = [float(c) for c in column(header, rows, "est_x")]
     est_y = [float(c) for c in column(header, rows, "est_y")]
     assert est_x == batch.est[2, :, 0].tolist()
@@ -279,7 +279,7 @@ def test_run_flags_infeasible_steps(tmp_path, capsys):
     capsys.readouterr()
     header, rows = read_csv(out / "trajectory.csv")
     flags = column(header, rows, "flags")
-    tr = simulate(problem_from_scenario(load_scenario(scen)), "gradient", "D", [0]).trajectories
+    tr = simulate(problem_from_scenario(load_scenario(scen)), "gradient", "D", [0]).kept_trajectories()
     assert flags == ["infeasible" if f else "" for f in tr.infeasible[0]]
     assert flags[0] == "" and "infeasible" in flags
 
@@ -333,7 +333,7 @@ def test_montecarlo_metrics_equal_the_simulated_runs(mc, problem):
     truth = problem.world.truth
     for name, (planner, criterion) in MC_CONFIGS.items():
         header, rows = read_csv(out / name / "metrics.csv")
-        tr = simulate(problem, planner, criterion, [0, 1, 2, 3, 4]).trajectories
+        tr = simulate(problem, planner, criterion, [0, 1, 2, 3, 4]).kept_trajectories()
         e = tr.est - truth  # (M, K+1, 2)
         rmse = np.sqrt(np.mean(np.sum(e**2, axis=-1), axis=0))
         np.testing.assert_allclose(floats(header, rows, "rmse"), rmse, rtol=1e-12)

@@ -273,23 +273,27 @@ def test_the_calibration_cancels_the_offsets_in_the_closed_loop():
     runs = np.arange(6)
     a = simulate(problem_from_scenario(with_clocks(3e-8, 1e-10)), "gradient", "D", runs)
     b = simulate(problem_from_scenario(with_clocks(0.0, 0.0)), "gradient", "D", runs)
-    np.testing.assert_allclose(a.trajectories.est, b.trajectories.est, atol=1e-5)
-    assert np.max(np.abs(a.trajectories.z[:, 1:] - b.trajectories.z[:, 1:])) > 1.0  # the raw z (recorded) carry them
-    assert np.all(a.trajectories.bound[:, -1] > b.trajectories.bound[:, -1])
+    np.testing.assert_allclose(a.kept_trajectories().est, b.kept_trajectories().est, atol=1e-5)
+    assert (
+        np.max(np.abs(a.kept_trajectories().z[:, 1:] - b.kept_trajectories().z[:, 1:])) > 1.0
+    )  # the raw z (recorded) carry them
+    assert np.all(a.kept_trajectories().bound[:, -1] > b.kept_trajectories().bound[:, -1])
 
 
 def test_the_loops_bound_is_the_joint_recursion_and_below_the_differential_bound():
     sc = with_clocks(1e-8)
     pr = problem_from_scenario(sc)
     res = simulate(pr, "gradient", "D", np.arange(4))
-    tr, model = res.trajectories, pr.estimation.model_of(pr.world)
-    truth = np.broadcast_to(pr.world.truth, (4, 2))
-    joint = ClockBound(pr.estimation.prior_cov, pr.world.clock_errors, pr.dt, C, 2, 4)
-    ref_model = pr.world.reference.model
+    tr, model = res.kept_trajectories(), pr.estimation.model_of(pr.world)
+    w = pr.world
+    assert w.truth is not None and w.clock_errors is not None and w.reference is not None
+    truth = np.broadcast_to(w.truth, (4, 2))
+    joint = ClockBound(pr.estimation.prior_cov, w.clock_errors, pr.dt, C, 2, 4)
+    ref_model = w.reference.model
     for k in range(1, pr.steps + 1):
         s = tr.positions[:, k]
-        lin = pr.world.model.linearize(truth, s)
-        lin_ref = ref_model.linearize(np.broadcast_to(pr.world.reference.position, (4, 2)), s)
+        lin = w.model.linearize(truth, s)
+        lin_ref = ref_model.linearize(np.broadcast_to(w.reference.position, (4, 2)), s)
         joint.step(lin.jac, lin.noise, lin_ref.noise)
     np.testing.assert_allclose(
         tr.bound[:, -1], np.sqrt(np.trace(np.linalg.inv(joint.information()), axis1=1, axis2=2)), rtol=1e-9
@@ -313,9 +317,10 @@ def test_gsf_with_the_calibration_is_consistent_and_without_it_is_not():
     pr = problem_from_scenario(with_clocks(1e-8))
     tab = cal.sums.table(pr.dt)
     assert 0.75 < tab["anees"][-1] < 1.3
+    assert pr.world.truth is not None
     truth = np.broadcast_to(pr.world.truth, (RUNS, 2))
     diff = calibrated_information(
-        pr.estimation.model_of(pr.world), truth, cal.trajectories.positions[:, 1:], pr.estimation.prior_cov
+        pr.estimation.model_of(pr.world), truth, cal.kept_trajectories().positions[:, 1:], pr.estimation.prior_cov
     )
     diff_bound = np.sqrt(np.mean(np.trace(np.linalg.inv(diff[:, -1]), axis1=-2, axis2=-1)))
     assert abs(tab["rmse"][-1] / diff_bound - 1.0) < 0.15
@@ -336,16 +341,18 @@ def test_plan_engine_calibrates_with_the_reference_toas():
 
     sc = with_clocks(1e-8).with_overrides(duration=20.0)
     pr = problem_from_scenario(sc)
-    tr = simulate(pr, "gradient", "D", np.arange(1)).trajectories
+    tr = simulate(pr, "gradient", "D", np.arange(1)).kept_trajectories()
     alt, rng = pr.world.fleet.altitude, np.random.default_rng(4)
     b = np.array([2e-8, -4e-8])  # 6 m and 12 m of range
+    truth, ref = pr.world.truth, pr.world.reference
+    assert truth is not None and ref is not None
 
     def answers(offsets):
         eng, out = PlanEngine(pr, "gradient", "D", None), []
         for k in range(1, pr.steps + 1):
             s = tr.positions[0, k]
-            r = slant_ranges(pr.world.truth, s, alt, pr.world.emitter_altitude)
-            r_ref = slant_ranges(pr.world.reference.position, s, alt, pr.world.reference.model.emitter_altitude)
+            r = slant_ranges(truth, s, alt, pr.world.emitter_altitude)
+            r_ref = slant_ranges(ref.position, s, alt, ref.model.emitter_altitude)
             n, n_ref = 1e-8 * rng.normal(size=2), 1e-8 * rng.normal(size=2)
             obs = Observation(
                 s, tr.headings[0, k], alt, toa=r / C + n + offsets, reference_toa=r_ref / C + n_ref + offsets
@@ -357,7 +364,7 @@ def test_plan_engine_calibrates_with_the_reference_toas():
     a = answers(0.0)
     rng = np.random.default_rng(4)
     np.testing.assert_allclose(answers(b), a, atol=1e-6)
-    assert np.all(np.isfinite(a)) and np.linalg.norm(a[-1] - pr.world.truth) < 500.0
+    assert np.all(np.isfinite(a)) and np.linalg.norm(a[-1] - truth) < 500.0
     eng = PlanEngine(pr, "gradient", "D", None)
     line = '{"uavs": [{"id": 1, "x": 0, "y": 0, "heading": 90}, {"id": 2, "x": 2000, "y": 0, "heading": 90}], "toa": [1e-5, 2e-5]}'
     assert json.loads(handle_line(eng, line, 1))["error"].startswith("line 1: reference_toa: needed with toa")
@@ -414,17 +421,19 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
     )
     sc = with_clocks(1e-8, **over)
     pr = problem_from_scenario(sc)
-    tr = simulate(pr, "gradient", "D", np.arange(1)).trajectories
+    tr = simulate(pr, "gradient", "D", np.arange(1)).kept_trajectories()
     alt, rng = pr.world.fleet.altitude, np.random.default_rng(11)
-    model, ref = pr.world.model, pr.world.reference.model
+    truth, reference = pr.world.truth, pr.world.reference
+    assert truth is not None and reference is not None
+    model, ref = pr.world.model, reference.model
     eng = PlanEngine(pr, "gradient", "D", None)
     offsets = np.array([3e-8, -1e-8])
     for k in range(1, pr.steps + 1):
         s = tr.positions[0, k]
-        r = slant_ranges(pr.world.truth, s, alt, pr.world.emitter_altitude)
-        r_ref = slant_ranges(pr.world.reference.position, s, alt, ref.emitter_altitude)
-        sig = model.error_std(pr.world.truth, s) if isinstance(model, NoisyTdoaModel) else model.sigma_toa
-        sig_ref = ref.error_std(pr.world.reference.position, s) if isinstance(ref, NoisyTdoaModel) else ref.sigma_toa
+        r = slant_ranges(truth, s, alt, pr.world.emitter_altitude)
+        r_ref = slant_ranges(reference.position, s, alt, ref.emitter_altitude)
+        sig = model.error_std(truth, s) if isinstance(model, NoisyTdoaModel) else model.sigma_toa
+        sig_ref = ref.error_std(reference.position, s) if isinstance(ref, NoisyTdoaModel) else ref.sigma_toa
         obs = Observation(
             s,
             tr.headings[0, k],
@@ -433,6 +442,7 @@ def test_plans_fit_check_takes_the_filters_r(exponent):
             reference_toa=r_ref / C + sig_ref * rng.normal(size=2) + offsets,
         )
         cmd = eng.step(obs)
+    assert cmd.fit is not None
     assert cmd.fit.dof == pr.steps - 2
     assert 0.75 <= float(cmd.fit.chi2) / cmd.fit.dof <= 1.25
 

@@ -15,6 +15,8 @@ simulated TDOA of a moving emitter the estimate is consistent (NEES in its chi-s
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -24,8 +26,10 @@ from _toy_models import BearingModel, ConstantVelocity, LinearModel
 from foxhunt import estimators
 from foxhunt.estimators.height import HeightNuisanceModel
 from foxhunt.models import MEASUREMENT_MODELS, RandomWalk, TdoaModel, on_state
-from foxhunt.models.noisy_tdoa import NoisyTdoaModel, as_calibrated
+from foxhunt.models.base import MeasurementModel
+from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel, as_calibrated
 from foxhunt.models.report import ReportError, SensorReport, measurement
+from foxhunt.models.transition import TransitionModel
 
 M, N = 3, 3  # runs, sensors of the examples
 RNG = np.random.default_rng(20240611)
@@ -33,15 +37,16 @@ P = np.array([5000.0, 6000.0]) + RNG.normal(0.0, 800.0, (M, 2))  # emitter posit
 S = np.array([[0.0, 0.0], [9000.0, 1000.0], [3000.0, 10000.0]]) + RNG.normal(0.0, 500.0, (M, N, 2))  # (M, N, 2)
 ALT = np.array([900.0, 1200.0, 700.0]) + RNG.normal(0.0, 50.0, (M, N))  # per-run altitudes (M, N) [m]
 
+
+def _noisy_example(idx: np.ndarray) -> NoisyTdoaModel:
+    return NoisyTdoaModel(ALT[:, idx], 2e-8, 40.0, 299_792_458.0, 3000.0, 2.5, np.array([25.0, 4.0, 100.0])[idx])
+
+
 # name -> example(idx): the model of the sensors idx (built from scratch), per-run fields where it has them
-MODEL_EXAMPLES = {
+MODEL_EXAMPLES: dict[str, Callable[[np.ndarray], MeasurementModel]] = {
     "tdoa": lambda idx: TdoaModel(ALT[:, idx], 1e-8, 40.0),
-    "noisy_tdoa": lambda idx: NoisyTdoaModel(
-        ALT[:, idx], 2e-8, 40.0, 299_792_458.0, 3000.0, 2.5, np.array([25.0, 4.0, 100.0])[idx]
-    ),
-    "calibrated_tdoa": lambda idx: as_calibrated(
-        MODEL_EXAMPLES["noisy_tdoa"](idx), np.array([-2000.0, 3000.0]), 150.0, 1.5e-8
-    ),
+    "noisy_tdoa": _noisy_example,
+    "calibrated_tdoa": lambda idx: as_calibrated(_noisy_example(idx), np.array([-2000.0, 3000.0]), 150.0, 1.5e-8),
     "height_nuisance": lambda idx: HeightNuisanceModel(
         TdoaModel(ALT[:, idx], 1e-8, 40.0), np.array([400.0, 90.0, 2500.0])
     ),
@@ -134,6 +139,7 @@ def test_a_report_of_some_sensors_is_the_model_of_those_sensors(name):
     toa[0, 1] = np.nan
     ref_toa = None
     if model.calibrated:
+        assert isinstance(model, CalibratedTdoaModel)
         r_ref = np.sqrt(
             np.sum((model.reference_position - s) ** 2, axis=-1)
             + (np.array([950.0, 0.0, 650.0]) - model.reference_altitude) ** 2
@@ -256,7 +262,7 @@ def run_estimator(name, mean0, cov0, steps, transition, runs):
     return out
 
 
-CASES = {  # transition, prior mean, prior covariance
+CASES: dict[str, tuple[TransitionModel, np.ndarray, np.ndarray]] = {  # transition, prior mean, prior covariance
     "random_walk": (RandomWalk(30.0), np.array([1000.0, 2000.0]), np.array([[2.5e5, 5e4], [5e4, 1.6e5]])),
     "constant_velocity": (
         ConstantVelocity(2.0),

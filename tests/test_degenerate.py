@@ -125,7 +125,7 @@ def test_a_collapsed_particle_cloud_is_flagged_and_never_claims_to_know_the_emit
         measurement={"sigma_toa": 1e-8, "outlier_delay": 1.0, "outlier_fraction": 0.1},
     )
     pr = problem_from_scenario(sc)
-    tr = simulate(pr, "gradient", "D", [0, 1]).trajectories
+    tr = simulate(pr, "gradient", "D", [0, 1]).kept_trajectories()
     assert tr.degenerate.any() and np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.cov))
     error = np.linalg.norm(tr.est - pr.world.truth, axis=-1)
     spread = np.sqrt(tr.cov[..., 0, 0] + tr.cov[..., 1, 1])

@@ -114,8 +114,9 @@ def test_a_vanishing_height_std_is_the_known_height_in_the_closed_loop():
     b = simulate(
         problem_from_scenario(observable(1e-6, TRUE_HEIGHT).with_overrides(duration=60.0)), "gradient", "D", runs
     )
-    np.testing.assert_allclose(b.trajectories.est, a.trajectories.est, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(b.trajectories.positions, a.trajectories.positions, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(b.kept_trajectories().est, a.kept_trajectories().est, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(b.kept_trajectories().positions, a.kept_trajectories().positions, rtol=0, atol=1e-6)
+    assert b.height is not None
     np.testing.assert_allclose(b.height["mean"], TRUE_HEIGHT, atol=1e-5)
 
 
@@ -123,7 +124,8 @@ def test_the_bank_is_batch_independent():
     pr = problem_from_scenario(observable().with_overrides(duration=40.0))
     all_ = simulate(pr, "gradient", "D", np.arange(5))
     sub = simulate(pr, "gradient", "D", np.array([3, 1]))
-    np.testing.assert_array_equal(sub.trajectories.est, all_.trajectories.est[[3, 1]])
+    np.testing.assert_array_equal(sub.kept_trajectories().est, all_.kept_trajectories().est[[3, 1]])
+    assert sub.height is not None and all_.height is not None
     np.testing.assert_array_equal(sub.height["mean"], all_.height["mean"][[3, 1]])
 
 
@@ -135,7 +137,8 @@ def test_every_registered_estimator_runs_in_the_bank(method):
         duration=20.0, prior={"mean": [6050.0, 8050.0], "std": 100.0}
     )
     res = simulate(problem_from_scenario(sc), "gradient", "D", np.arange(2))
-    assert np.all(np.isfinite(res.trajectories.est)) and np.all(np.isfinite(res.height["std"]))
+    assert res.height is not None
+    assert np.all(np.isfinite(res.kept_trajectories().est)) and np.all(np.isfinite(res.height["std"]))
     assert np.all(res.height["std"] < 0.5 * 300.0)
 
 
@@ -223,7 +226,7 @@ def _height_bound_ratio(alts, truth_xy=(6000.0, 8000.0)):
 def test_the_height_is_unobservable_at_one_altitude_far_away_and_said_so():
     ratio, info3 = _height_bound_ratio((1000.0, 1000.0))
     assert ratio > height.UNOBSERVABLE
-    assert "not observable" in height.height_observability(height.height_bound(info3), 300.0)
+    assert "not observable" in str(height.height_observability(height.height_bound(info3), 300.0))
     ratio_obs, info_obs = _height_bound_ratio((300.0, 2500.0))
     assert ratio_obs < 0.05 and height.height_observability(height.height_bound(info_obs), 300.0) is None
 
@@ -277,7 +280,7 @@ def test_the_planners_take_the_height_model(planner, monkeypatch):
     monkeypatch.setitem(planners.PLANNERS, planner, dataclasses.replace(orig, fn=spy))
     sc = observable(height_nodes=9).with_overrides(duration=6.0)
     res = simulate(problem_from_scenario(sc), planner, "D", np.arange(2))
-    assert np.all(np.isfinite(res.trajectories.positions)) and len(seen) >= 5
+    assert np.all(np.isfinite(res.kept_trajectories().positions)) and len(seen) >= 5
     for k, (state, model) in enumerate(seen):
         assert isinstance(model, height.HeightNuisanceModel), k
         var = np.broadcast_to(model.height_var, (2,))
@@ -308,6 +311,7 @@ def test_the_modelled_height_is_consistent_and_found_and_the_unmodelled_one_is_n
     tab = res.sums.table(pr.dt)
     assert 0.6 < tab["anees"][-1] < 1.6
     assert abs(tab["rmse"][-1] / tab["bound"][-1] - 1.0) < 0.25
+    assert res.height is not None
     err = res.height["mean"] - TRUE_HEIGHT
     assert np.all(np.abs(err) < 3.0 * res.height["std"])
     assert abs(np.mean(res.height["std"]) / np.mean(res.height["bound"]) - 1.0) < 0.25
@@ -325,6 +329,7 @@ def test_the_loop_warns_where_the_height_is_not_observable():
     same for z_e and its mirror 2 z^i - z_e), the height's bound stays at its prior std."""
     sc = observable(alts=(TRUE_HEIGHT, TRUE_HEIGHT), height_nodes=9).with_overrides(duration=100.0)
     res = simulate(problem_from_scenario(sc), "gradient", "D", np.arange(2), keep_trajectories=False)
+    assert res.height is not None
     assert "not observable" in res.height["warning"]
     assert np.all(res.height["bound"] > 0.9 * 300.0)
 
@@ -346,9 +351,9 @@ def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_before():
     assert sc2.with_overrides() == sc2 and sc2.to_dict()["prior"]["altitude_std"] == 300.0
     pr2 = problem_from_scenario(sc2)
     assert pr2.estimation.height == height.HeightPrior(0.0, 300.0, height.DEFAULT_NODES)
-    assert (
-        pr2.estimation.model_of(pr2.world).emitter_altitude == 0.0 and pr2.world.model.emitter_altitude == TRUE_HEIGHT
-    )
+    fmodel = pr2.estimation.model_of(pr2.world)
+    assert isinstance(fmodel, TdoaModel)
+    assert fmodel.emitter_altitude == 0.0 and pr2.world.model.emitter_altitude == TRUE_HEIGHT
 
 
 @pytest.mark.parametrize(
@@ -420,9 +425,10 @@ def test_the_loop_plans_with_each_runs_height_posterior():
     from foxhunt.sim.loop import plan_context, plan_step
 
     pr = problem_from_scenario(observable(height_nodes=9))
-    filt, params = pr.estimation.estimator(), pr.estimation.params
+    filt, params, prior = pr.estimation.estimator(), pr.estimation.params, pr.estimation.height
+    assert prior is not None
     state = filt.init(pr.estimation.prior_mean, pr.estimation.prior_cov, np.arange(3), 0, params)
-    nodes, _ = pr.estimation.height.grid()  # three runs' likelihoods of the height: N(200, 20^2), N(200, 100^2), flat
+    nodes, _ = prior.grid()  # three runs' likelihoods of the height: N(200, 20^2), N(200, 100^2), flat
     state = state._replace(log_lik=-0.5 * ((nodes - 200.0) / np.array([[20.0], [100.0], [1e9]])) ** 2)
     want = filt.predict(state, RandomWalk(), 1.0, params).height_var
     assert want[0] < want[1] < want[2]
@@ -439,7 +445,7 @@ def test_the_loop_plans_with_each_runs_height_posterior():
     np.testing.assert_array_equal(seen[0].height_var, want)
     assert float(seen[1].height_var) == 300.0**2 and seen[0].base is ctx.model
     model = seen[0]
-    again = height.planning_model(model, state, "mission", pr.estimation.height)
+    again = height.planning_model(model, state, "mission", prior)
     assert again.base is ctx.model and float(again.height_var) == 300.0**2
     p_hat = np.broadcast_to([6000.0, 8000.0], (3, 2))
     s = np.broadcast_to([[0.0, 0.0], [2000.0, 0.0]], (3, 2, 2))

@@ -22,6 +22,7 @@ TEXT = (scenario.resources.files("foxhunt") / "scenarios/default.toml").read_tex
 def invoke(argv):
     out, err = stdio.StringIO(), stdio.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code: int | str | None
         try:
             code = cli.main(argv)
         except SystemExit as exc:  # argparse's usage errors
@@ -128,7 +129,7 @@ def test_run_and_montecarlo_report_rejections(tmp_path):
     code, _, err = invoke(["run", str(path), "--out", str(tmp_path / "r"), "--run-index", "2"])
     assert code == 0, err
     summary = json.loads((tmp_path / "r" / "summary.json").read_text(encoding="utf-8"))
-    tr = sim.simulate(problem_from_scenario(scenario.load_scenario(path)), "gradient", "D", [2]).trajectories
+    tr = sim.simulate(problem_from_scenario(scenario.load_scenario(path)), "gradient", "D", [2]).kept_trajectories()
     assert summary["rejected_steps"] == int(tr.rejected.sum()) > 0 and summary["estimator"] == "ukf"
     lines = (tmp_path / "r" / "trajectory.csv").read_text(encoding="utf-8").splitlines()
     flags = [line.rsplit(",", 1)[1] for line in lines[1:]]
@@ -140,7 +141,9 @@ def test_run_and_montecarlo_report_rejections(tmp_path):
     assert s["rejected_run_steps"] == int(res.sums.rejected.sum()) > 0
     rows = (tmp_path / "m" / "gradient-D" / "metrics.csv").read_text(encoding="utf-8").splitlines()
     assert rows[0].split(",")[-1] == "rejected"
-    np.testing.assert_allclose([float(r.split(",")[-1]) for r in rows[1:]], res.trajectories.rejected.mean(axis=0))
+    np.testing.assert_allclose(
+        [float(r.split(",")[-1]) for r in rows[1:]], res.kept_trajectories().rejected.mean(axis=0)
+    )
 
 
 def test_estimator_option_overrides_the_scenario(tmp_path):
@@ -149,7 +152,7 @@ def test_estimator_option_overrides_the_scenario(tmp_path):
     summary = json.loads((tmp_path / "r" / "summary.json").read_text(encoding="utf-8"))
     assert summary["estimator"] == "iekf" and summary["scenario"]["estimator"]["method"] == "iekf"
     pr = problem_from_scenario(scenario.load_scenario("default").with_overrides(estimator={"method": "iekf"}))
-    tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
+    tr = sim.simulate(pr, "gradient", "D", [0]).kept_trajectories()
     assert summary["final_error"] == float(np.linalg.norm(tr.est[0, -1] - pr.world.truth))
     code, _, err = invoke(["montecarlo", "default", "--runs", "2", "--estimator", "kalman"])
     assert code == 2 and "--estimator" in err and "Traceback" not in err

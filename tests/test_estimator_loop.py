@@ -34,7 +34,7 @@ def test_planner_receives_the_estimators_own_covariance(monkeypatch, planner, me
 
     monkeypatch.setitem(planners.PLANNERS, planner, planners.Planner(planner, spy, orig.uses_criterion))
     runs = np.array([0, 1, 2])
-    tr = sim.simulate(pr, planner, "A", runs).trajectories
+    tr = sim.simulate(pr, planner, "A", runs).kept_trajectories()
     assert [k for k, _, _ in seen] == list(range(1, pr.steps + 1))
 
     # the estimator on its own, fed the recorded positions and measurements
@@ -57,7 +57,7 @@ def test_planner_receives_the_estimators_own_covariance(monkeypatch, planner, me
 def test_estimators_differ_in_the_loop():
     # the dispatch is real: the same noise gives different estimates per estimator
     finals = {
-        m: sim.simulate(make_problem(20.0, {"method": m}), "gradient", "D", [0]).trajectories.est[0, -1]
+        m: sim.simulate(make_problem(20.0, {"method": m}), "gradient", "D", [0]).kept_trajectories().est[0, -1]
         for m in estimators.ESTIMATORS
     }
     vals = list(finals.values())
@@ -66,9 +66,9 @@ def test_estimators_differ_in_the_loop():
 
 def test_pf_in_the_loop_is_the_same_alone_and_in_a_batch():
     pr = make_problem(15.0, {"method": "pf"})
-    batch = sim.simulate(pr, "gradient", "D", [0, 1, 2, 3]).trajectories
+    batch = sim.simulate(pr, "gradient", "D", [0, 1, 2, 3]).kept_trajectories()
     for j, m in enumerate([3, 1]):
-        one = sim.simulate(pr, "gradient", "D", [m]).trajectories
+        one = sim.simulate(pr, "gradient", "D", [m]).kept_trajectories()
         assert np.array_equal(one.est[0], batch.est[m]) and np.array_equal(one.cov[0], batch.cov[m])
         assert np.array_equal(one.positions[0], batch.positions[m])
 
@@ -97,8 +97,8 @@ def test_outliers_shift_the_measured_range_differences_by_c_times_the_delay():
     clean = make_problem(60.0)
     runs = [0, 1, 2]
     # `straight` flies the same path whatever the estimate, so z differs only by the outliers
-    zd = sim.simulate(dirty, "straight", "D", runs).trajectories.z[:, 1:, 0]
-    zc = sim.simulate(clean, "straight", "D", runs).trajectories.z[:, 1:, 0]
+    zd = sim.simulate(dirty, "straight", "D", runs).kept_trajectories().z[:, 1:, 0]
+    zc = sim.simulate(clean, "straight", "D", runs).kept_trajectories().z[:, 1:, 0]
     d = sim.outlier_delays(dirty, runs)
     want = dirty.world.model.c * (d[..., 0] - d[..., 1])  # late at UAV 1: +300 m; at UAV 2: -300 m
     np.testing.assert_allclose(zd - zc, want, atol=1e-6)
@@ -115,7 +115,7 @@ def test_gate_rejects_the_outliers_and_little_else(method):
     )
     runs = np.arange(10)
     res = sim.simulate(pr, "gradient", "D", runs)
-    tr = res.trajectories
+    tr = res.kept_trajectories()
     d = sim.outlier_delays(pr, runs)
     bad = d[..., 0] != d[..., 1]  # one of the two TOAs late: z is off by 300 m (100 sd)
     rejected = tr.rejected[:, 1:]

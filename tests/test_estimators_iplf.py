@@ -178,7 +178,7 @@ def test_the_runs_the_plain_ukf_loses_end_near_the_emitter():
     # a wrong place (1548 and 209 times the bound off at the end)
     for estimator, far in (({}, False), ({"linearizations": 1, "alpha": 1.0}, True)):
         pr = _default_problem(**estimator)
-        tr = simulate(pr, "gradient", "D", [323, 760]).trajectories
+        tr = simulate(pr, "gradient", "D", [323, 760]).kept_trajectories()
         ratio = np.linalg.norm(tr.est[:, -1] - pr.world.truth, axis=-1) / tr.bound[:, -1]
         assert np.all(ratio > 100.0) if far else np.all(ratio < 5.0), (estimator, ratio)
 
@@ -192,7 +192,7 @@ def test_no_run_of_the_default_scenario_ends_far_off():
     # 0.90..1.12; measured 0.97..1.04 over those seeds).
     pr = _default_problem()
     res = simulate(pr, "gradient", "D", np.arange(300))
-    tr = res.trajectories
+    tr = res.kept_trajectories()
     ratio = np.linalg.norm(tr.est[:, -1] - pr.world.truth, axis=-1) / tr.bound[:, -1]
     assert ratio.max() < 10.0, (np.argmax(ratio), ratio.max())
     tab = res.sums.table(pr.dt)

@@ -275,7 +275,9 @@ def test_locate_figure_shows_the_emissions_used_and_not():
     cov = np.array([[900.0, 300.0], [300.0, 400.0]])
     fig = plots.locate_figure(tracks, used, unused, cov, np.array([3.0, -2.0]), "t")
     whole, close = fig.axes
-    labels = [t.get_text() for t in whole.get_legend().get_texts()]
+    legend = whole.get_legend()
+    assert legend is not None
+    labels = [t.get_text() for t in legend.get_texts()]
     assert labels == [
         "UAV 1",
         "UAV 2",

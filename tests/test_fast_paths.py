@@ -8,6 +8,8 @@ check of steer against the sequential search it short-cuts.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -101,7 +103,7 @@ def test_wrap_angle_leaves_angles_in_range_bit_for_bit():
     assert np.array_equal(linalg.wrap_angle(a), a)
 
 
-SCENARIOS = {
+SCENARIOS: dict[str, dict[str, Any]] = {
     # the default scenario's standoff and separation, made tight so that the search runs
     "tight": dict(constraints={"standoff": 1000.0, "min_separation": 1900.0, "max_separation": 2100.0}),
     "zones": dict(
@@ -119,7 +121,7 @@ def test_steer_check_all_at_once_equals_the_sequential_search(name):
     base = scenario.load_scenario("default").model_dump()
     d = {**base, "duration": 120.0, **SCENARIOS[name]}
     pr = problem_from_scenario(scenario.validate_scenario(d))
-    tr = sim.simulate(pr, "gradient", "D", range(6)).trajectories
+    tr = sim.simulate(pr, "gradient", "D", range(6)).kept_trajectories()
     rng = np.random.default_rng(7)
     searched = 0
     for k in range(0, pr.steps, 5):  # states of real runs, desired headings at random

@@ -18,6 +18,7 @@ import functools
 import itertools
 import types
 import typing
+from typing import Any
 
 import numpy as np
 import pytest
@@ -30,7 +31,7 @@ from foxhunt.sim import fastloop, metrics
 
 pytest.importorskip("numba")
 
-BASE = scenario.load_scenario("default").model_dump()
+BASE: dict[str, Any] = scenario.load_scenario("default").model_dump()
 
 
 def problem(duration=60.0, **top):
@@ -118,7 +119,7 @@ def test_per_run_values_do_not_depend_on_the_thread_count_or_the_batch():
 
 def test_sums_from_values_equal_add():
     pr = problem(duration=20.0)
-    tr = sim.simulate(pr, "gradient", "D", range(7)).trajectories
+    tr = sim.simulate(pr, "gradient", "D", range(7)).kept_trajectories()
     from foxhunt.sim import metrics
 
     truth = np.broadcast_to(pr.world.truth, (7, 2))
@@ -239,7 +240,7 @@ def dataclass_leaf_paths(cls: type, prefix: str = "") -> list[str]:
             continue  # derived in __post_init__ (e.g. TdoaModel's R) from the fields listed
         hint = hints[f.name]
         members = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, types.UnionType) else (hint,)
-        nested = [t for t in members if dataclasses.is_dataclass(t)]
+        nested = [t for t in members if isinstance(t, type) and dataclasses.is_dataclass(t)]
         if nested:
             for t in nested:
                 out += [p for p in dataclass_leaf_paths(t, f"{prefix}{f.name}.") if p not in out]
@@ -325,7 +326,7 @@ def test_field_classification_is_honest():
 # every swap of two same-typed fields of KernelInputs (or of two entries of one) breaks one of
 # these checks (test_swapped_kernel_inputs_are_caught).
 
-ASYM = {
+ASYM: dict[str, Any] = {
     "duration": 100.0,
     "dt": 2.0,
     "emitter": {"position": [6000.0, 8000.0], "altitude": 150.0},
@@ -354,7 +355,8 @@ def asym_problem(constraints=None, uav=None, **top):
     return problem_from_scenario(scenario.validate_scenario(cfg))
 
 
-VARIANTS = {  # name: (criterion, asym_problem arguments); each binds the constraint it is named after
+# name: (criterion, asym_problem arguments); each binds the constraint it is named after
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "standoff": ("E", {}),
     "min_separation": ("D", {"constraints": {"standoff": 100.0, "min_separation": 3000.0}}),
     "max_separation": ("A", {"constraints": {"standoff": 100.0, "max_separation": 5000.0}}),
@@ -380,7 +382,7 @@ def numpy_reference(pr, criterion, runs):
     """The numpy path's per-run metric values (4, K+1, M) and, per run, the first step whose
     clamped desired waypoints violate a constraint (where the compiled loop hands it back),
     K + 1 if none."""
-    tr = sim.simulate(pr, "gradient", criterion, runs).trajectories
+    tr = sim.simulate(pr, "gradient", criterion, runs).kept_trajectories()
     truth = np.broadcast_to(pr.world.truth, (len(runs), 2))
     values = np.stack(
         [
@@ -585,7 +587,7 @@ def kernel_input_swaps(inputs):
         for axis in range(a.ndim):
             for i, j in itertools.combinations(range(a.shape[axis]), 2):
                 b = a.copy()
-                idx = [slice(None)] * a.ndim
+                idx: list[Any] = [slice(None)] * a.ndim
                 idx[axis] = [i, j]
                 b[tuple(idx)] = b[tuple(idx[:axis] + [[j, i]] + idx[axis + 1 :])]
                 out.append((f"{g}.{f} entries {i} <-> {j} along axis {axis}", put(inputs, g, f, b)))

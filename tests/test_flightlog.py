@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import warnings
 import xml.etree.ElementTree as ET
+from typing import TypeVar
 
 import numpy as np
 import pytest
@@ -23,6 +24,8 @@ from _flight import (
 from foxhunt import geodesy, geoid
 from foxhunt.flight import flightlog
 from foxhunt.linalg import CHI2_95_2DOF, inv2
+
+T = TypeVar("T")  # a line of a log: its text, or its cells
 
 KML = "{http://www.opengis.net/kml/2.2}"
 
@@ -102,15 +105,27 @@ def test_geojson_has_tracks_estimate_and_ellipse_in_lon_lat_order(flight, locate
     np.testing.assert_allclose(m2, CHI2_95_2DOF, rtol=1e-6)
 
 
+def _find(element: ET.Element, path: str) -> ET.Element:
+    found = element.find(path)
+    assert found is not None, path
+    return found
+
+
+def _text(element: ET.Element, path: str) -> str:
+    text = _find(element, path).text
+    assert text is not None, path
+    return text
+
+
 def test_kml_is_kml_2_2_with_the_same_content(located):
     out, _ = located
     root = ET.parse(out / "locate.kml").getroot()
     assert root.tag == f"{KML}kml"
-    marks = root.find(f"{KML}Document").findall(f"{KML}Placemark")
-    assert [m.find(f"{KML}name").text for m in marks] == ["UAV 1", "UAV 2", "emitter estimate", "95 % error ellipse"]
+    marks = _find(root, f"{KML}Document").findall(f"{KML}Placemark")
+    assert [_text(m, f"{KML}name") for m in marks] == ["UAV 1", "UAV 2", "emitter estimate", "95 % error ellipse"]
     fc = json.loads((out / "locate.geojson").read_text())
     for m, f in zip(marks, fc["features"]):
-        geom = m.find(f".//{KML}coordinates").text.split()
+        geom = _text(m, f".//{KML}coordinates").split()
         coords = [[float(v) for v in c.split(",")] for c in geom]
         want = f["geometry"]["coordinates"]
         want = want[0] if f["geometry"]["type"] == "Polygon" else want
@@ -124,8 +139,8 @@ def test_kml_is_kml_2_2_with_the_same_content(located):
             np.testing.assert_allclose(h - np.array(coords)[:, 2], 48.39, atol=0.05)
             coords, want = [c[:2] for c in coords], [w[:2] for w in want]
         assert coords == want  # "lon,lat[,alt]" tuples, the same numbers as the GeoJSON
-    assert marks[0].find(f".//{KML}altitudeMode").text == "absolute"
-    assert "above mean sea level" in root.find(f"{KML}Document/{KML}description").text
+    assert _text(marks[0], f".//{KML}altitudeMode") == "absolute"
+    assert "above mean sea level" in _text(root, f"{KML}Document/{KML}description")
 
 
 def test_row_order_within_an_emission_does_not_matter(flight, tmp_path):
@@ -145,7 +160,7 @@ def good_text(flight) -> list[str]:
     return ["time,uav,lat,lon,alt,toa"] + [",".join(repr(c) for c in r) for r in rows]
 
 
-def edit(lines, line_no: int, new: str | None) -> list[str]:
+def edit(lines: list[T], line_no: int, new: T | None) -> list[T]:
     out = list(lines)
     if new is None:
         del out[line_no - 1]

@@ -64,7 +64,9 @@ class Flight:
         self.scenario = tmp / "s.toml"
         self.scenario.write_text(self.text, encoding="utf-8")
         self.sc = parse_scenario(self.text)
-        self.origin = self.sc.geodetic_origin()
+        origin = self.sc.geodetic_origin()
+        assert origin is not None  # scenario_text gives the flight an origin
+        self.origin = origin
         self.out = tmp / "out"
         ports = [ms.free_udp_port() for _ in self.sc.uav]
         self.toa_port = ms.free_udp_port()
@@ -121,7 +123,8 @@ class Flight:
         )
         if start_feeder:
             self.feeder.start()
-        self._read, self._so_far = 0, []  # decisions_so_far: bytes of decisions.jsonl read, their records
+        self._read = 0  # decisions_so_far: bytes of decisions.jsonl read, their records
+        self._so_far: list[dict] = []
 
     def _write_stdin(self, text: str) -> None:
         assert self.proc.stdin is not None
@@ -286,10 +289,10 @@ def test_emissions_group_by_exact_time_and_refuse_late_toas():
     t = Decimal("1394805369.1")
     assert em.add(t, 1, Decimal("1e-5")) is None
     assert em.add(Decimal("1394805369.10"), 2, Decimal("2e-5")) is None  # the same time, written otherwise
-    assert "twice" in em.add(t, 2, Decimal("3e-5"))
+    assert "twice" in str(em.add(t, 2, Decimal("3e-5")))
     (e,) = em.take(t)
     assert e.toa == {0: Decimal("1e-5"), 1: Decimal("2e-5")}
-    assert em.add(t, 1, Decimal("1e-5")).startswith("late")
+    assert str(em.add(t, 1, Decimal("1e-5"))).startswith("late")
 
 
 def invoke(argv: list[str]) -> tuple[int, str, str]:
@@ -553,7 +556,7 @@ def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
     sc = parse_scenario(ms.scenario_text(2, 0.2, duration))
     problem = problem_from_scenario(sc)
     res = simulate(problem, sc.planner.method, sc.planner.criterion, [0])
-    tr = res.trajectories
+    tr = res.kept_trajectories()
     run_error = float(np.hypot(*(tr.est[0][-1] - problem.world.truth)))
     run_spread = float(np.sqrt(np.trace(tr.cov[0][-1])))
     errors = {}

@@ -117,6 +117,7 @@ def test_overrides_resolve_latlon_again():
     sc = parse_scenario(text, "geo.toml")
     moved = sc.with_overrides(origin={"latitude": 47.01})  # a new origin moves every latlon point
     o = moved.geodetic_origin()
+    assert o is not None
     pe, pn, _ = pyproj_enu(o).transform(8.08, 47.07, 400.0)
     assert moved.emitter.position == pytest.approx([pe, pn], abs=1e-6)
     pe, pn, _ = pyproj_enu(o).transform(8.02, 47.0, 1400.0)

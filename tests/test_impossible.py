@@ -183,7 +183,7 @@ def test_a_crafted_impossible_measurement_never_moves_the_estimate_in_simulate(g
     clean, faulty = faulty_problem(gate=gate)
     ref = simulate(clean, "gradient", "D", [0, 1])
     got = simulate(faulty, "gradient", "D", [0, 1])
-    tr, rt = got.trajectories, ref.trajectories
+    tr, rt = got.kept_trajectories(), ref.kept_trajectories()
     assert np.flatnonzero(tr.impossible[0]).tolist() == [5, 9] and not tr.impossible[1].any()
     for k in (5, 9):  # Q = 0: the predicted state is the previous one
         np.testing.assert_array_equal(tr.est[0, k], tr.est[0, k - 1])
@@ -203,7 +203,7 @@ def test_one_late_toa_of_a_second_is_impossible_two_cancel():
     sc = load_scenario("default").with_overrides(duration=60.0, measurement=late_toas)
     pr = problem_from_scenario(sc)
     runs = np.arange(4)
-    tr = simulate(pr, "gradient", "D", runs).trajectories
+    tr = simulate(pr, "gradient", "D", runs).kept_trajectories()
     late = outlier_delays(pr, runs) > 0  # (M, K, N)
     one = late[..., 0] != late[..., 1]
     assert one.sum() > 20 and (late[..., 0] & late[..., 1]).any()
@@ -278,7 +278,7 @@ def test_numba_hands_an_impossible_measurement_back_to_numpy(monkeypatch):
     got = simulate(pr, "gradient", "D", runs, keep_trajectories=False, backend="numba")
     want = simulate(pr, "gradient", "D", runs)
     assert got.sums.impossible == want.sums.impossible == 1
-    assert np.flatnonzero(want.trajectories.impossible[3]).tolist() == [13]
+    assert np.flatnonzero(want.kept_trajectories().impossible[3]).tolist() == [13]
     for name in ("sq_error", "bound_tr", "nees", "sqrt_trace_p"):
         np.testing.assert_allclose(getattr(got.sums, name), getattr(want.sums, name), rtol=1e-9, atol=0, err_msg=name)
 
@@ -317,6 +317,7 @@ def test_the_plan_engine_flags_an_impossible_measurement_and_only_predicts(fligh
         np.testing.assert_array_equal(got.estimate, ref.estimate)
         np.testing.assert_array_equal(got.covariance, ref.covariance)
         np.testing.assert_array_equal(got.waypoints, ref.waypoints)
+        assert got.fit is not None and ref.fit is not None
         assert got.fit.dof == ref.fit.dof and got.fit.chi2 == ref.fit.chi2  # nor in the fit
     answer = got_engine.answer(
         {"uavs": [{"id": i + 1, "x": 0.0, "y": 0.0, "heading": 90.0} for i in range(2)], "toa": [0.0, 5e-6]}

@@ -419,11 +419,11 @@ def test_tlog_with_unix_time_usec_reads_as_the_dataflash_of_the_same_track(fligh
 
 def test_tlog_boot_time_maps_through_the_vehicles_system_time_after_a_clock_step(flight, tmp_path):
     line = flight.uav3
-    first_boot = [None]
+    first_boot: list[int | None] = [None]
 
     def clock(boot_us):  # the first 3 SYSTEM_TIMEs carry a clock 5 s off (before the GPS set it)
-        first_boot[0] = first_boot[0] if first_boot[0] is not None else boot_us
-        off = line_off + (5_000_000 if boot_us < first_boot[0] + 3_000_000 else 0)
+        first = first_boot[0] = first_boot[0] if first_boot[0] is not None else boot_us
+        off = line_off + (5_000_000 if boot_us < first + 3_000_000 else 0)
         return boot_us // 1000, boot_us // 1000 * 1000 + off
 
     line_off = (int(line.t[0]) // 1000 + (GPS_UNIX - LEAP) * 1_000_000) - 30_000_000

@@ -7,6 +7,7 @@ import json
 import math
 import os
 import stat
+from typing import Any
 
 import numpy as np
 import pytest
@@ -214,7 +215,8 @@ def test_write_csv_is_atomic_when_a_row_fails(tmp_path):
             raise Boom("bad row")
 
     with pytest.raises(Boom):
-        files.write_csv(tmp_path / "f.csv", ["a"], [[1.0]] * 100 + [Bad()])
+        rows: list[Any] = [[1.0]] * 100 + [Bad()]
+        files.write_csv(tmp_path / "f.csv", ["a"], rows)
     assert listing(tmp_path) == set()
 
 

@@ -13,6 +13,7 @@ within chi2(2 FLIGHTS)'s central 99.8 %.
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -107,9 +108,11 @@ def located(path, scenario) -> tuple[np.ndarray, np.ndarray]:
     sc = load_scenario(scenario)
     model, height = flightlog.scenario_model(sc)
     log = flightlog.read_log(path, len(sc.uav))
+    origin = sc.geodetic_origin()
+    assert origin is not None
     res = flightlog.locate(
         log,
-        sc.geodetic_origin(),
+        origin,
         np.array(sc.prior.mean),
         sc.prior.matrix(),
         SIGMA,
@@ -187,9 +190,10 @@ def test_the_height_bank_is_refused_with_position_errors_as_in_run(scenarios, tm
 
 
 def test_a_bad_reference_toa_cell_names_its_line(tmp_path):
-    rows = [[1.0, 1, 47.0, 8.0, 1400.0, 3e-5, 2e-5], [1.0, 2, 47.0, 8.03, 1400.0, 3.1e-5, ""]]
+    rows: list[list[Any]] = [[1.0, 1, 47.0, 8.0, 1400.0, 3e-5, 2e-5], [1.0, 2, 47.0, 8.03, 1400.0, 3.1e-5, ""]]
     log = write_log(tmp_path / "log.csv", rows, HEADER)
     with pytest.raises(flightlog.LogError, match=r"line 3: missing reference_toa"):
         flightlog.read_log(log, 2)
     good = flightlog.read_log(write_log(tmp_path / "ok.csv", [rows[0], rows[0][:1] + [2] + rows[0][2:]], HEADER), 2)
-    assert good.has_reference and good.emissions[0].reference_toa.tolist() == [2e-5, 2e-5]
+    ref_toa = good.emissions[0].reference_toa
+    assert good.has_reference and ref_toa is not None and ref_toa.tolist() == [2e-5, 2e-5]

@@ -43,6 +43,7 @@ def setup(name, m=2, steps=12, criterion="D", seed=1, process_noise=0.0):
     s0 = np.broadcast_to(w.positions0, (m, n, 2)).copy()
     psi0 = np.broadcast_to(w.headings0, (m, n)).copy()
     cov0 = np.broadcast_to(pb.estimation.prior_cov, (m, 2, 2)) * 0.01
+    assert w.truth is not None
     points = w.truth + rng.normal(0.0, 800.0, (m, 3, 2))
     weights = np.array([0.5, 0.3, 0.2])
     center = np.broadcast_to(pb.estimation.prior_mean, (m, 2)).copy()
@@ -151,6 +152,7 @@ def test_greedy_localization_step_is_where_gradients_flight_gets_below_the_radiu
     pb = problem("default")
     w = pb.world
     ctx = plan_context(pb, "D", w.headings0[None])
+    assert w.truth is not None
     state = PlanState(1, w.truth[None], pb.estimation.prior_cov[None], w.positions0[None], w.headings0[None])
     pts, wts = mission.hypotheses(state.estimate, state.cov_prior * 0.05)
     radius = 80.0
@@ -190,12 +192,16 @@ def test_localization_deadline_given_off_and_frozen_once_passed():
         np.broadcast_to(w.positions0, (3, 2, 2)),
         ctx.initial_headings,
     )
-    steps, radius, mu = mission.localization_deadline("mission", state, ctx)
+    deadline = mission.localization_deadline("mission", state, ctx)
+    assert deadline is not None
+    steps, radius, mu = deadline
     assert steps.tolist() == [42, 42, 42] and radius == 50.0 and mu == 10.0
     off = plan_context(problem("default", localize_penalty=0.0), "D", ctx.initial_headings)
     assert mission.localization_deadline("mission", state, off) is None
     auto = plan_context(problem_from_scenario(load_scenario("default")), "D", ctx.initial_headings)
-    first = mission.localization_deadline("mission", state, auto)[0].copy()
+    deadline = mission.localization_deadline("mission", state, auto)
+    assert deadline is not None
+    first = deadline[0].copy()
     assert np.all((1 < first) & (first < auto.steps))
     # a run whose deadline has passed keeps it, whatever the others' estimates do; the others' next
     # rollout, in slices of ROLLOUT_SLICE steps, ends where a whole one from the mission's start with
@@ -206,7 +212,9 @@ def test_localization_deadline_given_off_and_frozen_once_passed():
     whole = mission.greedy_localization_step(dataclasses.replace(state, estimate=later.estimate), auto, 50.0)
     assert whole[1] - 1 > mission.ROLLOUT_SLICE  # this one takes more than a slice
     for k in range(2, 2 + -(-int(whole[1]) // mission.ROLLOUT_SLICE) + 1):
-        again = mission.localization_deadline("mission", dataclasses.replace(later, k=k), auto)[0]
+        deadline = mission.localization_deadline("mission", dataclasses.replace(later, k=k), auto)
+        assert deadline is not None
+        again = deadline[0]
     assert again[0] == 1 and again[1] == again[2] == whole[1] and again[1] != first[1]
 
 
@@ -218,7 +226,7 @@ def test_mission_localizes_about_as_early_as_gradient_and_without_the_deadline_i
     runs = range(4)
 
     def crossing(pb, planner):
-        tr = simulate(pb, planner, "D", runs).trajectories
+        tr = simulate(pb, planner, "D", runs).kept_trajectories()
         b = np.sqrt(np.mean(tr.bound**2, axis=0))
         return int(np.flatnonzero(b < 50.0)[0]), float(b[-1])
 
@@ -356,7 +364,7 @@ def test_clairvoyant_is_the_limit_and_mission_approaches_it(short_runs):
 def test_mission_and_clairvoyant_steps_are_feasible(short_runs):
     pb, out = short_runs
     for p in ("mission", "clairvoyant"):
-        tr = out[p].trajectories
+        tr = out[p].kept_trajectories()
         assert not tr.infeasible.any()
         turn = np.abs(np.angle(np.exp(1j * np.diff(tr.headings, axis=1))))
         assert np.all(turn <= pb.world.fleet.max_turn + 1e-12)
@@ -367,9 +375,9 @@ def test_mission_and_clairvoyant_steps_are_feasible(short_runs):
 def test_mission_run_is_the_same_alone_or_in_a_batch():
     pb = problem("tight", duration=25.0)
     mission._COLD_PLANS.clear()
-    batch = simulate(pb, "mission", "D", [0, 1, 2]).trajectories
+    batch = simulate(pb, "mission", "D", [0, 1, 2]).kept_trajectories()
     mission._COLD_PLANS.clear()
-    alone = simulate(pb, "mission", "D", [2]).trajectories
+    alone = simulate(pb, "mission", "D", [2]).kept_trajectories()
     for name in ("positions", "headings", "est", "cov", "bound"):
         assert np.array_equal(getattr(batch, name)[2], getattr(alone, name)[0]), name
 
@@ -388,6 +396,7 @@ def test_inflated_constraints_tighten_the_moving_ones_by_the_clearance():
     cons = problem("tight").world.constraints
     tight = cons.inflated(10.0)
     assert (tight.standoff, tight.min_separation, tight.max_separation) == (2010.0, 310.0, 8990.0)
+    assert tight.area is not None and cons.area is not None  # the "tight" scenario has an area
     assert np.array_equal(tight.no_fly_radii, cons.no_fly_radii) and np.array_equal(tight.area, cons.area)
     # the standoff margin of a loiter circle near the estimate drops by exactly the clearance
     only = motion.Constraints(standoff=cons.standoff)
@@ -411,7 +420,7 @@ def test_mission_keeps_clear_of_the_standoff_boundary_on_tight():
     pb = problem("tight")
     for crit, runs in (("A", [9, 10, 11]), ("E", [4])):
         mission._COLD_PLANS.clear()
-        tr = simulate(pb, "mission", crit, runs).trajectories
+        tr = simulate(pb, "mission", crit, runs).kept_trajectories()
         assert not tr.infeasible.any(), crit
 
 
@@ -430,5 +439,6 @@ def test_the_engine_plans_before_the_first_observation(monkeypatch):
     w = pb.world
     obs = Observation(w.positions0 + [150.0, -80.0], w.headings0 + 0.05, w.fleet.altitude)
     cmd = engine.step(obs)
+    assert engine.ctx is not None
     assert "prepared:mission" not in engine.ctx.memory and engine.ctx.memory["mission"]["k"] == 1
     assert not cmd.flags and np.all(np.isfinite(cmd.waypoints))

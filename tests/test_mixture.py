@@ -24,7 +24,7 @@ def problem(method="gsf", duration=300.0, **over):
 
 def table(pr, runs, planner="gradient"):
     res = sim.simulate(pr, planner, "D", np.arange(runs), keep_trajectories=True)
-    return res.sums.table(pr.dt), res.trajectories
+    return res.sums.table(pr.dt), res.kept_trajectories()
 
 
 def test_the_prior_grid_has_the_priors_mean_and_nearly_its_covariance():

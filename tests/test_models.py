@@ -190,9 +190,9 @@ def test_with_gamma_zero_it_is_the_tdoa_model_to_the_bit_in_the_closed_loop():
     pr = problem_from_scenario(load_scenario("default").with_overrides(duration=40.0))
     w = pr.world
     flat = RangeNoiseTdoa(w.model, gamma=0.0)
-    ref = simulate(pr, "gradient", "A", [0, 1]).trajectories
+    ref = simulate(pr, "gradient", "A", [0, 1]).kept_trajectories()
     swapped = Problem(World(**{**vars(w), "model": flat}), pr.estimation, pr.seed, pr.planner_options)
-    got = simulate(swapped, "gradient", "A", [0, 1]).trajectories
+    got = simulate(swapped, "gradient", "A", [0, 1]).kept_trajectories()
     np.testing.assert_array_equal(got.est, ref.est)
     np.testing.assert_array_equal(got.cov, ref.cov)
     np.testing.assert_array_equal(got.positions, ref.positions)
@@ -203,8 +203,8 @@ def test_planners_run_with_range_dependent_noise_and_it_changes_their_paths(plan
     pr = problem_from_scenario(load_scenario("default").with_overrides(duration=30.0))
     w = pr.world
     ranged = Problem(World(**{**vars(w), "model": RangeNoiseTdoa(w.model)}), pr.estimation, pr.seed, pr.planner_options)
-    ref = simulate(pr, planner, "D", [0]).trajectories
-    got = simulate(ranged, planner, "D", [0]).trajectories
+    ref = simulate(pr, planner, "D", [0]).kept_trajectories()
+    got = simulate(ranged, planner, "D", [0]).kept_trajectories()
     assert np.all(np.isfinite(got.est)) and np.all(np.isfinite(got.criterion[:, 1:]))
     assert np.max(np.abs(got.positions - ref.positions)) > 1.0  # the planner sees the noise model
     assert planners.get_planner(planner).uses_criterion

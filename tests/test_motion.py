@@ -537,7 +537,7 @@ def zone_violations(problem, positions):
 def test_closed_loop_is_never_led_into_a_corner(center, radius):
     problem = corner_problem(center, radius)
     res = sim.simulate(problem, "gradient", "D", range(6))
-    tr = res.trajectories
+    tr = res.kept_trajectories()
     area, nofly = zone_violations(problem, tr.positions)
     assert area >= -1e-6, f"left the area by {-area:.3f} m"
     assert nofly >= -1e-6, f"entered the no-fly circle by {-nofly:.3f} m"
@@ -557,7 +557,7 @@ def test_point_only_rule_would_be_led_into_a_corner(monkeypatch):
 
     monkeypatch.setattr(motion, "waypoint_margin", point_only)
     problem = corner_problem(*CORNER_CASES[0])
-    tr = sim.simulate(problem, "gradient", "D", range(6)).trajectories
+    tr = sim.simulate(problem, "gradient", "D", range(6)).kept_trajectories()
     area, _ = zone_violations(problem, tr.positions)
     assert tr.infeasible.sum() > 100
     assert area < -50.0

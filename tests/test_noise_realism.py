@@ -228,7 +228,8 @@ def test_bad_keys_are_one_line_errors_naming_the_key(bad, key):
 
 def test_reference_range_alone_changes_nothing_and_defaults_to_1_km():
     assert type(problem_from_scenario(with_keys({"reference_range": 5000.0})).world.model) is TdoaModel
-    assert problem_from_scenario(with_keys({"path_loss_exponent": 2.0})).world.model.reference_range == 1000.0
+    model = problem_from_scenario(with_keys({"path_loss_exponent": 2.0})).world.model
+    assert isinstance(model, NoisyTdoaModel) and model.reference_range == 1000.0
 
 
 def test_absent_keys_leave_the_problem_and_the_resolved_scenario_as_they_were():
@@ -262,7 +263,8 @@ def test_truth_noise_scales_with_the_true_ranges_and_the_bound_adds_the_full_inf
     true positions; its bound the sum of gaussian_information along them."""
     pr = problem_from_scenario(with_keys({"reference_range": 3000.0, "path_loss_exponent": 3.0}, duration=10.0))
     res = simulate(pr, "gradient", "D", [0, 1])
-    tr, w = res.trajectories, pr.world
+    tr, w = res.kept_trajectories(), pr.world
+    assert w.truth is not None
     normals = standard_normals(pr, np.array([0, 1]))
     info = np.linalg.inv(pr.estimation.prior_cov)[None].repeat(2, 0)
     truth = np.broadcast_to(w.truth, (2, 2))
@@ -279,12 +281,13 @@ def test_truth_noise_scales_with_the_true_ranges_and_the_bound_adds_the_full_inf
 def test_gnss_errors_move_the_measurement_not_the_reported_track_and_enter_the_bound():
     pr = problem_from_scenario(with_keys(uav={"position_std": 20.0}, duration=10.0))
     res = simulate(pr, "gradient", "D", [0, 1, 2])
-    tr, w = res.trajectories, pr.world
+    tr, w = res.kept_trajectories(), pr.world
+    told = pr.estimation.model
+    assert w.truth is not None and w.position_errors is not None and told is not None
     e = sensor_errors.draw_offsets(pr.seed, np.arange(3), 10, 1.0, w.position_errors)
     normals = standard_normals(pr, np.arange(3))
     truth = np.broadcast_to(w.truth, (3, 2))
     info = np.linalg.inv(pr.estimation.prior_cov)[None].repeat(3, 0)
-    told = pr.estimation.model
     for k in range(1, 11):
         s_true = tr.positions[:, k] - e[:, k - 1]
         z_ref = w.model.measure(truth, s_true, 1e-8 * normals[:, k - 1])[0]
@@ -292,7 +295,7 @@ def test_gnss_errors_move_the_measurement_not_the_reported_track_and_enter_the_b
         lin = told.linearize(truth, s_true)  # R + J_s (20 m)^2 J_s^T at the truth
         info = info + gaussian_information(lin.jac, lin.noise, told.noise_jacobian(lin))
     np.testing.assert_allclose(tr.bound[:, -1], np.sqrt(np.trace(np.linalg.inv(info), axis1=-2, axis2=-1)), rtol=1e-9)
-    exact = simulate(problem_from_scenario(with_keys(duration=10.0)), "gradient", "D", [0, 1, 2]).trajectories
+    exact = simulate(problem_from_scenario(with_keys(duration=10.0)), "gradient", "D", [0, 1, 2]).kept_trajectories()
     assert np.all(tr.bound[:, -1] > exact.bound[:, -1])
 
 
@@ -301,7 +304,7 @@ def test_every_estimator_runs_with_geometry_dependent_noise(method):
     sc = with_keys(
         {"reference_range": 5000.0, "path_loss_exponent": 2.0}, {"position_std": 5.0}, {"method": method}, duration=20.0
     )
-    tr = simulate(problem_from_scenario(sc), "gradient", "D", [0, 1]).trajectories
+    tr = simulate(problem_from_scenario(sc), "gradient", "D", [0, 1]).kept_trajectories()
     assert np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.bound))
 
 
@@ -317,13 +320,13 @@ def test_ekf_uses_r_at_the_estimate():
 
 @pytest.mark.parametrize("planner", ["gradient", "search", "horizon", "mission"])
 def test_planners_see_the_noise_model(planner):
-    ref = simulate(problem_from_scenario(with_keys(duration=20.0)), planner, "D", [0]).trajectories
+    ref = simulate(problem_from_scenario(with_keys(duration=20.0)), planner, "D", [0]).kept_trajectories()
     got = simulate(
         problem_from_scenario(with_keys({"reference_range": 5000.0, "path_loss_exponent": 4.0}, duration=20.0)),
         planner,
         "D",
         [0],
-    ).trajectories
+    ).kept_trajectories()
     assert np.all(np.isfinite(got.est)) and np.max(np.abs(got.positions - ref.positions)) > 1.0
 
 
@@ -341,7 +344,7 @@ def test_the_compiled_loop_leaves_the_new_keys_to_numpy():
 
 def test_with_the_snr_falling_with_range_the_planner_comes_closer():
     def mean_distance(sc):
-        tr = simulate(problem_from_scenario(sc), "gradient", "D", [0, 1]).trajectories
+        tr = simulate(problem_from_scenario(sc), "gradient", "D", [0, 1]).kept_trajectories()
         return np.mean(np.linalg.norm(tr.positions[:, 1:] - sc.emitter.position, axis=-1))
 
     flat = mean_distance(with_keys(duration=150.0))
@@ -384,6 +387,7 @@ def test_mission_objective_gradient_with_geometry_dependent_noise(process_noise,
     x = rng.uniform(-1, 1, (m, steps, 2))
     s0, psi0 = np.broadcast_to(w.positions0, (m, 2, 2)).copy(), np.broadcast_to(w.headings0, (m, 2)).copy()
     cov0 = np.broadcast_to(pb.estimation.prior_cov, (m, 2, 2)) * 0.01
+    assert w.truth is not None
     points, weights = w.truth + rng.normal(0.0, 800.0, (m, 3, 2)), np.array([0.5, 0.3, 0.2])
     center = np.broadcast_to(pb.estimation.prior_mean, (m, 2)).copy()
 
@@ -410,6 +414,7 @@ def test_horizon_objective_gradient_with_geometry_dependent_noise():
     w, m = pb.world, 3
     rng = np.random.default_rng(5)
     ctx = plan_context(pb, "A", np.broadcast_to(w.headings0, (m, 2)))
+    assert w.truth is not None
     st = planners.PlanState(
         1,
         w.truth + rng.normal(0.0, 500.0, (m, 2)),

@@ -208,7 +208,8 @@ def holder(*paths: Path):
             proc.kill()
         proc.wait()
         for stream in (proc.stdin, proc.stdout):
-            stream.close()
+            if stream is not None:
+                stream.close()
 
 
 @pytest.mark.parametrize("command", ["run", "montecarlo", "sweep"])

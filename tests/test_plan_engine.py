@@ -9,6 +9,7 @@ import dataclasses
 import io as stdio
 import json
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -178,7 +179,8 @@ BAD_LINES = [
 
 def test_bad_lines_get_an_error_naming_the_field_and_change_nothing(flight2):
     good = [json.dumps(m) for m in messages(flight2)][: len(BAD_LINES) + 2]
-    lines, expected = [], []  # expected: the error's start, or None for a good line's answer
+    lines: list[str] = []
+    expected: list[str | None] = []  # the error's start, or None for a good line's answer
     for j, msg in enumerate(good):
         if j == 2:
             lines.append("   ")  # a blank line is skipped, unanswered, but counted
@@ -205,7 +207,9 @@ def _with(msg: dict, uav: int | None = None, **changes) -> str:
     return json.dumps(msg)
 
 
-HOSTILE = [  # each of these killed `foxhunt plan` (traceback, exit 1, the filter state lost)
+HOSTILE: list[
+    tuple[dict[str, Any], str]
+] = [  # each of these killed `foxhunt plan` (traceback, exit 1, the filter state lost)
     (dict(uav=0, x=1e300), "uavs[0].x: out of range (at most 1e7 m in magnitude), got 1e+300"),
     (dict(uav=1, z=1e300), "uavs[1].z: out of range (at most 1e7 m in magnitude), got 1e+300"),
     (dict(toa=[1e300, 0.0]), "toa[0]: out of range (at most 1e10 s in magnitude), got 1e+300"),
@@ -228,7 +232,8 @@ HOSTILE = [  # each of these killed `foxhunt plan` (traceback, exit 1, the filte
 
 def test_hostile_lines_get_an_error_and_change_nothing(flight2):
     good = [json.dumps(m) for m in messages(flight2)][: len(HOSTILE) + 4]
-    lines, expected = [], []
+    lines: list[str] = []
+    expected: list[dict[str, str] | None] = []
     for j, line in enumerate(good):
         if 2 <= j < len(HOSTILE) + 2:  # after two good lines, with TOAs on the second
             changes, err = HOSTILE[j - 2]
@@ -416,7 +421,7 @@ def observations(flight: SimulatedFlight, geodetic: bool = False) -> list[Observ
     out = []
     for k in range(flight.k + 1):
         pos, psi = flight.pos[k], np.radians(flight.heading[k])
-        toa, t = (flight.toa(k) if k else None), float(flight.rows[k]["t"])
+        toa, t = (np.array(flight.toa(k)) if k else None), float(flight.rows[k]["t"])
         if geodetic:
             lon, lat, alt = tr.transform(pos[:, 0], pos[:, 1], pos[:, 2], direction="INVERSE")
             out.append(Observation.from_geodetic(lat, lon, psi, origin, pos[:, 2], alt=alt, toa=toa, t=t))
@@ -476,11 +481,15 @@ def test_parse_message_of_geodetic_states_against_pyproj():
     np.testing.assert_array_equal(fleet.altitudes[1], default[1])
 
 
-GOOD_OBSERVATION = {"positions": np.zeros((2, 2)), "headings": np.zeros(2), "altitudes": np.full(2, 1000.0)}
+GOOD_OBSERVATION: dict[str, Any] = {
+    "positions": np.zeros((2, 2)),
+    "headings": np.zeros(2),
+    "altitudes": np.full(2, 1000.0),
+}
 
 
 def test_observation_is_read_only():
-    obs = Observation(**GOOD_OBSERVATION, toa=[1e-5, 2e-5])
+    obs = Observation(**GOOD_OBSERVATION, toa=np.array([1e-5, 2e-5]))
     with pytest.raises(ValueError):
         obs.positions[0, 0] = 1.0  # a copy of the caller's array, read-only
     assert GOOD_OBSERVATION["positions"].flags.writeable
@@ -573,6 +582,7 @@ def test_failed_step_leaves_the_engine_unchanged(flight2, tmp_path, monkeypatch)
     )
     obs = observations(flight2)[:8]
     # 900 m late: an outlier, but possible (3e-5 s, 9 km, would be impossible)
+    assert obs[3].toa is not None
     obs[3] = Observation(obs[3].positions, obs[3].headings, obs[3].altitudes, obs[3].toa + [0.0, 3e-6], obs[3].t)
     reference = engine_of(path)
     want = [reference.step(o) for o in obs]

@@ -111,7 +111,7 @@ def step1_direction(pr, name="D"):
 
 def test_gradient_closed_loop_step1_with_large_turn_rate_is_the_gradient_direction():
     pr = problem(duration=3.0, constraints={}, uav=[{"max_turn_rate": 360.0}, {"max_turn_rate": 360.0}])
-    tr = sim.simulate(pr, "gradient", "D", [0, 1]).trajectories
+    tr = sim.simulate(pr, "gradient", "D", [0, 1]).kept_trajectories()
     want = step1_direction(pr)
     # far from the initial headings, so the test would notice a missing turn
     assert np.all(np.abs(wrap_angle(want - pr.world.headings0)) > np.deg2rad(10.0))
@@ -122,7 +122,7 @@ def test_gradient_closed_loop_step1_with_large_turn_rate_is_the_gradient_directi
 
 def test_gradient_closed_loop_step1_with_small_turn_rate_is_the_nearest_arc_edge():
     pr = problem(duration=3.0, constraints={}, uav=[{"max_turn_rate": 2.0}, {"max_turn_rate": 2.0}])
-    tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
+    tr = sim.simulate(pr, "gradient", "D", [0]).kept_trajectories()
     want = step1_direction(pr)
     delta = wrap_angle(want - pr.world.headings0)
     max_turn = np.deg2rad(2.0)
@@ -137,7 +137,7 @@ def test_gradient_closed_loop_step1_with_small_turn_rate_is_the_nearest_arc_edge
 def test_straight_keeps_initial_headings():
     uav = [{"heading": 30.0, "speed": 40.0}, {"heading": -135.0, "speed": 25.0}]
     pr = problem(duration=50.0, constraints={}, uav=uav)
-    tr = sim.simulate(pr, "straight", "D", [0, 3]).trajectories
+    tr = sim.simulate(pr, "straight", "D", [0, 3]).kept_trajectories()
     psi0 = np.deg2rad([30.0, -135.0])
     np.testing.assert_allclose(wrap_angle(tr.headings - psi0), 0.0, atol=1e-15)
     k = np.arange(pr.steps + 1)[:, None, None]
@@ -157,7 +157,7 @@ def test_orbit_converges_to_circle_around_prior_mean(standoff, tol):
     the turn radius the field asks for slightly more than the maximum turn on the circle,
     so the UAVs settle further outside it (4.99 %); hence the wider tolerance there."""
     pr = problem(duration=400.0, constraints={**BASE["constraints"], "standoff": standoff})
-    tr = sim.simulate(pr, "orbit", "D", [0, 1]).trajectories
+    tr = sim.simulate(pr, "orbit", "D", [0, 1]).kept_trajectories()
     rho = circle_guidance_radius(pr)
     rel = tr.positions[:, -50:] - pr.estimation.prior_mean
     d = np.linalg.norm(rel, axis=-1)
@@ -169,7 +169,7 @@ def test_orbit_converges_to_circle_around_prior_mean(standoff, tol):
 
 def test_toward_ends_circling_the_estimate_at_the_standoff():
     pr = problem(duration=400.0, constraints={**BASE["constraints"], "standoff": 1500.0})
-    tr = sim.simulate(pr, "toward", "D", [0, 1]).trajectories
+    tr = sim.simulate(pr, "toward", "D", [0, 1]).kept_trajectories()
     # it localized: within 5 bounds (seeds 0-5 gave 0.9-2.5; the bound is 0.82 m here)
     assert np.all(np.linalg.norm(tr.est[:, -1] - pr.world.truth, axis=-1) < 5.0 * tr.bound[:, -1])
     # on a cycle 0.32-0.36 % outside the standoff circle (seeds 0-5)
@@ -213,7 +213,7 @@ def test_registered_planner_is_used_by_simulate(fixed_planner):
     calls = fixed_planner
     uav = [{"max_turn_rate": 360.0}, {"max_turn_rate": 360.0}]
     pr = problem(duration=20.0, constraints={}, uav=uav, estimator={"method": "ekf", "process_noise": 2.0})
-    tr = sim.simulate(pr, "test_fixed_45", "D", [2, 5]).trajectories
+    tr = sim.simulate(pr, "test_fixed_45", "D", [2, 5]).kept_trajectories()
     np.testing.assert_allclose(wrap_angle(tr.headings[:, 1:] - np.deg2rad(45.0)), 0.0, atol=1e-12)
     k = np.arange(pr.steps + 1)[:, None, None]
     want = pr.world.positions0 + k * 40.0 * np.sqrt(0.5) * np.ones(2)

@@ -30,7 +30,7 @@ def runs():
     problem = problem_from_scenario(load_scenario("default"))
     out = {}
     for planner in ("gradient", "toward"):
-        tr = simulate(problem, planner, "D", [0]).trajectories
+        tr = simulate(problem, planner, "D", [0]).kept_trajectories()
         out[planner] = (tr.positions[0], tr.est[0], tr.cov[0], tr.bound[0])
     return problem, out
 
@@ -88,7 +88,7 @@ def test_trajectories_grid_figure_in_two_columns_with_panels_of_their_own(runs):
     fig = plots.trajectories_grid_figure(own, cols=4)
     drawn(fig)
     (star,) = [ln for ln in fig.axes[0].lines if ln.get_marker() == "*"]
-    assert np.allclose(star.get_xydata()[0], world.truth + 100.0)  # each panel's own truth
+    assert np.allclose(np.asarray(star.get_xydata())[0], world.truth + 100.0)  # each panel's own truth
 
 
 def test_rmse_bound_ratio_figure_draws_the_ratio_of_each_configuration():

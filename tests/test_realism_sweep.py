@@ -18,6 +18,7 @@ RUNS, DURATION = 5, 30.0
 
 def study():
     spec = importlib.util.spec_from_file_location("study_realism", ROOT / "benchmarks" / "study_realism.py")
+    assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -174,8 +174,8 @@ def test_every_column_of_trajectory_csv_is_reproduced(tmp_path, crit, capsys):
         z = np.array([[f(row, f"z{j}")] for j in range(2, n + 1)])
         ekf.update(z, lambda x, s: jac((x[0, 0], x[1, 0]), s), hx, args=(s,), hx_args=(s,))
         got = [f(row, c) for c in ("est_x", "est_y", "cov_xx", "cov_xy", "cov_yy")]
-        want = [ekf.x[0, 0], ekf.x[1, 0], ekf.P[0, 0], 0.5 * (ekf.P[0, 1] + ekf.P[1, 0]), ekf.P[1, 1]]
-        np.testing.assert_allclose(got, want, rtol=1e-9)
+        moments = [ekf.x[0, 0], ekf.x[1, 0], ekf.P[0, 0], 0.5 * (ekf.P[0, 1] + ekf.P[1, 0]), ekf.P[1, 1]]
+        np.testing.assert_allclose(got, moments, rtol=1e-9)
         # bound: J_k = P0^-1 + sum H^T R^-1 H at the truth
         h = jac(TRUTH, s)
         info = info + h.T @ np.linalg.inv(r_matrix(n)) @ h

@@ -571,7 +571,7 @@ def test_the_edges_of_the_sensible_ranges_run_without_warnings(over):
         over = {"uav": [{**u.model_dump(), over["uav"]: over["value"]} for u in sc.uav]}
     for method in ("ekf", "iekf", "ukf", "pf"):
         case = sc.with_overrides(duration=30.0, estimator={"method": method, "particles": 300}, **over)
-        tr = simulate(problem_from_scenario(case), "gradient", "D", [0, 1]).trajectories
+        tr = simulate(problem_from_scenario(case), "gradient", "D", [0, 1]).kept_trajectories()
         assert np.all(np.isfinite(tr.est)) and np.all(np.isfinite(tr.cov)) and np.all(np.isfinite(tr.positions))
 
 

@@ -152,7 +152,7 @@ def test_search_default_grid_is_within_0p1_percent_of_the_arc_optimum():
     pr = problem(duration=120.0)
     worst = 0.0
     for crit in "DAE":
-        tr = sim.simulate(pr, "gradient", crit, [0, 1]).trajectories
+        tr = sim.simulate(pr, "gradient", crit, [0, 1]).kept_trajectories()
         st = planners.PlanState(
             1,
             tr.est[:, :-1:4].reshape(-1, 2),
@@ -243,7 +243,7 @@ def test_horizon_gradient_matches_central_finite_differences(criterion, n, cons)
     np.testing.assert_allclose(g, gf, rtol=1e-5, atol=1e-6 * np.abs(g).max())
 
 
-def _plan_path(x, st, ctx):
+def _plan_path(x, st, ctx) -> tuple[np.ndarray, np.ndarray]:
     half = np.minimum(ctx.fleet.max_turn, np.pi)
     psi = st.headings[:, None, :] + np.cumsum(x * half, axis=1)
     s = st.positions[:, None] + np.cumsum(
@@ -344,8 +344,8 @@ def test_run_alone_equals_run_in_a_batch(name, planner):
     """Nothing is shared across runs (horizon's plan is kept per run): run 1 alone is bit-identical
     to run 1 among others."""
     pr = problem(name, duration=25.0, horizon=4, iterations=3)
-    a = sim.simulate(pr, planner, "A", [1]).trajectories
-    b = sim.simulate(pr, planner, "A", [0, 1, 2]).trajectories
+    a = sim.simulate(pr, planner, "A", [1]).kept_trajectories()
+    b = sim.simulate(pr, planner, "A", [0, 1, 2]).kept_trajectories()
     for f in dataclasses.fields(a):
         np.testing.assert_array_equal(getattr(a, f.name)[0], getattr(b, f.name)[1])
 

@@ -62,15 +62,15 @@ def noise_cov(pr):
 @pytest.mark.parametrize("method", ["ekf", "gsf"])
 def test_batched_runs_are_bit_identical_to_single_runs(method):
     pr = make_problem(duration=120.0, estimator={"method": method})
-    batch = sim.simulate(pr, "gradient", "D", list(range(10))).trajectories
+    batch = sim.simulate(pr, "gradient", "D", list(range(10))).kept_trajectories()
     for m in range(10):
-        one = sim.simulate(pr, "gradient", "D", [m]).trajectories
+        one = sim.simulate(pr, "gradient", "D", [m]).kept_trajectories()
         for name, value in vars(batch).items():
             a, b = value[m], getattr(one, name)[0]
             same = np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
             assert same, f"run {m}: {name} differs (max {np.nanmax(np.abs(np.asarray(a, float) - b))})"
     # and in any order / subset
-    sub = sim.simulate(pr, "gradient", "D", [7, 2]).trajectories
+    sub = sim.simulate(pr, "gradient", "D", [7, 2]).kept_trajectories()
     assert np.array_equal(sub.est, batch.est[[7, 2]]) and np.array_equal(sub.positions, batch.positions[[7, 2]])
 
 
@@ -95,7 +95,7 @@ def test_common_random_numbers_across_planners():
     runs = np.arange(5)
     noise = sim.toa_noise(pr, runs)  # (M, K, N)
     want_resid = pr.world.model.c * (noise[..., :1] - noise[..., 1:])  # c (n^1 - n^j)
-    results = {p: sim.simulate(pr, p, "D", runs).trajectories for p in ("gradient", "straight", "orbit")}
+    results = {p: sim.simulate(pr, p, "D", runs).kept_trajectories() for p in ("gradient", "straight", "orbit")}
     for name, tr in results.items():
         # the measurement noise actually applied: z_k minus the true range differences at s_k
         r = np.array(
@@ -127,7 +127,7 @@ def test_common_random_numbers_across_planners():
 def run(request):
     pr = PROBLEMS[request.param]
     res = sim.simulate(pr, "gradient", "D", [0, 1, 2])
-    return pr, res.trajectories
+    return pr, res.kept_trajectories()
 
 
 def test_motion_in_the_loop(run):
@@ -219,15 +219,18 @@ def test_metric_sums_table_and_merge():
     full = sim.simulate(pr, "gradient", "D", range(10))
     tab = full.sums.table(pr.dt)
     assert tuple(tab) == metrics.COLUMNS
-    want = direct_table(pr, full.trajectories)
+    want = direct_table(pr, full.kept_trajectories())
     for col in metrics.COLUMNS:
         np.testing.assert_allclose(tab[col], want[col], rtol=1e-12, err_msg=col)
     assert full.sums.runs == 10 and full.runs == 10
-    assert full.sums.infeasible == int(full.trajectories.infeasible.sum())
+    assert full.sums.infeasible == int(full.kept_trajectories().infeasible.sum())
 
     a = sim.simulate(pr, "gradient", "D", range(5), keep_trajectories=False)
     b = sim.simulate(pr, "gradient", "D", range(5, 10), keep_trajectories=False)
     assert a.trajectories is None
+    with pytest.raises(ValueError, match=r"trajectories were not kept: simulate\(\.\.\., keep_trajectories=True\)"):
+        a.kept_trajectories()
+    assert full.kept_trajectories() is full.trajectories
     merged = a.sums.merge(b.sums)
     assert merged.runs == 10 and merged.infeasible == full.sums.infeasible
     for f in ("sq_error", "bound_tr", "nees", "sqrt_trace_p"):
@@ -292,7 +295,7 @@ def test_final_rmse_attains_the_bound_from_a_tight_prior():
     res = sim.simulate(pr, "gradient", "D", range(400))
     tab = res.sums.table(pr.dt)
     ratio = tab["rmse"][-1] / tab["bound"][-1]
-    t = res.trajectories.bound[:, -1] ** 2
+    t = res.kept_trajectories().bound[:, -1] ** 2
     nu = t.sum() ** 2 / np.sum(t**2)
     lo, hi = np.sqrt(stats.chi2.ppf([0.0005, 0.9995], nu) / nu)
     assert lo < ratio < hi, (ratio, lo, hi, nu)

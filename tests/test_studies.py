@@ -124,7 +124,7 @@ def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
             for col in metrics.COLUMNS:
                 assert np.array_equal(ta[col], tb[col]), (chunk, col)
     # and the sums are the correctly rounded sums of the per-run values
-    tr = sim.simulate(pr, "gradient", "D", range(23)).trajectories
+    tr = sim.simulate(pr, "gradient", "D", range(23)).kept_trajectories()
     sq = np.sum((tr.est - pr.world.truth) ** 2, axis=-1)  # (M, K+1)
     want = [math.fsum(sq[:, k]) for k in range(pr.steps + 1)]
     assert np.array_equal(whole[0].sums.sq_error, want)
@@ -132,11 +132,11 @@ def test_montecarlo_sums_have_the_same_bits_for_every_chunk_size():
 
 def test_montecarlo_progress_counts_run_steps_and_trajectories_concatenate():
     pr = problem_from_scenario(short(10.0))
-    done = []
+    done: list[int] = []
     res = sim.montecarlo(pr, [("gradient", "A")], 11, keep_trajectories=True, chunk_size=4, progress=done.append)
     assert sum(done) == 11 * pr.steps and set(done) <= {4, 3}  # per step: the chunk's runs
-    one = sim.simulate(pr, "gradient", "A", range(11)).trajectories
-    for name, value in vars(res[0].trajectories).items():
+    one = sim.simulate(pr, "gradient", "A", range(11)).kept_trajectories()
+    for name, value in vars(res[0].kept_trajectories()).items():
         np.testing.assert_array_equal(value, getattr(one, name), err_msg=name)
 
 
@@ -207,7 +207,9 @@ def test_cli_metrics_files_have_the_same_bytes_for_every_chunk_size(scen, tmp_pa
 def read_trajectory_csv(path: Path) -> tuple[list[str], list[dict]]:
     with open(path, newline="", encoding="utf-8") as f:
         r = csv.DictReader(f)
-        return list(r.fieldnames), list(r)
+        rows = list(r)
+        assert r.fieldnames is not None
+        return list(r.fieldnames), rows
 
 
 @pytest.fixture(scope="module")
@@ -342,15 +344,17 @@ def test_saved_file_is_written_atomically(tmp_path):
     pr = problem_from_scenario(short(5.0))
     path = tmp_path / "runs.parquet"
     calls = []
+    truth = pr.world.truth
+    assert truth is not None
 
     def write_then_fail(res):
-        tr = res.trajectories
+        tr = res.kept_trajectories()
         writer.write(
             "gradient-D",
             "gradient",
             "D",
             res.run_indices,
-            files.trajectory_arrays(tr, pr.times, pr.world.fleet.altitude, pr.world.truth),
+            files.trajectory_arrays(tr, pr.times, pr.world.fleet.altitude, truth),
         )
         calls.append(1)
         if len(calls) == 2:

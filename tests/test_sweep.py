@@ -491,7 +491,7 @@ def test_failed_sweep_keeps_finished_cells_and_the_previous_table_figures_and_re
     assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no temporary folder left
 
 
-def test_tasks_are_submitted_in_a_window_not_all_at_once(tmp_path):
+def test_tasks_are_submitted_in_a_window_not_all_at_once(tmp_path, monkeypatch):
     """One future per chunk up front was unbounded (runs = 1e12: 1e9 futures); the window is
     4 tasks per worker thread, topped up as they finish."""
     study = sweeps.parse_sweep(SWEEP.replace("runs = 7", "runs = 40"), tmp_path / "s.toml")
@@ -528,12 +528,8 @@ def test_tasks_are_submitted_in_a_window_not_all_at_once(tmp_path):
             while self.queue:
                 yield self.queue.pop(0)
 
-    orig = distributed.as_completed
-    distributed.as_completed = AsCompleted
-    try:
-        done = sweeps.run_sweep(study, tmp_path / "out", Client(), chunk_size=1, progress=False)
-    finally:
-        distributed.as_completed = orig
+    monkeypatch.setattr(distributed, "as_completed", AsCompleted)
+    done = sweeps.run_sweep(study, tmp_path / "out", Client(), chunk_size=1, progress=False)
     assert done.computed == N_CELLS and most[0] == 4  # 6 cells x 40 chunks, at most 4 at a time
     assert (tmp_path / "out" / "sweep.csv").is_file()
 

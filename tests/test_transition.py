@@ -28,7 +28,7 @@ def test_simulation_predicts_over_the_scenarios_dt():
     """dt = 2 s, process_noise 50 m^2/s: the EKF's first posterior is the update of P_0 + 100 I."""
     cfg = {**BASE, "duration": 4.0, "dt": 2.0, "estimator": {"method": "ekf", "process_noise": 50.0}}
     pr = problem_from_scenario(scenario.validate_scenario(cfg))
-    tr = sim.simulate(pr, "gradient", "D", [0]).trajectories
+    tr = sim.simulate(pr, "gradient", "D", [0]).kept_trajectories()
     model = pr.estimation.model_of(pr.world)
     upd = ekf_update(
         pr.estimation.prior_mean[None],

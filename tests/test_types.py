@@ -1,4 +1,4 @@
-"""The package type-checks: mypy over src/foxhunt with the settings in pyproject.toml."""
+"""The package and its tests type-check: mypy over src/foxhunt and tests with the settings in pyproject.toml."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ def test_mypy_finds_no_errors(tmp_path):
             "--cache-dir",
             str(tmp_path / "cache"),
             str(ROOT / "src" / "foxhunt"),
+            str(ROOT / "tests"),
         ]
     )
     assert status == 0, stdout + stderr

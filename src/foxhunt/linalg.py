@@ -10,6 +10,7 @@ shares.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from foxhunt import closed_forms
 
@@ -196,7 +197,7 @@ def eig2_max(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lam, v
 
 
-def wrap_angle(a: np.ndarray) -> np.ndarray:
+def wrap_angle(a: npt.ArrayLike) -> np.ndarray:
     """Wrap angles [rad] to [-pi, pi).
 
     a - 2 pi floor((a + pi) / 2 pi), which leaves angles already in range

@@ -19,6 +19,8 @@ depends on them, stay as they are.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 TOA_NOISE: tuple[int, ...] = ()
@@ -34,7 +36,7 @@ def stream(seed: int, run_index: int, key: tuple[int, ...] = TOA_NOISE) -> np.ra
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(run_index), *key)))
 
 
-def standard_normals(seed: int, run_indices: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+def standard_normals(seed: int, run_indices: np.ndarray | Sequence[int], shape: tuple[int, ...]) -> np.ndarray:
     """The TOA_NOISE streams' first standard normal draws of the given runs, (M, *shape).
 
     Row i is stream(seed, run_indices[i]).standard_normal(shape), bit for bit; the streams'
@@ -60,7 +62,9 @@ def standard_normals(seed: int, run_indices: np.ndarray, shape: tuple[int, ...])
     return out
 
 
-def uniforms(seed: int, run_indices: np.ndarray, key: tuple[int, ...], shape: tuple[int, ...]) -> np.ndarray:
+def uniforms(
+    seed: int, run_indices: np.ndarray | Sequence[int], key: tuple[int, ...], shape: tuple[int, ...]
+) -> np.ndarray:
     """stream(seed, m, key).random(shape) of the given runs, (M, *shape)."""
     draws = [stream(seed, m, key).random(shape) for m in run_indices]
     return np.stack(draws) if draws else np.zeros((0, *shape))

@@ -549,7 +549,7 @@ class Scenario(StrictModel):
         """K, the number of measurement steps."""
         return round(self.duration / self.dt)
 
-    def with_overrides(self, **sections: dict[str, Any]) -> Scenario:
+    def with_overrides(self, **sections: Any) -> Scenario:
         """A copy with some keys replaced, validated again; e.g. planner={"method": "orbit"}.
 
         Points given as `latlon` are resolved again (see one_source_per_point): a new

@@ -67,7 +67,7 @@ def atomic_open(path: str | Path, binary: bool = False) -> Iterator[IO]:
         raise
 
 
-def atomic_write(path: str | Path, write: Callable[[IO], None], binary: bool = False) -> Path:
+def atomic_write(path: str | Path, write: Callable[[IO], object], binary: bool = False) -> Path:
     """Call write(file) on a temporary file beside `path`, then rename it to `path`.
 
     An interruption or an exception leaves no partial file under `path` (and

@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from foxhunt import __version__, geodesy, geoid
 from foxhunt.outputs import export
@@ -94,7 +95,7 @@ def _segment_distance(a: np.ndarray, b: np.ndarray, points: np.ndarray) -> np.nd
 
 
 def thin(
-    path: np.ndarray, spacing: float, centers: np.ndarray | None = None, radii: np.ndarray | None = None
+    path: np.ndarray, spacing: float, centers: npt.ArrayLike | None = None, radii: npt.ArrayLike | None = None
 ) -> np.ndarray:
     """Indices (ascending, >= 1, ending with K) of the points of `path` (K+1, 2) [m] kept as waypoints.
 

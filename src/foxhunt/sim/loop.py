@@ -23,7 +23,7 @@ same numbers alone, in any batch or on any worker, and every planner sees the sa
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any, NamedTuple
 
@@ -58,7 +58,7 @@ def simulate(
     problem: Problem,
     planner: str,
     criterion: str,
-    run_indices: np.ndarray | list[int],
+    run_indices: np.ndarray | Sequence[int],
     keep_trajectories: bool = True,
     progress: Callable[[int], None] | None = None,
     backend: str = "numpy",

@@ -10,6 +10,7 @@ SI units and radians throughout.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -129,17 +130,17 @@ def run_stream(seed: int, run_index: int) -> np.random.Generator:
     return random_streams.stream(seed, run_index, random_streams.TOA_NOISE)
 
 
-def standard_normals(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+def standard_normals(problem: Problem, run_indices: np.ndarray | Sequence[int]) -> np.ndarray:
     """The standard normal TOA draws of the given runs, (M, K, N): toa_noise is sigma_toa times these."""
     return random_streams.standard_normals(problem.seed, run_indices, (problem.steps, problem.n_uav))
 
 
-def toa_noise(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+def toa_noise(problem: Problem, run_indices: np.ndarray | Sequence[int]) -> np.ndarray:
     """TOA noise of the given runs, (M, K, N) [s]."""
     return problem.world.model.sigma_toa * standard_normals(problem, run_indices)
 
 
-def outlier_delays(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
+def outlier_delays(problem: Problem, run_indices: np.ndarray | Sequence[int]) -> np.ndarray:
     """Extra TOA delays of the given runs, (M, K, N) [s]: each TOA is late by outlier_delay
     with probability outlier_fraction, decided by run m's own stream (random_streams.OUTLIERS):
     SeedSequence(seed, spawn_key=(m, 2)).random((K, N)) < outlier_fraction, so the clean

@@ -76,3 +76,9 @@ class SimResult:
     @property
     def runs(self) -> int:
         return len(self.run_indices)
+
+    def kept_trajectories(self) -> Trajectories:
+        """The trajectories; a ValueError when the simulation did not keep them."""
+        if self.trajectories is None:
+            raise ValueError("trajectories were not kept: simulate(..., keep_trajectories=True)")
+        return self.trajectories
