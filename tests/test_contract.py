@@ -24,9 +24,9 @@ from scipy import stats
 from _numdiff import fd
 from _toy_models import BearingModel, ConstantVelocity, LinearModel
 from foxhunt import estimators
-from foxhunt.estimators.height import HeightNuisanceModel
 from foxhunt.models import MEASUREMENT_MODELS, RandomWalk, TdoaModel, on_state
 from foxhunt.models.base import MeasurementModel
+from foxhunt.models.height_nuisance import HeightNuisanceModel
 from foxhunt.models.noisy_tdoa import CalibratedTdoaModel, NoisyTdoaModel, as_calibrated
 from foxhunt.models.report import ReportError, SensorReport, measurement
 from foxhunt.models.transition import TransitionModel

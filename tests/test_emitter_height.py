@@ -18,6 +18,7 @@ import pytest
 from _numdiff import fd
 from foxhunt import estimators
 from foxhunt.estimators import height
+from foxhunt.models.height_nuisance import HeightNuisanceModel, height_jacobian
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel
 from foxhunt.models.tdoa import SPEED_OF_LIGHT as C
 from foxhunt.models.tdoa import TdoaModel
@@ -149,7 +150,7 @@ def test_height_jacobian_matches_finite_differences():
     rng = np.random.default_rng(4)
     alt = np.array([300.0, 1200.0, 2500.0])
     p, s = rng.uniform(-5000, 5000, (5, 2)), rng.uniform(-5000, 5000, (5, 3, 2))
-    g = height.height_jacobian(p, s, alt, 150.0)
+    g = height_jacobian(p, s, alt, 150.0)
     num = (TdoaModel(alt, 1e-8, 150.0 + 1e-3).predict(p, s) - TdoaModel(alt, 1e-8, 150.0 - 1e-3).predict(p, s)) / 2e-3
     np.testing.assert_allclose(g, num, rtol=1e-6, atol=1e-10)
 
@@ -169,7 +170,7 @@ def test_noisy_models_height_spread_term_matches_finite_differences_of_r():
     info = height.full_information(model, lin, p, s)
     dr = (mk(80.0 + 1e-2).noise_cov(p, s) - mk(80.0 - 1e-2).noise_cov(p, s)) / 2e-2
     a = np.linalg.solve(lin.noise, dr)
-    g = height.height_jacobian(p, s, alt, 80.0)
+    g = height_jacobian(p, s, alt, 80.0)
     want_zz = np.einsum("mi,mij,mj->m", g, np.linalg.inv(lin.noise), g) + 0.5 * np.einsum("mij,mji->m", a, a)
     np.testing.assert_allclose(info[:, 2, 2], want_zz, rtol=1e-6)
     np.testing.assert_allclose(
@@ -242,7 +243,7 @@ def test_planning_models_criterion_gradient_matches_finite_differences(name, noi
     rng = np.random.default_rng(7)
     m = 4
     var = rng.uniform(100.0, 9e4, m)
-    model = height.HeightNuisanceModel(base, var)
+    model = HeightNuisanceModel(base, var)
     a = rng.normal(size=(m, 2, 2))
     p_prior = a @ np.swapaxes(a, -1, -2) * 1e4 + 1e3 * np.eye(2)
     p_hat, s = rng.uniform(4000, 8000, (m, 2)), rng.uniform(-3000, 3000, (m, 3, 2))
@@ -253,7 +254,7 @@ def test_planning_models_criterion_gradient_matches_finite_differences(name, noi
     np.testing.assert_allclose(grad, num, rtol=1e-5, atol=1e-9 * np.max(np.abs(num)))
     # the Schur complement of the 3x3 predicted information with the height prior var
     lin = base.linearize(p_hat, s)
-    g = height.height_jacobian(p_hat, s, alt, 0.0)
+    g = height_jacobian(p_hat, s, alt, 0.0)
     j = np.zeros((m, 3, 3))
     r_inv = np.linalg.inv(lin.noise)
     gg = np.concatenate([lin.jac, g[..., None]], axis=-1)
@@ -282,7 +283,7 @@ def test_the_planners_take_the_height_model(planner, monkeypatch):
     res = simulate(problem_from_scenario(sc), planner, "D", np.arange(2))
     assert np.all(np.isfinite(res.kept_trajectories().positions)) and len(seen) >= 5
     for k, (state, model) in enumerate(seen):
-        assert isinstance(model, height.HeightNuisanceModel), k
+        assert isinstance(model, HeightNuisanceModel), k
         var = np.broadcast_to(model.height_var, (2,))
         if planner in height.SHARED_MODEL_PLANNERS:
             np.testing.assert_array_equal(var, 300.0**2)

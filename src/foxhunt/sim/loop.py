@@ -230,7 +230,9 @@ def plan_step(
     pred = filt.predict(state, problem.estimation.transition, problem.world.dt, params)
     mean, cov = filt.moments(pred)
     t0 = time.perf_counter()
-    if height_mod.is_bank(pred):  # the criteria see the height's uncertainty (estimators.height.HeightNuisanceModel)
+    if height_mod.is_bank(
+        pred
+    ):  # the criteria see the height's uncertainty (models.height_nuisance.HeightNuisanceModel)
         assert problem.estimation.height is not None  # a bank only with a height prior
         ctx = replace(ctx, model=height_mod.planning_model(ctx.model, pred, plan.name, problem.estimation.height))
     desired = plan.fn(planners.PlanState(k, mean, cov, s, psi), ctx)
