@@ -51,6 +51,11 @@ class ScenarioError(ValueError):
     """Bad scenario input; the message is one line naming the file and key."""
 
 
+def cut(text: str, limit: int = ECHO) -> str:
+    """text for an error message: whole up to `limit` characters, else its first `limit` and its length."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 def echo(v: Any) -> str:
     """repr(v) for an error message, cut to ECHO characters (a bad value may be megabytes)."""
     if isinstance(v, str) and len(v) > ECHO:  # not repr of the whole first
@@ -59,7 +64,7 @@ def echo(v: Any) -> str:
         text = repr(v)
     except ValueError:  # an integer past Python's limit on digits
         text = f"<{type(v).__name__}>"
-    return text if len(text) <= ECHO else f"{text[:ECHO]}... ({len(text)} characters)"
+    return cut(text)
 
 
 def quote_key(key: str) -> str:

@@ -54,10 +54,10 @@ from foxhunt import __version__
 from foxhunt.apps.progress import progress as progress_report
 from foxhunt.outputs import files
 from foxhunt.scenario import (
-    ECHO,
     Scenario,
     ScenarioError,
     StrictModel,
+    cut,
     format_error,
     load_scenario,
     one_source_per_point,
@@ -219,7 +219,7 @@ def _override(base: dict[str, Any], key: str, value: Any, origin: str) -> dict[s
 def _show(value: Any) -> str:
     """A grid value as an error names it: JSON (a float as Python prints it), cut to ECHO characters."""
     text = repr(value) if isinstance(value, float) else json.dumps(value)
-    return text if len(text) <= ECHO else f"{text[:ECHO]}... ({len(text)} characters)"
+    return cut(text)
 
 
 def parse_sweep(text: str, path: Path) -> Sweep:

@@ -82,6 +82,7 @@ from foxhunt.estimators.fit import Fit
 from foxhunt.flight import gpstime
 from foxhunt.models.report import ReportError, SensorReport, measurement
 from foxhunt.planning import criteria, planners
+from foxhunt.scenario import cut
 from foxhunt.sim import Problem, plan_context, plan_step
 from foxhunt.sim.summary import ellipse95, fit_summary
 
@@ -113,7 +114,7 @@ def _echo(v: Any) -> str:
         text = json.dumps(v)
     except (ValueError, RecursionError):  # an integer past the str limit, nesting past the stack
         text = f"<{type(v).__name__}>"
-    return text if len(text) <= ECHO else f"{text[:ECHO]}... ({len(text)} characters)"
+    return cut(text, ECHO)
 
 
 def _frozen(a: Any) -> np.ndarray:
@@ -283,7 +284,7 @@ def parse_message(msg: Any, n_uav: int, default_altitudes: np.ndarray, origin: g
 
 def _key(k: str) -> str:
     """A field name for an error message, cut like a value."""
-    return k if len(k) <= ECHO else f"{k[:ECHO]}... ({len(k)} characters)"
+    return cut(k, ECHO)
 
 
 def _uavs(msg: dict, n: int, default_altitudes: np.ndarray, origin: geodesy.Origin | None):
