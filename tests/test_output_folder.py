@@ -5,14 +5,12 @@ next), --save-runs never replacing one of the study's own files, errors naming t
 from __future__ import annotations
 
 import contextlib
-import io as stdio
 import os
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
-from importlib import resources
 from pathlib import Path
 
 import pytest
@@ -20,23 +18,10 @@ import pytest
 from foxhunt.apps import cli
 from foxhunt.apps import sweep as sweeps
 from foxhunt.sim import studies
+from test_all_or_none import invoke, short_scenario
 
 SRC = Path(cli.__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(SRC)}
-
-
-def short_scenario(tmp_path: Path, duration: float = 10.0) -> Path:
-    text = resources.files("foxhunt").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
-    path = tmp_path / "short.toml"
-    path.write_text(text.replace("duration = 300.0", f"duration = {duration}"), encoding="utf-8")
-    return path
-
-
-def invoke(argv: list[str]) -> tuple[int, str, str]:
-    out, err = stdio.StringIO(), stdio.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 def hidden(folder: Path) -> list[str]:
