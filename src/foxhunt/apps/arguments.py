@@ -70,6 +70,20 @@ def estimators() -> list[str]:
     return list(ESTIMATORS)
 
 
+def add_live_overrides(p: argparse.ArgumentParser) -> None:
+    """--planner, --criterion, --estimator of the live commands (plan, fly): each overrides its scenario key."""
+    planners_, crits, ests = planners(), criteria(), estimators()
+    p.add_argument(
+        "--planner", choices=planners_, metavar="PLANNER", help=f"overrides [planner] method ({', '.join(planners_)})"
+    )
+    p.add_argument(
+        "--criterion", choices=crits, metavar="CRITERION", help=f"overrides [planner] criterion ({', '.join(crits)})"
+    )
+    p.add_argument(
+        "--estimator", choices=ests, metavar="ESTIMATOR", help=f"overrides [estimator] method ({', '.join(ests)})"
+    )
+
+
 def add_backend_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--backend",

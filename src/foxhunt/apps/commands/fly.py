@@ -19,7 +19,6 @@ NAME = "fly"
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    planners, crits, ests = arguments.planners(), arguments.criteria(), arguments.estimators()
     f = sub.add_parser(
         NAME,
         help="live guidance: MAVLink autopilots (ArduPlane, PX4) + a TOA stream -> the UAVs' next waypoints",
@@ -61,15 +60,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         metavar="N",
         help="our MAVLink system id as a ground station, 1..255 (default: %(default)s)",
     )
-    f.add_argument(
-        "--planner", choices=planners, metavar="PLANNER", help=f"overrides [planner] method ({', '.join(planners)})"
-    )
-    f.add_argument(
-        "--criterion", choices=crits, metavar="CRITERION", help=f"overrides [planner] criterion ({', '.join(crits)})"
-    )
-    f.add_argument(
-        "--estimator", choices=ests, metavar="ESTIMATOR", help=f"overrides [estimator] method ({', '.join(ests)})"
-    )
+    arguments.add_live_overrides(f)
     seconds = arguments.float_where(lambda v: 0 < v <= 3600, "in (0, 3600] s")
     f.add_argument(
         "--connect-timeout",

@@ -14,7 +14,6 @@ NAME = "plan"
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    planners, crits, ests = arguments.planners(), arguments.criteria(), arguments.estimators()
     pl = sub.add_parser(
         NAME,
         help="real-time step: JSON lines in (UAV states, TOAs), JSON lines out (estimate, next waypoints)",
@@ -31,15 +30,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         metavar="SCENARIO",
         help="TOML file or built-in name: fleet, constraints, prior, noise (default: %(default)s)",
     )
-    pl.add_argument(
-        "--planner", choices=planners, metavar="PLANNER", help=f"overrides [planner] method ({', '.join(planners)})"
-    )
-    pl.add_argument(
-        "--criterion", choices=crits, metavar="CRITERION", help=f"overrides [planner] criterion ({', '.join(crits)})"
-    )
-    pl.add_argument(
-        "--estimator", choices=ests, metavar="ESTIMATOR", help=f"overrides [estimator] method ({', '.join(ests)})"
-    )
+    arguments.add_live_overrides(pl)
     return pl
 
 
