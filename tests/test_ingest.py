@@ -756,3 +756,52 @@ def test_two_different_logs_are_accepted(flight, tmp_path):
         ]
     )
     assert code == 0 and err == "", err
+
+
+# ---------------------------------------------------------------- nothing dropped without saying so
+
+
+def warnings_of(err: str) -> list[str]:
+    """ingest's warning lines on stderr (each 'foxhunt ingest: warning: ...')."""
+    lines = err.splitlines()
+    assert all(line.startswith("foxhunt ingest: warning: ") for line in lines), err
+    return [line.removeprefix("foxhunt ingest: warning: ") for line in lines]
+
+
+def test_skip_gaps_counts_the_emissions_left_with_one_uav_by_a_truncated_dataflash_log(flight, tmp_path):
+    """UAV 2's DataFlash log cut short (mid-message, as a power loss leaves it): with --skip-gaps its
+    rows after the last whole fix go, and with only UAVs 1 and 2 in the TOA file each of their
+    emissions is left with UAV 1 alone: dropped too, and counted as such (in ingest.json and on stderr)."""
+    msg = 3 + struct.calcsize(DF_GPS.msg_struct)  # each fix: an I = 0 and an I = 1 message
+    header = len(df_format(DF_FMT) + df_format(DF_GPS))
+    whole = 160  # fixes left: the last at T0 + 31.8 s, inside the ULog's fixes (GPS ...577.5 to ...599.5)
+    cut = tmp_path / "cut.bin"
+    cut.write_bytes(flight.bin.read_bytes()[: header + whole * 2 * msg + msg // 2])
+    last = int(flight.uav2.t[whole - 1])
+    late = [tag for tag, recs in flight.emissions if next(a for u, a, _ in recs if u == 2) * NS > last]
+    assert 50 < len(late) < len(flight.emissions) - 50
+    toa = two_uav_toa_file(flight, "toa12.csv")
+    out = tmp_path / "out"
+    argv = ["ingest", str(toa), "--uav-log", str(ULG), "--uav-log", str(cut), "--time-base", "gps-week"]
+    code, stdout, err = invoke([*argv, "--out", str(out), "--skip-gaps"])
+    assert code == 0, err
+    report = json.loads((out / "ingest.json").read_text())
+    n = len(flight.emissions)
+    assert report["uavs"][1]["fixes"] == whole
+    assert (report["emissions"], report["rows"]) == (n - len(late), 2 * (n - len(late)))
+    assert report["gap_rows"] == len(late) and report["single_uav_emissions"] == len(late)
+    assert report["gap_single_uav_emissions"] == len(late) and report["gap_emissions"] == 0
+    assert len(report["single_uav_lines"]) == len(late) and not set(report["single_uav_lines"]) & set(
+        report["gap_lines"]
+    )
+    # every row and emission of the TOA file is accounted for
+    assert report["toa_rows"] == 2 * n == report["rows"] + report["gap_rows"] + report["single_uav_emissions"]
+    assert (
+        report["toa_emissions"] == n == report["emissions"] + report["single_uav_emissions"] + report["gap_emissions"]
+    )
+    (line,) = warnings_of(err)
+    assert line.startswith(f"{toa}: dropped {len(late)} rows outside the fixes or in gaps") and (
+        f"{len(late)} emissions left with one UAV by them" in line
+    ), line
+    assert report["warnings"] == [line]
+    assert f"{n - len(late)} emissions ({2 * (n - len(late))} rows)" in stdout

@@ -571,8 +571,12 @@ class Ingested:
     toa: str  # 'absolute' | 'relative'
     weeks: list[int]
     ignored_columns: list[str]
-    single: list[int] = field(default_factory=list)  # first lines of emissions heard by one UAV (dropped)
+    single: list[int] = field(default_factory=list)  # the one line left of each emission heard by one UAV (dropped)
     gaps: list[int] = field(default_factory=list)  # lines dropped with skip_gaps
+    gap_single: list[int] = field(default_factory=list)  # those of `single` left alone by dropped gap lines
+    gap_emissions: int = 0  # emissions whose every line was dropped with skip_gaps
+    toa_rows: int = 0  # the TOA file's rows, all of them
+    toa_emissions: int = 0  # the TOA file's emissions, all of them
 
 
 def ingest(
@@ -607,7 +611,7 @@ def ingest(
         else:
             groups.append([i])
     max_gap_ns = round(max_gap * gpstime.NS)
-    out = Ingested([], 0, tracks, mode, weeks, ignored)
+    out = Ingested([], 0, tracks, mode, weeks, ignored, toa_rows=len(rows), toa_emissions=len(groups))
     for g in groups:
         seen: dict[int, int] = {}
         for i in g:
@@ -637,13 +641,19 @@ def ingest(
         if len(kept) >= 2:
             out.rows.extend(sorted(kept, key=lambda row: row[1]))
             out.emissions += 1
+        elif kept:  # the others dropped above: one UAV's TOA alone says nothing (dropped, counted)
+            line = next(rows[i].line for i in g if rows[i].uav == kept[0][1])
+            out.single.append(line)
+            out.gap_single.append(line)
+        else:
+            out.gap_emissions += 1
     if not out.emissions:
+        once = len(out.single) - len(out.gap_single)
         why = (
-            (
-                f" ({len(out.single)} emissions heard by one UAV only: do the UAVs' gps_time tags differ? see "
-                "--match-tolerance)"
-            )
-            if out.single
+            f" ({once} emissions heard by one UAV only: do the UAVs' gps_time tags differ? see --match-tolerance)"
+            if once
+            else f" ({len(out.gaps)} rows outside the fixes or in gaps dropped with --skip-gaps)"
+            if out.gaps
             else ""
         )
         raise IngestError(f"{toa_path}: no emission heard by two UAVs at fixes of their logs{why}")
@@ -722,7 +732,37 @@ def report(
         "single_uav_lines": result.single,
         "gap_rows": len(result.gaps),
         "gap_lines": result.gaps,
+        "gap_single_uav_emissions": len(result.gap_single),
+        "gap_emissions": result.gap_emissions,
+        "toa_rows": result.toa_rows,  # = rows + gap_rows + single_uav_emissions
+        "toa_emissions": result.toa_emissions,  # = emissions + single_uav_emissions + gap_emissions
+        "warnings": warnings(result, toa_path),
     }
+
+
+def _lines(numbers: Sequence[int], most: int = 10) -> str:
+    """'line 4' or 'lines 4, 9, 12' of the first `most` line numbers, then ', ...'."""
+    listed = ", ".join(map(str, numbers[:most])) + (", ..." if len(numbers) > most else "")
+    return f"line {listed}" if len(numbers) == 1 else f"lines {listed}"
+
+
+def warnings(result: Ingested, toa_path: str | Path) -> list[str]:
+    """One line for each log that lost data or whose clocks disagree, and one for the TOA rows and
+    emissions dropped: what the command prints on stderr, and ingest.json's `warnings`."""
+    out = []
+    dropped = []
+    if result.gaps:
+        dropped.append(f"{len(result.gaps)} rows outside the fixes or in gaps ({_lines(result.gaps)})")
+    if result.gap_single:
+        dropped.append(f"{len(result.gap_single)} emissions left with one UAV by them ({_lines(result.gap_single)})")
+    if result.gap_emissions:
+        dropped.append(f"{result.gap_emissions} emissions with no UAV left by them")
+    once = [n for n in result.single if n not in set(result.gap_single)]
+    if once:
+        dropped.append(f"{len(once)} emissions heard by one UAV only ({_lines(once)})")
+    if dropped:
+        out.append(f"{toa_path}: dropped " + ", ".join(dropped))
+    return out
 
 
 @dataclass

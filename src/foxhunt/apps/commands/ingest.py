@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from foxhunt.apps import arguments
@@ -125,12 +126,19 @@ def run(args) -> int:
     weeks = f", GPS week {', '.join(map(str, res.weeks))}" if res.weeks else ""
     print(f"TOA file: time base {args.time_base}{weeks}, toa {res.toa}")
     dropped = ""
-    if res.single:
-        dropped += f", {len(res.single)} heard by one UAV only dropped (lines {arguments.line_list(res.single)})"
+    once = [n for n in res.single if n not in set(res.gap_single)]
+    if once:
+        dropped += f", {len(once)} heard by one UAV only dropped (lines {arguments.line_list(once)})"
     if res.gaps:
         dropped += (
             f", {len(res.gaps)} rows outside the fixes or in gaps dropped (lines {arguments.line_list(res.gaps)})"
         )
+    if res.gap_single:
+        dropped += f", {len(res.gap_single)} emissions left with one UAV by them dropped"
+    if res.gap_emissions:
+        dropped += f", {res.gap_emissions} emissions with no UAV left by them dropped"
     print(f"{res.emissions} emissions ({len(res.rows)} rows){dropped} -> {out}/log.csv, ingest.json")
     print(f"next: foxhunt locate {out}/log.csv --uavs {len(res.tracks)} --sigma-toa S (or --scenario S)")
+    for line in report.summary["warnings"]:  # what was lost or does not add up, where it cannot be missed
+        print(f"foxhunt ingest: warning: {line}", file=sys.stderr)
     return 0
