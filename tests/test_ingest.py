@@ -788,6 +788,13 @@ def test_skip_gaps_counts_the_emissions_left_with_one_uav_by_a_truncated_datafla
     report = json.loads((out / "ingest.json").read_text())
     n = len(flight.emissions)
     assert report["uavs"][1]["fixes"] == whole
+    # the half message at the end: no skipped range, and too short to warn of (a logger pads its last block)
+    assert report["uavs"][1]["integrity"] == {
+        "bytes": header + whole * 2 * msg + msg // 2,
+        "skipped_bytes": 0,
+        "skipped_ranges": [],
+        "trailing_bytes": msg // 2,
+    }
     assert (report["emissions"], report["rows"]) == (n - len(late), 2 * (n - len(late)))
     assert report["gap_rows"] == len(late) and report["single_uav_emissions"] == len(late)
     assert report["gap_single_uav_emissions"] == len(late) and report["gap_emissions"] == 0
@@ -805,3 +812,96 @@ def test_skip_gaps_counts_the_emissions_left_with_one_uav_by_a_truncated_datafla
     ), line
     assert report["warnings"] == [line]
     assert f"{n - len(late)} emissions ({2 * (n - len(late))} rows)" in stdout
+
+
+def tlog_records(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, length, message id) of each record of a tlog of unsigned MAVLink 2 frames (8-byte
+    timestamp, then magic, len, incompat, compat, seq, sys, comp, 3-byte id, payload, 2-byte checksum)."""
+    out, o = [], 0
+    while o < len(data):
+        assert data[o + 8] == 0xFD
+        n = 8 + 12 + data[o + 9]
+        out.append((o, n, int.from_bytes(data[o + 15 : o + 18], "little")))
+        o += n
+    return out
+
+
+def test_garbage_inside_a_tlog_is_counted_with_the_fix_it_destroyed(flight, tmp_path):
+    """3000 random bytes inside a GPS_RAW_INT frame of UAV 3's tlog (written by pymavlink's encoder)
+    and 500 between two records: pymavlink reads past both (one BAD_DATA, the rest skipped looking
+    for the next timestamp); ingest.json names both byte ranges and the fix lost, stderr says so."""
+    data = flight.tlog.read_bytes()
+    records = tlog_records(data)
+    gps = [r for r in records if r[2] == mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT]
+    assert len(gps) == len(flight.uav3.t)
+    o, n, _ = gps[150]  # a fix at T0 + 30 s
+    between = next(r for r in records if r[0] > o + 1000)[0]  # a record boundary after it
+    rng = np.random.default_rng(5)
+    junk, junk2 = rng.integers(0, 256, 3000, dtype=np.uint8).tobytes(), rng.integers(0, 256, 500, dtype=np.uint8)
+    bad = tmp_path / "garbage.tlog"
+    bad.write_bytes(data[: o + 28] + junk + data[o + 28 : between] + junk2.tobytes() + data[between:])
+    track = ingest.read_track(bad)
+    good = np.ones(len(flight.uav3.t), bool)
+    good[150] = False
+    assert np.array_equal(track.t, ingest.read_track(flight.tlog).t[good])  # that fix, and only it, is gone
+    assert track.integrity == {
+        "bytes": len(data) + 3500,
+        "skipped_bytes": n + 3000 + 500,
+        "skipped_ranges": [[o, n + 3000], [between + 3000, 500]],  # the record with the fix, then the 500 bytes
+        "bad_data_messages": 2,
+        "unknown_messages": 0,
+        "lost_fixes": 1,
+        "missing_messages": 1,  # the vehicle's sequence numbers skip the lost frame
+    }
+    assert ingest.read_track(flight.tlog).integrity["skipped_bytes"] == 0
+    out = tmp_path / "out"
+    code, _, err = invoke(
+        [
+            "ingest",
+            str(flight.toa_file("toa.csv")),
+            "--uav-log",
+            str(ULG),
+            "--uav-log",
+            str(flight.bin),
+            "--uav-log",
+            str(bad),
+            "--time-base",
+            "gps-week",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0, err
+    (line,) = warnings_of(err)
+    assert line.startswith(f"{bad}: {n + 3500} bytes unreadable in 2 ranges (at byte {o} ({n + 3000} bytes), "), line
+    assert "1 GPS_RAW_INT fixes lost in them" in line and "1 messages of the vehicle missing" in line, line
+    report = json.loads((out / "ingest.json").read_text())
+    assert report["uavs"][2]["integrity"] == track.integrity and report["warnings"] == [line]
+    assert report["uavs"][2]["fixes"] == len(flight.uav3.t) - 1
+
+
+def test_garbage_inside_a_dataflash_log_is_counted(flight, tmp_path):
+    """3000 random bytes between two messages of UAV 2's DataFlash log (no checksums: only the lost
+    message headers show where) and 2000 at its end: ingest.json names the range and the tail, stderr both."""
+    msg = 3 + struct.calcsize(DF_GPS.msg_struct)
+    o = len(df_format(DF_FMT) + df_format(DF_GPS)) + 100 * 2 * msg  # before fix 100
+    rng = np.random.default_rng(7)
+    data = flight.bin.read_bytes()
+    bad = tmp_path / "garbage.bin"
+    bad.write_bytes(data[:o] + rng.integers(0, 256, 3000, dtype=np.uint8).tobytes() + data[o:] + bytes(2000))
+    out = tmp_path / "out"
+    argv = ["ingest", str(two_uav_toa_file(flight, "toa12.csv")), "--uav-log", str(ULG), "--uav-log", str(bad)]
+    code, _, err = invoke([*argv, "--time-base", "gps-week", "--out", str(out)])
+    assert code == 0, err
+    report = json.loads((out / "ingest.json").read_text())
+    assert report["uavs"][1]["fixes"] == len(flight.uav2.t)  # read past the garbage: every fix
+    assert report["uavs"][1]["integrity"] == {
+        "bytes": len(data) + 5000,
+        "skipped_bytes": 3000,
+        "skipped_ranges": [[o, 3000]],
+        "trailing_bytes": 2000,
+    }
+    (line,) = warnings_of(err)
+    assert line.startswith(f"{bad}: 3000 bytes unreadable in 1 range (at byte {o} (3000 bytes); ") and (
+        "the last 2000 bytes are no whole message" in line
+    ), line

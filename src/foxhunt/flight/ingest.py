@@ -69,6 +69,7 @@ ULOG_MAGIC = b"ULog\x01\x12\x35"
 DATAFLASH_MAGIC = b"\xa3\x95"
 MIN_UNIX_US = 10**15  # 2001-09-09: a MAVLink time_usec at least this is Unix time, else boot time
 MAX_SPEED = 1000.0  # m/s between two fixes: more is a damaged log (the scenario's speed limit too)
+DATAFLASH_TAIL = 528  # bytes: less at a DataFlash log's end is the logger's padding or a last message cut short
 CLOCK_STEP_US = 20_000  # SYSTEM_TIME's UTC - boot offset jumping by more than this is a clock step
 _EXTRA = "logs"
 
@@ -91,6 +92,7 @@ class Track:
     lon: np.ndarray  # (L,) deg
     alt: np.ndarray  # (L,) m, WGS-84 ellipsoid
     unused: int = 0  # fixes left out (no 3-D fix, no time, repeated)
+    integrity: dict = field(default_factory=dict)  # what the reader skipped or lost (per format; README)
 
     def summary(self) -> dict:
         return {
@@ -104,6 +106,7 @@ class Track:
             "first_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[0]))),
             "last_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[-1]))),
             "longest_gap": float(np.max(np.diff(self.t), initial=0)) / gpstime.NS,
+            "integrity": self.integrity,
         }
 
     def position(self, t: Decimal, max_gap_ns: int) -> tuple[float, float, float] | str:
@@ -173,7 +176,17 @@ def _ellipsoidal(alt_msl: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> np.nd
 
 
 def _track(
-    path: Path, fmt: str, source: str, time: str, height: str, t: np.ndarray, lat, lon, alt, unused: int
+    path: Path,
+    fmt: str,
+    source: str,
+    time: str,
+    height: str,
+    t: np.ndarray,
+    lat,
+    lon,
+    alt,
+    unused: int,
+    integrity: dict | None = None,
 ) -> Track:
     """A Track of fixes in any order: sorted by time, exact repeats dropped, checked."""
     t = np.asarray(t, dtype=np.int64)
@@ -216,7 +229,7 @@ def _track(
                 f"{path}: {source}: the fixes at {gpstime.describe(int(t[i]))} and {dt_s[i]:g} s later "
                 f"are {speed[i] * dt_s[i]:.0f} m apart (faster than {MAX_SPEED:g} m/s): a damaged log?"
             )
-    return Track(path, fmt, source, time, height, t, lat, lon, alt, unused)
+    return Track(path, fmt, source, time, height, t, lat, lon, alt, unused, integrity or {})
 
 
 def read_track(path: str | Path, leap_seconds: int | None = None) -> Track:
@@ -309,6 +322,7 @@ def _read_dataflash(path: Path) -> Track:
         with _quiet():
             log = dfreader.DFReader_binary(str(path))
             try:
+                integrity = _dataflash_integrity(log)
                 columns = None
                 while (m := log.recv_match(type="GPS")) is not None:
                     if columns is None:
@@ -348,24 +362,68 @@ def _read_dataflash(path: Path) -> Track:
         lon,
         _ellipsoidal(msl, lat, lon),
         unused,
+        integrity,
     )
+
+
+def _dataflash_integrity(log) -> dict:
+    """The byte ranges of a DataFlash log (a pymavlink DFReader_binary, indexed) outside the whole
+    messages its index found: garbage it skipped, message types it had no format for, and at the end
+    a message cut short (or the logger's padding: trailing_bytes, not among the ranges)."""
+    size = int(log.data_len)
+    starts, ends = [], []
+    for mtype, offs in enumerate(log.offsets):
+        if len(offs) and mtype in log.formats:
+            o = np.asarray(offs, dtype=np.int64)
+            starts.append(o)
+            ends.append(o + int(log.formats[mtype].len))
+    first = np.concatenate(starts) if starts else np.zeros(0, np.int64)
+    end = np.concatenate(ends) if ends else np.zeros(0, np.int64)
+    whole = end <= size
+    ranges = _skipped(list(zip(first[whole].tolist(), end[whole].tolist())), size)
+    trailing = ranges.pop()[1] if ranges and sum(ranges[-1]) == size else 0
+    return {
+        "bytes": size,
+        "skipped_bytes": sum(n for _, n in ranges),
+        "skipped_ranges": ranges,
+        "trailing_bytes": trailing,
+    }
 
 
 def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
     mavutil = optional_import("pymavlink.mavutil", _EXTRA, "foxhunt ingest of a MAVLink telemetry log")
     gps: dict[tuple[int, int], list] = {}
     clock: dict[tuple[int, int], list] = {}
+    read: list[tuple[int, int]] = []  # (first, end) byte offsets of the records read with a good checksum
+    bad_frames: list[tuple[int, int]] = []  # (system, message id) of BAD_DATA that starts with a frame header
+    bad = unknown = 0
+    last_seq: dict[tuple[int, int], int] = {}
+    missing: dict[tuple[int, int], int] = {}
     try:
         with _quiet():
             mlog = mavutil.mavlogfile(str(path), robust_parsing=True)
             try:
-                while (m := mlog.recv_match(type=["GPS_RAW_INT", "SYSTEM_TIME"], blocking=False)) is not None:
+                while (m := mlog.recv_msg()) is not None:
+                    if m.get_msgId() < 0:  # BAD_DATA, or an UNKNOWN_ message id (no checksum to check it by)
+                        if m.get_type() == "BAD_DATA":
+                            bad += 1
+                            if (head := _frame_header(bytes(m.data))) is not None:
+                                bad_frames.append(head)
+                        else:
+                            unknown += 1
+                        continue
+                    end = int(mlog.f.tell()) - int(mlog.mav.buf_len())  # bytes read but not parsed yet
+                    read.append((end - len(m.get_msgbuf()) - 8, end))  # its 8-byte timestamp and the frame
                     src = (int(m.get_srcSystem()), int(m.get_srcComponent()))
+                    seq = int(m.get_seq())
+                    if src in last_seq and (lost := (seq - last_seq[src] - 1) % 256):
+                        missing[src] = missing.get(src, 0) + lost
+                    last_seq[src] = seq
                     if m.get_type() == "GPS_RAW_INT":
                         gps.setdefault(src, []).append(
                             (int(m.time_usec), int(m.fix_type), int(m.lat), int(m.lon), int(m.alt))
                         )
-                    else:
+                    elif m.get_type() == "SYSTEM_TIME":
                         clock.setdefault(src, []).append((int(m.time_boot_ms), int(m.time_unix_usec)))
             finally:
                 mlog.close()
@@ -396,6 +454,16 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         t_unix_us, unused = t_unix_us[mapped], int(np.sum(~ok))
     lat, lon, msl = a[ok, 2] / 1e7, a[ok, 3] / 1e7, a[ok, 4] / 1e3
     t = gpstime.unix_ns_to_gps_ns(t_unix_us * 1000, leap_seconds)
+    skipped = _skipped(read, path.stat().st_size)
+    integrity = {
+        "bytes": path.stat().st_size,
+        "skipped_bytes": sum(n for _, n in skipped),
+        "skipped_ranges": skipped,
+        "bad_data_messages": bad,
+        "unknown_messages": unknown,
+        "lost_fixes": sum(1 for head in bad_frames if head == (src[0], mavutil.mavlink.MAVLINK_MSG_ID_GPS_RAW_INT)),
+        "missing_messages": missing.get(src, 0),
+    }
     return _track(
         path,
         "MAVLink tlog",
@@ -407,7 +475,30 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         lon,
         _ellipsoidal(msl, lat, lon),
         unused,
+        integrity,
     )
+
+
+def _frame_header(data: bytes) -> tuple[int, int] | None:
+    """(system id, message id) of the MAVLink 1 or 2 frame header that `data` starts with, if it does
+    (a frame whose checksum failed: its header says what was lost)."""
+    if len(data) >= 10 and data[0] == 0xFD:  # MAVLink 2: magic, len, incompat, compat, seq, sys, comp, id (3 bytes)
+        return data[5], data[7] | data[8] << 8 | data[9] << 16
+    if len(data) >= 6 and data[0] == 0xFE:  # MAVLink 1: magic, len, seq, sys, comp, id
+        return data[3], data[5]
+    return None
+
+
+def _skipped(read: Sequence[tuple[int, int]], size: int) -> list[list[int]]:
+    """[offset, length] of every byte range of a file of `size` bytes outside the (first, end) ranges read."""
+    out, done = [], 0
+    for first, end in sorted(read):
+        if first > done:
+            out.append([done, first - done])
+        done = max(done, end)
+    if size > done:
+        out.append([done, size - done])
+    return out
 
 
 def _boot_to_unix(path: Path, boot_us: np.ndarray, pairs: list | None) -> tuple[np.ndarray, np.ndarray]:
@@ -746,10 +837,43 @@ def _lines(numbers: Sequence[int], most: int = 10) -> str:
     return f"line {listed}" if len(numbers) == 1 else f"lines {listed}"
 
 
+def _ranges(ranges: Sequence[Sequence[int]], most: int = 3) -> str:
+    """'at byte 11357 (3050 bytes), at byte 20000 (12 bytes), ...' of [offset, length] pairs."""
+    listed = ", ".join(f"at byte {o} ({n} bytes)" for o, n in ranges[:most])
+    return listed + (", ..." if len(ranges) > most else "")
+
+
+def _log_warnings(track: Track) -> list[str]:
+    """What one log's reader skipped or lost (Track.integrity), one line."""
+    g = track.integrity
+    parts = []
+    if g.get("skipped_bytes"):
+        ranges = g["skipped_ranges"]
+        why = (
+            f"{g['bad_data_messages']} BAD_DATA from pymavlink, {g['unknown_messages']} unknown message ids"
+            if "bad_data_messages" in g
+            else "no message header there; DataFlash has no checksums: the message before each may be damaged too"
+        )
+        parts.append(
+            f"{g['skipped_bytes']} bytes unreadable in {len(ranges)} range{'s' if len(ranges) > 1 else ''} "
+            f"({_ranges(ranges)}; {why})"
+        )
+    if g.get("trailing_bytes", 0) >= DATAFLASH_TAIL:
+        parts.append(f"the last {g['trailing_bytes']} bytes are no whole message (the log cut short?)")
+    if g.get("lost_fixes"):
+        parts.append(f"{g['lost_fixes']} GPS_RAW_INT fixes lost in them (frames with a bad checksum)")
+    if g.get("missing_messages"):
+        parts.append(
+            f"{g['missing_messages']} messages of the vehicle missing from its sequence numbers "
+            "(lost in the file or on the radio link)"
+        )
+    return [f"{track.path}: " + "; ".join(parts)] if parts else []
+
+
 def warnings(result: Ingested, toa_path: str | Path) -> list[str]:
     """One line for each log that lost data or whose clocks disagree, and one for the TOA rows and
     emissions dropped: what the command prints on stderr, and ingest.json's `warnings`."""
-    out = []
+    out = [w for t in result.tracks for w in _log_warnings(t)]
     dropped = []
     if result.gaps:
         dropped.append(f"{len(result.gaps)} rows outside the fixes or in gaps ({_lines(result.gaps)})")
