@@ -74,14 +74,16 @@ def df_message(f: DFReader.DFFormat, *values) -> bytes:
 
 
 def write_dataflash(path: Path, t_ns, lat_e7, lon_e7, alt_cm, status=None, extra_instance=True) -> Path:
-    """ArduPilot's GPS message (GPS week GWk, ms of week GMS, Lat/Lng 1e-7 deg, Alt cm above MSL)."""
+    """ArduPilot's GPS message (GPS week GWk, ms of week GMS, Lat/Lng 1e-7 deg, Alt cm above MSL; the
+    boot time TimeUS [us] 5 s at T0)."""
     data = df_format(DF_FMT) + df_format(DF_GPS)
     for k, t in enumerate(t_ns):
         ms = int(t) // 1_000_000
         st = 3 if status is None else int(status[k])
+        boot_us = 5_000_000 + (int(t) - T0) // 1000
         data += df_message(
             DF_GPS,
-            5_000_000 + k * 200_000,
+            boot_us,
             0,
             st,
             ms % 604_800_000,
@@ -100,7 +102,7 @@ def write_dataflash(path: Path, t_ns, lat_e7, lon_e7, alt_cm, status=None, extra
         if extra_instance:  # a second receiver (I = 1), far away: must not be read
             data += df_message(
                 DF_GPS,
-                5_000_000 + k * 200_000,
+                boot_us,
                 1,
                 3,
                 ms % 604_800_000,
@@ -355,6 +357,15 @@ def test_ulog_fixes_and_gps_time_are_read_as_px4_wrote_them(flight, ingested):
         160,
     )  # 160 fixes before the 3-D fix
     assert Decimal(u1["first_fix_gps_time"]) == Decimal(int(flight.ut[0])) / NS
+    # PX4's software-in-the-loop clock is UTC itself here: GPS time - boot time is 18 s at every fix
+    assert u1["clock_check"] == {
+        "clock": "vehicle_gps_position.timestamp",
+        "largest_change": 0.0,
+        "jumps": [],
+        "jump_count": 0,
+    }
+    assert u1["integrity"] == {"corrupt": False, "dropouts": 0, "dropout_ms": 0}
+    assert report["uavs"][1]["clock_check"]["jump_count"] == 0 and report["warnings"] == []
     assert report["gps_weeks"] == [WEEK] and report["toa"] == "relative" and report["ignored_columns"] == ["snr"]
 
 
@@ -905,3 +916,85 @@ def test_garbage_inside_a_dataflash_log_is_counted(flight, tmp_path):
     assert line.startswith(f"{bad}: 3000 bytes unreadable in 1 range (at byte {o} (3000 bytes); ") and (
         "the last 2000 bytes are no whole message" in line
     ), line
+
+
+def rewritten_ulog(path: Path, change) -> Path:
+    """A copy of the real ULog with change(ulog) applied, written by pyulog's own writer."""
+    log = ULog(str(ULG))
+    change(log)
+    log.write_ulog(str(path))
+    return path
+
+
+def run_with_uav1(flight: Flight, log: Path, out: Path, *extra: str):
+    return invoke(
+        [
+            "ingest",
+            str(two_uav_toa_file(flight, "toa12.csv")),
+            "--uav-log",
+            str(log),
+            "--uav-log",
+            str(flight.bin),
+            "--time-base",
+            "gps-week",
+            "--out",
+            str(out),
+            *extra,
+        ]
+    )
+
+
+def test_a_ulog_whose_utc_jumps_by_one_second_against_its_own_clock_is_a_warning(flight, tmp_path):
+    """The real ULog with time_utc_usec 1 s behind until its 300th GPS sample (a receiver that learned
+    the leap seconds late): GPS time - boot time jumps by +1 s there. The copy written unchanged by
+    the same writer passes without a word (the negative control: the warning is the jump's)."""
+    k = 300
+
+    def late_utc(log):
+        for d in log.data_list:
+            if d.name in ("vehicle_gps_position", "sensor_gps"):
+                utc = d.data["time_utc_usec"]
+                utc[: k if d.name == "vehicle_gps_position" else 10] -= 1_000_000
+
+    same = rewritten_ulog(tmp_path / "same.ulg", lambda log: None)
+    code, _, err = run_with_uav1(flight, same, tmp_path / "same")
+    assert code == 0 and err == "", err
+    jumped = rewritten_ulog(tmp_path / "jump.ulg", late_utc)
+    out = tmp_path / "out"
+    code, _, err = run_with_uav1(flight, jumped, out, "--max-gap", "2")  # the 1.052 s between fix k - 1 and k
+    assert code == 0, err
+    d = ULog(str(ULG), ["vehicle_gps_position"]).data_list[0].data
+    at = Decimal(int(d["time_utc_usec"][k])) / 10**6 - GPS_UNIX + LEAP  # GPS time of fix k (unchanged)
+    (line,) = warnings_of(err)
+    assert line.startswith(
+        f"{jumped}: GPS time - boot time (vehicle_gps_position.timestamp) jumps by +1.000 s at GPS {at} s: "
+    ), line
+    check = json.loads((out / "ingest.json").read_text())["uavs"][0]["clock_check"]
+    assert check["jumps"] == [{"gps_time": str(at), "by": 1.0}] and check["jump_count"] == 1
+    assert check["largest_change"] == 1.0
+
+
+def test_a_damaged_ulog_and_the_loggers_dropouts_are_warnings(flight, tmp_path):
+    """3000 random bytes inside the real ULog's data (pyulog finds the next message and goes on), and a
+    copy with two logger dropouts (written by pyulog): each counted in ingest.json and a warning."""
+    data = ULG.read_bytes()
+    o = int(0.6 * len(data))
+    bad = tmp_path / "bad.ulg"
+    bad.write_bytes(data[:o] + np.random.default_rng(3).integers(0, 256, 3000, dtype=np.uint8).tobytes() + data[o:])
+    code, _, err = run_with_uav1(flight, bad, tmp_path / "bad")
+    assert code == 0, err
+    assert json.loads((tmp_path / "bad" / "ingest.json").read_text())["uavs"][0]["integrity"]["corrupt"] is True
+    (line,) = warnings_of(err)
+    assert line.startswith(f"{bad}: pyulog found it corrupt"), line
+
+    def drop(log):
+        gps = next(d for d in log.data_list if d.name == "vehicle_gps_position")
+        t0 = int(gps.data["timestamp"][300])  # during the 3-D fixes
+        log.dropouts.extend(ULog.MessageDropout(struct.pack("<H", ms), None, t0 + ms) for ms in (350, 120))
+
+    dropped = rewritten_ulog(tmp_path / "dropped.ulg", drop)
+    code, _, err = run_with_uav1(flight, dropped, tmp_path / "dropped")
+    assert code == 0, err
+    integrity = json.loads((tmp_path / "dropped" / "ingest.json").read_text())["uavs"][0]["integrity"]
+    assert integrity == {"corrupt": False, "dropouts": 2, "dropout_ms": 470}
+    assert warnings_of(err) == [f"{dropped}: the logger dropped data 2 times (470 ms in all; fixes then are not in it)"]

@@ -70,6 +70,8 @@ DATAFLASH_MAGIC = b"\xa3\x95"
 MIN_UNIX_US = 10**15  # 2001-09-09: a MAVLink time_usec at least this is Unix time, else boot time
 MAX_SPEED = 1000.0  # m/s between two fixes: more is a damaged log (the scenario's speed limit too)
 DATAFLASH_TAIL = 528  # bytes: less at a DataFlash log's end is the logger's padding or a last message cut short
+CLOCK_JUMP = 0.5  # s: GPS time - boot time changing this much between two fixes is a jump (_clock_check)
+MAX_LISTED = 20  # jumps listed in ingest.json (all counted)
 CLOCK_STEP_US = 20_000  # SYSTEM_TIME's UTC - boot offset jumping by more than this is a clock step
 _EXTRA = "logs"
 
@@ -93,6 +95,7 @@ class Track:
     alt: np.ndarray  # (L,) m, WGS-84 ellipsoid
     unused: int = 0  # fixes left out (no 3-D fix, no time, repeated)
     integrity: dict = field(default_factory=dict)  # what the reader skipped or lost (per format; README)
+    clock: dict | None = None  # _clock_check of its GPS time against its boot time (None: not checked)
 
     def summary(self) -> dict:
         return {
@@ -107,6 +110,7 @@ class Track:
             "last_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[-1]))),
             "longest_gap": float(np.max(np.diff(self.t), initial=0)) / gpstime.NS,
             "integrity": self.integrity,
+            "clock_check": self.clock,
         }
 
     def position(self, t: Decimal, max_gap_ns: int) -> tuple[float, float, float] | str:
@@ -187,6 +191,7 @@ def _track(
     alt,
     unused: int,
     integrity: dict | None = None,
+    clock: dict | None = None,
 ) -> Track:
     """A Track of fixes in any order: sorted by time, exact repeats dropped, checked."""
     t = np.asarray(t, dtype=np.int64)
@@ -229,7 +234,7 @@ def _track(
                 f"{path}: {source}: the fixes at {gpstime.describe(int(t[i]))} and {dt_s[i]:g} s later "
                 f"are {speed[i] * dt_s[i]:.0f} m apart (faster than {MAX_SPEED:g} m/s): a damaged log?"
             )
-    return Track(path, fmt, source, time, height, t, lat, lon, alt, unused, integrity or {})
+    return Track(path, fmt, source, time, height, t, lat, lon, alt, unused, integrity or {}, clock)
 
 
 def read_track(path: str | Path, leap_seconds: int | None = None) -> Track:
@@ -300,6 +305,12 @@ def _read_ulog(path: Path, leap_seconds: int | None) -> Track:
         assert msl is not None
         alt, height = _ellipsoidal(msl[ok], lat[ok], lon[ok]), "altitude_msl_m + EGM96 undulation"
     t = gpstime.unix_ns_to_gps_ns(utc[ok] * 1000, leap_seconds)
+    integrity = {
+        "corrupt": bool(ulog.file_corruption),  # pyulog skipped bytes to find the next message
+        "dropouts": len(ulog.dropouts),  # the logger's own: its buffer overflowed, messages not written
+        "dropout_ms": int(sum(int(x.duration) for x in ulog.dropouts)),
+    }
+    clock = _clock_check(t, np.asarray(d["timestamp"], dtype=np.int64)[ok] * 1000, f"{name}.timestamp")
     return _track(
         path,
         "PX4 ULog",
@@ -311,7 +322,33 @@ def _read_ulog(path: Path, leap_seconds: int | None) -> Track:
         lon[ok],
         alt,
         int(np.sum(~ok)),
+        integrity,
+        clock,
     )
+
+
+def _clock_check(gps_ns: np.ndarray, clock_ns: np.ndarray, clock: str) -> dict:
+    """A log's GPS time of each fix against its own monotonic clock (boot time) at that fix.
+
+    gps_ns, clock_ns: (L,) int64 [ns], the fixes in the log's order. GPS time - boot time is
+    constant but for the autopilot clock's drift (< 1e-4: 0.1 ms between fixes 1 s apart) and the
+    fix's latency (the boot time is when the driver decoded it: it varies by tens of ms, less than
+    a navigation period); a step is GPS/UTC time set wrong on one side of it (leap seconds the
+    receiver did not know yet, a clock set late): whole seconds. A change of at least CLOCK_JUMP
+    (half of the one second a leap second makes) between two fixes is a jump.
+    """
+    off = np.asarray(gps_ns, dtype=np.int64) - np.asarray(clock_ns, dtype=np.int64)
+    change = np.diff(off)
+    at = np.flatnonzero(np.abs(change) >= CLOCK_JUMP * gpstime.NS)
+    return {
+        "clock": clock,
+        "largest_change": float(np.max(np.abs(change), initial=0)) / gpstime.NS,  # s, between two fixes
+        "jumps": [
+            {"gps_time": gpstime.text(gpstime.from_ns(int(gps_ns[i + 1]))), "by": int(change[i]) / gpstime.NS}
+            for i in at[:MAX_LISTED]
+        ],
+        "jump_count": len(at),
+    }
 
 
 def _read_dataflash(path: Path) -> Track:
@@ -338,7 +375,9 @@ def _read_dataflash(path: Path) -> Track:
                     if int(m.Status) < 3 or int(m.GWk) <= 0:
                         unused += 1
                         continue
-                    rows.append((int(m.GWk), int(m.GMS), float(m.Lat), float(m.Lng), float(m.Alt)))
+                    rows.append(
+                        (int(m.GWk), int(m.GMS), float(m.Lat), float(m.Lng), float(m.Alt), int(getattr(m, "TimeUS", 0)))
+                    )
             finally:
                 log.close()
     except IngestError:
@@ -347,10 +386,11 @@ def _read_dataflash(path: Path) -> Track:
         raise IngestError(f"{path}: not a readable ArduPilot DataFlash log: {_why(exc)}") from None
     if not rows and unused == 0:
         raise IngestError(f"{path}: no GPS message (the GPS fixes) in this DataFlash log")
-    a = np.array(rows, dtype=object).reshape(-1, 5)
+    a = np.array(rows, dtype=object).reshape(-1, 6)
     week, ms = a[:, 0].astype(np.int64), a[:, 1].astype(np.int64)
     t = (week * gpstime.WEEK * 1000 + ms) * 1_000_000
     lat, lon, msl = (a[:, k].astype(float) for k in (2, 3, 4))
+    clock = _clock_check(t, a[:, 5].astype(np.int64) * 1000, "GPS.TimeUS") if "TimeUS" in (columns or ()) else None
     return _track(
         path,
         "ArduPilot DataFlash",
@@ -363,6 +403,7 @@ def _read_dataflash(path: Path) -> Track:
         _ellipsoidal(msl, lat, lon),
         unused,
         integrity,
+        clock,
     )
 
 
@@ -844,7 +885,8 @@ def _ranges(ranges: Sequence[Sequence[int]], most: int = 3) -> str:
 
 
 def _log_warnings(track: Track) -> list[str]:
-    """What one log's reader skipped or lost (Track.integrity), one line."""
+    """What one log's reader skipped or lost (Track.integrity) and a jump of its GPS time against its own clock
+    (Track.clock), one line."""
     g = track.integrity
     parts = []
     if g.get("skipped_bytes"):
@@ -860,6 +902,21 @@ def _log_warnings(track: Track) -> list[str]:
         )
     if g.get("trailing_bytes", 0) >= DATAFLASH_TAIL:
         parts.append(f"the last {g['trailing_bytes']} bytes are no whole message (the log cut short?)")
+    if g.get("corrupt"):
+        parts.append("pyulog found it corrupt and skipped to the next whole message (messages, maybe fixes, lost)")
+    if g.get("dropouts"):
+        parts.append(
+            f"the logger dropped data {g['dropouts']} times ({g['dropout_ms']} ms in all; fixes then are not in it)"
+        )
+    c = track.clock
+    if c is not None and c["jump_count"]:
+        first = c["jumps"][0]
+        more = f" and {c['jump_count'] - 1} more times" if c["jump_count"] > 1 else ""
+        parts.append(
+            f"GPS time - boot time ({c['clock']}) jumps by {first['by']:+.3f} s at GPS {first['gps_time']} s{more}: "
+            "the GPS/UTC time of the fixes on one side is off by that much (leap seconds the receiver did not know "
+            "yet? a clock set late?)"
+        )
     if g.get("lost_fixes"):
         parts.append(f"{g['lost_fixes']} GPS_RAW_INT fixes lost in them (frames with a bad checksum)")
     if g.get("missing_messages"):
