@@ -446,6 +446,19 @@ def test_tlog_boot_time_maps_through_the_vehicles_system_time_after_a_clock_step
     assert (
         stepped.unused == 11 and np.array_equal(stepped.t, good.t[11:]) and np.array_equal(stepped.lat, good.lat[11:])
     )
+    # ... and said: the step (at the 4th SYSTEM_TIME, with fix 15) and the fixes lost to it
+    assert stepped.clock == {
+        "clock": "SYSTEM_TIME.time_boot_ms",
+        "largest_change": 5.0,
+        "jumps": [{"gps_time": gpstime.text(Decimal(int(line.t[15])) / NS), "by": -5.0}],
+        "jump_count": 1,
+        "untimed_fixes": 11,
+    }
+    assert good.clock is not None and good.clock["jump_count"] == good.clock["untimed_fixes"] == 0
+    (warning,) = ingest.warnings(ingest.Ingested([], 0, [stepped], "relative", [], []), "toa.csv")
+    assert warning.startswith(f"{tlog}: 11 3-D fixes before SYSTEM_TIME's last clock step ") and (
+        "jumps by -5.000 s at GPS" in warning
+    ), warning
 
 
 def test_absolute_gps_times_give_the_estimate_of_relative_ones_to_1_mm(flight, ingested, located, tmp_path):

@@ -485,6 +485,7 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
     unix = time_us[ok] >= MIN_UNIX_US
     if np.any(unix) and not np.all(unix):
         raise IngestError(f"{path}: GPS_RAW_INT.time_usec is Unix time in some fixes and boot time in others")
+    check = None  # time_usec as UTC: the log's own times are the ground station's receptions, not checked
     if np.all(unix):
         t_unix_us, how, unused = time_us[ok], "time_usec (UTC)", int(np.sum(~ok))
     else:
@@ -493,6 +494,12 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         how = "time_usec (boot time) -> UTC through SYSTEM_TIME"
         ok[np.flatnonzero(ok)[~mapped]] = False
         t_unix_us, unused = t_unix_us[mapped], int(np.sum(~ok))
+        p = np.array([q for q in pairs or [] if q[1] >= MIN_UNIX_US], dtype=np.int64).reshape(-1, 2)
+        gps_ns = gpstime.unix_ns_to_gps_ns(p[:, 1] * 1000, leap_seconds)
+        check = {
+            **_clock_check(gps_ns, p[:, 0] * 1_000_000, "SYSTEM_TIME.time_boot_ms"),
+            "untimed_fixes": int(np.sum(~mapped)),  # 3-D fixes before its last step (CLOCK_STEP_US): left out
+        }
     lat, lon, msl = a[ok, 2] / 1e7, a[ok, 3] / 1e7, a[ok, 4] / 1e3
     t = gpstime.unix_ns_to_gps_ns(t_unix_us * 1000, leap_seconds)
     skipped = _skipped(read, path.stat().st_size)
@@ -517,6 +524,7 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         _ellipsoidal(msl, lat, lon),
         unused,
         integrity,
+        check,
     )
 
 
@@ -909,6 +917,11 @@ def _log_warnings(track: Track) -> list[str]:
             f"the logger dropped data {g['dropouts']} times ({g['dropout_ms']} ms in all; fixes then are not in it)"
         )
     c = track.clock
+    if c is not None and c.get("untimed_fixes"):
+        parts.append(
+            f"{c['untimed_fixes']} 3-D fixes before SYSTEM_TIME's last clock step (UTC - boot time changing by more "
+            f"than {CLOCK_STEP_US / 1000:g} ms) left out: no UTC time for them"
+        )
     if c is not None and c["jump_count"]:
         first = c["jumps"][0]
         more = f" and {c['jump_count'] - 1} more times" if c["jump_count"] > 1 else ""
