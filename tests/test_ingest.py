@@ -73,14 +73,14 @@ def df_message(f: DFReader.DFFormat, *values) -> bytes:
     return struct.pack("BBB", 0xA3, 0x95, f.type) + struct.pack(f.msg_struct, *values)
 
 
-def write_dataflash(path: Path, t_ns, lat_e7, lon_e7, alt_cm, status=None, extra_instance=True) -> Path:
+def write_dataflash(path: Path, t_ns, lat_e7, lon_e7, alt_cm, status=None, extra_instance=True, boot_ns=None) -> Path:
     """ArduPilot's GPS message (GPS week GWk, ms of week GMS, Lat/Lng 1e-7 deg, Alt cm above MSL; the
-    boot time TimeUS [us] 5 s at T0)."""
+    boot time TimeUS [us] 5 s at T0, or at the GPS times boot_ns)."""
     data = df_format(DF_FMT) + df_format(DF_GPS)
     for k, t in enumerate(t_ns):
         ms = int(t) // 1_000_000
         st = 3 if status is None else int(status[k])
-        boot_us = 5_000_000 + (int(t) - T0) // 1000
+        boot_us = 5_000_000 + (int(t if boot_ns is None else boot_ns[k]) - T0) // 1000
         data += df_message(
             DF_GPS,
             boot_us,
@@ -1011,3 +1011,27 @@ def test_a_damaged_ulog_and_the_loggers_dropouts_are_warnings(flight, tmp_path):
     integrity = json.loads((tmp_path / "dropped" / "ingest.json").read_text())["uavs"][0]["integrity"]
     assert integrity == {"corrupt": False, "dropouts": 2, "dropout_ms": 470}
     assert warnings_of(err) == [f"{dropped}: the logger dropped data 2 times (470 ms in all; fixes then are not in it)"]
+
+
+def test_a_dataflash_gps_time_that_jumps_against_its_boot_time_is_a_warning(flight, tmp_path):
+    """UAV 2's GPS week time 1 s ahead from fix 101 on (TimeUS, the boot time, as flown; fix 100 removed
+    so the times stay in order): GPS - boot time jumps by +1 s there; the log as written has no jump."""
+    line = flight.uav2
+    keep = np.arange(len(line.t)) != 100
+    t = line.t + np.where(np.arange(len(line.t)) > 100, NS, 0)
+    log = write_dataflash(
+        tmp_path / "jump.bin", t[keep], line.lat_e7[keep], line.lon_e7[keep], line.msl_cm[keep], boot_ns=line.t[keep]
+    )
+    track = ingest.read_track(log)
+    assert track.clock == {
+        "clock": "GPS.TimeUS",
+        "largest_change": 1.0,
+        "jumps": [{"gps_time": gpstime.text(Decimal(int(t[101])) / NS), "by": 1.0}],
+        "jump_count": 1,
+    }
+    assert ingest.read_track(flight.bin).clock == {
+        "clock": "GPS.TimeUS",
+        "largest_change": 0.0,
+        "jumps": [],
+        "jump_count": 0,
+    }
