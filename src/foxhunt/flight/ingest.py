@@ -32,6 +32,15 @@ more than `max_gap` apart, is refused (an error, or with skip_gaps the row is dr
 counted). The output rows are `locate`'s: time = the emission's GPS time (an exact decimal
 text), toa relative to it.
 
+Nothing is dropped without saying so: per log, the byte ranges its reader could not read (a
+tlog's BAD_DATA and what pymavlink skipped after it, the GPS_RAW_INT frames lost with a bad
+checksum and the vehicle's missing sequence numbers; a DataFlash log's bytes outside the whole
+messages its index found; a ULog pyulog found corrupt, the logger's dropouts), and its GPS time
+checked against its own boot clock at every fix (ULog timestamp, DataFlash TimeUS, a tlog's
+SYSTEM_TIME: GPS - boot time changing by CLOCK_JUMP or more between two fixes is a jump, a GPS/UTC
+time off on one side); per TOA file, the rows and emissions dropped and why. Each is a key of
+ingest.json and a line of `warnings` (the command's stderr).
+
 Times are exact: every time is read as a decimal text (never a float), fixes carry whole
 nanoseconds of GPS time, and toa - gps_time is taken exactly before it becomes a (small)
 float, so absolute GPS times near 1.4e9 s give what relative ones give. Every problem is an
