@@ -359,7 +359,7 @@ def test_ulog_fixes_and_gps_time_are_read_as_px4_wrote_them(flight, ingested):
     assert Decimal(u1["first_fix_gps_time"]) == Decimal(int(flight.ut[0])) / NS
     # PX4's software-in-the-loop clock is UTC itself here: GPS time - boot time is 18 s at every fix
     assert u1["clock_check"] == {
-        "clock": "vehicle_gps_position.timestamp",
+        "clock": "vehicle_gps_position.timestamp + timestamp_time_relative",
         "largest_change": 0.0,
         "jumps": [],
         "jump_count": 0,
@@ -980,7 +980,7 @@ def test_a_ulog_whose_utc_jumps_by_one_second_against_its_own_clock_is_a_warning
     at = Decimal(int(d["time_utc_usec"][k])) / 10**6 - GPS_UNIX + LEAP  # GPS time of fix k (unchanged)
     (line,) = warnings_of(err)
     assert line.startswith(
-        f"{jumped}: GPS time - boot time (vehicle_gps_position.timestamp) jumps by +1.000 s at GPS {at} s: "
+        f"{jumped}: GPS time - boot time (vehicle_gps_position.timestamp + timestamp_time_relative) jumps by +1.000 s at GPS {at} s: "
     ), line
     check = json.loads((out / "ingest.json").read_text())["uavs"][0]["clock_check"]
     assert check["jumps"] == [{"gps_time": str(at), "by": 1.0}] and check["jump_count"] == 1

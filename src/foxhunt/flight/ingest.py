@@ -319,7 +319,14 @@ def _read_ulog(path: Path, leap_seconds: int | None) -> Track:
         "dropouts": len(ulog.dropouts),  # the logger's own: its buffer overflowed, messages not written
         "dropout_ms": int(sum(int(x.duration) for x in ulog.dropouts)),
     }
-    clock = _clock_check(t, np.asarray(d["timestamp"], dtype=np.int64)[ok] * 1000, f"{name}.timestamp")
+    # PX4: time_utc_usec is the UTC at boot time timestamp + timestamp_time_relative (us)
+    boot_us, boot = np.asarray(d["timestamp"], dtype=np.int64), f"{name}.timestamp"
+    if "timestamp_time_relative" in d:
+        boot_us, boot = (
+            boot_us + np.asarray(d["timestamp_time_relative"], dtype=np.int64),
+            f"{boot} + timestamp_time_relative",
+        )
+    clock = _clock_check(t, boot_us[ok] * 1000, boot)
     return _track(
         path,
         "PX4 ULog",
