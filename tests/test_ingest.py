@@ -1035,3 +1035,19 @@ def test_a_dataflash_gps_time_that_jumps_against_its_boot_time_is_a_warning(flig
         "jumps": [],
         "jump_count": 0,
     }
+
+
+def test_skip_gaps_that_leaves_no_emission_says_why(flight, tmp_path):
+    """UAV 2's log cut before UAV 1's first 3-D fix: with --skip-gaps every UAV 2 row goes and no
+    emission is left; the one-line error says that --skip-gaps dropped them, not that the tags differ."""
+    msg = 3 + struct.calcsize(DF_GPS.msg_struct)
+    cut = tmp_path / "early.bin"
+    cut.write_bytes(flight.bin.read_bytes()[: len(df_format(DF_FMT) + df_format(DF_GPS)) + 20 * 2 * msg])
+    toa = two_uav_toa_file(flight, "toa12.csv")
+    argv = ["ingest", str(toa), "--uav-log", str(ULG), "--uav-log", str(cut), "--time-base", "gps-week"]
+    code, stdout, err = invoke([*argv, "--out", str(tmp_path / "out"), "--skip-gaps"])
+    assert code == 2 and stdout == "" and err.count("\n") == 1, err
+    assert err == (
+        f"foxhunt: error: {toa}: no emission heard by two UAVs at fixes of their logs ({len(flight.emissions)} rows "
+        "outside the fixes or in gaps dropped with --skip-gaps)\n"
+    )
