@@ -56,7 +56,7 @@ def to_geodetic(x, y, z, origin: Origin) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def latlon_to_xy(latlon, up: float, origin: Origin) -> list[float]:
-    """[x, y] [m] of a [latitude, longitude] given at the local height `up` [m] above the origin.
+    """`[x, y]` [m] of a `[latitude, longitude]` given at the local height `up` [m] above the origin.
 
     The point converted is (lat, lon, origin.altitude + up); its east and north
     coordinates are returned (its up coordinate differs from `up` by the
@@ -67,7 +67,7 @@ def latlon_to_xy(latlon, up: float, origin: Origin) -> list[float]:
 
 
 def xy_to_latlon(xy: np.ndarray, z, origin: Origin) -> np.ndarray:
-    """[latitude, longitude] [deg] of local points xy (..., 2) at up z (broadcast) [m]; -> (..., 2)."""
+    """`[latitude, longitude]` [deg] of local points xy (..., 2) at up z (broadcast) [m]; -> (..., 2)."""
     xy = np.asarray(xy, dtype=float)
     lat, lon, _ = to_geodetic(xy[..., 0], xy[..., 1], np.broadcast_to(z, xy.shape[:-1]), origin)
     return np.stack([lat, lon], axis=-1)

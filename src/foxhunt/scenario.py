@@ -146,7 +146,9 @@ Altitude = Annotated[float, Field(ge=-MAX_ALTITUDE, le=MAX_ALTITUDE)]
 class StrictModel(BaseModel):
     """Strict, frozen, unknown keys forbidden, no NaN or inf: the base of every scenario table (and of sweep files)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+    model_config = ConfigDict(
+        extra="forbid", strict=True, allow_inf_nan=False, frozen=True, use_attribute_docstrings=True
+    )
 
 
 def _check_latlon(v: Any) -> Any:
@@ -169,8 +171,11 @@ class Origin(StrictModel):
     """The local frame's origin (WGS-84): x east, y north, up at this point (see geodesy.py)."""
 
     latitude: Annotated[float, Field(ge=-90, le=90)]  # deg
+    """[deg] -90..90."""
     longitude: Annotated[float, Field(ge=-180, le=180)]  # deg
+    """[deg] -180..180."""
     altitude: Altitude = 0.0  # m above the WGS-84 ellipsoid
+    """[m] Above the WGS-84 ellipsoid (a GPS height), not above sea level: a map height + the geoid undulation N."""
 
     def frame(self) -> geodesy.Origin:
         return geodesy.Origin(self.latitude, self.longitude, self.altitude)
@@ -178,19 +183,28 @@ class Origin(StrictModel):
 
 class Emitter(StrictModel):
     position: Vec2  # m, the truth
+    """[m] `[x, y]`, the truth."""
     altitude: Altitude = 0.0  # m
+    """[m] The truth's height above the origin; known to the filter unless [prior] altitude_std > 0."""
     latlon: LatLon | None = None  # deg, instead of position (needs [origin])
+    """[deg] `[latitude, longitude]` instead of position (needs [origin])."""
 
 
 class Prior(StrictModel):
     mean: Vec2  # m
+    """[m] `[x, y]`, the prior's mean."""
     latlon: LatLon | None = None  # deg, instead of mean (needs [origin])
+    """[deg] `[latitude, longitude]` instead of mean (needs [origin]); at the emitter's altitude."""
     std: Annotated[float, Field(ge=MIN_STD, le=MAX_DISTANCE)] | None = None  # m, covariance std^2 I
+    """[m] The prior N(mean, std^2 I); give exactly one of std and covariance."""
     covariance: Mat2 | None = None  # m^2
+    """[m^2] `[[.., ..], [.., ..]]`, symmetric positive definite, eigenvalues in [1e-4, 1e14] m^2; instead of std."""
     # The emitter's height (estimators.height): its prior mean (absent: [emitter] altitude, the
     # height known) and std (absent or 0: known, the filter's height is `altitude`; > 0: a bank over it)
     altitude: Altitude | None = None  # m
+    """[m] The emitter height the filter is told, the prior's mean (absent: [emitter] altitude)."""
     altitude_std: Annotated[float, Field(ge=0, le=MAX_ALTITUDE)] = 0.0  # m
+    """[m] > 0: the height unknown, N(altitude, altitude_std^2); 0: known."""
 
     @model_validator(mode="after")
     def _one_of(self) -> Prior:
@@ -218,19 +232,26 @@ class Prior(StrictModel):
 
 class Measurement(StrictModel):
     sigma_toa: Annotated[float, Field(ge=SIGMA_TOA_RANGE[0], le=SIGMA_TOA_RANGE[1])]  # s
+    """[s] TOA noise per UAV."""
     # Outliers (multipath / NLOS): each TOA is independently late by outlier_delay with
     # probability outlier_fraction (drawn from run m's stream SeedSequence(seed, spawn_key=(m, 2))).
     outlier_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
+    """Each TOA independently arrives late (multipath, NLOS) with this probability."""
     outlier_delay: Annotated[float, Field(ge=0, le=MAX_DELAY)] = 0.0  # s; 300 m of excess path is 300 / c = 1.0007e-6 s
+    """[s] ... by this much; 300 m of excess path is 300 / c = 1.0007e-6 s."""
     # Range-dependent TOA noise (models.noisy_tdoa): sigma_i = sigma_toa (r_i / reference_range)^(n/2),
     # n = path_loss_exponent (SNR ~ r^-n); absent = sigma_toa at every range. reference_range (absent:
     # DEFAULT_REFERENCE_RANGE) has no effect without path_loss_exponent (as outlier_delay without outlier_fraction).
     reference_range: PosDistance | None = None  # m, where the TOA noise is sigma_toa
+    """[m] Where the TOA noise is sigma_toa (absent: 1000 m; no effect without path_loss_exponent)."""
     path_loss_exponent: Annotated[float, Field(ge=0, le=MAX_PATH_LOSS_EXPONENT)] | None = None  # 1
+    """n: range-dependent TOA noise sigma_toa (r / reference_range)^(n/2), SNR ~ r^-n (absent: sigma_toa at every range)."""
     # Receiver clock offsets (sim.sensor_errors): every receiver's clock is off by a constant drawn
     # per run, N(0, clock_offset_std^2), plus a random walk of clock_drift_std [s/sqrt(s)]; absent = 0.
     clock_offset_std: Annotated[float, Field(ge=0, le=MAX_CLOCK_OFFSET)] = 0.0  # s
+    """[s] Each receiver's clock offset, constant over a run, drawn per run; needs [reference] (or [estimator] model_clock_offsets = false)."""
     clock_drift_std: Annotated[float, Field(ge=0, le=MAX_CLOCK_OFFSET)] = 0.0  # s/sqrt(s)
+    """[s/sqrt(s)] Plus a random walk of this std; needs [reference] as clock_offset_std does."""
 
     @property
     def clock_offsets(self) -> bool:
@@ -251,24 +272,36 @@ class Reference(StrictModel):
     calibrates the receivers' clock offsets, models.noisy_tdoa.CalibratedTdoaModel)."""
 
     position: Vec2  # m
+    """[m] `[x, y]` of the reference emitter."""
     altitude: Altitude = 0.0  # m, as the emitter's
+    """[m] Above the origin, as the emitter's."""
     sigma_toa: Annotated[float, Field(ge=SIGMA_TOA_RANGE[0], le=SIGMA_TOA_RANGE[1])] | None = (
         None  # s; absent: [measurement]'s
     )
+    """[s] Its TOA error (absent: [measurement]'s)."""
 
 
 class Uav(StrictModel):
     position: Vec2  # m
+    """[m] `[x, y]` at the start."""
     altitude: Altitude = 0.0  # m
+    """[m] Above the origin (local up)."""
     latlon: LatLon | None = None  # deg, instead of position (needs [origin])
+    """[deg] `[latitude, longitude]` instead of position (needs [origin])."""
     heading: float = 90.0  # deg, counter-clockwise from east
+    """[deg] Counter-clockwise from east."""
     speed: Annotated[float, Field(gt=0, le=MAX_SPEED)] = 40.0  # m/s
+    """[m/s] Ground speed."""
     max_turn_rate: Annotated[float, Field(ge=MIN_TURN_RATE, le=360)] = 6.0  # deg/s
+    """[deg/s] The tightest turn."""
     # GNSS error of the reported horizontal position (sim.sensor_errors), per axis: white per step,
     # plus a first-order Gauss-Markov bias of stationary std position_bias_std and time constant position_bias_tau
     position_std: Annotated[float, Field(ge=0, le=MAX_POSITION_STD)] = 0.0  # m
+    """[m] GNSS error of the reported position per horizontal axis, white per step."""
     position_bias_std: Annotated[float, Field(ge=0, le=MAX_POSITION_STD)] = 0.0  # m
+    """[m] Plus a first-order Gauss-Markov bias of this stationary std ..."""
     position_bias_tau: PosFloat | None = None  # s (needed with position_bias_std > 0)
+    """[s] ... and this time constant (needed with position_bias_std > 0)."""
 
     @model_validator(mode="after")
     def _bias_needs_tau(self) -> Uav:
@@ -279,17 +312,24 @@ class Uav(StrictModel):
 
 class NoFly(StrictModel):
     center: Vec2  # m
+    """[m] `[x, y]`."""
     radius: PosDistance  # m
+    """[m] The circle's radius."""
 
 
 class ConstraintsCfg(StrictModel):
     standoff: Distance | None = None  # m
+    """[m] Horizontal distance from the current estimate."""
     min_separation: Distance | None = None  # m
+    """[m] Between any two UAVs."""
     max_separation: PosDistance | None = None  # m
+    """[m] The data link's range; more than min_separation."""
     no_fly: Annotated[list[NoFly], Field(max_length=MAX_NO_FLY)] = []
+    """[m] Circles, each { center = `[x, y]`, radius = r }; at most 1000."""
     area: Annotated[list[Vec2], _exactly_two("two rows [[.., ..], [.., ..]]")] | None = (
         None  # [[xmin, ymin], [xmax, ymax]] m
     )
+    """[m] `[[xmin, ymin], [xmax, ymax]]`: the box the UAVs stay in."""
 
     @model_validator(mode="after")
     def _consistent(self) -> ConstraintsCfg:
@@ -305,31 +345,43 @@ class ConstraintsCfg(StrictModel):
 
 class PlannerCfg(StrictModel):
     method: Choice = "gradient"
+    """The planner: gradient is the paper's method (docs/planners.md compares them; clairvoyant, told the true emitter position, is a limit for simulation only)."""
     criterion: Choice = "D"
+    """The criterion of the predicted covariance: determinant, trace or largest eigenvalue."""
     grid: Annotated[int, Field(ge=3, le=1001)] = PlannerOptions.grid  # search: headings per turn arc (odd)
+    """search: headings per turn arc, odd (joint G x G pairs for 2 UAVs)."""
     sweeps: Annotated[int, Field(ge=1, le=100)] = PlannerOptions.sweeps  # search, N > 2: coordinate-wise passes
+    """search, 3+ UAVs: coordinate-wise passes over the UAVs."""
     horizon: Annotated[int, Field(ge=1, le=1000)] = PlannerOptions.horizon  # horizon: steps planned ahead
+    """horizon: steps planned ahead, H."""
     iterations: Annotated[int, Field(ge=1, le=1000)] = (
         PlannerOptions.iterations
     )  # horizon, mission, clairvoyant: optimizer iterations per step
+    """horizon, mission, clairvoyant: optimizer iterations per step (horizon: 4x at the first; mission: 3x)."""
     deadline: Annotated[float, Field(gt=0)] | None = (
         None  # mission: the time [s] whose covariance counts (absent: the end)
     )
+    """[s] mission: plan for the covariance at this time (until it has passed; absent: the end)."""
     path_weight: Annotated[float, Field(ge=0, le=1000)] = (
         PlannerOptions.path_weight
     )  # mission: weight of the plan's average log criterion
+    """mission: weight of the plan's average log criterion beside the end's."""
     localize_weight: Annotated[float, Field(ge=0, le=1000)] = (
         PlannerOptions.localize_weight
     )  # mission: cost of a step not yet localized
+    """mission: cost of each step before sqrt(trace P) < localize_radius (0: off)."""
     localize_radius: Annotated[float, Field(gt=0)] = (
         PlannerOptions.localize_radius
     )  # mission: [m] localized below this sqrt(trace P)
+    """[m] mission: localized means an expected error sqrt(trace P) below this."""
     localize_deadline: Annotated[float, Field(gt=0)] | None = (
         None  # mission: [s] localized by then (absent: when gradient would be)
     )
+    """[s] mission: localized by then (absent: when gradient would be, predicted)."""
     localize_penalty: Annotated[float, Field(ge=0, le=1e6)] = (
         PlannerOptions.localize_penalty
     )  # mission: the deadline's penalty (0: none)
+    """mission: weight of the deadline's penalty (0: no deadline)."""
 
     @field_validator("grid")
     @classmethod
@@ -374,11 +426,17 @@ class MissionCfg(StrictModel):
     """
 
     waypoint_spacing: PosDistance | None = None  # m along the planned track between mission waypoints
+    """[m] Along the planned track between mission waypoints (absent: each UAV's turn radius)."""
     acceptance_radius: PosDistance | None = None  # m: MAV_CMD_NAV_WAYPOINT param 2
+    """[m] MAV_CMD_NAV_WAYPOINT param 2; below waypoint_spacing / 2 (absent: the spacing / 4)."""
     fence_margin: Distance | None = None  # m: the geofence lies this far beyond the planner's area and no-fly circles
+    """[m] The geofence lies this far beyond the planner's area and no-fly circles (absent: the acceptance radius)."""
     takeoff: bool = False  # a MAV_CMD_NAV_TAKEOFF item first
+    """A MAV_CMD_NAV_TAKEOFF item first."""
     takeoff_altitude: Annotated[float, Field(gt=0, le=MAX_ALTITUDE)] = 50.0  # m above home
+    """[m] Above home."""
     return_to_launch: bool = False  # a MAV_CMD_NAV_RETURN_TO_LAUNCH item last
+    """A MAV_CMD_NAV_RETURN_TO_LAUNCH item last."""
 
     @model_validator(mode="after")
     def _radius_below_half_spacing(self) -> MissionCfg:
@@ -395,20 +453,28 @@ class _EstimatorCommon(StrictModel):
     parameter classes (`EstimatorCfg` below), which are the one place of their defaults and bounds."""
 
     method: Choice = DEFAULT_ESTIMATOR  # a name in foxhunt.estimators.ESTIMATORS (the paper's EKF is "ekf")
+    """The estimator: gsf the default, ekf the paper's (docs/estimators.md compares them; --estimator overrides it)."""
     process_noise: Annotated[float, Field(ge=0, le=MAX_PROCESS_NOISE)] = 0.0  # m^2/s: Q = process_noise dt I per step
+    """[m^2/s] The random walk's diffusion: Q = process_noise dt I per step."""
     # chi-square gate on the normalized innovation squared: a run-step whose NIS exceeds
     # chi2.ppf(gate, N-1) is rejected (no update); absent = no gate
     gate: Annotated[float, Field(gt=0, lt=1)] | None = None
+    """Chi-square gate: reject z_k when its NIS > chi2.ppf(gate, N-1); absent: no gate."""
     # after this many consecutive rejections a run's estimator restarts from the prior (0 = never)
     gate_patience: Annotated[int, Field(ge=0)] = 5
+    """After this many consecutive rejections the run restarts from the prior (0: never)."""
     # what the filter (and the planners, which plan with the filter's model) are told of the
     # the measurement errors: false = the filter assumes sigma_toa at every range / exact positions
     model_range_noise: bool = True
+    """The filter and planners use the range-dependent noise (false: sigma_toa everywhere)."""
     model_position_errors: bool = True
+    """... and project the GNSS errors into R (false: the reported positions are exact)."""
     # false: the filter takes the raw range differences (biased by the clock offsets) and ignores [reference]
     model_clock_offsets: bool = True
+    """... and calibrate z against [reference] (false: the raw z, biased by the offsets)."""
     # the number of height nodes of the bank (estimators.height) where [prior] altitude_std > 0
     height_nodes: Annotated[int, Field(ge=1, le=201)] = DEFAULT_HEIGHT_NODES
+    """The height bank's nodes where [prior] altitude_std > 0."""
 
     @field_validator("method")
     @classmethod
@@ -445,22 +511,37 @@ else:
 
 class Scenario(StrictModel):
     name: Name = "unnamed"  # titles the plots
+    """Titles the plots; one line."""
     duration: PosFloat  # s
+    """[s] A whole multiple of dt."""
     dt: PosFloat  # s
+    """[s] The sampling interval T."""
     seed: Annotated[int, Field(ge=0)] = 0
+    """Run m uses SeedSequence(seed, spawn_key=(m,))."""
     propagation_speed: Annotated[float, Field(ge=PROPAGATION_SPEED_RANGE[0], le=PROPAGATION_SPEED_RANGE[1])] = (
         SPEED_OF_LIGHT  # m/s
     )
+    """[m/s] c."""
     emitter: Emitter
+    """The emitter (the truth)."""
     prior: Prior
+    """What the filter is told at the start."""
     measurement: Measurement
+    """The TOA noise and the measurement errors."""
     uav: list[Uav]  # 2..MAX_UAVS (_uav_count)
+    """One table per UAV, in order, 2 to 100; UAV 1 is the TDOA reference."""
     constraints: ConstraintsCfg = ConstraintsCfg()
+    """Each key optional; absent: off."""
     planner: PlannerCfg = PlannerCfg()
+    """The planner, its criterion and settings."""
     estimator: EstimatorCfg = EstimatorCfg()
+    """The estimator and its settings."""
     origin: Origin | None = None  # WGS-84 origin of the local frame
+    """Ties the local frame to the Earth: east-north-up at this point (WGS-84)."""
     mission: MissionCfg = MissionCfg()  # run --qgc-plan's mission files
+    """The mission files of run --qgc-plan (run without --qgc-plan ignores them)."""
     reference: Reference | None = None  # a reference emitter at a known position (clock calibration)
+    """A reference emitter at a known position whose signal every UAV receives: it calibrates the receivers' clock offsets."""
 
     @model_validator(mode="before")
     @classmethod

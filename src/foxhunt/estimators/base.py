@@ -57,7 +57,9 @@ class EstimatorParams(BaseModel):
     are declared there once. The scenario file validates them with these definitions.
     """
 
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+    model_config = ConfigDict(
+        extra="forbid", strict=True, allow_inf_nan=False, frozen=True, use_attribute_docstrings=True
+    )
 
 
 class NoParams(EstimatorParams):

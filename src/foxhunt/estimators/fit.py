@@ -148,7 +148,7 @@ class TdoaHistory:
     """TDOA measurements taken one at a time, kept as one `Batch` per number of UAVs that heard
     them (flight data: a UAV may miss an emission), with each measurement's own UAV altitudes.
 
-    add(z (n-1,) [m], s (n, 2) [m], altitudes (n,) [m][, position_var (n,) [m^2]]) keeps one (the
+    add(z (n-1,) [m], s (n, 2) [m], altitudes (n,) [m], optionally position_var (n,) [m^2]) keeps one (the
     first of its UAVs the reference); batches() gives the Batches (stacked, L measurements each,
     TdoaModel with altitudes (L, n); with `model`, the filter's (e.g. with range-dependent noise,
     position errors, a reference emitter's calibration), that model at the altitudes (L, n) and, where

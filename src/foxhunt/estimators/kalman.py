@@ -84,8 +84,11 @@ class IekfParams(EstimatorParams):
     """`[estimator]` keys of the iterated EKF."""
 
     iterations: Annotated[int, Field(ge=1, le=1000)] = 10  # Gauss-Newton iterations at most (1 = the EKF)
+    """Gauss-Newton iterations at most (1: the EKF)."""
     tolerance: Annotated[float, Field(gt=0)] = 1e-3  # m: stop when the iterate moves less
+    """[m] Stop when the iterate moves less."""
     line_search: bool = True  # halve the Gauss-Newton step until the MAP cost decreases
+    """Halve each step until its cost decreases (iekf: the Gauss-Newton step and the MAP cost; ukf: each linearization's after the first)."""
 
 
 def gauss_newton_update(
@@ -190,12 +193,18 @@ class UkfParams(EstimatorParams):
     linearization filter."""
 
     alpha: Annotated[float, Field(gt=0, le=1)] = 0.5  # sigma-point spread (why 0.5: ukf_update)
+    """Merwe scaled sigma points' spread."""
     beta: Annotated[float, Field(ge=0)] = 2.0  # prior knowledge of the distribution (2 for Gaussian)
+    """Prior knowledge of the distribution (2 for a Gaussian)."""
     kappa: Annotated[float, Field(gt=-2)] = 1.0  # secondary scaling (n + kappa > 0)
+    """Secondary scaling (n + kappa > 0)."""
     # statistical linearizations per update at most, each w.r.t. the last posterior (1 = the plain UKF)
     linearizations: Annotated[int, Field(ge=1, le=1000)] = 10
+    """Statistical linearizations per update at most (1: the plain UKF)."""
     linearization_tolerance: Annotated[float, Field(gt=0)] = 1e-3  # m: stop when the mean moves less
+    """[m] Stop when the mean moves less."""
     line_search: bool = True  # halve each step after the first until its cost decreases
+    """Halve each step until its cost decreases (iekf: the Gauss-Newton step and the MAP cost; ukf: each linearization's after the first)."""
 
 
 def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[np.ndarray, np.ndarray, float]:

@@ -79,16 +79,25 @@ class GsfParams(EstimatorParams):
     """`[estimator]` keys of the Gaussian-sum filter."""
 
     grid: Annotated[float, Field(gt=0, le=1)] = 1.0  # spacing of the prior's grid, in prior standard deviations
+    """The prior starts as a grid of Gaussians this many prior stds apart."""
     split: Annotated[float, Field(gt=0)] = 2.5  # split a component when its nonlinearity eta exceeds this (units of R)
+    """Split a component whose nonlinearity along the band exceeds this (units of R)."""
     merge: Annotated[float, Field(gt=0)] = 0.05  # collapse a run's mixture when h is this linear across it
+    """Collapse a run to one Gaussian when h deviates from linear across it by less."""
     turn: Annotated[float, Field(gt=0)] = 0.01  # ... and its Jacobian varies by less than this across it
+    """... and its Jacobian varies by less than this across it."""
     reach: Annotated[float, Field(gt=0)] = 50.0  # split only components whose NIS is at most this
+    """Split only components whose NIS is at most this."""
     prune: Annotated[float, Field(ge=0, lt=1e-2)] = (
         1e-3  # drop components lighter than this (docs/estimators.md: 1e-5..1e-3 as accurate)
     )
+    """Drop components lighter than this."""
     recheck: Annotated[int, Field(ge=1, le=1000)] = 5  # check a one-Gaussian run's nonlinearity every this many updates
+    """Test a one-Gaussian run for nonlinearity every this many updates."""
     max_splits: Annotated[int, Field(ge=0, le=40)] = 16  # split rounds per update at most
+    """Split rounds per update at most."""
     max_components: Annotated[int, Field(ge=1, le=100_000)] = 2000  # per run; no split beyond
+    """Components per run at most."""
 
 
 # DeMars, Bishop & Jah (2013), the three-component split of N(0, 1)

@@ -33,7 +33,9 @@ class PfParams(EstimatorParams):
     """`[estimator]` keys of the particle filter."""
 
     particles: Annotated[int, Field(ge=10, le=1_000_000)] = 2000  # particles per run
+    """Particles per run."""
     ess_threshold: Annotated[float, Field(gt=0, le=1)] = 0.5  # resample when ESS < ess_threshold * particles
+    """Resample when the effective sample size < ess_threshold * particles."""
 
 
 class ParticleState(NamedTuple):
