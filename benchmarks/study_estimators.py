@@ -289,8 +289,8 @@ def write_doc(path, rows, clean, wide, nees, costs, outl, interval, runs, args, 
         f"{args.cost_runs}` ({elapsed / 60:.1f} min on {platform.machine()}, Python {platform.python_version()}, one "
         "process; the machine was shared, so the costs are indicative). Default scenario (truth and prior mean "
         f"fixed, only the noise varies), planner `gradient`, criterion D, {runs} Monte Carlo runs on common random "
-        "numbers; every estimator with its default settings (see [The scenario file](../README.md#the-scenario-file) "
-        "in the README). The planner steers on each estimator's own covariance, so the trajectories, and with them "
+        "numbers; every estimator with its default settings (see [the scenario file](reference/scenario.md)). "
+        "The planner steers on each estimator's own covariance, so the trajectories, and with them "
         "the bound, differ a little between estimators.",
         "",
         f"## 1. The default, `{DEFAULT}`, beside the paper's EKF",

@@ -3,7 +3,7 @@
 Flies the test suite's small scenario (tests/_mavsim.py: dt 0.2 s, 12 s, two UAVs) with
 `foxhunt fly` against simulated MAVLink vehicles on the loopback interface (tests/test_fly.py's
 Flight), REPEATS times per condition, and prints the mean final error and sqrt(trace P) of
-each next to `foxhunt run`'s on the same scenario (the README's table). About 15 s per flight.
+each next to `foxhunt run`'s on the same scenario (docs/reference/flight-data.md, the table of live guidance). About 15 s per flight.
 
     python benchmarks/study_fly.py [--repeats 3]
 """

@@ -1,7 +1,7 @@
 """Shared by the flight-data tests: a simulated `foxhunt run` with an origin, and its TOAs.
 
-The TOAs are regenerated from the documented random streams (README, "What exactly is
-computed"): n = sigma_toa * default_rng(SeedSequence(seed, spawn_key=(m,))).standard_normal((K, N)),
+The TOAs are regenerated from the documented random streams (docs/explanations/maths.md):
+n = sigma_toa * default_rng(SeedSequence(seed, spawn_key=(m,))).standard_normal((K, N)),
 TOA_i = r_i / c + n_i relative to the emission time (which cancels), with r_i the slant
 range from the scenario's truth to the row's UAV position. Geodetic fixes come from
 pyproj (independent of foxhunt's pymap3d conversions).

@@ -306,7 +306,7 @@ def test_round_trip_real_ulog_gives_the_emitter_back_within_the_noise(located):
 
 
 def test_round_trip_from_the_default_20_km_prior_is_not_confidently_wrong(flight, ingested):
-    """locate as the README shows it (no --prior-std: 20 km): the default estimator must keep the
+    """locate as docs/reference/flight-data.md shows it (no --prior-std: 20 km): the default estimator must keep the
     emitter's component (gsf split along the least-informed axis only, as for one range difference,
     left it 45 m off after the first update with a weight of 1e-4: with prune 1e-4 it ended 21.5 m
     off with a 1.7 m ellipse here)."""

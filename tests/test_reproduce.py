@@ -1,7 +1,7 @@
 """Outside check: reproduce every number of trajectory.csv from the scenario alone.
 
 An independent implementation of SPEC.md, written here from the SPEC and the
-documented random streams (README, "What exactly is computed"), with FilterPy's
+documented random streams (docs/explanations/maths.md), with FilterPy's
 EKF as the filter, reads `foxhunt run`'s trajectory.csv and recomputes each
 column. Nothing from foxhunt is used but the CLI that writes the file.
 """

@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = Parser(
         prog="foxhunt",
         description="Find a radio emitter with UAVs: TDOA extended Kalman filter and D/A/E-optimal path planning.",
-        epilog=f"SCENARIO is a TOML file (every key: the README's section 'The scenario file') "
+        epilog=f"SCENARIO is a TOML file (every key: the documentation's page docs/reference/scenario.md) "
         f"or a built-in name: {', '.join(BUILTIN)}.",
     )
     p.add_argument("--version", action="version", version=f"foxhunt {__version__}")

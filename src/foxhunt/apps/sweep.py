@@ -603,7 +603,7 @@ def figure_name(key: str) -> str:
 
 LINE_STYLES = ("-", "--", ":", "-.")
 
-# The unit of every scenario key that has one (README, The scenario file), for the figures' x labels;
+# The unit of every scenario key that has one (docs/reference/scenario.md), for the figures' x labels;
 # keys are written without UAV indices ("uav[2].speed" -> "uav.speed").
 KEY_UNITS = {
     "duration": "s",

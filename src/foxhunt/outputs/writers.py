@@ -3,7 +3,7 @@
 A writer is `write(folder, report) -> list[Path]`: it writes its file(s) into `folder` (a staged
 folder: the command moves it into place when every writer has succeeded) from a report object
 (sim.studies.RunReport and StudyReport, flight.locating.LocateReport, flight.ingest.IngestReport)
-and returns the paths written. `WRITERS` maps the output's name (README, Output files) to its
+and returns the paths written. `WRITERS` maps the output's name (docs/reference/outputs.md) to its
 writer; a command lists the names it writes and calls `write(folder, report, names)`. A new
 output format is one writer with one `@register_writer("name")` line, and its name in a
 command's list.
@@ -227,7 +227,7 @@ def write_locate_kml(folder: Path, report: Any) -> list[Path]:
 
 @register_writer("locate.json")
 def write_locate_json(folder: Path, report: Any) -> list[Path]:
-    """The estimate, its ellipse and fit, the settings, the counts and the batch MAP (README)."""
+    """The estimate, its ellipse and fit, the settings, the counts and the batch MAP (docs/reference/flight-data.md)."""
     origin, log, res = report.origin, report.log, report.located
     return [
         files.write_json(

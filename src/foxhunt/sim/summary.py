@@ -2,7 +2,7 @@
 
 Final values are at k = K. `RMSE_THRESHOLD` is the one "found" level of every summary: the
 first time the RMSE (or, for one run, the error) is below it. The key names are the output
-files' (README, Output files): a Monte Carlo row (`montecarlo`, `demo`, `sweep`), one run's
+files' (docs/reference/outputs.md): a Monte Carlo row (`montecarlo`, `demo`, `sweep`), one run's
 summary (`run`), an estimate with its 95 % ellipse (`locate`, and `plan`'s answers), and the
 goodness of fit of an estimate (`locate`, `plan`).
 """

@@ -33,8 +33,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "step on stdout; DIR/log.csv (locate's flight log: `foxhunt locate DIR/log.csv --scenario SCENARIO` "
         "replays it) and DIR/decisions.jsonl (every step's answer and what was sent to whom), flushed every "
         "step. Runs for the scenario's duration; Ctrl-C or SIGTERM ends it with both files complete (exit "
-        "code 130). The scenario needs an [origin]. Needs pip install 'foxhunt[mavlink]'. See the README's "
-        "section on live guidance.",
+        "code 130). The scenario needs an [origin]. Needs pip install 'foxhunt[mavlink]'. See the documentation: "
+        "docs/reference/flight-data.md and docs/tutorials/sitl.md.",
     )
     f.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in name, with an [origin]")
     f.add_argument(

@@ -28,8 +28,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "dropped). Times are converted "
         "to GPS time (seconds since 1980-01-06) with the log's own GPS or UTC time fields and the leap seconds "
         "(GPS-UTC = 18 s since 2017), exactly (decimal, not floats); heights to the WGS-84 ellipsoid (MSL "
-        "heights + the EGM96 geoid). Needs pip install 'foxhunt[logs]'. See the README's section 'Autopilot "
-        "logs: foxhunt ingest'.",
+        "heights + the EGM96 geoid). Needs pip install 'foxhunt[logs]'. See the documentation: "
+        "docs/reference/flight-data.md and docs/tutorials/ingest.md.",
     )
     g.add_argument("toa_file", type=Path, metavar="TOA.csv", help="the payload's TOA file (gps_time, uav, toa)")
     g.add_argument(

@@ -33,7 +33,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         NAME,
         help="locate the emitter from a flight log (CSV of TOAs and GPS fixes); GeoJSON, KML and a picture out",
         description="Run the estimator (the scenario's, or --estimator, default gsf) over the emissions of LOG.csv (columns time, uav, lat, lon, alt, toa; see "
-        "the README) and print the estimate in latitude/longitude with its 95 % error ellipse. Writes "
+        "docs/reference/flight-data.md) and print the estimate in latitude/longitude with its 95 % error ellipse. Writes "
         "DIR/locate.geojson (QGIS; heights above the WGS-84 ellipsoid), DIR/locate.kml (Google Earth; heights "
         "above mean sea level, EGM96), DIR/locate.json and the picture DIR/locate.png. The noise, prior, "
         "origin and UAV count come from --scenario; without one, the origin is the first fix, the prior "

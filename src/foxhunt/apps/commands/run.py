@@ -22,7 +22,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         NAME,
         help="one closed-loop run: trajectory.csv, summary.json, plots",
         description="One closed-loop run of SCENARIO. Writes DIR/trajectory.csv (one row per step; columns "
-        "in the README), DIR/summary.json and the plots trajectory.png and error.png.",
+        "in docs/reference/outputs.md), DIR/summary.json and the plots trajectory.png and error.png.",
     )
     r.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in scenario name")
     r.add_argument(

@@ -21,7 +21,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "Carlo of the file's runs, as Dask tasks over chunks of runs: on a new local cluster, or on the "
         "cluster whose scheduler is at --scheduler. Writes DIR/sweep.csv (one row per cell), a figure "
         "final_vs_KEY.png per varied key and DIR/cells/KEY/{metrics.csv,cell.json}; cells already in DIR "
-        "are not recomputed. The sweep file format is in the README. Needs pip install 'foxhunt[cluster]'.",
+        "are not recomputed. The sweep file format: docs/reference/studies.md. Needs pip install 'foxhunt[cluster]'.",
     )
     w.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
     w.add_argument(
