@@ -1,23 +1,29 @@
-"""The README against what foxhunt does: the summary.json keys it documents
-are the keys `run` and `montecarlo` write, the Commands synopsis lists every option, and links
-stay inside the repository and land on a file (and heading) that exists."""
+"""The README and the documentation pages against what foxhunt does: the summary.json keys of the
+Output files page are the keys `run` and `montecarlo` write, the README's command list and the
+generated command-line reference name every command and option, the generated scenario reference
+documents every key, and links stay inside the repository and land on a file (and heading) that
+exists. (`mkdocs build --strict` itself: tests/test_docs_site.py.)"""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import io as stdio
 import json
 import re
+import typing
 from importlib import resources
 from pathlib import Path
 
 import pytest
+from pydantic import BaseModel
 
 from foxhunt.apps import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
+OUTPUTS = (ROOT / "docs" / "reference" / "outputs.md").read_text(encoding="utf-8")
 NAME = re.compile(r"`([a-z][a-z0-9_]*)`")  # a backticked key; `[origin]`, `--qgc-plan`, `metrics.csv` are not
 
 
@@ -37,8 +43,8 @@ def section(text: str, heading: str) -> str:
 
 
 def summary_bullets() -> list[str]:
-    """The `summary.json` bullets of the Output files section (run's, then montecarlo's), one string each."""
-    lines = section(README, "## Output files").splitlines()
+    """The `summary.json` bullets of the Output files page (run's, then montecarlo's), one string each."""
+    lines = OUTPUTS.splitlines()
     bullets = []
     for i, line in enumerate(lines):
         if line.startswith("- `summary.json`"):
@@ -61,7 +67,7 @@ def short_scenario(tmp: Path, extra: str = "") -> Path:
     return path
 
 
-def test_readme_documents_every_key_of_runs_summary_json(tmp_path):
+def test_docs_document_every_key_of_runs_summary_json(tmp_path):
     run, _ = summary_bullets()
     base, rest = run.split("with an `[origin]` also")
     geodetic, qgc = rest.split("with `--qgc-plan` also")
@@ -80,7 +86,7 @@ def test_readme_documents_every_key_of_runs_summary_json(tmp_path):
     assert keys(geodetic) == {"final_estimate_lat", "final_estimate_lon"} and keys(qgc) == {"qgc_plans"}
 
 
-def test_readme_documents_every_key_of_montecarlos_summary_json(tmp_path):
+def test_docs_document_every_key_of_montecarlos_summary_json(tmp_path):
     _, mc = summary_bullets()
     top, entry = mc.split("Each entry of `configs`")
     assert {"chunk_size", "runs_file"} <= keys(top)  # the keys that were missing
@@ -111,21 +117,63 @@ def subcommands() -> dict[str, argparse.ArgumentParser]:
     return dict(sub.choices)
 
 
-def test_commands_synopsis_lists_every_option_of_every_command():
+def reference_hook():
+    """docs/hooks/reference.py, the generator of the reference pages."""
+    spec = importlib.util.spec_from_file_location("docs_reference_hook", ROOT / "docs" / "hooks" / "reference.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_readmes_command_list_names_every_command_once_in_the_order_of_help():
     block = section(README, "## Commands").split("```")[1]
-    documented: dict[str, str] = {}
-    name = None
-    for line in block.splitlines():
-        if m := re.match(r"foxhunt (\w+)", line):
-            name = m.group(1)
-            documented[name] = documented.get(name, "") + line.split("#")[0]
-        elif line.startswith(" ") and name is not None:
-            documented[name] += line.split("#")[0]
-        else:
-            name = None
+    listed = re.findall(r"^foxhunt (\w+) ", block, flags=re.MULTILINE)
+    assert listed == list(subcommands())
+
+
+def test_cli_reference_holds_every_option_of_every_command():
+    page = reference_hook().cli_reference()
     for command, parser in subcommands().items():
-        options = {s for a in parser._actions for s in a.option_strings if s.startswith("--") and s != "--help"}
-        assert options == set(re.findall(r"--[a-z][a-z-]*", documented.get(command, ""))), command
+        usage = page.split(f"### `foxhunt {command}`\n", 1)[1].split("\n### ", 1)[0]
+        options = {s for a in parser._actions for s in a.option_strings if s.startswith("--")}
+        assert options and options <= set(re.findall(r"--[a-z][a-z-]*", usage)), command
+
+
+def scenario_fields(model, prefix=""):
+    """(dotted key, FieldInfo) of every key of a scenario table and of the tables inside it."""
+    for name, field in model.model_fields.items():
+        yield prefix + name, field
+        args = typing.get_args(field.annotation) or (field.annotation,)
+        args = tuple(a for t in args for a in (typing.get_args(t) or (t,)))  # X | None, list[X]
+        for table in [a for a in args if isinstance(a, type) and issubclass(a, BaseModel)][:1]:
+            yield from scenario_fields(table, prefix + name + ".")
+
+
+def test_every_scenario_key_has_a_meaning_and_a_row_in_the_reference():
+    from foxhunt.scenario import Scenario
+
+    undocumented = [key for key, field in scenario_fields(Scenario) if not (field.description or "").strip()]
+    assert undocumented == []
+    page = reference_hook().scenario_reference()
+    rows = set(re.findall(r"^\| `(\w+)` \|", page, flags=re.MULTILINE))
+    tables = {"emitter", "prior", "measurement", "uav", "constraints", "planner", "estimator", "origin", "mission"}
+    leaves = {key.rsplit(".", 1)[-1] for key, _ in scenario_fields(Scenario)} - tables - {"reference"}
+    assert leaves <= rows
+
+
+def test_sweep_figures_units_are_the_scenario_references():
+    from foxhunt.apps.sweep import KEY_UNITS
+    from foxhunt.scenario import Scenario
+
+    hook = reference_hook()
+    units = {}
+    for key, field in scenario_fields(Scenario):
+        unit, _ = hook.split_unit(field.description or "")
+        if unit != "-":
+            units[key] = unit
+    assert {k: v for k, v in KEY_UNITS.items() if k in units} == {k: units[k] for k in KEY_UNITS if k in units}
+    assert set(KEY_UNITS) <= set(units), set(KEY_UNITS) - set(units)
 
 
 def slug(heading: str) -> str:
@@ -138,7 +186,7 @@ def anchors(path: Path) -> set[str]:
 
 
 @pytest.mark.parametrize(
-    "doc", ["README.md", *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md"))]
+    "doc", ["README.md", *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").rglob("*.md"))]
 )
 def test_links_stay_in_the_repository_and_resolve(doc):
     path = ROOT / doc
@@ -151,10 +199,13 @@ def test_links_stay_in_the_repository_and_resolve(doc):
             assert anchor[1:] in anchors(dest), f"{doc}: ({target}{anchor}): no such heading"
 
 
-def test_help_points_to_a_readme_section_that_exists(capsys):
+def test_help_points_to_a_documentation_page_that_exists(capsys):
     with pytest.raises(SystemExit):
         cli.main(["--help"])
     help_text = " ".join(capsys.readouterr().out.split())
-    (name,) = re.findall(r"the README's section '([^']+)'", help_text)
-    assert f"\n## {name}\n" in README
+    (name,) = re.findall(r"the documentation's page (docs/\S+\.md)", help_text)
+    assert (ROOT / name).is_file()
+    for command, parser in subcommands().items():
+        for page in re.findall(r"docs/[\w/.-]+\.md", " ".join(parser.format_help().split())):
+            assert (ROOT / page).is_file(), f"foxhunt {command} --help: {page}"
     assert (ROOT / "docs" / "SPEC.md").read_text(encoding="utf-8").splitlines()[2] == "# foxhunt — specification"
