@@ -1,4 +1,4 @@
-"""The code keeps its style: `ruff check` and `ruff format --check` over src/, tests/ and benchmarks/
+"""The code keeps its style: `ruff check` and `ruff format --check` over src/, tests/, benchmarks/ and docs/hooks/
 with the settings in pyproject.toml (ruff's version pinned in the test extra: its rules and its
 formatting change between releases)."""
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TREES = ["src", "tests", "benchmarks"]
+TREES = ["src", "tests", "benchmarks", "docs/hooks"]
 
 
 def ruff(*args: str) -> subprocess.CompletedProcess:

@@ -213,8 +213,9 @@ def test_sitl_fly_command_against_simulated_vehicles(tmp_path):
     try:
         run_page(text, tmp_path, timeout=120)
     finally:
-        for thread in (*vehicles, feeder):
-            thread.stop()
+        feeder.stop()
+        for vehicle in vehicles:
+            vehicle.stop()
     decisions = [json.loads(line) for line in (tmp_path / "flight1" / "decisions.jsonl").read_text().splitlines()]
     assert [d["k"] for d in decisions] == list(range(5))
     assert all(v.commands for v in vehicles)  # every UAV was sent its targets

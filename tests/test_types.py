@@ -1,4 +1,5 @@
-"""The package and its tests type-check: mypy over src/foxhunt and tests with the settings in pyproject.toml."""
+"""The package, its tests and the docs' build hook type-check: mypy over src/foxhunt, tests and
+docs/hooks with the settings in pyproject.toml."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ def test_mypy_finds_no_errors(tmp_path):
             str(tmp_path / "cache"),
             str(ROOT / "src" / "foxhunt"),
             str(ROOT / "tests"),
+            str(ROOT / "docs" / "hooks"),
         ]
     )
     assert status == 0, stdout + stderr

@@ -8,9 +8,11 @@ command from the argparse parsers of `foxhunt.apps.cli`. Nothing of either is wr
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -110,7 +112,7 @@ def scenario_reference() -> str:
     for est_name, est in ESTIMATORS.items():
         for key in est.params.model_fields:
             owners.setdefault(key, []).append(est_name)
-    choices = {
+    choices: dict[tuple[str, str], Mapping[str, Any]] = {
         ("PlannerCfg", "method"): PLANNERS,
         ("PlannerCfg", "criterion"): CRITERIA,
         ("EstimatorCfg", "method"): ESTIMATORS,
@@ -153,7 +155,7 @@ def cli_reference() -> str:
     os.environ["COLUMNS"] = "100"  # argparse wraps at the terminal's width: the page's is fixed
     parser = cli.build_parser()
     parser.prog = "foxhunt"
-    (sub,) = [a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction"]
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
     out = ["### `foxhunt`\n", "```text", parser.format_help().rstrip(), "```\n"]
     for name, command in sub.choices.items():
         out += [f"### `foxhunt {name}`\n", "```text", command.format_help().rstrip(), "```\n"]
