@@ -11,6 +11,7 @@ hooks:
   - docs/hooks/reference.py
 theme:
   name: material
+  font: false  # the system's fonts: nothing fetched from the net when the pages are viewed
   features:
     - navigation.sections
     - navigation.top
@@ -62,7 +63,9 @@ nav:
       - Output files: reference/outputs.md
       - The command line: reference/cli.md
       - Studies at scale: reference/studies.md
-      - Flight data: reference/flight-data.md
+      - "Flight data: locate and ingest": reference/flight-data.md
+      - "Real-time guidance: plan and fly": reference/plan-and-fly.md
+      - Missions for QGroundControl: reference/missions.md
       - Geodetic positions and heights: reference/geodetic.md
       - The Python library: reference/library.md
       - API:

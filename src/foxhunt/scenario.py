@@ -418,7 +418,7 @@ class PlannerCfg(StrictModel):
 
 
 class MissionCfg(StrictModel):
-    """`run --qgc-plan`'s mission settings (docs/reference/flight-data.md, "Missions for QGroundControl"); the run ignores them.
+    """`run --qgc-plan`'s mission settings (docs/reference/missions.md); the run ignores them.
 
     None means the default derived per UAV from its turn radius r = speed / max_turn_rate
     (foxhunt.outputs.waypoint_missions.settings): spacing r, acceptance radius spacing / 4, fence

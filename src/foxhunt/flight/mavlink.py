@@ -193,7 +193,7 @@ class Link:
     def _stamp(self, boot_ms: int) -> float:
         """The host time [s] of the vehicle's time_boot_ms: boot time + the smallest host - boot
         offset seen so far, i.e. the fastest delivery; the link's jitter (radios: tens of ms,
-        40 m/s x 50 ms = 2 m) drops out, its least latency stays (see docs/reference/flight-data.md)."""
+        40 m/s x 50 ms = 2 m) drops out, its least latency stays (see docs/reference/plan-and-fly.md)."""
         now = time.time()
         if boot_ms < self._last_boot_ms:  # the vehicle rebooted: a new boot clock
             self._boot_offset = None

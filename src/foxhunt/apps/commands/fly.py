@@ -34,7 +34,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "replays it) and DIR/decisions.jsonl (every step's answer and what was sent to whom), flushed every "
         "step. Runs for the scenario's duration; Ctrl-C or SIGTERM ends it with both files complete (exit "
         "code 130). The scenario needs an [origin]. Needs pip install 'foxhunt[mavlink]'. See the documentation: "
-        "docs/reference/flight-data.md and docs/tutorials/sitl.md.",
+        "docs/reference/plan-and-fly.md and docs/tutorials/sitl.md.",
     )
     f.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in name, with an [origin]")
     f.add_argument(

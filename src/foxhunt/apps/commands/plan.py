@@ -21,7 +21,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "with one JSON line on stdout: the updated estimate, its covariance and every UAV's next waypoint "
         "(local, and latitude/longitude when SCENARIO has an [origin]). The filter state is kept between "
         'lines; a bad line is answered with {"error": ...} naming the field, and reading goes on. '
-        "Schema: docs/reference/flight-data.md.",
+        "Schema: docs/reference/plan-and-fly.md.",
     )
     pl.add_argument(
         "scenario",
