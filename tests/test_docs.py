@@ -209,3 +209,26 @@ def test_help_points_to_a_documentation_page_that_exists(capsys):
         for page in re.findall(r"docs/[\w/.-]+\.md", " ".join(parser.format_help().split())):
             assert (ROOT / page).is_file(), f"foxhunt {command} --help: {page}"
     assert (ROOT / "docs" / "SPEC.md").read_text(encoding="utf-8").splitlines()[2] == "# foxhunt — specification"
+
+
+def top_level_keys(bullet: str) -> set[str]:
+    """The backticked keys of a bullet outside parentheses (those name the keys inside a key)."""
+    while (inner := re.sub(r"\([^()]*\)", "", bullet)) != bullet:
+        bullet = inner
+    return keys(bullet)
+
+
+def test_docs_document_every_key_of_locates_json(tmp_path):
+    from _flight import SimulatedFlight, scenario_text, write_log
+
+    page = (ROOT / "docs" / "reference" / "flight-data.md").read_text(encoding="utf-8")
+    lines = page.splitlines()
+    start = lines.index(next(line for line in lines if line.startswith("- `locate.json`:")))
+    end = next(j for j in range(start + 1, len(lines)) if not lines[j].startswith("  "))
+    documented = top_level_keys(" ".join(lines[start:end]).split(":", 1)[1])
+    assert {"fit", "batch_map", "warning"} <= documented
+    flight = SimulatedFlight(tmp_path, scenario_text(duration=10.0))
+    log = write_log(tmp_path / "log.csv", flight.log_rows())
+    code, _, err = invoke(["locate", str(log), "--scenario", str(flight.scenario), "--out", str(tmp_path / "loc")])
+    assert code == 0, err
+    assert set(json.loads((tmp_path / "loc" / "locate.json").read_text())) == documented
