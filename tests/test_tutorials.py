@@ -16,6 +16,7 @@ import json
 import math
 import os
 import re
+import socket
 import stat
 import subprocess
 import sys
@@ -225,9 +226,9 @@ def test_sitl_fly_command_against_simulated_vehicles(tmp_path):
 @pytest.mark.slow
 def test_dask_sweep(tmp_path):
     """The page's local sweep, then its scheduler, worker and sweep commands on this machine."""
-    import _mavsim as ms  # free_udp_port: a free port number (the scheduler's is TCP; free for both here)
-
-    port = ms.free_udp_port()
+    with socket.socket() as s:  # a free TCP port for the scheduler
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
     text = page(
         "dask-sweep.md",
         [
