@@ -152,13 +152,20 @@ def cli_reference() -> str:
     source_on_path()
     from foxhunt.apps import cli
 
+    columns = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = "100"  # argparse wraps at the terminal's width: the page's is fixed
-    parser = cli.build_parser()
-    parser.prog = "foxhunt"
-    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
-    out = ["### `foxhunt`\n", "```text", parser.format_help().rstrip(), "```\n"]
-    for name, command in sub.choices.items():
-        out += [f"### `foxhunt {name}`\n", "```text", command.format_help().rstrip(), "```\n"]
+    try:
+        parser = cli.build_parser()
+        parser.prog = "foxhunt"
+        (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        out = ["### `foxhunt`\n", "```text", parser.format_help().rstrip(), "```\n"]
+        for name, command in sub.choices.items():
+            out += [f"### `foxhunt {name}`\n", "```text", command.format_help().rstrip(), "```\n"]
+    finally:
+        if columns is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = columns
     return "\n".join(out)
 
 
