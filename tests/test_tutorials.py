@@ -16,6 +16,7 @@ import json
 import math
 import os
 import re
+import shutil
 import socket
 import stat
 import subprocess
@@ -149,9 +150,17 @@ def near_truth(report: dict, truth=(6000.0, 8000.0)) -> bool:
 LOCATE = [("duration = 300.0", "duration = 60.0")]
 
 
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory) -> Path:
+    """The folder the locate tutorial ran in (the ingest tutorial goes on from it)."""
+    folder = tmp_path_factory.mktemp("locate")
+    run_page(page("locate.md", LOCATE), folder)
+    return folder
+
+
 @pytest.mark.slow
-def test_locate(tmp_path):
-    run_page(page("locate.md", LOCATE), tmp_path)
+def test_locate(flight):
+    tmp_path = flight
     with open(tmp_path / "log.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 60 and list(rows[0]) == ["time", "uav", "lat", "lon", "alt", "toa"]
@@ -166,8 +175,9 @@ def test_locate(tmp_path):
 
 
 @pytest.mark.slow
-def test_ingest(tmp_path):
-    run_page(page("locate.md", LOCATE) + page("ingest.md", []), tmp_path)
+def test_ingest(flight, tmp_path):
+    shutil.copytree(flight, tmp_path, dirs_exist_ok=True, ignore=shutil.ignore_patterns(".bin"))
+    run_page(page("ingest.md", []), tmp_path)
     with open(tmp_path / "ingested" / "log.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 59  # every step's emission but the last (no fix after it), both UAVs
