@@ -195,7 +195,7 @@ def test_ingest(flight, tmp_path):
 @pytest.mark.slow
 def test_sitl_fly_command_against_simulated_vehicles(tmp_path):
     """The page's `foxhunt fly` command (its ports made free ones), against the test suite's simulated
-    MAVLink vehicles in place of ArduPilot SITL, for a 4 s mission."""
+    MAVLink vehicles in place of ArduPilot SITL, for a 6 s mission."""
     import _mavsim as ms
     from foxhunt.scenario import parse_scenario
 
@@ -203,7 +203,7 @@ def test_sitl_fly_command_against_simulated_vehicles(tmp_path):
     text = page(
         "sitl.md",
         [
-            ("duration = 300.0", "duration = 4.0"),
+            ("duration = 300.0", "duration = 6.0"),
             (
                 "udpin:0.0.0.0:14551 udpin:0.0.0.0:14552 --toa udp:0.0.0.0:14600",
                 "udpin:0.0.0.0:{} udpin:0.0.0.0:{} --toa udp:0.0.0.0:{}".format(*ports),
@@ -228,7 +228,7 @@ def test_sitl_fly_command_against_simulated_vehicles(tmp_path):
         for vehicle in vehicles:
             vehicle.stop()
     decisions = [json.loads(line) for line in (tmp_path / "flight1" / "decisions.jsonl").read_text().splitlines()]
-    assert [d["k"] for d in decisions] == list(range(5))
+    assert [d["k"] for d in decisions] == list(range(7))
     assert all(v.commands for v in vehicles)  # every UAV was sent its targets
     assert any(d["measured"] for d in decisions)
 
