@@ -144,7 +144,12 @@ Altitude = Annotated[float, Field(ge=-MAX_ALTITUDE, le=MAX_ALTITUDE)]
 
 
 class StrictModel(BaseModel):
-    """Strict, frozen, unknown keys forbidden, no NaN or inf: the base of every scenario table (and of sweep files)."""
+    """Strict, frozen, unknown keys forbidden, no NaN or inf: the base of every scenario table (and of sweep files).
+
+    Each key's attribute docstring is its description (`use_attribute_docstrings`): its unit in
+    brackets first, where it has one, then its meaning. The reference of the scenario file
+    (docs/reference/scenario.md) is generated from them and the keys' bounds and defaults.
+    """
 
     model_config = ConfigDict(
         extra="forbid", strict=True, allow_inf_nan=False, frozen=True, use_attribute_docstrings=True

@@ -54,7 +54,9 @@ class EstimatorParams(BaseModel):
     """Base of the per-estimator parameter classes: frozen, strict, unknown keys forbidden.
 
     A subclass's fields are `[estimator]` keys: type, default and bounds (pydantic `Field`)
-    are declared there once. The scenario file validates them with these definitions.
+    are declared there once, and each key's attribute docstring is its description (unit in
+    brackets first, as in foxhunt.scenario). The scenario file validates them with these
+    definitions; the scenario reference (docs/reference/scenario.md) is generated from them.
     """
 
     model_config = ConfigDict(
