@@ -6,8 +6,9 @@ and GLOBAL_POSITION_INT (`rate` Hz) through pymavlink, answers COMMAND_INT with 
 point-mass model: constant airspeed, heading turned toward the last accepted DO_REPOSITION
 target at most at its turn rate (circling at that rate inside the turn radius, as a plane
 loiters at a guided waypoint), plus a constant wind (the nose crabbed so that the ground track points at the target); fixes carry Gaussian GPS noise, commands
-take effect `latency` seconds after they arrive. Every COMMAND_INT it receives is kept
-(`commands`, decoded by pymavlink) with the time and the mode it came in.
+take effect `latency` seconds after they arrive; `answer` makes it refuse the commands a test
+chooses. Every COMMAND_INT it receives is kept (`commands`, decoded by pymavlink) with the time,
+the mode it came in and the result it got.
 
 `ToaFeeder` (a thread) is the receiver payload: every `period` seconds an emission at the
 host's GPS time, TOA_i = emission time + slant range from the vehicles' true positions / c +
@@ -63,6 +64,7 @@ class SimVehicle(threading.Thread):
         silent: bool = False,
         tick: float = 0.02,
         hold: bool = False,
+        answer=None,
     ):
         super().__init__(daemon=True, name=f"sim-vehicle-{sysid}")
         self.port, self.sysid, self.origin = port, sysid, origin
@@ -75,6 +77,9 @@ class SimVehicle(threading.Thread):
         self.rng = np.random.default_rng(seed)
         self.drop_after, self.silent, self.tick = drop_after, silent, tick
         self.hold = hold  # stay put (test convenience) until the first command takes effect: run's start
+        # answer(n) -> a MAV_RESULT for the n-th DO_REPOSITION (0-based) instead of the autopilot's
+        # rules (a refusal: the target is not taken), or None: the rules
+        self.answer = answer
         self.dropped_at: float | None = None  # s after start: the link went silent (after drop_after commands)
         self.target: np.ndarray | None = None
         self.pending: list[tuple[float, np.ndarray]] = []
@@ -157,6 +162,8 @@ class SimVehicle(threading.Thread):
             result = mav.MAV_RESULT_UNSUPPORTED  # PX4's commander
         elif not self.px4 and not guided and not int(msg.param2) & 1:
             result = mav.MAV_RESULT_DENIED  # ArduPlane outside GUIDED
+        elif self.answer is not None and (forced := self.answer(len(self.commands))) is not None:
+            result = forced
         else:
             result = mav.MAV_RESULT_ACCEPTED
             lat, lon = msg.x * 1e-7, msg.y * 1e-7
@@ -273,10 +280,17 @@ class ToaFeeder(threading.Thread):
 
 
 def scenario_text(
-    n_uav: int = 2, dt: float = 0.2, duration: float = 6.0, extra: str = "", standoff: float = 500.0
+    n_uav: int = 2,
+    dt: float = 0.2,
+    duration: float = 6.0,
+    extra: str = "",
+    standoff: float = 500.0,
+    uavs: list[tuple[list[float], float]] | None = None,
 ) -> str:
-    """A small scenario with an [origin] for the fly tests: the emitter 2-3 km ahead."""
-    uavs = [([0.0, 0.0], 60.0), ([1500.0, 0.0], 90.0), ([-1500.0, 200.0], 45.0)][:n_uav]
+    """A small scenario with an [origin] for the fly tests: the emitter 2-3 km ahead; uavs: the
+    UAVs' ([x, y] [m], heading [deg]) instead of the first n_uav of three."""
+    if uavs is None:
+        uavs = [([0.0, 0.0], 60.0), ([1500.0, 0.0], 90.0), ([-1500.0, 200.0], 45.0)][:n_uav]
     text = f"""
 name = "fly-test"
 duration = {duration}
@@ -306,7 +320,7 @@ min_separation = 200.0
     for pos, heading in uavs:
         text += f"""
 [[uav]]
-position = {pos}
+position = {list(map(float, pos))}
 altitude = 600.0
 heading = {heading}
 speed = 40.0

@@ -59,8 +59,9 @@ class Flight:
         standoff=500.0,
         stdin=False,
         link_timeout=LINK_TIMEOUT,
+        uavs=None,
     ):
-        self.text = ms.scenario_text(n_uav, dt, duration, standoff=standoff)
+        self.text = ms.scenario_text(n_uav, dt, duration, standoff=standoff, uavs=uavs)
         self.scenario = tmp / "s.toml"
         self.scenario.write_text(self.text, encoding="utf-8")
         self.sc = parse_scenario(self.text)
