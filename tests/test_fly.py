@@ -584,3 +584,24 @@ def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
     for e, s in errors.values():
         assert e < max(3 * s, 3 * run_spread, 3 * run_error)
         assert s < 4 * run_spread
+
+
+def test_a_refused_command_is_an_event_once_per_change(flight):
+    """UAV 1 refuses its first 4 DO_REPOSITIONs, accepts the next 4 and refuses from then on: two
+    refusals reported (stderr, status line, decisions.jsonl events), one acceptance, not every step."""
+    denied = ms.mav.MAV_RESULT_DENIED
+    f = flight(duration=LONG, vehicle_kw={0: {"answer": lambda n: denied if n < 4 or n >= 8 else None}})
+    code, out, err = f.until("12 commands to UAV 1", lambda ds: sum(s["id"] == 1 for d in ds for s in d["sent"]) >= 12)
+    interrupted(code, err)
+    decisions = f.decisions()
+    refused = [d for d in decisions if "command-refused" in d["events"]]
+    assert len(refused) == 2 and refused[0]["k"] < refused[1]["k"]
+    assert [line for line in err.splitlines() if "refused" in line and "UAV 1" in line][:2] == [
+        "foxhunt fly: UAV 1 refused DO_REPOSITION: MAV_RESULT_DENIED (2); it keeps the target it had",
+    ] * 2
+    assert err.count("UAV 1 accepts DO_REPOSITION again") == 1
+    assert "UAV 2" not in " ".join(line for line in err.splitlines() if "DO_REPOSITION" in line)
+    status = [line for line in out.splitlines() if "command-refused" in line]
+    assert len(status) == 2 and all(line.startswith(f"k {d['k']} ") for line, d in zip(status, refused))
+    assert all(d["uavs"][0]["last_ack"] == denied for d in refused)
+    assert re.search(r"DO_REPOSITION refused: UAV 1 \d+ of \d+", err), err

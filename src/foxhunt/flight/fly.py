@@ -25,7 +25,8 @@ ground station's HEARTBEAT once a second. At each step:
    infeasible one is not sent. A feasible one is carried along the planned heading to the
    target sent (`Flight._targets`: `lead` ahead, shortened until it is safe to loiter at) and
    sent as COMMAND_INT MAV_CMD_DO_REPOSITION at the scenario's height above the origin, as a
-   height above mean sea level (geoid), at the UAV's speed;
+   height above mean sea level (geoid), at the UAV's speed. A COMMAND_ACK that refuses it is
+   one line on stderr and `command-refused`, once per change of the result;
 5. the records: one status line on stdout; a line of `decisions.jsonl` (the `plan` answer of
    the step, with what was sent to whom and why not); the emissions' rows in `log.csv`
    (locate's format: `foxhunt locate DIR/log.csv --scenario SCENARIO` replays it). Both files
@@ -77,6 +78,7 @@ DEFAULT_TOA_WAIT = 1.0  # s after an emission's gps_time: use it as it is or dro
 LEAD_TURN_RADII = 3.0  # default lead: the target this many turn radii v / omega_max ahead (Flight._targets)
 MAX_TOA_AHEAD, MAX_TOA_AGE = 10.0, 600.0  # s: a TOA line's gps_time from the host's GPS time at most
 MAX_FIX_GAP = 1.0  # s: reception instants in a longer gap between fixes are not interpolated
+ACK_ACCEPTED, ACK_IN_PROGRESS = 0, 5  # MAV_RESULT values that are no refusal
 
 
 class FlyError(ValueError):
@@ -231,6 +233,16 @@ class ToaSource:
             self.sock.close()
 
 
+def _refusal(result: int) -> bool:
+    return result not in (ACK_ACCEPTED, ACK_IN_PROGRESS)
+
+
+def _result_name(link: Link, result: int) -> str:
+    """MAV_RESULT_DENIED (2), from pymavlink's enum (the number alone if it has no name)."""
+    entry = link.mav_module.enums["MAV_RESULT"].get(result)
+    return f"{entry.name} ({result})" if entry is not None else f"MAV_RESULT {result}"
+
+
 # -- the flight ------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Settings:
@@ -324,6 +336,7 @@ class Flight:
         fleet = problem.world.fleet
         lead = LEAD_TURN_RADII * fleet.turn_radius if settings.lead is None else settings.lead * fleet.speed
         self.lead = np.maximum(lead, fleet.step_length)  # [m] per UAV, at least the step itself
+        self.ack_said: list[int | None] = [None] * self.n  # the last COMMAND_ACK result said, per UAV
         out.mkdir(parents=True, exist_ok=True)
         # "x": never over a flight's record; open for the whole flight (closed by close()).
         self.log = open(out / "log.csv", "x", encoding="utf-8", newline="")  # noqa: SIM115
@@ -467,6 +480,21 @@ class Flight:
             why.append(reason)
         return why
 
+    def _check_acks(self, events: set[str]) -> None:
+        """A UAV whose last COMMAND_ACK of DO_REPOSITION changed to a refusal (any result but ACCEPTED
+        and IN_PROGRESS) is said once on stderr and is the event `command-refused`; one that accepts
+        again after a refusal is said once too. The result stays in decisions.jsonl's uavs[].last_ack."""
+        for i, link in enumerate(self.links):
+            ack, before = link.last_ack, self.ack_said[i]
+            if ack == before or ack is None:
+                continue
+            self.ack_said[i] = ack
+            if _refusal(ack):
+                events.add("command-refused")
+                self.say(f"UAV {i + 1} refused DO_REPOSITION: {_result_name(link, ack)}; it keeps the target it had")
+            elif before is not None and _refusal(before):
+                self.say(f"UAV {i + 1} accepts DO_REPOSITION again ({_result_name(link, ack)})")
+
     def _emission_ready(self, e: Emission) -> list[Fix | None] | None:
         """The fixes of e's receivers at their reception instants, if e is ready (module doc)."""
         fixes: list[Fix | None] = []
@@ -552,6 +580,7 @@ class Flight:
     def step(self, k: int, t: float, events: set[str]) -> dict:
         """Step k at t [s since the start] (module doc); -> the decisions.jsonl record."""
         why_not = self._check_links(events)
+        self._check_acks(events)
         resolved = self._emissions(events)
         for e, fixes in resolved:
             self._write_log(e, fixes)
@@ -751,4 +780,9 @@ class Flight:
             f"{k} steps, {self.used} emissions used ({self.logged} logged, {self.dropped} dropped), "
             f"{self.malformed} malformed and {self.late} late TOA lines, lost UAVs: "
             f"{', '.join(str(i + 1) for i in range(self.n) if self.lost[i]) or 'none'}"
+            + "".join(
+                f"; DO_REPOSITION refused: UAV {i + 1} {refused} of {sum(link.acks.values())}"
+                for i, link in enumerate(self.links)
+                if (refused := sum(c for r, c in link.acks.items() if _refusal(r)))
+            )
         )
