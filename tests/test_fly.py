@@ -23,6 +23,7 @@ import sys
 import time
 from decimal import Decimal
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -32,7 +33,7 @@ pytest.importorskip("pymavlink")
 import _mavsim as ms
 from foxhunt import geodesy, geoid
 from foxhunt.apps import cli
-from foxhunt.flight import flightlog, fly, gpstime, mavlink
+from foxhunt.flight import flightlog, fly, gpstime, mavlink, plan_engine
 from foxhunt.scenario import parse_scenario
 from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import simulate
@@ -296,6 +297,113 @@ def test_emissions_group_by_exact_time_and_refuse_late_toas():
     assert str(em.add(t, 1, Decimal("1e-5"))).startswith("late")
 
 
+class _Sent:
+    """A link that keeps the DO_REPOSITIONs it is asked to send (Flight._command needs no more)."""
+
+    def __init__(self) -> None:
+        self.targets: list[tuple[float, float, float]] = []
+
+    def reposition(self, lat: float, lon: float, alt_msl: float, ground_speed: float) -> dict:
+        self.targets.append((lat, lon, alt_msl))
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
+class _NoToa:
+    def close(self) -> None:
+        pass
+
+
+def test_a_target_whose_loiter_circle_breaks_a_constraint_is_never_sent(tmp_path):
+    """Flight._command on a no-fly circle, the area, the separations (loiter circles of v / omega_max
+    around each target), without a network: a point on the boundary's safe side, else the last target
+    sent if still safe, else nothing; each said once on stderr when it changes, and an event."""
+    text = ms.scenario_text(3, uavs=[([0.0, 0.0], 0.0)] * 3).replace(
+        "min_separation = 200.0",
+        "min_separation = 200.0\nno_fly = [{ center = [0.0, 2000.0], radius = 300.0 }]\n"
+        "area = [[-5000.0, -5000.0], [5000.0, 5000.0]]",
+    )
+    sc = parse_scenario(text)
+    origin = sc.geodetic_origin()
+    assert origin is not None
+    pb = problem_from_scenario(sc, truth=False)
+    links = [_Sent() for _ in range(3)]
+    err = io.StringIO()
+    flight = fly.Flight(
+        pb, cast(Any, None), origin, cast(Any, links), cast(Any, _NoToa()), tmp_path, fly.Settings(lead=0.0),
+        io.StringIO(), err,
+    )  # fmt: skip
+    r, step = 40.0 / math.radians(20.0), 8.0  # the loiter radius v / omega_max, the step v dt
+    try:
+
+        def command(waypoints, why_not=(None, None, None)):
+            wp = np.array(waypoints, dtype=float)
+            cmd = plan_engine.Command(
+                0, 0.0, False, np.array([3000.0, -3000.0]), np.eye(2), wp, np.zeros(3), np.full(3, 600.0), 0.0, ()
+            )
+            events: set[str] = set()
+            positions = wp - [step, 0.0]  # every UAV heads east
+            sent, not_sent = flight._command(cmd, positions, list(why_not), events)
+            for s in sent:  # safe to loiter at, whatever was sent: the loiter circle clear of every zone
+                x, y = s["x"], s["y"]
+                assert math.hypot(x - 3000.0, y + 3000.0) >= 500.0 + r - 1e-6  # the standoff
+                assert math.hypot(x, y - 2000.0) >= 300.0 + r - 1e-6  # the no-fly circle
+                assert max(abs(x), abs(y)) <= 5000.0 - r + 1e-6  # the area
+            return {s["id"]: s for s in sent}, {n["id"]: n["reason"] for n in not_sent}, events
+
+        # UAV 1 passes north of the no-fly circle (the waypoint rule holds: its left turn circle clears
+        # it) but a loiter around the waypoint crosses it: pushed north onto its safe side. UAV 2's
+        # loiter circle, clear of UAV 1's around its waypoint, is too close to UAV 1's around the target
+        # sent: pushed away from it. UAV 3, far off, flies on.
+        sent, not_sent, events = command([[0.0, 2320.0], [0.0, 2760.0], [-3000.0, 0.0]])
+        assert not_sent == {} and [sent[i]["target"] for i in (1, 2, 3)] == ["boundary", "boundary", "lead"]
+        assert (sent[1]["x"], sent[1]["y"]) == pytest.approx((0.0, 2000.0 + 300.0 + r), abs=0.01)
+        assert sent[1]["unsafe"] == (
+            "no point along the planned heading is safe to loiter at: its loiter circle of 115 m around "
+            f"the waypoint misses the no-fly zone by {r - 20.0:.1f} m"
+        )
+        assert "misses the separation by" in sent[2]["unsafe"]
+        d12 = math.hypot(sent[2]["x"] - sent[1]["x"], sent[2]["y"] - sent[1]["y"])
+        assert d12 == pytest.approx(200.0 + 2 * r, abs=0.01)
+        assert events == {"target-boundary"} and "unsafe" not in sent[3]
+        # UAV 1 along the area's north wall: pushed inside by the loiter radius
+        sent, _, events = command([[0.0, 4900.0], [-2000.0, 0.0], [-3000.0, 0.0]])
+        assert sent[1]["target"] == "boundary" and sent[1]["y"] == pytest.approx(5000.0 - r, abs=0.01)
+        assert "misses the area by" in sent[1]["unsafe"] and [sent[i]["target"] for i in (2, 3)] == ["lead"] * 2
+        # UAV 3 between where UAVs 1 and 2 go (not commanded: the last targets they were sent), 300 m from
+        # each: no push along the line between them helps, and it was never sent a target: not sent,
+        # twice, said once
+        flight.last_sent[:2] = [np.array([-300.0, -1000.0]), np.array([300.0, -1000.0])]
+        flight.last_sent[2] = None
+        between = [[-2000.0, 0.0], [2000.0, 0.0], [0.0, -1000.0]]
+        for _ in range(2):
+            sent, not_sent, events = command(between, ("not armed", "not armed", None))
+            assert sent == {} and events == {"not-sent-unsafe"}
+            assert not_sent[3].endswith(
+                "neither a point on the safe side of the boundary nor the last target sent is safe"
+            )
+        # ... its last target sent, still safe: sent again
+        flight.last_sent[2] = np.array([0.0, -1600.0])
+        sent, _, events = command(between, ("not armed", "not armed", None))
+        assert sent[3]["target"] == "last-safe" and (sent[3]["x"], sent[3]["y"]) == (0.0, -1600.0)
+        assert events == {"target-last-safe"}
+        # and back along the planned heading
+        sent, _, events = command([[-2000.0, 0.0], [-1000.0, 0.0], [0.0, 0.0]])
+        assert [s["target"] for s in sent.values()] == ["lead"] * 3 and events == set()
+    finally:
+        flight.close()
+    said = err.getvalue().splitlines()
+    assert [line.split(": ", 2)[1] for line in said] == [
+        "UAV 1", "UAV 2", "UAV 2", "UAV 3", "UAV 3", "UAV 1", "UAV 3",
+    ]  # fmt: skip
+    assert said[0].endswith("sent a point on the safe side of the boundary instead (target-boundary)")
+    assert said[3].endswith("not sent (not-sent-unsafe); it keeps the target it had")
+    assert said[4].endswith("sent the last target sent again, still safe (target-last-safe)")
+    assert said[5] == "foxhunt fly: UAV 1: a point along the planned heading is safe to loiter at again"
+
+
 def invoke(argv: list[str]) -> tuple[int, str, str]:
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -378,14 +486,13 @@ def test_a_flight_commands_logs_and_replays_through_locate(flight, tmp_path):
             assert m["z"] == pytest.approx(float(geoid.ellipsoidal_to_msl(ell, s["lat"], s["lon"])), abs=1e-3)
             assert m["z"] == pytest.approx(1000.0, abs=0.5)
             assert c["result"] == 0  # MAV_RESULT_ACCEPTED
-    # Every target sent is safe to loiter at: a lead beyond the step only where a circle of the
-    # turn radius around it keeps the standoff from the estimate the step steered by.
+    # Every target sent is safe to loiter at: a circle of the turn radius around it keeps the
+    # standoff from the estimate the step steered by.
     radius = 40.0 / math.radians(20.0)
     for d in decisions:
         for s in d["sent"]:
-            if s["lead"] > 40.0 * 0.2 + 1e-6:
-                away = math.hypot(s["x"] - d["estimate"]["x"], s["y"] - d["estimate"]["y"])
-                assert away >= 500.0 + radius - 1e-6
+            away = math.hypot(s["x"] - d["estimate"]["x"], s["y"] - d["estimate"]["y"])
+            assert away >= 500.0 + radius - 1e-6
     # The log replays through locate, close to the live estimate.
     log = flightlog.read_log(f.out / "log.csv", 2)
     assert len(log.emissions) >= sum(d["measured"] for d in decisions)
@@ -584,6 +691,48 @@ def test_the_closed_loop_localizes_about_as_well_as_run(flight, tmp_path):
     for e, s in errors.values():
         assert e < max(3 * s, 3 * run_spread, 3 * run_error)
         assert s < 4 * run_spread
+
+
+def _loiter_radius(f: Flight) -> float:
+    u = f.sc.uav[0]
+    return u.speed / math.radians(u.max_turn_rate)
+
+
+def test_every_target_sent_is_safe_to_loiter_at_and_a_fallback_is_reported(flight):
+    """--planner toward against a 3000 m standoff: the UAVs fly at the estimate and then along the
+    standoff, where no point along the planned heading is safe to loiter at; fly sends a point on the
+    standoff's safe side instead of the bare waypoint, and says so."""
+    standoff = 3000.0
+    uavs = [([-2400.0, 2300.0], 0.0), ([1100.0, -1500.0], 90.0)]  # 3.4-4.1 km from the prior mean and the emitter
+    f = flight(duration=LONG, standoff=standoff, uavs=uavs, args=["--planner", "toward"])
+    radius = _loiter_radius(f)
+
+    def close(d: dict) -> bool:  # a waypoint whose own loiter circle would cross the standoff
+        est = d.get("estimate")
+        return est is not None and any(
+            math.hypot(w["x"] - est["x"], w["y"] - est["y"]) < standoff + radius for w in d["waypoints"]
+        )
+
+    code, out, err = f.until(
+        "40 steps along the standoff, 10 measured", lambda ds: sum(map(close, ds)) >= 40 and measured(10)(ds)
+    )
+    interrupted(code, err)
+    decisions = f.decisions()
+    sent = [(d, s) for d in decisions for s in d["sent"]]
+    assert sent
+    for d, s in sent:  # the loiter circle of every target sent keeps the standoff from the estimate
+        away = math.hypot(s["x"] - d["estimate"]["x"], s["y"] - d["estimate"]["y"])
+        assert away >= standoff + radius - 1e-6, (d["k"], s)
+    fallbacks = [(d, s) for d, s in sent if s["target"] == "boundary"]
+    assert fallbacks, "no step sent a point on the boundary's safe side"
+    for d, s in fallbacks:
+        assert "target-boundary" in d["events"]
+        assert s["unsafe"].startswith("no point along the planned heading is safe to loiter at: its loiter circle")
+        assert "standoff" in s["unsafe"]
+    assert any("target-boundary" in line for line in out.splitlines())
+    assert "a point on the safe side of the boundary" in err
+    for i, v in enumerate(f.vehicles):  # what arrived is what fly says it sent
+        assert len(v.commands) == sum(1 for _, s in sent if s["id"] == i + 1)
 
 
 def test_a_refused_command_is_an_event_once_per_change(flight):

@@ -23,10 +23,14 @@ ground station's HEARTBEAT once a second. At each step:
 4. the commands: each UAV's waypoint is checked against the scenario's constraints with the
    rules of the simulation (motion.waypoint_margin, the tolerance motion.FEASIBILITY_TOL); an
    infeasible one is not sent. A feasible one is carried along the planned heading to the
-   target sent (`Flight._targets`: `lead` ahead, shortened until it is safe to loiter at) and
-   sent as COMMAND_INT MAV_CMD_DO_REPOSITION at the scenario's height above the origin, as a
-   height above mean sea level (geoid), at the UAV's speed. A COMMAND_ACK that refuses it is
-   one line on stderr and `command-refused`, once per change of the result;
+   target sent (`Flight._target`: `lead` ahead, shortened until it is safe to loiter at: its
+   loiter circle of the turn radius v / omega_max clears every zone and keeps the separations,
+   `loiter_margins`). Where no point along the heading is, the target is a point on the safe side
+   of the boundaries crossed (`target-boundary`), else the last target sent, if still safe
+   (`target-last-safe`), else nothing is sent (`not-sent-unsafe`); one line on stderr when that
+   changes. It is sent as COMMAND_INT MAV_CMD_DO_REPOSITION at the scenario's height above the
+   origin, as a height above mean sea level (geoid), at the UAV's speed. A COMMAND_ACK that
+   refuses it is one line on stderr and `command-refused`, once per change of the result;
 5. the records: one status line on stdout; a line of `decisions.jsonl` (the `plan` answer of
    the step, with what was sent to whom and why not); the emissions' rows in `log.csv`
    (locate's format: `foxhunt locate DIR/log.csv --scenario SCENARIO` replays it). Both files
@@ -62,7 +66,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from foxhunt import geodesy, geoid
+from foxhunt import closed_forms, geodesy, geoid
 from foxhunt.flight import flightlog, gpstime, plan_engine
 from foxhunt.flight.mavlink import Fix, Link
 from foxhunt.planning import motion
@@ -75,9 +79,11 @@ POLL_PERIOD = 0.01  # s between reads of the links while waiting for the next st
 DEFAULT_CONNECT_TIMEOUT = 30.0  # s for every vehicle's first HEARTBEAT and fix
 DEFAULT_LINK_TIMEOUT = 3.0  # s without HEARTBEAT -> lost
 DEFAULT_TOA_WAIT = 1.0  # s after an emission's gps_time: use it as it is or drop it
-LEAD_TURN_RADII = 3.0  # default lead: the target this many turn radii v / omega_max ahead (Flight._targets)
+LEAD_TURN_RADII = 3.0  # default lead: the target this many turn radii v / omega_max ahead (Flight._target)
 MAX_TOA_AHEAD, MAX_TOA_AGE = 10.0, 600.0  # s: a TOA line's gps_time from the host's GPS time at most
 MAX_FIX_GAP = 1.0  # s: reception instants in a longer gap between fixes are not interpolated
+LOITER_SLACK = 1e-3  # m: a target pushed onto a boundary's safe side lies this far beyond it (rounding)
+PUSH_ROUNDS = 4  # passes of push_out over the zones and separations (one push may break another's)
 ACK_ACCEPTED, ACK_IN_PROGRESS = 0, 5  # MAV_RESULT values that are no refusal
 
 
@@ -233,6 +239,101 @@ class ToaSource:
             self.sock.close()
 
 
+# -- targets safe to loiter at ---------------------------------------------------------
+def loiter_margins(
+    points: np.ndarray,
+    radius: float,
+    estimate: np.ndarray,
+    cons: motion.Constraints,
+    others: np.ndarray,
+    other_radii: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """How far [m] loiter circles of `radius` centred at points (B, 2) keep clear of each kind of
+    constraint: "standoff" (the circle of cons.standoff around estimate (2,)), "no-fly zone", "area",
+    and "separation" from the loiter circles of other_radii (J,) centred at others (J, 2) (any point
+    of one to any point of the other: d - radius - r_j >= min_separation, d + radius + r_j <=
+    max_separation, for every phase of the two circles). -> {kind: (B,)} for the kinds cons has,
+    negative where a circle breaks it.
+
+    Why the whole circle: a fixed-wing autopilot circles a guided target it has reached on a circle of
+    its loiter radius around it (ArduPlane WP_LOITER_RAD, PX4 NAV_LOITER_RAD), here v / omega_max."""
+    pts = np.asarray(points, dtype=float)
+    out: dict[str, np.ndarray] = {}
+    if cons.standoff:
+        out["standoff"] = np.hypot(*(pts - estimate).T) - (cons.standoff + radius)
+    if len(cons.no_fly_radii):
+        d = np.hypot(pts[:, None, 0] - cons.no_fly_centers[:, 0], pts[:, None, 1] - cons.no_fly_centers[:, 1])
+        out["no-fly zone"] = np.min(d - cons.no_fly_radii - radius, axis=-1)
+    if cons.area is not None:
+        (x0, y0), (x1, y1) = cons.area
+        out["area"] = closed_forms.box_clearance(pts[:, 0], pts[:, 1], x0, y0, x1, y1, radius)
+    if cons.has_pairs and len(others):
+        d = np.hypot(pts[:, None, 0] - others[:, 0], pts[:, None, 1] - others[:, 1])  # (B, J)
+        reach = radius + np.asarray(other_radii, dtype=float)
+        m = np.full(d.shape, np.inf)
+        if cons.min_separation is not None:
+            m = np.minimum(m, d - reach - cons.min_separation)
+        if cons.max_separation is not None:
+            m = np.minimum(m, cons.max_separation - d - reach)
+        out["separation"] = np.min(m, axis=-1)
+    return out
+
+
+def push_out(
+    point: np.ndarray,
+    radius: float,
+    estimate: np.ndarray,
+    cons: motion.Constraints,
+    others: np.ndarray,
+    other_radii: np.ndarray,
+    away: np.ndarray,
+) -> np.ndarray:
+    """point (2,) [m] moved onto the safe side of every boundary its loiter circle of `radius` crosses
+    (loiter_margins' constraints): radially out of the standoff and the no-fly circles, into the area,
+    away from (or toward) another circle it is too close to (too far from), LOITER_SLACK beyond each,
+    PUSH_ROUNDS passes; away (2,), a unit vector, is the direction out of a circle whose centre the
+    point sits on. The result may still break a constraint (two pushes that undo each other): check
+    it with loiter_margins."""
+
+    def onto(p: np.ndarray, centre: np.ndarray, distance: float) -> np.ndarray:
+        d = p - centre
+        n = float(np.hypot(*d))
+        return centre + distance * (d / n if n > 0 else away)
+
+    p = np.array(point, dtype=float)
+    for _ in range(PUSH_ROUNDS):
+        if cons.standoff and np.hypot(*(p - estimate)) < cons.standoff + radius:
+            p = onto(p, estimate, cons.standoff + radius + LOITER_SLACK)
+        for c, r in zip(cons.no_fly_centers, cons.no_fly_radii):
+            if np.hypot(*(p - c)) < r + radius:
+                p = onto(p, c, r + radius + LOITER_SLACK)
+        if cons.area is not None:
+            (x0, y0), (x1, y1) = cons.area
+            lo = np.array([x0, y0]) + radius + LOITER_SLACK
+            hi = np.array([x1, y1]) - radius - LOITER_SLACK
+            p = np.where(lo <= hi, np.clip(p, lo, hi), 0.5 * (lo + hi))  # a box narrower than the circle: its middle
+        for o, r in zip(others, other_radii):
+            d = float(np.hypot(*(p - o)))
+            if cons.min_separation is not None and d < cons.min_separation + radius + r:
+                p = onto(p, o, cons.min_separation + radius + r + LOITER_SLACK)
+            elif cons.max_separation is not None and d > cons.max_separation - radius - r:
+                p = onto(p, o, max(cons.max_separation - radius - r - LOITER_SLACK, 0.0))
+    return p
+
+
+@dataclass(frozen=True)
+class Target:
+    """What is sent to one UAV: point (2,) [m, local], lead [m] (the distance from the UAV), kind:
+    "lead" (along the planned heading, Flight._along), "boundary" (a point on the safe side of the
+    boundaries the planned ones cross) or "last-safe" (the last target sent, still safe); unsafe: why
+    none along the planned heading was safe (None for "lead")."""
+
+    point: np.ndarray
+    lead: float
+    kind: str
+    unsafe: str | None = None
+
+
 def _refusal(result: int) -> bool:
     return result not in (ACK_ACCEPTED, ACK_IN_PROGRESS)
 
@@ -336,6 +437,8 @@ class Flight:
         fleet = problem.world.fleet
         lead = LEAD_TURN_RADII * fleet.turn_radius if settings.lead is None else settings.lead * fleet.speed
         self.lead = np.maximum(lead, fleet.step_length)  # [m] per UAV, at least the step itself
+        self.last_sent: list[np.ndarray | None] = [None] * self.n  # the last target sent, per UAV [m, local]
+        self.target_said: list[str | None] = ["lead"] * self.n  # the last kind of target said, per UAV
         self.ack_said: list[int | None] = [None] * self.n  # the last COMMAND_ACK result said, per UAV
         out.mkdir(parents=True, exist_ok=True)
         # "x": never over a flight's record; open for the whole flight (closed by close()).
@@ -648,94 +751,165 @@ class Flight:
             "last_ack": link.last_ack,
         }
 
-    def _targets(self, cmd: plan_engine.Command, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The points to send (N, 2) [m] and their leads (N,) [m]: each UAV's waypoint carried
-        further along its planned heading, to `lead` metres from where it is (Settings.lead), or
-        half that, a quarter..., the longest that is safe to loiter at, else the waypoint itself.
+    def _along(self, cmd: plan_engine.Command, positions: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """UAV i's candidates along its planned heading (B, 2) [m], longest lead first, and their leads
+        (B,) [m]: `lead` metres from where it is (Settings.lead), half that, a quarter... while longer
+        than the step, then the waypoint itself."""
+        step = float(self.pb.world.fleet.step_length[i])
+        leads = []
+        lead = float(self.lead[i])
+        while lead > step * (1 + 1e-9):
+            leads.append(lead)
+            lead /= 2
+        u = np.array([math.cos(cmd.headings[i]), math.sin(cmd.headings[i])])
+        points = positions[i] + np.array(leads)[:, None] * u
+        return np.vstack([points, cmd.waypoints[i][None]]), np.array([*leads, step])
 
-        Why: a fixed-wing autopilot that reaches a guided target circles it (ArduPlane
-        WP_LOITER_RAD, PX4 NAV_LOITER_RAD); a target one step of v T ahead is inside that
-        circle at once, and the UAV would circle instead of flying the planned heading. From a
-        target further along the same heading it flies that heading until the next step's
-        target replaces it; should the link drop, it loiters there. A lead longer than the
-        step is taken only where that loiter is clear: the turn circles of the waypoint rule
-        (motion.zone_margin) and a circle of the turn radius v / omega_max centred at the
-        target clear every zone, and the targets keep the separations among themselves.
+    def _target(
+        self, cmd: plan_engine.Command, positions: np.ndarray, i: int, others: np.ndarray, other_radii: np.ndarray
+    ) -> Target | str:
+        """UAV i's target (Target), or why none is safe to loiter at (str).
+
+        Why a lead: a fixed-wing autopilot that reaches a guided target circles it (ArduPlane
+        WP_LOITER_RAD, PX4 NAV_LOITER_RAD); a target one step of v T ahead is inside that circle at
+        once, and the UAV would circle instead of flying the planned heading. From a target further
+        along the same heading it flies that heading until the next step's target replaces it;
+        should the link drop, it loiters there. So every target sent must be safe to loiter at: its
+        loiter circle of the turn radius v / omega_max clears every zone and keeps the separations
+        from the others' loiter circles (loiter_margins), whichever point it is.
+
+        The candidates, in order: the points along the planned heading (_along), the longest that is
+        safe and on which the waypoint rule holds too (the turn circles of motion.zone_margin: the
+        UAV can turn there as the simulation's would); else the first of them pushed onto the safe
+        side of the boundaries its loiter circle crosses (push_out) that is safe ("boundary"); else
+        the last target sent, if it is still safe ("last-safe").
         """
         world = self.pb.world
-        fleet, cons = world.fleet, world.constraints
-        step = fleet.step_length
-        u = np.stack([np.cos(cmd.headings), np.sin(cmd.headings)], axis=-1)
-        leads = np.array(step, dtype=float)
-        targets = np.array(cmd.waypoints, dtype=float)
-        for i in range(self.n):
-            lead = self.lead[i]
-            while lead > step[i] * (1 + 1e-9):
-                p = positions[i] + lead * u[i]
-                tangent = motion.zone_margin(
-                    p[None],
-                    cmd.headings[i][None],
-                    fleet.loiter_radius[i],
-                    cmd.estimate[None],
-                    cons,
-                    fleet.loiter_half_turn[i],
-                )[0]
-                centred = motion.zone_margin(p[None], cmd.headings[i][None], 0.0, cmd.estimate[None], cons)[0]
-                others = np.delete(targets, i, axis=0)
-                pair = motion.pair_margin(p[None], others[None], cons)[0]
-                if min(tangent, pair) >= -motion.FEASIBILITY_TOL and centred >= fleet.turn_radius[i]:
-                    targets[i], leads[i] = p, lead
-                    break
-                lead /= 2
-        return targets, leads
+        fleet, cons, est = world.fleet, world.constraints, cmd.estimate
+        radius = float(fleet.turn_radius[i])
+        points, leads = self._along(cmd, positions, i)
+        tangent = motion.zone_margin(
+            points,
+            np.full(len(points), cmd.headings[i]),
+            fleet.loiter_radius[i],
+            est[None],
+            cons,
+            fleet.loiter_half_turn[i],
+        )
+        margins = loiter_margins(points, radius, est, cons, others, other_radii)
+        worst = np.min([tangent, *margins.values()], axis=0)
+        ok = np.flatnonzero(worst >= -motion.FEASIBILITY_TOL)
+        if ok.size:
+            return Target(points[ok[0]], float(leads[ok[0]]), "lead")
+        at_waypoint = {kind: float(m[-1]) for kind, m in margins.items()}
+        kind = min(at_waypoint, key=lambda k: at_waypoint[k], default=None)
+        if kind is not None and at_waypoint[kind] < -motion.FEASIBILITY_TOL:
+            miss = -at_waypoint[kind]
+            why = f"its loiter circle of {radius:.0f} m around the waypoint misses the {kind} by {miss:.1f} m"
+        else:  # the waypoint rule itself, by rounding (_command checked it on the waypoint)
+            why = f"the waypoint's turn circles miss a constraint by {-float(tangent[-1]):.1f} m"
+        unsafe = f"no point along the planned heading is safe to loiter at: {why}"
+        u = np.array([math.cos(cmd.headings[i]), math.sin(cmd.headings[i])])
+        for p in points:
+            q = push_out(p, radius, est, cons, others, other_radii, u)
+            if min(m[0] for m in loiter_margins(q[None], radius, est, cons, others, other_radii).values()) >= (
+                -motion.FEASIBILITY_TOL
+            ):
+                return Target(q, float(np.hypot(*(q - positions[i]))), "boundary", unsafe)
+        last = self.last_sent[i]
+        if last is not None and all(
+            m[0] >= -motion.FEASIBILITY_TOL
+            for m in loiter_margins(last[None], radius, est, cons, others, other_radii).values()
+        ):
+            return Target(last, float(np.hypot(*(last - positions[i]))), "last-safe", unsafe)
+        return unsafe + "; neither a point on the safe side of the boundary nor the last target sent is safe"
+
+    def _say_target(self, i: int, kind: str | None, text: str | None) -> None:
+        """One line on stderr when UAV i's kind of target changes (None: no safe target)."""
+        if kind == self.target_said[i]:
+            return
+        self.target_said[i] = kind
+        if kind == "lead":
+            self.say(f"UAV {i + 1}: a point along the planned heading is safe to loiter at again")
+        elif kind == "boundary":
+            self.say(f"UAV {i + 1}: {text}: sent a point on the safe side of the boundary instead (target-boundary)")
+        elif kind == "last-safe":
+            self.say(f"UAV {i + 1}: {text}: sent the last target sent again, still safe (target-last-safe)")
+        else:
+            self.say(f"UAV {i + 1}: {text}: not sent (not-sent-unsafe); it keeps the target it had")
 
     def _command(
         self, cmd: plan_engine.Command, positions: np.ndarray, why_not: list[str | None], events: set[str]
     ) -> tuple[list[dict], list[dict]]:
-        """Send each UAV that may be commanded the target of its feasible waypoint; -> (sent, not sent)."""
+        """Send each UAV that may be commanded, and whose waypoint is feasible, a target safe to loiter
+        at (_target); -> (sent, not sent).
+
+        Each pair of loiter circles is checked once: UAV i's against the targets just chosen for the
+        commanded UAVs before it (or, where none was safe, the last target each was sent) and against
+        where the UAVs that are not commanded now go: the last target each was sent (where it loiters
+        once lost), else its waypoint. The commanded UAVs after it check theirs against i's."""
         world = self.pb.world
         wp = cmd.waypoints
-        targets, leads = self._targets(cmd, positions)
-        lat, lon, ell = geodesy.to_geodetic(targets[:, 0], targets[:, 1], cmd.altitudes, self.origin)
-        msl = geoid.ellipsoidal_to_msl(ell, lat, lon)
-        sent, not_sent = [], []
-        for i in range(self.n):
-            others = np.delete(wp, i, axis=0)
-            margin = float(
+        radii = world.fleet.turn_radius
+        margins = [
+            float(
                 motion.waypoint_margin(
                     positions[i][None],
                     cmd.headings[i][None, None],
                     i,
-                    others[None],
+                    np.delete(wp, i, axis=0)[None],
                     cmd.estimate[None],
                     world.fleet,
                     world.constraints,
                 )[0, 0]
             )
+            for i in range(self.n)
+        ]
+        feasible = [m >= -motion.FEASIBILITY_TOL for m in margins]  # the rule of the simulation, on the waypoint
+        ahead = [p if p is not None else wp[j] for j, p in enumerate(self.last_sent)]
+        goes_to = {j: ahead[j] for j in range(self.n) if why_not[j] is not None or not feasible[j]}
+        sent, not_sent = [], []
+        for i in range(self.n):
             if why_not[i] is not None:
                 not_sent.append({"id": i + 1, "reason": why_not[i]})
-            elif not margin >= -motion.FEASIBILITY_TOL:  # the rule of the simulation, on the waypoint itself
+                continue
+            if not feasible[i]:
                 events.add("not-sent-infeasible")
                 not_sent.append(
-                    {"id": i + 1, "reason": f"infeasible: the waypoint misses a constraint by {-margin:.1f} m"}
+                    {"id": i + 1, "reason": f"infeasible: the waypoint misses a constraint by {-margins[i]:.1f} m"}
                 )
-            else:
-                fields = self.links[i].reposition(
-                    float(lat[i]), float(lon[i]), float(msl[i]), float(world.fleet.speed[i])
-                )
-                sent.append(
-                    {
-                        "id": i + 1,
-                        "lat": float(lat[i]),
-                        "lon": float(lon[i]),
-                        "alt_msl": float(msl[i]),
-                        "x": float(targets[i, 0]),
-                        "y": float(targets[i, 1]),
-                        "lead": float(leads[i]),
-                        "ground_speed": float(world.fleet.speed[i]),
-                        "command_int": fields,
-                    }
-                )
+                continue
+            j = sorted(k for k in goes_to if k != i)
+            target = self._target(cmd, positions, i, np.array([goes_to[k] for k in j]).reshape(-1, 2), radii[j])
+            if isinstance(target, str):
+                events.add("not-sent-unsafe")
+                self._say_target(i, None, target)
+                not_sent.append({"id": i + 1, "reason": target})
+                goes_to[i] = ahead[i]  # it goes on to the target it had
+                continue
+            goes_to[i] = target.point
+            if target.kind != "lead":
+                events.add(f"target-{target.kind}")
+            self._say_target(i, target.kind, target.unsafe)
+            lat, lon, ell = geodesy.to_geodetic(target.point[0], target.point[1], cmd.altitudes[i], self.origin)
+            alt = float(geoid.ellipsoidal_to_msl(ell, lat, lon))
+            fields = self.links[i].reposition(float(lat), float(lon), alt, float(world.fleet.speed[i]))
+            self.last_sent[i] = target.point
+            sent.append(
+                {
+                    "id": i + 1,
+                    "lat": float(lat),
+                    "lon": float(lon),
+                    "alt_msl": alt,
+                    "x": float(target.point[0]),
+                    "y": float(target.point[1]),
+                    "lead": target.lead,
+                    "target": target.kind,
+                    **({"unsafe": target.unsafe} if target.unsafe else {}),
+                    "ground_speed": float(world.fleet.speed[i]),
+                    "command_int": fields,
+                }
+            )
         return sent, not_sent
 
     def status(self, record: dict) -> str:

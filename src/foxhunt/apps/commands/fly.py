@@ -90,7 +90,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         type=arguments.float_where(lambda v: 0 <= v <= 3600, "in [0, 3600] s"),
         metavar="S",
         help="send each UAV a target S seconds of flight ahead along its planned heading (halved until "
-        "it is safe to loiter at; 0: the planned waypoint itself, one step ahead), so that a fixed-wing "
+        "it is safe to loiter at, down to the planned waypoint itself, one step ahead, as with 0; where "
+        "none is, a point on the boundary's safe side or the last target sent), so that a fixed-wing "
         "autopilot flies the heading instead of circling a target it has reached (default: three turn "
         "radii, 3 speed / max_turn_rate)",
     )
