@@ -402,6 +402,8 @@ def test_a_target_whose_loiter_circle_breaks_a_constraint_is_never_sent(tmp_path
     assert said[3].endswith("not sent (not-sent-unsafe); it keeps the target it had")
     assert said[4].endswith("sent the last target sent again, still safe (target-last-safe)")
     assert said[5] == "foxhunt fly: UAV 1: a point along the planned heading is safe to loiter at again"
+    # the same commanded height for every target
+    assert {t[2] for link in links for t in link.targets} == {flight.height_msl[0]}
 
 
 def invoke(argv: list[str]) -> tuple[int, str, str]:
@@ -481,10 +483,9 @@ def test_a_flight_commands_logs_and_replays_through_locate(flight, tmp_path):
             assert m["param1"] == 40.0 and m["param2"] == (1.0 if i == 1 else 0.0) and math.isnan(m["param4"])
             assert (m["x"], m["y"]) == (round(s["lat"] * 1e7), round(s["lon"] * 1e7))
             # z: the scenario's 600 m above the origin (448.4 m ellipsoidal) above mean sea level
-            x, y, _ = geodesy.to_local(s["lat"], s["lon"], 0.0, f.origin)
-            ell = geodesy.to_geodetic(x, y, 600.0, f.origin)[2]
-            assert m["z"] == pytest.approx(float(geoid.ellipsoidal_to_msl(ell, s["lat"], s["lon"])), abs=1e-3)
-            assert m["z"] == pytest.approx(1000.0, abs=0.5)
+            o = f.origin
+            msl = float(geoid.ellipsoidal_to_msl(o.altitude, o.latitude, o.longitude)) + 600.0
+            assert m["z"] == pytest.approx(msl, abs=1e-3) and m["z"] == pytest.approx(1000.0, abs=0.5)
             assert c["result"] == 0  # MAV_RESULT_ACCEPTED
     # Every target sent is safe to loiter at: a circle of the turn radius around it keeps the
     # standoff from the estimate the step steered by.
@@ -733,6 +734,27 @@ def test_every_target_sent_is_safe_to_loiter_at_and_a_fallback_is_reported(fligh
     assert "a point on the safe side of the boundary" in err
     for i, v in enumerate(f.vehicles):  # what arrived is what fly says it sent
         assert len(v.commands) == sum(1 for _, s in sent if s["id"] == i + 1)
+
+
+def test_the_commanded_height_is_constant_above_mean_sea_level(flight):
+    """z of DO_REPOSITION is the origin's height above mean sea level plus the scenario's altitude,
+    however far the target (6 and 10 km here: a tangent-plane height would be 2.8 and 7.8 m higher);
+    lat, lon are the target's."""
+    f = flight(duration=LONG, uavs=[([6500.0, 0.0], 150.0), ([0.0, 10500.0], -100.0)])
+    code, _, err = f.until("5 steps", lambda ds: len(ds) >= 5)
+    interrupted(code, err)
+    o = f.origin
+    expected = float(geoid.ellipsoidal_to_msl(o.altitude, o.latitude, o.longitude)) + 600.0
+    decisions = f.decisions()
+    for i, v in enumerate(f.vehicles):
+        sent = [s for d in decisions for s in d["sent"] if s["id"] == i + 1]
+        assert len(v.commands) == len(sent) >= 4
+        for c, s in zip(v.commands, sent):
+            assert math.hypot(s["x"], s["y"]) > (6000.0, 10000.0)[i]
+            assert c["msg"]["z"] == pytest.approx(expected, abs=1e-3)  # a float32 on the wire
+            assert s["alt_msl"] == s["command_int"]["z"] == pytest.approx(expected, abs=1e-9)
+            lat, lon, _ = geodesy.to_geodetic(s["x"], s["y"], 600.0, o)
+            assert (c["msg"]["x"], c["msg"]["y"]) == (round(float(lat) * 1e7), round(float(lon) * 1e7))
 
 
 def test_a_refused_command_is_an_event_once_per_change(flight):

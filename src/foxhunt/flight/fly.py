@@ -28,9 +28,10 @@ ground station's HEARTBEAT once a second. At each step:
    `loiter_margins`). Where no point along the heading is, the target is a point on the safe side
    of the boundaries crossed (`target-boundary`), else the last target sent, if still safe
    (`target-last-safe`), else nothing is sent (`not-sent-unsafe`); one line on stderr when that
-   changes. It is sent as COMMAND_INT MAV_CMD_DO_REPOSITION at the scenario's height above the
-   origin, as a height above mean sea level (geoid), at the UAV's speed. A COMMAND_ACK that
-   refuses it is one line on stderr and `command-refused`, once per change of the result;
+   changes. It is sent as COMMAND_INT MAV_CMD_DO_REPOSITION at one height for the whole flight,
+   the origin's above mean sea level (geoid) plus the scenario's altitude, at the UAV's speed. A
+   COMMAND_ACK that refuses it is one line on stderr and `command-refused`, once per change of
+   the result;
 5. the records: one status line on stdout; a line of `decisions.jsonl` (the `plan` answer of
    the step, with what was sent to whom and why not); the emissions' rows in `log.csv`
    (locate's format: `foxhunt locate DIR/log.csv --scenario SCENARIO` replays it). Both files
@@ -437,6 +438,10 @@ class Flight:
         fleet = problem.world.fleet
         lead = LEAD_TURN_RADII * fleet.turn_radius if settings.lead is None else settings.lead * fleet.speed
         self.lead = np.maximum(lead, fleet.step_length)  # [m] per UAV, at least the step itself
+        # The commanded height [m above mean sea level]: the origin's plus the scenario's altitude, one
+        # level for the whole flight however far the target (the local frame's up would climb d^2 / 2R).
+        origin_msl = float(geoid.ellipsoidal_to_msl(origin.altitude, origin.latitude, origin.longitude))
+        self.height_msl = origin_msl + np.asarray(fleet.altitude, dtype=float)
         self.last_sent: list[np.ndarray | None] = [None] * self.n  # the last target sent, per UAV [m, local]
         self.target_said: list[str | None] = ["lead"] * self.n  # the last kind of target said, per UAV
         self.ack_said: list[int | None] = [None] * self.n  # the last COMMAND_ACK result said, per UAV
@@ -891,8 +896,8 @@ class Flight:
             if target.kind != "lead":
                 events.add(f"target-{target.kind}")
             self._say_target(i, target.kind, target.unsafe)
-            lat, lon, ell = geodesy.to_geodetic(target.point[0], target.point[1], cmd.altitudes[i], self.origin)
-            alt = float(geoid.ellipsoidal_to_msl(ell, lat, lon))
+            lat, lon, _ = geodesy.to_geodetic(target.point[0], target.point[1], cmd.altitudes[i], self.origin)
+            alt = float(self.height_msl[i])
             fields = self.links[i].reposition(float(lat), float(lon), alt, float(world.fleet.speed[i]))
             self.last_sent[i] = target.point
             sent.append(
