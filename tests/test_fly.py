@@ -392,16 +392,36 @@ def test_a_target_whose_loiter_circle_breaks_a_constraint_is_never_sent(tmp_path
         # and back along the planned heading
         sent, _, events = command([[-2000.0, 0.0], [-1000.0, 0.0], [0.0, 0.0]])
         assert [s["target"] for s in sent.values()] == ["lead"] * 3 and events == set()
+        # The estimate has jumped: UAV 1's waypoint is deep inside the standoff (infeasible), and so is
+        # the last target it was sent: a point on the standoff's safe side. Next step, that target is
+        # still safe: nothing sent, the UAV keeps it.
+        flight.last_sent[0] = np.array([3000.0, -2400.0])
+        inside = [[3000.0, -2700.0], [-2000.0, 0.0], [-1000.0, 0.0]]
+        sent, _, events = command(inside)
+        assert sent[1]["target"] == "boundary" and events == {"target-boundary"}
+        assert math.hypot(sent[1]["x"] - 3000.0, sent[1]["y"] + 3000.0) == pytest.approx(500.0 + r, abs=0.01)
+        assert re.fullmatch(
+            r"infeasible: the waypoint misses a constraint by [\d.]+ m, and the last target sent is no longer safe",
+            sent[1]["unsafe"],
+        )
+        sent, not_sent, events = command(inside)
+        assert (
+            1 not in sent
+            and not_sent[1].startswith("infeasible: the waypoint misses")
+            and "no longer" not in not_sent[1]
+        )
+        assert events == {"not-sent-infeasible"}
     finally:
         flight.close()
     said = err.getvalue().splitlines()
     assert [line.split(": ", 2)[1] for line in said] == [
-        "UAV 1", "UAV 2", "UAV 2", "UAV 3", "UAV 3", "UAV 1", "UAV 3",
+        "UAV 1", "UAV 2", "UAV 2", "UAV 3", "UAV 3", "UAV 1", "UAV 3", "UAV 1",
     ]  # fmt: skip
     assert said[0].endswith("sent a point on the safe side of the boundary instead (target-boundary)")
     assert said[3].endswith("not sent (not-sent-unsafe); it keeps the target it had")
     assert said[4].endswith("sent the last target sent again, still safe (target-last-safe)")
     assert said[5] == "foxhunt fly: UAV 1: a point along the planned heading is safe to loiter at again"
+    assert said[7].startswith("foxhunt fly: UAV 1: infeasible: the waypoint misses a constraint by")
     # the same commanded height for every target
     assert {t[2] for link in links for t in link.targets} == {flight.height_msl[0]}
 
@@ -714,9 +734,11 @@ def test_every_target_sent_is_safe_to_loiter_at_and_a_fallback_is_reported(fligh
             math.hypot(w["x"] - est["x"], w["y"] - est["y"]) < standoff + radius for w in d["waypoints"]
         )
 
-    code, out, err = f.until(
-        "40 steps along the standoff, 10 measured", lambda ds: sum(map(close, ds)) >= 40 and measured(10)(ds)
-    )
+    def done(ds: list[dict]) -> bool:  # and a fallback, or enough steps that one should have come
+        fallback = any(s.get("unsafe", "").startswith("no point along") for d in ds for s in d["sent"])
+        return sum(map(close, ds)) >= 40 and measured(10)(ds) and (fallback or len(ds) >= 400)
+
+    code, out, err = f.until("40 steps along the standoff, 10 measured", done)
     interrupted(code, err)
     decisions = f.decisions()
     sent = [(d, s) for d in decisions for s in d["sent"]]
@@ -726,10 +748,13 @@ def test_every_target_sent_is_safe_to_loiter_at_and_a_fallback_is_reported(fligh
         assert away >= standoff + radius - 1e-6, (d["k"], s)
     fallbacks = [(d, s) for d, s in sent if s["target"] == "boundary"]
     assert fallbacks, "no step sent a point on the boundary's safe side"
-    for d, s in fallbacks:
+    along = "no point along the planned heading is safe to loiter at: its loiter circle"
+    for d, s in fallbacks:  # the issue's case, or an infeasible waypoint and a last target no longer safe
         assert "target-boundary" in d["events"]
-        assert s["unsafe"].startswith("no point along the planned heading is safe to loiter at: its loiter circle")
-        assert "standoff" in s["unsafe"]
+        assert (s["unsafe"].startswith(along) and "standoff" in s["unsafe"]) or s["unsafe"].endswith(
+            "and the last target sent is no longer safe"
+        ), s["unsafe"]
+    assert any(s["unsafe"].startswith(along) for _, s in fallbacks)
     assert any("target-boundary" in line for line in out.splitlines())
     assert "a point on the safe side of the boundary" in err
     for i, v in enumerate(f.vehicles):  # what arrived is what fly says it sent

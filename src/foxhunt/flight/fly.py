@@ -22,13 +22,14 @@ ground station's HEARTBEAT once a second. At each step:
    (`Observation.measured_positions`); no emission: the filter only predicts (`no-toa`);
 4. the commands: each UAV's waypoint is checked against the scenario's constraints with the
    rules of the simulation (motion.waypoint_margin, the tolerance motion.FEASIBILITY_TOL); an
-   infeasible one is not sent. A feasible one is carried along the planned heading to the
-   target sent (`Flight._target`: `lead` ahead, shortened until it is safe to loiter at: its
-   loiter circle of the turn radius v / omega_max clears every zone and keeps the separations,
-   `loiter_margins`). Where no point along the heading is, the target is a point on the safe side
-   of the boundaries crossed (`target-boundary`), else the last target sent, if still safe
-   (`target-last-safe`), else nothing is sent (`not-sent-unsafe`); one line on stderr when that
-   changes. It is sent as COMMAND_INT MAV_CMD_DO_REPOSITION at one height for the whole flight,
+   infeasible one is not sent (the UAV keeps its target, or, if that is no longer safe to
+   loiter at, gets a point on the boundary's safe side). A feasible one is carried along the
+   planned heading to the target sent (`Flight._target`: `lead` ahead, shortened until it is
+   safe to loiter at: its loiter circle of the turn radius v / omega_max clears every zone and
+   keeps the separations, `loiter_margins`). Where no point along the heading is, the target is
+   a point on the safe side of the boundaries crossed (`target-boundary`), else the last target
+   sent, if still safe (`target-last-safe`), else nothing is sent (`not-sent-unsafe`); one line
+   on stderr when that changes. It is sent as COMMAND_INT MAV_CMD_DO_REPOSITION at one height for the whole flight,
    the origin's above mean sea level (geoid) plus the scenario's altitude, at the UAV's speed. A
    COMMAND_ACK that refuses it is one line on stderr and `command-refused`, once per change of
    the result;
@@ -320,6 +321,12 @@ def push_out(
             elif cons.max_separation is not None and d > cons.max_separation - radius - r:
                 p = onto(p, o, max(cons.max_separation - radius - r - LOITER_SLACK, 0.0))
     return p
+
+
+def _safe(point: np.ndarray, radius: float, estimate, cons: motion.Constraints, others, other_radii) -> bool:
+    """Whether a loiter circle of `radius` around point (2,) keeps every constraint (loiter_margins)."""
+    margins = loiter_margins(point[None], radius, estimate, cons, others, other_radii)
+    return all(m[0] >= -motion.FEASIBILITY_TOL for m in margins.values())
 
 
 @dataclass(frozen=True)
@@ -771,9 +778,16 @@ class Flight:
         return np.vstack([points, cmd.waypoints[i][None]]), np.array([*leads, step])
 
     def _target(
-        self, cmd: plan_engine.Command, positions: np.ndarray, i: int, others: np.ndarray, other_radii: np.ndarray
+        self,
+        cmd: plan_engine.Command,
+        positions: np.ndarray,
+        i: int,
+        others: np.ndarray,
+        other_radii: np.ndarray,
+        infeasible: str | None = None,
     ) -> Target | str:
-        """UAV i's target (Target), or why none is safe to loiter at (str).
+        """UAV i's target (Target), or why none is safe to loiter at (str); infeasible: why its waypoint
+        is not to be flown (_command), so only a point on the boundary's safe side will do.
 
         Why a lead: a fixed-wing autopilot that reaches a guided target circles it (ArduPlane
         WP_LOITER_RAD, PX4 NAV_LOITER_RAD); a target one step of v T ahead is inside that circle at
@@ -789,6 +803,8 @@ class Flight:
         side of the boundaries its loiter circle crosses (push_out) that is safe ("boundary"); else
         the last target sent, if it is still safe ("last-safe").
         """
+        if infeasible is not None:
+            return self._pushed(cmd, positions, i, others, other_radii, infeasible)
         world = self.pb.world
         fleet, cons, est = world.fleet, world.constraints, cmd.estimate
         radius = float(fleet.turn_radius[i])
@@ -814,20 +830,27 @@ class Flight:
         else:  # the waypoint rule itself, by rounding (_command checked it on the waypoint)
             why = f"the waypoint's turn circles miss a constraint by {-float(tangent[-1]):.1f} m"
         unsafe = f"no point along the planned heading is safe to loiter at: {why}"
-        u = np.array([math.cos(cmd.headings[i]), math.sin(cmd.headings[i])])
-        for p in points:
-            q = push_out(p, radius, est, cons, others, other_radii, u)
-            if min(m[0] for m in loiter_margins(q[None], radius, est, cons, others, other_radii).values()) >= (
-                -motion.FEASIBILITY_TOL
-            ):
-                return Target(q, float(np.hypot(*(q - positions[i]))), "boundary", unsafe)
+        pushed = self._pushed(cmd, positions, i, others, other_radii, unsafe)
+        if isinstance(pushed, Target):
+            return pushed
         last = self.last_sent[i]
-        if last is not None and all(
-            m[0] >= -motion.FEASIBILITY_TOL
-            for m in loiter_margins(last[None], radius, est, cons, others, other_radii).values()
-        ):
+        if last is not None and _safe(last, radius, est, cons, others, other_radii):
             return Target(last, float(np.hypot(*(last - positions[i]))), "last-safe", unsafe)
         return unsafe + "; neither a point on the safe side of the boundary nor the last target sent is safe"
+
+    def _pushed(
+        self, cmd: plan_engine.Command, positions: np.ndarray, i: int, others: np.ndarray, other_radii, unsafe: str
+    ) -> Target | str:
+        """The first of UAV i's candidates along its planned heading (_along) that push_out makes safe to
+        loiter at, as a "boundary" target with the reason `unsafe`; else why not (str)."""
+        radius = float(self.pb.world.fleet.turn_radius[i])
+        est, cons = cmd.estimate, self.pb.world.constraints
+        u = np.array([math.cos(cmd.headings[i]), math.sin(cmd.headings[i])])
+        for p in self._along(cmd, positions, i)[0]:
+            q = push_out(p, radius, est, cons, others, other_radii, u)
+            if _safe(q, radius, est, cons, others, other_radii):
+                return Target(q, float(np.hypot(*(q - positions[i]))), "boundary", unsafe)
+        return unsafe + "; no point on the safe side of the boundary is safe"
 
     def _say_target(self, i: int, kind: str | None, text: str | None) -> None:
         """One line on stderr when UAV i's kind of target changes (None: no safe target)."""
@@ -878,14 +901,26 @@ class Flight:
             if why_not[i] is not None:
                 not_sent.append({"id": i + 1, "reason": why_not[i]})
                 continue
-            if not feasible[i]:
-                events.add("not-sent-infeasible")
-                not_sent.append(
-                    {"id": i + 1, "reason": f"infeasible: the waypoint misses a constraint by {-margins[i]:.1f} m"}
-                )
-                continue
             j = sorted(k for k in goes_to if k != i)
-            target = self._target(cmd, positions, i, np.array([goes_to[k] for k in j]).reshape(-1, 2), radii[j])
+            others, other_radii = np.array([goes_to[k] for k in j]).reshape(-1, 2), radii[j]
+            if not feasible[i]:
+                # Not flown; the UAV keeps the target it had, unless that is no longer safe to loiter at
+                # (the estimate moved): then a point on the boundary's safe side, if there is one.
+                reason = f"infeasible: the waypoint misses a constraint by {-margins[i]:.1f} m"
+                last = self.last_sent[i]
+                if last is None or _safe(last, float(radii[i]), cmd.estimate, world.constraints, others, other_radii):
+                    events.add("not-sent-infeasible")
+                    not_sent.append({"id": i + 1, "reason": reason})
+                    continue
+                target = self._target(
+                    cmd, positions, i, others, other_radii, f"{reason}, and the last target sent is no longer safe"
+                )
+                if isinstance(target, str):
+                    events.add("not-sent-infeasible")
+                    not_sent.append({"id": i + 1, "reason": target})
+                    continue
+            else:
+                target = self._target(cmd, positions, i, others, other_radii)
             if isinstance(target, str):
                 events.add("not-sent-unsafe")
                 self._say_target(i, None, target)
