@@ -870,7 +870,8 @@ class Flight:
         self, cmd: plan_engine.Command, positions: np.ndarray, why_not: list[str | None], events: set[str]
     ) -> tuple[list[dict], list[dict]]:
         """Send each UAV that may be commanded, and whose waypoint is feasible, a target safe to loiter
-        at (_target); -> (sent, not sent).
+        at (_target); one whose waypoint is infeasible keeps the target it has, unless that is no longer
+        safe to loiter at: then a point on the boundary's safe side. -> (sent, not sent).
 
         Each pair of loiter circles is checked once: UAV i's against the targets just chosen for the
         commanded UAVs before it (or, where none was safe, the last target each was sent) and against
