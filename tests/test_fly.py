@@ -763,8 +763,8 @@ def test_every_target_sent_is_safe_to_loiter_at_and_a_fallback_is_reported(fligh
 
 def test_the_commanded_height_is_constant_above_mean_sea_level(flight):
     """z of DO_REPOSITION is the origin's height above mean sea level plus the scenario's altitude,
-    however far the target (6 and 10 km here: a tangent-plane height would be 2.8 and 7.8 m higher);
-    lat, lon are the target's."""
+    however far the target (the UAVs start 6.5 and 10.5 km out and stay beyond 4 and 8 km on a loaded
+    machine, where a tangent-plane height would be at least 1.3 and 5 m higher); lat, lon are the target's."""
     f = flight(duration=LONG, uavs=[([6500.0, 0.0], 150.0), ([0.0, 10500.0], -100.0)])
     code, _, err = f.until("5 steps", lambda ds: len(ds) >= 5)
     interrupted(code, err)
@@ -775,7 +775,7 @@ def test_the_commanded_height_is_constant_above_mean_sea_level(flight):
         sent = [s for d in decisions for s in d["sent"] if s["id"] == i + 1]
         assert len(v.commands) == len(sent) >= 4
         for c, s in zip(v.commands, sent):
-            assert math.hypot(s["x"], s["y"]) > (6000.0, 10000.0)[i]
+            assert math.hypot(s["x"], s["y"]) > (4000.0, 8000.0)[i]
             assert c["msg"]["z"] == pytest.approx(expected, abs=1e-3)  # a float32 on the wire
             assert s["alt_msl"] == s["command_int"]["z"] == pytest.approx(expected, abs=1e-9)
             lat, lon, _ = geodesy.to_geodetic(s["x"], s["y"], 600.0, o)
