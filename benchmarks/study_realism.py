@@ -15,16 +15,20 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from foxhunt import __version__
+from foxhunt.estimators import get_estimator
+from foxhunt.estimators.gnss_bias import with_gnss_bias
 from foxhunt.models.noisy_tdoa import as_calibrated
 from foxhunt.outputs import files, plots
 from foxhunt.scenario import Scenario, load_scenario
 from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import montecarlo, sensor_errors, simulate
+from foxhunt.sim.problem import Estimation
 
 REFERENCE_RANGE = 8000.0  # m: about the UAVs' range to the emitter in the first minutes (10 km at the start)
 EXPONENTS = [0.0, 1.0, 2.0, 3.0, 4.0]  # path_loss_exponent n
@@ -38,6 +42,10 @@ CLOCK_DRIFTS = [1e-11, 1e-10, 1e-9]  # s/sqrt(s), clock_drift_std (with 10 ns of
 REFERENCE = [1000.0, -2000.0]  # m: the reference emitter, a known site behind the UAVs' start
 HEIGHTS = [0.0, 100.0, 300.0, 500.0, 1000.0]  # m: the emitter's true height; the prior's mean is 0
 HEIGHT_STD = 300.0  # m: [prior] altitude_std where the height is modelled
+BIAS_SEED = 20261222  # the random bias scenarios' draws (not tuned on: drawn once, reported as they came)
+BIAS_RANDOM = 6  # random scenarios
+BIAS_VARIANTS = ("white", "augmented", "consider")  # how the filter models the bias (bias_states_study)
+THIRD_UAV = {"position": [1000.0, -1500.0], "altitude": 1000.0, "heading": 90.0, "speed": 40.0, "max_turn_rate": 6.0}
 GEOMETRIES = {
     "observable: UAVs at 300 m and 2500 m": (300.0, 2500.0),
     "weakly observable: both UAVs at 1000 m (default)": (1000.0, 1000.0),
@@ -60,6 +68,82 @@ def scenario(
         }
         over["uav"] = [{**u.model_dump(), **extra} for u in sc.uav]
     return sc.with_overrides(**over)
+
+
+def bias_scenario(
+    bias_std: float, tau: float, position_std: float = 0.0, exponent: float = 0.0, n_uav: int = 2
+) -> Scenario:
+    """The default scenario with a GNSS bias (bias_std [m], tau [s]) and white error position_std [m] on every
+    UAV, range-dependent noise of exponent n (sigma_toa at REFERENCE_RANGE), and a third UAV (THIRD_UAV) when
+    n_uav = 3; the filter models the errors (model_position_errors = true)."""
+    sc = load_scenario("default")
+    extra = {"position_std": position_std, "position_bias_std": bias_std, "position_bias_tau": tau}
+    uavs = [u.model_dump() for u in sc.uav] + ([THIRD_UAV] if n_uav == 3 else [])
+    over: dict = {"uav": [{**u, **extra} for u in uavs]}
+    if exponent:
+        over["measurement"] = {"reference_range": REFERENCE_RANGE, "path_loss_exponent": exponent}
+    return sc.with_overrides(**over)
+
+
+def bias_cells() -> dict[str, Scenario]:
+    """The bias-estimation study's cells: docs' own (section 3's 10 m cell), a second geometry (bias 5 m,
+    tau 120 s, white 2 m, n = 2) and BIAS_RANDOM scenarios drawn with BIAS_SEED (bias std 2..20 m,
+    tau 30..300 s log-uniform, white 0 or 1..10 m, 2 or 3 UAVs: the four combinations first, then at random)."""
+    cells = {
+        "default, bias 10 m, tau 60 s": bias_scenario(10.0, 60.0),
+        "bias 5 m, tau 120 s, white 2 m, n = 2": bias_scenario(5.0, 120.0, 2.0, 2.0),
+    }
+    rng = np.random.default_rng(BIAS_SEED)
+    for i in range(BIAS_RANDOM):
+        bias, tau = rng.uniform(2.0, 20.0), float(np.exp(rng.uniform(np.log(30.0), np.log(300.0))))
+        white_on, three = (i % 2 == 1, i // 2 % 2 == 1) if i < 4 else (bool(rng.integers(2)), bool(rng.integers(2)))
+        white = rng.uniform(1.0, 10.0) if white_on else 0.0
+        n_uav = 3 if three else 2
+        label = f"random {i + 1}: bias {bias:.1f} m, tau {tau:.0f} s, white {white:.1f} m, {n_uav} UAVs"
+        cells[label] = bias_scenario(round(bias, 1), round(tau), round(white, 1), n_uav=n_uav)
+    return cells
+
+
+@dataclass(frozen=True)
+class _ConsiderEstimation(Estimation):
+    """The estimation with the biases as Schmidt-Kalman consider parameters (not updated), for the study."""
+
+    def estimator(self):
+        assert self.bias is not None
+        b = self.bias
+        return with_gnss_bias(get_estimator(self.method), b.bias_std, b.bias_tau, b.std**2, consider=True)
+
+
+def bias_variant(sc: Scenario, variant: str):
+    """The problem of sc with the filter modelling the bias as `variant`: "white" (R + J_s (Sigma_w + Sigma_b)
+    J_s^T, independent from step to step: the filter before bias states), "augmented" (the biases as states,
+    the default) or "consider" (Schmidt-Kalman)."""
+    pr = problem_from_scenario(sc)
+    if variant == "white":
+        return replace(pr, estimation=replace(pr.estimation, bias=None))
+    if variant == "consider":
+        e = pr.estimation
+        return replace(pr, estimation=_ConsiderEstimation(**{f: getattr(e, f) for f in e.__dataclass_fields__}))
+    return pr
+
+
+def bias_states_study(runs: int, method: str = "gsf") -> dict:
+    """{cell: {variant: (final RMSE, bound, mean sqrt trace P, ANEES)}} over runs 0..runs-1, gradient/D."""
+    out: dict = {}
+    for label, sc in bias_cells().items():
+        sc = sc.with_overrides(estimator={"method": method})
+        out[label] = {}
+        for variant in BIAS_VARIANTS:
+            pr = bias_variant(sc, variant)
+            tab = montecarlo(pr, [("gradient", "D")], runs)[0].sums.table(pr.dt)
+            row = tuple(float(tab[k][-1]) for k in ("rmse", "bound", "mean_sqrt_trace_p", "anees"))
+            out[label][variant] = row
+            print(
+                f"{method} {label}, {variant}: final RMSE {row[0]:.2f} m, bound {row[1]:.2f} m (x{row[0] / row[1]:.2f}), "
+                f"sqrt trace P {row[2]:.2f} m, ANEES {row[3]:.2f}",
+                flush=True,
+            )
+    return out
 
 
 def clock_scenario(std_ns: float, calibrated: bool, drift: float = 0.0, exponent: float = 0.0) -> Scenario:

@@ -32,6 +32,7 @@ from pydantic import (
 
 from foxhunt import geodesy
 from foxhunt.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, EstimatorParams, get_estimator
+from foxhunt.estimators.gnss_bias import BIAS_ESTIMATORS
 from foxhunt.models.tdoa import SPEED_OF_LIGHT
 from foxhunt.planning.criteria import get_criterion
 from foxhunt.planning.planners import PlannerOptions, get_planner
@@ -520,6 +521,16 @@ class Scenario(StrictModel):
             raise ValueError(
                 "reference: not supported together with [[uav]] position errors (they move the "
                 "reference's range differences too, correlated with the emitter's: not modelled)"
+            )
+        if (
+            any(u.position_bias_std > 0.0 for u in self.uav)
+            and self.estimator.model_position_errors
+            and self.estimator.method not in BIAS_ESTIMATORS
+        ):
+            raise ValueError(
+                f"estimator.method: {self.estimator.method!r} does not estimate a GNSS bias ([[uav]] "
+                f"position_bias_std; the filters that do: {', '.join(BIAS_ESTIMATORS)}); choose one of them or set "
+                "[estimator] model_position_errors = false"
             )
         if ms.clock_offsets and any(u.position_bias_std > 0.0 for u in self.uav):
             raise ValueError(

@@ -74,6 +74,9 @@ def problem_from_scenario(sc: Scenario, *, truth: bool = True) -> Problem:
         )
         if sc.prior.altitude_std > 0.0
         else None,
+        bias=position_errors
+        if position_errors is not None and position_errors.has_bias and sc.estimator.model_position_errors
+        else None,
     )
     return Problem(world, estimation, sc.seed, sc.planner.options())
 

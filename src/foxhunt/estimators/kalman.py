@@ -36,13 +36,16 @@ def ekf_update_linearized(
 ) -> Update:
     """ekf_update with h, H and R at the prior mean given (`lin`, as from model.linearize)."""
     nu = model.residual(z, lin.h)
-    gain, s_cov, new_cov = ekf_gain(cov, lin)
+    gain, s_cov, new_cov = ekf_gain(cov, lin, getattr(model, "considered", 0))
     return Update(ekf_correct(mean, gain, nu), new_cov, nu, s_cov)
 
 
-def ekf_gain(cov: np.ndarray, lin: Linearization) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """What the EKF update does not take from z: the gain K (M, 2, m), S (M, m, m) and the Joseph
-    covariance (M, 2, 2), for the prior covariance cov and the linearization lin at its mean."""
+def ekf_gain(cov: np.ndarray, lin: Linearization, considered: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the EKF update does not take from z: the gain K (M, n, m), S (M, m, m) and the Joseph
+    covariance (M, n, n), for the prior covariance cov and the linearization lin at its mean.
+    considered > 0: the last `considered` state components are consider parameters (Schmidt-Kalman):
+    their rows of K are zero, so their mean and covariance stay, and the Joseph form (valid for any
+    gain) gives the cross-covariance P_xb and P_xx with their uncertainty counted."""
     h, r = lin.jac, lin.noise
     if h.shape[-2] == 1 and cov.shape[-1] == 2:
         gain, s_cov = _gain_2x1(cov, h, r)
@@ -50,6 +53,8 @@ def ekf_gain(cov: np.ndarray, lin: Linearization) -> tuple[np.ndarray, np.ndarra
         hp = h @ cov
         s_cov = hp @ np.swapaxes(h, -1, -2) + r
         gain = np.swapaxes(psd_solve(s_cov, hp), -1, -2)  # K = (S^-1 H P)^T since S, P symmetric
+    if considered:
+        gain[..., cov.shape[-1] - considered :, :] = 0.0
     return gain, s_cov, joseph_update(cov, gain, h, r)
 
 

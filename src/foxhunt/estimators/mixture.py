@@ -72,7 +72,7 @@ from foxhunt.estimators.gate import normalized_innovation_squared
 from foxhunt.estimators.kalman import ekf_correct, ekf_gain, ekf_update, ekf_update_linearized
 from foxhunt.linalg import cholesky2, psd_solve, sym2, symmetrize
 from foxhunt.models.base import Linearization, MeasurementModel
-from foxhunt.models.transition import TransitionModel, predict_gaussian
+from foxhunt.models.transition import TransitionModel, position, position_cov, predict_gaussian
 
 
 class GsfParams(EstimatorParams):
@@ -104,10 +104,10 @@ _GH = np.sqrt(3.0)  # the three-point Gauss-Hermite nodes are 0, +-sqrt 3 with w
 class MixtureState(NamedTuple):
     """State of the Gaussian-sum filter; mean and cov are the mixture's moments."""
 
-    mean: np.ndarray  # (M, 2) [m]
-    cov: np.ndarray  # (M, 2, 2) [m^2]
-    means: np.ndarray  # (M, C, 2) [m] component means
-    covs: np.ndarray  # (M, C, 2, 2) [m^2] component covariances
+    mean: np.ndarray  # (M, n) [m], position first (n = 2; with the GNSS biases 2 + 2N, estimators.gnss_bias)
+    cov: np.ndarray  # (M, n, n) [m^2]
+    means: np.ndarray  # (M, C, n) [m] component means
+    covs: np.ndarray  # (M, C, n, n) [m^2] component covariances
     log_weights: np.ndarray  # (M, C) normalized per run; -inf = empty slot
     updates: np.ndarray  # (M,) int: updates since the start or the last reset
 
@@ -121,8 +121,8 @@ class Flat(NamedTuple):
     """The live components of a batch, run by run: component t belongs to run rows[t]."""
 
     rows: np.ndarray  # (T,) int, non-decreasing (a whole batch's: every run at least once)
-    means: np.ndarray  # (T, 2) [m]
-    covs: np.ndarray  # (T, 2, 2) [m^2]
+    means: np.ndarray  # (T, n) [m]
+    covs: np.ndarray  # (T, n, n) [m^2]
     log_weights: np.ndarray  # (T,)
 
 
@@ -154,10 +154,12 @@ def run_log_normalize(log_w: np.ndarray, rows: np.ndarray) -> np.ndarray:
 
 
 def flat_moments(f: Flat) -> tuple[np.ndarray, np.ndarray]:
-    """Mixture mean (M, 2) and covariance (M, 2, 2): sum w (P_i + (m_i - m)(m_i - m)^T), entry by entry."""
+    """Mixture mean (M, n) and covariance (M, n, n): sum w (P_i + (m_i - m)(m_i - m)^T), entry by entry for n = 2."""
     w = np.exp(f.log_weights)
     mean = run_sum(w[:, None] * f.means, f.rows)
     d = f.means - mean[_run_of(f.rows)]
+    if f.means.shape[-1] != 2:
+        return mean, symmetrize(run_sum(w[:, None, None] * (f.covs + d[:, :, None] * d[:, None, :]), f.rows))
     c = np.stack(
         [f.covs[:, 0, 0] + d[:, 0] * d[:, 0], f.covs[:, 0, 1] + d[:, 0] * d[:, 1], f.covs[:, 1, 1] + d[:, 1] * d[:, 1]],
         axis=-1,
@@ -174,9 +176,10 @@ def pack(parts: list[Flat], runs: int, updates: np.ndarray) -> MixtureState:
     for f in parts:
         count += np.bincount(f.rows, minlength=runs)
     c = int(count.max(initial=1))
-    means, covs = np.zeros((runs, c, 2)), np.broadcast_to(np.eye(2), (runs, c, 2, 2)).copy()
+    n = parts[0].means.shape[-1]
+    means, covs = np.zeros((runs, c, n)), np.broadcast_to(np.eye(n), (runs, c, n, n)).copy()
     log_w = np.full((runs, c), -np.inf)
-    mean, cov = np.empty((runs, 2)), np.empty((runs, 2, 2))
+    mean, cov = np.empty((runs, n)), np.empty((runs, n, n))
     for f in parts:
         st = _starts(f.rows)
         slot = np.arange(len(f.rows)) - np.repeat(st, np.diff(np.r_[st, len(f.rows)]))
@@ -190,10 +193,10 @@ def _grow(state: MixtureState, c: int) -> MixtureState:
     extra = c - state.log_weights.shape[1]
     if extra <= 0:
         return state
-    m = len(state.mean)
+    m, n = state.mean.shape
     return state._replace(
-        means=np.concatenate([state.means, np.zeros((m, extra, 2))], axis=1),
-        covs=np.concatenate([state.covs, np.broadcast_to(np.eye(2), (m, extra, 2, 2))], axis=1),
+        means=np.concatenate([state.means, np.zeros((m, extra, n))], axis=1),
+        covs=np.concatenate([state.covs, np.broadcast_to(np.eye(n), (m, extra, n, n))], axis=1),
         log_weights=np.concatenate([state.log_weights, np.full((m, extra), -np.inf)], axis=1),
     )
 
@@ -215,16 +218,46 @@ def prior_split(prior_mean, prior_cov, spacing: float, extent: float = GRID_EXTE
 
 
 def _prior_state(prior_mean, prior_cov, runs: int, params: GsfParams) -> MixtureState:
-    g = prior_split(prior_mean, prior_cov, params.grid)
-    c = len(g.rows)
+    """The prior's grid in every run; a prior over more than the position (n > 2) is split along the
+    position only (`joint_split`: each component the prior's conditional given its position part)."""
+    prior_mean, prior_cov = np.asarray(prior_mean, float), np.asarray(prior_cov, float)
+    g = prior_split(position(prior_mean), position_cov(prior_cov), params.grid)
+    if len(prior_mean) != 2:
+        g = g._replace(means=joint_split(prior_mean, prior_cov, g.means))
+        beta2 = min(params.grid**2, 0.5)  # prior_split's
+        g = g._replace(covs=np.broadcast_to(joint_cov(prior_cov, beta2), (len(g.rows),) + prior_cov.shape))
+    c, n = len(g.rows), len(prior_mean)
     return MixtureState(
-        np.broadcast_to(np.asarray(prior_mean, float), (runs, 2)).copy(),
-        np.broadcast_to(np.asarray(prior_cov, float), (runs, 2, 2)).copy(),
-        np.broadcast_to(g.means, (runs, c, 2)).copy(),
-        np.broadcast_to(g.covs, (runs, c, 2, 2)).copy(),
+        np.broadcast_to(prior_mean, (runs, n)).copy(),
+        np.broadcast_to(prior_cov, (runs, n, n)).copy(),
+        np.broadcast_to(g.means, (runs, c, n)).copy(),
+        np.broadcast_to(g.covs, (runs, c, n, n)).copy(),
         np.broadcast_to(g.log_weights, (runs, c)).copy(),
         np.zeros(runs, dtype=int),
     )
+
+
+def _regression(cov: np.ndarray) -> np.ndarray:
+    """P[:, :2] P_pp^-1 (..., n, 2): the state's change per unit change of its position (its regression on the
+    position), cov (..., n, n)."""
+    return np.swapaxes(psd_solve(position_cov(cov), cov[..., :2, :]), -1, -2)
+
+
+def joint_split(mean: np.ndarray, cov: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """The means (T, n) of the parts of N(mean (n,), cov (n, n)) whose position parts are `positions` (T, 2) (a
+    split along the position): mean + W (p_i - mean_p) with W = P[:, :2] P_pp^-1, the position part exact."""
+    out = mean + (positions - mean[:2]) @ _regression(cov).T
+    out[:, :2] = positions
+    return out
+
+
+def joint_cov(cov: np.ndarray, beta2: float) -> np.ndarray:
+    """The covariance of a part of a split whose position block is beta2 P_pp: P - (1 - beta2) W P_pp W^T
+    (the conditional's covariance given the position, plus beta2 of the position's)."""
+    w = _regression(cov)
+    out = symmetrize(cov - (1.0 - beta2) * (w @ position_cov(cov) @ np.swapaxes(w, -1, -2)))
+    out[..., :2, :2] = beta2 * position_cov(cov)
+    return out
 
 
 def gsf_init(prior_mean, prior_cov, run_indices, seed, params: GsfParams) -> MixtureState:
@@ -417,10 +450,11 @@ def _to_split(eta, nis, pred, best, params: GsfParams) -> np.ndarray:
 
 
 def _children(means, covs, log_w, eta, axis, params: GsfParams):
-    """The children of n components (means (n, 2), covs (n, 2, 2), log_w (n,)) split along axis
-    (n, 2) [m] (one std long), sized by their eta (n,) (split_offsets, rounded to a few sizes so
-    that they batch). -> parent (k,) (index into the n), means (k, 2), covs (k, 2, 2),
-    log-weights (k,), ordered by size, then parent, then child."""
+    """The children of n components (means (n, d), covs (n, d, d), log_w (n,)) split along axis
+    (n, 2) [m] (one std long, in the position), sized by their eta (n,) (split_offsets, rounded to a
+    few sizes so that they batch). -> parent (k,) (index into the n), means (k, d), covs (k, d, d),
+    log-weights (k,), ordered by size, then parent, then child. A state larger than the position
+    (d > 2) is split along W w (`_regression`): the rest of the state moves with the position."""
     level = np.ceil(np.log(eta / params.split) / np.log(1.0 / SPLIT_STD**4) * 2.0) / 2.0
     level = np.minimum(level, 12.0)
     parent, c_means, c_covs, c_lw = [], [], [], []
@@ -428,9 +462,11 @@ def _children(means, covs, log_w, eta, axis, params: GsfParams):
         at = np.flatnonzero(level == lev)
         u, lw, beta = split_offsets(SPLIT_STD ** (-4.0 * lev) * params.split, params.split)
         w = axis[at]
+        if means.shape[-1] != 2:
+            w = (_regression(covs[at]) @ w[..., None])[..., 0]
         n = len(u)
         parent.append(np.repeat(at, n))
-        c_means.append((means[at, None, :] + u[None, :, None] * w[:, None, :]).reshape(-1, 2))
+        c_means.append((means[at, None, :] + u[None, :, None] * w[:, None, :]).reshape(-1, means.shape[-1]))
         c = symmetrize(covs[at] - (1.0 - beta * beta) * (w[:, :, None] * w[:, None, :]))
         c_covs.append(np.repeat(c, n, axis=0))
         c_lw.append((log_w[at, None] + lw[None, :]).reshape(-1))
@@ -450,7 +486,7 @@ def split(f: Flat, lin: Linearization, z, s, model: MeasurementModel, params: Gs
         if cand.size == 0:
             break
         rc = f.rows[cand]
-        sh = shape(f.means[cand], f.covs[cand], _lin_take(lin, cand), s[rc], model.runs(rc))
+        sh = shape(position(f.means[cand]), position_cov(f.covs[cand]), _lin_take(lin, cand), s[rc], model.runs(rc))
         nis, loglik = reach_nis(sh, z[rc], model.runs(rc))
         pred = f.log_weights[cand] + loglik
         np.maximum.at(best, rc, pred)
@@ -475,7 +511,7 @@ def split(f: Flat, lin: Linearization, z, s, model: MeasurementModel, params: Gs
             np.concatenate([f.covs[keep], c_covs])[order],
             np.concatenate([f.log_weights[keep], c_lw])[order],
         )
-        lin = _lin_take(_lin_concat([_lin_take(lin, keep), _linearize(c_means, c_rows, s, model)]), order)
+        lin = _lin_take(_lin_concat([_lin_take(lin, keep), _linearize(position(c_means), c_rows, s, model)]), order)
     return f, lin
 
 
@@ -483,9 +519,9 @@ def shared_prior_runs(state: MixtureState, s: np.ndarray, model: MeasurementMode
     """The runs at the prior's grid (no update yet) that hold exactly the first such run's
     components, with the UAVs exactly where its are (the first step of a batch): their split
     tests differ only in z (`split_shared`). Empty unless at least two, and for a model with
-    fields per run (whose `runs` is not the model itself)."""
+    fields per run (whose `runs` is not the model itself), or for a state larger than the position."""
     fresh = np.flatnonzero(state.updates == 0)
-    if fresh.size < 2 or model.runs(fresh[:2]) is not model:
+    if fresh.size < 2 or model.runs(fresh[:2]) is not model or state.mean.shape[-1] != 2:
         return fresh[:0]
     a = fresh[0]
     same = (
@@ -616,13 +652,19 @@ def collapse(f: Flat, lin: Linearization, s, model: MeasurementModel, params: Gs
     if multi_runs.size == 0:
         return f, lin
     mean, cov = flat_moments(f)
-    at = _linearize(mean[multi_runs], multi_runs, s, model)  # at each multi run's mean
+    at = _linearize(position(mean[multi_runs]), multi_runs, s, model)  # at each multi run's mean
     multi = count[f.rows] > 1
     rows = f.rows[multi]
     run = _run_of(rows)  # index into multi_runs
     w = np.exp(f.log_weights[multi])
     dev, jvar = _collapse_terms(
-        f.means[multi] - mean[rows], lin.h[multi], lin.jac[multi], at, cholesky2(cov[multi_runs]), run, model
+        position(f.means[multi] - mean[rows]),
+        lin.h[multi],
+        lin.jac[multi],
+        at,
+        cholesky2(position_cov(cov[multi_runs])),
+        run,
+        model,
     )
     one = (run_sum(w * dev, rows) < params.merge) & (run_sum(w * jvar, rows) < params.turn)  # (multi runs,)
     if not one.any():
@@ -678,10 +720,20 @@ def _update_runs(state: MixtureState, z, s, model: MeasurementModel, params: Gsf
     the one-Gaussian runs to test for nonlinearity."""
     runs = len(state.mean)
     f = flatten(state)
-    f, lin = collapse(f, _linearize(f.means, f.rows, s, model), s, model, params, runs)
+    tests = position_model(model)
+    f, lin = collapse(f, _linearize(position(f.means), f.rows, s, tests), s, tests, params, runs)
     check = (np.bincount(f.rows, minlength=runs) > 1) | due
-    f, lin = split(f, lin, z, s, model, params, check)
+    f, lin = split(f, lin, z, s, tests, params, check)
+    if tests is not model:  # the update at the whole state's linearization
+        lin = _linearize(f.means, f.rows, s, model)
     return update_components(f, lin, z, model, params)
+
+
+def position_model(model: MeasurementModel) -> MeasurementModel:
+    """The 2-D model the split and collapse tests use: `model` itself, or for a model of a larger state
+    (the GNSS biases, models.gnss_bias) its position model (the bias's variance in R): the tests ask
+    how nonlinear h is across a component's position, and the bias enters h linearly."""
+    return model.position_model() if hasattr(model, "position_model") else model
 
 
 def _update_shared(state: MixtureState, group: np.ndarray, z, s, model: MeasurementModel, params: GsfParams):
@@ -698,6 +750,7 @@ def _update_shared(state: MixtureState, group: np.ndarray, z, s, model: Measurem
 def _splits_now(mean, cov, z, s, model: MeasurementModel, params: GsfParams) -> np.ndarray:
     """(n,) bool: would `split` split these one-Gaussian runs (mean (n, 2), cov (n, 2, 2), z (n, m),
     s (n, N, 2), model of these runs)? The same test on the same numbers as split's first round."""
+    mean, cov, model = position(mean), position_cov(cov), position_model(model)
     sh = shape(mean, cov, _linearize(mean, np.arange(len(mean)), s, model), s, model)
     nis, loglik = reach_nis(sh, z, model)
     # its predicted log-weight is 0 + loglik, the run's best

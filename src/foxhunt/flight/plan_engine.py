@@ -79,6 +79,7 @@ import numpy as np
 from foxhunt import estimators, geodesy
 from foxhunt.estimators import fit
 from foxhunt.estimators.fit import Fit
+from foxhunt.estimators.gnss_bias import LIVE_BIAS_REFUSED
 from foxhunt.flight import gpstime
 from foxhunt.models.report import ReportError, SensorReport, measurement
 from foxhunt.planning import criteria, planners
@@ -428,6 +429,8 @@ class PlanEngine:
         # The scenario's estimator (and gate), as in simulate; a particle filter draws from
         # run `run_index`'s stream, so the engine reproduces that run of `foxhunt run`.
         setup = problem.estimation
+        if setup.bias is not None:
+            raise ValueError(LIVE_BIAS_REFUSED.format(what="the live engine (plan, fly)"))
         self.filt, self.params = setup.estimator(), setup.params
         self.state = self.filt.init(
             setup.prior_mean, setup.prior_cov, np.array([run_index]), problem.seed, self.params

@@ -109,7 +109,7 @@ def predict_gaussian(
 
 def on_state(model: Any, ndim: int) -> Any:
     """`model` over states of ndim components (position first): model itself for ndim = 2."""
-    if ndim == 2:
+    if ndim == 2 or getattr(model, "ndim", None) == ndim:  # a model over the state itself (models.gnss_bias)
         return model
     if isinstance(model, StateMeasurement):
         model = model.base

@@ -136,6 +136,7 @@ PROBLEM_FIELDS: dict[str, FieldUse] = {
     ),
     "estimation.gate": _refused(None, "the kernel has no NIS gate"),
     "estimation.height": _refused(None, "the kernel's emitter height is known"),
+    "estimation.bias": _refused(None, "the kernel's filter has no GNSS bias states"),
     "estimation.gate_patience": _irrelevant("used only by the gate, which is refused"),
     "estimation.model": _refused(None, "the kernel's filter uses the world's TdoaModel"),
     "seed": _irrelevant("the caller draws std_normal with it (sim.problem.standard_normals)"),

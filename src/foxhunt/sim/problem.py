@@ -18,6 +18,7 @@ import numpy as np
 
 from foxhunt import random_streams
 from foxhunt.estimators import DEFAULT_ESTIMATOR, Estimator, EstimatorParams, default_params, get_estimator
+from foxhunt.estimators.gnss_bias import with_gnss_bias
 from foxhunt.estimators.height import HeightPrior, height_bank
 from foxhunt.models.base import MeasurementModel
 from foxhunt.models.tdoa import TdoaModel
@@ -83,6 +84,8 @@ class Estimation:
     gate_patience: int = 5  # consecutive rejections after which a run restarts from the prior (0 = never)
     model: MeasurementModel | None = None  # the filter's (and planners') measurement model; None = the world's
     height: HeightPrior | None = None  # the prior on an unknown emitter height (estimators.height); None = known
+    # the UAVs' GNSS errors whose bias the filter carries as states (estimators.gnss_bias); None = no bias states
+    bias: PositionErrors | None = None
 
     def model_of(self, world: World) -> MeasurementModel:
         """The measurement model the filter and the planners use (with an unknown height: the emitter at
@@ -90,8 +93,10 @@ class Estimation:
         return world.model if self.model is None else self.model
 
     def estimator(self) -> Estimator:
-        """The estimator of `method`, as a bank over the height nodes when the height is unknown."""
+        """The estimator of `method`, with the GNSS biases as states when `bias`, as a bank over the height nodes when the height is unknown."""
         est = get_estimator(self.method)
+        if self.bias is not None:  # the scenario refuses a bias together with an unknown height
+            est = with_gnss_bias(est, self.bias.bias_std, self.bias.bias_tau, self.bias.std**2)
         return est if self.height is None else height_bank(est, self.height)
 
 

@@ -1,0 +1,70 @@
+"""An estimator that carries the UAVs' GNSS biases as states (models.gnss_bias).
+
+`with_gnss_bias(est, bias_std, bias_tau, white_var)` is `est` over [x, b^1..b^N]: its prior is the
+emitter's with b ~ N(0, sigma_b^2 I) beside it (models.gnss_bias.bias_prior, also on a restart),
+its prediction the emitter's transition with the biases' Gauss-Markov decay
+(GnssBiasTransition), and its update the measurement of [x, b] (GnssBiasMeasurement: R's white part
+only, the bias in h). The Gaussian filters (ekf, iekf, ukf) are n-D as they are; the Gaussian-sum
+filter's components each carry the bias's blocks (estimators.mixture). The particle filter does not
+(BIAS_ESTIMATORS; the scenario refuses the combination). `moments` is the position's marginal,
+what the planners, the gate's checks and the metrics see. With `consider` the biases are Schmidt-Kalman
+consider parameters instead (not updated; the study compares both, docs/realism.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from foxhunt.estimators.base import Estimator
+from foxhunt.models.gnss_bias import GnssBiasMeasurement, GnssBiasTransition, bias_prior
+
+BIAS_ESTIMATORS = ("gsf", "ekf", "iekf", "ukf")  # the estimators whose state takes the bias components
+# Live and logged data (plan, fly, locate): the UAVs that hear change from message to message (and a
+# message may give its own position variance), which the bias states (a block per UAV of the fleet) do not follow.
+LIVE_BIAS_REFUSED = (
+    "uav.position_bias_std: {what} does not carry GNSS bias states (the UAVs heard change from one "
+    "measurement to the next); set it to 0 or [estimator] model_position_errors = false"
+)
+
+
+def with_gnss_bias(
+    est: Estimator, bias_std: np.ndarray, bias_tau: np.ndarray, white_var: np.ndarray, consider: bool = False
+) -> Estimator:
+    """`est` with the N UAVs' biases as states (module doc): bias_std, bias_tau (N,) [m], [s], white_var
+    (N,) [m^2] the per-axis variance of the white part of the GNSS error (what stays in R)."""
+    if est.name not in BIAS_ESTIMATORS:
+        raise ValueError(
+            f"estimator.method: {est.name!r} does not estimate a GNSS bias ([[uav]] position_bias_std); "
+            f"choose from {', '.join(BIAS_ESTIMATORS)} or set [estimator] model_position_errors = false"
+        )
+    bias_std, bias_tau = np.asarray(bias_std, dtype=float), np.asarray(bias_tau, dtype=float)
+    white_var = np.asarray(white_var, dtype=float)
+
+    def init(prior_mean, prior_cov, run_indices, seed, params):
+        return est.init(*bias_prior(prior_mean, prior_cov, bias_std), run_indices, seed, params)
+
+    def predict(state, transition, dt, params):
+        return est.predict(state, GnssBiasTransition(transition, bias_std, bias_tau), dt, params)
+
+    def update(state, z, s, model, params):
+        told = model.position_model() if isinstance(model, GnssBiasMeasurement) else model
+        # a model of the whole state, as transition.on_state's (not a MeasurementModel of the position)
+        augmented: Any = GnssBiasMeasurement(told.with_position_var(white_var), told, state.mean.shape[-1], consider)
+        return est.update(state, z, s, augmented, params)
+
+    def reset(state, idx, prior_mean, prior_cov, params):
+        return est.reset(state, idx, *bias_prior(prior_mean, prior_cov, bias_std), params)
+
+    n = 2 + 2 * len(bias_std)
+    # the base's memory scaled from a 2-D Gaussian's 6 doubles (mean, covariance) to n + n^2, plus the moments
+    return replace(
+        est,
+        init=init,
+        predict=predict,
+        update=update,
+        reset=reset,
+        memory_per_run=lambda params: est.memory_per_run(params) * (n + n * n) // 6 + 8 * (n + n * n),
+    )
