@@ -5,7 +5,8 @@ modelling it, and how the paths change.
 
 Writes docs/realism.md and its figures (docs/realism_*.png) and prints the tables.
 
-    python benchmarks/study_realism.py [--runs 800] [--path-runs 16] [--height-runs 100] [--out docs]
+    python benchmarks/study_realism.py [--runs 800] [--path-runs 16] [--height-runs 100] [--bias-runs 200] [--out docs]
+    python benchmarks/study_realism.py --only-bias [--bias-runs 200] [--method gsf]   # the bias states' table alone
 
 About 12 minutes at the defaults on a shared 2-core machine.
 """
@@ -206,8 +207,8 @@ def final_errors(res, pr) -> np.ndarray:
 
 
 def sweep(label: str, values: list[float], make, runs: int) -> dict:
-    """Final (RMSE, bound, median error, runs lost) of every value, modelled and not:
-    {"modelled": [(rmse, bound, median, lost)], "ignored": [...]}."""
+    """Final (RMSE, bound, median error, runs lost, ANEES, mean sqrt trace P) of every value, modelled and not:
+    {"modelled": [(rmse, bound, median, lost, anees, sqrt_p)], "ignored": [...]}."""
     out: dict = {"modelled": [], "ignored": []}
     for v in values:
         for key, modelled in (("modelled", True), ("ignored", False)):
@@ -216,7 +217,17 @@ def sweep(label: str, values: list[float], make, runs: int) -> dict:
                 continue
             rmse, bound, res, pr = final(make(v, modelled), runs)
             err = final_errors(res, pr)
-            out[key].append((rmse, bound, float(np.median(err)), int(np.sum(~(err <= LOST * bound)))))
+            tab = res.sums.table(pr.dt)
+            out[key].append(
+                (
+                    rmse,
+                    bound,
+                    float(np.median(err)),
+                    int(np.sum(~(err <= LOST * bound))),
+                    float(tab["anees"][-1]),
+                    float(tab["mean_sqrt_trace_p"][-1]),
+                )
+            )
             print(
                 f"{label} = {v:g}, {key}: final RMSE {rmse:.2f} m, bound {bound:.2f} m, median {out[key][-1][2]:.2f} m, "
                 f"{out[key][-1][3]} lost",
@@ -280,10 +291,17 @@ def main() -> None:
     ap.add_argument("--path-runs", type=int, default=16, help="runs per planner for the paths")
     ap.add_argument("--height-runs", type=int, default=100, help="runs per cell of the unknown height's sweep")
     ap.add_argument("--only-height", action="store_true", help="run the height's sweep alone and print it (no doc)")
+    ap.add_argument("--bias-runs", type=int, default=200, help="runs per cell of the bias states' study")
+    ap.add_argument("--only-bias", action="store_true", help="run the bias states' study alone and print it (no doc)")
+    ap.add_argument("--method", default="gsf", help="the estimator of --only-bias (gsf, ekf, iekf, ukf)")
     ap.add_argument("--out", default="docs")
     args = ap.parse_args()
     out = Path(args.out)
     t_start = time.perf_counter()
+    if args.only_bias:
+        bias_states_study(args.bias_runs, args.method)
+        print(f"({time.perf_counter() - t_start:.0f} s)")
+        return
     t0 = time.perf_counter()
     heights = height_sweep(args.height_runs)
     height_seconds = time.perf_counter() - t0
@@ -294,6 +312,9 @@ def main() -> None:
     ranged = sweep("path_loss_exponent", EXPONENTS, lambda n, m: scenario(exponent=n, modelled=m), args.runs)
     placed = sweep("position_std", POSITION_STDS, lambda s, m: scenario(position_std=s, modelled=m), args.runs)
     biased = sweep("position_bias_std", BIAS_STDS, lambda s, m: scenario(bias_std=s, modelled=m), args.runs)
+    t0 = time.perf_counter()
+    bias_states = bias_states_study(args.bias_runs)
+    bias_seconds = time.perf_counter() - t0
     clocked = clock_sweep(CLOCK_STDS, lambda v, cal: clock_scenario(v, cal), args.runs, "clock_offset_std [ns]")
     drifting = clock_sweep(
         CLOCK_DRIFTS, lambda v, cal: clock_scenario(10.0, cal, drift=v), args.runs, "clock_drift_std [s/sqrt(s)]"
@@ -412,6 +433,8 @@ def main() -> None:
         clock_paths,
         heights,
         height_seconds,
+        bias_states,
+        bias_seconds,
     )
     print(f"-> {out / 'realism.md'} ({elapsed:.0f} s)")
 
@@ -424,11 +447,50 @@ def _table(values, res, key: str, unit: str, runs: int) -> list[str]:
         ),
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for v, (rm, bm, mm, lm), (ri, bi, mi, li) in zip(values, res["modelled"], res["ignored"]):
+    for v, mod, ign in zip(values, res["modelled"], res["ignored"]):
+        (rm, bm, mm, lm), (ri, bi, mi, li) = mod[:4], ign[:4]
         lines.append(
             f"| {v:g} | {rm:.2f} | {bm:.2f} | {mm:.2f} | {lm}/{runs} | {ri:.2f} | {bi:.2f} | {mi:.2f} | {li}/{runs} |"
         )
     return lines
+
+
+def _bias_table(values, res, runs: int) -> list[str]:
+    lines = [
+        (
+            "| position_bias_std [m] | modelled: RMSE [m] | bound [m] | sqrt trace P [m] | ANEES | median error [m] | "
+            "lost | not modelled: RMSE [m] | bound [m] | ANEES | lost |"
+        ),
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for v, (rm, bm, mm, lm, am, pm), (ri, bi, _, li, ai, _) in zip(values, res["modelled"], res["ignored"]):
+        lines.append(
+            f"| {v:g} | {rm:.2f} | {bm:.2f} | {pm:.2f} | {am:.2f} | {mm:.2f} | {lm}/{runs} | {ri:.2f} | {bi:.2f} | "
+            f"{ai:.3g} | {li}/{runs} |"
+        )
+    return lines
+
+
+def _bias_states_table(study: dict) -> list[str]:
+    head = " | ".join(f"{v}: RMSE [m] | bound [m] | sqrt trace P [m] | ANEES" for v in BIAS_VARIANTS)
+    lines = [f"| cell | {head} |", "|:---" + "|---:" * (4 * len(BIAS_VARIANTS)) + "|"]
+    for label, rows in study.items():
+        cells = " | ".join(
+            f"{r[0]:.2f} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.2f}" for r in (rows[v] for v in BIAS_VARIANTS)
+        )
+        lines.append(f"| {label} | {cells} |")
+    return lines
+
+
+def _bias_summary(study: dict) -> dict:
+    """Per variant: the largest final RMSE / bound and ANEES over the cells; the cells where the bias states'
+    RMSE is below the consider filter's; the smallest RMSE / sqrt trace P of the white-noise filter."""
+    out = {
+        v: (max(r[v][0] / r[v][1] for r in study.values()), max(r[v][3] for r in study.values())) for v in BIAS_VARIANTS
+    }
+    out["states_better"] = sum(r["augmented"][0] < r["consider"][0] for r in study.values())
+    out["white_overconfident"] = min(r["white"][0] / r["white"][2] for r in study.values())
+    return out
 
 
 def _clock_table(values, res, key: str, unit: str, runs: int) -> list[str]:
@@ -464,11 +526,27 @@ def _height_table(heights: dict, geo: str) -> list[str]:
 
 
 def write_doc(
-    path: Path, ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths, heights, height_seconds
+    path: Path,
+    ranged,
+    placed,
+    biased,
+    paths,
+    args,
+    elapsed,
+    clocked,
+    drifting,
+    clock_paths,
+    heights,
+    height_seconds,
+    bias_states,
+    bias_seconds,
 ) -> None:
     r4m, r4i = ranged["modelled"][-1], ranged["ignored"][-1]
     p20m, p20i = placed["modelled"][-1], placed["ignored"][-1]
     b10m, b10i = biased["modelled"][-1], biased["ignored"][-1]
+    bs = _bias_summary(bias_states)
+    b_own = bias_states["default, bias 10 m, tau 60 s"]
+    b_white, b_states = b_own["white"], b_own["augmented"]
     w10 = placed["modelled"][POSITION_STDS.index(10.0)]
     d = {k: v[0] for k, v in paths.items()}
     c10c, c10r = clocked["calibrated"][CLOCK_STDS.index(10.0)], clocked["raw"][CLOCK_STDS.index(10.0)]
@@ -485,7 +563,7 @@ def write_doc(
         "",
         (
             f"Written by `python benchmarks/study_realism.py --runs {args.runs} --path-runs {args.path_runs} --height-runs "
-            f"{args.height_runs}` (foxhunt "
+            f"{args.height_runs} --bias-runs {args.bias_runs}` (foxhunt "
             f"{__version__}; {elapsed / 60:.1f} min on {platform.machine()}, a 2-core machine shared with other work). "
             "Every number below is from that run and written by the script; the prose around them is its template. "
             f"The default scenario (emitter at [6000, 8000] m, UAVs from [0, 0] and [2000, 0] at 1000 m, 300 s), the "
@@ -514,10 +592,13 @@ def write_doc(
             "told the positions are exact becomes overconfident and some runs lock onto a wrong point."
         ),
         (
-            f"- Gauss-Markov GNSS bias of 10 m (tau {BIAS_TAU:g} s): bound {b10m[1]:.2f} m, against {w10[1]:.2f} m for "
-            f"10 m of white error: the bias does not average out over the steps. Final RMSE {b10m[0]:.2f} m modelled, "
-            f"{b10i[0]:.2f} m not: the filter's per-step model (R + J_s Sigma_s J_s^T, independent from step to step) "
-            "changes little here."
+            f"- Gauss-Markov GNSS bias of 10 m (tau {BIAS_TAU:g} s): the filter carries each UAV's bias as states "
+            f"(section 3): final RMSE {b10m[0]:.2f} m against a bound of {b10m[1]:.2f} m, sqrt trace P {b10m[5]:.2f} m, "
+            f"ANEES {b10m[4]:.2f} ({args.runs} runs). Folded into R as white noise of the same variance (the filter "
+            f"before the bias states; {args.bias_runs} runs): RMSE {b_white[0]:.2f} m, bound {b_white[1]:.2f} m, but "
+            f"sqrt trace P {b_white[2]:.2f} m and ANEES {b_white[3]:.1f}: confidently wrong. Not modelled: RMSE "
+            f"{b10i[0]:.2f} m (ANEES {b10i[4]:.3g}). The bias does not average out: the bound is {b10m[1]:.2f} m against "
+            f"{w10[1]:.2f} m for 10 m of white error."
         ),
         (
             f"- Paths: with n = 4 the UAVs fly at a mean distance of {d[('gradient', 'n = 4')]:.0f} m from the emitter "
@@ -577,12 +658,42 @@ def write_doc(
         "",
         (
             "position_std 0, position_bias_std as below. The bound is the covariance recursion over the emitter and the "
-            "biases (the bias is learnt only as far as the geometry separates it from the emitter's position)."
+            "biases (the bias is learnt only as far as the geometry separates it from the emitter's position). "
+            "*Modelled*: the filter carries each UAV's horizontal bias b^i as two states (estimators.gnss_bias): "
+            "b_k = phi b_{k-1} + w_k with phi = exp(-T / tau) and var w = (1 - phi^2) position_bias_std^2, the "
+            "measurement h(p; s - b) with R's white part only (R + J_s Sigma_w J_s^T); the planners plan on the "
+            "position's marginal covariance. *ANEES* = the mean over runs of e^T P^-1 e / 2, e the final 2-D position "
+            "error and P the filter's 2-D position covariance (the marginal block): 1 for a consistent filter."
         ),
         "",
-        *_table(BIAS_STDS, biased, "position_bias_std", "[m]", args.runs),
+        *_bias_table(BIAS_STDS, biased, args.runs),
         "",
         "![final RMSE and bound against position_bias_std](realism_bias.png)",
+        "",
+        "**Bias states, a consider filter, or white noise.** "
+        + (
+            "Each cell below with the filter modelling the bias three ways: *white* = folded into R as white noise of "
+            "the same variance, R + J_s (Sigma_w + Sigma_b) J_s^T independent from step to step (the filter before "
+            "the bias states); *augmented* = the bias states (the default); *consider* = a Schmidt-Kalman consider "
+            "filter (the biases' covariance P_bb and their correlation P_xb with the emitter carried, the biases not "
+            "updated: the gain's bias rows are zero). Cells: this section's 10 m cell, a second geometry, and "
+            f"{BIAS_RANDOM} scenarios drawn once with seed {BIAS_SEED} and not tuned on (bias std 2..20 m, tau 30..300 s "
+            "log-uniform, white error 0 or 1..10 m, 2 or 3 UAVs; the third at [1000, -1500] m). gsf, gradient/D, runs "
+            f"0..{args.bias_runs - 1} per cell ({bias_seconds / 60:.1f} min for the table); each variant's bound is "
+            "along its own paths (the planner plans with the filter's covariance)."
+        ),
+        "",
+        *_bias_states_table(bias_states),
+        "",
+        (
+            f"Largest final RMSE / bound over the cells: white x{bs['white'][0]:.2f}, augmented "
+            f"x{bs['augmented'][0]:.2f}, consider x{bs['consider'][0]:.2f}; largest ANEES: white {bs['white'][1]:.1f}, "
+            f"augmented {bs['augmented'][1]:.2f}, consider {bs['consider'][1]:.2f}. The bias states' RMSE is below the "
+            f"consider filter's in {bs['states_better']} of {len(bias_states)} cells: both meet RMSE <= 1.2 x bound and "
+            "ANEES <= 1.5, and the bias states, nearer the bound, are the default. The white-noise filter's error is "
+            f"at least x{bs['white_overconfident']:.1f} its sqrt trace P in every cell (ANEES {b_white[3]:.0f} in the "
+            f"10 m cell, against {b_states[3]:.2f} with the bias states)."
+        ),
         "",
         "## 4. How the paths change",
         "",
@@ -662,8 +773,9 @@ def write_doc(
             "An unknown emitter height is not combined with UAV position errors, clock offsets or a reference "
             "emitter (the scenario refuses it); mission and clairvoyant plan with the prior's height variance, not "
             "each run's posterior. The GNSS error is "
-            "horizontal only (the altitudes stay exact). The filter models a bias as white noise of the same total "
-            "variance; estimating the biases as states would recover part of the gap to the bound. Clock offsets "
+            "horizontal only (the altitudes stay exact). The bias states are in the closed loop's filters (gsf, ekf, "
+            "iekf, ukf); the particle filter refuses a modelled bias, and so do `locate`, `plan` and `fly` (the UAVs "
+            "heard change from one measurement to the next, which the per-UAV bias states do not follow). Clock offsets "
             "without a reference emitter cannot be calibrated by the 2-D filters (no clock states; the scenario "
             "refuses it unless model_clock_offsets = false), and a reference together with UAV position errors is "
             "not modelled."

@@ -270,15 +270,11 @@ CASES: dict[str, tuple[TransitionModel, np.ndarray, np.ndarray]] = {  # transiti
         np.diag([2.5e5, 1.6e5, 100.0, 64.0]),
     ),
 }
-# The Gaussian-sum filter takes the 2-D static emitter only: its prior grid (prior_split), its split
-# directions and its closed forms are written for a 2-D state.
-TWO_D_ONLY = {"gsf"}
 
 
-@pytest.mark.parametrize(
-    ("name", "case"),
-    [(n, c) for n in estimators.ESTIMATORS for c in CASES if CASES[c][0].ndim == 2 or n not in TWO_D_ONLY],
-)
+# Every estimator takes a state larger than the position: the Gaussian-sum filter splits along the
+# position only, the rest of the state moving with it (estimators.mixture.joint_split).
+@pytest.mark.parametrize(("name", "case"), [(n, c) for n in estimators.ESTIMATORS for c in CASES])
 def test_estimator_equals_the_kalman_filter_on_a_linear_gaussian_model(name, case):
     transition, mean0, cov0 = CASES[case]
     runs = 2
@@ -315,7 +311,7 @@ def moving_emitter_tdoa(runs, steps, transition, mean0, cov0, seed):
     return out
 
 
-@pytest.mark.parametrize("name", sorted(set(estimators.ESTIMATORS) - TWO_D_ONLY))
+@pytest.mark.parametrize("name", sorted(estimators.ESTIMATORS))
 def test_constant_velocity_emitter_is_tracked_consistently(name):
     """4-D state [x, y, vx, vy] through every estimator that takes one, 200 seeded runs of 30 s: the
     average NEES of the final state is within its 99 % chi-square band (4 dof), and the velocity

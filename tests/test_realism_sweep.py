@@ -45,6 +45,11 @@ CASES = {
         '"uav.position_std" = [5.0, 20.0]\n"estimator.model_position_errors" = [true, false]',
         lambda s, v: s.scenario(position_std=v["uav.position_std"], modelled=v["estimator.model_position_errors"]),
     ),
+    "bias": (
+        '"uav.position_bias_tau" = 60.0',
+        '"uav.position_bias_std" = [2.0, 10.0]\n"estimator.model_position_errors" = [true, false]',
+        lambda s, v: s.scenario(bias_std=v["uav.position_bias_std"], modelled=v["estimator.model_position_errors"]),
+    ),
     "clock": (
         '"reference.position" = [1000.0, -2000.0]',
         (

@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict
 
 from foxhunt.estimators import gaussian
 from foxhunt.models.base import MeasurementModel
-from foxhunt.models.transition import TransitionModel, on_state, position, position_cov
+from foxhunt.models.transition import TransitionModel, on_state
 
 
 class Update(NamedTuple):
@@ -98,9 +98,7 @@ class Estimator:
 
     @staticmethod
     def moments(state: State) -> tuple[np.ndarray, np.ndarray]:
-        """The position's mean (M, 2) and covariance (M, 2, 2): the state's own arrays for a 2-D state,
-        the marginal block of a larger one (e.g. with the GNSS biases, estimators.gnss_bias)."""
-        return position(state.mean), position_cov(state.cov)
+        return state.mean, state.cov
 
 
 ESTIMATORS: dict[str, Estimator] = {}

@@ -13,13 +13,14 @@ consider parameters instead (not updated; the study compares both, docs/realism.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from foxhunt.estimators.base import Estimator
 from foxhunt.models.gnss_bias import GnssBiasMeasurement, GnssBiasTransition, bias_prior
+from foxhunt.models.transition import position, position_cov
 
 BIAS_ESTIMATORS = ("gsf", "ekf", "iekf", "ukf")  # the estimators whose state takes the bias components
 # Live and logged data (plan, fly, locate): the UAVs that hear change from message to message (and a
@@ -28,6 +29,15 @@ LIVE_BIAS_REFUSED = (
     "uav.position_bias_std: {what} does not carry GNSS bias states (the UAVs heard change from one "
     "measurement to the next); set it to 0 or [estimator] model_position_errors = false"
 )
+
+
+@dataclass(frozen=True)
+class BiasStatesEstimator(Estimator):
+    """An Estimator over [x, b] whose moments are the position's marginal (what planners and metrics see)."""
+
+    @staticmethod
+    def moments(state: Any) -> tuple[np.ndarray, np.ndarray]:
+        return position(state.mean), position_cov(state.cov)
 
 
 def with_gnss_bias(
@@ -60,11 +70,12 @@ def with_gnss_bias(
 
     n = 2 + 2 * len(bias_std)
     # the base's memory scaled from a 2-D Gaussian's 6 doubles (mean, covariance) to n + n^2, plus the moments
-    return replace(
-        est,
-        init=init,
-        predict=predict,
-        update=update,
-        reset=reset,
-        memory_per_run=lambda params: est.memory_per_run(params) * (n + n * n) // 6 + 8 * (n + n * n),
+    return BiasStatesEstimator(
+        est.name,
+        init,
+        predict,
+        update,
+        reset,
+        est.params,
+        lambda params: est.memory_per_run(params) * (n + n * n) // 6 + 8 * (n + n * n),
     )

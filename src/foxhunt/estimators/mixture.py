@@ -731,8 +731,9 @@ def _update_runs(state: MixtureState, z, s, model: MeasurementModel, params: Gsf
 
 def position_model(model: MeasurementModel) -> MeasurementModel:
     """The 2-D model the split and collapse tests use: `model` itself, or for a model of a larger state
-    (the GNSS biases, models.gnss_bias) its position model (the bias's variance in R): the tests ask
-    how nonlinear h is across a component's position, and the bias enters h linearly."""
+    its position model: the base of transition.StateMeasurement (h of the position only), the planning
+    model of the GNSS biases' (models.gnss_bias: the bias's variance in R). The tests ask how nonlinear
+    h is across a component's position; the bias enters h nearly linearly (metres against kilometres)."""
     return model.position_model() if hasattr(model, "position_model") else model
 
 

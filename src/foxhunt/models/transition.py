@@ -129,6 +129,10 @@ class StateMeasurement:
             raise AttributeError(name)
         return getattr(self.base, name)
 
+    def position_model(self) -> MeasurementModel:
+        """The model of the position alone (base): h depends on nothing else."""
+        return self.base
+
     def _pad(self, jac: np.ndarray) -> np.ndarray:
         return np.concatenate([jac, np.zeros(jac.shape[:-1] + (self.ndim - jac.shape[-1],))], axis=-1)
 
