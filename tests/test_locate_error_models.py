@@ -197,3 +197,23 @@ def test_a_bad_reference_toa_cell_names_its_line(tmp_path):
     good = flightlog.read_log(write_log(tmp_path / "ok.csv", [rows[0], rows[0][:1] + [2] + rows[0][2:]], HEADER), 2)
     ref_toa = good.emissions[0].reference_toa
     assert good.has_reference and ref_toa is not None and ref_toa.tolist() == [2e-5, 2e-5]
+
+
+def test_a_modelled_gnss_bias_is_refused_by_locate_and_pf_but_run_takes_it(tmp_path):
+    """locate carries no GNSS bias states (the UAVs heard change per emission): one line naming the key, exit 2,
+    nothing written; `run` estimates the bias; the particle filter, which has no bias states, refuses it."""
+    bias = "max_turn_rate = 6.0\nposition_bias_std = 5.0\nposition_bias_tau = 60.0"
+    scenario = tmp_path / "bias.toml"
+    scenario.write_text(BASE.replace("max_turn_rate = 6.0", bias).replace("duration = ", "duration = 5.0 #"), "utf-8")
+    log = write_log(tmp_path / "log.csv", [[1.0, 1, 47.0, 8.0, 1400.0, 3e-5], [1.0, 2, 47.0, 8.03, 1400.0, 3e-5]])
+    code, _, err = invoke(["locate", str(log), "--scenario", str(scenario), "--out", str(tmp_path / "o")])
+    assert code == 2 and err.strip().endswith(
+        "uav.position_bias_std: locate does not carry GNSS bias states (the UAVs heard change from one "
+        "measurement to the next); set it to 0 or [estimator] model_position_errors = false"
+    ), err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
+    assert invoke(["run", str(scenario), "--out", str(tmp_path / "r")])[0] == 0
+    pf = tmp_path / "pf.toml"
+    pf.write_text(scenario.read_text("utf-8") + '\n[estimator]\nmethod = "pf"\n', "utf-8")
+    code, _, err = invoke(["run", str(pf), "--out", str(tmp_path / "p")])
+    assert code == 2 and "estimator.method: 'pf' does not estimate a GNSS bias" in err and "Traceback" not in err

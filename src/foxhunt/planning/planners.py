@@ -21,7 +21,10 @@ from foxhunt.planning.motion import Constraints, Fleet, loiter_sides
 
 @dataclass(frozen=True)
 class PlanState:
-    """What a planner sees before step k (all batched over M runs)."""
+    """What a planner sees before step k (all batched over M runs). Whatever the estimator's state holds
+    beyond the position (the UAVs' GNSS bias states, estimators.gnss_bias), the planner sees the position's
+    mean and its marginal covariance block (Estimator.moments), and plans with the filter's 2-D model
+    (PlanContext.model: a bias's variance folded into R)."""
 
     k: int  # the step being planned, 1..K
     estimate: np.ndarray  # p_hat_{k-1} (M, 2) [m]
