@@ -46,6 +46,7 @@ HEIGHT_STD = 300.0  # m: [prior] altitude_std where the height is modelled
 BIAS_SEED = 20261222  # the random bias scenarios' draws (not tuned on: drawn once, reported as they came)
 BIAS_RANDOM = 6  # random scenarios
 BIAS_VARIANTS = ("white", "augmented", "consider")  # how the filter models the bias (bias_states_study)
+GAUSSIAN_FILTERS = ("ekf", "ukf")  # the other filters with the bias states (the same code path), measured too
 THIRD_UAV = {"position": [1000.0, -1500.0], "altitude": 1000.0, "heading": 90.0, "speed": 40.0, "max_turn_rate": 6.0}
 GEOMETRIES = {
     "observable: UAVs at 300 m and 2500 m": (300.0, 2500.0),
@@ -128,13 +129,13 @@ def bias_variant(sc: Scenario, variant: str):
     return pr
 
 
-def bias_states_study(runs: int, method: str = "gsf") -> dict:
+def bias_states_study(runs: int, method: str = "gsf", variants: tuple[str, ...] = BIAS_VARIANTS) -> dict:
     """{cell: {variant: (final RMSE, bound, mean sqrt trace P, ANEES)}} over runs 0..runs-1, gradient/D."""
     out: dict = {}
     for label, sc in bias_cells().items():
         sc = sc.with_overrides(estimator={"method": method})
         out[label] = {}
-        for variant in BIAS_VARIANTS:
+        for variant in variants:
             pr = bias_variant(sc, variant)
             tab = montecarlo(pr, [("gradient", "D")], runs)[0].sums.table(pr.dt)
             row = tuple(float(tab[k][-1]) for k in ("rmse", "bound", "mean_sqrt_trace_p", "anees"))
@@ -315,6 +316,10 @@ def main() -> None:
     t0 = time.perf_counter()
     bias_states = bias_states_study(args.bias_runs)
     bias_seconds = time.perf_counter() - t0
+    gaussian = {m: bias_states_study(args.bias_runs, m, ("white", "augmented")) for m in GAUSSIAN_FILTERS}
+    for m in GAUSSIAN_FILTERS:  # the same filter without any GNSS error: its own consistency from the wide prior
+        rmse, bound, res, pr = final(scenario().with_overrides(estimator={"method": m}), args.bias_runs)
+        gaussian[m]["no GNSS error"] = (rmse, bound, float(res.sums.table(pr.dt)["anees"][-1]))
     clocked = clock_sweep(CLOCK_STDS, lambda v, cal: clock_scenario(v, cal), args.runs, "clock_offset_std [ns]")
     drifting = clock_sweep(
         CLOCK_DRIFTS, lambda v, cal: clock_scenario(10.0, cal, drift=v), args.runs, "clock_drift_std [s/sqrt(s)]"
@@ -435,6 +440,7 @@ def main() -> None:
         height_seconds,
         bias_states,
         bias_seconds,
+        gaussian,
     )
     print(f"-> {out / 'realism.md'} ({elapsed:.0f} s)")
 
@@ -482,6 +488,15 @@ def _bias_states_table(study: dict) -> list[str]:
     return lines
 
 
+def _gaussian_table(gaussian: dict) -> list[str]:
+    head = " | ".join(f"{m} {v}: RMSE / bound | ANEES" for m in GAUSSIAN_FILTERS for v in ("white", "augmented"))
+    lines = [f"| cell | {head} |", "|:---" + "|---:" * (4 * len(GAUSSIAN_FILTERS)) + "|"]
+    for label in (k for k in gaussian[GAUSSIAN_FILTERS[0]] if k != "no GNSS error"):
+        rows = [gaussian[m][label][v] for m in GAUSSIAN_FILTERS for v in ("white", "augmented")]
+        lines.append(f"| {label} | " + " | ".join(f"x{r[0] / r[1]:.2f} | {r[3]:.3g}" for r in rows) + " |")
+    return lines
+
+
 def _bias_summary(study: dict) -> dict:
     """Per variant: the largest final RMSE / bound and ANEES over the cells; the cells where the bias states'
     RMSE is below the consider filter's; the smallest RMSE / sqrt trace P of the white-noise filter."""
@@ -490,6 +505,12 @@ def _bias_summary(study: dict) -> dict:
     }
     out["states_better"] = sum(r["augmented"][0] < r["consider"][0] for r in study.values())
     out["white_overconfident"] = min(r["white"][0] / r["white"][2] for r in study.values())
+    out["consider_ok"] = sum(
+        r["consider"][0] <= 1.2 * r["consider"][1] and r["consider"][3] <= 1.5 for r in study.values()
+    )
+    out["states_ok"] = sum(
+        r["augmented"][0] <= 1.2 * r["augmented"][1] and r["augmented"][3] <= 1.5 for r in study.values()
+    )
     return out
 
 
@@ -540,6 +561,7 @@ def write_doc(
     height_seconds,
     bias_states,
     bias_seconds,
+    gaussian,
 ) -> None:
     r4m, r4i = ranged["modelled"][-1], ranged["ignored"][-1]
     p20m, p20i = placed["modelled"][-1], placed["ignored"][-1]
@@ -689,10 +711,33 @@ def write_doc(
             f"Largest final RMSE / bound over the cells: white x{bs['white'][0]:.2f}, augmented "
             f"x{bs['augmented'][0]:.2f}, consider x{bs['consider'][0]:.2f}; largest ANEES: white {bs['white'][1]:.1f}, "
             f"augmented {bs['augmented'][1]:.2f}, consider {bs['consider'][1]:.2f}. The bias states' RMSE is below the "
-            f"consider filter's in {bs['states_better']} of {len(bias_states)} cells: both meet RMSE <= 1.2 x bound and "
-            "ANEES <= 1.5, and the bias states, nearer the bound, are the default. The white-noise filter's error is "
+            f"consider filter's in {bs['states_better']} of {len(bias_states)} cells; RMSE <= 1.2 x bound and "
+            f"ANEES <= 1.5 hold in {bs['states_ok']} (bias states) and {bs['consider_ok']} (consider) of them, and the "
+            "bias states, the nearer to the bound, are the default. The white-noise filter's error is "
             f"at least x{bs['white_overconfident']:.1f} its sqrt trace P in every cell (ANEES {b_white[3]:.0f} in the "
             f"10 m cell, against {b_states[3]:.2f} with the bias states)."
+        ),
+        "",
+        (
+            f"The {' and '.join(GAUSSIAN_FILTERS)} take the same bias states (the same code path: an n-D Gaussian over "
+            "[p, b]) but do not meet those targets; white against the bias states, final RMSE / bound and ANEES, "
+            f"runs 0..{args.bias_runs - 1}:"
+        ),
+        "",
+        *_gaussian_table(gaussian),
+        "",
+        (
+            "Without any GNSS error, from the default's 3 km prior: "
+            + ", ".join(
+                f"{m} RMSE / bound x{gaussian[m]['no GNSS error'][0] / gaussian[m]['no GNSS error'][1]:.2f}, ANEES "
+                f"{gaussian[m]['no GNSS error'][2]:.2f}"
+                for m in GAUSSIAN_FILTERS
+            )
+            + ". The EKF is inconsistent from the wide prior already, and with the bias states its RMSE can exceed "
+            "the white-noise filter's (the bias states may take up its first linearizations' errors: a reading, not "
+            "measured); the UKF with the bias states has the smaller median error but loses a few runs to errors of "
+            f"kilometres. The Gaussian-sum filter, which splits where h is nonlinear, meets the targets in "
+            f"{bs['states_ok']} of {len(bias_states)} cells: it is the default, and the filter the targets are for."
         ),
         "",
         "## 4. How the paths change",
