@@ -38,6 +38,12 @@ posterior is a sum of Gaussians, each small enough that the measurement is linea
    and split again only if the geometry makes the measurement nonlinear across it (a UAV
    passing close to the emitter).
 
+A state larger than the position (a moving emitter's velocity; the UAVs' GNSS biases,
+estimators.gnss_bias) is carried whole by every component: the prior's grid and the splits are
+along the position only, the rest of a component moving with it by its regression on the position
+(`joint_split`, `_children`), and the split and collapse tests see the position's marginal with the
+2-D model (`position_model`); the update is the EKF's on the whole state.
+
 Planners, the gate and the outputs see the mixture's mean and covariance. Storage: the
 components of run m are padded to the largest count among the runs, (M, C, ...); an empty
 slot has log-weight -inf. The update works on the flat list of live components, so its cost
