@@ -5,7 +5,8 @@ modelling it, and how the paths change.
 
 Writes docs/realism.md and its figures (docs/realism_*.png) and prints the tables.
 
-    python benchmarks/study_realism.py [--runs 800] [--path-runs 16] [--height-runs 100] [--out docs]
+    python benchmarks/study_realism.py [--runs 800] [--path-runs 16] [--height-runs 100] [--bias-runs 200] [--out docs]
+    python benchmarks/study_realism.py --only-bias [--bias-runs 200] [--method gsf]   # the bias states' table alone
 
 About 12 minutes at the defaults on a shared 2-core machine.
 """
@@ -15,16 +16,20 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from foxhunt import __version__
+from foxhunt.estimators import get_estimator
+from foxhunt.estimators.gnss_bias import with_gnss_bias
 from foxhunt.models.noisy_tdoa import as_calibrated
 from foxhunt.outputs import files, plots
 from foxhunt.scenario import Scenario, load_scenario
 from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import montecarlo, sensor_errors, simulate
+from foxhunt.sim.problem import Estimation
 
 REFERENCE_RANGE = 8000.0  # m: about the UAVs' range to the emitter in the first minutes (10 km at the start)
 EXPONENTS = [0.0, 1.0, 2.0, 3.0, 4.0]  # path_loss_exponent n
@@ -38,6 +43,11 @@ CLOCK_DRIFTS = [1e-11, 1e-10, 1e-9]  # s/sqrt(s), clock_drift_std (with 10 ns of
 REFERENCE = [1000.0, -2000.0]  # m: the reference emitter, a known site behind the UAVs' start
 HEIGHTS = [0.0, 100.0, 300.0, 500.0, 1000.0]  # m: the emitter's true height; the prior's mean is 0
 HEIGHT_STD = 300.0  # m: [prior] altitude_std where the height is modelled
+BIAS_SEED = 20261222  # the random bias scenarios' draws (not tuned on: drawn once, reported as they came)
+BIAS_RANDOM = 6  # random scenarios
+BIAS_VARIANTS = ("white", "augmented", "consider")  # how the filter models the bias (bias_states_study)
+GAUSSIAN_FILTERS = ("ekf", "ukf")  # the other filters with the bias states (the same code path), measured too
+THIRD_UAV = {"position": [1000.0, -1500.0], "altitude": 1000.0, "heading": 90.0, "speed": 40.0, "max_turn_rate": 6.0}
 GEOMETRIES = {
     "observable: UAVs at 300 m and 2500 m": (300.0, 2500.0),
     "weakly observable: both UAVs at 1000 m (default)": (1000.0, 1000.0),
@@ -60,6 +70,82 @@ def scenario(
         }
         over["uav"] = [{**u.model_dump(), **extra} for u in sc.uav]
     return sc.with_overrides(**over)
+
+
+def bias_scenario(
+    bias_std: float, tau: float, position_std: float = 0.0, exponent: float = 0.0, n_uav: int = 2
+) -> Scenario:
+    """The default scenario with a GNSS bias (bias_std [m], tau [s]) and white error position_std [m] on every
+    UAV, range-dependent noise of exponent n (sigma_toa at REFERENCE_RANGE), and a third UAV (THIRD_UAV) when
+    n_uav = 3; the filter models the errors (model_position_errors = true)."""
+    sc = load_scenario("default")
+    extra = {"position_std": position_std, "position_bias_std": bias_std, "position_bias_tau": tau}
+    uavs = [u.model_dump() for u in sc.uav] + ([THIRD_UAV] if n_uav == 3 else [])
+    over: dict = {"uav": [{**u, **extra} for u in uavs]}
+    if exponent:
+        over["measurement"] = {"reference_range": REFERENCE_RANGE, "path_loss_exponent": exponent}
+    return sc.with_overrides(**over)
+
+
+def bias_cells() -> dict[str, Scenario]:
+    """The bias-estimation study's cells: docs' own (section 3's 10 m cell), a second geometry (bias 5 m,
+    tau 120 s, white 2 m, n = 2) and BIAS_RANDOM scenarios drawn with BIAS_SEED (bias std 2..20 m,
+    tau 30..300 s log-uniform, white 0 or 1..10 m, 2 or 3 UAVs: the four combinations first, then at random)."""
+    cells = {
+        "default, bias 10 m, tau 60 s": bias_scenario(10.0, 60.0),
+        "bias 5 m, tau 120 s, white 2 m, n = 2": bias_scenario(5.0, 120.0, 2.0, 2.0),
+    }
+    rng = np.random.default_rng(BIAS_SEED)
+    for i in range(BIAS_RANDOM):
+        bias, tau = rng.uniform(2.0, 20.0), float(np.exp(rng.uniform(np.log(30.0), np.log(300.0))))
+        white_on, three = (i % 2 == 1, i // 2 % 2 == 1) if i < 4 else (bool(rng.integers(2)), bool(rng.integers(2)))
+        white = rng.uniform(1.0, 10.0) if white_on else 0.0
+        n_uav = 3 if three else 2
+        label = f"random {i + 1}: bias {bias:.1f} m, tau {tau:.0f} s, white {white:.1f} m, {n_uav} UAVs"
+        cells[label] = bias_scenario(round(bias, 1), round(tau), round(white, 1), n_uav=n_uav)
+    return cells
+
+
+@dataclass(frozen=True)
+class _ConsiderEstimation(Estimation):
+    """The estimation with the biases as Schmidt-Kalman consider parameters (not updated), for the study."""
+
+    def estimator(self):
+        assert self.bias is not None
+        b = self.bias
+        return with_gnss_bias(get_estimator(self.method), b.bias_std, b.bias_tau, b.std**2, consider=True)
+
+
+def bias_variant(sc: Scenario, variant: str):
+    """The problem of sc with the filter modelling the bias as `variant`: "white" (R + J_s (Sigma_w + Sigma_b)
+    J_s^T, independent from step to step: the filter before bias states), "augmented" (the biases as states,
+    the default) or "consider" (Schmidt-Kalman)."""
+    pr = problem_from_scenario(sc)
+    if variant == "white":
+        return replace(pr, estimation=replace(pr.estimation, bias=None))
+    if variant == "consider":
+        e = pr.estimation
+        return replace(pr, estimation=_ConsiderEstimation(**{f: getattr(e, f) for f in e.__dataclass_fields__}))
+    return pr
+
+
+def bias_states_study(runs: int, method: str = "gsf", variants: tuple[str, ...] = BIAS_VARIANTS) -> dict:
+    """{cell: {variant: (final RMSE, bound, mean sqrt trace P, ANEES)}} over runs 0..runs-1, gradient/D."""
+    out: dict = {}
+    for label, sc in bias_cells().items():
+        sc = sc.with_overrides(estimator={"method": method})
+        out[label] = {}
+        for variant in variants:
+            pr = bias_variant(sc, variant)
+            tab = montecarlo(pr, [("gradient", "D")], runs)[0].sums.table(pr.dt)
+            row = tuple(float(tab[k][-1]) for k in ("rmse", "bound", "mean_sqrt_trace_p", "anees"))
+            out[label][variant] = row
+            print(
+                f"{method} {label}, {variant}: final RMSE {row[0]:.2f} m, bound {row[1]:.2f} m (x{row[0] / row[1]:.2f}), "
+                f"sqrt trace P {row[2]:.2f} m, ANEES {row[3]:.2f}",
+                flush=True,
+            )
+    return out
 
 
 def clock_scenario(std_ns: float, calibrated: bool, drift: float = 0.0, exponent: float = 0.0) -> Scenario:
@@ -122,8 +208,8 @@ def final_errors(res, pr) -> np.ndarray:
 
 
 def sweep(label: str, values: list[float], make, runs: int) -> dict:
-    """Final (RMSE, bound, median error, runs lost) of every value, modelled and not:
-    {"modelled": [(rmse, bound, median, lost)], "ignored": [...]}."""
+    """Final (RMSE, bound, median error, runs lost, ANEES, mean sqrt trace P) of every value, modelled and not:
+    {"modelled": [(rmse, bound, median, lost, anees, sqrt_p)], "ignored": [...]}."""
     out: dict = {"modelled": [], "ignored": []}
     for v in values:
         for key, modelled in (("modelled", True), ("ignored", False)):
@@ -132,7 +218,17 @@ def sweep(label: str, values: list[float], make, runs: int) -> dict:
                 continue
             rmse, bound, res, pr = final(make(v, modelled), runs)
             err = final_errors(res, pr)
-            out[key].append((rmse, bound, float(np.median(err)), int(np.sum(~(err <= LOST * bound)))))
+            tab = res.sums.table(pr.dt)
+            out[key].append(
+                (
+                    rmse,
+                    bound,
+                    float(np.median(err)),
+                    int(np.sum(~(err <= LOST * bound))),
+                    float(tab["anees"][-1]),
+                    float(tab["mean_sqrt_trace_p"][-1]),
+                )
+            )
             print(
                 f"{label} = {v:g}, {key}: final RMSE {rmse:.2f} m, bound {bound:.2f} m, median {out[key][-1][2]:.2f} m, "
                 f"{out[key][-1][3]} lost",
@@ -196,10 +292,17 @@ def main() -> None:
     ap.add_argument("--path-runs", type=int, default=16, help="runs per planner for the paths")
     ap.add_argument("--height-runs", type=int, default=100, help="runs per cell of the unknown height's sweep")
     ap.add_argument("--only-height", action="store_true", help="run the height's sweep alone and print it (no doc)")
+    ap.add_argument("--bias-runs", type=int, default=200, help="runs per cell of the bias states' study")
+    ap.add_argument("--only-bias", action="store_true", help="run the bias states' study alone and print it (no doc)")
+    ap.add_argument("--method", default="gsf", help="the estimator of --only-bias (gsf, ekf, iekf, ukf)")
     ap.add_argument("--out", default="docs")
     args = ap.parse_args()
     out = Path(args.out)
     t_start = time.perf_counter()
+    if args.only_bias:
+        bias_states_study(args.bias_runs, args.method)
+        print(f"({time.perf_counter() - t_start:.0f} s)")
+        return
     t0 = time.perf_counter()
     heights = height_sweep(args.height_runs)
     height_seconds = time.perf_counter() - t0
@@ -210,6 +313,13 @@ def main() -> None:
     ranged = sweep("path_loss_exponent", EXPONENTS, lambda n, m: scenario(exponent=n, modelled=m), args.runs)
     placed = sweep("position_std", POSITION_STDS, lambda s, m: scenario(position_std=s, modelled=m), args.runs)
     biased = sweep("position_bias_std", BIAS_STDS, lambda s, m: scenario(bias_std=s, modelled=m), args.runs)
+    t0 = time.perf_counter()
+    bias_states = bias_states_study(args.bias_runs)
+    bias_seconds = time.perf_counter() - t0
+    gaussian = {m: bias_states_study(args.bias_runs, m, ("white", "augmented")) for m in GAUSSIAN_FILTERS}
+    for m in GAUSSIAN_FILTERS:  # the same filter without any GNSS error: its own consistency from the wide prior
+        rmse, bound, res, pr = final(scenario().with_overrides(estimator={"method": m}), args.bias_runs)
+        gaussian[m]["no GNSS error"] = (rmse, bound, float(res.sums.table(pr.dt)["anees"][-1]))
     clocked = clock_sweep(CLOCK_STDS, lambda v, cal: clock_scenario(v, cal), args.runs, "clock_offset_std [ns]")
     drifting = clock_sweep(
         CLOCK_DRIFTS, lambda v, cal: clock_scenario(10.0, cal, drift=v), args.runs, "clock_drift_std [s/sqrt(s)]"
@@ -328,6 +438,9 @@ def main() -> None:
         clock_paths,
         heights,
         height_seconds,
+        bias_states,
+        bias_seconds,
+        gaussian,
     )
     print(f"-> {out / 'realism.md'} ({elapsed:.0f} s)")
 
@@ -340,11 +453,65 @@ def _table(values, res, key: str, unit: str, runs: int) -> list[str]:
         ),
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for v, (rm, bm, mm, lm), (ri, bi, mi, li) in zip(values, res["modelled"], res["ignored"]):
+    for v, mod, ign in zip(values, res["modelled"], res["ignored"]):
+        (rm, bm, mm, lm), (ri, bi, mi, li) = mod[:4], ign[:4]
         lines.append(
             f"| {v:g} | {rm:.2f} | {bm:.2f} | {mm:.2f} | {lm}/{runs} | {ri:.2f} | {bi:.2f} | {mi:.2f} | {li}/{runs} |"
         )
     return lines
+
+
+def _bias_table(values, res, runs: int) -> list[str]:
+    lines = [
+        (
+            "| position_bias_std [m] | modelled: RMSE [m] | bound [m] | sqrt trace P [m] | ANEES | median error [m] | "
+            "lost | not modelled: RMSE [m] | bound [m] | ANEES | lost |"
+        ),
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for v, (rm, bm, mm, lm, am, pm), (ri, bi, _, li, ai, _) in zip(values, res["modelled"], res["ignored"]):
+        lines.append(
+            f"| {v:g} | {rm:.2f} | {bm:.2f} | {pm:.2f} | {am:.2f} | {mm:.2f} | {lm}/{runs} | {ri:.2f} | {bi:.2f} | "
+            f"{ai:.3g} | {li}/{runs} |"
+        )
+    return lines
+
+
+def _bias_states_table(study: dict) -> list[str]:
+    head = " | ".join(f"{v}: RMSE [m] | bound [m] | sqrt trace P [m] | ANEES" for v in BIAS_VARIANTS)
+    lines = [f"| cell | {head} |", "|:---" + "|---:" * (4 * len(BIAS_VARIANTS)) + "|"]
+    for label, rows in study.items():
+        cells = " | ".join(
+            f"{r[0]:.2f} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.2f}" for r in (rows[v] for v in BIAS_VARIANTS)
+        )
+        lines.append(f"| {label} | {cells} |")
+    return lines
+
+
+def _gaussian_table(gaussian: dict) -> list[str]:
+    head = " | ".join(f"{m} {v}: RMSE / bound | ANEES" for m in GAUSSIAN_FILTERS for v in ("white", "augmented"))
+    lines = [f"| cell | {head} |", "|:---" + "|---:" * (4 * len(GAUSSIAN_FILTERS)) + "|"]
+    for label in (k for k in gaussian[GAUSSIAN_FILTERS[0]] if k != "no GNSS error"):
+        rows = [gaussian[m][label][v] for m in GAUSSIAN_FILTERS for v in ("white", "augmented")]
+        lines.append(f"| {label} | " + " | ".join(f"x{r[0] / r[1]:.2f} | {r[3]:.3g}" for r in rows) + " |")
+    return lines
+
+
+def _bias_summary(study: dict) -> dict:
+    """Per variant: the largest final RMSE / bound and ANEES over the cells; the cells where the bias states'
+    RMSE is below the consider filter's; the smallest RMSE / sqrt trace P of the white-noise filter."""
+    out = {
+        v: (max(r[v][0] / r[v][1] for r in study.values()), max(r[v][3] for r in study.values())) for v in BIAS_VARIANTS
+    }
+    out["states_better"] = sum(r["augmented"][0] < r["consider"][0] for r in study.values())
+    out["white_overconfident"] = min(r["white"][0] / r["white"][2] for r in study.values())
+    out["consider_ok"] = sum(
+        r["consider"][0] <= 1.2 * r["consider"][1] and r["consider"][3] <= 1.5 for r in study.values()
+    )
+    out["states_ok"] = sum(
+        r["augmented"][0] <= 1.2 * r["augmented"][1] and r["augmented"][3] <= 1.5 for r in study.values()
+    )
+    return out
 
 
 def _clock_table(values, res, key: str, unit: str, runs: int) -> list[str]:
@@ -380,11 +547,28 @@ def _height_table(heights: dict, geo: str) -> list[str]:
 
 
 def write_doc(
-    path: Path, ranged, placed, biased, paths, args, elapsed, clocked, drifting, clock_paths, heights, height_seconds
+    path: Path,
+    ranged,
+    placed,
+    biased,
+    paths,
+    args,
+    elapsed,
+    clocked,
+    drifting,
+    clock_paths,
+    heights,
+    height_seconds,
+    bias_states,
+    bias_seconds,
+    gaussian,
 ) -> None:
     r4m, r4i = ranged["modelled"][-1], ranged["ignored"][-1]
     p20m, p20i = placed["modelled"][-1], placed["ignored"][-1]
     b10m, b10i = biased["modelled"][-1], biased["ignored"][-1]
+    bs = _bias_summary(bias_states)
+    b_own = bias_states["default, bias 10 m, tau 60 s"]
+    b_white, b_states = b_own["white"], b_own["augmented"]
     w10 = placed["modelled"][POSITION_STDS.index(10.0)]
     d = {k: v[0] for k, v in paths.items()}
     c10c, c10r = clocked["calibrated"][CLOCK_STDS.index(10.0)], clocked["raw"][CLOCK_STDS.index(10.0)]
@@ -401,7 +585,7 @@ def write_doc(
         "",
         (
             f"Written by `python benchmarks/study_realism.py --runs {args.runs} --path-runs {args.path_runs} --height-runs "
-            f"{args.height_runs}` (foxhunt "
+            f"{args.height_runs} --bias-runs {args.bias_runs}` (foxhunt "
             f"{__version__}; {elapsed / 60:.1f} min on {platform.machine()}, a 2-core machine shared with other work). "
             "Every number below is from that run and written by the script; the prose around them is its template. "
             f"The default scenario (emitter at [6000, 8000] m, UAVs from [0, 0] and [2000, 0] at 1000 m, 300 s), the "
@@ -430,10 +614,13 @@ def write_doc(
             "told the positions are exact becomes overconfident and some runs lock onto a wrong point."
         ),
         (
-            f"- Gauss-Markov GNSS bias of 10 m (tau {BIAS_TAU:g} s): bound {b10m[1]:.2f} m, against {w10[1]:.2f} m for "
-            f"10 m of white error: the bias does not average out over the steps. Final RMSE {b10m[0]:.2f} m modelled, "
-            f"{b10i[0]:.2f} m not: the filter's per-step model (R + J_s Sigma_s J_s^T, independent from step to step) "
-            "changes little here."
+            f"- Gauss-Markov GNSS bias of 10 m (tau {BIAS_TAU:g} s): the filter carries each UAV's bias as states "
+            f"(section 3): final RMSE {b10m[0]:.2f} m against a bound of {b10m[1]:.2f} m, sqrt trace P {b10m[5]:.2f} m, "
+            f"ANEES {b10m[4]:.2f} ({args.runs} runs). Folded into R as white noise of the same variance (the filter "
+            f"before the bias states; {args.bias_runs} runs): RMSE {b_white[0]:.2f} m, bound {b_white[1]:.2f} m, but "
+            f"sqrt trace P {b_white[2]:.2f} m and ANEES {b_white[3]:.1f}: confidently wrong. Not modelled: RMSE "
+            f"{b10i[0]:.2f} m (ANEES {b10i[4]:.3g}). The bias does not average out: the bound is {b10m[1]:.2f} m against "
+            f"{w10[1]:.2f} m for 10 m of white error."
         ),
         (
             f"- Paths: with n = 4 the UAVs fly at a mean distance of {d[('gradient', 'n = 4')]:.0f} m from the emitter "
@@ -493,12 +680,65 @@ def write_doc(
         "",
         (
             "position_std 0, position_bias_std as below. The bound is the covariance recursion over the emitter and the "
-            "biases (the bias is learnt only as far as the geometry separates it from the emitter's position)."
+            "biases (the bias is learnt only as far as the geometry separates it from the emitter's position). "
+            "*Modelled*: the filter carries each UAV's horizontal bias b^i as two states (estimators.gnss_bias): "
+            "b_k = phi b_{k-1} + w_k with phi = exp(-T / tau) and var w = (1 - phi^2) position_bias_std^2, the "
+            "measurement h(p; s - b) with R's white part only (R + J_s Sigma_w J_s^T); the planners plan on the "
+            "position's marginal covariance. *ANEES* = the mean over runs of e^T P^-1 e / 2, e the final 2-D position "
+            "error and P the filter's 2-D position covariance (the marginal block): 1 for a consistent filter."
         ),
         "",
-        *_table(BIAS_STDS, biased, "position_bias_std", "[m]", args.runs),
+        *_bias_table(BIAS_STDS, biased, args.runs),
         "",
         "![final RMSE and bound against position_bias_std](realism_bias.png)",
+        "",
+        "**Bias states, a consider filter, or white noise.** "
+        + (
+            "Each cell below with the filter modelling the bias three ways: *white* = folded into R as white noise of "
+            "the same variance, R + J_s (Sigma_w + Sigma_b) J_s^T independent from step to step (the filter before "
+            "the bias states); *augmented* = the bias states (the default); *consider* = a Schmidt-Kalman consider "
+            "filter (the biases' covariance P_bb and their correlation P_xb with the emitter carried, the biases not "
+            "updated: the gain's bias rows are zero). Cells: this section's 10 m cell, a second geometry, and "
+            f"{BIAS_RANDOM} scenarios drawn once with seed {BIAS_SEED} and not tuned on (bias std 2..20 m, tau 30..300 s "
+            "log-uniform, white error 0 or 1..10 m, 2 or 3 UAVs; the third at [1000, -1500] m). gsf, gradient/D, runs "
+            f"0..{args.bias_runs - 1} per cell ({bias_seconds / 60:.1f} min for the table); each variant's bound is "
+            "along its own paths (the planner plans with the filter's covariance)."
+        ),
+        "",
+        *_bias_states_table(bias_states),
+        "",
+        (
+            f"Largest final RMSE / bound over the cells: white x{bs['white'][0]:.2f}, augmented "
+            f"x{bs['augmented'][0]:.2f}, consider x{bs['consider'][0]:.2f}; largest ANEES: white {bs['white'][1]:.1f}, "
+            f"augmented {bs['augmented'][1]:.2f}, consider {bs['consider'][1]:.2f}. The bias states' RMSE is below the "
+            f"consider filter's in {bs['states_better']} of {len(bias_states)} cells; RMSE <= 1.2 x bound and "
+            f"ANEES <= 1.5 hold in {bs['states_ok']} (bias states) and {bs['consider_ok']} (consider) of them, and the "
+            "bias states, the nearer to the bound, are the default. The white-noise filter's error is "
+            f"at least x{bs['white_overconfident']:.1f} its sqrt trace P in every cell (ANEES {b_white[3]:.0f} in the "
+            f"10 m cell, against {b_states[3]:.2f} with the bias states)."
+        ),
+        "",
+        (
+            f"The {' and '.join(GAUSSIAN_FILTERS)} take the same bias states (the same code path: an n-D Gaussian over "
+            "[p, b]) but do not meet those targets; white against the bias states, final RMSE / bound and ANEES, "
+            f"runs 0..{args.bias_runs - 1}:"
+        ),
+        "",
+        *_gaussian_table(gaussian),
+        "",
+        (
+            "Without any GNSS error, from the default's 3 km prior: "
+            + ", ".join(
+                f"{m} RMSE / bound x{gaussian[m]['no GNSS error'][0] / gaussian[m]['no GNSS error'][1]:.2f}, ANEES "
+                f"{gaussian[m]['no GNSS error'][2]:.2f}"
+                for m in GAUSSIAN_FILTERS
+            )
+            + ". The EKF is inconsistent from the wide prior already, and with the bias states its RMSE can exceed "
+            "the white-noise filter's (the bias states may take up its first linearizations' errors: a reading, not "
+            "measured); the UKF with the bias states has the smaller median error but loses a few runs to errors of "
+            f"kilometres. The Gaussian-sum filter, which splits where h is nonlinear, meets the targets in "
+            f"{bs['states_ok']} of {len(bias_states)} cells: it is the default, and the filter the targets are for."
+        ),
         "",
         "## 4. How the paths change",
         "",
@@ -578,8 +818,9 @@ def write_doc(
             "An unknown emitter height is not combined with UAV position errors, clock offsets or a reference "
             "emitter (the scenario refuses it); mission and clairvoyant plan with the prior's height variance, not "
             "each run's posterior. The GNSS error is "
-            "horizontal only (the altitudes stay exact). The filter models a bias as white noise of the same total "
-            "variance; estimating the biases as states would recover part of the gap to the bound. Clock offsets "
+            "horizontal only (the altitudes stay exact). The bias states are in the closed loop's filters (gsf, ekf, "
+            "iekf, ukf); the particle filter refuses a modelled bias, and so do `locate`, `plan` and `fly` (the UAVs "
+            "heard change from one measurement to the next, which the per-UAV bias states do not follow). Clock offsets "
             "without a reference emitter cannot be calibrated by the 2-D filters (no clock states; the scenario "
             "refuses it unless model_clock_offsets = false), and a reference together with UAV position errors is "
             "not modelled."

@@ -109,7 +109,7 @@ def predict_gaussian(
 
 def on_state(model: Any, ndim: int) -> Any:
     """`model` over states of ndim components (position first): model itself for ndim = 2."""
-    if ndim == 2:
+    if ndim == 2 or getattr(model, "ndim", None) == ndim:  # a model over the state itself (models.gnss_bias)
         return model
     if isinstance(model, StateMeasurement):
         model = model.base
@@ -128,6 +128,10 @@ class StateMeasurement:
         if name == "base":  # not yet set (e.g. while unpickling): no recursion
             raise AttributeError(name)
         return getattr(self.base, name)
+
+    def position_model(self) -> MeasurementModel:
+        """The model of the position alone (base): h depends on nothing else."""
+        return self.base
 
     def _pad(self, jac: np.ndarray) -> np.ndarray:
         return np.concatenate([jac, np.zeros(jac.shape[:-1] + (self.ndim - jac.shape[-1],))], axis=-1)
