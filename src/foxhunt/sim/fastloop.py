@@ -272,15 +272,7 @@ def kernel_inputs(problem, criterion: str, tol: float) -> KernelInputs:
             cos_half=_f64(np.cos(fl.loiter_half_turn)),
             altitude_gap2=float((model.altitudes[0] - model.altitudes[1]) ** 2),
         ),
-        constraints=ConstraintInputs(
-            standoff=float(cons.standoff or 0.0),
-            min_separation=-math.inf if cons.min_separation is None else float(cons.min_separation),
-            max_separation=math.inf if cons.max_separation is None else float(cons.max_separation),
-            no_fly_centers=_f64(np.reshape(cons.no_fly_centers, (-1, 2))),
-            no_fly_radii=_f64(cons.no_fly_radii),
-            area=_f64([-math.inf, -math.inf, math.inf, math.inf] if cons.area is None else np.reshape(cons.area, 4)),
-            tol=float(tol),
-        ),
+        constraints=constraint_inputs(cons, tol),
         loop=LoopInputs(
             criterion=CRITERION_CODES[criterion],
             steps=int(world.steps),
@@ -293,6 +285,19 @@ def kernel_inputs(problem, criterion: str, tol: float) -> KernelInputs:
             c=float(model.c),
             sigma_toa=float(model.sigma_toa),
         ),
+    )
+
+
+def constraint_inputs(cons, tol: float) -> ConstraintInputs:
+    """The ConstraintInputs of motion.Constraints cons and feasibility tolerance tol [m] (any number of UAVs)."""
+    return ConstraintInputs(
+        standoff=float(cons.standoff or 0.0),
+        min_separation=-math.inf if cons.min_separation is None else float(cons.min_separation),
+        max_separation=math.inf if cons.max_separation is None else float(cons.max_separation),
+        no_fly_centers=_f64(np.reshape(cons.no_fly_centers, (-1, 2))),
+        no_fly_radii=_f64(cons.no_fly_radii),
+        area=_f64([-math.inf, -math.inf, math.inf, math.inf] if cons.area is None else np.reshape(cons.area, 4)),
+        tol=float(tol),
     )
 
 

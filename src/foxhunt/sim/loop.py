@@ -37,7 +37,7 @@ from foxhunt.models.noisy_tdoa import sensor_jacobian
 from foxhunt.models.report import SensorReport, measurement
 from foxhunt.models.transition import position_cov
 from foxhunt.planning import criteria, motion, planners
-from foxhunt.sim import fastloop, metrics, sensor_errors
+from foxhunt.sim import fastgsf, fastloop, metrics, sensor_errors
 from foxhunt.sim.problem import Problem, outlier_delays, standard_normals
 from foxhunt.sim.results import SimResult, Trajectories
 
@@ -66,8 +66,10 @@ def simulate(
     """Run the closed loop for the given runs at once (batched over runs).
 
     backend "numba" runs what foxhunt.sim.fastloop supports (gradient with D, A or E,
-    the plain EKF, two UAVs, no trajectories) compiled and on all cores, the rest on numpy;
-    it needs the optional extra `fast`. Its plan_seconds is NaN (not measured).
+    the plain EKF, two UAVs, no trajectories) and what foxhunt.sim.fastgsf supports (the
+    Gaussian-sum filter, gradient or search with D, A or E, two or three UAVs, no trajectories)
+    compiled and on all cores, the rest on numpy; it needs the optional extra `fast`. Its
+    plan_seconds is NaN (not measured).
     """
     t_start = time.perf_counter()
     run_indices = np.asarray(run_indices, dtype=int)
@@ -77,6 +79,8 @@ def simulate(
         raise ValueError("simulate: the world has no truth (the emitter's position): build it with truth=True")
     if backend == "numba" and fastloop.supports(problem, planner, criterion, keep_trajectories):
         return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
+    if backend == "numba" and fastgsf.supports(problem, planner, criterion, keep_trajectories):
+        return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start, fastgsf.closed_loop)
     plan = planners.get_planner(planner)
     criteria.get_criterion(criterion)
     world, setup = problem.world, problem.estimation
@@ -241,9 +245,10 @@ def plan_step(
     return PlannedStep(pred, psi, s, infeasible, time.perf_counter() - t0)
 
 
-def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start) -> SimResult:
-    """simulate() on foxhunt.sim.fastloop; runs it hands back (a clamped waypoint infeasible, a range
-    difference past the baseline) go to numpy."""
+def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start, kernel=None) -> SimResult:
+    """simulate() on a compiled loop: fastloop.closed_loop (the EKF; kernel None) or `kernel`
+    (fastgsf.closed_loop, called with the planner too); runs it hands back (a clamped waypoint
+    infeasible, a range difference past the baseline, a degenerate update) go to numpy."""
     kk = problem.steps
     planners.get_planner(planner)
     sums, handed_back = metrics.MetricSums.zeros(kk), []
@@ -251,9 +256,11 @@ def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
     # at K = 300) of one slice at a time, whatever the number of runs.
     for start in range(0, len(run_indices), NUMBA_SLICE):
         idx = run_indices[start : start + NUMBA_SLICE]
-        values, failed = fastloop.closed_loop(
-            problem, criterion, standard_normals(problem, idx), motion.FEASIBILITY_TOL
-        )
+        normals = standard_normals(problem, idx)
+        if kernel is None:
+            values, failed = fastloop.closed_loop(problem, criterion, normals, motion.FEASIBILITY_TOL)
+        else:
+            values, failed = kernel(problem, planner, criterion, normals, motion.FEASIBILITY_TOL)
         done = values[..., ~failed] if failed.any() else values
         part = metrics.MetricSums.zeros(kk, runs=done.shape[-1])
         if not fastloop.add_values_to(part, done):  # MetricSums.from_values, compiled, unless non-finite
