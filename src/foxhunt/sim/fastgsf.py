@@ -683,6 +683,15 @@ def _update(buf, nxt, scr, nc, updates, z0, z1, sx, sy, dz2, n, m, r, gf):
     return buf, nxt, scr, nc, ex, ey, ca, cb, cd, nis
 
 
+def _one_splits(buf, z0, z1, sx, sy, dz2, n, m, r, gf):
+    """Would mixture.split split the run's one Gaussian (row 0, linearized here)? Its first round:
+    predicted log-weight 0 + loglik, the run's best (mixture._splits_now)."""
+    _linearize_row(buf, 0, sx, sy, dz2, n)
+    eta, _, _, nis, loglik = _test_row(buf, 0, z0, z1, sx, sy, dz2, n, m, r)
+    pred = buf[0, 5] + loglik
+    return gf.max_splits > 0 and eta > gf.split and nis <= gf.reach and pred >= pred + gf.log_floor
+
+
 def _prune(buf, nc, top, log_prune):
     """mixture.reweigh's end on rows updated and reweighed (top: their largest log-weight):
     run_log_normalize, the prune, normalized again (one Gaussian's log-weight becomes 0 exactly). -> nc."""
@@ -900,12 +909,11 @@ def _margins_ok(wx, wy, ct, st, ex, ey, fl, cons, zones, pairs, n):
             )
             if not (mz >= -tol):
                 return False
-        if pairs:
-            for j in range(n):
-                if j != i:
-                    pm = _pair_margin(wx[i], wy[i], wx[j], wy[j], cons.min_separation, cons.max_separation)
-                    if not (pm >= -tol):
-                        return False
+        if pairs:  # each pair once: UAV i's margin is its smallest over the others
+            for j in range(i + 1, n):
+                pm = _pair_margin(wx[i], wy[i], wx[j], wy[j], cons.min_separation, cons.max_separation)
+                if not (pm >= -tol):
+                    return False
     return True
 
 
@@ -1249,11 +1257,12 @@ def _run_one(mrun, fl, cons, lp, gf, noise, values, failed, shared, nodes, held_
             buf = _grown(buf, 0, ids.shape[0])
             nc, ex, ey, ca, cb, cd, nis = _first_update(buf, nodes, ids, z0, z1, m, gf.log_prune)
             nxt, scr = _grown(nxt, 0, buf.shape[0]), _grown(scr, 0, buf.shape[0])
-        elif nc == 1 and (k - 1) % gf.recheck != 0:  # _update's EKF, here (no call: see _CALLED)
+        elif nc == 1 and ((k - 1) % gf.recheck != 0 or not _one_splits(buf, z0, z1, sx, sy, dz2, n, m, r, gf)):
+            # _update's EKF, here (no call: see _CALLED); a due one-Gaussian run that does not split too
             _linearize_row(buf, 0, sx, sy, dz2, n)
             _, _, s00, s01, s11 = _ekf_row(buf, 0, z0, z1, m, r)
             nu0, nu1 = z0 - buf[0, 6], z1 - buf[0, 7]
-            nis = nu0 * (nu0 / s00) if m == 1 else _quad2(s00, s01, s01, s11, nu0, nu1)
+            nis = _innovation_quad(s00, s01, s11, nu0, nu1, m)
             ex, ey, ca, cb, cd = buf[0, 0], buf[0, 1], buf[0, 2], buf[0, 3], buf[0, 4]
         else:
             buf, nxt, scr, nc, ex, ey, ca, cb, cd, nis = _update(
@@ -1482,6 +1491,7 @@ _HELPERS = (
     "_test_row",
     "_ekf_row",
     "_prune",
+    "_one_splits",
     "_node_fill",
     "_first_nodes",
     "_first_update",
