@@ -1,7 +1,7 @@
 """The UAVs' GNSS biases as filter states (models.gnss_bias, estimators.gnss_bias): the closed loop is
 consistent with a modelled bias, one update is the Kalman (or Schmidt-Kalman) update of the stacked
-state, a zero bias is the white-noise filter, and the estimators and commands that carry no bias
-states refuse it."""
+state, a zero bias is the white-noise filter, a measurement of some of the UAVs has their biases only,
+and the particle filter, which carries no bias states, refuses it."""
 
 from __future__ import annotations
 
@@ -148,9 +148,40 @@ def test_the_particle_filter_refuses_a_modelled_bias():
     assert set(BIAS_ESTIMATORS) == {"gsf", "ekf", "iekf", "ukf"}
 
 
-def test_the_live_engine_refuses_a_modelled_bias():
+def test_a_measurement_of_some_uavs_has_their_biases_and_zero_columns_for_the_others():
+    """GnssBiasMeasurement.heard (an emission of a log or a live message heard by UAVs 1 and 3 of three):
+    h and its Jacobian are the stacked model of those two with their biases, UAV 2's bias columns are zero;
+    one update leaves UAV 2's bias (independent of the rest a priori) exactly where it was."""
+    white, told = _model(3)
+    sub_told = told.sensors(np.array([0, 2]))
+    heard: Any = GnssBiasMeasurement.heard(sub_told, np.array([0, 2]), 3)
+    est = with_gnss_bias(get_estimator("ekf"), np.full(3, 6.0), np.full(3, 60.0), np.full(3, 4.0))
+    rng = np.random.default_rng(3)
+    s_all = np.array([[[0.0, 0.0], [2000.0, 0.0], [-1500.0, 1000.0]]])
+    x = np.r_[6000.0, 8000.0, rng.normal(0.0, 6.0, 6)][None]
+    pair = GnssBiasMeasurement(white.sensors(np.array([0, 2])), sub_told, 6)  # UAVs 1 and 3 as a fleet of two
+    x_pair = np.r_[x[0, :2], x[0, 2:4], x[0, 6:8]][None]
+    s = s_all[:, [0, 2]]
+    full = GnssBiasMeasurement(white.sensors(np.array([0, 2])), sub_told, 8, ids=np.array([0, 2]), n_fleet=3)
+    lin, ref = full.linearize(x, s), pair.linearize(x_pair, s)
+    np.testing.assert_array_equal(lin.h, ref.h)
+    np.testing.assert_array_equal(lin.jac[..., [0, 1, 2, 3, 6, 7]], ref.jac)
+    assert np.all(lin.jac[..., 4:6] == 0.0)
+    np.testing.assert_array_equal(lin.noise, ref.noise)
+    state = est.init(np.array([5800.0, 8300.0]), 500.0**2 * np.eye(2), np.array([0]), 0, est.params())
+    z = ref.h + 3.0
+    upd, _ = est.update(state, z, s, heard, est.params())
+    np.testing.assert_array_equal(upd.mean[0, 4:6], state.mean[0, 4:6])
+    np.testing.assert_array_equal(upd.cov[0, 4:6, 4:6], state.cov[0, 4:6, 4:6])
+    assert np.all(upd.cov[0, 4:6, :4] == 0.0) and np.all(upd.cov[0, 4:6, 6:] == 0.0)
+    assert not np.allclose(upd.mean[0, 2:4], 0.0) and not np.allclose(upd.mean[0, 6:8], 0.0)
+
+
+def test_the_live_engine_carries_the_bias_states():
+    """plan and fly run the scenario's filter with the bias states (as `run`: test_plan_engine reproduces a
+    run with a modelled bias): the engine's state is [p, b^1, b^2]."""
     from foxhunt.flight.plan_engine import PlanEngine
 
-    pr = problem_from_scenario(biased(load_scenario("default"), 5.0, 60.0), truth=False)
-    with pytest.raises(ValueError, match=r"^uav.position_bias_std: the live engine \(plan, fly\) does not carry"):
-        PlanEngine(pr, "gradient", "D")
+    pr = problem_from_scenario(biased(load_scenario("default"), 5.0, 60.0, estimator={"method": "ekf"}), truth=False)
+    engine = PlanEngine(pr, "gradient", "D")
+    assert engine.state.mean.shape == (1, 6) and np.allclose(np.diag(engine.state.cov[0])[2:], 25.0)

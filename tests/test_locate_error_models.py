@@ -1,7 +1,8 @@
 """`foxhunt locate --scenario` honours every error model the scenario configures, as `run` does:
 range-dependent TOA noise ([measurement] path_loss_exponent), UAV position errors ([[uav]]
-position_std), clock offsets calibrated against a [reference] (the log's reference_toa column) and
-an unknown emitter height ([prior] altitude_std: the height bank).
+position_std), a Gauss-Markov GNSS bias ([[uav]] position_bias_std, position_bias_tau: the bias
+states), clock offsets calibrated against a [reference] (the log's reference_toa column) and an
+unknown emitter height ([prior] altitude_std: the height bank).
 
 One simulated flight (its UAV track from `foxhunt run`); TOAs regenerated here under each error
 model. Located with and without each key, the same log gives a larger covariance with the key; and
@@ -38,6 +39,7 @@ PATH_LOSS, REF_RANGE = 2.0, 3000.0
 POSITION_STD = 15.0  # m
 REF_POS, REF_ALT, CLOCK_STD = np.array([3000.0, -2000.0]), 50.0, 3e-8  # m, m, s
 HEIGHT_STD = 200.0  # m
+BIAS_STD, BIAS_TAU, BIAS_WHITE = 10.0, 60.0, 2.0  # m, s, m: docs/realism.md's bias cell, some white error
 KEYS = {
     "plain": BASE,
     "path_loss": BASE.replace(
@@ -47,6 +49,11 @@ KEYS = {
     "reference": BASE.replace("sigma_toa = 1e-8 ", f"clock_offset_std = {CLOCK_STD}\nsigma_toa = 1e-8 ")
     + f"\n[reference]\nposition = [{REF_POS[0]}, {REF_POS[1]}]\naltitude = {REF_ALT}\n",
     "height": BASE.replace("std = 500.0 ", f"std = 500.0\naltitude_std = {HEIGHT_STD}\n"),
+    "bias": BASE.replace(
+        "max_turn_rate = 6.0",
+        f"max_turn_rate = 6.0\nposition_std = {BIAS_WHITE}\nposition_bias_std = {BIAS_STD}\n"
+        f"position_bias_tau = {BIAS_TAU}",
+    ),
 }
 
 
@@ -82,6 +89,14 @@ def log_rows(flight: SimulatedFlight, key: str, seed: int, z_e: float = 0.0) -> 
     reported = pos.copy()
     if key == "position":  # the UAVs report where they are not
         reported[..., :2] += POSITION_STD * rng.standard_normal((k, n, 2))
+    if key == "bias":  # b_k = phi b_(k-1) + sigma_b sqrt(1 - phi^2) xi_k from the stationary law, plus white
+        times = np.array([float(flight.rows[j + 1]["t"]) for j in range(k)])
+        phi = np.exp(-np.diff(times, prepend=times[0]) / BIAS_TAU)
+        b = np.empty((k, n, 2))
+        b[0] = BIAS_STD * rng.standard_normal((n, 2))
+        for j in range(1, k):
+            b[j] = phi[j] * b[j - 1] + BIAS_STD * np.sqrt(1.0 - phi[j] ** 2) * rng.standard_normal((n, 2))
+        reported[..., :2] += b + BIAS_WHITE * rng.standard_normal((k, n, 2))
     lon, lat, alt = enu_transformer().transform(
         reported[..., 0], reported[..., 1], reported[..., 2], direction="INVERSE"
     )
@@ -103,10 +118,12 @@ def log_rows(flight: SimulatedFlight, key: str, seed: int, z_e: float = 0.0) -> 
 HEADER = "time,uav,lat,lon,alt,toa,reference_toa"
 
 
-def located(path, scenario) -> tuple[np.ndarray, np.ndarray]:
-    """flightlog.locate of the log at `path` with the scenario's model and height prior (as cmd_locate)."""
+def located(path, scenario, bias_states: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """flightlog.locate of the log at `path` with the scenario's model, height prior and bias states (as
+    cmd_locate); bias_states False: a modelled bias folded into R as white noise instead."""
     sc = load_scenario(scenario)
-    model, height = flightlog.scenario_model(sc)
+    model, height, bias = flightlog.scenario_model(sc)
+    bias = bias if bias_states else None
     log = flightlog.read_log(path, len(sc.uav))
     origin = sc.geodetic_origin()
     assert origin is not None
@@ -123,6 +140,7 @@ def located(path, scenario) -> tuple[np.ndarray, np.ndarray]:
         params=sc.estimator.params(),
         model=model,
         height=height,
+        bias=bias,
     )
     return res.mean, res.cov
 
@@ -157,7 +175,7 @@ def test_the_located_estimate_is_consistent_under_each_error_model(flight, scena
 def test_the_plain_model_is_overconfident_with_the_keys_data(flight, scenarios, tmp_path):
     """What the keys fix: located with the plain scenario, each key's flights' estimates are off by far
     more than their covariance says (so the consistency test has teeth)."""
-    for key in ("path_loss", "position", "reference", "height"):
+    for key in ("path_loss", "position", "reference", "height", "bias"):
         nees = []
         for seed in range(FLIGHTS):
             z_e = float(np.random.default_rng(seed).normal(0.0, HEIGHT_STD)) if key == "height" else 0.0
@@ -166,6 +184,19 @@ def test_the_plain_model_is_overconfident_with_the_keys_data(flight, scenarios, 
             e = mean - TRUTH
             nees.append(float(e @ np.linalg.solve(cov, e)))
         assert sum(nees) > stats.chi2.ppf(0.999, 2 * FLIGHTS), (key, nees)
+
+
+def test_a_bias_folded_into_r_as_white_noise_is_overconfident(flight, scenarios, tmp_path):
+    """What the bias states fix: the bias scenario's model without them (the bias's variance in R,
+    independent from emission to emission: locate before the bias states) is confidently wrong on the
+    same flights that the consistency test passes."""
+    nees = []
+    for seed in range(FLIGHTS):
+        log = write_log(tmp_path / f"bias{seed}.csv", log_rows(flight, "bias", seed), HEADER)
+        mean, cov = located(log, scenarios["bias"], bias_states=False)
+        e = mean - TRUTH
+        nees.append(float(e @ np.linalg.solve(cov, e)))
+    assert sum(nees) > stats.chi2.ppf(0.999, 2 * FLIGHTS), nees
 
 
 def test_a_calibrating_scenario_needs_the_reference_column(flight, scenarios, tmp_path):
@@ -199,21 +230,24 @@ def test_a_bad_reference_toa_cell_names_its_line(tmp_path):
     assert good.has_reference and ref_toa is not None and ref_toa.tolist() == [2e-5, 2e-5]
 
 
-def test_a_modelled_gnss_bias_is_refused_by_locate_and_pf_but_run_takes_it(tmp_path):
-    """locate carries no GNSS bias states (the UAVs heard change per emission): one line naming the key, exit 2,
-    nothing written; `run` estimates the bias; the particle filter, which has no bias states, refuses it."""
+def test_locate_run_and_pf_with_a_modelled_gnss_bias(tmp_path):
+    """locate and run carry the GNSS bias states (locate.json's covariance wider than without the bias);
+    the particle filter, which has no bias states, refuses it: one line naming the key, exit 2."""
     bias = "max_turn_rate = 6.0\nposition_bias_std = 5.0\nposition_bias_tau = 60.0"
     scenario = tmp_path / "bias.toml"
     scenario.write_text(BASE.replace("max_turn_rate = 6.0", bias).replace("duration = ", "duration = 5.0 #"), "utf-8")
+    plain = tmp_path / "plain.toml"
+    plain.write_text(BASE.replace("duration = ", "duration = 5.0 #"), "utf-8")
     log = write_log(tmp_path / "log.csv", [[1.0, 1, 47.0, 8.0, 1400.0, 3e-5], [1.0, 2, 47.0, 8.03, 1400.0, 3e-5]])
-    code, _, err = invoke(["locate", str(log), "--scenario", str(scenario), "--out", str(tmp_path / "o")])
-    assert code == 2 and err.strip().endswith(
-        "uav.position_bias_std: locate does not carry GNSS bias states (the UAVs heard change from one "
-        "measurement to the next); set it to 0 or [estimator] model_position_errors = false"
-    ), err
-    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
+    covs = []
+    for name, sc in (("o", scenario), ("p", plain)):
+        code, _, err = invoke(["locate", str(log), "--scenario", str(sc), "--out", str(tmp_path / name)])
+        assert code == 0, err
+        covs.append(np.array(json.loads((tmp_path / name / "locate.json").read_text())["covariance"]))
+    assert np.trace(covs[0]) > np.trace(covs[1])
     assert invoke(["run", str(scenario), "--out", str(tmp_path / "r")])[0] == 0
     pf = tmp_path / "pf.toml"
     pf.write_text(scenario.read_text("utf-8") + '\n[estimator]\nmethod = "pf"\n', "utf-8")
     code, _, err = invoke(["run", str(pf), "--out", str(tmp_path / "p")])
     assert code == 2 and "estimator.method: 'pf' does not estimate a GNSS bias" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1

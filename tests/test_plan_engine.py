@@ -20,7 +20,7 @@ from foxhunt.flight import plan_engine
 from foxhunt.flight.plan_engine import Command, Observation, PlanEngine, local_state, parse_message, serialize
 from foxhunt.scenario import load_scenario
 from foxhunt.scenario_to_problem import problem_from_scenario
-from foxhunt.sim import simulate
+from foxhunt.sim import sensor_errors, simulate
 
 
 def messages(flight: SimulatedFlight, geodetic: bool = False) -> list[dict]:
@@ -405,6 +405,31 @@ def test_plan_reproduces_run_with_range_dependent_noise(tmp_path):
     r = np.sqrt(np.sum(d * d, axis=-1) + (flight.pos[1:, :, 2] - flight.z_e) ** 2)
     flight.noise = flight.noise * (r / 8000.0) ** 2.0
     answers = drive(flight, [json.dumps(m) for m in messages(flight)])
+    check_reproduces(flight, answers, atol_m=1e-6)
+
+
+@pytest.mark.parametrize("method", ["gsf", "ekf"])
+def test_plan_reproduces_run_with_a_modelled_gnss_bias(tmp_path, method):
+    # the engine carries the bias states (estimators.gnss_bias) as `foxhunt run` does; the run measured at
+    # the true positions, the reported ones minus its GNSS errors (sim.sensor_errors, run 0's stream)
+    errors = "max_turn_rate = 6.0\nposition_std = 2.0\nposition_bias_std = 8.0\nposition_bias_tau = 60.0"
+    text = scenario_text(duration=30.0, extra=f'\n[estimator]\nmethod = "{method}"\n')
+    assert text.count("max_turn_rate = 6.0") == 2
+    flight = SimulatedFlight(tmp_path, text.replace("max_turn_rate = 6.0", errors))
+    pr = problem_from_scenario(load_scenario(flight.scenario))
+    pe = pr.world.position_errors
+    assert pe is not None and pr.estimation.bias is not None
+    offsets = sensor_errors.draw_offsets(pr.seed, np.array([0]), flight.k, pr.dt, pe)[0]  # (K, N, 2)
+    reported = flight.pos.copy()
+    flight.pos[1:, :, :2] -= offsets  # where the UAVs were, for the TOAs
+    lines = []
+    for k, msg in enumerate(messages(flight)):
+        if k:
+            for u in msg["uavs"]:  # the positions as reported
+                u["x"], u["y"] = reported[k, u["id"] - 1, :2]
+        lines.append(json.dumps(msg))
+    flight.pos = reported
+    answers = drive(flight, lines)
     check_reproduces(flight, answers, atol_m=1e-6)
 
 

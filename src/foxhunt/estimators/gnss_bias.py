@@ -7,7 +7,9 @@ its prediction the emitter's transition with the biases' Gauss-Markov decay
 only, the bias in h). The Gaussian filters (ekf, iekf, ukf) are n-D as they are; the Gaussian-sum
 filter's components each carry the bias's blocks (estimators.mixture). The particle filter does not
 (BIAS_ESTIMATORS; the scenario refuses the combination). `moments` is the position's marginal,
-what the planners, the gate's checks and the metrics see. With `consider` the biases are Schmidt-Kalman
+what the planners, the gate's checks and the metrics see. `update` takes the fleet's model (the closed
+loop) or `GnssBiasMeasurement.heard`'s of the UAVs that heard (a log's emission, a live message: `locate`,
+`plan`, `fly`); R's white part is the scenario's position_std for every UAV either way. With `consider` the biases are Schmidt-Kalman
 consider parameters instead (not updated; the study compares both, docs/realism.md).
 """
 
@@ -23,12 +25,6 @@ from foxhunt.models.gnss_bias import GnssBiasMeasurement, GnssBiasTransition, bi
 from foxhunt.models.transition import position, position_cov
 
 BIAS_ESTIMATORS = ("gsf", "ekf", "iekf", "ukf")  # the estimators whose state takes the bias components
-# Live and logged data (plan, fly, locate): the UAVs that hear change from message to message (and a
-# message may give its own position variance), which the bias states (a block per UAV of the fleet) do not follow.
-LIVE_BIAS_REFUSED = (
-    "uav.position_bias_std: {what} does not carry GNSS bias states (the UAVs heard change from one "
-    "measurement to the next); set it to 0 or [estimator] model_position_errors = false"
-)
 
 
 @dataclass(frozen=True)
@@ -60,9 +56,14 @@ def with_gnss_bias(
         return est.predict(state, GnssBiasTransition(transition, bias_std, bias_tau), dt, params)
 
     def update(state, z, s, model, params):
+        # the fleet's model (the closed loop), or GnssBiasMeasurement.heard's of the UAVs that heard (logs, live)
+        ids = model.ids if isinstance(model, GnssBiasMeasurement) else None
         told = model.position_model() if isinstance(model, GnssBiasMeasurement) else model
+        white = white_var if ids is None else white_var[ids]
         # a model of the whole state, as transition.on_state's (not a MeasurementModel of the position)
-        augmented: Any = GnssBiasMeasurement(told.with_position_var(white_var), told, state.mean.shape[-1], consider)
+        augmented: Any = GnssBiasMeasurement(
+            told.with_position_var(white), told, state.mean.shape[-1], consider, ids, len(bias_std)
+        )
         return est.update(state, z, s, augmented, params)
 
     def reset(state, idx, prior_mean, prior_cov, params):

@@ -40,18 +40,22 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from foxhunt import estimators, geodesy
 from foxhunt.estimators import fit, map_fit
+from foxhunt.estimators.gnss_bias import with_gnss_bias
 from foxhunt.estimators.height import HeightPrior, height_bank
 from foxhunt.models import tdoa
 from foxhunt.models.base import MeasurementModel
+from foxhunt.models.gnss_bias import GnssBiasMeasurement
 from foxhunt.models.report import SensorReport, measurement
 from foxhunt.models.transition import RandomWalk, TransitionModel
 from foxhunt.scenario import ECHO, Scenario, echo
 from foxhunt.scenario_to_problem import problem_from_scenario
+from foxhunt.sim.sensor_errors import PositionErrors
 from foxhunt.sim.summary import estimate_summary, fit_summary, fit_text
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
@@ -279,6 +283,7 @@ def locate(
     first_dt: float = 1.0,
     model: MeasurementModel | None = None,
     height: HeightPrior | None = None,
+    bias: PositionErrors | None = None,
 ) -> Located:
     """Run the estimator (M = 1; estimators.DEFAULT_ESTIMATOR by default, else a name in estimators.ESTIMATORS with
     its `params`, the chi-square `gate` probability or None with `gate_patience`, and `seed`
@@ -296,7 +301,10 @@ def locate(
     UAVs that heard it at their fixes' altitudes (models.report, as `run` and `plan` do); None: the
     plain TDOA model of sigma_toa, emitter_altitude and c (then those arguments are its; else the
     model's). `height`: the emitter's height unknown with this prior, the estimator run as a bank over
-    height nodes (estimators.height, as `run` does); None: the height known.
+    height nodes (estimators.height, as `run` does); None: the height known. `bias`: the UAVs' GNSS
+    errors whose Gauss-Markov bias the estimator carries as states (estimators.gnss_bias, as `run` does;
+    each emission's update has the biases of the UAVs that heard it, the others' decay between emissions
+    over the real time); None: no bias states.
     prior_mean (2,) [m] and prior_cov (2, 2) [m^2] are in the frame of `origin`;
     emitter_altitude is the emitter's up coordinate [m]. `progress(1)` is called after each emission.
     Raises LogError (one line, saying why) when the estimator took in no emission: its estimate
@@ -304,6 +312,8 @@ def locate(
     """
     filt = estimators.get_estimator(estimator)
     params = params or filt.params()
+    if bias is not None:  # the scenario refuses a bias with an unknown height or a particle filter
+        filt = with_gnss_bias(filt, bias.bias_std, bias.bias_tau, bias.std**2)
     if height is not None:
         filt = height_bank(filt, height)
     if model is None:
@@ -335,7 +345,8 @@ def locate(
         meas = measurement(model, report)
         state = filt.predict(state, transition, first_dt if last_time is None else e.time - last_time, params)
         last_time = e.time
-        upd = gating.update(filt, state, meas.z, meas.s, meas.model, params)
+        told: Any = meas.model if bias is None else GnssBiasMeasurement.heard(meas.model, meas.sensors, len(bias.std))
+        upd = gating.update(filt, state, meas.z, meas.s, told, params)
         state = upd.state
         if upd.impossible[0]:
             impossible.append(e.line)
@@ -365,13 +376,21 @@ def locate(
     )
 
 
+class ScenarioFilter(NamedTuple):
+    """What a scenario configures for `locate`'s filter (flightlog.locate's arguments of the same names)."""
+
+    model: MeasurementModel  # of the whole fleet
+    height: HeightPrior | None  # the prior of an unknown emitter height; None: known
+    bias: PositionErrors | None  # the GNSS errors whose bias the filter carries as states; None: none
+
+
 def scenario_model(
     sc: Scenario, sigma_toa: float | None = None, emitter_altitude: float | None = None
-) -> tuple[MeasurementModel, HeightPrior | None]:
+) -> ScenarioFilter:
     """The measurement model of the whole fleet that scenario `sc` configures for its filter (as `run`
     and `plan` build it: range-dependent noise, UAV position errors, calibration against the
-    [reference], the emitter at the prior's height) and the prior of an unknown emitter height (None:
-    known), for `locate`. sigma_toa [s] and emitter_altitude [m, local up] replace the scenario's
+    [reference], the emitter at the prior's height), the prior of an unknown emitter height and the
+    GNSS errors whose bias the filter carries as states, for `locate`. sigma_toa [s] and emitter_altitude [m, local up] replace the scenario's
     (the command line's overrides; the altitude also the height prior's mean)."""
     if sigma_toa is not None:
         sc = sc.model_copy(update={"measurement": sc.measurement.model_copy(update={"sigma_toa": sigma_toa})})
@@ -381,7 +400,8 @@ def scenario_model(
             update={"emitter": sc.emitter.model_copy(update={"altitude": emitter_altitude}), "prior": prior}
         )
     problem = problem_from_scenario(sc, truth=False)
-    return problem.estimation.model_of(problem.world), problem.estimation.height
+    est = problem.estimation
+    return ScenarioFilter(est.model_of(problem.world), est.height, est.bias)
 
 
 def _no_usable_emission(emissions: int, impossible: int, rejected: int, degenerate: int) -> str:

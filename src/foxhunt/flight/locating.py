@@ -18,7 +18,6 @@ import numpy as np
 from foxhunt import geodesy
 from foxhunt import scenario as scenario_limits
 from foxhunt.estimators import map_fit
-from foxhunt.estimators.gnss_bias import LIVE_BIAS_REFUSED
 from foxhunt.flight import flightlog
 from foxhunt.flight.flightlog import FlightLog, Located, LogError
 from foxhunt.models.tdoa import SPEED_OF_LIGHT
@@ -89,8 +88,6 @@ def locate_log(path: Path, settings: LocateSettings, progress: Callable[[int], A
     noise), LogError for a log with a bad row, no usable emission or a non-finite result.
     """
     sc, n_uav = scenario_and_uavs(settings)
-    if sc is not None and sc.estimator.model_position_errors and any(u.position_bias_std > 0.0 for u in sc.uav):
-        raise ScenarioError(LIVE_BIAS_REFUSED.format(what="locate"))
     log = flightlog.read_log(path, n_uav, skip_bad=settings.skip_bad)
     if sc is not None:
         origin = sc.geodetic_origin()
@@ -124,7 +121,7 @@ def locate_log(path: Path, settings: LocateSettings, progress: Callable[[int], A
         est_kw = {"estimator": settings.estimator}
     if sc is not None:  # the scenario's error models and an unknown emitter height, as `run` has them
         override_z = None if settings.emitter_altitude is None else z_e
-        est_kw["model"], est_kw["height"] = flightlog.scenario_model(sc, settings.sigma_toa or None, override_z)
+        est_kw.update(flightlog.scenario_model(sc, settings.sigma_toa or None, override_z)._asdict())
     widest, noise = math.sqrt(float(np.linalg.eigvalsh(prior_cov)[-1])), c * sigma
     if widest > scenario_limits.MAX_PRIOR_TO_NOISE * noise:  # as for a scenario: the filters break down
         raise ScenarioError(

@@ -79,8 +79,8 @@ import numpy as np
 from foxhunt import estimators, geodesy
 from foxhunt.estimators import fit
 from foxhunt.estimators.fit import Fit
-from foxhunt.estimators.gnss_bias import LIVE_BIAS_REFUSED
 from foxhunt.flight import gpstime
+from foxhunt.models.gnss_bias import GnssBiasMeasurement
 from foxhunt.models.report import ReportError, SensorReport, measurement
 from foxhunt.planning import criteria, planners
 from foxhunt.scenario import cut
@@ -429,8 +429,6 @@ class PlanEngine:
         # The scenario's estimator (and gate), as in simulate; a particle filter draws from
         # run `run_index`'s stream, so the engine reproduces that run of `foxhunt run`.
         setup = problem.estimation
-        if setup.bias is not None:
-            raise ValueError(LIVE_BIAS_REFUSED.format(what="the live engine (plan, fly)"))
         self.filt, self.params = setup.estimator(), setup.params
         self.state = self.filt.init(
             setup.prior_mean, setup.prior_cov, np.array([run_index]), problem.seed, self.params
@@ -480,7 +478,8 @@ class PlanEngine:
         """
         if not isinstance(obs, Observation):
             raise TypeError(f"step takes an Observation (parse_message makes one), got {type(obs).__name__}")
-        pb, model = self.problem, self.problem.world.model
+        pb = self.problem
+        model = pb.estimation.model_of(pb.world)  # the filter's and planner's, as simulate's criterion has it
         if obs.n_uav != pb.n_uav:
             raise ValueError(f"observation: has {obs.n_uav} UAVs, the scenario {pb.n_uav}")
         gap = self._check_time(obs.t, strictly=True)
@@ -556,7 +555,11 @@ class PlanEngine:
                 meas = measurement(told, SensorReport(mpos[None], obs.toa[None], malt, ref))
             except ReportError as exc:
                 raise MessageError(_REPORT_ERRORS.get(exc.field, f"toa: {exc}")) from None
-            upd = gate.update(self.filt, state, meas.z, meas.s, meas.model, self.params)
+            bias = self.problem.estimation.bias  # bias states: the update has the biases of the UAVs that heard
+            told_heard: Any = (
+                meas.model if bias is None else GnssBiasMeasurement.heard(meas.model, meas.sensors, len(bias.std))
+            )
+            upd = gate.update(self.filt, state, meas.z, meas.s, told_heard, self.params)
             state = upd.state
             flags = [
                 w

@@ -12,6 +12,9 @@ x = [p (2), ..., b^1 (2), ..., b^N (2)], n = n_0 + 2N.
 - `GnssBiasMeasurement`: h(x; s) = h_0(p; s - B) (B the N x 2 biases: the UAVs are where they
   report minus their bias), Jacobian [H_0, 0, -J_s] with J_s = dh/ds at the corrected positions
   (models.noisy_tdoa.sensor_jacobian), and R the white part only: R_0 + J_s Sigma_w J_s^T.
+  `GnssBiasMeasurement.heard` is the measurement of some of the fleet's UAVs (those that heard an
+  emission of a log or a live message: `ids` into the fleet's N): their biases in h, the others'
+  Jacobian columns zero.
   `consider` makes it a Schmidt-Kalman (consider) measurement: the gain's rows of b are zero, so
   b's mean and covariance are not updated while P_xb carries their correlation (kalman.ekf_gain).
 
@@ -74,12 +77,28 @@ class GnssBiasMeasurement:
     """The measurement of states [x, b] (module doc). `base`: the white part's model (position_var =
     sigma_w^2); `planning`: the 2-D model with the bias's variance folded into R (what the planners
     and the mixture's split tests see); ndim: n, the state's size (the biases are its last 2N);
-    consider: a Schmidt-Kalman measurement (the biases are not updated)."""
+    consider: a Schmidt-Kalman measurement (the biases are not updated); ids: the model's sensors'
+    indices into the fleet's n_fleet UAVs, whose biases are the state's last 2 n_fleet components
+    (None: the model's sensors are the fleet, in order)."""
 
     base: NoisyTdoaModel
     planning: NoisyTdoaModel
     ndim: int
     consider: bool = False
+    ids: np.ndarray | None = None
+    n_fleet: int = 0
+
+    @classmethod
+    def heard(cls, model: Any, ids: np.ndarray, n_fleet: int) -> GnssBiasMeasurement:
+        """The measurement of the fleet's UAVs `ids` (increasing, into its n_fleet) whose model (from
+        models.report.measurement) is `model`; base and ndim are the estimator's to fill in
+        (estimators.gnss_bias: the white part's variance, the state's size)."""
+        return cls(model, model, 0, ids=np.asarray(ids, dtype=int), n_fleet=int(n_fleet))
+
+    @property
+    def fleet(self) -> int:
+        """N, the UAVs whose biases the state carries."""
+        return self.n_sensors if self.ids is None else self.n_fleet
 
     @property
     def n_sensors(self) -> int:
@@ -100,25 +119,29 @@ class GnssBiasMeasurement:
     @property
     def considered(self) -> int:
         """The number of trailing state components the update leaves alone (2N when consider, else 0)."""
-        return 2 * self.n_sensors if self.consider else 0
+        return 2 * self.fleet if self.consider else 0
 
     def position_model(self) -> NoisyTdoaModel:
         return self.planning
 
     def _split(self, x: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The position (..., 2) and the corrected sensor positions s - B (..., N, 2) of states x (..., n)."""
-        n = self.n_sensors
-        b = x[..., self.ndim - 2 * n :].reshape(x.shape[:-1] + (n, 2))
-        return x[..., :2], s - b
+        """The position (..., 2) and the corrected sensor positions s - B (..., n', 2) of states x (..., n)."""
+        nf = self.fleet
+        b = x[..., self.ndim - 2 * nf :].reshape(x.shape[:-1] + (nf, 2))
+        return x[..., :2], s - (b if self.ids is None else b[..., self.ids, :])
 
     def linearize(self, x: np.ndarray, s: np.ndarray) -> Linearization:
         """h, [H_0, 0, -J_s] (..., m, n) and R at the corrected positions; aux the base's Linearization."""
         p, s_true = self._split(x, s)
         lin = self.base.linearize(p, s_true)
         aux: Any = lin.aux  # NoisyTdoaModel's (u, r, da/dr)
-        js = sensor_jacobian(aux[0])  # (..., m, N, 2)
+        js = sensor_jacobian(aux[0])  # (..., m, n', 2)
+        if self.ids is not None:  # the UAVs that did not hear: zero columns
+            full = np.zeros(js.shape[:-2] + (self.n_fleet, 2))
+            full[..., self.ids, :] = js
+            js = full
         js = js.reshape(js.shape[:-2] + (-1,))
-        gap = np.zeros(lin.jac.shape[:-1] + (self.ndim - 2 - 2 * self.n_sensors,))
+        gap = np.zeros(lin.jac.shape[:-1] + (self.ndim - 2 - 2 * self.fleet,))
         return Linearization(lin.h, np.concatenate([lin.jac, gap, -js], axis=-1), lin.noise, lin)
 
     def predict(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -147,7 +170,7 @@ class GnssBiasMeasurement:
         base, planning = self.base.runs(idx), self.planning.runs(idx)
         if base is self.base and planning is self.planning:
             return self
-        return GnssBiasMeasurement(base, planning, self.ndim, self.consider)
+        return GnssBiasMeasurement(base, planning, self.ndim, self.consider, self.ids, self.n_fleet)
 
 
 def bias_prior(prior_mean: np.ndarray, prior_cov: np.ndarray, bias_std: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
