@@ -683,13 +683,14 @@ def _update(buf, nxt, scr, nc, updates, z0, z1, sx, sy, dz2, n, m, r, gf):
     return buf, nxt, scr, nc, ex, ey, ca, cb, cd, nis
 
 
-def _one_splits(buf, z0, z1, sx, sy, dz2, n, m, r, gf):
+def _one_splits(buf, z0, z1, sx, sy, dz2, n, m, r, max_splits, split, reach, log_floor):
     """Would mixture.split split the run's one Gaussian (row 0, linearized here)? Its first round:
-    predicted log-weight 0 + loglik, the run's best (mixture._splits_now)."""
+    predicted log-weight 0 + loglik, the run's best (mixture._splits_now); the filter's parameters of
+    those names."""
     _linearize_row(buf, 0, sx, sy, dz2, n)
     eta, _, _, nis, loglik = _test_row(buf, 0, z0, z1, sx, sy, dz2, n, m, r)
     pred = buf[0, 5] + loglik
-    return gf.max_splits > 0 and eta > gf.split and nis <= gf.reach and pred >= pred + gf.log_floor
+    return max_splits > 0 and eta > split and nis <= reach and pred >= pred + log_floor
 
 
 def _prune(buf, nc, top, log_prune):
@@ -887,31 +888,21 @@ def _first_update(buf, nodes, ids, z0, z1, m, log_prune):
 # ------------------------------------------------------------------ the planners and the steering
 
 
-def _margins_ok(wx, wy, ct, st, ex, ey, fl, cons, zones, pairs, n):
-    """motion._all_margins of the waypoints (wx, wy) flown at headings (ct, st): all >= -tol?"""
-    tol = cons.tol
+def _margins_ok(
+    wx, wy, ct, st, ex, ey, rad, sin_d, cos_d, standoff, nf_c, nf_r, area, min_sep, max_sep, tol, zones, pairs, n
+):
+    """motion._all_margins of the waypoints (wx, wy) flown at headings (ct, st): all >= -tol? (The
+    fleet's loiter_radius, sin_half, cos_half and the constraints' fields one by one: see _run_one.)"""
     for i in range(n):
         if zones:
             mz = _zone_margin(
-                wx[i],
-                wy[i],
-                ct[i],
-                st[i],
-                fl.loiter_radius[i],
-                fl.sin_half[i],
-                fl.cos_half[i],
-                ex,
-                ey,
-                cons.standoff,
-                cons.no_fly_centers,
-                cons.no_fly_radii,
-                cons.area,
+                wx[i], wy[i], ct[i], st[i], rad[i], sin_d[i], cos_d[i], ex, ey, standoff, nf_c, nf_r, area
             )
             if not (mz >= -tol):
                 return False
         if pairs:  # each pair once: UAV i's margin is its smallest over the others
             for j in range(i + 1, n):
-                pm = _pair_margin(wx[i], wy[i], wx[j], wy[j], cons.min_separation, cons.max_separation)
+                pm = _pair_margin(wx[i], wy[i], wx[j], wy[j], min_sep, max_sep)
                 if not (pm >= -tol):
                     return False
     return True
@@ -946,10 +937,12 @@ def _waypoint_margin(px, py, heading, i, ox, oy, skip, ex, ey, fl, cons, zones, 
     return m
 
 
-def _gradient(crit, ex, ey, pa, pb, pd, sx, sy, ch, sh, fl, dz2, n, m, r, ct, st, ux, uy, rr):
+def _gradient(
+    crit, ex, ey, pa, pb, pd, sx, sy, ch, sh, cos_turn, sin_turn, full_turn, dz2, n, m, r, ct, st, ux, uy, rr
+):
     """planners.gradient and the clamp to the turn arcs: the headings (ct, st) flown from the current
-    ones (ch, sh) towards -dJ/ds^i at s_{k-1}, H at the estimate (cos and sin of each)."""
-    cos_turn, sin_turn, full_turn = fl.cos_turn, fl.sin_turn, fl.full_turn
+    ones (ch, sh) towards -dJ/ds^i at s_{k-1}, H at the estimate (cos and sin of each); cos_turn,
+    sin_turn, full_turn the fleet's."""
     for i in range(n):
         rr[i], ux[i], uy[i] = _unit(ex, ey, sx[i], sy[i], dz2[i])
     h00, h01 = ux[0] - ux[1], uy[0] - uy[1]
@@ -1198,6 +1191,14 @@ def _run_one(mrun, fl, cons, lp, gf, noise, values, failed, shared, nodes, held_
     for i in range(n):
         sx[i], sy[i], psi[i] = fl.positions0[i, 0], fl.positions0[i, 1], fl.headings0[i]
         ch[i], sh[i] = fl.cos0[i], fl.sin0[i]
+    # What the steps read of the named tuples, out of them once: passing a tuple on counts references to
+    # every array in it (fastloop._run_one), which for the gradient planner's step cost more than its arithmetic.
+    crit, c, sigma, gap2, step = lp.criterion, lp.c, lp.sigma_toa, fl.gap2, fl.step
+    cos_turn, sin_turn, full_turn = fl.cos_turn, fl.sin_turn, fl.full_turn
+    rad, sin_d, cos_d = fl.loiter_radius, fl.sin_half, fl.cos_half
+    standoff, nf_c, nf_r, area, tol = cons.standoff, cons.no_fly_centers, cons.no_fly_radii, cons.area, cons.tol
+    min_sep, max_sep = cons.min_separation, cons.max_separation
+    recheck, max_splits, split, reach, log_floor = gf.recheck, gf.max_splits, gf.split, gf.reach, gf.log_floor
     ok = True
     fastloop._metrics(local, 0, ex - tx, ey - ty, ca, cb, cd, j00, j01, j11)
     local[1, 0] = closed_forms.trace_inv2(j00, j01, j10, j11)
@@ -1208,42 +1209,95 @@ def _run_one(mrun, fl, cons, lp, gf, noise, values, failed, shared, nodes, held_
             for t in range(nc):
                 buf[t, 2], buf[t, 4] = buf[t, 2] + q, buf[t, 4] + q
         # ---- plan from the predicted moments, clamp to the turn arcs, move; measure at the truth
-        if not _plan_move(
-            lp,
-            fl,
-            cons,
-            zones,
-            pairs,
-            ex,
-            ey,
-            ca,
-            cb,
-            cd,
-            sx,
-            sy,
-            psi,
-            ch,
-            sh,
-            desired,
-            gx,
-            gy,
-            gh,
-            zm,
-            pux,
-            puy,
-            prr,
-            pct,
-            pst,
-            pwx,
-            pwy,
-            ptarget,
-            pox,
-            poy,
-        ):
+        if lp.planner == 0:  # _plan_move's gradient branch, on the fields themselves
+            _gradient(
+                crit,
+                ex,
+                ey,
+                ca,
+                cb,
+                cd,
+                sx,
+                sy,
+                ch,
+                sh,
+                cos_turn,
+                sin_turn,
+                full_turn,
+                dz2,
+                n,
+                m,
+                r,
+                pct,
+                pst,
+                pux,
+                puy,
+                prr,
+            )
+            moved = _fly(
+                sx,
+                sy,
+                ch,
+                sh,
+                pct,
+                pst,
+                pwx,
+                pwy,
+                step,
+                ex,
+                ey,
+                rad,
+                sin_d,
+                cos_d,
+                standoff,
+                nf_c,
+                nf_r,
+                area,
+                min_sep,
+                max_sep,
+                tol,
+                zones,
+                pairs,
+                n,
+            )
+        else:
+            moved = _plan_move(
+                lp,
+                fl,
+                cons,
+                zones,
+                pairs,
+                ex,
+                ey,
+                ca,
+                cb,
+                cd,
+                sx,
+                sy,
+                psi,
+                ch,
+                sh,
+                desired,
+                gx,
+                gy,
+                gh,
+                zm,
+                pux,
+                puy,
+                prr,
+                pct,
+                pst,
+                pwx,
+                pwy,
+                ptarget,
+                pox,
+                poy,
+            )
+        if not moved:
             ok = False
             break
         z0, z1, ok = _measure(
-            tx, ty, sx, sy, noise_m[k - 1, 0], noise_m[k - 1, 1], noise_m[k - 1, n - 1], lp, fl, ux, uy, rr
+            tx, ty, sx, sy, noise_m[k - 1, 0], noise_m[k - 1, 1], noise_m[k - 1, n - 1], c, sigma, dz2, gap2, ux, uy, rr
         )
         if not ok:
             break
@@ -1257,7 +1311,10 @@ def _run_one(mrun, fl, cons, lp, gf, noise, values, failed, shared, nodes, held_
             buf = _grown(buf, 0, ids.shape[0])
             nc, ex, ey, ca, cb, cd, nis = _first_update(buf, nodes, ids, z0, z1, m, gf.log_prune)
             nxt, scr = _grown(nxt, 0, buf.shape[0]), _grown(scr, 0, buf.shape[0])
-        elif nc == 1 and ((k - 1) % gf.recheck != 0 or not _one_splits(buf, z0, z1, sx, sy, dz2, n, m, r, gf)):
+        elif nc == 1 and (
+            (k - 1) % recheck != 0
+            or not _one_splits(buf, z0, z1, sx, sy, dz2, n, m, r, max_splits, split, reach, log_floor)
+        ):
             # _update's EKF, here (no call: see _CALLED); a due one-Gaussian run that does not split too
             _linearize_row(buf, 0, sx, sy, dz2, n)
             _, _, s00, s01, s11 = _ekf_row(buf, 0, z0, z1, m, r)
@@ -1376,7 +1433,20 @@ def _first_step(fl, cons, lp, gf, noise):
     tx, ty = lp.truth[0], lp.truth[1]
     for i in range(m_runs):
         z[i, 0], z[i, 1], _ = _measure(
-            tx, ty, sx, sy, noise[i, 0, 0], noise[i, 0, 1], noise[i, 0, n - 1], lp, fl, ux, uy, rr
+            tx,
+            ty,
+            sx,
+            sy,
+            noise[i, 0, 0],
+            noise[i, 0, 1],
+            noise[i, 0, n - 1],
+            lp.c,
+            lp.sigma_toa,
+            fl.dz2,
+            fl.gap2,
+            ux,
+            uy,
+            rr,
         )
     nodes, _, held = _first_nodes(nodes, c0, held_ptr, held, z, sx, sy, fl.dz2, n, m, r, gf)
     return True, nodes, held_ptr, held
@@ -1420,7 +1490,30 @@ def _plan_move(
     False where numpy's steer would search (a waypoint infeasible): nothing moved then."""
     n, m, dz2, r = sx.shape[0], sx.shape[0] - 1, fl.dz2, lp.r
     if lp.planner == 0:
-        _gradient(lp.criterion, ex, ey, ca, cb, cd, sx, sy, ch, sh, fl, dz2, n, m, r, ct, st, ux, uy, rr)
+        _gradient(
+            lp.criterion,
+            ex,
+            ey,
+            ca,
+            cb,
+            cd,
+            sx,
+            sy,
+            ch,
+            sh,
+            fl.cos_turn,
+            fl.sin_turn,
+            fl.full_turn,
+            dz2,
+            n,
+            m,
+            r,
+            ct,
+            st,
+            ux,
+            uy,
+            rr,
+        )
     else:
         if not _search(
             lp, fl, cons, zones, pairs, ex, ey, ca, cb, cd, sx, sy, psi, n, m, r, desired, gx, gy, gh, zm, ox, oy
@@ -1430,33 +1523,94 @@ def _plan_move(
             delta = min(max(_wrap(desired[i] - psi[i]), -fl.max_turn[i]), fl.max_turn[i])
             target[i] = _wrap(psi[i] + delta)
             ct[i], st[i] = math.cos(target[i]), math.sin(target[i])
-    for i in range(n):
-        wx[i], wy[i] = sx[i] + fl.step[i] * ct[i], sy[i] + fl.step[i] * st[i]
-    if (zones or pairs) and not _margins_ok(wx, wy, ct, st, ex, ey, fl, cons, zones, pairs, n):
+    if not _fly(
+        sx,
+        sy,
+        ch,
+        sh,
+        ct,
+        st,
+        wx,
+        wy,
+        fl.step,
+        ex,
+        ey,
+        fl.loiter_radius,
+        fl.sin_half,
+        fl.cos_half,
+        cons.standoff,
+        cons.no_fly_centers,
+        cons.no_fly_radii,
+        cons.area,
+        cons.min_separation,
+        cons.max_separation,
+        cons.tol,
+        zones,
+        pairs,
+        n,
+    ):
         return False
-    for i in range(n):
-        sx[i], sy[i], ch[i], sh[i] = wx[i], wy[i], ct[i], st[i]
-        if lp.planner != 0:
+    if lp.planner != 0:
+        for i in range(n):
             psi[i] = target[i]
     return True
 
 
-def _measure(tx, ty, sx, sy, n0, n1, n2, lp, fl, ux, uy, rr):
+def _fly(
+    sx,
+    sy,
+    ch,
+    sh,
+    ct,
+    st,
+    wx,
+    wy,
+    step,
+    ex,
+    ey,
+    rad,
+    sin_d,
+    cos_d,
+    standoff,
+    nf_c,
+    nf_r,
+    area,
+    min_sep,
+    max_sep,
+    tol,
+    zones,
+    pairs,
+    n,
+):
+    """motion.steer_and_advance's end: the waypoints (wx, wy) one step along the headings (ct, st); if
+    every margin holds, the UAVs moved there (sx, sy, ch, sh) and True, else nothing moved and False."""
+    for i in range(n):
+        wx[i], wy[i] = sx[i] + step[i] * ct[i], sy[i] + step[i] * st[i]
+    if (zones or pairs) and not _margins_ok(
+        wx, wy, ct, st, ex, ey, rad, sin_d, cos_d, standoff, nf_c, nf_r, area, min_sep, max_sep, tol, zones, pairs, n
+    ):
+        return False
+    for i in range(n):
+        sx[i], sy[i], ch[i], sh[i] = wx[i], wy[i], ct[i], st[i]
+    return True
+
+
+def _measure(tx, ty, sx, sy, n0, n1, n2, c, sigma, dz2, gap2, ux, uy, rr):
     """z_j = (r^1 - r^j) + c (sigma n^1 - sigma n^j) at the UAVs (sx, sy) of the emitter at the truth
     (tdoa.measure) with the standard normal draws n0, n1, n2 (UAVs 1, 2, 3), the unit vectors and slant ranges there into ux, uy, rr (the bound's H).
     -> (z_1, z_2 (0 for N = 2), False if some |z_j| passes its baseline: numpy's to reject if
-    impossible, fastloop's reason)."""
+    impossible, fastloop's reason); c, sigma the loop's, dz2, gap2 the fleet's."""
     n = sx.shape[0]
     for i in range(n):
-        rr[i], ux[i], uy[i] = _unit(tx, ty, sx[i], sy[i], fl.dz2[i])
-    z0 = (rr[0] - rr[1]) + lp.c * (lp.sigma_toa * n0 - lp.sigma_toa * n1)
+        rr[i], ux[i], uy[i] = _unit(tx, ty, sx[i], sy[i], dz2[i])
+    z0 = (rr[0] - rr[1]) + c * (sigma * n0 - sigma * n1)
     z1 = 0.0
     if n == 3:
-        z1 = (rr[0] - rr[2]) + lp.c * (lp.sigma_toa * n0 - lp.sigma_toa * n2)
+        z1 = (rr[0] - rr[2]) + c * (sigma * n0 - sigma * n2)
     ok = True
     for j in range(1, n):
         bx, by = sx[0] - sx[j], sy[0] - sy[j]
-        if abs(z0 if j == 1 else z1) > math.sqrt(bx * bx + by * by + fl.gap2[j]):
+        if abs(z0 if j == 1 else z1) > math.sqrt(bx * bx + by * by + gap2[j]):
             ok = False
     return z0, z1, ok
 
@@ -1514,6 +1668,7 @@ _HELPERS = (
     "_run_one",
     "_first_step",
     "_plan_move",
+    "_fly",
     "_measure",
 )
 
