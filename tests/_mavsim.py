@@ -30,6 +30,7 @@ from foxhunt import geodesy, geoid
 from foxhunt.flight import gpstime
 
 C = 299_792_458.0
+NO_ANSWER = -1  # answer(n)'s value for a DO_REPOSITION the vehicle does not acknowledge
 mav = mavutil.mavlink
 ARDUPLANE_GUIDED, ARDUPLANE_LOITER = 15, 12
 PX4_HOLD = (3 << 24) | (4 << 16)  # sub mode AUTO_LOITER, main mode AUTO
@@ -78,7 +79,8 @@ class SimVehicle(threading.Thread):
         self.drop_after, self.silent, self.tick = drop_after, silent, tick
         self.hold = hold  # stay put (test convenience) until the first command takes effect: run's start
         # answer(n) -> a MAV_RESULT for the n-th DO_REPOSITION (0-based) instead of the autopilot's
-        # rules (a refusal: the target is not taken), or None: the rules
+        # rules (a refusal: the target is not taken), NO_ANSWER (no COMMAND_ACK, the target not
+        # taken: an autopilot that ignores the command), or None: the rules
         self.answer = answer
         self.dropped_at: float | None = None  # s after start: the link went silent (after drop_after commands)
         self.target: np.ndarray | None = None
@@ -164,6 +166,9 @@ class SimVehicle(threading.Thread):
             result = mav.MAV_RESULT_DENIED  # ArduPlane outside GUIDED
         elif self.answer is not None and (forced := self.answer(len(self.commands))) is not None:
             result = forced
+            if forced == NO_ANSWER:
+                self.commands.append({"t": now - self.t0, "guided": guided, "msg": fields, "result": None})
+                return
         else:
             result = mav.MAV_RESULT_ACCEPTED
             lat, lon = msg.x * 1e-7, msg.y * 1e-7

@@ -782,6 +782,28 @@ def test_the_commanded_height_is_constant_above_mean_sea_level(flight):
             assert (c["msg"]["x"], c["msg"]["y"]) == (round(float(lat) * 1e7), round(float(lon) * 1e7))
 
 
+def test_a_vehicle_that_answers_no_command_is_an_event_and_answering_again_is_said(flight):
+    """UAV 1 acknowledges none of its first 40 DO_REPOSITIONs (at dt 0.2 s, 8 s: more than
+    fly.UNANSWERED_COUNT commands and UNANSWERED_SECONDS), then accepts: one `command-unanswered` (stderr,
+    status line, decisions.jsonl events), one line when it answers again, the count in the summary."""
+    f = flight(duration=LONG, vehicle_kw={0: {"answer": lambda n: ms.NO_ANSWER if n < 40 else None}})
+    code, out, err = f.until("50 commands to UAV 1", lambda ds: sum(s["id"] == 1 for d in ds for s in d["sent"]) >= 50)
+    interrupted(code, err)
+    decisions = f.decisions()
+    silent = [d for d in decisions if "command-unanswered" in d["events"]]
+    assert len(silent) == 1, [d["events"] for d in decisions if d["events"]]
+    sent_before = sum(s["id"] == 1 for d in decisions if d["k"] <= silent[0]["k"] for s in d["sent"])
+    assert fly.UNANSWERED_COUNT <= sent_before <= 40
+    said = [line for line in err.splitlines() if "has answered none" in line]
+    assert len(said) == 1 and said[0].startswith("foxhunt fly: UAV 1 has answered none of its last "), err
+    assert err.count("UAV 1 answers DO_REPOSITION again") == 1 and "UAV 2 has answered" not in err
+    assert err.index("has answered none") < err.index("answers DO_REPOSITION again")
+    status = [line for line in out.splitlines() if "command-unanswered" in line]
+    assert len(status) == 1 and status[0].startswith(f"k {silent[0]['k']} ")
+    assert re.search(r"DO_REPOSITION unanswered: UAV 1 4[0-2] of \d+", err), err  # the last may be in flight
+    assert "refused" not in err
+
+
 def test_a_refused_command_is_an_event_once_per_change(flight):
     """UAV 1 refuses its first 4 DO_REPOSITIONs, accepts the next 4 and refuses from then on: two
     refusals reported (stderr, status line, decisions.jsonl events), one acceptance, not every step."""

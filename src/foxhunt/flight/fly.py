@@ -32,7 +32,9 @@ ground station's HEARTBEAT once a second. At each step:
    on stderr when that changes. It is sent as COMMAND_INT MAV_CMD_DO_REPOSITION at one height for the whole flight,
    the origin's above mean sea level (geoid) plus the scenario's altitude, at the UAV's speed. A
    COMMAND_ACK that refuses it is one line on stderr and `command-refused`, once per change of
-   the result;
+   the result; a vehicle that has answered none of its last UNANSWERED_COUNT DO_REPOSITIONs, the
+   oldest sent UNANSWERED_SECONDS ago or more, is one line and `command-unanswered` (it may not be
+   taking them), said again when it answers;
 5. the records: one status line on stdout; a line of `decisions.jsonl` (the `plan` answer of
    the step, with what was sent to whom and why not); the emissions' rows in `log.csv`
    (locate's format: `foxhunt locate DIR/log.csv --scenario SCENARIO` replays it). Both files
@@ -87,6 +89,9 @@ MAX_FIX_GAP = 1.0  # s: reception instants in a longer gap between fixes are not
 LOITER_SLACK = 1e-3  # m: a target pushed onto a boundary's safe side lies this far beyond it (rounding)
 PUSH_ROUNDS = 4  # passes of push_out over the zones and separations (one push may break another's)
 ACK_ACCEPTED, ACK_IN_PROGRESS = 0, 5  # MAV_RESULT values that are no refusal
+# A vehicle silent to this many DO_REPOSITIONs in a row, the first this long ago [s], is said to be:
+# both, so that neither a fast step nor a slow radio alone makes a silence of a normal delay.
+UNANSWERED_COUNT, UNANSWERED_SECONDS = 5, 5.0
 
 
 class FlyError(ValueError):
@@ -452,6 +457,8 @@ class Flight:
         self.last_sent: list[np.ndarray | None] = [None] * self.n  # the last target sent, per UAV [m, local]
         self.target_said: list[str | None] = ["lead"] * self.n  # the last kind of target said, per UAV
         self.ack_said: list[int | None] = [None] * self.n  # the last COMMAND_ACK result said, per UAV
+        # per UAV, when said that it answers no DO_REPOSITION: its COMMAND_ACK count then; else None
+        self.silence_said: list[int | None] = [None] * self.n
         out.mkdir(parents=True, exist_ok=True)
         # "x": never over a flight's record; open for the whole flight (closed by close()).
         self.log = open(out / "log.csv", "x", encoding="utf-8", newline="")  # noqa: SIM115
@@ -609,6 +616,20 @@ class Flight:
                 self.say(f"UAV {i + 1} refused DO_REPOSITION: {_result_name(link, ack)}; it keeps the target it had")
             elif before is not None and _refusal(before):
                 self.say(f"UAV {i + 1} accepts DO_REPOSITION again ({_result_name(link, ack)})")
+        now = time.monotonic()
+        for i, link in enumerate(self.links):  # a vehicle that answers nothing (the module doc)
+            answered, said = sum(link.acks.values()), self.silence_said[i]
+            if said is None:
+                if len(link.unanswered) >= UNANSWERED_COUNT and now - link.unanswered[0] >= UNANSWERED_SECONDS:
+                    self.silence_said[i] = answered
+                    events.add("command-unanswered")
+                    self.say(
+                        f"UAV {i + 1} has answered none of its last {len(link.unanswered)} DO_REPOSITIONs "
+                        f"(no COMMAND_ACK for {now - link.unanswered[0]:.0f} s): it may not be taking them"
+                    )
+            elif answered > said:
+                self.silence_said[i] = None
+                self.say(f"UAV {i + 1} answers DO_REPOSITION again")
 
     def _emission_ready(self, e: Emission) -> list[Fix | None] | None:
         """The fixes of e's receivers at their reception instants, if e is ready (module doc)."""
@@ -999,5 +1020,10 @@ class Flight:
                 f"; DO_REPOSITION refused: UAV {i + 1} {refused} of {sum(link.acks.values())}"
                 for i, link in enumerate(self.links)
                 if (refused := sum(c for r, c in link.acks.items() if _refusal(r)))
+            )
+            + "".join(
+                f"; DO_REPOSITION unanswered: UAV {i + 1} {silent} of {link.repositions}"
+                for i, link in enumerate(self.links)
+                if (silent := link.repositions - sum(link.acks.values())) >= UNANSWERED_COUNT
             )
         )

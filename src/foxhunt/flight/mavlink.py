@@ -131,6 +131,8 @@ class Link:
         self.bad_packets = 0
         self.last_ack: int | None = None  # MAV_RESULT of the last DO_REPOSITION
         self.acks: dict[int, int] = {}  # MAV_RESULT -> count
+        self.repositions = 0  # DO_REPOSITIONs sent
+        self.unanswered: list[float] = []  # time.monotonic() of each sent since the last COMMAND_ACK
         self._boot_offset: float | None = None  # host time - vehicle boot time [s], the smallest seen
         self._last_boot_ms = -1
 
@@ -189,6 +191,7 @@ class Link:
         elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_DO_REPOSITION:
             self.last_ack = int(msg.result)
             self.acks[self.last_ack] = self.acks.get(self.last_ack, 0) + 1
+            self.unanswered.clear()
 
     def _stamp(self, boot_ms: int) -> float:
         """The host time [s] of the vehicle's time_boot_ms: boot time + the smallest host - boot
@@ -276,6 +279,8 @@ class Link:
         }
         try:
             self.master.mav.command_int_send(*fields.values())
+            self.repositions += 1
+            self.unanswered.append(time.monotonic())
         except (OSError, ValueError) as exc:
             fields["error"] = f"{type(exc).__name__}: {exc}"
         fields["param4"] = None  # NaN is no JSON
