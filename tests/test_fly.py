@@ -302,8 +302,10 @@ class _Sent:
 
     def __init__(self) -> None:
         self.targets: list[tuple[float, float, float]] = []
+        self.acks: dict[int, int] = {}  # none answered: Flight._held is the last target sent
+        self.accepted_tag = None
 
-    def reposition(self, lat: float, lon: float, alt_msl: float, ground_speed: float) -> dict:
+    def reposition(self, lat: float, lon: float, alt_msl: float, ground_speed: float, tag=None) -> dict:
         self.targets.append((lat, lon, alt_msl))
         return {}
 
@@ -823,3 +825,10 @@ def test_a_refused_command_is_an_event_once_per_change(flight):
     assert len(status) == 2 and all(line.startswith(f"k {d['k']} ") for line, d in zip(status, refused))
     assert all(d["uavs"][0]["last_ack"] == denied for d in refused)
     assert re.search(r"DO_REPOSITION refused: UAV 1 \d+ of \d+", err), err
+    # Where UAV 1 flies (uavs[].target_held): from its 9th command on (refused) the 8th's target, the last
+    # it accepted, not the last sent (a few steps on, when the 8th's COMMAND_ACK has long come).
+    to_1 = [(d["k"], (s["x"], s["y"])) for d in decisions for s in d["sent"] if s["id"] == 1]
+    held = {d["k"]: d["uavs"][0]["target_held"] for d in decisions}
+    eighth = {"x": to_1[7][1][0], "y": to_1[7][1][1]}
+    assert held[decisions[-1]["k"]] == eighth and to_1[-1][1] != to_1[7][1]
+    assert all(held[k] == eighth for k, _ in to_1[10:])

@@ -27,8 +27,9 @@ ground station's HEARTBEAT once a second. At each step:
    planned heading to the target sent (`Flight._target`: `lead` ahead, shortened until it is
    safe to loiter at: its loiter circle of the turn radius v / omega_max clears every zone and
    keeps the separations, `loiter_margins`). Where no point along the heading is, the target is
-   a point on the safe side of the boundaries crossed (`target-boundary`), else the last target
-   sent, if still safe (`target-last-safe`), else nothing is sent (`not-sent-unsafe`); one line
+   a point on the safe side of the boundaries crossed (`target-boundary`), else the target it
+   holds (the last its vehicle accepted; while it has answered nothing, the last sent), if still
+   safe (`target-last-safe`), else nothing is sent (`not-sent-unsafe`); one line
    on stderr when that changes. It is sent as COMMAND_INT MAV_CMD_DO_REPOSITION at one height for the whole flight,
    the origin's above mean sea level (geoid) plus the scenario's altitude, at the UAV's speed. A
    COMMAND_ACK that refuses it is one line on stderr and `command-refused`, once per change of
@@ -71,7 +72,7 @@ from typing import IO, Any
 import numpy as np
 
 from foxhunt import closed_forms, geodesy, geoid
-from foxhunt.flight import flightlog, gpstime, plan_engine
+from foxhunt.flight import flightlog, gpstime, mavlink, plan_engine
 from foxhunt.flight.mavlink import Fix, Link
 from foxhunt.planning import motion
 from foxhunt.sim import Problem
@@ -88,7 +89,6 @@ MAX_TOA_AHEAD, MAX_TOA_AGE = 10.0, 600.0  # s: a TOA line's gps_time from the ho
 MAX_FIX_GAP = 1.0  # s: reception instants in a longer gap between fixes are not interpolated
 LOITER_SLACK = 1e-3  # m: a target pushed onto a boundary's safe side lies this far beyond it (rounding)
 PUSH_ROUNDS = 4  # passes of push_out over the zones and separations (one push may break another's)
-ACK_ACCEPTED, ACK_IN_PROGRESS = 0, 5  # MAV_RESULT values that are no refusal
 # A vehicle silent to this many DO_REPOSITIONs in a row, the first this long ago [s], is said to be:
 # both, so that neither a fast step nor a slow radio alone makes a silence of a normal delay.
 UNANSWERED_COUNT, UNANSWERED_SECONDS = 5, 5.0
@@ -345,10 +345,6 @@ class Target:
     lead: float
     kind: str
     unsafe: str | None = None
-
-
-def _refusal(result: int) -> bool:
-    return result not in (ACK_ACCEPTED, ACK_IN_PROGRESS)
 
 
 def _result_name(link: Link, result: int) -> str:
@@ -611,10 +607,10 @@ class Flight:
             if ack == before or ack is None:
                 continue
             self.ack_said[i] = ack
-            if _refusal(ack):
+            if mavlink.refusal(ack):
                 events.add("command-refused")
                 self.say(f"UAV {i + 1} refused DO_REPOSITION: {_result_name(link, ack)}; it keeps the target it had")
-            elif before is not None and _refusal(before):
+            elif before is not None and mavlink.refusal(before):
                 self.say(f"UAV {i + 1} accepts DO_REPOSITION again ({_result_name(link, ack)})")
         now = time.monotonic()
         for i, link in enumerate(self.links):  # a vehicle that answers nothing (the module doc)
@@ -782,6 +778,7 @@ class Flight:
             if fix is None
             else {"lat": fix.lat, "lon": fix.lon, "alt_msl": fix.alt, "age": round(time.time() - fix.t, 3)},
             "last_ack": link.last_ack,
+            "target_held": None if (held := self._held(i)) is None else {"x": float(held[0]), "y": float(held[1])},
         }
 
     def _along(self, cmd: plan_engine.Command, positions: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -854,10 +851,16 @@ class Flight:
         pushed = self._pushed(cmd, positions, i, others, other_radii, unsafe)
         if isinstance(pushed, Target):
             return pushed
-        last = self.last_sent[i]
+        last = self._held(i)
         if last is not None and _safe(last, radius, est, cons, others, other_radii):
             return Target(last, float(np.hypot(*(last - positions[i]))), "last-safe", unsafe)
         return unsafe + "; neither a point on the safe side of the boundary nor the last target sent is safe"
+
+    def _held(self, i: int) -> np.ndarray | None:
+        """The target UAV i flies to while it is sent nothing new [m, local]: the last one its vehicle
+        accepted (a refused one is not flown), or, while the vehicle has answered nothing, the last sent."""
+        link = self.links[i]
+        return link.accepted_tag if link.acks else self.last_sent[i]
 
     def _pushed(
         self, cmd: plan_engine.Command, positions: np.ndarray, i: int, others: np.ndarray, other_radii, unsafe: str
@@ -895,8 +898,8 @@ class Flight:
         safe to loiter at: then a point on the boundary's safe side. -> (sent, not sent).
 
         Each pair of loiter circles is checked once: UAV i's against the targets just chosen for the
-        commanded UAVs before it (or, where none was safe, the last target each was sent) and against
-        where the UAVs that are not commanded now go: the last target each was sent (where it loiters
+        commanded UAVs before it (or, where none was safe, the target each holds: _held) and against
+        where the UAVs that are not commanded now go: the target each holds (where it loiters
         once lost), else its waypoint. The commanded UAVs after it check theirs against i's."""
         world = self.pb.world
         wp = cmd.waypoints
@@ -916,7 +919,7 @@ class Flight:
             for i in range(self.n)
         ]
         feasible = [m >= -motion.FEASIBILITY_TOL for m in margins]  # the rule of the simulation, on the waypoint
-        ahead = [p if p is not None else wp[j] for j, p in enumerate(self.last_sent)]
+        ahead = [p if p is not None else wp[j] for j, p in enumerate(map(self._held, range(self.n)))]
         goes_to = {j: ahead[j] for j in range(self.n) if why_not[j] is not None or not feasible[j]}
         sent, not_sent = [], []
         for i in range(self.n):
@@ -929,7 +932,7 @@ class Flight:
                 # Not flown; the UAV keeps the target it had, unless that is no longer safe to loiter at
                 # (the estimate moved): then a point on the boundary's safe side, if there is one.
                 reason = f"infeasible: the waypoint misses a constraint by {-margins[i]:.1f} m"
-                last = self.last_sent[i]
+                last = self._held(i)
                 if last is None or _safe(last, float(radii[i]), cmd.estimate, world.constraints, others, other_radii):
                     events.add("not-sent-infeasible")
                     not_sent.append({"id": i + 1, "reason": reason})
@@ -955,7 +958,7 @@ class Flight:
             self._say_target(i, target.kind, target.unsafe)
             lat, lon, _ = geodesy.to_geodetic(target.point[0], target.point[1], cmd.altitudes[i], self.origin)
             alt = float(self.height_msl[i])
-            fields = self.links[i].reposition(float(lat), float(lon), alt, float(world.fleet.speed[i]))
+            fields = self.links[i].reposition(float(lat), float(lon), alt, float(world.fleet.speed[i]), target.point)
             self.last_sent[i] = target.point
             sent.append(
                 {
@@ -1019,7 +1022,7 @@ class Flight:
             + "".join(
                 f"; DO_REPOSITION refused: UAV {i + 1} {refused} of {sum(link.acks.values())}"
                 for i, link in enumerate(self.links)
-                if (refused := sum(c for r, c in link.acks.items() if _refusal(r)))
+                if (refused := sum(c for r, c in link.acks.items() if mavlink.refusal(r)))
             )
             + "".join(
                 f"; DO_REPOSITION unanswered: UAV {i + 1} {silent} of {link.repositions}"

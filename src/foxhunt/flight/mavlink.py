@@ -51,6 +51,15 @@ CUSTOM_MODE_ENABLED, SAFETY_ARMED = 1, 128  # MAV_MODE_FLAG_*
 PX4_MAIN_AUTO, PX4_SUB_LOITER = 4, 3
 MAV_CMD_DO_REPOSITION = 192
 MAV_FRAME_GLOBAL_INT = 5  # x, y: lat, lon in 1e-7 deg; z: m above mean sea level
+ACK_ACCEPTED, ACK_IN_PROGRESS = 0, 5  # MAV_RESULT values that are no refusal
+TAGS_KEPT = 8  # DO_REPOSITIONs waiting for their COMMAND_ACK that a Link remembers (Link.waiting_tags)
+
+
+def refusal(result: int) -> bool:
+    """Is a COMMAND_ACK's MAV_RESULT a refusal (anything but ACCEPTED and IN_PROGRESS)?"""
+    return result not in (ACK_ACCEPTED, ACK_IN_PROGRESS)
+
+
 CHANGE_MODE = 1  # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 UNKNOWN_HEADING = 65535
 MIN_TRACK_SPEED = 1.0  # m/s: below this the velocity says nothing about the heading
@@ -132,6 +141,11 @@ class Link:
         self.last_ack: int | None = None  # MAV_RESULT of the last DO_REPOSITION
         self.acks: dict[int, int] = {}  # MAV_RESULT -> count
         self.repositions = 0  # DO_REPOSITIONs sent
+        # The `tag`s (the caller's: fly's targets) of the DO_REPOSITIONs not answered yet, oldest first, and
+        # of the last one the vehicle accepted. A COMMAND_ACK has no sequence number; a link keeps the order,
+        # so each answers the oldest one waiting (a lost ACK shifts that: at most TAGS_KEPT are kept).
+        self.waiting_tags: deque[Any] = deque(maxlen=TAGS_KEPT)
+        self.accepted_tag: Any = None
         self.unanswered: list[float] = []  # time.monotonic() of each sent since the last COMMAND_ACK
         self._boot_offset: float | None = None  # host time - vehicle boot time [s], the smallest seen
         self._last_boot_ms = -1
@@ -192,6 +206,9 @@ class Link:
             self.last_ack = int(msg.result)
             self.acks[self.last_ack] = self.acks.get(self.last_ack, 0) + 1
             self.unanswered.clear()
+            tag = self.waiting_tags.popleft() if self.waiting_tags else None
+            if not refusal(self.last_ack) and tag is not None:
+                self.accepted_tag = tag
 
     def _stamp(self, boot_ms: int) -> float:
         """The host time [s] of the vehicle's time_boot_ms: boot time + the smallest host - boot
@@ -257,9 +274,11 @@ class Link:
         except (OSError, ValueError):
             pass  # a link that is down: its HEARTBEATs will say so
 
-    def reposition(self, lat: float, lon: float, alt_msl: float, ground_speed: float) -> dict:
+    def reposition(self, lat: float, lon: float, alt_msl: float, ground_speed: float, tag: Any = None) -> dict:
         """COMMAND_INT MAV_CMD_DO_REPOSITION to (lat, lon [deg], alt_msl [m above mean sea level])
-        at ground_speed [m/s] in MAV_FRAME_GLOBAL_INT; -> the fields sent (for decisions.jsonl).
+        at ground_speed [m/s] in MAV_FRAME_GLOBAL_INT; -> the fields sent (for decisions.jsonl). `tag`
+        becomes accepted_tag when the vehicle accepts it (its COMMAND_ACK: the first one after those of
+        the commands sent before it, if no refusal).
         param2 per autopilot (module doc); param4 (yaw) NaN: unchanged, as a fixed-wing needs."""
         assert self.target is not None
         fields: dict[str, Any] = {
@@ -281,6 +300,7 @@ class Link:
             self.master.mav.command_int_send(*fields.values())
             self.repositions += 1
             self.unanswered.append(time.monotonic())
+            self.waiting_tags.append(tag)
         except (OSError, ValueError) as exc:
             fields["error"] = f"{type(exc).__name__}: {exc}"
         fields["param4"] = None  # NaN is no JSON
