@@ -34,6 +34,7 @@ import _mavsim as ms
 from foxhunt import geodesy, geoid
 from foxhunt.apps import cli
 from foxhunt.flight import flightlog, fly, gpstime, mavlink, plan_engine
+from foxhunt.planning import motion
 from foxhunt.scenario import parse_scenario
 from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import simulate
@@ -316,6 +317,53 @@ class _Sent:
 class _NoToa:
     def close(self) -> None:
         pass
+
+
+def test_path_clearance_is_the_segments_distance_from_each_no_fly_circle():
+    cons = motion.Constraints(no_fly_centers=np.array([[5.0, 3.0], [-5.0, 0.0]]), no_fly_radii=np.array([2.0, 2.0]))
+    start = np.array([0.0, 0.0])
+    got = fly.path_clearance(start, np.array([[10.0, 0.0], [0.0, 10.0], [5.0, 3.0]]), cons)
+    # to (10, 0): 3 - 2 from the first (its foot inside the segment), 5 - 2 from the second (at start)
+    # to (0, 10): the first's foot (0, 3) at 5 - 2 = 3; to (5, 3): into the first's centre
+    np.testing.assert_allclose(got, [1.0, 3.0, -2.0], atol=1e-12)
+    inside = fly.path_clearance(np.array([5.0, 2.0]), np.array([[5.0, 20.0]]), cons)  # out of the first
+    np.testing.assert_allclose(inside, [math.hypot(10.0, 2.0) - 2.0])
+    assert fly.path_clearance(start, np.array([[1.0, 1.0]]), motion.Constraints())[0] == math.inf
+
+
+def test_a_target_beyond_a_no_fly_circle_is_not_sent(tmp_path):
+    """The longest lead along the planned heading clears the no-fly circle with its loiter circle but
+    its straight path goes through the circle: the next shorter safe lead is sent (path_clearance)."""
+    text = ms.scenario_text(2, uavs=[([0.0, 0.0], 0.0)] * 2).replace(
+        "min_separation = 200.0", "min_separation = 200.0\nno_fly = [{ center = [0.0, 2000.0], radius = 300.0 }]"
+    )
+    sc = parse_scenario(text)
+    origin = sc.geodetic_origin()
+    assert origin is not None
+    pb = problem_from_scenario(sc, truth=False)
+    links = [_Sent() for _ in range(2)]
+    flight = fly.Flight(
+        pb, cast(Any, None), origin, cast(Any, links), cast(Any, _NoToa()), tmp_path, fly.Settings(lead=2000.0),
+        io.StringIO(), io.StringIO(),
+    )  # fmt: skip
+    try:
+        wp = np.array([[-992.0, 2000.0], [-3000.0, -2000.0]])
+        cmd = plan_engine.Command(
+            0, 0.0, False, np.array([3000.0, -3000.0]), np.eye(2), wp, np.zeros(2), np.full(2, 600.0), 0.0, ()
+        )
+        positions = wp - [8.0, 0.0]  # heading east, toward the circle
+        sent, _ = flight._command(cmd, positions, [None, None], set())
+        first = next(s for s in sent if s["id"] == 1)
+        points, leads = flight._along(cmd, positions, 0)
+        r = float(pb.world.fleet.turn_radius[0])
+        loiter_clear = np.hypot(points[:, 0], points[:, 1] - 2000.0) >= 300.0 + r
+        path_clear = points[:, 0] <= -300.0  # along y = 2000 from x = -1000: short of the circle
+        assert (loiter_clear & ~path_clear).any()  # a longer lead that would loiter clear but fly through
+        best = leads[np.flatnonzero(loiter_clear & path_clear)[0]]
+        assert first["target"] == "lead" and first["lead"] == best < leads[np.flatnonzero(loiter_clear)[0]], first
+        assert fly.path_clearance(positions[0], np.array([[first["x"], first["y"]]]), pb.world.constraints)[0] >= 0
+    finally:
+        flight.close()
 
 
 def test_a_target_whose_loiter_circle_breaks_a_constraint_is_never_sent(tmp_path):

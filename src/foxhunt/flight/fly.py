@@ -328,9 +328,35 @@ def push_out(
     return p
 
 
-def _safe(point: np.ndarray, radius: float, estimate, cons: motion.Constraints, others, other_radii) -> bool:
-    """Whether a loiter circle of `radius` around point (2,) keeps every constraint (loiter_margins)."""
+def path_clearance(start: np.ndarray, points: np.ndarray, cons: motion.Constraints) -> np.ndarray:
+    """How far [m] the straight paths from start (2,) to points (B, 2) keep out of the no-fly circles,
+    min over the circles of |c - nearest point of the segment| - r; (B,), inf without circles. A circle
+    that start is inside is left out: the path out of it is what the UAV needs.
+
+    Why: the autopilot flies to a guided target on about the straight line (after its turn), so a
+    target beyond a no-fly circle is not safe however clear its loiter circle is."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    c, r = np.asarray(cons.no_fly_centers, dtype=float).reshape(-1, 2), np.asarray(cons.no_fly_radii, dtype=float)
+    outside = np.hypot(*(start - c).T) >= r
+    if not outside.any():
+        return np.full(len(pts), np.inf)
+    c, r = c[outside], r[outside]
+    d = pts - start  # (B, 2)
+    dd = np.einsum("bi,bi->b", d, d)
+    # the segment's point nearest each centre: start + s d, s in [0, 1]
+    s = np.clip(np.einsum("bi,ji->bj", d, c - start) / np.where(dd > 0, dd, 1.0)[:, None], 0.0, 1.0)
+    near = start + s[..., None] * d[:, None, :]  # (B, J, 2)
+    return np.min(np.hypot(*(near - c).transpose(2, 0, 1)) - r, axis=-1)
+
+
+def _safe(
+    point: np.ndarray, radius: float, estimate, cons: motion.Constraints, others, other_radii, start=None
+) -> bool:
+    """Whether a loiter circle of `radius` around point (2,) keeps every constraint (loiter_margins)
+    and, from start (2,) if given, the straight path there keeps out of the no-fly circles."""
     margins = loiter_margins(point[None], radius, estimate, cons, others, other_radii)
+    if start is not None and path_clearance(start, point, cons)[0] < -motion.FEASIBILITY_TOL:
+        return False
     return all(m[0] >= -motion.FEASIBILITY_TOL for m in margins.values())
 
 
@@ -836,7 +862,8 @@ class Flight:
             fleet.loiter_half_turn[i],
         )
         margins = loiter_margins(points, radius, est, cons, others, other_radii)
-        worst = np.min([tangent, *margins.values()], axis=0)
+        path = path_clearance(positions[i], points, cons)
+        worst = np.min([tangent, path, *margins.values()], axis=0)
         ok = np.flatnonzero(worst >= -motion.FEASIBILITY_TOL)
         if ok.size:
             return Target(points[ok[0]], float(leads[ok[0]]), "lead")
@@ -845,6 +872,8 @@ class Flight:
         if kind is not None and at_waypoint[kind] < -motion.FEASIBILITY_TOL:
             miss = -at_waypoint[kind]
             why = f"its loiter circle of {radius:.0f} m around the waypoint misses the {kind} by {miss:.1f} m"
+        elif path[-1] < -motion.FEASIBILITY_TOL:
+            why = f"the path to the waypoint enters a no-fly zone by {-float(path[-1]):.1f} m"
         else:  # the waypoint rule itself, by rounding (_command checked it on the waypoint)
             why = f"the waypoint's turn circles miss a constraint by {-float(tangent[-1]):.1f} m"
         unsafe = f"no point along the planned heading is safe to loiter at: {why}"
@@ -852,7 +881,7 @@ class Flight:
         if isinstance(pushed, Target):
             return pushed
         last = self._held(i)
-        if last is not None and _safe(last, radius, est, cons, others, other_radii):
+        if last is not None and _safe(last, radius, est, cons, others, other_radii, positions[i]):
             return Target(last, float(np.hypot(*(last - positions[i]))), "last-safe", unsafe)
         return unsafe + "; neither a point on the safe side of the boundary nor the last target sent is safe"
 
@@ -872,7 +901,7 @@ class Flight:
         u = np.array([math.cos(cmd.headings[i]), math.sin(cmd.headings[i])])
         for p in self._along(cmd, positions, i)[0]:
             q = push_out(p, radius, est, cons, others, other_radii, u)
-            if _safe(q, radius, est, cons, others, other_radii):
+            if _safe(q, radius, est, cons, others, other_radii, positions[i]):
                 return Target(q, float(np.hypot(*(q - positions[i]))), "boundary", unsafe)
         return unsafe + "; no point on the safe side of the boundary is safe"
 
@@ -933,7 +962,10 @@ class Flight:
                 # (the estimate moved): then a point on the boundary's safe side, if there is one.
                 reason = f"infeasible: the waypoint misses a constraint by {-margins[i]:.1f} m"
                 last = self._held(i)
-                if last is None or _safe(last, float(radii[i]), cmd.estimate, world.constraints, others, other_radii):
+                held_safe = last is not None and _safe(
+                    last, float(radii[i]), cmd.estimate, world.constraints, others, other_radii, positions[i]
+                )
+                if last is None or held_safe:
                     events.add("not-sent-infeasible")
                     not_sent.append({"id": i + 1, "reason": reason})
                     continue
