@@ -1,0 +1,131 @@
+"""Delay estimation by correlation: sub-sample peaks, RMS bandwidth and the delay's sigma.
+
+Conventions: a correlation is given by its spectrum Z (M,) complex in FFT order, r(l) = ifft(Z)(l);
+its value between samples is the band-limited one, r(tau) = (1/M) sum_k Z_k exp(i w_k tau) with w_k the
+centred angular frequencies (rad/sample, numpy.fft.fftfreq * 2 pi). Peaks are of |r| (the carrier
+phase between two receivers, or of the emitter, is unknown). Delays are in samples unless stated.
+
+The delay's variance of a correlation peak (first order in the noise, derived in docs/signals.md):
+with per-bin signal power P_k, noise powers n1_k, n2_k (n2 = 0 for a known waveform) and the
+weighting W_k (1: plain; 1/|G_k|: PHAT),
+
+    var = sum_k (w_k - wbar)^2 W_k^2 (P_k (n1_k + n2_k) + n1_k n2_k) / 2 / (sum_k (w_k - wbar)^2 W_k P_k)^2,
+
+wbar = sum w W P / sum W P. For a known waveform it is the Cramér-Rao bound
+var >= 1 / (8 pi^2 B_rms^2 SNR) [s^2], SNR = E/N0 after integration, B_rms the RMS bandwidth [Hz].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PEAK_METHODS = ("sinc", "parabolic", "upsample")
+UPSAMPLE = 16  # the upsampled-FFT method's factor
+
+
+def omegas(m: int) -> np.ndarray:
+    """Centred angular frequencies (m,) [rad/sample] in FFT order."""
+    return 2 * np.pi * np.fft.fftfreq(m)
+
+
+def rms_bandwidth(power: np.ndarray, sample_rate: float) -> float:
+    """RMS bandwidth [Hz] about the mean frequency of a power spectrum power (M,) in FFT order."""
+    f = np.fft.fftfreq(len(power), 1 / sample_rate)
+    p = np.maximum(np.asarray(power, dtype=float), 0.0)
+    total = p.sum()
+    mean = (f * p).sum() / total
+    return float(np.sqrt(((f - mean) ** 2 * p).sum() / total))
+
+
+def crb_sigma(b_rms, snr) -> np.ndarray:
+    """The delay's Cramér-Rao sigma [s] of RMS bandwidth b_rms [Hz] at SNR (E/N0, linear), (M,)."""
+    return 1.0 / (2 * np.pi * np.asarray(b_rms) * np.sqrt(2 * np.asarray(snr, dtype=float)))
+
+
+def _band_limited(z: np.ndarray, w: np.ndarray, tau: float) -> tuple[complex, complex, complex]:
+    """r(tau), r'(tau), r''(tau) of the correlation of spectrum z (times M)."""
+    e = z * np.exp(1j * w * tau)
+    return complex(e.sum()), complex((1j * w * e).sum()), complex((-(w**2) * e).sum())
+
+
+def peak_sinc(z: np.ndarray, k0: int, iterations: int = 6) -> float:
+    """The peak of |r| near integer lag k0 by Newton's method on the band-limited |r(tau)|^2: the
+    exact (sinc) interpolation of the correlation, unbiased for any spectrum. Steps are held
+    within +-1 sample, the result within +-1 of k0."""
+    w = omegas(len(z))
+    tau = float(k0)
+    for _ in range(iterations):
+        r, r1, r2 = _band_limited(z, w, tau)
+        g = 2 * (r.conjugate() * r1).real
+        h = 2 * (abs(r1) ** 2 + (r.conjugate() * r2).real)
+        if h >= 0:  # not at a maximum's curvature: a gradient step of a fraction of a sample
+            step = 0.25 * np.sign(g)
+        else:
+            step = float(np.clip(-g / h, -0.5, 0.5))
+        tau = float(np.clip(tau + step, k0 - 1, k0 + 1))
+        if abs(step) < 1e-7:
+            break
+    return tau
+
+
+def peak_parabolic(mag: np.ndarray, k0: int) -> float:
+    """The vertex of the parabola through |r| at k0 - 1, k0, k0 + 1 (circular indices)."""
+    m = len(mag)
+    a, b, c = mag[(k0 - 1) % m], mag[k0 % m], mag[(k0 + 1) % m]
+    den = a - 2 * b + c
+    return float(k0 + (0.5 * (a - c) / den if den < 0 else 0.0))
+
+
+def peak_upsampled(z: np.ndarray, k0: int, factor: int = UPSAMPLE) -> float:
+    """|r| evaluated on a grid of 1/factor sample around k0 (a zoomed DFT: the upsampled FFT), its
+    largest point refined by a parabola."""
+    w = omegas(len(z))
+    grid = k0 + np.arange(-factor, factor + 1) / factor
+    vals = np.abs(np.exp(1j * np.outer(grid, w)) @ z)
+    j = int(np.clip(np.argmax(vals), 1, len(grid) - 2))
+    a, b, c = vals[j - 1], vals[j], vals[j + 1]
+    den = a - 2 * b + c
+    return float(grid[j] + (0.5 * (a - c) / den / factor if den < 0 else 0.0))
+
+
+def refine_peak(z: np.ndarray, k0: int, method: str = "sinc") -> float:
+    """The sub-sample peak of |ifft(z)| near integer lag k0 (a lag in (-M/2, M/2]), by method."""
+    if method == "sinc":
+        return peak_sinc(z, k0)
+    if method == "parabolic":
+        return peak_parabolic(np.abs(np.fft.ifft(z)), k0)
+    if method == "upsample":
+        return peak_upsampled(z, k0)
+    raise ValueError(f"unknown peak method {method!r} ({', '.join(PEAK_METHODS)})")
+
+
+def smooth(x: np.ndarray, width: int) -> np.ndarray:
+    """A circular moving average (M,) of width bins (odd), in FFT order."""
+    width = max(1, int(width) | 1)
+    if width == 1:
+        return x
+    c = np.concatenate([x[-(width // 2) :], x, x[: width // 2]])
+    s = np.cumsum(np.concatenate([[0.0], c]))
+    return (s[width:] - s[:-width]) / width
+
+
+def gcc_variance(p: np.ndarray, n1: np.ndarray, n2: np.ndarray, weight: np.ndarray) -> float:
+    """The delay's variance [samples^2] of a correlation peak (the module's formula): per-bin
+    signal power p (M,), noise powers n1, n2 (M,), weighting weight (M,), all in FFT order."""
+    w = omegas(len(p))
+    wp = weight * p
+    wbar = (w * wp).sum() / wp.sum()
+    d2 = (w - wbar) ** 2
+    num = (d2 * weight**2 * (p * (n1 + n2) + n1 * n2)).sum() / 2
+    den = (d2 * wp).sum() ** 2
+    return float(num / den) if den > 0 else float("inf")
+
+
+def shift_spectrum(x: np.ndarray, tau: float) -> np.ndarray:
+    """The spectrum (M,) of x delayed by tau samples (circular, band-limited): an FFT phase ramp."""
+    return np.fft.fft(x) * np.exp(-1j * omegas(len(x)) * tau)
+
+
+def delayed(x: np.ndarray, tau: float) -> np.ndarray:
+    """x (M,) delayed by a fractional tau samples (circularly) by the FFT phase ramp."""
+    return np.fft.ifft(shift_spectrum(x, tau))

@@ -1,0 +1,382 @@
+"""Times of arrival from one recording per UAV, each with its own sigma (`foxhunt toa`).
+
+Two methods:
+
+- matched filter (a waveform given): every burst of each UAV's recording detected above a CFAR
+  threshold (signal.detection), its lag refined to a fraction of a sample (band-limited peak), its
+  carrier offset estimated, and its TOA the arrival time of the waveform's first sample (absolute GPS
+  time). sigma = the Cramér-Rao sigma of the waveform's RMS bandwidth at the burst's own SNR. Bursts
+  of the UAVs within max_spread of each other are one emission.
+- generalized cross-correlation (no waveform): each UAV's recording against UAV 1's over the same
+  windows of UAV 1's recording, searched over carrier offsets (the differential Doppler), the
+  delay refined; UAV 1's TOA is the window's centre, UAV j's that plus the delay (TOAs relative to
+  UAV 1's). sigma from the window's own spectra (correlation.gcc_variance), UAV 1's row 0 (the
+  pair's whole error is in UAV j's row).
+
+A measurement whose SNR after integration is below min_snr_db (where the peak may be a sidelobe or
+a noise peak: the errors leave the bound) is flagged and left out, and counted.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.fft
+
+from foxhunt.flight import gpstime
+from foxhunt.signal import correlation, detection
+from foxhunt.signal.sigmf_io import Recording, RecordingError, read_recording, read_waveform
+
+C = 299_792_458.0
+MAX_UAV_SPEED = 60.0  # m/s: the fastest UAV the default carrier-offset search covers
+COLUMNS = ("gps_time", "uav", "toa", "sigma_toa", "snr_db")
+GCC_WEIGHTS = ("plain", "phat")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What `foxhunt toa` does (defaults chosen by measurement in docs/signals.md)."""
+
+    min_snr_db: float = 15.0  # SNR after integration below which a peak is ambiguous: left out
+    pfa: float = 1e-3  # false alarms per recording (matched filter)
+    max_offset: float | None = None  # Hz, carrier offset searched; None: two UAVs at MAX_UAV_SPEED head on
+    max_spread: float = 1e-4  # s: TOAs of one emission at the UAVs lie within this (30 km of light)
+    window: float = 0.01  # s, GCC window
+    weighting: str = "plain"  # GCC: plain or phat
+    peak: str = "sinc"  # sub-sample peak: sinc, parabolic, upsample
+    smooth_bins: int = 31  # GCC: bins averaged in the per-bin power estimates of the sigma
+
+    def offset_for(self, frequency: float) -> float:
+        return float(self.max_offset) if self.max_offset is not None else 2 * MAX_UAV_SPEED * abs(frequency) / C
+
+
+@dataclass
+class Measurement:
+    """One TOA: uav (1-based), toa_ns the GPS time [ns], sigma [s], snr (linear, after integration),
+    offset [Hz] the carrier offset found, group the emission (burst or window) it belongs to."""
+
+    uav: int
+    toa_ns: int
+    sigma: float
+    snr: float
+    offset: float = 0.0
+    group: int = -1
+
+
+@dataclass
+class ToaResult:
+    rows: list[tuple[int, Measurement]]  # (emission gps_time [ns], measurement), emission by emission
+    method: str
+    dropped: Counter = field(default_factory=Counter)  # why -> count
+    detections: list[int] = field(default_factory=list)  # per UAV
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def check_recordings(recs: Sequence[Recording]) -> None:
+    """Same sample rate and centre frequency, and every recording overlapping UAV 1's in time."""
+    first = recs[0]
+    for r in recs[1:]:
+        if r.sample_rate != first.sample_rate:
+            raise RecordingError(
+                f"{r.path}: sample rate {r.sample_rate:g} Hz, UAV 1's ({first.path}) is {first.sample_rate:g} Hz"
+            )
+        if r.frequency != first.frequency:
+            raise RecordingError(
+                f"{r.path}: centre frequency {r.frequency:g} Hz, UAV 1's ({first.path}) is {first.frequency:g} Hz"
+            )
+    for r in recs[1:]:
+        if not any(_overlap_ns(a, b, first, r) > 0 for a in first.segments for b in r.segments):
+            raise RecordingError(f"{r.path}: overlaps UAV 1's recording ({first.path}) nowhere in time")
+
+
+def _overlap_ns(a, b, ra: Recording, rb: Recording) -> int:
+    a_end = a.gps_ns + round(a.count / ra.sample_rate * 1e9)
+    b_end = b.gps_ns + round(b.count / rb.sample_rate * 1e9)
+    return min(a_end, b_end) - max(a.gps_ns, b.gps_ns)
+
+
+# --------------------------------------------------------------------------- matched filter
+
+
+def matched_filter_toas(rec: Recording, waveform: np.ndarray, settings: Settings, uav: int) -> tuple[list, Counter]:
+    """The bursts of one recording: (measurements, dropped counts)."""
+    fs = rec.sample_rate
+    length = len(waveform)
+    bank = detection.offsets(settings.offset_for(rec.frequency), length, fs)
+    b_rms = correlation.rms_bandwidth(np.abs(np.fft.fft(waveform, 4 * length)) ** 2, fs)
+    dropped: Counter = Counter()
+    out: list[Measurement] = []
+    for seg in rec.segments:
+        if seg.count < length:
+            raise RecordingError(
+                f"{rec.path}: the waveform ({length} samples) is longer than the recording's capture "
+                f"at sample {seg.start} ({seg.count} samples)"
+            )
+        x = rec.samples[seg.start : seg.start + seg.count]
+        best, which, zero = detection.matched_filter_bank(x, waveform, bank, fs)
+        level = detection.noise_level(zero)
+        eta = detection.threshold_factor(len(best), len(bank), settings.pfa)
+        for p in detection.peaks(best, eta * level, length):
+            m = _refine_burst(x, waveform, int(p), float(bank[which[p]]), fs, level, b_rms, settings)
+            if m is None:
+                dropped["at the recording's edge"] += 1
+                continue
+            tau, snr, off = m
+            if 10 * np.log10(max(snr, 1e-30)) < settings.min_snr_db:
+                dropped["ambiguous (below min_snr_db)"] += 1
+                continue
+            toa_ns = seg.gps_ns + round(tau / fs * 1e9)
+            sigma = float(correlation.crb_sigma(b_rms, snr))
+            out.append(Measurement(uav, toa_ns, sigma, snr, off))
+    return out, dropped
+
+
+def _refine_burst(
+    x: np.ndarray, s: np.ndarray, p: int, offset: float, fs: float, level: float, b_rms: float, settings: Settings
+) -> tuple[float, float, float] | None:
+    """(lag [samples, fractional], SNR, carrier offset [Hz]) of the burst detected at lag p."""
+    length = len(s)
+    if p + length > len(x):
+        return None
+    # the carrier offset: the peak of the spectrum of x times the conjugate waveform (8x zero-padded)
+    n_f = 1 << int(np.ceil(np.log2(8 * length)))
+    u = np.abs(
+        scipy.fft.fft(x[p : p + length] * np.conj(s) * np.exp(-2j * np.pi * offset * np.arange(length) / fs), n_f)
+    )
+    k = int(np.argmax(u))
+    a, b, c = u[k - 1], u[k], u[(k + 1) % n_f]
+    den = a - 2 * b + c
+    frac = 0.5 * (a - c) / den if den < 0 else 0.0
+    f_res = (np.fft.fftfreq(n_f)[k] + frac / n_f) * fs
+    off = offset + float(f_res)
+    # the correlation around p on a local segment, its band-limited peak
+    h = 8
+    lo = max(0, p - h)
+    m = 1 << int(np.ceil(np.log2(length + 2 * h + 1)))
+    seg = x[lo : lo + m].astype(np.complex128)
+    if len(seg) < m:
+        seg = np.concatenate([seg, np.zeros(m - len(seg))])
+    tmpl = s * np.exp(2j * np.pi * off * np.arange(length) / fs)
+    z = np.fft.fft(seg) * np.conj(np.fft.fft(tmpl, m))
+    k0 = p - lo
+    tau = correlation.refine_peak(z, k0, settings.peak)
+    w = correlation.omegas(m)
+    r = abs(complex((z * np.exp(1j * w * tau)).sum()) / m)
+    snr = max(r**2 / level - 1.0, 1e-12)  # E|y|^2 = |a|^2 E_s^2 + level: the SNR after integration
+    return lo + tau, snr, off
+
+
+def associate(per_uav: Sequence[Sequence[Measurement]], max_spread: float) -> tuple[list[list[Measurement]], Counter]:
+    """Group every UAV's bursts into emissions: sorted by time, a burst within max_spread [s] of a
+    group's first joins it (one per UAV: the highest SNR). Groups heard by one UAV only are dropped."""
+    allm = sorted((m for ms in per_uav for m in ms), key=lambda m: m.toa_ns)
+    spread = round(max_spread * 1e9)
+    groups: list[list[Measurement]] = []
+    for m in allm:
+        if groups and m.toa_ns - groups[-1][0].toa_ns <= spread:
+            groups[-1].append(m)
+        else:
+            groups.append([m])
+    dropped: Counter = Counter()
+    out = []
+    for g in groups:
+        best: dict[int, Measurement] = {}
+        for m in g:
+            if m.uav in best:
+                dropped["a second burst at one UAV within max_spread"] += 1
+                if m.snr <= best[m.uav].snr:
+                    continue
+            best[m.uav] = m
+        if len(best) < 2:
+            dropped["heard by one UAV only"] += 1
+            continue
+        out.append([best[u] for u in sorted(best)])
+    return out, dropped
+
+
+# --------------------------------------------------------------------------- GCC
+
+
+def gcc_pair(
+    x1: np.ndarray, xj: np.ndarray, max_lag: int, bank_bins: int, settings: Settings
+) -> tuple[float, float, float, float]:
+    """The delay of xj against x1 (both (N,), the same instants): (lag [samples], variance
+    [samples^2], SNR after integration, carrier offset [cycles/sample]). Lags within +-max_lag;
+    carrier offsets (differential Doppler) searched over +-bank_bins bins of 1 / (2N)."""
+    n = len(x1)
+    m = 2 * n
+    f1 = scipy.fft.fft(x1, m, workers=1)
+    fj = scipy.fft.fft(xj, m, workers=1)
+    lags = np.r_[0 : max_lag + 1, m - max_lag : m]
+    best = (-1.0, 0, 0)
+    mags = {}
+    for sh in range(-bank_bins, bank_bins + 1):
+        g = np.roll(fj, -sh) * np.conj(f1)  # xj demodulated by sh / m cycles/sample
+        if settings.weighting == "phat":
+            g = g / np.maximum(np.abs(g), 1e-30)
+        r = np.abs(scipy.fft.ifft(g, workers=1)[lags])
+        i = int(np.argmax(r))
+        mags[sh] = float(r[i])
+        if r[i] > best[0]:
+            best = (float(r[i]), i, sh)
+    _, i, sh = best
+    k0 = int(lags[i])
+    k0 = k0 - m if k0 > m // 2 else k0
+    nu = _fine_offset(x1, xj, k0, sh / m) if bank_bins else 0.0
+    # the offset removed exactly, then the band-limited peak
+    xj_c = xj * np.exp(-2j * np.pi * nu * np.arange(n))
+    fj = scipy.fft.fft(xj_c, m, workers=1)
+    g = fj * np.conj(f1)
+    weight = 1 / np.maximum(np.abs(g), 1e-30) if settings.weighting == "phat" else 1.0
+    tau = correlation.refine_peak(g * weight, k0, settings.peak)
+    var, snr = _gcc_sigma(x1, xj_c, tau, settings)
+    return tau, var, snr, nu
+
+
+def _fine_offset(x1: np.ndarray, xj: np.ndarray, k0: int, coarse: float) -> float:
+    """The carrier offset [cycles/sample] of xj against x1 at lag k0: the peak of the spectrum of
+    xj[n + k0] conj(x1[n]) (8x zero-padded, parabolic) within a coarse bin (1 / 2N) of `coarse`.
+    A bin-level residual would turn the cross spectrum's phase over the window and cost accuracy."""
+    n = len(x1)
+    u = np.roll(xj, -k0) * np.conj(x1)
+    m = 8 * n
+    spec = np.abs(scipy.fft.fft(u, m, workers=1))
+    f = np.fft.fftfreq(m)
+    near = np.flatnonzero(np.abs(f - coarse) <= 1.0 / (2 * n))
+    k = int(near[np.argmax(spec[near])])
+    a, b, c = spec[k - 1], spec[k], spec[(k + 1) % m]
+    den = a - 2 * b + c
+    return float(f[k] + (0.5 * (a - c) / den / m if den < 0 else 0.0))
+
+
+def _gcc_sigma(x1: np.ndarray, xj: np.ndarray, tau: float, settings: Settings) -> tuple[float, float]:
+    """(variance [samples^2], SNR after integration) of the delay tau of xj against x1 from the
+    window's own spectra: xj advanced by tau, the per-bin signal power is the aligned cross
+    spectrum's real part, the noises what is left of each power spectrum (smoothed over bins)."""
+    n = len(x1)
+    w = correlation.omegas(n)
+    f1 = np.fft.fft(x1)
+    fj = np.fft.fft(xj) * np.exp(1j * w * tau)  # aligned with x1 (circularly: edges lose |tau| / n)
+    g = fj * np.conj(f1)
+    g = g * np.exp(-1j * np.angle(g.sum()))
+    width = settings.smooth_bins
+    p = np.maximum(correlation.smooth(g.real, width), 0.0)
+    n1 = np.maximum(correlation.smooth(np.abs(f1) ** 2, width) - p, 1e-30)
+    nj = np.maximum(correlation.smooth(np.abs(fj) ** 2, width) - p, 1e-30)
+    weight = 1 / np.maximum(np.abs(g), 1e-30) if settings.weighting == "phat" else np.ones(n)
+    var = correlation.gcc_variance(p, n1, nj, weight)
+    b_rms = correlation.rms_bandwidth(p, 1.0) if p.sum() > 0 else 0.0
+    snr = 1 / (8 * np.pi**2 * b_rms**2 * var) if b_rms > 0 and np.isfinite(var) else 0.0
+    return var, float(snr)
+
+
+def gcc_toas(recs: Sequence[Recording], settings: Settings) -> ToaResult:
+    """TOAs relative to UAV 1's over windows of UAV 1's recording (the module doc)."""
+    first = recs[0]
+    fs = first.sample_rate
+    n = round(settings.window * fs)
+    if n < 16:
+        raise RecordingError(f"{first.path}: the window ({settings.window:g} s) holds {n} samples (16 at least)")
+    max_lag = max(1, int(np.ceil(settings.max_spread * fs)))
+    bank_bins = int(np.ceil(settings.offset_for(first.frequency) * 2 * n / fs - 1e-9))
+    res = ToaResult([], "gcc")
+    res.detections = [0] * len(recs)
+    group = 0
+    windows = 0
+    for seg in first.segments:
+        for a in range(seg.start, seg.start + seg.count - n + 1, n):
+            windows += 1
+            x1 = first.samples[a : a + n]
+            t_a = first.time_ns(a)
+            centre = t_a + round(n / 2 / fs * 1e9)
+            rows = [Measurement(1, centre, 0.0, float("inf"), 0.0, group)]
+            for j, r in enumerate(recs[1:], start=2):
+                got = _samples_at(r, t_a, n)
+                if got is None:
+                    res.dropped[f"UAV {j} not recording in the window"] += 1
+                    continue
+                xj, t_j = got
+                tau, var, snr, nu = gcc_pair(x1, xj, max_lag, bank_bins, settings)
+                if 10 * np.log10(max(snr, 1e-30)) < settings.min_snr_db:
+                    res.dropped["ambiguous (below min_snr_db)"] += 1
+                    continue
+                res.detections[j - 1] += 1
+                toa = centre + (t_j - t_a) + round(tau / fs * 1e9)
+                rows.append(Measurement(j, toa, float(np.sqrt(var)) / fs, snr, nu * fs, group))
+            if len(rows) >= 2:
+                res.detections[0] += 1
+                res.rows.extend((centre, m) for m in rows)
+                group += 1
+    res.details["windows"] = windows
+    res.details["offset_bins"] = 2 * bank_bins + 1
+    return res
+
+
+def _samples_at(r: Recording, t_ns: int, n: int) -> tuple[np.ndarray, int] | None:
+    """n samples of r from the sample nearest GPS time t_ns within one capture, and that sample's
+    GPS time [ns]; None if r does not record there."""
+    for seg in r.segments:
+        i = round((t_ns - seg.gps_ns) * 1e-9 * r.sample_rate)
+        if 0 <= i and i + n <= seg.count:
+            return r.samples[seg.start + i : seg.start + i + n], seg.gps_ns + round(i / r.sample_rate * 1e9)
+    return None
+
+
+# --------------------------------------------------------------------------- the command's work
+
+
+def toa(paths: Sequence[str | Path], waveform: str | Path | None, settings: Settings) -> ToaResult:
+    """Read the recordings (and the waveform) and measure; raises RecordingError."""
+    if len(paths) < 2:
+        raise RecordingError("foxhunt toa: give at least two recordings (one per UAV, UAV 1 first)")
+    if settings.weighting not in GCC_WEIGHTS:
+        raise ValueError(f"unknown weighting {settings.weighting!r}")
+    recs = [read_recording(p) for p in paths]
+    check_recordings(recs)
+    if waveform is None:
+        return gcc_toas(recs, settings)
+    w = read_waveform(waveform, recs[0].sample_rate)
+    per_uav = []
+    dropped: Counter = Counter()
+    for i, r in enumerate(recs, start=1):
+        ms, d = matched_filter_toas(r, w, settings, i)
+        per_uav.append(ms)
+        dropped.update(d)
+    groups, d = associate(per_uav, settings.max_spread)
+    dropped.update(d)
+    res = ToaResult([], "matched_filter", dropped, [len(ms) for ms in per_uav])
+    for gi, g in enumerate(groups):
+        tag = min(m.toa_ns for m in g)
+        for m in g:
+            m.group = gi
+            res.rows.append((tag, m))
+    res.details["waveform_samples"] = len(w)
+    res.details["waveform_rms_bandwidth_hz"] = correlation.rms_bandwidth(
+        np.abs(np.fft.fft(w, 4 * len(w))) ** 2, recs[0].sample_rate
+    )
+    res.details["offset_bins"] = len(
+        detection.offsets(settings.offset_for(recs[0].frequency), len(w), recs[0].sample_rate)
+    )
+    return res
+
+
+def csv_rows(res: ToaResult) -> list[list[Any]]:
+    """toa.csv's rows: gps_time and toa as exact decimal text to the ns."""
+    return [
+        [
+            gpstime.text(gpstime.from_ns(tag)),
+            m.uav,
+            gpstime.text(gpstime.from_ns(m.toa_ns)),
+            m.sigma,
+            round(10 * np.log10(m.snr), 3) if np.isfinite(m.snr) else "",
+        ]
+        for tag, m in res.rows
+    ]
