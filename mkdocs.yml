@@ -76,6 +76,7 @@ nav:
           - foxhunt.sim: reference/api/sim.md
           - foxhunt.outputs: reference/api/outputs.md
           - foxhunt.flight: reference/api/flight.md
+          - foxhunt.signal: reference/api/signal.md
           - foxhunt.apps: reference/api/apps.md
   - Explanations:
       - What exactly is computed: explanations/maths.md
@@ -83,6 +84,7 @@ nav:
       - Estimators compared: estimators.md
       - Planners compared: planners.md
       - Realism studies: realism.md
+      - "Signals: from IQ recordings to TOAs": signals.md
       - How fast: explanations/performance.md
       - Known limitations: explanations/limitations.md
       - Specification: SPEC.md

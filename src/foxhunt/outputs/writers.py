@@ -285,3 +285,17 @@ def write_ingested_log(folder: Path, report: Any) -> list[Path]:
 def write_ingest_json(folder: Path, report: Any) -> list[Path]:
     """What was read and how."""
     return [files.write_json(folder / "ingest.json", {"version": _version(), **report.summary})]
+
+
+@register_writer("toa.csv")
+def write_toa_csv(folder: Path, report: Any) -> list[Path]:
+    """The TOAs of `foxhunt toa`: gps_time,uav,toa,sigma_toa,snr_db (SPEC section 8)."""
+    from foxhunt.signal import toa  # signal sits above outputs: imported when writing
+
+    return [files.write_csv(folder / "toa.csv", toa.COLUMNS, toa.csv_rows(report.result))]
+
+
+@register_writer("toa.json")
+def write_toa_json(folder: Path, report: Any) -> list[Path]:
+    """What `foxhunt toa` read, did and dropped."""
+    return [files.write_json(folder / "toa.json", {"version": _version(), **report.summary})]

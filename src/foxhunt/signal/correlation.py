@@ -11,6 +11,8 @@ weighting W_k (1: plain; 1/|G_k|: PHAT),
 
     var = sum_k (w_k - wbar)^2 W_k^2 (P_k (n1_k + n2_k) + n1_k n2_k) / 2 / (sum_k (w_k - wbar)^2 W_k P_k)^2,
 
+where P (n1 + n2) + n1 n2 = S11 S22 - |S12|^2 of the auto and cross spectra (whatever the gains).
+
 wbar = sum w W P / sum W P. For a known waveform it is the Cramér-Rao bound
 var >= 1 / (8 pi^2 B_rms^2 SNR) [s^2], SNR = E/N0 after integration, B_rms the RMS bandwidth [Hz].
 """
@@ -109,14 +111,15 @@ def smooth(x: np.ndarray, width: int) -> np.ndarray:
     return (s[width:] - s[:-width]) / width
 
 
-def gcc_variance(p: np.ndarray, n1: np.ndarray, n2: np.ndarray, weight: np.ndarray) -> float:
+def gcc_variance(p: np.ndarray, noise: np.ndarray, weight: np.ndarray) -> float:
     """The delay's variance [samples^2] of a correlation peak (the module's formula): per-bin
-    signal power p (M,), noise powers n1, n2 (M,), weighting weight (M,), all in FFT order."""
+    signal power p (M,) (the cross spectrum's, gains included), the noise term noise (M,)
+    = P (n1 + n2) + n1 n2 (with gains: g2^2 P n1 + g1^2 P n2 + n1 n2), weighting weight (M,), all in FFT order."""
     w = omegas(len(p))
     wp = weight * p
     wbar = (w * wp).sum() / wp.sum()
     d2 = (w - wbar) ** 2
-    num = (d2 * weight**2 * (p * (n1 + n2) + n1 * n2)).sum() / 2
+    num = (d2 * weight**2 * noise).sum() / 2
     den = (d2 * wp).sum() ** 2
     return float(num / den) if den > 0 else float("inf")
 

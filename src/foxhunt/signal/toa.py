@@ -259,22 +259,31 @@ def _fine_offset(x1: np.ndarray, xj: np.ndarray, k0: int, coarse: float) -> floa
 
 def _gcc_sigma(x1: np.ndarray, xj: np.ndarray, tau: float, settings: Settings) -> tuple[float, float]:
     """(variance [samples^2], SNR after integration) of the delay tau of xj against x1 from the
-    window's own spectra: xj advanced by tau, the per-bin signal power is the aligned cross
-    spectrum's real part, the noises what is left of each power spectrum (smoothed over bins)."""
+    window's own spectra (correlation.gcc_variance): xj advanced by tau; per bin, smoothed over
+    `smooth_bins` bins, the auto spectra S11, Sjj and the aligned cross spectrum's real part R (the
+    signal's power times the two gains, unbiased: not clipped, as the noise would bias a clipped one
+    up where there is no signal). The noise term of the variance, gain^2 P n1 + P nj + n1 nj, is
+    S11 Sjj - R^2 (whatever the two gains), times K / (K - 1) for the K bins averaged."""
+    k0 = round(tau)
+    # only the samples both hold at the integer lag: the |k0| others would count as noise (at 30 dB
+    # per sample 40 of 8192 samples would double the sigma), then the fraction by a phase ramp
+    x1 = x1[max(0, -k0) : len(x1) - max(0, k0)]
+    xj = xj[max(0, k0) : len(xj) + min(0, k0)]
     n = len(x1)
     w = correlation.omegas(n)
     f1 = np.fft.fft(x1)
-    fj = np.fft.fft(xj) * np.exp(1j * w * tau)  # aligned with x1 (circularly: edges lose |tau| / n)
+    fj = np.fft.fft(xj) * np.exp(1j * w * (tau - k0))
     g = fj * np.conj(f1)
     g = g * np.exp(-1j * np.angle(g.sum()))
-    width = settings.smooth_bins
-    p = np.maximum(correlation.smooth(g.real, width), 0.0)
-    n1 = np.maximum(correlation.smooth(np.abs(f1) ** 2, width) - p, 1e-30)
-    nj = np.maximum(correlation.smooth(np.abs(fj) ** 2, width) - p, 1e-30)
-    weight = 1 / np.maximum(np.abs(g), 1e-30) if settings.weighting == "phat" else np.ones(n)
-    var = correlation.gcc_variance(p, n1, nj, weight)
-    b_rms = correlation.rms_bandwidth(p, 1.0) if p.sum() > 0 else 0.0
-    snr = 1 / (8 * np.pi**2 * b_rms**2 * var) if b_rms > 0 and np.isfinite(var) else 0.0
+    k = max(3, settings.smooth_bins | 1)
+    r = correlation.smooth(g.real, k)
+    s11 = correlation.smooth(np.abs(f1) ** 2, k)
+    sjj = correlation.smooth(np.abs(fj) ** 2, k)
+    noise = np.maximum(s11 * sjj - r**2, 0.0) * k / (k - 1)
+    weight = 1 / np.maximum(np.sqrt(s11 * sjj), 1e-30) if settings.weighting == "phat" else np.ones(n)
+    var = correlation.gcc_variance(r, noise, weight)
+    b_rms = correlation.rms_bandwidth(r, 1.0) if r.sum() > 0 else 0.0
+    snr = 1 / (8 * np.pi**2 * b_rms**2 * var) if b_rms > 0 and np.isfinite(var) and var > 0 else 0.0
     return var, float(snr)
 
 
@@ -341,8 +350,24 @@ def toa(paths: Sequence[str | Path], waveform: str | Path | None, settings: Sett
         raise ValueError(f"unknown weighting {settings.weighting!r}")
     recs = [read_recording(p) for p in paths]
     check_recordings(recs)
+    described = [
+        {
+            "uav": i,
+            "path": str(r.path),
+            "datatype": r.datatype,
+            "sample_rate": r.sample_rate,
+            "frequency": r.frequency,
+            "samples": len(r.samples),
+            "captures": [
+                {"sample_start": s.start, "gps_time": gpstime.text(gpstime.from_ns(s.gps_ns))} for s in r.segments
+            ],
+        }
+        for i, r in enumerate(recs, start=1)
+    ]
     if waveform is None:
-        return gcc_toas(recs, settings)
+        res = gcc_toas(recs, settings)
+        res.details["recordings"] = described
+        return res
     w = read_waveform(waveform, recs[0].sample_rate)
     per_uav = []
     dropped: Counter = Counter()
@@ -358,6 +383,7 @@ def toa(paths: Sequence[str | Path], waveform: str | Path | None, settings: Sett
         for m in g:
             m.group = gi
             res.rows.append((tag, m))
+    res.details["recordings"] = described
     res.details["waveform_samples"] = len(w)
     res.details["waveform_rms_bandwidth_hz"] = correlation.rms_bandwidth(
         np.abs(np.fft.fft(w, 4 * len(w))) ** 2, recs[0].sample_rate
@@ -380,3 +406,50 @@ def csv_rows(res: ToaResult) -> list[list[Any]]:
         ]
         for tag, m in res.rows
     ]
+
+
+@dataclass
+class ToaReport:
+    """What `foxhunt toa` made: the result and toa.json's content (without its version)."""
+
+    result: ToaResult
+    summary: dict
+
+
+def report(paths: Sequence[str | Path], waveform: str | Path | None, settings: Settings) -> ToaReport:
+    """Measure (`toa`) and describe it for toa.json: counts, what was dropped and why, the method,
+    the settings."""
+    res = toa(paths, waveform, settings)
+    recs = res.details.pop("recordings")
+    emissions = len({tag for tag, _ in res.rows})
+    method = (
+        {
+            "name": "matched_filter",
+            "waveform": str(waveform),
+            "toa": "the arrival time of the waveform's first sample (absolute GPS time)",
+            "sigma_toa": "Cramér-Rao sigma 1 / (2 pi B_rms sqrt(2 SNR)) of the waveform's RMS bandwidth at "
+            "the burst's own SNR after integration",
+            "gps_time": "the emission's tag: the earliest of its TOAs",
+        }
+        if waveform is not None
+        else {
+            "name": "gcc",
+            "weighting": settings.weighting,
+            "toa": "UAV 1's is the window's centre, UAV j's that plus its delay against UAV 1 (relative to UAV 1's)",
+            "sigma_toa": "UAV j's: the delay's first-order sigma from the window's own spectra "
+            "(docs/signals.md); UAV 1's 0 (the reference: the pair's error is in UAV j's row)",
+            "gps_time": "the window's centre on UAV 1's recording",
+        }
+    )
+    summary = {
+        "recordings": recs,
+        "method": method,
+        "settings": {**settings.__dict__, "max_offset": settings.offset_for(recs[0]["frequency"])},
+        "rows": len(res.rows),
+        "emissions": emissions,
+        "detections_per_uav": res.detections,
+        "dropped": dict(sorted(res.dropped.items())),
+        "dropped_total": int(sum(res.dropped.values())),
+        **res.details,
+    }
+    return ToaReport(res, summary)

@@ -2,8 +2,8 @@
 `run(args) -> int` (the exit code). `COMMANDS` lists them in `foxhunt --help`'s order: a new
 command is one module and one line here."""
 
-from foxhunt.apps.commands import demo, fly, ingest, locate, montecarlo, plan, run, sweep
+from foxhunt.apps.commands import demo, fly, ingest, locate, montecarlo, plan, run, sweep, toa
 
-COMMANDS = [demo, run, montecarlo, sweep, locate, plan, ingest, fly]
+COMMANDS = [demo, run, montecarlo, sweep, locate, plan, ingest, fly, toa]
 
-__all__ = ["COMMANDS", "demo", "fly", "ingest", "locate", "montecarlo", "plan", "run", "sweep"]
+__all__ = ["COMMANDS", "demo", "fly", "ingest", "locate", "montecarlo", "plan", "run", "sweep", "toa"]
