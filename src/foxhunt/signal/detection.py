@@ -25,8 +25,9 @@ def offsets(max_offset: float, length: int, sample_rate: float) -> np.ndarray:
 
 
 def block_size(length: int) -> int:
-    """The overlap-save FFT size for a template of `length` samples: a power of two >= 4 length."""
-    return max(1 << 14, 1 << int(np.ceil(np.log2(4 * length))))
+    """The overlap-save FFT size for a template of `length` samples: a power of two >= 4 length and
+    >= 65536 (per sample the cheapest of pocketfft's sizes on one core, benchmarks/bench_toa.py)."""
+    return max(1 << 16, 1 << int(np.ceil(np.log2(4 * length))))
 
 
 def matched_filter_bank(
@@ -41,24 +42,27 @@ def matched_filter_bank(
     step = nfft - l_len + 1
     shifts = np.round(np.asarray(offsets_hz) / sample_rate * nfft).astype(int)
     spec = np.conj(scipy.fft.fft(template.astype(np.complex64), nfft))
-    best = np.zeros(n_out, dtype=np.float32)
+    specs = [np.roll(spec, sh) for sh in shifts]  # the template modulated by +f: its spectrum moved up
+    best = np.empty(n_out, dtype=np.float32)
     which = np.zeros(n_out, dtype=np.int16)
-    zero = np.zeros(n_out, dtype=np.float32)
+    zero = np.empty(n_out, dtype=np.float32) if len(shifts) > 1 else best
     i0 = int(np.flatnonzero(shifts == 0)[0]) if np.any(shifts == 0) else 0
     xs = x.astype(np.complex64, copy=False)
     for a in range(0, n_out, step):
-        block = xs[a : a + nfft]
-        xf = scipy.fft.fft(block, nfft, workers=1)
         m = min(step, n_out - a)
-        for j, sh in enumerate(shifts):
-            # the template modulated by +f: its spectrum moved up by sh bins
-            y = scipy.fft.ifft(xf * np.roll(spec, sh), workers=1)[:m]
-            p = (y.real * y.real + y.imag * y.imag).astype(np.float32)
-            if j == i0:
+        xf = scipy.fft.fft(xs[a : a + nfft], nfft, workers=1)
+        for j, sp in enumerate(specs):
+            y = scipy.fft.ifft(xf * sp, workers=1, overwrite_x=True)[:m]
+            p = np.abs(y)
+            p *= p
+            if j == 0:
+                best[a : a + m] = p
+            else:
+                better = p > best[a : a + m]
+                best[a : a + m][better] = p[better]
+                which[a : a + m][better] = j
+            if j == i0 and zero is not best:
                 zero[a : a + m] = p
-            better = p > best[a : a + m]
-            best[a : a + m] = np.where(better, p, best[a : a + m])
-            which[a : a + m] = np.where(better, j, which[a : a + m])
     return best, which, zero
 
 

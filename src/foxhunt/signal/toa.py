@@ -206,20 +206,22 @@ def associate(per_uav: Sequence[Sequence[Measurement]], max_spread: float) -> tu
 
 
 def gcc_pair(
-    x1: np.ndarray, xj: np.ndarray, max_lag: int, bank_bins: int, settings: Settings
+    x1: np.ndarray, xj: np.ndarray, max_lag: int, bank_bins: int, settings: Settings, f1: np.ndarray | None = None
 ) -> tuple[float, float, float, float]:
     """The delay of xj against x1 (both (N,), the same instants): (lag [samples], variance
     [samples^2], SNR after integration, carrier offset [cycles/sample]). Lags within +-max_lag;
     carrier offsets (differential Doppler) searched over +-bank_bins bins of 1 / (2N)."""
     n = len(x1)
     m = 2 * n
-    f1 = scipy.fft.fft(x1, m, workers=1)
+    if f1 is None:
+        f1 = scipy.fft.fft(x1, m, workers=1)  # (2N,): callers with several UAVs pass it once per window
+    f1c = np.conj(f1)
     fj = scipy.fft.fft(xj, m, workers=1)
     lags = np.r_[0 : max_lag + 1, m - max_lag : m]
     best = (-1.0, 0, 0)
     mags = {}
     for sh in range(-bank_bins, bank_bins + 1):
-        g = np.roll(fj, -sh) * np.conj(f1)  # xj demodulated by sh / m cycles/sample
+        g = np.roll(fj, -sh) * f1c  # xj demodulated by sh / m cycles/sample
         if settings.weighting == "phat":
             g = g / np.maximum(np.abs(g), 1e-30)
         r = np.abs(scipy.fft.ifft(g, workers=1)[lags])
@@ -234,7 +236,7 @@ def gcc_pair(
     # the offset removed exactly, then the band-limited peak
     xj_c = xj * np.exp(-2j * np.pi * nu * np.arange(n))
     fj = scipy.fft.fft(xj_c, m, workers=1)
-    g = fj * np.conj(f1)
+    g = fj * f1c
     weight = 1 / np.maximum(np.abs(g), 1e-30) if settings.weighting == "phat" else 1.0
     tau = correlation.refine_peak(g * weight, k0, settings.peak)
     var, snr = _gcc_sigma(x1, xj_c, tau, settings)
@@ -243,11 +245,11 @@ def gcc_pair(
 
 def _fine_offset(x1: np.ndarray, xj: np.ndarray, k0: int, coarse: float) -> float:
     """The carrier offset [cycles/sample] of xj against x1 at lag k0: the peak of the spectrum of
-    xj[n + k0] conj(x1[n]) (8x zero-padded, parabolic) within a coarse bin (1 / 2N) of `coarse`.
+    xj[n + k0] conj(x1[n]) (4x zero-padded, parabolic) within a coarse bin (1 / 2N) of `coarse`.
     A bin-level residual would turn the cross spectrum's phase over the window and cost accuracy."""
     n = len(x1)
     u = np.roll(xj, -k0) * np.conj(x1)
-    m = 8 * n
+    m = 4 * n
     spec = np.abs(scipy.fft.fft(u, m, workers=1))
     f = np.fft.fftfreq(m)
     near = np.flatnonzero(np.abs(f - coarse) <= 1.0 / (2 * n))
@@ -304,6 +306,7 @@ def gcc_toas(recs: Sequence[Recording], settings: Settings) -> ToaResult:
         for a in range(seg.start, seg.start + seg.count - n + 1, n):
             windows += 1
             x1 = first.samples[a : a + n]
+            f1 = scipy.fft.fft(x1, 2 * n, workers=1)
             t_a = first.time_ns(a)
             centre = t_a + round(n / 2 / fs * 1e9)
             rows = [Measurement(1, centre, 0.0, float("inf"), 0.0, group)]
@@ -313,7 +316,7 @@ def gcc_toas(recs: Sequence[Recording], settings: Settings) -> ToaResult:
                     res.dropped[f"UAV {j} not recording in the window"] += 1
                     continue
                 xj, t_j = got
-                tau, var, snr, nu = gcc_pair(x1, xj, max_lag, bank_bins, settings)
+                tau, var, snr, nu = gcc_pair(x1, xj, max_lag, bank_bins, settings, f1)
                 if 10 * np.log10(max(snr, 1e-30)) < settings.min_snr_db:
                     res.dropped["ambiguous (below min_snr_db)"] += 1
                     continue
