@@ -440,3 +440,30 @@ def locate_figure(
     close.set_aspect("equal", adjustable="box")
     close.set_title(f"close up: 95 % ellipse, semi-axes {axes[0]:.3g} m and {axes[1]:.3g} m", fontsize=9)
     return fig
+
+
+def toa_threshold_figure(
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], threshold_db: float
+) -> Figure:
+    """The delay's threshold curve (docs/signals.md): per method, (SNR [dB] (S,), RMSE [s] (S,), the
+    bound or predicted sigma [s] (S,), std(error / reported sigma) (S,)); left the RMSE and the bound
+    against the SNR after integration (log scale), right the calibration, with the threshold below
+    which measurements are left out."""
+    fig = Figure(figsize=(11, 4.2))
+    ax, bx = fig.subplots(1, 2)
+    for j, (label, (snr, rmse, bound, ratio)) in enumerate(curves.items()):
+        ax.semilogy(snr, rmse, "o-", color=f"C{j}", label=f"{label}: RMSE")
+        ax.semilogy(snr, bound, "--", color=f"C{j}", label=f"{label}: bound / mean sigma")
+        bx.plot(snr, ratio, "o-", color=f"C{j}", label=label)
+    for a in (ax, bx):
+        a.axvline(threshold_db, color="k", ls=":", lw=1, label=f"min_snr_db {threshold_db:g}")
+        a.set_xlabel("SNR after integration [dB]")
+        a.grid(True, which="both", alpha=0.3)
+    ax.set_ylabel("delay error [s]")
+    bx.axhspan(0.9, 1.2, color="0.9", label="[0.9, 1.2]")
+    bx.set_ylabel("std(error / reported sigma)")
+    bx.set_ylim(0, 3)
+    ax.legend(fontsize=7)
+    bx.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

@@ -122,9 +122,18 @@ def matched_filter_toas(rec: Recording, waveform: np.ndarray, settings: Settings
             )
         x = rec.samples[seg.start : seg.start + seg.count]
         best, which, zero = detection.matched_filter_bank(x, waveform, bank, fs)
-        level = detection.noise_level(zero)
         eta = detection.threshold_factor(len(best), len(bank), settings.pfa)
-        for p in detection.peaks(best, eta * level, length):
+        level = detection.noise_level(zero)
+        found = detection.peaks(best, eta * level, length)
+        # again without the lags within a burst's length of a detection: at a high SNR a burst's
+        # sidelobes (E^2 / L) lift the median and the level, hence every sigma (10 % at 36 dB, L = 500)
+        quiet = np.ones(len(zero), dtype=bool)
+        for p in found:
+            quiet[max(0, p - length) : p + length + 1] = False
+        if quiet.sum() >= 1000:
+            level = detection.noise_level(zero[quiet])
+            found = detection.peaks(best, eta * level, length)
+        for p in found:
             m = _refine_burst(x, waveform, int(p), float(bank[which[p]]), fs, level, b_rms, settings)
             if m is None:
                 dropped["at the recording's edge"] += 1
