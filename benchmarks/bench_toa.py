@@ -54,16 +54,17 @@ def main() -> None:
             noise.append(sigmf_io.write_recording(d / f"gcc{u}", y, FS, FC, T0))
         print(f"{a.uavs} recordings of {a.seconds:g} s at {FS / 1e6:g} MS/s each; best of {a.repeats}")
         for name, paths, wf in (("matched filter", bursts, d / "burst.npy"), ("GCC (plain)", noise, None)):
-            best = float("inf")
+            best, cpu = float("inf"), float("inf")
             rows = 0
             for _ in range(a.repeats):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 res = toa.toa(paths, wf, toa.Settings())
-                best = min(best, time.perf_counter() - t)
+                best, cpu = min(best, time.perf_counter() - t), min(cpu, time.process_time() - c)
                 rows = len(res.rows)
             print(
-                f"{name:15s}: {best:6.2f} s for {rows} TOAs: {a.seconds / best:6.1f} x real time "
-                f"({a.seconds * a.uavs / best:6.1f} recording-seconds per second)"
+                f"{name:15s}: {rows} TOAs; wall {best:5.2f} s, CPU {cpu:5.2f} s: per 2 MS/s recording "
+                f"{a.seconds * a.uavs / cpu:5.1f} x real time on one core's CPU time "
+                f"({a.seconds * a.uavs / best:5.1f} x by the wall clock of this machine as loaded)"
             )
 
 

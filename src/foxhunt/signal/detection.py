@@ -48,16 +48,18 @@ def matched_filter_bank(
     zero = np.empty(n_out, dtype=np.float32) if len(shifts) > 1 else best
     i0 = int(np.flatnonzero(shifts == 0)[0]) if np.any(shifts == 0) else 0
     xs = x.astype(np.complex64, copy=False)
+    prod = np.empty(nfft, dtype=np.complex64)
+    scratch = np.empty(step, dtype=np.float32)
     for a in range(0, n_out, step):
         m = min(step, n_out - a)
         xf = scipy.fft.fft(xs[a : a + nfft], nfft, workers=1)
         for j, sp in enumerate(specs):
-            y = scipy.fft.ifft(xf * sp, workers=1, overwrite_x=True)[:m]
-            p = np.abs(y)
-            p *= p
-            if j == 0:
-                best[a : a + m] = p
-            else:
+            y = scipy.fft.ifft(np.multiply(xf, sp, out=prod), workers=1, overwrite_x=True)[:m]
+            # |y|^2 without abs's square root, straight into the output where it can go
+            p = best[a : a + m] if j == 0 else scratch[:m]
+            np.multiply(y.real, y.real, out=p)
+            p += y.imag * y.imag
+            if j > 0:
                 better = p > best[a : a + m]
                 best[a : a + m][better] = p[better]
                 which[a : a + m][better] = j

@@ -219,7 +219,7 @@ def gcc_pair(
 ) -> tuple[float, float, float, float]:
     """The delay of xj against x1 (both (N,), the same instants): (lag [samples], variance
     [samples^2], SNR after integration, carrier offset [cycles/sample]). Lags within +-max_lag;
-    carrier offsets (differential Doppler) searched over +-bank_bins bins of 1 / (2N)."""
+    carrier offsets (differential Doppler) searched over +-bank_bins / (2N) cycles/sample."""
     n = len(x1)
     m = 2 * n
     if f1 is None:
@@ -228,14 +228,15 @@ def gcc_pair(
     fj = scipy.fft.fft(xj, m, workers=1)
     lags = np.r_[0 : max_lag + 1, m - max_lag : m]
     best = (-1.0, 0, 0)
-    mags = {}
-    for sh in range(-bank_bins, bank_bins + 1):
+    # coarse offsets 1 / N apart (two bins of the 2N grid): at most sinc(1/2), 3.9 dB, lost between two,
+    # enough to find the lag; the offset itself is then estimated finely (_fine_offset)
+    half = -(-bank_bins // 2)
+    for sh in range(-2 * half, 2 * half + 1, 2):
         g = np.roll(fj, -sh) * f1c  # xj demodulated by sh / m cycles/sample
         if settings.weighting == "phat":
             g = g / np.maximum(np.abs(g), 1e-30)
         r = np.abs(scipy.fft.ifft(g, workers=1)[lags])
         i = int(np.argmax(r))
-        mags[sh] = float(r[i])
         if r[i] > best[0]:
             best = (float(r[i]), i, sh)
     _, i, sh = best
@@ -254,14 +255,14 @@ def gcc_pair(
 
 def _fine_offset(x1: np.ndarray, xj: np.ndarray, k0: int, coarse: float) -> float:
     """The carrier offset [cycles/sample] of xj against x1 at lag k0: the peak of the spectrum of
-    xj[n + k0] conj(x1[n]) (4x zero-padded, parabolic) within a coarse bin (1 / 2N) of `coarse`.
+    xj[n + k0] conj(x1[n]) (4x zero-padded, parabolic) within a coarse step (1 / N) of `coarse`.
     A bin-level residual would turn the cross spectrum's phase over the window and cost accuracy."""
     n = len(x1)
     u = np.roll(xj, -k0) * np.conj(x1)
     m = 4 * n
     spec = np.abs(scipy.fft.fft(u, m, workers=1))
     f = np.fft.fftfreq(m)
-    near = np.flatnonzero(np.abs(f - coarse) <= 1.0 / (2 * n))
+    near = np.flatnonzero(np.abs(f - coarse) <= 1.0 / n)
     k = int(near[np.argmax(spec[near])])
     a, b, c = spec[k - 1], spec[k], spec[(k + 1) % m]
     den = a - 2 * b + c
@@ -337,7 +338,7 @@ def gcc_toas(recs: Sequence[Recording], settings: Settings) -> ToaResult:
                 res.rows.extend((centre, m) for m in rows)
                 group += 1
     res.details["windows"] = windows
-    res.details["offset_bins"] = 2 * bank_bins + 1
+    res.details["offset_bins"] = 2 * -(-bank_bins // 2) + 1  # coarse offsets searched per window
     return res
 
 
