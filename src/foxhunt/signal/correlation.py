@@ -70,6 +70,23 @@ def peak_sinc(z: np.ndarray, k0: int, iterations: int = 6) -> float:
     return tau
 
 
+def peak_sinc_batch(z: np.ndarray, k0: np.ndarray, iterations: int = 6) -> np.ndarray:
+    """peak_sinc over a batch: z (D, M) spectra, k0 (D,) integer lags -> (D,) lags [samples]."""
+    w = omegas(z.shape[1])
+    k0 = np.asarray(k0, dtype=float)
+    tau = k0.copy()
+    for _ in range(iterations):
+        e = z * np.exp(1j * np.outer(tau, w))
+        r, r1, r2 = e.sum(axis=1), (1j * w * e).sum(axis=1), (-(w**2) * e).sum(axis=1)
+        g = 2 * (r.conj() * r1).real
+        h = 2 * (np.abs(r1) ** 2 + (r.conj() * r2).real)
+        step = np.where(h < 0, np.clip(-g / np.where(h < 0, h, -1.0), -0.5, 0.5), 0.25 * np.sign(g))
+        tau = np.clip(tau + step, k0 - 1, k0 + 1)
+        if np.all(np.abs(step) < 1e-7):
+            break
+    return tau
+
+
 def peak_parabolic(mag: np.ndarray, k0: int) -> float:
     """The vertex of the parabola through |r| at k0 - 1, k0, k0 + 1 (circular indices)."""
     m = len(mag)

@@ -18,9 +18,10 @@ LN2 = float(np.log(2.0))
 
 
 def offsets(max_offset: float, length: int, sample_rate: float) -> np.ndarray:
-    """The bank's carrier offsets (K,) [Hz]: 0, +-d, +-2d, ... up to max_offset, d = 0.5 fs / length."""
+    """The bank's carrier offsets (K,) [Hz]: 0, +-d, +-2d, ..., d = 0.5 fs / length, as many as put every
+    offset within +-max_offset within d / 2 of one of them."""
     d = 0.5 * sample_rate / length
-    k = int(np.ceil(max_offset / d - 1e-9)) if max_offset > 0 else 0
+    k = max(0, int(np.ceil(max_offset / d - 0.5 - 1e-9)))
     return np.arange(-k, k + 1) * d
 
 

@@ -157,7 +157,13 @@ def read_recording(path: str | Path) -> Recording:
     )
     if last > count:
         raise RecordingError(f"{path}: annotations reach sample {last}, the data file holds {count} (truncated)")
-    samples = np.ascontiguousarray(rec.read_samples(0, count) if count else np.zeros(0), dtype=np.complex64)
+    if datatype == "cf32_le" and count:
+        # the samples as they lie in the file: sigmf's reader would go through a structured (f4, f4)
+        # copy and a conversion (half of the reading time of a 2 MS/s recording)
+        offset = int(getattr(rec, "data_offset", 0) or 0)
+        samples = np.fromfile(data_file, dtype="<c8", count=count, offset=offset).astype(np.complex64, copy=False)
+    else:
+        samples = np.ascontiguousarray(rec.read_samples(0, count) if count else np.zeros(0), dtype=np.complex64)
     bad = ~np.isfinite(samples)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])

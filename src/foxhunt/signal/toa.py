@@ -133,53 +133,58 @@ def matched_filter_toas(rec: Recording, waveform: np.ndarray, settings: Settings
         if quiet.sum() >= 1000:
             level = detection.noise_level(zero[quiet])
             found = detection.peaks(best, eta * level, length)
-        for p in found:
-            m = _refine_burst(x, waveform, int(p), float(bank[which[p]]), fs, level, b_rms, settings)
-            if m is None:
-                dropped["at the recording's edge"] += 1
-                continue
-            tau, snr, off = m
-            if 10 * np.log10(max(snr, 1e-30)) < settings.min_snr_db:
-                dropped["ambiguous (below min_snr_db)"] += 1
-                continue
-            toa_ns = seg.gps_ns + round(tau / fs * 1e9)
-            sigma = float(correlation.crb_sigma(b_rms, snr))
-            out.append(Measurement(uav, toa_ns, sigma, snr, off))
+        batch = max(1, (1 << 19) // length)  # bursts refined at once: (batch, 8 L) spectra, some 64 MB
+        for i in range(0, len(found), batch):
+            pk = found[i : i + batch]
+            tau, snr, off = refine_bursts(x, waveform, pk, bank[which[pk]], fs, level, settings.peak)
+            weak = 10 * np.log10(np.maximum(snr, 1e-30)) < settings.min_snr_db
+            if weak.any():
+                dropped["ambiguous (below min_snr_db)"] += int(weak.sum())
+            sigma = correlation.crb_sigma(b_rms, snr)
+            for t, s_, q, f in zip(tau[~weak], sigma[~weak], snr[~weak], off[~weak]):
+                out.append(Measurement(uav, seg.gps_ns + round(float(t) / fs * 1e9), float(s_), float(q), float(f)))
     return out, dropped
 
 
-def _refine_burst(
-    x: np.ndarray, s: np.ndarray, p: int, offset: float, fs: float, level: float, b_rms: float, settings: Settings
-) -> tuple[float, float, float] | None:
-    """(lag [samples, fractional], SNR, carrier offset [Hz]) of the burst detected at lag p."""
+def refine_bursts(
+    x: np.ndarray, s: np.ndarray, peaks: np.ndarray, offsets_hz: np.ndarray, fs: float, level: float, peak: str = "sinc"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The D bursts detected at integer lags peaks (D,) (peaks + L <= len(x): lags of the bank's output), batched:
+    (lags (D,) [samples, fractional], SNRs (D,) after integration, carrier offsets (D,) [Hz]).
+
+    The offset: the peak of the spectrum of x times the conjugate waveform (4x zero-padded,
+    parabolic), around the bank's offsets_hz (D,). The lag: the band-limited peak of the correlation
+    with the waveform so modulated, on a segment around each peak. SNR = |y|^2 / level - 1
+    (E|y|^2 = |a|^2 E_s^2 + level)."""
     length = len(s)
-    if p + length > len(x):
-        return None
-    # the carrier offset: the peak of the spectrum of x times the conjugate waveform (8x zero-padded)
-    n_f = 1 << int(np.ceil(np.log2(8 * length)))
-    u = np.abs(
-        scipy.fft.fft(x[p : p + length] * np.conj(s) * np.exp(-2j * np.pi * offset * np.arange(length) / fs), n_f)
-    )
-    k = int(np.argmax(u))
-    a, b, c = u[k - 1], u[k], u[(k + 1) % n_f]
+    d_count = len(peaks)
+    n = np.arange(length)
+    rows = peaks[:, None] + n  # (D, L)
+    base = np.exp(-2j * np.pi * np.outer(offsets_hz, n) / fs)  # (D, L): the bank's offset removed
+    u = x[rows] * np.conj(s) * base
+    n_f = 1 << int(np.ceil(np.log2(4 * length)))
+    spec = np.abs(scipy.fft.fft(u.astype(np.complex64), n_f, axis=1, workers=1))
+    k = np.argmax(spec, axis=1)
+    a, b, c = (spec[np.arange(d_count), (k + j) % n_f] for j in (-1, 0, 1))
     den = a - 2 * b + c
-    frac = 0.5 * (a - c) / den if den < 0 else 0.0
-    f_res = (np.fft.fftfreq(n_f)[k] + frac / n_f) * fs
-    off = offset + float(f_res)
-    # the correlation around p on a local segment, its band-limited peak
+    frac = np.where(den < 0, 0.5 * (a - c) / np.where(den < 0, den, -1.0), 0.0)
+    off = offsets_hz + (np.fft.fftfreq(n_f)[k] + frac / n_f) * fs
+    # the correlation on a segment around each peak (h samples before it), its band-limited peak
     h = 8
-    lo = max(0, p - h)
     m = 1 << int(np.ceil(np.log2(length + 2 * h + 1)))
-    seg = x[lo : lo + m].astype(np.complex128)
-    if len(seg) < m:
-        seg = np.concatenate([seg, np.zeros(m - len(seg))])
-    tmpl = s * np.exp(2j * np.pi * off * np.arange(length) / fs)
-    z = np.fft.fft(seg) * np.conj(np.fft.fft(tmpl, m))
-    k0 = p - lo
-    tau = correlation.refine_peak(z, k0, settings.peak)
+    lo = np.maximum(peaks - h, 0)
+    idx = lo[:, None] + np.arange(m)
+    seg = np.where(idx < len(x), x[np.minimum(idx, len(x) - 1)], 0).astype(np.complex128)
+    tmpl = s * np.exp(2j * np.pi * np.outer(off, n) / fs)  # (D, L)
+    z = scipy.fft.fft(seg, axis=1, workers=1) * np.conj(scipy.fft.fft(tmpl, m, axis=1, workers=1))
+    k0 = peaks - lo
+    if peak == "sinc":
+        tau = correlation.peak_sinc_batch(z, k0)
+    else:
+        tau = np.array([correlation.refine_peak(z[i], int(k0[i]), peak) for i in range(d_count)])
     w = correlation.omegas(m)
-    r = abs(complex((z * np.exp(1j * w * tau)).sum()) / m)
-    snr = max(r**2 / level - 1.0, 1e-12)  # E|y|^2 = |a|^2 E_s^2 + level: the SNR after integration
+    r = np.abs((z * np.exp(1j * w * tau[:, None])).sum(axis=1)) / m
+    snr = np.maximum(r**2 / level - 1.0, 1e-12)
     return lo + tau, snr, off
 
 
