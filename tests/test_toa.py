@@ -323,3 +323,54 @@ def test_refuses_a_waveform_longer_than_the_recording(tmp_path):
     np.save(tmp_path / "w.npy", synth.pn_burst(4000, np.random.default_rng(0)))
     err = _refused(tmp_path, metas, "--waveform", str(tmp_path / "w.npy"))
     assert "a.sigmf-meta" in err and "longer than the recording" in err
+
+
+# --------------------------------------------------------------------------- into ingest
+
+
+def test_ingest_reads_toa_csv_with_time_base_gps(tmp_path):
+    """toa.csv goes into `foxhunt ingest --time-base gps` as it is (SPEC section 8): the TOAs are
+    absolute GPS times within 1 s of gps_time, and each UAV's reception instant is its toa."""
+    pytest.importorskip("pymavlink")
+    import test_ingest as ti
+
+    t_start = ti.T0 + 20 * gpstime.NS  # the recordings start 20 s into the synthetic flight
+    rng = np.random.default_rng(3)
+    w = synth.pn_burst(1000, rng)
+    burst = tmp_path / "burst.npy"
+    np.save(burst, w)
+    n = 120_000
+    arrivals = [10_000_000.0, 10_000_000.0 + 12_345.6]  # ns after t_start: UAV 2 hears it 12.3456 us later
+    metas = []
+    for u, arrival in enumerate(arrivals):
+        x = synth.noise(n, rng) + synth.place(n, w, arrival * 1e-9 * FS, 0.0, 0.5)
+        metas.append(_write(tmp_path, f"f{u}", x, t_start))
+    out = tmp_path / "toa"
+    code, _, err = invoke(["toa", *map(str, metas), "--waveform", str(burst), "--out", str(out)])
+    assert code == 0, err
+    logs = []
+    for u, (dlat, dlon) in enumerate([(1e-4, 0.0), (0.0, 1e-4)]):
+        line = ti.Line(47.0 + 0.01 * u, 8.0, 500.0, dlat, dlon, 0.0)
+        logs.append(ti.write_tlog(tmp_path / f"uav{u + 1}.tlog", line.t, line.lat_e7, line.lon_e7, line.h * 1000))
+    flight = tmp_path / "flight"
+    code, _, err = invoke(
+        [
+            "ingest",
+            str(out / "toa.csv"),
+            "--uav-log",
+            str(logs[0]),
+            "--uav-log",
+            str(logs[1]),
+            "--time-base",
+            "gps",
+            "--out",
+            str(flight),
+        ]
+    )
+    assert code == 0, err
+    header, rows = _read_csv(flight / "log.csv")
+    assert header.split(",")[:6] == ["time", "uav", "lat", "lon", "alt", "toa"] and len(rows) == 2
+    tdoa = float(rows[1][5]) - float(rows[0][5])
+    _, toas = _read_csv(out / "toa.csv")
+    sigma = np.hypot(float(toas[0][3]), float(toas[1][3]))  # a 24 dB burst: some 24 ns each
+    assert abs(tdoa - 12_345.6e-9) < 4 * sigma
