@@ -248,14 +248,19 @@ def gcc_pair(
     k0 = int(lags[i])
     k0 = k0 - m if k0 > m // 2 else k0
     nu = _fine_offset(x1, xj, k0, sh / m) if bank_bins else 0.0
-    # the offset removed exactly, then the band-limited peak
+    # the offset removed exactly; then the samples both hold at the integer lag k0 (the others would
+    # count as noise: at 30 dB per sample 40 of 8192 samples would double the sigma) give the
+    # fraction of a sample left, on their own spectra, and its sigma from the same spectra
     xj_c = xj * np.exp(-2j * np.pi * nu * np.arange(n))
-    fj = scipy.fft.fft(xj_c, m, workers=1)
-    g = fj * f1c
+    a1 = x1[max(0, -k0) : n - max(0, k0)]
+    aj = xj_c[max(0, k0) : n + min(0, k0)]
+    f1a = scipy.fft.fft(a1, workers=1)
+    fja = scipy.fft.fft(aj, workers=1)
+    g = fja * np.conj(f1a)
     weight = 1 / np.maximum(np.abs(g), 1e-30) if settings.weighting == "phat" else 1.0
-    tau = correlation.refine_peak(g * weight, k0, settings.peak)
-    var, snr = _gcc_sigma(x1, xj_c, tau, settings)
-    return tau, var, snr, nu
+    frac = correlation.refine_peak(g * weight, 0, settings.peak)
+    var, snr = _gcc_sigma(f1a, fja, frac, settings)
+    return k0 + frac, var, snr, nu
 
 
 def _fine_offset(x1: np.ndarray, xj: np.ndarray, k0: int, coarse: float) -> float:
@@ -274,22 +279,17 @@ def _fine_offset(x1: np.ndarray, xj: np.ndarray, k0: int, coarse: float) -> floa
     return float(f[k] + (0.5 * (a - c) / den / m if den < 0 else 0.0))
 
 
-def _gcc_sigma(x1: np.ndarray, xj: np.ndarray, tau: float, settings: Settings) -> tuple[float, float]:
-    """(variance [samples^2], SNR after integration) of the delay tau of xj against x1 from the
-    window's own spectra (correlation.gcc_variance): xj advanced by tau; per bin, smoothed over
-    `smooth_bins` bins, the auto spectra S11, Sjj and the aligned cross spectrum's real part R (the
-    signal's power times the two gains, unbiased: not clipped, as the noise would bias a clipped one
-    up where there is no signal). The noise term of the variance, gain^2 P n1 + P nj + n1 nj, is
-    S11 Sjj - R^2 (whatever the two gains), times K / (K - 1) for the K bins averaged."""
-    k0 = round(tau)
-    # only the samples both hold at the integer lag: the |k0| others would count as noise (at 30 dB
-    # per sample 40 of 8192 samples would double the sigma), then the fraction by a phase ramp
-    x1 = x1[max(0, -k0) : len(x1) - max(0, k0)]
-    xj = xj[max(0, k0) : len(xj) + min(0, k0)]
-    n = len(x1)
+def _gcc_sigma(f1: np.ndarray, fj: np.ndarray, frac: float, settings: Settings) -> tuple[float, float]:
+    """(variance [samples^2], SNR after integration) of the delay of xj against x1 from the spectra
+    f1, fj (N',) of the samples both hold at the integer lag, fj's still `frac` samples behind
+    (correlation.gcc_variance): per bin, smoothed over `smooth_bins` bins, the auto spectra S11, Sjj
+    and the aligned cross spectrum's real part R (the signal's power times the two gains, unbiased:
+    not clipped, as the noise would bias a clipped one up where there is no signal). The noise term
+    of the variance, gain^2 P n1 + P nj + n1 nj, is S11 Sjj - R^2 (whatever the two gains), times
+    K / (K - 1) for the K bins averaged."""
+    n = len(f1)
     w = correlation.omegas(n)
-    f1 = np.fft.fft(x1)
-    fj = np.fft.fft(xj) * np.exp(1j * w * (tau - k0))
+    fj = fj * np.exp(1j * w * frac)
     g = fj * np.conj(f1)
     g = g * np.exp(-1j * np.angle(g.sum()))
     k = max(3, settings.smooth_bins | 1)
