@@ -369,8 +369,66 @@ def test_ingest_reads_toa_csv_with_time_base_gps(tmp_path):
     )
     assert code == 0, err
     header, rows = _read_csv(flight / "log.csv")
-    assert header.split(",")[:6] == ["time", "uav", "lat", "lon", "alt", "toa"] and len(rows) == 2
+    assert header.split(",") == ["time", "uav", "lat", "lon", "alt", "toa", "sigma_toa"] and len(rows) == 2
     tdoa = float(rows[1][5]) - float(rows[0][5])
     _, toas = _read_csv(out / "toa.csv")
+    assert [float(r[6]) for r in rows] == [float(t[3]) for t in toas]  # each row's sigma carried as it is
+    assert json.loads((flight / "ingest.json").read_text())["sigma_toa"] == "carried per row"
     sigma = np.hypot(float(toas[0][3]), float(toas[1][3]))  # a 24 dB burst: some 24 ns each
     assert abs(tdoa - 12_345.6e-9) < 4 * sigma
+
+
+# --------------------------------------------------------------------------- sigma_toa per row into locate
+
+
+def _row_sigma_log(sigmas: list[float] | None, n_uav: int = 3):
+    """A flight log of 6 emissions from n_uav UAVs (exact TOAs of an emitter at (6000, 8000) m), with a
+    sigma_toa column of `sigmas` (one per UAV) or none."""
+    from foxhunt import geodesy
+    from foxhunt.flight import flightlog
+
+    origin = geodesy.Origin(47.0, 8.0, 400.0)
+    header = ["time", "uav", "lat", "lon", "alt", "toa"] + (["sigma_toa"] if sigmas is not None else [])
+    rows = [header]
+    for k in range(6):
+        for i in range(n_uav):
+            x, y, z = 1500.0 * i + 200.0 * k, -300.0 * i + 150.0 * k * (i - 1), 1000.0
+            lat, lon, alt = (float(v) for v in geodesy.to_geodetic(x, y, z, origin))
+            toa = float(np.sqrt((6000.0 - x) ** 2 + (8000.0 - y) ** 2 + z**2) / 299_792_458.0)
+            rows.append([repr(float(k)), str(i + 1), repr(lat), repr(lon), repr(alt), repr(toa)])
+            if sigmas is not None:
+                rows[-1].append(repr(float(sigmas[i])))
+    return flightlog.parse_rows(rows, n_uav), origin
+
+
+def _locate(sigmas, sigma_toa=1e-8, n_uav=3):
+    from foxhunt.flight import flightlog
+
+    log, origin = _row_sigma_log(sigmas, n_uav)
+    return flightlog.locate(log, origin, np.array([5000.0, 5000.0]), 9e6 * np.eye(2), sigma_toa, estimator="ekf")
+
+
+def test_equal_row_sigmas_are_the_scalar_sigma_and_others_change_r():
+    plain = _locate(None)
+    same = _locate([1e-8] * 3, sigma_toa=5e-9)  # the rows' sigmas win over the scalar
+    np.testing.assert_allclose(same.mean, plain.mean, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(same.cov, plain.cov, rtol=1e-9)
+    # GCC's rows (UAV 1 the reference at 0, each pair's error at UAV j): for two UAVs R = 2 (c s)^2 either way
+    two = _locate(None, n_uav=2)
+    gcc = _locate([0.0, np.sqrt(2) * 1e-8], n_uav=2)
+    np.testing.assert_allclose(gcc.cov, two.cov, rtol=1e-9)
+    # for three the differences no longer share UAV 1's noise: another R, another covariance
+    gcc3 = _locate([0.0, np.sqrt(2) * 1e-8, np.sqrt(2) * 1e-8])
+    assert not np.allclose(gcc3.cov, plain.cov, rtol=1e-3)
+    # twice the sigma: the covariance near four times (the 3 km prior weighs little after 6 emissions)
+    wide = _locate([2e-8] * 3)
+    assert 3.5 < np.trace(wide.cov) / np.trace(plain.cov) < 4.01
+
+
+def test_a_sigma_toa_out_of_range_is_refused():
+    from foxhunt.flight import flightlog  # the log's line names it
+
+    bad = [["time", "uav", "lat", "lon", "alt", "toa", "sigma_toa"], ["0", "1", "47", "8", "400", "0", "-1e-9"]]
+    bad.append(["0", "2", "47.01", "8", "400", "0", "1e-9"])
+    with pytest.raises(flightlog.LogError, match="sigma_toa"):
+        flightlog.parse_rows(bad, 2)

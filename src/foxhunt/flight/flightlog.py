@@ -19,6 +19,10 @@ and optionally
                     step (as toa, relative to `time`, |reference_toa| <= MAX_TOA): what a scenario that
                     calibrates the receivers' clocks against its [reference] needs (locate refuses such a
                     scenario without it); ignored otherwise
+  sigma_toa      s  the row's own TOA sigma, 0 <= sigma_toa <= MAX_SIGMA_TOA = 1 (as `foxhunt toa` measures
+                    it and `ingest` carries it): each emission's R is then
+                    c^2 (diag(s_2^2, ..., s_n^2) + s_1^2 1 1^T) of its rows (the lowest id the reference)
+                    instead of (c sigma_toa)^2 (I + 1 1^T); the plain TDOA model only
 
 One emission is a run of consecutive rows with the same time, one row per UAV
 that received it (at least two UAVs). Within an emission the lowest UAV id
@@ -59,7 +63,9 @@ from foxhunt.sim.sensor_errors import PositionErrors
 from foxhunt.sim.summary import estimate_summary, fit_summary, fit_text
 
 COLUMNS = ("time", "uav", "lat", "lon", "alt", "toa")
-OPTIONAL_COLUMNS = ("reference_toa",)  # the reference emitter's TOAs, for a scenario that calibrates the clocks
+# the reference emitter's TOAs, for a scenario that calibrates the clocks; each row's own TOA sigma
+OPTIONAL_COLUMNS = ("reference_toa", "sigma_toa")
+MAX_SIGMA_TOA = 1.0  # s
 # Beyond these the squared ranges and c * toa overflow or lose every digit; no real flight
 # comes near: alt as `foxhunt plan`'s positions, toa relative to the emission's time tag.
 MAX_ALT = 1e7  # m
@@ -82,6 +88,7 @@ class Emission:
     alt: np.ndarray  # (n,) m, WGS-84 ellipsoid
     toa: np.ndarray  # (n,) s
     reference_toa: np.ndarray | None = None  # (n,) s, the reference emitter's (the optional column), or None
+    sigma_toa: np.ndarray | None = None  # (n,) s, each row's own TOA sigma (the optional column), or None
 
 
 @dataclass
@@ -90,6 +97,7 @@ class FlightLog:
     skipped: int = 0  # rows skipped with skip_bad
     skipped_lines: list[int] = field(default_factory=list)
     has_reference: bool = False  # the log has the reference_toa column
+    has_sigma: bool = False  # the log has the sigma_toa column
 
     def fixes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """lat, lon [deg], alt [m] (R,) of every row, emission by emission."""
@@ -155,11 +163,12 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
     col = {c: header.index(c) for c in COLUMNS + OPTIONAL_COLUMNS if c in header}
     where = [col[c] for c in COLUMNS]
     ref_col = col.get("reference_toa")
+    sig_col = col.get("sigma_toa")
 
-    log = FlightLog([], has_reference=ref_col is not None)
+    log = FlightLog([], has_reference=ref_col is not None, has_sigma=sig_col is not None)
     group: list[
         tuple[int, tuple]
-    ] = []  # (line, (time, uav, lat, lon, alt, toa, reference_toa)) of the current emission
+    ] = []  # (line, (time, uav, lat, lon, alt, toa, reference_toa, sigma_toa)) of the current emission
     last_time = -math.inf
 
     def bad(line: int, msg: str) -> None:
@@ -175,7 +184,7 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
             line, row = group[0]
             bad(line, f"the emission at time {row[0]!r} has a TOA from UAV {row[1]} only (need at least two UAVs)")
         else:
-            g = np.array(sorted((r for _, r in group), key=lambda r: r[1]))  # (n, 7), by UAV id
+            g = np.array(sorted((r for _, r in group), key=lambda r: r[1]))  # (n, 8), by UAV id
             log.emissions.append(
                 Emission(
                     time=group[0][1][0],
@@ -186,6 +195,7 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
                     alt=g[:, 4],
                     toa=g[:, 5],
                     reference_toa=None if ref_col is None else g[:, 6],
+                    sigma_toa=None if sig_col is None else g[:, 7],
                 )
             )
         group.clear()
@@ -210,6 +220,9 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
             if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
                 raise ValueError(f"lat/lon out of range: {lat!r}, {lon!r}")
             ref = math.nan if ref_col is None else _number(cells[ref_col], "reference_toa")
+            sig = math.nan if sig_col is None else _number(cells[sig_col], "sigma_toa")
+            if sig_col is not None and not 0.0 <= sig <= MAX_SIGMA_TOA:
+                raise ValueError(f"sigma_toa {cells[sig_col].strip()[:40]} out of range (0 to {MAX_SIGMA_TOA:g} s)")
             for c, v, limit in (("alt", alt, MAX_ALT), ("toa", toa, MAX_TOA), ("reference_toa", ref, MAX_TOA)):
                 if abs(v) > limit:
                     raise ValueError(
@@ -227,7 +240,7 @@ def parse_rows(rows: Iterable[list[str]], n_uav: int, skip_bad: bool = False, or
         if any(r[1] == uav for _, r in group):
             bad(i, f"UAV {int(uav)} appears twice in the emission at time {time!r}")
             continue
-        group.append((i, (time, int(uav), lat, lon, alt, toa, ref)))
+        group.append((i, (time, int(uav), lat, lon, alt, toa, ref, sig)))
         last_time = time
     close_group()
     if not log.emissions:
@@ -343,6 +356,8 @@ def locate(
         ref = None if e.reference_toa is None else e.reference_toa[None]
         report = SensorReport(np.stack([x, y], axis=-1)[None], e.toa[None], z, ref, sensors=e.uav - 1)
         meas = measurement(model, report)
+        if e.sigma_toa is not None:  # each row's own sigma: R of this emission from them
+            meas = meas._replace(model=_row_sigma_model(meas.model, e.sigma_toa[np.isin(e.uav - 1, meas.sensors)]))
         state = filt.predict(state, transition, first_dt if last_time is None else e.time - last_time, params)
         last_time = e.time
         told: Any = meas.model if bias is None else GnssBiasMeasurement.heard(meas.model, meas.sensors, len(bias.std))
@@ -374,6 +389,18 @@ def locate(
         impossible_lines=impossible,
         used_mask=np.array(taken, dtype=bool),
     )
+
+
+def _row_sigma_model(model: MeasurementModel, sigmas: np.ndarray) -> MeasurementModel:
+    """The plain TDOA model of one emission's UAVs with each one's own sigma_toa (N,) [s] in R."""
+    if type(model) is not tdoa.TdoaModel:
+        raise LogError(
+            "the log's sigma_toa column (each row's own TOA sigma) needs the plain TDOA model; the "
+            f"scenario's measurement model is {type(model).__name__} (range-dependent noise, position "
+            "errors or a reference emitter): drop the column or those scenario keys"
+        )
+    assert isinstance(model, tdoa.TdoaModel)
+    return tdoa.RowSigmaTdoaModel(model.altitudes, model.sigma_toa, model.emitter_altitude, model.c, sigmas)
 
 
 class ScenarioFilter(NamedTuple):

@@ -72,6 +72,7 @@ from foxhunt.scenario import echo
 TIME_BASES = ("gps-week", "gps", "unix")
 TOA_MODES = ("auto", "absolute", "relative")
 TOA_COLUMNS = ("gps_time", "uav", "toa")
+SIGMA_COLUMN = "sigma_toa"  # optional: each row's own TOA sigma [s] (foxhunt toa's), carried into the log
 MAX_TOA_OFFSET = Decimal(1)  # s: an absolute toa within this of gps_time, a relative one within this of 0
 DEFAULT_MAX_GAP = 1.0  # s
 ULOG_MAGIC = b"ULog\x01\x12\x35"
@@ -605,6 +606,7 @@ class ToaRow:
     tag: Decimal  # gps_time as written, in the file's time base [s]
     uav: int
     toa: Decimal  # s, as written
+    sigma: float | None = None  # s, the row's sigma_toa (the optional column), or None
 
 
 def read_toa_file(path: str | Path, n_uav: int) -> tuple[list[ToaRow], list[str]]:
@@ -647,10 +649,19 @@ def read_toa_file(path: str | Path, n_uav: int) -> tuple[list[ToaRow], list[str]
                 f"{path}: line {i}: unknown UAV id {echo(cells[col['uav']].strip())} (the {n_uav} "
                 f"--uav-log files are UAVs 1..{n_uav})"
             )
-        rows.append(ToaRow(i, values["gps_time"], int(uav), values["toa"]))
+        sigma = None
+        if SIGMA_COLUMN in header:
+            cell = cells[header.index(SIGMA_COLUMN)]
+            try:
+                sigma = float(gpstime.seconds(cell))
+            except ValueError as exc:
+                raise IngestError(f"{path}: line {i}: {SIGMA_COLUMN} is {exc}") from None
+            if not 0 <= sigma <= 1:
+                raise IngestError(f"{path}: line {i}: {SIGMA_COLUMN} {cell.strip()[:40]} out of range (0 to 1 s)")
+        rows.append(ToaRow(i, values["gps_time"], int(uav), values["toa"], sigma))
     if not rows:
         raise IngestError(f"{path}: no TOA rows")
-    return rows, [h for h in header if h not in TOA_COLUMNS]
+    return rows, [h for h in header if h not in (*TOA_COLUMNS, SIGMA_COLUMN)]
 
 
 def toa_mode(path: Path, rows: Sequence[ToaRow], mode: str = "auto") -> str:
@@ -721,7 +732,7 @@ def _to_gps(
 class Ingested:
     """locate's log rows (time text, uav, lat, lon, alt, toa) and what was done."""
 
-    rows: list[tuple[str, int, float, float, float, float]]
+    rows: list[tuple[str, int, float, float, float, float, float | None]]  # ..., sigma_toa or None
     emissions: int
     tracks: list[Track]
     toa: str  # 'absolute' | 'relative'
@@ -793,7 +804,7 @@ def ingest(
                     )
                 out.gaps.append(rows[i].line)
                 continue
-            kept.append((gpstime.text(t0), rows[i].uav, *pos, float(gpstime.sub(arrival, t0))))
+            kept.append((gpstime.text(t0), rows[i].uav, *pos, float(gpstime.sub(arrival, t0)), rows[i].sigma))
         if len(kept) >= 2:
             out.rows.extend(sorted(kept, key=lambda row: row[1]))
             out.emissions += 1
@@ -851,11 +862,13 @@ def write_log(path: str | Path, result: Ingested) -> Path:
     """locate's log file (flightlog.COLUMNS), every float as its shortest round-trip text."""
     from foxhunt.outputs.files import atomic_write
 
+    sigma = any(row[6] is not None for row in result.rows)  # the TOA file's sigma_toa, row by row
+
     def write(f) -> None:
         w = csv.writer(f, lineterminator="\n")
-        w.writerow(LOG_COLUMNS)
-        for time, uav, lat, lon, alt, toa in result.rows:
-            w.writerow([time, uav, repr(lat), repr(lon), repr(alt), repr(toa)])
+        w.writerow([*LOG_COLUMNS, SIGMA_COLUMN] if sigma else LOG_COLUMNS)
+        for time, uav, lat, lon, alt, toa, s in result.rows:
+            w.writerow([time, uav, repr(lat), repr(lon), repr(alt), repr(toa), *([repr(s)] if sigma else [])])
 
     return atomic_write(path, write)
 
@@ -883,6 +896,7 @@ def report(
         "uavs": [{"uav": i + 1, **t.summary()} for i, t in enumerate(result.tracks)],
         "emissions": result.emissions,
         "rows": len(result.rows),
+        "sigma_toa": "carried per row" if any(row[6] is not None for row in result.rows) else None,
         "ignored_columns": result.ignored_columns,
         "single_uav_emissions": len(result.single),
         "single_uav_lines": result.single,

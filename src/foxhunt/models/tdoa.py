@@ -264,3 +264,42 @@ class TdoaModel:
         TOA errors (M, N) [s] (`measure`), and the linearization at the truth (for the bound)."""
         lin = self.linearize(p, s)
         return measure(lin.aux[1], errors, self.c), lin
+
+
+@dataclass(frozen=True)
+class RowSigmaTdoaModel(TdoaModel):
+    """TdoaModel with each sensor's own TOA sigma (a flight log's `sigma_toa` per row, as `foxhunt toa`
+    reports it): R = c^2 (diag(s_2^2, ..., s_N^2) + s_1^2 1 1^T) [m^2], s (N,) [s] toa_sigmas (the
+    first the reference's; `foxhunt toa`'s GCC rows give it 0 and each pair's whole error to UAV j).
+    `sigma_toa` stays the scalar others read (the fit summary's); the update uses these."""
+
+    toa_sigmas: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        s = np.asarray(self.toa_sigmas, dtype=float)
+        if s.shape != (self.n_sensors,):
+            raise ValueError(f"toa_sigmas must be ({self.n_sensors},), got {s.shape}")
+        object.__setattr__(self, "toa_sigmas", s)
+        object.__setattr__(self, "_r", self.c**2 * (np.diag(s[1:] ** 2) + s[0] ** 2))
+
+    def sensors(self, idx: np.ndarray) -> RowSigmaTdoaModel:
+        return RowSigmaTdoaModel(
+            self.altitudes[..., idx], self.sigma_toa, self.emitter_altitude, self.c, self.toa_sigmas[idx]
+        )
+
+    def runs(self, idx: np.ndarray) -> RowSigmaTdoaModel:
+        if self.altitudes.ndim < 2:
+            return self
+        return RowSigmaTdoaModel(self.altitudes[idx], self.sigma_toa, self.emitter_altitude, self.c, self.toa_sigmas)
+
+    def at_altitudes(self, altitudes: np.ndarray) -> RowSigmaTdoaModel:
+        return RowSigmaTdoaModel(altitudes, self.sigma_toa, self.emitter_altitude, self.c, self.toa_sigmas)
+
+    @property
+    def plain(self) -> bool:
+        return False
+
+    def error_std(self, p: np.ndarray | None = None, s: np.ndarray | None = None) -> np.ndarray | float:
+        """Each sensor's sigma (N,) [s]."""
+        return self.toa_sigmas
