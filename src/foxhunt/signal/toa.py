@@ -251,7 +251,7 @@ def gcc_pair(
     # the offset removed exactly; then the samples both hold at the integer lag k0 (the others would
     # count as noise: at 30 dB per sample 40 of 8192 samples would double the sigma) give the
     # fraction of a sample left, on their own spectra, and its sigma from the same spectra
-    xj_c = xj * np.exp(-2j * np.pi * nu * np.arange(n))
+    xj_c = (xj * np.exp(-2j * np.pi * nu * np.arange(n))).astype(xj.dtype)  # complex64 in: FFTs at that precision
     a1 = x1[max(0, -k0) : n - max(0, k0)]
     aj = xj_c[max(0, k0) : n + min(0, k0)]
     f1a = scipy.fft.fft(a1, workers=1)
