@@ -70,9 +70,11 @@ def peak_sinc(z: np.ndarray, k0: int, iterations: int = 6) -> float:
     return tau
 
 
-def peak_sinc_batch(z: np.ndarray, k0: np.ndarray, iterations: int = 6) -> np.ndarray:
-    """peak_sinc over a batch: z (D, M) spectra, k0 (D,) integer lags -> (D,) lags [samples]."""
-    w = omegas(z.shape[1])
+def peak_sinc_batch(z: np.ndarray, k0: np.ndarray, iterations: int = 6, w: np.ndarray | None = None) -> np.ndarray:
+    """peak_sinc over a batch: z (D, K) spectra, k0 (D,) integer lags -> (D,) lags [samples]. w (K,)
+    [rad/sample] the bins' frequencies when z holds only some bins of an M-point spectrum (those
+    where the others are zero: the same sums); None: all M, omegas(M)."""
+    w = omegas(z.shape[1]) if w is None else w
     k0 = np.asarray(k0, dtype=float)
     tau = k0.copy()
     for _ in range(iterations):

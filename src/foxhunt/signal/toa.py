@@ -160,8 +160,9 @@ def refine_bursts(
     d_count = len(peaks)
     n = np.arange(length)
     rows = peaks[:, None] + n  # (D, L)
-    base = np.exp(-2j * np.pi * np.outer(offsets_hz, n) / fs)  # (D, L): the bank's offset removed
-    u = x[rows] * np.conj(s) * base
+    u = x[rows] * np.conj(s)
+    if np.any(offsets_hz):  # the bank's offset removed
+        u = u * np.exp(-2j * np.pi * np.outer(offsets_hz, n) / fs)
     n_f = 1 << int(np.ceil(np.log2(4 * length)))
     spec = np.abs(scipy.fft.fft(u.astype(np.complex64), n_f, axis=1, workers=1))
     k = np.argmax(spec, axis=1)
@@ -176,14 +177,20 @@ def refine_bursts(
     idx = lo[:, None] + np.arange(m)
     seg = np.where(idx < len(x), x[np.minimum(idx, len(x) - 1)], 0).astype(np.complex128)
     tmpl = s * np.exp(2j * np.pi * np.outer(off, n) / fs)  # (D, L)
-    z = scipy.fft.fft(seg, axis=1, workers=1) * np.conj(scipy.fft.fft(tmpl, m, axis=1, workers=1))
+    tf = scipy.fft.fft(tmpl, m, axis=1, workers=1)
+    z = scipy.fft.fft(seg, axis=1, workers=1) * np.conj(tf)
     k0 = peaks - lo
+    w = correlation.omegas(m)
+    # only the bins where a template has power: the others add nothing to the sums (a burst of
+    # a part of the band, as the tests' PN at half of it, halves the band-limited peak's work)
+    power = (np.abs(tf) ** 2).mean(axis=0)
+    band = power > 1e-12 * power.max()
+    zb, wb = z[:, band], w[band]
     if peak == "sinc":
-        tau = correlation.peak_sinc_batch(z, k0)
+        tau = correlation.peak_sinc_batch(zb, k0, w=wb)
     else:
         tau = np.array([correlation.refine_peak(z[i], int(k0[i]), peak) for i in range(d_count)])
-    w = correlation.omegas(m)
-    r = np.abs((z * np.exp(1j * w * tau[:, None])).sum(axis=1)) / m
+    r = np.abs((zb * np.exp(1j * wb * tau[:, None])).sum(axis=1)) / m
     snr = np.maximum(r**2 / level - 1.0, 1e-12)
     return lo + tau, snr, off
 
