@@ -73,7 +73,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "--weighting",
         choices=signal_toa.GCC_WEIGHTS,
         default=_DEFAULTS.weighting,
-        help="GCC: plain cross-correlation or PHAT (default: %(default)s, the smaller error in docs/signals.md)",
+        help="GCC: plain cross-correlation or PHAT (default: %(default)s: the smaller error and the calibrated "
+        "sigma in docs/signals.md; PHAT's sigma_toa is 1.2-6.5x too small)",
     )
     g.add_argument(
         "--peak",
