@@ -120,6 +120,10 @@ def test_matched_filter_sigma_is_calibrated_above_the_threshold(snr_db):
     ratio = np.std(errs / sigmas)
     assert 0.9 <= ratio <= 1.2, ratio
     assert abs(np.mean(errs / sigmas)) < 0.2  # unbiased
+    # and the RMSE is the Cramér-Rao bound at the true SNR (the same burst as _mf_errors draws first)
+    w = synth.pn_burst(500, np.random.default_rng(int(snr_db)))
+    crb = correlation.crb_sigma(correlation.rms_bandwidth(np.abs(np.fft.fft(w, 2000)) ** 2, FS), 10 ** (snr_db / 10))
+    assert 0.85 <= np.sqrt(np.mean(errs**2)) / crb <= 1.2
 
 
 def test_a_burst_below_the_threshold_is_left_out_never_passed_on_with_a_small_sigma():
