@@ -30,7 +30,7 @@ def _rec(x: np.ndarray, t0: int = T0) -> Recording:
     return Recording(Path("mem"), x.astype(np.complex64), FS, FC, "cf32_le", [Segment(0, len(x), t0)])
 
 
-def _write(tmp: Path, name: str, x: np.ndarray, t0: int = T0, **kw) -> Path:
+def _write(tmp: Path, name: str, x: np.ndarray, t0: int | list[int] = T0, **kw) -> Path:
     return sigmf_io.write_recording(tmp / name, x, kw.pop("rate", FS), kw.pop("freq", FC), t0, **kw)
 
 
@@ -436,3 +436,21 @@ def test_a_sigma_toa_out_of_range_is_refused():
     bad.append(["0", "2", "47.01", "8", "400", "0", "1e-9"])
     with pytest.raises(flightlog.LogError, match="sigma_toa"):
         flightlog.parse_rows(bad, 2)
+
+
+def test_a_second_capture_counts_from_its_own_datetime(tmp_path):
+    """Two captures (a gap in the recording): a burst in the second is timed from the second's core:datetime."""
+    rng = np.random.default_rng(21)
+    w = synth.pn_burst(1000, rng)
+    np.save(tmp_path / "w.npy", w)
+    n1, n2 = 40_000, 60_000
+    second = T0 + 5_000_000_017  # 5 s later (the receiver was off in between)
+    metas = []
+    for u, d in enumerate([20_000.25, 20_030.75]):  # samples into the second capture
+        x = np.concatenate([synth.noise(n1, rng), synth.noise(n2, rng) + synth.place(n2, w, d, 0.0, 1.0)])
+        metas.append(_write(tmp_path, f"c{u}", x, [T0, second], starts=[0, n1]))
+        _valid(metas[-1])
+    res = toa.toa(metas, tmp_path / "w.npy", toa.Settings())
+    assert [m.uav for _, m in res.rows] == [1, 2]
+    for (_, m), d in zip(res.rows, [20_000.25, 20_030.75]):
+        assert abs((m.toa_ns - second) - d / FS * 1e9) < 5 * m.sigma * 1e9 + 1  # ns after the second capture
