@@ -352,45 +352,51 @@ def zone_margin_gradient(s: np.ndarray, psi: np.ndarray, est: np.ndarray, fleet:
 
     Loiter circle on side sigma = +-1: c = s + sigma rho n(psi + sigma delta),
     n(a) = [-sin a, cos a], so dc/ds = I, dc/dpsi = sigma rho [-cos a, -sin a].
+    On the x and y components with a running minimum over the constraints (the first of equal
+    margins kept, as an argmin would): the same numbers as stacking the candidates and gathering
+    the smallest, without the stacked copies (this is most of a plan penalty's time).
     -> margin (..., N) [m], d/ds (..., N, 2), d/dpsi (..., N).
     """
     rho, half = fleet.loiter_radius, fleet.loiter_half_turn  # (N,)
+    sx, sy = s[..., 0], s[..., 1]
     best = np.full(psi.shape, -np.inf)
-    best_dc = np.zeros(s.shape)
-    best_dcdpsi = np.zeros(s.shape)
+    best_gx, best_gy = np.zeros(psi.shape), np.zeros(psi.shape)  # dm/dc on the better side
+    best_ex, best_ey = np.zeros(psi.shape), np.zeros(psi.shape)  # dc/dpsi on the better side
     for side, sin_a, cos_a in loiter_sides(np.cos(psi), np.sin(psi), half):  # a = psi + side delta, as motion
-        c = s + side * rho[:, None] * np.stack([-sin_a, cos_a], axis=-1)
-        dc_dpsi = side * rho[:, None] * np.stack([-cos_a, -sin_a], axis=-1)
-        cand, grads = [], []  # each margin (..., N) with dm/dc (..., N, 2)
+        sr = side * rho
+        cx, cy = sx + sr * -sin_a, sy + sr * cos_a
+        low: list = []  # [margin, dm/dc x, dm/dc y] of the smallest margin so far, each (..., N)
+
+        def keep(cm, cgx, cgy, low=low):
+            if not low:
+                low.extend([cm, cgx, cgy])
+                return
+            lower = cm < low[0]
+            low[:] = [np.where(lower, cm, low[0]), np.where(lower, cgx, low[1]), np.where(lower, cgy, low[2])]
+
         if cons.standoff:
-            rel = c - est
-            d = np.linalg.norm(rel, axis=-1)
-            cand.append(d - (cons.standoff + rho))
-            grads.append(rel / d[..., None])
+            rx, ry = cx - est[..., 0], cy - est[..., 1]
+            d = np.sqrt(rx * rx + ry * ry)
+            keep(d - (cons.standoff + rho), rx / d, ry / d)
         for zc, zr in zip(cons.no_fly_centers, cons.no_fly_radii):
-            rel = c - zc
-            d = np.linalg.norm(rel, axis=-1)
-            cand.append(d - zr - rho)
-            grads.append(rel / d[..., None])
+            rx, ry = cx - zc[0], cy - zc[1]
+            d = np.sqrt(rx * rx + ry * ry)
+            keep(d - zr - rho, rx / d, ry / d)
         if cons.area is not None:
             (x0, y0), (x1, y1) = cons.area
-            for val, e in (
-                (c[..., 0] - x0, (1.0, 0.0)),
-                (c[..., 1] - y0, (0.0, 1.0)),
-                (x1 - c[..., 0], (-1.0, 0.0)),
-                (y1 - c[..., 1], (0.0, -1.0)),
+            for val, (ex, ey) in (
+                (cx - x0, (1.0, 0.0)),
+                (cy - y0, (0.0, 1.0)),
+                (x1 - cx, (-1.0, 0.0)),
+                (y1 - cy, (0.0, -1.0)),
             ):
-                cand.append(val - rho)
-                grads.append(np.broadcast_to(np.array(e), c.shape))
-        cand_a, grads_a = np.stack(cand, axis=-1), np.stack(grads, axis=-2)  # (..., N, C), (..., N, C, 2)
-        pick = np.argmin(cand_a, axis=-1)[..., None]
-        m = np.take_along_axis(cand_a, pick, axis=-1)[..., 0]
-        dm_dc = np.take_along_axis(grads_a, pick[..., None], axis=-2)[..., 0, :]
+                keep(val - rho, np.full(psi.shape, ex), np.full(psi.shape, ey))
+        m, gx, gy = low
         better = m > best
         best = np.where(better, m, best)
-        best_dc = np.where(better[..., None], dm_dc, best_dc)
-        best_dcdpsi = np.where(better[..., None], dc_dpsi, best_dcdpsi)
-    return best, best_dc, np.sum(best_dc * best_dcdpsi, axis=-1)
+        best_gx, best_gy = np.where(better, gx, best_gx), np.where(better, gy, best_gy)
+        best_ex, best_ey = np.where(better, sr * -cos_a, best_ex), np.where(better, sr * -sin_a, best_ey)
+    return best, np.stack([best_gx, best_gy], axis=-1), best_gx * best_ex + best_gy * best_ey
 
 
 def horizon_plan(state: PlanState, ctx: PlanContext, x0: np.ndarray, iterations: int):
