@@ -297,6 +297,7 @@ def test_zone_margin_gradient_is_motions_margin_and_its_derivative():
         axis=1,
     )
     np.testing.assert_array_equal(m, want)
+    np.testing.assert_array_equal(planners.zone_margins(st.positions, st.headings, est, f, CONSTRAINED), want)
     eps = 1e-5
     for a in range(2):
         d = np.zeros(2)
@@ -311,6 +312,31 @@ def test_zone_margin_gradient_is_motions_margin_and_its_derivative():
         - planners.zone_margin_gradient(st.positions, st.headings - 1e-7, est, f, CONSTRAINED)[0]
     ) / 2e-7
     np.testing.assert_allclose(dpsi, fd, rtol=1e-5, atol=1e-4)
+
+
+def test_plan_penalty_gradient_where_some_waypoints_violate():
+    """_plan_penalty takes the zones' gradient only at the waypoints with a violated zone: its
+    gradient against central differences on plans part inside, part outside the zones."""
+    rng = np.random.default_rng(12)
+    st, ctx = random_state(rng, m=3, n=3, cons=CONSTRAINED)
+    s = rng.uniform(-500.0, 8500.0, (3, 6, 3, 2))
+    psi = rng.uniform(-np.pi, np.pi, (3, 6, 3))
+    zm = planners.zone_margins(s, psi, st.estimate[:, None, None, :], ctx.fleet, CONSTRAINED)
+    assert 0 < np.mean(zm < 0) < 0.9  # both kinds
+    _, ds, dpsi = planners._plan_penalty(s, psi, st.estimate, ctx)
+    eps = 1e-4
+    for idx in np.ndindex(s.shape):
+        sp, sm = s.copy(), s.copy()
+        sp[idx] += eps
+        sm[idx] -= eps
+        fd = planners._plan_penalty(sp, psi, st.estimate, ctx)[0] - planners._plan_penalty(sm, psi, st.estimate, ctx)[0]
+        np.testing.assert_allclose(ds[idx], fd[idx[0]] / (2 * eps), rtol=1e-4, atol=1e-7)
+    for idx in np.ndindex(psi.shape):
+        pp, pm = psi.copy(), psi.copy()
+        pp[idx] += 1e-7
+        pm[idx] -= 1e-7
+        fd = planners._plan_penalty(s, pp, st.estimate, ctx)[0] - planners._plan_penalty(s, pm, st.estimate, ctx)[0]
+        np.testing.assert_allclose(dpsi[idx], fd[idx[0]] / 2e-7, rtol=1e-4, atol=1e-5)
 
 
 def test_horizon_h1_reaches_the_search_optimum():

@@ -321,12 +321,18 @@ def _plan_penalty(s: np.ndarray, psi: np.ndarray, est: np.ndarray, ctx: PlanCont
     dpsi = np.zeros_like(psi)
     step = fleet.step_length
     if cons.has_zones:
-        zm, dm_ds, dm_dpsi = zone_margin_gradient(s, psi, est[:, None, None, :], fleet, cons)
+        zm = zone_margins(s, psi, est[:, None, None, :], fleet, cons)
         viol = np.maximum(-zm, 0.0) / step
         pen += PENALTY_WEIGHT * np.sum(viol * viol, axis=(1, 2))
-        dv = -2.0 * PENALTY_WEIGHT * viol / step  # dpen/dm
-        ds += dv[..., None] * dm_ds
-        dpsi += dv * dm_dpsi
+        # the gradient only where some zone is violated (elsewhere dpen/dm = 0): usually a few waypoints
+        hit = np.any(zm < 0.0, axis=-1)  # (M, H)
+        if hit.any():
+            _, dm_ds, dm_dpsi = zone_margin_gradient(
+                s[hit], psi[hit], np.broadcast_to(est[:, None, None, :], s.shape)[hit], fleet, cons
+            )
+            dv = (-2.0 * PENALTY_WEIGHT * viol / step)[hit]  # dpen/dm
+            ds[hit] += dv[..., None] * dm_ds
+            dpsi[hit] += dv * dm_dpsi
     if cons.has_pairs:
         n = s.shape[2]
         for i in range(n):
@@ -344,6 +350,31 @@ def _plan_penalty(s: np.ndarray, psi: np.ndarray, est: np.ndarray, ctx: PlanCont
                     ds[:, :, i] += g
                     ds[:, :, j] -= g
     return pen, ds, dpsi
+
+
+def zone_margins(s: np.ndarray, psi: np.ndarray, est: np.ndarray, fleet: Fleet, cons: Constraints) -> np.ndarray:
+    """zone_margin_gradient's margin (..., N) [m] alone, by the same arithmetic (the same numbers)."""
+    rho, half = fleet.loiter_radius, fleet.loiter_half_turn  # (N,)
+    sx, sy = s[..., 0], s[..., 1]
+    best = np.full(psi.shape, -np.inf)
+    for side, sin_a, cos_a in loiter_sides(np.cos(psi), np.sin(psi), half):
+        sr = side * rho
+        cx, cy = sx + sr * -sin_a, sy + sr * cos_a
+        cand = []
+        if cons.standoff:
+            rx, ry = cx - est[..., 0], cy - est[..., 1]
+            cand.append(np.sqrt(rx * rx + ry * ry) - (cons.standoff + rho))
+        for zc, zr in zip(cons.no_fly_centers, cons.no_fly_radii):
+            rx, ry = cx - zc[0], cy - zc[1]
+            cand.append(np.sqrt(rx * rx + ry * ry) - zr - rho)
+        if cons.area is not None:
+            (x0, y0), (x1, y1) = cons.area
+            cand += [cx - x0 - rho, cy - y0 - rho, x1 - cx - rho, y1 - cy - rho]
+        m = cand[0]
+        for c in cand[1:]:
+            m = np.minimum(m, c)
+        best = np.maximum(best, m)
+    return best
 
 
 def zone_margin_gradient(s: np.ndarray, psi: np.ndarray, est: np.ndarray, fleet: Fleet, cons: Constraints):
