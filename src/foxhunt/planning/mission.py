@@ -182,7 +182,14 @@ LBFGS_HISTORY = 8  # curvature pairs kept per run
 FIRST_STEP = 0.1  # the first (gradient) step moves the largest variable by this [x units]
 
 
-def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HISTORY):
+def projected_lbfgs(
+    fun,
+    x: np.ndarray,
+    iterations: int,
+    history: int = LBFGS_HISTORY,
+    ftol: float = 0.0,
+    subset=None,
+):
     """Minimize fun over the box [-1, 1] per run, batched: projected L-BFGS.
 
     fun(x (M, L, N)) -> (F (M,), dF/dx (M, L, N)). The direction is the L-BFGS two-loop
@@ -192,21 +199,29 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
     refusal in a row its history cleared). A non-descent direction, or no curvature yet, falls
     back to the gradient scaled so that the largest variable moves FIRST_STEP. Every run keeps its own
     history and step, so run m follows the same path alone or in a batch. One evaluation per
-    iteration. -> x, F.
+    iteration.
+
+    ftol > 0 stops a run once an accepted step decreases its F by less than ftol (converged
+    for the caller's purpose); subset(rows) -> fun over those runs alone (the runs' objectives
+    are independent), so a stopped run costs nothing more; without subset every run is
+    evaluated and the stopped ones' trials discarded. ftol = 0: all `iterations`. -> x, F.
     """
     m = len(x)
     f, g = fun(x)
-    flat = (m, -1)
+    x_out, f_out = np.array(x, dtype=float), np.array(f, dtype=float)  # where each run ends
+    idx = np.arange(m)  # the runs still going: the rows of every array below
     s_hist = np.zeros((m, history, x[0].size))
     y_hist = np.zeros_like(s_hist)
     rho = np.zeros((m, history))  # 0 marks an empty slot
     t = np.ones(m)
     fresh = np.ones(m, dtype=bool)  # no curvature yet: a gradient step of bounded length
     for _ in range(iterations):
+        k = len(idx)
+        flat = (k, -1)
         gf = g.reshape(flat)
         held = ((x.reshape(flat) <= -1.0) & (gf > 0)) | ((x.reshape(flat) >= 1.0) & (gf < 0))
         q = np.where(held, 0.0, gf)
-        alpha = np.zeros((m, history))
+        alpha = np.zeros((k, history))
         for j in reversed(range(history)):  # newest last
             alpha[:, j] = rho[:, j] * np.sum(s_hist[:, j] * q, axis=1)
             q = q - alpha[:, j, None] * y_hist[:, j]
@@ -224,7 +239,14 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
             steepest[:, None], -np.where(held, 0.0, gf) * (FIRST_STEP / np.where(gmax > 0, gmax, 1.0))[:, None], d
         )
         trial = np.clip(x + (t[:, None] * d).reshape(x.shape), -1.0, 1.0)
-        ft, gt = fun(trial)
+        if k == m:
+            ft, gt = fun(trial)
+        elif subset is not None:
+            ft, gt = subset(idx)(trial)
+        else:  # every run evaluated, the stopped ones where they ended
+            everyone = x_out.copy()
+            everyone[idx] = trial
+            ft, gt = (a[idx] for a in fun(everyone))
         dx = (trial - x).reshape(flat)
         ok = np.isfinite(ft) & (ft <= f + ARMIJO * np.sum(gf * dx, axis=1))
         dy = (gt - g).reshape(flat)
@@ -241,9 +263,19 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
         rho = np.where((~ok)[:, None] & (t < 0.2)[:, None], 0.0, rho)
         fresh = fresh | (~ok & (t < 0.2))
         x = np.where(ok[:, None, None], trial, x)
-        f = np.where(ok, ft, f)
+        f_before, f = f, np.where(ok, ft, f)
         g = np.where(ok[:, None, None], gt, g)
-    return x, f
+        if ftol > 0:
+            stop = ok & (f_before - ft < ftol)
+            if stop.any():  # those runs are done: out of every array
+                x_out[idx[stop]], f_out[idx[stop]] = x[stop], f[stop]
+                go = ~stop
+                idx, x, f, g, t, fresh = idx[go], x[go], f[go], g[go], t[go], fresh[go]
+                s_hist, y_hist, rho = s_hist[go], y_hist[go], rho[go]
+                if not len(idx):
+                    break
+    x_out[idx], f_out[idx] = x, f
+    return x_out, f_out
 
 
 def blocked(fun, block: int, steps: int):
@@ -291,6 +323,11 @@ MISSION_COLD_ITERATIONS = 100
 # iterations: its plan keeps improving through the mission (three_tight, 8 runs: 8 iterations stalled at
 # 3x the limit, 16 reached 1.5x, 24 1.2x; tight 10-15 % lower, default unchanged)
 MISSION_ITERATION_FACTOR = 3
+# mission's refinement of a run stops at the first accepted step that lowers its objective (log criterion
+# units) by less than this: on a re-plan the shifted plan is mostly still optimal, and the rest of the
+# iterations bought nothing (default-D, 10 runs: final bound 0.4942 m with all 24 iterations, 0.4912 m
+# at 1e-4 in a fifth of the evaluations; tight-A 0.7048 m and 0.7080 m; 1e-3 stopped tight-A too early: 0.96 m)
+MISSION_FTOL = 1e-4
 COARSE_BLOCK, COARSE_ITERATIONS = 10, 200  # multistart's first stage: plans constant over 10-step blocks
 # clairvoyant's cold start: from each start straight to the end criterion, and through the
 # path-weighted objective first (its landscape leads past local optima of the end criterion alone)
@@ -372,6 +409,7 @@ def plan_headings(
     *,
     iterations: int,
     localize_at: tuple[np.ndarray, float, float] | None = None,
+    ftol: float = 0.0,
 ) -> np.ndarray:
     """Desired headings (M, N) [rad] for step k: the first step of the plan to the target step.
 
@@ -427,7 +465,14 @@ def plan_headings(
             todo = rows if refine_on_plan else rows[~on_plan[rows]]
             if todo.size:
                 sel = np.searchsorted(rows, todo) if not refine_on_plan else slice(None)
-                x[todo] = projected_lbfgs(objective(todo, pts[sel], w), x[todo], iterations)[0]
+                p_sel = pts[sel]
+                x[todo] = projected_lbfgs(
+                    objective(todo, p_sel, w),
+                    x[todo],
+                    iterations,
+                    ftol=ftol,
+                    subset=lambda i, todo=todo, p_sel=p_sel, w=w: objective(todo[i], p_sel[i], w),
+                )[0]
     else:
         # A plan made before the first observation (PlanEngine._prepare: from the scenario's start)
         # is refined like a warm one where the multistart's cache has nothing for this state.
@@ -524,6 +569,7 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
         cold_iterations=MISSION_COLD_ITERATIONS,
         iterations=MISSION_ITERATION_FACTOR * opts.iterations,
         localize_at=localize_at,
+        ftol=MISSION_FTOL,
     )
     # The step itself with that room where the turn arc allows it (the steering then keeps it
     # as it is): the plan's constraints are penalties, and a step on the boundary of the standoff
