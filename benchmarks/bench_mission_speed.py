@@ -12,6 +12,7 @@ shared machine's load falls on both alike. Prints per cell: planning time per ru
 planner and its steering, as docs/planners.md's "plan"; wall time, and the process CPU time of
 the whole simulation per run-step), the final bound of each and new / old, t50 of each and
 new / gradient's, infeasible run-steps of each and gradient's. --json saves the rows.
+--engine default,tight first times `foxhunt plan`'s engine (M = 1) with each: start-up, answers.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -91,6 +94,35 @@ def run_cell(problem, planner: str, crit: str, runs: int) -> dict:
     }
 
 
+def engine_timing(problem, planner: str, crit: str) -> dict:
+    """study_planners.engine_timing for any planner: `foxhunt plan`'s engine (M = 1) on run 0 of
+    gradient shifted by ENGINE_SHIFT, its start-up and every answer's time [ms]."""
+    tr = simulate(problem, "gradient", crit, [0]).trajectories
+    w = problem.world
+    pos = tr.positions[0] + sp.ENGINE_SHIFT
+    toa = sp.slant_ranges(w.truth[None], pos, w.fleet.altitude, w.emitter_altitude) / w.model.c
+    toa[1:] += sp.toa_noise(problem, [0])[0]
+    for mod in list(sys.modules.values()):  # every mission module's cold-start cache: a fresh start
+        if getattr(mod, "_COLD_PLANS", None) is not None and mod.__name__.startswith("foxhunt.planning"):
+            mod._COLD_PLANS.clear()
+    t0 = time.perf_counter()
+    engine = sp.plan_engine.PlanEngine(problem, planner, crit)
+    start = time.perf_counter() - t0
+    per = []
+    for k in range(problem.steps + 1):
+        obs = sp.plan_engine.Observation(pos[k], tr.headings[0, k], w.fleet.altitude, toa[k] if k else None)
+        t0 = time.perf_counter()
+        engine.step(obs)
+        per.append(time.perf_counter() - t0)
+    t = 1e3 * np.array(per)
+    return {
+        "startup_ms": 1e3 * start,
+        "first_ms": float(t[0]),
+        "median_ms": float(np.median(t[1:])),
+        "max_ms": float(t.max()),
+    }
+
+
 def _ratio(a, b) -> str:
     return "-" if a is None or b is None else f"{a / b:.3f}"
 
@@ -101,8 +133,24 @@ def main() -> None:
     ap.add_argument("--cells", default=",".join(CELLS), help="scenario-criterion, comma separated")
     ap.add_argument("--ref", default="main", help="the git revision of the reference mission.py")
     ap.add_argument("--json", type=Path, help="save the rows here")
+    ap.add_argument("--engine", default="", help="scenarios for `foxhunt plan`'s engine timing, comma separated")
+    ap.add_argument("--engine-criterion", default="D")
     args = ap.parse_args()
     old = load_reference(args.ref)
+    if args.engine:
+        print(f"# foxhunt plan's engine (M = 1, criterion {args.engine_criterion}); load average {os.getloadavg()}")
+        print("| scenario | planner | start-up [ms] | first answer [ms] | median [ms] | max [ms] |")
+        print("|:---|:---|---:|---:|---:|---:|")
+        for scen in args.engine.split(","):
+            for name in (old, "mission"):
+                e = engine_timing(sp.problem_of(scen), name, args.engine_criterion)
+                print(
+                    f"| {scen} | {name} | {e['startup_ms']:.0f} | {e['first_ms']:.1f} | {e['median_ms']:.1f} "
+                    f"| {e['max_ms']:.1f} |",
+                    flush=True,
+                )
+        if not args.cells:
+            return
     print(f"# mission: {args.ref} against this tree, M = {args.runs}; load average at start {os.getloadavg()}")
     head = (
         "| cell | plan old [µs/run-step] | plan new | speed-up | CPU old [µs/run-step] | CPU new "
@@ -112,7 +160,7 @@ def main() -> None:
     print(head)
     print("|" + "|".join([":---"] + ["---:"] * (head.count("|") - 2)) + "|")
     rows = []
-    for cell in args.cells.split(","):
+    for cell in args.cells.split(",") if args.cells else []:
         scen, crit = cell.rsplit("-", 1)
         pb = sp.problem_of(scen)
         r_old = run_cell(pb, old, crit, args.runs)
