@@ -283,6 +283,41 @@ def test_projected_lbfgs_finds_the_box_optimum_of_a_quadratic():
     assert np.array_equal(alone[0], x[1])
 
 
+def test_projected_lbfgs_stops_converged_runs_and_evaluates_only_the_others():
+    """With ftol a run stops at its first accepted step that lowers F by less than ftol; with
+    subset the stopped runs are not evaluated again, and every run ends exactly where it ends
+    alone or with every run evaluated every iteration."""
+    rng = np.random.default_rng(1)
+    m, n = 4, 10
+    b = rng.normal(size=(m, n, n))
+    a = b @ np.swapaxes(b, -1, -2) + np.linspace(0.5, 20.0, m)[:, None, None] * np.eye(n)
+    c = rng.normal(0.0, 0.5, (m, n))
+    seen = []
+
+    def on(rows):
+        def fun(x):
+            seen.append(len(rows))
+            d = x[..., 0] - c[rows]
+            ad = np.einsum("mij,mj->mi", a[rows], d)
+            return 0.5 * np.sum(d * ad, axis=1), ad[..., None]
+
+        return fun
+
+    everyone = np.arange(m)
+    x0 = np.zeros((m, n, 1))
+    x, f = mission.projected_lbfgs(on(everyone), x0, 100, ftol=1e-3, subset=on)
+    assert min(seen) < m and len(seen) < 101  # runs stopped, the rest went on alone, all before 100
+    full, f_full = mission.projected_lbfgs(on(everyone), x0, 100, ftol=1e-3)
+    assert np.array_equal(x, full) and np.array_equal(f, f_full)
+    for i in range(m):
+        alone, _ = mission.projected_lbfgs(on(np.array([i])), x0[:1], 100, ftol=1e-3, subset=lambda r, i=i: on(r + i))
+        assert np.array_equal(alone[0], x[i])
+        best = minimize(lambda v, i=i: on(np.array([i]))(v[None, :, None])[0][0], np.zeros(n), bounds=[(-1, 1)] * n)
+        assert best.fun - 1e-9 <= f[i] <= best.fun + 0.05  # near the optimum, not at it
+    converged, _ = mission.projected_lbfgs(on(everyone), x0, 100)
+    assert not np.array_equal(x, converged)  # ftol did stop early
+
+
 def test_blocked_gradient_is_the_block_sum():
     ctx, _, s0, psi0, cov0, points, weights, center = setup("tight", steps=20)
 
