@@ -73,15 +73,17 @@ def df_message(f: DFReader.DFFormat, *values) -> bytes:
     return struct.pack("BBB", 0xA3, 0x95, f.type) + struct.pack(f.msg_struct, *values)
 
 
-def write_dataflash(path: Path, t_ns, lat_e7, lon_e7, alt_cm, status=None, extra_instance=True) -> Path:
-    """ArduPilot's GPS message (GPS week GWk, ms of week GMS, Lat/Lng 1e-7 deg, Alt cm above MSL)."""
+def write_dataflash(path: Path, t_ns, lat_e7, lon_e7, alt_cm, status=None, extra_instance=True, boot_ns=None) -> Path:
+    """ArduPilot's GPS message (GPS week GWk, ms of week GMS, Lat/Lng 1e-7 deg, Alt cm above MSL; the
+    boot time TimeUS [us] 5 s at T0, or at the GPS times boot_ns)."""
     data = df_format(DF_FMT) + df_format(DF_GPS)
     for k, t in enumerate(t_ns):
         ms = int(t) // 1_000_000
         st = 3 if status is None else int(status[k])
+        boot_us = 5_000_000 + (int(t if boot_ns is None else boot_ns[k]) - T0) // 1000
         data += df_message(
             DF_GPS,
-            5_000_000 + k * 200_000,
+            boot_us,
             0,
             st,
             ms % 604_800_000,
@@ -100,7 +102,7 @@ def write_dataflash(path: Path, t_ns, lat_e7, lon_e7, alt_cm, status=None, extra
         if extra_instance:  # a second receiver (I = 1), far away: must not be read
             data += df_message(
                 DF_GPS,
-                5_000_000 + k * 200_000,
+                boot_us,
                 1,
                 3,
                 ms % 604_800_000,
@@ -306,7 +308,7 @@ def test_round_trip_real_ulog_gives_the_emitter_back_within_the_noise(located):
 
 
 def test_round_trip_from_the_default_20_km_prior_is_not_confidently_wrong(flight, ingested):
-    """locate as the README shows it (no --prior-std: 20 km): the default estimator must keep the
+    """locate as docs/reference/flight-data.md shows it (no --prior-std: 20 km): the default estimator must keep the
     emitter's component (gsf split along the least-informed axis only, as for one range difference,
     left it 45 m off after the first update with a weight of 1e-4: with prune 1e-4 it ended 21.5 m
     off with a 1.7 m ellipse here)."""
@@ -355,6 +357,15 @@ def test_ulog_fixes_and_gps_time_are_read_as_px4_wrote_them(flight, ingested):
         160,
     )  # 160 fixes before the 3-D fix
     assert Decimal(u1["first_fix_gps_time"]) == Decimal(int(flight.ut[0])) / NS
+    # PX4's software-in-the-loop clock is UTC itself here: GPS time - boot time is 18 s at every fix
+    assert u1["clock_check"] == {
+        "clock": "vehicle_gps_position.timestamp + timestamp_time_relative",
+        "largest_change": 0.0,
+        "jumps": [],
+        "jump_count": 0,
+    }
+    assert u1["integrity"] == {"corrupt": False, "dropouts": 0, "dropout_ms": 0}
+    assert report["uavs"][1]["clock_check"]["jump_count"] == 0 and report["warnings"] == []
     assert report["gps_weeks"] == [WEEK] and report["toa"] == "relative" and report["ignored_columns"] == ["snr"]
 
 
@@ -435,6 +446,19 @@ def test_tlog_boot_time_maps_through_the_vehicles_system_time_after_a_clock_step
     assert (
         stepped.unused == 11 and np.array_equal(stepped.t, good.t[11:]) and np.array_equal(stepped.lat, good.lat[11:])
     )
+    # ... and said: the step (at the 4th SYSTEM_TIME, with fix 15) and the fixes lost to it
+    assert stepped.clock == {
+        "clock": "SYSTEM_TIME.time_boot_ms",
+        "largest_change": 5.0,
+        "jumps": [{"gps_time": gpstime.text(Decimal(int(line.t[15])) / NS), "by": -5.0}],
+        "jump_count": 1,
+        "untimed_fixes": 11,
+    }
+    assert good.clock is not None and good.clock["jump_count"] == good.clock["untimed_fixes"] == 0
+    (warning,) = ingest.warnings(ingest.Ingested([], 0, [stepped], "relative", [], []), "toa.csv")
+    assert warning.startswith(f"{tlog}: 11 3-D fixes before SYSTEM_TIME's last clock step ") and (
+        "jumps by -5.000 s at GPS" in warning
+    ), warning
 
 
 def test_absolute_gps_times_give_the_estimate_of_relative_ones_to_1_mm(flight, ingested, located, tmp_path):
@@ -756,3 +780,274 @@ def test_two_different_logs_are_accepted(flight, tmp_path):
         ]
     )
     assert code == 0 and err == "", err
+
+
+# ---------------------------------------------------------------- nothing dropped without saying so
+
+
+def warnings_of(err: str) -> list[str]:
+    """ingest's warning lines on stderr (each 'foxhunt ingest: warning: ...')."""
+    lines = err.splitlines()
+    assert all(line.startswith("foxhunt ingest: warning: ") for line in lines), err
+    return [line.removeprefix("foxhunt ingest: warning: ") for line in lines]
+
+
+def test_skip_gaps_counts_the_emissions_left_with_one_uav_by_a_truncated_dataflash_log(flight, tmp_path):
+    """UAV 2's DataFlash log cut short (mid-message, as a power loss leaves it): with --skip-gaps its
+    rows after the last whole fix go, and with only UAVs 1 and 2 in the TOA file each of their
+    emissions is left with UAV 1 alone: dropped too, and counted as such (in ingest.json and on stderr)."""
+    msg = 3 + struct.calcsize(DF_GPS.msg_struct)  # each fix: an I = 0 and an I = 1 message
+    header = len(df_format(DF_FMT) + df_format(DF_GPS))
+    whole = 160  # fixes left: the last at T0 + 31.8 s, inside the ULog's fixes (GPS ...577.5 to ...599.5)
+    cut = tmp_path / "cut.bin"
+    cut.write_bytes(flight.bin.read_bytes()[: header + whole * 2 * msg + msg // 2])
+    last = int(flight.uav2.t[whole - 1])
+    late = [tag for tag, recs in flight.emissions if next(a for u, a, _ in recs if u == 2) * NS > last]
+    assert 50 < len(late) < len(flight.emissions) - 50
+    toa = two_uav_toa_file(flight, "toa12.csv")
+    out = tmp_path / "out"
+    argv = ["ingest", str(toa), "--uav-log", str(ULG), "--uav-log", str(cut), "--time-base", "gps-week"]
+    code, stdout, err = invoke([*argv, "--out", str(out), "--skip-gaps"])
+    assert code == 0, err
+    report = json.loads((out / "ingest.json").read_text())
+    n = len(flight.emissions)
+    assert report["uavs"][1]["fixes"] == whole
+    # the half message at the end: no skipped range, and too short to warn of (a logger pads its last block)
+    assert report["uavs"][1]["integrity"] == {
+        "bytes": header + whole * 2 * msg + msg // 2,
+        "skipped_bytes": 0,
+        "skipped_ranges": [],
+        "trailing_bytes": msg // 2,
+    }
+    assert (report["emissions"], report["rows"]) == (n - len(late), 2 * (n - len(late)))
+    assert report["gap_rows"] == len(late) and report["single_uav_emissions"] == len(late)
+    assert report["gap_single_uav_emissions"] == len(late) and report["gap_emissions"] == 0
+    assert len(report["single_uav_lines"]) == len(late) and not set(report["single_uav_lines"]) & set(
+        report["gap_lines"]
+    )
+    # every row and emission of the TOA file is accounted for
+    assert report["toa_rows"] == 2 * n == report["rows"] + report["gap_rows"] + report["single_uav_emissions"]
+    assert (
+        report["toa_emissions"] == n == report["emissions"] + report["single_uav_emissions"] + report["gap_emissions"]
+    )
+    (line,) = warnings_of(err)
+    assert line.startswith(f"{toa}: dropped {len(late)} rows outside the fixes or in gaps") and (
+        f"{len(late)} emissions left with one UAV by them" in line
+    ), line
+    assert report["warnings"] == [line]
+    assert f"{n - len(late)} emissions ({2 * (n - len(late))} rows)" in stdout
+
+
+def tlog_records(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, length, message id) of each record of a tlog of unsigned MAVLink 2 frames (8-byte
+    timestamp, then magic, len, incompat, compat, seq, sys, comp, 3-byte id, payload, 2-byte checksum)."""
+    out, o = [], 0
+    while o < len(data):
+        assert data[o + 8] == 0xFD
+        n = 8 + 12 + data[o + 9]
+        out.append((o, n, int.from_bytes(data[o + 15 : o + 18], "little")))
+        o += n
+    return out
+
+
+def test_garbage_inside_a_tlog_is_counted_with_the_fix_it_destroyed(flight, tmp_path):
+    """3000 random bytes inside a GPS_RAW_INT frame of UAV 3's tlog (written by pymavlink's encoder)
+    and 500 between two records: pymavlink reads past both (one BAD_DATA, the rest skipped looking
+    for the next timestamp); ingest.json names both byte ranges and the fix lost, stderr says so."""
+    data = flight.tlog.read_bytes()
+    records = tlog_records(data)
+    gps = [r for r in records if r[2] == mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT]
+    assert len(gps) == len(flight.uav3.t)
+    o, n, _ = gps[150]  # a fix at T0 + 30 s
+    between = next(r for r in records if r[0] > o + 1000)[0]  # a record boundary after it
+    rng = np.random.default_rng(5)
+    junk, junk2 = rng.integers(0, 256, 3000, dtype=np.uint8).tobytes(), rng.integers(0, 256, 500, dtype=np.uint8)
+    bad = tmp_path / "garbage.tlog"
+    bad.write_bytes(data[: o + 28] + junk + data[o + 28 : between] + junk2.tobytes() + data[between:])
+    track = ingest.read_track(bad)
+    good = np.ones(len(flight.uav3.t), bool)
+    good[150] = False
+    assert np.array_equal(track.t, ingest.read_track(flight.tlog).t[good])  # that fix, and only it, is gone
+    assert track.integrity == {
+        "bytes": len(data) + 3500,
+        "skipped_bytes": n + 3000 + 500,
+        "skipped_ranges": [[o, n + 3000], [between + 3000, 500]],  # the record with the fix, then the 500 bytes
+        "bad_data_messages": 2,
+        "unknown_messages": 0,
+        "lost_fixes": 1,
+        "missing_messages": 1,  # the vehicle's sequence numbers skip the lost frame
+    }
+    assert ingest.read_track(flight.tlog).integrity["skipped_bytes"] == 0
+    out = tmp_path / "out"
+    code, _, err = invoke(
+        [
+            "ingest",
+            str(flight.toa_file("toa.csv")),
+            "--uav-log",
+            str(ULG),
+            "--uav-log",
+            str(flight.bin),
+            "--uav-log",
+            str(bad),
+            "--time-base",
+            "gps-week",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0, err
+    (line,) = warnings_of(err)
+    assert line.startswith(f"{bad}: {n + 3500} bytes unreadable in 2 ranges (at byte {o} ({n + 3000} bytes), "), line
+    assert "1 GPS_RAW_INT fixes lost in them" in line and "1 messages of the vehicle missing" in line, line
+    report = json.loads((out / "ingest.json").read_text())
+    assert report["uavs"][2]["integrity"] == track.integrity and report["warnings"] == [line]
+    assert report["uavs"][2]["fixes"] == len(flight.uav3.t) - 1
+
+
+def test_garbage_inside_a_dataflash_log_is_counted(flight, tmp_path):
+    """3000 random bytes between two messages of UAV 2's DataFlash log (no checksums: only the lost
+    message headers show where) and 2000 at its end: ingest.json names the range and the tail, stderr both."""
+    msg = 3 + struct.calcsize(DF_GPS.msg_struct)
+    o = len(df_format(DF_FMT) + df_format(DF_GPS)) + 100 * 2 * msg  # before fix 100
+    rng = np.random.default_rng(7)
+    data = flight.bin.read_bytes()
+    bad = tmp_path / "garbage.bin"
+    bad.write_bytes(data[:o] + rng.integers(0, 256, 3000, dtype=np.uint8).tobytes() + data[o:] + bytes(2000))
+    out = tmp_path / "out"
+    argv = ["ingest", str(two_uav_toa_file(flight, "toa12.csv")), "--uav-log", str(ULG), "--uav-log", str(bad)]
+    code, _, err = invoke([*argv, "--time-base", "gps-week", "--out", str(out)])
+    assert code == 0, err
+    report = json.loads((out / "ingest.json").read_text())
+    assert report["uavs"][1]["fixes"] == len(flight.uav2.t)  # read past the garbage: every fix
+    assert report["uavs"][1]["integrity"] == {
+        "bytes": len(data) + 5000,
+        "skipped_bytes": 3000,
+        "skipped_ranges": [[o, 3000]],
+        "trailing_bytes": 2000,
+    }
+    (line,) = warnings_of(err)
+    assert line.startswith(f"{bad}: 3000 bytes unreadable in 1 range (at byte {o} (3000 bytes); ") and (
+        "the last 2000 bytes are no whole message" in line
+    ), line
+
+
+def rewritten_ulog(path: Path, change) -> Path:
+    """A copy of the real ULog with change(ulog) applied, written by pyulog's own writer."""
+    log = ULog(str(ULG))
+    change(log)
+    log.write_ulog(str(path))
+    return path
+
+
+def run_with_uav1(flight: Flight, log: Path, out: Path, *extra: str):
+    return invoke(
+        [
+            "ingest",
+            str(two_uav_toa_file(flight, "toa12.csv")),
+            "--uav-log",
+            str(log),
+            "--uav-log",
+            str(flight.bin),
+            "--time-base",
+            "gps-week",
+            "--out",
+            str(out),
+            *extra,
+        ]
+    )
+
+
+def test_a_ulog_whose_utc_jumps_by_one_second_against_its_own_clock_is_a_warning(flight, tmp_path):
+    """The real ULog with time_utc_usec 1 s behind until its 300th GPS sample (a receiver that learned
+    the leap seconds late): GPS time - boot time jumps by +1 s there. The copy written unchanged by
+    the same writer passes without a word (the negative control: the warning is the jump's)."""
+    k = 300
+
+    def late_utc(log):
+        for d in log.data_list:
+            if d.name in ("vehicle_gps_position", "sensor_gps"):
+                utc = d.data["time_utc_usec"]
+                utc[: k if d.name == "vehicle_gps_position" else 10] -= 1_000_000
+
+    same = rewritten_ulog(tmp_path / "same.ulg", lambda log: None)
+    code, _, err = run_with_uav1(flight, same, tmp_path / "same")
+    assert code == 0 and err == "", err
+    jumped = rewritten_ulog(tmp_path / "jump.ulg", late_utc)
+    out = tmp_path / "out"
+    code, _, err = run_with_uav1(flight, jumped, out, "--max-gap", "2")  # the 1.052 s between fix k - 1 and k
+    assert code == 0, err
+    d = ULog(str(ULG), ["vehicle_gps_position"]).data_list[0].data
+    at = Decimal(int(d["time_utc_usec"][k])) / 10**6 - GPS_UNIX + LEAP  # GPS time of fix k (unchanged)
+    (line,) = warnings_of(err)
+    assert line.startswith(
+        f"{jumped}: GPS time - boot time (vehicle_gps_position.timestamp + timestamp_time_relative) jumps by +1.000 s at GPS {at} s: "
+    ), line
+    check = json.loads((out / "ingest.json").read_text())["uavs"][0]["clock_check"]
+    assert check["jumps"] == [{"gps_time": str(at), "by": 1.0}] and check["jump_count"] == 1
+    assert check["largest_change"] == 1.0
+
+
+def test_a_damaged_ulog_and_the_loggers_dropouts_are_warnings(flight, tmp_path):
+    """3000 random bytes inside the real ULog's data (pyulog finds the next message and goes on), and a
+    copy with two logger dropouts (written by pyulog): each counted in ingest.json and a warning."""
+    data = ULG.read_bytes()
+    o = int(0.6 * len(data))
+    bad = tmp_path / "bad.ulg"
+    bad.write_bytes(data[:o] + np.random.default_rng(3).integers(0, 256, 3000, dtype=np.uint8).tobytes() + data[o:])
+    code, _, err = run_with_uav1(flight, bad, tmp_path / "bad")
+    assert code == 0, err
+    assert json.loads((tmp_path / "bad" / "ingest.json").read_text())["uavs"][0]["integrity"]["corrupt"] is True
+    (line,) = warnings_of(err)
+    assert line.startswith(f"{bad}: pyulog found it corrupt"), line
+
+    def drop(log):
+        gps = next(d for d in log.data_list if d.name == "vehicle_gps_position")
+        t0 = int(gps.data["timestamp"][300])  # during the 3-D fixes
+        log.dropouts.extend(ULog.MessageDropout(struct.pack("<H", ms), None, t0 + ms) for ms in (350, 120))
+
+    dropped = rewritten_ulog(tmp_path / "dropped.ulg", drop)
+    code, _, err = run_with_uav1(flight, dropped, tmp_path / "dropped")
+    assert code == 0, err
+    integrity = json.loads((tmp_path / "dropped" / "ingest.json").read_text())["uavs"][0]["integrity"]
+    assert integrity == {"corrupt": False, "dropouts": 2, "dropout_ms": 470}
+    assert warnings_of(err) == [f"{dropped}: the logger dropped data 2 times (470 ms in all; fixes then are not in it)"]
+
+
+def test_a_dataflash_gps_time_that_jumps_against_its_boot_time_is_a_warning(flight, tmp_path):
+    """UAV 2's GPS week time 1 s ahead from fix 101 on (TimeUS, the boot time, as flown; fix 100 removed
+    so the times stay in order): GPS - boot time jumps by +1 s there; the log as written has no jump."""
+    line = flight.uav2
+    keep = np.arange(len(line.t)) != 100
+    t = line.t + np.where(np.arange(len(line.t)) > 100, NS, 0)
+    log = write_dataflash(
+        tmp_path / "jump.bin", t[keep], line.lat_e7[keep], line.lon_e7[keep], line.msl_cm[keep], boot_ns=line.t[keep]
+    )
+    track = ingest.read_track(log)
+    assert track.clock == {
+        "clock": "GPS.TimeUS",
+        "largest_change": 1.0,
+        "jumps": [{"gps_time": gpstime.text(Decimal(int(t[101])) / NS), "by": 1.0}],
+        "jump_count": 1,
+    }
+    assert ingest.read_track(flight.bin).clock == {
+        "clock": "GPS.TimeUS",
+        "largest_change": 0.0,
+        "jumps": [],
+        "jump_count": 0,
+    }
+
+
+def test_skip_gaps_that_leaves_no_emission_says_why(flight, tmp_path):
+    """UAV 2's log cut before UAV 1's first 3-D fix: with --skip-gaps every UAV 2 row goes and no
+    emission is left; the one-line error says that --skip-gaps dropped them, not that the tags differ."""
+    msg = 3 + struct.calcsize(DF_GPS.msg_struct)
+    cut = tmp_path / "early.bin"
+    cut.write_bytes(flight.bin.read_bytes()[: len(df_format(DF_FMT) + df_format(DF_GPS)) + 20 * 2 * msg])
+    toa = two_uav_toa_file(flight, "toa12.csv")
+    argv = ["ingest", str(toa), "--uav-log", str(ULG), "--uav-log", str(cut), "--time-base", "gps-week"]
+    code, stdout, err = invoke([*argv, "--out", str(tmp_path / "out"), "--skip-gaps"])
+    assert code == 2 and stdout == "" and err.count("\n") == 1, err
+    assert err == (
+        f"foxhunt: error: {toa}: no emission heard by two UAVs at fixes of their logs ({len(flight.emissions)} rows "
+        "outside the fixes or in gaps dropped with --skip-gaps)\n"
+    )

@@ -36,13 +36,16 @@ def ekf_update_linearized(
 ) -> Update:
     """ekf_update with h, H and R at the prior mean given (`lin`, as from model.linearize)."""
     nu = model.residual(z, lin.h)
-    gain, s_cov, new_cov = ekf_gain(cov, lin)
+    gain, s_cov, new_cov = ekf_gain(cov, lin, getattr(model, "considered", 0))
     return Update(ekf_correct(mean, gain, nu), new_cov, nu, s_cov)
 
 
-def ekf_gain(cov: np.ndarray, lin: Linearization) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """What the EKF update does not take from z: the gain K (M, 2, m), S (M, m, m) and the Joseph
-    covariance (M, 2, 2), for the prior covariance cov and the linearization lin at its mean."""
+def ekf_gain(cov: np.ndarray, lin: Linearization, considered: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the EKF update does not take from z: the gain K (M, n, m), S (M, m, m) and the Joseph
+    covariance (M, n, n), for the prior covariance cov and the linearization lin at its mean.
+    considered > 0: the last `considered` state components are consider parameters (Schmidt-Kalman):
+    their rows of K are zero, so their mean and covariance stay, and the Joseph form (valid for any
+    gain) gives the cross-covariance P_xb and P_xx with their uncertainty counted."""
     h, r = lin.jac, lin.noise
     if h.shape[-2] == 1 and cov.shape[-1] == 2:
         gain, s_cov = _gain_2x1(cov, h, r)
@@ -50,6 +53,8 @@ def ekf_gain(cov: np.ndarray, lin: Linearization) -> tuple[np.ndarray, np.ndarra
         hp = h @ cov
         s_cov = hp @ np.swapaxes(h, -1, -2) + r
         gain = np.swapaxes(psd_solve(s_cov, hp), -1, -2)  # K = (S^-1 H P)^T since S, P symmetric
+    if considered:
+        gain[..., cov.shape[-1] - considered :, :] = 0.0
     return gain, s_cov, joseph_update(cov, gain, h, r)
 
 
@@ -84,8 +89,11 @@ class IekfParams(EstimatorParams):
     """`[estimator]` keys of the iterated EKF."""
 
     iterations: Annotated[int, Field(ge=1, le=1000)] = 10  # Gauss-Newton iterations at most (1 = the EKF)
+    """Gauss-Newton iterations at most (1: the EKF)."""
     tolerance: Annotated[float, Field(gt=0)] = 1e-3  # m: stop when the iterate moves less
+    """[m] Stop when the iterate moves less."""
     line_search: bool = True  # halve the Gauss-Newton step until the MAP cost decreases
+    """Halve each step until its cost decreases (iekf: the Gauss-Newton step and the MAP cost; ukf: each linearization's after the first)."""
 
 
 def gauss_newton_update(
@@ -190,12 +198,18 @@ class UkfParams(EstimatorParams):
     linearization filter."""
 
     alpha: Annotated[float, Field(gt=0, le=1)] = 0.5  # sigma-point spread (why 0.5: ukf_update)
+    """Merwe scaled sigma points' spread."""
     beta: Annotated[float, Field(ge=0)] = 2.0  # prior knowledge of the distribution (2 for Gaussian)
+    """Prior knowledge of the distribution (2 for a Gaussian)."""
     kappa: Annotated[float, Field(gt=-2)] = 1.0  # secondary scaling (n + kappa > 0)
+    """Secondary scaling (n + kappa > 0)."""
     # statistical linearizations per update at most, each w.r.t. the last posterior (1 = the plain UKF)
     linearizations: Annotated[int, Field(ge=1, le=1000)] = 10
+    """Statistical linearizations per update at most (1: the plain UKF)."""
     linearization_tolerance: Annotated[float, Field(gt=0)] = 1e-3  # m: stop when the mean moves less
+    """[m] Stop when the mean moves less."""
     line_search: bool = True  # halve each step after the first until its cost decreases
+    """Halve each step until its cost decreases (iekf: the Gauss-Newton step and the MAP cost; ukf: each linearization's after the first)."""
 
 
 def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[np.ndarray, np.ndarray, float]:

@@ -32,6 +32,15 @@ more than `max_gap` apart, is refused (an error, or with skip_gaps the row is dr
 counted). The output rows are `locate`'s: time = the emission's GPS time (an exact decimal
 text), toa relative to it.
 
+Nothing is dropped without saying so: per log, the byte ranges its reader could not read (a
+tlog's BAD_DATA and what pymavlink skipped after it, the GPS_RAW_INT frames lost with a bad
+checksum and the vehicle's missing sequence numbers; a DataFlash log's bytes outside the whole
+messages its index found; a ULog pyulog found corrupt, the logger's dropouts), and its GPS time
+checked against its own boot clock at every fix (ULog timestamp, DataFlash TimeUS, a tlog's
+SYSTEM_TIME: GPS - boot time changing by CLOCK_JUMP or more between two fixes is a jump, a GPS/UTC
+time off on one side); per TOA file, the rows and emissions dropped and why. Each is a key of
+ingest.json and a line of `warnings` (the command's stderr).
+
 Times are exact: every time is read as a decimal text (never a float), fixes carry whole
 nanoseconds of GPS time, and toa - gps_time is taken exactly before it becomes a (small)
 float, so absolute GPS times near 1.4e9 s give what relative ones give. Every problem is an
@@ -69,6 +78,9 @@ ULOG_MAGIC = b"ULog\x01\x12\x35"
 DATAFLASH_MAGIC = b"\xa3\x95"
 MIN_UNIX_US = 10**15  # 2001-09-09: a MAVLink time_usec at least this is Unix time, else boot time
 MAX_SPEED = 1000.0  # m/s between two fixes: more is a damaged log (the scenario's speed limit too)
+DATAFLASH_TAIL = 528  # bytes: less at a DataFlash log's end is the logger's padding or a last message cut short
+CLOCK_JUMP = 0.5  # s: GPS time - boot time changing this much between two fixes is a jump (_clock_check)
+MAX_LISTED = 20  # jumps listed in ingest.json (all counted)
 CLOCK_STEP_US = 20_000  # SYSTEM_TIME's UTC - boot offset jumping by more than this is a clock step
 _EXTRA = "logs"
 
@@ -91,6 +103,8 @@ class Track:
     lon: np.ndarray  # (L,) deg
     alt: np.ndarray  # (L,) m, WGS-84 ellipsoid
     unused: int = 0  # fixes left out (no 3-D fix, no time, repeated)
+    integrity: dict = field(default_factory=dict)  # what the reader skipped or lost (per format; README)
+    clock: dict | None = None  # _clock_check of its GPS time against its boot time (None: not checked)
 
     def summary(self) -> dict:
         return {
@@ -104,6 +118,8 @@ class Track:
             "first_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[0]))),
             "last_fix_gps_time": gpstime.text(gpstime.from_ns(int(self.t[-1]))),
             "longest_gap": float(np.max(np.diff(self.t), initial=0)) / gpstime.NS,
+            "integrity": self.integrity,
+            "clock_check": self.clock,
         }
 
     def position(self, t: Decimal, max_gap_ns: int) -> tuple[float, float, float] | str:
@@ -173,7 +189,18 @@ def _ellipsoidal(alt_msl: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> np.nd
 
 
 def _track(
-    path: Path, fmt: str, source: str, time: str, height: str, t: np.ndarray, lat, lon, alt, unused: int
+    path: Path,
+    fmt: str,
+    source: str,
+    time: str,
+    height: str,
+    t: np.ndarray,
+    lat,
+    lon,
+    alt,
+    unused: int,
+    integrity: dict | None = None,
+    clock: dict | None = None,
 ) -> Track:
     """A Track of fixes in any order: sorted by time, exact repeats dropped, checked."""
     t = np.asarray(t, dtype=np.int64)
@@ -216,7 +243,7 @@ def _track(
                 f"{path}: {source}: the fixes at {gpstime.describe(int(t[i]))} and {dt_s[i]:g} s later "
                 f"are {speed[i] * dt_s[i]:.0f} m apart (faster than {MAX_SPEED:g} m/s): a damaged log?"
             )
-    return Track(path, fmt, source, time, height, t, lat, lon, alt, unused)
+    return Track(path, fmt, source, time, height, t, lat, lon, alt, unused, integrity or {}, clock)
 
 
 def read_track(path: str | Path, leap_seconds: int | None = None) -> Track:
@@ -287,6 +314,19 @@ def _read_ulog(path: Path, leap_seconds: int | None) -> Track:
         assert msl is not None
         alt, height = _ellipsoidal(msl[ok], lat[ok], lon[ok]), "altitude_msl_m + EGM96 undulation"
     t = gpstime.unix_ns_to_gps_ns(utc[ok] * 1000, leap_seconds)
+    integrity = {
+        "corrupt": bool(ulog.file_corruption),  # pyulog skipped bytes to find the next message
+        "dropouts": len(ulog.dropouts),  # the logger's own: its buffer overflowed, messages not written
+        "dropout_ms": int(sum(int(x.duration) for x in ulog.dropouts)),
+    }
+    # PX4: time_utc_usec is the UTC at boot time timestamp + timestamp_time_relative (us)
+    boot_us, boot = np.asarray(d["timestamp"], dtype=np.int64), f"{name}.timestamp"
+    if "timestamp_time_relative" in d:
+        boot_us, boot = (
+            boot_us + np.asarray(d["timestamp_time_relative"], dtype=np.int64),
+            f"{boot} + timestamp_time_relative",
+        )
+    clock = _clock_check(t, boot_us[ok] * 1000, boot)
     return _track(
         path,
         "PX4 ULog",
@@ -298,7 +338,33 @@ def _read_ulog(path: Path, leap_seconds: int | None) -> Track:
         lon[ok],
         alt,
         int(np.sum(~ok)),
+        integrity,
+        clock,
     )
+
+
+def _clock_check(gps_ns: np.ndarray, clock_ns: np.ndarray, clock: str) -> dict:
+    """A log's GPS time of each fix against its own monotonic clock (boot time) at that fix.
+
+    gps_ns, clock_ns: (L,) int64 [ns], the fixes in the log's order. GPS time - boot time is
+    constant but for the autopilot clock's drift (< 1e-4: 0.1 ms between fixes 1 s apart) and the
+    fix's latency (the boot time is when the driver decoded it: it varies by tens of ms, less than
+    a navigation period); a step is GPS/UTC time set wrong on one side of it (leap seconds the
+    receiver did not know yet, a clock set late): whole seconds. A change of at least CLOCK_JUMP
+    (half of the one second a leap second makes) between two fixes is a jump.
+    """
+    off = np.asarray(gps_ns, dtype=np.int64) - np.asarray(clock_ns, dtype=np.int64)
+    change = np.diff(off)
+    at = np.flatnonzero(np.abs(change) >= CLOCK_JUMP * gpstime.NS)
+    return {
+        "clock": clock,
+        "largest_change": float(np.max(np.abs(change), initial=0)) / gpstime.NS,  # s, between two fixes
+        "jumps": [
+            {"gps_time": gpstime.text(gpstime.from_ns(int(gps_ns[i + 1]))), "by": int(change[i]) / gpstime.NS}
+            for i in at[:MAX_LISTED]
+        ],
+        "jump_count": len(at),
+    }
 
 
 def _read_dataflash(path: Path) -> Track:
@@ -309,6 +375,7 @@ def _read_dataflash(path: Path) -> Track:
         with _quiet():
             log = dfreader.DFReader_binary(str(path))
             try:
+                integrity = _dataflash_integrity(log)
                 columns = None
                 while (m := log.recv_match(type="GPS")) is not None:
                     if columns is None:
@@ -324,7 +391,9 @@ def _read_dataflash(path: Path) -> Track:
                     if int(m.Status) < 3 or int(m.GWk) <= 0:
                         unused += 1
                         continue
-                    rows.append((int(m.GWk), int(m.GMS), float(m.Lat), float(m.Lng), float(m.Alt)))
+                    rows.append(
+                        (int(m.GWk), int(m.GMS), float(m.Lat), float(m.Lng), float(m.Alt), int(getattr(m, "TimeUS", 0)))
+                    )
             finally:
                 log.close()
     except IngestError:
@@ -333,10 +402,11 @@ def _read_dataflash(path: Path) -> Track:
         raise IngestError(f"{path}: not a readable ArduPilot DataFlash log: {_why(exc)}") from None
     if not rows and unused == 0:
         raise IngestError(f"{path}: no GPS message (the GPS fixes) in this DataFlash log")
-    a = np.array(rows, dtype=object).reshape(-1, 5)
+    a = np.array(rows, dtype=object).reshape(-1, 6)
     week, ms = a[:, 0].astype(np.int64), a[:, 1].astype(np.int64)
     t = (week * gpstime.WEEK * 1000 + ms) * 1_000_000
     lat, lon, msl = (a[:, k].astype(float) for k in (2, 3, 4))
+    clock = _clock_check(t, a[:, 5].astype(np.int64) * 1000, "GPS.TimeUS") if "TimeUS" in (columns or ()) else None
     return _track(
         path,
         "ArduPilot DataFlash",
@@ -348,24 +418,69 @@ def _read_dataflash(path: Path) -> Track:
         lon,
         _ellipsoidal(msl, lat, lon),
         unused,
+        integrity,
+        clock,
     )
+
+
+def _dataflash_integrity(log) -> dict:
+    """The byte ranges of a DataFlash log (a pymavlink DFReader_binary, indexed) outside the whole
+    messages its index found: garbage it skipped, message types it had no format for, and at the end
+    a message cut short (or the logger's padding: trailing_bytes, not among the ranges)."""
+    size = int(log.data_len)
+    starts, ends = [], []
+    for mtype, offs in enumerate(log.offsets):
+        if len(offs) and mtype in log.formats:
+            o = np.asarray(offs, dtype=np.int64)
+            starts.append(o)
+            ends.append(o + int(log.formats[mtype].len))
+    first = np.concatenate(starts) if starts else np.zeros(0, np.int64)
+    end = np.concatenate(ends) if ends else np.zeros(0, np.int64)
+    whole = end <= size
+    ranges = _skipped(list(zip(first[whole].tolist(), end[whole].tolist())), size)
+    trailing = ranges.pop()[1] if ranges and sum(ranges[-1]) == size else 0
+    return {
+        "bytes": size,
+        "skipped_bytes": sum(n for _, n in ranges),
+        "skipped_ranges": ranges,
+        "trailing_bytes": trailing,
+    }
 
 
 def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
     mavutil = optional_import("pymavlink.mavutil", _EXTRA, "foxhunt ingest of a MAVLink telemetry log")
     gps: dict[tuple[int, int], list] = {}
     clock: dict[tuple[int, int], list] = {}
+    read: list[tuple[int, int]] = []  # (first, end) byte offsets of the records read with a good checksum
+    bad_frames: list[tuple[int, int]] = []  # (system, message id) of BAD_DATA that starts with a frame header
+    bad = unknown = 0
+    last_seq: dict[tuple[int, int], int] = {}
+    missing: dict[tuple[int, int], int] = {}
     try:
         with _quiet():
             mlog = mavutil.mavlogfile(str(path), robust_parsing=True)
             try:
-                while (m := mlog.recv_match(type=["GPS_RAW_INT", "SYSTEM_TIME"], blocking=False)) is not None:
+                while (m := mlog.recv_msg()) is not None:
+                    if m.get_msgId() < 0:  # BAD_DATA, or an UNKNOWN_ message id (no checksum to check it by)
+                        if m.get_type() == "BAD_DATA":
+                            bad += 1
+                            if (head := _frame_header(bytes(m.data))) is not None:
+                                bad_frames.append(head)
+                        else:
+                            unknown += 1
+                        continue
+                    end = int(mlog.f.tell()) - int(mlog.mav.buf_len())  # bytes read but not parsed yet
+                    read.append((end - len(m.get_msgbuf()) - 8, end))  # its 8-byte timestamp and the frame
                     src = (int(m.get_srcSystem()), int(m.get_srcComponent()))
+                    seq = int(m.get_seq())
+                    if src in last_seq and (lost := (seq - last_seq[src] - 1) % 256):
+                        missing[src] = missing.get(src, 0) + lost
+                    last_seq[src] = seq
                     if m.get_type() == "GPS_RAW_INT":
                         gps.setdefault(src, []).append(
                             (int(m.time_usec), int(m.fix_type), int(m.lat), int(m.lon), int(m.alt))
                         )
-                    else:
+                    elif m.get_type() == "SYSTEM_TIME":
                         clock.setdefault(src, []).append((int(m.time_boot_ms), int(m.time_unix_usec)))
             finally:
                 mlog.close()
@@ -386,6 +501,7 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
     unix = time_us[ok] >= MIN_UNIX_US
     if np.any(unix) and not np.all(unix):
         raise IngestError(f"{path}: GPS_RAW_INT.time_usec is Unix time in some fixes and boot time in others")
+    check = None  # time_usec as UTC: the log's own times are the ground station's receptions, not checked
     if np.all(unix):
         t_unix_us, how, unused = time_us[ok], "time_usec (UTC)", int(np.sum(~ok))
     else:
@@ -394,8 +510,24 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         how = "time_usec (boot time) -> UTC through SYSTEM_TIME"
         ok[np.flatnonzero(ok)[~mapped]] = False
         t_unix_us, unused = t_unix_us[mapped], int(np.sum(~ok))
+        p = np.array([q for q in pairs or [] if q[1] >= MIN_UNIX_US], dtype=np.int64).reshape(-1, 2)
+        gps_ns = gpstime.unix_ns_to_gps_ns(p[:, 1] * 1000, leap_seconds)
+        check = {
+            **_clock_check(gps_ns, p[:, 0] * 1_000_000, "SYSTEM_TIME.time_boot_ms"),
+            "untimed_fixes": int(np.sum(~mapped)),  # 3-D fixes before its last step (CLOCK_STEP_US): left out
+        }
     lat, lon, msl = a[ok, 2] / 1e7, a[ok, 3] / 1e7, a[ok, 4] / 1e3
     t = gpstime.unix_ns_to_gps_ns(t_unix_us * 1000, leap_seconds)
+    skipped = _skipped(read, path.stat().st_size)
+    integrity = {
+        "bytes": path.stat().st_size,
+        "skipped_bytes": sum(n for _, n in skipped),
+        "skipped_ranges": skipped,
+        "bad_data_messages": bad,
+        "unknown_messages": unknown,
+        "lost_fixes": sum(1 for head in bad_frames if head == (src[0], mavutil.mavlink.MAVLINK_MSG_ID_GPS_RAW_INT)),
+        "missing_messages": missing.get(src, 0),
+    }
     return _track(
         path,
         "MAVLink tlog",
@@ -407,7 +539,31 @@ def _read_tlog(path: Path, leap_seconds: int | None) -> Track:
         lon,
         _ellipsoidal(msl, lat, lon),
         unused,
+        integrity,
+        check,
     )
+
+
+def _frame_header(data: bytes) -> tuple[int, int] | None:
+    """(system id, message id) of the MAVLink 1 or 2 frame header that `data` starts with, if it does
+    (a frame whose checksum failed: its header says what was lost)."""
+    if len(data) >= 10 and data[0] == 0xFD:  # MAVLink 2: magic, len, incompat, compat, seq, sys, comp, id (3 bytes)
+        return data[5], data[7] | data[8] << 8 | data[9] << 16
+    if len(data) >= 6 and data[0] == 0xFE:  # MAVLink 1: magic, len, seq, sys, comp, id
+        return data[3], data[5]
+    return None
+
+
+def _skipped(read: Sequence[tuple[int, int]], size: int) -> list[list[int]]:
+    """[offset, length] of every byte range of a file of `size` bytes outside the (first, end) ranges read."""
+    out, done = [], 0
+    for first, end in sorted(read):
+        if first > done:
+            out.append([done, first - done])
+        done = max(done, end)
+    if size > done:
+        out.append([done, size - done])
+    return out
 
 
 def _boot_to_unix(path: Path, boot_us: np.ndarray, pairs: list | None) -> tuple[np.ndarray, np.ndarray]:
@@ -571,8 +727,12 @@ class Ingested:
     toa: str  # 'absolute' | 'relative'
     weeks: list[int]
     ignored_columns: list[str]
-    single: list[int] = field(default_factory=list)  # first lines of emissions heard by one UAV (dropped)
+    single: list[int] = field(default_factory=list)  # the one line left of each emission heard by one UAV (dropped)
     gaps: list[int] = field(default_factory=list)  # lines dropped with skip_gaps
+    gap_single: list[int] = field(default_factory=list)  # those of `single` left alone by dropped gap lines
+    gap_emissions: int = 0  # emissions whose every line was dropped with skip_gaps
+    toa_rows: int = 0  # the TOA file's rows, all of them
+    toa_emissions: int = 0  # the TOA file's emissions, all of them
 
 
 def ingest(
@@ -607,7 +767,7 @@ def ingest(
         else:
             groups.append([i])
     max_gap_ns = round(max_gap * gpstime.NS)
-    out = Ingested([], 0, tracks, mode, weeks, ignored)
+    out = Ingested([], 0, tracks, mode, weeks, ignored, toa_rows=len(rows), toa_emissions=len(groups))
     for g in groups:
         seen: dict[int, int] = {}
         for i in g:
@@ -637,13 +797,19 @@ def ingest(
         if len(kept) >= 2:
             out.rows.extend(sorted(kept, key=lambda row: row[1]))
             out.emissions += 1
+        elif kept:  # the others dropped above: one UAV's TOA alone says nothing (dropped, counted)
+            line = next(rows[i].line for i in g if rows[i].uav == kept[0][1])
+            out.single.append(line)
+            out.gap_single.append(line)
+        else:
+            out.gap_emissions += 1
     if not out.emissions:
+        once = len(out.single) - len(out.gap_single)
         why = (
-            (
-                f" ({len(out.single)} emissions heard by one UAV only: do the UAVs' gps_time tags differ? see "
-                "--match-tolerance)"
-            )
-            if out.single
+            f" ({once} emissions heard by one UAV only: do the UAVs' gps_time tags differ? see --match-tolerance)"
+            if once
+            else f" ({len(out.gaps)} rows outside the fixes or in gaps dropped with --skip-gaps)"
+            if out.gaps
             else ""
         )
         raise IngestError(f"{toa_path}: no emission heard by two UAVs at fixes of their logs{why}")
@@ -722,7 +888,91 @@ def report(
         "single_uav_lines": result.single,
         "gap_rows": len(result.gaps),
         "gap_lines": result.gaps,
+        "gap_single_uav_emissions": len(result.gap_single),
+        "gap_emissions": result.gap_emissions,
+        "toa_rows": result.toa_rows,  # = rows + gap_rows + single_uav_emissions
+        "toa_emissions": result.toa_emissions,  # = emissions + single_uav_emissions + gap_emissions
+        "warnings": warnings(result, toa_path),
     }
+
+
+def _lines(numbers: Sequence[int], most: int = 10) -> str:
+    """'line 4' or 'lines 4, 9, 12' of the first `most` line numbers, then ', ...'."""
+    listed = ", ".join(map(str, numbers[:most])) + (", ..." if len(numbers) > most else "")
+    return f"line {listed}" if len(numbers) == 1 else f"lines {listed}"
+
+
+def _ranges(ranges: Sequence[Sequence[int]], most: int = 3) -> str:
+    """'at byte 11357 (3050 bytes), at byte 20000 (12 bytes), ...' of [offset, length] pairs."""
+    listed = ", ".join(f"at byte {o} ({n} bytes)" for o, n in ranges[:most])
+    return listed + (", ..." if len(ranges) > most else "")
+
+
+def _log_warnings(track: Track) -> list[str]:
+    """What one log's reader skipped or lost (Track.integrity) and a jump of its GPS time against its own clock
+    (Track.clock), one line."""
+    g = track.integrity
+    parts = []
+    if g.get("skipped_bytes"):
+        ranges = g["skipped_ranges"]
+        why = (
+            f"{g['bad_data_messages']} BAD_DATA from pymavlink, {g['unknown_messages']} unknown message ids"
+            if "bad_data_messages" in g
+            else "no message header there; DataFlash has no checksums: the message before each may be damaged too"
+        )
+        parts.append(
+            f"{g['skipped_bytes']} bytes unreadable in {len(ranges)} range{'s' if len(ranges) > 1 else ''} "
+            f"({_ranges(ranges)}; {why})"
+        )
+    if g.get("trailing_bytes", 0) >= DATAFLASH_TAIL:
+        parts.append(f"the last {g['trailing_bytes']} bytes are no whole message (the log cut short?)")
+    if g.get("corrupt"):
+        parts.append("pyulog found it corrupt and skipped to the next whole message (messages, maybe fixes, lost)")
+    if g.get("dropouts"):
+        parts.append(
+            f"the logger dropped data {g['dropouts']} times ({g['dropout_ms']} ms in all; fixes then are not in it)"
+        )
+    c = track.clock
+    if c is not None and c.get("untimed_fixes"):
+        parts.append(
+            f"{c['untimed_fixes']} 3-D fixes before SYSTEM_TIME's last clock step (UTC - boot time changing by more "
+            f"than {CLOCK_STEP_US / 1000:g} ms) left out: no UTC time for them"
+        )
+    if c is not None and c["jump_count"]:
+        first = c["jumps"][0]
+        more = f" and {c['jump_count'] - 1} more times" if c["jump_count"] > 1 else ""
+        parts.append(
+            f"GPS time - boot time ({c['clock']}) jumps by {first['by']:+.3f} s at GPS {first['gps_time']} s{more}: "
+            "the GPS/UTC time of the fixes on one side is off by that much (leap seconds the receiver did not know "
+            "yet? a clock set late?)"
+        )
+    if g.get("lost_fixes"):
+        parts.append(f"{g['lost_fixes']} GPS_RAW_INT fixes lost in them (frames with a bad checksum)")
+    if g.get("missing_messages"):
+        parts.append(
+            f"{g['missing_messages']} messages of the vehicle missing from its sequence numbers "
+            "(lost in the file or on the radio link)"
+        )
+    return [f"{track.path}: " + "; ".join(parts)] if parts else []
+
+
+def warnings(result: Ingested, toa_path: str | Path) -> list[str]:
+    """One line for each log that lost data or whose clocks disagree, and one for the TOA rows and
+    emissions dropped: what the command prints on stderr, and ingest.json's `warnings`."""
+    out = [w for t in result.tracks for w in _log_warnings(t)]
+    dropped = []
+    if result.gaps:
+        dropped.append(f"{len(result.gaps)} rows outside the fixes or in gaps ({_lines(result.gaps)})")
+    if result.gap_single:
+        dropped.append(f"{len(result.gap_single)} emissions left with one UAV by them ({_lines(result.gap_single)})")
+    if result.gap_emissions:
+        dropped.append(f"{result.gap_emissions} emissions with no UAV left by them")
+    once = [n for n in result.single if n not in set(result.gap_single)]
+    if once:
+        dropped.append(f"{len(once)} emissions heard by one UAV only ({_lines(once)})")
+    if dropped:
+        out.append(f"{toa_path}: dropped " + ", ".join(dropped))
+    return out
 
 
 @dataclass

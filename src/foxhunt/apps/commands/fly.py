@@ -33,8 +33,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "step on stdout; DIR/log.csv (locate's flight log: `foxhunt locate DIR/log.csv --scenario SCENARIO` "
         "replays it) and DIR/decisions.jsonl (every step's answer and what was sent to whom), flushed every "
         "step. Runs for the scenario's duration; Ctrl-C or SIGTERM ends it with both files complete (exit "
-        "code 130). The scenario needs an [origin]. Needs pip install 'foxhunt[mavlink]'. See the README's "
-        "section on live guidance.",
+        "code 130). The scenario needs an [origin]. Needs pip install 'foxhunt[mavlink]'. See the documentation: "
+        "docs/reference/plan-and-fly.md and docs/tutorials/sitl.md.",
     )
     f.add_argument("scenario", metavar="SCENARIO", help="TOML file or built-in name, with an [origin]")
     f.add_argument(
@@ -90,7 +90,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         type=arguments.float_where(lambda v: 0 <= v <= 3600, "in [0, 3600] s"),
         metavar="S",
         help="send each UAV a target S seconds of flight ahead along its planned heading (halved until "
-        "it is safe to loiter at; 0: the planned waypoint itself, one step ahead), so that a fixed-wing "
+        "it is safe to loiter at, down to the planned waypoint itself, one step ahead, as with 0; where "
+        "none is, a point on the boundary's safe side or the last target sent), so that a fixed-wing "
         "autopilot flies the heading instead of circling a target it has reached (default: three turn "
         "radii, 3 speed / max_turn_rate)",
     )
