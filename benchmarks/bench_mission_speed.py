@@ -13,6 +13,9 @@ planner and its steering, as docs/planners.md's "plan"; wall time, and the proce
 the whole simulation per run-step), the final bound of each and new / old, t50 of each and
 new / gradient's, infeasible run-steps of each and gradient's. --json saves the rows.
 --engine default,tight first times `foxhunt plan`'s engine (M = 1) with each: start-up, answers.
+--old-json FILE takes main's rows from an earlier --json instead of running main's mission again
+(its results are deterministic; its timing then comes from that earlier process, and the table
+says so); --only-old runs main's mission alone (to make such a file).
 """
 
 from __future__ import annotations
@@ -135,6 +138,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="save the rows here")
     ap.add_argument("--engine", default="", help="scenarios for `foxhunt plan`'s engine timing, comma separated")
     ap.add_argument("--engine-criterion", default="D")
+    ap.add_argument("--old-json", type=Path, help="main's rows from an earlier --json (not run again)")
+    ap.add_argument("--only-old", action="store_true", help="run main's mission alone (for --old-json)")
     args = ap.parse_args()
     old = load_reference(args.ref)
     if args.engine:
@@ -151,7 +156,10 @@ def main() -> None:
                 )
         if not args.cells:
             return
+    earlier = {r["cell"]: r["old"] for r in json.loads(args.old_json.read_text())} if args.old_json else {}
     print(f"# mission: {args.ref} against this tree, M = {args.runs}; load average at start {os.getloadavg()}")
+    if earlier:
+        print(f"# {args.ref}'s rows from {args.old_json} (an earlier process: its timing measured then)")
     head = (
         "| cell | plan old [µs/run-step] | plan new | speed-up | CPU old [µs/run-step] | CPU new "
         "| bound old [m] | bound new [m] | new / old | t50 old [s] | t50 new | t50 gradient | new / gradient "
@@ -163,7 +171,15 @@ def main() -> None:
     for cell in args.cells.split(",") if args.cells else []:
         scen, crit = cell.rsplit("-", 1)
         pb = sp.problem_of(scen)
-        r_old = run_cell(pb, old, crit, args.runs)
+        r_old = earlier[cell] if cell in earlier else run_cell(pb, old, crit, args.runs)
+        if args.only_old:
+            rows.append({"cell": cell, "old": r_old, "load": os.getloadavg()})
+            print(
+                f"| {cell} | {r_old['plan_us']:.0f} | {r_old['bound']:.4g} | {r_old['t50']} | {r_old['infeasible']} |"
+            )
+            if args.json:
+                args.json.write_text(json.dumps(rows, indent=1))
+            continue
         r_new = run_cell(pb, "mission", crit, args.runs)
         r_grad = run_cell(pb, "gradient", crit, args.runs)
         rows.append({"cell": cell, "old": r_old, "new": r_new, "gradient": r_grad, "load": os.getloadavg()})
@@ -177,6 +193,8 @@ def main() -> None:
         )
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
+    if args.only_old:
+        return
     worst = max(r["new"]["plan_us"] for r in rows)
     spread = [r["new"]["bound"] / r["old"]["bound"] for r in rows]
     print(
