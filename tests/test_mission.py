@@ -83,6 +83,53 @@ def test_objective_gradient_matches_finite_differences(name, process_noise, term
     assert np.max(np.abs(g - num)) <= 1e-4 * np.max(np.abs(num)) + 1e-7  # central differences, eps 1e-6
 
 
+@pytest.mark.parametrize("name", ["default", "tight", "three_uav"])
+@pytest.mark.parametrize(
+    "terms", [(1.0, None, None), (1.0, (0.3, 50.0), None), (1.0, None, (np.array([3, 27]), 10.0, 10.0))]
+)
+def test_quadrature_objective_gradient_matches_finite_differences(name, terms):
+    """mission's quadrature (33 steps: 20 alone, then blocks of 5, 5, 3): its gradient is that of its
+    value, with the constraint penalty (tight: zones and separations) and a deadline inside a block."""
+    ctx, x, s0, psi0, cov0, points, weights, center = setup(name, steps=33)
+    path_weight, localize, at = terms
+
+    def fun(v):
+        return mission.mission_objective(
+            v, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize, at, quadrature=True
+        )
+
+    f, g = fun(x)
+    num = numerical_gradient(lambda v: fun(v)[0], x)
+    assert np.max(np.abs(g - num)) <= 1e-4 * np.max(np.abs(num)) + 1e-7
+    plain = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize, at)[0]
+    assert not np.array_equal(f, plain)  # the blocks do change it
+
+
+def test_quadrature_is_the_block_sum_of_the_information_and_plain_for_short_plans():
+    """The quadrature's value against a loop over its blocks (P_b from the information of each
+    block's middle step times its length, the block's step weights at P_b); for plans of at most
+    QUADRATURE_NEAR steps it is the plain objective, bit for bit."""
+    ctx, x, s0, psi0, cov0, points, _, center = setup("default", m=1, steps=47)
+    ctx = dataclasses.replace(ctx, constraints=type(ctx.constraints)())
+    f, _ = mission.mission_objective(x, s0, psi0, cov0, points[:, :1], np.ones(1), center, ctx, 1.0, quadrature=True)
+    starts, lens = mission.quadrature_blocks(47)
+    assert starts.tolist() == list(range(20)) + [20, 25, 30, 35, 40, 45] and lens.sum() == 47
+    s = motion.plan_rollout(x, s0, psi0, ctx.fleet)[3]
+    c = mission.step_weights(47, 1.0)
+    info, ref = np.linalg.inv(cov0[0]), 0.0
+    for a, n in zip(starts, lens, strict=True):
+        lin = ctx.model.linearize(points[0, :1], s[:, a + (n - 1) // 2])
+        info = info + n * lin.jac[0].T @ np.linalg.solve(lin.noise, lin.jac[0])
+        ref += np.sum(c[a : a + n]) * np.log(1.0 / np.linalg.det(info))
+    assert f[0] == pytest.approx(ref, rel=1e-10)
+    for name in ("default", "tight"):
+        ctx, x, s0, psi0, cov0, points, weights, center = setup(name, steps=mission.QUADRATURE_NEAR)
+        for terms in ((1.0, None, None), (1.0, (0.3, 50.0), (np.array([3, 7]), 10.0, 10.0))):
+            a = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, *terms)
+            b = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, *terms, quadrature=True)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
 def test_objective_value_is_the_criterion_of_the_sequential_posterior():
     """The end term against P_L from L sequential covariance updates (an independent recursion),
     with and without process noise; no penalty here (no constraints)."""
@@ -216,6 +263,16 @@ def test_localization_deadline_given_off_and_frozen_once_passed():
         assert deadline is not None
         again = deadline[0]
     assert again[0] == 1 and again[1] == again[2] == whole[1] and again[1] != first[1]
+    # the next rollout of a run starts ROLLOUT_EVERY steps after its last one began (k = 2), not before
+    began = 2
+    moved = dataclasses.replace(later, estimate=later.estimate - 1500.0)
+    nxt = mission.greedy_localization_step(dataclasses.replace(state, estimate=moved.estimate), auto, 50.0)
+    assert nxt[1] != whole[1]
+    done = began + mission.ROLLOUT_EVERY + -(-int(nxt[1]) // mission.ROLLOUT_SLICE) - 1  # its last slice
+    for step in range(k + 1, done + 1):
+        deadline = mission.localization_deadline("mission", dataclasses.replace(moved, k=step), auto)
+        assert deadline is not None
+        assert deadline[0][1] == (whole[1] if step < done else nxt[1])
 
 
 @pytest.mark.slow

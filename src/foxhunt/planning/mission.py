@@ -102,6 +102,7 @@ def mission_objective(
     path_weight: float = 0.0,
     localize: tuple[float, float] | None = None,
     localize_at: tuple[np.ndarray, float, float] | None = None,
+    quadrature: bool = False,
 ):
     """F (M,) of the module doc and dF/dx (M, L, N) for the plan x (M, L, N).
 
@@ -109,17 +110,43 @@ def mission_objective(
     first step; points (M, Q, 2) [m] with weights (Q,): the emitter hypotheses; center (M, 2) [m]:
     the standoff's centre; ctx: the planners' PlanContext (fleet, constraints, criterion, model, Q);
     path_weight: of the average log criterion over the plan's steps (step_weights); localize:
-    (weight, radius [m]) of step_costs' localization term.
+    (weight, radius [m]) of step_costs' localization term; quadrature: where the information adds
+    up (no process noise) and every step's covariance counts, the steps beyond the first
+    QUADRATURE_NEAR in blocks of QUADRATURE_BLOCK (quadrature_blocks): a block's information is
+    its length times that of its middle step, its steps' terms are taken at the covariance of its
+    last step, and the constraint penalty is taken at its middle step alone (F and dF/dx of that
+    objective, exactly; the plain one for plans of at most QUADRATURE_NEAR steps, bit for bit).
     """
     fleet, model = ctx.fleet, ctx.model
     psi, cos, sin, s = plan_rollout(x, s0, psi0, fleet)
-    lin = model.linearize(points[:, :, None, :], s[:, None])  # H (M, Q, L, m, 2)
     crit = criteria.get_criterion(ctx.criterion)
     nq, steps = points.shape[1], x.shape[1]
     c = step_weights(steps, path_weight)
-    if (
-        not ctx.process_cov.any() and path_weight == 0.0 and localize is None and localize_at is None
-    ):  # one covariance counts
+    at_mid = None  # the steps whose positions the information is taken at (None: every step)
+    one = not ctx.process_cov.any() and path_weight == 0.0 and localize is None and localize_at is None
+    if quadrature and not one and not ctx.process_cov.any():
+        starts, lens = quadrature_blocks(steps)
+        at_mid = starts + (lens - 1) // 2
+        lin = model.linearize(points[:, :, None, :], s[:, None, at_mid])  # H (M, Q, B, m, 2)
+        info = _information(lin.jac, lin.noise) * lens[:, None, None].astype(float)
+        p = inv2(inv2(cov0)[:, None, None] + np.cumsum(info, axis=2))  # (M, Q, B, 2, 2): at each block's end
+        loc = None if localize is None else (localize[0] * lens, localize[1])
+        cost, grad = step_costs(p, np.add.reduceat(c, starts), crit, loc)
+        if localize_at is not None:
+            idx, radius, mu = localize_at
+            runs = np.arange(len(idx))
+            blk = np.searchsorted(starts + lens - 1, idx)  # the block that ends at or after the deadline
+            dc, dg = deadline_costs(p[runs, :, blk], weights, radius, mu)
+            cost[runs, :, blk] += dc[:, None]
+            grad[runs, :, blk] += dg
+        logj = np.sum(cost, axis=-1)
+        src = criteria.sandwich2(p, weights[:, None, None, None] * grad)
+        w = np.flip(np.cumsum(np.flip(src, axis=2), axis=2), axis=2) * lens[:, None, None].astype(float)
+    else:
+        lin = model.linearize(points[:, :, None, :], s[:, None])  # H (M, Q, L, m, 2)
+    if at_mid is not None:
+        pass
+    elif one:  # one covariance counts
         p = inv2(inv2(cov0)[:, None] + np.sum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, 2, 2)
         value, dj = crit(p)
         logj = np.log(value)
@@ -171,8 +198,26 @@ def mission_objective(
         if nq > 1
         else criteria.position_gradient(model, lin, w)[:, 0]
     )
-    pen, ds_pen, dpsi = _plan_penalty(s, psi, center, ctx)
-    return f + pen, plan_rollout_vjp(ds + ds_pen, dpsi, cos, sin, fleet)
+    if at_mid is None:
+        pen, ds_pen, dpsi = _plan_penalty(s, psi, center, ctx)
+        return f + pen, plan_rollout_vjp(ds + ds_pen, dpsi, cos, sin, fleet)
+    # a block's information and constraint margins are its middle step's
+    pen, ds_pen, dpsi_at = _plan_penalty(s[:, at_mid], psi[:, at_mid], center, ctx)
+    ds_all, dpsi = np.zeros(s.shape), np.zeros(psi.shape)
+    ds_all[:, at_mid] = ds + ds_pen
+    dpsi[:, at_mid] = dpsi_at
+    return f + pen, plan_rollout_vjp(ds_all, dpsi, cos, sin, fleet)
+
+
+QUADRATURE_NEAR, QUADRATURE_BLOCK = 20, 5  # mission_objective's quadrature: steps alone, then blocks
+
+
+def quadrature_blocks(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """mission_objective's blocks of a plan of `steps` steps: the first QUADRATURE_NEAR steps each
+    alone, then blocks of QUADRATURE_BLOCK (the last one what is left). -> starts (B,), lengths (B,)."""
+    near = min(steps, QUADRATURE_NEAR)
+    starts = np.concatenate([np.arange(near), np.arange(near, steps, QUADRATURE_BLOCK)])
+    return starts, np.diff(np.append(starts, steps))
 
 
 # --------------------------------------------------------------------------- the optimizers
@@ -252,11 +297,10 @@ def projected_lbfgs(
         dy = (gt - g).reshape(flat)
         curv = np.sum(dx * dy, axis=1)
         store = ok & (curv > 1e-12 * np.sum(dx * dx, axis=1))
-        s_hist = np.where(store[:, None, None], np.concatenate([s_hist[:, 1:], dx[:, None]], axis=1), s_hist)
-        y_hist = np.where(store[:, None, None], np.concatenate([y_hist[:, 1:], dy[:, None]], axis=1), y_hist)
-        rho = np.where(
-            store[:, None], np.concatenate([rho[:, 1:], (1.0 / np.where(store, curv, 1.0))[:, None]], axis=1), rho
-        )
+        if store.any():  # the stored runs' histories move up by one, the new pair last
+            s_hist[store] = np.concatenate([s_hist[store, 1:], dx[store, None]], axis=1)
+            y_hist[store] = np.concatenate([y_hist[store, 1:], dy[store, None]], axis=1)
+            rho[store] = np.concatenate([rho[store, 1:], 1.0 / curv[store, None]], axis=1)
         fresh = np.where(ok, fresh & ~store, fresh)
         # a refused step: shorter next time, and the curvature that proposed it forgotten
         t = np.where(ok, 1.0, 0.25 * t)
@@ -410,6 +454,7 @@ def plan_headings(
     iterations: int,
     localize_at: tuple[np.ndarray, float, float] | None = None,
     ftol: float = 0.0,
+    quadrature: bool = False,
 ) -> np.ndarray:
     """Desired headings (M, N) [rad] for step k: the first step of the plan to the target step.
 
@@ -451,6 +496,7 @@ def plan_headings(
                 pw,
                 localize,
                 at,
+                quadrature,
             )
 
         return fun
@@ -570,6 +616,7 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
         iterations=MISSION_ITERATION_FACTOR * opts.iterations,
         localize_at=localize_at,
         ftol=MISSION_FTOL,
+        quadrature=True,
     )
     # The step itself with that room where the turn arc allows it (the steering then keeps it
     # as it is): the plan's constraints are penalties, and a step on the boundary of the standoff
@@ -585,6 +632,9 @@ DEADLINE = "deadline:"  # ctx.memory[DEADLINE + name]: the localization deadline
 # the posterior of the step it started (slices of 12 made default's deadline jumpier, and its end
 # worse: 0.61 m against 0.46-0.50 m on 4 runs).
 ROLLOUT_SLICE = 64
+# A run's deadline rollout starts again at most every this many steps (the deadline of its last one
+# kept meanwhile): a rollout every step was 24 % of mission's time on default-D (cProfile, M = 50).
+ROLLOUT_EVERY = 5
 
 
 def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, float] | None:
@@ -613,22 +663,47 @@ def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, flo
         mem = ctx.memory[DEADLINE + name] = {"start": state, "steps": roll["out"].copy(), "roll": None}
         return mem["steps"], radius, opts.localize_penalty
     ahead = state.k <= mem["steps"]  # a passed deadline stays
-    if np.any(ahead):
-        roll = mem["roll"]
-        if roll is None:
-            roll = mem["roll"] = _start_rollout(mem["start"], state, radius, ctx)
-        else:
-            again = roll["done"]
-            if np.any(again):
-                fresh = _start_rollout(mem["start"], state, radius, ctx)
-                for key, val in fresh.items():
-                    if isinstance(val, np.ndarray):
-                        roll[key] = np.where(again.reshape((-1,) + (1,) * (val.ndim - 1)), val, roll[key])
-        was = roll["done"].copy()
-        _advance_rollout(roll, ctx, radius, ROLLOUT_SLICE)
-        new = roll["done"] & ~was & ahead
-        mem["steps"] = np.where(new, roll["out"], mem["steps"])
+    roll = mem["roll"]
+    if roll is None:
+        roll = mem["roll"] = _start_rollout(mem["start"], state, radius, ctx)
+        roll["began"] = np.full(m, state.k)
+    else:  # a run's next rollout starts ROLLOUT_EVERY steps after its last began, once that one is done
+        again = np.flatnonzero(roll["done"] & ahead & (state.k - roll["began"] >= ROLLOUT_EVERY))
+        if again.size:
+            fresh = _start_rollout(_state_rows(mem["start"], again), _state_rows(state, again), radius, ctx)
+            fresh["began"] = np.full(again.size, state.k)
+            _put_rows(roll, again, fresh)
+    going = np.flatnonzero(~roll["done"] & ahead)  # only these advance (the others' arrays stay as they are)
+    if going.size:
+        sub = _take_rows(roll, going)
+        _advance_rollout(sub, ctx, radius, ROLLOUT_SLICE)
+        _put_rows(roll, going, sub)
+        mem["steps"] = mem["steps"].copy()  # an array returned before stays as it was
+        mem["steps"][going[sub["done"]]] = sub["out"][sub["done"]]
     return mem["steps"], radius, opts.localize_penalty
+
+
+def _state_rows(state, rows: np.ndarray):
+    """The PlanState of the runs in rows."""
+    return dataclasses.replace(
+        state,
+        estimate=state.estimate[rows],
+        cov_prior=state.cov_prior[rows],
+        positions=state.positions[rows],
+        headings=state.headings[rows],
+    )
+
+
+def _take_rows(roll: dict, rows: np.ndarray) -> dict:
+    """The rollout of the runs in rows (every array's rows; the scalars as they are)."""
+    return {key: val[rows] if isinstance(val, np.ndarray) else val for key, val in roll.items()}
+
+
+def _put_rows(roll: dict, rows: np.ndarray, sub: dict) -> None:
+    """Write the rollout sub of the runs in rows back into roll, in place."""
+    for key, val in sub.items():
+        if isinstance(val, np.ndarray):
+            roll[key][rows] = val
 
 
 def _start_rollout(
