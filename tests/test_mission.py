@@ -375,6 +375,36 @@ def test_projected_lbfgs_stops_converged_runs_and_evaluates_only_the_others():
     assert not np.array_equal(x, converged)  # ftol did stop early
 
 
+def test_projected_lbfgs_patience_stops_after_that_many_small_steps_in_a_row():
+    """patience p: a run stops after p accepted steps in a row each lowering F by less than ftol; with
+    an ftol every step is below, after exactly p iterations (all accepted on this quadratic); with a
+    useful ftol later than p = 1, and never higher."""
+    rng = np.random.default_rng(2)
+    m, n = 3, 6
+    b = rng.normal(size=(m, n, n))
+    a = b @ np.swapaxes(b, -1, -2) + 2.0 * np.eye(n)
+    c = rng.normal(0.0, 0.3, (m, n))
+    calls = []
+
+    def fun(x):
+        calls.append(1)
+        d = x[..., 0] - c
+        ad = np.einsum("mij,mj->mi", a, d)
+        return 0.5 * np.sum(d * ad, axis=1), ad[..., None]
+
+    x0 = np.zeros((m, n, 1))
+    for p in (1, 2, 3):
+        calls.clear()
+        mission.projected_lbfgs(fun, x0, 50, ftol=1e9, patience=p)
+        assert len(calls) == 1 + p
+    calls.clear()
+    _, f1 = mission.projected_lbfgs(fun, x0, 50, ftol=1e-3)
+    one = len(calls)
+    calls.clear()
+    _, f3 = mission.projected_lbfgs(fun, x0, 50, ftol=1e-3, patience=3)
+    assert len(calls) > one and np.all(f3 <= f1)
+
+
 def test_blocked_gradient_is_the_block_sum():
     ctx, _, s0, psi0, cov0, points, weights, center = setup("tight", steps=20)
 

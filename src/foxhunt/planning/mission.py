@@ -234,6 +234,7 @@ def projected_lbfgs(
     history: int = LBFGS_HISTORY,
     ftol: float = 0.0,
     subset=None,
+    patience: int = 1,
 ):
     """Minimize fun over the box [-1, 1] per run, batched: projected L-BFGS.
 
@@ -246,7 +247,7 @@ def projected_lbfgs(
     history and step, so run m follows the same path alone or in a batch. One evaluation per
     iteration.
 
-    ftol > 0 stops a run once an accepted step decreases its F by less than ftol (converged
+    ftol > 0 stops a run once `patience` accepted steps in a row decrease its F by less than ftol each (converged
     for the caller's purpose); subset(rows) -> fun over those runs alone (the runs' objectives
     are independent), so a stopped run costs nothing more; without subset every run is
     evaluated and the stopped ones' trials discarded. ftol = 0: all `iterations`. -> x, F.
@@ -260,6 +261,7 @@ def projected_lbfgs(
     rho = np.zeros((m, history))  # 0 marks an empty slot
     t = np.ones(m)
     fresh = np.ones(m, dtype=bool)  # no curvature yet: a gradient step of bounded length
+    small = np.zeros(m, dtype=np.int64)  # accepted steps in a row that lowered F by less than ftol
     for _ in range(iterations):
         k = len(idx)
         flat = (k, -1)
@@ -310,11 +312,12 @@ def projected_lbfgs(
         f_before, f = f, np.where(ok, ft, f)
         g = np.where(ok[:, None, None], gt, g)
         if ftol > 0:
-            stop = ok & (f_before - ft < ftol)
+            small = np.where(ok, np.where(f_before - ft < ftol, small + 1, 0), small)
+            stop = small >= patience
             if stop.any():  # those runs are done: out of every array
                 x_out[idx[stop]], f_out[idx[stop]] = x[stop], f[stop]
                 go = ~stop
-                idx, x, f, g, t, fresh = idx[go], x[go], f[go], g[go], t[go], fresh[go]
+                idx, x, f, g, t, fresh, small = idx[go], x[go], f[go], g[go], t[go], fresh[go], small[go]
                 s_hist, y_hist, rho = s_hist[go], y_hist[go], rho[go]
                 if not len(idx):
                     break
@@ -367,11 +370,14 @@ MISSION_COLD_ITERATIONS = 100
 # iterations: its plan keeps improving through the mission (three_tight, 8 runs: 8 iterations stalled at
 # 3x the limit, 16 reached 1.5x, 24 1.2x; tight 10-15 % lower, default unchanged)
 MISSION_ITERATION_FACTOR = 3
-# mission's refinement of a run stops at the first accepted step that lowers its objective (log criterion
-# units) by less than this: on a re-plan the shifted plan is mostly still optimal, and the rest of the
+# mission's refinement of a run stops when accepted steps lower its objective (log criterion units) by
+# less than this: on a re-plan the shifted plan is mostly still optimal, and the rest of the
 # iterations bought nothing (default-D, 10 runs: final bound 0.4942 m with all 24 iterations, 0.4912 m
 # at 1e-4 in a fifth of the evaluations; tight-A 0.7048 m and 0.7080 m; 1e-3 stopped tight-A too early: 0.96 m)
+# ... once MISSION_PATIENCE accepted steps in a row did so: stopping at the first such step stalled
+# three_tight-D (10 runs: 1.31 m against main's 0.511 m; 0.507 m with all 24 iterations, 0.510 m at 3)
 MISSION_FTOL = 1e-4
+MISSION_PATIENCE = 3
 COARSE_BLOCK, COARSE_ITERATIONS = 10, 200  # multistart's first stage: plans constant over 10-step blocks
 # clairvoyant's cold start: from each start straight to the end criterion, and through the
 # path-weighted objective first (its landscape leads past local optima of the end criterion alone)
@@ -517,6 +523,7 @@ def plan_headings(
                     x[todo],
                     iterations,
                     ftol=ftol,
+                    patience=MISSION_PATIENCE,
                     subset=lambda i, todo=todo, p_sel=p_sel, w=w: objective(todo[i], p_sel[i], w),
                 )[0]
     else:
