@@ -124,9 +124,9 @@ def test_quadrature_is_the_block_sum_of_the_information_and_plain_for_short_plan
     assert f[0] == pytest.approx(ref, rel=1e-10)
     for name in ("default", "tight"):
         ctx, x, s0, psi0, cov0, points, weights, center = setup(name, steps=mission.QUADRATURE_NEAR)
-        for terms in ((1.0, None, None), (1.0, (0.3, 50.0), (np.array([3, 7]), 10.0, 10.0))):
-            a = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, *terms)
-            b = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, *terms, quadrature=True)
+        for pw, loc, at in ((1.0, None, None), (1.0, (0.3, 50.0), (np.array([3, 7]), 10.0, 10.0))):
+            a = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, pw, loc, at)
+            b = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, pw, loc, at, True)
             assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
