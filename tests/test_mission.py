@@ -130,6 +130,34 @@ def test_quadrature_is_the_block_sum_of_the_information_and_plain_for_short_plan
             assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
+def test_mission_uses_the_quadrature_and_the_early_stop_except_with_e(monkeypatch):
+    """mission: the quadrature and (in the refinements) ftol with D and A; with E (EXACT_CRITERIA)
+    the exact objective and every iteration."""
+    seen: list = []
+    real_objective, real_lbfgs = mission.mission_objective, mission.projected_lbfgs
+
+    def objective(*args, **kwargs):
+        seen.append(("quadrature", args[11] if len(args) > 11 else kwargs.get("quadrature", False)))
+        return real_objective(*args, **kwargs)
+
+    def lbfgs(*args, **kwargs):
+        seen.append(("ftol", kwargs.get("ftol", 0.0)))
+        return real_lbfgs(*args, **kwargs)
+
+    monkeypatch.setattr(mission, "mission_objective", objective)
+    monkeypatch.setattr(mission, "projected_lbfgs", lbfgs)
+    pb = problem("default", duration=30.0)
+    for crit in ("D", "A", "E"):
+        simulate(pb, "mission", crit, range(2))
+        quad = {v for k, v in seen if k == "quadrature"}
+        ftol = {v for k, v in seen if k == "ftol"}
+        if crit == "E":
+            assert quad == {False} and ftol == {0.0}
+        else:  # the multistart runs all its iterations, the refinements stop early
+            assert quad == {True} and ftol == {0.0, mission.MISSION_FTOL}
+        seen.clear()
+
+
 def test_objective_value_is_the_criterion_of_the_sequential_posterior():
     """The end term against P_L from L sequential covariance updates (an independent recursion),
     with and without process noise; no penalty here (no constraints)."""

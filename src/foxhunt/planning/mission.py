@@ -378,6 +378,11 @@ MISSION_ITERATION_FACTOR = 3
 # three_tight-D (10 runs: 1.31 m against main's 0.511 m; 0.507 m with all 24 iterations, 0.510 m at 3)
 MISSION_FTOL = 1e-4
 MISSION_PATIENCE = 3
+# mission plans with these criteria on the exact objective with every iteration: E (the largest
+# eigenvalue, not smooth where two eigenvalues cross) ended default-E at 1.11x main's final bound with
+# the quadrature and the early stop (50 runs; 10 runs: 1.18x with the quadrature alone, 1.39x with the
+# early stop alone, 1.000x with neither)
+EXACT_CRITERIA = ("E",)
 COARSE_BLOCK, COARSE_ITERATIONS = 10, 200  # multistart's first stage: plans constant over 10-step blocks
 # clairvoyant's cold start: from each start straight to the end criterion, and through the
 # path-weighted objective first (its landscape leads past local optima of the end criterion alone)
@@ -605,8 +610,10 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
     """mission's step for the hypotheses `groups` and the plan's standoff around `center` (M, 2) [m]
     (plan_headings' arguments): the plan with the room of PLAN_CLEARANCE_STEPS to the moving
     constraints and MISSION_ITERATION_FACTOR x [planner] iterations per step, its first step
-    steered onto that room. -> desired headings (M, N) [rad]."""
+    steered onto that room; the quadrature and the early stop (MISSION_FTOL) except for the
+    criteria in EXACT_CRITERIA. -> desired headings (M, N) [rad]."""
     opts = ctx.options
+    exact = ctx.criterion in EXACT_CRITERIA
     localize = (opts.localize_weight, opts.localize_radius) if opts.localize_weight > 0 else None
     localize_at = localization_deadline(name, state, ctx)
     clearance = PLAN_CLEARANCE_STEPS * float(np.min(ctx.fleet.step_length))
@@ -622,8 +629,8 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
         cold_iterations=MISSION_COLD_ITERATIONS,
         iterations=MISSION_ITERATION_FACTOR * opts.iterations,
         localize_at=localize_at,
-        ftol=MISSION_FTOL,
-        quadrature=True,
+        ftol=0.0 if exact else MISSION_FTOL,
+        quadrature=not exact,
     )
     # The step itself with that room where the turn arc allows it (the steering then keeps it
     # as it is): the plan's constraints are penalties, and a step on the boundary of the standoff
