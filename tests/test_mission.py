@@ -83,6 +83,81 @@ def test_objective_gradient_matches_finite_differences(name, process_noise, term
     assert np.max(np.abs(g - num)) <= 1e-4 * np.max(np.abs(num)) + 1e-7  # central differences, eps 1e-6
 
 
+@pytest.mark.parametrize("name", ["default", "tight", "three_uav"])
+@pytest.mark.parametrize(
+    "terms", [(1.0, None, None), (1.0, (0.3, 50.0), None), (1.0, None, (np.array([3, 27]), 10.0, 10.0))]
+)
+def test_quadrature_objective_gradient_matches_finite_differences(name, terms):
+    """mission's quadrature (33 steps: 20 alone, then blocks of 5, 5, 3): its gradient is that of its
+    value, with the constraint penalty (tight: zones and separations) and a deadline inside a block."""
+    ctx, x, s0, psi0, cov0, points, weights, center = setup(name, steps=33)
+    path_weight, localize, at = terms
+
+    def fun(v):
+        return mission.mission_objective(
+            v, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize, at, quadrature=True
+        )
+
+    f, g = fun(x)
+    num = numerical_gradient(lambda v: fun(v)[0], x)
+    assert np.max(np.abs(g - num)) <= 1e-4 * np.max(np.abs(num)) + 1e-7
+    plain = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, path_weight, localize, at)[0]
+    assert not np.array_equal(f, plain)  # the blocks do change it
+
+
+def test_quadrature_is_the_block_sum_of_the_information_and_plain_for_short_plans():
+    """The quadrature's value against a loop over its blocks (P_b from the information of each
+    block's middle step times its length, the block's step weights at P_b); for plans of at most
+    QUADRATURE_NEAR steps it is the plain objective, bit for bit."""
+    ctx, x, s0, psi0, cov0, points, _, center = setup("default", m=1, steps=47)
+    ctx = dataclasses.replace(ctx, constraints=type(ctx.constraints)())
+    f, _ = mission.mission_objective(x, s0, psi0, cov0, points[:, :1], np.ones(1), center, ctx, 1.0, quadrature=True)
+    starts, lens = mission.quadrature_blocks(47)
+    assert starts.tolist() == list(range(20)) + [20, 25, 30, 35, 40, 45] and lens.sum() == 47
+    s = motion.plan_rollout(x, s0, psi0, ctx.fleet)[3]
+    c = mission.step_weights(47, 1.0)
+    info, ref = np.linalg.inv(cov0[0]), 0.0
+    for a, n in zip(starts, lens, strict=True):
+        lin = ctx.model.linearize(points[0, :1], s[:, a + (n - 1) // 2])
+        info = info + n * lin.jac[0].T @ np.linalg.solve(lin.noise, lin.jac[0])
+        ref += np.sum(c[a : a + n]) * np.log(1.0 / np.linalg.det(info))
+    assert f[0] == pytest.approx(ref, rel=1e-10)
+    for name in ("default", "tight"):
+        ctx, x, s0, psi0, cov0, points, weights, center = setup(name, steps=mission.QUADRATURE_NEAR)
+        for pw, loc, at in ((1.0, None, None), (1.0, (0.3, 50.0), (np.array([3, 7]), 10.0, 10.0))):
+            a = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, pw, loc, at)
+            b = mission.mission_objective(x, s0, psi0, cov0, points, weights, center, ctx, pw, loc, at, True)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_mission_uses_the_quadrature_and_the_early_stop_except_with_e(monkeypatch):
+    """mission: the quadrature and (in the refinements) ftol with D and A; with E (EXACT_CRITERIA)
+    the exact objective and every iteration."""
+    seen: list = []
+    real_objective, real_lbfgs = mission.mission_objective, mission.projected_lbfgs
+
+    def objective(*args, **kwargs):
+        seen.append(("quadrature", args[11] if len(args) > 11 else kwargs.get("quadrature", False)))
+        return real_objective(*args, **kwargs)
+
+    def lbfgs(*args, **kwargs):
+        seen.append(("ftol", kwargs.get("ftol", 0.0)))
+        return real_lbfgs(*args, **kwargs)
+
+    monkeypatch.setattr(mission, "mission_objective", objective)
+    monkeypatch.setattr(mission, "projected_lbfgs", lbfgs)
+    pb = problem("default", duration=30.0)
+    for crit in ("D", "A", "E"):
+        simulate(pb, "mission", crit, range(2))
+        quad = {v for k, v in seen if k == "quadrature"}
+        ftol = {v for k, v in seen if k == "ftol"}
+        if crit == "E":
+            assert quad == {False} and ftol == {0.0}
+        else:  # the multistart runs all its iterations, the refinements stop early
+            assert quad == {True} and ftol == {0.0, mission.MISSION_FTOL}
+        seen.clear()
+
+
 def test_objective_value_is_the_criterion_of_the_sequential_posterior():
     """The end term against P_L from L sequential covariance updates (an independent recursion),
     with and without process noise; no penalty here (no constraints)."""
@@ -216,6 +291,16 @@ def test_localization_deadline_given_off_and_frozen_once_passed():
         assert deadline is not None
         again = deadline[0]
     assert again[0] == 1 and again[1] == again[2] == whole[1] and again[1] != first[1]
+    # the next rollout of a run starts ROLLOUT_EVERY steps after its last one began (k = 2), not before
+    began = 2
+    moved = dataclasses.replace(later, estimate=later.estimate - 1500.0)
+    nxt = mission.greedy_localization_step(dataclasses.replace(state, estimate=moved.estimate), auto, 50.0)
+    assert nxt[1] != whole[1]
+    done = began + mission.ROLLOUT_EVERY + -(-int(nxt[1]) // mission.ROLLOUT_SLICE) - 1  # its last slice
+    for step in range(k + 1, done + 1):
+        deadline = mission.localization_deadline("mission", dataclasses.replace(moved, k=step), auto)
+        assert deadline is not None
+        assert deadline[0][1] == (whole[1] if step < done else nxt[1])
 
 
 @pytest.mark.slow
@@ -281,6 +366,71 @@ def test_projected_lbfgs_finds_the_box_optimum_of_a_quadratic():
         lambda v: tuple(r[1:2] for r in fun(np.concatenate([x[:1], v, x[2:]]))), np.zeros((1, n, 1)), 200
     )
     assert np.array_equal(alone[0], x[1])
+
+
+def test_projected_lbfgs_stops_converged_runs_and_evaluates_only_the_others():
+    """With ftol a run stops at its first accepted step that lowers F by less than ftol; with
+    subset the stopped runs are not evaluated again, and every run ends exactly where it ends
+    alone or with every run evaluated every iteration."""
+    rng = np.random.default_rng(1)
+    m, n = 4, 10
+    b = rng.normal(size=(m, n, n))
+    a = b @ np.swapaxes(b, -1, -2) + np.linspace(0.5, 20.0, m)[:, None, None] * np.eye(n)
+    c = rng.normal(0.0, 0.5, (m, n))
+    seen = []
+
+    def on(rows):
+        def fun(x):
+            seen.append(len(rows))
+            d = x[..., 0] - c[rows]
+            ad = np.einsum("mij,mj->mi", a[rows], d)
+            return 0.5 * np.sum(d * ad, axis=1), ad[..., None]
+
+        return fun
+
+    everyone = np.arange(m)
+    x0 = np.zeros((m, n, 1))
+    x, f = mission.projected_lbfgs(on(everyone), x0, 100, ftol=1e-3, subset=on)
+    assert min(seen) < m and len(seen) < 101  # runs stopped, the rest went on alone, all before 100
+    full, f_full = mission.projected_lbfgs(on(everyone), x0, 100, ftol=1e-3)
+    assert np.array_equal(x, full) and np.array_equal(f, f_full)
+    for i in range(m):
+        alone, _ = mission.projected_lbfgs(on(np.array([i])), x0[:1], 100, ftol=1e-3, subset=lambda r, i=i: on(r + i))
+        assert np.array_equal(alone[0], x[i])
+        best = minimize(lambda v, i=i: on(np.array([i]))(v[None, :, None])[0][0], np.zeros(n), bounds=[(-1, 1)] * n)
+        assert best.fun - 1e-9 <= f[i] <= best.fun + 0.05  # near the optimum, not at it
+    converged, _ = mission.projected_lbfgs(on(everyone), x0, 100)
+    assert not np.array_equal(x, converged)  # ftol did stop early
+
+
+def test_projected_lbfgs_patience_stops_after_that_many_small_steps_in_a_row():
+    """patience p: a run stops after p accepted steps in a row each lowering F by less than ftol; with
+    an ftol every step is below, after exactly p iterations (all accepted on this quadratic); with a
+    useful ftol later than p = 1, and never higher."""
+    rng = np.random.default_rng(2)
+    m, n = 3, 6
+    b = rng.normal(size=(m, n, n))
+    a = b @ np.swapaxes(b, -1, -2) + 2.0 * np.eye(n)
+    c = rng.normal(0.0, 0.3, (m, n))
+    calls = []
+
+    def fun(x):
+        calls.append(1)
+        d = x[..., 0] - c
+        ad = np.einsum("mij,mj->mi", a, d)
+        return 0.5 * np.sum(d * ad, axis=1), ad[..., None]
+
+    x0 = np.zeros((m, n, 1))
+    for p in (1, 2, 3):
+        calls.clear()
+        mission.projected_lbfgs(fun, x0, 50, ftol=1e9, patience=p)
+        assert len(calls) == 1 + p
+    calls.clear()
+    _, f1 = mission.projected_lbfgs(fun, x0, 50, ftol=1e-3)
+    one = len(calls)
+    calls.clear()
+    _, f3 = mission.projected_lbfgs(fun, x0, 50, ftol=1e-3, patience=3)
+    assert len(calls) > one and np.all(f3 <= f1)
 
 
 def test_blocked_gradient_is_the_block_sum():

@@ -102,6 +102,7 @@ def mission_objective(
     path_weight: float = 0.0,
     localize: tuple[float, float] | None = None,
     localize_at: tuple[np.ndarray, float, float] | None = None,
+    quadrature: bool = False,
 ):
     """F (M,) of the module doc and dF/dx (M, L, N) for the plan x (M, L, N).
 
@@ -109,17 +110,43 @@ def mission_objective(
     first step; points (M, Q, 2) [m] with weights (Q,): the emitter hypotheses; center (M, 2) [m]:
     the standoff's centre; ctx: the planners' PlanContext (fleet, constraints, criterion, model, Q);
     path_weight: of the average log criterion over the plan's steps (step_weights); localize:
-    (weight, radius [m]) of step_costs' localization term.
+    (weight, radius [m]) of step_costs' localization term; quadrature: where the information adds
+    up (no process noise) and every step's covariance counts, the steps beyond the first
+    QUADRATURE_NEAR in blocks of QUADRATURE_BLOCK (quadrature_blocks): a block's information is
+    its length times that of its middle step, its steps' terms are taken at the covariance of its
+    last step, and the constraint penalty is taken at its middle step alone (F and dF/dx of that
+    objective, exactly; the plain one for plans of at most QUADRATURE_NEAR steps, bit for bit).
     """
     fleet, model = ctx.fleet, ctx.model
     psi, cos, sin, s = plan_rollout(x, s0, psi0, fleet)
-    lin = model.linearize(points[:, :, None, :], s[:, None])  # H (M, Q, L, m, 2)
     crit = criteria.get_criterion(ctx.criterion)
     nq, steps = points.shape[1], x.shape[1]
     c = step_weights(steps, path_weight)
-    if (
-        not ctx.process_cov.any() and path_weight == 0.0 and localize is None and localize_at is None
-    ):  # one covariance counts
+    at_mid = None  # the steps whose positions the information is taken at (None: every step)
+    one = not ctx.process_cov.any() and path_weight == 0.0 and localize is None and localize_at is None
+    if quadrature and not one and not ctx.process_cov.any():
+        starts, lens = quadrature_blocks(steps)
+        at_mid = starts + (lens - 1) // 2
+        lin = model.linearize(points[:, :, None, :], s[:, None, at_mid])  # H (M, Q, B, m, 2)
+        info = _information(lin.jac, lin.noise) * lens[:, None, None].astype(float)
+        p = inv2(inv2(cov0)[:, None, None] + np.cumsum(info, axis=2))  # (M, Q, B, 2, 2): at each block's end
+        loc = None if localize is None else (localize[0] * lens, localize[1])
+        cost, grad = step_costs(p, np.add.reduceat(c, starts), crit, loc)
+        if localize_at is not None:
+            idx, radius, mu = localize_at
+            runs = np.arange(len(idx))
+            blk = np.searchsorted(starts + lens - 1, idx)  # the block that ends at or after the deadline
+            dc, dg = deadline_costs(p[runs, :, blk], weights, radius, mu)
+            cost[runs, :, blk] += dc[:, None]
+            grad[runs, :, blk] += dg
+        logj = np.sum(cost, axis=-1)
+        src = criteria.sandwich2(p, weights[:, None, None, None] * grad)
+        w = np.flip(np.cumsum(np.flip(src, axis=2), axis=2), axis=2) * lens[:, None, None].astype(float)
+    else:
+        lin = model.linearize(points[:, :, None, :], s[:, None])  # H (M, Q, L, m, 2)
+    if at_mid is not None:
+        pass
+    elif one:  # one covariance counts
         p = inv2(inv2(cov0)[:, None] + np.sum(_information(lin.jac, lin.noise), axis=2))  # (M, Q, 2, 2)
         value, dj = crit(p)
         logj = np.log(value)
@@ -171,8 +198,26 @@ def mission_objective(
         if nq > 1
         else criteria.position_gradient(model, lin, w)[:, 0]
     )
-    pen, ds_pen, dpsi = _plan_penalty(s, psi, center, ctx)
-    return f + pen, plan_rollout_vjp(ds + ds_pen, dpsi, cos, sin, fleet)
+    if at_mid is None:
+        pen, ds_pen, dpsi = _plan_penalty(s, psi, center, ctx)
+        return f + pen, plan_rollout_vjp(ds + ds_pen, dpsi, cos, sin, fleet)
+    # a block's information and constraint margins are its middle step's
+    pen, ds_pen, dpsi_at = _plan_penalty(s[:, at_mid], psi[:, at_mid], center, ctx)
+    ds_all, dpsi = np.zeros(s.shape), np.zeros(psi.shape)
+    ds_all[:, at_mid] = ds + ds_pen
+    dpsi[:, at_mid] = dpsi_at
+    return f + pen, plan_rollout_vjp(ds_all, dpsi, cos, sin, fleet)
+
+
+QUADRATURE_NEAR, QUADRATURE_BLOCK = 20, 5  # mission_objective's quadrature: steps alone, then blocks
+
+
+def quadrature_blocks(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """mission_objective's blocks of a plan of `steps` steps: the first QUADRATURE_NEAR steps each
+    alone, then blocks of QUADRATURE_BLOCK (the last one what is left). -> starts (B,), lengths (B,)."""
+    near = min(steps, QUADRATURE_NEAR)
+    starts = np.concatenate([np.arange(near), np.arange(near, steps, QUADRATURE_BLOCK)])
+    return starts, np.diff(np.append(starts, steps))
 
 
 # --------------------------------------------------------------------------- the optimizers
@@ -182,7 +227,15 @@ LBFGS_HISTORY = 8  # curvature pairs kept per run
 FIRST_STEP = 0.1  # the first (gradient) step moves the largest variable by this [x units]
 
 
-def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HISTORY):
+def projected_lbfgs(
+    fun,
+    x: np.ndarray,
+    iterations: int,
+    history: int = LBFGS_HISTORY,
+    ftol: float = 0.0,
+    subset=None,
+    patience: int = 1,
+):
     """Minimize fun over the box [-1, 1] per run, batched: projected L-BFGS.
 
     fun(x (M, L, N)) -> (F (M,), dF/dx (M, L, N)). The direction is the L-BFGS two-loop
@@ -192,21 +245,30 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
     refusal in a row its history cleared). A non-descent direction, or no curvature yet, falls
     back to the gradient scaled so that the largest variable moves FIRST_STEP. Every run keeps its own
     history and step, so run m follows the same path alone or in a batch. One evaluation per
-    iteration. -> x, F.
+    iteration.
+
+    ftol > 0 stops a run once `patience` accepted steps in a row decrease its F by less than ftol each (converged
+    for the caller's purpose); subset(rows) -> fun over those runs alone (the runs' objectives
+    are independent), so a stopped run costs nothing more; without subset every run is
+    evaluated and the stopped ones' trials discarded. ftol = 0: all `iterations`. -> x, F.
     """
     m = len(x)
     f, g = fun(x)
-    flat = (m, -1)
+    x_out, f_out = np.array(x, dtype=float), np.array(f, dtype=float)  # where each run ends
+    idx = np.arange(m)  # the runs still going: the rows of every array below
     s_hist = np.zeros((m, history, x[0].size))
     y_hist = np.zeros_like(s_hist)
     rho = np.zeros((m, history))  # 0 marks an empty slot
     t = np.ones(m)
     fresh = np.ones(m, dtype=bool)  # no curvature yet: a gradient step of bounded length
+    small = np.zeros(m, dtype=np.int64)  # accepted steps in a row that lowered F by less than ftol
     for _ in range(iterations):
+        k = len(idx)
+        flat = (k, -1)
         gf = g.reshape(flat)
         held = ((x.reshape(flat) <= -1.0) & (gf > 0)) | ((x.reshape(flat) >= 1.0) & (gf < 0))
         q = np.where(held, 0.0, gf)
-        alpha = np.zeros((m, history))
+        alpha = np.zeros((k, history))
         for j in reversed(range(history)):  # newest last
             alpha[:, j] = rho[:, j] * np.sum(s_hist[:, j] * q, axis=1)
             q = q - alpha[:, j, None] * y_hist[:, j]
@@ -224,26 +286,43 @@ def projected_lbfgs(fun, x: np.ndarray, iterations: int, history: int = LBFGS_HI
             steepest[:, None], -np.where(held, 0.0, gf) * (FIRST_STEP / np.where(gmax > 0, gmax, 1.0))[:, None], d
         )
         trial = np.clip(x + (t[:, None] * d).reshape(x.shape), -1.0, 1.0)
-        ft, gt = fun(trial)
+        if k == m:
+            ft, gt = fun(trial)
+        elif subset is not None:
+            ft, gt = subset(idx)(trial)
+        else:  # every run evaluated, the stopped ones where they ended
+            everyone = x_out.copy()
+            everyone[idx] = trial
+            ft, gt = (a[idx] for a in fun(everyone))
         dx = (trial - x).reshape(flat)
         ok = np.isfinite(ft) & (ft <= f + ARMIJO * np.sum(gf * dx, axis=1))
         dy = (gt - g).reshape(flat)
         curv = np.sum(dx * dy, axis=1)
         store = ok & (curv > 1e-12 * np.sum(dx * dx, axis=1))
-        s_hist = np.where(store[:, None, None], np.concatenate([s_hist[:, 1:], dx[:, None]], axis=1), s_hist)
-        y_hist = np.where(store[:, None, None], np.concatenate([y_hist[:, 1:], dy[:, None]], axis=1), y_hist)
-        rho = np.where(
-            store[:, None], np.concatenate([rho[:, 1:], (1.0 / np.where(store, curv, 1.0))[:, None]], axis=1), rho
-        )
+        if store.any():  # the stored runs' histories move up by one, the new pair last
+            s_hist[store] = np.concatenate([s_hist[store, 1:], dx[store, None]], axis=1)
+            y_hist[store] = np.concatenate([y_hist[store, 1:], dy[store, None]], axis=1)
+            rho[store] = np.concatenate([rho[store, 1:], 1.0 / curv[store, None]], axis=1)
         fresh = np.where(ok, fresh & ~store, fresh)
         # a refused step: shorter next time, and the curvature that proposed it forgotten
         t = np.where(ok, 1.0, 0.25 * t)
         rho = np.where((~ok)[:, None] & (t < 0.2)[:, None], 0.0, rho)
         fresh = fresh | (~ok & (t < 0.2))
         x = np.where(ok[:, None, None], trial, x)
-        f = np.where(ok, ft, f)
+        f_before, f = f, np.where(ok, ft, f)
         g = np.where(ok[:, None, None], gt, g)
-    return x, f
+        if ftol > 0:
+            small = np.where(ok, np.where(f_before - ft < ftol, small + 1, 0), small)
+            stop = small >= patience
+            if stop.any():  # those runs are done: out of every array
+                x_out[idx[stop]], f_out[idx[stop]] = x[stop], f[stop]
+                go = ~stop
+                idx, x, f, g, t, fresh, small = idx[go], x[go], f[go], g[go], t[go], fresh[go], small[go]
+                s_hist, y_hist, rho = s_hist[go], y_hist[go], rho[go]
+                if not len(idx):
+                    break
+    x_out[idx], f_out[idx] = x, f
+    return x_out, f_out
 
 
 def blocked(fun, block: int, steps: int):
@@ -291,6 +370,19 @@ MISSION_COLD_ITERATIONS = 100
 # iterations: its plan keeps improving through the mission (three_tight, 8 runs: 8 iterations stalled at
 # 3x the limit, 16 reached 1.5x, 24 1.2x; tight 10-15 % lower, default unchanged)
 MISSION_ITERATION_FACTOR = 3
+# mission's refinement of a run stops when accepted steps lower its objective (log criterion units) by
+# less than this: on a re-plan the shifted plan is mostly still optimal, and the rest of the
+# iterations bought nothing (default-D, 10 runs: final bound 0.4942 m with all 24 iterations, 0.4912 m
+# at 1e-4 in a fifth of the evaluations; tight-A 0.7048 m and 0.7080 m; 1e-3 stopped tight-A too early: 0.96 m)
+# ... once MISSION_PATIENCE accepted steps in a row did so: stopping at the first such step stalled
+# three_tight-D (10 runs: 1.31 m against main's 0.511 m; 0.507 m with all 24 iterations, 0.510 m at 3)
+MISSION_FTOL = 1e-4
+MISSION_PATIENCE = 3
+# mission plans with these criteria on the exact objective with every iteration: E (the largest
+# eigenvalue, not smooth where two eigenvalues cross) ended default-E at 1.11x main's final bound with
+# the quadrature and the early stop (50 runs; 10 runs: 1.18x with the quadrature alone, 1.39x with the
+# early stop alone, 1.000x with neither)
+EXACT_CRITERIA = ("E",)
 COARSE_BLOCK, COARSE_ITERATIONS = 10, 200  # multistart's first stage: plans constant over 10-step blocks
 # clairvoyant's cold start: from each start straight to the end criterion, and through the
 # path-weighted objective first (its landscape leads past local optima of the end criterion alone)
@@ -372,6 +464,8 @@ def plan_headings(
     *,
     iterations: int,
     localize_at: tuple[np.ndarray, float, float] | None = None,
+    ftol: float = 0.0,
+    quadrature: bool = False,
 ) -> np.ndarray:
     """Desired headings (M, N) [rad] for step k: the first step of the plan to the target step.
 
@@ -413,6 +507,7 @@ def plan_headings(
                 pw,
                 localize,
                 at,
+                quadrature,
             )
 
         return fun
@@ -427,7 +522,15 @@ def plan_headings(
             todo = rows if refine_on_plan else rows[~on_plan[rows]]
             if todo.size:
                 sel = np.searchsorted(rows, todo) if not refine_on_plan else slice(None)
-                x[todo] = projected_lbfgs(objective(todo, pts[sel], w), x[todo], iterations)[0]
+                p_sel = pts[sel]
+                x[todo] = projected_lbfgs(
+                    objective(todo, p_sel, w),
+                    x[todo],
+                    iterations,
+                    ftol=ftol,
+                    patience=MISSION_PATIENCE,
+                    subset=lambda i, todo=todo, p_sel=p_sel, w=w: objective(todo[i], p_sel[i], w),
+                )[0]
     else:
         # A plan made before the first observation (PlanEngine._prepare: from the scenario's start)
         # is refined like a warm one where the multistart's cache has nothing for this state.
@@ -507,8 +610,10 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
     """mission's step for the hypotheses `groups` and the plan's standoff around `center` (M, 2) [m]
     (plan_headings' arguments): the plan with the room of PLAN_CLEARANCE_STEPS to the moving
     constraints and MISSION_ITERATION_FACTOR x [planner] iterations per step, its first step
-    steered onto that room. -> desired headings (M, N) [rad]."""
+    steered onto that room; the quadrature and the early stop (MISSION_FTOL) except for the
+    criteria in EXACT_CRITERIA. -> desired headings (M, N) [rad]."""
     opts = ctx.options
+    exact = ctx.criterion in EXACT_CRITERIA
     localize = (opts.localize_weight, opts.localize_radius) if opts.localize_weight > 0 else None
     localize_at = localization_deadline(name, state, ctx)
     clearance = PLAN_CLEARANCE_STEPS * float(np.min(ctx.fleet.step_length))
@@ -524,6 +629,8 @@ def mission_headings(name: str, state, ctx, groups, center: np.ndarray) -> np.nd
         cold_iterations=MISSION_COLD_ITERATIONS,
         iterations=MISSION_ITERATION_FACTOR * opts.iterations,
         localize_at=localize_at,
+        ftol=0.0 if exact else MISSION_FTOL,
+        quadrature=not exact,
     )
     # The step itself with that room where the turn arc allows it (the steering then keeps it
     # as it is): the plan's constraints are penalties, and a step on the boundary of the standoff
@@ -539,6 +646,9 @@ DEADLINE = "deadline:"  # ctx.memory[DEADLINE + name]: the localization deadline
 # the posterior of the step it started (slices of 12 made default's deadline jumpier, and its end
 # worse: 0.61 m against 0.46-0.50 m on 4 runs).
 ROLLOUT_SLICE = 64
+# A run's deadline rollout starts again at most every this many steps (the deadline of its last one
+# kept meanwhile): a rollout every step was 24 % of mission's time on default-D (cProfile, M = 50).
+ROLLOUT_EVERY = 5
 
 
 def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, float] | None:
@@ -567,22 +677,47 @@ def localization_deadline(name: str, state, ctx) -> tuple[np.ndarray, float, flo
         mem = ctx.memory[DEADLINE + name] = {"start": state, "steps": roll["out"].copy(), "roll": None}
         return mem["steps"], radius, opts.localize_penalty
     ahead = state.k <= mem["steps"]  # a passed deadline stays
-    if np.any(ahead):
-        roll = mem["roll"]
-        if roll is None:
-            roll = mem["roll"] = _start_rollout(mem["start"], state, radius, ctx)
-        else:
-            again = roll["done"]
-            if np.any(again):
-                fresh = _start_rollout(mem["start"], state, radius, ctx)
-                for key, val in fresh.items():
-                    if isinstance(val, np.ndarray):
-                        roll[key] = np.where(again.reshape((-1,) + (1,) * (val.ndim - 1)), val, roll[key])
-        was = roll["done"].copy()
-        _advance_rollout(roll, ctx, radius, ROLLOUT_SLICE)
-        new = roll["done"] & ~was & ahead
-        mem["steps"] = np.where(new, roll["out"], mem["steps"])
+    roll = mem["roll"]
+    if roll is None:
+        roll = mem["roll"] = _start_rollout(mem["start"], state, radius, ctx)
+        roll["began"] = np.full(m, state.k)
+    else:  # a run's next rollout starts ROLLOUT_EVERY steps after its last began, once that one is done
+        again = np.flatnonzero(roll["done"] & ahead & (state.k - roll["began"] >= ROLLOUT_EVERY))
+        if again.size:
+            fresh = _start_rollout(_state_rows(mem["start"], again), _state_rows(state, again), radius, ctx)
+            fresh["began"] = np.full(again.size, state.k)
+            _put_rows(roll, again, fresh)
+    going = np.flatnonzero(~roll["done"] & ahead)  # only these advance (the others' arrays stay as they are)
+    if going.size:
+        sub = _take_rows(roll, going)
+        _advance_rollout(sub, ctx, radius, ROLLOUT_SLICE)
+        _put_rows(roll, going, sub)
+        mem["steps"] = mem["steps"].copy()  # an array returned before stays as it was
+        mem["steps"][going[sub["done"]]] = sub["out"][sub["done"]]
     return mem["steps"], radius, opts.localize_penalty
+
+
+def _state_rows(state, rows: np.ndarray):
+    """The PlanState of the runs in rows."""
+    return dataclasses.replace(
+        state,
+        estimate=state.estimate[rows],
+        cov_prior=state.cov_prior[rows],
+        positions=state.positions[rows],
+        headings=state.headings[rows],
+    )
+
+
+def _take_rows(roll: dict, rows: np.ndarray) -> dict:
+    """The rollout of the runs in rows (every array's rows; the scalars as they are)."""
+    return {key: val[rows] if isinstance(val, np.ndarray) else val for key, val in roll.items()}
+
+
+def _put_rows(roll: dict, rows: np.ndarray, sub: dict) -> None:
+    """Write the rollout sub of the runs in rows back into roll, in place."""
+    for key, val in sub.items():
+        if isinstance(val, np.ndarray):
+            roll[key][rows] = val
 
 
 def _start_rollout(
