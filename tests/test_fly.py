@@ -20,6 +20,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from decimal import Decimal
 from pathlib import Path
@@ -317,6 +318,25 @@ class _Sent:
 class _NoToa:
     def close(self) -> None:
         pass
+
+
+def test_the_stop_handler_works_when_the_signal_comes_inside_the_events_wait():
+    """A signal handler runs in the main thread, maybe while it holds the Event's lock inside
+    stop.wait(): the handler must not take that lock itself (stop.set() would wait for it forever)."""
+    from foxhunt.apps.commands import fly as fly_command
+
+    stop = threading.Event()
+    handler = fly_command.stop_handler(stop)
+    returned = threading.Event()
+
+    def signalled_inside_wait() -> None:
+        with stop._cond:  # type: ignore[attr-defined]  # where the signal finds the waiting main thread
+            handler(signal.SIGTERM, None)
+        returned.set()
+
+    threading.Thread(target=signalled_inside_wait, daemon=True).start()
+    assert returned.wait(10.0), "the handler blocked on the lock its own thread holds"
+    assert stop.wait(10.0)
 
 
 def test_path_clearance_is_the_segments_distance_from_each_no_fly_circle():

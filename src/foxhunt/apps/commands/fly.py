@@ -127,6 +127,15 @@ def run(args) -> int:
         return _fly(args, sc, origin, out)
 
 
+def stop_handler(stop: threading.Event):
+    """The SIGINT/SIGTERM handler that sets `stop` from another thread.
+
+    Why not stop.set() itself: a handler runs in the main thread, which may be inside stop.wait()
+    (the flight's poll) holding the Event's lock, a plain Lock: set() would wait for it forever and
+    fly would never stop (seen once in CI: a SIGTERM left fly running for 300 s)."""
+    return lambda *_: threading.Thread(target=stop.set, name="fly-stop", daemon=True).start()
+
+
 def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
     for name in ("log.csv", "decisions.jsonl"):
         if (out / name).exists():
@@ -148,7 +157,8 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
     stop = threading.Event()
     in_main = threading.current_thread() is threading.main_thread()
     # Ctrl-C and SIGTERM end the loop between two steps (not inside a write): the files stay whole.
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
+    handler = stop_handler(stop)
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
     try:
         settings = fly.Settings(
             args.connect_timeout, args.link_timeout, args.toa_wait, args.leap_seconds, args.lead, args.heading
