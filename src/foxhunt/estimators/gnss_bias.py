@@ -16,7 +16,7 @@ consider parameters instead (not updated; the study compares both, docs/realism.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,7 +24,18 @@ from foxhunt.estimators.base import Estimator
 from foxhunt.models.gnss_bias import GnssBiasMeasurement, GnssBiasTransition, bias_prior
 from foxhunt.models.transition import position, position_cov
 
+if TYPE_CHECKING:
+    from foxhunt.models.report import Measurement
+    from foxhunt.sim.sensor_errors import PositionErrors
+
 BIAS_ESTIMATORS = ("gsf", "ekf", "iekf", "ukf")  # the estimators whose state takes the bias components
+
+
+def heard_model(meas: Measurement, bias: PositionErrors | None) -> Any:
+    """The model an update takes for `meas` (models.report.measurement: the UAVs that heard): its
+    model, or, with the bias states of the errors `bias`, GnssBiasMeasurement.heard of those UAVs
+    (their biases in h; what `locate`, `plan` and `fly` pass, a log's or a live message's UAVs)."""
+    return meas.model if bias is None else GnssBiasMeasurement.heard(meas.model, meas.sensors, len(bias.std))
 
 
 @dataclass(frozen=True)

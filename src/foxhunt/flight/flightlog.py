@@ -44,17 +44,16 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from foxhunt import estimators, geodesy
 from foxhunt.estimators import fit, map_fit
-from foxhunt.estimators.gnss_bias import with_gnss_bias
+from foxhunt.estimators.gnss_bias import heard_model, with_gnss_bias
 from foxhunt.estimators.height import HeightPrior, height_bank
 from foxhunt.models import tdoa
 from foxhunt.models.base import MeasurementModel
-from foxhunt.models.gnss_bias import GnssBiasMeasurement
 from foxhunt.models.report import SensorReport, measurement
 from foxhunt.models.transition import RandomWalk, TransitionModel
 from foxhunt.scenario import ECHO, Scenario, echo
@@ -360,8 +359,7 @@ def locate(
             meas = meas._replace(model=_row_sigma_model(meas.model, e.sigma_toa[np.isin(e.uav - 1, meas.sensors)]))
         state = filt.predict(state, transition, first_dt if last_time is None else e.time - last_time, params)
         last_time = e.time
-        told: Any = meas.model if bias is None else GnssBiasMeasurement.heard(meas.model, meas.sensors, len(bias.std))
-        upd = gating.update(filt, state, meas.z, meas.s, told, params)
+        upd = gating.update(filt, state, meas.z, meas.s, heard_model(meas, bias), params)
         state = upd.state
         if upd.impossible[0]:
             impossible.append(e.line)

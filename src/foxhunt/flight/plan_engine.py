@@ -79,8 +79,8 @@ import numpy as np
 from foxhunt import estimators, geodesy
 from foxhunt.estimators import fit
 from foxhunt.estimators.fit import Fit
+from foxhunt.estimators.gnss_bias import heard_model
 from foxhunt.flight import gpstime
-from foxhunt.models.gnss_bias import GnssBiasMeasurement
 from foxhunt.models.report import ReportError, SensorReport, measurement
 from foxhunt.planning import criteria, planners
 from foxhunt.scenario import cut
@@ -555,11 +555,8 @@ class PlanEngine:
                 meas = measurement(told, SensorReport(mpos[None], obs.toa[None], malt, ref))
             except ReportError as exc:
                 raise MessageError(_REPORT_ERRORS.get(exc.field, f"toa: {exc}")) from None
-            bias = self.problem.estimation.bias  # bias states: the update has the biases of the UAVs that heard
-            told_heard: Any = (
-                meas.model if bias is None else GnssBiasMeasurement.heard(meas.model, meas.sensors, len(bias.std))
-            )
-            upd = gate.update(self.filt, state, meas.z, meas.s, told_heard, self.params)
+            bias = self.problem.estimation.bias  # with bias states: the biases of the UAVs that heard
+            upd = gate.update(self.filt, state, meas.z, meas.s, heard_model(meas, bias), self.params)
             state = upd.state
             flags = [
                 w
