@@ -876,7 +876,7 @@ def report(data: dict) -> str:
     worst = max(g["max"] for g in data["grid"].values())
     w(
         f"\nThe default grid is within {100 * worst:.1e} % of the reference optimum on every measured state (the "
-        "issue-3 target was 0.1 %).\n"
+        "target was 0.1 %).\n"
     )
     w("## What this version dropped\n")
     w(
