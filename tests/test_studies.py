@@ -21,6 +21,7 @@ from foxhunt.apps import cli
 from foxhunt.outputs import files
 from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import metrics
+from foxhunt.sim.montecarlo import _chunks
 
 BASE = scenario.load_scenario("default")
 BASE_TEXT = resources.files("foxhunt").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
@@ -373,3 +374,74 @@ def test_save_runs_without_pyarrow_is_one_line_exit_2(scen, tmp_path, monkeypatc
     assert code == 2 and stdout == ""
     assert err.count("\n") == 1 and "--save-runs" in err and "pip install 'foxhunt[save]'" in err, err
     assert not out.exists()
+
+
+# --------------------------------------------------------------------------- several processes
+
+
+def test_a_study_on_two_processes_equals_it_on_one():
+    """--jobs spreads the configurations over processes: the same numbers, the progress of all of
+    them; the panels (run 0 of each batch) are run 0 simulated alone, mission's too."""
+    sc = short(duration=8.0)
+    pr = problem_from_scenario(sc)
+    reports, counted = [], []
+
+    class Bar:
+        def __init__(self):
+            self.seen = []
+
+        def update(self, n):
+            self.seen.append(n)
+
+        def close(self):
+            pass
+
+    for jobs in (1, 2):
+        bar = Bar()
+        reports.append(
+            sim.studies.montecarlo_study(
+                sc,
+                pr,
+                [("gradient", "D"), ("toward", "D")],
+                5,
+                5,
+                lambda total, desc, bar=bar: bar,
+                paper=True,
+                after=([("mission", "A")], 2),
+                jobs=jobs,
+            )
+        )
+        counted.append(sum(bar.seen))
+    one, two = reports
+    assert counted == [(3 * 5 + 2) * pr.steps] * 2
+    timing = ("plan_us_per_run_step", "plan_ms_per_step", "run_time")
+    strip = [[{k: v for k, v in r.items() if k not in timing} for r in rep.rows] for rep in reports]
+    assert [r["label"] for r in one.rows] == ["gradient-D", "toward", "gradient-D-ekf", "mission-A"]
+    assert strip[0] == strip[1]
+    for label in one.tables:
+        for col, v in one.tables[label].items():
+            np.testing.assert_array_equal(v, two.tables[label][col])
+    assert list(one.panels) == list(two.panels) == ["gradient-D (run 0)", "toward (run 0)", "mission-A (run 0)"]
+    for (planner, crit), key in zip([("gradient", "D"), ("toward", "D"), ("mission", "A")], one.panels):
+        alone = sim.simulate(pr, planner, crit, [0]).kept_trajectories()
+        for a, b, c in zip(one.panels[key], two.panels[key], (alone.positions[0], alone.est[0], alone.cov[0])):
+            np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(a, c)
+
+
+def test_montecarlo_keeps_run_0_from_a_first_chunk_its_trajectories_fit_in():
+    pr = problem_from_scenario(short(duration=6.0))
+    (res,) = sim.montecarlo(pr, [("gradient", "D")], 7, chunk_size=3, keep_first=True)
+    (whole,) = sim.montecarlo(pr, [("gradient", "D")], 7, chunk_size=7, keep_trajectories=True)
+    assert res.kept_trajectories().runs == 1
+    np.testing.assert_array_equal(res.kept_trajectories().est, whole.kept_trajectories().est[:1])
+    assert [list(c) for c in _chunks(10, 4, 3)] == [[0, 1, 2], [3, 4, 5, 6], [7, 8, 9]]
+    assert [list(c) for c in _chunks(5, 4, 9)] == [[0, 1, 2, 3], [4]]
+    assert list(_chunks(2, 4, 3)) == [range(2)]
+
+
+def test_a_task_that_fails_in_another_process_raises_here():
+    pr = problem_from_scenario(short(duration=4.0))
+    task = (sim.studies._config_study, (pr, ("no-such-planner", "D"), 2, 2, "numpy", False))
+    with pytest.raises(Exception, match="no-such-planner"):
+        sim.processes.run_tasks([task, task], 2)

@@ -84,6 +84,18 @@ def add_live_overrides(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_jobs_argument(p: argparse.ArgumentParser, default: int) -> None:
+    p.add_argument(
+        "--jobs",
+        type=int_at_least(1),
+        default=default,
+        metavar="J",
+        help="processes: the configurations are spread over J processes, one configuration each at a time "
+        "(the same numbers for every J; each process takes some 150 MB; with --save-runs they run here, one "
+        "after another) (default: %(default)s)",
+    )
+
+
 def add_backend_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--backend",

@@ -3,7 +3,7 @@ whose metric sums merge exactly (the result has the same bits for any chunk size
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -79,6 +79,17 @@ def run_chunks(runs: int, chunk_size: int) -> RunChunks:
     return RunChunks(runs, chunk_size)
 
 
+def _chunks(runs: int, chunk_size: int, first: int) -> Iterator[range]:
+    """run_chunks(runs, chunk_size), but the first chunk at most `first` runs long (0: no limit)."""
+    if not first or first >= chunk_size:
+        yield from run_chunks(runs, chunk_size)
+        return
+    head = min(first, runs)
+    yield range(head)
+    for r in run_chunks(runs - head, chunk_size):
+        yield range(r.start + head, r.stop + head)
+
+
 def montecarlo(
     problem: Problem,
     configs: list[tuple[str, str]],
@@ -88,6 +99,7 @@ def montecarlo(
     chunk_size: int | None = None,
     on_chunk: Callable[[SimResult], None] | None = None,
     backend: str = "numpy",
+    keep_first: bool = False,
 ) -> list[SimResult]:
     """Runs 0..runs-1 of every (planner, criterion) on common random numbers.
 
@@ -95,30 +107,35 @@ def montecarlo(
     whose metric sums are merged exactly: the result has the same bits for any
     chunk size, and memory is bounded by one chunk. `on_chunk(result)` is called
     with every chunk's result, trajectories included (to stream them to a file);
-    the returned results hold trajectories only with `keep_trajectories`.
+    the returned results hold trajectories only with `keep_trajectories`, or with
+    `keep_first` run 0's alone (a study's panel: from the first chunk, cut to the runs whose
+    trajectories fit in a chunk's memory, instead of simulating run 0 again: one run alone
+    costs as much as a batch of hundreds, mission's 40 % of its ten runs').
     `progress(n)` is called with the run-steps done (runs x steps, over all chunks).
     backend: see simulate (chunks with trajectories run on numpy).
     """
     with_tr = keep_trajectories or on_chunk is not None
     if chunk_size is None:
         chunk_size = default_chunk_size(problem, with_tr)
+    first = default_chunk_size(problem, True) if keep_first and not with_tr else 0
     out = []
     for p, c in configs:
         # Merged as they come, so only one chunk's arrays are alive at a time.
         sums, tr_parts, plan_s, run_s, heights = None, [], 0.0, 0.0, []
-        for chunk in run_chunks(runs, chunk_size):
+        for chunk in _chunks(runs, chunk_size, first):
             step = None if progress is None else (lambda n, size=len(chunk): progress(n * size))
-            res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=with_tr, progress=step, backend=backend)
+            keep = with_tr or (keep_first and chunk.start == 0)
+            res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=keep, progress=step, backend=backend)
             if on_chunk is not None:
                 on_chunk(res)
             if res.height is not None:
                 heights.append(res.height)
             sums = res.sums if sums is None else sums.merge(res.sums)
             plan_s, run_s = plan_s + res.plan_seconds, run_s + res.run_seconds
-            if keep_trajectories:
-                assert res.trajectories is not None  # simulate keeps them when asked
-                tr_parts.append(res.trajectories)
-        tr = Trajectories.concat(tr_parts) if keep_trajectories else None
+            if keep_trajectories or (keep_first and chunk.start == 0):
+                tr_parts.append(res.kept_trajectories() if keep_trajectories else res.kept_trajectories().run(0))
+        # concat copies: run 0's rows do not keep its chunk's arrays alive
+        tr = Trajectories.concat(tr_parts) if tr_parts else None
         assert sums is not None  # runs >= 1: at least one chunk
         # the chunks cover 0..runs-1 in order: the indices are made once, not kept per chunk
         prior = problem.estimation.height

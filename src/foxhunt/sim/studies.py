@@ -20,6 +20,7 @@ from foxhunt.sim import metrics
 from foxhunt.sim.loop import simulate
 from foxhunt.sim.montecarlo import default_chunk_size, label, montecarlo
 from foxhunt.sim.problem import Problem
+from foxhunt.sim.processes import run_tasks
 from foxhunt.sim.results import SimResult, Trajectories
 from foxhunt.sim.summary import RMSE_THRESHOLD, add_efficiency, run_summary, study_row
 
@@ -138,6 +139,29 @@ def study_chunk_size(problem: Problem, chunk_size: int | None, keep_trajectories
     return chunk_size or default_chunk_size(problem, keep_trajectories=keep_trajectories)
 
 
+def _config_study(
+    problem: Problem,
+    config: tuple[str, str],
+    runs: int,
+    chunk_size: int,
+    backend: str,
+    panel: bool,
+    *,
+    progress: Callable[[int], None] | None,
+) -> tuple[SimResult, tuple | None]:
+    """One configuration of a study (montecarlo_study's task): its result over runs 0..runs-1 and,
+    with panel, run 0's (positions, est, cov) for the trajectory panels: from the batch on numpy,
+    else run 0 again alone (the same bits)."""
+    kept = panel and backend == "numpy"
+    res = montecarlo(
+        problem, [config], runs, progress=progress, chunk_size=chunk_size, backend=backend, keep_first=kept
+    )[0]
+    if not panel:
+        return res, None
+    tr = res.kept_trajectories() if kept else simulate(problem, *config, [0]).kept_trajectories()
+    return res, (tr.positions[0], tr.est[0], tr.cov[0])
+
+
 def montecarlo_study(
     sc: Scenario,
     problem: Problem,
@@ -149,13 +173,16 @@ def montecarlo_study(
     paper: bool = False,
     after: tuple[list, int] | None = None,
     on_chunk: Callable[[SimResult], None] | None = None,
+    jobs: int = 1,
 ) -> StudyReport:
     """Runs 0..runs-1 of every configuration on common random numbers, and run 0 again alone for
     the trajectory panels (bit-identical to run 0 of the batch).
 
     paper: also the paper's configuration (gradient, D, the EKF) on the same runs, as gradient-D-ekf;
     after: (configs, R), configurations run on the first R runs only, listed last; on_chunk(result):
-    every chunk of the main configurations (then on numpy, keeping the trajectories).
+    every chunk of the main configurations (then on numpy, keeping the trajectories, in this process).
+    jobs: processes (sim.processes.run_tasks), one configuration each at a time, the `after` ones
+    (the costly whole-mission planners) first; the same numbers for any jobs.
     """
     ekf = None
     if paper and problem.estimation.method != "ekf":
@@ -165,39 +192,45 @@ def montecarlo_study(
     desc = f"{len(configs) + (ekf is not None) + len(late)} configs x {runs} runs"
     bar = progress(total, desc) if progress is not None else None
     update = None if bar is None else bar.update
+    # (problem, config, runs, label suffix, panel) in the table's order
+    parts = [(problem, c, runs, "", True) for c in configs]
+    parts += [] if ekf is None else [(ekf, ("gradient", "D"), runs, "-ekf", False)]
+    parts += [(problem, c, late_runs, "", True) for c in late]
     try:
         if on_chunk is None:
-            results = montecarlo(problem, configs, runs, progress=update, chunk_size=chunk_size, backend=backend)
-        else:
+            # the whole-mission configurations first: on several jobs the longest tasks start first
+            first = len(configs) + (ekf is not None)
+            order = [*range(first, len(parts)), *range(first)] if jobs > 1 else list(range(len(parts)))
+            tasks = [(_config_study, (*parts[i][:3], chunk_size, backend, parts[i][4])) for i in order]
+            got = run_tasks(tasks, jobs, update)
+            done = [got[order.index(i)] for i in range(len(parts))]
+        else:  # the chunks stream to on_chunk here
             results = montecarlo(problem, configs, runs, progress=update, chunk_size=chunk_size, on_chunk=on_chunk)
-        papers = (
-            []
-            if ekf is None
-            else montecarlo(ekf, [("gradient", "D")], runs, progress=update, chunk_size=chunk_size, backend=backend)
-        )
-        lates = montecarlo(problem, late, late_runs, progress=update, chunk_size=chunk_size) if late else []
+            done = [(r, None) for r in results]
+            done += [
+                _config_study(*part[:3], chunk_size, backend, False, progress=update) for part in parts[len(configs) :]
+            ]
     finally:
         if bar is not None:
             bar.close()
     rows, tables, warnings = [], {}, []
-    pairs = [(r, problem, "") for r in results]
-    if ekf is not None:
-        pairs += [(r, ekf, "-ekf") for r in papers]
-    pairs += [(r, problem, "") for r in lates]
-    for res, pr, suffix in pairs:
+    panels = {}
+    for (res, panel), (pr, _, _, suffix, _) in zip(done, parts):
         row = study_row(res, pr)
         if row.get("height_warning"):
             warnings.append(f"{row['label']}: {row['height_warning']}")
+        if panel is not None:
+            panels[f"{row['label']} (run 0)"] = panel
         row["label"] += suffix
         tables[row["label"]] = res.sums.table(problem.dt)
         row["metrics_file"] = f"{row['label']}/metrics.csv"
         rows.append(row)
     add_efficiency(rows)
-    panels = {}
-    for p, c in list(configs) + list(late):
-        tr = simulate(problem, p, c, [0]).trajectories
-        assert tr is not None
-        panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
+    if on_chunk is not None:
+        for p, c in [*configs, *late]:
+            tr = simulate(problem, p, c, [0]).trajectories
+            assert tr is not None
+            panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
     return StudyReport(sc, problem, runs, chunk_size, rows, tables, panels, warnings=warnings)
 
 

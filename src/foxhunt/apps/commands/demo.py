@@ -7,7 +7,7 @@ from pathlib import Path
 
 from foxhunt.apps import arguments
 from foxhunt.apps.commands.montecarlo import write_study
-from foxhunt.sim import MAX_RUNS, studies
+from foxhunt.sim import MAX_RUNS, processes, studies
 
 NAME = "demo"
 
@@ -35,6 +35,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="runs (the first R of the M) of the whole-mission rows mission-D and clairvoyant-D, "
         "printed after the paper's; 0 leaves them out (default: %(default)s)",
     )
+    arguments.add_jobs_argument(d, processes.available_cores())
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     arguments.add_backend_argument(d)
     return d
@@ -53,5 +54,6 @@ def run(args) -> int:
         backend=args.backend,
         paper=True,
         after=after,
+        jobs=args.jobs,
     )
     return 0

@@ -83,6 +83,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "name but the study's own files); "
         "needs pip install 'foxhunt[save]'",
     )
+    arguments.add_jobs_argument(m, 1)
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
     arguments.add_backend_argument(m)
     return m
@@ -95,7 +96,17 @@ def run(args) -> int:
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
     if args.save_runs is not None:
         files.optional_import("pyarrow.parquet", "save", "--save-runs")  # before any work
-    write_study(sc, configs, args.runs, args.out, not args.no_progress, args.chunk_size, args.save_runs, args.backend)
+    write_study(
+        sc,
+        configs,
+        args.runs,
+        args.out,
+        not args.no_progress,
+        args.chunk_size,
+        args.save_runs,
+        args.backend,
+        jobs=args.jobs,
+    )
     return 0
 
 
@@ -110,9 +121,11 @@ def write_study(
     backend: str = "numpy",
     paper: bool = False,
     after: tuple[list, int] | None = None,
+    jobs: int = 1,
 ) -> list[dict]:
     """The Monte Carlo study behind `montecarlo` and `demo` (sim.studies.montecarlo_study) and its
-    files in out, all or none; prints the table. save_runs: a file, True for DIR/runs.parquet."""
+    files in out, all or none; prints the table. save_runs: a file, True for DIR/runs.parquet;
+    jobs: processes."""
     t_start = time.perf_counter()
     problem = problem_from_scenario(sc)
     chunk_size = studies.study_chunk_size(problem, chunk_size, keep_trajectories=save_runs is not None)
@@ -136,7 +149,9 @@ def write_study(
     with files.staged_folder(out) as stage:  # the output paths checked before any run; all files or none
         d = stage.dir
         if runs_file is None:
-            report = studies.montecarlo_study(sc, problem, configs, runs, chunk_size, bar, backend, paper, after)
+            report = studies.montecarlo_study(
+                sc, problem, configs, runs, chunk_size, bar, backend, paper, after, jobs=jobs
+            )
         else:
             meta = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "runs": runs}
             origin = sc.geodetic_origin()
