@@ -445,3 +445,20 @@ def test_a_task_that_fails_in_another_process_raises_here():
     task = (sim.studies._config_study, (pr, ("no-such-planner", "D"), 2, 2, "numpy", False))
     with pytest.raises(Exception, match="no-such-planner"):
         sim.processes.run_tasks([task, task], 2)
+
+
+def test_montecarlo_jobs_write_the_same_files(scen, tmp_path):
+    outs = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"j{jobs}"
+        argv = ["montecarlo", str(scen), "--runs", "3", "--planner", "gradient", "toward", "--no-progress"]
+        code, _, err = invoke([*argv, "--jobs", jobs, "--out", str(out)])
+        assert code == 0, err
+        outs.append(out)
+    for name in ("gradient-D/metrics.csv", "toward/metrics.csv", "rmse_vs_bound.png", "trajectories.png"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    err_io = stdio.StringIO()
+    with contextlib.redirect_stderr(err_io), pytest.raises(SystemExit) as ei:
+        cli.main(["montecarlo", str(scen), "--runs", "3", "--jobs", "0", "--out", str(tmp_path / "bad")])
+    assert ei.value.code == 2 and "argument --jobs: must be at least 1, got 0" in err_io.getvalue()
+    assert not (tmp_path / "bad").exists()

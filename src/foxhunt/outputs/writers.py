@@ -36,12 +36,20 @@ def register_writer(name: str) -> Callable[[Writer], Writer]:
     return register
 
 
-def write(folder: Path, report: Any, names: Sequence[str]) -> dict[str, list[Path]]:
-    """Run the writers of `names`, in order, on `report` into `folder`: name -> the paths written."""
+def write(folder: Path, report: Any, names: Sequence[str], workers: Any = None) -> dict[str, list[Path]]:
+    """Run the writers of `names` on `report` into `folder`: name -> the paths written. In order,
+    or on `workers` (a sim.processes.Workers: the figures, which take seconds each, drawn at once;
+    every writer writes its own files)."""
     unknown = [n for n in names if n not in WRITERS]
     if unknown:  # before anything is written
         raise KeyError(f"no writer for {', '.join(unknown)} (registered: {', '.join(WRITERS)})")
-    return {name: WRITERS[name](folder, report) for name in names}
+    if workers is None:
+        return {name: WRITERS[name](folder, report) for name in names}
+    return dict(zip(names, workers.run([(_write_one, (name, folder, report)) for name in names])))
+
+
+def _write_one(name: str, folder: Path, report: Any, *, progress: Any) -> list[Path]:
+    return WRITERS[name](folder, report)
 
 
 def _version() -> str:

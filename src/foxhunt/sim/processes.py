@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import queue as queue_module
 import signal
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from typing import Any
+from typing import Any, Self
 
 Task = tuple[Callable[..., Any], tuple]
 
@@ -45,43 +44,67 @@ def _call(fn: Callable[..., Any], args: tuple) -> Any:
     return fn(*args, progress=_report)
 
 
-def run_tasks(tasks: Sequence[Task], jobs: int, progress: Callable[[int], None] | None = None) -> list:
-    """[fn(*args, progress=...) for fn, args in tasks], on min(jobs, len(tasks)) processes (here
-    when that is 1). progress(n): the run-steps done, from every task."""
+class Workers:
+    """A pool of `jobs` worker processes for several run_tasks calls (start-up paid once), as a
+    context manager; jobs <= 1: every task runs here."""
 
-    def nothing(n: int) -> None:
-        pass
+    def __init__(self, jobs: int):
+        self.jobs = jobs
+        self._pool: ProcessPoolExecutor | None = None
+        self._queue: Any = None
 
-    report = progress or nothing
-    jobs = min(jobs, len(tasks))
-    if jobs <= 1:
-        return [fn(*args, progress=report) for fn, args in tasks]
-    ctx = multiprocessing.get_context("spawn")  # not fork: the parent may hold threads (a progress bar's)
-    q = ctx.Queue()
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_start, initargs=(q,)) as pool:
-        futures: list[Future] = [pool.submit(_call, fn, args) for fn, args in tasks]
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            if exc[0] is not None:  # an error, Ctrl-C or SIGTERM: the running tasks are not waited for
+                for p in list(getattr(self._pool, "_processes", {}).values()):  # no public way before 3.14
+                    p.terminate()
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def run(self, tasks: Sequence[Task], progress: Callable[[int], None] | None = None) -> list:
+        """[fn(*args, progress=...) for fn, args in tasks], here when jobs or len(tasks) is 1, else
+        on the pool (started on first use). progress(n): the run-steps done, from every task."""
+
+        def nothing(n: int) -> None:
+            pass
+
+        report = progress or nothing
+        if self.jobs <= 1 or len(tasks) <= 1:
+            return [fn(*args, progress=report) for fn, args in tasks]
+        if self._pool is None:
+            ctx = multiprocessing.get_context("spawn")  # not fork: the parent may hold threads (a progress bar's)
+            # a SimpleQueue writes on put (no feeder thread): a task's progress is in the pipe
+            # before its result comes back, so none is left over after run
+            self._queue = ctx.SimpleQueue()
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.jobs, mp_context=ctx, initializer=_start, initargs=(self._queue,)
+            )
+        futures: list[Future] = [self._pool.submit(_call, fn, args) for fn, args in tasks]
         pending = set(futures)
         try:
             while pending:
                 done, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
                 for f in done:
                     f.result()  # a task's error, raised here at once
-                _drain(q, report)
-        except BaseException:  # a task's error, Ctrl-C or SIGTERM: the other tasks are not waited for
+                _drain(self._queue, report)
+        except BaseException:
             for f in futures:
                 f.cancel()
-            for p in list(getattr(pool, "_processes", {}).values()):  # no public way before Python 3.14
-                p.terminate()
             raise
         results = [f.result() for f in futures]
-    _drain(q, report)
-    return results
+        _drain(self._queue, report)
+        return results
+
+
+def run_tasks(tasks: Sequence[Task], jobs: int, progress: Callable[[int], None] | None = None) -> list:
+    """Workers(jobs).run(tasks, progress) on a pool of its own."""
+    with Workers(min(jobs, len(tasks))) as workers:
+        return workers.run(tasks, progress)
 
 
 def _drain(q, report: Callable[[int], None]) -> None:
-    while True:
-        try:
-            n = q.get_nowait()
-        except queue_module.Empty:
-            return
-        report(n)
+    while not q.empty():
+        report(q.get())

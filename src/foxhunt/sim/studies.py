@@ -20,7 +20,7 @@ from foxhunt.sim import metrics
 from foxhunt.sim.loop import simulate
 from foxhunt.sim.montecarlo import default_chunk_size, label, montecarlo
 from foxhunt.sim.problem import Problem
-from foxhunt.sim.processes import run_tasks
+from foxhunt.sim.processes import Workers
 from foxhunt.sim.results import SimResult, Trajectories
 from foxhunt.sim.summary import RMSE_THRESHOLD, add_efficiency, run_summary, study_row
 
@@ -174,6 +174,7 @@ def montecarlo_study(
     after: tuple[list, int] | None = None,
     on_chunk: Callable[[SimResult], None] | None = None,
     jobs: int = 1,
+    workers: Workers | None = None,
 ) -> StudyReport:
     """Runs 0..runs-1 of every configuration on common random numbers, and run 0 again alone for
     the trajectory panels (bit-identical to run 0 of the batch).
@@ -181,8 +182,9 @@ def montecarlo_study(
     paper: also the paper's configuration (gradient, D, the EKF) on the same runs, as gradient-D-ekf;
     after: (configs, R), configurations run on the first R runs only, listed last; on_chunk(result):
     every chunk of the main configurations (then on numpy, keeping the trajectories, in this process).
-    jobs: processes (sim.processes.run_tasks), one configuration each at a time, the `after` ones
-    (the costly whole-mission planners) first; the same numbers for any jobs.
+    jobs: processes, one configuration each at a time, the `after` ones (the costly whole-mission
+    planners) first; the same numbers for any jobs; workers: a sim.processes.Workers to run them on
+    instead (its jobs).
     """
     ekf = None
     if paper and problem.estimation.method != "ekf":
@@ -200,9 +202,14 @@ def montecarlo_study(
         if on_chunk is None:
             # the whole-mission configurations first: on several jobs the longest tasks start first
             first = len(configs) + (ekf is not None)
-            order = [*range(first, len(parts)), *range(first)] if jobs > 1 else list(range(len(parts)))
+            pool = workers or Workers(jobs)
+            order = [*range(first, len(parts)), *range(first)] if pool.jobs > 1 else list(range(len(parts)))
             tasks = [(_config_study, (*parts[i][:3], chunk_size, backend, parts[i][4])) for i in order]
-            got = run_tasks(tasks, jobs, update)
+            if workers is None:
+                with pool:
+                    got = pool.run(tasks, update)
+            else:
+                got = pool.run(tasks, update)
             done = [got[order.index(i)] for i in range(len(parts))]
         else:  # the chunks stream to on_chunk here
             results = montecarlo(problem, configs, runs, progress=update, chunk_size=chunk_size, on_chunk=on_chunk)

@@ -17,7 +17,7 @@ from foxhunt.apps.progress import progress as progress_report
 from foxhunt.outputs import files, writers
 from foxhunt.scenario import Scenario, load_scenario
 from foxhunt.scenario_to_problem import problem_from_scenario
-from foxhunt.sim import MAX_CHUNK, configurations, label, studies
+from foxhunt.sim import MAX_CHUNK, configurations, label, processes, studies
 
 NAME = "montecarlo"
 SAVE_RUNS_DEFAULT = "runs.parquet"  # --save-runs without FILE: in the output folder
@@ -146,11 +146,12 @@ def write_study(
     def bar(total: int, desc: str):
         return progress_report(total, progress, what, desc, "run-step")
 
-    with files.staged_folder(out) as stage:  # the output paths checked before any run; all files or none
+    # the output paths checked before any run; all files or none
+    with files.staged_folder(out) as stage, processes.Workers(jobs) as workers:
         d = stage.dir
         if runs_file is None:
             report = studies.montecarlo_study(
-                sc, problem, configs, runs, chunk_size, bar, backend, paper, after, jobs=jobs
+                sc, problem, configs, runs, chunk_size, bar, backend, paper, after, workers=workers
             )
         else:
             meta = {"version": __version__, "scenario": sc.to_dict(), "seed": sc.seed, "runs": runs}
@@ -166,7 +167,7 @@ def write_study(
                 )
         for warning in report.warnings:
             print(f"foxhunt: warning: {warning}", file=sys.stderr)
-        writers.write(d, report, STUDY_OUTPUTS[:-1])
+        writers.write(d, report, STUDY_OUTPUTS[:-1], workers)
         report = replace(
             report, runs_file=None if runs_file is None else str(runs_file), run_time=time.perf_counter() - t_start
         )
