@@ -12,6 +12,8 @@ with KEY one of the spawn-key suffixes below, each named once here:
   POSITION_ERRORS = (3,)  the UAVs' GNSS errors: standard_normal((2, K + 1, N, 2)) (sim.sensor_errors)
   CLOCK_OFFSETS = (4,)    the receivers' clock offsets: standard_normal((K + 1, N)) (sim.sensor_errors)
   REFERENCE_TOA = (5,)    the reference emitter's TOA noise: standard_normal((K, N))
+  EMITTER_ACCELERATION = (6,)  a moving emitter's accelerations: standard_normal((K, 2)), in units of
+                    [emitter] acceleration_std, the one of step k held over the interval before it
 
 A new random quantity takes a new suffix, so the existing streams, and every result that
 depends on them, stay as they are.
@@ -29,6 +31,7 @@ OUTLIERS: tuple[int, ...] = (2,)
 POSITION_ERRORS: tuple[int, ...] = (3,)
 CLOCK_OFFSETS: tuple[int, ...] = (4,)
 REFERENCE_TOA: tuple[int, ...] = (5,)
+EMITTER_ACCELERATION: tuple[int, ...] = (6,)
 
 
 def stream(seed: int, run_index: int, key: tuple[int, ...] = TOA_NOISE) -> np.random.Generator:

@@ -15,7 +15,7 @@ import unicodedata
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
@@ -120,6 +120,7 @@ MAX_ALTITUDE = 1e5  # m: altitudes above (or below) the origin
 SIGMA_TOA_RANGE = (1e-12, 1e-3)  # s: 0.3 mm to 300 km of range noise
 PROPAGATION_SPEED_RANGE = (1.0, 1e9)  # m/s: sound in water or air to beyond light in vacuum
 MAX_SPEED = 1e3  # m/s: UAV speed
+MAX_ACCELERATION = 100.0  # m/s^2: an emitter's acceleration std (10 g)
 MIN_TURN_RATE = 1e-3  # deg/s: a turn radius of 2 300 km at 40 m/s
 MIN_STD = 1e-2  # m: prior standard deviation (and sqrt of a covariance eigenvalue)
 MAX_DELAY = 1.0  # s: outlier delay (300 000 km of excess path)
@@ -194,6 +195,22 @@ class Emitter(StrictModel):
     """[m] The truth's height above the origin; known to the filter unless [prior] altitude_std > 0."""
     latlon: LatLon | None = None  # deg, instead of position (needs [origin])
     """[deg] `[latitude, longitude]` instead of position (needs [origin])."""
+    motion: Literal["static", "constant_velocity"] = "static"
+    """`"static"` (the paper's) or `"constant_velocity"`: the emitter moves, its velocity changed by a random
+    acceleration held over each step (acceleration_std); the filters then estimate [x, y, vx, vy]."""
+    velocity: Vec2 | None = None  # m/s
+    """[m/s] `[vx, vy]`, the truth's velocity at the start (motion = "constant_velocity"; absent: [0, 0])."""
+    acceleration_std: Annotated[float, Field(ge=0, le=MAX_ACCELERATION)] = 0.0  # m/s^2
+    """[m/s^2] The std per axis of the acceleration drawn per run and step and held over the step
+    (Q = sigma_a^2 G G^T, G = [T^2/2 I; T I]); 0: the velocity stays (motion = "constant_velocity")."""
+
+    @model_validator(mode="after")
+    def _static_has_no_velocity(self) -> Emitter:
+        if self.motion == "static":
+            for key, unset in (("velocity", self.velocity is None), ("acceleration_std", self.acceleration_std == 0.0)):
+                if not unset:
+                    raise ValueError(f'{key}: only for a moving emitter; set motion = "constant_velocity"')
+        return self
 
 
 class Prior(StrictModel):
@@ -211,6 +228,11 @@ class Prior(StrictModel):
     """[m] The emitter height the filter is told, the prior's mean (absent: [emitter] altitude)."""
     altitude_std: Annotated[float, Field(ge=0, le=MAX_ALTITUDE)] = 0.0  # m
     """[m] > 0: the height unknown, N(altitude, altitude_std^2); 0: known."""
+    velocity: Vec2 | None = None  # m/s
+    """[m/s] `[vx, vy]`, the prior's mean velocity of a moving emitter (absent: [0, 0])."""
+    velocity_std: Annotated[float, Field(ge=0, le=MAX_SPEED)] = 0.0  # m/s
+    """[m/s] The prior's velocity std per axis, N(velocity, velocity_std^2 I) independent of the
+    position; 0: the velocity is known (a moving emitter)."""
 
     @model_validator(mode="after")
     def _one_of(self) -> Prior:
@@ -626,6 +648,43 @@ class Scenario(StrictModel):
         return self
 
     @model_validator(mode="after")
+    def _motion_supported(self) -> Scenario:
+        if self.emitter.motion == "static":
+            for key, unset in (
+                ("velocity", self.prior.velocity is None),
+                ("velocity_std", self.prior.velocity_std == 0.0),
+            ):
+                if not unset:
+                    raise ValueError(
+                        f'prior.{key}: a velocity prior for a static emitter; set [emitter] motion = "constant_velocity"'
+                    )
+            return self
+        refused = (
+            ("prior.altitude_std", self.prior.altitude_std > 0.0, "an unknown emitter height"),
+            ("uav.position_std", any(u.position_std > 0.0 for u in self.uav), "the UAVs' GNSS errors"),
+            ("uav.position_bias_std", any(u.position_bias_std > 0.0 for u in self.uav), "the UAVs' GNSS biases"),
+            ("measurement.clock_offset_std", self.measurement.clock_offsets, "receiver clock offsets"),
+            ("reference", self.reference is not None, "a reference emitter"),
+            (
+                "measurement.path_loss_exponent",
+                self.measurement.path_loss_exponent is not None,
+                "a range-dependent noise",
+            ),
+        )
+        if self.prior.velocity_std == 0.0 and self.estimator.method in ("iekf", "ukf", "pf"):
+            raise ValueError(
+                f"prior.velocity_std: {self.estimator.method!r} needs a velocity std > 0 (it inverts or draws "
+                "from the prior's covariance); 0, a known velocity, is for gsf and ekf"
+            )
+        for key, given, what in refused:
+            if given:
+                raise ValueError(
+                    f'{key}: {what} is not supported with [emitter] motion = "constant_velocity" (the posterior '
+                    "bound has no joint recursion over both)"
+                )
+        return self
+
+    @model_validator(mode="after")
     def _height_supported(self) -> Scenario:
         if self.prior.altitude_std == 0.0:
             return self
@@ -689,6 +748,7 @@ class Scenario(StrictModel):
 # Keys added after the first outputs were pinned (the measurement errors, mission's localization deadline)
 # that Scenario.to_dict leaves out at these, their default values.
 OMITTED_AT_DEFAULT: dict[str, dict[str, Any]] = {
+    "emitter": {"motion": "static", "velocity": None, "acceleration_std": 0.0},
     "measurement": {
         "reference_range": None,
         "path_loss_exponent": None,
@@ -702,7 +762,7 @@ OMITTED_AT_DEFAULT: dict[str, dict[str, Any]] = {
         "model_clock_offsets": True,
         "height_nodes": DEFAULT_HEIGHT_NODES,
     },
-    "prior": {"altitude": None, "altitude_std": 0.0},
+    "prior": {"altitude": None, "altitude_std": 0.0, "velocity": None, "velocity_std": 0.0},
     "planner": {"localize_deadline": None, "localize_penalty": PlannerOptions.localize_penalty},
 }
 # Tables (the measurement errors) that Scenario.to_dict leaves out at these, their default values.

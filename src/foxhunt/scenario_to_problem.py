@@ -14,7 +14,7 @@ from foxhunt.estimators.height import HeightPrior
 from foxhunt.models.base import MeasurementModel
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel, as_calibrated
 from foxhunt.models.tdoa import TdoaModel
-from foxhunt.models.transition import RandomWalk
+from foxhunt.models.transition import ConstantVelocity, RandomWalk
 from foxhunt.planning import motion
 from foxhunt.scenario import Scenario
 from foxhunt.sim.problem import Estimation, Problem, ReferenceEmitter, World
@@ -27,6 +27,7 @@ def problem_from_scenario(sc: Scenario, *, truth: bool = True) -> Problem:
     truth=False leaves the emitter's true position out (World.truth None): the problem of the live
     engine (`plan`, `fly`, `locate`), which never knows it; only a simulation needs it."""
     cons = sc.constraints
+    moving = sc.emitter.motion == "constant_velocity"
     altitude = np.array([u.altitude for u in sc.uav], dtype=float)
     truth_model, filter_model, position_errors = measurement_models(sc, altitude)
     world = World(
@@ -57,13 +58,21 @@ def problem_from_scenario(sc: Scenario, *, truth: bool = True) -> Problem:
         if sc.measurement.clock_offsets
         else None,
         reference=reference_emitter(sc, truth_model),
+        truth_velocity=np.array(sc.emitter.velocity or [0.0, 0.0], dtype=float) if moving and truth else None,
+        truth_acceleration_std=sc.emitter.acceleration_std if moving else 0.0,
     )
+    mean, cov = np.array(sc.prior.mean, dtype=float), sc.prior.matrix()
+    if moving:  # the state [x, y, vx, vy]: the velocity's prior beside the position's, independent of it
+        mean = np.concatenate([mean, np.array(sc.prior.velocity or [0.0, 0.0], dtype=float)])
+        cov = np.block([[cov, np.zeros((2, 2))], [np.zeros((2, 2)), sc.prior.velocity_std**2 * np.eye(2)]])
     estimation = Estimation(
-        prior_mean=np.array(sc.prior.mean, dtype=float),
-        prior_cov=sc.prior.matrix(),
+        prior_mean=mean,
+        prior_cov=cov,
         method=sc.estimator.method,
         params=sc.estimator.params(),
-        transition=RandomWalk(sc.estimator.process_noise),
+        transition=ConstantVelocity(sc.emitter.acceleration_std, sc.estimator.process_noise)
+        if moving
+        else RandomWalk(sc.estimator.process_noise),
         gate=sc.estimator.gate,
         gate_patience=sc.estimator.gate_patience,
         model=filter_model,

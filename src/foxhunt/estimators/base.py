@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict
 
 from foxhunt.estimators import gaussian
 from foxhunt.models.base import MeasurementModel
-from foxhunt.models.transition import TransitionModel, on_state
+from foxhunt.models.transition import TransitionModel, on_state, position, position_cov
 
 
 class Update(NamedTuple):
@@ -103,6 +103,27 @@ class Estimator:
     @staticmethod
     def moments(state: State) -> tuple[np.ndarray, np.ndarray]:
         return state.mean, state.cov
+
+
+@dataclass(frozen=True)
+class PositionMarginal(Estimator):
+    """An Estimator over [x, ...] (position first, more states after it: a velocity, GNSS biases) whose
+    moments are the position's marginal, what the planners, the gate's checks and the metrics see."""
+
+    @staticmethod
+    def moments(state: State) -> tuple[np.ndarray, np.ndarray]:
+        return position(state.mean), position_cov(state.cov)
+
+
+def position_marginal(est: Estimator, ndim: int) -> PositionMarginal:
+    """`est` over ndim-D states with PositionMarginal's moments; its memory per run scaled from a 2-D
+    Gaussian's 6 doubles (mean, covariance) to ndim + ndim^2, plus the moments."""
+    n = ndim
+
+    def memory(params: Any) -> int:
+        return est.memory_per_run(params) * (n + n * n) // 6 + 8 * (n + n * n)
+
+    return PositionMarginal(est.name, est.init, est.predict, est.update, est.reset, est.params, memory)
 
 
 ESTIMATORS: dict[str, Estimator] = {}

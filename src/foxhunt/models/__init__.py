@@ -9,12 +9,22 @@ from foxhunt.models.base import MEASUREMENT_MODELS, Linearization, MeasurementMo
 from foxhunt.models.height_nuisance import HeightNuisanceModel
 from foxhunt.models.noisy_tdoa import NoisyTdoaModel
 from foxhunt.models.tdoa import SPEED_OF_LIGHT, TdoaModel
-from foxhunt.models.transition import POSITION_MAPPING, RandomWalk, TransitionModel, on_state, position, position_cov
+from foxhunt.models.transition import (
+    POSITION_MAPPING,
+    ConstantVelocity,
+    RandomWalk,
+    TransitionModel,
+    on_state,
+    position,
+    position_cov,
+    velocity,
+)
 
 __all__ = [
     "MEASUREMENT_MODELS",
     "POSITION_MAPPING",
     "SPEED_OF_LIGHT",
+    "ConstantVelocity",
     "HeightNuisanceModel",
     "Linearization",
     "MeasurementModel",
@@ -26,4 +36,5 @@ __all__ = [
     "position",
     "position_cov",
     "register_model",
+    "velocity",
 ]

@@ -93,6 +93,49 @@ class RandomWalk:
         return (self.diffusion * dt) * np.eye(self.ndim)
 
 
+@dataclass(frozen=True)
+class ConstantVelocity:
+    """A moving emitter: state [x, y, vx, vy] [m, m, m/s, m/s], f(x, dt) = F(dt) x with
+    F = [I, dt I; 0, I] (the position moves by v dt), and the discrete white-noise acceleration
+    model: an acceleration of std acceleration_std [m/s^2] per axis drawn per interval and held
+    over it, Q(dt) = sigma_a^2 G G^T with G = [dt^2/2 I; dt I], i.e.
+
+        Q = sigma_a^2 [dt^4/4 I, dt^3/2 I; dt^3/2 I, dt^2 I];
+
+    plus `diffusion` [m^2/s] on the position (the scenario's `[estimator] process_noise`, as
+    RandomWalk's: diffusion dt I in the position block).
+    """
+
+    acceleration_std: float = 0.0  # [m/s^2]
+    diffusion: float = 0.0  # [m^2/s]
+    ndim: int = 4
+
+    @property
+    def static(self) -> bool:
+        return False
+
+    def matrix(self, dt: float) -> np.ndarray:
+        f = np.eye(4)
+        f[0, 2] = f[1, 3] = dt
+        return f
+
+    def function(self, state_mean: np.ndarray, dt: float) -> np.ndarray:
+        out = np.array(state_mean, dtype=float, copy=True)
+        out[..., :2] += dt * out[..., 2:4]
+        return out
+
+    def covar(self, dt: float) -> np.ndarray:
+        g = np.vstack([0.5 * dt * dt * np.eye(2), dt * np.eye(2)])
+        q = self.acceleration_std**2 * (g @ g.T)
+        q[:2, :2] += (self.diffusion * dt) * np.eye(2)
+        return q
+
+
+def velocity(mean: np.ndarray) -> np.ndarray:
+    """The velocity part (..., 2) [m/s] of constant-velocity states (..., 4)."""
+    return mean[..., 2:4]
+
+
 def predict_gaussian(
     mean: np.ndarray, cov: np.ndarray, transition: TransitionModel, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:

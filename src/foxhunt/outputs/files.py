@@ -373,14 +373,22 @@ def write_json(path: str | Path, obj: Any) -> Path:
     return atomic_write(path, write)
 
 
-def trajectory_columns(n_uav: int) -> list[str]:
-    """The trajectory.csv header for N UAVs (SPEC section 6)."""
+VELOCITY_COLUMNS = ["est_vx", "est_vy", "true_vx", "true_vy"]  # a moving emitter's, after the others [m/s]
+
+
+def trajectory_columns(n_uav: int, moving: bool = False) -> list[str]:
+    """The trajectory.csv header for N UAVs (SPEC section 6); a moving emitter's has VELOCITY_COLUMNS last."""
     cols = ["k", "t"]
     for i in range(1, n_uav + 1):
         cols += [f"uav{i}_x", f"uav{i}_y", f"uav{i}_z", f"uav{i}_heading"]
     cols += [f"z{j}" for j in range(2, n_uav + 1)]
     cols += ["est_x", "est_y", "cov_xx", "cov_xy", "cov_yy", "true_x", "true_y", "criterion", "bound", "flags"]
-    return cols
+    return cols + VELOCITY_COLUMNS * moving
+
+
+def moving_trajectories(tr: Trajectories) -> bool:
+    """The runs of a moving emitter (their true velocity recorded; NaN for a static one)."""
+    return bool(tr.true_velocity.size) and bool(np.isfinite(tr.true_velocity[:, 0]).all())
 
 
 def trajectory_arrays(
@@ -411,7 +419,7 @@ def trajectory_arrays(
         cov[..., 0, 1].ravel(),
         cov[..., 1, 1].ravel(),
     )
-    cols["true_x"], cols["true_y"] = np.full(rows, float(truth[0])), np.full(rows, float(truth[1]))
+    cols["true_x"], cols["true_y"] = tr.truth[..., 0].ravel(), tr.truth[..., 1].ravel()
     cols["criterion"], cols["bound"] = tr.criterion.ravel(), tr.bound.ravel()
     flags = np.where(tr.infeasible.ravel(), "infeasible", "").astype(object)
     for word, on in (
@@ -422,7 +430,11 @@ def trajectory_arrays(
     ):
         flags = np.where(on.ravel(), np.where(flags == "", word, flags + " " + word), flags)
     cols["flags"] = flags.astype(str)
-    assert list(cols) == trajectory_columns(n)
+    moving = moving_trajectories(tr)
+    if moving:
+        cols["est_vx"], cols["est_vy"] = tr.est_velocity[..., 0].ravel(), tr.est_velocity[..., 1].ravel()
+        cols["true_vx"], cols["true_vy"] = tr.true_velocity[..., 0].ravel(), tr.true_velocity[..., 1].ravel()
+    assert list(cols) == trajectory_columns(n, moving)
     return cols
 
 

@@ -72,7 +72,7 @@ def write_trajectory_csv(folder: Path, report: Any) -> list[Path]:
     """One row per step (SPEC section 6), with the geodetic columns appended when there is an origin."""
     problem, tr, world = report.problem, report.trajectories, report.problem.world
     rows = files.trajectory_rows(tr, problem.times, world.fleet.altitude, world.truth)
-    header = files.trajectory_columns(problem.n_uav)
+    header = files.trajectory_columns(problem.n_uav, files.moving_trajectories(tr))
     if report.origin is not None:  # appended columns, the SPEC's stay as they are
         header = header + files.trajectory_geodetic_columns(problem.n_uav)
         extra = files.trajectory_geodetic_values(report.uav_latlon, report.est_latlon)

@@ -31,11 +31,11 @@ import numpy as np
 
 from foxhunt import estimators, random_streams
 from foxhunt.estimators import height as height_mod
-from foxhunt.linalg import inv2
+from foxhunt.linalg import inv2, posterior_covariance, symmetrize
 from foxhunt.models.information import gaussian_information
 from foxhunt.models.noisy_tdoa import sensor_jacobian
 from foxhunt.models.report import SensorReport, measurement
-from foxhunt.models.transition import position_cov
+from foxhunt.models.transition import ConstantVelocity, position, position_cov, velocity
 from foxhunt.planning import criteria, motion, planners
 from foxhunt.sim import fastgsf, fastloop, metrics, sensor_errors
 from foxhunt.sim.problem import Problem, outlier_delays, standard_normals
@@ -77,9 +77,15 @@ def simulate(
         raise ValueError(f"unknown backend {backend!r}; choose from numpy, numba")
     if problem.world.truth is None:
         raise ValueError("simulate: the world has no truth (the emitter's position): build it with truth=True")
-    if backend == "numba" and fastloop.supports(problem, planner, criterion, keep_trajectories):
+    moving = problem.world.moving
+    if moving and planner in UNMOVED_PLANNERS:
+        raise ValueError(
+            f'planner {planner!r} does not plan for a moving emitter yet ([emitter] motion = "constant_velocity"); '
+            f"choose one of the one-step planners"
+        )
+    if backend == "numba" and not moving and fastloop.supports(problem, planner, criterion, keep_trajectories):
         return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
-    if backend == "numba" and fastgsf.supports(problem, planner, criterion, keep_trajectories):
+    if backend == "numba" and not moving and fastgsf.supports(problem, planner, criterion, keep_trajectories):
         return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start, fastgsf.closed_loop)
     plan = planners.get_planner(planner)
     criteria.get_criterion(criterion)
@@ -97,13 +103,14 @@ def simulate(
     late = outlier_delays(problem, run_indices) if world.outlier_fraction > 0.0 else None
     assert world.truth is not None  # checked above
     truth = np.broadcast_to(world.truth, (m, 2))
+    motion_truth = None if not moving else _MovingTruth(problem, run_indices)
     filt, fparams = setup.estimator(), setup.params
     gate = estimators.Gate.make(setup.gate, setup.gate_patience, setup.prior_mean, setup.prior_cov, m)
     state = filt.init(setup.prior_mean, setup.prior_cov, run_indices, problem.seed, fparams)
     est, cov = filt.moments(state)
     s = np.broadcast_to(world.positions0, (m, n, 2)).copy()
     psi = np.broadcast_to(world.headings0, (m, n)).copy()
-    info = np.broadcast_to(inv2(setup.prior_cov), (m, 2, 2)).copy()
+    info = np.broadcast_to(inv2(position_cov(setup.prior_cov)), (m, 2, 2)).copy()
     bound = _Bound(model, pe, setup.prior_cov, world.dt, m, ce, n, setup.height)
     ctx = plan_context(problem, criterion, psi, told_truth=True)
 
@@ -112,6 +119,10 @@ def simulate(
     tr = Trajectories.empty(m, kk, n) if keep_trajectories else None
     if tr is not None:
         _record(tr, 0, s, psi, est, cov, info)
+        tr.truth[:, 0] = truth
+        if motion_truth is not None:
+            tr.true_velocity[:, 0] = motion_truth.velocity
+            tr.est_velocity[:, 0] = velocity(state.mean)
 
     plan_seconds = 0.0
     for k in range(1, kk + 1):
@@ -122,6 +133,8 @@ def simulate(
         if tr is not None:  # only recorded, so only computed when kept
             tr.criterion[:, k] = criteria.criterion_value(criterion, cov_prior, est, s, fmodel)
 
+        if motion_truth is not None:  # the emitter moves over the step, then the UAVs hear it
+            truth = motion_truth.advance(k)
         s_true = s if offsets is None else s - offsets[:, k - 1]  # the UAVs report s, they are at s - e
         errors = model.error_std(truth, s_true) * normals[:, k - 1]
         if late is not None:
@@ -140,7 +153,9 @@ def simulate(
         upd = gate.update(filt, state, meas.z, meas.s, meas.model, fparams)
         state = upd.state
         est, cov = filt.moments(state)
-        if bound.plain:
+        if motion_truth is not None:
+            info = motion_truth.bound_step(lin_true)
+        elif bound.plain:
             info = metrics.information_step(
                 info, lin_true.jac, np.linalg.inv(lin_true.noise) if r_inv is None else r_inv
             )
@@ -155,6 +170,10 @@ def simulate(
         sums.impossible += int(upd.impossible.sum())
         if tr is not None:
             _record(tr, k, s, psi, est, cov, info)
+            tr.truth[:, k] = truth
+            if motion_truth is not None:
+                tr.true_velocity[:, k] = motion_truth.velocity
+                tr.est_velocity[:, k] = velocity(state.mean)
             tr.z[:, k] = z
             tr.nis[:, k] = upd.nis
             tr.rejected[:, k] = upd.rejected
@@ -205,7 +224,7 @@ def plan_context(
         constraints=world.constraints,
         criterion=criterion,
         model=setup.model_of(world),
-        prior_mean=np.broadcast_to(setup.prior_mean, (m, 2)),
+        prior_mean=np.broadcast_to(position(setup.prior_mean), (m, 2)),
         initial_headings=initial_headings.copy(),
         options=problem.planner_options,
         process_cov=position_cov(setup.transition.covar(world.dt)),
@@ -280,6 +299,59 @@ def _simulate_numba(problem, planner, criterion, run_indices, progress, t_start,
         plan_seconds=float("nan"),
         run_seconds=time.perf_counter() - t_start,
     )
+
+
+# the planners that plan several steps ahead with a static emitter's information (or are told its
+# one position): refused for a moving emitter until they predict its motion
+UNMOVED_PLANNERS = ("horizon", "mission", "clairvoyant")
+
+
+class _MovingTruth:
+    """A constant-velocity emitter's truth over the runs and its posterior Cramér-Rao bound.
+
+    The truth: x_k = x_{k-1} + v_{k-1} T + a_k T^2 / 2, v_k = v_{k-1} + a_k T with a_k = sigma_a n_k,
+    n_k run m's random_streams.EMITTER_ACCELERATION draws (K, 2). The bound (Tichavsky, Muravchik &
+    Nehorai 1998) for this linear-Gaussian motion and additive measurement noise is, in its
+    covariance form, the Kalman covariance recursion with H at the true positions:
+    B_k^- = F B_{k-1} F^T + Q, B_k = (B_k^-^-1 + H_k^T R^-1 H_k)^-1 (computed as the Kalman update,
+    valid for a singular B^-: a known velocity, no acceleration), B_0 the prior's; its position block
+    is what trajectory.csv's bound measures. With no velocity, no velocity prior std and no
+    acceleration it is the static bound (P_0^-1 + sum H^T R^-1 H)^-1.
+    """
+
+    def __init__(self, problem: Problem, run_indices: np.ndarray):
+        world, setup = problem.world, problem.estimation
+        assert world.truth is not None and world.truth_velocity is not None  # a moving world's truth
+        m = len(run_indices)
+        self.dt = world.dt
+        self.sigma_a = world.truth_acceleration_std
+        self.position = np.broadcast_to(world.truth, (m, 2)).copy()
+        self.velocity = np.broadcast_to(world.truth_velocity, (m, 2)).copy()
+        shape = (world.steps, 2)
+        draws = [
+            random_streams.stream(problem.seed, int(i), random_streams.EMITTER_ACCELERATION).standard_normal(shape)
+            for i in run_indices
+        ]
+        self.normals = np.stack(draws) if draws else np.zeros((0, *shape))
+        truth_model = ConstantVelocity(self.sigma_a)
+        self.f, self.q = truth_model.matrix(self.dt), truth_model.covar(self.dt)
+        self.cov = np.broadcast_to(setup.prior_cov, (m, 4, 4)).copy()
+
+    def advance(self, k: int) -> np.ndarray:
+        """The truth's positions (M, 2) [m] at step k (from step k - 1's)."""
+        a = self.sigma_a * self.normals[:, k - 1]
+        self.position = self.position + self.velocity * self.dt + a * (0.5 * self.dt * self.dt)
+        self.velocity = self.velocity + a * self.dt
+        return self.position
+
+    def bound_step(self, lin_true) -> np.ndarray:
+        """The bound's step with the linearization at the truth; -> the position block's inverse (M, 2, 2),
+        the information the metrics take (their bound is sqrt(trace of its inverse))."""
+        prior = symmetrize(self.f @ self.cov @ self.f.T + self.q)
+        jac = lin_true.jac
+        h = np.concatenate([jac, np.zeros(jac.shape[:-1] + (2,))], axis=-1)
+        self.cov = posterior_covariance(prior, h, lin_true.noise)
+        return inv2(self.cov[:, :2, :2])
 
 
 class _Bound:

@@ -18,6 +18,7 @@ import numpy as np
 
 from foxhunt import random_streams
 from foxhunt.estimators import DEFAULT_ESTIMATOR, Estimator, EstimatorParams, default_params, get_estimator
+from foxhunt.estimators.base import position_marginal
 from foxhunt.estimators.gnss_bias import with_gnss_bias
 from foxhunt.estimators.height import HeightPrior, height_bank
 from foxhunt.models.base import MeasurementModel
@@ -53,6 +54,15 @@ class World:
     position_errors: PositionErrors | None = None  # the UAVs' GNSS errors (sim.sensor_errors); None = exact positions
     clock_errors: ClockErrors | None = None  # the receivers' clock offsets (sim.sensor_errors); None = perfect clocks
     reference: ReferenceEmitter | None = None  # a reference emitter the UAVs also receive; None = none
+    # a moving emitter (scenario [emitter] motion = "constant_velocity"): its velocity at the start (2,) [m/s]
+    # and the acceleration std [m/s^2] per axis held over each step; None = static
+    truth_velocity: np.ndarray | None = None
+    truth_acceleration_std: float = 0.0
+
+    @property
+    def moving(self) -> bool:
+        """The emitter moves (constant velocity, models.transition.ConstantVelocity)."""
+        return self.truth_velocity is not None
 
     @property
     def n_uav(self) -> int:
@@ -72,8 +82,8 @@ class World:
 class Estimation:
     """The estimator and what it is told: the prior, the transition model, the gate."""
 
-    prior_mean: np.ndarray  # (2,) m
-    prior_cov: np.ndarray  # (2, 2) m^2
+    prior_mean: np.ndarray  # (n,) [m, m/s]: (2,) the position; (4,) with a velocity (a moving emitter)
+    prior_cov: np.ndarray  # (n, n) [m^2, m^2/s^2]
     method: str = DEFAULT_ESTIMATOR  # name in estimators.ESTIMATORS
     params: EstimatorParams = field(
         default_factory=lambda: default_params(DEFAULT_ESTIMATOR)
@@ -95,6 +105,8 @@ class Estimation:
     def estimator(self) -> Estimator:
         """The estimator of `method`, with the GNSS biases as states when `bias`, as a bank over the height nodes when the height is unknown."""
         est = get_estimator(self.method)
+        if self.prior_mean.shape[-1] > 2 and self.bias is None:  # a moving emitter: [x, y, vx, vy]
+            est = position_marginal(est, self.prior_mean.shape[-1])
         if self.bias is not None:  # the scenario refuses a bias together with an unknown height
             est = with_gnss_bias(est, self.bias.bias_std, self.bias.bias_tau, self.bias.std**2)
         return est if self.height is None else height_bank(est, self.height)

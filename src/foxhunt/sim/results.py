@@ -26,6 +26,9 @@ class Trajectories:
     restarted: np.ndarray  # (M, K+1) bool, the estimator restarted from the prior at k (gate lock-out)
     degenerate: np.ndarray  # (M, K+1) bool, the update at k was not finite and was skipped
     impossible: np.ndarray  # (M, K+1) bool, z_k was physically impossible (never used)
+    truth: np.ndarray  # (M, K+1, 2) m, the emitter's true position (the same at every k for a static one)
+    true_velocity: np.ndarray  # (M, K+1, 2) m/s, a moving emitter's; NaN for a static one
+    est_velocity: np.ndarray  # (M, K+1, 2) m/s, a moving emitter's estimated velocity; NaN for a static one
 
     @classmethod
     def empty(cls, runs: int, steps: int, n_uav: int) -> Trajectories:
@@ -45,6 +48,9 @@ class Trajectories:
             restarted=np.zeros((m, kp1), dtype=bool),
             degenerate=np.zeros((m, kp1), dtype=bool),
             impossible=np.zeros((m, kp1), dtype=bool),
+            truth=np.empty((m, kp1, 2)),
+            true_velocity=np.full((m, kp1, 2), np.nan),
+            est_velocity=np.full((m, kp1, 2), np.nan),
         )
 
     @property
