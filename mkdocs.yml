@@ -83,6 +83,7 @@ nav:
       - Measurement errors: explanations/measurement-errors.md
       - Estimators compared: estimators.md
       - Planners compared: planners.md
+      - A moving emitter: moving.md
       - Realism studies: realism.md
       - "Signals: from IQ recordings to TOAs": signals.md
       - How fast: explanations/performance.md

@@ -176,3 +176,24 @@ def test_the_planners_that_do_not_predict_the_motion_are_refused():
     for name in ("mission", "horizon", "clairvoyant"):
         with pytest.raises(ValueError, match="moving emitter"):
             sim.simulate(pr, name, "D", [0])
+
+
+def test_the_commands_refuse_what_is_not_built_for_a_moving_emitter_in_one_line(tmp_path):
+    text = tmp_path / "m.toml"
+    base_text = resources.files("foxhunt").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
+    text.write_text(
+        base_text.replace("duration = 300.0", "duration = 5.0")
+        .replace("[prior]", "[prior]\nvelocity_std = 2.0")
+        .replace("[emitter]", '[emitter]\nmotion = "constant_velocity"'),
+        encoding="utf-8",
+    )
+    for argv, key in (
+        (["run", str(text), "--planner", "mission"], "planner 'mission'"),
+        (["montecarlo", str(text), "--runs", "2", "--planner", "horizon"], "planner 'horizon'"),
+        (["montecarlo", str(text), "--runs", "2", "--save-runs"], "--save-runs"),
+        (["plan", str(text)], "emitter.motion"),
+    ):
+        out = tmp_path / "out"
+        code, _, err = invoke([*argv, "--out", str(out)] if argv[0] != "plan" else argv)
+        assert code == 2 and key in err and len(err.strip().splitlines()) == 1, (argv, err)
+        assert not out.exists()

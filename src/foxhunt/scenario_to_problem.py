@@ -16,7 +16,7 @@ from foxhunt.models.noisy_tdoa import NoisyTdoaModel, as_calibrated
 from foxhunt.models.tdoa import TdoaModel
 from foxhunt.models.transition import ConstantVelocity, RandomWalk
 from foxhunt.planning import motion
-from foxhunt.scenario import Scenario
+from foxhunt.scenario import Scenario, ScenarioError
 from foxhunt.sim.problem import Estimation, Problem, ReferenceEmitter, World
 from foxhunt.sim.sensor_errors import ClockErrors, PositionErrors
 
@@ -28,6 +28,11 @@ def problem_from_scenario(sc: Scenario, *, truth: bool = True) -> Problem:
     engine (`plan`, `fly`, `locate`), which never knows it; only a simulation needs it."""
     cons = sc.constraints
     moving = sc.emitter.motion == "constant_velocity"
+    if moving and not truth:
+        raise ScenarioError(
+            'emitter.motion: "constant_velocity" is for the simulations (run, montecarlo, sweep) so far; '
+            "locate, plan and fly take a static emitter"
+        )
     altitude = np.array([u.altitude for u in sc.uav], dtype=float)
     truth_model, filter_model, position_errors = measurement_models(sc, altitude)
     world = World(

@@ -37,6 +37,7 @@ from foxhunt.models.noisy_tdoa import sensor_jacobian
 from foxhunt.models.report import SensorReport, measurement
 from foxhunt.models.transition import ConstantVelocity, position, position_cov, velocity
 from foxhunt.planning import criteria, motion, planners
+from foxhunt.scenario import ScenarioError
 from foxhunt.sim import fastgsf, fastloop, metrics, sensor_errors
 from foxhunt.sim.problem import Problem, outlier_delays, standard_normals
 from foxhunt.sim.results import SimResult, Trajectories
@@ -79,9 +80,9 @@ def simulate(
         raise ValueError("simulate: the world has no truth (the emitter's position): build it with truth=True")
     moving = problem.world.moving
     if moving and planner in UNMOVED_PLANNERS:
-        raise ValueError(
+        raise ScenarioError(
             f'planner {planner!r} does not plan for a moving emitter yet ([emitter] motion = "constant_velocity"); '
-            f"choose one of the one-step planners"
+            "choose gradient, search or a baseline"
         )
     if backend == "numba" and not moving and fastloop.supports(problem, planner, criterion, keep_trajectories):
         return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)

@@ -15,7 +15,7 @@ from foxhunt import __version__
 from foxhunt.apps import arguments
 from foxhunt.apps.progress import progress as progress_report
 from foxhunt.outputs import files, writers
-from foxhunt.scenario import Scenario, load_scenario
+from foxhunt.scenario import Scenario, ScenarioError, load_scenario
 from foxhunt.scenario_to_problem import problem_from_scenario
 from foxhunt.sim import MAX_CHUNK, configurations, label, processes, studies
 
@@ -95,6 +95,8 @@ def run(args) -> int:
     sc = arguments.with_overrides(load_scenario(args.scenario), seed=args.seed, estimator=args.estimator)
     configs = configurations(args.planner or [sc.planner.method], args.criterion or [sc.planner.criterion])
     if args.save_runs is not None:
+        if sc.emitter.motion != "static":
+            raise ScenarioError('--save-runs: not for a moving emitter yet ([emitter] motion = "constant_velocity")')
         files.optional_import("pyarrow.parquet", "save", "--save-runs")  # before any work
     write_study(
         sc,
