@@ -169,7 +169,7 @@ def test_default_chunk_size_fits_memory():
     assert sim.default_chunk_size(pr) == sim.MAX_CHUNK
     with_tr = sim.default_chunk_size(pr, keep_trajectories=True)
     assert 1 <= with_tr < sim.MAX_CHUNK
-    per_run = pr.steps * pr.n_uav * 8 + (pr.steps + 1) * (8 * (4 * pr.n_uav + 8) + 1)
+    per_run = pr.steps * pr.n_uav * 8 + (pr.steps + 1) * (8 * (4 * pr.n_uav + 14) + 1)
     assert with_tr * per_run <= sim.CHUNK_MEMORY
     huge = problem_from_scenario(BASE.with_overrides(duration=5e6))
     assert sim.default_chunk_size(huge) * 5e6 * 2 * 8 <= sim.CHUNK_MEMORY

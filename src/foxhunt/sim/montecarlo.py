@@ -38,13 +38,13 @@ def default_chunk_size(problem: Problem, keep_trajectories: bool = False) -> int
 
     Per run: the TOA noise (K, N), working arrays of a step (a few hundred
     doubles per UAV), the estimator's working memory (the particle filter's particles), and
-    with trajectories (K+1) rows of 4N + 8 doubles.
+    with trajectories (K+1) rows of 4N + 14 doubles (the true position and the velocities among them).
     """
     n, kk = problem.n_uav, problem.steps
     setup = problem.estimation
     per_run = 8 * (kk * n + 256 * n) + setup.estimator().memory_per_run(setup.params)
     if keep_trajectories:
-        per_run += (kk + 1) * (8 * (4 * n + 8) + 1)
+        per_run += (kk + 1) * (8 * (4 * n + 14) + 1)
     return max(1, min(MAX_CHUNK, CHUNK_MEMORY // per_run))
 
 
