@@ -47,7 +47,7 @@ from foxhunt.sim import fastloop
 from foxhunt.sim.fastloop import REFUSED, FieldUse, _f64, _irrelevant, _read, _refused
 
 PLANNER_CODES = {"gradient": 0, "search": 1}
-FASTLOOP_SHA256 = "e19a8f85df4fb5a742a9ff6821ebfbe773a46cbcba9bef8eebc4444c5c640777"
+FASTLOOP_SHA256 = "0da2751575055d72b993c1947d445cee7167417492cd8bc4f67bcc071c34d331"
 LEVELS = 24  # mixture._children's split sizes: levels 0.5, 1, ..., 12 (min(level, 12); eta > split: >= 0.5)
 _compiled = False
 

@@ -126,6 +126,8 @@ PROBLEM_FIELDS: dict[str, FieldUse] = {
     "world.position_errors": _refused(None, "the kernel's UAVs report their true positions"),
     "world.clock_errors": _refused(None, "the kernel's receivers' clocks are perfect"),
     "world.reference": _refused(None, "the kernel has no reference emitter"),
+    "world.truth_velocity": _refused(None, "the kernel's emitter is static"),
+    "world.truth_acceleration_std": _refused(0.0, "the kernel's emitter is static"),
     "estimation.prior_mean": _read("loop.prior_mean"),
     "estimation.prior_cov": _read("loop.prior_cov, loop.prior_info"),
     "estimation.method": _refused("ekf", "the kernel's filter is the plain EKF"),

@@ -84,9 +84,9 @@ def simulate(
             f'planner {planner!r} does not plan for a moving emitter yet ([emitter] motion = "constant_velocity"); '
             "choose gradient, search or a baseline"
         )
-    if backend == "numba" and not moving and fastloop.supports(problem, planner, criterion, keep_trajectories):
+    if backend == "numba" and fastloop.supports(problem, planner, criterion, keep_trajectories):
         return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start)
-    if backend == "numba" and not moving and fastgsf.supports(problem, planner, criterion, keep_trajectories):
+    if backend == "numba" and fastgsf.supports(problem, planner, criterion, keep_trajectories):
         return _simulate_numba(problem, planner, criterion, run_indices, progress, t_start, fastgsf.closed_loop)
     plan = planners.get_planner(planner)
     criteria.get_criterion(criterion)
