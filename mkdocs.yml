@@ -65,6 +65,7 @@ nav:
       - Studies at scale: reference/studies.md
       - "Flight data: locate and ingest": reference/flight-data.md
       - "Real-time guidance: plan and fly": reference/plan-and-fly.md
+      - "The map: view and fly --map": map.md
       - Missions for QGroundControl: reference/missions.md
       - Geodetic positions and heights: reference/geodetic.md
       - The Python library: reference/library.md

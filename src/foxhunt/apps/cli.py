@@ -1,5 +1,5 @@
 """Command line: foxhunt demo | run | montecarlo (SPEC section 6) | sweep (studies) | locate | plan | ingest
-| fly (flight data).
+| fly (flight data) | toa (signals) | view (the map).
 
 Each command is a module of apps.commands (its parser and its run); this module builds the parser
 from `commands.COMMANDS`, runs the chosen command and turns errors into exit codes: 0 success, 2 bad
@@ -18,11 +18,18 @@ from foxhunt.apps.arguments import Parser
 from foxhunt.apps.commands import COMMANDS
 from foxhunt.flight import fly
 from foxhunt.flight.flightlog import LogError
-from foxhunt.outputs import files
+from foxhunt.outputs import files, map_records
 from foxhunt.scenario import BUILTIN, ScenarioError
 
 # The errors of bad input: one line "foxhunt: error: ...", exit code 2.
-INPUT_ERRORS = (ScenarioError, LogError, files.MissingDependency, files.OutputInUse, fly.FlyError)
+INPUT_ERRORS = (
+    ScenarioError,
+    LogError,
+    files.MissingDependency,
+    files.OutputInUse,
+    fly.FlyError,
+    map_records.RecordsError,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

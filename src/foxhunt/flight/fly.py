@@ -1026,8 +1026,9 @@ class Flight:
             + f"; flags {flags}; events {' '.join(record['events']) or '-'}"
         )
 
-    def run(self, stop: threading.Event) -> int:
-        """Steps k = 0..K until the end of the mission or `stop`; -> the steps done."""
+    def run(self, stop: threading.Event, on_step: Callable[[dict], None] | None = None) -> int:
+        """Steps k = 0..K until the end of the mission or `stop`; -> the steps done. on_step(record)
+        after each step's records are written (fly --map: the live map's cue to read them again)."""
         dt, steps = self.pb.dt, self.pb.steps
         self.toa.start()
         t0 = time.monotonic()
@@ -1042,6 +1043,8 @@ class Flight:
             self._sync()
             self.stdout.write(self.status(record) + "\n")
             self.stdout.flush()
+            if on_step is not None:
+                on_step(record)
             events = set()
             k += 1
         return k

@@ -2,8 +2,8 @@
 `run(args) -> int` (the exit code). `COMMANDS` lists them in `foxhunt --help`'s order: a new
 command is one module and one line here."""
 
-from foxhunt.apps.commands import demo, fly, ingest, locate, montecarlo, plan, run, sweep, toa
+from foxhunt.apps.commands import demo, fly, ingest, locate, montecarlo, plan, run, sweep, toa, view
 
-COMMANDS = [demo, run, montecarlo, sweep, locate, plan, ingest, fly, toa]
+COMMANDS = [demo, run, montecarlo, sweep, locate, plan, ingest, fly, toa, view]
 
-__all__ = ["COMMANDS", "demo", "fly", "ingest", "locate", "montecarlo", "plan", "run", "sweep", "toa"]
+__all__ = ["COMMANDS", "demo", "fly", "ingest", "locate", "montecarlo", "plan", "run", "sweep", "toa", "view"]

@@ -8,8 +8,9 @@ import sys
 import threading
 from pathlib import Path
 
-from foxhunt import geodesy
+from foxhunt import __version__, geodesy
 from foxhunt.apps import arguments
+from foxhunt.apps.commands import view
 from foxhunt.flight import fly, plan_engine
 from foxhunt.outputs import files
 from foxhunt.scenario import Scenario, ScenarioError, load_scenario
@@ -32,7 +33,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "a UAV without HEARTBEAT for --link-timeout seconds is lost and no longer commanded. One status line per "
         "step on stdout; DIR/log.csv (locate's flight log: `foxhunt locate DIR/log.csv --scenario SCENARIO` "
         "replays it) and DIR/decisions.jsonl (every step's answer and what was sent to whom), flushed every "
-        "step. Runs for the scenario's duration; Ctrl-C or SIGTERM ends it with both files complete (exit "
+        "step, and DIR/scenario.json (the resolved scenario, for `foxhunt view DIR`). With --map P, the "
+        "map of the flight on http://127.0.0.1:P/, updated every step. Runs for the scenario's duration; Ctrl-C or SIGTERM ends it with both files complete (exit "
         "code 130). The scenario needs an [origin]. Needs pip install 'foxhunt[mavlink]'. See the documentation: "
         "docs/reference/plan-and-fly.md and docs/tutorials/sitl.md.",
     )
@@ -51,8 +53,16 @@ def add_parser(sub) -> argparse.ArgumentParser:
         required=True,
         type=Path,
         metavar="DIR",
-        help="folder for log.csv and decisions.jsonl (which must not exist yet)",
+        help="folder for log.csv, decisions.jsonl and scenario.json (log.csv and decisions.jsonl must not exist yet)",
     )
+    f.add_argument(
+        "--map",
+        type=view.port_number,
+        metavar="P",
+        help="serve the live map of the flight on port P (0: any free one; the URL is on stderr): the page "
+        "of `foxhunt view`, updated every step without a reload; it says so when the flight ends",
+    )
+    view.add_map_options(f)
     f.add_argument(
         "--sysid",
         type=arguments.int_at_least(1, 255),
@@ -153,18 +163,27 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
         engine = plan_engine.PlanEngine(problem, sc.planner.method, sc.planner.criterion, origin)
     except ValueError as exc:  # a planner told the truth
         raise ScenarioError(f"fly: {exc}") from None
-    toa = fly.ToaSource(args.toa)  # listens at once: a port in use is an error before anything else
+    # The map's port and the TOA port are bound at once: one in use is an error before anything else.
+    server = view.open_server(out, args, live=True).start() if args.map is not None else None
+    try:
+        toa = fly.ToaSource(args.toa)
+    except BaseException:
+        if server is not None:
+            server.close()
+        raise
+    if server is not None:
+        print(f"foxhunt fly: the live map on {server.url}", file=sys.stderr, flush=True)
     stop = threading.Event()
     in_main = threading.current_thread() is threading.main_thread()
     # Ctrl-C and SIGTERM end the loop between two steps (not inside a write): the files stay whole.
     handler = stop_handler(stop)
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
+    steps = 0
     try:
         settings = fly.Settings(
             args.connect_timeout, args.link_timeout, args.toa_wait, args.leap_seconds, args.lead, args.heading
         )
         links = fly.connect(args.mavlink, args.sysid, args.connect_timeout, stop)
-        steps = 0
         if links:
             print(
                 f"foxhunt fly: {len(links)} UAVs answered; flying {problem.steps} steps of {problem.dt:g} s -> "
@@ -174,7 +193,9 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
             )
             flight = fly.Flight(problem, engine, origin, links, toa, out, settings, sys.stdout, sys.stderr)
             try:
-                steps = flight.run(stop)
+                files.write_json(out / "scenario.json", {"version": __version__, "scenario": sc.to_dict()})
+                notify = None if server is None else server.notify
+                steps = flight.run(stop, on_step=None if notify is None else lambda _: notify())
             finally:
                 flight.close()
             print(f"foxhunt fly: {flight.summary(steps)}", file=sys.stderr)
@@ -182,6 +203,9 @@ def _fly(args, sc: Scenario, origin: geodesy.Origin, out: Path) -> int:
         toa.close()
         for s, h in previous.items():
             signal.signal(s, h)
+        if server is not None:  # the pages left open say that the flight ended, then the server goes
+            server.finish(f"after {steps} steps" + (" (interrupted)" if stop.is_set() else ""))
+            server.close()
     if stop.is_set():
         print(
             "foxhunt: interrupted"
