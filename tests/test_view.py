@@ -96,6 +96,7 @@ DRAWN = """(() => {
     uavs: q('#uavs circle.uav').map((e) => ({uav: +e.dataset.uav, x: +e.dataset.x, y: +e.dataset.y, sx: +e.getAttribute('cx'), sy: +e.getAttribute('cy')})),
     targets: q('#targets rect.target').map((e) => ({uav: +e.dataset.uav, x: +e.dataset.x, y: +e.dataset.y})),
     ellipse: q('#ellipse95').map(pts)[0] || null,
+    axes: q('#ellipse95').map((e) => [+e.dataset.semiMajor, +e.dataset.semiMinor])[0] || null,
     estimate: q('#estimate').map((e) => [+e.dataset.x, +e.dataset.y])[0] || null,
     truth: q('#truth').map((e) => [+e.dataset.x, +e.dataset.y])[0] || null,
     hyperbolas: q('#hyperbolas path.hyperbola').map((e) => ({uav: +e.dataset.uav, ref: +e.dataset.ref, z: +e.dataset.z, points: path(e)})),
@@ -125,12 +126,16 @@ def show(b: Browser, url: str) -> dict:
     return b.evaluate(DRAWN)
 
 
-def check_ellipse(view: dict, drawn, est, cov) -> None:
-    pts = to_world(view, drawn) - np.asarray(est)
+def check_ellipse(d: dict, est, cov) -> None:
+    """The drawn 95 % ellipse: its semi-axes sqrt(5.991 eigenvalue) of cov, and where it is big
+    enough on the screen to tell, every drawn point at Mahalanobis distance^2 5.991 of est."""
+    lam = np.linalg.eigvalsh(np.asarray(cov))
+    assert d["axes"] == pytest.approx(np.sqrt(CHI2_95 * lam[::-1]), rel=1e-9)
+    pts = to_world(d["view"], d["ellipse"]) - np.asarray(est)
     d2 = np.einsum("ni,ij,nj->n", pts, np.linalg.inv(np.asarray(cov)), pts)
-    # the points are rounded to 0.1 px: the tolerance is what that moves d^2 by
-    tol = 2 * math.sqrt(CHI2_95) * 0.1 / (view["s"] * math.sqrt(np.linalg.eigvalsh(cov)[0]))
-    assert np.all(np.abs(d2 - CHI2_95) < max(tol, 1e-3) * CHI2_95 + 0.02), d2
+    minor_px = math.sqrt(lam[0]) * d["view"]["s"]
+    if minor_px > 20:  # the points are rounded to 0.1 px: d^2 moves by about 2 * 0.1 / minor_px of itself
+        assert np.all(np.abs(d2 / CHI2_95 - 1) < 0.25 / minor_px + 1e-3), d2
 
 
 def check_hyperbola(view: dict, points, ref, pos, z, emitter_up: float) -> None:
@@ -322,7 +327,7 @@ def test_the_page_of_a_run_draws_the_records(browser, run_server, run_dir):
         assert [u["x"], u["y"]] == step["uavs"][u["uav"] - 1]
         assert np.allclose(to_world(d["view"], [u["sx"], u["sy"]]), step["uavs"][u["uav"] - 1], atol=1 / d["view"]["s"])
     assert d["estimate"] == step["est"] and d["truth"] == [6000.0, 8000.0]
-    check_ellipse(d["view"], d["ellipse"], step["est"], step["cov"])
+    check_ellipse(d, step["est"], step["cov"])
     assert d["hyperbolas_k"] == str(k) and len(d["hyperbolas"]) == 1
     h, o = d["hyperbolas"][0], step["tdoa"]["others"][0]
     assert (h["ref"], h["uav"], h["z"]) == (1, 2, o["z"])
@@ -334,6 +339,29 @@ def test_the_page_of_a_run_draws_the_records(browser, run_server, run_dir):
     d5 = show(browser, f"{run_server.url}?step=5")
     assert d5["step"] == "5" and all(t["count"] == 6 for t in d5["tracks"])
     assert d5["hyperbolas"][0]["z"] == rec["steps"][5]["tdoa"]["others"][0]["z"]
+    # step 1: the ellipse is hundreds of pixels wide, every point of it is checked
+    # step 1, zoomed in with the mouse wheel on the estimate until the ellipse is hundreds of
+    # pixels wide: every point of it is checked, and the point under the pointer stays put
+    d1 = show(browser, f"{run_server.url}?step=1")
+    est = np.asarray(rec["steps"][1]["est"])
+    v = d1["view"]
+    left, top = browser.evaluate(
+        "[document.getElementById('map').getBoundingClientRect()].map((r) => [r.left, r.top])[0]"
+    )
+    # the wheel events carry whole-pixel positions in the window: the pointer is on one
+    client = (
+        round(left + v["w"] / 2 + (est[0] - v["cx"]) * v["s"]),
+        round(top + v["h"] / 2 - (est[1] - v["cy"]) * v["s"]),
+    )
+    at = (client[0] - left, client[1] - top)
+    for _ in range(2):
+        wheel = {"type": "mouseWheel", "x": client[0], "y": client[1], "deltaX": 0, "deltaY": -1000}
+        browser.send("Input.dispatchMouseEvent", wheel)
+    browser.wait_for(f"+document.getElementById('map').dataset.scale > {v['s'] * 10}")
+    d1 = browser.evaluate(DRAWN)
+    assert np.allclose(to_world(d1["view"], at), to_world(v, at), atol=1 / d1["view"]["s"])
+    assert math.sqrt(np.linalg.eigvalsh(rec["steps"][1]["cov"])[0]) * d1["view"]["s"] > 20
+    check_ellipse(d1, est, rec["steps"][1]["cov"])
 
 
 def test_the_page_of_a_locate_folder_shows_the_estimate_and_the_last_emission(browser, locate_dir):
@@ -345,7 +373,7 @@ def test_the_page_of_a_locate_folder_shows_the_estimate_and_the_last_emission(br
         with_server.close()
     last = rec["steps"][-1]
     assert d["steps"] == 30 and d["estimate"] == rec["final"]["est"]
-    check_ellipse(d["view"], d["ellipse"], rec["final"]["est"], rec["final"]["cov"])
+    check_ellipse(d, rec["final"]["est"], rec["final"]["cov"])
     o = last["tdoa"]["others"][0]
     check_hyperbola(d["view"], d["hyperbolas"][0]["points"], last["tdoa"]["ref"], o["pos"], o["z"], 0.0)
 
@@ -440,7 +468,7 @@ def test_fly_map_follows_the_flight_live_and_says_when_it_ended(browser, tmp_pat
     assert {t["uav"]: [t["x"], t["y"]] for t in d["targets"]} == last_sent and last_sent
     est = decisions[-1]["estimate"]
     assert d["estimate"] == [est["x"], est["y"]]
-    check_ellipse(d["view"], d["ellipse"], [est["x"], est["y"]], decisions[-1]["covariance"])
+    check_ellipse(d, [est["x"], est["y"]], decisions[-1]["covariance"])
     measured = [s for s in rec["steps"] if s["tdoa"]]
     assert measured and d["hyperbolas_k"] == str(measured[-1]["k"])
     t = measured[-1]["tdoa"]

@@ -409,8 +409,8 @@ async function load() {
   document.body.dataset.steps = rec.steps.length;
   document.body.dataset.version = rec.version;
   document.body.dataset.kind = rec.kind;
+  banner(); // before drawing: the header's content must not move the map after it is drawn
   render();
-  banner();
   document.body.dataset.ready = "1";
 }
 
