@@ -103,6 +103,7 @@ DRAWN = """(() => {
     hyperbolas_k: document.getElementById('hyperbolas').dataset.k,
     nofly: q('#nofly circle.nofly').map((e) => ({x: +e.dataset.x, y: +e.dataset.y, r: +e.dataset.r, sr: +e.getAttribute('r')})),
     area: q('#area rect.area').length,
+    standoff: q('#standoff').map((e) => +e.getAttribute('r'))[0] || null,
     grid: +(document.getElementById('grid').dataset.count || 0),
     scalebar: {metres: +document.getElementById('scalebar').dataset.metres, pixels: +document.getElementById('scalebar').dataset.pixels},
     north: q('#north path').length,
@@ -167,7 +168,7 @@ def test_run_records_are_trajectory_csv_in_metres(run_dir):
             assert step["tdoa"] is None  # row 0: the start, nothing measured
 
 
-def test_montecarlo_run_0_is_the_run_of_run_index_0(tmp_path):
+def test_montecarlo_run_0_is_the_run_of_run_index_0(browser, tmp_path):
     (tmp_path / "s.toml").write_text(run_scenario(30.0), encoding="utf-8")
     code, _, err = invoke(
         ["montecarlo", str(tmp_path / "s.toml"), "--runs", "3", "--planner", "gradient", "straight"]
@@ -184,6 +185,20 @@ def test_montecarlo_run_0_is_the_run_of_run_index_0(tmp_path):
     table = rows(tmp_path / "r" / "trajectory.csv")
     assert [s["est"] for s in rec["steps"]] == [[float(r["est_x"]), float(r["est_y"])] for r in table]
     assert map_records.read_folder(tmp_path / "mc")["config"] == "gradient-D"  # the first by default
+    # the page: a menu of the configurations, ?config= chooses, the menu switches without a reload
+    s = map_server.MapServer(tmp_path / "mc").start()
+    try:
+        d = show(browser, f"{s.url}?config=straight")
+        assert d["configs"] == ["gradient-D", "straight"] and d["estimate"] == rec["steps"][-1]["est"]
+        browser.evaluate(
+            "(() => { const s = document.getElementById('config'); s.value = 'gradient-D';"
+            " s.dispatchEvent(new Event('change')); })()"
+        )
+        gradient = map_records.read_folder(tmp_path / "mc", "gradient-D")["steps"][-1]["est"]
+        browser.wait_for(f"document.getElementById('estimate').dataset.x === '{gradient[0]!r}'")
+        assert browser.evaluate(DRAWN)["configs"] == ["gradient-D", "straight"]  # not made twice
+    finally:
+        s.close()
 
 
 @pytest.fixture(scope="module")
@@ -334,6 +349,7 @@ def test_the_page_of_a_run_draws_the_records(browser, run_server, run_dir):
     check_hyperbola(d["view"], h["points"], step["tdoa"]["ref"], o["pos"], o["z"], 0.0)
     assert d["nofly"] == [{"x": 3000.0, "y": 4000.0, "r": 800.0, "sr": pytest.approx(800.0 * d["view"]["s"])}]
     assert d["area"] == 1 and d["north"] == 1 and d["grid"] >= 4
+    assert d["standoff"] == pytest.approx(1000.0 * d["view"]["s"])
     assert d["scalebar"]["pixels"] == pytest.approx(d["scalebar"]["metres"] * d["view"]["s"])
     # another step: the slider's position is what is drawn
     d5 = show(browser, f"{run_server.url}?step=5")

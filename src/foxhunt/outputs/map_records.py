@@ -32,9 +32,7 @@ from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from foxhunt import geodesy
+from foxhunt import geodesy, geoid
 from foxhunt.scenario import Scenario, ScenarioError, load_scenario, validate_scenario
 
 KINDS = ("fly", "run", "montecarlo", "locate")
@@ -293,12 +291,15 @@ def _decisions(path: Path) -> list[dict]:
 
 
 def _fix_xy(uav: Mapping[str, Any], origin: geodesy.Origin) -> list[float] | None:
-    """A decisions record's UAV fix (lat, lon, alt above mean sea level) -> [x, y] [m]; the height
-    barely moves x, y (the local frame's tilt), so the geoid is not applied here."""
+    """A decisions record's UAV fix (lat, lon, alt above mean sea level) -> [x, y] [m], as fly
+    converts its fixes (the height through the geoid to the ellipsoid)."""
     fix = uav.get("fix")
     if not isinstance(fix, dict) or fix.get("lat") is None or fix.get("lon") is None:
         return None
-    x, y, _ = geodesy.to_local(fix["lat"], fix["lon"], fix.get("alt_msl") or origin.altitude, origin)
+    lat, lon = float(fix["lat"]), float(fix["lon"])
+    msl = fix.get("alt_msl")
+    alt = origin.altitude if msl is None else float(geoid.msl_to_ellipsoidal(float(msl), lat, lon))
+    x, y, _ = geodesy.to_local(lat, lon, alt, origin)
     return [float(x), float(y)]
 
 
@@ -377,8 +378,10 @@ def _locate(folder: Path) -> dict[str, Any]:
         "title": f"locate {log.name}: {info.get('emissions', '?')} emissions",
         "origin": {"latitude": origin.latitude, "longitude": origin.longitude, "altitude": origin.altitude},
         "n_uav": n,
+        # locate.json keeps no emitter height: the hyperbolas are drawn at the origin's (0 up), off
+        # by metres only where the emitter is far above or below it and near the UAVs
         "emitter_altitude": 0.0,
-        "uav_altitude": [0.0] * n,
+        "uav_altitude": [0.0] * n,  # the fixes carry their own heights
         "area": None,
         "no_fly": [],
         "standoff": None,
@@ -412,18 +415,4 @@ def _locate(folder: Path) -> dict[str, Any]:
             | {"targets": None, "flags": [], "events": [f"log {log} not found: the estimate only"]}
         )
     out["steps"] = steps
-    out["emitter_altitude"] = _locate_emitter_altitude(info, origin, mean)
     return out
-
-
-def _locate_emitter_altitude(info: Mapping[str, Any], origin: geodesy.Origin, mean: Sequence[float]) -> float:
-    """The emitter's up [m] in locate's frame: from the estimate's lat/lon/alt when locate.json has
-    them (its ellipsoidal height), else 0."""
-    est = info.get("estimate") or {}
-    if isinstance(est, dict) and est.get("alt") is not None:
-        try:
-            _, _, up = geodesy.to_local(float(est["lat"]), float(est["lon"]), float(est["alt"]), origin)
-            return float(np.asarray(up))
-        except (KeyError, TypeError, ValueError):
-            pass
-    return 0.0

@@ -243,6 +243,10 @@ function drawEstimate() {
     info.textContent = `estimate x ${e.est[0].toFixed(1)} m, y ${e.est[1].toFixed(1)} m; 95 % ellipse ${distText(ell.major)} × ${distText(ell.minor)}`;
   }
   const [sx, sy] = px(e.est[0], e.est[1]);
+  if (state.rec.standoff) {
+    // the standoff the planner keeps from the estimate
+    el("circle", { id: "standoff", class: "standoff", cx: sx, cy: sy, r: state.rec.standoff * state.view.s, "data-r": state.rec.standoff }, m);
+  }
   el("circle", { id: "estimate", class: "estimate", cx: sx, cy: sy, r: 5, "data-x": e.est[0], "data-y": e.est[1] }, m);
 }
 
@@ -415,7 +419,7 @@ async function load() {
 }
 
 function setupConfigs(rec) {
-  if (!rec.configs) return;
+  if (!rec.configs || $("config").options.length) return; // the menu is made once
   $("config-box").hidden = false;
   const sel = $("config");
   for (const c of rec.configs) {
@@ -466,7 +470,7 @@ $("play").addEventListener("click", () => {
   }, 60);
 });
 document.addEventListener("keydown", (ev) => {
-  if (!state.rec) return;
+  if (!state.rec || ev.target === $("slider") || ev.target === $("config")) return; // they take their own keys
   if (ev.key === "ArrowRight") setStep(state.step + 1);
   else if (ev.key === "ArrowLeft") setStep(state.step - 1);
   else if (ev.key === " ") { ev.preventDefault(); $("play").click(); }
