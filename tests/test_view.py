@@ -489,3 +489,21 @@ def test_fly_map_follows_the_flight_live_and_says_when_it_ended(browser, tmp_pat
     assert measured and d["hyperbolas_k"] == str(measured[-1]["k"])
     t = measured[-1]["tdoa"]
     check_hyperbola(d["view"], d["hyperbolas"][0]["points"], t["ref"], t["others"][0]["pos"], t["others"][0]["z"], 0.0)
+
+
+@pytest.mark.slow
+def test_fly_map_stops_on_sigterm_and_the_page_says_it_was_interrupted(browser, tmp_path):
+    pytest.importorskip("pymavlink")
+    import test_fly
+
+    port = free_tcp_port()
+    f = test_fly.Flight(tmp_path, dt=0.2, duration=test_fly.LONG, args=("--map", str(port)))
+    try:
+        wait_for_port(port, f.proc)
+        show(browser, f"http://127.0.0.1:{port}/")
+        code, _, err = f.until("3 measured steps", test_fly.measured(3))
+    finally:
+        f.stop()
+    test_fly.interrupted(code, err)
+    ended = browser.wait_for("document.body.dataset.ended === '1' && document.getElementById('banner').textContent")
+    assert "flight ended" in ended and "interrupted" in ended, ended
