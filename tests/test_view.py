@@ -24,6 +24,7 @@ import subprocess
 import sys
 import time
 import tomllib
+from decimal import Decimal
 from importlib import resources
 from pathlib import Path
 
@@ -433,6 +434,32 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+def check_growing(flight: Path, folder: Path, whole: dict) -> None:
+    """A flight read as it grows (map_records.FlightRecords, what the server keeps) gives the
+    records of the whole: its files written in two parts, each cut inside a line."""
+    folder.mkdir()
+    (folder / "scenario.json").write_bytes((flight / "scenario.json").read_bytes())
+    data = {name: (flight / name).read_bytes() for name in ("decisions.jsonl", "log.csv")}
+    cut = {"decisions.jsonl": len(data["decisions.jsonl"]) // 2}
+    # log.csv as fly leaves it when it has written that much of decisions.jsonl: the rows of every
+    # emission used so far (fly writes them before the step's line), and part of the next
+    first = data["decisions.jsonl"][: cut["decisions.jsonl"]].splitlines()[:-1]
+    used = [Decimal(r["emission"]["gps_time"]) for r in map(json.loads, first) if r.get("emission")]
+    lines = data["log.csv"].splitlines(keepends=True)
+    upto = 1 + sum(1 for line in lines[1:] if Decimal(line.split(b",")[0].decode()) <= max(used))
+    cut["log.csv"] = sum(map(len, lines[:upto])) + len(lines[upto]) // 2
+    for name, b in data.items():
+        (folder / name).write_bytes(b[: cut[name]])
+    follower = map_records.FlightRecords(folder)
+    half = follower.read()
+    assert 0 < len(half["steps"]) < len(whole["steps"])
+    assert half["steps"] == whole["steps"][: len(half["steps"])]
+    for name, b in data.items():
+        with open(folder / name, "ab") as out:
+            out.write(b[cut[name] :])
+    assert follower.read()["steps"] == whole["steps"]
+
+
 def wait_for_port(port: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
     while True:
@@ -487,6 +514,7 @@ def test_fly_map_follows_the_flight_live_and_says_when_it_ended(browser, tmp_pat
     check_ellipse(d, [est["x"], est["y"]], decisions[-1]["covariance"])
     measured = [s for s in rec["steps"] if s["tdoa"]]
     assert measured and d["hyperbolas_k"] == str(measured[-1]["k"])
+    check_growing(f.out, tmp_path / "growing", rec)
     t = measured[-1]["tdoa"]
     check_hyperbola(d["view"], d["hyperbolas"][0]["points"], t["ref"], t["others"][0]["pos"], t["others"][0]["z"], 0.0)
 

@@ -18,6 +18,7 @@ never served as they are: only the JSON built from them leaves the server.
 from __future__ import annotations
 
 import json
+import socket
 import threading
 import time
 from http import HTTPStatus
@@ -36,7 +37,8 @@ ASSETS = {
     "/map.css": ("map.css", "text/css; charset=utf-8"),
 }
 WATCHED = ("decisions.jsonl", "log.csv", "scenario.json", "trajectory.csv", "summary.json", "locate.json")
-LINGER = 2.0  # s: after a live flight ends, how long the server waits for open pages to see it
+HANDLER_TIMEOUT = 10.0  # s, per socket operation of a request
+LINGER = 5.0  # s: after a live flight ends, how long the server waits for open pages to see it
 
 
 def asset(name: str) -> bytes:
@@ -69,10 +71,15 @@ class MapServer:
         self._version = 0
         self._signature: tuple = ()
         self._cache: dict[str | None, tuple[tuple, dict]] = {}
+        self._flight: map_records.FlightRecords | None = None  # a fly folder's, read as it grows
+        self._reading = threading.Lock()  # one request reads the folder at a time
         self._last_poll = 0.0  # time.monotonic() of the last /status.json
         self._ended_seen = False
-        self._httpd = ThreadingHTTPServer((host, port), _handler(self))
-        self._httpd.daemon_threads = True
+        server_class = _ServerV6 if ":" in host else ThreadingHTTPServer  # ::1, an IPv6 address
+        self._httpd = server_class((host, port), _handler(self))
+        # server_close() waits for the requests being answered: the last answer, "ended", reaches the
+        # page before fly exits (a request is short: the handler's socket times out, HANDLER_TIMEOUT)
+        self._httpd.daemon_threads = False
         self._thread: threading.Thread | None = None
 
     @property
@@ -133,9 +140,13 @@ class MapServer:
                 self._signature = sig
                 self._version += 1
             self._last_poll = time.monotonic()
-            if self.ended:
-                self._ended_seen = True
             return {"version": self._version, "live": self.live, "ended": self.ended, "message": self.message}
+
+    def answered(self, obj: dict) -> None:
+        """A status or records answer was written whole to a page (the handler's cue)."""
+        if obj.get("ended"):
+            with self._lock:
+                self._ended_seen = True
 
     def records(self, config: str | None) -> dict[str, Any]:
         status = self.status()
@@ -145,20 +156,33 @@ class MapServer:
         if cached is not None and cached[0] == self._signature:
             rec = cached[1]
         else:
-            try:
-                rec = map_records.read_folder(self.folder, key, self.scenario)
-            except map_records.RecordsError as exc:
-                if not self.live:
-                    raise
-                rec = {"kind": "fly", "title": f"flight {self.folder.name}", "steps": [], "waiting": str(exc)}
+            with self._reading:
+                try:
+                    rec = self._read(key)
+                except map_records.RecordsError as exc:
+                    if not self.live:
+                        raise
+                    rec = {"kind": "fly", "title": f"flight {self.folder.name}", "steps": [], "waiting": str(exc)}
             with self._lock:
                 self._cache[key] = (self._signature, rec)
         return {**rec, **status, "tiles": self.tiles}
+
+    def _read(self, config: str | None) -> dict[str, Any]:
+        if self.live or map_records.kind_of(self.folder) == "fly":
+            if self._flight is None:
+                self._flight = map_records.FlightRecords(self.folder, self.scenario)
+            return self._flight.read()
+        return map_records.read_folder(self.folder, config, self.scenario)
+
+
+class _ServerV6(ThreadingHTTPServer):
+    address_family = socket.AF_INET6
 
 
 def _handler(server: MapServer) -> type[BaseHTTPRequestHandler]:
     class Handler(BaseHTTPRequestHandler):
         server_version = "foxhunt-map"
+        timeout = HANDLER_TIMEOUT  # s: a page that stops reading cannot hold the server open
         sys_version = ""
 
         def log_message(self, format: str, *args: Any) -> None:
@@ -203,6 +227,8 @@ def _handler(server: MapServer) -> type[BaseHTTPRequestHandler]:
         def _json(self, obj: Any, head: bool, code: int = HTTPStatus.OK) -> None:
             body = json.dumps(obj, allow_nan=False).encode()
             self._send(code, body, "application/json", head)
+            self.wfile.flush()
+            server.answered(obj)
 
         def do_GET(self) -> None:
             self._answer(head=False)

@@ -19,7 +19,9 @@ altitude} or null), `n_uav`, `emitter_altitude` [m up], `uav_altitude` (N,) [m u
 step {k, t [s], uavs: (N, 2) [m] or null per UAV, est: [x, y] or null, cov: 2x2 [m^2] or null,
 truth: [x, y] or null, tdoa: null or {ref: [x, y, up] of the reference UAV, others: [{uav, pos:
 [x, y, up], z}]} with z = r_ref - r_uav [m] (range differences, SPEC section 6), targets: per
-UAV [x, y] or null (fly's targets sent), flags, events}. Nothing here serves or draws.
+UAV [x, y] or null (fly's targets sent), flags, events}. A fly folder's also has `skipped_lines`
+(lines of decisions.jsonl that are no step's record). `FlightRecords` reads a flight as it grows
+(the server keeps one). Nothing here serves or draws.
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ def read_folder(folder: str | Path, config: str | None = None, scenario: str | N
     folder = Path(folder)
     kind = kind_of(folder)
     if kind == "fly":
-        return _fly(folder, scenario)
+        return FlightRecords(folder, scenario).read()
     if kind == "run":
         return _run(folder)
     if kind == "montecarlo":
@@ -224,24 +226,32 @@ def _montecarlo(folder: Path, config: str | None) -> dict[str, Any]:
 
 # -- the flight logs: fly and locate ---------------------------------------------------------
 def _log_emissions(path: Path) -> dict[str, list[tuple[int, float, float, float, Decimal]]]:
-    """log.csv (locate's format) -> {time text: [(uav, lat, lon, alt, toa)]}, the TOAs exact
-    decimals (absolute GPS seconds keep their nanoseconds in differences); bad rows skipped (the
-    map shows what it can; `locate` names them)."""
+    """log.csv (locate's format) -> {time text: [(uav, lat, lon, alt, toa)]} (see _add_rows)."""
     out: dict[str, list[tuple[int, float, float, float, Decimal]]] = {}
     try:
         with open(path, newline="", encoding="utf-8") as f:
-            for row in csv.DictReader(f):
-                try:
-                    key = str(Decimal(row["time"]).normalize())
-                    item = (int(row["uav"]), float(row["lat"]), float(row["lon"]), float(row["alt"]))
-                    toa = Decimal(row["toa"])
-                except (KeyError, TypeError, ValueError, InvalidOperation):
-                    continue
-                if all(map(math.isfinite, item[1:])) and toa.is_finite():
-                    out.setdefault(key, []).append((*item, toa))
+            _add_rows(out, csv.DictReader(f))
     except (OSError, UnicodeDecodeError, csv.Error):
         return {}
     return out
+
+
+def _add_rows(out: dict[str, list[tuple[int, float, float, float, Decimal]]], rows) -> None:
+    """Rows of a flight log (dicts of cells) into out, by emission time: the TOAs exact decimals
+    (absolute GPS seconds keep their nanoseconds in differences); bad rows skipped (the map shows
+    what it can; `locate` names them)."""
+    try:
+        for row in rows:
+            try:
+                key = str(Decimal(row["time"]).normalize())
+                item = (int(row["uav"]), float(row["lat"]), float(row["lon"]), float(row["alt"]))
+                toa = Decimal(row["toa"])
+            except (KeyError, TypeError, ValueError, InvalidOperation):
+                continue
+            if all(map(math.isfinite, item[1:])) and toa.is_finite():
+                out.setdefault(key, []).append((*item, toa))
+    except csv.Error:
+        return
 
 
 def _tdoa(rows: list[tuple[int, float, float, float, Decimal]], origin: geodesy.Origin, speed: float) -> dict | None:
@@ -273,23 +283,6 @@ def fly_scenario(folder: Path, scenario: str | None) -> Scenario:
         raise RecordsError(str(exc)) from None
 
 
-def _decisions(path: Path) -> list[dict]:
-    """decisions.jsonl's whole lines (a line being written is left for the next read)."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise RecordsError(f"{path}: not readable ({exc})") from None
-    out = []
-    for line in data[: data.rfind(b"\n") + 1].splitlines():
-        try:
-            rec = json.loads(line)
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            continue
-        if isinstance(rec, dict):
-            out.append(rec)
-    return out
-
-
 def _fix_xy(uav: Mapping[str, Any], origin: geodesy.Origin) -> list[float] | None:
     """A decisions record's UAV fix (lat, lon, alt above mean sea level) -> [x, y] [m], as fly
     converts its fixes (the height through the geoid to the ellipsoid)."""
@@ -303,16 +296,66 @@ def _fix_xy(uav: Mapping[str, Any], origin: geodesy.Origin) -> list[float] | Non
     return [float(x), float(y)]
 
 
-def _fly(folder: Path, scenario: str | None) -> dict[str, Any]:
-    sc = fly_scenario(folder, scenario)
-    origin = sc.geodetic_origin()
-    if origin is None:
-        raise RecordsError(f"{folder}: the flight's scenario has no [origin]")
-    out = _frame(sc, "fly", f"{sc.name}: flight {folder.name}")
-    emissions = _log_emissions(folder / "log.csv")
-    n = len(sc.uav)
-    steps: list[dict[str, Any]] = []
-    for rec in _decisions(folder / "decisions.jsonl"):
+class FlightRecords:
+    """A fly folder's records, read as the flight appends to them: each read() parses only the
+    lines of decisions.jsonl and log.csv added since the last one (a flight of hours stays cheap
+    to follow), and a step, once built, is kept (its emission's rows are in log.csv before its
+    decisions line is written). A file that shrank (another flight in the folder) starts over."""
+
+    def __init__(self, folder: Path, scenario: str | None = None):
+        self.folder, self.scenario = folder, scenario
+        self._frame: dict[str, Any] | None = None
+        self._origin: geodesy.Origin | None = None
+        self._restart()
+
+    def _restart(self) -> None:
+        self._decisions_at = self._log_at = 0  # bytes parsed so far
+        self._log_header: list[str] | None = None
+        self._emissions: dict[str, list[tuple[int, float, float, float, Decimal]]] = {}
+        self._steps: list[dict[str, Any]] = []
+        self._skipped = 0  # decisions lines that are not a step's record
+
+    def read(self) -> dict[str, Any]:
+        if self._frame is None:
+            sc = fly_scenario(self.folder, self.scenario)
+            origin = sc.geodetic_origin()
+            if origin is None:
+                raise RecordsError(f"{self.folder}: the flight's scenario has no [origin]")
+            self._frame, self._origin = _frame(sc, "fly", f"{sc.name}: flight {self.folder.name}"), origin
+        try:
+            if (self.folder / "decisions.jsonl").stat().st_size < self._decisions_at:
+                self._restart()
+        except OSError as exc:
+            raise RecordsError(f"{self.folder / 'decisions.jsonl'}: not readable ({exc})") from None
+        self._read_log()
+        data, self._decisions_at = _new_lines(self.folder / "decisions.jsonl", self._decisions_at)
+        for line in data.splitlines():
+            try:
+                rec = json.loads(line)
+                self._steps.append(self._step(rec))
+            except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError, KeyError, AttributeError):
+                self._skipped += 1  # not a record fly writes: the map shows the others
+        return {**self._frame, "steps": list(self._steps), "skipped_lines": self._skipped}
+
+    def _read_log(self) -> None:
+        path = self.folder / "log.csv"
+        try:
+            if path.stat().st_size < self._log_at:
+                self._log_at, self._log_header, self._emissions = 0, None, {}
+        except OSError:
+            return  # not yet: a step without its emission's rows draws no hyperbola
+        data, self._log_at = _new_lines(path, self._log_at)
+        lines = data.decode("utf-8", errors="replace").splitlines()
+        if self._log_header is None and lines:
+            self._log_header = next(csv.reader([lines.pop(0)]))
+        if self._log_header is not None:
+            _add_rows(self._emissions, csv.DictReader(lines, fieldnames=self._log_header))
+
+    def _step(self, rec: dict) -> dict[str, Any]:
+        """One decisions.jsonl record -> the step (module doc)."""
+        frame, origin = self._frame, self._origin
+        assert frame is not None and origin is not None  # read() made them first
+        n = frame["n_uav"]
         uavs: list[list[float] | None] = [None] * n
         targets: list[list[float] | None] = [None] * n
         for u in rec.get("uavs") or []:
@@ -323,8 +366,7 @@ def _fly(folder: Path, scenario: str | None) -> dict[str, Any]:
             i = int(s.get("id", 0)) - 1
             if 0 <= i < n and s.get("x") is not None and s.get("y") is not None:
                 targets[i] = [float(s["x"]), float(s["y"])]
-        est = rec.get("estimate")
-        cov = rec.get("covariance")
+        est, cov = rec.get("estimate"), rec.get("covariance")
         emission = rec.get("emission") or {}
         tdoa = None
         if isinstance(emission, dict) and emission.get("gps_time") is not None:
@@ -332,27 +374,38 @@ def _fly(folder: Path, scenario: str | None) -> dict[str, Any]:
                 key = str(Decimal(str(emission["gps_time"])).normalize())
             except InvalidOperation:
                 key = ""
-            if key in emissions:
-                tdoa = _tdoa(emissions[key], origin, out["speed"])
-        events = list(rec.get("events") or [])
+            if key in self._emissions:
+                tdoa = _tdoa(self._emissions[key], origin, frame["speed"])
+        events = [str(e) for e in rec.get("events") or []]
         if rec.get("error"):
             events.append(str(rec["error"]))
-        steps.append(
-            {
-                "k": int(rec.get("k", len(steps))),
-                "t": _num(rec.get("t")),
-                "uavs": uavs,
-                "est": [float(est["x"]), float(est["y"])] if isinstance(est, dict) else None,
-                "cov": cov if isinstance(cov, list) else None,
-                "truth": None,
-                "tdoa": tdoa,
-                "targets": targets,
-                "flags": list(rec.get("flags") or []),
-                "events": events,
-            }
-        )
-    out["steps"] = steps
-    return out
+        return {
+            "k": int(rec.get("k", len(self._steps))),
+            "t": _num(rec.get("t")),
+            "uavs": uavs,
+            "est": [float(est["x"]), float(est["y"])] if isinstance(est, dict) else None,
+            "cov": [[float(v) for v in row] for row in cov] if isinstance(cov, list) else None,
+            "truth": None,
+            "tdoa": tdoa,
+            "targets": targets,
+            "flags": [str(f) for f in rec.get("flags") or []],
+            "events": events,
+        }
+
+
+def _new_lines(path: Path, at: int) -> tuple[bytes, int]:
+    """The whole lines of path from byte `at` on (a line being written waits for the next read),
+    and the byte after them."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(at)
+            data = f.read()
+    except FileNotFoundError:
+        return b"", at
+    except OSError as exc:
+        raise RecordsError(f"{path}: not readable ({exc})") from None
+    whole = data[: data.rfind(b"\n") + 1]
+    return whole, at + len(whole)
 
 
 def _locate(folder: Path) -> dict[str, Any]:
