@@ -535,3 +535,20 @@ def test_fly_map_stops_on_sigterm_and_the_page_says_it_was_interrupted(browser, 
     test_fly.interrupted(code, err)
     ended = browser.wait_for("document.body.dataset.ended === '1' && document.getElementById('banner').textContent")
     assert "flight ended" in ended and "interrupted" in ended, ended
+
+
+def test_a_fly_folder_needs_its_scenario_and_bad_lines_are_skipped(tmp_path):
+    import _mavsim as ms
+
+    text = ms.scenario_text()
+    (tmp_path / "s.toml").write_text(text, encoding="utf-8")
+    lines = [
+        "not json",
+        json.dumps({"k": "x", "uavs": [{"id": "one"}]}),  # no step's record: ids are numbers
+        json.dumps({"k": 0, "t": 0.0, "estimate": {"x": 10.0, "y": 20.0}, "covariance": [[4.0, 0.0], [0.0, 9.0]]}),
+    ]
+    (tmp_path / "decisions.jsonl").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    code, _, err = invoke(["view", str(tmp_path), "--port", "0"])
+    assert code == 2 and "scenario.json" in err and "--scenario" in err and err.count("\n") == 1, err
+    rec = map_records.read_folder(tmp_path, scenario=str(tmp_path / "s.toml"))
+    assert rec["skipped_lines"] == 2 and [s["est"] for s in rec["steps"]] == [[10.0, 20.0]]
