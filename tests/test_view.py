@@ -93,6 +93,7 @@ DRAWN = """(() => {
     view: {cx: +m.cx, cy: +m.cy, s: +m.scale, w: +m.width, h: +m.height},
     step: document.body.dataset.step, steps: +document.body.dataset.steps, ended: document.body.dataset.ended || '',
     banner: document.getElementById('banner').textContent, loaded: performance.timeOrigin,
+    info: document.getElementById('estimate-info').textContent,
     tracks: q('#tracks polyline.track').map((e) => ({uav: +e.dataset.uav, count: +e.dataset.count})),
     uavs: q('#uavs circle.uav').map((e) => ({uav: +e.dataset.uav, x: +e.dataset.x, y: +e.dataset.y, sx: +e.getAttribute('cx'), sy: +e.getAttribute('cy')})),
     targets: q('#targets rect.target').map((e) => ({uav: +e.dataset.uav, x: +e.dataset.x, y: +e.dataset.y})),
@@ -390,6 +391,8 @@ def test_the_page_of_a_locate_folder_shows_the_estimate_and_the_last_emission(br
         with_server.close()
     last = rec["steps"][-1]
     assert d["steps"] == 30 and d["estimate"] == rec["final"]["est"]
+    info = json.loads((locate_dir / "locate.json").read_text(encoding="utf-8"))["estimate"]
+    assert f"{info['lat']:.7f} N, {info['lon']:.7f} E" in d["info"]
     check_ellipse(d, rec["final"]["est"], rec["final"]["cov"])
     o = last["tdoa"]["others"][0]
     check_hyperbola(d["view"], d["hyperbolas"][0]["points"], last["tdoa"]["ref"], o["pos"], o["z"], 0.0)
@@ -494,8 +497,10 @@ def test_fly_map_follows_the_flight_live_and_says_when_it_ended(browser, tmp_pat
         assert "flight ended" in ended
     finally:
         f.stop()
-    # The page of the replayed flight (foxhunt view of fly's folder) draws every step's records.
     decisions = f.decisions()
+    # fly waited for the open page to have the last records before it exited (up to 5 s)
+    assert browser.evaluate("+document.body.dataset.steps") == len(decisions)
+    # The page of the replayed flight (foxhunt view of fly's folder) draws every step's records.
     rec = map_records.read_folder(f.out)
     assert len(rec["steps"]) == len(decisions)
     s = map_server.MapServer(f.out).start()
@@ -511,6 +516,7 @@ def test_fly_map_follows_the_flight_live_and_says_when_it_ended(browser, tmp_pat
     assert {t["uav"]: [t["x"], t["y"]] for t in d["targets"]} == last_sent and last_sent
     est = decisions[-1]["estimate"]
     assert d["estimate"] == [est["x"], est["y"]]
+    assert f"{est['lat']:.7f} N, {est['lon']:.7f} E" in d["info"]  # as fly's status line prints it
     check_ellipse(d, [est["x"], est["y"]], decisions[-1]["covariance"])
     measured = [s for s in rec["steps"] if s["tdoa"]]
     assert measured and d["hyperbolas_k"] == str(measured[-1]["k"])

@@ -143,7 +143,8 @@ class MapServer:
             return {"version": self._version, "live": self.live, "ended": self.ended, "message": self.message}
 
     def answered(self, obj: dict) -> None:
-        """A status or records answer was written whole to a page (the handler's cue)."""
+        """A records answer was written whole to a page (the handler's cue): one that says the
+        flight ended lets finish() return (the page has the last steps and says so)."""
         if obj.get("ended"):
             with self._lock:
                 self._ended_seen = True
@@ -221,14 +222,15 @@ def _handler(server: MapServer) -> type[BaseHTTPRequestHandler]:
                     rec = server.records(query.get("config", [None])[0])
                 except map_records.RecordsError as exc:
                     return self._json({"error": str(exc)}, head, HTTPStatus.INTERNAL_SERVER_ERROR)
-                return self._json(rec, head)
+                return self._json(rec, head, records=True)
             return self._not_found(head)
 
-        def _json(self, obj: Any, head: bool, code: int = HTTPStatus.OK) -> None:
+        def _json(self, obj: Any, head: bool, code: int = HTTPStatus.OK, records: bool = False) -> None:
             body = json.dumps(obj, allow_nan=False).encode()
             self._send(code, body, "application/json", head)
-            self.wfile.flush()
-            server.answered(obj)
+            if records:
+                self.wfile.flush()
+                server.answered(obj)
 
         def do_GET(self) -> None:
             self._answer(head=False)

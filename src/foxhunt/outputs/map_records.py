@@ -16,7 +16,8 @@ The dict (docs/map.md lists every key): `kind`, `title`, `origin` ({latitude, lo
 altitude} or null), `n_uav`, `emitter_altitude` [m up], `uav_altitude` (N,) [m up], `area`
 ([[x0, y0], [x1, y1]] or null), `no_fly` ([{center: [x, y], radius}] [m]), `standoff` [m or null],
 `configs` / `config` (montecarlo), `final` ({est, cov} or null: locate's estimate), `steps`: per
-step {k, t [s], uavs: (N, 2) [m] or null per UAV, est: [x, y] or null, cov: 2x2 [m^2] or null,
+step {k, t [s], uavs: (N, 2) [m] or null per UAV, est: [x, y] or null, est_latlon: [lat, lon]
+[deg] or null (with an origin), cov: 2x2 [m^2] or null,
 truth: [x, y] or null, tdoa: null or {ref: [x, y, up] of the reference UAV, others: [{uav, pos:
 [x, y, up], z}]} with z = r_ref - r_uav [m] (range differences, SPEC section 6), targets: per
 UAV [x, y] or null (fly's targets sent), flags, events}. A fly folder's also has `skipped_lines`
@@ -153,6 +154,7 @@ def _steps_from_columns(rows: Sequence[Mapping[str, Any]], n: int, altitudes: Se
             ]
             tdoa = {"ref_uav": 1, "ref": ref, "others": others}
         est = [_num(row.get("est_x")), _num(row.get("est_y"))]
+        est_ll = [_num(row.get("est_lat")), _num(row.get("est_lon"))]  # with an [origin]
         cov = [_num(row.get(k)) for k in ("cov_xx", "cov_xy", "cov_yy")]
         truth = [_num(row.get("true_x")), _num(row.get("true_y"))]
         steps.append(
@@ -161,6 +163,7 @@ def _steps_from_columns(rows: Sequence[Mapping[str, Any]], n: int, altitudes: Se
                 "t": _num(row.get("t")),
                 "uavs": [u if None not in u else None for u in uavs],
                 "est": est if None not in est else None,
+                "est_latlon": est_ll if None not in est_ll else None,
                 "cov": None if None in cov else [[cov[0], cov[1]], [cov[1], cov[2]]],
                 "truth": truth if None not in truth else None,
                 "tdoa": tdoa,
@@ -195,7 +198,7 @@ def _run(folder: Path) -> dict[str, Any]:
 def _montecarlo(folder: Path, config: str | None) -> dict[str, Any]:
     from foxhunt.outputs import files  # the trajectory columns, as run writes them
     from foxhunt.scenario_to_problem import problem_from_scenario
-    from foxhunt.sim import simulate
+    from foxhunt.sim import studies
 
     summary = _json(folder / "summary.json")
     sc = _scenario(summary.get("scenario"), folder / "summary.json")
@@ -212,11 +215,12 @@ def _montecarlo(folder: Path, config: str | None) -> dict[str, Any]:
     except ScenarioError as exc:
         raise RecordsError(f"{folder / 'summary.json'}: configuration {chosen['label']}: {exc}") from None
     problem = problem_from_scenario(run_sc)
-    res = simulate(problem, run_sc.planner.method, run_sc.planner.criterion, [0])
-    tr = res.trajectories
+    report = studies.run_once(run_sc, problem, 0)  # what `foxhunt run --run-index 0` writes
     truth = problem.world.truth
-    assert tr is not None and truth is not None  # simulate keeps them; a simulation has its truth
-    cols = files.trajectory_arrays(tr, problem.times, problem.world.fleet.altitude, truth)
+    assert truth is not None  # a simulation has its truth
+    cols = files.trajectory_arrays(report.trajectories, problem.times, problem.world.fleet.altitude, truth)
+    if report.uav_latlon is not None and report.est_latlon is not None:
+        cols |= files.trajectory_geodetic_arrays(report.uav_latlon[None], report.est_latlon[None])
     rows = [dict(zip(cols, values)) for values in zip(*(c.tolist() for c in cols.values()))]
     out = _frame(sc, "montecarlo", f"{sc.name}: {chosen['label']}, run 0 (simulated again from summary.json)")
     out["configs"], out["config"] = labels, str(chosen["label"])
@@ -384,6 +388,7 @@ class FlightRecords:
             "t": _num(rec.get("t")),
             "uavs": uavs,
             "est": [float(est["x"]), float(est["y"])] if isinstance(est, dict) else None,
+            "est_latlon": [float(est["lat"]), float(est["lon"])] if isinstance(est, dict) and "lat" in est else None,
             "cov": [[float(v) for v in row] for row in cov] if isinstance(cov, list) else None,
             "truth": None,
             "tdoa": tdoa,
@@ -417,6 +422,7 @@ def _locate(folder: Path) -> dict[str, Any]:
         origin = geodesy.Origin(float(o["latitude"]), float(o["longitude"]), float(o.get("altitude", 0.0)))
         est = info["estimate"]
         mean = [float(est["x"]), float(est["y"])]
+        est_ll = [float(est["lat"]), float(est["lon"])]
         cov = [[float(v) for v in row] for row in info["covariance"]]
     except (KeyError, TypeError, ValueError) as exc:
         raise RecordsError(f"{folder / 'locate.json'}: no estimate and covariance ({exc})") from None
@@ -439,7 +445,7 @@ def _locate(folder: Path) -> dict[str, Any]:
         "no_fly": [],
         "standoff": None,
         "speed": DEFAULT_SPEED,
-        "final": {"est": mean, "cov": cov},
+        "final": {"est": mean, "cov": cov, "est_latlon": est_ll},
     }
     steps: list[dict[str, Any]] = []
     for key in sorted(emissions, key=Decimal):
@@ -454,6 +460,7 @@ def _locate(folder: Path) -> dict[str, Any]:
                 "t": float(Decimal(key)),
                 "uavs": uavs,
                 "est": None,
+                "est_latlon": None,
                 "cov": None,
                 "truth": None,
                 "tdoa": _tdoa(rows, origin, DEFAULT_SPEED),

@@ -66,8 +66,9 @@ function lastWith(i, key) {
 
 function estimateAt(i) {
   const s = lastWith(i, "est");
-  if (s) return { est: s.est, cov: s.cov, k: s.k };
-  return state.rec.final ? { est: state.rec.final.est, cov: state.rec.final.cov, k: null } : null;
+  if (s) return { est: s.est, cov: s.cov, latlon: s.est_latlon, k: s.k };
+  const f = state.rec.final;
+  return f ? { est: f.est, cov: f.cov, latlon: f.est_latlon, k: null } : null;
 }
 
 // -- the view --------------------------------------------------------------------------------
@@ -100,6 +101,11 @@ function nice(v) {
   const p = Math.pow(10, Math.floor(Math.log10(v)));
   for (const m of [1, 2, 5, 10]) if (m * p >= v) return m * p;
   return 10 * p;
+}
+
+function latlonText(ll) {
+  // WGS-84 degrees to 1e-7 (about 1 cm), as fly and locate print them
+  return `${Math.abs(ll[0]).toFixed(7)} ${ll[0] < 0 ? "S" : "N"}, ${Math.abs(ll[1]).toFixed(7)} ${ll[1] < 0 ? "W" : "E"}`;
 }
 
 function distText(m) {
@@ -242,6 +248,7 @@ function drawEstimate() {
     }, g);
     info.textContent = `estimate x ${e.est[0].toFixed(1)} m, y ${e.est[1].toFixed(1)} m; 95 % ellipse ${distText(ell.major)} × ${distText(ell.minor)}`;
   }
+  if (e.latlon) info.textContent += `; ${latlonText(e.latlon)}`;
   const [sx, sy] = px(e.est[0], e.est[1]);
   if (state.rec.standoff) {
     // the standoff the planner keeps from the estimate
@@ -441,7 +448,14 @@ async function poll() {
   try {
     const res = await fetch("status.json", { cache: "no-store" });
     const st = await res.json();
-    if (st.version !== state.version) await load();
+    if (st.ended) {
+      // said at once: the server may be gone before the records are fetched again
+      state.rec.ended = true;
+      state.rec.message = st.message;
+      banner();
+    }
+    if (st.version !== state.version) await load().catch((e) => { if (!st.ended) throw e; });
+    if (st.ended) return;
   } catch (e) {
     state.lost = true; // fly has exited and its server with it
     banner();
@@ -491,6 +505,15 @@ map.addEventListener("wheel", (ev) => {
 let drag = null;
 map.addEventListener("mousedown", (ev) => { drag = [ev.clientX, ev.clientY]; map.style.cursor = "grabbing"; });
 window.addEventListener("mouseup", () => { drag = null; map.style.cursor = ""; });
+map.addEventListener("mousemove", (ev) => {
+  // where the pointer is, and how far from the estimate: what an operator reads off a map
+  if (!state.view || !state.rec || !state.rec.steps.length) return;
+  const r = map.getBoundingClientRect();
+  const [x, y] = world(ev.clientX - r.left, ev.clientY - r.top);
+  const e = estimateAt(state.step);
+  const d = e ? `, ${distText(Math.hypot(x - e.est[0], y - e.est[1]))} from the estimate` : "";
+  $("pointer").textContent = `pointer x ${x.toFixed(0)} m, y ${y.toFixed(0)} m${d}`;
+});
 window.addEventListener("mousemove", (ev) => {
   if (!drag || !state.view) return;
   state.view.cx -= (ev.clientX - drag[0]) / state.view.s;
