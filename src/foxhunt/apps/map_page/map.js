@@ -83,6 +83,8 @@ function extent() {
     (s.targets || []).forEach((t) => add(t));
   }
   if (r.final) add(r.final.est, 3 * Math.sqrt(Math.max(r.final.cov[0][0], r.final.cov[1][1])));
+  const last = r.steps.length ? estimateAt(r.steps.length - 1) : null;
+  if (last && r.standoff) add(last.est, r.standoff); // the standoff circle about the latest estimate
   (r.no_fly || []).forEach((z) => add(z.center, z.radius));
   if (r.area) { add(r.area[0]); add(r.area[1]); }
   if (!xs.length) return { x0: -1000, x1: 1000, y0: -1000, y1: 1000 };
