@@ -132,7 +132,16 @@ def read_recording(path: str | Path) -> Recording:
         )
     count = size // sample_size
     want = rec.get_global_field("core:sha512")
-    if want is not None and _sha512(Path(data_file)) != want:
+    samples = None
+    if datatype == "cf32_le" and count:
+        # the samples as they lie in the file, read once and hashed chunk by chunk as they arrive
+        # (while in cache): sigmf's reader would go through a structured (f4, f4) copy and a
+        # conversion, and a separate pass for the checksum would read the file a second time
+        offset = int(getattr(rec, "data_offset", 0) or 0)
+        samples, digest = _read_cf32(Path(data_file), offset, (size - offset) // sample_size, want is not None)
+    else:
+        digest = _sha512(Path(data_file)) if want is not None else None
+    if want is not None and digest != want:
         raise RecordingError(
             f"{path}: its data file {Path(data_file).name} does not match its core:sha512 (truncated or changed)"
         )
@@ -157,15 +166,10 @@ def read_recording(path: str | Path) -> Recording:
     )
     if last > count:
         raise RecordingError(f"{path}: annotations reach sample {last}, the data file holds {count} (truncated)")
-    if datatype == "cf32_le" and count:
-        # the samples as they lie in the file: sigmf's reader would go through a structured (f4, f4)
-        # copy and a conversion (half of the reading time of a 2 MS/s recording)
-        offset = int(getattr(rec, "data_offset", 0) or 0)
-        samples = np.fromfile(data_file, dtype="<c8", count=count, offset=offset).astype(np.complex64, copy=False)
-    else:
+    if samples is None:
         samples = np.ascontiguousarray(rec.read_samples(0, count) if count else np.zeros(0), dtype=np.complex64)
-    bad = ~np.isfinite(samples)
-    if bad.any():
+    if not np.isfinite(samples.view(np.float32)).all():  # the float view: no complex isfinite's two passes
+        bad = ~np.isfinite(samples)
         first = int(np.flatnonzero(bad)[0])
         raise RecordingError(f"{path}: {int(bad.sum())} non-finite samples (the first at sample {first})")
     return Recording(path, samples, float(rate), float(freqs.pop()), str(datatype), segments)
@@ -197,6 +201,33 @@ def read_waveform(path: str | Path, sample_rate: float) -> np.ndarray:
     if not np.any(w):
         raise RecordingError(f"{path}: the waveform is all zeros")
     return w
+
+
+def _read_cf32(path: Path, offset: int, count: int, digest: bool) -> tuple[np.ndarray, str | None]:
+    """count cf32_le samples (count,) complex64 from byte offset of the data file, and the SHA-512 hex
+    digest of the whole file (None unless digest): one read, each chunk hashed as it arrives."""
+    samples = np.empty(count, dtype="<c8")
+    raw = samples.view(np.uint8).data  # a writable memoryview of the bytes
+    h = hashlib.sha512() if digest else None
+    chunk = 1 << 20  # hashed while still in the L2 cache
+    with open(path, "rb") as f:
+        head = f.read(offset)
+        if h is not None:
+            h.update(head)
+        got = 0
+        while got < len(raw):
+            n = f.readinto(raw[got : got + chunk])
+            if not n:
+                break
+            if h is not None:
+                h.update(raw[got : got + n])
+            got += n
+        if got < len(raw):  # the file changed under us: fewer samples than its size said
+            raise RecordingError(f"{path}: the data file holds fewer samples than its size ({got} of {len(raw)} bytes)")
+        if h is not None:
+            for rest in iter(lambda: f.read(1 << 22), b""):
+                h.update(rest)
+    return samples.astype(np.complex64, copy=False), (h.hexdigest() if h is not None else None)
 
 
 def _sha512(path: Path) -> str:
