@@ -19,6 +19,8 @@ var >= 1 / (8 pi^2 B_rms^2 SNR) [s^2], SNR = E/N0 after integration, B_rms the R
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 PEAK_METHODS = ("sinc", "parabolic", "upsample")
@@ -28,6 +30,18 @@ UPSAMPLE = 16  # the upsampled-FFT method's factor
 def omegas(m: int) -> np.ndarray:
     """Centred angular frequencies (m,) [rad/sample] in FFT order."""
     return 2 * np.pi * np.fft.fftfreq(m)
+
+
+def tone(freq: np.ndarray, n: int) -> np.ndarray:
+    """exp(2 pi i f_d k) for k < n, (D, n) complex128, of frequencies freq (D,) [cycles/sample]: as the
+    products of two tables of about sqrt(n) exponentials each (k = a b + c), a complex multiply an
+    element instead of an exponential, to the same double precision."""
+    f = np.atleast_1d(np.asarray(freq, dtype=float))
+    b = max(1, int(np.ceil(np.sqrt(n))))
+    a = -(-n // b)
+    hi = np.exp(2j * np.pi * np.outer(f, np.arange(a) * b))
+    lo = np.exp(2j * np.pi * np.outer(f, np.arange(b)))
+    return (hi[:, :, None] * lo[:, None, :]).reshape(len(f), a * b)[:, :n]
 
 
 def rms_bandwidth(power: np.ndarray, sample_rate: float) -> float:
@@ -44,49 +58,62 @@ def crb_sigma(b_rms, snr) -> np.ndarray:
     return 1.0 / (2 * np.pi * np.asarray(b_rms) * np.sqrt(2 * np.asarray(snr, dtype=float)))
 
 
-def _band_limited(z: np.ndarray, w: np.ndarray, tau: float) -> tuple[complex, complex, complex]:
-    """r(tau), r'(tau), r''(tau) of the correlation of spectrum z (times M)."""
-    e = z * np.exp(1j * w * tau)
-    return complex(e.sum()), complex((1j * w * e).sum()), complex((-(w**2) * e).sum())
+TAYLOR_TERMS = 32  # the band-limited sums' series in the lag: its remainder (pi |d|)^P / P! < 1e-16 for |d| <= 1
+
+
+@functools.lru_cache(maxsize=4)
+def _powers(m: int) -> np.ndarray:
+    """omegas(m)^p for p < TAYLOR_TERMS, (m, TAYLOR_TERMS) [(rad/sample)^p] (cached: one per window size)."""
+    v = np.vander(omegas(m), TAYLOR_TERMS, increasing=True)
+    v.flags.writeable = False
+    return v
 
 
 def peak_sinc(z: np.ndarray, k0: int, iterations: int = 6) -> float:
     """The peak of |r| near integer lag k0 by Newton's method on the band-limited |r(tau)|^2: the
     exact (sinc) interpolation of the correlation, unbiased for any spectrum. Steps are held
     within +-1 sample, the result within +-1 of k0."""
-    w = omegas(len(z))
-    tau = float(k0)
-    for _ in range(iterations):
-        r, r1, r2 = _band_limited(z, w, tau)
-        g = 2 * (r.conjugate() * r1).real
-        h = 2 * (abs(r1) ** 2 + (r.conjugate() * r2).real)
-        if h >= 0:  # not at a maximum's curvature: a gradient step of a fraction of a sample
-            step = 0.25 * np.sign(g)
-        else:
-            step = float(np.clip(-g / h, -0.5, 0.5))
-        tau = float(np.clip(tau + step, k0 - 1, k0 + 1))
-        if abs(step) < 1e-7:
-            break
-    return tau
+    return float(peak_sinc_batch(np.asarray(z)[None, :], np.array([k0]), iterations)[0])
 
 
-def peak_sinc_batch(z: np.ndarray, k0: np.ndarray, iterations: int = 6, w: np.ndarray | None = None) -> np.ndarray:
+def peak_sinc_batch(
+    z: np.ndarray, k0: np.ndarray, iterations: int = 6, w: np.ndarray | None = None, value: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """peak_sinc over a batch: z (D, K) spectra, k0 (D,) integer lags -> (D,) lags [samples]. w (K,)
     [rad/sample] the bins' frequencies when z holds only some bins of an M-point spectrum (those
-    where the others are zero: the same sums); None: all M, omegas(M)."""
+    where the others are zero: the same sums); None: all M, omegas(M). value: also the sums
+    sum_k z_k exp(i w_k tau) (D,) complex at the lags found (M r(tau)).
+
+    The sums at tau = k0 + d are a power series in d: sum_k z_k e^{i w_k k0} e^{i w_k d} =
+    sum_p (i d)^p / p! mu_p with the moments mu_p = sum_k z_k e^{i w_k k0} w_k^p, so the moments are
+    summed once (a matrix product over the K bins) and every Newton step is a polynomial in d
+    (|d| <= 1: TAYLOR_TERMS terms reach double precision), instead of K complex exponentials a step."""
+    z = np.asarray(z)
+    powers = _powers(z.shape[1]) if w is None else np.vander(w, TAYLOR_TERMS, increasing=True)
     w = omegas(z.shape[1]) if w is None else w
     k0 = np.asarray(k0, dtype=float)
-    tau = k0.copy()
+    zk = z * np.exp(1j * np.outer(k0, w)) if np.any(k0) else z
+    mu = (zk.real @ powers) + 1j * (zk.imag @ powers)  # (D, P): two real products, not a complex one
+    p = np.arange(TAYLOR_TERMS)
+    c = mu * (1j**p)  # r^(j)(d) = sum_p c_{p+j} d^p / p!
+    inv_fact = 1.0 / np.cumprod(np.r_[1.0, p[1:]])
+
+    def sums(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q = d[:, None] ** p * inv_fact  # (D, P): d^p / p!
+        return (c * q).sum(axis=1), (c[:, 1:] * q[:, :-1]).sum(axis=1), (c[:, 2:] * q[:, :-2]).sum(axis=1)
+
+    d = np.zeros_like(k0)
     for _ in range(iterations):
-        e = z * np.exp(1j * np.outer(tau, w))
-        r, r1, r2 = e.sum(axis=1), (1j * w * e).sum(axis=1), (-(w**2) * e).sum(axis=1)
+        r, r1, r2 = sums(d)
         g = 2 * (r.conj() * r1).real
         h = 2 * (np.abs(r1) ** 2 + (r.conj() * r2).real)
         step = np.where(h < 0, np.clip(-g / np.where(h < 0, h, -1.0), -0.5, 0.5), 0.25 * np.sign(g))
-        tau = np.clip(tau + step, k0 - 1, k0 + 1)
+        d = np.clip(d + step, -1.0, 1.0)
         if np.all(np.abs(step) < 1e-7):
             break
-    return tau
+    if value:
+        return k0 + d, sums(d)[0]
+    return k0 + d
 
 
 def peak_parabolic(mag: np.ndarray, k0: int) -> float:

@@ -162,24 +162,32 @@ def refine_bursts(
     rows = peaks[:, None] + n  # (D, L)
     u = x[rows] * np.conj(s)
     if np.any(offsets_hz):  # the bank's offset removed
-        u = u * np.exp(-2j * np.pi * np.outer(offsets_hz, n) / fs)
+        u = u * np.conj(correlation.tone(offsets_hz / fs, length))
+    # the 4x zero-padded spectrum only where the offset can be: within one bank step (0.5 fs / L,
+    # twice the bank's own rounding) of the bank's offset, and a bin beyond for the parabola: a few
+    # bins of the DFT, summed directly instead of the whole n_f-point FFT
     n_f = 1 << int(np.ceil(np.log2(4 * length)))
-    spec = np.abs(scipy.fft.fft(u.astype(np.complex64), n_f, axis=1, workers=1))
-    k = np.argmax(spec, axis=1)
-    a, b, c = (spec[np.arange(d_count), (k + j) % n_f] for j in (-1, 0, 1))
+    reach = int(np.ceil(0.5 * n_f / length)) + 1
+    kb = np.arange(-reach, reach + 1)
+    dft = np.exp(-2j * np.pi * np.outer(n, kb) / n_f).astype(np.complex64)  # (L, bins)
+    spec = np.abs(u.astype(np.complex64) @ dft)
+    j = 1 + np.argmax(spec[:, 1:-1], axis=1)
+    a, b, c = (spec[np.arange(d_count), j + i] for i in (-1, 0, 1))
     den = a - 2 * b + c
     frac = np.where(den < 0, 0.5 * (a - c) / np.where(den < 0, den, -1.0), 0.0)
-    off = offsets_hz + (np.fft.fftfreq(n_f)[k] + frac / n_f) * fs
-    # the correlation on a segment around each peak (h samples before it), its band-limited peak
+    off = offsets_hz + (kb[j] + frac) / n_f * fs
+    # the correlation on a segment around each peak: the segment starts at the peak and its last h
+    # samples are the h before it, so that the circular correlation's lags -h..-1 (at the end) hold
+    # the right samples and the peak is near lag 0 (samples before the recording are zeros)
     h = 8
     m = 1 << int(np.ceil(np.log2(length + 2 * h + 1)))
-    lo = np.maximum(peaks - h, 0)
-    idx = lo[:, None] + np.arange(m)
-    seg = np.where(idx < len(x), x[np.minimum(idx, len(x) - 1)], 0).astype(np.complex128)
-    tmpl = s * np.exp(2j * np.pi * np.outer(off, n) / fs)  # (D, L)
+    idx = peaks[:, None] + (np.arange(m) + h) % m - h
+    inside = (idx >= 0) & (idx < len(x))
+    seg = np.where(inside, x[np.clip(idx, 0, len(x) - 1)], 0).astype(np.complex128)
+    tmpl = s * correlation.tone(off / fs, length)  # (D, L)
     tf = scipy.fft.fft(tmpl, m, axis=1, workers=1)
     z = scipy.fft.fft(seg, axis=1, workers=1) * np.conj(tf)
-    k0 = peaks - lo
+    k0 = np.zeros(d_count, dtype=int)
     w = correlation.omegas(m)
     # only the bins where a template has power: the others add nothing to the sums (a burst of
     # a part of the band, as the tests' PN at half of it, halves the band-limited peak's work)
@@ -187,12 +195,13 @@ def refine_bursts(
     band = power > 1e-12 * power.max()
     zb, wb = z[:, band], w[band]
     if peak == "sinc":
-        tau = correlation.peak_sinc_batch(zb, k0, w=wb)
+        tau, peak_sum = correlation.peak_sinc_batch(zb, k0, w=wb, value=True)
     else:
-        tau = np.array([correlation.refine_peak(z[i], int(k0[i]), peak) for i in range(d_count)])
-    r = np.abs((zb * np.exp(1j * wb * tau[:, None])).sum(axis=1)) / m
+        tau = np.array([correlation.refine_peak(z[i], 0, peak) for i in range(d_count)])
+        peak_sum = (zb * np.exp(1j * wb * tau[:, None])).sum(axis=1)
+    r = np.abs(peak_sum) / m
     snr = np.maximum(r**2 / level - 1.0, 1e-12)
-    return lo + tau, snr, off
+    return peaks + tau, snr, off
 
 
 def associate(per_uav: Sequence[Sequence[Measurement]], max_spread: float) -> tuple[list[list[Measurement]], Counter]:
