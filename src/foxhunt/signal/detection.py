@@ -27,8 +27,12 @@ def offsets(max_offset: float, length: int, sample_rate: float) -> np.ndarray:
 
 def block_size(length: int) -> int:
     """The overlap-save FFT size for a template of `length` samples: a power of two >= 4 length and
-    >= 65536 (per sample the cheapest of pocketfft's sizes on one core, benchmarks/bench_toa.py)."""
+    >= 65536 (a fine grid for the offsets, fs / nfft; per output sample within 20 % of the cheapest
+    of pocketfft's sizes on one core, BATCH_BYTES of blocks transformed at once)."""
     return max(1 << 16, 1 << int(np.ceil(np.log2(4 * length))))
+
+
+BATCH_BYTES = 1 << 22  # blocks transformed by one FFT call: pocketfft runs several transforms in its SIMD lanes
 
 
 def matched_filter_bank(
@@ -44,29 +48,41 @@ def matched_filter_bank(
     shifts = np.round(np.asarray(offsets_hz) / sample_rate * nfft).astype(int)
     spec = np.conj(scipy.fft.fft(template.astype(np.complex64), nfft))
     specs = [np.roll(spec, sh) for sh in shifts]  # the template modulated by +f: its spectrum moved up
-    best = np.empty(n_out, dtype=np.float32)
-    which = np.zeros(n_out, dtype=np.int16)
-    zero = np.empty(n_out, dtype=np.float32) if len(shifts) > 1 else best
+    n_blocks = -(-n_out // step)
+    best = np.empty(n_blocks * step, dtype=np.float32)  # the last block's tail is cut off at the end
+    which = np.zeros(n_blocks * step, dtype=np.int16)
+    zero = np.empty(n_blocks * step, dtype=np.float32) if len(shifts) > 1 else best
     i0 = int(np.flatnonzero(shifts == 0)[0]) if np.any(shifts == 0) else 0
     xs = x.astype(np.complex64, copy=False)
-    prod = np.empty(nfft, dtype=np.complex64)
-    scratch = np.empty(step, dtype=np.float32)
-    for a in range(0, n_out, step):
-        m = min(step, n_out - a)
-        xf = scipy.fft.fft(xs[a : a + nfft], nfft, workers=1)
+    full = max(0, (s_len - nfft) // step + 1) if s_len >= nfft else 0  # blocks lying wholly in x
+    windows = np.lib.stride_tricks.sliding_window_view(xs, nfft)[::step] if full else xs[:0, None]
+    rows = max(1, BATCH_BYTES // (8 * nfft))
+    for b0 in range(0, n_blocks, rows):
+        nb = min(rows, n_blocks - b0)
+        if b0 + nb <= full:
+            blocks = windows[b0 : b0 + nb]
+        else:  # blocks running past the end: zero-padded
+            blocks = np.zeros((nb, nfft), dtype=np.complex64)
+            for i in range(nb):
+                a = (b0 + i) * step
+                part = xs[a : a + nfft]
+                blocks[i, : len(part)] = part
+        xf = scipy.fft.fft(blocks, axis=1, workers=1)
+        out = slice(b0 * step, (b0 + nb) * step)
         for j, sp in enumerate(specs):
-            y = scipy.fft.ifft(np.multiply(xf, sp, out=prod), workers=1, overwrite_x=True)[:m]
+            y = scipy.fft.ifft(xf * sp, axis=1, workers=1, overwrite_x=True)[:, :step]
             # |y|^2 without abs's square root, straight into the output where it can go
-            p = best[a : a + m] if j == 0 else scratch[:m]
-            np.multiply(y.real, y.real, out=p)
-            p += y.imag * y.imag
+            p = best[out] if j == 0 else np.empty(nb * step, dtype=np.float32)
+            p2 = p.reshape(nb, step)
+            np.multiply(y.real, y.real, out=p2)
+            p2 += y.imag * y.imag
             if j > 0:
-                better = p > best[a : a + m]
-                best[a : a + m][better] = p[better]
-                which[a : a + m][better] = j
+                better = p > best[out]
+                best[out][better] = p[better]
+                which[out][better] = j
             if j == i0 and zero is not best:
-                zero[a : a + m] = p
-    return best, which, zero
+                zero[out] = p
+    return best[:n_out], which[:n_out], zero[:n_out]
 
 
 def noise_level(power: np.ndarray) -> float:
