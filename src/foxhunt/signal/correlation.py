@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import scipy.ndimage
 
 PEAK_METHODS = ("sinc", "parabolic", "upsample")
 UPSAMPLE = 16  # the upsampled-FFT method's factor
@@ -44,13 +45,27 @@ def tone(freq: np.ndarray, n: int) -> np.ndarray:
     return (hi[:, :, None] * lo[:, None, :]).reshape(len(f), a * b)[:, :n]
 
 
+def ramp(m: int, tau: np.ndarray) -> np.ndarray:
+    """exp(i omegas(m) tau_d), (D, m) complex128 in FFT order: the spectrum's phase ramp of a delay of
+    -tau (D,) [samples] (tone's tables, the negative frequencies turned back by one cycle per tau)."""
+    tau = np.atleast_1d(np.asarray(tau, dtype=float))
+    e = tone(tau / m, m)
+    npos = (m - 1) // 2 + 1  # fftfreq's non-negative frequencies
+    e[:, npos:] *= np.exp(-2j * np.pi * tau)[:, None]
+    return e
+
+
 def rms_bandwidth(power: np.ndarray, sample_rate: float) -> float:
     """RMS bandwidth [Hz] about the mean frequency of a power spectrum power (M,) in FFT order."""
-    f = np.fft.fftfreq(len(power), 1 / sample_rate)
-    p = np.maximum(np.asarray(power, dtype=float), 0.0)
-    total = p.sum()
-    mean = (f * p).sum() / total
-    return float(np.sqrt(((f - mean) ** 2 * p).sum() / total))
+    return float(rms_bandwidths(np.asarray(power)[None, :], sample_rate)[0])
+
+
+def rms_bandwidths(power: np.ndarray, sample_rate: float) -> np.ndarray:
+    """rms_bandwidth of each row of power (D, M) -> (D,) [Hz] (from the moments sum p f^j, j <= 2)."""
+    f = np.fft.fftfreq(power.shape[-1], 1 / sample_rate)
+    m = np.maximum(np.asarray(power, dtype=float), 0.0) @ np.stack([np.ones_like(f), f, f**2], axis=1)
+    mean = m[:, 1] / m[:, 0]
+    return np.sqrt(np.maximum(m[:, 2] / m[:, 0] - mean**2, 0.0))
 
 
 def crb_sigma(b_rms, snr) -> np.ndarray:
@@ -148,26 +163,36 @@ def refine_peak(z: np.ndarray, k0: int, method: str = "sinc") -> float:
 
 
 def smooth(x: np.ndarray, width: int) -> np.ndarray:
-    """A circular moving average (M,) of width bins (odd), in FFT order."""
+    """A circular moving average of width bins (odd) along the last axis of x (..., M), in FFT order
+    (float64)."""
     width = max(1, int(width) | 1)
     if width == 1:
         return x
-    c = np.concatenate([x[-(width // 2) :], x, x[: width // 2]])
-    s = np.cumsum(np.concatenate([[0.0], c]))
-    return (s[width:] - s[:-width]) / width
+    return scipy.ndimage.uniform_filter1d(x, width, axis=-1, mode="wrap", output=np.float64)
 
 
 def gcc_variance(p: np.ndarray, noise: np.ndarray, weight: np.ndarray) -> float:
     """The delay's variance [samples^2] of a correlation peak (the module's formula): per-bin
     signal power p (M,) (the cross spectrum's, gains included), the noise term noise (M,)
     = P (n1 + n2) + n1 n2 (with gains: g2^2 P n1 + g1^2 P n2 + n1 n2), weighting weight (M,), all in FFT order."""
-    w = omegas(len(p))
-    wp = weight * p
-    wbar = (w * wp).sum() / wp.sum()
-    d2 = (w - wbar) ** 2
-    num = (d2 * weight**2 * noise).sum() / 2
-    den = (d2 * wp).sum() ** 2
-    return float(num / den) if den > 0 else float("inf")
+    return float(gcc_variances(np.asarray(p)[None, :], np.asarray(noise)[None, :], np.asarray(weight)[None, :])[0])
+
+
+def gcc_variances(p: np.ndarray, noise: np.ndarray, weight: np.ndarray | float) -> np.ndarray:
+    """gcc_variance of each row of p, noise (D, M), weight (D, M) or a scalar -> (D,). The sums over
+    (w - wbar)^2 expanded into the moments sum x w^j, j <= 2, of the two weighted spectra (one matrix
+    product each instead of a pass over the bins per term)."""
+    w = omegas(p.shape[-1])
+    basis = np.stack([np.ones_like(w), w, w**2], axis=1)  # (M, 3)
+    if np.ndim(weight) == 0:
+        mp, mn = (p @ basis) * weight, (noise @ basis) * weight**2
+    else:
+        mp, mn = (weight * p) @ basis, (weight**2 * noise) @ basis
+    with np.errstate(divide="ignore", invalid="ignore"):
+        wbar = mp[:, 1] / mp[:, 0]
+        num = (mn[:, 2] - 2 * wbar * mn[:, 1] + wbar**2 * mn[:, 0]) / 2
+        den = (mp[:, 2] - 2 * wbar * mp[:, 1] + wbar**2 * mp[:, 0]) ** 2
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), np.inf)
 
 
 def shift_spectrum(x: np.ndarray, tau: float) -> np.ndarray:

@@ -236,88 +236,149 @@ def associate(per_uav: Sequence[Sequence[Measurement]], max_spread: float) -> tu
 
 
 def gcc_pair(
-    x1: np.ndarray, xj: np.ndarray, max_lag: int, bank_bins: int, settings: Settings, f1: np.ndarray | None = None
+    x1: np.ndarray, xj: np.ndarray, max_lag: int, bank_bins: int, settings: Settings
 ) -> tuple[float, float, float, float]:
     """The delay of xj against x1 (both (N,), the same instants): (lag [samples], variance
     [samples^2], SNR after integration, carrier offset [cycles/sample]). Lags within +-max_lag;
     carrier offsets (differential Doppler) searched over +-bank_bins / (2N) cycles/sample."""
-    n = len(x1)
-    m = 2 * n
-    if f1 is None:
-        f1 = scipy.fft.fft(x1, m, workers=1)  # (2N,): callers with several UAVs pass it once per window
-    f1c = np.conj(f1)
-    fj = scipy.fft.fft(xj, m, workers=1)
-    lags = np.r_[0 : max_lag + 1, m - max_lag : m]
-    best = (-1.0, 0, 0)
-    # coarse offsets 1 / N apart (two bins of the 2N grid): at most sinc(1/2), 3.9 dB, lost between two,
-    # enough to find the lag; the offset itself is then estimated finely (_fine_offset)
-    half = -(-bank_bins // 2)
-    for sh in range(-2 * half, 2 * half + 1, 2):
-        g = np.roll(fj, -sh) * f1c  # xj demodulated by sh / m cycles/sample
+    tau, var, snr, nu = gcc_batch(x1[None, :], xj[None, :], max_lag, bank_bins, settings)
+    return float(tau[0]), float(var[0]), float(snr[0]), float(nu[0])
+
+
+def gcc_batch(
+    x1: np.ndarray, xj: np.ndarray, max_lag: int, bank_bins: int, settings: Settings
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """gcc_pair over W windows at once: x1, xj (W, N) -> (lags, variances, SNRs, offsets), each (W,).
+
+    The integer lag and a coarse offset (cross-ambiguity by blocks, _coarse), the offset refined
+    (_fine_offsets) and removed exactly; then the samples both hold at the integer lag k0 (the others
+    would count as noise: at 30 dB per sample 40 of 8192 samples would double the sigma), less the few
+    (at most some 0.5 %, from both ends) that bring their count to a fast FFT length, give the fraction
+    of a sample left, on their own spectra, and its sigma from the same spectra (_gcc_sigma)."""
+    w_count, n = x1.shape
+    half = -(-bank_bins // 2)  # coarse offsets -half..half / N
+    k0, s = _coarse(x1, xj, max_lag, half, settings.weighting)
+    nu = _fine_offsets(x1, xj, k0, s) if bank_bins else np.zeros(w_count)
+    # complex64 in: the FFTs at that precision
+    xj_c = (xj * np.conj(correlation.tone(nu, n))).astype(xj.dtype) if bank_bins else xj
+    tau, var, snr = np.zeros(w_count), np.zeros(w_count), np.zeros(w_count)
+    lengths = np.array([scipy.fft.prev_fast_len(n - abs(int(k)), real=False) for k in k0])
+    for length in np.unique(lengths):  # windows of one length transformed together
+        rows = np.flatnonzero(lengths == length)
+        a1 = np.empty((len(rows), length), dtype=x1.dtype)
+        aj = np.empty((len(rows), length), dtype=xj_c.dtype)
+        for i, w in enumerate(rows):
+            k = int(k0[w])
+            e = (n - abs(k) - length) // 2
+            a1[i] = x1[w, max(0, -k) + e : max(0, -k) + e + length]
+            aj[i] = xj_c[w, max(0, k) + e : max(0, k) + e + length]
+        f1a = scipy.fft.fft(a1, axis=1, workers=1)
+        fja = scipy.fft.fft(aj, axis=1, workers=1)
+        g = fja * np.conj(f1a)
         if settings.weighting == "phat":
             g = g / np.maximum(np.abs(g), 1e-30)
-        r = np.abs(scipy.fft.ifft(g, workers=1)[lags])
-        i = int(np.argmax(r))
-        if r[i] > best[0]:
-            best = (float(r[i]), i, sh)
-    _, i, sh = best
-    k0 = int(lags[i])
-    k0 = k0 - m if k0 > m // 2 else k0
-    nu = _fine_offset(x1, xj, k0, sh / m) if bank_bins else 0.0
-    # the offset removed exactly; then the samples both hold at the integer lag k0 (the others would
-    # count as noise: at 30 dB per sample 40 of 8192 samples would double the sigma) give the
-    # fraction of a sample left, on their own spectra, and its sigma from the same spectra
-    xj_c = (xj * np.exp(-2j * np.pi * nu * np.arange(n))).astype(xj.dtype)  # complex64 in: FFTs at that precision
-    a1 = x1[max(0, -k0) : n - max(0, k0)]
-    aj = xj_c[max(0, k0) : n + min(0, k0)]
-    f1a = scipy.fft.fft(a1, workers=1)
-    fja = scipy.fft.fft(aj, workers=1)
-    g = fja * np.conj(f1a)
-    weight = 1 / np.maximum(np.abs(g), 1e-30) if settings.weighting == "phat" else 1.0
-    frac = correlation.refine_peak(g * weight, 0, settings.peak)
-    var, snr = _gcc_sigma(f1a, fja, frac, settings)
-    return k0 + frac, var, snr, nu
+        if settings.peak == "sinc":
+            frac = np.asarray(correlation.peak_sinc_batch(g, np.zeros(len(rows))))
+        else:
+            frac = np.array([correlation.refine_peak(gi, 0, settings.peak) for gi in g])
+        v, q = _gcc_sigma(f1a, fja, frac, settings)
+        tau[rows], var[rows], snr[rows] = k0[rows] + frac, v, q
+    return tau, var, snr, nu
 
 
-def _fine_offset(x1: np.ndarray, xj: np.ndarray, k0: int, coarse: float) -> float:
-    """The carrier offset [cycles/sample] of xj against x1 at lag k0: the peak of the spectrum of
-    xj[n + k0] conj(x1[n]) (4x zero-padded, parabolic) within a coarse step (1 / N) of `coarse`.
-    A bin-level residual would turn the cross spectrum's phase over the window and cost accuracy."""
-    n = len(x1)
-    u = np.roll(xj, -k0) * np.conj(x1)
-    m = 4 * n
-    spec = np.abs(scipy.fft.fft(u, m, workers=1))
-    f = np.fft.fftfreq(m)
-    near = np.flatnonzero(np.abs(f - coarse) <= 1.0 / n)
-    k = int(near[np.argmax(spec[near])])
-    a, b, c = spec[k - 1], spec[k], spec[(k + 1) % m]
-    den = a - 2 * b + c
-    return float(f[k] + (0.5 * (a - c) / den / m if den < 0 else 0.0))
+def _coarse_blocks(n: int, max_lag: int, half: int) -> tuple[int, int, int]:
+    """(FFT size F, block length B, blocks) of the coarse search over N = n samples: F the power of two
+    >= 2 (2 max_lag + 1) (cheap and at least half its lags wanted), B = F - 2 max_lag (the lags
+    +-max_lag of a block of B within F, no wrap), at most N / (8 half) (the block's phase turns by
+    at most 1/8 cycle at the largest offset half / N: at most sinc(1/8), 0.2 dB, lost to it)."""
+    f = 1 << int(np.ceil(np.log2(2 * (2 * max_lag + 1))))
+    b = f - 2 * max_lag
+    if half:
+        b = max(1, min(b, n // (8 * half)))
+    return f, b, -(-n // b)
 
 
-def _gcc_sigma(f1: np.ndarray, fj: np.ndarray, frac: float, settings: Settings) -> tuple[float, float]:
-    """(variance [samples^2], SNR after integration) of the delay of xj against x1 from the spectra
-    f1, fj (N',) of the samples both hold at the integer lag, fj's still `frac` samples behind
+def _coarse(x1: np.ndarray, xj: np.ndarray, max_lag: int, half: int, weighting: str) -> tuple[np.ndarray, np.ndarray]:
+    """The integer lag k0 (W,) within +-max_lag and the coarse offset s (W,) (xj's carrier s / N cycles
+    per sample above x1's, |s| <= half) of the largest |r| of x1, xj (W, N): the cross-ambiguity
+    function by blocks. Each block of B samples of x1 is correlated with xj over the lags (an F-point
+    FFT of each, zero outside the window: the window's linear correlation), and the blocks' cross
+    spectra are summed with each offset's phase at the block's start, the offset's turn within a
+    block neglected (_coarse_blocks); one inverse FFT per offset. Offsets 1 / N apart: at most
+    sinc(1/2), 3.9 dB, lost between two, enough to find the lag; the offset itself is then estimated
+    finely (_fine_offsets)."""
+    w_count, n = x1.shape
+    f, b, nb = _coarse_blocks(n, max_lag, half)
+    a = np.zeros((w_count, nb * b), dtype=np.complex64)
+    a[:, :n] = x1
+    x1f = scipy.fft.fft(a.reshape(w_count, nb, b), f, axis=2, workers=1)
+    pad = np.zeros((w_count, max((nb - 1) * b + f, max_lag + n)), dtype=np.complex64)
+    pad[:, max_lag : max_lag + n] = xj  # block k's segment starts max_lag before the block
+    segs = np.lib.stride_tricks.sliding_window_view(pad, f, axis=1)[:, : (nb - 1) * b + 1 : b]
+    cross = scipy.fft.fft(segs, axis=2, workers=1)
+    cross *= np.conj(x1f)
+    shifts = np.arange(-half, half + 1)
+    phase = np.exp(-2j * np.pi * np.outer(shifts, np.arange(nb) * b) / n).astype(np.complex64)  # (S, nb)
+    spec = phase @ cross  # (W, S, F): each offset's cross spectrum
+    if weighting == "phat":
+        spec = spec / np.maximum(np.abs(spec), 1e-30)
+    r = np.abs(scipy.fft.ifft(spec, axis=2, workers=1, overwrite_x=True)[:, :, : 2 * max_lag + 1])
+    best = np.argmax(r.reshape(w_count, -1), axis=1)
+    return best % (2 * max_lag + 1) - max_lag, shifts[best // (2 * max_lag + 1)]
+
+
+def _fine_offsets(x1: np.ndarray, xj: np.ndarray, k0: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The carrier offsets (W,) [cycles/sample] of xj against x1 (W, N) at lags k0 (W,): the peak of the
+    spectrum of xj[n + k0] conj(x1[n]) (circularly; 4x zero-padded, parabolic) within a coarse step
+    (1 / N) of the coarse offsets s / N. A bin-level residual would turn the cross spectrum's phase
+    over the window and cost accuracy. Only the 4x-padded spectrum's bins the search looks at are
+    summed (a DFT of 11 bins about 4 s, not the 4N-point FFT)."""
+    w_count, n = x1.shape
+    u = np.empty_like(x1)
+    for i in range(w_count):
+        np.multiply(np.roll(xj[i], -int(k0[i])), np.conj(x1[i]), out=u[i])
+    bins = np.arange(4 * int(s.min()) - 5, 4 * int(s.max()) + 6)
+    spec = np.abs(u @ correlation.tone(-bins / (4 * n), n).T.astype(u.dtype))  # (W, bins)
+    first = 4 * s - 5 - bins[0]  # each window's 11 bins: 4 s - 5 .. 4 s + 5
+    cols = first[:, None] + np.arange(11)
+    near = np.take_along_axis(spec, cols, axis=1)
+    j = 1 + np.argmax(near[:, 1:-1], axis=1)  # within +-4 bins (1 / N) of 4 s
+    a, b_, c = (near[np.arange(w_count), j + i] for i in (-1, 0, 1))
+    den = a - 2 * b_ + c
+    frac = np.where(den < 0, 0.5 * (a - c) / np.where(den < 0, den, -1.0), 0.0)
+    return (bins[cols[np.arange(w_count), j]] + frac) / (4 * n)
+
+
+def _gcc_sigma(f1: np.ndarray, fj: np.ndarray, frac: np.ndarray, settings: Settings) -> tuple[np.ndarray, np.ndarray]:
+    """(variances (D,) [samples^2], SNRs (D,) after integration) of the delays of xj against x1 from the
+    spectra f1, fj (D, N') of the samples both hold at the integer lag, fj's still `frac` (D,) samples behind
     (correlation.gcc_variance): per bin, smoothed over `smooth_bins` bins, the auto spectra S11, Sjj
     and the aligned cross spectrum's real part R (the signal's power times the two gains, unbiased:
     not clipped, as the noise would bias a clipped one up where there is no signal). The noise term
     of the variance, gain^2 P n1 + P nj + n1 nj, is S11 Sjj - R^2 (whatever the two gains), times
     K / (K - 1) for the K bins averaged."""
-    n = len(f1)
-    w = correlation.omegas(n)
-    fj = fj * np.exp(1j * w * frac)
-    g = fj * np.conj(f1)
-    g = g * np.exp(-1j * np.angle(g.sum()))
+    n = f1.shape[1]
+    g = (fj * np.conj(f1)) * correlation.ramp(n, frac)
+    turn = g.sum(axis=1)
+    turn = np.conj(turn) / np.maximum(np.abs(turn), 1e-300)
     k = max(3, settings.smooth_bins | 1)
-    r = correlation.smooth(g.real, k)
-    s11 = correlation.smooth(np.abs(f1) ** 2, k)
-    sjj = correlation.smooth(np.abs(fj) ** 2, k)
+    r = correlation.smooth((g * turn[:, None]).real, k)
+    s11 = correlation.smooth(f1.real**2 + f1.imag**2, k)  # |fj e^{i w frac}|^2 = |fj|^2
+    sjj = correlation.smooth(fj.real**2 + fj.imag**2, k)
     noise = np.maximum(s11 * sjj - r**2, 0.0) * k / (k - 1)
-    weight = 1 / np.maximum(np.sqrt(s11 * sjj), 1e-30) if settings.weighting == "phat" else np.ones(n)
-    var = correlation.gcc_variance(r, noise, weight)
-    b_rms = correlation.rms_bandwidth(r, 1.0) if r.sum() > 0 else 0.0
-    snr = 1 / (8 * np.pi**2 * b_rms**2 * var) if b_rms > 0 and np.isfinite(var) and var > 0 else 0.0
-    return var, float(snr)
+    weight = 1 / np.maximum(np.sqrt(s11 * sjj), 1e-30) if settings.weighting == "phat" else 1.0
+    var = correlation.gcc_variances(r, noise, weight)
+    positive = r.sum(axis=1) > 0
+    b_rms = np.zeros(len(r))
+    if positive.any():
+        b_rms[positive] = correlation.rms_bandwidths(r[positive], 1.0)
+    ok = (b_rms > 0) & np.isfinite(var) & (var > 0)
+    snr = np.zeros(len(r))
+    snr[ok] = 1 / (8 * np.pi**2 * b_rms[ok] ** 2 * var[ok])
+    return var, snr
+
+
+GCC_BATCH = 16  # windows measured at once (some 10 MB of spectra at 20 000 samples a window)
 
 
 def gcc_toas(recs: Sequence[Recording], settings: Settings) -> ToaResult:
@@ -334,30 +395,42 @@ def gcc_toas(recs: Sequence[Recording], settings: Settings) -> ToaResult:
     group = 0
     windows = 0
     for seg in first.segments:
-        for a in range(seg.start, seg.start + seg.count - n + 1, n):
-            windows += 1
-            x1 = first.samples[a : a + n]
-            f1 = scipy.fft.fft(x1, 2 * n, workers=1)
-            t_a = first.time_ns(a)
-            centre = t_a + round(n / 2 / fs * 1e9)
-            rows = [Measurement(1, centre, 0.0, float("inf"), 0.0, group)]
+        starts = list(range(seg.start, seg.start + seg.count - n + 1, n))
+        for c0 in range(0, len(starts), GCC_BATCH):
+            chunk = starts[c0 : c0 + GCC_BATCH]
+            x1 = first.samples[chunk[0] : chunk[-1] + n].reshape(len(chunk), n)  # windows back to back
+            found: dict[tuple[int, int], Measurement | None] = {}
             for j, r in enumerate(recs[1:], start=2):
-                got = _samples_at(r, t_a, n)
-                if got is None:
-                    res.dropped[f"UAV {j} not recording in the window"] += 1
-                    continue
-                xj, t_j = got
-                tau, var, snr, nu = gcc_pair(x1, xj, max_lag, bank_bins, settings, f1)
-                if 10 * np.log10(max(snr, 1e-30)) < settings.min_snr_db:
-                    res.dropped["ambiguous (below min_snr_db)"] += 1
-                    continue
-                res.detections[j - 1] += 1
-                toa = centre + (t_j - t_a) + round(tau / fs * 1e9)
-                rows.append(Measurement(j, toa, float(np.sqrt(var)) / fs, snr, nu * fs, group))
-            if len(rows) >= 2:
-                res.detections[0] += 1
-                res.rows.extend((centre, m) for m in rows)
-                group += 1
+                got = [_samples_at(r, first.time_ns(a), n) for a in chunk]
+                have = [i for i, g in enumerate(got) if g is not None]
+                if have:
+                    xj = np.stack([got[i][0] for i in have])  # type: ignore[index]
+                    tau, var, snr, nu = gcc_batch(x1[have], xj, max_lag, bank_bins, settings)
+                for h, i in enumerate(have):
+                    t_a, t_j = first.time_ns(chunk[i]), got[i][1]  # type: ignore[index]
+                    centre = t_a + round(n / 2 / fs * 1e9)
+                    toa = centre + (t_j - t_a) + round(tau[h] / fs * 1e9)
+                    found[(i, j)] = Measurement(j, toa, float(np.sqrt(var[h])) / fs, float(snr[h]), nu[h] * fs)
+            for i, a in enumerate(chunk):
+                windows += 1
+                t_a = first.time_ns(a)
+                centre = t_a + round(n / 2 / fs * 1e9)
+                rows = [Measurement(1, centre, 0.0, float("inf"), 0.0, group)]
+                for j in range(2, len(recs) + 1):
+                    m = found.get((i, j))
+                    if m is None:
+                        res.dropped[f"UAV {j} not recording in the window"] += 1
+                        continue
+                    if 10 * np.log10(max(m.snr, 1e-30)) < settings.min_snr_db:
+                        res.dropped["ambiguous (below min_snr_db)"] += 1
+                        continue
+                    res.detections[j - 1] += 1
+                    m.group = group
+                    rows.append(m)
+                if len(rows) >= 2:
+                    res.detections[0] += 1
+                    res.rows.extend((centre, m) for m in rows)
+                    group += 1
     res.details["windows"] = windows
     res.details["offset_bins"] = 2 * -(-bank_bins // 2) + 1  # coarse offsets searched per window
     return res
