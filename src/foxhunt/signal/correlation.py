@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import numpy.typing as npt
 import scipy.ndimage
 
 PEAK_METHODS = ("sinc", "parabolic", "upsample")
@@ -33,25 +34,25 @@ def omegas(m: int) -> np.ndarray:
     return 2 * np.pi * np.fft.fftfreq(m)
 
 
-def tone(freq: np.ndarray, n: int) -> np.ndarray:
-    """exp(2 pi i f_d k) for k < n, (D, n) complex128, of frequencies freq (D,) [cycles/sample]: as the
-    products of two tables of about sqrt(n) exponentials each (k = a b + c), a complex multiply an
-    element instead of an exponential, to the same double precision."""
+def tone(freq: np.ndarray, n: int, dtype: npt.DTypeLike = np.complex128) -> np.ndarray:
+    """exp(2 pi i f_d k) for k < n, (D, n) of dtype (complex128 or complex64), of frequencies freq (D,)
+    [cycles/sample]: as the products of two tables of about sqrt(n) exponentials each (k = a b + c),
+    a complex multiply an element instead of an exponential, to the dtype's precision."""
     f = np.atleast_1d(np.asarray(freq, dtype=float))
     b = max(1, int(np.ceil(np.sqrt(n))))
     a = -(-n // b)
-    hi = np.exp(2j * np.pi * np.outer(f, np.arange(a) * b))
-    lo = np.exp(2j * np.pi * np.outer(f, np.arange(b)))
+    hi: np.ndarray = np.exp(2j * np.pi * np.outer(f, np.arange(a) * b)).astype(dtype)
+    lo: np.ndarray = np.exp(2j * np.pi * np.outer(f, np.arange(b))).astype(dtype)
     return (hi[:, :, None] * lo[:, None, :]).reshape(len(f), a * b)[:, :n]
 
 
-def ramp(m: int, tau: np.ndarray) -> np.ndarray:
-    """exp(i omegas(m) tau_d), (D, m) complex128 in FFT order: the spectrum's phase ramp of a delay of
+def ramp(m: int, tau: np.ndarray, dtype: npt.DTypeLike = np.complex128) -> np.ndarray:
+    """exp(i omegas(m) tau_d), (D, m) of dtype in FFT order: the spectrum's phase ramp of a delay of
     -tau (D,) [samples] (tone's tables, the negative frequencies turned back by one cycle per tau)."""
     tau = np.atleast_1d(np.asarray(tau, dtype=float))
-    e = tone(tau / m, m)
+    e = tone(tau / m, m, dtype)
     npos = (m - 1) // 2 + 1  # fftfreq's non-negative frequencies
-    e[:, npos:] *= np.exp(-2j * np.pi * tau)[:, None]
+    e[:, npos:] *= np.exp(-2j * np.pi * tau).astype(dtype)[:, None]
     return e
 
 
@@ -61,11 +62,11 @@ def rms_bandwidth(power: np.ndarray, sample_rate: float) -> float:
 
 
 def rms_bandwidths(power: np.ndarray, sample_rate: float) -> np.ndarray:
-    """rms_bandwidth of each row of power (D, M) -> (D,) [Hz] (from the moments sum p f^j, j <= 2)."""
-    f = np.fft.fftfreq(power.shape[-1], 1 / sample_rate)
-    m = np.maximum(np.asarray(power, dtype=float), 0.0) @ np.stack([np.ones_like(f), f, f**2], axis=1)
-    mean = m[:, 1] / m[:, 0]
-    return np.sqrt(np.maximum(m[:, 2] / m[:, 0] - mean**2, 0.0))
+    """rms_bandwidth of each row of power (D, M) -> (D,) [Hz] (from the moments sum p w^j, j <= 2)."""
+    m = np.maximum(np.asarray(power, dtype=float), 0.0) @ _basis(power.shape[-1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean = m[:, 1] / m[:, 0]
+        return np.sqrt(np.maximum(m[:, 2] / m[:, 0] - mean**2, 0.0)) * sample_rate / (2 * np.pi)
 
 
 def crb_sigma(b_rms, snr) -> np.ndarray:
@@ -73,7 +74,9 @@ def crb_sigma(b_rms, snr) -> np.ndarray:
     return 1.0 / (2 * np.pi * np.asarray(b_rms) * np.sqrt(2 * np.asarray(snr, dtype=float)))
 
 
-TAYLOR_TERMS = 32  # the band-limited sums' series in the lag: its remainder (pi |d|)^P / P! < 1e-16 for |d| <= 1
+# terms of the band-limited sums' series in the lag d: the remainder (pi |d|)^P / P! is 1e-12 of the
+# sums at |d| = 1 (the farthest a peak is looked for) and below 1e-16 within |d| <= 0.6
+TAYLOR_TERMS = 24
 
 
 @functools.lru_cache(maxsize=4)
@@ -108,7 +111,11 @@ def peak_sinc_batch(
     w = omegas(z.shape[1]) if w is None else w
     k0 = np.asarray(k0, dtype=float)
     zk = z * np.exp(1j * np.outer(k0, w)) if np.any(k0) else z
-    mu = (zk.real @ powers) + 1j * (zk.imag @ powers)  # (D, P): two real products, not a complex one
+    # (D, P) by one real product of the real and imaginary parts stacked, not a complex one
+    parts = np.empty((len(zk), 2, zk.shape[1]))
+    parts[:, 0], parts[:, 1] = zk.real, zk.imag
+    m2 = parts.reshape(2 * len(zk), -1) @ powers
+    mu = m2[0::2] + 1j * m2[1::2]
     p = np.arange(TAYLOR_TERMS)
     c = mu * (1j**p)  # r^(j)(d) = sum_p c_{p+j} d^p / p!
     inv_fact = 1.0 / np.cumprod(np.r_[1.0, p[1:]])
@@ -182,8 +189,7 @@ def gcc_variances(p: np.ndarray, noise: np.ndarray, weight: np.ndarray | float) 
     """gcc_variance of each row of p, noise (D, M), weight (D, M) or a scalar -> (D,). The sums over
     (w - wbar)^2 expanded into the moments sum x w^j, j <= 2, of the two weighted spectra (one matrix
     product each instead of a pass over the bins per term)."""
-    w = omegas(p.shape[-1])
-    basis = np.stack([np.ones_like(w), w, w**2], axis=1)  # (M, 3)
+    basis = _basis(p.shape[-1])
     if np.ndim(weight) == 0:
         mp, mn = (p @ basis) * weight, (noise @ basis) * weight**2
     else:
@@ -193,6 +199,15 @@ def gcc_variances(p: np.ndarray, noise: np.ndarray, weight: np.ndarray | float) 
         num = (mn[:, 2] - 2 * wbar * mn[:, 1] + wbar**2 * mn[:, 0]) / 2
         den = (mp[:, 2] - 2 * wbar * mp[:, 1] + wbar**2 * mp[:, 0]) ** 2
         return np.where(den > 0, num / np.where(den > 0, den, 1.0), np.inf)
+
+
+@functools.lru_cache(maxsize=4)
+def _basis(m: int) -> np.ndarray:
+    """(1, w, w^2) of omegas(m), (m, 3) (cached: one per window size)."""
+    w = omegas(m)
+    b = np.stack([np.ones_like(w), w, w**2], axis=1)
+    b.flags.writeable = False
+    return b
 
 
 def shift_spectrum(x: np.ndarray, tau: float) -> np.ndarray:

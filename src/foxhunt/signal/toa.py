@@ -19,6 +19,7 @@ a noise peak: the errors leave the bound) is flagged and left out, and counted.
 
 from __future__ import annotations
 
+import functools
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import scipy.fft
 
 from foxhunt.flight import gpstime
@@ -260,7 +262,7 @@ def gcc_batch(
     k0, s = _coarse(x1, xj, max_lag, half, settings.weighting)
     nu = _fine_offsets(x1, xj, k0, s) if bank_bins else np.zeros(w_count)
     # complex64 in: the FFTs at that precision
-    xj_c = (xj * np.conj(correlation.tone(nu, n))).astype(xj.dtype) if bank_bins else xj
+    xj_c = xj * correlation.tone(-nu, n, xj.dtype) if bank_bins else xj
     tau, var, snr = np.zeros(w_count), np.zeros(w_count), np.zeros(w_count)
     lengths = np.array([scipy.fft.prev_fast_len(n - abs(int(k)), real=False) for k in k0])
     for length in np.unique(lengths):  # windows of one length transformed together
@@ -274,14 +276,13 @@ def gcc_batch(
             aj[i] = xj_c[w, max(0, k) + e : max(0, k) + e + length]
         f1a = scipy.fft.fft(a1, axis=1, workers=1)
         fja = scipy.fft.fft(aj, axis=1, workers=1)
-        g = fja * np.conj(f1a)
-        if settings.weighting == "phat":
-            g = g / np.maximum(np.abs(g), 1e-30)
+        cross = fja * np.conj(f1a)
+        g = cross / np.maximum(np.abs(cross), 1e-30) if settings.weighting == "phat" else cross
         if settings.peak == "sinc":
             frac = np.asarray(correlation.peak_sinc_batch(g, np.zeros(len(rows))))
         else:
             frac = np.array([correlation.refine_peak(gi, 0, settings.peak) for gi in g])
-        v, q = _gcc_sigma(f1a, fja, frac, settings)
+        v, q = _gcc_sigma(f1a, fja, frac, settings, cross)
         tau[rows], var[rows], snr[rows] = k0[rows] + frac, v, q
     return tau, var, snr, nu
 
@@ -309,14 +310,17 @@ def _coarse(x1: np.ndarray, xj: np.ndarray, max_lag: int, half: int, weighting: 
     finely (_fine_offsets)."""
     w_count, n = x1.shape
     f, b, nb = _coarse_blocks(n, max_lag, half)
-    a = np.zeros((w_count, nb * b), dtype=np.complex64)
-    a[:, :n] = x1
-    x1f = scipy.fft.fft(a.reshape(w_count, nb, b), f, axis=2, workers=1)
+    a = np.zeros((w_count, nb, f), dtype=np.complex64)  # each block of x1 zero-padded to F
+    whole = n // b
+    a[:, :whole, :b] = x1[:, : whole * b].reshape(w_count, whole, b)
+    if whole < nb:
+        a[:, whole, : n - whole * b] = x1[:, whole * b :]
+    x1f = scipy.fft.fft(a, axis=2, workers=1, overwrite_x=True)
     pad = np.zeros((w_count, max((nb - 1) * b + f, max_lag + n)), dtype=np.complex64)
     pad[:, max_lag : max_lag + n] = xj  # block k's segment starts max_lag before the block
     segs = np.lib.stride_tricks.sliding_window_view(pad, f, axis=1)[:, : (nb - 1) * b + 1 : b]
     cross = scipy.fft.fft(segs, axis=2, workers=1)
-    cross *= np.conj(x1f)
+    cross *= np.conj(x1f, out=x1f)
     shifts = np.arange(-half, half + 1)
     phase = np.exp(-2j * np.pi * np.outer(shifts, np.arange(nb) * b) / n).astype(np.complex64)  # (S, nb)
     spec = phase @ cross  # (W, S, F): each offset's cross spectrum
@@ -338,7 +342,7 @@ def _fine_offsets(x1: np.ndarray, xj: np.ndarray, k0: np.ndarray, s: np.ndarray)
     for i in range(w_count):
         np.multiply(np.roll(xj[i], -int(k0[i])), np.conj(x1[i]), out=u[i])
     bins = np.arange(4 * int(s.min()) - 5, 4 * int(s.max()) + 6)
-    spec = np.abs(u @ correlation.tone(-bins / (4 * n), n).T.astype(u.dtype))  # (W, bins)
+    spec = np.abs(u @ _dft_columns(n, int(bins[0]), len(bins), u.dtype))  # (W, bins)
     first = 4 * s - 5 - bins[0]  # each window's 11 bins: 4 s - 5 .. 4 s + 5
     cols = first[:, None] + np.arange(11)
     near = np.take_along_axis(spec, cols, axis=1)
@@ -349,28 +353,45 @@ def _fine_offsets(x1: np.ndarray, xj: np.ndarray, k0: np.ndarray, s: np.ndarray)
     return (bins[cols[np.arange(w_count), j]] + frac) / (4 * n)
 
 
-def _gcc_sigma(f1: np.ndarray, fj: np.ndarray, frac: np.ndarray, settings: Settings) -> tuple[np.ndarray, np.ndarray]:
+@functools.lru_cache(maxsize=8)
+def _dft_columns(n: int, first: int, count: int, dtype: npt.DTypeLike) -> np.ndarray:
+    """exp(-2 pi i k t / (4 n)) for t < n and the bins k = first .. first + count - 1 of the 4n-point
+    grid, (n, count) of dtype (cached: the same few bins for every window of a recording)."""
+    cols = np.ascontiguousarray(correlation.tone(-np.arange(first, first + count) / (4 * n), n, dtype).T)
+    cols.flags.writeable = False
+    return cols
+
+
+def _gcc_sigma(
+    f1: np.ndarray, fj: np.ndarray, frac: np.ndarray, settings: Settings, cross: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(variances (D,) [samples^2], SNRs (D,) after integration) of the delays of xj against x1 from the
     spectra f1, fj (D, N') of the samples both hold at the integer lag, fj's still `frac` (D,) samples behind
     (correlation.gcc_variance): per bin, smoothed over `smooth_bins` bins, the auto spectra S11, Sjj
     and the aligned cross spectrum's real part R (the signal's power times the two gains, unbiased:
     not clipped, as the noise would bias a clipped one up where there is no signal). The noise term
     of the variance, gain^2 P n1 + P nj + n1 nj, is S11 Sjj - R^2 (whatever the two gains), times
-    K / (K - 1) for the K bins averaged."""
+    K / (K - 1) for the K bins averaged. cross: fj conj(f1) if the caller has it."""
     n = f1.shape[1]
-    g = (fj * np.conj(f1)) * correlation.ramp(n, frac)
-    turn = g.sum(axis=1)
-    turn = np.conj(turn) / np.maximum(np.abs(turn), 1e-300)
+    g = fj * np.conj(f1) if cross is None else cross.copy()
+    g *= correlation.ramp(n, frac, g.dtype)
+    turn = g.sum(axis=1, dtype=np.complex128)
+    g *= (np.conj(turn) / np.maximum(np.abs(turn), 1e-300)).astype(g.dtype)[:, None]
     k = max(3, settings.smooth_bins | 1)
-    r = correlation.smooth((g * turn[:, None]).real, k)
+    r = correlation.smooth(g.real, k)
     s11 = correlation.smooth(f1.real**2 + f1.imag**2, k)  # |fj e^{i w frac}|^2 = |fj|^2
     sjj = correlation.smooth(fj.real**2 + fj.imag**2, k)
-    noise = np.maximum(s11 * sjj - r**2, 0.0) * k / (k - 1)
+    noise = s11 * sjj
+    noise -= r * r
+    np.maximum(noise, 0.0, out=noise)
+    noise *= k / (k - 1)
     weight = 1 / np.maximum(np.sqrt(s11 * sjj), 1e-30) if settings.weighting == "phat" else 1.0
     var = correlation.gcc_variances(r, noise, weight)
     positive = r.sum(axis=1) > 0
     b_rms = np.zeros(len(r))
-    if positive.any():
+    if positive.all():
+        b_rms = correlation.rms_bandwidths(r, 1.0)
+    elif positive.any():
         b_rms[positive] = correlation.rms_bandwidths(r[positive], 1.0)
     ok = (b_rms > 0) & np.isfinite(var) & (var > 0)
     snr = np.zeros(len(r))
