@@ -6,7 +6,7 @@ and continuous band-limited noise for GCC. Times signal.toa.toa (reading the fil
 the matched filter (the default carrier-offset bank: one offset at 433.92 MHz for this burst) and
 plain GCC (10 ms windows, 9 offsets), and prints seconds of recording per second of compute
 (x real time, all UAVs' recordings processed; a one-core machine's figure: FFT workers = 1 and
-BLAS threads pinned to 1 before numpy loads).
+BLAS threads pinned to 1 before numpy loads): the median over --repeats runs, and their range.
 
     python benchmarks/bench_toa.py [--seconds 4] [--uavs 2] [--repeats 3]
 """
@@ -52,19 +52,22 @@ def main() -> None:
             bursts.append(sigmf_io.write_recording(d / f"mf{u}", x, FS, FC, T0))
             y = (0.5 * np.roll(s, 11 * u) + synth.noise(n, rng)).astype(np.complex64)
             noise.append(sigmf_io.write_recording(d / f"gcc{u}", y, FS, FC, T0))
-        print(f"{a.uavs} recordings of {a.seconds:g} s at {FS / 1e6:g} MS/s each; best of {a.repeats}")
+        print(f"{a.uavs} recordings of {a.seconds:g} s at {FS / 1e6:g} MS/s each; median of {a.repeats} runs")
         for name, paths, wf in (("matched filter", bursts, d / "burst.npy"), ("GCC (plain)", noise, None)):
-            best, cpu = float("inf"), float("inf")
+            walls, cpus = [], []
             rows = 0
             for _ in range(a.repeats):
                 t, c = time.perf_counter(), time.process_time()
                 res = toa.toa(paths, wf, toa.Settings())
-                best, cpu = min(best, time.perf_counter() - t), min(cpu, time.process_time() - c)
+                walls.append(time.perf_counter() - t)
+                cpus.append(time.process_time() - c)
                 rows = len(res.rows)
+            wall, cpu = float(np.median(walls)), float(np.median(cpus))
+            x = a.seconds * a.uavs / np.array(cpus)
             print(
-                f"{name:15s}: {rows} TOAs; wall {best:5.2f} s, CPU {cpu:5.2f} s: per 2 MS/s recording "
-                f"{a.seconds * a.uavs / cpu:5.1f} x real time on one core's CPU time "
-                f"({a.seconds * a.uavs / best:5.1f} x by the wall clock of this machine as loaded)"
+                f"{name:15s}: {rows} TOAs; wall {wall:5.2f} s, CPU {cpu:5.2f} s: per 2 MS/s recording "
+                f"{a.seconds * a.uavs / cpu:5.1f} x real time on one core's CPU time (runs {x.min():.1f}-{x.max():.1f}; "
+                f"{a.seconds * a.uavs / wall:5.1f} x by the wall clock of this machine as loaded)"
             )
 
 

@@ -261,19 +261,22 @@ def gcc_batch(
     half = -(-bank_bins // 2)  # coarse offsets -half..half / N
     k0, s = _coarse(x1, xj, max_lag, half, settings.weighting)
     nu = _fine_offsets(x1, xj, k0, s) if bank_bins else np.zeros(w_count)
-    # complex64 in: the FFTs at that precision
-    xj_c = xj * correlation.tone(-nu, n, xj.dtype) if bank_bins else xj
     tau, var, snr = np.zeros(w_count), np.zeros(w_count), np.zeros(w_count)
     lengths = np.array([scipy.fft.prev_fast_len(n - abs(int(k)), real=False) for k in k0])
     for length in np.unique(lengths):  # windows of one length transformed together
         rows = np.flatnonzero(lengths == length)
         a1 = np.empty((len(rows), length), dtype=x1.dtype)
-        aj = np.empty((len(rows), length), dtype=xj_c.dtype)
+        aj = np.empty((len(rows), length), dtype=xj.dtype)
+        first = np.empty(len(rows))
         for i, w in enumerate(rows):
             k = int(k0[w])
             e = (n - abs(k) - length) // 2
             a1[i] = x1[w, max(0, -k) + e : max(0, -k) + e + length]
-            aj[i] = xj_c[w, max(0, k) + e : max(0, k) + e + length]
+            aj[i] = xj[w, max(0, k) + e : max(0, k) + e + length]
+            first[i] = max(0, k) + e
+        if bank_bins:  # the offset removed exactly, xj[t] exp(-2 pi i nu t), in complex64: the FFTs' precision
+            turn = np.exp(-2j * np.pi * nu[rows] * first).astype(aj.dtype)
+            aj *= correlation.tone(-nu[rows], length, aj.dtype) * turn[:, None]
         f1a = scipy.fft.fft(a1, axis=1, workers=1)
         fja = scipy.fft.fft(aj, axis=1, workers=1)
         cross = fja * np.conj(f1a)
@@ -338,9 +341,11 @@ def _fine_offsets(x1: np.ndarray, xj: np.ndarray, k0: np.ndarray, s: np.ndarray)
     over the window and cost accuracy. Only the 4x-padded spectrum's bins the search looks at are
     summed (a DFT of 11 bins about 4 s, not the 4N-point FFT)."""
     w_count, n = x1.shape
-    u = np.empty_like(x1)
+    u = np.conj(x1)
     for i in range(w_count):
-        np.multiply(np.roll(xj[i], -int(k0[i])), np.conj(x1[i]), out=u[i])
+        k = int(k0[i]) % n
+        u[i, : n - k] *= xj[i, k:]  # xj[(t + k0) mod N] conj(x1[t])
+        u[i, n - k :] *= xj[i, :k]
     bins = np.arange(4 * int(s.min()) - 5, 4 * int(s.max()) + 6)
     spec = np.abs(u @ _dft_columns(n, int(bins[0]), len(bins), u.dtype))  # (W, bins)
     first = 4 * s - 5 - bins[0]  # each window's 11 bins: 4 s - 5 .. 4 s + 5
