@@ -313,14 +313,19 @@ def _coarse(x1: np.ndarray, xj: np.ndarray, max_lag: int, half: int, weighting: 
     finely (_fine_offsets)."""
     w_count, n = x1.shape
     f, b, nb = _coarse_blocks(n, max_lag, half)
-    a = np.zeros((w_count, nb, f), dtype=np.complex64)  # each block of x1 zero-padded to F
+    # np.empty and the zeros written where needed: np.zeros of megabytes maps fresh pages each call
+    a = np.empty((w_count, nb, f), dtype=np.complex64)  # each block of x1 zero-padded to F
+    a[:, :, b:] = 0
     whole = n // b
     a[:, :whole, :b] = x1[:, : whole * b].reshape(w_count, whole, b)
     if whole < nb:
         a[:, whole, : n - whole * b] = x1[:, whole * b :]
+        a[:, whole, n - whole * b : b] = 0
     x1f = scipy.fft.fft(a, axis=2, workers=1, overwrite_x=True)
-    pad = np.zeros((w_count, max((nb - 1) * b + f, max_lag + n)), dtype=np.complex64)
+    pad = np.empty((w_count, max((nb - 1) * b + f, max_lag + n)), dtype=np.complex64)
+    pad[:, :max_lag] = 0
     pad[:, max_lag : max_lag + n] = xj  # block k's segment starts max_lag before the block
+    pad[:, max_lag + n :] = 0
     segs = np.lib.stride_tricks.sliding_window_view(pad, f, axis=1)[:, : (nb - 1) * b + 1 : b]
     cross = scipy.fft.fft(segs, axis=2, workers=1)
     cross *= np.conj(x1f, out=x1f)
@@ -431,7 +436,8 @@ def gcc_toas(recs: Sequence[Recording], settings: Settings) -> ToaResult:
                 have = [i for i, g in enumerate(got) if g is not None]
                 if have:
                     xj = np.stack([got[i][0] for i in have])  # type: ignore[index]
-                    tau, var, snr, nu = gcc_batch(x1[have], xj, max_lag, bank_bins, settings)
+                    x1h = x1 if len(have) == len(chunk) else x1[have]
+                    tau, var, snr, nu = gcc_batch(x1h, xj, max_lag, bank_bins, settings)
                 for h, i in enumerate(have):
                     t_a, t_j = first.time_ns(chunk[i]), got[i][1]  # type: ignore[index]
                     centre = t_a + round(n / 2 / fs * 1e9)
