@@ -63,7 +63,7 @@ def rms_bandwidth(power: np.ndarray, sample_rate: float) -> float:
 
 def rms_bandwidths(power: np.ndarray, sample_rate: float) -> np.ndarray:
     """rms_bandwidth of each row of power (D, M) -> (D,) [Hz] (from the moments sum p w^j, j <= 2)."""
-    m = np.maximum(np.asarray(power, dtype=float), 0.0) @ _basis(power.shape[-1])
+    m = np.maximum(np.asarray(power, dtype=float), 0.0) @ _basis(power.shape[-1]).T
     with np.errstate(divide="ignore", invalid="ignore"):
         mean = m[:, 1] / m[:, 0]
         return np.sqrt(np.maximum(m[:, 2] / m[:, 0] - mean**2, 0.0)) * sample_rate / (2 * np.pi)
@@ -79,10 +79,16 @@ def crb_sigma(b_rms, snr) -> np.ndarray:
 TAYLOR_TERMS = 24
 
 
+def _vander(w: np.ndarray) -> np.ndarray:
+    """w^p for p < TAYLOR_TERMS, (TAYLOR_TERMS, K) (this layout, used as x @ v.T: OpenBLAS is several
+    times slower with the (K, TAYLOR_TERMS) one)."""
+    return np.ascontiguousarray(np.vander(w, TAYLOR_TERMS, increasing=True).T)
+
+
 @functools.lru_cache(maxsize=4)
 def _powers(m: int) -> np.ndarray:
-    """omegas(m)^p for p < TAYLOR_TERMS, (m, TAYLOR_TERMS) [(rad/sample)^p] (cached: one per window size)."""
-    v = np.vander(omegas(m), TAYLOR_TERMS, increasing=True)
+    """omegas(m)^p for p < TAYLOR_TERMS, (TAYLOR_TERMS, m) [(rad/sample)^p] (cached: one per window size)."""
+    v = _vander(omegas(m))
     v.flags.writeable = False
     return v
 
@@ -107,14 +113,14 @@ def peak_sinc_batch(
     summed once (a matrix product over the K bins) and every Newton step is a polynomial in d
     (|d| <= 1: TAYLOR_TERMS terms reach double precision), instead of K complex exponentials a step."""
     z = np.asarray(z)
-    powers = _powers(z.shape[1]) if w is None else np.vander(w, TAYLOR_TERMS, increasing=True)
+    powers = _powers(z.shape[1]) if w is None else _vander(w)
     w = omegas(z.shape[1]) if w is None else w
     k0 = np.asarray(k0, dtype=float)
     zk = z * np.exp(1j * np.outer(k0, w)) if np.any(k0) else z
     # (D, P) by one real product of the real and imaginary parts stacked, not a complex one
     parts = np.empty((len(zk), 2, zk.shape[1]))
     parts[:, 0], parts[:, 1] = zk.real, zk.imag
-    m2 = parts.reshape(2 * len(zk), -1) @ powers
+    m2 = parts.reshape(2 * len(zk), -1) @ powers.T
     mu = m2[0::2] + 1j * m2[1::2]
     p = np.arange(TAYLOR_TERMS)
     c = mu * (1j**p)  # r^(j)(d) = sum_p c_{p+j} d^p / p!
@@ -175,7 +181,8 @@ def smooth(x: np.ndarray, width: int) -> np.ndarray:
     width = max(1, int(width) | 1)
     if width == 1:
         return x
-    return scipy.ndimage.uniform_filter1d(x, width, axis=-1, mode="wrap", output=np.float64)
+    out = np.empty(x.shape)  # given: ndimage's own would be np.zeros, fresh pages each call
+    return scipy.ndimage.uniform_filter1d(x, width, axis=-1, mode="wrap", output=out)
 
 
 def gcc_variance(p: np.ndarray, noise: np.ndarray, weight: np.ndarray) -> float:
@@ -191,9 +198,9 @@ def gcc_variances(p: np.ndarray, noise: np.ndarray, weight: np.ndarray | float) 
     product each instead of a pass over the bins per term)."""
     basis = _basis(p.shape[-1])
     if np.ndim(weight) == 0:
-        mp, mn = (p @ basis) * weight, (noise @ basis) * weight**2
+        mp, mn = (p @ basis.T) * weight, (noise @ basis.T) * weight**2
     else:
-        mp, mn = (weight * p) @ basis, (weight**2 * noise) @ basis
+        mp, mn = (weight * p) @ basis.T, (weight**2 * noise) @ basis.T
     with np.errstate(divide="ignore", invalid="ignore"):
         wbar = mp[:, 1] / mp[:, 0]
         num = (mn[:, 2] - 2 * wbar * mn[:, 1] + wbar**2 * mn[:, 0]) / 2
@@ -203,9 +210,10 @@ def gcc_variances(p: np.ndarray, noise: np.ndarray, weight: np.ndarray | float) 
 
 @functools.lru_cache(maxsize=4)
 def _basis(m: int) -> np.ndarray:
-    """(1, w, w^2) of omegas(m), (m, 3) (cached: one per window size)."""
+    """(1, w, w^2) of omegas(m), (3, m) (cached: one per window size; used as x @ b.T, the fast layout
+    for OpenBLAS, _vander)."""
     w = omegas(m)
-    b = np.stack([np.ones_like(w), w, w**2], axis=1)
+    b = np.stack([np.ones_like(w), w, w**2])
     b.flags.writeable = False
     return b
 
