@@ -155,7 +155,7 @@ def refine_bursts(
     (lags (D,) [samples, fractional], SNRs (D,) after integration, carrier offsets (D,) [Hz]).
 
     The offset: the peak of the spectrum of x times the conjugate waveform (4x zero-padded,
-    parabolic), around the bank's offsets_hz (D,). The lag: the band-limited peak of the correlation
+    parabolic) within one bank step (0.5 fs / L) of the bank's offsets_hz (D,). The lag: the band-limited peak of the correlation
     with the waveform so modulated, on a segment around each peak. SNR = |y|^2 / level - 1
     (E|y|^2 = |a|^2 E_s^2 + level)."""
     length = len(s)
@@ -166,8 +166,8 @@ def refine_bursts(
     if np.any(offsets_hz):  # the bank's offset removed
         u = u * np.conj(correlation.tone(offsets_hz / fs, length))
     # the 4x zero-padded spectrum only where the offset can be: within one bank step (0.5 fs / L,
-    # twice the bank's own rounding) of the bank's offset, and a bin beyond for the parabola: a few
-    # bins of the DFT, summed directly instead of the whole n_f-point FFT
+    # twice the farthest an offset the bank covers is from its nearest) of the bank's offset, and a
+    # bin beyond for the parabola: a few bins of the DFT, summed directly, not the n_f-point FFT
     n_f = 1 << int(np.ceil(np.log2(4 * length)))
     reach = int(np.ceil(0.5 * n_f / length)) + 1
     kb = np.arange(-reach, reach + 1)
