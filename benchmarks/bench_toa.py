@@ -8,7 +8,9 @@ plain GCC (10 ms windows, 9 offsets), and prints seconds of recording per second
 (x real time, all UAVs' recordings processed; a one-core machine's figure: FFT workers = 1 and
 BLAS threads pinned to 1 before numpy loads): the median over --repeats runs, and their range.
 
-    python benchmarks/bench_toa.py [--seconds 4] [--uavs 2] [--repeats 3]
+    python benchmarks/bench_toa.py [--seconds 4] [--uavs 2] [--repeats 3] [--frequency 433.92e6]
+
+(--frequency: the centre frequency, hence the carrier offsets searched by default.)
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import numpy as np
 
 from foxhunt.signal import sigmf_io, synth, toa
 
-FS, FC, T0 = 2e6, 433.92e6, 1_450_000_000_000_000_000
+FS, T0 = 2e6, 1_450_000_000_000_000_000
 
 
 def main() -> None:
@@ -35,6 +37,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=4.0)
     ap.add_argument("--uavs", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--frequency", type=float, default=433.92e6, help="centre frequency [Hz]")
     a = ap.parse_args()
     rng = np.random.default_rng(0)
     n = int(a.seconds * FS)
@@ -49,10 +52,13 @@ def main() -> None:
             x = synth.noise(n, rng).astype(np.complex64)
             for start in range(5000 + 37 * u, n - 2000, 20_000):
                 x[start : start + 1000] += (amp * w).astype(np.complex64)
-            bursts.append(sigmf_io.write_recording(d / f"mf{u}", x, FS, FC, T0))
+            bursts.append(sigmf_io.write_recording(d / f"mf{u}", x, FS, a.frequency, T0))
             y = (0.5 * np.roll(s, 11 * u) + synth.noise(n, rng)).astype(np.complex64)
-            noise.append(sigmf_io.write_recording(d / f"gcc{u}", y, FS, FC, T0))
-        print(f"{a.uavs} recordings of {a.seconds:g} s at {FS / 1e6:g} MS/s each; median of {a.repeats} runs")
+            noise.append(sigmf_io.write_recording(d / f"gcc{u}", y, FS, a.frequency, T0))
+        print(
+            f"{a.uavs} recordings of {a.seconds:g} s at {FS / 1e6:g} MS/s each, {a.frequency / 1e6:g} MHz; "
+            f"median of {a.repeats} runs"
+        )
         for name, paths, wf in (("matched filter", bursts, d / "burst.npy"), ("GCC (plain)", noise, None)):
             walls, cpus = [], []
             rows = 0
