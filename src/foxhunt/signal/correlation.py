@@ -111,7 +111,8 @@ def peak_sinc_batch(
     The sums at tau = k0 + d are a power series in d: sum_k z_k e^{i w_k k0} e^{i w_k d} =
     sum_p (i d)^p / p! mu_p with the moments mu_p = sum_k z_k e^{i w_k k0} w_k^p, so the moments are
     summed once (a matrix product over the K bins) and every Newton step is a polynomial in d
-    (|d| <= 1: TAYLOR_TERMS terms reach double precision), instead of K complex exponentials a step."""
+    (|d| <= 1: TAYLOR_TERMS terms, to 1e-12 of the sums at |d| = 1 and double precision within
+    |d| <= 0.6), instead of K complex exponentials a step."""
     z = np.asarray(z)
     powers = _powers(z.shape[1]) if w is None else _vander(w)
     w = omegas(z.shape[1]) if w is None else w
