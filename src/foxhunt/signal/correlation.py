@@ -34,25 +34,40 @@ def omegas(m: int) -> np.ndarray:
     return 2 * np.pi * np.fft.fftfreq(m)
 
 
-def tone(freq: np.ndarray, n: int, dtype: npt.DTypeLike = np.complex128) -> np.ndarray:
+def tone(freq: np.ndarray, n: int, dtype: npt.DTypeLike = np.complex128, scale: np.ndarray | None = None) -> np.ndarray:
     """exp(2 pi i f_d k) for k < n, (D, n) of dtype (complex128 or complex64), of frequencies freq (D,)
-    [cycles/sample]: as the products of two tables of about sqrt(n) exponentials each (k = a b + c),
-    a complex multiply an element instead of an exponential, to the dtype's precision."""
+    [cycles/sample], times scale (D,) complex if given: as the products of two tables of about
+    sqrt(n) exponentials each (k = a b + c; scale folded into one), a complex multiply an element
+    instead of an exponential, to the dtype's precision."""
     f = np.atleast_1d(np.asarray(freq, dtype=float))
     b = max(1, int(np.ceil(np.sqrt(n))))
     a = -(-n // b)
-    hi: np.ndarray = np.exp(2j * np.pi * np.outer(f, np.arange(a) * b)).astype(dtype)
+    hi: np.ndarray = np.exp(2j * np.pi * np.outer(f, np.arange(a) * b))
+    if scale is not None:
+        hi *= np.asarray(scale)[:, None]
+    hi = hi.astype(dtype)
     lo: np.ndarray = np.exp(2j * np.pi * np.outer(f, np.arange(b))).astype(dtype)
     return (hi[:, :, None] * lo[:, None, :]).reshape(len(f), a * b)[:, :n]
 
 
+def apply_ramp(x: np.ndarray, tau: np.ndarray, scale: np.ndarray | None = None) -> None:
+    """x (D, m) *= exp(i omegas(m) tau_d) scale_d in place (x in FFT order, tau (D,) [samples], scale
+    (D,) complex or None): the spectra delayed by -tau, through tone's tables for the non-negative
+    and the negative frequencies."""
+    m = x.shape[1]
+    tau = np.atleast_1d(np.asarray(tau, dtype=float))
+    c = np.ones(len(tau), dtype=complex) if scale is None else np.asarray(scale, dtype=complex)
+    npos = (m - 1) // 2 + 1  # fftfreq's non-negative frequencies
+    x[:, :npos] *= tone(tau / m, npos, x.dtype, c)
+    x[:, npos:] *= tone(tau / m, m - npos, x.dtype, c * np.exp(2j * np.pi * tau * (npos - m) / m))
+
+
 def ramp(m: int, tau: np.ndarray, dtype: npt.DTypeLike = np.complex128) -> np.ndarray:
     """exp(i omegas(m) tau_d), (D, m) of dtype in FFT order: the spectrum's phase ramp of a delay of
-    -tau (D,) [samples] (tone's tables, the negative frequencies turned back by one cycle per tau)."""
+    -tau (D,) [samples] (apply_ramp on ones)."""
     tau = np.atleast_1d(np.asarray(tau, dtype=float))
-    e = tone(tau / m, m, dtype)
-    npos = (m - 1) // 2 + 1  # fftfreq's non-negative frequencies
-    e[:, npos:] *= np.exp(-2j * np.pi * tau).astype(dtype)[:, None]
+    e = np.ones((len(tau), m), dtype=dtype)
+    apply_ramp(e, tau)
     return e
 
 

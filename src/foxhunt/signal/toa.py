@@ -275,17 +275,18 @@ def gcc_batch(
             aj[i] = xj[w, max(0, k) + e : max(0, k) + e + length]
             first[i] = max(0, k) + e
         if bank_bins:  # the offset removed exactly, xj[t] exp(-2 pi i nu t), in complex64: the FFTs' precision
-            turn = np.exp(-2j * np.pi * nu[rows] * first).astype(aj.dtype)
-            aj *= correlation.tone(-nu[rows], length, aj.dtype) * turn[:, None]
+            aj *= correlation.tone(-nu[rows], length, aj.dtype, np.exp(-2j * np.pi * nu[rows] * first))
         f1a = scipy.fft.fft(a1, axis=1, workers=1)
         fja = scipy.fft.fft(aj, axis=1, workers=1)
         cross = fja * np.conj(f1a)
         g = cross / np.maximum(np.abs(cross), 1e-30) if settings.weighting == "phat" else cross
+        total = None
         if settings.peak == "sinc":
-            frac = np.asarray(correlation.peak_sinc_batch(g, np.zeros(len(rows))))
+            frac, peak_sum = correlation.peak_sinc_batch(g, np.zeros(len(rows)), value=True)
+            total = peak_sum if g is cross else None  # plain: the peak's sum is the aligned cross spectrum's
         else:
             frac = np.array([correlation.refine_peak(gi, 0, settings.peak) for gi in g])
-        v, q = _gcc_sigma(f1a, fja, frac, settings, cross)
+        v, q = _gcc_sigma(f1a, fja, frac, settings, cross, total)
         tau[rows], var[rows], snr[rows] = k0[rows] + frac, v, q
     return tau, var, snr, nu
 
@@ -313,22 +314,28 @@ def _coarse(x1: np.ndarray, xj: np.ndarray, max_lag: int, half: int, weighting: 
     finely (_fine_offsets)."""
     w_count, n = x1.shape
     f, b, nb = _coarse_blocks(n, max_lag, half)
+    # each block of x1 zero-padded to F, conjugated and reversed circularly (y[t] = conj(x[-t mod F])):
+    # its FFT is conj(FFT(x)), the conjugate the cross spectrum wants without a pass of its own.
     # np.empty and the zeros written where needed: np.zeros of megabytes maps fresh pages each call
-    a = np.empty((w_count, nb, f), dtype=np.complex64)  # each block of x1 zero-padded to F
-    a[:, :, b:] = 0
+    a = np.empty((w_count, nb, f), dtype=np.complex64)
+    a[:, :, 1 : f - b + 1] = 0
     whole = n // b
-    a[:, :whole, :b] = x1[:, : whole * b].reshape(w_count, whole, b)
+    src = x1[:, : whole * b].reshape(w_count, whole, b)
+    np.conjugate(src[:, :, 0], out=a[:, :whole, 0])
+    np.conjugate(src[:, :, :0:-1], out=a[:, :whole, f - b + 1 :])
     if whole < nb:
-        a[:, whole, : n - whole * b] = x1[:, whole * b :]
-        a[:, whole, n - whole * b : b] = 0
-    x1f = scipy.fft.fft(a, axis=2, workers=1, overwrite_x=True)
+        rem = n - whole * b
+        np.conjugate(x1[:, whole * b], out=a[:, whole, 0])
+        a[:, whole, f - b + 1 : f - rem + 1] = 0
+        np.conjugate(x1[:, whole * b + rem - 1 : whole * b : -1], out=a[:, whole, f - rem + 1 :])
+    x1f = scipy.fft.fft(a, axis=2, workers=1, overwrite_x=True)  # conj(FFT of the blocks)
     pad = np.empty((w_count, max((nb - 1) * b + f, max_lag + n)), dtype=np.complex64)
     pad[:, :max_lag] = 0
     pad[:, max_lag : max_lag + n] = xj  # block k's segment starts max_lag before the block
     pad[:, max_lag + n :] = 0
     segs = np.lib.stride_tricks.sliding_window_view(pad, f, axis=1)[:, : (nb - 1) * b + 1 : b]
     cross = scipy.fft.fft(segs, axis=2, workers=1)
-    cross *= np.conj(x1f, out=x1f)
+    cross *= x1f
     shifts = np.arange(-half, half + 1)
     phase = np.exp(-2j * np.pi * np.outer(shifts, np.arange(nb) * b) / n).astype(np.complex64)  # (S, nb)
     spec = phase @ cross  # (W, S, F): each offset's cross spectrum
@@ -373,7 +380,12 @@ def _dft_columns(n: int, first: int, count: int, dtype: npt.DTypeLike) -> np.nda
 
 
 def _gcc_sigma(
-    f1: np.ndarray, fj: np.ndarray, frac: np.ndarray, settings: Settings, cross: np.ndarray | None = None
+    f1: np.ndarray,
+    fj: np.ndarray,
+    frac: np.ndarray,
+    settings: Settings,
+    cross: np.ndarray | None = None,
+    total: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(variances (D,) [samples^2], SNRs (D,) after integration) of the delays of xj against x1 from the
     spectra f1, fj (D, N') of the samples both hold at the integer lag, fj's still `frac` (D,) samples behind
@@ -381,21 +393,25 @@ def _gcc_sigma(
     and the aligned cross spectrum's real part R (the signal's power times the two gains, unbiased:
     not clipped, as the noise would bias a clipped one up where there is no signal). The noise term
     of the variance, gain^2 P n1 + P nj + n1 nj, is S11 Sjj - R^2 (whatever the two gains), times
-    K / (K - 1) for the K bins averaged. cross: fj conj(f1) if the caller has it."""
-    n = f1.shape[1]
+    K / (K - 1) for the K bins averaged. cross: fj conj(f1) if the caller has it; total: the sum of
+    cross's bins aligned (sum_k cross_k exp(i w_k frac), the peak's, D), if the caller has it."""
     g = fj * np.conj(f1) if cross is None else cross.copy()
-    g *= correlation.ramp(n, frac, g.dtype)
-    turn = g.sum(axis=1, dtype=np.complex128)
-    g *= (np.conj(turn) / np.maximum(np.abs(turn), 1e-300)).astype(g.dtype)[:, None]
+    if total is None:
+        correlation.apply_ramp(g, frac)
+        total = g.sum(axis=1, dtype=np.complex128)
+        g *= (np.conj(total) / np.maximum(np.abs(total), 1e-300)).astype(g.dtype)[:, None]
+    else:  # aligned and turned real in one pass
+        correlation.apply_ramp(g, frac, np.conj(total) / np.maximum(np.abs(total), 1e-300))
     k = max(3, settings.smooth_bins | 1)
     r = correlation.smooth(g.real, k)
     s11 = correlation.smooth(f1.real**2 + f1.imag**2, k)  # |fj e^{i w frac}|^2 = |fj|^2
     sjj = correlation.smooth(fj.real**2 + fj.imag**2, k)
-    noise = s11 * sjj
-    noise -= r * r
+    weight = 1 / np.maximum(np.sqrt(s11 * sjj), 1e-30) if settings.weighting == "phat" else 1.0
+    noise = s11  # S11 Sjj - R^2, in s11's place (a few MB less to map a batch)
+    noise *= sjj
+    noise -= np.square(r, out=sjj)
     np.maximum(noise, 0.0, out=noise)
     noise *= k / (k - 1)
-    weight = 1 / np.maximum(np.sqrt(s11 * sjj), 1e-30) if settings.weighting == "phat" else 1.0
     var = correlation.gcc_variances(r, noise, weight)
     positive = r.sum(axis=1) > 0
     b_rms = np.zeros(len(r))
