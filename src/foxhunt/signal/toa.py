@@ -267,15 +267,21 @@ def gcc_batch(
         rows = np.flatnonzero(lengths == length)
         a1 = np.empty((len(rows), length), dtype=x1.dtype)
         aj = np.empty((len(rows), length), dtype=xj.dtype)
-        first = np.empty(len(rows))
+        e = (n - np.abs(k0[rows]) - length) // 2
+        first = np.maximum(0, k0[rows]) + e  # where each overlap starts in xj (in x1: max(0, -k0) + e)
+        # the offset removed exactly, xj[t] exp(-2 pi i nu t), in complex64 (the FFTs' precision), as
+        # the overlap is cut out
+        turn = (
+            correlation.tone(-nu[rows], length, aj.dtype, np.exp(-2j * np.pi * nu[rows] * first)) if bank_bins else None
+        )
         for i, w in enumerate(rows):
-            k = int(k0[w])
-            e = (n - abs(k) - length) // 2
-            a1[i] = x1[w, max(0, -k) + e : max(0, -k) + e + length]
-            aj[i] = xj[w, max(0, k) + e : max(0, k) + e + length]
-            first[i] = max(0, k) + e
-        if bank_bins:  # the offset removed exactly, xj[t] exp(-2 pi i nu t), in complex64: the FFTs' precision
-            aj *= correlation.tone(-nu[rows], length, aj.dtype, np.exp(-2j * np.pi * nu[rows] * first))
+            start = int(first[i] - max(0, int(k0[w])) + max(0, -int(k0[w])))
+            a1[i] = x1[w, start : start + length]
+            src = xj[w, int(first[i]) : int(first[i]) + length]
+            if turn is None:
+                aj[i] = src
+            else:
+                np.multiply(src, turn[i], out=aj[i])
         f1a = scipy.fft.fft(a1, axis=1, workers=1)
         fja = scipy.fft.fft(aj, axis=1, workers=1)
         cross = fja * np.conj(f1a)
