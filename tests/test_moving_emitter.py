@@ -128,15 +128,21 @@ def invoke(argv):
     return code, out.getvalue(), err.getvalue()
 
 
-def test_run_writes_the_velocity_columns_and_a_static_run_does_not(tmp_path):
+def moving_file(tmp_path, emitter_keys: str):
+    """The default scenario's file cut to 5 s, the emitter moving (emitter_keys added to [emitter])."""
     text = tmp_path / "m.toml"
     base_text = resources.files("foxhunt").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
     text.write_text(
         base_text.replace("duration = 300.0", "duration = 5.0")
         .replace("[prior]", "[prior]\nvelocity_std = 2.0")
-        .replace("[emitter]", '[emitter]\nmotion = "constant_velocity"\nvelocity = [3.0, -4.0]'),
+        .replace("[emitter]", f'[emitter]\nmotion = "constant_velocity"\n{emitter_keys}'),
         encoding="utf-8",
     )
+    return text
+
+
+def test_run_writes_the_velocity_columns_and_a_static_run_does_not(tmp_path):
+    text = moving_file(tmp_path, "velocity = [3.0, -4.0]")
     code, _, err = invoke(["run", str(text), "--out", str(tmp_path / "m")])
     assert code == 0, err
     with open(tmp_path / "m" / "trajectory.csv", newline="") as f:
@@ -179,14 +185,7 @@ def test_the_planners_that_do_not_predict_the_motion_are_refused():
 
 
 def test_the_commands_refuse_what_is_not_built_for_a_moving_emitter_in_one_line(tmp_path):
-    text = tmp_path / "m.toml"
-    base_text = resources.files("foxhunt").joinpath("scenarios/default.toml").read_text(encoding="utf-8")
-    text.write_text(
-        base_text.replace("duration = 300.0", "duration = 5.0")
-        .replace("[prior]", "[prior]\nvelocity_std = 2.0")
-        .replace("[emitter]", '[emitter]\nmotion = "constant_velocity"'),
-        encoding="utf-8",
-    )
+    text = moving_file(tmp_path, "")
     for argv, key in (
         (["run", str(text), "--planner", "mission"], "planner 'mission'"),
         (["montecarlo", str(text), "--runs", "2", "--planner", "horizon"], "planner 'horizon'"),
