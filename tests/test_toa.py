@@ -157,9 +157,12 @@ def _gcc_errors(snr_db: float, trials: int, seed: int, weighting: str = "plain",
     return np.array(errs), np.array(sigmas), np.array(snrs)
 
 
+@pytest.mark.parametrize("weighting", toa.GCC_WEIGHTS)
 @pytest.mark.parametrize("snr_db", [-10.0, 0.0, 10.0, 30.0])
-def test_gcc_sigma_is_calibrated_with_a_doppler_offset(snr_db):
-    errs, sigmas, snrs = _gcc_errors(snr_db, 300, seed=100 + int(snr_db))
+def test_gcc_sigma_is_calibrated_with_a_doppler_offset(snr_db, weighting):
+    """Both weightings: PHAT picks the integer lag, the fraction and its sigma are plain's (PHAT's own
+    first-order sigma was up to 5x too small)."""
+    errs, sigmas, snrs = _gcc_errors(snr_db, 300, seed=100 + int(snr_db), weighting=weighting)
     above = 10 * np.log10(snrs) >= toa.Settings().min_snr_db  # what the command passes on
     assert above.mean() > 0.5  # at -10 dB per sample about a quarter of 8192-sample windows fall below it
     ratio = np.std(errs[above] / sigmas[above])

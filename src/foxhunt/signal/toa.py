@@ -49,7 +49,7 @@ class Settings:
     max_offset: float | None = None  # Hz, carrier offset searched; None: two UAVs at MAX_UAV_SPEED head on
     max_spread: float = 1e-4  # s: TOAs of one emission at the UAVs lie within this (30 km of light)
     window: float = 0.01  # s, GCC window
-    weighting: str = "plain"  # GCC: plain or phat
+    weighting: str = "plain"  # GCC: plain or phat (phat: the whitened correlation picks the integer lag; the fraction and its sigma are plain's)
     peak: str = "sinc"  # sub-sample peak: sinc, parabolic, upsample
     smooth_bins: int = 31  # GCC: bins averaged in the per-bin power estimates of the sigma
 
@@ -284,14 +284,14 @@ def gcc_batch(
                 np.multiply(src, turn[i], out=aj[i])
         f1a = scipy.fft.fft(a1, axis=1, workers=1)
         fja = scipy.fft.fft(aj, axis=1, workers=1)
+        # the fraction of a sample and its sigma by plain cross-correlation about k0 whatever the
+        # weighting: PHAT's own first-order sigma was 1.2-1.4x too small from -5 to 20 dB and 5x at 30 dB
+        # (its data-dependent weights), and a too-small sigma is a confidently wrong TOA; PHAT picks k0
         cross = fja * np.conj(f1a)
-        g = cross / np.maximum(np.abs(cross), 1e-30) if settings.weighting == "phat" else cross
-        total = None
         if settings.peak == "sinc":
-            frac, peak_sum = correlation.peak_sinc_batch(g, np.zeros(len(rows)), value=True)
-            total = peak_sum if g is cross else None  # plain: the peak's sum is the aligned cross spectrum's
+            frac, total = correlation.peak_sinc_batch(cross, np.zeros(len(rows)), value=True)
         else:
-            frac = np.array([correlation.refine_peak(gi, 0, settings.peak) for gi in g])
+            frac, total = np.array([correlation.refine_peak(gi, 0, settings.peak) for gi in cross]), None
         v, q = _gcc_sigma(f1a, fja, frac, settings, cross, total)
         tau[rows], var[rows], snr[rows] = k0[rows] + frac, v, q
     return tau, var, snr, nu
@@ -412,13 +412,12 @@ def _gcc_sigma(
     r = correlation.smooth(g.real, k)
     s11 = correlation.smooth(f1.real**2 + f1.imag**2, k)  # |fj e^{i w frac}|^2 = |fj|^2
     sjj = correlation.smooth(fj.real**2 + fj.imag**2, k)
-    weight = 1 / np.maximum(np.sqrt(s11 * sjj), 1e-30) if settings.weighting == "phat" else 1.0
     noise = s11  # S11 Sjj - R^2, in s11's place (a few MB less to map a batch)
     noise *= sjj
     noise -= np.square(r, out=sjj)
     np.maximum(noise, 0.0, out=noise)
     noise *= k / (k - 1)
-    var = correlation.gcc_variances(r, noise, weight)
+    var = correlation.gcc_variances(r, noise, 1.0)  # plain cross-correlation's (gcc_batch)
     positive = r.sum(axis=1) > 0
     b_rms = np.zeros(len(r))
     if positive.all():

@@ -73,8 +73,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "--weighting",
         choices=signal_toa.GCC_WEIGHTS,
         default=_DEFAULTS.weighting,
-        help="GCC: plain cross-correlation or PHAT (default: %(default)s: the smaller error and the calibrated "
-        "sigma in docs/signals.md; PHAT's sigma_toa is 1.2-6.5x too small)",
+        help="GCC: how the integer lag is picked, by plain cross-correlation or PHAT (whitened: its sharper "
+        "peak resolves echoes); the fraction of a sample and sigma_toa are plain's either way, calibrated "
+        "(docs/signals.md) (default: %(default)s)",
     )
     g.add_argument(
         "--peak",
