@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io as stdio
+import json
 from importlib import resources
 
 import numpy as np
@@ -150,6 +151,11 @@ def test_run_writes_the_velocity_columns_and_a_static_run_does_not(tmp_path):
     assert list(rows[0])[-4:] == ["est_vx", "est_vy", "true_vx", "true_vy"]
     assert [float(r["true_x"]) for r in rows] == pytest.approx([BASE.emitter.position[0] + 3.0 * k for k in range(6)])
     assert float(rows[-1]["true_vy"]) == -4.0
+    # the error the run reports is against the truth where it is at the end, not where it started
+    summary = json.loads((tmp_path / "m" / "summary.json").read_text())
+    last = rows[-1]
+    error = np.hypot(float(last["est_x"]) - float(last["true_x"]), float(last["est_y"]) - float(last["true_y"]))
+    assert summary["final_error"] == pytest.approx(error, rel=1e-9)
     code, _, err = invoke(["run", "default", "--out", str(tmp_path / "s")])
     assert code == 0, err
     with open(tmp_path / "s" / "trajectory.csv", newline="") as f:

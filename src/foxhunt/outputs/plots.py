@@ -174,10 +174,14 @@ def plot_anees(ax: Axes, t: np.ndarray, anees: Mapping[str, np.ndarray], interva
 
 
 def run_figures(t, positions, est, cov, truth, bound, constraints, title) -> tuple[Figure, Figure]:
-    """One run: (trajectories with the estimate and its ellipses, error against the bound)."""
+    """One run: (trajectories with the estimate and its ellipses, error against the bound); truth (2,) or,
+    for a moving emitter, (K+1, 2) [m] per step (the star at its last, its path dotted)."""
+    truth = np.broadcast_to(truth, est.shape)
     fig_tr = Figure(figsize=(6.4, 5.6), layout="constrained")
     ax = fig_tr.subplots()
-    plot_trajectories(ax, positions, est, cov, truth, constraints, title=title)
+    plot_trajectories(ax, positions, est, cov, truth[-1], constraints, title=title)
+    if np.any(truth != truth[0]):
+        ax.plot(truth[:, 0], truth[:, 1], ":", color="k", lw=1)
     trajectory_legend(fig_tr, ax)
     fig_err = Figure(figsize=(6.4, 4.2), layout="constrained")
     ax = fig_err.subplots()

@@ -124,7 +124,7 @@ def _run_figures(report: Any):
         tr.positions[0],
         tr.est[0],
         tr.cov[0],
-        world.truth,
+        tr.truth[0],
         tr.bound[0],
         world.constraints,
         report.title,

@@ -80,12 +80,12 @@ def run_summary(result: SimResult, problem: Problem) -> dict:
     """One run (result of a single run, with trajectories): the same figures for that run."""
     tr = result.trajectories
     assert tr is not None and tr.runs == 1, "run_summary: one run with its trajectories"
-    error = np.linalg.norm(tr.est[0] - problem.world.truth, axis=-1)
+    error = np.linalg.norm(tr.est[0] - tr.truth[0], axis=-1)  # the truth of each step (a moving emitter's moves)
     return {
         "planner": result.planner,
         "criterion": result.criterion,
         "steps": problem.steps,
-        "final_error": float(np.linalg.norm(tr.est[0, -1] - problem.world.truth)),
+        "final_error": float(error[-1]),
         "final_sqrt_trace_p": float(np.sqrt(np.trace(tr.cov[0, -1]))),
         "final_bound": float(tr.bound[0, -1]),
         metrics.first_time_key(RMSE_THRESHOLD).replace("rmse", "error"): metrics.first_time_below(
