@@ -115,15 +115,17 @@ class PositionMarginal(Estimator):
         return position(state.mean), position_cov(state.cov)
 
 
-def position_marginal(est: Estimator, ndim: int) -> PositionMarginal:
-    """`est` over ndim-D states with PositionMarginal's moments; its memory per run scaled from a 2-D
-    Gaussian's 6 doubles (mean, covariance) to ndim + ndim^2, plus the moments."""
+def position_marginal(est: Estimator, ndim: int, **functions: Any) -> PositionMarginal:
+    """`est` over ndim-D states with PositionMarginal's moments (and its init, predict, update or reset
+    replaced by those given in `functions`); its memory per run scaled from a 2-D Gaussian's 6 doubles
+    (mean, covariance) to ndim + ndim^2, plus the moments."""
     n = ndim
 
     def memory(params: Any) -> int:
         return est.memory_per_run(params) * (n + n * n) // 6 + 8 * (n + n * n)
 
-    return PositionMarginal(est.name, est.init, est.predict, est.update, est.reset, est.params, memory)
+    fns = {"init": est.init, "predict": est.predict, "update": est.update, "reset": est.reset, **functions}
+    return PositionMarginal(est.name, params=est.params, memory_per_run=memory, **fns)
 
 
 ESTIMATORS: dict[str, Estimator] = {}

@@ -15,14 +15,12 @@ consider parameters instead (not updated; the study compares both, docs/realism.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from foxhunt.estimators.base import Estimator
+from foxhunt.estimators.base import Estimator, position_marginal
 from foxhunt.models.gnss_bias import GnssBiasMeasurement, GnssBiasTransition, bias_prior
-from foxhunt.models.transition import position, position_cov
 
 if TYPE_CHECKING:
     from foxhunt.models.report import Measurement
@@ -36,15 +34,6 @@ def heard_model(meas: Measurement, bias: PositionErrors | None) -> Any:
     model, or, with the bias states of the errors `bias`, GnssBiasMeasurement.heard of those UAVs
     (their biases in h; what `locate`, `plan` and `fly` pass, a log's or a live message's UAVs)."""
     return meas.model if bias is None else GnssBiasMeasurement.heard(meas.model, meas.sensors, len(bias.std))
-
-
-@dataclass(frozen=True)
-class BiasStatesEstimator(Estimator):
-    """An Estimator over [x, b] whose moments are the position's marginal (what planners and metrics see)."""
-
-    @staticmethod
-    def moments(state: Any) -> tuple[np.ndarray, np.ndarray]:
-        return position(state.mean), position_cov(state.cov)
 
 
 def with_gnss_bias(
@@ -80,14 +69,5 @@ def with_gnss_bias(
     def reset(state, idx, prior_mean, prior_cov, params):
         return est.reset(state, idx, *bias_prior(prior_mean, prior_cov, bias_std), params)
 
-    n = 2 + 2 * len(bias_std)
-    # the base's memory scaled from a 2-D Gaussian's 6 doubles (mean, covariance) to n + n^2, plus the moments
-    return BiasStatesEstimator(
-        est.name,
-        init,
-        predict,
-        update,
-        reset,
-        est.params,
-        lambda params: est.memory_per_run(params) * (n + n * n) // 6 + 8 * (n + n * n),
-    )
+    # moments: the position's marginal (what planners and metrics see)
+    return position_marginal(est, 2 + 2 * len(bias_std), init=init, predict=predict, update=update, reset=reset)
