@@ -73,6 +73,14 @@ def uniforms(
     return np.stack(draws) if draws else np.zeros((0, *shape))
 
 
+def normals(
+    seed: int, run_indices: np.ndarray | Sequence[int], key: tuple[int, ...], shape: tuple[int, ...]
+) -> np.ndarray:
+    """stream(seed, m, key).standard_normal(shape) of the given runs, (M, *shape)."""
+    draws = [stream(seed, int(m), key).standard_normal(shape) for m in run_indices]
+    return np.stack(draws) if draws else np.zeros((0, *shape))
+
+
 # numpy's SeedSequence (pool of 4 uint32 words) and PCG64 seeding, constants as in numpy.
 _INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
 _MIX_MULT_L, _MIX_MULT_R, _MASK32 = 0xCA01F9DD, 0x4973F715, 0xFFFFFFFF

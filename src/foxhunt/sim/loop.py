@@ -119,11 +119,7 @@ def simulate(
     sums.add(0, est, cov, truth, info)
     tr = Trajectories.empty(m, kk, n) if keep_trajectories else None
     if tr is not None:
-        _record(tr, 0, s, psi, est, cov, info)
-        tr.truth[:, 0] = truth
-        if motion_truth is not None:
-            tr.true_velocity[:, 0] = motion_truth.velocity
-            tr.est_velocity[:, 0] = velocity(state.mean)
+        _record(tr, 0, s, psi, est, cov, info, truth, motion_truth, state)
 
     plan_seconds = 0.0
     for k in range(1, kk + 1):
@@ -170,11 +166,7 @@ def simulate(
         sums.degenerate += int(upd.degenerate.sum())
         sums.impossible += int(upd.impossible.sum())
         if tr is not None:
-            _record(tr, k, s, psi, est, cov, info)
-            tr.truth[:, k] = truth
-            if motion_truth is not None:
-                tr.true_velocity[:, k] = motion_truth.velocity
-                tr.est_velocity[:, k] = velocity(state.mean)
+            _record(tr, k, s, psi, est, cov, info, truth, motion_truth, state)
             tr.z[:, k] = z
             tr.nis[:, k] = upd.nis
             tr.rejected[:, k] = upd.rejected
@@ -328,12 +320,9 @@ class _MovingTruth:
         self.sigma_a = world.truth_acceleration_std
         self.position = np.broadcast_to(world.truth, (m, 2)).copy()
         self.velocity = np.broadcast_to(world.truth_velocity, (m, 2)).copy()
-        shape = (world.steps, 2)
-        draws = [
-            random_streams.stream(problem.seed, int(i), random_streams.EMITTER_ACCELERATION).standard_normal(shape)
-            for i in run_indices
-        ]
-        self.normals = np.stack(draws) if draws else np.zeros((0, *shape))
+        self.normals = random_streams.normals(
+            problem.seed, run_indices, random_streams.EMITTER_ACCELERATION, (world.steps, 2)
+        )
         truth_model = ConstantVelocity(self.sigma_a)
         self.f, self.q = truth_model.matrix(self.dt), truth_model.covar(self.dt)
         self.cov = np.broadcast_to(setup.prior_cov, (m, 4, 4)).copy()
@@ -404,14 +393,16 @@ def reference_normals(problem: Problem, run_indices: np.ndarray) -> np.ndarray:
     """The standard normal draws of the reference emitter's TOA noise, (M, K, N): run m's stream
     random_streams.REFERENCE_TOA, standard_normal((K, N))."""
     shape = (problem.steps, problem.n_uav)
-    draws = [
-        random_streams.stream(problem.seed, int(i), random_streams.REFERENCE_TOA).standard_normal(shape)
-        for i in run_indices
-    ]
-    return np.stack(draws) if draws else np.zeros((0, *shape))
+    return random_streams.normals(problem.seed, run_indices, random_streams.REFERENCE_TOA, shape)
 
 
-def _record(tr: Trajectories, k: int, s, psi, est, cov, info) -> None:
+def _record(tr: Trajectories, k: int, s, psi, est, cov, info, truth, moving: _MovingTruth | None, state) -> None:
+    """Step k's row of every run: the UAVs, the estimate, the bound and the truth (M, 2) [m]; with a moving
+    emitter its velocity and the estimator state's."""
+    tr.truth[:, k] = truth
+    if moving is not None:
+        tr.true_velocity[:, k] = moving.velocity
+        tr.est_velocity[:, k] = velocity(state.mean)
     tr.positions[:, k] = s
     tr.headings[:, k] = psi
     tr.est[:, k] = est

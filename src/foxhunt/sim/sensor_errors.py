@@ -69,18 +69,7 @@ def draw_offsets(seed: int, run_indices: np.ndarray, steps: int, dt: float, pe: 
     """e_k^i (M, K, N, 2) [m] for k = 1..K (module doc), from run m's stream random_streams.POSITION_ERRORS:
     its standard_normal((2, K + 1, N, 2)), [0, 1:] the white draws, [1] b_0 and the bias's xi_k."""
     n = len(pe.std)
-    draws = (
-        np.stack(
-            [
-                random_streams.stream(seed, int(m), random_streams.POSITION_ERRORS).standard_normal(
-                    (2, steps + 1, n, 2)
-                )
-                for m in run_indices
-            ]
-        )
-        if len(run_indices)
-        else np.zeros((0, 2, steps + 1, n, 2))
-    )
+    draws = random_streams.normals(seed, run_indices, random_streams.POSITION_ERRORS, (2, steps + 1, n, 2))
     out = pe.std[:, None] * draws[:, 0, 1:]
     if not pe.has_bias:
         return out
@@ -135,16 +124,7 @@ def draw_clock_offsets(
 ) -> np.ndarray:
     """b_k^i (M, K, N) [s] for k = 1..K (module doc), from run m's stream random_streams.CLOCK_OFFSETS:
     its standard_normal((K + 1, N)), [0] b_0 / sigma_b and [1:] the random walk's xi_k."""
-    draws = (
-        np.stack(
-            [
-                random_streams.stream(seed, int(m), random_streams.CLOCK_OFFSETS).standard_normal((steps + 1, n))
-                for m in run_indices
-            ]
-        )
-        if len(run_indices)
-        else np.zeros((0, steps + 1, n))
-    )
+    draws = random_streams.normals(seed, run_indices, random_streams.CLOCK_OFFSETS, (steps + 1, n))
     out = np.broadcast_to(ce.offset_std * draws[:, :1], (len(run_indices), steps, n))
     if ce.drift_std > 0.0:
         return out + ce.drift_std * np.sqrt(dt) * np.cumsum(draws[:, 1:], axis=1)
