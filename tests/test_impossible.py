@@ -251,7 +251,7 @@ def test_the_flags_word_comes_after_the_existing_ones():
     for name in ("infeasible", "rejected", "restarted", "degenerate", "impossible"):
         getattr(tr, name)[0, 1] = True
     tr.impossible[0, 2] = True
-    cols = files.trajectory_arrays(tr, np.arange(3.0), np.zeros(2), np.zeros(2))
+    cols = files.trajectory_arrays(tr, np.arange(3.0), np.zeros(2))
     assert cols["flags"].tolist() == ["", "infeasible rejected restarted degenerate impossible", "impossible"]
 
 

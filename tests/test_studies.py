@@ -345,8 +345,6 @@ def test_saved_file_is_written_atomically(tmp_path):
     pr = problem_from_scenario(short(5.0))
     path = tmp_path / "runs.parquet"
     calls = []
-    truth = pr.world.truth
-    assert truth is not None
 
     def write_then_fail(res):
         tr = res.kept_trajectories()
@@ -355,7 +353,7 @@ def test_saved_file_is_written_atomically(tmp_path):
             "gradient",
             "D",
             res.run_indices,
-            files.trajectory_arrays(tr, pr.times, pr.world.fleet.altitude, truth),
+            files.trajectory_arrays(tr, pr.times, pr.world.fleet.altitude),
         )
         calls.append(1)
         if len(calls) == 2:
@@ -443,8 +441,8 @@ def test_montecarlo_keeps_run_0_from_a_first_chunk_its_trajectories_fit_in():
 def test_a_task_that_fails_in_another_process_raises_here():
     pr = problem_from_scenario(short(duration=4.0))
     task = (sim.studies._config_study, (pr, ("no-such-planner", "D"), 2, 2, "numpy", False))
-    with pytest.raises(Exception, match="no-such-planner"):
-        sim.processes.run_tasks([task, task], 2)
+    with pytest.raises(Exception, match="no-such-planner"), sim.processes.Workers(2) as workers:
+        workers.run([task, task])
 
 
 def test_montecarlo_jobs_write_the_same_files(scen, tmp_path):

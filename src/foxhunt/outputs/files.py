@@ -391,12 +391,10 @@ def moving_trajectories(tr: Trajectories) -> bool:
     return bool(tr.true_velocity.size) and bool(np.isfinite(tr.true_velocity[:, 0]).all())
 
 
-def trajectory_arrays(
-    tr: Trajectories, t: np.ndarray, altitudes: np.ndarray, truth: np.ndarray
-) -> dict[str, np.ndarray]:
+def trajectory_arrays(tr: Trajectories, t: np.ndarray, altitudes: np.ndarray) -> dict[str, np.ndarray]:
     """The trajectory.csv columns of the M runs of `tr`, each flattened to (M (K+1),), run by run.
 
-    t (K+1,) [s], altitudes (N,) [m], truth (2,) [m]. Headings come out in degrees; flags as
+    t (K+1,) [s], altitudes (N,) [m]; the truth is tr's, per step. Headings come out in degrees; flags as
     space-separated words `infeasible`, `rejected` (the gate rejected z_k), `restarted` (the
     estimator restarted from the prior after a gate lock-out), `degenerate` (the update was
     not finite and was skipped), `impossible` (z_k was physically impossible and never used), or "".
@@ -438,9 +436,9 @@ def trajectory_arrays(
     return cols
 
 
-def trajectory_rows(tr: Trajectories, t: np.ndarray, altitudes: np.ndarray, truth: np.ndarray) -> list[list[Any]]:
+def trajectory_rows(tr: Trajectories, t: np.ndarray, altitudes: np.ndarray) -> list[list[Any]]:
     """The rows of trajectory.csv for the single run of `tr` (see trajectory_arrays)."""
-    cols = trajectory_arrays(tr, t, altitudes, truth)
+    cols = trajectory_arrays(tr, t, altitudes)
     return [list(row) for row in zip(*(c.tolist() for c in cols.values()))]
 
 

@@ -216,9 +216,7 @@ def _montecarlo(folder: Path, config: str | None) -> dict[str, Any]:
         raise RecordsError(f"{folder / 'summary.json'}: configuration {chosen['label']}: {exc}") from None
     problem = problem_from_scenario(run_sc)
     report = studies.run_once(run_sc, problem, 0)  # what `foxhunt run --run-index 0` writes
-    truth = problem.world.truth
-    assert truth is not None  # a simulation has its truth
-    cols = files.trajectory_arrays(report.trajectories, problem.times, problem.world.fleet.altitude, truth)
+    cols = files.trajectory_arrays(report.trajectories, problem.times, problem.world.fleet.altitude)
     if report.uav_latlon is not None and report.est_latlon is not None:
         cols |= files.trajectory_geodetic_arrays(report.uav_latlon[None], report.est_latlon[None])
     rows = [dict(zip(cols, values)) for values in zip(*(c.tolist() for c in cols.values()))]

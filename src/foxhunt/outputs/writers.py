@@ -71,7 +71,7 @@ def write_summary_json(folder: Path, report: Any) -> list[Path]:
 def write_trajectory_csv(folder: Path, report: Any) -> list[Path]:
     """One row per step (SPEC section 6), with the geodetic columns appended when there is an origin."""
     problem, tr, world = report.problem, report.trajectories, report.problem.world
-    rows = files.trajectory_rows(tr, problem.times, world.fleet.altitude, world.truth)
+    rows = files.trajectory_rows(tr, problem.times, world.fleet.altitude)
     header = files.trajectory_columns(problem.n_uav, files.moving_trajectories(tr))
     if report.origin is not None:  # appended columns, the SPEC's stay as they are
         header = header + files.trajectory_geodetic_columns(problem.n_uav)
@@ -185,7 +185,7 @@ def runs_chunk_columns(problem: Any, result: Any, origin: geodesy.Origin | None)
     tr = result.trajectories
     assert tr is not None  # simulate keeps them by default
     world = problem.world
-    cols = files.trajectory_arrays(tr, problem.times, world.fleet.altitude, world.truth)
+    cols = files.trajectory_arrays(tr, problem.times, world.fleet.altitude)
     if origin is not None:  # as trajectory.csv
         uav_ll, est_ll = geodesy.tracks_latlon(
             tr.positions, world.fleet.altitude, tr.est, world.emitter_altitude, origin
