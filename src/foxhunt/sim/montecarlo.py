@@ -124,7 +124,8 @@ def montecarlo(
         sums, tr_parts, plan_s, run_s, heights = None, [], 0.0, 0.0, []
         for chunk in _chunks(runs, chunk_size, first):
             step = None if progress is None else (lambda n, size=len(chunk): progress(n * size))
-            keep = with_tr or (keep_first and chunk.start == 0)
+            panel = keep_first and chunk.start == 0  # run 0's trajectories kept
+            keep = with_tr or panel
             res = simulate(problem, p, c, np.asarray(chunk), keep_trajectories=keep, progress=step, backend=backend)
             if on_chunk is not None:
                 on_chunk(res)
@@ -132,7 +133,7 @@ def montecarlo(
                 heights.append(res.height)
             sums = res.sums if sums is None else sums.merge(res.sums)
             plan_s, run_s = plan_s + res.plan_seconds, run_s + res.run_seconds
-            if keep_trajectories or (keep_first and chunk.start == 0):
+            if keep_trajectories or panel:
                 tr_parts.append(res.kept_trajectories() if keep_trajectories else res.kept_trajectories().run(0))
         # concat copies: run 0's rows do not keep its chunk's arrays alive
         tr = Trajectories.concat(tr_parts) if tr_parts else None

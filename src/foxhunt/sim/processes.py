@@ -45,7 +45,7 @@ def _call(fn: Callable[..., Any], args: tuple) -> Any:
 
 
 class Workers:
-    """A pool of `jobs` worker processes for several run_tasks calls (start-up paid once), as a
+    """A pool of `jobs` worker processes for several `run` calls (start-up paid once), as a
     context manager; jobs <= 1: every task runs here."""
 
     def __init__(self, jobs: int):
@@ -97,12 +97,6 @@ class Workers:
         results = [f.result() for f in futures]
         _drain(self._queue, report)
         return results
-
-
-def run_tasks(tasks: Sequence[Task], jobs: int, progress: Callable[[int], None] | None = None) -> list:
-    """Workers(jobs).run(tasks, progress) on a pool of its own."""
-    with Workers(min(jobs, len(tasks))) as workers:
-        return workers.run(tasks, progress)
 
 
 def _drain(q, report: Callable[[int], None]) -> None:

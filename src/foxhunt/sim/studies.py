@@ -8,6 +8,7 @@ Nothing here writes a file or prints: the command line hands the reports to the 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -158,8 +159,12 @@ def _config_study(
     )[0]
     if not panel:
         return res, None
-    tr = res.kept_trajectories() if kept else simulate(problem, *config, [0]).kept_trajectories()
-    return res, (tr.positions[0], tr.est[0], tr.cov[0])
+    return res, _panel(res.kept_trajectories() if kept else simulate(problem, *config, [0]).kept_trajectories())
+
+
+def _panel(tr: Trajectories) -> tuple:
+    """A trajectory panel: run 0's (positions (K+1, N, 2), est (K+1, 2), cov (K+1, 2, 2))."""
+    return tr.positions[0], tr.est[0], tr.cov[0]
 
 
 def montecarlo_study(
@@ -176,8 +181,8 @@ def montecarlo_study(
     jobs: int = 1,
     workers: Workers | None = None,
 ) -> StudyReport:
-    """Runs 0..runs-1 of every configuration on common random numbers, and run 0 again alone for
-    the trajectory panels (bit-identical to run 0 of the batch).
+    """Runs 0..runs-1 of every configuration on common random numbers; the trajectory panels are run
+    0 of each batch (with --backend numba run 0 again alone on numpy, which is the same to ~1e-12).
 
     paper: also the paper's configuration (gradient, D, the EKF) on the same runs, as gradient-D-ekf;
     after: (configs, R), configurations run on the first R runs only, listed last; on_chunk(result):
@@ -200,22 +205,21 @@ def montecarlo_study(
     parts += [(problem, c, late_runs, "", True) for c in late]
     try:
         if on_chunk is None:
-            # the whole-mission configurations first: on several jobs the longest tasks start first
-            first = len(configs) + (ekf is not None)
-            pool = workers or Workers(jobs)
-            order = [*range(first, len(parts)), *range(first)] if pool.jobs > 1 else list(range(len(parts)))
-            tasks = [(_config_study, (*parts[i][:3], chunk_size, backend, parts[i][4])) for i in order]
-            if workers is None:
-                with pool:
-                    got = pool.run(tasks, update)
-            else:
+            with nullcontext(workers) if workers is not None else Workers(jobs) as pool:
+                # the whole-mission configurations first: on several jobs the longest tasks start first
+                first = len(configs) + (ekf is not None)
+                order = [*range(first, len(parts)), *range(first)] if pool.jobs > 1 else list(range(len(parts)))
+                tasks = [(_config_study, (*parts[i][:3], chunk_size, backend, parts[i][4])) for i in order]
                 got = pool.run(tasks, update)
             done = [got[order.index(i)] for i in range(len(parts))]
-        else:  # the chunks stream to on_chunk here
-            results = montecarlo(problem, configs, runs, progress=update, chunk_size=chunk_size, on_chunk=on_chunk)
-            done = [(r, None) for r in results]
+        else:  # the chunks stream to on_chunk here; they keep their trajectories, run 0's the panel
+            results = montecarlo(
+                problem, configs, runs, progress=update, chunk_size=chunk_size, on_chunk=on_chunk, keep_first=True
+            )
+            done = [(r, _panel(r.kept_trajectories())) for r in results]
             done += [
-                _config_study(*part[:3], chunk_size, backend, False, progress=update) for part in parts[len(configs) :]
+                _config_study(*part[:3], chunk_size, backend, part[4], progress=update)
+                for part in parts[len(configs) :]
             ]
     finally:
         if bar is not None:
@@ -233,11 +237,6 @@ def montecarlo_study(
         row["metrics_file"] = f"{row['label']}/metrics.csv"
         rows.append(row)
     add_efficiency(rows)
-    if on_chunk is not None:
-        for p, c in [*configs, *late]:
-            tr = simulate(problem, p, c, [0]).trajectories
-            assert tr is not None
-            panels[f"{label(p, c)} (run 0)"] = (tr.positions[0], tr.est[0], tr.cov[0])
     return StudyReport(sc, problem, runs, chunk_size, rows, tables, panels, warnings=warnings)
 
 
